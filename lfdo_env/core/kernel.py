@@ -1,0 +1,494 @@
+"""The closed-loop leader-follower system, written once, compiled with numba.
+
+Everything that moves in lfdo_env goes through :func:`advance`: plant, reference
+controller (or a baseline variant), the followers' observers and the integrator. It is
+batched over environments; a single environment is a batch of one, so "batched equals
+looped" holds by construction (and is still tested).
+
+Packed state ``y`` of one environment (``S = 2*D + 8*N*D`` floats, all axes of one
+quantity contiguous)::
+
+    x0 (D)  v0 (D)                      leader position / velocity (v0 unused in 1st order)
+    x  (N,D) v (N,D)                    follower positions / velocities
+    uh (N,D)                            u0 observer estimates  \\hat u_{0,i}   (u0-estimation-first-a)
+    d  (N,D)                            adaptive gains d_i                   (adaptive-gain)
+    zv0 (N,D)                           internal state z_{v0,i}              (v0-estimation), 2nd order
+    zf0 (N,D)                           internal state z_{f0,i}  (f0-estimation-first / -2nd-order)
+    zv (N,D)                            internal state z_{v,i}               (vi-estimation), 2nd order
+    zf (N,D)                            internal state z_{f,i}   (fi-estimation-first / -2nd-order)
+
+Labels in comments refer to the equation labels of the paper's .tex source.
+
+Signal channels (per environment, ``C = (2 + N) * D``): ``u0`` axes, ``f0`` axes, then
+``f_i`` axes follower by follower. Each channel is the parametric signal
+
+    s(t) = c + r t + sum_m A_m sin(w_m t + phi_m) + sum_p h_p [t >= t_p]
+
+packed as ``sig[c] = [c, r, A_1, w_1, phi_1, ..., A_M, w_M, phi_M, t_1, h_1, ..., t_P, h_P]``
+plus, for user callables, tabulated samples ``extra`` on the half-sub-step grid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+# Integrator ids (see lfdo_env.core.scenario.INTEGRATORS for the public names).
+SEMI_IMPLICIT = 0
+EULER = 1
+RK4 = 2
+
+# Controller ids.
+CTRL_REFERENCE = 0
+CTRL_CONSENSUS = 1
+
+# Rows of the per-step output block ``out[e, row]`` (each (N, D)).
+OUT_U = 0  # applied input u_i at the end of the step
+OUT_UREF = 1  # reference (paper) input at the end of the step
+OUT_U0 = 2  # \hat u_{0,i}
+OUT_F0 = 3  # \hat f_{0,i}
+OUT_F = 4  # \hat f_i
+OUT_GAIN = 5  # d_i
+OUT_V0 = 6  # \hat v_{0,i} (2nd order; zeros in 1st order)
+OUT_V = 7  # \hat v_i (2nd order; zeros in 1st order)
+N_OUT = 8
+
+# Entries of the per-environment config vector ``cfg`` (float64).
+CFG_K, CFG_L, CFG_USE_U0, CFG_USE_F0, CFG_USE_F, CFG_CTRL, CFG_ALPHA = range(7)
+N_CFG = 7
+
+
+def state_size(n: int, dim: int) -> int:
+    return 2 * dim + 8 * n * dim
+
+
+def work_size(n: int, dim: int) -> int:
+    """Scratch floats one environment needs in :func:`advance`."""
+    return 7 * state_size(n, dim) + 5 * (2 + n) * dim + 2 * n * dim + 2 * n
+
+
+def block_slices(n: int, dim: int) -> dict:
+    """Name -> slice of the packed state (see module docstring)."""
+    nd = n * dim
+    names = ["x", "v", "uh", "d", "zv0", "zf0", "zv", "zf"]
+    out = {"x0": slice(0, dim), "v0": slice(dim, 2 * dim)}
+    for b, name in enumerate(names):
+        out[name] = slice(2 * dim + b * nd, 2 * dim + (b + 1) * nd)
+    return out
+
+
+@njit(cache=True, inline="always")
+def _sgn(v):
+    # sgn(0) = 0, the project's convention (DESIGN.md).
+    if v > 0.0:
+        return 1.0
+    if v < 0.0:
+        return -1.0
+    return 0.0
+
+
+@njit(cache=True)
+def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi=-1):
+    """Evaluate the signal channels ``[0, c_hi)`` (all by default) of one environment at
+    time ``t`` into ``out``."""
+    for c in range(sig.shape[0] if c_hi < 0 else c_hi):
+        s = sig[c, 0] + sig[c, 1] * t
+        for m in range(n_sin):
+            a = sig[c, 2 + 3 * m]
+            if a != 0.0:
+                s += a * np.sin(sig[c, 3 + 3 * m] * t + sig[c, 4 + 3 * m])
+        base = 2 + 3 * n_sin
+        for p in range(n_step):
+            if t >= sig[c, base + 2 * p]:
+                s += sig[c, base + 2 * p + 1]
+        if has_extra:
+            s += extra_row[c]
+        out[c] = s
+
+
+@njit(cache=True)
+def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
+    """Time derivative of the packed state of one environment.
+
+    ``sv`` holds the signal values at the current time (u0, f0, f channels). Writes the
+    derivative into ``dy``, the applied input into ``u`` and the reference input into
+    ``uref`` (both (N, D)). Follower i reads only: its own rows, the rows of its
+    neighbours ``nbr_idx[i]`` (positions and *shared estimates*), and x0, u0 when
+    ``b[i] > 0``. The true f, f0 and v0 enter only the plant rows.
+    """
+    D = dim
+    nd = n * D
+    ox = 2 * D
+    ov = ox + nd
+    ou = ov + nd
+    od = ou + nd
+    ozv0 = od + nd
+    ozf0 = ozv0 + nd
+    ozv = ozf0 + nd
+    ozf = ozv + nd
+    k = cfg[CFG_K]
+    l = cfg[CFG_L]
+    g_u = cfg[CFG_USE_U0]
+    g_f0 = cfg[CFG_USE_F0]
+    g_f = cfg[CFG_USE_F]
+    consensus = cfg[CFG_CTRL] == CTRL_CONSENSUS
+    alpha = cfg[CFG_ALPHA]
+    K = nbr_idx.shape[1]
+
+    for a in range(D):
+        u0 = sv[a]
+        f0 = sv[D + a]
+        x0 = y[a]
+        # Leader (follower-dynamics-first / leader-follower-dynamics-second, i = 0).
+        if order == 1:
+            dy[a] = u0 + f0
+            dy[D + a] = 0.0
+        else:
+            dy[a] = y[D + a]
+            dy[D + a] = u0 + f0
+        for i in range(n):
+            p = i * D + a
+            bi = b[i]
+            xi = y[ox + p]
+            uhi = y[ou + p]
+            # Relative-position term sum_j a_ij (x_i - x_j) + b_i (x_i - x_0).
+            ex = bi * (xi - x0)
+            # r_i = sum_j a_ij (uh_i - uh_j) + b_i (uh_i - u0)   (u0-estimation-first-a)
+            r = bi * (uhi - u0)
+            if order == 1:
+                # \hat f_{0,i} = z_{f0,i} + b_i x_0                  (f0-estimation-first)
+                f0h_i = y[ozf0 + p] + bi * x0
+                cons_f0 = 0.0
+                for q in range(K):
+                    w = nbr_w[i, q]
+                    if w == 0.0:
+                        break
+                    jp = nbr_idx[i, q] * D + a
+                    ex += w * (xi - y[ox + jp])
+                    r += w * (uhi - y[ou + jp])
+                    cons_f0 += w * (f0h_i - (y[ozf0 + jp] + b[nbr_idx[i, q]] * x0))
+                # \hat f_i = z_{f,i} + l x_i                         (fi-estimation-first)
+                fh_i = y[ozf + p] + l * xi
+                if consensus:
+                    ur = -k * ex
+                else:
+                    # (controller-first)
+                    ur = -k * ex + g_u * uhi + g_f0 * f0h_i - g_f * fh_i
+                ui = alpha * ur + offset[i, a]
+                dy[ox + p] = ui + sv[2 * D + p]
+                dy[ov + p] = 0.0
+                # (f0-estimation-first)
+                dy[ozf0 + p] = -bi * y[ozf0 + p] - bi * bi * x0 - cons_f0 - bi * u0
+                # (fi-estimation-first), as its error dynamics (fi_estimation_error_dynamics)
+                # require: z' = -l z - l^2 x - l u. The printed equation has "+ u_i"; with it
+                # the error obeys e_f' = -l e_f + (1 + l) u_i - f_i' instead. See docs/paper-notes.
+                dy[ozf + p] = -l * y[ozf + p] - l * l * xi - l * ui
+                dy[ozv0 + p] = 0.0
+                dy[ozv + p] = 0.0
+            else:
+                vi = y[ov + p]
+                # \hat v_{0,i} = z_{v0,i} + b_i x_0                  (v0-estimation)
+                v0h_i = y[ozv0 + p] + bi * x0
+                # \hat f_{0,i} = z_{f0,i} + \hat v_{0,i}             (f0-estimation-2nd-order)
+                f0h_i = y[ozf0 + p] + v0h_i
+                cons_v0 = 0.0
+                rel_v = bi * (vi - y[D + a])
+                for q in range(K):
+                    w = nbr_w[i, q]
+                    if w == 0.0:
+                        break
+                    j = nbr_idx[i, q]
+                    jp = j * D + a
+                    ex += w * (xi - y[ox + jp])
+                    r += w * (uhi - y[ou + jp])
+                    cons_v0 += w * (v0h_i - (y[ozv0 + jp] + b[j] * x0))
+                    rel_v += w * (vi - y[ov + jp])
+                # \hat v_i = z_{v,i} + l x_i                          (vi-estimation)
+                vh_i = y[ozv + p] + l * xi
+                # \hat f_i = z_{f,i} + \hat v_i                        (fi-estimation-2nd-order)
+                fh_i = y[ozf + p] + vh_i
+                uh_used = g_u * uhi
+                f0_used = g_f0 * f0h_i
+                f_used = g_f * fh_i
+                if consensus:
+                    # Classical second-order leader-following consensus (no observers). It
+                    # needs relative velocities, which the paper's agents cannot measure:
+                    # this baseline is privileged, documented as such.
+                    ur = -k * ex - rel_v
+                else:
+                    # (controller-second)
+                    ur = -k * ex - (vh_i - v0h_i) + uh_used + f0_used - f_used
+                ui = alpha * ur + offset[i, a]
+                dy[ox + p] = vi
+                dy[ov + p] = ui + sv[2 * D + p]
+                # (v0-estimation)
+                dy[ozv0 + p] = -bi * y[ozv0 + p] - bi * bi * x0 - cons_v0 + f0_used + uh_used
+                # (f0-estimation-2nd-order)
+                dy[ozf0 + p] = -y[ozf0 + p] - v0h_i - uh_used
+                # (vi-estimation)
+                dy[ozv + p] = -l * y[ozv + p] - l * l * xi + f_used + ui
+                # (fi-estimation-2nd-order)
+                dy[ozf + p] = -y[ozf + p] - vh_i - ui
+            u[i, a] = ui
+            uref[i, a] = ur
+            # (u0-estimation-first-a), (adaptive-gain); the semi-implicit integrator
+            # overwrites these two rows with its set-valued step.
+            di = y[od + p]
+            dy[ou + p] = -r - di * _sgn(r)
+            dy[od + p] = tau[i] * abs(r)
+
+
+@njit(cache=True)
+def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, cur, r_plus):
+    """Backward-Euler step of the u0 observer with the set-valued sign (Filippov).
+
+    Solves, for all followers at once, the implicit inclusion of
+    (u0-estimation-first-a)-(adaptive-gain) over one sub-step h:
+
+        uh_i^+ = uh_i + h (-r_i^+ - d_i Sgn(r_i^+)),
+        r_i^+  = sum_j a_ij (uh_i^+ - uh_j^+) + b_i (uh_i^+ - u0(t+h)),
+        d_i^+  = d_i + h tau_i |r_i^+|.
+
+    With s_i = sum_j a_ij + b_i and c_i = sum_j a_ij uh_j^+ + b_i u0(t+h), follower i's
+    equation has the closed-form solution r_i^+ = soft(s_i uh_i - c_i, s_i h d_i)/(1 + s_i h)
+    (a soft threshold). The coupling through the neighbours' uh_j^+ is resolved by
+    Gauss-Seidel sweeps (a contraction: each sweep shrinks the error by at least
+    h max_i (s_i - b_i) / (1 + h s_i)) to round-off. Inside
+    the sliding set the threshold returns exactly r^+ = 0: the estimates then equal u0
+    exactly (H e_u = 0), and d stops growing instead of feeding on chatter (DESIGN.md,
+    "Numerics"). Writes the uh and d rows of ``y1``; ``y0`` is the state at t.
+    """
+    D = dim
+    nd = n * D
+    ou = 2 * D + 2 * nd
+    od = ou + nd
+    K = nbr_idx.shape[1]
+    for a in range(D):
+        u0n = sv_next[a]
+        # Warm start: shift every estimate by the leader input's change over the step,
+        # which is the exact solution inside the sliding set (one sweep confirms it).
+        du0 = u0n - u0_now[a]
+        for i in range(n):
+            cur[i] = y0[ou + i * D + a] + du0
+        for it in range(100):
+            delta = 0.0
+            for i in range(n):  # Gauss-Seidel sweep: cur[j] already updated for j < i
+                p = i * D + a
+                s = b[i]
+                c = b[i] * u0n
+                for q in range(K):
+                    w = nbr_w[i, q]
+                    if w == 0.0:
+                        break
+                    s += w
+                    c += w * cur[nbr_idx[i, q]]
+                r = s * y0[ou + p] - c
+                mag = abs(r) - s * h * y0[od + p]
+                rp = 0.0
+                if mag > 0.0:
+                    rp = (mag if r > 0.0 else -mag) / (1.0 + s * h)
+                v = (rp + c) / s
+                delta = max(delta, abs(v - cur[i]))
+                cur[i] = v
+                r_plus[i] = rp
+            if delta <= 1e-13 * (1.0 + abs(u0n)):
+                break
+        for i in range(n):
+            p = i * D + a
+            y1[ou + p] = cur[i]
+            y1[od + p] = y0[od + p] + h * tau[i] * abs(r_plus[i])
+
+
+@njit(cache=True)
+def _rk4_stage_state(y, k, c, out, n, dim, y_u, hold_u0):
+    """out = y + c * k; with ``hold_u0`` the u0-observer rows are copied from ``y_u``."""
+    for s in range(y.shape[0]):
+        out[s] = y[s] + c * k[s]
+    if hold_u0:
+        nd = n * dim
+        ou = 2 * dim + 2 * nd
+        for s in range(ou, ou + 2 * nd):
+            out[s] = y_u[s]
+
+
+@njit(cache=True)
+def _advance_one(
+    y, t0, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau, cfg,
+    offset, sig, n_sin, n_step, extra, has_extra, out, work,
+):
+    """One control step of one environment; see :func:`advance`.
+
+    ``SEMI_IMPLICIT`` (default) splits the closed loop along its structure: the u0
+    observer (uh, d) is driven by u0 and the neighbours' uh only, so over each RK4
+    sub-step h it is advanced first, by ``2 * n_obs`` set-valued backward-Euler steps
+    of h / (2 n_obs) (:func:`_implicit_u0_step`); the rest (leader, plant, the smooth
+    observers) then takes a classical RK4 step that reads uh at the stage times
+    (start, middle, end) from that observer path. ``EULER`` and ``RK4`` treat the sign
+    explicitly (they chatter; kept for comparison).
+
+    ``extra`` holds the callable-signal samples on the grid ``t0 + q h / (2 n_obs)``.
+    """
+    S = y.shape[0]
+    C = sig.shape[0]
+    nd = n * dim
+    h = dt / n_sub
+    semi = integrator == SEMI_IMPLICIT
+    g = 2 * n_obs  # extra-grid points per sub-step
+    h_obs = h / g
+    # Scratch space, carved out of the caller's ``work`` row (no allocation per call).
+    k1 = work[0:S]
+    k2 = work[S:2 * S]
+    k3 = work[2 * S:3 * S]
+    k4 = work[3 * S:4 * S]
+    ytmp = work[4 * S:5 * S]
+    y_mid = work[5 * S:6 * S]
+    y_end = work[6 * S:7 * S]
+    o = 7 * S
+    sv = work[o:o + C]
+    sv_mid = work[o + C:o + 2 * C]
+    sv_end = work[o + 2 * C:o + 3 * C]
+    sv_a = work[o + 3 * C:o + 4 * C]
+    sv_b = work[o + 4 * C:o + 5 * C]
+    o += 5 * C
+    u = work[o:o + nd].reshape((n, dim))
+    uref = work[o + nd:o + 2 * nd].reshape((n, dim))
+    o += 2 * nd
+    cur = work[o:o + n]
+    nxt = work[o + n:o + 2 * n]
+    ou = 2 * dim + 2 * nd
+    D2 = 2 * dim  # the u0 channels come first, then f0 (see module docstring)
+    # sv: signals at the sub-step start, sv_mid at its middle, sv_end at its end; the
+    # end values are reused as the next start (each time is evaluated once).
+    eval_signals(sig, n_sin, n_step, t0, extra[0], has_extra, sv)
+    for j in range(n_sub):
+        t = t0 + j * h
+        q0 = j * g
+        if integrator == EULER:
+            rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k1, u, uref)
+            for s in range(S):
+                y[s] += h * k1[s]
+            eval_signals(sig, n_sin, n_step, t + h, extra[q0 + g], has_extra, sv)
+            continue
+        eval_signals(sig, n_sin, n_step, t + 0.5 * h, extra[q0 + n_obs], has_extra, sv_mid)
+        eval_signals(sig, n_sin, n_step, t + h, extra[q0 + g], has_extra, sv_end)
+        if semi:
+            # Observer path over the sub-step: y_mid at t + h/2, y_end at t + h.
+            for s in range(ou, ou + 2 * nd):
+                y_end[s] = y[s]
+            for c in range(dim):
+                sv_a[c] = sv[c]
+            for q in range(1, g + 1):
+                if q == g:
+                    for c in range(dim):
+                        sv_b[c] = sv_end[c]
+                elif q == n_obs:
+                    for c in range(dim):
+                        sv_b[c] = sv_mid[c]
+                else:
+                    eval_signals(sig, n_sin, n_step, t + q * h_obs, extra[q0 + q],
+                                 has_extra, sv_b, dim)
+                for s in range(ou, ou + 2 * nd):
+                    ytmp[s] = y_end[s]
+                _implicit_u0_step(ytmp, y_end, sv_a, sv_b, n, dim, nbr_idx, nbr_w, b, tau,
+                                  h_obs, cur, nxt)
+                for c in range(dim):
+                    sv_a[c] = sv_b[c]
+                if q == n_obs:
+                    for s in range(ou, ou + 2 * nd):
+                        y_mid[s] = y_end[s]
+        rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k1, u, uref)
+        _rk4_stage_state(y, k1, 0.5 * h, ytmp, n, dim, y_mid, semi)
+        rhs(ytmp, sv_mid, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k2, u, uref)
+        _rk4_stage_state(y, k2, 0.5 * h, ytmp, n, dim, y_mid, semi)
+        rhs(ytmp, sv_mid, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k3, u, uref)
+        _rk4_stage_state(y, k3, h, ytmp, n, dim, y_end, semi)
+        rhs(ytmp, sv_end, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k4, u, uref)
+        for s in range(S):
+            y[s] += h / 6.0 * (k1[s] + 2.0 * k2[s] + 2.0 * k3[s] + k4[s])
+        if semi:
+            for s in range(ou, ou + 2 * nd):
+                y[s] = y_end[s]
+        for c in range(C):
+            sv[c] = sv_end[c]
+    # Outputs at the end of the step (time t0 + dt); sv holds the signals there.
+    rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k1, u, uref)
+    write_outputs(y, order, n, dim, b, cfg, u, uref, out)
+
+
+@njit(cache=True)
+def write_outputs(y, order, n, dim, b, cfg, u, uref, out):
+    """Fill ``out`` (N_OUT, N, D) with inputs and the estimates the controller uses."""
+    D = dim
+    nd = n * D
+    ox = 2 * D
+    ou = ox + 2 * nd
+    od = ou + nd
+    ozv0 = od + nd
+    ozf0 = ozv0 + nd
+    ozv = ozf0 + nd
+    ozf = ozv + nd
+    l = cfg[CFG_L]
+    obs = cfg[CFG_CTRL] != CTRL_CONSENSUS
+    g_u = cfg[CFG_USE_U0] if obs else 0.0
+    g_f0 = cfg[CFG_USE_F0] if obs else 0.0
+    g_f = cfg[CFG_USE_F] if obs else 0.0
+    for i in range(n):
+        for a in range(D):
+            p = i * D + a
+            x0 = y[a]
+            out[OUT_U, i, a] = u[i, a]
+            out[OUT_UREF, i, a] = uref[i, a]
+            out[OUT_U0, i, a] = g_u * y[ou + p]
+            out[OUT_GAIN, i, a] = y[od + p] if g_u != 0.0 else 0.0
+            if order == 1:
+                out[OUT_F0, i, a] = g_f0 * (y[ozf0 + p] + b[i] * x0)
+                out[OUT_F, i, a] = g_f * (y[ozf + p] + l * y[ox + p])
+                out[OUT_V0, i, a] = 0.0
+                out[OUT_V, i, a] = 0.0
+            else:
+                v0h = y[ozv0 + p] + b[i] * x0
+                vh = y[ozv + p] + l * y[ox + p]
+                out[OUT_F0, i, a] = g_f0 * (y[ozf0 + p] + v0h)
+                out[OUT_F, i, a] = g_f * (y[ozf + p] + vh)
+                out[OUT_V0, i, a] = v0h if obs else 0.0
+                out[OUT_V, i, a] = vh if obs else 0.0
+
+
+@njit(cache=True, parallel=True)
+def advance(
+    y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau, cfg,
+    offset, sig, n_sin, n_step, extra, has_extra, out, work,
+):
+    """Advance every environment of the batch by one control step ``dt``, in place.
+
+    Shapes: ``y (E, S)``, ``step_idx (E,)`` int (time = step_idx * dt), ``nbr_idx`` and
+    ``nbr_w (E, N, K)``, ``b`` and ``tau (E, N)``, ``cfg (E, N_CFG)``, ``offset (E, N, D)``
+    (the input added to ``alpha * u_ref``), ``sig (E, C, W)``, ``extra (E, 2 n_obs n_sub + 1, C)``
+    ``out (E, N_OUT, N, D)`` and ``work (E, work_size(N, D))`` scratch. ``step_idx`` is
+    incremented.
+    """
+    E = y.shape[0]
+    for e in prange(E):
+        _advance_one(
+            y[e], step_idx[e] * dt, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx[e],
+            nbr_w[e], b[e], tau[e], cfg[e], offset[e], sig[e], n_sin, n_step, extra[e],
+            has_extra, out[e], work[e],
+        )
+        step_idx[e] += 1
+
+
+@njit(cache=True, parallel=True)
+def observe(y, step_idx, dt, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, sig,
+            n_sin, n_step, extra0, has_extra, out):
+    """Fill ``out`` at the current time without advancing (used at reset)."""
+    E = y.shape[0]
+    S = y.shape[1]
+    for e in prange(E):
+        sv = np.empty(sig.shape[1])
+        dy = np.empty(S)
+        u = np.empty((n, dim))
+        uref = np.empty((n, dim))
+        eval_signals(sig[e], n_sin, n_step, step_idx[e] * dt, extra0[e], has_extra, sv)
+        rhs(y[e], sv, order, n, dim, nbr_idx[e], nbr_w[e], b[e], tau[e], cfg[e], offset[e],
+            dy, u, uref)
+        write_outputs(y[e], order, n, dim, b[e], cfg[e], u, uref, out[e])

@@ -1,0 +1,218 @@
+"""Scenarios: frozen, validated configurations of the leader-follower system.
+
+``get_scenario(name, **overrides)`` copies a registered scenario with overrides;
+``"paper"`` is the numerical study of the paper (section "NUMERICAL STUDY") exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError, check_array, check_choice, check_positive
+from . import signals as sg
+from .graph import Graph, make_graph
+
+INTEGRATORS = ("semi-implicit", "rk4", "euler")
+"""``"semi-implicit"`` (default): set-valued backward Euler for the u0 observer's sign,
+RK4 for the rest. ``"rk4"`` and ``"euler"`` treat the sign explicitly (they chatter and
+their adaptive gains drift; kept for comparison)."""
+
+_PAPER_W = 0.1 * np.pi
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A leader-follower system with its reference controller's gains.
+
+    Attributes
+    ----------
+    order : {1, 2}
+        First order ``x' = u + f`` or second order ``x' = v, v' = u + f``.
+    graph : str, array (N, N), networkx.Graph or Graph
+        Follower graph (see :func:`lfdo_env.core.graph.make_graph`); ``n_followers``
+        sizes a preset, ``graph_seed`` seeds the ``"random"`` preset.
+    leader_links : array (N,), optional
+        ``b_i``; default: only follower 1 hears the leader.
+    dim : int
+        Spatial dimension; every axis follows the same law.
+    dt, substeps, observer_substeps, integrator :
+        Control step (s); RK4 sub-steps per control step; backward-Euler steps of the u0
+        observer per RK4 sub-step are ``2 * observer_substeps``; integration scheme.
+    duration : float
+        Episode length (s), a whole number of control steps.
+    k, l, tau :
+        Control gain ``k``, observer gain ``l``, adaptive-gain rates ``tau_i`` (scalar or
+        (N,)). All must be positive.
+    leader_input, leader_disturbance : Signal
+        ``u0(t)`` and ``f0(t)``.
+    follower_disturbances : Signal or sequence of N Signals
+        ``f_i(t)``; a single signal applies to every follower.
+    x_init, v_init : array (N + 1,) or (N + 1, dim)
+        Initial positions / velocities, leader first. ``v_init`` defaults to zeros and is
+        ignored in first order.
+    """
+
+    name: str = "custom"
+    order: int = 2
+    graph: Any = "paper"
+    n_followers: int | None = None
+    graph_seed: int = 0
+    leader_links: Any = None
+    dim: int = 1
+    dt: float = 0.05
+    substeps: int = 1
+    observer_substeps: int = 2
+    integrator: str = "semi-implicit"
+    duration: float = 100.0
+    k: float = 0.5
+    l: float = 1.0
+    tau: Any = 1.0
+    leader_input: Any = field(default_factory=lambda: sg.cosine(-2.0, _PAPER_W))
+    leader_disturbance: Any = field(default_factory=lambda: sg.cosine(-1.0, _PAPER_W))
+    follower_disturbances: Any = field(
+        default_factory=lambda: tuple(sg.ramp(c) for c in (0.1, 0.2, 0.3, 0.4, 0.5)))
+    x_init: Any = (0.0, 3.0, 0.0, -2.0, 1.0, -1.0)
+    v_init: Any = (0.0, 1.0, -2.0, 3.0, 0.0, -1.0)
+
+    def __post_init__(self):
+        s = object.__setattr__
+        if self.order not in (1, 2):
+            raise ConfigError(f"order: expected 1 or 2, got {self.order!r}")
+        if not isinstance(self.dim, (int, np.integer)) or self.dim < 1:
+            raise ConfigError(f"dim: expected a positive integer, got {self.dim!r}")
+        for name in ("substeps", "observer_substeps"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < 1:
+                raise ConfigError(f"{name}: expected a positive integer, got {v!r}")
+        check_choice("integrator", self.integrator, INTEGRATORS)
+        dt = check_positive("dt", self.dt)
+        duration = check_positive("duration", self.duration)
+        n_steps = duration / dt
+        if abs(n_steps - round(n_steps)) > 1e-9 * max(1.0, n_steps):
+            raise ConfigError(f"duration: {duration} is not a whole number of control steps dt={dt}")
+        check_positive("k", self.k)
+        check_positive("l", self.l)
+        g = make_graph(self.graph, self.n_followers, self.leader_links, seed=self.graph_seed)
+        s(self, "_graph", g)
+        n = g.n
+        tau = check_array("tau", np.broadcast_to(np.asarray(self.tau, float), (n,))
+                          if np.ndim(self.tau) == 0 else self.tau, (n,))
+        if np.any(tau <= 0):
+            raise ConfigError(f"tau: adaptive-gain rates must be positive, got {tau.tolist()}")
+        s(self, "_tau", tau)
+        s(self, "leader_input", sg.as_signal("leader_input", self.leader_input))
+        s(self, "leader_disturbance", sg.as_signal("leader_disturbance", self.leader_disturbance))
+        fd = self.follower_disturbances
+        if isinstance(fd, (list, tuple)):
+            if len(fd) != n:
+                raise ConfigError(f"follower_disturbances: expected one signal per follower "
+                                  f"({n}), got {len(fd)}; pass a single Signal to share one")
+            fd = tuple(sg.as_signal(f"follower_disturbances[{i}]", f) for i, f in enumerate(fd))
+        else:
+            fd = (sg.as_signal("follower_disturbances", fd),) * n
+        s(self, "follower_disturbances", fd)
+        for label, sig in [("leader_input", self.leader_input),
+                           ("leader_disturbance", self.leader_disturbance)] + \
+                [(f"follower_disturbances[{i}]", f) for i, f in enumerate(fd)]:
+            if isinstance(sig, sg.Parametric) and sig.axes() not in (1, self.dim):
+                raise ConfigError(f"{label}: has {sig.axes()} axes but dim={self.dim}")
+        s(self, "_x_init", self._initial("x_init", self.x_init, n))
+        s(self, "_v_init", self._initial("v_init", self.v_init, n))
+
+    def _initial(self, name, value, n):
+        if value is None:
+            return np.zeros((n + 1, self.dim))
+        arr = check_array(name, value)
+        if arr.ndim == 1:
+            arr = np.repeat(arr[:, None], self.dim, axis=1)
+        if arr.shape != (n + 1, self.dim):
+            raise ConfigError(f"{name}: expected shape ({n + 1},) or ({n + 1}, {self.dim}) "
+                              f"(leader first, then {n} followers) but found {np.shape(value)}")
+        arr.setflags(write=False)
+        return arr
+
+    # -- resolved views -----------------------------------------------------------
+    @property
+    def graph_obj(self) -> Graph:
+        """The validated :class:`~lfdo_env.core.graph.Graph`."""
+        return self._graph
+
+    @property
+    def n(self) -> int:
+        return self._graph.n
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+    @property
+    def tau_vec(self) -> np.ndarray:
+        return self._tau
+
+    @property
+    def x_init_arr(self) -> np.ndarray:
+        """(N + 1, dim), leader first."""
+        return self._x_init
+
+    @property
+    def v_init_arr(self) -> np.ndarray:
+        return self._v_init
+
+    def replace(self, **overrides) -> "Scenario":
+        """A copy with ``overrides`` (names checked)."""
+        check_overrides(overrides)
+        return dataclasses.replace(self, **overrides)
+
+    def __repr__(self) -> str:
+        return (f"Scenario(name={self.name!r}, order={self.order}, n={self.n}, dim={self.dim}, "
+                f"dt={self.dt}, duration={self.duration}, k={self.k}, l={self.l}, "
+                f"integrator={self.integrator!r})")
+
+
+OVERRIDES = tuple(f.name for f in dataclasses.fields(Scenario))
+
+
+def check_overrides(overrides: dict) -> None:
+    bad = sorted(set(overrides) - set(OVERRIDES))
+    if bad:
+        raise ConfigError(f"{bad[0]}: unknown scenario override; valid names are {list(OVERRIDES)}")
+
+
+SCENARIOS: dict[str, Scenario] = {}
+
+
+def register_scenario(scenario: Scenario) -> Scenario:
+    SCENARIOS[scenario.name] = scenario
+    return scenario
+
+
+register_scenario(Scenario(name="paper"))
+register_scenario(Scenario(name="paper-first-order", order=1, v_init=None))
+
+
+def list_scenarios() -> list[str]:
+    return sorted(SCENARIOS)
+
+
+def get_scenario(name: str | Scenario = "paper", **overrides) -> Scenario:
+    """A registered scenario (or a given one) copied with ``overrides``.
+
+    >>> get_scenario("paper", k=1.0, duration=20.0).k
+    1.0
+    """
+    if isinstance(name, Scenario):
+        base = name
+    else:
+        if not isinstance(name, str) or name not in SCENARIOS:
+            raise ConfigError(f"scenario: unknown scenario {name!r}; expected one of {list_scenarios()}")
+        base = SCENARIOS[name]
+    if not overrides:
+        return base
+    check_overrides(overrides)
+    if "name" not in overrides:
+        overrides["name"] = base.name
+    return dataclasses.replace(base, **overrides)

@@ -1,0 +1,291 @@
+"""Leader inputs and disturbances: pure functions of time and their parameters.
+
+Every agent's disturbance ``f_i(t)`` and the leader's input ``u0(t)`` are
+:class:`Signal` objects. A parametric signal is
+
+    s(t) = c + r t + sum_m A_m sin(w_m t + phi_m) + sum_p h_p [t >= t_p]
+
+(per axis), which covers constants, ramps, sinusoids, steps and their sums, and is
+evaluated inside the compiled core. :func:`smooth_random` is a template whose
+amplitudes and phases are drawn at reset from the environment's RNG; user callables
+wrap any ``f(t) -> array (dim,)`` (evaluated in Python, slower).
+
+Rate bounds: ``rate_bound(dim)`` is an upper bound of ``sup_t ||s'(t)||_2``, the
+quantities ``w``, ``q0``, ``q1`` of the paper's Assumptions 1-2 are built from them in
+:mod:`lfdo_env.core.theory`. It is ``inf`` for steps and ``None`` when unknown.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..errors import ConfigError
+
+
+def _vec(name: str, value) -> np.ndarray:
+    arr = np.atleast_1d(np.asarray(value, dtype=float))
+    if arr.ndim != 1 or not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{name}: expected a finite scalar or 1-D array, got {value!r}")
+    return arr
+
+
+def _fit(arr: np.ndarray, dim: int, name: str) -> np.ndarray:
+    if arr.shape[0] == dim:
+        return arr
+    if arr.shape[0] == 1:
+        return np.repeat(arr, dim)
+    raise ConfigError(f"{name}: has {arr.shape[0]} axes but dim={dim}")
+
+
+class Signal:
+    """Base class: a (possibly random) signal of time with ``dim`` axes."""
+
+    def sample(self, rng: np.random.Generator, dim: int) -> "Signal":
+        """Concrete signal for one episode (random templates draw here)."""
+        return self
+
+    def rate_bound(self, dim: int = 1) -> float | None:
+        raise NotImplementedError
+
+    def __call__(self, t, dim: int = 1) -> np.ndarray:
+        """Values at times ``t``: shape ``t.shape + (dim,)``."""
+        raise NotImplementedError
+
+    def __add__(self, other: "Signal") -> "Signal":
+        if not isinstance(other, Signal):
+            return NotImplemented
+        return Sum((self, other))
+
+
+@dataclass(frozen=True, eq=False)
+class Parametric(Signal):
+    """``c + r t + sum_m A_m sin(w_m t + phi_m) + sum_p h_p [t >= t_p]``.
+
+    ``const``, ``slope``: (1,) or (dim,); ``sines``: tuple of (A, w, phi) with A, phi
+    (1,) or (dim,) and scalar frequency w in rad/s; ``steps``: tuple of (t_p, h_p).
+    """
+
+    const: np.ndarray = field(default_factory=lambda: np.zeros(1))
+    slope: np.ndarray = field(default_factory=lambda: np.zeros(1))
+    sines: tuple = ()
+    steps: tuple = ()
+    label: str = ""
+
+    def axes(self) -> int:
+        sizes = {self.const.shape[0], self.slope.shape[0]}
+        for a, _, p in self.sines:
+            sizes |= {a.shape[0], p.shape[0]}
+        for _, hgt in self.steps:
+            sizes.add(hgt.shape[0])
+        sizes.discard(1)
+        if len(sizes) > 1:
+            raise ConfigError(f"signal {self.label or self}: inconsistent axis counts {sizes}")
+        return sizes.pop() if sizes else 1
+
+    def rate_bound(self, dim: int = 1) -> float:
+        if self.steps:
+            return float("inf")
+        per_axis = np.abs(_fit(self.slope, dim, "signal")).copy()
+        for a, w, _ in self.sines:
+            per_axis += np.abs(_fit(a, dim, "signal")) * abs(w)
+        return float(np.linalg.norm(per_axis))
+
+    def __call__(self, t, dim: int = 1) -> np.ndarray:
+        t = np.asarray(t, dtype=float)[..., None]
+        out = _fit(self.const, dim, "signal") + _fit(self.slope, dim, "signal") * t
+        for a, w, p in self.sines:
+            out = out + _fit(a, dim, "signal") * np.sin(w * t + _fit(p, dim, "signal"))
+        for tp, hgt in self.steps:
+            out = out + _fit(hgt, dim, "signal") * (t >= tp)
+        return out
+
+    def __repr__(self) -> str:
+        return self.label or (f"Parametric(const={self.const.tolist()}, slope={self.slope.tolist()}, "
+                              f"sines={len(self.sines)}, steps={len(self.steps)})")
+
+
+@dataclass(frozen=True, eq=False)
+class Sum(Signal):
+    terms: tuple
+
+    def sample(self, rng, dim):
+        return _merge([t.sample(rng, dim) for t in self.terms], dim)
+
+    def rate_bound(self, dim: int = 1):
+        bounds = [t.rate_bound(dim) for t in self.terms]
+        return None if any(b is None for b in bounds) else float(sum(bounds))
+
+    def __call__(self, t, dim: int = 1):
+        return sum(term(t, dim) for term in self.terms)
+
+    def __repr__(self) -> str:
+        return " + ".join(repr(t) for t in self.terms)
+
+
+def _merge(parts: list, dim: int) -> Signal:
+    if not all(isinstance(p, Parametric) for p in parts):
+        return Sum(tuple(parts))
+    return Parametric(
+        const=sum(_fit(p.const, dim, "signal") for p in parts),
+        slope=sum(_fit(p.slope, dim, "signal") for p in parts),
+        sines=tuple(s for p in parts for s in p.sines),
+        steps=tuple(s for p in parts for s in p.steps),
+        label=" + ".join(repr(p) for p in parts),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class FromCallable(Signal):
+    """A user function ``fn(t: float) -> float or array (dim,)``.
+
+    ``rate`` is the user's bound on ``||fn'(t)||`` (``None`` if unknown). Evaluated in
+    Python at every integration point, so much slower than a parametric signal.
+    """
+
+    fn: Callable
+    rate: float | None = None
+    label: str = ""
+
+    def rate_bound(self, dim: int = 1):
+        return self.rate
+
+    def __call__(self, t, dim: int = 1):
+        t = np.asarray(t, dtype=float)
+        vals = np.array([np.broadcast_to(np.asarray(self.fn(float(s)), float), (dim,))
+                         for s in t.ravel()])
+        if not np.all(np.isfinite(vals)):
+            raise ConfigError(f"signal {self!r}: the callable returned a non-finite value")
+        return vals.reshape(t.shape + (dim,))
+
+    def __repr__(self) -> str:
+        return self.label or f"FromCallable({getattr(self.fn, '__name__', self.fn)!r})"
+
+
+@dataclass(frozen=True, eq=False)
+class SmoothRandom(Signal):
+    """Template: a random sum of ``n_terms`` sinusoids with ``sup ||s'|| <= rate``.
+
+    At :meth:`sample`, frequencies are drawn uniformly in ``freq_range`` (rad/s), phases
+    uniformly, and amplitudes scaled so that the per-axis derivative bound is
+    ``rate / sqrt(dim)``; ``offset`` is added (a constant).
+    """
+
+    rate: float
+    n_terms: int = 3
+    freq_range: tuple = (0.05, 0.5)
+    offset: float = 0.0
+
+    def sample(self, rng, dim):
+        w = rng.uniform(*self.freq_range, size=self.n_terms)
+        weights = rng.dirichlet(np.ones(self.n_terms), size=dim).T  # (n_terms, dim)
+        sign = rng.choice([-1.0, 1.0], size=(self.n_terms, dim))
+        phase = rng.uniform(0, 2 * np.pi, size=(self.n_terms, dim))
+        amp = sign * weights * (self.rate / np.sqrt(dim)) / w[:, None]
+        sines = tuple((amp[m], float(w[m]), phase[m]) for m in range(self.n_terms))
+        return Parametric(const=np.full(1, float(self.offset)), sines=sines,
+                          label=f"smooth_random(rate={self.rate:g}, sampled)")
+
+    def rate_bound(self, dim: int = 1):
+        return float(self.rate)
+
+    def __call__(self, t, dim: int = 1):
+        raise ConfigError("signal: a smooth_random template has no values until sampled; "
+                          "call .sample(rng, dim) first")
+
+    def __repr__(self) -> str:
+        return f"smooth_random(rate={self.rate:g}, n_terms={self.n_terms})"
+
+
+# ----------------------------------------------------------------- constructors
+def constant(value=0.0) -> Parametric:
+    """``s(t) = value``."""
+    return Parametric(const=_vec("constant", value), label=f"constant({value})")
+
+
+def ramp(slope, offset=0.0) -> Parametric:
+    """``s(t) = offset + slope * t`` (the paper's follower disturbances ``c_i t``)."""
+    return Parametric(const=_vec("ramp offset", offset), slope=_vec("ramp slope", slope),
+                      label=f"ramp({slope})")
+
+
+def sinusoid(amplitude, frequency, phase=0.0) -> Parametric:
+    """``s(t) = amplitude * sin(frequency * t + phase)``, frequency in rad/s."""
+    w = float(frequency)
+    if not np.isfinite(w):
+        raise ConfigError(f"sinusoid frequency: expected a finite number, got {frequency!r}")
+    return Parametric(sines=((_vec("sinusoid amplitude", amplitude), w, _vec("sinusoid phase", phase)),),
+                      label=f"sinusoid({amplitude}, {frequency:g})")
+
+
+def cosine(amplitude, frequency) -> Parametric:
+    """``s(t) = amplitude * cos(frequency * t)`` (the paper's ``u0`` and ``f0``)."""
+    p = sinusoid(amplitude, frequency, np.pi / 2)
+    return Parametric(sines=p.sines, label=f"{amplitude}*cos({frequency:g} t)")
+
+
+def step(time, height, initial=0.0) -> Parametric:
+    """``s(t) = initial + height * [t >= time]`` (violates the rate assumption: bound inf)."""
+    return Parametric(const=_vec("step initial", initial),
+                      steps=((float(time), _vec("step height", height)),),
+                      label=f"step({time:g}, {height})")
+
+
+def smooth_random(rate: float, n_terms: int = 3, freq_range=(0.05, 0.5), offset=0.0) -> SmoothRandom:
+    """Random smooth signal with ``sup_t ||s'(t)|| <= rate``, drawn at reset."""
+    if not np.isfinite(rate) or rate < 0:
+        raise ConfigError(f"smooth_random rate: expected a non-negative number, got {rate!r}")
+    lo, hi = freq_range
+    if not (0 < lo <= hi):
+        raise ConfigError(f"smooth_random freq_range: expected 0 < low <= high, got {freq_range!r}")
+    return SmoothRandom(float(rate), int(n_terms), (float(lo), float(hi)), float(offset))
+
+
+def as_signal(name: str, value) -> Signal:
+    """Coerce a number, array or callable into a :class:`Signal`, naming ``name`` on error."""
+    if isinstance(value, Signal):
+        return value
+    if callable(value):
+        return FromCallable(value)
+    if isinstance(value, (int, float, np.ndarray, list, tuple)) and not isinstance(value, bool):
+        try:
+            return constant(value)
+        except ConfigError:
+            pass
+    raise ConfigError(f"{name}: expected a Signal (constant, ramp, sinusoid, step, "
+                      f"smooth_random, sums), a number or a callable t -> value, got {value!r}")
+
+
+# ----------------------------------------------------------------- packing for the kernel
+def pack(channels: list, dim: int, n_sin: int, n_step: int) -> np.ndarray:
+    """Pack concrete signals into the kernel layout ``(C, 2 + 3 n_sin + 2 n_step)``.
+
+    ``channels`` lists one concrete signal per agent (u0, f0, f_1..f_N); each expands to
+    ``dim`` channels. Callables contribute zeros (their values travel in ``extra``).
+    """
+    width = 2 + 3 * n_sin + 2 * n_step
+    out = np.zeros((len(channels) * dim, width))
+    for k, sig in enumerate(channels):
+        rows = slice(k * dim, (k + 1) * dim)
+        if not isinstance(sig, Parametric):
+            continue
+        out[rows, 0] = _fit(sig.const, dim, "signal")
+        out[rows, 1] = _fit(sig.slope, dim, "signal")
+        for m, (a, w, p) in enumerate(sig.sines):
+            out[rows, 2 + 3 * m] = _fit(a, dim, "signal")
+            out[rows, 3 + 3 * m] = w
+            out[rows, 4 + 3 * m] = _fit(p, dim, "signal")
+        base = 2 + 3 * n_sin
+        for q, (tp, hgt) in enumerate(sig.steps):
+            out[rows, base + 2 * q] = tp
+            out[rows, base + 2 * q + 1] = _fit(hgt, dim, "signal")
+    return out
+
+
+def counts(sig: Signal) -> tuple[int, int]:
+    """(number of sinusoid terms, number of steps) of a concrete signal."""
+    if isinstance(sig, Parametric):
+        return len(sig.sines), len(sig.steps)
+    return 0, 0

@@ -1,0 +1,256 @@
+"""The batched core: many independent leader-follower systems advanced in one call.
+
+A :class:`Batch` holds ``E`` environments that share the order, follower count N, dim,
+control step, sub-steps and integrator (graphs, gains, signals and states may differ).
+All dynamics live in :mod:`lfdo_env.core.kernel`; this module only packs arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigError, check_choice
+from . import kernel as kn
+from . import signals as sg
+from .graph import Graph
+from .scenario import Scenario
+
+CONTROLLERS = {
+    # name: (controller id, use u0 estimate, use f0 estimate, use own-disturbance estimate)
+    "reference": (kn.CTRL_REFERENCE, 1.0, 1.0, 1.0),
+    "consensus": (kn.CTRL_CONSENSUS, 0.0, 0.0, 0.0),
+    "no-u0-observer": (kn.CTRL_REFERENCE, 0.0, 1.0, 1.0),
+    "no-f0-observer": (kn.CTRL_REFERENCE, 1.0, 0.0, 1.0),
+    "no-fi-observer": (kn.CTRL_REFERENCE, 1.0, 1.0, 0.0),
+}
+"""Controllers of the core.
+
+- ``reference``: the paper's observer-based controller, (controller-first) or
+  (controller-second) with all its observers.
+- ``consensus``: the classical law with no observers, ``u_i = -k e_i`` (first order) and
+  ``u_i = -k e_i - sum_j a_ij (v_i - v_j) - b_i (v_i - v_0)`` (second order, which needs
+  measured relative velocities: privileged information the paper's agents lack), with
+  ``e_i = sum_j a_ij (x_i - x_j) + b_i (x_i - x_0)``.
+- ``no-u0-observer``, ``no-f0-observer``, ``no-fi-observer``: ablations of the reference,
+  the named estimate held at zero wherever it is used (controller and other observers).
+"""
+
+INTEGRATOR_IDS = {"semi-implicit": kn.SEMI_IMPLICIT, "euler": kn.EULER, "rk4": kn.RK4}
+ESTIMATE_ROWS = {"u0": kn.OUT_U0, "f0": kn.OUT_F0, "f": kn.OUT_F, "gain": kn.OUT_GAIN,
+                 "v0": kn.OUT_V0, "v": kn.OUT_V}
+
+
+@dataclass(frozen=True, eq=False)
+class Instance:
+    """One episode's concrete system: a scenario with its random parts drawn.
+
+    ``signals`` lists the concrete u0, f0, f_1..f_N (in that order).
+    """
+
+    scenario: Scenario
+    graph: Graph
+    signals: tuple
+    x_init: np.ndarray  # (N + 1, dim), leader first
+    v_init: np.ndarray  # (N + 1, dim)
+
+    @property
+    def has_callables(self) -> bool:
+        return any(isinstance(s, sg.FromCallable) or isinstance(s, sg.Sum) for s in self.signals)
+
+
+def instantiate(scenario: Scenario, rng: np.random.Generator | None = None) -> Instance:
+    """Draw the random parts (smooth random signals) of ``scenario`` from ``rng``."""
+    rng = rng if rng is not None else np.random.default_rng(0)
+    d = scenario.dim
+    raw = (scenario.leader_input, scenario.leader_disturbance) + tuple(scenario.follower_disturbances)
+    return Instance(scenario, scenario.graph_obj, tuple(s.sample(rng, d) for s in raw),
+                    scenario.x_init_arr, scenario.v_init_arr)
+
+
+def controller_flags(controller: str) -> tuple:
+    check_choice("controller", controller, CONTROLLERS)
+    return CONTROLLERS[controller]
+
+
+class Batch:
+    """``E`` independent closed-loop systems, advanced together by :meth:`step`.
+
+    Parameters
+    ----------
+    instances : list of Instance
+        One per environment; they must share order, N, dim, dt, sub-steps, integrator.
+    controller : str
+        Key of :data:`CONTROLLERS`.
+    alpha : float
+        Weight of the reference input in the applied input ``u = alpha u_ref + offset``:
+        1 for residual control, 0 for direct control.
+    """
+
+    def __init__(self, instances: list, controller: str = "reference", alpha: float = 1.0):
+        if not instances:
+            raise ConfigError("instances: need at least one environment")
+        s0 = instances[0].scenario
+        self.order, self.n, self.dim = s0.order, instances[0].graph.n, s0.dim
+        self.dt, self.substeps, self.observer_substeps = s0.dt, s0.substeps, s0.observer_substeps
+        self.integrator = INTEGRATOR_IDS[s0.integrator]
+        self.controller = controller
+        self._flags = controller_flags(controller)
+        self.alpha = float(alpha)
+        self.E = len(instances)
+        self.S = kn.state_size(self.n, self.dim)
+        self.C = (2 + self.n) * self.dim
+        self.grid = 2 * self.observer_substeps * self.substeps + 1
+        self.slices = kn.block_slices(self.n, self.dim)
+        self.y = np.zeros((self.E, self.S))
+        self.step_idx = np.zeros(self.E, dtype=np.int64)
+        self.offset = np.zeros((self.E, self.n, self.dim))
+        self.out = np.zeros((self.E, kn.N_OUT, self.n, self.dim))
+        self.work = np.zeros((self.E, kn.work_size(self.n, self.dim)))
+        self.b = np.zeros((self.E, self.n))
+        self.tau = np.zeros((self.E, self.n))
+        self.cfg = np.zeros((self.E, kn.N_CFG))
+        self.instances = [None] * self.E
+        self._alloc_graph(1)
+        self._alloc_signals(0, 0)
+        for e, inst in enumerate(instances):
+            self.set_instance(e, inst)
+
+    # -- configuration -------------------------------------------------------------
+    def _alloc_graph(self, k: int):
+        old_i = getattr(self, "nbr_idx", None)
+        old_w = getattr(self, "nbr_w", None)
+        self.nbr_idx = np.zeros((self.E, self.n, k), dtype=np.int64)
+        self.nbr_w = np.zeros((self.E, self.n, k))
+        if old_i is not None:
+            self.nbr_idx[:, :, : old_i.shape[2]] = old_i
+            self.nbr_w[:, :, : old_w.shape[2]] = old_w
+
+    def _alloc_signals(self, n_sin: int, n_step: int):
+        old = getattr(self, "sig", None)
+        self.n_sin, self.n_step = n_sin, n_step
+        self.sig = np.zeros((self.E, self.C, 2 + 3 * n_sin + 2 * n_step))
+        if old is not None:  # re-pack the environments already set
+            for e, inst in enumerate(self.instances):
+                if inst is not None:
+                    self.sig[e] = sg.pack(list(inst.signals), self.dim, n_sin, n_step)
+        self.extra = np.zeros((self.E, self.grid, self.C))
+
+    def set_instance(self, e: int, inst: Instance) -> None:
+        """Put ``inst`` in slot ``e`` and reset that slot's state to its initial state."""
+        sc = inst.scenario
+        key = (sc.order, inst.graph.n, sc.dim, sc.dt, sc.substeps, sc.observer_substeps,
+               INTEGRATOR_IDS[sc.integrator])
+        mine = (self.order, self.n, self.dim, self.dt, self.substeps, self.observer_substeps,
+                self.integrator)
+        if key != mine:
+            raise ConfigError("instances: every environment of a batch must share order, "
+                              f"n_followers, dim, dt, substeps, observer_substeps and integrator; "
+                              f"got {key} vs {mine}")
+        idx, w = inst.graph.padded_neighbors
+        if idx.shape[1] > self.nbr_idx.shape[2]:
+            self._alloc_graph(idx.shape[1])
+        self.nbr_idx[e] = 0
+        self.nbr_w[e] = 0.0
+        self.nbr_idx[e, :, : idx.shape[1]] = idx
+        self.nbr_w[e, :, : w.shape[1]] = w
+        self.b[e] = inst.graph.leader_links
+        self.tau[e] = sc.tau_vec
+        ctrl, g_u, g_f0, g_f = self._flags
+        self.cfg[e] = 0.0
+        self.cfg[e, kn.CFG_K] = sc.k
+        self.cfg[e, kn.CFG_L] = sc.l
+        self.cfg[e, kn.CFG_USE_U0] = g_u
+        self.cfg[e, kn.CFG_USE_F0] = g_f0
+        self.cfg[e, kn.CFG_USE_F] = g_f
+        self.cfg[e, kn.CFG_CTRL] = ctrl
+        self.cfg[e, kn.CFG_ALPHA] = self.alpha
+        self.instances[e] = inst
+        n_sin = max(sg.counts(s)[0] for s in inst.signals)
+        n_step = max(sg.counts(s)[1] for s in inst.signals)
+        if n_sin > self.n_sin or n_step > self.n_step:
+            self._alloc_signals(max(n_sin, self.n_sin), max(n_step, self.n_step))
+        self.sig[e] = sg.pack(list(inst.signals), self.dim, self.n_sin, self.n_step)
+        self._callable = [i for i, inst_ in enumerate(self.instances)
+                          if inst_ is not None and inst_.has_callables]
+        self.reset_state(e)
+
+    def reset_state(self, e: int) -> None:
+        """Initial state of slot ``e``: every estimate zero, ``d = 0`` (DESIGN.md)."""
+        inst = self.instances[e]
+        sl, y = self.slices, self.y[e]
+        y[:] = 0.0
+        x0, x = inst.x_init[0], inst.x_init[1:]
+        b = inst.graph.leader_links[:, None]
+        l = inst.scenario.l
+        y[sl["x0"]] = x0
+        y[sl["x"]] = x.ravel()
+        if self.order == 2:
+            y[sl["v0"]] = inst.v_init[0]
+            y[sl["v"]] = inst.v_init[1:].ravel()
+            y[sl["zv0"]] = (-b * x0).ravel()  # \hat v_{0,i} = z + b_i x0 = 0
+            y[sl["zv"]] = (-l * x).ravel()  # \hat v_i = z + l x_i = 0; zf0 = zf = 0
+        else:
+            y[sl["zf0"]] = (-b * x0).ravel()  # \hat f_{0,i} = z + b_i x0 = 0
+            y[sl["zf"]] = (-l * x).ravel()  # \hat f_i = z + l x_i = 0
+        self.step_idx[e] = 0
+        self.offset[e] = 0.0
+        self._observe_slot(e)
+
+    # -- stepping --------------------------------------------------------------------
+    def _fill_extra(self, at_start_only: bool = False) -> None:
+        h_grid = self.dt / (self.grid - 1)
+        for e in self._callable:
+            inst = self.instances[e]
+            times = self.step_idx[e] * self.dt + h_grid * np.arange(1 if at_start_only else self.grid)
+            for k, s in enumerate(inst.signals):
+                if isinstance(s, sg.Parametric):
+                    continue
+                rows = slice(k * self.dim, (k + 1) * self.dim)
+                self.extra[e, : len(times), rows] = s(times, self.dim)
+
+    def step(self, offset: np.ndarray | None = None) -> np.ndarray:
+        """Advance every environment one control step; returns ``out`` (E, N_OUT, N, D).
+
+        ``offset`` (E, N, D) is added to ``alpha * u_ref`` at every integration point
+        (held over the step); ``None`` keeps zeros.
+        """
+        if offset is not None:
+            self.offset[...] = offset
+        if self._callable:
+            self._fill_extra()
+        kn.advance(self.y, self.step_idx, self.dt, self.substeps, self.observer_substeps,
+                   self.integrator, self.order, self.n, self.dim, self.nbr_idx, self.nbr_w,
+                   self.b, self.tau, self.cfg, self.offset, self.sig, self.n_sin, self.n_step,
+                   self.extra, bool(self._callable), self.out, self.work)
+        return self.out
+
+    def _observe_slot(self, e: int) -> None:
+        if self._callable:
+            self._fill_extra(at_start_only=True)
+        sl = slice(e, e + 1)
+        kn.observe(self.y[sl], self.step_idx[sl], self.dt, self.order, self.n, self.dim,
+                   self.nbr_idx[sl], self.nbr_w[sl], self.b[sl], self.tau[sl], self.cfg[sl],
+                   self.offset[sl], self.sig[sl], self.n_sin, self.n_step, self.extra[sl, 0],
+                   bool(self._callable), self.out[sl])
+
+    # -- views -----------------------------------------------------------------------
+    @property
+    def t(self) -> np.ndarray:
+        """(E,) current time of every environment."""
+        return self.step_idx * self.dt
+
+    def block(self, name: str) -> np.ndarray:
+        """A view of one packed-state block: ``x0``/``v0`` (E, D), others (E, N, D)."""
+        v = self.y[:, self.slices[name]]
+        return v if name in ("x0", "v0") else v.reshape(self.E, self.n, self.dim)
+
+    def signal_values(self, e: int, t) -> np.ndarray:
+        """True signals of slot ``e`` at times ``t`` (T,): (T, N + 2, D): u0, f0, f_1..f_N."""
+        inst = self.instances[e]
+        return np.stack([s(np.atleast_1d(t), self.dim) for s in inst.signals], axis=1)
+
+    def estimates(self) -> dict:
+        """The controller's estimates at the current time, each (E, N, D)."""
+        return {k: self.out[:, row] for k, row in ESTIMATE_ROWS.items()}

@@ -1,0 +1,344 @@
+"""Figures: the paper's simulation figure ("Second-order-MAS-profiles") and policy comparisons.
+
+matplotlib is imported lazily inside each function, so ``import lfdo_env`` never needs it
+(install the ``plot`` extra). networkx is not used.
+
+Figures written to ``path`` are built as standalone :class:`matplotlib.figure.Figure`
+objects on an Agg canvas: no pyplot state is touched, the global backend is left alone
+and nothing leaks when many figures are saved in a loop. Without ``path`` the figure is
+created through pyplot, so it shows in the current (interactive or inline) backend.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["plot_graph", "paper_figure", "plot_tracking_errors", "follower_colors"]
+
+LEADER_COLOR = "black"
+_DPI = 150
+
+
+# -- helpers ------------------------------------------------------------------------------
+def _new_figure(figsize, path):
+    if path is None:
+        import matplotlib.pyplot as plt
+
+        return plt.figure(figsize=figsize)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, path, dpi=_DPI):
+    if path is None:
+        return
+    import os
+
+    path = os.fspath(path)
+    parent = os.path.dirname(path)
+    if parent:
+        os.makedirs(parent, exist_ok=True)
+    fig.savefig(path, dpi=dpi, bbox_inches="tight", facecolor="white")
+
+
+def follower_colors(n: int) -> list:
+    """One colour per follower, the same in every panel (tab10 up to 10, then viridis)."""
+    import matplotlib
+
+    if n <= 10:
+        cmap = matplotlib.colormaps["tab10"]
+        return [cmap(i) for i in range(n)]
+    cmap = matplotlib.colormaps["viridis"]
+    return [cmap(v) for v in np.linspace(0.0, 0.9, n)]
+
+
+def _as_graph(graph):
+    g = getattr(graph, "graph_obj", None)  # a Scenario
+    if g is not None:
+        return g
+    if hasattr(graph, "adjacency") and hasattr(graph, "leader_links"):
+        return graph
+    g = getattr(graph, "graph", None)  # a Trajectory
+    if g is not None and hasattr(g, "adjacency"):
+        return g
+    raise TypeError(f"plot_graph: expected a Graph (or a Scenario/Trajectory holding one), "
+                    f"got {type(graph).__name__}")
+
+
+# -- (a) the communication graph ---------------------------------------------------------
+def plot_graph(ax, graph, colors=None, node_size: float | None = None, title: str | None = None):
+    """Draw the leader (vertex 0) and followers 1..N of ``graph`` on ``ax``.
+
+    Followers sit on a circle (follower 1 at the top, then clockwise); the leader sits
+    outside the circle beyond the followers it talks to (at the centre when it talks to
+    most of them). Follower edges are solid lines; leader edges are dashed arrows from
+    the leader. Non-unit weights are written on their edges. ``graph`` may be a
+    :class:`~lfdo_env.core.graph.Graph`, a Scenario or a Trajectory.
+    """
+    from matplotlib.patches import Circle, FancyArrowPatch
+
+    g = _as_graph(graph)
+    n = g.n
+    a = np.asarray(g.adjacency)
+    b = np.asarray(g.leader_links)
+    colors = follower_colors(n) if colors is None else colors
+
+    ang = np.pi / 2 - 2 * np.pi * np.arange(n) / n
+    pos = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    linked = np.flatnonzero(b > 0)
+    mean_dir = pos[linked].mean(axis=0)
+    if n == 1:
+        pos = np.array([[0.0, 0.0]])
+        leader = np.array([0.0, 1.2])
+    elif np.linalg.norm(mean_dir) < 0.35 or len(linked) > max(2, n // 2):
+        leader = np.zeros(2)
+    else:
+        leader = mean_dir / np.linalg.norm(mean_dir) * 1.75
+
+    r = node_size if node_size is not None else float(np.clip(0.55 * np.sin(np.pi / max(n, 3)),
+                                                              0.06, 0.17))
+    fs = 11 if n <= 10 else (8 if n <= 20 else 6)
+
+    def shrink(p, q, rp, rq):
+        d = q - p
+        L = np.linalg.norm(d)
+        u = d / L if L > 0 else d
+        return p + u * rp, q - u * rq
+
+    unit = np.allclose(a[a > 0], 1.0) and np.allclose(b[b > 0], 1.0)
+    for i, j in g.edges():
+        p, q = shrink(pos[i], pos[j], r, r)
+        ax.plot([p[0], q[0]], [p[1], q[1]], color="0.35", lw=1.6, zorder=1,
+                solid_capstyle="round")
+        if not unit:
+            m = (p + q) / 2
+            ax.text(m[0], m[1], f"{a[i, j]:g}", fontsize=fs - 2, ha="center", va="center",
+                    bbox=dict(boxstyle="round,pad=0.1", fc="white", ec="none"), zorder=2)
+    for i in linked:
+        p, q = shrink(leader, pos[i], r * 1.05, r * 1.05)
+        ax.add_patch(FancyArrowPatch(p, q, arrowstyle="-|>", mutation_scale=14, lw=1.6,
+                                     linestyle=(0, (4, 2.5)), color=LEADER_COLOR, zorder=1,
+                                     shrinkA=0, shrinkB=0))
+        if not unit:
+            m = (p + q) / 2
+            ax.text(m[0], m[1], f"{b[i]:g}", fontsize=fs - 2, ha="center", va="center",
+                    bbox=dict(boxstyle="round,pad=0.1", fc="white", ec="none"), zorder=2)
+
+    for i in range(n):
+        ax.add_patch(Circle(pos[i], r, fc=colors[i], ec="black", lw=1.2, alpha=0.9, zorder=3))
+        ax.text(pos[i, 0], pos[i, 1], str(i + 1), ha="center", va="center", fontsize=fs,
+                fontweight="bold", color="white", zorder=4)
+    ax.add_patch(Circle(leader, r * 1.05, fc=LEADER_COLOR, ec="black", lw=1.2, zorder=3))
+    ax.text(leader[0], leader[1], "0", ha="center", va="center", fontsize=fs,
+            fontweight="bold", color="white", zorder=4)
+
+    pts = np.vstack([pos, leader[None]])
+    lo, hi = pts.min(axis=0) - r - 0.15, pts.max(axis=0) + r + 0.15
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    for s in ax.spines.values():
+        s.set_visible(False)
+    if title is not None:
+        ax.set_title(title)
+    # key: a dashed arrow means the leader sends to that follower
+    from matplotlib.lines import Line2D
+
+    ax.legend(handles=[Line2D([], [], color=LEADER_COLOR, ls=(0, (4, 2.5)), lw=1.6,
+                              label="leader → follower ($b_i$)"),
+                       Line2D([], [], color="0.35", lw=1.6, label="follower ↔ follower ($a_{ij}$)")],
+              loc="lower left", bbox_to_anchor=(1.0, 0.0), fontsize=8.5, frameon=False,
+              ncol=1, handlelength=2.5)
+    return ax
+
+
+# -- the paper's figure -------------------------------------------------------------------
+def _panel_letter(ax, letter):
+    ax.set_title(f"({letter})", loc="left", fontsize=11, fontweight="bold")
+
+
+def _leader(ax, t, y, label="leader"):
+    ax.plot(t, y, color=LEADER_COLOR, lw=2.6, label=label, zorder=5)
+
+
+def _followers(ax, t, Y, colors, ls="-", lw=1.2, alpha=1.0, zorder=3):
+    for i in range(Y.shape[1]):
+        ax.plot(t, Y[:, i], color=colors[i], ls=ls, lw=lw, alpha=alpha, zorder=zorder)
+
+
+def _style(ax, ylabel, title, xlabel=True):
+    ax.set_title(title, fontsize=10)
+    ax.set_ylabel(ylabel)
+    if xlabel:
+        ax.set_xlabel("time $t$ (s)")
+    ax.grid(True, alpha=0.3, lw=0.6)
+    ax.margins(x=0)
+
+
+def paper_figure(traj, path=None, axis: int = 0, dpi: int = _DPI):
+    """The paper's Figure "Second-order-MAS-profiles" for a recorded Trajectory.
+
+    Second order (8 panels): (a) communication graph; (b) positions; (c) velocities;
+    (d) ``u0`` and each follower's estimate; (e) ``v0`` and the estimates; (f) ``f0`` and
+    the estimates; (g) followers' estimates of their own velocities vs the true ones;
+    (h) followers' disturbances and their own estimates.
+    First order (6 panels): (a) graph; (b) positions; (c) ``u0`` and estimates; (d) ``f0``
+    and estimates; (e) followers' disturbances and estimates; (f) adaptive gains ``d_i``.
+
+    The leader is drawn thick black, follower ``i`` in the same colour in every panel;
+    solid lines are true values, dashed lines estimates. With ``dim > 1`` only ``axis``
+    is drawn (said in the title). Saves a PNG at ``dpi`` when ``path`` is given and
+    returns the Figure.
+    """
+    from matplotlib.lines import Line2D
+
+    d = traj.x.shape[-1]
+    if not 0 <= axis < d:
+        raise ValueError(f"axis: expected 0 <= axis < dim={d}, got {axis}")
+    second = traj.v is not None
+    n = traj.x.shape[1]
+    colors = follower_colors(n)
+    t = traj.t
+    est = traj.estimates
+    k = axis
+
+    rows = 4 if second else 3
+    fig = _new_figure((12.5, 3.05 * rows + 0.9), path)
+    gs = fig.add_gridspec(rows, 2)
+    axes = [fig.add_subplot(gs[r, c]) for r in range(rows) for c in range(2)]
+    letters = "abcdefgh"
+
+    plot_graph(axes[0], traj.graph, colors=colors)
+    axes[0].set_title("(a) communication topology", loc="center", fontsize=11,
+                      fontweight="bold")
+
+    # estimates are dashed and drawn above the truth, so converged estimates stay
+    # visible; alternate followers' dashes are offset so that coinciding estimates
+    # (e.g. followers placed symmetrically on the ring) show up as alternating colours
+    def dashed(i):
+        return ((i % 2) * 4.0, (4.0, 4.0))
+
+    def estimates(ax, Y):
+        for i in range(Y.shape[1]):
+            ax.plot(t, Y[:, i], color=colors[i], ls=dashed(i), lw=1.4, zorder=6)
+
+    def leader_and_estimates(ax, true, estimate, sym, what):
+        _leader(ax, t, true[:, k])
+        estimates(ax, estimate[:, :, k])
+        _style(ax, f"${sym}_0$", f"{what} ${sym}_0$ and followers' estimates $\\hat{{{sym}}}_{{0,i}}$")
+
+    def own_and_estimates(ax, true, estimate, sym, what):
+        _followers(ax, t, true[:, :, k], colors, lw=2.2, alpha=0.5)
+        estimates(ax, estimate[:, :, k])
+        _style(ax, f"${sym}_i$", f"{what} ${sym}_i$ and own estimates $\\hat{{{sym}}}_i$")
+
+    panels = [axes[1]]
+    _followers(axes[1], t, traj.x[:, :, k], colors)
+    _leader(axes[1], t, traj.x0[:, k])
+    _style(axes[1], "$x$", "positions $x_0$, $x_i$")
+    if second:
+        _followers(axes[2], t, traj.v[:, :, k], colors)
+        _leader(axes[2], t, traj.v0[:, k])
+        _style(axes[2], "$v$", "velocities $v_0$, $v_i$")
+        leader_and_estimates(axes[3], traj.u0, est["u0"], "u", "leader's acceleration")
+        leader_and_estimates(axes[4], traj.v0, est["v0"], "v", "leader's velocity")
+        leader_and_estimates(axes[5], traj.f0, est["f0"], "f", "leader's disturbance")
+        own_and_estimates(axes[6], traj.v, est["v"], "v", "followers' velocities")
+        own_and_estimates(axes[7], traj.f, est["f"], "f", "followers' disturbances")
+        panels = axes[1:]
+    else:
+        leader_and_estimates(axes[2], traj.u0, est["u0"], "u", "leader's input")
+        leader_and_estimates(axes[3], traj.f0, est["f0"], "f", "leader's disturbance")
+        own_and_estimates(axes[4], traj.f, est["f"], "f", "followers' disturbances")
+        _followers(axes[5], t, est["gain"][:, :, k], colors)
+        _style(axes[5], "$d_i$", "adaptive gains $d_i$")
+        panels = axes[1:]
+    for ax, letter in zip(panels, letters[1:]):
+        _panel_letter(ax, letter)
+    # x labels only on the bottom row
+    for ax in axes[:-2]:
+        if ax is not axes[0]:
+            ax.set_xlabel("")
+
+    # one shared legend: colours = agents, line style = true / estimate
+    handles = [Line2D([], [], color=LEADER_COLOR, lw=2.6, label="leader (0)")]
+    handles += [Line2D([], [], color=colors[i], lw=1.8, label=f"follower {i + 1}")
+                for i in range(n)] if n <= 12 else \
+        [Line2D([], [], color=colors[0], lw=1.8, label="follower 1"),
+         Line2D([], [], color=colors[-1], lw=1.8, label=f"follower {n}")]
+    handles += [Line2D([], [], color="0.3", lw=1.8, label="true"),
+                Line2D([], [], color="0.3", lw=1.4, ls=(0, (4.0, 4.0)), label="estimate")]
+
+    sc = traj.scenario
+    name = getattr(sc, "name", "")
+    title = (f"{'Second' if second else 'First'}-order MAS tracking control "
+             f"(scenario '{name}', controller '{traj.controller}', N={n}"
+             + (f", dim={d}: axis {k} shown" if d > 1 else "") + ")")
+    fig.suptitle(title, fontsize=13, y=0.995)
+    fig.tight_layout(rect=(0, 0, 1, 0.955 if second else 0.94), h_pad=1.2, w_pad=2.0)
+    fig.legend(handles=handles, loc="upper center", ncol=min(len(handles), 9), fontsize=9.5,
+               bbox_to_anchor=(0.5, 0.975 if second else 0.965), frameon=False,
+               handlelength=2.4)
+    _save(fig, path, dpi)
+    return fig
+
+
+# -- policy comparison --------------------------------------------------------------------
+def _rms(err):
+    e = np.asarray(err, float)
+    if e.ndim == 1:
+        return np.abs(e)
+    return np.sqrt(np.mean(e.reshape(e.shape[0], -1) ** 2, axis=1))
+
+
+def plot_tracking_errors(curves: dict, path=None, title: str = "RMS tracking error",
+                         logy: bool = True, ax=None, dpi: int = _DPI):
+    """RMS tracking error vs time for several policies on one axes.
+
+    ``curves`` maps a label to ``(t, err)``: ``t`` (T,) and ``err`` either an already
+    reduced (T,) curve or a (T, ...) tracking error (e.g. ``Trajectory.tracking_error``,
+    (T, N, D)), reduced as ``sqrt(mean(err**2))`` over everything but time. ``logy``
+    uses a log y-scale (zeros are floored at a tiny positive value). Draws on ``ax`` if
+    given, else on a new figure; saves to ``path`` if given; returns the Figure.
+    """
+    if not curves:
+        raise ValueError("plot_tracking_errors: no curves given")
+    if ax is None:
+        fig = _new_figure((8.0, 4.5), path)
+        ax = fig.add_subplot(1, 1, 1)
+    else:
+        fig = ax.figure
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10" if len(curves) <= 10 else "tab20"]
+    styles = ["-", "--", "-.", ":"]
+    for c, (label, (t, err)) in enumerate(curves.items()):
+        t = np.asarray(t, float)
+        y = _rms(err)
+        if y.shape[0] != t.shape[0]:
+            raise ValueError(f"plot_tracking_errors: curve {label!r} has {y.shape[0]} samples "
+                             f"but {t.shape[0]} times")
+        if logy:
+            y = np.maximum(y, 1e-12)
+        ax.plot(t, y, color=cmap(c % cmap.N), ls=styles[(c // 10) % len(styles)], lw=1.6,
+                label=str(label))
+    if logy:
+        ax.set_yscale("log")
+    ax.set_xlabel("time $t$ (s)")
+    ax.set_ylabel(r"RMS tracking error of $x_i - x_0$")
+    ax.set_title(title)
+    ax.grid(True, which="major", alpha=0.35)
+    if logy:
+        ax.grid(True, which="minor", alpha=0.12)
+    ax.margins(x=0)
+    ax.legend(loc="best", fontsize=9, framealpha=0.85)
+    if ax is fig.axes[0] and len(fig.axes) == 1:
+        fig.tight_layout()
+    _save(fig, path, dpi)
+    return fig

@@ -5,9 +5,10 @@ from . import theory
 from .core import (CONTROLLERS, INTEGRATORS, Batch, Graph, Scenario, Trajectory, get_scenario,
                    list_scenarios, make_graph, register_scenario, signals, simulate)
 from .errors import ConfigError, GraphError
+from .envs import make_env
 
 __version__ = "0.1.0"
 
 __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario", "Trajectory",
            "get_scenario", "list_scenarios", "make_graph", "register_scenario", "signals",
-           "simulate", "ConfigError", "GraphError", "__version__"]
+           "simulate", "ConfigError", "GraphError", "make_env", "__version__"]

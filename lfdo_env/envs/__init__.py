@@ -1,0 +1,13 @@
+"""Environments: PettingZoo ParallelEnv, Gymnasium view, scenario families, baselines."""
+
+from . import features, families
+from .families import FAMILIES, Family, get_family, list_families
+from .gym_env import ENV_ID, LeaderFollowerGymEnv, register
+from .parallel import LeaderFollowerParallelEnv, make_env
+from .policies import ReferencePolicy
+
+register()
+
+__all__ = ["features", "families", "FAMILIES", "Family", "get_family", "list_families",
+           "ENV_ID", "LeaderFollowerGymEnv", "register", "LeaderFollowerParallelEnv",
+           "make_env", "ReferencePolicy"]

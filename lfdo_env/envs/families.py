@@ -1,0 +1,107 @@
+"""Named, randomised scenario families for training and evaluation.
+
+A family draws, at every ``reset(seed=...)`` and from the environment's RNG, the parts of
+a scenario that vary between episodes: the follower graph and leader links, the leader's
+input and disturbance, the followers' disturbances and the initial states. Everything
+else (order, dim, dt, duration, gains, integrator, ...) comes from the environment's base
+scenario, so a family respects the environment's order and dim. A family has a fixed
+follower count N (a batch must share N).
+
+=============  ======================================================================
+name           distribution
+=============  ======================================================================
+``train``      N = 5; graph uniformly among ring / line / star / random (spanning tree
+               plus edges with probability 0.3); 1 or 2 leader-linked followers (weight
+               1); ``u0``, ``f0`` smooth random (rates U(0.1, 0.6), frequencies in
+               [0.1, 0.6] rad/s); ``f_i`` = ramp with slope U(-0.5, 0.5) per axis plus a
+               smooth random part (rate U(0.05, 0.3)); ``x(0)`` U(-3, 3), ``v(0)`` U(-2, 2)
+               (leader included).
+``heldout``    the same distribution as ``train``. Evaluation uses it with seeds disjoint
+               from training: by convention, training seeds are in ``[0, 10**6)`` and
+               evaluation seeds in ``HELDOUT_SEEDS`` (``10**6 + k``).
+``ood-large``  as ``train`` with N = 10 followers (1 to 3 leader links).
+``ood-fast``   as ``train`` with the smooth disturbances' rates and frequencies 3x larger
+               (same amplitudes, three times faster).
+=============  ======================================================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core import signals as sg
+from ..core.graph import preset_adjacency
+from ..core.scenario import Scenario
+from ..errors import ConfigError
+
+HELDOUT_SEEDS = range(10**6, 10**6 + 10**4)
+"""Seeds for evaluation on held-out families (disjoint from the training range)."""
+
+FAMILY_FIELDS = ("graph", "n_followers", "graph_seed", "leader_links", "leader_input",
+                 "leader_disturbance", "follower_disturbances", "x_init", "v_init")
+"""Scenario fields a family draws (they cannot be overridden together with a family)."""
+
+
+@dataclass(frozen=True)
+class Family:
+    """A distribution over scenarios with ``n_followers`` followers."""
+
+    name: str
+    n_followers: int = 5
+    graphs: tuple = ("ring", "line", "star", "random")
+    max_leader_links: int = 2
+    leader_rate: tuple = (0.1, 0.6)
+    disturbance_rate: tuple = (0.05, 0.3)
+    freq_range: tuple = (0.1, 0.6)
+    speed: float = 1.0
+    ramp_slope: float = 0.5
+    x_range: float = 3.0
+    v_range: float = 2.0
+    description: str = ""
+
+    def sample(self, rng: np.random.Generator, base: Scenario) -> Scenario:
+        """A scenario drawn from the family, on top of ``base`` (order, dim, dt, ...)."""
+        n, d = self.n_followers, base.dim
+        name = self.graphs[int(rng.integers(len(self.graphs)))]
+        adj = preset_adjacency(name, n, rng)
+        links = np.zeros(n)
+        k = int(rng.integers(1, self.max_leader_links + 1))
+        links[rng.choice(n, size=k, replace=False)] = 1.0
+        fr = (self.freq_range[0] * self.speed, self.freq_range[1] * self.speed)
+
+        def smooth(rate_range):
+            rate = float(rng.uniform(*rate_range)) * self.speed
+            return sg.smooth_random(rate, n_terms=3, freq_range=fr)
+
+        follower = tuple(sg.ramp(rng.uniform(-self.ramp_slope, self.ramp_slope, size=d))
+                         + smooth(self.disturbance_rate) for _ in range(n))
+        x_init = rng.uniform(-self.x_range, self.x_range, size=(n + 1, d))
+        v_init = rng.uniform(-self.v_range, self.v_range, size=(n + 1, d))
+        return base.replace(
+            name=f"{base.name}/{self.name}", graph=adj, n_followers=None, leader_links=links,
+            leader_input=smooth(self.leader_rate), leader_disturbance=smooth(self.leader_rate),
+            follower_disturbances=follower, x_init=x_init, v_init=v_init)
+
+
+FAMILIES: dict[str, Family] = {
+    "train": Family("train", description="training distribution"),
+    "heldout": Family("heldout", description="the training distribution on unseen seeds"),
+    "ood-large": Family("ood-large", n_followers=10, max_leader_links=3,
+                        description="10 followers"),
+    "ood-fast": Family("ood-fast", speed=3.0, description="disturbances 3x faster"),
+}
+
+
+def list_families() -> list[str]:
+    return sorted(FAMILIES)
+
+
+def get_family(name) -> Family:
+    """A :class:`Family` by name (a Family passes through)."""
+    if isinstance(name, Family):
+        return name
+    if not isinstance(name, str) or name not in FAMILIES:
+        raise ConfigError(f"family: unknown family {name!r}; expected one of {list_families()}")
+    return FAMILIES[name]

@@ -1,0 +1,339 @@
+"""Batched observations, rewards, divergence checks and global states of a :class:`Batch`.
+
+Written once for ``E`` environments so that the PettingZoo ``ParallelEnv`` (``E = 1``)
+and a vectorised SB3 ``VecEnv`` (``E`` environments, ``E * N`` agent slots) share them.
+The hot path (observation + reward + divergence, one call) is a single compiled loop
+(:func:`_compute`, numba, like the core), so its cost does not grow with Python
+overhead per agent; ``state()`` and :func:`laplacian` / :func:`eval_channels` are NumPy.
+
+Usage::
+
+    feats = Features(batch, duration=sc.duration, obs_scale=0.1, w_pos=1.0, w_vel=0.1,
+                     w_u=0.01, shared_reward=False, divergence_bound=1e4)
+    feats.refresh()            # after every batch.set_instance(e, ...) (or refresh(e))
+    batch.step(offset)
+    feats.compute()            # fills the buffers below in one call
+    feats.obs                  # (E, N, obs_dim) float64 (reused buffer: copy to keep)
+    feats.rew, feats.terms     # (E, N); (E, 3, N) = reward_pos, reward_vel, reward_u
+    feats.div                  # (E,) bool: diverged
+    st = feats.state()         # (E, state_dim)
+
+Observation of follower i (every block has D entries unless noted; ``obs_scale`` multiplies
+every block except the last two scalars). Only quantities follower i may know under the
+paper's communication model (own rows, neighbours' relative positions and shared
+estimates, the leader's position and input when ``b_i > 0``):
+
+====  =========================================================  ==========================
+ #    entry                                                      notes
+====  =========================================================  ==========================
+ 0    ``x_i``                                                    own position
+ 1    ``sum_j a_ij (x_i - x_j)``                                 neighbours' rel. positions
+ 2    ``b_i (x_i - x_0)``                                        0 unless linked
+ 3    ``1[b_i > 0] x_0``                                         leader position, masked
+ 4    ``1[b_i > 0] u_0``                                         leader input, masked
+ 5    ``sum_j a_ij (hat u0_i - hat u0_j)``                       shared u0 estimates
+ 6    ``sum_j a_ij (hat f0_i - hat f0_j)``                       shared f0 estimates
+ 7    ``sum_j a_ij (hat v0_i - hat v0_j)``                       second order only
+ .    ``u_ref_i``                                                the paper's input,
+                                                                 (controller-first/-second)
+ .    ``hat u0_i``, ``hat f0_i``, ``hat f_i``, ``d_i``           own estimates / gain
+ .    ``hat v0_i``, ``hat v_i``                                  second order only
+ .    ``1[b_i > 0]``                                             scalar, unscaled
+ .    ``t / duration``                                           scalar, unscaled
+====  =========================================================  ==========================
+
+``obs_dim = 12 D + 2`` (first order) or ``15 D + 2`` (second order). The true ``f_i``,
+``f_0``, ``v_0``, the velocities ``v_i`` (unmeasured in the paper) and non-neighbours never
+enter. ``u_ref_i`` itself depends only on local quantities (see
+:func:`lfdo_env.core.kernel.rhs`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..core import kernel as kn
+from ..core import signals as sg
+from ..errors import check_positive
+
+_EST1 = (kn.OUT_UREF, kn.OUT_U0, kn.OUT_F0, kn.OUT_F, kn.OUT_GAIN)
+_EST2 = _EST1 + (kn.OUT_V0, kn.OUT_V)
+
+
+def obs_dim(order: int, dim: int) -> int:
+    """Length of one follower's observation."""
+    return (12 if order == 1 else 15) * dim + 2
+
+
+def obs_names(order: int, dim: int) -> list[str]:
+    """Names of the observation entries, in order (for docs and debugging)."""
+    blocks = ["x", "rel_nbr_x", "rel_leader_x", "leader_x0", "leader_u0", "rel_nbr_u0hat",
+              "rel_nbr_f0hat"] + (["rel_nbr_v0hat"] if order == 2 else [])
+    blocks += ["u_ref", "u0hat", "f0hat", "fhat", "gain"] + (["v0hat", "vhat"] if order == 2 else [])
+    names = [f"{b}[{a}]" if dim > 1 else b for b in blocks for a in range(dim)]
+    return names + ["leader_linked", "time_fraction"]
+
+
+def laplacian(nbr_idx: np.ndarray, nbr_w: np.ndarray) -> np.ndarray:
+    """Followers' Laplacians ``L`` (E, N, N) from padded neighbour lists (E, N, K)."""
+    E, n, _ = nbr_idx.shape
+    a = np.zeros((E, n, n))
+    e_i, i_i, _ = np.indices(nbr_idx.shape)
+    np.add.at(a, (e_i, i_i, nbr_idx), nbr_w)
+    lap = -a
+    idx = np.arange(n)
+    lap[:, idx, idx] += a.sum(axis=2)
+    return lap
+
+
+def eval_channels(batch, t: np.ndarray, c_hi: int | None = None) -> np.ndarray:
+    """True signal channels (E, C') at times ``t`` (E,): u0 axes, f0 axes, f_i axes.
+
+    Vectorised over the packed parametric form of :mod:`lfdo_env.core.signals`; slots
+    with user callables add their Python-evaluated values.
+    """
+    sig = batch.sig if c_hi is None else batch.sig[:, :c_hi]
+    tt = t[:, None]
+    val = sig[:, :, 0] + sig[:, :, 1] * tt
+    ns = batch.n_sin
+    if ns:
+        amp = sig[:, :, 2:2 + 3 * ns:3]
+        w = sig[:, :, 3:3 + 3 * ns:3]
+        ph = sig[:, :, 4:4 + 3 * ns:3]
+        val = val + (amp * np.sin(w * tt[:, :, None] + ph)).sum(axis=2)
+    if batch.n_step:
+        base = 2 + 3 * ns
+        tp = sig[:, :, base::2]
+        h = sig[:, :, base + 1::2]
+        val = val + (h * (tt[:, :, None] >= tp)).sum(axis=2)
+    for e in batch._callable:  # slow path, user callables only
+        d = batch.dim
+        for k, s in enumerate(batch.instances[e].signals):
+            if not isinstance(s, sg.Parametric) and k * d < val.shape[1]:
+                val[e, k * d:(k + 1) * d] += s(np.atleast_1d(t[e]), d)[0][: val.shape[1] - k * d]
+    return val
+
+
+@njit(cache=True)
+def _eval_u0(sig, n_sin, n_step, step_idx, dt, dim, u0):
+    """Parametric part of the leader input u0 (E, D) at the batch's current times."""
+    for e in range(sig.shape[0]):
+        kn.eval_signals(sig[e], n_sin, n_step, step_idx[e] * dt, sig[e, 0], False, u0[e], dim)
+
+
+@njit(cache=True)
+def _compute(y, out, u0, step_idx, dt, duration, order, n, dim, nbr_idx, nbr_w, b, scale,
+             w_pos, w_vel, w_u, shared, bound, obs, rew, terms, div):
+    """Observations, rewards (and terms) and divergence flags of every env, in place.
+
+    See the module docstring for the observation layout. Follower i reads its own rows,
+    its neighbours' positions and shared estimates (nbr_idx[i], weight 0 = padding) and
+    x0, u0 only when b_i > 0.
+    """
+    E = y.shape[0]
+    D = dim
+    nd = n * D
+    ox = 2 * D
+    ov = ox + nd
+    K = nbr_idx.shape[2]
+    od = obs.shape[2]
+    n_rel = 3 if order == 1 else 4
+    n_rows = 5 if order == 1 else 7
+    o_rows = (5 + n_rel - 1) * D
+    for e in range(E):
+        tf = step_idx[e] * dt / duration[e]
+        # divergence: any state entry or output beyond the bound (or NaN)
+        bad = False
+        for s in range(y.shape[1]):
+            if not (abs(y[e, s]) <= bound):
+                bad = True
+        for r in range(out.shape[1]):
+            for i in range(n):
+                for a in range(D):
+                    if not (abs(out[e, r, i, a]) <= bound):
+                        bad = True
+        div[e] = bad
+        mean = 0.0
+        for i in range(n):
+            bi = b[e, i]
+            link = 1.0 if bi > 0.0 else 0.0
+            ep = 0.0
+            ev = 0.0
+            eu = 0.0
+            for a in range(D):
+                p = i * D + a
+                xi = y[e, ox + p]
+                x0 = y[e, a]
+                relx = 0.0
+                relu = 0.0
+                relf = 0.0
+                relv = 0.0
+                for q in range(K):
+                    w = nbr_w[e, i, q]
+                    if w == 0.0:
+                        break
+                    j = nbr_idx[e, i, q]
+                    relx += w * (xi - y[e, ox + j * D + a])
+                    relu += w * (out[e, kn.OUT_U0, i, a] - out[e, kn.OUT_U0, j, a])
+                    relf += w * (out[e, kn.OUT_F0, i, a] - out[e, kn.OUT_F0, j, a])
+                    relv += w * (out[e, kn.OUT_V0, i, a] - out[e, kn.OUT_V0, j, a])
+                obs[e, i, a] = scale * xi
+                obs[e, i, D + a] = scale * relx
+                obs[e, i, 2 * D + a] = scale * bi * (xi - x0)
+                obs[e, i, 3 * D + a] = scale * link * x0
+                obs[e, i, 4 * D + a] = scale * link * u0[e, a]
+                obs[e, i, 5 * D + a] = scale * relu
+                obs[e, i, 6 * D + a] = scale * relf
+                if order == 2:
+                    obs[e, i, 7 * D + a] = scale * relv
+                obs[e, i, o_rows + a] = scale * out[e, kn.OUT_UREF, i, a]
+                obs[e, i, o_rows + D + a] = scale * out[e, kn.OUT_U0, i, a]
+                obs[e, i, o_rows + 2 * D + a] = scale * out[e, kn.OUT_F0, i, a]
+                obs[e, i, o_rows + 3 * D + a] = scale * out[e, kn.OUT_F, i, a]
+                obs[e, i, o_rows + 4 * D + a] = scale * out[e, kn.OUT_GAIN, i, a]
+                if n_rows == 7:
+                    obs[e, i, o_rows + 5 * D + a] = scale * out[e, kn.OUT_V0, i, a]
+                    obs[e, i, o_rows + 6 * D + a] = scale * out[e, kn.OUT_V, i, a]
+                ep += (xi - x0) ** 2
+                if order == 2:
+                    ev += (y[e, ov + p] - y[e, D + a]) ** 2
+                eu += out[e, kn.OUT_U, i, a] ** 2
+            obs[e, i, od - 2] = link
+            obs[e, i, od - 1] = tf
+            terms[e, 0, i] = -w_pos * dt * ep
+            terms[e, 1, i] = -w_vel * dt * ev
+            terms[e, 2, i] = -w_u * dt * eu
+            rew[e, i] = terms[e, 0, i] + terms[e, 1, i] + terms[e, 2, i]
+            mean += rew[e, i]
+        if shared:
+            for i in range(n):
+                rew[e, i] = mean / n
+        if bad:  # never NaN / inf: clip what the agents see
+            for i in range(n):
+                if not (rew[e, i] >= -1e30):
+                    rew[e, i] = -1e30
+                for k in range(3):
+                    if not (terms[e, k, i] >= -1e30):
+                        terms[e, k, i] = -1e30
+                for c in range(od):
+                    v = obs[e, i, c]
+                    if v != v:
+                        obs[e, i, c] = 0.0
+                    elif v > 1e30:
+                        obs[e, i, c] = 1e30
+                    elif v < -1e30:
+                        obs[e, i, c] = -1e30
+
+
+class Features:
+    """Observation, reward, divergence and state functions bound to one :class:`Batch`.
+
+    Parameters
+    ----------
+    batch : Batch
+    duration : float or array (E,)
+        Episode length(s) for the time fraction (re-read from each slot's scenario by
+        :meth:`refresh`).
+    obs_scale : float
+        Multiplies every observation block (not the two scalars) and every state entry.
+    w_pos, w_vel, w_u : float
+        Reward weights (``w_vel`` is unused in first order).
+    shared_reward : bool
+        Replace each follower's reward by the team mean of its environment.
+    divergence_bound : float
+        A slot diverged when any state entry or estimate exceeds it (or is non-finite).
+    """
+
+    TERMS = ("reward_pos", "reward_vel", "reward_u")
+
+    def __init__(self, batch, duration=1.0, obs_scale: float = 0.1, w_pos: float = 1.0,
+                 w_vel: float = 0.1, w_u: float = 0.01, shared_reward: bool = False,
+                 divergence_bound: float = 1e4):
+        self.batch = batch
+        self.obs_scale = check_positive("obs_scale", obs_scale)
+        self.divergence_bound = check_positive("divergence_bound", divergence_bound)
+        for name, val in (("w_pos", w_pos), ("w_vel", w_vel), ("w_u", w_u)):
+            try:
+                v = float(val)
+            except (TypeError, ValueError):
+                v = np.nan
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"{name}: expected a non-negative finite weight, got {val!r}")
+        self.w_pos, self.w_vel, self.w_u = float(w_pos), float(w_vel), float(w_u)
+        self.shared_reward = bool(shared_reward)
+        E, n, D = batch.E, batch.n, batch.dim
+        self.order = batch.order
+        self.obs_dim = obs_dim(self.order, D)
+        self.duration = np.broadcast_to(np.asarray(duration, float), (E,)).copy()
+        self._rows = np.array(_EST1 if self.order == 1 else _EST2)
+        self.obs = np.zeros((E, n, self.obs_dim))
+        self.rew = np.zeros((E, n))
+        self.terms = np.zeros((E, 3, n))
+        self.div = np.zeros(E, dtype=np.bool_)
+        self._u0 = np.zeros((E, D))
+        self.refresh()
+
+    def refresh(self, e: int | None = None) -> None:
+        """Re-read slot ``e``'s duration (all slots if None) after ``set_instance``."""
+        b = self.batch
+        for k in range(b.E) if e is None else (e,):
+            inst = b.instances[k]
+            if inst is not None:
+                self.duration[k] = inst.scenario.duration
+
+    def compute(self) -> None:
+        """Fill ``obs``, ``rew``, ``terms`` and ``div`` at the batch's current state."""
+        b = self.batch
+        _eval_u0(b.sig, b.n_sin, b.n_step, b.step_idx, b.dt, b.dim, self._u0)
+        for e in b._callable:  # user callables (slow path): add their Python values
+            s = b.instances[e].signals[0]
+            if not isinstance(s, sg.Parametric):
+                self._u0[e] += s(np.atleast_1d(b.step_idx[e] * b.dt), b.dim)[0]
+        _compute(b.y, b.out, self._u0, b.step_idx, b.dt, self.duration, b.order, b.n, b.dim,
+                 b.nbr_idx, b.nbr_w, b.b, self.obs_scale, self.w_pos, self.w_vel, self.w_u,
+                 self.shared_reward, self.divergence_bound, self.obs, self.rew, self.terms,
+                 self.div)
+
+    # -- convenience views (each recomputes) ---------------------------------------------
+    def observe(self) -> np.ndarray:
+        """(E, N, obs_dim) observations now (the reused buffer ``obs``)."""
+        self.compute()
+        return self.obs
+
+    def reward(self):
+        """Rewards (E, N) at the current state and a dict of their terms (each (E, N)).
+
+        ``r_i = -(w_pos ||x_i - x_0||^2 + w_vel ||v_i - v_0||^2 + w_u ||u_i||^2) dt``,
+        ``u_i`` the applied input at the end of the step (in direct mode the held action);
+        the terms are the three (non-positive) contributions.
+        """
+        self.compute()
+        return self.rew, {k: self.terms[:, j] for j, k in enumerate(self.TERMS)}
+
+    def diverged(self) -> np.ndarray:
+        """(E,) True where a state entry or estimate is beyond the bound or non-finite."""
+        self.compute()
+        return self.div
+
+    # -- global state -----------------------------------------------------------------
+    def state_dim(self) -> int:
+        n, D = self.batch.n, self.batch.dim
+        per = 2 if self.order == 2 else 1
+        return per * D + per * n * D + (2 + n) * D + (4 if self.order == 1 else 6) * n * D + 1
+
+    def state(self) -> np.ndarray:
+        """(E, state_dim) privileged global state, scaled by ``obs_scale`` (time unscaled):
+        x0, (v0,) x_1..N, (v_1..N,), true u0, f0, f_1..N, then every follower's
+        hat u0, hat f0, hat f, d (, hat v0, hat v), then t / duration."""
+        b, E, s = self.batch, self.batch.E, self.obs_scale
+        parts = [b.block("x0")]
+        if self.order == 2:
+            parts.append(b.block("v0"))
+        parts.append(b.block("x").reshape(E, -1))
+        if self.order == 2:
+            parts.append(b.block("v").reshape(E, -1))
+        parts.append(eval_channels(b, b.t))
+        parts.append(b.out[:, self._rows[1:]].reshape(E, -1))
+        st = np.concatenate(parts, axis=1) * s
+        return np.concatenate([st, (b.t / self.duration)[:, None]], axis=1)

@@ -1,0 +1,107 @@
+"""Gymnasium single-agent, centralised view of the leader-follower env."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from ..errors import check_choice
+from .parallel import LeaderFollowerParallelEnv
+
+ENV_ID = "lfdo_env/LeaderFollower-v0"
+
+
+class LeaderFollowerGymEnv(gymnasium.Env):
+    """Centralised single-agent view of :class:`LeaderFollowerParallelEnv`.
+
+    ## Description
+
+    One controller acts for all N followers of the leader-follower system (see
+    :class:`~lfdo_env.envs.parallel.LeaderFollowerParallelEnv` for the dynamics, the
+    control modes and every argument, which are passed through).
+
+    ## Action Space
+
+    ``Box(lo, hi, (N * dim,), float32)``: follower 1's action, then follower 2's, ...
+    (``[-1, 1]`` in residual mode, ``[-u_max, u_max]`` in direct mode).
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (N * obs_dim,), float32)``: the followers' local observations
+    concatenated in follower order (the view is centralised, the entries are not global:
+    use ``info["state"]`` -- only with ``state_in_info=True`` -- for the privileged state).
+
+    ## Rewards
+
+    ``reward_reduction="sum"`` (default): the sum over followers of their rewards, i.e.
+    ``-(w_pos sum_i ||x_i - x_0||^2 + w_vel sum_i ||v_i - v_0||^2 + w_u sum_i ||u_i||^2) dt``;
+    ``"mean"``: the mean. ``info`` holds the terms ``reward_pos``, ``reward_vel``,
+    ``reward_u`` reduced the same way, and ``diverged``.
+
+    ## Episode End
+
+    ``truncated`` at the scenario's duration, ``terminated`` on divergence (as the parallel
+    env). Stepping after the end raises ``ValueError``.
+
+    ## Arguments
+
+    ``reward_reduction`` (``"sum"`` | ``"mean"``), ``state_in_info`` (bool), and every
+    argument of :func:`lfdo_env.make_env`.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
+
+    def __init__(self, scenario="paper", reward_reduction: str = "sum",
+                 state_in_info: bool = False, render_mode=None, **kwargs):
+        self.reward_reduction = check_choice("reward_reduction", reward_reduction, ("sum", "mean"))
+        self.state_in_info = bool(state_in_info)
+        self.par_env = LeaderFollowerParallelEnv(scenario=scenario, render_mode=render_mode,
+                                                 **kwargs)
+        self.render_mode = render_mode
+        p = self.par_env
+        a0 = p.action_space(p.possible_agents[0])
+        n, od = p.n, p.feats.obs_dim
+        self.observation_space = spaces.Box(-np.inf, np.inf, (n * od,), np.float32)
+        self.action_space = spaces.Box(float(a0.low[0]), float(a0.high[0]), (n * p.dim,),
+                                       np.float32)
+        self._agents = p.possible_agents
+        self._shape = (n, p.dim)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        obs, _ = self.par_env.reset(seed=seed, options=options)
+        info = {"diverged": False}
+        if self.state_in_info:
+            info["state"] = self.par_env.state()
+        return np.concatenate([obs[a] for a in self._agents]), info
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.action_space.shape[0],):
+            raise ValueError(f"action: expected shape {self.action_space.shape} but found {a.shape}")
+        a = a.reshape(self._shape)
+        obs, rew, term, trunc, infos = self.par_env.step(dict(zip(self._agents, a)))
+        red = np.sum if self.reward_reduction == "sum" else np.mean
+        r = float(red(list(rew.values())))
+        first = self._agents[0]
+        info = {k: float(red([infos[ag][k] for ag in self._agents]))
+                for k in ("reward_pos", "reward_vel", "reward_u")}
+        info["diverged"] = infos[first]["diverged"]
+        info["t"] = infos[first]["t"]
+        if self.state_in_info:
+            info["state"] = self.par_env.state()
+        return (np.concatenate([obs[ag] for ag in self._agents]), r, bool(term[first]),
+                bool(trunc[first]), info)
+
+    def render(self):
+        return self.par_env.render()
+
+    def close(self):
+        self.par_env.close()
+
+
+def register() -> None:
+    """Register ``lfdo_env/LeaderFollower-v0`` with Gymnasium (idempotent)."""
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(ENV_ID, entry_point="lfdo_env.envs.gym_env:LeaderFollowerGymEnv")

@@ -1,0 +1,374 @@
+"""PettingZoo ``ParallelEnv`` of the leader-follower system and :func:`make_env`."""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+import numba
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from ..core.scenario import OVERRIDES, Scenario, get_scenario
+from ..core.system import Batch, instantiate
+from ..errors import ConfigError, check_choice, check_positive
+from . import features as ft
+from .families import FAMILY_FIELDS, get_family
+
+CONTROL_MODES = ("residual", "direct")
+ENV_OPTIONS = ("scenario", "control", "family", "residual_scale", "u_max", "w_pos", "w_vel",
+               "w_u", "shared_reward", "obs_scale", "render_mode", "divergence_bound",
+               "controller")
+
+
+@contextmanager
+def _single_thread():
+    """Run the core's ``parallel=True`` kernels on one numba thread (thread-local setting,
+    restored after). One environment gains nothing from threads, and on a loaded machine
+    the thread hand-off collapses throughput (measured: 130 vs 45 000 steps/s)."""
+    prev = numba.get_num_threads()
+    if prev == 1:
+        yield
+        return
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(prev)
+
+
+class LeaderFollowerParallelEnv(ParallelEnv):
+    """Leader-follower tracking with distributed disturbance observers (Yan & Fang).
+
+    ## Description
+
+    A leader (vertex 0) moves under an unknown input ``u0(t)`` and disturbance ``f0(t)``;
+    ``N`` followers, the agents ``"follower_1"`` ... ``"follower_N"``, must track it through
+    an undirected communication graph in which only some followers (``b_i > 0``) hear the
+    leader. Followers obey (follower-dynamics-first) ``x_i' = u_i + f_i`` or
+    (leader-follower-dynamics-second) ``x_i' = v_i, v_i' = u_i + f_i`` with unknown
+    disturbances ``f_i(t)``. Each follower runs the paper's observers (u0, f0, f_i, and in
+    second order v0 and v_i estimates) and its reference controller (controller-first /
+    controller-second); the simulation is the compiled core (:mod:`lfdo_env.core`), this
+    class only adapts it.
+
+    ## Action Space
+
+    ``Box(-1, 1, (dim,), float32)`` per follower in ``control="residual"`` mode: the
+    applied input is ``u_i = u_ref_i + residual_scale * a_i``, with the reference input
+    evaluated at every integration point (a zero action IS the paper's controller:
+    rolling zero actions reproduces ``simulate()`` to 1e-12 at every control step).
+    ``Box(-u_max, u_max, (dim,), float32)`` in ``control="direct"`` mode: the action is
+    ``u_i``, held over the control step; the observers keep running on the applied
+    input. Actions outside the box are clipped. With :class:`~lfdo_env.envs.policies.ReferencePolicy`
+    (``u_ref_i`` at the start of each step, held), direct mode stays close to
+    ``simulate()`` up to the zero-order hold of the input: on the paper scenario (100 s,
+    dt = 0.05) the max position deviation from ``simulate()`` over every step and
+    follower is 0.26 (0.22 over 20 s; first order 0.19, 0.16 over 20 s), against
+    positions of order 60 and tracking errors of order 28; ``tests/test_envs.py`` asserts
+    < 0.3 over 20 s in both orders.
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (obs_dim,), float32)`` per follower, local information only (see
+    :mod:`lfdo_env.envs.features` for the table), every block of D entries times
+    ``obs_scale``: own position ``x_i``; ``sum_j a_ij (x_i - x_j)``; ``b_i (x_i - x_0)``;
+    ``1[b_i>0] x_0``; ``1[b_i>0] u_0``; the neighbours' disagreements on the shared
+    estimates ``sum_j a_ij (hat q_i - hat q_j)`` for ``q = u0, f0`` (and ``v0`` in second
+    order); own reference input ``u_ref_i``; own estimates ``hat u0_i, hat f0_i, hat f_i``,
+    adaptive gain ``d_i`` (and ``hat v0_i, hat v_i`` in second order); then, unscaled,
+    ``1[b_i>0]`` and ``t / duration``. ``obs_dim = 12 dim + 2`` (first order) or
+    ``15 dim + 2`` (second order). The true ``f_i``, ``f_0``, ``v_0``, ``v_i`` (velocities
+    are unmeasured in the paper) and non-neighbours never enter. :meth:`state` gives the
+    privileged global state (all positions, velocities, true signals, estimates, time).
+
+    ## Rewards
+
+    ``r_i = -(w_pos ||x_i - x_0||^2 + w_vel ||v_i - v_0||^2 + w_u ||u_i||^2) dt`` after
+    each step (the velocity term in second order only; ``u_i`` the applied input at the
+    end of the step, in direct mode the held action). ``infos[agent]`` holds
+    ``reward_pos``, ``reward_vel``, ``reward_u`` (the three contributions), ``diverged``
+    and ``t``. ``shared_reward=True`` gives every follower the team mean.
+
+    ## Episode End
+
+    Truncation at the scenario's ``duration`` (``n_steps`` control steps). Termination only
+    on divergence: any state entry or estimate beyond ``divergence_bound`` (or non-finite);
+    ``infos[agent]["diverged"]`` is then True and observations/rewards are clipped to finite
+    values (never NaN). Stepping after the end raises ``ValueError``: call ``reset()``.
+
+    ## Starting State
+
+    The scenario's initial state (every estimate zero). With ``family``, a new scenario is
+    drawn at every reset from the env's RNG (``reset(seed=s)`` reseeds it with
+    ``np.random.default_rng(s)``); see :mod:`lfdo_env.envs.families`. Evaluation on
+    ``"heldout"`` uses seeds disjoint from training (``families.HELDOUT_SEEDS``).
+
+    ## Arguments
+
+    ``scenario`` (name or :class:`Scenario`), ``control`` (``"residual"`` | ``"direct"``),
+    ``family`` (None or a family name), ``residual_scale`` (> 0), ``u_max`` (> 0, direct
+    mode bound), ``w_pos``, ``w_vel``, ``w_u`` (>= 0), ``shared_reward``, ``obs_scale``
+    (> 0), ``render_mode`` (None, ``"rgb_array"``, ``"human"``), ``divergence_bound``,
+    ``controller`` (core controller used as reference, default ``"reference"``), and any
+    scenario override of :func:`lfdo_env.get_scenario` (``order``, ``dim``, ``graph``,
+    ``duration``, ...).
+    """
+
+    metadata = {"name": "lfdo_leader_follower_v0", "render_modes": ["human", "rgb_array"],
+                "render_fps": 20, "is_parallelizable": True}
+
+    def __init__(self, scenario="paper", control: str = "residual", family=None,
+                 residual_scale: float = 1.0, u_max: float = 100.0, w_pos: float = 1.0,
+                 w_vel: float = 0.1, w_u: float = 0.01, shared_reward: bool = False,
+                 obs_scale: float = 0.1, render_mode: str | None = None,
+                 divergence_bound: float = 1e4, controller: str = "reference", **overrides):
+        bad = sorted(set(overrides) - set(OVERRIDES))
+        if bad:
+            raise ConfigError(f"{bad[0]}: unknown option; env options are {list(ENV_OPTIONS)}, "
+                              f"scenario overrides are {list(OVERRIDES)}")
+        self.control = check_choice("control", control, CONTROL_MODES)
+        self.residual_scale = check_positive("residual_scale", residual_scale)
+        self.u_max = check_positive("u_max", u_max)
+        if self.u_max > 1e38:
+            raise ConfigError(f"u_max: must fit the float32 action space (<= 1e38), got {u_max!r}")
+        self.divergence_bound = check_positive("divergence_bound", divergence_bound)
+        if render_mode is not None:
+            check_choice("render_mode", render_mode, self.metadata["render_modes"])
+        self.render_mode = render_mode
+        self.base_scenario = get_scenario(scenario, **overrides)
+        self.family = None if family is None else get_family(family)
+        if self.family is not None:
+            clash = sorted(set(overrides) & set(FAMILY_FIELDS))
+            if clash:
+                raise ConfigError(f"{clash[0]}: is drawn by family {self.family.name!r} and "
+                                  "cannot be overridden with it")
+        self._rng = np.random.default_rng()
+        sc = self._draw_scenario()
+        self.n, self.dim, self.order = sc.n, sc.dim, sc.order
+        self.alpha = 1.0 if self.control == "residual" else 0.0
+        with _single_thread():
+            self.batch = Batch([instantiate(sc, self._rng)], controller=controller,
+                               alpha=self.alpha)
+        self.controller = controller
+        self.scenario = sc
+        self.feats = ft.Features(self.batch, sc.duration, obs_scale, w_pos, w_vel, w_u,
+                                 shared_reward, self.divergence_bound)
+        self.possible_agents = [f"follower_{i + 1}" for i in range(self.n)]
+        self.agents = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        od = self.feats.obs_dim
+        hi = 1.0 if self.control == "residual" else self.u_max
+        self._act_scale = self.residual_scale if self.control == "residual" else 1.0
+        self._act_hi = hi
+        self.observation_spaces = {a: spaces.Box(-np.inf, np.inf, (od,), np.float32)
+                                   for a in self.possible_agents}
+        self.action_spaces = {a: spaces.Box(-hi, hi, (self.dim,), np.float32)
+                              for a in self.possible_agents}
+        self.state_space = spaces.Box(-np.inf, np.inf, (self.feats.state_dim(),), np.float32)
+        self._offset = np.zeros((1, self.n, self.dim))
+        self._n_steps = sc.n_steps
+        self._done = True
+        self._history = []
+        self._fig = None
+
+    # -- spaces -------------------------------------------------------------------------
+    def observation_space(self, agent):
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent):
+        return self.action_spaces[agent]
+
+    # -- episode ------------------------------------------------------------------------
+    def _draw_scenario(self) -> Scenario:
+        if self.family is None:
+            return self.base_scenario
+        return self.family.sample(self._rng, self.base_scenario)
+
+    def reset(self, seed=None, options=None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        sc = self._draw_scenario()
+        self.scenario = sc
+        with _single_thread():
+            self.batch.set_instance(0, instantiate(sc, self._rng))
+        self.feats.refresh(0)
+        self._n_steps = sc.n_steps
+        self.agents = self.possible_agents[:]
+        self._done = False
+        self._history = []
+        if self.render_mode is not None:
+            self._record()
+        self.feats.compute()
+        obs = self._observations()
+        infos = {a: {"t": 0.0, "diverged": False} for a in self.agents}
+        return obs, infos
+
+    def _observations(self) -> dict:
+        return dict(zip(self.possible_agents, self.feats.obs[0].astype(np.float32)))
+
+    def _parse_actions(self, actions) -> np.ndarray:
+        if self._done:
+            raise ValueError("actions: the episode has ended (terminated or truncated) or "
+                             "was never started; call reset() first")
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")
+        try:
+            arr = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
+            ok = arr.shape == (self.n, self.dim) and len(actions) == self.n
+        except (KeyError, ValueError, TypeError):
+            ok = False
+        if not ok:
+            self._diagnose(actions)
+        if not np.isfinite(arr).all():
+            bad = self.possible_agents[int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])]
+            raise ValueError(f"actions[{bad!r}]: every entry must be finite, got {actions[bad]!r}")
+        return arr
+
+    def _diagnose(self, actions):
+        unknown = [a for a in actions if a not in self._index]
+        if unknown:
+            raise ValueError(f"actions: unknown agent {unknown[0]!r}; agents are {self.agents}")
+        missing = [a for a in self.possible_agents if a not in actions]
+        if missing:
+            raise ValueError(f"actions: missing action for agent {missing[0]!r} "
+                             f"(every live agent must act)")
+        for a in self.possible_agents:
+            try:
+                v = np.asarray(actions[a], dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"actions[{a!r}]: expected a numeric array of shape "
+                                 f"({self.dim},), got {actions[a]!r}") from None
+            if v.shape != (self.dim,):
+                raise ValueError(f"actions[{a!r}]: expected shape ({self.dim},) but found {v.shape}")
+        raise ValueError("actions: could not be read")  # pragma: no cover
+
+    def step(self, actions):
+        arr = self._parse_actions(actions)
+        np.clip(arr, -self._act_hi, self._act_hi, out=arr)
+        if self._act_scale != 1.0:
+            arr *= self._act_scale
+        self._offset[0] = arr
+        with _single_thread():
+            self.batch.step(self._offset)
+        f = self.feats
+        f.compute()
+        div = bool(f.div[0])
+        obs = self._observations()
+        agents = self.possible_agents
+        end = int(self.batch.step_idx[0]) >= self._n_steps
+        t = float(self.batch.step_idx[0] * self.batch.dt)
+        rewards = dict(zip(agents, f.rew[0].tolist()))
+        terminations = dict.fromkeys(agents, div)
+        truncations = dict.fromkeys(agents, end and not div)
+        rp, rv, ru = f.terms[0].tolist()
+        infos = {a: {"reward_pos": rp[i], "reward_vel": rv[i], "reward_u": ru[i],
+                     "diverged": div, "t": t} for i, a in enumerate(agents)}
+        if self.render_mode is not None:
+            self._record()
+        if div or end:
+            self._done = True
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    def state(self) -> np.ndarray:
+        """Global privileged state (float32), see :meth:`Features.state`."""
+        return np.nan_to_num(self.feats.state()[0]).astype(np.float32)
+
+    # -- rendering ----------------------------------------------------------------------
+    def _record(self):
+        b = self.batch
+        self._history.append((float(b.t[0]), b.block("x0")[0].copy(), b.block("x")[0].copy()))
+
+    def render(self):
+        if self.render_mode is None:
+            import warnings
+
+            warnings.warn("render: called without render_mode; pass render_mode='rgb_array' "
+                          "or 'human' to make_env")
+            return None
+        if self.render_mode == "rgb_array":
+            return draw(self, None)
+        import matplotlib.pyplot as plt
+
+        if self._fig is None or not plt.fignum_exists(self._fig.number):
+            self._fig = plt.figure(figsize=(6, 4))
+        draw(self, self._fig)
+        plt.pause(1e-3)
+        return None
+
+    def close(self):
+        if self._fig is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(self._fig)
+            self._fig = None
+
+    def __getstate__(self):
+        d = self.__dict__.copy()
+        d["_fig"] = None
+        return d
+
+
+def draw(env, fig=None):
+    """Draw ``env``'s episode so far: dim 1, positions against time with the leader; dim >= 2,
+    the plane (first two axes) with trails, graph edges and leader links. Returns an RGB
+    array (H, W, 3) uint8 when ``fig`` is None (off-screen Agg canvas)."""
+    from matplotlib.figure import Figure
+
+    own = fig is None
+    if own:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        fig = Figure(figsize=(6, 4), dpi=80)
+        FigureCanvasAgg(fig)
+    fig.clear()
+    ax = fig.add_subplot(111)
+    hist = env._history
+    if not hist:
+        hist = [(float(env.batch.t[0]), env.batch.block("x0")[0].copy(),
+                 env.batch.block("x")[0].copy())]
+    t = np.array([h[0] for h in hist])
+    x0 = np.array([h[1] for h in hist])
+    x = np.array([h[2] for h in hist])
+    n = x.shape[1]
+    colors = [f"C{i % 10}" for i in range(n)]
+    if env.dim == 1:
+        ax.plot(t, x0[:, 0], "k-", lw=2, label="leader")
+        for i in range(n):
+            ax.plot(t, x[:, i, 0], color=colors[i], lw=1, label=f"follower {i + 1}")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("position")
+        ax.legend(fontsize=6, loc="upper right")
+    else:
+        g = env.scenario.graph_obj
+        cur, cur0 = x[-1], x0[-1]
+        for i, j in g.edges():
+            ax.plot([cur[i, 0], cur[j, 0]], [cur[i, 1], cur[j, 1]], color="0.6", lw=0.8)
+        for i in np.flatnonzero(g.leader_links > 0):
+            ax.plot([cur[i, 0], cur0[0]], [cur[i, 1], cur0[1]], "k--", lw=0.8)
+        ax.plot(x0[:, 0], x0[:, 1], "k-", lw=1, alpha=0.5)
+        for i in range(n):
+            ax.plot(x[:, i, 0], x[:, i, 1], color=colors[i], lw=0.6, alpha=0.5)
+            ax.scatter(cur[i, 0], cur[i, 1], color=colors[i], s=25, zorder=3)
+        ax.scatter(cur0[0], cur0[1], color="k", marker="*", s=120, zorder=4, label="leader")
+        ax.set_xlabel("x[0]")
+        ax.set_ylabel("x[1]")
+        ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(f"{env.scenario.name}  t = {t[-1]:.2f} s", fontsize=9)
+    if not own:
+        fig.canvas.draw_idle()
+        return None
+    fig.canvas.draw()
+    return np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
+
+
+def make_env(scenario="paper", control: str = "residual", **kwargs) -> LeaderFollowerParallelEnv:
+    """The leader-follower PettingZoo ``ParallelEnv``; see :class:`LeaderFollowerParallelEnv`.
+
+    >>> env = make_env("paper", control="residual", duration=2.0)
+    >>> obs, infos = env.reset(seed=0)
+    """
+    return LeaderFollowerParallelEnv(scenario=scenario, control=control, **kwargs)

@@ -288,6 +288,20 @@ def test_batched_equals_looped():
             np.testing.assert_array_equal(batch.out[e], s.out[0])
 
 
+def test_threaded_batch_equals_serial_loop():
+    """Batches of at least PARALLEL_MIN_ENVS run on numba's threads; same numbers."""
+    E = kn.PARALLEL_MIN_ENVS + 3
+    insts = [instantiate(_random_scenario(graph="random", graph_seed=e % 4), np.random.default_rng(e))
+             for e in range(E)]
+    batch = Batch(insts)
+    singles = [Batch([inst]) for inst in insts]
+    for _ in range(20):
+        batch.step()
+        for s in singles:
+            s.step()
+    np.testing.assert_array_equal(batch.y, np.concatenate([s.y for s in singles]))
+
+
 def test_dim_two_axes_follow_the_same_law():
     tr1 = L.simulate("paper", duration=20.0)
     x_init = np.stack([L.get_scenario("paper").x_init_arr[:, 0]] * 2, axis=1)

@@ -454,36 +454,57 @@ def write_outputs(y, order, n, dim, b, cfg, u, uref, out):
                 out[OUT_V, i, a] = vh if obs else 0.0
 
 
-@njit(cache=True, parallel=True)
-def advance(
-    y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau, cfg,
-    offset, sig, n_sin, n_step, extra, has_extra, out, work,
-):
+PARALLEL_MIN_ENVS = 32
+"""Batches at least this large run on numba's threads (:func:`advance_parallel`); smaller
+ones run serially: one environment gains nothing from threads, and on a loaded machine the
+thread hand-off collapsed a single env from 45 000 to 130 steps/s."""
+
+
+def advance(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau,
+            cfg, offset, sig, n_sin, n_step, extra, has_extra, out, work):
     """Advance every environment of the batch by one control step ``dt``, in place.
 
     Shapes: ``y (E, S)``, ``step_idx (E,)`` int (time = step_idx * dt), ``nbr_idx`` and
     ``nbr_w (E, N, K)``, ``b`` and ``tau (E, N)``, ``cfg (E, N_CFG)``, ``offset (E, N, D)``
-    (the input added to ``alpha * u_ref``), ``sig (E, C, W)``, ``extra (E, 2 n_obs n_sub + 1, C)``
-    ``out (E, N_OUT, N, D)`` and ``work (E, work_size(N, D))`` scratch. ``step_idx`` is
-    incremented.
+    (the input added to ``alpha * u_ref``), ``sig (E, C, W)``,
+    ``extra (E, 2 n_obs n_sub + 1, C)``, ``out (E, N_OUT, N, D)`` and
+    ``work (E, work_size(N, D))`` scratch. ``step_idx`` is incremented. Both paths run
+    the same per-environment code, so results do not depend on the batch size.
     """
-    E = y.shape[0]
-    for e in prange(E):
-        _advance_one(
-            y[e], step_idx[e] * dt, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx[e],
-            nbr_w[e], b[e], tau[e], cfg[e], offset[e], sig[e], n_sin, n_step, extra[e],
-            has_extra, out[e], work[e],
-        )
-        step_idx[e] += 1
+    fn = advance_parallel if y.shape[0] >= PARALLEL_MIN_ENVS else advance_serial
+    fn(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau, cfg,
+       offset, sig, n_sin, n_step, extra, has_extra, out, work)
 
 
 @njit(cache=True, parallel=True)
+def advance_parallel(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w,
+                     b, tau, cfg, offset, sig, n_sin, n_step, extra, has_extra, out, work):
+    """:func:`advance` over numba's threads (one environment per iteration)."""
+    for e in prange(y.shape[0]):
+        _advance_one(y[e], step_idx[e] * dt, dt, n_sub, n_obs, integrator, order, n, dim,
+                     nbr_idx[e], nbr_w[e], b[e], tau[e], cfg[e], offset[e], sig[e], n_sin,
+                     n_step, extra[e], has_extra, out[e], work[e])
+        step_idx[e] += 1
+
+
+@njit(cache=True)
+def advance_serial(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w,
+                   b, tau, cfg, offset, sig, n_sin, n_step, extra, has_extra, out, work):
+    """:func:`advance` on the calling thread."""
+    for e in range(y.shape[0]):
+        _advance_one(y[e], step_idx[e] * dt, dt, n_sub, n_obs, integrator, order, n, dim,
+                     nbr_idx[e], nbr_w[e], b[e], tau[e], cfg[e], offset[e], sig[e], n_sin,
+                     n_step, extra[e], has_extra, out[e], work[e])
+        step_idx[e] += 1
+
+
+@njit(cache=True)
 def observe(y, step_idx, dt, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, sig,
             n_sin, n_step, extra0, has_extra, out):
     """Fill ``out`` at the current time without advancing (used at reset)."""
     E = y.shape[0]
     S = y.shape[1]
-    for e in prange(E):
+    for e in range(E):
         sv = np.empty(sig.shape[1])
         dy = np.empty(S)
         u = np.empty((n, dim))

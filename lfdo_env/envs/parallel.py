@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-
-import numba
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
@@ -19,22 +16,6 @@ CONTROL_MODES = ("residual", "direct")
 ENV_OPTIONS = ("scenario", "control", "family", "residual_scale", "u_max", "w_pos", "w_vel",
                "w_u", "shared_reward", "obs_scale", "render_mode", "divergence_bound",
                "controller")
-
-
-@contextmanager
-def _single_thread():
-    """Run the core's ``parallel=True`` kernels on one numba thread (thread-local setting,
-    restored after). One environment gains nothing from threads, and on a loaded machine
-    the thread hand-off collapses throughput (measured: 130 vs 45 000 steps/s)."""
-    prev = numba.get_num_threads()
-    if prev == 1:
-        yield
-        return
-    numba.set_num_threads(1)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(prev)
 
 
 class LeaderFollowerParallelEnv(ParallelEnv):
@@ -147,9 +128,7 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         sc = self._draw_scenario()
         self.n, self.dim, self.order = sc.n, sc.dim, sc.order
         self.alpha = 1.0 if self.control == "residual" else 0.0
-        with _single_thread():
-            self.batch = Batch([instantiate(sc, self._rng)], controller=controller,
-                               alpha=self.alpha)
+        self.batch = Batch([instantiate(sc, self._rng)], controller=controller, alpha=self.alpha)
         self.controller = controller
         self.scenario = sc
         self.feats = ft.Features(self.batch, sc.duration, obs_scale, w_pos, w_vel, w_u,
@@ -190,8 +169,7 @@ class LeaderFollowerParallelEnv(ParallelEnv):
             self._rng = np.random.default_rng(seed)
         sc = self._draw_scenario()
         self.scenario = sc
-        with _single_thread():
-            self.batch.set_instance(0, instantiate(sc, self._rng))
+        self.batch.set_instance(0, instantiate(sc, self._rng))
         self.feats.refresh(0)
         self._n_steps = sc.n_steps
         self.agents = self.possible_agents[:]
@@ -249,8 +227,7 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         if self._act_scale != 1.0:
             arr *= self._act_scale
         self._offset[0] = arr
-        with _single_thread():
-            self.batch.step(self._offset)
+        self.batch.step(self._offset)
         f = self.feats
         f.compute()
         div = bool(f.div[0])

@@ -3,7 +3,7 @@
 are shared and noisy, so read ratios, not absolute numbers.
 
     python benchmarks/benchmark.py            # everything
-    python benchmarks/benchmark.py core       # only the core
+    python benchmarks/benchmark.py core       # only the core (also: env, ppo)
 """
 
 from __future__ import annotations
@@ -48,12 +48,80 @@ def bench_core(num_envs: int = 1024) -> None:
           f"{rate / 1e6:.2f} M follower-steps/s (target >= 5 M: ratio {rate / 5e6:.2f})")
 
 
+def _steps_per_second(env, n: int) -> float:
+    """ParallelEnv.step rate with fixed zero actions, resets included."""
+    env.reset(seed=0)
+    acts = {a: np.zeros(env.action_space(a).shape, env.action_space(a).dtype) for a in env.agents}
+    t = time.perf_counter()
+    for _ in range(n):
+        if not env.agents:
+            env.reset()
+        env.step(acts)
+    return n / (time.perf_counter() - t)
+
+
+def bench_env() -> None:
+    from lfdo_env import make_env
+
+    ours = make_env("paper")
+    _steps_per_second(ours, 100)
+    rate = max(_steps_per_second(ours, 20000) for _ in range(2))
+    line = (f"[env] paper ParallelEnv.step: {rate / 1e3:.1f} k steps/s "
+            f"(target >= 20 k: ratio {rate / 2e4:.2f})")
+    try:
+        from mpe2 import simple_spread_v3
+    except ImportError:
+        print(line + "; mpe2 not installed, no side-by-side")
+        return
+    mpe = simple_spread_v3.parallel_env(N=5, max_cycles=25, continuous_actions=True)
+    _steps_per_second(mpe, 100)
+    ref = max(_steps_per_second(mpe, 3000) for _ in range(2))
+    print(line + f"; MPE2 simple_spread (5 agents) {ref / 1e3:.2f} k steps/s; "
+          f"ratio lfdo / MPE2 = {rate / ref:.1f}")
+
+
+def bench_ppo(num_envs: int = 16, timesteps: int = 200_000) -> None:
+    """PPO ``learn`` throughput: our VecEnv vs SuperSuit over the ParallelEnv, same PPO."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from lfdo_env import make_env, make_vec_env
+
+    torch.set_num_threads(1)
+    kw = dict(family="train")
+    n = 5
+    hp = dict(n_steps=256, batch_size=4096, n_epochs=5, device="cpu", seed=0, verbose=0)
+
+    def rate(venv) -> float:
+        model = PPO("MlpPolicy", venv, **hp)
+        model.learn(num_envs * n * 256)  # warm-up rollout
+        t = time.perf_counter()
+        model.learn(timesteps, reset_num_timesteps=False)
+        return timesteps / (time.perf_counter() - t)
+
+    ours = rate(make_vec_env("paper", num_envs=num_envs, seed=0, **kw))
+    line = f"[ppo] PPO learn on make_vec_env ({num_envs} envs x 5 followers): {ours / 1e3:.1f} k steps/s"
+    try:
+        import supersuit as ss
+    except ImportError:
+        print(line + "; supersuit not installed, no side-by-side")
+        return
+    vec = ss.pettingzoo_env_to_vec_env_v1(make_env("paper", **kw))
+    theirs = rate(ss.concat_vec_envs_v1(vec, num_envs, num_cpus=0, base_class="stable_baselines3"))
+    print(line + f"; SuperSuit pettingzoo_env_to_vec_env_v1 + concat_vec_envs_v1 over the "
+          f"ParallelEnv: {theirs / 1e3:.1f} k steps/s; ratio {ours / theirs:.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("parts", nargs="*", default=["core", "env", "ppo"])
     args = parser.parse_args()
     if "core" in args.parts:
         bench_core()
+    if "env" in args.parts:
+        bench_env()
+    if "ppo" in args.parts:
+        bench_ppo()
 
 
 if __name__ == "__main__":

@@ -11,4 +11,16 @@ __version__ = "0.1.0"
 
 __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario", "Trajectory",
            "get_scenario", "list_scenarios", "make_graph", "register_scenario", "signals",
-           "simulate", "ConfigError", "GraphError", "make_env", "__version__"]
+           "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env", "__version__"]
+
+
+def __getattr__(name):
+    # The SB3 vector env needs stable-baselines3 (the [sb3] extra): import it on first use.
+    if name in ("make_vec_env", "LeaderFollowerVecEnv"):
+        try:
+            from .envs import vec_env
+        except ImportError as exc:
+            raise ImportError(f"lfdo_env.{name} needs stable-baselines3: pip install "
+                              f"'lfdo_env[sb3]' ({exc})") from None
+        return getattr(vec_env, name)
+    raise AttributeError(f"module 'lfdo_env' has no attribute {name!r}")

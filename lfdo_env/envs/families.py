@@ -39,6 +39,11 @@ from ..errors import ConfigError
 HELDOUT_SEEDS = range(10**6, 10**6 + 10**4)
 """Seeds for evaluation on held-out families (disjoint from the training range)."""
 
+VALIDATION_SEEDS = range(5 * 10**5, 5 * 10**5 + 10**4)
+"""Seeds for model selection on the ``train`` family: inside the training range but never
+drawn by a training run (those seed each environment's RNG with ``seed + e * N``), and
+disjoint from ``HELDOUT_SEEDS``, so choosing hyper-parameters never sees evaluation seeds."""
+
 FAMILY_FIELDS = ("graph", "n_followers", "graph_seed", "leader_links", "leader_input",
                  "leader_disturbance", "follower_disturbances", "x_init", "v_init")
 """Scenario fields a family draws (they cannot be overridden together with a family)."""

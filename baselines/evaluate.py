@@ -1,0 +1,418 @@
+"""Baseline evaluation: the paper's controller, its ablations and learned residuals, side
+by side on the paper's scenarios and on held-out scenario families.
+
+    lfdo-eval                                  # the whole default evaluation (< 2 min)
+    lfdo-eval --policies reference residual-ppo --scenarios paper heldout
+    lfdo-eval --model runs/my-residual/model.zip --out results/mine
+
+Policies: ``consensus``, ``no-u0-observer``, ``no-f0-observer``, ``no-fi-observer``
+(the core's baselines), ``reference`` (the paper's observer-based controller),
+``residual-ppo`` (the shipped residual, trained by ``lfdo-train``; see README) and any
+model given with ``--model PATH`` (an SB3 ``model.zip`` with its ``config.json``).
+
+Scenarios: ``paper`` (second order), ``paper-first-order`` (deterministic: one run each)
+and the families ``heldout``, ``ood-large``, ``ood-fast`` (second order, evaluated on
+the fixed seeds ``HELDOUT_SEEDS[:n_seeds]``, disjoint from training seeds). For model
+selection use ``--scenarios train``: the training family on ``VALIDATION_SEEDS``.
+
+Writes to ``--out`` (default ``results/``): ``results.csv`` (one row per policy, scenario
+and seed), ``summary.json`` (mean and std over seeds, and ratios to ``reference``),
+``tracking_error_paper.png`` (RMS tracking error against time, every policy, paper
+scenario), ``paper_figure_reference.png`` (the paper's figure for the reference) and
+``summary.png`` (mean RMS error per policy and scenario).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+CORE_POLICIES = ("consensus", "no-u0-observer", "no-f0-observer", "no-fi-observer", "reference")
+SHIPPED = {"residual-ppo": "residual-ppo"}
+"""Learned policies shipped with the package: name -> model stem in ``models/``; the file
+for a scenario of order k is ``models/<stem>-order<k>.zip`` (with ``.json`` beside it)."""
+DEFAULT_POLICIES = CORE_POLICIES + tuple(SHIPPED)
+FIXED = ("paper", "paper-first-order")
+FAMILIES = ("heldout", "ood-large", "ood-fast")
+DEFAULT_SCENARIOS = FIXED + FAMILIES
+MODELS_DIR = Path(__file__).resolve().parent / "models"
+COLUMNS = ("policy", "scenario", "seed", "order", "n_followers", "rms_error", "max_error",
+           "final_rms_error", "vel_rms_error", "effort", "u0_est_error", "f0_est_error",
+           "f_est_error", "v0_est_error", "v_est_error", "bound", "bound_held", "diverged",
+           "status")
+
+
+@dataclass(frozen=True)
+class Job:
+    policy: str
+    scenario: str
+    seed: int
+
+
+def model_paths(policy: str, order: int) -> tuple[Path, Path]:
+    """(model.zip, config.json) of a shipped name or a path, for a scenario of ``order``."""
+    if policy in SHIPPED:
+        stem = MODELS_DIR / f"{SHIPPED[policy]}-order{order}"
+        return stem.with_suffix(".zip"), stem.with_suffix(".json")
+    path = Path(policy)
+    return path, path.with_name("config.json") if path.name == "model.zip" else path.with_suffix(".json")
+
+
+def load_model(policy: str, order: int):
+    """``(model, config)`` or ``None`` when a shipped policy has no model for ``order``.
+
+    Raises ``ValueError`` naming the path for a missing or unreadable model or config.
+    """
+    zip_path, cfg_path = model_paths(policy, order)
+    if policy in SHIPPED and not zip_path.is_file():
+        return None
+    if not zip_path.is_file():
+        raise ValueError(f"model: no model file at {str(zip_path)!r}")
+    if not cfg_path.is_file():
+        raise ValueError(f"model: no config beside {str(zip_path)!r} (expected {str(cfg_path)!r}, "
+                         "written by lfdo-train)")
+    try:
+        config = json.loads(cfg_path.read_text())
+        config["env_kwargs"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"model: config {str(cfg_path)!r} is corrupt or incomplete ({exc})") from None
+    from stable_baselines3 import PPO, SAC
+
+    cls = SAC if config.get("algo") == "sac" else PPO
+    try:
+        model = cls.load(zip_path, device="cpu")
+    except Exception as exc:  # SB3 raises many kinds for a bad zip
+        raise ValueError(f"model: could not load {str(zip_path)!r}: {type(exc).__name__}: {exc}") from None
+    return model, config
+
+
+_CACHE: dict = {}
+
+
+def _cached_model(policy: str, order: int):
+    key = (policy, order)
+    if key not in _CACHE:
+        _CACHE[key] = load_model(policy, order)
+    return _CACHE[key]
+
+
+def make_eval_env(scenario: str, controller: str = "reference", **env_kw):
+    """The env of one evaluation episode; fixed scenarios or a family on the paper base."""
+    from lfdo_env import make_env
+
+    if scenario in FIXED:
+        return make_env(scenario, controller=controller, **env_kw)
+    return make_env("paper", family=scenario, controller=controller, **env_kw)
+
+
+def run_episode(job: Job) -> dict:
+    """Roll one episode and compute its metrics (a row of results.csv)."""
+    import lfdo_env as L
+    from lfdo_env.baselines.train_residual import normalize_obs
+    from lfdo_env.core import kernel as kn
+    from lfdo_env.envs.families import HELDOUT_SEEDS, VALIDATION_SEEDS
+
+    order = L.get_scenario(job.scenario).order if job.scenario in FIXED else 2
+    row = {c: "" for c in COLUMNS}
+    row.update(policy=job.policy, scenario=job.scenario, seed=job.seed, order=order)
+    model = config = None
+    env_kw: dict = {}
+    if job.policy not in CORE_POLICIES:
+        loaded = _cached_model(job.policy, order)
+        if loaded is None:
+            row["status"] = f"no shipped model for order {order}"
+            return row
+        model, config = loaded
+        env_kw = {k: v for k, v in config["env_kwargs"].items()
+                  if k in ("control", "residual_scale", "u_max", "w_pos", "w_vel", "w_u")}
+    controller = job.policy if job.policy in CORE_POLICIES else "reference"
+    env = make_eval_env(job.scenario, controller=controller, **env_kw)
+    if model is not None and model.observation_space.shape != env.observation_space(env.possible_agents[0]).shape:
+        row["status"] = "observation shape mismatch (model trained for another order/dim)"
+        return row
+    seeds = VALIDATION_SEEDS if job.scenario == "train" else HELDOUT_SEEDS
+    seed = seeds[job.seed] if job.scenario not in FIXED else None
+    obs, _ = env.reset(seed=seed)
+    b = env.batch
+    sc = env.scenario
+    T = sc.n_steps + 1
+    n, d = b.n, b.dim
+    err = np.zeros((T, n))
+    verr = np.zeros((T, n))
+    u2 = np.zeros((T, n))
+    est = {k: np.zeros(T) for k in ("u0", "f0", "f", "v0", "v")}
+    agents = env.possible_agents
+    zero = {a: np.zeros(d, np.float32) for a in agents}
+
+    def snap(k):
+        x0, x = b.block("x0")[0], b.block("x")[0]
+        err[k] = np.linalg.norm(x - x0, axis=1)
+        u2[k] = (b.out[0, kn.OUT_U] ** 2).sum(axis=1)
+        sv = b.signal_values(0, b.t[:1])[0]  # (N + 2, D): u0, f0, f_i
+        est["u0"][k] = np.sqrt(np.mean((b.out[0, kn.OUT_U0] - sv[0]) ** 2))
+        est["f0"][k] = np.sqrt(np.mean((b.out[0, kn.OUT_F0] - sv[1]) ** 2))
+        est["f"][k] = np.sqrt(np.mean((b.out[0, kn.OUT_F] - sv[2:]) ** 2))
+        if b.order == 2:
+            v0, v = b.block("v0")[0], b.block("v")[0]
+            verr[k] = np.linalg.norm(v - v0, axis=1)
+            est["v0"][k] = np.sqrt(np.mean((b.out[0, kn.OUT_V0] - v0) ** 2))
+            est["v"][k] = np.sqrt(np.mean((b.out[0, kn.OUT_V] - v) ** 2))
+
+    snap(0)
+    diverged = False
+    k = 0
+    while env.agents:
+        if model is None:
+            actions = zero
+        else:
+            stacked = normalize_obs(np.stack([obs[a] for a in agents]), config)
+            act, _ = model.predict(stacked, deterministic=True)
+            actions = dict(zip(agents, act))
+        obs, _, term, _, _ = env.step(actions)
+        k += 1
+        snap(k)
+        if any(term.values()):
+            diverged = True
+            break
+    k1 = k + 1
+    err, verr, u2 = err[:k1], verr[:k1], u2[:k1]
+    tail = slice(int(0.8 * (T - 1)), k1)
+    row.update(
+        n_followers=n,
+        rms_error=float(np.sqrt(np.mean(err ** 2))),
+        max_error=float(err.max()),
+        final_rms_error=float(np.sqrt(np.mean(err[tail] ** 2))),
+        vel_rms_error=float(np.sqrt(np.mean(verr ** 2))) if b.order == 2 else "",
+        effort=float(((u2[:-1] + u2[1:]) * (sc.dt / 2)).sum(axis=0).mean()),  # mean_i int |u_i|^2
+        u0_est_error=float(np.sqrt(np.mean(est["u0"][:k1] ** 2))),
+        f0_est_error=float(np.sqrt(np.mean(est["f0"][:k1] ** 2))),
+        f_est_error=float(np.sqrt(np.mean(est["f"][:k1] ** 2))),
+        v0_est_error=float(np.sqrt(np.mean(est["v0"][:k1] ** 2))) if b.order == 2 else "",
+        v_est_error=float(np.sqrt(np.mean(est["v"][:k1] ** 2))) if b.order == 2 else "",
+        diverged=diverged, status="ok" if not diverged else "diverged")
+    if b.order == 1:
+        try:
+            bound = L.theory.first_order_bound(sc)
+            total = np.sqrt((err[tail] ** 2).sum(axis=1))  # ||e(t)|| stacked over followers
+            row.update(bound=float(bound), bound_held=bool(total.max() <= bound))
+        except ValueError:
+            pass
+    row["_curve"] = np.sqrt(np.mean(err ** 2, axis=1))  # RMS over followers, per time
+    row["_dt"] = sc.dt
+    return row
+
+
+def _init_worker():
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+def run_jobs(jobs: list, workers: int, progress: bool = True) -> list:
+    """Run every job, spread over ``workers`` processes, with a progress bar."""
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm comes with the sb3 extra
+        def tqdm(it, **_):
+            return it
+    if workers <= 1:
+        _init_worker()
+        return [run_episode(j) for j in tqdm(jobs, desc="episodes", disable=not progress)]
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")  # safe with torch and numba threads
+    with ctx.Pool(workers, initializer=_init_worker) as pool:
+        return list(tqdm(pool.imap(run_episode, jobs, chunksize=1), total=len(jobs),
+                         desc="episodes", disable=not progress))
+
+
+def summarise(rows: list) -> dict:
+    """Mean and std over seeds per (policy, scenario), and ratios to the reference."""
+    metrics = ("rms_error", "max_error", "final_rms_error", "vel_rms_error", "effort",
+               "u0_est_error", "f0_est_error", "f_est_error")
+    out: dict = {}
+    for r in rows:
+        if r["status"] not in ("ok", "diverged"):
+            continue
+        cell = out.setdefault(r["policy"], {}).setdefault(r["scenario"], {"seeds": 0, "diverged": 0})
+        cell["seeds"] += 1
+        cell["diverged"] += int(r["diverged"])
+        for m in metrics:
+            if r[m] != "":
+                cell.setdefault("_" + m, []).append(r[m])
+        if r["bound_held"] != "":
+            cell.setdefault("_bound_held", []).append(bool(r["bound_held"]))
+    for pol in out.values():
+        for cell in pol.values():
+            for key in [k for k in cell if k.startswith("_")]:
+                vals = cell.pop(key)
+                if key == "_bound_held":
+                    cell["bound_held"] = all(vals)
+                else:
+                    cell[key[1:]] = {"mean": float(np.mean(vals)), "std": float(np.std(vals))}
+    ref = out.get("reference", {})
+    for name, pol in out.items():
+        for scen, cell in pol.items():
+            if scen in ref and "rms_error" in cell:
+                r = ref[scen]
+                cell["rms_ratio_to_reference"] = cell["rms_error"]["mean"] / r["rms_error"]["mean"]
+                cell["effort_ratio_to_reference"] = cell["effort"]["mean"] / r["effort"]["mean"]
+    return out
+
+
+def print_table(summary: dict, scenarios: list, file=sys.stdout) -> None:
+    """Mean RMS tracking error (+- std over seeds) and its ratio to the reference."""
+    cols = [s for s in scenarios if any(s in p for p in summary.values())]
+    w = 22
+    print("\nRMS position tracking error, mean +- std over seeds (x ratio to reference; "
+          "effort ratio in brackets)", file=file)
+    print("policy".ljust(18) + "".join(c.rjust(w) for c in cols), file=file)
+    for name, pol in summary.items():
+        line = name.ljust(18)
+        for c in cols:
+            cell = pol.get(c)
+            if cell is None or "rms_error" not in cell:
+                line += "n/a".rjust(w)
+                continue
+            m = cell["rms_error"]
+            txt = f"{m['mean']:.3g}+-{m['std']:.2g}"
+            if "rms_ratio_to_reference" in cell and name != "reference":
+                txt += f" x{cell['rms_ratio_to_reference']:.2f}[{cell['effort_ratio_to_reference']:.2f}]"
+            if cell.get("diverged"):
+                txt += f" !{cell['diverged']}div"
+            line += txt.rjust(w)
+        print(line, file=file)
+
+
+def write_outputs(rows: list, summary: dict, out: Path, scenarios: list) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "results.csv", "w", newline="") as fh:
+        wr = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
+        wr.writeheader()
+        for r in rows:
+            wr.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()
+                         if k in COLUMNS})
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    try:
+        from lfdo_env import plotting
+    except ImportError:
+        return
+    curves = {r["policy"]: (np.arange(len(r["_curve"])) * r["_dt"], r["_curve"])
+              for r in rows if r["scenario"] == "paper" and "_curve" in r}
+    if curves:
+        plotting.plot_tracking_errors(curves, out / "tracking_error_paper.png",
+                                      title="paper scenario: RMS tracking error over followers")
+    _summary_plot(summary, scenarios, out / "summary.png")
+
+
+def _summary_plot(summary: dict, scenarios: list, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    pols = list(summary)
+    cols = [s for s in scenarios if any(s in summary[p] for p in pols)]
+    if not pols or not cols:
+        return
+    fig = Figure(figsize=(1.6 + 1.7 * len(cols), 4))
+    ax = fig.add_subplot()
+    width = 0.8 / len(pols)
+    for k, p in enumerate(pols):
+        means = [summary[p].get(c, {}).get("rms_error", {}).get("mean", np.nan) for c in cols]
+        stds = [summary[p].get(c, {}).get("rms_error", {}).get("std", 0.0) for c in cols]
+        ax.bar(np.arange(len(cols)) + (k - (len(pols) - 1) / 2) * width, means, width,
+               yerr=stds, label=p, capsize=2)
+    ax.set_xticks(np.arange(len(cols)), cols)
+    ax.set_yscale("log")
+    ax.set_ylabel("RMS tracking error (mean over seeds)")
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(prog="lfdo-eval", description=__doc__.split("\n\n")[0])
+    p.add_argument("--policies", nargs="+", default=list(DEFAULT_POLICIES),
+                   help=f"policy names (default: all of {list(DEFAULT_POLICIES)})")
+    p.add_argument("--model", action="append", default=[],
+                   help="path of an SB3 model.zip trained by lfdo-train (repeatable)")
+    p.add_argument("--scenarios", nargs="+", default=list(DEFAULT_SCENARIOS),
+                   help=f"scenarios and families (default: {list(DEFAULT_SCENARIOS)})")
+    p.add_argument("--n-seeds", type=int, default=5, help="seeds per family (default 5)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="processes (default: all cores)")
+    p.add_argument("--out", default="results", help="output directory (default results/)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--no-figure", action="store_true", help="skip the paper figure")
+    return p.parse_args(argv)
+
+
+def validate(args) -> list:
+    from lfdo_env.envs.families import list_families
+    from lfdo_env.errors import ConfigError
+
+    known = set(FIXED) | set(list_families())
+    for s in args.scenarios:
+        if s not in known:
+            raise ConfigError(f"scenarios: unknown scenario {s!r}; expected some of {sorted(known)}")
+    policies = list(dict.fromkeys(args.policies + args.model))
+    for p in policies:
+        if p not in DEFAULT_POLICIES and p not in args.model:
+            raise ConfigError(f"policies: unknown policy {p!r}; expected some of "
+                              f"{list(DEFAULT_POLICIES)} or a model path via --model")
+    for m in args.model:  # fail fast, before spawning workers
+        for order in (1, 2):
+            try:
+                load_model(m, order)
+                break
+            except ValueError:
+                if order == 2:
+                    raise
+    if args.n_seeds < 1:
+        raise ConfigError(f"n_seeds: expected a positive integer, got {args.n_seeds}")
+    return policies
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    try:
+        policies = validate(args)
+    except ValueError as exc:
+        print(f"lfdo-eval: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    jobs = [Job(p, s, k) for p in policies for s in args.scenarios
+            for k in (range(1) if s in FIXED else range(args.n_seeds))]
+    t0 = time.perf_counter()
+    rows = run_jobs(jobs, max(1, min(args.workers, len(jobs))), not args.no_progress)
+    summary = summarise(rows)
+    out = Path(args.out)
+    write_outputs(rows, summary, out, args.scenarios)
+    if not args.no_figure and "paper" in args.scenarios and "reference" in policies:
+        try:
+            import lfdo_env as L
+            from lfdo_env import plotting
+
+            plotting.paper_figure(L.simulate("paper"), out / "paper_figure_reference.png")
+        except ImportError:
+            pass
+    print_table(summary, args.scenarios)
+    skipped = sorted({(r["policy"], r["status"]) for r in rows if r["status"] not in ("ok", "diverged")})
+    for pol, why in skipped:
+        print(f"note: {pol}: {why}")
+    print(f"\n{len(rows)} episodes in {time.perf_counter() - t0:.0f} s; wrote {out}/results.csv, "
+          f"summary.json and plots")
+    return summary
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,223 @@
+"""A parameter-sharing stable-baselines3 ``VecEnv`` over the batched core.
+
+``make_vec_env(scenario, num_envs=E, ...)`` holds ``E`` leader-follower systems in one
+:class:`~lfdo_env.core.system.Batch` and exposes their ``E * N`` followers as SB3 slots:
+slot ``e * N + i`` is follower ``i + 1`` of environment ``e``. One shared policy acts for
+every follower on its local observation (the same observation, action and reward as
+:class:`~lfdo_env.envs.parallel.LeaderFollowerParallelEnv`, computed by the same
+:mod:`~lfdo_env.envs.features` functions). No subprocesses: a step is one array
+computation.
+
+SB3 contract, as ``DummyVecEnv`` honours it:
+
+- When environment ``e`` ends (truncated at its duration or terminated on divergence),
+  all its N slots report ``done``; each slot's ``info`` carries
+  ``"terminal_observation"`` (the last observation of the finished episode) and
+  ``"TimeLimit.truncated"`` (``True`` when the time limit, not divergence, ended it), and
+  the environment is reset at once (a new scenario drawn from its family), its new
+  observation returned in ``obs``.
+- ``seed(s)`` (inherited) sets slot seeds ``s + idx``; environment ``e`` is seeded with
+  the seed of its first slot, ``s + e * N``, at the next ``reset()``.
+- ``get_attr`` / ``set_attr`` / ``env_method`` act on per-slot views that know
+  ``env_index``, ``agent`` and ``scenario`` and fall back to the shared options
+  (``control``, ``residual_scale``, ``render_mode``, ...).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from ..core import kernel as kn
+from ..core.system import Batch, instantiate
+from ..errors import ConfigError
+from . import features as ft
+from .parallel import LeaderFollowerParallelEnv
+
+
+class _Slot:
+    """The view of one SB3 slot (one follower of one environment)."""
+
+    def __init__(self, vec: "LeaderFollowerVecEnv", index: int):
+        self._vec = vec
+        self.index = index
+
+    @property
+    def env_index(self) -> int:
+        return self.index // self._vec.n
+
+    @property
+    def agent(self) -> str:
+        return f"follower_{self.index % self._vec.n + 1}"
+
+    @property
+    def scenario(self):
+        return self._vec.scenarios[self.env_index]
+
+    def get_wrapper_attr(self, name: str):
+        return getattr(self, name)
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self._vec.prototype, name)
+
+
+class LeaderFollowerVecEnv(VecEnv):
+    """``E`` environments x ``N`` followers as ``E * N`` SB3 slots (parameter sharing).
+
+    Parameters are those of :func:`lfdo_env.make_env` plus ``num_envs`` (E) and ``seed``.
+    Observations are float32 ``(E * N, obs_dim)``, actions ``(E * N, dim)``, rewards each
+    follower's own (or the team mean with ``shared_reward=True``).
+    """
+
+    def __init__(self, scenario="paper", num_envs: int = 8, seed: int | None = None, **kwargs):
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ConfigError(f"num_envs: expected a positive integer, got {num_envs!r}")
+        # The ParallelEnv validates every option and defines the spaces; we reuse it.
+        proto = LeaderFollowerParallelEnv(scenario, **kwargs)
+        self.prototype = proto
+        self.n, self.dim, self.E = proto.n, proto.dim, int(num_envs)
+        self.control, self.family = proto.control, proto.family
+        self.base_scenario = proto.base_scenario
+        # Unseeded environments draw from fresh entropy; ``seed`` takes effect at the first
+        # reset(), through SB3's own seed() (slot seeds seed + idx).
+        self._rngs = [np.random.default_rng() for _ in range(self.E)]
+        self.scenarios = [self._draw(e) for e in range(self.E)]
+        self.batch = Batch([instantiate(s, self._rngs[e]) for e, s in enumerate(self.scenarios)],
+                           controller=proto.controller, alpha=proto.alpha)
+        pf = proto.feats
+        self.feats = ft.Features(self.batch, 1.0, pf.obs_scale, pf.w_pos, pf.w_vel, pf.w_u,
+                                 pf.shared_reward, pf.divergence_bound)
+        self._act_hi = proto._act_hi
+        self._act_scale = proto._act_scale
+        self._n_steps = np.array([s.n_steps for s in self.scenarios])
+        agent = proto.possible_agents[0]
+        self._slots = [_Slot(self, k) for k in range(self.E * self.n)]
+        self._offset = np.zeros((self.E, self.n, self.dim))
+        self._actions = None
+        super().__init__(self.E * self.n, proto.observation_space(agent), proto.action_space(agent))
+        if seed is not None:
+            self.seed(seed)
+
+    # -- episodes --------------------------------------------------------------------------
+    def _draw(self, e: int):
+        if self.family is None:
+            return self.base_scenario
+        return self.family.sample(self._rngs[e], self.base_scenario)
+
+    def _reset_env(self, e: int) -> None:
+        sc = self._draw(e)
+        self.scenarios[e] = sc
+        self.batch.set_instance(e, instantiate(sc, self._rngs[e]))
+        self.feats.refresh(e)
+        self._n_steps[e] = sc.n_steps
+
+    def reset(self) -> np.ndarray:
+        for e in range(self.E):
+            s = self._seeds[e * self.n]
+            if s is not None:
+                self._rngs[e] = np.random.default_rng(s)
+            self._reset_env(e)
+        self._reset_seeds()
+        self._reset_options()
+        self.feats.compute()
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return self._obs()
+
+    def _obs(self) -> np.ndarray:
+        return self.feats.obs.reshape(self.num_envs, -1).astype(np.float32)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape == (self.num_envs,) and self.dim == 1:
+            a = a[:, None]
+        if a.shape != (self.num_envs, self.dim):
+            raise ConfigError(f"actions: expected shape ({self.num_envs}, {self.dim}) but found "
+                              f"{np.shape(actions)}")
+        if not np.isfinite(a).all():
+            bad = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
+            raise ConfigError(f"actions[{bad}]: every entry must be finite, got {a[bad].tolist()}")
+        self._actions = a
+
+    def step_wait(self):
+        if self._actions is None:
+            raise ConfigError("actions: step_wait() called without step_async()")
+        a = np.clip(self._actions, -self._act_hi, self._act_hi) * self._act_scale
+        self._actions = None
+        self._offset[...] = a.reshape(self.E, self.n, self.dim)
+        self.batch.step(self._offset)
+        f = self.feats
+        f.compute()
+        obs = self._obs()
+        rewards = f.rew.reshape(-1).astype(np.float32)
+        diverged = f.div.copy()
+        ended = diverged | (self.batch.step_idx >= self._n_steps)
+        dones = np.repeat(ended, self.n)
+        infos: list[dict] = [{} for _ in range(self.num_envs)]
+        if ended.any():
+            for e in np.flatnonzero(ended):
+                for i in range(self.n):
+                    k = e * self.n + i
+                    infos[k]["terminal_observation"] = obs[k].copy()
+                    infos[k]["TimeLimit.truncated"] = not bool(diverged[e])
+                    infos[k]["diverged"] = bool(diverged[e])
+                self._reset_env(int(e))
+            f.compute()
+            fresh = self._obs()
+            rows = np.repeat(ended, self.n)
+            obs[rows] = fresh[rows]
+        return obs, rewards, dones, infos
+
+    # -- the paper's controller as a policy ------------------------------------------------
+    def reference_actions(self) -> np.ndarray:
+        """Actions (E * N, dim) that make every slot follow the paper's controller: zeros in
+        residual mode, the reference input ``u_ref`` at the current time in direct mode."""
+        if self.control == "residual":
+            return np.zeros((self.num_envs, self.dim), dtype=np.float32)
+        u = self.batch.out[:, kn.OUT_UREF].reshape(self.num_envs, self.dim)
+        return np.clip(u, -self._act_hi, self._act_hi).astype(np.float32)
+
+    # -- SB3 plumbing ------------------------------------------------------------------------
+    def _targets(self, indices) -> list:
+        if indices is None:
+            return self._slots
+        if isinstance(indices, (int, np.integer)):
+            indices = [indices]
+        return [self._slots[int(i)] for i in indices]
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(s, attr_name) for s in self._targets(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        for s in self._targets(indices):
+            setattr(s, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        return [getattr(s, method_name)(*method_args, **method_kwargs) for s in self._targets(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._targets(indices)]
+
+    def close(self) -> None:
+        self.prototype.close()
+
+    def __repr__(self) -> str:
+        return (f"LeaderFollowerVecEnv(num_envs={self.E}, followers={self.n}, slots={self.num_envs}, "
+                f"control={self.control!r}, family={getattr(self.family, 'name', None)!r})")
+
+
+def make_vec_env(scenario="paper", num_envs: int = 8, control: str = "residual",
+                 seed: int | None = None, **kwargs) -> LeaderFollowerVecEnv:
+    """An SB3 ``VecEnv`` with ``num_envs * N`` follower slots sharing one policy.
+
+    >>> venv = make_vec_env("paper", num_envs=4, family="train", seed=0)
+    >>> venv.num_envs
+    20
+    """
+    return LeaderFollowerVecEnv(scenario, num_envs=num_envs, control=control, seed=seed, **kwargs)
+
+
+__all__ = ["LeaderFollowerVecEnv", "make_vec_env"]

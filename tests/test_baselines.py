@@ -1,0 +1,224 @@
+"""The SB3 vector env against SB3's contract, and the training and evaluation scripts."""
+
+import csv
+import json
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import lfdo_env as L  # noqa: E402
+from lfdo_env import make_env, make_vec_env  # noqa: E402
+from lfdo_env.baselines import evaluate as ev  # noqa: E402
+
+
+def _single(seed, **kw):
+    env = make_env("paper", **kw)
+    obs, _ = env.reset(seed=seed)
+    return env, np.stack([obs[a] for a in env.possible_agents])
+
+
+@pytest.mark.parametrize("kw", [dict(family="train"), dict(family="ood-fast", order=1),
+                                dict(control="direct", family="heldout")])
+def test_slots_match_single_envs_and_seed_plus_idx(kw):
+    E, seed = 3, 11
+    venv = make_vec_env("paper", num_envs=E, duration=1.0, **kw)
+    venv.seed(seed)
+    obs = venv.reset()
+    n = venv.n
+    assert obs.shape == (E * n, venv.observation_space.shape[0]) and obs.dtype == np.float32
+    rng = np.random.default_rng(0)
+    singles = [_single(seed + e * n, duration=1.0, **kw) for e in range(E)]
+    for e, (_, o) in enumerate(singles):
+        np.testing.assert_array_equal(obs[e * n:(e + 1) * n], o)
+    lo, hi = venv.action_space.low, venv.action_space.high
+    for _ in range(5):
+        act = rng.uniform(lo, hi, size=(E * n, venv.dim)).astype(np.float32)
+        obs, rew, done, infos = venv.step(act)
+        for e, (env, _) in enumerate(singles):
+            o, r, _, _, _ = env.step(dict(zip(env.possible_agents, act[e * n:(e + 1) * n])))
+            np.testing.assert_array_equal(obs[e * n:(e + 1) * n], np.stack(list(o.values())))
+            np.testing.assert_allclose(rew[e * n:(e + 1) * n], list(r.values()), rtol=1e-6)
+        assert rew.dtype == np.float32 and done.dtype == bool and len(infos) == E * n
+
+
+def test_terminal_observation_and_autoreset():
+    venv = make_vec_env("paper", num_envs=2, family="train", duration=0.2, seed=3)  # 4 steps
+    venv.reset()
+    env, _ = _single(3, family="train", duration=0.2)
+    zeros = np.zeros((venv.num_envs, 1), np.float32)
+    for k in range(4):
+        obs, _, done, infos = venv.step(zeros)
+        o, _, _, trunc, _ = env.step({a: np.zeros(1, np.float32) for a in env.possible_agents})
+        if k < 3:
+            assert not done.any() and all("terminal_observation" not in i for i in infos)
+    assert done.all() and all(trunc.values())
+    n = venv.n
+    for i in range(n):
+        assert infos[i]["TimeLimit.truncated"] is True and infos[i]["diverged"] is False
+        np.testing.assert_array_equal(infos[i]["terminal_observation"], o[env.possible_agents[i]])
+    # the returned observation is the first of the next episode (t = 0 again)
+    assert np.all(obs[:, -1] == 0.0)
+    assert not np.array_equal(obs[:n], infos[0]["terminal_observation"][None].repeat(n, 0))
+
+
+def test_divergence_terminates_without_timelimit_flag():
+    venv = make_vec_env("paper", num_envs=2, duration=5.0, divergence_bound=5.0, seed=0)
+    venv.reset()
+    for _ in range(100):
+        obs, rew, done, infos = venv.step(np.ones((venv.num_envs, 1), np.float32))
+        if done.any():
+            break
+    assert done.any() and np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
+    k = int(np.flatnonzero(done)[0])
+    assert infos[k]["TimeLimit.truncated"] is False and infos[k]["diverged"] is True
+
+
+def test_attrs_methods_and_bad_actions():
+    venv = make_vec_env("paper", num_envs=2, family="train", duration=1.0, seed=0)
+    venv.reset()
+    assert venv.get_attr("agent", [0, 6]) == ["follower_1", "follower_2"]
+    assert venv.get_attr("env_index", [4, 5]) == [0, 1]
+    assert venv.get_attr("render_mode") == [None] * 10
+    assert venv.get_attr("scenario", [7])[0] is venv.scenarios[1]
+    venv.set_attr("tag", "x", [1])
+    assert venv.get_attr("tag", [1]) == ["x"]
+    assert venv.env_method("get_wrapper_attr", "agent", indices=[3]) == ["follower_4"]
+    assert venv.env_is_wrapped(object) == [False] * 10
+    np.testing.assert_array_equal(venv.reference_actions(), np.zeros((10, 1)))
+    with pytest.raises(ValueError, match=r"^actions\[2\]"):
+        bad = np.zeros((10, 1))
+        bad[2] = np.nan
+        venv.step(bad)
+    with pytest.raises(ValueError, match=r"^actions: expected shape"):
+        venv.step(np.zeros((3, 1)))
+    with pytest.raises(ValueError, match="^num_envs"):
+        make_vec_env("paper", num_envs=0)
+    with pytest.raises(ValueError, match="^family"):
+        make_vec_env("paper", num_envs=1, family="nope")
+
+
+def test_direct_reference_actions_reproduce_the_paper_controller_closely():
+    venv = make_vec_env("paper", num_envs=1, control="direct", duration=20.0, seed=0)
+    venv.reset()
+    xs = []
+    for _ in range(399):  # the 400th step ends the episode and resets
+        venv.step(venv.reference_actions())
+        xs.append(venv.batch.block("x")[0].copy())
+    ref = L.simulate("paper", duration=20.0)
+    assert np.abs(np.array(xs) - ref.x[1:400]).max() < 0.3
+
+
+def test_short_ppo_learn_on_the_vec_env():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    venv = VecMonitor(make_vec_env("paper", num_envs=2, family="train", duration=1.0, seed=0))
+    model = PPO("MlpPolicy", venv, n_steps=40, batch_size=100, n_epochs=1, seed=0, device="cpu")
+    model.learn(800)
+    assert model.num_timesteps >= 800
+    act, _ = model.predict(venv.reset(), deterministic=True)
+    assert act.shape == (10, 1) and np.all(np.isfinite(act))
+
+
+# ------------------------------------------------------------------ scripts end to end
+def _run(args, cwd):
+    return subprocess.run([sys.executable, "-m"] + args, cwd=cwd, capture_output=True, text=True,
+                          timeout=600)
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    out = tmp_path_factory.mktemp("train") / "tiny"
+    res = _run(["lfdo_env.baselines.train_residual", "--total-timesteps", "1200", "--num-envs", "2",
+                "--n-steps", "40", "--batch-size", "100", "--n-epochs", "1", "--duration", "2.0",
+                "--checkpoint-freq", "400", "--no-progress-bar", "--out", str(out)], out.parent)
+    assert res.returncode == 0, res.stderr[-2000:]
+    return out
+
+
+def test_training_script_writes_model_config_curve_and_checkpoints(tiny_model):
+    for f in ("model.zip", "config.json", "training_curve.csv", "training_curve.png"):
+        assert (tiny_model / f).stat().st_size > 0, f
+    cfg = json.loads((tiny_model / "config.json").read_text())
+    assert cfg["env_kwargs"]["family"] == "train" and cfg["algo"] == "ppo"
+    assert len(cfg["obs_norm"]["mean"]) == cfg["obs_dim"]
+    ckpts = sorted((tiny_model / "checkpoints").glob("ckpt_*_steps.zip"))
+    assert ckpts and all(c.with_suffix(".json").is_file() for c in ckpts)
+
+
+def test_training_resumes_from_a_checkpoint(tiny_model, tmp_path):
+    ckpt = sorted((tiny_model / "checkpoints").glob("ckpt_*_steps.zip"))[-1]
+    res = _run(["lfdo_env.baselines.train_residual", "--resume", str(ckpt), "--total-timesteps",
+                "400", "--num-envs", "2", "--n-steps", "40", "--batch-size", "100", "--duration",
+                "2.0", "--checkpoint-freq", "0", "--no-progress-bar", "--out", str(tmp_path / "r")],
+               tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    cfg = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert cfg["follower_steps"] > int(ckpt.stem.split("_")[1])
+
+
+def test_evaluation_script_end_to_end(tiny_model, tmp_path):
+    out = tmp_path / "res"
+    res = _run(["lfdo_env.baselines.evaluate", "--policies", "reference", "consensus",
+                "--model", str(tiny_model / "model.zip"), "--scenarios", "paper", "heldout",
+                "--n-seeds", "2", "--workers", "2", "--no-progress", "--out", str(out)], tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert {"policy", "scenario", "seed", "rms_error", "max_error", "final_rms_error",
+            "effort"} <= set(rows[0])
+    assert len(rows) == 3 * (1 + 2)
+    ref = [r for r in rows if r["policy"] == "reference" and r["scenario"] == "paper"][0]
+    tr = L.simulate("paper")
+    assert float(ref["rms_error"]) == pytest.approx(np.sqrt(np.mean(tr.tracking_error ** 2)), rel=1e-5)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["consensus"]["paper"]["rms_ratio_to_reference"] > 2
+    for png in ("tracking_error_paper.png", "paper_figure_reference.png", "summary.png"):
+        assert (out / png).stat().st_size > 0
+    assert "RMS position tracking error" in res.stdout
+
+
+def test_first_order_metrics_report_theorem1_bound():
+    row = ev.run_episode(ev.Job("reference", "paper-first-order", 0))
+    assert row["status"] == "ok" and row["bound_held"] is True
+    assert row["bound"] == pytest.approx(L.theory.first_order_bound("paper-first-order"))
+
+
+def test_shipped_model_loads_and_acts():
+    loaded = ev.load_model("residual-ppo", 2)
+    assert loaded is not None, "the shipped residual-ppo model is missing"
+    model, cfg = loaded
+    env = make_env("paper", **{k: v for k, v in cfg["env_kwargs"].items()
+                               if k in ("control", "residual_scale")})
+    obs, _ = env.reset()
+    from lfdo_env.baselines.train_residual import normalize_obs
+
+    act, _ = model.predict(normalize_obs(np.stack(list(obs.values())), cfg), deterministic=True)
+    assert act.shape == (5, 1) and np.all(np.abs(act) <= 1)
+
+
+def test_missing_and_corrupt_models_get_clear_errors(tmp_path, tiny_model):
+    with pytest.raises(ValueError, match="^model: no model file"):
+        ev.load_model(str(tmp_path / "nope.zip"), 2)
+    bad = tmp_path / "bad" / "model.zip"
+    bad.parent.mkdir()
+    bad.write_bytes(b"not a zip at all")
+    with pytest.raises(ValueError, match="^model: no config"):
+        ev.load_model(str(bad), 2)
+    (bad.parent / "config.json").write_text((tiny_model / "config.json").read_text())
+    with pytest.raises(ValueError, match="^model: could not load"):
+        ev.load_model(str(bad), 2)
+    with zipfile.ZipFile(bad, "w") as z:
+        z.writestr("data", "{broken")
+    with pytest.raises(ValueError, match="^model: could not load"):
+        ev.load_model(str(bad), 2)
+    (bad.parent / "config.json").write_text("{not json")
+    with pytest.raises(ValueError, match="^model: config .* corrupt"):
+        ev.load_model(str(bad), 2)
+    res = _run(["lfdo_env.baselines.evaluate", "--model", str(tmp_path / "missing.zip"),
+                "--scenarios", "paper"], tmp_path)
+    assert res.returncode == 2 and "model: no model file" in res.stderr

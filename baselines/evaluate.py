@@ -383,7 +383,13 @@ def validate(args) -> list:
     return policies
 
 
-def main(argv=None) -> dict:
+def main(argv=None) -> None:
+    """Console entry point (``lfdo-eval``); see :func:`evaluate` for the Python API."""
+    evaluate(argv)
+
+
+def evaluate(argv=None) -> dict:
+    """Run the evaluation with command-line style ``argv``; returns the summary."""
     args = parse_args(argv)
     try:
         policies = validate(args)

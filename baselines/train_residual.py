@@ -148,7 +148,13 @@ def check_args(args: Args) -> None:
         raise ConfigError(f"resume: no checkpoint file at {args.resume!r}")
 
 
-def main(argv=None) -> Path:
+def main(argv=None) -> None:
+    """Console entry point (``lfdo-train``); see :func:`train` for the Python API."""
+    train(argv)
+
+
+def train(argv=None) -> Path:
+    """Train with command-line style ``argv``; returns the path of the saved model."""
     args = parse_args(argv)
     check_args(args)
     import torch

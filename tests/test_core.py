@@ -403,3 +403,35 @@ def test_bad_names():
     with pytest.raises(ValueError, match="^graph: the leader is not globally reachable"):
         L.make_graph(np.array([[0, 1, 0, 0], [1, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 0]]),
                      leader_links=[1, 0, 0, 0])
+
+
+def test_implicit_observer_step_solves_the_set_valued_inclusion():
+    """The active-set solve of the backward-Euler u0-observer step satisfies
+    uh^+ = uh + h (-r^+ - d Sgn(r^+)) exactly (to round-off), on random problems."""
+    rng = np.random.default_rng(0)
+    solved = 0
+    for trial in range(300):
+        n = int(rng.integers(2, 9))
+        g = L.make_graph("random", n, seed=trial, leader_links=(rng.random(n) < 0.4) + np.eye(n)[0])
+        idx, w = g.padded_neighbors
+        b = g.leader_links.copy()
+        h = float(rng.choice([0.0125, 0.05, 0.5]))
+        u0n = float(rng.normal())
+        uh = u0n + rng.normal(scale=rng.choice([1e-3, 0.1, 2.0]), size=n)
+        dd = rng.uniform(0, 2, size=n)
+        x = uh.copy()
+        r = np.zeros(n)
+        ok = kn._active_set_solve(uh, dd, u0n, n, idx, w, b, h, x, r, np.zeros((n, n)), np.zeros(n),
+                                  np.zeros(n), np.zeros(n))
+        if not ok:
+            continue
+        solved += 1
+        r_true = g.h_matrix @ x - b * u0n
+        np.testing.assert_allclose(r, np.where(r == 0, 0, r_true), atol=1e-9)
+        slide = r == 0
+        # sliding followers: Filippov sign in [-1, 1]; the others: the smooth equation
+        assert np.all(np.abs(uh[slide] - x[slide]) <= h * dd[slide] * (1 + 1e-9) + 1e-12)
+        res = x - uh + h * r_true + h * dd * np.sign(r_true)
+        np.testing.assert_allclose(res[~slide], 0, atol=1e-9)
+        assert np.all(np.abs(r_true[slide]) < 1e-9)
+    assert solved >= 290  # the Gauss-Seidel fallback is for the rare rest

@@ -64,7 +64,7 @@ def state_size(n: int, dim: int) -> int:
 
 def work_size(n: int, dim: int) -> int:
     """Scratch floats one environment needs in :func:`advance`."""
-    return 7 * state_size(n, dim) + 5 * (2 + n) * dim + 2 * n * dim + 2 * n
+    return 7 * state_size(n, dim) + 5 * (2 + n) * dim + 2 * n * dim + n * n + 7 * n
 
 
 def block_slices(n: int, dim: int) -> dict:
@@ -87,7 +87,7 @@ def _sgn(v):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi=-1):
     """Evaluate the signal channels ``[0, c_hi)`` (all by default) of one environment at
     time ``t`` into ``out``."""
@@ -239,7 +239,111 @@ def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
 
 
 @njit(cache=True)
-def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, cur, r_plus):
+def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec, active, sigma):
+    """Exact solution of one axis's implicit u0-observer step by an active-set method.
+
+    Unknowns ``x = uh^+`` (N,). Sliding followers (``active``) satisfy ``r_i^+ = 0``:
+    ``s_i x_i - sum_j a_ij x_j = b_i u0``; the others, with ``sigma_i = sign(r_i^+)``:
+    ``(1 + h s_i) x_i - h sum_j a_ij x_j = uh_i + h b_i u0 - h d_i sigma_i``. The guess
+    starts from the soft-threshold test at the warm start and is corrected until
+    consistent: a sliding follower needs ``|uh_i - x_i| <= h d_i`` (its Filippov sign in
+    [-1, 1]), a non-sliding one ``sigma_i r_i^+ > 0``. ``active`` holds 1.0 for sliding. Each guess is one N x N solve of an
+    irreducibly diagonally dominant system (no pivoting needed). Returns False when no
+    consistent guess is found within ``2 N + 2`` solves (the caller then iterates).
+    """
+    K = nbr_idx.shape[1]
+    # Fast path: if every follower can slide, x = u0 1 solves H x = b u0 (H 1 = b).
+    every = True
+    for i in range(n):
+        if abs(uh[i] - u0n) > h * dd[i]:
+            every = False
+            break
+    if every:
+        for i in range(n):
+            x[i] = u0n
+            r_plus[i] = 0.0
+        return True
+    for i in range(n):  # warm start guess: shifted estimates, soft-threshold test
+        s = b[i]
+        c = b[i] * u0n
+        for q in range(K):
+            w = nbr_w[i, q]
+            if w == 0.0:
+                break
+            s += w
+            c += w * x[nbr_idx[i, q]]
+        r = s * uh[i] - c
+        active[i] = 1.0 if abs(r) <= s * h * dd[i] else 0.0
+        sigma[i] = 1.0 if r > 0.0 else -1.0
+    for it in range(2 * n + 2):
+        for i in range(n):
+            for j in range(n):
+                mat[i, j] = 0.0
+            s = b[i]
+            for q in range(K):
+                w = nbr_w[i, q]
+                if w == 0.0:
+                    break
+                s += w
+            if active[i] != 0.0:
+                mat[i, i] = s
+                vec[i] = b[i] * u0n
+                for q in range(K):
+                    w = nbr_w[i, q]
+                    if w == 0.0:
+                        break
+                    mat[i, nbr_idx[i, q]] -= w
+            else:
+                mat[i, i] = 1.0 + h * s
+                vec[i] = uh[i] + h * b[i] * u0n - h * dd[i] * sigma[i]
+                for q in range(K):
+                    w = nbr_w[i, q]
+                    if w == 0.0:
+                        break
+                    mat[i, nbr_idx[i, q]] -= h * w
+        for k in range(n):  # Gaussian elimination (diagonally dominant: no pivoting)
+            piv = mat[k, k]
+            for i in range(k + 1, n):
+                f = mat[i, k] / piv
+                if f != 0.0:
+                    for j in range(k, n):
+                        mat[i, j] -= f * mat[k, j]
+                    vec[i] -= f * vec[k]
+        for i in range(n - 1, -1, -1):
+            acc = vec[i]
+            for j in range(i + 1, n):
+                acc -= mat[i, j] * x[j]
+            x[i] = acc / mat[i, i]
+        ok = True
+        for i in range(n):
+            s = b[i]
+            c = b[i] * u0n
+            for q in range(K):
+                w = nbr_w[i, q]
+                if w == 0.0:
+                    break
+                s += w
+                c += w * x[nbr_idx[i, q]]
+            if active[i] != 0.0:
+                r_plus[i] = 0.0
+                du = uh[i] - x[i]
+                if abs(du) > h * dd[i] * (1.0 + 1e-12) + 1e-300:
+                    active[i] = 0.0
+                    sigma[i] = 1.0 if du > 0.0 else -1.0
+                    ok = False
+            else:
+                r_plus[i] = s * x[i] - c
+                if r_plus[i] * sigma[i] <= 0.0:
+                    active[i] = 1.0
+                    ok = False
+        if ok:
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, mat, cur,
+                      r_plus, vec, uh, dd, sigma, active):
     """Backward-Euler step of the u0 observer with the set-valued sign (Filippov).
 
     Solves, for all followers at once, the implicit inclusion of
@@ -247,16 +351,17 @@ def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h
 
         uh_i^+ = uh_i + h (-r_i^+ - d_i Sgn(r_i^+)),
         r_i^+  = sum_j a_ij (uh_i^+ - uh_j^+) + b_i (uh_i^+ - u0(t+h)),
-        d_i^+  = d_i + h tau_i |r_i^+|.
+        d_i^+  = d_i + h tau_i |r_i^+|,
 
-    With s_i = sum_j a_ij + b_i and c_i = sum_j a_ij uh_j^+ + b_i u0(t+h), follower i's
-    equation has the closed-form solution r_i^+ = soft(s_i uh_i - c_i, s_i h d_i)/(1 + s_i h)
-    (a soft threshold). The coupling through the neighbours' uh_j^+ is resolved by
-    Gauss-Seidel sweeps (a contraction: each sweep shrinks the error by at least
-    h max_i (s_i - b_i) / (1 + h s_i)) to round-off. Inside
-    the sliding set the threshold returns exactly r^+ = 0: the estimates then equal u0
-    exactly (H e_u = 0), and d stops growing instead of feeding on chatter (DESIGN.md,
-    "Numerics"). Writes the uh and d rows of ``y1``; ``y0`` is the state at t.
+    exactly, by :func:`_active_set_solve` (the sliding set and the signs of the rest are
+    found by a few linear solves). Should that fail, Gauss-Seidel sweeps of each
+    follower's closed-form soft-threshold solution
+    r_i^+ = soft(s_i uh_i - c_i, s_i h d_i) / (1 + s_i h), c_i = sum_j a_ij uh_j^+ + b_i u0,
+    iterate to round-off. Inside the sliding set r^+ = 0 exactly: the estimates then equal
+    u0 (H e_u = 0) and d stops growing instead of feeding on chatter (DESIGN.md,
+    "Numerics"). Writes the uh and d rows of ``y1``; ``y0`` is the state at t (``y1`` may
+    be ``y0``: an axis's rows are all read before any of them is written). ``mat`` (N, N)
+    and the (N,) arrays from ``cur`` on are scratch space.
     """
     D = dim
     nd = n * D
@@ -266,40 +371,45 @@ def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h
     for a in range(D):
         u0n = sv_next[a]
         # Warm start: shift every estimate by the leader input's change over the step,
-        # which is the exact solution inside the sliding set (one sweep confirms it).
+        # which is the exact solution when every follower slides.
         du0 = u0n - u0_now[a]
         for i in range(n):
-            cur[i] = y0[ou + i * D + a] + du0
-        for it in range(100):
-            delta = 0.0
-            for i in range(n):  # Gauss-Seidel sweep: cur[j] already updated for j < i
-                p = i * D + a
-                s = b[i]
-                c = b[i] * u0n
-                for q in range(K):
-                    w = nbr_w[i, q]
-                    if w == 0.0:
-                        break
-                    s += w
-                    c += w * cur[nbr_idx[i, q]]
-                r = s * y0[ou + p] - c
-                mag = abs(r) - s * h * y0[od + p]
-                rp = 0.0
-                if mag > 0.0:
-                    rp = (mag if r > 0.0 else -mag) / (1.0 + s * h)
-                v = (rp + c) / s
-                delta = max(delta, abs(v - cur[i]))
-                cur[i] = v
-                r_plus[i] = rp
-            if delta <= 1e-13 * (1.0 + abs(u0n)):
-                break
+            uh[i] = y0[ou + i * D + a]
+            dd[i] = y0[od + i * D + a]
+            cur[i] = uh[i] + du0
+        if not _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, cur, r_plus, mat, vec,
+                                 active, sigma):
+            for i in range(n):
+                cur[i] = uh[i] + du0
+            for it in range(1000):
+                delta = 0.0
+                for i in range(n):  # Gauss-Seidel sweep: cur[j] already updated for j < i
+                    s = b[i]
+                    c = b[i] * u0n
+                    for q in range(K):
+                        w = nbr_w[i, q]
+                        if w == 0.0:
+                            break
+                        s += w
+                        c += w * cur[nbr_idx[i, q]]
+                    r = s * uh[i] - c
+                    mag = abs(r) - s * h * dd[i]
+                    rp = 0.0
+                    if mag > 0.0:
+                        rp = (mag if r > 0.0 else -mag) / (1.0 + s * h)
+                    v = (rp + c) / s
+                    delta = max(delta, abs(v - cur[i]))
+                    cur[i] = v
+                    r_plus[i] = rp
+                if delta <= 1e-14 * (1.0 + abs(u0n)):
+                    break
         for i in range(n):
             p = i * D + a
             y1[ou + p] = cur[i]
-            y1[od + p] = y0[od + p] + h * tau[i] * abs(r_plus[i])
+            y1[od + p] = dd[i] + h * tau[i] * abs(r_plus[i])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rk4_stage_state(y, k, c, out, n, dim, y_u, hold_u0):
     """out = y + c * k; with ``hold_u0`` the u0-observer rows are copied from ``y_u``."""
     for s in range(y.shape[0]):
@@ -353,8 +463,15 @@ def _advance_one(
     u = work[o:o + nd].reshape((n, dim))
     uref = work[o + nd:o + 2 * nd].reshape((n, dim))
     o += 2 * nd
+    mat = work[o:o + n * n].reshape((n, n))  # scratch of the implicit observer step
+    o += n * n
     cur = work[o:o + n]
-    nxt = work[o + n:o + 2 * n]
+    r_plus = work[o + n:o + 2 * n]
+    vec = work[o + 2 * n:o + 3 * n]
+    uh = work[o + 3 * n:o + 4 * n]
+    dd = work[o + 4 * n:o + 5 * n]
+    sigma = work[o + 5 * n:o + 6 * n]
+    active = work[o + 6 * n:o + 7 * n]  # 1.0: sliding
     ou = 2 * dim + 2 * nd
     D2 = 2 * dim  # the u0 channels come first, then f0 (see module docstring)
     # sv: signals at the sub-step start, sv_mid at its middle, sv_end at its end; the
@@ -387,10 +504,9 @@ def _advance_one(
                 else:
                     eval_signals(sig, n_sin, n_step, t + q * h_obs, extra[q0 + q],
                                  has_extra, sv_b, dim)
-                for s in range(ou, ou + 2 * nd):
-                    ytmp[s] = y_end[s]
-                _implicit_u0_step(ytmp, y_end, sv_a, sv_b, n, dim, nbr_idx, nbr_w, b, tau,
-                                  h_obs, cur, nxt)
+                # in place: the step reads a row's old values before it writes them
+                _implicit_u0_step(y_end, y_end, sv_a, sv_b, n, dim, nbr_idx, nbr_w, b, tau,
+                                  h_obs, mat, cur, r_plus, vec, uh, dd, sigma, active)
                 for c in range(dim):
                     sv_a[c] = sv_b[c]
                 if q == n_obs:

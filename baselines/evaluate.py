@@ -274,7 +274,7 @@ def summarise(rows: list) -> dict:
 def print_table(summary: dict, scenarios: list, file=sys.stdout) -> None:
     """Mean RMS tracking error (+- std over seeds) and its ratio to the reference."""
     cols = [s for s in scenarios if any(s in p for p in summary.values())]
-    w = 22
+    w = 27
     print("\nRMS position tracking error, mean +- std over seeds (x ratio to reference; "
           "effort ratio in brackets)", file=file)
     print("policy".ljust(18) + "".join(c.rjust(w) for c in cols), file=file)

@@ -88,9 +88,11 @@ def bench_ppo(num_envs: int = 16, timesteps: int = 200_000) -> None:
     from lfdo_env import make_env, make_vec_env
 
     torch.set_num_threads(1)
+    torch.manual_seed(0)
     kw = dict(family="train")
     n = 5
-    hp = dict(n_steps=256, batch_size=4096, n_epochs=5, device="cpu", seed=0, verbose=0)
+    # no PPO seed: SuperSuit's ConcatVecEnv has no seed() for SB3 to call
+    hp = dict(n_steps=256, batch_size=4096, n_epochs=5, device="cpu", verbose=0)
 
     def rate(venv) -> float:
         model = PPO("MlpPolicy", venv, **hp)

@@ -184,12 +184,13 @@ def run_episode(job: Job) -> dict:
             break
     k1 = k + 1
     err, verr, u2 = err[:k1], verr[:k1], u2[:k1]
-    tail = slice(int(0.8 * (T - 1)), k1)
+    tail = slice(int(0.8 * (T - 1)), k1)  # the last 20% of the horizon
+    reached = k1 > int(0.8 * (T - 1))  # a diverged episode may stop before it
     row.update(
         n_followers=n,
         rms_error=float(np.sqrt(np.mean(err ** 2))),
         max_error=float(err.max()),
-        final_rms_error=float(np.sqrt(np.mean(err[tail] ** 2))),
+        final_rms_error=float(np.sqrt(np.mean(err[tail] ** 2))) if reached else float("nan"),
         vel_rms_error=float(np.sqrt(np.mean(verr ** 2))) if b.order == 2 else "",
         effort=float(((u2[:-1] + u2[1:]) * (sc.dt / 2)).sum(axis=0).mean()),  # mean_i int |u_i|^2
         u0_est_error=float(np.sqrt(np.mean(est["u0"][:k1] ** 2))),
@@ -198,12 +199,12 @@ def run_episode(job: Job) -> dict:
         v0_est_error=float(np.sqrt(np.mean(est["v0"][:k1] ** 2))) if b.order == 2 else "",
         v_est_error=float(np.sqrt(np.mean(est["v"][:k1] ** 2))) if b.order == 2 else "",
         diverged=diverged, status="ok" if not diverged else "diverged")
-    if b.order == 1:
+    if b.order == 1 and reached:
         try:
             bound = L.theory.first_order_bound(sc)
             total = np.sqrt((err[tail] ** 2).sum(axis=1))  # ||e(t)|| stacked over followers
             row.update(bound=float(bound), bound_held=bool(total.max() <= bound))
-        except ValueError:
+        except ValueError:  # no finite rate bound (e.g. a step or a callable): no bound
             pass
     row["_curve"] = np.sqrt(np.mean(err ** 2, axis=1))  # RMS over followers, per time
     row["_dt"] = sc.dt
@@ -249,7 +250,7 @@ def summarise(rows: list) -> dict:
         cell["seeds"] += 1
         cell["diverged"] += int(r["diverged"])
         for m in metrics:
-            if r[m] != "":
+            if r[m] != "" and np.isfinite(r[m]):
                 cell.setdefault("_" + m, []).append(r[m])
         if r["bound_held"] != "":
             cell.setdefault("_bound_held", []).append(bool(r["bound_held"]))

@@ -162,6 +162,27 @@ def test_training_resumes_from_a_checkpoint(tiny_model, tmp_path):
     assert cfg["follower_steps"] > int(ckpt.stem.split("_")[1])
 
 
+def test_sac_and_direct_mode_train_and_evaluate(tmp_path):
+    out = tmp_path / "sac"
+    res = _run(["lfdo_env.baselines.train_residual", "--algo", "sac", "--control", "direct",
+                "--total-timesteps", "300", "--num-envs", "1", "--batch-size", "32",
+                "--duration", "1.0", "--checkpoint-freq", "0", "--no-progress-bar",
+                "--out", str(out)], tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["algo"] == "sac" and cfg["env_kwargs"]["control"] == "direct"
+    row = ev.run_episode(ev.Job(str(out / "model.zip"), "paper", 0))
+    assert row["status"] in ("ok", "diverged") and row["rms_error"] > 0
+
+
+def test_bad_training_arguments_are_named(tmp_path):
+    res = _run(["lfdo_env.baselines.train_residual", "--algo", "dqn", "--out", str(tmp_path)], tmp_path)
+    assert res.returncode != 0 and "algo: expected 'ppo' or 'sac'" in res.stderr
+    res = _run(["lfdo_env.baselines.train_residual", "--resume", "nope.zip", "--out", str(tmp_path)],
+               tmp_path)
+    assert res.returncode != 0 and "resume: no checkpoint file" in res.stderr
+
+
 def test_evaluation_script_end_to_end(tiny_model, tmp_path):
     out = tmp_path / "res"
     res = _run(["lfdo_env.baselines.evaluate", "--policies", "reference", "consensus",

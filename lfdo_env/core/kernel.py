@@ -473,7 +473,6 @@ def _advance_one(
     sigma = work[o + 5 * n:o + 6 * n]
     active = work[o + 6 * n:o + 7 * n]  # 1.0: sliding
     ou = 2 * dim + 2 * nd
-    D2 = 2 * dim  # the u0 channels come first, then f0 (see module docstring)
     # sv: signals at the sub-step start, sv_mid at its middle, sv_end at its end; the
     # end values are reused as the next start (each time is evaluated once).
     eval_signals(sig, n_sin, n_step, t0, extra[0], has_extra, sv)

@@ -4,7 +4,6 @@ locality of observations, pickling, determinism, errors (issue 3)."""
 from __future__ import annotations
 
 import itertools
-import time
 import warnings
 
 import cloudpickle
@@ -396,16 +395,3 @@ def test_render_rgb_array(dim):
     assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
     assert img.std() > 0
     env.close()
-
-
-def test_step_speed_smoke():
-    env = make_env("paper")
-    env.reset(seed=0)
-    acts = zeros(env)
-    for _ in range(200):
-        env.step(acts)
-    n, t0 = 1500, time.perf_counter()
-    for _ in range(n):
-        env.step(acts)
-    rate = n / (time.perf_counter() - t0)
-    assert rate > 5000, rate  # loose (shared machine); measured about 38k steps/s

@@ -238,7 +238,7 @@ def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
             dy[od + p] = tau[i] * abs(r)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec, active, sigma):
     """Exact solution of one axis's implicit u0-observer step by an active-set method.
 

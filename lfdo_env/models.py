@@ -1,0 +1,303 @@
+"""Model files that cannot run code: how lfdo_env saves and loads SB3 models.
+
+A stable-baselines3 ``.zip`` keeps most of its attributes as JSON, but some (the policy
+class, the spaces, the learning-rate schedule, buffers) as base64 *cloudpickle* in its
+``data`` entry. ``PPO.load`` unpickles them, and unpickling runs whatever code the file's
+author chose. lfdo_env therefore never lets SB3 unpickle:
+
+- :func:`load_sb3` reads ``data`` as plain JSON itself and passes SB3 a ``custom_objects``
+  entry for every pickled key, rebuilt from what we know (the algorithm's ``MlpPolicy``,
+  the spaces of the env the model was trained on, constant schedules, empty buffers).
+  A pickled key it does not know is refused, not loaded. The tensors (``*.pth``) are read
+  by SB3 with ``torch.load(weights_only=True)``, which loads tensors and plain containers
+  only.
+- :func:`save_sb3` writes SB3's zip with every pickled payload removed (its ``:type:``
+  label is kept for the reader), to a temporary name first and then ``os.replace``: the
+  file is whole or absent, and it holds no pickle at all.
+
+So a model file may hold weights and JSON; it cannot execute anything when loaded here.
+The JSON config beside a model (``config.json`` or ``<checkpoint>.json``) is checked by
+:func:`check_config` before anything is built from it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+
+from .errors import ConfigError
+
+ALGOS = ("ppo", "sac")
+
+# Keys SB3 2.x pickles, and how they are rebuilt without unpickling (see _rebuild).
+_PICKLED_KEYS = ("policy_class", "observation_space", "action_space", "lr_schedule",
+                 "clip_range", "_last_obs", "_last_episode_starts", "_last_original_obs",
+                 "ep_info_buffer", "ep_success_buffer", "rollout_buffer_class",
+                 "replay_buffer_class", "train_freq")
+
+
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+def atomic_write_bytes(path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same directory and
+    ``os.replace``: a reader (or a kill -9) sees the old file, the new one, or none."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the usual permissions
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def atomic_write_text(path, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def _is_pickled(value) -> bool:
+    return isinstance(value, dict) and (":serialized:" in value or ":stripped:" in value)
+
+
+def save_sb3(model, path) -> Path:
+    """``model.save`` to ``path`` (a ``.zip``) atomically, with no pickle left in it."""
+    path = Path(path)
+    fd, raw = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".raw.tmp")
+    os.close(fd)
+    try:
+        model.save(raw)
+        buf = _strip(raw)
+    finally:
+        os.unlink(raw)
+    atomic_write_bytes(path, buf)
+    return path
+
+
+def _strip(zip_path) -> bytes:
+    """The bytes of ``zip_path`` rewritten with every pickled ``data`` entry replaced by
+    ``{":type:": ..., ":stripped:": true}``."""
+    import io
+
+    out = io.BytesIO()
+    with zipfile.ZipFile(zip_path) as zin, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            payload = zin.read(item.filename)
+            if item.filename == "data":
+                data = json.loads(payload)
+                for key, value in data.items():
+                    if isinstance(value, dict) and ":serialized:" in value:
+                        data[key] = {":type:": value.get(":type:", "?"), ":stripped:": True}
+                payload = json.dumps(data, indent=4).encode()
+            zout.writestr(item, payload)
+    return out.getvalue()
+
+
+def pickled_keys(path) -> list[str]:
+    """Keys of the zip's ``data`` that hold (or held, before stripping) a pickle."""
+    data = _read_data(path)
+    return [k for k, v in data.items() if _is_pickled(v)]
+
+
+def has_pickles(path) -> bool:
+    """True if the zip's ``data`` still carries any cloudpickle payload."""
+    data = _read_data(path)
+    return any(isinstance(v, dict) and ":serialized:" in v for v in data.values())
+
+
+def check_zip(path) -> dict:
+    """The zip's ``data`` (plain JSON, nothing unpickled), after checking that every pickled
+    key is one :func:`load_sb3` rebuilds itself. Raises :class:`ConfigError` naming
+    ``model`` otherwise, or for a file that is not an SB3 zip."""
+    data = _read_data(path)
+    unknown = sorted(k for k, v in data.items() if _is_pickled(v) and k not in _PICKLED_KEYS)
+    if unknown:
+        raise ConfigError(f"model: {str(path)!r} carries pickled objects {unknown} that lfdo_env "
+                          "does not rebuild; refusing to unpickle them (they could run code)")
+    return data
+
+
+def _read_data(path) -> dict:
+    try:
+        with zipfile.ZipFile(path) as z:
+            data = json.loads(z.read("data"))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
+        raise ConfigError(f"model: {str(path)!r} is not a readable SB3 zip ({type(exc).__name__}: "
+                          f"{exc})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"model: {str(path)!r} has a malformed 'data' entry")
+    return data
+
+
+def _rebuild(key: str, algo: str, data: dict, spaces: tuple, args: Mapping):
+    """The object SB3 would have unpickled for ``key``, built from trusted code."""
+    from stable_baselines3.common.utils import FloatSchedule
+
+    if key == "policy_class":
+        from stable_baselines3 import PPO, SAC
+
+        return (PPO if algo == "ppo" else SAC).policy_aliases["MlpPolicy"]
+    if key == "observation_space":
+        return spaces[0]
+    if key == "action_space":
+        return spaces[1]
+    if key == "lr_schedule":
+        lr = data.get("learning_rate", args.get("learning_rate", 3e-4))
+        if isinstance(lr, bool) or not isinstance(lr, (int, float)):
+            raise ConfigError("model: learning_rate is not a number; only constant learning "
+                              "rates load safely")
+        return FloatSchedule(float(lr))
+    if key == "clip_range":
+        return FloatSchedule(float(args.get("clip_range", 0.2)))
+    if key in ("_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer",
+               "ep_success_buffer"):
+        return None  # rebuilt by SB3 at the next learn()
+    if key == "rollout_buffer_class":
+        from stable_baselines3.common.buffers import RolloutBuffer
+
+        return RolloutBuffer
+    if key == "replay_buffer_class":
+        from stable_baselines3.common.buffers import ReplayBuffer
+
+        return ReplayBuffer
+    if key == "train_freq":
+        from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
+
+        return TrainFreq(int(args.get("train_freq", 1)), TrainFrequencyUnit.STEP)
+    raise KeyError(key)
+
+
+def load_sb3(path, config: Mapping, env=None, device: str = "cpu", **kwargs):
+    """Load the SB3 model at ``path`` without unpickling anything from the file.
+
+    ``config`` is the model's checked config (:func:`check_config`); its ``algo``, its
+    ``args`` and the spaces of its ``env_kwargs`` rebuild the pickled attributes. ``env``
+    and ``kwargs`` go to ``PPO.load`` / ``SAC.load``. Raises :class:`ConfigError` naming
+    ``model`` for a zip that carries a pickle lfdo_env does not know, or cannot be loaded.
+    """
+    from stable_baselines3 import PPO, SAC
+
+    path = Path(path)
+    algo = config["algo"]
+    data = check_zip(path)
+    spaces = config_spaces(config)
+    args = config.get("args") or {}
+    custom = {k: _rebuild(k, algo, data, spaces, args) for k, v in data.items() if _is_pickled(v)}
+    cls = PPO if algo == "ppo" else SAC
+    try:
+        return cls.load(path, env=env, device=device, custom_objects=custom, **kwargs)
+    except Exception as exc:  # SB3 and torch raise many kinds for a bad file
+        raise ConfigError(f"model: could not load {str(path)!r}: {type(exc).__name__}: "
+                          f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
+
+
+def config_spaces(config: Mapping) -> tuple:
+    """(observation_space, action_space) of one follower in the config's training env."""
+    from .envs import make_env
+
+    env = make_env(**dict(config["env_kwargs"]))
+    agent = env.possible_agents[0]
+    return env.observation_space(agent), env.action_space(agent)
+
+
+def _finite_list(name: str, value, length: int, nonneg: bool = False) -> None:
+    import math
+
+    if not isinstance(value, list) or len(value) != length or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+            and (not nonneg or x >= 0) for x in value):
+        raise ConfigError(f"{name}: expected a list of {length} finite"
+                          f"{' non-negative' if nonneg else ''} numbers")
+
+
+def _positive(name: str, value) -> None:
+    import math
+
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or value <= 0:
+        raise ConfigError(f"{name}: expected a positive finite number, got {value!r}")
+
+
+def check_stats(name: str, stats, length: int, with_clip: bool) -> None:
+    """Running mean/var statistics as lfdo-train saves them (``obs_norm``, ``ret_norm``)."""
+    if stats is None:
+        return
+    if not isinstance(stats, Mapping):
+        raise ConfigError(f"{name}: expected a mapping or null, got {type(stats).__name__}")
+    need = ("mean", "var", "count") + (("clip", "eps") if with_clip else ())
+    missing = [k for k in need if k not in stats]
+    if missing:
+        raise ConfigError(f"{name}: missing field {missing[0]!r}")
+    _finite_list(f"{name}.mean", stats["mean"], length)
+    _finite_list(f"{name}.var", stats["var"], length, nonneg=True)
+    _positive(f"{name}.count", stats["count"])
+    if with_clip:
+        _positive(f"{name}.clip", stats["clip"])
+        _positive(f"{name}.eps", stats["eps"])
+
+
+def check_config(config, where: str = "config") -> dict:
+    """Check a model's JSON config (as lfdo-train writes it); returns it.
+
+    Every problem is a :class:`ConfigError` whose message starts with ``where`` and names
+    the field. The env options are checked by building the env they describe.
+    """
+    try:
+        if not isinstance(config, Mapping):
+            raise ConfigError(f"expected a JSON object, got {type(config).__name__}")
+        algo = config.get("algo")
+        if algo not in ALGOS:
+            raise ConfigError(f"algo: expected one of {list(ALGOS)}, got {algo!r}")
+        kw = config.get("env_kwargs")
+        if not isinstance(kw, Mapping):
+            raise ConfigError(f"env_kwargs: expected a mapping of make_env options, got "
+                              f"{type(kw).__name__}")
+        args = config.get("args", {})
+        if not isinstance(args, Mapping):
+            raise ConfigError(f"args: expected a mapping, got {type(args).__name__}")
+        try:
+            obs_space, _ = config_spaces(config)
+        except (ValueError, TypeError, KeyError) as exc:
+            raise ConfigError(f"env_kwargs: {exc}") from None
+        od = int(obs_space.shape[0])
+        if "obs_dim" in config and config["obs_dim"] != od:
+            raise ConfigError(f"obs_dim: {config['obs_dim']!r} does not match the env's {od}")
+        check_stats("obs_norm", config.get("obs_norm"), od, with_clip=True)
+        check_stats("ret_norm", config.get("ret_norm"), 1, with_clip=False)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    return dict(config)
+
+
+def read_config(path) -> dict:
+    """Read and check the JSON config at ``path``."""
+    path = Path(path)
+    try:
+        config = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"model: config {str(path)!r} is unreadable or not JSON "
+                          f"({type(exc).__name__}: {exc})") from None
+    return check_config(config, where=f"model: config {str(path)!r}")
+
+
+def config_path(model_path) -> Path:
+    """The config beside a model: ``config.json`` for ``model.zip``, else ``<stem>.json``."""
+    p = Path(model_path)
+    return p.with_name("config.json") if p.name == "model.zip" else p.with_suffix(".json")
+
+
+__all__ = ["atomic_write_bytes", "atomic_write_text", "save_sb3", "load_sb3", "check_zip", "has_pickles",
+           "pickled_keys", "check_config", "check_stats", "read_config", "config_path",
+           "config_spaces"]

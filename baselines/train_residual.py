@@ -8,10 +8,21 @@ on its local observation. In ``residual`` mode (default) its action adds
     lfdo-train --total-timesteps 2000000 --out runs/my-residual
     python -m lfdo_env.baselines.train_residual --algo sac --total-timesteps 200000
 
-Writes ``OUT/model.zip`` (SB3), ``OUT/config.json`` (these arguments and the env
-options: what ``lfdo-eval --policy OUT/model.zip`` needs), ``OUT/training_curve.csv`` and
-``OUT/training_curve.png``, checkpoints in ``OUT/checkpoints/`` and, with
-``--tensorboard``, TensorBoard logs in ``OUT/tb/``. ``--resume CKPT.zip`` continues a run.
+Writes ``OUT/model.zip`` (SB3, no pickles: see :mod:`lfdo_env.models`),
+``OUT/config.json`` (these arguments, the env options and the observation and reward
+normalisation statistics: what ``lfdo-eval --model OUT/model.zip`` and ``--resume``
+need), ``OUT/training_curve.csv`` (appended as training goes) and
+``OUT/training_curve.png``, checkpoints in ``OUT/checkpoints/`` (each ``.zip`` with its
+``.json``) and, with ``--tensorboard``, TensorBoard logs in ``OUT/tb/``.
+
+Crash safety: every file is written to a temporary name and moved into place, the
+``.json`` of a checkpoint before its ``.zip``, so a checkpoint whose ``.zip`` exists is
+whole. Ctrl-C (SIGINT) or SIGTERM stops training at the next step and saves the model,
+config and curve like a finished run (``"interrupted"`` in config.json); a second Ctrl-C
+aborts at once. ``--resume OUT/model.zip`` (or a checkpoint) continues until
+``--total-timesteps`` follower-steps in all. A non-empty ``--out`` is refused unless
+``--overwrite`` is given (which first removes the previous run's files) or the run
+resumes from a checkpoint inside it.
 """
 
 from __future__ import annotations
@@ -92,7 +103,10 @@ class Args:
     checkpoint_freq: int = 5_000_000
     """save a checkpoint every this many follower-steps (0: never)"""
     resume: str = ""
-    """path of a checkpoint (.zip) to continue from"""
+    """path of a checkpoint (.zip with its .json) or a run's model.zip to continue from;
+    training goes on until total-timesteps follower-steps in all"""
+    overwrite: bool = False
+    """allow a non-empty --out: the previous run's files there are removed first"""
     progress_bar: bool = True
     """show a progress bar"""
     device: str = "cpu"
@@ -134,8 +148,18 @@ def env_kwargs(args: Args) -> dict:
     return kw
 
 
-def check_args(args: Args) -> None:
+RUN_FILES = ("model.zip", "config.json", "training_curve.csv", "training_curve.png")
+RUN_DIRS = ("checkpoints", "tb")
+"""What a run writes in ``--out`` (``--overwrite`` removes exactly these)."""
+
+
+def check_args(args: Args) -> dict | None:
+    """Check the arguments before anything is built; returns the resumed config (or None).
+
+    Raises :class:`~lfdo_env.errors.ConfigError` naming the argument.
+    """
     from lfdo_env.errors import ConfigError
+    from lfdo_env.models import config_path, read_config
 
     if args.algo not in ("ppo", "sac"):
         raise ConfigError(f"algo: expected 'ppo' or 'sac', got {args.algo!r}")
@@ -144,25 +168,120 @@ def check_args(args: Args) -> None:
     for name in ("total_timesteps", "num_envs", "n_steps", "batch_size", "n_epochs"):
         if getattr(args, name) < 1:
             raise ConfigError(f"{name}: expected a positive integer, got {getattr(args, name)}")
-    if args.resume and not Path(args.resume).is_file():
-        raise ConfigError(f"resume: no checkpoint file at {args.resume!r}")
+    if args.checkpoint_freq < 0:
+        raise ConfigError(f"checkpoint_freq: expected >= 0, got {args.checkpoint_freq}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"out: {args.out!r} exists and is not a directory")
+    resumed = None
+    if args.resume:
+        ckpt = Path(args.resume)
+        if not ckpt.is_file():
+            raise ConfigError(f"resume: no checkpoint file at {args.resume!r}")
+        cfg = config_path(ckpt)
+        if not cfg.is_file():
+            raise ConfigError(f"resume: {args.resume!r} has no {cfg.name} beside it (an "
+                              "incomplete checkpoint); resume from another checkpoint")
+        try:
+            resumed = read_config(cfg)
+        except ConfigError as exc:
+            raise ConfigError(f"resume: {exc}") from None
+        if (args.norm_obs and not resumed.get("obs_norm")) or \
+                (args.norm_reward and not resumed.get("ret_norm")):
+            raise ConfigError(f"resume: {cfg.name} lacks the normalisation statistics "
+                              "(obs_norm / ret_norm) this run needs; resume from a checkpoint "
+                              "written by this version of lfdo-train")
+        if resumed["algo"] != args.algo:
+            raise ConfigError(f"resume: the checkpoint was trained with algo={resumed['algo']!r}, "
+                              f"this run has algo={args.algo!r}")
+        theirs, mine = resumed["env_kwargs"], env_kwargs(args)
+        diff = sorted(k for k in set(theirs) | set(mine) if theirs.get(k) != mine.get(k))
+        if diff:
+            k = diff[0]
+            raise ConfigError(f"resume: the checkpoint was trained with {k}={theirs.get(k)!r}, "
+                              f"this run has {k}={mine.get(k)!r}; pass the same env options")
+    if out.is_dir() and any(out.iterdir()) and not args.overwrite:
+        if not _resumes_inside(args):
+            raise ConfigError(f"out: {args.out!r} is not empty; pass --overwrite to replace the "
+                              "run there, or another --out")
+    return resumed
 
 
 def main(argv=None) -> None:
-    """Console entry point (``lfdo-train``); see :func:`train` for the Python API."""
-    train(argv)
+    """Console entry point (``lfdo-train``); see :func:`train` for the Python API.
+
+    Bad arguments end with one line ``lfdo-train: error: ...`` and exit status 2.
+    """
+    from lfdo_env.errors import ConfigError
+
+    try:
+        train(argv)
+    except ConfigError as exc:
+        print(f"lfdo-train: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+class _StopFlag:
+    """SIGINT/SIGTERM handlers that ask training to stop at the next step (a second
+    SIGINT raises KeyboardInterrupt at once)."""
+
+    def __init__(self):
+        self.signal: str | None = None
+        self._old: dict = {}
+
+    def __enter__(self):
+        import signal
+
+        def handler(signum, frame):
+            name = signal.Signals(signum).name
+            if self.signal is not None and signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            self.signal = name
+            print(f"\nlfdo-train: {name} received; saving the model, config and curve "
+                  "(Ctrl-C again to abort without saving)", file=sys.stderr, flush=True)
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, handler)
+            except ValueError:  # not the main thread: leave the handlers alone
+                pass
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
+
+
+def _resumes_inside(args: Args) -> bool:
+    """True when the run resumes from a file inside its own ``--out``."""
+    return bool(args.resume) and Path(args.resume).resolve().is_relative_to(
+        Path(args.out).resolve())
+
+
+def _clear_run(out: Path) -> None:
+    import shutil
+
+    for name in RUN_FILES:
+        (out / name).unlink(missing_ok=True)
+    for name in RUN_DIRS:
+        if (out / name).is_dir():
+            shutil.rmtree(out / name)
 
 
 def train(argv=None) -> Path:
     """Train with command-line style ``argv``; returns the path of the saved model."""
     args = parse_args(argv)
-    check_args(args)
+    resumed = check_args(args)
     import torch
     from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from lfdo_env import make_vec_env
+    from lfdo_env.models import atomic_write_text, load_sb3, save_sb3
 
     # -- seeding ---------------------------------------------------------------------------
     random.seed(args.seed)
@@ -172,7 +291,12 @@ def train(argv=None) -> Path:
         torch.set_num_threads(args.threads)
 
     out = Path(args.out)
+    if args.overwrite and out.is_dir() and not _resumes_inside(args):
+        _clear_run(out)
     out.mkdir(parents=True, exist_ok=True)
+    for folder in (out, out / "checkpoints"):  # temporaries of a run killed mid-write
+        for junk in folder.glob(".*.tmp") if folder.is_dir() else ():
+            junk.unlink(missing_ok=True)
     kw = env_kwargs(args)
     venv = make_vec_env(num_envs=args.num_envs, seed=args.seed, **kw)
     n_slots = venv.num_envs
@@ -180,13 +304,12 @@ def train(argv=None) -> Path:
     if args.norm_reward or args.norm_obs:
         env = VecNormalize(env, norm_obs=args.norm_obs, norm_reward=args.norm_reward,
                            gamma=args.gamma, clip_obs=10.0)
-        if args.resume and Path(args.resume).with_suffix(".json").is_file():
-            _load_obs_norm(env, json.loads(Path(args.resume).with_suffix(".json").read_text()))
+        if resumed is not None:
+            _load_norm(env, resumed)
     arch = [int(x) for x in args.net_arch.split(",") if x.strip()]
     tb = str(out / "tb") if args.tensorboard else None
-    if args.resume:
-        algo_cls = PPO if args.algo == "ppo" else SAC
-        model = algo_cls.load(args.resume, env=env, device=args.device, tensorboard_log=tb)
+    if resumed is not None:
+        model = load_sb3(args.resume, resumed, env=env, device=args.device, tensorboard_log=tb)
     elif args.algo == "ppo":
         model = PPO("MlpPolicy", env, learning_rate=args.learning_rate, n_steps=args.n_steps,
                     batch_size=args.batch_size, n_epochs=args.n_epochs, gamma=args.gamma,
@@ -198,54 +321,82 @@ def train(argv=None) -> Path:
                     gamma=args.gamma, train_freq=1, gradient_steps=1, learning_starts=10 * n_slots,
                     policy_kwargs=dict(net_arch=arch, log_std_init=args.log_std_init),
                     tensorboard_log=tb, seed=args.seed, device=args.device, verbose=0)
+    start_steps = int(model.num_timesteps)
+    remaining = args.total_timesteps - start_steps
+    curve_path = out / "training_curve.csv"
+    t0 = time.perf_counter()
+    stop = _StopFlag()
+
+    def make_config(interrupted: str | None = None) -> dict:
+        wall = time.perf_counter() - t0
+        steps = int(model.num_timesteps)
+        return {"args": dataclasses.asdict(args), "env_kwargs": kw, "algo": args.algo,
+                "obs_norm": _obs_norm(env), "ret_norm": _ret_norm(env),
+                "follower_steps": steps, "resumed_from_steps": start_steps,
+                "wall_seconds": wall,  # this run only
+                "steps_per_second": (steps - start_steps) / max(wall, 1e-9),  # this run only
+                "interrupted": interrupted,
+                "obs_dim": int(venv.observation_space.shape[0]), "lfdo_env_version": _version()}
 
     class Curve(BaseCallback):
-        """Mean episode return per follower (from VecMonitor) against follower-steps."""
+        """Mean episode return per follower (from VecMonitor) against follower-steps,
+        appended to training_curve.csv as episodes end; stops training on a signal."""
 
-        def __init__(self):
+        def __init__(self, fh):
             super().__init__()
-            self.rows: list[tuple[int, float, int]] = []
+            self.fh = fh
 
         def _on_step(self) -> bool:
             eps = [i["episode"]["r"] for i in self.locals["infos"] if "episode" in i]
             if eps:
-                self.rows.append((int(self.num_timesteps), float(np.mean(eps)), len(eps)))
-            return True
+                self.fh.write(f"{int(self.num_timesteps)},{float(np.mean(eps)):.6g},{len(eps)}\n")
+                self.fh.flush()
+            return stop.signal is None
 
-    t0 = time.perf_counter()
+    class Checkpoint(BaseCallback):
+        """``ckpt_<steps>_steps.json`` (config and statistics), then the ``.zip``: both
+        atomic, so a checkpoint whose zip exists is whole and resumes on its own."""
 
-    def make_config() -> dict:
-        wall = time.perf_counter() - t0
-        return {"args": dataclasses.asdict(args), "env_kwargs": kw, "algo": args.algo,
-                "obs_norm": _obs_norm(env), "wall_seconds": wall,
-                "follower_steps": int(model.num_timesteps),
-                "steps_per_second": model.num_timesteps / max(wall, 1e-9),
-                "obs_dim": int(venv.observation_space.shape[0]), "lfdo_env_version": _version()}
-
-    class Checkpoint(CheckpointCallback):
-        """SB3 checkpoints plus ``<checkpoint>.json`` (env options, observation statistics),
-        so that a checkpoint evaluates (``lfdo-eval --model``) and resumes on its own."""
+        def __init__(self, every: int, folder: Path):
+            super().__init__()
+            self.every, self.folder = every, folder
 
         def _on_step(self) -> bool:
-            due = self.n_calls % self.save_freq == 0
-            ok = super()._on_step()
-            if due:
-                Path(self._checkpoint_path(extension="json")).write_text(json.dumps(make_config()))
-            return ok
+            if self.n_calls % self.every == 0:
+                self.folder.mkdir(parents=True, exist_ok=True)
+                stem = self.folder / f"ckpt_{self.num_timesteps}_steps"
+                atomic_write_text(stem.with_suffix(".json"), json.dumps(make_config(), indent=1))
+                save_sb3(self.model, stem.with_suffix(".zip"))
+            return True
 
-    curve = Curve()
-    callbacks = [curve]
-    if args.checkpoint_freq > 0:
-        callbacks.append(Checkpoint(max(1, args.checkpoint_freq // n_slots),
-                                    str(out / "checkpoints"), name_prefix="ckpt"))
-    model.learn(total_timesteps=args.total_timesteps, callback=CallbackList(callbacks),
-                progress_bar=args.progress_bar, reset_num_timesteps=not args.resume)
-    model.save(out / "model.zip")
-    config = make_config()
-    (out / "config.json").write_text(json.dumps(config, indent=2))
-    print(f"saved {out / 'model.zip'} ({model.num_timesteps} follower-steps in "
-          f"{config['wall_seconds']:.0f} s, {config['steps_per_second']:.0f} steps/s)")
-    _write_curve(out, curve.rows)
+    new_curve = not (resumed is not None and curve_path.is_file())
+    with open(curve_path, "a" if not new_curve else "w") as fh, stop:
+        if new_curve:
+            fh.write("follower_steps,mean_episode_return,episodes\n")
+            fh.flush()
+        callbacks = [Curve(fh)]
+        if args.checkpoint_freq > 0:
+            callbacks.append(Checkpoint(max(1, args.checkpoint_freq // n_slots),
+                                        out / "checkpoints"))
+        if remaining > 0:
+            # SB3 adds the resumed steps itself (reset_num_timesteps=False)
+            model.learn(total_timesteps=remaining, callback=CallbackList(callbacks),
+                        progress_bar=args.progress_bar, reset_num_timesteps=resumed is None)
+        else:
+            print(f"lfdo-train: the checkpoint already has {start_steps} >= "
+                  f"{args.total_timesteps} follower-steps; saving it unchanged")
+        config = make_config(stop.signal)
+        atomic_write_text(out / "config.json", json.dumps(config, indent=2))
+        save_sb3(model, out / "model.zip")
+    done = config["follower_steps"] - start_steps
+    print(f"{'stopped by ' + stop.signal + '; ' if stop.signal else ''}saved {out / 'model.zip'} "
+          f"and {out / 'config.json'} ({done} follower-steps in {config['wall_seconds']:.0f} s, "
+          f"{config['steps_per_second']:.0f} steps/s; {config['follower_steps']} in all)")
+    _plot_curve(out)
+    if stop.signal:
+        print(f"continue with: lfdo-train --resume {out / 'model.zip'} --out {out} "
+              f"(and the same options)")
+        raise SystemExit(130 if stop.signal == "SIGINT" else 143)
     return out / "model.zip"
 
 
@@ -257,12 +408,26 @@ def _obs_norm(env) -> dict | None:
             "count": float(env.obs_rms.count), "clip": float(env.clip_obs), "eps": float(env.epsilon)}
 
 
-def _load_obs_norm(env, config: dict) -> None:
+def _ret_norm(env) -> dict | None:
+    """Return-normalisation statistics of a VecNormalize (None if not normalising rewards)."""
+    if not getattr(env, "norm_reward", False):
+        return None
+    return {"mean": np.atleast_1d(env.ret_rms.mean).tolist(),
+            "var": np.atleast_1d(env.ret_rms.var).tolist(), "count": float(env.ret_rms.count)}
+
+
+def _load_norm(env, config: dict) -> None:
+    """Restore both running statistics of a VecNormalize from a checked config."""
     norm = config.get("obs_norm")
     if norm and getattr(env, "norm_obs", False):
-        env.obs_rms.mean = np.asarray(norm["mean"])
-        env.obs_rms.var = np.asarray(norm["var"])
-        env.obs_rms.count = norm["count"]
+        env.obs_rms.mean = np.asarray(norm["mean"], dtype=np.float64)
+        env.obs_rms.var = np.asarray(norm["var"], dtype=np.float64)
+        env.obs_rms.count = float(norm["count"])
+    ret = config.get("ret_norm")
+    if ret and getattr(env, "norm_reward", False):
+        env.ret_rms.mean = np.float64(ret["mean"][0])
+        env.ret_rms.var = np.float64(ret["var"][0])
+        env.ret_rms.count = float(ret["count"])
 
 
 def normalize_obs(obs: np.ndarray, config: dict) -> np.ndarray:
@@ -280,20 +445,17 @@ def _version() -> str:
     return lfdo_env.__version__
 
 
-def _write_curve(out: Path, rows: list) -> None:
-    with open(out / "training_curve.csv", "w") as fh:
-        fh.write("follower_steps,mean_episode_return,episodes\n")
-        for r in rows:
-            fh.write(f"{r[0]},{r[1]:.6g},{r[2]}\n")
+def _plot_curve(out: Path) -> None:
+    """``training_curve.png`` from ``training_curve.csv`` (skipped without matplotlib)."""
     try:
         from matplotlib.figure import Figure
     except ImportError:  # plotting extra not installed
         return
+    rows = np.loadtxt(out / "training_curve.csv", delimiter=",", skiprows=1, ndmin=2)
     fig = Figure(figsize=(6, 3.5))
     ax = fig.add_subplot()
-    if rows:
-        steps, ret, _ = zip(*rows)
-        ax.plot(steps, ret, ".-", ms=3)
+    if rows.size:
+        ax.plot(rows[:, 0], rows[:, 1], ".-", ms=3)
     ax.set_xlabel("follower-steps")
     ax.set_ylabel("mean episode return per follower")
     ax.set_title("training curve")

@@ -44,6 +44,8 @@ FIXED = ("paper", "paper-first-order")
 FAMILIES = ("heldout", "ood-large", "ood-fast")
 DEFAULT_SCENARIOS = FIXED + FAMILIES
 MODELS_DIR = Path(__file__).resolve().parent / "models"
+MAX_SEEDS = 10**4
+"""The most seeds per family: the length of ``HELDOUT_SEEDS`` and ``VALIDATION_SEEDS``."""
 COLUMNS = ("policy", "scenario", "seed", "order", "n_followers", "rms_error", "max_error",
            "final_rms_error", "vel_rms_error", "effort", "u0_est_error", "f0_est_error",
            "f_est_error", "v0_est_error", "v_est_error", "bound", "bound_held", "diverged",
@@ -59,39 +61,47 @@ class Job:
 
 def model_paths(policy: str, order: int) -> tuple[Path, Path]:
     """(model.zip, config.json) of a shipped name or a path, for a scenario of ``order``."""
+    from lfdo_env.models import config_path
+
     if policy in SHIPPED:
         stem = MODELS_DIR / f"{SHIPPED[policy]}-order{order}"
         return stem.with_suffix(".zip"), stem.with_suffix(".json")
-    path = Path(policy)
-    return path, path.with_name("config.json") if path.name == "model.zip" else path.with_suffix(".json")
+    return Path(policy), config_path(policy)
+
+
+def check_model(policy: str, order: int) -> dict | None:
+    """The checked config of a model, or None when a shipped policy has no model for
+    ``order``. Fast (no torch): reads the config, builds its env, and reads the zip's JSON
+    to refuse pickles lfdo_env does not rebuild. Raises ``ConfigError`` naming ``model``."""
+    from lfdo_env.errors import ConfigError
+    from lfdo_env.models import check_zip, read_config
+
+    zip_path, cfg_path = model_paths(policy, order)
+    if policy in SHIPPED and not zip_path.is_file():
+        return None
+    if not zip_path.is_file():
+        raise ConfigError(f"model: no model file at {str(zip_path)!r}")
+    if not cfg_path.is_file():
+        raise ConfigError(f"model: no config beside {str(zip_path)!r} (expected "
+                          f"{str(cfg_path)!r}, written by lfdo-train)")
+    config = read_config(cfg_path)
+    check_zip(zip_path)
+    return config
 
 
 def load_model(policy: str, order: int):
     """``(model, config)`` or ``None`` when a shipped policy has no model for ``order``.
 
-    Raises ``ValueError`` naming the path for a missing or unreadable model or config.
+    Loads without unpickling anything from the file (:func:`lfdo_env.models.load_sb3`).
+    Raises ``ConfigError`` (a ``ValueError``) naming ``model`` for a missing, unsafe or
+    unreadable model or config.
     """
-    zip_path, cfg_path = model_paths(policy, order)
-    if policy in SHIPPED and not zip_path.is_file():
-        return None
-    if not zip_path.is_file():
-        raise ValueError(f"model: no model file at {str(zip_path)!r}")
-    if not cfg_path.is_file():
-        raise ValueError(f"model: no config beside {str(zip_path)!r} (expected {str(cfg_path)!r}, "
-                         "written by lfdo-train)")
-    try:
-        config = json.loads(cfg_path.read_text())
-        config["env_kwargs"]
-    except (ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"model: config {str(cfg_path)!r} is corrupt or incomplete ({exc})") from None
-    from stable_baselines3 import PPO, SAC
+    from lfdo_env.models import load_sb3
 
-    cls = SAC if config.get("algo") == "sac" else PPO
-    try:
-        model = cls.load(zip_path, device="cpu")
-    except Exception as exc:  # SB3 raises many kinds for a bad zip
-        raise ValueError(f"model: could not load {str(zip_path)!r}: {type(exc).__name__}: {exc}") from None
-    return model, config
+    config = check_model(policy, order)
+    if config is None:
+        return None
+    return load_sb3(model_paths(policy, order)[0], config, device="cpu"), config
 
 
 _CACHE: dict = {}
@@ -220,22 +230,140 @@ def _init_worker():
         pass
 
 
-def run_jobs(jobs: list, workers: int, progress: bool = True) -> list:
-    """Run every job, spread over ``workers`` processes, with a progress bar."""
+def _safe_episode(job: Job) -> dict:
+    """:func:`run_episode`, with a failure turned into a row (status ``error: ...``) so that
+    one bad job cannot take the others' results down with it."""
+    try:
+        return run_episode(job)
+    except Exception as exc:  # reported per row and in the exit status
+        row = {c: "" for c in COLUMNS}
+        row.update(policy=job.policy, scenario=job.scenario, seed=job.seed,
+                   status=f"error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+        return row
+
+
+def run_jobs(jobs: list, workers: int, progress: bool = True, on_row=None) -> list:
+    """Run every job, spread over ``workers`` processes, with a progress bar.
+
+    ``on_row(row)`` is called as each episode finishes (in completion order); the returned
+    rows are in job order.
+    """
     try:
         from tqdm import tqdm
     except ImportError:  # pragma: no cover - tqdm comes with the sb3 extra
         def tqdm(it, **_):
             return it
+    order = {j: k for k, j in enumerate(jobs)}
+    rows: list = [None] * len(jobs)
+
+    def keep(row):
+        rows[order[Job(row["policy"], row["scenario"], int(row["seed"]))]] = row
+        if on_row is not None:
+            on_row(row)
+
     if workers <= 1:
         _init_worker()
-        return [run_episode(j) for j in tqdm(jobs, desc="episodes", disable=not progress)]
+        for j in tqdm(jobs, desc="episodes", disable=not progress):
+            keep(_safe_episode(j))
+        return rows
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")  # safe with torch and numba threads
     with ctx.Pool(workers, initializer=_init_worker) as pool:
-        return list(tqdm(pool.imap(run_episode, jobs, chunksize=1), total=len(jobs),
-                         desc="episodes", disable=not progress))
+        for row in tqdm(pool.imap_unordered(_safe_episode, jobs, chunksize=1), total=len(jobs),
+                        desc="episodes", disable=not progress):
+            keep(row)
+    return rows
+
+
+class RowWriter:
+    """``results.csv`` written as episodes finish (one flushed line each), so an interrupted
+    or crashed evaluation keeps every finished row; :meth:`finish` rewrites it in job order."""
+
+    def __init__(self, out: Path, previous: list):
+        self.path = out / "results.csv"
+        self.curves = out / "curves"
+        self.fh = open(self.path, "w", newline="")
+        self.wr = csv.DictWriter(self.fh, fieldnames=COLUMNS, extrasaction="ignore")
+        self.wr.writeheader()
+        for r in previous:
+            self.write(r)
+
+    def write(self, row: dict) -> None:
+        self.wr.writerow(_csv_row(row))
+        self.fh.flush()
+        if "_curve" in row and row["scenario"] == "paper":
+            self.curves.mkdir(exist_ok=True)
+            np.save(self.curves / f"{_slug(row['policy'])}.npy",
+                    np.stack([np.arange(len(row["_curve"])) * row["_dt"], row["_curve"]]))
+
+    def finish(self, rows: list) -> None:
+        from lfdo_env.models import atomic_write_text
+        import io
+
+        self.fh.close()
+        buf = io.StringIO()
+        wr = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore")
+        wr.writeheader()
+        for r in rows:
+            wr.writerow(_csv_row(r))
+        atomic_write_text(self.path, buf.getvalue())
+
+
+def _csv_row(r: dict) -> dict:
+    return {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items() if k in COLUMNS}
+
+
+def _slug(policy: str) -> str:
+    import re
+
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", policy).strip("_") or "policy"
+
+
+_BOOL_COLUMNS = ("diverged", "bound_held")
+_TEXT_COLUMNS = ("policy", "scenario", "status")
+
+
+def read_rows(path: Path) -> list:
+    """Rows of an earlier ``results.csv`` with their types back (floats, ints, bools, "")."""
+    from lfdo_env.errors import ConfigError
+
+    try:
+        with open(path, newline="") as fh:
+            rd = csv.DictReader(fh)
+            if rd.fieldnames is None or list(rd.fieldnames) != list(COLUMNS):
+                raise ConfigError(f"resume: {str(path)!r} does not have this version's columns")
+            raw = list(rd)
+    except OSError as exc:
+        raise ConfigError(f"resume: cannot read {str(path)!r} ({exc})") from None
+    rows = []
+    for r in raw:
+        if None in r.values():  # a line cut short by a crash
+            continue
+        row = {}
+        try:
+            for k, v in r.items():
+                if k in _TEXT_COLUMNS or v == "":
+                    row[k] = v
+                elif k in _BOOL_COLUMNS:
+                    row[k] = v == "True"
+                elif k in ("seed", "order", "n_followers"):
+                    row[k] = int(v)
+                else:
+                    row[k] = float(v)
+        except ValueError:  # a malformed line: run that episode again
+            continue
+        rows.append(row)
+    return rows
+
+
+def _load_curves(out: Path, rows: list) -> None:
+    """Attach the paper-scenario curves of resumed rows (saved by :class:`RowWriter`)."""
+    for r in rows:
+        f = out / "curves" / f"{_slug(r['policy'])}.npy"
+        if r["scenario"] == "paper" and "_curve" not in r and f.is_file():
+            t, c = np.load(f)
+            r["_curve"], r["_dt"] = c, (t[1] - t[0] if len(t) > 1 else 0.05)
 
 
 def summarise(rows: list) -> dict:
@@ -297,14 +425,10 @@ def print_table(summary: dict, scenarios: list, file=sys.stdout) -> None:
 
 
 def write_outputs(rows: list, summary: dict, out: Path, scenarios: list) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "results.csv", "w", newline="") as fh:
-        wr = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
-        wr.writeheader()
-        for r in rows:
-            wr.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()
-                         if k in COLUMNS})
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    """``summary.json`` (atomic) and the plots; ``results.csv`` is :class:`RowWriter`'s."""
+    from lfdo_env.models import atomic_write_text
+
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     try:
         from lfdo_env import plotting
     except ImportError:
@@ -349,16 +473,39 @@ def parse_args(argv=None):
                    help="path of an SB3 model.zip trained by lfdo-train (repeatable)")
     p.add_argument("--scenarios", nargs="+", default=list(DEFAULT_SCENARIOS),
                    help=f"scenarios and families (default: {list(DEFAULT_SCENARIOS)})")
-    p.add_argument("--n-seeds", type=int, default=5, help="seeds per family (default 5)")
+    p.add_argument("--n-seeds", type=int, default=5,
+                   help=f"seeds per family (default 5, at most {MAX_SEEDS})")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                    help="processes (default: all cores)")
     p.add_argument("--out", default="results", help="output directory (default results/)")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the rows already in OUT/results.csv and run only the missing ones")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.add_argument("--no-figure", action="store_true", help="skip the paper figure")
     return p.parse_args(argv)
 
 
+def check_out(path: str) -> Path:
+    """Create ``--out`` and prove it writable before any episode runs."""
+    import tempfile
+
+    from lfdo_env.errors import ConfigError
+
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"out: {path!r} exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"out: cannot write to {path!r} ({exc.strerror or exc})") from None
+    return out
+
+
 def validate(args) -> list:
+    """Check every argument, model and config before the first episode; returns the
+    policies. Raises ``ConfigError`` naming the argument."""
     from lfdo_env.envs.families import list_families
     from lfdo_env.errors import ConfigError
 
@@ -371,16 +518,19 @@ def validate(args) -> list:
         if p not in DEFAULT_POLICIES and p not in args.model:
             raise ConfigError(f"policies: unknown policy {p!r}; expected some of "
                               f"{list(DEFAULT_POLICIES)} or a model path via --model")
-    for m in args.model:  # fail fast, before spawning workers
-        for order in (1, 2):
-            try:
-                load_model(m, order)
-                break
-            except ValueError:
-                if order == 2:
-                    raise
-    if args.n_seeds < 1:
-        raise ConfigError(f"n_seeds: expected a positive integer, got {args.n_seeds}")
+    if not 1 <= args.n_seeds <= MAX_SEEDS:
+        raise ConfigError(f"n_seeds: expected an integer in [1, {MAX_SEEDS}] (the held-out "
+                          f"and validation seed ranges), got {args.n_seeds}")
+    if args.workers < 1:
+        raise ConfigError(f"workers: expected a positive integer, got {args.workers}")
+    for p in policies:  # every model and config, before spawning workers
+        if p in CORE_POLICIES:
+            continue
+        for order in ((1, 2) if p in SHIPPED else (2,)):  # a path's order is its config's
+            check_model(p, order)
+    check_out(args.out)
+    if args.resume and (Path(args.out) / "results.csv").is_file():
+        read_rows(Path(args.out) / "results.csv")  # refuse a foreign file now
     return policies
 
 
@@ -390,19 +540,46 @@ def main(argv=None) -> None:
 
 
 def evaluate(argv=None) -> dict:
-    """Run the evaluation with command-line style ``argv``; returns the summary."""
+    """Run the evaluation with command-line style ``argv``; returns the summary.
+
+    Bad arguments, models or configs end with one line ``lfdo-eval: error: ...`` and exit
+    status 2, before any episode runs. Episodes that fail are reported (status ``error``)
+    and make the exit status 1; Ctrl-C keeps the finished rows (exit status 130).
+    """
     args = parse_args(argv)
     try:
         policies = validate(args)
+        out = Path(args.out)
+        previous = read_rows(out / "results.csv") if args.resume and \
+            (out / "results.csv").is_file() else []
     except ValueError as exc:
         print(f"lfdo-eval: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+    previous = [r for r in previous if not str(r["status"]).startswith("error")]
     jobs = [Job(p, s, k) for p in policies for s in args.scenarios
             for k in (range(1) if s in FIXED else range(args.n_seeds))]
+    done = {Job(r["policy"], r["scenario"], int(r["seed"])): r for r in previous}
+    todo = [j for j in jobs if j not in done]
+    if args.resume:
+        print(f"resuming: {len(jobs) - len(todo)} of {len(jobs)} episodes already in "
+              f"{out / 'results.csv'}")
     t0 = time.perf_counter()
-    rows = run_jobs(jobs, max(1, min(args.workers, len(jobs))), not args.no_progress)
+    writer = RowWriter(out, previous)
+    try:
+        new = run_jobs(todo, max(1, min(args.workers, len(todo))), not args.no_progress,
+                       on_row=writer.write) if todo else []
+    except KeyboardInterrupt:
+        writer.fh.close()
+        print(f"\nlfdo-eval: interrupted; the finished rows are in {out / 'results.csv'}; "
+              "run the same command with --resume to finish", file=sys.stderr)
+        raise SystemExit(130) from None
+    fresh = dict(zip(todo, new))
+    wanted = set(jobs)
+    extra = [r for j, r in done.items() if j not in wanted]  # earlier rows kept as they are
+    rows = [fresh[j] if j in fresh else done[j] for j in jobs] + extra
+    writer.finish(rows)
+    _load_curves(out, rows)
     summary = summarise(rows)
-    out = Path(args.out)
     write_outputs(rows, summary, out, args.scenarios)
     if not args.no_figure and "paper" in args.scenarios and "reference" in policies:
         try:
@@ -416,8 +593,11 @@ def evaluate(argv=None) -> dict:
     skipped = sorted({(r["policy"], r["status"]) for r in rows if r["status"] not in ("ok", "diverged")})
     for pol, why in skipped:
         print(f"note: {pol}: {why}")
-    print(f"\n{len(rows)} episodes in {time.perf_counter() - t0:.0f} s; wrote {out}/results.csv, "
-          f"summary.json and plots")
+    print(f"\n{len(new)} episodes in {time.perf_counter() - t0:.0f} s ({len(rows)} rows); wrote "
+          f"{out}/results.csv, summary.json and plots")
+    if any(str(r["status"]).startswith("error") for r in rows):
+        print("lfdo-eval: some episodes failed (status 'error' in results.csv)", file=sys.stderr)
+        raise SystemExit(1)
     return summary
 
 

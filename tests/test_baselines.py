@@ -2,8 +2,6 @@
 
 import csv
 import json
-import subprocess
-import sys
 import zipfile
 
 import numpy as np
@@ -14,6 +12,7 @@ pytest.importorskip("stable_baselines3")
 import lfdo_env as L  # noqa: E402
 from lfdo_env import make_env, make_vec_env  # noqa: E402
 from lfdo_env.baselines import evaluate as ev  # noqa: E402
+from conftest import run_module  # noqa: E402
 
 
 def _single(seed, **kw):
@@ -127,18 +126,7 @@ def test_short_ppo_learn_on_the_vec_env():
 
 # ------------------------------------------------------------------ scripts end to end
 def _run(args, cwd):
-    return subprocess.run([sys.executable, "-m"] + args, cwd=cwd, capture_output=True, text=True,
-                          timeout=600)
-
-
-@pytest.fixture(scope="module")
-def tiny_model(tmp_path_factory):
-    out = tmp_path_factory.mktemp("train") / "tiny"
-    res = _run(["lfdo_env.baselines.train_residual", "--total-timesteps", "1200", "--num-envs", "2",
-                "--n-steps", "40", "--batch-size", "100", "--n-epochs", "1", "--duration", "2.0",
-                "--checkpoint-freq", "400", "--no-progress-bar", "--out", str(out)], out.parent)
-    assert res.returncode == 0, res.stderr[-2000:]
-    return out
+    return run_module(args, cwd)
 
 
 def test_training_script_writes_model_config_curve_and_checkpoints(tiny_model):
@@ -154,7 +142,7 @@ def test_training_script_writes_model_config_curve_and_checkpoints(tiny_model):
 def test_training_resumes_from_a_checkpoint(tiny_model, tmp_path):
     ckpt = sorted((tiny_model / "checkpoints").glob("ckpt_*_steps.zip"))[-1]
     res = _run(["lfdo_env.baselines.train_residual", "--resume", str(ckpt), "--total-timesteps",
-                "400", "--num-envs", "2", "--n-steps", "40", "--batch-size", "100", "--duration",
+                "1600", "--num-envs", "2", "--n-steps", "40", "--batch-size", "100", "--duration",
                 "2.0", "--checkpoint-freq", "0", "--no-progress-bar", "--out", str(tmp_path / "r")],
                tmp_path)
     assert res.returncode == 0, res.stderr[-2000:]
@@ -231,14 +219,18 @@ def test_missing_and_corrupt_models_get_clear_errors(tmp_path, tiny_model):
     with pytest.raises(ValueError, match="^model: no config"):
         ev.load_model(str(bad), 2)
     (bad.parent / "config.json").write_text((tiny_model / "config.json").read_text())
-    with pytest.raises(ValueError, match="^model: could not load"):
+    with pytest.raises(ValueError, match="^model: .* is not a readable SB3 zip"):
         ev.load_model(str(bad), 2)
     with zipfile.ZipFile(bad, "w") as z:
         z.writestr("data", "{broken")
+    with pytest.raises(ValueError, match="^model: .* is not a readable SB3 zip"):
+        ev.load_model(str(bad), 2)
+    with zipfile.ZipFile(bad, "w") as z:
+        z.writestr("data", "{}")
     with pytest.raises(ValueError, match="^model: could not load"):
         ev.load_model(str(bad), 2)
     (bad.parent / "config.json").write_text("{not json")
-    with pytest.raises(ValueError, match="^model: config .* corrupt"):
+    with pytest.raises(ValueError, match="^model: config .* not JSON"):
         ev.load_model(str(bad), 2)
     res = _run(["lfdo_env.baselines.evaluate", "--model", str(tmp_path / "missing.zip"),
                 "--scenarios", "paper"], tmp_path)

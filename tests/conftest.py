@@ -1,0 +1,27 @@
+"""Shared fixtures: running the console scripts as subprocesses, and one tiny trained run."""
+
+import subprocess
+import sys
+
+import pytest
+
+TINY_TRAIN = ["--num-envs", "2", "--n-steps", "40", "--batch-size", "100", "--n-epochs", "1",
+              "--duration", "2.0", "--no-progress-bar"]
+"""Options of a tiny lfdo-train run (2 envs x 5 followers, 2-s episodes)."""
+
+
+def run_module(args, cwd, timeout=600):
+    """``python -m <args>`` in ``cwd``; the CompletedProcess (text output captured)."""
+    return subprocess.run([sys.executable, "-m"] + [str(a) for a in args], cwd=cwd,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tmp_path_factory):
+    """A finished tiny lfdo-train run directory (model, config, curve, checkpoints)."""
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path_factory.mktemp("train") / "tiny"
+    res = run_module(["lfdo_env.baselines.train_residual", "--total-timesteps", "1200",
+                      "--checkpoint-freq", "400", "--out", out] + TINY_TRAIN, out.parent)
+    assert res.returncode == 0, res.stderr[-2000:]
+    return out

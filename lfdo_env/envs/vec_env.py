@@ -31,10 +31,8 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from ..core import kernel as kn
-from ..core.system import Batch, instantiate
 from ..errors import ConfigError
-from . import features as ft
-from .parallel import LeaderFollowerParallelEnv
+from .batched import BatchedEnv
 
 
 class _Slot:
@@ -74,56 +72,39 @@ class LeaderFollowerVecEnv(VecEnv):
     """
 
     def __init__(self, scenario="paper", num_envs: int = 8, seed: int | None = None, **kwargs):
-        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ConfigError(f"num_envs: expected a positive integer, got {num_envs!r}")
-        # The ParallelEnv validates every option and defines the spaces; we reuse it.
-        proto = LeaderFollowerParallelEnv(scenario, **kwargs)
+        # The episodes' bookkeeping (family draws, per-env RNGs, set_instance, features) is
+        # BatchedEnv's, shared with the TorchRL env; this class only speaks SB3.
+        self.core = BatchedEnv(scenario, num_envs, **kwargs)
+        proto = self.core.prototype
         self.prototype = proto
-        self.n, self.dim, self.E = proto.n, proto.dim, int(num_envs)
-        self.control, self.family = proto.control, proto.family
-        self.base_scenario = proto.base_scenario
-        # Unseeded environments draw from fresh entropy; ``seed`` takes effect at the first
-        # reset(), through SB3's own seed() (slot seeds seed + idx).
-        self._rngs = [np.random.default_rng() for _ in range(self.E)]
-        self.scenarios = [self._draw(e) for e in range(self.E)]
-        self.batch = Batch([instantiate(s, self._rngs[e]) for e, s in enumerate(self.scenarios)],
-                           controller=proto.controller, alpha=proto.alpha)
-        pf = proto.feats
-        self.feats = ft.Features(self.batch, 1.0, pf.obs_scale, pf.w_pos, pf.w_vel, pf.w_u,
-                                 pf.shared_reward, pf.divergence_bound)
-        self._act_hi = proto._act_hi
-        self._act_scale = proto._act_scale
-        self._n_steps = np.array([s.n_steps for s in self.scenarios])
+        self.n, self.dim, self.E = self.core.n, self.core.dim, self.core.E
+        self.control, self.family = self.core.control, self.core.family
+        self.base_scenario = self.core.base_scenario
         agent = proto.possible_agents[0]
         self._slots = [_Slot(self, k) for k in range(self.E * self.n)]
-        self._offset = np.zeros((self.E, self.n, self.dim))
         self._actions = None
         super().__init__(self.E * self.n, proto.observation_space(agent), proto.action_space(agent))
         if seed is not None:
             self.seed(seed)
 
+    @property
+    def batch(self):
+        return self.core.batch
+
+    @property
+    def feats(self):
+        return self.core.feats
+
+    @property
+    def scenarios(self) -> list:
+        return self.core.scenarios
+
     # -- episodes --------------------------------------------------------------------------
-    def _draw(self, e: int):
-        if self.family is None:
-            return self.base_scenario
-        return self.family.sample(self._rngs[e], self.base_scenario)
-
-    def _reset_env(self, e: int) -> None:
-        sc = self._draw(e)
-        self.scenarios[e] = sc
-        self.batch.set_instance(e, instantiate(sc, self._rngs[e]))
-        self.feats.refresh(e)
-        self._n_steps[e] = sc.n_steps
-
     def reset(self) -> np.ndarray:
-        for e in range(self.E):
-            s = self._seeds[e * self.n]
-            if s is not None:
-                self._rngs[e] = np.random.default_rng(s)
-            self._reset_env(e)
+        # SB3's seed(s) gave slot k the seed s + k; environment e takes its first slot's.
+        self.core.reset([self._seeds[e * self.n] for e in range(self.E)])
         self._reset_seeds()
         self._reset_options()
-        self.feats.compute()
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return self._obs()
 
@@ -145,27 +126,23 @@ class LeaderFollowerVecEnv(VecEnv):
     def step_wait(self):
         if self._actions is None:
             raise ConfigError("actions: step_wait() called without step_async()")
-        a = np.clip(self._actions, -self._act_hi, self._act_hi) * self._act_scale
+        a = self._actions.reshape(self.E, self.n, self.dim)
         self._actions = None
-        self._offset[...] = a.reshape(self.E, self.n, self.dim)
-        self.batch.step(self._offset)
-        f = self.feats
-        f.compute()
+        _, rew, terminated, truncated = self.core.step(a)
         obs = self._obs()
-        rewards = f.rew.reshape(-1).astype(np.float32)
-        diverged = f.div.copy()
-        ended = diverged | (self.batch.step_idx >= self._n_steps)
+        rewards = rew.reshape(-1).astype(np.float32)
+        ended = terminated | truncated
         dones = np.repeat(ended, self.n)
         infos: list[dict] = [{} for _ in range(self.num_envs)]
         if ended.any():
-            for e in np.flatnonzero(ended):
+            finished = np.flatnonzero(ended)
+            for e in finished:
                 for i in range(self.n):
                     k = e * self.n + i
                     infos[k]["terminal_observation"] = obs[k].copy()
-                    infos[k]["TimeLimit.truncated"] = not bool(diverged[e])
-                    infos[k]["diverged"] = bool(diverged[e])
-                self._reset_env(int(e))
-            f.compute()
+                    infos[k]["TimeLimit.truncated"] = not bool(terminated[e])
+                    infos[k]["diverged"] = bool(terminated[e])
+            self.core.reset_envs(finished)
             fresh = self._obs()
             rows = np.repeat(ended, self.n)
             obs[rows] = fresh[rows]
@@ -178,7 +155,7 @@ class LeaderFollowerVecEnv(VecEnv):
         if self.control == "residual":
             return np.zeros((self.num_envs, self.dim), dtype=np.float32)
         u = self.batch.out[:, kn.OUT_UREF].reshape(self.num_envs, self.dim)
-        return np.clip(u, -self._act_hi, self._act_hi).astype(np.float32)
+        return np.clip(u, -self.core.act_hi, self.core.act_hi).astype(np.float32)
 
     # -- SB3 plumbing ------------------------------------------------------------------------
     def _targets(self, indices) -> list:

@@ -1,0 +1,180 @@
+"""``E`` leader-follower environments in one compiled batch, framework-neutral.
+
+:class:`BatchedEnv` does the per-environment bookkeeping that every vectorised front end
+needs and that must not differ between them: each environment ``e`` has its own RNG,
+draws its scenario from the family at each of its resets, puts it in slot ``e`` of the
+:class:`~lfdo_env.core.system.Batch` (``set_instance``), refreshes the features and
+counts its control steps. A step is one call of the core and one of
+:class:`~lfdo_env.envs.features.Features`, whatever ``E`` and ``N``.
+
+Used by the SB3 ``VecEnv`` (:mod:`lfdo_env.envs.vec_env`, which resets finished
+environments inside its step) and by the TorchRL env (:mod:`lfdo_env.envs.torchrl_env`,
+where TorchRL asks for partial resets). Environment ``e`` behaves exactly as
+``make_env(...)`` reset with its seed: same scenario draws, same observations, same
+rewards.
+
+    benv = BatchedEnv("paper", num_envs=4, family="train")
+    obs = benv.reset(seeds=7)          # env e seeded with 7 + e * N
+    obs, rew, terminated, truncated = benv.step(np.zeros((4, benv.n, benv.dim)))
+    benv.reset_envs(np.flatnonzero(terminated | truncated))
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..core.system import Batch, instantiate
+from ..errors import ConfigError
+from . import features as ft
+from .parallel import LeaderFollowerParallelEnv
+
+
+def check_num_envs(num_envs) -> int:
+    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        raise ConfigError(f"num_envs: expected a positive integer, got {num_envs!r}")
+    return int(num_envs)
+
+
+class BatchedEnv:
+    """``num_envs`` environments of :func:`lfdo_env.make_env` advanced together.
+
+    Parameters are those of :func:`lfdo_env.make_env` (validated by it) plus
+    ``num_envs`` (E) and ``seed`` (environment ``e`` seeded with ``seed + e * N``; None:
+    fresh entropy). Arrays are NumPy; observations ``(E, N, obs_dim)``, rewards
+    ``(E, N)``, flags ``(E,)``.
+
+    Attributes
+    ----------
+    prototype : LeaderFollowerParallelEnv
+        The single env that validated the options and defines the spaces.
+    batch, feats : Batch, Features
+        The core and its features (``feats.obs`` etc. are reused buffers).
+    scenarios : list of Scenario
+        The scenario of each environment's current episode.
+    n_steps : ndarray (E,)
+        Control steps of each current episode.
+    """
+
+    def __init__(self, scenario="paper", num_envs: int = 8, seed: int | None = None, **kwargs):
+        E = check_num_envs(num_envs)
+        # The ParallelEnv validates every option and defines the spaces; we reuse it.
+        proto = LeaderFollowerParallelEnv(scenario, **kwargs)
+        self.prototype = proto
+        self.n, self.dim, self.E, self.order = proto.n, proto.dim, E, proto.order
+        self.control, self.family = proto.control, proto.family
+        self.base_scenario = proto.base_scenario
+        self.agents = list(proto.possible_agents)
+        # Unseeded environments draw from fresh entropy; seeds take effect through seed()
+        # or reset(seeds), each reseeding the environments' RNGs before their next draw.
+        self._rngs = [np.random.default_rng() for _ in range(E)]
+        self.scenarios = [self._draw(e) for e in range(E)]
+        self.batch = Batch([instantiate(s, self._rngs[e]) for e, s in enumerate(self.scenarios)],
+                           controller=proto.controller, alpha=proto.alpha)
+        pf = proto.feats
+        self.feats = ft.Features(self.batch, 1.0, pf.obs_scale, pf.w_pos, pf.w_vel, pf.w_u,
+                                 pf.shared_reward, pf.divergence_bound)
+        self.obs_dim = self.feats.obs_dim
+        self.state_dim = self.feats.state_dim()
+        self.act_hi = proto._act_hi
+        self.act_scale = proto._act_scale
+        self.n_steps = np.array([s.n_steps for s in self.scenarios])
+        self._offset = np.zeros((E, self.n, self.dim))
+        if seed is not None:
+            self.seed(seed)
+
+    # -- seeds --------------------------------------------------------------------------
+    def env_seeds(self, seeds) -> list:
+        """Per-environment seeds from ``seeds``: None (none), an int ``s`` (env ``e`` gets
+        ``s + e * N``, as the SB3 VecEnv's slots) or a sequence of E ints or Nones."""
+        if seeds is None:
+            return [None] * self.E
+        if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
+            return [int(seeds) + e * self.n for e in range(self.E)]
+        if isinstance(seeds, Sequence) or isinstance(seeds, np.ndarray):
+            seeds = list(seeds)
+            if len(seeds) == self.E and all(s is None or (isinstance(s, (int, np.integer))
+                                                          and not isinstance(s, bool)) for s in seeds):
+                return [None if s is None else int(s) for s in seeds]
+        raise ConfigError(f"seed: expected None, an integer or {self.E} integers/None, got {seeds!r}")
+
+    def seed(self, seeds) -> None:
+        """Reseed the environments' RNGs (see :meth:`env_seeds`); their next resets draw
+        from them, so ``seed(s); reset()`` gives env ``e`` the episode of
+        ``make_env(...).reset(seed=s + e * N)``."""
+        for e, s in enumerate(self.env_seeds(seeds)):
+            if s is not None:
+                self._rngs[e] = np.random.default_rng(s)
+
+    # -- episodes -----------------------------------------------------------------------
+    def _draw(self, e: int):
+        if self.family is None:
+            return self.base_scenario
+        return self.family.sample(self._rngs[e], self.base_scenario)
+
+    def reset_env(self, e: int) -> None:
+        """Start a new episode in environment ``e`` (a new scenario drawn from its family
+        and RNG); call :meth:`compute` (or use :meth:`reset_envs`) before reading."""
+        sc = self._draw(e)
+        self.scenarios[e] = sc
+        self.batch.set_instance(e, instantiate(sc, self._rngs[e]))
+        self.feats.refresh(e)
+        self.n_steps[e] = sc.n_steps
+
+    def reset_envs(self, envs) -> np.ndarray:
+        """Reset the environments ``envs`` (indices) and return the observations of all."""
+        for e in envs:
+            self.reset_env(int(e))
+        self.feats.compute()
+        return self.feats.obs
+
+    def reset(self, seeds=None) -> np.ndarray:
+        """Reset every environment (reseeded first with ``seeds``, see :meth:`env_seeds`);
+        the observations ``(E, N, obs_dim)`` (float64, the reused ``feats.obs`` buffer)."""
+        self.seed(seeds)
+        return self.reset_envs(range(self.E))
+
+    def compute(self) -> None:
+        self.feats.compute()
+
+    def check_actions(self, actions, name: str = "actions") -> np.ndarray:
+        """``actions`` as float64 ``(E, N, dim)``; a :class:`ConfigError` naming ``name``
+        for a wrong shape or a non-finite entry."""
+        a = np.asarray(actions, dtype=np.float64)
+        want = (self.E, self.n, self.dim)
+        if a.shape != want:
+            raise ConfigError(f"{name}: expected shape {want} but found {a.shape}")
+        if not np.isfinite(a).all():
+            e, i = np.argwhere(~np.isfinite(a).all(axis=2))[0]
+            raise ConfigError(f"{name}[{e}, {i}] (env {e}, {self.agents[i]}): every entry must "
+                              f"be finite, got {a[e, i].tolist()}")
+        return a
+
+    def step(self, actions):
+        """Advance every environment one control step with ``actions`` (E, N, dim),
+        clipped to the action box (and scaled by ``residual_scale`` in residual mode).
+
+        Returns ``obs`` (E, N, obs_dim) float64 (the reused ``feats.obs`` buffer), ``rew``
+        (E, N) float64 (reused ``feats.rew``), ``terminated`` (E,) (diverged) and
+        ``truncated`` (E,) (time limit reached without divergence), both fresh arrays.
+        Finished environments are not reset: call :meth:`reset_envs`.
+        """
+        a = np.clip(self.check_actions(actions), -self.act_hi, self.act_hi)
+        self._offset[...] = a * self.act_scale
+        self.batch.step(self._offset)
+        f = self.feats
+        f.compute()
+        terminated = f.div.copy()
+        truncated = (self.batch.step_idx >= self.n_steps) & ~terminated
+        return f.obs, f.rew, terminated, truncated
+
+    def state(self) -> np.ndarray:
+        """(E, state_dim) float32 global states (never NaN), see ``Features.state``."""
+        return np.nan_to_num(self.feats.state()).astype(np.float32)
+
+    def close(self) -> None:
+        self.prototype.close()
+
+
+__all__ = ["BatchedEnv", "check_num_envs"]

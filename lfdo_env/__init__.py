@@ -11,7 +11,8 @@ __version__ = "0.1.0"
 
 __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario", "Trajectory",
            "get_scenario", "list_scenarios", "make_graph", "register_scenario", "signals",
-           "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env", "__version__"]
+           "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env", "make_torchrl_env",
+           "__version__"]
 
 
 def __getattr__(name):
@@ -23,4 +24,12 @@ def __getattr__(name):
             raise ImportError(f"lfdo_env.{name} needs stable-baselines3: pip install "
                               f"'lfdo_env[sb3]' ({exc})") from None
         return getattr(vec_env, name)
+    # The TorchRL env needs torchrl and tensordict (the [torchrl] extra): import on first use.
+    if name in ("make_torchrl_env", "LeaderFollowerTorchRLEnv"):
+        try:
+            from .envs import torchrl_env
+        except ImportError as exc:
+            raise ImportError(f"lfdo_env.{name} needs torchrl and tensordict: pip install "
+                              f"'lfdo_env[torchrl]' ({exc})") from None
+        return getattr(torchrl_env, name)
     raise AttributeError(f"module 'lfdo_env' has no attribute {name!r}")

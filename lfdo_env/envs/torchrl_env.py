@@ -1,0 +1,219 @@
+"""A TorchRL ``EnvBase`` over the compiled batched core (VMAS-style, one agent group).
+
+``make_torchrl_env(scenario, num_envs=E, ...)`` holds ``E`` leader-follower systems in a
+:class:`~lfdo_env.envs.batched.BatchedEnv` (the same bookkeeping as the SB3 VecEnv) and
+speaks TorchRL's multi-agent conventions (those of ``VmasEnv`` and
+``PettingZooWrapper``):
+
+=======================================  ==================  ================================
+key                                      shape               meaning
+=======================================  ==================  ================================
+``("followers", "observation")``         ``[E, N, obs_dim]`` float32, as ``make_env``'s
+``("followers", "action")``              ``[E, N, dim]``     float32, the env's action box
+``("followers", "reward")``              ``[E, N, 1]``       float32
+``("followers", "info", "reward_pos")``  ``[E, N, 1]``       the reward's three terms
+ (also ``reward_vel``, ``reward_u``)                         (zeros after a reset)
+``("followers", "done")``, ...           ``[E, N, 1]``       bool; also ``terminated``,
+                                                             ``truncated``
+``"done"``, ``"terminated"``,            ``[E, 1]``          bool (every follower of an env
+``"truncated"``                                              ends together)
+``"state"``                              ``[E, state_dim]``  float32 global state
+                                                             (``Features.state``)
+=======================================  ==================  ================================
+
+``batch_size`` is ``[E]``; ``env.group_map == {"followers": ["follower_1", ...]}``.
+Termination is divergence, truncation the time limit (as ``make_env``). Finished
+environments are reset by TorchRL's partial reset (``"_reset"`` masks, as in
+``env.rollout(..., break_when_any_done=False)`` or a collector); a reset draws a new
+scenario from the family. ``env.set_seed(s)`` seeds environment ``e`` with ``s + e * N``
+(as the SB3 VecEnv): after it, ``reset()`` gives env ``e`` the episode of
+``make_env(...).reset(seed=s + e * N)``, and equal actions give equal observations and
+rewards. A step is one call of the compiled core, one ``torch.from_numpy`` of a packed
+float32 buffer and one of a packed flag buffer; no Python loop over agents.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from ..errors import ConfigError
+from .batched import BatchedEnv
+from .features import Features
+
+GROUP = "followers"
+ACTION_KEY = (GROUP, "action")
+INFO_KEYS = Features.TERMS
+
+
+class LeaderFollowerTorchRLEnv(EnvBase):
+    """``E`` leader-follower environments as one batched TorchRL env; see the module doc.
+
+    Parameters are those of :func:`lfdo_env.make_env` plus ``num_envs`` (E), ``device``
+    (where the tensors live; the simulation runs on the CPU) and ``seed`` (None: fresh
+    entropy until :meth:`set_seed`).
+    """
+
+    def __init__(self, scenario="paper", num_envs: int = 8, family=None,
+                 control: str = "residual", device="cpu", seed: int | None = None,
+                 **env_options):
+        try:
+            device = torch.device(device)
+        except (RuntimeError, TypeError) as exc:
+            raise ConfigError(f"device: not a torch device: {device!r} ({exc})") from None
+        self.core = BatchedEnv(scenario, num_envs, family=family, control=control, **env_options)
+        c = self.core
+        super().__init__(device=device, batch_size=torch.Size([c.E]))
+        self.n_agents, self.dim, self.num_envs = c.n, c.dim, c.E
+        self.agent_names = list(c.agents)
+        self.group_map = {GROUP: list(c.agents)}
+        self.control, self.family = c.control, c.family
+        E, n, od, sd = c.E, c.n, c.obs_dim, c.state_dim
+        # Packed float32 buffer layout: obs (E, N, od) | reward (E, N) | terms (3, E, N) |
+        # state (E, sd): each piece is a contiguous view of one tensor.
+        self._cuts = np.cumsum([0, E * n * od, E * n, 3 * E * n, E * sd])
+        self._build_specs()
+        if seed is not None:
+            self.set_seed(seed)
+
+    # -- specs ------------------------------------------------------------------------
+    def _build_specs(self) -> None:
+        c, dev = self.core, self.device
+        E, n, D = c.E, c.n, c.dim
+        en = torch.Size([E, n])
+
+        def flags(shape):
+            return {k: Categorical(2, torch.Size(shape), dtype=torch.bool, device=dev)
+                    for k in ("done", "terminated", "truncated")}
+
+        hi = float(c.act_hi)
+        info = Composite({k: Unbounded((E, n, 1), device=dev) for k in INFO_KEYS}, shape=en,
+                         device=dev)
+        self.full_observation_spec = Composite({
+            GROUP: Composite({"observation": Unbounded((E, n, c.obs_dim), device=dev),
+                              "info": info}, shape=en, device=dev),
+            "state": Unbounded((E, c.state_dim), device=dev),
+        }, shape=self.batch_size, device=dev)
+        self.full_action_spec = Composite({
+            GROUP: Composite({"action": Bounded(-hi, hi, (E, n, D), device=dev)}, shape=en,
+                             device=dev),
+        }, shape=self.batch_size, device=dev)
+        self.full_reward_spec = Composite({
+            GROUP: Composite({"reward": Unbounded((E, n, 1), device=dev)}, shape=en, device=dev),
+        }, shape=self.batch_size, device=dev)
+        self.full_done_spec = Composite({
+            **flags((E, 1)), GROUP: Composite(flags((E, n, 1)), shape=en, device=dev),
+        }, shape=self.batch_size, device=dev)
+
+    # -- TorchRL hooks ------------------------------------------------------------------
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is not None:
+            self.core.seed(int(seed))
+
+    def _reset(self, tensordict=None, **kwargs):
+        c = self.core
+        mask = None
+        if tensordict is not None:
+            r = tensordict.get("_reset", None)
+            if r is None:
+                r = tensordict.get((GROUP, "_reset"), None)
+            if r is not None:
+                mask = r.reshape(c.E, -1).any(-1).cpu().numpy()
+        envs = range(c.E) if mask is None or mask.all() else np.flatnonzero(mask)
+        c.reset_envs(envs)
+        return self._pack(reward=False, done=None)
+
+    def _step(self, tensordict):
+        c = self.core
+        action = tensordict.get(ACTION_KEY)
+        a = action.detach().cpu().numpy()
+        if a.shape != (c.E, c.n, c.dim):
+            raise ConfigError(f"{ACTION_KEY}: expected shape {(c.E, c.n, c.dim)} but found "
+                              f"{tuple(a.shape)}")
+        _, _, terminated, truncated = c.step(a)
+        return self._pack(reward=True, done=(terminated, truncated))
+
+    # -- numpy -> torch, once --------------------------------------------------------------
+    def _pack(self, reward: bool, done):
+        c = self.core
+        f = c.feats
+        E, n = c.E, c.n
+        k = self._cuts
+        buf = np.empty(k[-1], np.float32)
+        buf[k[0]:k[1]].reshape(f.obs.shape)[...] = f.obs
+        if reward:
+            buf[k[1]:k[2]].reshape(E, n)[...] = f.rew
+            buf[k[2]:k[3]].reshape(3, E, n)[...] = f.terms.transpose(1, 0, 2)
+        else:  # no step taken: no reward terms
+            buf[k[1]:k[3]] = 0.0
+        buf[k[3]:k[4]].reshape(E, c.state_dim)[...] = np.nan_to_num(f.state())
+        flags = np.zeros((3, E, 1 + n), dtype=bool)  # done, terminated, truncated; root | agents
+        if done is not None:
+            terminated, truncated = done
+            flags[0] = (terminated | truncated)[:, None]
+            flags[1] = terminated[:, None]
+            flags[2] = truncated[:, None]
+        t = torch.from_numpy(buf)
+        fl = torch.from_numpy(flags)
+        if self.device.type != "cpu":
+            t, fl = t.to(self.device), fl.to(self.device)
+        group = {"observation": t[k[0]:k[1]].view(E, n, c.obs_dim),
+                 "info": TensorDict({name: t[k[2] + j * E * n:k[2] + (j + 1) * E * n].view(E, n, 1)
+                                     for j, name in enumerate(INFO_KEYS)}, batch_size=[E, n],
+                                    device=self.device)}
+        if reward:
+            group["reward"] = t[k[1]:k[2]].view(E, n, 1)
+        names = ("done", "terminated", "truncated")
+        group.update({name: fl[j, :, 1:].unsqueeze(-1) for j, name in enumerate(names)})
+        out = {name: fl[j, :, :1] for j, name in enumerate(names)}
+        out[GROUP] = TensorDict(group, batch_size=[E, n], device=self.device)
+        out["state"] = t[k[3]:k[4]].view(E, c.state_dim)
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+    # -- conveniences -------------------------------------------------------------------
+    def reference_action(self) -> torch.Tensor:
+        """Actions ``[E, N, dim]`` that follow the paper's controller: zeros in residual
+        mode, the reference input at the current time (clipped) in direct mode."""
+        from ..core import kernel as kn
+
+        c = self.core
+        if self.control == "residual":
+            return torch.zeros((c.E, c.n, c.dim), device=self.device)
+        u = np.clip(c.batch.out[:, kn.OUT_UREF], -c.act_hi, c.act_hi).astype(np.float32)
+        return torch.from_numpy(u).to(self.device)
+
+    @property
+    def scenarios(self) -> list:
+        return self.core.scenarios
+
+    def close(self, *args, **kwargs) -> None:
+        self.core.close()
+        try:
+            super().close(*args, **kwargs)
+        except TypeError:  # older TorchRL: close() takes no arguments
+            super().close()
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(num_envs={self.num_envs}, followers={self.n_agents}, "
+                f"control={self.control!r}, family={getattr(self.family, 'name', None)!r}, "
+                f"device={self.device})")
+
+
+def make_torchrl_env(scenario="paper", num_envs: int = 8, family=None, control: str = "residual",
+                     device="cpu", seed: int | None = None,
+                     **env_options) -> LeaderFollowerTorchRLEnv:
+    """A batched TorchRL env of ``num_envs`` leader-follower systems (``batch_size [E]``,
+    agent group ``"followers"``); options as :func:`lfdo_env.make_env`.
+
+    >>> env = make_torchrl_env("paper", num_envs=4, family="train", seed=0)
+    >>> env.rollout(10)["next", "followers", "reward"].shape
+    torch.Size([4, 10, 5, 1])
+    """
+    return LeaderFollowerTorchRLEnv(scenario, num_envs=num_envs, family=family, control=control,
+                                    device=device, seed=seed, **env_options)
+
+
+__all__ = ["LeaderFollowerTorchRLEnv", "make_torchrl_env", "GROUP"]

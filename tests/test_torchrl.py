@@ -1,0 +1,216 @@
+"""The TorchRL env (make_torchrl_env) against TorchRL's contract and the PettingZoo env."""
+
+import numpy as np
+import pytest
+
+torchrl = pytest.importorskip("torchrl")
+
+import torch  # noqa: E402
+from torchrl.envs.utils import check_env_specs  # noqa: E402
+
+import lfdo_env as L  # noqa: E402
+from lfdo_env import ConfigError, make_env  # noqa: E402
+from lfdo_env.envs.torchrl_env import LeaderFollowerTorchRLEnv  # noqa: E402
+
+N = 5  # followers of the paper scenario and of the families used here
+
+
+def _single(seed, **kw):
+    env = make_env("paper", **kw)
+    obs, _ = env.reset(seed=seed)
+    return env, np.stack([obs[a] for a in env.possible_agents])
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(family="train"), dict(control="direct", order=1),
+                                dict(dim=2, family="heldout")])
+def test_check_env_specs(kw):
+    env = L.make_torchrl_env("paper", num_envs=3, duration=0.2, seed=0, **kw)
+    check_env_specs(env)
+
+
+def test_shapes_dtypes_and_group_map():
+    E = 4
+    env = L.make_torchrl_env("paper", num_envs=E, duration=1.0, dim=2, seed=0)
+    proto = make_env("paper", dim=2)
+    od, D = proto.observation_space("follower_1").shape[0], 2
+    assert env.batch_size == torch.Size([E])
+    assert env.group_map == {"followers": [f"follower_{i + 1}" for i in range(N)]}
+    td = env.reset()
+    assert td["followers"].batch_size == torch.Size([E, N])
+    assert td["followers", "observation"].shape == (E, N, od)
+    assert td["followers", "observation"].dtype == torch.float32
+    assert td["state"].shape == (E, proto.state_space.shape[0])
+    td = env.rand_step(td)
+    nxt = td["next"]
+    assert td["followers", "action"].shape == (E, N, D)
+    assert nxt["followers", "reward"].shape == (E, N, 1)
+    for k in ("done", "terminated", "truncated"):
+        assert nxt[k].shape == (E, 1) and nxt[k].dtype == torch.bool
+        assert nxt["followers", k].shape == (E, N, 1)
+    for k in ("reward_pos", "reward_vel", "reward_u"):
+        assert nxt["followers", "info", k].shape == (E, N, 1)
+    # the three terms add up to the reward
+    terms = sum(nxt["followers", "info", k] for k in ("reward_pos", "reward_vel", "reward_u"))
+    torch.testing.assert_close(terms, nxt["followers", "reward"])
+    spec = env.full_action_spec["followers", "action"]
+    assert (spec.space.high == 1.0).all() and (spec.space.low == -1.0).all()
+
+
+def test_matches_pettingzoo_env_for_same_seed_and_actions():
+    E, seed, kw = 3, 11, dict(family="train", duration=1.0)
+    env = L.make_torchrl_env("paper", num_envs=E, seed=seed, **kw)
+    td = env.reset()
+    singles = [_single(seed + e * N, **kw) for e in range(E)]
+    for e, (single, o) in enumerate(singles):
+        np.testing.assert_array_equal(td["followers", "observation"][e].numpy(), o)
+        np.testing.assert_array_equal(td["state"][e].numpy(), single.state())
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        act = rng.uniform(-1.5, 1.5, size=(E, N, 1)).astype(np.float32)  # some clipped
+        td["followers", "action"] = torch.from_numpy(act)
+        td = env.step(td)
+        nxt = td["next"]
+        for e, (single, _) in enumerate(singles):
+            o, r, term, trunc, info = single.step(dict(zip(single.possible_agents, act[e])))
+            np.testing.assert_array_equal(nxt["followers", "observation"][e].numpy(),
+                                          np.stack(list(o.values())))
+            np.testing.assert_array_equal(nxt["followers", "reward"][e, :, 0].numpy(),
+                                          np.float32(list(r.values())))
+            np.testing.assert_array_equal(
+                nxt["followers", "info", "reward_pos"][e, :, 0].numpy(),
+                np.float32([info[a]["reward_pos"] for a in single.possible_agents]))
+            np.testing.assert_array_equal(nxt["state"][e].numpy(), single.state())
+            assert bool(nxt["terminated"][e]) == any(term.values())
+            assert bool(nxt["truncated"][e]) == any(trunc.values())
+        td = nxt.clone()
+
+
+def test_rollout_auto_resets_across_the_episode_boundary():
+    # duration 0.2 s = 4 control steps: episodes end at steps 3 and 7 of a 10-step rollout
+    seed, kw = 3, dict(family="train", duration=0.2)
+    env = L.make_torchrl_env("paper", num_envs=2, seed=seed, **kw)
+    torch.manual_seed(0)
+    td = env.rollout(10, break_when_any_done=False)
+    done = td["next", "done"][..., 0]
+    expect = torch.zeros(10, dtype=torch.bool)
+    expect[[3, 7]] = True
+    assert (done == expect).all()
+    assert td["next", "truncated"][..., 0].equal(done) and not td["next", "terminated"].any()
+    assert td["next", "followers", "done"][..., 0].equal(done[..., None].expand(2, 10, N))
+    # step 4 starts the second episode: the PettingZoo env's second reset (same RNG stream)
+    for e in range(2):
+        single, first = _single(seed + e * N, **kw)
+        np.testing.assert_array_equal(td["followers", "observation"][e, 0].numpy(), first)
+        for k in range(4):
+            single.step(dict(zip(single.possible_agents, td["followers", "action"][e, k].numpy())))
+        obs, _ = single.reset()
+        np.testing.assert_array_equal(td["followers", "observation"][e, 4].numpy(),
+                                      np.stack(list(obs.values())))
+        # the terminal observation is the one before the reset, time fraction 1
+        assert torch.allclose(td["next", "followers", "observation"][e, 3, :, -1],
+                              torch.ones(N))
+        assert (td["followers", "observation"][e, 4, :, -1] == 0).all()
+
+
+def test_partial_reset_only_touches_the_masked_envs():
+    env = L.make_torchrl_env("paper", num_envs=3, family="train", duration=1.0, seed=0)
+    td = env.reset()
+    for _ in range(3):
+        td = env.rand_step(td)["next"].clone()
+    before = env.core.batch.step_idx.copy()
+    mask = torch.tensor([[False], [True], [False]])
+    current = td["followers", "observation"].clone()
+    out = env.reset(td.set("_reset", mask))
+    assert env.core.batch.step_idx.tolist() == [before[0], 0, before[2]]
+    assert (out["followers", "observation"][1, :, -1] == 0).all()  # time fraction 0
+    assert out["followers", "observation"][[0, 2]].equal(current[[0, 2]])
+
+
+def test_divergence_terminates():
+    env = L.make_torchrl_env("paper", num_envs=2, duration=5.0, divergence_bound=5.0, seed=0)
+    td = env.rollout(100, break_when_any_done=True)
+    last = td["next"][:, -1]
+    assert last["terminated"].all() and not last["truncated"].any()
+    assert torch.isfinite(td["next", "followers", "observation"]).all()
+    assert torch.isfinite(td["next", "followers", "reward"]).all()
+
+
+def test_seeding_reproduces_episodes():
+    def roll(seed):
+        env = L.make_torchrl_env("paper", num_envs=2, family="train", duration=0.3)
+        env.set_seed(seed)
+        torch.manual_seed(1)  # the random actions
+        return env.rollout(12, break_when_any_done=False)
+
+    a, b, c = roll(4), roll(4), roll(5)
+    assert (a == b).all()
+    assert not a["followers", "observation"].equal(c["followers", "observation"])
+    # the constructor's seed is set_seed's
+    env = L.make_torchrl_env("paper", num_envs=2, family="train", duration=0.3, seed=4)
+    torch.manual_seed(1)
+    assert (env.rollout(12, break_when_any_done=False) == a).all()
+
+
+def test_family_draws_a_scenario_per_env_and_reset():
+    env = L.make_torchrl_env("paper", num_envs=4, family="train", duration=0.2, seed=0)
+    env.reset()
+    first = [sc for sc in env.scenarios]
+    assert all(sc.name == "paper/train" for sc in first)
+    x0 = [tuple(np.ravel(sc.x_init)) for sc in first]
+    assert len(set(x0)) == 4  # every env draws its own
+    env.rollout(5, break_when_any_done=False)  # one auto-reset at step 4
+    assert all(a is not b for a, b in zip(first, env.scenarios))
+    fixed = L.make_torchrl_env("paper", num_envs=2, duration=0.2, seed=0)
+    fixed.reset()
+    assert all(sc.name == "paper" for sc in fixed.scenarios)
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ConfigError, match="num_envs"):
+        L.make_torchrl_env("paper", num_envs=0)
+    with pytest.raises(ConfigError, match="num_envs"):
+        L.make_torchrl_env("paper", num_envs=2.5)
+    with pytest.raises(ConfigError, match="nope"):
+        L.make_torchrl_env("paper", num_envs=2, nope=1)
+    with pytest.raises(ConfigError, match="family"):
+        L.make_torchrl_env("paper", num_envs=2, family="nope")
+    with pytest.raises(ConfigError, match="control"):
+        L.make_torchrl_env("paper", num_envs=2, control="nope")
+    with pytest.raises(ConfigError, match="device"):
+        L.make_torchrl_env("paper", num_envs=2, device="nope")
+    env = L.make_torchrl_env("paper", num_envs=2, duration=1.0, seed=0)
+    td = env.reset()
+    td["followers", "action"] = torch.zeros(2, N, 2)
+    with pytest.raises(ConfigError, match="action"):
+        env.step(td)
+    td["followers", "action"] = torch.full((2, N, 1), float("nan"))
+    with pytest.raises(ConfigError, match="action"):
+        env.step(td)
+
+
+def test_lazy_export_and_reference_action():
+    assert L.make_torchrl_env is L.envs.torchrl_env.make_torchrl_env
+    assert L.LeaderFollowerTorchRLEnv is LeaderFollowerTorchRLEnv
+    env = L.make_torchrl_env("paper", num_envs=2, control="direct", duration=1.0, seed=0)
+    td = env.reset()
+    td["followers", "action"] = env.reference_action()
+    assert env.step(td)["next", "followers", "reward"].shape == (2, N, 1)
+
+
+@pytest.mark.xfail(strict=False, reason="reset infos lack the reward_* keys that step infos "
+                   "carry (fixed in parallel by another change)")
+def test_torchrl_pettingzoo_wrapper_passes_check_env_specs():
+    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+
+    env = PettingZooWrapper(env=make_env("paper", duration=0.2), use_mask=False)
+    check_env_specs(env)
+
+
+@pytest.mark.xfail(strict=False, reason="TorchRL passes frameskip= and expects a TypeError "
+                   "containing \"unexpected keyword argument 'frameskip'\" (fixed in parallel "
+                   "by another change)")
+def test_torchrl_gym_env_passes_check_env_specs():
+    from torchrl.envs.libs.gym import GymEnv
+
+    env = GymEnv("lfdo_env/LeaderFollower-v0", duration=0.2)
+    check_env_specs(env)

@@ -3,7 +3,7 @@
 are shared and noisy, so read ratios, not absolute numbers.
 
     python benchmarks/benchmark.py            # everything
-    python benchmarks/benchmark.py core       # only the core (also: env, ppo)
+    python benchmarks/benchmark.py core       # only the core (also: env, ppo, torchrl)
 """
 
 from __future__ import annotations
@@ -114,9 +114,55 @@ def bench_ppo(num_envs: int = 16, timesteps: int = 200_000) -> None:
           f"ParallelEnv: {theirs / 1e3:.1f} k steps/s; ratio {ours / theirs:.2f}")
 
 
+def _rollout_rate(env, steps: int) -> float:
+    """Agent-steps/s of ``env.rollout(steps)`` with random actions and TorchRL's own
+    partial resets (``break_when_any_done=False``), after a short warm-up."""
+    env.rollout(3, break_when_any_done=False)
+    group = next(iter(env.group_map))
+    agents = env.full_action_spec[group, "action"].shape[1]
+    t = time.perf_counter()
+    env.rollout(steps, break_when_any_done=False)
+    return env.batch_size[0] * agents * steps / (time.perf_counter() - t)
+
+
+def bench_torchrl(num_envs: int = 1024, steps: int = 200, vmas_steps: int = 60) -> None:
+    """make_torchrl_env vs VMAS (navigation, 5 agents) through TorchRL, CPU, random actions,
+    1024 envs each, both measured with env.rollout in this process (target ratio >= 10)."""
+    import torch
+
+    from lfdo_env import make_torchrl_env
+
+    torch.manual_seed(0)
+    ours = make_torchrl_env("paper", num_envs=num_envs, family="train", seed=0)
+    stepping = _rollout_rate(ours, steps)
+    # Episodes of the train family last 2000 steps (100 s); a reset draws a new scenario
+    # per env (Python, ~ms each): time one reset of all envs and spread it over an episode.
+    t = time.perf_counter()
+    ours.reset()
+    reset = time.perf_counter() - t
+    per_step = num_envs * ours.n_agents / stepping
+    episode = int(ours.core.n_steps[0])
+    rate = num_envs * ours.n_agents / (per_step + reset / episode)
+    line = (f"[torchrl] make_torchrl_env ({num_envs} envs x {ours.n_agents} followers, family "
+            f"train): {stepping / 1e6:.2f} M agent-steps/s stepping, {rate / 1e6:.2f} M with the "
+            f"resets ({reset:.2f} s for all {num_envs} envs, every {episode} steps)")
+    try:
+        from torchrl.envs.libs.vmas import VmasEnv
+        import vmas  # noqa: F401
+    except ImportError:
+        print(line + "; vmas not installed, no side-by-side")
+        return
+    env = VmasEnv("navigation", num_envs=num_envs, n_agents=5, continuous_actions=True,
+                  max_steps=vmas_steps // 2, device="cpu", seed=0)  # its resets included
+    ref = _rollout_rate(env, vmas_steps)
+    print(line + f"; VMAS navigation (VmasEnv, {num_envs} envs x 5 agents): {ref / 1e6:.3f} M "
+          f"agent-steps/s; ratio lfdo / VMAS = {rate / ref:.1f} (with resets; "
+          f"{stepping / ref:.1f} stepping; target >= 10)")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("parts", nargs="*", default=["core", "env", "ppo"])
+    parser.add_argument("parts", nargs="*", default=["core", "env", "ppo", "torchrl"])
     args = parser.parse_args()
     if "core" in args.parts:
         bench_core()
@@ -124,6 +170,8 @@ def main() -> None:
         bench_env()
     if "ppo" in args.parts:
         bench_ppo()
+    if "torchrl" in args.parts:
+        bench_torchrl()
 
 
 if __name__ == "__main__":

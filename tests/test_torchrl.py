@@ -214,3 +214,21 @@ def test_torchrl_gym_env_passes_check_env_specs():
 
     env = GymEnv("lfdo_env/LeaderFollower-v0", duration=0.2)
     check_env_specs(env)
+
+
+def test_same_episodes_as_the_sb3_vec_env():
+    pytest.importorskip("stable_baselines3")
+    E, seed, kw = 2, 7, dict(family="train", duration=0.2)
+    venv = L.make_vec_env("paper", num_envs=E, seed=seed, **kw)
+    env = L.make_torchrl_env("paper", num_envs=E, seed=seed, **kw)
+    obs, td = venv.reset(), env.reset()
+    rng = np.random.default_rng(2)
+    for k in range(6):  # across the auto-reset after step 4
+        np.testing.assert_array_equal(obs, td["followers", "observation"].reshape(E * N, -1))
+        act = rng.uniform(-1, 1, size=(E, N, 1)).astype(np.float32)
+        obs, rew, done, _ = venv.step(act.reshape(E * N, 1))
+        td["followers", "action"] = torch.from_numpy(act)
+        td, nxt = env.step_and_maybe_reset(td)
+        np.testing.assert_array_equal(rew, td["next", "followers", "reward"].reshape(-1))
+        np.testing.assert_array_equal(done, td["next", "followers", "done"].reshape(-1))
+        td = nxt

@@ -9,6 +9,7 @@ are shared and noisy, so read ratios, not absolute numbers.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -116,25 +117,40 @@ def bench_ppo(num_envs: int = 16, timesteps: int = 200_000) -> None:
 
 def _rollout_rate(env, steps: int) -> float:
     """Agent-steps/s of ``env.rollout(steps)`` with random actions and TorchRL's own
-    partial resets (``break_when_any_done=False``), after a short warm-up."""
+    partial resets of finished envs (``break_when_any_done=False``), after a short
+    warm-up; the initial reset is not timed."""
     env.rollout(3, break_when_any_done=False)
     group = next(iter(env.group_map))
     agents = env.full_action_spec[group, "action"].shape[1]
+    td = env.reset()
     t = time.perf_counter()
-    env.rollout(steps, break_when_any_done=False)
+    env.rollout(steps, break_when_any_done=False, auto_reset=False, tensordict=td)
     return env.batch_size[0] * agents * steps / (time.perf_counter() - t)
 
 
 def bench_torchrl(num_envs: int = 1024, steps: int = 200, vmas_steps: int = 60) -> None:
     """make_torchrl_env vs VMAS (navigation, 5 agents) through TorchRL, CPU, random actions,
-    1024 envs each, both measured with env.rollout in this process (target ratio >= 10)."""
+    1024 envs each, both measured with env.rollout in this process, alternately, best of
+    two each (target ratio >= 10)."""
     import torch
 
     from lfdo_env import make_torchrl_env
 
     torch.manual_seed(0)
     ours = make_torchrl_env("paper", num_envs=num_envs, family="train", seed=0)
-    stepping = _rollout_rate(ours, steps)
+    try:
+        from torchrl.envs.libs.vmas import VmasEnv
+        import vmas  # noqa: F401
+    except ImportError:
+        ref_env = None
+    else:  # episodes of vmas_steps / 2: its resets are in the timed window
+        ref_env = VmasEnv("navigation", num_envs=num_envs, n_agents=5, continuous_actions=True,
+                          max_steps=vmas_steps // 2, device="cpu", seed=0)
+    stepping, ref = 0.0, 0.0
+    for _ in range(2):
+        stepping = max(stepping, _rollout_rate(ours, steps))
+        if ref_env is not None:
+            ref = max(ref, _rollout_rate(ref_env, vmas_steps))
     # Episodes of the train family last 2000 steps (100 s); a reset draws a new scenario
     # per env (Python, ~ms each): time one reset of all envs and spread it over an episode.
     t = time.perf_counter()
@@ -146,18 +162,13 @@ def bench_torchrl(num_envs: int = 1024, steps: int = 200, vmas_steps: int = 60) 
     line = (f"[torchrl] make_torchrl_env ({num_envs} envs x {ours.n_agents} followers, family "
             f"train): {stepping / 1e6:.2f} M agent-steps/s stepping, {rate / 1e6:.2f} M with the "
             f"resets ({reset:.2f} s for all {num_envs} envs, every {episode} steps)")
-    try:
-        from torchrl.envs.libs.vmas import VmasEnv
-        import vmas  # noqa: F401
-    except ImportError:
+    if ref_env is None:
         print(line + "; vmas not installed, no side-by-side")
         return
-    env = VmasEnv("navigation", num_envs=num_envs, n_agents=5, continuous_actions=True,
-                  max_steps=vmas_steps // 2, device="cpu", seed=0)  # its resets included
-    ref = _rollout_rate(env, vmas_steps)
-    print(line + f"; VMAS navigation (VmasEnv, {num_envs} envs x 5 agents): {ref / 1e6:.3f} M "
-          f"agent-steps/s; ratio lfdo / VMAS = {rate / ref:.1f} (with resets; "
-          f"{stepping / ref:.1f} stepping; target >= 10)")
+    print(line + f"; VMAS navigation (VmasEnv, {num_envs} envs x 5 agents, resets every "
+          f"{vmas_steps // 2} steps): {ref / 1e6:.3f} M agent-steps/s; ratio lfdo / VMAS = "
+          f"{rate / ref:.1f} (with resets; {stepping / ref:.1f} stepping; target >= 10; load "
+          f"average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
 
 
 def main() -> None:

@@ -1,6 +1,7 @@
 """Environments: PettingZoo ParallelEnv, Gymnasium view, scenario families, baselines."""
 
 from . import features, families
+from .batched import BatchedEnv
 from .families import FAMILIES, Family, get_family, list_families
 from .gym_env import ENV_ID, LeaderFollowerGymEnv, register
 from .parallel import LeaderFollowerParallelEnv, make_env
@@ -8,6 +9,6 @@ from .policies import ReferencePolicy
 
 register()
 
-__all__ = ["features", "families", "FAMILIES", "Family", "get_family", "list_families",
+__all__ = ["features", "families", "BatchedEnv", "FAMILIES", "Family", "get_family", "list_families",
            "ENV_ID", "LeaderFollowerGymEnv", "register", "LeaderFollowerParallelEnv",
            "make_env", "ReferencePolicy"]

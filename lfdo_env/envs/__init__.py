@@ -9,6 +9,6 @@ from .policies import ReferencePolicy
 
 register()
 
-__all__ = ["features", "families", "BatchedEnv", "FAMILIES", "Family", "get_family", "list_families",
-           "ENV_ID", "LeaderFollowerGymEnv", "register", "LeaderFollowerParallelEnv",
+__all__ = ["features", "families", "BatchedEnv", "FAMILIES", "Family", "get_family",
+           "list_families", "ENV_ID", "LeaderFollowerGymEnv", "register", "LeaderFollowerParallelEnv",
            "make_env", "ReferencePolicy"]

@@ -169,16 +169,17 @@ class BatchedEnv:
                               f"be finite, got {a[e, i].tolist()}")
         return a
 
-    def step(self, actions):
+    def step(self, actions, name: str = "actions"):
         """Advance every environment one control step with ``actions`` (E, N, dim),
-        clipped to the action box (and scaled by ``residual_scale`` in residual mode).
+        clipped to the action box (and scaled by ``residual_scale`` in residual mode);
+        bad actions raise a :class:`ConfigError` naming ``name``.
 
         Returns ``obs`` (E, N, obs_dim) float64 (the reused ``feats.obs`` buffer), ``rew``
         (E, N) float64 (reused ``feats.rew``), ``terminated`` (E,) (diverged) and
         ``truncated`` (E,) (time limit reached without divergence), both fresh arrays.
         Finished environments are not reset: call :meth:`reset_envs`.
         """
-        a = np.clip(self.check_actions(actions), -self.act_hi, self.act_hi)
+        a = np.clip(self.check_actions(actions, name), -self.act_hi, self.act_hi)
         self._offset[...] = a * self.act_scale
         self.batch.step(self._offset)
         f = self.feats

@@ -129,11 +129,9 @@ class LeaderFollowerTorchRLEnv(EnvBase):
     def _step(self, tensordict):
         c = self.core
         action = tensordict.get(ACTION_KEY)
-        a = action.detach().cpu().numpy()
-        if a.shape != (c.E, c.n, c.dim):
-            raise ConfigError(f"{ACTION_KEY}: expected shape {(c.E, c.n, c.dim)} but found "
-                              f"{tuple(a.shape)}")
-        _, _, terminated, truncated = c.step(a)
+        if action is None:
+            raise ConfigError(f"{ACTION_KEY}: missing from the input tensordict")
+        _, _, terminated, truncated = c.step(action.detach().cpu().numpy(), name=str(ACTION_KEY))
         return self._pack(reward=True, done=(terminated, truncated))
 
     # -- numpy -> torch, once --------------------------------------------------------------

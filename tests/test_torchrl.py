@@ -232,3 +232,14 @@ def test_same_episodes_as_the_sb3_vec_env():
         np.testing.assert_array_equal(rew, td["next", "followers", "reward"].reshape(-1))
         np.testing.assert_array_equal(done, td["next", "followers", "done"].reshape(-1))
         td = nxt
+
+
+def test_missing_torchrl_gives_an_import_error_naming_the_extra(monkeypatch):
+    import sys
+
+    for name in [m for m in sys.modules if m == "torchrl" or m.startswith("torchrl.")]:
+        monkeypatch.setitem(sys.modules, name, None)  # as if not installed
+    monkeypatch.delitem(sys.modules, "lfdo_env.envs.torchrl_env", raising=False)
+    monkeypatch.delattr(L.envs, "torchrl_env", raising=False)
+    with pytest.raises(ImportError, match=r"lfdo_env\[torchrl\]"):
+        L.make_torchrl_env

@@ -190,7 +190,8 @@ class BatchedEnv:
 
     def state(self) -> np.ndarray:
         """(E, state_dim) float32 global states (never NaN), see ``Features.state``."""
-        return np.nan_to_num(self.feats.state()).astype(np.float32)
+        st = self.feats.state()
+        return (st if np.isfinite(st).all() else np.nan_to_num(st)).astype(np.float32)
 
     def close(self) -> None:
         self.prototype.close()

@@ -147,7 +147,10 @@ class LeaderFollowerTorchRLEnv(EnvBase):
             buf[k[2]:k[3]].reshape(3, E, n)[...] = f.terms.transpose(1, 0, 2)
         else:  # no step taken: no reward terms
             buf[k[1]:k[3]] = 0.0
-        buf[k[3]:k[4]].reshape(E, c.state_dim)[...] = np.nan_to_num(f.state())
+        st = f.state()
+        if not np.isfinite(st).all():  # only after divergence (as make_env's state())
+            st = np.nan_to_num(st)
+        buf[k[3]:k[4]].reshape(E, c.state_dim)[...] = st
         flags = np.zeros((3, E, 1 + n), dtype=bool)  # done, terminated, truncated; root | agents
         if done is not None:
             terminated, truncated = done

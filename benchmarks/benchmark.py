@@ -115,60 +115,71 @@ def bench_ppo(num_envs: int = 16, timesteps: int = 200_000) -> None:
           f"ParallelEnv: {theirs / 1e3:.1f} k steps/s; ratio {ours / theirs:.2f}")
 
 
-def _rollout_rate(env, steps: int) -> float:
-    """Agent-steps/s of ``env.rollout(steps)`` with random actions and TorchRL's own
-    partial resets of finished envs (``break_when_any_done=False``), after a short
-    warm-up; the initial reset is not timed."""
-    env.rollout(3, break_when_any_done=False)
+def _torchrl_rates(env, steps: int, episode: int):
+    """``(stepping, with_resets)`` agent-steps/s of a batched TorchRL env, random actions.
+
+    Stepping: ``env.rollout(steps)`` from a fresh reset (the reset not timed), no episode
+    ending inside the window. With resets: the time of one reset of every env (as when
+    they all end together) spread over ``episode`` steps and added.
+    """
     group = next(iter(env.group_map))
-    agents = env.full_action_spec[group, "action"].shape[1]
+    n = env.batch_size[0] * env.full_action_spec[group, "action"].shape[1]
+    t = time.perf_counter()
     td = env.reset()
+    reset = time.perf_counter() - t
     t = time.perf_counter()
     env.rollout(steps, break_when_any_done=False, auto_reset=False, tensordict=td)
-    return env.batch_size[0] * agents * steps / (time.perf_counter() - t)
+    step = (time.perf_counter() - t) / steps
+    return np.array([n / step, n / (step + reset / episode)])
 
 
-def bench_torchrl(num_envs: int = 1024, steps: int = 200, vmas_steps: int = 60) -> None:
-    """make_torchrl_env vs VMAS (navigation, 5 agents) through TorchRL, CPU, random actions,
-    1024 envs each, both measured with env.rollout in this process, alternately, best of
-    two each (target ratio >= 10)."""
+def bench_torchrl(num_envs: int = 1024, steps: int = 100, vmas_steps: int = 30,
+                  vmas_episode: int = 100, repeat: int = 3) -> None:
+    """make_torchrl_env vs VMAS (navigation, 5 agents) through TorchRL's VmasEnv: CPU,
+    random actions, 1024 envs each, all measured with env.rollout in this process, in
+    turn, best of ``repeat`` (target: ratio >= 10)."""
     import torch
 
     from lfdo_env import make_torchrl_env
 
     torch.manual_seed(0)
-    ours = make_torchrl_env("paper", num_envs=num_envs, family="train", seed=0)
+    envs = {}  # name: (env, steps, episode length)
+    for family in (None, "train"):
+        env = make_torchrl_env("paper", num_envs=num_envs, family=family, seed=0)
+        name = "paper scenario" if family is None else f"family {family}"
+        envs[name] = (env, steps, int(env.core.n_steps[0]))
     try:
         from torchrl.envs.libs.vmas import VmasEnv
         import vmas  # noqa: F401
     except ImportError:
-        ref_env = None
-    else:  # episodes of vmas_steps / 2: its resets are in the timed window
-        ref_env = VmasEnv("navigation", num_envs=num_envs, n_agents=5, continuous_actions=True,
-                          max_steps=vmas_steps // 2, device="cpu", seed=0)
-    stepping, ref = 0.0, 0.0
-    for _ in range(2):
-        stepping = max(stepping, _rollout_rate(ours, steps))
-        if ref_env is not None:
-            ref = max(ref, _rollout_rate(ref_env, vmas_steps))
-    # Episodes of the train family last 2000 steps (100 s); a reset draws a new scenario
-    # per env (Python, ~ms each): time one reset of all envs and spread it over an episode.
-    t = time.perf_counter()
-    ours.reset()
-    reset = time.perf_counter() - t
-    per_step = num_envs * ours.n_agents / stepping
-    episode = int(ours.core.n_steps[0])
-    rate = num_envs * ours.n_agents / (per_step + reset / episode)
-    line = (f"[torchrl] make_torchrl_env ({num_envs} envs x {ours.n_agents} followers, family "
-            f"train): {stepping / 1e6:.2f} M agent-steps/s stepping, {rate / 1e6:.2f} M with the "
-            f"resets ({reset:.2f} s for all {num_envs} envs, every {episode} steps)")
-    if ref_env is None:
-        print(line + "; vmas not installed, no side-by-side")
-        return
-    print(line + f"; VMAS navigation (VmasEnv, {num_envs} envs x 5 agents, resets every "
-          f"{vmas_steps // 2} steps): {ref / 1e6:.3f} M agent-steps/s; ratio lfdo / VMAS = "
-          f"{rate / ref:.1f} (with resets; {stepping / ref:.1f} stepping; target >= 10; load "
-          f"average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
+        vmas_env = None
+    else:  # BenchMARL's navigation episodes: 100 steps
+        vmas_env = VmasEnv("navigation", num_envs=num_envs, n_agents=5, continuous_actions=True,
+                           max_steps=vmas_episode, device="cpu", seed=0)
+        envs["VMAS"] = (vmas_env, vmas_steps, vmas_episode)
+    best = {name: np.zeros(2) for name in envs}
+    for env, _, _ in envs.values():
+        env.rollout(3, break_when_any_done=False)  # warm-up
+    for _ in range(repeat):
+        for name, (env, n_steps, episode) in envs.items():
+            best[name] = np.maximum(best[name], _torchrl_rates(env, n_steps, episode))
+    for name, (env, _, episode) in envs.items():
+        if name == "VMAS":
+            continue
+        stepping, rate = best[name]
+        line = (f"[torchrl] make_torchrl_env ({num_envs} envs x {env.n_agents} followers, "
+                f"{name}): {stepping / 1e6:.2f} M agent-steps/s stepping, {rate / 1e6:.2f} M "
+                f"with a reset of all envs every {episode} steps")
+        if vmas_env is None:
+            print(line + "; vmas not installed, no side-by-side")
+        else:
+            print(line + f"; ratio to VMAS {rate / best['VMAS'][1]:.1f} (target >= 10)")
+    if vmas_env is not None:
+        stepping, rate = best["VMAS"]
+        print(f"[torchrl] VMAS navigation (VmasEnv, {num_envs} envs x 5 agents): "
+              f"{stepping / 1e6:.3f} M agent-steps/s stepping, {rate / 1e6:.3f} M with a reset "
+              f"every {vmas_episode} steps; load average {os.getloadavg()[0]:.1f} on "
+              f"{os.cpu_count()} cores (every rate here drops several-fold on a busy machine)")
 
 
 def main() -> None:

@@ -35,15 +35,13 @@ from pathlib import Path
 
 import numpy as np
 
+from lfdo_env.models import SHIPPED  # learned policies shipped with the package
+
 CORE_POLICIES = ("consensus", "no-u0-observer", "no-f0-observer", "no-fi-observer", "reference")
-SHIPPED = {"residual-ppo": "residual-ppo"}
-"""Learned policies shipped with the package: name -> model stem in ``models/``; the file
-for a scenario of order k is ``models/<stem>-order<k>.zip`` (with ``.json`` beside it)."""
 DEFAULT_POLICIES = CORE_POLICIES + tuple(SHIPPED)
 FIXED = ("paper", "paper-first-order")
 FAMILIES = ("heldout", "ood-large", "ood-fast")
 DEFAULT_SCENARIOS = FIXED + FAMILIES
-MODELS_DIR = Path(__file__).resolve().parent / "models"
 MAX_SEEDS = 10**4
 """The most seeds per family: the length of ``HELDOUT_SEEDS`` and ``VALIDATION_SEEDS``."""
 COLUMNS = ("policy", "scenario", "seed", "order", "n_followers", "rms_error", "max_error",
@@ -59,28 +57,20 @@ class Job:
     seed: int
 
 
-def model_paths(policy: str, order: int) -> tuple[Path, Path]:
-    """(model.zip, config.json) of a shipped name or a path, for a scenario of ``order``."""
-    from lfdo_env.models import config_path
-
-    if policy in SHIPPED:
-        stem = MODELS_DIR / f"{SHIPPED[policy]}-order{order}"
-        return stem.with_suffix(".zip"), stem.with_suffix(".json")
-    return Path(policy), config_path(policy)
-
-
 def check_model(policy: str, order: int) -> dict | None:
     """The checked config of a model, or None when a shipped policy has no model for
     ``order``. Fast (no torch): reads the config, builds its env, and reads the zip's JSON
     to refuse pickles lfdo_env does not rebuild. Raises ``ConfigError`` naming ``model``."""
     from lfdo_env.errors import ConfigError
-    from lfdo_env.models import check_zip, read_config
+    from lfdo_env.models import check_zip, config_path, read_config, resolve_model
 
-    zip_path, cfg_path = model_paths(policy, order)
-    if policy in SHIPPED and not zip_path.is_file():
-        return None
-    if not zip_path.is_file():
-        raise ConfigError(f"model: no model file at {str(zip_path)!r}")
+    try:
+        zip_path = resolve_model(policy, order)
+    except ConfigError:
+        if policy in SHIPPED:
+            return None
+        raise
+    cfg_path = config_path(zip_path)
     if not cfg_path.is_file():
         raise ConfigError(f"model: no config beside {str(zip_path)!r} (expected "
                           f"{str(cfg_path)!r}, written by lfdo-train)")
@@ -89,29 +79,18 @@ def check_model(policy: str, order: int) -> dict | None:
     return config
 
 
-def load_model(policy: str, order: int):
-    """``(model, config)`` or ``None`` when a shipped policy has no model for ``order``.
+def load_policy(policy: str, order: int):
+    """The :class:`~lfdo_env.models.LearnedPolicy` of a shipped name or a path, or None
+    when a shipped policy has no model for ``order`` (cached per process)."""
+    from lfdo_env.models import load_policy as load
 
-    Loads without unpickling anything from the file (:func:`lfdo_env.models.load_sb3`).
-    Raises ``ConfigError`` (a ``ValueError``) naming ``model`` for a missing, unsafe or
-    unreadable model or config.
-    """
-    from lfdo_env.models import load_sb3
-
-    config = check_model(policy, order)
-    if config is None:
-        return None
-    return load_sb3(model_paths(policy, order)[0], config, device="cpu"), config
+    key = (policy, order)
+    if key not in _CACHE:
+        _CACHE[key] = load(policy, order) if check_model(policy, order) is not None else None
+    return _CACHE[key]
 
 
 _CACHE: dict = {}
-
-
-def _cached_model(policy: str, order: int):
-    key = (policy, order)
-    if key not in _CACHE:
-        _CACHE[key] = load_model(policy, order)
-    return _CACHE[key]
 
 
 def make_eval_env(scenario: str, controller: str = "reference", **env_kw):
@@ -126,26 +105,23 @@ def make_eval_env(scenario: str, controller: str = "reference", **env_kw):
 def run_episode(job: Job) -> dict:
     """Roll one episode and compute its metrics (a row of results.csv)."""
     import lfdo_env as L
-    from lfdo_env.baselines.train_residual import normalize_obs
     from lfdo_env.core import kernel as kn
     from lfdo_env.envs.families import HELDOUT_SEEDS, VALIDATION_SEEDS
 
     order = L.get_scenario(job.scenario).order if job.scenario in FIXED else 2
     row = {c: "" for c in COLUMNS}
     row.update(policy=job.policy, scenario=job.scenario, seed=job.seed, order=order)
-    model = config = None
+    policy = None
     env_kw: dict = {}
     if job.policy not in CORE_POLICIES:
-        loaded = _cached_model(job.policy, order)
-        if loaded is None:
+        policy = load_policy(job.policy, order)
+        if policy is None:
             row["status"] = f"no shipped model for order {order}"
             return row
-        model, config = loaded
-        env_kw = {k: v for k, v in config["env_kwargs"].items()
-                  if k in ("control", "residual_scale", "u_max", "w_pos", "w_vel", "w_u")}
+        env_kw = policy.env_options
     controller = job.policy if job.policy in CORE_POLICIES else "reference"
     env = make_eval_env(job.scenario, controller=controller, **env_kw)
-    if model is not None and model.observation_space.shape != env.observation_space(env.possible_agents[0]).shape:
+    if policy is not None and policy.obs_dim != env.observation_space(env.possible_agents[0]).shape[0]:
         row["status"] = "observation shape mismatch (model trained for another order/dim)"
         return row
     seeds = VALIDATION_SEEDS if job.scenario == "train" else HELDOUT_SEEDS
@@ -180,12 +156,7 @@ def run_episode(job: Job) -> dict:
     diverged = False
     k = 0
     while env.agents:
-        if model is None:
-            actions = zero
-        else:
-            stacked = normalize_obs(np.stack([obs[a] for a in agents]), config)
-            act, _ = model.predict(stacked, deterministic=True)
-            actions = dict(zip(agents, act))
+        actions = zero if policy is None else policy(obs)
         obs, _, term, _, _ = env.step(actions)
         k += 1
         snap(k)

@@ -430,15 +430,6 @@ def _load_norm(env, config: dict) -> None:
         env.ret_rms.count = float(ret["count"])
 
 
-def normalize_obs(obs: np.ndarray, config: dict) -> np.ndarray:
-    """Apply a saved model's observation normalisation (identity if it had none)."""
-    norm = config.get("obs_norm")
-    if not norm:
-        return obs
-    z = (obs - np.asarray(norm["mean"])) / np.sqrt(np.asarray(norm["var"]) + norm["eps"])
-    return np.clip(z, -norm["clip"], norm["clip"]).astype(np.float32)
-
-
 def _version() -> str:
     import lfdo_env
 

@@ -6,12 +6,14 @@ from .core import (CONTROLLERS, INTEGRATORS, Batch, Graph, Scenario, Trajectory,
                    list_scenarios, make_graph, register_scenario, signals, simulate)
 from .errors import ConfigError, GraphError
 from .envs import make_env
+from .models import LearnedPolicy, load_policy
 
 __version__ = "0.1.0"
 
 __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario", "Trajectory",
            "get_scenario", "list_scenarios", "make_graph", "register_scenario", "signals",
-           "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env", "__version__"]
+           "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env", "load_policy",
+           "LearnedPolicy", "__version__"]
 
 
 def __getattr__(name):

@@ -18,6 +18,11 @@ author chose. lfdo_env therefore never lets SB3 unpickle:
 So a model file may hold weights and JSON; it cannot execute anything when loaded here.
 The JSON config beside a model (``config.json`` or ``<checkpoint>.json``) is checked by
 :func:`check_config` before anything is built from it.
+
+:func:`load_policy` turns a shipped name or an ``lfdo-train`` run into a plain policy
+object (observations dict -> actions dict, like
+:class:`~lfdo_env.envs.policies.ReferencePolicy`) that carries its env options and
+observation statistics; ``lfdo-eval`` rolls its learned policies through it.
 """
 
 from __future__ import annotations
@@ -298,6 +303,167 @@ def config_path(model_path) -> Path:
     return p.with_name("config.json") if p.name == "model.zip" else p.with_suffix(".json")
 
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "save_sb3", "load_sb3", "check_zip", "has_pickles",
+# -- policies ---------------------------------------------------------------------------------
+SHIPPED = {"residual-ppo": "residual-ppo"}
+"""Learned policies shipped with the package: name -> file stem in ``lfdo_env.baselines``'
+``models/``. The model for order k is ``<stem>-order<k>.zip`` (its ``.json`` beside it);
+further training seeds, where shipped, are ``<stem>-order<k>-seed<s>.zip``."""
+
+SCENARIO_KEYS = ("scenario", "family", "order", "dim", "duration")
+"""``env_kwargs`` entries that describe the training scenarios, not the policy's interface."""
+
+
+def models_dir() -> Path:
+    """Folder of the shipped models."""
+    from . import baselines
+
+    return Path(baselines.__file__).resolve().parent / "models"
+
+
+def shipped_models(name: str, order: int) -> dict:
+    """``{train_seed: zip path}`` of a shipped policy for ``order`` (the default model's
+    seed is the one its config names)."""
+    stem = SHIPPED[name]
+    found = {}
+    default = models_dir() / f"{stem}-order{order}.zip"
+    if default.is_file():
+        found[None] = default
+    for z in sorted(models_dir().glob(f"{stem}-order{order}-seed*.zip")):
+        try:
+            found[int(z.stem.rsplit("seed", 1)[1])] = z
+        except ValueError:
+            continue
+    return found
+
+
+def resolve_model(name_or_path, order: int = 2, train_seed: int | None = None) -> Path:
+    """The model zip of a shipped name (for ``order`` and ``train_seed``), an ``lfdo-train``
+    run directory (its ``model.zip``) or a zip path. Raises :class:`ConfigError`."""
+    if isinstance(name_or_path, str) and name_or_path in SHIPPED:
+        found = shipped_models(name_or_path, order)
+        if train_seed in found:
+            return found[train_seed]
+        if train_seed is not None and None in found:
+            cfg = config_path(found[None])
+            try:
+                seed = json.loads(cfg.read_text()).get("args", {}).get("seed")
+            except (OSError, ValueError, AttributeError):
+                seed = None
+            if seed == train_seed:
+                return found[None]
+        seeds = sorted(k for k in found if k is not None)
+        raise ConfigError(f"train_seed: no shipped {name_or_path!r} model for order {order} and "
+                          f"train_seed {train_seed!r} (shipped seeds: {seeds or 'the default only'})"
+                          if found else f"order: no shipped {name_or_path!r} model for order {order}")
+    path = Path(name_or_path)
+    if path.is_dir():
+        path = path / "model.zip"
+    if not path.is_file():
+        raise ConfigError(f"model: no model file at {str(path)!r} (and {str(name_or_path)!r} is "
+                          f"not a shipped name: {sorted(SHIPPED)})")
+    return path
+
+
+class LearnedPolicy:
+    """A trained follower policy as a plain callable: ``policy(obs) -> actions``.
+
+    ``obs`` is a dict agent -> observation (as :class:`~lfdo_env.envs.parallel.
+    LeaderFollowerParallelEnv` returns it; the result is a dict agent -> action) or an
+    array ``(..., obs_dim)`` (the result is an array of actions). The saved observation
+    statistics are applied first; actions are deterministic. ``env_options`` are the
+    :func:`lfdo_env.make_env` options the policy was trained with (control mode, residual
+    scale, reward weights); :meth:`make_env` builds an env with them.
+
+    ``threads``: torch CPU threads while the policy acts (1 is fastest for these small
+    networks and keeps a many-core machine from oversubscribing; None leaves torch's
+    setting alone). The process-wide setting is restored after each call.
+    """
+
+    def __init__(self, model, config: dict, path, threads: int | None = 1):
+        self.model, self.config, self.path = model, config, Path(path)
+        self.threads = threads
+        kw = config["env_kwargs"]
+        self.env_options = {k: v for k, v in kw.items() if k not in SCENARIO_KEYS}
+        self.order, self.dim = int(kw.get("order", 2)), int(kw.get("dim", 1))
+        self.obs_dim = int(model.observation_space.shape[0])
+        norm = config.get("obs_norm")
+        if norm:
+            import numpy as np
+
+            self._mean = np.asarray(norm["mean"])
+            self._std = np.sqrt(np.asarray(norm["var"]) + norm["eps"])
+            self._clip = float(norm["clip"])
+        else:
+            self._mean = None
+
+    def normalize(self, obs):
+        """The saved observation normalisation (identity if the model had none)."""
+        import numpy as np
+
+        obs = np.asarray(obs, dtype=np.float64)
+        if self._mean is None:
+            return obs.astype(np.float32)
+        return np.clip((obs - self._mean) / self._std, -self._clip, self._clip).astype(np.float32)
+
+    def act(self, obs):
+        import numpy as np
+
+        as_dict = isinstance(obs, Mapping)
+        arr = np.stack([np.asarray(obs[a]) for a in obs]) if as_dict else np.asarray(obs)
+        if arr.shape[-1:] != (self.obs_dim,):
+            raise ConfigError(f"obs: expected observations of length {self.obs_dim} (a policy "
+                              f"for order {self.order}, dim {self.dim}), got shape {arr.shape}")
+        if self.threads:
+            import torch
+
+            before = torch.get_num_threads()
+            torch.set_num_threads(self.threads)
+        try:
+            act, _ = self.model.predict(self.normalize(arr), deterministic=True)
+        finally:
+            if self.threads:
+                torch.set_num_threads(before)
+        return dict(zip(obs, act)) if as_dict else act
+
+    __call__ = act
+
+    def make_env(self, scenario="paper", **options):
+        """:func:`lfdo_env.make_env` with the policy's env options (``options`` win)."""
+        from .envs import make_env
+
+        env = make_env(scenario, **{**self.env_options, **options})
+        if (env.order, env.dim) != (self.order, self.dim):
+            raise ConfigError(f"scenario: has order {env.order}, dim {env.dim}; the policy "
+                              f"was trained for order {self.order}, dim {self.dim}")
+        return env
+
+    def __repr__(self) -> str:
+        return (f"LearnedPolicy({str(self.path)!r}, algo={self.config['algo']!r}, "
+                f"order={self.order}, dim={self.dim}, {self.env_options})")
+
+
+def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | None = None,
+                threads: int | None = 1) -> LearnedPolicy:
+    """A shipped policy by name (``"residual-ppo"``, for ``order`` and ``train_seed``) or an
+    ``lfdo-train`` run (its directory, ``model.zip`` or a checkpoint ``.zip``), loaded
+    without unpickling anything (:func:`load_sb3`).
+
+    >>> policy = load_policy("residual-ppo", order=2)          # doctest: +SKIP
+    >>> env = policy.make_env("paper", graph="star")           # doctest: +SKIP
+    >>> obs, _ = env.reset(seed=0); actions = policy(obs)      # doctest: +SKIP
+    """
+    if order not in (1, 2) or isinstance(order, bool):
+        raise ConfigError(f"order: expected 1 or 2, got {order!r}")
+    path = resolve_model(name_or_path, order, train_seed)
+    cfg = config_path(path)
+    if not cfg.is_file():
+        raise ConfigError(f"model: no config beside {str(path)!r} (expected {str(cfg)!r}, "
+                          "written by lfdo-train)")
+    config = read_config(cfg)
+    return LearnedPolicy(load_sb3(path, config), config, path, threads=threads)
+
+
+__all__ = ["LearnedPolicy", "load_policy", "resolve_model", "shipped_models", "SHIPPED",
+           "atomic_write_bytes", "atomic_write_text", "save_sb3", "load_sb3", "check_zip", "has_pickles",
            "pickled_keys", "check_config", "check_stats", "read_config", "config_path",
            "config_spaces"]

@@ -198,40 +198,71 @@ def test_first_order_metrics_report_theorem1_bound():
 
 
 def test_shipped_model_loads_and_acts():
-    loaded = ev.load_model("residual-ppo", 2)
-    assert loaded is not None, "the shipped residual-ppo model is missing"
-    model, cfg = loaded
-    env = make_env("paper", **{k: v for k, v in cfg["env_kwargs"].items()
-                               if k in ("control", "residual_scale")})
-    obs, _ = env.reset()
-    from lfdo_env.baselines.train_residual import normalize_obs
+    policy = L.load_policy("residual-ppo", order=2)
+    assert policy.env_options["residual_scale"] == 20.0 and policy.order == 2
+    env = policy.make_env("paper")
+    obs, _ = env.reset(seed=0)
+    act = policy(obs)
+    assert list(act) == env.possible_agents
+    assert all(a.shape == (1,) and np.abs(a).max() <= 1 for a in act.values())
+    norm = policy.config["obs_norm"]
+    stacked = np.stack(list(obs.values()))
+    z = np.clip((stacked - np.array(norm["mean"])) / np.sqrt(np.array(norm["var"]) + norm["eps"]),
+                -norm["clip"], norm["clip"]).astype(np.float32)
+    direct, _ = policy.model.predict(z, deterministic=True)
+    np.testing.assert_array_equal(np.stack(list(act.values())), direct)
+    np.testing.assert_array_equal(policy(stacked), direct)  # arrays in, arrays out
 
-    act, _ = model.predict(normalize_obs(np.stack(list(obs.values())), cfg), deterministic=True)
-    assert act.shape == (5, 1) and np.all(np.abs(act) <= 1)
+
+def test_load_policy_rolls_a_custom_scenario_like_the_evaluation():
+    policy = L.load_policy("residual-ppo", order=2)
+    env = policy.make_env("paper")
+    obs, _ = env.reset()
+
+    def sq_err():
+        return ((env.batch.block("x")[0] - env.batch.block("x0")[0]) ** 2).sum(axis=1)
+
+    errs = [sq_err()]
+    while env.agents:
+        obs, _, _, _, _ = env.step(policy(obs))
+        errs.append(sq_err())
+    row = ev.run_episode(ev.Job("residual-ppo", "paper", 0))
+    assert row["status"] == "ok"
+    assert row["rms_error"] == pytest.approx(np.sqrt(np.mean(errs)), rel=1e-12)
+    assert row["rms_error"] < 0.2 * ev.run_episode(ev.Job("reference", "paper", 0))["rms_error"]
+    with pytest.raises(ValueError, match="^scenario: has order 1"):
+        policy.make_env("paper-first-order")
+    with pytest.raises(ValueError, match="^obs: expected observations of length"):
+        policy(np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="^train_seed: no shipped 'residual-ppo' model"):
+        L.load_policy("residual-ppo", order=2, train_seed=123)
+    with pytest.raises(ValueError, match="^order: expected 1 or 2"):
+        L.load_policy("residual-ppo", order=3)
+    assert L.load_policy("residual-ppo", order=2, train_seed=0).path == policy.path
 
 
 def test_missing_and_corrupt_models_get_clear_errors(tmp_path, tiny_model):
     with pytest.raises(ValueError, match="^model: no model file"):
-        ev.load_model(str(tmp_path / "nope.zip"), 2)
+        L.load_policy(str(tmp_path / "nope.zip"), 2)
     bad = tmp_path / "bad" / "model.zip"
     bad.parent.mkdir()
     bad.write_bytes(b"not a zip at all")
     with pytest.raises(ValueError, match="^model: no config"):
-        ev.load_model(str(bad), 2)
+        L.load_policy(str(bad), 2)
     (bad.parent / "config.json").write_text((tiny_model / "config.json").read_text())
     with pytest.raises(ValueError, match="^model: .* is not a readable SB3 zip"):
-        ev.load_model(str(bad), 2)
+        L.load_policy(str(bad), 2)
     with zipfile.ZipFile(bad, "w") as z:
         z.writestr("data", "{broken")
     with pytest.raises(ValueError, match="^model: .* is not a readable SB3 zip"):
-        ev.load_model(str(bad), 2)
+        L.load_policy(str(bad), 2)
     with zipfile.ZipFile(bad, "w") as z:
         z.writestr("data", "{}")
     with pytest.raises(ValueError, match="^model: could not load"):
-        ev.load_model(str(bad), 2)
+        L.load_policy(str(bad), 2)
     (bad.parent / "config.json").write_text("{not json")
     with pytest.raises(ValueError, match="^model: config .* not JSON"):
-        ev.load_model(str(bad), 2)
+        L.load_policy(str(bad), 2)
     res = _run(["lfdo_env.baselines.evaluate", "--model", str(tmp_path / "missing.zip"),
                 "--scenarios", "paper"], tmp_path)
     assert res.returncode == 2 and "model: no model file" in res.stderr

@@ -18,7 +18,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from conftest import TINY_TRAIN, run_module  # noqa: E402
-from lfdo_env import models  # noqa: E402
+from lfdo_env import load_policy, models  # noqa: E402
 from lfdo_env.baselines import evaluate as ev  # noqa: E402
 from lfdo_env.baselines import train_residual as tr  # noqa: E402
 
@@ -77,9 +77,8 @@ def test_a_payload_in_a_known_key_is_never_unpickled(tiny_model, tmp_path):
     bad.parent.mkdir()
     _with_payload(tiny_model / "model.zip", bad, marker)
     (bad.parent / "config.json").write_text((tiny_model / "config.json").read_text())
-    model, cfg = ev.load_model(str(bad), 2)  # rebuilt from trusted code: loads and acts
-    act, _ = model.predict(np.zeros((5, cfg["obs_dim"]), np.float32), deterministic=True)
-    assert act.shape == (5, 1)
+    policy = load_policy(bad)  # rebuilt from trusted code: loads and acts
+    assert policy(np.zeros((5, policy.obs_dim))).shape == (5, 1)
     res = run_module([EVAL, "--policies", "reference", "--model", bad, "--scenarios", "paper",
                       "--workers", "1", "--no-progress", "--no-figure", "--out", tmp_path / "res"],
                      tmp_path)
@@ -97,7 +96,7 @@ def test_a_payload_in_an_unknown_key_is_refused(tiny_model, tmp_path):
     _with_payload(tiny_model / "model.zip", bad, marker, key="evil")
     (bad.parent / "config.json").write_text((tiny_model / "config.json").read_text())
     with pytest.raises(ValueError, match=r"^model: .*carries pickled objects \['evil'\]"):
-        ev.load_model(str(bad), 2)
+        load_policy(bad)
     res = run_module([EVAL, "--model", bad, "--scenarios", "paper", "--out", tmp_path / "r"],
                      tmp_path)
     _one_line_error(res, "lfdo-eval: error: model:")
@@ -119,15 +118,15 @@ def test_a_payload_in_the_weights_is_refused(tiny_model, tmp_path):
             zout.writestr(item, data)
     (bad.parent / "config.json").write_text((tiny_model / "config.json").read_text())
     with pytest.raises(ValueError, match="^model: could not load"):
-        ev.load_model(str(bad), 2)
+        load_policy(bad)
     assert not marker.exists()
 
 
 def test_shipped_and_written_models_hold_no_pickle(tiny_model):
     for order in (1, 2):
-        zip_path, _ = ev.model_paths("residual-ppo", order)
+        zip_path = models.resolve_model("residual-ppo", order)
         assert not models.has_pickles(zip_path), zip_path
-        assert ev.load_model("residual-ppo", order) is not None
+        assert load_policy("residual-ppo", order).order == order
     written = [tiny_model / "model.zip"] + sorted((tiny_model / "checkpoints").glob("*.zip"))
     assert len(written) >= 3
     for z in written:
@@ -365,7 +364,7 @@ def test_read_rows_round_trips_and_skips_a_torn_last_line(tmp_path):
 
 
 def test_check_config_names_the_field():
-    cfg = json.loads(ev.model_paths("residual-ppo", 2)[1].read_text())
+    cfg = json.loads(models.config_path(models.resolve_model("residual-ppo", 2)).read_text())
     assert models.check_config(cfg)["algo"] == "ppo"
     with pytest.raises(ValueError, match=r"^here: obs_norm.count"):
         models.check_config({**cfg, "obs_norm": {**cfg["obs_norm"], "count": float("nan")}}, "here")

@@ -31,7 +31,9 @@ plus, for user callables, tabulated samples ``extra`` on the half-sub-step grid.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
+
+from ._jit import jit
 
 # Integrator ids (see lfdo_env.core.scenario.INTEGRATORS for the public names).
 SEMI_IMPLICIT = 0
@@ -77,7 +79,7 @@ def block_slices(n: int, dim: int) -> dict:
     return out
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _sgn(v):
     # sgn(0) = 0, the project's convention (DESIGN.md).
     if v > 0.0:
@@ -87,7 +89,7 @@ def _sgn(v):
     return 0.0
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi=-1):
     """Evaluate the signal channels ``[0, c_hi)`` (all by default) of one environment at
     time ``t`` into ``out``."""
@@ -106,7 +108,7 @@ def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi=-1):
         out[c] = s
 
 
-@njit(cache=True)
+@jit()
 def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
     """Time derivative of the packed state of one environment.
 
@@ -238,7 +240,7 @@ def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
             dy[od + p] = tau[i] * abs(r)
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec, active, sigma):
     """Exact solution of one axis's implicit u0-observer step by an active-set method.
 
@@ -341,7 +343,7 @@ def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec,
     return False
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, mat, cur,
                       r_plus, vec, uh, dd, sigma, active):
     """Backward-Euler step of the u0 observer with the set-valued sign (Filippov).
@@ -409,7 +411,7 @@ def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h
             y1[od + p] = dd[i] + h * tau[i] * abs(r_plus[i])
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _rk4_stage_state(y, k, c, out, n, dim, y_u, hold_u0):
     """out = y + c * k; with ``hold_u0`` the u0-observer rows are copied from ``y_u``."""
     for s in range(y.shape[0]):
@@ -421,7 +423,7 @@ def _rk4_stage_state(y, k, c, out, n, dim, y_u, hold_u0):
             out[s] = y_u[s]
 
 
-@njit(cache=True)
+@jit()
 def _advance_one(
     y, t0, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau, cfg,
     offset, sig, n_sin, n_step, extra, has_extra, out, work,
@@ -530,7 +532,7 @@ def _advance_one(
     write_outputs(y, order, n, dim, b, cfg, u, uref, out)
 
 
-@njit(cache=True)
+@jit()
 def write_outputs(y, order, n, dim, b, cfg, u, uref, out):
     """Fill ``out`` (N_OUT, N, D) with inputs and the estimates the controller uses."""
     D = dim
@@ -591,7 +593,7 @@ def advance(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, n
        offset, sig, n_sin, n_step, extra, has_extra, out, work)
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def advance_parallel(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w,
                      b, tau, cfg, offset, sig, n_sin, n_step, extra, has_extra, out, work):
     """:func:`advance` over numba's threads (one environment per iteration)."""
@@ -602,7 +604,7 @@ def advance_parallel(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, n
         step_idx[e] += 1
 
 
-@njit(cache=True)
+@jit()
 def advance_serial(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w,
                    b, tau, cfg, offset, sig, n_sin, n_step, extra, has_extra, out, work):
     """:func:`advance` on the calling thread."""
@@ -613,7 +615,7 @@ def advance_serial(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr
         step_idx[e] += 1
 
 
-@njit(cache=True)
+@jit()
 def observe(y, step_idx, dt, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, sig,
             n_sin, n_step, extra0, has_extra, out):
     """Fill ``out`` at the current time without advancing (used at reset)."""

@@ -51,7 +51,7 @@ enter. ``u_ref_i`` itself depends only on local quantities (see
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from ..core._jit import jit
 
 from ..core import kernel as kn
 from ..core import signals as sg
@@ -115,14 +115,14 @@ def eval_channels(batch, t: np.ndarray, c_hi: int | None = None) -> np.ndarray:
     return val
 
 
-@njit(cache=True)
+@jit()
 def _eval_u0(sig, n_sin, n_step, step_idx, dt, dim, u0):
     """Parametric part of the leader input u0 (E, D) at the batch's current times."""
     for e in range(sig.shape[0]):
         kn.eval_signals(sig[e], n_sin, n_step, step_idx[e] * dt, sig[e, 0], False, u0[e], dim)
 
 
-@njit(cache=True)
+@jit()
 def _compute(y, out, u0, step_idx, dt, duration, order, n, dim, nbr_idx, nbr_w, b, scale,
              w_pos, w_vel, w_u, shared, bound, obs, rew, terms, div):
     """Observations, rewards (and terms) and divergence flags of every env, in place.

@@ -1,0 +1,80 @@
+"""The one place lfdo_env compiles with numba: :func:`jit` and the threading layer.
+
+Every kernel (``lfdo_env/core/kernel.py``, ``lfdo_env/envs/features.py``) is decorated with
+``@jit(...)`` instead of ``@numba.njit(cache=True, ...)``. Two process-wide decisions live
+here, taken once, before the first kernel is compiled:
+
+* **Cache or not.** Numba caches compiled kernels next to the source (``__pycache__``) or
+  in the user's cache directory. Where neither is writable (a read-only install with a
+  read-only ``HOME`` and no ``NUMBA_CACHE_DIR``), ``njit(cache=True)`` raises
+  ``RuntimeError: cannot cache function ...`` at decoration time, i.e. ``import lfdo_env``
+  would die. :func:`jit` then compiles without a cache (every process pays the compile
+  time) and says so in one :class:`CacheWarning`.
+* **Threading layer.** Large batches run on numba's threads (``parallel=True``). Numba
+  prefers GNU OpenMP on Linux, and a process that has used GNU OpenMP cannot ``fork``: the
+  child is killed ("fork() called from a process already using GNU OpenMP") and a fork
+  ``multiprocessing.Pool`` hangs. Unless the user chose a layer (``NUMBA_THREADING_LAYER``
+  or ``numba.config.THREADING_LAYER`` set before importing lfdo_env), we ask numba for
+  ``"forksafe"``: TBB if it is installed, else numba's own ``workqueue``. The layer is
+  picked when the first parallel kernel runs, so this must happen at import, here.
+  ``NUMBA_THREADING_LAYER=omp`` restores OpenMP for programs that never fork.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numba
+from numba.core import config as _config
+
+
+class CacheWarning(RuntimeWarning):
+    """numba cannot cache lfdo_env's kernels here; they are compiled in every process."""
+
+
+_cache_ok: bool | None = None  # None: not decided yet; then True / False for the process
+
+
+def _select_threading_layer() -> str:
+    # "default" is numba's value when nobody set the layer (environment or code).
+    if str(_config.THREADING_LAYER).lower() == "default":
+        _config.THREADING_LAYER = "forksafe"
+    return str(_config.THREADING_LAYER)
+
+
+THREADING_LAYER = _select_threading_layer()
+"""The layer requested from numba at import ("forksafe" unless the user chose one)."""
+
+
+def cache_enabled() -> bool | None:
+    """Whether kernels are cached (``None`` before the first kernel was decorated)."""
+    return _cache_ok
+
+
+def jit(**kwargs):
+    """``numba.njit(cache=True, **kwargs)``, or without ``cache`` where numba cannot cache.
+
+    The first decorated kernel decides for the process: if numba finds no writable cache
+    location for it, that kernel and every later one compile uncached, with one
+    :class:`CacheWarning`. A later kernel that fails on its own (another directory) falls
+    back the same way.
+    """
+    def decorate(fn):
+        global _cache_ok
+        if _cache_ok is not False:
+            try:
+                out = numba.njit(cache=True, **kwargs)(fn)
+                _cache_ok = True
+                return out
+            except RuntimeError as exc:
+                if "cannot cache" not in str(exc):
+                    raise
+                _cache_ok = False  # from here on: no cache, and no second warning
+                warnings.warn(
+                    f"lfdo_env: numba cannot cache compiled kernels here ({exc}); "
+                    "compiling without a cache, so every new process compiles them again "
+                    "(about 10 s). Set NUMBA_CACHE_DIR to a writable directory to cache "
+                    "them.", CacheWarning, stacklevel=2)
+        return numba.njit(**kwargs)(fn)
+
+    return decorate

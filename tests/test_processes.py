@@ -1,0 +1,154 @@
+"""lfdo_env in other processes: read-only installs (no numba cache) and fork.
+
+Both run in a fresh interpreter, as a user's program would: the numba decisions of
+``lfdo_env.core._jit`` are taken once per process, at import.
+"""
+
+import os
+import shutil
+import stat
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+import lfdo_env
+
+PKG = Path(lfdo_env.__file__).resolve().parent
+# Dropping these capabilities makes root obey file permissions (root ignores them).
+_NO_DAC = "-dac_override,-dac_read_search"
+
+
+def _env(**extra):
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME", "NUMBA_THREADING_LAYER",
+                        "PYTHONPATH")}
+    env.update(extra)
+    return env
+
+
+def _as_unprivileged(cmd):
+    """``cmd`` so that file permissions apply to it (they do not to root)."""
+    if os.geteuid() != 0:
+        return cmd
+    setpriv = shutil.which("setpriv")
+    if setpriv is None:
+        pytest.skip("running as root without setpriv: cannot make a directory read-only")
+    wrapped = [setpriv, "--bounding-set", _NO_DAC, "--inh-caps", _NO_DAC, "--"] + cmd
+    probe = subprocess.run(wrapped[:-len(cmd)] + ["true"], capture_output=True)
+    if probe.returncode != 0:
+        pytest.skip(f"setpriv cannot drop capabilities here: {probe.stderr.decode()[:200]}")
+    return wrapped
+
+
+def _read_only_tree(path: Path) -> None:
+    for root, dirs, files in os.walk(path):
+        for name in dirs + files + ["."]:
+            p = os.path.join(root, name)
+            os.chmod(p, os.stat(p).st_mode & ~(stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
+
+
+def _writable_tree(path: Path) -> None:
+    for root, dirs, files in os.walk(path):
+        for name in dirs + files + ["."]:
+            p = os.path.join(root, name)
+            os.chmod(p, os.stat(p).st_mode | stat.S_IWUSR)
+
+
+def test_import_from_a_read_only_install_falls_back_to_no_cache(tmp_path):
+    """No writable cache location (read-only package and HOME, NUMBA_CACHE_DIR unset):
+    numba's cache=True would raise "cannot cache function '_sgn'" at import; instead the
+    kernels compile uncached, with exactly one CacheWarning, and they run."""
+    site = tmp_path / "site"
+    home = tmp_path / "home"
+    home.mkdir()
+    shutil.copytree(PKG, site / "lfdo_env", ignore=shutil.ignore_patterns("__pycache__"))
+    _read_only_tree(site)
+    _read_only_tree(home)
+    script = textwrap.dedent("""
+        import warnings
+        warnings.simplefilter("always")
+        with warnings.catch_warnings(record=True) as caught:
+            import lfdo_env
+            from lfdo_env.core import _jit, kernel as kn
+        ours = [w for w in caught if issubclass(w.category, _jit.CacheWarning)]
+        print("FILE", lfdo_env.__file__)
+        print("WARNINGS", len(ours), "cannot cache function" in str(ours[0].message))
+        print("CACHED", _jit.cache_enabled())
+        print("SGN", kn._sgn(-2.0), kn._sgn(0.0), kn._sgn(3.0))
+    """)
+    try:
+        res = subprocess.run(
+            _as_unprivileged([sys.executable, "-c", script]), capture_output=True, text=True,
+            timeout=300, cwd=tmp_path,
+            env=_env(HOME=str(home), PYTHONPATH=str(site), PYTHONDONTWRITEBYTECODE="1"))
+    finally:
+        _writable_tree(tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    lines = dict(line.split(" ", 1) for line in res.stdout.splitlines())
+    assert lines["FILE"] == str(site / "lfdo_env" / "__init__.py")  # the read-only copy
+    assert lines["WARNINGS"] == "1 True"
+    assert lines["CACHED"] == "False"
+    assert lines["SGN"] == "-1.0 0.0 1.0"
+    assert not (site / "lfdo_env" / "core" / "__pycache__").exists()
+
+
+FORK_SCRIPT = textwrap.dedent("""
+    import multiprocessing as mp
+    import numba
+    import numpy as np
+    import lfdo_env as L
+    from lfdo_env.core import kernel as kn, signals as sg
+    from lfdo_env.core.system import Batch, instantiate
+
+    SC = L.get_scenario("paper", duration=2.0, leader_input=sg.smooth_random(0.5),
+                        follower_disturbances=sg.smooth_random(0.2))
+    E = 64
+
+    def threaded(seed):
+        # a batch of E >= PARALLEL_MIN_ENVS runs on numba's threads
+        batch = Batch([instantiate(SC, np.random.default_rng(seed + e)) for e in range(E)])
+        for _ in range(10):
+            batch.step()
+        return batch.y.copy()
+
+    def serial(seed):
+        out = []
+        for e in range(E):
+            one = Batch([instantiate(SC, np.random.default_rng(seed + e))])
+            for _ in range(10):
+                one.step()
+            out.append(one.y[0].copy())
+        return np.stack(out)
+
+    if __name__ == "__main__":
+        assert E >= kn.PARALLEL_MIN_ENVS
+        parent = threaded(0)  # the parent has used numba's threads before it forks
+        print("LAYER", numba.threading_layer())
+        with mp.get_context("fork").Pool(2) as pool:
+            kids = pool.map_async(threaded, [100, 200]).get(timeout=120)
+        assert np.array_equal(parent, serial(0))
+        for seed, y in zip((100, 200), kids):
+            assert np.array_equal(y, serial(seed)), seed
+        assert not np.array_equal(kids[0], kids[1])
+        print("OK")
+""")
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="no fork on Windows")
+def test_fork_pool_after_a_threaded_batch(tmp_path):
+    """A fork Pool after the parent ran a threaded batch: the children are not killed
+    (GNU OpenMP would be), the map does not hang, and their threaded batches equal the
+    serial loop bit for bit."""
+    (tmp_path / "fork_pool.py").write_text(FORK_SCRIPT)
+    try:
+        res = subprocess.run([sys.executable, "fork_pool.py"], capture_output=True, text=True,
+                             timeout=240, cwd=tmp_path, env=_env())
+    except subprocess.TimeoutExpired as exc:
+        pytest.fail(f"fork pool hung: {exc}")
+    assert res.returncode == 0, (res.stdout + res.stderr)[-3000:]
+    assert "fork() called" not in res.stderr
+    assert res.stdout.split() == ["LAYER", res.stdout.split()[1], "OK"]
+    assert res.stdout.split()[1] in ("workqueue", "tbb")

@@ -81,7 +81,7 @@ def block_slices(n: int, dim: int) -> dict:
 
 @jit(inline="always")
 def _sgn(v):
-    # sgn(0) = 0, the project's convention (DESIGN.md).
+    # sgn(0) = 0, the project's convention (docs/model.md).
     if v > 0.0:
         return 1.0
     if v < 0.0:
@@ -345,7 +345,7 @@ def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec,
 
 @jit(inline="always")
 def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, mat, cur,
-                      r_plus, vec, uh, dd, sigma, active):
+                      r_plus, vec, uh, dd, sigma, active, force_fallback):
     """Backward-Euler step of the u0 observer with the set-valued sign (Filippov).
 
     Solves, for all followers at once, the implicit inclusion of
@@ -356,14 +356,18 @@ def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h
         d_i^+  = d_i + h tau_i |r_i^+|,
 
     exactly, by :func:`_active_set_solve` (the sliding set and the signs of the rest are
-    found by a few linear solves). Should that fail, Gauss-Seidel sweeps of each
-    follower's closed-form soft-threshold solution
+    found by a few linear solves). Should that fail (or with ``force_fallback``, which
+    the tests use to exercise this path), Gauss-Seidel sweeps of each follower's
+    closed-form soft-threshold solution
     r_i^+ = soft(s_i uh_i - c_i, s_i h d_i) / (1 + s_i h), c_i = sum_j a_ij uh_j^+ + b_i u0,
     iterate to round-off. Inside the sliding set r^+ = 0 exactly: the estimates then equal
-    u0 (H e_u = 0) and d stops growing instead of feeding on chatter (DESIGN.md,
-    "Numerics"). Writes the uh and d rows of ``y1``; ``y0`` is the state at t (``y1`` may
-    be ``y0``: an axis's rows are all read before any of them is written). ``mat`` (N, N)
-    and the (N,) arrays from ``cur`` on are scratch space.
+    u0 (H e_u = 0) and d stops growing instead of feeding on chatter (docs/model.md,
+    "Numerics of the signum term"). The step couples all followers (each one's implicit
+    equation reads its neighbours' *new* estimates): a device of the discretisation, whose
+    continuous-time limit is the paper's local observer. Writes the uh and d rows of
+    ``y1``; ``y0`` is the state at t (``y1`` may be ``y0``: an axis's rows are all read
+    before any of them is written). ``mat`` (N, N) and the (N,) arrays from ``cur`` on are
+    scratch space.
     """
     D = dim
     nd = n * D
@@ -379,8 +383,8 @@ def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h
             uh[i] = y0[ou + i * D + a]
             dd[i] = y0[od + i * D + a]
             cur[i] = uh[i] + du0
-        if not _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, cur, r_plus, mat, vec,
-                                 active, sigma):
+        if force_fallback or not _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, cur,
+                                                   r_plus, mat, vec, active, sigma):
             for i in range(n):
                 cur[i] = uh[i] + du0
             for it in range(1000):
@@ -507,7 +511,7 @@ def _advance_one(
                                  has_extra, sv_b, dim)
                 # in place: the step reads a row's old values before it writes them
                 _implicit_u0_step(y_end, y_end, sv_a, sv_b, n, dim, nbr_idx, nbr_w, b, tau,
-                                  h_obs, mat, cur, r_plus, vec, uh, dd, sigma, active)
+                                  h_obs, mat, cur, r_plus, vec, uh, dd, sigma, active, False)
                 for c in range(dim):
                     sv_a[c] = sv_b[c]
                 if q == n_obs:

@@ -5,6 +5,12 @@
 - :func:`second_order_bounds`: Theorem ``ui-analysis-second``, ``(delta, epsilon)`` from
   (e-boundedness-second-order) and (e-limit-second-order), through the Lyapunov equations
   ``P_k Q_k + Q_k^T P_k = -I`` of ``Q1``, ``Q2``, ``Q3`` in its proof.
+- :func:`u0_error_bound`: a proven ``sup ||e_u||`` (the proofs assume ``||e_u(0)||``).
+
+Where the printed constants do not follow from the proofs, the functions return the
+corrected ones and take ``printed=True`` for the formulas as printed; the transient bounds
+take ``seed=`` so that they use the initial errors of ``simulate(..., seed=seed)``. Both
+are explained in docs/paper-notes.md.
 
 Norms stack all followers and all axes (with dim > 1 every matrix becomes ``Q (x) I_dim``,
 which leaves the eigenvalues, hence the bounds, unchanged). Rate bounds (Assumptions 1-2):
@@ -40,9 +46,10 @@ def rate_bounds(scenario: Scenario | str) -> dict:
     return {"w": w, "q0": float(q0), "q1": q1}
 
 
-def _initial_errors(sc: Scenario) -> dict:
-    """Estimation and tracking errors at t = 0 (every estimate starts at zero)."""
-    inst = instantiate(sc, np.random.default_rng(0))
+def _initial_errors(sc: Scenario, seed: int = 0) -> dict:
+    """Estimation and tracking errors at t = 0 (every estimate starts at zero), for the
+    random parts drawn as ``simulate(sc, seed=seed)`` draws them."""
+    inst = instantiate(sc, np.random.default_rng(seed))
     u0, f0 = (s(np.zeros(1), sc.dim)[0] for s in inst.signals[:2])
     f = np.stack([s(np.zeros(1), sc.dim)[0] for s in inst.signals[2:]])
     ones = np.ones((sc.n, 1))
@@ -51,11 +58,41 @@ def _initial_errors(sc: Scenario) -> dict:
             "v0": inst.v_init[0] * ones}
 
 
-def first_order_bound(scenario: Scenario | str = "paper-first-order", transient: bool = False) -> float:
+def u0_error_bound(scenario: Scenario | str = "paper", seed: int = 0) -> float:
+    """A proven bound on ``sup_t ||e_u(t)||`` from the proof of Lemma ``u0-analysis``.
+
+    ``V_1 = e_u^T H e_u / 2 + sum_i (d_i - beta)^2 / (2 tau_i)`` is nonincreasing for
+    ``beta = w`` (per axis; summed over axes), so with ``d_i(0) = 0``::
+
+        ||e_u(t)||^2 <= (e_u(0)^T H e_u(0) + dim w^2 sum_i 1 / tau_i) / lambda_min(H).
+
+    The proofs of both theorems use ``||e_u(t)|| <= ||e_u(0)||`` instead, which the lemma
+    does not show (see docs/paper-notes.md).
+    """
+    sc = get_scenario(scenario)
+    h = sc.graph_obj.h_matrix
+    eu = _initial_errors(sc, seed)["e_u"]
+    w = rate_bounds(sc)["w"]
+    v1 = float(np.sum(eu * (h @ eu))) + sc.dim * w * w * float(np.sum(1.0 / sc.tau_vec))
+    return float(np.sqrt(v1 / sc.graph_obj.lambda_min))
+
+
+def _eu_sup(sc: Scenario, seed: int, printed: bool) -> float:
+    if printed:
+        return float(np.linalg.norm(_initial_errors(sc, seed)["e_u"]))
+    return u0_error_bound(sc, seed)
+
+
+def first_order_bound(scenario: Scenario | str = "paper-first-order", transient: bool = False,
+                      seed: int = 0, printed: bool = False) -> float:
     """Theorem 1: ``lim ||e|| <= (q0 / lambda + q1 / l) / (k lambda)``, lambda = lambda_min(H).
 
     With ``transient=True``, the bound (e_boundedness) valid for all t > 0 instead:
-    ``||e(0)|| + (||e_0f(0)|| + ||e_u(0)|| + ||e_f(0)|| + q0/lambda + q1/l) / (k lambda)``.
+    ``||e(0)|| + (||e_0f(0)|| + sup ||e_u|| + ||e_f(0)|| + q0/lambda + q1/l) / (k lambda)``,
+    with the initial errors of ``simulate(scenario, seed=seed)`` (they differ between seeds
+    only where the scenario has random parts; pass the seed you simulate with). ``sup ||e_u||``
+    is :func:`u0_error_bound` (proven); ``printed=True`` uses ``||e_u(0)||`` as the paper
+    does. The limit bound does not depend on either.
     """
     sc = get_scenario(scenario)
     lam = sc.graph_obj.lambda_min
@@ -63,18 +100,22 @@ def first_order_bound(scenario: Scenario | str = "paper-first-order", transient:
     steady = r["q0"] / lam + r["q1"] / sc.l
     if not transient:
         return float(steady / (sc.k * lam))
-    e0 = _initial_errors(sc)
+    e0 = _initial_errors(sc, seed)
     nrm = np.linalg.norm
-    return float(nrm(e0["e_x"]) + (nrm(e0["e_0f"]) + nrm(e0["e_u"]) + nrm(e0["e_f"]) + steady)
-                 / (sc.k * lam))
+    return float(nrm(e0["e_x"]) + (nrm(e0["e_0f"]) + _eu_sup(sc, seed, printed) + nrm(e0["e_f"])
+                                   + steady) / (sc.k * lam))
 
 
 def lyapunov(q: np.ndarray) -> np.ndarray:
-    """P with ``P Q + Q^T P = -I`` (Q Hurwitz), by the Kronecker-product linear system."""
-    m = q.shape[0]
-    eye = np.eye(m)
-    lhs = np.kron(eye, q.T) + np.kron(q.T, eye)
-    p = np.linalg.solve(lhs, -eye.reshape(-1)).reshape(m, m)
+    """P with ``P Q + Q^T P = -I`` (Q Hurwitz), by the Bartels-Stewart method (scipy).
+
+    ``solve_continuous_lyapunov(A, C)`` solves ``A X + X A^T = C``; with ``A = Q^T`` and
+    ``C = -I`` that is our equation. O(m^3) for m x m (the Kronecker form was O(m^6)).
+    """
+    from scipy.linalg import solve_continuous_lyapunov  # here: keeps `import lfdo_env` light
+
+    q = np.asarray(q, float)
+    p = solve_continuous_lyapunov(q.T, -np.eye(q.shape[0]))
     return (p + p.T) / 2
 
 
@@ -90,30 +131,46 @@ def q_matrices(scenario: Scenario | str = "paper") -> tuple:
     return q1, q2, q3
 
 
-def second_order_bounds(scenario: Scenario | str = "paper") -> tuple[float, float]:
+def second_order_bounds(scenario: Scenario | str = "paper", seed: int = 0,
+                        printed: bool = False) -> tuple[float, float]:
     """Theorem 2: ``(delta, epsilon)`` with ``||e(t)|| <= delta`` and ``lim ||e|| <= epsilon``.
 
     ``e`` stacks position and velocity tracking errors of all followers, so both bound
-    every follower's ``||[x_i - x_0; v_i - v_0]||``.
+    every follower's ``||[x_i - x_0; v_i - v_0]||``. Initial errors are those of
+    ``simulate(scenario, seed=seed)``.
+
+    Each Lyapunov stage ``V = e^T P e / 2``, ``V' <= -||e||^2 / 2 + ||e|| ||P|| L`` gives
+    ``lim ||e|| <= s g L`` and ``||e(t)|| <= sqrt(lambda_max / lambda_min) ||e(0)|| + s g sup L``
+    with ``g = lambda_max(P) ||P|| / lambda_min(P)``. The proof's own inequalities give
+    ``s = 2``; the printed (e-boundedness-second-order), (e-limit-second-order) have
+    ``s = sqrt(2)``, because the step back from ``sqrt(V)`` to ``||e|| <= sqrt(2 V /
+    lambda_min)`` is dropped. By default we return the corrected bounds (``s = 2`` at each
+    of the three stages, so ``epsilon`` is twice the printed value) with the proven
+    :func:`u0_error_bound` for ``sup ||e_u||``; ``printed=True`` returns the formulas as
+    printed (``s = sqrt(2)``, ``sup ||e_u|| = ||e_u(0)||``). See docs/paper-notes.md.
     """
     sc = get_scenario(scenario)
     if sc.order != 2:
         raise ConfigError("scenario: second_order_bounds needs order=2")
     r = rate_bounds(sc)
     ps = [lyapunov(q) for q in q_matrices(sc)]
-    lo = [np.linalg.eigvalsh(p)[0] for p in ps]
-    hi = [np.linalg.eigvalsh(p)[-1] for p in ps]  # = ||P|| (symmetric PD)
-    gain = [hi[k] * hi[k] / lo[k] for k in range(3)]  # lambda_max(P) ||P|| / lambda_min(P)
+    eig = [np.linalg.eigvalsh(p) for p in ps]
+    lo = [e[0] for e in eig]
+    hi = [e[-1] for e in eig]  # = ||P|| (symmetric PD)
+    s = np.sqrt(2.0) if printed else 2.0
+    gain = [s * hi[k] * hi[k] / lo[k] for k in range(3)]  # s lambda_max(P) ||P|| / lambda_min(P)
     cond = [np.sqrt(hi[k] / lo[k]) for k in range(3)]
     s2 = np.sqrt(2.0)
-    epsilon = gain[2] * (2 * s2 * gain[1] * r["q1"] + 2 * s2 * gain[0] * r["q0"])
-    e0 = _initial_errors(sc)
+    e0 = _initial_errors(sc, seed)
     nrm = np.linalg.norm
     e_norm = nrm(np.concatenate([e0["e_x"].ravel(), e0["e_v"].ravel()]))
-    evf = nrm(np.concatenate([-e0["v"].ravel(), e0["e_f"].ravel()]))
+    evf = nrm(np.concatenate([-e0["v"].ravel(), e0["e_f"].ravel()]))  # hat v(0) = 0
     e0vf = nrm(np.concatenate([-e0["v0"].ravel(), e0["e_0f"].ravel()]))
-    eu = nrm(e0["e_u"])
-    delta = cond[2] * e_norm + gain[2] * (
-        2 * cond[1] * evf + 2 * s2 * gain[1] * r["q1"] + 2 * cond[0] * e0vf
-        + 2 * gain[0] * np.sqrt(2 * (eu ** 2 + r["q0"] ** 2)) + s2 * eu)
+    eu = _eu_sup(sc, seed, printed)
+    # Part a) ||l_1|| <= sqrt(||e_u||^2 + q0^2); Part b) ||l_2|| <= q1;
+    # Part c) ||l_3|| <= sqrt(2) ||e_vf|| + sqrt(2) ||e_0vf|| + ||e_u||.
+    sup_0vf = cond[0] * e0vf + gain[0] * np.sqrt(eu ** 2 + r["q0"] ** 2)
+    sup_vf = cond[1] * evf + gain[1] * r["q1"]
+    delta = cond[2] * e_norm + gain[2] * (s2 * sup_vf + s2 * sup_0vf + eu)
+    epsilon = gain[2] * (s2 * gain[1] * r["q1"] + s2 * gain[0] * r["q0"])
     return float(delta), float(epsilon)

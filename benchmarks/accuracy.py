@@ -4,7 +4,7 @@
 
 Prints, for several integrator settings, the largest position deviation over 100 s from
 the default scheme on a 50x finer step, the wall time, and the adaptive gains d_i at
-100, 500, 1000 and 2000 s (the signum numerics of DESIGN.md).
+100, 500, 1000 and 2000 s (the signum numerics of docs/model.md).
 """
 
 from __future__ import annotations

@@ -10,7 +10,8 @@ import lfdo_env as L
 from lfdo_env.core import kernel as kn
 from lfdo_env.core import signals as sg
 from lfdo_env.core.system import Batch, instantiate
-from lfdo_env.theory import first_order_bound, lyapunov, q_matrices, rate_bounds, second_order_bounds
+from lfdo_env.theory import (first_order_bound, lyapunov, q_matrices, rate_bounds, second_order_bounds,
+                             u0_error_bound)
 
 C = np.array([0.1, 0.2, 0.3, 0.4, 0.5])  # the paper's f_i = c_i t
 
@@ -53,25 +54,26 @@ def test_trajectory_shapes(paper, paper1):
     assert set(paper.estimates) == {"u0", "f0", "f", "gain", "v0", "v"}
     assert all(v.shape == (T, 5, 1) for v in paper.estimates.values())
     assert paper1.v is None and set(paper1.estimates) == {"u0", "f0", "f", "gain"}
-    # initial conditions: every estimate starts at zero (DESIGN.md convention)
+    # initial conditions: every estimate starts at zero (docs/model.md, conventions)
     for k, v in paper.estimates.items():
         assert np.all(v[0] == 0), k
     np.testing.assert_allclose(paper.f[:, :, 0], paper.t[:, None] * C)
 
 
 # ------------------------------------------------------------------ lemmas and theorems
-@pytest.mark.parametrize("which", ["paper", "paper1"])
-def test_lemma_u0_analysis_estimates_converge(which, request):
-    """Lemma u0-analysis: every follower's estimate of u0 converges to u0."""
-    tr = request.getfixturevalue(which)
+def test_lemma_u0_analysis_estimates_converge():
+    """Lemma u0-analysis: every follower's estimate of u0 converges to u0 (the u0
+    observer is the same in both orders)."""
+    tr = L.simulate("paper", duration=400.0)
     err = np.abs(tr.estimates["u0"][:, :, 0] - tr.u0[:, None, 0])
     assert err[0].max() == pytest.approx(2.0)  # u0(0) = -2, estimates start at 0
     # The convergence is asymptotic: d_i creeps up to w = sup|u0'| (from below), and the
-    # short excursions near the peaks of |u0'| shrink window after window.
-    windows = [err[(tr.t >= a) & (tr.t < a + 20)].max() for a in (20, 40, 60, 80)]
+    # short excursions near the peaks of |u0'| shrink window after window (measured: 1.6e-2
+    # in 20-40 s, 5.5e-3 in 80-100 s, 9.1e-4 in 380-400 s, roughly like 1/t).
+    windows = [err[(tr.t >= a) & (tr.t < a + 20)].max() for a in range(20, 400, 20)]
     assert all(b < a for a, b in zip(windows, windows[1:])), windows
-    assert windows[-1] < 3e-3 * err[0].max()
-    assert np.median(err[tr.t >= 50]) < 1e-12  # sliding: exactly u0 most of the time
+    assert windows[-1] < 0.1 * windows[0]  # measured 0.056
+    assert np.median(err[tr.t >= 50]) == 0.0  # sliding: exactly u0 most of the time
 
 
 def test_lemma_f_analysis_first_order_ramp():
@@ -96,15 +98,23 @@ def test_theorem2_part_b_velocity_and_disturbance_errors_settle():
         np.testing.assert_allclose(e_f[-1], -C, atol=1e-8)
 
 
-def test_theorem2_part_a_leader_observers_stay_bounded(paper):
-    """Part a): e_0vf' = Q1 e_0vf + l1, bounded; limit bound from P1."""
-    e0v = paper.estimates["v0"][:, :, 0] - paper.v0[:, None, 0]
-    e0f = paper.estimates["f0"][:, :, 0] - paper.f0[:, None, 0]
-    e = np.concatenate([e0v, e0f], axis=1)
-    p1 = lyapunov(q_matrices("paper")[0])
-    lo, hi = np.linalg.eigvalsh(p1)[[0, -1]]
-    limit = np.sqrt(2) * hi * hi / lo * rate_bounds("paper")["q0"]
-    assert np.linalg.norm(e[-400:], axis=1).max() <= limit
+def test_theorem2_parts_a_and_c_equilibria_under_ramps():
+    """Parts a) and c) with ramp disturbances and a constant u0 (so e_u -> 0 exactly):
+    e_0vf' = Q1 e_0vf + l1 settles where Q1 e_0vf = -l1, i.e. e_0v = -c0 H^-1 1,
+    e_0f = -c0 1; then e' = Q3 e + l3 settles at zero velocity error and
+    e_x = H^-1 (c / l + c - c0 H^-1 1 - c0 1) / k (l3 from Part c with Part b's limits)."""
+    c0 = 0.3
+    sc = L.get_scenario("paper", leader_input=sg.constant(-2.0), leader_disturbance=sg.ramp(c0),
+                        duration=300.0)
+    tr = L.simulate(sc)
+    h = sc.graph_obj.h_matrix
+    hinv1 = np.linalg.solve(h, np.ones(5))
+    np.testing.assert_allclose(tr.estimates["u0"][-1, :, 0], -2.0, atol=1e-12)
+    np.testing.assert_allclose(tr.estimates["v0"][-1, :, 0] - tr.v0[-1, 0], -c0 * hinv1, atol=1e-6)
+    np.testing.assert_allclose(tr.estimates["f0"][-1, :, 0] - tr.f0[-1, 0], -c0, atol=1e-6)
+    l3 = C / sc.l + C - c0 * hinv1 - c0
+    np.testing.assert_allclose(tr.tracking_error[-1, :, 0], np.linalg.solve(h, l3) / sc.k, atol=1e-5)
+    np.testing.assert_allclose(tr.v[-1, :, 0] - tr.v0[-1, 0], 0.0, atol=1e-6)
 
 
 def test_theorem1_first_order_tracking_error_under_bound(paper1):
@@ -138,26 +148,164 @@ def test_remark_perfect_tracking_when_disturbances_settle():
     assert np.linalg.norm(ramps.tracking_error[-1]) > 0.1
 
 
-def test_second_order_bounds_hold_and_match_lyapunov(paper):
+def _lyapunov_kron(q):
+    """The former solver, kept as an independent reference: vec(P Q + Q^T P) = -vec(I)."""
+    m = q.shape[0]
+    eye = np.eye(m)
+    p = np.linalg.solve(np.kron(eye, q.T) + np.kron(q.T, eye), -eye.reshape(-1)).reshape(m, m)
+    return (p + p.T) / 2
+
+
+def test_lyapunov_solutions_of_the_paper_scenario(paper):
     q1, q2, q3 = q_matrices("paper")
     for q in (q1, q2, q3):
         p = lyapunov(q)
         np.testing.assert_allclose(p @ q + q.T @ p, -np.eye(10), atol=1e-9)
+        np.testing.assert_allclose(p, _lyapunov_kron(q), rtol=1e-9, atol=1e-9)
         assert np.linalg.eigvalsh(p)[0] > 0
     # characteristic polynomials printed in the proof: s^2 + lambda s + lambda (Q1),
     # s^2 + s + k lambda (Q3)
     lam = L.get_scenario("paper").graph_obj.eigenvalues
     roots1 = np.concatenate([np.roots([1, x, x]) for x in lam])
     roots3 = np.concatenate([np.roots([1, 1, 0.5 * x]) for x in lam])
+
     def srt(z):
         return z[np.lexsort((np.round(z.imag, 8), np.round(z.real, 8)))]
 
     np.testing.assert_allclose(srt(np.linalg.eigvals(q1)), srt(roots1), atol=1e-8)
     np.testing.assert_allclose(srt(np.linalg.eigvals(q3)), srt(roots3), atol=1e-8)
+    # the bounds hold on the simulation (loosely: they are very conservative)
     delta, eps = second_order_bounds("paper")
     e = np.concatenate([paper.tracking_error[:, :, 0], paper.v[:, :, 0] - paper.v0], axis=1)
     norm = np.linalg.norm(e, axis=1)
     assert 0 < eps < delta and norm.max() <= delta and norm[-400:].max() <= eps
+
+
+def _p_hurwitz_a(a):
+    """P of Q = [[-a, 1], [-a, 0]] (Q1 with H = a, Q2 with l = a), solved by hand:
+    P Q + Q^T P = -I gives q = -1/2, p = 1/2 + 1/(2a), r = 1/2 + 1/(2a) + 1/(2a^2)."""
+    return np.array([[0.5 + 0.5 / a, -0.5], [-0.5, 0.5 + 0.5 / a + 0.5 / a ** 2]])
+
+
+def _p_q3(c):
+    """P of Q3 = [[0, 1], [-c, -1]] (c = k H): q = 1/(2c), r = q + 1/2, p = q + c r."""
+    q = 0.5 / c
+    return np.array([[q + c * (q + 0.5), q], [q, q + 0.5]])
+
+
+def _eig2(p):
+    tr, det = p[0, 0] + p[1, 1], p[0, 0] * p[1, 1] - p[0, 1] ** 2
+    root = np.sqrt(tr * tr - 4 * det)
+    return (tr - root) / 2, (tr + root) / 2
+
+
+def _one_follower(order, **kw):
+    """One follower linked to the leader with weight b = 2."""
+    base = dict(order=order, graph=np.zeros((1, 1)), leader_links=[2.0], k=0.5, l=1.0,
+                x_init=[1.0, 4.0], v_init=[0.5, -1.5], leader_input=sg.cosine(3.0, 0.2),
+                leader_disturbance=sg.ramp(0.3, 0.7), follower_disturbances=[sg.ramp(0.4, -0.2)],
+                duration=10.0)
+    base.update(kw)
+    return L.get_scenario("paper", **base)
+
+
+def test_lyapunov_by_hand_on_one_follower():
+    sc = _one_follower(2)
+    ps = [lyapunov(q) for q in q_matrices(sc)]
+    # H = b = 2, l = 1, k b = 1: the three P by hand, as fractions
+    np.testing.assert_allclose(ps[0], [[3 / 4, -1 / 2], [-1 / 2, 7 / 8]], atol=1e-14)
+    np.testing.assert_allclose(ps[1], [[1, -1 / 2], [-1 / 2, 3 / 2]], atol=1e-14)
+    np.testing.assert_allclose(ps[2], [[3 / 2, 1 / 2], [1 / 2, 1]], atol=1e-14)
+    np.testing.assert_allclose(ps[0], _p_hurwitz_a(2.0), atol=1e-14)
+    np.testing.assert_allclose(ps[2], _p_q3(1.0), atol=1e-14)
+    # P2 and P3 share the eigenvalues (5 -+ sqrt 5) / 4
+    for p in ps[1:]:
+        np.testing.assert_allclose(_eig2(p), [(5 - np.sqrt(5)) / 4, (5 + np.sqrt(5)) / 4], atol=1e-14)
+
+
+def test_theorem_bounds_by_hand_on_one_follower():
+    """Both theorems' constants on N = 1 (H = b = 2, lambda = 2), every term by hand.
+    Signals: u0 = 3 cos(0.2 t) (w = 0.6, e_u(0) = -3), f0 = 0.3 t + 0.7 (q0 = 0.3,
+    e_0f(0) = -0.7), f1 = 0.4 t - 0.2 (q1 = 0.4, e_f(0) = 0.2); x0, x1 = 1, 4;
+    v0, v1 = 0.5, -1.5; k = 0.5, l = 1."""
+    b, k, l, w, q0, q1 = 2.0, 0.5, 1.0, 0.6, 0.3, 0.4
+    eu0, e0f0, ef0 = 3.0, 0.7, 0.2
+    # Lemma u0-analysis: V1 = b e_u^2 / 2 + (d - w)^2 / 2 is nonincreasing, d(0) = 0
+    eu_sup = np.sqrt((b * eu0 ** 2 + w ** 2) / b)
+    sc1 = _one_follower(1)
+    assert u0_error_bound(sc1) == pytest.approx(eu_sup, rel=1e-12)
+    # Theorem 1, (e_limit) and (e_boundedness) with lambda_min(H) = b
+    assert first_order_bound(sc1) == pytest.approx((q0 / b + q1 / l) / (k * b), rel=1e-12)
+    steady = q0 / b + q1 / l
+    assert first_order_bound(sc1, transient=True, printed=True) == pytest.approx(
+        3.0 + (e0f0 + eu0 + ef0 + steady) / (k * b), rel=1e-12)
+    assert first_order_bound(sc1, transient=True) == pytest.approx(
+        3.0 + (e0f0 + eu_sup + ef0 + steady) / (k * b), rel=1e-12)
+
+    # Theorem 2: P1, P2, P3 by hand; g = lambda_max ||P|| / lambda_min, c = sqrt(cond)
+    lo_hi = [_eig2(_p_hurwitz_a(b)), _eig2(_p_hurwitz_a(l)), _eig2(_p_q3(k * b))]
+    g1, g2, g3 = (hi * hi / lo for lo, hi in lo_hi)
+    c1, c2, c3 = (np.sqrt(hi / lo) for lo, hi in lo_hi)
+    e0 = np.hypot(4.0 - 1.0, -1.5 - 0.5)  # ||[x1 - x0, v1 - v0]||
+    evf0 = np.hypot(1.5, ef0)  # ||[hat v - v, hat f - f]|| at 0: [1.5, 0.2]
+    e0vf0 = np.hypot(0.5, e0f0)  # [hat v0 - v0, hat f0 - f0] at 0: [-0.5, -0.7]
+    s2 = np.sqrt(2)
+    sc2 = _one_follower(2)
+    # as printed, (e-boundedness-second-order) and (e-limit-second-order)
+    delta_p = c3 * e0 + g3 * (2 * c2 * evf0 + 2 * s2 * g2 * q1 + 2 * c1 * e0vf0
+                              + 2 * g1 * np.sqrt(2 * (eu0 ** 2 + q0 ** 2)) + s2 * eu0)
+    eps_p = g3 * (2 * s2 * g2 * q1 + 2 * s2 * g1 * q0)
+    np.testing.assert_allclose(second_order_bounds(sc2, printed=True), [delta_p, eps_p], rtol=1e-12)
+    # corrected: ||e|| <= sqrt(2 V / lambda_min) restores a factor sqrt(2) at each stage
+    sup_vf = c2 * evf0 + 2 * g2 * q1
+    sup_0vf = c1 * e0vf0 + 2 * g1 * np.sqrt(eu_sup ** 2 + q0 ** 2)
+    delta_c = c3 * e0 + 2 * g3 * (s2 * sup_vf + s2 * sup_0vf + eu_sup)
+    eps_c = 2 * g3 * (s2 * 2 * g2 * q1 + s2 * 2 * g1 * q0)
+    np.testing.assert_allclose(second_order_bounds(sc2), [delta_c, eps_c], rtol=1e-12)
+    assert eps_c == pytest.approx(2 * eps_p, rel=1e-12)
+
+
+def test_printed_e_u_assumption_fails_where_the_proven_bound_holds():
+    """The proofs take ||e_u(t)|| <= ||e_u(0)||. With u0 = 2 sin(0.1 pi t), e_u(0) = 0,
+    yet e_u leaves 0 while d_i is still below |u0'|; u0_error_bound holds."""
+    sc = L.get_scenario("paper", leader_input=sg.sinusoid(2.0, 0.1 * np.pi))
+    tr = L.simulate(sc)
+    eu = np.linalg.norm(tr.estimates["u0"][:, :, 0] - tr.u0[:, None, 0], axis=1)
+    assert eu[0] == 0.0 and eu.max() > 1.0  # measured 2.25 at t = 2.8 s
+    assert eu.max() <= u0_error_bound(sc)  # 3.77
+    paper = L.simulate("paper")
+    eu = np.linalg.norm(paper.estimates["u0"][:, :, 0] - paper.u0[:, None, 0], axis=1)
+    assert eu.max() <= u0_error_bound("paper")
+
+
+def test_transient_bounds_use_the_simulated_seed():
+    """With a random leader input, e_u(0) = -u0(0) depends on the seed: the bounds must use
+    the same draw as simulate(..., seed=)."""
+    sc = L.get_scenario("paper", leader_input=sg.smooth_random(0.5, offset=1.0), duration=1.0)
+    h = sc.graph_obj.h_matrix
+    w = rate_bounds(sc)["w"]
+    seen = set()
+    for seed in (1, 2, 3):
+        u00 = L.simulate(sc, seed=seed).u0[0, 0]
+        eu = -u00 * np.ones(5)
+        expect = np.sqrt((eu @ h @ eu + 5 * w ** 2) / sc.graph_obj.lambda_min)
+        assert u0_error_bound(sc, seed=seed) == pytest.approx(expect, rel=1e-12)
+        seen.add(round(second_order_bounds(sc, seed=seed)[0], 6))
+    assert len(seen) == 3
+
+
+def test_second_order_bounds_for_a_hundred_followers():
+    """Bartels-Stewart (scipy) instead of the Kronecker system: 100 followers (200 x 200
+    Lyapunov equations) are in reach; the timing is printed by benchmarks/benchmark.py."""
+    n = 100
+    sc = L.get_scenario("paper", graph="ring", n_followers=n, leader_links=np.eye(n)[0],
+                        x_init=np.linspace(-1, 1, n + 1), v_init=np.zeros(n + 1),
+                        follower_disturbances=[sg.ramp(0.1)] * n)
+    delta, eps = second_order_bounds(sc)
+    assert np.isfinite(delta) and np.isfinite(eps) and 0 < eps < delta
+    p = lyapunov(q_matrices(sc)[2])
+    q3 = q_matrices(sc)[2]
+    np.testing.assert_allclose(p @ q3 + q3.T @ p, -np.eye(2 * n), atol=1e-6 * np.abs(p).max())
 
 
 def test_rate_bounds_of_the_paper():
@@ -170,58 +318,89 @@ def test_rate_bounds_of_the_paper():
 
 
 # ------------------------------------------------------------------ locality
-def _rhs(y, sv, n=5, d=1, order=2, graph=None, seed=0):
-    g = graph if graph is not None else L.make_graph("paper")
-    idx, w = g.padded_neighbors
+BLOCKS = ("x", "v", "uh", "d", "zv0", "zf0", "zv", "zf")
+OBSERVER_BLOCKS = ("uh", "d", "zv0", "zf0", "zv", "zf")
+
+
+def _rhs(y, sv, graph, b, n, d, order):
+    idx, w = graph.padded_neighbors
     cfg = np.zeros(kn.N_CFG)
     cfg[[kn.CFG_K, kn.CFG_L, kn.CFG_USE_U0, kn.CFG_USE_F0, kn.CFG_USE_F, kn.CFG_ALPHA]] = [0.5, 1, 1, 1, 1, 1]
     dy = np.zeros_like(y)
     u = np.zeros((n, d))
     ur = np.zeros((n, d))
-    kn.rhs(y, sv, order, n, d, idx, w, g.leader_links.copy(), np.ones(n), cfg, np.zeros((n, d)), dy, u, ur)
-    return dy, u
+    kn.rhs(y, sv, order, n, d, idx, w, b, np.ones(n), cfg, np.zeros((n, d)), dy, u, ur)
+    return dy, u, ur
 
 
 @pytest.mark.parametrize("order", [1, 2])
-def test_locality_follower_uses_only_neighbours_and_leader_if_linked(order):
-    """Follower 3 (index 2) of the paper ring hears followers 2 and 4 only, not the
-    leader; changing followers 1 and 5 or the leader leaves its control and observer
-    derivatives untouched, changing a neighbour does not."""
-    n, d = 5, 1
-    rng = np.random.default_rng(1)
+def test_locality_every_follower_sees_only_what_the_paper_gives_it(order):
+    """For every follower i: perturbing everything i must not see (its own true v_i and
+    f_i, the leader's v0 and f0, x0 and u0 unless b_i > 0, the non-neighbours, and the
+    neighbours' unshared states and true disturbances) leaves its control u_i and the
+    derivatives of its observer states exactly unchanged; perturbing what it sees (own
+    position, a neighbour's position and shared estimates, x0 and u0 if linked) changes
+    them. Shared estimates: hat u0_j and hat v0_j = z_v0,j + b_j x0 (hat f0_j = z_f0,j + b_j x0
+    in first order); their x0 part is held fixed when x0 moves."""
+    n, d = 6, 2
+    g = L.make_graph("random", n, seed=4, leader_links=[1, 0, 1, 0, 0, 0])
+    b = g.leader_links.copy()
     sl = kn.block_slices(n, d)
-    y = rng.normal(size=kn.state_size(n, d))
-    sv = rng.normal(size=(2 + n) * d)
-    i, far, near = 2, (0, 4), 1
-    own = [sl[b].start + i for b in ("x", "v", "uh", "d", "zv0", "zf0", "zv", "zf")]
-    dy, u = _rhs(y, sv, order=order)
+    shared0 = "zf0" if order == 1 else "zv0"
+    rng = np.random.default_rng(1)
 
-    def own_rows(dy_, u_):
-        return np.concatenate([dy_[own], u_[i]])
+    def draw(size):  # multiples of 2^-10: moving x0 and z_j by -+ b_j dx0 stays exact
+        return np.round(rng.normal(size=size) * 1024) / 1024
 
-    for j in far:
-        y2 = y.copy()
-        for b in ("x", "v", "uh", "d", "zv0", "zf0", "zv", "zf"):
-            y2[sl[b].start + j] += 10.0
-        sv2 = sv.copy()
-        sv2[2 + j] += 10.0  # the non-neighbour's true disturbance
-        np.testing.assert_array_equal(own_rows(*_rhs(y2, sv2, order=order)), own_rows(dy, u))
-    # the leader: x0, v0, u0, f0 are invisible to follower 3 (b_3 = 0) except through
-    # the plant rows of the leader itself
-    y3 = y.copy()
-    y3[sl["x0"]] += 5.0
-    y3[sl["v0"]] += 5.0
-    sv3 = sv.copy()
-    sv3[:2] += 5.0
-    np.testing.assert_array_equal(own_rows(*_rhs(y3, sv3, order=order)), own_rows(dy, u))
-    # ...but follower 1 (linked to the leader) reacts to x0 and u0
-    lead_rows = [sl[b].start for b in ("uh", "zf0" if order == 1 else "zv0")]
-    assert not np.allclose(_rhs(y3, sv3, order=order)[0][lead_rows], dy[lead_rows])
-    # a neighbour's shared estimate and position do matter
-    for b in ("x", "uh", "zf0" if order == 1 else "zv0"):
-        y4 = y.copy()
-        y4[sl[b].start + near] += 1.0
-        assert not np.allclose(own_rows(*_rhs(y4, sv, order=order)), own_rows(dy, u)), b
+    y = draw(kn.state_size(n, d))
+    sv = draw((2 + n) * d)  # u0 (d), f0 (d), f_1 .. f_n (d each)
+
+    def rows(block, j):
+        return np.arange(sl[block].start + j * d, sl[block].start + (j + 1) * d)
+
+    def outputs(i, y_, sv_):
+        dy, u, ur = _rhs(y_, sv_, g, b, n, d, order)
+        obs = np.concatenate([dy[rows(blk, i)] for blk in OBSERVER_BLOCKS])
+        return np.concatenate([obs, u[i], ur[i]])
+
+    for i in range(n):
+        nbrs = set(int(j) for j in g.neighbors[i])
+        y2, sv2 = y.copy(), sv.copy()
+        hidden = list(rows("v", i))  # own true velocity: not measured
+        for j in range(n):
+            if j in nbrs:  # a neighbour shares x_j, hat u0_j and its leader estimate only
+                hidden += [r for blk in BLOCKS if blk not in ("x", "uh", shared0) for r in rows(blk, j)]
+            elif j != i:
+                hidden += [r for blk in BLOCKS for r in rows(blk, j)]
+        y2[hidden] += draw(len(hidden))
+        y2[sl["v0"]] += draw(d)
+        sv2[d:2 * d] += draw(d)  # f0
+        sv2[(2 + i) * d:(3 + i) * d] += draw(d)  # own true f_i
+        for j in range(n):
+            if j != i:
+                sv2[(2 + j) * d:(3 + j) * d] += draw(d)
+        if b[i] == 0:
+            dx0 = draw(d)
+            y2[sl["x0"]] += dx0
+            for j in nbrs:  # keep the neighbours' shared estimates z_j + b_j x0 fixed
+                y2[rows(shared0, j)] -= b[j] * dx0
+            sv2[:d] += draw(d)  # u0
+        np.testing.assert_array_equal(outputs(i, y2, sv2), outputs(i, y, sv), err_msg=f"follower {i}")
+
+        # ...and what i does see matters
+        seen = [("x", i)] + [(blk, j) for j in sorted(nbrs)[:1] for blk in ("x", "uh", shared0)]
+        for blk, j in seen:
+            y3 = y.copy()
+            y3[rows(blk, j)] += 1.0
+            assert not np.allclose(outputs(i, y3, sv), outputs(i, y, sv)), (i, blk, j)
+        if b[i] > 0:
+            for where in ("x0", "u0"):
+                y3, sv3 = y.copy(), sv.copy()
+                if where == "x0":
+                    y3[sl["x0"]] += 1.0
+                else:
+                    sv3[:d] += 1.0
+                assert not np.allclose(outputs(i, y3, sv3), outputs(i, y, sv)), (i, where)
 
 
 # ------------------------------------------------------------------ numerics
@@ -233,13 +412,15 @@ def test_accuracy_against_a_fifty_times_finer_step(paper):
 
 
 def test_adaptive_gains_stay_bounded_over_long_horizons():
-    """DESIGN.md: every d_i within 50% of its value at 100 s, over 2000 s, all finite."""
+    """docs/model.md, long horizons: every d_i within 50% of its value at 100 s, over
+    2000 s, all finite."""
     tr = L.simulate("paper", duration=2000.0)
     d = tr.estimates["gain"][:, :, 0]
     d100 = d[np.searchsorted(tr.t, 100.0)]
     assert np.all(np.isfinite(tr.x)) and np.all(np.isfinite(d))
-    assert np.all(d[-1] <= 1.5 * d100) and np.all(d[-1] >= 0.5 * d100)
-    # continuous time: d settles near 0.62 (DESIGN.md)
+    late = d[tr.t >= 100.0]
+    assert np.all(late <= 1.5 * d100) and np.all(late >= 0.5 * d100)
+    # continuous time: d settles just below w = 0.2 pi = 0.628 (docs/model.md)
     assert 0.55 < d[-1].max() < 0.7
 
 
@@ -435,3 +616,46 @@ def test_implicit_observer_step_solves_the_set_valued_inclusion():
         np.testing.assert_allclose(res[~slide], 0, atol=1e-9)
         assert np.all(np.abs(r_true[slide]) < 1e-9)
     assert solved >= 290  # the Gauss-Seidel fallback is for the rare rest
+
+
+def _u0_step(g, uh, dd, u0_now, u0_next, h, force):
+    n = g.n
+    idx, w = g.padded_neighbors
+    sl = kn.block_slices(n, 1)
+    y0 = np.zeros(kn.state_size(n, 1))
+    y0[sl["uh"]] = uh
+    y0[sl["d"]] = dd
+    y1 = y0.copy()
+    z = [np.zeros(n) for _ in range(7)]
+    kn._implicit_u0_step(y0, y1, np.array([u0_now]), np.array([u0_next]), n, 1, idx, w,
+                         g.leader_links.copy(), np.ones(n), h, np.zeros((n, n)), *z, force)
+    return y1[sl["uh"]], y1[sl["d"]]
+
+
+def test_forced_gauss_seidel_fallback_matches_the_active_set_step():
+    """The implicit u0-observer step with the active-set solve bypassed (force_fallback):
+    the Gauss-Seidel sweeps reach the same uh^+ and d^+ (to round-off), on random problems
+    of every kind (all sliding, none, mixed), and solve the inclusion where the active-set
+    method gives up."""
+    rng = np.random.default_rng(5)
+    kinds = set()
+    for trial in range(300):
+        n = int(rng.integers(2, 9))
+        g = L.make_graph("random", n, seed=trial, leader_links=(rng.random(n) < 0.4) + np.eye(n)[0])
+        h = float(rng.choice([0.0125, 0.05, 0.5]))
+        u0, u0n = rng.normal(size=2)
+        uh = u0n + rng.normal(scale=rng.choice([1e-3, 0.1, 2.0]), size=n)
+        dd = rng.uniform(0, 2, size=n)
+        exact = _u0_step(g, uh, dd, u0, u0n, h, False)
+        gs = _u0_step(g, uh, dd, u0, u0n, h, True)
+        np.testing.assert_allclose(gs[0], exact[0], rtol=0, atol=1e-11)
+        np.testing.assert_allclose(gs[1], exact[1], rtol=0, atol=1e-11)
+        # the Gauss-Seidel answer satisfies the inclusion itself
+        r = g.h_matrix @ gs[0] - g.leader_links * u0n
+        slide = np.abs(uh - gs[0]) <= h * dd * (1 + 1e-9) + 1e-12
+        assert np.all(np.abs(r[slide]) < 1e-9)
+        res = gs[0] - uh + h * r + h * dd * np.sign(r)
+        np.testing.assert_allclose(res[~slide], 0, atol=1e-9)
+        np.testing.assert_allclose(gs[1], dd + h * np.abs(np.where(slide, 0.0, r)), atol=1e-11)
+        kinds.add("all" if slide.all() else "none" if not slide.any() else "mixed")
+    assert kinds == {"all", "none", "mixed"}

@@ -177,7 +177,7 @@ class Batch:
         self.reset_state(e)
 
     def reset_state(self, e: int) -> None:
-        """Initial state of slot ``e``: every estimate zero, ``d = 0`` (DESIGN.md)."""
+        """Initial state of slot ``e``: every estimate zero, ``d = 0`` (docs/model.md)."""
         inst = self.instances[e]
         sl, y = self.slices, self.y[e]
         y[:] = 0.0

@@ -3,12 +3,15 @@
 are shared and noisy, so read ratios, not absolute numbers.
 
     python benchmarks/benchmark.py            # everything
-    python benchmarks/benchmark.py core       # only the core (also: env, ppo)
+    python benchmarks/benchmark.py core       # only the core (also: env, ppo, theory)
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -46,6 +49,39 @@ def bench_core(num_envs: int = 1024) -> None:
     rate = num_envs * sc.n * n_steps / wall
     print(f"[core] batch of {num_envs} envs x 5 followers, whole 100 s episodes: "
           f"{rate / 1e6:.2f} M follower-steps/s (target >= 5 M: ratio {rate / 5e6:.2f})")
+
+
+THEORY_SNIPPET = """
+import time
+import numpy as np
+import lfdo_env as L
+from lfdo_env.core import signals as sg
+n = 100
+sc = L.get_scenario("paper", graph="ring", n_followers=n, leader_links=np.eye(n)[0],
+                    x_init=np.linspace(-1, 1, n + 1), v_init=np.zeros(n + 1),
+                    follower_disturbances=[sg.ramp(0.1)] * n)
+L.theory.second_order_bounds("paper")  # imports scipy
+best = float("inf")
+for _ in range(3):
+    t = time.perf_counter()
+    L.theory.second_order_bounds(sc)
+    best = min(best, time.perf_counter() - t)
+print(best)
+"""
+
+
+def bench_theory() -> None:
+    """Theorem 2's bounds for 100 followers (three 200 x 200 Lyapunov equations)."""
+    runs = [("BLAS threads as configured", {})]
+    one = {k: "1" for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    runs.append(("BLAS on 1 thread", one))
+    for label, extra in runs:
+        env = dict(os.environ, **extra)
+        out = subprocess.run([sys.executable, "-c", THEORY_SNIPPET], env=env, check=True,
+                             capture_output=True, text=True).stdout
+        wall = float(out.split()[-1])
+        print(f"[theory] second_order_bounds, 100 followers ({label}): {wall * 1e3:.0f} ms "
+              f"(target < 1 s: ratio {1.0 / wall:.1f})")
 
 
 def _steps_per_second(env, n: int) -> float:
@@ -116,10 +152,12 @@ def bench_ppo(num_envs: int = 16, timesteps: int = 200_000) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("parts", nargs="*", default=["core", "env", "ppo"])
+    parser.add_argument("parts", nargs="*", default=["core", "theory", "env", "ppo"])
     args = parser.parse_args()
     if "core" in args.parts:
         bench_core()
+    if "theory" in args.parts:
+        bench_theory()
     if "env" in args.parts:
         bench_env()
     if "ppo" in args.parts:

@@ -578,7 +578,8 @@ def write_outputs(y, order, n, dim, b, cfg, u, uref, out):
 PARALLEL_MIN_ENVS = 32
 """Batches at least this large run on numba's threads (:func:`advance_parallel`); smaller
 ones run serially: one environment gains nothing from threads, and on a loaded machine the
-thread hand-off collapsed a single env from 45 000 to 130 steps/s."""
+thread hand-off collapsed a single env from 45 000 to 130 steps/s. The threads come from a
+fork-safe layer (TBB or workqueue) unless the user chose one (:mod:`lfdo_env.core._jit`)."""
 
 
 def advance(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau,

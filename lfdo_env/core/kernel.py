@@ -31,7 +31,9 @@ plus, for user callables, tabulated samples ``extra`` on the half-sub-step grid.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
+
+from ._jit import jit
 
 # Integrator ids (see lfdo_env.core.scenario.INTEGRATORS for the public names).
 SEMI_IMPLICIT = 0
@@ -77,9 +79,9 @@ def block_slices(n: int, dim: int) -> dict:
     return out
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _sgn(v):
-    # sgn(0) = 0, the project's convention (DESIGN.md).
+    # sgn(0) = 0, the project's convention (docs/model.md).
     if v > 0.0:
         return 1.0
     if v < 0.0:
@@ -87,7 +89,7 @@ def _sgn(v):
     return 0.0
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi=-1):
     """Evaluate the signal channels ``[0, c_hi)`` (all by default) of one environment at
     time ``t`` into ``out``."""
@@ -106,7 +108,7 @@ def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi=-1):
         out[c] = s
 
 
-@njit(cache=True)
+@jit()
 def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
     """Time derivative of the packed state of one environment.
 
@@ -238,7 +240,7 @@ def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
             dy[od + p] = tau[i] * abs(r)
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec, active, sigma):
     """Exact solution of one axis's implicit u0-observer step by an active-set method.
 
@@ -341,9 +343,9 @@ def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec,
     return False
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, mat, cur,
-                      r_plus, vec, uh, dd, sigma, active):
+                      r_plus, vec, uh, dd, sigma, active, force_fallback):
     """Backward-Euler step of the u0 observer with the set-valued sign (Filippov).
 
     Solves, for all followers at once, the implicit inclusion of
@@ -354,14 +356,18 @@ def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h
         d_i^+  = d_i + h tau_i |r_i^+|,
 
     exactly, by :func:`_active_set_solve` (the sliding set and the signs of the rest are
-    found by a few linear solves). Should that fail, Gauss-Seidel sweeps of each
-    follower's closed-form soft-threshold solution
+    found by a few linear solves). Should that fail (or with ``force_fallback``, which
+    the tests use to exercise this path), Gauss-Seidel sweeps of each follower's
+    closed-form soft-threshold solution
     r_i^+ = soft(s_i uh_i - c_i, s_i h d_i) / (1 + s_i h), c_i = sum_j a_ij uh_j^+ + b_i u0,
     iterate to round-off. Inside the sliding set r^+ = 0 exactly: the estimates then equal
-    u0 (H e_u = 0) and d stops growing instead of feeding on chatter (DESIGN.md,
-    "Numerics"). Writes the uh and d rows of ``y1``; ``y0`` is the state at t (``y1`` may
-    be ``y0``: an axis's rows are all read before any of them is written). ``mat`` (N, N)
-    and the (N,) arrays from ``cur`` on are scratch space.
+    u0 (H e_u = 0) and d stops growing instead of feeding on chatter (docs/model.md,
+    "Numerics of the signum term"). The step couples all followers (each one's implicit
+    equation reads its neighbours' *new* estimates): a device of the discretisation, whose
+    continuous-time limit is the paper's local observer. Writes the uh and d rows of
+    ``y1``; ``y0`` is the state at t (``y1`` may be ``y0``: an axis's rows are all read
+    before any of them is written). ``mat`` (N, N) and the (N,) arrays from ``cur`` on are
+    scratch space.
     """
     D = dim
     nd = n * D
@@ -377,8 +383,8 @@ def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h
             uh[i] = y0[ou + i * D + a]
             dd[i] = y0[od + i * D + a]
             cur[i] = uh[i] + du0
-        if not _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, cur, r_plus, mat, vec,
-                                 active, sigma):
+        if force_fallback or not _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, cur,
+                                                   r_plus, mat, vec, active, sigma):
             for i in range(n):
                 cur[i] = uh[i] + du0
             for it in range(1000):
@@ -409,7 +415,7 @@ def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h
             y1[od + p] = dd[i] + h * tau[i] * abs(r_plus[i])
 
 
-@njit(cache=True, inline="always")
+@jit(inline="always")
 def _rk4_stage_state(y, k, c, out, n, dim, y_u, hold_u0):
     """out = y + c * k; with ``hold_u0`` the u0-observer rows are copied from ``y_u``."""
     for s in range(y.shape[0]):
@@ -421,7 +427,7 @@ def _rk4_stage_state(y, k, c, out, n, dim, y_u, hold_u0):
             out[s] = y_u[s]
 
 
-@njit(cache=True)
+@jit()
 def _advance_one(
     y, t0, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau, cfg,
     offset, sig, n_sin, n_step, extra, has_extra, out, work,
@@ -505,7 +511,7 @@ def _advance_one(
                                  has_extra, sv_b, dim)
                 # in place: the step reads a row's old values before it writes them
                 _implicit_u0_step(y_end, y_end, sv_a, sv_b, n, dim, nbr_idx, nbr_w, b, tau,
-                                  h_obs, mat, cur, r_plus, vec, uh, dd, sigma, active)
+                                  h_obs, mat, cur, r_plus, vec, uh, dd, sigma, active, False)
                 for c in range(dim):
                     sv_a[c] = sv_b[c]
                 if q == n_obs:
@@ -530,7 +536,7 @@ def _advance_one(
     write_outputs(y, order, n, dim, b, cfg, u, uref, out)
 
 
-@njit(cache=True)
+@jit()
 def write_outputs(y, order, n, dim, b, cfg, u, uref, out):
     """Fill ``out`` (N_OUT, N, D) with inputs and the estimates the controller uses."""
     D = dim
@@ -572,7 +578,8 @@ def write_outputs(y, order, n, dim, b, cfg, u, uref, out):
 PARALLEL_MIN_ENVS = 32
 """Batches at least this large run on numba's threads (:func:`advance_parallel`); smaller
 ones run serially: one environment gains nothing from threads, and on a loaded machine the
-thread hand-off collapsed a single env from 45 000 to 130 steps/s."""
+thread hand-off collapsed a single env from 45 000 to 130 steps/s. The threads come from a
+fork-safe layer (TBB or workqueue) unless the user chose one (:mod:`lfdo_env.core._jit`)."""
 
 
 def advance(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau,
@@ -591,7 +598,7 @@ def advance(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, n
        offset, sig, n_sin, n_step, extra, has_extra, out, work)
 
 
-@njit(cache=True, parallel=True)
+@jit(parallel=True)
 def advance_parallel(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w,
                      b, tau, cfg, offset, sig, n_sin, n_step, extra, has_extra, out, work):
     """:func:`advance` over numba's threads (one environment per iteration)."""
@@ -602,7 +609,7 @@ def advance_parallel(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, n
         step_idx[e] += 1
 
 
-@njit(cache=True)
+@jit()
 def advance_serial(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w,
                    b, tau, cfg, offset, sig, n_sin, n_step, extra, has_extra, out, work):
     """:func:`advance` on the calling thread."""
@@ -613,7 +620,7 @@ def advance_serial(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr
         step_idx[e] += 1
 
 
-@njit(cache=True)
+@jit()
 def observe(y, step_idx, dt, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, sig,
             n_sin, n_step, extra0, has_extra, out):
     """Fill ``out`` at the current time without advancing (used at reset)."""

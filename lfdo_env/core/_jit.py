@@ -78,3 +78,31 @@ def jit(**kwargs):
         return numba.njit(**kwargs)(fn)
 
     return decorate
+
+
+_announced: set = set()
+
+
+def needs_compile(kernel) -> bool:
+    """True when calling ``kernel`` will compile it: not compiled in this process and no
+    valid entry in numba's cache (missing, stale after an upgrade, or no cache here)."""
+    if kernel.signatures:
+        return False
+    try:
+        return not kernel._cache._cache_file._load_index()  # {} when absent or stale
+    except Exception:  # no cache (NullCache) or an unreadable index: it will compile
+        return True
+
+
+def announce_compile(kernels, what: str = "the simulation kernels") -> bool:
+    """Print one line to stderr, once per process and ``what``, if any of ``kernels`` is
+    about to be compiled, so that the first use after installing does not look hung."""
+    import sys
+
+    if what in _announced or not any(needs_compile(k) for k in kernels):
+        return False
+    _announced.add(what)
+    where = "cached for later runs" if _cache_ok else "not cached here: every process compiles"
+    print(f"lfdo_env: compiling {what} with numba (first use after installing or upgrading; "
+          f"a few seconds, {where})", file=sys.stderr, flush=True)
+    return True

@@ -89,11 +89,11 @@ def _sgn(v):
     return 0.0
 
 
-@jit(inline="always")
-def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi=-1):
-    """Evaluate the signal channels ``[0, c_hi)`` (all by default) of one environment at
-    time ``t`` into ``out``."""
-    for c in range(sig.shape[0] if c_hi < 0 else c_hi):
+@jit(no_cpython_wrapper=True)
+def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi):
+    """Evaluate the signal channels ``[0, c_hi)`` of one environment at time ``t`` into
+    ``out``. (``c_hi`` is always passed: one compiled specialisation serves every call.)"""
+    for c in range(c_hi):
         s = sig[c, 0] + sig[c, 1] * t
         for m in range(n_sin):
             a = sig[c, 2 + 3 * m]
@@ -108,7 +108,7 @@ def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi=-1):
         out[c] = s
 
 
-@jit()
+@jit(no_cpython_wrapper=True)
 def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
     """Time derivative of the packed state of one environment.
 
@@ -240,7 +240,7 @@ def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
             dy[od + p] = tau[i] * abs(r)
 
 
-@jit(inline="always")
+@jit(no_cpython_wrapper=True)
 def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec, active, sigma):
     """Exact solution of one axis's implicit u0-observer step by an active-set method.
 
@@ -343,7 +343,7 @@ def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec,
     return False
 
 
-@jit(inline="always")
+@jit(no_cpython_wrapper=True)
 def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, mat, cur,
                       r_plus, vec, uh, dd, sigma, active, force_fallback):
     """Backward-Euler step of the u0 observer with the set-valued sign (Filippov).
@@ -415,7 +415,7 @@ def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h
             y1[od + p] = dd[i] + h * tau[i] * abs(r_plus[i])
 
 
-@jit(inline="always")
+@jit(no_cpython_wrapper=True)
 def _rk4_stage_state(y, k, c, out, n, dim, y_u, hold_u0):
     """out = y + c * k; with ``hold_u0`` the u0-observer rows are copied from ``y_u``."""
     for s in range(y.shape[0]):
@@ -427,7 +427,7 @@ def _rk4_stage_state(y, k, c, out, n, dim, y_u, hold_u0):
             out[s] = y_u[s]
 
 
-@jit()
+@jit(no_cpython_wrapper=True)
 def _advance_one(
     y, t0, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau, cfg,
     offset, sig, n_sin, n_step, extra, has_extra, out, work,
@@ -481,7 +481,7 @@ def _advance_one(
     ou = 2 * dim + 2 * nd
     # sv: signals at the sub-step start, sv_mid at its middle, sv_end at its end; the
     # end values are reused as the next start (each time is evaluated once).
-    eval_signals(sig, n_sin, n_step, t0, extra[0], has_extra, sv)
+    eval_signals(sig, n_sin, n_step, t0, extra[0], has_extra, sv, C)
     for j in range(n_sub):
         t = t0 + j * h
         q0 = j * g
@@ -489,10 +489,11 @@ def _advance_one(
             rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k1, u, uref)
             for s in range(S):
                 y[s] += h * k1[s]
-            eval_signals(sig, n_sin, n_step, t + h, extra[q0 + g], has_extra, sv)
+            eval_signals(sig, n_sin, n_step, t + h, extra[q0 + g], has_extra, sv, C)
             continue
-        eval_signals(sig, n_sin, n_step, t + 0.5 * h, extra[q0 + n_obs], has_extra, sv_mid)
-        eval_signals(sig, n_sin, n_step, t + h, extra[q0 + g], has_extra, sv_end)
+        eval_signals(sig, n_sin, n_step, t + 0.5 * h, extra[q0 + n_obs], has_extra, sv_mid,
+                     C)
+        eval_signals(sig, n_sin, n_step, t + h, extra[q0 + g], has_extra, sv_end, C)
         if semi:
             # Observer path over the sub-step: y_mid at t + h/2, y_end at t + h.
             for s in range(ou, ou + 2 * nd):
@@ -536,7 +537,7 @@ def _advance_one(
     write_outputs(y, order, n, dim, b, cfg, u, uref, out)
 
 
-@jit()
+@jit(no_cpython_wrapper=True)
 def write_outputs(y, order, n, dim, b, cfg, u, uref, out):
     """Fill ``out`` (N_OUT, N, D) with inputs and the estimates the controller uses."""
     D = dim
@@ -631,7 +632,8 @@ def observe(y, step_idx, dt, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset,
         dy = np.empty(S)
         u = np.empty((n, dim))
         uref = np.empty((n, dim))
-        eval_signals(sig[e], n_sin, n_step, step_idx[e] * dt, extra0[e], has_extra, sv)
+        eval_signals(sig[e], n_sin, n_step, step_idx[e] * dt, extra0[e], has_extra, sv,
+                     sig.shape[1])
         rhs(y[e], sv, order, n, dim, nbr_idx[e], nbr_w[e], b[e], tau[e], cfg[e], offset[e],
             dy, u, uref)
         write_outputs(y[e], order, n, dim, b[e], cfg[e], u, uref, out[e])

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..errors import ConfigError, check_choice
 from . import kernel as kn
+from ._jit import announce_compile
 from . import signals as sg
 from .graph import Graph
 from .scenario import Scenario
@@ -91,6 +92,10 @@ class Batch:
     def __init__(self, instances: list, controller: str = "reference", alpha: float = 1.0):
         if not instances:
             raise ConfigError("instances: need at least one environment")
+        kernels = [kn.observe, kn.advance_serial]
+        if len(instances) >= kn.PARALLEL_MIN_ENVS:
+            kernels.append(kn.advance_parallel)
+        announce_compile(kernels)
         s0 = instances[0].scenario
         self.order, self.n, self.dim = s0.order, instances[0].graph.n, s0.dim
         self.dt, self.substeps, self.observer_substeps = s0.dt, s0.substeps, s0.observer_substeps

@@ -9,14 +9,17 @@ row ``i - 1``).
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
 
-from ..errors import GraphError, check_array
+from ..errors import ConfigError, GraphError, check_array, check_int
 
 PRESETS = ("paper", "line", "ring", "star", "complete", "random")
+MAX_FOLLOWERS = 10_000
+"""Most followers a graph may have (more is a GraphError naming ``n_followers``)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,18 +55,25 @@ class Graph:
         if not np.allclose(a, a.T, rtol=0, atol=1e-12):
             raise GraphError("graph: adjacency must be symmetric (the follower graph is undirected)")
         b = check_array("leader_links", self.leader_links, (n,), nonneg=True)
+        if not isinstance(self.name, str):
+            raise GraphError(f"graph: the graph's name must be a string, got {self.name!r}")
         if not np.any(b > 0):
             raise GraphError("leader_links: at least one follower must be linked to the leader")
         a = (a + a.T) / 2
         h = np.diag(a.sum(axis=1)) - a + np.diag(b)
-        eig = np.linalg.eigvalsh(h)
-        if eig[0] <= 1e-10 * max(1.0, eig[-1]):
-            unreached = sorted(set(range(n)) - _reachable(a, b))
+        if not np.all(np.isfinite(h)):
+            raise GraphError("graph: the weights are too large (H = L + B overflows float64)")
+        # Reachability is structural (a graph search), not numerical: with extreme but
+        # valid weights (a leader link of 1e10) the smallest eigenvalue of H is lost in
+        # the round-off of the largest. The eigenvalues are kept for reporting.
+        unreached = sorted(set(range(n)) - _reachable(a, b))
+        if unreached:
             raise GraphError(
                 "graph: the leader is not globally reachable (H = L + B is not positive "
                 f"definite); followers {[i + 1 for i in unreached]} (1-based) have no path "
                 "to a leader-linked follower"
             )
+        eig = np.linalg.eigvalsh(h)
         a.setflags(write=False)
         b = b.copy()
         b.setflags(write=False)
@@ -198,11 +208,14 @@ def make_graph(graph="paper", n_followers: int | None = None, leader_links=None,
             return graph
         return Graph(graph.adjacency, leader_links, graph.name)
     name = "custom"
+    if n_followers is not None:
+        try:
+            n_followers = check_int("n_followers", n_followers, 1, MAX_FOLLOWERS, allow_float=True)
+        except ConfigError as exc:
+            raise GraphError(str(exc)) from None
     if isinstance(graph, str):
         name = graph
-        n = 5 if n_followers is None else int(n_followers)
-        if n_followers is not None and (int(n_followers) != n_followers or n < 1):
-            raise GraphError(f"n_followers: expected a positive integer, got {n_followers!r}")
+        n = 5 if n_followers is None else n_followers
         if graph == "paper" and n != 5:
             raise GraphError("n_followers: the 'paper' graph has exactly 5 followers; use 'ring'")
         if rng is None and seed is not None:
@@ -215,7 +228,7 @@ def make_graph(graph="paper", n_followers: int | None = None, leader_links=None,
         adjacency = nx.to_numpy_array(graph, nodelist=nodes, weight="weight")
     else:
         adjacency = graph
-        if isinstance(adjacency, (int, float)):
+        if isinstance(adjacency, (numbers.Number, np.number, bool, np.bool_)) or adjacency is None:
             raise GraphError(f"graph: expected a preset name, an adjacency array or a "
                              f"networkx.Graph, got {graph!r}")
     adjacency = check_array("graph", adjacency, (None, None))

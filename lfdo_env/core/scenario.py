@@ -12,9 +12,9 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError, check_array, check_choice, check_positive
+from ..errors import ConfigError, check_array, check_choice, check_int, check_positive
 from . import signals as sg
-from .graph import Graph, make_graph
+from .graph import MAX_FOLLOWERS, Graph, make_graph
 
 INTEGRATORS = ("semi-implicit", "rk4", "euler")
 """``"semi-implicit"`` (default): set-valued backward Euler for the u0 observer's sign,
@@ -22,6 +22,13 @@ RK4 for the rest. ``"rk4"`` and ``"euler"`` treat the sign explicitly (they chat
 their adaptive gains drift; kept for comparison)."""
 
 _PAPER_W = 0.1 * np.pi
+
+MAX_DIM = 1_000
+MAX_SUBSTEPS = 1_000
+MAX_STEPS = 10**9
+"""Upper limits of the integer options (a larger value is a ConfigError naming it, not a
+memory error deep in NumPy): dim, each of ``substeps`` and ``observer_substeps``, and
+control steps per episode ``duration / dt``; followers: ``graph.MAX_FOLLOWERS``."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,27 +87,39 @@ class Scenario:
 
     def __post_init__(self):
         s = object.__setattr__
-        if self.order not in (1, 2):
-            raise ConfigError(f"order: expected 1 or 2, got {self.order!r}")
-        if not isinstance(self.dim, (int, np.integer)) or self.dim < 1:
-            raise ConfigError(f"dim: expected a positive integer, got {self.dim!r}")
+        if not isinstance(self.name, str):
+            raise ConfigError(f"name: expected a string, got {self.name!r}")
+        order = check_int("order", self.order, 1, 2, allow_float=True)
+        s(self, "order", order)
+        s(self, "dim", check_int("dim", self.dim, 1, MAX_DIM))
         for name in ("substeps", "observer_substeps"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < 1:
-                raise ConfigError(f"{name}: expected a positive integer, got {v!r}")
+            s(self, name, check_int(name, getattr(self, name), 1, MAX_SUBSTEPS))
+        if self.n_followers is not None:
+            s(self, "n_followers", check_int("n_followers", self.n_followers, 1, MAX_FOLLOWERS,
+                                             allow_float=True))
+        s(self, "graph_seed", check_int("graph_seed", self.graph_seed, 0))
         check_choice("integrator", self.integrator, INTEGRATORS)
         dt = check_positive("dt", self.dt)
         duration = check_positive("duration", self.duration)
         n_steps = duration / dt
+        if not n_steps <= MAX_STEPS:
+            raise ConfigError(f"duration: {duration} / dt={dt} is more than {MAX_STEPS:.0e} "
+                              "control steps")
         if abs(n_steps - round(n_steps)) > 1e-9 * max(1.0, n_steps):
             raise ConfigError(f"duration: {duration} is not a whole number of control steps dt={dt}")
-        check_positive("k", self.k)
-        check_positive("l", self.l)
+        if round(n_steps) < 1:
+            raise ConfigError(f"duration: {duration} is shorter than one control step dt={dt}")
+        s(self, "dt", dt)
+        s(self, "duration", duration)
+        s(self, "k", check_positive("k", self.k))
+        s(self, "l", check_positive("l", self.l))
         g = make_graph(self.graph, self.n_followers, self.leader_links, seed=self.graph_seed)
         s(self, "_graph", g)
         n = g.n
-        tau = check_array("tau", np.broadcast_to(np.asarray(self.tau, float), (n,))
-                          if np.ndim(self.tau) == 0 else self.tau, (n,))
+        if isinstance(self.tau, (list, tuple, np.ndarray)) and np.ndim(self.tau) != 0:
+            tau = check_array("tau", self.tau, (n,))
+        else:
+            tau = np.full(n, check_positive("tau", self.tau))
         if np.any(tau <= 0):
             raise ConfigError(f"tau: adaptive-gain rates must be positive, got {tau.tolist()}")
         s(self, "_tau", tau)

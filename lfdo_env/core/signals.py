@@ -22,14 +22,23 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, _short, check_array, check_int, check_nonneg, check_real
 
 
 def _vec(name: str, value) -> np.ndarray:
-    arr = np.atleast_1d(np.asarray(value, dtype=float))
-    if arr.ndim != 1 or not np.all(np.isfinite(arr)):
-        raise ConfigError(f"{name}: expected a finite scalar or 1-D array, got {value!r}")
+    try:
+        arr = np.atleast_1d(check_array(name, value))
+    except ConfigError:
+        arr = None
+    if arr is None or arr.ndim != 1 or arr.shape[0] == 0:
+        raise ConfigError(f"{name}: expected a finite scalar or 1-D array, got {_short(value)}")
     return arr
+
+
+def _num(name: str, value) -> float:
+    """A finite real scalar parameter (times, frequencies): NaN would make a step never
+    fire and a sinusoid NaN, so it is refused here, not in the kernel."""
+    return check_real(name, value)
 
 
 def _fit(arr: np.ndarray, dim: int, name: str) -> np.ndarray:
@@ -73,6 +82,33 @@ class Parametric(Signal):
     sines: tuple = ()
     steps: tuple = ()
     label: str = ""
+
+    def __post_init__(self):
+        # Every parameter finite (the constructors below name their own arguments; this
+        # catches a Parametric built by hand). Arrays are normalised to 1-D float.
+        s = object.__setattr__
+        what = f"signal {self.label}" if self.label else "signal"
+        s(self, "const", _vec(f"{what} const", self.const))
+        s(self, "slope", _vec(f"{what} slope", self.slope))
+        sines = []
+        for m, term in enumerate(self.sines):
+            try:
+                a, w, p = term
+            except (TypeError, ValueError):
+                raise ConfigError(f"{what} sines[{m}]: expected (amplitude, frequency, phase), "
+                                  f"got {term!r}") from None
+            sines.append((_vec(f"{what} sines[{m}] amplitude", a),
+                          _num(f"{what} sines[{m}] frequency", w),
+                          _vec(f"{what} sines[{m}] phase", p)))
+        s(self, "sines", tuple(sines))
+        steps = []
+        for q, term in enumerate(self.steps):
+            try:
+                tp, hgt = term
+            except (TypeError, ValueError):
+                raise ConfigError(f"{what} steps[{q}]: expected (time, height), got {term!r}") from None
+            steps.append((_num(f"{what} steps[{q}] time", tp), _vec(f"{what} steps[{q}] height", hgt)))
+        s(self, "steps", tuple(steps))
 
     def axes(self) -> int:
         sizes = {self.const.shape[0], self.slope.shape[0]}
@@ -149,6 +185,14 @@ class FromCallable(Signal):
     rate: float | None = None
     label: str = ""
 
+    def __post_init__(self):
+        if not callable(self.fn):
+            raise ConfigError(f"signal fn: expected a callable t -> value, got {self.fn!r}")
+        if self.rate is not None:
+            r = check_real("signal rate", self.rate) if self.rate != float("inf") else self.rate
+            if r < 0:
+                raise ConfigError(f"signal rate: expected a non-negative bound, got {self.rate!r}")
+
     def rate_bound(self, dim: int = 1):
         return self.rate
 
@@ -177,6 +221,23 @@ class SmoothRandom(Signal):
     n_terms: int = 3
     freq_range: tuple = (0.05, 0.5)
     offset: float = 0.0
+
+    def __post_init__(self):
+        s = object.__setattr__
+        s(self, "rate", check_nonneg("smooth_random rate", self.rate))
+        s(self, "n_terms", check_int("smooth_random n_terms", self.n_terms, 1, 1000))
+        try:
+            lo, hi = self.freq_range
+        except (TypeError, ValueError):
+            raise ConfigError(f"smooth_random freq_range: expected (low, high), got "
+                              f"{self.freq_range!r}") from None
+        lo = check_real("smooth_random freq_range", lo)
+        hi = check_real("smooth_random freq_range", hi)
+        if not 0 < lo <= hi:
+            raise ConfigError(f"smooth_random freq_range: expected 0 < low <= high, got "
+                              f"{self.freq_range!r}")
+        s(self, "freq_range", (lo, hi))
+        s(self, "offset", check_real("smooth_random offset", self.offset))
 
     def sample(self, rng, dim):
         w = rng.uniform(*self.freq_range, size=self.n_terms)
@@ -213,11 +274,9 @@ def ramp(slope, offset=0.0) -> Parametric:
 
 def sinusoid(amplitude, frequency, phase=0.0) -> Parametric:
     """``s(t) = amplitude * sin(frequency * t + phase)``, frequency in rad/s."""
-    w = float(frequency)
-    if not np.isfinite(w):
-        raise ConfigError(f"sinusoid frequency: expected a finite number, got {frequency!r}")
+    w = _num("sinusoid frequency", frequency)
     return Parametric(sines=((_vec("sinusoid amplitude", amplitude), w, _vec("sinusoid phase", phase)),),
-                      label=f"sinusoid({amplitude}, {frequency:g})")
+                      label=f"sinusoid({amplitude}, {w:g})")
 
 
 def cosine(amplitude, frequency) -> Parametric:
@@ -228,19 +287,14 @@ def cosine(amplitude, frequency) -> Parametric:
 
 def step(time, height, initial=0.0) -> Parametric:
     """``s(t) = initial + height * [t >= time]`` (violates the rate assumption: bound inf)."""
-    return Parametric(const=_vec("step initial", initial),
-                      steps=((float(time), _vec("step height", height)),),
-                      label=f"step({time:g}, {height})")
+    tp = _num("step time", time)
+    return Parametric(const=_vec("step initial", initial), steps=((tp, _vec("step height", height)),),
+                      label=f"step({tp:g}, {height})")
 
 
 def smooth_random(rate: float, n_terms: int = 3, freq_range=(0.05, 0.5), offset=0.0) -> SmoothRandom:
     """Random smooth signal with ``sup_t ||s'(t)|| <= rate``, drawn at reset."""
-    if not np.isfinite(rate) or rate < 0:
-        raise ConfigError(f"smooth_random rate: expected a non-negative number, got {rate!r}")
-    lo, hi = freq_range
-    if not (0 < lo <= hi):
-        raise ConfigError(f"smooth_random freq_range: expected 0 < low <= high, got {freq_range!r}")
-    return SmoothRandom(float(rate), int(n_terms), (float(lo), float(hi)), float(offset))
+    return SmoothRandom(rate, n_terms, freq_range, offset)  # validated there
 
 
 def as_signal(name: str, value) -> Signal:
@@ -249,7 +303,8 @@ def as_signal(name: str, value) -> Signal:
         return value
     if callable(value):
         return FromCallable(value)
-    if isinstance(value, (int, float, np.ndarray, list, tuple)) and not isinstance(value, bool):
+    if isinstance(value, (int, float, np.integer, np.floating, np.ndarray, list, tuple)) \
+            and not isinstance(value, (bool, np.bool_)):
         try:
             return constant(value)
         except ConfigError:

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import check_positive
 from .scenario import Scenario, get_scenario
 from .system import Batch, instantiate
 
@@ -26,6 +27,12 @@ class Trajectory:
     estimates : dict of (T, N, D): "u0", "f0", "f", "gain" (d_i), and "v0", "v" in
         second order (follower i's row is its own estimate).
     scenario : Scenario, controller : str
+    diverged : bool
+        True when the run diverged (see :func:`simulate`); the trajectory then ends at
+        the step where it was detected (that step included if its values are finite), so
+        ``T`` may be less than ``n_steps + 1``.
+    t_diverged : float or None
+        Time at which divergence was detected (None if it did not diverge).
     """
 
     t: np.ndarray
@@ -41,6 +48,8 @@ class Trajectory:
     scenario: Scenario
     controller: str
     graph: object = field(default=None)
+    diverged: bool = False
+    t_diverged: float | None = None
 
     @property
     def tracking_error(self) -> np.ndarray:
@@ -48,25 +57,79 @@ class Trajectory:
         return self.x - self.x0[:, None, :]
 
 
+DIVERGENCE_BOUND = 1e4
+"""Default ``divergence_bound`` of :func:`simulate` and of the environments."""
+
+
 def simulate(scenario: str | Scenario = "paper", controller: str = "reference",
-             duration: float | None = None, seed: int | None = None, **overrides) -> Trajectory:
+             duration: float | None = None, seed: int | None = None,
+             divergence_bound: float = DIVERGENCE_BOUND, **overrides) -> Trajectory:
     """Simulate ``scenario`` (a name or a Scenario, with ``overrides``) under ``controller``.
 
     ``seed`` seeds the random parts of the scenario (smooth random signals).
     See :data:`lfdo_env.core.system.CONTROLLERS` for controller names.
+
+    Divergence: the run is *diverged* at the first control step where a value is
+    non-finite, or a tracking error (``x_i - x_0``, and ``v_i - v_0`` in second order) or
+    an estimation error (estimate minus the true quantity, for the estimates the
+    controller uses: ``u0``, ``f0``, ``f_i``, and ``v0``, ``v_i`` in second order) exceeds
+    ``divergence_bound`` in magnitude (the same criterion as the environments'). Large
+    but correctly tracked values (a ramp disturbance over a long horizon) do not count.
+    The returned trajectory then has ``diverged=True``, ``t_diverged`` set, and ends at
+    that step (never containing inf/NaN). Raise the bound for scenarios whose transients
+    are legitimately larger than 1e4.
+
+    >>> simulate("paper", integrator="rk4", dt=1.0, duration=200.0).diverged
+    True
     """
+    bound = check_positive("divergence_bound", divergence_bound)
     if duration is not None:
         overrides["duration"] = duration
     sc = get_scenario(scenario, **overrides)
     inst = instantiate(sc, np.random.default_rng(seed))
     batch = Batch([inst], controller=controller)
-    return record(batch, sc.n_steps)[0]
+    return record(batch, sc.n_steps, divergence_bound=bound)[0]
 
 
-def record(batch: Batch, n_steps: int, offsets=None) -> list:
+def first_divergence(x0, x, v0, v, signals, estimates, flags, bound) -> int:
+    """Index of the first recorded step that is diverged (see :func:`simulate`), or -1.
+
+    ``x0`` (T, D), ``x`` (T, N, D), ``v0``/``v`` likewise or None, ``signals`` (T, N + 2,
+    D) true u0, f0, f_i, ``estimates`` a dict as in :class:`Trajectory`, ``flags`` the
+    controller flags of :data:`~lfdo_env.core.system.CONTROLLERS`.
+    """
+    from . import kernel as kn
+
+    def beyond(err):  # (T, ...) -> (T,) True where any entry is beyond the bound or NaN
+        return ~(np.abs(err) <= bound).reshape(err.shape[0], -1).all(axis=1)
+
+    ctrl, g_u, g_f0, g_f = flags
+    observers = ctrl != kn.CTRL_CONSENSUS
+    bad = beyond(x - x0[:, None])
+    if v is not None:
+        bad |= beyond(v - v0[:, None])
+    if observers and g_u:
+        bad |= beyond(estimates["u0"] - signals[:, None, 0])
+    if observers and g_f0:
+        bad |= beyond(estimates["f0"] - signals[:, None, 1])
+    if observers and g_f:
+        bad |= beyond(estimates["f"] - signals[:, 2:])
+    if observers and v is not None:
+        bad |= beyond(estimates["v0"] - v0[:, None])
+        bad |= beyond(estimates["v"] - v)
+    for arr in estimates.values():  # the gain d_i and everything else: finite
+        bad |= beyond(np.where(np.isfinite(arr), 0.0, np.nan))
+    hits = np.flatnonzero(bad)
+    return int(hits[0]) if hits.size else -1
+
+
+def record(batch: Batch, n_steps: int, offsets=None,
+           divergence_bound: float = DIVERGENCE_BOUND) -> list:
     """Step ``batch`` ``n_steps`` times from its current state; one Trajectory per slot.
 
-    ``offsets``: optional callable ``k -> (E, N, D)`` input offset for step k.
+    ``offsets``: optional callable ``k -> (E, N, D)`` input offset for step k. A slot
+    that diverges (see :func:`simulate`) gets a trajectory cut at the step where it was
+    detected, with ``diverged=True``; the other slots run on.
     """
     E, n, d = batch.E, batch.n, batch.dim
     T = n_steps + 1
@@ -87,25 +150,45 @@ def record(batch: Batch, n_steps: int, offsets=None) -> list:
         outs[k] = batch.out
         t[k] = batch.t
 
+    # valid[e]: rows [0, valid[e]) of slot e are finite (a non-finite step ends the slot)
+    valid = np.full(E, T)
     snap(0)
     for k in range(n_steps):
         out = batch.step(None if offsets is None else offsets(k))
-        if not np.all(np.isfinite(out)):
-            raise FloatingPointError(f"simulation diverged at t={batch.t.max():.3f}")
         snap(k + 1)
+        if not np.all(np.isfinite(out)):
+            fresh = ~np.isfinite(out.reshape(E, -1)).all(axis=1) & (valid == T)
+            valid[fresh] = k + 1
+            if np.all(valid < T):
+                break
     from . import kernel as kn
     from .system import ESTIMATE_ROWS
 
+    bound = check_positive("divergence_bound", divergence_bound)
     trajs = []
+    keys = ["u0", "f0", "f", "gain"] + (["v0", "v"] if second else [])
     for e in range(E):
         inst = batch.instances[e]
-        sv = batch.signal_values(e, t[:, e])
-        keys = ["u0", "f0", "f", "gain"] + (["v0", "v"] if second else [])
+        m = int(valid[e])
+        cut = slice(0, m)
+        sv = batch.signal_values(e, t[cut, e])
+        est = {k: outs[cut, e, ESTIMATE_ROWS[k]] for k in keys}
+        hit = first_divergence(x0[cut, e], x[cut, e], v0[cut, e] if second else None,
+                               v[cut, e] if second else None, sv, est, batch._flags, bound)
+        diverged, t_div = False, None
+        if hit >= 0 or m < T:
+            diverged = True
+            at = hit if hit >= 0 else m
+            t_div = float(t[at, e])
+            stop = at + 1 if at < m else m
+            cut = slice(0, stop)
+            sv = sv[cut]
+            est = {k: a[cut] for k, a in est.items()}
         trajs.append(Trajectory(
-            t=t[:, e].copy(), x0=x0[:, e], x=x[:, e],
-            v0=v0[:, e] if second else None, v=v[:, e] if second else None,
-            u=outs[:, e, kn.OUT_U], u0=sv[:, 0], f0=sv[:, 1], f=sv[:, 2:],
-            estimates={k: outs[:, e, ESTIMATE_ROWS[k]] for k in keys},
-            scenario=inst.scenario, controller=batch.controller, graph=inst.graph))
+            t=t[cut, e].copy(), x0=x0[cut, e], x=x[cut, e],
+            v0=v0[cut, e] if second else None, v=v[cut, e] if second else None,
+            u=outs[cut, e, kn.OUT_U], u0=sv[:, 0], f0=sv[:, 1], f=sv[:, 2:],
+            estimates=est, scenario=inst.scenario, controller=batch.controller,
+            graph=inst.graph, diverged=diverged, t_diverged=t_div))
     return trajs
 

@@ -55,7 +55,10 @@ from numba import njit
 
 from ..core import kernel as kn
 from ..core import signals as sg
-from ..errors import check_positive
+from ..errors import FLOAT32_SAFE, ConfigError, check_bool, check_nonneg, check_positive
+
+MAX_DIVERGENCE_BOUND = 1e15
+"""Largest ``divergence_bound``: squared errors at the bound (1e30) still fit float32."""
 
 _EST1 = (kn.OUT_UREF, kn.OUT_U0, kn.OUT_F0, kn.OUT_F, kn.OUT_GAIN)
 _EST2 = _EST1 + (kn.OUT_V0, kn.OUT_V)
@@ -117,19 +120,23 @@ def eval_channels(batch, t: np.ndarray, c_hi: int | None = None) -> np.ndarray:
 
 @njit(cache=True)
 def _eval_u0(sig, n_sin, n_step, step_idx, dt, dim, u0):
-    """Parametric part of the leader input u0 (E, D) at the batch's current times."""
+    """Parametric part of the true signals at the batch's current times: ``u0`` is
+    (E, C'), the first C' channels (u0 axes, then f0 axes, then f_i axes; C' = D gives
+    the leader input alone)."""
     for e in range(sig.shape[0]):
-        kn.eval_signals(sig[e], n_sin, n_step, step_idx[e] * dt, sig[e, 0], False, u0[e], dim)
+        kn.eval_signals(sig[e], n_sin, n_step, step_idx[e] * dt, sig[e, 0], False, u0[e],
+                        u0.shape[1])
 
 
 @njit(cache=True)
 def _compute(y, out, u0, step_idx, dt, duration, order, n, dim, nbr_idx, nbr_w, b, scale,
-             w_pos, w_vel, w_u, shared, bound, obs, rew, terms, div):
+             w_pos, w_vel, w_u, shared, bound, obs, rew, terms, div, cfg):
     """Observations, rewards (and terms) and divergence flags of every env, in place.
 
     See the module docstring for the observation layout. Follower i reads its own rows,
     its neighbours' positions and shared estimates (nbr_idx[i], weight 0 = padding) and
-    x0, u0 only when b_i > 0.
+    x0, u0 only when b_i > 0. ``u0`` (E, C) holds every true signal channel (u0, f0,
+    f_i), used only for the divergence criterion (see :class:`Features`).
     """
     E = y.shape[0]
     D = dim
@@ -141,19 +148,49 @@ def _compute(y, out, u0, step_idx, dt, duration, order, n, dim, nbr_idx, nbr_w, 
     n_rel = 3 if order == 1 else 4
     n_rows = 5 if order == 1 else 7
     o_rows = (5 + n_rel - 1) * D
+    big = np.inf
+    lim = FLOAT32_SAFE
     for e in range(E):
         tf = step_idx[e] * dt / duration[e]
-        # divergence: any state entry or output beyond the bound (or NaN)
+        # divergence (instability, not size): a non-finite value, a tracking error or an
+        # estimation error beyond the bound, or a value that float32 could not carry
         bad = False
         for s in range(y.shape[1]):
-            if not (abs(y[e, s]) <= bound):
+            if not (abs(y[e, s]) < big):
                 bad = True
         for r in range(out.shape[1]):
             for i in range(n):
                 for a in range(D):
-                    if not (abs(out[e, r, i, a]) <= bound):
+                    if not (abs(out[e, r, i, a]) < big):
                         bad = True
-        div[e] = bad
+        watch = cfg[e, kn.CFG_CTRL] != kn.CTRL_CONSENSUS
+        w_u0 = watch and cfg[e, kn.CFG_USE_U0] != 0.0
+        w_f0 = watch and cfg[e, kn.CFG_USE_F0] != 0.0
+        w_f = watch and cfg[e, kn.CFG_USE_F] != 0.0
+        for i in range(n):
+            for a in range(D):
+                p = i * D + a
+                if not (abs(y[e, ox + p] - y[e, a]) <= bound):
+                    bad = True
+                if w_u0 and not (abs(out[e, kn.OUT_U0, i, a] - u0[e, a]) <= bound):
+                    bad = True
+                if w_f0 and not (abs(out[e, kn.OUT_F0, i, a] - u0[e, D + a]) <= bound):
+                    bad = True
+                if w_f and not (abs(out[e, kn.OUT_F, i, a] - u0[e, 2 * D + p]) <= bound):
+                    bad = True
+                if not (scale * abs(u0[e, 2 * D + p]) <= lim):
+                    bad = True
+                if order == 2:
+                    v0 = y[e, D + a]
+                    vi = y[e, ov + p]
+                    if not (abs(vi - v0) <= bound and scale * abs(vi) <= lim):
+                        bad = True
+                    if watch and not (abs(out[e, kn.OUT_V0, i, a] - v0) <= bound
+                                      and abs(out[e, kn.OUT_V, i, a] - vi) <= bound):
+                        bad = True
+        for a in range(D):
+            if not (scale * abs(u0[e, D + a]) <= lim and scale * abs(y[e, D + a]) <= lim):
+                bad = True
         mean = 0.0
         for i in range(n):
             bi = b[e, i]
@@ -209,21 +246,32 @@ def _compute(y, out, u0, step_idx, dt, duration, order, n, dim, nbr_idx, nbr_w, 
         if shared:
             for i in range(n):
                 rew[e, i] = mean / n
+        # float32 safety: what the agents (and state()) see must fit float32 with room
+        for i in range(n):
+            if not (rew[e, i] >= -lim):
+                bad = True
+            for k in range(3):
+                if not (terms[e, k, i] >= -lim):
+                    bad = True
+            for c in range(od):
+                if not (abs(obs[e, i, c]) <= lim):
+                    bad = True
+        div[e] = bad
         if bad:  # never NaN / inf: clip what the agents see
             for i in range(n):
-                if not (rew[e, i] >= -1e30):
-                    rew[e, i] = -1e30
+                if not (rew[e, i] >= -lim):
+                    rew[e, i] = -lim
                 for k in range(3):
-                    if not (terms[e, k, i] >= -1e30):
-                        terms[e, k, i] = -1e30
+                    if not (terms[e, k, i] >= -lim):
+                        terms[e, k, i] = -lim
                 for c in range(od):
                     v = obs[e, i, c]
                     if v != v:
                         obs[e, i, c] = 0.0
-                    elif v > 1e30:
-                        obs[e, i, c] = 1e30
-                    elif v < -1e30:
-                        obs[e, i, c] = -1e30
+                    elif v > lim:
+                        obs[e, i, c] = lim
+                    elif v < -lim:
+                        obs[e, i, c] = -lim
 
 
 class Features:
@@ -242,7 +290,17 @@ class Features:
     shared_reward : bool
         Replace each follower's reward by the team mean of its environment.
     divergence_bound : float
-        A slot diverged when any state entry or estimate exceeds it (or is non-finite).
+        A slot is *diverged* when the closed loop is unstable, not merely large: any
+        non-finite value, a tracking error (``x_i - x_0``, and ``v_i - v_0`` in second
+        order) or an estimation error (estimate minus the true quantity: ``u0``, ``f0``,
+        ``f_i``, and ``v0``, ``v_i`` in second order; only the estimates the controller
+        uses) beyond ``divergence_bound`` in magnitude, or an observation, reward or
+        state entry beyond ``FLOAT32_SAFE`` (1e30, so that everything fits float32).
+        Large but correct values (the paper's ramp ``f_i = c_i t`` over a long horizon,
+        a leader far from the origin) do not count. Set it above the largest transient
+        you accept (initial errors included: an initial state already beyond it is
+        diverged at reset); at most ``MAX_DIVERGENCE_BOUND`` (1e15), and
+        ``obs_scale * divergence_bound`` at most 1e30.
     """
 
     TERMS = ("reward_pos", "reward_vel", "reward_u")
@@ -252,16 +310,15 @@ class Features:
                  divergence_bound: float = 1e4):
         self.batch = batch
         self.obs_scale = check_positive("obs_scale", obs_scale)
-        self.divergence_bound = check_positive("divergence_bound", divergence_bound)
-        for name, val in (("w_pos", w_pos), ("w_vel", w_vel), ("w_u", w_u)):
-            try:
-                v = float(val)
-            except (TypeError, ValueError):
-                v = np.nan
-            if not np.isfinite(v) or v < 0:
-                raise ValueError(f"{name}: expected a non-negative finite weight, got {val!r}")
-        self.w_pos, self.w_vel, self.w_u = float(w_pos), float(w_vel), float(w_u)
-        self.shared_reward = bool(shared_reward)
+        self.divergence_bound = check_positive("divergence_bound", divergence_bound,
+                                               MAX_DIVERGENCE_BOUND)
+        if self.obs_scale * self.divergence_bound > FLOAT32_SAFE:
+            raise ConfigError(f"obs_scale: obs_scale * divergence_bound must be at most "
+                              f"{FLOAT32_SAFE:g} so that observations fit float32, got "
+                              f"{self.obs_scale:g} * {self.divergence_bound:g}")
+        self.w_pos, self.w_vel, self.w_u = (check_nonneg("w_pos", w_pos), check_nonneg("w_vel", w_vel),
+                                            check_nonneg("w_u", w_u))
+        self.shared_reward = check_bool("shared_reward", shared_reward)
         E, n, D = batch.E, batch.n, batch.dim
         self.order = batch.order
         self.obs_dim = obs_dim(self.order, D)
@@ -271,7 +328,7 @@ class Features:
         self.rew = np.zeros((E, n))
         self.terms = np.zeros((E, 3, n))
         self.div = np.zeros(E, dtype=np.bool_)
-        self._u0 = np.zeros((E, D))
+        self._u0 = np.zeros((E, batch.C))  # true signals now: u0, f0, f_i channels
         self.refresh()
 
     def refresh(self, e: int | None = None) -> None:
@@ -286,14 +343,15 @@ class Features:
         """Fill ``obs``, ``rew``, ``terms`` and ``div`` at the batch's current state."""
         b = self.batch
         _eval_u0(b.sig, b.n_sin, b.n_step, b.step_idx, b.dt, b.dim, self._u0)
+        d = b.dim
         for e in b._callable:  # user callables (slow path): add their Python values
-            s = b.instances[e].signals[0]
-            if not isinstance(s, sg.Parametric):
-                self._u0[e] += s(np.atleast_1d(b.step_idx[e] * b.dt), b.dim)[0]
+            for k, s in enumerate(b.instances[e].signals):
+                if not isinstance(s, sg.Parametric):
+                    self._u0[e, k * d:(k + 1) * d] += s(np.atleast_1d(b.step_idx[e] * b.dt), d)[0]
         _compute(b.y, b.out, self._u0, b.step_idx, b.dt, self.duration, b.order, b.n, b.dim,
                  b.nbr_idx, b.nbr_w, b.b, self.obs_scale, self.w_pos, self.w_vel, self.w_u,
                  self.shared_reward, self.divergence_bound, self.obs, self.rew, self.terms,
-                 self.div)
+                 self.div, b.cfg)
 
     # -- convenience views (each recomputes) ---------------------------------------------
     def observe(self) -> np.ndarray:
@@ -312,7 +370,7 @@ class Features:
         return self.rew, {k: self.terms[:, j] for j, k in enumerate(self.TERMS)}
 
     def diverged(self) -> np.ndarray:
-        """(E,) True where a state entry or estimate is beyond the bound or non-finite."""
+        """(E,) True where the slot diverged (criterion: see the class docstring)."""
         self.compute()
         return self.div
 

@@ -8,11 +8,16 @@ from pettingzoo import ParallelEnv
 
 from ..core.scenario import OVERRIDES, Scenario, get_scenario
 from ..core.system import Batch, instantiate
-from ..errors import ConfigError, check_choice, check_positive
+from ..errors import FLOAT32_SAFE, ConfigError, check_array, check_choice, check_int, check_positive
 from . import features as ft
 from .families import FAMILY_FIELDS, get_family
 
 CONTROL_MODES = ("residual", "direct")
+_REAL_SCALARS = frozenset((float, int, np.float64, np.float32, np.int64, np.int32))
+"""Action entries read on the fast path (exact types: ``bool`` is not among them)."""
+_API_PROBE_KEYS = ("options",)
+"""Reset-option keys ignored rather than refused: PettingZoo's ``parallel_api_test`` calls
+``reset(seed=0, options={"options": 1})`` to check that reset takes options."""
 ENV_OPTIONS = ("scenario", "control", "family", "residual_scale", "u_max", "w_pos", "w_vel",
                "w_u", "shared_reward", "obs_scale", "render_mode", "divergence_bound",
                "controller")
@@ -74,16 +79,44 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     ## Episode End
 
     Truncation at the scenario's ``duration`` (``n_steps`` control steps). Termination only
-    on divergence: any state entry or estimate beyond ``divergence_bound`` (or non-finite);
-    ``infos[agent]["diverged"]`` is then True and observations/rewards are clipped to finite
-    values (never NaN). Stepping after the end raises ``ValueError``: call ``reset()``.
+    on divergence, judged by instability rather than size: a non-finite value, a tracking
+    error (``x_i - x_0``, and ``v_i - v_0`` in second order) or an estimation error
+    (estimate minus the true quantity: ``u0``, ``f0``, ``f_i``, and ``v0``, ``v_i`` in
+    second order; the estimates the controller uses) beyond ``divergence_bound`` in
+    magnitude, or an observation, reward or state entry beyond 1e30 (so everything fits
+    float32). Large but correctly tracked values do not end an episode: the paper's ramp
+    disturbances ``f_i = c_i t`` grow past 1e4 after 2e4 s and are estimated with small
+    error. ``infos[agent]["diverged"]`` is then True and observations, rewards and
+    :meth:`state` are clipped to finite values (never inf/NaN). Stepping after the end
+    raises ``ValueError``: call ``reset()``.
+
+    Setting the bound: ``divergence_bound`` (default 1e4, at most 1e15, and
+    ``obs_scale * divergence_bound <= 1e30``) should exceed the largest tracking or
+    estimation error you consider a working system, initial errors included (an initial
+    state already beyond it is reported as ``infos[agent]["diverged"]`` at reset and the
+    first step terminates). Lower it to end hopeless episodes early in training, raise
+    it for scenarios with large initial offsets or large disturbances.
+    :func:`lfdo_env.simulate` uses the same criterion (``Trajectory.diverged``).
 
     ## Starting State
 
     The scenario's initial state (every estimate zero). With ``family``, a new scenario is
     drawn at every reset from the env's RNG (``reset(seed=s)`` reseeds it with
-    ``np.random.default_rng(s)``); see :mod:`lfdo_env.envs.families`. Evaluation on
-    ``"heldout"`` uses seeds disjoint from training (``families.HELDOUT_SEEDS``).
+    ``np.random.default_rng(s)``; ``s`` a non-negative integer or None); see
+    :mod:`lfdo_env.envs.families`. Evaluation on ``"heldout"`` uses seeds disjoint from
+    training (``families.HELDOUT_SEEDS``).
+
+    ``reset(options=...)`` supports exactly one option: ``{"scenario": sc}`` with ``sc`` a
+    :class:`Scenario` or a registered scenario name plays ``sc`` for this episode instead
+    of the family draw (or the base scenario); its random parts are drawn from the env's
+    RNG. It must be compatible with the env: same ``order``, number of followers, ``dim``,
+    ``dt``, ``substeps``, ``observer_substeps`` and ``integrator`` (graph, gains, signals,
+    initial state and duration may differ); otherwise a ConfigError naming
+    ``options["scenario"]``. The next reset without it goes back to the default.
+    ``options=None`` or ``{}`` is the default behaviour; any other key, or options that
+    are not a dict, raise a ConfigError naming ``options`` (one exception: the key
+    ``"options"`` is ignored, because PettingZoo's ``parallel_api_test`` probes the
+    signature with ``reset(seed=0, options={"options": 1})``).
 
     ## Arguments
 
@@ -113,7 +146,8 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         self.u_max = check_positive("u_max", u_max)
         if self.u_max > 1e38:
             raise ConfigError(f"u_max: must fit the float32 action space (<= 1e38), got {u_max!r}")
-        self.divergence_bound = check_positive("divergence_bound", divergence_bound)
+        self.divergence_bound = check_positive("divergence_bound", divergence_bound,
+                                               ft.MAX_DIVERGENCE_BOUND)
         if render_mode is not None:
             check_choice("render_mode", render_mode, self.metadata["render_modes"])
         self.render_mode = render_mode
@@ -164,10 +198,47 @@ class LeaderFollowerParallelEnv(ParallelEnv):
             return self.base_scenario
         return self.family.sample(self._rng, self.base_scenario)
 
+    RESET_OPTIONS = ("scenario",)
+    _COMPATIBLE = ("order", "n", "dim", "dt", "substeps", "observer_substeps", "integrator")
+
+    def _option_scenario(self, options) -> Scenario | None:
+        """The scenario of ``reset(options={"scenario": ...})``, checked (None: default)."""
+        if options is None:
+            return None
+        if not isinstance(options, dict):
+            raise ConfigError(f"options: expected None or a dict, got {type(options).__name__} "
+                              f"{options!r}"[:200])
+        bad = [k for k in options if k not in self.RESET_OPTIONS and k not in _API_PROBE_KEYS]
+        if bad:
+            raise ConfigError(f"options: unknown reset option {bad[0]!r}; the only option is "
+                              "'scenario' (a Scenario or a registered scenario name)")
+        if "scenario" not in options:
+            return None
+        name = 'options["scenario"]'
+        value = options["scenario"]
+        if not isinstance(value, (Scenario, str)):
+            raise ConfigError(f"{name}: expected a Scenario or a registered scenario name, "
+                              f"got {value!r}"[:200])
+        try:
+            sc = get_scenario(value)
+        except ConfigError as exc:
+            raise ConfigError(f"{name}: {exc}") from None
+        b = self.batch
+        mine = dict(order=b.order, n=b.n, dim=b.dim, dt=b.dt, substeps=b.substeps,
+                    observer_substeps=b.observer_substeps, integrator=self.scenario.integrator)
+        for key in self._COMPATIBLE:
+            if getattr(sc, key) != mine[key]:
+                raise ConfigError(f"{name}: {key}={getattr(sc, key)!r} is incompatible with this "
+                                  f"env's {key}={mine[key]!r} (order, followers, dim, dt, "
+                                  "substeps, observer_substeps and integrator must match)")
+        return sc
+
     def reset(self, seed=None, options=None):
+        override = self._option_scenario(options)
         if seed is not None:
+            check_int("seed", seed, 0)
             self._rng = np.random.default_rng(seed)
-        sc = self._draw_scenario()
+        sc = self._draw_scenario() if override is None else override
         self.scenario = sc
         self.batch.set_instance(0, instantiate(sc, self._rng))
         self.feats.refresh(0)
@@ -179,7 +250,8 @@ class LeaderFollowerParallelEnv(ParallelEnv):
             self._record()
         self.feats.compute()
         obs = self._observations()
-        infos = {a: {"t": 0.0, "diverged": False} for a in self.agents}
+        div = bool(self.feats.div[0])  # an initial state already beyond the bound
+        infos = {a: {"t": 0.0, "diverged": div} for a in self.agents}
         return obs, infos
 
     def _observations(self) -> dict:
@@ -192,18 +264,27 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         if not isinstance(actions, dict):
             raise ValueError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")
         try:
-            arr = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
+            vals = [actions[a] for a in self.possible_agents]
+            for v in vals:  # fast path: real arrays and plain numbers only
+                if type(v) is np.ndarray:
+                    if v.dtype.kind not in "fiu":
+                        raise TypeError
+                elif type(v) not in _REAL_SCALARS:
+                    raise TypeError
+            arr = np.array(vals, dtype=np.float64)
             ok = arr.shape == (self.n, self.dim) and len(actions) == self.n
-        except (KeyError, ValueError, TypeError):
+        except (KeyError, ValueError, TypeError, OverflowError):
             ok = False
         if not ok:
-            self._diagnose(actions)
+            arr = self._diagnose(actions)
         if not np.isfinite(arr).all():
             bad = self.possible_agents[int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])]
             raise ValueError(f"actions[{bad!r}]: every entry must be finite, got {actions[bad]!r}")
         return arr
 
-    def _diagnose(self, actions):
+    def _diagnose(self, actions) -> np.ndarray:
+        """Slow path: name what is wrong with ``actions``, or read them (lists, numpy
+        scalars, ...) when nothing is."""
         unknown = [a for a in actions if a not in self._index]
         if unknown:
             raise ValueError(f"actions: unknown agent {unknown[0]!r}; agents are {self.agents}")
@@ -211,15 +292,19 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         if missing:
             raise ValueError(f"actions: missing action for agent {missing[0]!r} "
                              f"(every live agent must act)")
+        vals = []
         for a in self.possible_agents:
             try:
-                v = np.asarray(actions[a], dtype=np.float64)
-            except (TypeError, ValueError):
-                raise ValueError(f"actions[{a!r}]: expected a numeric array of shape "
-                                 f"({self.dim},), got {actions[a]!r}") from None
+                v = check_array(f"actions[{a!r}]", actions[a], finite=False)
+            except ConfigError as exc:
+                raise ConfigError(f"actions[{a!r}]: expected a numeric array of shape "
+                                  f"({self.dim},) of real numbers (no bools, strings or "
+                                  f"complex), got {actions[a]!r}"[:300]
+                                  + f"; {str(exc).split(': ', 1)[-1]}"[:200]) from None
             if v.shape != (self.dim,):
                 raise ValueError(f"actions[{a!r}]: expected shape ({self.dim},) but found {v.shape}")
-        raise ValueError("actions: could not be read")  # pragma: no cover
+            vals.append(v)
+        return np.array(vals, dtype=np.float64)
 
     def step(self, actions):
         arr = self._parse_actions(actions)
@@ -251,8 +336,12 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         return obs, rewards, terminations, truncations, infos
 
     def state(self) -> np.ndarray:
-        """Global privileged state (float32), see :meth:`Features.state`."""
-        return np.nan_to_num(self.feats.state()[0]).astype(np.float32)
+        """Global privileged state (float32), see :meth:`Features.state`; always finite
+        (after a divergence, entries are clipped to +-1e30 and NaN reads 0)."""
+        st = self.feats.state()[0]
+        np.nan_to_num(st, copy=False, nan=0.0, posinf=FLOAT32_SAFE, neginf=-FLOAT32_SAFE)
+        np.clip(st, -FLOAT32_SAFE, FLOAT32_SAFE, out=st)
+        return st.astype(np.float32)
 
     # -- rendering ----------------------------------------------------------------------
     def _record(self):

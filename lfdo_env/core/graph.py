@@ -59,8 +59,9 @@ class Graph:
             raise GraphError(f"graph: the graph's name must be a string, got {self.name!r}")
         if not np.any(b > 0):
             raise GraphError("leader_links: at least one follower must be linked to the leader")
-        a = (a + a.T) / 2
-        h = np.diag(a.sum(axis=1)) - a + np.diag(b)
+        with np.errstate(over="ignore", invalid="ignore"):  # overflow is refused just below
+            a = (a + a.T) / 2
+            h = np.diag(a.sum(axis=1)) - a + np.diag(b)
         if not np.all(np.isfinite(h)):
             raise GraphError("graph: the weights are too large (H = L + B overflows float64)")
         # Reachability is structural (a graph search), not numerical: with extreme but

@@ -217,8 +217,10 @@ def list_scenarios() -> list[str]:
     return sorted(SCENARIOS)
 
 
-def get_scenario(name: str | Scenario = "paper", **overrides) -> Scenario:
+def get_scenario(name: str | Scenario = "paper", /, **overrides) -> Scenario:
     """A registered scenario (or a given one) copied with ``overrides``.
+
+    ``name`` is positional-only so that ``name=...`` is the scenario-name override.
 
     >>> get_scenario("paper", k=1.0, duration=20.0).k
     1.0

@@ -6,7 +6,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from ..errors import check_choice
+from ..errors import check_array, check_bool, check_choice, check_int
 from .parallel import LeaderFollowerParallelEnv
 
 ENV_ID = "lfdo_env/LeaderFollower-v0"
@@ -55,7 +55,7 @@ class LeaderFollowerGymEnv(gymnasium.Env):
     def __init__(self, scenario="paper", reward_reduction: str = "sum",
                  state_in_info: bool = False, render_mode=None, **kwargs):
         self.reward_reduction = check_choice("reward_reduction", reward_reduction, ("sum", "mean"))
-        self.state_in_info = bool(state_in_info)
+        self.state_in_info = check_bool("state_in_info", state_in_info)
         self.par_env = LeaderFollowerParallelEnv(scenario=scenario, render_mode=render_mode,
                                                  **kwargs)
         self.render_mode = render_mode
@@ -69,15 +69,22 @@ class LeaderFollowerGymEnv(gymnasium.Env):
         self._shape = (n, p.dim)
 
     def reset(self, *, seed=None, options=None):
+        """As :meth:`LeaderFollowerParallelEnv.reset` (``options`` forwarded: only
+        ``{"scenario": ...}`` is supported)."""
+        if seed is not None:
+            check_int("seed", seed, 0)
+        obs, pinfo = self.par_env.reset(seed=seed, options=options)
         super().reset(seed=seed)
-        obs, _ = self.par_env.reset(seed=seed, options=options)
-        info = {"diverged": False}
+        info = {"diverged": pinfo[self._agents[0]]["diverged"]}
         if self.state_in_info:
             info["state"] = self.par_env.state()
         return np.concatenate([obs[a] for a in self._agents]), info
 
     def step(self, action):
-        a = np.asarray(action, dtype=np.float64)
+        if type(action) is np.ndarray and action.dtype.kind in "fiu":  # fast path
+            a = np.asarray(action, dtype=np.float64)
+        else:
+            a = check_array("action", action, finite=False)
         if a.shape != (self.action_space.shape[0],):
             raise ValueError(f"action: expected shape {self.action_space.shape} but found {a.shape}")
         a = a.reshape(self._shape)

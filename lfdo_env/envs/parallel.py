@@ -8,7 +8,8 @@ from pettingzoo import ParallelEnv
 
 from ..core.scenario import OVERRIDES, Scenario, get_scenario
 from ..core.system import Batch, instantiate
-from ..errors import FLOAT32_SAFE, ConfigError, check_array, check_choice, check_int, check_positive
+from ..errors import (FLOAT32_SAFE, ConfigError, _short, check_array, check_choice, check_int,
+                      check_positive)
 from . import features as ft
 from .families import FAMILY_FIELDS, get_family
 
@@ -296,11 +297,10 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         for a in self.possible_agents:
             try:
                 v = check_array(f"actions[{a!r}]", actions[a], finite=False)
-            except ConfigError as exc:
+            except ConfigError:
                 raise ConfigError(f"actions[{a!r}]: expected a numeric array of shape "
-                                  f"({self.dim},) of real numbers (no bools, strings or "
-                                  f"complex), got {actions[a]!r}"[:300]
-                                  + f"; {str(exc).split(': ', 1)[-1]}"[:200]) from None
+                                  f"({self.dim},) of real float64 numbers (no bools, strings "
+                                  f"or complex), got {_short(actions[a])}") from None
             if v.shape != (self.dim,):
                 raise ValueError(f"actions[{a!r}]: expected shape ({self.dim},) but found {v.shape}")
             vals.append(v)

@@ -32,7 +32,10 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from ..core import kernel as kn
 from ..core.system import Batch, instantiate
-from ..errors import ConfigError
+from ..errors import ConfigError, check_array, check_int
+
+MAX_NUM_ENVS = 1 << 20
+"""Most environments one VecEnv may hold."""
 from . import features as ft
 from .parallel import LeaderFollowerParallelEnv
 
@@ -74,8 +77,7 @@ class LeaderFollowerVecEnv(VecEnv):
     """
 
     def __init__(self, scenario="paper", num_envs: int = 8, seed: int | None = None, **kwargs):
-        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ConfigError(f"num_envs: expected a positive integer, got {num_envs!r}")
+        num_envs = check_int("num_envs", num_envs, 1, MAX_NUM_ENVS)
         # The ParallelEnv validates every option and defines the spaces; we reuse it.
         proto = LeaderFollowerParallelEnv(scenario, **kwargs)
         self.prototype = proto
@@ -131,7 +133,10 @@ class LeaderFollowerVecEnv(VecEnv):
         return self.feats.obs.reshape(self.num_envs, -1).astype(np.float32)
 
     def step_async(self, actions: np.ndarray) -> None:
-        a = np.asarray(actions, dtype=np.float64)
+        if type(actions) is np.ndarray and actions.dtype.kind in "fiu":  # fast path
+            a = np.asarray(actions, dtype=np.float64)
+        else:  # no bools, strings, complex or overflowing ints
+            a = check_array("actions", actions, finite=False)
         if a.shape == (self.num_envs,) and self.dim == 1:
             a = a[:, None]
         if a.shape != (self.num_envs, self.dim):

@@ -358,6 +358,19 @@ def test_reset_bad_options(options, name):
     env.reset(seed=0, options=None)
 
 
+def test_vec_env_reset_options():
+    venv = make_vec_env("paper", num_envs=2, duration=SHORT, seed=0)
+    venv.set_options({"scenario": L.get_scenario("paper", k=2.0)})
+    venv.reset()
+    assert [s.k for s in venv.scenarios] == [2.0, 2.0]
+    venv.reset()  # options apply to one reset only (SB3 semantics)
+    assert [s.k for s in venv.scenarios] == [0.5, 0.5]
+    venv.set_options({"bogus": 1})
+    raises_named("options", venv.reset)
+    venv.set_options([{"scenario": "paper-first-order"}] + [{}] * 9)
+    raises_named('options["scenario"]', venv.reset)
+
+
 @pytest.mark.parametrize("seed", ["a", -1, 1.5, True, [1, 2]])
 def test_reset_bad_seed(seed):
     raises_named("seed", lambda: make_env("paper", duration=SHORT).reset(seed=seed))

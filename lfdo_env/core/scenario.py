@@ -61,6 +61,14 @@ class Scenario:
     x_init, v_init : array (N + 1,) or (N + 1, dim)
         Initial positions / velocities, leader first. ``v_init`` defaults to zeros and is
         ignored in first order.
+
+    Validation: every field is checked at construction and a bad value raises
+    :class:`~lfdo_env.errors.ConfigError` whose message starts with the field's name.
+    Numbers must be finite reals (no bools, strings, complex, arrays where a scalar is
+    meant, or integers beyond float64); counts must be integers (``order`` and
+    ``n_followers`` also accept whole floats such as ``2.0``), with ``dim <= MAX_DIM``,
+    ``substeps, observer_substeps <= MAX_SUBSTEPS``, ``n_followers <=
+    graph.MAX_FOLLOWERS`` and at most ``MAX_STEPS`` control steps per episode.
     """
 
     name: str = "custom"

@@ -14,8 +14,6 @@ from . import features as ft
 from .families import FAMILY_FIELDS, get_family
 
 CONTROL_MODES = ("residual", "direct")
-_REAL_SCALARS = frozenset((float, int, np.float64, np.float32, np.int64, np.int32))
-"""Action entries read on the fast path (exact types: ``bool`` is not among them)."""
 _API_PROBE_KEYS = ("options",)
 """Reset-option keys ignored rather than refused: PettingZoo's ``parallel_api_test`` calls
 ``reset(seed=0, options={"options": 1})`` to check that reset takes options."""
@@ -265,12 +263,20 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         if not isinstance(actions, dict):
             raise ValueError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")
         try:
+            # fast path: real-valued arrays, or lists/tuples of Python floats and ints;
+            # anything else (bools, strings, complex, objects) goes to the slow path, which
+            # names it, as do ints beyond float64 (OverflowError)
             vals = [actions[a] for a in self.possible_agents]
-            for v in vals:  # fast path: real arrays and plain numbers only
-                if type(v) is np.ndarray:
+            for v in vals:
+                t = type(v)
+                if t is np.ndarray:
                     if v.dtype.kind not in "fiu":
                         raise TypeError
-                elif type(v) not in _REAL_SCALARS:
+                elif t is list or t is tuple:
+                    for x in v:
+                        if type(x) is not float and type(x) is not int:
+                            raise TypeError
+                else:
                     raise TypeError
             arr = np.array(vals, dtype=np.float64)
             ok = arr.shape == (self.n, self.dim) and len(actions) == self.n

@@ -110,19 +110,24 @@ class LeaderFollowerVecEnv(VecEnv):
             return self.base_scenario
         return self.family.sample(self._rngs[e], self.base_scenario)
 
-    def _reset_env(self, e: int) -> None:
-        sc = self._draw(e)
+    def _reset_env(self, e: int, override=None) -> None:
+        sc = self._draw(e) if override is None else override
         self.scenarios[e] = sc
         self.batch.set_instance(e, instantiate(sc, self._rngs[e]))
         self.feats.refresh(e)
         self._n_steps[e] = sc.n_steps
 
     def reset(self) -> np.ndarray:
+        """Reset every environment. Options set with SB3's ``set_options`` are read from
+        each environment's first slot and checked as ``reset(options=...)`` of the
+        parallel env: only ``{"scenario": ...}`` (a compatible scenario for that episode)."""
+        overrides = [self.prototype._option_scenario(self._options[e * self.n] or None)
+                     for e in range(self.E)]
         for e in range(self.E):
             s = self._seeds[e * self.n]
             if s is not None:
-                self._rngs[e] = np.random.default_rng(s)
-            self._reset_env(e)
+                self._rngs[e] = np.random.default_rng(check_int("seed", s, 0))
+            self._reset_env(e, overrides[e])
         self._reset_seeds()
         self._reset_options()
         self.feats.compute()

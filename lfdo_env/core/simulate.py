@@ -180,7 +180,9 @@ def record(batch: Batch, n_steps: int, offsets=None,
             diverged = True
             at = hit if hit >= 0 else m
             t_div = float(t[at, e])
-            stop = at + 1 if at < m else m
+            row = [x0[at, e], x[at, e], outs[at, e]] + ([v0[at, e], v[at, e]] if second else [])
+            finite = at < m and all(np.all(np.isfinite(r)) for r in row)
+            stop = at + 1 if finite else at
             cut = slice(0, stop)
             sv = sv[cut]
             est = {k: a[cut] for k, a in est.items()}

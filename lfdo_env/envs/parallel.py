@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import operator
+
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
@@ -14,6 +16,9 @@ from . import features as ft
 from .families import FAMILY_FIELDS, get_family
 
 CONTROL_MODES = ("residual", "direct")
+_REAL_DTYPES = frozenset(np.dtype(c) for c in np.typecodes["AllInteger"] + np.typecodes["Float"])
+"""Action array dtypes read on the fast path (no bool, complex, string or object)."""
+_dtype_of = operator.attrgetter("dtype")
 _API_PROBE_KEYS = ("options",)
 """Reset-option keys ignored rather than refused: PettingZoo's ``parallel_api_test`` calls
 ``reset(seed=0, options={"options": 1})`` to check that reset takes options."""
@@ -267,17 +272,13 @@ class LeaderFollowerParallelEnv(ParallelEnv):
             # anything else (bools, strings, complex, objects) goes to the slow path, which
             # names it, as do ints beyond float64 (OverflowError)
             vals = [actions[a] for a in self.possible_agents]
-            for v in vals:
-                t = type(v)
-                if t is np.ndarray:
-                    if v.dtype.kind not in "fiu":
-                        raise TypeError
-                elif t is list or t is tuple:
-                    for x in v:
-                        if type(x) is not float and type(x) is not int:
-                            raise TypeError
-                else:
-                    raise TypeError
+            try:  # arrays: one C-level pass over their dtypes
+                real = _REAL_DTYPES.issuperset(map(_dtype_of, vals))
+            except AttributeError:  # lists, tuples, scalars
+                real = all((type(v) is list or type(v) is tuple)
+                           and all(type(x) is float or type(x) is int for x in v) for v in vals)
+            if not real:
+                raise TypeError
             arr = np.array(vals, dtype=np.float64)
             ok = arr.shape == (self.n, self.dim) and len(actions) == self.n
         except (KeyError, ValueError, TypeError, OverflowError):

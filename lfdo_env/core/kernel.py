@@ -89,7 +89,7 @@ def _sgn(v):
     return 0.0
 
 
-@jit(no_cpython_wrapper=True)
+@jit()
 def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi):
     """Evaluate the signal channels ``[0, c_hi)`` of one environment at time ``t`` into
     ``out``. (``c_hi`` is always passed: one compiled specialisation serves every call.)"""
@@ -108,7 +108,7 @@ def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi):
         out[c] = s
 
 
-@jit(no_cpython_wrapper=True)
+@jit()
 def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
     """Time derivative of the packed state of one environment.
 
@@ -240,7 +240,7 @@ def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
             dy[od + p] = tau[i] * abs(r)
 
 
-@jit(no_cpython_wrapper=True)
+@jit()
 def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec, active, sigma):
     """Exact solution of one axis's implicit u0-observer step by an active-set method.
 
@@ -343,7 +343,7 @@ def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec,
     return False
 
 
-@jit(no_cpython_wrapper=True)
+@jit()
 def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, mat, cur,
                       r_plus, vec, uh, dd, sigma, active, force_fallback):
     """Backward-Euler step of the u0 observer with the set-valued sign (Filippov).
@@ -415,7 +415,7 @@ def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h
             y1[od + p] = dd[i] + h * tau[i] * abs(r_plus[i])
 
 
-@jit(no_cpython_wrapper=True)
+@jit()
 def _rk4_stage_state(y, k, c, out, n, dim, y_u, hold_u0):
     """out = y + c * k; with ``hold_u0`` the u0-observer rows are copied from ``y_u``."""
     for s in range(y.shape[0]):
@@ -427,7 +427,7 @@ def _rk4_stage_state(y, k, c, out, n, dim, y_u, hold_u0):
             out[s] = y_u[s]
 
 
-@jit(no_cpython_wrapper=True)
+@jit()
 def _advance_one(
     y, t0, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau, cfg,
     offset, sig, n_sin, n_step, extra, has_extra, out, work,
@@ -537,7 +537,7 @@ def _advance_one(
     write_outputs(y, order, n, dim, b, cfg, u, uref, out)
 
 
-@jit(no_cpython_wrapper=True)
+@jit()
 def write_outputs(y, order, n, dim, b, cfg, u, uref, out):
     """Fill ``out`` (N_OUT, N, D) with inputs and the estimates the controller uses."""
     D = dim

@@ -119,12 +119,13 @@ def eval_channels(batch, t: np.ndarray, c_hi: int | None = None) -> np.ndarray:
 
 
 @jit()
-def _eval_u0(sig, n_sin, n_step, step_idx, dt, dim, u0):
+def _eval_u0(sig, n_sin, n_step, step_idx, dt, dim, u0, no_extra):
     """Parametric part of the true signals at the batch's current times: ``u0`` is
     (E, C'), the first C' channels (u0 axes, then f0 axes, then f_i axes; C' = D gives
-    the leader input alone)."""
+    the leader input alone). ``no_extra`` is False, passed from Python so that numba
+    types it ``bool`` and reuses the kernel's one compiled ``eval_signals``."""
     for e in range(sig.shape[0]):
-        kn.eval_signals(sig[e], n_sin, n_step, step_idx[e] * dt, sig[e, 0], False, u0[e],
+        kn.eval_signals(sig[e], n_sin, n_step, step_idx[e] * dt, sig[e, 0], no_extra, u0[e],
                         u0.shape[1])
 
 
@@ -342,7 +343,7 @@ class Features:
     def compute(self) -> None:
         """Fill ``obs``, ``rew``, ``terms`` and ``div`` at the batch's current state."""
         b = self.batch
-        _eval_u0(b.sig, b.n_sin, b.n_step, b.step_idx, b.dt, b.dim, self._u0)
+        _eval_u0(b.sig, b.n_sin, b.n_step, b.step_idx, b.dt, b.dim, self._u0, False)
         d = b.dim
         for e in b._callable:  # user callables (slow path): add their Python values
             for k, s in enumerate(b.instances[e].signals):

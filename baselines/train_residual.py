@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lfdo_env.envs.parallel import DEFAULT_RESIDUAL_SCALE
+
 
 @dataclass
 class Args:
@@ -61,7 +63,7 @@ class Args:
     """follower-steps to train for (SB3 counts one step per slot)"""
     seed: int = 0
     """seeds torch, numpy, random and the environments (slot seeds seed + idx)"""
-    residual_scale: float = 20.0
+    residual_scale: float = DEFAULT_RESIDUAL_SCALE
     """residual mode: action a in [-1, 1] adds residual_scale * a to u_ref"""
     u_max: float = 100.0
     """direct mode: actions are inputs in [-u_max, u_max]"""

@@ -54,6 +54,7 @@ def build_config(args):
     from ray.tune.registry import register_env
 
     from lfdo_env import make_env
+    from lfdo_env.envs.parallel import DEFAULT_RESIDUAL_SCALE
 
     def creator(cfg):
         kw = dict(cfg)
@@ -63,7 +64,7 @@ def build_config(args):
 
     register_env("lfdo_leader_follower", creator)
     env_config = dict(scenario=args.scenario, family=args.family, duration=args.duration,
-                      residual_scale=20.0)
+                      residual_scale=DEFAULT_RESIDUAL_SCALE)
     return (
         PPOConfig()
         .environment("lfdo_leader_follower", env_config=env_config)

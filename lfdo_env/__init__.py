@@ -7,13 +7,14 @@ from .core import (CONTROLLERS, INTEGRATORS, Batch, Graph, Scenario, Trajectory,
 from .errors import ConfigError, GraphError
 from .envs import make_env
 from .models import LearnedPolicy, load_policy
+from . import leader_follower_v0  # noqa: E402  (the PettingZoo module convention)
 
 __version__ = "0.1.0"
 
 __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario", "Trajectory",
            "get_scenario", "list_scenarios", "make_graph", "register_scenario", "signals",
            "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env", "load_policy",
-           "LearnedPolicy", "__version__"]
+           "LearnedPolicy", "leader_follower_v0", "__version__"]
 
 
 def __getattr__(name):

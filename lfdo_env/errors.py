@@ -24,6 +24,17 @@ class GraphError(ConfigError):
     """The communication graph or the leader links are invalid."""
 
 
+class UnknownOptionError(ConfigError, TypeError):
+    """An unknown keyword argument. A :class:`TypeError`, as Python raises for any unknown
+    keyword (frameworks such as TorchRL probe optional keywords and catch exactly that),
+    and a :class:`ConfigError`, so ``except ValueError`` keeps working."""
+
+
+def unknown_option(name: str, where: str) -> UnknownOptionError:
+    """The error for an unknown keyword ``name``; ``where`` lists the valid ones."""
+    return UnknownOptionError(f"{name}: got an unexpected keyword argument {name!r}; {where}")
+
+
 FLOAT32_SAFE = 1e30
 """Magnitude below which observations, rewards and states are guaranteed to fit float32
 (max 3.4e38) with room for sums over followers; beyond it an environment is diverged."""

@@ -12,7 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError, check_array, check_choice, check_int, check_positive
+from ..errors import (ConfigError, check_array, check_choice, check_int, check_positive,
+                      unknown_option)
 from . import signals as sg
 from .graph import MAX_FOLLOWERS, Graph, make_graph
 
@@ -206,7 +207,7 @@ OVERRIDES = tuple(f.name for f in dataclasses.fields(Scenario))
 def check_overrides(overrides: dict) -> None:
     bad = sorted(set(overrides) - set(OVERRIDES))
     if bad:
-        raise ConfigError(f"{bad[0]}: unknown scenario override; valid names are {list(OVERRIDES)}")
+        raise unknown_option(bad[0], f"valid scenario overrides are {list(OVERRIDES)}")
 
 
 SCENARIOS: dict[str, Scenario] = {}

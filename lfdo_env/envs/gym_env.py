@@ -75,7 +75,8 @@ class LeaderFollowerGymEnv(gymnasium.Env):
             check_int("seed", seed, 0)
         obs, pinfo = self.par_env.reset(seed=seed, options=options)
         super().reset(seed=seed)
-        info = {"diverged": pinfo[self._agents[0]]["diverged"]}
+        first = pinfo[self._agents[0]]  # the keys of step infos (reward terms are 0 here)
+        info = {k: first[k] for k in ("reward_pos", "reward_vel", "reward_u", "diverged", "t")}
         if self.state_in_info:
             info["state"] = self.par_env.state()
         return np.concatenate([obs[a] for a in self._agents]), info

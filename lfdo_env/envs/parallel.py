@@ -11,11 +11,15 @@ from pettingzoo import ParallelEnv
 from ..core.scenario import OVERRIDES, Scenario, get_scenario
 from ..core.system import Batch, instantiate
 from ..errors import (FLOAT32_SAFE, ConfigError, _short, check_array, check_choice, check_int,
+                      unknown_option,
                       check_positive)
 from . import features as ft
 from .families import FAMILY_FIELDS, get_family
 
 CONTROL_MODES = ("residual", "direct")
+DEFAULT_RESIDUAL_SCALE = 20.0
+"""``residual_scale`` everywhere (``make_env``, ``gym.make``, ``make_vec_env``, ``lfdo-train``
+and the shipped models): a residual action in [-1, 1] adds up to 20 to the paper's input."""
 _REAL_DTYPES = frozenset(np.dtype(c) for c in np.typecodes["AllInteger"] + np.typecodes["Float"])
 """Action array dtypes read on the fast path (no bool, complex, string or object)."""
 _dtype_of = operator.attrgetter("dtype")
@@ -137,14 +141,14 @@ class LeaderFollowerParallelEnv(ParallelEnv):
                 "render_fps": 20, "is_parallelizable": True}
 
     def __init__(self, scenario="paper", control: str = "residual", family=None,
-                 residual_scale: float = 1.0, u_max: float = 100.0, w_pos: float = 1.0,
+                 residual_scale: float = DEFAULT_RESIDUAL_SCALE, u_max: float = 100.0, w_pos: float = 1.0,
                  w_vel: float = 0.1, w_u: float = 0.01, shared_reward: bool = False,
                  obs_scale: float = 0.1, render_mode: str | None = None,
                  divergence_bound: float = 1e4, controller: str = "reference", **overrides):
         bad = sorted(set(overrides) - set(OVERRIDES))
         if bad:
-            raise ConfigError(f"{bad[0]}: unknown option; env options are {list(ENV_OPTIONS)}, "
-                              f"scenario overrides are {list(OVERRIDES)}")
+            raise unknown_option(bad[0], f"env options are {list(ENV_OPTIONS)}, scenario "
+                                 f"overrides are {list(OVERRIDES)}")
         self.control = check_choice("control", control, CONTROL_MODES)
         self.residual_scale = check_positive("residual_scale", residual_scale)
         self.u_max = check_positive("u_max", u_max)
@@ -255,7 +259,9 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         self.feats.compute()
         obs = self._observations()
         div = bool(self.feats.div[0])  # an initial state already beyond the bound
-        infos = {a: {"t": 0.0, "diverged": div} for a in self.agents}
+        # the keys of step infos, so that frameworks building info specs from reset see them
+        infos = {a: {"reward_pos": 0.0, "reward_vel": 0.0, "reward_u": 0.0, "diverged": div,
+                     "t": 0.0} for a in self.agents}
         return obs, infos
 
     def _observations(self) -> dict:

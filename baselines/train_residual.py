@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lfdo_env.envs.parallel import DEFAULT_RESIDUAL_SCALE
+
 
 @dataclass
 class Args:
@@ -61,7 +63,7 @@ class Args:
     """follower-steps to train for (SB3 counts one step per slot)"""
     seed: int = 0
     """seeds torch, numpy, random and the environments (slot seeds seed + idx)"""
-    residual_scale: float = 20.0
+    residual_scale: float = DEFAULT_RESIDUAL_SCALE
     """residual mode: action a in [-1, 1] adds residual_scale * a to u_ref"""
     u_max: float = 100.0
     """direct mode: actions are inputs in [-u_max, u_max]"""
@@ -428,15 +430,6 @@ def _load_norm(env, config: dict) -> None:
         env.ret_rms.mean = np.float64(ret["mean"][0])
         env.ret_rms.var = np.float64(ret["var"][0])
         env.ret_rms.count = float(ret["count"])
-
-
-def normalize_obs(obs: np.ndarray, config: dict) -> np.ndarray:
-    """Apply a saved model's observation normalisation (identity if it had none)."""
-    norm = config.get("obs_norm")
-    if not norm:
-        return obs
-    z = (obs - np.asarray(norm["mean"])) / np.sqrt(np.asarray(norm["var"]) + norm["eps"])
-    return np.clip(z, -norm["clip"], norm["clip"]).astype(np.float32)
 
 
 def _version() -> str:

@@ -128,11 +128,17 @@ def test_partial_reset_only_touches_the_masked_envs():
 
 def test_divergence_terminates():
     env = L.make_torchrl_env("paper", num_envs=2, duration=5.0, divergence_bound=5.0, seed=0)
-    td = env.rollout(100, break_when_any_done=True)
+
+    def push(td):  # the largest residual on every follower: the loop leaves the bound
+        return td.set(("followers", "action"), torch.ones(2, N, 1))
+
+    td = env.rollout(100, policy=push, break_when_any_done=True)
     last = td["next"][:, -1]
-    assert last["terminated"].all() and not last["truncated"].any()
+    assert last["terminated"].any() and not last["truncated"].any()
+    assert last["done"].equal(last["terminated"])
     assert torch.isfinite(td["next", "followers", "observation"]).all()
     assert torch.isfinite(td["next", "followers", "reward"]).all()
+    assert torch.isfinite(td["next", "state"]).all()
 
 
 def test_seeding_reproduces_episodes():
@@ -197,8 +203,6 @@ def test_lazy_export_and_reference_action():
     assert env.step(td)["next", "followers", "reward"].shape == (2, N, 1)
 
 
-@pytest.mark.xfail(strict=False, reason="reset infos lack the reward_* keys that step infos "
-                   "carry (fixed in parallel by another change)")
 def test_torchrl_pettingzoo_wrapper_passes_check_env_specs():
     from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 
@@ -206,9 +210,6 @@ def test_torchrl_pettingzoo_wrapper_passes_check_env_specs():
     check_env_specs(env)
 
 
-@pytest.mark.xfail(strict=False, reason="TorchRL passes frameskip= and expects a TypeError "
-                   "containing \"unexpected keyword argument 'frameskip'\" (fixed in parallel "
-                   "by another change)")
 def test_torchrl_gym_env_passes_check_env_specs():
     from torchrl.envs.libs.gym import GymEnv
 

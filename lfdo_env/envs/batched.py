@@ -29,7 +29,7 @@ import numpy as np
 
 from ..core.system import Batch, Instance
 from ..core.system import instantiate as _instantiate
-from ..errors import ConfigError
+from ..errors import FLOAT32_SAFE, ConfigError, check_int
 from . import features as ft
 from .parallel import LeaderFollowerParallelEnv
 
@@ -49,10 +49,12 @@ def instantiate(scenario, rng) -> Instance:
     return _Instance(**{f.name: getattr(inst, f.name) for f in dataclasses.fields(Instance)})
 
 
+MAX_NUM_ENVS = 1 << 20
+"""Most environments one batch may hold."""
+
+
 def check_num_envs(num_envs) -> int:
-    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-        raise ConfigError(f"num_envs: expected a positive integer, got {num_envs!r}")
-    return int(num_envs)
+    return check_int("num_envs", num_envs, 1, MAX_NUM_ENVS)
 
 
 class BatchedEnv:
@@ -108,14 +110,13 @@ class BatchedEnv:
         ``s + e * N``, as the SB3 VecEnv's slots) or a sequence of E ints or Nones."""
         if seeds is None:
             return [None] * self.E
-        if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
-            return [int(seeds) + e * self.n for e in range(self.E)]
-        if isinstance(seeds, Sequence) or isinstance(seeds, np.ndarray):
-            seeds = list(seeds)
-            if len(seeds) == self.E and all(s is None or (isinstance(s, (int, np.integer))
-                                                          and not isinstance(s, bool)) for s in seeds):
-                return [None if s is None else int(s) for s in seeds]
-        raise ConfigError(f"seed: expected None, an integer or {self.E} integers/None, got {seeds!r}")
+        if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, (bool, np.bool_)):
+            s = check_int("seed", seeds, 0)
+            return [s + e * self.n for e in range(self.E)]
+        if isinstance(seeds, (Sequence, np.ndarray)) and len(seeds) == self.E:
+            return [None if s is None else check_int("seed", s, 0) for s in seeds]
+        raise ConfigError(f"seed: expected None, an integer or {self.E} integers/None, "
+                          f"got {seeds!r}"[:200])
 
     def seed(self, seeds) -> None:
         """Reseed the environments' RNGs (see :meth:`env_seeds`); their next resets draw
@@ -131,27 +132,33 @@ class BatchedEnv:
             return self.base_scenario
         return self.family.sample(self._rngs[e], self.base_scenario)
 
-    def reset_env(self, e: int) -> None:
-        """Start a new episode in environment ``e`` (a new scenario drawn from its family
-        and RNG); call :meth:`compute` (or use :meth:`reset_envs`) before reading."""
-        sc = self._draw(e)
+    def reset_env(self, e: int, override=None) -> None:
+        """Start a new episode in environment ``e``: a new scenario drawn from its family
+        and RNG, or the compatible scenario ``override`` (``reset(options={"scenario":
+        ...})`` of the parallel env); call :meth:`compute` (or use :meth:`reset_envs`)
+        before reading."""
+        sc = self._draw(e) if override is None else override
         self.scenarios[e] = sc
         self.batch.set_instance(e, instantiate(sc, self._rngs[e]))
         self.feats.refresh(e)
         self.n_steps[e] = sc.n_steps
 
-    def reset_envs(self, envs) -> np.ndarray:
-        """Reset the environments ``envs`` (indices) and return the observations of all."""
-        for e in envs:
-            self.reset_env(int(e))
+    def reset_envs(self, envs, overrides=None) -> np.ndarray:
+        """Reset the environments ``envs`` (indices; ``overrides`` None or one scenario or
+        None per index) and return the observations of all."""
+        envs = list(envs)
+        overrides = [None] * len(envs) if overrides is None else list(overrides)
+        for e, sc in zip(envs, overrides):
+            self.reset_env(int(e), sc)
         self.feats.compute()
         return self.feats.obs
 
-    def reset(self, seeds=None) -> np.ndarray:
-        """Reset every environment (reseeded first with ``seeds``, see :meth:`env_seeds`);
-        the observations ``(E, N, obs_dim)`` (float64, the reused ``feats.obs`` buffer)."""
+    def reset(self, seeds=None, overrides=None) -> np.ndarray:
+        """Reset every environment (reseeded first with ``seeds``, see :meth:`env_seeds`;
+        ``overrides``: None or E scenarios/Nones, see :meth:`reset_env`); the observations
+        ``(E, N, obs_dim)`` (float64, the reused ``feats.obs`` buffer)."""
         self.seed(seeds)
-        return self.reset_envs(range(self.E))
+        return self.reset_envs(range(self.E), overrides)
 
     def compute(self) -> None:
         self.feats.compute()
@@ -189,9 +196,14 @@ class BatchedEnv:
         return f.obs, f.rew, terminated, truncated
 
     def state(self) -> np.ndarray:
-        """(E, state_dim) float32 global states (never NaN), see ``Features.state``."""
+        """(E, state_dim) float64 global states, see ``Features.state``; always finite as
+        ``make_env(...).state()``: after a divergence entries are clipped to +-1e30 and
+        NaN reads 0."""
         st = self.feats.state()
-        return (st if np.isfinite(st).all() else np.nan_to_num(st)).astype(np.float32)
+        if not np.isfinite(st).all() or np.abs(st).max() > FLOAT32_SAFE:
+            np.nan_to_num(st, copy=False, nan=0.0, posinf=FLOAT32_SAFE, neginf=-FLOAT32_SAFE)
+            np.clip(st, -FLOAT32_SAFE, FLOAT32_SAFE, out=st)
+        return st
 
     def close(self) -> None:
         self.prototype.close()

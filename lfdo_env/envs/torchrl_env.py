@@ -147,10 +147,7 @@ class LeaderFollowerTorchRLEnv(EnvBase):
             buf[k[2]:k[3]].reshape(3, E, n)[...] = f.terms.transpose(1, 0, 2)
         else:  # no step taken: no reward terms
             buf[k[1]:k[3]] = 0.0
-        st = f.state()
-        if not np.isfinite(st).all():  # only after divergence (as make_env's state())
-            st = np.nan_to_num(st)
-        buf[k[3]:k[4]].reshape(E, c.state_dim)[...] = st
+        buf[k[3]:k[4]].reshape(E, c.state_dim)[...] = c.state()
         flags = np.zeros((3, E, 1 + n), dtype=bool)  # done, terminated, truncated; root | agents
         if done is not None:
             terminated, truncated = done

@@ -31,8 +31,8 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from ..core import kernel as kn
-from ..errors import ConfigError
-from .batched import BatchedEnv
+from ..errors import ConfigError, check_array
+from .batched import MAX_NUM_ENVS, BatchedEnv  # noqa: F401  (MAX_NUM_ENVS: was defined here)
 
 
 class _Slot:
@@ -99,10 +99,23 @@ class LeaderFollowerVecEnv(VecEnv):
     def scenarios(self) -> list:
         return self.core.scenarios
 
+    @property
+    def _act_hi(self) -> float:
+        return self.core.act_hi
+
+    @property
+    def _act_scale(self) -> float:
+        return self.core.act_scale
+
     # -- episodes --------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
+        """Reset every environment. Options set with SB3's ``set_options`` are read from
+        each environment's first slot and checked as ``reset(options=...)`` of the
+        parallel env: only ``{"scenario": ...}`` (a compatible scenario for that episode)."""
+        overrides = [self.prototype._option_scenario(self._options[e * self.n] or None)
+                     for e in range(self.E)]
         # SB3's seed(s) gave slot k the seed s + k; environment e takes its first slot's.
-        self.core.reset([self._seeds[e * self.n] for e in range(self.E)])
+        self.core.reset([self._seeds[e * self.n] for e in range(self.E)], overrides)
         self._reset_seeds()
         self._reset_options()
         self.reset_infos = [{} for _ in range(self.num_envs)]
@@ -112,7 +125,10 @@ class LeaderFollowerVecEnv(VecEnv):
         return self.feats.obs.reshape(self.num_envs, -1).astype(np.float32)
 
     def step_async(self, actions: np.ndarray) -> None:
-        a = np.asarray(actions, dtype=np.float64)
+        if type(actions) is np.ndarray and actions.dtype.kind in "fiu":  # fast path
+            a = np.asarray(actions, dtype=np.float64)
+        else:  # no bools, strings, complex or overflowing ints
+            a = check_array("actions", actions, finite=False)
         if a.shape == (self.num_envs,) and self.dim == 1:
             a = a[:, None]
         if a.shape != (self.num_envs, self.dim):

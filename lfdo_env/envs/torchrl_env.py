@@ -30,6 +30,9 @@ scenario from the family. ``env.set_seed(s)`` seeds environment ``e`` with ``s +
 ``make_env(...).reset(seed=s + e * N)``, and equal actions give equal observations and
 rewards. A step is one call of the compiled core, one ``torch.from_numpy`` of a packed
 float32 buffer and one of a packed flag buffer; no Python loop over agents.
+
+Tested with TorchRL 0.11.1 / tensordict 0.11.0 (what BenchMARL 1.5.2 allows), 0.14.1 /
+0.14.3 and 0.15.0 / 0.15.7.
 """
 
 from __future__ import annotations

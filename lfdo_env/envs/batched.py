@@ -200,7 +200,7 @@ class BatchedEnv:
         ``make_env(...).state()``: after a divergence entries are clipped to +-1e30 and
         NaN reads 0."""
         st = self.feats.state()
-        if not np.isfinite(st).all() or np.abs(st).max() > FLOAT32_SAFE:
+        if not (np.abs(st) <= FLOAT32_SAFE).all():  # also catches NaN
             np.nan_to_num(st, copy=False, nan=0.0, posinf=FLOAT32_SAFE, neginf=-FLOAT32_SAFE)
             np.clip(st, -FLOAT32_SAFE, FLOAT32_SAFE, out=st)
         return st

@@ -45,10 +45,54 @@ def bench_core(num_envs: int = 1024) -> None:
         for _ in range(n_steps):
             batch.step()
 
-    wall = _best(roll, repeat=2)
-    rate = num_envs * sc.n * n_steps / wall
+    from lfdo_env.core import kernel as kn
+
+    threads = kn.threads()
+    rates = {}
+    for label, n in (("threaded", threads), ("serial", 1), ("threaded", threads)):
+        kn.set_threads(n)
+        batch.step()  # warm (compiles the path)
+        rate = num_envs * sc.n * n_steps / _best(roll, repeat=2)
+        rates[label] = max(rate, rates.get(label, 0.0))
+    kn.set_threads(threads)
+    rate, serial = rates["threaded"], rates["serial"]
     print(f"[core] batch of {num_envs} envs x 5 followers, whole 100 s episodes: "
-          f"{rate / 1e6:.2f} M follower-steps/s (target >= 5 M: ratio {rate / 5e6:.2f})")
+          f"{rate / 1e6:.2f} M follower-steps/s on {threads} threads ({kn.threads()} usable "
+          f"CPUs, {'numba ' + _layer()} layer; target >= 5 M: ratio {rate / 5e6:.2f}); serial "
+          f"{serial / 1e6:.2f} M; threaded / serial = {rate / serial:.2f} (must be >= 1)")
+
+
+def _layer() -> str:
+    try:
+        import numba
+
+        return numba.threading_layer()
+    except ValueError:
+        return "no"
+
+
+def bench_cold(repeat: int = 2) -> None:
+    """make_env + reset + first step in a fresh process with an empty numba cache."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    code = ("import time; t = time.perf_counter(); import lfdo_env as L; "
+            "env = L.make_env('paper'); env.reset(seed=0); "
+            "env.step({a: env.action_space(a).sample() for a in env.agents}); "
+            "print(time.perf_counter() - t)")
+    cold, warm = [], []
+    for _ in range(repeat):
+        with tempfile.TemporaryDirectory() as cache:
+            env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+            for out in (cold, warm):
+                res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                                     text=True, check=True)
+                out.append(float(res.stdout.strip().splitlines()[-1]))
+    print(f"[cold] import + make_env + reset + first step, empty numba cache: {min(cold):.1f} s "
+          f"(target <= 5 s on a quiet 2-core machine: ratio {5 / min(cold):.2f}); cached: "
+          f"{min(warm):.2f} s")
 
 
 THEORY_SNIPPET = """
@@ -152,8 +196,10 @@ def bench_ppo(num_envs: int = 16, timesteps: int = 200_000) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("parts", nargs="*", default=["core", "theory", "env", "ppo"])
+    parser.add_argument("parts", nargs="*", default=["cold", "core", "theory", "env", "ppo"])
     args = parser.parse_args()
+    if "cold" in args.parts:
+        bench_cold()
     if "core" in args.parts:
         bench_core()
     if "theory" in args.parts:

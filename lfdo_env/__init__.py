@@ -4,6 +4,7 @@ observers, as a simulation core, a PettingZoo/Gymnasium benchmark and baselines.
 from . import theory
 from .core import (CONTROLLERS, INTEGRATORS, Batch, Graph, Scenario, Trajectory, get_scenario,
                    list_scenarios, make_graph, register_scenario, signals, simulate)
+from .core.kernel import set_threads
 from .errors import ConfigError, GraphError
 from .envs import make_env
 from .models import LearnedPolicy, load_policy
@@ -14,7 +15,7 @@ __version__ = "0.1.0"
 __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario", "Trajectory",
            "get_scenario", "list_scenarios", "make_graph", "register_scenario", "signals",
            "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env", "load_policy",
-           "LearnedPolicy", "leader_follower_v0", "__version__"]
+           "LearnedPolicy", "leader_follower_v0", "set_threads", "__version__"]
 
 
 def __getattr__(name):

@@ -12,6 +12,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import lfdo_env
@@ -152,3 +153,29 @@ def test_fork_pool_after_a_threaded_batch(tmp_path):
     assert "fork() called" not in res.stderr
     assert res.stdout.split() == ["LAYER", res.stdout.split()[1], "OK"]
     assert res.stdout.split()[1] in ("workqueue", "tbb")
+
+
+def test_set_threads_leaves_results_unchanged_and_checks_its_argument():
+    import lfdo_env as L
+    from lfdo_env.core import kernel as kn
+    from lfdo_env.core.system import Batch, instantiate
+
+    sc = L.get_scenario("paper", duration=1.0)
+    rng = np.random.default_rng(0)
+    insts = [instantiate(L.get_scenario("paper", x_init=rng.uniform(-3, 3, 6))) for _ in range(40)]
+    before = kn.threads()
+    try:
+        outs = []
+        for n in (1, before):
+            kn.set_threads(n)
+            b = Batch(insts)
+            for _ in range(sc.n_steps):
+                b.step()
+            outs.append(b.y.copy())
+        np.testing.assert_array_equal(outs[0], outs[1])
+        assert 1 <= kn.threads() <= kn.usable_cpus() or "NUMBA_NUM_THREADS" in os.environ
+        for bad in (0, True, 2.5, 10**6):
+            with pytest.raises(ValueError, match="^num_threads"):
+                L.set_threads(bad)
+    finally:
+        kn.set_threads(before)

@@ -583,6 +583,48 @@ thread hand-off collapsed a single env from 45 000 to 130 steps/s. The threads c
 fork-safe layer (TBB or workqueue) unless the user chose one (:mod:`lfdo_env.core._jit`)."""
 
 
+_THREADS: list = []  # [n] once chosen
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask, e.g. a container's CPU set)."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
+
+
+def threads() -> int:
+    """Threads of the batched path: :func:`set_threads`'s value, else ``NUMBA_NUM_THREADS``
+    if set, else the CPUs this process may use (numba's own default counts every CPU of
+    the machine, which oversubscribes a CPU-limited container). 1 means serial."""
+    if not _THREADS:
+        import os
+
+        import numba
+
+        n = numba.config.NUMBA_NUM_THREADS
+        if "NUMBA_NUM_THREADS" not in os.environ:
+            n = min(n, usable_cpus())
+        set_threads(n)
+    return _THREADS[0]
+
+
+def set_threads(num_threads: int) -> None:
+    """Run batches of :data:`PARALLEL_MIN_ENVS` or more environments on ``num_threads``
+    threads (1: always serial). Results do not depend on it (tested)."""
+    import numba
+
+    from ..errors import check_int
+
+    n = check_int("num_threads", num_threads, 1, numba.config.NUMBA_NUM_THREADS)
+    _THREADS[:] = [n]
+    if n > 1:
+        numba.set_num_threads(n)
+
+
 def advance(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau,
             cfg, offset, sig, n_sin, n_step, extra, has_extra, out, work):
     """Advance every environment of the batch by one control step ``dt``, in place.
@@ -594,7 +636,8 @@ def advance(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, n
     ``work (E, work_size(N, D))`` scratch. ``step_idx`` is incremented. Both paths run
     the same per-environment code, so results do not depend on the batch size.
     """
-    fn = advance_parallel if y.shape[0] >= PARALLEL_MIN_ENVS else advance_serial
+    threaded = y.shape[0] >= PARALLEL_MIN_ENVS and threads() > 1
+    fn = advance_parallel if threaded else advance_serial
     fn(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau, cfg,
        offset, sig, n_sin, n_step, extra, has_extra, out, work)
 

@@ -163,7 +163,8 @@ def _tianshou_marl():
 def test_tianshou_multiagent_route_fails_as_documented(monkeypatch):
     """What examples/frameworks/tianshou_ma.py records about the MARL route of Tianshou 2.0:
     the collector crashes on obs_next, and once that is patched, followers 1..N-1 get zero
-    reward in every transition (only the last follower of the AEC cycle sees its reward)."""
+    reward in every transition (only the last follower of the AEC cycle sees its reward) and
+    each transition's obs_next is the next follower's observation."""
     tianshou = pytest.importorskip("tianshou")
     from tianshou.algorithm.multiagent.marl import MultiAgentPolicy
     from tianshou.data import Batch
@@ -194,6 +195,8 @@ def test_tianshou_multiagent_route_fails_as_documented(monkeypatch):
     assert all(len(r) == 40 for r in own.values())
     assert all((own[a] == 0).all() for a in env.agents[:-1])  # followers 1..4: no reward signal
     assert (own[env.agents[-1]] < 0).all()
+    nxt = {a: b for a, b in zip(env.agents, env.agents[1:] + env.agents[:1])}
+    assert all(nxt[a] == b for a, b in zip(data.obs.agent_id, data.obs_next.agent_id))
 
 
 # -- skrl -----------------------------------------------------------------------------------

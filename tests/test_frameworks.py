@@ -114,6 +114,27 @@ def test_supersuit_sb3_base_class_still_lacks_seed():
         pytest.skip(f"fixed in SuperSuit {ss.__version__}: SeededSB3VecEnv.seed can go")
 
 
+def test_supersuit_terminal_step_infos_are_the_reset_infos():
+    """The caveat the recipe records: MarkovVectorEnv.step merges the new episode's reset
+    infos into the terminal step's, so a divergence shows in `done` but not in the info."""
+    ss = pytest.importorskip("supersuit")
+    from lfdo_env import make_env
+
+    def first_step(env):
+        env.reset(seed=0)
+        return env.step(np.ones((5, 1), np.float32) if hasattr(env, "num_envs")
+                        else {a: np.ones(1, np.float32) for a in env.possible_agents})
+
+    kw = dict(duration=1.0, residual_scale=20.0, divergence_bound=5.0)  # diverges at once
+    *_, infos = first_step(make_env("paper", **kw))
+    assert infos["follower_1"]["diverged"] is True and infos["follower_1"]["t"] > 0
+    _, _, term, _, infos = first_step(ss.pettingzoo_env_to_vec_env_v1(make_env("paper", **kw)))
+    assert term.all() and "terminal_observation" in infos[0]
+    if infos[0]["diverged"] is True:
+        pytest.skip(f"fixed in SuperSuit {ss.__version__}: terminal infos are kept")
+    assert infos[0]["diverged"] is False and infos[0]["t"] == 0.0
+
+
 # -- Tianshou -------------------------------------------------------------------------------
 def test_tianshou_example_trains_and_is_repeatable(tmp_path):
     pytest.importorskip("tianshou")

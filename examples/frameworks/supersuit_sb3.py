@@ -1,17 +1,17 @@
 """SB3 PPO (one policy shared by every follower) over SuperSuit's vector env, seeded.
 
-Failure (SuperSuit 3.11.0 + stable-baselines3 2.9): PPO("MlpPolicy", venv, seed=0) with venv =
-  ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(make_env(...)), 2, num_cpus=0,
-                        base_class="stable_baselines3")
+Failure (SuperSuit 3.11.0, SB3 2.9): PPO("MlpPolicy", venv, seed=0), venv = ss.concat_vec_envs_v1(
+  ss.pettingzoo_env_to_vec_env_v1(make_env(...)), 2, num_cpus=0, base_class="stable_baselines3")
   -> AttributeError: 'ConcatVecEnv' object has no attribute 'seed'
   PPO.__init__ -> set_random_seed -> stable_baselines3/common/vec_env/base_vec_env.py:396
-  (VecEnvWrapper.seed: `return self.venv.seed(seed)`); SuperSuit's ConcatVecEnv
-  (supersuit/vector/concat_vec_env.py) is a gymnasium VectorEnv and has no seed().
-  SB3VecEnvWrapper.reset(seed=s) calls self.seed() too, so it fails alike. Also its step_wait
-  ORs truncation into `done` without info["TimeLimit.truncated"]: PPO would not bootstrap.
+  (VecEnvWrapper.seed: `return self.venv.seed(seed)`); ConcatVecEnv (a gymnasium VectorEnv,
+  supersuit/vector/concat_vec_env.py) has no seed(). SB3VecEnvWrapper.reset(seed=s) calls it
+  too. Its step_wait ORs truncation into `done`, no info["TimeLimit.truncated"]: no bootstrap.
 Workaround: wrap the plain gymnasium ConcatVecEnv (base_class="gymnasium") in the subclass
   below: seed() stores the seed for the next reset (SB3's VecEnv.seed contract), reset()
   passes it on (env k gets seed + k), step_wait() marks time-limit truncations.
+Caveat: MarkovVectorEnv.step merges the reset infos into the last step's, so there
+  info["diverged"] and info["t"] are the new episode's (False, 0.0); `done` is still right.
 Fast path: lfdo_env.make_vec_env("paper", num_envs=E, seed=0, ...) has all this built in.
 """
 import hashlib

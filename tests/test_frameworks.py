@@ -136,17 +136,62 @@ def test_supersuit_terminal_step_infos_are_the_reset_infos():
 
 
 # -- Tianshou -------------------------------------------------------------------------------
-def test_tianshou_example_trains_and_is_repeatable(tmp_path):
+def test_tianshou_ma_example_shares_one_policy_and_is_repeatable(tmp_path):
     pytest.importorskip("tianshou")
     for d in "ab":
         (tmp_path / d).mkdir()
-    _, a = run_example("tianshou_ma.py", cwd=tmp_path / "a")
+    lines, _ = run_example("tianshou_ma.py", cwd=tmp_path / "a", prelude=COUNT_STEPS)
+    counts = dict(f.split("=") for f in lines[-1].split()[1:])
+    a = dict(f.split("=", 1) for f in lines[-2].split()[1:])
     _, b = run_example("tianshou_ma.py", "0", cwd=tmp_path / "b")
+    assert a == b
+    # 2 epochs x 800 slot steps over 10 follower slots = 80 follower episodes of 20 steps
+    assert a["train_steps"] == "1600" and a["train_episodes"] == "80" and a["finite"] == "True"
+    ret = float(a["test_return_mean"])
+    assert math.isfinite(ret) and ret < 0
+    # ParallelEnv steps: 1600 / 5 training, 3 test episodes (before training and after each
+    # epoch) and the final one, 20 steps each
+    assert counts["steps"] == str(1600 // 5 + 4 * 20)
+
+
+def test_tianshou_follower_vector_env_matches_the_parallel_env():
+    pytest.importorskip("tianshou")
+    mod = runpy.run_path(str(EXAMPLES / "tianshou_ma.py"), run_name="not_main")
+    from lfdo_env import make_env
+
+    kw = dict(family="train", duration=1.0, residual_scale=20.0)
+    venv = mod["FollowerVectorEnv"]([make_env("paper", **kw) for _ in range(2)], 3)
+    refs = [make_env("paper", **kw) for _ in range(2)]
+    ref_obs = [r.reset(seed=3 + e)[0] for e, r in enumerate(refs)]
+    agents = refs[0].possible_agents
+    assert len(venv) == 10 and venv.action_space[0] == refs[0].action_space("follower_1")
+    obs, infos = venv.reset()
+    assert np.array_equal(obs, np.stack([o[a] for o in ref_obs for a in agents]))
+    ids = np.array([7, 5, 9, 6, 8])  # env 1 alone, in any order
+    act = np.linspace(-1, 1, 5, dtype=np.float32).reshape(5, 1)
+    obs, rew, term, trunc, infos = venv.step(act, ids)
+    o, r, *_ = refs[1].step({agents[i - 5]: act[k] for k, i in enumerate(ids)})
+    assert np.array_equal(obs, np.stack([o[agents[i - 5]] for i in ids]))
+    assert np.array_equal(rew, [r[agents[i - 5]] for i in ids])
+    assert not term.any() and not trunc.any() and infos[0]["t"] > 0
+    with pytest.raises(AssertionError, match="whole envs"):
+        venv.step(act[:2], [0, 1])  # followers of an env cannot step apart
+
+
+def test_tianshou_central_example_trains_and_is_repeatable(tmp_path):
+    pytest.importorskip("tianshou")
+    for d in "ab":
+        (tmp_path / d).mkdir()
+    lines, _ = run_example("tianshou_central.py", cwd=tmp_path / "a", prelude=COUNT_STEPS)
+    counts = dict(f.split("=") for f in lines[-1].split()[1:])
+    a = dict(f.split("=", 1) for f in lines[-2].split()[1:])
+    _, b = run_example("tianshou_central.py", "0", cwd=tmp_path / "b")
     assert a == b
     # 2 epochs x 400 env steps of the centralised env, 20-step episodes
     assert a["train_steps"] == "800" and a["train_episodes"] == "40" and a["finite"] == "True"
     ret = float(a["test_return_mean"])
     assert math.isfinite(ret) and ret < 0
+    assert counts["steps"] == str(800 + 3 * 20 + 2 * 20)  # + 3 test episodes + 2 final ones
 
 
 def _tianshou_marl():
@@ -182,7 +227,7 @@ def _tianshou_marl():
 
 
 def test_tianshou_multiagent_route_fails_as_documented(monkeypatch):
-    """What examples/frameworks/tianshou_ma.py records about the MARL route of Tianshou 2.0:
+    """What examples/frameworks/tianshou_ma.py records about Tianshou 2.0's own MARL route:
     the collector crashes on obs_next, and once that is patched, followers 1..N-1 get zero
     reward in every transition (only the last follower of the AEC cycle sees its reward) and
     each transition's obs_next is the next follower's observation."""

@@ -1,19 +1,15 @@
-"""Tianshou 2.0.1: PPO on the centralised Gymnasium view (one controller for all followers).
+"""Tianshou 2.0.1: PPO with one policy shared by every follower (parameter sharing).
 
-Multi-agent route (PettingZooEnv(parallel_to_aec(make_env(...))) + MultiAgentOnPolicyAlgorithm
-of continuous PPO, one per follower or one shared) does not work in 2.0.1:
-1. Crash at the first collect: AttributeError: 'dict' object has no attribute 'obs_next'
-   in tianshou/algorithm/multiagent/marl.py:157 (MultiAgentPolicy.forward). Without an
-   action mask (PettingZooEnv adds "mask" only for Discrete spaces) forward strips
-   `tmp_batch.obs_next.obs`, but the collector's action batch has no obs_next.
-   Workaround: wrap MultiAgentPolicy.forward to set `batch.obs_next = Batch()` if missing.
-2. It then collects, but trains on wrong rewards: Tianshou gives agent i's transition the
-   i-th entry of env.rewards just after agent i's AEC step; parallel_to_aec steps the
-   parallel env only after the last agent, so followers 1..N-1 always get reward 0 and
-   only follower N sees its reward; obs_next is the NEXT agent's observation (a design for
-   turn-based games). No small wrapper fixes this: no Tianshou MARL route for simultaneous
-   moves. tests/test_frameworks.py pins both findings.
-Working route, below: the centralised view, plain single-agent Tianshou; seeded, repeatable.
+Tianshou's own route, PettingZooEnv(parallel_to_aec(make_env(...))) + MultiAgentOnPolicyAlgorithm
+of continuous PPO (one per follower, or one shared), fails: (1) at the first collect,
+AttributeError: 'dict' object has no attribute 'obs_next' (tianshou/algorithm/multiagent/
+marl.py:157: MultiAgentPolicy.forward strips `obs_next.obs` when obs has no "mask", i.e. for
+Box actions; the collector's action batch has no obs_next). With that patched (set
+`batch.obs_next = Batch()` if missing) it runs, but (2) followers 1..N-1 train on reward 0
+(a transition takes the agent's env.rewards entry right after its AEC turn; parallel_to_aec
+steps the env after the last turn only) and (3) obs_next is the NEXT follower's observation.
+tests/test_frameworks.py pins all three. Working route, below: each follower is one env of a
+Tianshou vector env (slot e*N+i: follower i+1 of env e; an env's followers step together).
 """
 import sys
 
@@ -30,31 +26,64 @@ from tianshou.utils.net.common import Net
 from tianshou.utils.net.continuous import ContinuousActorProbabilistic, ContinuousCritic
 from torch.distributions import Independent, Normal
 
-import lfdo_env  # noqa: F401  (registers lfdo_env/LeaderFollower-v0)
+from lfdo_env import make_env
 
-seed = int(sys.argv[1]) if len(sys.argv) > 1 else 0
-torch.manual_seed(seed), np.random.seed(seed)  # Tianshou shuffles minibatches with np.random
-make = lambda: gym.make("lfdo_env/LeaderFollower-v0", scenario="paper", family="train",  # noqa
-                        duration=1.0, residual_scale=20.0)  # 20 steps; obs 5*17, action 5*1
-train_envs, test_envs = DummyVectorEnv([make, make]), DummyVectorEnv([make])
-train_envs.seed(seed), test_envs.seed(seed + 100)
-obs_space, act_space = train_envs.observation_space[0], train_envs.action_space[0]
-net = lambda: Net(state_shape=obs_space.shape, hidden_sizes=[64])  # noqa: E731
-actor = ContinuousActorProbabilistic(preprocess_net=net(), action_shape=act_space.shape,
-                                     unbounded=True)
-policy = ProbabilisticActorPolicy(actor=actor, dist_fn=lambda ls: Independent(Normal(*ls), 1),
-                                  action_space=act_space, deterministic_eval=True,
-                                  action_scaling=False)  # the box is already [-1, 1]
-algo = PPO(policy=policy, critic=ContinuousCritic(preprocess_net=net()),
-           optim=AdamOptimizerFactory(lr=3e-4))
-train_col = Collector(algo, train_envs, VectorReplayBuffer(400, 2))
-test_col = Collector(algo, test_envs)
-stats = algo.run_training(OnPolicyTrainerParams(
-    training_collector=train_col, test_collector=test_col, max_epochs=2, epoch_num_steps=400,
-    collection_step_num_env_steps=200, update_step_num_repetitions=2, batch_size=100,
-    test_step_num_episodes=1, verbose=False, show_progress=False))
-final = test_col.collect(n_episode=2, reset_before_collect=True)
-params = sum(p.double().sum().item() for p in algo.parameters())
-print(f"tianshou_ppo seed={seed} train_steps={stats.train_step} "
-      f"train_episodes={stats.train_episode} test_return_mean={final.returns.mean():.4f} "
-      f"finite={bool(np.isfinite(final.returns).all())} param_sum={params:.10f}")
+
+class FollowerVectorEnv(DummyVectorEnv):
+    def __init__(self, par_envs, seed):  # env e is seeded with seed + e at its first reset
+        self.par, self.ags, self.n = par_envs, par_envs[0].possible_agents, par_envs[0].n
+        slot = gym.Env()  # carries one follower's spaces, for Tianshou's attribute lookups
+        slot.observation_space = par_envs[0].observation_space(self.ags[0])
+        slot.action_space = par_envs[0].action_space(self.ags[0])
+        super().__init__([lambda: slot] * (len(par_envs) * self.n))
+        self.seeds = [seed + e for e in range(len(par_envs))]
+
+    def _gather(self, ids, one):  # one(e): per-follower tuples of env e
+        envs = sorted({i // self.n for i in ids})
+        assert sorted(ids) == [e * self.n + i for e in envs for i in range(self.n)], "whole envs"
+        out = {e: one(e) for e in envs}
+        return tuple(np.array(c) for c in zip(*(out[i // self.n][i % self.n] for i in ids)))
+
+    def reset(self, env_id=None, **kwargs):
+        def one(e):
+            (obs, info), self.seeds[e] = self.par[e].reset(seed=self.seeds[e]), None
+            return [(obs[a], info[a]) for a in self.ags]
+        return self._gather([int(i) for i in self._wrap_id(env_id)], one)
+
+    def step(self, action, id=None):
+        ids = [int(i) for i in self._wrap_id(id)]
+        act = dict(zip(ids, action))
+
+        def one(e):
+            o, r, te, tr, inf = self.par[e].step({a: act[e * self.n + i]
+                                                  for i, a in enumerate(self.ags)})
+            return [(o[a], r[a], te[a], tr[a], inf[a]) for a in self.ags]
+        return self._gather(ids, one)
+
+
+if __name__ == "__main__":
+    seed = int(sys.argv[1]) if len(sys.argv) > 1 else 0
+    torch.manual_seed(seed), np.random.seed(seed)  # Tianshou shuffles minibatches with np.random
+    make = lambda k, s: FollowerVectorEnv([make_env("paper", family="train", duration=1.0,  # noqa
+                                                    residual_scale=20.0) for _ in range(k)], s)
+    train_envs, test_envs = make(2, seed), make(1, seed + 100)  # 10 and 5 slots, 20-step episodes
+    obs_space, act_space = train_envs.observation_space[0], train_envs.action_space[0]
+    net = lambda: Net(state_shape=obs_space.shape, hidden_sizes=[64])  # noqa: E731
+    actor = ContinuousActorProbabilistic(preprocess_net=net(), action_shape=act_space.shape,
+                                         unbounded=True)
+    policy = ProbabilisticActorPolicy(actor=actor, dist_fn=lambda ls: Independent(Normal(*ls), 1),
+                                      action_space=act_space, deterministic_eval=True,
+                                      action_scaling=False)  # the box is already [-1, 1]
+    algo = PPO(policy=policy, critic=ContinuousCritic(preprocess_net=net()),
+               optim=AdamOptimizerFactory(lr=3e-4))
+    train_col = Collector(algo, train_envs, VectorReplayBuffer(800, len(train_envs)))
+    test_col = Collector(algo, test_envs)
+    stats = algo.run_training(OnPolicyTrainerParams(
+        training_collector=train_col, test_collector=test_col, max_epochs=2, epoch_num_steps=800,
+        collection_step_num_env_steps=400, update_step_num_repetitions=2, batch_size=200,
+        test_step_num_episodes=5, verbose=False, show_progress=False))
+    final = test_col.collect(n_episode=5, reset_before_collect=True)  # one episode, every follower
+    params = sum(p.double().sum().item() for p in algo.parameters())
+    print(f"tianshou_ma seed={seed} train_steps={stats.train_step} "
+          f"train_episodes={stats.train_episode} test_return_mean={final.returns.mean():.4f} "
+          f"finite={bool(np.isfinite(final.returns).all())} param_sum={params:.10f}")

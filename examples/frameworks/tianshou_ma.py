@@ -29,9 +29,10 @@ from torch.distributions import Independent, Normal
 from lfdo_env import make_env
 
 
-class FollowerVectorEnv(DummyVectorEnv):
+class FollowerVectorEnv(DummyVectorEnv):  # collect(n_episode=k): k a multiple of N
     def __init__(self, par_envs, seed):  # env e is seeded with seed + e at its first reset
-        self.par, self.ags, self.n = par_envs, par_envs[0].possible_agents, par_envs[0].n
+        self.par, self.ags = par_envs, par_envs[0].possible_agents
+        self.n = len(self.ags)
         slot = gym.Env()  # carries one follower's spaces, for Tianshou's attribute lookups
         slot.observation_space = par_envs[0].observation_space(self.ags[0])
         slot.action_space = par_envs[0].action_space(self.ags[0])

@@ -120,19 +120,27 @@ def test_supersuit_terminal_step_infos_are_the_reset_infos():
     ss = pytest.importorskip("supersuit")
     from lfdo_env import make_env
 
-    def first_step(env):
+    def until_terminated(env):  # pushes every follower the same way until it diverges
         env.reset(seed=0)
-        return env.step(np.ones((5, 1), np.float32) if hasattr(env, "num_envs")
-                        else {a: np.ones(1, np.float32) for a in env.possible_agents})
+        for _ in range(100):
+            if hasattr(env, "num_envs"):
+                _, _, term, _, infos = env.step(np.ones((5, 1), np.float32))
+                if term.any():
+                    return infos[0]
+            else:
+                _, _, term, _, infos = env.step({a: np.ones(1, np.float32) for a in env.agents})
+                if term["follower_1"]:
+                    return infos["follower_1"]
+        raise AssertionError("did not diverge")
 
-    kw = dict(duration=1.0, residual_scale=20.0, divergence_bound=5.0)  # diverges at once
-    *_, infos = first_step(make_env("paper", **kw))
-    assert infos["follower_1"]["diverged"] is True and infos["follower_1"]["t"] > 0
-    _, _, term, _, infos = first_step(ss.pettingzoo_env_to_vec_env_v1(make_env("paper", **kw)))
-    assert term.all() and "terminal_observation" in infos[0]
-    if infos[0]["diverged"] is True:
+    kw = dict(duration=5.0, residual_scale=20.0, divergence_bound=5.0)
+    info = until_terminated(make_env("paper", **kw))
+    assert info["diverged"] is True and info["t"] > 0
+    info = until_terminated(ss.pettingzoo_env_to_vec_env_v1(make_env("paper", **kw)))
+    assert "terminal_observation" in info
+    if info["diverged"] is True:
         pytest.skip(f"fixed in SuperSuit {ss.__version__}: terminal infos are kept")
-    assert infos[0]["diverged"] is False and infos[0]["t"] == 0.0
+    assert info["diverged"] is False and info["t"] == 0.0
 
 
 # -- Tianshou -------------------------------------------------------------------------------

@@ -195,18 +195,22 @@ def bench_ppo(num_envs: int = 16, timesteps: int = 200_000) -> None:
           f"ParallelEnv: {theirs / 1e3:.1f} k steps/s; ratio {ours / theirs:.2f}")
 
 
-def _torchrl_rates(env, steps: int, episode: int):
+def _torchrl_rates(env, steps: int, episode: int, skip: int):
     """``(stepping, with_resets)`` agent-steps/s of a batched TorchRL env, random actions.
 
-    Stepping: ``env.rollout(steps)`` from a fresh reset (the reset not timed), no episode
-    ending inside the window. With resets: the time of one reset of every env (as when
-    they all end together) spread over ``episode`` steps and added.
+    Stepping: ``env.rollout(steps)`` after a fresh reset and ``skip`` untimed steps (the
+    first ~100 steps of an lfdo episode cost ~1.7x the later ones: observer transients),
+    no episode ending inside the window. With resets: the time of one reset of every env
+    (as when they all end together) spread over ``episode`` steps and added.
     """
     group = next(iter(env.group_map))
     n = env.batch_size[0] * env.full_action_spec[group, "action"].shape[1]
     t = time.perf_counter()
     td = env.reset()
     reset = time.perf_counter() - t
+    if skip:
+        td = env.rollout(skip, break_when_any_done=False, auto_reset=False, tensordict=td)
+        td = td[..., -1]["next"]
     t = time.perf_counter()
     env.rollout(steps, break_when_any_done=False, auto_reset=False, tensordict=td)
     step = (time.perf_counter() - t) / steps
@@ -223,11 +227,11 @@ def bench_torchrl(num_envs: int = 1024, steps: int = 100, vmas_steps: int = 30,
     from lfdo_env import make_torchrl_env
 
     torch.manual_seed(0)
-    envs = {}  # name: (env, steps, episode length)
+    envs = {}  # name: (env, steps, episode length, untimed steps after the reset)
     for family in (None, "train"):
         env = make_torchrl_env("paper", num_envs=num_envs, family=family, seed=0)
         name = "paper scenario" if family is None else f"family {family}"
-        envs[name] = (env, steps, int(env.core.n_steps[0]))
+        envs[name] = (env, steps, int(env.core.n_steps[0]), 200)
     try:
         from torchrl.envs.libs.vmas import VmasEnv
         import vmas  # noqa: F401
@@ -236,20 +240,21 @@ def bench_torchrl(num_envs: int = 1024, steps: int = 100, vmas_steps: int = 30,
     else:  # BenchMARL's navigation episodes: 100 steps
         vmas_env = VmasEnv("navigation", num_envs=num_envs, n_agents=5, continuous_actions=True,
                            max_steps=vmas_episode, device="cpu", seed=0)
-        envs["VMAS"] = (vmas_env, vmas_steps, vmas_episode)
+        envs["VMAS"] = (vmas_env, vmas_steps, vmas_episode, vmas_steps)
     best = {name: np.zeros(2) for name in envs}
-    for env, _, _ in envs.values():
+    for env, *_ in envs.values():
         env.rollout(3, break_when_any_done=False)  # warm-up
     for _ in range(repeat):
-        for name, (env, n_steps, episode) in envs.items():
-            best[name] = np.maximum(best[name], _torchrl_rates(env, n_steps, episode))
-    for name, (env, _, episode) in envs.items():
+        for name, (env, n_steps, episode, skip) in envs.items():
+            best[name] = np.maximum(best[name], _torchrl_rates(env, n_steps, episode, skip))
+    for name, (env, _, episode, skip) in envs.items():
         if name == "VMAS":
             continue
         stepping, rate = best[name]
         line = (f"[torchrl] make_torchrl_env ({num_envs} envs x {env.n_agents} followers, "
                 f"{name}): {stepping / 1e6:.2f} M agent-steps/s stepping, {rate / 1e6:.2f} M "
-                f"with a reset of all envs every {episode} steps")
+                f"with a reset of all envs every {episode} steps (window: steps {skip}-"
+                f"{skip + steps} of the episode)")
         if vmas_env is None:
             print(line + "; vmas not installed, no side-by-side")
         else:

@@ -182,7 +182,7 @@ def test_tianshou_follower_vector_env_matches_the_parallel_env():
     assert np.array_equal(obs, np.stack([o[agents[i - 5]] for i in ids]))
     assert np.array_equal(rew, [r[agents[i - 5]] for i in ids])
     assert not term.any() and not trunc.any() and infos[0]["t"] > 0
-    with pytest.raises(AssertionError, match="whole envs"):
+    with pytest.raises(ValueError, match="^id: FollowerVectorEnv steps and resets whole environments"):
         venv.step(act[:2], [0, 1])  # followers of an env cannot step apart
 
 

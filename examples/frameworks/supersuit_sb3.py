@@ -20,28 +20,9 @@ import sys
 import numpy as np
 import supersuit as ss
 from stable_baselines3 import PPO
-from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
 
 from lfdo_env import make_env
-
-
-class SeededSB3VecEnv(SB3VecEnvWrapper):
-    _next_seed = None
-
-    def seed(self, seed=None):
-        self._next_seed = seed
-        return [None if seed is None else seed + i for i in range(self.num_envs)]
-
-    def reset(self, seed=None, options=None):
-        seed, self._next_seed = (self._next_seed if seed is None else seed), None
-        obs, self.reset_infos = self.venv.reset(seed=seed, options=options)
-        return obs
-
-    def step_wait(self):
-        obs, rew, term, trunc, infos = self.venv.step_wait()
-        for info, te, tr in zip(infos, term, trunc):
-            info["TimeLimit.truncated"] = bool(tr and not te)
-        return obs, rew, np.logical_or(term, trunc), infos
+from lfdo_env.integrations.supersuit import SeededSB3VecEnv
 
 
 if __name__ == "__main__":

@@ -13,53 +13,19 @@ Tianshou vector env (slot e*N+i: follower i+1 of env e; an env's followers step 
 """
 import sys
 
-import gymnasium as gym
 import numpy as np
 import torch
 from tianshou.algorithm import PPO
 from tianshou.algorithm.modelfree.reinforce import ProbabilisticActorPolicy
 from tianshou.algorithm.optim import AdamOptimizerFactory
 from tianshou.data import Collector, VectorReplayBuffer
-from tianshou.env import DummyVectorEnv
 from tianshou.trainer import OnPolicyTrainerParams
 from tianshou.utils.net.common import Net
 from tianshou.utils.net.continuous import ContinuousActorProbabilistic, ContinuousCritic
 from torch.distributions import Independent, Normal
 
 from lfdo_env import make_env
-
-
-class FollowerVectorEnv(DummyVectorEnv):  # collect(n_episode=k): k a multiple of N
-    def __init__(self, par_envs, seed):  # env e is seeded with seed + e at its first reset
-        self.par, self.ags = par_envs, par_envs[0].possible_agents
-        self.n = len(self.ags)
-        slot = gym.Env()  # carries one follower's spaces, for Tianshou's attribute lookups
-        slot.observation_space = par_envs[0].observation_space(self.ags[0])
-        slot.action_space = par_envs[0].action_space(self.ags[0])
-        super().__init__([lambda: slot] * (len(par_envs) * self.n))
-        self.seeds = [seed + e for e in range(len(par_envs))]
-
-    def _gather(self, ids, one):  # one(e): per-follower tuples of env e
-        envs = sorted({i // self.n for i in ids})
-        assert sorted(ids) == [e * self.n + i for e in envs for i in range(self.n)], "whole envs"
-        out = {e: one(e) for e in envs}
-        return tuple(np.array(c) for c in zip(*(out[i // self.n][i % self.n] for i in ids)))
-
-    def reset(self, env_id=None, **kwargs):
-        def one(e):
-            (obs, info), self.seeds[e] = self.par[e].reset(seed=self.seeds[e]), None
-            return [(obs[a], info[a]) for a in self.ags]
-        return self._gather([int(i) for i in self._wrap_id(env_id)], one)
-
-    def step(self, action, id=None):
-        ids = [int(i) for i in self._wrap_id(id)]
-        act = dict(zip(ids, action))
-
-        def one(e):
-            o, r, te, tr, inf = self.par[e].step({a: act[e * self.n + i]
-                                                  for i, a in enumerate(self.ags)})
-            return [(o[a], r[a], te[a], tr[a], inf[a]) for a in self.ags]
-        return self._gather(ids, one)
+from lfdo_env.integrations.tianshou import FollowerVectorEnv
 
 
 if __name__ == "__main__":

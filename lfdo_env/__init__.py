@@ -18,21 +18,24 @@ __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario",
            "load_policy", "LearnedPolicy", "leader_follower_v0", "set_threads", "__version__"]
 
 
+_LAZY = {
+    # name: (module in lfdo_env.envs, what it needs, extra): imported on first use
+    "make_vec_env": ("vec_env", "stable-baselines3", "sb3"),
+    "LeaderFollowerVecEnv": ("vec_env", "stable-baselines3", "sb3"),
+    "make_torchrl_env": ("torchrl_env", "torchrl and tensordict", "torchrl"),
+    "LeaderFollowerTorchRLEnv": ("torchrl_env", "torchrl and tensordict", "torchrl"),
+}
+
+
 def __getattr__(name):
-    # The SB3 vector env needs stable-baselines3 (the [sb3] extra): import it on first use.
-    if name in ("make_vec_env", "LeaderFollowerVecEnv"):
-        try:
-            from .envs import vec_env
-        except ImportError as exc:
-            raise ImportError(f"lfdo_env.{name} needs stable-baselines3: pip install "
-                              f"'lfdo_env[sb3]' ({exc})") from None
-        return getattr(vec_env, name)
-    # The TorchRL env needs torchrl and tensordict (the [torchrl] extra): import on first use.
-    if name in ("make_torchrl_env", "LeaderFollowerTorchRLEnv"):
-        try:
-            from .envs import torchrl_env
-        except ImportError as exc:
-            raise ImportError(f"lfdo_env.{name} needs torchrl and tensordict: pip install "
-                              f"'lfdo_env[torchrl]' ({exc})") from None
-        return getattr(torchrl_env, name)
-    raise AttributeError(f"module 'lfdo_env' has no attribute {name!r}")
+    if name not in _LAZY:
+        raise AttributeError(f"module 'lfdo_env' has no attribute {name!r}")
+    module, needs, extra = _LAZY[name]
+    import importlib
+
+    try:
+        mod = importlib.import_module(f".envs.{module}", __name__)
+    except ImportError as exc:
+        raise ImportError(f"lfdo_env.{name} needs {needs}: pip install 'lfdo_env[{extra}]' "
+                          f"({exc})") from None
+    return getattr(mod, name)

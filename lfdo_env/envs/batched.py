@@ -29,7 +29,8 @@ import numpy as np
 
 from ..core.system import Batch, Instance
 from ..core.system import instantiate as _instantiate
-from ..errors import FLOAT32_SAFE, ConfigError, check_int
+from ..core import kernel as kn
+from ..errors import FLOAT32_SAFE, ConfigError, check_int, check_positive
 from . import features as ft
 from .parallel import LeaderFollowerParallelEnv
 
@@ -75,6 +76,11 @@ class BatchedEnv:
         The scenario of each environment's current episode.
     n_steps : ndarray (E,)
         Control steps of each current episode.
+    fixed_scenarios : list of Scenario or None
+        Per environment, the scenario its resets play instead of a family/base draw
+        (:meth:`set_scenario`); None: draw.
+    residual_scales : ndarray (E,)
+        Each environment's ``residual_scale`` (:meth:`set_residual_scale`).
     """
 
     def __init__(self, scenario="paper", num_envs: int = 8, seed: int | None = None, **kwargs):
@@ -89,6 +95,8 @@ class BatchedEnv:
         # Unseeded environments draw from fresh entropy; seeds take effect through seed()
         # or reset(seeds), each reseeding the environments' RNGs before their next draw.
         self._rngs = [np.random.default_rng() for _ in range(E)]
+        self.fixed_scenarios = [None] * E
+        self._gains = [None] * E  # per env: None or {"k": ..., "l": ...} set by set_gain
         self.scenarios = [self._draw(e) for e in range(E)]
         self.batch = Batch([instantiate(s, self._rngs[e]) for e, s in enumerate(self.scenarios)],
                            controller=proto.controller, alpha=proto.alpha)
@@ -98,7 +106,10 @@ class BatchedEnv:
         self.obs_dim = self.feats.obs_dim
         self.state_dim = self.feats.state_dim()
         self.act_hi = proto._act_hi
+        # a scalar until set_residual_scale makes it per environment, (E, 1, 1): the same
+        # products either way, so a batch where nothing was set steps bitwise as before
         self.act_scale = proto._act_scale
+        self.residual_scales = np.full(E, proto.residual_scale)
         self.n_steps = np.array([s.n_steps for s in self.scenarios])
         self._offset = np.zeros((E, self.n, self.dim))
         if seed is not None:
@@ -128,6 +139,9 @@ class BatchedEnv:
 
     # -- episodes -----------------------------------------------------------------------
     def _draw(self, e: int):
+        fixed = self.fixed_scenarios[e]
+        if fixed is not None:
+            return fixed
         if self.family is None:
             return self.base_scenario
         return self.family.sample(self._rngs[e], self.base_scenario)
@@ -138,6 +152,8 @@ class BatchedEnv:
         ...})`` of the parallel env); call :meth:`compute` (or use :meth:`reset_envs`)
         before reading."""
         sc = self._draw(e) if override is None else override
+        if self._gains[e]:
+            sc = sc.replace(**self._gains[e])
         self.scenarios[e] = sc
         self.batch.set_instance(e, instantiate(sc, self._rngs[e]))
         self.feats.refresh(e)
@@ -162,6 +178,74 @@ class BatchedEnv:
 
     def compute(self) -> None:
         self.feats.compute()
+
+    # -- per-environment settings ---------------------------------------------------------
+    def _env(self, e) -> int:
+        return check_int("env", e, 0, self.E - 1)
+
+    def set_gain(self, e: int, name: str, value) -> None:
+        """Set environment ``e``'s control gain ``k`` or observer gain ``l`` (``name``) to
+        ``value`` (positive finite), from its next step on and for its later episodes
+        (applied over every scenario it draws or is given); ``None`` returns to the
+        scenario's own gain from the next reset.
+
+        Before the episode's first step the episode restarts from its initial state with
+        the new gain: exactly ``make_env(..., k=value)`` reset with the same seed. Later,
+        the gain changes in the running system; a new ``l`` keeps the observer's current
+        estimate (``hat f_i`` in first order, ``hat v_i`` in second order, ``z + l x_i``)
+        continuous by shifting its internal state ``z``.
+        """
+        if name not in ("k", "l"):
+            raise ConfigError(f"{name}: not a gain; set_gain sets 'k' or 'l'")
+        e = self._env(e)
+        if value is None:
+            if self._gains[e]:
+                self._gains[e] = {g: v for g, v in self._gains[e].items() if g != name} or None
+            return
+        v = check_positive(name, value)
+        self._gains[e] = {**(self._gains[e] or {}), name: v}
+        b = self.batch
+        old = b.instances[e].scenario
+        sc = self.scenarios[e].replace(**{name: v})
+        self.scenarios[e] = sc
+        inst = dataclasses.replace(b.instances[e], scenario=sc)
+        if b.step_idx[e] == 0:
+            b.set_instance(e, inst)  # same drawn signals and initial state, new gain
+        else:
+            if name == "l":
+                z = b.slices["zf" if b.order == 1 else "zv"]
+                b.y[e, z] += (old.l - v) * b.y[e, b.slices["x"]]
+            b.cfg[e, kn.CFG_K if name == "k" else kn.CFG_L] = v
+            b.instances[e] = inst
+            b._observe_slot(e)  # u_ref at the current time with the new gain
+        self.feats.refresh(e)
+        self.feats.compute()
+
+    def set_residual_scale(self, e: int, value) -> None:
+        """Set environment ``e``'s ``residual_scale`` (positive finite) from its next step
+        on; in direct mode it is recorded but, as in ``make_env``, scales nothing."""
+        e = self._env(e)
+        v = check_positive("residual_scale", value)
+        self.residual_scales[e] = v
+        if self.control == "residual":
+            if np.ndim(self.act_scale) == 0:
+                self.act_scale = np.full((self.E, 1, 1), float(self.act_scale))
+            self.act_scale[e] = v
+
+    def set_scenario(self, e: int, scenario) -> None:
+        """Make environment ``e``'s resets play ``scenario`` (a Scenario or a registered
+        name, compatible as for ``reset(options={"scenario": ...})``) from its next reset
+        on, instead of drawing from the family; ``None`` returns to the draws."""
+        e = self._env(e)
+        if scenario is None:
+            self.fixed_scenarios[e] = None
+            return
+        try:
+            sc = self.prototype._option_scenario({"scenario": scenario})
+        except ConfigError as exc:
+            msg = str(exc).removeprefix('options["scenario"]: ').removeprefix("scenario: ")
+            raise ConfigError(f"scenario: {msg}") from None
+        self.fixed_scenarios[e] = sc
 
     def check_actions(self, actions, name: str = "actions") -> np.ndarray:
         """``actions`` as float64 ``(E, N, dim)``; a :class:`ConfigError` naming ``name``

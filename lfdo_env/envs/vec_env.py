@@ -18,9 +18,18 @@ SB3 contract, as ``DummyVecEnv`` honours it:
   observation returned in ``obs``.
 - ``seed(s)`` (inherited) sets slot seeds ``s + idx``; environment ``e`` is seeded with
   the seed of its first slot, ``s + e * N``, at the next ``reset()``.
-- ``get_attr`` / ``set_attr`` / ``env_method`` act on per-slot views that know
-  ``env_index``, ``agent`` and ``scenario`` and fall back to the shared options
-  (``control``, ``residual_scale``, ``render_mode``, ...).
+- ``get_attr`` / ``set_attr`` / ``env_method`` act on per-slot views of the slot's
+  stepped environment ``e``: reading ``scenario``, ``t``, ``k``, ``l``, ``tau``,
+  ``residual_scale``, ``render_mode``, ``agent``, ``env_index``, the shared read-only
+  options (``control``, ``family``, ``u_max``, reward weights, spaces, ...) and what the
+  user stored on the slot; unknown names raise ``AttributeError``. ``set_attr`` of
+  ``k``, ``l``, ``residual_scale`` (from the next step) or ``scenario`` (from the next
+  reset, until set back to ``None``) changes the slot's ENVIRONMENT, so all N slots of
+  that environment; other names are stored on the slot. ``env_method`` calls
+  ``get_wrapper_attr``, ``state`` and ``render`` (``reset`` is refused: SB3 resets all).
+- ``make_vec_env(..., render_mode="rgb_array")`` records each environment's episode, and
+  ``get_images()`` / ``render()`` draw it as the parallel env's ``render()`` does (one
+  image per environment, shared by its slots); without it they raise.
 """
 
 from __future__ import annotations
@@ -33,14 +42,40 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from ..core import kernel as kn
 from ..errors import ConfigError, check_array
 from .batched import MAX_NUM_ENVS, BatchedEnv  # noqa: F401  (MAX_NUM_ENVS: was defined here)
+from .parallel import draw
+
+
+_SHARED = ("control", "family", "base_scenario", "controller", "u_max", "w_pos", "w_vel",
+           "w_u", "shared_reward", "obs_scale", "divergence_bound", "observation_space",
+           "action_space", "metadata", "possible_agents", "n", "dim", "order")
+"""Read-only options that are the same for every environment (and so every slot)."""
+_ENV_ATTRS = ("scenario", "t", "k", "l", "tau", "residual_scale", "render_mode", "agent",
+              "env_index")
+"""What a slot reads from its own environment (or knows of itself)."""
+_WRITABLE = ("k", "l", "residual_scale", "scenario")
+"""Attributes of the slot's environment that ``set_attr`` changes (for all its slots)."""
+_METHODS = ("get_wrapper_attr", "render", "state")
+
+
+class _Picture:
+    """What :func:`~lfdo_env.envs.parallel.draw` reads of an env, for environment ``e``."""
+
+    def __init__(self, vec: "LeaderFollowerVecEnv", e: int):
+        self._history = vec._hist[e]
+        self.dim = vec.dim
+        self.scenario = vec.scenarios[e]
+        self.batch = None  # draw reads it only without history, which never happens here
 
 
 class _Slot:
-    """The view of one SB3 slot (one follower of one environment)."""
+    """The view of one SB3 slot (one follower of one environment) on its stepped
+    environment; what users set on it with ``set_attr`` (other than the environment's
+    attributes) lives in ``user``."""
 
     def __init__(self, vec: "LeaderFollowerVecEnv", index: int):
         self._vec = vec
         self.index = index
+        self.user: dict = {}
 
     @property
     def env_index(self) -> int:
@@ -54,13 +89,71 @@ class _Slot:
     def scenario(self):
         return self._vec.scenarios[self.env_index]
 
+    def read(self, name: str):
+        vec, e = self._vec, self.env_index
+        core = vec.core
+        if name in ("env_index", "agent", "scenario"):
+            return getattr(self, name)
+        if name == "t":
+            return float(core.batch.t[e])
+        if name in ("k", "l"):
+            return float(core.batch.cfg[e, kn.CFG_K if name == "k" else kn.CFG_L])
+        if name == "tau":
+            return core.batch.tau[e].copy()
+        if name == "residual_scale":
+            return float(core.residual_scales[e])
+        if name == "render_mode":
+            return vec.prototype.render_mode
+        if name in self.user:
+            return self.user[name]
+        if name in _SHARED:
+            return vec._shared(name)
+        raise AttributeError(f"{name}: slot {self.index} (env {e}, {self.agent}) has no "
+                             f"attribute {name!r}; slots read {list(_ENV_ATTRS)}, the shared "
+                             f"options {list(_SHARED)} and what set_attr stored on them")
+
+    def write(self, name: str, value) -> None:
+        core, e = self._vec.core, self.env_index
+        if name in ("k", "l"):
+            core.set_gain(e, name, value)
+        elif name == "residual_scale":
+            core.set_residual_scale(e, value)
+        elif name == "scenario":
+            core.set_scenario(e, value)
+        elif name in _ENV_ATTRS or name in _SHARED:
+            raise AttributeError(f"{name}: read-only; set_attr changes {list(_WRITABLE)} of a "
+                                 "slot's environment, other names are stored on the slot")
+        else:
+            self.user[name] = value
+
+    # -- methods (env_method) ------------------------------------------------------------
     def get_wrapper_attr(self, name: str):
-        return getattr(self, name)
+        return self.read(name)
+
+    def render(self):
+        return self._vec._image(self.env_index)
+
+    def state(self) -> np.ndarray:
+        """The global state of the slot's environment, as ``make_env(...).state()``."""
+        return self._vec._states()[self.env_index].astype(np.float32)
+
+    def reset(self, *args, **kwargs):
+        raise ConfigError("reset: an SB3 VecEnv resets all its environments together (and "
+                          "each one when its episode ends); call venv.reset(), or "
+                          "set_attr('scenario', ...) to choose an environment's next episode")
+
+    def call(self, name: str, args, kwargs):
+        if name in _METHODS or name == "reset":
+            return getattr(self, name)(*args, **kwargs)
+        if name in self.user and callable(self.user[name]):
+            return self.user[name](*args, **kwargs)
+        raise AttributeError(f"{name}: slot {self.index} has no method {name!r}; env_method "
+                             f"calls {list(_METHODS)} (and callables stored with set_attr)")
 
     def __getattr__(self, name: str):
         if name.startswith("_"):
             raise AttributeError(name)
-        return getattr(self._vec.prototype, name)
+        return self.read(name)
 
 
 class LeaderFollowerVecEnv(VecEnv):
@@ -76,6 +169,14 @@ class LeaderFollowerVecEnv(VecEnv):
         # BatchedEnv's, shared with the TorchRL env; this class only speaks SB3.
         self.core = BatchedEnv(scenario, num_envs, **kwargs)
         proto = self.core.prototype
+        if proto.render_mode not in (None, "rgb_array"):
+            raise ConfigError(f"render_mode: make_vec_env takes None or 'rgb_array', got "
+                              f"{proto.render_mode!r} (SB3's render(mode='human') shows the "
+                              "rgb_array images)")
+        # each environment's episode so far, (t, x0, x) per step, for get_images(); only
+        # recorded with a render_mode, so that training pays nothing for it
+        self._hist = None if proto.render_mode is None else [[] for _ in range(self.core.E)]
+        self._cache = None  # results shared by the slots within one env_method/get_images
         self.prototype = proto
         self.n, self.dim, self.E = self.core.n, self.core.dim, self.core.E
         self.control, self.family = self.core.control, self.core.family
@@ -119,6 +220,8 @@ class LeaderFollowerVecEnv(VecEnv):
         self._reset_seeds()
         self._reset_options()
         self.reset_infos = [{} for _ in range(self.num_envs)]
+        if self._hist is not None:
+            self._hist = [[self._snapshot(e)] for e in range(self.E)]
         return self._obs()
 
     def _obs(self) -> np.ndarray:
@@ -145,6 +248,9 @@ class LeaderFollowerVecEnv(VecEnv):
         a = self._actions.reshape(self.E, self.n, self.dim)
         self._actions = None
         _, rew, terminated, truncated = self.core.step(a)
+        if self._hist is not None:
+            for e in range(self.E):
+                self._hist[e].append(self._snapshot(e))
         obs = self._obs()
         rewards = rew.reshape(-1).astype(np.float32)
         ended = terminated | truncated
@@ -162,6 +268,9 @@ class LeaderFollowerVecEnv(VecEnv):
             fresh = self._obs()
             rows = np.repeat(ended, self.n)
             obs[rows] = fresh[rows]
+            if self._hist is not None:
+                for e in finished:
+                    self._hist[e] = [self._snapshot(e)]
         return obs, rewards, dones, infos
 
     # -- the paper's controller as a policy ------------------------------------------------
@@ -182,14 +291,81 @@ class LeaderFollowerVecEnv(VecEnv):
         return [self._slots[int(i)] for i in indices]
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return [getattr(s, attr_name) for s in self._targets(indices)]
+        """Per slot: its environment's ``scenario``, ``t``, ``k``, ``l``, ``tau``,
+        ``residual_scale`` and ``render_mode``, its ``agent`` and ``env_index``, what
+        ``set_attr`` stored on it, or a shared read-only option (``control``, ``family``,
+        ``u_max``, ``w_pos``, ...); anything else raises an ``AttributeError`` naming it."""
+        return [s.read(attr_name) for s in self._targets(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        """``k``, ``l`` (gains, from the next step on), ``residual_scale`` (from the next
+        step on) and ``scenario`` (played from the next reset on; ``None``: back to the
+        family or base scenario) belong to the slot's ENVIRONMENT: setting them through
+        any of its slots changes it for all N slots of that environment (see
+        :meth:`BatchedEnv.set_gain`, ``set_residual_scale``, ``set_scenario``). Other
+        read-only names are refused; any other name is stored on the slot itself."""
         for s in self._targets(indices):
-            setattr(s, attr_name, value)
+            s.write(attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
-        return [getattr(s, method_name)(*method_args, **method_kwargs) for s in self._targets(indices)]
+        """Per slot, on its stepped environment: ``get_wrapper_attr(name)`` (as
+        ``get_attr``), ``render()`` (its environment's image, needs
+        ``render_mode="rgb_array"``), ``state()`` (its environment's global state, as
+        ``make_env(...).state()``). ``reset`` is refused (SB3 resets all environments);
+        unknown methods raise an ``AttributeError`` naming them."""
+        targets = self._targets(indices)
+        self._cache = {}
+        try:
+            return [s.call(method_name, method_args, method_kwargs) for s in targets]
+        finally:
+            self._cache = None
+
+    # -- per-environment results, shared by its slots -----------------------------------
+    def _shared(self, name: str):
+        if name in ("observation_space", "action_space"):
+            return getattr(self, name)
+        if name in ("w_pos", "w_vel", "w_u", "shared_reward", "obs_scale"):
+            return getattr(self.prototype.feats, name)
+        return getattr(self.prototype, name)
+
+    def _cached(self, key, make):
+        if self._cache is None:
+            return make()
+        if key not in self._cache:
+            self._cache[key] = make()
+        return self._cache[key]
+
+    def _states(self) -> np.ndarray:
+        return self._cached("state", self.core.state)
+
+    def _snapshot(self, e: int) -> tuple:
+        b = self.batch
+        return (float(b.t[e]), b.block("x0")[e].copy(), b.block("x")[e].copy())
+
+    def _image(self, e: int) -> np.ndarray:
+        if self._hist is None:
+            raise ConfigError("render: this VecEnv records no images; pass "
+                              "render_mode='rgb_array' to make_vec_env")
+        return self._cached(("image", e), lambda: draw(_Picture(self, e), None))
+
+    def render(self, mode: str | None = None):
+        """SB3's ``render``: the tiled :meth:`get_images` (``rgb_array``; ``mode="human"``
+        shows them with OpenCV). Needs ``render_mode="rgb_array"``."""
+        if self._hist is None:
+            self._image(0)  # raises: no render_mode
+        return super().render(mode)
+
+    def get_images(self) -> list[np.ndarray]:
+        """One RGB array (H, W, 3) uint8 per slot: its environment's episode so far, drawn
+        as ``make_env(..., render_mode="rgb_array").render()`` draws it (the N slots of an
+        environment share one array). Needs ``render_mode="rgb_array"``."""
+        if self._hist is None:
+            self._image(0)  # raises: no render_mode
+        self._cache = {}
+        try:
+            return [self._image(s.env_index) for s in self._slots]
+        finally:
+            self._cache = None
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
         return [False for _ in self._targets(indices)]

@@ -298,7 +298,8 @@ class LeaderFollowerVecEnv(VecEnv):
         return [s.read(attr_name) for s in self._targets(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        """``k``, ``l`` (gains, from the next step on), ``residual_scale`` (from the next
+        """``k``, ``l`` (gains, from the next step on and over later episodes; ``None``:
+        the scenario's own gain from the next reset), ``residual_scale`` (from the next
         step on) and ``scenario`` (played from the next reset on; ``None``: back to the
         family or base scenario) belong to the slot's ENVIRONMENT: setting them through
         any of its slots changes it for all N slots of that environment (see

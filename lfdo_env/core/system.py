@@ -117,6 +117,7 @@ class Batch:
         self.tau = np.zeros((self.E, self.n))
         self.cfg = np.zeros((self.E, kn.N_CFG))
         self.instances = [None] * self.E
+        self._callable: list = []
         self._alloc_graph(1)
         self._alloc_signals(0, 0)
         for e, inst in enumerate(instances):
@@ -177,8 +178,13 @@ class Batch:
         if n_sin > self.n_sin or n_step > self.n_step:
             self._alloc_signals(max(n_sin, self.n_sin), max(n_step, self.n_step))
         self.sig[e] = sg.pack(list(inst.signals), self.dim, self.n_sin, self.n_step)
-        self._callable = [i for i, inst_ in enumerate(self.instances)
-                          if inst_ is not None and inst_.has_callables]
+        # slots with user callables (their signals are tabulated in Python), kept sorted and
+        # updated for this slot only: resetting every slot stays O(E), not O(E^2)
+        if inst.has_callables:
+            if e not in self._callable:
+                self._callable = sorted(self._callable + [e])
+        elif e in self._callable:
+            self._callable = [i for i in self._callable if i != e]
         self.reset_state(e)
 
     def reset_state(self, e: int) -> None:

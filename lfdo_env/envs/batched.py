@@ -23,31 +23,14 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
-from functools import cached_property
 
 import numpy as np
 
-from ..core.system import Batch, Instance
-from ..core.system import instantiate as _instantiate
+from ..core.system import Batch, instantiate
 from ..core import kernel as kn
 from ..errors import FLOAT32_SAFE, ConfigError, check_int, check_positive
 from . import features as ft
 from .parallel import LeaderFollowerParallelEnv
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class _Instance(Instance):
-    """An :class:`Instance` that computes ``has_callables`` once: ``Batch.set_instance``
-    re-reads it for every slot at each call, which made resetting all E slots O(E^2)."""
-
-    @cached_property
-    def has_callables(self) -> bool:
-        return Instance.has_callables.fget(self)
-
-
-def instantiate(scenario, rng) -> Instance:
-    inst = _instantiate(scenario, rng)
-    return _Instance(**{f.name: getattr(inst, f.name) for f in dataclasses.fields(Instance)})
 
 
 MAX_NUM_ENVS = 1 << 20

@@ -92,10 +92,9 @@ class Batch:
     def __init__(self, instances: list, controller: str = "reference", alpha: float = 1.0):
         if not instances:
             raise ConfigError("instances: need at least one environment")
-        kernels = [kn.observe, kn.advance_serial]
+        announce_compile([kn.observe, kn.advance_serial])
         if len(instances) >= kn.PARALLEL_MIN_ENVS:
-            kernels.append(kn.advance_parallel)
-        announce_compile(kernels)
+            announce_compile([kn.advance_parallel], "the threaded batch kernel")
         s0 = instances[0].scenario
         self.order, self.n, self.dim = s0.order, instances[0].graph.n, s0.dim
         self.dt, self.substeps, self.observer_substeps = s0.dt, s0.substeps, s0.observer_substeps

@@ -179,3 +179,17 @@ def test_set_threads_leaves_results_unchanged_and_checks_its_argument():
                 L.set_threads(bad)
     finally:
         kn.set_threads(before)
+
+
+def test_first_use_says_it_compiles_once_and_a_cached_start_is_silent(tmp_path):
+    code = ("import lfdo_env as L; env = L.make_env('paper', duration=0.1); env.reset(seed=0); "
+            "env.step({a: env.action_space(a).sample() for a in env.agents})")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("NUMBA_DISABLE_JIT", None)
+    runs = [subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                           timeout=600) for _ in range(2)]
+    assert all(r.returncode == 0 for r in runs), runs[0].stderr[-2000:]
+    said = [line for line in runs[0].stderr.splitlines() if "compiling" in line]
+    assert said == ["lfdo_env: compiling the simulation kernels with numba (first use after "
+                    "installing or upgrading; a few seconds, cached for later runs)"]
+    assert "compiling" not in runs[1].stderr

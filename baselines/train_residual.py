@@ -122,8 +122,13 @@ def parse_args(argv=None) -> Args:
     doc = {}
     src = Path(__file__).read_text().split("class Args:")[1].split("\n\n\n")[0].splitlines()
     for i, line in enumerate(src):
-        if ":" in line and "=" in line and i + 1 < len(src) and '"""' in src[i + 1]:
-            doc[line.split(":")[0].strip()] = src[i + 1].strip().strip('"')
+        if ":" in line and "=" in line and i + 1 < len(src) and src[i + 1].strip().startswith('"""'):
+            text = []  # the field's docstring, which may run over several lines
+            for nxt in src[i + 1:]:
+                text.append(nxt.strip().strip('"'))
+                if nxt.rstrip().endswith('"""') and (len(text) > 1 or nxt.count('"""') == 2):
+                    break
+            doc[line.split(":")[0].strip()] = " ".join(t for t in text if t)
     parser = argparse.ArgumentParser(prog="lfdo-train", description=__doc__.split("\n\n")[0])
     for f in dataclasses.fields(Args):
         flag = "--" + f.name.replace("_", "-")

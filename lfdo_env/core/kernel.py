@@ -26,9 +26,35 @@ Signal channels (per environment, ``C = (2 + N) * D``): ``u0`` axes, ``f0`` axes
 
 packed as ``sig[c] = [c, r, A_1, w_1, phi_1, ..., A_M, w_M, phi_M, t_1, h_1, ..., t_P, h_P]``
 plus, for user callables, tabulated samples ``extra`` on the half-sub-step grid.
+
+The batch's arrays and batch-wide scalars travel as one bundle, :class:`Sys` (a
+``typing.NamedTuple``; numba compiles it as a tuple with attribute access), built by
+:class:`lfdo_env.core.system.Batch` and rebuilt only when it reallocates an array. With
+``E`` environments, ``S`` state floats, ``K`` neighbour slots, ``C`` channels, ``W``
+floats per channel and ``G = 2 n_obs n_sub + 1`` extra-grid points:
+
+    y (E, S)            packed states (see above), advanced in place
+    step_idx (E,) int   control steps taken (time = step_idx * dt), incremented
+    nbr_idx (E, N, K)   int neighbour indices, zero-weight padded
+    nbr_w (E, N, K)     neighbour weights a_ij (0.0 ends a row)
+    b (E, N)            leader links b_i
+    tau (E, N)          adaptive-gain rates tau_i
+    cfg (E, N_CFG)      per-environment config (CFG_* entries)
+    offset (E, N, D)    input added to alpha * u_ref, held over the step
+    sig (E, C, W)       parametric signal coefficients
+    extra (E, G, C)     tabulated callable-signal samples (zeros when unused)
+    out (E, N_OUT, N, D)  outputs at the end of the step (OUT_* rows)
+    work (E, work_size(N, D))  scratch
+    dt float, n_sub int, n_obs int, integrator int, order int, n int, dim int,
+    n_sin int, n_step int, has_extra bool   same for the whole batch
+
+Numba specialises on the fields' types, not their values: changing a scalar does not
+recompile. **To add an axis: add a field here, fill it in Batch, read it in the kernel.**
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from numba import prange
@@ -77,6 +103,35 @@ def block_slices(n: int, dim: int) -> dict:
     for b, name in enumerate(names):
         out[name] = slice(2 * dim + b * nd, 2 * dim + (b + 1) * nd)
     return out
+
+
+class Sys(NamedTuple):
+    """Everything :func:`advance` and :func:`observe` read: the batch's arrays and its
+    batch-wide scalars (field by field in the module docstring). To add an axis: add a
+    field here, fill it in Batch, read it in the kernel."""
+
+    y: np.ndarray  # (E, S)
+    step_idx: np.ndarray  # (E,) int64
+    nbr_idx: np.ndarray  # (E, N, K) int64
+    nbr_w: np.ndarray  # (E, N, K)
+    b: np.ndarray  # (E, N)
+    tau: np.ndarray  # (E, N)
+    cfg: np.ndarray  # (E, N_CFG)
+    offset: np.ndarray  # (E, N, D)
+    sig: np.ndarray  # (E, C, W)
+    extra: np.ndarray  # (E, 2 n_obs n_sub + 1, C)
+    out: np.ndarray  # (E, N_OUT, N, D)
+    work: np.ndarray  # (E, work_size(N, D))
+    dt: float
+    n_sub: int
+    n_obs: int
+    integrator: int
+    order: int
+    n: int
+    dim: int
+    n_sin: int
+    n_step: int
+    has_extra: bool
 
 
 @jit(inline="always")
@@ -428,11 +483,8 @@ def _rk4_stage_state(y, k, c, out, n, dim, y_u, hold_u0):
 
 
 @jit()
-def _advance_one(
-    y, t0, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau, cfg,
-    offset, sig, n_sin, n_step, extra, has_extra, out, work,
-):
-    """One control step of one environment; see :func:`advance`.
+def _advance_one(s_, e):
+    """One control step of environment ``e`` of the bundle ``s_``; see :func:`advance`.
 
     ``SEMI_IMPLICIT`` (default) splits the closed loop along its structure: the u0
     observer (uh, d) is driven by u0 and the neighbours' uh only, so over each RK4
@@ -444,6 +496,21 @@ def _advance_one(
 
     ``extra`` holds the callable-signal samples on the grid ``t0 + q h / (2 n_obs)``.
     """
+    dt, n_sub, n_obs, integrator = s_.dt, s_.n_sub, s_.n_obs, s_.integrator
+    order, n, dim = s_.order, s_.n, s_.dim
+    n_sin, n_step, has_extra = s_.n_sin, s_.n_step, s_.has_extra
+    y = s_.y[e]
+    t0 = s_.step_idx[e] * dt
+    nbr_idx = s_.nbr_idx[e]
+    nbr_w = s_.nbr_w[e]
+    b = s_.b[e]
+    tau = s_.tau[e]
+    cfg = s_.cfg[e]
+    offset = s_.offset[e]
+    sig = s_.sig[e]
+    extra = s_.extra[e]
+    out = s_.out[e]
+    work = s_.work[e]
     S = y.shape[0]
     C = sig.shape[0]
     nd = n * dim
@@ -625,58 +692,65 @@ def set_threads(num_threads: int) -> None:
         numba.set_num_threads(n)
 
 
-def advance(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau,
-            cfg, offset, sig, n_sin, n_step, extra, has_extra, out, work):
-    """Advance every environment of the batch by one control step ``dt``, in place.
+def advance(s_):
+    """Advance every environment of the batch bundle ``s_`` (a :class:`Sys`) by one
+    control step ``dt``, in place.
 
-    Shapes: ``y (E, S)``, ``step_idx (E,)`` int (time = step_idx * dt), ``nbr_idx`` and
-    ``nbr_w (E, N, K)``, ``b`` and ``tau (E, N)``, ``cfg (E, N_CFG)``, ``offset (E, N, D)``
-    (the input added to ``alpha * u_ref``), ``sig (E, C, W)``,
-    ``extra (E, 2 n_obs n_sub + 1, C)``, ``out (E, N_OUT, N, D)`` and
-    ``work (E, work_size(N, D))`` scratch. ``step_idx`` is incremented. Both paths run
-    the same per-environment code, so results do not depend on the batch size.
+    Fields of ``s_`` (``E`` environments, ``S`` state floats, ``K`` neighbour slots, ``C``
+    channels, ``W`` floats per channel):
+
+    - ``y (E, S)``: packed states, advanced in place;
+    - ``step_idx (E,)`` int: time = step_idx * dt; incremented;
+    - ``nbr_idx (E, N, K)`` int and ``nbr_w (E, N, K)``: neighbours, zero-weight padded;
+    - ``b (E, N)``, ``tau (E, N)``: leader links and adaptive-gain rates;
+    - ``cfg (E, N_CFG)``: gains, controller flags, alpha (``CFG_*``);
+    - ``offset (E, N, D)``: the input added to ``alpha * u_ref``;
+    - ``sig (E, C, W)``: parametric signal coefficients;
+    - ``extra (E, 2 n_obs n_sub + 1, C)``: callable-signal samples (read if ``has_extra``);
+    - ``out (E, N_OUT, N, D)``: outputs at the end of the step;
+    - ``work (E, work_size(N, D))``: scratch;
+    - scalars ``dt, n_sub, n_obs, integrator, order, n, dim, n_sin, n_step, has_extra``.
+
+    To add an axis: add a field to :class:`Sys`, fill it in Batch, read it in the kernel.
+    Both paths run the same per-environment code, so results do not depend on the batch
+    size.
     """
-    threaded = y.shape[0] >= PARALLEL_MIN_ENVS and threads() > 1
+    threaded = s_.y.shape[0] >= PARALLEL_MIN_ENVS and threads() > 1
     fn = advance_parallel if threaded else advance_serial
-    fn(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w, b, tau, cfg,
-       offset, sig, n_sin, n_step, extra, has_extra, out, work)
+    fn(s_)
 
 
 @jit(parallel=True)
-def advance_parallel(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w,
-                     b, tau, cfg, offset, sig, n_sin, n_step, extra, has_extra, out, work):
+def advance_parallel(s_):
     """:func:`advance` over numba's threads (one environment per iteration)."""
-    for e in prange(y.shape[0]):
-        _advance_one(y[e], step_idx[e] * dt, dt, n_sub, n_obs, integrator, order, n, dim,
-                     nbr_idx[e], nbr_w[e], b[e], tau[e], cfg[e], offset[e], sig[e], n_sin,
-                     n_step, extra[e], has_extra, out[e], work[e])
+    # The increment goes through a local: numba's parfor lowering drops a setitem on an
+    # array reached as ``s_.step_idx[e]`` inside the prange body (the counts stayed 0).
+    step_idx = s_.step_idx
+    for e in prange(s_.y.shape[0]):
+        _advance_one(s_, e)
         step_idx[e] += 1
 
 
 @jit()
-def advance_serial(y, step_idx, dt, n_sub, n_obs, integrator, order, n, dim, nbr_idx, nbr_w,
-                   b, tau, cfg, offset, sig, n_sin, n_step, extra, has_extra, out, work):
+def advance_serial(s_):
     """:func:`advance` on the calling thread."""
-    for e in range(y.shape[0]):
-        _advance_one(y[e], step_idx[e] * dt, dt, n_sub, n_obs, integrator, order, n, dim,
-                     nbr_idx[e], nbr_w[e], b[e], tau[e], cfg[e], offset[e], sig[e], n_sin,
-                     n_step, extra[e], has_extra, out[e], work[e])
-        step_idx[e] += 1
+    for e in range(s_.y.shape[0]):
+        _advance_one(s_, e)
+        s_.step_idx[e] += 1
 
 
 @jit()
-def observe(y, step_idx, dt, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, sig,
-            n_sin, n_step, extra0, has_extra, out):
-    """Fill ``out`` at the current time without advancing (used at reset)."""
-    E = y.shape[0]
-    S = y.shape[1]
-    for e in range(E):
-        sv = np.empty(sig.shape[1])
-        dy = np.empty(S)
-        u = np.empty((n, dim))
-        uref = np.empty((n, dim))
-        eval_signals(sig[e], n_sin, n_step, step_idx[e] * dt, extra0[e], has_extra, sv,
-                     sig.shape[1])
-        rhs(y[e], sv, order, n, dim, nbr_idx[e], nbr_w[e], b[e], tau[e], cfg[e], offset[e],
-            dy, u, uref)
-        write_outputs(y[e], order, n, dim, b[e], cfg[e], u, uref, out[e])
+def observe(s_, e):
+    """Fill ``s_.out[e]`` at environment ``e``'s current time without advancing (used at
+    reset); ``s_.extra[e, 0]`` holds its callable-signal samples at that time."""
+    n, dim = s_.n, s_.dim
+    C = s_.sig.shape[1]
+    sv = np.empty(C)
+    dy = np.empty(s_.y.shape[1])
+    u = np.empty((n, dim))
+    uref = np.empty((n, dim))
+    eval_signals(s_.sig[e], s_.n_sin, s_.n_step, s_.step_idx[e] * s_.dt, s_.extra[e, 0],
+                 s_.has_extra, sv, C)
+    rhs(s_.y[e], sv, s_.order, n, dim, s_.nbr_idx[e], s_.nbr_w[e], s_.b[e], s_.tau[e],
+        s_.cfg[e], s_.offset[e], dy, u, uref)
+    write_outputs(s_.y[e], s_.order, n, dim, s_.b[e], s_.cfg[e], u, uref, s_.out[e])

@@ -117,6 +117,7 @@ class Batch:
         self.cfg = np.zeros((self.E, kn.N_CFG))
         self.instances = [None] * self.E
         self._callable: list = []
+        self.sys = None  # the kernel's bundle (kn.Sys), built by _pack
         self._alloc_graph(1)
         self._alloc_signals(0, 0)
         for e, inst in enumerate(instances):
@@ -131,6 +132,7 @@ class Batch:
         if old_i is not None:
             self.nbr_idx[:, :, : old_i.shape[2]] = old_i
             self.nbr_w[:, :, : old_w.shape[2]] = old_w
+        self._pack()
 
     def _alloc_signals(self, n_sin: int, n_step: int):
         old = getattr(self, "sig", None)
@@ -141,6 +143,22 @@ class Batch:
                 if inst is not None:
                     self.sig[e] = sg.pack(list(inst.signals), self.dim, n_sin, n_step)
         self.extra = np.zeros((self.E, self.grid, self.C))
+        self._pack()
+
+    def _pack(self) -> None:
+        """(Re)build the kernel's bundle :class:`kn.Sys` from this batch's arrays. Called
+        whenever an array is reallocated or a batch-wide scalar changes; the bundle holds
+        the arrays themselves, so in-place writes (states, offsets, slots) need nothing."""
+        if getattr(self, "sig", None) is None:  # during __init__, before _alloc_signals
+            return
+        self.sys = kn.Sys(
+            y=self.y, step_idx=self.step_idx, nbr_idx=self.nbr_idx, nbr_w=self.nbr_w,
+            b=self.b, tau=self.tau, cfg=self.cfg, offset=self.offset, sig=self.sig,
+            extra=self.extra, out=self.out, work=self.work, dt=float(self.dt),
+            n_sub=int(self.substeps), n_obs=int(self.observer_substeps),
+            integrator=int(self.integrator), order=int(self.order), n=int(self.n),
+            dim=int(self.dim), n_sin=int(self.n_sin), n_step=int(self.n_step),
+            has_extra=bool(self._callable))
 
     def set_instance(self, e: int, inst: Instance) -> None:
         """Put ``inst`` in slot ``e`` and reset that slot's state to its initial state."""
@@ -184,6 +202,8 @@ class Batch:
                 self._callable = sorted(self._callable + [e])
         elif e in self._callable:
             self._callable = [i for i in self._callable if i != e]
+        if self.sys.has_extra != bool(self._callable):
+            self._pack()
         self.reset_state(e)
 
     def reset_state(self, e: int) -> None:
@@ -230,20 +250,13 @@ class Batch:
             self.offset[...] = offset
         if self._callable:
             self._fill_extra()
-        kn.advance(self.y, self.step_idx, self.dt, self.substeps, self.observer_substeps,
-                   self.integrator, self.order, self.n, self.dim, self.nbr_idx, self.nbr_w,
-                   self.b, self.tau, self.cfg, self.offset, self.sig, self.n_sin, self.n_step,
-                   self.extra, bool(self._callable), self.out, self.work)
+        kn.advance(self.sys)
         return self.out
 
     def _observe_slot(self, e: int) -> None:
         if self._callable:
             self._fill_extra(at_start_only=True)
-        sl = slice(e, e + 1)
-        kn.observe(self.y[sl], self.step_idx[sl], self.dt, self.order, self.n, self.dim,
-                   self.nbr_idx[sl], self.nbr_w[sl], self.b[sl], self.tau[sl], self.cfg[sl],
-                   self.offset[sl], self.sig[sl], self.n_sin, self.n_step, self.extra[sl, 0],
-                   bool(self._callable), self.out[sl])
+        kn.observe(self.sys, e)
 
     # -- views -----------------------------------------------------------------------
     @property

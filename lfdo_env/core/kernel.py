@@ -692,7 +692,7 @@ def set_threads(num_threads: int) -> None:
         numba.set_num_threads(n)
 
 
-def advance(s_):
+def advance(s_, entries=None):
     """Advance every environment of the batch bundle ``s_`` (a :class:`Sys`) by one
     control step ``dt``, in place.
 
@@ -712,12 +712,34 @@ def advance(s_):
     - scalars ``dt, n_sub, n_obs, integrator, order, n, dim, n_sin, n_step, has_extra``.
 
     To add an axis: add a field to :class:`Sys`, fill it in Batch, read it in the kernel.
-    Both paths run the same per-environment code, so results do not depend on the batch
-    size.
+
+    ``entries``, a dict the caller keeps for this bundle (and empties when it rebuilds
+    the bundle), caches the compiled entry points so that repeated calls skip numba's
+    type dispatch; None dispatches every call. Both paths run the same per-environment
+    code, so results do not depend on the batch size.
     """
     threaded = s_.y.shape[0] >= PARALLEL_MIN_ENVS and threads() > 1
     fn = advance_parallel if threaded else advance_serial
-    fn(s_)
+    if entries is None:
+        fn(s_)
+        return
+    ep = entries.get(fn)
+    if ep is not None:
+        ep(s_)
+        return
+    fn(s_)  # compiles (or loads from the cache) on first use
+    entries[fn] = _entry_point(fn, s_)
+
+
+def _entry_point(fn, s_):
+    """``fn``'s compiled entry for the type of ``s_``, or None (e.g. ``NUMBA_DISABLE_JIT``).
+
+    Calling it skips the dispatcher's per-call ``typeof`` of the bundle, which for a
+    NamedTuple runs in Python: about 1.5 us per call, some 10 % of a one-env step."""
+    import numba
+
+    cres = getattr(fn, "overloads", {}).get((numba.typeof(s_),))
+    return cres.entry_point if cres is not None else None
 
 
 @jit(parallel=True)

@@ -151,6 +151,7 @@ class Batch:
         the arrays themselves, so in-place writes (states, offsets, slots) need nothing."""
         if getattr(self, "sig", None) is None:  # during __init__, before _alloc_signals
             return
+        self._entries: dict = {}  # compiled entry points for this bundle (kn.advance)
         self.sys = kn.Sys(
             y=self.y, step_idx=self.step_idx, nbr_idx=self.nbr_idx, nbr_w=self.nbr_w,
             b=self.b, tau=self.tau, cfg=self.cfg, offset=self.offset, sig=self.sig,
@@ -250,7 +251,7 @@ class Batch:
             self.offset[...] = offset
         if self._callable:
             self._fill_extra()
-        kn.advance(self.sys)
+        kn.advance(self.sys, self._entries)
         return self.out
 
     def _observe_slot(self, e: int) -> None:

@@ -161,6 +161,14 @@ class Batch:
             dim=int(self.dim), n_sin=int(self.n_sin), n_step=int(self.n_step),
             has_extra=bool(self._callable))
 
+    def __getstate__(self) -> dict:
+        # the compiled entry points do not pickle; the bundle is rebuilt on unpickling
+        return {k: v for k, v in self.__dict__.items() if k not in ("_entries", "sys")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._pack()
+
     def set_instance(self, e: int, inst: Instance) -> None:
         """Put ``inst`` in slot ``e`` and reset that slot's state to its initial state."""
         sc = inst.scenario

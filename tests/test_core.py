@@ -481,6 +481,7 @@ def test_threaded_batch_equals_serial_loop():
         for s in singles:
             s.step()
     np.testing.assert_array_equal(batch.y, np.concatenate([s.y for s in singles]))
+    np.testing.assert_array_equal(batch.step_idx, np.full(E, 20))  # the threaded loop counts too
 
 
 def test_dim_two_axes_follow_the_same_law():

@@ -57,6 +57,13 @@ class Args:
     """spatial dimension"""
     duration: float = 100.0
     """episode length in seconds (2000 control steps at dt = 0.05)"""
+    k: float | None = None
+    """control gain k of the paper's controller under the residual (default: the
+    scenario's, 0.5); e.g. the tuned gains of ``baselines/models/reference-tuned.json``"""
+    l: float | None = None
+    """observer gain l (default: the scenario's, 1.0)"""
+    tau: float | None = None
+    """adaptive-gain rate tau, all followers (default: the scenario's, 1.0)"""
     num_envs: int = 16
     """environments in the batch; the VecEnv has num_envs * N follower slots"""
     total_timesteps: int = 20_000_000
@@ -136,7 +143,8 @@ def parse_args(argv=None) -> Args:
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
                                 help=doc.get(f.name, ""))
         else:
-            typ = {"int": int, "float": float, "str": str}.get(str(f.type), str)
+            typ = {"int": int, "float": float, "str": str,
+                   "float | None": float}.get(str(f.type), str)
             parser.add_argument(flag, type=typ, default=f.default, help=doc.get(f.name, "") +
                                 f" (default: {f.default})")
     return Args(**vars(parser.parse_args(argv)))
@@ -148,6 +156,9 @@ def env_kwargs(args: Args) -> dict:
               duration=args.duration, w_pos=args.w_pos, w_vel=args.w_vel, w_u=args.w_u)
     if args.family.lower() != "none":
         kw["family"] = args.family
+    for gain in ("k", "l", "tau"):  # the base controller's gains, when not the scenario's
+        if getattr(args, gain) is not None:
+            kw[gain] = float(getattr(args, gain))
     if args.control == "residual":
         kw["residual_scale"] = args.residual_scale
     else:

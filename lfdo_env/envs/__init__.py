@@ -2,13 +2,13 @@
 
 from . import features, families
 from .batched import BatchedEnv
-from .families import FAMILIES, Family, get_family, list_families
+from .families import FAMILIES, Family, Mixture, get_family, list_families
 from .gym_env import ENV_ID, LeaderFollowerGymEnv, register
 from .parallel import LeaderFollowerParallelEnv, make_env
 from .policies import ReferencePolicy
 
 register()
 
-__all__ = ["features", "families", "BatchedEnv", "FAMILIES", "Family", "get_family",
+__all__ = ["features", "families", "BatchedEnv", "FAMILIES", "Family", "Mixture", "get_family",
            "list_families", "ENV_ID", "LeaderFollowerGymEnv", "register", "LeaderFollowerParallelEnv",
            "make_env", "ReferencePolicy"]

@@ -23,6 +23,9 @@ name           distribution
 ``ood-fast``   as ``train`` with the smooth disturbances' rates and frequencies 3x larger
                (same amplitudes, three times faster).
 =============  ======================================================================
+
+``"a+b"`` names the equal-weight :class:`Mixture` of families ``a`` and ``b`` (each draw
+picks a member uniformly, then draws from it), e.g. ``make_env(family="train+ood-fast")``.
 """
 
 from __future__ import annotations
@@ -103,10 +106,48 @@ def list_families() -> list[str]:
     return sorted(FAMILIES)
 
 
-def get_family(name) -> Family:
-    """A :class:`Family` by name (a Family passes through)."""
-    if isinstance(name, Family):
+@dataclass(frozen=True)
+class Mixture:
+    """An equal-weight mixture of families: every draw first picks a member uniformly (from
+    the same RNG), then draws from it. Members must share ``n_followers`` (a batch shares
+    N). ``get_family("train+noisy")`` builds one; its name is the joined member names."""
+
+    members: tuple
+
+    def __post_init__(self):
+        ns = {f.n_followers for f in self.members}
+        if len(ns) != 1:
+            raise ConfigError("family: the members of a mixture must share n_followers, got "
+                              + ", ".join(f"{f.name}: {f.n_followers}" for f in self.members))
+
+    @property
+    def name(self) -> str:
+        return "+".join(f.name for f in self.members)
+
+    @property
+    def n_followers(self) -> int:
+        return self.members[0].n_followers
+
+    @property
+    def description(self) -> str:
+        return "mixture of " + ", ".join(f.name for f in self.members)
+
+    def sample(self, rng: np.random.Generator, base: Scenario) -> Scenario:
+        member = self.members[int(rng.integers(len(self.members)))]
+        return member.sample(rng, base)
+
+
+def get_family(name) -> Family | Mixture:
+    """A :class:`Family` by name (a Family or Mixture passes through); ``"a+b+c"`` is the
+    :class:`Mixture` of the named families."""
+    if isinstance(name, (Family, Mixture)):
         return name
+    if isinstance(name, str) and "+" in name:
+        parts = name.split("+")
+        if len(parts) != len(set(parts)):
+            raise ConfigError(f"family: {name!r} names a family twice")
+        return Mixture(tuple(get_family(p) for p in parts))
     if not isinstance(name, str) or name not in FAMILIES:
-        raise ConfigError(f"family: unknown family {name!r}; expected one of {list_families()}")
+        raise ConfigError(f"family: unknown family {name!r}; expected one of {list_families()} "
+                          "or a mixture such as 'train+ood-fast'")
     return FAMILIES[name]

@@ -1,10 +1,18 @@
-"""Communication graphs: followers' weighted undirected adjacency ``A`` plus leader links ``b``.
+"""Communication graphs: followers' weighted adjacency ``A`` plus leader links ``b``.
 
 The paper's notation (section "Preliminaries"): ``L`` is the followers' Laplacian,
 ``B = diag(b_1, ..., b_N)`` the leader adjacency, and ``H = L + B`` must be positive
 definite, which holds iff the leader (vertex 0) is globally reachable (Lemma
 ``H-notation``). Every follower is indexed from 0 here (follower ``i`` of the paper is
 row ``i - 1``).
+
+The paper's graph is undirected (``A`` symmetric). ``directed=True`` (opt-in, outside the
+paper's theory) reads row ``i`` of ``A`` as what follower ``i`` receives: ``a_ij > 0``
+means "i hears j with weight a_ij". ``L = diag(A 1) - A`` then weighs in-neighbours and
+``H = L + B`` is no longer symmetric; the leader must reach every follower through a
+directed spanning tree (leader -> i when ``b_i > 0``, j -> i when ``a_ij > 0``), which
+makes ``H`` a nonsingular M-matrix (eigenvalues with positive real parts), but not
+positive definite in general.
 """
 
 from __future__ import annotations
@@ -29,16 +37,20 @@ class Graph:
     Attributes
     ----------
     adjacency : ndarray (N, N)
-        Symmetric, non-negative follower weights ``a_ij`` with zero diagonal.
+        Non-negative follower weights ``a_ij`` with zero diagonal; symmetric unless
+        ``directed`` (then row ``i`` lists what follower ``i`` hears).
     leader_links : ndarray (N,)
         Leader weights ``b_i`` (``> 0`` iff follower ``i`` hears the leader).
     name : str
         Preset name or ``"custom"``.
+    directed : bool
+        Read ``adjacency`` as a digraph (default False: it must be symmetric).
     """
 
     adjacency: np.ndarray
     leader_links: np.ndarray
     name: str = "custom"
+    directed: bool = False
     _eig: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -52,15 +64,20 @@ class Graph:
             raise GraphError("graph: adjacency weights must be non-negative")
         if np.any(np.diag(a) != 0):
             raise GraphError("graph: adjacency must have a zero diagonal (no self-loops)")
-        if not np.allclose(a, a.T, rtol=0, atol=1e-12):
-            raise GraphError("graph: adjacency must be symmetric (the follower graph is undirected)")
+        if not isinstance(self.directed, (bool, np.bool_)):
+            raise GraphError(f"directed: expected True or False, got {self.directed!r}")
+        directed = bool(self.directed)
+        if not directed and not np.allclose(a, a.T, rtol=0, atol=1e-12):
+            raise GraphError("graph: adjacency must be symmetric (the follower graph is "
+                             "undirected; pass directed=True to read row i as what follower "
+                             "i hears)")
         b = check_array("leader_links", self.leader_links, (n,), nonneg=True)
         if not isinstance(self.name, str):
             raise GraphError(f"graph: the graph's name must be a string, got {self.name!r}")
         if not np.any(b > 0):
             raise GraphError("leader_links: at least one follower must be linked to the leader")
         with np.errstate(over="ignore", invalid="ignore"):  # overflow is refused just below
-            a = (a + a.T) / 2
+            a = a.copy() if directed else (a + a.T) / 2
             h = np.diag(a.sum(axis=1)) - a + np.diag(b)
         if not np.all(np.isfinite(h)):
             raise GraphError("graph: the weights are too large (H = L + B overflows float64)")
@@ -68,18 +85,27 @@ class Graph:
         # valid weights (a leader link of 1e10) the smallest eigenvalue of H is lost in
         # the round-off of the largest. The eigenvalues are kept for reporting.
         unreached = sorted(set(range(n)) - _reachable(a, b))
+        if unreached and directed:
+            raise GraphError(
+                "graph: the leader does not reach every follower through a directed "
+                f"spanning tree; followers {[i + 1 for i in unreached]} (1-based) hear no "
+                "chain of followers that starts at a leader-linked follower (row i of the "
+                "adjacency lists what follower i hears)"
+            )
         if unreached:
             raise GraphError(
                 "graph: the leader is not globally reachable (H = L + B is not positive "
                 f"definite); followers {[i + 1 for i in unreached]} (1-based) have no path "
                 "to a leader-linked follower"
             )
-        eig = np.linalg.eigvalsh(h)
+        # H of a digraph is not symmetric: its (complex) eigenvalues are computed on demand
+        eig = None if directed else np.linalg.eigvalsh(h)
         a.setflags(write=False)
         b = b.copy()
         b.setflags(write=False)
         object.__setattr__(self, "adjacency", a)
         object.__setattr__(self, "leader_links", b)
+        object.__setattr__(self, "directed", directed)
         object.__setattr__(self, "_eig", eig)
 
     @property
@@ -99,16 +125,30 @@ class Graph:
 
     @cached_property
     def h_matrix(self) -> np.ndarray:
-        """``H = L + B`` (N, N), positive definite."""
+        """``H = L + B`` (N, N): positive definite if undirected; a nonsingular M-matrix
+        (not symmetric) if ``directed``."""
         return self.laplacian + self.leader_matrix
 
     @property
     def lambda_min(self) -> float:
-        """Smallest eigenvalue of ``H`` (``underline{lambda}(H)`` in the paper)."""
+        """Smallest eigenvalue of ``H`` (``underline{lambda}(H)`` in the paper).
+
+        Undefined for a directed graph (``H`` is not symmetric; the paper's bounds use
+        ``H``'s symmetric spectrum): a GraphError naming ``directed``. See
+        :attr:`eigenvalues` for the digraph's complex spectrum."""
+        if self.directed:
+            raise GraphError("directed: lambda_min(H) is the smallest eigenvalue of a "
+                             "symmetric H; for a directed graph H = L + B is not symmetric "
+                             "(use Graph.eigenvalues, complex, sorted by real part)")
         return float(self._eig[0])
 
     @property
     def eigenvalues(self) -> np.ndarray:
+        """Eigenvalues of ``H``: real and ascending if undirected; if ``directed``,
+        complex, sorted by real part (then imaginary), all with positive real part."""
+        if self.directed:
+            ev = np.linalg.eigvals(self.h_matrix)
+            return ev[np.lexsort((ev.imag, ev.real))]
         return self._eig.copy()
 
     @cached_property
@@ -128,25 +168,72 @@ class Graph:
         return idx, w
 
     def edges(self) -> list[tuple[int, int]]:
-        """Undirected follower edges ``(i, j)`` with ``i < j`` (0-based)."""
-        i, j = np.nonzero(np.triu(self.adjacency))
+        """Follower edges (0-based): undirected, ``(i, j)`` with ``i < j``; directed,
+        every ``(i, j)`` with ``a_ij > 0`` (follower i hears follower j)."""
+        i, j = np.nonzero(self.adjacency if self.directed else np.triu(self.adjacency))
         return list(zip(i.tolist(), j.tolist()))
 
     def __repr__(self) -> str:
+        if self.directed:
+            return (f"Graph(name={self.name!r}, n={self.n}, directed=True, "
+                    f"edges={len(self.edges())}, leader_links={self.leader_links.tolist()})")
         return (f"Graph(name={self.name!r}, n={self.n}, edges={len(self.edges())}, "
                 f"leader_links={self.leader_links.tolist()}, lambda_min={self.lambda_min:.4g})")
 
 
 def _reachable(a: np.ndarray, b: np.ndarray) -> set:
+    """Followers the leader reaches: from the leader-linked ones along j -> i when
+    ``a_ij > 0`` (i hears j). For a symmetric ``a`` that is plain connectivity."""
     seen = set(np.flatnonzero(b > 0).tolist())
     frontier = list(seen)
     while frontier:
-        i = frontier.pop()
-        for j in np.flatnonzero(a[i] > 0).tolist():
-            if j not in seen:
-                seen.add(j)
-                frontier.append(j)
+        j = frontier.pop()
+        for i in np.flatnonzero(a[:, j] > 0).tolist():
+            if i not in seen:
+                seen.add(i)
+                frontier.append(i)
     return seen
+
+
+def orient(adjacency, leader_links, rng: np.random.Generator | None = None) -> np.ndarray:
+    """A directed version of an undirected (symmetric) adjacency that keeps the leader
+    reaching every follower: a breadth-first spanning forest from the leader-linked
+    followers is oriented away from them (the child hears its parent), and every other
+    edge keeps one direction: drawn at random (fair coin, from ``rng``) or, without an
+    RNG, from the follower nearer the leader (fewer hops; ties: the lower index) to the
+    farther. Weights are kept. Followers the undirected graph does not connect stay
+    unreached (and :class:`Graph` refuses them)."""
+    a = np.asarray(adjacency, float)
+    n = a.shape[0]
+    depth = np.full(n, -1)
+    parent = np.full(n, -1)
+    order = list(np.flatnonzero(np.asarray(leader_links) > 0))
+    depth[order] = 0
+    k = 0
+    while k < len(order):
+        j = order[k]
+        k += 1
+        for i in np.flatnonzero(a[j] > 0):
+            if depth[i] < 0:
+                depth[i] = depth[j] + 1
+                parent[i] = j
+                order.append(i)
+    out = np.zeros_like(a)
+    for i, j in zip(*np.nonzero(np.triu(a, 1))):
+        if parent[j] == i:
+            out[j, i] = a[j, i]  # j hears its parent i
+        elif parent[i] == j:
+            out[i, j] = a[i, j]
+        else:
+            if rng is not None:
+                first = bool(rng.random() < 0.5)
+            else:
+                first = (depth[i], i) <= (depth[j], j)  # i nearer: j hears i
+            if first:
+                out[j, i] = a[j, i]
+            else:
+                out[i, j] = a[i, j]
+    return out
 
 
 def _ring(n: int) -> np.ndarray:
@@ -157,6 +244,41 @@ def _ring(n: int) -> np.ndarray:
         for i in range(n):
             a[i, (i + 1) % n] = a[(i + 1) % n, i] = 1.0
     return a
+
+
+def directed_preset(name: str, n: int, leader_links, rng: np.random.Generator | None = None,
+                    edge_prob: float = 0.3) -> np.ndarray:
+    """Unit-weight adjacency of the directed version of a preset (row i: what i hears).
+
+    - ``"paper"``, ``"ring"``: the directed cycle 1 -> 2 -> ... -> N -> 1 (follower i
+      hears follower i - 1), strongly connected, so any leader link reaches everyone;
+    - ``"line"``: the chain 1 -> 2 -> ... -> N (follower i hears i - 1), led from the
+      first follower (the default leader link);
+    - ``"star"``: every leaf hears the hub (follower 1), the hub hears nobody;
+    - ``"complete"``: every follower hears every other (the same as undirected);
+    - ``"random"``: the undirected random graph (same draws as undirected) oriented by
+      :func:`orient` from the leader-linked followers, its other edges each given a
+      random direction (more draws from the same RNG).
+    """
+    a = np.zeros((n, n))
+    if name in ("paper", "ring"):
+        for i in range(n):
+            if n > 1:
+                a[i, (i - 1) % n] = 1.0
+        return a
+    if name == "line":
+        for i in range(1, n):
+            a[i, i - 1] = 1.0
+        return a
+    if name == "star":
+        a[1:, 0] = 1.0
+        return a
+    if name == "complete":
+        return preset_adjacency(name, n)
+    if name == "random":
+        rng = rng if rng is not None else np.random.default_rng(0)
+        return orient(preset_adjacency(name, n, rng, edge_prob), leader_links, rng)
+    return preset_adjacency(name, n, rng, edge_prob)  # raises the unknown-preset error
 
 
 def preset_adjacency(name: str, n: int, rng: np.random.Generator | None = None,
@@ -187,7 +309,8 @@ def preset_adjacency(name: str, n: int, rng: np.random.Generator | None = None,
 
 
 def make_graph(graph="paper", n_followers: int | None = None, leader_links=None,
-               rng: np.random.Generator | None = None, seed: int | None = None) -> Graph:
+               rng: np.random.Generator | None = None, seed: int | None = None,
+               directed: bool = False) -> Graph:
     """Build a :class:`Graph`.
 
     Parameters
@@ -203,11 +326,19 @@ def make_graph(graph="paper", n_followers: int | None = None, leader_links=None,
         weight 1 (for ``"star"``, the first follower is the hub).
     rng, seed :
         Randomness for the ``"random"`` preset (an RNG wins over a seed).
+    directed : bool
+        Read the adjacency as a digraph (row i: what follower i hears); a preset then
+        means its directed version (:func:`directed_preset`); a networkx ``DiGraph``
+        gives ``a_ij`` = weight of the edge j -> i. A Graph keeps its own ``directed``
+        unless this is True.
     """
+    if not isinstance(directed, (bool, np.bool_)):
+        raise GraphError(f"directed: expected True or False, got {directed!r}")
     if isinstance(graph, Graph):
-        if leader_links is None:
+        if leader_links is None and (graph.directed or not directed):
             return graph
-        return Graph(graph.adjacency, leader_links, graph.name)
+        return Graph(graph.adjacency, graph.leader_links if leader_links is None else leader_links,
+                     graph.name, bool(graph.directed or directed))
     name = "custom"
     if n_followers is not None:
         try:
@@ -221,12 +352,19 @@ def make_graph(graph="paper", n_followers: int | None = None, leader_links=None,
             raise GraphError("n_followers: the 'paper' graph has exactly 5 followers; use 'ring'")
         if rng is None and seed is not None:
             rng = np.random.default_rng(seed)
-        adjacency = preset_adjacency(graph, n, rng)
+        if directed:
+            links = _default_links(n) if leader_links is None else check_array(
+                "leader_links", leader_links, (n,), nonneg=True)
+            adjacency = directed_preset(graph, n, links, rng)
+        else:
+            adjacency = preset_adjacency(graph, n, rng)
     elif type(graph).__module__.startswith("networkx"):
         import networkx as nx
 
         nodes = sorted(graph.nodes())
         adjacency = nx.to_numpy_array(graph, nodelist=nodes, weight="weight")
+        if graph.is_directed():  # networkx: row = edge source; ours: row = receiver
+            adjacency = adjacency.T
     else:
         adjacency = graph
         if isinstance(adjacency, (numbers.Number, np.number, bool, np.bool_)) or adjacency is None:
@@ -237,7 +375,12 @@ def make_graph(graph="paper", n_followers: int | None = None, leader_links=None,
         raise GraphError(f"n_followers: {n_followers} does not match the graph's "
                          f"{adjacency.shape[0]} followers")
     if leader_links is None:
-        leader_links = np.zeros(adjacency.shape[0])
-        if adjacency.shape[0]:
-            leader_links[0] = 1.0
-    return Graph(adjacency, leader_links, name)
+        leader_links = _default_links(adjacency.shape[0])
+    return Graph(adjacency, leader_links, name, bool(directed))
+
+
+def _default_links(n: int) -> np.ndarray:
+    links = np.zeros(n)
+    if n:
+        links[0] = 1.0
+    return links

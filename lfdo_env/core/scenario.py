@@ -12,10 +12,13 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import (ConfigError, check_array, check_choice, check_int, check_positive,
-                      unknown_option)
+from ..errors import (ConfigError, GraphError, check_array, check_choice, check_int,
+                      check_positive, unknown_option)
 from . import signals as sg
 from .graph import MAX_FOLLOWERS, Graph, make_graph
+
+SWITCHING_MODES = ("cycle", "random")
+"""How a switching scenario walks its graphs: in order, or drawn uniformly per dwell."""
 
 INTEGRATORS = ("semi-implicit", "rk4", "euler")
 """``"semi-implicit"`` (default): set-valued backward Euler for the u0 observer's sign,
@@ -62,6 +65,33 @@ class Scenario:
     x_init, v_init : array (N + 1,) or (N + 1, dim)
         Initial positions / velocities, leader first. ``v_init`` defaults to zeros and is
         ignored in first order.
+    directed : bool
+        Default False (the paper's undirected graph). True reads the adjacency as a
+        digraph, row i = what follower i hears (``a_ij > 0``: i hears j); presets mean
+        their directed versions (:func:`lfdo_env.core.graph.directed_preset`); the leader
+        must reach every follower through a directed spanning tree. Outside the paper's
+        theory (its bound functions refuse it).
+    switching : sequence of graphs, optional
+        Switching topology (default None: the graph is fixed). The graphs are ``graph``
+        (index 0) followed by these (index 1, 2, ...); each element is anything ``graph``
+        accepts, and a :class:`~lfdo_env.core.graph.Graph` keeps its own leader links, a
+        ``{"graph": ..., "leader_links": ...}`` dict gives its own, anything else shares
+        ``leader_links``. A ``"random"`` preset at index k is seeded ``graph_seed + k``.
+        Every graph must have N followers and must, on its own, let the leader reach
+        every follower: reachability is judged per graph, not jointly (the union over a
+        dwell window is the classical weaker condition, but the paper's proofs cover
+        neither, and a per-graph check keeps every step's implicit u0 solve a
+        nonsingular M-matrix and every dwell a well-posed tracking problem). ``directed``
+        applies to all of them.
+    switching_dwell : float
+        Seconds each graph stays active; required with ``switching``, a whole number of
+        control steps ``dt`` (a ConfigError otherwise: no silent rounding). Switches happen
+        at control-step boundaries; each control step uses the graph active at its start.
+    switching_mode : {"cycle", "random"}
+        ``"cycle"``: graphs 0, 1, ..., G-1, 0, ... per dwell. ``"random"``: at each dwell
+        (the first included) a graph drawn uniformly from the set (repeats allowed) by the
+        episode's RNG (``simulate(seed=)``, the env's reset seed), after every other draw,
+        so switching off consumes no randomness.
 
     Validation: every field is checked at construction and a bad value raises
     :class:`~lfdo_env.errors.ConfigError` whose message starts with the field's name.
@@ -93,6 +123,10 @@ class Scenario:
         default_factory=lambda: tuple(sg.ramp(c) for c in (0.1, 0.2, 0.3, 0.4, 0.5)))
     x_init: Any = (0.0, 3.0, 0.0, -2.0, 1.0, -1.0)
     v_init: Any = (0.0, 1.0, -2.0, 3.0, 0.0, -1.0)
+    directed: bool = False
+    switching: Any = None
+    switching_dwell: Any = None
+    switching_mode: str = "cycle"
 
     def __post_init__(self):
         s = object.__setattr__
@@ -122,9 +156,14 @@ class Scenario:
         s(self, "duration", duration)
         s(self, "k", check_positive("k", self.k))
         s(self, "l", check_positive("l", self.l))
-        g = make_graph(self.graph, self.n_followers, self.leader_links, seed=self.graph_seed)
+        if not isinstance(self.directed, (bool, np.bool_)):
+            raise ConfigError(f"directed: expected True or False, got {self.directed!r}")
+        s(self, "directed", bool(self.directed))
+        g = make_graph(self.graph, self.n_followers, self.leader_links, seed=self.graph_seed,
+                       directed=self.directed)
         s(self, "_graph", g)
         n = g.n
+        self._init_switching(g)
         if isinstance(self.tau, (list, tuple, np.ndarray)) and np.ndim(self.tau) != 0:
             tau = check_array("tau", self.tau, (n,))
         else:
@@ -151,6 +190,56 @@ class Scenario:
         s(self, "_x_init", self._initial("x_init", self.x_init, n))
         s(self, "_v_init", self._initial("v_init", self.v_init, n))
 
+    def _init_switching(self, g: Graph) -> None:
+        s = object.__setattr__
+        if self.switching is None:
+            if self.switching_dwell is not None:
+                raise ConfigError("switching_dwell: given without switching (pass switching="
+                                  "[graphs...] or leave switching_dwell=None)")
+            check_choice("switching_mode", self.switching_mode, SWITCHING_MODES)
+            s(self, "_graphs", (g,))
+            s(self, "_dwell_steps", None)
+            return
+        spec = self.switching
+        if isinstance(spec, (str, bytes, dict, Graph, np.ndarray)) or not isinstance(
+                spec, (list, tuple)):
+            raise ConfigError("switching: expected a list or tuple of graphs (each anything "
+                              f"`graph` accepts), got {type(spec).__name__}")
+        if len(spec) == 0:
+            raise ConfigError("switching: empty; give at least one graph to switch to "
+                              "(or switching=None)")
+        graphs = [g]
+        for k, el in enumerate(spec, start=1):
+            links = self.leader_links
+            if isinstance(el, dict):
+                bad = sorted(set(el) - {"graph", "leader_links"})
+                if bad or "graph" not in el:
+                    raise ConfigError(f"switching[{k}]: a dict needs the key 'graph' (and "
+                                      f"optionally 'leader_links'), got keys {sorted(el)}")
+                links, el = el.get("leader_links"), el["graph"]
+            try:
+                gk = make_graph(el, g.n if isinstance(el, str) else None, links,
+                                seed=self.graph_seed + k, directed=self.directed)
+            except GraphError as exc:
+                raise GraphError(f"switching[{k}]: {exc}") from None
+            if gk.n != g.n:
+                raise GraphError(f"switching[{k}]: has {gk.n} followers but graph has {g.n} "
+                                 "(every graph of a switching scenario shares N)")
+            if gk.directed != g.directed:
+                raise GraphError(f"switching[{k}]: a directed Graph in an undirected scenario "
+                                 "(pass directed=True)")
+            graphs.append(gk)
+        dwell = check_positive("switching_dwell", self.switching_dwell)
+        steps = dwell / self.dt
+        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps) or round(steps) < 1:
+            raise ConfigError(f"switching_dwell: {dwell} s is not a whole (positive) number of "
+                              f"control steps dt={self.dt}")
+        check_choice("switching_mode", self.switching_mode, SWITCHING_MODES)
+        s(self, "switching", tuple(spec))
+        s(self, "switching_dwell", dwell)
+        s(self, "_graphs", tuple(graphs))
+        s(self, "_dwell_steps", int(round(steps)))
+
     def _initial(self, name, value, n):
         if value is None:
             return np.zeros((n + 1, self.dim))
@@ -168,6 +257,17 @@ class Scenario:
     def graph_obj(self) -> Graph:
         """The validated :class:`~lfdo_env.core.graph.Graph`."""
         return self._graph
+
+    @property
+    def graphs(self) -> tuple:
+        """Every graph the scenario may use: ``(graph_obj,)``, or with ``switching``
+        ``(graph_obj, switching[0], ...)`` as validated Graphs (index = schedule entry)."""
+        return self._graphs
+
+    @property
+    def dwell_steps(self) -> int | None:
+        """Control steps per dwell (``switching_dwell / dt``), None without switching."""
+        return self._dwell_steps
 
     @property
     def n(self) -> int:

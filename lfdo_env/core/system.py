@@ -47,7 +47,10 @@ ESTIMATE_ROWS = {"u0": kn.OUT_U0, "f0": kn.OUT_F0, "f": kn.OUT_F, "gain": kn.OUT
 class Instance:
     """One episode's concrete system: a scenario with its random parts drawn.
 
-    ``signals`` lists the concrete u0, f0, f_1..f_N (in that order).
+    ``signals`` lists the concrete u0, f0, f_1..f_N (in that order). With a switching
+    scenario, ``schedule`` lists the graph index (into ``scenario.graphs``) of each dwell
+    period (period p covers control steps ``[p dwell, (p + 1) dwell)``; past its end it
+    repeats) and ``graph`` is the graph of period 0.
     """
 
     scenario: Scenario
@@ -55,6 +58,7 @@ class Instance:
     signals: tuple
     x_init: np.ndarray  # (N + 1, dim), leader first
     v_init: np.ndarray  # (N + 1, dim)
+    schedule: np.ndarray | None = None  # (P,) int graph index per dwell period
 
     @property
     def has_callables(self) -> bool:
@@ -66,8 +70,19 @@ def instantiate(scenario: Scenario, rng: np.random.Generator | None = None) -> I
     rng = rng if rng is not None else np.random.default_rng(0)
     d = scenario.dim
     raw = (scenario.leader_input, scenario.leader_disturbance) + tuple(scenario.follower_disturbances)
-    return Instance(scenario, scenario.graph_obj, tuple(s.sample(rng, d) for s in raw),
-                    scenario.x_init_arr, scenario.v_init_arr)
+    signals = tuple(s.sample(rng, d) for s in raw)
+    if scenario.dwell_steps is None:  # no switching: no further draws
+        return Instance(scenario, scenario.graph_obj, signals, scenario.x_init_arr,
+                        scenario.v_init_arr)
+    n_g = len(scenario.graphs)
+    if scenario.switching_mode == "cycle":
+        schedule = np.arange(n_g, dtype=np.int64)
+    else:  # "random": one uniform draw per dwell period of the episode, after the signals
+        periods = -(-scenario.n_steps // scenario.dwell_steps)
+        schedule = rng.integers(0, n_g, size=periods).astype(np.int64)
+    schedule.setflags(write=False)
+    return Instance(scenario, scenario.graphs[schedule[0]], signals, scenario.x_init_arr,
+                    scenario.v_init_arr, schedule)
 
 
 def controller_flags(controller: str) -> tuple:
@@ -88,6 +103,9 @@ class Batch:
         Weight of the reference input in the applied input ``u = alpha u_ref + offset``:
         1 for residual control, 0 for direct control.
     """
+
+    _sw_envs = np.zeros(0, dtype=np.int64)  # slots with a switching graph (sorted)
+    _sw = None  # their graph stacks and schedules (see _set_switching), None until needed
 
     def __init__(self, instances: list, controller: str = "reference", alpha: float = 1.0):
         if not instances:
@@ -213,6 +231,7 @@ class Batch:
             self._callable = [i for i in self._callable if i != e]
         if self.sys.has_extra != bool(self._callable):
             self._pack()
+        self._set_switching(e, inst)
         self.reset_state(e)
 
     def reset_state(self, e: int) -> None:
@@ -235,7 +254,77 @@ class Batch:
             y[sl["zf"]] = (-l * x).ravel()  # \hat f_i = z + l x_i = 0
         self.step_idx[e] = 0
         self.offset[e] = 0.0
+        if self._sw_envs.size:
+            self._sync_graphs()
         self._observe_slot(e)
+
+    # -- switching topologies ----------------------------------------------------------
+    def _set_switching(self, e: int, inst: Instance) -> None:
+        """Store every graph of slot ``e``'s switching set (padded neighbours, weights,
+        leader links) and its schedule; a slot without switching leaves the set."""
+        if inst.schedule is None:
+            if e in self._sw_envs:
+                self._sw_envs = self._sw_envs[self._sw_envs != e]
+            return
+        graphs = inst.scenario.graphs
+        k = max(g.padded_neighbors[0].shape[1] for g in graphs)
+        if k > self.nbr_idx.shape[2]:
+            self._alloc_graph(k)
+        k = self.nbr_idx.shape[2]
+        n_g, n_p = len(graphs), len(inst.schedule)
+        sw = self._sw
+        if sw is None or n_g > sw["w"].shape[1] or k > sw["w"].shape[3] or n_p > sw["sched"].shape[1]:
+            old = sw
+            g_max = max(n_g, 0 if old is None else old["w"].shape[1])
+            p_max = max(n_p, 0 if old is None else old["sched"].shape[1])
+            sw = {"idx": np.zeros((self.E, g_max, self.n, k), dtype=np.int64),
+                  "w": np.zeros((self.E, g_max, self.n, k)),
+                  "b": np.zeros((self.E, g_max, self.n)),
+                  "sched": np.zeros((self.E, p_max), dtype=np.int64),
+                  "plen": np.ones(self.E, dtype=np.int64),
+                  "dwell": np.ones(self.E, dtype=np.int64),
+                  "cur": np.zeros(self.E, dtype=np.int64)}
+            if old is not None:
+                go, ko, po = old["w"].shape[1], old["w"].shape[3], old["sched"].shape[1]
+                sw["idx"][:, :go, :, :ko] = old["idx"]
+                sw["w"][:, :go, :, :ko] = old["w"]
+                sw["b"][:, :go] = old["b"]
+                sw["sched"][:, :po] = old["sched"]
+                for key in ("plen", "dwell", "cur"):
+                    sw[key][:] = old[key]
+            self._sw = sw
+        sw["idx"][e] = 0
+        sw["w"][e] = 0.0
+        sw["b"][e] = 0.0
+        for j, g in enumerate(graphs):
+            idx, w = g.padded_neighbors
+            sw["idx"][e, j, :, : idx.shape[1]] = idx
+            sw["w"][e, j, :, : w.shape[1]] = w
+            sw["b"][e, j] = g.leader_links
+        sw["sched"][e, :n_p] = inst.schedule
+        sw["plen"][e] = n_p
+        sw["dwell"][e] = inst.scenario.dwell_steps
+        sw["cur"][e] = inst.schedule[0]  # set_instance has written inst.graph = graph 0
+        if e not in self._sw_envs:
+            self._sw_envs = np.union1d(self._sw_envs, [e]).astype(np.int64)
+
+    def _sync_graphs(self) -> None:
+        """Write, for every switching slot whose graph changes, the graph active at its
+        current step into the bundle's ``nbr_idx``, ``nbr_w`` and ``b`` (vectorised; the
+        kernel and the observation features read those arrays)."""
+        sw, es = self._sw, self._sw_envs
+        g = sw["sched"][es, (self.step_idx[es] // sw["dwell"][es]) % sw["plen"][es]]
+        moved = g != sw["cur"][es]
+        if not moved.any():
+            return
+        es, g = es[moved], g[moved]
+        k = sw["w"].shape[3]
+        self.nbr_idx[es, :, :k] = sw["idx"][es, g]
+        self.nbr_w[es, :, :k] = sw["w"][es, g]
+        self.nbr_idx[es, :, k:] = 0
+        self.nbr_w[es, :, k:] = 0.0
+        self.b[es] = sw["b"][es, g]
+        sw["cur"][es] = g
 
     # -- stepping --------------------------------------------------------------------
     def _fill_extra(self, at_start_only: bool = False) -> None:
@@ -260,6 +349,8 @@ class Batch:
         if self._callable:
             self._fill_extra()
         kn.advance(self.sys, self._entries)
+        if self._sw_envs.size:  # the graph of the next step (and of the observation now)
+            self._sync_graphs()
         return self.out
 
     def _observe_slot(self, e: int) -> None:

@@ -76,7 +76,8 @@ class Scenario:
         (index 0) followed by these (index 1, 2, ...); each element is anything ``graph``
         accepts, and a :class:`~lfdo_env.core.graph.Graph` keeps its own leader links, a
         ``{"graph": ..., "leader_links": ...}`` dict gives its own, anything else shares
-        ``leader_links``. A ``"random"`` preset at index k is seeded ``graph_seed + k``.
+        ``leader_links``. A ``"random"`` preset at set index k (``switching[k - 1]``) is
+        seeded ``graph_seed + k``. Errors name the element as ``switching[k - 1]``.
         Every graph must have N followers and must, on its own, let the leader reach
         every follower: reachability is judged per graph, not jointly (the union over a
         dwell window is the classical weaker condition, but the paper's proofs cover
@@ -209,7 +210,7 @@ class Scenario:
             raise ConfigError("switching: empty; give at least one graph to switch to "
                               "(or switching=None)")
         graphs = [g]
-        for k, el in enumerate(spec, start=1):
+        for k, el in enumerate(spec):  # switching[k] is graph k + 1 of the set
             links = self.leader_links
             if isinstance(el, dict):
                 bad = sorted(set(el) - {"graph", "leader_links"})
@@ -219,7 +220,7 @@ class Scenario:
                 links, el = el.get("leader_links"), el["graph"]
             try:
                 gk = make_graph(el, g.n if isinstance(el, str) else None, links,
-                                seed=self.graph_seed + k, directed=self.directed)
+                                seed=self.graph_seed + k + 1, directed=self.directed)
             except GraphError as exc:
                 raise GraphError(f"switching[{k}]: {exc}") from None
             if gk.n != g.n:

@@ -311,7 +311,13 @@ class Batch:
     def _sync_graphs(self) -> None:
         """Write, for every switching slot whose graph changes, the graph active at its
         current step into the bundle's ``nbr_idx``, ``nbr_w`` and ``b`` (vectorised; the
-        kernel and the observation features read those arrays)."""
+        kernel and the observation features read those arrays).
+
+        A leader link that changes re-bases the observer's auxiliary state: the leader
+        estimate is ``hat = z + b_i x0`` (``hat f0`` in first order, ``hat v0`` in second),
+        a change of variables that avoids differentiating x0; with ``b_i`` switching, z
+        is shifted by ``(b_old - b_new) x0`` so that every estimate stays continuous
+        across the switch (the observer's state is the estimate, not z)."""
         sw, es = self._sw, self._sw_envs
         g = sw["sched"][es, (self.step_idx[es] // sw["dwell"][es]) % sw["plen"][es]]
         moved = g != sw["cur"][es]
@@ -323,8 +329,13 @@ class Batch:
         self.nbr_w[es, :, :k] = sw["w"][es, g]
         self.nbr_idx[es, :, k:] = 0
         self.nbr_w[es, :, k:] = 0.0
+        b_old = self.b[es]
         self.b[es] = sw["b"][es, g]
         sw["cur"][es] = g
+        z = self.slices["zf0" if self.order == 1 else "zv0"]
+        x0 = self.y[es, self.slices["x0"]]  # (M, D)
+        shift = (b_old - self.b[es])[:, :, None] * x0[:, None, :]  # (M, N, D)
+        self.y[es, z] += shift.reshape(len(es), -1)
 
     # -- stepping --------------------------------------------------------------------
     def _fill_extra(self, at_start_only: bool = False) -> None:

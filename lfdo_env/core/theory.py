@@ -16,6 +16,13 @@ Norms stack all followers and all axes (with dim > 1 every matrix becomes ``Q (x
 which leaves the eigenvalues, hence the bounds, unchanged). Rate bounds (Assumptions 1-2):
 ``q0 = ||f0' 1_N|| = sqrt(N) sup ||f0'||`` and ``q1 = sup ||[f_1' ... f_N']||``, bounded
 by ``sqrt(sum_i (sup ||f_i'||)^2)``.
+
+Every function that takes a scenario refuses (a ConfigError naming the field and the
+assumption) the scenarios the paper's theorems do not cover: ``directed=True`` (the proofs
+need a symmetric positive definite ``H``), ``switching`` (a fixed graph), and the axes
+``delay > 0``, ``packet_loss > 0``, ``noise_std != 0`` (instant, lossless, exact
+communication and measurement) and ``input_gain != 1`` (the input enters with gain 1),
+see :func:`check_assumptions`.
 """
 
 from __future__ import annotations
@@ -25,6 +32,46 @@ import numpy as np
 from ..errors import ConfigError
 from .scenario import Scenario, get_scenario
 from .system import instantiate
+
+
+def _nonzero(value) -> bool:
+    try:
+        return bool(np.any(np.asarray(value, dtype=float) != 0))
+    except (TypeError, ValueError):
+        return True
+
+
+def _not_one(value) -> bool:
+    try:
+        return bool(np.any(np.asarray(value, dtype=float) != 1))
+    except (TypeError, ValueError):
+        return True
+
+
+# (field, is the assumption violated?, the paper's assumption)
+_ASSUMPTIONS = (
+    ("directed", lambda v: bool(v), "an undirected graph: the proofs use a symmetric, positive "
+     "definite H = L + B and its lambda_min(H)"),
+    ("switching", lambda v: v is not None, "a fixed graph: the Lyapunov functions are built "
+     "on one H"),
+    ("delay", _nonzero, "instant communication of the neighbours' estimates"),
+    ("packet_loss", _nonzero, "lossless communication"),
+    ("noise_std", _nonzero, "exact measurements"),
+    ("input_gain", _not_one, "inputs that enter the plant with gain 1"),
+)
+
+
+def check_assumptions(scenario: Scenario | str, what: str = "the paper's bounds") -> Scenario:
+    """The scenario if the paper's theorems cover it, else a ConfigError naming the field
+    whose value breaks an assumption (fields absent from this version count as off)."""
+    sc = get_scenario(scenario)
+    for name, violated, assumption in _ASSUMPTIONS:
+        value = getattr(sc, name, None)
+        if value is not None and violated(value):
+            shown = "set" if name == "switching" else repr(value)
+            raise ConfigError(f"{name}: {shown} is outside the paper's assumptions ({assumption}); "
+                              f"{what} do not apply to this scenario")
+    return sc
 
 
 def _finite_rate(name: str, sig, dim: int) -> float:
@@ -37,7 +84,7 @@ def _finite_rate(name: str, sig, dim: int) -> float:
 
 def rate_bounds(scenario: Scenario | str) -> dict:
     """``{"w": sup|u0'|, "q0": ..., "q1": ...}`` of Assumptions 1-2."""
-    sc = get_scenario(scenario)
+    sc = check_assumptions(scenario, "Assumptions 1-2's rate bounds")
     d, n = sc.dim, sc.n
     w = _finite_rate("leader_input", sc.leader_input, d)
     q0 = np.sqrt(n) * _finite_rate("leader_disturbance", sc.leader_disturbance, d)
@@ -69,7 +116,7 @@ def u0_error_bound(scenario: Scenario | str = "paper", seed: int = 0) -> float:
     The proofs of both theorems use ``||e_u(t)|| <= ||e_u(0)||`` instead, which the lemma
     does not show (see docs/paper-notes.md).
     """
-    sc = get_scenario(scenario)
+    sc = check_assumptions(scenario, "Lemma u0-analysis's bound")
     h = sc.graph_obj.h_matrix
     eu = _initial_errors(sc, seed)["e_u"]
     w = rate_bounds(sc)["w"]
@@ -94,7 +141,7 @@ def first_order_bound(scenario: Scenario | str = "paper-first-order", transient:
     is :func:`u0_error_bound` (proven); ``printed=True`` uses ``||e_u(0)||`` as the paper
     does. The limit bound does not depend on either.
     """
-    sc = get_scenario(scenario)
+    sc = check_assumptions(scenario, "Theorem 1's bounds")
     lam = sc.graph_obj.lambda_min
     r = rate_bounds(sc)
     steady = r["q0"] / lam + r["q1"] / sc.l
@@ -121,7 +168,7 @@ def lyapunov(q: np.ndarray) -> np.ndarray:
 
 def q_matrices(scenario: Scenario | str = "paper") -> tuple:
     """``(Q1, Q2, Q3)`` of the proof of Theorem 2 (each 2N x 2N)."""
-    sc = get_scenario(scenario)
+    sc = check_assumptions(scenario, "Theorem 2's matrices")
     h = sc.graph_obj.h_matrix
     n = sc.n
     i, z = np.eye(n), np.zeros((n, n))
@@ -149,7 +196,7 @@ def second_order_bounds(scenario: Scenario | str = "paper", seed: int = 0,
     :func:`u0_error_bound` for ``sup ||e_u||``; ``printed=True`` returns the formulas as
     printed (``s = sqrt(2)``, ``sup ||e_u|| = ||e_u(0)||``). See docs/paper-notes.md.
     """
-    sc = get_scenario(scenario)
+    sc = check_assumptions(scenario, "Theorem 2's bounds")
     if sc.order != 2:
         raise ConfigError("scenario: second_order_bounds needs order=2")
     r = rate_bounds(sc)

@@ -22,7 +22,21 @@ name           distribution
 ``ood-large``  as ``train`` with N = 10 followers (1 to 3 leader links).
 ``ood-fast``   as ``train`` with the smooth disturbances' rates and frequencies 3x larger
                (same amplitudes, three times faster).
+``directed``   as ``train``, then every graph made directed (``directed=True``) by
+               :func:`~lfdo_env.core.graph.orient`: a breadth-first spanning forest from
+               the leader-linked followers is oriented away from them (the leader keeps
+               reaching everyone) and every other edge keeps one direction, drawn at
+               random. Outside the paper's theory.
+``switching``  as ``train``, plus 3 more graphs, each drawn like ``train``'s (preset and
+               its own 1 or 2 leader links); ``switching_mode="random"``: every dwell a
+               graph drawn uniformly from the 4; dwell U(1, 5) s rounded to whole control
+               steps. Every graph lets the leader reach everyone (judged per graph).
 =============  ======================================================================
+
+A family's extra draws (orientation, switching graphs, dwell) come after all of
+``train``'s, from the same RNG: with a seed, ``directed`` and ``switching`` share
+``train``'s signals, initial states and first graph, and ``train`` consumes exactly what it
+did before these axes existed.
 """
 
 from __future__ import annotations
@@ -32,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core import signals as sg
-from ..core.graph import preset_adjacency
+from ..core.graph import orient, preset_adjacency
 from ..core.scenario import Scenario
 from ..errors import ConfigError
 
@@ -64,16 +78,24 @@ class Family:
     ramp_slope: float = 0.5
     x_range: float = 3.0
     v_range: float = 2.0
+    directed: bool = False
+    switching: int = 0
+    dwell_range: tuple = (1.0, 5.0)
     description: str = ""
 
-    def sample(self, rng: np.random.Generator, base: Scenario) -> Scenario:
-        """A scenario drawn from the family, on top of ``base`` (order, dim, dt, ...)."""
-        n, d = self.n_followers, base.dim
+    def _graph(self, rng: np.random.Generator, n: int) -> tuple:
+        """A graph as ``train`` draws it: (adjacency, leader links)."""
         name = self.graphs[int(rng.integers(len(self.graphs)))]
         adj = preset_adjacency(name, n, rng)
         links = np.zeros(n)
         k = int(rng.integers(1, self.max_leader_links + 1))
         links[rng.choice(n, size=k, replace=False)] = 1.0
+        return adj, links
+
+    def sample(self, rng: np.random.Generator, base: Scenario) -> Scenario:
+        """A scenario drawn from the family, on top of ``base`` (order, dim, dt, ...)."""
+        n, d = self.n_followers, base.dim
+        adj, links = self._graph(rng, n)
         fr = (self.freq_range[0] * self.speed, self.freq_range[1] * self.speed)
 
         def smooth(rate_range):
@@ -84,10 +106,26 @@ class Family:
                          + smooth(self.disturbance_rate) for _ in range(n))
         x_init = rng.uniform(-self.x_range, self.x_range, size=(n + 1, d))
         v_init = rng.uniform(-self.v_range, self.v_range, size=(n + 1, d))
+        leader_input, leader_disturbance = smooth(self.leader_rate), smooth(self.leader_rate)
+        axes = {}
+        # the axes' draws come last, so that train's draws are unchanged and the axes off
+        # consume nothing
+        if self.switching:
+            extra = [self._graph(rng, n) for _ in range(self.switching)]
+            steps = max(1, int(round(float(rng.uniform(*self.dwell_range)) / base.dt)))
+            axes.update(switching_dwell=steps * base.dt, switching_mode="random",
+                        switching=[{"graph": a, "leader_links": b} for a, b in extra])
+        if self.directed:
+            adj = orient(adj, links, rng)
+            if self.switching:
+                axes["switching"] = [{"graph": orient(g["graph"], g["leader_links"], rng),
+                                      "leader_links": g["leader_links"]}
+                                     for g in axes["switching"]]
+            axes["directed"] = True
         return base.replace(
             name=f"{base.name}/{self.name}", graph=adj, n_followers=None, leader_links=links,
-            leader_input=smooth(self.leader_rate), leader_disturbance=smooth(self.leader_rate),
-            follower_disturbances=follower, x_init=x_init, v_init=v_init)
+            leader_input=leader_input, leader_disturbance=leader_disturbance,
+            follower_disturbances=follower, x_init=x_init, v_init=v_init, **axes)
 
 
 FAMILIES: dict[str, Family] = {
@@ -96,6 +134,10 @@ FAMILIES: dict[str, Family] = {
     "ood-large": Family("ood-large", n_followers=10, max_leader_links=3,
                         description="10 followers"),
     "ood-fast": Family("ood-fast", speed=3.0, description="disturbances 3x faster"),
+    "directed": Family("directed", directed=True,
+                       description="train's graphs, directed (spanning tree from the leader)"),
+    "switching": Family("switching", switching=3,
+                        description="random switching among 4 train graphs, dwell 1-5 s"),
 }
 
 

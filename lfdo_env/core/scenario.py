@@ -221,8 +221,8 @@ class Scenario:
             try:
                 gk = make_graph(el, g.n if isinstance(el, str) else None, links,
                                 seed=self.graph_seed + k + 1, directed=self.directed)
-            except GraphError as exc:
-                raise GraphError(f"switching[{k}]: {exc}") from None
+            except ConfigError as exc:  # GraphError or a bad entry: same class, named
+                raise type(exc)(f"switching[{k}]: {exc}") from None
             if gk.n != g.n:
                 raise GraphError(f"switching[{k}]: has {gk.n} followers but graph has {g.n} "
                                  "(every graph of a switching scenario shares N)")

@@ -419,3 +419,21 @@ def test_envs_follow_the_switch():
     env = L.make_env("paper", family="directed")
     env.reset(seed=3)
     assert env.batch.instances[0].graph.directed
+
+
+def test_a_directed_graph_object_makes_the_scenario_directed():
+    g = L.make_graph("line", 5, directed=True)
+    sc = L.get_scenario("paper", graph=g)
+    assert sc.directed
+    with pytest.raises(ConfigError, match=r"^directed: "):
+        L.theory.second_order_bounds(sc)
+    with pytest.raises(GraphError, match=r"^switching\[0\]: a directed Graph"):
+        L.get_scenario("paper", switching=[g], switching_dwell=1.0)
+
+
+@pytest.mark.parametrize("overrides, field", [
+    (dict(directed=True), "directed"), (dict(switching=["line"], switching_dwell=1.0), "switching"),
+    (dict(switching_mode="random"), "switching_mode")])
+def test_families_own_the_graph_axes(overrides, field):
+    with pytest.raises(ConfigError, match=rf"^{field}: is drawn by family 'train'"):
+        L.make_env("paper", family="train", **overrides)

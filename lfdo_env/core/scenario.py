@@ -163,6 +163,7 @@ class Scenario:
         g = make_graph(self.graph, self.n_followers, self.leader_links, seed=self.graph_seed,
                        directed=self.directed)
         s(self, "_graph", g)
+        s(self, "directed", g.directed)  # a directed Graph object makes the scenario directed
         n = g.n
         self._init_switching(g)
         if isinstance(self.tau, (list, tuple, np.ndarray)) and np.ndim(self.tau) != 0:

@@ -59,8 +59,11 @@ drawn by a training run (those seed each environment's RNG with ``seed + e * N``
 disjoint from ``HELDOUT_SEEDS``, so choosing hyper-parameters never sees evaluation seeds."""
 
 FAMILY_FIELDS = ("graph", "n_followers", "graph_seed", "leader_links", "leader_input",
-                 "leader_disturbance", "follower_disturbances", "x_init", "v_init")
-"""Scenario fields a family draws (they cannot be overridden together with a family)."""
+                 "leader_disturbance", "follower_disturbances", "x_init", "v_init",
+                 "directed", "switching", "switching_dwell", "switching_mode")
+"""Scenario fields a family draws (they cannot be overridden together with a family). The
+graph axes (``directed``, ``switching*``) belong to the graph, which every family draws:
+a family that does not vary them leaves them off."""
 
 
 @dataclass(frozen=True)
@@ -107,7 +110,7 @@ class Family:
         x_init = rng.uniform(-self.x_range, self.x_range, size=(n + 1, d))
         v_init = rng.uniform(-self.v_range, self.v_range, size=(n + 1, d))
         leader_input, leader_disturbance = smooth(self.leader_rate), smooth(self.leader_rate)
-        axes = {}
+        axes = dict(directed=False, switching=None, switching_dwell=None, switching_mode="cycle")
         # the axes' draws come last, so that train's draws are unchanged and the axes off
         # consume nothing
         if self.switching:

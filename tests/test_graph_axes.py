@@ -2,6 +2,7 @@
 (issue 8, part B)."""
 
 import itertools
+import re
 
 import numpy as np
 import pytest
@@ -437,3 +438,29 @@ def test_a_directed_graph_object_makes_the_scenario_directed():
 def test_families_own_the_graph_axes(overrides, field):
     with pytest.raises(ConfigError, match=rf"^{field}: is drawn by family 'train'"):
         L.make_env("paper", family="train", **overrides)
+
+
+def test_directed_reachability_matches_a_matrix_closure():
+    """The unreached followers the error lists are exactly those no power of the
+    'hears' matrix connects to a leader link (an independent check of the graph search)."""
+    rng = np.random.default_rng(3)
+    refused = accepted = 0
+    for _ in range(200):
+        n = int(rng.integers(2, 8))
+        a = (rng.random((n, n)) < 0.25).astype(float)
+        np.fill_diagonal(a, 0.0)
+        links = np.zeros(n)
+        links[rng.integers(n)] = 1.0
+        # reached_k = followers with a chain of length <= k from a leader link
+        reached = links > 0
+        for _ in range(n):
+            reached = reached | ((a > 0) @ reached)
+        unreached = [int(i) + 1 for i in np.flatnonzero(~reached)]
+        if unreached:
+            refused += 1
+            with pytest.raises(GraphError, match=rf"followers {re.escape(str(unreached))} "):
+                L.make_graph(a, leader_links=links, directed=True)
+        else:
+            accepted += 1
+            assert np.all(L.make_graph(a, leader_links=links, directed=True).eigenvalues.real > 0)
+    assert refused > 20 and accepted > 20

@@ -180,7 +180,8 @@ def _active(batch, e, graphs):
     for j, g in enumerate(graphs):
         idx, w = g.padded_neighbors
         k = idx.shape[1]
-        if (np.array_equal(batch.nbr_idx[e, :, :k], idx) and np.array_equal(batch.nbr_w[e, :, :k], w)
+        if (np.array_equal(batch.nbr_idx[e, :, :k], idx)
+                and np.array_equal(batch.nbr_w[e, :, :k], w)
                 and not batch.nbr_w[e, :, k:].any() and np.array_equal(batch.b[e], g.leader_links)):
             hits.append(j)
     assert len(hits) == 1, hits
@@ -305,7 +306,8 @@ def test_per_graph_reachability_names_the_index():
         L.get_scenario("paper", switching=[{"graph": "star", "leader_links": np.zeros(5)}],
                        switching_dwell=1.0)
     # directed applies to every graph of the set
-    with pytest.raises(GraphError, match=r"^switching\[0\]: .*directed spanning tree.*\[1, 2, 3, 4\]"):
+    with pytest.raises(GraphError,
+                       match=r"^switching\[0\]: .*directed spanning tree.*\[1, 2, 3, 4\]"):
         L.get_scenario("paper", directed=True, switching=[
             {"graph": "line", "leader_links": [0, 0, 0, 0, 1]}], switching_dwell=1.0)
 
@@ -394,7 +396,8 @@ def test_directed_and_switching_families():
         d = get_family("directed").sample(np.random.default_rng(seed), base)
         s = get_family("switching").sample(np.random.default_rng(seed), base)
         assert d.directed and d.switching is None
-        assert s.switching_mode == "random" and len(s.graphs) == 4 and 1.0 <= s.switching_dwell <= 5.0
+        assert s.switching_mode == "random" and len(s.graphs) == 4
+        assert 1.0 <= s.switching_dwell <= 5.0
         assert s.dwell_steps * s.dt == pytest.approx(s.switching_dwell)
         # the axes' draws come after train's: same signals' first graph and initial states
         for sc in (d, s):

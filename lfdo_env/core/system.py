@@ -273,7 +273,8 @@ class Batch:
         k = self.nbr_idx.shape[2]
         n_g, n_p = len(graphs), len(inst.schedule)
         sw = self._sw
-        if sw is None or n_g > sw["w"].shape[1] or k > sw["w"].shape[3] or n_p > sw["sched"].shape[1]:
+        if (sw is None or n_g > sw["w"].shape[1] or k > sw["w"].shape[3]
+                or n_p > sw["sched"].shape[1]):
             old = sw
             g_max = max(n_g, 0 if old is None else old["w"].shape[1])
             p_max = max(n_p, 0 if old is None else old["sched"].shape[1])
@@ -313,11 +314,13 @@ class Batch:
         current step into the bundle's ``nbr_idx``, ``nbr_w`` and ``b`` (vectorised; the
         kernel and the observation features read those arrays).
 
-        A leader link that changes re-bases the observer's auxiliary state: the leader
-        estimate is ``hat = z + b_i x0`` (``hat f0`` in first order, ``hat v0`` in second),
-        a change of variables that avoids differentiating x0; with ``b_i`` switching, z
-        is shifted by ``(b_old - b_new) x0`` so that every estimate stays continuous
-        across the switch (the observer's state is the estimate, not z)."""
+        A leader link that changes re-bases the observer's internal state: the paper's
+        leader observers are ``hat f0_i = z_f0,i + b_i x0`` (f0-estimation-first) and
+        ``hat v0_i = z_v0,i + b_i x0`` (v0-estimation), a change of variables that avoids
+        differentiating x0 for a fixed ``b_i``. With ``b_i`` switching, z is shifted by
+        ``(b_old - b_new) x0`` so that the estimates stay continuous across the switch
+        (our choice: the paper has no switching; without it each switch would kick the
+        estimate by ``b x0``)."""
         sw, es = self._sw, self._sw_envs
         g = sw["sched"][es, (self.step_idx[es] // sw["dwell"][es]) % sw["plen"][es]]
         moved = g != sw["cur"][es]

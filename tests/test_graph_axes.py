@@ -218,13 +218,15 @@ def test_switching_changes_the_trajectory_only_after_the_first_switch():
     assert np.abs(sw.x - fixed.x).max() > 0.1
 
 
-@pytest.mark.parametrize("order", [1, 2])
-def test_leader_link_switch_keeps_the_leader_estimates_continuous(order):
+@pytest.mark.parametrize("order, dim", [(1, 1), (2, 1), (2, 2)])
+def test_leader_link_switch_keeps_the_leader_estimates_continuous(order, dim):
     """hat = z + b_i x0 (hat f0 in first order, hat v0 in second): at a switch of b_i the
     batch re-bases z, so the estimate rebuilt from the new bundle equals the one the kernel
     output at the end of the step (with the old b). The leader starts at x0 = 10, where a
     missing re-base would jump by 10 b."""
-    sc = L.get_scenario("paper", duration=2.0, order=order, x_init=[10, 3, 0, -2, 1, -1], **SWITCH)
+    x_init = np.array([[10, 3, 0, -2, 1, -1], [-7, 1, 2, 3, 4, 5]][:dim], float).T
+    sc = L.get_scenario("paper", duration=2.0, order=order, dim=dim, x_init=x_init,
+                        v_init=None, **SWITCH)
     batch = Batch([instantiate(sc)])
     sl = batch.slices
     for k in range(6):
@@ -232,10 +234,10 @@ def test_leader_link_switch_keeps_the_leader_estimates_continuous(order):
         batch.step()
         x0 = batch.y[0, sl["x0"]]
         if order == 1:
-            rebuilt = batch.y[0, sl["zf0"]].reshape(5, 1) + batch.b[0][:, None] * x0
+            rebuilt = batch.y[0, sl["zf0"]].reshape(5, dim) + batch.b[0][:, None] * x0
             np.testing.assert_allclose(rebuilt, batch.out[0, kn.OUT_F0], rtol=0, atol=1e-12)
         else:
-            rebuilt = batch.y[0, sl["zv0"]].reshape(5, 1) + batch.b[0][:, None] * x0
+            rebuilt = batch.y[0, sl["zv0"]].reshape(5, dim) + batch.b[0][:, None] * x0
             np.testing.assert_allclose(rebuilt, batch.out[0, kn.OUT_V0], rtol=0, atol=1e-12)
     assert not np.array_equal(b_old, batch.b[0])  # after step 6: the star's leader links
 

@@ -320,6 +320,8 @@ def test_per_graph_reachability_names_the_index():
     (dict(switching=["line"]), "switching_dwell"),
     (dict(switching=["line"], switching_dwell=0.07), "switching_dwell"),  # not k * dt
     (dict(switching_dwell=1.0), "switching_dwell"),  # without switching
+    (dict(switching=["line"], switching_dwell=0.05, switching_mode="random",
+          duration=0.05 * 200_000), "switching_dwell"),  # more than MAX_SWITCH_PERIODS
     (dict(switching=[], switching_dwell=1.0), "switching"),
     (dict(switching="line", switching_dwell=1.0), "switching"),
     (dict(switching=[L.make_graph("ring", 4)], switching_dwell=1.0), r"switching\[0\]"),

@@ -19,6 +19,9 @@ from .graph import MAX_FOLLOWERS, Graph, make_graph
 
 SWITCHING_MODES = ("cycle", "random")
 """How a switching scenario walks its graphs: in order, or drawn uniformly per dwell."""
+MAX_SWITCH_PERIODS = 10**5
+"""Most dwell periods per episode with ``switching_mode="random"`` (the schedule is drawn
+whole at every reset and a batch stores it per environment)."""
 
 INTEGRATORS = ("semi-implicit", "rk4", "euler")
 """``"semi-implicit"`` (default): set-valued backward Euler for the u0 observer's sign,
@@ -237,6 +240,11 @@ class Scenario:
             raise ConfigError(f"switching_dwell: {dwell} s is not a whole (positive) number of "
                               f"control steps dt={self.dt}")
         check_choice("switching_mode", self.switching_mode, SWITCHING_MODES)
+        periods = -(-self.n_steps // int(round(steps)))
+        if self.switching_mode == "random" and periods > MAX_SWITCH_PERIODS:
+            raise ConfigError(f"switching_dwell: {dwell} s gives {periods} dwell periods in "
+                              f"duration={self.duration}; random switching allows at most "
+                              f"{MAX_SWITCH_PERIODS}")
         s(self, "switching", tuple(spec))
         s(self, "switching_dwell", dwell)
         s(self, "_graphs", tuple(graphs))

@@ -50,6 +50,17 @@ from .features import Features
 GROUP = "followers"
 ACTION_KEY = (GROUP, "action")
 INFO_KEYS = Features.TERMS
+_FLAGS = ("done", "terminated", "truncated")
+
+
+def _td(source: dict, batch_size, device) -> TensorDict:
+    """A TensorDict of tensors whose shapes and device are right by construction, without
+    the per-entry checks of ``TensorDict(...)`` (``_new_unsafe``, in tensordict since 0.5;
+    the checked constructor where it is missing)."""
+    new = getattr(TensorDict, "_new_unsafe", None)
+    if new is None:
+        return TensorDict(source, batch_size=batch_size, device=device)
+    return new(source, batch_size=batch_size, device=device)
 
 
 class LeaderFollowerTorchRLEnv(EnvBase):
@@ -78,6 +89,7 @@ class LeaderFollowerTorchRLEnv(EnvBase):
         # Packed float32 buffer layout: obs (E, N, od) | reward (E, N) | terms (3, E, N) |
         # state (E, sd): each piece is a contiguous view of one tensor.
         self._cuts = np.cumsum([0, E * n * od, E * n, 3 * E * n, E * sd])
+        self._en = torch.Size([E, n])
         self._build_specs()
         if seed is not None:
             self.set_seed(seed)
@@ -139,40 +151,68 @@ class LeaderFollowerTorchRLEnv(EnvBase):
 
     # -- numpy -> torch, once --------------------------------------------------------------
     def _pack(self, reward: bool, done):
+        """The step's (or reset's) output TensorDict, from the core's reused NumPy buffers.
+
+        Each call fills a *fresh* float32 buffer and a fresh flag buffer (never reused:
+        ``rollout`` and collectors keep the tensors of every step until they stack them,
+        so a reused buffer would alias all steps to the last one) and wraps views of them
+        with ``torch.from_numpy`` (no copy). The TensorDicts are built without TorchRL's
+        per-entry validation (shapes and dtypes are right by construction, checked by
+        ``check_env_specs`` in the tests)."""
         c = self.core
         f = c.feats
         E, n = c.E, c.n
         k = self._cuts
         buf = np.empty(k[-1], np.float32)
-        buf[k[0]:k[1]].reshape(f.obs.shape)[...] = f.obs
+        v = self._views(buf)
+        v["observation"][...] = f.obs  # float64 -> float32 in the copy
         if reward:
-            buf[k[1]:k[2]].reshape(E, n)[...] = f.rew
-            buf[k[2]:k[3]].reshape(3, E, n)[...] = f.terms.transpose(1, 0, 2)
+            v["reward"][...] = f.rew
+            v["terms"][...] = f.terms.transpose(1, 0, 2)
         else:  # no step taken: no reward terms
             buf[k[1]:k[3]] = 0.0
-        buf[k[3]:k[4]].reshape(E, c.state_dim)[...] = c.state()
-        flags = np.zeros((3, E, 1 + n), dtype=bool)  # done, terminated, truncated; root | agents
-        if done is not None:
+        st = v["state"]
+        with np.errstate(over="ignore", invalid="ignore"):
+            st[...] = f.state()
+        if not np.isfinite(st).all():  # diverged: BatchedEnv.state's clipping, rarely
+            st[...] = c.state()
+        # flags: done, terminated, truncated; column 0 the root, 1.. the followers
+        flags = np.empty((3, E, 1 + n), dtype=bool)
+        if done is None:
+            flags.fill(False)
+        else:
             terminated, truncated = done
-            flags[0] = (terminated | truncated)[:, None]
-            flags[1] = terminated[:, None]
-            flags[2] = truncated[:, None]
+            np.logical_or(terminated, truncated, out=flags[0, :, 0])
+            flags[1, :, 0] = terminated
+            flags[2, :, 0] = truncated
+            flags[:, :, 1:] = flags[:, :, :1]
         t = torch.from_numpy(buf)
         fl = torch.from_numpy(flags)
         if self.device.type != "cpu":
             t, fl = t.to(self.device), fl.to(self.device)
-        group = {"observation": t[k[0]:k[1]].view(E, n, c.obs_dim),
-                 "info": TensorDict({name: t[k[2] + j * E * n:k[2] + (j + 1) * E * n].view(E, n, 1)
-                                     for j, name in enumerate(INFO_KEYS)}, batch_size=[E, n],
-                                    device=self.device)}
+        dev, en = self.device, self._en
+        terms = t[k[2]:k[3]].view(3, E, n, 1)
+        info = _td({name: terms[j] for j, name in enumerate(INFO_KEYS)}, en, dev)
+        group = {"observation": t[k[0]:k[1]].view(E, n, c.obs_dim), "info": info}
         if reward:
             group["reward"] = t[k[1]:k[2]].view(E, n, 1)
-        names = ("done", "terminated", "truncated")
-        group.update({name: fl[j, :, 1:].unsqueeze(-1) for j, name in enumerate(names)})
-        out = {name: fl[j, :, :1] for j, name in enumerate(names)}
-        out[GROUP] = TensorDict(group, batch_size=[E, n], device=self.device)
+        agents = fl[:, :, 1:].unsqueeze(-1)
+        root = fl[:, :, :1]
+        for j, name in enumerate(_FLAGS):
+            group[name] = agents[j]
+        out = {name: root[j] for j, name in enumerate(_FLAGS)}
+        out[GROUP] = _td(group, en, dev)
         out["state"] = t[k[3]:k[4]].view(E, c.state_dim)
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+        return _td(out, self.batch_size, dev)
+
+    def _views(self, buf):
+        """Named NumPy views of one packed float32 buffer (see ``_cuts``)."""
+        c, k = self.core, self._cuts
+        E, n = c.E, c.n
+        return {"observation": buf[k[0]:k[1]].reshape(E, n, c.obs_dim),
+                "reward": buf[k[1]:k[2]].reshape(E, n),
+                "terms": buf[k[2]:k[3]].reshape(3, E, n),
+                "state": buf[k[3]:k[4]].reshape(E, c.state_dim)}
 
     # -- conveniences -------------------------------------------------------------------
     def reference_action(self) -> torch.Tensor:

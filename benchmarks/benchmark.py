@@ -195,76 +195,83 @@ def bench_ppo(num_envs: int = 16, timesteps: int = 200_000) -> None:
           f"ParallelEnv: {theirs / 1e3:.1f} k steps/s; ratio {ours / theirs:.2f}")
 
 
-def _torchrl_rates(env, steps: int, episode: int, skip: int):
-    """``(stepping, with_resets)`` agent-steps/s of a batched TorchRL env, random actions.
-
-    Stepping: ``env.rollout(steps)`` after a fresh reset and ``skip`` untimed steps (the
-    first ~100 steps of an lfdo episode cost ~1.7x the later ones: observer transients),
-    no episode ending inside the window. With resets: the time of one reset of every env
-    (as when they all end together) spread over ``episode`` steps and added.
-    """
+def _rollout_rate(env, steps: int) -> np.ndarray:
+    """Agent-steps per second of wall time and per second of this process's CPU time (all
+    its threads) of ``env.rollout(steps, break_when_any_done=False)``: a fresh reset
+    (counted), random actions from the action spec, TorchRL's auto-reset of finished
+    envs, and the stacking of the ``steps`` results (all counted)."""
     group = next(iter(env.group_map))
     n = env.batch_size[0] * env.full_action_spec[group, "action"].shape[1]
-    t = time.perf_counter()
-    td = env.reset()
-    reset = time.perf_counter() - t
-    if skip:
-        td = env.rollout(skip, break_when_any_done=False, auto_reset=False, tensordict=td)
-        td = td[..., -1]["next"]
-    t = time.perf_counter()
-    env.rollout(steps, break_when_any_done=False, auto_reset=False, tensordict=td)
-    step = (time.perf_counter() - t) / steps
-    return np.array([n / step, n / (step + reset / episode)])
+    t, c = time.perf_counter(), time.process_time()
+    env.rollout(steps, break_when_any_done=False)
+    return n * steps / np.array([time.perf_counter() - t, time.process_time() - c])
 
 
-def bench_torchrl(num_envs: int = 1024, steps: int = 100, vmas_steps: int = 30,
-                  vmas_episode: int = 100, repeat: int = 3) -> None:
-    """make_torchrl_env vs VMAS (navigation, 5 agents) through TorchRL's VmasEnv: CPU,
-    random actions, 1024 envs each, all measured with env.rollout in this process, in
-    turn, best of ``repeat`` (target: ratio >= 10)."""
+def bench_torchrl(num_envs: int = 1024, steps: int = 200, episode: int = 100,
+                  repeat: int = 3) -> None:
+    """make_torchrl_env vs VMAS (navigation, 5 agents) through TorchRL's VmasEnv, 1024 envs
+    each on the CPU, one protocol for both: ``env.rollout(steps, break_when_any_done=False)``
+    from a fresh reset, random actions, auto-reset (target: ratio >= 10).
+
+    VMAS's episodes are ``episode`` (100, BenchMARL's navigation) steps; ours run once with
+    the same length (``duration=5.0`` s of the paper scenario) so that both do the same
+    resets, and once with the paper's 100 s (2000 steps). Each torch thread count (1, and
+    this process's default) is measured for every env, envs in turn within a repetition,
+    ``repeat`` repetitions; rates are medians (best in brackets). The CPU-time rates
+    (agent-steps per CPU-second of all the process's threads) move less with the load of a
+    shared machine; ours pays there for the numba threads of its kernel.
+    """
     import torch
 
     from lfdo_env import make_torchrl_env
 
     torch.manual_seed(0)
-    envs = {}  # name: (env, steps, episode length, untimed steps after the reset)
-    for family in (None, "train"):
-        env = make_torchrl_env("paper", num_envs=num_envs, family=family, seed=0)
-        name = "paper scenario" if family is None else f"family {family}"
-        envs[name] = (env, steps, int(env.core.n_steps[0]), 200)
+    envs = {  # name: env
+        f"ours, paper {episode}-step episodes": make_torchrl_env(
+            "paper", num_envs=num_envs, seed=0, duration=episode * 0.05),
+        "ours, paper 2000-step episodes": make_torchrl_env("paper", num_envs=num_envs, seed=0),
+    }
     try:
         from torchrl.envs.libs.vmas import VmasEnv
         import vmas  # noqa: F401
     except ImportError:
-        vmas_env = None
-    else:  # BenchMARL's navigation episodes: 100 steps
-        vmas_env = VmasEnv("navigation", num_envs=num_envs, n_agents=5, continuous_actions=True,
-                           max_steps=vmas_episode, device="cpu", seed=0)
-        envs["VMAS"] = (vmas_env, vmas_steps, vmas_episode, vmas_steps)
-    best = {name: np.zeros(2) for name in envs}
-    for env, *_ in envs.values():
+        have_vmas = False
+    else:
+        have_vmas = True
+        envs["VMAS navigation"] = VmasEnv("navigation", num_envs=num_envs, n_agents=5,
+                                          continuous_actions=True, max_steps=episode,
+                                          device="cpu", seed=0)
+    default = torch.get_num_threads()
+    threads = sorted({1, default})
+    rates = {(name, th): [] for name in envs for th in threads}
+    for env in envs.values():
         env.rollout(3, break_when_any_done=False)  # warm-up
     for _ in range(repeat):
-        for name, (env, n_steps, episode, skip) in envs.items():
-            best[name] = np.maximum(best[name], _torchrl_rates(env, n_steps, episode, skip))
-    for name, (env, _, episode, skip) in envs.items():
-        if name == "VMAS":
-            continue
-        stepping, rate = best[name]
-        line = (f"[torchrl] make_torchrl_env ({num_envs} envs x {env.n_agents} followers, "
-                f"{name}): {stepping / 1e6:.2f} M agent-steps/s stepping, {rate / 1e6:.2f} M "
-                f"with a reset of all envs every {episode} steps (window: steps {skip}-"
-                f"{skip + steps} of the episode)")
-        if vmas_env is None:
-            print(line + "; vmas not installed, no side-by-side")
-        else:
-            print(line + f"; ratio to VMAS {rate / best['VMAS'][1]:.1f} (target >= 10)")
-    if vmas_env is not None:
-        stepping, rate = best["VMAS"]
-        print(f"[torchrl] VMAS navigation (VmasEnv, {num_envs} envs x 5 agents): "
-              f"{stepping / 1e6:.3f} M agent-steps/s stepping, {rate / 1e6:.3f} M with a reset "
-              f"every {vmas_episode} steps; load average {os.getloadavg()[0]:.1f} on "
-              f"{os.cpu_count()} cores (every rate here drops several-fold on a busy machine)")
+        for th in threads:
+            torch.set_num_threads(th)
+            for name, env in envs.items():
+                rates[name, th].append(_rollout_rate(env, steps))
+    torch.set_num_threads(default)
+    cpu = {k: float(np.median([r[1] for r in v])) for k, v in rates.items()}
+    med = {k: float(np.median([r[0] for r in v])) for k, v in rates.items()}
+    for (name, th), v in rates.items():
+        print(f"[torchrl] {name} ({num_envs} envs x 5 agents, torch threads {th}): "
+              f"{med[name, th] / 1e6:.3f} M agent-steps/s ({max(r[0] for r in v) / 1e6:.3f}); "
+              f"{cpu[name, th] / 1e6:.3f} M per CPU-second")
+    if not have_vmas:
+        print("[torchrl] vmas not installed, no side-by-side")
+        return
+    ours = f"ours, paper {episode}-step episodes"
+    for th in threads:
+        print(f"[torchrl] ratio ours / VMAS, same episodes, torch threads {th}: "
+              f"{med[ours, th] / med['VMAS navigation', th]:.1f} (target >= 10); per CPU-second "
+              f"{cpu[ours, th] / cpu['VMAS navigation', th]:.1f}")
+    best_ours = max(med[ours, th] for th in threads)
+    best_vmas = max(med["VMAS navigation", th] for th in threads)
+    print(f"[torchrl] ratio ours / VMAS, each at its best thread count: "
+          f"{best_ours / best_vmas:.1f} (target >= 10); rollout({steps}) from a fresh reset, "
+          f"{episode}-step episodes; load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} cores (every rate here drops several-fold on a busy machine)")
 
 
 def main() -> None:

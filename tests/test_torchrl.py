@@ -244,3 +244,44 @@ def test_missing_torchrl_gives_an_import_error_naming_the_extra(monkeypatch):
     monkeypatch.delattr(L.envs, "torchrl_env", raising=False)
     with pytest.raises(ImportError, match=r"lfdo_env\[torchrl\]"):
         L.make_torchrl_env
+
+
+def test_successive_outputs_do_not_alias():
+    # every step packs into fresh memory: rollout keeps each step's tensors until it stacks
+    # them, so a reused buffer would turn every entry into the last step's
+    env = L.make_torchrl_env("paper", num_envs=2, duration=1.0, seed=0)
+    td = env.reset()
+    keys = [("followers", "observation"), ("followers", "reward"), "state", "done",
+            ("followers", "done"), ("followers", "info", "reward_pos")]
+    outs = []
+    for _ in range(3):
+        td = env.rand_step(td)
+        outs.append(td["next"])
+        td = td["next"].clone()
+    first = {k: outs[0][k].clone() for k in keys}
+    ptrs = [{k: o[k].untyped_storage().data_ptr() for k in keys} for o in outs]
+    for k in keys:
+        assert len({p[k] for p in ptrs}) == 3, k
+        outs[1][k].zero_()  # a caller mutating one step's output leaves the others alone
+        assert outs[0][k].equal(first[k]), k
+    obs = env.rollout(5, break_when_any_done=False)["next", "followers", "observation"]
+    assert all(not obs[:, i].equal(obs[:, i + 1]) for i in range(4))  # time moves on
+
+
+@pytest.mark.parametrize("kw", [
+    dict(obs_scale=1e20, divergence_bound=1e4, x_init=np.full(6, 1e12)),  # diverged at reset
+    dict(control="direct", u_max=1e38, divergence_bound=1e15, obs_scale=1e15),
+])
+def test_huge_values_give_the_clipped_finite_state_of_make_env(kw):
+    env = L.make_torchrl_env("paper", num_envs=2, duration=0.5, seed=0, **kw)
+    single, _ = _single(0, duration=0.5, **kw)
+    td = env.reset()
+    for _ in range(4):
+        np.testing.assert_array_equal(td["state"][0].numpy(), single.state())
+        assert torch.isfinite(td["state"]).all()
+        if not single.agents:
+            break
+        act = np.full((2, N, 1), 1e38 if kw.get("u_max") else 0.0, np.float32)
+        td["followers", "action"] = torch.from_numpy(act)
+        td = env.step(td)["next"]
+        single.step(dict(zip(single.possible_agents, act[0])))

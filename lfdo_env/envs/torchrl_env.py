@@ -43,7 +43,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from ..errors import ConfigError
+from ..errors import FLOAT32_SAFE, ConfigError
 from .batched import BatchedEnv
 from .features import Features
 
@@ -174,7 +174,9 @@ class LeaderFollowerTorchRLEnv(EnvBase):
         st = v["state"]
         with np.errstate(over="ignore", invalid="ignore"):
             st[...] = f.state()
-        if not np.isfinite(st).all():  # diverged: BatchedEnv.state's clipping, rarely
+        # beyond +-FLOAT32_SAFE (or NaN, where max/min compare False): BatchedEnv.state's
+        # clipped copy, rarely (a diverged env); two reductions, no temporary, otherwise
+        if not (st.max() <= FLOAT32_SAFE and st.min() >= -FLOAT32_SAFE):
             st[...] = c.state()
         # flags: done, terminated, truncated; column 0 the root, 1.. the followers
         flags = np.empty((3, E, 1 + n), dtype=bool)

@@ -29,7 +29,9 @@ scenario from the family. ``env.set_seed(s)`` seeds environment ``e`` with ``s +
 (as the SB3 VecEnv): after it, ``reset()`` gives env ``e`` the episode of
 ``make_env(...).reset(seed=s + e * N)``, and equal actions give equal observations and
 rewards. A step is one call of the compiled core, one ``torch.from_numpy`` of a packed
-float32 buffer and one of a packed flag buffer; no Python loop over agents.
+float32 buffer and one of a packed flag buffer; no Python loop over agents. Both buffers
+are fresh at every step (``rollout`` keeps every step's tensors until it stacks them), so
+outputs of successive steps never share memory.
 
 Tested with TorchRL 0.11.1 / tensordict 0.11.0 (what BenchMARL 1.5.2 allows), 0.14.1 /
 0.14.3 and 0.15.0 / 0.15.7.

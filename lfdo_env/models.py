@@ -306,8 +306,8 @@ def config_path(model_path) -> Path:
 # -- policies ---------------------------------------------------------------------------------
 SHIPPED = {"residual-ppo": "residual-ppo"}
 """Learned policies shipped with the package: name -> file stem in ``lfdo_env.baselines``'
-``models/``. The model for order k is ``<stem>-order<k>.zip`` (its ``.json`` beside it);
-further training seeds, where shipped, are ``<stem>-order<k>-seed<s>.zip``."""
+``models/``. The model for order k and training seed s is ``<stem>-order<k>-seed<s>.zip``
+(its ``.json`` beside it); every shipped training seed is evaluated by ``lfdo-eval``."""
 
 SCENARIO_KEYS = ("scenario", "family", "order", "dim", "duration")
 """``env_kwargs`` entries that describe the training scenarios, not the policy's interface."""
@@ -321,40 +321,44 @@ def models_dir() -> Path:
 
 
 def shipped_models(name: str, order: int) -> dict:
-    """``{train_seed: zip path}`` of a shipped policy for ``order`` (the default model's
-    seed is the one its config names)."""
+    """``{train_seed: zip path}`` of a shipped policy for ``order``, in increasing seed
+    order (files ``<stem>-order<order>-seed<s>.zip``; other names are ignored)."""
+    import re
+
     stem = SHIPPED[name]
+    pat = re.compile(rf"{re.escape(stem)}-order{int(order)}-seed(\d+)\.zip")
     found = {}
-    default = models_dir() / f"{stem}-order{order}.zip"
-    if default.is_file():
-        found[None] = default
-    for z in sorted(models_dir().glob(f"{stem}-order{order}-seed*.zip")):
-        try:
-            found[int(z.stem.rsplit("seed", 1)[1])] = z
-        except ValueError:
-            continue
-    return found
+    for z in models_dir().glob(f"{stem}-order{order}-seed*.zip"):
+        m = pat.fullmatch(z.name)
+        if m:
+            found[int(m.group(1))] = z
+    return dict(sorted(found.items()))
+
+
+def default_seed(name: str, order: int) -> int | None:
+    """The training seed :func:`load_policy` picks when none is given: 0 if shipped, else
+    the lowest shipped seed (None when the policy has no model for ``order``)."""
+    found = shipped_models(name, order)
+    if not found:
+        return None
+    return 0 if 0 in found else min(found)
 
 
 def resolve_model(name_or_path, order: int = 2, train_seed: int | None = None) -> Path:
-    """The model zip of a shipped name (for ``order`` and ``train_seed``), an ``lfdo-train``
-    run directory (its ``model.zip``) or a zip path. Raises :class:`ConfigError`."""
+    """The model zip of a shipped name (for ``order`` and ``train_seed``; None: seed 0, or
+    the lowest shipped seed), an ``lfdo-train`` run directory (its ``model.zip``) or a zip
+    path. Raises :class:`ConfigError`."""
     if isinstance(name_or_path, str) and name_or_path in SHIPPED:
         found = shipped_models(name_or_path, order)
-        if train_seed in found:
-            return found[train_seed]
-        if train_seed is not None and None in found:
-            cfg = config_path(found[None])
-            try:
-                seed = json.loads(cfg.read_text()).get("args", {}).get("seed")
-            except (OSError, ValueError, AttributeError):
-                seed = None
-            if seed == train_seed:
-                return found[None]
-        seeds = sorted(k for k in found if k is not None)
-        raise ConfigError(f"train_seed: no shipped {name_or_path!r} model for order {order} and "
-                          f"train_seed {train_seed!r} (shipped seeds: {seeds or 'the default only'})"
-                          if found else f"order: no shipped {name_or_path!r} model for order {order}")
+        if not found:
+            raise ConfigError(f"order: no shipped {name_or_path!r} model for order {order}")
+        if train_seed is None:
+            return found[default_seed(name_or_path, order)]
+        if isinstance(train_seed, bool) or not isinstance(train_seed, int) \
+                or train_seed not in found:
+            raise ConfigError(f"train_seed: no shipped {name_or_path!r} model for order {order} "
+                              f"and train_seed {train_seed!r} (shipped seeds: {list(found)})")
+        return found[train_seed]
     path = Path(name_or_path)
     if path.is_dir():
         path = path / "model.zip"
@@ -463,7 +467,8 @@ def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | N
     return LearnedPolicy(load_sb3(path, config), config, path, threads=threads)
 
 
-__all__ = ["LearnedPolicy", "load_policy", "resolve_model", "shipped_models", "SHIPPED",
+__all__ = ["LearnedPolicy", "load_policy", "resolve_model", "shipped_models", "default_seed",
+           "SHIPPED",
            "atomic_write_bytes", "atomic_write_text", "save_sb3", "load_sb3", "check_zip", "has_pickles",
            "pickled_keys", "check_config", "check_stats", "read_config", "config_path",
            "config_spaces"]

@@ -30,7 +30,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -38,23 +38,114 @@ import numpy as np
 from lfdo_env.models import SHIPPED  # learned policies shipped with the package
 
 CORE_POLICIES = ("consensus", "no-u0-observer", "no-f0-observer", "no-fi-observer", "reference")
-DEFAULT_POLICIES = CORE_POLICIES + tuple(SHIPPED)
+TUNED = "reference-tuned"
+"""The paper's controller with the gains of ``baselines/models/reference-tuned.json``."""
+DEFAULT_POLICIES = CORE_POLICIES + (TUNED,) + tuple(SHIPPED)
 FIXED = ("paper", "paper-first-order")
 FAMILIES = ("heldout", "ood-large", "ood-fast")
 DEFAULT_SCENARIOS = FIXED + FAMILIES
 MAX_SEEDS = 10**4
 """The most seeds per family: the length of ``HELDOUT_SEEDS`` and ``VALIDATION_SEEDS``."""
-COLUMNS = ("policy", "scenario", "seed", "order", "n_followers", "rms_error", "max_error",
-           "final_rms_error", "vel_rms_error", "effort", "u0_est_error", "f0_est_error",
+COLUMNS = ("policy", "scenario", "seed", "train_seed", "order", "n_followers", "rms_error",
+           "max_error", "final_rms_error", "vel_rms_error", "effort", "peak_u", "u0_est_error", "f0_est_error",
            "f_est_error", "v0_est_error", "v_est_error", "bound", "bound_held", "diverged",
            "status")
 
 
 @dataclass(frozen=True)
 class Job:
+    """One episode: ``seed`` indexes the family's evaluation seeds; ``train_seed`` the
+    learned policy's training seed (None for the deterministic controllers). ``gains``
+    (``reference-tuned`` only) are ``(order, k, l, tau)`` entries; not part of the key."""
     policy: str
     scenario: str
     seed: int
+    train_seed: int | None = None
+    gains: tuple = field(default=(), compare=False)
+
+    @property
+    def key(self) -> tuple:
+        return (self.policy, self.scenario, int(self.seed),
+                None if self.train_seed in (None, "") else int(self.train_seed))
+
+
+def row_key(row: dict) -> tuple:
+    ts = row.get("train_seed", "")
+    return (row["policy"], row["scenario"], int(row["seed"]), None if ts in (None, "") else int(ts))
+
+
+# -- reference-tuned ----------------------------------------------------------------------
+TUNED_KEYS = ("policy", "command", "family", "selection", "effort_budget", "orders")
+TUNED_ORDER_KEYS = ("k", "l", "tau", "rms", "effort", "paper_rms", "paper_effort")
+TUNED_GAINS = ("k", "l", "tau")
+
+
+def tuned_path() -> Path:
+    """Where ``lfdo-sweep --classical`` writes the tuned gains shipped with the package."""
+    from lfdo_env.models import models_dir
+
+    return models_dir() / "reference-tuned.json"
+
+
+def read_tuned(path) -> dict:
+    """The tuned gains ``{order: {"k", "l", "tau", ...}}`` of a ``reference-tuned.json``,
+    checked: known keys only, the gains positive and finite, the other numbers finite.
+    Raises ``ConfigError`` naming the file and the field."""
+    import math
+
+    from lfdo_env.errors import ConfigError
+
+    where = f"tuned: {str(path)!r}"
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{where} is unreadable or not JSON ({type(exc).__name__}: {exc})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a JSON object, got {type(data).__name__}")
+    unknown = sorted(set(data) - set(TUNED_KEYS))
+    if unknown:
+        raise ConfigError(f"{where}: unknown field {unknown[0]!r}; expected {list(TUNED_KEYS)}")
+    if data.get("policy", TUNED) != TUNED:
+        raise ConfigError(f"{where}: policy: expected {TUNED!r}, got {data.get('policy')!r}")
+    orders = data.get("orders")
+    if not isinstance(orders, dict) or not orders:
+        raise ConfigError(f"{where}: orders: expected a non-empty mapping of order -> gains")
+
+    def number(name, v, positive):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or (positive and v <= 0):
+            raise ConfigError(f"{where}: {name}: expected a {'positive ' if positive else ''}"
+                              f"finite number, got {v!r}")
+        return float(v)
+
+    if "effort_budget" in data:
+        number("effort_budget", data["effort_budget"], True)
+    out = {}
+    for o, entry in orders.items():
+        if o not in ("1", "2"):
+            raise ConfigError(f"{where}: orders: unknown order {o!r}; expected '1' or '2'")
+        if not isinstance(entry, dict):
+            raise ConfigError(f"{where}: orders.{o}: expected a mapping, got {type(entry).__name__}")
+        bad = sorted(set(entry) - set(TUNED_ORDER_KEYS))
+        if bad:
+            raise ConfigError(f"{where}: orders.{o}.{bad[0]}: unknown field; expected "
+                              f"{list(TUNED_ORDER_KEYS)}")
+        for g in TUNED_GAINS:
+            if g not in entry:
+                raise ConfigError(f"{where}: orders.{o}.{g}: missing")
+        out[int(o)] = {key: number(f"orders.{o}.{key}", v, key in TUNED_GAINS)
+                       for key, v in entry.items() if v is not None}
+    return out
+
+
+def tuned_gains(path) -> tuple | None:
+    """``((order, k, l, tau), ...)`` for :class:`Job`, or None (one warning line) when the
+    file is missing."""
+    if not Path(path).is_file():
+        print(f"lfdo-eval: warning: no tuned gains at {str(path)!r} (written by lfdo-sweep "
+              f"--classical); skipping {TUNED!r}", file=sys.stderr)
+        return None
+    return tuple((o, g["k"], g["l"], g["tau"]) for o, g in sorted(read_tuned(path).items()))
 
 
 def check_model(policy: str, order: int) -> dict | None:
@@ -79,18 +170,45 @@ def check_model(policy: str, order: int) -> dict | None:
     return config
 
 
-def load_policy(policy: str, order: int):
-    """The :class:`~lfdo_env.models.LearnedPolicy` of a shipped name or a path, or None
-    when a shipped policy has no model for ``order`` (cached per process)."""
+def load_policy(policy: str, order: int, train_seed: int | None = None):
+    """The :class:`~lfdo_env.models.LearnedPolicy` of a shipped name (for ``train_seed``)
+    or a path, or None when a shipped policy has no model for ``order`` (cached per
+    process)."""
     from lfdo_env.models import load_policy as load
 
-    key = (policy, order)
+    key = (policy, order, train_seed)
     if key not in _CACHE:
-        _CACHE[key] = load(policy, order) if check_model(policy, order) is not None else None
+        if check_model(policy, order) is None:
+            _CACHE[key] = None
+        else:
+            _CACHE[key] = load(policy, order, train_seed if policy in SHIPPED else None)
     return _CACHE[key]
 
 
+def train_seeds(policy: str, order: int) -> list:
+    """The training seeds ``lfdo-eval`` rolls for a learned policy: every shipped seed of a
+    shipped name (``[None]`` when it has none for ``order``), and for a ``--model`` path its
+    config's ``args.seed`` (0 if absent): a user's model counts as one seed."""
+    from lfdo_env.models import config_path, resolve_model, shipped_models
+
+    if policy in SHIPPED:
+        return list(shipped_models(policy, order)) or [None]
+    try:
+        cfg = json.loads(config_path(resolve_model(policy, order)).read_text())
+        seed = (cfg.get("args") or {}).get("seed", 0)
+        return [seed if isinstance(seed, int) and not isinstance(seed, bool) else 0]
+    except Exception:  # a broken path fails in its episode, as a row
+        return [0]
+
+
 _CACHE: dict = {}
+
+
+def scenario_order(scenario: str) -> int:
+    """The order of a fixed scenario; families are drawn on the (second-order) paper base."""
+    import lfdo_env as L
+
+    return L.get_scenario(scenario).order if scenario in FIXED else 2
 
 
 def make_eval_env(scenario: str, controller: str = "reference", **env_kw):
@@ -108,13 +226,20 @@ def run_episode(job: Job) -> dict:
     from lfdo_env.core import kernel as kn
     from lfdo_env.envs.families import HELDOUT_SEEDS, VALIDATION_SEEDS
 
-    order = L.get_scenario(job.scenario).order if job.scenario in FIXED else 2
+    order = scenario_order(job.scenario)
     row = {c: "" for c in COLUMNS}
-    row.update(policy=job.policy, scenario=job.scenario, seed=job.seed, order=order)
+    row.update(policy=job.policy, scenario=job.scenario, seed=job.seed, order=order,
+               train_seed="" if job.train_seed is None else job.train_seed)
     policy = None
     env_kw: dict = {}
-    if job.policy not in CORE_POLICIES:
-        policy = load_policy(job.policy, order)
+    if job.policy == TUNED:
+        gains = {g[0]: g[1:] for g in job.gains}
+        if order not in gains:
+            row["status"] = f"no tuned gains for order {order}"
+            return row
+        env_kw = dict(zip(TUNED_GAINS, gains[order]))  # on every scenario and family draw
+    elif job.policy not in CORE_POLICIES:
+        policy = load_policy(job.policy, order, job.train_seed)
         if policy is None:
             row["status"] = f"no shipped model for order {order}"
             return row
@@ -174,6 +299,7 @@ def run_episode(job: Job) -> dict:
         final_rms_error=float(np.sqrt(np.mean(err[tail] ** 2))) if reached else float("nan"),
         vel_rms_error=float(np.sqrt(np.mean(verr ** 2))) if b.order == 2 else "",
         effort=float(((u2[:-1] + u2[1:]) * (sc.dt / 2)).sum(axis=0).mean()),  # mean_i int |u_i|^2
+        peak_u=float(np.sqrt(u2[:k1].max())),  # max_i,t |u_i(t)|
         u0_est_error=float(np.sqrt(np.mean(est["u0"][:k1] ** 2))),
         f0_est_error=float(np.sqrt(np.mean(est["f0"][:k1] ** 2))),
         f_est_error=float(np.sqrt(np.mean(est["f"][:k1] ** 2))),
@@ -209,29 +335,49 @@ def _safe_episode(job: Job) -> dict:
     except Exception as exc:  # reported per row and in the exit status
         row = {c: "" for c in COLUMNS}
         row.update(policy=job.policy, scenario=job.scenario, seed=job.seed,
-                   status=f"error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+                   train_seed="" if job.train_seed is None else job.train_seed, status=f"error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
         return row
 
 
-def run_jobs(jobs: list, workers: int, progress: bool = True, on_row=None) -> list:
+def run_jobs(jobs: list, workers: int, progress: bool = True, on_row=None,
+             ray_address: str | None = None) -> list:
     """Run every job, spread over ``workers`` processes, with a progress bar.
 
     ``on_row(row)`` is called as each episode finishes (in completion order); the returned
-    rows are in job order.
+    rows are in job order. ``ray_address``: run the episodes on Ray instead (``"local"``:
+    a Ray started in this process with ``workers`` CPUs; else ``ray.init(address=...)``)
+    through ``ray.util.multiprocessing.Pool``, the same map as the process pool.
     """
     try:
         from tqdm import tqdm
     except ImportError:  # pragma: no cover - tqdm comes with the sb3 extra
         def tqdm(it, **_):
             return it
-    order = {j: k for k, j in enumerate(jobs)}
+    order = {j.key: k for k, j in enumerate(jobs)}
     rows: list = [None] * len(jobs)
 
     def keep(row):
-        rows[order[Job(row["policy"], row["scenario"], int(row["seed"]))]] = row
+        rows[order[row_key(row)]] = row
         if on_row is not None:
             on_row(row)
 
+    if ray_address is not None:
+        ray, Pool = import_ray()
+        started = not ray.is_initialized()
+        if started:
+            if ray_address == "local":
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(address=ray_address, log_to_driver=False)
+        try:
+            with Pool(workers, initializer=_init_worker) as pool:
+                for row in tqdm(pool.imap_unordered(_safe_episode, jobs, chunksize=1),
+                                total=len(jobs), desc="episodes (ray)", disable=not progress):
+                    keep(row)
+        finally:
+            if started:
+                ray.shutdown()
+        return rows
     if workers <= 1:
         _init_worker()
         for j in tqdm(jobs, desc="episodes", disable=not progress):
@@ -245,6 +391,18 @@ def run_jobs(jobs: list, workers: int, progress: bool = True, on_row=None) -> li
                         desc="episodes", disable=not progress):
             keep(row)
     return rows
+
+
+def import_ray():
+    """``(ray, ray.util.multiprocessing.Pool)``, or a ``ConfigError`` saying how to get it."""
+    from lfdo_env.errors import ConfigError
+
+    try:
+        import ray
+        from ray.util.multiprocessing import Pool
+    except ImportError:
+        raise ConfigError("ray: Ray is not installed; pip install .[sweep]") from None
+    return ray, Pool
 
 
 class RowWriter:
@@ -265,7 +423,7 @@ class RowWriter:
         self.fh.flush()
         if "_curve" in row and row["scenario"] == "paper":
             self.curves.mkdir(exist_ok=True)
-            np.save(self.curves / f"{_slug(row['policy'])}.npy",
+            np.save(self.curves / f"{_curve_name(row)}.npy",
                     np.stack([np.arange(len(row["_curve"])) * row["_dt"], row["_curve"]]))
 
     def finish(self, rows: list) -> None:
@@ -283,6 +441,11 @@ class RowWriter:
 
 def _csv_row(r: dict) -> dict:
     return {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items() if k in COLUMNS}
+
+
+def _curve_name(row: dict) -> str:
+    ts = row.get("train_seed", "")
+    return _slug(row["policy"]) + ("" if ts in ("", None) else f"-seed{int(ts)}")
 
 
 def _slug(policy: str) -> str:
@@ -318,7 +481,7 @@ def read_rows(path: Path) -> list:
                     row[k] = v
                 elif k in _BOOL_COLUMNS:
                     row[k] = v == "True"
-                elif k in ("seed", "order", "n_followers"):
+                elif k in ("seed", "train_seed", "order", "n_followers"):
                     row[k] = int(v)
                 else:
                     row[k] = float(v)
@@ -331,52 +494,142 @@ def read_rows(path: Path) -> list:
 def _load_curves(out: Path, rows: list) -> None:
     """Attach the paper-scenario curves of resumed rows (saved by :class:`RowWriter`)."""
     for r in rows:
-        f = out / "curves" / f"{_slug(r['policy'])}.npy"
+        f = out / "curves" / f"{_curve_name(r)}.npy"
         if r["scenario"] == "paper" and "_curve" not in r and f.is_file():
             t, c = np.load(f)
             r["_curve"], r["_dt"] = c, (t[1] - t[0] if len(t) > 1 else 0.05)
 
 
+METRICS = ("rms_error", "max_error", "final_rms_error", "vel_rms_error", "effort", "peak_u",
+           "u0_est_error", "f0_est_error", "f_est_error")
+BOOTSTRAP_REPS = 2000
+BOOTSTRAP_SEED = 0
+POI_BASELINES = ("reference", TUNED)
+
+
+def score_matrix(rows: list, metric: str, tasks=None) -> tuple:
+    """``(scores, tasks)``: the metric of one (policy, scenario) cell as rliable's matrix,
+    shape ``(n_runs, n_tasks)``, runs = training seeds and tasks = evaluation episodes
+    (their seeds, sorted). A deterministic controller has one run (train_seed empty): all
+    its episodes are tasks of that run. Only episodes with a finite value in every run are
+    kept (and, with ``tasks`` given, only those)."""
+    by = {}
+    for r in rows:
+        v = r.get(metric, "")
+        by.setdefault(r.get("train_seed", ""), {})[int(r["seed"])] = \
+            float(v) if v != "" else float("nan")
+    runs = sorted(by, key=lambda t: -1 if t == "" else int(t))
+    common = set.intersection(*(set(by[t]) for t in runs)) if runs else set()
+    if tasks is not None:
+        common &= set(tasks)
+    keep = sorted(e for e in common if all(np.isfinite(by[t][e]) for t in runs))
+    return np.array([[by[t][e] for e in keep] for t in runs]).reshape(len(runs), len(keep)), keep
+
+
+def _rng():
+    return np.random.RandomState(BOOTSTRAP_SEED)  # a fresh, fixed stream per estimate
+
+
+def interval(scores: np.ndarray) -> dict:
+    """``mean``, ``std``, ``iqm``, ``ci_low``, ``ci_high`` of a score matrix (runs x tasks).
+
+    The 95% interval of the IQM is rliable's percentile bootstrap, stratified over tasks
+    (episodes) and, with ``task_bootstrap=True``, over the tasks themselves as well: the
+    episodes are draws of a family, not fixed tasks, so the interval must count their
+    spread. For a deterministic controller (one run) the interval therefore comes from the
+    episodes only; for one episode (``paper``) from the training seeds only (and a single
+    value has a zero-width interval). ``mean``/``std`` are over every score."""
+    from rliable import library as rly
+    from rliable import metrics as rmet
+
+    flat = scores.ravel()
+    cell = {"mean": float(np.mean(flat)), "std": float(np.std(flat)),
+            "iqm": float(rmet.aggregate_iqm(scores))}
+    if flat.size == 1 or np.all(flat == flat[0]):
+        lo = hi = cell["iqm"]
+    else:
+        _, cis = rly.get_interval_estimates(
+            {"p": scores}, lambda x: np.array([rmet.aggregate_iqm(x)]), reps=BOOTSTRAP_REPS,
+            task_bootstrap=scores.shape[1] > 1, random_state=_rng())
+        lo, hi = (float(c) for c in cis["p"][:, 0])
+    cell.update(ci_low=lo, ci_high=hi)
+    return cell
+
+
+def improvement(x: np.ndarray, y: np.ndarray) -> dict:
+    """rliable's probability of improvement P(X < Y) of an error metric (lower is better:
+    both matrices are negated, since rliable counts P(X > Y)), over the tasks both share,
+    with its 95% bootstrap interval (runs resampled within each task, independently for X
+    and Y)."""
+    from rliable import library as rly
+    from rliable import metrics as rmet
+
+    def poi(a, b):
+        return np.array([rmet.probability_of_improvement(a, b)])
+
+    value = float(poi(-x, -y)[0])
+    if x.shape[0] == 1 and y.shape[0] == 1:  # nothing to resample
+        return {"value": value, "ci_low": value, "ci_high": value}
+    _, cis = rly.get_interval_estimates({"p": (-x, -y)}, poi, reps=BOOTSTRAP_REPS,
+                                        random_state=_rng())
+    lo, hi = (float(c) for c in cis["p"][:, 0])
+    return {"value": value, "ci_low": lo, "ci_high": hi}
+
+
 def summarise(rows: list) -> dict:
-    """Mean and std over seeds per (policy, scenario), and ratios to the reference."""
-    metrics = ("rms_error", "max_error", "final_rms_error", "vel_rms_error", "effort",
-               "u0_est_error", "f0_est_error", "f_est_error")
-    out: dict = {}
+    """Per policy and scenario: counts, and per metric ``mean``, ``std``, ``iqm``,
+    ``ci_low``, ``ci_high`` (:func:`interval`, over training seeds x evaluation episodes);
+    ratios of the mean RMS error and effort to ``reference``; the probability that the
+    policy's RMS error is lower than ``reference``'s and ``reference-tuned``'s
+    (``poi_over_<baseline>``, :func:`improvement`). Deterministic: fixed bootstrap seed."""
+    groups: dict = {}
     for r in rows:
         if r["status"] not in ("ok", "diverged"):
             continue
-        cell = out.setdefault(r["policy"], {}).setdefault(r["scenario"], {"seeds": 0, "diverged": 0})
-        cell["seeds"] += 1
-        cell["diverged"] += int(r["diverged"])
-        for m in metrics:
-            if r[m] != "" and np.isfinite(r[m]):
-                cell.setdefault("_" + m, []).append(r[m])
-        if r["bound_held"] != "":
-            cell.setdefault("_bound_held", []).append(bool(r["bound_held"]))
-    for pol in out.values():
-        for cell in pol.values():
-            for key in [k for k in cell if k.startswith("_")]:
-                vals = cell.pop(key)
-                if key == "_bound_held":
-                    cell["bound_held"] = all(vals)
-                else:
-                    cell[key[1:]] = {"mean": float(np.mean(vals)), "std": float(np.std(vals))}
-    ref = out.get("reference", {})
+        groups.setdefault(r["policy"], {}).setdefault(r["scenario"], []).append(r)
+    out: dict = {}
+    for pol, scens in groups.items():
+        for scen, rs in scens.items():
+            cell = {"seeds": len({int(r["seed"]) for r in rs}),
+                    "runs": len({r.get("train_seed", "") for r in rs}), "episodes": len(rs),
+                    "diverged": sum(int(bool(r["diverged"])) for r in rs)}
+            for m in METRICS:
+                scores, _ = score_matrix(rs, m)
+                if scores.size:
+                    cell[m] = interval(scores)
+            held = [bool(r["bound_held"]) for r in rs if r["bound_held"] != ""]
+            if held:
+                cell["bound_held"] = all(held)
+            out.setdefault(pol, {})[scen] = cell
     for name, pol in out.items():
         for scen, cell in pol.items():
-            if scen in ref and "rms_error" in cell:
-                r = ref[scen]
-                cell["rms_ratio_to_reference"] = cell["rms_error"]["mean"] / r["rms_error"]["mean"]
-                cell["effort_ratio_to_reference"] = cell["effort"]["mean"] / r["effort"]["mean"]
+            ref = out.get("reference", {}).get(scen)
+            if ref and "rms_error" in cell and "rms_error" in ref:
+                cell["rms_ratio_to_reference"] = cell["rms_error"]["mean"] / ref["rms_error"]["mean"]
+                cell["effort_ratio_to_reference"] = cell["effort"]["mean"] / ref["effort"]["mean"]
+            for base in POI_BASELINES:
+                if base == name or scen not in groups.get(base, {}) or "rms_error" not in cell:
+                    continue
+                y, tasks = score_matrix(groups[base][scen], "rms_error")
+                x, tasks = score_matrix(groups[name][scen], "rms_error", tasks)
+                if x.size and tasks:
+                    y, _ = score_matrix(groups[base][scen], "rms_error", tasks)
+                    cell[f"poi_over_{base}"] = improvement(x, y)
     return out
 
 
+def fmt_iqm(m: dict) -> str:
+    """``IQM [ci_low, ci_high]`` of a summary metric, 3 significant digits."""
+    return f"{m['iqm']:.3g} [{m['ci_low']:.3g}, {m['ci_high']:.3g}]"
+
+
 def print_table(summary: dict, scenarios: list, file=sys.stdout) -> None:
-    """Mean RMS tracking error (+- std over seeds) and its ratio to the reference."""
+    """RMS tracking error, IQM [95% CI] over training seeds x episodes, with the ratio of
+    the means to the reference (and the effort ratio in brackets)."""
     cols = [s for s in scenarios if any(s in p for p in summary.values())]
-    w = 27
-    print("\nRMS position tracking error, mean +- std over seeds (x ratio to reference; "
-          "effort ratio in brackets)", file=file)
+    w = 36
+    print("\nRMS position tracking error, IQM [95% CI] over training seeds x episodes "
+          "(x mean ratio to reference; effort ratio in brackets)", file=file)
     print("policy".ljust(18) + "".join(c.rjust(w) for c in cols), file=file)
     for name, pol in summary.items():
         line = name.ljust(18)
@@ -385,8 +638,7 @@ def print_table(summary: dict, scenarios: list, file=sys.stdout) -> None:
             if cell is None or "rms_error" not in cell:
                 line += "n/a".rjust(w)
                 continue
-            m = cell["rms_error"]
-            txt = f"{m['mean']:.3g}+-{m['std']:.2g}"
+            txt = fmt_iqm(cell["rms_error"])
             if "rms_ratio_to_reference" in cell and name != "reference":
                 txt += f" x{cell['rms_ratio_to_reference']:.2f}[{cell['effort_ratio_to_reference']:.2f}]"
             if cell.get("diverged"):
@@ -395,21 +647,137 @@ def print_table(summary: dict, scenarios: list, file=sys.stdout) -> None:
         print(line, file=file)
 
 
-def write_outputs(rows: list, summary: dict, out: Path, scenarios: list) -> None:
-    """``summary.json`` (atomic) and the plots; ``results.csv`` is :class:`RowWriter`'s."""
+# -- the effort/error Pareto front of the classical controller ----------------------------
+PARETO_KS = tuple(float(k) for k in np.geomspace(0.25, 64.0, 9))
+"""The gains k of the sweep: 0.25, 0.5 (the paper's), 1, ..., 64 (log-spaced, x2)."""
+PARETO_COLUMNS = ("scenario", "k", "l", "tau", "episodes", "diverged", "rms_error",
+                  "rms_error_std", "effort", "effort_std", "peak_u", "peak_u_std")
+
+
+def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS) -> list:
+    """The paper's controller (``reference``) with k swept over ``ks``, l and tau at the
+    scenario's values (the paper's l = 1, tau = 1), on the same episodes as the
+    evaluation: one row per (scenario, k) with the mean over episodes of RMS error,
+    effort and peak |u| (same definitions as ``results.csv``). Every (episode, k) of a
+    scenario runs in one :class:`~lfdo_env.core.system.Batch`: the family draw and the
+    signals' random parts use the env's stream (``default_rng(seed)``), so the row at
+    the scenario's own k equals the ``reference`` rows."""
+    import copy
+
+    import lfdo_env as L
+    from lfdo_env.core.simulate import record
+    from lfdo_env.core.system import Batch, instantiate
+    from lfdo_env.envs.families import HELDOUT_SEEDS, VALIDATION_SEEDS, get_family
+
+    rows = []
+    for scen in scenarios:
+        insts, tags = [], []
+        if scen in FIXED:
+            draws = [(None, L.get_scenario(scen), np.random.default_rng(0))]
+        else:
+            fam, base = get_family(scen), L.get_scenario("paper")
+            seeds = VALIDATION_SEEDS if scen == "train" else HELDOUT_SEEDS
+            draws = []
+            for k in range(n_seeds):
+                rng = np.random.default_rng(seeds[k])
+                draws.append((k, fam.sample(rng, base), rng))
+        for ep, sc, rng in draws:
+            for kk in ks:  # each gain from the same stream state: the same signals
+                insts.append(instantiate(L.get_scenario(sc, k=float(kk)), copy.deepcopy(rng)))
+                tags.append(kk)
+        sc0 = draws[0][1]
+        trajs = record(Batch(insts, controller="reference"), sc0.n_steps)
+        per: dict = {}
+        for kk, tr in zip(tags, trajs):
+            err = np.linalg.norm(tr.x - tr.x0[:, None], axis=-1)
+            u2 = (tr.u ** 2).sum(axis=-1)
+            per.setdefault(kk, []).append((
+                float(np.sqrt(np.mean(err ** 2))),
+                float(((u2[:-1] + u2[1:]) * (sc0.dt / 2)).sum(axis=0).mean()),
+                float(np.sqrt(u2.max())), tr.diverged))
+        for kk in ks:
+            v = np.array([p[:3] for p in per[kk]])
+            rows.append(dict(scenario=scen, k=kk, l=float(sc0.l), tau=float(np.mean(sc0.tau_vec)),
+                             episodes=len(v), diverged=sum(p[3] for p in per[kk]),
+                             rms_error=v[:, 0].mean(), rms_error_std=v[:, 0].std(),
+                             effort=v[:, 1].mean(), effort_std=v[:, 1].std(),
+                             peak_u=v[:, 2].mean(), peak_u_std=v[:, 2].std()))
+    return rows
+
+
+def write_pareto(rows: list, path: Path) -> None:
+    from lfdo_env.models import atomic_write_text
+    import io
+
+    buf = io.StringIO()
+    wr = csv.DictWriter(buf, fieldnames=PARETO_COLUMNS)
+    wr.writeheader()
+    for r in rows:
+        wr.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    atomic_write_text(path, buf.getvalue())
+
+
+def write_outputs(rows: list, summary: dict, out: Path, scenarios: list,
+                  pareto: list | None = None) -> None:
+    """``summary.json`` (atomic), ``pareto.csv`` and the plots (``pareto.png``,
+    ``iqm_ci.png``, ``performance_profile.png`` with rliable); ``results.csv`` is
+    :class:`RowWriter`'s."""
     from lfdo_env.models import atomic_write_text
 
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    if pareto:
+        write_pareto(pareto, out / "pareto.csv")
     try:
         from lfdo_env import plotting
     except ImportError:
         return
-    curves = {r["policy"]: (np.arange(len(r["_curve"])) * r["_dt"], r["_curve"])
-              for r in rows if r["scenario"] == "paper" and "_curve" in r}
+    curves = {}
+    for r in rows:  # one curve per policy: its lowest training seed
+        if r["scenario"] == "paper" and "_curve" in r and r["policy"] not in curves:
+            curves[r["policy"]] = (np.arange(len(r["_curve"])) * r["_dt"], r["_curve"])
     if curves:
         plotting.plot_tracking_errors(curves, out / "tracking_error_paper.png",
                                       title="paper scenario: RMS tracking error over followers")
     _summary_plot(summary, scenarios, out / "summary.png")
+    if pareto:
+        points = {sc: {p: summary[p][sc] for p in summary if sc in summary[p]}
+                  for sc in dict.fromkeys(r["scenario"] for r in pareto)}
+        plotting.pareto_figure(pareto, points, out / "pareto.png")
+    try:
+        import rliable  # noqa: F401
+    except ImportError:
+        return
+    if summary:
+        plotting.interval_figure(summary, scenarios, out / "iqm_ci.png")
+    scores = profile_scores(rows, [sc for sc in scenarios if sc not in FIXED])
+    if scores:
+        plotting.performance_profile_figure(scores, out / "performance_profile.png")
+
+
+def profile_scores(rows: list, scenarios: list) -> dict:
+    """Per policy (reference excluded), a (runs x tasks) matrix of reference RMS error /
+    policy RMS error on the same episode (higher is better), tasks = every episode of
+    ``scenarios`` the reference ran: the input of the performance profile."""
+    ok = [r for r in rows if r["status"] in ("ok", "diverged") and r["scenario"] in scenarios
+          and r["rms_error"] != ""]
+    ref = {(r["scenario"], int(r["seed"])): float(r["rms_error"]) for r in ok
+           if r["policy"] == "reference"}
+    out = {}
+    for pol in dict.fromkeys(r["policy"] for r in ok):
+        if pol == "reference":
+            continue
+        by: dict = {}
+        for r in ok:
+            if r["policy"] == pol and (r["scenario"], int(r["seed"])) in ref:
+                by.setdefault(r.get("train_seed", ""), {})[(r["scenario"], int(r["seed"]))] = \
+                    ref[(r["scenario"], int(r["seed"]))] / max(float(r["rms_error"]), 1e-12)
+        if not by:
+            continue
+        tasks = sorted(set.intersection(*(set(v) for v in by.values())))
+        m = np.array([[v[t] for t in tasks] for v in by.values()])
+        if m.size and np.all(np.isfinite(m)):
+            out[pol] = m
+    return out
 
 
 def _summary_plot(summary: dict, scenarios: list, path: Path) -> None:
@@ -453,6 +821,14 @@ def parse_args(argv=None):
                    help="keep the rows already in OUT/results.csv and run only the missing ones")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.add_argument("--no-figure", action="store_true", help="skip the paper figure")
+    p.add_argument("--no-pareto", action="store_true",
+                   help="skip the k-sweep of the classical controller (pareto.csv/png)")
+    p.add_argument("--tuned", default=None,
+                   help="gains of reference-tuned (default: the shipped "
+                        "baselines/models/reference-tuned.json)")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="run the episodes on Ray: in-process without ADDRESS, else "
+                        "ray.init(address=ADDRESS) (needs pip install .[sweep])")
     return p.parse_args(argv)
 
 
@@ -494,8 +870,17 @@ def validate(args) -> list:
                           f"and validation seed ranges), got {args.n_seeds}")
     if args.workers < 1:
         raise ConfigError(f"workers: expected a positive integer, got {args.workers}")
+    args.gains = ()
+    if TUNED in policies:
+        gains = tuned_gains(args.tuned or tuned_path())
+        if gains is None:
+            policies.remove(TUNED)
+        else:
+            args.gains = gains
+    if args.ray is not None:
+        import_ray()
     for p in policies:  # every model and config, before spawning workers
-        if p in CORE_POLICIES:
+        if p in CORE_POLICIES or p == TUNED:
             continue
         for order in ((1, 2) if p in SHIPPED else (2,)):  # a path's order is its config's
             check_model(p, order)
@@ -527,10 +912,14 @@ def evaluate(argv=None) -> dict:
         print(f"lfdo-eval: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     previous = [r for r in previous if not str(r["status"]).startswith("error")]
-    jobs = [Job(p, s, k) for p in policies for s in args.scenarios
-            for k in (range(1) if s in FIXED else range(args.n_seeds))]
-    done = {Job(r["policy"], r["scenario"], int(r["seed"])): r for r in previous}
-    todo = [j for j in jobs if j not in done]
+    seeds = {(p, o): train_seeds(p, o) if p not in CORE_POLICIES and p != TUNED else [None]
+             for p in policies for o in (1, 2)}
+    jobs = [Job(p, s, k, ts, args.gains if p == TUNED else ())
+            for p in policies for s in args.scenarios
+            for k in (range(1) if s in FIXED else range(args.n_seeds))
+            for ts in seeds[(p, scenario_order(s))]]
+    done = {row_key(r): r for r in previous}
+    todo = [j for j in jobs if j.key not in done]
     if args.resume:
         print(f"resuming: {len(jobs) - len(todo)} of {len(jobs)} episodes already in "
               f"{out / 'results.csv'}")
@@ -538,20 +927,21 @@ def evaluate(argv=None) -> dict:
     writer = RowWriter(out, previous)
     try:
         new = run_jobs(todo, max(1, min(args.workers, len(todo))), not args.no_progress,
-                       on_row=writer.write) if todo else []
+                       on_row=writer.write, ray_address=args.ray) if todo else []
     except KeyboardInterrupt:
         writer.fh.close()
         print(f"\nlfdo-eval: interrupted; the finished rows are in {out / 'results.csv'}; "
               "run the same command with --resume to finish", file=sys.stderr)
         raise SystemExit(130) from None
-    fresh = dict(zip(todo, new))
-    wanted = set(jobs)
+    fresh = {j.key: r for j, r in zip(todo, new)}
+    wanted = {j.key for j in jobs}
     extra = [r for j, r in done.items() if j not in wanted]  # earlier rows kept as they are
-    rows = [fresh[j] if j in fresh else done[j] for j in jobs] + extra
+    rows = [fresh[j.key] if j.key in fresh else done[j.key] for j in jobs] + extra
     writer.finish(rows)
     _load_curves(out, rows)
     summary = summarise(rows)
-    write_outputs(rows, summary, out, args.scenarios)
+    pareto = None if args.no_pareto else pareto_sweep(args.scenarios, args.n_seeds)
+    write_outputs(rows, summary, out, args.scenarios, pareto)
     if not args.no_figure and "paper" in args.scenarios and "reference" in policies:
         try:
             import lfdo_env as L
@@ -565,7 +955,7 @@ def evaluate(argv=None) -> dict:
     for pol, why in skipped:
         print(f"note: {pol}: {why}")
     print(f"\n{len(new)} episodes in {time.perf_counter() - t0:.0f} s ({len(rows)} rows); wrote "
-          f"{out}/results.csv, summary.json and plots")
+          f"{out}/results.csv, summary.json{', pareto.csv' if pareto else ''} and plots")
     if any(str(r["status"]).startswith("error") for r in rows):
         print("lfdo-eval: some episodes failed (status 'error' in results.csv)", file=sys.stderr)
         raise SystemExit(1)

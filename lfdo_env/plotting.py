@@ -342,3 +342,110 @@ def plot_tracking_errors(curves: dict, path=None, title: str = "RMS tracking err
         fig.tight_layout()
     _save(fig, path, dpi)
     return fig
+
+
+# -- rigor: the effort/error Pareto front and rliable's figures ------------------------------
+def pareto_figure(sweep: list, points: dict, path=None, dpi: int = _DPI):
+    """The classical controller's k-sweep as a curve, RMS error against effort (left) and
+    against peak |u| (right), one row of panels per scenario; every other policy a point
+    with its 95% interval.
+
+    ``sweep``: rows of ``pareto.csv`` (``scenario, k, rms_error, effort, peak_u``, ...).
+    ``points``: ``{scenario: {policy: {"rms_error": m, "effort": m, "peak_u": m}}}`` with
+    each ``m`` a summary metric (``iqm``, ``ci_low``, ``ci_high``). Returns the Figure.
+    """
+    import matplotlib
+
+    scens = list(dict.fromkeys(r["scenario"] for r in sweep))
+    if not scens:
+        raise ValueError("pareto_figure: empty sweep")
+    fig = _new_figure((10.0, 3.4 * len(scens)), path)
+    pols = sorted({p for s in scens for p in points.get(s, {})})
+    cmap = matplotlib.colormaps["tab10" if len(pols) <= 10 else "tab20"]
+    markers = "osD^v<>PX*"
+    for i, s in enumerate(scens):
+        rows = [r for r in sweep if r["scenario"] == s]
+        for j, xkey in enumerate(("effort", "peak_u")):
+            ax = fig.add_subplot(len(scens), 2, 2 * i + j + 1)
+            x = [float(r[xkey]) for r in rows]
+            y = [float(r["rms_error"]) for r in rows]
+            ax.plot(x, y, "-", color="0.3", lw=1.5, marker=".", label="reference, k swept")
+            for r in rows[:: max(1, len(rows) // 5)]:
+                ax.annotate(f"k={float(r['k']):g}", (float(r[xkey]), float(r["rms_error"])),
+                            fontsize=7, color="0.35", xytext=(3, 3), textcoords="offset points")
+            for c, p in enumerate(pols):
+                m = points.get(s, {}).get(p)
+                if not m or "rms_error" not in m or xkey not in m:
+                    continue
+                my, mx = m["rms_error"], m[xkey]
+                ax.errorbar([mx["iqm"]], [my["iqm"]],
+                            xerr=[[mx["iqm"] - mx["ci_low"]], [mx["ci_high"] - mx["iqm"]]],
+                            yerr=[[my["iqm"] - my["ci_low"]], [my["ci_high"] - my["iqm"]]],
+                            fmt=markers[c % len(markers)], color=cmap(c % cmap.N), ms=5,
+                            capsize=2, label=p)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_xlabel(r"effort $\mathrm{mean}_i \int |u_i|^2 dt$" if xkey == "effort"
+                          else r"peak $|u_i|$")
+            ax.set_ylabel("RMS tracking error")
+            ax.set_title(f"{s}: error vs {'effort' if xkey == 'effort' else 'peak |u|'} (IQM, 95% CI)",
+                         fontsize=9)
+            ax.grid(True, which="both", alpha=0.25)
+            if i == 0 and j == 1:
+                ax.legend(fontsize=7, loc="best", framealpha=0.85)
+    fig.tight_layout()
+    _save(fig, path, dpi)
+    return fig
+
+
+def interval_figure(summary: dict, scenarios: list, path=None, metric: str = "rms_error",
+                    dpi: int = _DPI):
+    """rliable's interval-estimate plot: the IQM of ``metric`` per policy (rows) and
+    scenario (panels) with its 95% bootstrap interval, from ``summary.json``'s cells."""
+    from rliable import plot_utils
+
+    pols = [p for p in summary if any(metric in summary[p].get(s, {}) for s in scenarios)]
+    scens = [s for s in scenarios if any(metric in summary[p].get(s, {}) for p in pols)]
+    if not pols or not scens:
+        raise ValueError("interval_figure: nothing to plot")
+    nan = {"iqm": np.nan, "ci_low": np.nan, "ci_high": np.nan}
+    cells = {p: [summary[p].get(s, {}).get(metric, nan) for s in scens] for p in pols}
+    point = {p: np.array([c["iqm"] for c in v]) for p, v in cells.items()}
+    ivals = {p: np.array([[c["ci_low"] for c in v], [c["ci_high"] for c in v]])
+             for p, v in cells.items()}
+    fig, _ = plot_utils.plot_interval_estimates(point, ivals, metric_names=scens, algorithms=pols,
+                                                xlabel=f"{metric} (IQM, 95% CI)")
+    _save(fig, path, dpi)
+    if path is not None:
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
+    return fig
+
+
+def performance_profile_figure(scores: dict, path=None, dpi: int = _DPI,
+                               xlabel: str = r"RMS error of reference / policy's ($\tau$)"):
+    """rliable's performance profile: for each policy, the fraction of (run, episode)
+    scores above tau, with its 95% interval; ``scores`` maps a policy to a matrix (runs x
+    tasks) of higher-is-better scores."""
+    from rliable import library as rly
+    from rliable import plot_utils
+
+    if not scores:
+        raise ValueError("performance_profile_figure: no scores")
+    hi = max(float(np.nanmax(v)) for v in scores.values())
+    lo = min(float(np.nanmin(v)) for v in scores.values())
+    taus = np.geomspace(max(lo, 1e-3) * 0.9, hi * 1.1, 60)
+    prof, cis = rly.create_performance_profile(scores, taus, reps=500)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    plot_utils.plot_performance_profiles(prof, taus, performance_profile_cis=cis, ax=ax,
+                                         xlabel=xlabel, ylabel=r"fraction of runs with score > $\tau$")
+    ax.set_xscale("log")
+    ax.legend(list(prof), fontsize=8, loc="lower left")
+    fig.tight_layout()
+    _save(fig, path, dpi)
+    if path is not None:
+        plt.close(fig)
+    return fig

@@ -530,50 +530,82 @@ def _rng():
     return np.random.RandomState(BOOTSTRAP_SEED)  # a fresh, fixed stream per estimate
 
 
-def interval(scores: np.ndarray) -> dict:
-    """``mean``, ``std``, ``iqm``, ``ci_low``, ``ci_high`` of a score matrix (runs x tasks).
+def iqm(scores: np.ndarray) -> np.ndarray:
+    """rliable's ``aggregate_iqm`` (the 25%-trimmed mean of every score, as
+    ``scipy.stats.trim_mean(scores, 0.25, axis=None)``), vectorised over a trailing metric
+    axis: ``(runs, tasks)`` -> ``(1,)``, ``(runs, tasks, M)`` -> ``(M,)``. Equal to rliable's
+    (tested); rliable's own goes through scipy's per-call machinery, ~100x slower, and the
+    bootstrap calls it thousands of times."""
+    a = np.sort(scores.reshape(-1, scores.shape[2]) if scores.ndim == 3 else scores.reshape(-1, 1),
+                axis=0)
+    n = a.shape[0]
+    cut = int(0.25 * n)
+    return a[cut:n - cut].mean(axis=0)
+
+
+def poi(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """rliable's ``probability_of_improvement(x, y)``, P(X > Y) averaged over tasks (per
+    task the Mann-Whitney U statistic / (n_x n_y): pairs with x > y plus half the ties),
+    vectorised; equal to rliable's (tested). ``(1,)``."""
+    gt = (x[:, None, :] > y[None, :, :]).sum(axis=(0, 1))
+    eq = (x[:, None, :] == y[None, :, :]).sum(axis=(0, 1))
+    p = (gt + 0.5 * eq) / (x.shape[0] * y.shape[0])
+    same = (x.shape == y.shape) & np.all(x == y, axis=0)  # rliable: identical columns -> 0.5
+    return np.array([np.where(same, 0.5, p).mean()])
+
+
+def _bootstrap(scores, func, task_bootstrap=False):
+    """rliable's percentile interval (95%) of ``func`` with the fixed bootstrap seed."""
+    import warnings
+
+    from rliable import library as rly
+
+    with warnings.catch_warnings():  # arch's notice that random_state is deprecated
+        warnings.simplefilter("ignore", FutureWarning)
+        _, cis = rly.get_interval_estimates({"p": scores}, func, reps=BOOTSTRAP_REPS,
+                                            task_bootstrap=task_bootstrap, random_state=_rng())
+    return cis["p"]  # (2, M)
+
+
+def intervals(scores: np.ndarray) -> list:
+    """``mean``, ``std``, ``iqm``, ``ci_low``, ``ci_high`` per metric of a score array
+    ``(runs, tasks, M)`` (one bootstrap for all M metrics, so they share resamples).
 
     The 95% interval of the IQM is rliable's percentile bootstrap, stratified over tasks
-    (episodes) and, with ``task_bootstrap=True``, over the tasks themselves as well: the
-    episodes are draws of a family, not fixed tasks, so the interval must count their
-    spread. For a deterministic controller (one run) the interval therefore comes from the
-    episodes only; for one episode (``paper``) from the training seeds only (and a single
-    value has a zero-width interval). ``mean``/``std`` are over every score."""
-    from rliable import library as rly
-    from rliable import metrics as rmet
-
-    flat = scores.ravel()
-    cell = {"mean": float(np.mean(flat)), "std": float(np.std(flat)),
-            "iqm": float(rmet.aggregate_iqm(scores))}
-    if flat.size == 1 or np.all(flat == flat[0]):
-        lo = hi = cell["iqm"]
+    (episodes: runs resampled within each) and, with ``task_bootstrap=True``, over the
+    tasks themselves as well: the episodes are draws of a family, not fixed tasks, so the
+    interval must count their spread. For a deterministic controller (one run) the
+    interval therefore comes from the episodes only; for one episode (``paper``) from the
+    training seeds only (a single value has a zero-width interval). ``mean``/``std`` are
+    over every score of the metric."""
+    R, T, M = scores.shape
+    flat = scores.reshape(-1, M)
+    centre = iqm(scores)
+    if R * T == 1:
+        cis = np.stack([centre, centre])
     else:
-        _, cis = rly.get_interval_estimates(
-            {"p": scores}, lambda x: np.array([rmet.aggregate_iqm(x)]), reps=BOOTSTRAP_REPS,
-            task_bootstrap=scores.shape[1] > 1, random_state=_rng())
-        lo, hi = (float(c) for c in cis["p"][:, 0])
-    cell.update(ci_low=lo, ci_high=hi)
-    return cell
+        cis = _bootstrap(scores, iqm, task_bootstrap=T > 1)
+    return [{"mean": float(flat[:, m].mean()), "std": float(flat[:, m].std()),
+             "iqm": float(centre[m]), "ci_low": float(min(cis[0, m], centre[m])),
+             "ci_high": float(max(cis[1, m], centre[m]))} for m in range(M)]
+
+
+def interval(scores: np.ndarray) -> dict:
+    """:func:`intervals` of one metric's ``(runs, tasks)`` matrix."""
+    return intervals(scores[:, :, None])[0]
 
 
 def improvement(x: np.ndarray, y: np.ndarray) -> dict:
     """rliable's probability of improvement P(X < Y) of an error metric (lower is better:
     both matrices are negated, since rliable counts P(X > Y)), over the tasks both share,
     with its 95% bootstrap interval (runs resampled within each task, independently for X
-    and Y)."""
-    from rliable import library as rly
-    from rliable import metrics as rmet
-
-    def poi(a, b):
-        return np.array([rmet.probability_of_improvement(a, b)])
-
+    and Y). Two deterministic controllers (one run each) have nothing to resample."""
     value = float(poi(-x, -y)[0])
-    if x.shape[0] == 1 and y.shape[0] == 1:  # nothing to resample
+    if x.shape[0] == 1 and y.shape[0] == 1:
         return {"value": value, "ci_low": value, "ci_high": value}
-    _, cis = rly.get_interval_estimates({"p": (-x, -y)}, poi, reps=BOOTSTRAP_REPS,
-                                        random_state=_rng())
-    lo, hi = (float(c) for c in cis["p"][:, 0])
-    return {"value": value, "ci_low": lo, "ci_high": hi}
+    cis = _bootstrap((-x, -y), poi)
+    return {"value": value, "ci_low": float(min(cis[0, 0], value)),
+            "ci_high": float(max(cis[1, 0], value))}
 
 
 def summarise(rows: list) -> dict:
@@ -593,10 +625,18 @@ def summarise(rows: list) -> dict:
             cell = {"seeds": len({int(r["seed"]) for r in rs}),
                     "runs": len({r.get("train_seed", "") for r in rs}), "episodes": len(rs),
                     "diverged": sum(int(bool(r["diverged"])) for r in rs)}
-            for m in METRICS:
-                scores, _ = score_matrix(rs, m)
-                if scores.size:
+            mats = {m: score_matrix(rs, m) for m in METRICS}
+            mats = {m: v for m, v in mats.items() if v[0].size}
+            full = max((v[1] for v in mats.values()), key=len, default=[])
+            joint = [m for m, v in mats.items() if v[1] == full]  # one bootstrap for these
+            if joint:
+                stack = np.stack([mats[m][0] for m in joint], axis=2)
+                cell.update(zip(joint, intervals(stack)))
+            for m, (scores, _) in mats.items():  # metrics missing on some episodes
+                if m not in joint:
                     cell[m] = interval(scores)
+            cell = {k: cell[k] for k in ["seeds", "runs", "episodes", "diverged"]
+                    + [m for m in METRICS if m in cell]}
             held = [bool(r["bound_held"]) for r in rs if r["bound_held"] != ""]
             if held:
                 cell["bound_held"] = all(held)

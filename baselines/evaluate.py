@@ -222,6 +222,62 @@ def make_eval_env(scenario: str, controller: str = "reference", **env_kw):
 
 def run_episode(job: Job) -> dict:
     """Roll one episode and compute its metrics (a row of results.csv)."""
+    return run_group([job])[0]
+
+
+def run_group(jobs: list) -> list:
+    """Roll several episodes in lockstep, one policy call per step for all the episodes
+    that share a policy (a learned policy acts per follower, so their observations stack
+    into one batch: one torch call instead of one per episode); the rows, in job order,
+    equal :func:`run_episode`'s per job. An episode that fails becomes an ``error`` row;
+    the others run on."""
+    rows: list = [None] * len(jobs)
+    live = {}  # index -> (generator, policy, obs)
+    for i, job in enumerate(jobs):
+        g = _episode(job)
+        try:
+            pol, obs = next(g)
+            live[i] = (g, pol, obs)
+        except StopIteration as stop:
+            rows[i] = stop.value
+        except Exception as exc:
+            rows[i] = _error_row(job, exc)
+    while live:
+        by_policy: dict = {}
+        for i, (_, pol, _) in live.items():
+            by_policy.setdefault(id(pol), []).append(i)
+        for idx in by_policy.values():
+            pol = live[idx[0]][1]
+            try:
+                if pol is None:
+                    acts = [None] * len(idx)
+                else:
+                    obs = [live[i][2] for i in idx]
+                    flat = pol(np.concatenate([np.stack(list(o.values())) for o in obs]))
+                    cuts = np.cumsum([len(o) for o in obs])[:-1]
+                    acts = [dict(zip(o, a)) for o, a in zip(obs, np.split(flat, cuts))]
+            except Exception as exc:  # the policy itself failed: every episode it drives
+                for i in idx:
+                    rows[i] = _error_row(jobs[i], exc)
+                    del live[i]
+                continue
+            for i, a in zip(idx, acts):
+                g = live[i][0]
+                try:
+                    _, obs_i = g.send(a)
+                    live[i] = (g, pol, obs_i)
+                except StopIteration as stop:
+                    rows[i] = stop.value
+                    del live[i]
+                except Exception as exc:
+                    rows[i] = _error_row(jobs[i], exc)
+                    del live[i]
+    return rows
+
+
+def _episode(job: Job):
+    """One episode as a generator: yields ``(policy, obs)`` and takes the actions (None:
+    zero residual) until the episode ends; returns its row."""
     import lfdo_env as L
     from lfdo_env.core import kernel as kn
     from lfdo_env.envs.families import HELDOUT_SEEDS, VALIDATION_SEEDS
@@ -256,40 +312,48 @@ def run_episode(job: Job) -> dict:
     sc = env.scenario
     T = sc.n_steps + 1
     n, d = b.n, b.dim
-    err = np.zeros((T, n))
-    verr = np.zeros((T, n))
-    u2 = np.zeros((T, n))
-    est = {k: np.zeros(T) for k in ("u0", "f0", "f", "v0", "v")}
+    ys = np.zeros((T, b.y.shape[1]))  # the packed state and the outputs of every step,
+    outs = np.zeros((T,) + b.out.shape[1:])  # reduced to metrics after the episode
     agents = env.possible_agents
     zero = {a: np.zeros(d, np.float32) for a in agents}
 
     def snap(k):
-        x0, x = b.block("x0")[0], b.block("x")[0]
-        err[k] = np.linalg.norm(x - x0, axis=1)
-        u2[k] = (b.out[0, kn.OUT_U] ** 2).sum(axis=1)
-        sv = b.signal_values(0, b.t[:1])[0]  # (N + 2, D): u0, f0, f_i
-        est["u0"][k] = np.sqrt(np.mean((b.out[0, kn.OUT_U0] - sv[0]) ** 2))
-        est["f0"][k] = np.sqrt(np.mean((b.out[0, kn.OUT_F0] - sv[1]) ** 2))
-        est["f"][k] = np.sqrt(np.mean((b.out[0, kn.OUT_F] - sv[2:]) ** 2))
-        if b.order == 2:
-            v0, v = b.block("v0")[0], b.block("v")[0]
-            verr[k] = np.linalg.norm(v - v0, axis=1)
-            est["v0"][k] = np.sqrt(np.mean((b.out[0, kn.OUT_V0] - v0) ** 2))
-            est["v"][k] = np.sqrt(np.mean((b.out[0, kn.OUT_V] - v) ** 2))
+        ys[k] = b.y[0]
+        outs[k] = b.out[0]
 
     snap(0)
     diverged = False
     k = 0
     while env.agents:
-        actions = zero if policy is None else policy(obs)
-        obs, _, term, _, _ = env.step(actions)
+        actions = yield policy, obs
+        obs, _, term, _, _ = env.step(zero if actions is None else actions)
         k += 1
         snap(k)
         if any(term.values()):
             diverged = True
             break
     k1 = k + 1
-    err, verr, u2 = err[:k1], verr[:k1], u2[:k1]
+    ys, outs = ys[:k1], outs[:k1]
+
+    def block(name):
+        v = ys[:, b.slices[name]]
+        return v if name in ("x0", "v0") else v.reshape(k1, n, d)
+
+    def rms_t(a):  # (T, N, D) -> (T,): RMS over followers and axes, per time
+        return np.sqrt(np.mean(a.reshape(k1, -1) ** 2, axis=1))
+
+    sv = b.signal_values(0, np.arange(k1) * sc.dt)  # (T, N + 2, D): true u0, f0, f_i
+    err = np.linalg.norm(block("x") - block("x0")[:, None], axis=2)
+    u2 = (outs[:, kn.OUT_U] ** 2).sum(axis=2)
+    est = {"u0": rms_t(outs[:, kn.OUT_U0] - sv[:, None, 0]),
+           "f0": rms_t(outs[:, kn.OUT_F0] - sv[:, None, 1]),
+           "f": rms_t(outs[:, kn.OUT_F] - sv[:, 2:])}
+    verr = np.zeros((k1, n))
+    if b.order == 2:
+        v0, v = block("v0"), block("v")
+        verr = np.linalg.norm(v - v0[:, None], axis=2)
+        est["v0"] = rms_t(outs[:, kn.OUT_V0] - v0[:, None])
+        est["v"] = rms_t(outs[:, kn.OUT_V] - v)
     tail = slice(int(0.8 * (T - 1)), k1)  # the last 20% of the horizon
     reached = k1 > int(0.8 * (T - 1))  # a diverged episode may stop before it
     row.update(
@@ -327,32 +391,59 @@ def _init_worker():
         pass
 
 
+def _error_row(job: Job, exc: Exception) -> dict:
+    row = {c: "" for c in COLUMNS}
+    row.update(policy=job.policy, scenario=job.scenario, seed=job.seed,
+               train_seed="" if job.train_seed is None else job.train_seed,
+               status=f"error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
+    return row
+
+
 def _safe_episode(job: Job) -> dict:
     """:func:`run_episode`, with a failure turned into a row (status ``error: ...``) so that
     one bad job cannot take the others' results down with it."""
     try:
         return run_episode(job)
     except Exception as exc:  # reported per row and in the exit status
-        row = {c: "" for c in COLUMNS}
-        row.update(policy=job.policy, scenario=job.scenario, seed=job.seed,
-                   train_seed="" if job.train_seed is None else job.train_seed, status=f"error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}")
-        return row
+        return _error_row(job, exc)
+
+
+def _safe_group(jobs: tuple) -> list:
+    """:func:`run_group` (failures already rows), with a failure outside any episode
+    turned into error rows too."""
+    try:
+        return run_group(list(jobs))
+    except Exception as exc:
+        return [_error_row(j, exc) for j in jobs]
+
+
+def group_jobs(jobs: list) -> list:
+    """Work units for the pool: the episodes of one learned policy and training seed (and
+    order) together, so :func:`run_group` batches their policy calls; every other episode
+    alone. Learned groups first: they are the long ones."""
+    groups: dict = {}
+    for j in jobs:
+        learned = j.policy not in CORE_POLICIES and j.policy != TUNED
+        key = (j.policy, j.train_seed, scenario_order(j.scenario)) if learned else j.key
+        groups.setdefault((not learned, key), []).append(j)
+    return [tuple(v) for k, v in sorted(groups.items(), key=lambda kv: kv[0][0])]
 
 
 def run_jobs(jobs: list, workers: int, progress: bool = True, on_row=None,
-             ray_address: str | None = None) -> list:
+             ray_address: str | None = None, batch: bool = True) -> list:
     """Run every job, spread over ``workers`` processes, with a progress bar.
 
     ``on_row(row)`` is called as each episode finishes (in completion order); the returned
     rows are in job order. ``ray_address``: run the episodes on Ray instead (``"local"``:
     a Ray started in this process with ``workers`` CPUs; else ``ray.init(address=...)``)
     through ``ray.util.multiprocessing.Pool``, the same map as the process pool.
+    ``batch``: run a learned policy's episodes together (:func:`group_jobs`,
+    :func:`run_group`); False runs every episode alone (the rows are the same).
     """
     try:
         from tqdm import tqdm
     except ImportError:  # pragma: no cover - tqdm comes with the sb3 extra
-        def tqdm(it, **_):
-            return it
+        tqdm = None
     order = {j.key: k for k, j in enumerate(jobs)}
     rows: list = [None] * len(jobs)
 
@@ -361,35 +452,46 @@ def run_jobs(jobs: list, workers: int, progress: bool = True, on_row=None,
         if on_row is not None:
             on_row(row)
 
-    if ray_address is not None:
-        ray, Pool = import_ray()
-        started = not ray.is_initialized()
-        if started:
-            if ray_address == "local":
-                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-            else:
-                ray.init(address=ray_address, log_to_driver=False)
-        try:
-            with Pool(workers, initializer=_init_worker) as pool:
-                for row in tqdm(pool.imap_unordered(_safe_episode, jobs, chunksize=1),
-                                total=len(jobs), desc="episodes (ray)", disable=not progress):
-                    keep(row)
-        finally:
-            if started:
-                ray.shutdown()
-        return rows
-    if workers <= 1:
-        _init_worker()
-        for j in tqdm(jobs, desc="episodes", disable=not progress):
-            keep(_safe_episode(j))
-        return rows
-    import multiprocessing as mp
+    groups = group_jobs(jobs) if batch else [(j,) for j in jobs]
+    bar = tqdm(total=len(jobs), desc="episodes" + (" (ray)" if ray_address else ""),
+               ) if progress and tqdm is not None else None
 
-    ctx = mp.get_context("spawn")  # safe with torch and numba threads
-    with ctx.Pool(workers, initializer=_init_worker) as pool:
-        for row in tqdm(pool.imap_unordered(_safe_episode, jobs, chunksize=1), total=len(jobs),
-                        desc="episodes", disable=not progress):
+    def take(rows_of_group):
+        for row in rows_of_group:
             keep(row)
+        if bar is not None:
+            bar.update(len(rows_of_group))
+
+    try:
+        if ray_address is not None:
+            ray, Pool = import_ray()
+            started = not ray.is_initialized()
+            if started:
+                if ray_address == "local":
+                    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+                else:
+                    ray.init(address=ray_address, log_to_driver=False)
+            try:
+                with Pool(workers, initializer=_init_worker) as pool:
+                    for got in pool.imap_unordered(_safe_group, groups, chunksize=1):
+                        take(got)
+            finally:
+                if started:
+                    ray.shutdown()
+        elif workers <= 1:
+            _init_worker()
+            for g in groups:
+                take(_safe_group(g))
+        else:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")  # safe with torch and numba threads
+            with ctx.Pool(min(workers, len(groups)), initializer=_init_worker) as pool:
+                for got in pool.imap_unordered(_safe_group, groups, chunksize=1):
+                    take(got)
+    finally:
+        if bar is not None:
+            bar.close()
     return rows
 
 

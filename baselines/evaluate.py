@@ -652,8 +652,9 @@ def poi(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     gt = (x[:, None, :] > y[None, :, :]).sum(axis=(0, 1))
     eq = (x[:, None, :] == y[None, :, :]).sum(axis=(0, 1))
     p = (gt + 0.5 * eq) / (x.shape[0] * y.shape[0])
-    same = (x.shape == y.shape) & np.all(x == y, axis=0)  # rliable: identical columns -> 0.5
-    return np.array([np.where(same, 0.5, p).mean()])
+    if x.shape == y.shape:  # rliable: a task whose columns are identical counts 0.5
+        p = np.where(np.all(x == y, axis=0), 0.5, p)
+    return np.array([p.mean()])
 
 
 def _bootstrap(scores, func, task_bootstrap=False):
@@ -662,10 +663,19 @@ def _bootstrap(scores, func, task_bootstrap=False):
 
     from rliable import library as rly
 
-    with warnings.catch_warnings():  # arch's notice that random_state is deprecated
-        warnings.simplefilter("ignore", FutureWarning)
-        _, cis = rly.get_interval_estimates({"p": scores}, func, reps=BOOTSTRAP_REPS,
-                                            task_bootstrap=task_bootstrap, random_state=_rng())
+    # rliable 1.2's StratifiedBootstrap draws its indices from numpy's global stream, not
+    # from random_state: seed that too (and put it back) so that summary.json is the same
+    # on every run
+    saved = np.random.get_state()
+    np.random.seed(BOOTSTRAP_SEED)
+    try:
+        with warnings.catch_warnings():  # arch's notice that random_state is deprecated
+            warnings.simplefilter("ignore", FutureWarning)
+            _, cis = rly.get_interval_estimates({"p": scores}, func, reps=BOOTSTRAP_REPS,
+                                                task_bootstrap=task_bootstrap,
+                                                random_state=_rng())
+    finally:
+        np.random.set_state(saved)
     return cis["p"]  # (2, M)
 
 

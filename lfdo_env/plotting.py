@@ -350,7 +350,9 @@ def pareto_figure(sweep: list, points: dict, path=None, dpi: int = _DPI):
     against peak |u| (right), one row of panels per scenario; every other policy a point
     with its 95% interval.
 
-    ``sweep``: rows of ``pareto.csv`` (``scenario, k, rms_error, effort, peak_u``, ...).
+    ``sweep``: rows of ``pareto.csv`` (``scenario, k, rms_error, effort, peak_u``, ...);
+    gains whose episodes diverged (``diverged`` > 0) are left off the curve and named in
+    the panel's title.
     ``points``: ``{scenario: {policy: {"rms_error": m, "effort": m, "peak_u": m}}}`` with
     each ``m`` a summary metric (``iqm``, ``ci_low``, ``ci_high``). Returns the Figure.
     """
@@ -364,7 +366,10 @@ def pareto_figure(sweep: list, points: dict, path=None, dpi: int = _DPI):
     cmap = matplotlib.colormaps["tab10" if len(pols) <= 10 else "tab20"]
     markers = "osD^v<>PX*"
     for i, s in enumerate(scens):
-        rows = [r for r in sweep if r["scenario"] == s]
+        everything = [r for r in sweep if r["scenario"] == s]
+        rows = [r for r in everything if not int(r.get("diverged", 0) or 0)]
+        gone = [float(r["k"]) for r in everything if r not in rows]
+        note = f"; k >= {min(gone):g} diverged" if gone else ""
         for j, xkey in enumerate(("effort", "peak_u")):
             ax = fig.add_subplot(len(scens), 2, 2 * i + j + 1)
             x = [float(r[xkey]) for r in rows]
@@ -388,8 +393,8 @@ def pareto_figure(sweep: list, points: dict, path=None, dpi: int = _DPI):
             ax.set_xlabel(r"effort $\mathrm{mean}_i \int |u_i|^2 dt$" if xkey == "effort"
                           else r"peak $|u_i|$")
             ax.set_ylabel("RMS tracking error")
-            ax.set_title(f"{s}: error vs {'effort' if xkey == 'effort' else 'peak |u|'} (IQM, 95% CI)",
-                         fontsize=9)
+            ax.set_title(f"{s}: error vs {'effort' if xkey == 'effort' else 'peak |u|'} "
+                         f"(IQM, 95% CI){note}", fontsize=9)
             ax.grid(True, which="both", alpha=0.25)
             if i == 0 and j == 1:
                 ax.legend(fontsize=7, loc="best", framealpha=0.85)

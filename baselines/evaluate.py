@@ -1,25 +1,43 @@
-"""Baseline evaluation: the paper's controller, its ablations and learned residuals, side
-by side on the paper's scenarios and on held-out scenario families.
+"""Baseline evaluation: the paper's controller (at the paper's and at tuned gains), its
+ablations and learned residuals (every shipped training seed), side by side on the paper's
+scenarios and on held-out scenario families, with rliable intervals and the classical
+controller's effort/error Pareto front.
 
-    lfdo-eval                                  # the whole default evaluation (< 2 min)
+    lfdo-eval                                  # the whole default evaluation (< 3 min)
     lfdo-eval --policies reference residual-ppo --scenarios paper heldout
     lfdo-eval --model runs/my-residual/model.zip --out results/mine
+    lfdo-eval --ray                            # the episodes on a local Ray (or --ray ADDRESS)
 
 Policies: ``consensus``, ``no-u0-observer``, ``no-f0-observer``, ``no-fi-observer``
-(the core's baselines), ``reference`` (the paper's observer-based controller),
-``residual-ppo`` (the shipped residual, trained by ``lfdo-train``; see README) and any
-model given with ``--model PATH`` (an SB3 ``model.zip`` with its ``config.json``).
+(the core's baselines), ``reference`` (the paper's observer-based controller at the
+scenario's gains), ``reference-tuned`` (the same controller with k, l, tau per order from
+``baselines/models/reference-tuned.json``, written by ``lfdo-sweep --classical``, or
+``--tuned PATH``; on every scenario and family draw; skipped with one warning when the
+file is missing), ``residual-ppo`` (the shipped residual, every training seed
+``residual-ppo-order<k>-seed<s>.zip``; see README) and any model given with ``--model
+PATH`` (an SB3 ``model.zip`` with its ``config.json``; one training seed, its config's).
 
-Scenarios: ``paper`` (second order), ``paper-first-order`` (deterministic: one run each)
-and the families ``heldout``, ``ood-large``, ``ood-fast`` (second order, evaluated on
-the fixed seeds ``HELDOUT_SEEDS[:n_seeds]``, disjoint from training seeds). For model
+Scenarios: ``paper`` (second order), ``paper-first-order`` (deterministic: one episode
+each) and the families ``heldout``, ``ood-large``, ``ood-fast`` (second order, evaluated
+on the fixed seeds ``HELDOUT_SEEDS[:n_seeds]``, disjoint from training seeds). For model
 selection use ``--scenarios train``: the training family on ``VALIDATION_SEEDS``.
 
-Writes to ``--out`` (default ``results/``): ``results.csv`` (one row per policy, scenario
-and seed), ``summary.json`` (mean and std over seeds, and ratios to ``reference``),
-``tracking_error_paper.png`` (RMS tracking error against time, every policy, paper
-scenario), ``paper_figure_reference.png`` (the paper's figure for the reference) and
-``summary.png`` (mean RMS error per policy and scenario).
+Writes to ``--out`` (default ``results/``):
+
+- ``results.csv``: one row per policy, scenario, episode seed and training seed
+  (``train_seed``, empty for the deterministic controllers);
+- ``summary.json``: per policy, scenario and metric ``mean``, ``std``, ``iqm``,
+  ``ci_low``, ``ci_high`` (95% stratified bootstrap with rliable over a score matrix of
+  training seeds x episodes; a deterministic controller is one run, so its interval comes
+  from the episodes only; see :func:`intervals`), the mean ratios to ``reference`` and
+  ``poi_over_reference`` / ``poi_over_reference-tuned``: rliable's probability that the
+  policy's RMS error is the lower, with its interval (:func:`improvement`);
+- ``pareto.csv`` / ``pareto.png``: ``reference`` with k swept over ``PARETO_KS`` (l and
+  tau at the scenario's, i.e. the paper's, values) against effort and peak |u|, every
+  policy a point with its interval (:func:`pareto_sweep`);
+- ``iqm_ci.png`` (rliable's interval estimates), ``performance_profile.png`` (rliable's
+  profile of reference RMS / policy RMS per episode), ``tracking_error_paper.png``,
+  ``paper_figure_reference.png`` and ``summary.png``.
 """
 
 from __future__ import annotations

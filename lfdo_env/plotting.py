@@ -418,8 +418,11 @@ def interval_figure(summary: dict, scenarios: list, path=None, metric: str = "rm
     point = {p: np.array([c["iqm"] for c in v]) for p, v in cells.items()}
     ivals = {p: np.array([[c["ci_low"] for c in v], [c["ci_high"] for c in v]])
              for p, v in cells.items()}
-    fig, _ = plot_utils.plot_interval_estimates(point, ivals, metric_names=scens, algorithms=pols,
-                                                xlabel=f"{metric} (IQM, 95% CI)")
+    fig, axes = plot_utils.plot_interval_estimates(point, ivals, metric_names=scens,
+                                                   algorithms=pols,
+                                                   xlabel=f"{metric} (IQM, 95% CI, log scale)")
+    for ax in np.atleast_1d(axes):  # errors span decades: a log axis keeps the best apart
+        ax.set_xscale("log")
     _save(fig, path, dpi)
     if path is not None:
         import matplotlib.pyplot as plt
@@ -448,7 +451,8 @@ def performance_profile_figure(scores: dict, path=None, dpi: int = _DPI,
     plot_utils.plot_performance_profiles(prof, taus, performance_profile_cis=cis, ax=ax,
                                          xlabel=xlabel, ylabel=r"fraction of runs with score > $\tau$")
     ax.set_xscale("log")
-    ax.legend(list(prof), fontsize=8, loc="lower left")
+    ax.legend(ax.get_lines()[:len(prof)], list(prof), fontsize=8, loc="lower left")
+    ax.set_title("performance profile over the families' episodes (95% CI bands)", fontsize=10)
     fig.tight_layout()
     _save(fig, path, dpi)
     if path is not None:

@@ -264,3 +264,43 @@ def test_ray_flag_without_ray_is_a_one_line_error(tmp_path, monkeypatch, capsys)
     assert exc.value.code == 2
     assert capsys.readouterr().err.strip() == \
         "lfdo-eval: error: ray: Ray is not installed; pip install .[sweep]"
+
+
+# -- batched learned episodes -------------------------------------------------------------------
+def test_learned_episodes_in_lockstep_equal_the_single_ones():
+    jobs = [ev.Job("residual-ppo", "heldout", 0, 0), ev.Job("residual-ppo", "ood-large", 1, 0),
+            ev.Job("residual-ppo", "paper", 0, 0)]
+    together = ev.run_group(jobs)
+    alone = [ev.run_episode(j) for j in jobs]
+    for a, b in zip(together, alone):
+        assert a["status"] == b["status"] == "ok"
+        for c in ev.COLUMNS:
+            if isinstance(b[c], float):
+                # one torch call over all episodes' followers: float32 sums may round
+                # differently with the batch size, nothing more
+                assert a[c] == pytest.approx(b[c], rel=1e-6), c
+            else:
+                assert a[c] == b[c], c
+    assert together[1]["n_followers"] == 10 and together[0]["n_followers"] == 5
+
+
+def test_group_jobs_puts_one_policy_and_seed_together():
+    jobs = [ev.Job("reference", "heldout", 0), ev.Job("residual-ppo", "heldout", 0, 0),
+            ev.Job("residual-ppo", "paper", 0, 0), ev.Job("residual-ppo", "heldout", 0, 1),
+            ev.Job("residual-ppo", "paper-first-order", 0, 0)]
+    groups = ev.group_jobs(jobs)
+    assert [tuple(j.key for j in g) for g in groups] == [
+        (jobs[1].key, jobs[2].key), (jobs[3].key,), (jobs[4].key,), (jobs[0].key,)]
+    assert sorted(j.key for g in groups for j in g) == sorted(j.key for j in jobs)
+
+
+def test_a_model_path_counts_as_one_training_seed(tmp_path):
+    src = models.resolve_model("residual-ppo", 2, 0)
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(src, run / "model.zip")
+    cfg = json.loads(src.with_suffix(".json").read_text())
+    cfg["args"]["seed"] = 11
+    (run / "config.json").write_text(json.dumps(cfg))
+    assert ev.train_seeds(str(run / "model.zip"), 2) == [11]
+    assert ev.train_seeds("residual-ppo", 2) == list(models.shipped_models("residual-ppo", 2))

@@ -1040,6 +1040,11 @@ def validate(args) -> list:
                           f"and validation seed ranges), got {args.n_seeds}")
     if args.workers < 1:
         raise ConfigError(f"workers: expected a positive integer, got {args.workers}")
+    try:  # summary.json's intervals: fail now, not after the episodes
+        import rliable  # noqa: F401
+    except ImportError:
+        raise ConfigError("rliable is not installed (summary.json's intervals need it); "
+                          "pip install .[eval]") from None
     args.gains = ()
     if TUNED in policies:
         gains = tuned_gains(args.tuned or tuned_path())

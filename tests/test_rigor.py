@@ -304,3 +304,15 @@ def test_a_model_path_counts_as_one_training_seed(tmp_path):
     (run / "config.json").write_text(json.dumps(cfg))
     assert ev.train_seeds(str(run / "model.zip"), 2) == [11]
     assert ev.train_seeds("residual-ppo", 2) == list(models.shipped_models("residual-ppo", 2))
+
+
+def test_without_rliable_lfdo_eval_stops_before_any_episode(tmp_path, monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "rliable", None)
+    with pytest.raises(SystemExit) as exc:
+        ev.evaluate(["--policies", "reference", "--out", str(tmp_path / "o")])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.strip() == ("lfdo-eval: error: rliable is not installed "
+                                               "(summary.json's intervals need it); pip install .[eval]")
+    assert not (tmp_path / "o" / "results.csv").exists()

@@ -449,6 +449,12 @@ def group_jobs(jobs: list) -> list:
 
 def run_jobs(jobs: list, workers: int, progress: bool = True, on_row=None,
              ray_address: str | None = None, batch: bool = True) -> list:
+    """The rows of :func:`run_all` (without a side task)."""
+    return run_all(jobs, workers, progress, on_row, ray_address, batch)[0]
+
+
+def run_all(jobs: list, workers: int, progress: bool = True, on_row=None,
+            ray_address: str | None = None, batch: bool = True, side=None) -> tuple:
     """Run every job, spread over ``workers`` processes, with a progress bar.
 
     ``on_row(row)`` is called as each episode finishes (in completion order); the returned
@@ -457,6 +463,8 @@ def run_jobs(jobs: list, workers: int, progress: bool = True, on_row=None,
     through ``ray.util.multiprocessing.Pool``, the same map as the process pool.
     ``batch``: run a learned policy's episodes together (:func:`group_jobs`,
     :func:`run_group`); False runs every episode alone (the rows are the same).
+    ``side``: ``(func, args)`` run once on the same workers beside the episodes (the
+    Pareto sweep); returns ``(rows, func(*args) or None)``.
     """
     try:
         from tqdm import tqdm
@@ -491,8 +499,10 @@ def run_jobs(jobs: list, workers: int, progress: bool = True, on_row=None,
                     ray.init(address=ray_address, log_to_driver=False)
             try:
                 with Pool(workers, initializer=_init_worker) as pool:
+                    pending = pool.apply_async(side[0], side[1]) if side else None
                     for got in pool.imap_unordered(_safe_group, groups, chunksize=1):
                         take(got)
+                    extra = pending.get() if side else None
             finally:
                 if started:
                     ray.shutdown()
@@ -500,17 +510,20 @@ def run_jobs(jobs: list, workers: int, progress: bool = True, on_row=None,
             _init_worker()
             for g in groups:
                 take(_safe_group(g))
+            extra = side[0](*side[1]) if side else None
         else:
             import multiprocessing as mp
 
             ctx = mp.get_context("spawn")  # safe with torch and numba threads
-            with ctx.Pool(min(workers, len(groups)), initializer=_init_worker) as pool:
+            with ctx.Pool(min(workers, max(1, len(groups))), initializer=_init_worker) as pool:
+                pending = pool.apply_async(side[0], side[1]) if side else None
                 for got in pool.imap_unordered(_safe_group, groups, chunksize=1):
                     take(got)
+                extra = pending.get() if side else None
     finally:
         if bar is not None:
             bar.close()
-    return rows
+    return rows, extra
 
 
 def import_ray():
@@ -1101,8 +1114,13 @@ def evaluate(argv=None) -> dict:
     t0 = time.perf_counter()
     writer = RowWriter(out, previous)
     try:
-        new = run_jobs(todo, max(1, min(args.workers, len(todo))), not args.no_progress,
-                       on_row=writer.write, ray_address=args.ray) if todo else []
+        side = None if args.no_pareto else (pareto_sweep, (list(args.scenarios), args.n_seeds))
+        if todo:  # the Pareto sweep runs on the same workers, beside the episodes
+            new, pareto = run_all(todo, max(1, min(args.workers, len(todo))),
+                                  not args.no_progress, on_row=writer.write,
+                                  ray_address=args.ray, side=side)
+        else:
+            new, pareto = [], side[0](*side[1]) if side else None
     except KeyboardInterrupt:
         writer.fh.close()
         print(f"\nlfdo-eval: interrupted; the finished rows are in {out / 'results.csv'}; "
@@ -1115,7 +1133,6 @@ def evaluate(argv=None) -> dict:
     writer.finish(rows)
     _load_curves(out, rows)
     summary = summarise(rows)
-    pareto = None if args.no_pareto else pareto_sweep(args.scenarios, args.n_seeds)
     write_outputs(rows, summary, out, args.scenarios, pareto)
     if not args.no_figure and "paper" in args.scenarios and "reference" in policies:
         try:

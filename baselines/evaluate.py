@@ -102,6 +102,19 @@ def make_eval_env(scenario: str, controller: str = "reference", **env_kw):
     return make_env("paper", family=scenario, controller=controller, **env_kw)
 
 
+def rms_error(err) -> float:
+    """RMS tracking error of one episode: ``err`` (T, N) holds ``||x_i - x_0||`` per step
+    and follower; the root of its mean square over both (``results.csv``'s ``rms_error``)."""
+    return float(np.sqrt(np.mean(np.asarray(err) ** 2)))
+
+
+def effort(u2, dt: float) -> float:
+    """Control effort ``mean_i int |u_i|^2 dt`` of one episode (trapezoid rule): ``u2``
+    (T, N) holds ``|u_i|^2`` per step and follower (``results.csv``'s ``effort``)."""
+    u2 = np.asarray(u2)
+    return float(((u2[:-1] + u2[1:]) * (dt / 2)).sum(axis=0).mean())
+
+
 def run_episode(job: Job) -> dict:
     """Roll one episode and compute its metrics (a row of results.csv)."""
     import lfdo_env as L
@@ -169,11 +182,11 @@ def run_episode(job: Job) -> dict:
     reached = k1 > int(0.8 * (T - 1))  # a diverged episode may stop before it
     row.update(
         n_followers=n,
-        rms_error=float(np.sqrt(np.mean(err ** 2))),
+        rms_error=rms_error(err),
         max_error=float(err.max()),
         final_rms_error=float(np.sqrt(np.mean(err[tail] ** 2))) if reached else float("nan"),
         vel_rms_error=float(np.sqrt(np.mean(verr ** 2))) if b.order == 2 else "",
-        effort=float(((u2[:-1] + u2[1:]) * (sc.dt / 2)).sum(axis=0).mean()),  # mean_i int |u_i|^2
+        effort=effort(u2, sc.dt),
         u0_est_error=float(np.sqrt(np.mean(est["u0"][:k1] ** 2))),
         f0_est_error=float(np.sqrt(np.mean(est["f0"][:k1] ** 2))),
         f_est_error=float(np.sqrt(np.mean(est["f"][:k1] ** 2))),

@@ -278,8 +278,11 @@ def _clear_run(out: Path) -> None:
             shutil.rmtree(out / name)
 
 
-def train(argv=None) -> Path:
-    """Train with command-line style ``argv``; returns the path of the saved model."""
+def train(argv=None, callbacks=()) -> Path:
+    """Train with command-line style ``argv``; returns the path of the saved model.
+
+    ``callbacks``: extra SB3 callbacks run after the run's own (``lfdo-sweep`` reports the
+    training curve to Ray Tune through one)."""
     args = parse_args(argv)
     resumed = check_args(args)
     import torch
@@ -381,13 +384,14 @@ def train(argv=None) -> Path:
         if new_curve:
             fh.write("follower_steps,mean_episode_return,episodes\n")
             fh.flush()
-        callbacks = [Curve(fh)]
+        run_callbacks = [Curve(fh)]
         if args.checkpoint_freq > 0:
-            callbacks.append(Checkpoint(max(1, args.checkpoint_freq // n_slots),
-                                        out / "checkpoints"))
+            run_callbacks.append(Checkpoint(max(1, args.checkpoint_freq // n_slots),
+                                            out / "checkpoints"))
+        run_callbacks += list(callbacks)
         if remaining > 0:
             # SB3 adds the resumed steps itself (reset_num_timesteps=False)
-            model.learn(total_timesteps=remaining, callback=CallbackList(callbacks),
+            model.learn(total_timesteps=remaining, callback=CallbackList(run_callbacks),
                         progress_bar=args.progress_bar, reset_num_timesteps=resumed is None)
         else:
             print(f"lfdo-train: the checkpoint already has {start_steps} >= "

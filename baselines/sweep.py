@@ -223,7 +223,7 @@ def train_trial(config: dict) -> None:
     ret = float(curve[-max(1, len(curve) // 10):, 1].mean()) if curve.size else math.nan
     val = validation_rms(run / "model.zip", p["val_episodes"])
     _report({"val_rms": val, "mean_episode_return": ret,
-             "follower_steps": int(cfg["follower_steps"]), "done": True})
+             "follower_steps": int(cfg["follower_steps"]), "trained": 1})
 
 
 def validation_rms(model: Path, n: int) -> float:
@@ -293,7 +293,7 @@ def trial_row(p: dict, result: dict, status: str, stage: str = "") -> dict:
         for m in ("rms", "effort", "diverged"):
             row[m] = num(result.get(m))
         return row
-    if status == "completed" and "done" not in result:
+    if status == "completed" and "trained" not in result:
         status = "stopped"  # by the scheduler (ASHA) before the end of training
     return {"trial": p["name"], "status": status, "val_rms": num(result.get("val_rms")),
             "mean_episode_return": num(result.get("mean_episode_return")),
@@ -419,7 +419,9 @@ def _slug(v) -> str:
 def training_trials(args) -> list:
     """The trial dicts of a training sweep, each checked by ``lfdo-train``'s own
     :func:`~lfdo_env.baselines.train_residual.check_args` (nothing runs if one is bad)."""
+    from lfdo_env import make_env
     from lfdo_env.baselines import train_residual as tr
+    from lfdo_env.envs.families import get_family
 
     fixed: dict = {}
     for spec in args.set:
@@ -456,6 +458,9 @@ def training_trials(args) -> list:
         targs = tr.parse_args(argv + ["--out", str(run_dir), "--overwrite"])
         try:
             tr.check_args(targs)
+            if targs.family.lower() != "none":
+                get_family(targs.family)
+            make_env(**tr.env_kwargs(targs)).close()  # every env option, as lfdo-train builds it
         except ConfigError as exc:
             raise ConfigError(f"trial {label}: {exc}") from None
         trials.append({"name": label, "params": params, "argv": argv, "run_dir": str(run_dir),

@@ -23,8 +23,9 @@ the ``train`` family: each trial rolls ``--n-seeds`` validation episodes (seeds
 ``VALIDATION_SEEDS[:n]``, the same draws as ``lfdo-eval --scenarios train``) in one batched
 core call and reports their mean RMS tracking error and mean effort (``lfdo-eval``'s
 :func:`~lfdo_env.baselines.evaluate.rms_error` and :func:`~lfdo_env.baselines.evaluate.effort`).
-A log grid (k 0.25..64, l 0.25..8, tau 0.1..10), then a finer grid around the best
-feasible point; feasible means no episode diverged and mean effort <= ``--effort-budget``
+A log grid (k 0.25..64 and l 0.25..8 every octave, tau 0.1..10 every half decade), then
+finer grids (quarter octaves, eighths of a decade) around the best feasible point while
+it moves, inside the same ranges; feasible means no episode diverged and mean effort <= ``--effort-budget``
 (1.2) x the paper gains' (k=0.5, l=1, tau=1) mean effort on the same seeds. The chosen
 gains go to ``baselines/models/reference-tuned.json`` (``--json``; the orders swept replace
 their entries, the others are kept), with the command; ``OUT/classical-order<o>.json``
@@ -62,16 +63,24 @@ EFFORT_BUDGET = 1.2
 """Mean effort allowed to ``reference-tuned``, as a multiple of the paper gains' effort."""
 CLASSICAL_SEEDS = 32
 """Validation episodes per classical trial (seeds ``VALIDATION_SEEDS[:32]``)."""
-COARSE = {
-    "k": [2.0 ** e for e in range(-2, 7)],                 # 0.25 .. 64
-    "l": [2.0 ** e for e in range(-2, 4)],                 # 0.25 .. 8
-    "tau": [10.0 ** (e / 2) for e in range(-2, 3)],        # 0.1 .. 10
-}
-"""The classical sweep's first, log-spaced grid (it contains the paper gains)."""
-FINE_STEPS = {"k": 2.0 ** 0.25, "l": 2.0 ** 0.25, "tau": 10.0 ** 0.125}
-"""The refinement: each gain x step^j, j = -2..2, around the best feasible coarse point
-(half the coarse spacing on either side), repeated while the best point moves (at most
-:data:`FINE_ROUNDS` times)."""
+LATTICE = {"k": (2.0, 4), "l": (2.0, 4), "tau": (10.0, 8)}
+"""Gains live on a log lattice: gain = base ** (e / per) for an integer e (k and l in
+quarter octaves, tau in eighths of a decade), so that every grid, coarse or fine, names
+its points exactly and a rerun reproduces them bit for bit."""
+RANGES = {"k": (-8, 24), "l": (-8, 12), "tau": (-8, 8)}
+"""The lattice exponents searched: k 0.25..64, l 0.25..8, tau 0.1..10 (both ends in)."""
+COARSE = {"k": range(-8, 25, 4), "l": range(-8, 13, 4), "tau": range(-8, 9, 4)}
+"""The first grid, in lattice exponents: k and l every octave, tau every half decade (it
+contains the paper gains: exponent 0 is 1, k = 0.5 is -4)."""
+
+
+def gain(name: str, e: int) -> float:
+    """The value of lattice exponent ``e`` of gain ``name`` (see :data:`LATTICE`)."""
+    base, per = LATTICE[name]
+    q, r = divmod(e, per)
+    return float(base ** q) if r == 0 else float(base ** (e / per))
+
+
 FINE_ROUNDS = 3
 """At most this many refinements, each around the best feasible point so far; they stop
 early when one leaves the best point where it was."""
@@ -142,10 +151,10 @@ def select(rows: list, paper_effort: float, budget: float = EFFORT_BUDGET) -> tu
 
 
 def fine_grid(best: dict) -> dict:
-    """The refinement grid around ``best`` (see :data:`FINE_STEPS`), values rounded to
-    6 significant digits so that a rerun reproduces the trial names."""
-    return {g: [float(f"{best[g] * FINE_STEPS[g] ** j:.6g}") for j in range(-2, 3)]
-            for g in ("k", "l", "tau")}
+    """The refinement around ``best`` (lattice exponents ``e_k``, ``e_l``, ``e_tau``): each
+    exponent -2..+2 steps (half the coarse spacing on either side), kept in :data:`RANGES`."""
+    return {g: [e for e in range(best["e_" + g] - 2, best["e_" + g] + 3)
+                if RANGES[g][0] <= e <= RANGES[g][1]] for g in ("k", "l", "tau")}
 
 
 # -- Ray ---------------------------------------------------------------------------------
@@ -234,6 +243,10 @@ def validation_rms(model: Path, n: int) -> float:
     rows = [ev.run_episode(ev.Job(str(model), "train", j)) for j in range(n)]
     vals = [r["rms_error"] for r in rows if r["status"] in ("ok", "diverged")]
     return float(np.mean(vals)) if len(vals) == n else math.nan
+
+
+class Interrupted(RuntimeError):
+    """A sweep stopped before all its trials reported (Ctrl-C, or failed trials)."""
 
 
 def _callback_base():
@@ -493,9 +506,14 @@ def sweep_training(args) -> list:
 
 # -- classical sweep ------------------------------------------------------------------------
 def classical_trials(order: int, grid: dict, n_seeds: int, stage: str) -> list:
-    return [{"name": f"o{order}-{stage}-k={k:.6g},l={l:.6g},tau={tau:.6g}", "order": order,
-             "k": float(k), "l": float(l), "tau": float(tau), "n_seeds": n_seeds}
-            for k, l, tau in itertools.product(grid["k"], grid["l"], grid["tau"])]
+    """Trial dicts for the lattice exponents in ``grid`` (see :data:`LATTICE`)."""
+    out = []
+    for ek, el, et in itertools.product(grid["k"], grid["l"], grid["tau"]):
+        k, l, tau = gain("k", ek), gain("l", el), gain("tau", et)
+        out.append({"name": f"o{order}-k={k:.6g},l={l:.6g},tau={tau:.6g}", "order": order,
+                    "k": k, "l": l, "tau": tau, "e_k": ek, "e_l": el, "e_tau": et,
+                    "n_seeds": n_seeds})
+    return out
 
 
 def sweep_classical(args, argv_text: str) -> dict:
@@ -521,8 +539,8 @@ def sweep_classical(args, argv_text: str) -> dict:
                 last = best
                 grid = fine_grid(best)
             trials = classical_trials(order, grid, n, stage)
-            seen = {(r["k"], r["l"], r["tau"]) for r in rows}
-            trials = [t for t in trials if (t["k"], t["l"], t["tau"]) not in seen]
+            seen = {r["name"] for r in rows}
+            trials = [t for t in trials if t["name"] not in seen]
             print(f"lfdo-sweep: order {order}, {stage} grid: {len(trials)} trials")
             out = run_tune(f"classical-order{order}-{stage}", classical_trial, trials, args,
                            metric="rms", mode="min", columns=CLASSICAL_COLUMNS, stage=stage)
@@ -531,6 +549,11 @@ def sweep_classical(args, argv_text: str) -> dict:
                      "effort": float(res.get("effort", math.inf)),
                      "diverged": int(res.get("diverged", -1)), "status": st, "stage": stage}
                 rows.append(r)
+            missing = [r["name"] for r in rows if r["status"] != "completed"]
+            if missing:
+                raise Interrupted(f"order {order}, {stage} grid: {len(missing)} trials did not "
+                                  f"finish (e.g. {missing[0]}); run the same command with "
+                                  "--resume to finish them")
             best, _ = select(rows, paper["effort"], args.effort_budget)
         best, free = select(rows, paper["effort"], args.effort_budget)
         if best is None:
@@ -611,9 +634,10 @@ def parse_args(argv=None):
                    help=f"--classical: validation episodes per trial (default {CLASSICAL_SEEDS})")
     p.add_argument("--effort-budget", type=float, default=EFFORT_BUDGET,
                    help="--classical: mean effort allowed, x the paper gains' (default 1.2)")
-    p.add_argument("--grid-k", type=float, nargs="+", default=None, help=argparse.SUPPRESS)
-    p.add_argument("--grid-l", type=float, nargs="+", default=None, help=argparse.SUPPRESS)
-    p.add_argument("--grid-tau", type=float, nargs="+", default=None, help=argparse.SUPPRESS)
+    for g in ("k", "l", "tau"):  # a reduced coarse grid, in lattice exponents (tests)
+        p.add_argument(f"--grid-{g}", type=int, nargs="+", default=None, metavar="E",
+                       help=f"--classical: the coarse grid's {g} as lattice exponents "
+                            f"({g} = {LATTICE[g][0]:g}**(E/{LATTICE[g][1]}))")
     p.add_argument("--fine-rounds", type=int, default=FINE_ROUNDS,
                    help=f"--classical: refinements at most (default {FINE_ROUNDS}; 0: the "
                         "coarse grid only)")
@@ -629,8 +653,8 @@ def parse_args(argv=None):
     args = p.parse_args(argv)
     args.coarse_grid = None
     if any(g is not None for g in (args.grid_k, args.grid_l, args.grid_tau)):
-        args.coarse_grid = {"k": args.grid_k or COARSE["k"], "l": args.grid_l or COARSE["l"],
-                            "tau": args.grid_tau or COARSE["tau"]}
+        args.coarse_grid = {g: list(COARSE[g]) if v is None else v for g, v in
+                            (("k", args.grid_k), ("l", args.grid_l), ("tau", args.grid_tau))}
     return args
 
 
@@ -648,7 +672,7 @@ def validate(args) -> None:
         if args.coarse_grid:
             for g, vals in args.coarse_grid.items():
                 for v in vals:
-                    check_positive(f"grid_{g}", v)
+                    check_int(f"grid_{g}", v, RANGES[g][0], RANGES[g][1])
     else:
         check_int("val_episodes", args.val_episodes, 1, 10**4)
         if args.smoke:
@@ -690,7 +714,11 @@ def main(argv=None) -> None:
         if args.classical:
             cmd = "lfdo-sweep " + " ".join(shlex.quote(a) for a in argv
                                            if a != "--resume")
-            sweep_classical(args, cmd)
+            try:
+                sweep_classical(args, cmd)
+            except Interrupted as exc:
+                print(f"lfdo-sweep: {exc}", file=sys.stderr)
+                raise SystemExit(1) from None
         else:
             rows = sweep_training(args)
             bad = [r for r in rows if r["status"] not in ("completed", "stopped")]

@@ -60,23 +60,24 @@ def test_select_breaks_ties_by_effort_then_order():
     assert sweep.select(rows, 100.0)[0]["name"] == "b"
 
 
-def test_the_fine_grid_is_centred_and_reproducible():
-    g = sweep.fine_grid({"k": 16.0, "l": 1.0, "tau": 1.0})
-    assert g["k"][2] == 16.0 and g["l"][2] == 1.0 and g["tau"][2] == 1.0
-    assert g["k"][0] == pytest.approx(8.0 * 2 ** 0.5, rel=1e-5)  # half a coarse step below
-    assert g["tau"][-1] == pytest.approx(10 ** 0.25, rel=1e-5)
-    assert g == sweep.fine_grid({"k": 16.0, "l": 1.0, "tau": 1.0})
-    assert all(0.5 * sweep.COARSE["k"][0] <= k for k in sweep.fine_grid(
-        {"k": sweep.COARSE["k"][0], "l": 1.0, "tau": 1.0})["k"])
+def test_the_fine_grid_is_centred_on_the_lattice_and_stays_in_range():
+    g = sweep.fine_grid({"e_k": 16, "e_l": 0, "e_tau": 0})
+    assert g == {"k": [14, 15, 16, 17, 18], "l": [-2, -1, 0, 1, 2], "tau": [-2, -1, 0, 1, 2]}
+    assert [sweep.gain("k", e) for e in g["k"]] == pytest.approx(
+        [16 * 2 ** (j / 4) for j in range(-2, 3)], rel=1e-12)
+    assert sweep.gain("k", 16) == 16.0 and sweep.gain("tau", -8) == 0.1  # exact on the lattice
+    edge = sweep.fine_grid({"e_k": 24, "e_l": 12, "e_tau": -8})  # the search box's corner
+    assert edge == {"k": [22, 23, 24], "l": [10, 11, 12], "tau": [-8, -7, -6]}
 
 
 def test_the_coarse_grid_spans_the_agreed_ranges_and_holds_the_paper_gains():
-    c = sweep.COARSE
-    assert (min(c["k"]), max(c["k"])) == (0.25, 64.0)
-    assert (min(c["l"]), max(c["l"])) == (0.25, 8.0)
-    assert (min(c["tau"]), max(c["tau"])) == pytest.approx((0.1, 10.0))
-    assert any(math.isclose(t, 1.0) for t in c["tau"])
-    assert 0.5 in c["k"] and 1.0 in c["l"]
+    vals = {g: [sweep.gain(g, e) for e in es] for g, es in sweep.COARSE.items()}
+    assert (min(vals["k"]), max(vals["k"])) == (0.25, 64.0)
+    assert (min(vals["l"]), max(vals["l"])) == (0.25, 8.0)
+    assert (min(vals["tau"]), max(vals["tau"])) == pytest.approx((0.1, 10.0), rel=1e-12)
+    assert 0.5 in vals["k"] and 1.0 in vals["l"] and 1.0 in vals["tau"]
+    for g, (lo, hi) in sweep.RANGES.items():
+        assert (min(sweep.COARSE[g]), max(sweep.COARSE[g])) == (lo, hi)
 
 
 # -- the batched evaluation is lfdo-eval's ---------------------------------------------------
@@ -161,6 +162,7 @@ def test_the_committed_gains_score_what_the_json_says(order):
     (["--classical", "--seeds", "0"], "classical: --smoke, --asha, --seeds"),
     (["--classical", "--n-seeds", "0"], "n_seeds"),
     (["--classical", "--effort-budget", "-1"], "effort_budget"),
+    (["--classical", "--grid-k", "25"], "grid_k"),
     (["--max-concurrent", "0", "--smoke"], "max_concurrent"),
 ])
 def test_bad_input_is_one_line_before_ray_starts(argv, needle, tmp_path):
@@ -196,8 +198,8 @@ def test_an_earlier_sweep_in_out_needs_resume(tmp_path):
 def test_a_reduced_classical_sweep_selects_the_best_feasible_point(tmp_path):
     needs_ray()
     out, js = tmp_path / "c", tmp_path / "tuned.json"
-    res = run_sweep(["--classical", "--order", "2", "--grid-k", "0.5", "4", "64", "--grid-l", "1",
-                     "--grid-tau", "1", "--n-seeds", "2", "--fine-rounds", "0",
+    res = run_sweep(["--classical", "--order", "2", "--grid-k", "-4", "8", "24", "--grid-l", "0",
+                     "--grid-tau", "0", "--n-seeds", "2", "--fine-rounds", "0",
                      "--out", out, "--json", js], tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
     rows = read_csv(out / "trials.csv")

@@ -3,7 +3,7 @@
     lfdo-sweep --smoke                                         # 2 tiny training trials
     lfdo-sweep --seeds 0 1 2 3 4 --grid learning_rate=1e-4,3e-4 --family train ood-large \\
         --set total_timesteps=2000000 --out runs/sweep
-    lfdo-sweep --out runs/sweep --resume                      # finish an interrupted sweep
+    lfdo-sweep --seeds 0 1 2 3 4 ... --out runs/sweep --resume  # finish an interrupted one
     lfdo-sweep --classical --order 1 2 --out runs/classical   # tune k, l, tau (reference-tuned)
 
 **Training sweeps.** Every combination of ``--seeds`` x ``--family`` x each ``--grid
@@ -33,7 +33,8 @@ also records the unconstrained optimum (no effort budget).
 
 Local Ray is started in-process (``--address ADDR`` attaches to a running cluster
 instead); Tune's experiment state is in ``OUT/tune/`` and ``--resume`` restores it
-(``Tuner.restore``), running only the trials that had not finished. Ray is optional:
+(``Tuner.restore``; give the same options again), running only the trials that had not
+finished. Ray is optional:
 ``pip install .[sweep]``.
 """
 

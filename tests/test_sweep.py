@@ -134,7 +134,7 @@ def test_the_committed_json_has_the_agreed_schema():
 def test_the_committed_gains_score_what_the_json_says(order):
     doc = json.loads(JSON.read_text())
     o = doc["orders"][order]
-    lo, hi = (int(s) for s in doc["selection"].split()[2].split(".."))
+    lo, hi = (int(s) for s in doc["selection"].split()[2].rstrip(",").split(".."))
     n = hi - lo + 1
     assert lo == VALIDATION_SEEDS[0]
     gains = {g: o[g] for g in ("k", "l", "tau")}

@@ -27,8 +27,9 @@ A log grid (k 0.25..64 and l 0.25..8 every octave, tau 0.1..10 every half decade
 finer grids (quarter octaves, eighths of a decade) around the best feasible point while
 it moves, inside the same ranges; feasible means no episode diverged and mean effort <= ``--effort-budget``
 (1.2) x the paper gains' (k=0.5, l=1, tau=1) mean effort on the same seeds. The chosen
-gains go to ``baselines/models/reference-tuned.json`` (``--json``; the orders swept replace
-their entries, the others are kept), with the command; ``OUT/classical-order<o>.json``
+gains go to ``baselines/models/reference-tuned.json`` (``--json``), with the command that
+wrote it (the file holds the orders that command swept, so that it reproduces the whole
+file: sweep both orders in one command); ``OUT/classical-order<o>.json``
 also records the unconstrained optimum (no effort budget).
 
 Local Ray is started in-process (``--address ADDR`` attaches to a running cluster
@@ -592,14 +593,6 @@ def sweep_classical(args, argv_text: str) -> dict:
                         f"effort <= {args.effort_budget:g}x paper gains",
            "effort_budget": args.effort_budget, "orders": {}}
     path = Path(args.json)
-    if path.is_file():
-        try:
-            old = json.loads(path.read_text())
-        except (OSError, ValueError):
-            old = {}
-        same = all(old.get(k) == doc[k] for k in ("family", "selection", "effort_budget"))
-        if same:
-            doc["orders"].update(old.get("orders", {}))
     doc["orders"].update(orders)
     doc["orders"] = dict(sorted(doc["orders"].items()))
     from lfdo_env.models import atomic_write_text

@@ -45,6 +45,11 @@ floats per channel and ``G = 2 n_obs n_sub + 1`` extra-grid points:
     extra (E, G, C)     tabulated callable-signal samples (zeros when unused)
     out (E, N_OUT, N, D)  outputs at the end of the step (OUT_* rows)
     work (E, work_size(N, D))  scratch
+    gain (E, N)         actuator gains g_i (the plant receives g_i u_i; 1.0 when off)
+    noise_seed (E,) uint64  seed of the counter-based noise / loss generator
+    nz (E, N, N_NZ, D)  measurement noise of the current control step (NZ_* channels)
+    msg (E, R, N, 3, D) ring buffer of sent estimates (uh, f0h, v0h) by step mod R
+    rx (E, N, K, 3, D)  the estimates each follower last received from each neighbour slot
     dt float, n_sub int, n_obs int, integrator int, order int, n int, dim int,
     n_sin int, n_step int, has_extra bool   same for the whole batch
 
@@ -83,7 +88,20 @@ N_OUT = 8
 
 # Entries of the per-environment config vector ``cfg`` (float64).
 CFG_K, CFG_L, CFG_USE_U0, CFG_USE_F0, CFG_USE_F, CFG_CTRL, CFG_ALPHA = range(7)
-N_CFG = 7
+# Robustness axes (issue 8; all 0.0 = off): noise standard deviations of the three
+# measurement channels, delay in whole control steps, packet-loss probability, and the
+# adaptive gain's remedy (dead zone delta, leak sigma).
+CFG_NOISE_X, CFG_NOISE_REL, CFG_NOISE_U0, CFG_DELAY, CFG_LOSS, CFG_DEAD, CFG_LEAK = range(7, 14)
+N_CFG = 14
+
+# Channels of the per-step noise block ``nz[e, i, :, a]`` (sample-and-hold over a step).
+NZ_X = 0  # own position x_i
+NZ_X0 = 1  # leader position x_0 (used where b_i > 0)
+NZ_RELN = 2  # sum_j a_ij n_ij: the noise of the measured x_i - x_j, weighted as in e_i
+NZ_REL0 = 3  # noise of the measured x_i - x_0 (used where b_i > 0)
+NZ_U0 = 4  # noise of the heard u_0 (used where b_i > 0)
+N_NZ = 5
+N_MSG = 3  # a message: \hat u_{0,j}, \hat f_{0,j}, \hat v_{0,j} (per axis)
 
 
 def state_size(n: int, dim: int) -> int:
@@ -92,7 +110,7 @@ def state_size(n: int, dim: int) -> int:
 
 def work_size(n: int, dim: int) -> int:
     """Scratch floats one environment needs in :func:`advance`."""
-    return 7 * state_size(n, dim) + 5 * (2 + n) * dim + 2 * n * dim + n * n + 7 * n
+    return 7 * state_size(n, dim) + 5 * (2 + n) * dim + 2 * n * dim + n * n + 8 * n
 
 
 def block_slices(n: int, dim: int) -> dict:
@@ -122,6 +140,11 @@ class Sys(NamedTuple):
     extra: np.ndarray  # (E, 2 n_obs n_sub + 1, C)
     out: np.ndarray  # (E, N_OUT, N, D)
     work: np.ndarray  # (E, work_size(N, D))
+    gain: np.ndarray  # (E, N)
+    noise_seed: np.ndarray  # (E,) uint64
+    nz: np.ndarray  # (E, N, N_NZ, D)
+    msg: np.ndarray  # (E, R, N, N_MSG, D)
+    rx: np.ndarray  # (E, N, K, N_MSG, D)
     dt: float
     n_sub: int
     n_obs: int
@@ -142,6 +165,146 @@ def _sgn(v):
     if v < 0.0:
         return -1.0
     return 0.0
+
+
+# -- counter-based random numbers (measurement noise, packet loss) -------------------------
+# A stateless generator: every random number is a hash of (seed, step, follower, channel,
+# index, axis), so a run is deterministic whatever the batch size, the environments' order
+# or the threads, and nothing has to be stored or advanced (splitmix64's finaliser).
+_G = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_S30 = np.uint64(30)
+_S27 = np.uint64(27)
+_S31 = np.uint64(31)
+_S11 = np.uint64(11)
+_TWO_M53 = 1.0 / 9007199254740992.0  # 2**-53
+
+CH_LOSS = 5  # channel id of the packet-loss draws (noise channels are NZ_* / 0..4)
+
+
+@jit(inline="always")
+def _mix(z):
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    return z ^ (z >> _S31)
+
+
+@jit()
+def rand_bits(seed, step, i, ch, j, a):
+    """64 random bits, a function of its (non-negative integer) arguments only."""
+    z = _mix(seed + _G)
+    z = _mix(z ^ (np.uint64(step) + _G))
+    z = _mix(z ^ (np.uint64(i) + _G))
+    z = _mix(z ^ (np.uint64(ch) + _G))
+    z = _mix(z ^ (np.uint64(j) + _G))
+    return _mix(z ^ (np.uint64(a) + _G))
+
+
+@jit()
+def rand_uniform(seed, step, i, ch, j, a):
+    """A uniform number in [0, 1) (53 bits)."""
+    return np.float64(rand_bits(seed, step, i, ch, j, a) >> _S11) * _TWO_M53
+
+
+@jit()
+def rand_normal(seed, step, i, ch, j, a):
+    """A standard normal number (Box-Muller on two uniforms, u1 in (0, 1])."""
+    h1 = rand_bits(seed, step, i, ch, j, a)
+    h2 = _mix(h1 ^ _G)
+    u1 = (np.float64(h1 >> _S11) + 1.0) * _TWO_M53
+    u2 = np.float64(h2 >> _S11) * _TWO_M53
+    return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
+
+
+@jit()
+def fill_noise(seed, step, n, dim, nbr_idx, nbr_w, cfg, nz):
+    """The measurement noise of control step ``step`` of one environment into ``nz``
+    (N, N_NZ, D): n_k, drawn once per step, follower, channel (and neighbour, for the
+    relative positions: each follower measures each neighbour separately) and axis, and
+    held over the step (sample-and-hold at the control rate). Standard deviations:
+    ``cfg[CFG_NOISE_X]`` own / leader position, ``CFG_NOISE_REL`` relative positions,
+    ``CFG_NOISE_U0`` the heard leader input."""
+    sx = cfg[CFG_NOISE_X]
+    sr = cfg[CFG_NOISE_REL]
+    su = cfg[CFG_NOISE_U0]
+    K = nbr_idx.shape[1]
+    for i in range(n):
+        for a in range(dim):
+            nz[i, NZ_X, a] = sx * rand_normal(seed, step, i, NZ_X, 0, a) if sx > 0.0 else 0.0
+            nz[i, NZ_X0, a] = sx * rand_normal(seed, step, i, NZ_X0, 0, a) if sx > 0.0 else 0.0
+            reln = 0.0
+            rel0 = 0.0
+            if sr > 0.0:
+                for q in range(K):
+                    w = nbr_w[i, q]
+                    if w == 0.0:
+                        break
+                    reln += w * sr * rand_normal(seed, step, i, NZ_RELN, nbr_idx[i, q], a)
+                rel0 = sr * rand_normal(seed, step, i, NZ_REL0, 0, a)
+            nz[i, NZ_RELN, a] = reln
+            nz[i, NZ_REL0, a] = rel0
+            nz[i, NZ_U0, a] = su * rand_normal(seed, step, i, NZ_U0, 0, a) if su > 0.0 else 0.0
+
+
+@jit(inline="always")
+def noisy_cfg(cfg):
+    return cfg[CFG_NOISE_X] > 0.0 or cfg[CFG_NOISE_REL] > 0.0 or cfg[CFG_NOISE_U0] > 0.0
+
+
+@jit(inline="always")
+def comm_cfg(cfg):
+    """Sampled (delayed / lossy) communication instead of the continuous one."""
+    return cfg[CFG_DELAY] > 0.0 or cfg[CFG_LOSS] > 0.0
+
+
+@jit()
+def exchange(y, k, order, n, dim, nbr_idx, nbr_w, b, cfg, nz, noisy, seed, msg, rx):
+    """Communication at the boundary t_k of control step ``k`` of one environment.
+
+    Every follower j sends its shared estimates (uh_j, \hat f_{0,j}, \hat v_{0,j}, as it
+    computes them from its own, possibly noisy, measurement of x_0) into the ring slot
+    ``k mod R`` of ``msg``; every follower i then receives, from each neighbour slot q,
+    the message that neighbour sent at step ``k - delay`` (``delay`` in whole control
+    steps), unless that message is lost (probability ``cfg[CFG_LOSS]``, drawn per
+    directed edge and sending step). ``rx`` keeps the last value received (zeros, the
+    initial estimates, before anything arrives); the kernel uses it over step k.
+    """
+    D = dim
+    nd = n * D
+    ou = 2 * D + 2 * nd
+    ozv0 = ou + 2 * nd
+    ozf0 = ozv0 + nd
+    R = msg.shape[0]
+    slot = k % R
+    for j in range(n):
+        for a in range(D):
+            p = j * D + a
+            x0j = y[a] + nz[j, NZ_X0, a] if noisy else y[a]
+            msg[slot, j, 0, a] = y[ou + p]
+            if order == 1:
+                msg[slot, j, 1, a] = y[ozf0 + p] + b[j] * x0j
+                msg[slot, j, 2, a] = 0.0
+            else:
+                v0h = y[ozv0 + p] + b[j] * x0j
+                msg[slot, j, 1, a] = y[ozf0 + p] + v0h
+                msg[slot, j, 2, a] = v0h
+    m = k - int(cfg[CFG_DELAY])
+    if m < 0:
+        return
+    src = m % R
+    loss = cfg[CFG_LOSS]
+    K = nbr_idx.shape[1]
+    for i in range(n):
+        for q in range(K):
+            if nbr_w[i, q] == 0.0:
+                break
+            j = nbr_idx[i, q]
+            if loss > 0.0 and rand_uniform(seed, m, i, CH_LOSS, j, 0) < loss:
+                continue
+            for c in range(N_MSG):
+                for a in range(D):
+                    rx[i, q, c, a] = msg[src, j, c, a]
 
 
 @jit()
@@ -165,6 +328,16 @@ def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi):
 
 @jit()
 def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
+    """:func:`rhs_ax` with every robustness axis off (unit gains, no noise, continuous
+    communication): the system of the paper."""
+    K = nbr_idx.shape[1]
+    rhs_ax(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref,
+           np.ones(n), np.zeros((n, N_NZ, dim)), np.zeros((n, K, N_MSG, dim)), False, False)
+
+
+@jit()
+def rhs_ax(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref, gain, nz,
+           rx, noisy, comm):
     """Time derivative of the packed state of one environment.
 
     ``sv`` holds the signal values at the current time (u0, f0, f channels). Writes the
@@ -172,6 +345,15 @@ def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
     ``uref`` (both (N, D)). Follower i reads only: its own rows, the rows of its
     neighbours ``nbr_idx[i]`` (positions and *shared estimates*), and x0, u0 when
     ``b[i] > 0``. The true f, f0 and v0 enter only the plant rows.
+
+    Robustness axes (each exact no-op when off, so the axes-off system is bitwise the
+    paper's): the plant receives ``gain[i] * u_i`` (observers and controller use the
+    commanded u_i); with ``noisy`` every measurement follower i uses is the true value
+    plus its sample ``nz[i]`` of this step (own x_i, x_0, the relative positions in e_i,
+    the heard u_0; a neighbour's shared estimate carries the neighbour's own noise); with
+    ``comm`` the neighbours' shared estimates are the held received values ``rx[i, q]``
+    instead of their current ones (relative positions are measured: never delayed).
+    ``cfg[CFG_DEAD]``, ``cfg[CFG_LEAK]``: the adaptive gain's dead zone / leak.
     """
     D = dim
     nd = n * D
@@ -190,6 +372,9 @@ def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
     g_f = cfg[CFG_USE_F]
     consensus = cfg[CFG_CTRL] == CTRL_CONSENSUS
     alpha = cfg[CFG_ALPHA]
+    dead = cfg[CFG_DEAD]
+    leak = cfg[CFG_LEAK]
+    remedy = dead > 0.0 or leak > 0.0
     K = nbr_idx.shape[1]
 
     for a in range(D):
@@ -208,47 +393,66 @@ def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
             bi = b[i]
             xi = y[ox + p]
             uhi = y[ou + p]
-            # Relative-position term sum_j a_ij (x_i - x_j) + b_i (x_i - x_0).
+            # What follower i measures (true values when noise is off).
+            xi_m = xi
+            x0_m = x0
+            u0_m = u0
+            if noisy:
+                xi_m = xi + nz[i, NZ_X, a]
+                x0_m = x0 + nz[i, NZ_X0, a]
+                u0_m = u0 + nz[i, NZ_U0, a]
+            # Relative-position term sum_j a_ij (x_i - x_j) + b_i (x_i - x_0), measured.
             ex = bi * (xi - x0)
+            if noisy:
+                ex += bi * nz[i, NZ_REL0, a] + nz[i, NZ_RELN, a]
             # r_i = sum_j a_ij (uh_i - uh_j) + b_i (uh_i - u0)   (u0-estimation-first-a)
-            r = bi * (uhi - u0)
+            r = bi * (uhi - u0_m)
             if order == 1:
                 # \hat f_{0,i} = z_{f0,i} + b_i x_0                  (f0-estimation-first)
-                f0h_i = y[ozf0 + p] + bi * x0
+                f0h_i = y[ozf0 + p] + bi * x0_m
                 cons_f0 = 0.0
                 for q in range(K):
                     w = nbr_w[i, q]
                     if w == 0.0:
                         break
-                    jp = nbr_idx[i, q] * D + a
+                    j = nbr_idx[i, q]
+                    jp = j * D + a
                     ex += w * (xi - y[ox + jp])
-                    r += w * (uhi - y[ou + jp])
-                    cons_f0 += w * (f0h_i - (y[ozf0 + jp] + b[nbr_idx[i, q]] * x0))
+                    if comm:  # the held received \hat u_{0,j}, \hat f_{0,j}
+                        r += w * (uhi - rx[i, q, 0, a])
+                        cons_f0 += w * (f0h_i - rx[i, q, 1, a])
+                    else:
+                        r += w * (uhi - y[ou + jp])
+                        x0_j = x0 + nz[j, NZ_X0, a] if noisy else x0
+                        cons_f0 += w * (f0h_i - (y[ozf0 + jp] + b[j] * x0_j))
                 # \hat f_i = z_{f,i} + l x_i                         (fi-estimation-first)
-                fh_i = y[ozf + p] + l * xi
+                fh_i = y[ozf + p] + l * xi_m
                 if consensus:
                     ur = -k * ex
                 else:
                     # (controller-first)
                     ur = -k * ex + g_u * uhi + g_f0 * f0h_i - g_f * fh_i
                 ui = alpha * ur + offset[i, a]
-                dy[ox + p] = ui + sv[2 * D + p]
+                dy[ox + p] = gain[i] * ui + sv[2 * D + p]
                 dy[ov + p] = 0.0
                 # (f0-estimation-first)
-                dy[ozf0 + p] = -bi * y[ozf0 + p] - bi * bi * x0 - cons_f0 - bi * u0
+                dy[ozf0 + p] = -bi * y[ozf0 + p] - bi * bi * x0_m - cons_f0 - bi * u0_m
                 # (fi-estimation-first), as its error dynamics (fi_estimation_error_dynamics)
                 # require: z' = -l z - l^2 x - l u. The printed equation has "+ u_i"; with it
                 # the error obeys e_f' = -l e_f + (1 + l) u_i - f_i' instead. See docs/paper-notes.
-                dy[ozf + p] = -l * y[ozf + p] - l * l * xi - l * ui
+                # u_i is the commanded input: the observer does not know the gain g_i.
+                dy[ozf + p] = -l * y[ozf + p] - l * l * xi_m - l * ui
                 dy[ozv0 + p] = 0.0
                 dy[ozv + p] = 0.0
             else:
                 vi = y[ov + p]
                 # \hat v_{0,i} = z_{v0,i} + b_i x_0                  (v0-estimation)
-                v0h_i = y[ozv0 + p] + bi * x0
+                v0h_i = y[ozv0 + p] + bi * x0_m
                 # \hat f_{0,i} = z_{f0,i} + \hat v_{0,i}             (f0-estimation-2nd-order)
                 f0h_i = y[ozf0 + p] + v0h_i
                 cons_v0 = 0.0
+                # relative velocities: only the privileged consensus baseline reads them
+                # (not a measurement of the paper's agents; noise-free)
                 rel_v = bi * (vi - y[D + a])
                 for q in range(K):
                     w = nbr_w[i, q]
@@ -257,11 +461,16 @@ def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
                     j = nbr_idx[i, q]
                     jp = j * D + a
                     ex += w * (xi - y[ox + jp])
-                    r += w * (uhi - y[ou + jp])
-                    cons_v0 += w * (v0h_i - (y[ozv0 + jp] + b[j] * x0))
+                    if comm:  # the held received \hat u_{0,j}, \hat v_{0,j}
+                        r += w * (uhi - rx[i, q, 0, a])
+                        cons_v0 += w * (v0h_i - rx[i, q, 2, a])
+                    else:
+                        r += w * (uhi - y[ou + jp])
+                        x0_j = x0 + nz[j, NZ_X0, a] if noisy else x0
+                        cons_v0 += w * (v0h_i - (y[ozv0 + jp] + b[j] * x0_j))
                     rel_v += w * (vi - y[ov + jp])
                 # \hat v_i = z_{v,i} + l x_i                          (vi-estimation)
-                vh_i = y[ozv + p] + l * xi
+                vh_i = y[ozv + p] + l * xi_m
                 # \hat f_i = z_{f,i} + \hat v_i                        (fi-estimation-2nd-order)
                 fh_i = y[ozf + p] + vh_i
                 uh_used = g_u * uhi
@@ -277,13 +486,13 @@ def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
                     ur = -k * ex - (vh_i - v0h_i) + uh_used + f0_used - f_used
                 ui = alpha * ur + offset[i, a]
                 dy[ox + p] = vi
-                dy[ov + p] = ui + sv[2 * D + p]
+                dy[ov + p] = gain[i] * ui + sv[2 * D + p]
                 # (v0-estimation)
-                dy[ozv0 + p] = -bi * y[ozv0 + p] - bi * bi * x0 - cons_v0 + f0_used + uh_used
+                dy[ozv0 + p] = -bi * y[ozv0 + p] - bi * bi * x0_m - cons_v0 + f0_used + uh_used
                 # (f0-estimation-2nd-order)
                 dy[ozf0 + p] = -y[ozf0 + p] - v0h_i - uh_used
-                # (vi-estimation)
-                dy[ozv + p] = -l * y[ozv + p] - l * l * xi + f_used + ui
+                # (vi-estimation); u_i commanded (the gain g_i is unknown to the observer)
+                dy[ozv + p] = -l * y[ozv + p] - l * l * xi_m + f_used + ui
                 # (fi-estimation-2nd-order)
                 dy[ozf + p] = -y[ozf + p] - vh_i - ui
             u[i, a] = ui
@@ -292,12 +501,19 @@ def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
             # overwrites these two rows with its set-valued step.
             di = y[od + p]
             dy[ou + p] = -r - di * _sgn(r)
-            dy[od + p] = tau[i] * abs(r)
+            if remedy:
+                # d' = tau_i (max(|r_i| - delta, 0) - sigma d_i): dead zone delta and leak
+                # (sigma-modification) sigma, the option against noise (docs/model.md)
+                dy[od + p] = tau[i] * (max(abs(r) - dead, 0.0) - leak * di)
+            else:
+                dy[od + p] = tau[i] * abs(r)
 
 
 @jit()
-def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec, active, sigma):
+def _active_set_solve_u(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec, active, sigma):
     """Exact solution of one axis's implicit u0-observer step by an active-set method.
+    ``u0v`` (N,): the leader input each follower hears at the step's end (one value for
+    all without noise).
 
     Unknowns ``x = uh^+`` (N,). Sliding followers (``active``) satisfy ``r_i^+ = 0``:
     ``s_i x_i - sum_j a_ij x_j = b_i u0``; the others, with ``sigma_i = sign(r_i^+)``:
@@ -309,20 +525,23 @@ def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec,
     consistent guess is found within ``2 N + 2`` solves (the caller then iterates).
     """
     K = nbr_idx.shape[1]
-    # Fast path: if every follower can slide, x = u0 1 solves H x = b u0 (H 1 = b).
+    # Fast path: if every follower can slide, x = u0 1 solves H x = b u0 (H 1 = b). It
+    # needs one u0 for all: with noisy u0 each linked follower hears its own u0 + n_i
+    # (u0v[i]; the caller puts the plain u0 where b_i = 0, whose u0 is never read) and
+    # all-sliding means H x = diag(b) u0v, whose solution is not constant in general.
     every = True
     for i in range(n):
-        if abs(uh[i] - u0n) > h * dd[i]:
+        if u0v[i] != u0v[0] or abs(uh[i] - u0v[i]) > h * dd[i]:
             every = False
             break
     if every:
         for i in range(n):
-            x[i] = u0n
+            x[i] = u0v[i]
             r_plus[i] = 0.0
         return True
     for i in range(n):  # warm start guess: shifted estimates, soft-threshold test
         s = b[i]
-        c = b[i] * u0n
+        c = b[i] * u0v[i]
         for q in range(K):
             w = nbr_w[i, q]
             if w == 0.0:
@@ -344,7 +563,7 @@ def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec,
                 s += w
             if active[i] != 0.0:
                 mat[i, i] = s
-                vec[i] = b[i] * u0n
+                vec[i] = b[i] * u0v[i]
                 for q in range(K):
                     w = nbr_w[i, q]
                     if w == 0.0:
@@ -352,7 +571,7 @@ def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec,
                     mat[i, nbr_idx[i, q]] -= w
             else:
                 mat[i, i] = 1.0 + h * s
-                vec[i] = uh[i] + h * b[i] * u0n - h * dd[i] * sigma[i]
+                vec[i] = uh[i] + h * b[i] * u0v[i] - h * dd[i] * sigma[i]
                 for q in range(K):
                     w = nbr_w[i, q]
                     if w == 0.0:
@@ -374,7 +593,7 @@ def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec,
         ok = True
         for i in range(n):
             s = b[i]
-            c = b[i] * u0n
+            c = b[i] * u0v[i]
             for q in range(K):
                 w = nbr_w[i, q]
                 if w == 0.0:
@@ -399,8 +618,27 @@ def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec,
 
 
 @jit()
+def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec, active, sigma):
+    """:func:`_active_set_solve_u` with one leader input ``u0n`` for every follower."""
+    return _active_set_solve_u(uh, dd, np.full(n, u0n), n, nbr_idx, nbr_w, b, h, x, r_plus,
+                               mat, vec, active, sigma)
+
+
+@jit()
 def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, mat, cur,
                       r_plus, vec, uh, dd, sigma, active, force_fallback):
+    """:func:`_implicit_u0_step_ax` with every robustness axis off."""
+    K = nbr_idx.shape[1]
+    _implicit_u0_step_ax(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, mat, cur,
+                         r_plus, vec, uh, dd, sigma, active, force_fallback, np.empty(n),
+                         np.zeros((n, N_NZ, dim)), False, np.zeros((n, K, N_MSG, dim)), False,
+                         0.0, 0.0)
+
+
+@jit()
+def _implicit_u0_step_ax(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, mat, cur,
+                         r_plus, vec, uh, dd, sigma, active, force_fallback, u0v, nz, noisy,
+                         rx, comm, dead, leak):
     """Backward-Euler step of the u0 observer with the set-valued sign (Filippov).
 
     Solves, for all followers at once, the implicit inclusion of
@@ -423,14 +661,30 @@ def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h
     ``y1``; ``y0`` is the state at t (``y1`` may be ``y0``: an axis's rows are all read
     before any of them is written). ``mat`` (N, N) and the (N,) arrays from ``cur`` on are
     scratch space.
+
+    Robustness axes. With ``noisy`` follower i hears u0 + nz[i, NZ_U0] (held over the
+    control step): the coupled solve takes the per-follower values ``u0v`` (scratch, (N,)),
+    and its all-sliding fast path applies only when they agree. With ``comm`` follower i
+    reads its neighbours' held *received* estimates ``rx[i, q, 0]``, constants over the
+    step, so the step decouples: c_i = sum_j a_ij rx_ij + b_i u0_i is known and the
+    inclusion s_i uh_i^+ - c_i = r_i^+, uh_i^+ = uh_i - h r_i^+ - h d_i Sgn(r_i^+) gives
+    (multiply the second by s_i, subtract c_i) (1 + h s_i) r_i^+ + h s_i d_i Sgn(r_i^+) =
+    s_i uh_i - c_i, whose exact solution is the soft threshold
+    r_i^+ = soft(s_i uh_i - c_i, h s_i d_i) / (1 + h s_i), uh_i^+ = (r_i^+ + c_i) / s_i.
+    The remedy (``dead`` delta, ``leak`` sigma; both 0 = the paper's law) updates
+    d_i^+ = (d_i + h tau_i max(|r_i^+| - delta, 0)) / (1 + h tau_i sigma): the rhs's
+    d' = tau_i (max(|r_i| - delta, 0) - sigma d_i), backward Euler (never negative).
     """
     D = dim
     nd = n * D
     ou = 2 * D + 2 * nd
     od = ou + nd
     K = nbr_idx.shape[1]
+    remedy = dead > 0.0 or leak > 0.0
     for a in range(D):
         u0n = sv_next[a]
+        for i in range(n):
+            u0v[i] = u0n + nz[i, NZ_U0, a] if noisy and b[i] > 0.0 else u0n
         # Warm start: shift every estimate by the leader input's change over the step,
         # which is the exact solution when every follower slides.
         du0 = u0n - u0_now[a]
@@ -438,15 +692,33 @@ def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h
             uh[i] = y0[ou + i * D + a]
             dd[i] = y0[od + i * D + a]
             cur[i] = uh[i] + du0
-        if force_fallback or not _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, cur,
-                                                   r_plus, mat, vec, active, sigma):
+        if comm:
+            # decoupled: each follower's exact soft-threshold solution (docstring)
+            for i in range(n):
+                s = b[i]
+                c = b[i] * u0v[i]
+                for q in range(K):
+                    w = nbr_w[i, q]
+                    if w == 0.0:
+                        break
+                    s += w
+                    c += w * rx[i, q, 0, a]
+                r = s * uh[i] - c
+                mag = abs(r) - s * h * dd[i]
+                rp = 0.0
+                if mag > 0.0:
+                    rp = (mag if r > 0.0 else -mag) / (1.0 + s * h)
+                cur[i] = (rp + c) / s
+                r_plus[i] = rp
+        elif force_fallback or not _active_set_solve_u(uh, dd, u0v, n, nbr_idx, nbr_w, b, h,
+                                                       cur, r_plus, mat, vec, active, sigma):
             for i in range(n):
                 cur[i] = uh[i] + du0
             for it in range(1000):
                 delta = 0.0
                 for i in range(n):  # Gauss-Seidel sweep: cur[j] already updated for j < i
                     s = b[i]
-                    c = b[i] * u0n
+                    c = b[i] * u0v[i]
                     for q in range(K):
                         w = nbr_w[i, q]
                         if w == 0.0:
@@ -467,7 +739,11 @@ def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h
         for i in range(n):
             p = i * D + a
             y1[ou + p] = cur[i]
-            y1[od + p] = dd[i] + h * tau[i] * abs(r_plus[i])
+            if remedy:
+                y1[od + p] = ((dd[i] + h * tau[i] * max(abs(r_plus[i]) - dead, 0.0))
+                              / (1.0 + h * tau[i] * leak))
+            else:
+                y1[od + p] = dd[i] + h * tau[i] * abs(r_plus[i])
 
 
 @jit()
@@ -511,6 +787,13 @@ def _advance_one(s_, e):
     extra = s_.extra[e]
     out = s_.out[e]
     work = s_.work[e]
+    gain = s_.gain[e]
+    nz = s_.nz[e]
+    rx = s_.rx[e]
+    noisy = noisy_cfg(cfg)
+    comm = comm_cfg(cfg)
+    dead = cfg[CFG_DEAD]
+    leak = cfg[CFG_LEAK]
     S = y.shape[0]
     C = sig.shape[0]
     nd = n * dim
@@ -545,6 +828,7 @@ def _advance_one(s_, e):
     dd = work[o + 4 * n:o + 5 * n]
     sigma = work[o + 5 * n:o + 6 * n]
     active = work[o + 6 * n:o + 7 * n]  # 1.0: sliding
+    u0v = work[o + 7 * n:o + 8 * n]  # the u0 each follower hears (implicit step)
     ou = 2 * dim + 2 * nd
     # sv: signals at the sub-step start, sv_mid at its middle, sv_end at its end; the
     # end values are reused as the next start (each time is evaluated once).
@@ -553,7 +837,8 @@ def _advance_one(s_, e):
         t = t0 + j * h
         q0 = j * g
         if integrator == EULER:
-            rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k1, u, uref)
+            rhs_ax(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k1, u, uref,
+                   gain, nz, rx, noisy, comm)
             for s in range(S):
                 y[s] += h * k1[s]
             eval_signals(sig, n_sin, n_step, t + h, extra[q0 + g], has_extra, sv, C)
@@ -578,20 +863,25 @@ def _advance_one(s_, e):
                     eval_signals(sig, n_sin, n_step, t + q * h_obs, extra[q0 + q],
                                  has_extra, sv_b, dim)
                 # in place: the step reads a row's old values before it writes them
-                _implicit_u0_step(y_end, y_end, sv_a, sv_b, n, dim, nbr_idx, nbr_w, b, tau,
-                                  h_obs, mat, cur, r_plus, vec, uh, dd, sigma, active, False)
+                _implicit_u0_step_ax(y_end, y_end, sv_a, sv_b, n, dim, nbr_idx, nbr_w, b,
+                                     tau, h_obs, mat, cur, r_plus, vec, uh, dd, sigma, active,
+                                     False, u0v, nz, noisy, rx, comm, dead, leak)
                 for c in range(dim):
                     sv_a[c] = sv_b[c]
                 if q == n_obs:
                     for s in range(ou, ou + 2 * nd):
                         y_mid[s] = y_end[s]
-        rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k1, u, uref)
+        rhs_ax(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k1, u, uref, gain,
+               nz, rx, noisy, comm)
         _rk4_stage_state(y, k1, 0.5 * h, ytmp, n, dim, y_mid, semi)
-        rhs(ytmp, sv_mid, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k2, u, uref)
+        rhs_ax(ytmp, sv_mid, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k2, u, uref,
+               gain, nz, rx, noisy, comm)
         _rk4_stage_state(y, k2, 0.5 * h, ytmp, n, dim, y_mid, semi)
-        rhs(ytmp, sv_mid, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k3, u, uref)
+        rhs_ax(ytmp, sv_mid, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k3, u, uref,
+               gain, nz, rx, noisy, comm)
         _rk4_stage_state(y, k3, h, ytmp, n, dim, y_end, semi)
-        rhs(ytmp, sv_end, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k4, u, uref)
+        rhs_ax(ytmp, sv_end, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k4, u, uref,
+               gain, nz, rx, noisy, comm)
         for s in range(S):
             y[s] += h / 6.0 * (k1[s] + 2.0 * k2[s] + 2.0 * k3[s] + k4[s])
         if semi:
@@ -599,14 +889,31 @@ def _advance_one(s_, e):
                 y[s] = y_end[s]
         for c in range(C):
             sv[c] = sv_end[c]
-    # Outputs at the end of the step (time t0 + dt); sv holds the signals there.
-    rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k1, u, uref)
-    write_outputs(y, order, n, dim, b, cfg, u, uref, out)
+    # Outputs at the end of the step (time t0 + dt); sv holds the signals there. The
+    # measurements and messages of the next step (its noise sample, what arrives at its
+    # start) are taken now, so that the outputs and the observation show them.
+    step_axes(s_, e, s_.step_idx[e] + 1, noisy, comm)
+    rhs_ax(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k1, u, uref, gain, nz,
+           rx, noisy, comm)
+    write_outputs(y, order, n, dim, b, cfg, u, uref, out, nz, noisy)
 
 
 @jit()
-def write_outputs(y, order, n, dim, b, cfg, u, uref, out):
-    """Fill ``out`` (N_OUT, N, D) with inputs and the estimates the controller uses."""
+def step_axes(s_, e, k, noisy, comm):
+    """Environment ``e`` at the start of control step ``k``: its noise sample n_k and the
+    messages that arrive then (:func:`fill_noise`, :func:`exchange`); nothing when off."""
+    if noisy:
+        fill_noise(s_.noise_seed[e], k, s_.n, s_.dim, s_.nbr_idx[e], s_.nbr_w[e], s_.cfg[e],
+                   s_.nz[e])
+    if comm:
+        exchange(s_.y[e], k, s_.order, s_.n, s_.dim, s_.nbr_idx[e], s_.nbr_w[e], s_.b[e],
+                 s_.cfg[e], s_.nz[e], noisy, s_.noise_seed[e], s_.msg[e], s_.rx[e])
+
+
+@jit()
+def write_outputs(y, order, n, dim, b, cfg, u, uref, out, nz, noisy):
+    """Fill ``out`` (N_OUT, N, D) with inputs and the estimates the controller uses (from
+    the noisy measurements of x_i, x_0 when ``noisy``)."""
     D = dim
     nd = n * D
     ox = 2 * D
@@ -625,18 +932,22 @@ def write_outputs(y, order, n, dim, b, cfg, u, uref, out):
         for a in range(D):
             p = i * D + a
             x0 = y[a]
+            xi = y[ox + p]
+            if noisy:
+                x0 = x0 + nz[i, NZ_X0, a]
+                xi = xi + nz[i, NZ_X, a]
             out[OUT_U, i, a] = u[i, a]
             out[OUT_UREF, i, a] = uref[i, a]
             out[OUT_U0, i, a] = g_u * y[ou + p]
             out[OUT_GAIN, i, a] = y[od + p] if g_u != 0.0 else 0.0
             if order == 1:
                 out[OUT_F0, i, a] = g_f0 * (y[ozf0 + p] + b[i] * x0)
-                out[OUT_F, i, a] = g_f * (y[ozf + p] + l * y[ox + p])
+                out[OUT_F, i, a] = g_f * (y[ozf + p] + l * xi)
                 out[OUT_V0, i, a] = 0.0
                 out[OUT_V, i, a] = 0.0
             else:
                 v0h = y[ozv0 + p] + b[i] * x0
-                vh = y[ozv + p] + l * y[ox + p]
+                vh = y[ozv + p] + l * xi
                 out[OUT_F0, i, a] = g_f0 * (y[ozf0 + p] + v0h)
                 out[OUT_F, i, a] = g_f * (y[ozf + p] + vh)
                 out[OUT_V0, i, a] = v0h if obs else 0.0
@@ -773,6 +1084,11 @@ def observe(s_, e):
     uref = np.empty((n, dim))
     eval_signals(s_.sig[e], s_.n_sin, s_.n_step, s_.step_idx[e] * s_.dt, s_.extra[e, 0],
                  s_.has_extra, sv, C)
-    rhs(s_.y[e], sv, s_.order, n, dim, s_.nbr_idx[e], s_.nbr_w[e], s_.b[e], s_.tau[e],
-        s_.cfg[e], s_.offset[e], dy, u, uref)
-    write_outputs(s_.y[e], s_.order, n, dim, s_.b[e], s_.cfg[e], u, uref, s_.out[e])
+    cfg = s_.cfg[e]
+    noisy = noisy_cfg(cfg)
+    comm = comm_cfg(cfg)
+    step_axes(s_, e, s_.step_idx[e], noisy, comm)  # idempotent: same draws, same messages
+    rhs_ax(s_.y[e], sv, s_.order, n, dim, s_.nbr_idx[e], s_.nbr_w[e], s_.b[e], s_.tau[e],
+           cfg, s_.offset[e], dy, u, uref, s_.gain[e], s_.nz[e], s_.rx[e], noisy, comm)
+    write_outputs(s_.y[e], s_.order, n, dim, s_.b[e], cfg, u, uref, s_.out[e], s_.nz[e],
+                  noisy)

@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import (ConfigError, check_array, check_choice, check_int, check_positive,
-                      unknown_option)
+from ..errors import (ConfigError, check_array, check_choice, check_int, check_nonneg,
+                      check_positive, unknown_option)
 from . import signals as sg
 from .graph import MAX_FOLLOWERS, Graph, make_graph
 
@@ -27,6 +27,10 @@ _PAPER_W = 0.1 * np.pi
 MAX_DIM = 1_000
 MAX_SUBSTEPS = 1_000
 MAX_STEPS = 10**9
+NOISE_CHANNELS = ("position", "relative", "leader_input")
+"""Keys of a ``noise_std`` mapping (see :class:`Scenario`)."""
+MAX_DELAY_STEPS = 10_000
+"""Largest ``delay / dt`` (the delay ring buffer holds that many messages per follower)."""
 """Upper limits of the integer options (a larger value is a ConfigError naming it, not a
 memory error deep in NumPy): dim, each of ``substeps`` and ``observer_substeps``, and
 control steps per episode ``duration / dt``; followers: ``graph.MAX_FOLLOWERS``."""
@@ -63,6 +67,32 @@ class Scenario:
         Initial positions / velocities, leader first. ``v_init`` defaults to zeros and is
         ignored in first order.
 
+    Robustness axes (issue 8; every one off by default, and with all off the system is
+    the paper's, bitwise; docs/model.md, "Robustness axes"):
+
+    noise_std : float or mapping
+        Standard deviation of Gaussian measurement noise, sample-and-hold at the control
+        rate (drawn once per control step, follower, channel, neighbour and axis, from
+        the run's seed). A scalar applies to every channel; a mapping sets some of
+        ``"position"`` (own x_i, and x_0 where b_i > 0), ``"relative"`` (each measured
+        x_i - x_j and x_i - x_0), ``"leader_input"`` (the u_0 a linked follower hears);
+        missing keys are 0. It enters controller, observers and observation alike.
+    delay : float
+        Communication delay (s) of the estimates neighbours share (\hat u_{0,j} and
+        \hat f_{0,j} / \hat v_{0,j}); a whole number of control steps ``dt`` (at most
+        ``MAX_DELAY_STEPS``). Relative positions are measured, never delayed.
+    packet_loss : float in [0, 1)
+        Probability that one message (one neighbour's estimates, one control step, one
+        directed edge) is lost; the receiver holds the last value received. With
+        ``delay == packet_loss == 0`` communication is continuous (the paper's);
+        otherwise messages are sent at control-step boundaries and held.
+    input_gain : float or array (N,)
+        Actuator gains g_i > 0: the plant receives g_i u_i; controller and observers do
+        not know g_i (they use the commanded u_i).
+    gain_dead_zone, gain_leak : float >= 0
+        The remedy against an adaptive gain that integrates noise:
+        ``d_i' = tau_i (max(|r_i| - gain_dead_zone, 0) - gain_leak d_i)``.
+
     Validation: every field is checked at construction and a bad value raises
     :class:`~lfdo_env.errors.ConfigError` whose message starts with the field's name.
     Numbers must be finite reals (no bools, strings, complex, arrays where a scalar is
@@ -93,6 +123,12 @@ class Scenario:
         default_factory=lambda: tuple(sg.ramp(c) for c in (0.1, 0.2, 0.3, 0.4, 0.5)))
     x_init: Any = (0.0, 3.0, 0.0, -2.0, 1.0, -1.0)
     v_init: Any = (0.0, 1.0, -2.0, 3.0, 0.0, -1.0)
+    noise_std: Any = 0.0
+    delay: float = 0.0
+    packet_loss: float = 0.0
+    input_gain: Any = 1.0
+    gain_dead_zone: float = 0.0
+    gain_leak: float = 0.0
 
     def __post_init__(self):
         s = object.__setattr__
@@ -150,6 +186,45 @@ class Scenario:
                 raise ConfigError(f"{label}: has {sig.axes()} axes but dim={self.dim}")
         s(self, "_x_init", self._initial("x_init", self.x_init, n))
         s(self, "_v_init", self._initial("v_init", self.v_init, n))
+        self._axes(n)
+
+    def _axes(self, n):
+        s = object.__setattr__
+        ns = self.noise_std
+        if isinstance(ns, dict) or hasattr(ns, "keys"):
+            bad = sorted(set(map(str, ns)) - set(NOISE_CHANNELS))
+            if bad or not all(isinstance(k, str) for k in ns):
+                raise ConfigError(f"noise_std: unknown channel {bad[0] if bad else list(ns)!r}; "
+                                  f"expected keys among {list(NOISE_CHANNELS)}")
+            noise = np.array([check_nonneg(f"noise_std[{k!r}]", ns.get(k, 0.0))
+                              for k in NOISE_CHANNELS])
+        else:
+            noise = np.full(3, check_nonneg("noise_std", ns))
+        noise.setflags(write=False)
+        s(self, "_noise", noise)
+        delay = check_nonneg("delay", self.delay)
+        steps = delay / self.dt
+        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+            raise ConfigError(f"delay: {delay} is not a whole number of control steps "
+                              f"dt={self.dt}")
+        if round(steps) > MAX_DELAY_STEPS:
+            raise ConfigError(f"delay: {delay} is more than {MAX_DELAY_STEPS} control steps")
+        s(self, "delay", delay)
+        s(self, "_delay_steps", int(round(steps)))
+        loss = check_nonneg("packet_loss", self.packet_loss)
+        if not loss < 1.0:
+            raise ConfigError(f"packet_loss: a probability in [0, 1) expected, got {loss}")
+        s(self, "packet_loss", loss)
+        if isinstance(self.input_gain, (list, tuple, np.ndarray)) and np.ndim(self.input_gain) != 0:
+            g = check_array("input_gain", self.input_gain, (n,))
+            if np.any(g <= 0):
+                raise ConfigError(f"input_gain: actuator gains must be positive, got {g.tolist()}")
+        else:
+            g = np.full(n, check_positive("input_gain", self.input_gain))
+        g.setflags(write=False)
+        s(self, "_input_gain", g)
+        s(self, "gain_dead_zone", check_nonneg("gain_dead_zone", self.gain_dead_zone))
+        s(self, "gain_leak", check_nonneg("gain_leak", self.gain_leak))
 
     def _initial(self, name, value, n):
         if value is None:
@@ -180,6 +255,27 @@ class Scenario:
     @property
     def tau_vec(self) -> np.ndarray:
         return self._tau
+
+    @property
+    def noise_vec(self) -> np.ndarray:
+        """(3,) noise standard deviations: position, relative, leader_input."""
+        return self._noise
+
+    @property
+    def delay_steps(self) -> int:
+        """``delay / dt`` (a whole number)."""
+        return self._delay_steps
+
+    @property
+    def input_gain_vec(self) -> np.ndarray:
+        """(N,) actuator gains g_i."""
+        return self._input_gain
+
+    @property
+    def random_axes(self) -> bool:
+        """True when an axis draws random numbers (noise, packet loss): the run then takes
+        a seed for them from its RNG (:func:`lfdo_env.core.system.instantiate`)."""
+        return bool(np.any(self._noise > 0) or self.packet_loss > 0)
 
     @property
     def x_init_arr(self) -> np.ndarray:

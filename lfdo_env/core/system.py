@@ -55,6 +55,7 @@ class Instance:
     signals: tuple
     x_init: np.ndarray  # (N + 1, dim), leader first
     v_init: np.ndarray  # (N + 1, dim)
+    noise_seed: int = 0  # seed of the noise / packet-loss draws (0 when no axis draws)
 
     @property
     def has_callables(self) -> bool:
@@ -62,12 +63,18 @@ class Instance:
 
 
 def instantiate(scenario: Scenario, rng: np.random.Generator | None = None) -> Instance:
-    """Draw the random parts (smooth random signals) of ``scenario`` from ``rng``."""
+    """Draw the random parts (smooth random signals) of ``scenario`` from ``rng``.
+
+    When a robustness axis draws random numbers (measurement noise, packet loss), the seed
+    of its counter-based generator is drawn last, and only then: with the axes off the
+    RNG stream, and hence every later draw, is unchanged."""
     rng = rng if rng is not None else np.random.default_rng(0)
     d = scenario.dim
     raw = (scenario.leader_input, scenario.leader_disturbance) + tuple(scenario.follower_disturbances)
-    return Instance(scenario, scenario.graph_obj, tuple(s.sample(rng, d) for s in raw),
-                    scenario.x_init_arr, scenario.v_init_arr)
+    signals = tuple(s.sample(rng, d) for s in raw)
+    seed = int(rng.integers(1, 2**63)) if scenario.random_axes else 0
+    return Instance(scenario, scenario.graph_obj, signals, scenario.x_init_arr,
+                    scenario.v_init_arr, seed)
 
 
 def controller_flags(controller: str) -> tuple:
@@ -115,6 +122,12 @@ class Batch:
         self.b = np.zeros((self.E, self.n))
         self.tau = np.zeros((self.E, self.n))
         self.cfg = np.zeros((self.E, kn.N_CFG))
+        self.gain = np.ones((self.E, self.n))
+        self.noise_seed = np.zeros(self.E, dtype=np.uint64)
+        self.nz = np.zeros((self.E, self.n, kn.N_NZ, self.dim))
+        # delay ring buffer: R = 1 + the largest delay (in steps) of the batch's instances
+        R = 1 + max(inst.scenario.delay_steps for inst in instances)
+        self.msg = np.zeros((self.E, R, self.n, kn.N_MSG, self.dim))
         self.instances = [None] * self.E
         self._callable: list = []
         self.sys = None  # the kernel's bundle (kn.Sys), built by _pack
@@ -127,11 +140,26 @@ class Batch:
     def _alloc_graph(self, k: int):
         old_i = getattr(self, "nbr_idx", None)
         old_w = getattr(self, "nbr_w", None)
+        old_rx = getattr(self, "rx", None)
         self.nbr_idx = np.zeros((self.E, self.n, k), dtype=np.int64)
         self.nbr_w = np.zeros((self.E, self.n, k))
+        self.rx = np.zeros((self.E, self.n, k, kn.N_MSG, self.dim))
         if old_i is not None:
             self.nbr_idx[:, :, : old_i.shape[2]] = old_i
             self.nbr_w[:, :, : old_w.shape[2]] = old_w
+            self.rx[:, :, : old_rx.shape[2]] = old_rx
+        self._pack()
+
+    def _alloc_ring(self, r: int) -> None:
+        """Grow the delay ring buffer to ``r`` messages, keeping every slot's last sends
+        (message of step m lives at m mod R)."""
+        old = self.msg
+        r_old = old.shape[1]
+        self.msg = np.zeros((self.E, r) + old.shape[2:])
+        for e in range(self.E):
+            k = int(self.step_idx[e])
+            for m in range(max(0, k - r_old + 1), k + 1):
+                self.msg[e, m % r] = old[e, m % r_old]
         self._pack()
 
     def _alloc_signals(self, n_sin: int, n_step: int):
@@ -155,7 +183,8 @@ class Batch:
         self.sys = kn.Sys(
             y=self.y, step_idx=self.step_idx, nbr_idx=self.nbr_idx, nbr_w=self.nbr_w,
             b=self.b, tau=self.tau, cfg=self.cfg, offset=self.offset, sig=self.sig,
-            extra=self.extra, out=self.out, work=self.work, dt=float(self.dt),
+            extra=self.extra, out=self.out, work=self.work, gain=self.gain,
+            noise_seed=self.noise_seed, nz=self.nz, msg=self.msg, rx=self.rx, dt=float(self.dt),
             n_sub=int(self.substeps), n_obs=int(self.observer_substeps),
             integrator=int(self.integrator), order=int(self.order), n=int(self.n),
             dim=int(self.dim), n_sin=int(self.n_sin), n_step=int(self.n_step),
@@ -198,6 +227,16 @@ class Batch:
         self.cfg[e, kn.CFG_USE_F] = g_f
         self.cfg[e, kn.CFG_CTRL] = ctrl
         self.cfg[e, kn.CFG_ALPHA] = self.alpha
+        # robustness axes (all zero / unit gains when off)
+        self.cfg[e, [kn.CFG_NOISE_X, kn.CFG_NOISE_REL, kn.CFG_NOISE_U0]] = sc.noise_vec
+        self.cfg[e, kn.CFG_DELAY] = sc.delay_steps
+        self.cfg[e, kn.CFG_LOSS] = sc.packet_loss
+        self.cfg[e, kn.CFG_DEAD] = sc.gain_dead_zone
+        self.cfg[e, kn.CFG_LEAK] = sc.gain_leak
+        self.gain[e] = sc.input_gain_vec
+        self.noise_seed[e] = inst.noise_seed
+        if sc.delay_steps + 1 > self.msg.shape[1]:
+            self._alloc_ring(sc.delay_steps + 1)
         self.instances[e] = inst
         n_sin = max(sg.counts(s)[0] for s in inst.signals)
         n_step = max(sg.counts(s)[1] for s in inst.signals)
@@ -235,6 +274,9 @@ class Batch:
             y[sl["zf"]] = (-l * x).ravel()  # \hat f_i = z + l x_i = 0
         self.step_idx[e] = 0
         self.offset[e] = 0.0
+        self.nz[e] = 0.0
+        self.msg[e] = 0.0
+        self.rx[e] = 0.0  # before anything arrives: the senders' initial estimates (zeros)
         self._observe_slot(e)
 
     # -- stepping --------------------------------------------------------------------

@@ -22,7 +22,19 @@ name           distribution
 ``ood-large``  as ``train`` with N = 10 followers (1 to 3 leader links).
 ``ood-fast``   as ``train`` with the smooth disturbances' rates and frequencies 3x larger
                (same amplitudes, three times faster).
+``noisy``      as ``train`` plus Gaussian measurement noise on every channel (position,
+               relative position, leader input), one std per episode U(NOISE) (below).
+``delayed``    as ``train`` plus a communication delay of U{DELAY} control steps and a
+               packet loss probability U(LOSS) per message.
+``uncertain-gain``  as ``train`` plus actuator gains g_i ~ U(GAIN), per follower.
 =============  ======================================================================
+
+The robustness families (``noisy``, ``delayed``, ``uncertain-gain``) draw their axis after
+everything ``train`` draws, so for one seed they are ``train``'s scenario plus the axis;
+an axis that is off draws nothing (``train``, ``heldout`` and the OOD families draw exactly
+what they drew before the axes existed). Ranges (chosen so that the paper's controller
+stays stable but clearly degrades; margins measured in docs/model.md, "Robustness axes"):
+NOISE, DELAY, LOSS, GAIN as in :data:`FAMILIES`.
 
 ``"a+b"`` names the equal-weight :class:`Mixture` of families ``a`` and ``b`` (each draw
 picks a member uniformly, then draws from it), e.g. ``make_env(family="train+ood-fast")``.
@@ -68,6 +80,11 @@ class Family:
     x_range: float = 3.0
     v_range: float = 2.0
     description: str = ""
+    # robustness axes (None: off, no draw); see the module docstring
+    noise_range: tuple | None = None  # noise_std U(lo, hi), every channel
+    delay_steps: tuple | None = None  # delay / dt, integers U{lo, ..., hi}
+    loss_range: tuple | None = None  # packet_loss U(lo, hi)
+    gain_range: tuple | None = None  # input_gain g_i U(lo, hi), per follower
 
     def sample(self, rng: np.random.Generator, base: Scenario) -> Scenario:
         """A scenario drawn from the family, on top of ``base`` (order, dim, dt, ...)."""
@@ -87,10 +104,21 @@ class Family:
                          + smooth(self.disturbance_rate) for _ in range(n))
         x_init = rng.uniform(-self.x_range, self.x_range, size=(n + 1, d))
         v_init = rng.uniform(-self.v_range, self.v_range, size=(n + 1, d))
+        u0, f0 = smooth(self.leader_rate), smooth(self.leader_rate)
+        axes = {}  # drawn last, and only when on: the draws above stay train's
+        if self.noise_range is not None:
+            axes["noise_std"] = float(rng.uniform(*self.noise_range))
+        if self.delay_steps is not None:
+            lo, hi = self.delay_steps
+            axes["delay"] = int(rng.integers(lo, hi + 1)) * base.dt
+        if self.loss_range is not None:
+            axes["packet_loss"] = float(rng.uniform(*self.loss_range))
+        if self.gain_range is not None:
+            axes["input_gain"] = rng.uniform(*self.gain_range, size=n)
         return base.replace(
             name=f"{base.name}/{self.name}", graph=adj, n_followers=None, leader_links=links,
-            leader_input=smooth(self.leader_rate), leader_disturbance=smooth(self.leader_rate),
-            follower_disturbances=follower, x_init=x_init, v_init=v_init)
+            leader_input=u0, leader_disturbance=f0,
+            follower_disturbances=follower, x_init=x_init, v_init=v_init, **axes)
 
 
 FAMILIES: dict[str, Family] = {
@@ -99,6 +127,12 @@ FAMILIES: dict[str, Family] = {
     "ood-large": Family("ood-large", n_followers=10, max_leader_links=3,
                         description="10 followers"),
     "ood-fast": Family("ood-fast", speed=3.0, description="disturbances 3x faster"),
+    "noisy": Family("noisy", noise_range=(0.05, 0.2),
+                    description="train + measurement noise (std U(0.05, 0.2))"),
+    "delayed": Family("delayed", delay_steps=(1, 6), loss_range=(0.0, 0.3),
+                      description="train + communication delay (1-6 steps) and loss (<= 30%)"),
+    "uncertain-gain": Family("uncertain-gain", gain_range=(0.5, 1.5),
+                             description="train + actuator gains g_i ~ U(0.5, 1.5)"),
 }
 
 

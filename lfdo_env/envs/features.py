@@ -42,6 +42,12 @@ estimates, the leader's position and input when ``b_i > 0``):
  .    ``t / duration``                                           scalar, unscaled
 ====  =========================================================  ==========================
 
+Robustness axes (docs/model.md): with measurement noise, entries 0-4 are what follower i
+measures, the very samples its controller and observers use over the coming step (the
+kernel's ``Batch.nz`` of the current ``step_idx``): ``x_i + n``, ``sum_j a_ij (x_i - x_j +
+n_ij)``, ``b_i (x_i - x_0 + n_i0)``, ``x_0 + n_0``, ``u_0 + n_u``. With delayed or lossy
+communication, entries 5-7 use the neighbours' estimates as received (``Batch.rx``).
+
 ``obs_dim = 12 D + 2`` (first order) or ``15 D + 2`` (second order). The true ``f_i``,
 ``f_0``, ``v_0``, the velocities ``v_i`` (unmeasured in the paper) and non-neighbours never
 enter. ``u_ref_i`` itself depends only on local quantities (see
@@ -131,7 +137,7 @@ def _eval_u0(sig, n_sin, n_step, step_idx, dt, dim, u0, no_extra):
 
 @jit()
 def _compute(y, out, u0, step_idx, dt, duration, order, n, dim, nbr_idx, nbr_w, b, scale,
-             w_pos, w_vel, w_u, shared, bound, obs, rew, terms, div, cfg):
+             w_pos, w_vel, w_u, shared, bound, obs, rew, terms, div, cfg, nz, rx):
     """Observations, rewards (and terms) and divergence flags of every env, in place.
 
     See the module docstring for the observation layout. Follower i reads its own rows,
@@ -193,6 +199,11 @@ def _compute(y, out, u0, step_idx, dt, duration, order, n, dim, nbr_idx, nbr_w, 
             if not (scale * abs(u0[e, D + a]) <= lim and scale * abs(y[e, D + a]) <= lim):
                 bad = True
         mean = 0.0
+        noisy = kn.noisy_cfg(cfg[e])
+        comm = kn.comm_cfg(cfg[e])
+        g_u = cfg[e, kn.CFG_USE_U0] if watch else 0.0
+        g_f0 = cfg[e, kn.CFG_USE_F0] if watch else 0.0
+        g_v0 = 1.0 if watch else 0.0
         for i in range(n):
             bi = b[e, i]
             link = 1.0 if bi > 0.0 else 0.0
@@ -213,14 +224,26 @@ def _compute(y, out, u0, step_idx, dt, duration, order, n, dim, nbr_idx, nbr_w, 
                         break
                     j = nbr_idx[e, i, q]
                     relx += w * (xi - y[e, ox + j * D + a])
-                    relu += w * (out[e, kn.OUT_U0, i, a] - out[e, kn.OUT_U0, j, a])
-                    relf += w * (out[e, kn.OUT_F0, i, a] - out[e, kn.OUT_F0, j, a])
-                    relv += w * (out[e, kn.OUT_V0, i, a] - out[e, kn.OUT_V0, j, a])
-                obs[e, i, a] = scale * xi
-                obs[e, i, D + a] = scale * relx
-                obs[e, i, 2 * D + a] = scale * bi * (xi - x0)
-                obs[e, i, 3 * D + a] = scale * link * x0
-                obs[e, i, 4 * D + a] = scale * link * u0[e, a]
+                    if comm:  # the estimates as received (held, delayed, lost)
+                        relu += w * (out[e, kn.OUT_U0, i, a] - g_u * rx[e, i, q, 0, a])
+                        relf += w * (out[e, kn.OUT_F0, i, a] - g_f0 * rx[e, i, q, 1, a])
+                        relv += w * (out[e, kn.OUT_V0, i, a] - g_v0 * rx[e, i, q, 2, a])
+                    else:
+                        relu += w * (out[e, kn.OUT_U0, i, a] - out[e, kn.OUT_U0, j, a])
+                        relf += w * (out[e, kn.OUT_F0, i, a] - out[e, kn.OUT_F0, j, a])
+                        relv += w * (out[e, kn.OUT_V0, i, a] - out[e, kn.OUT_V0, j, a])
+                if noisy:  # what follower i measures (kn.fill_noise), as its controller
+                    obs[e, i, a] = scale * (xi + nz[e, i, kn.NZ_X, a])
+                    obs[e, i, D + a] = scale * (relx + nz[e, i, kn.NZ_RELN, a])
+                    obs[e, i, 2 * D + a] = scale * bi * (xi - x0 + nz[e, i, kn.NZ_REL0, a])
+                    obs[e, i, 3 * D + a] = scale * link * (x0 + nz[e, i, kn.NZ_X0, a])
+                    obs[e, i, 4 * D + a] = scale * link * (u0[e, a] + nz[e, i, kn.NZ_U0, a])
+                else:
+                    obs[e, i, a] = scale * xi
+                    obs[e, i, D + a] = scale * relx
+                    obs[e, i, 2 * D + a] = scale * bi * (xi - x0)
+                    obs[e, i, 3 * D + a] = scale * link * x0
+                    obs[e, i, 4 * D + a] = scale * link * u0[e, a]
                 obs[e, i, 5 * D + a] = scale * relu
                 obs[e, i, 6 * D + a] = scale * relf
                 if order == 2:
@@ -352,7 +375,7 @@ class Features:
         _compute(b.y, b.out, self._u0, b.step_idx, b.dt, self.duration, b.order, b.n, b.dim,
                  b.nbr_idx, b.nbr_w, b.b, self.obs_scale, self.w_pos, self.w_vel, self.w_u,
                  self.shared_reward, self.divergence_bound, self.obs, self.rew, self.terms,
-                 self.div, b.cfg)
+                 self.div, b.cfg, b.nz, b.rx)
 
     # -- convenience views (each recomputes) ---------------------------------------------
     def observe(self) -> np.ndarray:

@@ -4,7 +4,12 @@ are shared and noisy, so read ratios, not absolute numbers.
 
     python benchmarks/benchmark.py            # everything
     python benchmarks/benchmark.py core       # only the core (also: cold, theory, env, ppo,
-                                              # torchrl)
+                                              # torchrl, axes)
+
+``axes`` prints the follower-steps/s of the batched core with every robustness axis off
+(and, where the installed lfdo_env has them, with each axis on). It uses only APIs that
+predate the axes, so the same file run with an interpreter whose lfdo_env is the pre-axes
+code measures the baseline: alternate the two, several times (noisy machines).
 """
 
 from __future__ import annotations
@@ -61,6 +66,42 @@ def bench_core(num_envs: int = 1024) -> None:
           f"{rate / 1e6:.2f} M follower-steps/s on {threads} threads ({kn.threads()} usable "
           f"CPUs, {'numba ' + _layer()} layer; target >= 5 M: ratio {rate / 5e6:.2f}); serial "
           f"{serial / 1e6:.2f} M; threaded / serial = {rate / serial:.2f} (must be >= 1)")
+
+
+def bench_axes(num_envs: int = 256, n_steps: int = 400, repeat: int = 5) -> None:
+    import lfdo_env as L
+    from lfdo_env.core import kernel as kn
+    from lfdo_env.core.scenario import OVERRIDES
+    from lfdo_env.core.system import Batch, instantiate
+
+    sc = L.get_scenario("paper", duration=n_steps * 0.05)
+    cases = [("axes off", {})]
+    if "noise_std" in OVERRIDES:
+        cases += [("noise 0.1", dict(noise_std=0.1)),
+                  ("delay 2 steps + loss 0.1", dict(delay=0.1, packet_loss=0.1)),
+                  ("input gain 0.8", dict(input_gain=0.8)),
+                  ("noise + leak", dict(noise_std=0.1, gain_leak=0.05))]
+    where = os.path.dirname(os.path.dirname(L.__file__))
+    threads = kn.threads()
+    for label, axes in cases:
+        s = sc.replace(**axes)
+        batch = Batch([instantiate(s, np.random.default_rng(e)) for e in range(num_envs)])
+
+        def roll():
+            for e in range(num_envs):
+                batch.reset_state(e)
+            for _ in range(n_steps):
+                batch.step()
+
+        rates = {}
+        for name, n in (("serial", 1), ("threaded", threads)):
+            kn.set_threads(n)
+            batch.step()  # compile / warm
+            rates[name] = num_envs * s.n * n_steps / _best(roll, repeat=repeat) / 1e6
+        kn.set_threads(threads)
+        print(f"[axes] {label:26s} {num_envs} envs x {s.n} followers: serial "
+              f"{rates['serial']:.3f} M follower-steps/s, threaded ({threads}) "
+              f"{rates['threaded']:.3f} M  (lfdo_env from {where})")
 
 
 def _layer() -> str:
@@ -284,6 +325,8 @@ def main() -> None:
         bench_ppo()
     if "torchrl" in args.parts:
         bench_torchrl()
+    if "axes" in args.parts:
+        bench_axes()
 
 
 if __name__ == "__main__":

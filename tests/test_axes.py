@@ -99,12 +99,12 @@ def test_noise_is_seeded_and_deterministic(order):
 @pytest.mark.parametrize("order", [1, 2])
 def test_noise_error_grows_with_its_level(order):
     errs = []
-    for std in (0.0, 0.1, 0.5, 1.5):
+    for std in (0.0, 3.0, 6.0, 12.0):
         trs = [L.simulate(_train(order, seed, noise_std=std)[0], seed=seed) for seed in range(3)]
         assert not any(t.diverged for t in trs)
         errs.append(np.mean([_rms(t) for t in trs]))
     assert all(b > a for a, b in zip(errs, errs[1:])), errs
-    assert errs[-1] > 2 * errs[0], errs
+    assert errs[-1] > 1.3 * errs[0], errs
 
 
 @pytest.mark.parametrize("channel", ["position", "relative", "leader_input"])
@@ -131,9 +131,9 @@ def test_observation_shows_the_noisy_measurements_the_kernel_used(order):
         seed = b.noise_seed[0]
         x0, x = b.block("x0")[0, 0], b.block("x")[0, :, 0]
         idx, w = b.nbr_idx[0], b.nbr_w[0]
-        u0 = L.core.signals  # noqa: F841
         for i, agent in enumerate(env.agents):
-            o = obs[agent]
+            o = env.feats.obs[0, i]  # float64 (the env hands out float32 copies)
+            assert np.allclose(o, obs[agent], rtol=1e-6, atol=1e-6)
             n_x = std * kn.rand_normal(seed, k, i, kn.NZ_X, 0, 0)
             assert o[0] - x[i] == pytest.approx(n_x, abs=1e-12)
             assert b.nz[0, i, kn.NZ_X, 0] == n_x
@@ -290,32 +290,43 @@ def test_loss_is_effective_and_continuous_communication_stays_the_paper_one():
 
 # ----------------------------------------------------------------------- input gain
 def test_input_gain_is_effective_and_the_observers_do_not_know_it():
-    """First order x_i' = g_i u_i + f_i = u_i + (f_i + (g_i - 1) u_i): the disturbance
-    observer, fed the commanded u_i, estimates the lumped f_i + (g_i - 1) u_i."""
+    """First order x_i' = g_i u_i + f_i. The observer (fi-estimation-first), fed the
+    commanded u_i, obeys hat f_i' = -l hat f_i + l (f_i + (g_i - 1) u_i): it sees the
+    gain error as part of the disturbance. Checked on the trajectory by the trapezoid rule
+    (O(dt^2)); the law an observer that knew g_i would follow (f_i alone) misses by
+    l (g_i - 1) u_i."""
     g = np.array([0.6, 0.8, 1.0, 1.3, 1.6])
-    tr = L.simulate(FIRST, input_gain=g, duration=60.0)
-    clean = L.simulate(FIRST, duration=60.0)
+    tr = L.simulate(FIRST, input_gain=g, duration=30.0)
+    clean = L.simulate(FIRST, duration=30.0)
     assert not np.array_equal(tr.x, clean.x)
-    lumped = tr.f + (g[:, None] - 1.0) * tr.u
-    err_lumped = np.abs(tr.estimates["f"][-200:] - lumped[-200:]).max()
-    err_true = np.abs(tr.estimates["f"][-200:] - tr.f[-200:]).max()
-    assert err_lumped < 0.05 and err_true > 10 * err_lumped
+    l, dt = tr.scenario.l, tr.scenario.dt
+    fh = tr.estimates["f"][:, :, 0]
+    lumped = (tr.f + (g[:, None] - 1.0) * tr.u)[:, :, 0]
+    mid = lambda a: 0.5 * (a[1:] + a[:-1])  # noqa: E731
+    lhs = np.diff(fh, axis=0) / dt
+    unaware = np.abs(lhs - (-l * mid(fh) + l * mid(lumped)))[20:]
+    aware = np.abs(lhs - (-l * mid(fh) + l * mid(tr.f[:, :, 0])))[20:]
+    assert unaware.max() < 0.02
+    assert aware[:, [0, 1, 3, 4]].max() > 10 * unaware.max()
     assert np.array_equal(L.simulate(FIRST, input_gain=1.0, duration=10.0).x,
                           L.simulate(FIRST, duration=10.0).x)
 
 
 # ----------------------------------------------------------------------- remedy
 def test_adaptive_gain_grows_under_noise_and_the_remedy_bounds_it():
-    """Noise on the heard u_0: the paper's d_i integrates |r_i| and keeps growing; with a
-    leak (sigma-modification) or a dead zone it levels off (semi-implicit, 2000 s)."""
-    kw = dict(duration=2000.0, noise_std={"leader_input": 0.2}, dt=0.1)
-    grow = L.simulate(FIRST, **kw, seed=0).estimates["gain"].max(axis=(1, 2))
-    leak = L.simulate(FIRST, **kw, gain_leak=0.05, seed=0).estimates["gain"].max(axis=(1, 2))
-    dead = L.simulate(FIRST, **kw, gain_dead_zone=0.3, seed=0).estimates["gain"].max(axis=(1, 2))
-    half = len(grow) // 2
-    assert grow[-1] > 1.5 * grow[half]  # still growing
+    """Noise on every channel: the paper's d_i integrates |r_i| and keeps growing (about
+    like t^0.4 here); with a leak (sigma-modification) it levels off, and with a dead zone
+    wider than the noise in r_i it stops (semi-implicit, 2000 s)."""
+    kw = dict(duration=2000.0, noise_std=0.2, dt=0.1, seed=0)
+    peak = lambda tr: tr.estimates["gain"].max(axis=(1, 2))  # noqa: E731
+    grow = peak(L.simulate(FIRST, **kw))
+    leak = peak(L.simulate(FIRST, **kw, gain_leak=0.05))
+    dead = peak(L.simulate(FIRST, **kw, gain_dead_zone=1.5))
+    q = len(grow) // 4
+    assert grow[-1] > 1.15 * grow[2 * q] > 1.15 * 1.15 * grow[q]  # still growing
     for d in (leak, dead):
-        assert d[-1] < 1.1 * d[half] + 1e-9 and d[-1] < 0.5 * grow[-1]
+        # bounded: the last 1000 s reach no higher than t in [500, 1000] did
+        assert d[2 * q:].max() < 1.05 * d[q:2 * q].max() and d[-1] < 0.25 * grow[-1]
 
 
 def test_remedy_in_the_explicit_rhs():

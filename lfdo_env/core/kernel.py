@@ -262,7 +262,7 @@ def comm_cfg(cfg):
 def exchange(y, k, order, n, dim, nbr_idx, nbr_w, b, cfg, nz, noisy, seed, msg, rx):
     """Communication at the boundary t_k of control step ``k`` of one environment.
 
-    Every follower j sends its shared estimates (uh_j, \hat f_{0,j}, \hat v_{0,j}, as it
+    Every follower j sends its shared estimates (uh_j, hat f_{0,j}, hat v_{0,j}, as it
     computes them from its own, possibly noisy, measurement of x_0) into the ring slot
     ``k mod R`` of ``msg``; every follower i then receives, from each neighbour slot q,
     the message that neighbour sent at step ``k - delay`` (``delay`` in whole control

@@ -78,8 +78,8 @@ class Scenario:
         x_i - x_j and x_i - x_0), ``"leader_input"`` (the u_0 a linked follower hears);
         missing keys are 0. It enters controller, observers and observation alike.
     delay : float
-        Communication delay (s) of the estimates neighbours share (\hat u_{0,j} and
-        \hat f_{0,j} / \hat v_{0,j}); a whole number of control steps ``dt`` (at most
+        Communication delay (s) of the estimates neighbours share (hat u_{0,j} and
+        hat f_{0,j} / hat v_{0,j}); a whole number of control steps ``dt`` (at most
         ``MAX_DELAY_STEPS``). Relative positions are measured, never delayed.
     packet_loss : float in [0, 1)
         Probability that one message (one neighbour's estimates, one control step, one

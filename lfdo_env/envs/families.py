@@ -127,12 +127,12 @@ FAMILIES: dict[str, Family] = {
     "ood-large": Family("ood-large", n_followers=10, max_leader_links=3,
                         description="10 followers"),
     "ood-fast": Family("ood-fast", speed=3.0, description="disturbances 3x faster"),
-    "noisy": Family("noisy", noise_range=(0.05, 0.2),
-                    description="train + measurement noise (std U(0.05, 0.2))"),
-    "delayed": Family("delayed", delay_steps=(1, 6), loss_range=(0.0, 0.3),
-                      description="train + communication delay (1-6 steps) and loss (<= 30%)"),
-    "uncertain-gain": Family("uncertain-gain", gain_range=(0.5, 1.5),
-                             description="train + actuator gains g_i ~ U(0.5, 1.5)"),
+    "noisy": Family("noisy", noise_range=(2.0, 6.0),
+                    description="train + measurement noise (std U(2, 6), every channel)"),
+    "delayed": Family("delayed", delay_steps=(2, 8), loss_range=(0.0, 0.5),
+                      description="train + communication delay (2-8 steps) and loss (<= 50%)"),
+    "uncertain-gain": Family("uncertain-gain", gain_range=(0.5, 1.2),
+                             description="train + actuator gains g_i ~ U(0.5, 1.2)"),
 }
 
 

@@ -1,0 +1,111 @@
+"""Robustness axes (docs/model.md, "Robustness axes"): the adaptive gain under noise, the
+remedy's figure, and the paper controller's noise / delay / gain margins.
+
+    python examples/robustness_axes.py gain      # d_i over 2000 s for a few noise levels
+    python examples/robustness_axes.py figure    # docs/img/adaptive_gain_noise.png
+    python examples/robustness_axes.py margins   # reference controller on train + each axis
+    python examples/robustness_axes.py families  # reference on train / noisy / delayed / ...
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+import lfdo_env as L
+from lfdo_env.core.simulate import record
+from lfdo_env.core.system import Batch, instantiate
+from lfdo_env.envs.families import get_family
+
+FIRST = "paper-first-order"
+LONG = dict(duration=2000.0, dt=0.1)
+
+
+def gain_growth() -> None:
+    print("max_i d_i(t), paper first-order scenario, dt=0.1, semi-implicit, noise on every "
+          "channel")
+    print(f"{'noise':>6} {'remedy':>16} " + " ".join(f"{f't={t:.0f}':>8}" for t in (250, 500, 1000, 1500, 2000)))
+    for std in (0.0, 0.05, 0.2, 1.0):
+        for label, kw in (("none", {}), ("leak 0.05", dict(gain_leak=0.05)),
+                          ("dead zone 0.3", dict(gain_dead_zone=0.3))):
+            if std == 0.0 and kw:
+                continue
+            tr = L.simulate(FIRST, noise_std=std, seed=0, **LONG, **kw)
+            d = tr.estimates["gain"].max(axis=(1, 2))
+            vals = [d[int(round(t / 0.1))] for t in (250, 500, 1000, 1500, 2000)]
+            err = np.sqrt(np.mean(tr.tracking_error[len(tr.t) // 2:] ** 2))
+            print(f"{std:6.2f} {label:>16} " + " ".join(f"{v:8.3f}" for v in vals)
+                  + f"   rms err (2nd half) {err:.4f}")
+
+
+def figure(path: str = "docs/img/adaptive_gain_noise.png") -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    std = 0.2
+    runs = [("no noise", dict()), (f"noise {std}", dict(noise_std=std)),
+            (f"noise {std}, leak 0.05", dict(noise_std=std, gain_leak=0.05)),
+            (f"noise {std}, dead zone 0.3", dict(noise_std=std, gain_dead_zone=0.3))]
+    fig, ax = plt.subplots(1, 2, figsize=(8, 2.8), dpi=80)
+    for label, kw in runs:
+        tr = L.simulate(FIRST, seed=0, **LONG, **kw)
+        ax[0].plot(tr.t, tr.estimates["gain"].max(axis=(1, 2)), label=label, lw=1)
+        err = np.sqrt((tr.tracking_error ** 2).mean(axis=(1, 2)))
+        k = 50  # 5 s running mean, for legibility
+        ax[1].plot(tr.t[k - 1:], np.convolve(err, np.ones(k) / k, "valid"), lw=0.8)
+    ax[0].set(xlabel="t (s)", ylabel="max_i d_i", title="adaptive gain")
+    ax[1].set(xlabel="t (s)", ylabel="RMS_i |x_i - x_0| (5 s mean)", title="tracking error",
+              yscale="log")
+    ax[0].legend(fontsize=7)
+    fig.suptitle("paper first-order scenario, 2000 s, semi-implicit, dt = 0.1", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    print("wrote", path)
+
+
+def _reference(family, order, over, seeds):
+    base = L.get_scenario("paper" if order == 2 else FIRST)
+    insts = []
+    for sd in seeds:
+        rng = np.random.default_rng(sd)
+        sc = get_family(family).sample(rng, base)
+        if over:
+            sc = sc.replace(**over)
+        insts.append(instantiate(sc, rng))
+    trs = record(Batch(insts), base.n_steps)
+    div = sum(t.diverged for t in trs)
+    err = [np.sqrt(np.mean(t.tracking_error[len(t.t) // 2:] ** 2)) for t in trs if not t.diverged]
+    return div, (float(np.mean(err)) if err else float("nan"))
+
+
+def margins(seeds=range(20)) -> None:
+    print(f"reference controller (k=0.5, l=1), train family, {len(seeds)} seeds, 100 s; "
+          "RMS tracking error over the 2nd half (mean over non-diverged), diverged count")
+    sweeps = [("noise_std", [0.0, 1.0, 3.0, 6.0, 10.0, 20.0, 50.0]),
+              ("delay (steps of dt=0.05)", [1, 2, 4, 8, 16, 40, 160]),
+              ("packet_loss", [0.3, 0.6, 0.9, 0.99]),
+              ("input_gain (all followers)", [0.3, 0.35, 0.4, 0.45, 0.5, 2.0])]
+    for order in (2, 1):
+        for name, values in sweeps:
+            for v in values:
+                key = name.split()[0]
+                over = {key: v * 0.05 if key == "delay" else v}
+                div, err = _reference("train", order, over, seeds)
+                print(f"order {order}  {name:28s} {v:8g}: rms {err:10.3f}  diverged {div}/{len(seeds)}")
+
+
+def families(seeds=range(1_000_000, 1_000_020)) -> None:
+    print(f"reference controller on each family, {len(seeds)} held-out seeds, 100 s")
+    for order in (2, 1):
+        for fam in ("train", "noisy", "delayed", "uncertain-gain"):
+            div, err = _reference(fam, order, {}, seeds)
+            print(f"order {order}  {fam:15s} rms {err:8.3f}  diverged {div}/{len(seeds)}")
+
+
+if __name__ == "__main__":
+    what = sys.argv[1:] or ["gain"]
+    for w in what:
+        {"gain": gain_growth, "figure": figure, "margins": margins, "families": families}[w]()

@@ -68,7 +68,22 @@ def bench_core(num_envs: int = 1024) -> None:
           f"{serial / 1e6:.2f} M; threaded / serial = {rate / serial:.2f} (must be >= 1)")
 
 
-def bench_axes(num_envs: int = 256, n_steps: int = 400, repeat: int = 5) -> None:
+def _load_kernel(path: str):
+    """A second copy of the kernel module, from ``path`` (e.g. the pre-axes kernel.py:
+    ``git show e318de9:lfdo_env/core/kernel.py > /tmp/kernel_old/kernel.py``), loaded
+    as part of lfdo_env.core so that it shares the process's numba settings; its numba
+    cache lives beside ``path``."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("lfdo_env.core._kernel_baseline", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def bench_axes(num_envs: int = 256, n_steps: int = 400, repeat: int = 5,
+               baseline: str | None = None) -> None:
     import lfdo_env as L
     from lfdo_env.core import kernel as kn
     from lfdo_env.core.scenario import OVERRIDES
@@ -83,25 +98,44 @@ def bench_axes(num_envs: int = 256, n_steps: int = 400, repeat: int = 5) -> None
                   ("noise + leak", dict(noise_std=0.1, gain_leak=0.05))]
     where = os.path.dirname(os.path.dirname(L.__file__))
     threads = kn.threads()
+    old = _load_kernel(baseline) if baseline else None
     for label, axes in cases:
         s = sc.replace(**axes)
         batch = Batch([instantiate(s, np.random.default_rng(e)) for e in range(num_envs)])
-
-        def roll():
-            for e in range(num_envs):
-                batch.reset_state(e)
-            for _ in range(n_steps):
-                batch.step()
+        runs = [("this", lambda: batch.step())]
+        if old is not None and not axes:
+            # the same batch's arrays through the baseline kernel (its bundle has a subset
+            # of the fields), interleaved with this kernel in one process
+            old_sys = old.Sys(**{f: getattr(batch.sys, f) for f in old.Sys._fields})
+            runs.append(("baseline", lambda: old.advance(old_sys)))
 
         rates = {}
-        for name, n in (("serial", 1), ("threaded", threads)):
-            kn.set_threads(n)
-            batch.step()  # compile / warm
-            rates[name] = num_envs * s.n * n_steps / _best(roll, repeat=repeat) / 1e6
+        for rep in range(repeat):
+            for name, n in (("serial", 1), ("threaded", threads)):
+                kn.set_threads(n)
+                if old is not None:
+                    old.set_threads(n)
+                for who, step in runs:
+                    step()  # compile / warm
+                    for e in range(num_envs):
+                        batch.reset_state(e)
+                    t = time.perf_counter()
+                    for _ in range(n_steps):
+                        step()
+                    r = num_envs * s.n * n_steps / (time.perf_counter() - t) / 1e6
+                    rates[who, name] = max(r, rates.get((who, name), 0.0))
         kn.set_threads(threads)
-        print(f"[axes] {label:26s} {num_envs} envs x {s.n} followers: serial "
-              f"{rates['serial']:.3f} M follower-steps/s, threaded ({threads}) "
-              f"{rates['threaded']:.3f} M  (lfdo_env from {where})")
+        line = (f"[axes] {label:26s} {num_envs} envs x {s.n} followers: serial "
+                f"{rates['this', 'serial']:.3f} M follower-steps/s, threaded ({threads}) "
+                f"{rates['this', 'threaded']:.3f} M  (lfdo_env from {where})")
+        if ("baseline", "serial") in rates:
+            line += (f"\n[axes]   baseline kernel {baseline}: serial "
+                     f"{rates['baseline', 'serial']:.3f} M, threaded "
+                     f"{rates['baseline', 'threaded']:.3f} M; this / baseline = serial "
+                     f"{rates['this', 'serial'] / rates['baseline', 'serial']:.3f}, threaded "
+                     f"{rates['this', 'threaded'] / rates['baseline', 'threaded']:.3f} "
+                     "(best of interleaved repeats, one process)")
+        print(line)
 
 
 def _layer() -> str:
@@ -312,6 +346,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("parts", nargs="*",
                         default=["cold", "core", "theory", "env", "ppo", "torchrl"])
+    parser.add_argument("--baseline", default=None,
+                        help="axes: a pre-axes kernel.py to time in the same process")
     args = parser.parse_args()
     if "cold" in args.parts:
         bench_cold()
@@ -326,7 +362,7 @@ def main() -> None:
     if "torchrl" in args.parts:
         bench_torchrl()
     if "axes" in args.parts:
-        bench_axes()
+        bench_axes(baseline=args.baseline)
 
 
 if __name__ == "__main__":

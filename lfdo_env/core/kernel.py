@@ -92,7 +92,9 @@ CFG_K, CFG_L, CFG_USE_U0, CFG_USE_F0, CFG_USE_F, CFG_CTRL, CFG_ALPHA = range(7)
 # measurement channels, delay in whole control steps, packet-loss probability, and the
 # adaptive gain's remedy (dead zone delta, leak sigma).
 CFG_NOISE_X, CFG_NOISE_REL, CFG_NOISE_U0, CFG_DELAY, CFG_LOSS, CFG_DEAD, CFG_LEAK = range(7, 14)
-N_CFG = 14
+CFG_AXES = 14  # 1.0 when any axis is on (input gain included): the environment runs the
+# axes kernel (_advance_one_ax); 0.0 runs the paper's kernel (_advance_one) unchanged
+N_CFG = 15
 
 # Channels of the per-step noise block ``nz[e, i, :, a]`` (sample-and-hold over a step).
 NZ_X = 0  # own position x_i
@@ -328,11 +330,134 @@ def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi):
 
 @jit()
 def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
-    """:func:`rhs_ax` with every robustness axis off (unit gains, no noise, continuous
-    communication): the system of the paper."""
+    """Time derivative of the packed state of one environment.
+
+    ``sv`` holds the signal values at the current time (u0, f0, f channels). Writes the
+    derivative into ``dy``, the applied input into ``u`` and the reference input into
+    ``uref`` (both (N, D)). Follower i reads only: its own rows, the rows of its
+    neighbours ``nbr_idx[i]`` (positions and *shared estimates*), and x0, u0 when
+    ``b[i] > 0``. The true f, f0 and v0 enter only the plant rows.
+    """
+    D = dim
+    nd = n * D
+    ox = 2 * D
+    ov = ox + nd
+    ou = ov + nd
+    od = ou + nd
+    ozv0 = od + nd
+    ozf0 = ozv0 + nd
+    ozv = ozf0 + nd
+    ozf = ozv + nd
+    k = cfg[CFG_K]
+    l = cfg[CFG_L]
+    g_u = cfg[CFG_USE_U0]
+    g_f0 = cfg[CFG_USE_F0]
+    g_f = cfg[CFG_USE_F]
+    consensus = cfg[CFG_CTRL] == CTRL_CONSENSUS
+    alpha = cfg[CFG_ALPHA]
     K = nbr_idx.shape[1]
-    rhs_ax(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref,
-           np.ones(n), np.zeros((n, N_NZ, dim)), np.zeros((n, K, N_MSG, dim)), False, False)
+
+    for a in range(D):
+        u0 = sv[a]
+        f0 = sv[D + a]
+        x0 = y[a]
+        # Leader (follower-dynamics-first / leader-follower-dynamics-second, i = 0).
+        if order == 1:
+            dy[a] = u0 + f0
+            dy[D + a] = 0.0
+        else:
+            dy[a] = y[D + a]
+            dy[D + a] = u0 + f0
+        for i in range(n):
+            p = i * D + a
+            bi = b[i]
+            xi = y[ox + p]
+            uhi = y[ou + p]
+            # Relative-position term sum_j a_ij (x_i - x_j) + b_i (x_i - x_0).
+            ex = bi * (xi - x0)
+            # r_i = sum_j a_ij (uh_i - uh_j) + b_i (uh_i - u0)   (u0-estimation-first-a)
+            r = bi * (uhi - u0)
+            if order == 1:
+                # \hat f_{0,i} = z_{f0,i} + b_i x_0                  (f0-estimation-first)
+                f0h_i = y[ozf0 + p] + bi * x0
+                cons_f0 = 0.0
+                for q in range(K):
+                    w = nbr_w[i, q]
+                    if w == 0.0:
+                        break
+                    jp = nbr_idx[i, q] * D + a
+                    ex += w * (xi - y[ox + jp])
+                    r += w * (uhi - y[ou + jp])
+                    cons_f0 += w * (f0h_i - (y[ozf0 + jp] + b[nbr_idx[i, q]] * x0))
+                # \hat f_i = z_{f,i} + l x_i                         (fi-estimation-first)
+                fh_i = y[ozf + p] + l * xi
+                if consensus:
+                    ur = -k * ex
+                else:
+                    # (controller-first)
+                    ur = -k * ex + g_u * uhi + g_f0 * f0h_i - g_f * fh_i
+                ui = alpha * ur + offset[i, a]
+                dy[ox + p] = ui + sv[2 * D + p]
+                dy[ov + p] = 0.0
+                # (f0-estimation-first)
+                dy[ozf0 + p] = -bi * y[ozf0 + p] - bi * bi * x0 - cons_f0 - bi * u0
+                # (fi-estimation-first), as its error dynamics (fi_estimation_error_dynamics)
+                # require: z' = -l z - l^2 x - l u. The printed equation has "+ u_i"; with it
+                # the error obeys e_f' = -l e_f + (1 + l) u_i - f_i' instead. See docs/paper-notes.
+                dy[ozf + p] = -l * y[ozf + p] - l * l * xi - l * ui
+                dy[ozv0 + p] = 0.0
+                dy[ozv + p] = 0.0
+            else:
+                vi = y[ov + p]
+                # \hat v_{0,i} = z_{v0,i} + b_i x_0                  (v0-estimation)
+                v0h_i = y[ozv0 + p] + bi * x0
+                # \hat f_{0,i} = z_{f0,i} + \hat v_{0,i}             (f0-estimation-2nd-order)
+                f0h_i = y[ozf0 + p] + v0h_i
+                cons_v0 = 0.0
+                rel_v = bi * (vi - y[D + a])
+                for q in range(K):
+                    w = nbr_w[i, q]
+                    if w == 0.0:
+                        break
+                    j = nbr_idx[i, q]
+                    jp = j * D + a
+                    ex += w * (xi - y[ox + jp])
+                    r += w * (uhi - y[ou + jp])
+                    cons_v0 += w * (v0h_i - (y[ozv0 + jp] + b[j] * x0))
+                    rel_v += w * (vi - y[ov + jp])
+                # \hat v_i = z_{v,i} + l x_i                          (vi-estimation)
+                vh_i = y[ozv + p] + l * xi
+                # \hat f_i = z_{f,i} + \hat v_i                        (fi-estimation-2nd-order)
+                fh_i = y[ozf + p] + vh_i
+                uh_used = g_u * uhi
+                f0_used = g_f0 * f0h_i
+                f_used = g_f * fh_i
+                if consensus:
+                    # Classical second-order leader-following consensus (no observers). It
+                    # needs relative velocities, which the paper's agents cannot measure:
+                    # this baseline is privileged, documented as such.
+                    ur = -k * ex - rel_v
+                else:
+                    # (controller-second)
+                    ur = -k * ex - (vh_i - v0h_i) + uh_used + f0_used - f_used
+                ui = alpha * ur + offset[i, a]
+                dy[ox + p] = vi
+                dy[ov + p] = ui + sv[2 * D + p]
+                # (v0-estimation)
+                dy[ozv0 + p] = -bi * y[ozv0 + p] - bi * bi * x0 - cons_v0 + f0_used + uh_used
+                # (f0-estimation-2nd-order)
+                dy[ozf0 + p] = -y[ozf0 + p] - v0h_i - uh_used
+                # (vi-estimation)
+                dy[ozv + p] = -l * y[ozv + p] - l * l * xi + f_used + ui
+                # (fi-estimation-2nd-order)
+                dy[ozf + p] = -y[ozf + p] - vh_i - ui
+            u[i, a] = ui
+            uref[i, a] = ur
+            # (u0-estimation-first-a), (adaptive-gain); the semi-implicit integrator
+            # overwrites these two rows with its set-valued step.
+            di = y[od + p]
+            dy[ou + p] = -r - di * _sgn(r)
+            dy[od + p] = tau[i] * abs(r)
 
 
 @jit()
@@ -619,20 +744,177 @@ def _active_set_solve_u(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, ve
 
 @jit()
 def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec, active, sigma):
-    """:func:`_active_set_solve_u` with one leader input ``u0n`` for every follower."""
-    return _active_set_solve_u(uh, dd, np.full(n, u0n), n, nbr_idx, nbr_w, b, h, x, r_plus,
-                               mat, vec, active, sigma)
+    """Exact solution of one axis's implicit u0-observer step by an active-set method.
+
+    Unknowns ``x = uh^+`` (N,). Sliding followers (``active``) satisfy ``r_i^+ = 0``:
+    ``s_i x_i - sum_j a_ij x_j = b_i u0``; the others, with ``sigma_i = sign(r_i^+)``:
+    ``(1 + h s_i) x_i - h sum_j a_ij x_j = uh_i + h b_i u0 - h d_i sigma_i``. The guess
+    starts from the soft-threshold test at the warm start and is corrected until
+    consistent: a sliding follower needs ``|uh_i - x_i| <= h d_i`` (its Filippov sign in
+    [-1, 1]), a non-sliding one ``sigma_i r_i^+ > 0``. ``active`` holds 1.0 for sliding. Each guess is one N x N solve of an
+    irreducibly diagonally dominant system (no pivoting needed). Returns False when no
+    consistent guess is found within ``2 N + 2`` solves (the caller then iterates).
+    """
+    K = nbr_idx.shape[1]
+    # Fast path: if every follower can slide, x = u0 1 solves H x = b u0 (H 1 = b).
+    every = True
+    for i in range(n):
+        if abs(uh[i] - u0n) > h * dd[i]:
+            every = False
+            break
+    if every:
+        for i in range(n):
+            x[i] = u0n
+            r_plus[i] = 0.0
+        return True
+    for i in range(n):  # warm start guess: shifted estimates, soft-threshold test
+        s = b[i]
+        c = b[i] * u0n
+        for q in range(K):
+            w = nbr_w[i, q]
+            if w == 0.0:
+                break
+            s += w
+            c += w * x[nbr_idx[i, q]]
+        r = s * uh[i] - c
+        active[i] = 1.0 if abs(r) <= s * h * dd[i] else 0.0
+        sigma[i] = 1.0 if r > 0.0 else -1.0
+    for it in range(2 * n + 2):
+        for i in range(n):
+            for j in range(n):
+                mat[i, j] = 0.0
+            s = b[i]
+            for q in range(K):
+                w = nbr_w[i, q]
+                if w == 0.0:
+                    break
+                s += w
+            if active[i] != 0.0:
+                mat[i, i] = s
+                vec[i] = b[i] * u0n
+                for q in range(K):
+                    w = nbr_w[i, q]
+                    if w == 0.0:
+                        break
+                    mat[i, nbr_idx[i, q]] -= w
+            else:
+                mat[i, i] = 1.0 + h * s
+                vec[i] = uh[i] + h * b[i] * u0n - h * dd[i] * sigma[i]
+                for q in range(K):
+                    w = nbr_w[i, q]
+                    if w == 0.0:
+                        break
+                    mat[i, nbr_idx[i, q]] -= h * w
+        for k in range(n):  # Gaussian elimination (diagonally dominant: no pivoting)
+            piv = mat[k, k]
+            for i in range(k + 1, n):
+                f = mat[i, k] / piv
+                if f != 0.0:
+                    for j in range(k, n):
+                        mat[i, j] -= f * mat[k, j]
+                    vec[i] -= f * vec[k]
+        for i in range(n - 1, -1, -1):
+            acc = vec[i]
+            for j in range(i + 1, n):
+                acc -= mat[i, j] * x[j]
+            x[i] = acc / mat[i, i]
+        ok = True
+        for i in range(n):
+            s = b[i]
+            c = b[i] * u0n
+            for q in range(K):
+                w = nbr_w[i, q]
+                if w == 0.0:
+                    break
+                s += w
+                c += w * x[nbr_idx[i, q]]
+            if active[i] != 0.0:
+                r_plus[i] = 0.0
+                du = uh[i] - x[i]
+                if abs(du) > h * dd[i] * (1.0 + 1e-12) + 1e-300:
+                    active[i] = 0.0
+                    sigma[i] = 1.0 if du > 0.0 else -1.0
+                    ok = False
+            else:
+                r_plus[i] = s * x[i] - c
+                if r_plus[i] * sigma[i] <= 0.0:
+                    active[i] = 1.0
+                    ok = False
+        if ok:
+            return True
+    return False
 
 
 @jit()
 def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, mat, cur,
                       r_plus, vec, uh, dd, sigma, active, force_fallback):
-    """:func:`_implicit_u0_step_ax` with every robustness axis off."""
+    """Backward-Euler step of the u0 observer with the set-valued sign (Filippov).
+
+    Solves, for all followers at once, the implicit inclusion of
+    (u0-estimation-first-a)-(adaptive-gain) over one sub-step h:
+
+        uh_i^+ = uh_i + h (-r_i^+ - d_i Sgn(r_i^+)),
+        r_i^+  = sum_j a_ij (uh_i^+ - uh_j^+) + b_i (uh_i^+ - u0(t+h)),
+        d_i^+  = d_i + h tau_i |r_i^+|,
+
+    exactly, by :func:`_active_set_solve` (the sliding set and the signs of the rest are
+    found by a few linear solves). Should that fail (or with ``force_fallback``, which
+    the tests use to exercise this path), Gauss-Seidel sweeps of each follower's
+    closed-form soft-threshold solution
+    r_i^+ = soft(s_i uh_i - c_i, s_i h d_i) / (1 + s_i h), c_i = sum_j a_ij uh_j^+ + b_i u0,
+    iterate to round-off. Inside the sliding set r^+ = 0 exactly: the estimates then equal
+    u0 (H e_u = 0) and d stops growing instead of feeding on chatter (docs/model.md,
+    "Numerics of the signum term"). The step couples all followers (each one's implicit
+    equation reads its neighbours' *new* estimates): a device of the discretisation, whose
+    continuous-time limit is the paper's local observer. Writes the uh and d rows of
+    ``y1``; ``y0`` is the state at t (``y1`` may be ``y0``: an axis's rows are all read
+    before any of them is written). ``mat`` (N, N) and the (N,) arrays from ``cur`` on are
+    scratch space.
+    """
+    D = dim
+    nd = n * D
+    ou = 2 * D + 2 * nd
+    od = ou + nd
     K = nbr_idx.shape[1]
-    _implicit_u0_step_ax(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, mat, cur,
-                         r_plus, vec, uh, dd, sigma, active, force_fallback, np.empty(n),
-                         np.zeros((n, N_NZ, dim)), False, np.zeros((n, K, N_MSG, dim)), False,
-                         0.0, 0.0)
+    for a in range(D):
+        u0n = sv_next[a]
+        # Warm start: shift every estimate by the leader input's change over the step,
+        # which is the exact solution when every follower slides.
+        du0 = u0n - u0_now[a]
+        for i in range(n):
+            uh[i] = y0[ou + i * D + a]
+            dd[i] = y0[od + i * D + a]
+            cur[i] = uh[i] + du0
+        if force_fallback or not _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, cur,
+                                                   r_plus, mat, vec, active, sigma):
+            for i in range(n):
+                cur[i] = uh[i] + du0
+            for it in range(1000):
+                delta = 0.0
+                for i in range(n):  # Gauss-Seidel sweep: cur[j] already updated for j < i
+                    s = b[i]
+                    c = b[i] * u0n
+                    for q in range(K):
+                        w = nbr_w[i, q]
+                        if w == 0.0:
+                            break
+                        s += w
+                        c += w * cur[nbr_idx[i, q]]
+                    r = s * uh[i] - c
+                    mag = abs(r) - s * h * dd[i]
+                    rp = 0.0
+                    if mag > 0.0:
+                        rp = (mag if r > 0.0 else -mag) / (1.0 + s * h)
+                    v = (rp + c) / s
+                    delta = max(delta, abs(v - cur[i]))
+                    cur[i] = v
+                    r_plus[i] = rp
+                if delta <= 1e-14 * (1.0 + abs(u0n)):
+                    break
+        for i in range(n):
+            p = i * D + a
+            y1[ou + p] = cur[i]
+            y1[od + p] = dd[i] + h * tau[i] * abs(r_plus[i])
 
 
 @jit()
@@ -787,6 +1069,167 @@ def _advance_one(s_, e):
     extra = s_.extra[e]
     out = s_.out[e]
     work = s_.work[e]
+    S = y.shape[0]
+    C = sig.shape[0]
+    nd = n * dim
+    h = dt / n_sub
+    semi = integrator == SEMI_IMPLICIT
+    g = 2 * n_obs  # extra-grid points per sub-step
+    h_obs = h / g
+    # Scratch space, carved out of the caller's ``work`` row (no allocation per call).
+    k1 = work[0:S]
+    k2 = work[S:2 * S]
+    k3 = work[2 * S:3 * S]
+    k4 = work[3 * S:4 * S]
+    ytmp = work[4 * S:5 * S]
+    y_mid = work[5 * S:6 * S]
+    y_end = work[6 * S:7 * S]
+    o = 7 * S
+    sv = work[o:o + C]
+    sv_mid = work[o + C:o + 2 * C]
+    sv_end = work[o + 2 * C:o + 3 * C]
+    sv_a = work[o + 3 * C:o + 4 * C]
+    sv_b = work[o + 4 * C:o + 5 * C]
+    o += 5 * C
+    u = work[o:o + nd].reshape((n, dim))
+    uref = work[o + nd:o + 2 * nd].reshape((n, dim))
+    o += 2 * nd
+    mat = work[o:o + n * n].reshape((n, n))  # scratch of the implicit observer step
+    o += n * n
+    cur = work[o:o + n]
+    r_plus = work[o + n:o + 2 * n]
+    vec = work[o + 2 * n:o + 3 * n]
+    uh = work[o + 3 * n:o + 4 * n]
+    dd = work[o + 4 * n:o + 5 * n]
+    sigma = work[o + 5 * n:o + 6 * n]
+    active = work[o + 6 * n:o + 7 * n]  # 1.0: sliding
+    ou = 2 * dim + 2 * nd
+    # sv: signals at the sub-step start, sv_mid at its middle, sv_end at its end; the
+    # end values are reused as the next start (each time is evaluated once).
+    eval_signals(sig, n_sin, n_step, t0, extra[0], has_extra, sv, C)
+    for j in range(n_sub):
+        t = t0 + j * h
+        q0 = j * g
+        if integrator == EULER:
+            rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k1, u, uref)
+            for s in range(S):
+                y[s] += h * k1[s]
+            eval_signals(sig, n_sin, n_step, t + h, extra[q0 + g], has_extra, sv, C)
+            continue
+        eval_signals(sig, n_sin, n_step, t + 0.5 * h, extra[q0 + n_obs], has_extra, sv_mid,
+                     C)
+        eval_signals(sig, n_sin, n_step, t + h, extra[q0 + g], has_extra, sv_end, C)
+        if semi:
+            # Observer path over the sub-step: y_mid at t + h/2, y_end at t + h.
+            for s in range(ou, ou + 2 * nd):
+                y_end[s] = y[s]
+            for c in range(dim):
+                sv_a[c] = sv[c]
+            for q in range(1, g + 1):
+                if q == g:
+                    for c in range(dim):
+                        sv_b[c] = sv_end[c]
+                elif q == n_obs:
+                    for c in range(dim):
+                        sv_b[c] = sv_mid[c]
+                else:
+                    eval_signals(sig, n_sin, n_step, t + q * h_obs, extra[q0 + q],
+                                 has_extra, sv_b, dim)
+                # in place: the step reads a row's old values before it writes them
+                _implicit_u0_step(y_end, y_end, sv_a, sv_b, n, dim, nbr_idx, nbr_w, b, tau,
+                                  h_obs, mat, cur, r_plus, vec, uh, dd, sigma, active, False)
+                for c in range(dim):
+                    sv_a[c] = sv_b[c]
+                if q == n_obs:
+                    for s in range(ou, ou + 2 * nd):
+                        y_mid[s] = y_end[s]
+        rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k1, u, uref)
+        _rk4_stage_state(y, k1, 0.5 * h, ytmp, n, dim, y_mid, semi)
+        rhs(ytmp, sv_mid, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k2, u, uref)
+        _rk4_stage_state(y, k2, 0.5 * h, ytmp, n, dim, y_mid, semi)
+        rhs(ytmp, sv_mid, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k3, u, uref)
+        _rk4_stage_state(y, k3, h, ytmp, n, dim, y_end, semi)
+        rhs(ytmp, sv_end, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k4, u, uref)
+        for s in range(S):
+            y[s] += h / 6.0 * (k1[s] + 2.0 * k2[s] + 2.0 * k3[s] + k4[s])
+        if semi:
+            for s in range(ou, ou + 2 * nd):
+                y[s] = y_end[s]
+        for c in range(C):
+            sv[c] = sv_end[c]
+    # Outputs at the end of the step (time t0 + dt); sv holds the signals there.
+    rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k1, u, uref)
+    write_outputs(y, order, n, dim, b, cfg, u, uref, out)
+
+
+@jit()
+def write_outputs(y, order, n, dim, b, cfg, u, uref, out):
+    """Fill ``out`` (N_OUT, N, D) with inputs and the estimates the controller uses."""
+    D = dim
+    nd = n * D
+    ox = 2 * D
+    ou = ox + 2 * nd
+    od = ou + nd
+    ozv0 = od + nd
+    ozf0 = ozv0 + nd
+    ozv = ozf0 + nd
+    ozf = ozv + nd
+    l = cfg[CFG_L]
+    obs = cfg[CFG_CTRL] != CTRL_CONSENSUS
+    g_u = cfg[CFG_USE_U0] if obs else 0.0
+    g_f0 = cfg[CFG_USE_F0] if obs else 0.0
+    g_f = cfg[CFG_USE_F] if obs else 0.0
+    for i in range(n):
+        for a in range(D):
+            p = i * D + a
+            x0 = y[a]
+            out[OUT_U, i, a] = u[i, a]
+            out[OUT_UREF, i, a] = uref[i, a]
+            out[OUT_U0, i, a] = g_u * y[ou + p]
+            out[OUT_GAIN, i, a] = y[od + p] if g_u != 0.0 else 0.0
+            if order == 1:
+                out[OUT_F0, i, a] = g_f0 * (y[ozf0 + p] + b[i] * x0)
+                out[OUT_F, i, a] = g_f * (y[ozf + p] + l * y[ox + p])
+                out[OUT_V0, i, a] = 0.0
+                out[OUT_V, i, a] = 0.0
+            else:
+                v0h = y[ozv0 + p] + b[i] * x0
+                vh = y[ozv + p] + l * y[ox + p]
+                out[OUT_F0, i, a] = g_f0 * (y[ozf0 + p] + v0h)
+                out[OUT_F, i, a] = g_f * (y[ozf + p] + vh)
+                out[OUT_V0, i, a] = v0h if obs else 0.0
+                out[OUT_V, i, a] = vh if obs else 0.0
+
+
+@jit()
+def _advance_one_ax(s_, e):
+    """One control step of environment ``e`` of the bundle ``s_``; see :func:`advance`.
+
+    ``SEMI_IMPLICIT`` (default) splits the closed loop along its structure: the u0
+    observer (uh, d) is driven by u0 and the neighbours' uh only, so over each RK4
+    sub-step h it is advanced first, by ``2 * n_obs`` set-valued backward-Euler steps
+    of h / (2 n_obs) (:func:`_implicit_u0_step`); the rest (leader, plant, the smooth
+    observers) then takes a classical RK4 step that reads uh at the stage times
+    (start, middle, end) from that observer path. ``EULER`` and ``RK4`` treat the sign
+    explicitly (they chatter; kept for comparison).
+
+    ``extra`` holds the callable-signal samples on the grid ``t0 + q h / (2 n_obs)``.
+    """
+    dt, n_sub, n_obs, integrator = s_.dt, s_.n_sub, s_.n_obs, s_.integrator
+    order, n, dim = s_.order, s_.n, s_.dim
+    n_sin, n_step, has_extra = s_.n_sin, s_.n_step, s_.has_extra
+    y = s_.y[e]
+    t0 = s_.step_idx[e] * dt
+    nbr_idx = s_.nbr_idx[e]
+    nbr_w = s_.nbr_w[e]
+    b = s_.b[e]
+    tau = s_.tau[e]
+    cfg = s_.cfg[e]
+    offset = s_.offset[e]
+    sig = s_.sig[e]
+    extra = s_.extra[e]
+    out = s_.out[e]
+    work = s_.work[e]
     gain = s_.gain[e]
     nz = s_.nz[e]
     rx = s_.rx[e]
@@ -895,7 +1338,7 @@ def _advance_one(s_, e):
     step_axes(s_, e, s_.step_idx[e] + 1, noisy, comm)
     rhs_ax(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, k1, u, uref, gain, nz,
            rx, noisy, comm)
-    write_outputs(y, order, n, dim, b, cfg, u, uref, out, nz, noisy)
+    write_outputs_ax(y, order, n, dim, b, cfg, u, uref, out, nz, noisy)
 
 
 @jit()
@@ -911,7 +1354,7 @@ def step_axes(s_, e, k, noisy, comm):
 
 
 @jit()
-def write_outputs(y, order, n, dim, b, cfg, u, uref, out, nz, noisy):
+def write_outputs_ax(y, order, n, dim, b, cfg, u, uref, out, nz, noisy):
     """Fill ``out`` (N_OUT, N, D) with inputs and the estimates the controller uses (from
     the noisy measurements of x_i, x_0 when ``noisy``)."""
     D = dim
@@ -1003,7 +1446,7 @@ def set_threads(num_threads: int) -> None:
         numba.set_num_threads(n)
 
 
-def advance(s_, entries=None):
+def advance(s_, entries=None, axes=False):
     """Advance every environment of the batch bundle ``s_`` (a :class:`Sys`) by one
     control step ``dt``, in place.
 
@@ -1024,13 +1467,22 @@ def advance(s_, entries=None):
 
     To add an axis: add a field to :class:`Sys`, fill it in Batch, read it in the kernel.
 
+    ``axes``: some environment has a robustness axis on (``cfg[e, CFG_AXES]``). Then the
+    ``*_ax`` entry points run, which advance each such environment with
+    :func:`_advance_one_ax` and every other with the paper's :func:`_advance_one`; without,
+    only the paper's kernel is compiled and run (so the axes cost nothing when off: no
+    branch in its inner loops, no compile time; tests/test_axes.py checks it bitwise).
+
     ``entries``, a dict the caller keeps for this bundle (and empties when it rebuilds
     the bundle), caches the compiled entry points so that repeated calls skip numba's
     type dispatch; None dispatches every call. Both paths run the same per-environment
     code, so results do not depend on the batch size.
     """
     threaded = s_.y.shape[0] >= PARALLEL_MIN_ENVS and threads() > 1
-    fn = advance_parallel if threaded else advance_serial
+    if axes:
+        fn = advance_parallel_ax if threaded else advance_serial_ax
+    else:
+        fn = advance_parallel if threaded else advance_serial
     if entries is None:
         fn(s_)
         return
@@ -1072,9 +1524,32 @@ def advance_serial(s_):
         s_.step_idx[e] += 1
 
 
+@jit(parallel=True)
+def advance_parallel_ax(s_):
+    """:func:`advance_parallel` for a batch with robustness axes (per environment)."""
+    step_idx = s_.step_idx
+    for e in prange(s_.y.shape[0]):
+        if s_.cfg[e, CFG_AXES] > 0.0:
+            _advance_one_ax(s_, e)
+        else:
+            _advance_one(s_, e)
+        step_idx[e] += 1
+
+
 @jit()
-def observe(s_, e):
-    """Fill ``s_.out[e]`` at environment ``e``'s current time without advancing (used at
+def advance_serial_ax(s_):
+    """:func:`advance_serial` for a batch with robustness axes (per environment)."""
+    for e in range(s_.y.shape[0]):
+        if s_.cfg[e, CFG_AXES] > 0.0:
+            _advance_one_ax(s_, e)
+        else:
+            _advance_one(s_, e)
+        s_.step_idx[e] += 1
+
+
+@jit()
+def observe_ax(s_, e):
+    """:func:`observe` for an environment with robustness axes on. Fill ``s_.out[e]`` at environment ``e``'s current time without advancing (used at
     reset); ``s_.extra[e, 0]`` holds its callable-signal samples at that time."""
     n, dim = s_.n, s_.dim
     C = s_.sig.shape[1]
@@ -1090,5 +1565,22 @@ def observe(s_, e):
     step_axes(s_, e, s_.step_idx[e], noisy, comm)  # idempotent: same draws, same messages
     rhs_ax(s_.y[e], sv, s_.order, n, dim, s_.nbr_idx[e], s_.nbr_w[e], s_.b[e], s_.tau[e],
            cfg, s_.offset[e], dy, u, uref, s_.gain[e], s_.nz[e], s_.rx[e], noisy, comm)
-    write_outputs(s_.y[e], s_.order, n, dim, s_.b[e], cfg, u, uref, s_.out[e], s_.nz[e],
-                  noisy)
+    write_outputs_ax(s_.y[e], s_.order, n, dim, s_.b[e], cfg, u, uref, s_.out[e], s_.nz[e],
+                     noisy)
+
+
+@jit()
+def observe(s_, e):
+    """Fill ``s_.out[e]`` at environment ``e``'s current time without advancing (used at
+    reset); ``s_.extra[e, 0]`` holds its callable-signal samples at that time."""
+    n, dim = s_.n, s_.dim
+    C = s_.sig.shape[1]
+    sv = np.empty(C)
+    dy = np.empty(s_.y.shape[1])
+    u = np.empty((n, dim))
+    uref = np.empty((n, dim))
+    eval_signals(s_.sig[e], s_.n_sin, s_.n_step, s_.step_idx[e] * s_.dt, s_.extra[e, 0],
+                 s_.has_extra, sv, C)
+    rhs(s_.y[e], sv, s_.order, n, dim, s_.nbr_idx[e], s_.nbr_w[e], s_.b[e], s_.tau[e],
+        s_.cfg[e], s_.offset[e], dy, u, uref)
+    write_outputs(s_.y[e], s_.order, n, dim, s_.b[e], s_.cfg[e], u, uref, s_.out[e])

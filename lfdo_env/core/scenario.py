@@ -278,6 +278,13 @@ class Scenario:
         return bool(np.any(self._noise > 0) or self.packet_loss > 0)
 
     @property
+    def axes_on(self) -> bool:
+        """True when any robustness axis is on (noise, delay, loss, a non-unit input gain,
+        the adaptive-gain remedy); False: the paper's system exactly."""
+        return bool(self.random_axes or self.delay > 0 or np.any(self._input_gain != 1.0)
+                    or self.gain_dead_zone > 0 or self.gain_leak > 0)
+
+    @property
     def x_init_arr(self) -> np.ndarray:
         """(N + 1, dim), leader first."""
         return self._x_init

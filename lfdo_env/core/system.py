@@ -130,6 +130,7 @@ class Batch:
         self.msg = np.zeros((self.E, R, self.n, kn.N_MSG, self.dim))
         self.instances = [None] * self.E
         self._callable: list = []
+        self._axes_slots: set = set()  # slots with a robustness axis on (the axes kernel)
         self.sys = None  # the kernel's bundle (kn.Sys), built by _pack
         self._alloc_graph(1)
         self._alloc_signals(0, 0)
@@ -234,6 +235,12 @@ class Batch:
         self.cfg[e, kn.CFG_DEAD] = sc.gain_dead_zone
         self.cfg[e, kn.CFG_LEAK] = sc.gain_leak
         self.gain[e] = sc.input_gain_vec
+        on = sc.axes_on
+        self.cfg[e, kn.CFG_AXES] = 1.0 if on else 0.0
+        if on:
+            self._axes_slots.add(e)
+        else:
+            self._axes_slots.discard(e)
         self.noise_seed[e] = inst.noise_seed
         if sc.delay_steps + 1 > self.msg.shape[1]:
             self._alloc_ring(sc.delay_steps + 1)
@@ -301,13 +308,16 @@ class Batch:
             self.offset[...] = offset
         if self._callable:
             self._fill_extra()
-        kn.advance(self.sys, self._entries)
+        kn.advance(self.sys, self._entries, bool(self._axes_slots))
         return self.out
 
     def _observe_slot(self, e: int) -> None:
         if self._callable:
             self._fill_extra(at_start_only=True)
-        kn.observe(self.sys, e)
+        if e in self._axes_slots:
+            kn.observe_ax(self.sys, e)
+        else:
+            kn.observe(self.sys, e)
 
     # -- views -----------------------------------------------------------------------
     @property

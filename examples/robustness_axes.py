@@ -28,7 +28,8 @@ def gain_growth() -> None:
     print(f"{'noise':>6} {'remedy':>16} " + " ".join(f"{f't={t:.0f}':>8}" for t in (250, 500, 1000, 1500, 2000)))
     for std in (0.0, 0.05, 0.2, 1.0):
         for label, kw in (("none", {}), ("leak 0.05", dict(gain_leak=0.05)),
-                          ("dead zone 0.3", dict(gain_dead_zone=0.3))):
+                          ("dead zone 0.3", dict(gain_dead_zone=0.3)),
+                          ("dead zone 1.5", dict(gain_dead_zone=1.5))):
             if std == 0.0 and kw:
                 continue
             tr = L.simulate(FIRST, noise_std=std, seed=0, **LONG, **kw)
@@ -48,17 +49,17 @@ def figure(path: str = "docs/img/adaptive_gain_noise.png") -> None:
     std = 0.2
     runs = [("no noise", dict()), (f"noise {std}", dict(noise_std=std)),
             (f"noise {std}, leak 0.05", dict(noise_std=std, gain_leak=0.05)),
-            (f"noise {std}, dead zone 0.3", dict(noise_std=std, gain_dead_zone=0.3))]
+            (f"noise {std}, dead zone 1.5", dict(noise_std=std, gain_dead_zone=1.5))]
     fig, ax = plt.subplots(1, 2, figsize=(8, 2.8), dpi=80)
     for label, kw in runs:
         tr = L.simulate(FIRST, seed=0, **LONG, **kw)
         ax[0].plot(tr.t, tr.estimates["gain"].max(axis=(1, 2)), label=label, lw=1)
-        err = np.sqrt((tr.tracking_error ** 2).mean(axis=(1, 2)))
-        k = 50  # 5 s running mean, for legibility
-        ax[1].plot(tr.t[k - 1:], np.convolve(err, np.ones(k) / k, "valid"), lw=0.8)
+        k = 1000  # RMS over consecutive 100 s windows (the leader oscillates: 20 s period)
+        sq = (tr.tracking_error[1:] ** 2).mean(axis=(1, 2))
+        win = np.sqrt(sq[: len(sq) // k * k].reshape(-1, k).mean(axis=1))
+        ax[1].step(100.0 * np.arange(1, len(win) + 1), win, where="pre", lw=1)
     ax[0].set(xlabel="t (s)", ylabel="max_i d_i", title="adaptive gain")
-    ax[1].set(xlabel="t (s)", ylabel="RMS_i |x_i - x_0| (5 s mean)", title="tracking error",
-              yscale="log")
+    ax[1].set(xlabel="t (s)", ylabel="RMS |x_i - x_0| per 100 s", title="tracking error")
     ax[0].legend(fontsize=7)
     fig.suptitle("paper first-order scenario, 2000 s, semi-implicit, dt = 0.1", fontsize=9)
     fig.tight_layout()

@@ -23,18 +23,18 @@ name           distribution
 ``ood-fast``   as ``train`` with the smooth disturbances' rates and frequencies 3x larger
                (same amplitudes, three times faster).
 ``noisy``      as ``train`` plus Gaussian measurement noise on every channel (position,
-               relative position, leader input), one std per episode U(NOISE) (below).
-``delayed``    as ``train`` plus a communication delay of U{DELAY} control steps and a
-               packet loss probability U(LOSS) per message.
-``uncertain-gain``  as ``train`` plus actuator gains g_i ~ U(GAIN), per follower.
+               relative position, leader input), one std per episode, U(4, 10).
+``delayed``    as ``train`` plus a communication delay of U{2, ..., 8} control steps
+               and a packet loss probability U(0, 0.5) per message.
+``uncertain-gain``  as ``train`` plus actuator gains g_i ~ U(0.5, 1.0), per follower.
 =============  ======================================================================
 
 The robustness families (``noisy``, ``delayed``, ``uncertain-gain``) draw their axis after
 everything ``train`` draws, so for one seed they are ``train``'s scenario plus the axis;
 an axis that is off draws nothing (``train``, ``heldout`` and the OOD families draw exactly
 what they drew before the axes existed). Ranges (chosen so that the paper's controller
-stays stable but clearly degrades; margins measured in docs/model.md, "Robustness axes"):
-NOISE, DELAY, LOSS, GAIN as in :data:`FAMILIES`.
+stays stable but clearly degrades; margins measured in docs/model.md, "Robustness axes",
+by ``python examples/robustness_axes.py margins families``).
 
 ``"a+b"`` names the equal-weight :class:`Mixture` of families ``a`` and ``b`` (each draw
 picks a member uniformly, then draws from it), e.g. ``make_env(family="train+ood-fast")``.
@@ -127,12 +127,12 @@ FAMILIES: dict[str, Family] = {
     "ood-large": Family("ood-large", n_followers=10, max_leader_links=3,
                         description="10 followers"),
     "ood-fast": Family("ood-fast", speed=3.0, description="disturbances 3x faster"),
-    "noisy": Family("noisy", noise_range=(2.0, 6.0),
-                    description="train + measurement noise (std U(2, 6), every channel)"),
+    "noisy": Family("noisy", noise_range=(4.0, 10.0),
+                    description="train + measurement noise (std U(4, 10), every channel)"),
     "delayed": Family("delayed", delay_steps=(2, 8), loss_range=(0.0, 0.5),
                       description="train + communication delay (2-8 steps) and loss (<= 50%)"),
-    "uncertain-gain": Family("uncertain-gain", gain_range=(0.5, 1.2),
-                             description="train + actuator gains g_i ~ U(0.5, 1.2)"),
+    "uncertain-gain": Family("uncertain-gain", gain_range=(0.5, 1.0),
+                             description="train + actuator gains g_i ~ U(0.5, 1.0)"),
 }
 
 

@@ -65,6 +65,23 @@ def test_axes_off_draw_no_random_numbers():
     assert instantiate(sc.replace(delay=0.05), np.random.default_rng(3)).noise_seed == 0
 
 
+@pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.parametrize("integrator", ["semi-implicit", "rk4", "euler"])
+def test_the_axes_kernel_with_every_axis_at_zero_is_the_papers_kernel(order, integrator):
+    """_advance_one_ax (forced with CFG_AXES on an axes-off environment) reproduces the
+    paper's _advance_one bitwise: each axis is an exact no-op at its off value."""
+    sc, rng = _train(order, 9, duration=3.0, integrator=integrator)
+    inst = instantiate(sc, rng)
+    plain, ax = Batch([inst]), Batch([inst])
+    ax.cfg[0, kn.CFG_AXES] = 1.0
+    ax._axes_slots.add(0)
+    ax.reset_state(0)
+    assert np.array_equal(plain.out, ax.out)
+    for _ in range(40):
+        assert np.array_equal(plain.step(), ax.step())
+    assert np.array_equal(plain.y, ax.y)
+
+
 # ----------------------------------------------------------------------- generator
 def test_counter_based_normals_are_standard_and_stateless():
     z = np.array([kn.rand_normal(np.uint64(12345), k, i, 0, 0, 0)

@@ -238,6 +238,8 @@ class Batch:
         on = sc.axes_on
         self.cfg[e, kn.CFG_AXES] = 1.0 if on else 0.0
         if on:
+            if not self._axes_slots:
+                announce_compile([kn.observe_ax, kn.advance_serial_ax], "the robustness-axes kernels")
             self._axes_slots.add(e)
         else:
             self._axes_slots.discard(e)

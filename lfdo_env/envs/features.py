@@ -137,8 +137,156 @@ def _eval_u0(sig, n_sin, n_step, step_idx, dt, dim, u0, no_extra):
 
 @jit()
 def _compute(y, out, u0, step_idx, dt, duration, order, n, dim, nbr_idx, nbr_w, b, scale,
-             w_pos, w_vel, w_u, shared, bound, obs, rew, terms, div, cfg, nz, rx):
+             w_pos, w_vel, w_u, shared, bound, obs, rew, terms, div, cfg):
     """Observations, rewards (and terms) and divergence flags of every env, in place.
+
+    See the module docstring for the observation layout. Follower i reads its own rows,
+    its neighbours' positions and shared estimates (nbr_idx[i], weight 0 = padding) and
+    x0, u0 only when b_i > 0. ``u0`` (E, C) holds every true signal channel (u0, f0,
+    f_i), used only for the divergence criterion (see :class:`Features`).
+    """
+    E = y.shape[0]
+    D = dim
+    nd = n * D
+    ox = 2 * D
+    ov = ox + nd
+    K = nbr_idx.shape[2]
+    od = obs.shape[2]
+    n_rel = 3 if order == 1 else 4
+    n_rows = 5 if order == 1 else 7
+    o_rows = (5 + n_rel - 1) * D
+    big = np.inf
+    lim = FLOAT32_SAFE
+    for e in range(E):
+        tf = step_idx[e] * dt / duration[e]
+        # divergence (instability, not size): a non-finite value, a tracking error or an
+        # estimation error beyond the bound, or a value that float32 could not carry
+        bad = False
+        for s in range(y.shape[1]):
+            if not (abs(y[e, s]) < big):
+                bad = True
+        for r in range(out.shape[1]):
+            for i in range(n):
+                for a in range(D):
+                    if not (abs(out[e, r, i, a]) < big):
+                        bad = True
+        watch = cfg[e, kn.CFG_CTRL] != kn.CTRL_CONSENSUS
+        w_u0 = watch and cfg[e, kn.CFG_USE_U0] != 0.0
+        w_f0 = watch and cfg[e, kn.CFG_USE_F0] != 0.0
+        w_f = watch and cfg[e, kn.CFG_USE_F] != 0.0
+        for i in range(n):
+            for a in range(D):
+                p = i * D + a
+                if not (abs(y[e, ox + p] - y[e, a]) <= bound):
+                    bad = True
+                if w_u0 and not (abs(out[e, kn.OUT_U0, i, a] - u0[e, a]) <= bound):
+                    bad = True
+                if w_f0 and not (abs(out[e, kn.OUT_F0, i, a] - u0[e, D + a]) <= bound):
+                    bad = True
+                if w_f and not (abs(out[e, kn.OUT_F, i, a] - u0[e, 2 * D + p]) <= bound):
+                    bad = True
+                if not (scale * abs(u0[e, 2 * D + p]) <= lim):
+                    bad = True
+                if order == 2:
+                    v0 = y[e, D + a]
+                    vi = y[e, ov + p]
+                    if not (abs(vi - v0) <= bound and scale * abs(vi) <= lim):
+                        bad = True
+                    if watch and not (abs(out[e, kn.OUT_V0, i, a] - v0) <= bound
+                                      and abs(out[e, kn.OUT_V, i, a] - vi) <= bound):
+                        bad = True
+        for a in range(D):
+            if not (scale * abs(u0[e, D + a]) <= lim and scale * abs(y[e, D + a]) <= lim):
+                bad = True
+        mean = 0.0
+        for i in range(n):
+            bi = b[e, i]
+            link = 1.0 if bi > 0.0 else 0.0
+            ep = 0.0
+            ev = 0.0
+            eu = 0.0
+            for a in range(D):
+                p = i * D + a
+                xi = y[e, ox + p]
+                x0 = y[e, a]
+                relx = 0.0
+                relu = 0.0
+                relf = 0.0
+                relv = 0.0
+                for q in range(K):
+                    w = nbr_w[e, i, q]
+                    if w == 0.0:
+                        break
+                    j = nbr_idx[e, i, q]
+                    relx += w * (xi - y[e, ox + j * D + a])
+                    relu += w * (out[e, kn.OUT_U0, i, a] - out[e, kn.OUT_U0, j, a])
+                    relf += w * (out[e, kn.OUT_F0, i, a] - out[e, kn.OUT_F0, j, a])
+                    relv += w * (out[e, kn.OUT_V0, i, a] - out[e, kn.OUT_V0, j, a])
+                obs[e, i, a] = scale * xi
+                obs[e, i, D + a] = scale * relx
+                obs[e, i, 2 * D + a] = scale * bi * (xi - x0)
+                obs[e, i, 3 * D + a] = scale * link * x0
+                obs[e, i, 4 * D + a] = scale * link * u0[e, a]
+                obs[e, i, 5 * D + a] = scale * relu
+                obs[e, i, 6 * D + a] = scale * relf
+                if order == 2:
+                    obs[e, i, 7 * D + a] = scale * relv
+                obs[e, i, o_rows + a] = scale * out[e, kn.OUT_UREF, i, a]
+                obs[e, i, o_rows + D + a] = scale * out[e, kn.OUT_U0, i, a]
+                obs[e, i, o_rows + 2 * D + a] = scale * out[e, kn.OUT_F0, i, a]
+                obs[e, i, o_rows + 3 * D + a] = scale * out[e, kn.OUT_F, i, a]
+                obs[e, i, o_rows + 4 * D + a] = scale * out[e, kn.OUT_GAIN, i, a]
+                if n_rows == 7:
+                    obs[e, i, o_rows + 5 * D + a] = scale * out[e, kn.OUT_V0, i, a]
+                    obs[e, i, o_rows + 6 * D + a] = scale * out[e, kn.OUT_V, i, a]
+                ep += (xi - x0) ** 2
+                if order == 2:
+                    ev += (y[e, ov + p] - y[e, D + a]) ** 2
+                eu += out[e, kn.OUT_U, i, a] ** 2
+            obs[e, i, od - 2] = link
+            obs[e, i, od - 1] = tf
+            terms[e, 0, i] = -w_pos * dt * ep
+            terms[e, 1, i] = -w_vel * dt * ev
+            terms[e, 2, i] = -w_u * dt * eu
+            rew[e, i] = terms[e, 0, i] + terms[e, 1, i] + terms[e, 2, i]
+            mean += rew[e, i]
+        if shared:
+            for i in range(n):
+                rew[e, i] = mean / n
+        # float32 safety: what the agents (and state()) see must fit float32 with room
+        for i in range(n):
+            if not (rew[e, i] >= -lim):
+                bad = True
+            for k in range(3):
+                if not (terms[e, k, i] >= -lim):
+                    bad = True
+            for c in range(od):
+                if not (abs(obs[e, i, c]) <= lim):
+                    bad = True
+        div[e] = bad
+        if bad:  # never NaN / inf: clip what the agents see
+            for i in range(n):
+                if not (rew[e, i] >= -lim):
+                    rew[e, i] = -lim
+                for k in range(3):
+                    if not (terms[e, k, i] >= -lim):
+                        terms[e, k, i] = -lim
+                for c in range(od):
+                    v = obs[e, i, c]
+                    if v != v:
+                        obs[e, i, c] = 0.0
+                    elif v > lim:
+                        obs[e, i, c] = lim
+                    elif v < -lim:
+                        obs[e, i, c] = -lim
+
+
+@jit()
+def _compute_ax(y, out, u0, step_idx, dt, duration, order, n, dim, nbr_idx, nbr_w, b, scale,
+             w_pos, w_vel, w_u, shared, bound, obs, rew, terms, div, cfg, nz, rx):
+    """:func:`_compute` for a batch with robustness axes on (noisy measurements in
+    entries 0-4, received estimates in 5-7). Observations, rewards (and terms) and
+    divergence flags of every env, in place.
 
     See the module docstring for the observation layout. Follower i reads its own rows,
     its neighbours' positions and shared estimates (nbr_idx[i], weight 0 = padding) and
@@ -372,10 +520,14 @@ class Features:
             for k, s in enumerate(b.instances[e].signals):
                 if not isinstance(s, sg.Parametric):
                     self._u0[e, k * d:(k + 1) * d] += s(np.atleast_1d(b.step_idx[e] * b.dt), d)[0]
-        _compute(b.y, b.out, self._u0, b.step_idx, b.dt, self.duration, b.order, b.n, b.dim,
-                 b.nbr_idx, b.nbr_w, b.b, self.obs_scale, self.w_pos, self.w_vel, self.w_u,
-                 self.shared_reward, self.divergence_bound, self.obs, self.rew, self.terms,
-                 self.div, b.cfg, b.nz, b.rx)
+        args = (b.y, b.out, self._u0, b.step_idx, b.dt, self.duration, b.order, b.n, b.dim,
+                b.nbr_idx, b.nbr_w, b.b, self.obs_scale, self.w_pos, self.w_vel, self.w_u,
+                self.shared_reward, self.divergence_bound, self.obs, self.rew, self.terms,
+                self.div, b.cfg)
+        if b._axes_slots:  # some slot has a robustness axis on
+            _compute_ax(*args, b.nz, b.rx)
+        else:  # the paper's observation, nothing of the axes compiled or run
+            _compute(*args)
 
     # -- convenience views (each recomputes) ---------------------------------------------
     def observe(self) -> np.ndarray:

@@ -257,6 +257,22 @@ def test_delay_of_several_steps_and_nothing_before_the_first_arrival():
             assert b.rx[0, 0, 0, 0, 0] == hist[k + 1 - 4][j]
 
 
+def test_growing_the_ring_buffer_keeps_the_messages_in_flight():
+    """A slot reset with a longer delay grows the batch's ring buffer mid-episode of the
+    other slots: their messages in flight are re-indexed, their runs unchanged."""
+    sc0, rng0 = _train(2, 7, duration=3.0, delay=0.1, packet_loss=0.2)
+    inst0 = instantiate(sc0, rng0)
+    sc1, rng1 = _train(2, 8, duration=3.0)
+    sc2, rng2 = _train(2, 8, duration=3.0, delay=0.35)
+    both, alone = Batch([inst0, instantiate(sc1, rng1)]), Batch([inst0])
+    for k in range(30):
+        if k == 13:
+            both.set_instance(1, instantiate(sc2, rng2))
+            assert both.msg.shape[1] == 8
+        assert np.array_equal(both.step()[0], alone.step()[0])
+    assert np.array_equal(both.y[0], alone.y[0])
+
+
 @pytest.mark.parametrize("order", [1, 2])
 def test_delay_is_effective_and_error_grows_with_it(order):
     errs = []

@@ -66,7 +66,8 @@ def simulate(scenario: str | Scenario = "paper", controller: str = "reference",
              divergence_bound: float = DIVERGENCE_BOUND, **overrides) -> Trajectory:
     """Simulate ``scenario`` (a name or a Scenario, with ``overrides``) under ``controller``.
 
-    ``seed`` seeds the random parts of the scenario (smooth random signals).
+    ``seed`` seeds the random parts of the scenario (smooth random signals, and the draws
+    of the robustness axes: measurement noise, packet loss; docs/model.md).
     See :data:`lfdo_env.core.system.CONTROLLERS` for controller names.
 
     Divergence: the run is *diverged* at the first control step where a value is

@@ -55,6 +55,12 @@ floats per channel and ``G = 2 n_obs n_sub + 1`` extra-grid points:
 
 Numba specialises on the fields' types, not their values: changing a scalar does not
 recompile. **To add an axis: add a field here, fill it in Batch, read it in the kernel.**
+
+Robustness axes (noise, delay / packet loss, input gains, the adaptive-gain remedy;
+docs/model.md): an environment with any axis on has ``cfg[e, CFG_AXES] = 1`` and is
+advanced by :func:`_advance_one_ax` (with :func:`rhs_ax`, :func:`_implicit_u0_step_ax`);
+every other one by the paper's :func:`_advance_one`, whose code has no axis in it. A batch
+without any axis on runs (and compiles) only the latter (:func:`advance`).
 """
 
 from __future__ import annotations

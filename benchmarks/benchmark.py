@@ -4,7 +4,12 @@ are shared and noisy, so read ratios, not absolute numbers.
 
     python benchmarks/benchmark.py            # everything
     python benchmarks/benchmark.py core       # only the core (also: cold, theory, env, ppo,
-                                              # torchrl)
+                                              # torchrl, axes)
+
+``axes`` prints the follower-steps/s of the batched core with every robustness axis off
+(and, where the installed lfdo_env has them, with each axis on). It uses only APIs that
+predate the axes, so the same file run with an interpreter whose lfdo_env is the pre-axes
+code measures the baseline: alternate the two, several times (noisy machines).
 """
 
 from __future__ import annotations
@@ -61,6 +66,76 @@ def bench_core(num_envs: int = 1024) -> None:
           f"{rate / 1e6:.2f} M follower-steps/s on {threads} threads ({kn.threads()} usable "
           f"CPUs, {'numba ' + _layer()} layer; target >= 5 M: ratio {rate / 5e6:.2f}); serial "
           f"{serial / 1e6:.2f} M; threaded / serial = {rate / serial:.2f} (must be >= 1)")
+
+
+def _load_kernel(path: str):
+    """A second copy of the kernel module, from ``path`` (e.g. the pre-axes kernel.py:
+    ``git show e318de9:lfdo_env/core/kernel.py > /tmp/kernel_old/kernel.py``), loaded
+    as part of lfdo_env.core so that it shares the process's numba settings; its numba
+    cache lives beside ``path``."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("lfdo_env.core._kernel_baseline", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def bench_axes(num_envs: int = 256, n_steps: int = 400, repeat: int = 5,
+               baseline: str | None = None) -> None:
+    import lfdo_env as L
+    from lfdo_env.core import kernel as kn
+    from lfdo_env.core.scenario import OVERRIDES
+    from lfdo_env.core.system import Batch, instantiate
+
+    sc = L.get_scenario("paper", duration=n_steps * 0.05)
+    cases = [("axes off", {})]
+    if "noise_std" in OVERRIDES:
+        cases += [("noise 0.1", dict(noise_std=0.1)),
+                  ("delay 2 steps + loss 0.1", dict(delay=0.1, packet_loss=0.1)),
+                  ("input gain 0.8", dict(input_gain=0.8)),
+                  ("noise + leak", dict(noise_std=0.1, gain_leak=0.05))]
+    where = os.path.dirname(os.path.dirname(L.__file__))
+    threads = kn.threads()
+    old = _load_kernel(baseline) if baseline else None
+    for label, axes in cases:
+        s = sc.replace(**axes)
+        batch = Batch([instantiate(s, np.random.default_rng(e)) for e in range(num_envs)])
+        runs = [("this", lambda: batch.step())]
+        if old is not None and not axes:
+            # the same batch's arrays through the baseline kernel (its bundle has a subset
+            # of the fields), interleaved with this kernel in one process
+            old_sys = old.Sys(**{f: getattr(batch.sys, f) for f in old.Sys._fields})
+            runs.append(("baseline", lambda: old.advance(old_sys)))
+
+        rates = {}
+        for rep in range(repeat):
+            for name, n in (("serial", 1), ("threaded", threads)):
+                kn.set_threads(n)
+                if old is not None:
+                    old.set_threads(n)
+                for who, step in runs:
+                    step()  # compile / warm
+                    for e in range(num_envs):
+                        batch.reset_state(e)
+                    t = time.perf_counter()
+                    for _ in range(n_steps):
+                        step()
+                    r = num_envs * s.n * n_steps / (time.perf_counter() - t) / 1e6
+                    rates[who, name] = max(r, rates.get((who, name), 0.0))
+        kn.set_threads(threads)
+        line = (f"[axes] {label:26s} {num_envs} envs x {s.n} followers: serial "
+                f"{rates['this', 'serial']:.3f} M follower-steps/s, threaded ({threads}) "
+                f"{rates['this', 'threaded']:.3f} M  (lfdo_env from {where})")
+        if ("baseline", "serial") in rates:
+            line += (f"\n[axes]   baseline kernel {baseline}: serial "
+                     f"{rates['baseline', 'serial']:.3f} M, threaded "
+                     f"{rates['baseline', 'threaded']:.3f} M; this / baseline = serial "
+                     f"{rates['this', 'serial'] / rates['baseline', 'serial']:.3f}, threaded "
+                     f"{rates['this', 'threaded'] / rates['baseline', 'threaded']:.3f} "
+                     "(best of interleaved repeats, one process)")
+        print(line)
 
 
 def _layer() -> str:
@@ -278,6 +353,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("parts", nargs="*",
                         default=["cold", "core", "theory", "env", "ppo", "torchrl"])
+    parser.add_argument("--baseline", default=None,
+                        help="axes: a pre-axes kernel.py to time in the same process")
     args = parser.parse_args()
     if "cold" in args.parts:
         bench_cold()
@@ -291,6 +368,8 @@ def main() -> None:
         bench_ppo()
     if "torchrl" in args.parts:
         bench_torchrl()
+    if "axes" in args.parts:
+        bench_axes(baseline=args.baseline)
 
 
 if __name__ == "__main__":

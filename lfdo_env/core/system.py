@@ -59,6 +59,7 @@ class Instance:
     x_init: np.ndarray  # (N + 1, dim), leader first
     v_init: np.ndarray  # (N + 1, dim)
     schedule: np.ndarray | None = None  # (P,) int graph index per dwell period
+    noise_seed: int = 0  # seed of the noise / packet-loss draws (0 when no axis draws)
 
     @property
     def has_callables(self) -> bool:
@@ -66,23 +67,29 @@ class Instance:
 
 
 def instantiate(scenario: Scenario, rng: np.random.Generator | None = None) -> Instance:
-    """Draw the random parts (smooth random signals) of ``scenario`` from ``rng``."""
+    """Draw the random parts (smooth random signals) of ``scenario`` from ``rng``.
+
+    When a robustness axis draws random numbers (measurement noise, packet loss), the seed
+    of its counter-based generator is drawn last, and only then: with the axes off the
+    RNG stream, and hence every later draw, is unchanged."""
     rng = rng if rng is not None else np.random.default_rng(0)
     d = scenario.dim
     raw = (scenario.leader_input, scenario.leader_disturbance) + tuple(scenario.follower_disturbances)
     signals = tuple(s.sample(rng, d) for s in raw)
-    if scenario.dwell_steps is None:  # no switching: no further draws
-        return Instance(scenario, scenario.graph_obj, signals, scenario.x_init_arr,
-                        scenario.v_init_arr)
-    n_g = len(scenario.graphs)
-    if scenario.switching_mode == "cycle":
-        schedule = np.arange(n_g, dtype=np.int64)
-    else:  # "random": one uniform draw per dwell period of the episode, after the signals
-        periods = -(-scenario.n_steps // scenario.dwell_steps)
-        schedule = rng.integers(0, n_g, size=periods).astype(np.int64)
-    schedule.setflags(write=False)
-    return Instance(scenario, scenario.graphs[schedule[0]], signals, scenario.x_init_arr,
-                    scenario.v_init_arr, schedule)
+    schedule = None
+    graph = scenario.graph_obj
+    if scenario.dwell_steps is not None:
+        n_g = len(scenario.graphs)
+        if scenario.switching_mode == "cycle":
+            schedule = np.arange(n_g, dtype=np.int64)
+        else:  # "random": one uniform draw per dwell period of the episode, after the signals
+            periods = -(-scenario.n_steps // scenario.dwell_steps)
+            schedule = rng.integers(0, n_g, size=periods).astype(np.int64)
+        schedule.setflags(write=False)
+        graph = scenario.graphs[schedule[0]]
+    seed = int(rng.integers(1, 2**63)) if scenario.random_axes else 0
+    return Instance(scenario, graph, signals, scenario.x_init_arr, scenario.v_init_arr,
+                    schedule, seed)
 
 
 def controller_flags(controller: str) -> tuple:
@@ -133,8 +140,15 @@ class Batch:
         self.b = np.zeros((self.E, self.n))
         self.tau = np.zeros((self.E, self.n))
         self.cfg = np.zeros((self.E, kn.N_CFG))
+        self.gain = np.ones((self.E, self.n))
+        self.noise_seed = np.zeros(self.E, dtype=np.uint64)
+        self.nz = np.zeros((self.E, self.n, kn.N_NZ, self.dim))
+        # delay ring buffer: R = 1 + the largest delay (in steps) of the batch's instances
+        R = 1 + max(inst.scenario.delay_steps for inst in instances)
+        self.msg = np.zeros((self.E, R, self.n, kn.N_MSG, self.dim))
         self.instances = [None] * self.E
         self._callable: list = []
+        self._axes_slots: set = set()  # slots with a robustness axis on (the axes kernel)
         self.sys = None  # the kernel's bundle (kn.Sys), built by _pack
         self._alloc_graph(1)
         self._alloc_signals(0, 0)
@@ -145,11 +159,26 @@ class Batch:
     def _alloc_graph(self, k: int):
         old_i = getattr(self, "nbr_idx", None)
         old_w = getattr(self, "nbr_w", None)
+        old_rx = getattr(self, "rx", None)
         self.nbr_idx = np.zeros((self.E, self.n, k), dtype=np.int64)
         self.nbr_w = np.zeros((self.E, self.n, k))
+        self.rx = np.zeros((self.E, self.n, k, kn.N_MSG, self.dim))
         if old_i is not None:
             self.nbr_idx[:, :, : old_i.shape[2]] = old_i
             self.nbr_w[:, :, : old_w.shape[2]] = old_w
+            self.rx[:, :, : old_rx.shape[2]] = old_rx
+        self._pack()
+
+    def _alloc_ring(self, r: int) -> None:
+        """Grow the delay ring buffer to ``r`` messages, keeping every slot's last sends
+        (message of step m lives at m mod R)."""
+        old = self.msg
+        r_old = old.shape[1]
+        self.msg = np.zeros((self.E, r) + old.shape[2:])
+        for e in range(self.E):
+            k = int(self.step_idx[e])
+            for m in range(max(0, k - r_old + 1), k + 1):
+                self.msg[e, m % r] = old[e, m % r_old]
         self._pack()
 
     def _alloc_signals(self, n_sin: int, n_step: int):
@@ -173,7 +202,8 @@ class Batch:
         self.sys = kn.Sys(
             y=self.y, step_idx=self.step_idx, nbr_idx=self.nbr_idx, nbr_w=self.nbr_w,
             b=self.b, tau=self.tau, cfg=self.cfg, offset=self.offset, sig=self.sig,
-            extra=self.extra, out=self.out, work=self.work, dt=float(self.dt),
+            extra=self.extra, out=self.out, work=self.work, gain=self.gain,
+            noise_seed=self.noise_seed, nz=self.nz, msg=self.msg, rx=self.rx, dt=float(self.dt),
             n_sub=int(self.substeps), n_obs=int(self.observer_substeps),
             integrator=int(self.integrator), order=int(self.order), n=int(self.n),
             dim=int(self.dim), n_sin=int(self.n_sin), n_step=int(self.n_step),
@@ -216,6 +246,24 @@ class Batch:
         self.cfg[e, kn.CFG_USE_F] = g_f
         self.cfg[e, kn.CFG_CTRL] = ctrl
         self.cfg[e, kn.CFG_ALPHA] = self.alpha
+        # robustness axes (all zero / unit gains when off)
+        self.cfg[e, [kn.CFG_NOISE_X, kn.CFG_NOISE_REL, kn.CFG_NOISE_U0]] = sc.noise_vec
+        self.cfg[e, kn.CFG_DELAY] = sc.delay_steps
+        self.cfg[e, kn.CFG_LOSS] = sc.packet_loss
+        self.cfg[e, kn.CFG_DEAD] = sc.gain_dead_zone
+        self.cfg[e, kn.CFG_LEAK] = sc.gain_leak
+        self.gain[e] = sc.input_gain_vec
+        on = sc.axes_on
+        self.cfg[e, kn.CFG_AXES] = 1.0 if on else 0.0
+        if on:
+            if not self._axes_slots:
+                announce_compile([kn.observe_ax, kn.advance_serial_ax], "the robustness-axes kernels")
+            self._axes_slots.add(e)
+        else:
+            self._axes_slots.discard(e)
+        self.noise_seed[e] = inst.noise_seed
+        if sc.delay_steps + 1 > self.msg.shape[1]:
+            self._alloc_ring(sc.delay_steps + 1)
         self.instances[e] = inst
         n_sin = max(sg.counts(s)[0] for s in inst.signals)
         n_step = max(sg.counts(s)[1] for s in inst.signals)
@@ -254,6 +302,9 @@ class Batch:
             y[sl["zf"]] = (-l * x).ravel()  # \hat f_i = z + l x_i = 0
         self.step_idx[e] = 0
         self.offset[e] = 0.0
+        self.nz[e] = 0.0
+        self.msg[e] = 0.0
+        self.rx[e] = 0.0  # before anything arrives: the senders' initial estimates (zeros)
         if self._sw_envs.size:
             self._sync_graphs()
         self._observe_slot(e)
@@ -362,7 +413,7 @@ class Batch:
             self.offset[...] = offset
         if self._callable:
             self._fill_extra()
-        kn.advance(self.sys, self._entries)
+        kn.advance(self.sys, self._entries, bool(self._axes_slots))
         if self._sw_envs.size:  # the graph of the next step (and of the observation now)
             self._sync_graphs()
         return self.out
@@ -370,7 +421,10 @@ class Batch:
     def _observe_slot(self, e: int) -> None:
         if self._callable:
             self._fill_extra(at_start_only=True)
-        kn.observe(self.sys, e)
+        if e in self._axes_slots:
+            kn.observe_ax(self.sys, e)
+        else:
+            kn.observe(self.sys, e)
 
     # -- views -----------------------------------------------------------------------
     @property

@@ -31,7 +31,19 @@ name           distribution
                its own 1 or 2 leader links); ``switching_mode="random"``: every dwell a
                graph drawn uniformly from the 4; dwell U(1, 5) s rounded to whole control
                steps. Every graph lets the leader reach everyone (judged per graph).
+``noisy``      as ``train`` plus Gaussian measurement noise on every channel (position,
+               relative position, leader input), one std per episode, U(4, 10).
+``delayed``    as ``train`` plus a communication delay of U{2, ..., 8} control steps
+               and a packet loss probability U(0, 0.5) per message.
+``uncertain-gain``  as ``train`` plus actuator gains g_i ~ U(0.5, 1.0), per follower.
 =============  ======================================================================
+
+The robustness families (``noisy``, ``delayed``, ``uncertain-gain``) draw their axis after
+everything ``train`` draws, so for one seed they are ``train``'s scenario plus the axis;
+an axis that is off draws nothing (``train``, ``heldout`` and the OOD families draw exactly
+what they drew before the axes existed). Ranges (chosen so that the paper's controller
+stays stable but clearly degrades; margins measured in docs/model.md, "Robustness axes",
+by ``python examples/robustness_axes.py margins families``).
 
 ``"a+b"`` names the equal-weight :class:`Mixture` of families ``a`` and ``b`` (each draw
 picks a member uniformly, then draws from it), e.g. ``make_env(family="train+ood-fast")``.
@@ -88,6 +100,11 @@ class Family:
     switching: int = 0
     dwell_range: tuple = (1.0, 5.0)
     description: str = ""
+    # robustness axes (None: off, no draw); see the module docstring
+    noise_range: tuple | None = None  # noise_std U(lo, hi), every channel
+    delay_steps: tuple | None = None  # delay / dt, integers U{lo, ..., hi}
+    loss_range: tuple | None = None  # packet_loss U(lo, hi)
+    gain_range: tuple | None = None  # input_gain g_i U(lo, hi), per follower
 
     def _graph(self, rng: np.random.Generator, n: int) -> tuple:
         """A graph as ``train`` draws it: (adjacency, leader links)."""
@@ -128,6 +145,15 @@ class Family:
                                       "leader_links": g["leader_links"]}
                                      for g in axes["switching"]]
             axes["directed"] = True
+        if self.noise_range is not None:
+            axes["noise_std"] = float(rng.uniform(*self.noise_range))
+        if self.delay_steps is not None:
+            lo, hi = self.delay_steps
+            axes["delay"] = int(rng.integers(lo, hi + 1)) * base.dt
+        if self.loss_range is not None:
+            axes["packet_loss"] = float(rng.uniform(*self.loss_range))
+        if self.gain_range is not None:
+            axes["input_gain"] = rng.uniform(*self.gain_range, size=n)
         return base.replace(
             name=f"{base.name}/{self.name}", graph=adj, n_followers=None, leader_links=links,
             leader_input=leader_input, leader_disturbance=leader_disturbance,
@@ -144,6 +170,12 @@ FAMILIES: dict[str, Family] = {
                        description="train's graphs, directed (spanning tree from the leader)"),
     "switching": Family("switching", switching=3,
                         description="random switching among 4 train graphs, dwell 1-5 s"),
+    "noisy": Family("noisy", noise_range=(4.0, 10.0),
+                    description="train + measurement noise (std U(4, 10), every channel)"),
+    "delayed": Family("delayed", delay_steps=(2, 8), loss_range=(0.0, 0.5),
+                      description="train + communication delay (2-8 steps) and loss (<= 50%)"),
+    "uncertain-gain": Family("uncertain-gain", gain_range=(0.5, 1.0),
+                             description="train + actuator gains g_i ~ U(0.5, 1.0)"),
 }
 
 

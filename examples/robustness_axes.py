@@ -98,15 +98,30 @@ def margins(seeds=range(20)) -> None:
                 print(f"order {order}  {name:28s} {v:8g}: rms {err:10.3f}  diverged {div}/{len(seeds)}")
 
 
-def families(seeds=range(1_000_000, 1_000_020)) -> None:
-    print(f"reference controller on each family, {len(seeds)} held-out seeds, 100 s")
+ROBUST = ("train", "noisy", "delayed", "switching", "directed", "uncertain-gain", "hard")
+
+
+def families(seeds=range(1_000_000, 1_000_020), gains=None) -> None:
+    """The reference on each family; ``gains`` (e.g. the tuned k, l, tau per order)."""
+    print(f"reference controller on each family, {len(seeds)} held-out seeds, 100 s"
+          + (f", gains {gains}" if gains else ", paper gains"))
     for order in (2, 1):
-        for fam in ("train", "noisy", "delayed", "uncertain-gain"):
-            div, err = _reference(fam, order, {}, seeds)
+        over = (gains or {}).get(order, {})
+        for fam in ROBUST:
+            div, err = _reference(fam, order, over, seeds)
             print(f"order {order}  {fam:15s} rms {err:8.3f}  diverged {div}/{len(seeds)}")
+
+
+def tuned_families() -> None:
+    import json
+    from pathlib import Path
+
+    cfg = json.loads((Path(__file__).parents[1] / "baselines/models/reference-tuned.json").read_text())
+    families(gains={int(o): {k: v[k] for k in ("k", "l", "tau")} for o, v in cfg["orders"].items()})
 
 
 if __name__ == "__main__":
     what = sys.argv[1:] or ["gain"]
     for w in what:
-        {"gain": gain_growth, "figure": figure, "margins": margins, "families": families}[w]()
+        {"gain": gain_growth, "figure": figure, "margins": margins, "families": families,
+         "tuned": tuned_families}[w]()

@@ -36,6 +36,9 @@ name           distribution
 ``delayed``    as ``train`` plus a communication delay of U{2, ..., 8} control steps
                and a packet loss probability U(0, 0.5) per message.
 ``uncertain-gain``  as ``train`` plus actuator gains g_i ~ U(0.5, 1.0), per follower.
+``hard``       every axis at once, each milder than in its own family: ``directed`` and
+               ``switching`` graphs, noise std U(2, 6), delay U{1, ..., 4} steps with loss
+               U(0, 0.3), gains U(0.6, 1.0).
 =============  ======================================================================
 
 The robustness families (``noisy``, ``delayed``, ``uncertain-gain``) draw their axis after
@@ -176,6 +179,9 @@ FAMILIES: dict[str, Family] = {
                       description="train + communication delay (2-8 steps) and loss (<= 50%)"),
     "uncertain-gain": Family("uncertain-gain", gain_range=(0.5, 1.0),
                              description="train + actuator gains g_i ~ U(0.5, 1.0)"),
+    "hard": Family("hard", directed=True, switching=3, noise_range=(2.0, 6.0),
+                   delay_steps=(1, 4), loss_range=(0.0, 0.3), gain_range=(0.6, 1.0),
+                   description="every axis at once, each milder than its own family"),
 }
 
 

@@ -395,3 +395,25 @@ def test_render_rgb_array(dim):
     assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
     assert img.std() > 0
     env.close()
+
+
+def test_state_carries_the_true_signals_now_also_after_a_reset_to_another_scenario():
+    """state() reuses the signals compute() evaluated; it must never show stale ones."""
+    from lfdo_env.envs.features import eval_channels
+
+    env = make_env(family="train")
+    env.reset(seed=0)
+    b, ft = env.batch, env.feats
+    n, d = b.n, b.dim
+    lo = (1 + n) * 2 * d  # x0, v0, x, v blocks come first (second order)
+
+    def truth():
+        return eval_channels(b, b.t)[0] * ft.obs_scale
+
+    for _ in range(3):
+        env.step({a: env.action_space(a).sample() for a in env.agents})
+    np.testing.assert_allclose(env.state()[lo:lo + b.C], truth(), rtol=1e-6, atol=1e-9)  # state() is float32
+    env.reset(seed=1)  # other signals, step 0 again
+    np.testing.assert_allclose(env.state()[lo:lo + b.C], truth(), rtol=1e-6, atol=1e-9)  # state() is float32
+    b.step()  # the batch moved without compute(): state() evaluates afresh
+    np.testing.assert_allclose(env.state()[lo:lo + b.C], truth(), rtol=1e-6, atol=1e-9)  # state() is float32

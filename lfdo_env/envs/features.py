@@ -501,18 +501,20 @@ class Features:
         self.terms = np.zeros((E, 3, n))
         self.div = np.zeros(E, dtype=np.bool_)
         self._u0 = np.zeros((E, batch.C))  # true signals now: u0, f0, f_i channels
+        self._u0_at = None  # step_idx at which _u0 was computed (None: stale)
         self.refresh()
 
     def refresh(self, e: int | None = None) -> None:
         """Re-read slot ``e``'s duration (all slots if None) after ``set_instance``."""
         b = self.batch
+        self._u0_at = None  # a new instance has other signals
         for k in range(b.E) if e is None else (e,):
             inst = b.instances[k]
             if inst is not None:
                 self.duration[k] = inst.scenario.duration
 
-    def compute(self) -> None:
-        """Fill ``obs``, ``rew``, ``terms`` and ``div`` at the batch's current state."""
+    def _true_signals(self) -> np.ndarray:
+        """(E, C) true signal channels at the batch's current times, into ``_u0``."""
         b = self.batch
         _eval_u0(b.sig, b.n_sin, b.n_step, b.step_idx, b.dt, b.dim, self._u0, False)
         d = b.dim
@@ -520,6 +522,13 @@ class Features:
             for k, s in enumerate(b.instances[e].signals):
                 if not isinstance(s, sg.Parametric):
                     self._u0[e, k * d:(k + 1) * d] += s(np.atleast_1d(b.step_idx[e] * b.dt), d)[0]
+        self._u0_at = b.step_idx.copy()
+        return self._u0
+
+    def compute(self) -> None:
+        """Fill ``obs``, ``rew``, ``terms`` and ``div`` at the batch's current state."""
+        b = self.batch
+        self._true_signals()
         args = (b.y, b.out, self._u0, b.step_idx, b.dt, self.duration, b.order, b.n, b.dim,
                 b.nbr_idx, b.nbr_w, b.b, self.obs_scale, self.w_pos, self.w_vel, self.w_u,
                 self.shared_reward, self.divergence_bound, self.obs, self.rew, self.terms,
@@ -567,7 +576,10 @@ class Features:
         parts.append(b.block("x").reshape(E, -1))
         if self.order == 2:
             parts.append(b.block("v").reshape(E, -1))
-        parts.append(eval_channels(b, b.t))
+        # the true signals compute() evaluated at this very time (the kernel's own sin,
+        # not NumPy's: equal to 1 ulp), else evaluated now
+        fresh = self._u0_at is not None and np.array_equal(self._u0_at, b.step_idx)
+        parts.append(self._u0 if fresh else self._true_signals())
         parts.append(b.out[:, self._rows[1:]].reshape(E, -1))
         st = np.concatenate(parts, axis=1) * s
         return np.concatenate([st, (b.t / self.duration)[:, None]], axis=1)

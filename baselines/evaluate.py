@@ -62,6 +62,11 @@ DEFAULT_POLICIES = CORE_POLICIES + (TUNED,) + tuple(SHIPPED)
 FIXED = ("paper", "paper-first-order")
 FAMILIES = ("heldout", "ood-large", "ood-fast")
 DEFAULT_SCENARIOS = FIXED + FAMILIES
+ROBUSTNESS = ("noisy", "delayed", "switching", "directed", "uncertain-gain", "hard")
+"""The robustness families (issue axes: measurement noise, delay and loss, switching and
+directed graphs, uncertain input gains, all at once), ``--suite robustness``."""
+SUITES = {"default": DEFAULT_SCENARIOS, "robustness": ("heldout",) + ROBUSTNESS,
+          "all": DEFAULT_SCENARIOS + ROBUSTNESS}
 MAX_SEEDS = 10**4
 """The most seeds per family: the length of ``HELDOUT_SEEDS`` and ``VALIDATION_SEEDS``."""
 COLUMNS = ("policy", "scenario", "seed", "train_seed", "order", "n_followers", "rms_error",
@@ -80,6 +85,9 @@ class Job:
     seed: int
     train_seed: int | None = None
     gains: tuple = field(default=(), compare=False)
+    overrides: tuple = field(default=(), compare=False)
+    """``((name, value), ...)`` scenario overrides on top of the scenario or family draw
+    (e.g. ``(("noise_std", 4.0),)``: the axis sweeps of examples/robustness_curves.py)."""
 
     @property
     def key(self) -> tuple:
@@ -332,7 +340,7 @@ def _episode(job: Job):
             return row
         env_kw = policy.env_options
     controller = job.policy if job.policy in CORE_POLICIES else "reference"
-    env = make_eval_env(job.scenario, controller=controller, **env_kw)
+    env = make_eval_env(job.scenario, controller=controller, **env_kw, **dict(job.overrides))
     if policy is not None and policy.obs_dim != env.observation_space(env.possible_agents[0]).shape[0]:
         row["status"] = "observation shape mismatch (model trained for another order/dim)"
         return row
@@ -1006,8 +1014,12 @@ def parse_args(argv=None):
                    help=f"policy names (default: all of {list(DEFAULT_POLICIES)})")
     p.add_argument("--model", action="append", default=[],
                    help="path of an SB3 model.zip trained by lfdo-train (repeatable)")
-    p.add_argument("--scenarios", nargs="+", default=list(DEFAULT_SCENARIOS),
+    p.add_argument("--scenarios", nargs="+", default=None,
                    help=f"scenarios and families (default: {list(DEFAULT_SCENARIOS)})")
+    p.add_argument("--suite", choices=sorted(SUITES), default=None,
+                   help="a named set of scenarios: default (" + ", ".join(DEFAULT_SCENARIOS)
+                        + "), robustness (heldout and " + ", ".join(ROBUSTNESS)
+                        + ") or all; --scenarios adds to it")
     p.add_argument("--n-seeds", type=int, default=5,
                    help=f"seeds per family (default 5, at most {MAX_SEEDS})")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
@@ -1025,7 +1037,11 @@ def parse_args(argv=None):
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="run the episodes on Ray: in-process without ADDRESS, else "
                         "ray.init(address=ADDRESS) (needs pip install .[sweep])")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.suite is None and args.scenarios is None:
+        args.suite = "default"
+    args.scenarios = list(dict.fromkeys(list(SUITES.get(args.suite, ())) + (args.scenarios or [])))
+    return args
 
 
 def check_out(path: str) -> Path:

@@ -1,0 +1,55 @@
+"""lfdo-eval on the robustness families (issue 8): --suite, the families as scenarios, and
+the per-episode overrides the axis sweeps use."""
+
+import numpy as np
+import pytest
+
+from lfdo_env.baselines import evaluate as ev
+from lfdo_env.envs.families import HELDOUT_SEEDS
+from lfdo_env.errors import ConfigError
+
+
+def test_suites_name_the_scenarios_and_scenarios_add_to_them():
+    assert ev.parse_args([]).scenarios == list(ev.DEFAULT_SCENARIOS)
+    rob = ev.parse_args(["--suite", "robustness"]).scenarios
+    assert rob == ["heldout", "noisy", "delayed", "switching", "directed", "uncertain-gain", "hard"]
+    assert ev.parse_args(["--suite", "robustness", "--scenarios", "paper"]).scenarios == rob + ["paper"]
+    assert ev.parse_args(["--scenarios", "noisy", "delayed"]).scenarios == ["noisy", "delayed"]
+    assert set(ev.parse_args(["--suite", "all"]).scenarios) == set(ev.DEFAULT_SCENARIOS) | set(ev.ROBUSTNESS)
+    with pytest.raises(SystemExit):
+        ev.parse_args(["--suite", "nope"])
+
+
+def test_every_robustness_family_is_a_known_scenario():
+    args = ev.parse_args(["--suite", "robustness", "--policies", "reference"])
+    ev.validate(args)  # raises on an unknown scenario
+    args = ev.parse_args(["--scenarios", "noisyy", "--policies", "reference"])
+    with pytest.raises(ConfigError, match="scenarios: unknown scenario 'noisyy'"):
+        ev.validate(args)
+
+
+@pytest.mark.parametrize("family", ev.ROBUSTNESS)
+def test_reference_episode_on_each_family_has_its_axes_and_stays_stable(family):
+    row = ev.run_episode(ev.Job("reference", family, 0))
+    assert row["status"] == "ok" and np.isfinite(row["rms_error"])
+    env = ev.make_eval_env(family)
+    env.reset(seed=HELDOUT_SEEDS[0])
+    sc = env.scenario
+    on = {"noisy": np.any(sc.noise_vec > 0),
+          "delayed": sc.delay > 0, "switching": sc.switching is not None,
+          "directed": sc.directed, "uncertain-gain": np.any(sc.input_gain_vec != 1.0),
+          "hard": sc.directed and sc.switching is not None and sc.delay > 0}[family]
+    assert on
+
+
+def test_overrides_turn_an_axis_up_on_a_family_draw():
+    base = ev.run_episode(ev.Job("reference", "heldout", 0))
+    noisy = ev.run_episode(ev.Job("reference", "heldout", 0, overrides=(("noise_std", 4.0),)))
+    late = ev.run_episode(ev.Job("reference", "heldout", 0, overrides=(("delay", 0.2),)))
+    assert noisy["rms_error"] > base["rms_error"] and late["rms_error"] > base["rms_error"]
+    again = ev.run_episode(ev.Job("reference", "heldout", 0, overrides=(("noise_std", 4.0),)))
+    assert again["rms_error"] == noisy["rms_error"]  # the noise is seeded by the episode
+    # the same draw as make_env with the override
+    env = ev.make_eval_env("heldout", noise_std=4.0)
+    env.reset(seed=HELDOUT_SEEDS[0])
+    assert env.scenario.noise_std == 4.0

@@ -19,6 +19,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -82,6 +83,30 @@ def _load_kernel(path: str):
     return mod
 
 
+PRE_AXES = "e318de9"
+"""The last commit before the robustness axes (issue 8): its kernel is the speed baseline."""
+
+
+def _pre_axes_kernel() -> str | None:
+    """The pre-axes kernel.py from git (``PRE_AXES``), written to a cache folder, or None
+    outside a git checkout (then pass ``--baseline``)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    dest = root / ".bench_cache" / PRE_AXES / "kernel.py"
+    if not dest.is_file():
+        try:
+            src = subprocess.run(["git", "-C", str(root), "show", f"{PRE_AXES}:lfdo_env/core/kernel.py"],
+                                 capture_output=True, text=True, check=True).stdout
+        except (OSError, subprocess.CalledProcessError):
+            print(f"[axes] no git history here: pass --baseline PATH to compare with the "
+                  f"pre-axes kernel ({PRE_AXES})")
+            return None
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        dest.write_text(src)
+    return str(dest)
+
+
 def bench_axes(num_envs: int = 256, n_steps: int = 400, repeat: int = 5,
                baseline: str | None = None) -> None:
     import lfdo_env as L
@@ -98,6 +123,8 @@ def bench_axes(num_envs: int = 256, n_steps: int = 400, repeat: int = 5,
                   ("noise + leak", dict(noise_std=0.1, gain_leak=0.05))]
     where = os.path.dirname(os.path.dirname(L.__file__))
     threads = kn.threads()
+    if baseline is None:
+        baseline = _pre_axes_kernel()
     old = _load_kernel(baseline) if baseline else None
     for label, axes in cases:
         s = sc.replace(**axes)

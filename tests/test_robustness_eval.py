@@ -53,3 +53,33 @@ def test_overrides_turn_an_axis_up_on_a_family_draw():
     env = ev.make_eval_env("heldout", noise_std=4.0)
     env.reset(seed=HELDOUT_SEEDS[0])
     assert env.scenario.noise_std == 4.0
+
+
+@pytest.mark.parametrize("family", ev.ROBUSTNESS)
+def test_every_env_view_takes_the_robustness_families(family):
+    import gymnasium as gym
+
+    import lfdo_env as L
+
+    venv = L.make_vec_env(num_envs=3, family=family, seed=0)
+    venv.reset()
+    obs, rew, done, infos = venv.step(np.zeros((venv.num_envs, 1), np.float32))
+    assert np.isfinite(obs).all() and np.isfinite(rew).all()
+    genv = gym.make("lfdo_env/LeaderFollower-v0", family=family)
+    genv.reset(seed=0)
+    genv.step(genv.action_space.sample())
+    if family in ("noisy", "hard"):  # the axes reach the observation: seeded noise
+        a, b = L.make_env(family=family), L.make_env(family=family)
+        oa, _ = a.reset(seed=5)
+        ob, _ = b.reset(seed=5)
+        np.testing.assert_array_equal(oa["follower_1"], ob["follower_1"])
+
+
+def test_torchrl_env_takes_the_robustness_families():
+    pytest.importorskip("torchrl")
+    import lfdo_env as L
+
+    for family in ev.ROBUSTNESS:
+        env = L.make_torchrl_env(num_envs=4, family=family, seed=0)
+        td = env.rollout(3, break_when_any_done=False)
+        assert td["next", "followers", "reward"].isfinite().all()

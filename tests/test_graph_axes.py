@@ -471,3 +471,39 @@ def test_directed_reachability_matches_a_matrix_closure():
             accepted += 1
             assert np.all(L.make_graph(a, leader_links=links, directed=True).eigenvalues.real > 0)
     assert refused > 20 and accepted > 20
+
+
+def test_a_switch_keeps_what_each_receiver_last_heard_from_the_neighbours_it_still_hears():
+    """Delayed/lossy messages are held per neighbour slot; a switch re-lists the slots, so
+    the held values must move with their sender (a new link starts with nothing heard)."""
+    import lfdo_env as L
+    from lfdo_env.core.system import Batch, instantiate
+
+    sc = L.get_scenario("paper", switching=["star"], switching_dwell=0.05,
+                        switching_mode="cycle", packet_loss=0.5, duration=1.0)
+    b = Batch([instantiate(sc, np.random.default_rng(0))])
+    before_idx, before_w = b.nbr_idx[0].copy(), b.nbr_w[0].copy()
+    heard = {}
+    for i in range(b.n):
+        for q in range(before_idx.shape[1]):
+            if before_w[i, q] != 0.0:
+                j = int(before_idx[i, q])
+                heard[i, j] = 1000.0 * i + j + 1
+                b.rx[0, i, q] = heard[i, j]
+    b.step_idx[0] += 1  # the next dwell: the other graph
+    b._sync_graphs()
+    idx, w = b.nbr_idx[0], b.nbr_w[0]
+    assert not np.array_equal(idx, before_idx)
+    kept = new = 0
+    for i in range(b.n):
+        for q in range(idx.shape[1]):
+            if w[i, q] == 0.0:
+                continue
+            j = int(idx[i, q])
+            if (i, j) in heard:
+                kept += 1
+                assert np.all(b.rx[0, i, q] == heard[i, j])
+            else:
+                new += 1
+                assert np.all(b.rx[0, i, q] == 0.0)
+    assert kept and new

@@ -379,10 +379,13 @@ class Batch:
             return
         es, g = es[moved], g[moved]
         k = sw["w"].shape[3]
+        old_idx, old_w = self.nbr_idx[es], self.nbr_w[es]
         self.nbr_idx[es, :, :k] = sw["idx"][es, g]
         self.nbr_w[es, :, :k] = sw["w"][es, g]
         self.nbr_idx[es, :, k:] = 0
         self.nbr_w[es, :, k:] = 0.0
+        if self.rx[es].any():  # delayed / lossy communication: received values per link
+            self._remap_received(es, old_idx, old_w)
         b_old = self.b[es]
         self.b[es] = sw["b"][es, g]
         sw["cur"][es] = g
@@ -390,6 +393,16 @@ class Batch:
         x0 = self.y[es, self.slices["x0"]]  # (M, D)
         shift = (b_old - self.b[es])[:, :, None] * x0[:, None, :]  # (M, N, D)
         self.y[es, z] += shift.reshape(len(es), -1)
+
+    def _remap_received(self, es, old_idx, old_w) -> None:
+        """After a switch, each receiver keeps what it last received from a neighbour it
+        still hears (``rx`` is kept per neighbour *slot*, and the slots of the new graph
+        list other neighbours); a link the new graph adds starts with nothing received
+        (zeros, as at reset) until its first message arrives."""
+        new_idx, new_w = self.nbr_idx[es], self.nbr_w[es]
+        same = ((old_idx[:, :, :, None] == new_idx[:, :, None, :])
+                & (old_w[:, :, :, None] != 0.0) & (new_w[:, :, None, :] != 0.0))  # (M, N, q, q')
+        self.rx[es] = np.einsum("miqp,miqcd->mipcd", same.astype(float), self.rx[es])
 
     # -- stepping --------------------------------------------------------------------
     def _fill_extra(self, at_start_only: bool = False) -> None:

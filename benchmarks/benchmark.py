@@ -7,9 +7,9 @@ are shared and noisy, so read ratios, not absolute numbers.
                                               # torchrl, axes)
 
 ``axes`` prints the follower-steps/s of the batched core with every robustness axis off
-(and, where the installed lfdo_env has them, with each axis on). It uses only APIs that
-predate the axes, so the same file run with an interpreter whose lfdo_env is the pre-axes
-code measures the baseline: alternate the two, several times (noisy machines).
+and with each axis on, and times the pre-axes kernel (commit ``PRE_AXES``, read from git;
+``--baseline PATH`` for another file) on the same batch in the same process, interleaved:
+the printed ``this / baseline`` is the axes' cost with every axis off (target >= 0.95).
 """
 
 from __future__ import annotations
@@ -379,9 +379,10 @@ def bench_torchrl(num_envs: int = 1024, steps: int = 200, episode: int = 100,
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("parts", nargs="*",
-                        default=["cold", "core", "theory", "env", "ppo", "torchrl"])
+                        default=["cold", "core", "axes", "theory", "env", "ppo", "torchrl"])
     parser.add_argument("--baseline", default=None,
-                        help="axes: a pre-axes kernel.py to time in the same process")
+                        help="axes: a pre-axes kernel.py to time in the same process "
+                             "(default: the kernel of commit PRE_AXES, from git)")
     args = parser.parse_args()
     if "cold" in args.parts:
         bench_cold()

@@ -161,7 +161,7 @@ def bench_axes(num_envs: int = 256, n_steps: int = 400, repeat: int = 5,
                      f"{rates['baseline', 'threaded']:.3f} M; this / baseline = serial "
                      f"{rates['this', 'serial'] / rates['baseline', 'serial']:.3f}, threaded "
                      f"{rates['this', 'threaded'] / rates['baseline', 'threaded']:.3f} "
-                     "(best of interleaved repeats, one process)")
+                     "(target >= 0.95 axes-off; best of interleaved repeats, one process)")
         print(line)
 
 

@@ -28,7 +28,8 @@ def _installed(module: str) -> bool:
 
 def test_the_readme_has_its_snippets():
     names = [n for n, _, _ in snippets()]
-    assert names == ["quickstart", "sb3", "load_policy", "supersuit", "rllib", "torchrl", "tianshou", "skrl"]
+    assert names == ["quickstart", "robustness", "sb3", "load_policy", "supersuit", "rllib", "torchrl",
+                     "tianshou", "skrl"]
 
 
 @pytest.mark.parametrize("name, needs, code", snippets(), ids=[s[0] for s in snippets()])

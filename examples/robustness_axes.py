@@ -5,6 +5,8 @@ remedy's figure, and the paper controller's noise / delay / gain margins.
     python examples/robustness_axes.py figure    # docs/img/adaptive_gain_noise.png
     python examples/robustness_axes.py margins   # reference controller on train + each axis
     python examples/robustness_axes.py families  # reference on train / noisy / delayed / ...
+    python examples/robustness_axes.py tuned     # the same at the tuned gains
+    python examples/robustness_axes.py switched-gain  # rising k on switching digraphs
 """
 
 from __future__ import annotations
@@ -112,6 +114,23 @@ def families(seeds=range(1_000_000, 1_000_020), gains=None) -> None:
             print(f"order {order}  {fam:15s} rms {err:8.3f}  diverged {div}/{len(seeds)}")
 
 
+def switched_gain(seeds=range(1_000_000, 1_000_010)) -> None:
+    """The reference at rising k on directed graphs that switch (the hard family's graphs,
+    no other axis). At the tuned gains directed graphs alone (family ``directed``) and
+    undirected switching (``switching``) never diverged; together they do."""
+    from lfdo_env.envs.families import FAMILIES, Family
+
+    FAMILIES["_directed-switching"] = Family("_directed-switching", directed=True, switching=3)
+    try:
+        print(f"reference on directed + switching graphs, {len(seeds)} held-out seeds, 100 s; "
+              "l = 8, tau = 10 (the tuned ones)")
+        for k in (0.5, 2.0, 5.0, 10.0, 19.03):
+            div, err = _reference("_directed-switching", 2, {"k": k, "l": 8.0, "tau": 10.0}, seeds)
+            print(f"k {k:6.2f}: rms {err:8.3f}  diverged {div}/{len(seeds)}")
+    finally:
+        del FAMILIES["_directed-switching"]
+
+
 def tuned_families() -> None:
     import json
     from pathlib import Path
@@ -124,4 +143,4 @@ if __name__ == "__main__":
     what = sys.argv[1:] or ["gain"]
     for w in what:
         {"gain": gain_growth, "figure": figure, "margins": margins, "families": families,
-         "tuned": tuned_families}[w]()
+         "tuned": tuned_families, "switched-gain": switched_gain}[w]()

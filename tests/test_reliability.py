@@ -322,9 +322,13 @@ def test_a_failing_episode_becomes_a_row_and_the_others_are_kept(tmp_path):
 
 def test_an_interrupted_evaluation_keeps_its_rows_and_resume_finishes(tmp_path):
     out = tmp_path / "res"
+    # enough episodes that the run is still going when SIGINT arrives (an episode takes
+    # tens of ms: with 10 seeds the whole run once finished before the signal)
+    n_seeds = 40
+    total = 2 * (1 + n_seeds)
     cmd = [EVAL, "--policies", "reference", "consensus", "--scenarios", "paper-first-order",
-           "heldout", "--n-seeds", "10", "--workers", "1", "--no-progress", "--no-figure",
-           "--out", out]
+           "heldout", "--n-seeds", str(n_seeds), "--workers", "1", "--no-progress",
+           "--no-figure", "--no-pareto", "--out", out]
     proc = subprocess.Popen([sys.executable, "-m"] + [str(c) for c in cmd], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     results = out / "results.csv"
@@ -333,13 +337,13 @@ def test_an_interrupted_evaluation_keeps_its_rows_and_resume_finishes(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err[-2000:]
     kept = list(csv.DictReader(open(results)))
-    assert 2 <= len(kept) < 22 and all(r["status"] == "ok" for r in kept)
+    assert 2 <= len(kept) < total and all(r["status"] == "ok" for r in kept)
     res = run_module(cmd + ["--resume"], tmp_path)
     assert res.returncode == 0, res.stderr[-2000:]
-    assert f"resuming: {len(kept)} of 22 episodes" in res.stdout
-    assert f"{22 - len(kept)} episodes in" in res.stdout
+    assert f"resuming: {len(kept)} of {total} episodes" in res.stdout
+    assert f"{total - len(kept)} episodes in" in res.stdout
     final = list(csv.DictReader(open(results)))
-    assert len(final) == 22
+    assert len(final) == total
     key = lambda r: (r["policy"], r["scenario"], r["seed"])  # noqa: E731
     by_key = {key(r): r for r in final}
     assert all(by_key[key(r)] == r for r in kept)  # the kept rows, unchanged

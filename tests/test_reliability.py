@@ -329,8 +329,11 @@ def test_an_interrupted_evaluation_keeps_its_rows_and_resume_finishes(tmp_path):
     cmd = [EVAL, "--policies", "reference", "consensus", "--scenarios", "paper-first-order",
            "heldout", "--n-seeds", str(n_seeds), "--workers", "1", "--no-progress",
            "--no-figure", "--no-pareto", "--out", out]
+    # Ctrl-C's default action in the child even where this test runs as a background job
+    # (a non-interactive shell starts those with SIGINT ignored, and children inherit it)
     proc = subprocess.Popen([sys.executable, "-m"] + [str(c) for c in cmd], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     results = out / "results.csv"
     assert _wait_for(lambda: results.is_file() and len(results.read_text().splitlines()) >= 3)
     proc.send_signal(signal.SIGINT)

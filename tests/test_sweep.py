@@ -247,7 +247,10 @@ def test_an_interrupted_sweep_resumes_only_the_missing_trials(tmp_path):
     out = tmp_path / "r"
     proc = subprocess.Popen([sys.executable, "-m", "lfdo_env.baselines.sweep", "--smoke",
                              "--max-concurrent", "1", "--out", str(out)], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            # Ctrl-C's default action even when the tests run as a
+                            # background job (started with SIGINT ignored)
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     csv_path = out / "trials.csv"
     deadline = time.monotonic() + 300
     while not (csv_path.is_file() and len(read_csv(csv_path)) >= 1):

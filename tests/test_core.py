@@ -13,6 +13,8 @@ from lfdo_env.core.system import Batch, instantiate
 from lfdo_env.theory import (first_order_bound, lyapunov, q_matrices, rate_bounds, second_order_bounds,
                              u0_error_bound)
 
+import kernel_calls  # tests/kernel_calls.py
+
 C = np.array([0.1, 0.2, 0.3, 0.4, 0.5])  # the paper's f_i = c_i t
 
 
@@ -329,7 +331,7 @@ def _rhs(y, sv, graph, b, n, d, order):
     dy = np.zeros_like(y)
     u = np.zeros((n, d))
     ur = np.zeros((n, d))
-    kn.rhs(y, sv, order, n, d, idx, w, b, np.ones(n), cfg, np.zeros((n, d)), dy, u, ur)
+    kernel_calls.rhs(y, sv, order, n, d, idx, w, b, np.ones(n), cfg, np.zeros((n, d)), dy, u, ur)
     return dy, u, ur
 
 
@@ -603,8 +605,8 @@ def test_implicit_observer_step_solves_the_set_valued_inclusion():
         dd = rng.uniform(0, 2, size=n)
         x = uh.copy()
         r = np.zeros(n)
-        ok = kn._active_set_solve(uh, dd, u0n, n, idx, w, b, h, x, r, np.zeros((n, n)), np.zeros(n),
-                                  np.zeros(n), np.zeros(n))
+        ok = kernel_calls.active_set_solve(uh, dd, u0n, n, idx, w, b, h, x, r, np.zeros((n, n)),
+                                            np.zeros(n), np.zeros(n), np.zeros(n))
         if not ok:
             continue
         solved += 1
@@ -628,8 +630,9 @@ def _u0_step(g, uh, dd, u0_now, u0_next, h, force):
     y0[sl["d"]] = dd
     y1 = y0.copy()
     z = [np.zeros(n) for _ in range(7)]
-    kn._implicit_u0_step(y0, y1, np.array([u0_now]), np.array([u0_next]), n, 1, idx, w,
-                         g.leader_links.copy(), np.ones(n), h, np.zeros((n, n)), *z, force)
+    kernel_calls.implicit_u0_step(y0, y1, np.array([u0_now]), np.array([u0_next]), n, 1, idx,
+                                  w, g.leader_links.copy(), np.ones(n), h, np.zeros((n, n)), *z,
+                                  force)
     return y1[sl["uh"]], y1[sl["d"]]
 
 

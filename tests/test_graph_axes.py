@@ -15,6 +15,8 @@ from lfdo_env.core.system import Batch, instantiate
 from lfdo_env.envs.families import get_family
 from lfdo_env.errors import ConfigError, GraphError
 
+import kernel_calls  # tests/kernel_calls.py
+
 
 # -- directed graphs -------------------------------------------------------------------
 def test_asymmetric_adjacency_without_directed_still_raises():
@@ -146,8 +148,9 @@ def _u0_step(g, uh, dd, u0_now, u0_next, h, force):
     y0[sl["d"]] = dd
     y1 = y0.copy()
     z = [np.zeros(n) for _ in range(7)]
-    kn._implicit_u0_step(y0, y1, np.array([u0_now]), np.array([u0_next]), n, 1, idx, w,
-                         g.leader_links.copy(), np.ones(n), h, np.zeros((n, n)), *z, force)
+    kernel_calls.implicit_u0_step(y0, y1, np.array([u0_now]), np.array([u0_next]), n, 1, idx,
+                                  w, g.leader_links.copy(), np.ones(n), h, np.zeros((n, n)), *z,
+                                  force)
     return y1[sl["uh"]]
 
 

@@ -4,6 +4,7 @@ Both run in a fresh interpreter, as a user's program would: the numba decisions 
 ``lfdo_env.core._jit`` are taken once per process, at import.
 """
 
+import json
 import os
 import shutil
 import stat
@@ -193,3 +194,51 @@ def test_first_use_says_it_compiles_once_and_a_cached_start_is_silent(tmp_path):
     assert said == ["lfdo_env: compiling the simulation kernels with numba (first use after "
                     "installing or upgrading; a few seconds, cached for later runs)"]
     assert "compiling" not in runs[1].stderr
+
+
+OPT_PROBE = """
+import json
+import numba
+from numba.core import config, event
+
+seen = []
+
+
+class Probe(event.Listener):
+    def on_start(self, e):
+        d = e.data.get("dispatcher")
+        seen.append((getattr(d, "__module__", "") or "", int(config.OPT)))
+
+    def on_end(self, e):
+        pass
+
+
+event.register("numba:compile", Probe())
+before = int(config.OPT)
+import lfdo_env as L
+from lfdo_env.core import _jit
+env = L.make_env("paper", duration=0.1)
+env.reset(seed=0)
+env.step({a: env.action_space(a).sample() for a in env.agents})
+theirs = numba.njit(lambda x: x + 1)
+theirs(1)
+print(json.dumps({"before": before, "after": int(config.OPT), "level": _jit.OPT_LEVEL,
+                  "seen": seen}))
+"""
+
+
+def test_kernels_compile_at_their_opt_level_and_leave_numbas_setting_alone(tmp_path):
+    """Our kernels compile at _jit.OPT_LEVEL; numba's process-wide OPT is restored after
+    them, and a user's function compiled afterwards sees numba's own level."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("NUMBA_DISABLE_JIT", None)
+    env.pop("NUMBA_OPT", None)
+    res = subprocess.run([sys.executable, "-c", OPT_PROBE], env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    ours = [lvl for mod, lvl in out["seen"] if mod.startswith("lfdo_env.")]
+    theirs = [lvl for mod, lvl in out["seen"] if mod == "__main__"]
+    assert len(ours) >= 5 and set(ours) == {out["level"]}, out["seen"]
+    assert out["level"] < out["before"] == 3
+    assert theirs == [out["before"]] and out["after"] == out["before"]

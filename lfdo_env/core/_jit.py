@@ -10,6 +10,16 @@ here, taken once, before the first kernel is compiled:
   ``RuntimeError: cannot cache function ...`` at decoration time, i.e. ``import lfdo_env``
   would die. :func:`jit` then compiles without a cache (every process pays the compile
   time) and says so in one :class:`CacheWarning`.
+* **Compile time.** A kernel called only from other kernels is compiled with
+  ``wrapper=False`` (numba's ``no_cpython_wrapper`` / ``no_cfunc_wrapper``): no code to
+  unbox its arguments from Python, which for the batch bundle is a 27-field tuple. And
+  lfdo_env's kernels are optimised by LLVM at level :data:`OPT_LEVEL` (1) instead of
+  numba's default 3: on these kernels level 3 costs about 1.4 s more of a cold start (8.0
+  vs 6.6 s measured) and buys nothing measurable (``benchmarks/benchmark.py core env``:
+  one env 24.9 vs 25.0 ms for the paper's 100 s, the batch and the ParallelEnv within
+  their run-to-run noise). The level is numba's process-wide ``config.OPT``, set only
+  while numba compiles one of our kernels, under numba's compiler lock (which every
+  compilation holds, so no other function sees it), and restored after.
 * **Threading layer.** Large batches run on numba's threads (``parallel=True``). Numba
   prefers GNU OpenMP on Linux, and a process that has used GNU OpenMP cannot ``fork``: the
   child is killed ("fork() called from a process already using GNU OpenMP") and a fork
@@ -46,24 +56,57 @@ THREADING_LAYER = _select_threading_layer()
 """The layer requested from numba at import ("forksafe" unless the user chose one)."""
 
 
+OPT_LEVEL = 1
+"""LLVM optimisation level of lfdo_env's kernels (numba's default is 3; see above)."""
+
+
+def _at_opt_level(disp):
+    """Make ``disp`` compile at :data:`OPT_LEVEL`: its ``compile`` (what numba calls for a
+    new signature, from Python or from a calling kernel's type inference; a cache hit
+    loads without compiling) sets ``config.OPT`` under the compiler lock, and restores it."""
+    from numba.core.compiler_lock import global_compiler_lock
+
+    compile_ = getattr(disp, "compile", None)
+    if compile_ is None:  # NUMBA_DISABLE_JIT: numba returned the Python function
+        return disp
+    level = type(_config.OPT)(OPT_LEVEL)
+
+    def compile(sig):
+        with global_compiler_lock:
+            old = _config.OPT
+            _config.OPT = level
+            try:
+                return compile_(sig)
+            finally:
+                _config.OPT = old
+
+    disp.compile = compile
+    return disp
+
+
 def cache_enabled() -> bool | None:
     """Whether kernels are cached (``None`` before the first kernel was decorated)."""
     return _cache_ok
 
 
-def jit(**kwargs):
-    """``numba.njit(cache=True, **kwargs)``, or without ``cache`` where numba cannot cache.
+def jit(wrapper: bool = True, **kwargs):
+    """``numba.njit(cache=True, **kwargs)``, or without ``cache`` where numba cannot cache;
+    compiled at :data:`OPT_LEVEL`. ``wrapper=False``: the kernel is only called from
+    other kernels (it cannot be called from Python; see the module doc).
 
     The first decorated kernel decides for the process: if numba finds no writable cache
     location for it, that kernel and every later one compile uncached, with one
     :class:`CacheWarning`. A later kernel that fails on its own (another directory) falls
     back the same way.
     """
+    if not wrapper:
+        kwargs.update(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+
     def decorate(fn):
         global _cache_ok
         if _cache_ok is not False:
             try:
-                out = numba.njit(cache=True, **kwargs)(fn)
+                out = _at_opt_level(numba.njit(cache=True, **kwargs)(fn))
                 _cache_ok = True
                 return out
             except RuntimeError as exc:
@@ -75,7 +118,7 @@ def jit(**kwargs):
                     "compiling without a cache, so every new process compiles them again "
                     "(about 10 s). Set NUMBA_CACHE_DIR to a writable directory to cache "
                     "them.", CacheWarning, stacklevel=2)
-        return numba.njit(**kwargs)(fn)
+        return _at_opt_level(numba.njit(**kwargs)(fn))
 
     return decorate
 

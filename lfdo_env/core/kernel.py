@@ -225,7 +225,7 @@ def rand_normal(seed, step, i, ch, j, a):
     return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
 
 
-@jit()
+@jit(wrapper=False)
 def fill_noise(seed, step, n, dim, nbr_idx, nbr_w, cfg, nz):
     """The measurement noise of control step ``step`` of one environment into ``nz``
     (N, N_NZ, D): n_k, drawn once per step, follower, channel (and neighbour, for the
@@ -266,7 +266,7 @@ def comm_cfg(cfg):
     return cfg[CFG_DELAY] > 0.0 or cfg[CFG_LOSS] > 0.0
 
 
-@jit()
+@jit(wrapper=False)
 def exchange(y, k, order, n, dim, nbr_idx, nbr_w, b, cfg, nz, noisy, seed, msg, rx):
     """Communication at the boundary t_k of control step ``k`` of one environment.
 
@@ -334,7 +334,7 @@ def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi):
         out[c] = s
 
 
-@jit()
+@jit(wrapper=False)
 def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
     """Time derivative of the packed state of one environment.
 
@@ -466,7 +466,7 @@ def rhs(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref):
             dy[od + p] = tau[i] * abs(r)
 
 
-@jit()
+@jit(wrapper=False)
 def rhs_ax(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, uref, gain, nz,
            rx, noisy, comm):
     """Time derivative of the packed state of one environment.
@@ -640,7 +640,7 @@ def rhs_ax(y, sv, order, n, dim, nbr_idx, nbr_w, b, tau, cfg, offset, dy, u, ure
                 dy[od + p] = tau[i] * abs(r)
 
 
-@jit()
+@jit(wrapper=False)
 def _active_set_solve_u(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec, active, sigma):
     """Exact solution of one axis's implicit u0-observer step by an active-set method.
     ``u0v`` (N,): the leader input each follower hears at the step's end (one value for
@@ -748,7 +748,7 @@ def _active_set_solve_u(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, ve
     return False
 
 
-@jit()
+@jit(wrapper=False)
 def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec, active, sigma):
     """Exact solution of one axis's implicit u0-observer step by an active-set method.
 
@@ -851,7 +851,7 @@ def _active_set_solve(uh, dd, u0n, n, nbr_idx, nbr_w, b, h, x, r_plus, mat, vec,
     return False
 
 
-@jit()
+@jit(wrapper=False)
 def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, mat, cur,
                       r_plus, vec, uh, dd, sigma, active, force_fallback):
     """Backward-Euler step of the u0 observer with the set-valued sign (Filippov).
@@ -923,7 +923,7 @@ def _implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h
             y1[od + p] = dd[i] + h * tau[i] * abs(r_plus[i])
 
 
-@jit()
+@jit(wrapper=False)
 def _implicit_u0_step_ax(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau, h, mat, cur,
                          r_plus, vec, uh, dd, sigma, active, force_fallback, u0v, nz, noisy,
                          rx, comm, dead, leak):
@@ -1034,7 +1034,7 @@ def _implicit_u0_step_ax(y0, y1, u0_now, sv_next, n, dim, nbr_idx, nbr_w, b, tau
                 y1[od + p] = dd[i] + h * tau[i] * abs(r_plus[i])
 
 
-@jit()
+@jit(wrapper=False)
 def _rk4_stage_state(y, k, c, out, n, dim, y_u, hold_u0):
     """out = y + c * k; with ``hold_u0`` the u0-observer rows are copied from ``y_u``."""
     for s in range(y.shape[0]):
@@ -1046,7 +1046,7 @@ def _rk4_stage_state(y, k, c, out, n, dim, y_u, hold_u0):
             out[s] = y_u[s]
 
 
-@jit()
+@jit(wrapper=False)
 def _advance_one(s_, e):
     """One control step of environment ``e`` of the bundle ``s_``; see :func:`advance`.
 
@@ -1168,7 +1168,7 @@ def _advance_one(s_, e):
     write_outputs(y, order, n, dim, b, cfg, u, uref, out)
 
 
-@jit()
+@jit(wrapper=False)
 def write_outputs(y, order, n, dim, b, cfg, u, uref, out):
     """Fill ``out`` (N_OUT, N, D) with inputs and the estimates the controller uses."""
     D = dim
@@ -1207,7 +1207,7 @@ def write_outputs(y, order, n, dim, b, cfg, u, uref, out):
                 out[OUT_V, i, a] = vh if obs else 0.0
 
 
-@jit()
+@jit(wrapper=False)
 def _advance_one_ax(s_, e):
     """One control step of environment ``e`` of the bundle ``s_``; see :func:`advance`.
 
@@ -1347,7 +1347,7 @@ def _advance_one_ax(s_, e):
     write_outputs_ax(y, order, n, dim, b, cfg, u, uref, out, nz, noisy)
 
 
-@jit()
+@jit(wrapper=False)
 def step_axes(s_, e, k, noisy, comm):
     """Environment ``e`` at the start of control step ``k``: its noise sample n_k and the
     messages that arrive then (:func:`fill_noise`, :func:`exchange`); nothing when off."""
@@ -1359,7 +1359,7 @@ def step_axes(s_, e, k, noisy, comm):
                  s_.cfg[e], s_.nz[e], noisy, s_.noise_seed[e], s_.msg[e], s_.rx[e])
 
 
-@jit()
+@jit(wrapper=False)
 def write_outputs_ax(y, order, n, dim, b, cfg, u, uref, out, nz, noisy):
     """Fill ``out`` (N_OUT, N, D) with inputs and the estimates the controller uses (from
     the noisy measurements of x_i, x_0 when ``noisy``)."""

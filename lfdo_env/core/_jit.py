@@ -10,9 +10,17 @@ here, taken once, before the first kernel is compiled:
   ``RuntimeError: cannot cache function ...`` at decoration time, i.e. ``import lfdo_env``
   would die. :func:`jit` then compiles without a cache (every process pays the compile
   time) and says so in one :class:`CacheWarning`.
-* **Compile time.** A kernel called only from other kernels is compiled with
-  ``wrapper=False`` (numba's ``no_cpython_wrapper`` / ``no_cfunc_wrapper``): no code to
-  unbox its arguments from Python, which for the batch bundle is a 27-field tuple. And
+* **Inner kernels** (``jit(wrapper=False)``), called only from other kernels, allocate
+  nothing (their caller owns every array) and are compiled without numba's CPython
+  wrapper (``no_cpython_wrapper`` / ``no_cfunc_wrapper``: no code to unbox arguments
+  from Python, for the batch bundle a 27-field tuple) and without reference counting
+  (``_nrt=False``). The latter is a speed fix: with it, every call of, e.g., the implicit
+  u0-observer step increfs and decrefs each array argument, all of them views sharing
+  one atomic counter, some 200 atomic operations per environment and control step; the
+  serial batch of 1024 paper envs took 3.7 ms per step with them and 1.5 ms without
+  (1.6 ms with one numba thread in the parallel path, whose views carry no counter).
+  Results are bitwise the same (tests/test_axes.py's digests).
+* **Compile time.** Inner kernels need no wrapper code (above). And
   lfdo_env's kernels are optimised by LLVM at level :data:`OPT_LEVEL` (1) instead of
   numba's default 3: on these kernels level 3 costs about 1.4 s more of a cold start (8.0
   vs 6.6 s measured) and buys nothing measurable (``benchmarks/benchmark.py core env``:
@@ -91,8 +99,9 @@ def cache_enabled() -> bool | None:
 
 def jit(wrapper: bool = True, **kwargs):
     """``numba.njit(cache=True, **kwargs)``, or without ``cache`` where numba cannot cache;
-    compiled at :data:`OPT_LEVEL`. ``wrapper=False``: the kernel is only called from
-    other kernels (it cannot be called from Python; see the module doc).
+    compiled at :data:`OPT_LEVEL`. ``wrapper=False``: an inner kernel, only called from
+    other kernels (it cannot be called from Python) and allocating nothing (no reference
+    counting); see the module doc.
 
     The first decorated kernel decides for the process: if numba finds no writable cache
     location for it, that kernel and every later one compile uncached, with one
@@ -100,7 +109,7 @@ def jit(wrapper: bool = True, **kwargs):
     back the same way.
     """
     if not wrapper:
-        kwargs.update(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+        kwargs.update(no_cpython_wrapper=True, no_cfunc_wrapper=True, _nrt=False)
 
     def decorate(fn):
         global _cache_ok

@@ -315,7 +315,7 @@ def exchange(y, k, order, n, dim, nbr_idx, nbr_w, b, cfg, nz, noisy, seed, msg, 
                     rx[i, q, c, a] = msg[src, j, c, a]
 
 
-@jit()
+@jit(wrapper=False)
 def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi):
     """Evaluate the signal channels ``[0, c_hi)`` of one environment at time ``t`` into
     ``out``. (``c_hi`` is always passed: one compiled specialisation serves every call.)"""

@@ -33,8 +33,9 @@ def _best(fn, repeat=3):
     return best
 
 
-def bench_core(num_envs: int = 1024) -> None:
+def bench_core(sizes=(64, 1024)) -> None:
     import lfdo_env as L
+    from lfdo_env.core import kernel as kn
     from lfdo_env.core.system import Batch, instantiate
 
     L.simulate("paper", duration=1.0)  # compile
@@ -42,31 +43,33 @@ def bench_core(num_envs: int = 1024) -> None:
     print(f"[core] one env, paper scenario 100 s (2000 control steps): {wall * 1e3:.1f} ms "
           f"(target <= 100 ms: {0.1 / wall:.1f}x headroom)")
     sc = L.get_scenario("paper")
-    batch = Batch([instantiate(sc)] * num_envs)
-    batch.step()
-    n_steps = sc.n_steps
-
-    def roll():
-        for e in range(num_envs):
-            batch.reset_state(e)
-        for _ in range(n_steps):
-            batch.step()
-
-    from lfdo_env.core import kernel as kn
-
     threads = kn.threads()
-    rates = {}
-    for label, n in (("threaded", threads), ("serial", 1), ("threaded", threads)):
-        kn.set_threads(n)
-        batch.step()  # warm (compiles the path)
-        rate = num_envs * sc.n * n_steps / _best(roll, repeat=2)
-        rates[label] = max(rate, rates.get(label, 0.0))
-    kn.set_threads(threads)
-    rate, serial = rates["threaded"], rates["serial"]
-    print(f"[core] batch of {num_envs} envs x 5 followers, whole 100 s episodes: "
-          f"{rate / 1e6:.2f} M follower-steps/s on {threads} threads ({kn.threads()} usable "
-          f"CPUs, {'numba ' + _layer()} layer; target >= 5 M: ratio {rate / 5e6:.2f}); serial "
-          f"{serial / 1e6:.2f} M; threaded / serial = {rate / serial:.2f} (must be >= 1)")
+    for num_envs in sizes:
+        batch = Batch([instantiate(sc)] * num_envs)
+        batch.step()
+        n_steps = sc.n_steps if num_envs >= 256 else sc.n_steps // 2
+
+        def roll():
+            for e in range(num_envs):
+                batch.reset_state(e)
+            for _ in range(n_steps):
+                batch.step()
+
+        rates = {}
+        for label, n in (("batch", threads), ("serial", 1), ("batch", threads)):
+            kn.set_threads(n)
+            batch.step()  # warm (compiles the path)
+            rate = num_envs * sc.n * n_steps / _best(roll, repeat=2)
+            rates[label] = max(rate, rates.get(label, 0.0))
+        kn.set_threads(threads)
+        rate, serial = rates["batch"], rates["serial"]
+        how = (f"on {threads} threads" if kn.threaded_batch(num_envs, sc.n)
+               else f"serially (below PARALLEL_MIN_WORK = {kn.PARALLEL_MIN_WORK} follower slots)")
+        target = "; target >= 5 M: ratio {:.2f}".format(rate / 5e6) if num_envs >= 1024 else ""
+        print(f"[core] batch of {num_envs} envs x 5 followers, whole episodes: "
+              f"{rate / 1e6:.2f} M follower-steps/s, run {how} ({kn.usable_cpus()} usable "
+              f"CPUs, {'numba ' + _layer()} layer{target}); serial {serial / 1e6:.2f} M; "
+              f"batch path / serial = {rate / serial:.2f} (must be >= 1, up to noise)")
 
 
 def _load_kernel(path: str):
@@ -81,6 +84,26 @@ def _load_kernel(path: str):
     sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)
     return mod
+
+
+def _with_todays_flags(path: str) -> str:
+    """A copy of the kernel file ``path`` whose kernels that today's kernel compiles as
+    inner kernels (``@jit(wrapper=False)``: no Python wrapper, no reference counting) get
+    the same decorator, so that the comparison measures the code, not the flags (the
+    flags came after the axes and made every kernel faster)."""
+    import re
+
+    from lfdo_env.core import kernel as kn
+
+    today = Path(kn.__file__).read_text()
+    inner = re.findall(r"@jit\(wrapper=False\)\ndef (\w+)\(", today)
+    src = Path(path).read_text()
+    for name in inner:
+        src = src.replace(f"@jit()\ndef {name}(", f"@jit(wrapper=False)\ndef {name}(")
+    dest = Path(path).with_name("kernel_inner_flags.py")
+    if not dest.is_file() or dest.read_text() != src:
+        dest.write_text(src)
+    return str(dest)
 
 
 PRE_AXES = "e318de9"
@@ -125,7 +148,7 @@ def bench_axes(num_envs: int = 256, n_steps: int = 400, repeat: int = 5,
     threads = kn.threads()
     if baseline is None:
         baseline = _pre_axes_kernel()
-    old = _load_kernel(baseline) if baseline else None
+    old = _load_kernel(_with_todays_flags(baseline)) if baseline else None
     for label, axes in cases:
         s = sc.replace(**axes)
         batch = Batch([instantiate(s, np.random.default_rng(e)) for e in range(num_envs)])

@@ -1,4 +1,5 @@
-"""Shared fixtures: running the console scripts as subprocesses, and one tiny trained run."""
+"""Shared fixtures: running the console scripts as subprocesses, one tiny trained run, and
+small batches on the threaded kernel."""
 
 import subprocess
 import sys
@@ -25,3 +26,18 @@ def tiny_model(tmp_path_factory):
                       "--checkpoint-freq", "400", "--out", out] + TINY_TRAIN, out.parent)
     assert res.returncode == 0, res.stderr[-2000:]
     return out
+
+
+SMALL_THREADED = 36
+"""Follower slots from which the ``small_batches_threaded`` fixture runs batches threaded."""
+
+
+@pytest.fixture
+def small_batches_threaded(monkeypatch):
+    """Batches of SMALL_THREADED or more follower slots (environments x followers) run on
+    numba's threads, instead of from kernel.PARALLEL_MIN_WORK (1280) on: small test
+    batches then exercise the threaded kernel (a single env still runs serially)."""
+    from lfdo_env.core import kernel as kn
+
+    monkeypatch.setattr(kn, "PARALLEL_MIN_WORK", SMALL_THREADED)
+    return SMALL_THREADED

@@ -195,8 +195,9 @@ def _mixed_instances(order, count):
 
 
 @pytest.mark.parametrize("order", [1, 2])
-def test_axes_batched_equals_looped_and_serial_equals_threaded(order):
-    insts = _mixed_instances(order, 36)  # >= PARALLEL_MIN_ENVS: the threaded kernel
+def test_axes_batched_equals_looped_and_serial_equals_threaded(order, small_batches_threaded):
+    insts = _mixed_instances(order, 36)
+    assert kn.threaded_batch(36, insts[0].graph.n) or kn.usable_cpus() == 1
     n_steps = 30
 
     def roll(batch):

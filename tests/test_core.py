@@ -471,12 +471,14 @@ def test_batched_equals_looped():
             np.testing.assert_array_equal(batch.out[e], s.out[0])
 
 
-def test_threaded_batch_equals_serial_loop():
-    """Batches of at least PARALLEL_MIN_ENVS run on numba's threads; same numbers."""
-    E = kn.PARALLEL_MIN_ENVS + 3
+def test_threaded_batch_equals_serial_loop(small_batches_threaded):
+    """Batches of at least PARALLEL_MIN_WORK follower slots run on numba's threads; same
+    numbers as each environment alone (serial)."""
+    E = 13
     insts = [instantiate(_random_scenario(graph="random", graph_seed=e % 4), np.random.default_rng(e))
              for e in range(E)]
     batch = Batch(insts)
+    assert kn.threaded_batch(E, batch.n) or kn.usable_cpus() == 1
     singles = [Batch([inst]) for inst in insts]
     for _ in range(20):
         batch.step()

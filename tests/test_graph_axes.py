@@ -273,10 +273,10 @@ def test_random_switching_is_seeded_and_draws_nothing_when_off():
     assert rng.random() != states[0]
 
 
-@pytest.mark.parametrize("n_envs", [3, kn.PARALLEL_MIN_ENVS])
-def test_switching_batched_equals_looped(n_envs):
+@pytest.mark.parametrize("n_envs", [3, 12])
+def test_switching_batched_equals_looped(n_envs, small_batches_threaded):
     """Slots with different schedules (and one without switching) in one batch (threaded
-    from PARALLEL_MIN_ENVS on) step exactly as each alone (serial)."""
+    for 12 envs) step exactly as each alone (serial)."""
     sc = L.get_scenario("paper", duration=4.0, switching_mode="random", **SWITCH)
     scs = [sc if e % 3 else sc.replace(switching=None, switching_dwell=None) for e in range(n_envs)]
     insts = [instantiate(s, np.random.default_rng(e)) for e, s in enumerate(scs)]

@@ -110,7 +110,7 @@ FORK_SCRIPT = textwrap.dedent("""
     E = 64
 
     def threaded(seed):
-        # a batch of E >= PARALLEL_MIN_ENVS runs on numba's threads
+        # runs on numba's threads (PARALLEL_MIN_WORK is set below)
         batch = Batch([instantiate(SC, np.random.default_rng(seed + e)) for e in range(E)])
         for _ in range(10):
             batch.step()
@@ -126,7 +126,8 @@ FORK_SCRIPT = textwrap.dedent("""
         return np.stack(out)
 
     if __name__ == "__main__":
-        assert E >= kn.PARALLEL_MIN_ENVS
+        kn.PARALLEL_MIN_WORK = 64  # so that this small batch runs on the threads
+        assert kn.threaded_batch(E, SC.n)
         parent = threaded(0)  # the parent has used numba's threads before it forks
         print("LAYER", numba.threading_layer())
         with mp.get_context("fork").Pool(2) as pool:

@@ -1403,11 +1403,15 @@ def write_outputs_ax(y, order, n, dim, b, cfg, u, uref, out, nz, noisy):
                 out[OUT_V, i, a] = vh if obs else 0.0
 
 
-PARALLEL_MIN_ENVS = 32
-"""Batches at least this large run on numba's threads (:func:`advance_parallel`); smaller
-ones run serially: one environment gains nothing from threads, and on a loaded machine the
-thread hand-off collapsed a single env from 45 000 to 130 steps/s. The threads come from a
-fork-safe layer (TBB or workqueue) unless the user chose one (:mod:`lfdo_env.core._jit`)."""
+PARALLEL_MIN_WORK = 1280
+"""Batches with at least this many follower slots (environments x followers, 256 paper
+environments) run on numba's threads (:func:`advance_parallel`); smaller ones serially.
+Handing a step to the threads costs about 130 us on the fork-safe ``workqueue`` layer
+(TBB or workqueue unless the user chose one, :mod:`lfdo_env.core._jit`), and a paper
+environment's step about 1.3 us: on 2 cores threads broke even near 230 paper
+environments (``python benchmarks/benchmark.py core`` prints both paths for a small and a
+large batch). One environment gains nothing from threads, and on a loaded machine the
+hand-off collapsed a single env from 45 000 to 130 steps/s."""
 
 
 _THREADS: list = []  # [n] once chosen
@@ -1440,7 +1444,7 @@ def threads() -> int:
 
 
 def set_threads(num_threads: int) -> None:
-    """Run batches of :data:`PARALLEL_MIN_ENVS` or more environments on ``num_threads``
+    """Run batches of :data:`PARALLEL_MIN_WORK` or more follower slots on ``num_threads``
     threads (1: always serial). Results do not depend on it (tested)."""
     import numba
 
@@ -1450,6 +1454,12 @@ def set_threads(num_threads: int) -> None:
     _THREADS[:] = [n]
     if n > 1:
         numba.set_num_threads(n)
+
+
+def threaded_batch(num_envs: int, n_followers: int) -> bool:
+    """Whether a batch of ``num_envs`` environments of ``n_followers`` runs on numba's
+    threads (:data:`PARALLEL_MIN_WORK`, :func:`threads`)."""
+    return num_envs * n_followers >= PARALLEL_MIN_WORK and threads() > 1
 
 
 def advance(s_, entries=None, axes=False):
@@ -1484,7 +1494,7 @@ def advance(s_, entries=None, axes=False):
     type dispatch; None dispatches every call. Both paths run the same per-environment
     code, so results do not depend on the batch size.
     """
-    threaded = s_.y.shape[0] >= PARALLEL_MIN_ENVS and threads() > 1
+    threaded = threaded_batch(s_.y.shape[0], s_.n)
     if axes:
         fn = advance_parallel_ax if threaded else advance_serial_ax
     else:

@@ -118,7 +118,7 @@ class Batch:
         if not instances:
             raise ConfigError("instances: need at least one environment")
         announce_compile([kn.observe, kn.advance_serial])
-        if len(instances) >= kn.PARALLEL_MIN_ENVS:
+        if kn.threaded_batch(len(instances), instances[0].graph.n):
             announce_compile([kn.advance_parallel], "the threaded batch kernel")
         s0 = instances[0].scenario
         self.order, self.n, self.dim = s0.order, instances[0].graph.n, s0.dim

@@ -130,7 +130,7 @@ def _pre_axes_kernel() -> str | None:
     return str(dest)
 
 
-def bench_axes(num_envs: int = 256, n_steps: int = 400, repeat: int = 5,
+def bench_axes(num_envs: int = 1024, n_steps: int = 200, repeat: int = 5,
                baseline: str | None = None) -> None:
     import lfdo_env as L
     from lfdo_env.core import kernel as kn
@@ -160,13 +160,18 @@ def bench_axes(num_envs: int = 256, n_steps: int = 400, repeat: int = 5,
             runs.append(("baseline", lambda: old.advance(old_sys)))
 
         rates = {}
-        for rep in range(repeat):
-            for name, n in (("serial", 1), ("threaded", threads)):
-                kn.set_threads(n)
-                if old is not None:
-                    old.set_threads(n)
-                for who, step in runs:
-                    step()  # compile / warm
+        # each path in a block of its own, this and the baseline alternating which goes
+        # first, 20 warm-up steps before each timing: with the paths interleaved, the first
+        # kernel on threads that had idled through a serial run paid their wake-up (the
+        # ratio flipped from 0.85 to 1.31 with the order)
+        for name, n in (("serial", 1), ("threaded", threads)):
+            kn.set_threads(n)
+            if old is not None:
+                old.set_threads(n)
+            for rep in range(repeat):
+                for who, step in (runs if rep % 2 == 0 else runs[::-1]):
+                    for _ in range(20):
+                        step()  # compile / warm
                     for e in range(num_envs):
                         batch.reset_state(e)
                     t = time.perf_counter()

@@ -337,6 +337,17 @@ def _rollout_rate(env, steps: int) -> np.ndarray:
     return n * steps / np.array([time.perf_counter() - t, time.process_time() - c])
 
 
+def _null_torchrl_env(env):
+    """``env`` (a make_torchrl_env) with its simulation replaced by fresh copies of one
+    reset's and one step's output: what TorchRL's rollout costs with our specs and no
+    work of ours (the floor under any env with these specs)."""
+    first = env.reset()
+    after = env.rand_step(first.clone())["next"]
+    env._step = lambda td: after.clone()
+    env._reset = lambda td=None, **kw: first.clone()
+    return env
+
+
 def bench_torchrl(num_envs: int = 1024, steps: int = 200, episode: int = 100,
                   repeat: int = 3) -> None:
     """make_torchrl_env vs VMAS (navigation, 5 agents) through TorchRL's VmasEnv, 1024 envs
@@ -371,6 +382,8 @@ def bench_torchrl(num_envs: int = 1024, steps: int = 200, episode: int = 100,
         envs["VMAS navigation"] = VmasEnv("navigation", num_envs=num_envs, n_agents=5,
                                           continuous_actions=True, max_steps=episode,
                                           device="cpu", seed=0)
+    envs["TorchRL floor (our specs, no simulation)"] = _null_torchrl_env(
+        make_torchrl_env("paper", num_envs=num_envs, seed=0, duration=episode * 0.05))
     default = torch.get_num_threads()
     threads = sorted({1, default})
     rates = {(name, th): [] for name in envs for th in threads}

@@ -243,3 +243,24 @@ def test_kernels_compile_at_their_opt_level_and_leave_numbas_setting_alone(tmp_p
     assert len(ours) >= 5 and set(ours) == {out["level"]}, out["seen"]
     assert out["level"] < out["before"] == 3
     assert theirs == [out["before"]] and out["after"] == out["before"]
+
+
+def test_numba_disable_jit_runs_the_same_model_in_python():
+    """NUMBA_DISABLE_JIT=1 (numba's debugging switch: every kernel runs as Python) works
+    and gives the compiled kernels' numbers."""
+    code = ("import json, numpy as np, lfdo_env as L; "
+            "tr = L.simulate('paper', duration=0.5); "
+            "env = L.make_env('paper', duration=0.2); env.reset(seed=0); "
+            "_, r, *_ = env.step({a: np.full(1, 0.3, np.float32) for a in env.agents}); "
+            "print(json.dumps([tr.x[-1].ravel().tolist(), [float(v) for v in r.values()]]))")
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    x, rew = json.loads(res.stdout.strip().splitlines()[-1])
+    tr = lfdo_env.simulate("paper", duration=0.5)
+    ref = lfdo_env.make_env("paper", duration=0.2)
+    ref.reset(seed=0)
+    _, r, *_ = ref.step({a: np.full(1, 0.3, np.float32) for a in ref.agents})
+    np.testing.assert_allclose(x, tr.x[-1].ravel(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(rew, list(r.values()), rtol=1e-12, atol=1e-12)

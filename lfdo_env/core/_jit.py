@@ -138,6 +138,8 @@ _announced: set = set()
 def needs_compile(kernel) -> bool:
     """True when calling ``kernel`` will compile it: not compiled in this process and no
     valid entry in numba's cache (missing, stale after an upgrade, or no cache here)."""
+    if not hasattr(kernel, "signatures"):  # NUMBA_DISABLE_JIT: plain Python, nothing to compile
+        return False
     if kernel.signatures:
         return False
     try:

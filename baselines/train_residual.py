@@ -102,6 +102,10 @@ class Args:
     """hidden layer sizes of the policy and value networks"""
     norm_reward: bool = True
     """normalise rewards with VecNormalize during training"""
+    reward_norm: str = "none"
+    """``reference``: divide each episode's rewards by the paper controller's mean cost per
+    step and follower on that very episode (same scenario and seed, computed at its
+    reset), so that every scenario of a family weighs alike; ``none``: raw rewards"""
     norm_obs: bool = True
     """normalise observations with VecNormalize (the statistics are saved in config.json
     and applied by the evaluation)"""
@@ -186,6 +190,11 @@ def check_args(args: Args) -> dict | None:
     for name in ("total_timesteps", "num_envs", "n_steps", "batch_size", "n_epochs"):
         if getattr(args, name) < 1:
             raise ConfigError(f"{name}: expected a positive integer, got {getattr(args, name)}")
+    if args.reward_norm not in ("none", "reference"):
+        raise ConfigError(f"reward_norm: expected 'none' or 'reference', got {args.reward_norm!r}")
+    if args.reward_norm == "reference" and args.control != "residual":
+        raise ConfigError("reward_norm: 'reference' needs control='residual' (the reference "
+                          "cost is the residual's zero action)")
     if args.checkpoint_freq < 0:
         raise ConfigError(f"checkpoint_freq: expected >= 0, got {args.checkpoint_freq}")
     out = Path(args.out)
@@ -289,6 +298,61 @@ def _clear_run(out: Path) -> None:
             shutil.rmtree(out / name)
 
 
+def reference_costs(vec, envs) -> np.ndarray:
+    """For each environment ``e`` in ``envs`` of ``vec`` (a LeaderFollowerVecEnv at the
+    start of an episode), the mean cost per control step and follower, ``-r``, that the
+    paper's controller (the residual's zero action) pays over that episode: the same
+    scenario instance and seed, so the same disturbances, noise and losses."""
+    from lfdo_env.core.simulate import record
+    from lfdo_env.core.system import Batch
+
+    envs = [int(e) for e in envs]
+    insts = [vec.batch.instances[e] for e in envs]
+    steps = [int(inst.scenario.n_steps) for inst in insts]
+    f = vec.feats
+    out = np.empty(len(envs))
+    for k, tr in enumerate(record(Batch(insts), max(steps))):
+        n = min(steps[k], len(tr.t) - 1)  # a diverged reference run ends early
+        cost = f.w_pos * ((tr.x[1:n + 1] - tr.x0[1:n + 1, None]) ** 2).sum(-1)
+        if tr.v is not None:
+            cost = cost + f.w_vel * ((tr.v[1:n + 1] - tr.v0[1:n + 1, None]) ** 2).sum(-1)
+        cost = cost + f.w_u * (tr.u[1:n + 1] ** 2).sum(-1)
+        out[k] = max(float(cost.mean()) * vec.batch.dt, 1e-8)
+    return out
+
+
+def reference_normalized(env, vec):
+    """``env`` (SB3 VecEnv over ``vec``, a LeaderFollowerVecEnv, slots ordered env by env)
+    with each reward divided by :func:`reference_costs` of its episode (``--reward-norm
+    reference``): the reference controller then earns about -1 per step on every
+    scenario, whatever its own error there."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class ReferenceNormalizedReward(VecEnvWrapper):
+        def __init__(self, venv):
+            super().__init__(venv)
+            self.scale = np.ones(venv.num_envs, dtype=np.float32)
+
+        def _start(self, envs) -> None:
+            for e, c in zip(envs, reference_costs(vec, envs)):
+                self.scale[e * vec.n:(e + 1) * vec.n] = 1.0 / c
+
+        def reset(self):
+            obs = self.venv.reset()
+            self._start(range(vec.E))
+            return obs
+
+        def step_wait(self):
+            obs, rew, dones, infos = self.venv.step_wait()
+            rew = rew * self.scale  # this step's episode (the new one starts below)
+            ended = np.flatnonzero(dones.reshape(vec.E, vec.n).any(axis=1))
+            if ended.size:  # vec reset them already: their new episodes' costs
+                self._start(ended)
+            return obs, rew, dones, infos
+
+    return ReferenceNormalizedReward(env)
+
+
 def train(argv=None, callbacks=()) -> Path:
     """Train with command-line style ``argv``; returns the path of the saved model.
 
@@ -322,6 +386,8 @@ def train(argv=None, callbacks=()) -> Path:
     venv = make_vec_env(num_envs=args.num_envs, seed=args.seed, **kw)
     n_slots = venv.num_envs
     env = VecMonitor(venv)
+    if args.reward_norm == "reference":
+        env = reference_normalized(env, venv)
     if args.norm_reward or args.norm_obs:
         env = VecNormalize(env, norm_obs=args.norm_obs, norm_reward=args.norm_reward,
                            gamma=args.gamma, clip_obs=10.0)

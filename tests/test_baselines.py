@@ -266,3 +266,39 @@ def test_missing_and_corrupt_models_get_clear_errors(tmp_path, tiny_model):
     res = _run(["lfdo_env.baselines.evaluate", "--model", str(tmp_path / "missing.zip"),
                 "--scenarios", "paper"], tmp_path)
     assert res.returncode == 2 and "model: no model file" in res.stderr
+
+
+def test_reward_norm_reference_gives_the_reference_minus_one_per_step_on_every_episode():
+    """--reward-norm reference divides each episode's rewards by the paper controller's
+    mean cost on that episode: with the zero residual (the paper's controller) every
+    episode of every family member then averages exactly -1 per step and follower, the
+    noisy ones (their own noise draws) as the clean ones, across auto-resets."""
+    from lfdo_env.baselines.train_residual import reference_normalized
+
+    n_steps = 40
+    vec = make_vec_env("paper", num_envs=3, seed=7, family="train+noisy", duration=n_steps * 0.05)
+    env = reference_normalized(vec, vec)
+    env.reset()
+    zero = np.zeros((vec.num_envs, 1), dtype=np.float32)
+    raw_scale = []
+    for episode in range(2):
+        total = np.zeros(vec.num_envs)
+        raw_scale.append(env.scale.copy())
+        for k in range(n_steps):
+            _, rew, dones, _ = env.step(zero)
+            total += rew
+        assert dones.all()  # every env ended together (same length) and auto-reset
+        np.testing.assert_allclose(total.reshape(3, -1).mean(axis=1) / n_steps, -1.0, rtol=1e-5)
+    # the scales differ between envs and between episodes (new scenarios were drawn)
+    assert len({float(s) for s in raw_scale[0][::vec.n]}) == 3
+    assert not np.array_equal(raw_scale[0], raw_scale[1])
+
+
+def test_reward_norm_is_checked():
+    from lfdo_env.baselines.train_residual import check_args, parse_args
+    from lfdo_env.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="^reward_norm: expected 'none' or 'reference'"):
+        check_args(parse_args(["--reward-norm", "ref"]))
+    with pytest.raises(ConfigError, match="^reward_norm: 'reference' needs control='residual'"):
+        check_args(parse_args(["--reward-norm", "reference", "--control", "direct"]))

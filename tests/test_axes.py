@@ -11,7 +11,6 @@ import pytest
 
 import lfdo_env as L
 from lfdo_env.core import kernel as kn
-from lfdo_env.core.simulate import record
 from lfdo_env.core.system import Batch, instantiate
 from lfdo_env.envs.families import get_family
 from lfdo_env.errors import ConfigError

@@ -16,10 +16,10 @@ here, taken once, before the first kernel is compiled:
   from Python, for the batch bundle a 27-field tuple) and without reference counting
   (``_nrt=False``). The latter is a speed fix: with it, every call of, e.g., the implicit
   u0-observer step increfs and decrefs each array argument, all of them views sharing
-  one atomic counter, some 200 atomic operations per environment and control step; the
-  serial batch of 1024 paper envs took 3.7 ms per step with them and 1.5 ms without
-  (1.6 ms with one numba thread in the parallel path, whose views carry no counter).
-  Results are bitwise the same (tests/test_axes.py's digests).
+  one atomic counter, some 200 atomic operations per environment and control step. A
+  serial batch of 1024 paper envs took 3.7 ms per step with them and 1.5 ms without (the
+  threaded entry point on one thread: 2.2 and 1.6 ms). Results are bitwise the same
+  (tests/test_axes.py's digests).
 * **Compile time.** Inner kernels need no wrapper code (above). And
   lfdo_env's kernels are optimised by LLVM at level :data:`OPT_LEVEL` (1) instead of
   numba's default 3: on these kernels level 3 costs about 1.4 s more of a cold start (8.0

@@ -106,15 +106,33 @@ class Args:
     """``reference``: divide each episode's rewards by the paper controller's mean cost per
     step and follower on that very episode (same scenario and seed, computed at its
     reset), so that every scenario of a family weighs alike; ``none``: raw rewards"""
+    obs_specs: bool = False
+    """append the scenario's noise levels, delay and packet-loss probability to the
+    observation (their datasheet values; make_env's obs_specs), so that one policy can
+    tell a noisy or lossy episode from a clean one"""
     norm_obs: bool = True
     """normalise observations with VecNormalize (the statistics are saved in config.json
     and applied by the evaluation)"""
+    obs_norm: str = "running"
+    """with norm-obs: ``running``, VecNormalize's running statistics of everything the
+    run sees; ``train``, statistics of one episode of the paper's controller on every
+    environment of the clean ``train`` family, frozen for the whole run, so that noisy
+    episodes of a mixture do not squash the clean ones' inputs (the obs-specs entries
+    pass through unscaled)"""
     out: str = "runs/residual-ppo"
     """output directory"""
     tensorboard: bool = False
     """write TensorBoard logs to OUT/tb"""
     checkpoint_freq: int = 5_000_000
     """save a checkpoint every this many follower-steps (0: never)"""
+    init_from: str = ""
+    """start from a trained run (its directory, model.zip or a checkpoint .zip) or a
+    shipped name (``residual-ppo``: this order and seed) instead of a fresh network: its
+    policy and value weights, its reward statistics and its observation statistics, which
+    stay frozen. This run may add --obs-specs (the new inputs' weights start at zero, so
+    training starts from that very policy mean) and train on another family: a
+    curriculum, e.g. ``train`` first, then ``train+hard``. The exploration noise restarts
+    at log-std-init"""
     resume: str = ""
     """path of a checkpoint (.zip with its .json) or a run's model.zip to continue from;
     training goes on until total-timesteps follower-steps in all"""
@@ -163,6 +181,8 @@ def env_kwargs(args: Args) -> dict:
     for gain in ("k", "l", "tau"):  # the base controller's gains, when not the scenario's
         if getattr(args, gain) is not None:
             kw[gain] = float(getattr(args, gain))
+    if args.obs_specs:
+        kw["obs_specs"] = True
     if args.control == "residual":
         kw["residual_scale"] = args.residual_scale
     else:
@@ -195,6 +215,19 @@ def check_args(args: Args) -> dict | None:
     if args.reward_norm == "reference" and args.control != "residual":
         raise ConfigError("reward_norm: 'reference' needs control='residual' (the reference "
                           "cost is the residual's zero action)")
+    if args.obs_norm not in ("running", "train"):
+        raise ConfigError(f"obs_norm: expected 'running' or 'train', got {args.obs_norm!r}")
+    if args.obs_norm == "train" and (args.control != "residual" or not args.norm_obs):
+        raise ConfigError("obs_norm: 'train' needs control='residual' (its statistics come "
+                          "from the residual's zero action) and --norm-obs")
+    if args.init_from:
+        if args.resume:
+            raise ConfigError("init_from: give either --init-from (a new run from trained "
+                              "weights) or --resume (continue a run), not both")
+        if not args.norm_obs:
+            raise ConfigError("init_from: needs --norm-obs (the observation statistics of "
+                              "the initial policy come with it)")
+        _init_source(args)  # raises for a missing or incompatible model
     if args.checkpoint_freq < 0:
         raise ConfigError(f"checkpoint_freq: expected >= 0, got {args.checkpoint_freq}")
     out = Path(args.out)
@@ -393,6 +426,18 @@ def train(argv=None, callbacks=()) -> Path:
                            gamma=args.gamma, clip_obs=10.0)
         if resumed is not None:
             _load_norm(env, resumed)
+        elif args.init_from:
+            src = _init_source(args)[1]
+            _load_norm(env, src, obs_dim=venv.observation_space.shape[0])
+            if (src.get("args") or {}).get("reward_norm", "none") != args.reward_norm:
+                from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+                env.ret_rms = RunningMeanStd(shape=())  # other rewards: other statistics
+        elif args.obs_norm == "train":
+            env.obs_rms.mean, env.obs_rms.var, env.obs_rms.count = clean_obs_stats(args)
+        run_args = resumed["args"] if resumed is not None else dataclasses.asdict(args)
+        if run_args.get("obs_norm") == "train" or run_args.get("init_from"):
+            freeze_obs_stats(env)
     arch = [int(x) for x in args.net_arch.split(",") if x.strip()]
     tb = str(out / "tb") if args.tensorboard else None
     if resumed is not None:
@@ -408,6 +453,8 @@ def train(argv=None, callbacks=()) -> Path:
                     gamma=args.gamma, train_freq=1, gradient_steps=1, learning_starts=10 * n_slots,
                     policy_kwargs=dict(net_arch=arch, log_std_init=args.log_std_init),
                     tensorboard_log=tb, seed=args.seed, device=args.device, verbose=0)
+    if args.init_from:
+        init_weights(model, *_init_source(args))
     start_steps = int(model.num_timesteps)
     remaining = args.total_timesteps - start_steps
     curve_path = out / "training_curve.csv"
@@ -488,6 +535,98 @@ def train(argv=None, callbacks=()) -> Path:
     return out / "model.zip"
 
 
+def clean_obs_stats(args: Args) -> tuple:
+    """(mean, var, count) of the observations of one whole episode of the paper's
+    controller (the zero residual) on each of ``num_envs`` environments of the ``train``
+    family, seeded with ``seed`` (``--obs-norm train``). The obs-specs entries get mean 0
+    and variance 1: they pass through as they are."""
+    from lfdo_env import make_vec_env
+    from lfdo_env.envs.features import obs_dim
+
+    kw = {**env_kwargs(args), "family": "train"}
+    vec = make_vec_env(num_envs=args.num_envs, seed=args.seed, **kw)
+    rows = [vec.reset()]
+    zero = np.zeros((vec.num_envs, vec.dim), dtype=np.float32)
+    for _ in range(int(vec.core.n_steps.max()) - 1):  # the last step's obs is a reset's
+        rows.append(vec.step(zero)[0])
+    vec.close()
+    obs = np.concatenate(rows).astype(np.float64)
+    mean, var = obs.mean(axis=0), obs.var(axis=0)
+    base = obs_dim(args.order, args.dim)
+    mean[base:], var[base:] = 0.0, 1.0
+    return mean, var, float(len(obs))
+
+
+def freeze_obs_stats(env) -> None:
+    """Stop a VecNormalize from updating its observation statistics (the reward's
+    statistics keep running)."""
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+    class Frozen(RunningMeanStd):
+        def update(self, arr) -> None:
+            pass
+
+    frozen = Frozen(shape=env.obs_rms.mean.shape)
+    frozen.mean, frozen.var, frozen.count = env.obs_rms.mean, env.obs_rms.var, env.obs_rms.count
+    env.obs_rms = frozen
+
+
+def _init_source(args: Args) -> tuple:
+    """(path, checked config) of ``--init-from``; ConfigError unless it is a model this
+    run can start from (same algo, control, residual scale, order, dim, network; the run
+    may add the obs-specs entries, not drop them)."""
+    from lfdo_env.errors import ConfigError
+    from lfdo_env.models import SHIPPED, config_path, read_config, resolve_model
+
+    try:
+        path = resolve_model(args.init_from, args.order, args.seed if args.init_from in SHIPPED
+                             else None)
+        config = read_config(config_path(path))
+    except ConfigError as exc:
+        raise ConfigError(f"init_from: {exc}") from None
+    theirs, mine = config["env_kwargs"], env_kwargs(args)
+    for key in ("control", "order", "dim", "residual_scale", "u_max"):
+        if theirs.get(key) != mine.get(key):
+            raise ConfigError(f"init_from: {str(path)!r} was trained with {key}="
+                              f"{theirs.get(key)!r}, this run has {key}={mine.get(key)!r}")
+    if theirs.get("obs_specs") and not mine.get("obs_specs"):
+        raise ConfigError(f"init_from: {str(path)!r} observes the obs-specs entries; pass "
+                          "--obs-specs")
+    src = config.get("args") or {}
+    for key in ("algo", "net_arch"):
+        if src.get(key, getattr(args, key)) != getattr(args, key):
+            raise ConfigError(f"init_from: {str(path)!r} was trained with {key}="
+                              f"{src.get(key)!r}, this run has {key}={getattr(args, key)!r}")
+    if not config.get("obs_norm"):
+        raise ConfigError(f"init_from: {str(path)!r} has no observation statistics")
+    return path, config
+
+
+def init_weights(model, path, config) -> None:
+    """Copy the policy and value weights of the model at ``path`` into ``model``; input
+    layers that are wider here (the obs-specs entries) get zero weights for the extra
+    inputs, so ``model``'s deterministic actions and values are exactly that model's.
+    The log standard deviation of the actions is not copied: exploration restarts at
+    ``model``'s ``log_std_init``."""
+    import torch
+
+    from lfdo_env.models import load_sb3
+
+    src = load_sb3(path, config, device=model.device).policy.state_dict()
+    dst = model.policy.state_dict()
+    with torch.no_grad():
+        for name, w in dst.items():
+            if name == "log_std":
+                continue
+            v = src[name]
+            if v.shape == w.shape:
+                w.copy_(v)
+            else:  # an input layer: (out, old obs_dim) -> (out, obs_dim)
+                w.zero_()
+                w[:, :v.shape[1]] = v
+    model.policy.load_state_dict(dst)
+
+
 def _obs_norm(env) -> dict | None:
     """Observation-normalisation statistics of a VecNormalize (None if not normalising)."""
     if not getattr(env, "norm_obs", False):
@@ -504,12 +643,18 @@ def _ret_norm(env) -> dict | None:
             "var": np.atleast_1d(env.ret_rms.var).tolist(), "count": float(env.ret_rms.count)}
 
 
-def _load_norm(env, config: dict) -> None:
-    """Restore both running statistics of a VecNormalize from a checked config."""
+def _load_norm(env, config: dict, obs_dim: int | None = None) -> None:
+    """Restore both running statistics of a VecNormalize from a checked config.
+    ``obs_dim`` longer than the config's: the extra (obs-specs) entries get mean 0 and
+    variance 1."""
     norm = config.get("obs_norm")
     if norm and getattr(env, "norm_obs", False):
-        env.obs_rms.mean = np.asarray(norm["mean"], dtype=np.float64)
-        env.obs_rms.var = np.asarray(norm["var"], dtype=np.float64)
+        n = len(norm["mean"])
+        size = n if obs_dim is None else obs_dim
+        env.obs_rms.mean = np.zeros(size)
+        env.obs_rms.var = np.ones(size)
+        env.obs_rms.mean[:n] = norm["mean"]
+        env.obs_rms.var[:n] = norm["var"]
         env.obs_rms.count = float(norm["count"])
     ret = config.get("ret_norm")
     if ret and getattr(env, "norm_reward", False):

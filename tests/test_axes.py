@@ -181,6 +181,44 @@ def test_noise_enters_the_controller_and_the_estimates():
     assert not np.allclose(fh, zf + sc.l * x)
 
 
+# ----------------------------------------------------------------------- obs_specs
+@pytest.mark.parametrize("order", [1, 2])
+def test_obs_specs_append_the_datasheet_values_and_change_nothing_else(order):
+    """obs_specs=True appends (noise stds * obs_scale, delay in s, loss) of the episode's
+    scenario; the other entries are bitwise those of obs_specs=False, on every family
+    member, across auto-resets of the vec env; with the axes off the five are zeros."""
+    from lfdo_env.envs.features import SPEC_NAMES, obs_dim, obs_names
+
+    base = "paper" if order == 2 else FIRST
+    od = obs_dim(order, 1)
+    assert obs_dim(order, 1, True) == od + 5 == len(obs_names(order, 1, True))
+    assert obs_names(order, 1, True)[od:] == list(SPEC_NAMES)
+    kw = dict(num_envs=3, seed=4, family="train+hard", duration=0.5)
+    plain = L.make_vec_env(base, **kw)
+    spec = L.make_vec_env(base, obs_specs=True, **kw)
+    assert spec.observation_space.shape == (od + 5,) and spec.get_attr("obs_specs")[0]
+    a, b = plain.reset(), spec.reset()
+    act = np.full((plain.num_envs, 1), 0.3, np.float32)
+    seen_noisy = seen_clean = False
+    for step in range(25):  # 10 steps per episode: two auto-resets
+        assert np.array_equal(a, b[:, :od])
+        for e, sc in enumerate(spec.core.scenarios):
+            want = [0.1 * v for v in sc.noise_vec] + [sc.delay_steps * sc.dt, sc.packet_loss]
+            np.testing.assert_allclose(b[e * 5:(e + 1) * 5, od:],
+                                       np.tile(np.float32(want), (5, 1)), rtol=1e-6)
+            seen_noisy |= sc.noise_vec[0] > 0
+            seen_clean |= not sc.axes_on and not b[e * 5:(e + 1) * 5, od:].any()
+        a, *_ = plain.step(act)
+        b, *_ = spec.step(act)
+    assert seen_noisy and seen_clean
+    env = L.make_env(base, obs_specs=True, noise_std={"relative": 2.0}, delay=0.1,
+                     packet_loss=0.25, obs_scale=0.5)
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_allclose(obs["follower_1"][od:], [0.0, 1.0, 0.0, 0.1, 0.25], rtol=1e-6)
+    with pytest.raises(ConfigError, match="^obs_specs"):
+        L.make_env(base, obs_specs="yes")
+
+
 # ----------------------------------------------------------------------- batching
 def _mixed_instances(order, count):
     axes = [dict(), dict(noise_std=0.2), dict(delay=0.1, packet_loss=0.2),

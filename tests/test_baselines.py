@@ -12,7 +12,7 @@ pytest.importorskip("stable_baselines3")
 import lfdo_env as L  # noqa: E402
 from lfdo_env import make_env, make_vec_env  # noqa: E402
 from lfdo_env.baselines import evaluate as ev  # noqa: E402
-from conftest import run_module  # noqa: E402
+from conftest import TINY_TRAIN, run_module  # noqa: E402
 
 
 def _single(seed, **kw):
@@ -163,6 +163,60 @@ def test_sac_and_direct_mode_train_and_evaluate(tmp_path):
     assert row["status"] in ("ok", "diverged") and row["rms_error"] > 0
 
 
+def test_obs_specs_run_trains_loads_and_evaluates_with_its_longer_observation(tmp_path):
+    """--obs-specs is an env option of the run: saved in config.json, restored by
+    load_policy (its env gets the 5 extra entries) and by the evaluation's episodes."""
+    from lfdo_env.envs.features import obs_dim
+
+    out = tmp_path / "specs"
+    res = run_module(["lfdo_env.baselines.train_residual", "--total-timesteps", "400",
+                      "--checkpoint-freq", "0", "--family", "train+noisy", "--obs-specs",
+                      "--out", out] + TINY_TRAIN, tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["env_kwargs"]["obs_specs"] is True and cfg["obs_dim"] == obs_dim(2, 1) + 5
+    policy = L.load_policy(out)
+    env = policy.make_env("paper", noise_std=3.0, duration=0.5)
+    obs, _ = env.reset(seed=0)
+    assert obs["follower_1"].shape == (policy.obs_dim,)
+    assert obs["follower_1"][-5:-2] == pytest.approx([0.3] * 3)
+    assert set(policy(obs)) == set(env.agents)
+    row = ev.run_episode(ev.Job(str(out / "model.zip"), "noisy", 0))
+    assert row["status"] in ("ok", "diverged") and row["rms_error"] > 0
+
+
+def test_init_from_starts_exactly_at_the_given_policy_with_specs_added(tiny_model, tmp_path):
+    """--init-from copies the weights (the obs-specs inputs at zero weight; not the
+    exploration noise) and the frozen observation statistics: with a zero learning rate
+    the new run acts exactly as the old one on any episode, whatever the spec entries say. Incompatible sources and
+    --resume together are refused, naming init_from."""
+    out = tmp_path / "cur"
+    res = run_module(["lfdo_env.baselines.train_residual", "--init-from", tiny_model,
+                      "--obs-specs", "--learning-rate", "0", "--total-timesteps", "400",
+                      "--checkpoint-freq", "0", "--family", "train+hard", "--out", out]
+                     + TINY_TRAIN, tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    old, new = L.load_policy(tiny_model), L.load_policy(out)
+    assert new.obs_dim == old.obs_dim + 5
+    assert float(new.model.policy.log_std) == -1.5  # exploration restarts (log-std-init)
+    cfg_old = json.loads((tiny_model / "config.json").read_text())["obs_norm"]
+    cfg_new = new.config["obs_norm"]
+    assert cfg_new["mean"][:-5] == cfg_old["mean"] and cfg_new["var"][-5:] == [1.0] * 5
+    env = new.make_env("paper", family="hard", duration=1.0)
+    obs, _ = env.reset(seed=5)
+    assert np.any(np.stack(list(obs.values()))[:, -5:] != 0)
+    for _ in range(10):
+        o = np.stack([obs[a] for a in env.agents])
+        np.testing.assert_array_equal(new(o), old(o[:, :-5]))
+        obs, *_ = env.step(dict(zip(env.agents, new(o))))
+    for extra, msg in ((["--resume", str(tiny_model / "model.zip")], "not both"),
+                       (["--order", "1"], "order=2, this run has order=1"),
+                       (["--net-arch", "32"], "net_arch='64,64', this run has net_arch='32'")):
+        res = run_module(["lfdo_env.baselines.train_residual", "--init-from", tiny_model,
+                          "--out", tmp_path / "bad"] + extra, tmp_path)
+        assert res.returncode == 2 and "init_from:" in res.stderr and msg in res.stderr, res.stderr
+
+
 def test_bad_training_arguments_are_named(tmp_path):
     res = _run(["lfdo_env.baselines.train_residual", "--algo", "dqn", "--out", str(tmp_path)], tmp_path)
     assert res.returncode != 0 and "algo: expected 'ppo' or 'sac'" in res.stderr
@@ -294,6 +348,40 @@ def test_reward_norm_reference_gives_the_reference_minus_one_per_step_on_every_e
     assert not np.array_equal(raw_scale[0], raw_scale[1])
 
 
+def test_obs_norm_train_uses_the_clean_reference_statistics_frozen():
+    """--obs-norm train: the statistics are those of one reference episode per env of the
+    clean train family (bitwise the observations' moments; spec entries 0 and 1), and
+    VecNormalize keeps them while a noisy mixture steps, its reward statistics running."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from lfdo_env.baselines.train_residual import clean_obs_stats, freeze_obs_stats, parse_args
+    from lfdo_env.envs.features import obs_dim
+
+    args = parse_args(["--num-envs", "2", "--duration", "1.0", "--seed", "3", "--obs-specs",
+                       "--obs-norm", "train", "--family", "train+noisy"])
+    mean, var, count = clean_obs_stats(args)
+    od = obs_dim(2, 1)
+    vec = make_vec_env("paper", num_envs=2, seed=3, family="train", duration=1.0, obs_specs=True)
+    rows = [vec.reset()] + [vec.step(np.zeros((10, 1), np.float32))[0] for _ in range(19)]
+    obs = np.concatenate(rows).astype(np.float64)
+    assert count == len(obs) == 2 * 5 * 20
+    np.testing.assert_array_equal(mean[:od], obs[:, :od].mean(axis=0))
+    np.testing.assert_array_equal(var[:od], obs[:, :od].var(axis=0))
+    assert not mean[od:].any() and (var[od:] == 1.0).all()
+    noisy = make_vec_env("paper", num_envs=2, seed=3, family="noisy", duration=1.0, obs_specs=True)
+    norm = VecNormalize(noisy, gamma=0.98)
+    norm.obs_rms.mean, norm.obs_rms.var, norm.obs_rms.count = mean, var, count
+    freeze_obs_stats(norm)
+    norm.reset()
+    for _ in range(5):
+        out, *_ = norm.step(np.full((10, 1), 0.5, np.float32))
+    np.testing.assert_array_equal(norm.obs_rms.mean, mean)
+    np.testing.assert_array_equal(norm.obs_rms.var, var)
+    assert norm.ret_rms.count > 1  # the reward statistics ran
+    np.testing.assert_allclose(out, np.clip((norm.get_original_obs() - mean)
+                                            / np.sqrt(var + norm.epsilon), -10, 10), rtol=1e-5)
+
+
 def test_reward_norm_is_checked():
     from lfdo_env.baselines.train_residual import check_args, parse_args
     from lfdo_env.errors import ConfigError
@@ -302,3 +390,7 @@ def test_reward_norm_is_checked():
         check_args(parse_args(["--reward-norm", "ref"]))
     with pytest.raises(ConfigError, match="^reward_norm: 'reference' needs control='residual'"):
         check_args(parse_args(["--reward-norm", "reference", "--control", "direct"]))
+    with pytest.raises(ConfigError, match="^obs_norm: expected 'running' or 'train'"):
+        check_args(parse_args(["--obs-norm", "clean"]))
+    with pytest.raises(ConfigError, match="^obs_norm: 'train' needs control='residual'"):
+        check_args(parse_args(["--obs-norm", "train", "--no-norm-obs"]))

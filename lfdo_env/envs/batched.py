@@ -85,7 +85,7 @@ class BatchedEnv:
                            controller=proto.controller, alpha=proto.alpha)
         pf = proto.feats
         self.feats = ft.Features(self.batch, 1.0, pf.obs_scale, pf.w_pos, pf.w_vel, pf.w_u,
-                                 pf.shared_reward, pf.divergence_bound)
+                                 pf.shared_reward, pf.divergence_bound, pf.obs_specs)
         self.obs_dim = self.feats.obs_dim
         self.state_dim = self.feats.state_dim()
         self.act_hi = proto._act_hi

@@ -48,7 +48,13 @@ kernel's ``Batch.nz`` of the current ``step_idx``): ``x_i + n``, ``sum_j a_ij (x
 n_ij)``, ``b_i (x_i - x_0 + n_i0)``, ``x_0 + n_0``, ``u_0 + n_u``. With delayed or lossy
 communication, entries 5-7 use the neighbours' estimates as received (``Batch.rx``).
 
-``obs_dim = 12 D + 2`` (first order) or ``15 D + 2`` (second order). The true ``f_i``,
+With ``obs_specs=True`` five scalars follow (:data:`SPEC_NAMES`): the scenario's noise
+standard deviations (position, relative positions, leader input; times ``obs_scale``),
+its delay in seconds and its packet-loss probability, known to a follower from its
+datasheets, not measured.
+
+``obs_dim = 12 D + 2`` (first order) or ``15 D + 2`` (second order), plus 5 with
+``obs_specs``. The true ``f_i``,
 ``f_0``, ``v_0``, the velocities ``v_i`` (unmeasured in the paper) and non-neighbours never
 enter. ``u_ref_i`` itself depends only on local quantities (see
 :func:`lfdo_env.core.kernel.rhs`).
@@ -70,18 +76,26 @@ _EST1 = (kn.OUT_UREF, kn.OUT_U0, kn.OUT_F0, kn.OUT_F, kn.OUT_GAIN)
 _EST2 = _EST1 + (kn.OUT_V0, kn.OUT_V)
 
 
-def obs_dim(order: int, dim: int) -> int:
+SPEC_NAMES = ("noise_std_position", "noise_std_relative", "noise_std_leader_input",
+              "delay_s", "packet_loss")
+"""The ``obs_specs`` entries: what a follower's datasheets state about its sensors and its
+links (the three noise standard deviations, times ``obs_scale``; the delay in seconds;
+the loss probability). The input gain is not among them: it is the unknown."""
+_SPEC_CFG = (kn.CFG_NOISE_X, kn.CFG_NOISE_REL, kn.CFG_NOISE_U0, kn.CFG_DELAY, kn.CFG_LOSS)
+
+
+def obs_dim(order: int, dim: int, obs_specs: bool = False) -> int:
     """Length of one follower's observation."""
-    return (12 if order == 1 else 15) * dim + 2
+    return (12 if order == 1 else 15) * dim + 2 + (len(SPEC_NAMES) if obs_specs else 0)
 
 
-def obs_names(order: int, dim: int) -> list[str]:
+def obs_names(order: int, dim: int, obs_specs: bool = False) -> list[str]:
     """Names of the observation entries, in order (for docs and debugging)."""
     blocks = ["x", "rel_nbr_x", "rel_leader_x", "leader_x0", "leader_u0", "rel_nbr_u0hat",
               "rel_nbr_f0hat"] + (["rel_nbr_v0hat"] if order == 2 else [])
     blocks += ["u_ref", "u0hat", "f0hat", "fhat", "gain"] + (["v0hat", "vhat"] if order == 2 else [])
     names = [f"{b}[{a}]" if dim > 1 else b for b in blocks for a in range(dim)]
-    return names + ["leader_linked", "time_fraction"]
+    return names + ["leader_linked", "time_fraction"] + (list(SPEC_NAMES) if obs_specs else [])
 
 
 def laplacian(nbr_idx: np.ndarray, nbr_w: np.ndarray) -> np.ndarray:
@@ -243,8 +257,8 @@ def _compute(y, out, u0, step_idx, dt, duration, order, n, dim, nbr_idx, nbr_w, 
                 if order == 2:
                     ev += (y[e, ov + p] - y[e, D + a]) ** 2
                 eu += out[e, kn.OUT_U, i, a] ** 2
-            obs[e, i, od - 2] = link
-            obs[e, i, od - 1] = tf
+            obs[e, i, o_rows + n_rows * D] = link
+            obs[e, i, o_rows + n_rows * D + 1] = tf
             terms[e, 0, i] = -w_pos * dt * ep
             terms[e, 1, i] = -w_vel * dt * ev
             terms[e, 2, i] = -w_u * dt * eu
@@ -408,8 +422,8 @@ def _compute_ax(y, out, u0, step_idx, dt, duration, order, n, dim, nbr_idx, nbr_
                 if order == 2:
                     ev += (y[e, ov + p] - y[e, D + a]) ** 2
                 eu += out[e, kn.OUT_U, i, a] ** 2
-            obs[e, i, od - 2] = link
-            obs[e, i, od - 1] = tf
+            obs[e, i, o_rows + n_rows * D] = link
+            obs[e, i, o_rows + n_rows * D + 1] = tf
             terms[e, 0, i] = -w_pos * dt * ep
             terms[e, 1, i] = -w_vel * dt * ev
             terms[e, 2, i] = -w_u * dt * eu
@@ -461,6 +475,12 @@ class Features:
         Reward weights (``w_vel`` is unused in first order).
     shared_reward : bool
         Replace each follower's reward by the team mean of its environment.
+    obs_specs : bool
+        Append the five :data:`SPEC_NAMES` entries to every observation: the noise
+        standard deviations of the three measurement channels (times ``obs_scale``), the
+        communication delay in seconds and the packet-loss probability of the slot's
+        current scenario, as a follower's datasheets would state them (zeros with the axes
+        off). Lets one policy tell a noisy or lossy episode from a clean one.
     divergence_bound : float
         A slot is *diverged* when the closed loop is unstable, not merely large: any
         non-finite value, a tracking error (``x_i - x_0``, and ``v_i - v_0`` in second
@@ -479,8 +499,9 @@ class Features:
 
     def __init__(self, batch, duration=1.0, obs_scale: float = 0.1, w_pos: float = 1.0,
                  w_vel: float = 0.1, w_u: float = 0.01, shared_reward: bool = False,
-                 divergence_bound: float = 1e4):
+                 divergence_bound: float = 1e4, obs_specs: bool = False):
         self.batch = batch
+        self.obs_specs = check_bool("obs_specs", obs_specs)
         self.obs_scale = check_positive("obs_scale", obs_scale)
         self.divergence_bound = check_positive("divergence_bound", divergence_bound,
                                                MAX_DIVERGENCE_BOUND)
@@ -493,7 +514,9 @@ class Features:
         self.shared_reward = check_bool("shared_reward", shared_reward)
         E, n, D = batch.E, batch.n, batch.dim
         self.order = batch.order
-        self.obs_dim = obs_dim(self.order, D)
+        self.obs_dim = obs_dim(self.order, D, self.obs_specs)
+        self._spec_at = obs_dim(self.order, D)  # first spec entry
+        self._spec_mult = np.array([self.obs_scale] * 3 + [batch.dt, 1.0])
         self.duration = np.broadcast_to(np.asarray(duration, float), (E,)).copy()
         self._rows = np.array(_EST1 if self.order == 1 else _EST2)
         self.obs = np.zeros((E, n, self.obs_dim))
@@ -537,6 +560,8 @@ class Features:
             _compute_ax(*args, b.nz, b.rx)
         else:  # the paper's observation, nothing of the axes compiled or run
             _compute(*args)
+        if self.obs_specs:  # constant over an episode; re-read: slots reset at any step
+            self.obs[:, :, self._spec_at:] = (b.cfg[:, _SPEC_CFG] * self._spec_mult)[:, None, :]
 
     # -- convenience views (each recomputes) ---------------------------------------------
     def observe(self) -> np.ndarray:

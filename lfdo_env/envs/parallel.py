@@ -28,7 +28,7 @@ _API_PROBE_KEYS = ("options",)
 ``reset(seed=0, options={"options": 1})`` to check that reset takes options."""
 ENV_OPTIONS = ("scenario", "control", "family", "residual_scale", "u_max", "w_pos", "w_vel",
                "w_u", "shared_reward", "obs_scale", "render_mode", "divergence_bound",
-               "controller")
+               "controller", "obs_specs")
 
 
 class LeaderFollowerParallelEnv(ParallelEnv):
@@ -72,7 +72,9 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     order); own reference input ``u_ref_i``; own estimates ``hat u0_i, hat f0_i, hat f_i``,
     adaptive gain ``d_i`` (and ``hat v0_i, hat v_i`` in second order); then, unscaled,
     ``1[b_i>0]`` and ``t / duration``. ``obs_dim = 12 dim + 2`` (first order) or
-    ``15 dim + 2`` (second order). The true ``f_i``, ``f_0``, ``v_0``, ``v_i`` (velocities
+    ``15 dim + 2`` (second order); ``obs_specs=True`` appends five more: the scenario's
+    noise standard deviations (position, relative, leader input; times ``obs_scale``), delay
+    in seconds and packet-loss probability, the datasheet values. The true ``f_i``, ``f_0``, ``v_0``, ``v_i`` (velocities
     are unmeasured in the paper) and non-neighbours never enter. :meth:`state` gives the
     privileged global state (all positions, velocities, true signals, estimates, time).
 
@@ -132,7 +134,9 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     ``family`` (None or a family name), ``residual_scale`` (> 0), ``u_max`` (> 0, direct
     mode bound), ``w_pos``, ``w_vel``, ``w_u`` (>= 0), ``shared_reward``, ``obs_scale``
     (> 0), ``render_mode`` (None, ``"rgb_array"``, ``"human"``), ``divergence_bound``,
-    ``controller`` (core controller used as reference, default ``"reference"``), and any
+    ``controller`` (core controller used as reference, default ``"reference"``),
+    ``obs_specs`` (append the scenario's noise levels, delay and loss probability to every
+    observation, as datasheets state them; default False), and any
     scenario override of :func:`lfdo_env.get_scenario` (``order``, ``dim``, ``graph``,
     ``duration``, ...).
     """
@@ -144,7 +148,8 @@ class LeaderFollowerParallelEnv(ParallelEnv):
                  residual_scale: float = DEFAULT_RESIDUAL_SCALE, u_max: float = 100.0, w_pos: float = 1.0,
                  w_vel: float = 0.1, w_u: float = 0.01, shared_reward: bool = False,
                  obs_scale: float = 0.1, render_mode: str | None = None,
-                 divergence_bound: float = 1e4, controller: str = "reference", **overrides):
+                 divergence_bound: float = 1e4, controller: str = "reference",
+                 obs_specs: bool = False, **overrides):
         bad = sorted(set(overrides) - set(OVERRIDES))
         if bad:
             raise unknown_option(bad[0], f"env options are {list(ENV_OPTIONS)}, scenario "
@@ -174,7 +179,7 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         self.controller = controller
         self.scenario = sc
         self.feats = ft.Features(self.batch, sc.duration, obs_scale, w_pos, w_vel, w_u,
-                                 shared_reward, self.divergence_bound)
+                                 shared_reward, self.divergence_bound, obs_specs)
         self.possible_agents = [f"follower_{i + 1}" for i in range(self.n)]
         self.agents = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}

@@ -46,7 +46,7 @@ from .parallel import draw
 
 
 _SHARED = ("control", "family", "base_scenario", "controller", "u_max", "w_pos", "w_vel",
-           "w_u", "shared_reward", "obs_scale", "divergence_bound", "observation_space",
+           "w_u", "shared_reward", "obs_scale", "obs_specs", "divergence_bound", "observation_space",
            "action_space", "metadata", "possible_agents", "n", "dim", "order")
 """Read-only options that are the same for every environment (and so every slot)."""
 _ENV_ATTRS = ("scenario", "t", "k", "l", "tau", "residual_scale", "render_mode", "agent",
@@ -325,7 +325,7 @@ class LeaderFollowerVecEnv(VecEnv):
     def _shared(self, name: str):
         if name in ("observation_space", "action_space"):
             return getattr(self, name)
-        if name in ("w_pos", "w_vel", "w_u", "shared_reward", "obs_scale"):
+        if name in ("w_pos", "w_vel", "w_u", "shared_reward", "obs_scale", "obs_specs"):
             return getattr(self.prototype.feats, name)
         return getattr(self.prototype, name)
 

@@ -13,8 +13,10 @@ Policies: ``consensus``, ``no-u0-observer``, ``no-f0-observer``, ``no-fi-observe
 scenario's gains), ``reference-tuned`` (the same controller with k, l, tau per order from
 ``baselines/models/reference-tuned.json``, written by ``lfdo-sweep --classical``, or
 ``--tuned PATH``; on every scenario and family draw; skipped with one warning when the
-file is missing), ``residual-ppo`` (the shipped residual, every training seed
-``residual-ppo-order<k>-seed<s>.zip``; see README) and any model given with ``--model
+file is missing), ``residual-ppo`` (the shipped residual, trained on ``train``, every
+training seed ``residual-ppo-order<k>-seed<s>.zip``; see README), ``residual-ppo-robust``
+(the shipped residual trained on ``train+hard`` with the obs-specs entries, files
+``residual-ppo-robust-order<k>-seed<s>.zip``) and any model given with ``--model
 PATH`` (an SB3 ``model.zip`` with its ``config.json``; one training seed, its config's).
 
 Scenarios: ``paper`` (second order), ``paper-first-order`` (deterministic: one episode

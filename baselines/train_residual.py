@@ -592,6 +592,9 @@ def _init_source(args: Args) -> tuple:
     if theirs.get("obs_specs") and not mine.get("obs_specs"):
         raise ConfigError(f"init_from: {str(path)!r} observes the obs-specs entries; pass "
                           "--obs-specs")
+    if mine.get("obs_specs") and not theirs.get("obs_specs") and args.algo != "ppo":
+        raise ConfigError("init_from: adding the obs-specs inputs to a trained network is "
+                          "supported for ppo (SAC's critics also take the action)")
     src = config.get("args") or {}
     for key in ("algo", "net_arch"):
         if src.get(key, getattr(args, key)) != getattr(args, key):

@@ -1,10 +1,10 @@
 """Tracking error against measurement noise and against communication delay, per policy.
 
-The README's robustness figure: the held-out family (``heldout``, seconds-order, 5 followers)
+The README's robustness figure: the held-out family (``heldout``, second order, 5 followers)
 with one axis turned up at a time, every other axis off, for the paper's controller
 (``reference``), the tuned one (``reference-tuned``) and every shipped training seed of the
-residual (``residual-ppo``). Each point is the mean RMS tracking error over the episodes
-(and training seeds) with a 95% bootstrap interval over episodes; a diverged episode is
+two residuals (``residual-ppo``, ``residual-ppo-robust``). Each point is the mean RMS
+tracking error over the episodes (and training seeds) with a 95% bootstrap interval over episodes; a diverged episode is
 drawn as a cross at the top of the panel and counted in the CSV. Episodes run through
 ``lfdo-eval``'s own episode code (:func:`lfdo_env.baselines.evaluate.run_jobs`), so the numbers are
 the evaluation's.
@@ -22,9 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
+from lfdo_env.models import SHIPPED
+
 NOISE = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0)
 DELAY_STEPS = (0, 1, 2, 4, 6, 8)
-POLICIES = ("reference", "reference-tuned", "residual-ppo")
+POLICIES = ("reference", "reference-tuned", "residual-ppo", "residual-ppo-robust")
 
 
 def jobs_for(axis: str, level: float, n_seeds: int, gains) -> list:
@@ -33,7 +35,7 @@ def jobs_for(axis: str, level: float, n_seeds: int, gains) -> list:
     over = (("noise_std", level),) if axis == "noise_std" else (("delay", level * 0.05),)
     jobs = []
     for pol in POLICIES:
-        seeds = ev.train_seeds(pol, 2) if pol == "residual-ppo" else [None]
+        seeds = ev.train_seeds(pol, 2) if pol in SHIPPED else [None]
         for ts in seeds:
             for k in range(n_seeds):
                 jobs.append(ev.Job(pol, "heldout", k, ts, gains if pol == ev.TUNED else (),

@@ -22,7 +22,8 @@ def _single(seed, **kw):
 
 
 @pytest.mark.parametrize("kw", [dict(), dict(family="train"), dict(control="direct", order=1),
-                                dict(dim=2, family="heldout")])
+                                dict(dim=2, family="heldout"),
+                                dict(family="hard", obs_specs=True)])
 def test_check_env_specs(kw):
     env = L.make_torchrl_env("paper", num_envs=3, duration=0.2, seed=0, **kw)
     check_env_specs(env)

@@ -382,6 +382,26 @@ def test_obs_norm_train_uses_the_clean_reference_statistics_frozen():
                                             / np.sqrt(var + norm.epsilon), -10, 10), rtol=1e-5)
 
 
+def test_frozen_statistics_stay_frozen_across_resume(tmp_path):
+    """A --obs-norm train run resumed from its checkpoint keeps the very statistics it
+    started with (the resumed config says they are frozen), its reward statistics
+    running on."""
+    out = tmp_path / "frozen"
+    base = ["lfdo_env.baselines.train_residual", "--obs-norm", "train", "--family",
+            "train+noisy", "--out", out] + TINY_TRAIN
+    res = run_module(base + ["--total-timesteps", "800", "--checkpoint-freq", "400"], tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    ckpt = sorted((out / "checkpoints").glob("ckpt_*_steps.zip"))[0]
+    first = json.loads(ckpt.with_suffix(".json").read_text())
+    res = run_module(base + ["--total-timesteps", "1600", "--checkpoint-freq", "0",
+                             "--resume", ckpt], tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    last = json.loads((out / "config.json").read_text())
+    assert last["follower_steps"] >= 1600
+    assert last["obs_norm"] == first["obs_norm"]
+    assert last["ret_norm"]["count"] > first["ret_norm"]["count"]
+
+
 def test_reward_norm_is_checked():
     from lfdo_env.baselines.train_residual import check_args, parse_args
     from lfdo_env.errors import ConfigError

@@ -54,9 +54,8 @@ its delay in seconds and its packet-loss probability, known to a follower from i
 datasheets, not measured.
 
 ``obs_dim = 12 D + 2`` (first order) or ``15 D + 2`` (second order), plus 5 with
-``obs_specs``. The true ``f_i``,
-``f_0``, ``v_0``, the velocities ``v_i`` (unmeasured in the paper) and non-neighbours never
-enter. ``u_ref_i`` itself depends only on local quantities (see
+``obs_specs``. The true ``f_i``, ``f_0``, ``v_0``, the velocities ``v_i`` (unmeasured in
+the paper) and non-neighbours never enter. ``u_ref_i`` itself depends only on local quantities (see
 :func:`lfdo_env.core.kernel.rhs`).
 """
 

@@ -73,9 +73,10 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     adaptive gain ``d_i`` (and ``hat v0_i, hat v_i`` in second order); then, unscaled,
     ``1[b_i>0]`` and ``t / duration``. ``obs_dim = 12 dim + 2`` (first order) or
     ``15 dim + 2`` (second order); ``obs_specs=True`` appends five more: the scenario's
-    noise standard deviations (position, relative, leader input; times ``obs_scale``), delay
-    in seconds and packet-loss probability, the datasheet values. The true ``f_i``, ``f_0``, ``v_0``, ``v_i`` (velocities
-    are unmeasured in the paper) and non-neighbours never enter. :meth:`state` gives the
+    noise standard deviations (position, relative, leader input; times ``obs_scale``),
+    delay in seconds and packet-loss probability, the datasheet values. The true ``f_i``,
+    ``f_0``, ``v_0``, ``v_i`` (velocities are unmeasured in the paper) and non-neighbours
+    never enter. :meth:`state` gives the
     privileged global state (all positions, velocities, true signals, estimates, time).
 
     ## Rewards

@@ -46,8 +46,9 @@ from .parallel import draw
 
 
 _SHARED = ("control", "family", "base_scenario", "controller", "u_max", "w_pos", "w_vel",
-           "w_u", "shared_reward", "obs_scale", "obs_specs", "divergence_bound", "observation_space",
-           "action_space", "metadata", "possible_agents", "n", "dim", "order")
+           "w_u", "shared_reward", "obs_scale", "obs_specs", "divergence_bound",
+           "observation_space", "action_space", "metadata", "possible_agents", "n", "dim",
+           "order")
 """Read-only options that are the same for every environment (and so every slot)."""
 _ENV_ATTRS = ("scenario", "t", "k", "l", "tau", "residual_scale", "render_mode", "agent",
               "env_index")

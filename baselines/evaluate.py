@@ -16,7 +16,9 @@ scenario's gains), ``reference-tuned`` (the same controller with k, l, tau per o
 file is missing), ``residual-ppo`` (the shipped residual, trained on ``train``, every
 training seed ``residual-ppo-order<k>-seed<s>.zip``; see README), ``residual-ppo-robust``
 (the shipped residual trained on ``train+hard`` with the obs-specs entries, files
-``residual-ppo-robust-order<k>-seed<s>.zip``) and any model given with ``--model
+``residual-ppo-robust-order<k>-seed<s>.zip``), ``residual-ppo-distilled`` (both distilled
+into one network by ``lfdo-distill``, files ``residual-ppo-distilled-order<k>-seed<s>.zip``)
+and any model given with ``--model
 PATH`` (an SB3 ``model.zip`` with its ``config.json``; one training seed, its config's).
 
 Scenarios: ``paper`` (second order), ``paper-first-order`` (deterministic: one episode

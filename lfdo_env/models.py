@@ -304,7 +304,8 @@ def config_path(model_path) -> Path:
 
 
 # -- policies ---------------------------------------------------------------------------------
-SHIPPED = {"residual-ppo": "residual-ppo", "residual-ppo-robust": "residual-ppo-robust"}
+SHIPPED = {"residual-ppo": "residual-ppo", "residual-ppo-robust": "residual-ppo-robust",
+           "residual-ppo-distilled": "residual-ppo-distilled"}
 """Learned policies shipped with the package: name -> file stem in ``lfdo_env.baselines``'
 ``models/``. The model for order k and training seed s is ``<stem>-order<k>-seed<s>.zip``
 (its ``.json`` beside it); every shipped training seed is evaluated by ``lfdo-eval``."""

@@ -28,7 +28,8 @@ def student(tmp_path_factory):
 
 def _episode_obs(policy, family, seed, steps=60):
     """Observations of a held-out episode of ``family``, rolled out by ``policy``."""
-    env = policy.make_env("paper", family=family, duration=steps * 0.05)
+    base = "paper" if policy.order == 2 else "paper-first-order"
+    env = policy.make_env(base, family=family, duration=steps * 0.05)
     obs, _ = env.reset(seed=seed)
     rows = []
     while env.agents:
@@ -146,3 +147,29 @@ def test_bad_teacher_specs_are_named(spec, msg):
 
     with pytest.raises(ConfigError, match=msg):
         load_teacher(spec, 2, seed=0)
+
+
+def test_shipped_distilled_residual_follows_the_right_teacher_per_family():
+    """The shipped ``residual-ppo-distilled`` (both orders, every seed) acts like the mean
+    of the shipped train-only residuals on a clean held-out episode and like the mean of
+    the robust ones on a noisy one: its squared action error to the right teacher is under
+    0.3x its error to the other (measured: 0.01-0.15x)."""
+    from lfdo_env.baselines.distill import Teacher, load_teacher
+    from lfdo_env.models import shipped_models
+
+    for order in (1, 2):
+        seeds = list(shipped_models("residual-ppo-distilled", order))
+        assert seeds == [0, 1, 2, 3, 4]
+        clean = Teacher(load_teacher("residual-ppo@all", order, 0), "")
+        robust = Teacher(load_teacher("residual-ppo-robust@all", order, 0), "")
+        for s in seeds:
+            stu = L.load_policy("residual-ppo-distilled", order, train_seed=s)
+            assert stu.env_options["obs_specs"] is True
+            for fam, right, wrong in (("train", clean, robust), ("noisy", robust, clean)):
+                x = _episode_obs(stu, fam, HELDOUT_SEEDS[s], steps=40)
+                base = x.shape[1] - 5
+                a = np.clip(stu(x), -1, 1)
+                near = np.mean((a - right.act(x, base)) ** 2)
+                far = np.mean((a - wrong.act(x, base)) ** 2)
+                assert near < 0.3 * far, (order, s, fam, near, far)
+

@@ -215,6 +215,17 @@ def load_policy(policy: str, order: int, train_seed: int | None = None):
     return _CACHE[key]
 
 
+def add_policy(name: str, order: int, policy, train_seed: int = 0) -> None:
+    """Make an in-process policy object (observation array -> actions, with
+    ``env_options`` and ``obs_dim`` like :class:`~lfdo_env.models.LearnedPolicy`)
+    available to :func:`run_group` as ``Job(name, ..., train_seed=train_seed)``, for
+    scripts that score a policy no file describes (``examples/ensemble_teachers.py``).
+    In-process only: worker processes do not see it."""
+    if name in CORE_POLICIES or name == TUNED or name in SHIPPED:
+        raise ValueError(f"name: {name!r} is a built-in policy")
+    _CACHE[(name, order, train_seed)] = policy
+
+
 def train_seeds(policy: str, order: int) -> list:
     """The training seeds ``lfdo-eval`` rolls for a learned policy: every shipped seed of a
     shipped name (``[None]`` when it has none for ``order``), and for a ``--model`` path its

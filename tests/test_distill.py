@@ -173,3 +173,26 @@ def test_shipped_distilled_residual_follows_the_right_teacher_per_family():
                 far = np.mean((a - wrong.act(x, base)) ** 2)
                 assert near < 0.3 * far, (order, s, fam, near, far)
 
+
+
+def test_add_policy_rolls_an_in_process_policy_like_a_shipped_one():
+    """examples/ensemble_teachers.py scores ensembles through lfdo-eval's episode code via
+    add_policy: a one-member ensemble's row equals the shipped seed's own row."""
+    from lfdo_env.baselines import evaluate as ev
+    from lfdo_env.baselines.distill import Teacher
+
+    member = L.load_policy("residual-ppo-robust", 2, train_seed=1)
+
+    class One:
+        env_options, obs_dim = member.env_options, member.obs_dim
+
+        def __call__(self, obs):
+            return Teacher([member], "").act(np.asarray(obs), member.obs_dim - 5)
+
+    ev.add_policy("one-member", 2, One())
+    mine = ev.run_group([ev.Job("one-member", "noisy", 0, 0)])[0]
+    ship = ev.run_group([ev.Job("residual-ppo-robust", "noisy", 0, 1)])[0]
+    assert mine["status"] == "ok" and mine["rms_error"] == pytest.approx(ship["rms_error"],
+                                                                         rel=1e-6)
+    with pytest.raises(ValueError, match="name: 'reference' is a built-in policy"):
+        ev.add_policy("reference", 2, One())

@@ -1,8 +1,8 @@
 """Distil several trained residuals into one network (policy distillation with DAgger).
 
 Each training family gets a teacher: policies that are good where they were trained, by
-default the mean action of the five shipped seeds of the train-only ``residual-ppo`` on
-the clean families and of ``residual-ppo-robust`` on the noisy ones. The student, one
+default the mean action of every shipped seed of the train-only ``residual-ppo`` on the
+clean families and of ``residual-ppo-robust`` on the noisy ones. The student, one
 shared MLP started from ``--init-from``, acts in every family; each teacher labels the
 observations of its own family with its deterministic action, and the student regresses
 on all labels gathered so far (DAgger: Ross, Gordon & Bagnell 2011). Round 0 rolls the
@@ -20,8 +20,7 @@ regression on teachers' actions has none of those couplings.
 
 Writes ``OUT/model.zip`` (SB3, no pickles), ``OUT/config.json`` (the init model's config,
 its ``args`` those of the init's training; this run's ``command``, and its arguments and
-per-family fit under ``"distill"``) and
-``OUT/distill_curve.csv``, all atomically after every round: a killed run keeps its last
+per-family fit under ``"distill"``) and ``OUT/distill_curve.csv``, all atomically after every round: a killed run keeps its last
 whole round. Rollouts use training seeds only (below ``VALIDATION_SEEDS``), never the
 held-out seeds that ``lfdo-eval`` scores on.
 """
@@ -44,9 +43,9 @@ DEFAULT_TEACHERS = {"train": "residual-ppo@all", "delayed": "residual-ppo@all",
                     "switching": "residual-ppo@all", "directed": "residual-ppo@all",
                     "uncertain-gain": "residual-ppo@all", "noisy": "residual-ppo-robust@all",
                     "hard": "residual-ppo-robust@all"}
-"""Family -> teacher: the mean action of the five shipped seeds of the robust residual
-where there is measurement noise (the only axis it beats the train-only residual on), of
-the train-only residual everywhere else."""
+"""Family -> teacher: the mean action of every shipped seed of the robust residual where
+there is measurement noise (the only axis it beats the train-only residual on), of the
+train-only residual everywhere else."""
 
 _MATCH = ("control", "order", "dim", "residual_scale", "u_max")
 """Env options the teachers and the student must share (they define what an action is)."""

@@ -7,6 +7,7 @@ from .core import (CONTROLLERS, INTEGRATORS, Batch, Graph, Scenario, Trajectory,
 from .core.kernel import set_threads
 from .errors import ConfigError, GraphError
 from .envs import make_env
+from .envs.policies import ClassicalPolicy, ReferencePolicy
 from .models import LearnedPolicy, load_policy
 from . import leader_follower_v0  # noqa: E402  (the PettingZoo module convention)
 
@@ -15,7 +16,8 @@ __version__ = "0.1.0"
 __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario", "Trajectory",
            "get_scenario", "list_scenarios", "make_graph", "register_scenario", "signals",
            "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env", "make_torchrl_env",
-           "load_policy", "LearnedPolicy", "leader_follower_v0", "set_threads", "__version__"]
+           "load_policy", "LearnedPolicy", "ClassicalPolicy", "ReferencePolicy",
+           "leader_follower_v0", "set_threads", "__version__"]
 
 
 _LAZY = {

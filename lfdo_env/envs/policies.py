@@ -1,28 +1,60 @@
-"""The baseline wrapper: a policy that makes an env follow the paper's controller."""
+"""Classical controllers as policy objects: :class:`ReferencePolicy` (the paper's
+controller driving one env you built) and :class:`ClassicalPolicy` (any core controller,
+``reference-tuned`` included, with the interface of a loaded learned policy; built by
+:func:`lfdo_env.load_policy`)."""
 
 from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
 
 import numpy as np
 
 from ..core import kernel as kn
+from ..errors import ConfigError
+from . import features as ft
 
 
 class ReferencePolicy:
-    """Actions that reproduce the paper's reference controller in an lfdo_env env.
+    """The paper's reference controller as a policy for one env: the baseline to compare
+    a learned (or your own) policy against, and a ready-made ``policy(obs) -> actions``
+    to check an env loop with.
 
-    Works with :class:`~lfdo_env.envs.parallel.LeaderFollowerParallelEnv` (returns a dict
-    agent -> action) and :class:`~lfdo_env.envs.gym_env.LeaderFollowerGymEnv` (returns the
-    concatenated action vector); wrappers are looked through with ``.unwrapped``.
+    >>> import lfdo_env as L
+    >>> env = L.make_env("paper", duration=1.0)
+    >>> policy = L.ReferencePolicy(env)
+    >>> obs, infos = env.reset(seed=0)
+    >>> while env.agents:
+    ...     obs, rewards, terms, truncs, infos = env.step(policy(obs))
 
-    - residual mode: zeros (the reference runs inside the simulation at the integration
-      rate, so this is exact);
-    - direct mode: the reference input ``u_ref_i`` at the current time (the start of the
-      next control step), held over the step and clipped to ``[-u_max, u_max]``. It
-      differs from the continuous-time reference by the zero-order hold only (see the
-      env docstring for how close).
+    ``env`` is the env the policy drives: a
+    :class:`~lfdo_env.envs.parallel.LeaderFollowerParallelEnv` (``make_env``; the actions
+    are a dict agent -> action) or a :class:`~lfdo_env.envs.gym_env.LeaderFollowerGymEnv`
+    (``gym.make``; the actions are the concatenated vector of every follower's action),
+    wrappers included (looked through with ``.unwrapped``). What the actions are depends
+    on the env's ``control`` mode:
 
-    ``policy(obs=None)`` or ``policy.act(obs=None)``; the observation is not needed (the
-    reference input is read from the env, a quantity each follower knows locally).
+    - ``control="residual"`` (the default): zeros. The env adds the action to the
+      reference input, which the simulation evaluates at every integration point, so a
+      zero residual *is* the paper's controller, exactly (it reproduces
+      :func:`lfdo_env.simulate` to 1e-12).
+    - ``control="direct"``: the reference input ``u_ref_i`` at the current time (the
+      start of the next control step), clipped to ``[-u_max, u_max]`` and held over the
+      step by the env. This differs from the continuous-time controller by the
+      zero-order hold only (the env's docstring says by how much).
+
+    The observation is not used: ``policy(obs)``, ``policy()``, ``policy.act(obs)`` all
+    give the same actions, read from the env's current state (``u_ref_i`` is a quantity
+    each follower computes locally, so this is still a distributed controller). The
+    gains and the controller are the env's (``make_env(..., k=2.0)``,
+    ``make_env(..., controller="consensus")``): in residual mode this policy always
+    leaves the env's own controller in charge.
+
+    To run a classical controller by name on any scenario, with the same interface as a
+    learned policy (``policy.make_env(...)``, arrays in and out), use
+    ``lfdo_env.load_policy("reference")`` (or ``"reference-tuned"``, ``"consensus"``,
+    ...) instead: see :class:`ClassicalPolicy`.
     """
 
     def __init__(self, env):
@@ -46,3 +78,154 @@ class ReferencePolicy:
         return dict(zip(self._par.possible_agents, a))
 
     __call__ = act
+
+
+# -- observation layouts -----------------------------------------------------------------------
+def layouts(length: int) -> list:
+    """Every ``(order, dim, obs_specs)`` whose follower observation has ``length`` entries
+    (:func:`lfdo_env.envs.features.obs_dim`); usually one, none for a foreign length."""
+    out = []
+    for order in (1, 2):
+        for specs in (False, True):
+            per = ft.obs_dim(order, 1, specs) - ft.obs_dim(order, 0, specs)
+            rest = length - ft.obs_dim(order, 0, specs)
+            if rest > 0 and rest % per == 0:
+                out.append((order, rest // per, specs))
+    return out
+
+
+def describe_layout(length) -> str:
+    """``"length 17: order 2, dim 1, obs_specs=False"`` (the layouts of ``length``)."""
+    if length is None:
+        return "no observation axis"
+    found = layouts(int(length))
+    if not found:
+        return f"length {length}: no lfdo_env observation layout"
+    return f"length {length}: " + " or ".join(
+        f"order {o}, dim {d}, obs_specs={s}" for o, d, s in found)
+
+
+# -- classical controllers by name -----------------------------------------------------------
+TUNED = "reference-tuned"
+CLASSICAL = ("reference", TUNED, "consensus", "no-u0-observer", "no-f0-observer",
+             "no-fi-observer")
+"""The classical policies :func:`lfdo_env.load_policy` knows, as ``lfdo-eval`` names them:
+the core's controllers (:data:`lfdo_env.CONTROLLERS`: the paper's ``reference``, the
+observer-free ``consensus`` and the ablations ``no-u0-observer``, ``no-f0-observer``,
+``no-fi-observer``) and ``reference-tuned`` (``reference`` at the gains of
+``baselines/models/reference-tuned.json``)."""
+TUNED_GAINS = ("k", "l", "tau")
+
+
+class ClassicalPolicy:
+    """A classical controller as a policy object, with the interface of a loaded learned
+    policy (:class:`~lfdo_env.models.LearnedPolicy`): ``policy(obs) -> actions`` (a dict
+    agent -> observation gives a dict agent -> action, an array ``(..., obs_dim)`` an
+    array ``(..., dim)``), ``env_options`` and ``make_env(scenario, **options)``.
+    Made by :func:`lfdo_env.load_policy` (``load_policy("reference-tuned")``).
+
+    The controller runs inside the simulation (at the integration rate, as in
+    :func:`lfdo_env.simulate`); the actions are zero residuals. So the policy needs an env
+    in ``control="residual"`` mode that runs its controller: build it with
+    :meth:`make_env`, which takes any scenario (a registered name, a
+    :class:`~lfdo_env.core.scenario.Scenario`, overrides, a ``family``) and sets
+    ``controller`` and, for ``reference-tuned``, the tuned ``k``, ``l``, ``tau`` of the
+    scenario's order, on every family draw, as ``lfdo-eval`` does. In an env you built
+    yourself the zero actions leave that env's controller and gains in charge (pass
+    :meth:`env_options_for` to ``make_env`` to get the policy's).
+
+    ``name``: one of :data:`CLASSICAL`. ``gains`` (``reference-tuned`` only): ``{order:
+    {"k", "l", "tau"}}``; ``path``: where they were read. ``order``, ``dim`` and
+    ``obs_dim`` are None: a classical controller runs on any order, dimension and
+    number of followers.
+    """
+
+    order = dim = obs_dim = None
+
+    def __init__(self, name: str = "reference", gains: Mapping | None = None, path=None):
+        if name not in CLASSICAL:
+            raise ConfigError(f"name: unknown classical policy {name!r}; expected one of "
+                              f"{list(CLASSICAL)}")
+        self.name = name
+        self.path = None if path is None else Path(path)
+        self.controller = "reference" if name == TUNED else name
+        self.env_options = {"control": "residual", "controller": self.controller}
+        self.gains = {}
+        if name == TUNED:
+            if not isinstance(gains, Mapping) or not gains:
+                raise ConfigError(f"gains: {TUNED!r} needs its gains {{order: {{'k', 'l', "
+                                  "'tau'}}}} (lfdo_env.load_policy reads them)")
+            for o, g in gains.items():
+                if o not in (1, 2) or isinstance(o, bool):
+                    raise ConfigError(f"gains: unknown order {o!r}; expected 1 or 2")
+                vals = {}
+                for key in TUNED_GAINS:
+                    v = g.get(key) if isinstance(g, Mapping) else None
+                    if isinstance(v, bool) or not isinstance(v, (int, float)) \
+                            or not math.isfinite(v) or v <= 0:
+                        raise ConfigError(f"gains[{o}].{key}: expected a positive finite "
+                                          f"number, got {v!r}")
+                    vals[key] = float(v)
+                self.gains[o] = vals
+        elif gains is not None:
+            raise ConfigError(f"gains: only {TUNED!r} takes gains; {name!r} runs at the "
+                              "scenario's")
+        self._dims: dict = {}  # obs_dim -> dim of the envs make_env built
+
+    def env_options_for(self, order: int) -> dict:
+        """The :func:`lfdo_env.make_env` options of this policy on a scenario of ``order``:
+        ``env_options`` plus, for ``reference-tuned``, that order's ``k``, ``l``, ``tau``."""
+        if self.name != TUNED:
+            return dict(self.env_options)
+        if order not in self.gains:
+            where = f" in {str(self.path)!r}" if self.path else ""
+            raise ConfigError(f"order: no {TUNED!r} gains for order {order}{where} (it has "
+                              f"orders {sorted(self.gains)}; lfdo-sweep --classical --order "
+                              f"{order} tunes them)")
+        return {**self.env_options, **self.gains[order]}
+
+    def make_env(self, scenario="paper", **options):
+        """:func:`lfdo_env.make_env` running this controller on ``scenario`` (anything
+        ``make_env`` takes: a name or a Scenario, scenario overrides, ``family``, reward
+        options); ``options`` win over the policy's gains."""
+        from ..core.scenario import OVERRIDES, get_scenario
+        from .parallel import make_env
+
+        if options.get("control", "residual") != "residual":
+            raise ConfigError(f"control: {self.name!r} runs inside the simulation and acts "
+                              "with zero residuals, which needs control='residual'; for "
+                              "control='direct' use lfdo_env.ReferencePolicy(env)")
+        if options.get("controller", self.controller) != self.controller:
+            raise ConfigError(f"controller: {self.name!r} runs controller {self.controller!r}, "
+                              f"not {options['controller']!r}; load_policy("
+                              f"{options['controller']!r}) runs that one")
+        overrides = {k: v for k, v in options.items() if k in OVERRIDES}
+        order = get_scenario(scenario, **overrides).order
+        env = make_env(scenario, **{**self.env_options_for(order), **options})
+        self._dims[int(env.observation_space(env.possible_agents[0]).shape[0])] = env.dim
+        return env
+
+    def _dim(self, length) -> int:
+        if length in self._dims:
+            return self._dims[length]
+        dims = sorted({d for _, d, _ in layouts(length)}) if length is not None else []
+        if len(dims) != 1:
+            raise ConfigError(f"obs: cannot tell the action size of {self.name!r} from "
+                              f"observations of {describe_layout(length)}; build the env with "
+                              "policy.make_env(scenario, ...)")
+        return dims[0]
+
+    def act(self, obs):
+        as_dict = isinstance(obs, Mapping)
+        if as_dict and not obs:
+            return {}
+        arr = np.stack([np.asarray(obs[a]) for a in obs]) if as_dict else np.asarray(obs)
+        act = np.zeros(arr.shape[:-1] + (self._dim(arr.shape[-1] if arr.ndim else None),),
+                       np.float32)
+        return dict(zip(obs, act)) if as_dict else act
+
+    __call__ = act
+
+    def __repr__(self) -> str:
+        extra = f", gains={self.gains}, path={str(self.path)!r}" if self.name == TUNED else ""
+        return f"ClassicalPolicy({self.name!r}{extra})"

@@ -22,7 +22,10 @@ The JSON config beside a model (``config.json`` or ``<checkpoint>.json``) is che
 :func:`load_policy` turns a shipped name or an ``lfdo-train`` run into a plain policy
 object (observations dict -> actions dict, like
 :class:`~lfdo_env.envs.policies.ReferencePolicy`) that carries its env options and
-observation statistics; ``lfdo-eval`` rolls its learned policies through it.
+observation statistics; ``lfdo-eval`` rolls its learned policies through it. It takes the
+classical controllers' names too (``reference``, ``reference-tuned``, ``consensus``, the
+observer ablations), as a :class:`~lfdo_env.envs.policies.ClassicalPolicy` with the same
+interface.
 """
 
 from __future__ import annotations
@@ -364,9 +367,18 @@ def resolve_model(name_or_path, order: int = 2, train_seed: int | None = None) -
     if path.is_dir():
         path = path / "model.zip"
     if not path.is_file():
-        raise ConfigError(f"model: no model file at {str(path)!r} (and {str(name_or_path)!r} is "
-                          f"not a shipped name: {sorted(SHIPPED)})")
+        raise ConfigError(f"model: no model file at {str(path)!r}, and {str(name_or_path)!r} is "
+                          f"not a policy name; expected one of {policy_names()} or an "
+                          "lfdo-train run directory or model .zip")
     return path
+
+
+def policy_names() -> list:
+    """Every name :func:`load_policy` takes: the classical controllers
+    (:data:`~lfdo_env.envs.policies.CLASSICAL`), then the shipped learned policies."""
+    from .envs.policies import CLASSICAL
+
+    return list(CLASSICAL) + list(SHIPPED)
 
 
 class LearnedPolicy:
@@ -410,14 +422,29 @@ class LearnedPolicy:
             return obs.astype(np.float32)
         return np.clip((obs - self._mean) / self._std, -self._clip, self._clip).astype(np.float32)
 
+    @property
+    def obs_specs(self) -> bool:
+        """Whether the policy reads the obs-specs entries (``make_env(obs_specs=True)``)."""
+        return bool(self.env_options.get("obs_specs", False))
+
+    def _layout_error(self, shape) -> str:
+        from .envs.policies import describe_layout
+
+        got = shape[-1] if len(shape) else None
+        mine = f"order {self.order}, dim {self.dim}, obs_specs={self.obs_specs}"
+        return (f"obs: expected observations of length {self.obs_dim} (the layout this policy "
+                f"was trained on: {mine}), got shape {tuple(shape)} ({describe_layout(got)}); "
+                f"build the env with policy.make_env(scenario, ...), which applies the "
+                f"policy's env options {self.env_options}, or pass obs_specs={self.obs_specs} "
+                f"to lfdo_env.make_env with a scenario of order {self.order}, dim {self.dim}")
+
     def act(self, obs):
         import numpy as np
 
         as_dict = isinstance(obs, Mapping)
         arr = np.stack([np.asarray(obs[a]) for a in obs]) if as_dict else np.asarray(obs)
         if arr.shape[-1:] != (self.obs_dim,):
-            raise ConfigError(f"obs: expected observations of length {self.obs_dim} (a policy "
-                              f"for order {self.order}, dim {self.dim}), got shape {arr.shape}")
+            raise ConfigError(self._layout_error(arr.shape))
         if self.threads:
             import torch
 
@@ -447,16 +474,70 @@ class LearnedPolicy:
                 f"order={self.order}, dim={self.dim}, {self.env_options})")
 
 
+def tuned_path() -> Path:
+    """The shipped gains of ``reference-tuned``: ``models/reference-tuned.json`` of
+    ``lfdo_env.baselines`` (``lfdo-sweep --classical --json PATH`` writes such a file)."""
+    return models_dir() / "reference-tuned.json"
+
+
+def load_classical(name: str, tuned=None):
+    """The :class:`~lfdo_env.envs.policies.ClassicalPolicy` ``name`` (one of
+    :data:`~lfdo_env.envs.policies.CLASSICAL`); ``reference-tuned`` reads its gains from
+    ``tuned`` (default :func:`tuned_path`), checked as ``lfdo-eval`` checks them."""
+    from .envs.policies import TUNED, ClassicalPolicy
+
+    if name != TUNED:
+        if tuned is not None:
+            raise ConfigError(f"tuned: only {TUNED!r} reads tuned gains, not {name!r}")
+        return ClassicalPolicy(name)
+    from .baselines.evaluate import read_tuned  # the file's one reader, shared with lfdo-eval
+
+    path = Path(tuned_path() if tuned is None else tuned)
+    if not path.is_file():
+        raise ConfigError(f"tuned: no tuned gains at {str(path)!r} (lfdo-sweep --classical "
+                          "--json PATH writes them)")
+    gains = {o: {g: v[g] for g in ("k", "l", "tau")} for o, v in read_tuned(path).items()}
+    return ClassicalPolicy(TUNED, gains, path)
+
+
 def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | None = None,
-                threads: int | None = 1) -> LearnedPolicy:
-    """A shipped policy by name (``"residual-ppo"``, for ``order`` and ``train_seed``) or an
-    ``lfdo-train`` run (its directory, ``model.zip`` or a checkpoint ``.zip``), loaded
-    without unpickling anything (:func:`load_sb3`).
+                threads: int | None = 1, tuned=None):
+    """A policy by name, or an ``lfdo-train`` run (its directory, ``model.zip`` or a
+    checkpoint ``.zip``), as a plain ``policy(obs) -> actions`` object with
+    ``env_options`` and ``make_env(scenario, **options)``.
+
+    Names (:func:`policy_names`):
+
+    - the classical controllers ``"reference"`` (the paper's), ``"reference-tuned"`` (the
+      same at the gains of ``tuned``, default the shipped ``reference-tuned.json``: k, l,
+      tau per order, applied to whatever scenario the policy runs on, as ``lfdo-eval``
+      does), ``"consensus"`` and the observer ablations ``"no-u0-observer"``,
+      ``"no-f0-observer"``, ``"no-fi-observer"``: a
+      :class:`~lfdo_env.envs.policies.ClassicalPolicy`, for any scenario (``order`` is
+      not used; ``train_seed`` must be None);
+    - the shipped learned policies ``"residual-ppo"``, ``"residual-ppo-robust"``,
+      ``"residual-ppo-distilled"`` (for ``order`` and ``train_seed``; None: seed 0, or
+      the lowest shipped), and paths: a :class:`LearnedPolicy`, loaded without
+      unpickling anything (:func:`load_sb3`).
+
+    Anything else is a :class:`ConfigError` listing the names.
 
     >>> policy = load_policy("residual-ppo", order=2)          # doctest: +SKIP
     >>> env = policy.make_env("paper", graph="star")           # doctest: +SKIP
     >>> obs, _ = env.reset(seed=0); actions = policy(obs)      # doctest: +SKIP
+    >>> tuned = load_policy("reference-tuned")                 # doctest: +SKIP
+    >>> env = tuned.make_env("paper", n_followers=8, graph="ring", dim=2)  # doctest: +SKIP
     """
+    from .envs.policies import CLASSICAL
+
+    if isinstance(name_or_path, str) and name_or_path in CLASSICAL:
+        if train_seed is not None:
+            raise ConfigError(f"train_seed: {name_or_path!r} is a classical controller with no "
+                              f"training seeds; got {train_seed!r}")
+        return load_classical(name_or_path, tuned)
+    if tuned is not None:
+        raise ConfigError(f"tuned: only 'reference-tuned' reads tuned gains, not "
+                          f"{str(name_or_path)!r}")
     if order not in (1, 2) or isinstance(order, bool):
         raise ConfigError(f"order: expected 1 or 2, got {order!r}")
     path = resolve_model(name_or_path, order, train_seed)
@@ -468,8 +549,8 @@ def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | N
     return LearnedPolicy(load_sb3(path, config), config, path, threads=threads)
 
 
-__all__ = ["LearnedPolicy", "load_policy", "resolve_model", "shipped_models", "default_seed",
-           "SHIPPED",
+__all__ = ["LearnedPolicy", "load_policy", "load_classical", "policy_names", "tuned_path",
+           "resolve_model", "shipped_models", "default_seed", "SHIPPED",
            "atomic_write_bytes", "atomic_write_text", "save_sb3", "load_sb3", "check_zip", "has_pickles",
            "pickled_keys", "check_config", "check_stats", "read_config", "config_path",
            "config_spaces"]

@@ -442,10 +442,103 @@ def list_scenarios() -> list[str]:
 def get_scenario(name: str | Scenario = "paper", /, **overrides) -> Scenario:
     """A registered scenario (or a given one) copied with ``overrides``.
 
-    ``name`` is positional-only so that ``name=...`` is the scenario-name override.
+    ``name`` is a registered name (:func:`list_scenarios`: ``"paper"``,
+    ``"paper-first-order"``, and what :func:`register_scenario` added) or a
+    :class:`Scenario`. It is positional-only so that ``name=...`` is the scenario-name
+    override. Without overrides the scenario itself is returned.
 
     >>> get_scenario("paper", k=1.0, duration=20.0).k
     1.0
+    >>> get_scenario("paper", leader_links=[1, 0, 0, 0, 1]).graph_obj.leader_links.tolist()
+    [1.0, 0.0, 0.0, 0.0, 1.0]
+    >>> sc = get_scenario("paper", graph="ring", n_followers=3, x_init=[0, 1, -1, 2],
+    ...                   v_init=None, follower_disturbances=0.3)
+    >>> sc.n, sc.x_init_arr.shape
+    (3, (4, 1))
+
+    Overrides are the fields of :class:`Scenario` (its docstring says what each means);
+    every one is checked when the copy is built, and a bad value raises
+    :class:`~lfdo_env.errors.ConfigError` (:class:`~lfdo_env.errors.GraphError` for the
+    graph) whose message starts with the field's name; an unknown name is refused, listing
+    the valid ones. Numbers are finite reals (no bools, strings or complex); counts are
+    integers. ``N`` below is the number of followers.
+
+    Identity and dynamics:
+
+    - ``name``: str, the copy's name (default: the base's).
+    - ``order``: 1 (``x' = u + f``) or 2 (``x' = v, v' = u + f``); a whole float such as
+      ``2.0`` is accepted.
+    - ``dim``: int in ``[1, MAX_DIM]``, the spatial dimension.
+
+    Graph:
+
+    - ``graph``: a preset name (``"paper"``, ``"line"``, ``"ring"``, ``"star"``,
+      ``"complete"``, ``"random"``), an adjacency array (N, N) (non-negative, zero
+      diagonal, symmetric unless ``directed``), a ``networkx`` graph (nodes in sorted
+      order, edge attribute ``"weight"``, default 1) or a
+      :class:`~lfdo_env.core.graph.Graph` (which keeps its own leader links unless
+      ``leader_links`` is given). The leader must reach every follower.
+    - ``n_followers``: None or an int in ``[1, graph.MAX_FOLLOWERS]`` (a whole float is
+      accepted): the size of a preset (default 5; ``"paper"`` has exactly 5); with an
+      adjacency it must equal its N.
+    - ``graph_seed``: int >= 0, seeds the ``"random"`` preset (and, offset by k, the
+      ``"random"`` presets of ``switching``).
+    - ``leader_links``: None or an array (N,) of finite non-negative weights ``b_i``
+      (follower i hears the leader iff ``b_i > 0``; at least one must be > 0), e.g.
+      ``[1, 0, 0, 0, 1]``. None: ``b = (1, 0, ..., 0)``, only follower 1 hears the
+      leader (for ``"star"``, the hub). Shared by the graphs of ``switching`` unless an
+      element gives its own.
+    - ``directed``: True or False (default False); True reads the adjacency as a
+      digraph, row i = what follower i hears.
+    - ``switching``: None (default, a fixed graph) or a non-empty list or tuple of graphs,
+      each anything ``graph`` takes or a dict ``{"graph": ..., "leader_links": ...}``;
+      every one with N followers and the leader reaching every follower.
+    - ``switching_dwell``: None without ``switching``; with it, required: a positive
+      number of seconds, a whole number of control steps ``dt``.
+    - ``switching_mode``: ``"cycle"`` (default) or ``"random"``.
+
+    Time and integration:
+
+    - ``dt``: positive float, the control step (s).
+    - ``duration``: positive float (s), a whole number of control steps ``dt``, at most
+      ``MAX_STEPS`` of them.
+    - ``substeps``, ``observer_substeps``: ints in ``[1, MAX_SUBSTEPS]``.
+    - ``integrator``: ``"semi-implicit"`` (default), ``"rk4"`` or ``"euler"``.
+
+    Gains:
+
+    - ``k``, ``l``: positive floats (control gain, observer gain).
+    - ``tau``: a positive float, or an array (N,) of positive floats (one per follower).
+
+    Signals (``lfdo_env.signals``):
+
+    - ``leader_input``, ``leader_disturbance``: a Signal (``constant``, ``ramp``,
+      ``sinusoid``, ``cosine``, ``step``, ``smooth_random``, or a sum of them), a number
+      or a 1-D array (a constant, one value per axis), or a callable ``t -> float or
+      array (dim,)``; a parametric signal has 1 axis (applied to every axis) or ``dim``.
+    - ``follower_disturbances``: one such signal (shared by every follower) or a list or
+      tuple of exactly N of them.
+
+    Initial state (leader first, then the N followers):
+
+    - ``x_init``: an array (N + 1,) (the same on every axis) or (N + 1, dim) of finite
+      numbers, or None (zeros).
+    - ``v_init``: the same; ignored in first order, but its shape is still checked (pass
+      None when changing N with ``order=1`` on ``"paper"``).
+
+    The registered scenarios' ``x_init``, ``v_init`` and ``follower_disturbances`` are
+    for their 5 followers: an override that changes N (``n_followers``, ``graph``) needs
+    those three too (as in the example above), or it is refused naming the first.
+
+    Robustness axes (all off by default):
+
+    - ``noise_std``: a float >= 0 (every channel) or a mapping with some of the keys
+      ``"position"``, ``"relative"``, ``"leader_input"`` (missing keys: 0) to floats >= 0.
+    - ``delay``: float >= 0 (s), a whole number of control steps ``dt``, at most
+      ``MAX_DELAY_STEPS`` of them.
+    - ``packet_loss``: float in ``[0, 1)``.
+    - ``input_gain``: a positive float, or an array (N,) of positive floats.
+    - ``gain_dead_zone``, ``gain_leak``: floats >= 0.
     """
     if isinstance(name, Scenario):
         base = name

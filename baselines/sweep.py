@@ -27,10 +27,15 @@ A log grid (k 0.25..64 and l 0.25..8 every octave, tau 0.1..10 every half decade
 finer grids (quarter octaves, eighths of a decade) around the best feasible point while
 it moves, inside the same ranges; feasible means no episode diverged and mean effort <= ``--effort-budget``
 (1.2) x the paper gains' (k=0.5, l=1, tau=1) mean effort on the same seeds. The chosen
-gains go to ``baselines/models/reference-tuned.json`` (``--json``), with the command that
-wrote it (the file holds the orders that command swept, so that it reproduces the whole
-file: sweep both orders in one command); ``OUT/classical-order<o>.json``
-also records the unconstrained optimum (no effort budget).
+gains go to ``OUT/reference-tuned.json`` (``--json PATH`` writes them elsewhere), with the
+command that wrote it (the file holds the orders that command swept, so that it reproduces
+the whole file: sweep both orders in one command); ``OUT/classical-order<o>.json`` also
+records the unconstrained optimum (no effort budget). The installed package is never
+written by default: the gains shipped with it
+(``baselines/models/reference-tuned.json``, :data:`SHIPPED_JSON`, what ``lfdo-eval``'s
+``reference-tuned`` and ``load_policy("reference-tuned")`` read by default) change only
+with ``--json`` naming that file; ``lfdo-eval --tuned PATH`` and
+``load_policy("reference-tuned", tuned=PATH)`` use a sweep's file where it is.
 
 Local Ray is started in-process (``--address ADDR`` attaches to a running cluster
 instead); Tune's experiment state is in ``OUT/tune/`` and ``--resume`` restores it
@@ -86,7 +91,16 @@ def gain(name: str, e: int) -> float:
 FINE_ROUNDS = 3
 """At most this many refinements, each around the best feasible point so far; they stop
 early when one leaves the best point where it was."""
-DEFAULT_JSON = Path(__file__).resolve().parent / "models" / "reference-tuned.json"
+SHIPPED_JSON = Path(__file__).resolve().parent / "models" / "reference-tuned.json"
+"""The tuned gains shipped with the package; ``--classical`` writes it only when ``--json``
+names it (:func:`json_path`)."""
+
+
+def json_path(args) -> Path:
+    """Where ``--classical`` writes its ``reference-tuned.json``: ``--json`` if given, else
+    ``OUT/reference-tuned.json`` (never the installed package's file by default)."""
+    return Path(args.json) if args.json is not None else Path(args.out) / "reference-tuned.json"
+
 MANAGED = ("out", "resume", "overwrite", "progress_bar", "threads")
 """``lfdo-train`` options the sweep sets itself (one directory, no bar, one thread each)."""
 TRIAL_COLUMNS = ("trial", "status", "val_rms", "mean_episode_return", "follower_steps",
@@ -592,7 +606,7 @@ def sweep_classical(args, argv_text: str) -> dict:
            "selection": f"validation seeds {lo}..{lo + n - 1}, mean RMS subject to mean "
                         f"effort <= {args.effort_budget:g}x paper gains",
            "effort_budget": args.effort_budget, "orders": {}}
-    path = Path(args.json)
+    path = json_path(args)
     doc["orders"].update(orders)
     doc["orders"] = dict(sorted(doc["orders"].items()))
     from lfdo_env.models import atomic_write_text
@@ -635,9 +649,10 @@ def parse_args(argv=None):
     p.add_argument("--fine-rounds", type=int, default=FINE_ROUNDS,
                    help=f"--classical: refinements at most (default {FINE_ROUNDS}; 0: the "
                         "coarse grid only)")
-    p.add_argument("--json", default=str(DEFAULT_JSON),
-                   help="--classical: the JSON to write (default baselines/models/"
-                        "reference-tuned.json)")
+    p.add_argument("--json", default=None,
+                   help="--classical: the JSON to write (default OUT/reference-tuned.json; "
+                        "name the package's baselines/models/reference-tuned.json to "
+                        "replace the shipped gains)")
     p.add_argument("--address", default=None,
                    help="attach to a running Ray cluster (default: start Ray in-process)")
     p.add_argument("--max-concurrent", type=int, default=os.cpu_count() or 1,

@@ -194,6 +194,37 @@ def test_an_earlier_sweep_in_out_needs_resume(tmp_path):
     assert res.returncode == 2 and "pass --resume" in res.stderr
 
 
+
+def test_classical_without_json_writes_into_out_only(tmp_path, monkeypatch):
+    """--classical's gains go to OUT/reference-tuned.json unless --json says otherwise:
+    the installed package's file is never the default (trials run in-process here, so
+    Ray is not needed)."""
+    assert sweep.json_path(sweep.parse_args(["--classical", "--out", "x/y"])) == \
+        Path("x/y/reference-tuned.json")
+    assert sweep.json_path(sweep.parse_args(["--classical", "--json", "a.json"])) == Path("a.json")
+    assert sweep.SHIPPED_JSON == JSON
+
+    def in_process(name, trainable, trials, args, metric, mode, columns, stage=""):
+        return [(p, sweep.evaluate_gains(p["order"], p["k"], p["l"], p["tau"], p["n_seeds"]),
+                 "completed") for p in trials]
+
+    monkeypatch.setattr(sweep, "run_tune", in_process)
+    shipped = (JSON.read_bytes(), JSON.stat().st_mtime_ns)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "c").mkdir()  # main() makes --out before sweeping
+    argv = ["--classical", "--order", "2", "--grid-k", "-4", "0", "--grid-l", "0",
+            "--grid-tau", "0", "--n-seeds", "1", "--fine-rounds", "0", "--out", "c"]
+    orders = sweep.sweep_classical(sweep.parse_args(argv), "lfdo-sweep " + " ".join(argv))
+    assert (JSON.read_bytes(), JSON.stat().st_mtime_ns) == shipped
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c"]
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == [
+        "classical-order2.json", "reference-tuned.json", "trials.csv"]
+    doc = json.loads((tmp_path / "c" / "reference-tuned.json").read_text())
+    assert doc["orders"] == {"2": orders["2"]} and doc["command"].endswith("--out c")
+    sweep.sweep_classical(sweep.parse_args(argv + ["--json", "elsewhere/t.json"]), "cmd")
+    assert json.loads((tmp_path / "elsewhere" / "t.json").read_text())["orders"] == doc["orders"]
+    assert (JSON.read_bytes(), JSON.stat().st_mtime_ns) == shipped
+
 # -- on local Ray --------------------------------------------------------------------------------
 def test_a_reduced_classical_sweep_selects_the_best_feasible_point(tmp_path):
     needs_ray()

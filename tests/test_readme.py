@@ -1,6 +1,8 @@
-"""Every tagged Python block of the README runs (``<!-- snippet: NAME; needs: MODULES -->``
-before a ```python block). A block whose framework is not installed here is skipped; CI
-runs this file again in each extra's environment."""
+"""Every tagged Python block of the README and of the docs pages (``docs/*.md``) runs
+(``<!-- snippet: NAME; needs: MODULES -->`` before a ```python block). A block whose
+framework is not installed here is skipped with the reason; CI runs this file again in
+each extra's environment. The generated pages (results, model cards) must equal what
+``docs/render_results.py`` renders from the committed data."""
 
 import importlib.util
 import re
@@ -10,13 +12,22 @@ from pathlib import Path
 
 import pytest
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+DOCS = ROOT / "docs"
+PAGES = [README] + sorted(DOCS.glob("*.md"))
 _SNIPPET = re.compile(r"<!-- snippet: ([\w-]+); needs: ([^>]*?) -->\s*```python\n(.*?)```", re.S)
 
 
-def snippets():
-    return [(m.group(1), [x.strip() for x in m.group(2).split(",") if x.strip()], m.group(3))
-            for m in _SNIPPET.finditer(README.read_text())]
+def snippets(path: Path = None):
+    """(page, name, needed modules, code) of every tagged block of ``path`` (all pages when
+    None)."""
+    out = []
+    for page in [path] if path else PAGES:
+        for m in _SNIPPET.finditer(page.read_text()):
+            out.append((page.relative_to(ROOT).as_posix(), m.group(1),
+                        [x.strip() for x in m.group(2).split(",") if x.strip()], m.group(3)))
+    return out
 
 
 def _installed(module: str) -> bool:
@@ -27,16 +38,62 @@ def _installed(module: str) -> bool:
 
 
 def test_the_readme_has_its_snippets():
-    names = [n for n, _, _ in snippets()]
-    assert names == ["quickstart", "robustness", "sb3", "load_policy", "supersuit", "rllib", "torchrl",
-                     "tianshou", "skrl"]
+    assert [s[1] for s in snippets(README)] == ["quickstart", "load_policy"]
 
 
-@pytest.mark.parametrize("name, needs, code", snippets(), ids=[s[0] for s in snippets()])
-def test_snippet_runs(name, needs, code, tmp_path):
+def test_the_docs_have_their_snippets():
+    names = [s[1] for s in snippets()]
+    assert len(names) == len(set(names)), "snippet names must be unique across pages"
+    integrations = [s[1] for s in snippets(DOCS / "integrations.md")]
+    assert integrations == ["sb3", "load_policy_scenario", "supersuit", "rllib", "torchrl",
+                            "tianshou", "skrl"]
+    assert {"robustness", "envs-tour", "index-quickstart"} <= set(names)
+
+
+def test_every_python_block_is_tagged():
+    """An untagged ```python block would silently escape the test."""
+    for page in PAGES:
+        text = page.read_text()
+        blocks = len(re.findall(r"^```python$", text, re.M))
+        assert blocks == len(snippets(page)), f"{page.name}: a python block lacks its tag"
+
+
+@pytest.mark.parametrize("page, name, needs, code", snippets(),
+                         ids=[f"{s[0]}:{s[1]}" for s in snippets()])
+def test_snippet_runs(page, name, needs, code, tmp_path):
     missing = [m for m in needs if not _installed(m)]
     if missing:
-        pytest.skip(f"needs {missing}")
+        pytest.skip(f"{page}:{name} needs {missing}, not installed here (CI runs it in the "
+                    "environment of its extra)")
     res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
                          text=True, timeout=600)
-    assert res.returncode == 0, f"{name}:\n{res.stderr[-3000:]}"
+    assert res.returncode == 0, f"{page}:{name}:\n{res.stderr[-3000:]}"
+
+
+def _renderer():
+    spec = importlib.util.spec_from_file_location("render_results", DOCS / "render_results.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_generated_pages_match_their_data():
+    """docs/results.md and docs/model-cards.md are rendered from docs/data/ (lfdo-eval
+    output) and baselines/models/*.json: a page edited by hand, or data changed without
+    rerunning ``python docs/render_results.py``, fails here."""
+    for fname, text in _renderer().render().items():
+        assert (DOCS / fname).read_text() == text, \
+            f"docs/{fname} is stale: run python docs/render_results.py"
+
+
+def test_committed_data_is_small():
+    for p in (DOCS / "data").rglob("*"):
+        if p.is_file():
+            assert p.stat().st_size < 200_000, p
+
+
+def test_readme_is_short_and_pages_cite_no_tracker():
+    assert len(README.read_text().splitlines()) <= 300
+    for page in PAGES:
+        hit = re.search(r"\b(issue|ticket|PR) ?#?\d+", page.read_text(), re.I)
+        assert hit is None, f"{page.name}: {hit.group(0)!r}"

@@ -109,6 +109,52 @@ def poi_table(summary: dict, base: str) -> str:
     return "\n".join(lines)
 
 
+def versus_table(summary: dict, base: str) -> str:
+    """Per learned policy and scenario: the ratio of its mean RMS error to ``base``'s and
+    whether their 95% intervals of the IQM are apart (below / above) or overlap."""
+    cols = scenarios_of(summary)
+    lines = ["| policy | " + " | ".join(f"`{c}`" for c in cols) + " |",
+             "|---" * (len(cols) + 1) + "|"]
+    for name in LEARNED:
+        pol = summary.get(name)
+        if pol is None or base not in summary:
+            continue
+        out = []
+        for sc in cols:
+            a, b = pol.get(sc, {}).get("rms_error"), summary[base].get(sc, {}).get("rms_error")
+            if a is None or b is None:
+                out.append("n/a")
+                continue
+            if a["ci_high"] < b["ci_low"]:
+                rel = "below"
+            elif a["ci_low"] > b["ci_high"]:
+                rel = "above"
+            else:
+                rel = "overlap"
+            out.append(f"x{a['mean'] / b['mean']:.2f} ({rel})")
+        lines.append(f"| `{name}` | " + " | ".join(out) + " |")
+    return "\n".join(lines)
+
+
+def worst_table(summary: dict, families: list) -> str:
+    """Per policy: the largest ratio of its mean RMS error to ``reference``'s over
+    ``families`` and the episodes that diverged there."""
+    lines = ["| policy | largest ratio to `reference` | on | diverged episodes |",
+             "|---|---|---|---|"]
+    for name, pol in summary.items():
+        if name == "reference":
+            continue
+        ratios = [(pol[f]["rms_ratio_to_reference"], f) for f in families
+                  if f in pol and "rms_ratio_to_reference" in pol[f]]
+        if not ratios:
+            continue
+        worst, fam = max(ratios)
+        div = sum(pol[f].get("diverged", 0) for f in families if f in pol)
+        eps = sum(pol[f].get("episodes", 0) for f in families if f in pol)
+        lines.append(f"| `{name}` | x{worst:.2f} | `{fam}` | {div} / {eps} |")
+    return "\n".join(lines)
+
+
 def metric_table(summary: dict, scenario: str, metrics: list) -> str:
     """IQM of several metrics for every policy on one scenario."""
     lines = ["| policy | " + " | ".join(f"`{m}`" for m in metrics) + " |",
@@ -185,6 +231,14 @@ def render_results(data: Path = DATA, models: Path = MODELS) -> str:
         "classical controller `reference-tuned` (rliable's probability of improvement, "
         "with its 95% interval; `summary.json`'s `poi_over_reference-tuned`):\n",
         poi_table(default, "reference-tuned") + "\n",
+        "The learned residuals against the tuned classical controller: ratio of mean RMS "
+        "errors to `reference-tuned`'s, and whether the two 95% intervals lie apart "
+        "(`below`: the residual is better beyond the intervals) or overlap:\n",
+        versus_table(default, "reference-tuned") + "\n",
+        "Effort/error plane (`python examples/readme_figures.py results` draws it from an "
+        "`lfdo-eval` output directory; the front is the paper's controller swept over `k`, "
+        "every policy a point with its interval):\n",
+        "![effort/error Pareto front](img/pareto.png)\n",
         "Other metrics on `heldout` (IQM over training seeds x episodes): maximum "
         "tracking error, effort, peak input and the observers' RMS estimation errors.\n",
         metric_table(default, "heldout", ["max_error", "effort", "peak_u", "u0_est_error",
@@ -197,8 +251,14 @@ def render_results(data: Path = DATA, models: Path = MODELS) -> str:
             "order; see [Robustness axes](robustness.md)). A cell notes how many episodes "
             "diverged.\n",
             error_table(robust) + "\n",
+            "Per policy, the worst of the six robustness families (largest ratio of mean "
+            "RMS error to the paper's controller) and how many of their episodes "
+            "diverged:\n",
+            worst_table(robust, [f for f in scenarios_of(robust) if f != "heldout"]) + "\n",
             "Probability of improvement over `reference-tuned`:\n",
             poi_table(robust, "reference-tuned") + "\n",
+            "Against the tuned classical controller, as above:\n",
+            versus_table(robust, "reference-tuned") + "\n",
         ]
     parts += [
         "## The classical controller's effort/error front\n",

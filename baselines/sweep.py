@@ -650,9 +650,9 @@ def parse_args(argv=None):
                    help=f"--classical: refinements at most (default {FINE_ROUNDS}; 0: the "
                         "coarse grid only)")
     p.add_argument("--json", default=None,
-                   help="--classical: the JSON to write (default OUT/reference-tuned.json; "
-                        "name the package's baselines/models/reference-tuned.json to "
-                        "replace the shipped gains)")
+                   help="--classical: the JSON to write (default: reference-tuned.json in "
+                        "--out; name the package's baselines/models/reference-tuned.json "
+                        "to replace the shipped gains)")
     p.add_argument("--address", default=None,
                    help="attach to a running Ray cluster (default: start Ray in-process)")
     p.add_argument("--max-concurrent", type=int, default=os.cpu_count() or 1,

@@ -363,7 +363,12 @@ def resolve_model(name_or_path, order: int = 2, train_seed: int | None = None) -
             raise ConfigError(f"train_seed: no shipped {name_or_path!r} model for order {order} "
                               f"and train_seed {train_seed!r} (shipped seeds: {list(found)})")
         return found[train_seed]
+    from .envs.policies import CLASSICAL
+
     path = Path(name_or_path)
+    if isinstance(name_or_path, str) and name_or_path in CLASSICAL and not path.exists():
+        raise ConfigError(f"model: {name_or_path!r} is a classical controller, with no model "
+                          f"file; load_policy({name_or_path!r}) runs it")
     if path.is_dir():
         path = path / "model.zip"
     if not path.is_file():

@@ -128,6 +128,8 @@ def test_classical_policies_refuse_what_they_cannot_do(tmp_path):
         L.load_policy("referense")
     for name in CLASSICAL + tuple(L.models.SHIPPED):
         assert repr(name) in str(err.value)
+    with pytest.raises(L.ConfigError, match="^model: 'consensus' is a classical controller"):
+        L.models.resolve_model("consensus")  # no model file to resolve
     with pytest.raises(L.ConfigError, match="^train_seed: 'consensus' is a classical"):
         L.load_policy("consensus", train_seed=0)
     with pytest.raises(L.ConfigError, match="^tuned: no tuned gains at"):

@@ -398,8 +398,8 @@ def render_cards(models: Path = MODELS) -> str:
                 for fam in fams:
                     mse = [c["distill"]["last_round"][fam]["fresh_mse"] for _, c in entries]
                     var = [c["distill"]["last_round"][fam]["label_var"] for _, c in entries]
-                    frows.append(f"| `{fam}` | {g3(min(mse))}-{g3(max(mse))} | "
-                                 f"{g3(min(var))}-{g3(max(var))} |")
+                    frows.append(f"| `{fam}` | {g3(min(mse))} to {g3(max(mse))} | "
+                                 f"{g3(min(var))} to {g3(max(var))} |")
                 parts.append("\n".join(frows) + "\n")
     parts += ["## `reference-tuned`\n",
               "Not a network: the paper's controller with its gains `k, l, tau` tuned per "

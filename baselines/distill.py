@@ -51,12 +51,13 @@ _MATCH = ("control", "order", "dim", "residual_scale", "u_max")
 """Env options the teachers and the student must share (they define what an action is)."""
 
 
-def parse_args(argv=None) -> argparse.Namespace:
+def build_parser() -> argparse.ArgumentParser:
+    """lfdo-distill's arguments; every help text states the true default."""
     p = argparse.ArgumentParser(prog="lfdo-distill", description=__doc__.split("\n\n")[0])
-    p.add_argument("--order", type=int, default=2, help="1 or 2 (default 2)")
+    p.add_argument("--order", type=int, default=2, help="1 or 2 (default: 2)")
     p.add_argument("--seed", type=int, default=0,
                    help="seeds torch and the rollouts; a shipped teacher or init is taken "
-                        "at this training seed (default 0)")
+                        "at this training seed (default: 0)")
     p.add_argument("--teachers", nargs="+", metavar="FAMILY=POLICY",
                    default=[f"{f}={t}" for f, t in DEFAULT_TEACHERS.items()],
                    help="the training families and each one's teacher: comma-separated "
@@ -66,27 +67,32 @@ def parse_args(argv=None) -> argparse.Namespace:
                         + " ".join(f"{f}={t}" for f, t in DEFAULT_TEACHERS.items()) + ")")
     p.add_argument("--init-from", default="residual-ppo-robust",
                    help="the student's starting weights, env options and observation "
-                        "statistics (default residual-ppo-robust)")
+                        "statistics (default: residual-ppo-robust)")
     p.add_argument("--rounds", type=int, default=5,
-                   help="DAgger rounds; round 0 rolls the teachers out (default 5)")
+                   help="DAgger rounds; round 0 rolls the teachers out (default: 5)")
     p.add_argument("--num-envs", type=int, default=16,
-                   help="environments per family and round (default 16; N followers each)")
+                   help="environments per family and round, N followers each (default: 16)")
     p.add_argument("--duration", type=float, default=None,
                    help="episode length of the rollouts in seconds (default: the init "
                         "model's training episodes)")
     p.add_argument("--epochs", type=int, default=6,
-                   help="passes over the aggregated data after each round (default 6)")
+                   help="passes over the aggregated data after each round (default: 6)")
     p.add_argument("--final-epochs", type=int, default=15,
-                   help="passes after the last round (default 15)")
-    p.add_argument("--learning-rate", type=float, default=3e-4, help="Adam step (default 3e-4)")
-    p.add_argument("--batch-size", type=int, default=4096, help="minibatch (default 4096)")
-    p.add_argument("--out", default="runs/residual-ppo-distilled", help="output directory")
+                   help="passes after the last round (default: 15)")
+    p.add_argument("--learning-rate", type=float, default=3e-4, help="Adam step (default: 0.0003)")
+    p.add_argument("--batch-size", type=int, default=4096, help="minibatch (default: 4096)")
+    p.add_argument("--out", default="runs/residual-ppo-distilled",
+                   help="output directory (default: runs/residual-ppo-distilled)")
     p.add_argument("--overwrite", action="store_true",
                    help="allow a non-empty --out (its files are replaced)")
     p.add_argument("--progress-bar", action=argparse.BooleanOptionalAction, default=True,
-                   help="show a progress bar")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-    return p.parse_args(argv)
+                   help="show a progress bar (default: --progress-bar)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default: 1)")
+    return p
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    return build_parser().parse_args(argv)
 
 
 def _positive_int(name: str, value, low: int = 1) -> None:

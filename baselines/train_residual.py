@@ -132,10 +132,10 @@ class Args:
     stay frozen. This run may add --obs-specs (the new inputs' weights start at zero, so
     training starts from that very policy mean) and train on another family: a
     curriculum, e.g. ``train`` first, then ``train+hard``. The exploration noise restarts
-    at log-std-init"""
+    at log-std-init (default: none, a fresh network)"""
     resume: str = ""
     """path of a checkpoint (.zip with its .json) or a run's model.zip to continue from;
-    training goes on until total-timesteps follower-steps in all"""
+    training goes on until total-timesteps follower-steps in all (default: none, a new run)"""
     overwrite: bool = False
     """allow a non-empty --out: the previous run's files there are removed first"""
     progress_bar: bool = True
@@ -146,30 +146,53 @@ class Args:
     """torch CPU threads (0: torch's default; 1 is fastest for these small networks)"""
 
 
-def parse_args(argv=None) -> Args:
-    """Command-line flags generated from :class:`Args` (``--total-timesteps`` etc.)."""
+def _plain(text: str) -> str:
+    """A docstring's text for a terminal: Sphinx roles (``:func:`x```) and literals
+    (````x````) without their markup."""
+    import re
+
+    return re.sub(r":[a-z]+:`~?([^`]+)`", r"\1", text).replace("``", "")
+
+
+def _field_docs() -> dict:
+    """Each :class:`Args` field's docstring (which may run over several lines)."""
     doc = {}
     src = Path(__file__).read_text().split("class Args:")[1].split("\n\n\n")[0].splitlines()
     for i, line in enumerate(src):
         if ":" in line and "=" in line and i + 1 < len(src) and src[i + 1].strip().startswith('"""'):
-            text = []  # the field's docstring, which may run over several lines
+            text = []
             for nxt in src[i + 1:]:
                 text.append(nxt.strip().strip('"'))
                 if nxt.rstrip().endswith('"""') and (len(text) > 1 or nxt.count('"""') == 2):
                     break
-            doc[line.split(":")[0].strip()] = " ".join(t for t in text if t)
+            doc[line.split(":")[0].strip()] = _plain(" ".join(t for t in text if t))
+    return doc
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """lfdo-train's flags, generated from :class:`Args` (``--total-timesteps`` etc.), each
+    help its field's docstring and the true default (stated once: a docstring that
+    names the default, as for the gains whose default is the scenario's, keeps its own)."""
+    doc = _field_docs()
     parser = argparse.ArgumentParser(prog="lfdo-train", description=__doc__.split("\n\n")[0])
     for f in dataclasses.fields(Args):
         flag = "--" + f.name.replace("_", "-")
+        text = doc.get(f.name, "")
         if f.type in ("bool", bool):
+            shown = flag if f.default else "--no-" + flag[2:]
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
-                                help=doc.get(f.name, ""))
-        else:
-            typ = {"int": int, "float": float, "str": str,
-                   "float | None": float}.get(str(f.type), str)
-            parser.add_argument(flag, type=typ, default=f.default, help=doc.get(f.name, "") +
-                                f" (default: {f.default})")
-    return Args(**vars(parser.parse_args(argv)))
+                                help=f"{text} (default: {shown})")
+            continue
+        typ = {"int": int, "float": float, "str": str, "float | None": float}.get(str(f.type), str)
+        if "(default" not in text:
+            text += f" (default: {f.default})"
+        parser.add_argument(flag, type=typ, default=f.default, help=text)
+    return parser
+
+
+def parse_args(argv=None) -> Args:
+    """Command-line flags generated from :class:`Args` (:func:`build_parser`)."""
+    return Args(**vars(build_parser().parse_args(argv)))
 
 
 def env_kwargs(args: Args) -> dict:

@@ -30,6 +30,10 @@ _LAZY = {
 
 
 def __getattr__(name):
+    if name == "episode_metrics":  # lfdo-eval's per-episode row; imports no torch or SB3
+        from .baselines.evaluation.metrics import episode_metrics
+
+        return episode_metrics
     if name not in _LAZY:
         raise AttributeError(f"module 'lfdo_env' has no attribute {name!r}")
     module, needs, extra = _LAZY[name]

@@ -1,0 +1,14 @@
+"""lfdo-eval's parts, one concept per module (``lfdo_env.baselines.evaluate`` re-exports
+them all and holds the console entry point):
+
+- :mod:`.jobs`: the policy and scenario names, ``results.csv``'s columns, :class:`Job`;
+- :mod:`.policies`: ``reference-tuned``'s gains and the learned models;
+- :mod:`.metrics`: :func:`~.metrics.episode_metrics` (one results.csv row of a recorded
+  episode, ``lfdo_env.episode_metrics``) and :class:`~.metrics.EpisodeRecorder`;
+- :mod:`.rollout`: one episode, and several in lockstep with batched policy calls;
+- :mod:`.schedule`: work units, the process pool / Ray, the workers' set-up;
+- :mod:`.stats`: rliable's intervals, the probability of improvement, ``summary.json``;
+- :mod:`.pareto`: the classical controller's effort/error front;
+- :mod:`.output`: results.csv, summary.json, figures, the printed table;
+- :mod:`.cli`: lfdo-eval's arguments, their checks and :func:`~.cli.evaluate`.
+"""

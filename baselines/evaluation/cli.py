@@ -1,0 +1,291 @@
+"""Baseline evaluation: the paper's controller (at the paper's and at tuned gains), its
+ablations and learned residuals (every shipped training seed), side by side on the paper's
+scenarios and on held-out scenario families, with rliable intervals and the classical
+controller's effort/error Pareto front.
+
+    lfdo-eval                                  # the whole default evaluation (< 3 min)
+    lfdo-eval --policies reference residual-ppo --scenarios paper heldout
+    lfdo-eval --model runs/my-residual/model.zip --out results/mine
+    lfdo-eval --ray                            # the episodes on a local Ray (or --ray ADDRESS)
+
+Policies: ``consensus``, ``no-u0-observer``, ``no-f0-observer``, ``no-fi-observer``
+(the core's baselines), ``reference`` (the paper's observer-based controller at the
+scenario's gains), ``reference-tuned`` (the same controller with k, l, tau per order from
+``baselines/models/reference-tuned.json``, written by ``lfdo-sweep --classical``, or
+``--tuned PATH``; on every scenario and family draw; skipped with one warning when the
+file is missing), ``residual-ppo`` (the shipped residual, trained on ``train``, every
+training seed ``residual-ppo-order<k>-seed<s>.zip``; see README), ``residual-ppo-robust``
+(the shipped residual trained on ``train+hard`` with the obs-specs entries, files
+``residual-ppo-robust-order<k>-seed<s>.zip``), ``residual-ppo-distilled`` (both distilled
+into one network by ``lfdo-distill``, files ``residual-ppo-distilled-order<k>-seed<s>.zip``)
+and any model given with ``--model
+PATH`` (an SB3 ``model.zip`` with its ``config.json``; one training seed, its config's).
+
+Scenarios: ``paper`` (second order), ``paper-first-order`` (deterministic: one episode
+each) and the families ``heldout``, ``ood-large``, ``ood-fast`` (second order, evaluated
+on the fixed seeds ``HELDOUT_SEEDS[:n_seeds]``, disjoint from training seeds). For model
+selection use ``--scenarios train``: the training family on ``VALIDATION_SEEDS``.
+
+Writes to ``--out`` (default ``results/``), which must be empty or absent unless
+``--resume`` (keep its rows, run the missing ones) or ``--overwrite`` (first remove an
+earlier run's outputs, :data:`~.output.OUTPUT_FILES`; other files stay):
+
+- ``results.csv``: one row per policy, scenario, episode seed and training seed
+  (``train_seed``, empty for the deterministic controllers);
+- ``summary.json``: per policy, scenario and metric ``mean``, ``std``, ``iqm``,
+  ``ci_low``, ``ci_high`` (95% stratified bootstrap with rliable over a score matrix of
+  training seeds x episodes; a deterministic controller is one run, so its interval comes
+  from the episodes only; see :func:`intervals`), the mean ratios to ``reference`` and
+  ``poi_over_reference`` / ``poi_over_reference-tuned``: rliable's probability that the
+  policy's RMS error is the lower, with its interval (:func:`improvement`);
+- ``pareto.csv`` / ``pareto.png``: ``reference`` with k swept over ``PARETO_KS`` (l and
+  tau at the scenario's, i.e. the paper's, values) against effort and peak |u|, every
+  policy a point with its interval (:func:`pareto_sweep`);
+- ``iqm_ci.png`` (rliable's interval estimates), ``performance_profile.png`` (rliable's
+  profile of reference RMS / policy RMS per episode), ``tracking_error_paper.png``,
+  ``paper_figure_reference.png`` and ``summary.png``.
+"""
+
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from lfdo_env.models import SHIPPED
+
+from .jobs import (DEFAULT_POLICIES, DEFAULT_SCENARIOS, FIXED, MAX_SEEDS, ROBUSTNESS,
+                   SUITES, TUNED, Job, is_learned, row_key, scenario_order)
+from .output import (RowWriter, _load_curves, clear_outputs, print_table, read_rows,
+                     write_outputs)
+from .pareto import pareto_sweep
+from .policies import check_model, train_seeds, tuned_gains, tuned_path
+from .schedule import import_ray, run_all
+from .stats import summarise
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """lfdo-eval's arguments; every help text states the true default."""
+    p = argparse.ArgumentParser(prog="lfdo-eval", description=__doc__.split("\n\n")[0])
+    p.add_argument("--policies", nargs="+", default=list(DEFAULT_POLICIES),
+                   help="policy names (default: all of " + " ".join(DEFAULT_POLICIES) + ")")
+    p.add_argument("--model", action="append", default=[],
+                   help="path of an SB3 model.zip trained by lfdo-train (repeatable; "
+                        "default: none)")
+    p.add_argument("--scenarios", nargs="+", default=None,
+                   help="scenarios and families, added to --suite's (default: none beyond "
+                        "the suite's; without --suite and --scenarios: the default suite)")
+    p.add_argument("--suite", choices=sorted(SUITES), default=None,
+                   help="a named set of scenarios: default (" + ", ".join(DEFAULT_SCENARIOS)
+                        + "), robustness (heldout and " + ", ".join(ROBUSTNESS)
+                        + ") or all (default: default, unless --scenarios is given alone)")
+    p.add_argument("--n-seeds", type=int, default=5,
+                   help=f"seeds per family (default: 5; at most {MAX_SEEDS})")
+    cores = os.cpu_count() or 1
+    p.add_argument("--workers", type=int, default=cores,
+                   help=f"processes (default: {cores}, this machine's cores)")
+    p.add_argument("--out", default="results",
+                   help="output directory, empty or absent unless --resume or --overwrite "
+                        "(default: results)")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the rows already in OUT/results.csv and run only the missing ones")
+    p.add_argument("--overwrite", action="store_true",
+                   help="allow a non-empty --out: first remove an earlier lfdo-eval run's "
+                        "outputs there (results.csv, summary.json, pareto.csv, the figures "
+                        "and curves/); other files stay")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--no-figure", action="store_true", help="skip the paper figure")
+    p.add_argument("--no-pareto", action="store_true",
+                   help="skip the k-sweep of the classical controller (pareto.csv/png)")
+    p.add_argument("--tuned", default=None,
+                   help="gains of reference-tuned (default: the shipped "
+                        "baselines/models/reference-tuned.json)")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="run the episodes on Ray: in-process without ADDRESS, else "
+                        "ray.init(address=ADDRESS) (needs pip install .[sweep]; default: "
+                        "no Ray, a process pool)")
+    return p
+
+
+def parse_args(argv=None):
+    args = build_parser().parse_args(argv)
+    if args.suite is None and args.scenarios is None:
+        args.suite = "default"
+    args.scenarios = list(dict.fromkeys(list(SUITES.get(args.suite, ())) + (args.scenarios or [])))
+    return args
+
+
+def check_out(path: str, resume: bool = False, overwrite: bool = False) -> Path:
+    """Check ``--out`` and prove it writable before any episode runs: refused when empty
+    (``''``), when not a directory, and when a non-empty directory without ``resume`` or
+    ``overwrite`` (it is then left exactly as it was). Creates it if absent."""
+    import tempfile
+
+    from lfdo_env.errors import ConfigError
+
+    if not str(path).strip():
+        raise ConfigError("out: --out is empty; expected an output directory (e.g. --out results)")
+    if resume and overwrite:
+        raise ConfigError("out: --resume keeps the rows in --out, --overwrite removes them: "
+                          "not both")
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"out: {path!r} exists and is not a directory")
+    if out.is_dir() and not (resume or overwrite) and any(out.iterdir()):
+        raise ConfigError(f"out: {path!r} is not empty; pass --resume to finish the run there "
+                          "or --overwrite to replace its lfdo-eval outputs")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"out: cannot write to {path!r} ({exc.strerror or exc})") from None
+    return out
+
+
+def validate(args) -> list:
+    """Check every argument, model and config before the first episode; returns the
+    policies. Raises ``ConfigError`` naming the argument."""
+    from lfdo_env.envs.families import list_families
+    from lfdo_env.errors import ConfigError
+
+    known = set(FIXED) | set(list_families())
+    for s in args.scenarios:
+        if s not in known:
+            raise ConfigError(f"scenarios: unknown scenario {s!r}; expected some of {sorted(known)}")
+    policies = list(dict.fromkeys(args.policies + args.model))
+    for p in policies:
+        if p not in DEFAULT_POLICIES and p not in args.model:
+            raise ConfigError(f"policies: unknown policy {p!r}; expected some of "
+                              f"{list(DEFAULT_POLICIES)} or a model path via --model")
+    if not 1 <= args.n_seeds <= MAX_SEEDS:
+        raise ConfigError(f"n_seeds: expected an integer in [1, {MAX_SEEDS}] (the held-out "
+                          f"and validation seed ranges), got {args.n_seeds}")
+    if args.workers < 1:
+        raise ConfigError(f"workers: expected a positive integer, got {args.workers}")
+    try:  # summary.json's intervals: fail now, not after the episodes
+        import rliable  # noqa: F401
+    except ImportError:
+        raise ConfigError("rliable is not installed (summary.json's intervals need it); "
+                          "pip install .[eval]") from None
+    args.gains = ()
+    if TUNED in policies:
+        gains = tuned_gains(args.tuned or tuned_path())
+        if gains is None:
+            policies.remove(TUNED)
+        else:
+            args.gains = gains
+    if args.ray is not None:
+        import_ray()
+    for p in policies:  # every model and config, before spawning workers
+        if not is_learned(p):
+            continue
+        for order in ((1, 2) if p in SHIPPED else (2,)):  # a path's order is its config's
+            check_model(p, order)
+    check_out(args.out, args.resume, args.overwrite)
+    if args.resume and (Path(args.out) / "results.csv").is_file():
+        read_rows(Path(args.out) / "results.csv")  # refuse a foreign file now
+    return policies
+
+
+def main(argv=None) -> None:
+    """Console entry point (``lfdo-eval``); see :func:`evaluate` for the Python API."""
+    evaluate(argv)
+
+
+def plan(args, policies: list) -> list:
+    """Every episode of the evaluation, in results.csv's order: policy, scenario, episode
+    seed, training seed."""
+    seeds = {(p, o): train_seeds(p, o) if is_learned(p) else [None]
+             for p in policies for o in (1, 2)}
+    return [Job(p, s, k, ts, args.gains if p == TUNED else ())
+            for p in policies for s in args.scenarios
+            for k in (range(1) if s in FIXED else range(args.n_seeds))
+            for ts in seeds[(p, scenario_order(s))]]
+
+
+def _prepare_out(args) -> tuple:
+    """``(policies, out, previous rows)`` after :func:`validate`; with ``--overwrite``,
+    the earlier outputs are removed here, once everything else is known to be right.
+    A bad argument ends here: one line ``lfdo-eval: error: ...``, exit status 2."""
+    try:
+        policies = validate(args)
+        out = Path(args.out)
+        previous = read_rows(out / "results.csv") if args.resume and \
+            (out / "results.csv").is_file() else []
+        if args.overwrite:
+            clear_outputs(out)
+    except ValueError as exc:
+        print(f"lfdo-eval: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return policies, out, [r for r in previous if not str(r["status"]).startswith("error")]
+
+
+def _run(args, todo: list, writer: RowWriter) -> tuple:
+    """``(new rows, pareto rows)``: the missing episodes and the Pareto sweep beside them;
+    Ctrl-C keeps the finished rows (exit status 130)."""
+    try:
+        side = None if args.no_pareto else (pareto_sweep, (list(args.scenarios), args.n_seeds))
+        if todo:  # the Pareto sweep runs on the same workers, beside the episodes
+            return run_all(todo, max(1, min(args.workers, len(todo))), not args.no_progress,
+                           on_row=writer.write, ray_address=args.ray, side=side)
+        return [], side[0](*side[1]) if side else None
+    except KeyboardInterrupt:
+        writer.fh.close()
+        print(f"\nlfdo-eval: interrupted; the finished rows are in {writer.path}; "
+              "run the same command with --resume to finish", file=sys.stderr)
+        raise SystemExit(130) from None
+
+
+def _paper_figure(args, policies: list, out: Path) -> None:
+    if not args.no_figure and "paper" in args.scenarios and "reference" in policies:
+        try:
+            import lfdo_env as L
+            from lfdo_env import plotting
+
+            plotting.paper_figure(L.simulate("paper"), out / "paper_figure_reference.png")
+        except ImportError:
+            pass
+
+
+def evaluate(argv=None) -> dict:
+    """Run the evaluation with command-line style ``argv``; returns the summary.
+
+    Bad arguments, models or configs end with one line ``lfdo-eval: error: ...`` and exit
+    status 2, before any episode runs (and before ``--overwrite`` removes anything).
+    Episodes that fail are reported (status ``error``) and make the exit status 1; Ctrl-C
+    keeps the finished rows (exit status 130).
+    """
+    args = parse_args(argv)
+    policies, out, previous = _prepare_out(args)
+    jobs = plan(args, policies)
+    done = {row_key(r): r for r in previous}
+    todo = [j for j in jobs if j.key not in done]
+    if args.resume:
+        print(f"resuming: {len(jobs) - len(todo)} of {len(jobs)} episodes already in "
+              f"{out / 'results.csv'}")
+    t0 = time.perf_counter()
+    writer = RowWriter(out, previous)
+    new, pareto = _run(args, todo, writer)
+    fresh = {j.key: r for j, r in zip(todo, new)}
+    wanted = {j.key for j in jobs}
+    extra = [r for j, r in done.items() if j not in wanted]  # earlier rows kept as they are
+    rows = [fresh[j.key] if j.key in fresh else done[j.key] for j in jobs] + extra
+    writer.finish(rows)
+    _load_curves(out, rows)
+    summary = summarise(rows)
+    write_outputs(rows, summary, out, args.scenarios, pareto)
+    _paper_figure(args, policies, out)
+    print_table(summary, args.scenarios)
+    skipped = sorted({(r["policy"], r["status"]) for r in rows if r["status"] not in ("ok", "diverged")})
+    for pol, why in skipped:
+        print(f"note: {pol}: {why}")
+    print(f"\n{len(new)} episodes in {time.perf_counter() - t0:.0f} s ({len(rows)} rows); wrote "
+          f"{out}/results.csv, summary.json{', pareto.csv' if pareto else ''} and plots")
+    if any(str(r["status"]).startswith("error") for r in rows):
+        print("lfdo-eval: some episodes failed (status 'error' in results.csv)", file=sys.stderr)
+        raise SystemExit(1)
+    return summary

@@ -1,0 +1,98 @@
+"""What lfdo-eval runs: the policy and scenario names, the columns of ``results.csv``, one
+episode's :class:`Job` and the env it runs in."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lfdo_env.models import SHIPPED  # learned policies shipped with the package
+
+CORE_POLICIES = ("consensus", "no-u0-observer", "no-f0-observer", "no-fi-observer", "reference")
+TUNED = "reference-tuned"
+"""The paper's controller with the gains of ``baselines/models/reference-tuned.json``."""
+DEFAULT_POLICIES = CORE_POLICIES + (TUNED,) + tuple(SHIPPED)
+FIXED = ("paper", "paper-first-order")
+FAMILIES = ("heldout", "ood-large", "ood-fast")
+DEFAULT_SCENARIOS = FIXED + FAMILIES
+ROBUSTNESS = ("noisy", "delayed", "switching", "directed", "uncertain-gain", "hard")
+"""The robustness families (issue axes: measurement noise, delay and loss, switching and
+directed graphs, uncertain input gains, all at once), ``--suite robustness``."""
+SUITES = {"default": DEFAULT_SCENARIOS, "robustness": ("heldout",) + ROBUSTNESS,
+          "all": DEFAULT_SCENARIOS + ROBUSTNESS}
+MAX_SEEDS = 10**4
+"""The most seeds per family: the length of ``HELDOUT_SEEDS`` and ``VALIDATION_SEEDS``."""
+COLUMNS = ("policy", "scenario", "seed", "train_seed", "order", "n_followers", "rms_error",
+           "max_error", "final_rms_error", "vel_rms_error", "effort", "peak_u", "u0_est_error", "f0_est_error",
+           "f_est_error", "v0_est_error", "v_est_error", "bound", "bound_held", "diverged",
+           "status")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode: ``seed`` indexes the family's evaluation seeds; ``train_seed`` the
+    learned policy's training seed (None for the deterministic controllers). ``gains``
+    (``reference-tuned`` only) are ``(order, k, l, tau)`` entries; not part of the key."""
+    policy: str
+    scenario: str
+    seed: int
+    train_seed: int | None = None
+    gains: tuple = field(default=(), compare=False)
+    overrides: tuple = field(default=(), compare=False)
+    """``((name, value), ...)`` scenario overrides on top of the scenario or family draw
+    (e.g. ``(("noise_std", 4.0),)``: the axis sweeps of examples/robustness_curves.py)."""
+
+    @property
+    def key(self) -> tuple:
+        return (self.policy, self.scenario, int(self.seed),
+                None if self.train_seed in (None, "") else int(self.train_seed))
+
+
+def row_key(row: dict) -> tuple:
+    ts = row.get("train_seed", "")
+    return (row["policy"], row["scenario"], int(row["seed"]), None if ts in (None, "") else int(ts))
+
+
+def is_learned(policy: str) -> bool:
+    """A policy that acts through a network (shipped, ``--model`` or :func:`add_policy`)."""
+    return policy not in CORE_POLICIES and policy != TUNED
+
+
+def scenario_order(scenario: str) -> int:
+    """The order of a fixed scenario; families are drawn on the (second-order) paper base."""
+    import lfdo_env as L
+
+    return L.get_scenario(scenario).order if scenario in FIXED else 2
+
+
+def make_eval_env(scenario: str, controller: str = "reference", **env_kw):
+    """The env of one evaluation episode; fixed scenarios or a family on the paper base."""
+    from lfdo_env import make_env
+
+    if scenario in FIXED:
+        return make_env(scenario, controller=controller, **env_kw)
+    return make_env("paper", family=scenario, controller=controller, **env_kw)
+
+
+def episode_seed(scenario: str, seed: int) -> int | None:
+    """The ``env.reset`` seed of episode ``seed`` of ``scenario``: None for a fixed
+    scenario, ``VALIDATION_SEEDS[seed]`` for ``train``, else ``HELDOUT_SEEDS[seed]``."""
+    from lfdo_env.envs.families import HELDOUT_SEEDS, VALIDATION_SEEDS
+
+    if scenario in FIXED:
+        return None
+    return (VALIDATION_SEEDS if scenario == "train" else HELDOUT_SEEDS)[seed]
+
+
+def empty_row(job: Job) -> dict:
+    """A results.csv row of ``job`` with only its key filled in."""
+    row = {c: "" for c in COLUMNS}
+    row.update(policy=job.policy, scenario=job.scenario, seed=job.seed,
+               train_seed="" if job.train_seed is None else job.train_seed)
+    return row
+
+
+def error_row(job: Job, exc: Exception) -> dict:
+    """The row of an episode that raised ``exc``: status ``error: Type: first line``."""
+    row = empty_row(job)
+    row["status"] = f"error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    return row

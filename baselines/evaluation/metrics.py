@@ -1,0 +1,229 @@
+"""Per-episode metrics: one ``results.csv`` row from a recorded episode.
+
+:func:`episode_metrics` is the code lfdo-eval computes its rows with (exported as
+``lfdo_env.episode_metrics``). Its input is the episode as a
+:class:`~lfdo_env.core.simulate.Trajectory`: what :func:`lfdo_env.simulate` returns, or
+what an :class:`EpisodeRecorder` records from a PettingZoo env of :func:`lfdo_env.make_env`
+while a user's own loop steps it::
+
+    import lfdo_env
+    from lfdo_env.baselines.evaluation.metrics import EpisodeRecorder
+
+    env = EpisodeRecorder(lfdo_env.make_env("paper"))  # the env, recording every step
+    obs, _ = env.reset(seed=None)
+    while env.agents:
+        obs, _, term, _, _ = env.step(my_policy(obs))
+    row = lfdo_env.episode_metrics(env, policy="mine", scenario="paper", seed=0)
+
+Nothing here imports torch or stable-baselines3.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .jobs import COLUMNS
+
+TAIL = 0.8
+"""``final_rms_error`` is over the last ``1 - TAIL`` (20%) of the horizon."""
+
+
+def rms_error(err) -> float:
+    """RMS tracking error of one episode: ``err`` (T, N) holds ``||x_i - x_0||`` per step
+    and follower; the root of its mean square over both (``results.csv``'s ``rms_error``)."""
+    return float(np.sqrt(np.mean(np.asarray(err) ** 2)))
+
+
+def effort(u2, dt: float) -> float:
+    """Control effort ``mean_i int |u_i|^2 dt`` of one episode (trapezoid rule): ``u2``
+    (T, N) holds ``|u_i|^2`` per step and follower (``results.csv``'s ``effort``)."""
+    u2 = np.asarray(u2)
+    return float(((u2[:-1] + u2[1:]) * (dt / 2)).sum(axis=0).mean())
+
+
+class EpisodeRecorder:
+    """A PettingZoo env of :func:`lfdo_env.make_env` (one environment, ``env.batch`` of
+    one slot) that records its episode for :func:`episode_metrics`.
+
+    Use it in place of the env: ``reset`` and ``step`` are the env's (same arguments,
+    same return values) and record the state and the controller outputs after each;
+    every other attribute (``agents``, ``possible_agents``, ``scenario``, ...) is the
+    env's. An episode is *diverged* when a step terminates any agent (the env's
+    divergence check); the recording then ends there. :meth:`trajectory` returns the
+    recorded episode. For an env stepped without the recorder, call :meth:`start` right
+    after ``env.reset`` and :meth:`record` (with the step's terminations) after each
+    ``env.step``.
+    """
+
+    def __init__(self, env):
+        self.env = env
+        self.diverged = False
+        self._k = -1  # the last recorded step; -1: nothing recorded yet
+
+    def __getattr__(self, name):
+        if name == "env":  # not set yet (e.g. while unpickling)
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    def reset(self, *args, **kwargs):
+        out = self.env.reset(*args, **kwargs)
+        self.start()
+        return out
+
+    def step(self, actions):
+        out = self.env.step(actions)
+        self.record(out[2])
+        return out
+
+    def start(self) -> None:
+        """Start a recording at the env's current (just reset) state."""
+        b = self.env.batch
+        T = self.env.scenario.n_steps + 1
+        self._ys = np.zeros((T, b.y.shape[1]))  # the packed state and the outputs of
+        self._outs = np.zeros((T,) + b.out.shape[1:])  # every step, slot 0
+        self._k = -1
+        self.diverged = False
+        self._snap()
+
+    def record(self, terminations=None) -> None:
+        """Record the state after one ``env.step``; ``terminations``: that step's dict."""
+        if self._k < 0:
+            raise RuntimeError("EpisodeRecorder: call start() (or reset()) first")
+        self._snap()
+        if terminations and any(terminations.values()):
+            self.diverged = True
+
+    def _snap(self) -> None:
+        self._k += 1
+        b = self.env.batch
+        self._ys[self._k] = b.y[0]
+        self._outs[self._k] = b.out[0]
+
+    def trajectory(self):
+        """The recorded episode as a :class:`~lfdo_env.core.simulate.Trajectory` (times
+        ``k * dt``; ``u0``, ``f0``, ``f`` the true signals at those times; ``estimates``
+        follower i's own estimates)."""
+        from lfdo_env.core import kernel as kn
+        from lfdo_env.core.simulate import Trajectory
+
+        if self._k < 0:
+            raise RuntimeError("EpisodeRecorder: nothing recorded (call reset() first)")
+        b, sc = self.env.batch, self.env.scenario
+        k1 = self._k + 1
+        ys, outs = self._ys[:k1], self._outs[:k1]
+
+        def block(name):
+            v = ys[:, b.slices[name]]
+            return v if name in ("x0", "v0") else v.reshape(k1, b.n, b.dim)
+
+        t = np.arange(k1) * sc.dt
+        sv = b.signal_values(0, t)  # (T, N + 2, D): true u0, f0, f_i
+        rows = {"u0": kn.OUT_U0, "f0": kn.OUT_F0, "f": kn.OUT_F, "gain": kn.OUT_GAIN}
+        second = b.order == 2
+        if second:
+            rows.update(v0=kn.OUT_V0, v=kn.OUT_V)
+        return Trajectory(
+            t=t, x0=block("x0"), x=block("x"), v0=block("v0") if second else None,
+            v=block("v") if second else None, u=outs[:, kn.OUT_U], u0=sv[:, 0], f0=sv[:, 1],
+            f=sv[:, 2:], estimates={k: outs[:, r] for k, r in rows.items()}, scenario=sc,
+            controller=b.controller, graph=b.instances[0].graph, diverged=self.diverged,
+            t_diverged=float(t[-1]) if self.diverged else None)
+
+
+def as_trajectory(episode):
+    """``episode`` as a Trajectory: a Trajectory itself, or an :class:`EpisodeRecorder`'s."""
+    from lfdo_env.core.simulate import Trajectory
+
+    if isinstance(episode, Trajectory):
+        return episode
+    if isinstance(episode, EpisodeRecorder):
+        return episode.trajectory()
+    raise TypeError(f"episode: expected a Trajectory (lfdo_env.simulate) or an EpisodeRecorder "
+                    f"wrapping the env that ran the episode, got {type(episode).__name__}; "
+                    "an env keeps no history: step it through EpisodeRecorder(env)")
+
+
+def error_curve(tr) -> np.ndarray:
+    """RMS over followers of ``||x_i - x_0||``, per recorded time (``curves/*.npy``)."""
+    err = np.linalg.norm(tr.x - tr.x0[:, None], axis=2)
+    return np.sqrt(np.mean(err ** 2, axis=1))
+
+
+def _rms_t(a: np.ndarray) -> np.ndarray:
+    """(T, N, D) -> (T,): RMS over followers and axes, per time."""
+    return np.sqrt(np.mean(a.reshape(len(a), -1) ** 2, axis=1))
+
+
+def _rms(a: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(a ** 2)))
+
+
+def _estimation_errors(tr) -> dict:
+    """The ``*_est_error`` columns: RMS over time of the per-time RMS (over followers and
+    axes) of estimate minus truth ("" for the velocity ones in first order)."""
+    est = tr.estimates
+    out = {"u0_est_error": _rms(_rms_t(est["u0"] - tr.u0[:, None])),
+           "f0_est_error": _rms(_rms_t(est["f0"] - tr.f0[:, None])),
+           "f_est_error": _rms(_rms_t(est["f"] - tr.f)),
+           "v0_est_error": "", "v_est_error": ""}
+    if tr.scenario.order == 2:
+        out["v0_est_error"] = _rms(_rms_t(est["v0"] - tr.v0[:, None]))
+        out["v_est_error"] = _rms(_rms_t(est["v"] - tr.v))
+    return out
+
+
+def _bound(tr, err: np.ndarray, tail: slice) -> dict:
+    """Theorem 1's bound on ``||e||`` (first order) and whether the tail stayed below it;
+    empty where the scenario has no finite bound."""
+    import lfdo_env as L
+
+    try:
+        bound = L.theory.first_order_bound(tr.scenario)
+    except ValueError:  # no finite rate bound (e.g. a step or a callable): no bound
+        return {}
+    total = np.sqrt((err[tail] ** 2).sum(axis=1))  # ||e(t)|| stacked over followers
+    return {"bound": float(bound), "bound_held": bool(total.max() <= bound)}
+
+
+def episode_metrics(episode, *, policy: str = "", scenario: str = "", seed="",
+                    train_seed=None) -> dict:
+    """One ``results.csv`` row (every column of ``COLUMNS``, in order) of one episode.
+
+    ``episode``: a :class:`~lfdo_env.core.simulate.Trajectory` recorded at every control
+    step from ``t = 0`` (``lfdo_env.simulate(...)``, or ``EpisodeRecorder.trajectory()``)
+    or an :class:`EpisodeRecorder` that stepped the episode. Of it this reads ``x0``,
+    ``x``, ``v0``, ``v``, ``u``, the true ``u0``, ``f0``, ``f``, ``estimates`` and
+    ``diverged``, and ``scenario`` (``order``, ``dt``, ``n_steps``: the horizon, for the
+    last 20% of ``final_rms_error`` and Theorem 1's bound). ``policy``, ``scenario``,
+    ``seed`` and ``train_seed`` (None: "") fill the key columns, as lfdo-eval writes them
+    (``seed``: the episode's index among the family's evaluation seeds, 0 for a fixed
+    scenario).
+
+    The metrics (``err = ||x_i - x_0||`` per step and follower): ``rms_error``
+    (:func:`rms_error`), ``max_error``, ``final_rms_error`` (RMS over the last 20% of the
+    horizon; NaN when a diverged episode stopped before it), ``vel_rms_error`` (the same
+    of ``||v_i - v_0||``, second order), ``effort`` (:func:`effort`), ``peak_u``
+    (``max |u_i(t)|``), the estimation errors, ``bound`` / ``bound_held`` (first order
+    with a finite bound), ``diverged`` and ``status`` (``ok`` or ``diverged``). Floats
+    are full precision; results.csv writes them with 6 significant digits.
+    """
+    tr = as_trajectory(episode)
+    sc = tr.scenario
+    k1, T = len(tr.x), sc.n_steps + 1
+    err = np.linalg.norm(tr.x - tr.x0[:, None], axis=2)
+    u2 = (tr.u ** 2).sum(axis=2)
+    second = sc.order == 2
+    tail = slice(int(TAIL * (T - 1)), k1)  # the last 20% of the horizon
+    reached = k1 > int(TAIL * (T - 1))  # a diverged episode may stop before it
+    row = {c: "" for c in COLUMNS}
+    row.update(policy=policy, scenario=scenario, seed=seed,
+               train_seed="" if train_seed is None else train_seed, order=sc.order,
+               n_followers=tr.x.shape[1], rms_error=rms_error(err), max_error=float(err.max()),
+               final_rms_error=_rms(err[tail]) if reached else float("nan"),
+               vel_rms_error=_rms(np.linalg.norm(tr.v - tr.v0[:, None], axis=2)) if second else "",
+               effort=effort(u2, sc.dt), peak_u=float(np.sqrt(u2.max())),  # max_i,t |u_i(t)|
+               **_estimation_errors(tr), diverged=tr.diverged,
+               status="diverged" if tr.diverged else "ok")
+    if sc.order == 1 and reached:
+        row.update(_bound(tr, err, tail))
+    return row

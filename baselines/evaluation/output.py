@@ -1,0 +1,260 @@
+"""What lfdo-eval writes: ``results.csv`` as episodes finish (:class:`RowWriter`) and read
+back for ``--resume`` (:func:`read_rows`), the paper-scenario curves, ``summary.json``,
+the figures, the printed table, and ``--overwrite``'s clean-up (:func:`clear_outputs`)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .jobs import COLUMNS, FIXED
+from .pareto import write_pareto
+
+OUTPUT_FILES = ("results.csv", "summary.json", "pareto.csv", "pareto.png", "iqm_ci.png",
+                "performance_profile.png", "tracking_error_paper.png",
+                "paper_figure_reference.png", "summary.png")
+OUTPUT_DIRS = ("curves",)
+"""What lfdo-eval writes in ``--out`` (``--overwrite`` removes exactly these; in
+``curves/`` its ``.npy`` files, and the folder if that empties it)."""
+
+
+def clear_outputs(out: Path) -> list:
+    """Remove an earlier lfdo-eval run's outputs from ``out`` (:data:`OUTPUT_FILES`, and the
+    ``.npy`` files of :data:`OUTPUT_DIRS`); other files stay. Returns what it removed."""
+    gone = []
+    for name in OUTPUT_FILES:
+        f = out / name
+        if f.is_file() or f.is_symlink():
+            f.unlink()
+            gone.append(f)
+    for name in OUTPUT_DIRS:
+        d = out / name
+        if not d.is_dir() or d.is_symlink():
+            continue
+        for f in sorted(d.glob("*.npy")):
+            f.unlink()
+            gone.append(f)
+        if not any(d.iterdir()):
+            d.rmdir()
+            gone.append(d)
+    return gone
+
+
+class RowWriter:
+    """``results.csv`` written as episodes finish (one flushed line each), so an interrupted
+    or crashed evaluation keeps every finished row; :meth:`finish` rewrites it in job order."""
+
+    def __init__(self, out: Path, previous: list):
+        self.path = out / "results.csv"
+        self.curves = out / "curves"
+        self.fh = open(self.path, "w", newline="")
+        self.wr = csv.DictWriter(self.fh, fieldnames=COLUMNS, extrasaction="ignore")
+        self.wr.writeheader()
+        for r in previous:
+            self.write(r)
+
+    def write(self, row: dict) -> None:
+        self.wr.writerow(_csv_row(row))
+        self.fh.flush()
+        if "_curve" in row and row["scenario"] == "paper":
+            self.curves.mkdir(exist_ok=True)
+            np.save(self.curves / f"{_curve_name(row)}.npy",
+                    np.stack([np.arange(len(row["_curve"])) * row["_dt"], row["_curve"]]))
+
+    def finish(self, rows: list) -> None:
+        from lfdo_env.models import atomic_write_text
+        import io
+
+        self.fh.close()
+        buf = io.StringIO()
+        wr = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore")
+        wr.writeheader()
+        for r in rows:
+            wr.writerow(_csv_row(r))
+        atomic_write_text(self.path, buf.getvalue())
+
+
+def _csv_row(r: dict) -> dict:
+    return {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items() if k in COLUMNS}
+
+
+def _curve_name(row: dict) -> str:
+    ts = row.get("train_seed", "")
+    return _slug(row["policy"]) + ("" if ts in ("", None) else f"-seed{int(ts)}")
+
+
+def _slug(policy: str) -> str:
+    import re
+
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", policy).strip("_") or "policy"
+
+
+_BOOL_COLUMNS = ("diverged", "bound_held")
+_TEXT_COLUMNS = ("policy", "scenario", "status")
+
+
+def read_rows(path: Path) -> list:
+    """Rows of an earlier ``results.csv`` with their types back (floats, ints, bools, "")."""
+    from lfdo_env.errors import ConfigError
+
+    try:
+        with open(path, newline="") as fh:
+            rd = csv.DictReader(fh)
+            if rd.fieldnames is None or list(rd.fieldnames) != list(COLUMNS):
+                raise ConfigError(f"resume: {str(path)!r} does not have this version's columns")
+            raw = list(rd)
+    except OSError as exc:
+        raise ConfigError(f"resume: cannot read {str(path)!r} ({exc})") from None
+    rows = []
+    for r in raw:
+        if None in r.values():  # a line cut short by a crash
+            continue
+        row = {}
+        try:
+            for k, v in r.items():
+                if k in _TEXT_COLUMNS or v == "":
+                    row[k] = v
+                elif k in _BOOL_COLUMNS:
+                    row[k] = v == "True"
+                elif k in ("seed", "train_seed", "order", "n_followers"):
+                    row[k] = int(v)
+                else:
+                    row[k] = float(v)
+        except ValueError:  # a malformed line: run that episode again
+            continue
+        rows.append(row)
+    return rows
+
+
+def _load_curves(out: Path, rows: list) -> None:
+    """Attach the paper-scenario curves of resumed rows (saved by :class:`RowWriter`)."""
+    for r in rows:
+        f = out / "curves" / f"{_curve_name(r)}.npy"
+        if r["scenario"] == "paper" and "_curve" not in r and f.is_file():
+            t, c = np.load(f)
+            r["_curve"], r["_dt"] = c, (t[1] - t[0] if len(t) > 1 else 0.05)
+
+
+def fmt_iqm(m: dict) -> str:
+    """``IQM [ci_low, ci_high]`` of a summary metric, 3 significant digits."""
+    return f"{m['iqm']:.3g} [{m['ci_low']:.3g}, {m['ci_high']:.3g}]"
+
+
+def _table_cell(name: str, cell) -> str:
+    """One cell of :func:`print_table`: ``IQM [CI]``, the ratios and a divergence count."""
+    if cell is None or "rms_error" not in cell:
+        return "n/a"
+    txt = fmt_iqm(cell["rms_error"])
+    if "rms_ratio_to_reference" in cell and name != "reference":
+        txt += f" x{cell['rms_ratio_to_reference']:.2f}[{cell['effort_ratio_to_reference']:.2f}]"
+    if cell.get("diverged"):
+        txt += f" !{cell['diverged']}div"
+    return txt
+
+
+def print_table(summary: dict, scenarios: list, file=None) -> None:
+    """RMS tracking error, IQM [95% CI] over training seeds x episodes, with the ratio of
+    the means to the reference (and the effort ratio in brackets). Every column is as
+    wide as its widest cell (header included) plus a gap of two spaces, so that cells
+    never run into each other, however long a policy name or a cell."""
+    file = sys.stdout if file is None else file
+    cols = [s for s in scenarios if any(s in p for p in summary.values())]
+    body = [[name] + [_table_cell(name, pol.get(c)) for c in cols] for name, pol in summary.items()]
+    head = ["policy"] + cols
+    widths = [max(len(r[k]) for r in [head] + body) for k in range(len(head))]
+    print("\nRMS position tracking error, IQM [95% CI] over training seeds x episodes "
+          "(x mean ratio to reference; effort ratio in brackets)", file=file)
+    for r in [head] + body:
+        print(r[0].ljust(widths[0]) + "".join("  " + c.rjust(w) for c, w in zip(r[1:], widths[1:])),
+              file=file)
+
+
+def write_outputs(rows: list, summary: dict, out: Path, scenarios: list,
+                  pareto: list | None = None) -> None:
+    """``summary.json`` (atomic), ``pareto.csv`` and the plots (``pareto.png``,
+    ``iqm_ci.png``, ``performance_profile.png`` with rliable); ``results.csv`` is
+    :class:`RowWriter`'s."""
+    from lfdo_env.models import atomic_write_text
+
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    if pareto:
+        write_pareto(pareto, out / "pareto.csv")
+    try:
+        from lfdo_env import plotting
+    except ImportError:
+        return
+    curves = {}
+    for r in rows:  # one curve per policy: its lowest training seed
+        if r["scenario"] == "paper" and "_curve" in r and r["policy"] not in curves:
+            curves[r["policy"]] = (np.arange(len(r["_curve"])) * r["_dt"], r["_curve"])
+    if curves:
+        plotting.plot_tracking_errors(curves, out / "tracking_error_paper.png",
+                                      title="paper scenario: RMS tracking error over followers")
+    _summary_plot(summary, scenarios, out / "summary.png")
+    if pareto:
+        points = {sc: {p: summary[p][sc] for p in summary if sc in summary[p]}
+                  for sc in dict.fromkeys(r["scenario"] for r in pareto)}
+        plotting.pareto_figure(pareto, points, out / "pareto.png")
+    try:
+        import rliable  # noqa: F401
+    except ImportError:
+        return
+    if summary:
+        plotting.interval_figure(summary, scenarios, out / "iqm_ci.png")
+    scores = profile_scores(rows, [sc for sc in scenarios if sc not in FIXED])
+    if scores:
+        plotting.performance_profile_figure(scores, out / "performance_profile.png")
+
+
+def profile_scores(rows: list, scenarios: list) -> dict:
+    """Per policy (reference excluded), a (runs x tasks) matrix of reference RMS error /
+    policy RMS error on the same episode (higher is better), tasks = every episode of
+    ``scenarios`` the reference ran: the input of the performance profile."""
+    ok = [r for r in rows if r["status"] in ("ok", "diverged") and r["scenario"] in scenarios
+          and r["rms_error"] != ""]
+    ref = {(r["scenario"], int(r["seed"])): float(r["rms_error"]) for r in ok
+           if r["policy"] == "reference"}
+    out = {}
+    for pol in dict.fromkeys(r["policy"] for r in ok):
+        if pol == "reference":
+            continue
+        by: dict = {}
+        for r in ok:
+            if r["policy"] == pol and (r["scenario"], int(r["seed"])) in ref:
+                by.setdefault(r.get("train_seed", ""), {})[(r["scenario"], int(r["seed"]))] = \
+                    ref[(r["scenario"], int(r["seed"]))] / max(float(r["rms_error"]), 1e-12)
+        if not by:
+            continue
+        tasks = sorted(set.intersection(*(set(v) for v in by.values())))
+        m = np.array([[v[t] for t in tasks] for v in by.values()])
+        if m.size and np.all(np.isfinite(m)):
+            out[pol] = m
+    return out
+
+
+def _summary_plot(summary: dict, scenarios: list, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    pols = list(summary)
+    cols = [s for s in scenarios if any(s in summary[p] for p in pols)]
+    if not pols or not cols:
+        return
+    fig = Figure(figsize=(1.6 + 1.7 * len(cols), 4))
+    ax = fig.add_subplot()
+    width = 0.8 / len(pols)
+    for k, p in enumerate(pols):
+        means = [summary[p].get(c, {}).get("rms_error", {}).get("mean", np.nan) for c in cols]
+        stds = [summary[p].get(c, {}).get("rms_error", {}).get("std", 0.0) for c in cols]
+        ax.bar(np.arange(len(cols)) + (k - (len(pols) - 1) / 2) * width, means, width,
+               yerr=stds, label=p, capsize=2)
+    ax.set_xticks(np.arange(len(cols)), cols)
+    ax.set_yscale("log")
+    ax.set_ylabel("RMS tracking error (mean over seeds)")
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)

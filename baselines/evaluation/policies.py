@@ -1,0 +1,153 @@
+"""The policies lfdo-eval rolls besides the core controllers: ``reference-tuned``'s gains
+(``reference-tuned.json``, checked), the learned models (shipped names and ``--model``
+paths, checked before any episode and cached per process) and their training seeds."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from lfdo_env.models import SHIPPED
+
+from .jobs import CORE_POLICIES, TUNED
+
+# -- reference-tuned ----------------------------------------------------------------------
+TUNED_KEYS = ("policy", "command", "family", "selection", "effort_budget", "orders")
+TUNED_ORDER_KEYS = ("k", "l", "tau", "rms", "effort", "paper_rms", "paper_effort")
+TUNED_GAINS = ("k", "l", "tau")
+
+
+def tuned_path() -> Path:
+    """Where ``lfdo-sweep --classical`` writes the tuned gains shipped with the package."""
+    from lfdo_env.models import models_dir
+
+    return models_dir() / "reference-tuned.json"
+
+
+def read_tuned(path) -> dict:
+    """The tuned gains ``{order: {"k", "l", "tau", ...}}`` of a ``reference-tuned.json``,
+    checked: known keys only, the gains positive and finite, the other numbers finite.
+    Raises ``ConfigError`` naming the file and the field."""
+    import math
+
+    from lfdo_env.errors import ConfigError
+
+    where = f"tuned: {str(path)!r}"
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{where} is unreadable or not JSON ({type(exc).__name__}: {exc})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a JSON object, got {type(data).__name__}")
+    unknown = sorted(set(data) - set(TUNED_KEYS))
+    if unknown:
+        raise ConfigError(f"{where}: unknown field {unknown[0]!r}; expected {list(TUNED_KEYS)}")
+    if data.get("policy", TUNED) != TUNED:
+        raise ConfigError(f"{where}: policy: expected {TUNED!r}, got {data.get('policy')!r}")
+    orders = data.get("orders")
+    if not isinstance(orders, dict) or not orders:
+        raise ConfigError(f"{where}: orders: expected a non-empty mapping of order -> gains")
+
+    def number(name, v, positive):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or (positive and v <= 0):
+            raise ConfigError(f"{where}: {name}: expected a {'positive ' if positive else ''}"
+                              f"finite number, got {v!r}")
+        return float(v)
+
+    if "effort_budget" in data:
+        number("effort_budget", data["effort_budget"], True)
+    out = {}
+    for o, entry in orders.items():
+        if o not in ("1", "2"):
+            raise ConfigError(f"{where}: orders: unknown order {o!r}; expected '1' or '2'")
+        if not isinstance(entry, dict):
+            raise ConfigError(f"{where}: orders.{o}: expected a mapping, got {type(entry).__name__}")
+        bad = sorted(set(entry) - set(TUNED_ORDER_KEYS))
+        if bad:
+            raise ConfigError(f"{where}: orders.{o}.{bad[0]}: unknown field; expected "
+                              f"{list(TUNED_ORDER_KEYS)}")
+        for g in TUNED_GAINS:
+            if g not in entry:
+                raise ConfigError(f"{where}: orders.{o}.{g}: missing")
+        out[int(o)] = {key: number(f"orders.{o}.{key}", v, key in TUNED_GAINS)
+                       for key, v in entry.items() if v is not None}
+    return out
+
+
+def tuned_gains(path) -> tuple | None:
+    """``((order, k, l, tau), ...)`` for :class:`Job`, or None (one warning line) when the
+    file is missing."""
+    if not Path(path).is_file():
+        print(f"lfdo-eval: warning: no tuned gains at {str(path)!r} (written by lfdo-sweep "
+              f"--classical); skipping {TUNED!r}", file=sys.stderr)
+        return None
+    return tuple((o, g["k"], g["l"], g["tau"]) for o, g in sorted(read_tuned(path).items()))
+
+
+def check_model(policy: str, order: int) -> dict | None:
+    """The checked config of a model, or None when a shipped policy has no model for
+    ``order``. Fast (no torch): reads the config, builds its env, and reads the zip's JSON
+    to refuse pickles lfdo_env does not rebuild. Raises ``ConfigError`` naming ``model``."""
+    from lfdo_env.errors import ConfigError
+    from lfdo_env.models import check_zip, config_path, read_config, resolve_model
+
+    try:
+        zip_path = resolve_model(policy, order)
+    except ConfigError:
+        if policy in SHIPPED:
+            return None
+        raise
+    cfg_path = config_path(zip_path)
+    if not cfg_path.is_file():
+        raise ConfigError(f"model: no config beside {str(zip_path)!r} (expected "
+                          f"{str(cfg_path)!r}, written by lfdo-train)")
+    config = read_config(cfg_path)
+    check_zip(zip_path)
+    return config
+
+
+def load_policy(policy: str, order: int, train_seed: int | None = None):
+    """The :class:`~lfdo_env.models.LearnedPolicy` of a shipped name (for ``train_seed``)
+    or a path, or None when a shipped policy has no model for ``order`` (cached per
+    process)."""
+    from lfdo_env.models import load_policy as load
+
+    key = (policy, order, train_seed)
+    if key not in _CACHE:
+        if check_model(policy, order) is None:
+            _CACHE[key] = None
+        else:
+            _CACHE[key] = load(policy, order, train_seed if policy in SHIPPED else None)
+    return _CACHE[key]
+
+
+def add_policy(name: str, order: int, policy, train_seed: int = 0) -> None:
+    """Make an in-process policy object (observation array -> actions, with
+    ``env_options`` and ``obs_dim`` like :class:`~lfdo_env.models.LearnedPolicy`)
+    available to :func:`run_group` as ``Job(name, ..., train_seed=train_seed)``, for
+    scripts that score a policy no file describes (``examples/ensemble_teachers.py``).
+    In-process only: worker processes do not see it."""
+    if name in CORE_POLICIES or name == TUNED or name in SHIPPED:
+        raise ValueError(f"name: {name!r} is a built-in policy")
+    _CACHE[(name, order, train_seed)] = policy
+
+
+def train_seeds(policy: str, order: int) -> list:
+    """The training seeds ``lfdo-eval`` rolls for a learned policy: every shipped seed of a
+    shipped name (``[None]`` when it has none for ``order``), and for a ``--model`` path its
+    config's ``args.seed`` (0 if absent): a user's model counts as one seed."""
+    from lfdo_env.models import config_path, resolve_model, shipped_models
+
+    if policy in SHIPPED:
+        return list(shipped_models(policy, order)) or [None]
+    try:
+        cfg = json.loads(config_path(resolve_model(policy, order)).read_text())
+        seed = (cfg.get("args") or {}).get("seed", 0)
+        return [seed if isinstance(seed, int) and not isinstance(seed, bool) else 0]
+    except Exception:  # a broken path fails in its episode, as a row
+        return [0]
+
+
+_CACHE: dict = {}

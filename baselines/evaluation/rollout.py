@@ -1,0 +1,132 @@
+"""Rolling episodes: one :class:`~.jobs.Job` as a generator that asks for actions
+(:func:`episode`), and several in lockstep with one policy call per step for all the
+episodes that share a policy (:func:`run_group`)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .jobs import (CORE_POLICIES, TUNED, Job, empty_row, episode_seed, error_row,
+                   make_eval_env, scenario_order)
+from .metrics import EpisodeRecorder, episode_metrics, error_curve
+from .policies import TUNED_GAINS, load_policy
+
+
+def prepare(job: Job) -> tuple:
+    """``(row, policy, env)`` of one episode before it runs: the key columns and order
+    in ``row``, the learned policy (None for a core controller) and the env. ``env`` is
+    None when the episode cannot run; ``row["status"]`` then says why."""
+    order = scenario_order(job.scenario)
+    row = empty_row(job)
+    row["order"] = order
+    policy = None
+    env_kw: dict = {}
+    if job.policy == TUNED:
+        gains = {g[0]: g[1:] for g in job.gains}
+        if order not in gains:
+            row["status"] = f"no tuned gains for order {order}"
+            return row, None, None
+        env_kw = dict(zip(TUNED_GAINS, gains[order]))  # on every scenario and family draw
+    elif job.policy not in CORE_POLICIES:
+        policy = load_policy(job.policy, order, job.train_seed)
+        if policy is None:
+            row["status"] = f"no shipped model for order {order}"
+            return row, None, None
+        env_kw = policy.env_options
+    controller = job.policy if job.policy in CORE_POLICIES else "reference"
+    env = make_eval_env(job.scenario, controller=controller, **env_kw, **dict(job.overrides))
+    if policy is not None and policy.obs_dim != env.observation_space(env.possible_agents[0]).shape[0]:
+        row["status"] = "observation shape mismatch (model trained for another order/dim)"
+        return row, None, None
+    return row, policy, env
+
+
+def episode(job: Job):
+    """One episode as a generator: yields ``(policy, obs)`` and takes the actions (None:
+    zero residual) until the episode ends; returns its row (:func:`episode_metrics` of
+    the recorded episode, plus ``_curve`` and ``_dt`` for the paper-scenario curves)."""
+    row, policy, env = prepare(job)
+    if env is None:
+        return row
+    rec = EpisodeRecorder(env)
+    obs, _ = rec.reset(seed=episode_seed(job.scenario, job.seed))
+    zero = {a: np.zeros(env.batch.dim, np.float32) for a in env.possible_agents}
+    while env.agents:
+        actions = yield policy, obs
+        obs, _, term, _, _ = rec.step(zero if actions is None else actions)
+        if any(term.values()):
+            break
+    tr = rec.trajectory()
+    row = episode_metrics(tr, policy=job.policy, scenario=job.scenario, seed=job.seed,
+                          train_seed=job.train_seed)
+    row["_curve"] = error_curve(tr)  # RMS over followers, per time
+    row["_dt"] = tr.scenario.dt
+    return row
+
+
+_episode = episode  # the name before the split
+
+
+def run_episode(job: Job) -> dict:
+    """Roll one episode and compute its metrics (a row of results.csv)."""
+    return run_group([job])[0]
+
+
+def _act(pol, obs: list) -> list:
+    """The actions of one policy for several episodes' observations, in one call."""
+    if pol is None:
+        return [None] * len(obs)
+    flat = pol(np.concatenate([np.stack(list(o.values())) for o in obs]))
+    cuts = np.cumsum([len(o) for o in obs])[:-1]
+    return [dict(zip(o, a)) for o, a in zip(obs, np.split(flat, cuts))]
+
+
+def run_group(jobs: list) -> list:
+    """Roll several episodes in lockstep, one policy call per step for all the episodes
+    that share a policy (a learned policy acts per follower, so their observations stack
+    into one batch: one torch call instead of one per episode); the rows, in job order,
+    equal :func:`run_episode`'s per job. An episode that fails becomes an ``error`` row;
+    the others run on."""
+    rows: list = [None] * len(jobs)
+    live = {}  # index -> (generator, policy, obs)
+    for i, job in enumerate(jobs):
+        _start(i, episode(job), live, rows, job)
+    while live:
+        by_policy: dict = {}
+        for i, (_, pol, _) in live.items():
+            by_policy.setdefault(id(pol), []).append(i)
+        for idx in by_policy.values():
+            pol = live[idx[0]][1]
+            try:
+                acts = _act(pol, [live[i][2] for i in idx])
+            except Exception as exc:  # the policy itself failed: every episode it drives
+                for i in idx:
+                    rows[i] = error_row(jobs[i], exc)
+                    del live[i]
+                continue
+            for i, a in zip(idx, acts):
+                _send(i, a, live, rows, jobs[i], pol)
+    return rows
+
+
+def _start(i: int, g, live: dict, rows: list, job: Job) -> None:
+    try:
+        pol, obs = next(g)
+        live[i] = (g, pol, obs)
+    except StopIteration as stop:
+        rows[i] = stop.value
+    except Exception as exc:
+        rows[i] = error_row(job, exc)
+
+
+def _send(i: int, action, live: dict, rows: list, job: Job, pol) -> None:
+    g = live[i][0]
+    try:
+        _, obs = g.send(action)
+        live[i] = (g, pol, obs)
+    except StopIteration as stop:
+        rows[i] = stop.value
+        del live[i]
+    except Exception as exc:
+        rows[i] = error_row(job, exc)
+        del live[i]

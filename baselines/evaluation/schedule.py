@@ -1,0 +1,209 @@
+"""Scheduling episodes: work units (:func:`group_jobs`), a process pool or Ray
+(:func:`run_all`), the workers' set-up and the parent's warm-up, so that numba's compile
+notice is printed once, by the parent, before the progress bar."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .jobs import episode_seed, error_row, is_learned, make_eval_env, row_key, scenario_order
+from .rollout import run_episode, run_group
+
+
+class _Everything(frozenset):
+    """A set that holds every name: ``lfdo_env.core._jit``'s record of the compile notices
+    already printed, in a worker, so that it prints none (the parent printed it)."""
+
+    def __contains__(self, item):
+        return True
+
+
+def _init_worker(quiet: bool = False):
+    """A worker's set-up: one torch thread; ``quiet``: no numba compile notice (the parent
+    printed it before the progress bar, :func:`warm_up`)."""
+    if quiet:
+        from lfdo_env.core import _jit
+
+        _jit._announced = _Everything()
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+def _env_options(job) -> dict:
+    """The env options of ``job``'s policy as its episode will build them, without torch:
+    ``reference-tuned``'s gains, a learned policy's from its config (or the in-process
+    object of :func:`~.policies.add_policy`)."""
+    from lfdo_env.models import SCENARIO_KEYS
+
+    from .jobs import TUNED
+    from .policies import _CACHE, TUNED_GAINS, check_model
+
+    order = scenario_order(job.scenario)
+    if job.policy == TUNED:
+        gains = {g[0]: g[1:] for g in job.gains}
+        return dict(zip(TUNED_GAINS, gains[order])) if order in gains else {}
+    if not is_learned(job.policy):  # the controller is a flag, not another kernel
+        return {}
+    cached = _CACHE.get((job.policy, order, job.train_seed))
+    if cached is not None:
+        return dict(cached.env_options)
+    config = check_model(job.policy, order) or {"env_kwargs": {}}
+    return {k: v for k, v in config["env_kwargs"].items() if k not in SCENARIO_KEYS}
+
+
+def warm_up(jobs: list) -> None:
+    """Build, reset and step once, in this process, one env per distinct scenario,
+    overrides and env options of ``jobs``: numba compiles here, or loads from its cache,
+    the kernels the episodes run, so lfdo_env's compile notice comes here, once, before
+    the progress bar (and the workers load the compiled kernels from numba's cache). A
+    failure is left to the episode, which reports it in its row."""
+    seen, options = set(), {}
+    for j in jobs:
+        try:
+            pk = (j.policy, scenario_order(j.scenario), j.gains)
+            if pk not in options:
+                options[pk] = _env_options(j)
+            kw = {**options[pk], **dict(j.overrides)}
+            key = (j.scenario, repr(sorted(kw.items())))
+            if key in seen:
+                continue
+            seen.add(key)
+            env = make_eval_env(j.scenario, **kw)
+            env.reset(seed=episode_seed(j.scenario, j.seed))
+            env.step({a: np.zeros(env.batch.dim, np.float32) for a in env.possible_agents})
+        except Exception:  # the episode itself reports it
+            pass
+
+
+def _safe_episode(job) -> dict:
+    """:func:`run_episode`, with a failure turned into a row (status ``error: ...``) so that
+    one bad job cannot take the others' results down with it."""
+    try:
+        return run_episode(job)
+    except Exception as exc:  # reported per row and in the exit status
+        return error_row(job, exc)
+
+
+def _safe_group(jobs: tuple) -> list:
+    """:func:`run_group` (failures already rows), with a failure outside any episode
+    turned into error rows too."""
+    try:
+        return run_group(list(jobs))
+    except Exception as exc:
+        return [error_row(j, exc) for j in jobs]
+
+
+def group_jobs(jobs: list) -> list:
+    """Work units for the pool: the episodes of one learned policy and training seed (and
+    order) together, so :func:`run_group` batches their policy calls; every other episode
+    alone. Learned groups first: they are the long ones."""
+    groups: dict = {}
+    for j in jobs:
+        learned = is_learned(j.policy)
+        key = (j.policy, j.train_seed, scenario_order(j.scenario)) if learned else j.key
+        groups.setdefault((not learned, key), []).append(j)
+    return [tuple(v) for k, v in sorted(groups.items(), key=lambda kv: kv[0][0])]
+
+
+def import_ray():
+    """``(ray, ray.util.multiprocessing.Pool)``, or a ``ConfigError`` saying how to get it."""
+    from lfdo_env.errors import ConfigError
+
+    try:
+        import ray
+        from ray.util.multiprocessing import Pool
+    except ImportError:
+        raise ConfigError("ray: Ray is not installed; pip install .[sweep]") from None
+    return ray, Pool
+
+
+def run_jobs(jobs: list, workers: int, progress: bool = True, on_row=None,
+             ray_address: str | None = None, batch: bool = True) -> list:
+    """The rows of :func:`run_all` (without a side task)."""
+    return run_all(jobs, workers, progress, on_row, ray_address, batch)[0]
+
+
+def _on_pool(pool, groups: list, take, side):
+    """Map the groups over ``pool`` (results in completion order), ``side`` beside them."""
+    pending = pool.apply_async(side[0], side[1]) if side else None
+    for got in pool.imap_unordered(_safe_group, groups, chunksize=1):
+        take(got)
+    return pending.get() if side else None
+
+
+def _on_ray(ray_address: str, workers: int, groups: list, take, side):
+    ray, Pool = import_ray()
+    started = not ray.is_initialized()
+    if started:
+        if ray_address == "local":
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=ray_address, log_to_driver=False)
+    try:
+        with Pool(workers, initializer=_init_worker, initargs=(True,)) as pool:
+            return _on_pool(pool, groups, take, side)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _dispatch(groups: list, workers: int, take, ray_address, side):
+    """Run the groups on Ray, in this process (``workers <= 1``) or on a spawn pool."""
+    if ray_address is not None:
+        return _on_ray(ray_address, workers, groups, take, side)
+    if workers <= 1:
+        _init_worker()
+        for g in groups:
+            take(_safe_group(g))
+        return side[0](*side[1]) if side else None
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")  # safe with torch and numba threads
+    with ctx.Pool(min(workers, max(1, len(groups))), initializer=_init_worker,
+                  initargs=(True,)) as pool:
+        return _on_pool(pool, groups, take, side)
+
+
+def run_all(jobs: list, workers: int, progress: bool = True, on_row=None,
+            ray_address: str | None = None, batch: bool = True, side=None) -> tuple:
+    """Run every job, spread over ``workers`` processes, with a progress bar.
+
+    ``on_row(row)`` is called as each episode finishes (in completion order); the returned
+    rows are in job order. ``ray_address``: run the episodes on Ray instead (``"local"``:
+    a Ray started in this process with ``workers`` CPUs; else ``ray.init(address=...)``)
+    through ``ray.util.multiprocessing.Pool``, the same map as the process pool.
+    ``batch``: run a learned policy's episodes together (:func:`group_jobs`,
+    :func:`run_group`); False runs every episode alone (the rows are the same).
+    ``side``: ``(func, args)`` run once on the same workers beside the episodes (the
+    Pareto sweep); returns ``(rows, func(*args) or None)``. Numba's compile notice, if
+    any, comes once, before the bar (:func:`warm_up`); the workers print none.
+    """
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm comes with the sb3 extra
+        tqdm = None
+    order = {j.key: k for k, j in enumerate(jobs)}
+    rows: list = [None] * len(jobs)
+    groups = group_jobs(jobs) if batch else [(j,) for j in jobs]
+    warm_up(jobs)
+    bar = tqdm(total=len(jobs), desc="episodes" + (" (ray)" if ray_address else ""),
+               ) if progress and tqdm is not None else None
+
+    def take(rows_of_group):
+        for row in rows_of_group:
+            rows[order[row_key(row)]] = row
+            if on_row is not None:
+                on_row(row)
+        if bar is not None:
+            bar.update(len(rows_of_group))
+
+    try:
+        extra = _dispatch(groups, workers, take, ray_address, side)
+    finally:
+        if bar is not None:
+            bar.close()
+    return rows, extra

@@ -1,24 +1,43 @@
 """Callers of kernels that lfdo_env compiles without a Python wrapper (``jit(wrapper=False)``:
 only other kernels call them, which saves compile time): the tests reach them through
-these compiled one-line functions."""
+these compiled functions, with the flat argument lists the tests build."""
 
 import numba
+import numpy as np
 
-from lfdo_env.core import kernel as kn
+from lfdo_env.core import layout as lo
+from lfdo_env.core import observers as ob
+from lfdo_env.core import rhs as rh
+
+
+@numba.njit
+def _env(idx, w, b, tau, cfg, offset, order, n, d):
+    K = idx.shape[1]
+    return lo.Env(idx, w, b, tau, cfg, offset, np.ones(n), np.zeros((n, lo.N_NZ, d)),
+                  np.zeros((n, K, lo.N_MSG, d)), order, n, d, False, False)
 
 
 @numba.njit
 def rhs(y, sv, order, n, d, idx, w, b, tau, cfg, offset, dy, u, ur):
-    kn.rhs(y, sv, order, n, d, idx, w, b, tau, cfg, offset, dy, u, ur)
+    """The paper's right-hand side (no axis) of one environment."""
+    rh.rhs_paper(_env(idx, w, b, tau, cfg, offset, order, n, d), y, sv, dy, u, ur)
 
 
 @numba.njit
 def active_set_solve(uh, dd, u0n, n, idx, w, b, h, x, r, mat, vec, active, sigma):
-    return kn._active_set_solve(uh, dd, u0n, n, idx, w, b, h, x, r, mat, vec, active, sigma)
+    """The active-set solve with one leader input ``u0n`` heard by every follower."""
+    u0v = np.full(n, u0n)
+    return ob.active_set_solve(uh, dd, u0v, n, idx, w, b, h, x, r, (mat, vec, active, sigma))
 
 
 @numba.njit
 def implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, idx, w, b, tau, h, mat, cur, r_plus, vec,
                      uh, dd, sigma, active, force_fallback):
-    kn._implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, idx, w, b, tau, h, mat, cur, r_plus,
-                         vec, uh, dd, sigma, active, force_fallback)
+    """The paper's implicit u0-observer step from ``y0`` into the uh and d rows of ``y1``."""
+    ou = 2 * dim + 2 * n * dim
+    for s in range(ou, ou + 2 * n * dim):
+        y1[s] = y0[s]
+    cfg = np.zeros(lo.N_CFG)
+    ev = _env(idx, w, b, tau, cfg, np.zeros((n, dim)), 2, n, dim)
+    scr = (mat, cur, r_plus, vec, uh, dd, sigma, active, np.zeros(n))
+    ob.implicit_u0_step_paper(ev, y1, u0_now, sv_next, h, scr, force_fallback)

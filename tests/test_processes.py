@@ -61,7 +61,7 @@ def _writable_tree(path: Path) -> None:
 
 def test_import_from_a_read_only_install_falls_back_to_no_cache(tmp_path):
     """No writable cache location (read-only package and HOME, NUMBA_CACHE_DIR unset):
-    numba's cache=True would raise "cannot cache function '_sgn'" at import; instead the
+    numba's cache=True would raise "cannot cache function ..." at import; instead the
     kernels compile uncached, with exactly one CacheWarning, and they run."""
     site = tmp_path / "site"
     home = tmp_path / "home"
@@ -74,12 +74,12 @@ def test_import_from_a_read_only_install_falls_back_to_no_cache(tmp_path):
         warnings.simplefilter("always")
         with warnings.catch_warnings(record=True) as caught:
             import lfdo_env
-            from lfdo_env.core import _jit, kernel as kn
+            from lfdo_env.core import _jit, observers as ob
         ours = [w for w in caught if issubclass(w.category, _jit.CacheWarning)]
         print("FILE", lfdo_env.__file__)
         print("WARNINGS", len(ours), "cannot cache function" in str(ours[0].message))
         print("CACHED", _jit.cache_enabled())
-        print("SGN", kn._sgn(-2.0), kn._sgn(0.0), kn._sgn(3.0))
+        print("SGN", ob.sgn(-2.0), ob.sgn(0.0), ob.sgn(3.0))
     """)
     try:
         res = subprocess.run(

@@ -92,6 +92,47 @@ def _at_opt_level(disp):
     return disp
 
 
+def _kernel_sources_digest() -> str:
+    """SHA-256 of every lfdo_env source file that defines kernels (imports this module's
+    :func:`jit`), computed once per process."""
+    if not _DIGEST:
+        import hashlib
+        from pathlib import Path
+
+        root = Path(__file__).resolve().parents[1]
+        h = hashlib.sha256()
+        for path in sorted(root.rglob("*.py")):
+            text = path.read_bytes()
+            if b"_jit import jit" in text:
+                h.update(path.relative_to(root).as_posix().encode() + b"\0" + text)
+        _DIGEST.append(h.hexdigest())
+    return _DIGEST[0]
+
+
+_DIGEST: list = []
+
+
+def _cached(disp):
+    """Give ``disp`` numba's per-function cache, made stale by an edit of *any* kernel
+    source file, and compile it at :data:`OPT_LEVEL`.
+
+    Numba keys a cached kernel by its own source file only, yet a kernel's machine code
+    holds every kernel it calls: with the core split into modules, an edited
+    ``observers.py`` would leave the cached ``kernel.advance_serial`` running the old
+    observers. The index's source stamp therefore also carries a digest of all kernel
+    sources (:func:`_kernel_sources_digest`), so any edit recompiles every kernel once.
+    Raises numba's ``RuntimeError("cannot cache ...")`` where no cache location works."""
+    from numba.core.caching import FunctionCache
+
+    if not hasattr(disp, "enable_caching"):  # NUMBA_DISABLE_JIT: a plain Python function
+        return disp
+    cache = FunctionCache(disp.py_func)
+    stamp = cache._cache_file._source_stamp
+    cache._cache_file._source_stamp = (stamp, _kernel_sources_digest())
+    disp._cache = cache
+    return _at_opt_level(disp)
+
+
 def cache_enabled() -> bool | None:
     """Whether kernels are cached (``None`` before the first kernel was decorated)."""
     return _cache_ok
@@ -115,7 +156,7 @@ def jit(wrapper: bool = True, **kwargs):
         global _cache_ok
         if _cache_ok is not False:
             try:
-                out = _at_opt_level(numba.njit(cache=True, **kwargs)(fn))
+                out = _cached(numba.njit(**kwargs)(fn))
                 _cache_ok = True
                 return out
             except RuntimeError as exc:

@@ -257,7 +257,7 @@ class Batch:
         self.cfg[e, kn.CFG_AXES] = 1.0 if on else 0.0
         if on:
             if not self._axes_slots:
-                announce_compile([kn.observe_ax, kn.advance_serial_ax], "the robustness-axes kernels")
+                announce_compile([kn.observe_axes, kn.advance_serial_axes], "the robustness-axes kernels")
             self._axes_slots.add(e)
         else:
             self._axes_slots.discard(e)
@@ -435,7 +435,7 @@ class Batch:
         if self._callable:
             self._fill_extra(at_start_only=True)
         if e in self._axes_slots:
-            kn.observe_ax(self.sys, e)
+            kn.observe_axes(self.sys, e)
         else:
             kn.observe(self.sys, e)
 

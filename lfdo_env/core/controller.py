@@ -1,0 +1,72 @@
+"""The followers' controller (the paper's observer-based law, its ablations and the
+classical consensus baseline) and the per-step outputs (inputs and the estimates the
+controller uses)."""
+
+from __future__ import annotations
+
+from ._jit import jit
+from .layout import CFG_CTRL, CFG_L, CFG_USE_F, CFG_USE_F0, CFG_USE_U0, CTRL_CONSENSUS, NZ_X, \
+    NZ_X0, OUT_F, OUT_F0, OUT_GAIN, OUT_U, OUT_U0, OUT_UREF, OUT_V, OUT_V0, offsets
+from .observers import leader_estimates, own_estimates
+
+
+@jit(inline="always")
+def reference_input(order, consensus, k, ex, rel_v, used, vh_i, v0h_i):
+    """Follower i's reference input ``u_ref_i``: the law written once.
+
+    ``ex = sum_j a_ij (x_i - x_j) + b_i (x_i - x_0)`` (as measured); ``used = (uh, f0,
+    f)``: the estimates hat u0_i, hat f0_i, hat f_i times the controller's use flags (all
+    1 for the paper's controller, 0 for an ablated one); ``vh_i``, ``v0h_i`` the velocity
+    estimates (second order). ``consensus``: the classical leader-following consensus,
+    which needs the relative velocities ``rel_v`` that the paper's agents cannot measure
+    (a privileged baseline, documented as such)."""
+    uh_used, f0_used, f_used = used
+    if consensus:
+        if order == 1:
+            return -k * ex
+        return -k * ex - rel_v
+    if order == 1:
+        return -k * ex + uh_used + f0_used - f_used  # (controller-first)
+    return -k * ex - (vh_i - v0h_i) + uh_used + f0_used - f_used  # (controller-second)
+
+
+def make_write_outputs(axes: bool):
+    """:func:`write_outputs`, compiled without (``axes=False``) or with measurement noise."""
+
+    @jit(wrapper=False)
+    def write_outputs(ev, y, u, uref, out):
+        """Fill ``out`` (N_OUT, N, D) with the inputs and the estimates the controller
+        uses (from follower i's measurements of x_i, x_0: noisy when noise is on)."""
+        order, n, D = ev.order, ev.n, ev.dim
+        ofs = offsets(n, D)
+        ox, ou, od = ofs[0], ofs[2], ofs[3]
+        cfg = ev.cfg
+        l = cfg[CFG_L]
+        obs = cfg[CFG_CTRL] != CTRL_CONSENSUS
+        g_u = cfg[CFG_USE_U0] if obs else 0.0
+        g_f0 = cfg[CFG_USE_F0] if obs else 0.0
+        g_f = cfg[CFG_USE_F] if obs else 0.0
+        for i in range(n):
+            for a in range(D):
+                p = i * D + a
+                x0 = y[a]
+                xi = y[ox + p]
+                if axes and ev.noisy:
+                    x0 = x0 + ev.nz[i, NZ_X0, a]
+                    xi = xi + ev.nz[i, NZ_X, a]
+                out[OUT_U, i, a] = u[i, a]
+                out[OUT_UREF, i, a] = uref[i, a]
+                out[OUT_U0, i, a] = g_u * y[ou + p]
+                out[OUT_GAIN, i, a] = y[od + p] if g_u != 0.0 else 0.0
+                f0h, v0h = leader_estimates(order, y, p, ofs, ev.b[i], x0)
+                fh, vh = own_estimates(order, y, p, ofs, l, xi)
+                out[OUT_F0, i, a] = g_f0 * f0h
+                out[OUT_F, i, a] = g_f * fh
+                out[OUT_V0, i, a] = v0h if obs else 0.0
+                out[OUT_V, i, a] = vh if obs else 0.0
+
+    return write_outputs
+
+
+write_outputs_paper = make_write_outputs(False)
+write_outputs_axes = make_write_outputs(True)

@@ -1,0 +1,352 @@
+"""The followers' distributed observers: their output equations (the estimates), the
+smooth observers' right-hand sides, and the set-valued u0 observer with its adaptive gain
+(explicit right-hand side and the exact implicit step the default integrator uses).
+
+Follower i's estimates, from its internal states (:mod:`lfdo_env.core.layout`):
+
+- first order:  ``hat f0_i = z_{f0,i} + b_i x_0``  (f0-estimation-first),
+  ``hat f_i = z_{f,i} + l x_i``  (fi-estimation-first);
+- second order: ``hat v0_i = z_{v0,i} + b_i x_0``  (v0-estimation),
+  ``hat f0_i = z_{f0,i} + hat v0_i``  (f0-estimation-2nd-order),
+  ``hat v_i = z_{v,i} + l x_i``  (vi-estimation), ``hat f_i = z_{f,i} + hat v_i``
+  (fi-estimation-2nd-order);
+- ``hat u0_i`` is a state itself (u0-estimation-first-a), with the adaptive gain ``d_i``
+  (adaptive-gain).
+
+``x_0``, ``x_i`` are what follower i measures (the true values unless measurement noise is
+on).
+"""
+
+from __future__ import annotations
+
+from ._jit import jit
+from .layout import CFG_DEAD, CFG_LEAK, NZ_U0
+
+
+@jit(inline="always")
+def sgn(v):
+    """sgn(0) = 0, the project's convention (docs/model.md)."""
+    if v > 0.0:
+        return 1.0
+    if v < 0.0:
+        return -1.0
+    return 0.0
+
+
+@jit(inline="always")
+def leader_estimates(order, y, p, ofs, b_i, x0_m):
+    """``(hat f0_i, hat v0_i)`` at flat index ``p`` (``hat v0_i = 0`` in first order);
+    ``ofs`` is :func:`lfdo_env.core.layout.offsets`."""
+    ozv0, ozf0 = ofs[4], ofs[5]
+    if order == 1:
+        return y[ozf0 + p] + b_i * x0_m, 0.0  # (f0-estimation-first)
+    v0h = y[ozv0 + p] + b_i * x0_m  # (v0-estimation)
+    return y[ozf0 + p] + v0h, v0h  # (f0-estimation-2nd-order)
+
+
+@jit(inline="always")
+def own_estimates(order, y, p, ofs, l, xi_m):
+    """``(hat f_i, hat v_i)`` at flat index ``p`` (``hat v_i = 0`` in first order)."""
+    ozv, ozf = ofs[6], ofs[7]
+    if order == 1:
+        return y[ozf + p] + l * xi_m, 0.0  # (fi-estimation-first)
+    vh = y[ozv + p] + l * xi_m  # (vi-estimation)
+    return y[ozf + p] + vh, vh  # (fi-estimation-2nd-order)
+
+
+@jit(inline="always")
+def smooth_observer_rates(order, dy, y, p, ofs, m, est, used, u_i):
+    """The f0 / v0 / f / v observers' rows of the derivative at flat index ``p``.
+
+    ``m = (b_i, l, x0_m, xi_m, u0_m, cons)``: leader link, observer gain, the measured
+    x_0, x_i, u_0 and the consensus term ``sum_j a_ij (hat q_i - hat q_j)`` of the shared
+    estimate (hat f0 in first order, hat v0 in second); ``est = (hat v0_i, hat v_i)``;
+    ``used = (uh, f0, f)``: the estimates the controller uses (times its use flags);
+    ``u_i`` the commanded input (the observers do not know an actuator gain)."""
+    ozv0, ozf0, ozv, ozf = ofs[4], ofs[5], ofs[6], ofs[7]
+    b_i, l, x0_m, xi_m, u0_m, cons = m
+    if order == 1:
+        dy[ozf0 + p] = -b_i * y[ozf0 + p] - b_i * b_i * x0_m - cons - b_i * u0_m  # (f0-estimation-first)
+        # (fi-estimation-first), as its error dynamics (fi_estimation_error_dynamics)
+        # require: z' = -l z - l^2 x - l u. The printed equation has "+ u_i"; with it the
+        # error obeys e_f' = -l e_f + (1 + l) u_i - f_i' instead. See docs/paper-notes.
+        dy[ozf + p] = -l * y[ozf + p] - l * l * xi_m - l * u_i
+        dy[ozv0 + p] = 0.0
+        dy[ozv + p] = 0.0
+        return
+    v0h_i, vh_i = est
+    uh_used, f0_used, f_used = used
+    dy[ozv0 + p] = -b_i * y[ozv0 + p] - b_i * b_i * x0_m - cons + f0_used + uh_used  # (v0-estimation)
+    dy[ozf0 + p] = -y[ozf0 + p] - v0h_i - uh_used  # (f0-estimation-2nd-order)
+    dy[ozv + p] = -l * y[ozv + p] - l * l * xi_m + f_used + u_i  # (vi-estimation)
+    dy[ozf + p] = -y[ozf + p] - vh_i - u_i  # (fi-estimation-2nd-order)
+
+
+@jit(inline="always")
+def gain_rate(tau_i, r, d_i, dead, leak, remedy):
+    """(adaptive-gain) ``d_i' = tau_i |r_i|``; with the remedy (``remedy``: dead zone
+    ``dead`` or leak ``leak`` on) ``tau_i (max(|r_i| - delta, 0) - sigma d_i)``, the option
+    against noise (docs/model.md)."""
+    if remedy:
+        return tau_i * (max(abs(r) - dead, 0.0) - leak * d_i)
+    return tau_i * abs(r)
+
+
+# -- the implicit u0-observer step ----------------------------------------------------------
+@jit(inline="always")
+def _row(i, nbr_idx, nbr_w, b, u0v, x):
+    """``(s_i, c_i)``: ``s_i = b_i + sum_j a_ij`` and ``c_i = b_i u0_i + sum_j a_ij x_j``."""
+    s = b[i]
+    c = b[i] * u0v[i]
+    for q in range(nbr_idx.shape[1]):
+        w = nbr_w[i, q]
+        if w == 0.0:
+            break
+        s += w
+        c += w * x[nbr_idx[i, q]]
+    return s, c
+
+
+@jit(inline="always")
+def _soft(r, s, h, d):
+    """The exact r^+ of ``(1 + h s) r^+ + h s d Sgn(r^+) = r``: a soft threshold."""
+    mag = abs(r) - s * h * d
+    if mag > 0.0:
+        return (mag if r > 0.0 else -mag) / (1.0 + s * h)
+    return 0.0
+
+
+@jit(wrapper=False)
+def _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec):
+    """The linear system of one active-set guess (see :func:`active_set_solve`)."""
+    K = nbr_idx.shape[1]
+    for i in range(n):
+        for j in range(n):
+            mat[i, j] = 0.0
+        s = b[i]
+        for q in range(K):
+            w = nbr_w[i, q]
+            if w == 0.0:
+                break
+            s += w
+        sliding = active[i] != 0.0
+        mat[i, i] = s if sliding else 1.0 + h * s
+        if sliding:
+            vec[i] = b[i] * u0v[i]
+        else:
+            vec[i] = uh[i] + h * b[i] * u0v[i] - h * dd[i] * sigma[i]
+        for q in range(K):
+            w = nbr_w[i, q]
+            if w == 0.0:
+                break
+            mat[i, nbr_idx[i, q]] -= w if sliding else h * w
+
+
+@jit(wrapper=False)
+def _solve_dominant(n, mat, vec, x):
+    """``x = mat^-1 vec`` by Gaussian elimination without pivoting (``mat`` is irreducibly
+    diagonally dominant), in place."""
+    for k in range(n):
+        piv = mat[k, k]
+        for i in range(k + 1, n):
+            f = mat[i, k] / piv
+            if f != 0.0:
+                for j in range(k, n):
+                    mat[i, j] -= f * mat[k, j]
+                vec[i] -= f * vec[k]
+    for i in range(n - 1, -1, -1):
+        acc = vec[i]
+        for j in range(i + 1, n):
+            acc -= mat[i, j] * x[j]
+        x[i] = acc / mat[i, i]
+
+
+@jit(wrapper=False)
+def _consistent(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, x, r_plus, active, sigma):
+    """Whether the guess's solution ``x`` is consistent; corrects the guess if not."""
+    ok = True
+    for i in range(n):
+        s, c = _row(i, nbr_idx, nbr_w, b, u0v, x)
+        if active[i] != 0.0:
+            r_plus[i] = 0.0
+            du = uh[i] - x[i]
+            if abs(du) > h * dd[i] * (1.0 + 1e-12) + 1e-300:
+                active[i] = 0.0
+                sigma[i] = 1.0 if du > 0.0 else -1.0
+                ok = False
+        else:
+            r_plus[i] = s * x[i] - c
+            if r_plus[i] * sigma[i] <= 0.0:
+                active[i] = 1.0
+                ok = False
+    return ok
+
+
+@jit(wrapper=False)
+def active_set_solve(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, x, r_plus, scr):
+    """Exact solution of one axis's implicit u0-observer step by an active-set method.
+    ``u0v`` (N,): the leader input each follower hears at the step's end (one value for
+    all without noise; the caller puts the plain u0 where b_i = 0, whose u0 is never read).
+
+    Unknowns ``x = uh^+`` (N,). Sliding followers (``active``) satisfy ``r_i^+ = 0``:
+    ``s_i x_i - sum_j a_ij x_j = b_i u0``; the others, with ``sigma_i = sign(r_i^+)``:
+    ``(1 + h s_i) x_i - h sum_j a_ij x_j = uh_i + h b_i u0 - h d_i sigma_i``. The guess
+    starts from the soft-threshold test at the warm start ``x`` and is corrected until
+    consistent: a sliding follower needs ``|uh_i - x_i| <= h d_i`` (its Filippov sign in
+    [-1, 1]), a non-sliding one ``sigma_i r_i^+ > 0``. Each guess is one N x N solve of an
+    irreducibly diagonally dominant system (no pivoting needed). Returns False when no
+    consistent guess is found within ``2 N + 2`` solves (the caller then iterates).
+    ``scr = (mat, vec, active, sigma)``: scratch, (N, N) and (N,) each (active 1.0:
+    sliding).
+    """
+    mat, vec, active, sigma = scr
+    # Fast path: if every follower can slide on one u0, x = u0 1 solves H x = b u0
+    # (H 1 = b). With noisy u0 each linked follower hears its own u0 + n_i, and
+    # all-sliding means H x = diag(b) u0v, whose solution is not constant in general.
+    every = True
+    for i in range(n):
+        if u0v[i] != u0v[0] or abs(uh[i] - u0v[i]) > h * dd[i]:
+            every = False
+            break
+    if every:
+        for i in range(n):
+            x[i] = u0v[i]
+            r_plus[i] = 0.0
+        return True
+    for i in range(n):  # warm start guess: shifted estimates, soft-threshold test
+        s, c = _row(i, nbr_idx, nbr_w, b, u0v, x)
+        r = s * uh[i] - c
+        active[i] = 1.0 if abs(r) <= s * h * dd[i] else 0.0
+        sigma[i] = 1.0 if r > 0.0 else -1.0
+    for it in range(2 * n + 2):
+        _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec)
+        _solve_dominant(n, mat, vec, x)
+        if _consistent(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, x, r_plus, active, sigma):
+            return True
+    return False
+
+
+@jit(wrapper=False)
+def gauss_seidel(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, cur, r_plus, tol):
+    """The fallback of :func:`active_set_solve`: Gauss-Seidel sweeps of each follower's
+    closed-form soft-threshold solution ``r_i^+ = soft(s_i uh_i - c_i, s_i h d_i) / (1 +
+    s_i h)``, ``c_i = sum_j a_ij uh_j^+ + b_i u0``, to round-off (``tol``), from ``cur``."""
+    for it in range(1000):
+        delta = 0.0
+        for i in range(n):  # Gauss-Seidel sweep: cur[j] already updated for j < i
+            s, c = _row(i, nbr_idx, nbr_w, b, u0v, cur)
+            rp = _soft(s * uh[i] - c, s, h, dd[i])
+            v = (rp + c) / s
+            delta = max(delta, abs(v - cur[i]))
+            cur[i] = v
+            r_plus[i] = rp
+        if delta <= tol:
+            break
+
+
+@jit(wrapper=False)
+def decoupled_step(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, rx_a, cur, r_plus):
+    """The implicit step when followers read their neighbours' held *received* estimates
+    ``rx_a[i, q]`` (delayed or lossy links): constants over the step, so the step
+    decouples. ``c_i = sum_j a_ij rx_ij + b_i u0_i`` is known and the inclusion
+    ``s_i uh_i^+ - c_i = r_i^+``, ``uh_i^+ = uh_i - h r_i^+ - h d_i Sgn(r_i^+)`` gives
+    (multiply the second by s_i, subtract c_i) ``(1 + h s_i) r_i^+ + h s_i d_i Sgn(r_i^+)
+    = s_i uh_i - c_i``, whose exact solution is the soft threshold
+    ``r_i^+ = soft(s_i uh_i - c_i, h s_i d_i) / (1 + h s_i)``, ``uh_i^+ = (r_i^+ + c_i) /
+    s_i``."""
+    for i in range(n):
+        s = b[i]
+        c = b[i] * u0v[i]
+        for q in range(nbr_idx.shape[1]):
+            w = nbr_w[i, q]
+            if w == 0.0:
+                break
+            s += w
+            c += w * rx_a[i, q]
+        rp = _soft(s * uh[i] - c, s, h, dd[i])
+        cur[i] = (rp + c) / s
+        r_plus[i] = rp
+
+
+def make_implicit_u0_step(axes: bool):
+    """The implicit u0-observer step, compiled for the paper's system (``axes=False``: no
+    axis code in it) or with the robustness axes (noise, sampled links, the remedy)."""
+
+    @jit(wrapper=False)
+    def implicit_u0_step(ev, y, u0_now, sv_next, h, scr, force_fallback):
+        """Backward-Euler step of the u0 observer with the set-valued sign (Filippov).
+
+        Solves, for all followers at once, the implicit inclusion of
+        (u0-estimation-first-a)-(adaptive-gain) over one sub-step h:
+
+            uh_i^+ = uh_i + h (-r_i^+ - d_i Sgn(r_i^+)),
+            r_i^+  = sum_j a_ij (uh_i^+ - uh_j^+) + b_i (uh_i^+ - u0(t+h)),
+            d_i^+  = d_i + h tau_i |r_i^+|,
+
+        exactly, by :func:`active_set_solve` (the sliding set and the signs of the rest
+        are found by a few linear solves); should that fail (or with ``force_fallback``,
+        which the tests use to exercise this path), by :func:`gauss_seidel`. Inside the
+        sliding set r^+ = 0 exactly: the estimates then equal u0 (H e_u = 0) and d stops
+        growing instead of feeding on chatter (docs/model.md, "Numerics of the signum
+        term"). The step couples all followers (each one's implicit equation reads its
+        neighbours' *new* estimates): a device of the discretisation, whose
+        continuous-time limit is the paper's local observer. Updates the uh and d rows of
+        ``y`` in place (an axis's rows are all read before any of them is written).
+        ``scr = (mat, cur, r_plus, vec, uh, dd, sigma, active, u0v)``: scratch, (N, N)
+        and (N,) each.
+
+        Robustness axes: with noise follower i hears u0 + nz[i, NZ_U0] (held over the
+        control step): the solve takes the per-follower values ``u0v``; with sampled
+        links the step decouples (:func:`decoupled_step`); the remedy (dead zone delta,
+        leak sigma; both 0 = the paper's law) updates d_i^+ = (d_i + h tau_i max(|r_i^+|
+        - delta, 0)) / (1 + h tau_i sigma): the rhs's d' = tau_i (max(|r_i| - delta, 0) -
+        sigma d_i), backward Euler (never negative).
+        """
+        mat, cur, r_plus, vec, uh, dd, sigma, active, u0v = scr
+        n, D = ev.n, ev.dim
+        nbr_idx, nbr_w, b, tau = ev.nbr_idx, ev.nbr_w, ev.b, ev.tau
+        ou = 2 * D + 2 * n * D
+        od = ou + n * D
+        dead = 0.0
+        leak = 0.0
+        remedy = False
+        if axes:
+            dead = ev.cfg[CFG_DEAD]
+            leak = ev.cfg[CFG_LEAK]
+            remedy = dead > 0.0 or leak > 0.0
+        for a in range(D):
+            u0n = sv_next[a]
+            for i in range(n):
+                u0v[i] = u0n
+                if axes and ev.noisy and b[i] > 0.0:
+                    u0v[i] = u0n + ev.nz[i, NZ_U0, a]
+            # Warm start: shift every estimate by the leader input's change over the
+            # step, which is the exact solution when every follower slides.
+            du0 = u0n - u0_now[a]
+            for i in range(n):
+                uh[i] = y[ou + i * D + a]
+                dd[i] = y[od + i * D + a]
+                cur[i] = uh[i] + du0
+            if axes and ev.comm:
+                decoupled_step(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, ev.rx[:, :, 0, a], cur,
+                               r_plus)
+            elif force_fallback or not active_set_solve(uh, dd, u0v, n, nbr_idx, nbr_w, b, h,
+                                                        cur, r_plus, (mat, vec, active, sigma)):
+                for i in range(n):
+                    cur[i] = uh[i] + du0
+                gauss_seidel(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, cur, r_plus,
+                             1e-14 * (1.0 + abs(u0n)))
+            for i in range(n):
+                p = i * D + a
+                y[ou + p] = cur[i]
+                if axes and remedy:
+                    y[od + p] = ((dd[i] + h * tau[i] * max(abs(r_plus[i]) - dead, 0.0))
+                                 / (1.0 + h * tau[i] * leak))
+                else:
+                    y[od + p] = dd[i] + h * tau[i] * abs(r_plus[i])
+
+    return implicit_u0_step
+
+
+implicit_u0_step_paper = make_implicit_u0_step(False)
+implicit_u0_step_axes = make_implicit_u0_step(True)

@@ -1,0 +1,63 @@
+"""The plant: the leader's and the followers' dynamics, and the signals that drive them
+(leader input u0, leader disturbance f0, follower disturbances f_i).
+
+(follower-dynamics-first)  x_i' = u_i + f_i,            i = 0 (leader, u_0) .. N
+(leader-follower-dynamics-second)  x_i' = v_i,  v_i' = u_i + f_i
+
+Signal channels (per environment, ``C = (2 + N) * D``): ``u0`` axes, ``f0`` axes, then
+``f_i`` axes follower by follower. Each channel is the parametric signal
+
+    s(t) = c + r t + sum_m A_m sin(w_m t + phi_m) + sum_p h_p [t >= t_p]
+
+packed as ``sig[c] = [c, r, A_1, w_1, phi_1, ..., A_M, w_M, phi_M, t_1, h_1, ..., t_P, h_P]``
+(:func:`lfdo_env.core.signals.pack`) plus, for user callables, tabulated samples ``extra``
+on the half-sub-step grid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._jit import jit
+
+
+@jit(wrapper=False)
+def eval_signals(sig, n_sin, n_step, t, extra_row, has_extra, out, c_hi):
+    """Evaluate the signal channels ``[0, c_hi)`` of one environment at time ``t`` into
+    ``out``. (``c_hi`` is always passed: one compiled specialisation serves every call.)"""
+    for c in range(c_hi):
+        s = sig[c, 0] + sig[c, 1] * t
+        for m in range(n_sin):
+            a = sig[c, 2 + 3 * m]
+            if a != 0.0:
+                s += a * np.sin(sig[c, 3 + 3 * m] * t + sig[c, 4 + 3 * m])
+        base = 2 + 3 * n_sin
+        for p in range(n_step):
+            if t >= sig[c, base + 2 * p]:
+                s += sig[c, base + 2 * p + 1]
+        if has_extra:
+            s += extra_row[c]
+        out[c] = s
+
+
+@jit(inline="always")
+def leader_rates(order, y, a, dim, u0, f0, dy):
+    """Axis ``a`` of the leader's derivative (the i = 0 rows of the dynamics above)."""
+    if order == 1:
+        dy[a] = u0 + f0
+        dy[dim + a] = 0.0
+    else:
+        dy[a] = y[dim + a]
+        dy[dim + a] = u0 + f0
+
+
+@jit(inline="always")
+def follower_rates(order, dy, ox_p, ov_p, v_i, u_plant, f_i):
+    """Follower rows ``x_i``, ``v_i`` of the derivative at flat indices ``ox_p``, ``ov_p``:
+    ``u_plant`` is what the actuator delivers (``g_i u_i``), ``f_i`` the disturbance."""
+    if order == 1:
+        dy[ox_p] = u_plant + f_i
+        dy[ov_p] = 0.0
+    else:
+        dy[ox_p] = v_i
+        dy[ov_p] = u_plant + f_i

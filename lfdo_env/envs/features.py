@@ -3,7 +3,7 @@
 Written once for ``E`` environments so that the PettingZoo ``ParallelEnv`` (``E = 1``)
 and a vectorised SB3 ``VecEnv`` (``E`` environments, ``E * N`` agent slots) share them.
 The hot path (observation + reward + divergence, one call) is a single compiled loop
-(:func:`_compute`, numba, like the core), so its cost does not grow with Python
+(:func:`make_compute`, numba, like the core), so its cost does not grow with Python
 overhead per agent; ``state()`` and :func:`laplacian` / :func:`eval_channels` are NumPy.
 
 Usage::
@@ -18,83 +18,27 @@ Usage::
     feats.div                  # (E,) bool: diverged
     st = feats.state()         # (E, state_dim)
 
-Observation of follower i (every block has D entries unless noted; ``obs_scale`` multiplies
-every block except the last two scalars). Only quantities follower i may know under the
-paper's communication model (own rows, neighbours' relative positions and shared
-estimates, the leader's position and input when ``b_i > 0``):
-
-====  =========================================================  ==========================
- #    entry                                                      notes
-====  =========================================================  ==========================
- 0    ``x_i``                                                    own position
- 1    ``sum_j a_ij (x_i - x_j)``                                 neighbours' rel. positions
- 2    ``b_i (x_i - x_0)``                                        0 unless linked
- 3    ``1[b_i > 0] x_0``                                         leader position, masked
- 4    ``1[b_i > 0] u_0``                                         leader input, masked
- 5    ``sum_j a_ij (hat u0_i - hat u0_j)``                       shared u0 estimates
- 6    ``sum_j a_ij (hat f0_i - hat f0_j)``                       shared f0 estimates
- 7    ``sum_j a_ij (hat v0_i - hat v0_j)``                       second order only
- .    ``u_ref_i``                                                the paper's input,
-                                                                 (controller-first/-second)
- .    ``hat u0_i``, ``hat f0_i``, ``hat f_i``, ``d_i``           own estimates / gain
- .    ``hat v0_i``, ``hat v_i``                                  second order only
- .    ``1[b_i > 0]``                                             scalar, unscaled
- .    ``t / duration``                                           scalar, unscaled
-====  =========================================================  ==========================
-
-Robustness axes (docs/model.md): with measurement noise, entries 0-4 are what follower i
-measures, the very samples its controller and observers use over the coming step (the
-kernel's ``Batch.nz`` of the current ``step_idx``): ``x_i + n``, ``sum_j a_ij (x_i - x_j +
-n_ij)``, ``b_i (x_i - x_0 + n_i0)``, ``x_0 + n_0``, ``u_0 + n_u``. With delayed or lossy
-communication, entries 5-7 use the neighbours' estimates as received (``Batch.rx``).
-
-With ``obs_specs=True`` five scalars follow (:data:`SPEC_NAMES`): the scenario's noise
-standard deviations (position, relative positions, leader input; times ``obs_scale``),
-its delay in seconds and its packet-loss probability, known to a follower from its
-datasheets, not measured.
-
-``obs_dim = 12 D + 2`` (first order) or ``15 D + 2`` (second order), plus 5 with
-``obs_specs``. The true ``f_i``, ``f_0``, ``v_0``, the velocities ``v_i`` (unmeasured in
-the paper) and non-neighbours never enter. ``u_ref_i`` itself depends only on local quantities (see
-:func:`lfdo_env.core.kernel.rhs`).
+The observation layout (:mod:`lfdo_env.envs.observation`) and the rewards and divergence
+criterion (:mod:`lfdo_env.envs.reward`) live in files of their own; this module binds them
+to a batch and runs them in one compiled pass per step (:func:`make_compute`).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from ..core._jit import jit
 
 from ..core import kernel as kn
 from ..core import signals as sg
+from ..core._jit import jit
+from ..core.layout import CFG_AXES, CFG_CTRL, CFG_USE_F0, CFG_USE_U0, CTRL_CONSENSUS, env_view
+from ..core.plant import eval_signals
 from ..errors import FLOAT32_SAFE, ConfigError, check_bool, check_nonneg, check_positive
+from .observation import EST_ROWS_1, EST_ROWS_2, SPEC_CFG, SPEC_NAMES, follower_obs_axes, \
+    follower_obs_paper, obs_dim, obs_names  # noqa: F401  (re-exported)
+from .reward import float32_guard, follower_terms, unstable
 
 MAX_DIVERGENCE_BOUND = 1e15
 """Largest ``divergence_bound``: squared errors at the bound (1e30) still fit float32."""
-
-_EST1 = (kn.OUT_UREF, kn.OUT_U0, kn.OUT_F0, kn.OUT_F, kn.OUT_GAIN)
-_EST2 = _EST1 + (kn.OUT_V0, kn.OUT_V)
-
-
-SPEC_NAMES = ("noise_std_position", "noise_std_relative", "noise_std_leader_input",
-              "delay_s", "packet_loss")
-"""The ``obs_specs`` entries: what a follower's datasheets state about its sensors and its
-links (the three noise standard deviations, times ``obs_scale``; the delay in seconds;
-the loss probability). The input gain is not among them: it is the unknown."""
-_SPEC_CFG = (kn.CFG_NOISE_X, kn.CFG_NOISE_REL, kn.CFG_NOISE_U0, kn.CFG_DELAY, kn.CFG_LOSS)
-
-
-def obs_dim(order: int, dim: int, obs_specs: bool = False) -> int:
-    """Length of one follower's observation."""
-    return (12 if order == 1 else 15) * dim + 2 + (len(SPEC_NAMES) if obs_specs else 0)
-
-
-def obs_names(order: int, dim: int, obs_specs: bool = False) -> list[str]:
-    """Names of the observation entries, in order (for docs and debugging)."""
-    blocks = ["x", "rel_nbr_x", "rel_leader_x", "leader_x0", "leader_u0", "rel_nbr_u0hat",
-              "rel_nbr_f0hat"] + (["rel_nbr_v0hat"] if order == 2 else [])
-    blocks += ["u_ref", "u0hat", "f0hat", "fhat", "gain"] + (["v0hat", "vhat"] if order == 2 else [])
-    names = [f"{b}[{a}]" if dim > 1 else b for b in blocks for a in range(dim)]
-    return names + ["leader_linked", "time_fraction"] + (list(SPEC_NAMES) if obs_specs else [])
 
 
 def laplacian(nbr_idx: np.ndarray, nbr_w: np.ndarray) -> np.ndarray:
@@ -142,321 +86,56 @@ def _eval_u0(sig, n_sin, n_step, step_idx, dt, dim, u0, no_extra):
     """Parametric part of the true signals at the batch's current times: ``u0`` is
     (E, C'), the first C' channels (u0 axes, then f0 axes, then f_i axes; C' = D gives
     the leader input alone). ``no_extra`` is False, passed from Python so that numba
-    types it ``bool`` and reuses the kernel's one compiled ``eval_signals``."""
+    types it ``bool`` and reuses the core's one compiled ``eval_signals``."""
     for e in range(sig.shape[0]):
-        kn.eval_signals(sig[e], n_sin, n_step, step_idx[e] * dt, sig[e, 0], no_extra, u0[e],
-                        u0.shape[1])
+        eval_signals(sig[e], n_sin, n_step, step_idx[e] * dt, sig[e, 0], no_extra, u0[e],
+                     u0.shape[1])
 
 
-@jit()
-def _compute(y, out, u0, step_idx, dt, duration, order, n, dim, nbr_idx, nbr_w, b, scale,
-             w_pos, w_vel, w_u, shared, bound, obs, rew, terms, div, cfg):
-    """Observations, rewards (and terms) and divergence flags of every env, in place.
+def make_compute(axes: bool):
+    """:func:`compute` for a batch without (``axes=False``: nothing of the axes compiled)
+    or with robustness axes (noisy measurements in entries 0-4, received estimates in
+    5-7, per environment)."""
 
-    See the module docstring for the observation layout. Follower i reads its own rows,
-    its neighbours' positions and shared estimates (nbr_idx[i], weight 0 = padding) and
-    x0, u0 only when b_i > 0. ``u0`` (E, C) holds every true signal channel (u0, f0,
-    f_i), used only for the divergence criterion (see :class:`Features`).
-    """
-    E = y.shape[0]
-    D = dim
-    nd = n * D
-    ox = 2 * D
-    ov = ox + nd
-    K = nbr_idx.shape[2]
-    od = obs.shape[2]
-    n_rel = 3 if order == 1 else 4
-    n_rows = 5 if order == 1 else 7
-    o_rows = (5 + n_rel - 1) * D
-    big = np.inf
-    lim = FLOAT32_SAFE
-    for e in range(E):
-        tf = step_idx[e] * dt / duration[e]
-        # divergence (instability, not size): a non-finite value, a tracking error or an
-        # estimation error beyond the bound, or a value that float32 could not carry
-        bad = False
-        for s in range(y.shape[1]):
-            if not (abs(y[e, s]) < big):
-                bad = True
-        for r in range(out.shape[1]):
+    @jit()
+    def compute(s_, u0, duration, params, obs, rew, terms, div):
+        """Observations, rewards (and terms) and divergence flags of every environment of
+        the bundle ``s_``, in place. ``u0`` (E, C) holds every true signal channel (u0,
+        f0, f_i), used only for the divergence criterion; ``params = (obs_scale, w_pos,
+        w_vel, w_u, shared_reward, divergence_bound)``."""
+        scale, w_pos, w_vel, w_u, shared, bound = params
+        n, dim, order, dt = s_.n, s_.dim, s_.order, s_.dt
+        for e in range(s_.y.shape[0]):
+            y, out, cfg = s_.y[e], s_.out[e], s_.cfg[e]
+            ev = env_view(s_, e)
+            bad = unstable(y, out, u0[e], cfg, n, dim, order, scale, bound)
+            watch = cfg[CFG_CTRL] != CTRL_CONSENSUS
+            ctx = (scale, s_.step_idx[e] * dt / duration[e],
+                   cfg[CFG_USE_U0] if watch else 0.0, cfg[CFG_USE_F0] if watch else 0.0,
+                   1.0 if watch else 0.0)
+            mean = 0.0
             for i in range(n):
-                for a in range(D):
-                    if not (abs(out[e, r, i, a]) < big):
-                        bad = True
-        watch = cfg[e, kn.CFG_CTRL] != kn.CTRL_CONSENSUS
-        w_u0 = watch and cfg[e, kn.CFG_USE_U0] != 0.0
-        w_f0 = watch and cfg[e, kn.CFG_USE_F0] != 0.0
-        w_f = watch and cfg[e, kn.CFG_USE_F] != 0.0
-        for i in range(n):
-            for a in range(D):
-                p = i * D + a
-                if not (abs(y[e, ox + p] - y[e, a]) <= bound):
-                    bad = True
-                if w_u0 and not (abs(out[e, kn.OUT_U0, i, a] - u0[e, a]) <= bound):
-                    bad = True
-                if w_f0 and not (abs(out[e, kn.OUT_F0, i, a] - u0[e, D + a]) <= bound):
-                    bad = True
-                if w_f and not (abs(out[e, kn.OUT_F, i, a] - u0[e, 2 * D + p]) <= bound):
-                    bad = True
-                if not (scale * abs(u0[e, 2 * D + p]) <= lim):
-                    bad = True
-                if order == 2:
-                    v0 = y[e, D + a]
-                    vi = y[e, ov + p]
-                    if not (abs(vi - v0) <= bound and scale * abs(vi) <= lim):
-                        bad = True
-                    if watch and not (abs(out[e, kn.OUT_V0, i, a] - v0) <= bound
-                                      and abs(out[e, kn.OUT_V, i, a] - vi) <= bound):
-                        bad = True
-        for a in range(D):
-            if not (scale * abs(u0[e, D + a]) <= lim and scale * abs(y[e, D + a]) <= lim):
-                bad = True
-        mean = 0.0
-        for i in range(n):
-            bi = b[e, i]
-            link = 1.0 if bi > 0.0 else 0.0
-            ep = 0.0
-            ev = 0.0
-            eu = 0.0
-            for a in range(D):
-                p = i * D + a
-                xi = y[e, ox + p]
-                x0 = y[e, a]
-                relx = 0.0
-                relu = 0.0
-                relf = 0.0
-                relv = 0.0
-                for q in range(K):
-                    w = nbr_w[e, i, q]
-                    if w == 0.0:
-                        break
-                    j = nbr_idx[e, i, q]
-                    relx += w * (xi - y[e, ox + j * D + a])
-                    relu += w * (out[e, kn.OUT_U0, i, a] - out[e, kn.OUT_U0, j, a])
-                    relf += w * (out[e, kn.OUT_F0, i, a] - out[e, kn.OUT_F0, j, a])
-                    relv += w * (out[e, kn.OUT_V0, i, a] - out[e, kn.OUT_V0, j, a])
-                obs[e, i, a] = scale * xi
-                obs[e, i, D + a] = scale * relx
-                obs[e, i, 2 * D + a] = scale * bi * (xi - x0)
-                obs[e, i, 3 * D + a] = scale * link * x0
-                obs[e, i, 4 * D + a] = scale * link * u0[e, a]
-                obs[e, i, 5 * D + a] = scale * relu
-                obs[e, i, 6 * D + a] = scale * relf
-                if order == 2:
-                    obs[e, i, 7 * D + a] = scale * relv
-                obs[e, i, o_rows + a] = scale * out[e, kn.OUT_UREF, i, a]
-                obs[e, i, o_rows + D + a] = scale * out[e, kn.OUT_U0, i, a]
-                obs[e, i, o_rows + 2 * D + a] = scale * out[e, kn.OUT_F0, i, a]
-                obs[e, i, o_rows + 3 * D + a] = scale * out[e, kn.OUT_F, i, a]
-                obs[e, i, o_rows + 4 * D + a] = scale * out[e, kn.OUT_GAIN, i, a]
-                if n_rows == 7:
-                    obs[e, i, o_rows + 5 * D + a] = scale * out[e, kn.OUT_V0, i, a]
-                    obs[e, i, o_rows + 6 * D + a] = scale * out[e, kn.OUT_V, i, a]
-                ep += (xi - x0) ** 2
-                if order == 2:
-                    ev += (y[e, ov + p] - y[e, D + a]) ** 2
-                eu += out[e, kn.OUT_U, i, a] ** 2
-            obs[e, i, o_rows + n_rows * D] = link
-            obs[e, i, o_rows + n_rows * D + 1] = tf
-            terms[e, 0, i] = -w_pos * dt * ep
-            terms[e, 1, i] = -w_vel * dt * ev
-            terms[e, 2, i] = -w_u * dt * eu
-            rew[e, i] = terms[e, 0, i] + terms[e, 1, i] + terms[e, 2, i]
-            mean += rew[e, i]
-        if shared:
-            for i in range(n):
-                rew[e, i] = mean / n
-        # float32 safety: what the agents (and state()) see must fit float32 with room
-        for i in range(n):
-            if not (rew[e, i] >= -lim):
-                bad = True
-            for k in range(3):
-                if not (terms[e, k, i] >= -lim):
-                    bad = True
-            for c in range(od):
-                if not (abs(obs[e, i, c]) <= lim):
-                    bad = True
-        div[e] = bad
-        if bad:  # never NaN / inf: clip what the agents see
-            for i in range(n):
-                if not (rew[e, i] >= -lim):
-                    rew[e, i] = -lim
-                for k in range(3):
-                    if not (terms[e, k, i] >= -lim):
-                        terms[e, k, i] = -lim
-                for c in range(od):
-                    v = obs[e, i, c]
-                    if v != v:
-                        obs[e, i, c] = 0.0
-                    elif v > lim:
-                        obs[e, i, c] = lim
-                    elif v < -lim:
-                        obs[e, i, c] = -lim
-
-
-@jit()
-def _compute_ax(y, out, u0, step_idx, dt, duration, order, n, dim, nbr_idx, nbr_w, b, scale,
-             w_pos, w_vel, w_u, shared, bound, obs, rew, terms, div, cfg, nz, rx):
-    """:func:`_compute` for a batch with robustness axes on (noisy measurements in
-    entries 0-4, received estimates in 5-7). Observations, rewards (and terms) and
-    divergence flags of every env, in place.
-
-    See the module docstring for the observation layout. Follower i reads its own rows,
-    its neighbours' positions and shared estimates (nbr_idx[i], weight 0 = padding) and
-    x0, u0 only when b_i > 0. ``u0`` (E, C) holds every true signal channel (u0, f0,
-    f_i), used only for the divergence criterion (see :class:`Features`).
-    """
-    E = y.shape[0]
-    D = dim
-    nd = n * D
-    ox = 2 * D
-    ov = ox + nd
-    K = nbr_idx.shape[2]
-    od = obs.shape[2]
-    n_rel = 3 if order == 1 else 4
-    n_rows = 5 if order == 1 else 7
-    o_rows = (5 + n_rel - 1) * D
-    big = np.inf
-    lim = FLOAT32_SAFE
-    for e in range(E):
-        tf = step_idx[e] * dt / duration[e]
-        # divergence (instability, not size): a non-finite value, a tracking error or an
-        # estimation error beyond the bound, or a value that float32 could not carry
-        bad = False
-        for s in range(y.shape[1]):
-            if not (abs(y[e, s]) < big):
-                bad = True
-        for r in range(out.shape[1]):
-            for i in range(n):
-                for a in range(D):
-                    if not (abs(out[e, r, i, a]) < big):
-                        bad = True
-        watch = cfg[e, kn.CFG_CTRL] != kn.CTRL_CONSENSUS
-        w_u0 = watch and cfg[e, kn.CFG_USE_U0] != 0.0
-        w_f0 = watch and cfg[e, kn.CFG_USE_F0] != 0.0
-        w_f = watch and cfg[e, kn.CFG_USE_F] != 0.0
-        for i in range(n):
-            for a in range(D):
-                p = i * D + a
-                if not (abs(y[e, ox + p] - y[e, a]) <= bound):
-                    bad = True
-                if w_u0 and not (abs(out[e, kn.OUT_U0, i, a] - u0[e, a]) <= bound):
-                    bad = True
-                if w_f0 and not (abs(out[e, kn.OUT_F0, i, a] - u0[e, D + a]) <= bound):
-                    bad = True
-                if w_f and not (abs(out[e, kn.OUT_F, i, a] - u0[e, 2 * D + p]) <= bound):
-                    bad = True
-                if not (scale * abs(u0[e, 2 * D + p]) <= lim):
-                    bad = True
-                if order == 2:
-                    v0 = y[e, D + a]
-                    vi = y[e, ov + p]
-                    if not (abs(vi - v0) <= bound and scale * abs(vi) <= lim):
-                        bad = True
-                    if watch and not (abs(out[e, kn.OUT_V0, i, a] - v0) <= bound
-                                      and abs(out[e, kn.OUT_V, i, a] - vi) <= bound):
-                        bad = True
-        for a in range(D):
-            if not (scale * abs(u0[e, D + a]) <= lim and scale * abs(y[e, D + a]) <= lim):
-                bad = True
-        mean = 0.0
-        noisy = kn.noisy_cfg(cfg[e])
-        comm = kn.comm_cfg(cfg[e])
-        g_u = cfg[e, kn.CFG_USE_U0] if watch else 0.0
-        g_f0 = cfg[e, kn.CFG_USE_F0] if watch else 0.0
-        g_v0 = 1.0 if watch else 0.0
-        for i in range(n):
-            bi = b[e, i]
-            link = 1.0 if bi > 0.0 else 0.0
-            ep = 0.0
-            ev = 0.0
-            eu = 0.0
-            for a in range(D):
-                p = i * D + a
-                xi = y[e, ox + p]
-                x0 = y[e, a]
-                relx = 0.0
-                relu = 0.0
-                relf = 0.0
-                relv = 0.0
-                for q in range(K):
-                    w = nbr_w[e, i, q]
-                    if w == 0.0:
-                        break
-                    j = nbr_idx[e, i, q]
-                    relx += w * (xi - y[e, ox + j * D + a])
-                    if comm:  # the estimates as received (held, delayed, lost)
-                        relu += w * (out[e, kn.OUT_U0, i, a] - g_u * rx[e, i, q, 0, a])
-                        relf += w * (out[e, kn.OUT_F0, i, a] - g_f0 * rx[e, i, q, 1, a])
-                        relv += w * (out[e, kn.OUT_V0, i, a] - g_v0 * rx[e, i, q, 2, a])
-                    else:
-                        relu += w * (out[e, kn.OUT_U0, i, a] - out[e, kn.OUT_U0, j, a])
-                        relf += w * (out[e, kn.OUT_F0, i, a] - out[e, kn.OUT_F0, j, a])
-                        relv += w * (out[e, kn.OUT_V0, i, a] - out[e, kn.OUT_V0, j, a])
-                if noisy:  # what follower i measures (kn.fill_noise), as its controller
-                    obs[e, i, a] = scale * (xi + nz[e, i, kn.NZ_X, a])
-                    obs[e, i, D + a] = scale * (relx + nz[e, i, kn.NZ_RELN, a])
-                    obs[e, i, 2 * D + a] = scale * bi * (xi - x0 + nz[e, i, kn.NZ_REL0, a])
-                    obs[e, i, 3 * D + a] = scale * link * (x0 + nz[e, i, kn.NZ_X0, a])
-                    obs[e, i, 4 * D + a] = scale * link * (u0[e, a] + nz[e, i, kn.NZ_U0, a])
+                if axes and cfg[CFG_AXES] > 0.0:
+                    follower_obs_axes(y, out, u0[e], i, ev, ctx, obs[e, i])
                 else:
-                    obs[e, i, a] = scale * xi
-                    obs[e, i, D + a] = scale * relx
-                    obs[e, i, 2 * D + a] = scale * bi * (xi - x0)
-                    obs[e, i, 3 * D + a] = scale * link * x0
-                    obs[e, i, 4 * D + a] = scale * link * u0[e, a]
-                obs[e, i, 5 * D + a] = scale * relu
-                obs[e, i, 6 * D + a] = scale * relf
-                if order == 2:
-                    obs[e, i, 7 * D + a] = scale * relv
-                obs[e, i, o_rows + a] = scale * out[e, kn.OUT_UREF, i, a]
-                obs[e, i, o_rows + D + a] = scale * out[e, kn.OUT_U0, i, a]
-                obs[e, i, o_rows + 2 * D + a] = scale * out[e, kn.OUT_F0, i, a]
-                obs[e, i, o_rows + 3 * D + a] = scale * out[e, kn.OUT_F, i, a]
-                obs[e, i, o_rows + 4 * D + a] = scale * out[e, kn.OUT_GAIN, i, a]
-                if n_rows == 7:
-                    obs[e, i, o_rows + 5 * D + a] = scale * out[e, kn.OUT_V0, i, a]
-                    obs[e, i, o_rows + 6 * D + a] = scale * out[e, kn.OUT_V, i, a]
-                ep += (xi - x0) ** 2
-                if order == 2:
-                    ev += (y[e, ov + p] - y[e, D + a]) ** 2
-                eu += out[e, kn.OUT_U, i, a] ** 2
-            obs[e, i, o_rows + n_rows * D] = link
-            obs[e, i, o_rows + n_rows * D + 1] = tf
-            terms[e, 0, i] = -w_pos * dt * ep
-            terms[e, 1, i] = -w_vel * dt * ev
-            terms[e, 2, i] = -w_u * dt * eu
-            rew[e, i] = terms[e, 0, i] + terms[e, 1, i] + terms[e, 2, i]
-            mean += rew[e, i]
-        if shared:
-            for i in range(n):
-                rew[e, i] = mean / n
-        # float32 safety: what the agents (and state()) see must fit float32 with room
-        for i in range(n):
-            if not (rew[e, i] >= -lim):
-                bad = True
-            for k in range(3):
-                if not (terms[e, k, i] >= -lim):
-                    bad = True
-            for c in range(od):
-                if not (abs(obs[e, i, c]) <= lim):
-                    bad = True
-        div[e] = bad
-        if bad:  # never NaN / inf: clip what the agents see
-            for i in range(n):
-                if not (rew[e, i] >= -lim):
-                    rew[e, i] = -lim
-                for k in range(3):
-                    if not (terms[e, k, i] >= -lim):
-                        terms[e, k, i] = -lim
-                for c in range(od):
-                    v = obs[e, i, c]
-                    if v != v:
-                        obs[e, i, c] = 0.0
-                    elif v > lim:
-                        obs[e, i, c] = lim
-                    elif v < -lim:
-                        obs[e, i, c] = -lim
+                    follower_obs_paper(y, out, u0[e], i, ev, ctx, obs[e, i])
+                ep, evel, eu = follower_terms(y, out, i, n, dim, order)
+                terms[e, 0, i] = -w_pos * dt * ep
+                terms[e, 1, i] = -w_vel * dt * evel
+                terms[e, 2, i] = -w_u * dt * eu
+                rew[e, i] = terms[e, 0, i] + terms[e, 1, i] + terms[e, 2, i]
+                mean += rew[e, i]
+            if shared:
+                for i in range(n):
+                    rew[e, i] = mean / n
+            # float32 safety: what the agents (and state()) see must fit float32 with room
+            div[e] = float32_guard(obs[e], rew[e], terms[e], bad)
+
+    return compute
+
+
+compute_paper = make_compute(False)
+compute_axes = make_compute(True)
 
 
 class Features:
@@ -517,7 +196,7 @@ class Features:
         self._spec_at = obs_dim(self.order, D)  # first spec entry
         self._spec_mult = np.array([self.obs_scale] * 3 + [batch.dt, 1.0])
         self.duration = np.broadcast_to(np.asarray(duration, float), (E,)).copy()
-        self._rows = np.array(_EST1 if self.order == 1 else _EST2)
+        self._rows = np.array(EST_ROWS_1 if self.order == 1 else EST_ROWS_2)
         self.obs = np.zeros((E, n, self.obs_dim))
         self.rew = np.zeros((E, n))
         self.terms = np.zeros((E, 3, n))
@@ -551,16 +230,14 @@ class Features:
         """Fill ``obs``, ``rew``, ``terms`` and ``div`` at the batch's current state."""
         b = self.batch
         self._true_signals()
-        args = (b.y, b.out, self._u0, b.step_idx, b.dt, self.duration, b.order, b.n, b.dim,
-                b.nbr_idx, b.nbr_w, b.b, self.obs_scale, self.w_pos, self.w_vel, self.w_u,
-                self.shared_reward, self.divergence_bound, self.obs, self.rew, self.terms,
-                self.div, b.cfg)
-        if b._axes_slots:  # some slot has a robustness axis on
-            _compute_ax(*args, b.nz, b.rx)
-        else:  # the paper's observation, nothing of the axes compiled or run
-            _compute(*args)
+        params = (self.obs_scale, self.w_pos, self.w_vel, self.w_u, self.shared_reward,
+                  self.divergence_bound)
+        # the axes variant only where some slot has a robustness axis on: otherwise
+        # nothing of the axes is compiled or run
+        fn = compute_axes if b._axes_slots else compute_paper
+        fn(b.sys, self._u0, self.duration, params, self.obs, self.rew, self.terms, self.div)
         if self.obs_specs:  # constant over an episode; re-read: slots reset at any step
-            self.obs[:, :, self._spec_at:] = (b.cfg[:, _SPEC_CFG] * self._spec_mult)[:, None, :]
+            self.obs[:, :, self._spec_at:] = (b.cfg[:, SPEC_CFG] * self._spec_mult)[:, None, :]
 
     # -- convenience views (each recomputes) ---------------------------------------------
     def observe(self) -> np.ndarray:

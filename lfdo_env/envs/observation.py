@@ -1,0 +1,150 @@
+"""The followers' observations: layout, names and the compiled per-follower kernel.
+
+Observation of follower i (every block has D entries unless noted; ``obs_scale`` multiplies
+every block except the last two scalars). Only quantities follower i may know under the
+paper's communication model (own rows, neighbours' relative positions and shared
+estimates, the leader's position and input when ``b_i > 0``):
+
+====  =========================================================  ==========================
+ #    entry                                                      notes
+====  =========================================================  ==========================
+ 0    ``x_i``                                                    own position
+ 1    ``sum_j a_ij (x_i - x_j)``                                 neighbours' rel. positions
+ 2    ``b_i (x_i - x_0)``                                        0 unless linked
+ 3    ``1[b_i > 0] x_0``                                         leader position, masked
+ 4    ``1[b_i > 0] u_0``                                         leader input, masked
+ 5    ``sum_j a_ij (hat u0_i - hat u0_j)``                       shared u0 estimates
+ 6    ``sum_j a_ij (hat f0_i - hat f0_j)``                       shared f0 estimates
+ 7    ``sum_j a_ij (hat v0_i - hat v0_j)``                       second order only
+ .    ``u_ref_i``                                                the paper's input,
+                                                                 (controller-first/-second)
+ .    ``hat u0_i``, ``hat f0_i``, ``hat f_i``, ``d_i``           own estimates / gain
+ .    ``hat v0_i``, ``hat v_i``                                  second order only
+ .    ``1[b_i > 0]``                                             scalar, unscaled
+ .    ``t / duration``                                           scalar, unscaled
+====  =========================================================  ==========================
+
+Robustness axes (docs/model.md): with measurement noise, entries 0-4 are what follower i
+measures, the very samples its controller and observers use over the coming step (the
+kernel's ``Batch.nz`` of the current ``step_idx``): ``x_i + n``, ``sum_j a_ij (x_i - x_j +
+n_ij)``, ``b_i (x_i - x_0 + n_i0)``, ``x_0 + n_0``, ``u_0 + n_u``. With delayed or lossy
+communication, entries 5-7 use the neighbours' estimates as received (``Batch.rx``).
+
+With ``obs_specs=True`` five scalars follow (:data:`SPEC_NAMES`): the scenario's noise
+standard deviations (position, relative positions, leader input; times ``obs_scale``),
+its delay in seconds and its packet-loss probability, known to a follower from its
+datasheets, not measured.
+
+``obs_dim = 12 D + 2`` (first order) or ``15 D + 2`` (second order), plus 5 with
+``obs_specs``. The true ``f_i``, ``f_0``, ``v_0``, the velocities ``v_i`` (unmeasured in
+the paper) and non-neighbours never enter. ``u_ref_i`` itself depends only on local quantities (see
+:mod:`lfdo_env.core.rhs`).
+"""
+
+from __future__ import annotations
+
+from ..core import layout as lo
+from ..core._jit import jit
+
+SPEC_NAMES = ("noise_std_position", "noise_std_relative", "noise_std_leader_input",
+              "delay_s", "packet_loss")
+"""The ``obs_specs`` entries: what a follower's datasheets state about its sensors and its
+links (the three noise standard deviations, times ``obs_scale``; the delay in seconds;
+the loss probability). The input gain is not among them: it is the unknown."""
+SPEC_CFG = (lo.CFG_NOISE_X, lo.CFG_NOISE_REL, lo.CFG_NOISE_U0, lo.CFG_DELAY, lo.CFG_LOSS)
+"""The config entries behind :data:`SPEC_NAMES`, in order."""
+
+EST_ROWS_1 = (lo.OUT_UREF, lo.OUT_U0, lo.OUT_F0, lo.OUT_F, lo.OUT_GAIN)
+"""Output rows that follow the relative blocks in a first-order observation."""
+EST_ROWS_2 = EST_ROWS_1 + (lo.OUT_V0, lo.OUT_V)
+"""The same in second order."""
+
+
+def obs_dim(order: int, dim: int, obs_specs: bool = False) -> int:
+    """Length of one follower's observation."""
+    return (12 if order == 1 else 15) * dim + 2 + (len(SPEC_NAMES) if obs_specs else 0)
+
+
+def obs_names(order: int, dim: int, obs_specs: bool = False) -> list[str]:
+    """Names of the observation entries, in order (for docs and debugging)."""
+    blocks = ["x", "rel_nbr_x", "rel_leader_x", "leader_x0", "leader_u0", "rel_nbr_u0hat",
+              "rel_nbr_f0hat"] + (["rel_nbr_v0hat"] if order == 2 else [])
+    blocks += ["u_ref", "u0hat", "f0hat", "fhat", "gain"] + (["v0hat", "vhat"] if order == 2 else [])
+    names = [f"{b}[{a}]" if dim > 1 else b for b in blocks for a in range(dim)]
+    return names + ["leader_linked", "time_fraction"] + (list(SPEC_NAMES) if obs_specs else [])
+
+
+def make_follower_obs(axes: bool):
+    """:func:`follower_obs` for the paper's system (``axes=False``) or with the axes."""
+
+    @jit(inline="always")
+    def follower_obs(y, out, u0, i, ev, ctx, row):
+        """Follower i's observation into ``row`` (its obs_dim entries but the specs), for
+        one environment: ``y`` its packed state, ``out`` its outputs, ``u0`` its true
+        signal channels, ``ev`` its :class:`~lfdo_env.core.layout.Env`, ``ctx = (scale,
+        tf, g_u, g_f0, g_v0)``: obs_scale, time fraction and the use flags of the shared
+        estimates (0 for the consensus controller, which has none). Reads only what
+        follower i may know (module docstring)."""
+        scale, tf, g_u, g_f0, g_v0 = ctx
+        D, order = ev.dim, ev.order
+        ox = 2 * D
+        n_rows = 5 if order == 1 else 7
+        o_rows = (4 + (3 if order == 1 else 4)) * D
+        bi = ev.b[i]
+        link = 1.0 if bi > 0.0 else 0.0
+        for a in range(D):
+            p = i * D + a
+            xi = y[ox + p]
+            x0 = y[a]
+            relx = 0.0
+            relu = 0.0
+            relf = 0.0
+            relv = 0.0
+            for q in range(ev.nbr_idx.shape[1]):
+                w = ev.nbr_w[i, q]
+                if w == 0.0:
+                    break
+                j = ev.nbr_idx[i, q]
+                relx += w * (xi - y[ox + j * D + a])
+                if axes and ev.comm:  # the estimates as received (held, delayed, lost)
+                    relu += w * (out[lo.OUT_U0, i, a] - g_u * ev.rx[i, q, 0, a])
+                    relf += w * (out[lo.OUT_F0, i, a] - g_f0 * ev.rx[i, q, 1, a])
+                    relv += w * (out[lo.OUT_V0, i, a] - g_v0 * ev.rx[i, q, 2, a])
+                else:
+                    relu += w * (out[lo.OUT_U0, i, a] - out[lo.OUT_U0, j, a])
+                    relf += w * (out[lo.OUT_F0, i, a] - out[lo.OUT_F0, j, a])
+                    relv += w * (out[lo.OUT_V0, i, a] - out[lo.OUT_V0, j, a])
+            if axes and ev.noisy:  # what follower i measures (comm.fill_noise), as its controller
+                nz = ev.nz
+                row[a] = scale * (xi + nz[i, lo.NZ_X, a])
+                row[D + a] = scale * (relx + nz[i, lo.NZ_RELN, a])
+                row[2 * D + a] = scale * bi * (xi - x0 + nz[i, lo.NZ_REL0, a])
+                row[3 * D + a] = scale * link * (x0 + nz[i, lo.NZ_X0, a])
+                row[4 * D + a] = scale * link * (u0[a] + nz[i, lo.NZ_U0, a])
+            else:
+                row[a] = scale * xi
+                row[D + a] = scale * relx
+                row[2 * D + a] = scale * bi * (xi - x0)
+                row[3 * D + a] = scale * link * x0
+                row[4 * D + a] = scale * link * u0[a]
+            row[5 * D + a] = scale * relu
+            row[6 * D + a] = scale * relf
+            if order == 2:
+                row[7 * D + a] = scale * relv
+            row[o_rows + a] = scale * out[lo.OUT_UREF, i, a]
+            row[o_rows + D + a] = scale * out[lo.OUT_U0, i, a]
+            row[o_rows + 2 * D + a] = scale * out[lo.OUT_F0, i, a]
+            row[o_rows + 3 * D + a] = scale * out[lo.OUT_F, i, a]
+            row[o_rows + 4 * D + a] = scale * out[lo.OUT_GAIN, i, a]
+            if n_rows == 7:
+                row[o_rows + 5 * D + a] = scale * out[lo.OUT_V0, i, a]
+                row[o_rows + 6 * D + a] = scale * out[lo.OUT_V, i, a]
+        row[o_rows + n_rows * D] = link
+        row[o_rows + n_rows * D + 1] = tf
+
+    return follower_obs
+
+
+# Variants as module globals (see lfdo_env.core.integrators: never closure cells).
+follower_obs_paper = make_follower_obs(False)
+follower_obs_axes = make_follower_obs(True)

@@ -7,9 +7,13 @@ are shared and noisy, so read ratios, not absolute numbers.
                                               # torchrl, axes)
 
 ``axes`` prints the follower-steps/s of the batched core with every robustness axis off
-and with each axis on, and times the pre-axes kernel (commit ``PRE_AXES``, read from git;
-``--baseline PATH`` for another file) on the same batch in the same process, interleaved:
-the printed ``this / baseline`` is the axes' cost with every axis off (target >= 0.95).
+and with each axis on, and times the previous release's kernel (commit ``PREVIOUS``, the
+last one whose kernel had twin ``_ax`` functions, read from git; ``--baseline REV`` for
+another commit with a single-file ``lfdo_env/core/kernel.py``, or a path to such a file)
+on the same batch in the same process, interleaved: the printed ``this / baseline`` is
+the speed of today's kernel against it with every axis off (target >= 0.97). ``cold``
+times a cold start of this tree and of the ``PREVIOUS`` tree, alternating, in fresh
+processes with empty numba caches.
 """
 
 from __future__ import annotations
@@ -86,47 +90,53 @@ def _load_kernel(path: str):
     return mod
 
 
-def _with_todays_flags(path: str) -> str:
-    """A copy of the kernel file ``path`` whose kernels that today's kernel compiles as
-    inner kernels (``@jit(wrapper=False)``: no Python wrapper, no reference counting) get
-    the same decorator, so that the comparison measures the code, not the flags (the
-    flags came after the axes and made every kernel faster)."""
-    import re
+PREVIOUS = "b349006"
+"""The last commit whose kernel was written twice (paper and ``_ax`` twins): today's
+single-source kernel is timed against it."""
 
-    from lfdo_env.core import kernel as kn
 
-    today = Path(kn.__file__).read_text()
-    inner = re.findall(r"@jit\(wrapper=False\)\ndef (\w+)\(", today)
-    src = Path(path).read_text()
-    for name in inner:
-        src = src.replace(f"@jit()\ndef {name}(", f"@jit(wrapper=False)\ndef {name}(")
-    dest = Path(path).with_name("kernel_inner_flags.py")
-    if not dest.is_file() or dest.read_text() != src:
+def _git_file(rev: str, path: str, dest: Path) -> str | None:
+    """``path`` at commit ``rev`` from git, written to ``dest`` once; None outside a git
+    checkout."""
+    if not dest.is_file():
+        root = Path(__file__).resolve().parents[1]
+        try:
+            src = subprocess.run(["git", "-C", str(root), "show", f"{rev}:{path}"],
+                                 capture_output=True, text=True, check=True).stdout
+        except (OSError, subprocess.CalledProcessError):
+            return None
+        dest.parent.mkdir(parents=True, exist_ok=True)
         dest.write_text(src)
     return str(dest)
 
 
-PRE_AXES = "e318de9"
-"""The last commit before the robustness axes (issue 8): its kernel is the speed baseline."""
-
-
-def _pre_axes_kernel() -> str | None:
-    """The pre-axes kernel.py from git (``PRE_AXES``), written to a cache folder, or None
-    outside a git checkout (then pass ``--baseline``)."""
-    import subprocess
-
+def _baseline_kernel(baseline: str | None) -> str | None:
+    """A path to the baseline kernel file: ``baseline`` itself if it is a file, else that
+    commit's (default :data:`PREVIOUS`) ``lfdo_env/core/kernel.py`` from git."""
+    if baseline is not None and Path(baseline).is_file():
+        return baseline
+    rev = baseline or PREVIOUS
     root = Path(__file__).resolve().parents[1]
-    dest = root / ".bench_cache" / PRE_AXES / "kernel.py"
-    if not dest.is_file():
+    got = _git_file(rev, "lfdo_env/core/kernel.py", root / ".bench_cache" / rev / "kernel.py")
+    if got is None:
+        print(f"[axes] no git history here: pass --baseline PATH to compare with the "
+              f"kernel of {rev}")
+    return got
+
+
+def _previous_tree(rev: str = PREVIOUS) -> str | None:
+    """The ``lfdo_env`` package of commit ``rev``, exported once into ``.bench_cache``
+    (for the cold-start comparison); None outside a git checkout."""
+    root = Path(__file__).resolve().parents[1]
+    dest = root / ".bench_cache" / f"{rev}-tree"
+    if not (dest / "lfdo_env" / "__init__.py").is_file():
+        dest.mkdir(parents=True, exist_ok=True)
         try:
-            src = subprocess.run(["git", "-C", str(root), "show", f"{PRE_AXES}:lfdo_env/core/kernel.py"],
-                                 capture_output=True, text=True, check=True).stdout
+            tar = subprocess.run(["git", "-C", str(root), "archive", rev, "lfdo_env"],
+                                 capture_output=True, check=True).stdout
+            subprocess.run(["tar", "-x", "-C", str(dest)], input=tar, check=True)
         except (OSError, subprocess.CalledProcessError):
-            print(f"[axes] no git history here: pass --baseline PATH to compare with the "
-                  f"pre-axes kernel ({PRE_AXES})")
             return None
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        dest.write_text(src)
     return str(dest)
 
 
@@ -146,9 +156,8 @@ def bench_axes(num_envs: int = 1024, n_steps: int = 200, repeat: int = 5,
                   ("noise + leak", dict(noise_std=0.1, gain_leak=0.05))]
     where = os.path.dirname(os.path.dirname(L.__file__))
     threads = kn.threads()
-    if baseline is None:
-        baseline = _pre_axes_kernel()
-    old = _load_kernel(_with_todays_flags(baseline)) if baseline else None
+    baseline = _baseline_kernel(baseline)
+    old = _load_kernel(baseline) if baseline else None
     for label, axes in cases:
         s = sc.replace(**axes)
         batch = Batch([instantiate(s, np.random.default_rng(e)) for e in range(num_envs)])
@@ -189,7 +198,7 @@ def bench_axes(num_envs: int = 1024, n_steps: int = 200, repeat: int = 5,
                      f"{rates['baseline', 'threaded']:.3f} M; this / baseline = serial "
                      f"{rates['this', 'serial'] / rates['baseline', 'serial']:.3f}, threaded "
                      f"{rates['this', 'threaded'] / rates['baseline', 'threaded']:.3f} "
-                     "(target >= 0.95 axes-off; best of interleaved repeats, one process)")
+                     "(target >= 0.97 axes-off; best of interleaved repeats, one process)")
         print(line)
 
 
@@ -203,27 +212,37 @@ def _layer() -> str:
 
 
 def bench_cold(repeat: int = 2) -> None:
-    """make_env + reset + first step in a fresh process with an empty numba cache."""
-    import os
-    import subprocess
-    import sys
+    """make_env + reset + first step in a fresh process with an empty numba cache, for this
+    tree and for the :data:`PREVIOUS` release's, alternating."""
     import tempfile
 
     code = ("import time; t = time.perf_counter(); import lfdo_env as L; "
             "env = L.make_env('paper'); env.reset(seed=0); "
             "env.step({a: env.action_space(a).sample() for a in env.agents}); "
             "print(time.perf_counter() - t)")
-    cold, warm = [], []
+    trees = {"this": None}
+    prev = _previous_tree()
+    if prev is not None:
+        trees[PREVIOUS] = prev
+    cold = {k: [] for k in trees}
+    warm = {k: [] for k in trees}
     for _ in range(repeat):
-        with tempfile.TemporaryDirectory() as cache:
-            env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-            for out in (cold, warm):
-                res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
-                                     text=True, check=True)
-                out.append(float(res.stdout.strip().splitlines()[-1]))
-    print(f"[cold] import + make_env + reset + first step, empty numba cache: {min(cold):.1f} s "
-          f"(target <= 5 s on a quiet 2-core machine: ratio {5 / min(cold):.2f}); cached: "
-          f"{min(warm):.2f} s")
+        for who, tree in trees.items():
+            with tempfile.TemporaryDirectory() as cache:
+                env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+                if tree is not None:
+                    env["PYTHONPATH"] = tree + os.pathsep + env.get("PYTHONPATH", "")
+                for out in (cold, warm):
+                    res = subprocess.run([sys.executable, "-c", code], env=env,
+                                         capture_output=True, text=True, check=True)
+                    out[who].append(float(res.stdout.strip().splitlines()[-1]))
+    print(f"[cold] import + make_env + reset + first step, empty numba cache: "
+          f"{min(cold['this']):.1f} s (target <= 5 s on a quiet 2-core machine: ratio "
+          f"{5 / min(cold['this']):.2f}); cached: {min(warm['this']):.2f} s")
+    if PREVIOUS in cold:
+        print(f"[cold] the same for {PREVIOUS} (the twin kernels), alternating: "
+              f"{min(cold[PREVIOUS]):.1f} s, cached {min(warm[PREVIOUS]):.2f} s; this / "
+              f"{PREVIOUS} = {min(cold['this']) / min(cold[PREVIOUS]):.2f} cold (target <= 1)")
 
 
 THEORY_SNIPPET = """
@@ -422,8 +441,8 @@ def main() -> None:
     parser.add_argument("parts", nargs="*",
                         default=["cold", "core", "axes", "theory", "env", "ppo", "torchrl"])
     parser.add_argument("--baseline", default=None,
-                        help="axes: a pre-axes kernel.py to time in the same process "
-                             "(default: the kernel of commit PRE_AXES, from git)")
+                        help="axes: a commit (or a kernel.py file) whose single-file kernel "
+                             f"to time in the same process (default: {PREVIOUS}, from git)")
     args = parser.parse_args()
     if "cold" in args.parts:
         bench_cold()

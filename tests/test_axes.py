@@ -67,8 +67,8 @@ def test_axes_off_draw_no_random_numbers():
 @pytest.mark.parametrize("order", [1, 2])
 @pytest.mark.parametrize("integrator", ["semi-implicit", "rk4", "euler"])
 def test_the_axes_kernel_with_every_axis_at_zero_is_the_papers_kernel(order, integrator):
-    """_advance_one_ax (forced with CFG_AXES on an axes-off environment) reproduces the
-    paper's _advance_one bitwise: each axis is an exact no-op at its off value."""
+    """The axes variant of the kernel (forced with CFG_AXES on an axes-off environment)
+    reproduces the paper's variant bitwise: each axis is an exact no-op at its off value."""
     sc, rng = _train(order, 9, duration=3.0, integrator=integrator)
     inst = instantiate(sc, rng)
     plain, ax = Batch([inst]), Batch([inst])

@@ -356,20 +356,36 @@ def test_theory_refuses_directed_and_switching(fn):
 
 
 @pytest.mark.parametrize("field, value, ok", [
-    ("delay", 0.1, 0.0), ("packet_loss", 0.2, 0.0), ("noise_std", [0.0, 0.01], 0.0),
+    ("delay", 0.1, 0.0), ("packet_loss", 0.2, 0.0), ("noise_std", {"relative": 0.01}, 0.0),
     ("input_gain", [1.0, 0.8, 1.0, 1.0, 1.0], 1.0)])
 def test_theory_refuses_the_other_axes(field, value, ok):
-    """The check reads the other helper's fields with getattr (absent = off): simulate
-    their presence on a scenario object (a copy: never the registered "paper")."""
-    sc = L.get_scenario("paper", duration=100.0)
-    assert sc is not L.get_scenario("paper")
-    object.__setattr__(sc, field, ok)
-    L.theory.second_order_bounds(sc)
-    object.__setattr__(sc, field, value)
+    """Every axis of the axes table that breaks an assumption of the paper's theorems is
+    refused with its field named; at its off value the bounds apply."""
+    L.theory.second_order_bounds(L.get_scenario("paper", duration=100.0, **{field: ok}))
+    sc = L.get_scenario("paper", duration=100.0, **{field: value})
     with pytest.raises(ConfigError, match=rf"^{field}: .*outside the paper's assumptions"):
         L.theory.second_order_bounds(sc)
     with pytest.raises(ConfigError, match=rf"^{field}: "):
         L.theory.check_assumptions(sc)
+
+
+def test_every_axis_that_breaks_an_assumption_is_refused():
+    """The theory's refusals are derived from the axes table: each axis with an
+    assumption, switched on alone, is refused naming its field; the remedy (an option of
+    the controller, no assumption) is not."""
+    from lfdo_env.core.axes import AXES
+
+    on = {"noise_std": 0.1, "delay": 0.05, "packet_loss": 0.1, "input_gain": 0.8,
+          "gain_dead_zone": 0.1, "gain_leak": 0.1}
+    assert set(on) == {ax.field for ax in AXES}
+    for ax in AXES:
+        sc = L.get_scenario("paper", **{ax.field: on[ax.field]})
+        assert sc.axes_on
+        if ax.assumption is None:
+            L.theory.check_assumptions(sc)
+        else:
+            with pytest.raises(ConfigError, match=rf"^{ax.field}: .*{ax.assumption}"):
+                L.theory.check_assumptions(sc)
 
 
 # -- families ---------------------------------------------------------------------------

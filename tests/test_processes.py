@@ -97,6 +97,37 @@ def test_import_from_a_read_only_install_falls_back_to_no_cache(tmp_path):
     assert not (site / "lfdo_env" / "core" / "__pycache__").exists()
 
 
+STALE_SCRIPT = textwrap.dedent("""
+    import sys
+    import lfdo_env
+    from lfdo_env.core import _jit, kernel as kn
+    assert lfdo_env.__file__.startswith(sys.argv[1]), lfdo_env.__file__
+    print("NEEDS", _jit.needs_compile(kn.advance_serial))
+    if sys.argv[2] == "run":
+        lfdo_env.simulate("paper", duration=0.5)
+""")
+
+
+def test_editing_any_kernel_source_makes_every_cached_kernel_stale(tmp_path):
+    """A cached kernel holds the machine code of the kernels it calls, which live in other
+    files: an edit of the observers (not of kernel.py) must recompile the entry point."""
+    site = tmp_path / "site"
+    shutil.copytree(PKG, site / "lfdo_env", ignore=shutil.ignore_patterns("__pycache__"))
+    env = _env(PYTHONPATH=str(site), NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+
+    def needs(mode):
+        res = subprocess.run([sys.executable, "-c", STALE_SCRIPT, str(site), mode],
+                             capture_output=True, text=True, timeout=600, env=env, cwd=tmp_path)
+        assert res.returncode == 0, res.stderr[-3000:]
+        return res.stdout.split()[-1]
+
+    assert needs("run") == "True"  # an empty cache: compiles, and caches
+    assert needs("check") == "False"  # cached
+    with open(site / "lfdo_env" / "core" / "observers.py", "a") as f:
+        f.write("\n# an edit\n")
+    assert needs("check") == "True"
+
+
 FORK_SCRIPT = textwrap.dedent("""
     import multiprocessing as mp
     import numba

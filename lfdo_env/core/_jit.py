@@ -92,9 +92,15 @@ def _at_opt_level(disp):
     return disp
 
 
+KERNEL_CONSTANT_SOURCES = ("core/axes.py", "errors.py")
+"""Source files without kernels whose constants kernels freeze at compile time (the axes
+table numbers the config slots; ``FLOAT32_SAFE``): part of the cache digest too."""
+
+
 def _kernel_sources_digest() -> str:
     """SHA-256 of every lfdo_env source file that defines kernels (imports this module's
-    :func:`jit`), computed once per process."""
+    :func:`jit`) or holds constants they freeze (:data:`KERNEL_CONSTANT_SOURCES`),
+    computed once per process."""
     if not _DIGEST:
         import hashlib
         from pathlib import Path
@@ -103,8 +109,9 @@ def _kernel_sources_digest() -> str:
         h = hashlib.sha256()
         for path in sorted(root.rglob("*.py")):
             text = path.read_bytes()
-            if b"_jit import jit" in text:
-                h.update(path.relative_to(root).as_posix().encode() + b"\0" + text)
+            rel = path.relative_to(root).as_posix()
+            if b"_jit import jit" in text or rel in KERNEL_CONSTANT_SOURCES:
+                h.update(rel.encode() + b"\0" + text)
         _DIGEST.append(h.hexdigest())
     return _DIGEST[0]
 

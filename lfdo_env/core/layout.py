@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import axes as _axes
 from ._jit import jit
 
 # Integrator ids (see lfdo_env.core.scenario.INTEGRATORS for the public names).
@@ -48,15 +49,22 @@ OUT_V0 = 6  # \hat v_{0,i} (2nd order; zeros in 1st order)
 OUT_V = 7  # \hat v_i (2nd order; zeros in 1st order)
 N_OUT = 8
 
-# Entries of the per-environment config vector ``cfg`` (float64).
+# Entries of the per-environment config vector ``cfg`` (float64): the controller's ...
 CFG_K, CFG_L, CFG_USE_U0, CFG_USE_F0, CFG_USE_F, CFG_CTRL, CFG_ALPHA = range(7)
-# Robustness axes (all 0.0 = off): noise standard deviations of the three measurement
-# channels, delay in whole control steps, packet-loss probability, and the adaptive
-# gain's remedy (dead zone delta, leak sigma).
-CFG_NOISE_X, CFG_NOISE_REL, CFG_NOISE_U0, CFG_DELAY, CFG_LOSS, CFG_DEAD, CFG_LEAK = range(7, 14)
-CFG_AXES = 14  # 1.0 when any axis is on (input gain included): the environment runs the
-# axes variant of the kernel; 0.0 runs the paper's variant, which holds no axis code
-N_CFG = 15
+CFG_FIRST_AXIS = 7
+# ... then one slot per robustness-axis value, numbered from the axes table (all 0.0 = off)
+AXIS_CFG = {name: CFG_FIRST_AXIS + i for i, name in enumerate(_axes.SLOTS)}
+"""Config slot of each axis value (:data:`lfdo_env.core.axes.SLOTS`)."""
+# noise standard deviations of the three measurement channels, delay in whole control
+# steps, packet-loss probability, and the adaptive gain's remedy (dead zone delta, leak
+# sigma): the names the kernels read
+CFG_NOISE_X, CFG_NOISE_REL, CFG_NOISE_U0 = (AXIS_CFG[k] for k in ("noise_x", "noise_rel",
+                                                                  "noise_u0"))
+CFG_DELAY, CFG_LOSS, CFG_DEAD, CFG_LEAK = (AXIS_CFG[k] for k in ("delay", "loss", "dead",
+                                                                 "leak"))
+CFG_AXES = CFG_FIRST_AXIS + len(AXIS_CFG)  # 1.0 when any axis is on (input gain included):
+# the environment runs the axes variant of the kernel; 0.0 the paper's, with no axis code
+N_CFG = CFG_AXES + 1
 
 # Channels of the per-step noise block ``nz[e, i, :, a]`` (sample-and-hold over a step).
 NZ_X = 0  # own position x_i

@@ -15,6 +15,7 @@ import numpy as np
 from ..errors import (ConfigError, GraphError, check_array, check_choice, check_int, check_nonneg,
                       check_positive, unknown_option)
 from . import signals as sg
+from .axes import AXES, MAX_DELAY_STEPS, NOISE_CHANNELS  # noqa: F401  (re-exported)
 from .graph import MAX_FOLLOWERS, Graph, make_graph
 
 SWITCHING_MODES = ("cycle", "random")
@@ -33,10 +34,6 @@ _PAPER_W = 0.1 * np.pi
 MAX_DIM = 1_000
 MAX_SUBSTEPS = 1_000
 MAX_STEPS = 10**9
-NOISE_CHANNELS = ("position", "relative", "leader_input")
-"""Keys of a ``noise_std`` mapping (see :class:`Scenario`)."""
-MAX_DELAY_STEPS = 10_000
-"""Largest ``delay / dt`` (the delay ring buffer holds that many messages per follower)."""
 """Upper limits of the integer options (a larger value is a ConfigError naming it, not a
 memory error deep in NumPy): dim, each of ``substeps`` and ``observer_substeps``, and
 control steps per episode ``duration / dt``; followers: ``graph.MAX_FOLLOWERS``."""
@@ -233,42 +230,17 @@ class Scenario:
         self._axes(n)
 
     def _axes(self, n):
-        s = object.__setattr__
-        ns = self.noise_std
-        if isinstance(ns, dict) or hasattr(ns, "keys"):
-            bad = sorted(set(map(str, ns)) - set(NOISE_CHANNELS))
-            if bad or not all(isinstance(k, str) for k in ns):
-                raise ConfigError(f"noise_std: unknown channel {bad[0] if bad else list(ns)!r}; "
-                                  f"expected keys among {list(NOISE_CHANNELS)}")
-            noise = np.array([check_nonneg(f"noise_std[{k!r}]", ns.get(k, 0.0))
-                              for k in NOISE_CHANNELS])
-        else:
-            noise = np.full(3, check_nonneg("noise_std", ns))
-        noise.setflags(write=False)
-        s(self, "_noise", noise)
-        delay = check_nonneg("delay", self.delay)
-        steps = delay / self.dt
-        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
-            raise ConfigError(f"delay: {delay} is not a whole number of control steps "
-                              f"dt={self.dt}")
-        if round(steps) > MAX_DELAY_STEPS:
-            raise ConfigError(f"delay: {delay} is more than {MAX_DELAY_STEPS} control steps")
-        s(self, "delay", delay)
-        s(self, "_delay_steps", int(round(steps)))
-        loss = check_nonneg("packet_loss", self.packet_loss)
-        if not loss < 1.0:
-            raise ConfigError(f"packet_loss: a probability in [0, 1) expected, got {loss}")
-        s(self, "packet_loss", loss)
-        if isinstance(self.input_gain, (list, tuple, np.ndarray)) and np.ndim(self.input_gain) != 0:
-            g = check_array("input_gain", self.input_gain, (n,))
-            if np.any(g <= 0):
-                raise ConfigError(f"input_gain: actuator gains must be positive, got {g.tolist()}")
-        else:
-            g = np.full(n, check_positive("input_gain", self.input_gain))
-        g.setflags(write=False)
-        s(self, "_input_gain", g)
-        s(self, "gain_dead_zone", check_nonneg("gain_dead_zone", self.gain_dead_zone))
-        s(self, "gain_leak", check_nonneg("gain_leak", self.gain_leak))
+        """Validate every robustness axis (:data:`lfdo_env.core.axes.AXES`)."""
+        resolved = {}
+        for ax in AXES:
+            public, resolved[ax.field] = ax.resolve(getattr(self, ax.field), n, self.dt)
+            object.__setattr__(self, ax.field, public)
+        object.__setattr__(self, "_axis", resolved)
+
+    def axis_value(self, field: str):
+        """The resolved value of the robustness axis ``field`` (what the kernel reads):
+        ``noise_std`` (3,) per channel, ``delay`` in control steps, ``input_gain`` (N,)."""
+        return self._axis[field]
 
     def _init_switching(self, g: Graph) -> None:
         s = object.__setattr__
@@ -369,30 +341,29 @@ class Scenario:
     @property
     def noise_vec(self) -> np.ndarray:
         """(3,) noise standard deviations: position, relative, leader_input."""
-        return self._noise
+        return self._axis["noise_std"]
 
     @property
     def delay_steps(self) -> int:
         """``delay / dt`` (a whole number)."""
-        return self._delay_steps
+        return self._axis["delay"]
 
     @property
     def input_gain_vec(self) -> np.ndarray:
         """(N,) actuator gains g_i."""
-        return self._input_gain
+        return self._axis["input_gain"]
 
     @property
     def random_axes(self) -> bool:
         """True when an axis draws random numbers (noise, packet loss): the run then takes
         a seed for them from its RNG (:func:`lfdo_env.core.system.instantiate`)."""
-        return bool(np.any(self._noise > 0) or self.packet_loss > 0)
+        return any(ax.draws and ax.on(self._axis[ax.field]) for ax in AXES)
 
     @property
     def axes_on(self) -> bool:
         """True when any robustness axis is on (noise, delay, loss, a non-unit input gain,
         the adaptive-gain remedy); False: the paper's system exactly."""
-        return bool(self.random_axes or self.delay > 0 or np.any(self._input_gain != 1.0)
-                    or self.gain_dead_zone > 0 or self.gain_leak > 0)
+        return any(ax.on(self._axis[ax.field]) for ax in AXES)
 
     @property
     def x_init_arr(self) -> np.ndarray:

@@ -13,6 +13,8 @@ import numpy as np
 
 from ..errors import ConfigError, check_choice
 from . import kernel as kn
+from .axes import AXES
+from .layout import AXIS_CFG
 from ._jit import announce_compile
 from . import signals as sg
 from .graph import Graph
@@ -246,12 +248,10 @@ class Batch:
         self.cfg[e, kn.CFG_USE_F] = g_f
         self.cfg[e, kn.CFG_CTRL] = ctrl
         self.cfg[e, kn.CFG_ALPHA] = self.alpha
-        # robustness axes (all zero / unit gains when off)
-        self.cfg[e, [kn.CFG_NOISE_X, kn.CFG_NOISE_REL, kn.CFG_NOISE_U0]] = sc.noise_vec
-        self.cfg[e, kn.CFG_DELAY] = sc.delay_steps
-        self.cfg[e, kn.CFG_LOSS] = sc.packet_loss
-        self.cfg[e, kn.CFG_DEAD] = sc.gain_dead_zone
-        self.cfg[e, kn.CFG_LEAK] = sc.gain_leak
+        # robustness axes (all zero / unit gains when off), from the axes table
+        for ax in AXES:
+            if ax.slots:
+                self.cfg[e, [AXIS_CFG[k] for k in ax.slots]] = ax.values(sc.axis_value(ax.field))
         self.gain[e] = sc.input_gain_vec
         on = sc.axes_on
         self.cfg[e, kn.CFG_AXES] = 1.0 if on else 0.0

@@ -30,45 +30,29 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import ConfigError
+from .axes import AXES
 from .scenario import Scenario, get_scenario
 from .system import instantiate
 
 
-def _nonzero(value) -> bool:
-    try:
-        return bool(np.any(np.asarray(value, dtype=float) != 0))
-    except (TypeError, ValueError):
-        return True
-
-
-def _not_one(value) -> bool:
-    try:
-        return bool(np.any(np.asarray(value, dtype=float) != 1))
-    except (TypeError, ValueError):
-        return True
-
-
-# (field, is the assumption violated?, the paper's assumption)
+# (field, is the assumption violated?, the paper's assumption): the graph's, then every
+# robustness axis that breaks one (lfdo_env.core.axes.AXES)
 _ASSUMPTIONS = (
-    ("directed", lambda v: bool(v), "an undirected graph: the proofs use a symmetric, positive "
-     "definite H = L + B and its lambda_min(H)"),
-    ("switching", lambda v: v is not None, "a fixed graph: the Lyapunov functions are built "
-     "on one H"),
-    ("delay", _nonzero, "instant communication of the neighbours' estimates"),
-    ("packet_loss", _nonzero, "lossless communication"),
-    ("noise_std", _nonzero, "exact measurements"),
-    ("input_gain", _not_one, "inputs that enter the plant with gain 1"),
-)
+    ("directed", lambda sc: bool(sc.directed), "an undirected graph: the proofs use a "
+     "symmetric, positive definite H = L + B and its lambda_min(H)"),
+    ("switching", lambda sc: sc.switching is not None, "a fixed graph: the Lyapunov functions "
+     "are built on one H"),
+) + tuple((ax.field, lambda sc, ax=ax: ax.on(sc.axis_value(ax.field)), ax.assumption)
+          for ax in AXES if ax.assumption is not None)
 
 
 def check_assumptions(scenario: Scenario | str, what: str = "the paper's bounds") -> Scenario:
     """The scenario if the paper's theorems cover it, else a ConfigError naming the field
-    whose value breaks an assumption (fields absent from this version count as off)."""
+    whose value breaks an assumption."""
     sc = get_scenario(scenario)
     for name, violated, assumption in _ASSUMPTIONS:
-        value = getattr(sc, name, None)
-        if value is not None and violated(value):
-            shown = "set" if name == "switching" else repr(value)
+        if violated(sc):
+            shown = "set" if name == "switching" else repr(getattr(sc, name))
             raise ConfigError(f"{name}: {shown} is outside the paper's assumptions ({assumption}); "
                               f"{what} do not apply to this scenario")
     return sc

@@ -34,7 +34,7 @@ from ..core.layout import CFG_AXES, CFG_CTRL, CFG_USE_F0, CFG_USE_U0, CTRL_CONSE
 from ..core.plant import eval_signals
 from ..errors import FLOAT32_SAFE, ConfigError, check_bool, check_nonneg, check_positive
 from .observation import EST_ROWS_1, EST_ROWS_2, SPEC_CFG, SPEC_NAMES, follower_obs_axes, \
-    follower_obs_paper, obs_dim, obs_names  # noqa: F401  (re-exported)
+    follower_obs_paper, obs_dim, obs_names, spec_multipliers  # noqa: F401  (re-exported)
 from .reward import float32_guard, follower_terms, unstable
 
 MAX_DIVERGENCE_BOUND = 1e15
@@ -194,7 +194,7 @@ class Features:
         self.order = batch.order
         self.obs_dim = obs_dim(self.order, D, self.obs_specs)
         self._spec_at = obs_dim(self.order, D)  # first spec entry
-        self._spec_mult = np.array([self.obs_scale] * 3 + [batch.dt, 1.0])
+        self._spec_mult = spec_multipliers(self.obs_scale, batch.dt)
         self.duration = np.broadcast_to(np.asarray(duration, float), (E,)).copy()
         self._rows = np.array(EST_ROWS_1 if self.order == 1 else EST_ROWS_2)
         self.obs = np.zeros((E, n, self.obs_dim))

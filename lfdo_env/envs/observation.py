@@ -43,16 +43,26 @@ the paper) and non-neighbours never enter. ``u_ref_i`` itself depends only on lo
 
 from __future__ import annotations
 
+import numpy as np
+
+from ..core import axes as _axes
 from ..core import layout as lo
 from ..core._jit import jit
 
-SPEC_NAMES = ("noise_std_position", "noise_std_relative", "noise_std_leader_input",
-              "delay_s", "packet_loss")
-"""The ``obs_specs`` entries: what a follower's datasheets state about its sensors and its
-links (the three noise standard deviations, times ``obs_scale``; the delay in seconds;
-the loss probability). The input gain is not among them: it is the unknown."""
-SPEC_CFG = (lo.CFG_NOISE_X, lo.CFG_NOISE_REL, lo.CFG_NOISE_U0, lo.CFG_DELAY, lo.CFG_LOSS)
+SPEC_NAMES = _axes.SPEC_NAMES
+"""The ``obs_specs`` entries (from the axes table, :data:`lfdo_env.core.axes.SPECS`): what
+a follower's datasheets state about its sensors and its links (the three noise standard
+deviations, times ``obs_scale``; the delay in seconds; the loss probability). The input
+gain is not among them: it is the unknown."""
+SPEC_CFG = tuple(lo.AXIS_CFG[sp.slot] for sp in _axes.SPECS)
 """The config entries behind :data:`SPEC_NAMES`, in order."""
+
+
+def spec_multipliers(obs_scale: float, dt: float) -> np.ndarray:
+    """What each spec entry's config slot is multiplied by in the observation (its unit)."""
+    unit = {"scale": obs_scale, "dt": dt, "1": 1.0}
+    return np.array([unit[sp.unit] for sp in _axes.SPECS])
+
 
 EST_ROWS_1 = (lo.OUT_UREF, lo.OUT_U0, lo.OUT_F0, lo.OUT_F, lo.OUT_GAIN)
 """Output rows that follow the relative blocks in a first-order observation."""

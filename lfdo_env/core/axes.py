@@ -1,0 +1,152 @@
+"""The robustness axes, one table: each axis's scenario field, how it is validated, the
+kernel config slots it fills, the datasheet values an observation may carry
+(``obs_specs``) and the assumption of the paper's theory it breaks.
+
+Everything else is derived from :data:`AXES`: the scenario's validation and its
+``axes_on`` / ``random_axes`` (:mod:`lfdo_env.core.scenario`), the kernel's config slots
+(:mod:`lfdo_env.core.layout`), what a batch writes into them
+(:class:`lfdo_env.core.system.Batch`), the observation's spec entries
+(:mod:`lfdo_env.envs.observation`) and the theory's refusals
+(:mod:`lfdo_env.core.theory`). Adding an axis: CONTRIBUTING.md.
+
+This module imports nothing of lfdo_env but the error helpers, so that the layout can
+number its slots from it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import ConfigError, check_array, check_nonneg, check_positive
+
+NOISE_CHANNELS = ("position", "relative", "leader_input")
+"""Keys of a ``noise_std`` mapping (see :class:`lfdo_env.core.scenario.Scenario`)."""
+MAX_DELAY_STEPS = 10_000
+"""Largest ``delay / dt`` (the delay ring buffer holds that many messages per follower)."""
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One ``obs_specs`` observation entry: its name, the config slot it shows and its
+    unit: ``"scale"`` (times ``obs_scale``, like a measured quantity), ``"dt"`` (slot in
+    control steps, shown in seconds) or ``"1"`` (as is)."""
+
+    name: str
+    slot: str
+    unit: str
+
+
+@dataclass(frozen=True)
+class Axis:
+    """A robustness axis.
+
+    field : the :class:`~lfdo_env.core.scenario.Scenario` field (its docstring documents it)
+    resolve : ``(value, n, dt) -> (public, resolved)``: validate the field's value (a
+        ConfigError naming the field), return the value the scenario keeps and the
+        resolved form the kernel reads (a float or an array)
+    on : ``resolved -> bool``: the axis differs from the paper's system
+    slots : names of the per-environment config slots it fills (``layout.CFG_*``), in
+        order of ``values``; ``()`` for an axis with its own bundle field (``input_gain``)
+    values : ``resolved -> sequence`` of floats for ``slots``
+    draws : when on, the axis draws random numbers (the run takes a noise seed)
+    specs : the datasheet values an observation may carry about it (``obs_specs``)
+    assumption : the assumption of the paper's theorems it breaks, or None (an option
+        of the controller, e.g. the adaptive gain's remedy)
+    """
+
+    field: str
+    resolve: Callable[[Any, int, float], tuple]
+    on: Callable[[Any], bool]
+    slots: tuple = ()
+    values: Callable[[Any], Any] = lambda r: ()
+    draws: bool = False
+    specs: tuple = ()
+    assumption: str | None = None
+
+
+def _noise(value, n, dt):
+    if isinstance(value, dict) or hasattr(value, "keys"):
+        bad = sorted(set(map(str, value)) - set(NOISE_CHANNELS))
+        if bad or not all(isinstance(k, str) for k in value):
+            raise ConfigError(f"noise_std: unknown channel {bad[0] if bad else list(value)!r}; "
+                              f"expected keys among {list(NOISE_CHANNELS)}")
+        noise = np.array([check_nonneg(f"noise_std[{k!r}]", value.get(k, 0.0))
+                          for k in NOISE_CHANNELS])
+    else:
+        noise = np.full(3, check_nonneg("noise_std", value))
+    noise.setflags(write=False)
+    return value, noise
+
+
+def _delay(value, n, dt):
+    delay = check_nonneg("delay", value)
+    steps = delay / dt
+    if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+        raise ConfigError(f"delay: {delay} is not a whole number of control steps dt={dt}")
+    if round(steps) > MAX_DELAY_STEPS:
+        raise ConfigError(f"delay: {delay} is more than {MAX_DELAY_STEPS} control steps")
+    return delay, int(round(steps))
+
+
+def _loss(value, n, dt):
+    loss = check_nonneg("packet_loss", value)
+    if not loss < 1.0:
+        raise ConfigError(f"packet_loss: a probability in [0, 1) expected, got {loss}")
+    return loss, loss
+
+
+def _input_gain(value, n, dt):
+    if isinstance(value, (list, tuple, np.ndarray)) and np.ndim(value) != 0:
+        g = check_array("input_gain", value, (n,))
+        if np.any(g <= 0):
+            raise ConfigError(f"input_gain: actuator gains must be positive, got {g.tolist()}")
+    else:
+        g = np.full(n, check_positive("input_gain", value))
+    g.setflags(write=False)
+    return value, g
+
+
+def _nonneg(name):
+    def resolve(value, n, dt):
+        v = check_nonneg(name, value)
+        return v, v
+    return resolve
+
+
+AXES = (
+    Axis("noise_std", _noise, lambda r: bool(np.any(r > 0)),
+         slots=("noise_x", "noise_rel", "noise_u0"), values=lambda r: r, draws=True,
+         specs=(Spec("noise_std_position", "noise_x", "scale"),
+                Spec("noise_std_relative", "noise_rel", "scale"),
+                Spec("noise_std_leader_input", "noise_u0", "scale")),
+         assumption="exact measurements"),
+    Axis("delay", _delay, lambda r: r > 0, slots=("delay",), values=lambda r: (r,),
+         specs=(Spec("delay_s", "delay", "dt"),),
+         assumption="instant communication of the neighbours' estimates"),
+    Axis("packet_loss", _loss, lambda r: r > 0, slots=("loss",), values=lambda r: (r,),
+         draws=True, specs=(Spec("packet_loss", "loss", "1"),),
+         assumption="lossless communication"),
+    Axis("input_gain", _input_gain, lambda r: bool(np.any(r != 1.0)),
+         assumption="inputs that enter the plant with gain 1"),
+    Axis("gain_dead_zone", _nonneg("gain_dead_zone"), lambda r: r > 0, slots=("dead",),
+         values=lambda r: (r,)),
+    Axis("gain_leak", _nonneg("gain_leak"), lambda r: r > 0, slots=("leak",),
+         values=lambda r: (r,)),
+)
+"""The robustness axes, in the order their config slots are numbered."""
+
+SLOTS = tuple(s for ax in AXES for s in ax.slots)
+"""Every axis config slot name, in order (``layout.CFG_FIRST_AXIS + index``)."""
+SPECS = tuple(sp for ax in AXES for sp in ax.specs)
+"""Every ``obs_specs`` entry, in observation order."""
+SPEC_NAMES = tuple(sp.name for sp in SPECS)
+
+
+def get_axis(field: str) -> Axis:
+    for ax in AXES:
+        if ax.field == field:
+            return ax
+    raise KeyError(field)

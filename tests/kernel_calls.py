@@ -27,7 +27,8 @@ def rhs(y, sv, order, n, d, idx, w, b, tau, cfg, offset, dy, u, ur):
 def active_set_solve(uh, dd, u0n, n, idx, w, b, h, x, r, mat, vec, active, sigma):
     """The active-set solve with one leader input ``u0n`` heard by every follower."""
     u0v = np.full(n, u0n)
-    return ob.active_set_solve(uh, dd, u0v, n, idx, w, b, h, x, r, (mat, vec, active, sigma))
+    return ob.active_set_solve(uh, dd, u0v, n, idx, w, b, h, x, r, (mat, vec, active, sigma),
+                              True)
 
 
 @numba.njit

@@ -65,7 +65,10 @@ def rk4_stage_state(y, k, c, out, n, dim, y_u, hold_u0):
 def make_observer_path(axes: bool):
     """:func:`observer_path` without (``axes=False``) or with the axes."""
 
-    @jit(wrapper=False)
+    # inline="always" (here, in rk4_step and the implicit step): as separate calls, the
+    # tuples of scratch views they take cost 20 % of a paper environment's step (measured
+    # against the previous release's single-function loop; inlined, 5 % faster than it)
+    @jit(inline="always")
     def observer_path(s_, e, ev, at, y, st, sv5, imp):
         """The u0 observer over the sub-step that starts at ``at = (t, q0)`` (time and
         first extra-grid index): its uh and d rows at t + h/2 into ``y_mid`` and at t + h
@@ -109,7 +112,7 @@ def make_observer_path(axes: bool):
 def make_rk4_step(axes: bool):
     """:func:`rk4_step` without (``axes=False``) or with the axes."""
 
-    @jit(wrapper=False)
+    @jit(inline="always")
     def rk4_step(ev, y, h, st, sv5, inputs, semi):
         """One classical RK4 sub-step of ``y`` in place; with ``semi`` the u0-observer
         rows are held on the observer path (``y_mid``, ``y_end``) at the stage times and

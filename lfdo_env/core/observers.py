@@ -116,7 +116,7 @@ def _soft(r, s, h, d):
     return 0.0
 
 
-@jit(wrapper=False)
+@jit(inline="always")
 def _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec):
     """The linear system of one active-set guess (see :func:`active_set_solve`)."""
     K = nbr_idx.shape[1]
@@ -142,7 +142,7 @@ def _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec):
             mat[i, nbr_idx[i, q]] -= w if sliding else h * w
 
 
-@jit(wrapper=False)
+@jit(inline="always")
 def _solve_dominant(n, mat, vec, x):
     """``x = mat^-1 vec`` by Gaussian elimination without pivoting (``mat`` is irreducibly
     diagonally dominant), in place."""
@@ -161,7 +161,7 @@ def _solve_dominant(n, mat, vec, x):
         x[i] = acc / mat[i, i]
 
 
-@jit(wrapper=False)
+@jit(inline="always")
 def _consistent(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, x, r_plus, active, sigma):
     """Whether the guess's solution ``x`` is consistent; corrects the guess if not."""
     ok = True
@@ -183,10 +183,11 @@ def _consistent(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, x, r_plus, active, sigma):
 
 
 @jit(wrapper=False)
-def active_set_solve(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, x, r_plus, scr):
+def active_set_solve(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, x, r_plus, scr, uniform):
     """Exact solution of one axis's implicit u0-observer step by an active-set method.
-    ``u0v`` (N,): the leader input each follower hears at the step's end (one value for
-    all without noise; the caller puts the plain u0 where b_i = 0, whose u0 is never read).
+    ``u0v`` (N,): the leader input each follower hears at the step's end; ``uniform``: one
+    value for all, then only ``u0v[0]`` need be set on entry (the rest is filled if the
+    fast path fails). The caller puts the plain u0 where b_i = 0, whose u0 is never read.
 
     Unknowns ``x = uh^+`` (N,). Sliding followers (``active``) satisfy ``r_i^+ = 0``:
     ``s_i x_i - sum_j a_ij x_j = b_i u0``; the others, with ``sigma_i = sign(r_i^+)``:
@@ -197,22 +198,27 @@ def active_set_solve(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, x, r_plus, scr):
     irreducibly diagonally dominant system (no pivoting needed). Returns False when no
     consistent guess is found within ``2 N + 2`` solves (the caller then iterates).
     ``scr = (mat, vec, active, sigma)``: scratch, (N, N) and (N,) each (active 1.0:
-    sliding).
+    sliding). Numba: the arguments are the caller's views (no bundle to unpack per call
+    on this hot path).
     """
     mat, vec, active, sigma = scr
     # Fast path: if every follower can slide on one u0, x = u0 1 solves H x = b u0
     # (H 1 = b). With noisy u0 each linked follower hears its own u0 + n_i, and
     # all-sliding means H x = diag(b) u0v, whose solution is not constant in general.
     every = True
+    u0 = u0v[0]
     for i in range(n):
-        if u0v[i] != u0v[0] or abs(uh[i] - u0v[i]) > h * dd[i]:
+        if (not uniform and u0v[i] != u0) or abs(uh[i] - u0) > h * dd[i]:
             every = False
             break
     if every:
         for i in range(n):
-            x[i] = u0v[i]
+            x[i] = u0
             r_plus[i] = 0.0
         return True
+    if uniform:
+        for i in range(1, n):
+            u0v[i] = u0
     for i in range(n):  # warm start guess: shifted estimates, soft-threshold test
         s, c = _row(i, nbr_idx, nbr_w, b, u0v, x)
         r = s * uh[i] - c
@@ -272,7 +278,7 @@ def make_implicit_u0_step(axes: bool):
     """The implicit u0-observer step, compiled for the paper's system (``axes=False``: no
     axis code in it) or with the robustness axes (noise, sampled links, the remedy)."""
 
-    @jit(wrapper=False)
+    @jit(inline="always")
     def implicit_u0_step(ev, y, u0_now, sv_next, h, scr, force_fallback):
         """Backward-Euler step of the u0 observer with the set-valued sign (Filippov).
 
@@ -316,10 +322,12 @@ def make_implicit_u0_step(axes: bool):
             remedy = dead > 0.0 or leak > 0.0
         for a in range(D):
             u0n = sv_next[a]
-            for i in range(n):
-                u0v[i] = u0n
-                if axes and ev.noisy and b[i] > 0.0:
-                    u0v[i] = u0n + ev.nz[i, NZ_U0, a]
+            u0v[0] = u0n
+            uniform = True
+            if axes and (ev.noisy or ev.comm):  # the u0 each follower hears
+                uniform = not ev.noisy
+                for i in range(n):
+                    u0v[i] = u0n + ev.nz[i, NZ_U0, a] if ev.noisy and b[i] > 0.0 else u0n
             # Warm start: shift every estimate by the leader input's change over the
             # step, which is the exact solution when every follower slides.
             du0 = u0n - u0_now[a]
@@ -331,8 +339,11 @@ def make_implicit_u0_step(axes: bool):
                 decoupled_step(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, ev.rx[:, :, 0, a], cur,
                                r_plus)
             elif force_fallback or not active_set_solve(uh, dd, u0v, n, nbr_idx, nbr_w, b, h,
-                                                        cur, r_plus, (mat, vec, active, sigma)):
+                                                        cur, r_plus, (mat, vec, active, sigma),
+                                                        uniform):
                 for i in range(n):
+                    if uniform:
+                        u0v[i] = u0n
                     cur[i] = uh[i] + du0
                 gauss_seidel(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, cur, r_plus,
                              1e-14 * (1.0 + abs(u0n)))

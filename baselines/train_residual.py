@@ -493,7 +493,8 @@ def train(argv=None, callbacks=()) -> Path:
                 "wall_seconds": wall,  # this run only
                 "steps_per_second": (steps - start_steps) / max(wall, 1e-9),  # this run only
                 "interrupted": interrupted,
-                "obs_dim": int(venv.observation_space.shape[0]), "lfdo_env_version": _version()}
+                "obs_dim": int(venv.observation_space.shape[0]),
+                "obs_layout": venv.obs_layout, "lfdo_env_version": _version()}
 
     class Curve(BaseCallback):
         """Mean episode return per follower (from VecMonitor) against follower-steps,

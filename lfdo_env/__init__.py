@@ -9,6 +9,7 @@ from .errors import ConfigError, GraphError
 from .envs import make_env
 from .envs.policies import ClassicalPolicy, ReferencePolicy
 from .models import LearnedPolicy, load_policy
+from .registry import get_policy, list_policies, policy_names, register_policy
 from . import leader_follower_v0  # noqa: E402  (the PettingZoo module convention)
 
 __version__ = "0.1.0"
@@ -17,6 +18,7 @@ __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario",
            "get_scenario", "list_scenarios", "make_graph", "register_scenario", "signals",
            "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env", "make_torchrl_env",
            "load_policy", "LearnedPolicy", "ClassicalPolicy", "ReferencePolicy",
+           "get_policy", "list_policies", "policy_names", "register_policy",
            "leader_follower_v0", "set_threads", "__version__"]
 
 

@@ -38,6 +38,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from .errors import ConfigError
+from .registry import policy_names
 
 ALGOS = ("ppo", "sac")
 
@@ -282,11 +283,35 @@ def check_config(config, where: str = "config") -> dict:
         od = int(obs_space.shape[0])
         if "obs_dim" in config and config["obs_dim"] != od:
             raise ConfigError(f"obs_dim: {config['obs_dim']!r} does not match the env's {od}")
+        layout = config.get("obs_layout")
+        if layout is not None and layout != config_layout(config):
+            raise ConfigError(f"obs_layout: {layout!r} is not the layout this config's "
+                              f"env_kwargs build with this lfdo_env ({config_layout(config)!r}); "
+                              "the model was trained on observations this version does not "
+                              "produce")
         check_stats("obs_norm", config.get("obs_norm"), od, with_clip=True)
         check_stats("ret_norm", config.get("ret_norm"), 1, with_clip=False)
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from None
     return dict(config)
+
+
+def config_layout(config: Mapping, version: int | None = None) -> str:
+    """The observation layout a config's env options give (``version``: the layout version;
+    default today's), :func:`lfdo_env.envs.observation.obs_layout`."""
+    from .envs.observation import OBS_LAYOUT_VERSION, obs_layout
+
+    kw = config["env_kwargs"]
+    return obs_layout(int(kw.get("order", 2)), int(kw.get("dim", 1)),
+                      bool(kw.get("obs_specs", False)),
+                      OBS_LAYOUT_VERSION if version is None else version)
+
+
+def policy_layout(config: Mapping) -> str:
+    """The observation layout a model was trained on: its config's ``obs_layout``, or for
+    configs written before layouts were recorded, layout version 1 (the only one then)."""
+    layout = config.get("obs_layout")
+    return layout if isinstance(layout, str) else config_layout(config, version=1)
 
 
 def read_config(path) -> dict:
@@ -307,9 +332,9 @@ def config_path(model_path) -> Path:
 
 
 # -- policies ---------------------------------------------------------------------------------
-SHIPPED = {"residual-ppo": "residual-ppo", "residual-ppo-robust": "residual-ppo-robust",
-           "residual-ppo-distilled": "residual-ppo-distilled"}
-"""Learned policies shipped with the package: name -> file stem in ``lfdo_env.baselines``'
+SHIPPED = {name: name for name in policy_names(("learned",))}
+"""Learned policies shipped with the package (the ``learned`` entries of the policy
+registry, :mod:`lfdo_env.registry`): name -> file stem in ``lfdo_env.baselines``'
 ``models/``. The model for order k and training seed s is ``<stem>-order<k>-seed<s>.zip``
 (its ``.json`` beside it); every shipped training seed is evaluated by ``lfdo-eval``."""
 
@@ -378,12 +403,6 @@ def resolve_model(name_or_path, order: int = 2, train_seed: int | None = None) -
     return path
 
 
-def policy_names() -> list:
-    """Every name :func:`load_policy` takes: the classical controllers
-    (:data:`~lfdo_env.envs.policies.CLASSICAL`), then the shipped learned policies."""
-    from .envs.policies import CLASSICAL
-
-    return list(CLASSICAL) + list(SHIPPED)
 
 
 class LearnedPolicy:
@@ -408,6 +427,8 @@ class LearnedPolicy:
         self.env_options = {k: v for k, v in kw.items() if k not in SCENARIO_KEYS}
         self.order, self.dim = int(kw.get("order", 2)), int(kw.get("dim", 1))
         self.obs_dim = int(model.observation_space.shape[0])
+        self.obs_layout = policy_layout(config)
+        """The observation layout the policy was trained on (:func:`policy_layout`)."""
         norm = config.get("obs_norm")
         if norm:
             import numpy as np
@@ -443,6 +464,19 @@ class LearnedPolicy:
                 f"policy's env options {self.env_options}, or pass obs_specs={self.obs_specs} "
                 f"to lfdo_env.make_env with a scenario of order {self.order}, dim {self.dim}")
 
+    def check_env(self, env):
+        """``env`` if its observations have this policy's layout, else a ConfigError that
+        names both layouts and how to get the right env."""
+        got = getattr(env, "obs_layout", None)
+        if got != self.obs_layout:
+            raise ConfigError(f"env: produces observation layout {got!r}, but this policy "
+                              f"was trained on {self.obs_layout!r}; build the env with "
+                              f"policy.make_env(scenario, ...), which applies the policy's "
+                              f"env options {self.env_options} (obs_specs="
+                              f"{self.obs_specs}, a scenario of order {self.order}, dim "
+                              f"{self.dim})")
+        return env
+
     def act(self, obs):
         import numpy as np
 
@@ -472,7 +506,7 @@ class LearnedPolicy:
         if (env.order, env.dim) != (self.order, self.dim):
             raise ConfigError(f"scenario: has order {env.order}, dim {env.dim}; the policy "
                               f"was trained for order {self.order}, dim {self.dim}")
-        return env
+        return self.check_env(env)
 
     def __repr__(self) -> str:
         return (f"LearnedPolicy({str(self.path)!r}, algo={self.config['algo']!r}, "
@@ -505,8 +539,17 @@ def load_classical(name: str, tuned=None):
     return ClassicalPolicy(TUNED, gains, path)
 
 
+def _registered(name_or_path):
+    """The registry entry of a name (None for anything else, e.g. a path)."""
+    from .registry import list_policies
+
+    if not isinstance(name_or_path, str):
+        return None
+    return next((p for p in list_policies() if p.name == name_or_path), None)
+
+
 def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | None = None,
-                threads: int | None = 1, tuned=None):
+                threads: int | None = 1, tuned=None, env=None):
     """A policy by name, or an ``lfdo-train`` run (its directory, ``model.zip`` or a
     checkpoint ``.zip``), as a plain ``policy(obs) -> actions`` object with
     ``env_options`` and ``make_env(scenario, **options)``.
@@ -525,7 +568,14 @@ def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | N
       the lowest shipped), and paths: a :class:`LearnedPolicy`, loaded without
       unpickling anything (:func:`load_sb3`).
 
-    Anything else is a :class:`ConfigError` listing the names.
+    - a policy added with :func:`lfdo_env.register_policy`: what its loader returns for
+      ``order`` and ``train_seed``.
+
+    ``env``: refuse, before anything runs, an env whose observation layout is not the
+    one the learned policy was trained on (:meth:`LearnedPolicy.check_env`).
+
+    Every name is an entry of the policy registry (:mod:`lfdo_env.registry`). Anything
+    else is a :class:`ConfigError` listing the names.
 
     >>> policy = load_policy("residual-ppo", order=2)          # doctest: +SKIP
     >>> env = policy.make_env("paper", graph="star")           # doctest: +SKIP
@@ -535,6 +585,12 @@ def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | N
     """
     from .envs.policies import CLASSICAL
 
+    entry = _registered(name_or_path)
+    if entry is not None and entry.kind == "user":
+        if tuned is not None:
+            raise ConfigError(f"tuned: only 'reference-tuned' reads tuned gains, not "
+                              f"{name_or_path!r}")
+        return entry.load(order, train_seed)
     if isinstance(name_or_path, str) and name_or_path in CLASSICAL:
         if train_seed is not None:
             raise ConfigError(f"train_seed: {name_or_path!r} is a classical controller with no "
@@ -551,11 +607,15 @@ def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | N
         raise ConfigError(f"model: no config beside {str(path)!r} (expected {str(cfg)!r}, "
                           "written by lfdo-train)")
     config = read_config(cfg)
-    return LearnedPolicy(load_sb3(path, config), config, path, threads=threads)
+    policy = LearnedPolicy(load_sb3(path, config), config, path, threads=threads)
+    if env is not None:
+        policy.check_env(env)
+    return policy
 
 
 __all__ = ["LearnedPolicy", "load_policy", "load_classical", "policy_names", "tuned_path",
            "resolve_model", "shipped_models", "default_seed", "SHIPPED",
            "atomic_write_bytes", "atomic_write_text", "save_sb3", "load_sb3", "check_zip", "has_pickles",
            "pickled_keys", "check_config", "check_stats", "read_config", "config_path",
+           "config_layout", "policy_layout",
            "config_spaces"]

@@ -56,6 +56,7 @@ import time
 from pathlib import Path
 
 from lfdo_env.models import SHIPPED
+from lfdo_env.registry import get_policy, policy_names
 
 from .jobs import (DEFAULT_POLICIES, DEFAULT_SCENARIOS, FIXED, MAX_SEEDS, ROBUSTNESS,
                    SUITES, TUNED, Job, is_learned, row_key, scenario_order)
@@ -157,10 +158,11 @@ def validate(args) -> list:
         if s not in known:
             raise ConfigError(f"scenarios: unknown scenario {s!r}; expected some of {sorted(known)}")
     policies = list(dict.fromkeys(args.policies + args.model))
+    known = policy_names()  # the policy registry (lfdo_env.registry), user additions too
     for p in policies:
-        if p not in DEFAULT_POLICIES and p not in args.model:
+        if p not in known and p not in args.model:
             raise ConfigError(f"policies: unknown policy {p!r}; expected some of "
-                              f"{list(DEFAULT_POLICIES)} or a model path via --model")
+                              f"{known} or a model path via --model")
     if not 1 <= args.n_seeds <= MAX_SEEDS:
         raise ConfigError(f"n_seeds: expected an integer in [1, {MAX_SEEDS}] (the held-out "
                           f"and validation seed ranges), got {args.n_seeds}")
@@ -183,6 +185,8 @@ def validate(args) -> list:
     for p in policies:  # every model and config, before spawning workers
         if not is_learned(p):
             continue
+        if p in known and get_policy(p).kind == "user":
+            continue  # its loader is the user's: checked when it runs
         for order in ((1, 2) if p in SHIPPED else (2,)):  # a path's order is its config's
             check_model(p, order)
     check_out(args.out, args.resume, args.overwrite)

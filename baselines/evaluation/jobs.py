@@ -5,12 +5,23 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from lfdo_env.models import SHIPPED  # learned policies shipped with the package
+from lfdo_env.registry import list_policies, policy_names
 
-CORE_POLICIES = ("consensus", "no-u0-observer", "no-f0-observer", "no-fi-observer", "reference")
+CORE_POLICIES = tuple(policy_names(("classical", "ablation")))
+"""The core's controllers at the scenario's gains (the policy registry's classical and
+ablation entries)."""
 TUNED = "reference-tuned"
 """The paper's controller with the gains of ``baselines/models/reference-tuned.json``."""
-DEFAULT_POLICIES = CORE_POLICIES + (TUNED,) + tuple(SHIPPED)
+
+
+def default_policies() -> tuple:
+    """lfdo-eval's default policies: the registry's entries marked ``evaluate`` (every
+    built-in one; a user-added one if registered with ``evaluate=True``)."""
+    return tuple(p.name for p in list_policies() if p.evaluate)
+
+
+DEFAULT_POLICIES = default_policies()
+"""The built-in default policies (at import; :func:`default_policies` sees additions)."""
 FIXED = ("paper", "paper-first-order")
 FAMILIES = ("heldout", "ood-large", "ood-fast")
 DEFAULT_SCENARIOS = FIXED + FAMILIES

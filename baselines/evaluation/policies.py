@@ -114,7 +114,12 @@ def load_policy(policy: str, order: int, train_seed: int | None = None):
     process)."""
     from lfdo_env.models import load_policy as load
 
+    from lfdo_env.registry import list_policies
+
     key = (policy, order, train_seed)
+    user = {p.name: p for p in list_policies(("user",))}
+    if key not in _CACHE and policy in user:
+        _CACHE[key] = user[policy].load(order, train_seed)
     if key not in _CACHE:
         if check_model(policy, order) is None:
             _CACHE[key] = None
@@ -129,8 +134,10 @@ def add_policy(name: str, order: int, policy, train_seed: int = 0) -> None:
     available to :func:`run_group` as ``Job(name, ..., train_seed=train_seed)``, for
     scripts that score a policy no file describes (``examples/ensemble_teachers.py``).
     In-process only: worker processes do not see it."""
-    if name in CORE_POLICIES or name == TUNED or name in SHIPPED:
-        raise ValueError(f"name: {name!r} is a built-in policy")
+    from lfdo_env.registry import policy_names
+
+    if name in policy_names():
+        raise ValueError(f"name: {name!r} is a policy of the registry (lfdo_env.registry)")
     _CACHE[(name, order, train_seed)] = policy
 
 

@@ -95,8 +95,11 @@ def instantiate(scenario: Scenario, rng: np.random.Generator | None = None) -> I
 
 
 def controller_flags(controller: str) -> tuple:
-    check_choice("controller", controller, CONTROLLERS)
-    return CONTROLLERS[controller]
+    """The kernel flags of a core controller; any other name (a tuned or learned policy of
+    the registry, a typo) is a ConfigError that says what it is."""
+    from ..registry import check_controller
+
+    return CONTROLLERS[check_controller(controller)]
 
 
 class Batch:

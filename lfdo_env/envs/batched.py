@@ -87,6 +87,7 @@ class BatchedEnv:
         self.feats = ft.Features(self.batch, 1.0, pf.obs_scale, pf.w_pos, pf.w_vel, pf.w_u,
                                  pf.shared_reward, pf.divergence_bound, pf.obs_specs)
         self.obs_dim = self.feats.obs_dim
+        self.obs_layout = self.feats.obs_layout
         self.state_dim = self.feats.state_dim()
         self.act_hi = proto._act_hi
         # a scalar until set_residual_scale makes it per environment, (E, 1, 1): the same

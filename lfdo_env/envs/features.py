@@ -34,7 +34,7 @@ from ..core.layout import CFG_AXES, CFG_CTRL, CFG_USE_F0, CFG_USE_U0, CTRL_CONSE
 from ..core.plant import eval_signals
 from ..errors import FLOAT32_SAFE, ConfigError, check_bool, check_nonneg, check_positive
 from .observation import EST_ROWS_1, EST_ROWS_2, SPEC_CFG, SPEC_NAMES, follower_obs_axes, \
-    follower_obs_paper, obs_dim, obs_names, spec_multipliers  # noqa: F401  (re-exported)
+    follower_obs_paper, obs_dim, obs_layout, obs_names, spec_multipliers  # noqa: F401
 from .reward import float32_guard, follower_terms, unstable
 
 MAX_DIVERGENCE_BOUND = 1e15
@@ -193,6 +193,8 @@ class Features:
         E, n, D = batch.E, batch.n, batch.dim
         self.order = batch.order
         self.obs_dim = obs_dim(self.order, D, self.obs_specs)
+        self.obs_layout = obs_layout(self.order, D, self.obs_specs)
+        """The name of this observation layout (:func:`~lfdo_env.envs.observation.obs_layout`)."""
         self._spec_at = obs_dim(self.order, D)  # first spec entry
         self._spec_mult = spec_multipliers(self.obs_scale, batch.dt)
         self.duration = np.broadcast_to(np.asarray(duration, float), (E,)).copy()

@@ -48,6 +48,7 @@ import numpy as np
 from ..core import axes as _axes
 from ..core import layout as lo
 from ..core._jit import jit
+from ..errors import ConfigError
 
 SPEC_NAMES = _axes.SPEC_NAMES
 """The ``obs_specs`` entries (from the axes table, :data:`lfdo_env.core.axes.SPECS`): what
@@ -68,6 +69,28 @@ EST_ROWS_1 = (lo.OUT_UREF, lo.OUT_U0, lo.OUT_F0, lo.OUT_F, lo.OUT_GAIN)
 """Output rows that follow the relative blocks in a first-order observation."""
 EST_ROWS_2 = EST_ROWS_1 + (lo.OUT_V0, lo.OUT_V)
 """The same in second order."""
+
+
+OBS_LAYOUT_VERSION = 1
+"""Version of the observation layout. Bump it (and add its spec list to
+:data:`LAYOUT_SPECS`) whenever the entries change, e.g. when an axis adds a datasheet
+entry: a policy records the layout it was trained on and refuses any other."""
+LAYOUT_SPECS = {1: ("noise_std_position", "noise_std_relative", "noise_std_leader_input",
+                    "delay_s", "packet_loss")}
+"""The ``obs_specs`` entries of each layout version (frozen: a model trained on version 1
+keeps reading these five, whatever the axes table holds today)."""
+
+
+def obs_layout(order: int, dim: int, obs_specs: bool = False,
+               version: int = OBS_LAYOUT_VERSION) -> str:
+    """The name of an observation layout, e.g. ``"lfdo-obs/1 order=2 dim=1 specs=none"``
+    or ``"... specs=noise_std_position,...,packet_loss"``: what a run's config records and
+    what a policy compares with its env's."""
+    if version not in LAYOUT_SPECS:
+        raise ConfigError(f"obs_layout: unknown layout version {version!r}; this lfdo_env "
+                          f"knows {sorted(LAYOUT_SPECS)}")
+    specs = ",".join(LAYOUT_SPECS[version]) if obs_specs else "none"
+    return f"lfdo-obs/{version} order={int(order)} dim={int(dim)} specs={specs}"
 
 
 def obs_dim(order: int, dim: int, obs_specs: bool = False) -> int:

@@ -181,6 +181,9 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         self.scenario = sc
         self.feats = ft.Features(self.batch, sc.duration, obs_scale, w_pos, w_vel, w_u,
                                  shared_reward, self.divergence_bound, obs_specs)
+        self.obs_layout = self.feats.obs_layout
+        """The name of the observation layout (order, dim, spec entries, version): what a
+        policy compares with the layout it was trained on."""
         self.possible_agents = [f"follower_{i + 1}" for i in range(self.n)]
         self.agents = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}

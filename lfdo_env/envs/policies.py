@@ -13,6 +13,7 @@ import numpy as np
 
 from ..core import kernel as kn
 from ..errors import ConfigError
+from ..registry import policy_names
 from . import features as ft
 
 
@@ -107,13 +108,12 @@ def describe_layout(length) -> str:
 
 # -- classical controllers by name -----------------------------------------------------------
 TUNED = "reference-tuned"
-CLASSICAL = ("reference", TUNED, "consensus", "no-u0-observer", "no-f0-observer",
-             "no-fi-observer")
-"""The classical policies :func:`lfdo_env.load_policy` knows, as ``lfdo-eval`` names them:
-the core's controllers (:data:`lfdo_env.CONTROLLERS`: the paper's ``reference``, the
-observer-free ``consensus`` and the ablations ``no-u0-observer``, ``no-f0-observer``,
-``no-fi-observer``) and ``reference-tuned`` (``reference`` at the gains of
-``baselines/models/reference-tuned.json``)."""
+CLASSICAL = tuple(policy_names(("classical", "ablation", "tuned")))
+"""The classical policies :func:`lfdo_env.load_policy` knows (from the policy registry,
+:mod:`lfdo_env.registry`): the core's controllers (:data:`lfdo_env.CONTROLLERS`: the
+paper's ``reference``, the observer-free ``consensus`` and the ablations
+``no-u0-observer``, ``no-f0-observer``, ``no-fi-observer``) and ``reference-tuned``
+(``reference`` at the gains of ``baselines/models/reference-tuned.json``)."""
 TUNED_GAINS = ("k", "l", "tau")
 
 

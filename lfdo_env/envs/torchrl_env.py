@@ -83,6 +83,7 @@ class LeaderFollowerTorchRLEnv(EnvBase):
         self.core = BatchedEnv(scenario, num_envs, family=family, control=control, **env_options)
         c = self.core
         super().__init__(device=device, batch_size=torch.Size([c.E]))
+        self.obs_layout = c.obs_layout  # the observation layout's name
         self.n_agents, self.dim, self.num_envs = c.n, c.dim, c.E
         self.agent_names = list(c.agents)
         self.group_map = {GROUP: list(c.agents)}

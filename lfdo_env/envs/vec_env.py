@@ -169,6 +169,7 @@ class LeaderFollowerVecEnv(VecEnv):
         # The episodes' bookkeeping (family draws, per-env RNGs, set_instance, features) is
         # BatchedEnv's, shared with the TorchRL env; this class only speaks SB3.
         self.core = BatchedEnv(scenario, num_envs, **kwargs)
+        self.obs_layout = self.core.obs_layout  # the observation layout's name
         proto = self.core.prototype
         if proto.render_mode not in (None, "rgb_array"):
             raise ConfigError(f"render_mode: make_vec_env takes None or 'rgb_array', got "

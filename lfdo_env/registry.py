@@ -1,0 +1,156 @@
+"""Every policy lfdo_env knows by name, in one table: the classical controllers, their
+ablations, the tuned controller, the shipped learned policies and the ones a user adds.
+
+:func:`lfdo_env.load_policy`, ``lfdo-eval`` (its default policies and the names it
+accepts) and the environments' ``controller=`` option all read this table::
+
+    >>> import lfdo_env
+    >>> [p.name for p in lfdo_env.list_policies(kinds=("classical",))]
+    ['consensus', 'reference']
+    >>> lfdo_env.get_policy("no-f0-observer").controller
+    'no-f0-observer'
+
+A user-added policy is a loader ``load(order, train_seed) -> policy`` returning an object
+with the interface of :class:`lfdo_env.models.LearnedPolicy` (``policy(obs) -> actions``,
+``env_options``, ``make_env(scenario, **options)``; CONTRIBUTING.md, "Adding a
+policy")::
+
+    >>> entry = lfdo_env.register_policy("mine", lambda order, train_seed: ...,
+    ...                                  summary="my controller")   # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from .errors import ConfigError
+
+KINDS = ("classical", "ablation", "tuned", "learned", "user")
+"""``classical``: a controller of the compiled core at the scenario's gains; ``ablation``:
+the paper's controller with one observer removed; ``tuned``: the paper's controller at
+shipped tuned gains; ``learned``: a network shipped with the package; ``user``: added by
+:func:`register_policy`."""
+
+
+@dataclass(frozen=True)
+class PolicyEntry:
+    """One named policy.
+
+    name : the name every tool takes
+    kind : one of :data:`KINDS`
+    summary : one line for listings and docs
+    controller : the core controller the environment runs for it
+        (:data:`lfdo_env.CONTROLLERS`); learned policies act as residuals on top of it
+    load : for ``user`` policies, ``load(order, train_seed) -> policy``
+    evaluate : among ``lfdo-eval``'s default policies
+    """
+
+    name: str
+    kind: str
+    summary: str
+    controller: str = "reference"
+    load: Callable[[int, Any], Any] | None = None
+    evaluate: bool = True
+
+
+_BUILTIN = (
+    PolicyEntry("consensus", "classical", "classical leader-following consensus, no "
+                "observers (second order reads relative velocities: privileged)", "consensus"),
+    PolicyEntry("no-u0-observer", "ablation", "the paper's controller without the u0 "
+                "observer", "no-u0-observer"),
+    PolicyEntry("no-f0-observer", "ablation", "the paper's controller without the f0 "
+                "observer", "no-f0-observer"),
+    PolicyEntry("no-fi-observer", "ablation", "the paper's controller without the f_i "
+                "observer", "no-fi-observer"),
+    PolicyEntry("reference", "classical", "the paper's observer-based controller at the "
+                "scenario's gains"),
+    PolicyEntry("reference-tuned", "tuned", "the paper's controller at the gains of "
+                "baselines/models/reference-tuned.json (lfdo-sweep --classical)"),
+    PolicyEntry("residual-ppo", "learned", "PPO residual on the paper's controller, trained "
+                "on the train family"),
+    PolicyEntry("residual-ppo-robust", "learned", "PPO residual trained on train + the "
+                "robustness families, with the datasheet entries (obs_specs)"),
+    PolicyEntry("residual-ppo-distilled", "learned", "one residual distilled (DAgger) from "
+                "residual-ppo and residual-ppo-robust per family"),
+)
+_POLICIES: dict = {p.name: p for p in _BUILTIN}
+
+
+def get_policy(name: str) -> PolicyEntry:
+    """The entry of ``name``; a ConfigError listing the names if there is none."""
+    try:
+        return _POLICIES[name]
+    except (KeyError, TypeError):
+        raise ConfigError(f"policy: unknown name {name!r}; expected one of "
+                          f"{list(_POLICIES)} (or a model path where a tool takes one)") from None
+
+
+def list_policies(kinds=None) -> list:
+    """Every entry (of ``kinds``, a tuple of :data:`KINDS`), in registration order."""
+    if kinds is not None:
+        bad = sorted(set(kinds) - set(KINDS))
+        if bad:
+            raise ConfigError(f"kinds: unknown kind {bad[0]!r}; expected among {list(KINDS)}")
+    return [p for p in _POLICIES.values() if kinds is None or p.kind in kinds]
+
+
+def policy_names(kinds=None) -> list:
+    """The names of :func:`list_policies`."""
+    return [p.name for p in list_policies(kinds)]
+
+
+def register_policy(name: str, load: Callable[[int, Any], Any], summary: str = "",
+                    controller: str = "reference", evaluate: bool = False,
+                    replace: bool = False) -> PolicyEntry:
+    """Add a ``user`` policy: ``load(order, train_seed)`` returns the policy object
+    (:class:`lfdo_env.models.LearnedPolicy`'s interface) for a scenario of ``order``. Then
+    :func:`lfdo_env.load_policy` and ``lfdo-eval`` (``--policies NAME``, in this process
+    or with ``--import MODULE`` naming the module that registers it) know it. A built-in
+    name cannot be replaced; a user name only with ``replace=True``."""
+    from .core.system import CONTROLLERS
+
+    if not isinstance(name, str) or not name or name.strip() != name or "/" in name:
+        raise ConfigError(f"name: expected a non-empty name without spaces at the ends or "
+                          f"'/', got {name!r}")
+    if not callable(load):
+        raise ConfigError(f"load: expected a callable load(order, train_seed), got "
+                          f"{type(load).__name__}")
+    if controller not in CONTROLLERS:
+        raise ConfigError(f"controller: unknown {controller!r}; expected one of "
+                          f"{list(CONTROLLERS)}")
+    old = _POLICIES.get(name)
+    if old is not None and (old.kind != "user" or not replace):
+        why = "a built-in policy" if old.kind != "user" else "registered (pass replace=True)"
+        raise ConfigError(f"name: {name!r} is already {why}")
+    entry = PolicyEntry(name, "user", str(summary), controller, load, bool(evaluate))
+    _POLICIES[name] = entry
+    return entry
+
+
+def unregister_policy(name: str) -> None:
+    """Remove a ``user`` policy (built-in ones stay)."""
+    if get_policy(name).kind != "user":
+        raise ConfigError(f"name: {name!r} is a built-in policy")
+    del _POLICIES[name]
+
+
+def check_controller(controller: str) -> str:
+    """``controller`` if the core runs it (an env's ``controller=`` option), else a
+    ConfigError that says what the name is and how to run it."""
+    from .core.system import CONTROLLERS
+
+    if isinstance(controller, str) and controller in CONTROLLERS:
+        return controller
+    entry = _POLICIES.get(controller) if isinstance(controller, str) else None
+    if entry is not None:
+        raise ConfigError(f"controller: {controller!r} is a {entry.kind} policy, not a "
+                          f"controller of the core ({list(CONTROLLERS)}); run it with "
+                          f"lfdo_env.load_policy({controller!r}).make_env(scenario, ...)")
+    from .errors import check_choice
+
+    return check_choice("controller", controller, CONTROLLERS)
+
+
+__all__ = ["KINDS", "PolicyEntry", "get_policy", "list_policies", "policy_names",
+           "register_policy", "unregister_policy", "check_controller"]

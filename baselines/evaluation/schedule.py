@@ -179,8 +179,9 @@ def run_all(jobs: list, workers: int, progress: bool = True, on_row=None,
     ``batch``: run a learned policy's episodes together (:func:`group_jobs`,
     :func:`run_group`); False runs every episode alone (the rows are the same).
     ``side``: ``(func, args)`` run once on the same workers beside the episodes (the
-    Pareto sweep); returns ``(rows, func(*args) or None)``. Numba's compile notice, if
-    any, comes once, before the bar (:func:`warm_up`); the workers print none.
+    Pareto sweep; with ``workers <= 1`` it runs here, before the episodes); returns
+    ``(rows, func(*args) or None)``. Numba's compile notice, if any, comes once, before
+    the bar (:func:`warm_up`); the workers print none.
     """
     try:
         from tqdm import tqdm
@@ -190,6 +191,9 @@ def run_all(jobs: list, workers: int, progress: bool = True, on_row=None,
     rows: list = [None] * len(jobs)
     groups = group_jobs(jobs) if batch else [(j,) for j in jobs]
     warm_up(jobs)
+    serial = ray_address is None and workers <= 1
+    # in this process, the side task runs first: its compile notices too precede the bar
+    extra = side[0](*side[1]) if serial and side else None
     bar = tqdm(total=len(jobs), desc="episodes" + (" (ray)" if ray_address else ""),
                ) if progress and tqdm is not None else None
 
@@ -202,8 +206,8 @@ def run_all(jobs: list, workers: int, progress: bool = True, on_row=None,
             bar.update(len(rows_of_group))
 
     try:
-        extra = _dispatch(groups, workers, take, ray_address, side)
+        got = _dispatch(groups, workers, take, ray_address, None if serial else side)
     finally:
         if bar is not None:
             bar.close()
-    return rows, extra
+    return rows, extra if serial else got

@@ -175,7 +175,9 @@ def test_obs_specs_run_trains_loads_and_evaluates_with_its_longer_observation(tm
     assert res.returncode == 0, res.stderr[-2000:]
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["env_kwargs"]["obs_specs"] is True and cfg["obs_dim"] == obs_dim(2, 1) + 5
+    assert cfg["obs_layout"] == L.make_env("paper", obs_specs=True).obs_layout  # recorded
     policy = L.load_policy(out)
+    assert policy.obs_layout == cfg["obs_layout"]
     env = policy.make_env("paper", noise_std=3.0, duration=0.5)
     obs, _ = env.reset(seed=0)
     assert obs["follower_1"].shape == (policy.obs_dim,)

@@ -64,7 +64,7 @@ from .output import (RowWriter, _load_curves, clear_outputs, print_table, read_r
                      write_outputs)
 from .pareto import pareto_sweep
 from .policies import check_model, train_seeds, tuned_gains, tuned_path
-from .schedule import import_ray, run_all
+from .schedule import IMPORTS_ENV, import_ray, import_user_modules, run_all
 from .stats import summarise
 
 
@@ -73,6 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lfdo-eval", description=__doc__.split("\n\n")[0])
     p.add_argument("--policies", nargs="+", default=list(DEFAULT_POLICIES),
                    help="policy names (default: all of " + " ".join(DEFAULT_POLICIES) + ")")
+    p.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
+                   help="import MODULE first (repeatable), e.g. one that registers user "
+                        "policies with lfdo_env.register_policy, so that --policies can "
+                        "name them; the workers import it too (default: none)")
     p.add_argument("--model", action="append", default=[],
                    help="path of an SB3 model.zip trained by lfdo-train (repeatable; "
                         "default: none)")
@@ -157,6 +161,16 @@ def validate(args) -> list:
     for s in args.scenarios:
         if s not in known:
             raise ConfigError(f"scenarios: unknown scenario {s!r}; expected some of {sorted(known)}")
+    for m in args.imports:
+        try:
+            import_user_modules([m])
+        except Exception as exc:
+            raise ConfigError(f"import: cannot import {m!r} ({type(exc).__name__}: {exc})") \
+                from None
+    if args.imports:
+        import os
+
+        os.environ[IMPORTS_ENV] = ",".join(args.imports)
     policies = list(dict.fromkeys(args.policies + args.model))
     known = policy_names()  # the policy registry (lfdo_env.registry), user additions too
     for p in policies:

@@ -137,7 +137,8 @@ def add_policy(name: str, order: int, policy, train_seed: int = 0) -> None:
     from lfdo_env.registry import policy_names
 
     if name in policy_names():
-        raise ValueError(f"name: {name!r} is a policy of the registry (lfdo_env.registry)")
+        raise ValueError(f"name: {name!r} is a built-in policy (or registered: "
+                         "lfdo_env.registry)")
     _CACHE[(name, order, train_seed)] = policy
 
 

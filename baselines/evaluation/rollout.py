@@ -34,11 +34,28 @@ def prepare(job: Job) -> tuple:
             return row, None, None
         env_kw = policy.env_options
     controller = job.policy if job.policy in CORE_POLICIES else "reference"
+    env_kw = dict(env_kw)
+    controller = env_kw.pop("controller", controller)  # a user policy's, from its options
     env = make_eval_env(job.scenario, controller=controller, **env_kw, **dict(job.overrides))
-    if policy is not None and policy.obs_dim != env.observation_space(env.possible_agents[0]).shape[0]:
-        row["status"] = "observation shape mismatch (model trained for another order/dim)"
+    if policy is not None and not _fits(policy, env):
+        row["status"] = "observation layout mismatch (model trained for another order/dim/specs)"
         return row, None, None
     return row, policy, env
+
+
+def _fits(policy, env) -> bool:
+    """Whether ``policy`` reads ``env``'s observations: its layout check where it has one
+    (a learned policy), else its observation length (None: any)."""
+    from lfdo_env.errors import ConfigError
+
+    if hasattr(policy, "check_env"):
+        try:
+            policy.check_env(env)
+        except ConfigError:
+            return False
+        return True
+    od = getattr(policy, "obs_dim", None)
+    return od is None or od == env.observation_space(env.possible_agents[0]).shape[0]
 
 
 def episode(job: Job):

@@ -31,6 +31,24 @@ def _init_worker(quiet: bool = False):
         torch.set_num_threads(1)
     except ImportError:
         pass
+    import_user_modules()
+
+
+IMPORTS_ENV = "LFDO_EVAL_IMPORT"
+"""Modules that register user policies (``lfdo-eval --import``), comma-separated, for the
+workers (which inherit the environment) to import at start."""
+
+
+def import_user_modules(modules=None) -> None:
+    """Import the modules that register user policies (:func:`lfdo_env.register_policy`):
+    ``modules``, else those of :data:`IMPORTS_ENV`."""
+    import importlib
+    import os
+
+    if modules is None:
+        modules = [m for m in os.environ.get(IMPORTS_ENV, "").split(",") if m]
+    for m in modules:
+        importlib.import_module(m)
 
 
 def _env_options(job) -> dict:
@@ -51,6 +69,10 @@ def _env_options(job) -> dict:
     cached = _CACHE.get((job.policy, order, job.train_seed))
     if cached is not None:
         return dict(cached.env_options)
+    from lfdo_env.registry import policy_names
+
+    if job.policy in policy_names(("user",)):  # its loader may need torch: warm nothing
+        return {}
     config = check_model(job.policy, order) or {"env_kwargs": {}}
     return {k: v for k, v in config["env_kwargs"].items() if k not in SCENARIO_KEYS}
 

@@ -1,0 +1,195 @@
+"""The policy registry (lfdo_env.registry) and the versioned observation layout: one table
+that load_policy, lfdo-eval and the envs' controller= read; a policy refuses an env whose
+observations are laid out differently from those it was trained on."""
+
+from __future__ import annotations
+
+import csv
+import json
+import textwrap
+
+import numpy as np
+import pytest
+
+import lfdo_env as L
+from lfdo_env.core.system import CONTROLLERS
+from lfdo_env.envs import observation as ob
+from lfdo_env.errors import ConfigError
+from lfdo_env.registry import KINDS, get_policy, list_policies, policy_names, register_policy, \
+    unregister_policy
+
+QUICK = ["--no-progress", "--no-figure", "--no-pareto"]
+
+
+# -- the table and what reads it -----------------------------------------------------------
+def test_every_core_controller_is_a_registry_entry_and_the_lists_are_derived():
+    from lfdo_env.baselines.evaluation import jobs
+    from lfdo_env.envs.policies import CLASSICAL
+    from lfdo_env.models import SHIPPED
+
+    core = {p.name: p for p in list_policies(("classical", "ablation"))}
+    assert set(core) == set(CONTROLLERS)
+    assert all(p.controller == name for name, p in core.items())
+    assert set(CLASSICAL) == set(policy_names(("classical", "ablation", "tuned")))
+    assert list(SHIPPED) == policy_names(("learned",))
+    assert set(jobs.CORE_POLICIES) == set(CONTROLLERS)
+    assert list(jobs.DEFAULT_POLICIES) == [p.name for p in list_policies() if p.evaluate]
+    assert {p.kind for p in list_policies()} <= set(KINDS)
+    assert policy_names() == L.policy_names() and L.get_policy("reference").kind == "classical"
+
+
+def test_unknown_names_and_kinds_are_config_errors_listing_the_names():
+    with pytest.raises(ConfigError, match=r"^policy: unknown name 'nope'; expected one of \["):
+        get_policy("nope")
+    with pytest.raises(ConfigError, match=r"^kinds: unknown kind 'robot'"):
+        list_policies(("robot",))
+    with pytest.raises(ConfigError, match=r"'nope' is not a policy name; expected one of "
+                                          r"\['consensus'.*'residual-ppo-distilled'\]"):
+        L.load_policy("nope")  # an unknown name that is no path either
+
+
+def test_the_envs_controller_option_says_what_a_policy_name_is():
+    with pytest.raises(ConfigError, match=r"^controller: 'reference-tuned' is a tuned policy.*"
+                                          r"load_policy\('reference-tuned'\)\.make_env"):
+        L.make_env("paper", controller="reference-tuned")
+    with pytest.raises(ConfigError, match=r"^controller: 'residual-ppo' is a learned policy"):
+        L.make_env("paper", controller="residual-ppo")
+    with pytest.raises(ConfigError, match=r"^controller: unknown value 'pid'"):
+        L.make_env("paper", controller="pid")
+
+
+# -- user-added policies -------------------------------------------------------------------
+class Gain:
+    """A user policy: a proportional correction on top of the paper's controller."""
+
+    env_options = {"control": "residual"}
+    obs_dim = None
+
+    def __init__(self, order):
+        self.order = order
+
+    def make_env(self, scenario="paper", **options):
+        return L.make_env(scenario, **{**self.env_options, **options})
+
+    def __call__(self, obs):
+        obs = np.asarray(obs)
+        return np.clip(-0.5 * obs[..., 1:2], -1, 1).astype(np.float32)  # -k (x_i - x_j) nbrs
+
+
+@pytest.fixture
+def gain_policy():
+    register_policy("gain", lambda order, train_seed: Gain(order), summary="a P residual")
+    yield "gain"
+    unregister_policy("gain")
+
+
+def test_a_registered_policy_loads_by_name_and_runs_in_lfdo_eval(gain_policy, tmp_path):
+    from lfdo_env.baselines import evaluate as ev
+
+    pol = L.load_policy(gain_policy, order=2)
+    assert isinstance(pol, Gain) and get_policy(gain_policy).kind == "user"
+    out = tmp_path / "res"
+    ev.evaluate(["--policies", gain_policy, "reference", "--scenarios", "paper",
+                 "--workers", "1", "--out", str(out)] + QUICK)
+    rows = {r["policy"]: r for r in csv.DictReader(open(out / "results.csv", newline=""))}
+    assert rows[gain_policy]["status"] == "ok"
+    # the residual acts: a different error from the paper controller's on the same episode
+    assert float(rows[gain_policy]["rms_error"]) != float(rows["reference"]["rms_error"])
+
+
+def test_registration_refuses_bad_input(gain_policy):
+    with pytest.raises(ConfigError, match=r"^name: 'reference' is already a built-in"):
+        register_policy("reference", lambda o, s: None)
+    with pytest.raises(ConfigError, match=r"^name: 'gain' is already registered"):
+        register_policy("gain", lambda o, s: None)
+    register_policy("gain", lambda o, s: Gain(o), replace=True)
+    with pytest.raises(ConfigError, match=r"^load: expected a callable"):
+        register_policy("other", 3)
+    with pytest.raises(ConfigError, match=r"^name: expected a non-empty name"):
+        register_policy(" x", lambda o, s: None)
+    with pytest.raises(ConfigError, match=r"^controller: unknown 'pid'"):
+        register_policy("other", lambda o, s: None, controller="pid")
+    with pytest.raises(ConfigError, match=r"^name: 'reference' is a built-in policy"):
+        unregister_policy("reference")
+
+
+def test_lfdo_eval_import_registers_a_users_module_in_every_worker(tmp_path, monkeypatch,
+                                                                 capsys):
+    """--import MODULE: the module that registers a policy is imported by lfdo-eval and by
+    its worker processes (spawned: they see nothing of the parent's registrations)."""
+    from lfdo_env.baselines import evaluate as ev
+    from lfdo_env.baselines.evaluation import schedule
+
+    (tmp_path / "my_policies.py").write_text(textwrap.dedent("""
+        import numpy as np
+        import lfdo_env as L
+
+        class Zero:
+            env_options = {"control": "residual"}
+            obs_dim = None
+            def __call__(self, obs):
+                return np.zeros(np.asarray(obs).shape[:-1] + (1,), np.float32)
+
+        L.register_policy("zero-residual", lambda order, train_seed: Zero(), replace=True)
+    """))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    monkeypatch.delenv(schedule.IMPORTS_ENV, raising=False)
+    out = tmp_path / "res"
+    try:
+        ev.evaluate(["--import", "my_policies", "--policies", "zero-residual", "reference",
+                     "--scenarios", "heldout", "--n-seeds", "2", "--workers", "2",
+                     "--out", str(out)] + QUICK)
+    finally:
+        if "zero-residual" in policy_names():
+            unregister_policy("zero-residual")
+    rows = list(csv.DictReader(open(out / "results.csv", newline="")))
+    mine = {r["seed"]: r for r in rows if r["policy"] == "zero-residual"}
+    ref = {r["seed"]: r for r in rows if r["policy"] == "reference"}
+    assert len(mine) == 2 and all(r["status"] == "ok" for r in mine.values())
+    for seed, r in mine.items():  # a zero residual is the paper's controller, bitwise
+        assert r["rms_error"] == ref[seed]["rms_error"]
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        ev.evaluate(["--import", "no_such_module_here", "--out", str(tmp_path / "x")] + QUICK)
+    assert exit_.value.code == 2
+    assert "import: cannot import 'no_such_module_here'" in capsys.readouterr().err
+
+
+# -- the observation layout ------------------------------------------------------------------
+def test_the_layout_names_order_dim_and_specs_and_todays_specs_are_a_known_version():
+    assert ob.SPEC_NAMES == ob.LAYOUT_SPECS[ob.OBS_LAYOUT_VERSION], (
+        "the obs_specs entries changed: bump OBS_LAYOUT_VERSION and add the new list to "
+        "LAYOUT_SPECS (CONTRIBUTING.md, 'Adding a robustness axis')")
+    assert ob.obs_layout(2, 1) == "lfdo-obs/1 order=2 dim=1 specs=none"
+    assert ob.obs_layout(1, 3, True).endswith("specs=" + ",".join(ob.SPEC_NAMES))
+    for kw in ({}, {"obs_specs": True}, {"scenario": "paper-first-order", "dim": 2}):
+        sc = kw.pop("scenario", "paper")
+        env = L.make_env(sc, **kw)
+        assert env.obs_layout == ob.obs_layout(env.order, env.dim, kw.get("obs_specs", False))
+    with pytest.raises(ConfigError, match=r"^obs_layout: unknown layout version 99"):
+        ob.obs_layout(2, 1, version=99)
+
+
+def test_a_policy_refuses_an_env_of_another_layout_naming_both():
+    robust = L.load_policy("residual-ppo-robust", order=2)
+    plain = L.make_env("paper")
+    want = robust.obs_layout
+    assert want == ob.obs_layout(2, 1, True)  # legacy config: layout version 1
+    with pytest.raises(ConfigError) as err:
+        L.load_policy("residual-ppo-robust", order=2, env=plain)
+    msg = str(err.value)
+    assert msg.startswith("env: produces observation layout") and want in msg
+    assert plain.obs_layout in msg and "policy.make_env(scenario" in msg
+    env = robust.make_env("paper", duration=0.5)
+    assert robust.check_env(env) is env and env.obs_layout == want
+    L.load_policy("residual-ppo", order=2, env=L.make_env("paper"))  # its own layout: fine
+
+
+def test_a_config_whose_recorded_layout_this_version_does_not_build_is_refused(tmp_path):
+    from lfdo_env.models import check_config, config_path, resolve_model
+
+    cfg = json.loads(config_path(resolve_model("residual-ppo", 2)).read_text())
+    check_config({**cfg, "obs_layout": ob.obs_layout(2, 1)})
+    with pytest.raises(ConfigError, match=r"^config: obs_layout: 'lfdo-obs/0 order=2"):
+        check_config({**cfg, "obs_layout": "lfdo-obs/0 order=2 dim=1 specs=none"})

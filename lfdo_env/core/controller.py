@@ -7,7 +7,7 @@ from __future__ import annotations
 from ._jit import jit
 from .layout import CFG_CTRL, CFG_L, CFG_USE_F, CFG_USE_F0, CFG_USE_U0, CTRL_CONSENSUS, NZ_X, \
     NZ_X0, OUT_F, OUT_F0, OUT_GAIN, OUT_U, OUT_U0, OUT_UREF, OUT_V, OUT_V0, offsets
-from .observers import leader_estimates, own_estimates
+from .observers import estimates
 
 
 @jit(inline="always")
@@ -58,8 +58,8 @@ def make_write_outputs(axes: bool):
                 out[OUT_UREF, i, a] = uref[i, a]
                 out[OUT_U0, i, a] = g_u * y[ou + p]
                 out[OUT_GAIN, i, a] = y[od + p] if g_u != 0.0 else 0.0
-                f0h, v0h = leader_estimates(order, y, p, ofs, ev.b[i], x0)
-                fh, vh = own_estimates(order, y, p, ofs, l, xi)
+                f0h, v0h = estimates(order, y, p, (ofs[4], ofs[5]), ev.b[i], x0)
+                fh, vh = estimates(order, y, p, (ofs[6], ofs[7]), l, xi)
                 out[OUT_F0, i, a] = g_f0 * f0h
                 out[OUT_F, i, a] = g_f * fh
                 out[OUT_V0, i, a] = v0h if obs else 0.0

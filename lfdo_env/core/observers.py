@@ -34,24 +34,17 @@ def sgn(v):
 
 
 @jit(inline="always")
-def leader_estimates(order, y, p, ofs, b_i, x0_m):
-    """``(hat f0_i, hat v0_i)`` at flat index ``p`` (``hat v0_i = 0`` in first order);
-    ``ofs`` is :func:`lfdo_env.core.layout.offsets`."""
-    ozv0, ozf0 = ofs[4], ofs[5]
+def estimates(order, y, p, oz, gain, x_m):
+    """``(hat f, hat v)`` of one observer pair at flat index ``p``: the leader's (``oz =
+    (z_{v0} start, z_{f0} start)``, ``gain = b_i``, ``x_m`` the measured x_0) or follower
+    i's own (``oz = (z_v, z_f)`` starts, ``gain = l``, ``x_m`` the measured x_i); both
+    have one shape (module docstring). ``hat v = 0`` in first order."""
+    oz_v, oz_f = oz
     if order == 1:
-        return y[ozf0 + p] + b_i * x0_m, 0.0  # (f0-estimation-first)
-    v0h = y[ozv0 + p] + b_i * x0_m  # (v0-estimation)
-    return y[ozf0 + p] + v0h, v0h  # (f0-estimation-2nd-order)
-
-
-@jit(inline="always")
-def own_estimates(order, y, p, ofs, l, xi_m):
-    """``(hat f_i, hat v_i)`` at flat index ``p`` (``hat v_i = 0`` in first order)."""
-    ozv, ozf = ofs[6], ofs[7]
-    if order == 1:
-        return y[ozf + p] + l * xi_m, 0.0  # (fi-estimation-first)
-    vh = y[ozv + p] + l * xi_m  # (vi-estimation)
-    return y[ozf + p] + vh, vh  # (fi-estimation-2nd-order)
+        # (f0-estimation-first) / (fi-estimation-first)
+        return y[oz_f + p] + gain * x_m, 0.0
+    v = y[oz_v + p] + gain * x_m  # (v0-estimation) / (vi-estimation)
+    return y[oz_f + p] + v, v  # (f0-estimation-2nd-order) / (fi-estimation-2nd-order)
 
 
 @jit(inline="always")
@@ -108,6 +101,18 @@ def _row(i, nbr_idx, nbr_w, b, u0v, x):
 
 
 @jit(inline="always")
+def _degree(i, nbr_w, b):
+    """``s_i = b_i + sum_j a_ij``."""
+    s = b[i]
+    for q in range(nbr_w.shape[1]):
+        w = nbr_w[i, q]
+        if w == 0.0:
+            break
+        s += w
+    return s
+
+
+@jit(inline="always")
 def _soft(r, s, h, d):
     """The exact r^+ of ``(1 + h s) r^+ + h s d Sgn(r^+) = r``: a soft threshold."""
     mag = abs(r) - s * h * d
@@ -123,12 +128,7 @@ def _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec):
     for i in range(n):
         for j in range(n):
             mat[i, j] = 0.0
-        s = b[i]
-        for q in range(K):
-            w = nbr_w[i, q]
-            if w == 0.0:
-                break
-            s += w
+        s = _degree(i, nbr_w, b)
         sliding = active[i] != 0.0
         mat[i, i] = s if sliding else 1.0 + h * s
         if sliding:
@@ -261,13 +261,12 @@ def decoupled_step(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, rx_a, cur, r_plus):
     ``r_i^+ = soft(s_i uh_i - c_i, h s_i d_i) / (1 + h s_i)``, ``uh_i^+ = (r_i^+ + c_i) /
     s_i``."""
     for i in range(n):
-        s = b[i]
+        s = _degree(i, nbr_w, b)
         c = b[i] * u0v[i]
-        for q in range(nbr_idx.shape[1]):
+        for q in range(nbr_idx.shape[1]):  # the held values, by neighbour slot
             w = nbr_w[i, q]
             if w == 0.0:
                 break
-            s += w
             c += w * rx_a[i, q]
         rp = _soft(s * uh[i] - c, s, h, dd[i])
         cur[i] = (rp + c) / s

@@ -7,7 +7,7 @@ from ._jit import jit
 from .controller import reference_input
 from .layout import CFG_ALPHA, CFG_CTRL, CFG_DEAD, CFG_K, CFG_L, CFG_LEAK, CFG_USE_F, \
     CFG_USE_F0, CFG_USE_U0, CTRL_CONSENSUS, NZ_REL0, NZ_RELN, NZ_U0, NZ_X, NZ_X0, offsets
-from .observers import gain_rate, leader_estimates, own_estimates, sgn, smooth_observer_rates
+from .observers import estimates, gain_rate, sgn, smooth_observer_rates
 from .plant import follower_rates, leader_rates
 
 
@@ -121,14 +121,14 @@ def make_rhs(axes: bool):
                     xi_m = xi + ev.nz[i, NZ_X, a]
                     x0_m = x0 + ev.nz[i, NZ_X0, a]
                     u0_m = u0 + ev.nz[i, NZ_U0, a]
-                f0h_i, v0h_i = leader_estimates(order, y, p, ofs, bi, x0_m)
+                f0h_i, v0h_i = estimates(order, y, p, (ofs[4], ofs[5]), bi, x0_m)
                 q_i = f0h_i if order == 1 else v0h_i
                 m = (x0, x0_m, u0_m, q_i)
                 if axes:
                     ex, r, cons, rel_v = local_sums_axes(ev, y, i, a, ofs, m)
                 else:
                     ex, r, cons, rel_v = local_sums_paper(ev, y, i, a, ofs, m)
-                fh_i, vh_i = own_estimates(order, y, p, ofs, l, xi_m)
+                fh_i, vh_i = estimates(order, y, p, (ofs[6], ofs[7]), l, xi_m)
                 used = (g_u * y[ou + p], g_f0 * f0h_i, g_f * fh_i)
                 ur = reference_input(order, consensus, k, ex, rel_v, used, vh_i, v0h_i)
                 ui = alpha * ur + ev.offset[i, a]

@@ -250,7 +250,6 @@ def distill(argv=None) -> Path:
 
     from lfdo_env import make_vec_env
     from lfdo_env.envs.features import obs_dim
-    from lfdo_env.models import atomic_write_text, save_sb3
 
     random.seed(args.seed)
     np.random.seed(args.seed)
@@ -291,20 +290,10 @@ def distill(argv=None) -> Path:
     for rnd in range(args.rounds):
         fit = {}
         for j, fam in enumerate(fams):
-            vec, teacher = vecs[fam], teachers[fam]
+            vec = vecs[fam]
             vec.seed(_seed_base(args.seed, rnd, j, len(fams), vec.num_envs))
-            obs = vec.reset()
-            fx, fy = [], []
-            for _ in range(steps[fam]):
-                y = label(teacher, obs)
-                x = student.normalize(obs)
-                fx.append(x)
-                fy.append(y)
-                act = y if rnd == 0 else student_mean(x).numpy()
-                obs = vec.step(np.clip(act, -1.0, 1.0))[0]
-                if bar is not None:
-                    bar.update(1)
-            fx, fy = np.concatenate(fx), np.concatenate(fy)
+            fx, fy = _rollout(vec, steps[fam], lambda obs: label(teachers[fam], obs), student,
+                              None if rnd == 0 else student_mean, bar)
             # the student's error on data it has not trained on yet: its own fresh rollout
             pred = np.clip(student_mean(fx).numpy(), -1.0, 1.0)  # the action the env applies
             fit[fam] = (float(np.mean((pred - fy) ** 2)), float(np.var(fy)))
@@ -312,20 +301,11 @@ def distill(argv=None) -> Path:
             ys.append(fy)
         X, Y = torch.as_tensor(np.concatenate(xs)), torch.as_tensor(np.concatenate(ys))
         epochs = args.epochs if rnd < args.rounds - 1 else args.epochs + args.final_epochs
-        policy.set_training_mode(True)
-        for _ in range(epochs):
-            perm = torch.randperm(len(X))
-            for k in range(0, len(perm), args.batch_size):
-                idx = perm[k:k + args.batch_size]
-                loss = _loss(student_mean(X[idx], grad=True), Y[idx])
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-        policy.set_training_mode(False)
+        _fit(policy, opt, X, Y, epochs, args.batch_size, student_mean)
         train_mse = float(((np.clip(student_mean(X).numpy(), -1, 1) - Y.numpy()) ** 2).mean())
         for fam, (mse, var) in fit.items():
             curve.append((rnd, fam, len(X), mse, var, train_mse, time.perf_counter() - t0))
-        _save(out, model, student, args, teachers, curve, fams, save_sb3, atomic_write_text)
+        _save(out, model, student, args, teachers, curve, fams)
         if bar is not None:
             bar.set_postfix(round=rnd, mse=f"{train_mse:.2e}")
     if bar is not None:
@@ -338,7 +318,45 @@ def distill(argv=None) -> Path:
     return out / "model.zip"
 
 
-def _save(out, model, student, args, teachers, curve, fams, save_sb3, atomic_write_text):
+def _rollout(vec, n_steps: int, label, student, student_mean, bar) -> tuple:
+    """One family's labelled rollout: ``(x, y)``, the student's normalised observations
+    and the teacher's actions on them, over ``n_steps`` steps of ``vec``. The env is
+    driven by the teacher's actions (``student_mean`` None: round 0) or the student's
+    (DAgger)."""
+    obs = vec.reset()
+    fx, fy = [], []
+    for _ in range(n_steps):
+        y = label(obs)
+        x = student.normalize(obs)
+        fx.append(x)
+        fy.append(y)
+        act = y if student_mean is None else student_mean(x).numpy()
+        obs = vec.step(np.clip(act, -1.0, 1.0))[0]
+        if bar is not None:
+            bar.update(1)
+    return np.concatenate(fx), np.concatenate(fy)
+
+
+def _fit(policy, opt, X, Y, epochs: int, batch_size: int, student_mean) -> None:
+    """``epochs`` passes of minibatch regression of the student's mean on the labels."""
+    import torch
+
+    policy.set_training_mode(True)
+    for _ in range(epochs):
+        perm = torch.randperm(len(X))
+        for k in range(0, len(perm), batch_size):
+            idx = perm[k:k + batch_size]
+            loss = _loss(student_mean(X[idx], grad=True), Y[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    policy.set_training_mode(False)
+
+
+def _save(out, model, student, args, teachers, curve, fams):
+    """The run's files after a round, each written atomically: curve, config, model."""
+    from lfdo_env.models import atomic_write_text, save_sb3
+
     last = {fam: {"fresh_mse": mse, "label_var": var}
             for rnd, fam, _, mse, var, _, _ in curve if rnd == curve[-1][0]}
     config = dict(student.config)

@@ -532,6 +532,67 @@ def classical_trials(order: int, grid: dict, n_seeds: int, stage: str) -> list:
     return out
 
 
+def _tune_order(args, order: int, n: int) -> tuple:
+    """``(rows, entry)``: every trial of ``order``'s coarse and fine grids, and the gains
+    selected under the effort budget (written to ``classical-order<k>.json`` too)."""
+    paper = evaluate_gains(order, n_seeds=n, **PAPER_GAINS)
+    if paper["diverged"]:
+        raise RuntimeError(f"order {order}: the paper gains diverge on the validation seeds")
+    budget = args.effort_budget * paper["effort"]
+    rows = []
+    best = last = None
+    for stage in ("coarse",) + tuple(f"fine{j}" for j in range(1, args.fine_rounds + 1)):
+        if stage == "coarse":
+            grid = args.coarse_grid or COARSE
+        else:
+            if best is None or (stage != "fine1" and best is last):
+                break  # nothing feasible, or the last refinement kept its centre
+            last = best
+            grid = fine_grid(best)
+        trials = classical_trials(order, grid, n, stage)
+        seen = {r["name"] for r in rows}
+        trials = [t for t in trials if t["name"] not in seen]
+        print(f"lfdo-sweep: order {order}, {stage} grid: {len(trials)} trials")
+        out = run_tune(f"classical-order{order}-{stage}", classical_trial, trials, args,
+                       metric="rms", mode="min", columns=CLASSICAL_COLUMNS, stage=stage)
+        for p, res, st in out:
+            r = {**p, "rms": float(res.get("rms", math.inf)),
+                 "effort": float(res.get("effort", math.inf)),
+                 "diverged": int(res.get("diverged", -1)), "status": st, "stage": stage}
+            rows.append(r)
+        missing = [r["name"] for r in rows if r["status"] != "completed"]
+        if missing:
+            raise Interrupted(f"order {order}, {stage} grid: {len(missing)} trials did not "
+                              f"finish (e.g. {missing[0]}); run the same command with "
+                              "--resume to finish them")
+        best, _ = select(rows, paper["effort"], args.effort_budget)
+    best, free = select(rows, paper["effort"], args.effort_budget)
+    if best is None:
+        raise RuntimeError(f"order {order}: no feasible gains in the grid")
+    for r in rows:
+        r["effort_ratio"] = r["effort"] / paper["effort"]
+        r["feasible"] = r["diverged"] == 0 and r["effort"] <= budget
+    entry = {"k": best["k"], "l": best["l"], "tau": best["tau"], "rms": best["rms"],
+             "effort": best["effort"], "paper_rms": paper["rms"],
+             "paper_effort": paper["effort"]}
+    report = {"order": order, "selected": entry,
+              "unconstrained": {g: free[g] for g in ("k", "l", "tau", "rms", "effort")},
+              "unconstrained_effort_ratio": free["effort"] / paper["effort"],
+              "selected_effort_ratio": best["effort"] / paper["effort"],
+              "trials": len(rows), "feasible_trials": sum(r["feasible"] for r in rows)}
+    from lfdo_env.models import atomic_write_text
+
+    atomic_write_text(Path(args.out) / f"classical-order{order}.json",
+                      json.dumps(report, indent=2))
+    print(f"order {order}: paper gains rms={paper['rms']:.4g} effort={paper['effort']:.6g}; "
+          f"selected k={best['k']:.4g} l={best['l']:.4g} tau={best['tau']:.4g} "
+          f"rms={best['rms']:.4g} (x{best['rms'] / paper['rms']:.3f}) effort "
+          f"x{best['effort'] / paper['effort']:.3f}; unconstrained optimum k={free['k']:.4g} "
+          f"l={free['l']:.4g} tau={free['tau']:.4g} rms={free['rms']:.4g} effort "
+          f"x{free['effort'] / paper['effort']:.3f}")
+    return rows, entry
+
+
 def sweep_classical(args, argv_text: str) -> dict:
     """Tune k, l, tau for each ``--order``; write the JSON; return its ``orders`` entries."""
     from lfdo_env.envs.families import VALIDATION_SEEDS
@@ -540,63 +601,9 @@ def sweep_classical(args, argv_text: str) -> dict:
     orders = {}
     all_rows = []
     for order in args.order:
-        paper = evaluate_gains(order, n_seeds=n, **PAPER_GAINS)
-        if paper["diverged"]:
-            raise RuntimeError(f"order {order}: the paper gains diverge on the validation seeds")
-        budget = args.effort_budget * paper["effort"]
-        rows = []
-        best = last = None
-        for stage in ("coarse",) + tuple(f"fine{j}" for j in range(1, args.fine_rounds + 1)):
-            if stage == "coarse":
-                grid = args.coarse_grid or COARSE
-            else:
-                if best is None or (stage != "fine1" and best is last):
-                    break  # nothing feasible, or the last refinement kept its centre
-                last = best
-                grid = fine_grid(best)
-            trials = classical_trials(order, grid, n, stage)
-            seen = {r["name"] for r in rows}
-            trials = [t for t in trials if t["name"] not in seen]
-            print(f"lfdo-sweep: order {order}, {stage} grid: {len(trials)} trials")
-            out = run_tune(f"classical-order{order}-{stage}", classical_trial, trials, args,
-                           metric="rms", mode="min", columns=CLASSICAL_COLUMNS, stage=stage)
-            for p, res, st in out:
-                r = {**p, "rms": float(res.get("rms", math.inf)),
-                     "effort": float(res.get("effort", math.inf)),
-                     "diverged": int(res.get("diverged", -1)), "status": st, "stage": stage}
-                rows.append(r)
-            missing = [r["name"] for r in rows if r["status"] != "completed"]
-            if missing:
-                raise Interrupted(f"order {order}, {stage} grid: {len(missing)} trials did not "
-                                  f"finish (e.g. {missing[0]}); run the same command with "
-                                  "--resume to finish them")
-            best, _ = select(rows, paper["effort"], args.effort_budget)
-        best, free = select(rows, paper["effort"], args.effort_budget)
-        if best is None:
-            raise RuntimeError(f"order {order}: no feasible gains in the grid")
-        for r in rows:
-            r["effort_ratio"] = r["effort"] / paper["effort"]
-            r["feasible"] = r["diverged"] == 0 and r["effort"] <= budget
+        rows, entry = _tune_order(args, order, n)
         all_rows += rows
-        entry = {"k": best["k"], "l": best["l"], "tau": best["tau"], "rms": best["rms"],
-                 "effort": best["effort"], "paper_rms": paper["rms"],
-                 "paper_effort": paper["effort"]}
         orders[str(order)] = entry
-        report = {"order": order, "selected": entry,
-                  "unconstrained": {g: free[g] for g in ("k", "l", "tau", "rms", "effort")},
-                  "unconstrained_effort_ratio": free["effort"] / paper["effort"],
-                  "selected_effort_ratio": best["effort"] / paper["effort"],
-                  "trials": len(rows), "feasible_trials": sum(r["feasible"] for r in rows)}
-        from lfdo_env.models import atomic_write_text
-
-        atomic_write_text(Path(args.out) / f"classical-order{order}.json",
-                          json.dumps(report, indent=2))
-        print(f"order {order}: paper gains rms={paper['rms']:.4g} effort={paper['effort']:.6g}; "
-              f"selected k={best['k']:.4g} l={best['l']:.4g} tau={best['tau']:.4g} "
-              f"rms={best['rms']:.4g} (x{best['rms'] / paper['rms']:.3f}) effort "
-              f"x{best['effort'] / paper['effort']:.3f}; unconstrained optimum k={free['k']:.4g} "
-              f"l={free['l']:.4g} tau={free['tau']:.4g} rms={free['rms']:.4g} effort "
-              f"x{free['effort'] / paper['effort']:.3f}")
     csv_rows = [{**trial_row(r, r, r["status"], r["stage"]),
                  "effort_ratio": f"{r['effort_ratio']:.6g}", "feasible": r["feasible"]}
                 for r in all_rows]

@@ -409,38 +409,39 @@ def reference_normalized(env, vec):
     return ReferenceNormalizedReward(env)
 
 
-def train(argv=None, callbacks=()) -> Path:
-    """Train with command-line style ``argv``; returns the path of the saved model.
-
-    ``callbacks``: extra SB3 callbacks run after the run's own (``lfdo-sweep`` reports the
-    training curve to Ray Tune through one)."""
-    args = parse_args(argv)
-    resumed = check_args(args)
+def _seed(args) -> None:
+    """Seed Python, NumPy and torch from ``args.seed``; torch's threads from ``--threads``."""
     import torch
-    from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from lfdo_env import make_vec_env
-    from lfdo_env.models import atomic_write_text, load_sb3, save_sb3
-
-    # -- seeding ---------------------------------------------------------------------------
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     if args.threads:
         torch.set_num_threads(args.threads)
 
+
+def _prepare_out(args) -> Path:
+    """The run directory: cleared with ``--overwrite`` (unless resuming inside it), created,
+    and rid of the temporaries of a run killed mid-write."""
     out = Path(args.out)
     if args.overwrite and out.is_dir() and not _resumes_inside(args):
         _clear_run(out)
     out.mkdir(parents=True, exist_ok=True)
-    for folder in (out, out / "checkpoints"):  # temporaries of a run killed mid-write
+    for folder in (out, out / "checkpoints"):
         for junk in folder.glob(".*.tmp") if folder.is_dir() else ():
             junk.unlink(missing_ok=True)
-    kw = env_kwargs(args)
+    return out
+
+
+def _training_env(args, resumed, kw: dict):
+    """``(venv, env)``: the batched env and the wrapped one the model learns on (monitor,
+    reference-normalised rewards, VecNormalize with statistics resumed, initialised,
+    frozen or fresh as the arguments say)."""
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from lfdo_env import make_vec_env
+
     venv = make_vec_env(num_envs=args.num_envs, seed=args.seed, **kw)
-    n_slots = venv.num_envs
     env = VecMonitor(venv)
     if args.reward_norm == "reference":
         env = reference_normalized(env, venv)
@@ -461,23 +462,100 @@ def train(argv=None, callbacks=()) -> Path:
         run_args = resumed["args"] if resumed is not None else dataclasses.asdict(args)
         if run_args.get("obs_norm") == "train" or run_args.get("init_from"):
             freeze_obs_stats(env)
+    return venv, env
+
+
+def _model(args, env, resumed, out: Path, n_slots: int):
+    """The SB3 model: resumed from ``--resume``, or a new PPO / SAC (then initialised from
+    ``--init-from``)."""
+    from stable_baselines3 import PPO, SAC
+
+    from lfdo_env.models import load_sb3
+
     arch = [int(x) for x in args.net_arch.split(",") if x.strip()]
     tb = str(out / "tb") if args.tensorboard else None
+    policy_kwargs = dict(net_arch=arch, log_std_init=args.log_std_init)
     if resumed is not None:
         model = load_sb3(args.resume, resumed, env=env, device=args.device, tensorboard_log=tb)
     elif args.algo == "ppo":
         model = PPO("MlpPolicy", env, learning_rate=args.learning_rate, n_steps=args.n_steps,
                     batch_size=args.batch_size, n_epochs=args.n_epochs, gamma=args.gamma,
                     gae_lambda=args.gae_lambda, clip_range=args.clip_range, ent_coef=args.ent_coef,
-                    policy_kwargs=dict(net_arch=arch, log_std_init=args.log_std_init),
-                    tensorboard_log=tb, seed=args.seed, device=args.device, verbose=0)
+                    policy_kwargs=policy_kwargs, tensorboard_log=tb, seed=args.seed,
+                    device=args.device, verbose=0)
     else:
         model = SAC("MlpPolicy", env, learning_rate=args.learning_rate, batch_size=args.batch_size,
                     gamma=args.gamma, train_freq=1, gradient_steps=1, learning_starts=10 * n_slots,
-                    policy_kwargs=dict(net_arch=arch, log_std_init=args.log_std_init),
-                    tensorboard_log=tb, seed=args.seed, device=args.device, verbose=0)
+                    policy_kwargs=policy_kwargs, tensorboard_log=tb, seed=args.seed,
+                    device=args.device, verbose=0)
     if args.init_from:
         init_weights(model, *_init_source(args))
+    return model
+
+
+def _run_callbacks(fh, stop, make_config, every: int, folder: Path) -> list:
+    """The run's own callbacks: the training curve (which also stops on a signal) and,
+    with ``every > 0`` calls, the checkpoints."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from lfdo_env.models import atomic_write_text, save_sb3
+
+    class Curve(BaseCallback):
+        """Mean episode return per follower (from VecMonitor) against follower-steps,
+        appended to training_curve.csv as episodes end; stops training on a signal."""
+
+        def _on_step(self) -> bool:
+            eps = [i["episode"]["r"] for i in self.locals["infos"] if "episode" in i]
+            if eps:
+                fh.write(f"{int(self.num_timesteps)},{float(np.mean(eps)):.6g},{len(eps)}\n")
+                fh.flush()
+            return stop.signal is None
+
+    class Checkpoint(BaseCallback):
+        """``ckpt_<steps>_steps.json`` (config and statistics), then the ``.zip``: both
+        atomic, so a checkpoint whose zip exists is whole and resumes on its own."""
+
+        def _on_step(self) -> bool:
+            if self.n_calls % every == 0:
+                folder.mkdir(parents=True, exist_ok=True)
+                stem = folder / f"ckpt_{self.num_timesteps}_steps"
+                atomic_write_text(stem.with_suffix(".json"), json.dumps(make_config(), indent=1))
+                save_sb3(self.model, stem.with_suffix(".zip"))
+            return True
+
+    return [Curve()] + ([Checkpoint()] if every > 0 else [])
+
+
+def _report(out: Path, config: dict, start_steps: int, signal) -> None:
+    """The closing lines; a run stopped by a signal says how to continue and exits 130/143."""
+    done = config["follower_steps"] - start_steps
+    print(f"{'stopped by ' + signal + '; ' if signal else ''}saved {out / 'model.zip'} "
+          f"and {out / 'config.json'} ({done} follower-steps in {config['wall_seconds']:.0f} s, "
+          f"{config['steps_per_second']:.0f} steps/s; {config['follower_steps']} in all)")
+    _plot_curve(out)
+    if signal:
+        print(f"continue with: lfdo-train --resume {out / 'model.zip'} --out {out} "
+              f"(and the same options)")
+        raise SystemExit(130 if signal == "SIGINT" else 143)
+
+
+def train(argv=None, callbacks=()) -> Path:
+    """Train with command-line style ``argv``; returns the path of the saved model.
+
+    ``callbacks``: extra SB3 callbacks run after the run's own (``lfdo-sweep`` reports the
+    training curve to Ray Tune through one)."""
+    args = parse_args(argv)
+    resumed = check_args(args)
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from lfdo_env.models import atomic_write_text, save_sb3
+
+    _seed(args)
+    out = _prepare_out(args)
+    kw = env_kwargs(args)
+    venv, env = _training_env(args, resumed, kw)
+    n_slots = venv.num_envs
+    model = _model(args, env, resumed, out, n_slots)
     start_steps = int(model.num_timesteps)
     remaining = args.total_timesteps - start_steps
     curve_path = out / "training_curve.csv"
@@ -496,46 +574,13 @@ def train(argv=None, callbacks=()) -> Path:
                 "obs_dim": int(venv.observation_space.shape[0]),
                 "obs_layout": venv.obs_layout, "lfdo_env_version": _version()}
 
-    class Curve(BaseCallback):
-        """Mean episode return per follower (from VecMonitor) against follower-steps,
-        appended to training_curve.csv as episodes end; stops training on a signal."""
-
-        def __init__(self, fh):
-            super().__init__()
-            self.fh = fh
-
-        def _on_step(self) -> bool:
-            eps = [i["episode"]["r"] for i in self.locals["infos"] if "episode" in i]
-            if eps:
-                self.fh.write(f"{int(self.num_timesteps)},{float(np.mean(eps)):.6g},{len(eps)}\n")
-                self.fh.flush()
-            return stop.signal is None
-
-    class Checkpoint(BaseCallback):
-        """``ckpt_<steps>_steps.json`` (config and statistics), then the ``.zip``: both
-        atomic, so a checkpoint whose zip exists is whole and resumes on its own."""
-
-        def __init__(self, every: int, folder: Path):
-            super().__init__()
-            self.every, self.folder = every, folder
-
-        def _on_step(self) -> bool:
-            if self.n_calls % self.every == 0:
-                self.folder.mkdir(parents=True, exist_ok=True)
-                stem = self.folder / f"ckpt_{self.num_timesteps}_steps"
-                atomic_write_text(stem.with_suffix(".json"), json.dumps(make_config(), indent=1))
-                save_sb3(self.model, stem.with_suffix(".zip"))
-            return True
-
     new_curve = not (resumed is not None and curve_path.is_file())
     with open(curve_path, "a" if not new_curve else "w") as fh, stop:
         if new_curve:
             fh.write("follower_steps,mean_episode_return,episodes\n")
             fh.flush()
-        run_callbacks = [Curve(fh)]
-        if args.checkpoint_freq > 0:
-            run_callbacks.append(Checkpoint(max(1, args.checkpoint_freq // n_slots),
-                                            out / "checkpoints"))
+        every = max(1, args.checkpoint_freq // n_slots) if args.checkpoint_freq > 0 else 0
+        run_callbacks = _run_callbacks(fh, stop, make_config, every, out / "checkpoints")
         run_callbacks += list(callbacks)
         if remaining > 0:
             # SB3 adds the resumed steps itself (reset_num_timesteps=False)
@@ -547,15 +592,7 @@ def train(argv=None, callbacks=()) -> Path:
         config = make_config(stop.signal)
         atomic_write_text(out / "config.json", json.dumps(config, indent=2))
         save_sb3(model, out / "model.zip")
-    done = config["follower_steps"] - start_steps
-    print(f"{'stopped by ' + stop.signal + '; ' if stop.signal else ''}saved {out / 'model.zip'} "
-          f"and {out / 'config.json'} ({done} follower-steps in {config['wall_seconds']:.0f} s, "
-          f"{config['steps_per_second']:.0f} steps/s; {config['follower_steps']} in all)")
-    _plot_curve(out)
-    if stop.signal:
-        print(f"continue with: lfdo-train --resume {out / 'model.zip'} --out {out} "
-              f"(and the same options)")
-        raise SystemExit(130 if stop.signal == "SIGINT" else 143)
+    _report(out, config, start_steps, stop.signal)
     return out / "model.zip"
 
 

@@ -141,7 +141,7 @@ class Teacher:
 
 
 def _load(name: str, what: str, order: int, seed: int):
-    from lfdo_env.models import SHIPPED, load_policy
+    from lfdo_env.checkpoints import SHIPPED, load_policy
 
     try:
         return load_policy(name, order, seed if name in SHIPPED else None)
@@ -153,7 +153,7 @@ def load_teacher(spec: str, order: int, seed: int) -> list:
     """The members of a teacher ``spec``: comma-separated policies, each a run (directory
     or zip) or a shipped name at this ``seed``, ``name@S`` (training seed S) or
     ``name@all`` (every shipped seed)."""
-    from lfdo_env.models import SHIPPED, shipped_models
+    from lfdo_env.checkpoints import SHIPPED, shipped_models
 
     members = []
     for part in str(spec).split(","):
@@ -355,7 +355,7 @@ def _fit(policy, opt, X, Y, epochs: int, batch_size: int, student_mean) -> None:
 
 def _save(out, model, student, args, teachers, curve, fams):
     """The run's files after a round, each written atomically: curve, config, model."""
-    from lfdo_env.models import atomic_write_text, save_sb3
+    from lfdo_env.checkpoints import atomic_write_text, save_sb3
 
     last = {fam: {"fresh_mse": mse, "label_var": var}
             for rnd, fam, _, mse, var, _, _ in curve if rnd == curve[-1][0]}

@@ -33,7 +33,7 @@ from .evaluation.schedule import (_init_worker, _safe_episode, _safe_group, grou
 from .evaluation.stats import (BOOTSTRAP_REPS, BOOTSTRAP_SEED, METRICS, POI_BASELINES,
                                improvement, interval, intervals, iqm, poi, score_matrix,
                                summarise)
-from lfdo_env.models import SHIPPED  # noqa: F401  (imported from here before the split)
+from lfdo_env.checkpoints import SHIPPED  # noqa: F401  (imported from here before the split)
 
 _error_row = error_row  # the names before the split
 

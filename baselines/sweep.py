@@ -331,7 +331,7 @@ def trial_row(p: dict, result: dict, status: str, stage: str = "") -> dict:
 
 
 def write_csv(path: Path, columns: tuple, rows: list) -> None:
-    from lfdo_env.models import atomic_write_text
+    from lfdo_env.checkpoints import atomic_write_text
 
     buf = io.StringIO()
     wr = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
@@ -580,7 +580,7 @@ def _tune_order(args, order: int, n: int) -> tuple:
               "unconstrained_effort_ratio": free["effort"] / paper["effort"],
               "selected_effort_ratio": best["effort"] / paper["effort"],
               "trials": len(rows), "feasible_trials": sum(r["feasible"] for r in rows)}
-    from lfdo_env.models import atomic_write_text
+    from lfdo_env.checkpoints import atomic_write_text
 
     atomic_write_text(Path(args.out) / f"classical-order{order}.json",
                       json.dumps(report, indent=2))
@@ -616,7 +616,7 @@ def sweep_classical(args, argv_text: str) -> dict:
     path = json_path(args)
     doc["orders"].update(orders)
     doc["orders"] = dict(sorted(doc["orders"].items()))
-    from lfdo_env.models import atomic_write_text
+    from lfdo_env.checkpoints import atomic_write_text
 
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(doc, indent=2) + "\n")

@@ -8,7 +8,7 @@ on its local observation. In ``residual`` mode (default) its action adds
     lfdo-train --total-timesteps 2000000 --out runs/my-residual
     python -m lfdo_env.baselines.train_residual --algo sac --total-timesteps 200000
 
-Writes ``OUT/model.zip`` (SB3, no pickles: see :mod:`lfdo_env.models`),
+Writes ``OUT/model.zip`` (SB3, no pickles: see :mod:`lfdo_env.checkpoints`),
 ``OUT/config.json`` (these arguments, the env options and the observation and reward
 normalisation statistics: what ``lfdo-eval --model OUT/model.zip`` and ``--resume``
 need), ``OUT/training_curve.csv`` (appended as training goes) and
@@ -224,7 +224,7 @@ def check_args(args: Args) -> dict | None:
     Raises :class:`~lfdo_env.errors.ConfigError` naming the argument.
     """
     from lfdo_env.errors import ConfigError
-    from lfdo_env.models import config_path, read_config
+    from lfdo_env.checkpoints import config_path, read_config
 
     if args.algo not in ("ppo", "sac"):
         raise ConfigError(f"algo: expected 'ppo' or 'sac', got {args.algo!r}")
@@ -470,7 +470,7 @@ def _model(args, env, resumed, out: Path, n_slots: int):
     ``--init-from``)."""
     from stable_baselines3 import PPO, SAC
 
-    from lfdo_env.models import load_sb3
+    from lfdo_env.checkpoints import load_sb3
 
     arch = [int(x) for x in args.net_arch.split(",") if x.strip()]
     tb = str(out / "tb") if args.tensorboard else None
@@ -498,7 +498,7 @@ def _run_callbacks(fh, stop, make_config, every: int, folder: Path) -> list:
     with ``every > 0`` calls, the checkpoints."""
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from lfdo_env.models import atomic_write_text, save_sb3
+    from lfdo_env.checkpoints import atomic_write_text, save_sb3
 
     class Curve(BaseCallback):
         """Mean episode return per follower (from VecMonitor) against follower-steps,
@@ -548,7 +548,7 @@ def train(argv=None, callbacks=()) -> Path:
     resumed = check_args(args)
     from stable_baselines3.common.callbacks import CallbackList
 
-    from lfdo_env.models import atomic_write_text, save_sb3
+    from lfdo_env.checkpoints import atomic_write_text, save_sb3
 
     _seed(args)
     out = _prepare_out(args)
@@ -637,7 +637,7 @@ def _init_source(args: Args) -> tuple:
     run can start from (same algo, control, residual scale, order, dim, network; the run
     may add the obs-specs entries, not drop them)."""
     from lfdo_env.errors import ConfigError
-    from lfdo_env.models import SHIPPED, config_path, read_config, resolve_model
+    from lfdo_env.checkpoints import SHIPPED, config_path, read_config, resolve_model
 
     try:
         path = resolve_model(args.init_from, args.order, args.seed if args.init_from in SHIPPED
@@ -674,7 +674,7 @@ def init_weights(model, path, config) -> None:
     ``model``'s ``log_std_init``."""
     import torch
 
-    from lfdo_env.models import load_sb3
+    from lfdo_env.checkpoints import load_sb3
 
     src = load_sb3(path, config, device=model.device).policy.state_dict()
     dst = model.policy.state_dict()

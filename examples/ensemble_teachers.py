@@ -18,7 +18,7 @@ import numpy as np
 from lfdo_env.baselines import evaluate as ev
 from lfdo_env.baselines.distill import Teacher
 from lfdo_env.envs.features import obs_dim
-from lfdo_env.models import load_policy
+from lfdo_env.checkpoints import load_policy
 
 
 class Ensemble:

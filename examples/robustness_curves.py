@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lfdo_env.models import SHIPPED
+from lfdo_env.checkpoints import SHIPPED
 
 NOISE = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0)
 DELAY_STEPS = (0, 1, 2, 4, 6, 8)

@@ -8,7 +8,7 @@ from .core.kernel import set_threads
 from .errors import ConfigError, GraphError
 from .envs import make_env
 from .envs.policies import ClassicalPolicy, ReferencePolicy
-from .models import LearnedPolicy, load_policy
+from .checkpoints import LearnedPolicy, load_policy
 from .registry import get_policy, list_policies, policy_names, register_policy
 from . import leader_follower_v0  # noqa: E402  (the PettingZoo module convention)
 

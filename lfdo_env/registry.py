@@ -11,7 +11,7 @@ accepts) and the environments' ``controller=`` option all read this table::
     'no-f0-observer'
 
 A user-added policy is a loader ``load(order, train_seed) -> policy`` returning an object
-with the interface of :class:`lfdo_env.models.LearnedPolicy` (``policy(obs) -> actions``,
+with the interface of :class:`lfdo_env.checkpoints.LearnedPolicy` (``policy(obs) -> actions``,
 ``env_options``, ``make_env(scenario, **options)``; CONTRIBUTING.md, "Adding a
 policy")::
 
@@ -104,7 +104,7 @@ def register_policy(name: str, load: Callable[[int, Any], Any], summary: str = "
                     controller: str = "reference", evaluate: bool = False,
                     replace: bool = False) -> PolicyEntry:
     """Add a ``user`` policy: ``load(order, train_seed)`` returns the policy object
-    (:class:`lfdo_env.models.LearnedPolicy`'s interface) for a scenario of ``order``. Then
+    (:class:`lfdo_env.checkpoints.LearnedPolicy`'s interface) for a scenario of ``order``. Then
     :func:`lfdo_env.load_policy` and ``lfdo-eval`` (``--policies NAME``, in this process
     or with ``--import MODULE`` naming the module that registers it) know it. A built-in
     name cannot be replaced; a user name only with ``replace=True``."""

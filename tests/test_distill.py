@@ -13,7 +13,7 @@ import lfdo_env as L  # noqa: E402
 from lfdo_env.baselines.distill import DEFAULT_TEACHERS, distill, main  # noqa: E402
 from lfdo_env.envs.families import HELDOUT_SEEDS  # noqa: E402
 from lfdo_env.errors import ConfigError  # noqa: E402
-from lfdo_env.models import has_pickles  # noqa: E402
+from lfdo_env.checkpoints import has_pickles  # noqa: E402
 
 SMALL = ["--teachers", "train=residual-ppo", "noisy=residual-ppo-robust", "--rounds", "2",
          "--num-envs", "2", "--duration", "5", "--epochs", "20", "--final-epochs", "20",
@@ -120,7 +120,7 @@ def test_default_teachers_cover_every_new_family():
 
 def test_ensemble_teacher_averages_the_clipped_actions_of_its_members():
     from lfdo_env.baselines.distill import Teacher, load_teacher
-    from lfdo_env.models import shipped_models
+    from lfdo_env.checkpoints import shipped_models
 
     members = load_teacher("residual-ppo-robust@all", 2, seed=0)
     assert [m.path.name for m in members] == [
@@ -155,7 +155,7 @@ def test_shipped_distilled_residual_follows_the_right_teacher_per_family():
     the robust ones on a noisy one: its squared action error to the right teacher is under
     0.3x its error to the other (measured: 0.01-0.15x)."""
     from lfdo_env.baselines.distill import Teacher, load_teacher
-    from lfdo_env.models import shipped_models
+    from lfdo_env.checkpoints import shipped_models
 
     for order in (1, 2):
         seeds = list(shipped_models("residual-ppo-distilled", order))

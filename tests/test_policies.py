@@ -48,7 +48,7 @@ def test_the_classical_names_are_lfdo_evals_and_the_cores():
     from lfdo_env.baselines import evaluate as ev
 
     assert set(CLASSICAL) == set(ev.CORE_POLICIES) | {ev.TUNED} == set(L.CONTROLLERS) | {TUNED}
-    assert L.models.policy_names() == list(CLASSICAL) + list(L.models.SHIPPED)
+    assert L.checkpoints.policy_names() == list(CLASSICAL) + list(L.checkpoints.SHIPPED)
 
 
 @pytest.mark.parametrize("name", CLASSICAL)
@@ -126,10 +126,10 @@ def test_reference_tuned_runs_on_custom_scenarios_with_its_orders_gains():
 def test_classical_policies_refuse_what_they_cannot_do(tmp_path):
     with pytest.raises(L.ConfigError) as err:
         L.load_policy("referense")
-    for name in CLASSICAL + tuple(L.models.SHIPPED):
+    for name in CLASSICAL + tuple(L.checkpoints.SHIPPED):
         assert repr(name) in str(err.value)
     with pytest.raises(L.ConfigError, match="^model: 'consensus' is a classical controller"):
-        L.models.resolve_model("consensus")  # no model file to resolve
+        L.checkpoints.resolve_model("consensus")  # no model file to resolve
     with pytest.raises(L.ConfigError, match="^train_seed: 'consensus' is a classical"):
         L.load_policy("consensus", train_seed=0)
     with pytest.raises(L.ConfigError, match="^tuned: no tuned gains at"):
@@ -137,7 +137,7 @@ def test_classical_policies_refuse_what_they_cannot_do(tmp_path):
     with pytest.raises(L.ConfigError, match="^tuned: only 'reference-tuned'"):
         L.load_policy("reference", tuned=tmp_path / "missing.json")
     one = tmp_path / "order1.json"
-    doc = json.loads(L.models.tuned_path().read_text())
+    doc = json.loads(L.checkpoints.tuned_path().read_text())
     doc["orders"].pop("2")
     one.write_text(json.dumps(doc))
     policy = L.load_policy(TUNED, tuned=one)

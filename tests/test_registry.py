@@ -25,7 +25,7 @@ QUICK = ["--no-progress", "--no-figure", "--no-pareto"]
 def test_every_core_controller_is_a_registry_entry_and_the_lists_are_derived():
     from lfdo_env.baselines.evaluation import jobs
     from lfdo_env.envs.policies import CLASSICAL
-    from lfdo_env.models import SHIPPED
+    from lfdo_env.checkpoints import SHIPPED
 
     core = {p.name: p for p in list_policies(("classical", "ablation"))}
     assert set(core) == set(CONTROLLERS)
@@ -187,7 +187,7 @@ def test_a_policy_refuses_an_env_of_another_layout_naming_both():
 
 
 def test_a_config_whose_recorded_layout_this_version_does_not_build_is_refused(tmp_path):
-    from lfdo_env.models import check_config, config_path, resolve_model
+    from lfdo_env.checkpoints import check_config, config_path, resolve_model
 
     cfg = json.loads(config_path(resolve_model("residual-ppo", 2)).read_text())
     check_config({**cfg, "obs_layout": ob.obs_layout(2, 1)})

@@ -18,7 +18,8 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from conftest import TINY_TRAIN, run_module  # noqa: E402
-from lfdo_env import load_policy, models  # noqa: E402
+from lfdo_env import checkpoints as models  # noqa: E402
+from lfdo_env import load_policy  # noqa: E402
 from lfdo_env.baselines import evaluate as ev  # noqa: E402
 from lfdo_env.baselines import train_residual as tr  # noqa: E402
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import lfdo_env as L
-from lfdo_env import models
+from lfdo_env import checkpoints as models
 from lfdo_env.baselines import evaluate as ev
 
 rliable = pytest.importorskip("rliable")

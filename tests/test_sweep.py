@@ -253,7 +253,7 @@ def test_a_reduced_classical_sweep_selects_the_best_feasible_point(tmp_path):
 
 def test_smoke_runs_two_trials_with_loadable_run_dirs(tmp_path):
     needs_ray()
-    from lfdo_env.models import load_policy
+    from lfdo_env.checkpoints import load_policy
 
     t0 = time.perf_counter()
     res = run_sweep(["--smoke", "--out", tmp_path / "s"], tmp_path)

@@ -55,7 +55,7 @@ import sys
 import time
 from pathlib import Path
 
-from lfdo_env.models import SHIPPED
+from lfdo_env.checkpoints import SHIPPED
 from lfdo_env.registry import get_policy, policy_names
 
 from .jobs import (DEFAULT_POLICIES, DEFAULT_SCENARIOS, FIXED, MAX_SEEDS, ROBUSTNESS,

@@ -66,7 +66,7 @@ class RowWriter:
                     np.stack([np.arange(len(row["_curve"])) * row["_dt"], row["_curve"]]))
 
     def finish(self, rows: list) -> None:
-        from lfdo_env.models import atomic_write_text
+        from lfdo_env.checkpoints import atomic_write_text
         import io
 
         self.fh.close()
@@ -178,7 +178,7 @@ def write_outputs(rows: list, summary: dict, out: Path, scenarios: list,
     """``summary.json`` (atomic), ``pareto.csv`` and the plots (``pareto.png``,
     ``iqm_ci.png``, ``performance_profile.png`` with rliable); ``results.csv`` is
     :class:`RowWriter`'s."""
-    from lfdo_env.models import atomic_write_text
+    from lfdo_env.checkpoints import atomic_write_text
 
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     if pareto:

@@ -68,7 +68,7 @@ def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS) -> list:
 
 
 def write_pareto(rows: list, path: Path) -> None:
-    from lfdo_env.models import atomic_write_text
+    from lfdo_env.checkpoints import atomic_write_text
     import io
 
     buf = io.StringIO()

@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from lfdo_env.models import SHIPPED
+from lfdo_env.checkpoints import SHIPPED
 
 from .jobs import CORE_POLICIES, TUNED
 
@@ -20,7 +20,7 @@ TUNED_GAINS = ("k", "l", "tau")
 
 def tuned_path() -> Path:
     """Where ``lfdo-sweep --classical`` writes the tuned gains shipped with the package."""
-    from lfdo_env.models import models_dir
+    from lfdo_env.checkpoints import models_dir
 
     return models_dir() / "reference-tuned.json"
 
@@ -91,7 +91,7 @@ def check_model(policy: str, order: int) -> dict | None:
     ``order``. Fast (no torch): reads the config, builds its env, and reads the zip's JSON
     to refuse pickles lfdo_env does not rebuild. Raises ``ConfigError`` naming ``model``."""
     from lfdo_env.errors import ConfigError
-    from lfdo_env.models import check_zip, config_path, read_config, resolve_model
+    from lfdo_env.checkpoints import check_zip, config_path, read_config, resolve_model
 
     try:
         zip_path = resolve_model(policy, order)
@@ -109,10 +109,10 @@ def check_model(policy: str, order: int) -> dict | None:
 
 
 def load_policy(policy: str, order: int, train_seed: int | None = None):
-    """The :class:`~lfdo_env.models.LearnedPolicy` of a shipped name (for ``train_seed``)
+    """The :class:`~lfdo_env.checkpoints.LearnedPolicy` of a shipped name (for ``train_seed``)
     or a path, or None when a shipped policy has no model for ``order`` (cached per
     process)."""
-    from lfdo_env.models import load_policy as load
+    from lfdo_env.checkpoints import load_policy as load
 
     from lfdo_env.registry import list_policies
 
@@ -130,7 +130,7 @@ def load_policy(policy: str, order: int, train_seed: int | None = None):
 
 def add_policy(name: str, order: int, policy, train_seed: int = 0) -> None:
     """Make an in-process policy object (observation array -> actions, with
-    ``env_options`` and ``obs_dim`` like :class:`~lfdo_env.models.LearnedPolicy`)
+    ``env_options`` and ``obs_dim`` like :class:`~lfdo_env.checkpoints.LearnedPolicy`)
     available to :func:`run_group` as ``Job(name, ..., train_seed=train_seed)``, for
     scripts that score a policy no file describes (``examples/ensemble_teachers.py``).
     In-process only: worker processes do not see it."""
@@ -146,7 +146,7 @@ def train_seeds(policy: str, order: int) -> list:
     """The training seeds ``lfdo-eval`` rolls for a learned policy: every shipped seed of a
     shipped name (``[None]`` when it has none for ``order``), and for a ``--model`` path its
     config's ``args.seed`` (0 if absent): a user's model counts as one seed."""
-    from lfdo_env.models import config_path, resolve_model, shipped_models
+    from lfdo_env.checkpoints import config_path, resolve_model, shipped_models
 
     if policy in SHIPPED:
         return list(shipped_models(policy, order)) or [None]

@@ -55,7 +55,7 @@ def _env_options(job) -> dict:
     """The env options of ``job``'s policy as its episode will build them, without torch:
     ``reference-tuned``'s gains, a learned policy's from its config (or the in-process
     object of :func:`~.policies.add_policy`)."""
-    from lfdo_env.models import SCENARIO_KEYS
+    from lfdo_env.checkpoints import SCENARIO_KEYS
 
     from .jobs import TUNED
     from .policies import _CACHE, TUNED_GAINS, check_model

@@ -119,7 +119,7 @@ TUNED_GAINS = ("k", "l", "tau")
 
 class ClassicalPolicy:
     """A classical controller as a policy object, with the interface of a loaded learned
-    policy (:class:`~lfdo_env.models.LearnedPolicy`): ``policy(obs) -> actions`` (a dict
+    policy (:class:`~lfdo_env.checkpoints.LearnedPolicy`): ``policy(obs) -> actions`` (a dict
     agent -> observation gives a dict agent -> action, an array ``(..., obs_dim)`` an
     array ``(..., dim)``), ``env_options`` and ``make_env(scenario, **options)``.
     Made by :func:`lfdo_env.load_policy` (``load_policy("reference-tuned")``).

@@ -143,6 +143,9 @@ def test_lfdo_eval_import_registers_a_users_module_in_every_worker(tmp_path, mon
     finally:
         if "zero-residual" in policy_names():
             unregister_policy("zero-residual")
+    import os
+
+    assert schedule.IMPORTS_ENV not in os.environ  # set for the run's workers only
     rows = list(csv.DictReader(open(out / "results.csv", newline="")))
     mine = {r["seed"]: r for r in rows if r["policy"] == "zero-residual"}
     ref = {r["seed"]: r for r in rows if r["policy"] == "reference"}

@@ -167,10 +167,6 @@ def validate(args) -> list:
         except Exception as exc:
             raise ConfigError(f"import: cannot import {m!r} ({type(exc).__name__}: {exc})") \
                 from None
-    if args.imports:
-        import os
-
-        os.environ[IMPORTS_ENV] = ",".join(args.imports)
     policies = list(dict.fromkeys(args.policies + args.model))
     known = policy_names()  # the policy registry (lfdo_env.registry), user additions too
     for p in policies:
@@ -245,6 +241,11 @@ def _prepare_out(args) -> tuple:
 def _run(args, todo: list, writer: RowWriter) -> tuple:
     """``(new rows, pareto rows)``: the missing episodes and the Pareto sweep beside them;
     Ctrl-C keeps the finished rows (exit status 130)."""
+    import os
+
+    before = os.environ.get(IMPORTS_ENV)
+    if args.imports:  # the workers inherit it and import the user's modules
+        os.environ[IMPORTS_ENV] = ",".join(args.imports)
     try:
         side = None if args.no_pareto else (pareto_sweep, (list(args.scenarios), args.n_seeds))
         if todo:  # the Pareto sweep runs on the same workers, beside the episodes
@@ -256,6 +257,11 @@ def _run(args, todo: list, writer: RowWriter) -> tuple:
         print(f"\nlfdo-eval: interrupted; the finished rows are in {writer.path}; "
               "run the same command with --resume to finish", file=sys.stderr)
         raise SystemExit(130) from None
+    finally:
+        if before is None:
+            os.environ.pop(IMPORTS_ENV, None)
+        else:
+            os.environ[IMPORTS_ENV] = before
 
 
 def _paper_figure(args, policies: list, out: Path) -> None:

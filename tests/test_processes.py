@@ -128,6 +128,59 @@ def test_editing_any_kernel_source_makes_every_cached_kernel_stale(tmp_path):
     assert needs("check") == "True"
 
 
+THREADS_SCRIPT = textwrap.dedent("""
+    import threading
+    import numpy as np
+    import lfdo_env as L
+    from lfdo_env.core import kernel as kn
+    from lfdo_env.core.system import Batch, instantiate
+
+    sc = L.get_scenario("paper")
+    make = lambda: Batch([instantiate(sc, np.random.default_rng(e)) for e in range(300)])
+    print("THREADED", kn.threaded_batch(300, 5))
+    ref = make()
+    for _ in range(200):
+        ref.step()
+    seen, out = [], {}
+    original = kn._call
+
+    def spy(fn, s_, entries):  # what each threaded call finds: the lock held
+        seen.append(kn.PARALLEL_LOCK.locked())
+        original(fn, s_, entries)
+
+    kn._call = spy
+
+    def work(k):
+        b = make()
+        for _ in range(200):
+            b.step()
+        out[k] = b.y.copy()
+
+    ts = [threading.Thread(target=work, args=(k,)) for k in range(2)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    print("LOCKED", len(seen) == 400 and all(seen))
+    print("EQUAL", all(np.array_equal(out[k], ref.y) for k in range(2)))
+""")
+
+
+def test_two_threads_stepping_threaded_batches_do_not_abort():
+    """numba's workqueue layer aborts the process on concurrent parallel kernels from two
+    Python threads; every threaded step holds kernel.PARALLEL_LOCK, so both threads finish
+    with the results of a lone run."""
+    import lfdo_env.core.kernel as kn
+
+    if kn.usable_cpus() < 2:
+        pytest.skip("one CPU: batches never run on threads")
+    res = subprocess.run([sys.executable, "-c", THREADS_SCRIPT], capture_output=True,
+                         text=True, timeout=600, env=_env())
+    assert res.returncode == 0, res.stderr[-3000:]
+    lines = dict(line.split(" ", 1) for line in res.stdout.splitlines())
+    assert lines == {"THREADED": "True", "LOCKED": "True", "EQUAL": "True"}
+
+
 FORK_SCRIPT = textwrap.dedent("""
     import multiprocessing as mp
     import numba

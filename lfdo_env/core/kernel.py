@@ -22,6 +22,8 @@ only the latter. **To add an axis**: see CONTRIBUTING.md.
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 from numba import prange
 
@@ -119,6 +121,23 @@ def advance(s_, entries=None, axes=False):
         fn = advance_parallel_axes if threaded else advance_serial_axes
     else:
         fn = advance_parallel if threaded else advance_serial
+    if threaded:
+        with PARALLEL_LOCK:
+            _call(fn, s_, entries)
+    else:
+        _call(fn, s_, entries)
+
+
+PARALLEL_LOCK = threading.Lock()
+"""Held while a batch runs on numba's threads. Numba's ``workqueue`` threading layer (the
+fork-safe one lfdo_env asks for where TBB is not installed, :mod:`lfdo_env.core._jit`)
+is not thread-safe: two Python threads in parallel kernels at once abort the process
+("Numba workqueue threading layer is terminating: Concurrent access"). With the lock a
+second thread waits for the first one's step (about 100 ns per step when uncontended,
+against at least the 130 us a threaded step costs); serial batches take no lock."""
+
+
+def _call(fn, s_, entries) -> None:
     if entries is None:
         fn(s_)
         return

@@ -625,37 +625,46 @@ def sweep_classical(args, argv_text: str) -> dict:
 
 
 # -- command line ---------------------------------------------------------------------------
-def parse_args(argv=None):
-    p = argparse.ArgumentParser(prog="lfdo-sweep", description=__doc__.split("\n\n")[0],
+def build_parser() -> argparse.ArgumentParser:
+    """lfdo-sweep's arguments; every help text states the true default."""
+    from lfdo_env.baselines.train_residual import _plain
+
+    p = argparse.ArgumentParser(prog="lfdo-sweep", description=_plain(__doc__.split("\n\n")[0]),
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog=__doc__.split("\n\n", 1)[1])
-    p.add_argument("--out", default="runs/sweep", help="output directory (default runs/sweep)")
-    p.add_argument("--seeds", type=int, nargs="+", default=[], help="training seeds (a grid)")
-    p.add_argument("--family", nargs="+", default=[], help="training families (a grid)")
+                                epilog=_plain(__doc__.split("\n\n", 1)[1]))
+    p.add_argument("--out", default="runs/sweep",
+                   help="output directory (default: runs/sweep)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[],
+                   help="training seeds, a grid (default: none)")
+    p.add_argument("--family", nargs="+", default=[],
+                   help="training families, a grid (default: none)")
     p.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2,...",
-                   help="an lfdo-train option swept over values (repeatable)")
+                   help="an lfdo-train option swept over values (repeatable; default: none)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="an lfdo-train option fixed for every trial (repeatable)")
+                   help="an lfdo-train option fixed for every trial (repeatable; default: "
+                        "none)")
     p.add_argument("--val-episodes", type=int, default=4,
-                   help="validation episodes scoring each trained trial (default 4)")
+                   help="validation episodes scoring each trained trial (default: 4)")
     p.add_argument("--smoke", action="store_true", help="2 tiny training trials (< 3 min)")
     p.add_argument("--asha", action="store_true",
                    help="ASHA early stopping on the training curve's mean episode return")
     p.add_argument("--classical", action="store_true",
                    help="tune the reference controller's k, l, tau instead of training")
     p.add_argument("--order", type=int, nargs="+", default=[2], choices=(1, 2),
-                   help="--classical: the orders to tune (default 2)")
+                   help="--classical: the orders to tune (default: 2)")
     p.add_argument("--n-seeds", type=int, default=CLASSICAL_SEEDS,
-                   help=f"--classical: validation episodes per trial (default {CLASSICAL_SEEDS})")
+                   help=f"--classical: validation episodes per trial (default: {CLASSICAL_SEEDS})")
     p.add_argument("--effort-budget", type=float, default=EFFORT_BUDGET,
-                   help="--classical: mean effort allowed, x the paper gains' (default 1.2)")
+                   help=f"--classical: mean effort allowed, x the paper gains' (default: "
+                        f"{EFFORT_BUDGET})")
     for g in ("k", "l", "tau"):  # a reduced coarse grid, in lattice exponents (tests)
         p.add_argument(f"--grid-{g}", type=int, nargs="+", default=None, metavar="E",
                        help=f"--classical: the coarse grid's {g} as lattice exponents "
-                            f"({g} = {LATTICE[g][0]:g}**(E/{LATTICE[g][1]}))")
+                            f"({g} = {LATTICE[g][0]:g}**(E/{LATTICE[g][1]}); default: the "
+                            "full coarse grid)")
     p.add_argument("--fine-rounds", type=int, default=FINE_ROUNDS,
-                   help=f"--classical: refinements at most (default {FINE_ROUNDS}; 0: the "
-                        "coarse grid only)")
+                   help=f"--classical: refinements at most (0: the coarse grid only; default: "
+                        f"{FINE_ROUNDS})")
     p.add_argument("--json", default=None,
                    help="--classical: the JSON to write (default: reference-tuned.json in "
                         "--out; name the package's baselines/models/reference-tuned.json "
@@ -663,10 +672,14 @@ def parse_args(argv=None):
     p.add_argument("--address", default=None,
                    help="attach to a running Ray cluster (default: start Ray in-process)")
     p.add_argument("--max-concurrent", type=int, default=os.cpu_count() or 1,
-                   help="trials at once (default: the CPUs)")
+                   help=f"trials at once (default: this machine's CPUs, {os.cpu_count() or 1})")
     p.add_argument("--resume", action="store_true",
                    help="restore the sweep in --out/tune and run only what had not finished")
-    args = p.parse_args(argv)
+    return p
+
+
+def parse_args(argv=None):
+    args = build_parser().parse_args(argv)
     args.coarse_grid = None
     if any(g is not None for g in (args.grid_k, args.grid_l, args.grid_tau)):
         args.coarse_grid = {g: list(COARSE[g]) if v is None else v for g, v in

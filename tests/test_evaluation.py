@@ -19,6 +19,7 @@ import lfdo_env as L
 pytest.importorskip("rliable")
 from lfdo_env.baselines import distill as ds  # noqa: E402
 from lfdo_env.baselines import evaluate as ev  # noqa: E402
+from lfdo_env.baselines import sweep as sw  # noqa: E402
 from lfdo_env.baselines import train_residual as tr  # noqa: E402
 from lfdo_env.baselines.evaluation.metrics import EpisodeRecorder  # noqa: E402
 from lfdo_env.envs.families import HELDOUT_SEEDS  # noqa: E402
@@ -195,7 +196,7 @@ def test_the_compile_notice_comes_once_before_the_progress_bar(tmp_path):
 
 # -- help texts ---------------------------------------------------------------------------------------
 PARSERS = {"lfdo-eval": ev.build_parser, "lfdo-train": tr.build_parser,
-           "lfdo-distill": ds.build_parser}
+           "lfdo-distill": ds.build_parser, "lfdo-sweep": sw.build_parser}
 
 
 def _helps(parser: argparse.ArgumentParser) -> list:

@@ -139,7 +139,19 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     ``obs_specs`` (append the scenario's noise levels, delay and loss probability to every
     observation, as datasheets state them; default False), and any
     scenario override of :func:`lfdo_env.get_scenario` (``order``, ``dim``, ``graph``,
-    ``duration``, ...).
+    ``duration``, ...). ``controller`` takes the core's controllers
+    (:data:`lfdo_env.CONTROLLERS`); any other name of the policy registry (a tuned or
+    learned policy) is a ConfigError that says how to run it
+    (``lfdo_env.load_policy(name).make_env(...)``).
+
+    ## Version History
+
+    - ``leader_follower_v0``, observation layout ``lfdo-obs/1`` (``env.obs_layout``): the
+      current version. Its dynamics, observations and rewards are held bitwise to the
+      digests of ``tests/test_axes.py``; a change to any of them gets a new environment
+      version, and a change to the observation entries a new layout version
+      (:data:`lfdo_env.envs.observation.OBS_LAYOUT_VERSION`), which learned policies
+      check before they act.
     """
 
     metadata = {"name": "lfdo_leader_follower_v0", "render_modes": ["human", "rgb_array"],

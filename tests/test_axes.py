@@ -1,4 +1,4 @@
-"""Robustness axes (issue 8, part A): measurement noise, communication delay and packet
+"""Robustness axes: measurement noise, communication delay and packet
 loss, uncertain input gains and the adaptive-gain remedy, all inside the compiled core."""
 
 from __future__ import annotations

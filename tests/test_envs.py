@@ -1,5 +1,5 @@
 """Environments: PettingZoo / Gymnasium / SB3 checkers, reproduction of simulate(),
-locality of observations, pickling, determinism, errors (issue 3)."""
+locality of observations, pickling, determinism, errors."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""lfdo-eval on the robustness families (issue 8): --suite, the families as scenarios, and
+"""lfdo-eval on the robustness families: --suite, the families as scenarios, and
 the per-episode overrides the axis sweeps use."""
 
 import numpy as np

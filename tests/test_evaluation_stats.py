@@ -1,4 +1,4 @@
-"""lfdo-eval's rigor (issue 9): reference-tuned from its JSON, every training seed, rliable
+"""lfdo-eval's statistics: reference-tuned from its JSON, every training seed, rliable
 intervals and probabilities of improvement in summary.json, the k-sweep Pareto front."""
 
 import csv

@@ -1,5 +1,5 @@
-"""Directed graphs, switching topologies, and the theory's refusal of what it does not cover
-(issue 8, part B)."""
+"""Directed graphs, switching topologies, and the theory's refusal of what it does not
+cover."""
 
 import itertools
 import re

@@ -95,5 +95,5 @@ def test_committed_data_is_small():
 def test_readme_is_short_and_pages_cite_no_tracker():
     assert len(README.read_text().splitlines()) <= 300
     for page in PAGES:
-        hit = re.search(r"\b(issue|ticket|PR) ?#?\d+", page.read_text(), re.I)
+        hit = re.search(r"\b(?:issue|ticket|PR) ?#?\d+", page.read_text(), re.I)
         assert hit is None, f"{page.name}: {hit.group(0)!r}"

@@ -1,9 +1,9 @@
-"""Validation gaps (issue 7, section 5): every bad input is a ConfigError (a ValueError)
+"""Input validation: every bad input is a ConfigError (a ValueError)
 whose message starts with the offending argument's name; nothing overflows, nothing
 crashes inside NumPy, observations/rewards/state never hold inf/NaN, and divergence is
 judged by instability (tracking and estimation errors), not by size.
 
-Named regression tests first (one per class of the issue), then property-based fuzzing
+Named regression tests first (one per class of bad input), then property-based fuzzing
 of get_scenario, make_env, reset and step with hypothesis (bounded, derandomized).
 """
 

@@ -15,7 +15,7 @@ FIXED = ("paper", "paper-first-order")
 FAMILIES = ("heldout", "ood-large", "ood-fast")
 DEFAULT_SCENARIOS = FIXED + FAMILIES
 ROBUSTNESS = ("noisy", "delayed", "switching", "directed", "uncertain-gain", "hard")
-"""The robustness families (issue axes: measurement noise, delay and loss, switching and
+"""The robustness families (the robustness axes: measurement noise, delay and loss, switching and
 directed graphs, uncertain input gains, all at once), ``--suite robustness``."""
 SUITES = {"default": DEFAULT_SCENARIOS, "robustness": ("heldout",) + ROBUSTNESS,
           "all": DEFAULT_SCENARIOS + ROBUSTNESS}

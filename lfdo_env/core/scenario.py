@@ -98,7 +98,7 @@ class Scenario:
         episode's RNG (``simulate(seed=)``, the env's reset seed), after every other draw,
         so switching off consumes no randomness.
 
-    Robustness axes (issue 8; every one off by default, and with all off the system is
+    Robustness axes (every one off by default, and with all off the system is
     the paper's, bitwise; docs/model.md, "Robustness axes"):
 
     noise_std : float or mapping

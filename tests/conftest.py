@@ -20,7 +20,7 @@ def run_module(args, cwd, timeout=600):
 @pytest.fixture(scope="session")
 def tiny_model(tmp_path_factory):
     """A finished tiny lfdo-train run directory (model, config, curve, checkpoints)."""
-    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     out = tmp_path_factory.mktemp("train") / "tiny"
     res = run_module(["lfdo_env.baselines.train_residual", "--total-timesteps", "1200",
                       "--checkpoint-freq", "400", "--out", out] + TINY_TRAIN, out.parent)

@@ -32,10 +32,12 @@ def _train(order=2, seed=0, duration=30.0, **axes):
 
 
 # ----------------------------------------------------------------------- axes off
+@pytest.mark.integration
 def test_axes_off_is_bitwise_the_pre_axes_system():
     """simulate() (both orders, every integrator, three controllers), PettingZoo and SB3
     env rollouts on the train family and a threaded 40-env batch: SHA-256 of every float
     equals the digest computed on the commit before the axes (tests/axes_fixture.py)."""
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("axes_fixture", HERE / "axes_fixture.py")
@@ -183,10 +185,12 @@ def test_noise_enters_the_controller_and_the_estimates():
 
 # ----------------------------------------------------------------------- obs_specs
 @pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.integration
 def test_obs_specs_append_the_datasheet_values_and_change_nothing_else(order):
     """obs_specs=True appends (noise stds * obs_scale, delay in s, loss) of the episode's
     scenario; the other entries are bitwise those of obs_specs=False, on every family
     member, across auto-resets of the vec env; with the axes off the five are zeros."""
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     from lfdo_env.envs.features import SPEC_NAMES, obs_dim, obs_names
 
     base = "paper" if order == 2 else FIRST
@@ -464,7 +468,9 @@ def test_robustness_families_draw_in_range_and_train_is_unchanged():
 
 
 @pytest.mark.parametrize("family", ["noisy", "delayed", "uncertain-gain"])
+@pytest.mark.integration
 def test_robustness_families_run_in_the_envs(family):
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     venv = L.make_vec_env("paper", num_envs=2, family=family, seed=0, duration=2.0)
     obs = venv.reset()
     for _ in range(5):

@@ -7,7 +7,8 @@ import zipfile
 import numpy as np
 import pytest
 
-pytest.importorskip("stable_baselines3")
+pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
+pytestmark = pytest.mark.integration
 
 import lfdo_env as L  # noqa: E402
 from lfdo_env import make_env, make_vec_env  # noqa: E402
@@ -139,6 +140,7 @@ def test_training_script_writes_model_config_curve_and_checkpoints(tiny_model):
     assert ckpts and all(c.with_suffix(".json").is_file() for c in ckpts)
 
 
+@pytest.mark.slow
 def test_training_resumes_from_a_checkpoint(tiny_model, tmp_path):
     ckpt = sorted((tiny_model / "checkpoints").glob("ckpt_*_steps.zip"))[-1]
     res = _run(["lfdo_env.baselines.train_residual", "--resume", str(ckpt), "--total-timesteps",
@@ -150,6 +152,7 @@ def test_training_resumes_from_a_checkpoint(tiny_model, tmp_path):
     assert cfg["follower_steps"] > int(ckpt.stem.split("_")[1])
 
 
+@pytest.mark.slow
 def test_sac_and_direct_mode_train_and_evaluate(tmp_path):
     out = tmp_path / "sac"
     res = _run(["lfdo_env.baselines.train_residual", "--algo", "sac", "--control", "direct",
@@ -163,6 +166,7 @@ def test_sac_and_direct_mode_train_and_evaluate(tmp_path):
     assert row["status"] in ("ok", "diverged") and row["rms_error"] > 0
 
 
+@pytest.mark.slow
 def test_obs_specs_run_trains_loads_and_evaluates_with_its_longer_observation(tmp_path):
     """--obs-specs is an env option of the run: saved in config.json, restored by
     load_policy (its env gets the 5 extra entries) and by the evaluation's episodes."""
@@ -185,6 +189,7 @@ def test_obs_specs_run_trains_loads_and_evaluates_with_its_longer_observation(tm
     assert row["status"] in ("ok", "diverged") and row["rms_error"] > 0
 
 
+@pytest.mark.slow
 def test_init_from_starts_exactly_at_the_given_policy_with_specs_added(tiny_model, tmp_path):
     """--init-from copies the weights (the obs-specs inputs at zero weight; not the
     exploration noise) and the frozen observation statistics: with a zero learning rate
@@ -225,6 +230,7 @@ def test_bad_training_arguments_are_named(tmp_path):
     assert res.returncode != 0 and "resume: no checkpoint file" in res.stderr
 
 
+@pytest.mark.slow
 def test_evaluation_script_end_to_end(tiny_model, tmp_path):
     out = tmp_path / "res"
     res = _run(["lfdo_env.baselines.evaluate", "--policies", "reference", "consensus",
@@ -382,6 +388,7 @@ def test_obs_norm_train_uses_the_clean_reference_statistics_frozen():
                                             / np.sqrt(var + norm.epsilon), -10, 10), rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_frozen_statistics_stay_frozen_across_resume(tmp_path):
     """A --obs-norm train run resumed from its checkpoint keeps the very statistics it
     started with (the resumed config says they are frozen), its reward statistics

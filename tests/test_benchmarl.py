@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("benchmarl")
+pytest.importorskip("benchmarl", reason="needs BenchMARL (the benchmarl extra; CI: its own venv)")
+pytestmark = pytest.mark.integration
 
 import torch  # noqa: E402
 
@@ -75,6 +76,7 @@ def test_task_options_reach_the_env_and_bad_ones_are_named(tmp_path):
 
 
 @pytest.mark.parametrize("algorithm", ["mappo", "ippo", "masac"])
+@pytest.mark.slow
 def test_smoke_training_runs_and_writes_csv_logs(algorithm, tmp_path):
     out = tmp_path / algorithm
     res = subprocess.run([sys.executable, str(ROOT / "examples" / "benchmarl_train.py"),

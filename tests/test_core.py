@@ -534,8 +534,9 @@ def test_signal_rate_bounds():
     assert rate <= 0.7 + 1e-6 and rnd.rate_bound(2) <= 0.7 + 1e-12
 
 
+@pytest.mark.integration
 def test_graph_presets_and_networkx():
-    nx = pytest.importorskip("networkx")
+    nx = pytest.importorskip("networkx", reason="needs networkx (the plot extra)")
     ring = L.make_graph("ring", 6)
     assert ring.n == 6 and all(len(nb) == 2 for nb in ring.neighbors)
     np.testing.assert_array_equal(L.make_graph(nx.cycle_graph(5)).laplacian,

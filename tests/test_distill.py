@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-pytest.importorskip("stable_baselines3")
+pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
+pytestmark = pytest.mark.integration
 
 import lfdo_env as L  # noqa: E402
 from lfdo_env.baselines.distill import DEFAULT_TEACHERS, distill, main  # noqa: E402

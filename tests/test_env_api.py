@@ -41,8 +41,9 @@ def test_an_unknown_keyword_is_a_type_error_python_style(make):
         make()
 
 
+@pytest.mark.integration
 def test_the_unknown_keyword_in_the_vec_env():
-    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     with pytest.raises(TypeError, match="unexpected keyword argument 'frameskip'"):
         L.make_vec_env("paper", num_envs=1, frameskip=4)
 
@@ -67,11 +68,12 @@ def test_pettingzoo_module_convention():
         leader_follower_v0.parallel_env(max_cycles=0)
 
 
+@pytest.mark.integration
 def test_one_default_residual_scale_everywhere():
     assert make_env("paper").residual_scale == DEFAULT_RESIDUAL_SCALE == 20.0
     assert gym.make("lfdo_env/LeaderFollower-v0").unwrapped.par_env.residual_scale == 20.0
     assert leader_follower_v0.parallel_env().residual_scale == 20.0
-    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     from lfdo_env.baselines.train_residual import Args
 
     assert Args().residual_scale == DEFAULT_RESIDUAL_SCALE

@@ -60,7 +60,9 @@ def test_parallel_api_and_seed(kw):
 
 
 @pytest.mark.parametrize("kw", [dict(), dict(order=1, dim=2, control="direct", family="train")])
+@pytest.mark.integration
 def test_gymnasium_and_sb3_checkers(kw):
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
@@ -257,7 +259,9 @@ def test_nan_state_is_flagged_and_hidden():
 
 
 # --------------------------------------------------------------------------- pickling, seeds
+@pytest.mark.integration
 def test_cloudpickle_round_trip():
+    pytest.importorskip("matplotlib", reason="rgb_array rendering needs matplotlib (plot extra)")
     env = make_env("paper", family="train", dim=2, duration=SHORT, render_mode="rgb_array")
     env.reset(seed=11)
     rng = np.random.default_rng(1)
@@ -386,7 +390,9 @@ def test_bad_options(kwargs, name):
 
 # --------------------------------------------------------------------------- render, speed
 @pytest.mark.parametrize("dim", [1, 2])
+@pytest.mark.integration
 def test_render_rgb_array(dim):
+    pytest.importorskip("matplotlib", reason="rgb_array rendering needs matplotlib (plot extra)")
     env = make_env("paper", dim=dim, duration=SHORT, render_mode="rgb_array")
     env.reset(seed=0)
     for _ in range(5):

@@ -16,7 +16,8 @@ import pytest
 
 import lfdo_env as L
 
-pytest.importorskip("rliable")
+pytest.importorskip("rliable", reason="needs rliable (the eval extra)")
+pytestmark = pytest.mark.integration
 from lfdo_env.baselines import distill as ds  # noqa: E402
 from lfdo_env.baselines import evaluate as ev  # noqa: E402
 from lfdo_env.baselines import train_residual as tr  # noqa: E402
@@ -37,6 +38,7 @@ def _as_csv(row: dict) -> dict:
 
 
 # -- episode_metrics: the rows of lfdo-eval, from a user's own rollout ---------------------------
+@pytest.mark.slow
 def test_episode_metrics_recomputes_lfdo_evals_rows_from_a_user_rollout(tmp_path):
     out = tmp_path / "res"
     ev.evaluate(["--policies", "reference", "consensus", "residual-ppo", "--scenarios",
@@ -176,6 +178,7 @@ def test_an_empty_or_absent_out_is_fine_without_flags(tmp_path):
 
 
 # -- the numba compile notice: once per run, before the progress bar --------------------------------
+@pytest.mark.slow
 def test_the_compile_notice_comes_once_before_the_progress_bar(tmp_path):
     """A cold numba cache (a fresh NUMBA_CACHE_DIR): every kernel compiles. The parent
     announces it, once per kernel set, before the bar; the two workers print nothing."""

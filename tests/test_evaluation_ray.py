@@ -7,8 +7,9 @@ import pytest
 
 from lfdo_env.baselines import evaluate as ev
 
-pytest.importorskip("ray")
-pytest.importorskip("rliable")
+pytest.importorskip("ray", reason="needs Ray (the sweep extra; CI: its own venv)")
+pytest.importorskip("rliable", reason="needs rliable (the eval extra)")
+pytestmark = pytest.mark.integration
 
 
 def test_ray_rows_equal_the_pool_rows(tmp_path):

@@ -20,7 +20,9 @@ def test_suites_name_the_scenarios_and_scenarios_add_to_them():
         ev.parse_args(["--suite", "nope"])
 
 
+@pytest.mark.integration
 def test_every_robustness_family_is_a_known_scenario():
+    pytest.importorskip("rliable", reason="lfdo-eval needs rliable (the eval extra)")
     args = ev.parse_args(["--suite", "robustness", "--policies", "reference"])
     ev.validate(args)  # raises on an unknown scenario
     args = ev.parse_args(["--scenarios", "noisyy", "--policies", "reference"])
@@ -56,7 +58,9 @@ def test_overrides_turn_an_axis_up_on_a_family_draw():
 
 
 @pytest.mark.parametrize("family", ev.ROBUSTNESS)
+@pytest.mark.integration
 def test_every_env_view_takes_the_robustness_families(family):
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     import gymnasium as gym
 
     import lfdo_env as L
@@ -75,8 +79,9 @@ def test_every_env_view_takes_the_robustness_families(family):
         np.testing.assert_array_equal(oa["follower_1"], ob["follower_1"])
 
 
+@pytest.mark.integration
 def test_torchrl_env_takes_the_robustness_families():
-    pytest.importorskip("torchrl")
+    pytest.importorskip("torchrl", reason="needs TorchRL (the torchrl extra)")
     import lfdo_env as L
 
     for family in ev.ROBUSTNESS:

@@ -12,7 +12,8 @@ import lfdo_env as L
 from lfdo_env import models
 from lfdo_env.baselines import evaluate as ev
 
-rliable = pytest.importorskip("rliable")
+rliable = pytest.importorskip("rliable", reason="needs rliable (the eval extra)")
+pytestmark = pytest.mark.integration
 
 GAINS = {"1": {"k": 4.0, "l": 1.5, "tau": 0.5}, "2": {"k": 8.0, "l": 1.0, "tau": 1.0}}
 
@@ -131,6 +132,7 @@ def test_readers_know_the_seed_naming(seeds_dir):
     assert models.default_seed("residual-ppo", 2) == 3
 
 
+@pytest.mark.slow
 def test_every_shipped_seed_gets_rows_with_its_train_seed(seeds_dir, tmp_path):
     out = tmp_path / "out"
     summary = ev.evaluate(["--policies", "reference", "residual-ppo", "--scenarios", "paper",
@@ -267,6 +269,7 @@ def test_ray_flag_without_ray_is_a_one_line_error(tmp_path, monkeypatch, capsys)
 
 
 # -- batched learned episodes -------------------------------------------------------------------
+@pytest.mark.slow
 def test_learned_episodes_in_lockstep_equal_the_single_ones():
     jobs = [ev.Job("residual-ppo", "heldout", 0, 0), ev.Job("residual-ppo", "ood-large", 1, 0),
             ev.Job("residual-ppo", "paper", 0, 0)]

@@ -14,6 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+# every test runs a framework (the frameworks extra), most of them its recipe as a subprocess
+pytestmark = pytest.mark.integration
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "frameworks"
 
 
@@ -54,9 +57,10 @@ atexit.register(lambda: print("counts steps=%(steps)d resets=%(resets)d" % n))
 
 
 # -- SuperSuit + stable-baselines3 ----------------------------------------------------------
+@pytest.mark.slow
 def test_supersuit_sb3_example_is_seeded_and_repeatable(tmp_path):
-    pytest.importorskip("supersuit")
-    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("supersuit", reason="needs SuperSuit (the frameworks extra)")
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     for d in "ab":
         (tmp_path / d).mkdir()
     lines, a = run_example("supersuit_sb3.py", cwd=tmp_path / "a", prelude=COUNT_STEPS)
@@ -73,8 +77,8 @@ def test_supersuit_sb3_example_is_seeded_and_repeatable(tmp_path):
 
 
 def test_supersuit_seeded_wrapper_seeds_resets_and_marks_time_limits():
-    ss = pytest.importorskip("supersuit")
-    pytest.importorskip("stable_baselines3")
+    ss = pytest.importorskip("supersuit", reason="needs SuperSuit (the frameworks extra)")
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     mod = runpy.run_path(str(EXAMPLES / "supersuit_sb3.py"), run_name="not_main")
     from lfdo_env import make_env
 
@@ -99,8 +103,9 @@ def test_supersuit_seeded_wrapper_seeds_resets_and_marks_time_limits():
 
 def test_supersuit_sb3_base_class_still_lacks_seed():
     """The failure the recipe works around (SB3VecEnvWrapper.seed -> ConcatVecEnv.seed)."""
-    ss = pytest.importorskip("supersuit")
-    PPO = pytest.importorskip("stable_baselines3").PPO
+    ss = pytest.importorskip("supersuit", reason="needs SuperSuit (the frameworks extra)")
+    PPO = pytest.importorskip("stable_baselines3",
+                              reason="needs stable-baselines3 (the sb3 extra)").PPO
     from lfdo_env import make_env
 
     par = make_env("paper", duration=1.0, residual_scale=20.0)
@@ -117,7 +122,7 @@ def test_supersuit_sb3_base_class_still_lacks_seed():
 def test_supersuit_terminal_step_infos_are_the_reset_infos():
     """The caveat the recipe records: MarkovVectorEnv.step merges the new episode's reset
     infos into the terminal step's, so a divergence shows in `done` but not in the info."""
-    ss = pytest.importorskip("supersuit")
+    ss = pytest.importorskip("supersuit", reason="needs SuperSuit (the frameworks extra)")
     from lfdo_env import make_env
 
     def until_terminated(env):  # pushes every follower the same way until it diverges
@@ -144,8 +149,9 @@ def test_supersuit_terminal_step_infos_are_the_reset_infos():
 
 
 # -- Tianshou -------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_tianshou_ma_example_shares_one_policy_and_is_repeatable(tmp_path):
-    pytest.importorskip("tianshou")
+    pytest.importorskip("tianshou", reason="needs Tianshou (the frameworks extra)")
     for d in "ab":
         (tmp_path / d).mkdir()
     lines, _ = run_example("tianshou_ma.py", cwd=tmp_path / "a", prelude=COUNT_STEPS)
@@ -163,7 +169,7 @@ def test_tianshou_ma_example_shares_one_policy_and_is_repeatable(tmp_path):
 
 
 def test_tianshou_follower_vector_env_matches_the_parallel_env():
-    pytest.importorskip("tianshou")
+    pytest.importorskip("tianshou", reason="needs Tianshou (the frameworks extra)")
     mod = runpy.run_path(str(EXAMPLES / "tianshou_ma.py"), run_name="not_main")
     from lfdo_env import make_env
 
@@ -186,8 +192,9 @@ def test_tianshou_follower_vector_env_matches_the_parallel_env():
         venv.step(act[:2], [0, 1])  # followers of an env cannot step apart
 
 
+@pytest.mark.slow
 def test_tianshou_central_example_trains_and_is_repeatable(tmp_path):
-    pytest.importorskip("tianshou")
+    pytest.importorskip("tianshou", reason="needs Tianshou (the frameworks extra)")
     for d in "ab":
         (tmp_path / d).mkdir()
     lines, _ = run_example("tianshou_central.py", cwd=tmp_path / "a", prelude=COUNT_STEPS)
@@ -239,7 +246,7 @@ def test_tianshou_multiagent_route_fails_as_documented(monkeypatch):
     the collector crashes on obs_next, and once that is patched, followers 1..N-1 get zero
     reward in every transition (only the last follower of the AEC cycle sees its reward) and
     each transition's obs_next is the next follower's observation."""
-    tianshou = pytest.importorskip("tianshou")
+    tianshou = pytest.importorskip("tianshou", reason="needs Tianshou (the frameworks extra)")
     from tianshou.algorithm.multiagent.marl import MultiAgentPolicy
     from tianshou.data import Batch
 
@@ -274,8 +281,9 @@ def test_tianshou_multiagent_route_fails_as_documented(monkeypatch):
 
 
 # -- skrl -----------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_skrl_mappo_example_trains_and_is_repeatable(tmp_path):
-    pytest.importorskip("skrl")
+    pytest.importorskip("skrl", reason="needs skrl (the frameworks extra)")
     for d in "ab":
         (tmp_path / d).mkdir()
     lines, a = run_example("skrl_mappo.py", cwd=tmp_path / "a", prelude=COUNT_STEPS)
@@ -290,7 +298,7 @@ def test_skrl_mappo_example_trains_and_is_repeatable(tmp_path):
 
 
 def test_skrl_mappo_still_rejects_its_default_cfg():
-    skrl = pytest.importorskip("skrl")
+    skrl = pytest.importorskip("skrl", reason="needs skrl (the frameworks extra)")
     from skrl.envs.wrappers.torch import wrap_env
     from skrl.multi_agents.torch.mappo import MAPPO
     from skrl.utils.model_instantiators.torch import deterministic_model, gaussian_model

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("matplotlib")
+pytest.importorskip("matplotlib", reason="needs matplotlib (the plot extra)")
+pytestmark = pytest.mark.integration
 
 import lfdo_env  # noqa: E402
 from lfdo_env import plotting  # noqa: E402

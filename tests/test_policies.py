@@ -72,10 +72,12 @@ def test_every_classical_policy_loads_and_scores_its_lfdo_eval_row_on_paper(name
     assert policy(stacked).shape == (5, 1)  # arrays in, arrays out
 
 
+@pytest.mark.integration
 def test_reference_tuned_reproduces_lfdo_evals_rows_on_a_one_scenario_suite(tmp_path):
     """The evaluation's own entry point on paper (and two heldout draws, where the gains
     apply to every family draw): load_policy("reference-tuned") rolled through its
     make_env gives the same per-episode tracking errors."""
+    pytest.importorskip("rliable", reason="lfdo-eval needs rliable (the eval extra)")
     from lfdo_env.baselines import evaluate as ev
 
     out = tmp_path / "eval"
@@ -167,8 +169,9 @@ def test_classical_policies_refuse_what_they_cannot_do(tmp_path):
 
 
 @pytest.mark.parametrize("as_dict", [True, False])
+@pytest.mark.integration
 def test_a_policy_on_an_env_without_its_obs_specs_says_which_layouts_and_how_to_fix(as_dict):
-    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     robust = L.load_policy("residual-ppo-robust", order=2)
     assert robust.obs_specs and robust.obs_dim == 22
     env = L.make_env("paper", duration=1.0)  # no obs_specs: 17 entries per follower

@@ -59,6 +59,7 @@ def _writable_tree(path: Path) -> None:
             os.chmod(p, os.stat(p).st_mode | stat.S_IWUSR)
 
 
+@pytest.mark.integration  # as root, runs setpriv to drop the capabilities
 def test_import_from_a_read_only_install_falls_back_to_no_cache(tmp_path):
     """No writable cache location (read-only package and HOME, NUMBA_CACHE_DIR unset):
     numba's cache=True would raise "cannot cache function ..." at import; instead the
@@ -108,6 +109,7 @@ STALE_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_editing_any_kernel_source_makes_every_cached_kernel_stale(tmp_path):
     """A cached kernel holds the machine code of the kernels it calls, which live in other
     files: an edit of the observers (not of kernel.py) must recompile the entry point."""
@@ -172,6 +174,7 @@ FORK_SCRIPT = textwrap.dedent("""
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="no fork on Windows")
+@pytest.mark.slow
 def test_fork_pool_after_a_threaded_batch(tmp_path):
     """A fork Pool after the parent ran a threaded batch: the children are not killed
     (GNU OpenMP would be), the map does not hang, and their threaded batches equal the
@@ -214,6 +217,7 @@ def test_set_threads_leaves_results_unchanged_and_checks_its_argument():
         kn.set_threads(before)
 
 
+@pytest.mark.slow
 def test_first_use_says_it_compiles_once_and_a_cached_start_is_silent(tmp_path):
     code = ("import lfdo_env as L; env = L.make_env('paper', duration=0.1); env.reset(seed=0); "
             "env.step({a: env.action_space(a).sample() for a in env.agents})")
@@ -259,6 +263,7 @@ print(json.dumps({"before": before, "after": int(config.OPT), "level": _jit.OPT_
 """
 
 
+@pytest.mark.slow
 def test_kernels_compile_at_their_opt_level_and_leave_numbas_setting_alone(tmp_path):
     """Our kernels compile at _jit.OPT_LEVEL; numba's process-wide OPT is restored after
     them, and a user's function compiled afterwards sees numba's own level."""

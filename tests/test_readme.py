@@ -58,8 +58,14 @@ def test_every_python_block_is_tagged():
         assert blocks == len(snippets(page)), f"{page.name}: a python block lacks its tag"
 
 
-@pytest.mark.parametrize("page, name, needs, code", snippets(),
-                         ids=[f"{s[0]}:{s[1]}" for s in snippets()])
+CORE = {"numpy", "numba", "scipy", "gymnasium", "pettingzoo"}
+"""Modules of lfdo_env's own dependencies: a block that needs another one is integration."""
+
+
+@pytest.mark.parametrize("page, name, needs, code", [
+    pytest.param(*s, id=f"{s[0]}:{s[1]}",
+                 marks=[pytest.mark.integration] if set(s[2]) - CORE else [])
+    for s in snippets()])
 def test_snippet_runs(page, name, needs, code, tmp_path):
     missing = [m for m in needs if not _installed(m)]
     if missing:

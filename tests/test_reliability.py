@@ -15,7 +15,8 @@ import zipfile
 import numpy as np
 import pytest
 
-pytest.importorskip("stable_baselines3")
+pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
+pytestmark = pytest.mark.integration
 
 from conftest import TINY_TRAIN, run_module  # noqa: E402
 from lfdo_env import load_policy, models  # noqa: E402
@@ -71,6 +72,7 @@ def test_the_payload_is_live_for_a_plain_sb3_load(tiny_model, tmp_path):
     assert marker.exists()
 
 
+@pytest.mark.slow
 def test_a_payload_in_a_known_key_is_never_unpickled(tiny_model, tmp_path):
     marker = tmp_path / "pwned"
     bad = tmp_path / "run" / "model.zip"
@@ -155,6 +157,7 @@ def _checkpoints(out):
                   key=lambda p: int(p.stem.split("_")[1]))
 
 
+@pytest.mark.slow
 def test_kill_9_leaves_only_whole_checkpoints_with_their_statistics(tmp_path):
     out = tmp_path / "run"
     rng = np.random.default_rng(0)
@@ -191,6 +194,7 @@ def test_resume_restores_both_normalisation_statistics(tiny_model, tmp_path):
         assert new[key] == old[key] and new[key]["count"] > 1
 
 
+@pytest.mark.slow
 def test_resume_reports_this_runs_rate_and_refuses_incomplete_checkpoints(tiny_model, tmp_path):
     ckpt = _checkpoints(tiny_model)[0]
     steps = int(ckpt.stem.split("_")[1])
@@ -219,6 +223,7 @@ def test_resume_reports_this_runs_rate_and_refuses_incomplete_checkpoints(tiny_m
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.slow
 def test_a_signal_saves_model_config_and_curve_and_resume_continues(tmp_path, sig, code):
     out = tmp_path / "run"
     proc = _start_training(out, "--checkpoint-freq", "0")
@@ -320,6 +325,7 @@ def test_a_failing_episode_becomes_a_row_and_the_others_are_kept(tmp_path):
     assert len(seen) == 2
 
 
+@pytest.mark.slow
 def test_an_interrupted_evaluation_keeps_its_rows_and_resume_finishes(tmp_path):
     out = tmp_path / "res"
     # enough episodes that the run is still going when SIGINT arrives (an episode takes

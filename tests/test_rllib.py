@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("ray.rllib")
+pytest.importorskip("ray.rllib", reason="needs RLlib (the rllib extra; CI: its own venv)")
+pytestmark = pytest.mark.integration
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "rllib_train.py"
 
@@ -27,6 +28,7 @@ def test_parallel_pettingzoo_env_wraps_the_env():
     assert term["__all__"] is False and trunc["__all__"] is False
 
 
+@pytest.mark.slow
 def test_rllib_example_smoke_training(tmp_path):
     import subprocess
 

@@ -22,8 +22,8 @@ JSON = Path(sweep.__file__).resolve().parent / "models" / "reference-tuned.json"
 
 
 def needs_ray():
-    pytest.importorskip("ray.tune")
-    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("ray.tune", reason="needs Ray Tune (the sweep extra; CI: its own venv)")
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
 
 
 def run_sweep(args, cwd, timeout=600, **kw):
@@ -226,6 +226,8 @@ def test_classical_without_json_writes_into_out_only(tmp_path, monkeypatch):
     assert (JSON.read_bytes(), JSON.stat().st_mtime_ns) == shipped
 
 # -- on local Ray --------------------------------------------------------------------------------
+@pytest.mark.integration
+@pytest.mark.slow
 def test_a_reduced_classical_sweep_selects_the_best_feasible_point(tmp_path):
     needs_ray()
     out, js = tmp_path / "c", tmp_path / "tuned.json"
@@ -251,6 +253,8 @@ def test_a_reduced_classical_sweep_selects_the_best_feasible_point(tmp_path):
     assert o["paper_rms"] == pytest.approx(float(paper["rms"]), rel=1e-5)
 
 
+@pytest.mark.integration
+@pytest.mark.slow
 def test_smoke_runs_two_trials_with_loadable_run_dirs(tmp_path):
     needs_ray()
     from lfdo_env.models import load_policy
@@ -273,6 +277,8 @@ def test_smoke_runs_two_trials_with_loadable_run_dirs(tmp_path):
     print(f"smoke sweep: {time.perf_counter() - t0:.0f} s")
 
 
+@pytest.mark.integration
+@pytest.mark.slow
 def test_an_interrupted_sweep_resumes_only_the_missing_trials(tmp_path):
     needs_ray()
     out = tmp_path / "r"
@@ -308,6 +314,8 @@ def test_an_interrupted_sweep_resumes_only_the_missing_trials(tmp_path):
         assert (Path(r["run_dir"]) / "model.zip").is_file()
 
 
+@pytest.mark.integration
+@pytest.mark.slow
 def test_asha_stops_trials_on_the_reported_training_curve(tmp_path):
     needs_ray()
     res = run_sweep(["--smoke", "--asha", "--out", tmp_path / "a"], tmp_path)

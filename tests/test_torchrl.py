@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-torchrl = pytest.importorskip("torchrl")
+torchrl = pytest.importorskip("torchrl", reason="needs TorchRL (the torchrl extra)")
+pytestmark = pytest.mark.integration
 
 import torch  # noqa: E402
 from torchrl.envs.utils import check_env_specs  # noqa: E402
@@ -219,7 +220,7 @@ def test_torchrl_gym_env_passes_check_env_specs():
 
 
 def test_same_episodes_as_the_sb3_vec_env():
-    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     E, seed, kw = 2, 7, dict(family="train", duration=0.2)
     venv = L.make_vec_env("paper", num_envs=E, seed=seed, **kw)
     env = L.make_torchrl_env("paper", num_envs=E, seed=seed, **kw)

@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import lfdo_env as L
-from lfdo_env import ConfigError, make_env, make_vec_env, signals as sg
+from lfdo_env import ConfigError, make_env, signals as sg
 from lfdo_env.core import kernel as kn
 from lfdo_env.core.scenario import OVERRIDES
 from lfdo_env.envs import LeaderFollowerGymEnv
@@ -107,11 +107,16 @@ def test_shared_reward_accepts_numpy_bool():
     assert env.feats.shared_reward is True
 
 
-def test_gym_and_vec_options():
+def test_gym_options():
     raises_named("state_in_info", lambda: LeaderFollowerGymEnv("paper", state_in_info="yes",
                                                                duration=SHORT))
-    raises_named("num_envs", lambda: make_vec_env("paper", num_envs=True, duration=SHORT))
-    raises_named("num_envs", lambda: make_vec_env("paper", num_envs=10**400, duration=SHORT))
+
+
+@pytest.mark.integration
+def test_vec_options():
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
+    raises_named("num_envs", lambda: L.make_vec_env("paper", num_envs=True, duration=SHORT))
+    raises_named("num_envs", lambda: L.make_vec_env("paper", num_envs=10**400, duration=SHORT))
 
 
 # ------------------------------------------------------------------ 3. actions
@@ -148,8 +153,10 @@ def test_gym_bad_action(bad):
 
 @pytest.mark.parametrize("bad", ["abc", np.ones((10, 1), bool), np.ones((10, 1)) * 1j,
                                  [[10**400]] * 10, [[True]] * 10])
+@pytest.mark.integration
 def test_vec_bad_actions(bad):
-    venv = make_vec_env("paper", num_envs=2, duration=SHORT, seed=0)
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
+    venv = L.make_vec_env("paper", num_envs=2, duration=SHORT, seed=0)
     venv.reset()
     raises_named("actions", lambda: venv.step_async(bad), ValueError)
     venv.step(np.zeros((10, 1), np.float32))
@@ -358,8 +365,10 @@ def test_reset_bad_options(options, name):
     env.reset(seed=0, options=None)
 
 
+@pytest.mark.integration
 def test_vec_env_reset_options():
-    venv = make_vec_env("paper", num_envs=2, duration=SHORT, seed=0)
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
+    venv = L.make_vec_env("paper", num_envs=2, duration=SHORT, seed=0)
     venv.set_options({"scenario": L.get_scenario("paper", k=2.0)})
     venv.reset()
     assert [s.k for s in venv.scenarios] == [2.0, 2.0]

@@ -5,7 +5,8 @@ prototype that never stepped."""
 import numpy as np
 import pytest
 
-pytest.importorskip("stable_baselines3")
+pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
+pytestmark = pytest.mark.integration
 
 from lfdo_env import make_env, make_vec_env  # noqa: E402
 from lfdo_env.core import kernel as kn  # noqa: E402

@@ -13,27 +13,83 @@ from __future__ import annotations
 
 import sys
 
-from .evaluation.cli import build_parser, check_out, evaluate, main, parse_args, plan, validate
-from .evaluation.jobs import (COLUMNS, CORE_POLICIES, DEFAULT_POLICIES, DEFAULT_SCENARIOS,
-                              FAMILIES, FIXED, MAX_SEEDS, ROBUSTNESS, SUITES, TUNED, Job,
-                              empty_row, episode_seed, error_row, is_learned, make_eval_env,
-                              row_key, scenario_order)
-from .evaluation.metrics import (EpisodeRecorder, effort, episode_metrics, error_curve,
-                                 rms_error)
-from .evaluation.output import (OUTPUT_DIRS, OUTPUT_FILES, RowWriter, _csv_row, _curve_name,
-                                _load_curves, _slug, clear_outputs, fmt_iqm, print_table,
-                                profile_scores, read_rows, write_outputs)
-from .evaluation.pareto import PARETO_COLUMNS, PARETO_KS, pareto_sweep, write_pareto
-from .evaluation.policies import (_CACHE, TUNED_GAINS, TUNED_KEYS, TUNED_ORDER_KEYS, add_policy,
-                                  check_model, load_policy, read_tuned, train_seeds,
-                                  tuned_gains, tuned_path)
-from .evaluation.rollout import _episode, episode, prepare, run_episode, run_group
-from .evaluation.schedule import (_init_worker, _safe_episode, _safe_group, group_jobs,
-                                  import_ray, run_all, run_jobs, warm_up)
-from .evaluation.stats import (BOOTSTRAP_REPS, BOOTSTRAP_SEED, METRICS, POI_BASELINES,
-                               improvement, interval, intervals, iqm, poi, score_matrix,
-                               summarise)
 from lfdo_env.models import SHIPPED  # noqa: F401  (imported from here before the split)
+
+from .evaluation.cli import build_parser, check_out, evaluate, main, parse_args, plan, validate
+from .evaluation.jobs import (
+    COLUMNS,
+    CORE_POLICIES,
+    DEFAULT_POLICIES,
+    DEFAULT_SCENARIOS,
+    FAMILIES,
+    FIXED,
+    MAX_SEEDS,
+    ROBUSTNESS,
+    SUITES,
+    TUNED,
+    Job,
+    empty_row,
+    episode_seed,
+    error_row,
+    is_learned,
+    make_eval_env,
+    row_key,
+    scenario_order,
+)
+from .evaluation.metrics import EpisodeRecorder, effort, episode_metrics, error_curve, rms_error
+from .evaluation.output import (
+    OUTPUT_DIRS,
+    OUTPUT_FILES,
+    RowWriter,
+    _csv_row,
+    _curve_name,
+    _load_curves,
+    _slug,
+    clear_outputs,
+    fmt_iqm,
+    print_table,
+    profile_scores,
+    read_rows,
+    write_outputs,
+)
+from .evaluation.pareto import PARETO_COLUMNS, PARETO_KS, pareto_sweep, write_pareto
+from .evaluation.policies import (
+    _CACHE,
+    TUNED_GAINS,
+    TUNED_KEYS,
+    TUNED_ORDER_KEYS,
+    add_policy,
+    check_model,
+    load_policy,
+    read_tuned,
+    train_seeds,
+    tuned_gains,
+    tuned_path,
+)
+from .evaluation.rollout import _episode, episode, prepare, run_episode, run_group
+from .evaluation.schedule import (
+    _init_worker,
+    _safe_episode,
+    _safe_group,
+    group_jobs,
+    import_ray,
+    run_all,
+    run_jobs,
+    warm_up,
+)
+from .evaluation.stats import (
+    BOOTSTRAP_REPS,
+    BOOTSTRAP_SEED,
+    METRICS,
+    POI_BASELINES,
+    improvement,
+    interval,
+    intervals,
+    iqm,
+    poi,
+    score_matrix,
+    summarise,
+)
 
 _error_row = error_row  # the names before the split
 

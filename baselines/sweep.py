@@ -299,7 +299,7 @@ class TrialsCSV:
 
 def trials_csv(path: str, columns: tuple, stage: str = ""):
     """A :class:`TrialsCSV` that is a Tune callback."""
-    return getattr(sys.modules[__name__], "_TrialsCSVCallback")(path, columns, stage)
+    return sys.modules[__name__]._TrialsCSVCallback(path, columns, stage)
 
 
 def __getattr__(name):  # the Callback subclass is built on first use (Ray is optional)

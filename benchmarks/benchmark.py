@@ -69,7 +69,7 @@ def bench_core(sizes=(64, 1024)) -> None:
         rate, serial = rates["batch"], rates["serial"]
         how = (f"on {threads} threads" if kn.threaded_batch(num_envs, sc.n)
                else f"serially (below PARALLEL_MIN_WORK = {kn.PARALLEL_MIN_WORK} follower slots)")
-        target = "; target >= 5 M: ratio {:.2f}".format(rate / 5e6) if num_envs >= 1024 else ""
+        target = f"; target >= 5 M: ratio {rate / 5e6:.2f}" if num_envs >= 1024 else ""
         print(f"[core] batch of {num_envs} envs x 5 followers, whole episodes: "
               f"{rate / 1e6:.2f} M follower-steps/s, run {how} ({kn.usable_cpus()} usable "
               f"CPUs, {'numba ' + _layer()} layer{target}); serial {serial / 1e6:.2f} M; "
@@ -392,8 +392,8 @@ def bench_torchrl(num_envs: int = 1024, steps: int = 200, episode: int = 100,
         "ours, paper 2000-step episodes": make_torchrl_env("paper", num_envs=num_envs, seed=0),
     }
     try:
-        from torchrl.envs.libs.vmas import VmasEnv
         import vmas  # noqa: F401
+        from torchrl.envs.libs.vmas import VmasEnv
     except ImportError:
         have_vmas = False
     else:

@@ -1,15 +1,26 @@
 """lfdo_env: the leader-follower system of Yan & Fang with distributed disturbance
 observers, as a simulation core, a PettingZoo/Gymnasium benchmark and baselines."""
 
-from . import theory
-from .core import (CONTROLLERS, INTEGRATORS, Batch, Graph, Scenario, Trajectory, get_scenario,
-                   list_scenarios, make_graph, register_scenario, signals, simulate)
+from . import leader_follower_v0, theory  # leader_follower_v0: the PettingZoo module convention
+from .core import (
+    CONTROLLERS,
+    INTEGRATORS,
+    Batch,
+    Graph,
+    Scenario,
+    Trajectory,
+    get_scenario,
+    list_scenarios,
+    make_graph,
+    register_scenario,
+    signals,
+    simulate,
+)
 from .core.kernel import set_threads
-from .errors import ConfigError, GraphError
 from .envs import make_env
 from .envs.policies import ClassicalPolicy, ReferencePolicy
+from .errors import ConfigError, GraphError
 from .models import LearnedPolicy, load_policy
-from . import leader_follower_v0  # noqa: E402  (the PettingZoo module convention)
 
 __version__ = "0.1.0"
 

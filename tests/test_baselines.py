@@ -11,9 +11,9 @@ pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb
 pytestmark = pytest.mark.integration
 
 import lfdo_env as L  # noqa: E402
+from conftest import TINY_TRAIN, run_module  # noqa: E402
 from lfdo_env import make_env, make_vec_env  # noqa: E402
 from lfdo_env.baselines import evaluate as ev  # noqa: E402
-from conftest import TINY_TRAIN, run_module  # noqa: E402
 
 
 def _single(seed, **kw):

@@ -6,14 +6,19 @@ Labels refer to the .tex source of Yan & Fang (lemma ``u0-analysis`` etc.).
 import numpy as np
 import pytest
 
+import kernel_calls  # tests/kernel_calls.py
 import lfdo_env as L
 from lfdo_env.core import kernel as kn
 from lfdo_env.core import signals as sg
 from lfdo_env.core.system import Batch, instantiate
-from lfdo_env.theory import (first_order_bound, lyapunov, q_matrices, rate_bounds, second_order_bounds,
-                             u0_error_bound)
-
-import kernel_calls  # tests/kernel_calls.py
+from lfdo_env.theory import (
+    first_order_bound,
+    lyapunov,
+    q_matrices,
+    rate_bounds,
+    second_order_bounds,
+    u0_error_bound,
+)
 
 C = np.array([0.1, 0.2, 0.3, 0.4, 0.5])  # the paper's f_i = c_i t
 

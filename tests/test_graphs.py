@@ -7,6 +7,7 @@ import re
 import numpy as np
 import pytest
 
+import kernel_calls  # tests/kernel_calls.py
 import lfdo_env as L
 from lfdo_env.core import kernel as kn
 from lfdo_env.core.graph import directed_preset, orient
@@ -14,8 +15,6 @@ from lfdo_env.core.simulate import record
 from lfdo_env.core.system import Batch, instantiate
 from lfdo_env.envs.families import get_family
 from lfdo_env.errors import ConfigError, GraphError
-
-import kernel_calls  # tests/kernel_calls.py
 
 
 # -- directed graphs -------------------------------------------------------------------

@@ -17,7 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import lfdo_env as L
-from lfdo_env import ConfigError, make_env, signals as sg
+from lfdo_env import ConfigError, make_env
+from lfdo_env import signals as sg
 from lfdo_env.core import kernel as kn
 from lfdo_env.core.scenario import OVERRIDES
 from lfdo_env.envs import LeaderFollowerGymEnv

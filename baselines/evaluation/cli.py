@@ -57,10 +57,20 @@ from pathlib import Path
 
 from lfdo_env.models import SHIPPED
 
-from .jobs import (DEFAULT_POLICIES, DEFAULT_SCENARIOS, FIXED, MAX_SEEDS, ROBUSTNESS,
-                   SUITES, TUNED, Job, is_learned, row_key, scenario_order)
-from .output import (RowWriter, _load_curves, clear_outputs, print_table, read_rows,
-                     write_outputs)
+from .jobs import (
+    DEFAULT_POLICIES,
+    DEFAULT_SCENARIOS,
+    FIXED,
+    MAX_SEEDS,
+    ROBUSTNESS,
+    SUITES,
+    TUNED,
+    Job,
+    is_learned,
+    row_key,
+    scenario_order,
+)
+from .output import RowWriter, _load_curves, clear_outputs, print_table, read_rows, write_outputs
 from .pareto import pareto_sweep
 from .policies import check_model, train_seeds, tuned_gains, tuned_path
 from .schedule import import_ray, run_all

@@ -66,8 +66,9 @@ class RowWriter:
                     np.stack([np.arange(len(row["_curve"])) * row["_dt"], row["_curve"]]))
 
     def finish(self, rows: list) -> None:
-        from lfdo_env.models import atomic_write_text
         import io
+
+        from lfdo_env.models import atomic_write_text
 
         self.fh.close()
         buf = io.StringIO()

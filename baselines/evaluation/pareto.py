@@ -68,8 +68,9 @@ def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS) -> list:
 
 
 def write_pareto(rows: list, path: Path) -> None:
-    from lfdo_env.models import atomic_write_text
     import io
+
+    from lfdo_env.models import atomic_write_text
 
     buf = io.StringIO()
     wr = csv.DictWriter(buf, fieldnames=PARETO_COLUMNS)

@@ -6,8 +6,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from .jobs import (CORE_POLICIES, TUNED, Job, empty_row, episode_seed, error_row,
-                   make_eval_env, scenario_order)
+from .jobs import (
+    CORE_POLICIES,
+    TUNED,
+    Job,
+    empty_row,
+    episode_seed,
+    error_row,
+    make_eval_env,
+    scenario_order,
+)
 from .metrics import EpisodeRecorder, episode_metrics, error_curve
 from .policies import TUNED_GAINS, load_policy
 

@@ -24,7 +24,6 @@ from stable_baselines3 import PPO
 from lfdo_env import make_env
 from lfdo_env.integrations.supersuit import SeededSB3VecEnv
 
-
 if __name__ == "__main__":
     seed = int(sys.argv[1]) if len(sys.argv) > 1 else 0
     par = make_env("paper", family="train", duration=1.0, residual_scale=20.0)  # 20 steps

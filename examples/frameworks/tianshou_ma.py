@@ -27,7 +27,6 @@ from torch.distributions import Independent, Normal
 from lfdo_env import make_env
 from lfdo_env.integrations.tianshou import FollowerVectorEnv
 
-
 if __name__ == "__main__":
     seed = int(sys.argv[1]) if len(sys.argv) > 1 else 0
     torch.manual_seed(seed), np.random.seed(seed)  # Tianshou shuffles minibatches with np.random

@@ -7,8 +7,21 @@ from __future__ import annotations
 import numpy as np
 
 from ._jit import jit
-from .layout import CFG_DELAY, CFG_LOSS, CFG_NOISE_REL, CFG_NOISE_U0, CFG_NOISE_X, CH_LOSS, \
-    N_MSG, NZ_REL0, NZ_RELN, NZ_U0, NZ_X, NZ_X0, offsets
+from .layout import (
+    CFG_DELAY,
+    CFG_LOSS,
+    CFG_NOISE_REL,
+    CFG_NOISE_U0,
+    CFG_NOISE_X,
+    CH_LOSS,
+    N_MSG,
+    NZ_REL0,
+    NZ_RELN,
+    NZ_U0,
+    NZ_X,
+    NZ_X0,
+    offsets,
+)
 
 # -- counter-based random numbers (measurement noise, packet loss) -------------------------
 # A stateless generator: every random number is a hash of (seed, step, follower, channel,

@@ -5,8 +5,25 @@ controller uses)."""
 from __future__ import annotations
 
 from ._jit import jit
-from .layout import CFG_CTRL, CFG_L, CFG_USE_F, CFG_USE_F0, CFG_USE_U0, CTRL_CONSENSUS, NZ_X, \
-    NZ_X0, OUT_F, OUT_F0, OUT_GAIN, OUT_U, OUT_U0, OUT_UREF, OUT_V, OUT_V0, offsets
+from .layout import (
+    CFG_CTRL,
+    CFG_L,
+    CFG_USE_F,
+    CFG_USE_F0,
+    CFG_USE_U0,
+    CTRL_CONSENSUS,
+    NZ_X,
+    NZ_X0,
+    OUT_F,
+    OUT_F0,
+    OUT_GAIN,
+    OUT_U,
+    OUT_U0,
+    OUT_UREF,
+    OUT_V,
+    OUT_V0,
+    offsets,
+)
 from .observers import leader_estimates, own_estimates
 
 

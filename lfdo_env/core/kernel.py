@@ -26,20 +26,59 @@ import numpy as np
 from numba import prange
 
 from ._jit import jit
-from .comm import rand_bits, rand_normal, rand_uniform  # noqa: F401  (public helpers)
+from .comm import rand_bits, rand_normal, rand_uniform, step_axes  # noqa: F401  (public helpers)
 from .controller import write_outputs_axes, write_outputs_paper
 from .integrators import advance_one_axes, advance_one_paper
 from .layout import (  # noqa: F401  (the layout's names, re-exported)
-    CFG_ALPHA, CFG_AXES, CFG_CTRL, CFG_DEAD, CFG_DELAY, CFG_K, CFG_L, CFG_LEAK, CFG_LOSS,
-    CFG_NOISE_REL, CFG_NOISE_U0, CFG_NOISE_X, CFG_USE_F, CFG_USE_F0, CFG_USE_U0, CH_LOSS,
-    CTRL_CONSENSUS, CTRL_REFERENCE, EULER, N_CFG, N_MSG, N_NZ, N_OUT, NZ_REL0, NZ_RELN, NZ_U0,
-    NZ_X, NZ_X0, OUT_F, OUT_F0, OUT_GAIN, OUT_U, OUT_U0, OUT_UREF, OUT_V, OUT_V0, RK4,
-    SEMI_IMPLICIT, Env, Sys, block_slices, comm_cfg, env_view, noisy_cfg, state_size,
-    work_size)
-from .comm import step_axes
+    CFG_ALPHA,
+    CFG_AXES,
+    CFG_CTRL,
+    CFG_DEAD,
+    CFG_DELAY,
+    CFG_K,
+    CFG_L,
+    CFG_LEAK,
+    CFG_LOSS,
+    CFG_NOISE_REL,
+    CFG_NOISE_U0,
+    CFG_NOISE_X,
+    CFG_USE_F,
+    CFG_USE_F0,
+    CFG_USE_U0,
+    CH_LOSS,
+    CTRL_CONSENSUS,
+    CTRL_REFERENCE,
+    EULER,
+    N_CFG,
+    N_MSG,
+    N_NZ,
+    N_OUT,
+    NZ_REL0,
+    NZ_RELN,
+    NZ_U0,
+    NZ_X,
+    NZ_X0,
+    OUT_F,
+    OUT_F0,
+    OUT_GAIN,
+    OUT_U,
+    OUT_U0,
+    OUT_UREF,
+    OUT_V,
+    OUT_V0,
+    RK4,
+    SEMI_IMPLICIT,
+    Env,
+    Sys,
+    block_slices,
+    comm_cfg,
+    env_view,
+    noisy_cfg,
+    state_size,
+    work_size,
+)
 from .plant import eval_signals
 from .rhs import rhs_axes, rhs_paper
-
 
 PARALLEL_MIN_WORK = 1280
 """Batches with at least this many follower slots (environments x followers, 256 paper

@@ -5,8 +5,24 @@ from __future__ import annotations
 
 from ._jit import jit
 from .controller import reference_input
-from .layout import CFG_ALPHA, CFG_CTRL, CFG_DEAD, CFG_K, CFG_L, CFG_LEAK, CFG_USE_F, \
-    CFG_USE_F0, CFG_USE_U0, CTRL_CONSENSUS, NZ_REL0, NZ_RELN, NZ_U0, NZ_X, NZ_X0, offsets
+from .layout import (
+    CFG_ALPHA,
+    CFG_CTRL,
+    CFG_DEAD,
+    CFG_K,
+    CFG_L,
+    CFG_LEAK,
+    CFG_USE_F,
+    CFG_USE_F0,
+    CFG_USE_U0,
+    CTRL_CONSENSUS,
+    NZ_REL0,
+    NZ_RELN,
+    NZ_U0,
+    NZ_X,
+    NZ_X0,
+    offsets,
+)
 from .observers import gain_rate, leader_estimates, own_estimates, sgn, smooth_observer_rates
 from .plant import follower_rates, leader_rates
 

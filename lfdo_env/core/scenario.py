@@ -12,8 +12,15 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import (ConfigError, GraphError, check_array, check_choice, check_int, check_nonneg,
-                      check_positive, unknown_option)
+from ..errors import (
+    ConfigError,
+    GraphError,
+    check_array,
+    check_choice,
+    check_int,
+    check_positive,
+    unknown_option,
+)
 from . import signals as sg
 from .axes import AXES, MAX_DELAY_STEPS, NOISE_CHANNELS  # noqa: F401  (re-exported)
 from .graph import MAX_FOLLOWERS, Graph, make_graph
@@ -374,7 +381,7 @@ class Scenario:
     def v_init_arr(self) -> np.ndarray:
         return self._v_init
 
-    def replace(self, **overrides) -> "Scenario":
+    def replace(self, **overrides) -> Scenario:
         """A copy with ``overrides`` (names checked)."""
         check_overrides(overrides)
         return dataclasses.replace(self, **overrides)

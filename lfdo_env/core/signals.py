@@ -17,8 +17,8 @@ quantities ``w``, ``q0``, ``q1`` of the paper's Assumptions 1-2 are built from t
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -52,7 +52,7 @@ def _fit(arr: np.ndarray, dim: int, name: str) -> np.ndarray:
 class Signal:
     """Base class: a (possibly random) signal of time with ``dim`` axes."""
 
-    def sample(self, rng: np.random.Generator, dim: int) -> "Signal":
+    def sample(self, rng: np.random.Generator, dim: int) -> Signal:
         """Concrete signal for one episode (random templates draw here)."""
         return self
 
@@ -63,7 +63,7 @@ class Signal:
         """Values at times ``t``: shape ``t.shape + (dim,)``."""
         raise NotImplementedError
 
-    def __add__(self, other: "Signal") -> "Signal":
+    def __add__(self, other: Signal) -> Signal:
         if not isinstance(other, Signal):
             return NotImplemented
         return Sum((self, other))

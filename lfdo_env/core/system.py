@@ -13,11 +13,11 @@ import numpy as np
 
 from ..errors import ConfigError, check_choice
 from . import kernel as kn
-from .axes import AXES
-from .layout import AXIS_CFG
-from ._jit import announce_compile
 from . import signals as sg
+from ._jit import announce_compile
+from .axes import AXES
 from .graph import Graph
+from .layout import AXIS_CFG
 from .scenario import Scenario
 
 CONTROLLERS = {

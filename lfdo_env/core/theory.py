@@ -34,7 +34,6 @@ from .axes import AXES
 from .scenario import Scenario, get_scenario
 from .system import instantiate
 
-
 # (field, is the assumption violated?, the paper's assumption): the graph's, then every
 # robustness axis that breaks one (lfdo_env.core.axes.AXES)
 _ASSUMPTIONS = (

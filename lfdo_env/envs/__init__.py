@@ -1,6 +1,6 @@
 """Environments: PettingZoo ParallelEnv, Gymnasium view, scenario families, baselines."""
 
-from . import features, families
+from . import families, features
 from .batched import BatchedEnv
 from .families import FAMILIES, Family, Mixture, get_family, list_families
 from .gym_env import ENV_ID, LeaderFollowerGymEnv, register

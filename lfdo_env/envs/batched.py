@@ -26,12 +26,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..core.system import Batch, instantiate
 from ..core import kernel as kn
+from ..core.system import Batch, instantiate
 from ..errors import FLOAT32_SAFE, ConfigError, check_int, check_positive
 from . import features as ft
 from .parallel import LeaderFollowerParallelEnv
-
 
 MAX_NUM_ENVS = 1 << 20
 """Most environments one batch may hold."""

@@ -27,14 +27,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core import kernel as kn
 from ..core import signals as sg
 from ..core._jit import jit
 from ..core.layout import CFG_AXES, CFG_CTRL, CFG_USE_F0, CFG_USE_U0, CTRL_CONSENSUS, env_view
 from ..core.plant import eval_signals
 from ..errors import FLOAT32_SAFE, ConfigError, check_bool, check_nonneg, check_positive
-from .observation import EST_ROWS_1, EST_ROWS_2, SPEC_CFG, SPEC_NAMES, follower_obs_axes, \
-    follower_obs_paper, obs_dim, obs_names, spec_multipliers  # noqa: F401  (re-exported)
+from .observation import (
+    EST_ROWS_1,
+    EST_ROWS_2,
+    SPEC_CFG,
+    follower_obs_axes,
+    follower_obs_paper,  # noqa: F401  (re-exported)
+    obs_dim,
+    spec_multipliers,
+)
 from .reward import float32_guard, follower_terms, unstable
 
 MAX_DIVERGENCE_BOUND = 1e15

@@ -10,9 +10,16 @@ from pettingzoo import ParallelEnv
 
 from ..core.scenario import OVERRIDES, Scenario, get_scenario
 from ..core.system import Batch, instantiate
-from ..errors import (FLOAT32_SAFE, ConfigError, _short, check_array, check_choice, check_int,
-                      unknown_option,
-                      check_positive)
+from ..errors import (
+    FLOAT32_SAFE,
+    ConfigError,
+    _short,
+    check_array,
+    check_choice,
+    check_int,
+    check_positive,
+    unknown_option,
+)
 from . import features as ft
 from .families import FAMILY_FIELDS, get_family
 

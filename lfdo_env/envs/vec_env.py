@@ -44,7 +44,6 @@ from ..errors import ConfigError, check_array
 from .batched import MAX_NUM_ENVS, BatchedEnv  # noqa: F401  (MAX_NUM_ENVS: was defined here)
 from .parallel import draw
 
-
 _SHARED = ("control", "family", "base_scenario", "controller", "u_max", "w_pos", "w_vel",
            "w_u", "shared_reward", "obs_scale", "obs_specs", "divergence_bound",
            "observation_space", "action_space", "metadata", "possible_agents", "n", "dim",
@@ -61,7 +60,7 @@ _METHODS = ("get_wrapper_attr", "render", "state")
 class _Picture:
     """What :func:`~lfdo_env.envs.parallel.draw` reads of an env, for environment ``e``."""
 
-    def __init__(self, vec: "LeaderFollowerVecEnv", e: int):
+    def __init__(self, vec: LeaderFollowerVecEnv, e: int):
         self._history = vec._hist[e]
         self.dim = vec.dim
         self.scenario = vec.scenarios[e]
@@ -73,7 +72,7 @@ class _Slot:
     environment; what users set on it with ``set_attr`` (other than the environment's
     attributes) lives in ``user``."""
 
-    def __init__(self, vec: "LeaderFollowerVecEnv", index: int):
+    def __init__(self, vec: LeaderFollowerVecEnv, index: int):
         self._vec = vec
         self.index = index
         self.user: dict = {}

@@ -34,16 +34,17 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any
 
 from benchmarl.environments.common import Task, TaskClass
 from torchrl.data import Composite
 from torchrl.envs import EnvBase
 
-from ..errors import ConfigError
 from ..envs.families import HELDOUT_SEEDS
 from ..envs.torchrl_env import GROUP, make_torchrl_env
+from ..errors import ConfigError
 
 
 @dataclass
@@ -57,15 +58,15 @@ class TaskConfig:
     """
 
     scenario: str = "paper"
-    family: Optional[str] = None
+    family: str | None = None
     control: str = "residual"
-    duration: Optional[float] = None
+    duration: float | None = None
     shared_reward: bool = False
     seed_offset: int = 0
-    options: Dict[str, Any] = field(default_factory=dict)
+    options: dict[str, Any] = field(default_factory=dict)
 
 
-TASK_CONFIGS: Dict[str, TaskConfig] = {
+TASK_CONFIGS: dict[str, TaskConfig] = {
     "paper": TaskConfig(),
     "train": TaskConfig(family="train"),
     "heldout": TaskConfig(family="heldout", seed_offset=HELDOUT_SEEDS.start),
@@ -75,7 +76,7 @@ TASK_CONFIGS: Dict[str, TaskConfig] = {
 """The default configuration of each task (what ``get_from_yaml()`` returns)."""
 
 
-def _check_config(name: str, config: Dict[str, Any]) -> Dict[str, Any]:
+def _check_config(name: str, config: dict[str, Any]) -> dict[str, Any]:
     """The config as a plain dict of TaskConfig fields (unknown keys named)."""
     names = [f.name for f in dataclasses.fields(TaskConfig)]
     bad = sorted(set(config) - set(names))
@@ -88,12 +89,12 @@ def _check_config(name: str, config: Dict[str, Any]) -> Dict[str, Any]:
 class LfdoClass(TaskClass):
     """A BenchMARL task over :func:`lfdo_env.make_torchrl_env`."""
 
-    def __init__(self, name: str, config: Optional[Dict[str, Any]]):
+    def __init__(self, name: str, config: dict[str, Any] | None):
         base = dataclasses.asdict(TASK_CONFIGS[name.lower()])
         base.update(config or {})
         super().__init__(name=name, config=_check_config(name, base))
 
-    def _env_kwargs(self) -> Dict[str, Any]:
+    def _env_kwargs(self) -> dict[str, Any]:
         cfg = copy.deepcopy(self.config)
         kw = dict(cfg.pop("options"))
         cfg.pop("seed_offset")
@@ -102,7 +103,7 @@ class LfdoClass(TaskClass):
         kw.update(cfg)
         return kw
 
-    def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: Optional[int],
+    def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
                     device) -> Callable[[], EnvBase]:
         if not continuous_actions:
             raise ConfigError("continuous_actions: lfdo tasks have continuous actions only")
@@ -127,7 +128,7 @@ class LfdoClass(TaskClass):
         # every episode of a task has the base scenario's length (families keep it)
         return int(_base(env).core.base_scenario.n_steps)
 
-    def group_map(self, env: EnvBase) -> Dict[str, List[str]]:
+    def group_map(self, env: EnvBase) -> dict[str, list[str]]:
         return {GROUP: list(_base(env).group_map[GROUP])}
 
     def observation_spec(self, env: EnvBase) -> Composite:
@@ -136,19 +137,19 @@ class LfdoClass(TaskClass):
         del spec["state"]
         return spec
 
-    def info_spec(self, env: EnvBase) -> Optional[Composite]:
+    def info_spec(self, env: EnvBase) -> Composite | None:
         spec = env.full_observation_spec_unbatched.clone()
         del spec[(GROUP, "observation")]
         del spec["state"]
         return spec
 
-    def state_spec(self, env: EnvBase) -> Optional[Composite]:
+    def state_spec(self, env: EnvBase) -> Composite | None:
         return Composite({"state": env.full_observation_spec_unbatched["state"].clone()})
 
     def action_spec(self, env: EnvBase) -> Composite:
         return env.full_action_spec_unbatched
 
-    def action_mask_spec(self, env: EnvBase) -> Optional[Composite]:
+    def action_mask_spec(self, env: EnvBase) -> Composite | None:
         return None
 
     @staticmethod
@@ -175,7 +176,7 @@ class LfdoTask(Task):
     def associated_class():
         return LfdoClass
 
-    def get_from_yaml(self, path: Optional[str] = None) -> TaskClass:
+    def get_from_yaml(self, path: str | None = None) -> TaskClass:
         """The task with its default config (:data:`TASK_CONFIGS`), or with the one in the
         YAML file ``path`` (TaskConfig fields; missing ones keep their defaults)."""
         if path is None:
@@ -187,7 +188,7 @@ class LfdoTask(Task):
         config.pop("defaults", None)
         return self.get_task(config=config)
 
-    def get_task(self, config: Optional[Dict[str, Any]] = None) -> TaskClass:
+    def get_task(self, config: dict[str, Any] | None = None) -> TaskClass:
         return LfdoClass(name=self.name, config=config or {})
 
 

@@ -20,9 +20,9 @@ regression on teachers' actions has none of those couplings.
 
 Writes ``OUT/model.zip`` (SB3, no pickles), ``OUT/config.json`` (the init model's config,
 its ``args`` those of the init's training; this run's ``command``, and its arguments and
-per-family fit under ``"distill"``) and ``OUT/distill_curve.csv``, all atomically after every round: a killed run keeps its last
-whole round. Rollouts use training seeds only (below ``VALIDATION_SEEDS``), never the
-held-out seeds that ``lfdo-eval`` scores on.
+per-family fit under ``"distill"``) and ``OUT/distill_curve.csv``, all atomically after
+every round: a killed run keeps its last whole round. Rollouts use training seeds only
+(below ``VALIDATION_SEEDS``), never the held-out seeds that ``lfdo-eval`` scores on.
 """
 
 from __future__ import annotations

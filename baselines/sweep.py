@@ -25,8 +25,9 @@ core call and reports their mean RMS tracking error and mean effort (``lfdo-eval
 :func:`~lfdo_env.baselines.evaluate.rms_error` and :func:`~lfdo_env.baselines.evaluate.effort`).
 A log grid (k 0.25..64 and l 0.25..8 every octave, tau 0.1..10 every half decade), then
 finer grids (quarter octaves, eighths of a decade) around the best feasible point while
-it moves, inside the same ranges; feasible means no episode diverged and mean effort <= ``--effort-budget``
-(1.2) x the paper gains' (k=0.5, l=1, tau=1) mean effort on the same seeds. The chosen
+it moves, inside the same ranges; feasible means no episode diverged and mean effort <=
+``--effort-budget`` (1.2) x the paper gains' (k=0.5, l=1, tau=1) mean effort on the same
+seeds. The chosen
 gains go to ``OUT/reference-tuned.json`` (``--json PATH`` writes them elsewhere), with the
 command that wrote it (the file holds the orders that command swept, so that it reproduces
 the whole file: sweep both orders in one command); ``OUT/classical-order<o>.json`` also
@@ -474,8 +475,8 @@ def training_trials(args) -> list:
     trials = []
     out = Path(args.out).resolve()
     for combo in itertools.product(*(grid[n] for n in names)):
-        params = {**fixed, **dict(zip(names, combo))}
-        label = ",".join(f"{n}={_slug(v)}" for n, v in zip(names, combo)) or "run"
+        params = {**fixed, **dict(zip(names, combo, strict=False))}
+        label = ",".join(f"{n}={_slug(v)}" for n, v in zip(names, combo, strict=False)) or "run"
         argv = []
         for n, v in params.items():
             flag = "--" + n.replace("_", "-")
@@ -511,7 +512,8 @@ def sweep_training(args) -> list:
                                   mode="max", max_t=max_t, grace_period=max(1, max_t // 8),
                                   reduction_factor=2)
     out = run_tune("train", train_trial, trials, args, metric="val_rms" if not args.asha else None,
-                   mode="min" if not args.asha else None, columns=TRIAL_COLUMNS, scheduler=scheduler)
+                   mode="min" if not args.asha else None, columns=TRIAL_COLUMNS,
+                   scheduler=scheduler)
     rows = [trial_row(p, res, st) for p, res, st in out]
     write_csv(Path(args.out) / "trials.csv", TRIAL_COLUMNS, rows)
     for r in rows:

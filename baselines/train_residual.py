@@ -159,7 +159,8 @@ def _field_docs() -> dict:
     doc = {}
     src = Path(__file__).read_text().split("class Args:")[1].split("\n\n\n")[0].splitlines()
     for i, line in enumerate(src):
-        if ":" in line and "=" in line and i + 1 < len(src) and src[i + 1].strip().startswith('"""'):
+        if (":" in line and "=" in line and i + 1 < len(src)
+                and src[i + 1].strip().startswith('"""')):
             text = []
             for nxt in src[i + 1:]:
                 text.append(nxt.strip().strip('"'))
@@ -390,7 +391,7 @@ def reference_normalized(env, vec):
             self.scale = np.ones(venv.num_envs, dtype=np.float32)
 
         def _start(self, envs) -> None:
-            for e, c in zip(envs, reference_costs(vec, envs)):
+            for e, c in zip(envs, reference_costs(vec, envs), strict=False):
                 self.scale[e * vec.n:(e + 1) * vec.n] = 1.0 / c
 
         def reset(self):
@@ -658,7 +659,8 @@ def _obs_norm(env) -> dict | None:
     if not getattr(env, "norm_obs", False):
         return None
     return {"mean": env.obs_rms.mean.tolist(), "var": env.obs_rms.var.tolist(),
-            "count": float(env.obs_rms.count), "clip": float(env.clip_obs), "eps": float(env.epsilon)}
+            "count": float(env.obs_rms.count), "clip": float(env.clip_obs),
+            "eps": float(env.epsilon)}
 
 
 def _ret_norm(env) -> dict | None:

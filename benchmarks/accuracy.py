@@ -36,7 +36,8 @@ def main() -> None:
         try:
             long = L.simulate("paper", duration=2000.0, **kw)
             d = long.estimates["gain"][:, :, 0].max(axis=1)
-            at = " / ".join(f"{d[int(round(s / long.scenario.dt))]:.4g}" for s in (100, 500, 1000, 2000))
+            at = " / ".join(f"{d[int(round(s / long.scenario.dt))]:.4g}"
+                            for s in (100, 500, 1000, 2000))
         except FloatingPointError as exc:
             at = f"non-finite ({exc})"
         print(f"{label:58s} max|x - x_fine| = {err:.4f}  wall {wall * 1e3:6.1f} ms  "

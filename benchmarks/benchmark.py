@@ -53,7 +53,8 @@ def bench_core(sizes=(64, 1024)) -> None:
         batch.step()
         n_steps = sc.n_steps if num_envs >= 256 else sc.n_steps // 2
 
-        def roll():
+        # the defaults bind this iteration's batch and sizes (roll runs within it)
+        def roll(batch=batch, num_envs=num_envs, n_steps=n_steps):
             for e in range(num_envs):
                 batch.reset_state(e)
             for _ in range(n_steps):
@@ -161,12 +162,12 @@ def bench_axes(num_envs: int = 1024, n_steps: int = 200, repeat: int = 5,
     for label, axes in cases:
         s = sc.replace(**axes)
         batch = Batch([instantiate(s, np.random.default_rng(e)) for e in range(num_envs)])
-        runs = [("this", lambda: batch.step())]
+        runs = [("this", lambda batch=batch: batch.step())]
         if old is not None and not axes:
             # the same batch's arrays through the baseline kernel (its bundle has a subset
             # of the fields), interleaved with this kernel in one process
             old_sys = old.Sys(**{f: getattr(batch.sys, f) for f in old.Sys._fields})
-            runs.append(("baseline", lambda: old.advance(old_sys)))
+            runs.append(("baseline", lambda old_sys=old_sys: old.advance(old_sys)))
 
         rates = {}
         # each path in a block of its own, this and the baseline alternating which goes
@@ -332,7 +333,8 @@ def bench_ppo(num_envs: int = 16, timesteps: int = 200_000) -> None:
         return timesteps / (time.perf_counter() - t)
 
     ours = rate(make_vec_env("paper", num_envs=num_envs, seed=0, **kw))
-    line = f"[ppo] PPO learn on make_vec_env ({num_envs} envs x 5 followers): {ours / 1e3:.1f} k steps/s"
+    line = (f"[ppo] PPO learn on make_vec_env ({num_envs} envs x 5 followers): "
+            f"{ours / 1e3:.1f} k steps/s")
     try:
         import supersuit as ss
     except ImportError:

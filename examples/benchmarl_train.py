@@ -34,7 +34,8 @@ def parse_args(argv=None):
     p.add_argument("--frames", type=int, default=3_000_000,
                    help="environment frames to collect (ignored with --smoke)")
     p.add_argument("--num-envs", type=int, default=None,
-                   help="batched environments for collection (default: BenchMARL's, 8 with --smoke)")
+                   help="batched environments for collection "
+                        "(default: BenchMARL's, 8 with --smoke)")
     p.add_argument("--duration", type=float, default=None,
                    help="episode length in seconds (default: the scenario's, 2.0 with --smoke)")
     args = p.parse_args(argv)

@@ -19,7 +19,8 @@ import numpy as np
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", default="reproduce_paper.png", help="PNG to write (default: %(default)s)")
+    ap.add_argument("--out", default="reproduce_paper.png",
+                    help="PNG to write (default: %(default)s)")
     ap.add_argument("--order", type=int, choices=(1, 2), default=2,
                     help="2: the paper's second-order study (default); 1: its first-order system")
     ap.add_argument("--duration", type=float, default=None,

@@ -27,7 +27,8 @@ LONG = dict(duration=2000.0, dt=0.1)
 def gain_growth() -> None:
     print("max_i d_i(t), paper first-order scenario, dt=0.1, semi-implicit, noise on every "
           "channel")
-    print(f"{'noise':>6} {'remedy':>16} " + " ".join(f"{f't={t:.0f}':>8}" for t in (250, 500, 1000, 1500, 2000)))
+    print(f"{'noise':>6} {'remedy':>16} "
+          + " ".join(f"{f't={t:.0f}':>8}" for t in (250, 500, 1000, 1500, 2000)))
     for std in (0.0, 0.05, 0.2, 1.0):
         for label, kw in (("none", {}), ("leak 0.05", dict(gain_leak=0.05)),
                           ("dead zone 0.3", dict(gain_dead_zone=0.3)),
@@ -97,7 +98,8 @@ def margins(seeds=range(20)) -> None:
                 key = name.split()[0]
                 over = {key: v * 0.05 if key == "delay" else v}
                 div, err = _reference("train", order, over, seeds)
-                print(f"order {order}  {name:28s} {v:8g}: rms {err:10.3f}  diverged {div}/{len(seeds)}")
+                print(f"order {order}  {name:28s} {v:8g}: rms {err:10.3f}  "
+                      f"diverged {div}/{len(seeds)}")
 
 
 ROBUST = ("train", "noisy", "delayed", "switching", "directed", "uncertain-gain", "hard")
@@ -135,7 +137,8 @@ def tuned_families() -> None:
     import json
     from pathlib import Path
 
-    cfg = json.loads((Path(__file__).parents[1] / "baselines/models/reference-tuned.json").read_text())
+    cfg = json.loads(
+        (Path(__file__).parents[1] / "baselines/models/reference-tuned.json").read_text())
     families(gains={int(o): {k: v[k] for k in ("k", "l", "tau")} for o, v in cfg["orders"].items()})
 
 

@@ -3,9 +3,10 @@
 The README's robustness figure: the held-out family (``heldout``, second order, 5 followers)
 with one axis turned up at a time, every other axis off, for the paper's controller
 (``reference``), the tuned one (``reference-tuned``) and every shipped training seed of the
-three residuals (``residual-ppo``, ``residual-ppo-robust``, ``residual-ppo-distilled``). Each point is the mean RMS
-tracking error over the episodes (and training seeds) with a 95% bootstrap interval over episodes; a diverged episode is
-drawn as a cross at the top of the panel and counted in the CSV. Episodes run through
+three residuals (``residual-ppo``, ``residual-ppo-robust``, ``residual-ppo-distilled``).
+Each point is the mean RMS tracking error over the episodes (and training seeds) with a
+95% bootstrap interval over episodes; a diverged episode is drawn as a cross at the top of
+the panel and counted in the CSV. Episodes run through
 ``lfdo-eval``'s own episode code (:func:`lfdo_env.baselines.evaluate.run_jobs`), so the numbers are
 the evaluation's.
 
@@ -94,7 +95,7 @@ def figure(records: list, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
     labels = {"noise_std": "measurement noise std (every channel)",
               "delay_steps": "communication delay (control steps of 0.05 s)"}
-    for ax, axis in zip(axes, labels):
+    for ax, axis in zip(axes, labels, strict=False):
         for pol in POLICIES:
             rs = [r for r in records if r["axis"] == axis and r["policy"] == pol]
             x = np.array([r["level"] for r in rs])

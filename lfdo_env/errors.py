@@ -132,11 +132,14 @@ def check_array(name: str, value, shape: tuple | None = None, *, finite: bool = 
         if kind in "bcUSVMm" or (kind == "O" and any(isinstance(v, _BAD_SCALARS)
                                                      for v in raw.ravel().tolist())):
             raise TypeError(f"entries of dtype {raw.dtype} are not real numbers")
-        arr = raw.astype(dtype, copy=False) if kind != "O" else np.asarray(raw.tolist(), dtype=dtype)
+        arr = (raw.astype(dtype, copy=False) if kind != "O"
+               else np.asarray(raw.tolist(), dtype=dtype))
     except (TypeError, ValueError, OverflowError) as exc:
-        raise ConfigError(f"{name}: expected a numeric array, got {_short(value)} ({exc})") from None
+        raise ConfigError(f"{name}: expected a numeric array, "
+                          f"got {_short(value)} ({exc})") from None
     if shape is not None:
-        ok = arr.ndim == len(shape) and all(s is None or s == a for s, a in zip(shape, arr.shape))
+        ok = arr.ndim == len(shape) and all(s is None or s == a
+                                            for s, a in zip(shape, arr.shape, strict=False))
         if not ok:
             want = "(" + ", ".join("any" if s is None else str(s) for s in shape) + ")"
             raise ConfigError(f"{name}: expected shape {want} but found {arr.shape}")
@@ -149,5 +152,6 @@ def check_array(name: str, value, shape: tuple | None = None, *, finite: bool = 
 
 def check_choice(name: str, value, choices) -> str:
     if not isinstance(value, str) or value not in choices:
-        raise ConfigError(f"{name}: unknown value {_short(value)}; expected one of {sorted(choices)}")
+        raise ConfigError(f"{name}: unknown value {_short(value)}; "
+                          f"expected one of {sorted(choices)}")
     return value

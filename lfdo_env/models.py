@@ -460,7 +460,7 @@ class LearnedPolicy:
         finally:
             if self.threads:
                 torch.set_num_threads(before)
-        return dict(zip(obs, act)) if as_dict else act
+        return dict(zip(obs, act, strict=False)) if as_dict else act
 
     __call__ = act
 
@@ -556,6 +556,6 @@ def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | N
 
 __all__ = ["LearnedPolicy", "load_policy", "load_classical", "policy_names", "tuned_path",
            "resolve_model", "shipped_models", "default_seed", "SHIPPED",
-           "atomic_write_bytes", "atomic_write_text", "save_sb3", "load_sb3", "check_zip", "has_pickles",
-           "pickled_keys", "check_config", "check_stats", "read_config", "config_path",
-           "config_spaces"]
+           "atomic_write_bytes", "atomic_write_text", "save_sb3", "load_sb3", "check_zip",
+           "has_pickles", "pickled_keys", "check_config", "check_stats", "read_config",
+           "config_path", "config_spaces"]

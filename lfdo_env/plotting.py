@@ -152,7 +152,8 @@ def plot_graph(ax, graph, colors=None, node_size: float | None = None, title: st
 
     ax.legend(handles=[Line2D([], [], color=LEADER_COLOR, ls=(0, (4, 2.5)), lw=1.6,
                               label="leader → follower ($b_i$)"),
-                       Line2D([], [], color="0.35", lw=1.6, label="follower ↔ follower ($a_{ij}$)")],
+                       Line2D([], [], color="0.35", lw=1.6,
+                              label="follower ↔ follower ($a_{ij}$)")],
               loc="lower left", bbox_to_anchor=(1.0, 0.0), fontsize=8.5, frameon=False,
               ncol=1, handlelength=2.5)
     return ax
@@ -231,7 +232,8 @@ def paper_figure(traj, path=None, axis: int = 0, dpi: int = _DPI):
     def leader_and_estimates(ax, true, estimate, sym, what):
         _leader(ax, t, true[:, k])
         estimates(ax, estimate[:, :, k])
-        _style(ax, f"${sym}_0$", f"{what} ${sym}_0$ and followers' estimates $\\hat{{{sym}}}_{{0,i}}$")
+        _style(ax, f"${sym}_0$",
+               f"{what} ${sym}_0$ and followers' estimates $\\hat{{{sym}}}_{{0,i}}$")
 
     def own_and_estimates(ax, true, estimate, sym, what):
         _followers(ax, t, true[:, :, k], colors, lw=2.2, alpha=0.5)
@@ -259,7 +261,7 @@ def paper_figure(traj, path=None, axis: int = 0, dpi: int = _DPI):
         _followers(axes[5], t, est["gain"][:, :, k], colors)
         _style(axes[5], "$d_i$", "adaptive gains $d_i$")
         panels = axes[1:]
-    for ax, letter in zip(panels, letters[1:]):
+    for ax, letter in zip(panels, letters[1:], strict=False):
         _panel_letter(ax, letter)
     # x labels only on the bottom row
     for ax in axes[:-2]:
@@ -449,7 +451,8 @@ def performance_profile_figure(scores: dict, path=None, dpi: int = _DPI,
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     plot_utils.plot_performance_profiles(prof, taus, performance_profile_cis=cis, ax=ax,
-                                         xlabel=xlabel, ylabel=r"fraction of runs with score > $\tau$")
+                                         xlabel=xlabel,
+                                         ylabel=r"fraction of runs with score > $\tau$")
     ax.set_xscale("log")
     ax.legend(ax.get_lines()[:len(prof)], list(prof), fontsize=8, loc="lower left")
     ax.set_title("performance profile over the families' episodes (95% CI bands)", fontsize=10)

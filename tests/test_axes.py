@@ -121,7 +121,7 @@ def test_noise_error_grows_with_its_level(order):
         trs = [L.simulate(_train(order, seed, noise_std=std)[0], seed=seed) for seed in range(3)]
         assert not any(t.diverged for t in trs)
         errs.append(np.mean([_rms(t) for t in trs]))
-    assert all(b > a for a, b in zip(errs, errs[1:])), errs
+    assert all(b > a for a, b in zip(errs, errs[1:], strict=False)), errs
     assert errs[-1] > 1.3 * errs[0], errs
 
 
@@ -204,7 +204,7 @@ def test_obs_specs_append_the_datasheet_values_and_change_nothing_else(order):
     a, b = plain.reset(), spec.reset()
     act = np.full((plain.num_envs, 1), 0.3, np.float32)
     seen_noisy = seen_clean = False
-    for step in range(25):  # 10 steps per episode: two auto-resets
+    for _step in range(25):  # 10 steps per episode: two auto-resets
         assert np.array_equal(a, b[:, :od])
         for e, sc in enumerate(spec.core.scenarios):
             want = [0.1 * v for v in sc.noise_vec] + [sc.delay_steps * sc.dt, sc.packet_loss]
@@ -252,11 +252,11 @@ def test_axes_batched_equals_looped_and_serial_equals_threaded(order, small_batc
         threaded = roll(Batch(insts))
     finally:
         kn.set_threads(threads)
-    assert all(np.array_equal(a, b) for a, b in zip(serial[0], threaded[0]))
+    assert all(np.array_equal(a, b) for a, b in zip(serial[0], threaded[0], strict=False))
     assert np.array_equal(serial[1], threaded[1])
     for e in (0, 1, 2, 4, 5):
         alone = roll(Batch([insts[e]]))
-        assert all(np.array_equal(a[e], b[0]) for a, b in zip(serial[0], alone[0]))
+        assert all(np.array_equal(a[e], b[0]) for a, b in zip(serial[0], alone[0], strict=False))
         assert np.array_equal(serial[1][e], alone[1][0])
 
 

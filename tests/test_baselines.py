@@ -40,7 +40,8 @@ def test_slots_match_single_envs_and_seed_plus_idx(kw):
         act = rng.uniform(lo, hi, size=(E * n, venv.dim)).astype(np.float32)
         obs, rew, done, infos = venv.step(act)
         for e, (env, _) in enumerate(singles):
-            o, r, _, _, _ = env.step(dict(zip(env.possible_agents, act[e * n:(e + 1) * n])))
+            o, r, _, _, _ = env.step(dict(zip(env.possible_agents, act[e * n:(e + 1) * n],
+                                              strict=False)))
             np.testing.assert_array_equal(obs[e * n:(e + 1) * n], np.stack(list(o.values())))
             np.testing.assert_allclose(rew[e * n:(e + 1) * n], list(r.values()), rtol=1e-6)
         assert rew.dtype == np.float32 and done.dtype == bool and len(infos) == E * n
@@ -193,8 +194,8 @@ def test_obs_specs_run_trains_loads_and_evaluates_with_its_longer_observation(tm
 def test_init_from_starts_exactly_at_the_given_policy_with_specs_added(tiny_model, tmp_path):
     """--init-from copies the weights (the obs-specs inputs at zero weight; not the
     exploration noise) and the frozen observation statistics: with a zero learning rate
-    the new run acts exactly as the old one on any episode, whatever the spec entries say. Incompatible sources and
-    --resume together are refused, naming init_from."""
+    the new run acts exactly as the old one on any episode, whatever the spec entries say.
+    Incompatible sources and --resume together are refused, naming init_from."""
     out = tmp_path / "cur"
     res = run_module(["lfdo_env.baselines.train_residual", "--init-from", tiny_model,
                       "--obs-specs", "--learning-rate", "0", "--total-timesteps", "400",
@@ -213,7 +214,7 @@ def test_init_from_starts_exactly_at_the_given_policy_with_specs_added(tiny_mode
     for _ in range(10):
         o = np.stack([obs[a] for a in env.agents])
         np.testing.assert_array_equal(new(o), old(o[:, :-5]))
-        obs, *_ = env.step(dict(zip(env.agents, new(o))))
+        obs, *_ = env.step(dict(zip(env.agents, new(o), strict=False)))
     for extra, msg in ((["--resume", str(tiny_model / "model.zip")], "not both"),
                        (["--order", "1"], "order=2, this run has order=1"),
                        (["--net-arch", "32"], "net_arch='64,64', this run has net_arch='32'")):
@@ -223,10 +224,11 @@ def test_init_from_starts_exactly_at_the_given_policy_with_specs_added(tiny_mode
 
 
 def test_bad_training_arguments_are_named(tmp_path):
-    res = _run(["lfdo_env.baselines.train_residual", "--algo", "dqn", "--out", str(tmp_path)], tmp_path)
-    assert res.returncode != 0 and "algo: expected 'ppo' or 'sac'" in res.stderr
-    res = _run(["lfdo_env.baselines.train_residual", "--resume", "nope.zip", "--out", str(tmp_path)],
+    res = _run(["lfdo_env.baselines.train_residual", "--algo", "dqn", "--out", str(tmp_path)],
                tmp_path)
+    assert res.returncode != 0 and "algo: expected 'ppo' or 'sac'" in res.stderr
+    res = _run(["lfdo_env.baselines.train_residual", "--resume", "nope.zip",
+                "--out", str(tmp_path)], tmp_path)
     assert res.returncode != 0 and "resume: no checkpoint file" in res.stderr
 
 
@@ -243,7 +245,8 @@ def test_evaluation_script_end_to_end(tiny_model, tmp_path):
     assert len(rows) == 3 * (1 + 2)
     ref = [r for r in rows if r["policy"] == "reference" and r["scenario"] == "paper"][0]
     tr = L.simulate("paper")
-    assert float(ref["rms_error"]) == pytest.approx(np.sqrt(np.mean(tr.tracking_error ** 2)), rel=1e-5)
+    assert float(ref["rms_error"]) == pytest.approx(np.sqrt(np.mean(tr.tracking_error ** 2)),
+                                                    rel=1e-5)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["consensus"]["paper"]["rms_ratio_to_reference"] > 2
     for png in ("tracking_error_paper.png", "paper_figure_reference.png", "summary.png"):
@@ -341,10 +344,10 @@ def test_reward_norm_reference_gives_the_reference_minus_one_per_step_on_every_e
     env.reset()
     zero = np.zeros((vec.num_envs, 1), dtype=np.float32)
     raw_scale = []
-    for episode in range(2):
+    for _episode in range(2):
         total = np.zeros(vec.num_envs)
         raw_scale.append(env.scale.copy())
-        for k in range(n_steps):
+        for _k in range(n_steps):
             _, rew, dones, _ = env.step(zero)
             total += rew
         assert dones.all()  # every env ended together (same length) and auto-reset

@@ -47,7 +47,7 @@ def test_paper_scenario_is_the_numerical_study():
     t = np.linspace(0, 100, 7)
     np.testing.assert_allclose(sc.leader_input(t)[:, 0], -2 * np.cos(0.1 * np.pi * t), atol=1e-12)
     np.testing.assert_allclose(sc.leader_disturbance(t)[:, 0], -np.cos(0.1 * np.pi * t), atol=1e-12)
-    for c, f in zip(C, sc.follower_disturbances):
+    for c, f in zip(C, sc.follower_disturbances, strict=False):
         np.testing.assert_allclose(f(t)[:, 0], c * t)
     s1 = L.get_scenario("paper-first-order")
     assert s1.order == 1 and s1.graph_obj.lambda_min == pytest.approx(g.lambda_min)
@@ -78,7 +78,7 @@ def test_lemma_u0_analysis_estimates_converge():
     # short excursions near the peaks of |u0'| shrink window after window (measured: 1.6e-2
     # in 20-40 s, 5.5e-3 in 80-100 s, 9.1e-4 in 380-400 s, roughly like 1/t).
     windows = [err[(tr.t >= a) & (tr.t < a + 20)].max() for a in range(20, 400, 20)]
-    assert all(b < a for a, b in zip(windows, windows[1:])), windows
+    assert all(b < a for a, b in zip(windows, windows[1:], strict=False)), windows
     assert windows[-1] < 0.1 * windows[0]  # measured 0.056
     assert np.median(err[tr.t >= 50]) == 0.0  # sliding: exactly u0 most of the time
 
@@ -120,7 +120,8 @@ def test_theorem2_parts_a_and_c_equilibria_under_ramps():
     np.testing.assert_allclose(tr.estimates["v0"][-1, :, 0] - tr.v0[-1, 0], -c0 * hinv1, atol=1e-6)
     np.testing.assert_allclose(tr.estimates["f0"][-1, :, 0] - tr.f0[-1, 0], -c0, atol=1e-6)
     l3 = C / sc.l + C - c0 * hinv1 - c0
-    np.testing.assert_allclose(tr.tracking_error[-1, :, 0], np.linalg.solve(h, l3) / sc.k, atol=1e-5)
+    np.testing.assert_allclose(tr.tracking_error[-1, :, 0], np.linalg.solve(h, l3) / sc.k,
+                               atol=1e-5)
     np.testing.assert_allclose(tr.v[-1, :, 0] - tr.v0[-1, 0], 0.0, atol=1e-6)
 
 
@@ -150,7 +151,8 @@ def test_remark_perfect_tracking_when_disturbances_settle():
     tr = L.simulate("paper-first-order", duration=300.0, **kw)
     e = np.linalg.norm(tr.tracking_error[:, :, 0], axis=1)
     windows = [e[(tr.t >= a) & (tr.t < a + 50)].max() for a in (50, 100, 150, 200, 250)]
-    assert all(b < a for a, b in zip(windows, windows[1:])) and windows[-1] < 2e-3 * e[0]
+    assert (all(b < a for a, b in zip(windows, windows[1:], strict=False))
+            and windows[-1] < 2e-3 * e[0])
     ramps = L.simulate("paper-first-order", k=2.0)
     assert np.linalg.norm(ramps.tracking_error[-1]) > 0.1
 
@@ -227,7 +229,8 @@ def test_lyapunov_by_hand_on_one_follower():
     np.testing.assert_allclose(ps[2], _p_q3(1.0), atol=1e-14)
     # P2 and P3 share the eigenvalues (5 -+ sqrt 5) / 4
     for p in ps[1:]:
-        np.testing.assert_allclose(_eig2(p), [(5 - np.sqrt(5)) / 4, (5 + np.sqrt(5)) / 4], atol=1e-14)
+        np.testing.assert_allclose(_eig2(p), [(5 - np.sqrt(5)) / 4, (5 + np.sqrt(5)) / 4],
+                                   atol=1e-14)
 
 
 def test_theorem_bounds_by_hand_on_one_follower():
@@ -332,7 +335,8 @@ OBSERVER_BLOCKS = ("uh", "d", "zv0", "zf0", "zv", "zf")
 def _rhs(y, sv, graph, b, n, d, order):
     idx, w = graph.padded_neighbors
     cfg = np.zeros(kn.N_CFG)
-    cfg[[kn.CFG_K, kn.CFG_L, kn.CFG_USE_U0, kn.CFG_USE_F0, kn.CFG_USE_F, kn.CFG_ALPHA]] = [0.5, 1, 1, 1, 1, 1]
+    cfg[[kn.CFG_K, kn.CFG_L, kn.CFG_USE_U0, kn.CFG_USE_F0, kn.CFG_USE_F, kn.CFG_ALPHA]] = \
+        [0.5, 1, 1, 1, 1, 1]
     dy = np.zeros_like(y)
     u = np.zeros((n, d))
     ur = np.zeros((n, d))
@@ -376,7 +380,8 @@ def test_locality_every_follower_sees_only_what_the_paper_gives_it(order):
         hidden = list(rows("v", i))  # own true velocity: not measured
         for j in range(n):
             if j in nbrs:  # a neighbour shares x_j, hat u0_j and its leader estimate only
-                hidden += [r for blk in BLOCKS if blk not in ("x", "uh", shared0) for r in rows(blk, j)]
+                hidden += [r for blk in BLOCKS if blk not in ("x", "uh", shared0)
+                           for r in rows(blk, j)]
             elif j != i:
                 hidden += [r for blk in BLOCKS for r in rows(blk, j)]
         y2[hidden] += draw(len(hidden))
@@ -392,7 +397,8 @@ def test_locality_every_follower_sees_only_what_the_paper_gives_it(order):
             for j in nbrs:  # keep the neighbours' shared estimates z_j + b_j x0 fixed
                 y2[rows(shared0, j)] -= b[j] * dx0
             sv2[:d] += draw(d)  # u0
-        np.testing.assert_array_equal(outputs(i, y2, sv2), outputs(i, y, sv), err_msg=f"follower {i}")
+        np.testing.assert_array_equal(outputs(i, y2, sv2), outputs(i, y, sv),
+                                      err_msg=f"follower {i}")
 
         # ...and what i does see matters
         seen = [("x", i)] + [(blk, j) for j in sorted(nbrs)[:1] for blk in ("x", "uh", shared0)]
@@ -480,7 +486,8 @@ def test_threaded_batch_equals_serial_loop(small_batches_threaded):
     """Batches of at least PARALLEL_MIN_WORK follower slots run on numba's threads; same
     numbers as each environment alone (serial)."""
     E = 13
-    insts = [instantiate(_random_scenario(graph="random", graph_seed=e % 4), np.random.default_rng(e))
+    insts = [instantiate(_random_scenario(graph="random", graph_seed=e % 4),
+                         np.random.default_rng(e))
              for e in range(E)]
     batch = Batch(insts)
     assert kn.threaded_batch(E, batch.n) or kn.usable_cpus() == 1

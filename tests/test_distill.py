@@ -36,7 +36,7 @@ def _episode_obs(policy, family, seed, steps=60):
     while env.agents:
         o = np.stack([obs[a] for a in env.agents])
         rows.append(o)
-        obs, *_ = env.step(dict(zip(env.agents, policy(o))))
+        obs, *_ = env.step(dict(zip(env.agents, policy(o), strict=False)))
     return np.concatenate(rows)
 
 
@@ -80,7 +80,8 @@ def test_run_files_config_and_curve(student):
 def test_same_seed_same_student(student, tmp_path):
     again = distill(SMALL + ["--out", str(tmp_path / "again")])
     a, b = L.load_policy(student), L.load_policy(again)
-    for (k, v), w in zip(a.model.policy.state_dict().items(), b.model.policy.state_dict().values()):
+    for (k, v), w in zip(a.model.policy.state_dict().items(),
+                         b.model.policy.state_dict().values(), strict=False):
         assert np.array_equal(v.numpy(), w.numpy()), k
 
 

@@ -35,7 +35,8 @@ def test_reset_infos_carry_the_step_info_keys(kw):
     lambda: leader_follower_v0.parallel_env(max_cycles=3, frameskip=4),
 ])
 def test_an_unknown_keyword_is_a_type_error_python_style(make):
-    with pytest.raises(TypeError, match=r"^frameskip: got an unexpected keyword argument 'frameskip'"):
+    with pytest.raises(TypeError,
+                       match=r"^frameskip: got an unexpected keyword argument 'frameskip'"):
         make()
     with pytest.raises(ValueError):  # still a ConfigError for code that catches ValueError
         make()
@@ -57,7 +58,7 @@ def test_pettingzoo_module_convention():
     raw = leader_follower_v0.raw_env(max_cycles=3)
     raw.reset(seed=0)
     steps = 0
-    for agent in raw.agent_iter():
+    for _agent in raw.agent_iter():
         _, _, term, trunc, _ = raw.last()
         raw.step(None if term or trunc else np.zeros(1, np.float32))
         steps += 1

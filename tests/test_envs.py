@@ -35,7 +35,7 @@ GRID = [dict(order=o, dim=d, control=c, **kw)
         for (o, d, c, (_, kw)) in itertools.product((1, 2), (1, 2), ("residual", "direct"), SETUPS)]
 IDS = [f"o{g['order']}-d{g['dim']}-{g['control']}-{name}"
        for (o, d, c, (name, _)), g in zip(
-           itertools.product((1, 2), (1, 2), ("residual", "direct"), SETUPS), GRID)]
+           itertools.product((1, 2), (1, 2), ("residual", "direct"), SETUPS), GRID, strict=False)]
 
 
 def zeros(env):
@@ -87,7 +87,7 @@ def test_gym_view_is_the_parallel_env():
     np.testing.assert_array_equal(og, np.concatenate([op[a] for a in p.possible_agents]))
     a = np.linspace(-1, 1, 5).astype(np.float32)
     og, rg, *_ = g.step(a)
-    op, rp, *_ = p.step(dict(zip(p.possible_agents, a[:, None])))
+    op, rp, *_ = p.step(dict(zip(p.possible_agents, a[:, None], strict=False)))
     np.testing.assert_array_equal(og, np.concatenate([op[x] for x in p.possible_agents]))
     assert rg == pytest.approx(np.mean(list(rp.values())), rel=1e-12)
 
@@ -224,7 +224,7 @@ def test_rewards_and_infos():
 def test_truncation_at_duration():
     env = make_env("paper", duration=0.5)
     env.reset(seed=0)
-    for k in range(10):
+    for _k in range(10):
         assert env.agents
         _, _, term, trunc, infos = env.step(zeros(env))
     assert all(trunc.values()) and not any(term.values()) and env.agents == []
@@ -301,7 +301,7 @@ def test_determinism_under_seed():
 
 def test_families():
     base = lfdo_env.get_scenario("paper", order=1, dim=2, duration=SHORT)
-    for name, fam in FAMILIES.items():
+    for _name, fam in FAMILIES.items():
         sc = fam.sample(np.random.default_rng(0), base)
         assert sc.n == fam.n_followers and sc.order == 1 and sc.dim == 2
         assert sc.duration == SHORT
@@ -418,8 +418,9 @@ def test_state_carries_the_true_signals_now_also_after_a_reset_to_another_scenar
 
     for _ in range(3):
         env.step({a: env.action_space(a).sample() for a in env.agents})
-    np.testing.assert_allclose(env.state()[lo:lo + b.C], truth(), rtol=1e-6, atol=1e-9)  # state() is float32
+    # state() is float32
+    np.testing.assert_allclose(env.state()[lo:lo + b.C], truth(), rtol=1e-6, atol=1e-9)
     env.reset(seed=1)  # other signals, step 0 again
-    np.testing.assert_allclose(env.state()[lo:lo + b.C], truth(), rtol=1e-6, atol=1e-9)  # state() is float32
+    np.testing.assert_allclose(env.state()[lo:lo + b.C], truth(), rtol=1e-6, atol=1e-9)
     b.step()  # the batch moved without compute(): state() evaluates afresh
-    np.testing.assert_allclose(env.state()[lo:lo + b.C], truth(), rtol=1e-6, atol=1e-9)  # state() is float32
+    np.testing.assert_allclose(env.state()[lo:lo + b.C], truth(), rtol=1e-6, atol=1e-9)

@@ -37,7 +37,7 @@ def _as_csv(row: dict) -> dict:
     return {k: str(v) for k, v in ev._csv_row(row).items()}
 
 
-# -- episode_metrics: the rows of lfdo-eval, from a user's own rollout ---------------------------
+# -- episode_metrics: the rows of lfdo-eval, from a user's own rollout -----------------------------
 @pytest.mark.slow
 def test_episode_metrics_recomputes_lfdo_evals_rows_from_a_user_rollout(tmp_path):
     out = tmp_path / "res"
@@ -75,7 +75,8 @@ def test_episode_metrics_is_the_code_lfdo_eval_rows_come_from(monkeypatch):
 
     calls = []
     real = rollout.episode_metrics
-    monkeypatch.setattr(rollout, "episode_metrics", lambda *a, **k: calls.append(a) or real(*a, **k))
+    monkeypatch.setattr(rollout, "episode_metrics",
+                        lambda *a, **k: calls.append(a) or real(*a, **k))
     row = ev.run_episode(ev.Job("reference", "paper-first-order", 0))
     assert len(calls) == 1 and row["status"] == "ok"
 
@@ -91,10 +92,11 @@ def test_episode_metrics_export_imports_no_torch():
     code = ("import sys, lfdo_env; f = lfdo_env.episode_metrics; "
             "print(f.__module__, 'torch' in sys.modules, 'stable_baselines3' in sys.modules)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert res.stdout.split() == ["lfdo_env.baselines.evaluation.metrics", "False", "False"], res.stderr
+    assert res.stdout.split() == ["lfdo_env.baselines.evaluation.metrics", "False", "False"], \
+        res.stderr
 
 
-# -- --out, --resume, --overwrite -------------------------------------------------------------------
+# -- --out, --resume, --overwrite ------------------------------------------------------------------
 def _snapshot(d: Path) -> dict:
     return {str(p.relative_to(d)): (p.read_bytes() if p.is_file() else None)
             for p in sorted(d.rglob("*"))}
@@ -177,7 +179,7 @@ def test_an_empty_or_absent_out_is_fine_without_flags(tmp_path):
         assert len(_results(out)) == 1
 
 
-# -- the numba compile notice: once per run, before the progress bar --------------------------------
+# -- the numba compile notice: once per run, before the progress bar -------------------------------
 @pytest.mark.slow
 def test_the_compile_notice_comes_once_before_the_progress_bar(tmp_path):
     """A cold numba cache (a fresh NUMBA_CACHE_DIR): every kernel compiles. The parent
@@ -196,7 +198,7 @@ def test_the_compile_notice_comes_once_before_the_progress_bar(tmp_path):
     assert bar > 0 and all(res.stderr.find(n) < bar for n in notices), res.stderr[-3000:]
 
 
-# -- help texts ---------------------------------------------------------------------------------------
+# -- help texts ------------------------------------------------------------------------------------
 PARSERS = {"lfdo-eval": ev.build_parser, "lfdo-train": tr.build_parser,
            "lfdo-distill": ds.build_parser}
 
@@ -239,7 +241,7 @@ def test_workers_default_is_this_machines_cores():
         (a.dest, h) for a, h in _helps(ev.build_parser()))["workers"]
 
 
-# -- the printed table ----------------------------------------------------------------------------------
+# -- the printed table -----------------------------------------------------------------------------
 def _cell(iqm, ratio=None, diverged=0):
     c = {"rms_error": {"iqm": iqm, "ci_low": iqm * 0.9, "ci_high": iqm * 1.1, "mean": iqm},
          "diverged": diverged}
@@ -265,13 +267,13 @@ def test_table_columns_never_merge_with_a_long_policy_name(capsys):
     for line in lines[1:]:
         cells = re.split(r" {2,}", line.strip())
         assert len(cells) == 3, line  # never merged: at least two spaces between cells
-        for c, end in zip(cells[1:], ends):  # right-aligned under their headers
+        for c, end in zip(cells[1:], ends, strict=False):  # right-aligned under their headers
             assert line[:end].endswith(c), (line, c)
     assert lines[2].startswith(long + "  ")
     assert "!12345div" in lines[2] and "n/a" in lines[3]
 
 
-# -- the layout --------------------------------------------------------------------------------------
+# -- the layout ------------------------------------------------------------------------------------
 def test_no_function_of_the_evaluation_is_over_80_lines_or_8_parameters():
     for path in sorted(PACKAGE.glob("*.py")) + [PACKAGE.parent / "evaluate.py"]:
         for node in ast.walk(ast.parse(path.read_text())):

@@ -13,9 +13,11 @@ def test_suites_name_the_scenarios_and_scenarios_add_to_them():
     assert ev.parse_args([]).scenarios == list(ev.DEFAULT_SCENARIOS)
     rob = ev.parse_args(["--suite", "robustness"]).scenarios
     assert rob == ["heldout", "noisy", "delayed", "switching", "directed", "uncertain-gain", "hard"]
-    assert ev.parse_args(["--suite", "robustness", "--scenarios", "paper"]).scenarios == rob + ["paper"]
+    assert (ev.parse_args(["--suite", "robustness", "--scenarios", "paper"]).scenarios
+            == rob + ["paper"])
     assert ev.parse_args(["--scenarios", "noisy", "delayed"]).scenarios == ["noisy", "delayed"]
-    assert set(ev.parse_args(["--suite", "all"]).scenarios) == set(ev.DEFAULT_SCENARIOS) | set(ev.ROBUSTNESS)
+    assert (set(ev.parse_args(["--suite", "all"]).scenarios)
+            == set(ev.DEFAULT_SCENARIOS) | set(ev.ROBUSTNESS))
     with pytest.raises(SystemExit):
         ev.parse_args(["--suite", "nope"])
 

@@ -210,7 +210,8 @@ def test_summary_fields_are_present_and_consistent(small_run):
     tuned = summary["reference-tuned"]["heldout"]
     assert tuned["poi_over_reference"]["value"] == 1.0  # k = 8 beats k = 0.5 on every draw
     assert summary["consensus"]["heldout"]["poi_over_reference-tuned"]["value"] == 0.0
-    assert "poi_over_reference-tuned" not in tuned and "poi_over_reference" not in summary["reference"]["heldout"]
+    assert ("poi_over_reference-tuned" not in tuned
+            and "poi_over_reference" not in summary["reference"]["heldout"])
 
 
 def test_summary_is_deterministic(small_run):
@@ -218,7 +219,8 @@ def test_summary_is_deterministic(small_run):
     rows = ev.read_rows(out / "results.csv")
     again = ev.summarise(rows)
     assert ev.summarise(rows) == again  # a fixed bootstrap seed: the same intervals
-    cell, live = again["reference"]["heldout"]["rms_error"], summary["reference"]["heldout"]["rms_error"]
+    cell, live = (again["reference"]["heldout"]["rms_error"],
+                  summary["reference"]["heldout"]["rms_error"])
     assert cell == pytest.approx(live, rel=1e-5)  # the csv keeps 6 digits
 
 
@@ -251,7 +253,8 @@ def test_pareto_point_at_the_paper_gain_is_the_reference_row(small_run):
     rows = list(csv.DictReader(open(out / "results.csv")))
     par = list(csv.DictReader(open(out / "pareto.csv")))
     for scen in ("paper-first-order", "heldout"):
-        ref = [float(r["rms_error"]) for r in rows if r["policy"] == "reference" and r["scenario"] == scen]
+        ref = [float(r["rms_error"]) for r in rows
+               if r["policy"] == "reference" and r["scenario"] == scen]
         at = [r for r in par if r["scenario"] == scen and float(r["k"]) == 0.5][0]
         assert float(at["rms_error"]) == pytest.approx(np.mean(ref), rel=1e-5)
 
@@ -275,7 +278,7 @@ def test_learned_episodes_in_lockstep_equal_the_single_ones():
             ev.Job("residual-ppo", "paper", 0, 0)]
     together = ev.run_group(jobs)
     alone = [ev.run_episode(j) for j in jobs]
-    for a, b in zip(together, alone):
+    for a, b in zip(together, alone, strict=False):
         assert a["status"] == b["status"] == "ok"
         for c in ev.COLUMNS:
             if isinstance(b[c], float):
@@ -316,6 +319,7 @@ def test_without_rliable_lfdo_eval_stops_before_any_episode(tmp_path, monkeypatc
     with pytest.raises(SystemExit) as exc:
         ev.evaluate(["--policies", "reference", "--out", str(tmp_path / "o")])
     assert exc.value.code == 2
-    assert capsys.readouterr().err.strip() == ("lfdo-eval: error: rliable is not installed "
-                                               "(summary.json's intervals need it); pip install .[eval]")
+    assert capsys.readouterr().err.strip() == (
+        "lfdo-eval: error: rliable is not installed "
+        "(summary.json's intervals need it); pip install .[eval]")
     assert not (tmp_path / "o" / "results.csv").exists()

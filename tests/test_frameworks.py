@@ -188,7 +188,8 @@ def test_tianshou_follower_vector_env_matches_the_parallel_env():
     assert np.array_equal(obs, np.stack([o[agents[i - 5]] for i in ids]))
     assert np.array_equal(rew, [r[agents[i - 5]] for i in ids])
     assert not term.any() and not trunc.any() and infos[0]["t"] > 0
-    with pytest.raises(ValueError, match="^id: FollowerVectorEnv steps and resets whole environments"):
+    with pytest.raises(ValueError,
+                       match="^id: FollowerVectorEnv steps and resets whole environments"):
         venv.step(act[:2], [0, 1])  # followers of an env cannot step apart
 
 
@@ -276,8 +277,8 @@ def test_tianshou_multiagent_route_fails_as_documented(monkeypatch):
     assert all(len(r) == 40 for r in own.values())
     assert all((own[a] == 0).all() for a in env.agents[:-1])  # followers 1..4: no reward signal
     assert (own[env.agents[-1]] < 0).all()
-    nxt = {a: b for a, b in zip(env.agents, env.agents[1:] + env.agents[:1])}
-    assert all(nxt[a] == b for a, b in zip(data.obs.agent_id, data.obs_next.agent_id))
+    nxt = {a: b for a, b in zip(env.agents, env.agents[1:] + env.agents[:1], strict=False)}
+    assert all(nxt[a] == b for a, b in zip(data.obs.agent_id, data.obs_next.agent_id, strict=False))
 
 
 # -- skrl -----------------------------------------------------------------------------------

@@ -55,7 +55,7 @@ def test_directed_h_matrix_and_spectrum():
     np.testing.assert_array_equal(g.h_matrix, h)
     np.testing.assert_allclose(g.eigenvalues, [1, 1, 1, 1])  # triangular, unit diagonal
     with pytest.raises(GraphError, match=r"^directed: lambda_min"):
-        g.lambda_min
+        _ = g.lambda_min
     assert "directed=True" in repr(g) and g.edges() == [(1, 0), (2, 1), (3, 2)]
     # a digraph with a spanning tree: H is a nonsingular M-matrix (Re lambda > 0)
     for seed in range(30):
@@ -201,7 +201,7 @@ def test_cyclic_switching_honours_the_dwell_exactly():
     assert sc.graphs[1].leader_links.tolist() == [1, 0, 0, 0, 0]  # shares the scenario's
     batch = Batch([instantiate(sc)])
     seen = []
-    for k in range(sc.n_steps):
+    for _k in range(sc.n_steps):
         seen.append(_active(batch, 0, sc.graphs))
         batch.step()
     assert seen == [(k // 3) % 3 for k in range(sc.n_steps)]
@@ -231,7 +231,7 @@ def test_leader_link_switch_keeps_the_leader_estimates_continuous(order, dim):
                         v_init=None, **SWITCH)
     batch = Batch([instantiate(sc)])
     sl = batch.slices
-    for k in range(6):
+    for _k in range(6):
         b_old = batch.b[0].copy()
         batch.step()
         x0 = batch.y[0, sl["x0"]]
@@ -438,7 +438,7 @@ def test_envs_follow_the_switch():
     inst = batch.instances[0]
     sc = inst.scenario
     seen = []
-    for k in range(3 * sc.dwell_steps):
+    for _k in range(3 * sc.dwell_steps):
         seen.append(_active(batch, 0, sc.graphs))
         env.step({a: np.zeros(env.action_space(a).shape) for a in env.agents})
     assert seen == [inst.schedule[k // sc.dwell_steps] for k in range(3 * sc.dwell_steps)]

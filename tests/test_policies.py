@@ -112,7 +112,8 @@ def test_reference_tuned_runs_on_custom_scenarios_with_its_orders_gains():
     for sc, order in ((mine, 1), (L.get_scenario("paper", dim=3, graph="star", duration=10.0), 2)):
         env = policy.make_env(sc)
         g = policy.gains[order]
-        assert (env.scenario.k, env.scenario.l, float(env.scenario.tau)) == (g["k"], g["l"], g["tau"])
+        assert ((env.scenario.k, env.scenario.l, float(env.scenario.tau))
+                == (g["k"], g["l"], g["tau"]))
         obs, _ = env.reset()
         act = policy(obs)
         assert len(act) == sc.n and all(a.shape == (sc.dim,) for a in act.values())
@@ -159,7 +160,8 @@ def test_classical_policies_refuse_what_they_cannot_do(tmp_path):
     # observation lengths shared by two layouts (order 1 dim 5 = order 2 dim 4 = 62): the
     # action size comes from the env the policy built
     assert {d for _, d, _ in layouts(62)} == {4, 5}
-    with pytest.raises(L.ConfigError, match="order 1, dim 5, .* or order 2, dim 4.*policy.make_env"):
+    with pytest.raises(L.ConfigError,
+                       match="order 1, dim 5, .* or order 2, dim 4.*policy.make_env"):
         ref(np.zeros((5, 62)))
     env = ref.make_env("paper", dim=4, duration=1.0)
     assert ref(np.zeros((5, 62))).shape == (5, 4)

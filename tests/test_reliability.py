@@ -167,7 +167,8 @@ def test_kill_9_leaves_only_whole_checkpoints_with_their_statistics(tmp_path):
         if attempt:
             extra += ["--resume", _checkpoints(out)[-1]]
         proc = _start_training(out, *extra)
-        assert _wait_for(lambda: len(_checkpoints(out)) > before or proc.poll() is not None)
+        assert _wait_for(lambda before=before, proc=proc:
+                         len(_checkpoints(out)) > before or proc.poll() is not None)
         time.sleep(float(rng.uniform(0.0, 1.5)))  # somewhere inside the next writes
         proc.kill()
         proc.wait()
@@ -176,7 +177,8 @@ def test_kill_9_leaves_only_whole_checkpoints_with_their_statistics(tmp_path):
     assert len(ckpts) >= 3
     for z in ckpts:  # every checkpoint that exists is complete: its json and its zip
         cfg = models.read_config(z.with_suffix(".json"))
-        assert cfg["obs_norm"] and cfg["ret_norm"] and cfg["follower_steps"] == int(z.stem.split("_")[1])
+        assert (cfg["obs_norm"] and cfg["ret_norm"]
+                and cfg["follower_steps"] == int(z.stem.split("_")[1]))
         model = models.load_sb3(z, cfg)
         assert model.num_timesteps == cfg["follower_steps"]
 
@@ -317,7 +319,8 @@ def test_n_seeds_is_bounded_by_the_seed_ranges(tmp_path):
 
 
 def test_a_failing_episode_becomes_a_row_and_the_others_are_kept(tmp_path):
-    jobs = [ev.Job("reference", "paper-first-order", 0), ev.Job(str(tmp_path / "gone.zip"), "paper", 0)]
+    jobs = [ev.Job("reference", "paper-first-order", 0),
+            ev.Job(str(tmp_path / "gone.zip"), "paper", 0)]
     seen = []
     rows = ev.run_jobs(jobs, workers=1, progress=False, on_row=seen.append)
     assert rows[0]["status"] == "ok" and rows[0]["rms_error"] > 0

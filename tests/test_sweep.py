@@ -27,8 +27,9 @@ def needs_ray():
 
 
 def run_sweep(args, cwd, timeout=600, **kw):
-    return subprocess.run([sys.executable, "-m", "lfdo_env.baselines.sweep"] + [str(a) for a in args],
-                          cwd=cwd, capture_output=True, text=True, timeout=timeout, **kw)
+    return subprocess.run([sys.executable, "-m", "lfdo_env.baselines.sweep"]
+                          + [str(a) for a in args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout, **kw)
 
 
 def read_csv(path):
@@ -180,7 +181,8 @@ def test_no_ray_says_how_to_install(tmp_path):
     shim.mkdir()
     (shim / "ray").mkdir()
     (shim / "ray" / "__init__.py").write_text("raise ImportError('no ray here')\n")
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(shim), os.environ.get("PYTHONPATH", "")])}
+    env = {**os.environ,
+           "PYTHONPATH": os.pathsep.join([str(shim), os.environ.get("PYTHONPATH", "")])}
     res = run_sweep(["--classical", "--out", tmp_path / "o"], tmp_path, timeout=120, env=env)
     assert res.returncode == 2
     assert res.stderr.strip().splitlines() == [

@@ -73,7 +73,8 @@ def test_matches_pettingzoo_env_for_same_seed_and_actions():
         td = env.step(td)
         nxt = td["next"]
         for e, (single, _) in enumerate(singles):
-            o, r, term, trunc, info = single.step(dict(zip(single.possible_agents, act[e])))
+            o, r, term, trunc, info = single.step(dict(zip(single.possible_agents, act[e],
+                                                           strict=False)))
             np.testing.assert_array_equal(nxt["followers", "observation"][e].numpy(),
                                           np.stack(list(o.values())))
             np.testing.assert_array_equal(nxt["followers", "reward"][e, :, 0].numpy(),
@@ -104,7 +105,8 @@ def test_rollout_auto_resets_across_the_episode_boundary():
         single, first = _single(seed + e * N, **kw)
         np.testing.assert_array_equal(td["followers", "observation"][e, 0].numpy(), first)
         for k in range(4):
-            single.step(dict(zip(single.possible_agents, td["followers", "action"][e, k].numpy())))
+            single.step(dict(zip(single.possible_agents, td["followers", "action"][e, k].numpy(),
+                                 strict=False)))
         obs, _ = single.reset()
         np.testing.assert_array_equal(td["followers", "observation"][e, 4].numpy(),
                                       np.stack(list(obs.values())))
@@ -167,7 +169,7 @@ def test_family_draws_a_scenario_per_env_and_reset():
     x0 = [tuple(np.ravel(sc.x_init)) for sc in first]
     assert len(set(x0)) == 4  # every env draws its own
     env.rollout(5, break_when_any_done=False)  # one auto-reset at step 4
-    assert all(a is not b for a, b in zip(first, env.scenarios))
+    assert all(a is not b for a, b in zip(first, env.scenarios, strict=False))
     fixed = L.make_torchrl_env("paper", num_envs=2, duration=0.2, seed=0)
     fixed.reset()
     assert all(sc.name == "paper" for sc in fixed.scenarios)
@@ -226,7 +228,7 @@ def test_same_episodes_as_the_sb3_vec_env():
     env = L.make_torchrl_env("paper", num_envs=E, seed=seed, **kw)
     obs, td = venv.reset(), env.reset()
     rng = np.random.default_rng(2)
-    for k in range(6):  # across the auto-reset after step 4
+    for _k in range(6):  # across the auto-reset after step 4
         np.testing.assert_array_equal(obs, td["followers", "observation"].reshape(E * N, -1))
         act = rng.uniform(-1, 1, size=(E, N, 1)).astype(np.float32)
         obs, rew, done, _ = venv.step(act.reshape(E * N, 1))
@@ -245,7 +247,7 @@ def test_missing_torchrl_gives_an_import_error_naming_the_extra(monkeypatch):
     monkeypatch.delitem(sys.modules, "lfdo_env.envs.torchrl_env", raising=False)
     monkeypatch.delattr(L.envs, "torchrl_env", raising=False)
     with pytest.raises(ImportError, match=r"lfdo_env\[torchrl\]"):
-        L.make_torchrl_env
+        _ = L.make_torchrl_env
 
 
 def test_successive_outputs_do_not_alias():
@@ -286,4 +288,4 @@ def test_huge_values_give_the_clipped_finite_state_of_make_env(kw):
         act = np.full((2, N, 1), 1e38 if kw.get("u_max") else 0.0, np.float32)
         td["followers", "action"] = torch.from_numpy(act)
         td = env.step(td)["next"]
-        single.step(dict(zip(single.possible_agents, act[0])))
+        single.step(dict(zip(single.possible_agents, act[0], strict=False)))

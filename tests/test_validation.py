@@ -521,7 +521,7 @@ def test_fuzz_step(kwargs, plan):
     for good, bad in plan:
         if not env.agents:
             break
-        actions = dict(zip(AGENTS, good))
+        actions = dict(zip(AGENTS, good, strict=False))
         if bad is not None:
             actions[bad[0]] = bad[1]
         try:

@@ -32,13 +32,13 @@ def _roll_vec(venv, acts):
 def _roll_single(env, acts, e, n):
     out = []
     for a in acts:
-        o, r, _, _, _ = env.step(dict(zip(env.possible_agents, a[e * n:(e + 1) * n])))
+        o, r, _, _, _ = env.step(dict(zip(env.possible_agents, a[e * n:(e + 1) * n], strict=False)))
         out.append((np.stack(list(o.values())), np.array(list(r.values()), np.float32)))
     return out
 
 
 def _assert_env_equal(vec_traj, single_traj, e, n):
-    for (vo, vr), (so, sr) in zip(vec_traj, single_traj):
+    for (vo, vr), (so, sr) in zip(vec_traj, single_traj, strict=False):
         np.testing.assert_array_equal(vo[e * n:(e + 1) * n], so)
         np.testing.assert_array_equal(vr[e * n:(e + 1) * n], sr)
 
@@ -132,7 +132,7 @@ def test_l_set_mid_episode_changes_only_that_env_keeping_its_estimate(order):
     np.testing.assert_allclose(a.batch.out[:, [kn.OUT_F, kn.OUT_V]], est, rtol=1e-12, atol=1e-12)
     ta, tb = _roll_vec(a, acts[4:]), _roll_vec(b, acts[4:])
     assert not np.array_equal(ta[-1][0][:n], tb[-1][0][:n])  # env 0 changed
-    for (oa, ra), (ob, rb) in zip(ta, tb):  # env 1 did not, bit for bit
+    for (oa, ra), (ob, rb) in zip(ta, tb, strict=False):  # env 1 did not, bit for bit
         np.testing.assert_array_equal(oa[n:], ob[n:])
         np.testing.assert_array_equal(ra[n:], rb[n:])
 

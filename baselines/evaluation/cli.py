@@ -165,7 +165,8 @@ def validate(args) -> list:
     known = set(FIXED) | set(list_families())
     for s in args.scenarios:
         if s not in known:
-            raise ConfigError(f"scenarios: unknown scenario {s!r}; expected some of {sorted(known)}")
+            raise ConfigError(f"scenarios: unknown scenario {s!r}; "
+                              f"expected some of {sorted(known)}")
     policies = list(dict.fromkeys(args.policies + args.model))
     for p in policies:
         if p not in DEFAULT_POLICIES and p not in args.model:
@@ -280,7 +281,7 @@ def evaluate(argv=None) -> dict:
     t0 = time.perf_counter()
     writer = RowWriter(out, previous)
     new, pareto = _run(args, todo, writer)
-    fresh = {j.key: r for j, r in zip(todo, new)}
+    fresh = {j.key: r for j, r in zip(todo, new, strict=False)}
     wanted = {j.key for j in jobs}
     extra = [r for j, r in done.items() if j not in wanted]  # earlier rows kept as they are
     rows = [fresh[j.key] if j.key in fresh else done[j.key] for j in jobs] + extra
@@ -290,7 +291,8 @@ def evaluate(argv=None) -> dict:
     write_outputs(rows, summary, out, args.scenarios, pareto)
     _paper_figure(args, policies, out)
     print_table(summary, args.scenarios)
-    skipped = sorted({(r["policy"], r["status"]) for r in rows if r["status"] not in ("ok", "diverged")})
+    skipped = sorted({(r["policy"], r["status"]) for r in rows
+                      if r["status"] not in ("ok", "diverged")})
     for pol, why in skipped:
         print(f"note: {pol}: {why}")
     print(f"\n{len(new)} episodes in {time.perf_counter() - t0:.0f} s ({len(rows)} rows); wrote "

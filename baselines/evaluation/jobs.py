@@ -22,9 +22,9 @@ SUITES = {"default": DEFAULT_SCENARIOS, "robustness": ("heldout",) + ROBUSTNESS,
 MAX_SEEDS = 10**4
 """The most seeds per family: the length of ``HELDOUT_SEEDS`` and ``VALIDATION_SEEDS``."""
 COLUMNS = ("policy", "scenario", "seed", "train_seed", "order", "n_followers", "rms_error",
-           "max_error", "final_rms_error", "vel_rms_error", "effort", "peak_u", "u0_est_error", "f0_est_error",
-           "f_est_error", "v0_est_error", "v_est_error", "bound", "bound_held", "diverged",
-           "status")
+           "max_error", "final_rms_error", "vel_rms_error", "effort", "peak_u", "u0_est_error",
+           "f0_est_error", "f_est_error", "v0_est_error", "v_est_error", "bound", "bound_held",
+           "diverged", "status")
 
 
 @dataclass(frozen=True)

@@ -170,7 +170,8 @@ def print_table(summary: dict, scenarios: list, file=None) -> None:
     print("\nRMS position tracking error, IQM [95% CI] over training seeds x episodes "
           "(x mean ratio to reference; effort ratio in brackets)", file=file)
     for r in [head] + body:
-        print(r[0].ljust(widths[0]) + "".join("  " + c.rjust(w) for c, w in zip(r[1:], widths[1:])),
+        print(r[0].ljust(widths[0])
+              + "".join("  " + c.rjust(w) for c, w in zip(r[1:], widths[1:], strict=False)),
               file=file)
 
 

@@ -43,14 +43,14 @@ def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS) -> list:
             for k in range(n_seeds):
                 rng = np.random.default_rng(seeds[k])
                 draws.append((k, fam.sample(rng, base), rng))
-        for ep, sc, rng in draws:
+        for _ep, sc, rng in draws:
             for kk in ks:  # each gain from the same stream state: the same signals
                 insts.append(instantiate(L.get_scenario(sc, k=float(kk)), copy.deepcopy(rng)))
                 tags.append(kk)
         sc0 = draws[0][1]
         trajs = record(Batch(insts, controller="reference"), sc0.n_steps)
         per: dict = {}
-        for kk, tr in zip(tags, trajs):
+        for kk, tr in zip(tags, trajs, strict=False):
             err = np.linalg.norm(tr.x - tr.x0[:, None], axis=-1)
             u2 = (tr.u ** 2).sum(axis=-1)
             per.setdefault(kk, []).append((

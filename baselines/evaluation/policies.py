@@ -37,7 +37,8 @@ def read_tuned(path) -> dict:
     try:
         data = json.loads(Path(path).read_text())
     except (OSError, ValueError) as exc:
-        raise ConfigError(f"{where} is unreadable or not JSON ({type(exc).__name__}: {exc})") from None
+        raise ConfigError(f"{where} is unreadable or not JSON "
+                          f"({type(exc).__name__}: {exc})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a JSON object, got {type(data).__name__}")
     unknown = sorted(set(data) - set(TUNED_KEYS))
@@ -63,7 +64,8 @@ def read_tuned(path) -> dict:
         if o not in ("1", "2"):
             raise ConfigError(f"{where}: orders: unknown order {o!r}; expected '1' or '2'")
         if not isinstance(entry, dict):
-            raise ConfigError(f"{where}: orders.{o}: expected a mapping, got {type(entry).__name__}")
+            raise ConfigError(f"{where}: orders.{o}: expected a mapping, "
+                              f"got {type(entry).__name__}")
         bad = sorted(set(entry) - set(TUNED_ORDER_KEYS))
         if bad:
             raise ConfigError(f"{where}: orders.{o}.{bad[0]}: unknown field; expected "

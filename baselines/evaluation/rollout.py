@@ -34,7 +34,8 @@ def prepare(job: Job) -> tuple:
         if order not in gains:
             row["status"] = f"no tuned gains for order {order}"
             return row, None, None
-        env_kw = dict(zip(TUNED_GAINS, gains[order]))  # on every scenario and family draw
+        # on every scenario and family draw
+        env_kw = dict(zip(TUNED_GAINS, gains[order], strict=False))
     elif job.policy not in CORE_POLICIES:
         policy = load_policy(job.policy, order, job.train_seed)
         if policy is None:
@@ -43,7 +44,8 @@ def prepare(job: Job) -> tuple:
         env_kw = policy.env_options
     controller = job.policy if job.policy in CORE_POLICIES else "reference"
     env = make_eval_env(job.scenario, controller=controller, **env_kw, **dict(job.overrides))
-    if policy is not None and policy.obs_dim != env.observation_space(env.possible_agents[0]).shape[0]:
+    if (policy is not None
+            and policy.obs_dim != env.observation_space(env.possible_agents[0]).shape[0]):
         row["status"] = "observation shape mismatch (model trained for another order/dim)"
         return row, None, None
     return row, policy, env
@@ -86,7 +88,7 @@ def _act(pol, obs: list) -> list:
         return [None] * len(obs)
     flat = pol(np.concatenate([np.stack(list(o.values())) for o in obs]))
     cuts = np.cumsum([len(o) for o in obs])[:-1]
-    return [dict(zip(o, a)) for o, a in zip(obs, np.split(flat, cuts))]
+    return [dict(zip(o, a, strict=False)) for o, a in zip(obs, np.split(flat, cuts), strict=False)]
 
 
 def run_group(jobs: list) -> list:
@@ -112,7 +114,7 @@ def run_group(jobs: list) -> list:
                     rows[i] = error_row(jobs[i], exc)
                     del live[i]
                 continue
-            for i, a in zip(idx, acts):
+            for i, a in zip(idx, acts, strict=False):
                 _send(i, a, live, rows, jobs[i], pol)
     return rows
 

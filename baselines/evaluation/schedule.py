@@ -45,7 +45,7 @@ def _env_options(job) -> dict:
     order = scenario_order(job.scenario)
     if job.policy == TUNED:
         gains = {g[0]: g[1:] for g in job.gains}
-        return dict(zip(TUNED_GAINS, gains[order])) if order in gains else {}
+        return dict(zip(TUNED_GAINS, gains[order], strict=False)) if order in gains else {}
     if not is_learned(job.policy):  # the controller is a flag, not another kernel
         return {}
     cached = _CACHE.get((job.policy, order, job.train_seed))

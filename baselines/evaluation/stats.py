@@ -149,7 +149,7 @@ def summarise(rows: list) -> dict:
             joint = [m for m, v in mats.items() if v[1] == full]  # one bootstrap for these
             if joint:
                 stack = np.stack([mats[m][0] for m in joint], axis=2)
-                cell.update(zip(joint, intervals(stack)))
+                cell.update(zip(joint, intervals(stack), strict=False))
             for m, (scores, _) in mats.items():  # metrics missing on some episodes
                 if m not in joint:
                     cell[m] = interval(scores)
@@ -163,7 +163,8 @@ def summarise(rows: list) -> dict:
         for scen, cell in pol.items():
             ref = out.get("reference", {}).get(scen)
             if ref and "rms_error" in cell and "rms_error" in ref:
-                cell["rms_ratio_to_reference"] = cell["rms_error"]["mean"] / ref["rms_error"]["mean"]
+                cell["rms_ratio_to_reference"] = (cell["rms_error"]["mean"]
+                                                  / ref["rms_error"]["mean"])
                 cell["effort_ratio_to_reference"] = cell["effort"]["mean"] / ref["effort"]["mean"]
             for base in POI_BASELINES:
                 if base == name or scen not in groups.get(base, {}) or "rms_error" not in cell:

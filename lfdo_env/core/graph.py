@@ -171,7 +171,7 @@ class Graph:
         """Follower edges (0-based): undirected, ``(i, j)`` with ``i < j``; directed,
         every ``(i, j)`` with ``a_ij > 0`` (follower i hears follower j)."""
         i, j = np.nonzero(self.adjacency if self.directed else np.triu(self.adjacency))
-        return list(zip(i.tolist(), j.tolist()))
+        return list(zip(i.tolist(), j.tolist(), strict=False))
 
     def __repr__(self) -> str:
         if self.directed:
@@ -219,7 +219,7 @@ def orient(adjacency, leader_links, rng: np.random.Generator | None = None) -> n
                 parent[i] = j
                 order.append(i)
     out = np.zeros_like(a)
-    for i, j in zip(*np.nonzero(np.triu(a, 1))):
+    for i, j in zip(*np.nonzero(np.triu(a, 1)), strict=False):
         if parent[j] == i:
             out[j, i] = a[j, i]  # j hears its parent i
         elif parent[i] == j:

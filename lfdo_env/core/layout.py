@@ -4,14 +4,14 @@ output and noise blocks, and the two bundles every kernel reads (:class:`Sys`, :
 Packed state ``y`` of one environment (``S = 2*D + 8*N*D`` floats, all axes of one
 quantity contiguous)::
 
-    x0 (D)  v0 (D)                      leader position / velocity (v0 unused in 1st order)
-    x  (N,D) v (N,D)                    follower positions / velocities
-    uh (N,D)                            u0 observer estimates  \\hat u_{0,i}   (u0-estimation-first-a)
-    d  (N,D)                            adaptive gains d_i                   (adaptive-gain)
-    zv0 (N,D)                           internal state z_{v0,i}              (v0-estimation), 2nd order
-    zf0 (N,D)                           internal state z_{f0,i}  (f0-estimation-first / -2nd-order)
-    zv (N,D)                            internal state z_{v,i}               (vi-estimation), 2nd order
-    zf (N,D)                            internal state z_{f,i}   (fi-estimation-first / -2nd-order)
+    x0 (D)  v0 (D)          leader position / velocity (v0 unused in 1st order)
+    x  (N,D) v (N,D)        follower positions / velocities
+    uh (N,D)                u0 observer estimates  \\hat u_{0,i}   (u0-estimation-first-a)
+    d  (N,D)                adaptive gains d_i                   (adaptive-gain)
+    zv0 (N,D)               internal state z_{v0,i}              (v0-estimation), 2nd order
+    zf0 (N,D)               internal state z_{f0,i}  (f0-estimation-first / -2nd-order)
+    zv (N,D)                internal state z_{v,i}               (vi-estimation), 2nd order
+    zf (N,D)                internal state z_{f,i}   (fi-estimation-first / -2nd-order)
 
 Labels in comments throughout the core refer to the equation labels of the paper's .tex
 source (restated in docs/model.md).

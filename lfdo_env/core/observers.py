@@ -66,7 +66,8 @@ def smooth_observer_rates(order, dy, y, p, ofs, m, est, used, u_i):
     ozv0, ozf0, ozv, ozf = ofs[4], ofs[5], ofs[6], ofs[7]
     b_i, l, x0_m, xi_m, u0_m, cons = m
     if order == 1:
-        dy[ozf0 + p] = -b_i * y[ozf0 + p] - b_i * b_i * x0_m - cons - b_i * u0_m  # (f0-estimation-first)
+        # (f0-estimation-first)
+        dy[ozf0 + p] = -b_i * y[ozf0 + p] - b_i * b_i * x0_m - cons - b_i * u0_m
         # (fi-estimation-first), as its error dynamics (fi_estimation_error_dynamics)
         # require: z' = -l z - l^2 x - l u. The printed equation has "+ u_i"; with it the
         # error obeys e_f' = -l e_f + (1 + l) u_i - f_i' instead. See docs/paper-notes.
@@ -76,7 +77,8 @@ def smooth_observer_rates(order, dy, y, p, ofs, m, est, used, u_i):
         return
     v0h_i, vh_i = est
     uh_used, f0_used, f_used = used
-    dy[ozv0 + p] = -b_i * y[ozv0 + p] - b_i * b_i * x0_m - cons + f0_used + uh_used  # (v0-estimation)
+    # (v0-estimation)
+    dy[ozv0 + p] = -b_i * y[ozv0 + p] - b_i * b_i * x0_m - cons + f0_used + uh_used
     dy[ozf0 + p] = -y[ozf0 + p] - v0h_i - uh_used  # (f0-estimation-2nd-order)
     dy[ozv + p] = -l * y[ozv + p] - l * l * xi_m + f_used + u_i  # (vi-estimation)
     dy[ozf + p] = -y[ozf + p] - vh_i - u_i  # (fi-estimation-2nd-order)
@@ -224,7 +226,7 @@ def active_set_solve(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, x, r_plus, scr, unifo
         r = s * uh[i] - c
         active[i] = 1.0 if abs(r) <= s * h * dd[i] else 0.0
         sigma[i] = 1.0 if r > 0.0 else -1.0
-    for it in range(2 * n + 2):
+    for _it in range(2 * n + 2):
         _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec)
         _solve_dominant(n, mat, vec, x)
         if _consistent(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, x, r_plus, active, sigma):
@@ -237,7 +239,7 @@ def gauss_seidel(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, cur, r_plus, tol):
     """The fallback of :func:`active_set_solve`: Gauss-Seidel sweeps of each follower's
     closed-form soft-threshold solution ``r_i^+ = soft(s_i uh_i - c_i, s_i h d_i) / (1 +
     s_i h)``, ``c_i = sum_j a_ij uh_j^+ + b_i u0``, to round-off (``tol``), from ``cur``."""
-    for it in range(1000):
+    for _it in range(1000):
         delta = 0.0
         for i in range(n):  # Gauss-Seidel sweep: cur[j] already updated for j < i
             s, c = _row(i, nbr_idx, nbr_w, b, u0v, cur)

@@ -193,7 +193,8 @@ class Scenario:
             raise ConfigError(f"duration: {duration} / dt={dt} is more than {MAX_STEPS:.0e} "
                               "control steps")
         if abs(n_steps - round(n_steps)) > 1e-9 * max(1.0, n_steps):
-            raise ConfigError(f"duration: {duration} is not a whole number of control steps dt={dt}")
+            raise ConfigError(f"duration: {duration} is not a whole number of control steps "
+                              f"dt={dt}")
         if round(n_steps) < 1:
             raise ConfigError(f"duration: {duration} is shorter than one control step dt={dt}")
         s(self, "dt", dt)
@@ -522,7 +523,8 @@ def get_scenario(name: str | Scenario = "paper", /, **overrides) -> Scenario:
         base = name
     else:
         if not isinstance(name, str) or name not in SCENARIOS:
-            raise ConfigError(f"scenario: unknown scenario {name!r}; expected one of {list_scenarios()}")
+            raise ConfigError(f"scenario: unknown scenario {name!r}; "
+                              f"expected one of {list_scenarios()}")
         base = SCENARIOS[name]
     if not overrides:
         return base

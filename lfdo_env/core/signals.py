@@ -106,8 +106,10 @@ class Parametric(Signal):
             try:
                 tp, hgt = term
             except (TypeError, ValueError):
-                raise ConfigError(f"{what} steps[{q}]: expected (time, height), got {term!r}") from None
-            steps.append((_num(f"{what} steps[{q}] time", tp), _vec(f"{what} steps[{q}] height", hgt)))
+                raise ConfigError(f"{what} steps[{q}]: expected (time, height), "
+                                  f"got {term!r}") from None
+            steps.append((_num(f"{what} steps[{q}] time", tp),
+                          _vec(f"{what} steps[{q}] height", hgt)))
         s(self, "steps", tuple(steps))
 
     def axes(self) -> int:
@@ -139,7 +141,8 @@ class Parametric(Signal):
         return out
 
     def __repr__(self) -> str:
-        return self.label or (f"Parametric(const={self.const.tolist()}, slope={self.slope.tolist()}, "
+        return self.label or (f"Parametric(const={self.const.tolist()}, "
+                              f"slope={self.slope.tolist()}, "
                               f"sines={len(self.sines)}, steps={len(self.steps)})")
 
 
@@ -275,7 +278,8 @@ def ramp(slope, offset=0.0) -> Parametric:
 def sinusoid(amplitude, frequency, phase=0.0) -> Parametric:
     """``s(t) = amplitude * sin(frequency * t + phase)``, frequency in rad/s."""
     w = _num("sinusoid frequency", frequency)
-    return Parametric(sines=((_vec("sinusoid amplitude", amplitude), w, _vec("sinusoid phase", phase)),),
+    return Parametric(sines=((_vec("sinusoid amplitude", amplitude), w,
+                              _vec("sinusoid phase", phase)),),
                       label=f"sinusoid({amplitude}, {w:g})")
 
 
@@ -288,11 +292,13 @@ def cosine(amplitude, frequency) -> Parametric:
 def step(time, height, initial=0.0) -> Parametric:
     """``s(t) = initial + height * [t >= time]`` (violates the rate assumption: bound inf)."""
     tp = _num("step time", time)
-    return Parametric(const=_vec("step initial", initial), steps=((tp, _vec("step height", height)),),
+    return Parametric(const=_vec("step initial", initial),
+                      steps=((tp, _vec("step height", height)),),
                       label=f"step({tp:g}, {height})")
 
 
-def smooth_random(rate: float, n_terms: int = 3, freq_range=(0.05, 0.5), offset=0.0) -> SmoothRandom:
+def smooth_random(rate: float, n_terms: int = 3, freq_range=(0.05, 0.5),
+                  offset=0.0) -> SmoothRandom:
     """Random smooth signal with ``sup_t ||s'(t)|| <= rate``, drawn at reset."""
     return SmoothRandom(rate, n_terms, freq_range, offset)  # validated there
 

@@ -76,7 +76,8 @@ def instantiate(scenario: Scenario, rng: np.random.Generator | None = None) -> I
     RNG stream, and hence every later draw, is unchanged."""
     rng = rng if rng is not None else np.random.default_rng(0)
     d = scenario.dim
-    raw = (scenario.leader_input, scenario.leader_disturbance) + tuple(scenario.follower_disturbances)
+    raw = ((scenario.leader_input, scenario.leader_disturbance)
+           + tuple(scenario.follower_disturbances))
     signals = tuple(s.sample(rng, d) for s in raw)
     schedule = None
     graph = scenario.graph_obj
@@ -257,7 +258,8 @@ class Batch:
         self.cfg[e, kn.CFG_AXES] = 1.0 if on else 0.0
         if on:
             if not self._axes_slots:
-                announce_compile([kn.observe_axes, kn.advance_serial_axes], "the robustness-axes kernels")
+                announce_compile([kn.observe_axes, kn.advance_serial_axes],
+                                 "the robustness-axes kernels")
             self._axes_slots.add(e)
         else:
             self._axes_slots.discard(e)
@@ -409,7 +411,8 @@ class Batch:
         h_grid = self.dt / (self.grid - 1)
         for e in self._callable:
             inst = self.instances[e]
-            times = self.step_idx[e] * self.dt + h_grid * np.arange(1 if at_start_only else self.grid)
+            times = (self.step_idx[e] * self.dt
+                     + h_grid * np.arange(1 if at_start_only else self.grid))
             for k, s in enumerate(inst.signals):
                 if isinstance(s, sg.Parametric):
                     continue

@@ -10,5 +10,5 @@ from .policies import ReferencePolicy
 register()
 
 __all__ = ["features", "families", "BatchedEnv", "FAMILIES", "Family", "Mixture", "get_family",
-           "list_families", "ENV_ID", "LeaderFollowerGymEnv", "register", "LeaderFollowerParallelEnv",
-           "make_env", "ReferencePolicy"]
+           "list_families", "ENV_ID", "LeaderFollowerGymEnv", "register",
+           "LeaderFollowerParallelEnv", "make_env", "ReferencePolicy"]

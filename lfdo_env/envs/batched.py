@@ -146,7 +146,7 @@ class BatchedEnv:
         None per index) and return the observations of all."""
         envs = list(envs)
         overrides = [None] * len(envs) if overrides is None else list(overrides)
-        for e, sc in zip(envs, overrides):
+        for e, sc in zip(envs, overrides, strict=False):
             self.reset_env(int(e), sc)
         self.feats.compute()
         return self.feats.obs

@@ -193,7 +193,8 @@ class Features:
             raise ConfigError(f"obs_scale: obs_scale * divergence_bound must be at most "
                               f"{FLOAT32_SAFE:g} so that observations fit float32, got "
                               f"{self.obs_scale:g} * {self.divergence_bound:g}")
-        self.w_pos, self.w_vel, self.w_u = (check_nonneg("w_pos", w_pos), check_nonneg("w_vel", w_vel),
+        self.w_pos, self.w_vel, self.w_u = (check_nonneg("w_pos", w_pos),
+                                            check_nonneg("w_vel", w_vel),
                                             check_nonneg("w_u", w_u))
         self.shared_reward = check_bool("shared_reward", shared_reward)
         E, n, D = batch.E, batch.n, batch.dim

@@ -87,9 +87,10 @@ class LeaderFollowerGymEnv(gymnasium.Env):
         else:
             a = check_array("action", action, finite=False)
         if a.shape != (self.action_space.shape[0],):
-            raise ValueError(f"action: expected shape {self.action_space.shape} but found {a.shape}")
+            raise ValueError(f"action: expected shape {self.action_space.shape} "
+                             f"but found {a.shape}")
         a = a.reshape(self._shape)
-        obs, rew, term, trunc, infos = self.par_env.step(dict(zip(self._agents, a)))
+        obs, rew, term, trunc, infos = self.par_env.step(dict(zip(self._agents, a, strict=False)))
         red = np.sum if self.reward_reduction == "sum" else np.mean
         r = float(red(list(rew.values())))
         first = self._agents[0]

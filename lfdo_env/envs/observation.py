@@ -79,7 +79,8 @@ def obs_names(order: int, dim: int, obs_specs: bool = False) -> list[str]:
     """Names of the observation entries, in order (for docs and debugging)."""
     blocks = ["x", "rel_nbr_x", "rel_leader_x", "leader_x0", "leader_u0", "rel_nbr_u0hat",
               "rel_nbr_f0hat"] + (["rel_nbr_v0hat"] if order == 2 else [])
-    blocks += ["u_ref", "u0hat", "f0hat", "fhat", "gain"] + (["v0hat", "vhat"] if order == 2 else [])
+    blocks += (["u_ref", "u0hat", "f0hat", "fhat", "gain"]
+               + (["v0hat", "vhat"] if order == 2 else []))
     names = [f"{b}[{a}]" if dim > 1 else b for b in blocks for a in range(dim)]
     return names + ["leader_linked", "time_fraction"] + (list(SPEC_NAMES) if obs_specs else [])
 

@@ -61,9 +61,10 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     rolling zero actions reproduces ``simulate()`` to 1e-12 at every control step).
     ``Box(-u_max, u_max, (dim,), float32)`` in ``control="direct"`` mode: the action is
     ``u_i``, held over the control step; the observers keep running on the applied
-    input. Actions outside the box are clipped. With :class:`~lfdo_env.envs.policies.ReferencePolicy`
-    (``u_ref_i`` at the start of each step, held), direct mode stays close to
-    ``simulate()`` up to the zero-order hold of the input: on the paper scenario (100 s,
+    input. Actions outside the box are clipped. With
+    :class:`~lfdo_env.envs.policies.ReferencePolicy` (``u_ref_i`` at the start of each
+    step, held), direct mode stays close to ``simulate()`` up to the zero-order hold of the
+    input: on the paper scenario (100 s,
     dt = 0.05) the max position deviation from ``simulate()`` over every step and
     follower is 0.26 (0.22 over 20 s; first order 0.19, 0.16 over 20 s), against
     positions of order 60 and tracking errors of order 28; ``tests/test_envs.py`` asserts
@@ -153,8 +154,9 @@ class LeaderFollowerParallelEnv(ParallelEnv):
                 "render_fps": 20, "is_parallelizable": True}
 
     def __init__(self, scenario="paper", control: str = "residual", family=None,
-                 residual_scale: float = DEFAULT_RESIDUAL_SCALE, u_max: float = 100.0, w_pos: float = 1.0,
-                 w_vel: float = 0.1, w_u: float = 0.01, shared_reward: bool = False,
+                 residual_scale: float = DEFAULT_RESIDUAL_SCALE, u_max: float = 100.0,
+                 w_pos: float = 1.0, w_vel: float = 0.1, w_u: float = 0.01,
+                 shared_reward: bool = False,
                  obs_scale: float = 0.1, render_mode: str | None = None,
                  divergence_bound: float = 1e4, controller: str = "reference",
                  obs_specs: bool = False, **overrides):
@@ -278,14 +280,15 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         return obs, infos
 
     def _observations(self) -> dict:
-        return dict(zip(self.possible_agents, self.feats.obs[0].astype(np.float32)))
+        return dict(zip(self.possible_agents, self.feats.obs[0].astype(np.float32), strict=False))
 
     def _parse_actions(self, actions) -> np.ndarray:
         if self._done:
             raise ValueError("actions: the episode has ended (terminated or truncated) or "
                              "was never started; call reset() first")
         if not isinstance(actions, dict):
-            raise ValueError(f"actions: expected a dict agent -> action, got {type(actions).__name__}")
+            raise ValueError(f"actions: expected a dict agent -> action, "
+                             f"got {type(actions).__name__}")
         try:
             # fast path: real-valued arrays, or lists/tuples of Python floats and ints;
             # anything else (bools, strings, complex, objects) goes to the slow path, which
@@ -328,7 +331,8 @@ class LeaderFollowerParallelEnv(ParallelEnv):
                                   f"({self.dim},) of real float64 numbers (no bools, strings "
                                   f"or complex), got {_short(actions[a])}") from None
             if v.shape != (self.dim,):
-                raise ValueError(f"actions[{a!r}]: expected shape ({self.dim},) but found {v.shape}")
+                raise ValueError(f"actions[{a!r}]: expected shape ({self.dim},) "
+                                 f"but found {v.shape}")
             vals.append(v)
         return np.array(vals, dtype=np.float64)
 
@@ -346,7 +350,7 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         agents = self.possible_agents
         end = int(self.batch.step_idx[0]) >= self._n_steps
         t = float(self.batch.step_idx[0] * self.batch.dt)
-        rewards = dict(zip(agents, f.rew[0].tolist()))
+        rewards = dict(zip(agents, f.rew[0].tolist(), strict=False))
         terminations = dict.fromkeys(agents, div)
         truncations = dict.fromkeys(agents, end and not div)
         rp, rv, ru = f.terms[0].tolist()
@@ -379,7 +383,7 @@ class LeaderFollowerParallelEnv(ParallelEnv):
             import warnings
 
             warnings.warn("render: called without render_mode; pass render_mode='rgb_array' "
-                          "or 'human' to make_env")
+                          "or 'human' to make_env", stacklevel=1)
             return None
         if self.render_mode == "rgb_array":
             return draw(self, None)

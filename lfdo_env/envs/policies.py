@@ -75,7 +75,7 @@ class ReferencePolicy:
         a = self._actions()
         if self._gym:
             return a.reshape(-1)
-        return dict(zip(self._par.possible_agents, a))
+        return dict(zip(self._par.possible_agents, a, strict=False))
 
     __call__ = act
 
@@ -222,7 +222,7 @@ class ClassicalPolicy:
         arr = np.stack([np.asarray(obs[a]) for a in obs]) if as_dict else np.asarray(obs)
         act = np.zeros(arr.shape[:-1] + (self._dim(arr.shape[-1] if arr.ndim else None),),
                        np.float32)
-        return dict(zip(obs, act)) if as_dict else act
+        return dict(zip(obs, act, strict=False)) if as_dict else act
 
     __call__ = act
 

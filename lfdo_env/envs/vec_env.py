@@ -308,7 +308,8 @@ class LeaderFollowerVecEnv(VecEnv):
         for s in self._targets(indices):
             s.write(attr_name, value)
 
-    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+    def env_method(self, method_name: str, *method_args, indices=None,
+                   **method_kwargs) -> list[Any]:
         """Per slot, on its stepped environment: ``get_wrapper_attr(name)`` (as
         ``get_attr``), ``render()`` (its environment's image, needs
         ``render_mode="rgb_array"``), ``state()`` (its environment's global state, as
@@ -375,8 +376,9 @@ class LeaderFollowerVecEnv(VecEnv):
         self.prototype.close()
 
     def __repr__(self) -> str:
-        return (f"LeaderFollowerVecEnv(num_envs={self.E}, followers={self.n}, slots={self.num_envs}, "
-                f"control={self.control!r}, family={getattr(self.family, 'name', None)!r})")
+        return (f"LeaderFollowerVecEnv(num_envs={self.E}, followers={self.n}, "
+                f"slots={self.num_envs}, control={self.control!r}, "
+                f"family={getattr(self.family, 'name', None)!r})")
 
 
 def make_vec_env(scenario="paper", num_envs: int = 8, control: str = "residual",

@@ -39,7 +39,7 @@ class SeededSB3VecEnv(SB3VecEnvWrapper):
 
     def step_wait(self):
         obs, rew, term, trunc, infos = self.venv.step_wait()
-        for info, te, tr in zip(infos, term, trunc):
+        for info, te, tr in zip(infos, term, trunc, strict=False):
             info["TimeLimit.truncated"] = bool(tr and not te)
         return obs, rew, np.logical_or(term, trunc), infos
 

@@ -38,7 +38,8 @@ class FollowerVectorEnv(DummyVectorEnv):
             raise ValueError(f"id: FollowerVectorEnv steps and resets whole environments "
                              f"(all {self.n} followers of each), got slots {sorted(ids)}")
         out = {e: one(e) for e in envs}
-        return tuple(np.array(c) for c in zip(*(out[i // self.n][i % self.n] for i in ids)))
+        return tuple(np.array(c)
+                     for c in zip(*(out[i // self.n][i % self.n] for i in ids), strict=False))
 
     def reset(self, env_id=None, **kwargs):
         def one(e):
@@ -48,7 +49,7 @@ class FollowerVectorEnv(DummyVectorEnv):
 
     def step(self, action, id=None):
         ids = [int(i) for i in self._wrap_id(id)]
-        act = dict(zip(ids, action))
+        act = dict(zip(ids, action, strict=False))
 
         def one(e):
             o, r, te, tr, inf = self.par[e].step({a: act[e * self.n + i]

@@ -32,13 +32,15 @@ from ..core._jit import jit
 from ..core.layout import CFG_AXES, CFG_CTRL, CFG_USE_F0, CFG_USE_U0, CTRL_CONSENSUS, env_view
 from ..core.plant import eval_signals
 from ..errors import FLOAT32_SAFE, ConfigError, check_bool, check_nonneg, check_positive
-from .observation import (
+from .observation import (  # noqa: F401  (SPEC_NAMES, obs_names, ...: re-exported)
     EST_ROWS_1,
     EST_ROWS_2,
     SPEC_CFG,
+    SPEC_NAMES,
     follower_obs_axes,
-    follower_obs_paper,  # noqa: F401  (re-exported)
+    follower_obs_paper,
     obs_dim,
+    obs_names,
     spec_multipliers,
 )
 from .reward import float32_guard, follower_terms, unstable

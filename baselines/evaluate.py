@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import sys
 
-from lfdo_env.models import SHIPPED  # noqa: F401  (imported from here before the split)
+from lfdo_env.checkpoints import SHIPPED  # noqa: F401  (imported from here before the split)
 
 from .evaluation.cli import build_parser, check_out, evaluate, main, parse_args, plan, validate
 from .evaluation.jobs import (

@@ -332,7 +332,7 @@ def trial_row(p: dict, result: dict, status: str, stage: str = "") -> dict:
 
 
 def write_csv(path: Path, columns: tuple, rows: list) -> None:
-    from lfdo_env.models import atomic_write_text
+    from lfdo_env.checkpoints import atomic_write_text
 
     buf = io.StringIO()
     wr = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
@@ -534,6 +534,67 @@ def classical_trials(order: int, grid: dict, n_seeds: int, stage: str) -> list:
     return out
 
 
+def _tune_order(args, order: int, n: int) -> tuple:
+    """``(rows, entry)``: every trial of ``order``'s coarse and fine grids, and the gains
+    selected under the effort budget (written to ``classical-order<k>.json`` too)."""
+    paper = evaluate_gains(order, n_seeds=n, **PAPER_GAINS)
+    if paper["diverged"]:
+        raise RuntimeError(f"order {order}: the paper gains diverge on the validation seeds")
+    budget = args.effort_budget * paper["effort"]
+    rows = []
+    best = last = None
+    for stage in ("coarse",) + tuple(f"fine{j}" for j in range(1, args.fine_rounds + 1)):
+        if stage == "coarse":
+            grid = args.coarse_grid or COARSE
+        else:
+            if best is None or (stage != "fine1" and best is last):
+                break  # nothing feasible, or the last refinement kept its centre
+            last = best
+            grid = fine_grid(best)
+        trials = classical_trials(order, grid, n, stage)
+        seen = {r["name"] for r in rows}
+        trials = [t for t in trials if t["name"] not in seen]
+        print(f"lfdo-sweep: order {order}, {stage} grid: {len(trials)} trials")
+        out = run_tune(f"classical-order{order}-{stage}", classical_trial, trials, args,
+                       metric="rms", mode="min", columns=CLASSICAL_COLUMNS, stage=stage)
+        for p, res, st in out:
+            r = {**p, "rms": float(res.get("rms", math.inf)),
+                 "effort": float(res.get("effort", math.inf)),
+                 "diverged": int(res.get("diverged", -1)), "status": st, "stage": stage}
+            rows.append(r)
+        missing = [r["name"] for r in rows if r["status"] != "completed"]
+        if missing:
+            raise Interrupted(f"order {order}, {stage} grid: {len(missing)} trials did not "
+                              f"finish (e.g. {missing[0]}); run the same command with "
+                              "--resume to finish them")
+        best, _ = select(rows, paper["effort"], args.effort_budget)
+    best, free = select(rows, paper["effort"], args.effort_budget)
+    if best is None:
+        raise RuntimeError(f"order {order}: no feasible gains in the grid")
+    for r in rows:
+        r["effort_ratio"] = r["effort"] / paper["effort"]
+        r["feasible"] = r["diverged"] == 0 and r["effort"] <= budget
+    entry = {"k": best["k"], "l": best["l"], "tau": best["tau"], "rms": best["rms"],
+             "effort": best["effort"], "paper_rms": paper["rms"],
+             "paper_effort": paper["effort"]}
+    report = {"order": order, "selected": entry,
+              "unconstrained": {g: free[g] for g in ("k", "l", "tau", "rms", "effort")},
+              "unconstrained_effort_ratio": free["effort"] / paper["effort"],
+              "selected_effort_ratio": best["effort"] / paper["effort"],
+              "trials": len(rows), "feasible_trials": sum(r["feasible"] for r in rows)}
+    from lfdo_env.checkpoints import atomic_write_text
+
+    atomic_write_text(Path(args.out) / f"classical-order{order}.json",
+                      json.dumps(report, indent=2))
+    print(f"order {order}: paper gains rms={paper['rms']:.4g} effort={paper['effort']:.6g}; "
+          f"selected k={best['k']:.4g} l={best['l']:.4g} tau={best['tau']:.4g} "
+          f"rms={best['rms']:.4g} (x{best['rms'] / paper['rms']:.3f}) effort "
+          f"x{best['effort'] / paper['effort']:.3f}; unconstrained optimum k={free['k']:.4g} "
+          f"l={free['l']:.4g} tau={free['tau']:.4g} rms={free['rms']:.4g} effort "
+          f"x{free['effort'] / paper['effort']:.3f}")
+    return rows, entry
+
+
 def sweep_classical(args, argv_text: str) -> dict:
     """Tune k, l, tau for each ``--order``; write the JSON; return its ``orders`` entries."""
     from lfdo_env.envs.families import VALIDATION_SEEDS
@@ -542,63 +603,9 @@ def sweep_classical(args, argv_text: str) -> dict:
     orders = {}
     all_rows = []
     for order in args.order:
-        paper = evaluate_gains(order, n_seeds=n, **PAPER_GAINS)
-        if paper["diverged"]:
-            raise RuntimeError(f"order {order}: the paper gains diverge on the validation seeds")
-        budget = args.effort_budget * paper["effort"]
-        rows = []
-        best = last = None
-        for stage in ("coarse",) + tuple(f"fine{j}" for j in range(1, args.fine_rounds + 1)):
-            if stage == "coarse":
-                grid = args.coarse_grid or COARSE
-            else:
-                if best is None or (stage != "fine1" and best is last):
-                    break  # nothing feasible, or the last refinement kept its centre
-                last = best
-                grid = fine_grid(best)
-            trials = classical_trials(order, grid, n, stage)
-            seen = {r["name"] for r in rows}
-            trials = [t for t in trials if t["name"] not in seen]
-            print(f"lfdo-sweep: order {order}, {stage} grid: {len(trials)} trials")
-            out = run_tune(f"classical-order{order}-{stage}", classical_trial, trials, args,
-                           metric="rms", mode="min", columns=CLASSICAL_COLUMNS, stage=stage)
-            for p, res, st in out:
-                r = {**p, "rms": float(res.get("rms", math.inf)),
-                     "effort": float(res.get("effort", math.inf)),
-                     "diverged": int(res.get("diverged", -1)), "status": st, "stage": stage}
-                rows.append(r)
-            missing = [r["name"] for r in rows if r["status"] != "completed"]
-            if missing:
-                raise Interrupted(f"order {order}, {stage} grid: {len(missing)} trials did not "
-                                  f"finish (e.g. {missing[0]}); run the same command with "
-                                  "--resume to finish them")
-            best, _ = select(rows, paper["effort"], args.effort_budget)
-        best, free = select(rows, paper["effort"], args.effort_budget)
-        if best is None:
-            raise RuntimeError(f"order {order}: no feasible gains in the grid")
-        for r in rows:
-            r["effort_ratio"] = r["effort"] / paper["effort"]
-            r["feasible"] = r["diverged"] == 0 and r["effort"] <= budget
+        rows, entry = _tune_order(args, order, n)
         all_rows += rows
-        entry = {"k": best["k"], "l": best["l"], "tau": best["tau"], "rms": best["rms"],
-                 "effort": best["effort"], "paper_rms": paper["rms"],
-                 "paper_effort": paper["effort"]}
         orders[str(order)] = entry
-        report = {"order": order, "selected": entry,
-                  "unconstrained": {g: free[g] for g in ("k", "l", "tau", "rms", "effort")},
-                  "unconstrained_effort_ratio": free["effort"] / paper["effort"],
-                  "selected_effort_ratio": best["effort"] / paper["effort"],
-                  "trials": len(rows), "feasible_trials": sum(r["feasible"] for r in rows)}
-        from lfdo_env.models import atomic_write_text
-
-        atomic_write_text(Path(args.out) / f"classical-order{order}.json",
-                          json.dumps(report, indent=2))
-        print(f"order {order}: paper gains rms={paper['rms']:.4g} effort={paper['effort']:.6g}; "
-              f"selected k={best['k']:.4g} l={best['l']:.4g} tau={best['tau']:.4g} "
-              f"rms={best['rms']:.4g} (x{best['rms'] / paper['rms']:.3f}) effort "
-              f"x{best['effort'] / paper['effort']:.3f}; unconstrained optimum k={free['k']:.4g} "
-              f"l={free['l']:.4g} tau={free['tau']:.4g} rms={free['rms']:.4g} effort "
-              f"x{free['effort'] / paper['effort']:.3f}")
     csv_rows = [{**trial_row(r, r, r["status"], r["stage"]),
                  "effort_ratio": f"{r['effort_ratio']:.6g}", "feasible": r["feasible"]}
                 for r in all_rows]
@@ -611,7 +618,7 @@ def sweep_classical(args, argv_text: str) -> dict:
     path = json_path(args)
     doc["orders"].update(orders)
     doc["orders"] = dict(sorted(doc["orders"].items()))
-    from lfdo_env.models import atomic_write_text
+    from lfdo_env.checkpoints import atomic_write_text
 
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
@@ -620,37 +627,46 @@ def sweep_classical(args, argv_text: str) -> dict:
 
 
 # -- command line ---------------------------------------------------------------------------
-def parse_args(argv=None):
-    p = argparse.ArgumentParser(prog="lfdo-sweep", description=__doc__.split("\n\n")[0],
+def build_parser() -> argparse.ArgumentParser:
+    """lfdo-sweep's arguments; every help text states the true default."""
+    from lfdo_env.baselines.train_residual import _plain
+
+    p = argparse.ArgumentParser(prog="lfdo-sweep", description=_plain(__doc__.split("\n\n")[0]),
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog=__doc__.split("\n\n", 1)[1])
-    p.add_argument("--out", default="runs/sweep", help="output directory (default runs/sweep)")
-    p.add_argument("--seeds", type=int, nargs="+", default=[], help="training seeds (a grid)")
-    p.add_argument("--family", nargs="+", default=[], help="training families (a grid)")
+                                epilog=_plain(__doc__.split("\n\n", 1)[1]))
+    p.add_argument("--out", default="runs/sweep",
+                   help="output directory (default: runs/sweep)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[],
+                   help="training seeds, a grid (default: none)")
+    p.add_argument("--family", nargs="+", default=[],
+                   help="training families, a grid (default: none)")
     p.add_argument("--grid", action="append", default=[], metavar="NAME=V1,V2,...",
-                   help="an lfdo-train option swept over values (repeatable)")
+                   help="an lfdo-train option swept over values (repeatable; default: none)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="an lfdo-train option fixed for every trial (repeatable)")
+                   help="an lfdo-train option fixed for every trial (repeatable; default: "
+                        "none)")
     p.add_argument("--val-episodes", type=int, default=4,
-                   help="validation episodes scoring each trained trial (default 4)")
+                   help="validation episodes scoring each trained trial (default: 4)")
     p.add_argument("--smoke", action="store_true", help="2 tiny training trials (< 3 min)")
     p.add_argument("--asha", action="store_true",
                    help="ASHA early stopping on the training curve's mean episode return")
     p.add_argument("--classical", action="store_true",
                    help="tune the reference controller's k, l, tau instead of training")
     p.add_argument("--order", type=int, nargs="+", default=[2], choices=(1, 2),
-                   help="--classical: the orders to tune (default 2)")
+                   help="--classical: the orders to tune (default: 2)")
     p.add_argument("--n-seeds", type=int, default=CLASSICAL_SEEDS,
-                   help=f"--classical: validation episodes per trial (default {CLASSICAL_SEEDS})")
+                   help=f"--classical: validation episodes per trial (default: {CLASSICAL_SEEDS})")
     p.add_argument("--effort-budget", type=float, default=EFFORT_BUDGET,
-                   help="--classical: mean effort allowed, x the paper gains' (default 1.2)")
+                   help=f"--classical: mean effort allowed, x the paper gains' (default: "
+                        f"{EFFORT_BUDGET})")
     for g in ("k", "l", "tau"):  # a reduced coarse grid, in lattice exponents (tests)
         p.add_argument(f"--grid-{g}", type=int, nargs="+", default=None, metavar="E",
                        help=f"--classical: the coarse grid's {g} as lattice exponents "
-                            f"({g} = {LATTICE[g][0]:g}**(E/{LATTICE[g][1]}))")
+                            f"({g} = {LATTICE[g][0]:g}**(E/{LATTICE[g][1]}); default: the "
+                            "full coarse grid)")
     p.add_argument("--fine-rounds", type=int, default=FINE_ROUNDS,
-                   help=f"--classical: refinements at most (default {FINE_ROUNDS}; 0: the "
-                        "coarse grid only)")
+                   help=f"--classical: refinements at most (0: the coarse grid only; default: "
+                        f"{FINE_ROUNDS})")
     p.add_argument("--json", default=None,
                    help="--classical: the JSON to write (default: reference-tuned.json in "
                         "--out; name the package's baselines/models/reference-tuned.json "
@@ -658,10 +674,14 @@ def parse_args(argv=None):
     p.add_argument("--address", default=None,
                    help="attach to a running Ray cluster (default: start Ray in-process)")
     p.add_argument("--max-concurrent", type=int, default=os.cpu_count() or 1,
-                   help="trials at once (default: the CPUs)")
+                   help=f"trials at once (default: this machine's CPUs, {os.cpu_count() or 1})")
     p.add_argument("--resume", action="store_true",
                    help="restore the sweep in --out/tune and run only what had not finished")
-    args = p.parse_args(argv)
+    return p
+
+
+def parse_args(argv=None):
+    args = build_parser().parse_args(argv)
     args.coarse_grid = None
     if any(g is not None for g in (args.grid_k, args.grid_l, args.grid_tau)):
         args.coarse_grid = {g: list(COARSE[g]) if v is None else v for g, v in

@@ -2,6 +2,7 @@
 observers, as a simulation core, a PettingZoo/Gymnasium benchmark and baselines."""
 
 from . import leader_follower_v0, theory  # leader_follower_v0: the PettingZoo module convention
+from .checkpoints import LearnedPolicy, load_policy
 from .core import (
     CONTROLLERS,
     INTEGRATORS,
@@ -20,7 +21,7 @@ from .core.kernel import set_threads
 from .envs import make_env
 from .envs.policies import ClassicalPolicy, ReferencePolicy
 from .errors import ConfigError, GraphError
-from .models import LearnedPolicy, load_policy
+from .registry import get_policy, list_policies, policy_names, register_policy
 
 __version__ = "0.1.0"
 
@@ -28,6 +29,7 @@ __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario",
            "get_scenario", "list_scenarios", "make_graph", "register_scenario", "signals",
            "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env", "make_torchrl_env",
            "load_policy", "LearnedPolicy", "ClassicalPolicy", "ReferencePolicy",
+           "get_policy", "list_policies", "policy_names", "register_policy",
            "leader_follower_v0", "set_threads", "__version__"]
 
 

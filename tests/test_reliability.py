@@ -19,7 +19,8 @@ pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb
 pytestmark = pytest.mark.integration
 
 from conftest import TINY_TRAIN, run_module  # noqa: E402
-from lfdo_env import load_policy, models  # noqa: E402
+from lfdo_env import checkpoints as models  # noqa: E402
+from lfdo_env import load_policy  # noqa: E402
 from lfdo_env.baselines import evaluate as ev  # noqa: E402
 from lfdo_env.baselines import train_residual as tr  # noqa: E402
 

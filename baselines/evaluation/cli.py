@@ -55,7 +55,8 @@ import sys
 import time
 from pathlib import Path
 
-from lfdo_env.models import SHIPPED
+from lfdo_env.checkpoints import SHIPPED
+from lfdo_env.registry import get_policy, policy_names
 
 from .jobs import (
     DEFAULT_POLICIES,
@@ -73,7 +74,7 @@ from .jobs import (
 from .output import RowWriter, _load_curves, clear_outputs, print_table, read_rows, write_outputs
 from .pareto import pareto_sweep
 from .policies import check_model, train_seeds, tuned_gains, tuned_path
-from .schedule import import_ray, run_all
+from .schedule import IMPORTS_ENV, import_ray, import_user_modules, run_all
 from .stats import summarise
 
 
@@ -82,6 +83,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lfdo-eval", description=__doc__.split("\n\n")[0])
     p.add_argument("--policies", nargs="+", default=list(DEFAULT_POLICIES),
                    help="policy names (default: all of " + " ".join(DEFAULT_POLICIES) + ")")
+    p.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
+                   help="import MODULE first (repeatable), e.g. one that registers user "
+                        "policies with lfdo_env.register_policy, so that --policies can "
+                        "name them; the workers import it too (default: none)")
     p.add_argument("--model", action="append", default=[],
                    help="path of an SB3 model.zip trained by lfdo-train (repeatable; "
                         "default: none)")
@@ -167,11 +172,18 @@ def validate(args) -> list:
         if s not in known:
             raise ConfigError(f"scenarios: unknown scenario {s!r}; "
                               f"expected some of {sorted(known)}")
+    for m in args.imports:
+        try:
+            import_user_modules([m])
+        except Exception as exc:
+            raise ConfigError(f"import: cannot import {m!r} ({type(exc).__name__}: {exc})") \
+                from None
     policies = list(dict.fromkeys(args.policies + args.model))
+    known = policy_names()  # the policy registry (lfdo_env.registry), user additions too
     for p in policies:
-        if p not in DEFAULT_POLICIES and p not in args.model:
+        if p not in known and p not in args.model:
             raise ConfigError(f"policies: unknown policy {p!r}; expected some of "
-                              f"{list(DEFAULT_POLICIES)} or a model path via --model")
+                              f"{known} or a model path via --model")
     if not 1 <= args.n_seeds <= MAX_SEEDS:
         raise ConfigError(f"n_seeds: expected an integer in [1, {MAX_SEEDS}] (the held-out "
                           f"and validation seed ranges), got {args.n_seeds}")
@@ -194,6 +206,8 @@ def validate(args) -> list:
     for p in policies:  # every model and config, before spawning workers
         if not is_learned(p):
             continue
+        if p in known and get_policy(p).kind == "user":
+            continue  # its loader is the user's: checked when it runs
         for order in ((1, 2) if p in SHIPPED else (2,)):  # a path's order is its config's
             check_model(p, order)
     check_out(args.out, args.resume, args.overwrite)
@@ -238,6 +252,11 @@ def _prepare_out(args) -> tuple:
 def _run(args, todo: list, writer: RowWriter) -> tuple:
     """``(new rows, pareto rows)``: the missing episodes and the Pareto sweep beside them;
     Ctrl-C keeps the finished rows (exit status 130)."""
+    import os
+
+    before = os.environ.get(IMPORTS_ENV)
+    if args.imports:  # the workers inherit it and import the user's modules
+        os.environ[IMPORTS_ENV] = ",".join(args.imports)
     try:
         side = None if args.no_pareto else (pareto_sweep, (list(args.scenarios), args.n_seeds))
         if todo:  # the Pareto sweep runs on the same workers, beside the episodes
@@ -249,6 +268,11 @@ def _run(args, todo: list, writer: RowWriter) -> tuple:
         print(f"\nlfdo-eval: interrupted; the finished rows are in {writer.path}; "
               "run the same command with --resume to finish", file=sys.stderr)
         raise SystemExit(130) from None
+    finally:
+        if before is None:
+            os.environ.pop(IMPORTS_ENV, None)
+        else:
+            os.environ[IMPORTS_ENV] = before
 
 
 def _paper_figure(args, policies: list, out: Path) -> None:

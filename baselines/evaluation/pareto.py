@@ -70,7 +70,7 @@ def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS) -> list:
 def write_pareto(rows: list, path: Path) -> None:
     import io
 
-    from lfdo_env.models import atomic_write_text
+    from lfdo_env.checkpoints import atomic_write_text
 
     buf = io.StringIO()
     wr = csv.DictWriter(buf, fieldnames=PARETO_COLUMNS)

@@ -8,9 +8,9 @@ import json
 import sys
 from pathlib import Path
 
-from lfdo_env.models import SHIPPED
+from lfdo_env.checkpoints import SHIPPED
 
-from .jobs import CORE_POLICIES, TUNED
+from .jobs import TUNED
 
 # -- reference-tuned ----------------------------------------------------------------------
 TUNED_KEYS = ("policy", "command", "family", "selection", "effort_budget", "orders")
@@ -20,7 +20,7 @@ TUNED_GAINS = ("k", "l", "tau")
 
 def tuned_path() -> Path:
     """Where ``lfdo-sweep --classical`` writes the tuned gains shipped with the package."""
-    from lfdo_env.models import models_dir
+    from lfdo_env.checkpoints import models_dir
 
     return models_dir() / "reference-tuned.json"
 
@@ -92,8 +92,8 @@ def check_model(policy: str, order: int) -> dict | None:
     """The checked config of a model, or None when a shipped policy has no model for
     ``order``. Fast (no torch): reads the config, builds its env, and reads the zip's JSON
     to refuse pickles lfdo_env does not rebuild. Raises ``ConfigError`` naming ``model``."""
+    from lfdo_env.checkpoints import check_zip, config_path, read_config, resolve_model
     from lfdo_env.errors import ConfigError
-    from lfdo_env.models import check_zip, config_path, read_config, resolve_model
 
     try:
         zip_path = resolve_model(policy, order)
@@ -111,12 +111,16 @@ def check_model(policy: str, order: int) -> dict | None:
 
 
 def load_policy(policy: str, order: int, train_seed: int | None = None):
-    """The :class:`~lfdo_env.models.LearnedPolicy` of a shipped name (for ``train_seed``)
+    """The :class:`~lfdo_env.checkpoints.LearnedPolicy` of a shipped name (for ``train_seed``)
     or a path, or None when a shipped policy has no model for ``order`` (cached per
     process)."""
-    from lfdo_env.models import load_policy as load
+    from lfdo_env.checkpoints import load_policy as load
+    from lfdo_env.registry import list_policies
 
     key = (policy, order, train_seed)
+    user = {p.name: p for p in list_policies(("user",))}
+    if key not in _CACHE and policy in user:
+        _CACHE[key] = user[policy].load(order, train_seed)
     if key not in _CACHE:
         if check_model(policy, order) is None:
             _CACHE[key] = None
@@ -127,12 +131,15 @@ def load_policy(policy: str, order: int, train_seed: int | None = None):
 
 def add_policy(name: str, order: int, policy, train_seed: int = 0) -> None:
     """Make an in-process policy object (observation array -> actions, with
-    ``env_options`` and ``obs_dim`` like :class:`~lfdo_env.models.LearnedPolicy`)
+    ``env_options`` and ``obs_dim`` like :class:`~lfdo_env.checkpoints.LearnedPolicy`)
     available to :func:`run_group` as ``Job(name, ..., train_seed=train_seed)``, for
     scripts that score a policy no file describes (``examples/ensemble_teachers.py``).
     In-process only: worker processes do not see it."""
-    if name in CORE_POLICIES or name == TUNED or name in SHIPPED:
-        raise ValueError(f"name: {name!r} is a built-in policy")
+    from lfdo_env.registry import policy_names
+
+    if name in policy_names():
+        raise ValueError(f"name: {name!r} is a built-in policy (or registered: "
+                         "lfdo_env.registry)")
     _CACHE[(name, order, train_seed)] = policy
 
 
@@ -140,7 +147,7 @@ def train_seeds(policy: str, order: int) -> list:
     """The training seeds ``lfdo-eval`` rolls for a learned policy: every shipped seed of a
     shipped name (``[None]`` when it has none for ``order``), and for a ``--model`` path its
     config's ``args.seed`` (0 if absent): a user's model counts as one seed."""
-    from lfdo_env.models import config_path, resolve_model, shipped_models
+    from lfdo_env.checkpoints import config_path, resolve_model, shipped_models
 
     if policy in SHIPPED:
         return list(shipped_models(policy, order)) or [None]

@@ -40,6 +40,7 @@ from .observation import (  # noqa: F401  (SPEC_NAMES, obs_names, ...: re-export
     follower_obs_axes,
     follower_obs_paper,
     obs_dim,
+    obs_layout,
     obs_names,
     spec_multipliers,
 )
@@ -202,6 +203,8 @@ class Features:
         E, n, D = batch.E, batch.n, batch.dim
         self.order = batch.order
         self.obs_dim = obs_dim(self.order, D, self.obs_specs)
+        self.obs_layout = obs_layout(self.order, D, self.obs_specs)
+        """The name of this observation layout (:func:`~lfdo_env.envs.observation.obs_layout`)."""
         self._spec_at = obs_dim(self.order, D)  # first spec entry
         self._spec_mult = spec_multipliers(self.obs_scale, batch.dt)
         self.duration = np.broadcast_to(np.asarray(duration, float), (E,)).copy()

@@ -89,7 +89,9 @@ def gain_policy():
     unregister_policy("gain")
 
 
+@pytest.mark.integration
 def test_a_registered_policy_loads_by_name_and_runs_in_lfdo_eval(gain_policy, tmp_path):
+    pytest.importorskip("rliable", reason="lfdo-eval needs rliable (the eval extra)")
     from lfdo_env.baselines import evaluate as ev
 
     pol = L.load_policy(gain_policy, order=2)
@@ -119,10 +121,12 @@ def test_registration_refuses_bad_input(gain_policy):
         unregister_policy("reference")
 
 
+@pytest.mark.integration
 def test_lfdo_eval_import_registers_a_users_module_in_every_worker(tmp_path, monkeypatch,
                                                                  capsys):
     """--import MODULE: the module that registers a policy is imported by lfdo-eval and by
     its worker processes (spawned: they see nothing of the parent's registrations)."""
+    pytest.importorskip("rliable", reason="lfdo-eval needs rliable (the eval extra)")
     from lfdo_env.baselines import evaluate as ev
     from lfdo_env.baselines.evaluation import schedule
 
@@ -180,7 +184,9 @@ def test_the_layout_names_order_dim_and_specs_and_todays_specs_are_a_known_versi
         ob.obs_layout(2, 1, version=99)
 
 
+@pytest.mark.integration
 def test_a_policy_refuses_an_env_of_another_layout_naming_both():
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     robust = L.load_policy("residual-ppo-robust", order=2)
     plain = L.make_env("paper")
     want = robust.obs_layout

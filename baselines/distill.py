@@ -20,9 +20,9 @@ regression on teachers' actions has none of those couplings.
 
 Writes ``OUT/model.zip`` (SB3, no pickles), ``OUT/config.json`` (the init model's config,
 its ``args`` those of the init's training; this run's ``command``, and its arguments and
-per-family fit under ``"distill"``) and ``OUT/distill_curve.csv``, all atomically after every round: a killed run keeps its last
-whole round. Rollouts use training seeds only (below ``VALIDATION_SEEDS``), never the
-held-out seeds that ``lfdo-eval`` scores on.
+per-family fit under ``"distill"``) and ``OUT/distill_curve.csv``, all atomically after
+every round: a killed run keeps its last whole round. Rollouts use training seeds only
+(below ``VALIDATION_SEEDS``), never the held-out seeds that ``lfdo-eval`` scores on.
 """
 
 from __future__ import annotations
@@ -292,7 +292,8 @@ def distill(argv=None) -> Path:
         for j, fam in enumerate(fams):
             vec = vecs[fam]
             vec.seed(_seed_base(args.seed, rnd, j, len(fams), vec.num_envs))
-            fx, fy = _rollout(vec, steps[fam], lambda obs: label(teachers[fam], obs), student,
+            fx, fy = _rollout(vec, steps[fam], lambda obs, fam=fam: label(teachers[fam], obs),
+                              student,
                               None if rnd == 0 else student_mean, bar)
             # the student's error on data it has not trained on yet: its own fresh rollout
             pred = np.clip(student_mean(fx).numpy(), -1.0, 1.0)  # the action the env applies

@@ -159,7 +159,8 @@ def _field_docs() -> dict:
     doc = {}
     src = Path(__file__).read_text().split("class Args:")[1].split("\n\n\n")[0].splitlines()
     for i, line in enumerate(src):
-        if ":" in line and "=" in line and i + 1 < len(src) and src[i + 1].strip().startswith('"""'):
+        if (":" in line and "=" in line and i + 1 < len(src)
+                and src[i + 1].strip().startswith('"""')):
             text = []
             for nxt in src[i + 1:]:
                 text.append(nxt.strip().strip('"'))
@@ -223,8 +224,8 @@ def check_args(args: Args) -> dict | None:
 
     Raises :class:`~lfdo_env.errors.ConfigError` naming the argument.
     """
-    from lfdo_env.errors import ConfigError
     from lfdo_env.checkpoints import config_path, read_config
+    from lfdo_env.errors import ConfigError
 
     if args.algo not in ("ppo", "sac"):
         raise ConfigError(f"algo: expected 'ppo' or 'sac', got {args.algo!r}")
@@ -390,7 +391,7 @@ def reference_normalized(env, vec):
             self.scale = np.ones(venv.num_envs, dtype=np.float32)
 
         def _start(self, envs) -> None:
-            for e, c in zip(envs, reference_costs(vec, envs)):
+            for e, c in zip(envs, reference_costs(vec, envs), strict=False):
                 self.scale[e * vec.n:(e + 1) * vec.n] = 1.0 / c
 
         def reset(self):
@@ -636,8 +637,8 @@ def _init_source(args: Args) -> tuple:
     """(path, checked config) of ``--init-from``; ConfigError unless it is a model this
     run can start from (same algo, control, residual scale, order, dim, network; the run
     may add the obs-specs entries, not drop them)."""
-    from lfdo_env.errors import ConfigError
     from lfdo_env.checkpoints import SHIPPED, config_path, read_config, resolve_model
+    from lfdo_env.errors import ConfigError
 
     try:
         path = resolve_model(args.init_from, args.order, args.seed if args.init_from in SHIPPED
@@ -696,7 +697,8 @@ def _obs_norm(env) -> dict | None:
     if not getattr(env, "norm_obs", False):
         return None
     return {"mean": env.obs_rms.mean.tolist(), "var": env.obs_rms.var.tolist(),
-            "count": float(env.obs_rms.count), "clip": float(env.clip_obs), "eps": float(env.epsilon)}
+            "count": float(env.obs_rms.count), "clip": float(env.clip_obs),
+            "eps": float(env.epsilon)}
 
 
 def _ret_norm(env) -> dict | None:

@@ -1,4 +1,4 @@
-"""Robustness axes (issue 8, part A): measurement noise, communication delay and packet
+"""Robustness axes: measurement noise, communication delay and packet
 loss, uncertain input gains and the adaptive-gain remedy, all inside the compiled core."""
 
 from __future__ import annotations
@@ -32,10 +32,12 @@ def _train(order=2, seed=0, duration=30.0, **axes):
 
 
 # ----------------------------------------------------------------------- axes off
+@pytest.mark.integration
 def test_axes_off_is_bitwise_the_pre_axes_system():
     """simulate() (both orders, every integrator, three controllers), PettingZoo and SB3
     env rollouts on the train family and a threaded 40-env batch: SHA-256 of every float
     equals the digest computed on the commit before the axes (tests/axes_fixture.py)."""
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("axes_fixture", HERE / "axes_fixture.py")
@@ -119,7 +121,7 @@ def test_noise_error_grows_with_its_level(order):
         trs = [L.simulate(_train(order, seed, noise_std=std)[0], seed=seed) for seed in range(3)]
         assert not any(t.diverged for t in trs)
         errs.append(np.mean([_rms(t) for t in trs]))
-    assert all(b > a for a, b in zip(errs, errs[1:])), errs
+    assert all(b > a for a, b in zip(errs, errs[1:], strict=False)), errs
     assert errs[-1] > 1.3 * errs[0], errs
 
 
@@ -183,10 +185,12 @@ def test_noise_enters_the_controller_and_the_estimates():
 
 # ----------------------------------------------------------------------- obs_specs
 @pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.integration
 def test_obs_specs_append_the_datasheet_values_and_change_nothing_else(order):
     """obs_specs=True appends (noise stds * obs_scale, delay in s, loss) of the episode's
     scenario; the other entries are bitwise those of obs_specs=False, on every family
     member, across auto-resets of the vec env; with the axes off the five are zeros."""
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     from lfdo_env.envs.features import SPEC_NAMES, obs_dim, obs_names
 
     base = "paper" if order == 2 else FIRST
@@ -200,7 +204,7 @@ def test_obs_specs_append_the_datasheet_values_and_change_nothing_else(order):
     a, b = plain.reset(), spec.reset()
     act = np.full((plain.num_envs, 1), 0.3, np.float32)
     seen_noisy = seen_clean = False
-    for step in range(25):  # 10 steps per episode: two auto-resets
+    for _step in range(25):  # 10 steps per episode: two auto-resets
         assert np.array_equal(a, b[:, :od])
         for e, sc in enumerate(spec.core.scenarios):
             want = [0.1 * v for v in sc.noise_vec] + [sc.delay_steps * sc.dt, sc.packet_loss]
@@ -248,11 +252,11 @@ def test_axes_batched_equals_looped_and_serial_equals_threaded(order, small_batc
         threaded = roll(Batch(insts))
     finally:
         kn.set_threads(threads)
-    assert all(np.array_equal(a, b) for a, b in zip(serial[0], threaded[0]))
+    assert all(np.array_equal(a, b) for a, b in zip(serial[0], threaded[0], strict=False))
     assert np.array_equal(serial[1], threaded[1])
     for e in (0, 1, 2, 4, 5):
         alone = roll(Batch([insts[e]]))
-        assert all(np.array_equal(a[e], b[0]) for a, b in zip(serial[0], alone[0]))
+        assert all(np.array_equal(a[e], b[0]) for a, b in zip(serial[0], alone[0], strict=False))
         assert np.array_equal(serial[1][e], alone[1][0])
 
 
@@ -464,7 +468,9 @@ def test_robustness_families_draw_in_range_and_train_is_unchanged():
 
 
 @pytest.mark.parametrize("family", ["noisy", "delayed", "uncertain-gain"])
+@pytest.mark.integration
 def test_robustness_families_run_in_the_envs(family):
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     venv = L.make_vec_env("paper", num_envs=2, family=family, seed=0, duration=2.0)
     obs = venv.reset()
     for _ in range(5):

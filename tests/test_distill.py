@@ -7,13 +7,14 @@ import json
 import numpy as np
 import pytest
 
-pytest.importorskip("stable_baselines3")
+pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
+pytestmark = pytest.mark.integration
 
 import lfdo_env as L  # noqa: E402
 from lfdo_env.baselines.distill import DEFAULT_TEACHERS, distill, main  # noqa: E402
+from lfdo_env.checkpoints import has_pickles  # noqa: E402
 from lfdo_env.envs.families import HELDOUT_SEEDS  # noqa: E402
 from lfdo_env.errors import ConfigError  # noqa: E402
-from lfdo_env.checkpoints import has_pickles  # noqa: E402
 
 SMALL = ["--teachers", "train=residual-ppo", "noisy=residual-ppo-robust", "--rounds", "2",
          "--num-envs", "2", "--duration", "5", "--epochs", "20", "--final-epochs", "20",
@@ -35,7 +36,7 @@ def _episode_obs(policy, family, seed, steps=60):
     while env.agents:
         o = np.stack([obs[a] for a in env.agents])
         rows.append(o)
-        obs, *_ = env.step(dict(zip(env.agents, policy(o))))
+        obs, *_ = env.step(dict(zip(env.agents, policy(o), strict=False)))
     return np.concatenate(rows)
 
 
@@ -79,7 +80,8 @@ def test_run_files_config_and_curve(student):
 def test_same_seed_same_student(student, tmp_path):
     again = distill(SMALL + ["--out", str(tmp_path / "again")])
     a, b = L.load_policy(student), L.load_policy(again)
-    for (k, v), w in zip(a.model.policy.state_dict().items(), b.model.policy.state_dict().values()):
+    for (k, v), w in zip(a.model.policy.state_dict().items(),
+                         b.model.policy.state_dict().values(), strict=False):
         assert np.array_equal(v.numpy(), w.numpy()), k
 
 

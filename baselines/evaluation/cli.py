@@ -58,10 +58,20 @@ from pathlib import Path
 from lfdo_env.checkpoints import SHIPPED
 from lfdo_env.registry import get_policy, policy_names
 
-from .jobs import (DEFAULT_POLICIES, DEFAULT_SCENARIOS, FIXED, MAX_SEEDS, ROBUSTNESS,
-                   SUITES, TUNED, Job, is_learned, row_key, scenario_order)
-from .output import (RowWriter, _load_curves, clear_outputs, print_table, read_rows,
-                     write_outputs)
+from .jobs import (
+    DEFAULT_POLICIES,
+    DEFAULT_SCENARIOS,
+    FIXED,
+    MAX_SEEDS,
+    ROBUSTNESS,
+    SUITES,
+    TUNED,
+    Job,
+    is_learned,
+    row_key,
+    scenario_order,
+)
+from .output import RowWriter, _load_curves, clear_outputs, print_table, read_rows, write_outputs
 from .pareto import pareto_sweep
 from .policies import check_model, train_seeds, tuned_gains, tuned_path
 from .schedule import IMPORTS_ENV, import_ray, import_user_modules, run_all
@@ -160,7 +170,8 @@ def validate(args) -> list:
     known = set(FIXED) | set(list_families())
     for s in args.scenarios:
         if s not in known:
-            raise ConfigError(f"scenarios: unknown scenario {s!r}; expected some of {sorted(known)}")
+            raise ConfigError(f"scenarios: unknown scenario {s!r}; "
+                              f"expected some of {sorted(known)}")
     for m in args.imports:
         try:
             import_user_modules([m])
@@ -294,7 +305,7 @@ def evaluate(argv=None) -> dict:
     t0 = time.perf_counter()
     writer = RowWriter(out, previous)
     new, pareto = _run(args, todo, writer)
-    fresh = {j.key: r for j, r in zip(todo, new)}
+    fresh = {j.key: r for j, r in zip(todo, new, strict=False)}
     wanted = {j.key for j in jobs}
     extra = [r for j, r in done.items() if j not in wanted]  # earlier rows kept as they are
     rows = [fresh[j.key] if j.key in fresh else done[j.key] for j in jobs] + extra
@@ -304,7 +315,8 @@ def evaluate(argv=None) -> dict:
     write_outputs(rows, summary, out, args.scenarios, pareto)
     _paper_figure(args, policies, out)
     print_table(summary, args.scenarios)
-    skipped = sorted({(r["policy"], r["status"]) for r in rows if r["status"] not in ("ok", "diverged")})
+    skipped = sorted({(r["policy"], r["status"]) for r in rows
+                      if r["status"] not in ("ok", "diverged")})
     for pol, why in skipped:
         print(f"note: {pol}: {why}")
     print(f"\n{len(new)} episodes in {time.perf_counter() - t0:.0f} s ({len(rows)} rows); wrote "

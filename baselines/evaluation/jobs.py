@@ -26,16 +26,16 @@ FIXED = ("paper", "paper-first-order")
 FAMILIES = ("heldout", "ood-large", "ood-fast")
 DEFAULT_SCENARIOS = FIXED + FAMILIES
 ROBUSTNESS = ("noisy", "delayed", "switching", "directed", "uncertain-gain", "hard")
-"""The robustness families (issue axes: measurement noise, delay and loss, switching and
+"""The robustness families (the robustness axes: measurement noise, delay and loss, switching and
 directed graphs, uncertain input gains, all at once), ``--suite robustness``."""
 SUITES = {"default": DEFAULT_SCENARIOS, "robustness": ("heldout",) + ROBUSTNESS,
           "all": DEFAULT_SCENARIOS + ROBUSTNESS}
 MAX_SEEDS = 10**4
 """The most seeds per family: the length of ``HELDOUT_SEEDS`` and ``VALIDATION_SEEDS``."""
 COLUMNS = ("policy", "scenario", "seed", "train_seed", "order", "n_followers", "rms_error",
-           "max_error", "final_rms_error", "vel_rms_error", "effort", "peak_u", "u0_est_error", "f0_est_error",
-           "f_est_error", "v0_est_error", "v_est_error", "bound", "bound_held", "diverged",
-           "status")
+           "max_error", "final_rms_error", "vel_rms_error", "effort", "peak_u", "u0_est_error",
+           "f0_est_error", "f_est_error", "v0_est_error", "v_est_error", "bound", "bound_held",
+           "diverged", "status")
 
 
 @dataclass(frozen=True)

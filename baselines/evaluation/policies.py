@@ -10,7 +10,7 @@ from pathlib import Path
 
 from lfdo_env.checkpoints import SHIPPED
 
-from .jobs import CORE_POLICIES, TUNED
+from .jobs import TUNED
 
 # -- reference-tuned ----------------------------------------------------------------------
 TUNED_KEYS = ("policy", "command", "family", "selection", "effort_budget", "orders")
@@ -37,7 +37,8 @@ def read_tuned(path) -> dict:
     try:
         data = json.loads(Path(path).read_text())
     except (OSError, ValueError) as exc:
-        raise ConfigError(f"{where} is unreadable or not JSON ({type(exc).__name__}: {exc})") from None
+        raise ConfigError(f"{where} is unreadable or not JSON "
+                          f"({type(exc).__name__}: {exc})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a JSON object, got {type(data).__name__}")
     unknown = sorted(set(data) - set(TUNED_KEYS))
@@ -63,7 +64,8 @@ def read_tuned(path) -> dict:
         if o not in ("1", "2"):
             raise ConfigError(f"{where}: orders: unknown order {o!r}; expected '1' or '2'")
         if not isinstance(entry, dict):
-            raise ConfigError(f"{where}: orders.{o}: expected a mapping, got {type(entry).__name__}")
+            raise ConfigError(f"{where}: orders.{o}: expected a mapping, "
+                              f"got {type(entry).__name__}")
         bad = sorted(set(entry) - set(TUNED_ORDER_KEYS))
         if bad:
             raise ConfigError(f"{where}: orders.{o}.{bad[0]}: unknown field; expected "
@@ -90,8 +92,8 @@ def check_model(policy: str, order: int) -> dict | None:
     """The checked config of a model, or None when a shipped policy has no model for
     ``order``. Fast (no torch): reads the config, builds its env, and reads the zip's JSON
     to refuse pickles lfdo_env does not rebuild. Raises ``ConfigError`` naming ``model``."""
-    from lfdo_env.errors import ConfigError
     from lfdo_env.checkpoints import check_zip, config_path, read_config, resolve_model
+    from lfdo_env.errors import ConfigError
 
     try:
         zip_path = resolve_model(policy, order)
@@ -113,7 +115,6 @@ def load_policy(policy: str, order: int, train_seed: int | None = None):
     or a path, or None when a shipped policy has no model for ``order`` (cached per
     process)."""
     from lfdo_env.checkpoints import load_policy as load
-
     from lfdo_env.registry import list_policies
 
     key = (policy, order, train_seed)

@@ -6,8 +6,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from .jobs import (CORE_POLICIES, TUNED, Job, empty_row, episode_seed, error_row,
-                   make_eval_env, scenario_order)
+from .jobs import (
+    CORE_POLICIES,
+    TUNED,
+    Job,
+    empty_row,
+    episode_seed,
+    error_row,
+    make_eval_env,
+    scenario_order,
+)
 from .metrics import EpisodeRecorder, episode_metrics, error_curve
 from .policies import TUNED_GAINS, load_policy
 
@@ -26,7 +34,8 @@ def prepare(job: Job) -> tuple:
         if order not in gains:
             row["status"] = f"no tuned gains for order {order}"
             return row, None, None
-        env_kw = dict(zip(TUNED_GAINS, gains[order]))  # on every scenario and family draw
+        # on every scenario and family draw
+        env_kw = dict(zip(TUNED_GAINS, gains[order], strict=False))
     elif job.policy not in CORE_POLICIES:
         policy = load_policy(job.policy, order, job.train_seed)
         if policy is None:
@@ -95,7 +104,7 @@ def _act(pol, obs: list) -> list:
         return [None] * len(obs)
     flat = pol(np.concatenate([np.stack(list(o.values())) for o in obs]))
     cuts = np.cumsum([len(o) for o in obs])[:-1]
-    return [dict(zip(o, a)) for o, a in zip(obs, np.split(flat, cuts))]
+    return [dict(zip(o, a, strict=False)) for o, a in zip(obs, np.split(flat, cuts), strict=False)]
 
 
 def run_group(jobs: list) -> list:
@@ -121,7 +130,7 @@ def run_group(jobs: list) -> list:
                     rows[i] = error_row(jobs[i], exc)
                     del live[i]
                 continue
-            for i, a in zip(idx, acts):
+            for i, a in zip(idx, acts, strict=False):
                 _send(i, a, live, rows, jobs[i], pol)
     return rows
 

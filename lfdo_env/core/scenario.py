@@ -12,8 +12,15 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import (ConfigError, GraphError, check_array, check_choice, check_int, check_nonneg,
-                      check_positive, unknown_option)
+from ..errors import (
+    ConfigError,
+    GraphError,
+    check_array,
+    check_choice,
+    check_int,
+    check_positive,
+    unknown_option,
+)
 from . import signals as sg
 from .axes import AXES, MAX_DELAY_STEPS, NOISE_CHANNELS  # noqa: F401  (re-exported)
 from .graph import MAX_FOLLOWERS, Graph, make_graph
@@ -98,7 +105,7 @@ class Scenario:
         episode's RNG (``simulate(seed=)``, the env's reset seed), after every other draw,
         so switching off consumes no randomness.
 
-    Robustness axes (issue 8; every one off by default, and with all off the system is
+    Robustness axes (every one off by default, and with all off the system is
     the paper's, bitwise; docs/model.md, "Robustness axes"):
 
     noise_std : float or mapping
@@ -186,7 +193,8 @@ class Scenario:
             raise ConfigError(f"duration: {duration} / dt={dt} is more than {MAX_STEPS:.0e} "
                               "control steps")
         if abs(n_steps - round(n_steps)) > 1e-9 * max(1.0, n_steps):
-            raise ConfigError(f"duration: {duration} is not a whole number of control steps dt={dt}")
+            raise ConfigError(f"duration: {duration} is not a whole number of control steps "
+                              f"dt={dt}")
         if round(n_steps) < 1:
             raise ConfigError(f"duration: {duration} is shorter than one control step dt={dt}")
         s(self, "dt", dt)
@@ -374,7 +382,7 @@ class Scenario:
     def v_init_arr(self) -> np.ndarray:
         return self._v_init
 
-    def replace(self, **overrides) -> "Scenario":
+    def replace(self, **overrides) -> Scenario:
         """A copy with ``overrides`` (names checked)."""
         check_overrides(overrides)
         return dataclasses.replace(self, **overrides)
@@ -515,7 +523,8 @@ def get_scenario(name: str | Scenario = "paper", /, **overrides) -> Scenario:
         base = name
     else:
         if not isinstance(name, str) or name not in SCENARIOS:
-            raise ConfigError(f"scenario: unknown scenario {name!r}; expected one of {list_scenarios()}")
+            raise ConfigError(f"scenario: unknown scenario {name!r}; "
+                              f"expected one of {list_scenarios()}")
         base = SCENARIOS[name]
     if not overrides:
         return base

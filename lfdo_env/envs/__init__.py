@@ -1,6 +1,6 @@
 """Environments: PettingZoo ParallelEnv, Gymnasium view, scenario families, baselines."""
 
-from . import features, families
+from . import families, features
 from .batched import BatchedEnv
 from .families import FAMILIES, Family, Mixture, get_family, list_families
 from .gym_env import ENV_ID, LeaderFollowerGymEnv, register
@@ -10,5 +10,5 @@ from .policies import ReferencePolicy
 register()
 
 __all__ = ["features", "families", "BatchedEnv", "FAMILIES", "Family", "Mixture", "get_family",
-           "list_families", "ENV_ID", "LeaderFollowerGymEnv", "register", "LeaderFollowerParallelEnv",
-           "make_env", "ReferencePolicy"]
+           "list_families", "ENV_ID", "LeaderFollowerGymEnv", "register",
+           "LeaderFollowerParallelEnv", "make_env", "ReferencePolicy"]

@@ -26,12 +26,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..core.system import Batch, instantiate
 from ..core import kernel as kn
+from ..core.system import Batch, instantiate
 from ..errors import FLOAT32_SAFE, ConfigError, check_int, check_positive
 from . import features as ft
 from .parallel import LeaderFollowerParallelEnv
-
 
 MAX_NUM_ENVS = 1 << 20
 """Most environments one batch may hold."""
@@ -148,7 +147,7 @@ class BatchedEnv:
         None per index) and return the observations of all."""
         envs = list(envs)
         overrides = [None] * len(envs) if overrides is None else list(overrides)
-        for e, sc in zip(envs, overrides):
+        for e, sc in zip(envs, overrides, strict=False):
             self.reset_env(int(e), sc)
         self.feats.compute()
         return self.feats.obs

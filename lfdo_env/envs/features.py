@@ -27,14 +27,23 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core import kernel as kn
 from ..core import signals as sg
 from ..core._jit import jit
 from ..core.layout import CFG_AXES, CFG_CTRL, CFG_USE_F0, CFG_USE_U0, CTRL_CONSENSUS, env_view
 from ..core.plant import eval_signals
 from ..errors import FLOAT32_SAFE, ConfigError, check_bool, check_nonneg, check_positive
-from .observation import EST_ROWS_1, EST_ROWS_2, SPEC_CFG, SPEC_NAMES, follower_obs_axes, \
-    follower_obs_paper, obs_dim, obs_layout, obs_names, spec_multipliers  # noqa: F401
+from .observation import (  # noqa: F401  (SPEC_NAMES, obs_names, ...: re-exported)
+    EST_ROWS_1,
+    EST_ROWS_2,
+    SPEC_CFG,
+    SPEC_NAMES,
+    follower_obs_axes,
+    follower_obs_paper,
+    obs_dim,
+    obs_layout,
+    obs_names,
+    spec_multipliers,
+)
 from .reward import float32_guard, follower_terms, unstable
 
 MAX_DIVERGENCE_BOUND = 1e15
@@ -187,7 +196,8 @@ class Features:
             raise ConfigError(f"obs_scale: obs_scale * divergence_bound must be at most "
                               f"{FLOAT32_SAFE:g} so that observations fit float32, got "
                               f"{self.obs_scale:g} * {self.divergence_bound:g}")
-        self.w_pos, self.w_vel, self.w_u = (check_nonneg("w_pos", w_pos), check_nonneg("w_vel", w_vel),
+        self.w_pos, self.w_vel, self.w_u = (check_nonneg("w_pos", w_pos),
+                                            check_nonneg("w_vel", w_vel),
                                             check_nonneg("w_u", w_u))
         self.shared_reward = check_bool("shared_reward", shared_reward)
         E, n, D = batch.E, batch.n, batch.dim

@@ -35,14 +35,16 @@ def test_reset_infos_carry_the_step_info_keys(kw):
     lambda: leader_follower_v0.parallel_env(max_cycles=3, frameskip=4),
 ])
 def test_an_unknown_keyword_is_a_type_error_python_style(make):
-    with pytest.raises(TypeError, match=r"^frameskip: got an unexpected keyword argument 'frameskip'"):
+    with pytest.raises(TypeError,
+                       match=r"^frameskip: got an unexpected keyword argument 'frameskip'"):
         make()
     with pytest.raises(ValueError):  # still a ConfigError for code that catches ValueError
         make()
 
 
+@pytest.mark.integration
 def test_the_unknown_keyword_in_the_vec_env():
-    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     with pytest.raises(TypeError, match="unexpected keyword argument 'frameskip'"):
         L.make_vec_env("paper", num_envs=1, frameskip=4)
 
@@ -56,7 +58,7 @@ def test_pettingzoo_module_convention():
     raw = leader_follower_v0.raw_env(max_cycles=3)
     raw.reset(seed=0)
     steps = 0
-    for agent in raw.agent_iter():
+    for _agent in raw.agent_iter():
         _, _, term, trunc, _ = raw.last()
         raw.step(None if term or trunc else np.zeros(1, np.float32))
         steps += 1
@@ -67,11 +69,12 @@ def test_pettingzoo_module_convention():
         leader_follower_v0.parallel_env(max_cycles=0)
 
 
+@pytest.mark.integration
 def test_one_default_residual_scale_everywhere():
     assert make_env("paper").residual_scale == DEFAULT_RESIDUAL_SCALE == 20.0
     assert gym.make("lfdo_env/LeaderFollower-v0").unwrapped.par_env.residual_scale == 20.0
     assert leader_follower_v0.parallel_env().residual_scale == 20.0
-    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     from lfdo_env.baselines.train_residual import Args
 
     assert Args().residual_scale == DEFAULT_RESIDUAL_SCALE

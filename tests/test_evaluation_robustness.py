@@ -1,4 +1,4 @@
-"""lfdo-eval on the robustness families (issue 8): --suite, the families as scenarios, and
+"""lfdo-eval on the robustness families: --suite, the families as scenarios, and
 the per-episode overrides the axis sweeps use."""
 
 import numpy as np
@@ -13,14 +13,18 @@ def test_suites_name_the_scenarios_and_scenarios_add_to_them():
     assert ev.parse_args([]).scenarios == list(ev.DEFAULT_SCENARIOS)
     rob = ev.parse_args(["--suite", "robustness"]).scenarios
     assert rob == ["heldout", "noisy", "delayed", "switching", "directed", "uncertain-gain", "hard"]
-    assert ev.parse_args(["--suite", "robustness", "--scenarios", "paper"]).scenarios == rob + ["paper"]
+    assert (ev.parse_args(["--suite", "robustness", "--scenarios", "paper"]).scenarios
+            == rob + ["paper"])
     assert ev.parse_args(["--scenarios", "noisy", "delayed"]).scenarios == ["noisy", "delayed"]
-    assert set(ev.parse_args(["--suite", "all"]).scenarios) == set(ev.DEFAULT_SCENARIOS) | set(ev.ROBUSTNESS)
+    assert (set(ev.parse_args(["--suite", "all"]).scenarios)
+            == set(ev.DEFAULT_SCENARIOS) | set(ev.ROBUSTNESS))
     with pytest.raises(SystemExit):
         ev.parse_args(["--suite", "nope"])
 
 
+@pytest.mark.integration
 def test_every_robustness_family_is_a_known_scenario():
+    pytest.importorskip("rliable", reason="lfdo-eval needs rliable (the eval extra)")
     args = ev.parse_args(["--suite", "robustness", "--policies", "reference"])
     ev.validate(args)  # raises on an unknown scenario
     args = ev.parse_args(["--scenarios", "noisyy", "--policies", "reference"])
@@ -56,7 +60,9 @@ def test_overrides_turn_an_axis_up_on_a_family_draw():
 
 
 @pytest.mark.parametrize("family", ev.ROBUSTNESS)
+@pytest.mark.integration
 def test_every_env_view_takes_the_robustness_families(family):
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     import gymnasium as gym
 
     import lfdo_env as L
@@ -75,8 +81,9 @@ def test_every_env_view_takes_the_robustness_families(family):
         np.testing.assert_array_equal(oa["follower_1"], ob["follower_1"])
 
 
+@pytest.mark.integration
 def test_torchrl_env_takes_the_robustness_families():
-    pytest.importorskip("torchrl")
+    pytest.importorskip("torchrl", reason="needs TorchRL (the torchrl extra)")
     import lfdo_env as L
 
     for family in ev.ROBUSTNESS:

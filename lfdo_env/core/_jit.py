@@ -10,6 +10,14 @@ here, taken once, before the first kernel is compiled:
   ``RuntimeError: cannot cache function ...`` at decoration time, i.e. ``import lfdo_env``
   would die. :func:`jit` then compiles without a cache (every process pays the compile
   time) and says so in one :class:`CacheWarning`.
+* **A damaged or full cache.** A cache file cut short (a full disk, a killed process), or
+  overwritten with garbage, makes numba's loader raise (``UnpicklingError``,
+  ``EOFError``, ...) in every later process; a cache directory on a full or read-only
+  filesystem makes its saver raise ``OSError`` (``ENOSPC``) out of the first
+  ``make_env``. :func:`_guarded` wraps each kernel's cache: a file that does not load is
+  treated as a miss (the kernel compiles) and its index removed, so that the kernel's
+  fresh entry replaces it; a save that fails turns caching off for the rest of the
+  process. Either says so in one :class:`CacheWarning` per process.
 * **Inner kernels** (``jit(wrapper=False)``), called only from other kernels, allocate
   nothing (their caller owns every array) and are compiled without numba's CPython
   wrapper (``no_cpython_wrapper`` / ``no_cfunc_wrapper``: no code to unbox arguments
@@ -136,8 +144,63 @@ def _cached(disp):
     cache = FunctionCache(disp.py_func)
     stamp = cache._cache_file._source_stamp
     cache._cache_file._source_stamp = (stamp, _kernel_sources_digest())
-    disp._cache = cache
+    disp._cache = _guarded(cache)
     return _at_opt_level(disp)
+
+
+_cache_warned: list = []  # one CacheWarning per process, whatever went wrong
+
+
+def _cache_warning(text: str) -> None:
+    if not _cache_warned:
+        _cache_warned.append(text)
+        warnings.warn(f"lfdo_env: {text}", CacheWarning, stacklevel=4)
+
+
+_saving = [True]  # False once a save failed: the cache is full or unwritable here
+
+
+def _guarded(cache):
+    """``cache`` (numba's FunctionCache of one kernel) made safe against damaged files and
+    full or unwritable cache directories (see the module doc): its ``load_overload``
+    returns ``None`` (compile) for an entry that does not load, removing the index so that
+    the new entry replaces it; its ``save_overload`` stops saving, for every kernel of the
+    process, after the first failure. One :class:`CacheWarning` per process."""
+    import os
+
+    load, save = cache.load_overload, cache.save_overload
+    files = cache._cache_file
+
+    def load_overload(sig, target_context):
+        try:
+            return load(sig, target_context)
+        except Exception as exc:  # UnpicklingError, EOFError, ValueError, OSError, ...
+            try:
+                os.unlink(files._index_path)
+            except OSError:
+                cache.disable()  # cannot even remove it: do not touch this cache again
+            _cache_warning(f"a numba cache file of {cache._name} in {cache.cache_path!r} "
+                           f"is damaged ({type(exc).__name__}: {str(exc)[:120]}); ignoring "
+                           "it and compiling the kernels again (a few seconds)")
+            return None
+
+    def save_overload(sig, data):
+        if not _saving[0]:
+            return None
+        try:
+            return save(sig, data)
+        except Exception as exc:  # OSError: ENOSPC, EROFS, EACCES, EDQUOT; a damaged index
+            _saving[0] = False
+            _cache_warning(f"cannot write numba's cache in {cache.cache_path!r} "
+                           f"({type(exc).__name__}: {getattr(exc, 'strerror', None) or exc}); "
+                           "compiling without caching from here on, so the next process "
+                           "compiles again. Free space there or set NUMBA_CACHE_DIR to a "
+                           "writable directory")
+            return None
+
+    cache.load_overload = load_overload
+    cache.save_overload = save_overload
+    return cache
 
 
 def cache_enabled() -> bool | None:
@@ -170,6 +233,7 @@ def jit(wrapper: bool = True, **kwargs):
                 if "cannot cache" not in str(exc):
                     raise
                 _cache_ok = False  # from here on: no cache, and no second warning
+                _cache_warned.append("cannot cache")
                 warnings.warn(
                     f"lfdo_env: numba cannot cache compiled kernels here ({exc}); "
                     "compiling without a cache, so every new process compiles them again "

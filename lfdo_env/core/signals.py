@@ -184,6 +184,8 @@ class FromCallable(Signal):
     fn: Callable
     rate: float | None = None
     label: str = ""
+    name: str = ""
+    """The argument the callable was given as (``disturbance``, ``u0``, ...): errors name it."""
 
     def __post_init__(self):
         if not callable(self.fn):
@@ -198,11 +200,27 @@ class FromCallable(Signal):
 
     def __call__(self, t, dim: int = 1):
         t = np.asarray(t, dtype=float)
-        vals = np.array([np.broadcast_to(np.asarray(self.fn(float(s)), float), (dim,))
-                         for s in t.ravel()])
+        vals = np.array([self._value(float(s), dim) for s in t.ravel()])
         if not np.all(np.isfinite(vals)):
-            raise ConfigError(f"signal {self!r}: the callable returned a non-finite value")
+            raise ConfigError(f"{self.name or 'signal'}: the callable {self!r} returned a "
+                              "non-finite value")
         return vals.reshape(t.shape + (dim,))
+
+    def _value(self, s: float, dim: int) -> np.ndarray:
+        """``fn(s)`` as a float array of shape ``(dim,)`` (a scalar is broadcast), or a
+        ConfigError naming the argument and what the callable returned."""
+        out = self.fn(s)
+        try:
+            raw = np.asarray(out)
+            if raw.dtype.kind not in "fiu":
+                raise TypeError
+            return np.broadcast_to(raw.astype(float), (dim,))
+        except (TypeError, ValueError, OverflowError):
+            got = (f"an array of shape {out.shape} and dtype {out.dtype}"
+                   if isinstance(out, np.ndarray) else " ".join(_short(out).split()))
+            raise ConfigError(f"{self.name or 'signal'}: the callable {self!r} returned "
+                              f"{got} at t={s:g}; expected a real number or an "
+                              f"array of shape ({dim},)") from None
 
     def __repr__(self) -> str:
         return self.label or f"FromCallable({getattr(self.fn, '__name__', self.fn)!r})"
@@ -302,7 +320,7 @@ def as_signal(name: str, value) -> Signal:
     if isinstance(value, Signal):
         return value
     if callable(value):
-        return FromCallable(value)
+        return FromCallable(value, name=name)
     if isinstance(value, (int, float, np.integer, np.floating, np.ndarray, list, tuple)) \
             and not isinstance(value, (bool, np.bool_)):
         try:

@@ -166,6 +166,10 @@ class LeaderFollowerVecEnv(VecEnv):
     """
 
     def __init__(self, scenario="paper", num_envs: int = 8, seed: int | None = None, **kwargs):
+        if seed is not None:  # SB3 adds slot indices to it: a string is a TypeError there
+            from ..errors import check_int
+
+            seed = check_int("seed", seed, 0, 2**63 - 1)
         # The episodes' bookkeeping (family draws, per-env RNGs, set_instance, features) is
         # BatchedEnv's, shared with the TorchRL env; this class only speaks SB3.
         self.core = BatchedEnv(scenario, num_envs, **kwargs)

@@ -124,12 +124,15 @@ def parse_args(argv=None):
 
 
 def check_out(path: str, resume: bool = False, overwrite: bool = False) -> Path:
-    """Check ``--out`` and prove it writable before any episode runs: refused when empty
-    (``''``), when not a directory, and when a non-empty directory without ``resume`` or
-    ``overwrite`` (it is then left exactly as it was). Creates it if absent."""
-    import tempfile
-
+    """Check ``--out``, claim it and prove it writable before any episode runs: refused
+    when empty (``''``), when not a directory, when another run holds it (its lock file,
+    :mod:`~lfdo_env.baselines.rundir`), when a non-empty directory without ``resume`` or
+    ``overwrite`` (it is then left exactly as it was), and when it is read-only or has
+    less than a few MB free. Creates it if absent; this process holds its lock from here
+    until the evaluation ends."""
     from lfdo_env.errors import ConfigError
+
+    from ..rundir import check_writable, claim, entries, release
 
     if not str(path).strip():
         raise ConfigError("out: --out is empty; expected an output directory (e.g. --out results)")
@@ -139,15 +142,16 @@ def check_out(path: str, resume: bool = False, overwrite: bool = False) -> Path:
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"out: {path!r} exists and is not a directory")
-    if out.is_dir() and not (resume or overwrite) and any(out.iterdir()):
-        raise ConfigError(f"out: {path!r} is not empty; pass --resume to finish the run there "
-                          "or --overwrite to replace its lfdo-eval outputs")
+    existed = out.is_dir() and bool(entries(out))
+    claim(out, "lfdo-eval")
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=out):
-            pass
-    except OSError as exc:
-        raise ConfigError(f"out: cannot write to {path!r} ({exc.strerror or exc})") from None
+        if existed and not (resume or overwrite):
+            raise ConfigError(f"out: {path!r} is not empty; pass --resume to finish the run "
+                              "there or --overwrite to replace its lfdo-eval outputs")
+        check_writable(out)
+    except ConfigError:
+        release(out)
+        raise
     return out
 
 
@@ -210,8 +214,16 @@ def validate(args) -> list:
 
 
 def main(argv=None) -> None:
-    """Console entry point (``lfdo-eval``); see :func:`evaluate` for the Python API."""
-    evaluate(argv)
+    """Console entry point (``lfdo-eval``); see :func:`evaluate` for the Python API. A
+    write that fails during the run (a disk that fills) ends in one line naming the path,
+    exit status 1; the rows already in results.csv are whole and ``--resume`` goes on."""
+    from ..rundir import os_error_line
+
+    try:
+        evaluate(argv)
+    except OSError as exc:
+        print(f"lfdo-eval: error: {os_error_line(exc)}", file=sys.stderr)
+        raise SystemExit(1) from None
 
 
 def plan(args, policies: list) -> list:
@@ -237,6 +249,9 @@ def _prepare_out(args) -> tuple:
         if args.overwrite:
             clear_outputs(out)
     except ValueError as exc:
+        from ..rundir import release
+
+        release(args.out)
         print(f"lfdo-eval: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     return policies, out, [r for r in previous if not str(r["status"]).startswith("error")]
@@ -277,8 +292,18 @@ def evaluate(argv=None) -> dict:
     Episodes that fail are reported (status ``error``) and make the exit status 1; Ctrl-C
     keeps the finished rows (exit status 130).
     """
+    from ..rundir import release
+
     args = parse_args(argv)
     policies, out, previous = _prepare_out(args)
+    try:
+        return _evaluate(args, policies, out, previous)
+    finally:
+        release(out)
+
+
+def _evaluate(args, policies: list, out: Path, previous: list) -> dict:
+    """:func:`evaluate` once ``out`` is this process's."""
     jobs = plan(args, policies)
     done = {row_key(r): r for r in previous}
     todo = [j for j in jobs if j.key not in done]

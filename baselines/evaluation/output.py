@@ -83,8 +83,12 @@ def _csv_row(r: dict) -> dict:
 
 
 def _curve_name(row: dict) -> str:
+    """The stem of a paper-scenario curve file: the policy (a model path can be long:
+    bounded, see :func:`~lfdo_env.baselines.rundir.bounded_name`) and training seed."""
+    from ..rundir import bounded_name
+
     ts = row.get("train_seed", "")
-    return _slug(row["policy"]) + ("" if ts in ("", None) else f"-seed{int(ts)}")
+    return bounded_name(_slug(row["policy"]) + ("" if ts in ("", None) else f"-seed{int(ts)}"))
 
 
 def _slug(policy: str) -> str:
@@ -95,23 +99,60 @@ def _slug(policy: str) -> str:
 
 _BOOL_COLUMNS = ("diverged", "bound_held")
 _TEXT_COLUMNS = ("policy", "scenario", "status")
+_INT_COLUMNS = ("seed", "train_seed", "order", "n_followers")
+_SKIP_STATUSES = ("no tuned gains for order ", "no shipped model for order ",
+                  "observation layout mismatch")
+"""Statuses of episodes that did not run for a known reason (their metrics are empty)."""
+
+
+def _valid_row(row: dict) -> bool:
+    """Whether a row read back from results.csv is one :class:`RowWriter` wrote whole: a
+    known status (``ok``/``diverged`` with finite errors, an ``error: ...`` or a skip),
+    booleans spelled True/False, a non-negative seed, order 1 or 2."""
+    import math
+
+    status = row["status"]
+    if not row["policy"] or not row["scenario"]:
+        return False
+    if status in ("ok", "diverged"):
+        if row["rms_error"] == "" or not isinstance(row["seed"], int) or row["seed"] < 0:
+            return False
+        if row["order"] not in (1, 2) or row["n_followers"] == "" or row["n_followers"] < 1:
+            return False
+        if status == "ok" and not all(math.isfinite(row[k]) for k in ("rms_error", "effort")
+                                      if row[k] != ""):
+            return False
+        return all(row[k] in (True, False, "") for k in _BOOL_COLUMNS)
+    return status.startswith("error: ") or status.startswith(_SKIP_STATUSES)
 
 
 def read_rows(path: Path) -> list:
-    """Rows of an earlier ``results.csv`` with their types back (floats, ints, bools, "")."""
+    """Rows of an earlier ``results.csv`` with their types back (floats, ints, bools, "").
+
+    Only whole, well-formed rows are kept (:func:`_valid_row`): a last line without its
+    line end (cut by a crash or a full disk, even where the cut falls on a field
+    boundary, e.g. status ``o``), a line with missing or extra fields and a value that
+    does not parse are dropped, so that ``--resume`` runs those episodes again."""
+    import io
+
     from lfdo_env.errors import ConfigError
 
     try:
-        with open(path, newline="") as fh:
-            rd = csv.DictReader(fh)
-            if rd.fieldnames is None or list(rd.fieldnames) != list(COLUMNS):
-                raise ConfigError(f"resume: {str(path)!r} does not have this version's columns")
-            raw = list(rd)
+        text = Path(path).read_bytes().decode("utf-8", "replace")
     except OSError as exc:
-        raise ConfigError(f"resume: cannot read {str(path)!r} ({exc})") from None
+        raise ConfigError(f"resume: cannot read {str(path)!r} ({exc.strerror or exc})") from None
+    if text and not text.endswith("\n"):  # RowWriter writes a row's line end last
+        text = text[:text.rfind("\n") + 1]
+    try:
+        rd = csv.DictReader(io.StringIO(text, newline=""))
+        if rd.fieldnames is None or list(rd.fieldnames) != list(COLUMNS):
+            raise ConfigError(f"resume: {str(path)!r} does not have this version's columns")
+        raw = list(rd)
+    except csv.Error as exc:
+        raise ConfigError(f"resume: {str(path)!r} is not a results.csv ({exc})") from None
     rows = []
     for r in raw:
-        if None in r.values():  # a line cut short by a crash
+        if None in r.values() or None in r:  # missing or extra fields
             continue
         row = {}
         try:
@@ -119,14 +160,17 @@ def read_rows(path: Path) -> list:
                 if k in _TEXT_COLUMNS or v == "":
                     row[k] = v
                 elif k in _BOOL_COLUMNS:
+                    if v not in ("True", "False"):
+                        raise ValueError(v)
                     row[k] = v == "True"
-                elif k in ("seed", "train_seed", "order", "n_followers"):
+                elif k in _INT_COLUMNS:
                     row[k] = int(v)
                 else:
                     row[k] = float(v)
         except ValueError:  # a malformed line: run that episode again
             continue
-        rows.append(row)
+        if _valid_row(row):
+            rows.append(row)
     return rows
 
 

@@ -218,6 +218,106 @@ RUN_DIRS = ("checkpoints", "tb")
 """What a run writes in ``--out`` (``--overwrite`` removes exactly these)."""
 
 
+MAX_STEPS = 10**15
+"""The most follower-steps a run or a resumed checkpoint may count."""
+
+MAX_SEED = 2**32 - 1
+"""Seeds are NumPy's (``np.random.seed``): 0 .. 2**32 - 1."""
+
+
+def check_hyperparameters(args: Args) -> None:
+    """The numbers SB3 and torch would take silently or fail on with a traceback:
+    ConfigError naming the argument."""
+    from lfdo_env.errors import ConfigError, check_int, check_nonneg, check_positive, check_real
+
+    check_int("seed", args.seed, 0, MAX_SEED)
+    check_int("total_timesteps", args.total_timesteps, 1, MAX_STEPS)
+    check_int("threads", args.threads, 0, 4096)
+    for name in ("num_envs", "n_steps", "batch_size", "n_epochs"):
+        check_int(name, getattr(args, name), 1, 10**7)
+    check_int("checkpoint_freq", args.checkpoint_freq, 0, MAX_STEPS)
+    check_positive("learning_rate", args.learning_rate, maximum=1.0)
+    gamma = check_positive("gamma", args.gamma)
+    if gamma > 1:
+        raise ConfigError(f"gamma: expected a discount in (0, 1], got {args.gamma!r}")
+    lam = check_nonneg("gae_lambda", args.gae_lambda)
+    if lam > 1:
+        raise ConfigError(f"gae_lambda: expected a value in [0, 1], got {args.gae_lambda!r}")
+    check_positive("clip_range", args.clip_range)
+    check_nonneg("ent_coef", args.ent_coef)
+    ls = check_real("log_std_init", args.log_std_init)
+    if not -20.0 <= ls <= 2.0:
+        raise ConfigError(f"log_std_init: expected a log standard deviation in [-20, 2] (the "
+                          f"std exp(value) of an action in [-1, 1]), got {args.log_std_init!r}")
+    check_positive("residual_scale", args.residual_scale)
+    check_positive("u_max", args.u_max)
+    check_positive("duration", args.duration)
+    for name in ("w_pos", "w_vel", "w_u"):
+        check_nonneg(name, getattr(args, name))
+    for name in ("k", "l", "tau"):
+        if getattr(args, name) is not None:
+            check_positive(name, getattr(args, name))
+    net_arch(args)
+    check_device(args.device)
+
+
+def net_arch(args: Args) -> list:
+    """``--net-arch`` as a list of layer sizes; ConfigError naming it otherwise."""
+    from lfdo_env.errors import ConfigError
+
+    parts = [x.strip() for x in str(args.net_arch).split(",") if x.strip()]
+    if not all(x.isascii() and x.isdigit() and 1 <= int(x) <= 65536 for x in parts):
+        raise ConfigError(f"net_arch: expected comma-separated layer sizes in [1, 65536] "
+                          f"(e.g. 64,64), got {args.net_arch!r}")
+    return [int(x) for x in parts]
+
+
+def check_device(device: str) -> None:
+    """``--device``: a torch device that exists here (``cpu``, ``cuda``, ``cuda:1``, ...)."""
+    import torch
+
+    from lfdo_env.errors import ConfigError
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise ConfigError(f"device: unknown torch device {device!r}; expected e.g. cpu, cuda "
+                          "or cuda:0") from None
+    if dev.type == "cpu" or device == "auto":
+        return
+    if dev.type == "cuda" and torch.cuda.is_available() and \
+            (dev.index is None or dev.index < torch.cuda.device_count()):
+        return
+    if dev.type == "mps" and getattr(torch.backends, "mps", None) is not None and \
+            torch.backends.mps.is_available():
+        return
+    raise ConfigError(f"device: {device!r} is not available on this machine (use --device cpu)")
+
+
+def _resumed_steps(ckpt: Path, cfg: dict) -> int:
+    """The follower-steps of a checkpoint: its config's ``follower_steps`` and the
+    ``num_timesteps`` in its zip, both whole numbers in [0, MAX_STEPS] (a damaged or edited
+    file could say ``"abc"``, null or -10**30, and resume would fail late or never end)."""
+    import zipfile
+
+    from lfdo_env.errors import ConfigError, check_int
+
+    try:
+        with zipfile.ZipFile(ckpt) as z:
+            data = json.loads(z.read("data"))
+        n = data["num_timesteps"]
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile, TypeError):
+        raise ConfigError(f"resume: {str(ckpt)!r} is not a readable SB3 model (no "
+                          "num_timesteps in its data)") from None
+    try:
+        n = check_int("num_timesteps", n, 0, MAX_STEPS)
+        if "follower_steps" in cfg:
+            check_int("follower_steps", cfg["follower_steps"], 0, MAX_STEPS)
+    except ConfigError as exc:
+        raise ConfigError(f"resume: {str(ckpt)!r}: {exc}") from None
+    return n
+
+
 def check_args(args: Args) -> dict | None:
     """Check the arguments before anything is built; returns the resumed config (or None).
 
@@ -233,6 +333,7 @@ def check_args(args: Args) -> dict | None:
     for name in ("total_timesteps", "num_envs", "n_steps", "batch_size", "n_epochs"):
         if getattr(args, name) < 1:
             raise ConfigError(f"{name}: expected a positive integer, got {getattr(args, name)}")
+    check_hyperparameters(args)
     if args.reward_norm not in ("none", "reference"):
         raise ConfigError(f"reward_norm: expected 'none' or 'reference', got {args.reward_norm!r}")
     if args.reward_norm == "reference" and args.control != "residual":
@@ -253,6 +354,8 @@ def check_args(args: Args) -> dict | None:
         _init_source(args)  # raises for a missing or incompatible model
     if args.checkpoint_freq < 0:
         raise ConfigError(f"checkpoint_freq: expected >= 0, got {args.checkpoint_freq}")
+    if not str(args.out).strip():
+        raise ConfigError("out: --out is empty; expected an output directory")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"out: {args.out!r} exists and is not a directory")
@@ -274,6 +377,7 @@ def check_args(args: Args) -> dict | None:
             raise ConfigError(f"resume: {cfg.name} lacks the normalisation statistics "
                               "(obs_norm / ret_norm) this run needs; resume from a checkpoint "
                               "written by this version of lfdo-train")
+        _resumed_steps(ckpt, resumed)
         if resumed["algo"] != args.algo:
             raise ConfigError(f"resume: the checkpoint was trained with algo={resumed['algo']!r}, "
                               f"this run has algo={args.algo!r}")
@@ -283,7 +387,9 @@ def check_args(args: Args) -> dict | None:
             k = diff[0]
             raise ConfigError(f"resume: the checkpoint was trained with {k}={theirs.get(k)!r}, "
                               f"this run has {k}={mine.get(k)!r}; pass the same env options")
-    if out.is_dir() and any(out.iterdir()) and not args.overwrite:
+    from lfdo_env.baselines.rundir import entries
+
+    if out.is_dir() and entries(out) and not args.overwrite:
         if not _resumes_inside(args):
             raise ConfigError(f"out: {args.out!r} is not empty; pass --overwrite to replace the "
                               "run there, or another --out")
@@ -295,6 +401,7 @@ def main(argv=None) -> None:
 
     Bad arguments end with one line ``lfdo-train: error: ...`` and exit status 2.
     """
+    from lfdo_env.baselines.rundir import os_error_line
     from lfdo_env.errors import ConfigError
 
     try:
@@ -302,6 +409,9 @@ def main(argv=None) -> None:
     except ConfigError as exc:
         print(f"lfdo-train: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+    except OSError as exc:  # a disk that fills or turns read-only during the run
+        print(f"lfdo-train: error: {os_error_line(exc)}", file=sys.stderr)
+        raise SystemExit(1) from None
 
 
 class _StopFlag:
@@ -472,7 +582,7 @@ def _model(args, env, resumed, out: Path, n_slots: int):
 
     from lfdo_env.checkpoints import load_sb3
 
-    arch = [int(x) for x in args.net_arch.split(",") if x.strip()]
+    arch = net_arch(args)
     tb = str(out / "tb") if args.tensorboard else None
     policy_kwargs = dict(net_arch=arch, log_std_init=args.log_std_init)
     if resumed is not None:
@@ -544,11 +654,67 @@ def train(argv=None, callbacks=()) -> Path:
 
     ``callbacks``: extra SB3 callbacks run after the run's own (``lfdo-sweep`` reports the
     training curve to Ray Tune through one)."""
+    from lfdo_env.baselines.rundir import check_writable, claim, release
+    from lfdo_env.errors import ConfigError
+
     args = parse_args(argv)
-    resumed = check_args(args)
+    if not str(args.out).strip():
+        raise ConfigError("out: --out is empty; expected an output directory")
+    created = not Path(args.out).exists()
+    claim(args.out, "lfdo-train")  # one writer per run directory, before looking inside
+    try:
+        resumed = check_args(args)
+        check_writable(args.out)
+    except ConfigError:
+        release(args.out)
+        if created:
+            _remove_if_empty(Path(args.out))
+        raise
+    try:
+        return _train(args, resumed, callbacks)
+    finally:
+        release(args.out)
+
+
+def _remove_if_empty(out: Path) -> None:
+    try:
+        out.rmdir()
+    except OSError:
+        pass
+
+
+def trim_curve(path: Path, steps: int) -> int:
+    """Rewrite ``training_curve.csv`` (atomically) to the rows of the checkpoint resumed
+    from: rows up to ``steps`` follower-steps, whole and well-formed. A run killed after
+    its last checkpoint wrote rows of a segment that resuming trains again (the steps
+    would go backwards); a torn last line is dropped too. Returns the rows kept."""
+    from lfdo_env.checkpoints import atomic_write_text
+
+    header = "follower_steps,mean_episode_return,episodes"
+    text = path.read_text(errors="replace") if path.is_file() else ""
+    lines = text.split("\n")
+    if not text.endswith("\n"):
+        lines = lines[:-1]  # a line cut by a crash (or the empty tail)
+    kept = []
+    for line in lines[1:]:
+        parts = line.split(",")
+        try:
+            n, ret, eps = int(parts[0]), float(parts[1]), int(parts[2])
+        except (ValueError, IndexError):
+            continue
+        if len(parts) == 3 and 0 <= n <= steps and np.isfinite(ret) and eps > 0 and \
+                (not kept or n >= kept[-1][0]):
+            kept.append((n, line))
+    atomic_write_text(path, "\n".join([header] + [line for _, line in kept]) + "\n")
+    return len(kept)
+
+
+def _train(args: Args, resumed, callbacks) -> Path:
+    """:func:`train` once the run directory is this process's."""
     from stable_baselines3.common.callbacks import CallbackList
 
     from lfdo_env.checkpoints import atomic_write_text, save_sb3
+    from lfdo_env.errors import ConfigError, check_int
 
     _seed(args)
     out = _prepare_out(args)
@@ -556,7 +722,10 @@ def train(argv=None, callbacks=()) -> Path:
     venv, env = _training_env(args, resumed, kw)
     n_slots = venv.num_envs
     model = _model(args, env, resumed, out, n_slots)
-    start_steps = int(model.num_timesteps)
+    try:
+        start_steps = check_int("num_timesteps", model.num_timesteps, 0, MAX_STEPS)
+    except ConfigError as exc:
+        raise ConfigError(f"resume: {exc}") from None
     remaining = args.total_timesteps - start_steps
     curve_path = out / "training_curve.csv"
     t0 = time.perf_counter()
@@ -575,6 +744,8 @@ def train(argv=None, callbacks=()) -> Path:
                 "obs_layout": venv.obs_layout, "lfdo_env_version": _version()}
 
     new_curve = not (resumed is not None and curve_path.is_file())
+    if not new_curve:  # the curve of the checkpoint resumed from, not of a lost segment
+        trim_curve(curve_path, start_steps)
     with open(curve_path, "a" if not new_curve else "w") as fh, stop:
         if new_curve:
             fh.write("follower_steps,mean_episode_return,episodes\n")

@@ -47,6 +47,9 @@ DEFAULT_TEACHERS = {"train": "residual-ppo@all", "delayed": "residual-ppo@all",
 there is measurement noise (the only axis it beats the train-only residual on), of the
 train-only residual everywhere else."""
 
+MAX_SEED = 2**32 - 1
+"""Seeds are NumPy's (``np.random.seed``): 0 .. 2**32 - 1."""
+
 _MATCH = ("control", "order", "dim", "residual_scale", "u_max")
 """Env options the teachers and the student must share (they define what an action is)."""
 
@@ -168,7 +171,7 @@ def load_teacher(spec: str, order: int, seed: int) -> list:
             if not seeds:
                 raise ConfigError(f"teachers: no shipped {name!r} model for order {order}")
             members += [_load(name, "teachers", order, s) for s in seeds]
-        elif which.isdigit():
+        elif which.isascii() and which.isdigit():  # not '²': str.isdigit takes it, int not
             members.append(_load(name, "teachers", order, int(which)))
         else:
             raise ConfigError(f"teachers: {part!r}: expected {name}@all or {name}@<seed>")
@@ -184,6 +187,12 @@ def check(args) -> tuple:
         _positive_int(name, getattr(args, name))
     _positive_int("final_epochs", args.final_epochs, 0)
     _positive_int("seed", args.seed, 0)
+    if args.seed > MAX_SEED:
+        raise ConfigError(f"seed: expected an integer in [0, {MAX_SEED}] (NumPy's seeds), "
+                          f"got {args.seed!r}")
+    _positive_int("threads", args.threads, 0)
+    if args.threads > 4096:
+        raise ConfigError(f"threads: expected an integer in [0, 4096], got {args.threads!r}")
     if not (args.learning_rate > 0 and np.isfinite(args.learning_rate)):
         raise ConfigError(f"learning_rate: expected a positive number, got {args.learning_rate!r}")
     if args.duration is not None and not (args.duration > 0 and np.isfinite(args.duration)):
@@ -239,13 +248,38 @@ def _seed_base(seed: int, rnd: int, j: int, n_fam: int, slots: int) -> int:
 
 def distill(argv=None) -> Path:
     """Run the distillation with command-line style ``argv``; returns the model path."""
+    from lfdo_env.baselines.rundir import check_writable, claim, entries, release
+
     args = parse_args(argv)
     args.command = "lfdo-distill " + shlex.join(str(a) for a in (
         sys.argv[1:] if argv is None else argv))
-    student, teachers = check(args)
+    if not str(args.out).strip():
+        raise ConfigError("out: --out is empty; expected an output directory")
     out = Path(args.out)
-    if out.exists() and any(out.iterdir()) and not args.overwrite:
-        raise ConfigError(f"out: {str(out)!r} is not empty; pass --overwrite to replace it")
+    created = not out.exists()
+    had_files = out.is_dir() and bool(entries(out))
+    claim(out, "lfdo-distill")  # one writer per directory, before the teachers load
+    try:
+        if had_files and not args.overwrite:
+            raise ConfigError(f"out: {str(out)!r} is not empty; pass --overwrite to replace it")
+        check_writable(out)
+        student, teachers = check(args)
+    except ConfigError:
+        release(out)
+        if created:
+            try:
+                out.rmdir()
+            except OSError:
+                pass
+        raise
+    try:
+        return _distill(args, out, student, teachers)
+    finally:
+        release(out)
+
+
+def _distill(args, out: Path, student, teachers) -> Path:
+    """:func:`distill` once ``out`` is this process's."""
     import torch
 
     from lfdo_env import make_vec_env
@@ -257,6 +291,10 @@ def distill(argv=None) -> Path:
     if args.threads:
         torch.set_num_threads(args.threads)
     out.mkdir(parents=True, exist_ok=True)
+    import shutil
+
+    for junk in out.glob(".round-*.tmp"):  # the unfinished round of a killed run
+        shutil.rmtree(junk, ignore_errors=True)
     model, policy = student.model, student.model.policy
     base_dim = obs_dim(student.order, student.dim)
     kw = {k: v for k, v in student.config["env_kwargs"].items() if k != "family"}
@@ -354,8 +392,36 @@ def _fit(policy, opt, X, Y, epochs: int, batch_size: int, student_mean) -> None:
 
 
 def _save(out, model, student, args, teachers, curve, fams):
-    """The run's files after a round, each written atomically: curve, config, model."""
+    """The run's files after a round: model, config and curve of the same round, or (a
+    full disk, Ctrl-C) the previous round's, untouched. All three are written to a
+    temporary folder in ``out`` first (where a full disk fails); they are then moved into
+    place with SIGINT and SIGTERM held back, so that Ctrl-C cannot leave the curve a round
+    ahead of the model."""
+    import os
+    import shutil
+    import signal
+    import tempfile
+
     from lfdo_env.checkpoints import atomic_write_text, save_sb3
+
+    tmp = Path(tempfile.mkdtemp(dir=out, prefix=".round-", suffix=".tmp"))
+    try:
+        _write_round(tmp, model, student, args, teachers, curve, fams, atomic_write_text,
+                     save_sb3)
+        held = {signal.SIGINT, signal.SIGTERM}
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+        try:
+            for name in ("model.zip", "config.json", "distill_curve.csv"):
+                os.replace(tmp / name, out / name)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _write_round(out, model, student, args, teachers, curve, fams, atomic_write_text,
+                 save_sb3):
+    """The round's model.zip, config.json and distill_curve.csv in ``out``."""
 
     last = {fam: {"fresh_mse": mse, "label_var": var}
             for rnd, fam, _, mse, var, _, _ in curve if rnd == curve[-1][0]}
@@ -375,9 +441,9 @@ def _save(out, model, student, args, teachers, curve, fams):
         "last_round": last, "wall_seconds": curve[-1][6]}
     lines = ["round,family,observations,fresh_mse,label_var,train_mse,seconds"]
     lines += [f"{r},{f},{n},{m:.6g},{v:.6g},{t:.6g},{s:.1f}" for r, f, n, m, v, t, s in curve]
-    atomic_write_text(out / "distill_curve.csv", "\n".join(lines) + "\n")
-    atomic_write_text(out / "config.json", json.dumps(config, indent=2))
     save_sb3(model, out / "model.zip")
+    atomic_write_text(out / "config.json", json.dumps(config, indent=2))
+    atomic_write_text(out / "distill_curve.csv", "\n".join(lines) + "\n")
 
 
 def _n(fam: str) -> int:
@@ -387,11 +453,16 @@ def _n(fam: str) -> int:
 
 
 def main(argv=None) -> None:
+    from lfdo_env.baselines.rundir import os_error_line
+
     try:
         distill(argv)
     except ConfigError as exc:
         print(f"lfdo-distill: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+    except OSError as exc:  # a disk that fills during the run: the last whole round stays
+        print(f"lfdo-distill: error: {os_error_line(exc)}", file=sys.stderr)
+        raise SystemExit(1) from None
     except KeyboardInterrupt:
         print("lfdo-distill: interrupted; OUT holds the last whole round (if any)",
               file=sys.stderr)

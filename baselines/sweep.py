@@ -378,7 +378,11 @@ def run_tune(name: str, trainable, trials: list, args, metric: str, mode: str,
 
 
 def _trial_name(trial) -> str:
-    return trial.config["trial"]["name"]
+    """The trial's name, also its folder under ``--out/tune`` (bounded: a long value
+    would make a file name the filesystem refuses)."""
+    from lfdo_env.baselines.rundir import bounded_name
+
+    return bounded_name(trial.config["trial"]["name"])
 
 
 def start_ray(args):
@@ -450,6 +454,7 @@ def training_trials(args) -> list:
     :func:`~lfdo_env.baselines.train_residual.check_args` (nothing runs if one is bad)."""
     from lfdo_env import make_env
     from lfdo_env.baselines import train_residual as tr
+    from lfdo_env.baselines.rundir import bounded_name
     from lfdo_env.envs.families import get_family
 
     fixed: dict = {}
@@ -483,7 +488,7 @@ def training_trials(args) -> list:
                 argv.append(flag if v else "--no-" + flag[2:])
             else:
                 argv += [flag, str(v)]
-        run_dir = out / "trials" / label
+        run_dir = out / "trials" / bounded_name(label)  # long values: a hashed name
         targs = tr.parse_args(argv + ["--out", str(run_dir), "--overwrite"])
         try:
             tr.check_args(targs)
@@ -711,16 +716,34 @@ def validate(args) -> None:
 def main(argv=None) -> None:
     """Console entry point (``lfdo-sweep``). Bad arguments end with one line
     ``lfdo-sweep: error: ...`` and exit status 2, before Ray starts."""
+    from lfdo_env.baselines.rundir import check_writable, claim, os_error_line, release
+
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
     try:
+        if not str(args.out).strip():
+            raise ConfigError("out: --out is empty; expected an output directory")
+        claim(args.out, "lfdo-sweep")  # one sweep per directory (its trials are inside)
+        check_writable(args.out)
         validate(args)
         trials = None if args.classical else training_trials(args)
         _import_ray()
     except ConfigError as exc:
+        release(args.out)
         print(f"lfdo-sweep: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     del trials
+    try:
+        _sweep(args, argv)
+    except OSError as exc:  # a disk that fills during the sweep
+        print(f"lfdo-sweep: error: {os_error_line(exc)}", file=sys.stderr)
+        raise SystemExit(1) from None
+    finally:
+        release(args.out)
+
+
+def _sweep(args, argv: list) -> None:
+    """:func:`main` once ``--out`` is this process's and the trials are checked."""
     Path(args.out).mkdir(parents=True, exist_ok=True)
     if not args.resume:
         (Path(args.out) / "trials.csv").unlink(missing_ok=True)

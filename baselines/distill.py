@@ -20,8 +20,10 @@ regression on teachers' actions has none of those couplings.
 
 Writes ``OUT/model.zip`` (SB3, no pickles), ``OUT/config.json`` (the init model's config,
 its ``args`` those of the init's training; this run's ``command``, and its arguments and
-per-family fit under ``"distill"``) and ``OUT/distill_curve.csv``, all atomically after every round: a killed run keeps its last
-whole round. Rollouts use training seeds only (below ``VALIDATION_SEEDS``), never the
+per-family fit under ``"distill"``) and ``OUT/distill_curve.csv``, all three together
+after every round (written aside, then moved into place with Ctrl-C held back): a killed
+or interrupted run, or one whose disk fills, keeps its last whole round. ``--out`` is
+held by one run at a time (``OUT/.lfdo.lock``, :mod:`~lfdo_env.baselines.rundir`). Rollouts use training seeds only (below ``VALIDATION_SEEDS``), never the
 held-out seeds that ``lfdo-eval`` scores on.
 """
 

@@ -22,7 +22,10 @@ config and curve like a finished run (``"interrupted"`` in config.json); a secon
 aborts at once. ``--resume OUT/model.zip`` (or a checkpoint) continues until
 ``--total-timesteps`` follower-steps in all. A non-empty ``--out`` is refused unless
 ``--overwrite`` is given (which first removes the previous run's files) or the run
-resumes from a checkpoint inside it.
+resumes from a checkpoint inside it. One run at a time writes a directory: ``--out``
+is locked (``OUT/.lfdo.lock``, :mod:`~lfdo_env.baselines.rundir`) and a second run there
+exits at once; a read-only or full ``--out`` is refused before training, and resuming
+rewrites ``training_curve.csv`` to the rows up to the checkpoint's step.
 """
 
 from __future__ import annotations

@@ -28,7 +28,9 @@ selection use ``--scenarios train``: the training family on ``VALIDATION_SEEDS``
 
 Writes to ``--out`` (default ``results/``), which must be empty or absent unless
 ``--resume`` (keep its rows, run the missing ones) or ``--overwrite`` (first remove an
-earlier run's outputs, :data:`~.output.OUTPUT_FILES`; other files stay):
+earlier run's outputs, :data:`~.output.OUTPUT_FILES`; other files stay), and is held by
+one run at a time (``OUT/.lfdo.lock``, :mod:`~lfdo_env.baselines.rundir`: a second run
+there exits at once, naming the holder):
 
 - ``results.csv``: one row per policy, scenario, episode seed and training seed
   (``train_seed``, empty for the deterministic controllers);

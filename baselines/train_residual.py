@@ -239,7 +239,8 @@ def check_hyperparameters(args: Args) -> None:
     for name in ("num_envs", "n_steps", "batch_size", "n_epochs"):
         check_int(name, getattr(args, name), 1, 10**7)
     check_int("checkpoint_freq", args.checkpoint_freq, 0, MAX_STEPS)
-    check_positive("learning_rate", args.learning_rate, maximum=1.0)
+    if check_nonneg("learning_rate", args.learning_rate) > 1.0:  # 0: the weights stay put
+        raise ConfigError(f"learning_rate: must be at most 1, got {args.learning_rate!r}")
     gamma = check_positive("gamma", args.gamma)
     if gamma > 1:
         raise ConfigError(f"gamma: expected a discount in (0, 1], got {args.gamma!r}")

@@ -224,7 +224,7 @@ def check_args(args: Args) -> dict | None:
     Raises :class:`~lfdo_env.errors.ConfigError` naming the argument.
     """
     from lfdo_env.errors import ConfigError
-    from lfdo_env.checkpoints import config_path, read_config
+    from lfdo_env.checkpoints import check_zip, config_path, read_config
 
     if args.algo not in ("ppo", "sac"):
         raise ConfigError(f"algo: expected 'ppo' or 'sac', got {args.algo!r}")
@@ -266,7 +266,8 @@ def check_args(args: Args) -> dict | None:
             raise ConfigError(f"resume: {args.resume!r} has no {cfg.name} beside it (an "
                               "incomplete checkpoint); resume from another checkpoint")
         try:
-            resumed = read_config(cfg)
+            resumed = read_config(cfg, use="training")
+            check_zip(ckpt, resumed)  # before anything is built: every data key, the caps
         except ConfigError as exc:
             raise ConfigError(f"resume: {exc}") from None
         if (args.norm_obs and not resumed.get("obs_norm")) or \
@@ -637,12 +638,13 @@ def _init_source(args: Args) -> tuple:
     run can start from (same algo, control, residual scale, order, dim, network; the run
     may add the obs-specs entries, not drop them)."""
     from lfdo_env.errors import ConfigError
-    from lfdo_env.checkpoints import SHIPPED, config_path, read_config, resolve_model
+    from lfdo_env.checkpoints import SHIPPED, check_zip, config_path, read_config, resolve_model
 
     try:
         path = resolve_model(args.init_from, args.order, args.seed if args.init_from in SHIPPED
                              else None)
-        config = read_config(config_path(path))
+        config = read_config(config_path(path), use="training")
+        check_zip(path, config)  # before anything is built: every data key, the caps
     except ConfigError as exc:
         raise ConfigError(f"init_from: {exc}") from None
     theirs, mine = config["env_kwargs"], env_kwargs(args)

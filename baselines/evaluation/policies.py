@@ -88,8 +88,9 @@ def tuned_gains(path) -> tuple | None:
 
 def check_model(policy: str, order: int) -> dict | None:
     """The checked config of a model, or None when a shipped policy has no model for
-    ``order``. Fast (no torch): reads the config, builds its env, and reads the zip's JSON
-    to refuse pickles lfdo_env does not rebuild. Raises ``ConfigError`` naming ``model``."""
+    ``order``. Fast (no torch): reads the config, builds its env, and reads the zip within
+    its caps, checking every key of its JSON (:func:`lfdo_env.checkpoints.check_zip`).
+    Raises ``ConfigError`` naming ``model`` and the key."""
     from lfdo_env.errors import ConfigError
     from lfdo_env.checkpoints import check_zip, config_path, read_config, resolve_model
 
@@ -103,8 +104,8 @@ def check_model(policy: str, order: int) -> dict | None:
     if not cfg_path.is_file():
         raise ConfigError(f"model: no config beside {str(zip_path)!r} (expected "
                           f"{str(cfg_path)!r}, written by lfdo-train)")
-    config = read_config(cfg_path)
-    check_zip(zip_path)
+    config = read_config(cfg_path)  # refuses env_kwargs that set the scenario
+    check_zip(zip_path, config)  # every data key, the entries' sizes and the network's
     return config
 
 

@@ -321,3 +321,27 @@ def test_every_shipped_config_loads():
     for cfg in sorted(glob.glob(str(ck.models_dir() / "residual-*.json"))):
         config = ck.read_config(cfg)
         ck.check_zip(cfg[:-5] + ".zip", config)
+
+
+def test_a_policy_object_cannot_set_the_scenario_either():
+    """An in-process policy (add_policy, a registered loader) whose env_options name a
+    scenario field gets an error row naming the key, not a row on an easier scenario."""
+    import numpy as np
+
+    from lfdo_env.baselines.evaluation import policies as pol
+    from lfdo_env.baselines.evaluation.jobs import Job
+    from lfdo_env.baselines.evaluation.rollout import run_episode
+
+    class Easy:
+        env_options = {"control": "residual", "leader_disturbance": 0.0}
+        obs_dim = None
+
+        def __call__(self, obs):
+            return np.zeros((len(obs), 1), np.float32)
+
+    pol.add_policy("easy-test-policy", 2, Easy())
+    try:
+        row = run_episode(Job("easy-test-policy", "paper", 0, 0))
+    finally:
+        pol._CACHE.pop(("easy-test-policy", 2, 0), None)
+    assert row["status"].startswith("error") and "leader_disturbance" in row["status"]

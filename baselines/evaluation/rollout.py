@@ -35,12 +35,27 @@ def prepare(job: Job) -> tuple:
         env_kw = policy.env_options
     controller = job.policy if job.policy in CORE_POLICIES else "reference"
     env_kw = dict(env_kw)
+    if policy is not None:
+        _check_options(job.policy, env_kw)
     controller = env_kw.pop("controller", controller)  # a user policy's, from its options
     env = make_eval_env(job.scenario, controller=controller, **env_kw, **dict(job.overrides))
     if policy is not None and not _fits(policy, env):
         row["status"] = "observation layout mismatch (model trained for another order/dim/specs)"
         return row, None, None
     return row, policy, env
+
+
+def _check_options(name: str, options: dict) -> None:
+    """A policy's env options may set only its interface (and a user policy's base
+    ``controller``), never the scenario the evaluation runs: ConfigError naming the key."""
+    from lfdo_env.checkpoints import POLICY_KEYS
+    from lfdo_env.errors import ConfigError
+
+    for key in options:
+        if key not in POLICY_KEYS + ("controller",):
+            raise ConfigError(f"env_options.{key}: policy {name!r} may set only "
+                              f"{list(POLICY_KEYS)} and 'controller'; the scenario comes from "
+                              "the evaluation")
 
 
 def _fits(policy, env) -> bool:

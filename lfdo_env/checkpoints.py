@@ -269,7 +269,8 @@ def _check_pth(where: str, name: str, payload: bytes) -> None:
 
 
 def _read_data(path) -> dict:
-    data = _loads(_read_entries(path)["data"], f"model: {str(path)!r}: entry 'data'")
+    data = _loads(_read_entries(path)["data"],
+                  f"model: {str(path)!r} is not a readable SB3 zip: entry 'data'")
     if not isinstance(data, dict):
         raise ConfigError(f"model: {str(path)!r} has a malformed 'data' entry")
     return data
@@ -311,7 +312,7 @@ _COMMON = {
     "_episode_num": _is_int, "_n_updates": _is_int,
     "seed": lambda v: v is None or _is_int(v, -2**63, 2**64),
     "action_noise": lambda v: v is None, "start_time": _is_num,
-    "learning_rate": lambda v: _is_num(v) and v > 0,
+    "learning_rate": lambda v: _is_num(v) and v >= 0,
     "tensorboard_log": lambda v: v is None or isinstance(v, str),
     "_last_obs": _rebuilt_or_null, "_last_episode_starts": _rebuilt_or_null,
     "_last_original_obs": _rebuilt_or_null, "ep_info_buffer": _rebuilt_or_null,
@@ -417,7 +418,7 @@ def check_zip(path, config: Mapping | None = None, entries: dict | None = None) 
     if entries is None:
         entries = _read_entries(path, algo)
     where = f"model: {str(path)!r}"
-    data = _loads(entries["data"], f"{where}: entry 'data'")
+    data = _loads(entries["data"], f"{where} is not a readable SB3 zip: entry 'data'")
     if not isinstance(data, dict):
         raise ConfigError(f"{where} has a malformed 'data' entry")
     unknown = sorted(k for k, v in data.items() if _is_pickled(v) and k not in _PICKLED_KEYS)
@@ -436,7 +437,8 @@ def check_zip(path, config: Mapping | None = None, entries: dict | None = None) 
                               f"{json.dumps(value)[:120]}")
     for key in ("policy_class", "observation_space", "action_space"):
         if key not in data:
-            raise ConfigError(f"{where}: data key {key!r} is missing")
+            raise ConfigError(f"model: could not load {str(path)!r}: data key {key!r} is "
+                              "missing")
     if config is not None:
         obs_space, act_space = config_spaces(config)
         obs_dim, act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
@@ -696,9 +698,11 @@ def check_config(config, where: str = "config", use: str = "policy") -> dict:
         args = config.get("args", {})
         if not isinstance(args, Mapping):
             raise ConfigError(f"args: expected a mapping, got {type(args).__name__}")
-        for key in ("learning_rate", "clip_range"):
-            if key in args and not (_is_num(args[key]) and args[key] > 0):
-                raise ConfigError(f"args.{key}: expected a positive finite number")
+        if "learning_rate" in args and not (_is_num(args["learning_rate"])
+                                            and args["learning_rate"] >= 0):
+            raise ConfigError("args.learning_rate: expected a finite number >= 0")
+        if "clip_range" in args and not (_is_num(args["clip_range"]) and args["clip_range"] > 0):
+            raise ConfigError("args.clip_range: expected a positive finite number")
         if "train_freq" in args and not _is_int(args["train_freq"], 1, 10**9):
             raise ConfigError("args.train_freq: expected a positive integer")
         try:

@@ -250,7 +250,7 @@ def test_deeply_nested_json_is_one_line(tmp_path):
             zout.writestr(item.filename, payload)
     with pytest.raises(ConfigError) as exc:
         ck.load_policy(run2)
-    assert "\n" not in str(exc.value) and "model" in str(exc.value)
+    assert "\n" not in str(exc.value) and "model" in str(exc.value) and "deep" in str(exc.value)
 
 
 def test_obs_norm_scale_must_be_finite(tmp_path):

@@ -278,9 +278,15 @@ def _read_data(path) -> dict:
 
 # -- the keys of the zip's data, and what each may hold ------------------------------------
 def _is_num(v) -> bool:
+    """A finite JSON number (not a bool; an int too big for a float is not one)."""
     import math
 
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    if not isinstance(v, (int, float)) or isinstance(v, bool):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
 
 
 def _is_int(v, low=0, high=None) -> bool:
@@ -558,20 +564,14 @@ def config_spaces(config: Mapping) -> tuple:
 
 
 def _finite_list(name: str, value, length: int, nonneg: bool = False) -> None:
-    import math
-
     if not isinstance(value, list) or len(value) != length or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-            and (not nonneg or x >= 0) for x in value):
+            _is_num(x) and (not nonneg or x >= 0) for x in value):
         raise ConfigError(f"{name}: expected a list of {length} finite"
                           f"{' non-negative' if nonneg else ''} numbers")
 
 
 def _positive(name: str, value) -> None:
-    import math
-
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-            or value <= 0:
+    if not _is_num(value) or value <= 0:
         raise ConfigError(f"{name}: expected a positive finite number, got {value!r}")
 
 

@@ -345,3 +345,16 @@ def test_a_policy_object_cannot_set_the_scenario_either():
     finally:
         pol._CACHE.pop(("easy-test-policy", 2, 0), None)
     assert row["status"].startswith("error") and "leader_disturbance" in row["status"]
+
+
+def test_an_int_too_big_for_a_float_is_a_config_error(tmp_path):
+    def huge(config):
+        config["obs_norm"]["mean"][0] = 10 ** 400
+        config["env_kwargs"]["residual_scale"] = 10 ** 400
+    run = _run(tmp_path, edit_config=huge)
+    with pytest.raises(ConfigError, match="residual_scale"):
+        ck.load_policy(run)
+    run2 = _run(tmp_path, edit_config=lambda c: c["obs_norm"]["mean"].__setitem__(0, 10**400),
+                name="run2")
+    with pytest.raises(ConfigError, match="obs_norm.mean"):
+        ck.load_policy(run2)

@@ -316,7 +316,7 @@ _COMMON = {
     "verbose": lambda v: _is_int(v, 0, 2), "policy_kwargs": lambda v: isinstance(v, dict),
     "num_timesteps": _is_int, "_total_timesteps": _is_int, "_num_timesteps_at_start": _is_int,
     "_episode_num": _is_int, "_n_updates": _is_int,
-    "seed": lambda v: v is None or _is_int(v, -2**63, 2**64),
+    "seed": lambda v: v is None or _is_int(v, 0, 2**32 - 1),  # SB3 seeds numpy with it
     "action_noise": lambda v: v is None, "start_time": _is_num,
     "learning_rate": lambda v: _is_num(v) and v >= 0,
     "tensorboard_log": lambda v: v is None or isinstance(v, str),

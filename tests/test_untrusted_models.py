@@ -99,6 +99,7 @@ def test_load_sb3_with_this_module_prints_nothing(tmp_path, capsys):
     ("verbose", True),
     ("action_noise", {"mean": 0}),
     ("something_new", 1),
+    ("seed", -1),
 ])
 def test_every_data_key_is_type_checked(tmp_path, key, value):
     run = _run(tmp_path, lambda d: d.__setitem__(key, value))

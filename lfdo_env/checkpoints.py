@@ -6,9 +6,10 @@ class, the spaces, the learning-rate schedule, buffers) as base64 *cloudpickle* 
 author chose. lfdo_env therefore never lets SB3 unpickle:
 
 - :func:`load_sb3` reads ``data`` as plain JSON itself and passes SB3 a ``custom_objects``
-  entry for every pickled key, rebuilt from what we know (the algorithm's ``MlpPolicy``,
-  the spaces of the env the model was trained on, constant schedules, empty buffers).
-  A pickled key it does not know is refused, not loaded. The tensors (``*.pth``) are read
+  entry for every key: each pickled one rebuilt from what we know (the algorithm's
+  ``MlpPolicy``, the spaces of the env the model was trained on, constant schedules,
+  empty buffers), each other one its checked JSON value. A pickled key it does not know
+  is refused, not loaded. The tensors (``*.pth``) are read
   by SB3 with ``torch.load(weights_only=True)``, which loads tensors and plain containers
   only.
 - :func:`save_sb3` writes SB3's zip with every pickled payload removed (its ``:type:``
@@ -50,6 +51,7 @@ import os
 import re
 import tempfile
 import zipfile
+import zlib
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -240,7 +242,7 @@ def _read_entries(path, algo: str | None = None) -> dict:
     except ConfigError:
         raise
     except (OSError, ValueError, EOFError, NotImplementedError, RuntimeError,
-            zipfile.BadZipFile) as exc:
+            zipfile.BadZipFile, zlib.error) as exc:
         raise ConfigError(f"{where} is not a readable SB3 zip ({type(exc).__name__}: "
                           f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
     if "data" not in out:

@@ -193,12 +193,40 @@ def test_distill_init_from_never_imports(tmp_path, evil):
 
 # -- caps -----------------------------------------------------------------------------------
 def test_zip_bomb_entry_is_refused(tmp_path):
-    bomb = b"\0" * (160 * 1024 * 1024)  # deflates to ~160 KB
-    run = _run(tmp_path, extra=[("bomb.pth", bomb)])
+    """A 160 MB entry that deflates to ~160 KB: refused while it is read, past its cap."""
+    run = tmp_path / "run"
+    run.mkdir()
+    with zipfile.ZipFile(SHIPPED_ZIP) as zin, \
+            zipfile.ZipFile(run / "model.zip", "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            payload = zin.read(item.filename)
+            if item.filename == "policy.optimizer.pth":
+                payload = b"\0" * (160 * 1024 * 1024)
+            zout.writestr(item.filename, payload)
+    shutil.copy(SHIPPED_ZIP.with_suffix(".json"), run / "config.json")
+    assert (run / "model.zip").stat().st_size < 2 * 1024 * 1024
     t0 = time.perf_counter()
-    with pytest.raises(ConfigError, match="bomb.pth"):
+    with pytest.raises(ConfigError, match="policy.optimizer.pth.*cap"):
         ck.load_policy(run)
     assert time.perf_counter() - t0 < 5
+
+
+def test_unknown_entry_is_refused(tmp_path):
+    run = _run(tmp_path, extra=[("bomb.pth", b"\0" * 1000)])
+    with pytest.raises(ConfigError, match="bomb.pth"):
+        ck.load_policy(run)
+
+
+def test_corrupt_deflate_stream_is_a_config_error(tmp_path):
+    run = _run(tmp_path)
+    raw = bytearray((run / "model.zip").read_bytes())
+    with zipfile.ZipFile(run / "model.zip") as z:
+        info = z.getinfo("policy.pth")
+    start = info.header_offset + 30 + len(info.filename) + len(info.extra) + 10
+    raw[start:start + 64] = bytes(range(64))
+    (run / "model.zip").write_bytes(bytes(raw))
+    with pytest.raises(ConfigError, match="model"):
+        ck.load_policy(run)
 
 
 def test_oversize_known_entry_is_refused(tmp_path):

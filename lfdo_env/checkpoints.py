@@ -1055,8 +1055,8 @@ def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | N
 
 __all__ = ["LearnedPolicy", "load_policy", "load_classical", "policy_names", "tuned_path",
            "resolve_model", "shipped_models", "default_seed", "SHIPPED",
-           "atomic_write_bytes", "atomic_write_text", "save_sb3", "load_sb3", "check_zip", "has_pickles",
-           "pickled_keys", "check_config", "check_stats", "read_config", "config_path",
+           "atomic_write_bytes", "atomic_write_text", "save_sb3", "load_sb3", "check_zip",
+           "has_pickles", "pickled_keys", "check_config", "check_stats", "read_config", "config_path",
            "config_layout", "policy_layout", "check_env_kwargs", "POLICY_KEYS",
            "TRAINING_KEYS", "TRAINING_GAINS", "SCENARIO_KEYS", "DATA_KEYS", "MAX_PARAMS",
            "MAX_ENTRY_BYTES", "MAX_ZIP_BYTES", "MAX_CONFIG_BYTES", "MAX_DATA_BYTES",

@@ -31,10 +31,19 @@ def snippets(path: Path = None):
 
 
 def _installed(module: str) -> bool:
+    """``module`` is importable here: present, and its own dependencies too (``ray.rllib``
+    is present wherever ``ray[tune]`` is, but imports only with the ``rllib`` extra's
+    packages), checked in a child process so that nothing heavy loads into this one."""
     try:
-        return importlib.util.find_spec(module) is not None
+        if importlib.util.find_spec(module) is None:
+            return False
     except ModuleNotFoundError:
         return False
+    if module.split(".")[0] in CORE:
+        return True
+    res = subprocess.run([sys.executable, "-c", f"import {module}"], capture_output=True,
+                         timeout=300)
+    return res.returncode == 0
 
 
 def test_the_readme_has_its_snippets():

@@ -30,7 +30,8 @@ __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario",
            "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env", "make_torchrl_env",
            "load_policy", "LearnedPolicy", "ClassicalPolicy", "ReferencePolicy",
            "get_policy", "list_policies", "policy_names", "register_policy",
-           "leader_follower_v0", "set_threads", "__version__"]
+           "episode_metrics", "EpisodeRecorder", "leader_follower_v0", "set_threads",
+           "__version__"]
 
 
 _LAZY = {
@@ -43,10 +44,11 @@ _LAZY = {
 
 
 def __getattr__(name):
-    if name == "episode_metrics":  # lfdo-eval's per-episode row; imports no torch or SB3
-        from .baselines.evaluation.metrics import episode_metrics
+    if name in ("episode_metrics", "EpisodeRecorder"):  # lfdo-eval's per-episode row and
+        # the recorder a user's own loop feeds it; neither imports torch or SB3
+        from .baselines.evaluation import metrics
 
-        return episode_metrics
+        return getattr(metrics, name)
     if name not in _LAZY:
         raise AttributeError(f"module 'lfdo_env' has no attribute {name!r}")
     module, needs, extra = _LAZY[name]

@@ -18,11 +18,11 @@ import lfdo_env as L
 
 pytest.importorskip("rliable", reason="needs rliable (the eval extra)")
 pytestmark = pytest.mark.integration
+from lfdo_env import EpisodeRecorder  # noqa: E402  (the top-level name users import)
 from lfdo_env.baselines import distill as ds  # noqa: E402
 from lfdo_env.baselines import evaluate as ev  # noqa: E402
 from lfdo_env.baselines import sweep as sw  # noqa: E402
 from lfdo_env.baselines import train_residual as tr  # noqa: E402
-from lfdo_env.baselines.evaluation.metrics import EpisodeRecorder  # noqa: E402
 from lfdo_env.envs.families import HELDOUT_SEEDS  # noqa: E402
 
 QUICK = ["--workers", "1", "--no-progress", "--no-figure", "--no-pareto"]

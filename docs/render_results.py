@@ -225,6 +225,16 @@ def render_results(data: Path = DATA, models: Path = MODELS) -> str:
         "validation seed. The lowest IQM of each column is in bold. The policies, "
         "scenarios and metrics are described in [Baselines and training](baselines.md) "
         "and [Environments](envs.md).\n",
+        "**What these tables can carry.** Each family is scored on five held-out seeds, the "
+        "same seeds the earlier pilots and recipe choices were scored on, and the "
+        "intervals compare policies unpaired. An independent audit on fresh held-out seeds "
+        "found that the learned residuals' advantage over the tuned controller "
+        "`reference-tuned` on `heldout` does not hold up, that the distilled residual is "
+        "worse than `reference-tuned` on `ood-large` and `ood-fast`, and that "
+        "`reference-tuned` itself is beaten by the paper's controller at a larger `k` "
+        "within the same effort budget. Read these tables as development results: a "
+        "sealed test split with paired statistics and a stronger classical opponent will "
+        "replace them.\n",
         "## The main job: `lfdo-eval`\n",
         error_table(default) + "\n",
         "Probability that the policy's RMS error on an episode is below that of the tuned "

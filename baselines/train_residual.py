@@ -278,8 +278,13 @@ def net_arch(args: Args) -> list:
 
 
 def check_device(device: str) -> None:
-    """``--device``: a torch device that exists here (``cpu``, ``cuda``, ``cuda:1``, ...)."""
-    import torch
+    """``--device``: a torch device that exists here (``cpu``, ``cuda``, ``cuda:1``, ...).
+    Without torch (only the ``test`` extra) there is no device to check: the other
+    arguments are still checked, and training itself needs the ``sb3`` extra."""
+    try:
+        import torch
+    except ImportError:
+        return
 
     from lfdo_env.errors import ConfigError
 

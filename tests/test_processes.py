@@ -130,6 +130,35 @@ def test_editing_any_kernel_source_makes_every_cached_kernel_stale(tmp_path):
     assert needs("check") == "True"
 
 
+VARIANTS_SCRIPT = textwrap.dedent("""
+    import numpy as np
+    import lfdo_env as L
+    from lfdo_env.core import kernel as kn
+    from lfdo_env.core.system import Batch, instantiate
+
+    b = Batch([instantiate(L.get_scenario("paper"))] * 4)
+    kn.advance_serial(b.sys)
+    kn.advance_parallel(b.sys)  # same source and closure as advance_serial, parallel=True
+    print("HITS", sum(kn.advance_parallel.stats.cache_hits.values()))
+    print("ENTRIES", len(kn.advance_parallel._cache._cache_file._load_index()))
+""")
+
+
+def test_variants_that_differ_only_in_compile_options_get_their_own_cache_entries(tmp_path):
+    """The serial and threaded batch entry points come from one factory and differ only
+    in ``parallel=``: numba's cache key (signature, bytecode, closure) cannot tell them
+    apart, so without the options in the key the threaded one loaded the serial one's
+    machine code from the cache and ran on one thread."""
+    env = _env(NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    for _ in range(2):  # a cold cache, then a warm one
+        res = subprocess.run([sys.executable, "-c", VARIANTS_SCRIPT], capture_output=True,
+                             text=True, timeout=600, env=env)
+        assert res.returncode == 0, res.stderr[-3000:]
+        lines = dict(line.split(" ", 1) for line in res.stdout.splitlines())
+        assert lines["ENTRIES"] == "2", lines  # one entry each
+    assert lines["HITS"] == "1"  # the warm run loads its own
+
+
 THREADS_SCRIPT = textwrap.dedent("""
     import threading
     import numpy as np

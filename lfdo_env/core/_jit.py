@@ -144,6 +144,13 @@ def _cached(disp):
     cache = FunctionCache(disp.py_func)
     stamp = cache._cache_file._source_stamp
     cache._cache_file._source_stamp = (stamp, _kernel_sources_digest())
+    # Numba keys an entry by signature, bytecode and closure only: two variants of one
+    # factory that differ in their compile options alone (the serial and the threaded
+    # batch entry point, ``parallel=False/True``) would share an entry, and the second
+    # would load the first's machine code. The options join the key.
+    options = repr(sorted((k, repr(v)) for k, v in disp.targetoptions.items()))
+    index_key = cache._index_key
+    cache._index_key = lambda sig, codegen: index_key(sig, codegen) + (options,)
     disp._cache = _guarded(cache)
     return _at_opt_level(disp)
 

@@ -74,7 +74,8 @@ def make_local_sums(axes: bool):
                 r += w * (uhi - y[ou + jp])
                 x0_j = x0 + ev.nz[j, NZ_X0, a] if axes and ev.noisy else x0
                 cons += w * (q_i - (y[zq + jp] + ev.b[j] * x0_j))
-            rel_v += w * (vi - y[ov + jp])
+            if ev.order == 2:  # no velocities in first order
+                rel_v += w * (vi - y[ov + jp])
         return ex, r, cons, rel_v
 
     return local_sums

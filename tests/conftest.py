@@ -1,8 +1,11 @@
 """Shared fixtures: running the console scripts as subprocesses, one tiny trained run, and
 small batches on the threaded kernel."""
 
+import os
+import shutil
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -41,3 +44,31 @@ def small_batches_threaded(monkeypatch):
 
     monkeypatch.setattr(kn, "PARALLEL_MIN_WORK", SMALL_THREADED)
     return SMALL_THREADED
+
+
+# Dropping these capabilities makes root obey file permissions (root ignores them).
+NO_DAC = "-dac_override,-dac_read_search"
+
+
+def as_unprivileged(cmd):
+    """``cmd`` so that file permissions apply to it (they do not to root)."""
+    if os.geteuid() != 0:
+        return cmd
+    setpriv = shutil.which("setpriv")
+    if setpriv is None:
+        pytest.skip("running as root without setpriv: cannot make a directory read-only")
+    wrapped = [setpriv, "--bounding-set", NO_DAC, "--inh-caps", NO_DAC, "--"] + cmd
+    probe = subprocess.run(wrapped[:-len(cmd)] + ["true"], capture_output=True)
+    if probe.returncode != 0:
+        pytest.skip(f"setpriv cannot drop capabilities here: {probe.stderr.decode()[:200]}")
+    return wrapped
+
+
+def wait_for(predicate, timeout=120.0):
+    """Poll ``predicate`` every 50 ms until it is true (True) or ``timeout`` s pass (False)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False

@@ -42,3 +42,21 @@ def implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, idx, w, b, tau, h, mat, cu
     ev = _env(idx, w, b, tau, cfg, np.zeros((n, dim)), 2, n, dim)
     scr = (mat, cur, r_plus, vec, uh, dd, sigma, active, np.zeros(n))
     ob.implicit_u0_step_paper(ev, y1, u0_now, sv_next, h, scr, force_fallback)
+
+
+def u0_step(g, uh, dd, u0_now, u0_next, h, force):
+    """One paper implicit u0-observer step on graph ``g`` (dim 1, tau = 1) from estimates
+    ``uh`` and gains ``dd``: the new ``(uh, d)``."""
+    from lfdo_env.core import kernel as kn
+
+    n = g.n
+    idx, w = g.padded_neighbors
+    sl = kn.block_slices(n, 1)
+    y0 = np.zeros(kn.state_size(n, 1))
+    y0[sl["uh"]] = uh
+    y0[sl["d"]] = dd
+    y1 = y0.copy()
+    z = [np.zeros(n) for _ in range(7)]
+    implicit_u0_step(y0, y1, np.array([u0_now]), np.array([u0_next]), n, 1, idx, w,
+                     g.leader_links.copy(), np.ones(n), h, np.zeros((n, n)), *z, force)
+    return y1[sl["uh"]], y1[sl["d"]]

@@ -637,18 +637,7 @@ def test_implicit_observer_step_solves_the_set_valued_inclusion():
 
 
 def _u0_step(g, uh, dd, u0_now, u0_next, h, force):
-    n = g.n
-    idx, w = g.padded_neighbors
-    sl = kn.block_slices(n, 1)
-    y0 = np.zeros(kn.state_size(n, 1))
-    y0[sl["uh"]] = uh
-    y0[sl["d"]] = dd
-    y1 = y0.copy()
-    z = [np.zeros(n) for _ in range(7)]
-    kernel_calls.implicit_u0_step(y0, y1, np.array([u0_now]), np.array([u0_next]), n, 1, idx,
-                                  w, g.leader_links.copy(), np.ones(n), h, np.zeros((n, n)), *z,
-                                  force)
-    return y1[sl["uh"]], y1[sl["d"]]
+    return kernel_calls.u0_step(g, uh, dd, u0_now, u0_next, h, force)
 
 
 def test_forced_gauss_seidel_fallback_matches_the_active_set_step():

@@ -139,18 +139,7 @@ def _dense_implicit_step(h_mat, b, uh, dd, u0n, h):
 
 
 def _u0_step(g, uh, dd, u0_now, u0_next, h, force):
-    n = g.n
-    idx, w = g.padded_neighbors
-    sl = kn.block_slices(n, 1)
-    y0 = np.zeros(kn.state_size(n, 1))
-    y0[sl["uh"]] = uh
-    y0[sl["d"]] = dd
-    y1 = y0.copy()
-    z = [np.zeros(n) for _ in range(7)]
-    kernel_calls.implicit_u0_step(y0, y1, np.array([u0_now]), np.array([u0_next]), n, 1, idx,
-                                  w, g.leader_links.copy(), np.ones(n), h, np.zeros((n, n)), *z,
-                                  force)
-    return y1[sl["uh"]]
+    return kernel_calls.u0_step(g, uh, dd, u0_now, u0_next, h, force)[0]
 
 
 def test_implicit_u0_step_on_digraphs_matches_a_dense_reference():

@@ -17,10 +17,9 @@ import numpy as np
 import pytest
 
 import lfdo_env
+from conftest import as_unprivileged
 
 PKG = Path(lfdo_env.__file__).resolve().parent
-# Dropping these capabilities makes root obey file permissions (root ignores them).
-_NO_DAC = "-dac_override,-dac_read_search"
 
 
 def _env(**extra):
@@ -31,18 +30,6 @@ def _env(**extra):
     return env
 
 
-def _as_unprivileged(cmd):
-    """``cmd`` so that file permissions apply to it (they do not to root)."""
-    if os.geteuid() != 0:
-        return cmd
-    setpriv = shutil.which("setpriv")
-    if setpriv is None:
-        pytest.skip("running as root without setpriv: cannot make a directory read-only")
-    wrapped = [setpriv, "--bounding-set", _NO_DAC, "--inh-caps", _NO_DAC, "--"] + cmd
-    probe = subprocess.run(wrapped[:-len(cmd)] + ["true"], capture_output=True)
-    if probe.returncode != 0:
-        pytest.skip(f"setpriv cannot drop capabilities here: {probe.stderr.decode()[:200]}")
-    return wrapped
 
 
 def _read_only_tree(path: Path) -> None:
@@ -84,7 +71,7 @@ def test_import_from_a_read_only_install_falls_back_to_no_cache(tmp_path):
     """)
     try:
         res = subprocess.run(
-            _as_unprivileged([sys.executable, "-c", script]), capture_output=True, text=True,
+            as_unprivileged([sys.executable, "-c", script]), capture_output=True, text=True,
             timeout=300, cwd=tmp_path,
             env=_env(HOME=str(home), PYTHONPATH=str(site), PYTHONDONTWRITEBYTECODE="1"))
     finally:

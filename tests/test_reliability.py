@@ -18,7 +18,7 @@ import pytest
 pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
 pytestmark = pytest.mark.integration
 
-from conftest import TINY_TRAIN, run_module  # noqa: E402
+from conftest import TINY_TRAIN, run_module, wait_for  # noqa: E402
 from lfdo_env import checkpoints as models  # noqa: E402
 from lfdo_env import load_policy  # noqa: E402
 from lfdo_env.baselines import evaluate as ev  # noqa: E402
@@ -138,13 +138,6 @@ def test_shipped_and_written_models_hold_no_pickle(tiny_model):
 
 
 # ------------------------------------------------------------------ 2. training
-def _wait_for(predicate, timeout=120.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def _start_training(out, *extra):
@@ -168,7 +161,7 @@ def test_kill_9_leaves_only_whole_checkpoints_with_their_statistics(tmp_path):
         if attempt:
             extra += ["--resume", _checkpoints(out)[-1]]
         proc = _start_training(out, *extra)
-        assert _wait_for(lambda before=before, proc=proc:
+        assert wait_for(lambda before=before, proc=proc:
                          len(_checkpoints(out)) > before or proc.poll() is not None)
         time.sleep(float(rng.uniform(0.0, 1.5)))  # somewhere inside the next writes
         proc.kill()
@@ -232,7 +225,7 @@ def test_a_signal_saves_model_config_and_curve_and_resume_continues(tmp_path, si
     proc = _start_training(out, "--checkpoint-freq", "0")
     curve = out / "training_curve.csv"
     # two finished episodes (each 400 steps of 10 slots) are in the curve
-    assert _wait_for(lambda: curve.is_file() and len(curve.read_text().splitlines()) >= 3)
+    assert wait_for(lambda: curve.is_file() and len(curve.read_text().splitlines()) >= 3)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == code, err[-2000:]
@@ -345,7 +338,7 @@ def test_an_interrupted_evaluation_keeps_its_rows_and_resume_finishes(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     results = out / "results.csv"
-    assert _wait_for(lambda: results.is_file() and len(results.read_text().splitlines()) >= 3)
+    assert wait_for(lambda: results.is_file() and len(results.read_text().splitlines()) >= 3)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err[-2000:]

@@ -17,7 +17,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from conftest import TINY_TRAIN, run_module  # noqa: E402
+from conftest import TINY_TRAIN, as_unprivileged, run_module, wait_for  # noqa: E402
 from lfdo_env.baselines import distill as di  # noqa: E402
 from lfdo_env.baselines import evaluate as ev  # noqa: E402
 from lfdo_env.baselines import rundir  # noqa: E402
@@ -34,7 +34,6 @@ TINY_DISTILL = ["--teachers", "train=residual-ppo", "--rounds", "1", "--num-envs
                 "--duration", "1", "--epochs", "1", "--final-epochs", "0",
                 "--no-progress-bar"]
 PROG = {EVAL: "lfdo-eval", TRAIN: "lfdo-train", DISTILL: "lfdo-distill", SWEEP: "lfdo-sweep"}
-_NO_DAC = "-dac_override,-dac_read_search"
 
 
 def _one_line_error(res, prefix, code=2):
@@ -45,13 +44,6 @@ def _one_line_error(res, prefix, code=2):
     return lines[0]
 
 
-def _wait_for(predicate, timeout=120.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def _dead_pid() -> int:
@@ -106,7 +98,7 @@ def test_two_evaluations_into_one_out_do_not_mix(tmp_path):
     first = subprocess.Popen([sys.executable, "-m"] + [str(c) for c in cmd], cwd=tmp_path,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     results = out / "results.csv"
-    assert _wait_for(lambda: results.is_file() and len(results.read_text().splitlines()) >= 2)
+    assert wait_for(lambda: results.is_file() and len(results.read_text().splitlines()) >= 2)
     second = run_module([EVAL, "--policies", "no-u0-observer", "--scenarios", "paper-first-order",
                          "--workers", "1", "--no-progress", "--no-figure", "--no-pareto",
                          "--resume", "--out", out], tmp_path)
@@ -300,17 +292,6 @@ def test_a_full_numba_cache_falls_back_to_no_caching(tmp_path):
     assert res.stderr.count("CacheWarning") == 1 and "cannot write" in res.stderr, res.stderr
 
 
-def _as_unprivileged(cmd):
-    if os.geteuid() != 0:
-        return cmd
-    setpriv = shutil.which("setpriv")
-    if setpriv is None:
-        pytest.skip("running as root without setpriv: cannot make a directory read-only")
-    wrapped = [setpriv, "--bounding-set", _NO_DAC, "--inh-caps", _NO_DAC, "--"] + cmd
-    probe = subprocess.run(wrapped[:-len(cmd)] + ["true"], capture_output=True)
-    if probe.returncode != 0:
-        pytest.skip(f"setpriv cannot drop capabilities here: {probe.stderr.decode()[:200]}")
-    return wrapped
 
 
 @pytest.mark.parametrize("cli, argv", [
@@ -326,7 +307,7 @@ def test_a_read_only_out_is_one_line(tmp_path, cli, argv, where):
     os.chmod(ro, 0o555)
     try:
         cmd = [sys.executable, "-m", cli] + argv + ["--out", str(out)]
-        res = subprocess.run(_as_unprivileged(cmd), cwd=tmp_path, capture_output=True,
+        res = subprocess.run(as_unprivileged(cmd), cwd=tmp_path, capture_output=True,
                              text=True, timeout=600)
     finally:
         os.chmod(ro, 0o755)

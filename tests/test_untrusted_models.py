@@ -191,19 +191,24 @@ def test_distill_init_from_never_imports(tmp_path, evil):
     assert not marker.exists()
 
 
-# -- caps -----------------------------------------------------------------------------------
-def test_zip_bomb_entry_is_refused(tmp_path):
-    """A 160 MB entry that deflates to ~160 KB: refused while it is read, past its cap."""
+def _with_entry(tmp_path, name, payload):
+    """A run folder holding the shipped model with its entry ``name`` replaced by
+    ``payload`` (deflated), and its config."""
     run = tmp_path / "run"
     run.mkdir()
     with zipfile.ZipFile(SHIPPED_ZIP) as zin, \
             zipfile.ZipFile(run / "model.zip", "w", zipfile.ZIP_DEFLATED) as zout:
         for item in zin.infolist():
-            payload = zin.read(item.filename)
-            if item.filename == "policy.optimizer.pth":
-                payload = b"\0" * (160 * 1024 * 1024)
-            zout.writestr(item.filename, payload)
+            zout.writestr(item.filename, payload if item.filename == name
+                          else zin.read(item.filename))
     shutil.copy(SHIPPED_ZIP.with_suffix(".json"), run / "config.json")
+    return run
+
+
+# -- caps -----------------------------------------------------------------------------------
+def test_zip_bomb_entry_is_refused(tmp_path):
+    """A 160 MB entry that deflates to ~160 KB: refused while it is read, past its cap."""
+    run = _with_entry(tmp_path, "policy.optimizer.pth", b"\0" * (160 * 1024 * 1024))
     assert (run / "model.zip").stat().st_size < 2 * 1024 * 1024
     t0 = time.perf_counter()
     with pytest.raises(ConfigError, match="policy.optimizer.pth.*cap"):
@@ -230,16 +235,7 @@ def test_corrupt_deflate_stream_is_a_config_error(tmp_path):
 
 
 def test_oversize_known_entry_is_refused(tmp_path):
-    run = tmp_path / "run"
-    run.mkdir()
-    with zipfile.ZipFile(SHIPPED_ZIP) as zin, \
-            zipfile.ZipFile(run / "model.zip", "w", zipfile.ZIP_DEFLATED) as zout:
-        for item in zin.infolist():
-            payload = zin.read(item.filename)
-            if item.filename == "policy.pth":
-                payload = b"\0" * (ck.MAX_ENTRY_BYTES + 1)
-            zout.writestr(item.filename, payload)
-    shutil.copy(SHIPPED_ZIP.with_suffix(".json"), run / "config.json")
+    run = _with_entry(tmp_path, "policy.pth", b"\0" * (ck.MAX_ENTRY_BYTES + 1))
     with pytest.raises(ConfigError, match="policy.pth"):
         ck.load_policy(run)
 

@@ -332,11 +332,13 @@ BLOCKS = ("x", "v", "uh", "d", "zv0", "zf0", "zv", "zf")
 OBSERVER_BLOCKS = ("uh", "d", "zv0", "zf0", "zv", "zf")
 
 
-def _rhs(y, sv, graph, b, n, d, order):
+def _rhs(y, sv, graph, b, n, d, order, ctrl=kn.CTRL_REFERENCE, gains=(1.0, 1.0, 1.0)):
     idx, w = graph.padded_neighbors
     cfg = np.zeros(kn.N_CFG)
     cfg[[kn.CFG_K, kn.CFG_L, kn.CFG_USE_U0, kn.CFG_USE_F0, kn.CFG_USE_F, kn.CFG_ALPHA]] = \
         [0.5, 1, 1, 1, 1, 1]
+    cfg[[kn.CFG_KV, kn.CFG_F0_RATE, kn.CFG_F_RATE]] = gains
+    cfg[kn.CFG_CTRL] = ctrl
     dy = np.zeros_like(y)
     u = np.zeros((n, d))
     ur = np.zeros((n, d))
@@ -344,15 +346,22 @@ def _rhs(y, sv, graph, b, n, d, order):
     return dy, u, ur
 
 
+@pytest.mark.parametrize("ctrl, gains", [(kn.CTRL_REFERENCE, (1.0, 1.0, 1.0)),
+                                         (kn.CTRL_REFERENCE, (1.5, 1.25, 2.0)),
+                                         (kn.CTRL_OBSERVER_PD, (1.5, 1.25, 2.0))],
+                         ids=["paper", "gain-vector", "observer-pd"])
 @pytest.mark.parametrize("order", [1, 2])
-def test_locality_every_follower_sees_only_what_the_paper_gives_it(order):
+def test_locality_every_follower_sees_only_what_the_paper_gives_it(order, ctrl, gains):
     """For every follower i: perturbing everything i must not see (its own true v_i and
     f_i, the leader's v0 and f0, x0 and u0 unless b_i > 0, the non-neighbours, and the
     neighbours' unshared states and true disturbances) leaves its control u_i and the
     derivatives of its observer states exactly unchanged; perturbing what it sees (own
     position, a neighbour's position and shared estimates, x0 and u0 if linked) changes
-    them. Shared estimates: hat u0_j and hat v0_j = z_v0,j + b_j x0 (hat f0_j = z_f0,j + b_j x0
-    in first order); their x0 part is held fixed when x0 moves."""
+    them. Shared estimates: hat u0_j and hat v0_j = z_v0,j + b_j x0 (hat f0_j = z_f0,j +
+    f0_rate b_j x0 in first order); their x0 part is held fixed when x0 moves. The same for
+    the gain vector off the paper's values (kv, f0_rate, f_rate) and for the observer-PD
+    law of the classical designs (its s_i = b_i + sum_j a_ij is follower i's own)."""
+    g0 = gains[1] if order == 1 else 1.0  # x0's gain in the shared leader estimate
     n, d = 6, 2
     g = L.make_graph("random", n, seed=4, leader_links=[1, 0, 1, 0, 0, 0])
     b = g.leader_links.copy()
@@ -370,7 +379,7 @@ def test_locality_every_follower_sees_only_what_the_paper_gives_it(order):
         return np.arange(sl[block].start + j * d, sl[block].start + (j + 1) * d)
 
     def outputs(i, y_, sv_):
-        dy, u, ur = _rhs(y_, sv_, g, b, n, d, order)
+        dy, u, ur = _rhs(y_, sv_, g, b, n, d, order, ctrl, gains)
         obs = np.concatenate([dy[rows(blk, i)] for blk in OBSERVER_BLOCKS])
         return np.concatenate([obs, u[i], ur[i]])
 
@@ -395,7 +404,7 @@ def test_locality_every_follower_sees_only_what_the_paper_gives_it(order):
             dx0 = draw(d)
             y2[sl["x0"]] += dx0
             for j in nbrs:  # keep the neighbours' shared estimates z_j + b_j x0 fixed
-                y2[rows(shared0, j)] -= b[j] * dx0
+                y2[rows(shared0, j)] -= g0 * b[j] * dx0
             sv2[:d] += draw(d)  # u0
         np.testing.assert_array_equal(outputs(i, y2, sv2), outputs(i, y, sv),
                                       err_msg=f"follower {i}")

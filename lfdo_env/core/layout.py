@@ -37,6 +37,7 @@ RK4 = 2
 # Controller ids.
 CTRL_REFERENCE = 0
 CTRL_CONSENSUS = 1
+CTRL_OBSERVER_PD = 2  # the degree-normalised PD on the paper's estimates (docs/model.md)
 
 # Rows of the per-step output block ``out[e, row]`` (each (N, D)).
 OUT_U = 0  # applied input u_i at the end of the step
@@ -51,7 +52,9 @@ N_OUT = 8
 
 # Entries of the per-environment config vector ``cfg`` (float64): the controller's ...
 CFG_K, CFG_L, CFG_USE_U0, CFG_USE_F0, CFG_USE_F, CFG_CTRL, CFG_ALPHA = range(7)
-CFG_FIRST_AXIS = 7
+# ... the rest of the gain vector (Scenario.kv, f0_rate, f_rate; 1.0 = the paper's) ...
+CFG_KV, CFG_F0_RATE, CFG_F_RATE = range(7, 10)
+CFG_FIRST_AXIS = 10
 # ... then one slot per robustness-axis value, numbered from the axes table (all 0.0 = off)
 AXIS_CFG = {name: CFG_FIRST_AXIS + i for i, name in enumerate(_axes.SLOTS)}
 """Config slot of each axis value (:data:`lfdo_env.core.axes.SLOTS`)."""

@@ -2,13 +2,15 @@
 smooth observers' right-hand sides, and the set-valued u0 observer with its adaptive gain
 (explicit right-hand side and the exact implicit step the default integrator uses).
 
-Follower i's estimates, from its internal states (:mod:`lfdo_env.core.layout`):
+Follower i's estimates, from its internal states (:mod:`lfdo_env.core.layout`), with the
+observer rates ``r0 = f0_rate`` and ``r = f_rate`` of the scenario (both 1 in the paper;
+docs/model.md, "The gain vector", derives the generalised observers):
 
-- first order:  ``hat f0_i = z_{f0,i} + b_i x_0``  (f0-estimation-first),
+- first order:  ``hat f0_i = z_{f0,i} + r0 b_i x_0``  (f0-estimation-first),
   ``hat f_i = z_{f,i} + l x_i``  (fi-estimation-first);
 - second order: ``hat v0_i = z_{v0,i} + b_i x_0``  (v0-estimation),
-  ``hat f0_i = z_{f0,i} + hat v0_i``  (f0-estimation-2nd-order),
-  ``hat v_i = z_{v,i} + l x_i``  (vi-estimation), ``hat f_i = z_{f,i} + hat v_i``
+  ``hat f0_i = z_{f0,i} + r0 hat v0_i``  (f0-estimation-2nd-order),
+  ``hat v_i = z_{v,i} + l x_i``  (vi-estimation), ``hat f_i = z_{f,i} + r hat v_i``
   (fi-estimation-2nd-order);
 - ``hat u0_i`` is a state itself (u0-estimation-first-a), with the adaptive gain ``d_i``
   (adaptive-gain).
@@ -34,33 +36,44 @@ def sgn(v):
 
 
 @jit(inline="always")
-def estimates(order, y, p, oz, gain, x_m):
+def estimates(order, y, p, oz, gain, x_m, rate):
     """``(hat f, hat v)`` of one observer pair at flat index ``p``: the leader's (``oz =
-    (z_{v0} start, z_{f0} start)``, ``gain = b_i``, ``x_m`` the measured x_0) or follower
-    i's own (``oz = (z_v, z_f)`` starts, ``gain = l``, ``x_m`` the measured x_i); both
-    have one shape (module docstring). ``hat v = 0`` in first order."""
+    (z_{v0} start, z_{f0} start)``, ``gain = b_i`` (first order: ``f0_rate * b_i``),
+    ``rate = f0_rate``, ``x_m`` the measured x_0) or follower i's own (``oz = (z_v, z_f)``
+    starts, ``gain = l``, ``rate = f_rate``, ``x_m`` the measured x_i); both have one shape
+    (module docstring). ``hat v = 0`` in first order, where ``rate`` is not read (the
+    first-order rate is in ``gain``). At rate 1 the products are exact: the paper's bits."""
     oz_v, oz_f = oz
     if order == 1:
         # (f0-estimation-first) / (fi-estimation-first)
         return y[oz_f + p] + gain * x_m, 0.0
     v = y[oz_v + p] + gain * x_m  # (v0-estimation) / (vi-estimation)
-    return y[oz_f + p] + v, v  # (f0-estimation-2nd-order) / (fi-estimation-2nd-order)
+    # (f0-estimation-2nd-order) / (fi-estimation-2nd-order), rate-scaled
+    return y[oz_f + p] + rate * v, v
 
 
 @jit(inline="always")
 def smooth_observer_rates(order, dy, y, p, ofs, m, est, used, u_i):
     """The f0 / v0 / f / v observers' rows of the derivative at flat index ``p``.
 
-    ``m = (b_i, l, x0_m, xi_m, u0_m, cons)``: leader link, observer gain, the measured
-    x_0, x_i, u_0 and the consensus term ``sum_j a_ij (hat q_i - hat q_j)`` of the shared
-    estimate (hat f0 in first order, hat v0 in second); ``est = (hat v0_i, hat v_i)``;
-    ``used = (uh, f0, f)``: the estimates the controller uses (times its use flags);
-    ``u_i`` the commanded input (the observers do not know an actuator gain)."""
+    ``m = (b_i, l, x0_m, xi_m, u0_m, cons, r0, r)``: leader link, observer gain, the
+    measured x_0, x_i, u_0, the consensus term ``sum_j a_ij (hat q_i - hat q_j)`` of the
+    shared estimate (hat f0 in first order, hat v0 in second) and the observer rates
+    ``f0_rate``, ``f_rate``; ``est = (hat v0_i, hat v_i)``; ``used = (uh, f0, f)``: the
+    estimates the controller uses (times its use flags); ``u_i`` the commanded input (the
+    observers do not know an actuator gain).
+
+    The rates generalise the printed observers so that their error dynamics are the
+    printed ones with the rate scaled (docs/model.md derives them); at rate 1 every
+    product below is a multiplication by 1.0 and every ``-r (a + b + c)`` the printed
+    ``-a - b - c``, bit for bit (IEEE rounding is symmetric under negation)."""
     ozv0, ozf0, ozv, ozf = ofs[4], ofs[5], ofs[6], ofs[7]
-    b_i, l, x0_m, xi_m, u0_m, cons = m
+    b_i, l, x0_m, xi_m, u0_m, cons, r0, r = m
     if order == 1:
-        # (f0-estimation-first)
-        dy[ozf0 + p] = -b_i * y[ozf0 + p] - b_i * b_i * x0_m - cons - b_i * u0_m
+        # (f0-estimation-first) with the gain beta_i = r0 b_i and the consensus term
+        # scaled by r0: e_f0' = -r0 H e_f0 - f0' (every error pole times r0)
+        beta = r0 * b_i
+        dy[ozf0 + p] = -beta * y[ozf0 + p] - beta * beta * x0_m - r0 * cons - beta * u0_m
         # (fi-estimation-first), as its error dynamics (fi_estimation_error_dynamics)
         # require: z' = -l z - l^2 x - l u. The printed equation has "+ u_i"; with it the
         # error obeys e_f' = -l e_f + (1 + l) u_i - f_i' instead. See docs/paper-notes.
@@ -72,9 +85,11 @@ def smooth_observer_rates(order, dy, y, p, ofs, m, est, used, u_i):
     uh_used, f0_used, f_used = used
     # (v0-estimation)
     dy[ozv0 + p] = -b_i * y[ozv0 + p] - b_i * b_i * x0_m - cons + f0_used + uh_used
-    dy[ozf0 + p] = -y[ozf0 + p] - v0h_i - uh_used  # (f0-estimation-2nd-order)
+    # (f0-estimation-2nd-order), rate r0: z' = -r0 (z + r0 hat v0 + hat u0)
+    dy[ozf0 + p] = -r0 * (y[ozf0 + p] + r0 * v0h_i + uh_used)
     dy[ozv + p] = -l * y[ozv + p] - l * l * xi_m + f_used + u_i  # (vi-estimation)
-    dy[ozf + p] = -y[ozf + p] - vh_i - u_i  # (fi-estimation-2nd-order)
+    # (fi-estimation-2nd-order), rate r: z' = -r (z + r hat v + u), poles s^2 + l s + l r
+    dy[ozf + p] = -r * (y[ozf + p] + r * vh_i + u_i)
 
 
 @jit(inline="always")

@@ -9,13 +9,16 @@ from .layout import (
     CFG_ALPHA,
     CFG_CTRL,
     CFG_DEAD,
+    CFG_F0_RATE,
+    CFG_F_RATE,
     CFG_K,
+    CFG_KV,
     CFG_L,
     CFG_LEAK,
     CFG_USE_F,
     CFG_USE_F0,
     CFG_USE_U0,
-    CTRL_CONSENSUS,
+    CTRL_OBSERVER_PD,
     NZ_REL0,
     NZ_RELN,
     NZ_U0,
@@ -23,7 +26,7 @@ from .layout import (
     NZ_X0,
     offsets,
 )
-from .observers import estimates, gain_rate, sgn, smooth_observer_rates
+from .observers import _degree, estimates, gain_rate, sgn, smooth_observer_rates
 from .plant import follower_rates, leader_rates
 
 
@@ -39,12 +42,14 @@ def make_local_sums(axes: bool):
         hat q (hat f0 in first order, hat v0 in second) and the relative velocities
         ``rel_v`` (read only by the privileged consensus baseline; noise-free).
 
-        ``m = (x0, x0_m, u0_m, q_i)``: the true and measured leader position, the heard
-        leader input and follower i's own shared estimate. With sampled links the
+        ``m = (x0, x0_m, u0_m, q_i, g0)``: the true and measured leader position, the
+        heard leader input, follower i's own shared estimate and the x_0 gain of the shared
+        estimate (``f0_rate`` in first order, where hat f0_j = z_j + f0_rate b_j x_0; 1 in
+        second). With sampled links the
         neighbours' estimates are the held received ones ``rx[i, q]`` (relative positions
         are measured: never delayed); with noise each neighbour's estimate carries that
         neighbour's own measurement of x_0."""
-        x0, x0_m, u0_m, q_i = m
+        x0, x0_m, u0_m, q_i, g0 = m
         D = ev.dim
         ox, ov, ou = ofs[0], ofs[1], ofs[2]
         zq = ofs[5] if ev.order == 1 else ofs[4]  # z_{f0} (1st order) or z_{v0} (2nd)
@@ -73,7 +78,7 @@ def make_local_sums(axes: bool):
             else:
                 r += w * (uhi - y[ou + jp])
                 x0_j = x0 + ev.nz[j, NZ_X0, a] if axes and ev.noisy else x0
-                cons += w * (q_i - (y[zq + jp] + ev.b[j] * x0_j))
+                cons += w * (q_i - (y[zq + jp] + g0 * ev.b[j] * x0_j))
             if ev.order == 2:  # no velocities in first order
                 rel_v += w * (vi - y[ov + jp])
         return ex, r, cons, rel_v
@@ -110,10 +115,15 @@ def make_rhs(axes: bool):
         cfg = ev.cfg
         k = cfg[CFG_K]
         l = cfg[CFG_L]
+        kv = cfg[CFG_KV]
+        r0 = cfg[CFG_F0_RATE]
+        rf = cfg[CFG_F_RATE]
+        g0 = r0 if order == 1 else 1.0  # x_0's gain in the shared leader estimate
         g_u = cfg[CFG_USE_U0]
         g_f0 = cfg[CFG_USE_F0]
         g_f = cfg[CFG_USE_F]
-        consensus = cfg[CFG_CTRL] == CTRL_CONSENSUS
+        ctrl = cfg[CFG_CTRL]
+        pd = ctrl == CTRL_OBSERVER_PD
         alpha = cfg[CFG_ALPHA]
         dead = 0.0
         leak = 0.0
@@ -138,20 +148,23 @@ def make_rhs(axes: bool):
                     xi_m = xi + ev.nz[i, NZ_X, a]
                     x0_m = x0 + ev.nz[i, NZ_X0, a]
                     u0_m = u0 + ev.nz[i, NZ_U0, a]
-                f0h_i, v0h_i = estimates(order, y, p, (ofs[4], ofs[5]), bi, x0_m)
+                f0h_i, v0h_i = estimates(order, y, p, (ofs[4], ofs[5]), g0 * bi, x0_m, r0)
                 q_i = f0h_i if order == 1 else v0h_i
-                m = (x0, x0_m, u0_m, q_i)
+                m = (x0, x0_m, u0_m, q_i, g0)
                 if axes:
                     ex, r, cons, rel_v = local_sums_axes(ev, y, i, a, ofs, m)
                 else:
                     ex, r, cons, rel_v = local_sums_paper(ev, y, i, a, ofs, m)
-                fh_i, vh_i = estimates(order, y, p, (ofs[6], ofs[7]), l, xi_m)
+                fh_i, vh_i = estimates(order, y, p, (ofs[6], ofs[7]), l, xi_m, rf)
                 used = (g_u * y[ou + p], g_f0 * f0h_i, g_f * fh_i)
-                ur = reference_input(order, consensus, k, ex, rel_v, used, vh_i, v0h_i)
+                s_i = _degree(i, ev.nbr_w, ev.b) if pd else 1.0  # b_i + sum_j a_ij
+                ur = reference_input(order, ctrl, (k, kv, s_i), ex, rel_v, used, vh_i,
+                                     v0h_i)
                 ui = alpha * ur + ev.offset[i, a]
                 u_plant = ev.gain[i] * ui if axes else ui
                 follower_rates(order, dy, ox + p, ov + p, y[ov + p], u_plant, sv[2 * D + p])
-                smooth_observer_rates(order, dy, y, p, ofs, (bi, l, x0_m, xi_m, u0_m, cons),
+                smooth_observer_rates(order, dy, y, p, ofs,
+                                      (bi, l, x0_m, xi_m, u0_m, cons, r0, rf),
                                       (v0h_i, vh_i), used, ui)
                 u[i, a] = ui
                 uref[i, a] = ur

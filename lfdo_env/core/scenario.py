@@ -38,6 +38,11 @@ their adaptive gains drift; kept for comparison)."""
 
 _PAPER_W = 0.1 * np.pi
 
+GAIN_FIELDS = ("k", "l", "tau", "kv", "f0_rate", "f_rate")
+"""The scenario fields of the controller's gain vector (docs/model.md, "The gain vector"):
+``k``, ``l``, ``tau`` as printed, and ``kv``, ``f0_rate``, ``f_rate``, which the paper
+fixes at 1."""
+
 MAX_DIM = 1_000
 MAX_SUBSTEPS = 1_000
 MAX_STEPS = 10**9
@@ -69,6 +74,19 @@ class Scenario:
     k, l, tau :
         Control gain ``k``, observer gain ``l``, adaptive-gain rates ``tau_i`` (scalar or
         (N,)). All must be positive.
+    kv, f0_rate, f_rate :
+        The rest of the gain vector, each a positive float, 1.0 the paper's value (bitwise
+        the paper's system at 1.0; docs/model.md, "The gain vector"). ``kv``: the
+        velocity-error gain of (controller-second), ``u_i = -k e_i - kv (hat v_i -
+        hat v_0,i) + ...`` (second order only: ``kv != 1`` in first order is a
+        ConfigError). ``f0_rate``: the rate of the f0 observer, second order
+        ``hat f0_i = z + r0 hat v0_i``, ``z' = -r0 (z + r0 hat v0_i + hat u0_i)``
+        (f0-estimation-2nd-order), first order its gain ``r0 b_i`` with the consensus
+        term times ``r0`` (f0-estimation-first); either way the error poles times ``r0``.
+        ``f_rate``: the rate of the f_i observer in second order, ``hat f_i = z + r hat
+        v_i``, ``z' = -r (z + r hat v_i + u_i)`` (fi-estimation-2nd-order; error poles
+        ``s^2 + l s + l r``); in first order the f_i observer's gain is ``l`` and
+        ``f_rate != 1`` is a ConfigError.
     leader_input, leader_disturbance : Signal
         ``u0(t)`` and ``f0(t)``.
     follower_disturbances : Signal or sequence of N Signals
@@ -155,6 +173,9 @@ class Scenario:
     k: float = 0.5
     l: float = 1.0
     tau: Any = 1.0
+    kv: float = 1.0
+    f0_rate: float = 1.0
+    f_rate: float = 1.0
     leader_input: Any = field(default_factory=lambda: sg.cosine(-2.0, _PAPER_W))
     leader_disturbance: Any = field(default_factory=lambda: sg.cosine(-1.0, _PAPER_W))
     follower_disturbances: Any = field(
@@ -201,6 +222,17 @@ class Scenario:
         s(self, "duration", duration)
         s(self, "k", check_positive("k", self.k))
         s(self, "l", check_positive("l", self.l))
+        for name in GAIN_FIELDS[3:]:
+            s(self, name, check_positive(name, getattr(self, name)))
+        if order == 1:
+            for name, why in (("kv", "the velocity-error gain of (controller-second)"),
+                              ("f_rate", "the rate of the f_i observer of "
+                               "(fi-estimation-2nd-order); in first order the f_i "
+                               "observer's gain is l")):
+                if getattr(self, name) != 1.0:
+                    raise ConfigError(f"{name}: {getattr(self, name)!r} is {why}: second "
+                                      "order only (first order has no such gain; leave it "
+                                      "at 1.0)")
         if not isinstance(self.directed, (bool, np.bool_)):
             raise ConfigError(f"directed: expected True or False, got {self.directed!r}")
         s(self, "directed", bool(self.directed))
@@ -390,7 +422,9 @@ class Scenario:
     def __repr__(self) -> str:
         return (f"Scenario(name={self.name!r}, order={self.order}, n={self.n}, dim={self.dim}, "
                 f"dt={self.dt}, duration={self.duration}, k={self.k}, l={self.l}, "
-                f"integrator={self.integrator!r})")
+                + "".join(f"{g}={getattr(self, g)}, " for g in GAIN_FIELDS[3:]
+                          if getattr(self, g) != 1.0)
+                + f"integrator={self.integrator!r})")
 
 
 OVERRIDES = tuple(f.name for f in dataclasses.fields(Scenario))
@@ -488,6 +522,10 @@ def get_scenario(name: str | Scenario = "paper", /, **overrides) -> Scenario:
 
     - ``k``, ``l``: positive floats (control gain, observer gain).
     - ``tau``: a positive float, or an array (N,) of positive floats (one per follower).
+    - ``kv``, ``f0_rate``, ``f_rate``: positive floats, default 1.0 (the paper's): the
+      velocity-error gain of (controller-second) and the rates of the f0 and f_i
+      observers (:class:`Scenario` says how each enters). ``kv`` and ``f_rate`` are
+      second order only (a value other than 1.0 with ``order=1`` is a ConfigError).
 
     Signals (``lfdo_env.signals``):
 

@@ -27,6 +27,7 @@ CONTROLLERS = {
     "no-u0-observer": (kn.CTRL_REFERENCE, 0.0, 1.0, 1.0),
     "no-f0-observer": (kn.CTRL_REFERENCE, 1.0, 0.0, 1.0),
     "no-fi-observer": (kn.CTRL_REFERENCE, 1.0, 1.0, 0.0),
+    "observer-pd": (kn.CTRL_OBSERVER_PD, 1.0, 1.0, 1.0),
 }
 """Controllers of the core.
 
@@ -38,6 +39,14 @@ CONTROLLERS = {
   ``e_i = sum_j a_ij (x_i - x_j) + b_i (x_i - x_0)``.
 - ``no-u0-observer``, ``no-f0-observer``, ``no-fi-observer``: ablations of the reference,
   the named estimate held at zero wherever it is used (controller and other observers).
+- ``observer-pd``: the degree-normalised PD on the paper's estimates (the same observers),
+  ``u_i = -(k / s_i) e_i - kv (hat v_i - hat v_0,i) + hat u_0,i + hat f_0,i - hat f_i``
+  with ``s_i = b_i + sum_j a_ij`` (first order without the velocity term): the law the
+  ADRC and LQR designs of :mod:`lfdo_env.classical` run on.
+
+Every controller reads the scenario's gain vector (``k``, ``l``, ``tau``, ``kv``,
+``f0_rate``, ``f_rate``); ``consensus`` reads ``k`` and, in second order, ``kv`` (its
+relative-velocity term times ``kv``).
 """
 
 INTEGRATOR_IDS = {"semi-implicit": kn.SEMI_IMPLICIT, "euler": kn.EULER, "rk4": kn.RK4}
@@ -252,6 +261,9 @@ class Batch:
         self.cfg[e, kn.CFG_USE_F] = g_f
         self.cfg[e, kn.CFG_CTRL] = ctrl
         self.cfg[e, kn.CFG_ALPHA] = self.alpha
+        self.cfg[e, kn.CFG_KV] = sc.kv
+        self.cfg[e, kn.CFG_F0_RATE] = sc.f0_rate
+        self.cfg[e, kn.CFG_F_RATE] = sc.f_rate
         # robustness axes (all zero / unit gains when off), from the axes table
         for ax in AXES:
             if ax.slots:
@@ -303,7 +315,8 @@ class Batch:
             y[sl["zv0"]] = (-b * x0).ravel()  # \hat v_{0,i} = z + b_i x0 = 0
             y[sl["zv"]] = (-l * x).ravel()  # \hat v_i = z + l x_i = 0; zf0 = zf = 0
         else:
-            y[sl["zf0"]] = (-b * x0).ravel()  # \hat f_{0,i} = z + b_i x0 = 0
+            # \hat f_{0,i} = z + f0_rate b_i x0 = 0 (f0_rate * b: exact at the paper's 1.0)
+            y[sl["zf0"]] = (-(inst.scenario.f0_rate * b) * x0).ravel()
             y[sl["zf"]] = (-l * x).ravel()  # \hat f_i = z + l x_i = 0
         self.step_idx[e] = 0
         self.offset[e] = 0.0
@@ -396,7 +409,10 @@ class Batch:
         sw["cur"][es] = g
         z = self.slices["zf0" if self.order == 1 else "zv0"]
         x0 = self.y[es, self.slices["x0"]]  # (M, D)
-        shift = (b_old - self.b[es])[:, :, None] * x0[:, None, :]  # (M, N, D)
+        db = b_old - self.b[es]
+        if self.order == 1:  # first order: hat f0 = z + f0_rate b x0
+            db = self.cfg[es, kn.CFG_F0_RATE][:, None] * db
+        shift = db[:, :, None] * x0[:, None, :]  # (M, N, D)
         self.y[es, z] += shift.reshape(len(es), -1)
 
     def _remap_received(self, es, old_idx, old_w) -> None:

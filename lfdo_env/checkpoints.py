@@ -963,7 +963,7 @@ def load_classical(name: str, tuned=None):
     """The :class:`~lfdo_env.envs.policies.ClassicalPolicy` ``name`` (one of
     :data:`~lfdo_env.envs.policies.CLASSICAL`); ``reference-tuned`` reads its gains from
     ``tuned`` (default :func:`tuned_path`), checked as ``lfdo-eval`` checks them."""
-    from .envs.policies import TUNED, ClassicalPolicy
+    from .envs.policies import TUNED, TUNED_GAINS, ClassicalPolicy
 
     if name != TUNED:
         if tuned is not None:
@@ -975,7 +975,7 @@ def load_classical(name: str, tuned=None):
     if not path.is_file():
         raise ConfigError(f"tuned: no tuned gains at {str(path)!r} (lfdo-sweep --classical "
                           "--json PATH writes them)")
-    gains = {o: {g: v[g] for g in ("k", "l", "tau")} for o, v in read_tuned(path).items()}
+    gains = {o: {g: v[g] for g in TUNED_GAINS if g in v} for o, v in read_tuned(path).items()}
     return ClassicalPolicy(TUNED, gains, path)
 
 

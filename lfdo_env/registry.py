@@ -6,7 +6,7 @@ accepts) and the environments' ``controller=`` option all read this table::
 
     >>> import lfdo_env
     >>> [p.name for p in lfdo_env.list_policies(kinds=("classical",))]
-    ['consensus', 'reference']
+    ['consensus', 'reference', 'observer-pd', 'adrc', 'lqr']
     >>> lfdo_env.get_policy("no-f0-observer").controller
     'no-f0-observer'
 
@@ -23,12 +23,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 from .errors import ConfigError
 
 KINDS = ("classical", "ablation", "tuned", "learned", "user")
-"""``classical``: a controller of the compiled core at the scenario's gains; ``ablation``:
+"""``classical``: a controller of the compiled core at the scenario's gains, or a classical
+design (``options``: the core controller and gains it sets); ``ablation``:
 the paper's controller with one observer removed; ``tuned``: the paper's controller at
 shipped tuned gains; ``learned``: a network shipped with the package; ``user``: added by
 :func:`register_policy`."""
@@ -45,6 +47,11 @@ class PolicyEntry:
         (:data:`lfdo_env.CONTROLLERS`); learned policies act as residuals on top of it
     load : for ``user`` policies, ``load(order, train_seed) -> policy``
     evaluate : among ``lfdo-eval``'s default policies
+    options : for a classical design (``adrc``, ``lqr``), ``options(order) -> dict``: the
+        ``make_env`` options it stands for (``controller``, the core controller, and
+        scenario gains; :mod:`lfdo_env.classical`), which ``make_env(...,
+        controller=name)`` applies under the caller's own overrides; None for a core
+        controller at the scenario's gains
     """
 
     name: str
@@ -53,6 +60,13 @@ class PolicyEntry:
     controller: str = "reference"
     load: Callable[[int, Any], Any] | None = None
     evaluate: bool = True
+    options: Callable[[int], dict] | None = None
+
+
+def _design(name: str, order: int) -> dict:
+    from .classical import design_options  # python-control only when an LQR is built
+
+    return design_options(name, order)
 
 
 _BUILTIN = (
@@ -66,6 +80,14 @@ _BUILTIN = (
                 "observer", "no-fi-observer"),
     PolicyEntry("reference", "classical", "the paper's observer-based controller at the "
                 "scenario's gains"),
+    PolicyEntry("observer-pd", "classical", "degree-normalised PD on the paper's estimates "
+                "at the scenario's gains (the law of adrc and lqr)", "observer-pd"),
+    PolicyEntry("adrc", "classical", "linear ADRC (Gao 2003 bandwidths, untuned defaults "
+                "omega_c = 1, omega_o = 2) on the paper's observers (lfdo_env.classical)",
+                "observer-pd", options=partial(_design, "adrc")),
+    PolicyEntry("lqr", "classical", "LQR on the nominal error dynamics (Q = I, R = 1, "
+                "untuned) with the ADRC default observer (lfdo_env.classical)",
+                "observer-pd", options=partial(_design, "lqr")),
     PolicyEntry("reference-tuned", "tuned", "the paper's controller at the gains of "
                 "baselines/models/reference-tuned.json (lfdo-sweep --classical)"),
     PolicyEntry("residual-ppo", "learned", "PPO residual on the paper's controller, trained "
@@ -136,6 +158,18 @@ def unregister_policy(name: str) -> None:
     del _POLICIES[name]
 
 
+def controller_options(controller, order: int) -> tuple:
+    """``(core controller, gain overrides)`` that an environment's ``controller=`` name
+    stands for at ``order``: a core controller as it is with no overrides; a classical
+    design (an entry with ``options``, e.g. ``"adrc"``) as its core controller and gains.
+    Anything else is left to :func:`check_controller`."""
+    entry = _POLICIES.get(controller) if isinstance(controller, str) else None
+    if entry is None or entry.options is None:
+        return controller, {}
+    opts = dict(entry.options(order))
+    return opts.pop("controller", entry.controller), opts
+
+
 def check_controller(controller: str) -> str:
     """``controller`` if the core runs it (an env's ``controller=`` option), else a
     ConfigError that says what the name is and how to run it."""
@@ -154,4 +188,4 @@ def check_controller(controller: str) -> str:
 
 
 __all__ = ["KINDS", "PolicyEntry", "get_policy", "list_policies", "policy_names",
-           "register_policy", "unregister_policy", "check_controller"]
+           "register_policy", "unregister_policy", "check_controller", "controller_options"]

@@ -47,7 +47,9 @@ def test_reference_policy_is_exported_at_the_top_level_and_its_example_runs():
 def test_the_classical_names_are_lfdo_evals_and_the_cores():
     from lfdo_env.baselines import evaluate as ev
 
-    assert set(CLASSICAL) == set(ev.CORE_POLICIES) | {ev.TUNED} == set(L.CONTROLLERS) | {TUNED}
+    designs = {p.name for p in L.list_policies() if p.options is not None}  # adrc, lqr
+    assert set(CLASSICAL) == set(ev.CORE_POLICIES) | {ev.TUNED} \
+        == set(L.CONTROLLERS) | {TUNED} | designs
     assert L.checkpoints.policy_names() == list(CLASSICAL) + list(L.checkpoints.SHIPPED)
 
 

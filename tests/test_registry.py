@@ -33,12 +33,15 @@ def test_every_core_controller_is_a_registry_entry_and_the_lists_are_derived():
     from lfdo_env.checkpoints import SHIPPED
     from lfdo_env.envs.policies import CLASSICAL
 
-    core = {p.name: p for p in list_policies(("classical", "ablation"))}
+    core = {p.name: p for p in list_policies(("classical", "ablation")) if p.options is None}
+    designs = {p.name: p for p in list_policies() if p.options is not None}
     assert set(core) == set(CONTROLLERS)
     assert all(p.controller == name for name, p in core.items())
+    assert set(designs) == {"adrc", "lqr"}  # classical designs on a core controller
+    assert all(p.kind == "classical" and p.controller in CONTROLLERS for p in designs.values())
     assert set(CLASSICAL) == set(policy_names(("classical", "ablation", "tuned")))
     assert list(SHIPPED) == policy_names(("learned",))
-    assert set(jobs.CORE_POLICIES) == set(CONTROLLERS)
+    assert set(jobs.CORE_POLICIES) == set(CONTROLLERS) | set(designs)
     assert list(jobs.DEFAULT_POLICIES) == [p.name for p in list_policies() if p.evaluate]
     assert {p.kind for p in list_policies()} <= set(KINDS)
     assert policy_names() == L.policy_names() and L.get_policy("reference").kind == "classical"

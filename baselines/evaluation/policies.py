@@ -14,8 +14,11 @@ from .jobs import TUNED
 
 # -- reference-tuned ----------------------------------------------------------------------
 TUNED_KEYS = ("policy", "command", "family", "selection", "effort_budget", "orders")
-TUNED_ORDER_KEYS = ("k", "l", "tau", "rms", "effort", "paper_rms", "paper_effort")
-TUNED_GAINS = ("k", "l", "tau")
+TUNED_GAINS = ("k", "l", "tau", "kv", "f0_rate", "f_rate")
+"""The gain vector (``lfdo_env.core.scenario.GAIN_FIELDS``); a file without the last three
+(written before they existed) runs them at the paper's 1.0."""
+TUNED_REQUIRED = ("k", "l", "tau")
+TUNED_ORDER_KEYS = TUNED_GAINS + ("rms", "effort", "paper_rms", "paper_effort")
 
 
 def tuned_path() -> Path:
@@ -70,7 +73,7 @@ def read_tuned(path) -> dict:
         if bad:
             raise ConfigError(f"{where}: orders.{o}.{bad[0]}: unknown field; expected "
                               f"{list(TUNED_ORDER_KEYS)}")
-        for g in TUNED_GAINS:
+        for g in TUNED_REQUIRED:
             if g not in entry:
                 raise ConfigError(f"{where}: orders.{o}.{g}: missing")
         out[int(o)] = {key: number(f"orders.{o}.{key}", v, key in TUNED_GAINS)
@@ -79,13 +82,15 @@ def read_tuned(path) -> dict:
 
 
 def tuned_gains(path) -> tuple | None:
-    """``((order, k, l, tau), ...)`` for :class:`Job`, or None (one warning line) when the
+    """``((order, k, l, tau, kv, f0_rate, f_rate), ...)`` (:data:`TUNED_GAINS`; 1.0 for a
+    gain the file does not set) for :class:`Job`, or None (one warning line) when the
     file is missing."""
     if not Path(path).is_file():
         print(f"lfdo-eval: warning: no tuned gains at {str(path)!r} (written by lfdo-sweep "
               f"--classical); skipping {TUNED!r}", file=sys.stderr)
         return None
-    return tuple((o, g["k"], g["l"], g["tau"]) for o, g in sorted(read_tuned(path).items()))
+    return tuple((o,) + tuple(g.get(name, 1.0) for name in TUNED_GAINS)
+                 for o, g in sorted(read_tuned(path).items()))
 
 
 def check_model(policy: str, order: int) -> dict | None:

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import check_positive
 from .scenario import Scenario, get_scenario
-from .system import Batch, instantiate
+from .system import CONTROLLERS, Batch, instantiate
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,7 +68,9 @@ def simulate(scenario: str | Scenario = "paper", controller: str = "reference",
 
     ``seed`` seeds the random parts of the scenario (smooth random signals, and the draws
     of the robustness axes: measurement noise, packet loss; docs/model.md).
-    See :data:`lfdo_env.core.system.CONTROLLERS` for controller names.
+    See :data:`lfdo_env.core.system.CONTROLLERS` for controller names; the classical
+    designs ``"adrc"`` and ``"lqr"`` (:mod:`lfdo_env.classical`) run the ``observer-pd``
+    controller at their gains (``overrides`` replace them).
 
     Divergence: the run is *diverged* at the first control step where a value is
     non-finite, or a tracking error (``x_i - x_0``, and ``v_i - v_0`` in second order) or
@@ -86,6 +88,14 @@ def simulate(scenario: str | Scenario = "paper", controller: str = "reference",
     bound = check_positive("divergence_bound", divergence_bound)
     if duration is not None:
         overrides["duration"] = duration
+    if isinstance(controller, str) and controller not in CONTROLLERS:
+        # a classical design (``"adrc"``, ``"lqr"``): its core controller and gains, under
+        # the overrides given here (lfdo_env.registry.controller_options)
+        from ..registry import controller_options
+
+        controller, gains = controller_options(controller,
+                                               get_scenario(scenario, **overrides).order)
+        overrides = {**gains, **overrides}
     sc = get_scenario(scenario, **overrides)
     inst = instantiate(sc, np.random.default_rng(seed))
     batch = Batch([inst], controller=controller)

@@ -9,7 +9,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from ..core.scenario import OVERRIDES, Scenario, get_scenario
-from ..core.system import Batch, instantiate
+from ..core.system import CONTROLLERS, Batch, instantiate
 from ..errors import (
     FLOAT32_SAFE,
     ConfigError,
@@ -20,6 +20,7 @@ from ..errors import (
     check_positive,
     unknown_option,
 )
+from ..registry import controller_options
 from . import features as ft
 from .families import FAMILY_FIELDS, get_family
 
@@ -148,8 +149,11 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     observation, as datasheets state them; default False), and any
     scenario override of :func:`lfdo_env.get_scenario` (``order``, ``dim``, ``graph``,
     ``duration``, ...). ``controller`` takes the core's controllers
-    (:data:`lfdo_env.CONTROLLERS`); any other name of the policy registry (a tuned or
-    learned policy) is a ConfigError that says how to run it
+    (:data:`lfdo_env.CONTROLLERS`) and the classical designs ``"adrc"``, ``"lqr"``
+    (:mod:`lfdo_env.classical`: the ``observer-pd`` controller at the design's gains,
+    which the scenario overrides given here replace; ``env.controller`` is then
+    ``"observer-pd"``); any other name of the policy registry (a tuned or learned policy)
+    is a ConfigError that says how to run it
     (``lfdo_env.load_policy(name).make_env(...)``).
 
     ## Version History
@@ -186,6 +190,13 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         if render_mode is not None:
             check_choice("render_mode", render_mode, self.metadata["render_modes"])
         self.render_mode = render_mode
+        if isinstance(controller, str) and controller not in CONTROLLERS:
+            # a classical design (a registry entry with options, e.g. "adrc"): its core
+            # controller and gains, under the caller's own overrides; any other name is
+            # refused by the Batch (lfdo_env.registry.check_controller)
+            order = get_scenario(scenario, **overrides).order
+            controller, gains = controller_options(controller, order)
+            overrides = {**gains, **overrides}
         self.base_scenario = get_scenario(scenario, **overrides)
         self.family = None if family is None else get_family(family)
         if self.family is not None:

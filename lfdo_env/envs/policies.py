@@ -114,7 +114,10 @@ CLASSICAL = tuple(policy_names(("classical", "ablation", "tuned")))
 paper's ``reference``, the observer-free ``consensus`` and the ablations
 ``no-u0-observer``, ``no-f0-observer``, ``no-fi-observer``) and ``reference-tuned``
 (``reference`` at the gains of ``baselines/models/reference-tuned.json``)."""
-TUNED_GAINS = ("k", "l", "tau")
+TUNED_GAINS = ("k", "l", "tau", "kv", "f0_rate", "f_rate")
+"""The gains ``reference-tuned`` may set (:data:`lfdo_env.core.scenario.GAIN_FIELDS`); the
+first three are required, the others default to the scenario's (the paper's 1.0)."""
+TUNED_REQUIRED = ("k", "l", "tau")
 
 
 class ClassicalPolicy:
@@ -135,7 +138,8 @@ class ClassicalPolicy:
     :meth:`env_options_for` to ``make_env`` to get the policy's).
 
     ``name``: one of :data:`CLASSICAL`. ``gains`` (``reference-tuned`` only): ``{order:
-    {"k", "l", "tau"}}``; ``path``: where they were read. ``order``, ``dim`` and
+    {"k", "l", "tau"}}`` and optionally ``"kv"``, ``"f0_rate"``, ``"f_rate"``
+    (:data:`TUNED_GAINS`); ``path``: where they were read. ``order``, ``dim`` and
     ``obs_dim`` are None: a classical controller runs on any order, dimension and
     number of followers.
     """
@@ -148,8 +152,13 @@ class ClassicalPolicy:
                               f"{list(CLASSICAL)}")
         self.name = name
         self.path = None if path is None else Path(path)
-        self.controller = "reference" if name == TUNED else name
-        self.env_options = {"control": "residual", "controller": self.controller}
+        from ..registry import get_policy
+
+        entry = get_policy(name)
+        self.controller = entry.controller  # the core's (a design's: observer-pd)
+        # a classical design (adrc, lqr) is set by its name: make_env applies its gains
+        self.env_options = {"control": "residual",
+                            "controller": name if entry.options is not None else self.controller}
         self.gains = {}
         if name == TUNED:
             if not isinstance(gains, Mapping) or not gains:
@@ -159,7 +168,14 @@ class ClassicalPolicy:
                 if o not in (1, 2) or isinstance(o, bool):
                     raise ConfigError(f"gains: unknown order {o!r}; expected 1 or 2")
                 vals = {}
+                if isinstance(g, Mapping):
+                    bad = sorted(set(g) - set(TUNED_GAINS))
+                    if bad:
+                        raise ConfigError(f"gains[{o}].{bad[0]}: not a gain; expected among "
+                                          f"{list(TUNED_GAINS)}")
                 for key in TUNED_GAINS:
+                    if key not in TUNED_REQUIRED and isinstance(g, Mapping) and key not in g:
+                        continue
                     v = g.get(key) if isinstance(g, Mapping) else None
                     if isinstance(v, bool) or not isinstance(v, (int, float)) \
                             or not math.isfinite(v) or v <= 0:
@@ -195,8 +211,9 @@ class ClassicalPolicy:
             raise ConfigError(f"control: {self.name!r} runs inside the simulation and acts "
                               "with zero residuals, which needs control='residual'; for "
                               "control='direct' use lfdo_env.ReferencePolicy(env)")
-        if options.get("controller", self.controller) != self.controller:
-            raise ConfigError(f"controller: {self.name!r} runs controller {self.controller!r}, "
+        mine = self.env_options["controller"]
+        if options.get("controller", mine) != mine:
+            raise ConfigError(f"controller: {self.name!r} runs controller {mine!r}, "
                               f"not {options['controller']!r}; load_policy("
                               f"{options['controller']!r}) runs that one")
         overrides = {k: v for k, v in options.items() if k in OVERRIDES}

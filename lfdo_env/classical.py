@@ -1,0 +1,225 @@
+"""Classical designs distributed like the paper's controller: linear ADRC and LQR.
+
+Both run the core's ``observer-pd`` law (:data:`lfdo_env.CONTROLLERS`) on the paper's own
+observers, so each follower uses only what the paper's follower may use: the leader
+observers (hat u0, hat v0, hat f0, over the graph), its own position and input, and the
+relative positions of its neighbours. What differs is how the gains are chosen
+(docs/model.md, "Classical designs"):
+
+- :func:`adrc_gains`: linear active disturbance rejection control with the bandwidth
+  parameterisation of Gao (2003): a reduced-order linear extended-state observer of the
+  follower's own velocity and total disturbance with both poles at ``-omega_o`` (it *is*
+  the paper's (vi-estimation), (fi-estimation-2nd-order) pair at ``l = 2 omega_o``,
+  ``f_rate = omega_o / 2``), and a PD with both poles at ``-omega_c``
+  (``k = omega_c^2``, ``kv = 2 omega_c``). First order: ``l = omega_o``, ``k = omega_c``.
+- :func:`lqr_gains`: state feedback on the nominal error dynamics (``delta'' = u~`` in
+  second order, ``delta' = u~`` in first), ``K = control.lqr(A, B, Q, R)``
+  (python-control, the ``classical`` extra), ``k = K[0]``, ``kv = K[1]``.
+
+Each returns the :func:`lfdo_env.make_env` options (``controller`` and scenario gains)::
+
+    >>> import lfdo_env as L
+    >>> from lfdo_env.classical import adrc_gains
+    >>> adrc_gains(2, omega_c=1.0, omega_o=2.0)
+    {'controller': 'observer-pd', 'k': 1.0, 'kv': 2.0, 'l': 4.0, 'f_rate': 1.0}
+    >>> env = L.make_env("paper", **adrc_gains(2, omega_c=1.0, omega_o=2.0))
+
+The policy registry's ``adrc`` and ``lqr`` entries (``make_env(..., controller="adrc")``,
+``lfdo-eval --policies adrc lqr``) run them at the untuned defaults :data:`DEFAULTS`;
+:func:`tuned_options` reads tuned parameters from a JSON file (``classical-tuned.json``,
+the format of :func:`read_parameters`) for entries that a tuner registers.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ConfigError, check_positive
+
+DESIGNS = ("adrc", "lqr")
+"""The classical designs of this module (each a policy-registry entry of kind
+``classical`` running the core's ``observer-pd`` controller)."""
+CONTROLLER = "observer-pd"
+OBSERVER_GAINS = ("l", "tau", "f0_rate", "f_rate")
+"""The observer gains :func:`lqr_gains` passes through (scenario fields)."""
+
+DEFAULTS = {
+    "adrc": {1: {"omega_c": 1.0, "omega_o": 2.0}, 2: {"omega_c": 1.0, "omega_o": 2.0}},
+    "lqr": {1: {"q": 1.0, "r": 1.0, "omega_o": 2.0},
+            2: {"q": (1.0, 1.0), "r": 1.0, "omega_o": 2.0}},
+}
+"""The untuned parameters of the registry's ``adrc`` and ``lqr`` entries, per order: gains
+of the paper's magnitude (its numerical study has k = 0.5, l = 1 and a velocity gain
+of 1), chosen by that rule alone, never by looking at results. ADRC: ``omega_c = 1`` (PD
+``k = 1``, ``kv = 2``), ``omega_o = 2`` (the observer twice as fast as the loop: ``l =
+4``, ``f_rate = 1`` in second order, ``l = 2`` in first). LQR: ``Q = I``, ``R = 1``
+(second order ``K = [1, sqrt(3)]``, first order ``K = 1``) with the same observer as the
+ADRC default (``omega_o = 2``)."""
+
+
+def _order(order) -> int:
+    if isinstance(order, bool) or order not in (1, 2):
+        raise ConfigError(f"order: expected 1 or 2, got {order!r}")
+    return int(order)
+
+
+def leso_gains(order: int, omega_o) -> dict:
+    """The paper's own-state observer as a reduced-order linear extended-state observer with
+    both error poles at ``-omega_o``: second order ``l = 2 omega_o``, ``f_rate = omega_o /
+    2`` (its error polynomial ``s^2 + l s + l f_rate = (s + omega_o)^2``); first order
+    ``l = omega_o`` (error pole ``-l``)."""
+    order = _order(order)
+    w = check_positive("omega_o", omega_o)
+    if order == 1:
+        return {"l": w}
+    return {"l": 2.0 * w, "f_rate": w / 2.0}
+
+
+def adrc_gains(order: int, omega_c, omega_o) -> dict:
+    """Linear ADRC (Gao 2003) on the paper's observers: ``make_env`` options.
+
+    The PD on the estimated tracking error has both closed-loop poles of the nominal
+    error dynamics at ``-omega_c`` (second order ``s^2 + kv s + k = (s + omega_c)^2``: ``k
+    = omega_c^2``, ``kv = 2 omega_c``; first order ``k = omega_c``), the own observer both
+    at ``-omega_o`` (:func:`leso_gains`); the leader observers are the paper's."""
+    order = _order(order)
+    wc = check_positive("omega_c", omega_c)
+    pd = {"k": wc} if order == 1 else {"k": wc * wc, "kv": 2.0 * wc}
+    return {"controller": CONTROLLER, **pd, **leso_gains(order, omega_o)}
+
+
+def nominal_error_dynamics(order: int) -> tuple:
+    """``(A, B)`` of one follower's nominal tracking error: ``delta' = u~`` (first order,
+    state ``delta``) or ``delta'' = u~`` (second order, state ``(delta, delta')``), where
+    ``u~`` is the input beyond the feed-forward ``hat u0 + hat f0 - hat f``."""
+    if _order(order) == 1:
+        return np.zeros((1, 1)), np.ones((1, 1))
+    return np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]])
+
+
+def _weights(order: int, q, r) -> tuple:
+    if isinstance(q, (str, bytes, Mapping)):
+        raise ConfigError(f"q: expected a number or {order} numbers (the diagonal of Q), "
+                          f"got {q!r}")
+    qs = list(q) if isinstance(q, (Sequence, np.ndarray)) else [q]
+    if len(qs) != order:
+        raise ConfigError(f"q: expected {order} weight(s) (the diagonal of Q for order "
+                          f"{order}), got {len(qs)}")
+    qs = [check_positive(f"q[{i}]" if order > 1 else "q", v) for i, v in enumerate(qs)]
+    return np.diag(qs), np.array([[check_positive("r", r)]])
+
+
+def lqr_gains(order: int, q, r, **observer_gains) -> dict:
+    """LQR on the nominal error dynamics (:func:`nominal_error_dynamics`): ``make_env``
+    options with ``K = control.lqr(A, B, Q, R)``, ``k = K[0]`` (and ``kv = K[1]`` in second
+    order), on the ``observer-pd`` law.
+
+    ``q``: the diagonal of ``Q`` (``(q1, q2)`` in second order, a number in first); ``r``:
+    ``R`` (a positive number). ``observer_gains``: any of :data:`OBSERVER_GAINS`, passed
+    through (e.g. ``**leso_gains(order, omega_o)``). Needs python-control (``pip install
+    'lfdo_env[classical]'``). For the double integrator the Riccati solution is closed
+    form, ``K = [sqrt(q1/r), sqrt(q2/r + 2 sqrt(q1/r))]`` (docs/model.md; a test compares
+    both)."""
+    order = _order(order)
+    bad = sorted(set(observer_gains) - set(OBSERVER_GAINS))
+    if bad:
+        raise ConfigError(f"{bad[0]}: not an observer gain; lqr_gains passes through "
+                          f"{list(OBSERVER_GAINS)}")
+    try:
+        import control
+    except ImportError:
+        raise ConfigError("lqr: needs python-control (pip install 'lfdo_env[classical]')") \
+            from None
+    A, B = nominal_error_dynamics(order)
+    Q, R = _weights(order, q, r)
+    K, _, _ = control.lqr(A, B, Q, R)
+    K = np.asarray(K, dtype=float).ravel()
+    gains = {"k": float(K[0])} if order == 1 else {"k": float(K[0]), "kv": float(K[1])}
+    return {"controller": CONTROLLER, **gains, **observer_gains}
+
+
+def design_options(name: str, order: int, params: Mapping | None = None) -> dict:
+    """The ``make_env`` options of design ``name`` (:data:`DESIGNS`) for ``order``, at
+    ``params`` (default: :data:`DEFAULTS`): ``adrc`` takes ``omega_c``, ``omega_o``;
+    ``lqr`` takes ``q``, ``r`` and ``omega_o`` (its observer, :func:`leso_gains`) or
+    explicit observer gains."""
+    order = _order(order)
+    if name not in DESIGNS:
+        raise ConfigError(f"design: unknown {name!r}; expected one of {list(DESIGNS)}")
+    p = dict(DEFAULTS[name][order] if params is None else params)
+    if name == "adrc":
+        _known(name, p, ("omega_c", "omega_o"), required=("omega_c", "omega_o"))
+        return adrc_gains(order, p["omega_c"], p["omega_o"])
+    _known(name, p, ("q", "r", "omega_o") + OBSERVER_GAINS, required=("q", "r"))
+    obs = leso_gains(order, p.pop("omega_o")) if "omega_o" in p else {}
+    obs.update({g: p[g] for g in OBSERVER_GAINS if g in p})
+    return lqr_gains(order, p["q"], p["r"], **obs)
+
+
+def _known(name, p, allowed, required):
+    bad = sorted(set(p) - set(allowed))
+    if bad:
+        raise ConfigError(f"{bad[0]}: not a parameter of {name!r}; expected {list(allowed)}")
+    for key in required:
+        if key not in p:
+            raise ConfigError(f"{key}: missing ({name!r} needs {list(required)})")
+
+
+# -- tuned parameters -----------------------------------------------------------------------
+TUNED_FILE = "classical-tuned.json"
+
+
+def tuned_path() -> Path:
+    """Where the tuned parameters are read by default: ``baselines/models/classical-tuned
+    .json`` beside the other shipped models."""
+    from .checkpoints import models_dir
+
+    return models_dir() / TUNED_FILE
+
+
+def read_parameters(path) -> dict:
+    """The parameters in a JSON file ``{"designs": {NAME: {"1": {...}, "2": {...}}}}``
+    (other top-level keys, e.g. provenance, are kept out of the result), checked by
+    building each design's options once. Returns ``{NAME: {order: params}}``; a
+    ConfigError naming the file and the field otherwise."""
+    where = f"tuned: {str(path)!r}"
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{where} is unreadable or not JSON ({type(exc).__name__}: "
+                          f"{exc})") from None
+    designs = data.get("designs") if isinstance(data, dict) else None
+    if not isinstance(designs, dict) or not designs:
+        raise ConfigError(f"{where}: designs: expected a non-empty mapping name -> orders")
+    out: dict = {}
+    for name, orders in designs.items():
+        if name not in DESIGNS or not isinstance(orders, dict):
+            raise ConfigError(f"{where}: designs.{name}: expected one of {list(DESIGNS)} "
+                              "with a mapping order -> parameters")
+        for o, params in orders.items():
+            if o not in ("1", "2") or not isinstance(params, dict):
+                raise ConfigError(f"{where}: designs.{name}.{o}: expected order '1' or '2' "
+                                  "with a mapping of parameters")
+            try:
+                design_options(name, int(o), params)
+            except ConfigError as exc:
+                raise ConfigError(f"{where}: designs.{name}.{o}.{exc}") from None
+            out.setdefault(name, {})[int(o)] = dict(params)
+    return out
+
+
+def tuned_options(name: str, order: int, path=None) -> dict:
+    """The ``make_env`` options of design ``name`` at the tuned parameters of ``path``
+    (default :func:`tuned_path`) for ``order``: the hook a tuned registry entry's options
+    call. A ConfigError when the file or the entry is missing."""
+    path = tuned_path() if path is None else Path(path)
+    params = read_parameters(path).get(name, {})
+    if _order(order) not in params:
+        raise ConfigError(f"order: no tuned {name!r} parameters for order {order} in "
+                          f"{str(path)!r}")
+    return design_options(name, order, params[order])
+

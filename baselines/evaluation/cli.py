@@ -321,6 +321,36 @@ def evaluate(argv=None) -> dict:
         release(out)
 
 
+def policy_gains(args, policies: list) -> dict:
+    """``{policy: {order: {gain: value}}}``: the gains each classical policy of the run set
+    on top of the scenario: ``reference-tuned``'s (its file's, the whole gain vector) and
+    the classical designs' (``adrc``, ``lqr``: the core controller and its gains)."""
+    from .policies import TUNED_GAINS
+
+    out: dict = {}
+    for p in policies:
+        if p == TUNED:
+            out[p] = {str(g[0]): dict(zip(TUNED_GAINS, g[1:], strict=True)) for g in args.gains}
+        elif p in policy_names() and get_policy(p).options is not None:
+            out[p] = {}
+            for order in (1, 2):
+                try:
+                    out[p][str(order)] = get_policy(p).options(order)
+                except Exception as exc:  # e.g. python-control missing: its rows say so too
+                    out[p][str(order)] = {"error": f"{type(exc).__name__}: {exc}"}
+    return out
+
+
+def write_gains(out: Path, args, policies: list) -> None:
+    """``gains.json``: :func:`policy_gains` of the run (the record of what the tuned and
+    designed classical policies ran with)."""
+    import json
+
+    from lfdo_env.checkpoints import atomic_write_text
+
+    atomic_write_text(out / "gains.json", json.dumps(policy_gains(args, policies), indent=2))
+
+
 def _evaluate(args, policies: list, out: Path, previous: list) -> dict:
     """:func:`evaluate` once ``out`` is this process's."""
     jobs = plan(args, policies)
@@ -340,6 +370,7 @@ def _evaluate(args, policies: list, out: Path, previous: list) -> dict:
     _load_curves(out, rows)
     summary = summarise(rows)
     write_outputs(rows, summary, out, args.scenarios, pareto)
+    write_gains(out, args, policies)
     _paper_figure(args, policies, out)
     print_table(summary, args.scenarios)
     skipped = sorted({(r["policy"], r["status"]) for r in rows

@@ -14,8 +14,8 @@ import numpy as np
 from .jobs import COLUMNS, FIXED
 from .pareto import write_pareto
 
-OUTPUT_FILES = ("results.csv", "summary.json", "pareto.csv", "pareto.png", "iqm_ci.png",
-                "performance_profile.png", "tracking_error_paper.png",
+OUTPUT_FILES = ("results.csv", "summary.json", "gains.json", "pareto.csv", "pareto.png",
+                "iqm_ci.png", "performance_profile.png", "tracking_error_paper.png",
                 "paper_figure_reference.png", "summary.png")
 OUTPUT_DIRS = ("curves",)
 """What lfdo-eval writes in ``--out`` (``--overwrite`` removes exactly these; in

@@ -22,7 +22,10 @@ assumption) the scenarios the paper's theorems do not cover: ``directed=True`` (
 need a symmetric positive definite ``H``), ``switching`` (a fixed graph), and the axes
 ``delay > 0``, ``packet_loss > 0``, ``noise_std != 0`` (instant, lossless, exact
 communication and measurement) and ``input_gain != 1`` (the input enters with gain 1),
-see :func:`check_assumptions`.
+and the gain vector beyond the printed one (``kv``, ``f0_rate``, ``f_rate`` other than
+1), see :func:`check_assumptions`; the bound functions take ``controller=`` and refuse
+any controller but the paper's ``"reference"`` (``observer-pd`` and the classical designs
+on it are outside the theorems).
 """
 
 from __future__ import annotations
@@ -43,13 +46,36 @@ _ASSUMPTIONS = (
      "are built on one H"),
 ) + tuple((ax.field, lambda sc, ax=ax: ax.on(sc.axis_value(ax.field)), ax.assumption)
           for ax in AXES if ax.assumption is not None)
+_GAIN_ASSUMPTIONS = (
+    # the gain vector beyond k, l, tau: the theorems are proven for the printed law and
+    # observers, whose error matrices (Q1, Q2, Q3) and coupling constants have these at 1
+    ("kv", lambda sc: sc.kv != 1.0, "the velocity-error gain 1 of (controller-second): "
+     "Q3 of Theorem 2's proof and its coupling constants are built on it"),
+    ("f0_rate", lambda sc: sc.f0_rate != 1.0, "the printed f0 observer (rate 1): the error "
+     "dynamics of Theorem 1's proof and Q1 of Theorem 2's"),
+    ("f_rate", lambda sc: sc.f_rate != 1.0, "the printed f_i observer (rate 1): Q2 of "
+     "Theorem 2's proof"),
+)
+CONTROLLER = "reference"
+"""The controller the theorems are about: the paper's (controller-first /
+controller-second). Any other (``observer-pd``, the classical designs ``adrc``, ``lqr``
+that run it, the ablations, consensus) is refused where a function takes ``controller``."""
 
 
-def check_assumptions(scenario: Scenario | str, what: str = "the paper's bounds") -> Scenario:
+def check_assumptions(scenario: Scenario | str, what: str = "the paper's bounds",
+                      controller: str = CONTROLLER, gains: bool = True) -> Scenario:
     """The scenario if the paper's theorems cover it, else a ConfigError naming the field
-    whose value breaks an assumption."""
+    whose value breaks an assumption (``controller``: the controller run on it, refused
+    unless it is the paper's ``"reference"``; ``gains=False``: leave out the gain vector,
+    for the results that do not depend on the controller: the rate bounds and Lemma
+    u0-analysis, whose observer is the same under every gain)."""
+    if controller != CONTROLLER:
+        raise ConfigError(f"controller: {controller!r} is not the paper's controller (the "
+                          f"theorems are proven for {CONTROLLER!r}: (controller-first), "
+                          f"(controller-second) with the printed observers); {what} do not "
+                          "apply to it")
     sc = get_scenario(scenario)
-    for name, violated, assumption in _ASSUMPTIONS:
+    for name, violated, assumption in _ASSUMPTIONS + (_GAIN_ASSUMPTIONS if gains else ()):
         if violated(sc):
             shown = "set" if name == "switching" else repr(getattr(sc, name))
             raise ConfigError(f"{name}: {shown} is outside the paper's assumptions ({assumption}); "
@@ -67,7 +93,7 @@ def _finite_rate(name: str, sig, dim: int) -> float:
 
 def rate_bounds(scenario: Scenario | str) -> dict:
     """``{"w": sup|u0'|, "q0": ..., "q1": ...}`` of Assumptions 1-2."""
-    sc = check_assumptions(scenario, "Assumptions 1-2's rate bounds")
+    sc = check_assumptions(scenario, "Assumptions 1-2's rate bounds", gains=False)
     d, n = sc.dim, sc.n
     w = _finite_rate("leader_input", sc.leader_input, d)
     q0 = np.sqrt(n) * _finite_rate("leader_disturbance", sc.leader_disturbance, d)
@@ -99,7 +125,7 @@ def u0_error_bound(scenario: Scenario | str = "paper", seed: int = 0) -> float:
     The proofs of both theorems use ``||e_u(t)|| <= ||e_u(0)||`` instead, which the lemma
     does not show (see docs/paper-notes.md).
     """
-    sc = check_assumptions(scenario, "Lemma u0-analysis's bound")
+    sc = check_assumptions(scenario, "Lemma u0-analysis's bound", gains=False)
     h = sc.graph_obj.h_matrix
     eu = _initial_errors(sc, seed)["e_u"]
     w = rate_bounds(sc)["w"]
@@ -114,7 +140,8 @@ def _eu_sup(sc: Scenario, seed: int, printed: bool) -> float:
 
 
 def first_order_bound(scenario: Scenario | str = "paper-first-order", transient: bool = False,
-                      seed: int = 0, printed: bool = False) -> float:
+                      seed: int = 0, printed: bool = False,
+                      controller: str = CONTROLLER) -> float:
     """Theorem 1: ``lim ||e|| <= (q0 / lambda + q1 / l) / (k lambda)``, lambda = lambda_min(H).
 
     With ``transient=True``, the bound (e_boundedness) valid for all t > 0 instead:
@@ -124,7 +151,7 @@ def first_order_bound(scenario: Scenario | str = "paper-first-order", transient:
     is :func:`u0_error_bound` (proven); ``printed=True`` uses ``||e_u(0)||`` as the paper
     does. The limit bound does not depend on either.
     """
-    sc = check_assumptions(scenario, "Theorem 1's bounds")
+    sc = check_assumptions(scenario, "Theorem 1's bounds", controller)
     lam = sc.graph_obj.lambda_min
     r = rate_bounds(sc)
     steady = r["q0"] / lam + r["q1"] / sc.l
@@ -149,9 +176,9 @@ def lyapunov(q: np.ndarray) -> np.ndarray:
     return (p + p.T) / 2
 
 
-def q_matrices(scenario: Scenario | str = "paper") -> tuple:
+def q_matrices(scenario: Scenario | str = "paper", controller: str = CONTROLLER) -> tuple:
     """``(Q1, Q2, Q3)`` of the proof of Theorem 2 (each 2N x 2N)."""
-    sc = check_assumptions(scenario, "Theorem 2's matrices")
+    sc = check_assumptions(scenario, "Theorem 2's matrices", controller)
     h = sc.graph_obj.h_matrix
     n = sc.n
     i, z = np.eye(n), np.zeros((n, n))
@@ -162,7 +189,8 @@ def q_matrices(scenario: Scenario | str = "paper") -> tuple:
 
 
 def second_order_bounds(scenario: Scenario | str = "paper", seed: int = 0,
-                        printed: bool = False) -> tuple[float, float]:
+                        printed: bool = False,
+                        controller: str = CONTROLLER) -> tuple[float, float]:
     """Theorem 2: ``(delta, epsilon)`` with ``||e(t)|| <= delta`` and ``lim ||e|| <= epsilon``.
 
     ``e`` stacks position and velocity tracking errors of all followers, so both bound
@@ -179,7 +207,7 @@ def second_order_bounds(scenario: Scenario | str = "paper", seed: int = 0,
     :func:`u0_error_bound` for ``sup ||e_u||``; ``printed=True`` returns the formulas as
     printed (``s = sqrt(2)``, ``sup ||e_u|| = ||e_u(0)||``). See docs/paper-notes.md.
     """
-    sc = check_assumptions(scenario, "Theorem 2's bounds")
+    sc = check_assumptions(scenario, "Theorem 2's bounds", controller)
     if sc.order != 2:
         raise ConfigError("scenario: second_order_bounds needs order=2")
     r = rate_bounds(sc)

@@ -330,7 +330,7 @@ def policy_gains(args, policies: list) -> dict:
     out: dict = {}
     for p in policies:
         if p == TUNED:
-            out[p] = {str(g[0]): dict(zip(TUNED_GAINS, g[1:], strict=True)) for g in args.gains}
+            out[p] = {str(g[0]): dict(zip(TUNED_GAINS, g[1:], strict=False)) for g in args.gains}
         elif p in policy_names() and get_policy(p).options is not None:
             out[p] = {}
             for order in (1, 2):

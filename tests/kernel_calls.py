@@ -14,7 +14,8 @@ from lfdo_env.core import rhs as rh
 def _env(idx, w, b, tau, cfg, offset, order, n, d):
     K = idx.shape[1]
     return lo.Env(idx, w, b, tau, cfg, offset, np.ones(n), np.zeros((n, lo.N_NZ, d)),
-                  np.zeros((n, K, lo.N_MSG, d)), order, n, d, False, False)
+                  np.zeros((n, K, lo.N_MSG, d)), order, n, d, False, False, np.zeros((n, n)),
+                  np.zeros((lo.N_MSG, d)), np.zeros((n, 3)), False)
 
 
 @numba.njit

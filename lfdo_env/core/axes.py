@@ -21,12 +21,33 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError, check_array, check_nonneg, check_positive
+from ..errors import (
+    ConfigError,
+    check_array,
+    check_choice,
+    check_int,
+    check_nonneg,
+    check_positive,
+    check_real,
+)
 
 NOISE_CHANNELS = ("position", "relative", "leader_input")
 """Keys of a ``noise_std`` mapping (see :class:`lfdo_env.core.scenario.Scenario`)."""
 MAX_DELAY_STEPS = 10_000
 """Largest ``delay / dt`` (the delay ring buffer holds that many messages per follower)."""
+ATTACK_MODES = ("bias", "ramp", "replay", "random", "external")
+"""Values of ``attack_mode`` (:class:`lfdo_env.core.scenario.Scenario`); ``byzantine_mode``
+takes all but ``"external"``. Kernel ids: index + 1 (0: no attack)."""
+FOLLOWER_TERMS = {
+    # name: (kernel id, parameter names with their defaults, needs velocities)
+    "linear": (0, {}, False),
+    "pendulum": (1, {"a": 1.0}, False),
+    "duffing": (2, {"a": 1.0, "b": 0.1}, False),
+    "drag": (3, {"c": 0.1}, True),
+}
+"""The library of ``follower_dynamics`` terms g_i (docs/model.md, "Nonlinear followers"):
+``linear`` g = 0, ``pendulum`` g = -a sin x, ``duffing`` g = -a x - b x^3, ``drag``
+g = -c v |v| (second order only); parameters >= 0."""
 
 
 @dataclass(frozen=True)
@@ -110,6 +131,94 @@ def _input_gain(value, n, dt):
     return value, g
 
 
+def _fraction(value, n, dt):
+    v = check_nonneg("attack_fraction", value)
+    if v > 1.0:
+        raise ConfigError(f"attack_fraction: a fraction of the links in [0, 1] expected, got {v}")
+    return v, v
+
+
+def _mode(name, modes):
+    def resolve(value, n, dt):
+        return check_choice(name, value, modes), float(modes.index(value) + 1)
+    return resolve
+
+
+def _real_field(name):
+    def resolve(value, n, dt):
+        v = check_real(name, value)
+        return v, v
+    return resolve
+
+
+def _start(value, n, dt):
+    start = check_nonneg("attack_start", value)
+    steps = start / dt
+    if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+        raise ConfigError(f"attack_start: {start} is not a whole number of control steps dt={dt}")
+    return start, float(round(steps))
+
+
+def _byzantine(value, n, dt):
+    if value is None:
+        return None, -1
+    i = check_int("byzantine", value, 0, n - 1)
+    return i, i
+
+
+def _term(label, spec):
+    """One follower's term: (id, p1, p2) from a name, a dict or None."""
+    if spec is None:
+        spec = "linear"
+    if isinstance(spec, str):
+        spec = {"name": spec}
+    if not isinstance(spec, dict) or not isinstance(spec.get("name"), str):
+        raise ConfigError(f"{label}: expected a term name among {sorted(FOLLOWER_TERMS)} or a "
+                          f"dict {{'name': ..., parameters}}, got {spec!r}"[:300])
+    name = spec["name"]
+    if name not in FOLLOWER_TERMS:
+        raise ConfigError(f"{label}: unknown term {name!r}; expected one of "
+                          f"{sorted(FOLLOWER_TERMS)}")
+    tid, defaults, _ = FOLLOWER_TERMS[name]
+    bad = sorted(set(spec) - {"name"} - set(defaults))
+    if bad:
+        raise ConfigError(f"{label}: {name!r} has no parameter {bad[0]!r}; its parameters are "
+                          f"{sorted(defaults)}")
+    p = [check_nonneg(f"{label}[{k!r}]", spec.get(k, d)) for k, d in defaults.items()]
+    return (float(tid), *(p + [0.0, 0.0])[:2])
+
+
+def _dynamics(value, n, dt):
+    if value is not None and isinstance(value, (list, tuple)):
+        if len(value) != n:
+            raise ConfigError(f"follower_dynamics: expected one term per follower ({n}), got "
+                              f"{len(value)}; pass a single name or dict to share one")
+        g = np.array([_term(f"follower_dynamics[{i}]", v) for i, v in enumerate(value)])
+    else:
+        g = np.array([_term("follower_dynamics", value)] * n)
+    g.setflags(write=False)
+    return value, g
+
+
+def needs_velocities(resolved) -> list:
+    """Followers whose ``follower_dynamics`` term reads v (second order only)."""
+    ids = {tid for tid, _, v in FOLLOWER_TERMS.values() if v}
+    return [i for i, row in enumerate(resolved) if row[0] in ids]
+
+
+def cross_check(resolved: dict, order: int) -> None:
+    """The checks between axis fields (the scenario calls it after resolving them)."""
+    slow = needs_velocities(resolved["follower_dynamics"])
+    if order == 1 and slow:
+        raise ConfigError(f"follower_dynamics[{slow[0]}]: 'drag' (g = -c v |v|) needs "
+                          "velocities: second order only")
+    for mode, mag in (("attack_mode", "attack_magnitude"),
+                      ("byzantine_mode", "byzantine_magnitude")):
+        if resolved[mode] == ATTACK_MODES.index("random") + 1 and resolved[mag] < 0:
+            raise ConfigError(f"{mag}: the standard deviation of the 'random' {mode} must be "
+                              f">= 0, got {resolved[mag]}")
+
+
 def _nonneg(name):
     def resolve(value, n, dt):
         v = check_nonneg(name, value)
@@ -136,6 +245,32 @@ AXES = (
          values=lambda r: (r,)),
     Axis("gain_leak", _nonneg("gain_leak"), lambda r: r > 0, slots=("leak",),
          values=lambda r: (r,)),
+    # cyber attacks (lfdo_env.core.comm.exchange): the links are drawn per episode
+    # (system.instantiate) into the batch's attack mask; the parameters' own entries are
+    # never "on" (they only shape an attack that attack_fraction / byzantine switches on)
+    Axis("attack_fraction", _fraction, lambda r: r > 0, slots=("atk_frac",),
+         values=lambda r: (r,), draws=True,
+         assumption="trusted communication: every estimate a follower receives is the one "
+                    "its neighbour computed"),
+    Axis("attack_mode", _mode("attack_mode", ATTACK_MODES), lambda r: False,
+         slots=("atk_mode",), values=lambda r: (r,)),
+    Axis("attack_magnitude", _real_field("attack_magnitude"), lambda r: False,
+         slots=("atk_mag",), values=lambda r: (r,)),
+    Axis("attack_start", _start, lambda r: False, slots=("atk_start",), values=lambda r: (r,)),
+    Axis("byzantine", _byzantine, lambda r: r >= 0, slots=("byz",), values=lambda r: (r + 1,),
+         draws=True,
+         assumption="cooperative followers: every follower shares the estimates its "
+                    "observers compute"),
+    Axis("byzantine_mode", _mode("byzantine_mode", ATTACK_MODES[:4]), lambda r: False,
+         slots=("byz_mode",), values=lambda r: (r,)),
+    Axis("byzantine_magnitude", _real_field("byzantine_magnitude"), lambda r: False,
+         slots=("byz_mag",), values=lambda r: (r,)),
+    # nonlinear followers (lfdo_env.core.plant.follower_term): their own bundle field
+    Axis("follower_dynamics", _dynamics, lambda r: bool(np.any(r[:, 0] != 0.0)),
+         slots=("nonlin",), values=lambda r: (float(np.any(r[:, 0] != 0.0)),),
+         assumption="linear followers x' = u + f (v' = u + f): a term g_i(x_i, v_i) enters "
+                    "the observers as part of f_i, whose rate is then bounded only while the "
+                    "state is"),
 )
 """The robustness axes, in the order their config slots are numbered."""
 

@@ -1,6 +1,7 @@
 """What followers measure and hear: measurement noise and the exchange of estimates
-(delayed, lossy), with the counter-based random stream behind both. Robustness axes, all
-off by default (docs/model.md, "Robustness axes")."""
+(delayed, lossy, attacked), with the counter-based random stream behind them. Robustness
+axes, all off by default (docs/model.md, "Robustness axes"; the attacks:
+docs/robustness.md, "Cyber attacks")."""
 
 from __future__ import annotations
 
@@ -8,11 +9,21 @@ import numpy as np
 
 from ._jit import jit
 from .layout import (
+    ATK_BYZ,
+    CFG_ATK_FRAC,
+    CFG_ATK_MAG,
+    CFG_ATK_MODE,
+    CFG_ATK_START,
+    CFG_BYZ,
+    CFG_BYZ_MAG,
+    CFG_BYZ_MODE,
     CFG_DELAY,
     CFG_LOSS,
     CFG_NOISE_REL,
     CFG_NOISE_U0,
     CFG_NOISE_X,
+    CH_ATTACK,
+    CH_BYZ,
     CH_LOSS,
     N_MSG,
     NZ_REL0,
@@ -124,8 +135,12 @@ def send(y, k, ev, msg):
                 msg[slot, j, 2, a] = v0h
 
 
+# attack modes (axes.ATTACK_MODES, index + 1)
+_BIAS, _RAMP, _REPLAY, _RANDOM, _EXTERNAL = 1.0, 2.0, 3.0, 4.0, 5.0
+
+
 @jit(wrapper=False)
-def exchange(y, k, ev, seed, msg):
+def exchange(y, k, ev, seed, msg, dt):
     """Communication at the boundary t_k of control step ``k`` of one environment.
 
     Every follower sends (:func:`send`); every follower i then receives, from each
@@ -134,13 +149,29 @@ def exchange(y, k, ev, seed, msg):
     drawn per directed edge and sending step). ``ev.rx`` keeps the last value received
     (zeros, the initial estimates, before anything arrives); the kernel uses it over
     step k.
+
+    Attacks act on what arrives (a lost message stays lost): on a link j -> i with
+    ``ev.atk[i, j]`` set (a link attack, or j the Byzantine follower) and from step
+    ``cfg[CFG_ATK_START]`` on, every entry of the message the kernel reads (hat u_{0,j},
+    hat f_{0,j}, and hat v_{0,j} in second order) is, with magnitude ``m``: ``"bias"``
+    the sent value + m; ``"ramp"`` + m (t_k - attack_start); ``"random"`` + m n, n a
+    standard normal drawn per step, link (a Byzantine sender broadcasts one draw to all
+    its receivers), entry and axis; ``"replay"``: the link keeps delivering what it
+    delivered just before attack_start (a recorded message replayed, which the
+    receiver's hold makes indistinguishable from a frozen sender); ``"external"`` (link
+    attacks only, from t = 0): + ``ev.inj[entry, axis]``, written by the caller each step
+    (the attacker agent of ``make_env(attacker=True)``).
     """
     send(y, k, ev, msg)
     m = k - int(ev.cfg[CFG_DELAY])
     if m < 0:
         return
     src = m % msg.shape[0]
-    loss = ev.cfg[CFG_LOSS]
+    cfg = ev.cfg
+    loss = cfg[CFG_LOSS]
+    attacked = cfg[CFG_ATK_FRAC] > 0.0 or cfg[CFG_BYZ] > 0.0
+    n_ch = 2 if ev.order == 1 else 3  # the message entries the kernel reads
+    s0 = cfg[CFG_ATK_START]
     nbr_idx, nbr_w, rx = ev.nbr_idx, ev.nbr_w, ev.rx
     for i in range(ev.n):
         for q in range(nbr_idx.shape[1]):
@@ -149,9 +180,33 @@ def exchange(y, k, ev, seed, msg):
             j = nbr_idx[i, q]
             if loss > 0.0 and rand_uniform(seed, m, i, CH_LOSS, j, 0) < loss:
                 continue
+            kind = ev.atk[i, j] if attacked else 0.0
+            mode = 0.0
+            byz = False
+            if kind != 0.0:
+                byz = kind == ATK_BYZ
+                mode = cfg[CFG_BYZ_MODE] if byz else cfg[CFG_ATK_MODE]
+                if mode != _EXTERNAL and k < s0:
+                    mode = 0.0  # not yet
+            if mode == _REPLAY:
+                continue
             for c in range(N_MSG):
                 for a in range(ev.dim):
-                    rx[i, q, c, a] = msg[src, j, c, a]
+                    v = msg[src, j, c, a]
+                    if mode != 0.0 and c < n_ch:
+                        mag = cfg[CFG_BYZ_MAG] if byz else cfg[CFG_ATK_MAG]
+                        if mode == _BIAS:
+                            v += mag
+                        elif mode == _RAMP:
+                            v += mag * ((k - s0) * dt)
+                        elif mode == _RANDOM:
+                            if byz:
+                                v += mag * rand_normal(seed, k, j, CH_BYZ + c, 0, a)
+                            else:
+                                v += mag * rand_normal(seed, k, i, CH_ATTACK + c, j, a)
+                        else:
+                            v += ev.inj[c, a]
+                    rx[i, q, c, a] = v
 
 
 @jit(wrapper=False)
@@ -161,4 +216,4 @@ def step_axes(s_, e, ev, k):
     if ev.noisy:
         fill_noise(s_.noise_seed[e], k, ev)
     if ev.comm:
-        exchange(s_.y[e], k, ev, s_.noise_seed[e], s_.msg[e])
+        exchange(s_.y[e], k, ev, s_.noise_seed[e], s_.msg[e], s_.dt)

@@ -62,6 +62,11 @@ CFG_NOISE_X, CFG_NOISE_REL, CFG_NOISE_U0 = (AXIS_CFG[k] for k in ("noise_x", "no
                                                                   "noise_u0"))
 CFG_DELAY, CFG_LOSS, CFG_DEAD, CFG_LEAK = (AXIS_CFG[k] for k in ("delay", "loss", "dead",
                                                                  "leak"))
+# cyber attacks (lfdo_env.core.comm.exchange) and nonlinear followers (plant.follower_term)
+CFG_ATK_FRAC, CFG_ATK_MODE, CFG_ATK_MAG, CFG_ATK_START = (
+    AXIS_CFG[k] for k in ("atk_frac", "atk_mode", "atk_mag", "atk_start"))
+CFG_BYZ, CFG_BYZ_MODE, CFG_BYZ_MAG, CFG_NONLIN = (
+    AXIS_CFG[k] for k in ("byz", "byz_mode", "byz_mag", "nonlin"))
 CFG_AXES = CFG_FIRST_AXIS + len(AXIS_CFG)  # 1.0 when any axis is on (input gain included):
 # the environment runs the axes variant of the kernel; 0.0 the paper's, with no axis code
 N_CFG = CFG_AXES + 1
@@ -75,6 +80,10 @@ NZ_U0 = 4  # noise of the heard u_0 (used where b_i > 0)
 N_NZ = 5
 N_MSG = 3  # a message: \hat u_{0,j}, \hat f_{0,j}, \hat v_{0,j} (per axis)
 CH_LOSS = 5  # random-stream channel of the packet-loss draws (noise channels are NZ_*)
+CH_ATTACK = 6  # random-stream channels of a "random" link attack, + message entry (6, 7, 8)
+CH_BYZ = 9  # ... and of a "random" Byzantine broadcast (9, 10, 11)
+ATK_LINK = 1.0  # attack-mask entries atk[i, j] of the link j -> i: a link attack ...
+ATK_BYZ = 2.0  # ... or the Byzantine sender's broadcast (0.0: a trusted link)
 
 
 def state_size(n: int, dim: int) -> int:
@@ -131,6 +140,9 @@ class Sys(NamedTuple):
     nz: np.ndarray  # (E, N, N_NZ, D) measurement noise of the current control step
     msg: np.ndarray  # (E, R, N, N_MSG, D) ring buffer of sent estimates, by step mod R
     rx: np.ndarray  # (E, N, K, N_MSG, D) what each follower last received per neighbour
+    atk: np.ndarray  # (E, N, N) attack mask of the link j -> i (ATK_LINK, ATK_BYZ, or 0.0)
+    inj: np.ndarray  # (E, N_MSG, D) external injection on attacked links ("external" mode)
+    gdyn: np.ndarray  # (E, N, 3) follower terms (id, p1, p2) (plant.follower_term)
     dt: float
     n_sub: int
     n_obs: int
@@ -161,7 +173,11 @@ class Env(NamedTuple):
     n: int
     dim: int
     noisy: bool  # some measurement-noise std > 0
-    comm: bool  # sampled (delayed / lossy) communication instead of the continuous one
+    comm: bool  # sampled (delayed / lossy / attacked) communication, not the continuous one
+    atk: np.ndarray  # (N, N)
+    inj: np.ndarray  # (N_MSG, D)
+    gdyn: np.ndarray  # (N, 3)
+    nonlin: bool  # some follower has a nonlinear term g_i
 
 
 @jit(inline="always")
@@ -171,8 +187,10 @@ def noisy_cfg(cfg):
 
 @jit(inline="always")
 def comm_cfg(cfg):
-    """Sampled (delayed / lossy) communication instead of the continuous one."""
-    return cfg[CFG_DELAY] > 0.0 or cfg[CFG_LOSS] > 0.0
+    """Sampled (delayed / lossy) communication instead of the continuous one; an attack
+    (on links or a Byzantine follower) acts on messages, so it samples them too."""
+    return (cfg[CFG_DELAY] > 0.0 or cfg[CFG_LOSS] > 0.0 or cfg[CFG_ATK_FRAC] > 0.0
+            or cfg[CFG_BYZ] > 0.0)
 
 
 @jit(inline="always")
@@ -180,4 +198,5 @@ def env_view(s_, e):
     """Environment ``e`` of the bundle ``s_`` as an :class:`Env`."""
     cfg = s_.cfg[e]
     return Env(s_.nbr_idx[e], s_.nbr_w[e], s_.b[e], s_.tau[e], cfg, s_.offset[e], s_.gain[e],
-               s_.nz[e], s_.rx[e], s_.order, s_.n, s_.dim, noisy_cfg(cfg), comm_cfg(cfg))
+               s_.nz[e], s_.rx[e], s_.order, s_.n, s_.dim, noisy_cfg(cfg), comm_cfg(cfg),
+               s_.atk[e], s_.inj[e], s_.gdyn[e], cfg[CFG_NONLIN] > 0.0)

@@ -4,6 +4,10 @@
 (follower-dynamics-first)  x_i' = u_i + f_i,            i = 0 (leader, u_0) .. N
 (leader-follower-dynamics-second)  x_i' = v_i,  v_i' = u_i + f_i
 
+With the ``follower_dynamics`` axis a follower's plant has a nonlinear term g_i
+(:func:`follower_term`): ``x_i' = g_i(x_i) + u_i + f_i`` or ``v_i' = g_i(x_i, v_i) + u_i +
+f_i``, per axis (docs/model.md, "Nonlinear followers").
+
 Signal channels (per environment, ``C = (2 + N) * D``): ``u0`` axes, ``f0`` axes, then
 ``f_i`` axes follower by follower. Each channel is the parametric signal
 
@@ -61,3 +65,19 @@ def follower_rates(order, dy, ox_p, ov_p, v_i, u_plant, f_i):
     else:
         dy[ox_p] = v_i
         dy[ov_p] = u_plant + f_i
+
+
+@jit(inline="always")
+def follower_term(g, x, v):
+    """The nonlinear term ``g_i(x, v)`` of one follower on one axis, from its row ``g =
+    (id, p1, p2)`` of the bundle's ``gdyn`` (ids: :data:`lfdo_env.core.axes.FOLLOWER_TERMS`):
+    0 linear (0), 1 pendulum ``-a sin x``, 2 Duffing ``-a x - b x^3``, 3 quadratic drag
+    ``-c v |v|``."""
+    tid = g[0]
+    if tid == 1.0:
+        return -g[1] * np.sin(x)
+    if tid == 2.0:
+        return -g[1] * x - g[2] * (x * x * x)
+    if tid == 3.0:
+        return -g[1] * v * abs(v)
+    return 0.0

@@ -24,7 +24,7 @@ from .layout import (
     offsets,
 )
 from .observers import estimates, gain_rate, sgn, smooth_observer_rates
-from .plant import follower_rates, leader_rates
+from .plant import follower_rates, follower_term, leader_rates
 
 
 def make_local_sums(axes: bool):
@@ -101,8 +101,10 @@ def make_rhs(axes: bool):
         use the commanded u_i); with noise every measurement follower i uses is the true
         value plus its sample ``nz[i]`` of this step (own x_i, x_0, the relative positions
         in e_i, the heard u_0); with sampled links the neighbours' shared estimates are
-        the held received values; ``cfg[CFG_DEAD]``, ``cfg[CFG_LEAK]``: the adaptive
-        gain's dead zone / leak.
+        the held received values (attacked ones included); ``cfg[CFG_DEAD]``,
+        ``cfg[CFG_LEAK]``: the adaptive gain's dead zone / leak; with nonlinear followers
+        the plant adds g_i(x_i, v_i) (:func:`~lfdo_env.core.plant.follower_term`), which
+        controller and observers do not know (they see it as part of f_i).
         """
         order, n, D = ev.order, ev.n, ev.dim
         ofs = offsets(n, D)
@@ -150,7 +152,10 @@ def make_rhs(axes: bool):
                 ur = reference_input(order, consensus, k, ex, rel_v, used, vh_i, v0h_i)
                 ui = alpha * ur + ev.offset[i, a]
                 u_plant = ev.gain[i] * ui if axes else ui
-                follower_rates(order, dy, ox + p, ov + p, y[ov + p], u_plant, sv[2 * D + p])
+                f_i = sv[2 * D + p]
+                if axes and ev.nonlin:  # the plant's own term g_i (true state)
+                    f_i += follower_term(ev.gdyn[i], xi, y[ov + p])
+                follower_rates(order, dy, ox + p, ov + p, y[ov + p], u_plant, f_i)
                 smooth_observer_rates(order, dy, y, p, ofs, (bi, l, x0_m, xi_m, u0_m, cons),
                                       (v0h_i, vh_i), used, ui)
                 u[i, a] = ui

@@ -22,7 +22,14 @@ from ..errors import (
     unknown_option,
 )
 from . import signals as sg
-from .axes import AXES, MAX_DELAY_STEPS, NOISE_CHANNELS  # noqa: F401  (re-exported)
+from .axes import (  # noqa: F401  (re-exported)
+    ATTACK_MODES,
+    AXES,
+    FOLLOWER_TERMS,
+    MAX_DELAY_STEPS,
+    NOISE_CHANNELS,
+    cross_check,
+)
 from .graph import MAX_FOLLOWERS, Graph, make_graph
 
 SWITCHING_MODES = ("cycle", "random")
@@ -131,6 +138,48 @@ class Scenario:
         The remedy against an adaptive gain that integrates noise:
         ``d_i' = tau_i (max(|r_i| - gain_dead_zone, 0) - gain_leak d_i)``.
 
+    Cyber attacks (docs/robustness.md, "Cyber attacks"; off by default). Either one
+    switches communication to sampled messages (as ``delay`` or ``packet_loss`` do):
+    messages are sent at control-step boundaries and held.
+
+    attack_fraction : float in [0, 1]
+        False-data injection on this fraction of the directed links j -> i (at least one
+        link when > 0: ``max(1, round(fraction * L))`` of the L links of the graph, or of
+        every graph of ``switching``), drawn per episode by the episode's RNG after
+        every other draw (so 0 consumes no randomness).
+    attack_mode : {"bias", "ramp", "replay", "random", "external"}
+        What an attacked link delivers from ``attack_start`` on, for every message entry
+        (hat u_{0,j}, hat f_{0,j}, hat v_{0,j} in second order): the sent value plus
+        ``attack_magnitude`` (bias), plus ``attack_magnitude * (t - attack_start)``
+        (ramp), plus Gaussian noise of std ``attack_magnitude`` (random), the value it
+        delivered just before ``attack_start`` (replay of a recorded message), or plus an
+        injection the caller writes each step (external: the attacker agent of
+        ``make_env(attacker=True)``, from t = 0).
+    attack_magnitude : float
+        Bias, ramp rate (per s) or noise std (>= 0) of the attack; unused by replay.
+    attack_start : float >= 0
+        Seconds before the attack starts (link attacks and the Byzantine follower), a
+        whole number of control steps ``dt``.
+    byzantine : int or None
+        A Byzantine follower (0-based index: 0 is ``follower_1``), or None: it sends its
+        neighbours adversarial estimates (every link out of it is attacked) while its
+        own plant, observers and controller follow the law with its true estimates.
+    byzantine_mode, byzantine_magnitude :
+        As ``attack_mode`` (without ``"external"``) and ``attack_magnitude``; a
+        ``"random"`` Byzantine follower broadcasts one draw to all its neighbours.
+
+    Nonlinear followers (off by default; docs/model.md, "Nonlinear followers"):
+
+    follower_dynamics : None, str, dict or sequence of N of them
+        A term g_i of the library ``axes.FOLLOWER_TERMS`` in the plant of follower i:
+        ``x_i' = g_i(x_i) + u_i + f_i`` (first order), ``v_i' = g_i(x_i, v_i) + u_i +
+        f_i`` (second), per axis: ``"linear"`` (g = 0), ``"pendulum"`` (``-a sin x``,
+        a = 1), ``"duffing"`` (``-a x - b x^3``, a = 1, b = 0.1), ``"drag"`` (``-c v |v|``,
+        c = 0.1; second order only), by name or as ``{"name": "duffing", "b": 0.5}``
+        (parameters >= 0). One entry applies to every follower; None: linear. The
+        controller and observers do not know g_i: it is part of the disturbance they
+        estimate.
+
     Validation: every field is checked at construction and a bad value raises
     :class:`~lfdo_env.errors.ConfigError` whose message starts with the field's name.
     Numbers must be finite reals (no bools, strings, complex, arrays where a scalar is
@@ -171,6 +220,14 @@ class Scenario:
     input_gain: Any = 1.0
     gain_dead_zone: float = 0.0
     gain_leak: float = 0.0
+    attack_fraction: float = 0.0
+    attack_mode: str = "bias"
+    attack_magnitude: float = 1.0
+    attack_start: float = 0.0
+    byzantine: Any = None
+    byzantine_mode: str = "bias"
+    byzantine_magnitude: float = 1.0
+    follower_dynamics: Any = None
 
     def __post_init__(self):
         s = object.__setattr__
@@ -243,6 +300,7 @@ class Scenario:
         for ax in AXES:
             public, resolved[ax.field] = ax.resolve(getattr(self, ax.field), n, self.dt)
             object.__setattr__(self, ax.field, public)
+        cross_check(resolved, self.order)
         object.__setattr__(self, "_axis", resolved)
 
     def axis_value(self, field: str):
@@ -360,6 +418,11 @@ class Scenario:
     def input_gain_vec(self) -> np.ndarray:
         """(N,) actuator gains g_i."""
         return self._axis["input_gain"]
+
+    @property
+    def attacked(self) -> bool:
+        """True when a link attack or a Byzantine follower is on."""
+        return self.attack_fraction > 0 or self.byzantine is not None
 
     @property
     def random_axes(self) -> bool:
@@ -518,6 +581,25 @@ def get_scenario(name: str | Scenario = "paper", /, **overrides) -> Scenario:
     - ``packet_loss``: float in ``[0, 1)``.
     - ``input_gain``: a positive float, or an array (N,) of positive floats.
     - ``gain_dead_zone``, ``gain_leak``: floats >= 0.
+
+    Cyber attacks (off by default; the class docstring says what each mode does):
+
+    - ``attack_fraction``: a float in ``[0, 1]``, the fraction of directed links attacked
+      (drawn per episode; 0: none).
+    - ``attack_mode``: ``"bias"`` (default), ``"ramp"``, ``"replay"``, ``"random"`` or
+      ``"external"``.
+    - ``attack_magnitude``: a finite float (default 1; >= 0 for ``"random"``).
+    - ``attack_start``: a float >= 0 (s), a whole number of control steps ``dt``.
+    - ``byzantine``: None (default) or an int in ``[0, N - 1]``, the Byzantine follower.
+    - ``byzantine_mode``: as ``attack_mode`` but not ``"external"``.
+    - ``byzantine_magnitude``: as ``attack_magnitude``.
+
+    Nonlinear followers:
+
+    - ``follower_dynamics``: None (default, linear), a term name (``"linear"``,
+      ``"pendulum"``, ``"duffing"``, ``"drag"``: second order only), a dict ``{"name":
+      ..., parameter: value}`` (parameters >= 0: ``a`` for pendulum, ``a``, ``b`` for
+      duffing, ``c`` for drag), or a list or tuple of N of them (one per follower).
     """
     if isinstance(name, Scenario):
         base = name

@@ -62,6 +62,7 @@ class Instance:
     v_init: np.ndarray  # (N + 1, dim)
     schedule: np.ndarray | None = None  # (P,) int graph index per dwell period
     noise_seed: int = 0  # seed of the noise / packet-loss draws (0 when no axis draws)
+    attack: np.ndarray | None = None  # (N, N) attack mask atk[i, j] of the link j -> i
 
     @property
     def has_callables(self) -> bool:
@@ -91,8 +92,31 @@ def instantiate(scenario: Scenario, rng: np.random.Generator | None = None) -> I
         schedule.setflags(write=False)
         graph = scenario.graphs[schedule[0]]
     seed = int(rng.integers(1, 2**63)) if scenario.random_axes else 0
+    attack = attack_mask(scenario, rng) if scenario.attacked else None  # after every draw
     return Instance(scenario, graph, signals, scenario.x_init_arr, scenario.v_init_arr,
-                    schedule, seed)
+                    schedule, seed, attack)
+
+
+def attack_mask(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
+    """The episode's attacked links (N, N), ``mask[i, j]`` for the link j -> i (i hears j):
+    ``kn.ATK_LINK`` on ``max(1, round(attack_fraction * L))`` of the L directed links of
+    the scenario's graphs (their union with ``switching``), drawn uniformly without
+    replacement from ``rng`` (links in row-major order of (i, j)); ``kn.ATK_BYZ`` on every
+    link out of the Byzantine follower (it wins where both fall on one link)."""
+    n = scenario.n
+    adj = np.zeros((n, n), dtype=bool)
+    for g in scenario.graphs:
+        adj |= g.adjacency > 0
+    mask = np.zeros((n, n))
+    if scenario.attack_fraction > 0:
+        links = np.argwhere(adj)
+        m = max(1, int(round(scenario.attack_fraction * len(links))))
+        pick = rng.choice(len(links), size=m, replace=False)
+        mask[links[pick, 0], links[pick, 1]] = kn.ATK_LINK
+    if scenario.byzantine is not None:
+        mask[adj[:, scenario.byzantine], scenario.byzantine] = kn.ATK_BYZ
+    mask.setflags(write=False)
+    return mask
 
 
 def controller_flags(controller: str) -> tuple:
@@ -152,6 +176,9 @@ class Batch:
         # delay ring buffer: R = 1 + the largest delay (in steps) of the batch's instances
         R = 1 + max(inst.scenario.delay_steps for inst in instances)
         self.msg = np.zeros((self.E, R, self.n, kn.N_MSG, self.dim))
+        self.atk = np.zeros((self.E, self.n, self.n))  # attacked links (Instance.attack)
+        self.inj = np.zeros((self.E, kn.N_MSG, self.dim))  # "external" attack injection
+        self.gdyn = np.zeros((self.E, self.n, 3))  # follower_dynamics terms
         self.instances = [None] * self.E
         self._callable: list = []
         self._axes_slots: set = set()  # slots with a robustness axis on (the axes kernel)
@@ -209,7 +236,8 @@ class Batch:
             y=self.y, step_idx=self.step_idx, nbr_idx=self.nbr_idx, nbr_w=self.nbr_w,
             b=self.b, tau=self.tau, cfg=self.cfg, offset=self.offset, sig=self.sig,
             extra=self.extra, out=self.out, work=self.work, gain=self.gain,
-            noise_seed=self.noise_seed, nz=self.nz, msg=self.msg, rx=self.rx, dt=float(self.dt),
+            noise_seed=self.noise_seed, nz=self.nz, msg=self.msg, rx=self.rx, atk=self.atk,
+            inj=self.inj, gdyn=self.gdyn, dt=float(self.dt),
             n_sub=int(self.substeps), n_obs=int(self.observer_substeps),
             integrator=int(self.integrator), order=int(self.order), n=int(self.n),
             dim=int(self.dim), n_sin=int(self.n_sin), n_step=int(self.n_step),
@@ -257,6 +285,8 @@ class Batch:
             if ax.slots:
                 self.cfg[e, [AXIS_CFG[k] for k in ax.slots]] = ax.values(sc.axis_value(ax.field))
         self.gain[e] = sc.input_gain_vec
+        self.atk[e] = 0.0 if inst.attack is None else inst.attack
+        self.gdyn[e] = sc.axis_value("follower_dynamics")
         on = sc.axes_on
         self.cfg[e, kn.CFG_AXES] = 1.0 if on else 0.0
         if on:
@@ -309,6 +339,7 @@ class Batch:
         self.offset[e] = 0.0
         self.nz[e] = 0.0
         self.msg[e] = 0.0
+        self.inj[e] = 0.0
         self.rx[e] = 0.0  # before anything arrives: the senders' initial estimates (zeros)
         if self._sw_envs.size:
             self._sync_graphs()

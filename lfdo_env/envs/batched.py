@@ -30,7 +30,7 @@ from ..core import kernel as kn
 from ..core.system import Batch, instantiate
 from ..errors import FLOAT32_SAFE, ConfigError, check_int, check_positive
 from . import features as ft
-from .parallel import LeaderFollowerParallelEnv
+from .parallel import LeaderFollowerParallelEnv, refuse_attacker
 
 MAX_NUM_ENVS = 1 << 20
 """Most environments one batch may hold."""
@@ -67,6 +67,7 @@ class BatchedEnv:
 
     def __init__(self, scenario="paper", num_envs: int = 8, seed: int | None = None, **kwargs):
         E = check_num_envs(num_envs)
+        refuse_attacker(kwargs, "the batched views (SB3 VecEnv, TorchRL)")
         # The ParallelEnv validates every option and defines the spaces; we reuse it.
         proto = LeaderFollowerParallelEnv(scenario, **kwargs)
         self.prototype = proto

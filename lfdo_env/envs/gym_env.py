@@ -7,7 +7,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..errors import check_array, check_bool, check_choice, check_int
-from .parallel import LeaderFollowerParallelEnv
+from .parallel import LeaderFollowerParallelEnv, refuse_attacker
 
 ENV_ID = "lfdo_env/LeaderFollower-v0"
 
@@ -56,6 +56,7 @@ class LeaderFollowerGymEnv(gymnasium.Env):
                  state_in_info: bool = False, render_mode=None, **kwargs):
         self.reward_reduction = check_choice("reward_reduction", reward_reduction, ("sum", "mean"))
         self.state_in_info = check_bool("state_in_info", state_in_info)
+        refuse_attacker(kwargs, "the Gymnasium view")
         self.par_env = LeaderFollowerParallelEnv(scenario=scenario, render_mode=render_mode,
                                                  **kwargs)
         self.render_mode = render_mode

@@ -8,6 +8,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from ..core import layout as lo
 from ..core.scenario import OVERRIDES, Scenario, get_scenario
 from ..core.system import Batch, instantiate
 from ..errors import (
@@ -15,6 +16,7 @@ from ..errors import (
     ConfigError,
     _short,
     check_array,
+    check_bool,
     check_choice,
     check_int,
     check_positive,
@@ -35,7 +37,17 @@ _API_PROBE_KEYS = ("options",)
 ``reset(seed=0, options={"options": 1})`` to check that reset takes options."""
 ENV_OPTIONS = ("scenario", "control", "family", "residual_scale", "u_max", "w_pos", "w_vel",
                "w_u", "shared_reward", "obs_scale", "render_mode", "divergence_bound",
-               "controller", "obs_specs")
+               "controller", "obs_specs", "attacker", "attack_scale", "attack_budget")
+ATTACKER = "attacker_0"
+"""The attacker agent's name (``make_env(..., attacker=True)``)."""
+
+
+def refuse_attacker(options: dict, view: str) -> None:
+    """A ConfigError for ``attacker=True`` in a view other than the PettingZoo env."""
+    if options.get("attacker", False) is not False:
+        raise ConfigError(f"attacker: PettingZoo-only (lfdo_env.make_env); {view} has one "
+                          "group of identical followers (one action and observation shape), "
+                          "and the attacker's spaces, reward and budget differ from theirs")
 
 
 class LeaderFollowerParallelEnv(ParallelEnv):
@@ -152,6 +164,32 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     learned policy) is a ConfigError that says how to run it
     (``lfdo_env.load_policy(name).make_env(...)``).
 
+    ## The attacker agent
+
+    ``attacker=True`` adds the agent ``"attacker_0"`` (after the followers in
+    ``possible_agents``), an adversary on the links that the scenario's
+    ``attack_fraction`` selects per episode (it must be > 0; every scenario the env plays
+    gets ``attack_mode="external"``; docs/robustness.md, "The attacker agent").
+
+    - Action: ``Box(-1, 1, (n_msg * dim,), float32)``, ``n_msg = 2`` (first order:
+      hat u0, hat f0) or 3 (second order: hat u0, hat f0, hat v0); times
+      ``attack_scale`` (default 5) it is the vector ``a`` added to every message entry on
+      every attacked link. Delivered at the step's end (where the core exchanges
+      messages), it is what the receivers use over the next step.
+    - Budget: the energy ``sum_k ||a_k||^2 dt`` of an episode never exceeds
+      ``attack_budget`` (default 100): an action beyond the remaining budget is scaled
+      down to spend exactly what is left (then nothing).
+    - Observation: ``Box(-inf, inf, (N * n_msg * dim + N + 2,), float32)``: per
+      follower j, the message j sends that arrives now (its entries times ``obs_scale``)
+      if the attacker sits on a link out of j, else zeros; the N indicators of those
+      senders; ``t / duration``; the remaining budget over ``attack_budget``.
+    - Reward: the followers' mean tracking cost ``mean_i (w_pos ||x_i - x_0||^2 + w_vel
+      ||v_i - v_0||^2) dt``, i.e. minus the mean of their ``reward_pos + reward_vel``
+      (no control-effort term). ``infos["attacker_0"]`` holds ``energy`` (spent this
+      step), ``budget_left``, ``diverged`` and ``t``.
+    - The Gymnasium, SB3 and TorchRL views refuse ``attacker=True`` (a ConfigError): they
+      expose one group of identical followers.
+
     ## Version History
 
     - ``leader_follower_v0``, observation layout ``lfdo-obs/1`` (``env.obs_layout``): the
@@ -171,7 +209,8 @@ class LeaderFollowerParallelEnv(ParallelEnv):
                  shared_reward: bool = False,
                  obs_scale: float = 0.1, render_mode: str | None = None,
                  divergence_bound: float = 1e4, controller: str = "reference",
-                 obs_specs: bool = False, **overrides):
+                 obs_specs: bool = False, attacker: bool = False, attack_scale: float = 5.0,
+                 attack_budget: float = 100.0, **overrides):
         bad = sorted(set(overrides) - set(OVERRIDES))
         if bad:
             raise unknown_option(bad[0], f"env options are {list(ENV_OPTIONS)}, scenario "
@@ -193,6 +232,9 @@ class LeaderFollowerParallelEnv(ParallelEnv):
             if clash:
                 raise ConfigError(f"{clash[0]}: is drawn by family {self.family.name!r} and "
                                   "cannot be overridden with it")
+        self.attacker = check_bool("attacker", attacker)
+        self.attack_scale = check_positive("attack_scale", attack_scale)
+        self.attack_budget = check_positive("attack_budget", attack_budget)
         self._rng = np.random.default_rng()
         sc = self._draw_scenario()
         self.n, self.dim, self.order = sc.n, sc.dim, sc.order
@@ -205,18 +247,26 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         self.obs_layout = self.feats.obs_layout
         """The name of the observation layout (order, dim, spec entries, version): what a
         policy compares with the layout it was trained on."""
-        self.possible_agents = [f"follower_{i + 1}" for i in range(self.n)]
+        self.followers = [f"follower_{i + 1}" for i in range(self.n)]
+        self.possible_agents = self.followers + ([ATTACKER] if self.attacker else [])
         self.agents = []
-        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._index = {a: i for i, a in enumerate(self.followers)}
         od = self.feats.obs_dim
         hi = 1.0 if self.control == "residual" else self.u_max
         self._act_scale = self.residual_scale if self.control == "residual" else 1.0
         self._act_hi = hi
         self.observation_spaces = {a: spaces.Box(-np.inf, np.inf, (od,), np.float32)
-                                   for a in self.possible_agents}
+                                   for a in self.followers}
         self.action_spaces = {a: spaces.Box(-hi, hi, (self.dim,), np.float32)
-                              for a in self.possible_agents}
+                              for a in self.followers}
         self.state_space = spaces.Box(-np.inf, np.inf, (self.feats.state_dim(),), np.float32)
+        if self.attacker:
+            self._n_msg = 2 if self.order == 1 else 3
+            nm = self._n_msg * self.dim
+            self.observation_spaces[ATTACKER] = spaces.Box(-np.inf, np.inf,
+                                                           (self.n * nm + self.n + 2,), np.float32)
+            self.action_spaces[ATTACKER] = spaces.Box(-1.0, 1.0, (nm,), np.float32)
+            self._spent = 0.0
         self._offset = np.zeros((1, self.n, self.dim))
         self._n_steps = sc.n_steps
         self._done = True
@@ -232,9 +282,16 @@ class LeaderFollowerParallelEnv(ParallelEnv):
 
     # -- episode ------------------------------------------------------------------------
     def _draw_scenario(self) -> Scenario:
-        if self.family is None:
-            return self.base_scenario
-        return self.family.sample(self._rng, self.base_scenario)
+        sc = self.base_scenario if self.family is None else self.family.sample(
+            self._rng, self.base_scenario)
+        return self._attacked(sc) if self.attacker else sc
+
+    def _attacked(self, sc: Scenario, name: str = "attacker") -> Scenario:
+        """``sc`` with the attacker agent on its attacked links (``attack_mode="external"``)."""
+        if not sc.attack_fraction > 0:
+            raise ConfigError(f"{name}: the attacker needs attacked links: attack_fraction > 0 "
+                              f"(the scenario has {sc.attack_fraction}); pass attack_fraction=...")
+        return sc if sc.attack_mode == "external" else sc.replace(attack_mode="external")
 
     RESET_OPTIONS = ("scenario",)
     _COMPATIBLE = ("order", "n", "dim", "dt", "substeps", "observer_substeps", "integrator")
@@ -276,6 +333,8 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         if seed is not None:
             check_int("seed", seed, 0)
             self._rng = np.random.default_rng(seed)
+        if override is not None and self.attacker:
+            override = self._attacked(override, 'options["scenario"]')
         sc = self._draw_scenario() if override is None else override
         self.scenario = sc
         self.batch.set_instance(0, instantiate(sc, self._rng))
@@ -291,11 +350,60 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         div = bool(self.feats.div[0])  # an initial state already beyond the bound
         # the keys of step infos, so that frameworks building info specs from reset see them
         infos = {a: {"reward_pos": 0.0, "reward_vel": 0.0, "reward_u": 0.0, "diverged": div,
-                     "t": 0.0} for a in self.agents}
+                     "t": 0.0} for a in self.followers}
+        if self.attacker:
+            self._spent = 0.0
+            self._att_from = (self.batch.atk[0] == lo.ATK_LINK).any(axis=0).astype(float)
+            obs[ATTACKER] = self._attacker_obs()
+            infos[ATTACKER] = {"energy": 0.0, "budget_left": self.attack_budget,
+                               "diverged": div, "t": 0.0}
         return obs, infos
 
     def _observations(self) -> dict:
-        return dict(zip(self.possible_agents, self.feats.obs[0].astype(np.float32), strict=False))
+        return dict(zip(self.followers, self.feats.obs[0].astype(np.float32), strict=False))
+
+    # -- the attacker agent ---------------------------------------------------------------
+    def _attacker_obs(self) -> np.ndarray:
+        """The messages the attacker intercepts now (class docstring), time, budget."""
+        b, nm = self.batch, self._n_msg
+        m = int(b.step_idx[0]) - self.scenario.delay_steps  # the sending step of what arrives
+        msgs = np.zeros((self.n, nm, self.dim))
+        if m >= 0:
+            msgs = b.msg[0, m % b.msg.shape[1], :, :nm] * self._att_from[:, None, None]
+        o = np.concatenate([msgs.ravel() * self.feats.obs_scale, self._att_from,
+                            [b.step_idx[0] / self._n_steps,
+                             (self.attack_budget - self._spent) / self.attack_budget]])
+        np.nan_to_num(o, copy=False, nan=0.0, posinf=FLOAT32_SAFE, neginf=-FLOAT32_SAFE)
+        return np.clip(o, -FLOAT32_SAFE, FLOAT32_SAFE).astype(np.float32)
+
+    def _split_attacker(self, actions):
+        """``(the followers' actions, the attacker's injection (n_msg, dim) and energy)``."""
+        if self._done or not isinstance(actions, dict):
+            return actions, None  # _parse_actions names the error
+        if ATTACKER not in actions:
+            raise ValueError(f"actions: missing action for agent {ATTACKER!r} "
+                             "(every live agent must act)")
+        actions = dict(actions)
+        raw = actions.pop(ATTACKER)
+        shape = self.action_spaces[ATTACKER].shape
+        try:
+            a = check_array(f"actions[{ATTACKER!r}]", raw)
+        except ConfigError:
+            raise ConfigError(f"actions[{ATTACKER!r}]: expected a finite numeric array of shape "
+                              f"{shape}, got {_short(raw)}") from None
+        if a.shape != shape:
+            raise ValueError(f"actions[{ATTACKER!r}]: expected shape {shape} but found {a.shape}")
+        inj = np.clip(a, -1.0, 1.0).reshape(self._n_msg, self.dim) * self.attack_scale
+        dt = self.batch.dt
+        left = max(self.attack_budget - self._spent, 0.0)
+        energy = float(np.sum(inj * inj)) * dt
+        if energy > left:  # scale down to what is left, never past it (round-off included)
+            inj *= np.sqrt(left / energy) if left > 0.0 else 0.0
+            energy = float(np.sum(inj * inj)) * dt
+            while energy > left:
+                inj *= 1.0 - 1e-12
+                energy = float(np.sum(inj * inj)) * dt
+        return actions, (inj, energy)
 
     def _parse_actions(self, actions) -> np.ndarray:
         if self._done:
@@ -308,7 +416,7 @@ class LeaderFollowerParallelEnv(ParallelEnv):
             # fast path: real-valued arrays, or lists/tuples of Python floats and ints;
             # anything else (bools, strings, complex, objects) goes to the slow path, which
             # names it, as do ints beyond float64 (OverflowError)
-            vals = [actions[a] for a in self.possible_agents]
+            vals = [actions[a] for a in self.followers]
             try:  # arrays: one C-level pass over their dtypes
                 real = _REAL_DTYPES.issuperset(map(_dtype_of, vals))
             except AttributeError:  # lists, tuples, scalars
@@ -323,7 +431,7 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         if not ok:
             arr = self._diagnose(actions)
         if not np.isfinite(arr).all():
-            bad = self.possible_agents[int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])]
+            bad = self.followers[int(np.flatnonzero(~np.isfinite(arr).all(axis=1))[0])]
             raise ValueError(f"actions[{bad!r}]: every entry must be finite, got {actions[bad]!r}")
         return arr
 
@@ -333,12 +441,12 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         unknown = [a for a in actions if a not in self._index]
         if unknown:
             raise ValueError(f"actions: unknown agent {unknown[0]!r}; agents are {self.agents}")
-        missing = [a for a in self.possible_agents if a not in actions]
+        missing = [a for a in self.followers if a not in actions]
         if missing:
             raise ValueError(f"actions: missing action for agent {missing[0]!r} "
                              f"(every live agent must act)")
         vals = []
-        for a in self.possible_agents:
+        for a in self.followers:
             try:
                 v = check_array(f"actions[{a!r}]", actions[a], finite=False)
             except ConfigError:
@@ -352,17 +460,23 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         return np.array(vals, dtype=np.float64)
 
     def step(self, actions):
+        att = None
+        if self.attacker:
+            actions, att = self._split_attacker(actions)
         arr = self._parse_actions(actions)
         np.clip(arr, -self._act_hi, self._act_hi, out=arr)
         if self._act_scale != 1.0:
             arr *= self._act_scale
         self._offset[0] = arr
+        if att is not None:
+            self.batch.inj[0, :self._n_msg] = att[0]
+            self._spent += att[1]
         self.batch.step(self._offset)
         f = self.feats
         f.compute()
         div = bool(f.div[0])
         obs = self._observations()
-        agents = self.possible_agents
+        agents = self.followers
         end = int(self.batch.step_idx[0]) >= self._n_steps
         t = float(self.batch.step_idx[0] * self.batch.dt)
         rewards = dict(zip(agents, f.rew[0].tolist(), strict=False))
@@ -371,6 +485,13 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         rp, rv, ru = f.terms[0].tolist()
         infos = {a: {"reward_pos": rp[i], "reward_vel": rv[i], "reward_u": ru[i],
                      "diverged": div, "t": t} for i, a in enumerate(agents)}
+        if att is not None:
+            obs[ATTACKER] = self._attacker_obs()
+            rewards[ATTACKER] = -float(np.mean(f.terms[0, 0] + f.terms[0, 1]))
+            terminations[ATTACKER] = div
+            truncations[ATTACKER] = end and not div
+            infos[ATTACKER] = {"energy": att[1], "budget_left": self.attack_budget - self._spent,
+                               "diverged": div, "t": t}
         if self.render_mode is not None:
             self._record()
         if div or end:

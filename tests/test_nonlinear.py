@@ -70,7 +70,7 @@ def test_second_order_duffing_term_matches_a_fine_integration_and_keeps_its_ener
 
 
 def test_linear_terms_are_the_paper_system_bitwise():
-    for order, name in ((1, FIRST), (2, "paper")):
+    for name in (FIRST, "paper"):
         ref = L.simulate(name, duration=5.0)
         for spec in (None, "linear", ["linear"] * 5, {"name": "linear"}):
             sc = L.get_scenario(name, duration=5.0, follower_dynamics=spec)
@@ -86,13 +86,13 @@ def test_the_observers_see_the_term_as_part_of_the_disturbance():
     tr = L.simulate(FIRST, duration=30.0, follower_dynamics={"name": "pendulum", "a": a})
     clean = L.simulate(FIRST, duration=30.0)
     assert not np.array_equal(tr.x, clean.x) and not tr.diverged
-    l, dt = tr.scenario.l, tr.scenario.dt
+    gain, dt = tr.scenario.l, tr.scenario.dt
     fh = tr.estimates["f"][:, :, 0]
     total = tr.f[:, :, 0] - a * np.sin(tr.x[:, :, 0])
     mid = lambda z: 0.5 * (z[1:] + z[:-1])  # noqa: E731
     lhs = np.diff(fh, axis=0) / dt
-    lumped = np.abs(lhs - (-l * mid(fh) + l * mid(total)))[20:]
-    alone = np.abs(lhs - (-l * mid(fh) + l * mid(tr.f[:, :, 0])))[20:]
+    lumped = np.abs(lhs - (-gain * mid(fh) + gain * mid(total)))[20:]
+    alone = np.abs(lhs - (-gain * mid(fh) + gain * mid(tr.f[:, :, 0])))[20:]
     assert lumped.max() < 0.02
     assert alone.max() > 10 * lumped.max()
 

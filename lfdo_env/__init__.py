@@ -19,6 +19,7 @@ from .core import (
 )
 from .core.kernel import set_threads
 from .envs import make_env
+from .envs.families import list_families
 from .envs.policies import ClassicalPolicy, ReferencePolicy
 from .errors import ConfigError, GraphError
 from .registry import get_policy, list_policies, policy_names, register_policy
@@ -26,8 +27,9 @@ from .registry import get_policy, list_policies, policy_names, register_policy
 __version__ = "0.1.0"
 
 __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario", "Trajectory",
-           "get_scenario", "list_scenarios", "make_graph", "register_scenario", "signals",
-           "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env", "make_torchrl_env",
+           "get_scenario", "list_scenarios", "list_families", "make_graph", "register_scenario",
+           "signals", "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env",
+           "make_torchrl_env",
            "load_policy", "LearnedPolicy", "ClassicalPolicy", "ReferencePolicy",
            "get_policy", "list_policies", "policy_names", "register_policy",
            "episode_metrics", "EpisodeRecorder", "leader_follower_v0", "set_threads",

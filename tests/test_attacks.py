@@ -389,3 +389,71 @@ def test_attacker_bad_input():
         from lfdo_env.envs.batched import BatchedEnv
 
         BatchedEnv("paper", 2, attacker=True, attack_fraction=0.2)
+
+
+# ----------------------------------------------------------------------- families
+NEW_FAMILIES = ("attack-links", "attack-ramp", "byzantine", "nonlinear")
+
+
+def test_the_new_families_are_listed_at_the_top_level():
+    assert set(NEW_FAMILIES) <= set(L.list_families())
+    assert L.list_families() == sorted(L.list_families())
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_attack_and_nonlinear_families_are_train_plus_their_fields(order):
+    base = L.get_scenario("paper" if order == 2 else FIRST)
+    for seed in range(12):
+        tr = get_family("train").sample(np.random.default_rng(seed), base)
+        assert not tr.attacked and not tr.axes_on
+        for name in NEW_FAMILIES:
+            fam = get_family(name)
+            sc = fam.sample(np.random.default_rng(seed), base)
+            assert np.array_equal(sc.graph_obj.adjacency, tr.graph_obj.adjacency)
+            assert np.array_equal(sc.x_init_arr, tr.x_init_arr)
+            if name.startswith("attack"):
+                mode, frac, mag, start = fam.attack
+                assert sc.attack_mode == mode and frac[0] <= sc.attack_fraction <= frac[1]
+                assert mag[0] <= sc.attack_magnitude <= mag[1]
+                assert start[0] - base.dt <= sc.attack_start <= start[1] + base.dt
+                assert sc.byzantine is None
+            elif name == "byzantine":
+                assert 0 <= sc.byzantine < sc.n and sc.attack_fraction == 0
+                lo, hi = fam.byzantine[1]
+                assert lo <= sc.byzantine_magnitude <= hi
+            else:
+                g = sc.axis_value("follower_dynamics")
+                assert np.all(g[:, 0] > 0) and not sc.attacked
+                allowed = {"pendulum", "duffing"} | ({"drag"} if order == 2 else set())
+                names = {d["name"] for d in sc.follower_dynamics}
+                assert names <= allowed
+                for d in sc.follower_dynamics:
+                    entry = [t for t in fam.nonlinear if t[0] == d["name"] and order in t[2]]
+                    for key, (lo, hi) in entry[0][1]:
+                        assert lo <= d[key] <= hi
+
+
+@pytest.mark.parametrize("family", NEW_FAMILIES)
+def test_the_new_families_run_in_the_env_and_degrade_tracking(family):
+    env = L.make_env("paper", family=family, duration=2.0)
+    obs, _ = env.reset(seed=0)
+    while env.agents:
+        obs, rew, *_ = env.step({a: np.zeros(1, np.float32) for a in env.agents})
+        assert all(np.all(np.isfinite(o)) for o in obs.values())
+    base = L.get_scenario("paper")  # 100 s: the families' attacks start at 5-20 s
+    errs = {}
+    for name in ("train", family):  # paired: one seed, train's draw plus the family's
+        rms = []
+        for seed in range(3):
+            tr = L.simulate(get_family(name).sample(np.random.default_rng(seed), base), seed=seed)
+            rms.append(np.sqrt(np.mean(tr.tracking_error[len(tr.t) // 2:] ** 2)))
+        errs[name] = float(np.mean(rms))
+    assert errs[family] > 1.2 * errs["train"], errs
+
+
+def test_the_attacker_plays_the_attack_families_links():
+    env = L.make_env("paper", family="attack-links", attacker=True, duration=1.0)
+    env.reset(seed=3)
+    assert env.scenario.attack_mode == "external" and env.scenario.attack_fraction >= 0.2
+    with pytest.raises(ConfigError, match="^attacker: the attacker needs attacked links"):
+        L.make_env("paper", family="byzantine", attacker=True)

@@ -39,9 +39,20 @@ name           distribution
 ``hard``       every axis at once, each milder than in its own family: ``directed`` and
                ``switching`` graphs, noise std U(2, 6), delay U{1, ..., 4} steps with loss
                U(0, 0.3), gains U(0.6, 1.0).
+``attack-links``  as ``train`` plus false-data injection: ``attack_fraction`` U(0.2, 0.5),
+               ``attack_mode="bias"``, ``attack_magnitude`` U(0.1, 0.5), ``attack_start``
+               U(5, 20) s rounded to control steps.
+``attack-ramp``  the same with ``attack_mode="ramp"``, rate U(0.002, 0.01) per second.
+``byzantine``  as ``train`` plus a Byzantine follower (uniform among the N) biasing what
+               it sends by U(0.25, 1.0) from ``attack_start`` U(5, 20) s.
+``nonlinear``  as ``train`` plus a term per follower, uniform among: first order,
+               pendulum (a U(2, 8)) and Duffing (a U(0.5, 1.5), b U(0.05, 0.2));
+               second order, pendulum (a U(2, 8)), Duffing (a U(0.02, 0.1), b U(1e-5,
+               1e-4): second-order positions travel farther) and drag (c U(0.1, 0.5)).
 =============  ======================================================================
 
-The robustness families (``noisy``, ``delayed``, ``uncertain-gain``) draw their axis after
+The robustness families (``noisy``, ``delayed``, ``uncertain-gain``, and the attack and
+nonlinear families, whose draws come last of all: ``_attack_draws``) draw their axis after
 everything ``train`` draws, so for one seed they are ``train``'s scenario plus the axis;
 an axis that is off draws nothing (``train``, ``heldout`` and the OOD families draw exactly
 what they drew before the axes existed). Ranges (chosen so that the paper's controller
@@ -64,6 +75,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core import signals as sg
+from ..core.axes import FOLLOWER_TERMS
 from ..core.graph import orient, preset_adjacency
 from ..core.scenario import Scenario
 from ..errors import ConfigError
@@ -108,6 +120,10 @@ class Family:
     delay_steps: tuple | None = None  # delay / dt, integers U{lo, ..., hi}
     loss_range: tuple | None = None  # packet_loss U(lo, hi)
     gain_range: tuple | None = None  # input_gain g_i U(lo, hi), per follower
+    # attacks and nonlinear followers (None: off, no draw); drawn by _attack_draws, last
+    attack: tuple | None = None  # (mode, fraction (lo, hi), magnitude (lo, hi), start (lo, hi))
+    byzantine: tuple | None = None  # (mode, magnitude (lo, hi), start (lo, hi))
+    nonlinear: tuple | None = None  # ((name, ((param, (lo, hi)), ...), orders), ...)
 
     def _graph(self, rng: np.random.Generator, n: int) -> tuple:
         """A graph as ``train`` draws it: (adjacency, leader links)."""
@@ -157,10 +173,45 @@ class Family:
             axes["packet_loss"] = float(rng.uniform(*self.loss_range))
         if self.gain_range is not None:
             axes["input_gain"] = rng.uniform(*self.gain_range, size=n)
+        axes.update(_attack_draws(self, rng, base, n))
         return base.replace(
             name=f"{base.name}/{self.name}", graph=adj, n_followers=None, leader_links=links,
             leader_input=leader_input, leader_disturbance=leader_disturbance,
             follower_disturbances=follower, x_init=x_init, v_init=v_init, **axes)
+
+
+def _start(rng, lo_hi, dt) -> float:
+    """A start time U(lo, hi) rounded to whole control steps."""
+    return round(float(rng.uniform(*lo_hi)) / dt) * dt
+
+
+def _attack_draws(fam: Family, rng: np.random.Generator, base: Scenario, n: int) -> dict:
+    """The attack and nonlinear-follower fields of one draw, after every other draw of
+    :meth:`Family.sample` (so the families without them draw what they drew before).
+    Order: link attack (fraction, magnitude, start), Byzantine follower (index, magnitude,
+    start; its start is the shared ``attack_start``), then per follower a term (uniform
+    over the entries of ``fam.nonlinear`` listed for the base's order) and its
+    parameters (uniform, in the listed order)."""
+    out = {}
+    if fam.attack is not None:
+        mode, frac, mag, start = fam.attack
+        out.update(attack_fraction=float(rng.uniform(*frac)), attack_mode=mode,
+                   attack_magnitude=float(rng.uniform(*mag)),
+                   attack_start=_start(rng, start, base.dt))
+    if fam.byzantine is not None:
+        mode, mag, start = fam.byzantine
+        out.update(byzantine=int(rng.integers(n)), byzantine_mode=mode,
+                   byzantine_magnitude=float(rng.uniform(*mag)),
+                   attack_start=_start(rng, start, base.dt))
+    if fam.nonlinear is not None:
+        lib = [t for t in fam.nonlinear if base.order in t[2]
+               and (base.order == 2 or not FOLLOWER_TERMS[t[0]][2])]
+        terms = []
+        for _ in range(n if lib else 0):
+            name, params, _ = lib[int(rng.integers(len(lib)))]
+            terms.append({"name": name, **{k: float(rng.uniform(*r)) for k, r in params}})
+        out["follower_dynamics"] = terms or None
+    return out
 
 
 FAMILIES: dict[str, Family] = {
@@ -182,6 +233,23 @@ FAMILIES: dict[str, Family] = {
     "hard": Family("hard", directed=True, switching=3, noise_range=(2.0, 6.0),
                    delay_steps=(1, 4), loss_range=(0.0, 0.3), gain_range=(0.6, 1.0),
                    description="every axis at once, each milder than its own family"),
+    "attack-links": Family("attack-links", attack=("bias", (0.2, 0.5), (0.1, 0.5), (5.0, 20.0)),
+                           description="train + a bias U(0.1, 0.5) injected on 20-50% of "
+                                       "the links from t U(5, 20) s"),
+    "attack-ramp": Family("attack-ramp",
+                          attack=("ramp", (0.2, 0.5), (0.002, 0.01), (5.0, 20.0)),
+                          description="train + a ramp U(0.002, 0.01) per s injected on "
+                                      "20-50% of the links from t U(5, 20) s"),
+    "byzantine": Family("byzantine", byzantine=("bias", (0.25, 1.0), (5.0, 20.0)),
+                        description="train + one Byzantine follower biasing what it sends "
+                                    "by U(0.25, 1) from t U(5, 20) s"),
+    "nonlinear": Family("nonlinear", nonlinear=(
+        ("pendulum", (("a", (2.0, 8.0)),), (1, 2)),
+        ("duffing", (("a", (0.5, 1.5)), ("b", (0.05, 0.2))), (1,)),
+        ("duffing", (("a", (0.02, 0.1)), ("b", (1e-5, 1e-4))), (2,)),
+        ("drag", (("c", (0.1, 0.5)),), (2,))),
+        description="train + a nonlinear term per follower (pendulum, Duffing; drag in "
+                    "second order)"),
 }
 
 

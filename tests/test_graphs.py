@@ -360,19 +360,30 @@ def test_theory_refuses_the_other_axes(field, value, ok):
 def test_every_axis_that_breaks_an_assumption_is_refused():
     """The theory's refusals are derived from the axes table: each axis with an
     assumption, switched on alone, is refused naming its field; the remedy (an option of
-    the controller, no assumption) is not."""
+    the controller, no assumption) is not; an attack's parameters alone switch nothing
+    on (and break nothing)."""
+    import re
+
     from lfdo_env.core.axes import AXES
 
     on = {"noise_std": 0.1, "delay": 0.05, "packet_loss": 0.1, "input_gain": 0.8,
-          "gain_dead_zone": 0.1, "gain_leak": 0.1}
-    assert set(on) == {ax.field for ax in AXES}
+          "gain_dead_zone": 0.1, "gain_leak": 0.1, "attack_fraction": 0.2, "byzantine": 1,
+          "follower_dynamics": "pendulum"}
+    params = {"attack_mode": "ramp", "attack_magnitude": 2.0, "attack_start": 1.0,
+              "byzantine_mode": "random", "byzantine_magnitude": 0.5}
+    assert set(on) | set(params) == {ax.field for ax in AXES}
     for ax in AXES:
+        if ax.field in params:
+            sc = L.get_scenario("paper", **{ax.field: params[ax.field]})
+            assert not sc.axes_on and ax.assumption is None
+            L.theory.check_assumptions(sc)
+            continue
         sc = L.get_scenario("paper", **{ax.field: on[ax.field]})
         assert sc.axes_on
         if ax.assumption is None:
             L.theory.check_assumptions(sc)
         else:
-            with pytest.raises(ConfigError, match=rf"^{ax.field}: .*{ax.assumption}"):
+            with pytest.raises(ConfigError, match=rf"^{ax.field}: .*{re.escape(ax.assumption)}"):
                 L.theory.check_assumptions(sc)
 
 

@@ -30,7 +30,13 @@ from ..core import kernel as kn
 from ..core.system import Batch, instantiate
 from ..errors import FLOAT32_SAFE, ConfigError, check_int, check_positive
 from . import features as ft
+from .fastdraw import FastReset, LazyList
 from .parallel import LeaderFollowerParallelEnv
+
+FAST_RESETS = True
+"""Family resets through :mod:`lfdo_env.envs.fastdraw` (bitwise the draws of the reference
+path, ``Family.sample`` + ``instantiate`` per environment, which False restores: the
+tests compare the two)."""
 
 MAX_NUM_ENVS = 1 << 20
 """Most environments one batch may hold."""
@@ -79,9 +85,16 @@ class BatchedEnv:
         self._rngs = [np.random.default_rng() for _ in range(E)]
         self.fixed_scenarios = [None] * E
         self._gains = [None] * E  # per env: None or {"k": ..., "l": ...} set by set_gain
-        self.scenarios = [self._draw(e) for e in range(E)]
-        self.batch = Batch([instantiate(s, self._rngs[e]) for e, s in enumerate(self.scenarios)],
-                           controller=proto.controller, alpha=proto.alpha)
+        # with fast family resets, environment 0 draws through the reference path (which
+        # validates the family on this base and fixes the batch's shapes) and the others
+        # through the fast one; these first draws come from fresh entropy either way
+        fast = FAST_RESETS and self.family is not None and E > 1
+        first = [self._draw(e) for e in range(1 if fast else E)]
+        insts = [instantiate(s, self._rngs[e]) for e, s in enumerate(first)]
+        self.scenarios = LazyList(first * E if fast else first)
+        self.batch = Batch(insts * E if fast else insts, controller=proto.controller,
+                           alpha=proto.alpha)
+        self.batch.instances = LazyList(self.batch.instances)
         pf = proto.feats
         self.feats = ft.Features(self.batch, 1.0, pf.obs_scale, pf.w_pos, pf.w_vel, pf.w_u,
                                  pf.shared_reward, pf.divergence_bound, pf.obs_specs)
@@ -93,8 +106,19 @@ class BatchedEnv:
         # products either way, so a batch where nothing was set steps bitwise as before
         self.act_scale = proto._act_scale
         self.residual_scales = np.full(E, proto.residual_scale)
-        self.n_steps = np.array([s.n_steps for s in self.scenarios])
+        self.n_steps = np.array([s.n_steps for s in first] * (E if fast else 1))
         self._offset = np.zeros((E, self.n, self.dim))
+        self._fast = FastReset(self) if fast else None
+        if self._fast is not None and not self._fast.ok:
+            self._fast = None
+        if fast:
+            rest = np.arange(1, E, dtype=np.int64)
+            if self._fast is not None:
+                self._fast.reset(rest)
+            else:
+                for e in rest.tolist():
+                    self.reset_env(e)
+            self.feats.compute()
         if seed is not None:
             self.seed(seed)
 
@@ -145,10 +169,17 @@ class BatchedEnv:
     def reset_envs(self, envs, overrides=None) -> np.ndarray:
         """Reset the environments ``envs`` (indices; ``overrides`` None or one scenario or
         None per index) and return the observations of all."""
-        envs = list(envs)
+        envs = [int(e) for e in envs]
         overrides = [None] * len(envs) if overrides is None else list(overrides)
+        fast = []
+        can = self._fast is not None and len(set(envs)) == len(envs)
         for e, sc in zip(envs, overrides, strict=False):
-            self.reset_env(int(e), sc)
+            if can and sc is None and self.fixed_scenarios[e] is None and not self._gains[e]:
+                fast.append(e)  # a family draw: all of them at once, below
+            else:
+                self.reset_env(e, sc)
+        if fast:
+            self._fast.reset(np.array(fast, dtype=np.int64))
         self.feats.compute()
         return self.feats.obs
 

@@ -1,0 +1,146 @@
+"""The compiled family resets (lfdo_env/envs/fastdraw.py) against the reference path
+(``Family.sample`` + ``instantiate`` per environment, ``batched.FAST_RESETS = False``):
+bitwise the same draws, batch arrays, observations and Scenario/Instance objects."""
+
+import numpy as np
+import pytest
+
+import lfdo_env.envs.batched as bm
+from lfdo_env.core import kernel as kn
+from lfdo_env.core.scenario import get_scenario
+from lfdo_env.core.system import instantiate
+from lfdo_env.envs.families import FAMILIES, get_family
+from lfdo_env.envs.fastdraw import Draws, LazyList
+
+# not the delay ring ``msg``: its length follows the largest delay ever held, including
+# the unseeded draws at construction, and so does where old messages sit; what a follower
+# received (``rx``) and everything computed from it is compared
+ARRAYS = ("y", "step_idx", "nbr_idx", "nbr_w", "b", "tau", "cfg", "gain", "noise_seed", "sig",
+          "out", "rx", "nz")
+
+
+def _snapshot(benv) -> dict:
+    b = benv.batch
+    out = {k: getattr(b, k).copy() for k in ARRAYS}
+    out.update(obs=benv.feats.obs.copy(), rew=benv.feats.rew.copy(),
+               n_steps=benv.n_steps.copy(), duration=benv.feats.duration.copy(),
+               axes=sorted(b._axes_slots), sw_envs=b._sw_envs.tolist())
+    for e in b._sw_envs.tolist():
+        p = int(b._sw["plen"][e])
+        out[f"sw{e}"] = (b._sw["sched"][e, :p].tolist(), int(b._sw["dwell"][e]),
+                         int(b._sw["cur"][e]))
+    return out
+
+
+def _unpad(arr):
+    """``arr`` (E, N, K, ...) cut to its last neighbour slot that is not all zeros."""
+    used = [q for q in range(arr.shape[2]) if arr[:, :, q].any()]
+    return arr[:, :, : (max(used) + 1 if used else 1)]
+
+
+def _scenario_key(sc) -> tuple:
+    return (sc.name, sc.n, sc.dim, sc.k, sc.l, sc.delay, sc.packet_loss, repr(sc.noise_std),
+            sc.directed, sc.switching_dwell, sc.switching_mode, sc.n_steps,
+            [(g.adjacency.tolist(), g.leader_links.tolist()) for g in sc.graphs],
+            sc.x_init_arr.tolist(), sc.v_init_arr.tolist(), sc.input_gain_vec.tolist(),
+            [repr(s) for s in (sc.leader_input, sc.leader_disturbance)
+             + tuple(sc.follower_disturbances)],
+            [float(s.terms[1].rate) for s in sc.follower_disturbances])
+
+
+def _instance_key(inst) -> tuple:
+    return ([(s.const.tolist(), s.slope.tolist(), repr(s),
+              [(a.tolist(), w, p.tolist()) for a, w, p in s.sines]) for s in inst.signals],
+            inst.noise_seed, None if inst.schedule is None else inst.schedule.tolist(),
+            inst.graph.adjacency.tolist(), inst.graph.leader_links.tolist())
+
+
+def _run(monkeypatch, fast: bool, family: str, order: int = 2, dim: int = 1):
+    """Reset 5 envs with a seed, step with resets of some envs between steps; every
+    state snapshot, then every env's Scenario and Instance."""
+    monkeypatch.setattr(bm, "FAST_RESETS", fast)
+    scenario = "paper" if order == 2 else "paper-first-order"
+    benv = bm.BatchedEnv(scenario, num_envs=5, family=family, duration=3.0, dim=dim)
+    assert (benv._fast is not None) == fast
+    benv.reset(seeds=17)
+    snaps = [_snapshot(benv)]
+    act = np.linspace(-0.5, 0.5, 5 * benv.n * benv.dim).reshape(5, benv.n, benv.dim)
+    for t in range(25):
+        benv.step(act)
+        if t % 6 == 2:
+            benv.reset_envs([3, 0])
+        snaps.append(_snapshot(benv))
+    return (snaps, [_scenario_key(s) for s in benv.scenarios],
+            [_instance_key(benv.batch.instances[e]) for e in range(5)])
+
+
+@pytest.mark.parametrize("family", sorted(FAMILIES) + ["train+hard"])
+def test_fast_resets_equal_reference(monkeypatch, family):
+    (s1, c1, i1), (s2, c2, i2) = (_run(monkeypatch, f, family) for f in (True, False))
+    assert len(s1) == len(s2)
+    for a, b in zip(s1, s2, strict=True):
+        for k in a:
+            if k in ("nbr_idx", "nbr_w", "rx") and a[k].shape != b[k].shape:
+                # neighbour lists are padded to the largest degree ever held (the same
+                # unseeded draws): equal up to that padding, which is zeros
+                a[k], b[k] = _unpad(a[k]), _unpad(b[k])
+            if isinstance(a[k], np.ndarray):
+                assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
+            else:
+                assert a[k] == b[k], k
+    assert c1 == c2
+    assert i1 == i2
+
+
+@pytest.mark.parametrize("order,dim", [(1, 1), (2, 2)])
+def test_fast_resets_other_order_and_dim(monkeypatch, order, dim):
+    (s1, c1, i1), (s2, c2, i2) = (_run(monkeypatch, f, "hard", order, dim)
+                                  for f in (True, False))
+    for a, b in zip(s1, s2, strict=True):
+        for k in ("y", "cfg", "sig", "obs", "rew", "nbr_idx", "b"):
+            assert np.array_equal(a[k], b[k]), k
+    assert c1 == c2 and i1 == i2
+
+
+@pytest.mark.parametrize("family", sorted(FAMILIES) + ["train+ood-fast"])
+def test_draws_match_generator_calls(family):
+    """draw_family's numbers are those of Family.sample + instantiate on the same seed,
+    and it leaves the Generator in the same state (later draws agree)."""
+    base = get_scenario("paper", duration=5.0, dim=2)
+    fam = get_family(family)
+    draws = Draws(fam, base, 1)
+    assert draws.ok
+    for seed in range(40):
+        r1, r2 = np.random.default_rng(seed), np.random.default_rng(seed)
+        r1.integers(7), r2.integers(7)  # a buffered half word, as after an odd draw
+        sc = fam.sample(r1, base)
+        inst = instantiate(sc, r1)
+        draws.draw(0, r2)
+        for g, graph in enumerate(sc.graphs):
+            assert np.array_equal(graph.adjacency, draws.adj[0, g])
+            assert np.array_equal(graph.leader_links, draws.links[0, g])
+        assert np.array_equal(sc.x_init_arr, draws.x[0])
+        for k, s in enumerate(inst.signals):
+            for m, (a, w, p) in enumerate(s.sines):
+                assert np.array_equal(a, draws.amp[0, k, m]) and w == draws.sw[0, k, m]
+                assert np.array_equal(p, draws.ph[0, k, m])
+        assert inst.noise_seed == int(draws.seed[0])
+        assert r1.random() == r2.random() and r1.integers(2**40) == r2.integers(2**40)
+
+
+def test_lazy_scenarios_and_fallbacks(monkeypatch):
+    """Scenarios are built only when read (then cached); fixed scenarios, gains and
+    overrides still go through the reference path."""
+    benv = bm.BatchedEnv("paper", num_envs=3, family="train", seed=2)
+    benv.reset(seeds=2)
+    assert isinstance(benv.scenarios, LazyList)
+    raw = list.__getitem__(benv.scenarios, 1)
+    assert not hasattr(raw, "graph_obj")  # not built yet
+    sc = benv.scenarios[1]
+    assert sc is benv.scenarios[1] and sc is benv.batch.instances[1].scenario
+    assert sc.name == "paper/train"
+    benv.set_scenario(2, "paper")
+    benv.set_gain(0, "k", 0.7)
+    benv.reset_envs([0, 1, 2])
+    assert benv.scenarios[2].name == "paper" and benv.scenarios[0].k == 0.7
+    assert benv.batch.cfg[0, kn.CFG_K] == 0.7

@@ -4,7 +4,8 @@ are shared and noisy, so read ratios, not absolute numbers.
 
     python benchmarks/benchmark.py            # everything
     python benchmarks/benchmark.py core       # only the core (also: cold, theory, env, ppo,
-                                              # torchrl, axes)
+                                              # torchrl, axes, resets,
+                                              # families, marl; --json PATH)
 
 ``axes`` prints the follower-steps/s of the batched core with every robustness axis off
 and with each axis on, and times the previous release's kernel (commit ``PREVIOUS``, the
@@ -438,10 +439,268 @@ def bench_torchrl(num_envs: int = 1024, steps: int = 200, episode: int = 100,
           f"{os.cpu_count()} cores (every rate here drops several-fold on a busy machine)")
 
 
+# -- family resets, families against VMAS, the MAPPO loop (issue: MARL at scale) ----------
+RESULTS: dict = {}
+"""What the family benchmarks measured, written by ``--json PATH``."""
+
+RESET_FAMILIES = ("train", "hard", "ood-large", "switching", "noisy", "delayed",
+                  "uncertain-gain", "directed", "train+hard")
+
+
+def _spread(vals) -> str:
+    v = np.asarray(vals, dtype=float)
+    return f"median {np.median(v):.3g} (min {v.min():.3g}, max {v.max():.3g}, n={v.size})"
+
+
+def bench_resets(num_envs: int = 256, repeat: int = 3, families=RESET_FAMILIES) -> None:
+    """Cost per environment of a family reset of all ``num_envs`` environments of a
+    BatchedEnv (what a TorchRL or SB3 auto-reset calls), the compiled path against the
+    reference path (``Family.sample`` + ``instantiate`` per environment, the draws the
+    compiled path reproduces bitwise), in one process, alternating (target: <= 0.1 ms per
+    env for every family)."""
+    import lfdo_env.envs.batched as bm
+
+    envs = {}
+    for fam in families:
+        for fast in (True, False):
+            bm.FAST_RESETS = fast
+            benv = bm.BatchedEnv("paper", num_envs=num_envs, family=fam, seed=0)
+            benv.reset(seeds=0)
+            envs[fam, fast] = benv
+    bm.FAST_RESETS = True
+    times = {k: [] for k in envs}
+    for _ in range(repeat):
+        for key, benv in envs.items():
+            t = time.perf_counter()
+            benv.reset_envs(range(num_envs))
+            times[key].append((time.perf_counter() - t) / num_envs * 1e3)
+    out = RESULTS.setdefault("resets", {})
+    for fam in families:
+        fast, ref = times[fam, True], times[fam, False]
+        out[fam] = {"fast_ms": fast, "reference_ms": ref}
+        print(f"[resets] family={fam!r}, {num_envs} envs: {np.median(fast):.4f} ms per env "
+              f"({_spread(fast)}; target <= 0.1 ms: {'met' if np.median(fast) <= 0.1 else 'MISSED'}"
+              f"); reference path {np.median(ref):.3f} ms per env; reference / compiled "
+              f"{np.median(ref) / np.median(fast):.0f}x")
+
+
+def _vec_rate(venv, steps: int, rng) -> float:
+    """Agent-steps/s of ``steps`` SB3 ``VecEnv`` steps with random actions (finished
+    environments reset inside the step, as SB3 needs)."""
+    n_slots = venv.num_envs
+    dim = venv.action_space.shape[0]
+    acts = [rng.uniform(-1, 1, (n_slots, dim)).astype(np.float32) for _ in range(4)]
+    venv.reset()
+    t = time.perf_counter()
+    for k in range(steps):
+        venv.step(acts[k % 4])
+    return n_slots * steps / (time.perf_counter() - t)
+
+
+def bench_families(num_envs: int = 1024, steps: int = 200, episode: int = 100,
+                   repeat: int = 3) -> None:
+    """``make_torchrl_env(family=...)`` (100-step episodes: ``duration`` = 100 control
+    steps, auto-reset drawing a new scenario) and ``make_vec_env(family=...)`` against
+    VMAS navigation (5 agents, ``episode``-step episodes, CPU), ``num_envs`` envs each,
+    agent-steps/s: TorchRL ``rollout(steps, break_when_any_done=False)`` from a fresh
+    reset for the TorchRL envs and VMAS, ``steps`` random-action ``step`` calls for the
+    VecEnv; all in one process, alternating, ``repeat`` repetitions; the ratio to VMAS
+    of each repetition is printed with its spread (target >= 4x)."""
+    import torch
+
+    from lfdo_env import make_torchrl_env
+
+    torch.manual_seed(0)
+    dur = episode * 0.05
+    envs = {f"torchrl {f}": make_torchrl_env("paper", num_envs=num_envs, family=f, seed=0,
+                                             duration=dur) for f in ("train", "hard")}
+    vecs = {}
+    try:
+        from lfdo_env import make_vec_env
+
+        vecs = {f"vec_env {f}": make_vec_env("paper", num_envs=num_envs, family=f, seed=0,
+                                             duration=dur) for f in ("train", "hard")}
+    except ImportError:
+        print("[families] stable-baselines3 not installed: no make_vec_env lines")
+    try:
+        import vmas  # noqa: F401
+        from torchrl.envs.libs.vmas import VmasEnv
+    except ImportError:
+        print("[families] vmas not installed, no side-by-side")
+        return
+    envs["VMAS navigation"] = VmasEnv("navigation", num_envs=num_envs, n_agents=5,
+                                      continuous_actions=True, max_steps=episode,
+                                      device="cpu", seed=0)
+    rng = np.random.default_rng(0)
+    for env in envs.values():
+        env.rollout(3, break_when_any_done=False)  # warm-up
+    for v in vecs.values():
+        _vec_rate(v, 3, rng)
+    rates = {k: [] for k in list(envs) + list(vecs)}
+    for _ in range(repeat):
+        for name, env in envs.items():
+            rates[name].append(float(_rollout_rate(env, steps)[0]))
+        for name, v in vecs.items():
+            rates[name].append(_vec_rate(v, steps, rng))
+    vm = np.array(rates["VMAS navigation"])
+    out = RESULTS.setdefault("families", {"num_envs": num_envs, "episode": episode,
+                                          "rates": rates})
+    out["ratios"] = {}
+    for name, r in rates.items():
+        line = (f"[families] {name} ({num_envs} envs x 5 agents, {episode}-step episodes): "
+                f"{np.median(r) / 1e6:.3f} M agent-steps/s ({_spread(np.array(r) / 1e6)})")
+        if name != "VMAS navigation":
+            ratio = np.array(r) / vm  # per repetition, measured side by side
+            out["ratios"][name] = ratio.tolist()
+            line += (f"; / VMAS {_spread(ratio)} (target >= 4: "
+                     f"{'met' if np.median(ratio) >= 4 else 'MISSED'})")
+        print(line)
+    print(f"[families] load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+
+
+class _EnvClock:
+    """Seconds spent inside an env's ``_step`` and ``_reset`` (TorchRL's hooks: the
+    simulation and the building of its output)."""
+
+    def __init__(self, env):
+        self.seconds = 0.0
+        for hook in ("_step", "_reset"):
+            setattr(env, hook, self._timed(getattr(env, hook)))
+
+    def _timed(self, fn):
+        def run(*args, **kwargs):
+            t = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.seconds += time.perf_counter() - t
+        return run
+
+
+def _mappo(env, frames: int, frames_per_batch: int, epochs: int = 2,
+           minibatch: int = 1000) -> dict:
+    """TorchRL's multi-agent PPO tutorial loop (MAPPO: shared-parameter MultiAgentMLP
+    policy with a TanhNormal head, centralised MultiAgentMLP critic, GAE, ClipPPOLoss,
+    SyncDataCollector) for ``frames`` frames on ``env``; wall seconds in all and inside
+    the env's step/reset."""
+    import torch
+    from tensordict.nn import TensorDictModule
+    from tensordict.nn.distributions import NormalParamExtractor
+    from torch import nn
+    from torchrl.collectors import SyncDataCollector
+    from torchrl.data.replay_buffers import ReplayBuffer
+    from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+    from torchrl.data.replay_buffers.storages import LazyTensorStorage
+    from torchrl.envs import RewardSum, TransformedEnv
+    from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
+    from torchrl.objectives import ClipPPOLoss, ValueEstimators
+
+    torch.manual_seed(0)
+    clock = _EnvClock(env)
+    group = next(iter(env.group_map))
+    n = len(env.group_map[group])
+    env = TransformedEnv(env, RewardSum(in_keys=[env.reward_key], out_keys=[(group, "r")]))
+    obs_dim = env.observation_spec[group, "observation"].shape[-1]
+    act_spec = env.full_action_spec[env.action_key]
+    act_dim = act_spec.shape[-1]
+    policy_net = nn.Sequential(
+        MultiAgentMLP(n_agent_inputs=obs_dim, n_agent_outputs=2 * act_dim, n_agents=n,
+                      centralised=False, share_params=True, depth=2, num_cells=64,
+                      activation_class=nn.Tanh),
+        NormalParamExtractor())
+    module = TensorDictModule(policy_net, in_keys=[(group, "observation")],
+                              out_keys=[(group, "loc"), (group, "scale")])
+    low, high = act_spec.space.low, act_spec.space.high
+    policy = ProbabilisticActor(module=module, spec=act_spec, in_keys=[(group, "loc"),
+                                (group, "scale")], out_keys=[env.action_key],
+                                distribution_class=TanhNormal,
+                                distribution_kwargs={"low": low, "high": high},
+                                return_log_prob=True, log_prob_key=(group, "sample_log_prob"))
+    critic = TensorDictModule(
+        MultiAgentMLP(n_agent_inputs=obs_dim, n_agent_outputs=1, n_agents=n, centralised=True,
+                      share_params=True, depth=2, num_cells=64, activation_class=nn.Tanh),
+        in_keys=[(group, "observation")], out_keys=[(group, "state_value")])
+    collector = SyncDataCollector(env, policy, frames_per_batch=frames_per_batch,
+                                  total_frames=frames, device="cpu")
+    buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch, device="cpu"),
+                          sampler=SamplerWithoutReplacement(), batch_size=minibatch)
+    loss = ClipPPOLoss(actor_network=policy, critic_network=critic, clip_epsilon=0.2,
+                       entropy_coef=1e-4, normalize_advantage=False)
+    loss.set_keys(reward=env.reward_key, action=env.action_key,
+                  sample_log_prob=(group, "sample_log_prob"), value=(group, "state_value"),
+                  done=(group, "done"), terminated=(group, "terminated"))
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=0.99, lmbda=0.9)
+    gae = loss.value_estimator
+    optim = torch.optim.Adam(loss.parameters(), 3e-4)
+    t0 = time.perf_counter()
+    done = 0
+    for data in collector:
+        for key in ("done", "terminated"):  # the tutorial: flags expanded to the agents
+            flag = data.get(("next", key))
+            data.set(("next", group, key),
+                     flag.unsqueeze(-1).expand(data.get_item_shape(("next", env.reward_key))))
+        with torch.no_grad():
+            gae(data, params=loss.critic_network_params,
+                target_params=loss.target_critic_network_params)
+        buffer.extend(data.reshape(-1))
+        for _ in range(epochs):
+            for _ in range(frames_per_batch // minibatch):
+                sub = buffer.sample()
+                vals = loss(sub)
+                total = vals["loss_objective"] + vals["loss_critic"] + vals["loss_entropy"]
+                total.backward()
+                torch.nn.utils.clip_grad_norm_(loss.parameters(), 1.0)
+                optim.step()
+                optim.zero_grad()
+        collector.update_policy_weights_()
+        done += data.numel()
+    wall = time.perf_counter() - t0
+    collector.shutdown()
+    return {"wall_s": wall, "env_s": clock.seconds, "frames": done}
+
+
+def bench_marl(num_envs: int = 60, frames: int = 24_000, episode: int = 100) -> None:
+    """The MAPPO loop of TorchRL's multi-agent PPO tutorial (:func:`_mappo`) for a fixed
+    frame budget (``num_envs`` x ``episode`` frames per batch) on ``make_torchrl_env(
+    family="train")`` and on VMAS navigation (5 agents), ``episode``-step episodes each;
+    prints the env's share of the wall time (inside its step/reset over all; ours should
+    be at most VMAS's)."""
+    from lfdo_env import make_torchrl_env
+
+    fpb = num_envs * episode
+    runs = {"ours, family train": lambda: make_torchrl_env(
+        "paper", num_envs=num_envs, family="train", seed=0, duration=episode * 0.05)}
+    try:
+        import vmas  # noqa: F401
+        from torchrl.envs.libs.vmas import VmasEnv
+
+        runs["VMAS navigation"] = lambda: VmasEnv("navigation", num_envs=num_envs, n_agents=5,
+                                                  continuous_actions=True, max_steps=episode,
+                                                  device="cpu", seed=0)
+    except ImportError:
+        print("[marl] vmas not installed, no side-by-side")
+    out = RESULTS.setdefault("marl", {"frames": frames, "num_envs": num_envs})
+    for name, make in runs.items():
+        r = _mappo(make(), frames, fpb)
+        share = r["env_s"] / r["wall_s"]
+        out[name] = {**r, "env_share": share}
+        print(f"[marl] {name}: MAPPO {r['frames']} frames ({num_envs} envs x {episode} "
+              f"steps per batch) in {r['wall_s']:.1f} s, {r['frames'] / r['wall_s']:.0f} "
+              f"frames/s; env step/reset {r['env_s']:.1f} s = {100 * share:.0f}% of the wall "
+              "time")
+    if len(runs) == 2:
+        a, b = out["ours, family train"]["env_share"], out["VMAS navigation"]["env_share"]
+        print(f"[marl] env share ours / VMAS: {a / b:.2f} (target <= 1: "
+              f"{'met' if a <= b else 'MISSED'})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("parts", nargs="*",
-                        default=["cold", "core", "axes", "theory", "env", "ppo", "torchrl"])
+                        default=["cold", "core", "axes", "theory", "env", "ppo", "torchrl",
+                                 "resets", "families", "marl"])
+    parser.add_argument("--json", default=None, metavar="PATH",
+                        help="resets, families, marl: write what they measured to PATH")
     parser.add_argument("--baseline", default=None,
                         help="axes: a commit (or a kernel.py file) whose single-file kernel "
                              f"to time in the same process (default: {PREVIOUS}, from git)")
@@ -460,6 +719,16 @@ def main() -> None:
         bench_torchrl()
     if "axes" in args.parts:
         bench_axes(baseline=args.baseline)
+    if "resets" in args.parts:
+        bench_resets()
+    if "families" in args.parts:
+        bench_families()
+    if "marl" in args.parts:
+        bench_marl()
+    if args.json and RESULTS:
+        import json
+
+        Path(args.json).write_text(json.dumps(RESULTS, indent=1) + "\n")
 
 
 if __name__ == "__main__":

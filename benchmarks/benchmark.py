@@ -498,19 +498,23 @@ def _vec_rate(venv, steps: int, rng) -> float:
 
 
 def bench_families(num_envs: int = 1024, steps: int = 200, episode: int = 100,
-                   repeat: int = 3) -> None:
+                   repeat: int = 3, threads: int = 1) -> None:
     """``make_torchrl_env(family=...)`` (100-step episodes: ``duration`` = 100 control
     steps, auto-reset drawing a new scenario) and ``make_vec_env(family=...)`` against
     VMAS navigation (5 agents, ``episode``-step episodes, CPU), ``num_envs`` envs each,
     agent-steps/s: TorchRL ``rollout(steps, break_when_any_done=False)`` from a fresh
     reset for the TorchRL envs and VMAS, ``steps`` random-action ``step`` calls for the
     VecEnv; all in one process, alternating, ``repeat`` repetitions; the ratio to VMAS
-    of each repetition is printed with its spread (target >= 4x)."""
+    of each repetition is printed with its spread (target >= 4x). Torch runs on
+    ``threads`` threads (1: on a shared, loaded machine VMAS on two torch threads ran
+    ten times slower than on one, which would flatter the ratio)."""
     import torch
 
     from lfdo_env import make_torchrl_env
 
     torch.manual_seed(0)
+    default_threads = torch.get_num_threads()
+    torch.set_num_threads(threads)
     dur = episode * 0.05
     envs = {f"torchrl {f}": make_torchrl_env("paper", num_envs=num_envs, family=f, seed=0,
                                              duration=dur) for f in ("train", "hard")}
@@ -555,7 +559,9 @@ def bench_families(num_envs: int = 1024, steps: int = 200, episode: int = 100,
             line += (f"; / VMAS {_spread(ratio)} (target >= 4: "
                      f"{'met' if np.median(ratio) >= 4 else 'MISSED'})")
         print(line)
-    print(f"[families] load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    torch.set_num_threads(default_threads)
+    print(f"[families] torch threads {threads}; load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} cores")
 
 
 class _EnvClock:
@@ -587,7 +593,10 @@ def _mappo(env, frames: int, frames_per_batch: int, epochs: int = 2,
     from tensordict.nn import TensorDictModule
     from tensordict.nn.distributions import NormalParamExtractor
     from torch import nn
-    from torchrl.collectors import SyncDataCollector
+    try:  # TorchRL 0.15 renamed it
+        from torchrl.collectors import Collector as SyncDataCollector
+    except ImportError:
+        from torchrl.collectors import SyncDataCollector
     from torchrl.data.replay_buffers import ReplayBuffer
     from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
     from torchrl.data.replay_buffers.storages import LazyTensorStorage
@@ -596,6 +605,7 @@ def _mappo(env, frames: int, frames_per_batch: int, epochs: int = 2,
     from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
     torch.manual_seed(0)
+    env.rollout(3, break_when_any_done=False)  # warm-up: numba's cache loads, first calls
     clock = _EnvClock(env)
     group = next(iter(env.group_map))
     n = len(env.group_map[group])
@@ -625,7 +635,7 @@ def _mappo(env, frames: int, frames_per_batch: int, epochs: int = 2,
     buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch, device="cpu"),
                           sampler=SamplerWithoutReplacement(), batch_size=minibatch)
     loss = ClipPPOLoss(actor_network=policy, critic_network=critic, clip_epsilon=0.2,
-                       entropy_coef=1e-4, normalize_advantage=False)
+                       entropy_coeff=1e-4, normalize_advantage=False)
     loss.set_keys(reward=env.reward_key, action=env.action_key,
                   sample_log_prob=(group, "sample_log_prob"), value=(group, "state_value"),
                   done=(group, "done"), terminated=(group, "terminated"))
@@ -659,14 +669,18 @@ def _mappo(env, frames: int, frames_per_batch: int, epochs: int = 2,
     return {"wall_s": wall, "env_s": clock.seconds, "frames": done}
 
 
-def bench_marl(num_envs: int = 60, frames: int = 24_000, episode: int = 100) -> None:
+def bench_marl(num_envs: int = 60, frames: int = 24_000, episode: int = 100,
+               repeat: int = 2) -> None:
     """The MAPPO loop of TorchRL's multi-agent PPO tutorial (:func:`_mappo`) for a fixed
     frame budget (``num_envs`` x ``episode`` frames per batch) on ``make_torchrl_env(
     family="train")`` and on VMAS navigation (5 agents), ``episode``-step episodes each;
     prints the env's share of the wall time (inside its step/reset over all; ours should
-    be at most VMAS's)."""
+    be at most VMAS's); the two alternate, ``repeat`` times, on fresh envs."""
+    import torch
+
     from lfdo_env import make_torchrl_env
 
+    torch.set_num_threads(1)  # see bench_families: a loaded machine punishes torch threads
     fpb = num_envs * episode
     runs = {"ours, family train": lambda: make_torchrl_env(
         "paper", num_envs=num_envs, family="train", seed=0, duration=episode * 0.05)}
@@ -680,18 +694,21 @@ def bench_marl(num_envs: int = 60, frames: int = 24_000, episode: int = 100) -> 
     except ImportError:
         print("[marl] vmas not installed, no side-by-side")
     out = RESULTS.setdefault("marl", {"frames": frames, "num_envs": num_envs})
-    for name, make in runs.items():
-        r = _mappo(make(), frames, fpb)
-        share = r["env_s"] / r["wall_s"]
-        out[name] = {**r, "env_share": share}
-        print(f"[marl] {name}: MAPPO {r['frames']} frames ({num_envs} envs x {episode} "
-              f"steps per batch) in {r['wall_s']:.1f} s, {r['frames'] / r['wall_s']:.0f} "
-              f"frames/s; env step/reset {r['env_s']:.1f} s = {100 * share:.0f}% of the wall "
-              "time")
+    for _ in range(repeat):
+        for name, make in runs.items():
+            r = _mappo(make(), frames, fpb)
+            share = r["env_s"] / r["wall_s"]
+            out.setdefault(name, []).append({**r, "env_share": share})
+            print(f"[marl] {name}: MAPPO {r['frames']} frames ({num_envs} envs x {episode} "
+                  f"steps per batch) in {r['wall_s']:.1f} s, {r['frames'] / r['wall_s']:.0f} "
+                  f"frames/s; env step/reset {r['env_s']:.1f} s = {100 * share:.0f}% of the "
+                  "wall time")
     if len(runs) == 2:
-        a, b = out["ours, family train"]["env_share"], out["VMAS navigation"]["env_share"]
-        print(f"[marl] env share ours / VMAS: {a / b:.2f} (target <= 1: "
-              f"{'met' if a <= b else 'MISSED'})")
+        a = np.median([r["env_share"] for r in out["ours, family train"]])
+        b = np.median([r["env_share"] for r in out["VMAS navigation"]])
+        print(f"[marl] median env share ours {100 * a:.0f}%, VMAS {100 * b:.0f}%: ours / VMAS "
+              f"{a / b:.2f} (target <= 1: {'met' if a <= b else 'MISSED'}); load average "
+              f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 
 def main() -> None:

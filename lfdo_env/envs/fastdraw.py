@@ -366,8 +366,7 @@ def _pad_graphs(adj, es, n_graphs, nbr_idx, nbr_w, sw_idx, sw_w, first):
     """Padded neighbour lists (ascending j with ``a_ij > 0``, weight ``a_ij``, zeros
     after) of environment ``es[m]``'s graph ``first[m]`` into ``nbr_idx/nbr_w[es[m]]``
     and, when ``sw_idx`` has room for graphs (switching), of each of its graphs into
-    ``sw_idx/sw_w[es[m], g]``. Returns False if a graph leaves a follower unreached from
-    the leader (never, by construction of the draws)."""
+    ``sw_idx/sw_w[es[m], g]``."""
     n = adj.shape[2]
     for m in range(es.shape[0]):
         e = es[m]
@@ -392,7 +391,6 @@ def _pad_graphs(adj, es, n_graphs, nbr_idx, nbr_w, sw_idx, sw_w, first):
                             sw_idx[e, g, i, c] = j
                             sw_w[e, g, i, c] = adj[m, g, i, j]
                             c += 1
-    return True
 
 
 @jit()

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["plot_graph", "paper_figure", "plot_tracking_errors", "follower_colors"]
+__all__ = ["plot_graph", "paper_figure", "plot_tracking_errors", "follower_colors", "FrameRenderer",
+           "render_history"]
 
 LEADER_COLOR = "black"
 _DPI = 150
@@ -461,3 +462,254 @@ def performance_profile_figure(scores: dict, path=None, dpi: int = _DPI,
     if path is not None:
         plt.close(fig)
     return fig
+
+
+# -- frames for rgb_array rendering (NumPy raster, no matplotlib figure) ---------------------
+# tab10, the colours matplotlib's "C0".."C9" name (follower i gets C{i % 10}, as in draw())
+_TAB10 = np.array([[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40],
+                   [148, 103, 189], [140, 86, 75], [227, 119, 194], [127, 127, 127],
+                   [188, 189, 34], [23, 190, 207]], dtype=np.float32)
+_BLACK = np.zeros(3, np.float32)
+_GREY = np.full(3, 153.0, np.float32)  # matplotlib's "0.6"
+_MAX_SAMPLES = 4096  # per segment: a segment never has more pixels than this canvas' perimeter
+
+
+def _stencil(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel offsets (dy, dx) of a centred boolean mask."""
+    dy, dx = np.nonzero(mask)
+    return dy - mask.shape[0] // 2, dx - mask.shape[1] // 2
+
+
+def _disc(radius: float) -> tuple[np.ndarray, np.ndarray]:
+    r = int(np.ceil(radius))
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    return _stencil(yy * yy + xx * xx <= radius * radius + 0.5)
+
+
+def _star(outer: float, inner: float) -> tuple[np.ndarray, np.ndarray]:
+    """A five-pointed star (point up), as matplotlib's ``marker="*"``."""
+    ang = np.pi / 2 + np.arange(10) * np.pi / 5
+    rad = np.where(np.arange(10) % 2 == 0, outer, inner)
+    px, py = rad * np.cos(ang), -rad * np.sin(ang)  # image rows grow downwards
+    r = int(np.ceil(outer))
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1].astype(float)
+    inside = np.zeros(yy.shape, bool)
+    for k in range(10):  # even-odd ray casting over the polygon's 10 edges
+        x1, y1, x2, y2 = px[k], py[k], px[k - 1], py[k - 1]
+        cross = (y1 > yy) != (y2 > yy)
+        xint = x1 + (yy - y1) * (x2 - x1) / np.where(y2 == y1, 1.0, y2 - y1)
+        inside ^= cross & (xx < xint)
+    return _stencil(inside)
+
+
+class FrameRenderer:
+    """The picture of an episode so far, drawn with NumPy into a preallocated raster.
+
+    The same drawing as :func:`lfdo_env.envs.parallel.draw`'s figure: dim 1, positions
+    against time (leader black, 2 px; follower ``i`` in colour ``C{i % 10}``); dim >= 2, the
+    plane of the first two axes with trails (alpha 0.5), graph edges (grey) and leader links
+    (dashed black) at the current positions, followers as dots and the leader as a star, on
+    equal axes that fit everything drawn. Axis labels and the title (scenario and time) are
+    set in matplotlib's DejaVu Sans when matplotlib is installed (glyphs cached), and left
+    out without it; there are no ticks. ``frame`` returns a fresh ``(height, width, 3)``
+    uint8 array (the raster itself is reused).
+    """
+
+    def __init__(self, width: int = 480, height: int = 320):
+        self.W, self.H = int(width), int(height)
+        # the plot area: matplotlib's default subplot margins (left .125, right .9,
+        # bottom .11, top .88)
+        self.left, self.right = int(0.125 * self.W), int(0.9 * self.W)
+        self.top, self.bottom = int(0.12 * self.H), int(0.89 * self.H)
+        self.img = np.empty((self.H, self.W, 3), np.uint8)
+        self._dot = _disc(3.0)
+        self._star = _star(7.0, 2.9)
+        self._font = None  # False: matplotlib missing
+        self._text = {}
+        self._backgrounds = {}
+
+    # -- text ---------------------------------------------------------------------------
+    def _bitmap(self, s: str) -> np.ndarray | None:
+        """Grey-level coverage (0..1) of ``s`` in DejaVu Sans 9 pt at 80 dpi, or None."""
+        if s in self._text:
+            return self._text[s]
+        if self._font is None:
+            try:
+                from matplotlib import font_manager, ft2font
+
+                self._font = ft2font.FT2Font(font_manager.findfont("DejaVu Sans"))
+            except Exception:  # noqa: BLE001  (no matplotlib, or no font: no text)
+                self._font = False
+        bm = None
+        if self._font:
+            f = self._font
+            f.set_size(9, 80)
+            f.set_text(s, 0.0)
+            f.draw_glyphs_to_bitmap()
+            a = np.asarray(f.get_image(), dtype=np.float32) / 255.0
+            rows, cols = np.nonzero(a > 0)
+            bm = a[:rows.max() + 1, :cols.max() + 1] if rows.size else None
+        if len(self._text) > 256:  # titles carry the time: keep the cache small
+            self._text.clear()
+        self._text[s] = bm
+        return bm
+
+    def _put_text(self, img, s: str, cx: int, cy: int, rotate: bool = False) -> None:
+        bm = self._bitmap(s)
+        if bm is None:
+            return
+        if rotate:
+            bm = np.rot90(bm)
+        h, w = bm.shape
+        y0, x0 = max(cy - h // 2, 0), max(cx - w // 2, 0)
+        h, w = min(h, self.H - y0), min(w, self.W - x0)
+        region = img[y0:y0 + h, x0:x0 + w].astype(np.float32)
+        region *= 1.0 - bm[:h, :w, None]
+        img[y0:y0 + h, x0:x0 + w] = region.astype(np.uint8)
+
+    def _background(self, xlabel: str, ylabel: str) -> np.ndarray:
+        """White canvas, the plot area's frame and the axis labels (cached)."""
+        key = (xlabel, ylabel)
+        bg = self._backgrounds.get(key)
+        if bg is None:
+            bg = np.full((self.H, self.W, 3), 255, np.uint8)
+            L, R, T, B = self.left, self.right, self.top, self.bottom
+            bg[T, L:R + 1] = bg[B, L:R + 1] = 0
+            bg[T:B + 1, L] = bg[T:B + 1, R] = 0
+            self._put_text(bg, xlabel, (L + R) // 2, B + 16)
+            self._put_text(bg, ylabel, L - 16, (T + B) // 2, rotate=True)
+            self._backgrounds[key] = bg
+        return bg
+
+    # -- painting -----------------------------------------------------------------------
+    def _inside(self, xi, yi):
+        return (xi > self.left) & (xi < self.right) & (yi > self.top) & (yi < self.bottom)
+
+    def _paint(self, xi, yi, color, alpha: float) -> None:
+        keep = self._inside(xi, yi)
+        xi, yi = xi[keep], yi[keep]
+        if color.ndim == 2:
+            color = color[keep]
+        img = self.img
+        if alpha >= 1.0:
+            img[yi, xi] = color
+        else:
+            old = img[yi, xi].astype(np.float32)
+            img[yi, xi] = (old + alpha * (color - old)).astype(np.uint8)
+
+    def _lines(self, p, q, color, alpha: float = 1.0, dash: int = 0, width: int = 1) -> None:
+        """Segments ``p[s] -> q[s]`` (pixel coordinates, (S, 2)); ``color`` (3,) or (S, 3);
+        ``dash`` > 0 draws ``dash`` pixels on, ``dash`` off."""
+        if len(p) == 0:
+            return
+        d = q - p
+        n = np.minimum(np.ceil(np.abs(d).max(axis=1)).astype(np.int64) + 1, _MAX_SAMPLES)
+        seg = np.repeat(np.arange(len(p)), n)
+        k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+        frac = k / np.maximum(n - 1, 1)[seg]
+        xs = np.rint(p[seg, 0] + d[seg, 0] * frac).astype(np.int64)
+        ys = np.rint(p[seg, 1] + d[seg, 1] * frac).astype(np.int64)
+        col = color[seg] if color.ndim == 2 else color
+        if dash:
+            on = (k // dash) % 2 == 0
+            xs, ys = xs[on], ys[on]
+            col = col[on] if col.ndim == 2 else col
+        for w in range(width):
+            self._paint(xs, ys + w, col, alpha)
+
+    def _marks(self, pts, color, stencil) -> None:
+        dy, dx = stencil
+        xs = (np.rint(pts[:, 0])[:, None].astype(np.int64) + dx).ravel()
+        ys = (np.rint(pts[:, 1])[:, None].astype(np.int64) + dy).ravel()
+        col = np.repeat(color, len(dx), axis=0) if color.ndim == 2 else color
+        self._paint(xs, ys, col, 1.0)
+
+    def _transform(self, xs, ys, equal: bool):
+        """Data -> pixel maps fitting every finite point of ``xs``, ``ys`` (5 % margins)."""
+        ok = np.isfinite(xs) & np.isfinite(ys)
+        if not ok.any():
+            lo = np.zeros(2)
+            hi = np.ones(2)
+        else:
+            lo = np.array([xs[ok].min(), ys[ok].min()])
+            hi = np.array([xs[ok].max(), ys[ok].max()])
+        span = np.maximum(hi - lo, 1e-9)
+        lo, span = lo - 0.05 * span, 1.1 * span
+        pw, ph = self.right - self.left - 2, self.bottom - self.top - 2
+        sx, sy = pw / span[0], ph / span[1]
+        if equal:
+            sx = sy = min(sx, sy)
+        cx, cy = lo + span / 2
+        mx, my = (self.left + self.right) / 2, (self.top + self.bottom) / 2
+
+        def to_px(x, y):
+            px = np.clip(mx + (x - cx) * sx, -1e6, 1e6)
+            py = np.clip(my - (y - cy) * sy, -1e6, 1e6)
+            return np.nan_to_num(np.stack([px, py], axis=-1), nan=-1e6)
+
+        return to_px
+
+    # -- the frame ----------------------------------------------------------------------
+    def frame(self, t, x0, x, edges=(), links=(), title: str = "") -> np.ndarray:
+        """The picture of ``t`` (T,), leader ``x0`` (T, dim) and followers ``x``
+        (T, N, dim); ``edges`` follower pairs and ``links`` followers the leader reaches
+        (drawn dim >= 2). Returns a new (H, W, 3) uint8 array."""
+        t = np.asarray(t, float)
+        x0 = np.asarray(x0, float)
+        x = np.asarray(x, float)
+        n, dim = x.shape[1], x.shape[2]
+        colors = _TAB10[np.arange(n) % 10]
+        if dim == 1:
+            np.copyto(self.img, self._background("t (s)", "position"))
+            tt = np.repeat(t[:, None], n + 1, axis=1)
+            ys = np.concatenate([x0[:, :1], x[:, :, 0]], axis=1)
+            to_px = self._transform(tt.ravel(), ys.ravel(), equal=False)
+            pts = to_px(tt, ys)  # (T, 1 + N, 2)
+            if len(t) > 1:
+                for i in range(n):
+                    self._lines(pts[:-1, 1 + i], pts[1:, 1 + i], colors[i])
+                self._lines(pts[:-1, 0], pts[1:, 0], _BLACK, width=2)
+            else:
+                self._marks(pts[0, 1:], colors, self._dot)
+                self._marks(pts[0, :1], _BLACK, self._dot)
+        else:
+            np.copyto(self.img, self._background("x[0]", "x[1]"))
+            allx = np.concatenate([x0[:, None, :2], x[:, :, :2]], axis=1)
+            to_px = self._transform(allx[..., 0].ravel(), allx[..., 1].ravel(), equal=True)
+            pts = to_px(allx[..., 0], allx[..., 1])  # (T, 1 + N, 2)
+            cur, cur0 = pts[-1, 1:], pts[-1, 0]
+            if len(t) > 1:
+                tp, tq = pts[:-1, 1:].reshape(-1, 2), pts[1:, 1:].reshape(-1, 2)
+                self._lines(tp, tq, np.tile(colors, (len(t) - 1, 1)), alpha=0.5)
+                self._lines(pts[:-1, 0], pts[1:, 0], _BLACK, alpha=0.5)
+            e = np.asarray(list(edges), dtype=np.int64).reshape(-1, 2)
+            self._lines(cur[e[:, 0]], cur[e[:, 1]], _GREY)
+            li = np.asarray(list(links), dtype=np.int64)
+            self._lines(cur[li], np.repeat(cur0[None], len(li), axis=0), _BLACK, dash=4)
+            self._marks(cur, colors, self._dot)
+            self._marks(cur0[None], _BLACK, self._star)
+        if title:
+            self._put_text(self.img, title, (self.left + self.right) // 2, self.top - 12)
+        return self.img.copy()
+
+
+def render_history(history, scenario, dim: int, renderer: FrameRenderer | None = None):
+    """The rgb_array frame of an episode ``history`` of ``(t, x0, x)`` snapshots (as the
+    envs record them) for ``scenario`` (its graph's edges and leader links are drawn)."""
+    r = renderer if renderer is not None else FrameRenderer()
+    t = np.array([h[0] for h in history])
+    x0 = np.array([h[1] for h in history])
+    x = np.array([h[2] for h in history])
+    return render_arrays(t, x0, x, scenario, r)
+
+
+def render_arrays(t, x0, x, scenario, renderer: FrameRenderer):
+    """:func:`render_history` from stacked arrays ``t`` (T,), ``x0`` (T, dim), ``x``
+    (T, N, dim)."""
+    edges, links = (), ()
+    if x.shape[-1] >= 2:
+        g = scenario.graph_obj
+        edges = g.edges()
+        links = np.flatnonzero(g.leader_links > 0)
+    title = f"{scenario.name}  t = {t[-1]:.2f} s"
+    return renderer.frame(t, x0, x, edges, links, title)

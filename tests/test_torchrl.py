@@ -289,3 +289,114 @@ def test_huge_values_give_the_clipped_finite_state_of_make_env(kw):
         td["followers", "action"] = torch.from_numpy(act)
         td = env.step(td)["next"]
         single.step(dict(zip(single.possible_agents, act[0], strict=False)))
+
+
+# -- rendering ----------------------------------------------------------------------------
+@pytest.mark.parametrize("kw", [dict(dim=2, family="train"), dict()])
+def test_render_draws_env_0_as_the_parallel_env_draws_it(kw):
+    pytest.importorskip("matplotlib", reason="the frames' text uses matplotlib's font")
+    E = 3
+    env = L.make_torchrl_env("paper", num_envs=E, duration=1.0, seed=7, **kw)
+    single = make_env("paper", render_mode="rgb_array", duration=1.0, **kw)
+    single.reset(seed=7)  # environment 0 of the batch: seed 7 + 0 * N
+    td = env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        act = rng.uniform(-1, 1, (E, N, env.dim)).astype(np.float32)
+        td["followers", "action"] = torch.from_numpy(act)
+        td = env.step(td)["next"]
+        single.step(dict(zip(single.possible_agents, act[0], strict=False)))
+    img = env.render()
+    assert img.shape == (320, 480, 3) and img.dtype == np.uint8
+    np.testing.assert_array_equal(img, single.render())
+    assert env.render(mode="rgb_array").shape == img.shape  # BenchMARL's call
+
+
+def test_render_env_index_and_bad_arguments():
+    env = L.make_torchrl_env("paper", num_envs=3, duration=1.0, dim=2, family="train", seed=0)
+    env.rollout(5, break_when_any_done=False)
+    a = env.render()
+    b = env.render(env_index=2)  # another env: its own scenario, its trail starts here
+    assert env.render_env == 2 and not np.array_equal(a, b)
+    env.render_env = 1
+    assert env.render().shape == a.shape
+    for bad in (dict(env_index=3), dict(env_index=-1), dict(env_index=True)):
+        with pytest.raises(ConfigError, match="^env_index"):
+            env.render(**bad)
+    with pytest.raises(ConfigError, match="^render_env"):
+        env.render_env = 3
+    with pytest.raises(ConfigError, match="^mode"):
+        env.render(mode="human")
+
+
+def test_video_through_torchrls_recorder(tmp_path):
+    """PixelRenderTransform calls render() at every reset and step; VideoRecorder writes the
+    frames through a CSVLogger as a .pt tensor (no ffmpeg needed)."""
+    from torchrl.envs import Compose, TransformedEnv
+    from torchrl.record import PixelRenderTransform, VideoRecorder
+    from torchrl.record.loggers.csv import CSVLogger
+
+    logger = CSVLogger("video", log_dir=str(tmp_path), video_format="pt")
+    base = L.make_torchrl_env("paper", num_envs=2, dim=2, family="train", duration=1.0, seed=0)
+    env = TransformedEnv(base, Compose(PixelRenderTransform(), VideoRecorder(logger, tag="lfdo")))
+    steps = 8
+    env.rollout(steps, break_when_any_done=False)
+    env.transform[-1].dump()
+    files = list(tmp_path.rglob("lfdo_*.pt"))
+    assert len(files) == 1
+    video = torch.load(files[0])
+    assert video.dtype == torch.uint8
+    assert video.shape == (1, steps + 1, 3, 320, 480)  # the reset's frame and one a step
+    frames = video[0]
+    assert all(not frames[i].equal(frames[i + 1]) for i in range(steps))  # agents move
+
+
+# -- devices and buffers ------------------------------------------------------------------
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the CPU-only build's message")
+def test_cuda_without_cuda_is_a_config_error_naming_device():
+    with pytest.raises(ConfigError, match="^device: 'cuda' needs CUDA.*runs on the CPU"):
+        L.make_torchrl_env("paper", num_envs=2, device="cuda")
+    with pytest.raises(ConfigError, match="^device"):
+        L.make_torchrl_env("paper", num_envs=2, device="cuda:1")
+
+
+def _devices():
+    devs = ["cpu"]
+    if torch.cuda.is_available():
+        devs.append("cuda")
+    return devs
+
+
+@pytest.mark.parametrize("device", _devices())
+def test_collector_keeps_every_frame_as_stepped(device):
+    """A collector stores each step's outputs; none may alias a later step's buffer (fresh
+    CPU buffers; on CUDA pinned staging buffers reused in turn, copied to new tensors)."""
+    import torchrl.collectors as tc
+
+    # SyncDataCollector until TorchRL 0.14, Collector from 0.15
+    SyncDataCollector = getattr(tc, "SyncDataCollector", None) or tc.Collector
+
+    E, T = 2, 12
+    make = dict(num_envs=E, duration=0.3, family="train", seed=3)  # 6-step episodes
+    env = L.make_torchrl_env("paper", device=device, **make)
+    zero = lambda td: td.set(("followers", "action"), torch.zeros(E, N, 1, device=device))  # noqa: E731
+    col = SyncDataCollector(env, zero, frames_per_batch=E * T, total_frames=E * T,
+                            device=device)
+    batch = next(iter(col))
+    col.shutdown()
+    # the same episodes stepped by hand, each output cloned at once
+    ref = L.make_torchrl_env("paper", **make)
+    td = ref.reset()
+    obs, rew = [], []
+    for _ in range(T):
+        td["followers", "action"] = torch.zeros(E, N, 1)
+        out = ref.step(td)
+        obs.append(out["next", "followers", "observation"].clone())
+        rew.append(out["next", "followers", "reward"].clone())
+        td = out["next"].clone()
+        if td["done"].any():
+            td = ref.reset(td.set("_reset", td["done"].clone()))
+    got = batch["next", "followers", "observation"].cpu()
+    torch.testing.assert_close(got, torch.stack(obs, 1), rtol=0, atol=0)
+    torch.testing.assert_close(batch["next", "followers", "reward"].cpu(), torch.stack(rew, 1),
+                               rtol=0, atol=0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import operator
+import threading
 
 import numpy as np
 from gymnasium import spaces
@@ -423,24 +424,35 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         return d
 
 
+_RENDERERS = threading.local()  # one raster per thread (envs stepped in threads share none)
+
+
+def frame_renderer():
+    """This thread's :class:`~lfdo_env.plotting.FrameRenderer` (480 x 320, made once)."""
+    r = getattr(_RENDERERS, "r", None)
+    if r is None:
+        from ..plotting import FrameRenderer
+
+        r = _RENDERERS.r = FrameRenderer()
+    return r
+
+
 def draw(env, fig=None):
     """Draw ``env``'s episode so far: dim 1, positions against time with the leader; dim >= 2,
-    the plane (first two axes) with trails, graph edges and leader links. Returns an RGB
-    array (H, W, 3) uint8 when ``fig`` is None (off-screen Agg canvas)."""
-    from matplotlib.figure import Figure
-
-    own = fig is None
-    if own:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-        fig = Figure(figsize=(6, 4), dpi=80)
-        FigureCanvasAgg(fig)
-    fig.clear()
-    ax = fig.add_subplot(111)
+    the plane (first two axes) with trails, graph edges and leader links. With ``fig`` None
+    returns an RGB array (320, 480, 3) uint8 drawn by the NumPy raster of
+    :class:`~lfdo_env.plotting.FrameRenderer` (about 1 ms a frame; matplotlib only for the
+    labels' font); with a matplotlib ``fig`` (``render_mode="human"``) draws into it."""
     hist = env._history
     if not hist:
         hist = [(float(env.batch.t[0]), env.batch.block("x0")[0].copy(),
                  env.batch.block("x")[0].copy())]
+    if fig is None:
+        from ..plotting import render_history
+
+        return render_history(hist, env.scenario, env.dim, frame_renderer())
+    fig.clear()
+    ax = fig.add_subplot(111)
     t = np.array([h[0] for h in hist])
     x0 = np.array([h[1] for h in hist])
     x = np.array([h[2] for h in hist])
@@ -469,11 +481,8 @@ def draw(env, fig=None):
         ax.set_ylabel("x[1]")
         ax.set_aspect("equal", adjustable="datalim")
     ax.set_title(f"{env.scenario.name}  t = {t[-1]:.2f} s", fontsize=9)
-    if not own:
-        fig.canvas.draw_idle()
-        return None
-    fig.canvas.draw()
-    return np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
+    fig.canvas.draw_idle()
+    return None
 
 
 def make_env(scenario="paper", control: str = "residual", **kwargs) -> LeaderFollowerParallelEnv:

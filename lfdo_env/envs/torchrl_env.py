@@ -29,9 +29,20 @@ scenario from the family. ``env.set_seed(s)`` seeds environment ``e`` with ``s +
 (as the SB3 VecEnv): after it, ``reset()`` gives env ``e`` the episode of
 ``make_env(...).reset(seed=s + e * N)``, and equal actions give equal observations and
 rewards. A step is one call of the compiled core, one ``torch.from_numpy`` of a packed
-float32 buffer and one of a packed flag buffer; no Python loop over agents. Both buffers
-are fresh at every step (``rollout`` keeps every step's tensors until it stacks them), so
-outputs of successive steps never share memory.
+float32 buffer and one of a packed flag buffer; no Python loop over agents.
+
+Devices: the simulation always runs on the CPU (NumPy and numba); ``device`` only says
+where the output tensors are placed (a ``ConfigError`` naming ``device`` where this torch
+cannot use it, e.g. ``"cuda"`` on a CPU-only build). On the CPU the two buffers are fresh
+at every step: TorchRL's ``rollout`` and its collectors keep every step's tensors (they
+stack them later, or write them into their own storage), so a buffer reused in place
+would turn every stored step into the last one. On CUDA the buffers are two pairs of
+pinned host tensors, preallocated and reused in turn; each step copies its pair to the
+device without blocking (a new device tensor, so stored steps stay intact) and a pair is
+refilled only once its copy two steps ago has finished.
+
+Rendering: ``env.render()`` (``mode="rgb_array"``, ``env_index`` optional) returns one
+environment's picture as the parallel env's ``render()`` draws it; see :meth:`render`.
 
 Tested with TorchRL 0.11.1 / tensordict 0.11.0 (what BenchMARL 1.5.2 allows), 0.14.1 /
 0.14.3 and 0.15.0 / 0.15.7.
@@ -45,7 +56,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from ..errors import FLOAT32_SAFE, ConfigError
+from ..errors import FLOAT32_SAFE, ConfigError, check_int
 from .batched import BatchedEnv
 from .features import Features
 
@@ -76,10 +87,7 @@ class LeaderFollowerTorchRLEnv(EnvBase):
     def __init__(self, scenario="paper", num_envs: int = 8, family=None,
                  control: str = "residual", device="cpu", seed: int | None = None,
                  **env_options):
-        try:
-            device = torch.device(device)
-        except (RuntimeError, TypeError) as exc:
-            raise ConfigError(f"device: not a torch device: {device!r} ({exc})") from None
+        device = check_device(device)
         self.core = BatchedEnv(scenario, num_envs, family=family, control=control, **env_options)
         c = self.core
         super().__init__(device=device, batch_size=torch.Size([c.E]))
@@ -93,6 +101,20 @@ class LeaderFollowerTorchRLEnv(EnvBase):
         # state (E, sd): each piece is a contiguous view of one tensor.
         self._cuts = np.cumsum([0, E * n * od, E * n, 3 * E * n, E * sd])
         self._en = torch.Size([E, n])
+        # off the CPU: the packed buffers are staged in page-locked (pinned) host memory,
+        # two of each, reused in turn, and copied to the device without blocking (see _pack)
+        self._staging = None
+        if device.type == "cuda":
+            self._staging = [(torch.empty(int(self._cuts[-1]), dtype=torch.float32,
+                                          pin_memory=True),
+                              torch.empty((3, E, 1 + n), dtype=torch.bool, pin_memory=True),
+                              None) for _ in range(2)]
+            self._stage = 0
+        # the trail that render() draws: environment render_env's (t, x0, x) since its reset
+        self._render_env = 0
+        self._trail_env = None
+        self._trail_len = 0
+        self._trail = None
         self._build_specs()
         if seed is not None:
             self.set_seed(seed)
@@ -142,6 +164,7 @@ class LeaderFollowerTorchRLEnv(EnvBase):
                 mask = r.reshape(c.E, -1).any(-1).cpu().numpy()
         envs = range(c.E) if mask is None or mask.all() else np.flatnonzero(mask)
         c.reset_envs(envs)
+        self._record(restart=envs)
         return self._pack(reward=False, done=None)
 
     def _step(self, tensordict):
@@ -150,6 +173,7 @@ class LeaderFollowerTorchRLEnv(EnvBase):
         if action is None:
             raise ConfigError(f"{ACTION_KEY}: missing from the input tensordict")
         _, _, terminated, truncated = c.step(action.detach().cpu().numpy(), name=str(ACTION_KEY))
+        self._record()
         return self._pack(reward=True, done=(terminated, truncated))
 
     # -- numpy -> torch, once --------------------------------------------------------------
@@ -166,7 +190,16 @@ class LeaderFollowerTorchRLEnv(EnvBase):
         f = c.feats
         E, n = c.E, c.n
         k = self._cuts
-        buf = np.empty(k[-1], np.float32)
+        staged = None
+        if self._staging is not None:
+            # reuse the pinned pair of two steps ago once its copy to the device is done
+            staged = self._staging[self._stage]
+            if staged[2] is not None:
+                staged[2].synchronize()
+            buf, flags = staged[0].numpy(), staged[1].numpy()
+        else:
+            buf = np.empty(k[-1], np.float32)
+            flags = np.empty((3, E, 1 + n), dtype=bool)
         v = self._views(buf)
         v["observation"][...] = f.obs  # float64 -> float32 in the copy
         if reward:
@@ -182,7 +215,6 @@ class LeaderFollowerTorchRLEnv(EnvBase):
         if not (st.max() <= FLOAT32_SAFE and st.min() >= -FLOAT32_SAFE):
             st[...] = c.state()
         # flags: done, terminated, truncated; column 0 the root, 1.. the followers
-        flags = np.empty((3, E, 1 + n), dtype=bool)
         if done is None:
             flags.fill(False)
         else:
@@ -191,10 +223,18 @@ class LeaderFollowerTorchRLEnv(EnvBase):
             flags[1, :, 0] = terminated
             flags[2, :, 0] = truncated
             flags[:, :, 1:] = flags[:, :, :1]
-        t = torch.from_numpy(buf)
-        fl = torch.from_numpy(flags)
-        if self.device.type != "cpu":
-            t, fl = t.to(self.device), fl.to(self.device)
+        if staged is not None:
+            t = staged[0].to(self.device, non_blocking=True)
+            fl = staged[1].to(self.device, non_blocking=True)
+            event = torch.cuda.Event()
+            event.record()
+            self._staging[self._stage] = (staged[0], staged[1], event)
+            self._stage ^= 1
+        else:
+            t = torch.from_numpy(buf)
+            fl = torch.from_numpy(flags)
+            if self.device.type != "cpu":  # another accelerator: a plain copy
+                t, fl = t.to(self.device), fl.to(self.device)
         dev, en = self.device, self._en
         terms = t[k[2]:k[3]].view(3, E, n, 1)
         info = _td({name: terms[j] for j, name in enumerate(INFO_KEYS)}, en, dev)
@@ -218,6 +258,65 @@ class LeaderFollowerTorchRLEnv(EnvBase):
                 "reward": buf[k[1]:k[2]].reshape(E, n),
                 "terms": buf[k[2]:k[3]].reshape(3, E, n),
                 "state": buf[k[3]:k[4]].reshape(E, c.state_dim)}
+
+    # -- rendering ------------------------------------------------------------------------
+    def _record(self, restart=None) -> None:
+        """Append environment ``render_env``'s (t, x0, x) to the trail (a preallocated
+        array that doubles when full); ``restart``: the environments just reset (the trail
+        starts again when ``render_env`` is among them, or when ``render_env`` changed)."""
+        e = self.render_env
+        b = self.core.batch
+        if self._trail_env != e or (restart is not None and e in restart):
+            if self._trail is None:
+                cap = int(self.core.base_scenario.n_steps) + 1
+                self._trail = (np.empty(cap), np.empty((cap, self.dim)),
+                               np.empty((cap, self.n_agents, self.dim)))
+            self._trail_env, self._trail_len = e, 0
+        t, x0, x = self._trail
+        j = self._trail_len
+        if j == len(t):  # a longer episode than the base scenario's (set_scenario)
+            self._trail = t, x0, x = (np.resize(t, 2 * j), np.resize(x0, (2 * j,) + x0.shape[1:]),
+                                      np.resize(x, (2 * j,) + x.shape[1:]))
+        t[j] = b.t[e]
+        x0[j] = b.block("x0")[e]
+        x[j] = b.block("x")[e]
+        self._trail_len = j + 1
+
+    @property
+    def render_env(self) -> int:
+        """The environment whose trail is recorded and drawn by :meth:`render` (0)."""
+        return self._render_env
+
+    @render_env.setter
+    def render_env(self, e) -> None:
+        self._render_env = check_int("render_env", e, 0, self.num_envs - 1)
+
+    def render(self, mode: str = "rgb_array", env_index: int | None = None, **kwargs):
+        """An RGB array ``(320, 480, 3)`` uint8 of one environment's episode so far, drawn
+        as ``make_env(..., render_mode="rgb_array").render()`` draws it (NumPy raster,
+        about 1 ms a frame).
+
+        The environment is ``env_index`` (default: the attribute ``render_env``, 0 unless
+        set). Trails are recorded for ``render_env`` only (a copy of its positions at every
+        step and reset); naming another ``env_index`` makes it ``render_env``, so its trail
+        starts at that frame. ``mode`` must be ``"rgb_array"`` (TorchRL's
+        ``PixelRenderTransform`` and BenchMARL pass it); other keyword arguments are
+        ignored (``VmasEnv.render``'s options)."""
+        if mode != "rgb_array":
+            raise ConfigError(f"mode: render takes 'rgb_array' only, got {mode!r}")
+        if env_index is not None:
+            env_index = check_int("env_index", env_index, 0, self.num_envs - 1)
+            if env_index != self.render_env:
+                self.render_env = env_index
+        if self._trail_env != self.render_env:
+            self._record()  # a new render_env: its trail starts now
+        from ..plotting import render_arrays
+        from .parallel import frame_renderer
+
+        j = self._trail_len
+        t, x0, x = self._trail
+        return render_arrays(t[:j], x0[:j], x[:j], self.core.scenarios[self._trail_env],
+                             frame_renderer())
 
     # -- conveniences -------------------------------------------------------------------
     def reference_action(self) -> torch.Tensor:
@@ -246,6 +345,31 @@ class LeaderFollowerTorchRLEnv(EnvBase):
         return (f"{type(self).__name__}(num_envs={self.num_envs}, followers={self.n_agents}, "
                 f"control={self.control!r}, family={getattr(self.family, 'name', None)!r}, "
                 f"device={self.device})")
+
+
+def check_device(device) -> torch.device:
+    """``device`` as a ``torch.device`` the tensors can be placed on: a ConfigError naming
+    ``device`` for what torch cannot parse and for CUDA (or MPS) where this torch has none
+    (TorchRL would raise a bare ``AssertionError`` later)."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise ConfigError(f"device: not a torch device: {device!r} ({exc})") from None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError(f"device: {device!r} needs CUDA, which this torch "
+                              f"({torch.__version__}) cannot use here; the simulation runs on "
+                              "the CPU anyway, device only places the output tensors: use "
+                              "'cpu'")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ConfigError(f"device: {device!r}: this machine has "
+                              f"{torch.cuda.device_count()} CUDA device(s)")
+    elif dev.type == "mps":
+        mps = getattr(torch.backends, "mps", None)
+        if mps is None or not mps.is_available():
+            raise ConfigError(f"device: {device!r} needs MPS, which this torch cannot use here "
+                              "(the simulation runs on the CPU; use 'cpu')")
+    return dev
 
 
 def make_torchrl_env(scenario="paper", num_envs: int = 8, family=None, control: str = "residual",

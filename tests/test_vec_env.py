@@ -295,3 +295,57 @@ def test_rendering_needs_rgb_array_mode():
             call()
     with pytest.raises(ValueError, match="^render_mode: make_vec_env takes None or 'rgb_array'"):
         make_vec_env("paper", num_envs=1, render_mode="human")
+
+
+# -- episode infos (as VecMonitor writes them) -------------------------------------------
+def _episodes(venv, steps, acts):
+    """Each slot's finished episodes as ``(slot, r, l)`` from the "episode" infos."""
+    got = []
+    venv.reset()
+    for a in acts[:steps]:
+        _, _, dones, infos = venv.step(a)
+        for k in np.flatnonzero(dones):
+            ep = infos[k]["episode"]
+            assert set(ep) == {"r", "l", "t"}
+            got.append((int(k), ep["r"], ep["l"], ep["t"]))
+        assert all("episode" not in infos[k] for k in np.flatnonzero(~dones))
+    return got
+
+
+def test_episode_infos_are_vecmonitors():
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    # divergence ends some episodes early: lengths differ between environments
+    kw = dict(num_envs=3, family="train", duration=0.5, seed=SEED, divergence_bound=4.0)
+    acts = [a * 50 for a in _actions(make_vec_env("paper", **kw), 30)]
+    ours = _episodes(make_vec_env("paper", **kw), 30, acts)
+    mon = _episodes(VecMonitor(make_vec_env("paper", **kw)), 30, acts)
+    assert len(ours) == len(mon) > 2 * 3 * 5  # every slot (3 envs x 5) finished episodes
+    assert len({length for _, _, length, _ in ours}) > 1
+    for (k, r, length, t), (k2, r2, l2, t2) in zip(ours, mon, strict=True):
+        assert k == k2 and r == r2 and length == l2  # VecMonitor's own sums: same numbers
+        assert type(r) is type(r2) is np.float32 and type(length) is type(l2) is np.int32
+        assert isinstance(t, float) and t >= 0.0
+    # the returns are the slots' reward sums over their episodes
+    venv = make_vec_env("paper", **kw)
+    venv.reset()
+    acc = np.zeros(venv.num_envs, np.float32)
+    for a in acts:
+        _, rew, dones, infos = venv.step(a)
+        acc += rew
+        for k in np.flatnonzero(dones):
+            assert infos[k]["episode"]["r"] == acc[k]
+            acc[k] = 0
+
+
+def test_sb3_reads_one_episode_per_finished_slot_with_or_without_vecmonitor():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    kw = dict(num_envs=2, duration=0.5, seed=SEED)  # 10-step episodes
+    for venv in (make_vec_env("paper", **kw), VecMonitor(make_vec_env("paper", **kw))):
+        model = PPO("MlpPolicy", venv, n_steps=20, batch_size=40, n_epochs=1, seed=0)
+        model.learn(20)
+        # two episodes per slot in 20 steps, no more (VecMonitor's keys replace ours)
+        assert len(model.ep_info_buffer) == 2 * venv.num_envs
+        assert all(ep["l"] == 10 for ep in model.ep_info_buffer)

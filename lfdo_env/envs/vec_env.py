@@ -27,6 +27,11 @@ SB3 contract, as ``DummyVecEnv`` honours it:
   reset, until set back to ``None``) changes the slot's ENVIRONMENT, so all N slots of
   that environment; other names are stored on the slot. ``env_method`` calls
   ``get_wrapper_attr``, ``state`` and ``render`` (``reset`` is refused: SB3 resets all).
+- Each finished slot's ``info`` also carries ``"episode"``: ``{"r": return, "l": length,
+  "t": seconds since the VecEnv was made}``, as SB3's ``VecMonitor`` writes it (``r`` a
+  float32 sum of the slot's float32 rewards, ``l`` an int32, ``t`` rounded to 6 digits),
+  so SB3 logs ``ep_rew_mean`` / ``ep_len_mean`` without a wrapper. Wrapping in
+  ``VecMonitor`` anyway is harmless: it overwrites ``"episode"`` with the same numbers.
 - ``make_vec_env(..., render_mode="rgb_array")`` records each environment's episode, and
   ``get_images()`` / ``render()`` draw it as the parallel env's ``render()`` does (one
   image per environment, shared by its slots); without it they raise.
@@ -34,6 +39,7 @@ SB3 contract, as ``DummyVecEnv`` honours it:
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -190,6 +196,10 @@ class LeaderFollowerVecEnv(VecEnv):
         self._slots = [_Slot(self, k) for k in range(self.E * self.n)]
         self._actions = None
         super().__init__(self.E * self.n, proto.observation_space(agent), proto.action_space(agent))
+        # the "episode" infos, kept as VecMonitor keeps them (float32 returns, int32 lengths)
+        self._t_start = time.time()
+        self._ep_returns = np.zeros(self.num_envs, dtype=np.float32)
+        self._ep_lengths = np.zeros(self.num_envs, dtype=np.int32)
         if seed is not None:
             self.seed(seed)
 
@@ -225,6 +235,8 @@ class LeaderFollowerVecEnv(VecEnv):
         self._reset_seeds()
         self._reset_options()
         self.reset_infos = [{} for _ in range(self.num_envs)]
+        self._ep_returns[:] = 0
+        self._ep_lengths[:] = 0
         if self._hist is not None:
             self._hist = [[self._snapshot(e)] for e in range(self.E)]
         return self._obs()
@@ -258,17 +270,24 @@ class LeaderFollowerVecEnv(VecEnv):
                 self._hist[e].append(self._snapshot(e))
         obs = self._obs()
         rewards = rew.reshape(-1).astype(np.float32)
+        self._ep_returns += rewards
+        self._ep_lengths += 1
         ended = terminated | truncated
         dones = np.repeat(ended, self.n)
         infos: list[dict] = [{} for _ in range(self.num_envs)]
         if ended.any():
             finished = np.flatnonzero(ended)
+            elapsed = round(time.time() - self._t_start, 6)
             for e in finished:
                 for i in range(self.n):
                     k = e * self.n + i
                     infos[k]["terminal_observation"] = obs[k].copy()
                     infos[k]["TimeLimit.truncated"] = not bool(terminated[e])
                     infos[k]["diverged"] = bool(terminated[e])
+                    infos[k]["episode"] = {"r": self._ep_returns[k], "l": self._ep_lengths[k],
+                                           "t": elapsed}
+                    self._ep_returns[k] = 0
+                    self._ep_lengths[k] = 0
             self.core.reset_envs(finished)
             fresh = self._obs()
             rows = np.repeat(ended, self.n)

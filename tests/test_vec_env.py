@@ -322,7 +322,7 @@ def test_episode_infos_are_vecmonitors():
     mon = _episodes(VecMonitor(make_vec_env("paper", **kw)), 30, acts)
     assert len(ours) == len(mon) > 2 * 3 * 5  # every slot (3 envs x 5) finished episodes
     assert len({length for _, _, length, _ in ours}) > 1
-    for (k, r, length, t), (k2, r2, l2, t2) in zip(ours, mon, strict=True):
+    for (k, r, length, t), (k2, r2, l2, _) in zip(ours, mon, strict=True):
         assert k == k2 and r == r2 and length == l2  # VecMonitor's own sums: same numbers
         assert type(r) is type(r2) is np.float32 and type(length) is type(l2) is np.int32
         assert isinstance(t, float) and t >= 0.0

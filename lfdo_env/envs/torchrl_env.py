@@ -80,14 +80,17 @@ class LeaderFollowerTorchRLEnv(EnvBase):
     """``E`` leader-follower environments as one batched TorchRL env; see the module doc.
 
     Parameters are those of :func:`lfdo_env.make_env` plus ``num_envs`` (E), ``device``
-    (where the tensors live; the simulation runs on the CPU) and ``seed`` (None: fresh
-    entropy until :meth:`set_seed`).
+    (where the output tensors are placed; the simulation runs on the CPU), ``seed`` (None:
+    fresh entropy until :meth:`set_seed`) and ``seed_offset`` (0: added to every seed that
+    ``seed`` or ``set_seed`` gives, so that ``set_seed(s)`` seeds env ``e`` with
+    ``s + seed_offset + e * N``; BenchMARL's tasks use it for held-out seeds).
     """
 
     def __init__(self, scenario="paper", num_envs: int = 8, family=None,
                  control: str = "residual", device="cpu", seed: int | None = None,
-                 **env_options):
+                 seed_offset: int = 0, **env_options):
         device = check_device(device)
+        self.seed_offset = check_int("seed_offset", seed_offset, 0)
         self.core = BatchedEnv(scenario, num_envs, family=family, control=control, **env_options)
         c = self.core
         super().__init__(device=device, batch_size=torch.Size([c.E]))
@@ -151,7 +154,7 @@ class LeaderFollowerTorchRLEnv(EnvBase):
     # -- TorchRL hooks ------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
         if seed is not None:
-            self.core.seed(int(seed))
+            self.core.seed(int(seed) + self.seed_offset)
 
     def _reset(self, tensordict=None, **kwargs):
         c = self.core
@@ -373,7 +376,7 @@ def check_device(device) -> torch.device:
 
 
 def make_torchrl_env(scenario="paper", num_envs: int = 8, family=None, control: str = "residual",
-                     device="cpu", seed: int | None = None,
+                     device="cpu", seed: int | None = None, seed_offset: int = 0,
                      **env_options) -> LeaderFollowerTorchRLEnv:
     """A batched TorchRL env of ``num_envs`` leader-follower systems (``batch_size [E]``,
     agent group ``"followers"``); options as :func:`lfdo_env.make_env`.
@@ -383,7 +386,8 @@ def make_torchrl_env(scenario="paper", num_envs: int = 8, family=None, control: 
     torch.Size([4, 10, 5, 1])
     """
     return LeaderFollowerTorchRLEnv(scenario, num_envs=num_envs, family=family, control=control,
-                                    device=device, seed=seed, **env_options)
+                                    device=device, seed=seed, seed_offset=seed_offset,
+                                    **env_options)
 
 
 __all__ = ["LeaderFollowerTorchRLEnv", "make_torchrl_env", "GROUP"]

@@ -5,15 +5,34 @@ Follows BenchMARL's ``TaskClass`` pattern (as its VMAS and PettingZoo tasks): an
 class makes the batched TorchRL env (:func:`lfdo_env.make_torchrl_env`, one group
 ``"followers"``, a global ``"state"`` for centralised critics) and reports its specs.
 
-==============  =========================================================================
-task            episodes
-==============  =========================================================================
-``PAPER``       the paper's scenario (fixed graph and signals), 100 s
-``TRAIN``       family ``train``: graph, links, signals and initial states drawn per reset
-``HELDOUT``     family ``heldout``, seeds offset into ``HELDOUT_SEEDS`` (evaluation)
-``OOD_LARGE``   family ``ood-large`` (10 followers)
-``OOD_FAST``    family ``ood-fast`` (disturbances 3x faster)
-==============  =========================================================================
+==================  =====================================================================
+task                episodes
+==================  =====================================================================
+``PAPER``           the paper's scenario (fixed graph and signals), 100 s
+``TRAIN``           family ``train``: graph, links, signals and initial states drawn per reset
+``HELDOUT``         family ``heldout``, seeds offset into ``HELDOUT_SEEDS`` (evaluation)
+``OOD_LARGE``       family ``ood-large`` (10 followers)
+``OOD_FAST``        family ``ood-fast`` (disturbances 3x faster)
+``HARD``, ...       every other family of :func:`lfdo_env.envs.families.list_families`
+                    (``-`` written ``_``: ``UNCERTAIN_GAIN``), family ``<name>``
+==================  =====================================================================
+
+Evaluation: BenchMARL evaluates on an env made by the same task. ``test_family`` (None:
+the training family) makes that evaluation env play another family, and ``test_seeds``
+``"heldout"`` seeds it with ``seed + HELDOUT_SEEDS.start`` (env ``e``: ``+ e * N``),
+never a training seed; ``"train"`` (the default) seeds it as the training env, as
+before. The evaluation env is the first env BenchMARL's ``Experiment`` builds
+(``get_env_fun(..., evaluation=None)`` recognises that call; pass ``evaluation=True``
+yourself elsewhere). It must have the training env's followers and observations
+(BenchMARL reads the specs from it).
+
+Hydra: the package ships one YAML task per family under ``task/lfdo/`` (folder
+``lfdo_env/integrations/benchmarl_conf``) and a hydra search-path plugin
+(``hydra_plugins/lfdo_benchmarl``) that adds it to BenchMARL's search path and registers
+these tasks, so ``python -m benchmarl.run task=lfdo/train algorithm=mappo`` works, with
+``-m`` multiruns. Those YAML tasks evaluate on held-out seeds (``test_seeds: heldout``),
+and ``lfdo/heldout`` is the held-out protocol: trained on ``train``, evaluated on
+``heldout``.
 
 Usage::
 
@@ -42,7 +61,7 @@ from benchmarl.environments.common import Task, TaskClass
 from torchrl.data import Composite
 from torchrl.envs import EnvBase
 
-from ..envs.families import HELDOUT_SEEDS
+from ..envs.families import HELDOUT_SEEDS, list_families
 from ..envs.torchrl_env import GROUP, make_torchrl_env
 from ..errors import ConfigError
 
@@ -53,6 +72,11 @@ class TaskConfig:
 
     ``duration`` None keeps the scenario's (100 s for ``paper``); ``seed_offset`` is added
     to BenchMARL's seed (environment ``e`` of a batch gets ``seed + seed_offset + e * N``);
+    ``test_family`` (None: ``family``) is the family of the evaluation env and
+    ``test_seeds`` its seeds: ``"train"`` as the training env, ``"heldout"`` offset by
+    ``HELDOUT_SEEDS.start`` instead of ``seed_offset``; ``render`` True lets BenchMARL's
+    ``experiment.render`` log a video of evaluation env 0 (off by default: BenchMARL's CSV
+    logger writes it as mp4 through torchvision, which must match the installed torch);
     ``options`` holds any other :func:`lfdo_env.make_env` option or scenario override
     (``w_u``, ``residual_scale``, ``order``, ``dim``, ...).
     """
@@ -63,6 +87,9 @@ class TaskConfig:
     duration: float | None = None
     shared_reward: bool = False
     seed_offset: int = 0
+    test_family: str | None = None
+    test_seeds: str = "train"
+    render: bool = False
     options: dict[str, Any] = field(default_factory=dict)
 
 
@@ -73,7 +100,51 @@ TASK_CONFIGS: dict[str, TaskConfig] = {
     "ood_large": TaskConfig(family="ood-large"),
     "ood_fast": TaskConfig(family="ood-fast"),
 }
+for _family in list_families():  # every other family, under its name with "_" for "-"
+    TASK_CONFIGS.setdefault(_family.replace("-", "_"), TaskConfig(family=_family))
 """The default configuration of each task (what ``get_from_yaml()`` returns)."""
+
+TEST_SEEDS = ("train", "heldout")
+
+
+def hydra_task_config(name: str) -> TaskConfig:
+    """The config of the shipped hydra task ``lfdo/<name>`` (its YAML file): the task's
+    family, evaluated on held-out seeds; ``heldout`` trains on ``train`` and evaluates on
+    the ``heldout`` family."""
+    if name == "heldout":
+        return TaskConfig(family="train", test_family="heldout", test_seeds="heldout")
+    return dataclasses.replace(TASK_CONFIGS[name], seed_offset=0, test_seeds="heldout")
+
+
+def task_yaml(name: str) -> str:
+    """The text of ``benchmarl_conf/task/lfdo/<name>.yaml`` (see :func:`write_task_configs`)."""
+    import yaml
+
+    cfg = dataclasses.asdict(hydra_task_config(name))
+    fam = cfg["family"] or f"none (scenario {cfg['scenario']})"
+    test = cfg["test_family"] or "the same family"
+    head = (f"# BenchMARL task lfdo/{name} (python -m benchmarl.run task=lfdo/{name} ...).\n"
+            f"# Trains on family {fam}; evaluates on {test} with held-out seeds\n"
+            "# (test_seeds: heldout = seed + HELDOUT_SEEDS.start, never a training seed).\n"
+            "# Fields: lfdo_env.integrations.benchmarl.TaskConfig. Written by\n"
+            "# lfdo_env.integrations.benchmarl.write_task_configs(); do not edit by hand.\n")
+    return head + yaml.safe_dump(cfg, sort_keys=False)
+
+
+def write_task_configs(folder=None) -> list:
+    """Write one YAML file per task (:data:`TASK_CONFIGS`) into ``folder`` (default: the
+    package's ``benchmarl_conf/task/lfdo``); returns the paths."""
+    import os
+
+    folder = folder or os.path.join(os.path.dirname(__file__), "benchmarl_conf", "task", "lfdo")
+    os.makedirs(folder, exist_ok=True)
+    paths = []
+    for name in TASK_CONFIGS:
+        path = os.path.join(folder, f"{name}.yaml")
+        with open(path, "w") as fh:
+            fh.write(task_yaml(name))
+        paths.append(path)
+    return paths
 
 
 def _check_config(name: str, config: dict[str, Any]) -> dict[str, Any]:
@@ -83,7 +154,28 @@ def _check_config(name: str, config: dict[str, Any]) -> dict[str, Any]:
     if bad:
         raise ConfigError(f"{bad[0]}: unknown option of task {name.lower()!r}; task options "
                           f"are {names} (other make_env options go in 'options')")
-    return dataclasses.asdict(TaskConfig(**config))
+    out = dataclasses.asdict(TaskConfig(**config))
+    if out["test_seeds"] not in TEST_SEEDS:
+        raise ConfigError(f"test_seeds: expected one of {list(TEST_SEEDS)}, got "
+                          f"{out['test_seeds']!r}")
+    if out["test_family"] is not None:
+        from ..envs.families import get_family
+        from ..envs.parallel import make_env
+
+        get_family(out["test_family"])  # a ConfigError naming the family when unknown
+        kw = {k: out[k] for k in ("scenario", "control")}
+        kw.update(out["options"])
+
+        def shape(family):
+            env = make_env(family=family, **kw)
+            return (len(env.possible_agents), env.observation_space(env.possible_agents[0]).shape,
+                    env.state_space.shape)
+
+        if shape(out["test_family"]) != shape(out["family"]):
+            raise ConfigError(f"test_family: {out['test_family']!r} has other followers or "
+                              f"observations than the training family {out['family']!r} "
+                              "(BenchMARL takes the specs from the evaluation env)")
+    return out
 
 
 class LfdoClass(TaskClass):
@@ -94,22 +186,36 @@ class LfdoClass(TaskClass):
         base.update(config or {})
         super().__init__(name=name, config=_check_config(name, base))
 
-    def _env_kwargs(self) -> dict[str, Any]:
+    def _env_kwargs(self, evaluation: bool = False) -> dict[str, Any]:
         cfg = copy.deepcopy(self.config)
         kw = dict(cfg.pop("options"))
-        cfg.pop("seed_offset")
+        offset = cfg.pop("seed_offset")
+        test_family, test_seeds = cfg.pop("test_family"), cfg.pop("test_seeds")
+        cfg.pop("render")
+        if evaluation:
+            if test_family is not None:
+                cfg["family"] = test_family
+            if test_seeds == "heldout":
+                offset = HELDOUT_SEEDS.start
         if cfg.get("duration") is None:
             cfg.pop("duration", None)
         kw.update(cfg)
+        kw["seed_offset"] = int(offset)
         return kw
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
-                    device) -> Callable[[], EnvBase]:
+                    device, evaluation: bool | None = None) -> Callable[[], EnvBase]:
+        """The env maker BenchMARL calls; ``evaluation`` True makes the evaluation env
+        (``test_family``, ``test_seeds``), None recognises the evaluation env of
+        BenchMARL's ``Experiment`` (the first of its two calls, made before its
+        ``test_env`` exists), False the training env."""
         if not continuous_actions:
             raise ConfigError("continuous_actions: lfdo tasks have continuous actions only")
-        kw = self._env_kwargs()
+        if evaluation is None:
+            evaluation = _called_for_benchmarls_test_env()
+        kw = self._env_kwargs(evaluation=bool(evaluation))
         if seed is not None:
-            seed = int(seed) + int(self.config["seed_offset"])
+            seed = int(seed)
         return lambda: make_torchrl_env(num_envs=num_envs, device=device, seed=seed, **kw)
 
     def supports_continuous_actions(self) -> bool:
@@ -122,7 +228,8 @@ class LfdoClass(TaskClass):
         return True
 
     def has_render(self, env: EnvBase) -> bool:
-        return False
+        # env.render(mode="rgb_array"): environment 0 of the evaluation batch (NumPy raster)
+        return bool(self.config["render"])
 
     def max_steps(self, env: EnvBase) -> int:
         # every episode of a task has the base scenario's length (families keep it)
@@ -157,20 +264,26 @@ class LfdoClass(TaskClass):
         return "lfdo"
 
 
+def _called_for_benchmarls_test_env() -> bool:
+    """Whether ``get_env_fun`` is being called by BenchMARL's ``Experiment._setup_task`` for
+    its evaluation env: that method builds ``test_env`` first, then the training env."""
+    import sys
+
+    frame = sys._getframe(2)  # _setup_task -> get_env_fun -> here
+    code = frame.f_code
+    return (code.co_name == "_setup_task" and "benchmarl" in code.co_filename
+            and "test_env" not in frame.f_locals)
+
+
 def _base(env):
     while hasattr(env, "base_env"):
         env = env.base_env
     return env
 
 
-class LfdoTask(Task):
-    """BenchMARL tasks of lfdo_env (see the module docstring)."""
-
-    PAPER = None
-    TRAIN = None
-    HELDOUT = None
-    OOD_LARGE = None
-    OOD_FAST = None
+class _LfdoTasks(Task):
+    """The methods of :class:`LfdoTask` (an Enum with members cannot be subclassed, so its
+    members, one per task of TASK_CONFIGS, are added by the functional API below)."""
 
     @staticmethod
     def associated_class():
@@ -192,4 +305,21 @@ class LfdoTask(Task):
         return LfdoClass(name=self.name, config=config or {})
 
 
-__all__ = ["LfdoTask", "LfdoClass", "TaskConfig", "TASK_CONFIGS"]
+LfdoTask = _LfdoTasks("LfdoTask", [name.upper() for name in TASK_CONFIGS], module=__name__,
+                      qualname="LfdoTask")
+LfdoTask.__doc__ = """BenchMARL tasks of lfdo_env, one per :data:`TASK_CONFIGS` entry (``PAPER``,
+``TRAIN``, ``HELDOUT``, ``OOD_LARGE``, ``OOD_FAST``, then the other families); see the
+module docstring."""
+
+
+def register_tasks() -> None:
+    """Add the tasks to BenchMARL's registry as ``lfdo/<name>`` (what its hydra entry
+    point looks up; the search-path plugin calls this)."""
+    from benchmarl.environments import task_config_registry
+
+    for member in LfdoTask:
+        task_config_registry.setdefault(f"lfdo/{member.name.lower()}", member)
+
+
+__all__ = ["LfdoTask", "LfdoClass", "TaskConfig", "TASK_CONFIGS", "register_tasks",
+           "write_task_configs", "hydra_task_config"]

@@ -1,5 +1,6 @@
 """The BenchMARL tasks and the example training script (needs the [benchmarl] extra)."""
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -93,3 +94,118 @@ def test_training_script_names_bad_arguments(tmp_path):
                           "--smoke", "--num-envs", "0", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=120)
     assert res.returncode != 0 and "--num-envs" in res.stderr
+
+
+# -- the hydra task suite -----------------------------------------------------------------
+CONF = ROOT / "lfdo_env" / "integrations" / "benchmarl_conf" / "task" / "lfdo"
+TINY = ["experiment.loggers=[csv]", "experiment.max_n_frames=40",
+        "experiment.on_policy_collected_frames_per_batch=40",
+        "experiment.on_policy_n_envs_per_worker=2", "experiment.on_policy_n_minibatch_iters=1",
+        "experiment.on_policy_minibatch_size=20", "experiment.evaluation_interval=40",
+        "experiment.evaluation_episodes=2", "task.duration=0.5"]
+
+
+def test_every_family_has_a_task_and_a_yaml_written_by_the_generator():
+    from lfdo_env.envs.families import list_families
+    from lfdo_env.integrations.benchmarl import task_yaml
+
+    names = {f.replace("-", "_") for f in list_families()} | {"paper"}
+    assert {m.name.lower() for m in LfdoTask} == names
+    assert {p.stem for p in CONF.glob("*.yaml")} == names
+    for name in names:  # regenerate with write_task_configs() after a change
+        assert (CONF / f"{name}.yaml").read_text() == task_yaml(name), name
+
+
+def _experiment(task, tmp_path, seed=0):
+    from benchmarl.algorithms import MappoConfig
+    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.models.mlp import MlpConfig
+
+    cfg = ExperimentConfig.get_from_yaml()
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    cfg.loggers, cfg.render, cfg.save_folder = [], False, str(tmp_path)
+    cfg.max_n_frames, cfg.on_policy_collected_frames_per_batch = 40, 40
+    cfg.on_policy_n_envs_per_worker, cfg.evaluation_episodes = 2, 3
+    return Experiment(task=task, algorithm_config=MappoConfig.get_from_yaml(),
+                      model_config=MlpConfig.get_from_yaml(),
+                      critic_model_config=MlpConfig.get_from_yaml(), seed=seed, config=cfg)
+
+
+def _first_obs(env):
+    return env.reset()["followers", "observation"].numpy()
+
+
+def _make_env_obs(family, seed):
+    obs, _ = make_env("paper", family=family, duration=0.5).reset(seed=seed)
+    return np.stack(list(obs.values()))
+
+
+def test_evaluation_env_plays_the_test_family_on_heldout_seeds(tmp_path):
+    from lfdo_env.integrations.benchmarl import hydra_task_config
+
+    cfg = dataclasses.asdict(hydra_task_config("heldout"))
+    task = LfdoTask.HELDOUT.get_task({**cfg, "duration": 0.5})
+    exp = _experiment(task, tmp_path, seed=4)
+    test = exp.test_env.base_env
+    assert test.family.name == "heldout" and test.seed_offset == HELDOUT_SEEDS.start
+    train = exp.env_func()
+    while hasattr(train, "base_env"):
+        train = train.base_env
+    assert train.family.name == "train" and train.seed_offset == 0
+    # BenchMARL's evaluation_static reseeds with its seed: the offset stays on
+    test.set_seed(4)
+    got = _first_obs(test)
+    for e in range(3):
+        np.testing.assert_array_equal(got[e], _make_env_obs("heldout", HELDOUT_SEEDS.start
+                                                            + 4 + e * 5))
+    train.set_seed(4)
+    np.testing.assert_array_equal(_first_obs(train)[1], _make_env_obs("train", 4 + 5))
+    # the default: evaluated as trained, the same seeds (as before)
+    exp = _experiment(LfdoTask.TRAIN.get_task({"duration": 0.5}), tmp_path / "b", seed=4)
+    assert exp.test_env.base_env.family.name == "train"
+    assert exp.test_env.base_env.seed_offset == 0
+
+
+def test_bad_test_options_are_named():
+    with pytest.raises(ConfigError, match="^test_seeds"):
+        LfdoTask.TRAIN.get_task({"test_seeds": "dev"})
+    with pytest.raises(ConfigError, match="nope"):
+        LfdoTask.TRAIN.get_task({"test_family": "nope"})
+    with pytest.raises(ConfigError, match="^test_family: 'ood-large' has other followers"):
+        LfdoTask.TRAIN.get_task({"test_family": "ood-large"})
+
+
+def test_render_callback_gives_frames_of_the_evaluation_env(tmp_path):
+    task = LfdoTask.TRAIN.get_task({"duration": 0.5, "render": True, "options": {"dim": 2}})
+    exp = _experiment(task, tmp_path)
+    assert task.has_render(exp.test_env) and not LfdoTask.TRAIN.get_task({}).has_render(None)
+    frames = []
+    exp.test_env.rollout(5, callback=lambda env, td: frames.append(
+        type(task).render_callback(exp, env, td)))
+    assert len(frames) >= 4 and frames[0].shape == (320, 480, 3)  # TorchRL: 4 (0.11), 5
+    assert not np.array_equal(frames[0], frames[-1])
+
+
+def _hydra(args, cwd, timeout=600):
+    res = subprocess.run([sys.executable, *args], capture_output=True, text=True,
+                         timeout=timeout, cwd=cwd)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-3000:]
+    return res
+
+
+def test_benchmarl_run_finds_the_lfdo_tasks(tmp_path):
+    """``python -m benchmarl.run task=lfdo/...`` through the search-path plugin (from the
+    repository root, where hydra sees hydra_plugins/ even after an editable install)."""
+    _hydra(["-m", "benchmarl.run", "task=lfdo/heldout", "algorithm=mappo", *TINY,
+            f"hydra.run.dir={tmp_path / 'run'}"], cwd=ROOT)
+    assert list((tmp_path / "run").rglob("eval_reward_episode_reward_mean.csv"))
+
+
+def test_lfdo_benchmarl_multirun_from_anywhere(tmp_path):
+    _hydra(["-m", "lfdo_env.integrations.benchmarl_run", "-m", "task=lfdo/train",
+            "algorithm=mappo", "seed=0,1", *TINY, f"hydra.sweep.dir={tmp_path / 'sweep'}"],
+           cwd=tmp_path)
+    runs = sorted(p.name for p in (tmp_path / "sweep").iterdir() if p.is_dir())
+    assert runs[:2] == ["0", "1"]
+    for r in ("0", "1"):
+        assert list((tmp_path / "sweep" / r).rglob("eval_reward_episode_reward_mean.csv"))

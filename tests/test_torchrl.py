@@ -338,7 +338,9 @@ def test_video_through_torchrls_recorder(tmp_path):
 
     logger = CSVLogger("video", log_dir=str(tmp_path), video_format="pt")
     base = L.make_torchrl_env("paper", num_envs=2, dim=2, family="train", duration=1.0, seed=0)
-    env = TransformedEnv(base, Compose(PixelRenderTransform(), VideoRecorder(logger, tag="lfdo")))
+    # skip=1: every frame (TorchRL 0.11 keeps every other one by default)
+    rec = VideoRecorder(logger, tag="lfdo", skip=1)
+    env = TransformedEnv(base, Compose(PixelRenderTransform(), rec))
     steps = 8
     env.rollout(steps, break_when_any_done=False)
     env.transform[-1].dump()
@@ -400,3 +402,35 @@ def test_collector_keeps_every_frame_as_stepped(device):
     torch.testing.assert_close(got, torch.stack(obs, 1), rtol=0, atol=0)
     torch.testing.assert_close(batch["next", "followers", "reward"].cpu(), torch.stack(rew, 1),
                                rtol=0, atol=0)
+
+
+# -- a shared policy on another team size (examples/torchrl_team_size.py) -----------------
+def test_a_5_follower_shared_policy_acts_on_10_followers_with_the_same_parameters():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "torchrl_team_size.py"
+    spec = importlib.util.spec_from_file_location("torchrl_team_size", path)
+    ex = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ex)
+    torch.manual_seed(0)
+    small = L.make_torchrl_env("paper", num_envs=2, family="train", duration=0.5, seed=0)
+    large = L.make_torchrl_env("paper", num_envs=2, family="ood-large", duration=0.5, seed=0)
+    od = small.observation_spec[ex.OBS].shape[-1]
+    assert large.n_agents == 2 * small.n_agents == 10
+    assert large.observation_spec[ex.OBS].shape[-1] == od
+    net5 = ex.shared_mlp(od, 1, 5)
+    with pytest.raises(ValueError):  # MultiAgentMLP checks the agent dimension
+        net5(torch.zeros(10, od))
+    net10 = ex.for_team(net5, 10)
+    for a, b in zip(net5.parameters(), net10.parameters(), strict=True):
+        assert a.data_ptr() != b.data_ptr() and torch.equal(a, b)  # copied, equal
+    with torch.no_grad():
+        r5 = small.rollout(5, ex.policy(net5), break_when_any_done=False)
+        r10 = large.rollout(5, ex.policy(net10), break_when_any_done=False)
+        assert r5[ex.ACT].shape == (2, 5, 5, 1) and r10[ex.ACT].shape == (2, 5, 10, 1)
+        # per follower, the same function of its own observation on both teams
+        obs = r10[ex.OBS]
+        torch.testing.assert_close(r10[ex.ACT][..., :5, :], net5(obs[..., :5, :]))
+        torch.testing.assert_close(r10[ex.ACT], net10(obs))
+    assert set(ex.main()) == {"mlp5", "mlp10", "plain5", "plain10"}

@@ -462,5 +462,60 @@ def main() -> None:
         bench_axes(baseline=args.baseline)
 
 
+# -- render: rgb_array frames (self-contained; `python benchmarks/benchmark.py render`) --------
+def bench_render(repeats: int = 3, frames: int = 30) -> None:
+    """ms per rgb_array frame: the NumPy raster (what every env's rgb_array render draws
+    now) against matplotlib's full Agg redraw of the same picture (the human-mode figure,
+    what rgb_array drew before), on one episode at 1, 500 and 2000 recorded steps, and
+    the TorchRL env's render() after a 2000-step rollout of 64 envs."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from lfdo_env import make_env, make_torchrl_env
+    from lfdo_env.envs.parallel import draw
+
+    def per_frame(fn, n):
+        best = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                fn()
+            best.append(1e3 * (time.perf_counter() - t0) / n)
+        return np.median(best), min(best), max(best)
+
+    for dim in (1, 2):
+        env = make_env("paper", dim=dim, family="train", render_mode="rgb_array")
+        env.reset(seed=0)
+        rng = np.random.default_rng(0)
+        for _ in range(2000):
+            env.step({a: rng.uniform(-0.2, 0.2, dim) for a in env.agents})
+        hist = env._history
+        fig = Figure(figsize=(6, 4), dpi=80)
+        FigureCanvasAgg(fig)
+
+        def mpl(env=env, fig=fig):
+            draw(env, fig)
+            fig.canvas.draw()
+            return np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
+
+        for steps in (1, 500, 2000):
+            env._history = hist[:steps]
+            r = per_frame(env.render, frames)
+            m = per_frame(mpl, max(3, frames // 10))
+            print(f"render dim {dim}, {steps:4d} steps: raster {r[0]:6.2f} ms/frame "
+                  f"[{r[1]:.2f}-{r[2]:.2f}], matplotlib Agg {m[0]:6.1f} ms/frame "
+                  f"[{m[1]:.1f}-{m[2]:.1f}], ratio {m[0] / r[0]:.0f}x")
+        env._history = hist
+    tenv = make_torchrl_env("paper", num_envs=64, dim=2, family="train", seed=0)
+    tenv.rollout(2000, break_when_any_done=False)
+    r = per_frame(tenv.render, frames)
+    print(f"render TorchRL env (64 envs, env 0 after 2000 steps): {r[0]:.2f} ms/frame "
+          f"[{r[1]:.2f}-{r[2]:.2f}] (target <= 20 ms); load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+
+
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["render"]:
+        bench_render()
+    else:
+        main()

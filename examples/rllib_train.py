@@ -10,6 +10,13 @@ controller, with the same ``residual_scale`` as the shipped models.
     python examples/rllib_train.py --iterations 50 --family train --out runs/rllib
 
 Ray starts in-process (local mode, no cluster needed); ``--address`` attaches to one.
+
+Reproducible: runs with the same ``--seed`` give the same returns. RLlib seeds the env's
+first reset, numpy, random and torch from ``.debugging(seed=...)``, but the order in which
+it batches the followers follows Python's string hashes, which are randomised per process
+(PYTHONHASHSEED): with the same torch noise, followers got other draws in every run. So
+the script re-executes itself with ``PYTHONHASHSEED=0`` when that is not set, and passes
+it to Ray's workers (``runtime_env``).
 """
 
 from __future__ import annotations
@@ -85,7 +92,9 @@ def main(argv=None) -> dict:
     import ray
 
     ray.init(address=args.address, include_dashboard=False, log_to_driver=False,
-             ignore_reinit_error=True, **({} if args.address else {"num_cpus": os.cpu_count()}))
+             ignore_reinit_error=True,
+             runtime_env={"env_vars": {"PYTHONHASHSEED": os.environ.get("PYTHONHASHSEED", "0")}},
+             **({} if args.address else {"num_cpus": os.cpu_count()}))
     try:
         algo = build_config(args).build_algo()
         history = []
@@ -113,5 +122,13 @@ def main(argv=None) -> dict:
     return {"history": history}
 
 
+def fix_hash_seed() -> None:
+    """Re-execute this script with ``PYTHONHASHSEED=0`` unless the hash seed is fixed."""
+    if os.environ.get("PYTHONHASHSEED", "random") == "random":
+        os.environ["PYTHONHASHSEED"] = "0"
+        os.execv(sys.executable, [sys.executable, *sys.argv])
+
+
 if __name__ == "__main__":
+    fix_hash_seed()
     main(sys.argv[1:])

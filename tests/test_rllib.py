@@ -40,3 +40,23 @@ def test_rllib_example_smoke_training(tmp_path):
     assert all(np.isfinite(h["episode_return_mean"]) and h["episode_return_mean"] < 0 for h in hist)
     assert (tmp_path / "o" / "checkpoint").is_dir()
     assert "iteration 2/2" in res.stdout
+
+
+@pytest.mark.slow
+def test_rllib_runs_with_the_same_seed_give_the_same_returns(tmp_path):
+    """Python's per-process string hashes ordered the followers in RLlib's batches; the
+    example fixes PYTHONHASHSEED (re-executing itself), so two runs now agree."""
+    import os
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONHASHSEED"}  # as a user runs it
+    hists = []
+    for k in range(2):
+        out = tmp_path / f"run{k}"
+        res = subprocess.run([sys.executable, str(EXAMPLE), "--smoke", "--seed", "3",
+                              "--out", str(out)], cwd=tmp_path, capture_output=True, text=True,
+                             timeout=600, env=env)
+        assert res.returncode == 0, res.stderr[-3000:]
+        hists.append([h["episode_return_mean"]
+                      for h in json.loads((out / "metrics.json").read_text())])
+    assert hists[0] == hists[1]

@@ -55,6 +55,7 @@ def test_the_docs_have_their_snippets():
     assert len(names) == len(set(names)), "snippet names must be unique across pages"
     integrations = [s[1] for s in snippets(DOCS / "integrations.md")]
     assert integrations == ["sb3", "load_policy_scenario", "supersuit", "rllib", "torchrl",
+                            "torchrl-video",
                             "tianshou", "skrl"]
     assert {"robustness", "envs-tour", "index-quickstart"} <= set(names)
 

@@ -36,7 +36,9 @@ def errors(traj):
 def test_read_tuned_returns_the_gains_per_order(tmp_path):
     g = ev.read_tuned(tuned_file(tmp_path))
     assert g == {1: {"k": 4.0, "l": 1.5, "tau": 0.5}, 2: {"k": 8.0, "l": 1.0, "tau": 1.0}}
-    assert ev.tuned_gains(tuned_file(tmp_path)) == ((1, 4.0, 1.5, 0.5), (2, 8.0, 1.0, 1.0))
+    # the whole vector (k, l, tau, kv, f0_rate, f_rate): a file without the rates runs them at 1
+    assert ev.tuned_gains(tuned_file(tmp_path)) == ((1, 4.0, 1.5, 0.5, 1.0, 1.0, 1.0),
+                                                    (2, 8.0, 1.0, 1.0, 1.0, 1.0, 1.0))
 
 
 @pytest.mark.parametrize("orders, top, field", [

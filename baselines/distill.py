@@ -45,7 +45,7 @@ from lfdo_env.errors import ConfigError
 DEFAULT_TEACHERS = {"train": "residual-ppo@all", "delayed": "residual-ppo@all",
                     "switching": "residual-ppo@all", "directed": "residual-ppo@all",
                     "uncertain-gain": "residual-ppo@all", "noisy": "residual-ppo-robust@all",
-                    "hard": "residual-ppo-robust@all"}
+                    "compound": "residual-ppo-robust@all"}
 """Family -> teacher: the mean action of every shipped seed of the robust residual where
 there is measurement noise (the only axis it beats the train-only residual on), of the
 train-only residual everywhere else."""

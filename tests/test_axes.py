@@ -12,7 +12,7 @@ import pytest
 import lfdo_env as L
 from lfdo_env.core import kernel as kn
 from lfdo_env.core.system import Batch, instantiate
-from lfdo_env.envs.families import get_family
+from lfdo_env.envs.families import CHANNEL_SCALE, get_family
 from lfdo_env.errors import ConfigError
 
 HERE = pathlib.Path(__file__).parent
@@ -452,9 +452,13 @@ def test_robustness_families_draw_in_range_and_train_is_unchanged():
             # everything train draws is the same; the axis comes on top
             assert np.array_equal(sc.graph_obj.adjacency, tr.graph_obj.adjacency)
             assert np.array_equal(sc.x_init_arr, tr.x_init_arr)
-            if name == "noisy":
-                lo, hi = fam.noise_range
-                assert np.all((lo <= sc.noise_vec) & (sc.noise_vec <= hi))
+            if name == "noisy":  # one SNR per episode, std = the channel's scale / SNR
+                lo, hi = fam.noise_snr
+                snr = CHANNEL_SCALE["position"] / sc.noise_vec[0]
+                assert lo <= snr <= hi
+                np.testing.assert_allclose(sc.noise_vec, np.array(
+                    [CHANNEL_SCALE[c] for c in ("position", "relative", "leader_input")]) / snr,
+                    rtol=1e-12)
             elif name == "delayed":
                 lo, hi = fam.delay_steps
                 assert lo <= sc.delay_steps <= hi

@@ -113,10 +113,10 @@ def test_non_empty_out_needs_overwrite(student, capsys):
 def test_default_teachers_cover_every_new_family():
     from lfdo_env.envs.families import FAMILIES
 
-    new = {"noisy", "delayed", "switching", "directed", "uncertain-gain", "hard"}
+    new = {"noisy", "delayed", "switching", "directed", "uncertain-gain", "compound"}
     assert new | {"train"} == set(DEFAULT_TEACHERS) and new <= set(FAMILIES)
     noisy = {f for f, t in DEFAULT_TEACHERS.items() if t == "residual-ppo-robust@all"}
-    assert noisy == {"noisy", "hard"}  # the families with measurement noise
+    assert noisy == {"noisy", "compound"}  # the families with measurement noise
     assert {t for f, t in DEFAULT_TEACHERS.items() if f not in noisy} == {"residual-ppo@all"}
 
 

@@ -79,7 +79,7 @@ def _run(monkeypatch, fast: bool, family: str, order: int = 2, dim: int = 1):
             [_instance_key(benv.batch.instances[e]) for e in range(5)])
 
 
-@pytest.mark.parametrize("family", sorted(FAMILIES) + ["train+hard"])
+@pytest.mark.parametrize("family", sorted(FAMILIES) + ["train+delayed+uncertain-gain"])
 def test_fast_resets_equal_reference(monkeypatch, family):
     (s1, c1, i1), (s2, c2, i2) = (_run(monkeypatch, f, family) for f in (True, False))
     assert len(s1) == len(s2)
@@ -99,7 +99,7 @@ def test_fast_resets_equal_reference(monkeypatch, family):
 
 @pytest.mark.parametrize("order,dim", [(1, 1), (2, 2)])
 def test_fast_resets_other_order_and_dim(monkeypatch, order, dim):
-    (s1, c1, i1), (s2, c2, i2) = (_run(monkeypatch, f, "hard", order, dim)
+    (s1, c1, i1), (s2, c2, i2) = (_run(monkeypatch, f, "delayed+uncertain-gain", order, dim)
                                   for f in (True, False))
     for a, b in zip(s1, s2, strict=True):
         for k in ("y", "cfg", "sig", "obs", "rew", "nbr_idx", "b"):
@@ -107,9 +107,17 @@ def test_fast_resets_other_order_and_dim(monkeypatch, order, dim):
     assert c1 == c2 and i1 == i2
 
 
-_COMPILED = sorted(f for f in FAMILIES if f not in ("attack-links", "attack-ramp", "byzantine",
-                                                    "nonlinear"))
-"""The families the compiled draw covers (the others take the reference path, tested below)."""
+_REFERENCE_PATH = ("attack-links", "attack-ramp", "byzantine", "nonlinear", "directed",
+                   "switching", "noisy", "compound")
+_COMPILED = sorted(f for f in FAMILIES if f not in _REFERENCE_PATH)
+"""The families the compiled draw covers (the others take the reference path, tested below):
+train, heldout and the OOD families (whose draws the shipped models were trained on) must
+stay among them."""
+
+
+def test_the_families_of_the_shipped_models_stay_compiled():
+    assert {"train", "heldout", "ood-large", "ood-fast", "delayed", "uncertain-gain"} <= set(
+        _COMPILED)
 
 
 @pytest.mark.parametrize("family", _COMPILED + ["train+ood-fast"])
@@ -156,7 +164,7 @@ def test_lazy_scenarios_and_fallbacks(monkeypatch):
     assert benv.batch.cfg[0, kn.CFG_K] == 0.7
 
 
-@pytest.mark.parametrize("family", ["attack-links", "byzantine", "nonlinear"])
+@pytest.mark.parametrize("family", _REFERENCE_PATH)
 def test_attack_and_nonlinear_families_take_the_reference_path(family):
     """The compiled draw does not know the attack and nonlinear draws: those families (and
     a base with them on) reset through Family.sample + instantiate, so their episodes are

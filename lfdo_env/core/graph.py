@@ -236,6 +236,43 @@ def orient(adjacency, leader_links, rng: np.random.Generator | None = None) -> n
     return out
 
 
+def random_digraph(n: int, rng: np.random.Generator, arc_prob: float = 0.2,
+                   weights: tuple | None = None) -> tuple:
+    """A random digraph on ``n`` followers with a directed spanning tree rooted at the
+    leader and at least one directed cycle: ``(adjacency, leader_links)``, unit weights,
+    row i = what follower i hears.
+
+    Draws, in order: a permutation ``p`` of the followers (``rng.permutation(n)``); the
+    leader links ``p[0]`` alone (weight 1); for k = 1..n-1 follower ``p[k]`` hears
+    ``p[j]``, ``j = rng.integers(0, k)`` (a random arborescence from ``p[0]``, so the
+    leader reaches everyone); ``p[0]`` hears ``p[n-1]`` (this closes the cycle through
+    the tree path from ``p[0]`` to ``p[n-1]``, n >= 2); then every other ordered pair
+    ``i != j`` gets the arc "i hears j" where ``rng.random((n, n))[i, j] < arc_prob``.
+    ``weights=(lo, hi)``: last, every weight (the arcs' and the leader link's) is drawn
+    U(lo, hi), ``rng.uniform(lo, hi, size=(n + 1, n))`` (row n: the leader links; one
+    weight per entry, used where there is a link). The cycles make ``H = L + B``
+    non-normal, often with complex eigenvalues (whose real parts stay positive: ``H`` is
+    a nonsingular M-matrix)."""
+    perm = rng.permutation(n)
+    links = np.zeros(n)
+    links[perm[0]] = 1.0
+    a = np.zeros((n, n))
+    for k in range(1, n):
+        a[perm[k], perm[rng.integers(0, k)]] = 1.0
+    if n > 1:
+        a[perm[0], perm[n - 1]] = 1.0
+    r = rng.random((n, n))
+    for i in range(n):
+        for j in range(n):
+            if i != j and a[i, j] == 0.0 and r[i, j] < arc_prob:
+                a[i, j] = 1.0
+    if weights is not None:
+        w = rng.uniform(weights[0], weights[1], size=(n + 1, n))
+        a = a * w[:n]
+        links = links * w[n]
+    return a, links
+
+
 def _ring(n: int) -> np.ndarray:
     a = np.zeros((n, n))
     if n == 2:

@@ -32,8 +32,9 @@ from .axes import (  # noqa: F401  (re-exported)
 )
 from .graph import MAX_FOLLOWERS, Graph, make_graph
 
-SWITCHING_MODES = ("cycle", "random")
-"""How a switching scenario walks its graphs: in order, or drawn uniformly per dwell."""
+SWITCHING_MODES = ("cycle", "random", "adversarial")
+"""How a switching scenario walks its graphs: in order, drawn uniformly per dwell, or the
+worst graph for the current state at every dwell boundary (:func:`worst_graph`)."""
 MAX_SWITCH_PERIODS = 10**5
 """Most dwell periods per episode with ``switching_mode="random"`` (the schedule is drawn
 whole at every reset and a batch stores it per environment)."""
@@ -124,11 +125,18 @@ class Scenario:
         Seconds each graph stays active; required with ``switching``, a whole number of
         control steps ``dt`` (a ConfigError otherwise: no silent rounding). Switches happen
         at control-step boundaries; each control step uses the graph active at its start.
-    switching_mode : {"cycle", "random"}
+    switching_mode : {"cycle", "random", "adversarial"}
         ``"cycle"``: graphs 0, 1, ..., G-1, 0, ... per dwell. ``"random"``: at each dwell
         (the first included) a graph drawn uniformly from the set (repeats allowed) by the
         episode's RNG (``simulate(seed=)``, the env's reset seed), after every other draw,
-        so switching off consumes no randomness.
+        so switching off consumes no randomness. ``"adversarial"``: at each dwell boundary
+        (the first included) the environment switches to the graph of the set that is
+        worst for the current state, :func:`~lfdo_env.core.system.worst_graph`: the one
+        that minimises ``sum_i e_i . (H_g e)_i`` over the true tracking errors
+        ``e_i = x_i - x_0``, i.e. whose coupling term ``-k (H_g e)_i`` in the
+        controller pulls the current errors back the least (first order: the graph that
+        maximises the instantaneous growth of ``sum_i |x_i - x_0|^2`` through that
+        term); ties go to the lowest index. Deterministic, draws nothing.
 
     Robustness axes (every one off by default, and with all off the system is
     the paper's, bitwise; docs/model.md, "Robustness axes"):
@@ -386,10 +394,10 @@ class Scenario:
                               f"control steps dt={self.dt}")
         check_choice("switching_mode", self.switching_mode, SWITCHING_MODES)
         periods = -(-self.n_steps // int(round(steps)))
-        if self.switching_mode == "random" and periods > MAX_SWITCH_PERIODS:
+        if self.switching_mode != "cycle" and periods > MAX_SWITCH_PERIODS:
             raise ConfigError(f"switching_dwell: {dwell} s gives {periods} dwell periods in "
-                              f"duration={self.duration}; random switching allows at most "
-                              f"{MAX_SWITCH_PERIODS}")
+                              f"duration={self.duration}; random and adversarial switching "
+                              f"allow at most {MAX_SWITCH_PERIODS}")
         s(self, "switching", tuple(spec))
         s(self, "switching_dwell", dwell)
         s(self, "_graphs", tuple(graphs))
@@ -571,7 +579,7 @@ def get_scenario(name: str | Scenario = "paper", /, **overrides) -> Scenario:
       every one with N followers and the leader reaching every follower.
     - ``switching_dwell``: None without ``switching``; with it, required: a positive
       number of seconds, a whole number of control steps ``dt``.
-    - ``switching_mode``: ``"cycle"`` (default) or ``"random"``.
+    - ``switching_mode``: ``"cycle"`` (default), ``"random"`` or ``"adversarial"``.
 
     Time and integration:
 

@@ -95,6 +95,10 @@ def instantiate(scenario: Scenario, rng: np.random.Generator | None = None) -> I
         n_g = len(scenario.graphs)
         if scenario.switching_mode == "cycle":
             schedule = np.arange(n_g, dtype=np.int64)
+        elif scenario.switching_mode == "adversarial":  # no draw: period 0's worst graph at
+            periods = -(-scenario.n_steps // scenario.dwell_steps)  # the initial state; the
+            e0 = scenario.x_init_arr[1:] - scenario.x_init_arr[:1]  # batch writes the rest
+            schedule = np.full(periods, worst_graph(scenario.graphs, e0), dtype=np.int64)
         else:  # "random": one uniform draw per dwell period of the episode, after the signals
             periods = -(-scenario.n_steps // scenario.dwell_steps)
             schedule = rng.integers(0, n_g, size=periods).astype(np.int64)
@@ -104,6 +108,18 @@ def instantiate(scenario: Scenario, rng: np.random.Generator | None = None) -> I
     attack = attack_mask(scenario, rng) if scenario.attacked else None  # after every draw
     return Instance(scenario, graph, signals, scenario.x_init_arr, scenario.v_init_arr,
                     schedule, seed, attack)
+
+
+def worst_graph(graphs, err) -> int:
+    """The index of the graph of ``graphs`` that is worst for the tracking errors ``err``
+    (N, D) (``e_i = x_i - x_0``): ``argmin_g sum_i e_i . (H_g e)_i`` with ``H_g = L_g +
+    B_g``, the graph whose coupling term ``-k (H_g e)_i`` of the controllers
+    ((controller-first), (controller-second)) pulls the current errors back the least;
+    the lowest index on ties. The adversary of ``switching_mode="adversarial"``: the
+    environment's, so it sees the true state. :meth:`Batch._sync_graphs` computes the same
+    score vectorised from the padded neighbour lists."""
+    e = np.asarray(err, float)
+    return int(np.argmin([float(np.sum(e * (g.h_matrix @ e))) for g in graphs]))
 
 
 def attack_mask(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
@@ -384,14 +400,16 @@ class Batch:
                   "sched": np.zeros((self.E, p_max), dtype=np.int64),
                   "plen": np.ones(self.E, dtype=np.int64),
                   "dwell": np.ones(self.E, dtype=np.int64),
-                  "cur": np.zeros(self.E, dtype=np.int64)}
+                  "cur": np.zeros(self.E, dtype=np.int64),
+                  "n_g": np.ones(self.E, dtype=np.int64),
+                  "adv": np.zeros(self.E, dtype=bool)}
             if old is not None:
                 go, ko, po = old["w"].shape[1], old["w"].shape[3], old["sched"].shape[1]
                 sw["idx"][:, :go, :, :ko] = old["idx"]
                 sw["w"][:, :go, :, :ko] = old["w"]
                 sw["b"][:, :go] = old["b"]
                 sw["sched"][:, :po] = old["sched"]
-                for key in ("plen", "dwell", "cur"):
+                for key in ("plen", "dwell", "cur", "n_g", "adv"):
                     sw[key][:] = old[key]
             self._sw = sw
         sw["idx"][e] = 0
@@ -406,6 +424,8 @@ class Batch:
         sw["plen"][e] = n_p
         sw["dwell"][e] = inst.scenario.dwell_steps
         sw["cur"][e] = inst.schedule[0]  # set_instance has written inst.graph = graph 0
+        sw["n_g"][e] = n_g
+        sw["adv"][e] = inst.scenario.switching_mode == "adversarial"
         if e not in self._sw_envs:
             self._sw_envs = np.union1d(self._sw_envs, [e]).astype(np.int64)
 
@@ -422,7 +442,14 @@ class Batch:
         (our choice: the paper has no switching; without it each switch would kick the
         estimate by ``b x0``)."""
         sw, es = self._sw, self._sw_envs
-        g = sw["sched"][es, (self.step_idx[es] // sw["dwell"][es]) % sw["plen"][es]]
+        period = (self.step_idx[es] // sw["dwell"][es]) % sw["plen"][es]
+        if sw["adv"][es].any():  # adversarial: the worst graph now, at a dwell boundary
+            # (period 0's is the Instance's, from the initial state: instantiate)
+            st = self.step_idx[es]
+            at = sw["adv"][es] & (st % sw["dwell"][es] == 0) & (st > 0)
+            if at.any():
+                sw["sched"][es[at], period[at]] = self._worst_graphs(es[at])
+        g = sw["sched"][es, period]
         moved = g != sw["cur"][es]
         if not moved.any():
             return
@@ -445,6 +472,20 @@ class Batch:
             db = self.cfg[es, kn.CFG_F0_RATE][:, None] * db
         shift = db[:, :, None] * x0[:, None, :]  # (M, N, D)
         self.y[es, z] += shift.reshape(len(es), -1)
+
+    def _worst_graphs(self, es) -> np.ndarray:
+        """:func:`worst_graph` of each slot of ``es`` over its switching set, from the
+        stored padded neighbours: ``(H_g e)_i = sum_q w_iq (e_i - e_idx_iq) + b_i e_i``,
+        scored ``sum_i e_i . (H_g e)_i``; graphs past a slot's own set are never picked."""
+        sw = self._sw
+        e = (self.y[es, self.slices["x"]].reshape(len(es), self.n, self.dim)
+             - self.y[es, self.slices["x0"]][:, None, :])  # (M, N, D)
+        w, idx, b = sw["w"][es], sw["idx"][es], sw["b"][es]  # (M, G, N, K), (M, G, N)
+        nb = e[np.arange(len(es))[:, None, None, None], idx]  # (M, G, N, K, D)
+        he = (w[..., None] * (e[:, None, :, None, :] - nb)).sum(axis=3) + b[..., None] * e[:, None]
+        score = (e[:, None] * he).sum(axis=(2, 3))  # (M, G)
+        score[np.arange(score.shape[1])[None, :] >= sw["n_g"][es][:, None]] = np.inf
+        return np.argmin(score, axis=1)
 
     def _remap_received(self, es, old_idx, old_w) -> None:
         """After a switch, each receiver keeps what it last received from a neighbour it

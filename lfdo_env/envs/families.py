@@ -76,7 +76,7 @@ import numpy as np
 
 from ..core import signals as sg
 from ..core.axes import FOLLOWER_TERMS
-from ..core.graph import orient, preset_adjacency
+from ..core.graph import orient, preset_adjacency, random_digraph
 from ..core.scenario import Scenario
 from ..errors import ConfigError
 
@@ -87,6 +87,21 @@ VALIDATION_SEEDS = range(5 * 10**5, 5 * 10**5 + 10**4)
 """Seeds for model selection on the ``train`` family: inside the training range but never
 drawn by a training run (those seed each environment's RNG with ``seed + e * N``), and
 disjoint from ``HELDOUT_SEEDS``, so choosing hyper-parameters never sees evaluation seeds."""
+
+CHANNEL_SCALE = {"position": 432.0, "relative": 2.51, "leader_input": 0.768}
+"""Typical magnitude of each measurement channel on ``train`` (the datasheet's full-scale
+RMS): the RMS over time, followers and axes of ``|x_i|`` (position), of ``|x_i - x_j|``
+over the graph's links (relative position) and of ``|u0|`` (leader input), under the
+paper's controller on ``VALIDATION_SEEDS[:100]``, measured by ``python
+examples/family_calibration.py magnitudes`` (432.2, 2.509, 0.7682) and rounded to three
+digits. A family's ``noise_snr`` divides them: std = scale / SNR."""
+
+
+def snr_noise(snr: float) -> dict:
+    """``noise_std`` of a signal-to-noise ratio ``snr``, every channel: ``CHANNEL_SCALE[c] /
+    snr`` (absolute standard deviations, as a Scenario keeps them)."""
+    return {c: CHANNEL_SCALE[c] / snr for c in ("position", "relative", "leader_input")}
+
 
 FAMILY_FIELDS = ("graph", "n_followers", "graph_seed", "leader_links", "leader_input",
                  "leader_disturbance", "follower_disturbances", "x_init", "v_init",
@@ -117,6 +132,10 @@ class Family:
     description: str = ""
     # robustness axes (None: off, no draw); see the module docstring
     noise_range: tuple | None = None  # noise_std U(lo, hi), every channel
+    noise_snr: tuple | None = None  # SNR U(lo, hi); std per channel = CHANNEL_SCALE / SNR
+    digraph: float | None = None  # random_digraph's extra-arc probability (None: off)
+    digraph_weights: tuple | None = None  # random_digraph's weights U(lo, hi) (None: 1)
+    switching_mode: str = "random"  # "random" or "adversarial" (with switching)
     delay_steps: tuple | None = None  # delay / dt, integers U{lo, ..., hi}
     loss_range: tuple | None = None  # packet_loss U(lo, hi)
     gain_range: tuple | None = None  # input_gain g_i U(lo, hi), per follower
@@ -155,9 +174,18 @@ class Family:
         if self.switching:
             extra = [self._graph(rng, n) for _ in range(self.switching)]
             steps = max(1, int(round(float(rng.uniform(*self.dwell_range)) / base.dt)))
-            axes.update(switching_dwell=steps * base.dt, switching_mode="random",
+            axes.update(switching_dwell=steps * base.dt, switching_mode=self.switching_mode,
                         switching=[{"graph": a, "leader_links": b} for a, b in extra])
-        if self.directed:
+        if self.digraph is not None:  # general digraphs (DRAW_VERSION 2), in place of orient
+            adj, links = random_digraph(n, rng, self.digraph, self.digraph_weights)
+            if self.switching:
+                axes["switching"] = [dict(zip(("graph", "leader_links"),
+                                              random_digraph(n, rng, self.digraph,
+                                                             self.digraph_weights),
+                                              strict=True))
+                                     for _ in axes["switching"]]
+            axes["directed"] = True
+        elif self.directed:
             adj = orient(adj, links, rng)
             if self.switching:
                 axes["switching"] = [{"graph": orient(g["graph"], g["leader_links"], rng),
@@ -166,6 +194,8 @@ class Family:
             axes["directed"] = True
         if self.noise_range is not None:
             axes["noise_std"] = float(rng.uniform(*self.noise_range))
+        if self.noise_snr is not None:
+            axes["noise_std"] = snr_noise(float(rng.uniform(*self.noise_snr)))
         if self.delay_steps is not None:
             lo, hi = self.delay_steps
             axes["delay"] = int(rng.integers(lo, hi + 1)) * base.dt
@@ -214,25 +244,34 @@ def _attack_draws(fam: Family, rng: np.random.Generator, base: Scenario, n: int)
     return out
 
 
+SPARSE_GRAPHS = ("ring", "line", "star")
+"""The presets of ``switching``'s graphs (``train``'s without the denser ``random``)."""
+
 FAMILIES: dict[str, Family] = {
     "train": Family("train", description="training distribution"),
     "heldout": Family("heldout", description="the training distribution on unseen seeds"),
     "ood-large": Family("ood-large", n_followers=10, max_leader_links=3,
                         description="10 followers"),
     "ood-fast": Family("ood-fast", speed=3.0, description="disturbances 3x faster"),
-    "directed": Family("directed", directed=True,
-                       description="train's graphs, directed (spanning tree from the leader)"),
-    "switching": Family("switching", switching=3,
-                        description="random switching among 4 train graphs, dwell 1-5 s"),
-    "noisy": Family("noisy", noise_range=(4.0, 10.0),
-                    description="train + measurement noise (std U(4, 10), every channel)"),
+    "directed": Family("directed", digraph=0.2, digraph_weights=(0.2, 1.0),
+                       description="random digraphs with cycles (complex spectra of H), "
+                                   "weights U(0.2, 1), spanning tree from the leader"),
+    "switching": Family("switching", switching=3, graphs=SPARSE_GRAPHS, max_leader_links=1,
+                        dwell_range=(0.1, 0.5), switching_mode="adversarial",
+                        description="adversarial switching among 4 sparse graphs, dwell "
+                                    "0.1-0.5 s"),
+    "noisy": Family("noisy", noise_snr=(5.0, 20.0),
+                    description="train + measurement noise, SNR U(5, 20) on every channel"),
     "delayed": Family("delayed", delay_steps=(2, 8), loss_range=(0.0, 0.5),
                       description="train + communication delay (2-8 steps) and loss (<= 50%)"),
-    "uncertain-gain": Family("uncertain-gain", gain_range=(0.5, 1.0),
-                             description="train + actuator gains g_i ~ U(0.5, 1.0)"),
-    "hard": Family("hard", directed=True, switching=3, noise_range=(2.0, 6.0),
-                   delay_steps=(1, 4), loss_range=(0.0, 0.3), gain_range=(0.6, 1.0),
-                   description="every axis at once, each milder than its own family"),
+    "uncertain-gain": Family("uncertain-gain", gain_range=(0.3, 1.0),
+                             description="train + actuator gains g_i ~ U(0.3, 1.0)"),
+    "compound": Family("compound", digraph=0.2, digraph_weights=(0.2, 1.0), switching=3,
+                       dwell_range=(0.1, 0.3),
+                       switching_mode="adversarial", noise_snr=(5.0, 12.5),
+                       delay_steps=(5, 8), loss_range=(0.25, 0.5), gain_range=(0.3, 0.65),
+                       description="every axis at once, each in the hardest half of its own "
+                                   "family's range"),
     "attack-links": Family("attack-links", attack=("bias", (0.2, 0.5), (0.1, 0.5), (5.0, 20.0)),
                            description="train + a bias U(0.1, 0.5) injected on 20-50% of "
                                        "the links from t U(5, 20) s"),
@@ -253,8 +292,36 @@ FAMILIES: dict[str, Family] = {
 }
 
 
+ALIASES = {"hard": "compound"}
+"""Deprecated family names and the family each resolves to (``get_family("hard")`` is
+``compound``; shipped models' metadata ``family: train+hard`` still loads). Not listed by
+:func:`list_families`."""
+
+
 def list_families() -> list[str]:
     return sorted(FAMILIES)
+
+
+DESCRIPTOR_COLUMNS = ("lambda_min_re", "lambda_max_angle", "snr_position", "snr_relative",
+                      "snr_leader_input", "snr_min")
+"""The keys of :func:`episode_descriptors` (results.csv columns)."""
+
+
+def episode_descriptors(scenario: Scenario) -> dict:
+    """What an episode was, as results columns: over every graph the episode may use
+    (``scenario.graphs``: the graph and a switching set), ``lambda_min_re`` the smallest
+    real part of an eigenvalue of ``H = L + B`` and ``lambda_max_angle`` the largest
+    ``|arg lambda(H)|`` in degrees (0 for undirected graphs, whose H is symmetric); and
+    per measurement channel the signal-to-noise ratio ``CHANNEL_SCALE[c] / noise_std[c]``
+    (``inf`` without noise), ``snr_min`` the smallest of the three."""
+    ev = np.concatenate([np.linalg.eigvals(g.h_matrix) for g in scenario.graphs])
+    out = {"lambda_min_re": float(ev.real.min()),
+           "lambda_max_angle": float(np.degrees(np.abs(np.angle(ev)).max()))}
+    std = scenario.noise_vec
+    for c, sd in zip(("position", "relative", "leader_input"), std, strict=True):
+        out[f"snr_{c}"] = float(CHANNEL_SCALE[c] / sd) if sd > 0 else float("inf")
+    out["snr_min"] = min(out[f"snr_{c}"] for c in ("position", "relative", "leader_input"))
+    return out
 
 
 @dataclass(frozen=True)
@@ -295,9 +362,11 @@ def get_family(name) -> Family | Mixture:
         return name
     if isinstance(name, str) and "+" in name:
         parts = name.split("+")
-        if len(parts) != len(set(parts)):
+        if len(parts) != len({ALIASES.get(q, q) for q in parts}):
             raise ConfigError(f"family: {name!r} names a family twice")
         return Mixture(tuple(get_family(p) for p in parts))
+    if isinstance(name, str) and name in ALIASES:
+        return FAMILIES[ALIASES[name]]
     if not isinstance(name, str) or name not in FAMILIES:
         raise ConfigError(f"family: unknown family {name!r}; expected one of {list_families()} "
                           "or a mixture such as 'train+ood-fast'")

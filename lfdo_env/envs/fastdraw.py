@@ -36,9 +36,14 @@ from ..core.axes import AXES
 from ..core.layout import AXIS_CFG
 from ..errors import GraphError
 
-DRAW_VERSION = 1
-"""Version of the family draws. 1: the draws of ``Family.sample`` + ``instantiate``
-(bitwise); a change to what a seed draws must bump it."""
+DRAW_VERSION = 2
+"""Version of the family draws (``Family.sample`` + ``instantiate``, which this module
+replicates bitwise where it applies); a change to what a seed draws must bump it.
+1: the first families. 2 (issue 22, docs/robustness.md "Draw versions"): ``directed``
+draws general digraphs (``random_digraph``), ``switching`` switches adversarially among
+sparse graphs every 0.1-0.5 s, ``noisy`` draws a signal-to-noise ratio, ``uncertain-gain``
+U(0.3, 1), ``hard`` became ``compound``; ``train``, ``heldout``, ``ood-*``, ``delayed``
+and the attack and nonlinear families draw what they drew in version 1."""
 
 _PRESET_CODE = {"paper": 0, "ring": 0, "line": 1, "star": 2, "complete": 3, "random": 4}
 _N_TERMS = 3  # the families' smooth_random(n_terms=3)
@@ -283,6 +288,10 @@ def _params(fam, base):
         return None  # a new drawing axis: teach draw_family first
     if fam.attack is not None or fam.byzantine is not None or fam.nonlinear is not None:
         return None  # attack and nonlinear draws (families._attack_draws): reference path
+    if fam.digraph is not None or fam.noise_snr is not None:
+        return None  # draws of DRAW_VERSION 2 not compiled yet: reference path
+    if fam.switching and fam.switching_mode != "random":
+        return None  # adversarial switching: its schedule is the batch's (reference path)
     if any(ax.on(base.axis_value(ax.field)) for ax in AXES if ax.field in _REFERENCE_ONLY):
         return None  # an attacked or nonlinear base: its arrays come from instantiate
     p = np.zeros(N_P)
@@ -705,6 +714,8 @@ class FastReset:
             sw["plen"][es_sw] = out_i[switching, 1]
             sw["dwell"][es_sw] = out_i[switching, 0]
             sw["cur"][es_sw] = sched0[switching]
+            sw["n_g"][es_sw] = n_graphs[switching]
+            sw["adv"][es_sw] = False  # adversarial families take the reference path
             b._sw_envs = np.union1d(b._sw_envs, es_sw).astype(np.int64)
         if (~switching).any() and b._sw_envs.size:
             b._sw_envs = np.setdiff1d(b._sw_envs, es[~switching]).astype(np.int64)
@@ -767,13 +778,15 @@ class FastReset:
               "sched": np.zeros((E, p_max), dtype=np.int64),
               "plen": np.ones(E, dtype=np.int64),
               "dwell": np.ones(E, dtype=np.int64),
-              "cur": np.zeros(E, dtype=np.int64)}
+              "cur": np.zeros(E, dtype=np.int64),
+              "n_g": np.ones(E, dtype=np.int64),
+              "adv": np.zeros(E, dtype=bool)}
         if old is not None:
             go, ko, po = old["w"].shape[1], old["w"].shape[3], old["sched"].shape[1]
             sw["idx"][:, :go, :, :ko] = old["idx"]
             sw["w"][:, :go, :, :ko] = old["w"]
             sw["b"][:, :go] = old["b"]
             sw["sched"][:, :po] = old["sched"]
-            for key in ("plen", "dwell", "cur"):
+            for key in ("plen", "dwell", "cur", "n_g", "adv"):
                 sw[key][:] = old[key]
         b._sw = sw

@@ -13,7 +13,7 @@ pytestmark = pytest.mark.integration
 import lfdo_env as L  # noqa: E402
 from lfdo_env.baselines.distill import DEFAULT_TEACHERS, distill, main  # noqa: E402
 from lfdo_env.checkpoints import has_pickles  # noqa: E402
-from lfdo_env.envs.families import HELDOUT_SEEDS  # noqa: E402
+from lfdo_env.envs.families import HELDOUT_SEEDS, Family  # noqa: E402
 from lfdo_env.errors import ConfigError  # noqa: E402
 
 SMALL = ["--teachers", "train=residual-ppo", "noisy=residual-ppo-robust", "--rounds", "2",
@@ -151,6 +151,11 @@ def test_bad_teacher_specs_are_named(spec, msg):
         load_teacher(spec, 2, seed=0)
 
 
+NOISY_V1 = Family("noisy", noise_range=(4.0, 10.0))
+"""``noisy`` of DRAW_VERSION 1 (std U(4, 10) on every channel), what the shipped residuals
+were distilled on; version 2's ``noisy`` draws a signal-to-noise ratio instead."""
+
+
 def test_shipped_distilled_residual_follows_the_right_teacher_per_family():
     """The shipped ``residual-ppo-distilled`` (both orders, every seed) acts like the mean
     of the shipped train-only residuals on a clean held-out episode and like the mean of
@@ -167,7 +172,7 @@ def test_shipped_distilled_residual_follows_the_right_teacher_per_family():
         for s in seeds:
             stu = L.load_policy("residual-ppo-distilled", order, train_seed=s)
             assert stu.env_options["obs_specs"] is True
-            for fam, right, wrong in (("train", clean, robust), ("noisy", robust, clean)):
+            for fam, right, wrong in (("train", clean, robust), (NOISY_V1, robust, clean)):
                 x = _episode_obs(stu, fam, HELDOUT_SEEDS[s], steps=40)
                 base = x.shape[1] - 5
                 a = np.clip(stu(x), -1, 1)

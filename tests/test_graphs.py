@@ -13,7 +13,7 @@ from lfdo_env.core import kernel as kn
 from lfdo_env.core.graph import directed_preset, orient
 from lfdo_env.core.simulate import record
 from lfdo_env.core.system import Batch, instantiate
-from lfdo_env.envs.families import get_family
+from lfdo_env.envs.families import Family, get_family
 from lfdo_env.errors import ConfigError, GraphError
 
 
@@ -411,12 +411,19 @@ def test_train_draws_are_bitwise_todays(key):
         assert sc.graph_obj.edges() == edges and sc.graph_obj.leader_links.tolist() == links
 
 
+# the draws of DRAW_VERSION 1's directed and switching families, still available as
+# Family options (``directed=True``: orient; ``switching`` with the "random" mode); the
+# shipped families of version 2 are tested in tests/test_recalibration.py
+ORIENTED = Family("oriented", directed=True)
+RANDOM_SWITCHING = Family("random-switching", switching=3)
+
+
 def test_directed_and_switching_families():
     base = L.get_scenario("paper", duration=5.0)
     for seed in range(10):
         train = get_family("train").sample(np.random.default_rng(seed), base)
-        d = get_family("directed").sample(np.random.default_rng(seed), base)
-        s = get_family("switching").sample(np.random.default_rng(seed), base)
+        d = ORIENTED.sample(np.random.default_rng(seed), base)
+        s = RANDOM_SWITCHING.sample(np.random.default_rng(seed), base)
         assert d.directed and d.switching is None
         assert s.switching_mode == "random" and len(s.graphs) == 4
         assert 1.0 <= s.switching_dwell <= 5.0
@@ -432,7 +439,7 @@ def test_directed_and_switching_families():
 
 
 def test_envs_follow_the_switch():
-    env = L.make_env("paper", family="switching")
+    env = L.make_env("paper", family=RANDOM_SWITCHING)
     env.reset(seed=3)
     batch = env.batch
     inst = batch.instances[0]

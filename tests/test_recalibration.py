@@ -111,7 +111,7 @@ def test_adversarial_switching_picks_the_worst_graph_at_each_boundary():
     assert inst.schedule[0] == 1  # follower 1 is off at t = 0: the graph that ignores it
     b = Batch([inst])
     seen = set()
-    for k in range(sc.n_steps):
+    for _k in range(sc.n_steps):
         step = int(b.step_idx[0])
         if step % sc.dwell_steps == 0:
             e = b.block("x")[0] - b.block("x0")[0][None]

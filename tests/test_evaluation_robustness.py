@@ -12,7 +12,8 @@ from lfdo_env.errors import ConfigError
 def test_suites_name_the_scenarios_and_scenarios_add_to_them():
     assert ev.parse_args([]).scenarios == list(ev.DEFAULT_SCENARIOS)
     rob = ev.parse_args(["--suite", "robustness"]).scenarios
-    assert rob == ["heldout", "noisy", "delayed", "switching", "directed", "uncertain-gain", "hard"]
+    assert rob == ["heldout", "noisy", "delayed", "switching", "directed", "uncertain-gain",
+                   "compound"]
     assert (ev.parse_args(["--suite", "robustness", "--scenarios", "paper"]).scenarios
             == rob + ["paper"])
     assert ev.parse_args(["--scenarios", "noisy", "delayed"]).scenarios == ["noisy", "delayed"]
@@ -42,7 +43,7 @@ def test_reference_episode_on_each_family_has_its_axes_and_stays_stable(family):
     on = {"noisy": np.any(sc.noise_vec > 0),
           "delayed": sc.delay > 0, "switching": sc.switching is not None,
           "directed": sc.directed, "uncertain-gain": np.any(sc.input_gain_vec != 1.0),
-          "hard": sc.directed and sc.switching is not None and sc.delay > 0}[family]
+          "compound": sc.directed and sc.switching is not None and sc.delay > 0}[family]
     assert on
 
 
@@ -74,7 +75,7 @@ def test_every_env_view_takes_the_robustness_families(family):
     genv = gym.make("lfdo_env/LeaderFollower-v0", family=family)
     genv.reset(seed=0)
     genv.step(genv.action_space.sample())
-    if family in ("noisy", "hard"):  # the axes reach the observation: seeded noise
+    if family in ("noisy", "compound"):  # the axes reach the observation: seeded noise
         a, b = L.make_env(family=family), L.make_env(family=family)
         oa, _ = a.reset(seed=5)
         ob, _ = b.reset(seed=5)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from lfdo_env.envs.families import DESCRIPTOR_COLUMNS
 from lfdo_env.registry import list_policies, policy_names
 
 CORE_POLICIES = tuple(policy_names(("classical", "ablation")))
@@ -25,7 +26,7 @@ DEFAULT_POLICIES = default_policies()
 FIXED = ("paper", "paper-first-order")
 FAMILIES = ("heldout", "ood-large", "ood-fast")
 DEFAULT_SCENARIOS = FIXED + FAMILIES
-ROBUSTNESS = ("noisy", "delayed", "switching", "directed", "uncertain-gain", "hard")
+ROBUSTNESS = ("noisy", "delayed", "switching", "directed", "uncertain-gain", "compound")
 """The robustness families (the robustness axes: measurement noise, delay and loss, switching and
 directed graphs, uncertain input gains, all at once), ``--suite robustness``."""
 SUITES = {"default": DEFAULT_SCENARIOS, "robustness": ("heldout",) + ROBUSTNESS,
@@ -35,7 +36,7 @@ MAX_SEEDS = 10**4
 COLUMNS = ("policy", "scenario", "seed", "train_seed", "order", "n_followers", "rms_error",
            "max_error", "final_rms_error", "vel_rms_error", "effort", "peak_u", "u0_est_error",
            "f0_est_error", "f_est_error", "v0_est_error", "v_est_error", "bound", "bound_held",
-           "diverged", "status")
+           "diverged", "status") + DESCRIPTOR_COLUMNS  # what the episode was: lambda(H), SNR
 
 
 @dataclass(frozen=True)

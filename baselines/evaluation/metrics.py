@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from lfdo_env.envs.families import episode_descriptors
+
 from .jobs import COLUMNS
 
 TAIL = 0.8
@@ -226,4 +228,5 @@ def episode_metrics(episode, *, policy: str = "", scenario: str = "", seed="",
                status="diverged" if tr.diverged else "ok")
     if sc.order == 1 and reached:
         row.update(_bound(tr, err, tail))
+    row.update(episode_descriptors(sc))  # lambda(H) and SNR of the episode (issue 22)
     return row

@@ -22,23 +22,27 @@ name           distribution
 ``ood-large``  as ``train`` with N = 10 followers (1 to 3 leader links).
 ``ood-fast``   as ``train`` with the smooth disturbances' rates and frequencies 3x larger
                (same amplitudes, three times faster).
-``directed``   as ``train``, then every graph made directed (``directed=True``) by
-               :func:`~lfdo_env.core.graph.orient`: a breadth-first spanning forest from
-               the leader-linked followers is oriented away from them (the leader keeps
-               reaching everyone) and every other edge keeps one direction, drawn at
-               random. Outside the paper's theory.
-``switching``  as ``train``, plus 3 more graphs, each drawn like ``train``'s (preset and
-               its own 1 or 2 leader links); ``switching_mode="random"``: every dwell a
-               graph drawn uniformly from the 4; dwell U(1, 5) s rounded to whole control
-               steps. Every graph lets the leader reach everyone (judged per graph).
-``noisy``      as ``train`` plus Gaussian measurement noise on every channel (position,
-               relative position, leader input), one std per episode, U(4, 10).
+``directed``   as ``train``, then (after all of ``train``'s draws) its graph replaced by
+               :func:`~lfdo_env.core.graph.random_digraph`: a random arborescence from
+               the one leader-linked follower, one arc closing a cycle, extra arcs with
+               probability 0.2, every weight U(0.2, 1) (general digraphs with cycles,
+               complex spectra of H). Outside the paper's theory.
+``switching``  as ``train`` with ``graphs`` ring / line / star and one leader link, plus 3
+               more such graphs; ``switching_mode="adversarial"``: at every dwell the
+               graph worst for the current state
+               (:func:`~lfdo_env.core.system.worst_graph`); dwell U(0.1, 0.5) s rounded
+               to whole control steps. Every graph lets the leader reach everyone.
+``noisy``      as ``train`` plus Gaussian measurement noise on every channel at a
+               signal-to-noise ratio U(5, 20) per episode: std = ``CHANNEL_SCALE[c] /
+               SNR`` (the absolute std is what the scenario records).
 ``delayed``    as ``train`` plus a communication delay of U{2, ..., 8} control steps
                and a packet loss probability U(0, 0.5) per message.
-``uncertain-gain``  as ``train`` plus actuator gains g_i ~ U(0.5, 1.0), per follower.
-``hard``       every axis at once, each milder than in its own family: ``directed`` and
-               ``switching`` graphs, noise std U(2, 6), delay U{1, ..., 4} steps with loss
-               U(0, 0.3), gains U(0.6, 1.0).
+``uncertain-gain``  as ``train`` plus actuator gains g_i ~ U(0.3, 1.0), per follower.
+``compound``   every axis at once, each in the hardest half of its own family's range:
+               ``directed``'s digraphs for every graph, adversarial switching among 4
+               with dwell U(0.1, 0.3) s, SNR U(5, 12.5), delay U{5, ..., 8} steps with
+               loss U(0.25, 0.5), gains U(0.3, 0.65). ``hard`` (its name before draw
+               version 2) is a deprecated alias (:data:`ALIASES`).
 ``attack-links``  as ``train`` plus false-data injection: ``attack_fraction`` U(0.2, 0.5),
                ``attack_mode="bias"``, ``attack_magnitude`` U(0.1, 0.5), ``attack_start``
                U(5, 20) s rounded to control steps.
@@ -55,17 +59,19 @@ The robustness families (``noisy``, ``delayed``, ``uncertain-gain``, and the att
 nonlinear families, whose draws come last of all: ``_attack_draws``) draw their axis after
 everything ``train`` draws, so for one seed they are ``train``'s scenario plus the axis;
 an axis that is off draws nothing (``train``, ``heldout`` and the OOD families draw exactly
-what they drew before the axes existed). Ranges (chosen so that the paper's controller
-stays stable but clearly degrades; margins measured in docs/model.md, "Robustness axes",
-by ``python examples/robustness_axes.py margins families``).
+what they drew before the axes existed). Ranges of draw version 2
+(:data:`~lfdo_env.envs.fastdraw.DRAW_VERSION`) are chosen so that each family degrades
+the paper's controller by at least 1.5x against ``heldout`` on development seeds while a
+stronger classical controller stays finite (``compound`` excepted), measured by ``python
+examples/family_calibration.py measure`` (docs/robustness.md, "Calibration").
 
 ``"a+b"`` names the equal-weight :class:`Mixture` of families ``a`` and ``b`` (each draw
 picks a member uniformly, then draws from it), e.g. ``make_env(family="train+ood-fast")``.
 
-A family's extra draws (orientation, switching graphs, dwell) come after all of
-``train``'s, from the same RNG: with a seed, ``directed`` and ``switching`` share
-``train``'s signals, initial states and first graph, and ``train`` consumes exactly what it
-did before these axes existed.
+A family's extra draws (switching graphs, dwell, digraphs or orientation) come after all
+of ``train``'s, from the same RNG: with a seed, ``directed`` shares ``train``'s signals and
+initial states, and ``train`` consumes exactly what it did before these axes existed
+(``switching`` draws its first graph from its own presets).
 """
 
 from __future__ import annotations

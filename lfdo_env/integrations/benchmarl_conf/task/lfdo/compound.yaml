@@ -1,10 +1,10 @@
-# BenchMARL task lfdo/hard (python -m benchmarl.run task=lfdo/hard ...).
-# Trains on family hard; evaluates on the same family with held-out seeds
+# BenchMARL task lfdo/compound (python -m benchmarl.run task=lfdo/compound ...).
+# Trains on family compound; evaluates on the same family with held-out seeds
 # (test_seeds: heldout = seed + HELDOUT_SEEDS.start, never a training seed).
 # Fields: lfdo_env.integrations.benchmarl.TaskConfig. Written by
 # lfdo_env.integrations.benchmarl.write_task_configs(); do not edit by hand.
 scenario: paper
-family: hard
+family: compound
 control: residual
 duration: null
 shared_reward: false

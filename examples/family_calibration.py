@@ -105,14 +105,22 @@ FIG_FAMILIES = ("heldout", "directed", "compound")
 
 
 def compact(res: dict) -> dict:
-    """``res`` with the eigenvalues of the figure's families only, to 4 digits."""
+    """``res`` with the descriptors summarised per family (medians of ``lambda_min_re``,
+    ``lambda_max_angle`` and the finite ``snr_min``), and per episode ``lambda_min_re``
+    and the eigenvalues (4 digits) of the figure's families only."""
     for fam, row in res["families"].items():
-        for d in row["descriptors"]:
-            for k in ("eigenvalues_re", "eigenvalues_im"):
-                if fam in FIG_FAMILIES:
-                    d[k] = [round(v, 4) for v in d[k]]
-                else:
-                    d.pop(k, None)
+        d = row.pop("descriptors", None)
+        if d is None:
+            continue
+        snr = [x["snr_min"] for x in d if x["snr_min"] is not None]
+        row["median"] = {"lambda_min_re": float(np.median([x["lambda_min_re"] for x in d])),
+                         "lambda_max_angle": float(np.median([x["lambda_max_angle"] for x in d])),
+                         "snr_min": float(np.median(snr)) if snr else None}
+        if fam in FIG_FAMILIES:
+            row["episodes"] = [{"lambda_min_re": round(x["lambda_min_re"], 4),
+                                "eigenvalues_re": [round(v, 4) for v in x["eigenvalues_re"]],
+                                "eigenvalues_im": [round(v, 4) for v in x["eigenvalues_im"]]}
+                               for x in d]
     return res
 
 
@@ -136,15 +144,13 @@ def render_tables(res: dict) -> str:
     for fam in ["heldout"] + [f for f in ROBUST if f in fams]:
         r = fams[fam]
         a, k3, t = r["reference"], r["reference-k2"], r["reference-tuned"]
-        d = r["descriptors"]
-        lre = np.median([x["lambda_min_re"] for x in d])
-        ang = np.median([x["lambda_max_angle"] for x in d])
-        snr = [x["snr_min"] for x in d if x["snr_min"] is not None]
+        med = r["median"]
+        lre, ang, snr = med["lambda_min_re"], med["lambda_max_angle"], med["snr_min"]
         ratio = "n/a" if a["mean_rms"] is None else f"{a['mean_rms'] / ref:.2f}x"
         lines.append(f"| `{fam}` | {_g(a['mean_rms'])} | {ratio} | {a['diverged']}/"
                      f"{a['episodes']} | {_g(k3['mean_rms'])} | {k3['diverged']} | "
                      f"{_g(t['mean_rms'])} | {t['diverged']} | {lre:.3g} | {ang:.3g} | "
-                     f"{f'{np.median(snr):.3g}' if snr else '∞'} |")
+                     f"{'∞' if snr is None else f'{snr:.3g}'} |")
     return "\n".join(lines) + "\n"
 
 
@@ -158,7 +164,7 @@ def render_figure(res: dict) -> None:
     for fam, c in (("compound", "tab:gray"), ("directed", "tab:red"), ("heldout", "tab:blue")):
         if fam not in res["families"]:
             continue
-        d = res["families"][fam]["descriptors"]
+        d = res["families"][fam]["episodes"]
         ev = np.concatenate([np.asarray(x["eigenvalues_re"]) + 1j * np.asarray(x["eigenvalues_im"])
                              for x in d])
         ax[0].scatter(ev.real, ev.imag, s=4, alpha=0.4, color=c, label=fam)

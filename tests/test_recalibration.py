@@ -201,3 +201,22 @@ def test_list_families_is_exported_and_names_every_family():
     assert L.list_families() == sorted(FAMILIES)
     assert {"noisy", "delayed", "switching", "directed", "uncertain-gain", "compound",
             "attack-links", "attack-ramp", "byzantine", "nonlinear"} <= set(L.list_families())
+
+
+def test_the_calibration_table_is_rendered_from_its_data():
+    """docs/robustness.md's calibration table is examples/family_calibration.py's rendering
+    of docs/data/families.json, which was measured at this draw version on dev seeds."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    from lfdo_env.envs.fastdraw import DRAW_VERSION
+
+    path = Path(__file__).resolve().parent.parent / "examples" / "family_calibration.py"
+    spec = importlib.util.spec_from_file_location("family_calibration", path)
+    cal = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cal)
+    res = json.loads(cal.DATA.read_text())
+    assert res["draw_version"] == DRAW_VERSION and res["seeds"].startswith("HELDOUT_SEEDS[:")
+    assert cal.render(check=True) == 0
+    assert set(res["families"]) == {"heldout"} | set(cal.ROBUST)

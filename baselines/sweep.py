@@ -67,40 +67,30 @@ from lfdo_env.errors import ConfigError
 
 PAPER_GAINS = {"k": 0.5, "l": 1.0, "tau": 1.0}
 """The paper's gains (its numerical study), the classical baseline's reference point."""
-EFFORT_BUDGET = 1.2
-"""Mean effort allowed to ``reference-tuned``, as a multiple of the paper gains' effort."""
-CLASSICAL_SEEDS = 32
-"""Validation episodes per classical trial (seeds ``VALIDATION_SEEDS[:32]``)."""
-LATTICE = {"k": (2.0, 4), "l": (2.0, 4), "tau": (10.0, 8)}
-"""Gains live on a log lattice: gain = base ** (e / per) for an integer e (k and l in
-quarter octaves, tau in eighths of a decade), so that every grid, coarse or fine, names
-its points exactly and a rerun reproduces them bit for bit."""
-RANGES = {"k": (-8, 24), "l": (-8, 12), "tau": (-8, 8)}
-"""The lattice exponents searched: k 0.25..64, l 0.25..8, tau 0.1..10 (both ends in)."""
-COARSE = {"k": range(-8, 25, 4), "l": range(-8, 13, 4), "tau": range(-8, 9, 4)}
-"""The first grid, in lattice exponents: k and l every octave, tau every half decade (it
-contains the paper gains: exponent 0 is 1, k = 0.5 is -4)."""
+CLASSICAL_SEEDS = 16
+"""Dev episodes per classical trial (seeds ``VALIDATION_SEEDS[:16]`` of the family)."""
+TRIALS = {"reference": 12, "adrc": 10, "lqr": 10}
+"""TPE trials per budget of each design's search per order (its studies share every
+trial), beyond the initial points (the paper's gains and, for the paper's controller, the
+1-D line of ``k``)."""
+FAMILY_TRIALS = 24
+"""TPE trials of each robustness family's search (the paper's controller, order 2, one
+budget)."""
+SHIPPED_JSON = Path(__file__).resolve().parent / "models" / "classical-tuned.json"
+"""The tuned policies shipped with the package; ``--classical`` writes it only when
+``--json`` names it (:func:`json_path`). ``reference-tuned.json`` beside it (the
+``reference-tuned`` entry in the format ``lfdo-eval --tuned`` reads) is written with it."""
+LEGACY_NAME = "reference-tuned.json"
 
 
-def gain(name: str, e: int) -> float:
-    """The value of lattice exponent ``e`` of gain ``name`` (see :data:`LATTICE`)."""
-    base, per = LATTICE[name]
-    q, r = divmod(e, per)
-    return float(base ** q) if r == 0 else float(base ** (e / per))
-
-
-FINE_ROUNDS = 3
-"""At most this many refinements, each around the best feasible point so far; they stop
-early when one leaves the best point where it was."""
-SHIPPED_JSON = Path(__file__).resolve().parent / "models" / "reference-tuned.json"
-"""The tuned gains shipped with the package; ``--classical`` writes it only when ``--json``
-names it (:func:`json_path`)."""
+ROBUSTNESS_FAMILIES = ("noisy", "delayed", "switching", "directed", "uncertain-gain", "hard")
 
 
 def json_path(args) -> Path:
-    """Where ``--classical`` writes its ``reference-tuned.json``: ``--json`` if given, else
-    ``OUT/reference-tuned.json`` (never the installed package's file by default)."""
-    return Path(args.json) if args.json is not None else Path(args.out) / "reference-tuned.json"
+    """Where ``--classical`` writes its ``classical-tuned.json``: ``--json`` if given, else
+    ``OUT/classical-tuned.json`` (never the installed package's file by default); its
+    ``reference-tuned.json`` goes beside it."""
+    return Path(args.json) if args.json is not None else Path(args.out) / "classical-tuned.json"
 
 MANAGED = ("out", "resume", "overwrite", "progress_bar", "threads")
 """``lfdo-train`` options the sweep sets itself (one directory, no bar, one thread each)."""
@@ -156,24 +146,6 @@ def evaluate_gains(order: int, k: float, l: float, tau: float,
             "diverged": div, "rms_per_seed": rms, "effort_per_seed": eff}
 
 
-def select(rows: list, paper_effort: float, budget: float = EFFORT_BUDGET) -> tuple:
-    """(best feasible row, best row regardless of effort) among classical ``rows``
-    (dicts with ``rms``, ``effort``, ``diverged``): feasible means no divergence and
-    ``effort <= budget * paper_effort``; best means the least ``rms`` (ties: the least
-    effort, then the row order). Either is None when no row qualifies."""
-    ok = [r for r in rows if r.get("diverged") == 0 and math.isfinite(r["rms"])]
-    feasible = [r for r in ok if r["effort"] <= budget * paper_effort]
-    key = lambda r: (r["rms"], r["effort"])  # noqa: E731 - min() is stable on ties
-    return (min(feasible, key=key) if feasible else None, min(ok, key=key) if ok else None)
-
-
-def fine_grid(best: dict) -> dict:
-    """The refinement around ``best`` (lattice exponents ``e_k``, ``e_l``, ``e_tau``): each
-    exponent -2..+2 steps (half the coarse spacing on either side), kept in :data:`RANGES`."""
-    return {g: [e for e in range(best["e_" + g] - 2, best["e_" + g] + 3)
-                if RANGES[g][0] <= e <= RANGES[g][1]] for g in ("k", "l", "tau")}
-
-
 # -- Ray ---------------------------------------------------------------------------------
 def _import_ray():
     try:
@@ -207,12 +179,17 @@ def _one_thread() -> None:
         pass
 
 
-def classical_trial(config: dict) -> None:
-    """Tune trainable: one (order, k, l, tau) point on the validation seeds."""
+def classical_trial(config: dict, ctx: dict | None = None) -> None:
+    """Tune trainable: one point of a design's search box scored on the dev episodes
+    (:func:`lfdo_env.baselines.tuning.score`), reporting the stage's ``objective`` and
+    the metrics."""
     _one_thread()
-    p = config["trial"]
-    r = evaluate_gains(p["order"], p["k"], p["l"], p["tau"], p["n_seeds"])
-    _report({"rms": r["rms"], "effort": r["effort"], "diverged": r["diverged"]})
+    from lfdo_env.baselines import tuning
+
+    params = {g: float(config[g]) for g in ctx["space"]}
+    r = tuning.score(ctx["design"], ctx["order"], params, ctx["seeds"], ctx["family"])
+    _report({"objective": tuning.objective(r, ctx["paper"], ctx["metric"], ctx["ratio"]),
+             **tuning.public(r)})
 
 
 def train_trial(config: dict) -> None:
@@ -313,16 +290,10 @@ def __getattr__(name):  # the Callback subclass is built on first use (Ray is op
 
 
 def trial_row(p: dict, result: dict, status: str, stage: str = "") -> dict:
-    """One trials.csv row from a trial's parameters and last result."""
+    """One trials.csv row of a training trial from its parameters and last result."""
     def num(x):
         return f"{x:.6g}" if isinstance(x, float) else ("" if x is None else x)
 
-    if "k" in p:  # classical
-        row = {"trial": p["name"], "status": status, "stage": stage, "order": p["order"],
-               "k": num(p["k"]), "l": num(p["l"]), "tau": num(p["tau"])}
-        for m in ("rms", "effort", "diverged"):
-            row[m] = num(result.get(m))
-        return row
     if status == "completed" and "trained" not in result:
         status = "stopped"  # by the scheduler (ASHA) before the end of training
     return {"trial": p["name"], "status": status, "val_rms": num(result.get("val_rms")),
@@ -528,108 +499,263 @@ def sweep_training(args) -> list:
 
 
 # -- classical sweep ------------------------------------------------------------------------
-def classical_trials(order: int, grid: dict, n_seeds: int, stage: str) -> list:
-    """Trial dicts for the lattice exponents in ``grid`` (see :data:`LATTICE`)."""
-    out = []
-    for ek, el, et in itertools.product(grid["k"], grid["l"], grid["tau"]):
-        k, l, tau = gain("k", ek), gain("l", el), gain("tau", et)
-        out.append({"name": f"o{order}-k={k:.6g},l={l:.6g},tau={tau:.6g}", "order": order,
-                    "k": k, "l": l, "tau": tau, "e_k": ek, "e_l": el, "e_tau": et,
-                    "n_seeds": n_seeds})
-    return out
+def classical_groups(args) -> list:
+    """The searches of ``--classical``, one Tune experiment each: per design and order on
+    the ``train`` family every budget of its front; per robustness family (``--families``,
+    second order) the paper's controller under that family's one budget."""
+    from lfdo_env.baselines import tuning
+
+    groups = []
+    for design in args.designs:
+        fronts = tuning.BUDGETS if design == "reference" else tuning.DESIGN_BUDGETS
+        budgets = [(m, r) for m, rs in fronts.items() for r in rs] + [(None, None)]
+        for order in args.order:
+            groups.append({"design": design, "order": order, "family": "train",
+                           "budgets": budgets, "trials": args.trials[design]})
+    if 2 in args.order and "reference" in args.designs:
+        for fam in args.families:
+            groups.append({"design": "reference", "order": 2, "family": fam,
+                           "budgets": [tuning.FAMILY_BUDGET], "trials": args.family_trials})
+    return groups
 
 
-def _tune_order(args, order: int, n: int) -> tuple:
-    """``(rows, entry)``: every trial of ``order``'s coarse and fine grids, and the gains
-    selected under the effort budget (written to ``classical-order<k>.json`` too)."""
-    paper = evaluate_gains(order, n_seeds=n, **PAPER_GAINS)
-    if paper["diverged"]:
-        raise RuntimeError(f"order {order}: the paper gains diverge on the validation seeds")
-    budget = args.effort_budget * paper["effort"]
-    rows = []
-    best = last = None
-    for stage in ("coarse",) + tuple(f"fine{j}" for j in range(1, args.fine_rounds + 1)):
-        if stage == "coarse":
-            grid = args.coarse_grid or COARSE
-        else:
-            if best is None or (stage != "fine1" and best is last):
-                break  # nothing feasible, or the last refinement kept its centre
-            last = best
-            grid = fine_grid(best)
-        trials = classical_trials(order, grid, n, stage)
-        seen = {r["name"] for r in rows}
-        trials = [t for t in trials if t["name"] not in seen]
-        print(f"lfdo-sweep: order {order}, {stage} grid: {len(trials)} trials")
-        out = run_tune(f"classical-order{order}-{stage}", classical_trial, trials, args,
-                       metric="rms", mode="min", columns=CLASSICAL_COLUMNS, stage=stage)
-        for p, res, st in out:
-            r = {**p, "rms": float(res.get("rms", math.inf)),
-                 "effort": float(res.get("effort", math.inf)),
-                 "diverged": int(res.get("diverged", -1)), "status": st, "stage": stage}
-            rows.append(r)
-        missing = [r["name"] for r in rows if r["status"] != "completed"]
-        if missing:
-            raise Interrupted(f"order {order}, {stage} grid: {len(missing)} trials did not "
-                              f"finish (e.g. {missing[0]}); run the same command with "
-                              "--resume to finish them")
-        best, _ = select(rows, paper["effort"], args.effort_budget)
-    best, free = select(rows, paper["effort"], args.effort_budget)
-    if best is None:
-        raise RuntimeError(f"order {order}: no feasible gains in the grid")
-    for r in rows:
-        r["effort_ratio"] = r["effort"] / paper["effort"]
-        r["feasible"] = r["diverged"] == 0 and r["effort"] <= budget
-    entry = {"k": best["k"], "l": best["l"], "tau": best["tau"], "rms": best["rms"],
-             "effort": best["effort"], "paper_rms": paper["rms"],
-             "paper_effort": paper["effort"]}
-    report = {"order": order, "selected": entry,
-              "unconstrained": {g: free[g] for g in ("k", "l", "tau", "rms", "effort")},
-              "unconstrained_effort_ratio": free["effort"] / paper["effort"],
-              "selected_effort_ratio": best["effort"] / paper["effort"],
-              "trials": len(rows), "feasible_trials": sum(r["feasible"] for r in rows)}
+def budget_searcher(space: dict, budgets: list, paper: dict, points: list, trials: int,
+                    seed: int):
+    """A Tune searcher holding one Optuna TPE study (multivariate, seeded ``seed + j``) per
+    budget ``j`` over the log-uniform box ``space``: ``points`` first (scored once, told to
+    every study), then ``trials`` per budget, the studies asking in turn. Every finished
+    trial is told to *every* study with that study's objective
+    (:func:`lfdo_env.baselines.tuning.objective`), so that each budget's sampler learns
+    from all the evaluations of the group."""
+    import optuna
+    from optuna.distributions import FloatDistribution
+    from ray.tune.search import Searcher
+
+    from lfdo_env.baselines import tuning
+
+    class BudgetStudies(Searcher):
+        def __init__(self):
+            super().__init__(metric="objective", mode="min")
+            self.dists = {g: FloatDistribution(lo, hi, log=True) for g, (lo, hi) in space.items()}
+            self.studies = [optuna.create_study(direction="minimize", sampler=optuna.samplers.
+                                                TPESampler(seed=seed + j, multivariate=True,
+                                                           n_startup_trials=4))
+                            for j in range(len(budgets))]
+            self.queue = [{g: min(max(float(p[g]), lo), hi) for g, (lo, hi) in space.items()}
+                          for p in points]
+            self.limit = len(self.queue) + trials * len(budgets)
+            self.count, self.live, self.rows = 0, {}, []
+
+        def set_search_properties(self, metric, mode, config, **spec):
+            return True
+
+        def suggest(self, trial_id):
+            if self.count >= self.limit:
+                return Searcher.FINISHED
+            if self.queue:
+                j, ot, params = None, None, self.queue.pop(0)
+            else:
+                j = self.count % len(self.studies)
+                ot = self.studies[j].ask(self.dists)
+                params = dict(ot.params)
+            self.count += 1
+            self.live[trial_id] = (j, ot, params)
+            return dict(params)
+
+        def on_trial_complete(self, trial_id, result=None, error=False):
+            j, ot, params = self.live.pop(trial_id)
+            ok = not error and result is not None and "rms" in result
+            if ok:  # the group's record of every trial (Tune's own files are off)
+                self.rows.append({**params, **{k: result[k] for k in tuning.RESULT_KEYS}})
+            for i, study in enumerate(self.studies):
+                val = tuning.objective(result, paper, *budgets[i]) if ok else math.log(1e4)
+                if i == j:
+                    study.tell(ot, val)
+                else:
+                    study.add_trial(optuna.trial.create_trial(
+                        params=params, distributions=self.dists, value=val))
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    return BudgetStudies()
+
+
+def run_search(name: str, ctx: dict, searcher, args) -> list:
+    """One Tune experiment of :func:`classical_trial` under ``searcher``
+    (:func:`budget_searcher`), at most ``--max-concurrent`` trials at once; one row
+    (params and metrics, as the searcher was told them) per trial that reported. With
+    ``--resume``, a finished experiment's rows come from ``OUT/stages/<name>.json``."""
+    import warnings
+
     from lfdo_env.checkpoints import atomic_write_text
 
-    atomic_write_text(Path(args.out) / f"classical-order{order}.json",
-                      json.dumps(report, indent=2))
-    print(f"order {order}: paper gains rms={paper['rms']:.4g} effort={paper['effort']:.6g}; "
-          f"selected k={best['k']:.4g} l={best['l']:.4g} tau={best['tau']:.4g} "
-          f"rms={best['rms']:.4g} (x{best['rms'] / paper['rms']:.3f}) effort "
-          f"x{best['effort'] / paper['effort']:.3f}; unconstrained optimum k={free['k']:.4g} "
-          f"l={free['l']:.4g} tau={free['tau']:.4g} rms={free['rms']:.4g} effort "
-          f"x{free['effort'] / paper['effort']:.3f}")
-    return rows, entry
+    stage_file = Path(args.out) / "stages" / f"{name}.json"
+    if args.resume and stage_file.is_file():
+        return json.loads(stage_file.read_text())
+    _, tune = _import_ray()
+    import optuna
+    from ray.tune.search import ConcurrencyLimiter
+
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    os.environ["TUNE_DISABLE_AUTO_CALLBACK_LOGGERS"] = "1"  # no TensorBoard/CSV per trial
+    storage = str(Path(args.out).resolve() / "tune")
+    fn = tune.with_resources(tune.with_parameters(classical_trial, ctx=ctx), {"cpu": 1})
+    tuner = tune.Tuner(
+        fn, tune_config=tune.TuneConfig(
+            search_alg=ConcurrencyLimiter(searcher, max_concurrent=args.max_concurrent),
+            num_samples=-1, reuse_actors=True,
+            trial_dirname_creator=lambda t: f"t{t.trial_id}"),
+        run_config=tune.RunConfig(name=name, storage_path=storage, verbose=0))
+    tuner.fit()
+    rows = [{**r, "stage": name} for r in searcher.rows]
+    stage_file.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(stage_file, json.dumps(rows))
+    return rows
+
+
+def _finalise_all(jobs: list) -> list:
+    """:func:`lfdo_env.baselines.tuning.finalise` for each job, as Ray tasks side by side."""
+    import ray
+
+    from lfdo_env.baselines import tuning
+
+    def run(job):
+        _one_thread()
+        return tuning.finalise(**job)
+
+    task = ray.remote(num_cpus=1)(run)
+    return ray.get([task.remote(j) for j in jobs])
+
+
+def tune_group(g: dict, args, seeds: list, start: dict | None = None) -> tuple:
+    """``(rows, paper, picks)`` of one group (:func:`classical_groups`): the paper gains'
+    dev score (every budget's unit), every trial, and the pick of each budget
+    (``{budget name: finalise(...) or None}``)."""
+    from lfdo_env.baselines import tuning
+
+    design, order, fam = g["design"], g["order"], g["family"]
+    space = tuning.SPACES[(design, order)]
+    paper = tuning.public(tuning.score("reference", order, tuning.paper_params("reference", order),
+                                       seeds, fam, substeps=1))
+    if paper["diverged"]:
+        raise RuntimeError(f"order {order}, {fam}: the paper gains diverge on dev seeds")
+    ctx = {"design": design, "order": order, "family": fam, "seeds": seeds,
+           "paper": paper, "metric": None, "ratio": None, "space": list(space)}
+    points = [tuning.paper_params(design, order)] + tuning.k_line(design, order)
+    if start is not None:
+        points.append(start)
+    searcher = budget_searcher(space, g["budgets"], paper, points, g["trials"],
+                               args.search_seed)
+    rows = run_search(f"{design}-o{order}-{fam}", ctx, searcher, args)
+    jobs = [{"design": design, "order": order, "rows": rows, "paper": paper,
+             "metric": m, "ratio": r, "seeds": seeds, "family": fam}
+            for m, r in g["budgets"]]
+    picks = _finalise_all(jobs)
+    return rows, paper, {tuning.budget_name(m, r): p
+                         for (m, r), p in zip(g["budgets"], picks, strict=True)}
+
+
+DEFAULT_EVALUATED = ("reference-tuned", "reference-tuned@track1.2", "reference-tuned@free",
+                     "adrc-tuned", "lqr-tuned")
+"""The tuned policies among ``lfdo-eval``'s defaults (``evaluate`` in the JSON): the
+1.2x total- and tracking-effort points and the unconstrained one of the paper's
+controller, and ADRC's and LQR's 1.2x total-effort points. The rest of the front and the
+per-family gains run when named (``lfdo-eval --policies ...``) and on the Pareto figure."""
 
 
 def sweep_classical(args, argv_text: str) -> dict:
-    """Tune k, l, tau for each ``--order``; write the JSON; return its ``orders`` entries."""
+    """Tune every group (:func:`classical_groups`); write ``classical-tuned.json`` (and
+    ``reference-tuned.json`` beside it), ``trials.csv``; return the JSON document."""
+    from lfdo_env.baselines import tuning
+    from lfdo_env.checkpoints import atomic_write_text
     from lfdo_env.envs.families import VALIDATION_SEEDS
 
-    n = args.n_seeds
-    orders = {}
+    seeds = list(VALIDATION_SEEDS[:args.n_seeds])
+    tuning.refuse_test_seeds(seeds)
+    t0 = time.perf_counter()
+    doc = {"format": "lfdo-classical-tuned/1", "command": argv_text,
+           "dev_seeds": {"name": "VALIDATION_SEEDS", "first": seeds[0], "count": len(seeds)},
+           "search": {"algorithm": "Optuna TPE (multivariate, seeded), one study per "
+                                   "budget sharing every trial, through a Ray Tune searcher "
+                                   "(sweep.budget_searcher), log-uniform boxes",
+                      "trials_per_budget": dict(args.trials),
+                      "family_trials": args.family_trials, "search_seed": args.search_seed,
+                      "max_concurrent": args.max_concurrent},
+           "substeps_rule": (f"smallest of {list(tuning.RULE_SUBSTEPS)} whose mean RMS on the "
+                             f"first {tuning.RULE_SEEDS} dev episodes is within "
+                             f"{tuning.RULE_TOLERANCE:.0%} of substeps="
+                             f"{tuning.RULE_REFERENCE}'s"),
+           "paper": {}, "policies": {}}
     all_rows = []
-    for order in args.order:
-        rows, entry = _tune_order(args, order, n)
-        all_rows += rows
-        orders[str(order)] = entry
-    csv_rows = [{**trial_row(r, r, r["status"], r["stage"]),
-                 "effort_ratio": f"{r['effort_ratio']:.6g}", "feasible": r["feasible"]}
-                for r in all_rows]
-    write_csv(Path(args.out) / "trials.csv", CLASSICAL_COLUMNS, csv_rows)
-    lo = VALIDATION_SEEDS[0]
-    doc = {"policy": "reference-tuned", "command": argv_text, "family": "train",
-           "selection": f"validation seeds {lo}..{lo + n - 1}, mean RMS subject to mean "
-                        f"effort <= {args.effort_budget:g}x paper gains",
-           "effort_budget": args.effort_budget, "orders": {}}
+    start = None
+    for g in classical_groups(args):
+        design, order, fam = g["design"], g["order"], g["family"]
+        print(f"lfdo-sweep: {design} order {order} on {fam}")
+        t1 = time.perf_counter()
+        rows, paper, picks = tune_group(g, args, seeds, start if fam != "train" else None)
+        doc["paper"].setdefault(fam, {})[str(order)] = paper
+        for r in rows:
+            all_rows.append({"design": design, "order": order, "family": fam, **r})
+        for bname, pick in picks.items():
+            metric = None if bname == "free" else bname.rstrip("0123456789.")
+            ratio = None if metric is None else float(bname[len(metric):])
+            name = tuning.policy_name(design, metric, ratio, fam)
+            if pick is None:
+                print(f"  {name}: no feasible trial")
+                continue
+            entry = doc["policies"].setdefault(name, {
+                "design": design, "family": fam,
+                "budget": {"metric": metric, "ratio": ratio, "name": bname},
+                "evaluate": name in DEFAULT_EVALUATED, "orders": {}})
+            entry["orders"][str(order)] = {
+                "params": pick["params"], "substeps": pick["substeps"],
+                "options": {**tuning.options(design, order, pick["params"]),
+                            "substeps": pick["substeps"]},
+                "dev": pick["dev"], "trials": len(rows)}
+            d = pick["dev"]
+            print(f"  {name:28s} rms {d['rms']:.4g} (paper {paper['rms']:.4g}) total "
+                  f"x{d['total_effort'] / paper['total_effort']:.3f} track "
+                  f"x{d['tracking_effort'] / paper['tracking_effort']:.2f} peak10% "
+                  f"x{d['peak_u_transient'] / paper['peak_u_transient']:.2f} substeps "
+                  f"{pick['substeps']}")
+            if (design, fam, bname) == ("reference", "train", "total1.2") and order == 2:
+                start = pick["params"]
+        doc["search"].setdefault("groups", []).append(
+            {"design": design, "order": order, "family": fam, "trials": len(rows),
+             "wall_s": round(time.perf_counter() - t1, 1)})
+    doc["search"]["trials"] = len(all_rows)
+    doc["search"]["wall_s"] = round(time.perf_counter() - t0, 1)
     path = json_path(args)
-    doc["orders"].update(orders)
-    doc["orders"] = dict(sorted(doc["orders"].items()))
-    from lfdo_env.checkpoints import atomic_write_text
-
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
-    print(f"wrote {path} and {Path(args.out) / 'trials.csv'}")
-    return orders
+    if "reference-tuned" in doc["policies"]:
+        atomic_write_text(path.parent / LEGACY_NAME,
+                          json.dumps(legacy_document(doc), indent=2) + "\n")
+    cols = ("design", "order", "family", "stage") + tuple(sorted(
+        {k for r in all_rows for k in r} - {"design", "order", "family", "stage"}))
+    write_csv(Path(args.out) / "trials.csv", cols, all_rows)
+    print(f"wrote {path} ({len(doc['policies'])} policies, {len(all_rows)} trials) and "
+          f"{Path(args.out) / 'trials.csv'}")
+    return doc
 
+
+def legacy_document(doc: dict) -> dict:
+    """The ``reference-tuned`` entry of a ``classical-tuned.json`` in the format of
+    ``reference-tuned.json`` (what ``lfdo-eval --tuned`` and ``load_policy("reference-tuned",
+    tuned=...)`` read): per order the gains, ``substeps`` and its dev RMS and total effort
+    beside the paper gains'."""
+    e = doc["policies"]["reference-tuned"]
+    d = doc["dev_seeds"]
+    out = {"policy": "reference-tuned", "command": doc["command"], "family": "train",
+           "selection": f"validation seeds {d['first']}..{d['first'] + d['count'] - 1}, "
+                        "mean RMS subject to mean total effort <= 1.2x paper gains, "
+                        "the whole gain vector (classical-tuned.json)",
+           "effort_budget": 1.2, "orders": {}}
+    for o, v in sorted(e["orders"].items()):
+        paper = doc["paper"]["train"][o]
+        out["orders"][o] = {**v["params"], "substeps": v["substeps"], "rms": v["dev"]["rms"],
+                            "effort": v["dev"]["total_effort"], "paper_rms": paper["rms"],
+                            "paper_effort": paper["total_effort"]}
+    return out
 
 # -- command line ---------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
@@ -656,26 +782,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--asha", action="store_true",
                    help="ASHA early stopping on the training curve's mean episode return")
     p.add_argument("--classical", action="store_true",
-                   help="tune the reference controller's k, l, tau instead of training")
+                   help="tune the classical controllers (the paper's over its whole gain "
+                        "vector, ADRC, LQR) instead of training")
     p.add_argument("--order", type=int, nargs="+", default=[2], choices=(1, 2),
                    help="--classical: the orders to tune (default: 2)")
+    p.add_argument("--designs", nargs="+", default=["reference", "adrc", "lqr"],
+                   choices=("reference", "adrc", "lqr"),
+                   help="--classical: the designs to tune (default: reference adrc lqr)")
+    p.add_argument("--families", nargs="*", default=list(ROBUSTNESS_FAMILIES),
+                   help="--classical: robustness families to tune the paper's controller "
+                        "on (second order; default: " + " ".join(ROBUSTNESS_FAMILIES)
+                        + "; none: give the option alone)")
     p.add_argument("--n-seeds", type=int, default=CLASSICAL_SEEDS,
-                   help=f"--classical: validation episodes per trial (default: {CLASSICAL_SEEDS})")
-    p.add_argument("--effort-budget", type=float, default=EFFORT_BUDGET,
-                   help=f"--classical: mean effort allowed, x the paper gains' (default: "
-                        f"{EFFORT_BUDGET})")
-    for g in ("k", "l", "tau"):  # a reduced coarse grid, in lattice exponents (tests)
-        p.add_argument(f"--grid-{g}", type=int, nargs="+", default=None, metavar="E",
-                       help=f"--classical: the coarse grid's {g} as lattice exponents "
-                            f"({g} = {LATTICE[g][0]:g}**(E/{LATTICE[g][1]}); default: the "
-                            "full coarse grid)")
-    p.add_argument("--fine-rounds", type=int, default=FINE_ROUNDS,
-                   help=f"--classical: refinements at most (0: the coarse grid only; default: "
-                        f"{FINE_ROUNDS})")
+                   help=f"--classical: dev episodes per trial (default: {CLASSICAL_SEEDS})")
+    p.add_argument("--trials", type=int, nargs=3, default=None,
+                   metavar=("REFERENCE", "ADRC", "LQR"),
+                   help="--classical: TPE trials per budget of each design's search "
+                        "(default: " + " ".join(str(v) for v in TRIALS.values()) + ")")
+    p.add_argument("--family-trials", type=int, default=FAMILY_TRIALS,
+                   help=f"--classical: TPE trials per robustness family (default: "
+                        f"{FAMILY_TRIALS})")
+    p.add_argument("--search-seed", type=int, default=0,
+                   help="--classical: the samplers' seed (default: 0)")
     p.add_argument("--json", default=None,
-                   help="--classical: the JSON to write (default: reference-tuned.json in "
-                        "--out; name the package's baselines/models/reference-tuned.json "
-                        "to replace the shipped gains)")
+                   help="--classical: the JSON to write (default: classical-tuned.json in "
+                        "--out; name the package's baselines/models/classical-tuned.json "
+                        "to replace the shipped policies; reference-tuned.json is written "
+                        "beside it)")
     p.add_argument("--address", default=None,
                    help="attach to a running Ray cluster (default: start Ray in-process)")
     p.add_argument("--max-concurrent", type=int, default=os.cpu_count() or 1,
@@ -687,15 +820,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parse_args(argv=None):
     args = build_parser().parse_args(argv)
-    args.coarse_grid = None
-    if any(g is not None for g in (args.grid_k, args.grid_l, args.grid_tau)):
-        args.coarse_grid = {g: list(COARSE[g]) if v is None else v for g, v in
-                            (("k", args.grid_k), ("l", args.grid_l), ("tau", args.grid_tau))}
+    t = args.trials
+    args.trials = dict(TRIALS) if t is None else dict(zip(TRIALS, t, strict=True))
     return args
 
 
 def validate(args) -> None:
-    from lfdo_env.errors import check_int, check_positive
+    from lfdo_env.errors import check_int
 
     check_int("max_concurrent", args.max_concurrent, 1)
     if args.classical:
@@ -703,12 +834,15 @@ def validate(args) -> None:
             raise ConfigError("classical: --smoke, --asha, --seeds, --family, --grid and --set "
                               "are for training sweeps")
         check_int("n_seeds", args.n_seeds, 1, 10**4)
-        check_int("fine_rounds", args.fine_rounds, 0, 10)
-        check_positive("effort_budget", args.effort_budget)
-        if args.coarse_grid:
-            for g, vals in args.coarse_grid.items():
-                for v in vals:
-                    check_int(f"grid_{g}", v, RANGES[g][0], RANGES[g][1])
+        for name, v in args.trials.items():
+            check_int(f"trials ({name})", v, 0, 10**5)
+        check_int("family_trials", args.family_trials, 1, 10**5)
+        from lfdo_env.envs.families import get_family
+
+        for fam in args.families:
+            if fam == "train":
+                raise ConfigError("families: 'train' is tuned anyway; name robustness families")
+            get_family(fam)
     else:
         check_int("val_episodes", args.val_episodes, 1, 10**4)
         if args.smoke:

@@ -975,7 +975,8 @@ def load_classical(name: str, tuned=None):
     if not path.is_file():
         raise ConfigError(f"tuned: no tuned gains at {str(path)!r} (lfdo-sweep --classical "
                           "--json PATH writes them)")
-    gains = {o: {g: v[g] for g in TUNED_GAINS if g in v} for o, v in read_tuned(path).items()}
+    gains = {o: {g: v[g] for g in TUNED_GAINS + ("substeps",) if g in v}
+             for o, v in read_tuned(path).items()}
     return ClassicalPolicy(TUNED, gains, path)
 
 

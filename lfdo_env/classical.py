@@ -223,3 +223,86 @@ def tuned_options(name: str, order: int, path=None) -> dict:
                           f"{str(path)!r}")
     return design_options(name, order, params[order])
 
+
+
+# -- the tuned policies of lfdo-sweep --classical ---------------------------------------------
+TUNED_KEYS = ("design", "family", "budget", "evaluate", "orders")
+TUNED_ORDER_KEYS = ("params", "substeps", "options", "dev", "trials")
+_TUNED_CACHE: dict = {}
+
+
+def _models_dir() -> Path:
+    # beside the shipped models (lfdo_env.checkpoints.models_dir, without importing it:
+    # the registry reads this file at import)
+    from . import baselines
+
+    return Path(baselines.__file__).resolve().parent / "models"
+
+
+def tuned_policies(path=None, check: bool = True) -> dict:
+    """The ``policies`` of a ``classical-tuned.json`` (default: the shipped one; ``{}`` when
+    it is missing): ``{name: {"design", "family", "budget", "evaluate", "orders": {"1":
+    {"params", "substeps", "options", "dev", "trials"}, ...}}}``, checked: the known keys,
+    every order's ``options`` a valid ``make_env`` controller and gains (they run as
+    stored; ``check=False``: the structure only, as the registry reads it at import). Read
+    once per path and process. A ConfigError naming the file and field."""
+    path = Path(_models_dir() / TUNED_FILE if path is None else path)
+    key = (str(path), check)
+    if key in _TUNED_CACHE:
+        return _TUNED_CACHE[key]
+    if not path.is_file():
+        return {}
+    where = f"tuned: {str(path)!r}"
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{where} is unreadable or not JSON ({type(exc).__name__}: "
+                          f"{exc})") from None
+    pols = data.get("policies") if isinstance(data, dict) else None
+    if not isinstance(pols, dict):
+        raise ConfigError(f"{where}: policies: expected a mapping name -> policy")
+    for name, e in pols.items():
+        if not isinstance(e, dict) or sorted(e) != sorted(TUNED_KEYS):
+            raise ConfigError(f"{where}: policies.{name}: expected the keys {list(TUNED_KEYS)}")
+        if e["design"] not in ("reference",) + DESIGNS:
+            raise ConfigError(f"{where}: policies.{name}.design: unknown {e['design']!r}")
+        for o, v in e["orders"].items():
+            if o not in ("1", "2") or not isinstance(v, dict) or \
+                    sorted(v) != sorted(TUNED_ORDER_KEYS):
+                raise ConfigError(f"{where}: policies.{name}.orders.{o}: expected order '1' "
+                                  f"or '2' with the keys {list(TUNED_ORDER_KEYS)}")
+            if check:
+                _check_options(f"{where}: policies.{name}.orders.{o}.options", int(o),
+                               v["options"])
+    _TUNED_CACHE[key] = pols
+    return pols
+
+
+def _check_options(where: str, order: int, opts) -> None:
+    from .core.scenario import GAIN_FIELDS, get_scenario
+    from .core.system import CONTROLLERS
+
+    if not isinstance(opts, dict) or opts.get("controller") not in CONTROLLERS:
+        raise ConfigError(f"{where}: expected a core controller and gains")
+    bad = sorted(set(opts) - set(GAIN_FIELDS) - {"controller", "substeps"})
+    if bad:
+        raise ConfigError(f"{where}.{bad[0]}: not a gain or substeps")
+    try:
+        get_scenario("paper", order=order, **{k: v for k, v in opts.items()
+                                              if k != "controller"})
+    except ConfigError as exc:
+        raise ConfigError(f"{where}.{exc}") from None
+
+
+def tuned_policy_options(name: str, order: int, path=None) -> dict:
+    """The ``make_env`` options (``controller``, gains, ``substeps``) of the tuned policy
+    ``name`` (:func:`tuned_policies`) for ``order``: what its registry entry's options
+    return. A ConfigError starting ``order:`` when it has no gains for ``order`` (the
+    per-family ones are second order only)."""
+    e = tuned_policies(path).get(name)
+    if e is None:
+        raise ConfigError(f"name: no tuned policy {name!r} in {TUNED_FILE}")
+    if str(_order(order)) not in e["orders"]:
+        raise ConfigError(f"order: {name!r} has no tuned gains for order {order} (it has "
+                          f"orders {sorted(e['orders'])})")
+    return dict(e["orders"][str(order)]["options"])

@@ -31,9 +31,11 @@ from .errors import ConfigError
 KINDS = ("classical", "ablation", "tuned", "learned", "user")
 """``classical``: a controller of the compiled core at the scenario's gains, or a classical
 design (``options``: the core controller and gains it sets); ``ablation``:
-the paper's controller with one observer removed; ``tuned``: the paper's controller at
-shipped tuned gains; ``learned``: a network shipped with the package; ``user``: added by
-:func:`register_policy`."""
+the paper's controller with one observer removed; ``tuned``: a classical controller at
+shipped tuned gains (``reference-tuned``, and the entries of
+``baselines/models/classical-tuned.json``: the paper's controller's front, per-family
+gains, tuned ADRC and LQR, each with ``options``); ``learned``: a network shipped with
+the package; ``user``: added by :func:`register_policy`."""
 
 
 @dataclass(frozen=True)
@@ -84,10 +86,10 @@ _BUILTIN = (
                 "at the scenario's gains (the law of adrc and lqr)", "observer-pd"),
     PolicyEntry("adrc", "classical", "linear ADRC (Gao 2003 bandwidths, untuned defaults "
                 "omega_c = 1, omega_o = 2) on the paper's observers (lfdo_env.classical)",
-                "observer-pd", options=partial(_design, "adrc")),
+                "observer-pd", evaluate=False, options=partial(_design, "adrc")),
     PolicyEntry("lqr", "classical", "LQR on the nominal error dynamics (Q = I, R = 1, "
                 "untuned) with the ADRC default observer (lfdo_env.classical)",
-                "observer-pd", options=partial(_design, "lqr")),
+                "observer-pd", evaluate=False, options=partial(_design, "lqr")),
     PolicyEntry("reference-tuned", "tuned", "the paper's controller at the gains of "
                 "baselines/models/reference-tuned.json (lfdo-sweep --classical)"),
     PolicyEntry("residual-ppo", "learned", "PPO residual on the paper's controller, trained "
@@ -97,7 +99,43 @@ _BUILTIN = (
     PolicyEntry("residual-ppo-distilled", "learned", "one residual distilled (DAgger) from "
                 "residual-ppo and residual-ppo-robust per family"),
 )
-_POLICIES: dict = {p.name: p for p in _BUILTIN}
+
+
+def _tuned(name: str, order: int) -> dict:
+    from .classical import tuned_policy_options
+
+    return tuned_policy_options(name, order)
+
+
+def _tuned_entries() -> list:
+    """The tuned policies of ``baselines/models/classical-tuned.json`` (``lfdo-sweep
+    --classical``) as entries of kind ``tuned``, each running its stored controller, gains
+    and substeps (``options``); ``reference-tuned`` itself stays the built-in entry above
+    (the same gains, through ``reference-tuned.json``)."""
+    from .classical import tuned_policies
+
+    out = []
+    for name, e in tuned_policies(check=False).items():
+        if name == "reference-tuned":
+            continue
+        b = e["budget"]
+        what = ("no effort budget" if b["metric"] is None else
+                f"{b['metric']} <= {b['ratio']:g}x the paper gains'")
+        design = {"reference": "the paper's controller (whole gain vector)",
+                  "adrc": "linear ADRC", "lqr": "LQR"}[e["design"]]
+        out.append(PolicyEntry(name, "tuned", f"{design} tuned on {e['family']} dev seeds, "
+                               f"{what} (classical-tuned.json)",
+                               "reference" if e["design"] == "reference" else "observer-pd",
+                               evaluate=bool(e["evaluate"]), options=partial(_tuned, name)))
+    return out
+
+
+def _with_tuned(builtin: tuple) -> list:
+    at = [p.name for p in builtin].index("reference-tuned") + 1
+    return list(builtin[:at]) + _tuned_entries() + list(builtin[at:])
+
+
+_POLICIES: dict = {p.name: p for p in _with_tuned(_BUILTIN)}
 
 
 def get_policy(name: str) -> PolicyEntry:

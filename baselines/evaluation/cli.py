@@ -325,12 +325,12 @@ def policy_gains(args, policies: list) -> dict:
     """``{policy: {order: {gain: value}}}``: the gains each classical policy of the run set
     on top of the scenario: ``reference-tuned``'s (its file's, the whole gain vector) and
     the classical designs' (``adrc``, ``lqr``: the core controller and its gains)."""
-    from .policies import TUNED_GAINS
+    from .policies import TUNED_SETTINGS
 
     out: dict = {}
     for p in policies:
         if p == TUNED:
-            out[p] = {str(g[0]): dict(zip(TUNED_GAINS, g[1:], strict=True)) for g in args.gains}
+            out[p] = {str(g[0]): dict(zip(TUNED_SETTINGS, g[1:], strict=True)) for g in args.gains}
         elif p in policy_names() and get_policy(p).options is not None:
             out[p] = {}
             for order in (1, 2):

@@ -5,11 +5,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from lfdo_env.registry import list_policies, policy_names
+from lfdo_env.registry import list_policies
 
-CORE_POLICIES = tuple(policy_names(("classical", "ablation")))
-"""The core's controllers at the scenario's gains (the policy registry's classical and
-ablation entries)."""
+CORE_POLICIES = tuple(p.name for p in list_policies()
+                      if p.kind in ("classical", "ablation")
+                      or (p.kind == "tuned" and p.options is not None))
+"""The policies the core runs by name (``make_env(controller=name)``): its controllers at
+the scenario's gains (the policy registry's classical and ablation entries), the classical
+designs and the tuned entries of ``classical-tuned.json`` (entries with ``options``)."""
 TUNED = "reference-tuned"
 """The paper's controller with the gains of ``baselines/models/reference-tuned.json``."""
 

@@ -18,7 +18,10 @@ TUNED_GAINS = ("k", "l", "tau", "kv", "f0_rate", "f_rate")
 """The gain vector (``lfdo_env.core.scenario.GAIN_FIELDS``); a file without the last three
 (written before they existed) runs them at the paper's 1.0."""
 TUNED_REQUIRED = ("k", "l", "tau")
-TUNED_ORDER_KEYS = TUNED_GAINS + ("rms", "effort", "paper_rms", "paper_effort")
+TUNED_SETTINGS = TUNED_GAINS + ("substeps",)
+"""What a ``reference-tuned`` order entry sets: the gains and ``substeps`` (physics
+sub-steps per control step, an integer; 1, today's, when absent)."""
+TUNED_ORDER_KEYS = TUNED_SETTINGS + ("rms", "effort", "paper_rms", "paper_effort")
 
 
 def tuned_path() -> Path:
@@ -76,21 +79,27 @@ def read_tuned(path) -> dict:
         for g in TUNED_REQUIRED:
             if g not in entry:
                 raise ConfigError(f"{where}: orders.{o}.{g}: missing")
-        out[int(o)] = {key: number(f"orders.{o}.{key}", v, key in TUNED_GAINS)
+        out[int(o)] = {key: number(f"orders.{o}.{key}", v, key in TUNED_SETTINGS)
                        for key, v in entry.items() if v is not None}
+        if "substeps" in out[int(o)]:
+            s = out[int(o)]["substeps"]
+            if s != int(s):
+                raise ConfigError(f"{where}: orders.{o}.substeps: expected a positive "
+                                  f"integer, got {entry['substeps']!r}")
+            out[int(o)]["substeps"] = int(s)
     return out
 
 
 def tuned_gains(path) -> tuple | None:
-    """``((order, k, l, tau, kv, f0_rate, f_rate), ...)`` (:data:`TUNED_GAINS`; 1.0 for a
-    gain the file does not set) for :class:`Job`, or None (one warning line) when the
-    file is missing."""
+    """``((order, k, l, tau, kv, f0_rate, f_rate, substeps), ...)``
+    (:data:`TUNED_SETTINGS`; 1.0 for a gain the file does not set, 1 for substeps) for
+    :class:`Job`, or None (one warning line) when the file is missing."""
     if not Path(path).is_file():
         print(f"lfdo-eval: warning: no tuned gains at {str(path)!r} (written by lfdo-sweep "
               f"--classical); skipping {TUNED!r}", file=sys.stderr)
         return None
     return tuple((o,) + tuple(g.get(name, 1.0) for name in TUNED_GAINS)
-                 for o, g in sorted(read_tuned(path).items()))
+                 + (int(g.get("substeps", 1)),) for o, g in sorted(read_tuned(path).items()))
 
 
 def check_model(policy: str, order: int) -> dict | None:

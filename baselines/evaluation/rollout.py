@@ -17,7 +17,7 @@ from .jobs import (
     scenario_order,
 )
 from .metrics import EpisodeRecorder, episode_metrics, error_curve
-from .policies import TUNED_GAINS, load_policy
+from .policies import TUNED_SETTINGS, load_policy
 
 
 def prepare(job: Job) -> tuple:
@@ -35,13 +35,16 @@ def prepare(job: Job) -> tuple:
             row["status"] = f"no tuned gains for order {order}"
             return row, None, None
         # on every scenario and family draw
-        env_kw = dict(zip(TUNED_GAINS, gains[order], strict=False))
+        env_kw = dict(zip(TUNED_SETTINGS, gains[order], strict=False))
     elif job.policy not in CORE_POLICIES:
         policy = load_policy(job.policy, order, job.train_seed)
         if policy is None:
             row["status"] = f"no shipped model for order {order}"
             return row, None, None
         env_kw = policy.env_options
+    elif job.policy in CORE_POLICIES and not _has_order(job.policy, order):
+        row["status"] = f"no tuned gains for order {order}"  # e.g. a family's (order 2)
+        return row, None, None
     controller = job.policy if job.policy in CORE_POLICIES else "reference"
     env_kw = dict(env_kw)
     if policy is not None:
@@ -52,6 +55,19 @@ def prepare(job: Job) -> tuple:
         row["status"] = "observation layout mismatch (model trained for another order/dim/specs)"
         return row, None, None
     return row, policy, env
+
+
+def _has_order(policy: str, order: int) -> bool:
+    """Whether a tuned entry of ``classical-tuned.json`` has gains for ``order`` (any other
+    core policy runs on both orders)."""
+    from lfdo_env.registry import get_policy
+
+    entry = get_policy(policy)
+    if entry.kind != "tuned":
+        return True
+    from lfdo_env.classical import tuned_policies
+
+    return str(order) in tuned_policies(check=False).get(policy, {}).get("orders", {})
 
 
 def _check_options(name: str, options: dict) -> None:

@@ -169,7 +169,7 @@ class ClassicalPolicy:
                     raise ConfigError(f"gains: unknown order {o!r}; expected 1 or 2")
                 vals = {}
                 if isinstance(g, Mapping):
-                    bad = sorted(set(g) - set(TUNED_GAINS))
+                    bad = sorted(set(g) - set(TUNED_GAINS) - {"substeps"})
                     if bad:
                         raise ConfigError(f"gains[{o}].{bad[0]}: not a gain; expected among "
                                           f"{list(TUNED_GAINS)}")
@@ -182,6 +182,12 @@ class ClassicalPolicy:
                         raise ConfigError(f"gains[{o}].{key}: expected a positive finite "
                                           f"number, got {v!r}")
                     vals[key] = float(v)
+                if isinstance(g, Mapping) and "substeps" in g:  # physics sub-steps, an int
+                    s = g["substeps"]
+                    if isinstance(s, bool) or not isinstance(s, int) or s < 1:
+                        raise ConfigError(f"gains[{o}].substeps: expected a positive "
+                                          f"integer, got {s!r}")
+                    vals["substeps"] = s
                 self.gains[o] = vals
         elif gains is not None:
             raise ConfigError(f"gains: only {TUNED!r} takes gains; {name!r} runs at the "

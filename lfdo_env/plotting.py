@@ -348,38 +348,63 @@ def plot_tracking_errors(curves: dict, path=None, title: str = "RMS tracking err
 
 # -- rigor: the effort/error Pareto front and rliable's figures ------------------------------
 def pareto_figure(sweep: list, points: dict, path=None, dpi: int = _DPI):
-    """The classical controller's k-sweep as a curve, RMS error against effort (left) and
-    against peak |u| (right), one row of panels per scenario; every other policy a point
+    """The classical fronts, RMS error against total effort, tracking effort and peak
+    ``|u|`` (three panels), one row of panels per scenario; every other policy a point
     with its 95% interval.
 
-    ``sweep``: rows of ``pareto.csv`` (``scenario, k, rms_error, effort, peak_u``, ...);
-    gains whose episodes diverged (``diverged`` > 0) are left off the curve and named in
-    the panel's title.
-    ``points``: ``{scenario: {policy: {"rms_error": m, "effort": m, "peak_u": m}}}`` with
-    each ``m`` a summary metric (``iqm``, ``ci_low``, ``ci_high``). Returns the Figure.
+    ``sweep``: rows of ``pareto.csv`` (``scenario, front, policy, rms_error, effort,
+    tracking_effort, peak_u, peak_u_transient``, ...): each front (``k-sweep``: the
+    paper's controller with k alone swept; ``reference``: the same over its whole gain
+    vector, one point per budget; ``adrc``, ``lqr``; ``family``: that scenario's own
+    gains) as markers with the line of its non-dominated points; rows whose episodes
+    diverged are left off and counted in the title. The peak panel uses the transient
+    peak (first 10% of the horizon) where the points have it, else the overall peak.
+    ``points``: ``{scenario: {policy: {"rms_error": m, "effort": m, ...}}}`` with each
+    ``m`` a summary metric (``iqm``, ``ci_low``, ``ci_high``). Returns the Figure.
     """
     import matplotlib
 
     scens = list(dict.fromkeys(r["scenario"] for r in sweep))
     if not scens:
         raise ValueError("pareto_figure: empty sweep")
-    fig = _new_figure((10.0, 3.4 * len(scens)), path)
+    fig = _new_figure((15.0, 3.6 * len(scens)), path)
+    fronts = ("k-sweep", "reference", "adrc", "lqr", "family")
+    styles = {"k-sweep": ("0.3", "."), "reference": ("tab:red", "s"),
+              "adrc": ("tab:green", "^"), "lqr": ("tab:purple", "v"),
+              "family": ("tab:brown", "D")}
     pols = sorted({p for s in scens for p in points.get(s, {})})
     cmap = matplotlib.colormaps["tab10" if len(pols) <= 10 else "tab20"]
     markers = "osD^v<>PX*"
+    labels = {"effort": r"total effort $\mathrm{mean}_i \int |u_i|^2 dt$",
+              "tracking_effort": r"tracking effort $\mathrm{mean}_i \int |u_i+f_i-u_0-f_0|^2 dt$",
+              "peak_u_transient": r"peak $|u_i|$, first 10% of the horizon",
+              "peak_u": r"peak $|u_i|$"}
     for i, s in enumerate(scens):
         everything = [r for r in sweep if r["scenario"] == s]
         rows = [r for r in everything if not int(r.get("diverged", 0) or 0)]
-        gone = [float(r["k"]) for r in everything if r not in rows]
-        note = f"; k >= {min(gone):g} diverged" if gone else ""
-        for j, xkey in enumerate(("effort", "peak_u")):
-            ax = fig.add_subplot(len(scens), 2, 2 * i + j + 1)
-            x = [float(r[xkey]) for r in rows]
-            y = [float(r["rms_error"]) for r in rows]
-            ax.plot(x, y, "-", color="0.3", lw=1.5, marker=".", label="reference, k swept")
-            for r in rows[:: max(1, len(rows) // 5)]:
-                ax.annotate(f"k={float(r['k']):g}", (float(r[xkey]), float(r["rms_error"])),
-                            fontsize=7, color="0.35", xytext=(3, 3), textcoords="offset points")
+        gone = len(everything) - len(rows)
+        note = f"; {gone} diverged" if gone else ""
+        peak = "peak_u_transient" if any("peak_u_transient" in m for m in
+                                         points.get(s, {}).values()) or not points.get(s) \
+            else "peak_u"
+        for j, xkey in enumerate(("effort", "tracking_effort", peak)):
+            ax = fig.add_subplot(len(scens), 3, 3 * i + j + 1)
+            for front in fronts:
+                mine = [r for r in rows if r.get("front", "k-sweep") == front
+                        and r.get(xkey) not in (None, "")]
+                if not mine:
+                    continue
+                col, mk = styles[front]
+                xy = sorted((float(r[xkey]), float(r["rms_error"])) for r in mine)
+                ax.plot([p[0] for p in xy], [p[1] for p in xy], mk, color=col, ms=4,
+                        alpha=0.8, ls="none")
+                env, best = [], np.inf  # the non-dominated points, left to right
+                for x, y in xy:
+                    if y < best:
+                        env.append((x, y))
+                        best = y
+                ax.plot([p[0] for p in env], [p[1] for p in env], "-", color=col, lw=1.3,
+                        label=front if front != "k-sweep" else "reference, k alone")
             for c, p in enumerate(pols):
                 m = points.get(s, {}).get(p)
                 if not m or "rms_error" not in m or xkey not in m:
@@ -392,14 +417,13 @@ def pareto_figure(sweep: list, points: dict, path=None, dpi: int = _DPI):
                             capsize=2, label=p)
             ax.set_xscale("log")
             ax.set_yscale("log")
-            ax.set_xlabel(r"effort $\mathrm{mean}_i \int |u_i|^2 dt$" if xkey == "effort"
-                          else r"peak $|u_i|$")
+            ax.set_xlabel(labels[xkey], fontsize=8)
             ax.set_ylabel("RMS tracking error")
-            ax.set_title(f"{s}: error vs {'effort' if xkey == 'effort' else 'peak |u|'} "
-                         f"(IQM, 95% CI){note}", fontsize=9)
+            ax.set_title(f"{s}: error vs {xkey.replace('_', ' ')} (IQM, 95% CI){note}",
+                         fontsize=9)
             ax.grid(True, which="both", alpha=0.25)
-            if i == 0 and j == 1:
-                ax.legend(fontsize=7, loc="best", framealpha=0.85)
+            if i == 0 and j == 2:
+                ax.legend(fontsize=6, loc="best", framealpha=0.85)
     fig.tight_layout()
     _save(fig, path, dpi)
     return fig

@@ -36,7 +36,9 @@ def errors(traj):
 def test_read_tuned_returns_the_gains_per_order(tmp_path):
     g = ev.read_tuned(tuned_file(tmp_path))
     assert g == {1: {"k": 4.0, "l": 1.5, "tau": 0.5}, 2: {"k": 8.0, "l": 1.0, "tau": 1.0}}
-    assert ev.tuned_gains(tuned_file(tmp_path)) == ((1, 4.0, 1.5, 0.5), (2, 8.0, 1.0, 1.0))
+    # the gain vector (kv, f0_rate, f_rate at the paper's 1.0) and substeps (1) filled in
+    assert ev.tuned_gains(tuned_file(tmp_path)) == ((1, 4.0, 1.5, 0.5, 1.0, 1.0, 1.0, 1),
+                                                    (2, 8.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1))
 
 
 @pytest.mark.parametrize("orders, top, field", [
@@ -93,7 +95,7 @@ def test_reference_tuned_row_equals_simulate_with_the_json_gains(tmp_path):
     assert row["rms_error"] != pytest.approx(ref["rms_error"], rel=1e-3)  # the gains matter
     # on a family draw too: the gains replace the scenario's (the draw itself is unchanged)
     fam = ev.run_episode(ev.Job("reference-tuned", "heldout", 1, gains=gains))
-    sweep = ev.pareto_sweep(["heldout"], 2, ks=(8.0,))  # l = 1, tau = 1: order 2's entry
+    sweep = ev.pareto_sweep(["heldout"], 2, ks=(8.0,), tuned=False)  # order 2: l = tau = 1
     ref1 = ev.run_episode(ev.Job("reference", "heldout", 1))
     ref0 = ev.run_episode(ev.Job("reference", "heldout", 0))
     tuned0 = ev.run_episode(ev.Job("reference-tuned", "heldout", 0, gains=gains))
@@ -235,11 +237,11 @@ def test_pareto_csv_one_row_per_k_and_effort_grows_with_k(small_run):
     out, _ = small_run
     rows = list(csv.DictReader(open(out / "pareto.csv")))
     for scen in ("paper-first-order", "heldout"):
-        mine = [r for r in rows if r["scenario"] == scen]
+        mine = [r for r in rows if r["scenario"] == scen and r["front"] == "k-sweep"]
         assert [float(r["k"]) for r in mine] == pytest.approx(ev.PARETO_KS, rel=1e-5)
         assert {r["episodes"] for r in mine} == {"1" if scen == "paper-first-order" else "5"}
     # a behaviour check: on the paper scenario a larger k costs effort and buys accuracy
-    sweep = ev.pareto_sweep(["paper"], 1, ks=(1.0, 4.0, 16.0, 64.0))
+    sweep = ev.pareto_sweep(["paper"], 1, ks=(1.0, 4.0, 16.0, 64.0), tuned=False)
     effort = [r["effort"] for r in sweep]
     rms = [r["rms_error"] for r in sweep]
     assert effort == sorted(effort) and effort[-1] > 1.5 * effort[0]
@@ -255,7 +257,8 @@ def test_pareto_point_at_the_paper_gain_is_the_reference_row(small_run):
     for scen in ("paper-first-order", "heldout"):
         ref = [float(r["rms_error"]) for r in rows
                if r["policy"] == "reference" and r["scenario"] == scen]
-        at = [r for r in par if r["scenario"] == scen and float(r["k"]) == 0.5][0]
+        at = [r for r in par if r["scenario"] == scen and r["front"] == "k-sweep"
+              and float(r["k"]) == 0.5][0]
         assert float(at["rms_error"]) == pytest.approx(np.mean(ref), rel=1e-5)
 
 

@@ -1,5 +1,9 @@
-"""The effort/error Pareto front of the classical controller: ``reference`` with k swept
-over :data:`PARETO_KS` on the evaluation's episodes (``pareto.csv``, ``pareto.png``)."""
+"""The error/effort Pareto fronts of the classical controllers on the evaluation's episodes
+(``pareto.csv``, ``pareto.png``): ``reference`` with k alone swept over :data:`PARETO_KS`
+(front ``k-sweep``), and every tuned classical policy of ``classical-tuned.json`` (front
+``reference``: the paper's controller over its whole gain vector, one point per budget;
+``adrc``, ``lqr``: the tuned designs; ``family``: a robustness family's own gains, on that
+family only)."""
 
 from __future__ import annotations
 
@@ -12,58 +16,117 @@ from .jobs import FIXED
 
 PARETO_KS = tuple(float(k) for k in np.geomspace(0.25, 64.0, 9))
 """The gains k of the sweep: 0.25, 0.5 (the paper's), 1, ..., 64 (log-spaced, x2)."""
-PARETO_COLUMNS = ("scenario", "k", "l", "tau", "episodes", "diverged", "rms_error",
-                  "rms_error_std", "effort", "effort_std", "peak_u", "peak_u_std")
+METRICS = ("rms_error", "effort", "tracking_effort", "peak_u", "peak_u_transient")
+"""Per row, the mean and std over episodes of: RMS tracking error, total effort ``mean_i
+int |u_i|^2 dt``, tracking effort ``mean_i int |u_i + f_i - u_0 - f_0|^2 dt``, peak
+``|u_i|`` over the episode and over its first 10% (``lfdo_env.baselines.tuning``)."""
+PARETO_COLUMNS = (("scenario", "front", "policy", "budget", "k", "l", "tau", "substeps",
+                   "episodes", "diverged")
+                  + tuple(c for m in METRICS for c in (m, m + "_std")))
+PARETO_TUNED_SEEDS = 32
+"""The tuned policies' rows use the first ``min(n_seeds, 32)`` episodes of a family (the
+k-sweep all ``n_seeds``): some run at 16 physics sub-steps, and lfdo-eval's main job has a
+time budget."""
 
 
-def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS) -> list:
-    """The paper's controller (``reference``) with k swept over ``ks``, l and tau at the
-    scenario's values (the paper's l = 1, tau = 1), on the same episodes as the
-    evaluation: one row per (scenario, k) with the mean over episodes of RMS error,
-    effort and peak |u| (same definitions as ``results.csv``). Every (episode, k) of a
-    scenario runs in one :class:`~lfdo_env.core.system.Batch`: the family draw and the
-    signals' random parts use the env's stream (``default_rng(seed)``), so the row at
-    the scenario's own k equals the ``reference`` rows."""
+def _draws(scen: str, n_seeds: int):
+    import lfdo_env as L
+    from lfdo_env.envs.families import HELDOUT_SEEDS, VALIDATION_SEEDS, get_family
+
+    if scen in FIXED:
+        return [(L.get_scenario(scen), np.random.default_rng(0))]
+    fam, base = get_family(scen), L.get_scenario("paper")
+    seeds = VALIDATION_SEEDS if scen == "train" else HELDOUT_SEEDS
+    out = []
+    for k in range(n_seeds):
+        rng = np.random.default_rng(seeds[k])
+        out.append((fam.sample(rng, base), rng))
+    return out
+
+
+def _rollout(draws, controller: str, options_list: list) -> list:
+    """Per options dict, the per-episode metrics of every draw; one Batch per distinct
+    ``substeps`` (a batch shares it)."""
     import copy
 
     import lfdo_env as L
+    from lfdo_env.baselines.tuning import episode_scores
     from lfdo_env.core.simulate import record
     from lfdo_env.core.system import Batch, instantiate
-    from lfdo_env.envs.families import HELDOUT_SEEDS, VALIDATION_SEEDS, get_family
+
+    out = [[] for _ in options_list]
+    by_sub: dict = {}
+    for i, opts in enumerate(options_list):
+        by_sub.setdefault(int(opts.get("substeps", 1)), []).append(i)
+    for idx in by_sub.values():
+        insts, tags = [], []
+        for sc, rng in draws:
+            for i in idx:  # each option set from the same stream state: the same signals
+                insts.append(instantiate(L.get_scenario(sc, **options_list[i]),
+                                         copy.deepcopy(rng)))
+                tags.append(i)
+        trajs = record(Batch(insts, controller=controller), draws[0][0].n_steps)
+        for i, tr in zip(tags, trajs, strict=True):
+            out[i].append(episode_scores(tr))
+    return out
+
+
+def _row(scen, front, policy, budget, opts, per) -> dict:
+    v = {m: np.array([p["rms" if m == "rms_error" else
+                         "total_effort" if m == "effort" else m] for p in per]) for m in METRICS}
+    row = dict(scenario=scen, front=front, policy=policy, budget=budget,
+               k=float(opts.get("k", 0.5)), l=float(opts.get("l", 1.0)),
+               tau=float(np.mean(opts.get("tau", 1.0))), substeps=int(opts.get("substeps", 1)),
+               episodes=len(per), diverged=sum(p["diverged"] for p in per))
+    for m in METRICS:
+        row[m], row[m + "_std"] = float(v[m].mean()), float(v[m].std())
+    return row
+
+
+def tuned_fronts(scen: str, order: int) -> list:
+    """``(front, policy, budget, options)`` of the tuned classical policies shown on
+    ``scen`` (of ``order``): every ``train`` entry of ``classical-tuned.json`` with gains for
+    ``order``, and the per-family entry of ``scen`` itself."""
+    from lfdo_env.classical import tuned_policies, tuned_policy_options
+
+    out = []
+    for name, e in tuned_policies().items():
+        if str(order) not in e["orders"] or e["family"] not in ("train", scen):
+            continue
+        front = e["design"] if e["family"] == "train" else "family"
+        out.append((front, name, e["budget"]["name"], tuned_policy_options(name, order)))
+    return out
+
+
+def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS, tuned: bool = True) -> list:
+    """The fronts on the evaluation's episodes, one row per (scenario, point) with the mean
+    and std over episodes of :data:`METRICS` (same definitions as ``results.csv``; the
+    draws use the env's stream, ``default_rng(seed)``, so the k-sweep's row at the
+    scenario's own k equals the ``reference`` rows): the ``k-sweep`` (``reference``, k
+    over ``ks``, l and tau at the scenario's), then with ``tuned`` every tuned classical
+    policy (:func:`tuned_fronts`) on the first ``min(n_seeds, 32)`` episodes."""
+    import lfdo_env as L
 
     rows = []
     for scen in scenarios:
-        insts, tags = [], []
-        if scen in FIXED:
-            draws = [(None, L.get_scenario(scen), np.random.default_rng(0))]
-        else:
-            fam, base = get_family(scen), L.get_scenario("paper")
-            seeds = VALIDATION_SEEDS if scen == "train" else HELDOUT_SEEDS
-            draws = []
-            for k in range(n_seeds):
-                rng = np.random.default_rng(seeds[k])
-                draws.append((k, fam.sample(rng, base), rng))
-        for _ep, sc, rng in draws:
-            for kk in ks:  # each gain from the same stream state: the same signals
-                insts.append(instantiate(L.get_scenario(sc, k=float(kk)), copy.deepcopy(rng)))
-                tags.append(kk)
-        sc0 = draws[0][1]
-        trajs = record(Batch(insts, controller="reference"), sc0.n_steps)
-        per: dict = {}
-        for kk, tr in zip(tags, trajs, strict=False):
-            err = np.linalg.norm(tr.x - tr.x0[:, None], axis=-1)
-            u2 = (tr.u ** 2).sum(axis=-1)
-            per.setdefault(kk, []).append((
-                float(np.sqrt(np.mean(err ** 2))),
-                float(((u2[:-1] + u2[1:]) * (sc0.dt / 2)).sum(axis=0).mean()),
-                float(np.sqrt(u2.max())), tr.diverged))
-        for kk in ks:
-            v = np.array([p[:3] for p in per[kk]])
-            rows.append(dict(scenario=scen, k=kk, l=float(sc0.l), tau=float(np.mean(sc0.tau_vec)),
-                             episodes=len(v), diverged=sum(p[3] for p in per[kk]),
-                             rms_error=v[:, 0].mean(), rms_error_std=v[:, 0].std(),
-                             effort=v[:, 1].mean(), effort_std=v[:, 1].std(),
-                             peak_u=v[:, 2].mean(), peak_u_std=v[:, 2].std()))
+        draws = _draws(scen, n_seeds)
+        sc0 = draws[0][0]
+        opts = [{"k": float(k)} for k in ks]
+        for o, per in zip(opts, _rollout(draws, "reference", opts), strict=True):
+            rows.append(_row(scen, "k-sweep", "reference", "", {**o, "l": float(sc0.l),
+                                                                "tau": sc0.tau_vec}, per))
+        if not tuned:
+            continue
+        order = L.get_scenario(scen).order if scen in FIXED else 2
+        few = draws[:PARETO_TUNED_SEEDS]
+        pts = tuned_fronts(scen, order)
+        for controller in dict.fromkeys(p[3]["controller"] for p in pts):
+            mine = [p for p in pts if p[3]["controller"] == controller]
+            opts = [{k: v for k, v in p[3].items() if k != "controller"} for p in mine]
+            for (front, name, budget, _), o, per in zip(mine, opts,
+                                                        _rollout(few, controller, opts),
+                                                        strict=True):
+                rows.append(_row(scen, front, name, budget, o, per))
     return rows
 
 
@@ -73,7 +136,7 @@ def write_pareto(rows: list, path: Path) -> None:
     from lfdo_env.checkpoints import atomic_write_text
 
     buf = io.StringIO()
-    wr = csv.DictWriter(buf, fieldnames=PARETO_COLUMNS)
+    wr = csv.DictWriter(buf, fieldnames=PARETO_COLUMNS, extrasaction="ignore")
     wr.writeheader()
     for r in rows:
         wr.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})

@@ -139,7 +139,9 @@ def tuned_families() -> None:
 
     cfg = json.loads(
         (Path(__file__).parents[1] / "baselines/models/reference-tuned.json").read_text())
-    families(gains={int(o): {k: v[k] for k in ("k", "l", "tau")} for o, v in cfg["orders"].items()})
+    scores = ("rms", "effort", "paper_rms", "paper_effort")  # the file's gains and substeps
+    families(gains={int(o): {k: x for k, x in v.items() if k not in scores}
+                    for o, v in cfg["orders"].items()})
 
 
 if __name__ == "__main__":

@@ -1,9 +1,8 @@
-"""lfdo-sweep: the classical selection, the committed reference-tuned gains, and sweeps on
-local Ray (skipped where Ray is not installed; .ci/run runs them in the sweep venv)."""
+"""lfdo-sweep: the committed reference-tuned gains, the classical tuner's outputs, and
+sweeps on local Ray (skipped where Ray is not installed; .ci/run runs them in the sweep venv)."""
 
 import csv
 import json
-import math
 import os
 import signal
 import subprocess
@@ -35,50 +34,6 @@ def run_sweep(args, cwd, timeout=600, **kw):
 def read_csv(path):
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))
-
-
-# -- selection logic (no Ray) ------------------------------------------------------------------
-def row(rms, eff, div=0, **kw):
-    return {"rms": rms, "effort": eff, "diverged": div, **kw}
-
-
-def test_select_takes_the_least_rms_within_the_budget():
-    rows = [row(5.0, 100.0, name="paper"), row(1.0, 130.0, name="over"),
-            row(2.0, 120.0, name="edge"), row(3.0, 110.0, name="inside"),
-            row(0.5, 90.0, div=1, name="diverged"), row(math.inf, math.inf, name="inf")]
-    best, free = sweep.select(rows, paper_effort=100.0, budget=1.2)
-    assert best["name"] == "edge"  # effort exactly at the budget is allowed
-    assert best["effort"] <= 1.2 * 100.0
-    assert free["name"] == "over"  # the unconstrained optimum ignores the budget, not divergence
-    best, _ = sweep.select(rows, paper_effort=100.0, budget=1.15)
-    assert best["name"] == "inside"
-    best, free = sweep.select([row(1.0, 200.0)], paper_effort=100.0)
-    assert best is None and free["rms"] == 1.0
-
-
-def test_select_breaks_ties_by_effort_then_order():
-    rows = [row(1.0, 110.0, name="a"), row(1.0, 105.0, name="b"), row(1.0, 105.0, name="c")]
-    assert sweep.select(rows, 100.0)[0]["name"] == "b"
-
-
-def test_the_fine_grid_is_centred_on_the_lattice_and_stays_in_range():
-    g = sweep.fine_grid({"e_k": 16, "e_l": 0, "e_tau": 0})
-    assert g == {"k": [14, 15, 16, 17, 18], "l": [-2, -1, 0, 1, 2], "tau": [-2, -1, 0, 1, 2]}
-    assert [sweep.gain("k", e) for e in g["k"]] == pytest.approx(
-        [16 * 2 ** (j / 4) for j in range(-2, 3)], rel=1e-12)
-    assert sweep.gain("k", 16) == 16.0 and sweep.gain("tau", -8) == 0.1  # exact on the lattice
-    edge = sweep.fine_grid({"e_k": 24, "e_l": 12, "e_tau": -8})  # the search box's corner
-    assert edge == {"k": [22, 23, 24], "l": [10, 11, 12], "tau": [-8, -7, -6]}
-
-
-def test_the_coarse_grid_spans_the_agreed_ranges_and_holds_the_paper_gains():
-    vals = {g: [sweep.gain(g, e) for e in es] for g, es in sweep.COARSE.items()}
-    assert (min(vals["k"]), max(vals["k"])) == (0.25, 64.0)
-    assert (min(vals["l"]), max(vals["l"])) == (0.25, 8.0)
-    assert (min(vals["tau"]), max(vals["tau"])) == pytest.approx((0.1, 10.0), rel=1e-12)
-    assert 0.5 in vals["k"] and 1.0 in vals["l"] and 1.0 in vals["tau"]
-    for g, (lo, hi) in sweep.RANGES.items():
-        assert (min(sweep.COARSE[g]), max(sweep.COARSE[g])) == (lo, hi)
 
 
 # -- the batched evaluation is lfdo-eval's ---------------------------------------------------
@@ -117,28 +72,34 @@ def env_eval(order, gains, n):
 
 
 def test_the_committed_json_has_the_agreed_schema():
+    """reference-tuned.json is the 1.2x total-effort point of classical-tuned.json, in the
+    format lfdo-eval --tuned reads (sweep.legacy_document)."""
     doc = json.loads(JSON.read_text())
+    full = json.loads(sweep.SHIPPED_JSON.read_text())
+    assert doc == sweep.legacy_document(full)
     assert set(doc) == {"policy", "command", "family", "selection", "effort_budget", "orders"}
     assert doc["policy"] == "reference-tuned" and doc["family"] == "train"
     assert doc["command"].startswith("lfdo-sweep --classical")
-    assert doc["selection"] == ("validation seeds 500000..500031, mean RMS subject to mean "
-                                "effort <= 1.2x paper gains")
     assert doc["effort_budget"] == 1.2
     assert set(doc["orders"]) == {"1", "2"}
-    for o in doc["orders"].values():
-        assert set(o) == {"k", "l", "tau", "rms", "effort", "paper_rms", "paper_effort"}
+    for order, o in doc["orders"].items():
+        gains = {"k", "l", "tau", "f0_rate"} | ({"kv", "f_rate"} if order == "2" else set())
+        assert set(o) == gains | {"substeps", "rms", "effort", "paper_rms", "paper_effort"}
         assert o["effort"] <= doc["effort_budget"] * o["paper_effort"]
         assert o["rms"] < o["paper_rms"]
 
 
 @pytest.mark.parametrize("order", ["1", "2"])
 def test_the_committed_gains_score_what_the_json_says(order):
+    """Through the environments (an independent path to the dev episodes), at the shipped
+    substeps."""
     doc = json.loads(JSON.read_text())
     o = doc["orders"][order]
     lo, hi = (int(s) for s in doc["selection"].split()[2].rstrip(",").split(".."))
     n = hi - lo + 1
     assert lo == VALIDATION_SEEDS[0]
-    gains = {g: o[g] for g in ("k", "l", "tau")}
+    gains = {g: o[g] for g in ("k", "l", "tau", "kv", "f0_rate", "f_rate", "substeps")
+             if g in o}
     rms, eff = env_eval(int(order), gains, n)
     assert rms == pytest.approx(o["rms"], rel=1e-9)
     assert eff == pytest.approx(o["effort"], rel=1e-9)
@@ -162,8 +123,9 @@ def test_the_committed_gains_score_what_the_json_says(order):
     ([], "grid: nothing to sweep"),
     (["--classical", "--seeds", "0"], "classical: --smoke, --asha, --seeds"),
     (["--classical", "--n-seeds", "0"], "n_seeds"),
-    (["--classical", "--effort-budget", "-1"], "effort_budget"),
-    (["--classical", "--grid-k", "25"], "grid_k"),
+    (["--classical", "--trials", "1", "-1", "1"], "trials (adrc)"),
+    (["--classical", "--families", "nope"], "family: unknown family 'nope'"),
+    (["--classical", "--families", "train"], "families: 'train' is tuned anyway"),
     (["--max-concurrent", "0", "--smoke"], "max_concurrent"),
 ])
 def test_bad_input_is_one_line_before_ray_starts(argv, needle, tmp_path):
@@ -197,62 +159,85 @@ def test_an_earlier_sweep_in_out_needs_resume(tmp_path):
 
 
 
+def in_process_search(name, ctx, searcher, args):
+    """run_search without Ray: the group's initial points (the paper's gains, the 1-D k
+    line), scored in this process."""
+    from lfdo_env.baselines import tuning
+
+    pts = [tuning.paper_params(ctx["design"], ctx["order"])] + \
+        tuning.k_line(ctx["design"], ctx["order"])
+    return [{**p, **tuning.public(tuning.score(ctx["design"], ctx["order"], p, ctx["seeds"],
+                                               ctx["family"])), "stage": name} for p in pts]
+
+
 def test_classical_without_json_writes_into_out_only(tmp_path, monkeypatch):
-    """--classical's gains go to OUT/reference-tuned.json unless --json says otherwise:
-    the installed package's file is never the default (trials run in-process here, so
-    Ray is not needed)."""
+    """--classical's policies go to OUT/classical-tuned.json (reference-tuned.json beside
+    it) unless --json says otherwise: the installed package's files are never the default
+    (the trials run in-process here, so Ray is not needed)."""
+    from lfdo_env.baselines import tuning
+
     assert sweep.json_path(sweep.parse_args(["--classical", "--out", "x/y"])) == \
-        Path("x/y/reference-tuned.json")
+        Path("x/y/classical-tuned.json")
     assert sweep.json_path(sweep.parse_args(["--classical", "--json", "a.json"])) == Path("a.json")
-    assert sweep.SHIPPED_JSON == JSON
-
-    def in_process(name, trainable, trials, args, metric, mode, columns, stage=""):
-        return [(p, sweep.evaluate_gains(p["order"], p["k"], p["l"], p["tau"], p["n_seeds"]),
-                 "completed") for p in trials]
-
-    monkeypatch.setattr(sweep, "run_tune", in_process)
-    shipped = (JSON.read_bytes(), JSON.stat().st_mtime_ns)
+    assert sweep.SHIPPED_JSON.parent / "reference-tuned.json" == JSON
+    monkeypatch.setattr(sweep, "run_search", in_process_search)
+    monkeypatch.setattr(sweep, "budget_searcher", lambda *a, **k: None)
+    monkeypatch.setattr(sweep, "_finalise_all", lambda jobs: [tuning.finalise(**j) for j in jobs])
+    shipped = [(f.read_bytes(), f.stat().st_mtime_ns) for f in (JSON, sweep.SHIPPED_JSON)]
     monkeypatch.chdir(tmp_path)
     (tmp_path / "c").mkdir()  # main() makes --out before sweeping
-    argv = ["--classical", "--order", "2", "--grid-k", "-4", "0", "--grid-l", "0",
-            "--grid-tau", "0", "--n-seeds", "1", "--fine-rounds", "0", "--out", "c"]
-    orders = sweep.sweep_classical(sweep.parse_args(argv), "lfdo-sweep " + " ".join(argv))
-    assert (JSON.read_bytes(), JSON.stat().st_mtime_ns) == shipped
+    argv = ["--classical", "--order", "1", "--designs", "reference", "--families",
+            "--n-seeds", "1", "--out", "c"]
+    doc = sweep.sweep_classical(sweep.parse_args(argv), "lfdo-sweep " + " ".join(argv))
+    assert [(f.read_bytes(), f.stat().st_mtime_ns) for f in (JSON, sweep.SHIPPED_JSON)] == \
+        shipped
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c"]
     assert sorted(p.name for p in (tmp_path / "c").iterdir()) == [
-        "classical-order2.json", "reference-tuned.json", "trials.csv"]
-    doc = json.loads((tmp_path / "c" / "reference-tuned.json").read_text())
-    assert doc["orders"] == {"2": orders["2"]} and doc["command"].endswith("--out c")
+        "classical-tuned.json", "reference-tuned.json", "trials.csv"]
+    on_disk = json.loads((tmp_path / "c" / "classical-tuned.json").read_text())
+    assert on_disk == json.loads(json.dumps(doc)) and doc["command"].endswith("--out c")
+    assert json.loads((tmp_path / "c" / "reference-tuned.json").read_text()) == \
+        sweep.legacy_document(doc)
+    # every budget of the front has a pick (the paper's gains are feasible for each)
+    assert len(doc["policies"]) == sum(map(len, tuning.BUDGETS.values())) + 1
+    assert len(read_csv(tmp_path / "c" / "trials.csv")) == 1 + len(tuning.k_line("reference", 1))
     sweep.sweep_classical(sweep.parse_args(argv + ["--json", "elsewhere/t.json"]), "cmd")
-    assert json.loads((tmp_path / "elsewhere" / "t.json").read_text())["orders"] == doc["orders"]
-    assert (JSON.read_bytes(), JSON.stat().st_mtime_ns) == shipped
+    again = json.loads((tmp_path / "elsewhere" / "t.json").read_text())
+    assert again["policies"] == on_disk["policies"]
+    assert [(f.read_bytes(), f.stat().st_mtime_ns) for f in (JSON, sweep.SHIPPED_JSON)] == \
+        shipped
+
 
 # -- on local Ray --------------------------------------------------------------------------------
 @pytest.mark.integration
 @pytest.mark.slow
-def test_a_reduced_classical_sweep_selects_the_best_feasible_point(tmp_path):
+def test_a_small_classical_run_writes_the_json_schema(tmp_path):
+    """lfdo-sweep --classical end to end on local Ray (a few TPE trials): the JSON's
+    schema, its picks feasible and re-scored, its policies loadable from that file."""
     needs_ray()
+    from lfdo_env.baselines import tuning
+    from lfdo_env.classical import tuned_policies
+
     out, js = tmp_path / "c", tmp_path / "tuned.json"
-    res = run_sweep(["--classical", "--order", "2", "--grid-k", "-4", "8", "24", "--grid-l", "0",
-                     "--grid-tau", "0", "--n-seeds", "2", "--fine-rounds", "0",
-                     "--out", out, "--json", js], tmp_path)
+    res = run_sweep(["--classical", "--order", "1", "--designs", "adrc", "--families",
+                     "--n-seeds", "2", "--trials", "1", "1", "1", "--out", out, "--json", js],
+                    tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
-    rows = read_csv(out / "trials.csv")
-    assert len(rows) == 3 and {r["status"] for r in rows} == {"completed"}
     doc = json.loads(js.read_text())
-    o = doc["orders"]["2"]
-    assert doc["selection"].startswith("validation seeds 500000..500001,")
-    paper = next(r for r in rows if float(r["k"]) == 0.5)
-    assert float(paper["effort_ratio"]) == pytest.approx(1.0, rel=1e-5)
-    feasible = [r for r in rows if r["feasible"] == "True"]
-    assert all(float(r["effort"]) <= 1.2 * o["paper_effort"] * (1 + 1e-5) for r in feasible)
-    assert all(float(r["effort"]) > 1.2 * o["paper_effort"] for r in rows if r not in feasible)
-    best = min(feasible, key=lambda r: float(r["rms"]))
-    assert (o["k"], o["l"], o["tau"]) == (float(best["k"]), 1.0, 1.0)
-    assert o["rms"] == pytest.approx(float(best["rms"]), rel=1e-5)
-    direct = sweep.evaluate_gains(2, o["k"], o["l"], o["tau"], n_seeds=2)
-    assert o["rms"] == direct["rms"] and o["effort"] == direct["effort"]
-    assert o["paper_rms"] == pytest.approx(float(paper["rms"]), rel=1e-5)
+    assert doc["dev_seeds"] == {"name": "VALIDATION_SEEDS", "first": VALIDATION_SEEDS[0],
+                                "count": 2}
+    names = {tuning.policy_name("adrc", m, r) for m, rs in tuning.DESIGN_BUDGETS.items()
+             for r in rs} | {"adrc-tuned@free"}
+    assert set(doc["policies"]) == names
+    rows = read_csv(out / "trials.csv")
+    assert len(rows) == 1 + len(names) and doc["search"]["trials"] == len(rows)
+    paper = doc["paper"]["train"]["1"]
+    for e in tuned_policies(js).values():
+        o = e["orders"]["1"]
+        b = e["budget"]
+        assert tuning.feasible(o["dev"], paper, b["metric"], b["ratio"])
+        again = tuning.score("adrc", 1, o["params"], VALIDATION_SEEDS[:2], substeps=o["substeps"])
+        assert tuning.public(again) == o["dev"]
 
 
 @pytest.mark.integration

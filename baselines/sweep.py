@@ -69,11 +69,11 @@ PAPER_GAINS = {"k": 0.5, "l": 1.0, "tau": 1.0}
 """The paper's gains (its numerical study), the classical baseline's reference point."""
 CLASSICAL_SEEDS = 16
 """Dev episodes per classical trial (seeds ``VALIDATION_SEEDS[:16]`` of the family)."""
-TRIALS = {"reference": 12, "adrc": 10, "lqr": 10}
+TRIALS = {"reference": 28, "adrc": 20, "lqr": 20}
 """TPE trials per budget of each design's search per order (its studies share every
 trial), beyond the initial points (the paper's gains and, for the paper's controller, the
 1-D line of ``k``)."""
-FAMILY_TRIALS = 24
+FAMILY_TRIALS = 40
 """TPE trials of each robustness family's search (the paper's controller, order 2, one
 budget)."""
 SHIPPED_JSON = Path(__file__).resolve().parent / "models" / "classical-tuned.json"

@@ -4,7 +4,7 @@
     lfdo-sweep --seeds 0 1 2 3 4 --grid learning_rate=1e-4,3e-4 --family train ood-large \\
         --set total_timesteps=2000000 --out runs/sweep
     lfdo-sweep --seeds 0 1 2 3 4 ... --out runs/sweep --resume  # finish an interrupted one
-    lfdo-sweep --classical --order 1 2 --out runs/classical   # tune k, l, tau (reference-tuned)
+    lfdo-sweep --classical --order 1 2 --out runs/classical   # the classical fronts
 
 **Training sweeps.** Every combination of ``--seeds`` x ``--family`` x each ``--grid
 NAME=V1,V2,...`` is one trial, with the ``--set NAME=VALUE`` options fixed; NAME is any
@@ -18,25 +18,25 @@ run directory, status), appended as trials finish and rewritten in trial order a
 ``--asha``: ASHA early stopping on the training curve's mean episode return (reported
 during training as episodes end); a stopped trial's row says ``stopped``.
 
-**Classical tuning** (``--classical``). The ``reference`` controller's gains k, l, tau for
-the ``train`` family: each trial rolls ``--n-seeds`` validation episodes (seeds
-``VALIDATION_SEEDS[:n]``, the same draws as ``lfdo-eval --scenarios train``) in one batched
-core call and reports their mean RMS tracking error and mean effort (``lfdo-eval``'s
-:func:`~lfdo_env.baselines.evaluate.rms_error` and :func:`~lfdo_env.baselines.evaluate.effort`).
-A log grid (k 0.25..64 and l 0.25..8 every octave, tau 0.1..10 every half decade), then
-finer grids (quarter octaves, eighths of a decade) around the best feasible point while
-it moves, inside the same ranges; feasible means no episode diverged and mean effort <=
-``--effort-budget`` (1.2) x the paper gains' (k=0.5, l=1, tau=1) mean effort on the same
-seeds. The chosen
-gains go to ``OUT/reference-tuned.json`` (``--json PATH`` writes them elsewhere), with the
-command that wrote it (the file holds the orders that command swept, so that it reproduces
-the whole file: sweep both orders in one command); ``OUT/classical-order<o>.json`` also
-records the unconstrained optimum (no effort budget). The installed package is never
-written by default: the gains shipped with it
-(``baselines/models/reference-tuned.json``, :data:`SHIPPED_JSON`, what ``lfdo-eval``'s
-``reference-tuned`` and ``load_policy("reference-tuned")`` read by default) change only
-with ``--json`` naming that file; ``lfdo-eval --tuned PATH`` and
-``load_policy("reference-tuned", tuned=PATH)`` use a sweep's file where it is.
+**Classical tuning** (``--classical``). The paper's controller over its whole gain vector,
+linear ADRC and LQR (:mod:`lfdo_env.baselines.tuning`: boxes, scores, budgets, picks), per
+``--order`` on ``--n-seeds`` dev episodes of the ``train`` family (``VALIDATION_SEEDS[:n]``,
+the draws of ``lfdo-eval --scenarios train``; the sealed test seeds are refused), and the
+paper's controller per robustness family (``--families``, second order). One Tune
+experiment per design and order: :func:`budget_searcher` holds one Optuna TPE study per
+budget of the front (total effort, tracking effort and transient peak ``|u|`` at most a
+ratio x the paper gains', or none), ``--trials`` each, every trial told to every study;
+the initial points are the paper's gains and the 1-D line of ``k``. A budget's pick is the
+least dev mean RMS among the feasible trials, re-scored at its shipped substeps
+(:func:`lfdo_env.baselines.tuning.finalise`). ``OUT/classical-tuned.json`` (``--json
+PATH`` writes it elsewhere) holds every pick with its parameters, make_env options,
+substeps, budget, dev metrics, the search and the command; ``reference-tuned.json`` beside
+it is the 1.2x total-effort point in the format ``lfdo-eval --tuned`` reads;
+``OUT/trials.csv`` has one row per trial and ``OUT/stages/`` each experiment's trials
+(``--resume`` reuses the finished ones). The installed package is never written by
+default: the shipped files (``baselines/models/classical-tuned.json``,
+:data:`SHIPPED_JSON`, read by the policy registry, and ``reference-tuned.json``) change
+only with ``--json`` naming the first.
 
 Local Ray is started in-process (``--address ADDR`` attaches to a running cluster
 instead); Tune's experiment state is in ``OUT/tune/`` and ``--resume`` restores it

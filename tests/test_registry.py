@@ -37,8 +37,13 @@ def test_every_core_controller_is_a_registry_entry_and_the_lists_are_derived():
     designs = {p.name: p for p in list_policies() if p.options is not None}
     assert set(core) == set(CONTROLLERS)
     assert all(p.controller == name for name, p in core.items())
-    assert set(designs) == {"adrc", "lqr"}  # classical designs on a core controller
-    assert all(p.kind == "classical" and p.controller in CONTROLLERS for p in designs.values())
+    # classical designs on a core controller, and the tuned entries of classical-tuned.json
+    from lfdo_env.classical import tuned_policies
+
+    tuned = set(tuned_policies()) - {"reference-tuned"}
+    assert set(designs) == {"adrc", "lqr"} | tuned
+    assert all(p.kind == ("tuned" if name in tuned else "classical")
+               and p.controller in CONTROLLERS for name, p in designs.items())
     assert set(CLASSICAL) == set(policy_names(("classical", "ablation", "tuned")))
     assert list(SHIPPED) == policy_names(("learned",))
     assert set(jobs.CORE_POLICIES) == set(CONTROLLERS) | set(designs)

@@ -10,10 +10,12 @@ controller's effort/error Pareto front.
 
 Policies: ``consensus``, ``no-u0-observer``, ``no-f0-observer``, ``no-fi-observer``
 (the core's baselines), ``reference`` (the paper's observer-based controller at the
-scenario's gains), ``reference-tuned`` (the same controller with k, l, tau per order from
-``baselines/models/reference-tuned.json``, written by ``lfdo-sweep --classical``, or
-``--tuned PATH``; on every scenario and family draw; skipped with one warning when the
-file is missing), ``residual-ppo`` (the shipped residual, trained on ``train``, every
+scenario's gains), ``reference-tuned`` (the same controller with its gain vector and
+substeps per order from ``baselines/models/reference-tuned.json``, written by ``lfdo-sweep
+--classical``, or ``--tuned PATH``; on every scenario and family draw; skipped with one
+warning when the file is missing), the other tuned classical policies of
+``classical-tuned.json`` (``reference-tuned@free``, ``adrc-tuned``, ...: by name, an order
+they have no gains for skipped), ``residual-ppo`` (the shipped residual, trained on ``train``, every
 training seed ``residual-ppo-order<k>-seed<s>.zip``; see README), ``residual-ppo-robust``
 (the shipped residual trained on ``train+hard`` with the obs-specs entries, files
 ``residual-ppo-robust-order<k>-seed<s>.zip``), ``residual-ppo-distilled`` (both distilled
@@ -40,9 +42,10 @@ there exits at once, naming the holder):
   from the episodes only; see :func:`intervals`), the mean ratios to ``reference`` and
   ``poi_over_reference`` / ``poi_over_reference-tuned``: rliable's probability that the
   policy's RMS error is the lower, with its interval (:func:`improvement`);
-- ``pareto.csv`` / ``pareto.png``: ``reference`` with k swept over ``PARETO_KS`` (l and
-  tau at the scenario's, i.e. the paper's, values) against effort and peak |u|, every
-  policy a point with its interval (:func:`pareto_sweep`);
+- ``pareto.csv`` / ``pareto.png``: the classical fronts (``reference`` with k alone swept
+  over ``PARETO_KS``, l and tau at the scenario's, i.e. the paper's, values; every tuned
+  classical policy of ``classical-tuned.json``) against total effort, tracking effort and
+  transient peak |u|, every policy a point with its interval (:func:`pareto_sweep`);
 - ``iqm_ci.png`` (rliable's interval estimates), ``performance_profile.png`` (rliable's
   profile of reference RMS / policy RMS per episode), ``tracking_error_paper.png``,
   ``paper_figure_reference.png`` and ``summary.png``.

@@ -403,8 +403,11 @@ def pareto_figure(sweep: list, points: dict, path=None, dpi: int = _DPI):
                     if y < best:
                         env.append((x, y))
                         best = y
+                names = {"k-sweep": "front: reference, k alone",
+                         "reference": "front: reference, whole gain vector",
+                         "family": "front: this family's own gains"}
                 ax.plot([p[0] for p in env], [p[1] for p in env], "-", color=col, lw=1.3,
-                        label=front if front != "k-sweep" else "reference, k alone")
+                        label=names.get(front, f"front: {front}"))
             for c, p in enumerate(pols):
                 m = points.get(s, {}).get(p)
                 if not m or "rms_error" not in m or xkey not in m:

@@ -798,7 +798,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, nargs=3, default=None,
                    metavar=("REFERENCE", "ADRC", "LQR"),
                    help="--classical: TPE trials per budget of each design's search "
-                        "(default: " + " ".join(str(v) for v in TRIALS.values()) + ")")
+                        "(default: " + ", ".join(f"{k} {v}" for k, v in TRIALS.items()) + ")")
     p.add_argument("--family-trials", type=int, default=FAMILY_TRIALS,
                    help=f"--classical: TPE trials per robustness family (default: "
                         f"{FAMILY_TRIALS})")

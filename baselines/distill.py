@@ -202,6 +202,7 @@ def check(args) -> tuple:
         raise ConfigError(f"duration: expected a positive number of seconds, got "
                           f"{args.duration!r}")
     teachers = parse_teachers(args.teachers)
+    refuse_test_seeds(args, teachers)
     student = _load(args.init_from, "init_from", args.order, args.seed)
     if student.config["algo"] != "ppo":
         raise ConfigError("init_from: the student must be a ppo model (its Gaussian mean is "
@@ -236,6 +237,16 @@ def _loss(mean, label):
     sat = label.abs() >= 1.0
     pred = torch.where(sat, mean.clamp(-1.0, 1.0), mean)
     return ((pred - label) ** 2).mean()
+
+
+def refuse_test_seeds(args, teachers: dict) -> None:
+    """Distillation never draws from the sealed test split: ConfigError naming ``seed`` if
+    torch's seed or any rollout slot seed of any round (:func:`_seed_base`, every family's
+    batch) lies in ``lfdo_env.envs.families.TEST_SEEDS``."""
+    from lfdo_env.envs.families import refuse_test_seeds as refuse
+
+    slots = args.num_envs * max(_n(f) for f in teachers) if teachers else args.num_envs
+    refuse("seed", range(args.seed, args.seed + slots * (1 + args.rounds * max(1, len(teachers)))))
 
 
 def _seed_base(seed: int, rnd: int, j: int, n_fam: int, slots: int) -> int:

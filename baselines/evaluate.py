@@ -66,7 +66,16 @@ from .evaluation.policies import (
     tuned_gains,
     tuned_path,
 )
-from .evaluation.rollout import _episode, episode, prepare, run_episode, run_group
+from .evaluation.rollout import (
+    _episode,
+    episode,
+    error_rows,
+    prepare,
+    run_episode,
+    run_group,
+    run_group_envs,
+    window_rows,
+)
 from .evaluation.schedule import (
     _init_worker,
     _safe_episode,

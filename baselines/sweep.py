@@ -116,34 +116,40 @@ SMOKE = dict(seeds=[0, 1], set={"total_timesteps": 1280, "num_envs": 2, "n_steps
 
 
 # -- the classical controller on validation seeds ---------------------------------------
-def validation_batch(order: int, gains: dict, n_seeds: int, family: str = "train"):
+def validation_batch(order: int, gains: dict, n_seeds: int, family: str = "train",
+                     seeds=None):
     """The core :class:`~lfdo_env.core.system.Batch` of ``n_seeds`` validation episodes
     under the ``reference`` controller with ``gains``: episode ``j`` is exactly what
     ``make_env("paper", family=family, order=order, **gains).reset(seed=VALIDATION_SEEDS[j])``
-    plays (the family draw, then the signals' random parts, from one RNG)."""
+    plays (the family draw, then the signals' random parts, from one RNG). ``seeds``: the
+    episodes' seeds instead (default: ``VALIDATION_SEEDS[:n_seeds]``); a seed of the sealed
+    test split is refused (ConfigError naming ``seeds``): tuning never reads it."""
     from lfdo_env.core.scenario import get_scenario
     from lfdo_env.core.system import Batch, instantiate
-    from lfdo_env.envs.families import VALIDATION_SEEDS, get_family
+    from lfdo_env.envs.families import VALIDATION_SEEDS, get_family, refuse_test_seeds
 
+    seeds = VALIDATION_SEEDS[:n_seeds] if seeds is None else seeds
+    refuse_test_seeds("seeds", seeds)
     base = get_scenario("paper", order=order, **gains)
     fam = get_family(family)
     insts = []
-    for s in VALIDATION_SEEDS[:n_seeds]:
+    for s in seeds:
         rng = np.random.default_rng(s)
         insts.append(instantiate(fam.sample(rng, base), rng))
     return Batch(insts, controller="reference"), base.n_steps
 
 
 def evaluate_gains(order: int, k: float, l: float, tau: float,
-                   n_seeds: int = CLASSICAL_SEEDS) -> dict:
+                   n_seeds: int = CLASSICAL_SEEDS, seeds=None) -> dict:
     """Mean RMS tracking error and mean effort of the reference controller with gains
     (k, l, tau) over ``n_seeds`` validation episodes of the ``train`` family, rolled in one
     batched call; ``rms_per_seed``/``effort_per_seed`` and ``diverged`` (count) too.
-    A diverged episode makes both means ``inf``."""
+    A diverged episode makes both means ``inf``. ``seeds``: as :func:`validation_batch`'s
+    (default: ``VALIDATION_SEEDS[:n_seeds]``; test seeds are refused)."""
     from lfdo_env.baselines.evaluate import effort, rms_error
     from lfdo_env.core.simulate import record
 
-    batch, n_steps = validation_batch(order, {"k": k, "l": l, "tau": tau}, n_seeds)
+    batch, n_steps = validation_batch(order, {"k": k, "l": l, "tau": tau}, n_seeds, seeds=seeds)
     rms, eff, div = [], [], 0
     for tr in record(batch, n_steps):
         err = np.linalg.norm(tr.x - tr.x0[:, None, :], axis=-1)  # (T, N) ||x_i - x_0||
@@ -256,8 +262,10 @@ def validation_rms(model: Path, n: int) -> float:
     """Mean RMS tracking error of a trained model on ``n`` validation episodes of the
     ``train`` family (``lfdo-eval --model MODEL --scenarios train --n-seeds n``)."""
     from lfdo_env.baselines import evaluate as ev
+    from lfdo_env.envs.families import VALIDATION_SEEDS, refuse_test_seeds
 
-    rows = [ev.run_episode(ev.Job(str(model), "train", j)) for j in range(n)]
+    refuse_test_seeds("val_episodes", VALIDATION_SEEDS[:n])
+    rows = [ev.run_episode(ev.Job(str(model), "train", j, split="dev")) for j in range(n)]
     vals = [r["rms_error"] for r in rows if r["status"] in ("ok", "diverged")]
     return float(np.mean(vals)) if len(vals) == n else math.nan
 

@@ -266,6 +266,29 @@ def check_hyperparameters(args: Args) -> None:
     check_device(args.device)
 
 
+def env_seed_range(args: Args) -> range:
+    """Every seed a run draws from: torch/NumPy's ``seed`` and the VecEnv's slot seeds
+    ``seed + idx``, ``idx < num_envs * N`` (environment ``e`` is seeded with ``seed + e * N``;
+    N the family's follower count, the base scenario's without a family)."""
+    from lfdo_env.core.scenario import get_scenario
+    from lfdo_env.envs.families import get_family
+
+    try:
+        n = get_family(args.family).n_followers if args.family.lower() != "none" \
+            else get_scenario(args.scenario).n
+    except Exception:  # reported by the env check
+        n = 10
+    return range(args.seed, args.seed + max(1, args.num_envs) * n)
+
+
+def refuse_test_seeds(args: Args) -> None:
+    """A run never draws from the sealed test split: ConfigError naming ``seed`` if any seed
+    of :func:`env_seed_range` lies in ``lfdo_env.envs.families.TEST_SEEDS``."""
+    from lfdo_env.envs.families import refuse_test_seeds as refuse
+
+    refuse("seed", env_seed_range(args))
+
+
 def net_arch(args: Args) -> list:
     """``--net-arch`` as a list of layer sizes; ConfigError naming it otherwise."""
     from lfdo_env.errors import ConfigError
@@ -344,6 +367,7 @@ def check_args(args: Args) -> dict | None:
         if getattr(args, name) < 1:
             raise ConfigError(f"{name}: expected a positive integer, got {getattr(args, name)}")
     check_hyperparameters(args)
+    refuse_test_seeds(args)
     if args.reward_norm not in ("none", "reference"):
         raise ConfigError(f"reward_norm: expected 'none' or 'reference', got {args.reward_norm!r}")
     if args.reward_norm == "reference" and args.control != "residual":

@@ -63,9 +63,13 @@ from lfdo_env.registry import get_policy, policy_names
 from .jobs import (
     DEFAULT_POLICIES,
     DEFAULT_SCENARIOS,
+    DEFAULT_SEEDS,
     FIXED,
     MAX_SEEDS,
     ROBUSTNESS,
+    SPLIT_NAMES,
+    SUITE_HORIZON,
+    SUITE_SEEDS,
     SUITES,
     TUNED,
     Job,
@@ -74,10 +78,14 @@ from .jobs import (
     scenario_order,
 )
 from .output import RowWriter, _load_curves, clear_outputs, print_table, read_rows, write_outputs
-from .pareto import pareto_sweep
-from .policies import check_model, train_seeds, tuned_gains, tuned_path
+from .pareto import PARETO_KS, pareto_sweep
+from .policies import check_model, dev_scores, pipeline_info, train_seeds, tuned_gains, tuned_path
 from .schedule import IMPORTS_ENV, import_ray, import_user_modules, run_all
 from .stats import summarise
+
+PARETO_SEEDS = 20
+"""Episodes per family of the k-sweep (``pareto.csv``): the first 20 of the evaluation's
+(the sweep rolls nine gains per episode; the front's shape needs no more)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -98,9 +106,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--suite", choices=sorted(SUITES), default=None,
                    help="a named set of scenarios: default (" + ", ".join(DEFAULT_SCENARIOS)
                         + "), robustness (heldout and " + ", ".join(ROBUSTNESS)
-                        + ") or all (default: default, unless --scenarios is given alone)")
-    p.add_argument("--n-seeds", type=int, default=5,
-                   help=f"seeds per family (default: 5; at most {MAX_SEEDS})")
+                        + "), all (both), full (default's with "
+                        f"{SUITE_SEEDS['full']} seeds per family) or horizon (default's for "
+                        "twice their duration) (default: default, unless --scenarios is "
+                        "given alone)")
+    p.add_argument("--n-seeds", type=int, default=None,
+                   help=f"seeds per family (default: {DEFAULT_SEEDS}, "
+                        f"{SUITE_SEEDS['full']} with --suite full; at most {MAX_SEEDS})")
+    p.add_argument("--split", choices=SPLIT_NAMES, default="test",
+                   help="the families' seeds: test (the sealed TEST_SEEDS, which no training "
+                        "or tuning reads; what the README reports) or dev (DEV_SEEDS, and "
+                        "VALIDATION_SEEDS for the train family: for decisions) (default: test)")
+    p.add_argument("--horizon-factor", type=int, default=None,
+                   help="run each scenario for this many times its duration (1 or 2); with "
+                        "2 every episode has a row for [0, T] and one for [T, 2T] (results.csv"
+                        "'s window column; summary.json's SCENARIO@T-2T) (default: 1, 2 with "
+                        "--suite horizon)")
     cores = os.cpu_count() or 1
     p.add_argument("--workers", type=int, default=cores,
                    help=f"processes (default: {cores}, this machine's cores)")
@@ -132,6 +153,10 @@ def parse_args(argv=None):
     if args.suite is None and args.scenarios is None:
         args.suite = "default"
     args.scenarios = list(dict.fromkeys(list(SUITES.get(args.suite, ())) + (args.scenarios or [])))
+    if args.n_seeds is None:
+        args.n_seeds = SUITE_SEEDS.get(args.suite, DEFAULT_SEEDS)
+    if args.horizon_factor is None:
+        args.horizon_factor = SUITE_HORIZON.get(args.suite, 1)
     return args
 
 
@@ -195,6 +220,10 @@ def validate(args) -> list:
                           f"and validation seed ranges), got {args.n_seeds}")
     if args.workers < 1:
         raise ConfigError(f"workers: expected a positive integer, got {args.workers}")
+    if args.horizon_factor not in (1, 2):
+        raise ConfigError(f"horizon_factor: expected 1 or 2, got {args.horizon_factor}")
+    if args.split not in SPLIT_NAMES:
+        raise ConfigError(f"split: expected one of {list(SPLIT_NAMES)}, got {args.split!r}")
     try:  # summary.json's intervals: fail now, not after the episodes
         import rliable  # noqa: F401
     except ImportError:
@@ -240,7 +269,8 @@ def plan(args, policies: list) -> list:
     seed, training seed."""
     seeds = {(p, o): train_seeds(p, o) if is_learned(p) else [None]
              for p in policies for o in (1, 2)}
-    return [Job(p, s, k, ts, args.gains if p == TUNED else ())
+    return [Job(p, s, k, ts, args.gains if p == TUNED else (), split=args.split,
+                horizon=args.horizon_factor)
             for p in policies for s in args.scenarios
             for k in (range(1) if s in FIXED else range(args.n_seeds))
             for ts in seeds[(p, scenario_order(s))]]
@@ -275,7 +305,8 @@ def _run(args, todo: list, writer: RowWriter) -> tuple:
     if args.imports:  # the workers inherit it and import the user's modules
         os.environ[IMPORTS_ENV] = ",".join(args.imports)
     try:
-        side = None if args.no_pareto else (pareto_sweep, (list(args.scenarios), args.n_seeds))
+        side = None if args.no_pareto else (pareto_sweep, (
+            list(args.scenarios), min(args.n_seeds, PARETO_SEEDS), PARETO_KS, args.split))
         if todo:  # the Pareto sweep runs on the same workers, beside the episodes
             return run_all(todo, max(1, min(args.workers, len(todo))), not args.no_progress,
                            on_row=writer.write, ray_address=args.ray, side=side)
@@ -325,20 +356,21 @@ def _evaluate(args, policies: list, out: Path, previous: list) -> dict:
     """:func:`evaluate` once ``out`` is this process's."""
     jobs = plan(args, policies)
     done = {row_key(r): r for r in previous}
-    todo = [j for j in jobs if j.key not in done]
+    todo = [j for j in jobs if not all(k in done for k in j.row_keys())]
     if args.resume:
         print(f"resuming: {len(jobs) - len(todo)} of {len(jobs)} episodes already in "
               f"{out / 'results.csv'}")
     t0 = time.perf_counter()
     writer = RowWriter(out, previous)
     new, pareto = _run(args, todo, writer)
-    fresh = {j.key: r for j, r in zip(todo, new, strict=False)}
-    wanted = {j.key for j in jobs}
-    extra = [r for j, r in done.items() if j not in wanted]  # earlier rows kept as they are
-    rows = [fresh[j.key] if j.key in fresh else done[j.key] for j in jobs] + extra
+    fresh = {row_key(r): r for r in new if r is not None}
+    wanted = {k for j in jobs for k in j.row_keys()}
+    extra = [r for k, r in done.items() if k not in wanted]  # earlier rows kept as they are
+    rows = [fresh[k] if k in fresh else done[k] for j in jobs for k in j.row_keys()
+            if k in fresh or k in done] + extra
     writer.finish(rows)
     _load_curves(out, rows)
-    summary = summarise(rows)
+    summary = summarise(rows, dev_scores(args.tuned), pipeline_info(policies))
     write_outputs(rows, summary, out, args.scenarios, pareto)
     _paper_figure(args, policies, out)
     print_table(summary, args.scenarios)
@@ -346,7 +378,7 @@ def _evaluate(args, policies: list, out: Path, previous: list) -> dict:
                       if r["status"] not in ("ok", "diverged")})
     for pol, why in skipped:
         print(f"note: {pol}: {why}")
-    print(f"\n{len(new)} episodes in {time.perf_counter() - t0:.0f} s ({len(rows)} rows); wrote "
+    print(f"\n{len(todo)} episodes in {time.perf_counter() - t0:.0f} s ({len(rows)} rows); wrote "
           f"{out}/results.csv, summary.json{', pareto.csv' if pareto else ''} and plots")
     if any(str(r["status"]).startswith("error") for r in rows):
         print("lfdo-eval: some episodes failed (status 'error' in results.csv)", file=sys.stderr)

@@ -29,13 +29,35 @@ ROBUSTNESS = ("noisy", "delayed", "switching", "directed", "uncertain-gain", "ha
 """The robustness families (the robustness axes: measurement noise, delay and loss, switching and
 directed graphs, uncertain input gains, all at once), ``--suite robustness``."""
 SUITES = {"default": DEFAULT_SCENARIOS, "robustness": ("heldout",) + ROBUSTNESS,
-          "all": DEFAULT_SCENARIOS + ROBUSTNESS}
+          "all": DEFAULT_SCENARIOS + ROBUSTNESS, "full": DEFAULT_SCENARIOS,
+          "horizon": DEFAULT_SCENARIOS}
+"""Named scenario sets. ``full`` is ``default`` with :data:`FULL_SEEDS` seeds per family;
+``horizon`` is ``default`` run for twice each scenario's duration (``--horizon-factor 2``)."""
+SUITE_SEEDS = {"full": 200}
+"""Seeds per family a suite implies (unless ``--n-seeds`` is given)."""
+SUITE_HORIZON = {"horizon": 2}
+"""Horizon factor a suite implies (unless ``--horizon-factor`` is given)."""
+FULL_SEEDS = SUITE_SEEDS["full"]
+DEFAULT_SEEDS = 100
+"""lfdo-eval's seeds per family (``--n-seeds``)."""
 MAX_SEEDS = 10**4
-"""The most seeds per family: the length of ``HELDOUT_SEEDS`` and ``VALIDATION_SEEDS``."""
-COLUMNS = ("policy", "scenario", "seed", "train_seed", "order", "n_followers", "rms_error",
-           "max_error", "final_rms_error", "vel_rms_error", "effort", "peak_u", "u0_est_error",
+"""The most seeds per family: the length of each split's seed range (``DEV_SEEDS``,
+``TEST_SEEDS``, ``VALIDATION_SEEDS``)."""
+SPLIT_NAMES = ("dev", "test")
+WINDOWS = ("0-T", "T-2T")
+"""``results.csv``'s ``window``: the trained horizon ``[0, T]`` and, with
+``--horizon-factor 2``, the extension ``[T, 2T]``."""
+COLUMNS = ("policy", "scenario", "split", "horizon", "window", "seed", "train_seed", "order",
+           "n_followers", "rms_error", "max_error", "final_rms_error", "vel_rms_error", "effort",
+           "tracking_effort", "peak_u", "peak_u_transient", "u_total_variation", "u0_est_error",
            "f0_est_error", "f_est_error", "v0_est_error", "v_est_error", "bound", "bound_held",
            "diverged", "status")
+
+
+def summary_key(scenario: str, window: str = "0-T") -> str:
+    """The scenario name of a row in ``summary.json``: the scenario itself for the trained
+    horizon, ``SCENARIO@T-2T`` for the extension window."""
+    return scenario if window in ("0-T", "", None) else f"{scenario}@{window}"
 
 
 @dataclass(frozen=True)
@@ -51,16 +73,28 @@ class Job:
     overrides: tuple = field(default=(), compare=False)
     """``((name, value), ...)`` scenario overrides on top of the scenario or family draw
     (e.g. ``(("noise_std", 4.0),)``: the axis sweeps of examples/robustness_curves.py)."""
+    split: str = "dev"
+    """The evaluation split of the family's seeds (``lfdo_env.envs.families.SPLITS``);
+    ``dev`` (the default of this class, the seeds it has always used) or ``test``."""
+    horizon: int = 1
+    """The episode runs for ``horizon`` times the scenario's duration (1 or 2); one row
+    per window of :data:`WINDOWS` it covers."""
 
     @property
     def key(self) -> tuple:
-        return (self.policy, self.scenario, int(self.seed),
+        return (self.policy, self.scenario, self.split, int(self.horizon), int(self.seed),
                 None if self.train_seed in (None, "") else int(self.train_seed))
+
+    def row_keys(self) -> list:
+        """The results.csv keys (:func:`row_key`) of this episode's rows, one per window."""
+        return [self.key[:4] + (w,) + self.key[4:] for w in WINDOWS[:self.horizon]]
 
 
 def row_key(row: dict) -> tuple:
     ts = row.get("train_seed", "")
-    return (row["policy"], row["scenario"], int(row["seed"]), None if ts in (None, "") else int(ts))
+    return (row["policy"], row["scenario"], row.get("split") or "dev",
+            int(row.get("horizon") or 1), row.get("window") or "0-T", int(row["seed"]),
+            None if ts in (None, "") else int(ts))
 
 
 def is_learned(policy: str) -> bool:
@@ -84,20 +118,22 @@ def make_eval_env(scenario: str, controller: str = "reference", **env_kw):
     return make_env("paper", family=scenario, controller=controller, **env_kw)
 
 
-def episode_seed(scenario: str, seed: int) -> int | None:
+def episode_seed(scenario: str, seed: int, split: str = "dev") -> int | None:
     """The ``env.reset`` seed of episode ``seed`` of ``scenario``: None for a fixed
-    scenario, ``VALIDATION_SEEDS[seed]`` for ``train``, else ``HELDOUT_SEEDS[seed]``."""
-    from lfdo_env.envs.families import HELDOUT_SEEDS, VALIDATION_SEEDS
+    scenario, else ``split_seeds(split, scenario)[seed]`` (``dev``: ``VALIDATION_SEEDS``
+    for ``train``, ``DEV_SEEDS`` for the other families; ``test``: ``TEST_SEEDS``)."""
+    from lfdo_env.envs.families import split_seeds
 
     if scenario in FIXED:
         return None
-    return (VALIDATION_SEEDS if scenario == "train" else HELDOUT_SEEDS)[seed]
+    return split_seeds(split, scenario)[seed]
 
 
 def empty_row(job: Job) -> dict:
     """A results.csv row of ``job`` with only its key filled in."""
     row = {c: "" for c in COLUMNS}
-    row.update(policy=job.policy, scenario=job.scenario, seed=job.seed,
+    row.update(policy=job.policy, scenario=job.scenario, split=job.split,
+               horizon=job.horizon, window=WINDOWS[0], seed=job.seed,
                train_seed="" if job.train_seed is None else job.train_seed)
     return row
 

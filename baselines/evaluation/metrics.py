@@ -28,6 +28,11 @@ TAIL = 0.8
 """``final_rms_error`` is over the last ``1 - TAIL`` (20%) of the horizon."""
 
 
+TRANSIENT = 0.1
+"""``peak_u_transient`` is over the first 10% of the horizon (the initial transient, before
+the end-of-horizon ramps set ``peak_u``)."""
+
+
 def rms_error(err) -> float:
     """RMS tracking error of one episode: ``err`` (T, N) holds ``||x_i - x_0||`` per step
     and follower; the root of its mean square over both (``results.csv``'s ``rms_error``)."""
@@ -39,6 +44,45 @@ def effort(u2, dt: float) -> float:
     (T, N) holds ``|u_i|^2`` per step and follower (``results.csv``'s ``effort``)."""
     u2 = np.asarray(u2)
     return float(((u2[:-1] + u2[1:]) * (dt / 2)).sum(axis=0).mean())
+
+
+def tracking_effort(tr) -> float:
+    """The input that tracking takes, ``mean_i int |g_i u_i + f_i - u_0 - f_0|^2 dt``
+    (trapezoid rule over the recorded steps): the relative drive of follower i against the
+    leader, in second order the relative acceleration of
+    (leader-follower-dynamics-second) ``v_i' - v_0'``, in first order the relative
+    velocity of (follower-dynamics-first) ``x_i' - x_0'``. Unlike ``effort`` (``mean_i int
+    |u_i|^2``, mostly the cancellation of ``f_i``), it is zero when every follower already
+    moves as the leader does. ``g_i`` is the actuator gain (1 but for the uncertain-gain
+    axis); ``u``, ``f``, ``u0``, ``f0`` are the true signals of the trajectory."""
+    g = np.asarray(tr.scenario.input_gain_vec, float).reshape(1, -1, 1)
+    rel = g * tr.u + tr.f - (tr.u0 + tr.f0)[:, None]
+    return effort((rel ** 2).sum(axis=2), tr.scenario.dt)
+
+
+def u_total_variation(u) -> float:
+    """Chattering: ``mean_i sum_t |u_i(t+1) - u_i(t)|`` over the recorded steps (``u`` (T, N,
+    D); the norm over axes), what an actuator pays for a sign-based observer."""
+    u = np.asarray(u)
+    return float(np.linalg.norm(np.diff(u, axis=0), axis=2).sum(axis=0).mean()) if len(u) > 1 \
+        else 0.0
+
+
+def window(tr, k0: int, n_steps: int):
+    """The part of trajectory ``tr`` from control step ``k0`` for ``n_steps`` steps (fewer
+    where it ended, diverged), as a Trajectory whose scenario has that many steps (its
+    duration ``n_steps * dt``): :func:`episode_metrics` of it is the metrics of that
+    window (``[T, 2T]`` of a doubled horizon)."""
+    import dataclasses
+
+    sl = slice(k0, k0 + n_steps + 1)
+    cut = {f: (getattr(tr, f)[sl] if getattr(tr, f) is not None else None)
+           for f in ("t", "x0", "x", "v0", "v", "u", "u0", "f0", "f")}
+    sc = tr.scenario
+    if sc.n_steps != n_steps:
+        sc = sc.replace(duration=n_steps * sc.dt)
+    return dataclasses.replace(tr, **cut, estimates={k: v[sl] for k, v in tr.estimates.items()},
+                               scenario=sc)
 
 
 class EpisodeRecorder:
@@ -202,8 +246,10 @@ def episode_metrics(episode, *, policy: str = "", scenario: str = "", seed="",
     The metrics (``err = ||x_i - x_0||`` per step and follower): ``rms_error``
     (:func:`rms_error`), ``max_error``, ``final_rms_error`` (RMS over the last 20% of the
     horizon; NaN when a diverged episode stopped before it), ``vel_rms_error`` (the same
-    of ``||v_i - v_0||``, second order), ``effort`` (:func:`effort`), ``peak_u``
-    (``max |u_i(t)|``), the estimation errors, ``bound`` / ``bound_held`` (first order
+    of ``||v_i - v_0||``, second order), ``effort`` (:func:`effort`), ``tracking_effort``
+    (:func:`tracking_effort`), ``peak_u`` (``max |u_i(t)|``), ``peak_u_transient`` (the
+    same over the first 10% of the horizon), ``u_total_variation``
+    (:func:`u_total_variation`), the estimation errors, ``bound`` / ``bound_held`` (first order
     with a finite bound), ``diverged`` and ``status`` (``ok`` or ``diverged``). Floats
     are full precision; results.csv writes them with 6 significant digits.
     """
@@ -216,12 +262,15 @@ def episode_metrics(episode, *, policy: str = "", scenario: str = "", seed="",
     tail = slice(int(TAIL * (T - 1)), k1)  # the last 20% of the horizon
     reached = k1 > int(TAIL * (T - 1))  # a diverged episode may stop before it
     row = {c: "" for c in COLUMNS}
-    row.update(policy=policy, scenario=scenario, seed=seed,
+    row.update(policy=policy, scenario=scenario, split="", horizon=1, window="0-T", seed=seed,
                train_seed="" if train_seed is None else train_seed, order=sc.order,
                n_followers=tr.x.shape[1], rms_error=rms_error(err), max_error=float(err.max()),
                final_rms_error=_rms(err[tail]) if reached else float("nan"),
                vel_rms_error=_rms(np.linalg.norm(tr.v - tr.v0[:, None], axis=2)) if second else "",
                effort=effort(u2, sc.dt), peak_u=float(np.sqrt(u2.max())),  # max_i,t |u_i(t)|
+               tracking_effort=tracking_effort(tr),
+               peak_u_transient=float(np.sqrt(u2[:int(TRANSIENT * (T - 1)) + 1].max())),
+               u_total_variation=u_total_variation(tr.u),
                **_estimation_errors(tr), diverged=tr.diverged,
                status="diverged" if tr.diverged else "ok")
     if sc.order == 1 and reached:

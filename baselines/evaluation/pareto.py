@@ -12,24 +12,28 @@ from .jobs import FIXED
 
 PARETO_KS = tuple(float(k) for k in np.geomspace(0.25, 64.0, 9))
 """The gains k of the sweep: 0.25, 0.5 (the paper's), 1, ..., 64 (log-spaced, x2)."""
+CHUNK = 16
+"""Episodes (each with every k) per batched run of :func:`pareto_sweep`."""
 PARETO_COLUMNS = ("scenario", "k", "l", "tau", "episodes", "diverged", "rms_error",
                   "rms_error_std", "effort", "effort_std", "peak_u", "peak_u_std")
 
 
-def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS) -> list:
+def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS, split: str = "dev") -> list:
     """The paper's controller (``reference``) with k swept over ``ks``, l and tau at the
     scenario's values (the paper's l = 1, tau = 1), on the same episodes as the
     evaluation: one row per (scenario, k) with the mean over episodes of RMS error,
     effort and peak |u| (same definitions as ``results.csv``). Every (episode, k) of a
     scenario runs in one :class:`~lfdo_env.core.system.Batch`: the family draw and the
     signals' random parts use the env's stream (``default_rng(seed)``), so the row at
-    the scenario's own k equals the ``reference`` rows."""
+    the scenario's own k equals the ``reference`` rows. ``split``: the families' seeds
+    (``lfdo_env.envs.families.split_seeds``; ``dev``, the default, the seeds it has always
+    used). The episodes run in chunks of :data:`CHUNK` (memory)."""
     import copy
 
     import lfdo_env as L
     from lfdo_env.core.simulate import record
     from lfdo_env.core.system import Batch, instantiate
-    from lfdo_env.envs.families import HELDOUT_SEEDS, VALIDATION_SEEDS, get_family
+    from lfdo_env.envs.families import get_family, split_seeds
 
     rows = []
     for scen in scenarios:
@@ -38,7 +42,7 @@ def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS) -> list:
             draws = [(None, L.get_scenario(scen), np.random.default_rng(0))]
         else:
             fam, base = get_family(scen), L.get_scenario("paper")
-            seeds = VALIDATION_SEEDS if scen == "train" else HELDOUT_SEEDS
+            seeds = split_seeds(split, scen)
             draws = []
             for k in range(n_seeds):
                 rng = np.random.default_rng(seeds[k])
@@ -48,8 +52,10 @@ def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS) -> list:
                 insts.append(instantiate(L.get_scenario(sc, k=float(kk)), copy.deepcopy(rng)))
                 tags.append(kk)
         sc0 = draws[0][1]
-        trajs = record(Batch(insts, controller="reference"), sc0.n_steps)
         per: dict = {}
+        step = CHUNK * len(ks)
+        trajs = (tr for c in range(0, len(insts), step)
+                 for tr in record(Batch(insts[c:c + step], controller="reference"), sc0.n_steps))
         for kk, tr in zip(tags, trajs, strict=False):
             err = np.linalg.norm(tr.x - tr.x0[:, None], axis=-1)
             u2 = (tr.u ** 2).sum(axis=-1)

@@ -161,3 +161,59 @@ def train_seeds(policy: str, order: int) -> list:
 
 
 _CACHE: dict = {}
+
+
+def dev_scores(tuned=None) -> dict:
+    """Development scores recorded in shipped data, never on test seeds: policy -> the
+    mean RMS error on the ``train`` family's validation seeds (``VALIDATION_SEEDS``) that
+    ``lfdo-sweep --classical`` wrote in ``reference-tuned.json`` (order 2, the order of the
+    families): ``reference-tuned``'s ``rms`` and ``reference``'s ``paper_rms`` (the paper's
+    gains on the same seeds). What :func:`~.stats.strongest_classical` ranks; empty if the
+    file is missing or has no order 2. ``tuned``: the file (default: the shipped one)."""
+    path = Path(tuned) if tuned else tuned_path()
+    if not path.is_file():
+        return {}
+    entry = read_tuned(path).get(2)
+    if not entry:
+        return {}
+    out = {}
+    if "rms" in entry:
+        out[TUNED] = entry["rms"]
+    if "paper_rms" in entry:
+        out["reference"] = entry["paper_rms"]
+    return out
+
+
+def pipeline_info(policies: list) -> dict:
+    """Per shipped learned policy and order, what its training seeds share, read from the
+    models' JSON metadata (``baselines/models/NAME-order<k>-seed<s>.json``): ``seeds``; for a
+    distilled policy the teacher files every seed was distilled from (``shared_teachers``)
+    and the network each starts from (``init_from``, at its own seed). A policy whose seeds
+    share nothing but the recipe has ``shared_teachers`` empty. The intervals over training
+    seeds of a policy with shared teachers do not count the teachers' own variance."""
+    from lfdo_env.checkpoints import config_path, resolve_model, shipped_models
+
+    out: dict = {}
+    for p in policies:
+        if p not in SHIPPED:
+            continue
+        for order in (1, 2):
+            seeds = list(shipped_models(p, order))
+            if not seeds:
+                continue
+            shared = None
+            init = set()
+            for s in seeds:
+                try:
+                    cfg = json.loads(config_path(resolve_model(p, order, s)).read_text())
+                except Exception:
+                    continue
+                d = cfg.get("distill") or {}
+                files = {f for fs in (d.get("teachers") or {}).values() for f in fs}
+                shared = files if shared is None else shared & files
+                if d.get("init_from"):
+                    init.add(d["init_from"])
+            out.setdefault(p, {})[str(order)] = {
+                "seeds": seeds, "shared_teachers": sorted(shared or ()),
+                "init_from": sorted(init)}
+    return out

@@ -6,8 +6,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from .jobs import episode_seed, error_row, is_learned, make_eval_env, row_key, scenario_order
-from .rollout import run_episode, run_group
+from .jobs import (
+    CORE_POLICIES,
+    FIXED,
+    episode_seed,
+    is_learned,
+    make_eval_env,
+    row_key,
+    scenario_order,
+)
+from .rollout import error_rows, run_group
 
 
 class _Everything(frozenset):
@@ -95,19 +103,16 @@ def warm_up(jobs: list) -> None:
                 continue
             seen.add(key)
             env = make_eval_env(j.scenario, **kw)
-            env.reset(seed=episode_seed(j.scenario, j.seed))
+            env.reset(seed=episode_seed(j.scenario, j.seed, j.split))
             env.step({a: np.zeros(env.batch.dim, np.float32) for a in env.possible_agents})
         except Exception:  # the episode itself reports it
             pass
 
 
 def _safe_episode(job) -> dict:
-    """:func:`run_episode`, with a failure turned into a row (status ``error: ...``) so that
-    one bad job cannot take the others' results down with it."""
-    try:
-        return run_episode(job)
-    except Exception as exc:  # reported per row and in the exit status
-        return error_row(job, exc)
+    """The first row of :func:`run_group` of ``job`` alone, with a failure turned into a
+    row (status ``error: ...``) so that one bad job cannot take the others' results down."""
+    return _safe_group((job,))[0]
 
 
 def _safe_group(jobs: tuple) -> list:
@@ -116,19 +121,53 @@ def _safe_group(jobs: tuple) -> list:
     try:
         return run_group(list(jobs))
     except Exception as exc:
-        return [error_row(j, exc) for j in jobs]
+        return [r for j in jobs for r in error_rows(j, exc)]
+
+
+UNIT_BYTES = 2 * 10**8
+"""About the most memory one work unit's recording may take (its episodes' states and
+outputs at every step): :func:`unit_size`."""
+
+
+def unit_size(job) -> int:
+    """The most episodes like ``job`` one work unit holds: its recording (positions,
+    velocities and the core's outputs of every step) within :data:`UNIT_BYTES`."""
+    import lfdo_env as L
+    from lfdo_env.envs.families import get_family
+
+    sc = L.get_scenario(job.scenario if job.scenario in FIXED else "paper")
+    n = sc.n if job.scenario in FIXED else get_family(job.scenario).n_followers
+    per_step = 8 * (9 * n * sc.dim + 4 * sc.dim)
+    return max(1, int(UNIT_BYTES // (per_step * (job.horizon * sc.n_steps + 1))))
 
 
 def group_jobs(jobs: list) -> list:
-    """Work units for the pool: the episodes of one learned policy and training seed (and
-    order) together, so :func:`run_group` batches their policy calls; every other episode
-    alone. Learned groups first: they are the long ones."""
+    """Work units for the pool: the episodes that can share one batched env (same
+    scenario, split, horizon, controller and env options; :func:`~.rollout.run_group`),
+    in units of at most :func:`unit_size` episodes, the episodes of one learned model
+    together where they fit (one policy call per step per model). Learned units first:
+    they are the long ones."""
     groups: dict = {}
+    options: dict = {}
     for j in jobs:
-        learned = is_learned(j.policy)
-        key = (j.policy, j.train_seed, scenario_order(j.scenario)) if learned else j.key
-        groups.setdefault((not learned, key), []).append(j)
-    return [tuple(v) for k, v in sorted(groups.items(), key=lambda kv: kv[0][0])]
+        pk = (j.policy, scenario_order(j.scenario), j.gains)
+        if pk not in options:
+            try:
+                options[pk] = repr(sorted(_env_options(j).items()))
+            except Exception:  # reported by the episode itself
+                options[pk] = repr(pk)
+        ctrl = j.policy if j.policy in CORE_POLICIES else "reference"
+        key = (j.scenario, j.split, j.horizon, ctrl, options[pk], j.overrides)
+        groups.setdefault(key, []).append(j)
+    units = []
+    for key, js in groups.items():
+        js.sort(key=lambda j: (j.policy, -1 if j.train_seed is None else j.train_seed))
+        cap = unit_size(js[0])
+        learned = is_learned(js[0].policy)
+        for k in range(0, len(js), cap):
+            units.append((not learned, -len(js[k:k + cap]), tuple(js[k:k + cap])))
+    units.sort(key=lambda u: u[:2])
+    return [u[2] for u in units]
 
 
 def import_ray():
@@ -194,8 +233,8 @@ def run_all(jobs: list, workers: int, progress: bool = True, on_row=None,
             ray_address: str | None = None, batch: bool = True, side=None) -> tuple:
     """Run every job, spread over ``workers`` processes, with a progress bar.
 
-    ``on_row(row)`` is called as each episode finishes (in completion order); the returned
-    rows are in job order. ``ray_address``: run the episodes on Ray instead (``"local"``:
+    ``on_row(row)`` is called as each row comes (in completion order); the returned rows
+    are in job order (each job's windows in turn). ``ray_address``: run the episodes on Ray instead (``"local"``:
     a Ray started in this process with ``workers`` CPUs; else ``ray.init(address=...)``)
     through ``ray.util.multiprocessing.Pool``, the same map as the process pool.
     ``batch``: run a learned policy's episodes together (:func:`group_jobs`,
@@ -209,8 +248,8 @@ def run_all(jobs: list, workers: int, progress: bool = True, on_row=None,
         from tqdm import tqdm
     except ImportError:  # pragma: no cover - tqdm comes with the sb3 extra
         tqdm = None
-    order = {j.key: k for k, j in enumerate(jobs)}
-    rows: list = [None] * len(jobs)
+    order = {k: i for i, k in enumerate(key for j in jobs for key in j.row_keys())}
+    rows: list = [None] * len(order)
     groups = group_jobs(jobs) if batch else [(j,) for j in jobs]
     warm_up(jobs)
     serial = ray_address is None and workers <= 1
@@ -225,7 +264,7 @@ def run_all(jobs: list, workers: int, progress: bool = True, on_row=None,
             if on_row is not None:
                 on_row(row)
         if bar is not None:
-            bar.update(len(rows_of_group))
+            bar.update(len({row_key(r)[:4] + row_key(r)[5:] for r in rows_of_group}))
 
     try:
         got = _dispatch(groups, workers, take, ray_address, None if serial else side)

@@ -17,8 +17,10 @@ name           distribution
                smooth random part (rate U(0.05, 0.3)); ``x(0)`` U(-3, 3), ``v(0)`` U(-2, 2)
                (leader included).
 ``heldout``    the same distribution as ``train``. Evaluation uses it with seeds disjoint
-               from training: by convention, training seeds are in ``[0, 10**6)`` and
-               evaluation seeds in ``HELDOUT_SEEDS`` (``10**6 + k``).
+               from training: by convention, training seeds are in ``[0, 10**6)``, the
+               development split in ``DEV_SEEDS`` (``10**6 + k``, alias
+               ``HELDOUT_SEEDS``) and the sealed test split in ``TEST_SEEDS``
+               (``7 * 10**6 + k``).
 ``ood-large``  as ``train`` with N = 10 followers (1 to 3 leader links).
 ``ood-fast``   as ``train`` with the smooth disturbances' rates and frequencies 3x larger
                (same amplitudes, three times faster).
@@ -68,13 +70,59 @@ from ..core.graph import orient, preset_adjacency
 from ..core.scenario import Scenario
 from ..errors import ConfigError
 
-HELDOUT_SEEDS = range(10**6, 10**6 + 10**4)
-"""Seeds for evaluation on held-out families (disjoint from the training range)."""
+DEV_SEEDS = range(10**6, 10**6 + 10**4)
+"""The development split: held-out seeds that decisions (pilots, recipes, teacher rules,
+seed counts, the strongest classical controller) may look at; disjoint from the training
+range. ``lfdo-eval --split dev``."""
+
+HELDOUT_SEEDS = DEV_SEEDS
+"""The name :data:`DEV_SEEDS` had before the test split existed (kept as an alias)."""
+
+TEST_SEEDS = range(7 * 10**6, 7 * 10**6 + 10**4)
+"""The sealed test split (``lfdo-eval --split test``, the default): disjoint from the
+training range, from :data:`VALIDATION_SEEDS` and from :data:`DEV_SEEDS`. No training,
+tuning, distillation or sweep may draw from it (:func:`refuse_test_seeds`); the README's
+figures come from it only. The ``train`` family on ``test`` uses these seeds too (the
+same draws as ``heldout`` on ``test``: the two families share their distribution)."""
 
 VALIDATION_SEEDS = range(5 * 10**5, 5 * 10**5 + 10**4)
 """Seeds for model selection on the ``train`` family: inside the training range but never
 drawn by a training run (those seed each environment's RNG with ``seed + e * N``), and
 disjoint from ``HELDOUT_SEEDS``, so choosing hyper-parameters never sees evaluation seeds."""
+
+SPLITS = {"dev": DEV_SEEDS, "test": TEST_SEEDS}
+"""The evaluation splits, by name (``lfdo-eval --split``); the ``train`` family's ``dev``
+split is :data:`VALIDATION_SEEDS` (:func:`split_seeds`)."""
+
+
+def split_seeds(split: str, family: str = "heldout") -> range:
+    """The evaluation seeds of ``family`` on ``split``: :data:`SPLITS`, except the
+    ``train`` family's dev split, :data:`VALIDATION_SEEDS` (model selection)."""
+    if split not in SPLITS:
+        raise ConfigError(f"split: unknown split {split!r}; expected one of {sorted(SPLITS)}")
+    return VALIDATION_SEEDS if (family == "train" and split == "dev") else SPLITS[split]
+
+
+def refuse_test_seeds(what: str, seeds) -> None:
+    """Raise ``ConfigError`` naming ``what`` if any of ``seeds`` (an int, a range or an
+    iterable of ints; None entries ignored) lies in the sealed :data:`TEST_SEEDS`. Every
+    training, tuning, distillation and sweep entry point calls it with every environment
+    seed it derives (e.g. ``range(seed, seed + num_envs * N)`` for a vector env's slots)."""
+    if seeds is None:
+        return
+    if isinstance(seeds, range):
+        r = seeds if seeds.step > 0 else seeds[::-1]
+        k = max(0, -(-(TEST_SEEDS.start - r.start) // r.step))  # first index >= the start
+        hit = r[k] if k < len(r) and r[k] < TEST_SEEDS.stop else None
+    else:
+        vals = [seeds] if isinstance(seeds, (int, np.integer)) else list(seeds)
+        hit = next((s for s in vals if isinstance(s, (int, np.integer))
+                    and not isinstance(s, bool) and int(s) in TEST_SEEDS), None)
+    if hit is None:
+        return
+    raise ConfigError(f"{what}: seed {int(hit)} lies in the sealed test split TEST_SEEDS "
+                      f"[{TEST_SEEDS.start}, {TEST_SEEDS.stop}) (lfdo_env.envs.families), "
+                      "which no training, tuning or selection may draw; use another seed")
 
 FAMILY_FIELDS = ("graph", "n_followers", "graph_seed", "leader_links", "leader_input",
                  "leader_disturbance", "follower_disturbances", "x_init", "v_init",

@@ -43,7 +43,8 @@ def _as_csv(row: dict) -> dict:
 def test_episode_metrics_recomputes_lfdo_evals_rows_from_a_user_rollout(tmp_path):
     out = tmp_path / "res"
     ev.evaluate(["--policies", "reference", "consensus", "residual-ppo", "--scenarios",
-                 "paper-first-order", "heldout", "--n-seeds", "2", "--out", str(out)] + QUICK)
+                 "paper-first-order", "heldout", "--n-seeds", "2", "--split", "dev",
+                 "--out", str(out)] + QUICK)
     rows = {(r["policy"], r["scenario"], r["seed"], r["train_seed"]): r for r in _results(out)}
     seed = ev.train_seeds("residual-ppo", 2)[0]
     cases = [("reference", "paper-first-order", 0, None), ("consensus", "heldout", 1, None),
@@ -61,13 +62,14 @@ def test_episode_metrics_recomputes_lfdo_evals_rows_from_a_user_rollout(tmp_path
         obs, _ = env.reset(seed=HELDOUT_SEEDS[k] if scenario == "heldout" else None)
         while env.agents:
             obs, _, term, trunc, _ = env.step(act(obs))
-        got = L.episode_metrics(env, policy=policy, scenario=scenario, seed=k, train_seed=ts)
+        got = L.episode_metrics(env, policy=policy, scenario=scenario, seed=k, train_seed=ts,
+                                split="dev")
         assert list(got) == list(ev.COLUMNS)
         want = rows[(policy, scenario, str(k), "" if ts is None else str(ts))]
         assert _as_csv(got) == want, (policy, scenario)
     # a Trajectory of lfdo_env.simulate is an episode too: the paper-first-order row again
     got = L.episode_metrics(L.simulate("paper-first-order"), policy="reference",
-                            scenario="paper-first-order", seed=0)
+                            scenario="paper-first-order", seed=0, split="dev")
     assert _as_csv(got) == rows[("reference", "paper-first-order", "0", "")]
 
 

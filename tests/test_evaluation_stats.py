@@ -196,11 +196,19 @@ def test_summary_fields_are_present_and_consistent(small_run):
             cell = summary[pol][scen]
             for m in ("rms_error", "effort", "peak_u", "max_error"):
                 c = cell[m]
-                assert set(c) == {"mean", "std", "iqm", "ci_low", "ci_high"}
+                assert set(c) == {"mean", "std", "iqm", "ci_low", "ci_high", "mean_ci", "median",
+                                  "median_ci", "p90", "p90_ci", "max", "max_ci"}
                 assert c["ci_low"] <= c["iqm"] <= c["ci_high"]
                 vals = [float(r[m]) for r in rows if r["policy"] == pol and r["scenario"] == scen]
                 assert c["mean"] == pytest.approx(np.mean(vals), rel=1e-5)  # csv: 6 digits
                 assert c["std"] == pytest.approx(np.std(vals), rel=1e-4, abs=1e-9)
+                for stat, want in (("median", np.median(vals)), ("p90", np.quantile(vals, 0.9)),
+                                   ("max", np.max(vals))):
+                    assert c[stat] == pytest.approx(want, rel=1e-5)
+                    assert c[f"{stat}_ci"][0] <= c[stat] <= c[f"{stat}_ci"][1]
+                assert c["mean_ci"][0] <= c["mean"] <= c["mean_ci"][1]
+            rate = cell["divergence_rate"]
+            assert rate["value"] == 0.0 and rate["ci_low"] == rate["ci_high"] == 0.0
             assert cell["runs"] == 1  # deterministic controllers: one run
         assert summary[pol]["heldout"]["episodes"] == 5
     held = summary["reference"]["heldout"]["rms_error"]
@@ -221,7 +229,12 @@ def test_summary_is_deterministic(small_run):
     assert ev.summarise(rows) == again  # a fixed bootstrap seed: the same intervals
     cell, live = (again["reference"]["heldout"]["rms_error"],
                   summary["reference"]["heldout"]["rms_error"])
-    assert cell == pytest.approx(live, rel=1e-5)  # the csv keeps 6 digits
+
+    def flat(c):
+        return {k: v for k, v in c.items() if not isinstance(v, list)} | \
+            {f"{k}{i}": x for k, v in c.items() if isinstance(v, list) for i, x in enumerate(v)}
+
+    assert flat(cell) == pytest.approx(flat(live), rel=1e-5)  # the csv keeps 6 digits
 
 
 def test_outputs_include_rliable_and_pareto_figures(small_run):
@@ -290,13 +303,15 @@ def test_learned_episodes_in_lockstep_equal_the_single_ones():
     assert together[1]["n_followers"] == 10 and together[0]["n_followers"] == 5
 
 
-def test_group_jobs_puts_one_policy_and_seed_together():
+def test_group_jobs_puts_the_episodes_of_one_env_together():
     jobs = [ev.Job("reference", "heldout", 0), ev.Job("residual-ppo", "heldout", 0, 0),
             ev.Job("residual-ppo", "paper", 0, 0), ev.Job("residual-ppo", "heldout", 0, 1),
             ev.Job("residual-ppo", "paper-first-order", 0, 0)]
     groups = ev.group_jobs(jobs)
+    # the episodes that share a batched env: one scenario, controller and env options (both
+    # training seeds of residual-ppo on heldout), learned ones first
     assert [tuple(j.key for j in g) for g in groups] == [
-        (jobs[1].key, jobs[2].key), (jobs[3].key,), (jobs[4].key,), (jobs[0].key,)]
+        (jobs[1].key, jobs[3].key), (jobs[2].key,), (jobs[4].key,), (jobs[0].key,)]
     assert sorted(j.key for g in groups for j in g) == sorted(j.key for j in jobs)
 
 

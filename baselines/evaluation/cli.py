@@ -104,15 +104,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenarios and families, added to --suite's (default: none beyond "
                         "the suite's; without --suite and --scenarios: the default suite)")
     p.add_argument("--suite", choices=sorted(SUITES), default=None,
-                   help="a named set of scenarios: default (" + ", ".join(DEFAULT_SCENARIOS)
-                        + "), robustness (heldout and " + ", ".join(ROBUSTNESS)
-                        + "), all (both), full (default's with "
-                        f"{SUITE_SEEDS['full']} seeds per family) or horizon (default's for "
-                        "twice their duration) (default: default, unless --scenarios is "
-                        "given alone)")
+                   help="a named set of scenarios: default: " + ", ".join(DEFAULT_SCENARIOS)
+                        + "; robustness: heldout and " + ", ".join(ROBUSTNESS)
+                        + "; all: both; full: the default suite with "
+                        f"{SUITE_SEEDS['full']} seeds per family; horizon: the default suite "
+                        "for twice each scenario's duration (default: default, unless "
+                        "--scenarios is given alone)")
     p.add_argument("--n-seeds", type=int, default=None,
-                   help=f"seeds per family (default: {DEFAULT_SEEDS}, "
-                        f"{SUITE_SEEDS['full']} with --suite full; at most {MAX_SEEDS})")
+                   help=f"seeds per family, at most {MAX_SEEDS} (default: the suite's, "
+                        f"{DEFAULT_SEEDS} but {SUITE_SEEDS['full']} with --suite full)")
     p.add_argument("--split", choices=SPLIT_NAMES, default="test",
                    help="the families' seeds: test (the sealed TEST_SEEDS, which no training "
                         "or tuning reads; what the README reports) or dev (DEV_SEEDS, and "
@@ -120,8 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon-factor", type=int, default=None,
                    help="run each scenario for this many times its duration (1 or 2); with "
                         "2 every episode has a row for [0, T] and one for [T, 2T] (results.csv"
-                        "'s window column; summary.json's SCENARIO@T-2T) (default: 1, 2 with "
-                        "--suite horizon)")
+                        "'s window column; summary.json's SCENARIO@T-2T) (default: the suite's, 1 "
+                        "but 2 with --suite horizon)")
     cores = os.cpu_count() or 1
     p.add_argument("--workers", type=int, default=cores,
                    help=f"processes (default: {cores}, this machine's cores)")

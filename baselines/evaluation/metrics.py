@@ -230,7 +230,7 @@ def _bound(tr, err: np.ndarray, tail: slice) -> dict:
 
 
 def episode_metrics(episode, *, policy: str = "", scenario: str = "", seed="",
-                    train_seed=None) -> dict:
+                    train_seed=None, split: str = "") -> dict:
     """One ``results.csv`` row (every column of ``COLUMNS``, in order) of one episode.
 
     ``episode``: a :class:`~lfdo_env.core.simulate.Trajectory` recorded at every control
@@ -239,9 +239,9 @@ def episode_metrics(episode, *, policy: str = "", scenario: str = "", seed="",
     ``x``, ``v0``, ``v``, ``u``, the true ``u0``, ``f0``, ``f``, ``estimates`` and
     ``diverged``, and ``scenario`` (``order``, ``dt``, ``n_steps``: the horizon, for the
     last 20% of ``final_rms_error`` and Theorem 1's bound). ``policy``, ``scenario``,
-    ``seed`` and ``train_seed`` (None: "") fill the key columns, as lfdo-eval writes them
-    (``seed``: the episode's index among the family's evaluation seeds, 0 for a fixed
-    scenario).
+    ``seed``, ``train_seed`` (None: "") and ``split`` fill the key columns, as lfdo-eval
+    writes them (``seed``: the episode's index among the split's seeds of the family, 0 for
+    a fixed scenario; ``horizon`` 1 and ``window`` ``0-T``: the episode is the window).
 
     The metrics (``err = ||x_i - x_0||`` per step and follower): ``rms_error``
     (:func:`rms_error`), ``max_error``, ``final_rms_error`` (RMS over the last 20% of the
@@ -262,7 +262,7 @@ def episode_metrics(episode, *, policy: str = "", scenario: str = "", seed="",
     tail = slice(int(TAIL * (T - 1)), k1)  # the last 20% of the horizon
     reached = k1 > int(TAIL * (T - 1))  # a diverged episode may stop before it
     row = {c: "" for c in COLUMNS}
-    row.update(policy=policy, scenario=scenario, split="", horizon=1, window="0-T", seed=seed,
+    row.update(policy=policy, scenario=scenario, split=split, horizon=1, window="0-T", seed=seed,
                train_seed="" if train_seed is None else train_seed, order=sc.order,
                n_followers=tr.x.shape[1], rms_error=rms_error(err), max_error=float(err.max()),
                final_rms_error=_rms(err[tail]) if reached else float("nan"),

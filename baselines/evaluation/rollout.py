@@ -289,24 +289,18 @@ def _instance(proto, base: str, scen: str, seed):
 
 def _lockstep(jobs: list, policies: list, controller: str, env_kw: dict) -> list:
     """Rows (a list per job) of episodes sharing a scenario, controller and env options,
-    rolled in one BatchedEnv; ``policies[e]`` acts in env ``e`` (None: zero residual)."""
-    from lfdo_env.core import kernel as kn
-    from lfdo_env.core.simulate import Trajectory
-    from lfdo_env.core.system import Batch
-    from lfdo_env.envs import features as ft
+    rolled in one batch; ``policies[e]`` acts in env ``e`` (None: zero residual)."""
     from lfdo_env.envs.parallel import LeaderFollowerParallelEnv
 
-    job0 = jobs[0]
-    E = len(jobs)
-    scen = job0.scenario
+    scen = jobs[0].scenario
     # the env that validates the options, defines the spaces and draws like every episode
     if scen in FIXED:
         proto = LeaderFollowerParallelEnv(scen, controller=controller, **env_kw)
     else:
         proto = LeaderFollowerParallelEnv("paper", family=scen, controller=controller, **env_kw)
-    out: list = [None] * E
+    out: list = [None] * len(jobs)
     fit = {}
-    for e, pol in enumerate(policies):
+    for pol in policies:
         if pol is not None and id(pol) not in fit:
             fit[id(pol)] = _fits(pol, proto)
     runnable = [e for e, pol in enumerate(policies) if pol is None or fit[id(pol)]]
@@ -315,8 +309,22 @@ def _lockstep(jobs: list, policies: list, controller: str, env_kw: dict) -> list
             row = empty_row(jobs[e])
             row.update(order=scenario_order(scen), status=LAYOUT_MISMATCH)
             out[e] = skip_rows(row, jobs[e])
-    if not runnable:
-        return out
+    if runnable:
+        sub = [jobs[e] for e in runnable]
+        for e, tr in zip(runnable, _roll(proto, sub, [policies[e] for e in runnable]),
+                         strict=True):
+            out[e] = window_rows(jobs[e], tr)
+    return out
+
+
+def _roll(proto, jobs: list, policies: list) -> list:
+    """The Trajectory of each job, rolled in one core Batch with the features of ``proto``
+    (what :class:`~lfdo_env.envs.batched.BatchedEnv` steps: clip to the action box, scale,
+    one core call, the features), one policy call per step per learned model."""
+    from lfdo_env.core.system import Batch
+    from lfdo_env.envs import features as ft
+
+    E, scen = len(jobs), jobs[0].scenario
     # env e plays what make_env(...).reset(seed=episode_seed) plays (episode()): the
     # family draw, then the instance's random parts, from one stream; drawn once per
     # process and base scenario, shared by every policy that plays the episode
@@ -326,75 +334,82 @@ def _lockstep(jobs: list, policies: list, controller: str, env_kw: dict) -> list
     pf = proto.feats
     feats = ft.Features(b, 1.0, pf.obs_scale, pf.w_pos, pf.w_vel, pf.w_u, pf.shared_reward,
                         pf.divergence_bound, pf.obs_specs)
-    if job0.horizon != 1:  # the time feature keeps the trained duration: t / T runs on to 2
-        feats.duration[:] = feats.duration / job0.horizon
+    if jobs[0].horizon != 1:  # the time feature keeps the trained duration: t / T runs to 2
+        feats.duration[:] = feats.duration / jobs[0].horizon
     feats.compute()
-    obs = feats.obs
-    act_hi, act_scale = proto._act_hi, proto._act_scale
-    scenarios = [inst.scenario for inst in insts]
     by_model: dict = {}
-    for e in runnable:
-        if policies[e] is not None:
-            by_model.setdefault(id(policies[e]), (policies[e], []))[1].append(e)
+    for e, pol in enumerate(policies):
+        if pol is not None:
+            by_model.setdefault(id(pol), (pol, []))[1].append(e)
     models = [(pol, np.array(es)) for pol, es in by_model.values()]
-    n_steps = int(max(sc.n_steps for sc in scenarios))
-    T = n_steps + 1
-    second = b.order == 2
-    x0 = np.empty((T, E, b.dim))
-    x = np.empty((T, E, b.n, b.dim))
-    v0 = np.empty((T, E, b.dim)) if second else None
-    v = np.empty((T, E, b.n, b.dim)) if second else None
-    outs = np.empty((T,) + b.out.shape)
-    length = np.full(E, T)  # recorded steps per env
-    diverged = np.zeros(E, bool)
-    alive = np.zeros(E, bool)
-    alive[runnable] = True
-
-    def snap(k):
-        x0[k] = b.block("x0")
-        x[k] = b.block("x")
-        if second:
-            v0[k] = b.block("v0")
-            v[k] = b.block("v")
-        outs[k] = b.out
-
-    snap(0)
+    n_steps = int(max(i.scenario.n_steps for i in insts))
+    rec = _Recording(b, n_steps + 1)
+    alive = np.ones(E, bool)
     actions = np.zeros((E, b.n, b.dim))
     for k in range(n_steps):
         actions[...] = 0.0
-        o32 = obs.astype(np.float32)
+        o32 = feats.obs.astype(np.float32)
         for pol, es in models:
-            a = np.asarray(pol(o32[es].reshape(-1, o32.shape[-1]))).reshape(len(es), b.n, b.dim)
-            actions[es] = a
+            actions[es] = np.asarray(pol(o32[es].reshape(-1, o32.shape[-1]))).reshape(
+                len(es), b.n, b.dim)
         actions[~alive] = 0.0
-        # BatchedEnv.step: clip to the action box, scale, one core call, the features
-        b.step(np.clip(actions, -act_hi, act_hi) * act_scale)
+        b.step(np.clip(actions, -proto._act_hi, proto._act_hi) * proto._act_scale)
         feats.compute()
-        obs, term = feats.obs, feats.div
-        snap(k + 1)
-        newly = term & alive
+        rec.snap(k + 1)
+        newly = feats.div & alive
         if newly.any():
-            diverged |= newly
-            length[newly] = k + 2
+            rec.diverged |= newly
+            rec.length[newly] = k + 2
             alive &= ~newly
         if not alive.any():
             break
-    t_all = np.arange(T) * b.dt
-    rows_ = {"u0": kn.OUT_U0, "f0": kn.OUT_F0, "f": kn.OUT_F, "gain": kn.OUT_GAIN}
-    if second:
-        rows_.update(v0=kn.OUT_V0, v=kn.OUT_V)
-    for e in runnable:
-        k1 = int(length[e])
-        t = t_all[:k1]
+    return [rec.trajectory(e) for e in range(E)]
+
+
+class _Recording:
+    """Every step of a Batch's slots (positions, velocities, the core's outputs) and, per
+    slot, how many steps it recorded before it diverged."""
+
+    def __init__(self, b, T: int):
+        self.b, self.second = b, b.order == 2
+        E = b.E
+        self.x0 = np.empty((T, E, b.dim))
+        self.x = np.empty((T, E, b.n, b.dim))
+        self.v0 = np.empty((T, E, b.dim)) if self.second else None
+        self.v = np.empty((T, E, b.n, b.dim)) if self.second else None
+        self.outs = np.empty((T,) + b.out.shape)
+        self.length = np.full(E, T)
+        self.diverged = np.zeros(E, bool)
+        self.snap(0)
+
+    def snap(self, k: int) -> None:
+        b = self.b
+        self.x0[k] = b.block("x0")
+        self.x[k] = b.block("x")
+        if self.second:
+            self.v0[k] = b.block("v0")
+            self.v[k] = b.block("v")
+        self.outs[k] = b.out
+
+    def trajectory(self, e: int):
+        """Slot ``e``'s recording as EpisodeRecorder.trajectory() builds it."""
+        from lfdo_env.core import kernel as kn
+        from lfdo_env.core.simulate import Trajectory
+
+        b, k1, second = self.b, int(self.length[e]), self.second
+        t = np.arange(k1) * b.dt
         sv = b.signal_values(e, t)
-        tr = Trajectory(
-            t=t, x0=x0[:k1, e], x=x[:k1, e], v0=v0[:k1, e] if second else None,
-            v=v[:k1, e] if second else None, u=outs[:k1, e, kn.OUT_U], u0=sv[:, 0],
-            f0=sv[:, 1], f=sv[:, 2:], estimates={n: outs[:k1, e, r] for n, r in rows_.items()},
-            scenario=scenarios[e], controller=b.controller, graph=b.instances[e].graph,
-            diverged=bool(diverged[e]), t_diverged=float(t[-1]) if diverged[e] else None)
-        out[e] = window_rows(jobs[e], tr)
-    return out
+        rows = {"u0": kn.OUT_U0, "f0": kn.OUT_F0, "f": kn.OUT_F, "gain": kn.OUT_GAIN}
+        if second:
+            rows.update(v0=kn.OUT_V0, v=kn.OUT_V)
+        div = bool(self.diverged[e])
+        return Trajectory(
+            t=t, x0=self.x0[:k1, e], x=self.x[:k1, e],
+            v0=self.v0[:k1, e] if second else None, v=self.v[:k1, e] if second else None,
+            u=self.outs[:k1, e, kn.OUT_U], u0=sv[:, 0], f0=sv[:, 1], f=sv[:, 2:],
+            estimates={n: self.outs[:k1, e, r] for n, r in rows.items()},
+            scenario=b.instances[e].scenario, controller=b.controller,
+            graph=b.instances[e].graph, diverged=div, t_diverged=float(t[-1]) if div else None)
 
 
 def _start(i: int, g, live: dict, rows: list, job: Job) -> None:

@@ -160,7 +160,7 @@ def group_jobs(jobs: list) -> list:
         key = (j.scenario, j.split, j.horizon, ctrl, options[pk], j.overrides)
         groups.setdefault(key, []).append(j)
     units = []
-    for key, js in groups.items():
+    for js in groups.values():
         js.sort(key=lambda j: (j.policy, -1 if j.train_seed is None else j.train_seed))
         cap = unit_size(js[0])
         learned = is_learned(js[0].policy)
@@ -234,11 +234,12 @@ def run_all(jobs: list, workers: int, progress: bool = True, on_row=None,
     """Run every job, spread over ``workers`` processes, with a progress bar.
 
     ``on_row(row)`` is called as each row comes (in completion order); the returned rows
-    are in job order (each job's windows in turn). ``ray_address``: run the episodes on Ray instead (``"local"``:
-    a Ray started in this process with ``workers`` CPUs; else ``ray.init(address=...)``)
-    through ``ray.util.multiprocessing.Pool``, the same map as the process pool.
-    ``batch``: run a learned policy's episodes together (:func:`group_jobs`,
-    :func:`run_group`); False runs every episode alone (the rows are the same).
+    are in job order (each job's windows in turn). ``ray_address``: run the episodes on
+    Ray instead (``"local"``: a Ray started in this process with ``workers`` CPUs; else
+    ``ray.init(address=...)``) through ``ray.util.multiprocessing.Pool``, the same map as
+    the process pool. ``batch``: run the episodes that share an env together
+    (:func:`group_jobs`, :func:`run_group`); False runs every episode alone (the rows are
+    the same up to the float32 rounding of a learned policy's batched call).
     ``side``: ``(func, args)`` run once on the same workers beside the episodes (the
     Pareto sweep; with ``workers <= 1`` it runs here, before the episodes); returns
     ``(rows, func(*args) or None)``. Numba's compile notice, if any, comes once, before

@@ -348,31 +348,7 @@ def summarise(rows: list, dev_scores: dict | None = None, pipelines: dict | None
     cells_of: dict = {}
     for pol, scens in groups.items():
         for scen, rs in scens.items():
-            cell = {"seeds": len({int(r["seed"]) for r in rs}),
-                    "runs": len({r.get("train_seed", "") for r in rs}), "episodes": len(rs),
-                    "diverged": sum(int(bool(r["diverged"])) for r in rs)}
-            arr, tasks = cell_matrix([{**r, "d": float(bool(r["diverged"]))} for r in rs],
-                                     METRICS + ("d",))
-            cell["divergence_rate"] = rate(_slice(arr, tasks, len(METRICS))[0], reps)
-            cells_of[(pol, scen)] = (arr, tasks)
-            mats = {m: _slice(arr, tasks, k) for k, m in enumerate(METRICS)}
-            mats = {m: v for m, v in mats.items() if v[0].size}
-            full = max((v[1] for v in mats.values()), key=len, default=[])
-            joint = [m for m, v in mats.items() if v[1] == full]  # one bootstrap for these
-            if joint:
-                stack = np.stack([mats[m][0] for m in joint], axis=2)
-                cell.update(zip(joint, intervals(stack, reps), strict=False))
-            for m, (scores, _) in mats.items():  # metrics missing on some episodes
-                if m not in joint:
-                    cell[m] = intervals(scores[:, :, None], reps)[0]
-            base = ["seeds", "runs", "episodes", "diverged", "divergence_rate"]
-            cell = {k: cell[k] for k in base + [m for m in METRICS if m in cell]}
-            if is_learned(pol) and "rms_error" in mats:
-                cell["pipeline"] = pipeline_spread(mats["rms_error"][0])
-            held = [bool(r["bound_held"]) for r in rs if r["bound_held"] != ""]
-            if held:
-                cell["bound_held"] = all(held)
-            out.setdefault(pol, {})[scen] = cell
+            out.setdefault(pol, {})[scen], cells_of[(pol, scen)] = _cell(pol, rs, reps)
     pairs: dict = {}
     opponents = [p for p in groups if not is_learned(p)]
     for a in groups:
@@ -409,6 +385,36 @@ def summarise(rows: list, dev_scores: dict | None = None, pipelines: dict | None
     summary["meta"] = {"split": sorted(splits), "bootstrap_reps": reps,
                        "bootstrap_seed": BOOTSTRAP_SEED, "interval": 0.95}
     return summary
+
+
+def _cell(pol: str, rs: list, reps: int) -> tuple:
+    """``(summary cell, cell_matrix)`` of one policy's rows of one scenario."""
+    from .jobs import is_learned
+
+    cell = {"seeds": len({int(r["seed"]) for r in rs}),
+            "runs": len({r.get("train_seed", "") for r in rs}), "episodes": len(rs),
+            "diverged": sum(int(bool(r["diverged"])) for r in rs)}
+    arr, tasks = cell_matrix([{**r, "d": float(bool(r["diverged"]))} for r in rs],
+                             METRICS + ("d",))
+    cell["divergence_rate"] = rate(_slice(arr, tasks, len(METRICS))[0], reps)
+    mats = {m: _slice(arr, tasks, k) for k, m in enumerate(METRICS)}
+    mats = {m: v for m, v in mats.items() if v[0].size}
+    full = max((v[1] for v in mats.values()), key=len, default=[])
+    joint = [m for m, v in mats.items() if v[1] == full]  # one bootstrap for these
+    if joint:
+        stack = np.stack([mats[m][0] for m in joint], axis=2)
+        cell.update(zip(joint, intervals(stack, reps), strict=False))
+    for m, (scores, _) in mats.items():  # metrics missing on some episodes
+        if m not in joint:
+            cell[m] = intervals(scores[:, :, None], reps)[0]
+    base = ["seeds", "runs", "episodes", "diverged", "divergence_rate"]
+    cell = {k: cell[k] for k in base + [m for m in METRICS if m in cell]}
+    if is_learned(pol) and "rms_error" in mats:
+        cell["pipeline"] = pipeline_spread(mats["rms_error"][0])
+    held = [bool(r["bound_held"]) for r in rs if r["bound_held"] != ""]
+    if held:
+        cell["bound_held"] = all(held)
+    return cell, (arr, tasks)
 
 
 def _pair(cell_a: tuple, cell_b: tuple, reps: int) -> dict:

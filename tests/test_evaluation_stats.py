@@ -196,15 +196,20 @@ def test_summary_fields_are_present_and_consistent(small_run):
             cell = summary[pol][scen]
             for m in ("rms_error", "effort", "peak_u", "max_error"):
                 c = cell[m]
-                assert set(c) == {"mean", "std", "iqm", "ci_low", "ci_high", "mean_ci", "median",
-                                  "median_ci", "p90", "p90_ci", "max", "max_ci"}
+                brief = {"mean", "std", "iqm", "ci_low", "ci_high"}
                 assert c["ci_low"] <= c["iqm"] <= c["ci_high"]
                 vals = [float(r[m]) for r in rows if r["policy"] == pol and r["scenario"] == scen]
-                assert c["mean"] == pytest.approx(np.mean(vals), rel=1e-5)  # csv: 6 digits
-                assert c["std"] == pytest.approx(np.std(vals), rel=1e-4, abs=1e-9)
+                # summary.json keeps 4 significant digits, results.csv 6
+                assert c["mean"] == pytest.approx(np.mean(vals), rel=1e-3)
+                assert c["std"] == pytest.approx(np.std(vals), rel=1e-3, abs=1e-9)
+                if scen == "paper-first-order":  # one episode: no tails
+                    assert set(c) == brief
+                    continue
+                assert set(c) == brief | {"mean_ci", "median", "median_ci", "p90", "p90_ci",
+                                          "max", "max_ci"}
                 for stat, want in (("median", np.median(vals)), ("p90", np.quantile(vals, 0.9)),
                                    ("max", np.max(vals))):
-                    assert c[stat] == pytest.approx(want, rel=1e-5)
+                    assert c[stat] == pytest.approx(want, rel=1e-3)
                     assert c[f"{stat}_ci"][0] <= c[stat] <= c[f"{stat}_ci"][1]
                 assert c["mean_ci"][0] <= c["mean"] <= c["mean_ci"][1]
             rate = cell["divergence_rate"]
@@ -217,7 +222,9 @@ def test_summary_fields_are_present_and_consistent(small_run):
     assert one["ci_low"] == one["iqm"] == one["ci_high"]  # one episode, one run
     tuned = summary["reference-tuned"]["heldout"]
     assert tuned["poi_over_reference"]["value"] == 1.0  # k = 8 beats k = 0.5 on every draw
-    assert summary["consensus"]["heldout"]["poi_over_reference-tuned"]["value"] == 0.0
+    # the core's controllers are opponents only: the pair is reference-tuned/consensus
+    assert summary["paired"]["reference-tuned/consensus"]["heldout"]["rms_error"]["poi"] == 1.0
+    assert "poi_over_reference-tuned" not in summary["consensus"]["heldout"]
     assert ("poi_over_reference-tuned" not in tuned
             and "poi_over_reference" not in summary["reference"]["heldout"])
 
@@ -234,7 +241,7 @@ def test_summary_is_deterministic(small_run):
         return {k: v for k, v in c.items() if not isinstance(v, list)} | \
             {f"{k}{i}": x for k, v in c.items() if isinstance(v, list) for i, x in enumerate(v)}
 
-    assert flat(cell) == pytest.approx(flat(live), rel=1e-5)  # the csv keeps 6 digits
+    assert flat(cell) == pytest.approx(flat(live), rel=1e-3)  # 4 digits of 6-digit rows
 
 
 def test_outputs_include_rliable_and_pareto_figures(small_run):

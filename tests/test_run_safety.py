@@ -106,7 +106,8 @@ def test_two_evaluations_into_one_out_do_not_mix(tmp_path):
     assert first.wait(timeout=300) == 0, first.stderr.read()[-2000:]
     rows = list(csv.DictReader(open(results)))
     assert {r["policy"] for r in rows} == {"reference", "consensus"}
-    assert set(json.loads((out / "summary.json").read_text())) == {"reference", "consensus"}
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) - {"paired", "headline", "pipelines", "meta"} == {"reference", "consensus"}
     assert not (out / rundir.LOCK_NAME).exists()  # released at the end
 
 

@@ -241,7 +241,7 @@ def print_table(summary: dict, scenarios: list, file=None) -> None:
     print(f"\nRMS position tracking error on split {split}, IQM [95% CI] over training seeds "
           "x episodes (x mean ratio to reference; effort ratio in brackets)", file=file)
     _print_grid(["policy"] + cols, body, file)
-    fams = [c for c in cols if any(pols[p].get(c, {}).get("episodes", 0) > 1 for p in pols)]
+    fams = [c for c in cols if any(pols[p].get(c, {}).get("seeds", 0) > 1 for p in pols)]
     if fams:
         print("\nTails of the RMS error per family: mean / median / p90 / max [95% CI], "
               "divergence rate", file=file)
@@ -250,7 +250,7 @@ def print_table(summary: dict, scenarios: list, file=None) -> None:
             rows = []
             for name, pol in pols.items():
                 cell = pol.get(c)
-                if cell is None or "rms_error" not in cell:
+                if cell is None or "median" not in cell.get("rms_error", {}):
                     continue
                 m = cell["rms_error"]
                 d = cell["divergence_rate"]
@@ -299,7 +299,7 @@ def write_outputs(rows: list, summary: dict, out: Path, scenarios: list,
 
     from .stats import policies_of
 
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    atomic_write_text(out / "summary.json", json.dumps(summary, separators=(",", ":")) + "\n")
     summary = policies_of(summary)
     if pareto:
         write_pareto(pareto, out / "pareto.csv")

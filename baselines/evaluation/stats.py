@@ -17,14 +17,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from .jobs import TUNED
+from .jobs import CORE_POLICIES, TUNED
 
 METRICS = ("rms_error", "max_error", "final_rms_error", "vel_rms_error", "effort",
            "tracking_effort", "peak_u", "peak_u_transient", "u_total_variation",
            "u0_est_error", "f0_est_error", "f_est_error")
-PAIRED_METRICS = ("rms_error", "max_error", "final_rms_error", "effort", "tracking_effort",
-                  "peak_u", "peak_u_transient", "u_total_variation")
+PAIRED_METRICS = ("rms_error", "final_rms_error", "effort", "tracking_effort", "peak_u",
+                  "peak_u_transient", "u_total_variation")
 """The metrics of ``summary["paired"]`` (lower is better for all)."""
+BRIEF_METRICS = ("vel_rms_error", "u0_est_error", "f0_est_error", "f_est_error")
+"""Metrics whose summary cells keep only ``mean``, ``std``, ``iqm``, ``ci_low``, ``ci_high``
+(the tails are for the tracking and input metrics, over more than one episode)."""
+DIGITS = 4
+"""Significant digits of summary.json's floats."""
 BOOTSTRAP_REPS = 2000
 BOOTSTRAP_SEED = 0
 POI_BASELINES = ("reference", TUNED)
@@ -36,6 +41,18 @@ HEADLINE_CLASSICAL_FALLBACK = (TUNED, "reference")
 """The classical opponent of the headline when no policy in the run has a recorded
 development score (:func:`strongest_classical`)."""
 QUANTILES = {"median": 0.5, "p90": 0.9}
+
+
+def rounded(obj, digits: int = DIGITS):
+    """``obj`` with every float rounded to ``digits`` significant digits, as summary.json
+    stores it (its intervals carry no more)."""
+    if isinstance(obj, float):
+        return float(f"{obj:.{digits}g}")
+    if isinstance(obj, dict):
+        return {k: rounded(v, digits) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [rounded(v, digits) for v in obj]
+    return obj
 
 
 def policies_of(summary: dict) -> dict:
@@ -329,11 +346,12 @@ def summarise(rows: list, dev_scores: dict | None = None, pipelines: dict | None
     mean RMS error and effort to ``reference``; ``poi_over_<baseline>`` (the paired
     probability of improvement over ``reference`` and ``reference-tuned``). Besides the
     policies: ``paired`` (``"A/B"`` -> scenario -> metric -> :func:`paired`, for every
-    policy A against every non-learned policy B of the run), ``headline``
+    learned or tuned policy A against every non-learned policy B of the run), ``headline``
     (``{"learned", "classical"}``: :data:`HEADLINE_LEARNED` or the first learned policy,
     and :func:`strongest_classical` of ``dev_scores``), ``pipelines`` (what the training
     seeds of each learned policy share, from ``pipelines``) and ``meta`` (the split and
-    the bootstrap). Deterministic: fixed bootstrap seed."""
+    the bootstrap). Deterministic: fixed bootstrap seed; floats rounded to
+    :data:`DIGITS` significant digits (:func:`rounded`)."""
     from .jobs import is_learned, summary_key
 
     groups: dict = {}
@@ -351,7 +369,7 @@ def summarise(rows: list, dev_scores: dict | None = None, pipelines: dict | None
             out.setdefault(pol, {})[scen], cells_of[(pol, scen)] = _cell(pol, rs, reps)
     pairs: dict = {}
     opponents = [p for p in groups if not is_learned(p)]
-    for a in groups:
+    for a in [p for p in groups if p not in CORE_POLICIES]:  # learned and tuned policies
         for b in opponents:
             if a == b:
                 continue
@@ -384,7 +402,7 @@ def summarise(rows: list, dev_scores: dict | None = None, pipelines: dict | None
         summary["pipelines"] = {p: v for p, v in pipelines.items() if p in groups}
     summary["meta"] = {"split": sorted(splits), "bootstrap_reps": reps,
                        "bootstrap_seed": BOOTSTRAP_SEED, "interval": 0.95}
-    return summary
+    return rounded(summary)
 
 
 def _cell(pol: str, rs: list, reps: int) -> tuple:
@@ -409,6 +427,9 @@ def _cell(pol: str, rs: list, reps: int) -> tuple:
             cell[m] = intervals(scores[:, :, None], reps)[0]
     base = ["seeds", "runs", "episodes", "diverged", "divergence_rate"]
     cell = {k: cell[k] for k in base + [m for m in METRICS if m in cell]}
+    for m in METRICS if cell["seeds"] == 1 else BRIEF_METRICS:  # one episode: no tails
+        if m in cell:
+            cell[m] = {k: cell[m][k] for k in ("mean", "std", "iqm", "ci_low", "ci_high")}
     if is_learned(pol) and "rms_error" in mats:
         cell["pipeline"] = pipeline_spread(mats["rms_error"][0])
     held = [bool(r["bound_held"]) for r in rs if r["bound_held"] != ""]

@@ -4,7 +4,12 @@ are shared and noisy, so read ratios, not absolute numbers.
 
     python benchmarks/benchmark.py            # everything
     python benchmarks/benchmark.py core       # only the core (also: cold, theory, env, ppo,
-                                              # torchrl, axes)
+                                              # torchrl, axes, eval)
+
+``eval`` runs the main job (``lfdo-eval``'s defaults, into a temporary directory; ``--n-seeds``
+for fewer seeds per family) and prints its episodes per second against the target (the
+default job within 3 minutes), and the speed of the batched rollout against one env per
+episode on the same episodes, measured in the same run.
 
 ``axes`` prints the follower-steps/s of the batched core with every robustness axis off
 and with each axis on, and times the previous release's kernel (commit ``PREVIOUS``, the
@@ -438,10 +443,39 @@ def bench_torchrl(num_envs: int = 1024, steps: int = 200, episode: int = 100,
           f"{os.cpu_count()} cores (every rate here drops several-fold on a busy machine)")
 
 
+def bench_eval(n_seeds=None) -> None:
+    import tempfile
+
+    from lfdo_env.baselines import evaluate as ev
+
+    jobs = [ev.Job(p, "heldout", k, ts, split="test") for p, ts in
+            (("reference", None), ("residual-ppo", 0)) for k in range(8)]
+    ev.run_group(jobs[:2])  # load the model and compile outside the timings
+    fast = _best(lambda: ev.run_group(jobs), repeat=1)
+    slow = _best(lambda: ev.run_group_envs(jobs), repeat=1)
+    print(f"[eval] batched rollout: {len(jobs) / fast:.1f} episodes/s, one env per episode: "
+          f"{len(jobs) / slow:.1f} episodes/s (batched / one env: {slow / fast:.1f}x)")
+    with tempfile.TemporaryDirectory() as tmp:
+        argv = ["--out", tmp + "/out", "--no-progress", "--no-figure"]
+        if n_seeds is not None:
+            argv += ["--n-seeds", str(n_seeds)]
+        t = time.perf_counter()
+        ev.evaluate(argv)
+        wall = time.perf_counter() - t
+        n = len({(r["policy"], r["scenario"], r["seed"], r["train_seed"])
+                 for r in ev.read_rows(Path(tmp) / "out" / "results.csv")})
+    target = 180.0 if n_seeds is None else None
+    print(f"[eval] main job{'' if n_seeds is None else f' ({n_seeds} seeds per family)'}: "
+          f"{n} episodes in {wall:.0f} s, {n / wall:.1f} episodes/s"
+          + (f" (target <= {target:.0f} s: {target / wall:.2f}x headroom)" if target else ""))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("parts", nargs="*",
                         default=["cold", "core", "axes", "theory", "env", "ppo", "torchrl"])
+    parser.add_argument("--n-seeds", type=int, default=None,
+                        help="eval: seeds per family (default: lfdo-eval's)")
     parser.add_argument("--baseline", default=None,
                         help="axes: a commit (or a kernel.py file) whose single-file kernel "
                              f"to time in the same process (default: {PREVIOUS}, from git)")
@@ -460,6 +494,8 @@ def main() -> None:
         bench_torchrl()
     if "axes" in args.parts:
         bench_axes(baseline=args.baseline)
+    if "eval" in args.parts:
+        bench_eval(args.n_seeds)
 
 
 if __name__ == "__main__":

@@ -1,13 +1,18 @@
 """Render the documentation pages that state measured results, from data, never by hand.
 
-    python docs/render_results.py            # rewrite docs/results.md and docs/model-cards.md
-    python docs/render_results.py --check    # exit 1 if either page differs from its data
+    python docs/render_results.py            # rewrite docs/results.md, docs/model-cards.md
+                                             # and README.md's generated blocks
+    python docs/render_results.py --check    # exit 1 if a page differs from its data
+
+README.md's generated blocks lie between ``<!-- results:NAME -->`` and
+``<!-- /results:NAME -->`` (:func:`readme_blocks`): every sentence with a measured number.
 
 Inputs (plain files, no lfdo_env import, so this runs anywhere Python 3.10 does):
 
 - ``docs/data/default/summary.json`` and ``docs/data/default/pareto.csv``: copied from
   the output directory of ``lfdo-eval`` (the main job, default suite);
-- ``docs/data/robustness/summary.json``: from ``lfdo-eval --suite robustness``;
+- ``docs/data/robustness/summary.json`` (optional): from ``lfdo-eval --suite robustness``,
+  reported only when it comes from the ``test`` split;
 - ``docs/data/provenance.json``: the commands and the commit that produced them;
 - ``baselines/models/*.json``: the configurations of the shipped policies (model cards).
 
@@ -194,6 +199,203 @@ def tuned_table(tuned: dict) -> str:
     return "\n".join(lines)
 
 
+RESERVED = ("paired", "headline", "pipelines", "meta")
+FAMILIES = ("heldout", "ood-large", "ood-fast")
+PAPER_GAINS = "`reference` (the paper's controller at the paper's gains, k = 0.5)"
+
+
+def policies_of(summary: dict) -> dict:
+    return {k: v for k, v in summary.items() if k not in RESERVED}
+
+
+def f2(x: float) -> str:
+    return f"{x:.2f}"
+
+
+def pair_text(p: dict, prob: bool = True) -> str:
+    """``0.90 [0.79, 1.04], P = 0.47 [0.37, 0.57]`` of one paired cell."""
+    txt = f"{f2(p['ratio'])} [{f2(p['ci_low'])}, {f2(p['ci_high'])}]"
+    if prob:
+        txt += f", P = {f2(p['poi'])}"
+        if p["poi_ci_low"] != p["poi_ci_high"]:
+            txt += f" [{f2(p['poi_ci_low'])}, {f2(p['poi_ci_high'])}]"
+    return txt
+
+
+def verdict(p: dict) -> str:
+    """``better`` / ``worse`` / ``no difference shown``: the ratio's 95% interval against 1."""
+    if p["ci_high"] < 1:
+        return "better"
+    if p["ci_low"] > 1:
+        return "worse"
+    return "no difference shown"
+
+
+def scen_label(sc: str) -> str:
+    return f"`{sc}`"
+
+
+def headline_sentences(summary: dict) -> str:
+    """The paragraph the README and the results page lead with: the headline learned policy
+    against the strongest classical controller, paired, on the test split; then against the
+    paper's gains, qualified."""
+    head = summary["headline"]
+    a, b = head["learned"], head["classical"]
+    split = ", ".join(summary["meta"]["split"])
+    pair = summary["paired"].get(f"{a}/{b}", {})
+    cols = [c for c in scenarios_of(policies_of(summary)) if c in pair]
+    parts = [f"On the sealed `{split}` split, the mean RMS tracking error of `{a}` relative to "
+             f"the strongest classical controller `{b}` on the same episodes (ratio of means "
+             "with its paired 95% bootstrap interval; P: the probability that an episode of "
+             f"`{a}` has the lower error):"]
+    items = []
+    for sc in cols:
+        p = pair[sc]["rms_error"]
+        n = p["n"]
+        items.append(f"- {scen_label(sc)}: {pair_text(p)} ({verdict(p)}; {n} episode"
+                     f"{'s' if n != 1 else ''})")
+    parts.append("\n".join(items))
+    worse = [scen_label(sc) for sc in cols if verdict(pair[sc]["rms_error"]) == "worse"]
+    even = [scen_label(sc) for sc in cols
+            if verdict(pair[sc]["rms_error"]) == "no difference shown"]
+    better = [scen_label(sc) for sc in cols if verdict(pair[sc]["rms_error"]) == "better"]
+    say = []
+    if worse:
+        say.append(f"`{a}` loses to `{b}` on {', '.join(worse)}")
+    if even:
+        say.append(f"the interval includes 1 (no difference shown) on {', '.join(even)}")
+    if better:
+        say.append(f"it is better on {', '.join(better)}")
+    if say:
+        text = "; ".join(say)
+        parts.append(text[0].upper() + text[1:] + ".")
+    ref = summary["paired"].get(f"{a}/reference", {})
+    rc = [sc for sc in cols if sc in ref]
+    if rc:
+        parts.append(
+            f"Against {PAPER_GAINS} the ratios look far better ("
+            + "; ".join(f"{scen_label(sc)} {pair_text(ref[sc]['rms_error'], prob=False)}"
+                        for sc in rc)
+            + "), but the paper's gains are illustrative, not tuned: the classical controller "
+            "with tuned gains closes most of that gap (`" + b + "` against `reference`: "
+            + "; ".join(f"{scen_label(sc)} "
+                        f"{pair_text(summary['paired'][b + '/reference'][sc]['rms_error'], False)}"
+                        for sc in rc if sc in summary["paired"].get(f"{b}/reference", {}))
+            + "), so a ratio to `reference` says little about the learned residual.")
+    return "\n\n".join(parts)
+
+
+def paired_table(summary: dict, opponent: str, metric: str = "rms_error") -> str:
+    """Per learned/tuned policy (rows) and scenario: the paired ratio of means against
+    ``opponent`` [95% CI] and P(episode better)."""
+    cols = scenarios_of(policies_of(summary))
+    rows = [(pair.split("/")[0], by) for pair, by in summary["paired"].items()
+            if pair.split("/", 1)[1] == opponent]
+    lines = ["| policy | " + " | ".join(f"`{c}`" for c in cols) + " |",
+             "|---" * (len(cols) + 1) + "|"]
+    for name, by in rows:
+        cells = [pair_text(by[c][metric]) if c in by and metric in by[c] else "n/a"
+                 for c in cols]
+        lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def stat_text(m: dict, k: str) -> str:
+    if k == "iqm":
+        return f"{g3(m['iqm'])} [{g3(m['ci_low'])}, {g3(m['ci_high'])}]"
+    lo, hi = m[f"{k}_ci"]
+    return f"{g3(m[k])} [{g3(lo)}, {g3(hi)}]"
+
+
+def tails_table(summary: dict, scenario: str, metric: str = "rms_error") -> str:
+    """mean, IQM, median, p90, max [95% CI] and divergence rate of one metric."""
+    lines = ["| policy | mean | IQM | median | p90 | max | diverged |",
+             "|---|---|---|---|---|---|---|"]
+    for name, pol in policies_of(summary).items():
+        cell = pol.get(scenario)
+        if cell is None or "median" not in cell.get(metric, {}):
+            continue
+        m, d = cell[metric], cell["divergence_rate"]
+        lines.append(f"| `{name}` | " + " | ".join(stat_text(m, k) for k in
+                                                    ("mean", "iqm", "median", "p90", "max"))
+                     + f" | {f2(d['value'])} [{f2(d['ci_low'])}, {f2(d['ci_high'])}] |")
+    return "\n".join(lines)
+
+
+def means_table(summary: dict, scenario: str, metrics: list) -> str:
+    lines = ["| policy | " + " | ".join(f"`{m}`" for m in metrics) + " |",
+             "|---" * (len(metrics) + 1) + "|"]
+    for name, pol in policies_of(summary).items():
+        cell = pol.get(scenario)
+        if cell is None:
+            continue
+        lines.append(f"| `{name}` | " + " | ".join(
+            stat_text(cell[m], "mean") if "mean_ci" in cell.get(m, {}) else "n/a"
+            for m in metrics) + " |")
+    return "\n".join(lines)
+
+
+def spread_table(summary: dict) -> str:
+    cols = scenarios_of(policies_of(summary))
+    lines = ["| policy | scenario | training seeds | within a pipeline | between pipelines | "
+             "seeds' means |", "|---|---|---|---|---|---|"]
+    for name, pol in policies_of(summary).items():
+        for c in cols:
+            s_ = pol.get(c, {}).get("pipeline")
+            if s_ is None or s_["runs"] < 2:
+                continue
+            lo, hi = s_["between_range"]
+            lines.append(f"| `{name}` | `{c}` | {s_['runs']} | {g3(s_['within_std'])} | "
+                         f"{g3(s_['between_std'])} | {g3(lo)} to {g3(hi)} |")
+    return "\n".join(lines)
+
+
+def shared_text(summary: dict) -> str:
+    out = []
+    for name, orders in summary.get("pipelines", {}).items():
+        for order, info in sorted(orders.items()):
+            if info["shared_teachers"]:
+                out.append(f"- `{name}`, order {order}: its {len(info['seeds'])} training seeds "
+                           f"share {len(info['shared_teachers'])} teacher files (every seed of "
+                           + ", ".join(sorted({f'`{t.rsplit("-order", 1)[0]}`' for t in
+                                               info["shared_teachers"]}))
+                           + ") and start from `" + "`, `".join(info["init_from"])
+                           + "` at their own seed.")
+            else:
+                out.append(f"- `{name}`, order {order}: {len(info['seeds'])} training seeds, "
+                           "trained independently with one recipe (no shared teacher).")
+    return "\n".join(out)
+
+
+def readme_blocks(data: Path = DATA) -> dict:
+    """The generated blocks of README.md (between ``<!-- results:NAME -->`` and
+    ``<!-- /results:NAME -->``)."""
+    prov = json.loads((data / "provenance.json").read_text())
+    default = json.loads((data / "default" / "summary.json").read_text())
+    head = default["headline"]
+    eps = min(c["seeds"] for p in policies_of(default).values() for sc, c in p.items()
+              if sc in FAMILIES)
+    return {
+        "headline": headline_sentences(default),
+        "timing": (f"{eps} `{', '.join(default['meta']['split'])}` episodes per family and "
+                   f"policy took {prov['wall_seconds']:.0f} s of wall time ({prov['machine']}; "
+                   f"{prov['load']}); `{head['learned']}` and `{head['classical']}` are the "
+                   "pair the README leads with (`summary.json`'s `headline`)."),
+    }
+
+
+def render_readme(readme: str, data: Path = DATA) -> str:
+    """``readme`` with every generated block replaced by what the data renders."""
+    import re
+
+    for name, text in readme_blocks(data).items():
+        pat = re.compile(rf"(<!-- results:{name} -->\n).*?(\n<!-- /results:{name} -->)", re.S)
+        if not pat.search(readme):
+            raise SystemExit(f"render_results: README.md lacks the block results:{name}")
+        readme = pat.sub(lambda m, t=text: m.group(1) + t + m.group(2), readme)
+    return readme
+
+
 def render_results(data: Path = DATA, models: Path = MODELS) -> str:
     prov = json.loads((data / "provenance.json").read_text())
     default = json.loads((data / "default" / "summary.json").read_text())
@@ -201,81 +403,103 @@ def render_results(data: Path = DATA, models: Path = MODELS) -> str:
         pareto = list(csv.DictReader(f))
     rob_path = data / "robustness" / "summary.json"
     robust = json.loads(rob_path.read_text()) if rob_path.is_file() else None
+    if robust is not None and "test" not in robust.get("meta", {}).get("split", []):
+        robust = None  # only test-split results are reported
     tuned = json.loads((models / "reference-tuned.json").read_text())
+    head = default["headline"]
     runs = "\n".join(prov["commands"])
+    split = ", ".join(default["meta"]["split"])
     parts = [
         HEADER.format(src="docs/data/ and baselines/models/reference-tuned.json"),
         "# Results\n",
         "Every number on this page is read from the output of `lfdo-eval` by "
         "`docs/render_results.py`; `tests/test_readme.py` checks that the page equals what "
         "the script renders from the committed data (`docs/data/`), so the two cannot drift "
-        "apart. The data was produced by\n",
+        "apart, and a slow test that a fresh `lfdo-eval` reproduces the committed "
+        "`summary.json`. The data was produced by\n",
         f"```bash\n{runs}\n```\n",
-        f"at commit `{prov['commit']}` ({prov['machine']}). The research log of the pilot "
-        "runs that led to the shipped recipes, kept in the README of earlier releases, is "
-        "in the git history before this page was introduced.\n",
-        "**How to read the tables.** Each cell is the RMS position tracking error, as its "
-        "IQM (interquartile mean) with rliable's 95% stratified-bootstrap interval over "
-        "training seeds x episodes in brackets; `xR [E]` is the ratio of the policy's mean "
-        "RMS error to `reference`'s (the paper's controller) and, in brackets, the same "
-        "ratio for the effort `mean_i int |u_i|^2 dt`. `paper` and `paper-first-order` "
-        "are single deterministic episodes, so a learned policy's interval there is over "
-        "its training seeds only and a deterministic controller has none. The families "
-        "are evaluated on fixed held-out seeds, disjoint from every training and "
-        "validation seed. The lowest IQM of each column is in bold. The policies, "
-        "scenarios and metrics are described in [Baselines and training](baselines.md) "
-        "and [Environments](envs.md).\n",
-        "**What these tables can carry.** Each family is scored on five held-out seeds, the "
-        "same seeds the earlier pilots and recipe choices were scored on, and the "
-        "intervals compare policies unpaired. An independent audit on fresh held-out seeds "
-        "found that the learned residuals' advantage over the tuned controller "
-        "`reference-tuned` on `heldout` does not hold up, that the distilled residual is "
-        "worse than `reference-tuned` on `ood-large` and `ood-fast`, and that "
-        "`reference-tuned` itself is beaten by the paper's controller at a larger `k` "
-        "within the same effort budget. Read these tables as development results: a "
-        "sealed test split with paired statistics and a stronger classical opponent will "
-        "replace them.\n",
-        "## The main job: `lfdo-eval`\n",
-        error_table(default) + "\n",
-        "Probability that the policy's RMS error on an episode is below that of the tuned "
-        "classical controller `reference-tuned` (rliable's probability of improvement, "
-        "with its 95% interval; `summary.json`'s `poi_over_reference-tuned`):\n",
-        poi_table(default, "reference-tuned") + "\n",
-        "The learned residuals against the tuned classical controller: ratio of mean RMS "
-        "errors to `reference-tuned`'s, and whether the two 95% intervals lie apart "
-        "(`below`: the residual is better beyond the intervals) or overlap:\n",
-        versus_table(default, "reference-tuned") + "\n",
-        "Effort/error plane (`python examples/readme_figures.py results` draws it from an "
-        "`lfdo-eval` output directory; the front is the paper's controller swept over `k`, "
-        "every policy a point with its interval):\n",
-        "![effort/error Pareto front](img/pareto.png)\n",
-        "Other metrics on `heldout` (IQM over training seeds x episodes): maximum "
-        "tracking error, effort, peak input and the observers' RMS estimation errors.\n",
-        metric_table(default, "heldout", ["max_error", "effort", "peak_u", "u0_est_error",
-                                          "f0_est_error", "f_est_error"]) + "\n",
+        f"at commit `{prov['commit']}` ({prov['machine']}).\n",
+        "**The protocol.** Every family is scored on the sealed `test` split (seeds "
+        "`TEST_SEEDS`, disjoint from every training, validation and development seed; no "
+        "training, tuning, distillation or sweep entry point accepts them, and every "
+        "choice of recipe, teacher and seed count was made on other seeds). Every policy "
+        "plays the same episodes, so policies are compared *paired*: the ratio of mean "
+        "errors on the same episodes, with a 95% bootstrap interval that draws episodes "
+        "(each with all its training-seed rows), and the probability P that a policy's "
+        "episode has the lower error. The classical opponent of the headline is fixed "
+        "without reading test seeds: the non-learned policy with the lowest recorded "
+        "development score (`reference-tuned.json`'s validation RMS error; `summary.json`'s "
+        "`headline`).\n",
+        f"## `{head['learned']}` against `{head['classical']}` on `{split}`\n",
+        headline_sentences(default) + "\n",
+        f"Every learned or tuned policy against `{head['classical']}`, paired (RMS error; "
+        "ratio of means [95% CI], P [95% CI]):\n",
+        paired_table(default, head["classical"]) + "\n",
+        "The same against `reference` (the paper's gains, k = 0.5, which are illustrative: "
+        "a larger k alone cuts its error several times):\n",
+        paired_table(default, "reference") + "\n",
+        "Other metrics against `" + head["classical"] + "`, paired: `tracking_effort` "
+        "(`mean_i int |u_i + f_i - u_0 - f_0|^2 dt`, the input tracking takes, without the "
+        "cancellation of the follower's own disturbance that dominates `effort`), "
+        "`peak_u_transient` (peak |u| over the first 10% of the horizon, before the "
+        "end-of-horizon ramp sets `peak_u`) and `u_total_variation` (chattering, `mean_i "
+        "sum_t |u_i(t+1) - u_i(t)|`):\n",
+    ]
+    for metric in ("tracking_effort", "peak_u_transient", "u_total_variation"):
+        parts += [f"`{metric}`:\n", paired_table(default, head["classical"], metric) + "\n"]
+    parts += [
+        "## Tails\n",
+        "RMS tracking error per family: mean, IQM, median, 90th percentile and maximum over "
+        "training seeds x episodes, each with its 95% bootstrap interval, and the fraction of "
+        "episodes that diverged.\n",
+    ]
+    for fam in FAMILIES:
+        parts += [f"`{fam}`:\n", tails_table(default, fam) + "\n"]
+    parts += [
+        "Means [95% CI] of the new per-episode metrics on `heldout`:\n",
+        means_table(default, "heldout", ["tracking_effort", "peak_u_transient",
+                                         "u_total_variation", "effort", "peak_u"]) + "\n",
+        "## Method variance\n",
+        "A learned policy's rows come from several training seeds. *Within a pipeline* is "
+        "the spread over episodes of one training seed (the standard deviation, averaged "
+        "over seeds); *between pipelines* the spread of the seeds' mean RMS errors (their "
+        "standard deviation and range). What the shipped seeds share:\n",
+        shared_text(default) + "\n",
+        spread_table(default) + "\n",
+        "**Caveat.** The shipped seeds are not independent runs of the whole pipeline: the "
+        "distilled students share their teachers (one set of PPO and robust teachers), so "
+        "their small between-pipeline spread does not measure what retraining the whole "
+        "pipeline would give, and the intervals above count episodes and the shipped seeds "
+        "only. Retraining at least three independent pipelines end to end is still to do.\n",
+        f"## Every policy on `{split}`\n",
+        "IQM of the RMS position tracking error with its 95% stratified-bootstrap interval "
+        "over training seeds x episodes; `xR [E]` is the ratio of the policy's mean RMS error "
+        "to `reference`'s and, in brackets, the same ratio for the effort. `paper` and "
+        "`paper-first-order` are single deterministic episodes: a learned policy's interval "
+        "there is over its training seeds only. The lowest IQM of each column is in bold.\n",
+        error_table(policies_of(default)) + "\n",
     ]
     if robust is not None:
         parts += [
             "## Robustness families: `lfdo-eval --suite robustness`\n",
-            "The same quantities on `heldout` and the six robustness families (second "
-            "order; see [Robustness axes](robustness.md)). A cell notes how many episodes "
-            "diverged.\n",
-            error_table(robust) + "\n",
-            "Per policy, the worst of the six robustness families (largest ratio of mean "
-            "RMS error to the paper's controller) and how many of their episodes "
-            "diverged:\n",
-            worst_table(robust, [f for f in scenarios_of(robust) if f != "heldout"]) + "\n",
-            "Probability of improvement over `reference-tuned`:\n",
-            poi_table(robust, "reference-tuned") + "\n",
-            "Against the tuned classical controller, as above:\n",
-            versus_table(robust, "reference-tuned") + "\n",
+            error_table(policies_of(robust)) + "\n",
+            f"Against `{head['classical']}`, paired:\n",
+            paired_table(robust, head["classical"]) + "\n",
+        ]
+    else:
+        parts += [
+            "## Robustness families and the doubled horizon\n",
+            "`lfdo-eval --suite robustness` (the robustness families) and `lfdo-eval --suite "
+            "horizon` (every scenario for twice its duration, rows for `[0, T]` and `[T, 2T]`) "
+            "have not been rerun on the test split yet; their earlier figures, on five "
+            "development seeds, are not reported.\n",
         ]
     parts += [
         "## The classical controller's effort/error front\n",
         "`lfdo-eval`'s `pareto.csv`: the paper's controller with its gain `k` swept (`l` "
         "and `tau` at the paper's values), mean RMS error, effort and peak input over the "
-        "scenario's episodes. `pareto.png` in the output directory plots it with every "
-        "policy as a point.\n",
+        "first episodes of each family. `pareto.png` in the output directory plots it with "
+        "every policy as a point.\n",
         pareto_table(pareto) + "\n",
         "## The tuned classical baseline\n",
         f"`baselines/models/reference-tuned.json`, written by `{tuned['command']}` "
@@ -421,8 +645,10 @@ def render_cards(models: Path = MODELS) -> str:
 
 
 def render(data: Path = DATA, models: Path = MODELS) -> dict:
-    """The generated pages: file name (under docs/) -> text."""
-    return {"results.md": render_results(data, models), "model-cards.md": render_cards(models)}
+    """The generated pages: file name (under docs/, ``../README.md`` for the README's
+    blocks) -> text."""
+    return {"results.md": render_results(data, models), "model-cards.md": render_cards(models),
+            "../README.md": render_readme((ROOT / "README.md").read_text(), data)}
 
 
 def main(argv=None) -> int:

@@ -93,12 +93,53 @@ def _renderer():
 
 
 def test_generated_pages_match_their_data():
-    """docs/results.md and docs/model-cards.md are rendered from docs/data/ (lfdo-eval
-    output) and baselines/models/*.json: a page edited by hand, or data changed without
-    rerunning ``python docs/render_results.py``, fails here."""
-    for fname, text in _renderer().render().items():
+    """docs/results.md, docs/model-cards.md and README.md's generated blocks are rendered
+    from docs/data/ (lfdo-eval output) and baselines/models/*.json: a page edited by hand,
+    or data changed without rerunning ``python docs/render_results.py``, fails here."""
+    pages = _renderer().render()
+    assert "../README.md" in pages
+    for fname, text in pages.items():
         assert (DOCS / fname).read_text() == text, \
             f"docs/{fname} is stale: run python docs/render_results.py"
+
+
+def test_the_readme_leads_with_the_paired_test_comparison():
+    """The README's results come from the test split and lead with the headline pair."""
+    import json
+
+    summary = json.loads((DOCS / "data" / "default" / "summary.json").read_text())
+    assert summary["meta"]["split"] == ["test"]
+    head = summary["headline"]
+    text = README.read_text()
+    block = text[text.index("<!-- results:headline -->"):text.index("<!-- /results:headline -->")]
+    assert f"`{head['learned']}`" in block and f"`{head['classical']}`" in block
+    p = summary["paired"][f"{head['learned']}/{head['classical']}"]["heldout"]["rms_error"]
+    assert f"{p['ratio']:.2f} [{p['ci_low']:.2f}, {p['ci_high']:.2f}], P = {p['poi']:.2f}" in block
+    # every measured number of the README's results part is inside a generated block
+    part = text[text.index("## The main job"):text.index("## Tests")]
+    prose = re.sub(r"```.*?```", "", part, flags=re.S)
+    prose = re.sub(r"<!-- results:(\w+) -->.*?<!-- /results:\1 -->", "", prose, flags=re.S)
+    prose = re.sub(r"`[^`]*`|\[[^\]]*\]\([^)]*\)|<[^>]*>", "", prose)
+    typed = [t for t in re.findall(r"\b\d+(?:\.\d+)? ?(?:s|min|minutes|x|%)", prose)
+             if t.replace(" ", "") != "95%"]  # the intervals' level is a definition
+    assert not typed, f"README: measured numbers typed by hand: {typed}"
+
+
+@pytest.mark.slow
+def test_a_fresh_lfdo_eval_reproduces_the_committed_summary(tmp_path):
+    """The committed docs/data/default/summary.json is what the main job gives now (several
+    minutes: the whole default lfdo-eval)."""
+    import json
+
+    pytest.importorskip("rliable")
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "eval"
+    res = subprocess.run([sys.executable, "-m", "lfdo_env.baselines.evaluate", "--out", str(out),
+                          "--no-progress", "--no-figure"], capture_output=True, text=True,
+                         timeout=3600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    fresh = json.loads((out / "summary.json").read_text())
+    assert fresh == json.loads((DOCS / "data" / "default" / "summary.json").read_text())
 
 
 def test_committed_data_is_small():

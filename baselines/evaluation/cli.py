@@ -23,8 +23,11 @@ PATH`` (an SB3 ``model.zip`` with its ``config.json``; one training seed, its co
 
 Scenarios: ``paper`` (second order), ``paper-first-order`` (deterministic: one episode
 each) and the families ``heldout``, ``ood-large``, ``ood-fast`` (second order, evaluated
-on the fixed seeds ``HELDOUT_SEEDS[:n_seeds]``, disjoint from training seeds). For model
-selection use ``--scenarios train``: the training family on ``VALIDATION_SEEDS``.
+on ``--n-seeds`` seeds of ``--split``: ``test``, the default, the sealed ``TEST_SEEDS``
+that no training, tuning or selection reads; ``dev``, ``DEV_SEEDS``, for decisions). For
+model selection use ``--scenarios train --split dev``: the training family on
+``VALIDATION_SEEDS``. ``--horizon-factor 2`` (``--suite horizon``) runs every scenario for
+twice its duration, with a row per window ``[0, T]`` and ``[T, 2T]``.
 
 Writes to ``--out`` (default ``results/``), which must be empty or absent unless
 ``--resume`` (keep its rows, run the missing ones) or ``--overwrite`` (first remove an
@@ -32,14 +35,15 @@ earlier run's outputs, :data:`~.output.OUTPUT_FILES`; other files stay), and is 
 one run at a time (``OUT/.lfdo.lock``, :mod:`~lfdo_env.baselines.rundir`: a second run
 there exits at once, naming the holder):
 
-- ``results.csv``: one row per policy, scenario, episode seed and training seed
-  (``train_seed``, empty for the deterministic controllers);
+- ``results.csv``: one row per policy, scenario, split, window, episode seed and training
+  seed (``train_seed``, empty for the deterministic controllers);
 - ``summary.json``: per policy, scenario and metric ``mean``, ``std``, ``iqm``,
-  ``ci_low``, ``ci_high`` (95% stratified bootstrap with rliable over a score matrix of
+  ``median``, ``p90``, ``max`` with their 95% intervals (a stratified bootstrap over
   training seeds x episodes; a deterministic controller is one run, so its interval comes
-  from the episodes only; see :func:`intervals`), the mean ratios to ``reference`` and
-  ``poi_over_reference`` / ``poi_over_reference-tuned``: rliable's probability that the
-  policy's RMS error is the lower, with its interval (:func:`improvement`);
+  from the episodes only; see :mod:`~.stats`), the divergence rate, a learned policy's
+  within- and between-pipeline spread, the mean ratios to ``reference``; ``paired``: every
+  learned or tuned policy against every classical one on the same episodes (ratio of
+  means and probability of improvement, paired intervals); ``headline``; ``pipelines``;
 - ``pareto.csv`` / ``pareto.png``: ``reference`` with k swept over ``PARETO_KS`` (l and
   tau at the scenario's, i.e. the paper's, values) against effort and peak |u|, every
   policy a point with its interval (:func:`pareto_sweep`);

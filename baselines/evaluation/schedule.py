@@ -161,13 +161,30 @@ def group_jobs(jobs: list) -> list:
         groups.setdefault(key, []).append(j)
     units = []
     for js in groups.values():
-        js.sort(key=lambda j: (j.policy, -1 if j.train_seed is None else j.train_seed))
-        cap = unit_size(js[0])
         learned = is_learned(js[0].policy)
-        for k in range(0, len(js), cap):
-            units.append((not learned, -len(js[k:k + cap]), tuple(js[k:k + cap])))
+        units += [(not learned, -len(u), tuple(u)) for u in _pack(js, unit_size(js[0]))]
     units.sort(key=lambda u: u[:2])
     return [u[2] for u in units]
+
+
+def _pack(jobs: list, cap: int) -> list:
+    """``jobs`` in units of at most ``cap``, one model's (policy and training seed) episodes
+    in one unit where they fit, so that each model acts once per step per unit."""
+    models: dict = {}
+    for j in jobs:
+        models.setdefault((j.policy, j.train_seed), []).append(j)
+    units, unit = [], []
+    for key in sorted(models, key=lambda m: (m[0], -1 if m[1] is None else m[1])):
+        mine = models[key]
+        if unit and len(unit) + len(mine) > cap:
+            units.append(unit)
+            unit = []
+        for k in range(0, len(mine), cap):
+            unit += mine[k:k + cap]
+            if len(unit) >= cap:
+                units.append(unit)
+                unit = []
+    return units + ([unit] if unit else [])
 
 
 def import_ray():

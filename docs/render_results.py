@@ -235,7 +235,7 @@ def scen_label(sc: str) -> str:
     return f"`{sc}`"
 
 
-def headline_sentences(summary: dict) -> str:
+def headline_sentences(summary: dict, pareto: list | None = None) -> str:
     """The paragraph the README and the results page lead with: the headline learned policy
     against the strongest classical controller, paired, on the test split; then against the
     paper's gains, qualified."""
@@ -252,8 +252,9 @@ def headline_sentences(summary: dict) -> str:
     for sc in cols:
         p = pair[sc]["rms_error"]
         n = p["n"]
-        items.append(f"- {scen_label(sc)}: {pair_text(p)} ({verdict(p)}; {n} episode"
-                     f"{'s' if n != 1 else ''})")
+        where = (f"{n} episodes" if n > 1 else
+                 "one deterministic episode: the interval is over the training seeds only")
+        items.append(f"- {scen_label(sc)}: {pair_text(p)} ({verdict(p)}; {where})")
     parts.append("\n".join(items))
     worse = [scen_label(sc) for sc in cols if verdict(pair[sc]["rms_error"]) == "worse"]
     even = [scen_label(sc) for sc in cols
@@ -271,18 +272,29 @@ def headline_sentences(summary: dict) -> str:
         parts.append(text[0].upper() + text[1:] + ".")
     ref = summary["paired"].get(f"{a}/reference", {})
     rc = [sc for sc in cols if sc in ref]
+    tuned = summary["paired"].get(f"{b}/reference", {})
     if rc:
-        parts.append(
-            f"Against {PAPER_GAINS} the ratios look far better ("
-            + "; ".join(f"{scen_label(sc)} {pair_text(ref[sc]['rms_error'], prob=False)}"
-                        for sc in rc)
-            + "), but the paper's gains are illustrative, not tuned: the classical controller "
-            "with tuned gains closes most of that gap (`" + b + "` against `reference`: "
-            + "; ".join(f"{scen_label(sc)} "
-                        f"{pair_text(summary['paired'][b + '/reference'][sc]['rms_error'], False)}"
-                        for sc in rc if sc in summary["paired"].get(f"{b}/reference", {}))
-            + "), so a ratio to `reference` says little about the learned residual.")
+        txt = (f"Against {PAPER_GAINS} the ratios are far smaller ("
+               + "; ".join(f"{scen_label(sc)} {pair_text(ref[sc]['rms_error'], prob=False)}"
+                           for sc in rc) + "). The paper's gains are illustrative, not tuned")
+        if pareto:
+            txt += pareto_note(pareto)
+        if any(sc in tuned for sc in rc):
+            txt += (f"; the classical controller with tuned gains, `{b}`, against `reference`: "
+                    + "; ".join(f"{scen_label(sc)} {pair_text(tuned[sc]['rms_error'], False)}"
+                                for sc in rc if sc in tuned))
+        parts.append(txt + ". What the learned residual adds over the classical controller is "
+                     "the comparison above, not these ratios.")
     return "\n\n".join(parts)
+
+
+def pareto_note(pareto: list, scenario: str = "heldout", k: float = 4.0) -> str:
+    """`` (on `heldout`, k = 4 alone gives 0.31x the error at k = 0.5, pareto.csv)``."""
+    rows = {float(r["k"]): float(r["rms_error"]) for r in pareto if r["scenario"] == scenario}
+    if k not in rows or 0.5 not in rows:
+        return ""
+    return (f" (on `{scenario}`, raising k from 0.5 to {k:g} alone multiplies the mean RMS "
+            f"error by {rows[k] / rows[0.5]:.2f}: `pareto.csv`)")
 
 
 def paired_table(summary: dict, opponent: str, metric: str = "rms_error") -> str:
@@ -367,20 +379,24 @@ def shared_text(summary: dict) -> str:
     return "\n".join(out)
 
 
+def _pareto(data: Path) -> list:
+    with open(data / "default" / "pareto.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
 def readme_blocks(data: Path = DATA) -> dict:
     """The generated blocks of README.md (between ``<!-- results:NAME -->`` and
     ``<!-- /results:NAME -->``)."""
     prov = json.loads((data / "provenance.json").read_text())
     default = json.loads((data / "default" / "summary.json").read_text())
-    head = default["headline"]
     eps = min(c["seeds"] for p in policies_of(default).values() for sc, c in p.items()
               if sc in FAMILIES)
     return {
-        "headline": headline_sentences(default),
-        "timing": (f"{eps} `{', '.join(default['meta']['split'])}` episodes per family and "
-                   f"policy took {prov['wall_seconds']:.0f} s of wall time ({prov['machine']}; "
-                   f"{prov['load']}); `{head['learned']}` and `{head['classical']}` are the "
-                   "pair the README leads with (`summary.json`'s `headline`)."),
+        "headline": headline_sentences(default, _pareto(data)),
+        "timing": (f"The run behind the docs ({eps} `{', '.join(default['meta']['split'])}` "
+                   f"episodes per family and policy, {prov['episodes']} episodes in all) took "
+                   f"{prov['wall_seconds']:.0f} s of wall time and {prov['cpu_seconds']:.0f} s "
+                   f"of CPU time ({prov['machine']}; {prov['load']})."),
     }
 
 
@@ -389,18 +405,17 @@ def render_readme(readme: str, data: Path = DATA) -> str:
     import re
 
     for name, text in readme_blocks(data).items():
-        pat = re.compile(rf"(<!-- results:{name} -->\n).*?(\n<!-- /results:{name} -->)", re.S)
+        pat = re.compile(rf"(<!-- results:{name} -->\n).*?(<!-- /results:{name} -->)", re.S)
         if not pat.search(readme):
             raise SystemExit(f"render_results: README.md lacks the block results:{name}")
-        readme = pat.sub(lambda m, t=text: m.group(1) + t + m.group(2), readme)
+        readme = pat.sub(lambda m, t=text: m.group(1) + t + "\n" + m.group(2), readme)
     return readme
 
 
 def render_results(data: Path = DATA, models: Path = MODELS) -> str:
     prov = json.loads((data / "provenance.json").read_text())
     default = json.loads((data / "default" / "summary.json").read_text())
-    with open(data / "default" / "pareto.csv", newline="") as f:
-        pareto = list(csv.DictReader(f))
+    pareto = _pareto(data)
     rob_path = data / "robustness" / "summary.json"
     robust = json.loads(rob_path.read_text()) if rob_path.is_file() else None
     if robust is not None and "test" not in robust.get("meta", {}).get("split", []):
@@ -431,7 +446,7 @@ def render_results(data: Path = DATA, models: Path = MODELS) -> str:
         "development score (`reference-tuned.json`'s validation RMS error; `summary.json`'s "
         "`headline`).\n",
         f"## `{head['learned']}` against `{head['classical']}` on `{split}`\n",
-        headline_sentences(default) + "\n",
+        headline_sentences(default, pareto) + "\n",
         f"Every learned or tuned policy against `{head['classical']}`, paired (RMS error; "
         "ratio of means [95% CI], P [95% CI]):\n",
         paired_table(default, head["classical"]) + "\n",

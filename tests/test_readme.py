@@ -120,7 +120,7 @@ def test_the_readme_leads_with_the_paired_test_comparison():
     prose = re.sub(r"```.*?```", "", part, flags=re.S)
     prose = re.sub(r"<!-- results:(\w+) -->.*?<!-- /results:\1 -->", "", prose, flags=re.S)
     prose = re.sub(r"`[^`]*`|\[[^\]]*\]\([^)]*\)|<[^>]*>", "", prose)
-    typed = [t for t in re.findall(r"\b\d+(?:\.\d+)? ?(?:s|min|minutes|x|%)", prose)
+    typed = [t for t in re.findall(r"\b\d+(?:\.\d+)? ?(?:s\b|min\b|minutes\b|x\b|%)", prose)
              if t.replace(" ", "") != "95%"]  # the intervals' level is a definition
     assert not typed, f"README: measured numbers typed by hand: {typed}"
 

@@ -55,18 +55,30 @@ from .evaluation.output import (
 from .evaluation.pareto import PARETO_COLUMNS, PARETO_KS, pareto_sweep, write_pareto
 from .evaluation.policies import (
     _CACHE,
+    HEADLINE_BUDGET,
     TUNED_GAINS,
     TUNED_KEYS,
     TUNED_ORDER_KEYS,
     add_policy,
     check_model,
+    dev_scores,
     load_policy,
+    pipeline_info,
     read_tuned,
     train_seeds,
     tuned_gains,
     tuned_path,
 )
-from .evaluation.rollout import _episode, episode, prepare, run_episode, run_group
+from .evaluation.rollout import (
+    _episode,
+    episode,
+    error_rows,
+    prepare,
+    run_episode,
+    run_group,
+    run_group_envs,
+    window_rows,
+)
 from .evaluation.schedule import (
     _init_worker,
     _safe_episode,
@@ -86,7 +98,9 @@ from .evaluation.stats import (
     interval,
     intervals,
     iqm,
+    paired,
     poi,
+    policies_of,
     score_matrix,
     summarise,
 )

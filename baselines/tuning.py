@@ -84,10 +84,6 @@ SCORE_KEYS = ("rms", "total_effort", "tracking_effort", "peak_u", "peak_u_transi
               "diverged")
 RESULT_KEYS = SCORE_KEYS + ("substeps",)
 """What a trial reports and the trials' record keeps."""
-TEST_RANGE = range(7 * 10**6, 7 * 10**6 + 10**4)
-"""The sealed test seeds (``TEST_SEEDS``, lfdo_env.envs.families once the protocol branch
-lands): no tuning decision may read them (:func:`refuse_test_seeds`)."""
-
 
 def budget_name(metric: str | None, ratio: float | None) -> str:
     """``"total1.2"``, ``"track1"``, ``"peak1.5"`` or ``"free"`` (no budget)."""
@@ -104,20 +100,11 @@ def policy_name(design: str, metric, ratio, family: str = "train") -> str:
 
 
 def refuse_test_seeds(seeds, what: str = "seeds") -> None:
-    """ConfigError if any of ``seeds`` is a sealed test seed. The protocol's own check
-    (``lfdo_env.envs.families.refuse_test_seeds``) when it exists, else this range check.
-    TODO(lead): once protocol (issue 19) is merged, keep only its check here."""
-    from lfdo_env.envs import families
+    """ConfigError naming ``what`` if any of ``seeds`` is a sealed test seed: the protocol's
+    check, :func:`lfdo_env.envs.families.refuse_test_seeds`."""
+    from lfdo_env.envs.families import refuse_test_seeds as refuse
 
-    check = getattr(families, "refuse_test_seeds", None)
-    if check is not None:
-        check(seeds, what) if check.__code__.co_argcount > 1 else check(seeds)
-        return
-    test = getattr(families, "TEST_SEEDS", TEST_RANGE)
-    bad = [s for s in seeds if s in test]
-    if bad:
-        raise ConfigError(f"{what}: {bad[0]} is a sealed test seed; tuning reads dev seeds "
-                          "only")
+    refuse(what, seeds)
 
 
 # -- the designs' options ------------------------------------------------------------------

@@ -8,7 +8,7 @@ other gains at the paper's values) within that budget against the shipped tuned 
 Episodes: the ``heldout`` family (drawn on the paper base of each order) at the first
 ``--n-seeds`` sealed test seeds, ``TEST_SEEDS`` (``lfdo_env.envs.families`` once the
 protocol branch is merged; until then the same range, ``7e6 .. 7e6 + 1e4``, from
-``lfdo_env.baselines.tuning.TEST_RANGE``). This script is the only reader of those seeds
+``lfdo_env.envs.families.TEST_SEEDS``). This script is the only reader of those seeds
 in the tuning code, and nothing reads its output back: if a 1-D point wins somewhere, the
 tuner is fixed on dev seeds (more trials, other initial points), never by looking here.
 
@@ -37,7 +37,7 @@ FAMILY = "heldout"
 def test_seeds(n: int) -> list:
     from lfdo_env.envs import families
 
-    return list(getattr(families, "TEST_SEEDS", tuning.TEST_RANGE)[:n])
+    return list(families.TEST_SEEDS[:n])
 
 
 def _score(job):

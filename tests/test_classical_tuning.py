@@ -102,10 +102,11 @@ def test_high_gains_get_substeps_when_rk4_diverges():
 
 
 def test_test_seeds_are_refused():
-    test = tuning.TEST_RANGE
-    with pytest.raises(ConfigError, match="^seeds: 7000000 is a sealed test seed"):
+    from lfdo_env.envs.families import TEST_SEEDS as test
+
+    with pytest.raises(ConfigError, match="^seeds: seed 7000000 lies in the sealed test split"):
         tuning.score("reference", 2, tuning.paper_params("reference", 2), [test[0]])
-    with pytest.raises(ConfigError, match="sealed test seed"):
+    with pytest.raises(ConfigError, match="sealed test split"):
         tuning.refuse_test_seeds([VALIDATION_SEEDS[0], test[5]])
     tuning.refuse_test_seeds(VALIDATION_SEEDS[:16])  # dev seeds pass
 

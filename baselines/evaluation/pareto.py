@@ -29,14 +29,14 @@ k-sweep all ``n_seeds``): some run at 16 physics sub-steps, and lfdo-eval's main
 time budget."""
 
 
-def _draws(scen: str, n_seeds: int):
+def _draws(scen: str, n_seeds: int, split: str = "dev"):
     import lfdo_env as L
-    from lfdo_env.envs.families import HELDOUT_SEEDS, VALIDATION_SEEDS, get_family
+    from lfdo_env.envs.families import get_family, split_seeds
 
     if scen in FIXED:
         return [(L.get_scenario(scen), np.random.default_rng(0))]
     fam, base = get_family(scen), L.get_scenario("paper")
-    seeds = VALIDATION_SEEDS if scen == "train" else HELDOUT_SEEDS
+    seeds = split_seeds(split, scen)  # the evaluation's split (dev: the seeds it always used)
     out = []
     for k in range(n_seeds):
         rng = np.random.default_rng(seeds[k])
@@ -98,7 +98,8 @@ def tuned_fronts(scen: str, order: int) -> list:
     return out
 
 
-def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS, tuned: bool = True) -> list:
+def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS, tuned: bool = True,
+                 split: str = "dev") -> list:
     """The fronts on the evaluation's episodes, one row per (scenario, point) with the mean
     and std over episodes of :data:`METRICS` (same definitions as ``results.csv``; the
     draws use the env's stream, ``default_rng(seed)``, so the k-sweep's row at the
@@ -109,7 +110,7 @@ def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS, tuned: bool = True
 
     rows = []
     for scen in scenarios:
-        draws = _draws(scen, n_seeds)
+        draws = _draws(scen, n_seeds, split)
         sc0 = draws[0][0]
         opts = [{"k": float(k)} for k in ks]
         for o, per in zip(opts, _rollout(draws, "reference", opts), strict=True):

@@ -238,7 +238,8 @@ def test_help_texts_state_true_defaults_without_markup(prog):
 def test_workers_default_is_this_machines_cores():
     args = ev.parse_args([])
     assert args.workers == (os.cpu_count() or 1)
-    assert f"default: {os.cpu_count() or 1}" in dict(
+    assert ev.parse_args(["--ray"]).workers == 0  # with Ray: every CPU of the cluster
+    assert f"this machine's cores, {os.cpu_count() or 1}" in dict(
         (a.dest, h) for a, h in _helps(ev.build_parser()))["workers"]
 
 

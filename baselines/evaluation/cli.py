@@ -102,8 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-seeds", type=int, default=5,
                    help=f"seeds per family (default: 5; at most {MAX_SEEDS})")
     cores = os.cpu_count() or 1
-    p.add_argument("--workers", type=int, default=cores,
-                   help=f"processes (default: {cores}, this machine's cores)")
+    p.add_argument("--workers", type=int, default=None,
+                   help=f"processes (default: this machine's cores, {cores}; with --ray, one "
+                        "per CPU of the Ray cluster)")
     p.add_argument("--out", default="results",
                    help="output directory, empty or absent unless --resume or --overwrite "
                         "(default: results)")
@@ -129,6 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parse_args(argv=None):
     args = build_parser().parse_args(argv)
+    if args.workers is None:  # 0: one per CPU of the Ray cluster (lfdo_env.baselines.raycluster)
+        args.workers = 0 if args.ray is not None else (os.cpu_count() or 1)
     if args.suite is None and args.scenarios is None:
         args.suite = "default"
     args.scenarios = list(dict.fromkeys(list(SUITES.get(args.suite, ())) + (args.scenarios or [])))
@@ -193,7 +196,7 @@ def validate(args) -> list:
     if not 1 <= args.n_seeds <= MAX_SEEDS:
         raise ConfigError(f"n_seeds: expected an integer in [1, {MAX_SEEDS}] (the held-out "
                           f"and validation seed ranges), got {args.n_seeds}")
-    if args.workers < 1:
+    if args.workers < (0 if args.ray is not None else 1):
         raise ConfigError(f"workers: expected a positive integer, got {args.workers}")
     try:  # summary.json's intervals: fail now, not after the episodes
         import rliable  # noqa: F401
@@ -277,7 +280,8 @@ def _run(args, todo: list, writer: RowWriter) -> tuple:
     try:
         side = None if args.no_pareto else (pareto_sweep, (list(args.scenarios), args.n_seeds))
         if todo:  # the Pareto sweep runs on the same workers, beside the episodes
-            return run_all(todo, max(1, min(args.workers, len(todo))), not args.no_progress,
+            return run_all(todo, min(args.workers, len(todo)) if args.workers else 0,
+                           not args.no_progress,
                            on_row=writer.write, ray_address=args.ray, side=side)
         return [], side[0](*side[1]) if side else None
     except KeyboardInterrupt:

@@ -158,19 +158,12 @@ def _on_pool(pool, groups: list, take, side):
 
 
 def _on_ray(ray_address: str, workers: int, groups: list, take, side):
-    ray, Pool = import_ray()
-    started = not ray.is_initialized()
-    if started:
-        if ray_address == "local":
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=ray_address, log_to_driver=False)
-    try:
-        with Pool(workers, initializer=_init_worker, initargs=(True,)) as pool:
-            return _on_pool(pool, groups, take, side)
-    finally:
-        if started:
-            ray.shutdown()
+    """One CPU-reserving Ray actor per worker slot of the cluster, spread over its nodes
+    (:func:`lfdo_env.baselines.raycluster.run_on_ray`); ``workers``: at most this many."""
+    import_ray()
+    from ..raycluster import run_on_ray
+
+    return run_on_ray(ray_address, workers, groups, take, side)
 
 
 def _dispatch(groups: list, workers: int, take, ray_address, side):
@@ -197,7 +190,8 @@ def run_all(jobs: list, workers: int, progress: bool = True, on_row=None,
     ``on_row(row)`` is called as each episode finishes (in completion order); the returned
     rows are in job order. ``ray_address``: run the episodes on Ray instead (``"local"``:
     a Ray started in this process with ``workers`` CPUs; else ``ray.init(address=...)``)
-    through ``ray.util.multiprocessing.Pool``, the same map as the process pool.
+    on one CPU-reserving actor per slot of the cluster, at most ``workers`` (0: every
+    slot), spread over its nodes (:mod:`lfdo_env.baselines.raycluster`).
     ``batch``: run a learned policy's episodes together (:func:`group_jobs`,
     :func:`run_group`); False runs every episode alone (the rows are the same).
     ``side``: ``(func, args)`` run once on the same workers beside the episodes (the

@@ -223,7 +223,9 @@ def train_trial(config: dict) -> None:
     from lfdo_env.baselines import train_residual as tr
 
     p = config["trial"]
-    run = Path(p["run_dir"])
+    from lfdo_env.baselines.raycluster import bring_back, trial_folder
+
+    run = trial_folder(p)  # --out/trials/<name>, or this node's folder without shared storage
     argv = list(p["argv"]) + ["--out", str(run), "--no-progress-bar", "--threads", "1"]
     done = (run / "model.zip").is_file() and (run / "config.json").is_file() and \
         json.loads((run / "config.json").read_text()).get("interrupted") is None
@@ -248,8 +250,10 @@ def train_trial(config: dict) -> None:
     curve = np.loadtxt(run / "training_curve.csv", delimiter=",", skiprows=1, ndmin=2)
     ret = float(curve[-max(1, len(curve) // 10):, 1].mean()) if curve.size else math.nan
     val = validation_rms(run / "model.zip", p["val_episodes"])
+    stayed = bring_back(p, run)  # None: the run folder is in --out/trials/<name>
     _report({"val_rms": val, "mean_episode_return": ret,
-             "follower_steps": int(cfg["follower_steps"]), "trained": 1})
+             "follower_steps": int(cfg["follower_steps"]), "trained": 1,
+             **({"run_dir": stayed} if stayed else {})})
 
 
 def validation_rms(model: Path, n: int) -> float:
@@ -327,7 +331,8 @@ def trial_row(p: dict, result: dict, status: str, stage: str = "") -> dict:
         status = "stopped"  # by the scheduler (ASHA) before the end of training
     return {"trial": p["name"], "status": status, "val_rms": num(result.get("val_rms")),
             "mean_episode_return": num(result.get("mean_episode_return")),
-            "follower_steps": num(result.get("follower_steps")), "run_dir": p["run_dir"],
+            "follower_steps": num(result.get("follower_steps")),
+            "run_dir": result.get("run_dir", p["run_dir"]),
             "params": json.dumps(p["params"], sort_keys=True)}
 
 
@@ -347,7 +352,7 @@ def run_tune(name: str, trainable, trials: list, args, metric: str, mode: str,
     """Run (or, with ``--resume``, restore and finish) the Tune experiment ``name`` over
     the trial dicts ``trials``; returns (trial dict, last result, status) per trial."""
     ray, tune = _import_ray()
-    storage = str(Path(args.out).resolve() / "tune")
+    storage = _storage(args) or str(Path(args.out).resolve() / "tune")
     path = os.path.join(storage, name)
     fn = tune.with_resources(trainable, {"cpu": 1})
     csv_path = str(Path(args.out).resolve() / "trials.csv")
@@ -386,11 +391,26 @@ def _trial_name(trial) -> str:
     return bounded_name(trial.config["trial"]["name"])
 
 
+def _storage(args) -> str | None:
+    """``--storage``: a URI as given, a local path made absolute (None: --out/tune)."""
+    st = getattr(args, "storage", None)
+    return st if st is None or "://" in st else str(Path(st).resolve())
+
+
+def _token(out) -> str:
+    from lfdo_env.baselines.raycluster import sweep_token
+
+    return sweep_token(out)
+
+
 def start_ray(args):
     ray, _ = _import_ray()
     env = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
     if args.address:
         ray.init(address=args.address, runtime_env={"env_vars": env}, log_to_driver=False)
+        from lfdo_env.baselines.raycluster import check_sweep_storage
+
+        check_sweep_storage(ray, args.out, _storage(args))  # a warning without shared storage
     else:
         ray.init(num_cpus=args.max_concurrent, include_dashboard=False, log_to_driver=False,
                  runtime_env={"env_vars": env})
@@ -499,7 +519,8 @@ def training_trials(args) -> list:
         except ConfigError as exc:
             raise ConfigError(f"trial {label}: {exc}") from None
         trials.append({"name": label, "params": params, "argv": argv, "run_dir": str(run_dir),
-                       "val_episodes": args.val_episodes, "asha": bool(args.asha)})
+                       "val_episodes": args.val_episodes, "asha": bool(args.asha),
+                       **({"token": _token(out)} if args.address else {})})
     return trials
 
 
@@ -678,6 +699,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "to replace the shipped gains)")
     p.add_argument("--address", default=None,
                    help="attach to a running Ray cluster (default: start Ray in-process)")
+    p.add_argument("--storage", default=None, metavar="URI",
+                   help="Tune's storage_path: a URI (s3://..., gs://...) or a path every node "
+                        "reaches, for a cluster without a shared filesystem (default: "
+                        "--out/tune)")
     p.add_argument("--max-concurrent", type=int, default=os.cpu_count() or 1,
                    help=f"trials at once (default: this machine's CPUs, {os.cpu_count() or 1})")
     p.add_argument("--resume", action="store_true",

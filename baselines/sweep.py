@@ -39,9 +39,11 @@ with ``--json`` naming that file; ``lfdo-eval --tuned PATH`` and
 ``load_policy("reference-tuned", tuned=PATH)`` use a sweep's file where it is.
 
 Local Ray is started in-process (``--address ADDR`` attaches to a running cluster
-instead); Tune's experiment state is in ``OUT/tune/`` and ``--resume`` restores it
-(``Tuner.restore``; give the same options again), running only the trials that had not
-finished. Ray is optional:
+instead); Tune's experiment state is in ``OUT/tune/`` (``--storage URI``: Tune's
+``storage_path``) and ``--resume`` restores it (``Tuner.restore``; give the same options
+again), running only the trials that had not finished. On a cluster whose nodes do not
+all see ``--out``, trials there send their run folders back (one warning says so:
+:mod:`lfdo_env.baselines.raycluster`). Ray is optional:
 ``pip install .[sweep]``.
 """
 
@@ -723,6 +725,8 @@ def validate(args) -> None:
     from lfdo_env.errors import check_int, check_positive
 
     check_int("max_concurrent", args.max_concurrent, 1)
+    if args.storage is not None and not args.storage.strip():
+        raise ConfigError("storage: --storage is empty; expected a URI (s3://...) or a path")
     if args.classical:
         if args.smoke or args.asha or args.seeds or args.family or args.grid or args.set:
             raise ConfigError("classical: --smoke, --asha, --seeds, --family, --grid and --set "

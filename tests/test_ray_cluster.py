@@ -23,7 +23,14 @@ pytest.importorskip("rliable", reason="needs rliable (the eval extra)")
 from lfdo_env.baselines import evaluate as ev  # noqa: E402
 from lfdo_env.baselines import raycluster as rc  # noqa: E402
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+slow = [pytest.mark.integration, pytest.mark.slow]
+
+
+def marked(fn):
+    """A test that starts the cluster or trains: integration and slow."""
+    for m in slow:
+        fn = m(fn)
+    return fn
 
 
 def _free_port() -> int:
@@ -124,6 +131,7 @@ def _rows(path):
         return list(csv.DictReader(fh))
 
 
+@marked
 def test_lfdo_eval_on_two_nodes_equals_the_local_run(cluster, tmp_path, monkeypatch, capsys):
     """Both nodes run episodes, each worker holds one CPU with one thread, a --workers
     larger than the cluster is cut to it, the --model file is shipped as bytes (it is gone
@@ -171,6 +179,7 @@ def test_lfdo_eval_on_two_nodes_equals_the_local_run(cluster, tmp_path, monkeypa
     assert "episodes on 2 nodes" in err
 
 
+@marked
 def test_a_sweep_run_folder_comes_back_from_a_node_without_the_out(cluster, tmp_path):
     """A node that cannot see --out (its marker holds another token: what a node without
     the file sees) is reported in the warning, trains in a folder of its own and sends the
@@ -214,3 +223,90 @@ def test_a_sweep_run_folder_comes_back_from_a_node_without_the_out(cluster, tmp_
         shutil.rmtree(folder, ignore_errors=True)
     finally:
         ray.shutdown()
+
+
+@marked
+def test_lfdo_sweep_on_the_cluster_keeps_tune_state_in_storage(cluster, tmp_path):
+    """``lfdo-sweep --address --storage PATH``: Tune's experiment state goes to --storage
+    (not --out/tune), trials.csv is written, and no warning where every node sees --out."""
+    address, _ = cluster
+    out, storage = tmp_path / "c", tmp_path / "store"
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    res = subprocess.run([sys.executable, "-m", "lfdo_env.baselines.sweep", "--classical",
+                          "--grid-k", "-4", "--grid-l", "0", "--grid-tau", "0",
+                          "--fine-rounds", "0", "--n-seeds", "2", "--address", address,
+                          "--storage", str(storage), "--out", str(out)], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=300, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "cannot see --out" not in res.stderr
+    assert (storage / "classical-order2-coarse").is_dir() and not (out / "tune").exists()
+    rows = _rows(out / "trials.csv")
+    assert [r["status"] for r in rows] == ["completed"] and float(rows[0]["k"]) == 0.5
+
+
+@marked
+def test_a_resumed_sweep_trial_keeps_no_curve_rows_of_the_killed_segment(tiny_model, tmp_path,
+                                                                         monkeypatch):
+    """A trial killed after its 800-step checkpoint (its curve went on to 1200 and a torn
+    line; no model.zip), run again by lfdo-sweep's trainable: it resumes from the
+    checkpoint and training_curve.csv never goes backwards."""
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
+    from conftest import TINY_TRAIN
+    from lfdo_env.baselines import sweep
+
+    run = tmp_path / "trials" / "seed=0"
+    shutil.copytree(tiny_model, run)
+    for f in ("model.zip", "config.json", "checkpoints/ckpt_1200_steps.zip",
+              "checkpoints/ckpt_1200_steps.json"):
+        (run / f).unlink(missing_ok=True)
+    curve = run / "training_curve.csv"
+    before = [int(line.split(",")[0]) for line in curve.read_text().splitlines()[1:]]
+    assert max(before) > 800
+    with open(curve, "a") as fh:
+        fh.write(f"{max(before) + 100},-0.5")
+    reports = []
+    monkeypatch.setattr(sweep, "_report", reports.append)
+    sweep.train_trial({"trial": {"name": "seed=0", "run_dir": str(run), "val_episodes": 1,
+                                 "argv": TINY_TRAIN + ["--total-timesteps", "1200",
+                                                       "--checkpoint-freq", "0"]}})
+    after = [int(line.split(",")[0]) for line in curve.read_text().splitlines()[1:]]
+    assert after == sorted(after) and after[-1] > 800
+    assert [s for s in after if s <= 800] == [s for s in before if s <= 800]
+    cfg = __import__("json").loads((run / "config.json").read_text())
+    assert cfg["resumed_from_steps"] == 800 and cfg["follower_steps"] >= 1200
+    assert reports[-1]["trained"] == 1 and "run_dir" not in reports[-1]
+
+
+def test_sweep_storage_and_token_defaults_keep_todays_sweep(tmp_path):
+    """Without --address and --storage: Tune's state in --out/tune, trials without a token,
+    each trial's folder --out/trials/<name> as before. With --address: the trial goes to
+    --out/trials/<name> only on a node that sees --out's marker."""
+    from lfdo_env.baselines import sweep
+    from lfdo_env.checkpoints import atomic_write_text
+
+    out = tmp_path / "o"
+    args = sweep.parse_args(["--smoke", "--out", str(out)])
+    sweep.validate(args)
+    assert args.storage is None and sweep._storage(args) is None
+    trials = sweep.training_trials(args)
+    assert trials and all("token" not in t for t in trials)
+    assert all(rc.trial_folder(t) == Path(t["run_dir"]) for t in trials)
+    args = sweep.parse_args(["--smoke", "--out", str(out), "--address", "127.0.0.1:1",
+                             "--storage", "rel/store"])
+    sweep.validate(args)
+    assert sweep._storage(args) == str(Path("rel/store").resolve())
+    t = sweep.training_trials(args)[0]
+    assert t["token"] == rc.sweep_token(out)
+    assert rc.trial_folder(t) != Path(t["run_dir"])  # no marker: not the driver's --out
+    out.mkdir(exist_ok=True)
+    atomic_write_text(out / rc.MARKER, t["token"])
+    assert rc.trial_folder(t) == Path(t["run_dir"])
+
+
+def test_an_empty_storage_is_one_line(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "lfdo_env.baselines.sweep", "--smoke",
+                          "--storage", " ", "--out", str(tmp_path / "o")], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [
+        "lfdo-sweep: error: storage: --storage is empty; expected a URI (s3://...) or a path"]

@@ -704,7 +704,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--storage", default=None, metavar="URI",
                    help="Tune's storage_path: a URI (s3://..., gs://...) or a path every node "
                         "reaches, for a cluster without a shared filesystem (default: "
-                        "--out/tune)")
+                        "tune/ in --out)")
     p.add_argument("--max-concurrent", type=int, default=os.cpu_count() or 1,
                    help=f"trials at once (default: this machine's CPUs, {os.cpu_count() or 1})")
     p.add_argument("--resume", action="store_true",

@@ -55,11 +55,11 @@ def _session_pids(sid: int) -> list:
 
 def _stop(procs: list) -> None:
     """SIGTERM to each ``ray start --block`` (it stops its node's processes), then SIGKILL
-    to whatever of their sessions is left after 20 s."""
+    to whatever of their sessions is left after 10 s."""
     for p in reversed(procs):
         if p.poll() is None:
             p.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + 20
+    deadline = time.monotonic() + 10
     while time.monotonic() < deadline and any(_session_pids(p.pid) for p in procs):
         time.sleep(0.2)
     for p in procs:
@@ -177,6 +177,22 @@ def test_lfdo_eval_on_two_nodes_equals_the_local_run(cluster, tmp_path, monkeypa
         assert w["threads"]["numba"] == 1 and w["threads"]["torch"] == 1
         assert all(w["threads"][v] == "1" for v in rc.THREAD_VARS)
     assert "episodes on 2 nodes" in err
+
+
+@marked
+def test_a_node_with_another_lfdo_env_is_one_line_before_any_episode(cluster, monkeypatch):
+    """The workers report their lfdo_env version; one that differs from the driver's ends
+    the run with a ConfigError naming the node, before any episode runs."""
+    import lfdo_env
+    from lfdo_env.errors import ConfigError
+
+    address, _ = cluster
+    monkeypatch.setattr(lfdo_env, "__version__", "0.0.0-driver")
+    taken = []
+    with pytest.raises(ConfigError, match=r"^ray: node \S+ runs lfdo_env .*, the driver "
+                                          r"0\.0\.0-driver; install the same version"):
+        rc.run_on_ray(address, 0, [(ev.Job("reference", "paper", 0),)], taken.append)
+    assert taken == []
 
 
 @marked

@@ -130,8 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "'s window column; summary.json's SCENARIO@T-2T) (default: the suite's, 1 "
                         "but 2 with --suite horizon)")
     cores = os.cpu_count() or 1
-    p.add_argument("--workers", type=int, default=cores,
-                   help=f"processes (default: {cores}, this machine's cores)")
+    p.add_argument("--workers", type=int, default=None,
+                   help=f"processes (default: this machine's cores, {cores}; with --ray, one "
+                        "per CPU of the Ray cluster)")
     p.add_argument("--out", default="results",
                    help="output directory, empty or absent unless --resume or --overwrite "
                         "(default: results)")
@@ -157,6 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parse_args(argv=None):
     args = build_parser().parse_args(argv)
+    if args.workers is None:  # 0: one per CPU of the Ray cluster (lfdo_env.baselines.raycluster)
+        args.workers = 0 if args.ray is not None else (os.cpu_count() or 1)
     if args.suite is None and args.scenarios is None:
         args.suite = "default"
     args.scenarios = list(dict.fromkeys(list(SUITES.get(args.suite, ())) + (args.scenarios or [])))
@@ -225,7 +228,7 @@ def validate(args) -> list:
     if not 1 <= args.n_seeds <= MAX_SEEDS:
         raise ConfigError(f"n_seeds: expected an integer in [1, {MAX_SEEDS}] (the held-out "
                           f"and validation seed ranges), got {args.n_seeds}")
-    if args.workers < 1:
+    if args.workers < (0 if args.ray is not None else 1):
         raise ConfigError(f"workers: expected a positive integer, got {args.workers}")
     if args.horizon_factor not in (1, 2):
         raise ConfigError(f"horizon_factor: expected 1 or 2, got {args.horizon_factor}")
@@ -315,7 +318,8 @@ def _run(args, todo: list, writer: RowWriter) -> tuple:
         side = None if args.no_pareto else (pareto_sweep, (
             list(args.scenarios), min(args.n_seeds, PARETO_SEEDS), PARETO_KS, True, args.split))
         if todo:  # the Pareto sweep runs on the same workers, beside the episodes
-            return run_all(todo, max(1, min(args.workers, len(todo))), not args.no_progress,
+            return run_all(todo, min(args.workers, len(todo)) if args.workers else 0,
+                           not args.no_progress,
                            on_row=writer.write, ray_address=args.ray, side=side)
         return [], side[0](*side[1]) if side else None
     except KeyboardInterrupt:

@@ -249,15 +249,16 @@ def test_lfdo_sweep_on_the_cluster_keeps_tune_state_in_storage(cluster, tmp_path
     out, storage = tmp_path / "c", tmp_path / "store"
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
     res = subprocess.run([sys.executable, "-m", "lfdo_env.baselines.sweep", "--classical",
-                          "--grid-k", "-4", "--grid-l", "0", "--grid-tau", "0",
-                          "--fine-rounds", "0", "--n-seeds", "2", "--address", address,
-                          "--storage", str(storage), "--out", str(out)], cwd=tmp_path,
+                          "--order", "2", "--designs", "adrc", "--families", "--n-seeds", "2",
+                          "--trials", "1", "1", "1", "--address", address,
+                          "--storage", str(storage), "--out", str(out),
+                          "--json", str(tmp_path / "tuned.json")], cwd=tmp_path,
                          capture_output=True, text=True, timeout=300, env=env)
     assert res.returncode == 0, res.stderr[-3000:]
     assert "cannot see --out" not in res.stderr
-    assert (storage / "classical-order2-coarse").is_dir() and not (out / "tune").exists()
+    assert (storage / "adrc-o2-train").is_dir() and not (out / "tune").exists()
     rows = _rows(out / "trials.csv")
-    assert [r["status"] for r in rows] == ["completed"] and float(rows[0]["k"]) == 0.5
+    assert rows and all(r["status"] == "completed" for r in rows)
 
 
 @marked

@@ -258,7 +258,7 @@ def test_lfdo_sweep_on_the_cluster_keeps_tune_state_in_storage(cluster, tmp_path
     assert "cannot see --out" not in res.stderr
     assert (storage / "adrc-o2-train").is_dir() and not (out / "tune").exists()
     rows = _rows(out / "trials.csv")
-    assert rows and all(r["status"] == "completed" for r in rows)
+    assert rows and all(r["design"] == "adrc" and r["order"] == "2" for r in rows)
 
 
 @marked

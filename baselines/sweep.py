@@ -628,7 +628,7 @@ def run_search(name: str, ctx: dict, searcher, args) -> list:
 
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     os.environ["TUNE_DISABLE_AUTO_CALLBACK_LOGGERS"] = "1"  # no TensorBoard/CSV per trial
-    storage = str(Path(args.out).resolve() / "tune")
+    storage = _storage(args) or str(Path(args.out).resolve() / "tune")  # --storage URI
     fn = tune.with_resources(tune.with_parameters(classical_trial, ctx=ctx), {"cpu": 1})
     tuner = tune.Tuner(
         fn, tune_config=tune.TuneConfig(

@@ -97,9 +97,10 @@ def test_fast_resets_equal_reference(monkeypatch, family):
     assert i1 == i2
 
 
+@pytest.mark.parametrize("family", ["delayed+uncertain-gain", "compound"])
 @pytest.mark.parametrize("order,dim", [(1, 1), (2, 2)])
-def test_fast_resets_other_order_and_dim(monkeypatch, order, dim):
-    (s1, c1, i1), (s2, c2, i2) = (_run(monkeypatch, f, "delayed+uncertain-gain", order, dim)
+def test_fast_resets_other_order_and_dim(monkeypatch, order, dim, family):
+    (s1, c1, i1), (s2, c2, i2) = (_run(monkeypatch, f, family, order, dim)
                                   for f in (True, False))
     for a, b in zip(s1, s2, strict=True):
         for k in ("y", "cfg", "sig", "obs", "rew", "nbr_idx", "b"):
@@ -107,8 +108,7 @@ def test_fast_resets_other_order_and_dim(monkeypatch, order, dim):
     assert c1 == c2 and i1 == i2
 
 
-_REFERENCE_PATH = ("attack-links", "attack-ramp", "byzantine", "nonlinear", "directed",
-                   "switching", "noisy", "compound")
+_REFERENCE_PATH = ("attack-links", "attack-ramp", "byzantine", "nonlinear")
 _COMPILED = sorted(f for f in FAMILIES if f not in _REFERENCE_PATH)
 """The families the compiled draw covers (the others take the reference path, tested below):
 train, heldout and the OOD families (whose draws the shipped models were trained on) must
@@ -118,9 +118,11 @@ stay among them."""
 def test_the_families_of_the_shipped_models_stay_compiled():
     assert {"train", "heldout", "ood-large", "ood-fast", "delayed", "uncertain-gain"} <= set(
         _COMPILED)
+    # and the families of draw version 2 (issue 21: compound's reset as fast as train's)
+    assert {"directed", "noisy", "switching", "compound"} <= set(_COMPILED)
 
 
-@pytest.mark.parametrize("family", _COMPILED + ["train+ood-fast"])
+@pytest.mark.parametrize("family", _COMPILED + ["train+ood-fast", "train+compound"])
 def test_draws_match_generator_calls(family):
     """draw_family's numbers are those of Family.sample + instantiate on the same seed,
     and it leaves the Generator in the same state (later draws agree)."""
@@ -143,7 +145,46 @@ def test_draws_match_generator_calls(family):
                 assert np.array_equal(a, draws.amp[0, k, m]) and w == draws.sw[0, k, m]
                 assert np.array_equal(p, draws.ph[0, k, m])
         assert inst.noise_seed == int(draws.seed[0])
+        member = draws.members[int(draws.member[0])]
+        if member.noise_snr is not None:
+            assert np.array_equal(sc.noise_vec, snr_noise_vec(draws.out_f[0, 2]))
+        if member.switching and member.switching_mode == "random":
+            p = int(draws.out_i[0, 1])
+            assert inst.schedule.tolist() == draws.sched[0, :p].tolist()
         assert r1.random() == r2.random() and r1.integers(2**40) == r2.integers(2**40)
+
+
+def snr_noise_vec(snr):
+    from lfdo_env.envs.families import snr_noise
+
+    return np.array(list(snr_noise(float(snr)).values()))
+
+
+@pytest.mark.parametrize("family,dim", [("compound", 1), ("compound", 2), ("switching", 3)])
+def test_adversarial_start_scores_are_worst_graphs(family, dim):
+    """The adversary's first pick, vectorised over environments and graphs, scores every
+    graph bitwise as worst_graph does (so the argmin, ties included, is its argmin)."""
+    from lfdo_env.core.system import worst_graph
+    from lfdo_env.envs.fastdraw import _start_scores, _worst_at_start
+
+    base = get_scenario("paper", duration=5.0, dim=dim)
+    fam = get_family(family)
+    scs = [fam.sample(np.random.default_rng(s), base) for s in range(30)]
+    adj = np.stack([[g.adjacency for g in sc.graphs] for sc in scs])
+    links = np.stack([[g.leader_links for g in sc.graphs] for sc in scs])
+    x = np.stack([sc.x_init_arr for sc in scs])
+    scores = _start_scores(adj, links, x)
+    for m, sc in enumerate(scs):
+        e = sc.x_init_arr[1:] - sc.x_init_arr[:1]
+        assert scores[m].tolist() == [float(np.sum(e * (g.h_matrix @ e))) for g in sc.graphs]
+    ng = np.full(len(scs), adj.shape[1])
+    picks = _worst_at_start(adj, links, x, ng).tolist()
+    assert picks == [worst_graph(sc.graphs, sc.x_init_arr[1:] - sc.x_init_arr[:1]) for sc in scs]
+    # graphs past an environment's own set are never picked
+    zero = np.zeros_like(adj[:, :1])
+    pad = _worst_at_start(np.concatenate([adj, zero], 1), np.concatenate(
+        [links, zero[:, :, 0]], 1), x, ng)
+    assert pad.tolist() == picks
 
 
 def test_lazy_scenarios_and_fallbacks(monkeypatch):
@@ -165,7 +206,7 @@ def test_lazy_scenarios_and_fallbacks(monkeypatch):
 
 
 @pytest.mark.parametrize("family", _REFERENCE_PATH)
-def test_attack_and_nonlinear_families_take_the_reference_path(family):
+def test_families_that_take_the_reference_path(family):
     """The compiled draw does not know the attack and nonlinear draws: those families (and
     a base with them on) reset through Family.sample + instantiate, so their episodes are
     the reference path's."""

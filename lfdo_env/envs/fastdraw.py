@@ -22,6 +22,13 @@ still lets the leader reach every follower by construction (presets are connecte
 draw links at least one follower, :func:`~lfdo_env.core.graph.orient` keeps a spanning
 forest), and :func:`_reach_ok` checks it anyway, compiled, for every drawn graph.
 
+Covered: every family but the attack and nonlinear ones (their per-environment attack masks
+and follower terms only ``instantiate`` fills; :func:`_params` sends them to the reference
+path), so also ``random_digraph``'s draws, the SNR (std = ``CHANNEL_SCALE / SNR``) and
+adversarial switching, whose schedule draws nothing: its first graph is ``worst_graph``
+at the initial state (:func:`_worst_at_start`, the same operations), the later ones the
+batch's (``Batch._sync_graphs``, as on the reference path).
+
 ``tests/test_fastdraw.py`` holds the fast path to the reference, bitwise, for every family.
 """
 
@@ -35,10 +42,11 @@ from ..core._jit import jit
 from ..core.axes import AXES
 from ..core.layout import AXIS_CFG
 from ..errors import GraphError
+from .families import CHANNEL_SCALE, snr_noise
 
 DRAW_VERSION = 2
 """Version of the family draws (``Family.sample`` + ``instantiate``, which this module
-replicates bitwise where it applies); a change to what a seed draws must bump it.
+replicates bitwise for the families it covers); a change to what a seed draws must bump it.
 1: the first families. 2 (issue 22, docs/robustness.md "Draw versions"): ``directed``
 draws general digraphs (``random_digraph``), ``switching`` switches adversarially among
 sparse graphs every 0.1-0.5 s, ``noisy`` draws a signal-to-noise ratio, ``uncertain-gain``
@@ -51,10 +59,11 @@ _N_TERMS = 3  # the families' smooth_random(n_terms=3)
 # float parameters of draw_family, by index
 (P_LEAD_LO, P_LEAD_HI, P_DIST_LO, P_DIST_HI, P_FR_LO, P_FR_HI, P_SPEED, P_RAMP, P_X, P_V,
  P_DWELL_LO, P_DWELL_HI, P_DT, P_NOISE_LO, P_NOISE_HI, P_LOSS_LO, P_LOSS_HI, P_GAIN_LO,
- P_GAIN_HI, P_SR_LO, P_SR_HI, N_P) = range(22)
+ P_GAIN_HI, P_SR_LO, P_SR_HI, P_ARC, P_W_LO, P_W_HI, P_SNR_LO, P_SNR_HI, N_P) = range(27)
 # integer parameters, by index
 (I_N, I_D, I_MAX_LINKS, I_DIRECTED, I_SWITCHING, I_NOISE, I_DELAY, I_DELAY_LO, I_DELAY_HI,
- I_LOSS, I_GAIN, I_N_STEPS, I_BASE_RANDOM, I_N_GRAPHS, N_I) = range(15)
+ I_LOSS, I_GAIN, I_N_STEPS, I_BASE_RANDOM, I_N_GRAPHS, I_DIGRAPH, I_DIGRAPH_W, I_SNR,
+ I_ADVERSARIAL, N_I) = range(19)
 
 
 @jit()
@@ -167,6 +176,32 @@ def _uniform(rng, lo, hi):
 
 
 @jit()
+def _digraph(rng, n, arc, weighted, w_lo, w_hi, a, links):
+    """:func:`lfdo_env.core.graph.random_digraph` into ``a``, ``links``, its draws in its
+    order: a permutation, the arborescence's parents, ``random((n, n))``, then (weighted)
+    ``uniform(w_lo, w_hi, size=(n + 1, n))`` in C order."""
+    perm = rng.permutation(n)
+    links[:] = 0.0
+    links[perm[0]] = 1.0
+    a[:] = 0.0
+    for k in range(1, n):
+        a[perm[k], perm[rng.integers(0, k)]] = 1.0
+    if n > 1:
+        a[perm[0], perm[n - 1]] = 1.0
+    r = rng.random((n, n))
+    for i in range(n):
+        for j in range(n):
+            if i != j and a[i, j] == 0.0 and r[i, j] < arc:
+                a[i, j] = 1.0
+    if weighted:
+        for i in range(n):  # a * w[:n]
+            for j in range(n):
+                a[i, j] = a[i, j] * _uniform(rng, w_lo, w_hi)
+        for j in range(n):  # links * w[n]
+            links[j] = links[j] * _uniform(rng, w_lo, w_hi)
+
+
+@jit()
 def _smooth(rng, rate, fr_lo, fr_hi, d, w, wt, sign, ph, amp):
     """``SmoothRandom(rate, 3, (fr_lo, fr_hi)).sample(rng, d)``: frequencies ``w`` (3,),
     Dirichlet weights, signs and phases (3, d) and the amplitudes (3, d)."""
@@ -202,7 +237,7 @@ def draw_family(rng, p, ip, codes, adj, links, slope, rates, x, v, sw, wt, sign,
     (N + 2,) (rate of u0, f0, f_1..f_N), ``x``, ``v`` (N + 1, d), the signals' ``sw``
     (N + 2, 3), ``wt``, ``sign``, ``ph``, ``amp`` (N + 2, 3, d), ``gain`` (N,), ``sched``
     (P,); ``out_i`` = (dwell steps, periods, delay steps, random axes), ``out_f`` =
-    (noise std, packet loss, noise seed as float bits: see ``seed`` below); returns the
+    (noise std, packet loss, SNR); returns the
     noise seed (0 when no axis draws)."""
     n, d = ip[I_N], ip[I_D]
     speed = p[P_SPEED]
@@ -228,7 +263,12 @@ def draw_family(rng, p, ip, codes, adj, links, slope, rates, x, v, sw, wt, sign,
     dwell = 0
     if n_sw:
         dwell = max(1, int(np.rint(_uniform(rng, p[P_DWELL_LO], p[P_DWELL_HI]) / p[P_DT])))
-    if ip[I_DIRECTED]:
+    if ip[I_DIGRAPH]:  # general digraphs (DRAW_VERSION 2), in place of orient
+        w_on = ip[I_DIGRAPH_W] != 0
+        _digraph(rng, n, p[P_ARC], w_on, p[P_W_LO], p[P_W_HI], adj[0], links[0])
+        for g in range(1, n_sw + 1):
+            _digraph(rng, n, p[P_ARC], w_on, p[P_W_LO], p[P_W_HI], adj[g], links[g])
+    elif ip[I_DIRECTED]:
         _orient(a0, links[0], rng, adj[0])
         for g in range(1, n_sw + 1):
             tmp[:] = adj[g]
@@ -240,6 +280,9 @@ def draw_family(rng, p, ip, codes, adj, links, slope, rates, x, v, sw, wt, sign,
     delay = 0
     if ip[I_NOISE]:
         noise = _uniform(rng, p[P_NOISE_LO], p[P_NOISE_HI])
+    snr = 0.0
+    if ip[I_SNR]:  # std = CHANNEL_SCALE[c] / snr per channel (FastReset, _Episode)
+        snr = _uniform(rng, p[P_SNR_LO], p[P_SNR_HI])
     if ip[I_DELAY]:
         delay = rng.integers(ip[I_DELAY_LO], ip[I_DELAY_HI] + 1)
     if ip[I_LOSS]:
@@ -253,11 +296,14 @@ def draw_family(rng, p, ip, codes, adj, links, slope, rates, x, v, sw, wt, sign,
     periods = 0
     if n_sw:
         periods = -(-ip[I_N_STEPS] // dwell)
-        for q in range(periods):
-            sched[q] = rng.integers(0, n_sw + 1)
+        if not ip[I_ADVERSARIAL]:  # adversarial: no draw (worst graph, FastReset)
+            for q in range(periods):
+                sched[q] = rng.integers(0, n_sw + 1)
     # the axes that draw (noise, packet loss): the family's draw, else the base's value
     # (I_BASE_RANDOM bit 0: the base's noise is on, bit 1: its packet loss)
     noise_on = noise > 0 if ip[I_NOISE] else (ip[I_BASE_RANDOM] & 1) != 0
+    if ip[I_SNR]:
+        noise_on = snr > 0
     loss_on = loss > 0 if ip[I_LOSS] else (ip[I_BASE_RANDOM] & 2) != 0
     random_axes = noise_on or loss_on
     seed = np.int64(0)
@@ -269,6 +315,7 @@ def draw_family(rng, p, ip, codes, adj, links, slope, rates, x, v, sw, wt, sign,
     out_i[3] = 1 if random_axes else 0
     out_f[0] = noise
     out_f[1] = loss
+    out_f[2] = snr
     return seed
 
 
@@ -288,10 +335,8 @@ def _params(fam, base):
         return None  # a new drawing axis: teach draw_family first
     if fam.attack is not None or fam.byzantine is not None or fam.nonlinear is not None:
         return None  # attack and nonlinear draws (families._attack_draws): reference path
-    if fam.digraph is not None or fam.noise_snr is not None:
-        return None  # draws of DRAW_VERSION 2 not compiled yet: reference path
-    if fam.switching and fam.switching_mode != "random":
-        return None  # adversarial switching: its schedule is the batch's (reference path)
+    if fam.switching and fam.switching_mode not in ("random", "adversarial"):
+        return None  # a schedule mode draw_family does not know
     if any(ax.on(base.axis_value(ax.field)) for ax in AXES if ax.field in _REFERENCE_ONLY):
         return None  # an attacked or nonlinear base: its arrays come from instantiate
     p = np.zeros(N_P)
@@ -309,6 +354,16 @@ def _params(fam, base):
     ip[I_MAX_LINKS] = fam.max_leader_links
     ip[I_DIRECTED] = 1 if fam.directed else 0
     ip[I_SWITCHING] = fam.switching
+    ip[I_ADVERSARIAL] = 1 if fam.switching_mode == "adversarial" else 0
+    if fam.digraph is not None:
+        ip[I_DIGRAPH] = 1
+        p[P_ARC] = float(fam.digraph)
+        if fam.digraph_weights is not None:
+            ip[I_DIGRAPH_W] = 1
+            p[P_W_LO], p[P_W_HI] = map(float, fam.digraph_weights)
+    if fam.noise_snr is not None:
+        ip[I_SNR] = 1
+        p[P_SNR_LO], p[P_SNR_HI] = map(float, fam.noise_snr)
     ip[I_N_STEPS] = base.n_steps
     if fam.noise_range is not None:
         ip[I_NOISE] = 1
@@ -363,7 +418,7 @@ class Draws:
         self.gain = np.ones((E, n))
         self.sched = np.zeros((E, P), dtype=np.int64)
         self.out_i = np.zeros((E, 4), dtype=np.int64)
-        self.out_f = np.zeros((E, 2))
+        self.out_f = np.zeros((E, 3))
         self.seed = np.zeros(E, dtype=np.uint64)
         self.member = np.zeros(E, dtype=np.int64)
 
@@ -443,6 +498,29 @@ def _reach_ok(adj, links, n_graphs):
     return True
 
 
+def _worst_at_start(adj, links, x, n_graphs) -> np.ndarray:
+    """:func:`~lfdo_env.core.system.worst_graph` of each drawn environment at its initial
+    state (what ``instantiate`` puts in an adversarial schedule), vectorised with the same
+    operations: ``H = (diag(rowsum A) - A) + diag(b)``, ``e = x_i - x_0``, score
+    ``sum(e * (H @ e))`` over the (N, D) block (matmul per graph, one pairwise sum over
+    the contiguous block), the lowest index on ties; graphs past an environment's own set
+    are never picked. ``adj`` (M, G, N, N), ``links`` (M, G, N), ``x`` (M, N + 1, D)."""
+    score = _start_scores(adj, links, x)
+    score[np.arange(adj.shape[1])[None, :] >= n_graphs[:, None]] = np.inf
+    return np.argmin(score, axis=1)
+
+
+def _start_scores(adj, links, x) -> np.ndarray:
+    """(M, G) ``worst_graph``'s scores ``sum(e * (H_g @ e))`` at the initial states."""
+    n = adj.shape[2]
+    eye = np.eye(n)
+    lap = eye * adj.sum(axis=3)[..., None, :] - adj  # Graph.laplacian: diag(rowsum) - A
+    h = lap + eye * links[..., None, :]  # Graph.h_matrix: L + diag(b)
+    e = x[:, 1:] - x[:, :1]  # (M, N, D)
+    he = np.matmul(h, e[:, None])  # (M, G, N, D), one matmul per graph
+    return np.ascontiguousarray(e[:, None] * he).sum(axis=(2, 3))
+
+
 @jit()
 def _max_degree(adj, n_graphs):
     k = 1
@@ -514,13 +592,16 @@ class _Episode:
         axes = dict(directed=False, switching=None, switching_dwell=None,
                     switching_mode="cycle")
         if fam.switching:
-            axes.update(switching_dwell=int(out_i[0]) * base.dt, switching_mode="random",
+            axes.update(switching_dwell=int(out_i[0]) * base.dt,
+                        switching_mode=fam.switching_mode,
                         switching=[{"graph": adj[g], "leader_links": links[g]}
                                    for g in range(1, fam.switching + 1)])
-        if fam.directed:
+        if fam.directed or fam.digraph is not None:
             axes["directed"] = True
         if fam.noise_range is not None:
             axes["noise_std"] = float(out_f[0])
+        if fam.noise_snr is not None:
+            axes["noise_std"] = snr_noise(float(out_f[2]))
         if fam.delay_steps is not None:
             axes["delay"] = int(out_i[2]) * base.dt
         if fam.loss_range is not None:
@@ -614,6 +695,9 @@ class FastReset:
         self.duration = float(base.duration)
         self.n_steps = base.n_steps
         self.noise_slots = [AXIS_CFG[k] for k in ("noise_x", "noise_rel", "noise_u0")]
+        self.scales = np.array([CHANNEL_SCALE[c] for c in ("position", "relative",
+                                                           "leader_input")])
+        self.f0_rate = float(sc0.f0_rate)
 
     def reset(self, es: np.ndarray) -> None:
         """Reset the environments ``es`` (int64 indices, distinct) from their RNGs."""
@@ -628,6 +712,15 @@ class FastReset:
         adj, links = D.adj[es], D.links[es]
         if not _reach_ok(adj, links, n_graphs):  # pragma: no cover - impossible by construction
             raise GraphError("family: a drawn graph leaves a follower unreached from the leader")
+        adv_f = np.array([f.switching > 0 and f.switching_mode == "adversarial"
+                          for f in D.members])
+        adv = adv_f[mem]
+        if adv.any():  # instantiate: period 0's worst graph at the initial state, no draw
+            ea = es[adv]
+            w0 = _worst_at_start(adj[adv], links[adv], D.x[ea], n_graphs[adv])
+            for e, w, per in zip(ea.tolist(), w0.tolist(), D.out_i[ea, 1].tolist(),
+                                 strict=True):
+                D.sched[e, :per] = w
         out_i, out_f = D.out_i[es], D.out_f[es]
         switching = sw_n > 0
         sched0 = np.where(switching, D.sched[es, 0], 0)
@@ -658,6 +751,10 @@ class FastReset:
             if fam.noise_range is not None:
                 cfg[np.ix_(sel, self.noise_slots)] = out_f[sel, 0][:, None]
                 noise_on = out_f[sel, 0] > 0
+            if fam.noise_snr is not None:  # snr_noise: CHANNEL_SCALE[c] / SNR
+                std = self.scales[None, :] / out_f[sel, 2][:, None]
+                cfg[np.ix_(sel, self.noise_slots)] = std
+                noise_on = (std > 0).any(axis=1)
             if fam.delay_steps is not None:
                 cfg[sel, AXIS_CFG["delay"]] = out_i[sel, 2]
                 delay_on = out_i[sel, 2] > 0
@@ -715,7 +812,7 @@ class FastReset:
             sw["dwell"][es_sw] = out_i[switching, 0]
             sw["cur"][es_sw] = sched0[switching]
             sw["n_g"][es_sw] = n_graphs[switching]
-            sw["adv"][es_sw] = False  # adversarial families take the reference path
+            sw["adv"][es_sw] = adv[switching]
             b._sw_envs = np.union1d(b._sw_envs, es_sw).astype(np.int64)
         if (~switching).any() and b._sw_envs.size:
             b._sw_envs = np.setdiff1d(b._sw_envs, es[~switching]).astype(np.int64)
@@ -726,7 +823,10 @@ class FastReset:
         x0 = x[:, 0]
         y[:, sl["x0"]] = x0
         y[:, sl["x"]] = x[:, 1:].reshape(M, -1)
-        zb = (-bl[:, :, None] * x0[:, None, :]).reshape(M, -1)
+        if b.order == 2:
+            zb = (-bl[:, :, None] * x0[:, None, :]).reshape(M, -1)
+        else:  # Batch.reset_state: -(f0_rate * b) x0
+            zb = (-(self.f0_rate * bl)[:, :, None] * x0[:, None, :]).reshape(M, -1)
         zl = (-self.l * x[:, 1:]).reshape(M, -1)
         if b.order == 2:
             y[:, sl["v0"]] = v[:, 0]

@@ -443,8 +443,13 @@ def bench_torchrl(num_envs: int = 1024, steps: int = 200, episode: int = 100,
 RESULTS: dict = {}
 """What the family benchmarks measured, written by ``--json PATH``."""
 
-RESET_FAMILIES = ("train", "hard", "ood-large", "switching", "noisy", "delayed",
-                  "uncertain-gain", "directed", "train+hard")
+RESET_FAMILIES = ("train", "heldout", "ood-large", "ood-fast", "directed", "switching",
+                  "noisy", "delayed", "uncertain-gain", "compound", "attack-links",
+                  "attack-ramp", "byzantine", "nonlinear", "train+compound")
+"""Every family (``tests/test_fastdraw.py`` checks the list against FAMILIES) and a
+mixture; the attack and nonlinear families take the reference path on both sides."""
+FAMILY_BENCH = ("train", "compound")
+"""The families of ``bench_families`` (``compound``: every axis at once, the hardest)."""
 
 
 def _spread(vals) -> str:
@@ -477,10 +482,12 @@ def bench_resets(num_envs: int = 256, repeat: int = 3, families=RESET_FAMILIES) 
     out = RESULTS.setdefault("resets", {})
     for fam in families:
         fast, ref = times[fam, True], times[fam, False]
+        compiled = envs[fam, True]._fast is not None
         out[fam] = {"fast_ms": fast, "reference_ms": ref}
         print(f"[resets] family={fam!r}, {num_envs} envs: {np.median(fast):.4f} ms per env "
               f"({_spread(fast)}; target <= 0.1 ms: {'met' if np.median(fast) <= 0.1 else 'MISSED'}"
-              f"); reference path {np.median(ref):.3f} ms per env; reference / compiled "
+              f"{'' if compiled else ', not compiled: the reference path'}); reference path "
+              f"{np.median(ref):.3f} ms per env; reference / compiled "
               f"{np.median(ref) / np.median(fast):.0f}x")
 
 
@@ -517,13 +524,13 @@ def bench_families(num_envs: int = 1024, steps: int = 200, episode: int = 100,
     torch.set_num_threads(threads)
     dur = episode * 0.05
     envs = {f"torchrl {f}": make_torchrl_env("paper", num_envs=num_envs, family=f, seed=0,
-                                             duration=dur) for f in ("train", "hard")}
+                                             duration=dur) for f in FAMILY_BENCH}
     vecs = {}
     try:
         from lfdo_env import make_vec_env
 
         vecs = {f"vec_env {f}": make_vec_env("paper", num_envs=num_envs, family=f, seed=0,
-                                             duration=dur) for f in ("train", "hard")}
+                                             duration=dur) for f in FAMILY_BENCH}
     except ImportError:
         print("[families] stable-baselines3 not installed: no make_vec_env lines")
     try:

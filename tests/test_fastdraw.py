@@ -218,3 +218,17 @@ def test_families_that_take_the_reference_path(family):
     assert _params(get_family("train"), base) is not None
     assert _params(get_family("train"), get_scenario("paper", follower_dynamics="pendulum")) is None
     assert _params(get_family("train"), get_scenario("paper", attack_fraction=0.5)) is None
+
+
+def test_the_reset_benchmark_names_every_family():
+    """``benchmark.py resets`` measures every family (and ``families`` compound, not the
+    deprecated alias), so a family that falls back to the reference path shows there."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "benchmark.py"
+    spec = importlib.util.spec_from_file_location("lfdo_benchmark", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert set(FAMILIES) <= set(bench.RESET_FAMILIES)
+    assert bench.FAMILY_BENCH == ("train", "compound")

@@ -447,7 +447,7 @@ RESET_FAMILIES = ("train", "heldout", "ood-large", "ood-fast", "directed", "swit
                   "noisy", "delayed", "uncertain-gain", "compound", "attack-links",
                   "attack-ramp", "byzantine", "nonlinear", "train+compound")
 """Every family (``tests/test_fastdraw.py`` checks the list against FAMILIES) and a
-mixture; the attack and nonlinear families take the reference path on both sides."""
+mixture; a family that takes the reference path says so."""
 FAMILY_BENCH = ("train", "compound")
 """The families of ``bench_families`` (``compound``: every axis at once, the hardest)."""
 

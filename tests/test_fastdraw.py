@@ -9,14 +9,14 @@ import lfdo_env.envs.batched as bm
 from lfdo_env.core import kernel as kn
 from lfdo_env.core.scenario import get_scenario
 from lfdo_env.core.system import instantiate
-from lfdo_env.envs.families import FAMILIES, get_family
+from lfdo_env.envs.families import FAMILIES, Family, get_family
 from lfdo_env.envs.fastdraw import Draws, LazyList
 
 # not the delay ring ``msg``: its length follows the largest delay ever held, including
 # the unseeded draws at construction, and so does where old messages sit; what a follower
 # received (``rx``) and everything computed from it is compared
 ARRAYS = ("y", "step_idx", "nbr_idx", "nbr_w", "b", "tau", "cfg", "gain", "noise_seed", "sig",
-          "out", "rx", "nz")
+          "out", "rx", "nz", "atk", "gdyn", "inj")
 
 
 def _snapshot(benv) -> dict:
@@ -45,14 +45,18 @@ def _scenario_key(sc) -> tuple:
             sc.x_init_arr.tolist(), sc.v_init_arr.tolist(), sc.input_gain_vec.tolist(),
             [repr(s) for s in (sc.leader_input, sc.leader_disturbance)
              + tuple(sc.follower_disturbances)],
-            [float(s.terms[1].rate) for s in sc.follower_disturbances])
+            [float(s.terms[1].rate) for s in sc.follower_disturbances],
+            sc.attack_fraction, sc.attack_mode, sc.attack_magnitude, sc.attack_start,
+            sc.byzantine, sc.byzantine_mode, sc.byzantine_magnitude,
+            repr(sc.follower_dynamics), sc.axis_value("follower_dynamics").tolist())
 
 
 def _instance_key(inst) -> tuple:
     return ([(s.const.tolist(), s.slope.tolist(), repr(s),
               [(a.tolist(), w, p.tolist()) for a, w, p in s.sines]) for s in inst.signals],
             inst.noise_seed, None if inst.schedule is None else inst.schedule.tolist(),
-            inst.graph.adjacency.tolist(), inst.graph.leader_links.tolist())
+            inst.graph.adjacency.tolist(), inst.graph.leader_links.tolist(),
+            None if inst.attack is None else inst.attack.tolist())
 
 
 def _run(monkeypatch, fast: bool, family: str, order: int = 2, dim: int = 1):
@@ -97,36 +101,53 @@ def test_fast_resets_equal_reference(monkeypatch, family):
     assert i1 == i2
 
 
-@pytest.mark.parametrize("family", ["delayed+uncertain-gain", "compound"])
+@pytest.mark.parametrize("family", ["delayed+uncertain-gain", "compound", "nonlinear",
+                                    "byzantine+attack-ramp"])
 @pytest.mark.parametrize("order,dim", [(1, 1), (2, 2)])
 def test_fast_resets_other_order_and_dim(monkeypatch, order, dim, family):
     (s1, c1, i1), (s2, c2, i2) = (_run(monkeypatch, f, family, order, dim)
                                   for f in (True, False))
     for a, b in zip(s1, s2, strict=True):
-        for k in ("y", "cfg", "sig", "obs", "rew", "nbr_idx", "b"):
-            assert np.array_equal(a[k], b[k]), k
+        for k in ("y", "cfg", "sig", "obs", "rew", "nbr_idx", "b", "atk", "gdyn"):
+            x, y = a[k], b[k]
+            if k == "nbr_idx" and x.shape != y.shape:  # padding: see above
+                x, y = _unpad(x), _unpad(y)
+            assert np.array_equal(x, y), k
     assert c1 == c2 and i1 == i2
 
 
-_REFERENCE_PATH = ("attack-links", "attack-ramp", "byzantine", "nonlinear")
+_REFERENCE_PATH = ()
 _COMPILED = sorted(f for f in FAMILIES if f not in _REFERENCE_PATH)
-"""The families the compiled draw covers (the others take the reference path, tested below):
-train, heldout and the OOD families (whose draws the shipped models were trained on) must
-stay among them."""
+"""The families the compiled draw covers (every family today; one added to _REFERENCE_PATH
+would be held to the reference path by test_fast_resets_equal_reference's check of
+``benv._fast``): train, heldout and the OOD families (whose draws the shipped models were
+trained on) must stay among them."""
 
 
 def test_the_families_of_the_shipped_models_stay_compiled():
     assert {"train", "heldout", "ood-large", "ood-fast", "delayed", "uncertain-gain"} <= set(
         _COMPILED)
-    # and the families of draw version 2 (issue 21: compound's reset as fast as train's)
+    # and the families of draw version 2 (issue 21: compound's reset as fast as train's),
+    # the attack and nonlinear families: every family is compiled today
     assert {"directed", "noisy", "switching", "compound"} <= set(_COMPILED)
+    assert set(_COMPILED) == set(FAMILIES)
 
 
-@pytest.mark.parametrize("family", _COMPILED + ["train+ood-fast", "train+compound"])
-def test_draws_match_generator_calls(family):
+# every attack and nonlinear draw in one family, on digraphs that switch (the Byzantine
+# start overrides the link attack's, the attack mask covers every graph of the set)
+_EVERYTHING = Family("everything", digraph=0.3, switching=2, dwell_range=(0.2, 0.4),
+                     attack=("ramp", (0.3, 0.9), (0.1, 0.2), (1.0, 2.0)),
+                     byzantine=("random", (0.2, 0.4), (2.0, 3.0)),
+                     nonlinear=FAMILIES["nonlinear"].nonlinear)
+
+
+@pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.parametrize("family", _COMPILED + ["train+ood-fast", "train+compound",
+                                                _EVERYTHING])
+def test_draws_match_generator_calls(family, order):
     """draw_family's numbers are those of Family.sample + instantiate on the same seed,
     and it leaves the Generator in the same state (later draws agree)."""
-    base = get_scenario("paper", duration=5.0, dim=2)
+    base = get_scenario("paper" if order == 2 else "paper-first-order", duration=5.0, dim=2)
     fam = get_family(family)
     draws = Draws(fam, base, 1)
     assert draws.ok
@@ -145,6 +166,9 @@ def test_draws_match_generator_calls(family):
                 assert np.array_equal(a, draws.amp[0, k, m]) and w == draws.sw[0, k, m]
                 assert np.array_equal(p, draws.ph[0, k, m])
         assert inst.noise_seed == int(draws.seed[0])
+        assert np.array_equal(sc.axis_value("follower_dynamics"), draws.gdyn[0])
+        atk = np.zeros((sc.n, sc.n)) if inst.attack is None else inst.attack
+        assert np.array_equal(atk, draws.atk[0])
         member = draws.members[int(draws.member[0])]
         if member.noise_snr is not None:
             assert np.array_equal(sc.noise_vec, snr_noise_vec(draws.out_f[0, 2]))
@@ -205,19 +229,18 @@ def test_lazy_scenarios_and_fallbacks(monkeypatch):
     assert benv.batch.cfg[0, kn.CFG_K] == 0.7
 
 
-@pytest.mark.parametrize("family", _REFERENCE_PATH)
-def test_families_that_take_the_reference_path(family):
-    """The compiled draw does not know the attack and nonlinear draws: those families (and
-    a base with them on) reset through Family.sample + instantiate, so their episodes are
-    the reference path's."""
-    from lfdo_env.envs.families import get_family
+@pytest.mark.parametrize("family", sorted(FAMILIES))
+def test_bases_with_attacks_or_nonlinear_terms_take_the_reference_path(family):
+    """draw_family fills the attack mask and the nonlinear terms from a family's own draws
+    only: a base scenario with an attack or a nonlinear term on resets through
+    Family.sample + instantiate (so its episodes are the reference path's)."""
     from lfdo_env.envs.fastdraw import _params
 
-    base = get_scenario("paper")
-    assert _params(get_family(family), base) is None
-    assert _params(get_family("train"), base) is not None
-    assert _params(get_family("train"), get_scenario("paper", follower_dynamics="pendulum")) is None
-    assert _params(get_family("train"), get_scenario("paper", attack_fraction=0.5)) is None
+    fam = get_family(family)
+    assert _params(fam, get_scenario("paper")) is not None
+    for over in (dict(follower_dynamics="pendulum"), dict(attack_fraction=0.5),
+                 dict(byzantine=1)):
+        assert _params(fam, get_scenario("paper", **over)) is None, over
 
 
 def test_the_reset_benchmark_names_every_family():

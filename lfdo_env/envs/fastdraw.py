@@ -22,12 +22,14 @@ still lets the leader reach every follower by construction (presets are connecte
 draw links at least one follower, :func:`~lfdo_env.core.graph.orient` keeps a spanning
 forest), and :func:`_reach_ok` checks it anyway, compiled, for every drawn graph.
 
-Covered: every family but the attack and nonlinear ones (their per-environment attack masks
-and follower terms only ``instantiate`` fills; :func:`_params` sends them to the reference
-path), so also ``random_digraph``'s draws, the SNR (std = ``CHANNEL_SCALE / SNR``) and
-adversarial switching, whose schedule draws nothing: its first graph is ``worst_graph``
-at the initial state (:func:`_worst_at_start`, the same operations), the later ones the
-batch's (``Batch._sync_graphs``, as on the reference path).
+Covered: every family, so also ``random_digraph``'s draws, the SNR (std =
+``CHANNEL_SCALE / SNR``), adversarial switching, whose schedule draws nothing (its first
+graph is ``worst_graph`` at the initial state, :func:`_worst_at_start` with the same
+operations; the later ones are the batch's, ``Batch._sync_graphs``, as on the reference
+path), and the attack and nonlinear draws (``families._attack_draws``, then
+``system.attack_mask`` after the noise seed; the batch's ``atk``, ``gdyn`` and their config
+slots are written as ``Batch.set_instance`` writes them). A *base* scenario with an attack
+or a nonlinear term on still takes the reference path (:func:`_params`).
 
 ``tests/test_fastdraw.py`` holds the fast path to the reference, bitwise, for every family.
 """
@@ -39,8 +41,8 @@ import numpy as np
 from ..core import kernel as kn
 from ..core import signals as sg
 from ..core._jit import jit
-from ..core.axes import AXES
-from ..core.layout import AXIS_CFG
+from ..core.axes import ATTACK_MODES, AXES, FOLLOWER_TERMS
+from ..core.layout import ATK_BYZ, ATK_LINK, AXIS_CFG
 from ..errors import GraphError
 from .families import CHANNEL_SCALE, snr_noise
 
@@ -59,11 +61,14 @@ _N_TERMS = 3  # the families' smooth_random(n_terms=3)
 # float parameters of draw_family, by index
 (P_LEAD_LO, P_LEAD_HI, P_DIST_LO, P_DIST_HI, P_FR_LO, P_FR_HI, P_SPEED, P_RAMP, P_X, P_V,
  P_DWELL_LO, P_DWELL_HI, P_DT, P_NOISE_LO, P_NOISE_HI, P_LOSS_LO, P_LOSS_HI, P_GAIN_LO,
- P_GAIN_HI, P_SR_LO, P_SR_HI, P_ARC, P_W_LO, P_W_HI, P_SNR_LO, P_SNR_HI, N_P) = range(27)
+ P_GAIN_HI, P_SR_LO, P_SR_HI, P_ARC, P_W_LO, P_W_HI, P_SNR_LO, P_SNR_HI, P_AF_LO, P_AF_HI,
+ P_AM_LO, P_AM_HI, P_AS_LO, P_AS_HI, P_BM_LO, P_BM_HI, P_BS_LO, P_BS_HI, N_P) = range(37)
 # integer parameters, by index
 (I_N, I_D, I_MAX_LINKS, I_DIRECTED, I_SWITCHING, I_NOISE, I_DELAY, I_DELAY_LO, I_DELAY_HI,
  I_LOSS, I_GAIN, I_N_STEPS, I_BASE_RANDOM, I_N_GRAPHS, I_DIGRAPH, I_DIGRAPH_W, I_SNR,
- I_ADVERSARIAL, N_I) = range(19)
+ I_ADVERSARIAL, I_ATTACK, I_BYZ, I_N_TERMS, N_I) = range(22)
+# the attack and nonlinear draws (families._attack_draws) written into out_a, by index
+(A_FRAC, A_MAG, A_START, A_BYZ, A_BYZ_MAG, N_A) = range(6)
 
 
 @jit()
@@ -106,12 +111,9 @@ def _preset(code, n, rng, a):
 
 
 @jit()
-def _graph(rng, n, codes, max_links, a, links):
-    """``Family._graph``: a preset drawn uniformly, then 1..max_links leader links drawn
-    as ``rng.choice(n, size=k, replace=False)`` (NumPy's Floyd sampling + shuffle)."""
-    code = codes[rng.integers(0, codes.shape[0])]
-    _preset(code, n, rng, a)
-    k = rng.integers(1, max_links + 1)
+def _choice(rng, n, k):
+    """``rng.choice(n, size=k, replace=False)`` for n <= 10000: NumPy's Floyd sampling
+    (its hash set only tests membership), then its shuffle of the k picks."""
     idx = np.empty(k, dtype=np.int64)
     for t in range(k):  # Floyd: j = n - k, ..., n - 1
         j = n - k + t
@@ -126,6 +128,17 @@ def _graph(rng, n, codes, max_links, a, links):
         t = idx[j]
         idx[j] = idx[i]
         idx[i] = t
+    return idx
+
+
+@jit()
+def _graph(rng, n, codes, max_links, a, links):
+    """``Family._graph``: a preset drawn uniformly, then 1..max_links leader links drawn
+    as ``rng.choice(n, size=k, replace=False)`` (NumPy's Floyd sampling + shuffle)."""
+    code = codes[rng.integers(0, codes.shape[0])]
+    _preset(code, n, rng, a)
+    k = rng.integers(1, max_links + 1)
+    idx = _choice(rng, n, k)
     links[:] = 0.0
     for t in range(k):
         links[idx[t]] = 1.0
@@ -167,6 +180,17 @@ def _orient(a, links, rng, out):
                 out[j, i] = a[j, i]
             else:
                 out[i, j] = a[i, j]
+
+
+@jit()
+def _round_half_even(v):
+    """Python's ``round(v)`` of a float (ties to even), as an int."""
+    r = np.floor(v)
+    f = v - r
+    k = int(r)
+    if f > 0.5 or (f == 0.5 and k % 2 == 1):
+        k += 1
+    return k
 
 
 @jit()
@@ -231,14 +255,20 @@ def _smooth(rng, rate, fr_lo, fr_hi, d, w, wt, sign, ph, amp):
 
 @jit()
 def draw_family(rng, p, ip, codes, adj, links, slope, rates, x, v, sw, wt, sign, ph, amp,
-                gain, sched, out_i, out_f):
+                gain, sched, out_i, out_f, lib_i, lib_f, out_a, term, gdyn, atk):
     """One environment's draws of ``Family.sample(rng, base)`` then ``instantiate``, in
     their order. Writes ``adj`` (G, N, N), ``links`` (G, N), ``slope`` (N, d), ``rates``
     (N + 2,) (rate of u0, f0, f_1..f_N), ``x``, ``v`` (N + 1, d), the signals' ``sw``
     (N + 2, 3), ``wt``, ``sign``, ``ph``, ``amp`` (N + 2, 3, d), ``gain`` (N,), ``sched``
     (P,); ``out_i`` = (dwell steps, periods, delay steps, random axes), ``out_f`` =
     (noise std, packet loss, SNR); returns the
-    noise seed (0 when no axis draws)."""
+    noise seed (0 when no axis draws). The attack and nonlinear draws
+    (``families._attack_draws``, after every other draw of the family): ``out_a`` (see
+    ``A_*``; the start is the raw uniform of the last start drawn), per follower the
+    term ``term`` (N,) (an index into the library ``lib_i`` (T, 4) = kernel id, number of
+    drawn parameters, their slots; ``lib_f`` (T, 6) = the two slots' defaults, then each
+    drawn parameter's range) and its ``gdyn`` row (N, 3); the attack mask ``atk`` (N, N)
+    (``system.attack_mask``, after the noise seed)."""
     n, d = ip[I_N], ip[I_D]
     speed = p[P_SPEED]
     fr_lo, fr_hi = p[P_FR_LO], p[P_FR_HI]
@@ -290,6 +320,29 @@ def draw_family(rng, p, ip, codes, adj, links, slope, rates, x, v, sw, wt, sign,
     if ip[I_GAIN]:
         for i in range(n):
             gain[i] = _uniform(rng, p[P_GAIN_LO], p[P_GAIN_HI])
+    # families._attack_draws: link attack, Byzantine follower, nonlinear terms
+    out_a[:] = 0.0
+    out_a[A_BYZ] = -1.0
+    if ip[I_ATTACK]:
+        out_a[A_FRAC] = _uniform(rng, p[P_AF_LO], p[P_AF_HI])
+        out_a[A_MAG] = _uniform(rng, p[P_AM_LO], p[P_AM_HI])
+        out_a[A_START] = _uniform(rng, p[P_AS_LO], p[P_AS_HI])
+    if ip[I_BYZ]:
+        out_a[A_BYZ] = rng.integers(0, n)
+        out_a[A_BYZ_MAG] = _uniform(rng, p[P_BM_LO], p[P_BM_HI])
+        out_a[A_START] = _uniform(rng, p[P_BS_LO], p[P_BS_HI])
+    gdyn[:] = 0.0
+    term[:] = -1
+    if ip[I_N_TERMS]:
+        for i in range(n):
+            t = rng.integers(0, ip[I_N_TERMS])
+            term[i] = t
+            gdyn[i, 0] = lib_i[t, 0]
+            gdyn[i, 1] = lib_f[t, 0]
+            gdyn[i, 2] = lib_f[t, 1]
+            for q in range(lib_i[t, 1]):
+                gdyn[i, 1 + lib_i[t, 2 + q]] = _uniform(rng, lib_f[t, 2 + 2 * q],
+                                                        lib_f[t, 3 + 2 * q])
     # instantiate: u0, f0, f_1..f_N, then the switching schedule, then the noise seed
     for k in range(n + 2):
         _smooth(rng, rates[k], fr_lo, fr_hi, d, sw[k], wt[k], sign[k], ph[k], amp[k])
@@ -305,10 +358,40 @@ def draw_family(rng, p, ip, codes, adj, links, slope, rates, x, v, sw, wt, sign,
     if ip[I_SNR]:
         noise_on = snr > 0
     loss_on = loss > 0 if ip[I_LOSS] else (ip[I_BASE_RANDOM] & 2) != 0
-    random_axes = noise_on or loss_on
+    attacked = out_a[A_FRAC] > 0 or out_a[A_BYZ] >= 0
+    random_axes = noise_on or loss_on or attacked
     seed = np.int64(0)
     if random_axes:
         seed = rng.integers(np.int64(1), np.int64(9223372036854775807), endpoint=True)
+    atk[:] = 0.0
+    if attacked:  # system.attack_mask: over the union of the episode's graphs
+        union = np.zeros((n, n), dtype=np.bool_)
+        for g in range(n_sw + 1):
+            for i in range(n):
+                for j in range(n):
+                    if adj[g, i, j] > 0:
+                        union[i, j] = True
+        if out_a[A_FRAC] > 0:
+            n_links = 0
+            for i in range(n):
+                for j in range(n):
+                    if union[i, j]:
+                        n_links += 1
+            m = max(1, _round_half_even(out_a[A_FRAC] * n_links))
+            pick = _choice(rng, n_links, m)
+            q = 0
+            for i in range(n):  # np.argwhere: row-major
+                for j in range(n):
+                    if union[i, j]:
+                        for u in range(m):
+                            if pick[u] == q:
+                                atk[i, j] = ATK_LINK
+                        q += 1
+        if out_a[A_BYZ] >= 0:
+            z = int(out_a[A_BYZ])
+            for i in range(n):
+                if union[i, z]:
+                    atk[i, z] = ATK_BYZ
     out_i[0] = dwell
     out_i[1] = periods
     out_i[2] = delay
@@ -320,10 +403,31 @@ def draw_family(rng, p, ip, codes, adj, links, slope, rates, x, v, sw, wt, sign,
 
 
 _DRAWING_AXES = {"noise_std", "packet_loss", "attack_fraction", "byzantine"}
-"""The axes that draw random numbers when on, as of this module: draw_family knows the
-first two; a family or base with the attack axes on takes the reference path."""
+"""The axes that draw random numbers when on, as of this module: draw_family knows them
+all (the attack axes as a family draws them)."""
 _REFERENCE_ONLY = ("attack_fraction", "byzantine", "follower_dynamics")
-"""Axes whose per-env arrays (attacked links, nonlinear terms) only the reference path fills."""
+"""Axes that a *base* scenario with them on sends to the reference path (draw_family fills
+the attack mask and the nonlinear terms only from a family's own draws)."""
+
+
+def _library(fam, base):
+    """``_attack_draws``' term library for the base's order, as draw_family's ``lib_i``,
+    ``lib_f``, and the entries themselves (name, params)."""
+    lib = [t for t in (fam.nonlinear or ()) if base.order in t[2]
+           and (base.order == 2 or not FOLLOWER_TERMS[t[0]][2])]
+    lib_i = np.zeros((max(1, len(lib)), 4), dtype=np.int64)
+    lib_f = np.zeros((max(1, len(lib)), 6))
+    for t, (name, params, _) in enumerate(lib):
+        tid, defaults, _ = FOLLOWER_TERMS[name]
+        names = list(defaults)
+        if len(params) > 2 or any(k not in names for k, _ in params):
+            return None  # what _term would reject: the reference path says so
+        lib_i[t, 0], lib_i[t, 1] = tid, len(params)
+        lib_f[t, : len(names)] = [float(defaults[k]) for k in names]
+        for q, (k, (lo, hi)) in enumerate(params):
+            lib_i[t, 2 + q] = names.index(k)
+            lib_f[t, 2 + 2 * q], lib_f[t, 3 + 2 * q] = float(lo), float(hi)
+    return lib_i, lib_f, lib
 
 
 def _params(fam, base):
@@ -333,8 +437,9 @@ def _params(fam, base):
         return None
     if {ax.field for ax in AXES if ax.draws} != _DRAWING_AXES:
         return None  # a new drawing axis: teach draw_family first
-    if fam.attack is not None or fam.byzantine is not None or fam.nonlinear is not None:
-        return None  # attack and nonlinear draws (families._attack_draws): reference path
+    lib = _library(fam, base)
+    if lib is None:
+        return None
     if fam.switching and fam.switching_mode not in ("random", "adversarial"):
         return None  # a schedule mode draw_family does not know
     if any(ax.on(base.axis_value(ax.field)) for ax in AXES if ax.field in _REFERENCE_ONLY):
@@ -365,6 +470,18 @@ def _params(fam, base):
         ip[I_SNR] = 1
         p[P_SNR_LO], p[P_SNR_HI] = map(float, fam.noise_snr)
     ip[I_N_STEPS] = base.n_steps
+    if fam.attack is not None:
+        _, frac, mag, start = fam.attack
+        ip[I_ATTACK] = 1
+        p[P_AF_LO], p[P_AF_HI] = map(float, frac)
+        p[P_AM_LO], p[P_AM_HI] = map(float, mag)
+        p[P_AS_LO], p[P_AS_HI] = map(float, start)
+    if fam.byzantine is not None:
+        _, mag, start = fam.byzantine
+        ip[I_BYZ] = 1
+        p[P_BM_LO], p[P_BM_HI] = map(float, mag)
+        p[P_BS_LO], p[P_BS_HI] = map(float, start)
+    ip[I_N_TERMS] = len(lib[2])
     if fam.noise_range is not None:
         ip[I_NOISE] = 1
         p[P_NOISE_LO], p[P_NOISE_HI] = map(float, fam.noise_range)
@@ -381,7 +498,7 @@ def _params(fam, base):
                          | (2 if base.axis_value("packet_loss") > 0 else 0))
     ip[I_N_GRAPHS] = 1 + fam.switching
     codes = np.array([_PRESET_CODE[g] for g in fam.graphs], dtype=np.int64)
-    return p, ip, codes
+    return p, ip, codes, lib
 
 
 class Draws:
@@ -420,19 +537,24 @@ class Draws:
         self.out_i = np.zeros((E, 4), dtype=np.int64)
         self.out_f = np.zeros((E, 3))
         self.seed = np.zeros(E, dtype=np.uint64)
+        self.out_a = np.zeros((E, N_A))
+        self.term = np.zeros((E, n), dtype=np.int64)
+        self.gdyn = np.zeros((E, n, 3))
+        self.atk = np.zeros((E, n, n))
         self.member = np.zeros(E, dtype=np.int64)
 
     def draw(self, e: int, rng) -> None:
         """Environment ``e``'s draws from ``rng`` into slot ``e`` of the buffers."""
         m = int(rng.integers(len(self.members))) if self.mixture else 0
         self.member[e] = m
-        p, ip, codes = self.params[m]
+        p, ip, codes, (lib_i, lib_f, _) = self.params[m]
         self.gain[e] = 1.0
         self.seed[e] = draw_family(rng, p, ip, codes, self.adj[e], self.links[e],
                                    self.slope[e], self.rates[e], self.x[e], self.v[e],
                                    self.sw[e], self.wt[e], self.sign[e], self.ph[e],
                                    self.amp[e], self.gain[e], self.sched[e], self.out_i[e],
-                                   self.out_f[e])
+                                   self.out_f[e], lib_i, lib_f, self.out_a[e], self.term[e],
+                                   self.gdyn[e], self.atk[e])
 
 
 # -- the batch's arrays, for every reset environment at once ---------------------------
@@ -553,10 +675,11 @@ class _Episode:
     environment's next reset overwrites slot ``e`` and replaces this episode in the lists
     at once, so it never reads another episode's numbers."""
 
-    __slots__ = ("member", "base", "e", "data", "_scenario", "_instance")
+    __slots__ = ("member", "m", "base", "e", "data", "_scenario", "_instance")
 
     def __init__(self, draws: Draws, e: int):
-        self.member = draws.members[int(draws.member[e])]
+        self.m = int(draws.member[e])
+        self.member = draws.members[self.m]
         self.base = draws.base
         self.data = draws
         self.e = e
@@ -608,6 +731,24 @@ class _Episode:
             axes["packet_loss"] = float(out_f[1])
         if fam.gain_range is not None:
             axes["input_gain"] = self._get("gain")
+        out_a = self._get("out_a")
+        start = round(float(out_a[A_START]) / base.dt) * base.dt  # families._start
+        if fam.attack is not None:
+            axes.update(attack_fraction=float(out_a[A_FRAC]), attack_mode=fam.attack[0],
+                        attack_magnitude=float(out_a[A_MAG]), attack_start=start)
+        if fam.byzantine is not None:
+            axes.update(byzantine=int(out_a[A_BYZ]), byzantine_mode=fam.byzantine[0],
+                        byzantine_magnitude=float(out_a[A_BYZ_MAG]), attack_start=start)
+        if fam.nonlinear is not None:
+            lib = self.data.params[self.m][3][2]
+            term, gdyn = self._get("term"), self._get("gdyn")
+            terms = []
+            for i in range(n if lib else 0):
+                name, params, _ = lib[int(term[i])]
+                names = list(FOLLOWER_TERMS[name][1])
+                terms.append({"name": name, **{k: float(gdyn[i, 1 + names.index(k)])
+                                               for k, _ in params}})
+            axes["follower_dynamics"] = terms or None
         return base.replace(
             name=f"{base.name}/{fam.name}", graph=adj[0], n_followers=None,
             leader_links=links[0], leader_input=smooth(rates[0]),
@@ -635,8 +776,12 @@ class _Episode:
             schedule = self._get("sched")[: int(self._get("out_i")[1])].astype(np.int64)
             schedule.setflags(write=False)
             graph = sc.graphs[schedule[0]]
+        attack = None
+        if sc.attacked:
+            attack = self._get("atk")
+            attack.setflags(write=False)
         return Instance(sc, graph, tuple(signals), sc.x_init_arr, sc.v_init_arr, schedule,
-                        int(self._get("seed")))
+                        int(self._get("seed")), attack)
 
 
 class _Lazy:
@@ -698,6 +843,7 @@ class FastReset:
         self.scales = np.array([CHANNEL_SCALE[c] for c in ("position", "relative",
                                                            "leader_input")])
         self.f0_rate = float(sc0.f0_rate)
+        self.dt = float(base.dt)
 
     def reset(self, es: np.ndarray) -> None:
         """Reset the environments ``es`` (int64 indices, distinct) from their RNGs."""
@@ -764,11 +910,33 @@ class FastReset:
             if fam.gain_range is not None:
                 gain[sel] = D.gain[es[sel]]
                 gain_on = (D.gain[es[sel]] != 1.0).any(axis=1)
-            on[sel] = (noise_on | np.asarray(delay_on) | loss_on | gain_on
+            attack_on = False  # the base's attack and nonlinear axes are off (_params)
+            out_a = D.out_a[es[sel]]
+            # families._start, then the attack_start axis: whole control steps
+            start = np.rint(np.rint(out_a[:, A_START] / self.dt) * self.dt / self.dt)
+            if fam.attack is not None:
+                cfg[sel, AXIS_CFG["atk_frac"]] = out_a[:, A_FRAC]
+                cfg[sel, AXIS_CFG["atk_mode"]] = ATTACK_MODES.index(fam.attack[0]) + 1
+                cfg[sel, AXIS_CFG["atk_mag"]] = out_a[:, A_MAG]
+                cfg[sel, AXIS_CFG["atk_start"]] = start
+                attack_on = out_a[:, A_FRAC] > 0
+            if fam.byzantine is not None:
+                cfg[sel, AXIS_CFG["byz"]] = out_a[:, A_BYZ] + 1
+                cfg[sel, AXIS_CFG["byz_mode"]] = ATTACK_MODES.index(fam.byzantine[0]) + 1
+                cfg[sel, AXIS_CFG["byz_mag"]] = out_a[:, A_BYZ_MAG]
+                cfg[sel, AXIS_CFG["atk_start"]] = start
+                attack_on = attack_on | (out_a[:, A_BYZ] >= 0)
+            if fam.nonlinear is not None:
+                nonlin = (D.gdyn[es[sel], :, 0] != 0.0).any(axis=1)
+                cfg[sel, AXIS_CFG["nonlin"]] = nonlin.astype(float)
+                attack_on = attack_on | nonlin
+            on[sel] = (noise_on | np.asarray(delay_on) | loss_on | gain_on | attack_on
                        | self.base_on["gain_dead_zone"] | self.base_on["gain_leak"])
         cfg[:, kn.CFG_AXES] = on.astype(float)
         b.cfg[es] = cfg
         b.gain[es] = gain
+        b.atk[es] = D.atk[es]  # zeros unless the family attacks (system.attack_mask)
+        b.gdyn[es] = D.gdyn[es]  # zeros: linear, unless the family draws terms
         b.noise_seed[es] = D.seed[es]
         if on.any() and not b._axes_slots:
             from ..core._jit import announce_compile
@@ -841,6 +1009,7 @@ class FastReset:
         b.offset[es] = 0.0
         b.nz[es] = 0.0
         b.msg[es] = 0.0
+        b.inj[es] = 0.0
         b.rx[es] = 0.0
         if b._sw_envs.size:
             b._sync_graphs()

@@ -668,6 +668,8 @@ def tune_group(g: dict, args, seeds: list, start: dict | None = None) -> tuple:
     paper = tuning.public(tuning.score("reference", order, tuning.paper_params("reference", order),
                                        seeds, fam, substeps=1))
     if paper["diverged"]:
+        if fam != "train":  # no effort unit to budget against (e.g. compound, by design)
+            return None, paper, None
         raise RuntimeError(f"order {order}, {fam}: the paper gains diverge on dev seeds")
     ctx = {"design": design, "order": order, "family": fam, "seeds": seeds,
            "paper": paper, "metric": None, "ratio": None, "space": list(space)}
@@ -724,6 +726,12 @@ def sweep_classical(args, argv_text: str) -> dict:
         t1 = time.perf_counter()
         rows, paper, picks = tune_group(g, args, seeds, start if fam != "train" else None)
         doc["paper"].setdefault(fam, {})[str(order)] = paper
+        if rows is None:
+            why = (f"the paper gains diverge on {paper['diverged']} of its dev episodes: no "
+                   "effort unit for the family's budget")
+            doc["search"].setdefault("skipped", {})[fam] = why
+            print(f"  {fam}: not tuned ({why})")
+            continue
         for r in rows:
             all_rows.append({"design": design, "order": order, "family": fam, **r})
         for bname, pick in picks.items():

@@ -121,8 +121,13 @@ def test_the_json_names_every_budget_and_family():
     for d in ("adrc", "lqr"):
         assert {tuning.policy_name(d, m, r) for m, rs in tuning.DESIGN_BUDGETS.items()
                 for r in rs} | {f"{d}-tuned@free"} <= names
+    skipped = DOC["search"].get("skipped", {})
     for fam in tuning.ROBUSTNESS:
+        if fam in skipped:  # the paper gains diverge there: no budget unit (said why)
+            assert DOC["paper"][fam]["2"]["diverged"] and f"reference-tuned-{fam}" not in names
+            continue
         assert set(POLICIES[f"reference-tuned-{fam}"]["orders"]) == {"2"}
+    assert set(skipped) <= {"compound"}  # the one family no classical controller solves
     assert DOC["dev_seeds"] == {"name": "VALIDATION_SEEDS", "first": VALIDATION_SEEDS[0],
                                 "count": len(SEEDS)}
     assert {n for n, e in POLICIES.items() if e["evaluate"]} == set(sweep.DEFAULT_EVALUATED)

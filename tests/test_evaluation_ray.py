@@ -23,7 +23,7 @@ def test_ray_rows_equal_the_pool_rows(tmp_path):
     ray_rows = ev.run_jobs(jobs, workers=2, progress=False, on_row=seen.append,
                            ray_address="local")
     assert [ev._csv_row(r) for r in ray_rows] == [ev._csv_row(r) for r in pool]
-    assert sorted(map(ev.row_key, seen)) == sorted(k for j in jobs for k in j.row_keys())  # streamed
+    assert sorted(map(ev.row_key, seen)) == sorted(k for j in jobs for k in j.row_keys())
     assert [r["status"] for r in pool][:5] == ["ok"] * 5
     assert pool[5]["status"].startswith("error")
 

@@ -261,11 +261,13 @@ def test_axes_batched_equals_looped_and_serial_equals_threaded(order, small_batc
 
 
 # ----------------------------------------------------------------------- delay and loss
+@pytest.mark.parametrize("f0_rate", [1.0, 2.5])
 @pytest.mark.parametrize("order", [1, 2])
-def test_delay_of_one_step_delivers_the_senders_value_of_one_step_before(order):
+def test_delay_of_one_step_delivers_the_senders_value_of_one_step_before(order, f0_rate):
     """The ring buffer, exactly: after each step (now t_{k+1}) follower i holds, for each
-    neighbour slot q, the neighbour's uh, hat f0 (hat v0) of t_k."""
-    sc, rng = _train(order, 3, duration=2.0, delay=0.05)  # dt = 0.05
+    neighbour slot q, the neighbour's uh, hat f0 (hat v0) of t_k: the estimates as the
+    sender computes them, with its f0 observer's rate too."""
+    sc, rng = _train(order, 3, duration=2.0, delay=0.05, f0_rate=f0_rate)  # dt = 0.05
     b = Batch([instantiate(sc, rng)])
     assert np.all(b.rx == 0.0)
     idx, w = b.nbr_idx[0], b.nbr_w[0]

@@ -18,6 +18,7 @@ from .layout import (
     CFG_BYZ_MAG,
     CFG_BYZ_MODE,
     CFG_DELAY,
+    CFG_F0_RATE,
     CFG_LOSS,
     CFG_NOISE_REL,
     CFG_NOISE_U0,
@@ -121,17 +122,18 @@ def send(y, k, ev, msg):
     D = ev.dim
     _, _, ou, _, ozv0, ozf0, _, _ = offsets(ev.n, D)
     slot = k % msg.shape[0]
+    r0 = ev.cfg[CFG_F0_RATE]  # the f0 observer's rate (1 in the paper: exact products)
     for j in range(ev.n):
         for a in range(D):
             p = j * D + a
             x0j = y[a] + ev.nz[j, NZ_X0, a] if ev.noisy else y[a]
             msg[slot, j, 0, a] = y[ou + p]
-            if ev.order == 1:
-                msg[slot, j, 1, a] = y[ozf0 + p] + ev.b[j] * x0j
+            if ev.order == 1:  # (f0-estimation-first): hat f0_j = z_j + r0 b_j x0
+                msg[slot, j, 1, a] = y[ozf0 + p] + r0 * ev.b[j] * x0j
                 msg[slot, j, 2, a] = 0.0
-            else:
+            else:  # (v0-estimation), (f0-estimation-2nd-order): hat f0_j = z_j + r0 hat v0_j
                 v0h = y[ozv0 + p] + ev.b[j] * x0j
-                msg[slot, j, 1, a] = y[ozf0 + p] + v0h
+                msg[slot, j, 1, a] = y[ozf0 + p] + r0 * v0h
                 msg[slot, j, 2, a] = v0h
 
 

@@ -312,6 +312,24 @@ def paired_table(summary: dict, opponent: str, metric: str = "rms_error") -> str
     return "\n".join(lines)
 
 
+def opponents_table(summary: dict, learned: str, metric: str = "rms_error") -> str:
+    """``learned`` against every classical opponent of the run (rows: the paper's gains,
+    each tuned budget point and design), per scenario: the paired ratio of means [95% CI]
+    and P(episode better). The tuned budgets are in the opponent's name (``@track1.2``:
+    tracking effort <= 1.2x the paper gains'; no suffix: total effort <= 1.2x; ``@free``:
+    no budget)."""
+    cols = scenarios_of(policies_of(summary))
+    rows = [(pair.split("/", 1)[1], by) for pair, by in summary["paired"].items()
+            if pair.split("/", 1)[0] == learned]
+    lines = ["| opponent | " + " | ".join(f"`{c}`" for c in cols) + " |",
+             "|---" * (len(cols) + 1) + "|"]
+    for name, by in rows:
+        cells = [pair_text(by[c][metric]) if c in by and metric in by[c] else "n/a"
+                 for c in cols]
+        lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def stat_text(m: dict, k: str) -> str:
     if k == "iqm":
         return f"{g3(m['iqm'])} [{g3(m['ci_low'])}, {g3(m['ci_high'])}]"
@@ -442,14 +460,20 @@ def render_results(data: Path = DATA, models: Path = MODELS) -> str:
         "errors on the same episodes, with a 95% bootstrap interval that draws episodes "
         "(each with all its training-seed rows), and the probability P that a policy's "
         "episode has the lower error. The classical opponent of the headline is fixed "
-        "without reading test seeds: the non-learned policy with the lowest recorded "
-        "development score (`reference-tuned.json`'s validation RMS error; `summary.json`'s "
-        "`headline`).\n",
+        "without reading test seeds: among the classical designs tuned at "
+        "`reference-tuned`'s budget (total effort <= 1.2x the paper gains'), the one with "
+        "the lowest development RMS error recorded by `lfdo-sweep --classical` "
+        "(`baselines/models/classical-tuned.json`; `summary.json`'s `headline`).\n",
         f"## `{head['learned']}` against `{head['classical']}` on `{split}`\n",
         headline_sentences(default, pareto) + "\n",
         f"Every learned or tuned policy against `{head['classical']}`, paired (RMS error; "
         "ratio of means [95% CI], P [95% CI]):\n",
         paired_table(default, head["classical"]) + "\n",
+        f"`{head['learned']}` against every classical opponent of the run, one row per "
+        "budget and design (`reference-tuned`: total effort <= 1.2x the paper gains'; "
+        "`@track1.2`: tracking effort <= 1.2x; `@free`: no budget; `adrc-tuned`, "
+        "`lqr-tuned`: ADRC and LQR at total effort <= 1.2x), paired (RMS error):\n",
+        opponents_table(default, head["learned"]) + "\n",
         "The same against `reference` (the paper's gains, k = 0.5, which are illustrative: "
         "a larger k alone cuts its error several times):\n",
         paired_table(default, "reference") + "\n",

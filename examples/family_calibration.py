@@ -41,8 +41,9 @@ ROBUST = ("noisy", "delayed", "switching", "directed", "uncertain-gain", "compou
 def _controllers() -> dict:
     tuned = json.loads((ROOT / "baselines" / "models" / "reference-tuned.json").read_text())
     g = tuned["orders"]["2"]
+    vec = ("k", "l", "tau", "kv", "f0_rate", "f_rate", "substeps")  # the whole tuned vector
     return {"reference": {}, "reference-k2": {"k": 2.0},
-            "reference-tuned": {"k": g["k"], "l": g["l"], "tau": g["tau"]}}
+            "reference-tuned": {n: g[n] for n in vec if n in g}}
 
 
 def rollouts(family: str, seeds, gains: dict, chunk: int = 50) -> list:

@@ -285,7 +285,7 @@ def test_summary_has_paired_headline_tails_and_pipeline_spread(tmp_path):
     cell = pair["heldout"]["rms_error"]
     assert set(cell) == {"ratio", "ci_low", "ci_high", "poi", "poi_ci_low", "poi_ci_high", "n"}
     assert cell["n"] == 4
-    assert "reference/reference-tuned" in summary["paired"]  # every non-learned opponent
+    assert "residual-ppo/reference" in summary["paired"]  # reference and tuned: opponents
     assert "reference-tuned/residual-ppo" not in summary["paired"]  # learned: never opponent
     mine = summary["residual-ppo"]["heldout"]
     spread = mine["pipeline"]

@@ -224,8 +224,9 @@ def test_summary_fields_are_present_and_consistent(small_run):
     assert one["ci_low"] == one["iqm"] == one["ci_high"]  # one episode, one run
     tuned = summary["reference-tuned"]["heldout"]
     assert tuned["poi_over_reference"]["value"] == 1.0  # k = 8 beats k = 0.5 on every draw
-    # the core's controllers are opponents only: the pair is reference-tuned/consensus
-    assert summary["paired"]["reference-tuned/consensus"]["heldout"]["rms_error"]["poi"] == 1.0
+    # the opponents are reference and the tuned policies; the ablations and consensus are not
+    assert summary["paired"]["reference-tuned/reference"]["heldout"]["rms_error"]["poi"] == 1.0
+    assert not any(k.endswith("/consensus") for k in summary["paired"])
     assert "poi_over_reference-tuned" not in summary["consensus"]["heldout"]
     assert ("poi_over_reference-tuned" not in tuned
             and "poi_over_reference" not in summary["reference"]["heldout"])

@@ -146,7 +146,8 @@ def test_a_fresh_lfdo_eval_reproduces_the_committed_summary(tmp_path):
 def test_committed_data_is_small():
     for p in (DOCS / "data").rglob("*"):
         if p.is_file():
-            assert p.stat().st_size < 200_000, p
+            # summary.json grows with policies x scenarios (16 x 5 in the main job)
+            assert p.stat().st_size < 300_000, p
 
 
 def test_readme_is_short_and_pages_cite_no_tracker():

@@ -44,7 +44,7 @@ there exits at once, naming the holder):
   training seeds x episodes; a deterministic controller is one run, so its interval comes
   from the episodes only; see :mod:`~.stats`), the divergence rate, a learned policy's
   within- and between-pipeline spread, the mean ratios to ``reference``; ``paired``: every
-  learned or tuned policy against every classical one on the same episodes (ratio of
+  learned or tuned policy against `reference` and every tuned one on the same episodes (ratio of
   means and probability of improvement, paired intervals); ``headline``; ``pipelines``;
 - ``pareto.csv`` / ``pareto.png``: the classical fronts (``reference`` with k alone swept
   over ``PARETO_KS``, l and tau at the scenario's, i.e. the paper's, values; every tuned

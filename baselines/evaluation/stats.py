@@ -304,6 +304,22 @@ def pipeline_spread(scores: np.ndarray) -> dict:
             "between_range": [float(means.min()), float(means.max())]}
 
 
+def _is_opponent(name: str) -> bool:
+    """Whether ``summary["paired"]`` compares against ``name``: the paper's controller at its
+    gains (``reference``) and every tuned classical policy (the registry's kind ``tuned``:
+    each budget point and design of the fronts), not the ablations, ``consensus`` or the
+    untuned designs (their rows and tails are in the summary; pairing every policy with
+    them would multiply the file for comparisons no claim rests on)."""
+    from lfdo_env.registry import get_policy
+
+    if name == "reference":
+        return True
+    try:
+        return get_policy(name).kind == "tuned"
+    except Exception:  # a name the registry does not know (e.g. --model PATH): not classical
+        return False
+
+
 def strongest_classical(policies: list, dev_scores: dict) -> str | None:
     """The classical opponent the README leads with, chosen without reading test seeds:
     among the non-learned ``policies`` of the run, the one with the lowest development
@@ -346,7 +362,7 @@ def summarise(rows: list, dev_scores: dict | None = None, pipelines: dict | None
     mean RMS error and effort to ``reference``; ``poi_over_<baseline>`` (the paired
     probability of improvement over ``reference`` and ``reference-tuned``). Besides the
     policies: ``paired`` (``"A/B"`` -> scenario -> metric -> :func:`paired`, for every
-    learned or tuned policy A against every non-learned policy B of the run), ``headline``
+    learned or tuned policy A against ``reference`` and every tuned policy B of the run), ``headline``
     (``{"learned", "classical"}``: :data:`HEADLINE_LEARNED` or the first learned policy,
     and :func:`strongest_classical` of ``dev_scores``), ``pipelines`` (what the training
     seeds of each learned policy share, from ``pipelines``) and ``meta`` (the split and
@@ -368,7 +384,7 @@ def summarise(rows: list, dev_scores: dict | None = None, pipelines: dict | None
         for scen, rs in scens.items():
             out.setdefault(pol, {})[scen], cells_of[(pol, scen)] = _cell(pol, rs, reps)
     pairs: dict = {}
-    opponents = [p for p in groups if not is_learned(p)]
+    opponents = [p for p in groups if not is_learned(p) and _is_opponent(p)]
     for a in [p for p in groups if p not in CORE_POLICIES]:  # learned and tuned policies
         for b in opponents:
             if a == b:

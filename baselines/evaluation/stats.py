@@ -362,11 +362,12 @@ def summarise(rows: list, dev_scores: dict | None = None, pipelines: dict | None
     mean RMS error and effort to ``reference``; ``poi_over_<baseline>`` (the paired
     probability of improvement over ``reference`` and ``reference-tuned``). Besides the
     policies: ``paired`` (``"A/B"`` -> scenario -> metric -> :func:`paired`, for every
-    learned or tuned policy A against ``reference`` and every tuned policy B of the run), ``headline``
-    (``{"learned", "classical"}``: :data:`HEADLINE_LEARNED` or the first learned policy,
-    and :func:`strongest_classical` of ``dev_scores``), ``pipelines`` (what the training
-    seeds of each learned policy share, from ``pipelines``) and ``meta`` (the split and
-    the bootstrap). Deterministic: fixed bootstrap seed; floats rounded to
+    learned or tuned policy A against ``reference`` and every tuned policy B of the run),
+    ``headline`` (``{"learned", "classical"}``: :data:`HEADLINE_LEARNED` or the first
+    learned policy, and :func:`strongest_classical` of ``dev_scores``), ``pipelines``
+    (what the training seeds of each learned policy share, from ``pipelines``) and
+    ``meta`` (the split and the bootstrap). Deterministic: fixed bootstrap seed; floats
+    rounded to
     :data:`DIGITS` significant digits (:func:`rounded`)."""
     from .jobs import is_learned, summary_key
 

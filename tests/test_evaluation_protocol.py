@@ -290,7 +290,8 @@ def test_summary_has_paired_headline_tails_and_pipeline_spread(tmp_path):
     mine = summary["residual-ppo"]["heldout"]
     spread = mine["pipeline"]
     assert spread["runs"] == 5 and len(spread["run_means"]) == 5
-    assert spread["between_std"] == pytest.approx(np.std(spread["run_means"]))
+    # summary.json keeps 4 significant digits (stats.DIGITS), the run means too
+    assert spread["between_std"] == pytest.approx(np.std(spread["run_means"]), rel=1e-3)
     for k in ("median", "p90", "max"):
         assert k in mine["rms_error"]
     assert "divergence_rate" in mine

@@ -84,8 +84,8 @@ def test_reference_tuned_reproduces_lfdo_evals_rows_on_a_one_scenario_suite(tmp_
 
     out = tmp_path / "eval"
     ev.evaluate(["--policies", TUNED, "--scenarios", "paper", "heldout", "--n-seeds", "2",
-                 "--workers", "1", "--no-progress", "--no-figure", "--no-pareto",
-                 "--out", str(out)])
+                 "--split", "dev", "--workers", "1", "--no-progress", "--no-figure",
+                 "--no-pareto", "--out", str(out)])  # dev: the HELDOUT_SEEDS rolled below
     rows = {(r["scenario"], int(r["seed"])): r for r in csv.DictReader(open(out / "results.csv"))}
     assert set(rows) == {("paper", 0), ("heldout", 0), ("heldout", 1)}
     policy = L.load_policy(TUNED)

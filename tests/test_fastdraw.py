@@ -59,12 +59,12 @@ def _instance_key(inst) -> tuple:
             None if inst.attack is None else inst.attack.tolist())
 
 
-def _run(monkeypatch, fast: bool, family: str, order: int = 2, dim: int = 1):
+def _run(monkeypatch, fast: bool, family: str, order: int = 2, dim: int = 1, **over):
     """Reset 5 envs with a seed, step with resets of some envs between steps; every
     state snapshot, then every env's Scenario and Instance."""
     monkeypatch.setattr(bm, "FAST_RESETS", fast)
     scenario = "paper" if order == 2 else "paper-first-order"
-    benv = bm.BatchedEnv(scenario, num_envs=5, family=family, duration=3.0, dim=dim)
+    benv = bm.BatchedEnv(scenario, num_envs=5, family=family, duration=3.0, dim=dim, **over)
     from lfdo_env.envs.fastdraw import _params
 
     fam = get_family(family)
@@ -99,6 +99,16 @@ def test_fast_resets_equal_reference(monkeypatch, family):
                 assert a[k] == b[k], k
     assert c1 == c2
     assert i1 == i2
+
+
+def test_fast_resets_first_order_with_an_f0_rate(monkeypatch):
+    """First order: the leader observer starts at hat f0 = z + f0_rate b x0 = 0 with the
+    base's f0_rate (weighted leader links of the digraphs included)."""
+    (s1, _, _), (s2, _, _) = (_run(monkeypatch, f, "compound", 1, 1, f0_rate=0.5)
+                              for f in (True, False))
+    assert s1[0]["cfg"][0, kn.CFG_F0_RATE] == 0.5
+    for a, b in zip(s1, s2, strict=True):
+        assert np.array_equal(a["y"], b["y"]) and np.array_equal(a["obs"], b["obs"])
 
 
 @pytest.mark.parametrize("family", ["delayed+uncertain-gain", "compound", "nonlinear",

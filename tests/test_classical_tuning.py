@@ -21,6 +21,13 @@ ENTRIES = [(name, int(o)) for name, e in POLICIES.items() for o in sorted(e["ord
 SEEDS = list(VALIDATION_SEEDS[:DOC["dev_seeds"]["count"]])
 
 
+def needs_control(name: str) -> None:
+    """LQR's gains come from python-control (the ``classical`` extra, in ``all``): its
+    entries skip in an environment without it (the ``.[test]``-only suite)."""
+    if name.startswith("lqr"):
+        pytest.importorskip("control", reason="LQR needs python-control (the classical extra)")
+
+
 # -- the tuner's pieces ----------------------------------------------------------------------
 def test_budget_names_and_policy_names():
     assert tuning.policy_name("reference", "total", 1.2) == "reference-tuned"
@@ -53,6 +60,7 @@ def test_trust_region_stays_in_the_box():
 
 
 def test_options_of_each_design_match_lfdo_env_classical():
+    needs_control("lqr")
     from lfdo_env.classical import adrc_gains, leso_gains, lqr_gains
 
     assert tuning.options("reference", 1, {"k": 2.0}) == {"controller": "reference", "k": 2.0}
@@ -135,6 +143,7 @@ def test_the_json_names_every_budget_and_family():
 
 @pytest.mark.parametrize("name, order", ENTRIES)
 def test_each_pick_is_feasible_and_its_options_are_its_params(name, order):
+    needs_control(name)
     e = POLICIES[name]
     o = e["orders"][str(order)]
     paper = DOC["paper"][e["family"]][str(order)]
@@ -196,6 +205,7 @@ def dev_check(name, order):
 @pytest.mark.parametrize("name", ["reference-tuned", "reference-tuned@track1.2", "adrc-tuned",
                                   "lqr-tuned"])
 def test_recorded_dev_metrics_are_reproduced(name):
+    needs_control(name)
     for order in sorted(POLICIES[name]["orders"]):
         dev_check(name, int(order))
 
@@ -203,6 +213,7 @@ def test_recorded_dev_metrics_are_reproduced(name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name, order", ENTRIES)
 def test_every_recorded_dev_metric_is_reproduced(name, order):
+    needs_control(name)
     dev_check(name, order)
 
 

@@ -57,6 +57,9 @@ def test_the_classical_names_are_lfdo_evals_and_the_cores():
 def test_every_classical_policy_loads_and_scores_its_lfdo_eval_row_on_paper(name):
     from lfdo_env.baselines import evaluate as ev
 
+    if name == "lqr":
+        pytest.importorskip("control", reason="LQR needs python-control (the classical extra)")
+
     policy = L.load_policy(name)
     assert isinstance(policy, ClassicalPolicy) and policy.name == name
     assert policy.order is None and policy.dim is None  # any scenario

@@ -61,6 +61,17 @@ of 1), chosen by that rule alone, never by looking at results. ADRC: ``omega_c =
 ADRC default (``omega_o = 2``)."""
 
 
+
+def read_tuned_json(path):
+    """The parsed JSON of a tuned-parameters file, or a ConfigError naming it (``tuned:
+    'PATH' is unreadable or not JSON (Type: message)``): every reader of
+    ``classical-tuned.json`` and ``reference-tuned.json`` opens them through here."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"tuned: {str(path)!r} is unreadable or not JSON "
+                          f"({type(exc).__name__}: {exc})") from None
+
 def _order(order) -> int:
     if isinstance(order, bool) or order not in (1, 2):
         raise ConfigError(f"order: expected 1 or 2, got {order!r}")
@@ -187,11 +198,7 @@ def read_parameters(path) -> dict:
     building each design's options once. Returns ``{NAME: {order: params}}``; a
     ConfigError naming the file and the field otherwise."""
     where = f"tuned: {str(path)!r}"
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"{where} is unreadable or not JSON ({type(exc).__name__}: "
-                          f"{exc})") from None
+    data = read_tuned_json(path)
     designs = data.get("designs") if isinstance(data, dict) else None
     if not isinstance(designs, dict) or not designs:
         raise ConfigError(f"{where}: designs: expected a non-empty mapping name -> orders")
@@ -253,11 +260,7 @@ def tuned_policies(path=None, check: bool = True) -> dict:
     if not path.is_file():
         return {}
     where = f"tuned: {str(path)!r}"
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"{where} is unreadable or not JSON ({type(exc).__name__}: "
-                          f"{exc})") from None
+    data = read_tuned_json(path)
     pols = data.get("policies") if isinstance(data, dict) else None
     if not isinstance(pols, dict):
         raise ConfigError(f"{where}: policies: expected a mapping name -> policy")

@@ -37,14 +37,11 @@ def read_tuned(path) -> dict:
     Raises ``ConfigError`` naming the file and the field."""
     import math
 
+    from lfdo_env.classical import read_tuned_json
     from lfdo_env.errors import ConfigError
 
     where = f"tuned: {str(path)!r}"
-    try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"{where} is unreadable or not JSON "
-                          f"({type(exc).__name__}: {exc})") from None
+    data = read_tuned_json(path)
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a JSON object, got {type(data).__name__}")
     unknown = sorted(set(data) - set(TUNED_KEYS))

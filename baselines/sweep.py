@@ -116,19 +116,12 @@ def validation_batch(order: int, gains: dict, n_seeds: int, family: str = "train
     plays (the family draw, then the signals' random parts, from one RNG). ``seeds``: the
     episodes' seeds instead (default: ``VALIDATION_SEEDS[:n_seeds]``); a seed of the sealed
     test split is refused (ConfigError naming ``seeds``): tuning never reads it."""
-    from lfdo_env.core.scenario import get_scenario
-    from lfdo_env.core.system import Batch, instantiate
-    from lfdo_env.envs.families import VALIDATION_SEEDS, get_family, refuse_test_seeds
+    from lfdo_env.baselines.tuning import dev_batch
+    from lfdo_env.envs.families import VALIDATION_SEEDS, refuse_test_seeds
 
     seeds = VALIDATION_SEEDS[:n_seeds] if seeds is None else seeds
     refuse_test_seeds("seeds", seeds)
-    base = get_scenario("paper", order=order, **gains)
-    fam = get_family(family)
-    insts = []
-    for s in seeds:
-        rng = np.random.default_rng(s)
-        insts.append(instantiate(fam.sample(rng, base), rng))
-    return Batch(insts, controller="reference"), base.n_steps
+    return dev_batch(order, {"controller": "reference", **gains}, seeds, family)
 
 
 def evaluate_gains(order: int, k: float, l: float, tau: float,

@@ -297,19 +297,25 @@ def pareto_note(pareto: list, scenario: str = "heldout", k: float = 4.0) -> str:
             f"error by {rows[k] / rows[0.5]:.2f}: `pareto.csv`)")
 
 
+def _pairs_table(summary: dict, side: int, name: str, head: str, metric: str) -> str:
+    """The paired ratio [95% CI] and P per scenario of every pair whose side ``side`` (0:
+    A, 1: B of ``"A/B"``) is ``name``, one row per other side (column ``head``)."""
+    cols = scenarios_of(policies_of(summary))
+    rows = [(pair.split("/", 1)[1 - side], by) for pair, by in summary["paired"].items()
+            if pair.split("/", 1)[side] == name]
+    lines = [f"| {head} | " + " | ".join(f"`{c}`" for c in cols) + " |",
+             "|---" * (len(cols) + 1) + "|"]
+    for other, by in rows:
+        cells = [pair_text(by[c][metric]) if c in by and metric in by[c] else "n/a"
+                 for c in cols]
+        lines.append(f"| `{other}` | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def paired_table(summary: dict, opponent: str, metric: str = "rms_error") -> str:
     """Per learned/tuned policy (rows) and scenario: the paired ratio of means against
     ``opponent`` [95% CI] and P(episode better)."""
-    cols = scenarios_of(policies_of(summary))
-    rows = [(pair.split("/")[0], by) for pair, by in summary["paired"].items()
-            if pair.split("/", 1)[1] == opponent]
-    lines = ["| policy | " + " | ".join(f"`{c}`" for c in cols) + " |",
-             "|---" * (len(cols) + 1) + "|"]
-    for name, by in rows:
-        cells = [pair_text(by[c][metric]) if c in by and metric in by[c] else "n/a"
-                 for c in cols]
-        lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return _pairs_table(summary, 1, opponent, "policy", metric)
 
 
 def opponents_table(summary: dict, learned: str, metric: str = "rms_error") -> str:
@@ -318,16 +324,7 @@ def opponents_table(summary: dict, learned: str, metric: str = "rms_error") -> s
     and P(episode better). The tuned budgets are in the opponent's name (``@track1.2``:
     tracking effort <= 1.2x the paper gains'; no suffix: total effort <= 1.2x; ``@free``:
     no budget)."""
-    cols = scenarios_of(policies_of(summary))
-    rows = [(pair.split("/", 1)[1], by) for pair, by in summary["paired"].items()
-            if pair.split("/", 1)[0] == learned]
-    lines = ["| opponent | " + " | ".join(f"`{c}`" for c in cols) + " |",
-             "|---" * (len(cols) + 1) + "|"]
-    for name, by in rows:
-        cells = [pair_text(by[c][metric]) if c in by and metric in by[c] else "n/a"
-                 for c in cols]
-        lines.append(f"| `{name}` | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return _pairs_table(summary, 0, learned, "opponent", metric)
 
 
 def stat_text(m: dict, k: str) -> str:

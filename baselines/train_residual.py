@@ -60,6 +60,11 @@ class Args:
     """spatial dimension"""
     duration: float = 100.0
     """episode length in seconds (2000 control steps at dt = 0.05)"""
+    controller: str = "reference"
+    """the base controller under the residual: a classical or tuned entry of the policy
+    registry (``lfdo_env.list_policies``), e.g. ``lqr-tuned``, the strongest classical
+    controller; it runs with its own gains and substeps and is recorded in the model's
+    config, so every env the policy acts in runs it (``reference``: the paper's)"""
     k: float | None = None
     """control gain k of the paper's controller under the residual (default: the
     scenario's, 0.5); e.g. the tuned gains of ``baselines/models/reference-tuned.json``"""
@@ -205,6 +210,8 @@ def env_kwargs(args: Args) -> dict:
               duration=args.duration, w_pos=args.w_pos, w_vel=args.w_vel, w_u=args.w_u)
     if args.family.lower() != "none":
         kw["family"] = args.family
+    if args.controller != "reference":  # recorded only off the default: configs unchanged
+        kw["controller"] = args.controller
     for gain in ("k", "l", "tau"):  # the base controller's gains, when not the scenario's
         if getattr(args, gain) is not None:
             kw[gain] = float(getattr(args, gain))
@@ -262,8 +269,26 @@ def check_hyperparameters(args: Args) -> None:
     for name in ("k", "l", "tau"):
         if getattr(args, name) is not None:
             check_positive(name, getattr(args, name))
+    check_base_controller(args.controller, args.control)
     net_arch(args)
     check_device(args.device)
+
+
+def check_base_controller(controller, control: str) -> str:
+    """``--controller``: a registry entry of kind classical, ablation or tuned (a learned or
+    user policy is not a base), and only under ``--control residual`` (a direct policy
+    replaces the controller). ConfigError naming ``controller`` otherwise."""
+    from lfdo_env.errors import ConfigError
+    from lfdo_env.registry import policy_names
+
+    bases = policy_names(("classical", "ablation", "tuned"))
+    if not isinstance(controller, str) or controller not in bases:
+        raise ConfigError(f"controller: expected a base controller, one of {bases}, got "
+                          f"{controller!r}")
+    if controller != "reference" and control != "residual":
+        raise ConfigError(f"controller: {controller!r} is a base under a residual; "
+                          f"--control {control} has no base controller")
+    return controller
 
 
 def env_seed_range(args: Args) -> range:

@@ -613,10 +613,11 @@ MAX_STAT = 1e30
 """Largest mean, clip or ``var + eps`` of a statistic (float32 holds it, with room)."""
 
 
-POLICY_KEYS = ("control", "residual_scale", "u_max", "obs_specs", "obs_scale")
+POLICY_KEYS = ("control", "controller", "residual_scale", "u_max", "obs_specs", "obs_scale")
 """The ``env_kwargs`` of a model's config that are the policy's interface: how its action
-is applied (``control``: residual or direct; ``residual_scale``; ``u_max``, direct mode's
-bound) and what it observes (``obs_specs``, ``obs_scale``). These, and only these, are
+is applied (``control``: residual or direct; ``controller``: the base controller a residual
+corrects, a classical or tuned registry entry, absent for the paper's; ``residual_scale``;
+``u_max``, direct mode's bound) and what it observes (``obs_specs``, ``obs_scale``). These, and only these, are
 :attr:`LearnedPolicy.env_options`, applied to every env the policy runs in."""
 
 TRAINING_KEYS = ("scenario", "family", "order", "dim", "duration", "w_pos", "w_vel", "w_u",
@@ -639,6 +640,10 @@ SCENARIO_KEYS = TRAINING_KEYS + TRAINING_GAINS
 def _env_kwarg_ok(key: str, v) -> bool:
     if key == "control":
         return v in ("residual", "direct")
+    if key == "controller":
+        from .registry import policy_names
+
+        return isinstance(v, str) and v in policy_names(("classical", "ablation", "tuned"))
     if key in ("residual_scale", "u_max", "obs_scale", "duration") + TRAINING_GAINS:
         return _is_num(v) and v > 0
     if key in ("obs_specs", "shared_reward"):

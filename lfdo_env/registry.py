@@ -94,8 +94,13 @@ _BUILTIN = (
                 "baselines/models/reference-tuned.json (lfdo-sweep --classical)"),
     PolicyEntry("residual-ppo", "learned", "PPO residual on the paper's controller, trained "
                 "on the train family"),
-    PolicyEntry("residual-ppo-robust", "learned", "PPO residual trained on train + the "
-                "robustness families, with the datasheet entries (obs_specs)"),
+    PolicyEntry("residual-ppo-lqr", "learned", "PPO residual on lqr-tuned (the strongest "
+                "classical controller on dev), trained on the train family"),
+    PolicyEntry("residual-ppo-robust", "learned", "PPO residual trained on train + every "
+                "robustness family (attacks and nonlinear followers included), with the "
+                "datasheet entries (obs_specs)"),
+    PolicyEntry("residual-ppo-robust-lqr", "learned", "residual-ppo-robust's recipe on "
+                "lqr-tuned"),
     PolicyEntry("residual-ppo-distilled", "learned", "one residual distilled (DAgger) from "
                 "residual-ppo and residual-ppo-robust per family"),
 )

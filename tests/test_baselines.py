@@ -426,3 +426,57 @@ def test_reward_norm_is_checked():
         check_args(parse_args(["--obs-norm", "clean"]))
     with pytest.raises(ConfigError, match="^obs_norm: 'train' needs control='residual'"):
         check_args(parse_args(["--obs-norm", "train", "--no-norm-obs"]))
+
+
+def test_base_controller_is_recorded_and_runs_under_the_residual_everywhere(tmp_path):
+    """--controller lqr-tuned trains the residual on the strongest classical controller: the
+    config records it as part of the policy's interface, load_policy's envs and the
+    evaluation's episodes run its gains and substeps, and with a zero-weight output layer
+    the residual's episode is exactly lqr-tuned's (same row numbers)."""
+    import torch
+
+    out = tmp_path / "lqr"
+    res = run_module(["lfdo_env.baselines.train_residual", "--controller", "lqr-tuned",
+                      "--total-timesteps", "400", "--checkpoint-freq", "0", "--out", out]
+                     + TINY_TRAIN, tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["env_kwargs"]["controller"] == "lqr-tuned"
+    policy = L.load_policy(out)
+    assert policy.env_options["controller"] == "lqr-tuned"
+    env = policy.make_env("paper", duration=1.0)
+    lqr = L.make_env("paper", controller="lqr-tuned", duration=1.0)
+    assert repr(env.scenario) == repr(lqr.scenario) and env.scenario.k != L.get_scenario("paper").k
+    with torch.no_grad():  # the mean action is 0 whatever it observes: the base alone
+        net = policy.model.policy.action_net
+        net.weight.zero_()
+        net.bias.zero_()
+    from lfdo_env.baselines.evaluation import policies as evp
+
+    evp._CACHE[(str(out / "model.zip"), 2, None)] = policy
+    job = ev.Job(str(out / "model.zip"), "heldout", 3)
+    row = ev.run_group([job])[0]
+    base = ev.run_group([ev.Job("lqr-tuned", "heldout", 3)])[0]
+    assert row["status"] == base["status"] == "ok"
+    assert row["rms_error"] == base["rms_error"] and row["effort"] == base["effort"]
+
+
+@pytest.mark.parametrize("extra,msg", [
+    (["--controller", "nope"], "controller: expected a base controller"),
+    (["--controller", "residual-ppo"], "controller: expected a base controller"),
+    (["--controller", "lqr-tuned", "--control", "direct"], "has no base controller"),
+])
+def test_bad_base_controllers_are_named(tmp_path, extra, msg):
+    res = _run(["lfdo_env.baselines.train_residual", "--out", str(tmp_path / "x")] + extra,
+               tmp_path)
+    assert res.returncode != 0 and msg in res.stderr, res.stderr[-1500:]
+
+
+def test_model_configs_accept_only_base_controllers():
+    from lfdo_env.checkpoints import check_env_kwargs
+    from lfdo_env.errors import ConfigError
+
+    check_env_kwargs({"control": "residual", "controller": "lqr-tuned"})
+    for bad in ("residual-ppo", "nope", 3):
+        with pytest.raises(ConfigError, match="env_kwargs: controller"):
+            check_env_kwargs({"controller": bad})

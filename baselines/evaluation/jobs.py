@@ -29,9 +29,11 @@ DEFAULT_POLICIES = default_policies()
 FIXED = ("paper", "paper-first-order")
 FAMILIES = ("heldout", "ood-large", "ood-fast")
 DEFAULT_SCENARIOS = FIXED + FAMILIES
-ROBUSTNESS = ("noisy", "delayed", "switching", "directed", "uncertain-gain", "compound")
-"""The robustness families (the robustness axes: measurement noise, delay and loss, switching and
-directed graphs, uncertain input gains, all at once), ``--suite robustness``."""
+ROBUSTNESS = ("noisy", "delayed", "switching", "directed", "uncertain-gain", "compound",
+              "attack-links", "attack-ramp", "byzantine", "nonlinear")
+"""The robustness families, ``--suite robustness``: the robustness axes (measurement noise,
+delay and loss, switching and directed graphs, uncertain input gains, all at once), the
+cyber attacks (false data on links, a Byzantine follower) and nonlinear followers."""
 SUITES = {"default": DEFAULT_SCENARIOS, "robustness": ("heldout",) + ROBUSTNESS,
           "all": DEFAULT_SCENARIOS + ROBUSTNESS, "full": DEFAULT_SCENARIOS,
           "horizon": DEFAULT_SCENARIOS}

@@ -35,8 +35,11 @@ BOOTSTRAP_SEED = 0
 POI_BASELINES = ("reference", TUNED)
 RESERVED = ("paired", "headline", "pipelines", "meta")
 """``summary.json``'s keys that are not policies (:func:`policies_of`)."""
-HEADLINE_LEARNED = "residual-ppo-distilled"
-"""The learned policy the README leads with (when it is in the run)."""
+HEADLINE_LEARNED = "residual-ppo-lqr"
+"""The learned policy the README leads with (when it is in the run): the residual on the
+strongest classical controller of the dev ranking (``lqr-tuned``), trained on ``train``,
+whose test family is ``heldout``. Fixed before its models were trained: residual
+learning's claim is to improve the best controller one has, and this is its plainest test."""
 HEADLINE_CLASSICAL_FALLBACK = (TUNED, "reference")
 """The classical opponent of the headline when no policy in the run has a recorded
 development score (:func:`strongest_classical`)."""

@@ -617,8 +617,9 @@ POLICY_KEYS = ("control", "controller", "residual_scale", "u_max", "obs_specs", 
 """The ``env_kwargs`` of a model's config that are the policy's interface: how its action
 is applied (``control``: residual or direct; ``controller``: the base controller a residual
 corrects, a classical or tuned registry entry, absent for the paper's; ``residual_scale``;
-``u_max``, direct mode's bound) and what it observes (``obs_specs``, ``obs_scale``). These, and only these, are
-:attr:`LearnedPolicy.env_options`, applied to every env the policy runs in."""
+``u_max``, direct mode's bound) and what it observes (``obs_specs``, ``obs_scale``).
+These, and only these, are :attr:`LearnedPolicy.env_options`, applied to every env the
+policy runs in."""
 
 TRAINING_KEYS = ("scenario", "family", "order", "dim", "duration", "w_pos", "w_vel", "w_u",
                  "shared_reward")

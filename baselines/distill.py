@@ -45,10 +45,16 @@ from lfdo_env.errors import ConfigError
 DEFAULT_TEACHERS = {"train": "residual-ppo@all", "delayed": "residual-ppo@all",
                     "switching": "residual-ppo@all", "directed": "residual-ppo@all",
                     "uncertain-gain": "residual-ppo@all", "noisy": "residual-ppo-robust@all",
-                    "compound": "residual-ppo-robust@all"}
+                    "compound": "residual-ppo-robust@all",
+                    "attack-links": "residual-ppo-robust@all",
+                    "attack-ramp": "residual-ppo-robust@all",
+                    "byzantine": "residual-ppo-robust@all", "nonlinear": "residual-ppo-robust@all"}
 """Family -> teacher: the mean action of every shipped seed of the robust residual where
-there is measurement noise (the only axis it beats the train-only residual on), of the
-train-only residual everywhere else."""
+there is measurement noise (the axis the robust residual of draw version 1 beat the
+train-only residual on) and on the attack and nonlinear families (only the robust residual
+trains on them), of the train-only residual everywhere else. The distilled student is a
+recipe of this tool, no longer a shipped policy: the one shipped before was distilled on
+draw version 1's families and is retired."""
 
 MAX_SEED = 2**32 - 1
 """Seeds are NumPy's (``np.random.seed``): 0 .. 2**32 - 1."""

@@ -2,8 +2,9 @@
 
 The README's robustness figure: the held-out family (``heldout``, second order, 5 followers)
 with one axis turned up at a time, every other axis off, for the paper's controller
-(``reference``), the tuned one (``reference-tuned``) and every shipped training seed of the
-three residuals (``residual-ppo``, ``residual-ppo-robust``, ``residual-ppo-distilled``).
+(``reference``), the tuned ones (``reference-tuned``, ``lqr-tuned``) and every shipped
+training seed of the residuals on both bases (``residual-ppo``, ``residual-ppo-robust``,
+``residual-ppo-lqr``, ``residual-ppo-robust-lqr``).
 Each point is the mean RMS tracking error over the episodes (and training seeds) with a
 95% bootstrap interval over episodes; a diverged episode is drawn as a cross at the top of
 the panel and counted in the CSV. Episodes run through
@@ -27,8 +28,8 @@ from lfdo_env.checkpoints import SHIPPED
 
 NOISE = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0)
 DELAY_STEPS = (0, 1, 2, 4, 6, 8)
-POLICIES = ("reference", "reference-tuned", "residual-ppo", "residual-ppo-robust",
-            "residual-ppo-distilled")
+POLICIES = ("reference", "reference-tuned", "lqr-tuned", "residual-ppo", "residual-ppo-robust",
+            "residual-ppo-lqr", "residual-ppo-robust-lqr")
 
 
 def jobs_for(axis: str, level: float, n_seeds: int, gains) -> list:

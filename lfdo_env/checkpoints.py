@@ -1010,8 +1010,9 @@ def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | N
       ``"no-f0-observer"``, ``"no-fi-observer"``: a
       :class:`~lfdo_env.envs.policies.ClassicalPolicy`, for any scenario (``order`` is
       not used; ``train_seed`` must be None);
-    - the shipped learned policies ``"residual-ppo"``, ``"residual-ppo-robust"``,
-      ``"residual-ppo-distilled"`` (for ``order`` and ``train_seed``; None: seed 0, or
+    - the shipped learned policies ``"residual-ppo"``, ``"residual-ppo-lqr"``,
+      ``"residual-ppo-robust"``, ``"residual-ppo-robust-lqr"`` (for ``order`` and
+      ``train_seed``; None: seed 0, or
       the lowest shipped), and paths: a :class:`LearnedPolicy`, loaded without
       unpickling anything (:func:`load_sb3`).
 

@@ -101,8 +101,6 @@ _BUILTIN = (
                 "datasheet entries (obs_specs)"),
     PolicyEntry("residual-ppo-robust-lqr", "learned", "residual-ppo-robust's recipe on "
                 "lqr-tuned"),
-    PolicyEntry("residual-ppo-distilled", "learned", "one residual distilled (DAgger) from "
-                "residual-ppo and residual-ppo-robust per family"),
 )
 
 

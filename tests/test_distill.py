@@ -13,7 +13,7 @@ pytestmark = pytest.mark.integration
 import lfdo_env as L  # noqa: E402
 from lfdo_env.baselines.distill import DEFAULT_TEACHERS, distill, main  # noqa: E402
 from lfdo_env.checkpoints import has_pickles  # noqa: E402
-from lfdo_env.envs.families import HELDOUT_SEEDS, Family  # noqa: E402
+from lfdo_env.envs.families import HELDOUT_SEEDS  # noqa: E402
 from lfdo_env.errors import ConfigError  # noqa: E402
 
 SMALL = ["--teachers", "train=residual-ppo", "noisy=residual-ppo-robust", "--rounds", "2",
@@ -111,12 +111,13 @@ def test_non_empty_out_needs_overwrite(student, capsys):
 
 
 def test_default_teachers_cover_every_new_family():
+    from lfdo_env.baselines.evaluation.jobs import ROBUSTNESS
     from lfdo_env.envs.families import FAMILIES
 
-    new = {"noisy", "delayed", "switching", "directed", "uncertain-gain", "compound"}
-    assert new | {"train"} == set(DEFAULT_TEACHERS) and new <= set(FAMILIES)
+    assert set(ROBUSTNESS) | {"train"} == set(DEFAULT_TEACHERS) and set(ROBUSTNESS) <= set(FAMILIES)
     noisy = {f for f, t in DEFAULT_TEACHERS.items() if t == "residual-ppo-robust@all"}
-    assert noisy == {"noisy", "compound"}  # the families with measurement noise
+    # measurement noise, and the families only the robust residual trains on
+    assert noisy == {"noisy", "compound", "attack-links", "attack-ramp", "byzantine", "nonlinear"}
     assert {t for f, t in DEFAULT_TEACHERS.items() if f not in noisy} == {"residual-ppo@all"}
 
 
@@ -127,9 +128,9 @@ def test_ensemble_teacher_averages_the_clipped_actions_of_its_members():
     members = load_teacher("residual-ppo-robust@all", 2, seed=0)
     assert [m.path.name for m in members] == [
         p.name for p in shipped_models("residual-ppo-robust", 2).values()]
-    mixed = load_teacher("residual-ppo@1,residual-ppo-robust", 2, seed=3)
+    mixed = load_teacher("residual-ppo@1,residual-ppo-robust", 2, seed=2)
     assert [m.path.name for m in mixed] == ["residual-ppo-order2-seed1.zip",
-                                            "residual-ppo-robust-order2-seed3.zip"]
+                                            "residual-ppo-robust-order2-seed2.zip"]
     x = _episode_obs(members[0], "noisy", HELDOUT_SEEDS[2], steps=20)
     base = x.shape[1] - 5
     want = np.mean([np.clip(members[i](x), -1, 1) for i in range(len(members))], axis=0)
@@ -149,37 +150,6 @@ def test_bad_teacher_specs_are_named(spec, msg):
 
     with pytest.raises(ConfigError, match=msg):
         load_teacher(spec, 2, seed=0)
-
-
-NOISY_V1 = Family("noisy", noise_range=(4.0, 10.0))
-"""``noisy`` of DRAW_VERSION 1 (std U(4, 10) on every channel), what the shipped residuals
-were distilled on; version 2's ``noisy`` draws a signal-to-noise ratio instead."""
-
-
-def test_shipped_distilled_residual_follows_the_right_teacher_per_family():
-    """The shipped ``residual-ppo-distilled`` (both orders, every seed) acts like the mean
-    of the shipped train-only residuals on a clean held-out episode and like the mean of
-    the robust ones on a noisy one: its squared action error to the right teacher is under
-    0.3x its error to the other (measured: 0.01-0.15x)."""
-    from lfdo_env.baselines.distill import Teacher, load_teacher
-    from lfdo_env.checkpoints import shipped_models
-
-    for order in (1, 2):
-        seeds = list(shipped_models("residual-ppo-distilled", order))
-        assert seeds == [0, 1, 2, 3, 4]
-        clean = Teacher(load_teacher("residual-ppo@all", order, 0), "")
-        robust = Teacher(load_teacher("residual-ppo-robust@all", order, 0), "")
-        for s in seeds:
-            stu = L.load_policy("residual-ppo-distilled", order, train_seed=s)
-            assert stu.env_options["obs_specs"] is True
-            for fam, right, wrong in (("train", clean, robust), (NOISY_V1, robust, clean)):
-                x = _episode_obs(stu, fam, HELDOUT_SEEDS[s], steps=40)
-                base = x.shape[1] - 5
-                a = np.clip(stu(x), -1, 1)
-                near = np.mean((a - right.act(x, base)) ** 2)
-                far = np.mean((a - wrong.act(x, base)) ** 2)
-                assert near < 0.3 * far, (order, s, fam, near, far)
-
 
 
 def test_add_policy_rolls_an_in_process_policy_like_a_shipped_one():

@@ -4,6 +4,7 @@ tail and chattering metrics against a hand computation; the doubled horizon's wi
 paired statistics; the headline and the pipeline spread of summary.json."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -258,13 +259,29 @@ def test_strongest_classical_reads_development_scores_only():
         assert scores[name] == tuned_policies()[name]["orders"]["2"]["dev"]["rms"]
 
 
-def test_pipeline_info_reads_what_the_seeds_share():
-    info = ev.pipeline_info(["residual-ppo", "residual-ppo-distilled", "reference"])
+def test_pipeline_info_reads_what_the_seeds_share(tmp_path, monkeypatch):
+    """The shipped seeds share nothing (independent pipelines); seeds distilled from common
+    teachers (lfdo-distill's ``distill`` block in their configs) are reported as sharing
+    them, with the network each starts from."""
+    import shutil
+
+    import lfdo_env.checkpoints as ck
+
+    info = ev.pipeline_info(["residual-ppo", "residual-ppo-robust", "reference"])
     assert "reference" not in info
     assert info["residual-ppo"]["2"]["shared_teachers"] == []
-    shared = info["residual-ppo-distilled"]["2"]["shared_teachers"]
-    assert "residual-ppo-order2-seed0.zip" in shared
-    assert info["residual-ppo-distilled"]["2"]["init_from"] == ["residual-ppo-robust"]
+    assert info["residual-ppo-robust"]["2"]["shared_teachers"] == []
+    for p in ck.models_dir().glob("residual-ppo-robust-order2-seed*.*"):
+        shutil.copy(p, tmp_path / p.name)
+        if p.suffix == ".json":
+            cfg = json.loads(p.read_text())
+            cfg["distill"] = {"teachers": {"train": ["t-a.zip", f"t-{p.stem}.zip"],
+                                           "noisy": ["t-b.zip"]}, "init_from": "residual-ppo"}
+            (tmp_path / p.name).write_text(json.dumps(cfg))
+    monkeypatch.setattr(ck, "models_dir", lambda: tmp_path)
+    got = ev.pipeline_info(["residual-ppo-robust"])["residual-ppo-robust"]["2"]
+    assert sorted(got["shared_teachers"]) == ["t-a.zip", "t-b.zip"]
+    assert got["init_from"] == ["residual-ppo"]
 
 
 @pytest.mark.slow

@@ -58,7 +58,7 @@ def test_unknown_names_and_kinds_are_config_errors_listing_the_names():
     with pytest.raises(ConfigError, match=r"^kinds: unknown kind 'robot'"):
         list_policies(("robot",))
     with pytest.raises(ConfigError, match=r"'nope' is not a policy name; expected one of "
-                                          r"\['consensus'.*'residual-ppo-distilled'\]"):
+                                          r"\['consensus'.*'residual-ppo-robust-lqr'\]"):
         L.load_policy("nope")  # an unknown name that is no path either
 
 

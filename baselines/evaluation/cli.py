@@ -15,13 +15,12 @@ substeps per order from ``baselines/models/reference-tuned.json``, written by ``
 --classical``, or ``--tuned PATH``; on every scenario and family draw; skipped with one
 warning when the file is missing), the other tuned classical policies of
 ``classical-tuned.json`` (``reference-tuned@free``, ``adrc-tuned``, ...: by name, an order
-they have no gains for skipped), ``residual-ppo`` (the shipped residual, trained on ``train``, every
-training seed ``residual-ppo-order<k>-seed<s>.zip``; see README), ``residual-ppo-robust``
-(the shipped residual trained on ``train+hard`` with the obs-specs entries, files
-``residual-ppo-robust-order<k>-seed<s>.zip``), ``residual-ppo-distilled`` (both distilled
-into one network by ``lfdo-distill``, files ``residual-ppo-distilled-order<k>-seed<s>.zip``)
-and any model given with ``--model
-PATH`` (an SB3 ``model.zip`` with its ``config.json``; one training seed, its config's).
+they have no gains for skipped), the shipped learned
+residuals, every training seed (files ``NAME-order<k>-seed<s>.zip``; docs/model-cards.md):
+``residual-ppo`` (on the paper's controller, trained on ``train``), ``residual-ppo-lqr``
+(the same on ``lqr-tuned``), ``residual-ppo-robust`` and ``residual-ppo-robust-lqr``
+(trained on ``train`` and every robustness family, with the obs-specs entries), and any
+model given with ``--model PATH`` (an SB3 ``model.zip`` with its ``config.json``; one training seed, its config's).
 
 Scenarios: ``paper`` (second order), ``paper-first-order`` (deterministic: one episode
 each) and the families ``heldout``, ``ood-large``, ``ood-fast`` (second order, evaluated

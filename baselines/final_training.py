@@ -21,9 +21,9 @@ seeds that ``lfdo-eval`` reports is the method's variance. Two recipes on two ba
 ``residual-ppo`` (five seeds per order) was trained before the families were recalibrated;
 ``train``'s draws did not change (the same scenarios and observations on 50 seeds each of
 ``train``, ``heldout``, ``ood-large`` and ``ood-fast`` before and after commit 96ebcfb), so
-its runs are kept and not listed here. Every other policy gets :data:`SEEDS` per order. No choice here read
-test seeds: the recipe is ``lfdo-train``'s and the earlier robust residual's, unchanged, and
-the seed count is the protocol's minimum of three pipelines.
+its runs are kept and not listed here. Every other policy gets :data:`SEEDS` per order.
+No choice here read test seeds: the recipe is ``lfdo-train``'s and the earlier robust
+residual's, unchanged, and the seed count is the protocol's minimum of three pipelines.
 """
 
 from __future__ import annotations

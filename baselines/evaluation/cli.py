@@ -20,7 +20,8 @@ residuals, every training seed (files ``NAME-order<k>-seed<s>.zip``; docs/model-
 ``residual-ppo`` (on the paper's controller, trained on ``train``), ``residual-ppo-lqr``
 (the same on ``lqr-tuned``), ``residual-ppo-robust`` and ``residual-ppo-robust-lqr``
 (trained on ``train`` and every robustness family, with the obs-specs entries), and any
-model given with ``--model PATH`` (an SB3 ``model.zip`` with its ``config.json``; one training seed, its config's).
+model given with ``--model PATH`` (an SB3 ``model.zip`` with its ``config.json``; one
+training seed, its config's).
 
 Scenarios: ``paper`` (second order), ``paper-first-order`` (deterministic: one episode
 each) and the families ``heldout``, ``ood-large``, ``ood-fast`` (second order, evaluated

@@ -539,11 +539,15 @@ def reference_costs(vec, envs) -> np.ndarray:
     out = np.empty(len(envs))
     for k, tr in enumerate(record(Batch(insts), max(steps))):
         n = min(steps[k], len(tr.t) - 1)  # a diverged reference run ends early
-        cost = f.w_pos * ((tr.x[1:n + 1] - tr.x0[1:n + 1, None]) ** 2).sum(-1)
+        # rows 1..n; a base that diverges within its first step has only row 0 (its start)
+        rows = slice(1, n + 1) if n >= 1 else slice(0, 1)
+        cost = f.w_pos * ((tr.x[rows] - tr.x0[rows, None]) ** 2).sum(-1)
         if tr.v is not None:
-            cost = cost + f.w_vel * ((tr.v[1:n + 1] - tr.v0[1:n + 1, None]) ** 2).sum(-1)
-        cost = cost + f.w_u * (tr.u[1:n + 1] ** 2).sum(-1)
-        out[k] = max(float(cost.mean()) * vec.batch.dt, 1e-8)
+            cost = cost + f.w_vel * ((tr.v[rows] - tr.v0[rows, None]) ** 2).sum(-1)
+        cost = cost + f.w_u * (tr.u[rows] ** 2).sum(-1)
+        c = float(cost.mean()) * vec.batch.dt
+        # an overflowing cost (a diverged base) gives the episode zero weight, never NaN
+        out[k] = max(c, 1e-8) if np.isfinite(c) else np.inf
     return out
 
 

@@ -480,3 +480,20 @@ def test_model_configs_accept_only_base_controllers():
     for bad in ("residual-ppo", "nope", 3):
         with pytest.raises(ConfigError, match="env_kwargs: controller"):
             check_env_kwargs({"controller": bad})
+
+
+def test_reward_norm_reference_survives_a_base_that_diverges_in_its_first_step():
+    """A base controller whose first step overflows (here k = 1e300; in training,
+    lqr-tuned's high gains on some compound draws) has no cost to divide by: its episode
+    gets zero weight (scale 0), never NaN, and the normalised rewards stay finite."""
+    from lfdo_env.baselines.train_residual import reference_costs, reference_normalized
+
+    vec = make_vec_env("paper", num_envs=2, seed=0, k=1e300, duration=1.0)
+    vec.reset()
+    with np.errstate(over="ignore", invalid="ignore"):
+        costs = reference_costs(vec, range(2))
+        assert not np.isnan(costs).any() and np.all(costs > 0)
+        env = reference_normalized(vec, vec)
+        env.reset()
+        _, rew, _, _ = env.step(np.zeros((vec.num_envs, 1), dtype=np.float32))
+    assert np.isfinite(rew).all()

@@ -611,6 +611,9 @@ def render_results(data: Path = DATA, models: Path = MODELS) -> str:
             "paired ratio of means [95% CI]:\n",
             family_table(robust, LEARNED) + "\n",
             family_verdicts(robust, LEARNED) + "\n",
+            "Method variance per family (as above: within a pipeline, the spread over "
+            "episodes of one training seed; between pipelines, over the seeds' means):\n",
+            spread_table(robust) + "\n",
             "IQM per policy and family:\n",
             error_table(policies_of(robust)) + "\n",
             f"Every learned or tuned policy against `{DECLARED}`, paired:\n",

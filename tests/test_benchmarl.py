@@ -209,3 +209,115 @@ def test_lfdo_benchmarl_multirun_from_anywhere(tmp_path):
     assert runs[:2] == ["0", "1"]
     for r in ("0", "1"):
         assert list((tmp_path / "sweep" / r).rglob("eval_reward_episode_reward_mean.csv"))
+
+
+# -- the results table (examples/benchmarl_table.py) --------------------------------------
+def _table_script():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("benchmarl_table",
+                                                  ROOT / "examples" / "benchmarl_table.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _classical_rms(family, seed, controller):
+    """lfdo-eval's rms_error of one episode of the classical ``controller`` (zero residual),
+    through the PettingZoo env and lfdo-eval's recorder: not the table script's code."""
+    from baselines.evaluation.metrics import EpisodeRecorder, episode_metrics
+
+    env = EpisodeRecorder(make_env("paper", family=family, controller=controller))
+    env.reset(seed=seed)
+    zero = {a: np.zeros(env.action_space(a).shape, np.float32) for a in env.possible_agents}
+    while env.agents:
+        _, _, term, _, _ = env.step(zero)
+        if any(term.values()):
+            break
+    return episode_metrics(env)["rms_error"]
+
+
+def test_results_table_smoke_run_is_paired_resumable_and_renders(tmp_path):
+    import json
+
+    from lfdo_env.envs.families import DEV_SEEDS, TEST_SEEDS
+
+    out, table = tmp_path / "out", tmp_path / "table.json"
+    cmd = [sys.executable, str(ROOT / "examples" / "benchmarl_table.py"), "run", "--smoke",
+           "--algorithms", "mappo", "--seeds", "0", "--families", "train", "--frames", "400",
+           "--episodes", "2", "--out", str(out), "--json", str(table)]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "[1/1] mappo on train seed 0: 400 frames" in res.stdout
+    t = json.loads(table.read_text())
+    assert t["families"] == {"train": "heldout"} and t["runs"] == 1 and t["smoke"]
+    cell = t["cells"]["mappo/train"]
+    assert cell["eval_family"] == "heldout" and cell["n_seeds"] == 1
+    run = cell["seeds"]["0"]
+    assert run["frames"] >= 400 and run["episodes"] == 2 and len(run["episodes_rms"]) == 2
+    assert cell["mean_rms"] == pytest.approx(np.mean(run["episodes_rms"]), rel=1e-5)
+    assert np.isfinite(run["mean_reward"])
+    classical = t["classical"]["heldout"]
+    seeds = classical["seeds"]
+    assert seeds == [DEV_SEEDS[0], DEV_SEEDS[1]] and not set(seeds) & set(TEST_SEEDS)
+    for name in ("reference", "lqr-tuned"):  # the same episodes, computed independently
+        want = [_classical_rms("heldout", s, name) for s in seeds]
+        np.testing.assert_allclose(classical[name]["episodes_rms"], want, rtol=1e-5)
+        assert classical[name]["mean_rms"] == pytest.approx(np.mean(want), rel=1e-5)
+    assert table.stat().st_size < 50_000
+    # resumable: a second call finds the run done and trains nothing
+    stamp = (out / "runs" / "mappo-train-s0" / "result.json").stat().st_mtime_ns
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert res.returncode == 0 and "1 runs (1 done)" in res.stdout, res.stderr[-3000:]
+    assert "[1/1]" not in res.stdout
+    assert (out / "runs" / "mappo-train-s0" / "result.json").stat().st_mtime_ns == stamp
+    # render: the table between the markers, numbers from the JSON; --check sees staleness
+    mod = _table_script()
+    page = tmp_path / "page.md"
+    page.write_text(f"# x\n\n{mod.BEGIN}\nold\n{mod.END}\n\nafter\n")
+    args = ["render", "--json", str(table), "--page", str(page)]
+    assert mod.main(args + ["--check"]) == 1
+    assert mod.main(args) == 0 and mod.main(args + ["--check"]) == 0
+    text = page.read_text()
+    assert text.endswith(f"{mod.END}\n\nafter\n") and "old" not in text
+    head = next(line for line in text.splitlines() if line.startswith("| trained on"))
+    assert "| learned |" in head and "| `reference` |" in head and "| `lqr-tuned` |" in head
+    row = next(line for line in text.splitlines() if line.startswith("| `train`"))
+    assert "MAPPO" in row and f"{classical['reference']['mean_rms']:.3g}" in row
+
+
+def test_results_table_in_the_docs_is_rendered_from_its_json():
+    """docs/integrations.md's BenchMARL table equals what the committed
+    docs/data/benchmarl/table.json renders (a note while it does not exist)."""
+    assert _table_script().main(["render", "--check"]) == 0
+
+
+def test_results_table_scores_a_learned_policy_as_lfdo_eval_does(tmp_path):
+    """The table's rollout of a trained BenchMARL actor equals lfdo-eval's rows for the same
+    policy on the same dev episodes, and its actions are BenchMARL's deterministic ones."""
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from baselines.evaluation.jobs import Job
+    from baselines.evaluation.policies import add_policy
+    from baselines.evaluation.rollout import run_group
+
+    mod = _table_script()
+    exp = mod.build_experiment("ippo", "attack-links", 1, 200, tmp_path, smoke=True)
+    exp.run()
+    env = exp.test_env.base_env
+    actor = mod.ActorPolicy(exp.policy, env.n_agents, env.core.obs_dim, env.dim)
+    td = env.reset()
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        want = exp.policy(TensorDict({"followers": td["followers"].clone()},
+                                     batch_size=td.batch_size))
+    got = actor(td["followers", "observation"].numpy().reshape(-1, env.core.obs_dim))
+    np.testing.assert_array_equal(got, want["followers", "action"].reshape(-1, 1).numpy())
+    seeds = mod.eval_seeds("attack-links", 2)
+    ep = mod.rollout("attack-links", seeds, policy=actor)
+    actor.env_options = {"control": "residual"}  # what lfdo-eval asks of a policy object
+    add_policy("benchmarl-table-test", 2, actor, train_seed=1)
+    rows = run_group([Job("benchmarl-table-test", "attack-links", k, train_seed=1)
+                      for k in range(2)])
+    np.testing.assert_allclose(ep["rms"], [r["rms_error"] for r in rows], rtol=1e-9)
+    assert ep["diverged"] == [bool(r["diverged"]) for r in rows]

@@ -85,18 +85,20 @@ def run(workers: int, runs: Path) -> int:
         return sum(rc != 0 for rc in pool.map(one, todo))
 
 
-def ship(runs: Path, models: Path = MODELS) -> list:
-    """Copy each finished run's ``model.zip`` and ``config.json`` (with its ``command``
-    added) to ``models/NAME-order<k>-seed<s>.zip`` / ``.json``, after removing that name's
-    earlier files; refuses while any run of a name is missing."""
+def ship(runs: Path, models: Path = MODELS, orders=(1, 2)) -> list:
+    """Copy each finished run of ``orders`` (its ``model.zip`` and ``config.json``, with
+    its ``command`` added) to ``models/NAME-order<k>-seed<s>.zip`` / ``.json``, after
+    removing that name's earlier files of those orders; refuses while any run of a name
+    and order is missing."""
     done = []
     for name in RECIPES:
-        cmds = [c for c in commands(runs) if c[0] == name]
+        cmds = [c for c in commands(runs) if c[0] == name and c[1] in orders]
         missing = [str(c[3]) for c in cmds if not (c[3] / "model.zip").is_file()]
         if missing:
             raise SystemExit(f"ship: {name} has unfinished runs: {missing}")
         for old in models.glob(f"{name}-order*-seed*.*"):
-            if old.stem.rsplit("-order", 1)[0] == name:
+            stem, rest = old.stem.rsplit("-order", 1)
+            if stem == name and int(rest.split("-seed")[0]) in orders:
                 old.unlink()
         for _, order, seed, run_dir, argv in cmds:
             stem = models / f"{name}-order{order}-seed{seed}"
@@ -114,6 +116,8 @@ def main(argv=None) -> int:
     p.add_argument("what", choices=("list", "run", "ship"))
     p.add_argument("--workers", type=int, default=1, help="runs at once (default: 1)")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="run folders (default: runs)")
+    p.add_argument("--order", type=int, choices=(1, 2), nargs="+", default=[1, 2],
+                   help="ship only these orders (default: both)")
     a = p.parse_args(argv)
     if a.what == "list":
         for c in commands(a.runs):
@@ -121,7 +125,7 @@ def main(argv=None) -> int:
         return 0
     if a.what == "run":
         return 1 if run(a.workers, a.runs) else 0
-    for stem in ship(a.runs):
+    for stem in ship(a.runs, orders=tuple(a.order)):
         print("shipped", stem)
     return 0
 

@@ -36,3 +36,26 @@ def test_shipped_final_models_record_the_command_that_trained_them():
     assert len(shipped) == len(listed)
     for p in shipped:
         assert json.loads(p.read_text())["command"] == listed[p.stem]
+
+
+def test_ship_copies_finished_runs_of_the_chosen_orders_with_their_commands(tmp_path):
+    runs, models = tmp_path / "runs", tmp_path / "models"
+    models.mkdir()
+    (models / "residual-ppo-lqr-order2-seed9.zip").write_text("old")  # replaced
+    (models / "residual-ppo-lqr-order1-seed0.zip").write_text("other order")  # kept
+    (models / "residual-ppo-order2-seed0.zip").write_text("another policy")  # kept
+    for name, order, seed, out, _argv in ft.commands(runs):
+        if order == 2:
+            out.mkdir(parents=True)
+            (out / "model.zip").write_text(f"{name}{seed}")
+            (out / "config.json").write_text(json.dumps({"args": {"seed": seed}}))
+    with pytest.raises(SystemExit, match="unfinished runs"):
+        ft.ship(runs, models)  # order 1 is missing
+    got = ft.ship(runs, models, orders=(2,))
+    assert len(got) == len(ft.RECIPES) * len(ft.SEEDS)
+    assert not (models / "residual-ppo-lqr-order2-seed9.zip").exists()
+    assert (models / "residual-ppo-lqr-order1-seed0.zip").read_text() == "other order"
+    assert (models / "residual-ppo-order2-seed0.zip").exists()
+    cfg = json.loads((models / "residual-ppo-robust-order2-seed1.json").read_text())
+    assert cfg["args"]["seed"] == 1 and "--obs-specs" in cfg["command"]
+    assert (models / "residual-ppo-robust-order2-seed1.zip").read_text() == "residual-ppo-robust1"

@@ -155,3 +155,28 @@ def test_readme_is_short_and_pages_cite_no_tracker():
     for page in PAGES:
         hit = re.search(r"\b(?:issue|ticket|PR) ?#?\d+", page.read_text(), re.I)
         assert hit is None, f"{page.name}: {hit.group(0)!r}"
+
+
+def test_the_strongest_classical_policy_of_a_family_never_diverged_there():
+    """The per-family opponent of the results page: the classical policy with the lowest
+    mean RMS error among those with no diverged episode (a learned policy is never one,
+    nor a policy no learned one is paired with), and each learned policy's verdict on
+    the family is read from its pair with that opponent."""
+    r = _renderer()
+
+    def cell(mean, div=0):
+        return {"rms_error": {"mean": mean, "iqm": mean, "ci_low": mean, "ci_high": mean},
+                "diverged": div, "episodes": 10}
+
+    pair = {"ratio": 1.5, "ci_low": 1.2, "ci_high": 1.9, "poi": 0.1, "poi_ci_low": 0.0,
+            "poi_ci_high": 0.2, "n": 10}
+    summary = {"reference": {"f": cell(5.0)}, "lqr-tuned": {"f": cell(0.1, div=3)},
+               "adrc-tuned": {"f": cell(0.3)}, "unpaired": {"f": cell(0.01)},
+               "residual-ppo-lqr": {"f": cell(0.2)},
+               "paired": {f"residual-ppo-lqr/{b}": {"f": {"rms_error": pair}}
+                          for b in ("reference", "lqr-tuned", "adrc-tuned")},
+               "meta": {}}
+    assert r.strongest_on(summary, "f") == "adrc-tuned"
+    table = r.family_table(summary, ("residual-ppo-lqr",))
+    assert "`adrc-tuned` 0.3" in table and "0.1 (3/10 diverged)" in table
+    assert "loses on `f`" in r.family_verdicts(summary, ("residual-ppo-lqr",))

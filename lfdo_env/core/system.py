@@ -482,8 +482,12 @@ class Batch:
              - self.y[es, self.slices["x0"]][:, None, :])  # (M, N, D)
         w, idx, b = sw["w"][es], sw["idx"][es], sw["b"][es]  # (M, G, N, K), (M, G, N)
         nb = e[np.arange(len(es))[:, None, None, None], idx]  # (M, G, N, K, D)
-        he = (w[..., None] * (e[:, None, :, None, :] - nb)).sum(axis=3) + b[..., None] * e[:, None]
-        score = (e[:, None] * he).sum(axis=(2, 3))  # (M, G)
+        # a diverged slot's errors are not finite: its scores are NaN and its pick does not
+        # matter (its episode has ended), so that case warns nothing
+        with np.errstate(invalid="ignore", over="ignore"):
+            he = ((w[..., None] * (e[:, None, :, None, :] - nb)).sum(axis=3)
+                  + b[..., None] * e[:, None])
+            score = (e[:, None] * he).sum(axis=(2, 3))  # (M, G)
         score[np.arange(score.shape[1])[None, :] >= sw["n_g"][es][:, None]] = np.inf
         return np.argmin(score, axis=1)
 

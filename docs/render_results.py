@@ -354,7 +354,8 @@ def _mean_text(cell: dict | None) -> str:
 def family_table(summary: dict, learned: tuple, declared: str = DECLARED) -> str:
     """Per family (rows): mean RMS error of ``reference``, of ``declared`` and of the
     strongest classical policy on those episodes (:func:`strongest_on`), then each learned
-    policy's paired ratio of means [95% CI] against ``declared`` and against the strongest."""
+    policy's paired ratio of means [95% CI] against ``declared`` and against the strongest,
+    and its diverged episodes (over training seeds x episodes)."""
     pols = policies_of(summary)
     learned = [x for x in learned if x in pols]
     lines = ["| family | `reference` | `" + declared + "` | strongest classical here | "
@@ -370,7 +371,9 @@ def family_table(summary: dict, learned: tuple, declared: str = DECLARED) -> str
             for b in (declared, best):
                 p = summary["paired"].get(f"{x}/{b}", {}).get(sc, {}).get("rms_error")
                 got.append(pair_text(p, prob=False) if p else "n/a")
-            cells.append("; ".join(got))
+            c = pols[x].get(sc, {})
+            div = f" ({c['diverged']}/{c['episodes']} diverged)" if c.get("diverged") else ""
+            cells.append("; ".join(got) + div)
         lines.append(f"| `{sc}` | {_mean_text(pols.get('reference', {}).get(sc))} | "
                      f"{_mean_text(pols.get(declared, {}).get(sc))} | `{best}` "
                      f"{_mean_text(pols[best].get(sc))} | " + " | ".join(cells) + " |")
@@ -597,28 +600,7 @@ def render_results(data: Path = DATA, models: Path = MODELS) -> str:
         error_table(policies_of(default)) + "\n",
     ]
     if robust is not None:
-        parts += [
-            "## Every family: `lfdo-eval --suite robustness`\n",
-            f"The final residuals on each robustness family (the recalibrated axes, the "
-            "attacks and the nonlinear followers) and on `heldout`, on the `test` split. "
-            f"Each learned policy is compared, paired on the same episodes, with `{DECLARED}` "
-            "(the strongest classical controller of the dev ranking, the headline's opponent) "
-            "and with the strongest classical policy *on those episodes*: the tuned policy "
-            "(any design, budget or per-family tuning) or `reference` with the lowest mean "
-            "RMS error among those that never diverged there. That second opponent is named "
-            "after the test episodes are played, so it decides nothing; it is the hardest "
-            "comparison the data allows. Mean RMS error (diverged episodes counted); "
-            "paired ratio of means [95% CI]:\n",
-            family_table(robust, LEARNED) + "\n",
-            family_verdicts(robust, LEARNED) + "\n",
-            "Method variance per family (as above: within a pipeline, the spread over "
-            "episodes of one training seed; between pipelines, over the seeds' means):\n",
-            spread_table(robust) + "\n",
-            "IQM per policy and family:\n",
-            error_table(policies_of(robust)) + "\n",
-            f"Every learned or tuned policy against `{DECLARED}`, paired:\n",
-            paired_table(robust, DECLARED) + "\n",
-        ]
+        parts += robustness_section(robust)
     else:
         parts += [
             "## Robustness families and the doubled horizon\n",
@@ -786,13 +768,76 @@ def render(data: Path = DATA, models: Path = MODELS) -> dict:
             "../README.md": render_readme((ROOT / "README.md").read_text(), data)}
 
 
+KEEP_CELL = ("seeds", "runs", "episodes", "diverged", "divergence_rate", "rms_error", "effort",
+             "rms_ratio_to_reference", "effort_ratio_to_reference", "pipeline")
+KEEP_STATS = ("mean", "std", "iqm", "ci_low", "ci_high")
+
+
+def trim_summary(summary: dict) -> dict:
+    """The part of a ``summary.json`` the robustness section renders, small enough to commit
+    (the full file of 13 policies x 11 families is several times the data limit): per cell
+    the counts, divergence, pipeline spread and the RMS error's and effort's mean, std, IQM
+    and interval; of ``paired``, the RMS error of the pairs with a learned policy or
+    against :data:`DECLARED`. Everything the section prints reads the same from it."""
+    out = {}
+    for name, pol in policies_of(summary).items():
+        out[name] = {sc: {k: ({m: v[m] for m in KEEP_STATS if m in v}
+                              if k in ("rms_error", "effort") else v)
+                          for k, v in cell.items() if k in KEEP_CELL}
+                     for sc, cell in pol.items()}
+    out["paired"] = {pair: {sc: {"rms_error": by[sc]["rms_error"]} for sc in by
+                            if "rms_error" in by[sc]}
+                     for pair, by in summary["paired"].items()
+                     if pair.split("/", 1)[0] in LEARNED or pair.split("/", 1)[1] == DECLARED}
+    for key in ("headline", "pipelines", "meta"):
+        if key in summary:
+            out[key] = summary[key]
+    return out
+
+
+def robustness_section(robust: dict) -> list:
+    """The results page's parts of ``lfdo-eval --suite robustness``'s summary."""
+    return [
+        "## Every family: `lfdo-eval --suite robustness`\n",
+        "The final residuals on each robustness family (the recalibrated axes, the "
+        "attacks and the nonlinear followers) and on `heldout`, on the `test` split. "
+        f"Each learned policy is compared, paired on the same episodes, with `{DECLARED}` "
+        "(the strongest classical controller of the dev ranking, the headline's opponent) "
+        "and with the strongest classical policy *on those episodes*: the tuned policy "
+        "(any design or per-family tuning at total effort <= 1.2x the paper gains') or "
+        "`reference` with the lowest mean RMS error among those that never diverged there. "
+        "That second opponent is named after the test episodes are played, so it decides "
+        "nothing; it is the hardest comparison the data allows. Mean RMS error (diverged "
+        "episodes counted); paired ratio of means [95% CI]:\n",
+        family_table(robust, LEARNED) + "\n",
+        family_verdicts(robust, LEARNED) + "\n",
+        "Method variance per family (as above: within a pipeline, the spread over "
+        "episodes of one training seed; between pipelines, over the seeds' means):\n",
+        spread_table(robust) + "\n",
+        "IQM per policy and family:\n",
+        error_table(policies_of(robust)) + "\n",
+        f"Every learned or tuned policy against `{DECLARED}`, paired:\n",
+        paired_table(robust, DECLARED) + "\n",
+    ]
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", type=Path, default=DATA, help="the lfdo-eval data (docs/data)")
     p.add_argument("--models", type=Path, default=MODELS, help="baselines/models")
     p.add_argument("--check", action="store_true",
                    help="write nothing; exit 1 if a page differs from what the data renders")
+    p.add_argument("--trim-robustness", type=Path, default=None, metavar="SUMMARY",
+                   help="write the trimmed copy of lfdo-eval --suite robustness's summary.json "
+                        "to DATA/robustness/summary.json (trim_summary) and exit")
     args = p.parse_args(argv)
+    if args.trim_robustness is not None:
+        dest = args.data / "robustness" / "summary.json"
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        trimmed = trim_summary(json.loads(args.trim_robustness.read_text()))
+        dest.write_text(json.dumps(trimmed, separators=(",", ":")))
+        print(f"wrote {dest}")
+        return 0
     stale = []
     for fname, text in render(args.data, args.models).items():
         path = DOCS / fname

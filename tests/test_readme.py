@@ -180,3 +180,16 @@ def test_the_strongest_classical_policy_of_a_family_never_diverged_there():
     table = r.family_table(summary, ("residual-ppo-lqr",))
     assert "`adrc-tuned` 0.3" in table and "0.1 (3/10 diverged)" in table
     assert "loses on `f`" in r.family_verdicts(summary, ("residual-ppo-lqr",))
+
+
+def test_the_trimmed_robustness_summary_renders_like_the_full_one():
+    """docs/data/robustness/summary.json is trim_summary of lfdo-eval's file: the results
+    page's robustness section reads the same from the trimmed copy as from a full summary
+    (the main job's, which has the same structure)."""
+    import json
+
+    r = _renderer()
+    full = json.loads((DOCS / "data" / "default" / "summary.json").read_text())
+    trimmed = r.trim_summary(full)
+    assert r.robustness_section(trimmed) == r.robustness_section(full)
+    assert len(json.dumps(trimmed)) < len(json.dumps(full)) / 2

@@ -487,6 +487,39 @@ def _pareto(data: Path) -> list:
         return list(csv.DictReader(f))
 
 
+def families_sentence(robust: dict | None) -> str:
+    """The README's paragraph on the robustness suite: per learned policy, on how many
+    families its paired interval against the strongest classical policy of that family's
+    episodes lies above 1, below 1, or includes 1."""
+    if robust is None:
+        return ("`lfdo-eval --suite robustness` has not been run on the test split for the "
+                "shipped policies yet.")
+    pols = policies_of(robust)
+    fams = scenarios_of(pols)
+    out = []
+    for x in [x for x in LEARNED if x in pols]:
+        got = {"worse": 0, "better": 0, "no difference shown": 0}
+        for sc in fams:
+            p = robust["paired"].get(f"{x}/{strongest_on(robust, sc)}", {}).get(sc, {})
+            if "rms_error" in p:
+                got[verdict(p["rms_error"])] += 1
+        out.append(f"`{x}` loses on {got['worse']}, wins on {got['better']}, no difference "
+                   f"shown on {got['no difference shown']}")
+    return (f"On `heldout` and the {len(fams) - 1} robustness families (`lfdo-eval --suite "
+            "robustness`, test split), each residual against the strongest classical policy "
+            "of that family's episodes, paired: " + "; ".join(out) + " (of "
+            f"{len(fams)}; per family on [Results](docs/results.md), \"Every family\").")
+
+
+def _robust(data: Path) -> dict | None:
+    """The robustness suite's summary when it comes from the test split, else None."""
+    path = data / "robustness" / "summary.json"
+    robust = json.loads(path.read_text()) if path.is_file() else None
+    if robust is not None and "test" not in robust.get("meta", {}).get("split", []):
+        return None  # only test-split results are reported
+    return robust
+
+
 def readme_blocks(data: Path = DATA) -> dict:
     """The generated blocks of README.md (between ``<!-- results:NAME -->`` and
     ``<!-- /results:NAME -->``)."""
@@ -496,6 +529,7 @@ def readme_blocks(data: Path = DATA) -> dict:
               if sc in FAMILIES)
     return {
         "headline": headline_sentences(default, _pareto(data)),
+        "families": families_sentence(_robust(data)),
         "timing": (f"The run behind the docs ({eps} `{', '.join(default['meta']['split'])}` "
                    f"episodes per family and policy, {prov['episodes']} episodes in all) took "
                    f"{prov['wall_seconds']:.0f} s of wall time and {prov['cpu_seconds']:.0f} s "
@@ -519,10 +553,7 @@ def render_results(data: Path = DATA, models: Path = MODELS) -> str:
     prov = json.loads((data / "provenance.json").read_text())
     default = json.loads((data / "default" / "summary.json").read_text())
     pareto = _pareto(data)
-    rob_path = data / "robustness" / "summary.json"
-    robust = json.loads(rob_path.read_text()) if rob_path.is_file() else None
-    if robust is not None and "test" not in robust.get("meta", {}).get("split", []):
-        robust = None  # only test-split results are reported
+    robust = _robust(data)
     tuned = json.loads((models / "reference-tuned.json").read_text())
     head = default["headline"]
     runs = "\n".join(prov["commands"])

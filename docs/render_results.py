@@ -656,7 +656,7 @@ def render_results(data: Path = DATA, models: Path = MODELS) -> str:
 
 
 # -- model cards ----------------------------------------------------------------------------
-TRAIN_KEYS = ("algo", "control", "family", "order", "total_timesteps", "num_envs",
+TRAIN_KEYS = ("algo", "control", "controller", "family", "order", "total_timesteps", "num_envs",
               "residual_scale", "learning_rate", "n_steps", "batch_size", "n_epochs", "gamma",
               "gae_lambda", "clip_range", "ent_coef", "log_std_init", "net_arch", "w_pos",
               "w_vel", "w_u", "norm_obs", "obs_norm", "norm_reward", "reward_norm",

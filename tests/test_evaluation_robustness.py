@@ -13,7 +13,7 @@ def test_suites_name_the_scenarios_and_scenarios_add_to_them():
     assert ev.parse_args([]).scenarios == list(ev.DEFAULT_SCENARIOS)
     rob = ev.parse_args(["--suite", "robustness"]).scenarios
     assert rob == ["heldout", "noisy", "delayed", "switching", "directed", "uncertain-gain",
-                   "compound"]
+                   "compound", "attack-links", "attack-ramp", "byzantine", "nonlinear"]
     assert (ev.parse_args(["--suite", "robustness", "--scenarios", "paper"]).scenarios
             == rob + ["paper"])
     assert ev.parse_args(["--scenarios", "noisy", "delayed"]).scenarios == ["noisy", "delayed"]
@@ -46,7 +46,11 @@ def test_reference_episode_on_each_family_has_its_axes_and_stays_stable(family):
     on = {"noisy": np.any(sc.noise_vec > 0),
           "delayed": sc.delay > 0, "switching": sc.switching is not None,
           "directed": sc.directed, "uncertain-gain": np.any(sc.input_gain_vec != 1.0),
-          "compound": sc.directed and sc.switching is not None and sc.delay > 0}[family]
+          "compound": sc.directed and sc.switching is not None and sc.delay > 0,
+          "attack-links": sc.attack_fraction > 0 and sc.attack_mode == "bias",
+          "attack-ramp": sc.attack_fraction > 0 and sc.attack_mode == "ramp",
+          "byzantine": sc.byzantine is not None,
+          "nonlinear": sc.follower_dynamics is not None}[family]
     assert on
 
 

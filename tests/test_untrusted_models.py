@@ -290,7 +290,7 @@ def test_obs_norm_scale_must_be_finite(tmp_path):
 # -- 2. a config cannot change the benchmark ------------------------------------------------
 @pytest.mark.parametrize("key,value", [
     ("leader_disturbance", 0.0), ("x_init", [0.0, 0.0, 0.0, 0.0]), ("k", 3.0),
-    ("graph", "complete"), ("divergence_bound", 1e9), ("controller", "consensus"),
+    ("graph", "complete"), ("divergence_bound", 1e9), ("controller", "residual-ppo"),
     ("render_mode", "human"),
 ])
 def test_config_cannot_set_the_scenario(tmp_path, key, value):

@@ -450,8 +450,9 @@ def render_table(t: dict | None) -> str:
         f"mean over {len(t['seeds'])} training seeds, [min, max] over seeds; `reference` "
         f"and `lqr-tuned` on the same episodes. {t['frames']} frames per run, BenchMARL "
         f"{m['benchmarl']}'s default hyper-parameters, {t['torch_threads']} torch thread(s); "
-        f"{t['runs']} runs, {t['wall_s'] / 60:.0f} min in all on {m['cpus']} CPU cores "
-        f"(`{t['command']}`).",
+        f"{t['runs']} runs, {t['cpu_s'] / 60:.0f} min of CPU time in all on a machine with "
+        f"{m['cpus']} CPU cores (`{t['command']}`; the CPU time, since the wall time depends "
+        "on what else runs).",
         "",
         "| trained on -> evaluated on | algorithm | learned | `reference` | `lqr-tuned` "
         "| episode reward: learned / `reference` / `lqr-tuned` |",

@@ -279,9 +279,9 @@ def check_base_controller(controller, control: str) -> str:
     user policy is not a base), and only under ``--control residual`` (a direct policy
     replaces the controller). ConfigError naming ``controller`` otherwise."""
     from lfdo_env.errors import ConfigError
-    from lfdo_env.registry import policy_names
+    from lfdo_env.registry import base_controllers
 
-    bases = policy_names(("classical", "ablation", "tuned"))
+    bases = base_controllers()
     if not isinstance(controller, str) or controller not in bases:
         raise ConfigError(f"controller: expected a base controller, one of {bases}, got "
                           f"{controller!r}")

@@ -380,6 +380,17 @@ def family_table(summary: dict, learned: tuple, declared: str = DECLARED) -> str
     return "\n".join(lines)
 
 
+def family_results(summary: dict, learned: str) -> dict:
+    """``verdict -> [family, ...]`` of ``learned``'s paired RMS error against the strongest
+    classical policy of each family's episodes (:func:`strongest_on`, :func:`verdict`)."""
+    by: dict = {"worse": [], "better": [], "no difference shown": []}
+    for sc in scenarios_of(policies_of(summary)):
+        p = summary["paired"].get(f"{learned}/{strongest_on(summary, sc)}", {}).get(sc, {})
+        if "rms_error" in p:
+            by[verdict(p["rms_error"])].append(sc)
+    return by
+
+
 def family_verdicts(summary: dict, learned: tuple) -> str:
     """One sentence per learned policy: the families where its paired interval against the
     strongest classical policy there lies above 1 (it loses), below 1 (it wins), or
@@ -387,14 +398,9 @@ def family_verdicts(summary: dict, learned: tuple) -> str:
     pols = policies_of(summary)
     out = []
     for x in [x for x in learned if x in pols]:
-        by: dict = {"worse": [], "better": [], "no difference shown": []}
-        for sc in scenarios_of(pols):
-            best = strongest_on(summary, sc)
-            p = summary["paired"].get(f"{x}/{best}", {}).get(sc, {}).get("rms_error")
-            if p:
-                by[verdict(p)].append(f"`{sc}`")
+        by = family_results(summary, x)
         txt = f"`{x}` against the strongest classical policy of each family: "
-        txt += "; ".join(f"{k} on {', '.join(v)}" for k, v in
+        txt += "; ".join(f"{k} on {', '.join(f'`{sc}`' for sc in v)}" for k, v in
                          (("loses", by["worse"]), ("wins", by["better"]),
                           ("no difference shown", by["no difference shown"])) if v)
         out.append(f"- {txt}.")
@@ -498,11 +504,7 @@ def families_sentence(robust: dict | None) -> str:
     fams = scenarios_of(pols)
     out = []
     for x in [x for x in LEARNED if x in pols]:
-        got = {"worse": 0, "better": 0, "no difference shown": 0}
-        for sc in fams:
-            p = robust["paired"].get(f"{x}/{strongest_on(robust, sc)}", {}).get(sc, {})
-            if "rms_error" in p:
-                got[verdict(p["rms_error"])] += 1
+        got = {k: len(v) for k, v in family_results(robust, x).items()}
         out.append(f"`{x}` loses on {got['worse']}, wins on {got['better']}, no difference "
                    f"shown on {got['no difference shown']}")
     return (f"On `heldout` and the {len(fams) - 1} robustness families (`lfdo-eval --suite "

@@ -642,9 +642,9 @@ def _env_kwarg_ok(key: str, v) -> bool:
     if key == "control":
         return v in ("residual", "direct")
     if key == "controller":
-        from .registry import policy_names
+        from .registry import base_controllers
 
-        return isinstance(v, str) and v in policy_names(("classical", "ablation", "tuned"))
+        return isinstance(v, str) and v in base_controllers()
     if key in ("residual_scale", "u_max", "obs_scale", "duration") + TRAINING_GAINS:
         return _is_num(v) and v > 0
     if key in ("obs_specs", "shared_reward"):

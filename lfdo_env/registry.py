@@ -199,6 +199,16 @@ def unregister_policy(name: str) -> None:
     del _POLICIES[name]
 
 
+BASE_KINDS = ("classical", "ablation", "tuned")
+"""The kinds of policy a learned residual may correct (``lfdo-train --controller``, a
+model config's ``controller``): everything the environment runs as its controller."""
+
+
+def base_controllers() -> list:
+    """The names a residual may sit on: :func:`policy_names` of :data:`BASE_KINDS`."""
+    return policy_names(BASE_KINDS)
+
+
 def controller_options(controller, order: int) -> tuple:
     """``(core controller, gain overrides)`` that an environment's ``controller=`` name
     stands for at ``order``: a core controller as it is with no overrides; a classical
@@ -229,4 +239,5 @@ def check_controller(controller: str) -> str:
 
 
 __all__ = ["KINDS", "PolicyEntry", "get_policy", "list_policies", "policy_names",
-           "register_policy", "unregister_policy", "check_controller", "controller_options"]
+           "register_policy", "unregister_policy", "check_controller", "controller_options",
+           "BASE_KINDS", "base_controllers"]

@@ -509,6 +509,70 @@ def test_threaded_batch_equals_serial_loop(small_batches_threaded):
     np.testing.assert_array_equal(batch.step_idx, np.full(E, 20))  # the threaded loop counts too
 
 
+def _signals_now(batch):
+    """Every signal channel of every slot at its current time, evaluated afresh (the
+    features' own kernel, the same call the core makes)."""
+    from lfdo_env.envs.features import _eval_u0
+
+    out = np.zeros((batch.E, batch.C))
+    _eval_u0(batch.sig, batch.n_sin, batch.n_step, batch.step_idx, batch.dt, batch.dim, out,
+             False)
+    return out
+
+
+def test_signals_now_are_the_signals_at_the_current_time():
+    """Sys.sv_now (what a step's start and the features read instead of evaluating the
+    signals again) holds, bit for bit, the signals at step_idx * dt after a reset and
+    after every step; a stale or missing value is recomputed, with the same trajectory."""
+    insts = [instantiate(_random_scenario(graph="random", graph_seed=e), np.random.default_rng(e))
+             for e in range(3)]
+    batch = Batch(insts)
+    fresh = Batch(insts)
+    np.testing.assert_array_equal(batch.sv_at, batch.step_idx)  # observed at reset
+    np.testing.assert_array_equal(batch.sv_now, _signals_now(batch))
+    rng = np.random.default_rng(1)
+    for k in range(30):
+        off = rng.normal(size=(3, 5, 1))
+        if k % 7 == 3:
+            fresh.sv_at[:] = -1  # stale: the step evaluates the signals itself
+        batch.step(off)
+        fresh.step(off)
+        np.testing.assert_array_equal(batch.sv_at, batch.step_idx)
+        np.testing.assert_array_equal(batch.sv_now, _signals_now(batch))
+    np.testing.assert_array_equal(batch.y, fresh.y)
+    np.testing.assert_array_equal(batch.out, fresh.out)
+    # a slot reset to another instance observes its new signals
+    batch.set_instance(1, insts[0])
+    np.testing.assert_array_equal(batch.sv_now[1], _signals_now(batch)[1])
+    assert batch.sv_at[1] == 0
+
+
+def test_signals_now_unused_with_callable_signals():
+    """With a user callable the core adds its tabulated samples: sv_now is not kept (the
+    step evaluates, the features add the callable's own values) and stays stale."""
+    sc = L.get_scenario("paper", duration=2.0)
+    inst = instantiate(sc.replace(leader_input=sg.FromCallable(lambda t: np.sin(t))),
+                       np.random.default_rng(0))
+    batch = Batch([inst])
+    for _ in range(3):
+        batch.step()
+    assert batch.sys.has_extra and (batch.sv_at == -1).all()
+    # a slot observed while another slot has callables keeps no signals: when the
+    # callables leave, the next step evaluates its (new) signals instead of stale ones
+    plain = [instantiate(_random_scenario(graph_seed=s), np.random.default_rng(s))
+             for s in range(2)]
+    mixed = Batch([plain[0], plain[0]])
+    mixed.set_instance(1, instantiate(sc.replace(leader_input=sg.FromCallable(np.sin)),
+                                      np.random.default_rng(0)))
+    mixed.set_instance(0, plain[1])
+    mixed.set_instance(1, plain[0])  # no callables left
+    ref = Batch([plain[1], plain[0]])
+    for _ in range(5):
+        mixed.step()
+        ref.step()
+    np.testing.assert_array_equal(mixed.y, ref.y)
+
+
 def test_dim_two_axes_follow_the_same_law():
     tr1 = L.simulate("paper", duration=20.0)
     x_init = np.stack([L.get_scenario("paper").x_init_arr[:, 0]] * 2, axis=1)

@@ -166,8 +166,14 @@ def make_advance_one(axes: bool):
         u, uref = inputs
         k1 = st[0]
         # sv: signals at the sub-step start, sv_mid at its middle, sv_end at its end; the
-        # end values are reused as the next start (each time is evaluated once).
-        eval_signals(sig, n_sin, n_step, t0, extra[0], has_extra, sv, C)
+        # end values are reused as the next start (each time is evaluated once). At the
+        # step's start they are the ones the last step (or observe) evaluated at this very
+        # time, the same call with the same arguments (Sys.sv_now).
+        if not has_extra and s_.sv_at[e] == s_.step_idx[e]:
+            for c in range(C):
+                sv[c] = s_.sv_now[e, c]
+        else:
+            eval_signals(sig, n_sin, n_step, t0, extra[0], has_extra, sv, C)
         for j in range(s_.n_sub):
             t = t0 + j * h
             q0 = j * g
@@ -194,6 +200,13 @@ def make_advance_one(axes: bool):
             for c in range(C):
                 sv[c] = sv_end[c]
         # Outputs at the end of the step (time t0 + dt); sv holds the signals there.
+        if has_extra:  # not kept with callables (Sys.sv_now): stale
+            s_.sv_at[e] = -1
+        else:  # the signals at the next step's start time, (k + 1) dt
+            k1_idx = s_.step_idx[e] + 1
+            eval_signals(sig, n_sin, n_step, k1_idx * s_.dt, extra[0], has_extra, s_.sv_now[e],
+                         C)
+            s_.sv_at[e] = k1_idx
         if axes:
             step_axes(s_, e, ev, s_.step_idx[e] + 1)
             rhs_axes(ev, y, sv, k1, u, uref)

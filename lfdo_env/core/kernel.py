@@ -249,6 +249,11 @@ def make_observe(axes: bool):
         uref = np.empty((ev.n, ev.dim))
         eval_signals(s_.sig[e], s_.n_sin, s_.n_step, s_.step_idx[e] * s_.dt, s_.extra[e, 0],
                      s_.has_extra, sv, C)
+        if s_.has_extra:  # not kept with callables (Sys.sv_now): stale
+            s_.sv_at[e] = -1
+        else:  # the signals now, for the next step and the features
+            s_.sv_now[e, :] = sv
+            s_.sv_at[e] = s_.step_idx[e]
         if axes:
             step_axes(s_, e, ev, s_.step_idx[e])  # idempotent: same draws, same messages
             rhs_axes(ev, s_.y[e], sv, dy, u, uref)

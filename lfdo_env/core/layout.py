@@ -146,6 +146,13 @@ class Sys(NamedTuple):
     atk: np.ndarray  # (E, N, N) attack mask of the link j -> i (ATK_LINK, ATK_BYZ, or 0.0)
     inj: np.ndarray  # (E, N_MSG, D) external injection on attacked links ("external" mode)
     gdyn: np.ndarray  # (E, N, 3) follower terms (id, p1, p2) (plant.follower_term)
+    # (E, C) every signal channel at the environment's current time step_idx * dt, valid
+    # where sv_at[e] == step_idx[e] (E,) int64, and only without callable signals: written
+    # by observe and at the end of each step, read by the next step's start and by the
+    # features (one evaluation of the signals per time instead of two). Whoever writes
+    # sig or step_idx outside the kernels calls observe after (Batch does).
+    sv_now: np.ndarray
+    sv_at: np.ndarray
     dt: float
     n_sub: int
     n_obs: int

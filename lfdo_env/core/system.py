@@ -248,6 +248,9 @@ class Batch:
                 if inst is not None:
                     self.sig[e] = sg.pack(list(inst.signals), self.dim, n_sin, n_step)
         self.extra = np.zeros((self.E, self.grid, self.C))
+        # the signals at each slot's current time (Sys.sv_now): stale until observed
+        self.sv_now = np.zeros((self.E, self.C))
+        self.sv_at = np.full(self.E, -1, dtype=np.int64)
         self._pack()
 
     def _pack(self) -> None:
@@ -262,7 +265,8 @@ class Batch:
             b=self.b, tau=self.tau, cfg=self.cfg, offset=self.offset, sig=self.sig,
             extra=self.extra, out=self.out, work=self.work, gain=self.gain,
             noise_seed=self.noise_seed, nz=self.nz, msg=self.msg, rx=self.rx, atk=self.atk,
-            inj=self.inj, gdyn=self.gdyn, dt=float(self.dt),
+            inj=self.inj, gdyn=self.gdyn, sv_now=self.sv_now, sv_at=self.sv_at,
+            dt=float(self.dt),
             n_sub=int(self.substeps), n_obs=int(self.observer_substeps),
             integrator=int(self.integrator), order=int(self.order), n=int(self.n),
             dim=int(self.dim), n_sin=int(self.n_sin), n_step=int(self.n_step),
@@ -333,6 +337,7 @@ class Batch:
         if n_sin > self.n_sin or n_step > self.n_step:
             self._alloc_signals(max(n_sin, self.n_sin), max(n_step, self.n_step))
         self.sig[e] = sg.pack(list(inst.signals), self.dim, self.n_sin, self.n_step)
+        self.sv_at[e] = -1  # its signals now: stale until observed (reset_state)
         # slots with user callables (their signals are tabulated in Python), kept sorted and
         # updated for this slot only: resetting every slot stays O(E), not O(E^2)
         if inst.has_callables:

@@ -1006,6 +1006,7 @@ class FastReset:
             y[:, sl["zf"]] = zl
         b.y[es] = y
         b.step_idx[es] = 0
+        b.sv_at[es] = -1  # new signals: stale until observed (below)
         b.offset[es] = 0.0
         b.nz[es] = 0.0
         b.msg[es] = 0.0

@@ -229,6 +229,11 @@ class Features:
     def _true_signals(self) -> np.ndarray:
         """(E, C) true signal channels at the batch's current times, into ``_u0``."""
         b = self.batch
+        if not b._callable and np.array_equal(b.sv_at, b.step_idx):
+            # what the core evaluated at these very times (the same call: Sys.sv_now)
+            np.copyto(self._u0, b.sv_now)
+            self._u0_at = b.step_idx.copy()
+            return self._u0
         _eval_u0(b.sig, b.n_sin, b.n_step, b.step_idx, b.dt, b.dim, self._u0, False)
         d = b.dim
         for e in b._callable:  # user callables (slow path): add their Python values

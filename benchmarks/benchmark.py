@@ -562,6 +562,7 @@ def bench_families(num_envs: int = 1024, steps: int = 200, episode: int = 100,
     out = RESULTS.setdefault("families", {"num_envs": num_envs, "episode": episode,
                                           "rates": rates})
     out["ratios"] = {}
+    out["threading_layer"] = _layer()
     for name, r in rates.items():
         line = (f"[families] {name} ({num_envs} envs x 5 agents, {episode}-step episodes): "
                 f"{np.median(r) / 1e6:.3f} M agent-steps/s ({_spread(np.array(r) / 1e6)})")
@@ -572,8 +573,11 @@ def bench_families(num_envs: int = 1024, steps: int = 200, episode: int = 100,
                      f"{'met' if np.median(ratio) >= 4 else 'MISSED'})")
         print(line)
     torch.set_num_threads(default_threads)
-    print(f"[families] torch threads {threads}; load average {os.getloadavg()[0]:.1f} on "
-          f"{os.cpu_count()} cores")
+    from lfdo_env.core import kernel as kn
+
+    print(f"[families] torch threads {threads}; our batches on {kn.threads()} numba threads "
+          f"({_layer()} layer; workqueue where TBB is not installed: pip install -e "
+          f"'.[fast]'); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 
 class _EnvClock:

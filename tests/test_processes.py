@@ -369,3 +369,59 @@ def test_numba_disable_jit_runs_the_same_model_in_python():
     _, r, *_ = ref.step({a: np.full(1, 0.3, np.float32) for a in ref.agents})
     np.testing.assert_allclose(x, tr.x[-1].ravel(), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(rew, list(r.values()), rtol=1e-12, atol=1e-12)
+
+
+LAYER_SCRIPT = textwrap.dedent("""
+    import numba
+    import numpy as np
+    from numba import njit, prange
+
+    import lfdo_env  # noqa: F401  (chooses the layer, loads pip's TBB)
+
+    @njit(parallel=True)
+    def inc(a):
+        for i in prange(a.shape[0]):
+            a[i] += 1.0
+
+    inc(np.zeros(8))
+    print(numba.threading_layer())
+""")
+
+
+def _pip_tbb() -> Path | None:
+    """The TBB runtime PyPI's ``tbb`` wheel installed in this environment, if any."""
+    from lfdo_env.core._jit import TBB_LIBRARY
+
+    name = TBB_LIBRARY.get(sys.platform)
+    path = Path(sys.prefix) / "lib" / name if name else None
+    return path if path is not None and path.exists() else None
+
+
+@pytest.mark.skipif(_pip_tbb() is None, reason="PyPI's tbb is not installed here (the [fast] "
+                    "extra, Linux x86_64)")
+def test_pip_tbb_is_the_threading_layer():
+    """With the [fast] extra's tbb wheel (its library in <prefix>/lib, off a venv's loader
+    path), lfdo_env's threaded batches run on TBB, not on the workqueue fallback; a user's
+    choice of layer still wins."""
+    res = subprocess.run([sys.executable, "-c", LAYER_SCRIPT], capture_output=True, text=True,
+                         timeout=120, env=_env())
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.split()[-1] == "tbb"
+    res = subprocess.run([sys.executable, "-c", LAYER_SCRIPT], capture_output=True, text=True,
+                         timeout=120, env=_env(NUMBA_THREADING_LAYER="workqueue"))
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.split()[-1] == "workqueue"
+
+
+def test_pip_tbb_absent_or_broken_is_no_error(tmp_path, monkeypatch):
+    """No TBB library under the prefix, or one that does not load: nothing is loaded and
+    nothing raised (numba then falls back to workqueue, as without TBB)."""
+    from lfdo_env.core import _jit
+
+    monkeypatch.setattr(sys, "prefix", str(tmp_path))
+    assert _jit._load_pip_tbb() is None
+    name = _jit.TBB_LIBRARY.get(sys.platform)
+    if name is not None:
+        (tmp_path / "lib").mkdir()
+        (tmp_path / "lib" / name).write_bytes(b"not a shared library")
+        assert _jit._load_pip_tbb() is None

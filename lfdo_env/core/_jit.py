@@ -44,6 +44,17 @@ here, taken once, before the first kernel is compiled:
   ``"forksafe"``: TBB if it is installed, else numba's own ``workqueue``. The layer is
   picked when the first parallel kernel runs, so this must happen at import, here.
   ``NUMBA_THREADING_LAYER=omp`` restores OpenMP for programs that never fork.
+* **TBB from pip.** TBB hands a batch to its threads faster than ``workqueue``, whose
+  sleeping workers every step must wake. Measured on a 2-core virtual machine: the
+  threaded step of 1024 ``train`` environments took a median 2.1 ms on TBB against 2.7
+  ms on workqueue (serial 4.0 ms); ``python benchmarks/benchmark.py families``, which
+  prints the layer, gave TorchRL ``compound`` / VMAS 4.2x and 4.7x on TBB against 3.5x
+  and 3.7x on workqueue (two runs each, alternating). The ``[fast]`` extra (in
+  ``[all]``) installs PyPI's ``tbb`` wheel, which puts ``libtbb.so.12`` in
+  ``<prefix>/lib``: conda's library folder, but off the loader's path in a virtual
+  environment, where numba would not find it and would quietly fall back to
+  ``workqueue``. :func:`_load_pip_tbb` loads it from there by path
+  (``RTLD_GLOBAL``), so that numba's own load by name finds it already loaded.
 """
 
 from __future__ import annotations
@@ -61,10 +72,37 @@ class CacheWarning(RuntimeWarning):
 _cache_ok: bool | None = None  # None: not decided yet; then True / False for the process
 
 
+TBB_LIBRARY = {"linux": "libtbb.so.12", "darwin": "libtbb.12.dylib"}
+"""The TBB runtime numba's TBB layer loads by name, per platform (numba's own names)."""
+
+
+def _load_pip_tbb() -> str | None:
+    """Load the TBB runtime that PyPI's ``tbb`` wheel put in ``sys.prefix/lib`` (module
+    docstring); returns its path, or None where there is none (or it does not load: numba
+    then uses ``workqueue``, as without TBB)."""
+    import ctypes
+    import os
+    import sys
+
+    name = TBB_LIBRARY.get(sys.platform)
+    if name is None:
+        return None
+    path = os.path.join(sys.prefix, "lib", name)
+    if not os.path.exists(path):
+        return None
+    try:
+        ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+    except OSError:
+        return None
+    return path
+
+
 def _select_threading_layer() -> str:
     # "default" is numba's value when nobody set the layer (environment or code).
     if str(_config.THREADING_LAYER).lower() == "default":
         _config.THREADING_LAYER = "forksafe"
+    if str(_config.THREADING_LAYER).lower() in ("forksafe", "tbb", "safe"):
+        _load_pip_tbb()
     return str(_config.THREADING_LAYER)
 
 

@@ -116,7 +116,7 @@ def test_every_family_has_a_task_and_a_yaml_written_by_the_generator():
         assert (CONF / f"{name}.yaml").read_text() == task_yaml(name), name
 
 
-def _experiment(task, tmp_path, seed=0):
+def _experiment(task, tmp_path, seed=0, **config):
     from benchmarl.algorithms import MappoConfig
     from benchmarl.experiment import Experiment, ExperimentConfig
     from benchmarl.models.mlp import MlpConfig
@@ -126,6 +126,8 @@ def _experiment(task, tmp_path, seed=0):
     cfg.loggers, cfg.render, cfg.save_folder = [], False, str(tmp_path)
     cfg.max_n_frames, cfg.on_policy_collected_frames_per_batch = 40, 40
     cfg.on_policy_n_envs_per_worker, cfg.evaluation_episodes = 2, 3
+    for key, value in config.items():  # other ExperimentConfig fields
+        setattr(cfg, key, value)
     return Experiment(task=task, algorithm_config=MappoConfig.get_from_yaml(),
                       model_config=MlpConfig.get_from_yaml(),
                       critic_model_config=MlpConfig.get_from_yaml(), seed=seed, config=cfg)
@@ -183,6 +185,41 @@ def test_render_callback_gives_frames_of_the_evaluation_env(tmp_path):
     exp.test_env.rollout(5, callback=lambda env, td: frames.append(
         type(task).render_callback(exp, env, td)))
     assert len(frames) >= 4 and frames[0].shape == (320, 480, 3)  # TorchRL: 4 (0.11), 5
+    assert not np.array_equal(frames[0], frames[-1])
+
+
+def _mp4_writer_reason() -> str | None:
+    """Why BenchMARL cannot write its mp4 here (None: it can). Its CSV logger writes
+    through ``torchvision.io.write_video``, which needs PyAV, a torchvision built for the
+    installed torch, and a release that still has it (0.24.1 has, 0.29.1 not)."""
+    try:
+        import av  # noqa: F401
+        import torchvision.io as tio
+    except Exception as exc:  # noqa: BLE001  (torchvision's load error varies by build)
+        return f"no mp4 writer: {type(exc).__name__}: {str(exc)[:80]}"
+    if not hasattr(tio, "write_video"):
+        return "this torchvision has no io.write_video (0.24.1 has it, 0.29.1 not)"
+    return None
+
+
+@pytest.mark.skipif(_mp4_writer_reason() is not None, reason=str(_mp4_writer_reason()))
+def test_benchmarl_logs_an_evaluation_video_of_the_env(tmp_path):
+    """With ``render`` on, BenchMARL's evaluation logs env 0's video through the CSV
+    logger as an mp4: the frames are the env's own 320 x 480 drawings and they move.
+    (Not in CI's benchmarl venv, whose torch has no matching torchvision; run here with
+    torch 2.9.1 + torchvision 0.24.1 + av, see docs/integrations.md.)"""
+    import av
+
+    task = LfdoTask.HELDOUT.get_task({"duration": 0.5, "render": True})
+    exp = _experiment(task, tmp_path, render=True, loggers=["csv"], evaluation_interval=40,
+                      evaluation_episodes=2, on_policy_n_minibatch_iters=1,
+                      on_policy_minibatch_size=20)
+    exp.run()
+    videos = list(tmp_path.rglob("*.mp4"))
+    assert videos, "no video written"
+    with av.open(str(videos[0])) as c:
+        frames = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
+    assert len(frames) >= 2 and frames[0].shape == (320, 480, 3)
     assert not np.array_equal(frames[0], frames[-1])
 
 

@@ -150,8 +150,17 @@ def test_each_pick_is_feasible_and_its_options_are_its_params(name, order):
     b = e["budget"]
     assert tuning.feasible(o["dev"], paper, b["metric"], b["ratio"])
     assert o["dev"]["substeps"] == o["substeps"] and o["options"]["substeps"] == o["substeps"]
-    assert o["options"] == {**tuning.options(e["design"], order, o["params"]),
-                            "substeps": o["substeps"]}
+    # the gains recomputed from the params: equal up to the last digits, which for LQR
+    # come from LAPACK's Riccati solve and depend on the CPU's BLAS kernels (measured:
+    # k = 209.5733027615247 in the JSON, ...436 on an AMD EPYC without AVX-512). The
+    # policy itself reads the JSON's gains (next line), whatever this machine computes.
+    again = {**tuning.options(e["design"], order, o["params"]), "substeps": o["substeps"]}
+    assert again.keys() == o["options"].keys()
+    for key, v in o["options"].items():
+        if isinstance(v, float):
+            assert again[key] == pytest.approx(v, rel=1e-12, abs=0.0), key
+        else:
+            assert again[key] == v, key
     assert tuned_policy_options(name, order) == o["options"]
     for g, v in o["params"].items():  # inside the search box
         lo, hi = tuning.SPACES[(e["design"], order)][g]

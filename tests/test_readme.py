@@ -5,6 +5,7 @@ each extra's environment. The generated pages (results, model cards) must equal 
 ``docs/render_results.py`` renders from the committed data."""
 
 import importlib.util
+import json
 import re
 import subprocess
 import sys
@@ -140,7 +141,56 @@ def test_a_fresh_lfdo_eval_reproduces_the_committed_summary(tmp_path):
                          timeout=3600)
     assert res.returncode == 0, res.stderr[-3000:]
     fresh = json.loads((out / "summary.json").read_text())
-    assert fresh == json.loads((DOCS / "data" / "default" / "summary.json").read_text())
+    committed = json.loads((DOCS / "data" / "default" / "summary.json").read_text())
+    _assert_same_summary(fresh, committed)
+
+
+LEARNED_REL = 5e-3
+"""How far a number that a learned policy's network computed may move from the committed
+one: torch's CPU matmuls round differently on different instruction sets (AVX-512 or
+not), and a closed loop carries that on. Measured on an AMD EPYC without AVX-512 against
+the committed data: 18 numbers moved, all learned, the largest by 5.4e-4 (besides the
+spread of equal seeds, ~1e-16, which ``LEARNED_ABS`` covers). Everything else, classical
+policies and their pairs included, must match exactly."""
+LEARNED_ABS = 1e-12
+
+
+def _assert_same_summary(fresh, committed, path=(), learned=False):
+    """``fresh == committed``, except that floats under a learned policy's entry (its own
+    key, or a ``paired`` key naming it) may differ by :data:`LEARNED_REL`."""
+    from lfdo_env.registry import policy_names
+
+    names = set(policy_names(("learned",)))
+    where = "/".join(map(str, path)) or "summary"
+    if isinstance(committed, dict):
+        assert isinstance(fresh, dict) and fresh.keys() == committed.keys(), where
+        for k, v in committed.items():
+            mine = learned or k in names or (path[-1:] == ("paired",)
+                                             and bool(set(str(k).split("/")) & names))
+            _assert_same_summary(fresh[k], v, path + (k,), mine)
+    elif isinstance(committed, list):
+        assert isinstance(fresh, list) and len(fresh) == len(committed), where
+        for i, (a, b) in enumerate(zip(fresh, committed, strict=True)):
+            _assert_same_summary(a, b, path + (i,), learned)
+    elif learned and isinstance(committed, float) and isinstance(fresh, float):
+        assert fresh == pytest.approx(committed, rel=LEARNED_REL, abs=LEARNED_ABS), where
+    else:
+        assert fresh == committed, where
+
+
+def test_summary_comparison_is_exact_for_classical_and_tolerant_for_learned():
+    committed = json.loads((DOCS / "data" / "default" / "summary.json").read_text())
+    _assert_same_summary(committed, committed)
+    bumped = json.loads(json.dumps(committed))
+    bumped["residual-ppo"]["heldout"]["rms_error"]["mean"] *= 1 + 1e-4
+    _assert_same_summary(bumped, committed)  # a learned number, within LEARNED_REL
+    bumped["residual-ppo"]["heldout"]["rms_error"]["mean"] *= 1.1
+    with pytest.raises(AssertionError, match="residual-ppo/heldout/rms_error/mean"):
+        _assert_same_summary(bumped, committed)
+    bumped = json.loads(json.dumps(committed))
+    bumped["lqr-tuned"]["heldout"]["rms_error"]["mean"] *= 1 + 1e-15
+    with pytest.raises(AssertionError, match="lqr-tuned/heldout"):
+        _assert_same_summary(bumped, committed)  # classical: exact
 
 
 def test_committed_data_is_small():

@@ -151,7 +151,7 @@ def test_each_pick_is_feasible_and_its_options_are_its_params(name, order):
     assert tuning.feasible(o["dev"], paper, b["metric"], b["ratio"])
     assert o["dev"]["substeps"] == o["substeps"] and o["options"]["substeps"] == o["substeps"]
     # the gains recomputed from the params: equal up to the last digits, which for LQR
-    # come from LAPACK's Riccati solve and depend on the CPU's BLAS kernels (measured:
+    # come from LAPACK's Riccati solve, whose BLAS kernels follow the CPU (measured:
     # k = 209.5733027615247 in the JSON, ...436 on an AMD EPYC without AVX-512). The
     # policy itself reads the JSON's gains (next line), whatever this machine computes.
     again = {**tuning.options(e["design"], order, o["params"]), "substeps": o["substeps"]}

@@ -147,10 +147,11 @@ def test_a_fresh_lfdo_eval_reproduces_the_committed_summary(tmp_path):
 
 LEARNED_REL = 5e-3
 """How far a number that a learned policy's network computed may move from the committed
-one: torch's CPU matmuls round differently on different instruction sets (AVX-512 or
-not), and a closed loop carries that on. Measured on an AMD EPYC without AVX-512 against
-the committed data: 18 numbers moved, all learned, the largest by 5.4e-4 (besides the
-spread of equal seeds, ~1e-16, which ``LEARNED_ABS`` covers). Everything else, classical
+one: torch's CPU kernels may round differently on another CPU (their code paths follow
+the instruction set), and a closed loop carries that on. Measured on an AMD EPYC without
+AVX-512 against the committed data (made on another machine): 18 numbers moved, all
+learned, the largest by 5.4e-4 (besides the spread of equal seeds, ~1e-16, which
+``LEARNED_ABS`` covers). Everything else, classical
 policies and their pairs included, must match exactly."""
 LEARNED_ABS = 1e-12
 

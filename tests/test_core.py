@@ -547,6 +547,23 @@ def test_signals_now_are_the_signals_at_the_current_time():
     assert batch.sv_at[1] == 0
 
 
+def test_a_batch_pickled_before_the_signal_cache_still_steps():
+    """A Batch state without sv_now / sv_at (pickled by an older lfdo_env) unpickles
+    stale and steps as the original."""
+    inst = instantiate(_random_scenario(), np.random.default_rng(3))
+    batch = Batch([inst])
+    batch.step()
+    state = batch.__getstate__()
+    del state["sv_now"], state["sv_at"]
+    old = Batch.__new__(Batch)
+    old.__setstate__(state)
+    assert (old.sv_at == -1).all()
+    for _ in range(3):
+        old.step()
+        batch.step()
+    np.testing.assert_array_equal(old.y, batch.y)
+
+
 def test_signals_now_unused_with_callable_signals():
     """With a user callable the core adds its tabulated samples: sv_now is not kept (the
     step evaluates, the features add the callable's own values) and stays stale."""

@@ -278,6 +278,9 @@ class Batch:
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
+        if "sv_now" not in state:  # pickled before Sys.sv_now existed: stale, observed later
+            self.sv_now = np.zeros((self.E, self.C))
+            self.sv_at = np.full(self.E, -1, dtype=np.int64)
         self._pack()
 
     def set_instance(self, e: int, inst: Instance) -> None:

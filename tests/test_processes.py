@@ -18,6 +18,7 @@ import pytest
 
 import lfdo_env
 from conftest import as_unprivileged
+from lfdo_env.core import _jit
 
 PKG = Path(lfdo_env.__file__).resolve().parent
 
@@ -388,17 +389,8 @@ LAYER_SCRIPT = textwrap.dedent("""
 """)
 
 
-def _pip_tbb() -> Path | None:
-    """The TBB runtime PyPI's ``tbb`` wheel installed in this environment, if any."""
-    from lfdo_env.core._jit import TBB_LIBRARY
-
-    name = TBB_LIBRARY.get(sys.platform)
-    path = Path(sys.prefix) / "lib" / name if name else None
-    return path if path is not None and path.exists() else None
-
-
-@pytest.mark.skipif(_pip_tbb() is None, reason="PyPI's tbb is not installed here (the [fast] "
-                    "extra, Linux x86_64)")
+@pytest.mark.skipif(_jit.pip_tbb_path() is None,
+                    reason="PyPI's tbb is not installed here (the [fast] extra, Linux x86_64)")
 def test_pip_tbb_is_the_threading_layer():
     """With the [fast] extra's tbb wheel (its library in <prefix>/lib, off a venv's loader
     path), lfdo_env's threaded batches run on TBB, not on the workqueue fallback; a user's
@@ -416,8 +408,6 @@ def test_pip_tbb_is_the_threading_layer():
 def test_pip_tbb_absent_or_broken_is_no_error(tmp_path, monkeypatch):
     """No TBB library under the prefix, or one that does not load: nothing is loaded and
     nothing raised (numba then falls back to workqueue, as without TBB)."""
-    from lfdo_env.core import _jit
-
     monkeypatch.setattr(sys, "prefix", str(tmp_path))
     assert _jit._load_pip_tbb() is None
     name = _jit.TBB_LIBRARY.get(sys.platform)

@@ -76,19 +76,25 @@ TBB_LIBRARY = {"linux": "libtbb.so.12", "darwin": "libtbb.12.dylib"}
 """The TBB runtime numba's TBB layer loads by name, per platform (numba's own names)."""
 
 
-def _load_pip_tbb() -> str | None:
-    """Load the TBB runtime that PyPI's ``tbb`` wheel put in ``sys.prefix/lib`` (module
-    docstring); returns its path, or None where there is none (or it does not load: numba
-    then uses ``workqueue``, as without TBB)."""
-    import ctypes
+def pip_tbb_path() -> str | None:
+    """Where PyPI's ``tbb`` wheel puts the TBB runtime in this environment
+    (``sys.prefix/lib``), if it is there; None otherwise."""
     import os
     import sys
 
     name = TBB_LIBRARY.get(sys.platform)
-    if name is None:
-        return None
-    path = os.path.join(sys.prefix, "lib", name)
-    if not os.path.exists(path):
+    path = os.path.join(sys.prefix, "lib", name) if name else None
+    return path if path is not None and os.path.exists(path) else None
+
+
+def _load_pip_tbb() -> str | None:
+    """Load :func:`pip_tbb_path`'s library (module docstring); returns its path, or None
+    where there is none (or it does not load: numba then uses ``workqueue``, as without
+    TBB)."""
+    import ctypes
+
+    path = pip_tbb_path()
+    if path is None:
         return None
     try:
         ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
@@ -101,7 +107,8 @@ def _select_threading_layer() -> str:
     # "default" is numba's value when nobody set the layer (environment or code).
     if str(_config.THREADING_LAYER).lower() == "default":
         _config.THREADING_LAYER = "forksafe"
-    if str(_config.THREADING_LAYER).lower() in ("forksafe", "tbb", "safe"):
+    # every layer request under which numba tries TBB (first)
+    if str(_config.THREADING_LAYER).lower() in ("forksafe", "threadsafe", "safe", "tbb"):
         _load_pip_tbb()
     return str(_config.THREADING_LAYER)
 

@@ -232,14 +232,14 @@ class Features:
         if not b._callable and np.array_equal(b.sv_at, b.step_idx):
             # what the core evaluated at these very times (the same call: Sys.sv_now)
             np.copyto(self._u0, b.sv_now)
-            self._u0_at = b.step_idx.copy()
-            return self._u0
-        _eval_u0(b.sig, b.n_sin, b.n_step, b.step_idx, b.dt, b.dim, self._u0, False)
-        d = b.dim
-        for e in b._callable:  # user callables (slow path): add their Python values
-            for k, s in enumerate(b.instances[e].signals):
-                if not isinstance(s, sg.Parametric):
-                    self._u0[e, k * d:(k + 1) * d] += s(np.atleast_1d(b.step_idx[e] * b.dt), d)[0]
+        else:
+            _eval_u0(b.sig, b.n_sin, b.n_step, b.step_idx, b.dt, b.dim, self._u0, False)
+            d = b.dim
+            for e in b._callable:  # user callables (slow path): add their Python values
+                t = np.atleast_1d(b.step_idx[e] * b.dt)
+                for k, s in enumerate(b.instances[e].signals):
+                    if not isinstance(s, sg.Parametric):
+                        self._u0[e, k * d:(k + 1) * d] += s(t, d)[0]
         self._u0_at = b.step_idx.copy()
         return self._u0
 

@@ -77,7 +77,8 @@ class TaskConfig:
     ``HELDOUT_SEEDS.start`` instead of ``seed_offset``; ``render`` True lets BenchMARL's
     ``experiment.render`` log a video of evaluation env 0 (off by default: BenchMARL's CSV
     logger writes it as mp4 through ``torchvision.io.write_video``: a torchvision matching
-    the installed torch that still has it (0.24.1 does, 0.29.1 not) and PyAV; docs/integrations.md);
+    the installed torch that still has it (0.24.1 does, 0.29.1 not) and PyAV;
+    docs/integrations.md);
     ``options`` holds any other :func:`lfdo_env.make_env` option or scenario override
     (``w_u``, ``residual_scale``, ``order``, ``dim``, ...).
     """

@@ -57,6 +57,8 @@ from pathlib import Path
 
 from .errors import ConfigError
 from .registry import policy_names
+from .shipped import models_dir, read_tuned
+from .shipped import reference_tuned_path as tuned_path
 
 ALGOS = ("ppo", "sac")
 
@@ -782,11 +784,6 @@ registry, :mod:`lfdo_env.registry`): name -> file stem in ``lfdo_env.baselines``
 
 
 
-def models_dir() -> Path:
-    """Folder of the shipped models."""
-    from . import baselines
-
-    return Path(baselines.__file__).resolve().parent / "models"
 
 
 def shipped_models(name: str, order: int) -> dict:
@@ -959,10 +956,6 @@ class LearnedPolicy:
                 f"order={self.order}, dim={self.dim}, {self.env_options})")
 
 
-def tuned_path() -> Path:
-    """The shipped gains of ``reference-tuned``: ``models/reference-tuned.json`` of
-    ``lfdo_env.baselines`` (``lfdo-sweep --classical --json PATH`` writes such a file)."""
-    return models_dir() / "reference-tuned.json"
 
 
 def load_classical(name: str, tuned=None):
@@ -975,8 +968,6 @@ def load_classical(name: str, tuned=None):
         if tuned is not None:
             raise ConfigError(f"tuned: only {TUNED!r} reads tuned gains, not {name!r}")
         return ClassicalPolicy(name)
-    from .baselines.evaluate import read_tuned  # the file's one reader, shared with lfdo-eval
-
     path = Path(tuned_path() if tuned is None else tuned)
     if not path.is_file():
         raise ConfigError(f"tuned: no tuned gains at {str(path)!r} (lfdo-sweep --classical "

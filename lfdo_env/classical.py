@@ -32,13 +32,14 @@ the format of :func:`read_parameters`) for entries that a tuner registers.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from .errors import ConfigError, check_positive
+from .shipped import CLASSICAL_TUNED_FILE as TUNED_FILE
+from .shipped import classical_tuned_path, read_tuned_json
 
 DESIGNS = ("adrc", "lqr")
 """The classical designs of this module (each a policy-registry entry of kind
@@ -61,16 +62,6 @@ of 1), chosen by that rule alone, never by looking at results. ADRC: ``omega_c =
 ADRC default (``omega_o = 2``)."""
 
 
-
-def read_tuned_json(path):
-    """The parsed JSON of a tuned-parameters file, or a ConfigError naming it (``tuned:
-    'PATH' is unreadable or not JSON (Type: message)``): every reader of
-    ``classical-tuned.json`` and ``reference-tuned.json`` opens them through here."""
-    try:
-        return json.loads(Path(path).read_text())
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"tuned: {str(path)!r} is unreadable or not JSON "
-                          f"({type(exc).__name__}: {exc})") from None
 
 def _order(order) -> int:
     if isinstance(order, bool) or order not in (1, 2):
@@ -181,15 +172,9 @@ def _known(name, p, allowed, required):
 
 
 # -- tuned parameters -----------------------------------------------------------------------
-TUNED_FILE = "classical-tuned.json"
-
-
-def tuned_path() -> Path:
-    """Where the tuned parameters are read by default: ``baselines/models/classical-tuned
-    .json`` beside the other shipped models."""
-    from .checkpoints import models_dir
-
-    return models_dir() / TUNED_FILE
+tuned_path = classical_tuned_path
+"""Where the tuned parameters are read by default: ``baselines/models/classical-tuned
+.json`` beside the other shipped models (:mod:`lfdo_env.shipped`)."""
 
 
 def read_parameters(path) -> dict:
@@ -238,14 +223,6 @@ TUNED_ORDER_KEYS = ("params", "substeps", "options", "dev", "trials")
 _TUNED_CACHE: dict = {}
 
 
-def _models_dir() -> Path:
-    # beside the shipped models (lfdo_env.checkpoints.models_dir, without importing it:
-    # the registry reads this file at import)
-    from . import baselines
-
-    return Path(baselines.__file__).resolve().parent / "models"
-
-
 def tuned_policies(path=None, check: bool = True) -> dict:
     """The ``policies`` of a ``classical-tuned.json`` (default: the shipped one; ``{}`` when
     it is missing): ``{name: {"design", "family", "budget", "evaluate", "orders": {"1":
@@ -253,7 +230,7 @@ def tuned_policies(path=None, check: bool = True) -> dict:
     every order's ``options`` a valid ``make_env`` controller and gains (they run as
     stored; ``check=False``: the structure only, as the registry reads it at import). Read
     once per path and process. A ConfigError naming the file and field."""
-    path = Path(_models_dir() / TUNED_FILE if path is None else path)
+    path = Path(classical_tuned_path() if path is None else path)
     key = (str(path), check)
     if key in _TUNED_CACHE:
         return _TUNED_CACHE[key]

@@ -9,82 +9,22 @@ import sys
 from pathlib import Path
 
 from lfdo_env.checkpoints import SHIPPED
+from lfdo_env.shipped import (
+    TUNED_GAINS,
+    TUNED_KEYS,
+    TUNED_ORDER_KEYS,
+    TUNED_REQUIRED,
+    TUNED_SETTINGS,
+    read_tuned,
+)
+from lfdo_env.shipped import reference_tuned_path as tuned_path
 
 from .jobs import TUNED
 
-# -- reference-tuned ----------------------------------------------------------------------
-TUNED_KEYS = ("policy", "command", "family", "selection", "effort_budget", "orders")
-TUNED_GAINS = ("k", "l", "tau", "kv", "f0_rate", "f_rate")
-"""The gain vector (``lfdo_env.core.scenario.GAIN_FIELDS``); a file without the last three
-(written before they existed) runs them at the paper's 1.0."""
-TUNED_REQUIRED = ("k", "l", "tau")
-TUNED_SETTINGS = TUNED_GAINS + ("substeps",)
-"""What a ``reference-tuned`` order entry sets: the gains and ``substeps`` (physics
-sub-steps per control step, an integer; 1, today's, when absent)."""
-TUNED_ORDER_KEYS = TUNED_SETTINGS + ("rms", "effort", "paper_rms", "paper_effort")
-
-
-def tuned_path() -> Path:
-    """Where ``lfdo-sweep --classical`` writes the tuned gains shipped with the package."""
-    from lfdo_env.checkpoints import models_dir
-
-    return models_dir() / "reference-tuned.json"
-
-
-def read_tuned(path) -> dict:
-    """The tuned gains ``{order: {"k", "l", "tau", ...}}`` of a ``reference-tuned.json``,
-    checked: known keys only, the gains positive and finite, the other numbers finite.
-    Raises ``ConfigError`` naming the file and the field."""
-    import math
-
-    from lfdo_env.classical import read_tuned_json
-    from lfdo_env.errors import ConfigError
-
-    where = f"tuned: {str(path)!r}"
-    data = read_tuned_json(path)
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a JSON object, got {type(data).__name__}")
-    unknown = sorted(set(data) - set(TUNED_KEYS))
-    if unknown:
-        raise ConfigError(f"{where}: unknown field {unknown[0]!r}; expected {list(TUNED_KEYS)}")
-    if data.get("policy", TUNED) != TUNED:
-        raise ConfigError(f"{where}: policy: expected {TUNED!r}, got {data.get('policy')!r}")
-    orders = data.get("orders")
-    if not isinstance(orders, dict) or not orders:
-        raise ConfigError(f"{where}: orders: expected a non-empty mapping of order -> gains")
-
-    def number(name, v, positive):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                or (positive and v <= 0):
-            raise ConfigError(f"{where}: {name}: expected a {'positive ' if positive else ''}"
-                              f"finite number, got {v!r}")
-        return float(v)
-
-    if "effort_budget" in data:
-        number("effort_budget", data["effort_budget"], True)
-    out = {}
-    for o, entry in orders.items():
-        if o not in ("1", "2"):
-            raise ConfigError(f"{where}: orders: unknown order {o!r}; expected '1' or '2'")
-        if not isinstance(entry, dict):
-            raise ConfigError(f"{where}: orders.{o}: expected a mapping, "
-                              f"got {type(entry).__name__}")
-        bad = sorted(set(entry) - set(TUNED_ORDER_KEYS))
-        if bad:
-            raise ConfigError(f"{where}: orders.{o}.{bad[0]}: unknown field; expected "
-                              f"{list(TUNED_ORDER_KEYS)}")
-        for g in TUNED_REQUIRED:
-            if g not in entry:
-                raise ConfigError(f"{where}: orders.{o}.{g}: missing")
-        out[int(o)] = {key: number(f"orders.{o}.{key}", v, key in TUNED_SETTINGS)
-                       for key, v in entry.items() if v is not None}
-        if "substeps" in out[int(o)]:
-            s = out[int(o)]["substeps"]
-            if s != int(s):
-                raise ConfigError(f"{where}: orders.{o}.substeps: expected a positive "
-                                  f"integer, got {entry['substeps']!r}")
-            out[int(o)]["substeps"] = int(s)
-    return out
+# reference-tuned: its file and reader are the library's (lfdo_env.shipped); re-exported
+__all__ = ["TUNED_GAINS", "TUNED_KEYS", "TUNED_ORDER_KEYS", "TUNED_REQUIRED", "TUNED_SETTINGS",
+           "read_tuned", "tuned_path", "tuned_gains", "check_model", "load_policy", "add_policy",
+           "train_seeds", "dev_scores", "HEADLINE_BUDGET", "pipeline_info"]
 
 
 def tuned_gains(path) -> tuple | None:

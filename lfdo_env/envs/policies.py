@@ -14,6 +14,7 @@ import numpy as np
 from ..core import kernel as kn
 from ..errors import ConfigError
 from ..registry import policy_names
+from ..shipped import TUNED_GAINS, TUNED_REQUIRED
 from . import features as ft
 
 
@@ -114,10 +115,6 @@ CLASSICAL = tuple(policy_names(("classical", "ablation", "tuned")))
 paper's ``reference``, the observer-free ``consensus`` and the ablations
 ``no-u0-observer``, ``no-f0-observer``, ``no-fi-observer``) and ``reference-tuned``
 (``reference`` at the gains of ``baselines/models/reference-tuned.json``)."""
-TUNED_GAINS = ("k", "l", "tau", "kv", "f0_rate", "f_rate")
-"""The gains ``reference-tuned`` may set (:data:`lfdo_env.core.scenario.GAIN_FIELDS`); the
-first three are required, the others default to the scenario's (the paper's 1.0)."""
-TUNED_REQUIRED = ("k", "l", "tau")
 
 
 class ClassicalPolicy:

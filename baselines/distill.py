@@ -32,14 +32,23 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
 import shlex
+import shutil
+import signal
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from lfdo_env.baselines.rundir import check_writable, claim, entries, os_error_line, release
+from lfdo_env.checkpoints import SHIPPED, atomic_write_text, load_policy, save_sb3, shipped_models
+from lfdo_env.envs.families import VALIDATION_SEEDS, get_family
+from lfdo_env.envs.families import refuse_test_seeds as refuse
+from lfdo_env.envs.features import obs_dim
 from lfdo_env.errors import ConfigError
 
 DEFAULT_TEACHERS = {"train": "residual-ppo@all", "delayed": "residual-ppo@all",
@@ -114,8 +123,6 @@ def _positive_int(name: str, value, low: int = 1) -> None:
 
 def parse_teachers(items) -> dict:
     """``["family=policy", ...]`` -> ``{family: policy}``; ConfigError naming ``teachers``."""
-    from lfdo_env.envs.families import get_family
-
     out = {}
     for item in items:
         fam, sep, pol = str(item).partition("=")
@@ -153,8 +160,6 @@ class Teacher:
 
 
 def _load(name: str, what: str, order: int, seed: int):
-    from lfdo_env.checkpoints import SHIPPED, load_policy
-
     try:
         return load_policy(name, order, seed if name in SHIPPED else None)
     except ConfigError as exc:
@@ -165,8 +170,6 @@ def load_teacher(spec: str, order: int, seed: int) -> list:
     """The members of a teacher ``spec``: comma-separated policies, each a run (directory
     or zip) or a shipped name at this ``seed``, ``name@S`` (training seed S) or
     ``name@all`` (every shipped seed)."""
-    from lfdo_env.checkpoints import SHIPPED, shipped_models
-
     members = []
     for part in str(spec).split(","):
         name, at, which = part.strip().partition("@")
@@ -249,16 +252,12 @@ def refuse_test_seeds(args, teachers: dict) -> None:
     """Distillation never draws from the sealed test split: ConfigError naming ``seed`` if
     torch's seed or any rollout slot seed of any round (:func:`_seed_base`, every family's
     batch) lies in ``lfdo_env.envs.families.TEST_SEEDS``."""
-    from lfdo_env.envs.families import refuse_test_seeds as refuse
-
     slots = args.num_envs * max(_n(f) for f in teachers) if teachers else args.num_envs
     refuse("seed", range(args.seed, args.seed + slots * (1 + args.rounds * max(1, len(teachers)))))
 
 
 def _seed_base(seed: int, rnd: int, j: int, n_fam: int, slots: int) -> int:
     """First slot seed of family ``j``'s batch in round ``rnd`` (training range only)."""
-    from lfdo_env.envs.families import VALIDATION_SEEDS
-
     base = seed + slots * (1 + rnd * n_fam + j)
     if base + slots > VALIDATION_SEEDS.start:
         raise ConfigError(f"rounds: {rnd + 1} rounds of {n_fam} families x {slots} slots run "
@@ -268,8 +267,6 @@ def _seed_base(seed: int, rnd: int, j: int, n_fam: int, slots: int) -> int:
 
 def distill(argv=None) -> Path:
     """Run the distillation with command-line style ``argv``; returns the model path."""
-    from lfdo_env.baselines.rundir import check_writable, claim, entries, release
-
     args = parse_args(argv)
     args.command = "lfdo-distill " + shlex.join(str(a) for a in (
         sys.argv[1:] if argv is None else argv))
@@ -302,8 +299,7 @@ def _distill(args, out: Path, student, teachers) -> Path:
     """:func:`distill` once ``out`` is this process's."""
     import torch
 
-    from lfdo_env import make_vec_env
-    from lfdo_env.envs.features import obs_dim
+    from lfdo_env.envs.vec_env import make_vec_env  # needs stable-baselines3 (sb3 extra)
 
     random.seed(args.seed)
     np.random.seed(args.seed)
@@ -311,7 +307,6 @@ def _distill(args, out: Path, student, teachers) -> Path:
     if args.threads:
         torch.set_num_threads(args.threads)
     out.mkdir(parents=True, exist_ok=True)
-    import shutil
 
     for junk in out.glob(".round-*.tmp"):  # the unfinished round of a killed run
         shutil.rmtree(junk, ignore_errors=True)
@@ -418,13 +413,6 @@ def _save(out, model, student, args, teachers, curve, fams):
     temporary folder in ``out`` first (where a full disk fails); they are then moved into
     place with SIGINT and SIGTERM held back, so that Ctrl-C cannot leave the curve a round
     ahead of the model."""
-    import os
-    import shutil
-    import signal
-    import tempfile
-
-    from lfdo_env.checkpoints import atomic_write_text, save_sb3
-
     tmp = Path(tempfile.mkdtemp(dir=out, prefix=".round-", suffix=".tmp"))
     try:
         _write_round(tmp, model, student, args, teachers, curve, fams, atomic_write_text,
@@ -468,14 +456,10 @@ def _write_round(out, model, student, args, teachers, curve, fams, atomic_write_
 
 
 def _n(fam: str) -> int:
-    from lfdo_env.envs.families import get_family
-
     return get_family(fam).n_followers
 
 
 def main(argv=None) -> None:
-    from lfdo_env.baselines.rundir import os_error_line
-
     try:
         distill(argv)
     except ConfigError as exc:

@@ -80,9 +80,6 @@ from .evaluation.rollout import (
     window_rows,
 )
 from .evaluation.schedule import (
-    _init_worker,
-    _safe_episode,
-    _safe_group,
     group_jobs,
     import_ray,
     run_all,
@@ -104,6 +101,7 @@ from .evaluation.stats import (
     score_matrix,
     summarise,
 )
+from .evaluation.worker import init_worker, safe_episode, safe_group
 
 _error_row = error_row  # the names before the split
 

@@ -49,10 +49,32 @@ warning at start, naming how many nodes cannot see ``--out``.
 
 from __future__ import annotations
 
+import hashlib
 import os
+import socket
 import sys
 import tempfile
 from pathlib import Path
+
+import lfdo_env
+from lfdo_env.checkpoints import (
+    SHIPPED,
+    atomic_write_bytes,
+    atomic_write_text,
+    config_path,
+    load_policy,
+    resolve_model,
+)
+from lfdo_env.core import _jit
+from lfdo_env.core import kernel as kn
+from lfdo_env.core._jit import needs_compile
+from lfdo_env.errors import ConfigError
+from lfdo_env.registry import policy_names
+
+from .evaluation.jobs import error_row, is_learned, row_key, scenario_order
+from .evaluation.policies import _CACHE
+from .evaluation.worker import IMPORTS_ENV, Everything, import_user_modules, safe_group
+from .rundir import LOCK_NAME
 
 CPUS_PER_WORKER = 1
 """CPUs each lfdo-eval worker reserves (and its thread limit)."""
@@ -103,8 +125,6 @@ def cluster_slots(ray, cpus: int = CPUS_PER_WORKER) -> int:
 def worker_count(slots: int, units: int, requested: int | None) -> tuple:
     """``(workers, note)``: one per slot, at most ``units`` and ``requested`` (None or 0:
     the cluster's slots); ``note`` says when ``requested`` was cut to the cluster."""
-    from lfdo_env.errors import ConfigError
-
     if slots < 1:
         raise ConfigError("ray: the Ray cluster has no CPU (ray.cluster_resources() lists "
                           "none); start its nodes with --num-cpus >= 1")
@@ -124,11 +144,6 @@ def model_payloads(jobs) -> dict:
     ``--model`` paths; not user-registered policies, whose loaders run on the worker). A
     model the driver cannot resolve is left out: its episodes report the error in their
     rows, as without Ray."""
-    from lfdo_env.checkpoints import SHIPPED, config_path, resolve_model
-    from lfdo_env.registry import policy_names
-
-    from .evaluation.jobs import is_learned, scenario_order
-
     user = set(policy_names(("user",)))
     out: dict = {}
     for j in jobs:
@@ -151,8 +166,6 @@ def install_models(payloads: dict, folder: Path) -> dict:
     """Write ``payloads`` (:func:`model_payloads`) under ``folder`` (one sub-folder each,
     the zip with its config beside it, as :func:`~lfdo_env.checkpoints.config_path`
     expects); returns ``{key: local zip path}``."""
-    from lfdo_env.checkpoints import config_path
-
     paths = {}
     for i, (key, p) in enumerate(sorted(payloads.items(), key=lambda kv: repr(kv[0]))):
         d = folder / str(i)
@@ -170,31 +183,20 @@ class EpisodeWorker:
     the user's modules, the shipped models; runs work units."""
 
     def __init__(self, cpus: int, modules: list, payloads: dict):
-        from lfdo_env.core import _jit
-
-        from .evaluation import schedule
-
         self.cpus = int(cpus)
         self.threads = limit_threads(self.cpus)
         self.fresh = self._needs_compile()
-        _jit._announced = schedule._Everything()  # the driver announces per node
-        schedule.import_user_modules(list(modules))
+        _jit._announced = Everything()  # the driver announces per node
+        import_user_modules(list(modules))
         self._dir = tempfile.TemporaryDirectory(prefix="lfdo-eval-models-")
         self.models = install_models(payloads, Path(self._dir.name))
 
     @staticmethod
     def _needs_compile() -> bool:
-        from lfdo_env.core import kernel as kn
-        from lfdo_env.core._jit import needs_compile
-
         return any(needs_compile(k) for k in (kn.observe, kn.advance_serial))
 
     def info(self) -> dict:
-        import socket
-
         import ray
-
-        import lfdo_env
 
         return {"node": ray.get_runtime_context().get_node_id(), "host": socket.gethostname(),
                 "ip": ray.util.get_node_ip_address(), "pid": os.getpid(),
@@ -204,11 +206,6 @@ class EpisodeWorker:
     def _load(self, jobs) -> None:
         """Load the shipped models these jobs need into lfdo-eval's per-process cache,
         from this node's copies (the rows name the driver's path as their policy)."""
-        from lfdo_env.checkpoints import load_policy
-
-        from .evaluation.jobs import scenario_order
-        from .evaluation.policies import _CACHE
-
         for j in jobs:
             key = (j.policy, scenario_order(j.scenario), j.train_seed)
             if key in self.models and key not in _CACHE:
@@ -218,14 +215,12 @@ class EpisodeWorker:
         """``(node id, rows)`` of work unit ``i`` of ``units`` (a tuple of jobs)."""
         import ray
 
-        from .evaluation import schedule
-
         jobs = units[i]
         try:
             self._load(jobs)
         except Exception:  # the episodes report it in their rows
             pass
-        return ray.get_runtime_context().get_node_id(), schedule._safe_group(jobs)
+        return ray.get_runtime_context().get_node_id(), safe_group(jobs)
 
     def side(self, func, args) -> tuple:
         import ray
@@ -256,9 +251,6 @@ def start_workers(ray, n: int, modules: list, payloads_ref, cpus: int = CPUS_PER
     another version) is a ``ConfigError`` naming the node."""
     from ray.util.placement_group import placement_group, remove_placement_group
     from ray.util.scheduling_strategies import PlacementGroupSchedulingStrategy
-
-    import lfdo_env
-    from lfdo_env.errors import ConfigError
 
     pg = placement_group([{"CPU": cpus}] * n, strategy="SPREAD")
     try:
@@ -311,12 +303,9 @@ def run_on_ray(address: str, workers, groups: list, take, side=None, modules=Non
     (``--resume`` runs them again) and the others go on."""
     import ray
 
-    from .evaluation import schedule
-    from .evaluation.jobs import error_row, row_key
-
     global last_run, last_workers
     if modules is None:
-        modules = [m for m in os.environ.get(schedule.IMPORTS_ENV, "").split(",") if m]
+        modules = [m for m in os.environ.get(IMPORTS_ENV, "").split(",") if m]
     started = _init(ray, address, workers)
     pg = None
     try:
@@ -393,9 +382,6 @@ MARKER = ".lfdo-sweep-marker"
 def sweep_token(out) -> str:
     """The token of a sweep's ``--out`` (this machine and the resolved path): what
     :data:`MARKER` holds, the same on ``--resume``."""
-    import hashlib
-    import socket
-
     return hashlib.sha256(f"{socket.gethostname()}:{Path(out).resolve()}".encode()).hexdigest()[:16]
 
 
@@ -443,8 +429,6 @@ class RunCollector:
         self.root = Path(trials_dir).resolve()
 
     def put(self, run_dir: str, files: dict) -> str:
-        from lfdo_env.checkpoints import atomic_write_bytes
-
         dest = Path(run_dir).resolve()
         if dest.parent != self.root:
             raise ValueError(f"run_dir: {run_dir!r} is not a folder of {str(self.root)!r}")
@@ -474,8 +458,6 @@ _collectors: dict = {}
 def check_sweep_storage(ray, out, storage=None) -> int:
     """lfdo-sweep on a cluster: write ``out``'s marker, start the run collector and print
     :func:`storage_warning` if some node cannot see ``out``; returns how many cannot."""
-    from lfdo_env.checkpoints import atomic_write_text
-
     token = sweep_token(out)
     atomic_write_text(Path(out) / MARKER, token)
     _collectors[token] = start_collector(ray, out, token)  # held: alive while Ray is
@@ -500,12 +482,9 @@ def bring_back(p: dict, folder: Path) -> str | None:
     """Send the run ``folder`` of a trial that ran away from ``--out`` to the driver's
     collector (:class:`RunCollector`); None when it is there (or was ``--out``'s already),
     else the line for trials.csv's ``run_dir``: where it stayed, and why."""
-    from .rundir import LOCK_NAME
-
     run = Path(p["run_dir"])
     if Path(folder) == run:
         return None
-    import socket
 
     try:
         import ray

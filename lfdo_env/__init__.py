@@ -15,7 +15,6 @@ from .core import (
     make_graph,
     register_scenario,
     signals,
-    simulate,
 )
 from .core.kernel import set_threads
 from .envs import make_env
@@ -23,6 +22,7 @@ from .envs.families import list_families
 from .envs.policies import ClassicalPolicy, ReferencePolicy
 from .errors import ConfigError, GraphError
 from .registry import get_policy, list_policies, policy_names, register_policy
+from .simulation import simulate
 
 __version__ = "0.1.0"
 

@@ -46,7 +46,9 @@ interface.
 
 from __future__ import annotations
 
+import io
 import json
+import math
 import os
 import re
 import tempfile
@@ -55,8 +57,13 @@ import zlib
 from collections.abc import Mapping
 from pathlib import Path
 
+import numpy as np
+
+from .envs import make_env
+from .envs.observation import OBS_LAYOUT_VERSION, obs_layout
+from .envs.policies import CLASSICAL, TUNED, TUNED_GAINS, ClassicalPolicy, describe_layout
 from .errors import ConfigError
-from .registry import policy_names
+from .registry import list_policies, policy_names
 from .shipped import models_dir, read_tuned
 from .shipped import reference_tuned_path as tuned_path
 
@@ -118,8 +125,6 @@ def save_sb3(model, path) -> Path:
 def _strip(zip_path) -> bytes:
     """The bytes of ``zip_path`` rewritten with every pickled ``data`` entry replaced by
     ``{":type:": ..., ":stripped:": true}``."""
-    import io
-
     out = io.BytesIO()
     with zipfile.ZipFile(zip_path) as zin, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as zout:
         for item in zin.infolist():
@@ -259,8 +264,6 @@ def _check_pth(where: str, name: str, payload: bytes) -> None:
     """A ``.pth`` entry must be torch's zip format with stored (uncompressed) records
     that add up to its own size: torch then allocates no more than the entry holds (the
     legacy format and compressed records allocate what they declare)."""
-    import io
-
     try:
         with zipfile.ZipFile(io.BytesIO(payload)) as inner:
             infos = inner.infolist()
@@ -283,8 +286,6 @@ def _read_data(path) -> dict:
 # -- the keys of the zip's data, and what each may hold ------------------------------------
 def _is_num(v) -> bool:
     """A finite JSON number (not a bool; an int too big for a float is not one)."""
-    import math
-
     if not isinstance(v, (int, float)) or isinstance(v, bool):
         return False
     try:
@@ -518,8 +519,6 @@ def load_sb3(path, config: Mapping, env=None, device: str = "cpu", **kwargs):
     ``SAC.load``. Raises :class:`ConfigError` naming ``model`` for a zip that carries a
     key, a pickle or an entry lfdo_env does not know, or cannot be loaded.
     """
-    import io
-
     path = Path(path)
     algo = config["algo"]
     entries = _read_entries(path, algo)
@@ -560,8 +559,6 @@ def load_sb3(path, config: Mapping, env=None, device: str = "cpu", **kwargs):
 
 def config_spaces(config: Mapping) -> tuple:
     """(observation_space, action_space) of one follower in the config's training env."""
-    from .envs import make_env
-
     env = make_env(**dict(config["env_kwargs"]))
     agent = env.possible_agents[0]
     return env.observation_space(agent), env.action_space(agent)
@@ -738,8 +735,6 @@ def check_config(config, where: str = "config", use: str = "policy") -> dict:
 def config_layout(config: Mapping, version: int | None = None) -> str:
     """The observation layout a config's env options give (``version``: the layout version;
     default today's), :func:`lfdo_env.envs.observation.obs_layout`."""
-    from .envs.observation import OBS_LAYOUT_VERSION, obs_layout
-
     kw = config["env_kwargs"]
     return obs_layout(int(kw.get("order", 2)), int(kw.get("dim", 1)),
                       bool(kw.get("obs_specs", False)),
@@ -789,8 +784,6 @@ registry, :mod:`lfdo_env.registry`): name -> file stem in ``lfdo_env.baselines``
 def shipped_models(name: str, order: int) -> dict:
     """``{train_seed: zip path}`` of a shipped policy for ``order``, in increasing seed
     order (files ``<stem>-order<order>-seed<s>.zip``; other names are ignored)."""
-    import re
-
     stem = SHIPPED[name]
     pat = re.compile(rf"{re.escape(stem)}-order{int(order)}-seed(\d+)\.zip")
     found = {}
@@ -825,7 +818,6 @@ def resolve_model(name_or_path, order: int = 2, train_seed: int | None = None) -
             raise ConfigError(f"train_seed: no shipped {name_or_path!r} model for order {order} "
                               f"and train_seed {train_seed!r} (shipped seeds: {list(found)})")
         return found[train_seed]
-    from .envs.policies import CLASSICAL
 
     path = Path(name_or_path)
     if isinstance(name_or_path, str) and name_or_path in CLASSICAL and not path.exists():
@@ -884,8 +876,6 @@ class LearnedPolicy:
 
     def normalize(self, obs):
         """The saved observation normalisation (identity if the model had none)."""
-        import numpy as np
-
         obs = np.asarray(obs, dtype=np.float64)
         if self._mean is None:
             return obs.astype(np.float32)
@@ -897,8 +887,6 @@ class LearnedPolicy:
         return bool(self.env_options.get("obs_specs", False))
 
     def _layout_error(self, shape) -> str:
-        from .envs.policies import describe_layout
-
         got = shape[-1] if len(shape) else None
         mine = f"order {self.order}, dim {self.dim}, obs_specs={self.obs_specs}"
         return (f"obs: expected observations of length {self.obs_dim} (the layout this policy "
@@ -921,8 +909,6 @@ class LearnedPolicy:
         return env
 
     def act(self, obs):
-        import numpy as np
-
         as_dict = isinstance(obs, Mapping)
         arr = np.stack([np.asarray(obs[a]) for a in obs]) if as_dict else np.asarray(obs)
         if arr.shape[-1:] != (self.obs_dim,):
@@ -943,8 +929,6 @@ class LearnedPolicy:
 
     def make_env(self, scenario="paper", **options):
         """:func:`lfdo_env.make_env` with the policy's env options (``options`` win)."""
-        from .envs import make_env
-
         env = make_env(scenario, **{**self.env_options, **options})
         if (env.order, env.dim) != (self.order, self.dim):
             raise ConfigError(f"scenario: has order {env.order}, dim {env.dim}; the policy "
@@ -962,8 +946,6 @@ def load_classical(name: str, tuned=None):
     """The :class:`~lfdo_env.envs.policies.ClassicalPolicy` ``name`` (one of
     :data:`~lfdo_env.envs.policies.CLASSICAL`); ``reference-tuned`` reads its gains from
     ``tuned`` (default :func:`tuned_path`), checked as ``lfdo-eval`` checks them."""
-    from .envs.policies import TUNED, TUNED_GAINS, ClassicalPolicy
-
     if name != TUNED:
         if tuned is not None:
             raise ConfigError(f"tuned: only {TUNED!r} reads tuned gains, not {name!r}")
@@ -979,8 +961,6 @@ def load_classical(name: str, tuned=None):
 
 def _registered(name_or_path):
     """The registry entry of a name (None for anything else, e.g. a path)."""
-    from .registry import list_policies
-
     if not isinstance(name_or_path, str):
         return None
     return next((p for p in list_policies() if p.name == name_or_path), None)
@@ -1022,8 +1002,6 @@ def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | N
     >>> tuned = load_policy("reference-tuned")                 # doctest: +SKIP
     >>> env = tuned.make_env("paper", n_followers=8, graph="ring", dim=2)  # doctest: +SKIP
     """
-    from .envs.policies import CLASSICAL
-
     entry = _registered(name_or_path)
     if entry is not None and entry.kind == "user":
         if tuned is not None:

@@ -59,14 +59,18 @@ there exits at once, naming the holder):
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
 from pathlib import Path
 
-from lfdo_env.checkpoints import SHIPPED
+from lfdo_env.checkpoints import SHIPPED, atomic_write_text
+from lfdo_env.envs.families import list_families
+from lfdo_env.errors import ConfigError
 from lfdo_env.registry import get_policy, policy_names
 
+from ..rundir import check_writable, claim, entries, os_error_line, release
 from .jobs import (
     DEFAULT_POLICIES,
     DEFAULT_SCENARIOS,
@@ -86,7 +90,15 @@ from .jobs import (
 )
 from .output import RowWriter, _load_curves, clear_outputs, print_table, read_rows, write_outputs
 from .pareto import PARETO_KS, pareto_sweep
-from .policies import check_model, dev_scores, pipeline_info, train_seeds, tuned_gains, tuned_path
+from .policies import (
+    TUNED_SETTINGS,
+    check_model,
+    dev_scores,
+    pipeline_info,
+    train_seeds,
+    tuned_gains,
+    tuned_path,
+)
 from .schedule import IMPORTS_ENV, import_ray, import_user_modules, run_all
 from .stats import summarise
 
@@ -177,10 +189,6 @@ def check_out(path: str, resume: bool = False, overwrite: bool = False) -> Path:
     ``overwrite`` (it is then left exactly as it was), and when it is read-only or has
     less than a few MB free. Creates it if absent; this process holds its lock from here
     until the evaluation ends."""
-    from lfdo_env.errors import ConfigError
-
-    from ..rundir import check_writable, claim, entries, release
-
     if not str(path).strip():
         raise ConfigError("out: --out is empty; expected an output directory (e.g. --out results)")
     if resume and overwrite:
@@ -205,9 +213,6 @@ def check_out(path: str, resume: bool = False, overwrite: bool = False) -> Path:
 def validate(args) -> list:
     """Check every argument, model and config before the first episode; returns the
     policies. Raises ``ConfigError`` naming the argument."""
-    from lfdo_env.envs.families import list_families
-    from lfdo_env.errors import ConfigError
-
     known = set(FIXED) | set(list_families())
     for s in args.scenarios:
         if s not in known:
@@ -265,8 +270,6 @@ def main(argv=None) -> None:
     """Console entry point (``lfdo-eval``); see :func:`evaluate` for the Python API. A
     write that fails during the run (a disk that fills) ends in one line naming the path,
     exit status 1; the rows already in results.csv are whole and ``--resume`` goes on."""
-    from ..rundir import os_error_line
-
     try:
         evaluate(argv)
     except OSError as exc:
@@ -309,8 +312,6 @@ def _prepare_out(args) -> tuple:
 def _run(args, todo: list, writer: RowWriter) -> tuple:
     """``(new rows, pareto rows)``: the missing episodes and the Pareto sweep beside them;
     Ctrl-C keeps the finished rows (exit status 130)."""
-    import os
-
     before = os.environ.get(IMPORTS_ENV)
     if args.imports:  # the workers inherit it and import the user's modules
         os.environ[IMPORTS_ENV] = ",".join(args.imports)
@@ -353,8 +354,6 @@ def evaluate(argv=None) -> dict:
     Episodes that fail are reported (status ``error``) and make the exit status 1; Ctrl-C
     keeps the finished rows (exit status 130).
     """
-    from ..rundir import release
-
     args = parse_args(argv)
     policies, out, previous = _prepare_out(args)
     try:
@@ -367,8 +366,6 @@ def policy_gains(args, policies: list) -> dict:
     """``{policy: {order: {gain: value}}}``: the gains each classical policy of the run set
     on top of the scenario: ``reference-tuned``'s (its file's, the whole gain vector) and
     the classical designs' (``adrc``, ``lqr``: the core controller and its gains)."""
-    from .policies import TUNED_SETTINGS
-
     out: dict = {}
     for p in policies:
         if p == TUNED:
@@ -386,10 +383,6 @@ def policy_gains(args, policies: list) -> dict:
 def write_gains(out: Path, args, policies: list) -> None:
     """``gains.json``: :func:`policy_gains` of the run (the record of what the tuned and
     designed classical policies ran with)."""
-    import json
-
-    from lfdo_env.checkpoints import atomic_write_text
-
     atomic_write_text(out / "gains.json", json.dumps(policy_gains(args, policies), indent=2))
 
 

@@ -8,7 +8,17 @@ import json
 import sys
 from pathlib import Path
 
-from lfdo_env.checkpoints import SHIPPED
+from lfdo_env.checkpoints import (
+    SHIPPED,
+    check_zip,
+    config_path,
+    read_config,
+    resolve_model,
+    shipped_models,
+)
+from lfdo_env.checkpoints import load_policy as load
+from lfdo_env.errors import ConfigError
+from lfdo_env.registry import list_policies, policy_names
 from lfdo_env.shipped import (
     TUNED_GAINS,
     TUNED_KEYS,
@@ -44,9 +54,6 @@ def check_model(policy: str, order: int) -> dict | None:
     ``order``. Fast (no torch): reads the config, builds its env, and reads the zip within
     its caps, checking every key of its JSON (:func:`lfdo_env.checkpoints.check_zip`).
     Raises ``ConfigError`` naming ``model`` and the key."""
-    from lfdo_env.checkpoints import check_zip, config_path, read_config, resolve_model
-    from lfdo_env.errors import ConfigError
-
     try:
         zip_path = resolve_model(policy, order)
     except ConfigError:
@@ -66,9 +73,6 @@ def load_policy(policy: str, order: int, train_seed: int | None = None):
     """The :class:`~lfdo_env.checkpoints.LearnedPolicy` of a shipped name (for ``train_seed``)
     or a path, or None when a shipped policy has no model for ``order`` (cached per
     process)."""
-    from lfdo_env.checkpoints import load_policy as load
-    from lfdo_env.registry import list_policies
-
     key = (policy, order, train_seed)
     user = {p.name: p for p in list_policies(("user",))}
     if key not in _CACHE and policy in user:
@@ -87,8 +91,6 @@ def add_policy(name: str, order: int, policy, train_seed: int = 0) -> None:
     available to :func:`run_group` as ``Job(name, ..., train_seed=train_seed)``, for
     scripts that score a policy no file describes (``examples/ensemble_teachers.py``).
     In-process only: worker processes do not see it."""
-    from lfdo_env.registry import policy_names
-
     if name in policy_names():
         raise ValueError(f"name: {name!r} is a built-in policy (or registered: "
                          "lfdo_env.registry)")
@@ -99,8 +101,6 @@ def train_seeds(policy: str, order: int) -> list:
     """The training seeds ``lfdo-eval`` rolls for a learned policy: every shipped seed of a
     shipped name (``[None]`` when it has none for ``order``), and for a ``--model`` path its
     config's ``args.seed`` (0 if absent): a user's model counts as one seed."""
-    from lfdo_env.checkpoints import config_path, resolve_model, shipped_models
-
     if policy in SHIPPED:
         return list(shipped_models(policy, order)) or [None]
     try:
@@ -157,8 +157,6 @@ def pipeline_info(policies: list) -> dict:
     and the network each starts from (``init_from``, at its own seed). A policy whose seeds
     share nothing but the recipe has ``shared_teachers`` empty. The intervals over training
     seeds of a policy with shared teachers do not count the teachers' own variance."""
-    from lfdo_env.checkpoints import config_path, resolve_model, shipped_models
-
     out: dict = {}
     for p in policies:
         if p not in SHIPPED:

@@ -4,70 +4,38 @@ notice is printed once, by the parent, before the progress bar."""
 
 from __future__ import annotations
 
+import multiprocessing as mp
+
 import numpy as np
 
+import lfdo_env as L
+from lfdo_env.checkpoints import SCENARIO_KEYS
+from lfdo_env.envs.families import get_family
+from lfdo_env.errors import ConfigError
+from lfdo_env.registry import policy_names
+
+from ..raycluster import run_on_ray
 from .jobs import (
     CORE_POLICIES,
     FIXED,
+    TUNED,
     episode_seed,
     is_learned,
     make_eval_env,
     row_key,
     scenario_order,
 )
-from .rollout import error_rows, run_group
+from .policies import _CACHE, TUNED_GAINS, check_model
+from .worker import IMPORTS_ENV, import_user_modules, init_worker, safe_group
 
-
-class _Everything(frozenset):
-    """A set that holds every name: ``lfdo_env.core._jit``'s record of the compile notices
-    already printed, in a worker, so that it prints none (the parent printed it)."""
-
-    def __contains__(self, item):
-        return True
-
-
-def _init_worker(quiet: bool = False):
-    """A worker's set-up: one torch thread; ``quiet``: no numba compile notice (the parent
-    printed it before the progress bar, :func:`warm_up`)."""
-    if quiet:
-        from lfdo_env.core import _jit
-
-        _jit._announced = _Everything()
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
-    import_user_modules()
-
-
-IMPORTS_ENV = "LFDO_EVAL_IMPORT"
-"""Modules that register user policies (``lfdo-eval --import``), comma-separated, for the
-workers (which inherit the environment) to import at start."""
-
-
-def import_user_modules(modules=None) -> None:
-    """Import the modules that register user policies (:func:`lfdo_env.register_policy`):
-    ``modules``, else those of :data:`IMPORTS_ENV`."""
-    import importlib
-    import os
-
-    if modules is None:
-        modules = [m for m in os.environ.get(IMPORTS_ENV, "").split(",") if m]
-    for m in modules:
-        importlib.import_module(m)
+__all__ = ["IMPORTS_ENV", "import_user_modules", "warm_up", "unit_size", "group_jobs",
+           "import_ray", "run_jobs", "run_all", "UNIT_BYTES"]
 
 
 def _env_options(job) -> dict:
     """The env options of ``job``'s policy as its episode will build them, without torch:
     ``reference-tuned``'s gains, a learned policy's from its config (or the in-process
     object of :func:`~.policies.add_policy`)."""
-    from lfdo_env.checkpoints import SCENARIO_KEYS
-
-    from .jobs import TUNED
-    from .policies import _CACHE, TUNED_GAINS, check_model
-
     order = scenario_order(job.scenario)
     if job.policy == TUNED:
         gains = {g[0]: g[1:] for g in job.gains}
@@ -77,8 +45,6 @@ def _env_options(job) -> dict:
     cached = _CACHE.get((job.policy, order, job.train_seed))
     if cached is not None:
         return dict(cached.env_options)
-    from lfdo_env.registry import policy_names
-
     if job.policy in policy_names(("user",)):  # its loader may need torch: warm nothing
         return {}
     config = check_model(job.policy, order) or {"env_kwargs": {}}
@@ -109,21 +75,6 @@ def warm_up(jobs: list) -> None:
             pass
 
 
-def _safe_episode(job) -> dict:
-    """The first row of :func:`run_group` of ``job`` alone, with a failure turned into a
-    row (status ``error: ...``) so that one bad job cannot take the others' results down."""
-    return _safe_group((job,))[0]
-
-
-def _safe_group(jobs: tuple) -> list:
-    """:func:`run_group` (failures already rows), with a failure outside any episode
-    turned into error rows too."""
-    try:
-        return run_group(list(jobs))
-    except Exception as exc:
-        return [r for j in jobs for r in error_rows(j, exc)]
-
-
 UNIT_BYTES = 2 * 10**8
 """About the most memory one work unit's recording may take (its episodes' states and
 outputs at every step): :func:`unit_size`."""
@@ -132,9 +83,6 @@ outputs at every step): :func:`unit_size`."""
 def unit_size(job) -> int:
     """The most episodes like ``job`` one work unit holds: its recording (positions,
     velocities and the core's outputs of every step) within :data:`UNIT_BYTES`."""
-    import lfdo_env as L
-    from lfdo_env.envs.families import get_family
-
     sc = L.get_scenario(job.scenario if job.scenario in FIXED else "paper")
     n = sc.n if job.scenario in FIXED else get_family(job.scenario).n_followers
     per_step = 8 * (9 * n * sc.dim + 4 * sc.dim)
@@ -189,8 +137,6 @@ def _pack(jobs: list, cap: int) -> list:
 
 def import_ray():
     """``(ray, ray.util.multiprocessing.Pool)``, or a ``ConfigError`` saying how to get it."""
-    from lfdo_env.errors import ConfigError
-
     try:
         import ray
         from ray.util.multiprocessing import Pool
@@ -208,7 +154,7 @@ def run_jobs(jobs: list, workers: int, progress: bool = True, on_row=None,
 def _on_pool(pool, groups: list, take, side):
     """Map the groups over ``pool`` (results in completion order), ``side`` beside them."""
     pending = pool.apply_async(side[0], side[1]) if side else None
-    for got in pool.imap_unordered(_safe_group, groups, chunksize=1):
+    for got in pool.imap_unordered(safe_group, groups, chunksize=1):
         take(got)
     return pending.get() if side else None
 
@@ -217,8 +163,6 @@ def _on_ray(ray_address: str, workers: int, groups: list, take, side):
     """One CPU-reserving Ray actor per worker slot of the cluster, spread over its nodes
     (:func:`lfdo_env.baselines.raycluster.run_on_ray`); ``workers``: at most this many."""
     import_ray()
-    from ..raycluster import run_on_ray
-
     return run_on_ray(ray_address, workers, groups, take, side)
 
 
@@ -227,14 +171,12 @@ def _dispatch(groups: list, workers: int, take, ray_address, side):
     if ray_address is not None:
         return _on_ray(ray_address, workers, groups, take, side)
     if workers <= 1:
-        _init_worker()
+        init_worker()
         for g in groups:
-            take(_safe_group(g))
+            take(safe_group(g))
         return side[0](*side[1]) if side else None
-    import multiprocessing as mp
-
     ctx = mp.get_context("spawn")  # safe with torch and numba threads
-    with ctx.Pool(min(workers, max(1, len(groups))), initializer=_init_worker,
+    with ctx.Pool(min(workers, max(1, len(groups))), initializer=init_worker,
                   initargs=(True,)) as pool:
         return _on_pool(pool, groups, take, side)
 

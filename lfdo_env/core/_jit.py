@@ -145,7 +145,7 @@ def _at_opt_level(disp):
     return disp
 
 
-KERNEL_CONSTANT_SOURCES = ("core/axes.py", "errors.py")
+KERNEL_CONSTANT_SOURCES = ("core/axes.py", "core/errors.py")
 """Source files without kernels whose constants kernels freeze at compile time (the axes
 table numbers the config slots; ``FLOAT32_SAFE``): part of the cache digest too."""
 

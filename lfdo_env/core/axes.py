@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import (
+from .errors import (
     ConfigError,
     check_array,
     check_choice,

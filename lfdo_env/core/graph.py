@@ -23,7 +23,7 @@ from functools import cached_property
 
 import numpy as np
 
-from ..errors import ConfigError, GraphError, check_array, check_int
+from .errors import ConfigError, GraphError, check_array, check_int
 
 PRESETS = ("paper", "line", "ring", "star", "complete", "random")
 MAX_FOLLOWERS = 10_000

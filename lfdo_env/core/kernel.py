@@ -22,6 +22,7 @@ only the latter. **To add an axis**: see CONTRIBUTING.md.
 
 from __future__ import annotations
 
+import os
 import threading
 
 import numpy as np
@@ -30,6 +31,7 @@ from numba import prange
 from ._jit import jit
 from .comm import rand_bits, rand_normal, rand_uniform, step_axes  # noqa: F401  (public helpers)
 from .controller import write_outputs_axes, write_outputs_paper
+from .errors import check_int
 from .integrators import advance_one_axes, advance_one_paper
 from .layout import (  # noqa: F401  (the layout's names, re-exported)
     ATK_BYZ,
@@ -114,8 +116,6 @@ _THREADS: list = []  # [n] once chosen
 
 def usable_cpus() -> int:
     """CPUs this process may run on (its affinity mask, e.g. a container's CPU set)."""
-    import os
-
     try:
         return len(os.sched_getaffinity(0))
     except (AttributeError, OSError):  # not Linux
@@ -142,8 +142,6 @@ def set_threads(num_threads: int) -> None:
     """Run batches of :data:`PARALLEL_MIN_WORK` or more follower slots on ``num_threads``
     threads (1: always serial). Results do not depend on it (tested)."""
     import numba
-
-    from ..errors import check_int
 
     n = check_int("num_threads", num_threads, 1, numba.config.NUMBA_NUM_THREADS)
     _THREADS[:] = [n]

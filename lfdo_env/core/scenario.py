@@ -12,15 +12,6 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import (
-    ConfigError,
-    GraphError,
-    check_array,
-    check_choice,
-    check_int,
-    check_positive,
-    unknown_option,
-)
 from . import signals as sg
 from .axes import (  # noqa: F401  (re-exported)
     ATTACK_MODES,
@@ -29,6 +20,15 @@ from .axes import (  # noqa: F401  (re-exported)
     MAX_DELAY_STEPS,
     NOISE_CHANNELS,
     cross_check,
+)
+from .errors import (
+    ConfigError,
+    GraphError,
+    check_array,
+    check_choice,
+    check_int,
+    check_positive,
+    unknown_option,
 )
 from .graph import MAX_FOLLOWERS, Graph, make_graph
 

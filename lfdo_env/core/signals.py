@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import ConfigError, _short, check_array, check_int, check_nonneg, check_real
+from .errors import ConfigError, _short, check_array, check_int, check_nonneg, check_real
 
 
 def _vec(name: str, value) -> np.ndarray:

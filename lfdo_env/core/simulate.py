@@ -6,9 +6,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import check_positive
+from . import kernel as kn
+from .errors import check_positive
 from .scenario import Scenario, get_scenario
-from .system import CONTROLLERS, Batch, instantiate
+from .system import ESTIMATE_ROWS, Batch, instantiate
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,9 +69,10 @@ def simulate(scenario: str | Scenario = "paper", controller: str = "reference",
 
     ``seed`` seeds the random parts of the scenario (smooth random signals, and the draws
     of the robustness axes: measurement noise, packet loss; docs/model.md).
-    See :data:`lfdo_env.core.system.CONTROLLERS` for controller names; the classical
-    designs ``"adrc"`` and ``"lqr"`` (:mod:`lfdo_env.classical`) run the ``observer-pd``
-    controller at their gains (``overrides`` replace them).
+    See :data:`lfdo_env.core.system.CONTROLLERS` for controller names; the top-level
+    :func:`lfdo_env.simulate` also takes the classical designs of the policy registry
+    (``"adrc"``, ``"lqr"``: the ``observer-pd`` controller at their gains, which
+    ``overrides`` replace).
 
     Divergence: the run is *diverged* at the first control step where a value is
     non-finite, or a tracking error (``x_i - x_0``, and ``v_i - v_0`` in second order) or
@@ -88,14 +90,6 @@ def simulate(scenario: str | Scenario = "paper", controller: str = "reference",
     bound = check_positive("divergence_bound", divergence_bound)
     if duration is not None:
         overrides["duration"] = duration
-    if isinstance(controller, str) and controller not in CONTROLLERS:
-        # a classical design (``"adrc"``, ``"lqr"``): its core controller and gains, under
-        # the overrides given here (lfdo_env.registry.controller_options)
-        from ..registry import controller_options
-
-        controller, gains = controller_options(controller,
-                                               get_scenario(scenario, **overrides).order)
-        overrides = {**gains, **overrides}
     sc = get_scenario(scenario, **overrides)
     inst = instantiate(sc, np.random.default_rng(seed))
     batch = Batch([inst], controller=controller)
@@ -109,8 +103,6 @@ def first_divergence(x0, x, v0, v, signals, estimates, flags, bound) -> int:
     D) true u0, f0, f_i, ``estimates`` a dict as in :class:`Trajectory`, ``flags`` the
     controller flags of :data:`~lfdo_env.core.system.CONTROLLERS`.
     """
-    from . import kernel as kn
-
     def beyond(err):  # (T, ...) -> (T,) True where any entry is beyond the bound or NaN
         return ~(np.abs(err) <= bound).reshape(err.shape[0], -1).all(axis=1)
 
@@ -172,8 +164,6 @@ def record(batch: Batch, n_steps: int, offsets=None,
             valid[fresh] = k + 1
             if np.all(valid < T):
                 break
-    from . import kernel as kn
-    from .system import ESTIMATE_ROWS
 
     bound = check_positive("divergence_bound", divergence_bound)
     trajs = []

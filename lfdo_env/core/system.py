@@ -11,11 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError
 from . import kernel as kn
 from . import signals as sg
 from ._jit import announce_compile
 from .axes import AXES
+from .errors import ConfigError, check_choice
 from .graph import Graph
 from .layout import AXIS_CFG
 from .scenario import Scenario
@@ -145,11 +145,10 @@ def attack_mask(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
 
 
 def controller_flags(controller: str) -> tuple:
-    """The kernel flags of a core controller; any other name (a tuned or learned policy of
-    the registry, a typo) is a ConfigError that says what it is."""
-    from ..registry import check_controller
-
-    return CONTROLLERS[check_controller(controller)]
+    """The kernel flags of a core controller; any other name is a ConfigError listing them
+    (the environments, which know the policy registry, first say what a policy's name is:
+    :func:`lfdo_env.registry.check_controller`)."""
+    return CONTROLLERS[check_choice("controller", controller, CONTROLLERS)]
 
 
 class Batch:

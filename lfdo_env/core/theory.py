@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import ConfigError
 from .axes import AXES
+from .errors import ConfigError
 from .scenario import Scenario, get_scenario
 from .system import instantiate
 

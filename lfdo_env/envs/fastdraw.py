@@ -43,6 +43,7 @@ from ..core import signals as sg
 from ..core._jit import jit
 from ..core.axes import ATTACK_MODES, AXES, FOLLOWER_TERMS
 from ..core.layout import ATK_BYZ, ATK_LINK, AXIS_CFG
+from ..core.system import Instance
 from ..errors import GraphError
 from .families import CHANNEL_SCALE, snr_noise
 
@@ -756,8 +757,6 @@ class _Episode:
             x_init=self._get("x"), v_init=self._get("v"), **axes)
 
     def _build_instance(self):
-        from ..core.system import Instance
-
         sc = self.scenario
         d = sc.dim
         sw, amp, ph = self._get("sw"), self._get("amp"), self._get("ph")

@@ -23,7 +23,7 @@ from ..errors import (
     check_positive,
     unknown_option,
 )
-from ..registry import controller_options
+from ..registry import check_controller, controller_options
 from . import features as ft
 from .families import FAMILY_FIELDS, get_family
 
@@ -233,10 +233,11 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         if isinstance(controller, str) and controller not in CONTROLLERS:
             # a classical design (a registry entry with options, e.g. "adrc"): its core
             # controller and gains, under the caller's own overrides; any other name is
-            # refused by the Batch (lfdo_env.registry.check_controller)
+            # refused here, saying what a policy's name is
             order = get_scenario(scenario, **overrides).order
             controller, gains = controller_options(controller, order)
             overrides = {**gains, **overrides}
+        controller = check_controller(controller)
         self.base_scenario = get_scenario(scenario, **overrides)
         self.family = None if family is None else get_family(family)
         if self.family is not None:

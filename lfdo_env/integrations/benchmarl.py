@@ -53,6 +53,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import os
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -136,8 +138,6 @@ def task_yaml(name: str) -> str:
 def write_task_configs(folder=None) -> list:
     """Write one YAML file per task (:data:`TASK_CONFIGS`) into ``folder`` (default: the
     package's ``benchmarl_conf/task/lfdo``); returns the paths."""
-    import os
-
     folder = folder or os.path.join(os.path.dirname(__file__), "benchmarl_conf", "task", "lfdo")
     os.makedirs(folder, exist_ok=True)
     paths = []
@@ -269,8 +269,6 @@ class LfdoClass(TaskClass):
 def _called_for_benchmarls_test_env() -> bool:
     """Whether ``get_env_fun`` is being called by BenchMARL's ``Experiment._setup_task`` for
     its evaluation env: that method builds ``test_env`` first, then the training env."""
-    import sys
-
     frame = sys._getframe(2)  # _setup_task -> get_env_fun -> here
     code = frame.f_code
     return (code.co_name == "_setup_task" and "benchmarl" in code.co_filename

@@ -22,7 +22,7 @@ CONF = "pkg://lfdo_env.integrations.benchmarl_conf"
 def main(argv=None) -> None:
     from benchmarl.run import hydra_experiment
 
-    from .benchmarl import register_tasks
+    from .benchmarl import register_tasks  # imports benchmarl and torchrl (the extra)
 
     register_tasks()
     args = list(sys.argv[1:] if argv is None else argv)

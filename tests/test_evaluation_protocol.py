@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import lfdo_env as L
+from lfdo_env import shipped
 from lfdo_env.core import signals as sg
 from lfdo_env.envs import families as fm
 from lfdo_env.errors import ConfigError
@@ -278,7 +279,7 @@ def test_pipeline_info_reads_what_the_seeds_share(tmp_path, monkeypatch):
             cfg["distill"] = {"teachers": {"train": ["t-a.zip", f"t-{p.stem}.zip"],
                                            "noisy": ["t-b.zip"]}, "init_from": "residual-ppo"}
             (tmp_path / p.name).write_text(json.dumps(cfg))
-    monkeypatch.setattr(ck, "models_dir", lambda: tmp_path)
+    monkeypatch.setattr(shipped, "models_dir", lambda: tmp_path)
     got = ev.pipeline_info(["residual-ppo-robust"])["residual-ppo-robust"]["2"]
     assert sorted(got["shared_teachers"]) == ["t-a.zip", "t-b.zip"]
     assert got["init_from"] == ["residual-ppo"]

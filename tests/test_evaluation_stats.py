@@ -10,6 +10,7 @@ import pytest
 
 import lfdo_env as L
 from lfdo_env import checkpoints as models
+from lfdo_env import shipped
 from lfdo_env.baselines import evaluate as ev
 
 rliable = pytest.importorskip("rliable", reason="needs rliable (the eval extra)")
@@ -114,7 +115,7 @@ def seeds_dir(tmp_path, monkeypatch):
     for s in (3, 7, 0):
         shutil.copy(src, d / f"residual-ppo-order2-seed{s}.zip")
         shutil.copy(src.with_suffix(".json"), d / f"residual-ppo-order2-seed{s}.json")
-    monkeypatch.setattr(models, "models_dir", lambda: d)
+    monkeypatch.setattr(shipped, "models_dir", lambda: d)
     ev._CACHE.clear()
     yield d
     ev._CACHE.clear()

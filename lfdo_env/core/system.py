@@ -381,26 +381,30 @@ class Batch:
             self._sync_graphs()
         self._observe_slot(e)
 
-    # -- switching topologies ----------------------------------------------------------
-    def _set_switching(self, e: int, inst: Instance) -> None:
-        """Store every graph of slot ``e``'s switching set (padded neighbours, weights,
-        leader links) and its schedule; a slot without switching leaves the set."""
-        if inst.schedule is None:
-            if e in self._sw_envs:
-                self._sw_envs = self._sw_envs[self._sw_envs != e]
-            return
-        graphs = inst.scenario.graphs
-        k = max(g.padded_neighbors[0].shape[1] for g in graphs)
-        if k > self.nbr_idx.shape[2]:
-            self._alloc_graph(k)
+    # -- bulk writes (a compiled family reset, lfdo_env.envs.fastdraw) ------------------
+    def reserve(self, neighbours: int = 0, ring: int = 0, sine_terms: int = 0) -> None:
+        """Grow the arrays, keeping what every slot holds, so that slots can be written
+        with up to ``neighbours`` padded neighbours, a delay ring of ``ring`` messages and
+        ``sine_terms`` sines per signal (each only where the batch has fewer)."""
+        if neighbours > self.nbr_idx.shape[2]:
+            self._alloc_graph(neighbours)
+        if ring > self.msg.shape[1]:
+            self._alloc_ring(ring)
+        if sine_terms > self.n_sin:
+            self._alloc_signals(sine_terms, self.n_step)
+
+    def switching_stacks(self, graphs: int, periods: int) -> dict:
+        """The switching slots' graph stacks and schedules (``idx``, ``w``, ``b``, ``sched``,
+        ``plen``, ``dwell``, ``cur``, ``n_g``, ``adv``; one row per slot), grown to hold
+        ``graphs`` graphs of the batch's neighbour width and ``periods`` schedule periods.
+        A writer marks its slots with :meth:`set_switching`."""
         k = self.nbr_idx.shape[2]
-        n_g, n_p = len(graphs), len(inst.schedule)
         sw = self._sw
-        if (sw is None or n_g > sw["w"].shape[1] or k > sw["w"].shape[3]
-                or n_p > sw["sched"].shape[1]):
+        if (sw is None or graphs > sw["w"].shape[1] or k > sw["w"].shape[3]
+                or periods > sw["sched"].shape[1]):
             old = sw
-            g_max = max(n_g, 0 if old is None else old["w"].shape[1])
-            p_max = max(n_p, 0 if old is None else old["sched"].shape[1])
+            g_max = max(graphs, 0 if old is None else old["w"].shape[1])
+            p_max = max(periods, 0 if old is None else old["sched"].shape[1])
             sw = {"idx": np.zeros((self.E, g_max, self.n, k), dtype=np.int64),
                   "w": np.zeros((self.E, g_max, self.n, k)),
                   "b": np.zeros((self.E, g_max, self.n)),
@@ -419,6 +423,63 @@ class Batch:
                 for key in ("plen", "dwell", "cur", "n_g", "adv"):
                     sw[key][:] = old[key]
             self._sw = sw
+        return sw
+
+    def set_switching(self, es, on) -> None:
+        """Slots ``es`` switch their graph (``on`` True, their rows of
+        :meth:`switching_stacks` written) or have a fixed one (False)."""
+        es, on = np.asarray(es, dtype=np.int64), np.asarray(on, dtype=bool)
+        if on.any():
+            self._sw_envs = np.union1d(self._sw_envs, es[on]).astype(np.int64)
+        if (~on).any() and self._sw_envs.size:
+            self._sw_envs = np.setdiff1d(self._sw_envs, es[~on]).astype(np.int64)
+
+    def set_axes(self, es, on) -> None:
+        """Slots ``es`` run the robustness-axes kernel (``on`` True) or the paper's; the
+        first slot with an axis announces the axes kernels' compile."""
+        on = np.asarray(on, dtype=bool)
+        if on.any() and not self._axes_slots:
+            announce_compile([kn.observe_axes, kn.advance_serial_axes],
+                             "the robustness-axes kernels")
+        for e, o in zip(np.asarray(es).tolist(), on.tolist(), strict=True):
+            if o:
+                self._axes_slots.add(e)
+            else:
+                self._axes_slots.discard(e)
+
+    def forget_callables(self, es) -> None:
+        """Slots ``es`` now hold parametric signals only (written into ``sig``): no user
+        callable of theirs is sampled any more."""
+        if self._callable:
+            gone = set(np.asarray(es).tolist())
+            self._callable = [i for i in self._callable if i not in gone]
+        if self.sys.has_extra != bool(self._callable):
+            self._pack()
+
+    def start_slots(self) -> None:
+        """After slots were written in bulk at step 0: the graph each switching slot starts
+        on, and the callables' values at the start (what :meth:`set_instance` does per
+        slot, before the observation)."""
+        if self._sw_envs.size:
+            self._sync_graphs()
+        if self._callable:
+            self._fill_extra(at_start_only=True)
+
+    # -- switching topologies ----------------------------------------------------------
+    def _set_switching(self, e: int, inst: Instance) -> None:
+        """Store every graph of slot ``e``'s switching set (padded neighbours, weights,
+        leader links) and its schedule; a slot without switching leaves the set."""
+        if inst.schedule is None:
+            if e in self._sw_envs:
+                self._sw_envs = self._sw_envs[self._sw_envs != e]
+            return
+        graphs = inst.scenario.graphs
+        k = max(g.padded_neighbors[0].shape[1] for g in graphs)
+        if k > self.nbr_idx.shape[2]:
+            self._alloc_graph(k)
+        k = self.nbr_idx.shape[2]
+        n_g, n_p = len(graphs), len(inst.schedule)
+        sw = self.switching_stacks(n_g, n_p)
         sw["idx"][e] = 0
         sw["w"][e] = 0.0
         sw["b"][e] = 0.0

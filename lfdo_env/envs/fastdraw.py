@@ -870,12 +870,10 @@ class FastReset:
         switching = sw_n > 0
         sched0 = np.where(switching, D.sched[es, 0], 0)
         # graphs (the graph active first: schedule[0] for a switching draw)
-        k = _max_degree(adj, n_graphs)
-        if k > b.nbr_idx.shape[2]:
-            b._alloc_graph(k)
+        b.reserve(neighbours=_max_degree(adj, n_graphs))
         if switching.any():
-            self._grow_switching(int(n_graphs.max()), int(out_i[switching, 1].max()))
-            sw_idx, sw_w = b._sw["idx"], b._sw["w"]
+            sw = b.switching_stacks(int(n_graphs.max()), int(out_i[switching, 1].max()))
+            sw_idx, sw_w = sw["idx"], sw["w"]
         else:
             sw_idx = np.zeros((b.E, 1, b.n, 1), dtype=np.int64)
             sw_w = np.zeros((b.E, 1, b.n, 1))
@@ -937,23 +935,10 @@ class FastReset:
         b.atk[es] = D.atk[es]  # zeros unless the family attacks (system.attack_mask)
         b.gdyn[es] = D.gdyn[es]  # zeros: linear, unless the family draws terms
         b.noise_seed[es] = D.seed[es]
-        if on.any() and not b._axes_slots:
-            from ..core._jit import announce_compile
-
-            announce_compile([kn.observe_axes, kn.advance_serial_axes],
-                             "the robustness-axes kernels")
+        b.set_axes(es, on)
         el = es.tolist()
-        for e, o in zip(el, on.tolist(), strict=True):
-            if o:
-                b._axes_slots.add(e)
-            else:
-                b._axes_slots.discard(e)
-        delay = int(cfg[:, AXIS_CFG["delay"]].max())
-        if delay + 1 > b.msg.shape[1]:
-            b._alloc_ring(delay + 1)
         # signals: u0, f0, f_1..f_N, each 3 sines on every axis (signals.pack's layout)
-        if b.n_sin < _N_TERMS:
-            b._alloc_signals(_N_TERMS, b.n_step)
+        b.reserve(ring=int(cfg[:, AXIS_CFG["delay"]].max()) + 1, sine_terms=_N_TERMS)
         d = b.dim
         sig = np.zeros((M, n_ch := D.n + 2, d, b.sig.shape[2]))
         slope = (0.0 + D.slope[es]) + 0.0  # ramp + smooth_random, merged as _merge does
@@ -962,14 +947,9 @@ class FastReset:
         sig[:, :, :, 3:3 + 3 * _N_TERMS:3] = D.sw[es][:, :, None, :]
         sig[:, :, :, 4:4 + 3 * _N_TERMS:3] = D.ph[es].transpose(0, 1, 3, 2)
         b.sig[es] = sig.reshape(M, n_ch * d, -1)
-        if b._callable:
-            gone = set(el)
-            b._callable = [i for i in b._callable if i not in gone]
-        if b.sys.has_extra != bool(b._callable):
-            b._pack()
+        b.forget_callables(es)
         # switching schedules
         if switching.any():
-            sw = b._sw
             es_sw = es[switching]
             sw["b"][es_sw] = 0.0
             sw["b"][es_sw, : links.shape[1]] = links[switching]
@@ -980,9 +960,7 @@ class FastReset:
             sw["cur"][es_sw] = sched0[switching]
             sw["n_g"][es_sw] = n_graphs[switching]
             sw["adv"][es_sw] = adv[switching]
-            b._sw_envs = np.union1d(b._sw_envs, es_sw).astype(np.int64)
-        if (~switching).any() and b._sw_envs.size:
-            b._sw_envs = np.setdiff1d(b._sw_envs, es[~switching]).astype(np.int64)
+        b.set_switching(es, switching)
         # initial state (Batch.reset_state, every estimate zero)
         sl = b.slices
         y = np.zeros((M, b.S))
@@ -1011,10 +989,7 @@ class FastReset:
         b.msg[es] = 0.0
         b.inj[es] = 0.0
         b.rx[es] = 0.0
-        if b._sw_envs.size:
-            b._sync_graphs()
-        if b._callable:
-            b._fill_extra(at_start_only=True)
+        b.start_slots()
         if on.any():
             _observe_axes(b.sys, es[on])
         if not on.all():
@@ -1027,35 +1002,3 @@ class FastReset:
         benv.feats.duration[es] = self.duration
         benv.feats._u0_at = None
         benv.n_steps[es] = self.n_steps
-
-    def _grow_switching(self, g_need: int, p_need: int) -> None:
-        """Room in the batch's switching stacks for ``g_need`` graphs and ``p_need``
-        periods (``Batch._set_switching``'s arrays, grown the same way)."""
-        b = self.benv.batch
-        k = b.nbr_idx.shape[2]
-        sw = b._sw
-        if (sw is not None and g_need <= sw["w"].shape[1] and k <= sw["w"].shape[3]
-                and p_need <= sw["sched"].shape[1]):
-            return
-        old = sw
-        g_max = max(g_need, 0 if old is None else old["w"].shape[1])
-        p_max = max(p_need, 0 if old is None else old["sched"].shape[1])
-        E, n = b.E, b.n
-        sw = {"idx": np.zeros((E, g_max, n, k), dtype=np.int64),
-              "w": np.zeros((E, g_max, n, k)),
-              "b": np.zeros((E, g_max, n)),
-              "sched": np.zeros((E, p_max), dtype=np.int64),
-              "plen": np.ones(E, dtype=np.int64),
-              "dwell": np.ones(E, dtype=np.int64),
-              "cur": np.zeros(E, dtype=np.int64),
-              "n_g": np.ones(E, dtype=np.int64),
-              "adv": np.zeros(E, dtype=bool)}
-        if old is not None:
-            go, ko, po = old["w"].shape[1], old["w"].shape[3], old["sched"].shape[1]
-            sw["idx"][:, :go, :, :ko] = old["idx"]
-            sw["w"][:, :go, :, :ko] = old["w"]
-            sw["b"][:, :go] = old["b"]
-            sw["sched"][:, :po] = old["sched"]
-            for key in ("plen", "dwell", "cur", "n_g", "adv"):
-                sw[key][:] = old[key]
-        b._sw = sw

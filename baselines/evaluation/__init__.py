@@ -6,7 +6,8 @@ them all and holds the console entry point):
 - :mod:`.metrics`: :func:`~.metrics.episode_metrics` (one results.csv row of a recorded
   episode, ``lfdo_env.episode_metrics``) and :class:`~.metrics.EpisodeRecorder`;
 - :mod:`.rollout`: one episode, and several in lockstep with batched policy calls;
-- :mod:`.schedule`: work units, the process pool / Ray, the workers' set-up;
+- :mod:`.schedule`: work units, the process pool / Ray, the parent's warm-up;
+- :mod:`.worker`: what a worker runs (its set-up, a work unit with failures as rows);
 - :mod:`.stats`: rliable's intervals, the probability of improvement, ``summary.json``;
 - :mod:`.pareto`: the classical controller's effort/error front;
 - :mod:`.output`: results.csv, summary.json, figures, the printed table;

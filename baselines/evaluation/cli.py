@@ -65,10 +65,12 @@ import sys
 import time
 from pathlib import Path
 
+from lfdo_env import plotting
 from lfdo_env.checkpoints import SHIPPED, atomic_write_text
 from lfdo_env.envs.families import list_families
 from lfdo_env.errors import ConfigError
 from lfdo_env.registry import get_policy, policy_names
+from lfdo_env.simulation import simulate
 
 from ..rundir import check_writable, claim, entries, os_error_line, release
 from .jobs import (
@@ -301,8 +303,6 @@ def _prepare_out(args) -> tuple:
         if args.overwrite:
             clear_outputs(out)
     except ValueError as exc:
-        from ..rundir import release
-
         release(args.out)
         print(f"lfdo-eval: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -338,11 +338,8 @@ def _run(args, todo: list, writer: RowWriter) -> tuple:
 def _paper_figure(args, policies: list, out: Path) -> None:
     if not args.no_figure and "paper" in args.scenarios and "reference" in policies:
         try:
-            import lfdo_env as L
-            from lfdo_env import plotting
-
-            plotting.paper_figure(L.simulate("paper"), out / "paper_figure_reference.png")
-        except ImportError:
+            plotting.paper_figure(simulate("paper"), out / "paper_figure_reference.png")
+        except ImportError:  # matplotlib (the plot extra): no figure without it
             pass
 
 

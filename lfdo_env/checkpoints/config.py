@@ -10,6 +10,7 @@ from pathlib import Path
 
 from ..core.errors import ConfigError
 from ..envs.observation import OBS_LAYOUT_VERSION, obs_layout
+from ..registry import base_controllers
 from .zipio import ALGOS, MAX_CONFIG_BYTES, _is_int, _is_num, _loads, config_spaces
 
 
@@ -90,8 +91,6 @@ def _env_kwarg_ok(key: str, v) -> bool:
     if key == "control":
         return v in ("residual", "direct")
     if key == "controller":
-        from .registry import base_controllers
-
         return isinstance(v, str) and v in base_controllers()
     if key in ("residual_scale", "u_max", "obs_scale", "duration") + TRAINING_GAINS:
         return _is_num(v) and v > 0

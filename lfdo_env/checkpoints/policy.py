@@ -116,8 +116,6 @@ class LearnedPolicy:
         """The observation layout the policy was trained on (:func:`policy_layout`)."""
         norm = config.get("obs_norm")
         if norm:
-            import numpy as np
-
             self._mean = np.asarray(norm["mean"])
             self._std = np.sqrt(np.asarray(norm["var"]) + norm["eps"])
             self._clip = float(norm["clip"])

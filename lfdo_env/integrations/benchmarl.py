@@ -63,7 +63,8 @@ from benchmarl.environments.common import Task, TaskClass
 from torchrl.data import Composite
 from torchrl.envs import EnvBase
 
-from ..envs.families import HELDOUT_SEEDS, list_families
+from ..envs.families import HELDOUT_SEEDS, get_family, list_families
+from ..envs.parallel import make_env
 from ..envs.torchrl_env import GROUP, make_torchrl_env
 from ..errors import ConfigError
 
@@ -161,9 +162,6 @@ def _check_config(name: str, config: dict[str, Any]) -> dict[str, Any]:
         raise ConfigError(f"test_seeds: expected one of {list(TEST_SEEDS)}, got "
                           f"{out['test_seeds']!r}")
     if out["test_family"] is not None:
-        from ..envs.families import get_family
-        from ..envs.parallel import make_env
-
         get_family(out["test_family"])  # a ConfigError naming the family when unknown
         kw = {k: out[k] for k in ("scenario", "control")}
         kw.update(out["options"])

@@ -61,20 +61,37 @@ import re
 import shlex
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from lfdo_env.errors import ConfigError
+from lfdo_env import classical, make_env
+from lfdo_env.baselines import evaluate as ev
+from lfdo_env.baselines import train_residual as tr
+from lfdo_env.baselines import tuning
+from lfdo_env.baselines.evaluate import effort, rms_error
+from lfdo_env.baselines.raycluster import (
+    bring_back,
+    check_sweep_storage,
+    sweep_token,
+    trial_folder,
+)
+from lfdo_env.baselines.rundir import bounded_name, check_writable, claim, os_error_line, release
+from lfdo_env.checkpoints import atomic_write_text
+from lfdo_env.core.simulate import record
+from lfdo_env.envs.families import VALIDATION_SEEDS, get_family, refuse_test_seeds
+from lfdo_env.errors import ConfigError, check_int
 
 PAPER_GAINS = {"k": 0.5, "l": 1.0, "tau": 1.0}
 """The paper's gains (its numerical study), the classical baseline's reference point."""
 CLASSICAL_SEEDS = 16
 """Dev episodes per classical trial (seeds ``VALIDATION_SEEDS[:16]`` of the family)."""
-TRIALS = {"reference": 28, "adrc": 20, "lqr": 20}
+TRIALS = {"reference": 28, **{d.name: d.trials for d in classical.TABLE}}
 """TPE trials per budget of each design's search per order (its studies share every
 trial), beyond the initial points (the paper's gains and, for the paper's controller, the
-1-D line of ``k``)."""
+1-D line of ``k``): the paper's controller's here, each classical design's its
+:attr:`~lfdo_env.classical.Design.trials`. Also the designs ``--designs`` takes."""
 FAMILY_TRIALS = 40
 """TPE trials of each robustness family's search (the paper's controller, order 2, one
 budget)."""
@@ -116,12 +133,9 @@ def validation_batch(order: int, gains: dict, n_seeds: int, family: str = "train
     plays (the family draw, then the signals' random parts, from one RNG). ``seeds``: the
     episodes' seeds instead (default: ``VALIDATION_SEEDS[:n_seeds]``); a seed of the sealed
     test split is refused (ConfigError naming ``seeds``): tuning never reads it."""
-    from lfdo_env.baselines.tuning import dev_batch
-    from lfdo_env.envs.families import VALIDATION_SEEDS, refuse_test_seeds
-
     seeds = VALIDATION_SEEDS[:n_seeds] if seeds is None else seeds
     refuse_test_seeds("seeds", seeds)
-    return dev_batch(order, {"controller": "reference", **gains}, seeds, family)
+    return tuning.dev_batch(order, {"controller": "reference", **gains}, seeds, family)
 
 
 def evaluate_gains(order: int, k: float, l: float, tau: float,
@@ -131,16 +145,13 @@ def evaluate_gains(order: int, k: float, l: float, tau: float,
     batched call; ``rms_per_seed``/``effort_per_seed`` and ``diverged`` (count) too.
     A diverged episode makes both means ``inf``. ``seeds``: as :func:`validation_batch`'s
     (default: ``VALIDATION_SEEDS[:n_seeds]``; test seeds are refused)."""
-    from lfdo_env.baselines.evaluate import effort, rms_error
-    from lfdo_env.core.simulate import record
-
     batch, n_steps = validation_batch(order, {"k": k, "l": l, "tau": tau}, n_seeds, seeds=seeds)
     rms, eff, div = [], [], 0
-    for tr in record(batch, n_steps):
-        err = np.linalg.norm(tr.x - tr.x0[:, None, :], axis=-1)  # (T, N) ||x_i - x_0||
+    for traj in record(batch, n_steps):
+        err = np.linalg.norm(traj.x - traj.x0[:, None, :], axis=-1)  # (T, N) ||x_i - x_0||
         rms.append(rms_error(err))
-        eff.append(effort((tr.u ** 2).sum(axis=-1), tr.scenario.dt))
-        div += int(tr.diverged)
+        eff.append(effort((traj.u ** 2).sum(axis=-1), traj.scenario.dt))
+        div += int(traj.diverged)
     bad = div > 0
     return {"rms": math.inf if bad else float(np.mean(rms)),
             "effort": math.inf if bad else float(np.mean(eff)),
@@ -185,8 +196,6 @@ def classical_trial(config: dict, ctx: dict | None = None) -> None:
     (:func:`lfdo_env.baselines.tuning.score`), reporting the stage's ``objective`` and
     the metrics."""
     _one_thread()
-    from lfdo_env.baselines import tuning
-
     params = {g: float(config[g]) for g in ctx["space"]}
     r = tuning.score(ctx["design"], ctx["order"], params, ctx["seeds"], ctx["family"])
     _report({"objective": tuning.objective(r, ctx["paper"], ctx["metric"], ctx["ratio"]),
@@ -198,11 +207,7 @@ def train_trial(config: dict) -> None:
     checkpoint, or started afresh, if an earlier attempt was cut short), then scored on
     validation episodes."""
     _one_thread()
-    from lfdo_env.baselines import train_residual as tr
-
     p = config["trial"]
-    from lfdo_env.baselines.raycluster import bring_back, trial_folder
-
     run = trial_folder(p)  # --out/trials/<name>, or this node's folder without shared storage
     argv = list(p["argv"]) + ["--out", str(run), "--no-progress-bar", "--threads", "1"]
     done = (run / "model.zip").is_file() and (run / "config.json").is_file() and \
@@ -237,9 +242,6 @@ def train_trial(config: dict) -> None:
 def validation_rms(model: Path, n: int) -> float:
     """Mean RMS tracking error of a trained model on ``n`` validation episodes of the
     ``train`` family (``lfdo-eval --model MODEL --scenarios train --n-seeds n``)."""
-    from lfdo_env.baselines import evaluate as ev
-    from lfdo_env.envs.families import VALIDATION_SEEDS, refuse_test_seeds
-
     refuse_test_seeds("val_episodes", VALIDATION_SEEDS[:n])
     rows = [ev.run_episode(ev.Job(str(model), "train", j, split="dev")) for j in range(n)]
     vals = [r["rms_error"] for r in rows if r["status"] in ("ok", "diverged")]
@@ -311,8 +313,6 @@ def trial_row(p: dict, result: dict, status: str, stage: str = "") -> dict:
 
 
 def write_csv(path: Path, columns: tuple, rows: list) -> None:
-    from lfdo_env.checkpoints import atomic_write_text
-
     buf = io.StringIO()
     wr = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
     wr.writeheader()
@@ -360,8 +360,6 @@ def run_tune(name: str, trainable, trials: list, args, metric: str, mode: str,
 def _trial_name(trial) -> str:
     """The trial's name, also its folder under ``--out/tune`` (bounded: a long value
     would make a file name the filesystem refuses)."""
-    from lfdo_env.baselines.rundir import bounded_name
-
     return bounded_name(trial.config["trial"]["name"])
 
 
@@ -372,8 +370,6 @@ def _storage(args) -> str | None:
 
 
 def _token(out) -> str:
-    from lfdo_env.baselines.raycluster import sweep_token
-
     return sweep_token(out)
 
 
@@ -382,8 +378,6 @@ def start_ray(args):
     env = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
     if args.address:
         ray.init(address=args.address, runtime_env={"env_vars": env}, log_to_driver=False)
-        from lfdo_env.baselines.raycluster import check_sweep_storage
-
         check_sweep_storage(ray, args.out, _storage(args))  # a warning without shared storage
     else:
         ray.init(num_cpus=args.max_concurrent, include_dashboard=False, log_to_driver=False,
@@ -393,9 +387,7 @@ def start_ray(args):
 
 # -- training sweeps -----------------------------------------------------------------------
 def _train_fields() -> dict:
-    from lfdo_env.baselines.train_residual import Args
-
-    return {f.name: f for f in dataclasses.fields(Args)}
+    return {f.name: f for f in dataclasses.fields(tr.Args)}
 
 
 def _parse_value(name: str, text: str, field):
@@ -447,11 +439,6 @@ def _slug(v) -> str:
 def training_trials(args) -> list:
     """The trial dicts of a training sweep, each checked by ``lfdo-train``'s own
     :func:`~lfdo_env.baselines.train_residual.check_args` (nothing runs if one is bad)."""
-    from lfdo_env import make_env
-    from lfdo_env.baselines import train_residual as tr
-    from lfdo_env.baselines.rundir import bounded_name
-    from lfdo_env.envs.families import get_family
-
     fixed: dict = {}
     for spec in args.set:
         name, (val,) = parse_option(spec, "set", many=False)
@@ -527,8 +514,6 @@ def classical_groups(args) -> list:
     """The searches of ``--classical``, one Tune experiment each: per design and order on
     the ``train`` family every budget of its front; per robustness family (``--families``,
     second order) the paper's controller under that family's one budget."""
-    from lfdo_env.baselines import tuning
-
     groups = []
     for design in args.designs:
         fronts = tuning.BUDGETS if design == "reference" else tuning.DESIGN_BUDGETS
@@ -554,8 +539,6 @@ def budget_searcher(space: dict, budgets: list, paper: dict, points: list, trial
     import optuna
     from optuna.distributions import FloatDistribution
     from ray.tune.search import Searcher
-
-    from lfdo_env.baselines import tuning
 
     class BudgetStudies(Searcher):
         def __init__(self):
@@ -608,10 +591,6 @@ def run_search(name: str, ctx: dict, searcher, args) -> list:
     (:func:`budget_searcher`), at most ``--max-concurrent`` trials at once; one row
     (params and metrics, as the searcher was told them) per trial that reported. With
     ``--resume``, a finished experiment's rows come from ``OUT/stages/<name>.json``."""
-    import warnings
-
-    from lfdo_env.checkpoints import atomic_write_text
-
     stage_file = Path(args.out) / "stages" / f"{name}.json"
     if args.resume and stage_file.is_file():
         return json.loads(stage_file.read_text())
@@ -640,8 +619,6 @@ def _finalise_all(jobs: list) -> list:
     """:func:`lfdo_env.baselines.tuning.finalise` for each job, as Ray tasks side by side."""
     import ray
 
-    from lfdo_env.baselines import tuning
-
     def run(job):
         _one_thread()
         return tuning.finalise(**job)
@@ -654,8 +631,6 @@ def tune_group(g: dict, args, seeds: list, start: dict | None = None) -> tuple:
     """``(rows, paper, picks)`` of one group (:func:`classical_groups`): the paper gains'
     dev score (every budget's unit), every trial, and the pick of each budget
     (``{budget name: finalise(...) or None}``)."""
-    from lfdo_env.baselines import tuning
-
     design, order, fam = g["design"], g["order"], g["family"]
     space = tuning.SPACES[(design, order)]
     paper = tuning.public(tuning.score("reference", order, tuning.paper_params("reference", order),
@@ -681,20 +656,17 @@ def tune_group(g: dict, args, seeds: list, start: dict | None = None) -> tuple:
 
 
 DEFAULT_EVALUATED = ("reference-tuned", "reference-tuned@track1.2", "reference-tuned@free",
-                     "adrc-tuned", "lqr-tuned")
+                     *(tuning.policy_name(d.name, "total", 1.2) for d in classical.TABLE))
 """The tuned policies among ``lfdo-eval``'s defaults (``evaluate`` in the JSON): the
 1.2x total- and tracking-effort points and the unconstrained one of the paper's
-controller, and ADRC's and LQR's 1.2x total-effort points. The rest of the front and the
+controller, and each classical design's 1.2x total-effort point (``adrc-tuned``,
+``lqr-tuned``). The rest of the front and the
 per-family gains run when named (``lfdo-eval --policies ...``) and on the Pareto figure."""
 
 
 def sweep_classical(args, argv_text: str) -> dict:
     """Tune every group (:func:`classical_groups`); write ``classical-tuned.json`` (and
     ``reference-tuned.json`` beside it), ``trials.csv``; return the JSON document."""
-    from lfdo_env.baselines import tuning
-    from lfdo_env.checkpoints import atomic_write_text
-    from lfdo_env.envs.families import VALIDATION_SEEDS
-
     seeds = list(VALIDATION_SEEDS[:args.n_seeds])
     tuning.refuse_test_seeds(seeds)
     t0 = time.perf_counter()
@@ -792,11 +764,9 @@ def legacy_document(doc: dict) -> dict:
 # -- command line ---------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     """lfdo-sweep's arguments; every help text states the true default."""
-    from lfdo_env.baselines.train_residual import _plain
-
-    p = argparse.ArgumentParser(prog="lfdo-sweep", description=_plain(__doc__.split("\n\n")[0]),
+    p = argparse.ArgumentParser(prog="lfdo-sweep", description=tr._plain(__doc__.split("\n\n")[0]),
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog=_plain(__doc__.split("\n\n", 1)[1]))
+                                epilog=tr._plain(__doc__.split("\n\n", 1)[1]))
     p.add_argument("--out", default="runs/sweep",
                    help="output directory (default: runs/sweep)")
     p.add_argument("--seeds", type=int, nargs="+", default=[],
@@ -818,17 +788,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "vector, ADRC, LQR) instead of training")
     p.add_argument("--order", type=int, nargs="+", default=[2], choices=(1, 2),
                    help="--classical: the orders to tune (default: 2)")
-    p.add_argument("--designs", nargs="+", default=["reference", "adrc", "lqr"],
-                   choices=("reference", "adrc", "lqr"),
-                   help="--classical: the designs to tune (default: reference adrc lqr)")
+    p.add_argument("--designs", nargs="+", default=list(TRIALS), choices=tuple(TRIALS),
+                   help="--classical: the designs to tune (default: "
+                        + " ".join(TRIALS) + ")")
     p.add_argument("--families", nargs="*", default=list(ROBUSTNESS_FAMILIES),
                    help="--classical: robustness families to tune the paper's controller "
                         "on (second order; default: " + " ".join(ROBUSTNESS_FAMILIES)
                         + "; none: give the option alone)")
     p.add_argument("--n-seeds", type=int, default=CLASSICAL_SEEDS,
                    help=f"--classical: dev episodes per trial (default: {CLASSICAL_SEEDS})")
-    p.add_argument("--trials", type=int, nargs=3, default=None,
-                   metavar=("REFERENCE", "ADRC", "LQR"),
+    p.add_argument("--trials", type=int, nargs=len(TRIALS), default=None,
+                   metavar=tuple(name.upper() for name in TRIALS),
                    help="--classical: TPE trials per budget of each design's search "
                         "(default: " + ", ".join(f"{k} {v}" for k, v in TRIALS.items()) + ")")
     p.add_argument("--family-trials", type=int, default=FAMILY_TRIALS,
@@ -862,8 +832,6 @@ def parse_args(argv=None):
 
 
 def validate(args) -> None:
-    from lfdo_env.errors import check_int
-
     check_int("max_concurrent", args.max_concurrent, 1)
     if args.storage is not None and not args.storage.strip():
         raise ConfigError("storage: --storage is empty; expected a URI (s3://...) or a path")
@@ -875,8 +843,6 @@ def validate(args) -> None:
         for name, v in args.trials.items():
             check_int(f"trials ({name})", v, 0, 10**5)
         check_int("family_trials", args.family_trials, 1, 10**5)
-        from lfdo_env.envs.families import get_family
-
         for fam in args.families:
             if fam == "train":
                 raise ConfigError("families: 'train' is tuned anyway; name robustness families")
@@ -903,8 +869,6 @@ def validate(args) -> None:
 def main(argv=None) -> None:
     """Console entry point (``lfdo-sweep``). Bad arguments end with one line
     ``lfdo-sweep: error: ...`` and exit status 2, before Ray starts."""
-    from lfdo_env.baselines.rundir import check_writable, claim, os_error_line, release
-
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
     try:

@@ -39,9 +39,17 @@ import math
 
 import numpy as np
 
+from lfdo_env import classical
+from lfdo_env.core.scenario import get_scenario
+from lfdo_env.core.simulate import record
+from lfdo_env.core.system import Batch, instantiate
+from lfdo_env.envs.families import get_family
+from lfdo_env.envs.families import refuse_test_seeds as refuse
 from lfdo_env.errors import ConfigError
 
-DESIGNS = ("reference", "adrc", "lqr")
+DESIGNS = ("reference",) + classical.DESIGNS
+"""``reference`` (the paper's controller over its whole gain vector) and the classical
+designs of :data:`lfdo_env.classical.TABLE`."""
 PAPER = {"k": 0.5, "l": 1.0, "tau": 1.0, "kv": 1.0, "f0_rate": 1.0, "f_rate": 1.0}
 """The paper's gain vector (its numerical study; kv, f0_rate, f_rate fixed at 1)."""
 
@@ -50,19 +58,13 @@ SPACES = {
                        "kv": (0.1, 64.0), "f0_rate": (0.1, 32.0), "f_rate": (0.1, 32.0)},
     ("reference", 1): {"k": (0.1, 128.0), "l": (0.25, 128.0), "tau": (0.01, 100.0),
                        "f0_rate": (0.1, 32.0)},
-    ("adrc", 2): {"omega_c": (0.1, 32.0), "omega_o": (0.1, 64.0), "tau": (0.01, 100.0),
-                  "f0_rate": (0.1, 32.0)},
-    ("adrc", 1): {"omega_c": (0.1, 128.0), "omega_o": (0.1, 128.0), "tau": (0.01, 100.0),
-                  "f0_rate": (0.1, 32.0)},
-    ("lqr", 2): {"q1": (1e-3, 1e6), "q2": (1e-3, 1e4), "omega_o": (0.1, 64.0),
-                 "tau": (0.01, 100.0), "f0_rate": (0.1, 32.0)},
-    ("lqr", 1): {"q1": (1e-3, 1.6e4), "omega_o": (0.1, 128.0), "tau": (0.01, 100.0),
-                 "f0_rate": (0.1, 32.0)},
+    **{(d.name, order): box for d in classical.TABLE for order, box in d.space.items()},
 }
-"""Log-uniform search boxes per (design, order). Their tops are where RK4 at 16 substeps
-per 50 ms control step still integrates the loop (e.g. first order ``k lambda_max(H) h``
-below 2.79): the ``free`` picks sit at that edge, a limit of the sampled plant, not of
-the controller."""
+"""Log-uniform search boxes per (design, order): the paper's controller's here, each
+classical design's its :attr:`~lfdo_env.classical.Design.space`. Their tops are where RK4
+at 16 substeps per 50 ms control step still integrates the loop (e.g. first order ``k
+lambda_max(H) h`` below 2.79): the ``free`` picks sit at that edge, a limit of the sampled
+plant, not of the controller."""
 
 METRICS = {"total": "total_effort", "track": "tracking_effort", "peak": "peak_u_transient"}
 """Budget metric -> score key."""
@@ -70,7 +72,7 @@ BUDGETS = {"total": (1.0, 1.1, 1.2, 1.5, 2.0), "track": (1.0, 1.1, 1.2, 1.5, 2.0
            "peak": (1.0, 1.5, 2.0)}
 """The budget ratios of the paper controller's front (plus ``free``, no budget)."""
 DESIGN_BUDGETS = {"total": (1.2, 1.5, 2.0), "track": (1.2,), "peak": ()}
-"""The budgets of the ADRC and LQR fronts (plus ``free``)."""
+"""The budgets of every classical design's front (ADRC, LQR; plus ``free``)."""
 FAMILY_BUDGET = ("total", 1.2)
 """Per-family tuning: the paper's controller, total effort <= 1.2x the paper gains' on that
 family's dev episodes."""
@@ -102,8 +104,6 @@ def policy_name(design: str, metric, ratio, family: str = "train") -> str:
 def refuse_test_seeds(seeds, what: str = "seeds") -> None:
     """ConfigError naming ``what`` if any of ``seeds`` is a sealed test seed: the protocol's
     check, :func:`lfdo_env.envs.families.refuse_test_seeds`."""
-    from lfdo_env.envs.families import refuse_test_seeds as refuse
-
     refuse(what, seeds)
 
 
@@ -111,36 +111,26 @@ def refuse_test_seeds(seeds, what: str = "seeds") -> None:
 def options(design: str, order: int, params: dict) -> dict:
     """The ``make_env`` options (``controller`` and scenario gains) of ``params`` (a point
     of :data:`SPACES`, or a part of one: the paper's values fill the rest for
-    ``reference``)."""
-    from lfdo_env import classical
-
-    p = dict(params)
-    if design == "reference":
-        bad = sorted(set(p) - set(SPACES[("reference", order)]) - {"substeps"})
-        if bad:
-            raise ConfigError(f"{bad[0]}: not a gain of the order-{order} reference")
-        return {"controller": "reference", **{g: float(v) for g, v in p.items()}}
-    leader = {g: float(p.pop(g)) for g in ("tau", "f0_rate") if g in p}
-    if design == "adrc":
-        out = classical.adrc_gains(order, p["omega_c"], p["omega_o"])
-    elif design == "lqr":
-        q = (p["q1"], p["q2"]) if order == 2 else p["q1"]
-        out = classical.lqr_gains(order, q, p.get("r", 1.0),
-                                  **classical.leso_gains(order, p["omega_o"]))
-    else:
+    ``reference``; a classical design's point goes through
+    :func:`lfdo_env.classical.point_options`)."""
+    if design not in DESIGNS:
         raise ConfigError(f"design: unknown {design!r}; expected one of {list(DESIGNS)}")
-    return {**out, **leader}
+    if design != "reference":
+        return classical.point_options(design, order, params)
+    p = dict(params)
+    bad = sorted(set(p) - set(SPACES[("reference", order)]) - {"substeps"})
+    if bad:
+        raise ConfigError(f"{bad[0]}: not a gain of the order-{order} reference")
+    return {"controller": "reference", **{g: float(v) for g, v in p.items()}}
 
 
 def paper_params(design: str, order: int) -> dict:
     """The design's point nearest the paper's gains (the broad search's first point):
-    reference: the paper's vector; ADRC/LQR: their untuned defaults."""
+    reference: the paper's vector; a classical design: its
+    :attr:`~lfdo_env.classical.Design.start` (its untuned defaults)."""
     if design == "reference":
         return {g: PAPER[g] for g in SPACES[("reference", order)]}
-    if design == "adrc":
-        return {"omega_c": 1.0, "omega_o": 2.0, "tau": 1.0, "f0_rate": 1.0}
-    return {"q1": 1.0, **({"q2": 1.0} if order == 2 else {}), "omega_o": 2.0, "tau": 1.0,
-            "f0_rate": 1.0}
+    return dict(classical.get_design(design).start[order])
 
 
 def k_line(design: str, order: int, ks=None) -> list:
@@ -157,10 +147,6 @@ def dev_batch(order: int, opts: dict, seeds, family: str = "train", substeps: in
     """The core Batch of episodes ``seeds`` of ``family`` (on the paper base of ``order``)
     under ``opts`` (:func:`options`): episode ``j`` is what ``make_env("paper",
     family=family, order=order, controller=..., **gains).reset(seed=seeds[j])`` plays."""
-    from lfdo_env.core.scenario import get_scenario
-    from lfdo_env.core.system import Batch, instantiate
-    from lfdo_env.envs.families import get_family
-
     o = dict(opts)
     controller = o.pop("controller", "reference")
     o["substeps"] = int(o.get("substeps", substeps))
@@ -196,8 +182,6 @@ def score(design: str, order: int, params: dict, seeds, family: str = "train",
     ``diverged`` (count), ``substeps`` and ``per_episode`` rows. Sealed test seeds are a
     ConfigError (:func:`refuse_test_seeds`) unless ``allow_test`` (only the final check of
     benchmarks/one_d_check.py, whose output no decision reads)."""
-    from lfdo_env.core.simulate import record
-
     seeds = list(seeds)
     if not allow_test:
         refuse_test_seeds(seeds)

@@ -14,6 +14,8 @@ import json
 import sys
 from pathlib import Path
 
+from lfdo_env.classical import TABLE
+
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "baselines.md"
 TUNED = ROOT / "baselines" / "models" / "classical-tuned.json"
@@ -94,15 +96,13 @@ def block(doc: dict, check: list | None) -> str:
              f"{doc['search']['algorithm']}; substeps rule: {doc['substeps_rule']}. Ratios "
              "are to the paper gains' on the same dev episodes.", "",
              "**The paper's controller over its whole gain vector, one point per budget:**",
-             "", front_table(doc, "reference"), "",
-             "**Linear ADRC** (parameters `omega_c`, `omega_o`, and the leader observers' "
-             "`tau`, `f0_rate`):", "", front_table(doc, "adrc"), "",
-             "**LQR** (`Q = diag(q1, q2)`, `R = 1`, the ADRC observer `omega_o`, `tau`, "
-             "`f0_rate`):", "", front_table(doc, "lqr"), "",
-             "**Per robustness family** (second order, total effort <= 1.2x the paper "
-             "gains' on that family's dev episodes):", "", family_table(doc), "",
-             "**Trials and wall time** (2 trials at once on a shared 2-core machine):", "",
-             search_table(doc), ""]
+             "", front_table(doc, "reference"), ""]
+    for design in TABLE:  # each classical design's front (lfdo_env.classical.TABLE)
+        parts += [design.heading, "", front_table(doc, design.name), ""]
+    parts += ["**Per robustness family** (second order, total effort <= 1.2x the paper "
+              "gains' on that family's dev episodes):", "", family_table(doc), "",
+              "**Trials and wall time** (2 trials at once on a shared 2-core machine):", "",
+              search_table(doc), ""]
     if check:
         parts += ["**Does the tuning dominate a one-dimensional sweep?** "
                   "(`python benchmarks/one_d_check.py --out "

@@ -24,7 +24,9 @@ Each returns the :func:`lfdo_env.make_env` options (``controller`` and scenario 
     {'controller': 'observer-pd', 'k': 1.0, 'kv': 2.0, 'l': 4.0, 'f_rate': 1.0}
     >>> env = L.make_env("paper", **adrc_gains(2, omega_c=1.0, omega_o=2.0))
 
-The policy registry's ``adrc`` and ``lqr`` entries (``make_env(..., controller="adrc")``,
+Each design is declared once, a :class:`Design` in :data:`TABLE` (its parameters and
+defaults, its gains, its tuner's search box): the policy registry, the tuner and the docs
+read it from there. The policy registry's entries (``make_env(..., controller="adrc")``,
 ``lfdo-eval --policies adrc lqr``) run them at the untuned defaults :data:`DEFAULTS`;
 :func:`tuned_options` reads tuned parameters from a JSON file (``classical-tuned.json``,
 the format of :func:`read_parameters`) for entries that a tuner registers.
@@ -32,35 +34,24 @@ the format of :func:`read_parameters`) for entries that a tuner registers.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from .core.scenario import GAIN_FIELDS, get_scenario
+from .core.system import CONTROLLERS
 from .errors import ConfigError, check_positive
 from .shipped import CLASSICAL_TUNED_FILE as TUNED_FILE
 from .shipped import classical_tuned_path, read_tuned_json
 
-DESIGNS = ("adrc", "lqr")
-"""The classical designs of this module (each a policy-registry entry of kind
-``classical`` running the core's ``observer-pd`` controller)."""
 CONTROLLER = "observer-pd"
 OBSERVER_GAINS = ("l", "tau", "f0_rate", "f_rate")
 """The observer gains :func:`lqr_gains` passes through (scenario fields)."""
-
-DEFAULTS = {
-    "adrc": {1: {"omega_c": 1.0, "omega_o": 2.0}, 2: {"omega_c": 1.0, "omega_o": 2.0}},
-    "lqr": {1: {"q": 1.0, "r": 1.0, "omega_o": 2.0},
-            2: {"q": (1.0, 1.0), "r": 1.0, "omega_o": 2.0}},
-}
-"""The untuned parameters of the registry's ``adrc`` and ``lqr`` entries, per order: gains
-of the paper's magnitude (its numerical study has k = 0.5, l = 1 and a velocity gain
-of 1), chosen by that rule alone, never by looking at results. ADRC: ``omega_c = 1`` (PD
-``k = 1``, ``kv = 2``), ``omega_o = 2`` (the observer twice as fast as the loop: ``l =
-4``, ``f_rate = 1`` in second order, ``l = 2`` in first). LQR: ``Q = I``, ``R = 1``
-(second order ``K = [1, sqrt(3)]``, first order ``K = 1``) with the same observer as the
-ADRC default (``omega_o = 2``)."""
-
+LEADER_GAINS = ("tau", "f0_rate")
+"""The leader observers' gains (the paper's, over the graph): every design's search box
+tunes them beside the design's own parameters (:attr:`Design.space`)."""
 
 
 def _order(order) -> int:
@@ -144,22 +135,154 @@ def lqr_gains(order: int, q, r, **observer_gains) -> dict:
     return {"controller": CONTROLLER, **gains, **observer_gains}
 
 
-def design_options(name: str, order: int, params: Mapping | None = None) -> dict:
-    """The ``make_env`` options of design ``name`` (:data:`DESIGNS`) for ``order``, at
-    ``params`` (default: :data:`DEFAULTS`): ``adrc`` takes ``omega_c``, ``omega_o``;
-    ``lqr`` takes ``q``, ``r`` and ``omega_o`` (its observer, :func:`leso_gains`) or
-    explicit observer gains."""
-    order = _order(order)
-    if name not in DESIGNS:
-        raise ConfigError(f"design: unknown {name!r}; expected one of {list(DESIGNS)}")
-    p = dict(DEFAULTS[name][order] if params is None else params)
-    if name == "adrc":
-        _known(name, p, ("omega_c", "omega_o"), required=("omega_c", "omega_o"))
-        return adrc_gains(order, p["omega_c"], p["omega_o"])
-    _known(name, p, ("q", "r", "omega_o") + OBSERVER_GAINS, required=("q", "r"))
+def _adrc(order: int, p: dict) -> dict:
+    return adrc_gains(order, p["omega_c"], p["omega_o"])
+
+
+def _lqr(order: int, p: dict) -> dict:
     obs = leso_gains(order, p.pop("omega_o")) if "omega_o" in p else {}
     obs.update({g: p[g] for g in OBSERVER_GAINS if g in p})
     return lqr_gains(order, p["q"], p["r"], **obs)
+
+
+def _lqr_point(order: int, point: dict) -> dict:
+    """A point of LQR's search box (``q1``, ``q2``, ``omega_o``; ``R = 1``: the gains depend
+    on ``Q/R`` only) as :func:`design_options` parameters."""
+    return {"q": (point["q1"], point["q2"]) if order == 2 else point["q1"],
+            "r": point.get("r", 1.0), "omega_o": point["omega_o"]}
+
+
+def _same(order: int, point: dict) -> dict:
+    return dict(point)
+
+
+# -- the designs: one declaration each ------------------------------------------------------
+@dataclass(frozen=True)
+class Design:
+    """One classical design on the core's ``observer-pd`` law: everything the registry
+    (its built-in entry, the descriptions of its tuned entries), the tuner (``lfdo-sweep
+    --classical``: :mod:`lfdo_env.baselines.tuning`, :mod:`lfdo_env.baselines.sweep`), the
+    policies and the docs read about it. Adding a design is one entry of :data:`TABLE`
+    (CONTRIBUTING.md, "Adding a classical design").
+
+    name : its registry name (``make_env(..., controller=name)``, ``lfdo-eval --policies``)
+    summary : the one line of its registry entry (at :attr:`defaults`)
+    label : what it is in a tuned entry's summary ("linear ADRC tuned on train ...")
+    heading : the line above its front's table in docs/baselines.md
+        (docs/render_classical.py)
+    parameters : the parameters :func:`design_options` takes; ``required`` : those it needs
+    defaults : ``{order: parameters}``, the untuned registry entry's
+    gains : ``gains(order, parameters) -> make_env options`` (``controller`` and scenario
+        gains), called with checked parameters (:func:`design_options`)
+    space : ``{order: {name: (lo, hi)}}``, the tuner's log-uniform search box, its own
+        parameters (as the tuner names them) and the leader observers' :data:`LEADER_GAINS`
+    start : ``{order: point}``, the tuner's first point (its untuned defaults, the leader
+        observers at the paper's 1)
+    from_point : ``from_point(order, point) -> parameters`` of a search point without its
+        leader gains (default: the point as it is)
+    trials : the tuner's TPE trials per budget of its front, per order
+    controller : the core controller its options run (:data:`lfdo_env.CONTROLLERS`)
+    """
+
+    name: str
+    summary: str
+    label: str
+    heading: str
+    parameters: tuple
+    required: tuple
+    defaults: Mapping
+    gains: Callable[[int, dict], dict]
+    space: Mapping
+    start: Mapping
+    from_point: Callable[[int, dict], dict] = _same
+    trials: int = 20
+    controller: str = CONTROLLER
+
+
+TABLE = (
+    Design(
+        "adrc",
+        summary="linear ADRC (Gao 2003 bandwidths, untuned defaults omega_c = 1, omega_o = "
+                "2) on the paper's observers (lfdo_env.classical)",
+        label="linear ADRC",
+        heading="**Linear ADRC** (parameters `omega_c`, `omega_o`, and the leader "
+                "observers' `tau`, `f0_rate`):",
+        parameters=("omega_c", "omega_o"), required=("omega_c", "omega_o"),
+        defaults={1: {"omega_c": 1.0, "omega_o": 2.0}, 2: {"omega_c": 1.0, "omega_o": 2.0}},
+        gains=_adrc,
+        space={2: {"omega_c": (0.1, 32.0), "omega_o": (0.1, 64.0), "tau": (0.01, 100.0),
+                   "f0_rate": (0.1, 32.0)},
+               1: {"omega_c": (0.1, 128.0), "omega_o": (0.1, 128.0), "tau": (0.01, 100.0),
+                   "f0_rate": (0.1, 32.0)}},
+        start={o: {"omega_c": 1.0, "omega_o": 2.0, "tau": 1.0, "f0_rate": 1.0}
+               for o in (1, 2)}),
+    Design(
+        "lqr",
+        summary="LQR on the nominal error dynamics (Q = I, R = 1, untuned) with the ADRC "
+                "default observer (lfdo_env.classical)",
+        label="LQR",
+        heading="**LQR** (`Q = diag(q1, q2)`, `R = 1`, the ADRC observer `omega_o`, `tau`, "
+                "`f0_rate`):",
+        parameters=("q", "r", "omega_o") + OBSERVER_GAINS, required=("q", "r"),
+        defaults={1: {"q": 1.0, "r": 1.0, "omega_o": 2.0},
+                  2: {"q": (1.0, 1.0), "r": 1.0, "omega_o": 2.0}},
+        gains=_lqr,
+        space={2: {"q1": (1e-3, 1e6), "q2": (1e-3, 1e4), "omega_o": (0.1, 64.0),
+                   "tau": (0.01, 100.0), "f0_rate": (0.1, 32.0)},
+               1: {"q1": (1e-3, 1.6e4), "omega_o": (0.1, 128.0), "tau": (0.01, 100.0),
+                   "f0_rate": (0.1, 32.0)}},
+        start={2: {"q1": 1.0, "q2": 1.0, "omega_o": 2.0, "tau": 1.0, "f0_rate": 1.0},
+               1: {"q1": 1.0, "omega_o": 2.0, "tau": 1.0, "f0_rate": 1.0}},
+        from_point=_lqr_point),
+)
+"""The classical designs, one :class:`Design` each, in the registry's order.
+
+Their untuned defaults are gains of the paper's magnitude (its numerical study has k =
+0.5, l = 1 and a velocity gain of 1), chosen by that rule alone, never by looking at
+results. ADRC: ``omega_c = 1`` (PD ``k = 1``, ``kv = 2``), ``omega_o = 2`` (the observer
+twice as fast as the loop: ``l = 4``, ``f_rate = 1`` in second order, ``l = 2`` in
+first). LQR: ``Q = I``, ``R = 1`` (second order ``K = [1, sqrt(3)]``, first order ``K =
+1``) with the same observer as the ADRC default (``omega_o = 2``).
+
+The search boxes' tops are where RK4 at 16 substeps per 50 ms control step still
+integrates the loop (e.g. first order ``k lambda_max(H) h`` below 2.79): the ``free``
+picks sit at that edge, a limit of the sampled plant, not of the controller."""
+_BY_NAME = {d.name: d for d in TABLE}
+DESIGNS = tuple(_BY_NAME)
+"""The names of the classical designs of :data:`TABLE` (each a policy-registry entry of
+kind ``classical`` running the core's ``observer-pd`` controller)."""
+DEFAULTS = {d.name: d.defaults for d in TABLE}
+"""The untuned parameters of each design's registry entry, per order
+(:attr:`Design.defaults`)."""
+
+
+def get_design(name: str) -> Design:
+    """The :class:`Design` named ``name``; a ConfigError listing :data:`DESIGNS` otherwise."""
+    if not isinstance(name, str) or name not in _BY_NAME:
+        raise ConfigError(f"design: unknown {name!r}; expected one of {list(DESIGNS)}")
+    return _BY_NAME[name]
+
+
+def design_options(name: str, order: int, params: Mapping | None = None) -> dict:
+    """The ``make_env`` options of design ``name`` (:data:`DESIGNS`) for ``order``, at
+    ``params`` (default: :data:`DEFAULTS`), checked against its :attr:`Design.parameters`:
+    ``adrc`` takes ``omega_c``, ``omega_o``; ``lqr`` takes ``q``, ``r`` and ``omega_o``
+    (its observer, :func:`leso_gains`) or explicit observer gains."""
+    order = _order(order)
+    d = get_design(name)
+    p = dict(d.defaults[order] if params is None else params)
+    _known(name, p, d.parameters, d.required)
+    return d.gains(order, p)
+
+
+def point_options(name: str, order: int, point: Mapping) -> dict:
+    """The ``make_env`` options of a point of design ``name``'s search box
+    (:attr:`Design.space`): its own parameters through :attr:`Design.from_point` and
+    :func:`design_options`, then the leader observers' gains (:data:`LEADER_GAINS`)."""
+    d = get_design(name)
+    p = dict(point)
+    leader = {g: float(p.pop(g)) for g in LEADER_GAINS if g in p}
+    return {**design_options(name, order, d.from_point(order, p)), **leader}
 
 
 def _known(name, p, allowed, required):
@@ -259,9 +382,6 @@ def tuned_policies(path=None, check: bool = True) -> dict:
 
 
 def _check_options(where: str, order: int, opts) -> None:
-    from .core.scenario import GAIN_FIELDS, get_scenario
-    from .core.system import CONTROLLERS
-
     if not isinstance(opts, dict) or opts.get("controller") not in CONTROLLERS:
         raise ConfigError(f"{where}: expected a core controller and gains")
     bad = sorted(set(opts) - set(GAIN_FIELDS) - {"controller", "substeps"})

@@ -26,7 +26,9 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Any
 
-from .errors import ConfigError
+from . import classical
+from .core.system import CONTROLLERS
+from .errors import ConfigError, check_choice
 
 KINDS = ("classical", "ablation", "tuned", "learned", "user")
 """``classical``: a controller of the compiled core at the scenario's gains, or a classical
@@ -65,10 +67,11 @@ class PolicyEntry:
     options: Callable[[int], dict] | None = None
 
 
-def _design(name: str, order: int) -> dict:
-    from .classical import design_options  # python-control only when an LQR is built
-
-    return design_options(name, order)
+def _design_entry(d: classical.Design) -> PolicyEntry:
+    """The built-in entry of a classical design (:data:`lfdo_env.classical.TABLE`): its
+    controller at its untuned defaults."""
+    return PolicyEntry(d.name, "classical", d.summary, d.controller, evaluate=False,
+                       options=partial(classical.design_options, d.name))
 
 
 _BUILTIN = (
@@ -84,12 +87,7 @@ _BUILTIN = (
                 "scenario's gains"),
     PolicyEntry("observer-pd", "classical", "degree-normalised PD on the paper's estimates "
                 "at the scenario's gains (the law of adrc and lqr)", "observer-pd"),
-    PolicyEntry("adrc", "classical", "linear ADRC (Gao 2003 bandwidths, untuned defaults "
-                "omega_c = 1, omega_o = 2) on the paper's observers (lfdo_env.classical)",
-                "observer-pd", evaluate=False, options=partial(_design, "adrc")),
-    PolicyEntry("lqr", "classical", "LQR on the nominal error dynamics (Q = I, R = 1, "
-                "untuned) with the ADRC default observer (lfdo_env.classical)",
-                "observer-pd", evaluate=False, options=partial(_design, "lqr")),
+    *(_design_entry(d) for d in classical.TABLE),
     PolicyEntry("reference-tuned", "tuned", "the paper's controller at the gains of "
                 "baselines/models/reference-tuned.json (lfdo-sweep --classical)"),
     PolicyEntry("residual-ppo", "learned", "PPO residual on the paper's controller, trained "
@@ -104,10 +102,10 @@ _BUILTIN = (
 )
 
 
-def _tuned(name: str, order: int) -> dict:
-    from .classical import tuned_policy_options
-
-    return tuned_policy_options(name, order)
+_BUILTIN_NAMES = {p.name: p for p in _BUILTIN}
+REFERENCE_LABEL = "the paper's controller (whole gain vector)"
+"""What a tuned entry of the paper's controller (design ``reference``) is, in its summary;
+a classical design's is its :attr:`lfdo_env.classical.Design.label`."""
 
 
 def _tuned_entries() -> list:
@@ -115,21 +113,22 @@ def _tuned_entries() -> list:
     --classical``) as entries of kind ``tuned``, each running its stored controller, gains
     and substeps (``options``); ``reference-tuned`` itself stays the built-in entry above
     (the same gains, through ``reference-tuned.json``)."""
-    from .classical import tuned_policies
-
     out = []
-    for name, e in tuned_policies(check=False).items():
+    for name, e in classical.tuned_policies(check=False).items():
         if name == "reference-tuned":
             continue
         b = e["budget"]
         what = ("no effort budget" if b["metric"] is None else
                 f"{b['metric']} <= {b['ratio']:g}x the paper gains'")
-        design = {"reference": "the paper's controller (whole gain vector)",
-                  "adrc": "linear ADRC", "lqr": "LQR"}[e["design"]]
-        out.append(PolicyEntry(name, "tuned", f"{design} tuned on {e['family']} dev seeds, "
-                               f"{what} (classical-tuned.json)",
-                               "reference" if e["design"] == "reference" else "observer-pd",
-                               evaluate=bool(e["evaluate"]), options=partial(_tuned, name)))
+        if e["design"] == "reference":
+            label, controller = REFERENCE_LABEL, "reference"
+        else:
+            d = classical.get_design(e["design"])
+            label, controller = d.label, d.controller
+        out.append(PolicyEntry(name, "tuned", f"{label} tuned on {e['family']} dev seeds, "
+                               f"{what} (classical-tuned.json)", controller,
+                               evaluate=bool(e["evaluate"]),
+                               options=partial(classical.tuned_policy_options, name)))
     return out
 
 
@@ -138,25 +137,47 @@ def _with_tuned(builtin: tuple) -> list:
     return list(builtin[:at]) + _tuned_entries() + list(builtin[at:])
 
 
-_POLICIES: dict = {p.name: p for p in _with_tuned(_BUILTIN)}
+_POLICIES: dict | None = None
+"""The table, built on first use (:func:`_table`): importing lfdo_env reads no file."""
+
+
+def _table() -> dict:
+    """The table: the built-in entries with the tuned ones of ``classical-tuned.json``
+    (read here, once, on first use) and the user entries registered since."""
+    global _POLICIES
+    if _POLICIES is None:
+        _POLICIES = {p.name: p for p in _with_tuned(_BUILTIN)}
+    return _POLICIES
+
+
+def _lookup(name) -> PolicyEntry | None:
+    """The entry of ``name`` or None; a built-in name is answered without building the
+    table (an env's ``controller="reference"`` reads no file)."""
+    if not isinstance(name, str):
+        return None
+    return _BUILTIN_NAMES.get(name) or _table().get(name)
 
 
 def get_policy(name: str) -> PolicyEntry:
     """The entry of ``name``; a ConfigError listing the names if there is none."""
-    try:
-        return _POLICIES[name]
-    except (KeyError, TypeError):
+    entry = _lookup(name)
+    if entry is None:
         raise ConfigError(f"policy: unknown name {name!r}; expected one of "
-                          f"{list(_POLICIES)} (or a model path where a tool takes one)") from None
+                          f"{list(_table())} (or a model path where a tool takes one)")
+    return entry
 
 
 def list_policies(kinds=None) -> list:
-    """Every entry (of ``kinds``, a tuple of :data:`KINDS`), in registration order."""
+    """Every entry (of ``kinds``, a tuple of :data:`KINDS`), in registration order. Kinds
+    without ``tuned`` and ``user`` (e.g. ``("learned",)``) are answered from the built-in
+    entries, without reading ``classical-tuned.json``."""
     if kinds is not None:
         bad = sorted(set(kinds) - set(KINDS))
         if bad:
             raise ConfigError(f"kinds: unknown kind {bad[0]!r}; expected among {list(KINDS)}")
-    return [p for p in _POLICIES.values() if kinds is None or p.kind in kinds]
+        if not {"tuned", "user"} & set(kinds):
+            return [p for p in _BUILTIN if p.kind in kinds]
+    return [p for p in _table().values() if kinds is None or p.kind in kinds]
 
 
 def policy_names(kinds=None) -> list:
@@ -172,8 +193,6 @@ def register_policy(name: str, load: Callable[[int, Any], Any], summary: str = "
     :func:`lfdo_env.load_policy` and ``lfdo-eval`` (``--policies NAME``, in this process
     or with ``--import MODULE`` naming the module that registers it) know it. A built-in
     name cannot be replaced; a user name only with ``replace=True``."""
-    from .core.system import CONTROLLERS
-
     if not isinstance(name, str) or not name or name.strip() != name or "/" in name:
         raise ConfigError(f"name: expected a non-empty name without spaces at the ends or "
                           f"'/', got {name!r}")
@@ -183,12 +202,13 @@ def register_policy(name: str, load: Callable[[int, Any], Any], summary: str = "
     if controller not in CONTROLLERS:
         raise ConfigError(f"controller: unknown {controller!r}; expected one of "
                           f"{list(CONTROLLERS)}")
-    old = _POLICIES.get(name)
+    table = _table()
+    old = table.get(name)
     if old is not None and (old.kind != "user" or not replace):
         why = "a built-in policy" if old.kind != "user" else "registered (pass replace=True)"
         raise ConfigError(f"name: {name!r} is already {why}")
     entry = PolicyEntry(name, "user", str(summary), controller, load, bool(evaluate))
-    _POLICIES[name] = entry
+    table[name] = entry
     return entry
 
 
@@ -196,7 +216,7 @@ def unregister_policy(name: str) -> None:
     """Remove a ``user`` policy (built-in ones stay)."""
     if get_policy(name).kind != "user":
         raise ConfigError(f"name: {name!r} is a built-in policy")
-    del _POLICIES[name]
+    del _table()[name]
 
 
 BASE_KINDS = ("classical", "ablation", "tuned")
@@ -214,7 +234,7 @@ def controller_options(controller, order: int) -> tuple:
     stands for at ``order``: a core controller as it is with no overrides; a classical
     design (an entry with ``options``, e.g. ``"adrc"``) as its core controller and gains.
     Anything else is left to :func:`check_controller`."""
-    entry = _POLICIES.get(controller) if isinstance(controller, str) else None
+    entry = _lookup(controller)
     if entry is None or entry.options is None:
         return controller, {}
     opts = dict(entry.options(order))
@@ -224,17 +244,13 @@ def controller_options(controller, order: int) -> tuple:
 def check_controller(controller: str) -> str:
     """``controller`` if the core runs it (an env's ``controller=`` option), else a
     ConfigError that says what the name is and how to run it."""
-    from .core.system import CONTROLLERS
-
     if isinstance(controller, str) and controller in CONTROLLERS:
         return controller
-    entry = _POLICIES.get(controller) if isinstance(controller, str) else None
+    entry = _lookup(controller)
     if entry is not None:
         raise ConfigError(f"controller: {controller!r} is a {entry.kind} policy, not a "
                           f"controller of the core ({list(CONTROLLERS)}); run it with "
                           f"lfdo_env.load_policy({controller!r}).make_env(scenario, ...)")
-    from .errors import check_choice
-
     return check_choice("controller", controller, CONTROLLERS)
 
 

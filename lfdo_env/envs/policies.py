@@ -12,10 +12,12 @@ from pathlib import Path
 import numpy as np
 
 from ..core import kernel as kn
+from ..core.scenario import OVERRIDES, get_scenario
 from ..errors import ConfigError
-from ..registry import policy_names
+from ..registry import get_policy, policy_names
 from ..shipped import TUNED_GAINS, TUNED_REQUIRED
 from . import features as ft
+from .parallel import make_env as _make_env
 
 
 class ReferencePolicy:
@@ -109,12 +111,26 @@ def describe_layout(length) -> str:
 
 # -- classical controllers by name -----------------------------------------------------------
 TUNED = "reference-tuned"
-CLASSICAL = tuple(policy_names(("classical", "ablation", "tuned")))
-"""The classical policies :func:`lfdo_env.load_policy` knows (from the policy registry,
-:mod:`lfdo_env.registry`): the core's controllers (:data:`lfdo_env.CONTROLLERS`: the
-paper's ``reference``, the observer-free ``consensus`` and the ablations
-``no-u0-observer``, ``no-f0-observer``, ``no-fi-observer``) and ``reference-tuned``
-(``reference`` at the gains of ``baselines/models/reference-tuned.json``)."""
+CLASSICAL_KINDS = ("classical", "ablation", "tuned")
+
+
+def classical_names() -> tuple:
+    """The classical policies :func:`lfdo_env.load_policy` knows (the entries of the policy
+    registry, :mod:`lfdo_env.registry`, of :data:`CLASSICAL_KINDS`): the core's controllers
+    (:data:`lfdo_env.CONTROLLERS`: the paper's ``reference``, the observer-free
+    ``consensus`` and the ablations ``no-u0-observer``, ``no-f0-observer``,
+    ``no-fi-observer``), the classical designs (``adrc``, ``lqr``), ``reference-tuned``
+    (``reference`` at the gains of ``baselines/models/reference-tuned.json``) and the tuned
+    entries of ``classical-tuned.json``, read on the first call, not at import."""
+    return tuple(policy_names(CLASSICAL_KINDS))
+
+
+def __getattr__(name):
+    # CLASSICAL: classical_names(), computed when asked for (it reads the registry's tuned
+    # entries, which importing lfdo_env must not)
+    if name == "CLASSICAL":
+        return classical_names()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class ClassicalPolicy:
@@ -134,23 +150,22 @@ class ClassicalPolicy:
     yourself the zero actions leave that env's controller and gains in charge (pass
     :meth:`env_options_for` to ``make_env`` to get the policy's).
 
-    ``name``: one of :data:`CLASSICAL`. ``gains`` (``reference-tuned`` only): ``{order:
-    {"k", "l", "tau"}}`` and optionally ``"kv"``, ``"f0_rate"``, ``"f_rate"``
-    (:data:`TUNED_GAINS`); ``path``: where they were read. ``order``, ``dim`` and
-    ``obs_dim`` are None: a classical controller runs on any order, dimension and
-    number of followers.
+    ``name``: one of :func:`classical_names` (``CLASSICAL``). ``gains``
+    (``reference-tuned`` only): ``{order: {"k", "l", "tau"}}`` and optionally ``"kv"``,
+    ``"f0_rate"``, ``"f_rate"`` (:data:`TUNED_GAINS`); ``path``: where they were read.
+    ``order``, ``dim`` and ``obs_dim`` are None: a classical controller runs on any order,
+    dimension and number of followers.
     """
 
     order = dim = obs_dim = None
 
     def __init__(self, name: str = "reference", gains: Mapping | None = None, path=None):
-        if name not in CLASSICAL:
+        names = classical_names()
+        if name not in names:
             raise ConfigError(f"name: unknown classical policy {name!r}; expected one of "
-                              f"{list(CLASSICAL)}")
+                              f"{list(names)}")
         self.name = name
         self.path = None if path is None else Path(path)
-        from ..registry import get_policy
-
         entry = get_policy(name)
         self.controller = entry.controller  # the core's (a design's: observer-pd)
         # a classical design (adrc, lqr) is set by its name: make_env applies its gains
@@ -207,9 +222,6 @@ class ClassicalPolicy:
         """:func:`lfdo_env.make_env` running this controller on ``scenario`` (anything
         ``make_env`` takes: a name or a Scenario, scenario overrides, ``family``, reward
         options); ``options`` win over the policy's gains."""
-        from ..core.scenario import OVERRIDES, get_scenario
-        from .parallel import make_env
-
         if options.get("control", "residual") != "residual":
             raise ConfigError(f"control: {self.name!r} runs inside the simulation and acts "
                               "with zero residuals, which needs control='residual'; for "
@@ -221,7 +233,7 @@ class ClassicalPolicy:
                               f"{options['controller']!r}) runs that one")
         overrides = {k: v for k, v in options.items() if k in OVERRIDES}
         order = get_scenario(scenario, **overrides).order
-        env = make_env(scenario, **{**self.env_options_for(order), **options})
+        env = _make_env(scenario, **{**self.env_options_for(order), **options})
         self._dims[int(env.observation_space(env.possible_agents[0]).shape[0])] = env.dim
         return env
 

@@ -351,7 +351,7 @@ def tuned_policies(path=None, check: bool = True) -> dict:
     it is missing): ``{name: {"design", "family", "budget", "evaluate", "orders": {"1":
     {"params", "substeps", "options", "dev", "trials"}, ...}}}``, checked: the known keys,
     every order's ``options`` a valid ``make_env`` controller and gains (they run as
-    stored; ``check=False``: the structure only, as the registry reads it at import). Read
+    stored; ``check=False``: the structure only, as the registry reads it on first use). Read
     once per path and process. A ConfigError naming the file and field."""
     path = Path(classical_tuned_path() if path is None else path)
     key = (str(path), check)

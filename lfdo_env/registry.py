@@ -21,6 +21,7 @@ policy")::
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -139,6 +140,7 @@ def _with_tuned(builtin: tuple) -> list:
 
 _POLICIES: dict | None = None
 """The table, built on first use (:func:`_table`): importing lfdo_env reads no file."""
+_BUILDING = threading.Lock()  # one build, even when threads ask first at the same time
 
 
 def _table() -> dict:
@@ -146,7 +148,9 @@ def _table() -> dict:
     (read here, once, on first use) and the user entries registered since."""
     global _POLICIES
     if _POLICIES is None:
-        _POLICIES = {p.name: p for p in _with_tuned(_BUILTIN)}
+        with _BUILDING:
+            if _POLICIES is None:
+                _POLICIES = {p.name: p for p in _with_tuned(_BUILTIN)}
     return _POLICIES
 
 

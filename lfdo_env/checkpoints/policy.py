@@ -14,7 +14,7 @@ import numpy as np
 from .. import shipped
 from ..core.errors import ConfigError
 from ..envs import make_env
-from ..envs.policies import CLASSICAL, TUNED, TUNED_GAINS, ClassicalPolicy, describe_layout
+from ..envs.policies import TUNED, TUNED_GAINS, ClassicalPolicy, classical_names, describe_layout
 from ..registry import list_policies, policy_names
 from ..shipped import read_tuned
 from ..shipped import reference_tuned_path as tuned_path
@@ -70,7 +70,7 @@ def resolve_model(name_or_path, order: int = 2, train_seed: int | None = None) -
         return found[train_seed]
 
     path = Path(name_or_path)
-    if isinstance(name_or_path, str) and name_or_path in CLASSICAL and not path.exists():
+    if isinstance(name_or_path, str) and name_or_path in classical_names() and not path.exists():
         raise ConfigError(f"model: {name_or_path!r} is a classical controller, with no model "
                           f"file; load_policy({name_or_path!r}) runs it")
     if path.is_dir():
@@ -192,7 +192,7 @@ class LearnedPolicy:
 
 def load_classical(name: str, tuned=None):
     """The :class:`~lfdo_env.envs.policies.ClassicalPolicy` ``name`` (one of
-    :data:`~lfdo_env.envs.policies.CLASSICAL`); ``reference-tuned`` reads its gains from
+    :func:`~lfdo_env.envs.policies.classical_names`); ``reference-tuned`` reads its gains from
     ``tuned`` (default :func:`tuned_path`), checked as ``lfdo-eval`` checks them."""
     if name != TUNED:
         if tuned is not None:
@@ -256,7 +256,7 @@ def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | N
             raise ConfigError(f"tuned: only 'reference-tuned' reads tuned gains, not "
                               f"{name_or_path!r}")
         return entry.load(order, train_seed)
-    if isinstance(name_or_path, str) and name_or_path in CLASSICAL:
+    if isinstance(name_or_path, str) and name_or_path in classical_names():
         if train_seed is not None:
             raise ConfigError(f"train_seed: {name_or_path!r} is a classical controller with no "
                               f"training seeds; got {train_seed!r}")

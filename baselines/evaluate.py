@@ -14,6 +14,15 @@ from __future__ import annotations
 import sys
 
 from lfdo_env.checkpoints import SHIPPED  # noqa: F401  (imported from here before the split)
+from lfdo_env.metrics import (  # lfdo-eval's per-episode metrics, in the library since issue 28
+    METRIC_COLUMNS,
+    EpisodeRecorder,
+    effort,
+    episode_metrics,
+    error_curve,
+    rms_error,
+    tracking_effort,
+)
 
 from .evaluation.cli import build_parser, check_out, evaluate, main, parse_args, plan, validate
 from .evaluation.jobs import (
@@ -36,7 +45,6 @@ from .evaluation.jobs import (
     row_key,
     scenario_order,
 )
-from .evaluation.metrics import EpisodeRecorder, effort, episode_metrics, error_curve, rms_error
 from .evaluation.output import (
     OUTPUT_DIRS,
     OUTPUT_FILES,

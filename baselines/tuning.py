@@ -13,9 +13,11 @@ depend on ``Q/R`` only, so ``r`` adds no freedom) with the ADRC observer (``omeg
 
 **Score** (:func:`score`): one batched core call over the dev episodes ``seeds`` of a
 family (``VALIDATION_SEEDS[:n]``: the draws of ``make_env("paper", family=...,
-order=...).reset(seed=s)``), the means over episodes of the RMS tracking error, the total
-effort ``mean_i int |u_i|^2 dt``, the tracking effort ``mean_i int |u_i + f_i - u_0 -
-f_0|^2 dt`` (the part of the input that moves the tracking error), the peak ``|u_i|`` over
+order=...).reset(seed=s)``), the means over episodes of lfdo-eval's metrics marked
+``tuner`` in :data:`lfdo_env.metrics.METRICS` (the same functions): the RMS tracking error,
+the total effort ``mean_i int |u_i|^2 dt``, the tracking effort ``mean_i int |g_i u_i + f_i
+- u_0 - f_0|^2 dt`` (the part of the input that moves the tracking error; ``g_i`` the
+actuator gain, 1 but on the uncertain-gain families), the peak ``|u_i|`` over
 the episode and over its first 10% (``peak_u_transient``; the ramps of the follower
 disturbances set the overall peak at the end of the horizon, so the peak budgets bound
 the transient one), and the number of diverged episodes (any: every mean ``inf``).
@@ -39,6 +41,7 @@ import math
 
 import numpy as np
 
+from lfdo_env import metrics as lm
 from lfdo_env.errors import ConfigError
 
 DESIGNS = ("reference", "adrc", "lqr")
@@ -80,8 +83,9 @@ RULE_SUBSTEPS = (1, 2, 4, 8, 16)
 RULE_REFERENCE = 32
 RULE_SEEDS = 4
 RULE_TOLERANCE = 0.01
-SCORE_KEYS = ("rms", "total_effort", "tracking_effort", "peak_u", "peak_u_transient",
-              "diverged")
+SCORE_METRICS = tuple(m for m in lm.METRICS if m.tuner)
+"""lfdo-eval's metrics the tuner scores (:data:`lfdo_env.metrics.METRICS` marked ``tuner``)."""
+SCORE_KEYS = tuple(m.tuner for m in SCORE_METRICS) + ("diverged",)
 RESULT_KEYS = SCORE_KEYS + ("substeps",)
 """What a trial reports and the trials' record keeps."""
 
@@ -174,18 +178,11 @@ def dev_batch(order: int, opts: dict, seeds, family: str = "train", substeps: in
 
 
 def episode_scores(tr) -> dict:
-    """One trajectory's metrics (:data:`SCORE_KEYS`; the module docstring)."""
-    from lfdo_env.baselines.evaluate import effort, rms_error
-
-    dt = tr.scenario.dt
-    err = np.linalg.norm(tr.x - tr.x0[:, None, :], axis=-1)
-    u2 = (tr.u ** 2).sum(axis=-1)
-    w = tr.u + tr.f - tr.u0[:, None, :] - tr.f0[:, None, :]
-    head = tr.t <= 0.1 * tr.scenario.duration + 1e-9
-    return {"rms": rms_error(err), "total_effort": effort(u2, dt),
-            "tracking_effort": effort((w ** 2).sum(axis=-1), dt),
-            "peak_u": float(np.sqrt(u2.max())), "peak_u_transient":
-                float(np.sqrt(u2[head].max())), "diverged": bool(tr.diverged)}
+    """One trajectory's metrics (:data:`SCORE_KEYS`; the module docstring): lfdo-eval's
+    values of :data:`SCORE_METRICS` (:func:`lfdo_env.metrics.metric_values`) under the
+    tuner's names, and whether it diverged."""
+    got = lm.metric_values(tr, SCORE_METRICS)
+    return {**{m.tuner: got[m.name] for m in SCORE_METRICS}, "diverged": bool(tr.diverged)}
 
 
 def score(design: str, order: int, params: dict, seeds, family: str = "train",

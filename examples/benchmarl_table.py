@@ -23,7 +23,7 @@ and ``lqr-tuned`` (the strongest classical controller of the policy registry, fi
 dev seeds) is the env with ``controller="lqr-tuned"`` and zero actions. Every policy is
 rolled in lfdo_env's own batched env (:class:`lfdo_env.envs.batched.BatchedEnv`, what the
 TorchRL env BenchMARL trains in steps), and the metric is the benchmark's: ``rms_error``
-of ``lfdo-eval`` (``baselines/evaluation/metrics.py``), the root mean square over
+of ``lfdo-eval`` (``lfdo_env/metrics.py``), the root mean square over
 followers and recorded steps (``t = 0`` included, up to a divergence) of ``||x_i - x_0||``,
 averaged over the episodes; with it the episode reward (summed over the episode, mean over
 followers, as BenchMARL's ``episode_reward_mean``).

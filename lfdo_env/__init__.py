@@ -22,6 +22,7 @@ from .envs import make_env
 from .envs.families import list_families
 from .envs.policies import ClassicalPolicy, ReferencePolicy
 from .errors import ConfigError, GraphError
+from .metrics import EpisodeRecorder, episode_metrics  # lfdo-eval's per-episode row
 from .registry import get_policy, list_policies, policy_names, register_policy
 
 __version__ = "0.1.0"
@@ -46,11 +47,6 @@ _LAZY = {
 
 
 def __getattr__(name):
-    if name in ("episode_metrics", "EpisodeRecorder"):  # lfdo-eval's per-episode row and
-        # the recorder a user's own loop feeds it; neither imports torch or SB3
-        from .baselines.evaluation import metrics
-
-        return getattr(metrics, name)
     if name not in _LAZY:
         raise AttributeError(f"module 'lfdo_env' has no attribute {name!r}")
     module, needs, extra = _LAZY[name]

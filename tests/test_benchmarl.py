@@ -262,7 +262,7 @@ def _table_script():
 def _classical_rms(family, seed, controller):
     """lfdo-eval's rms_error of one episode of the classical ``controller`` (zero residual),
     through the PettingZoo env and lfdo-eval's recorder: not the table script's code."""
-    from baselines.evaluation.metrics import EpisodeRecorder, episode_metrics
+    from lfdo_env.metrics import EpisodeRecorder, episode_metrics
 
     env = EpisodeRecorder(make_env("paper", family=family, controller=controller))
     env.reset(seed=seed)

@@ -95,7 +95,7 @@ def test_episode_metrics_export_imports_no_torch():
     code = ("import sys, lfdo_env; f = lfdo_env.episode_metrics; "
             "print(f.__module__, 'torch' in sys.modules, 'stable_baselines3' in sys.modules)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert res.stdout.split() == ["lfdo_env.baselines.evaluation.metrics", "False", "False"], \
+    assert res.stdout.split() == ["lfdo_env.metrics", "False", "False"], \
         res.stderr
 
 

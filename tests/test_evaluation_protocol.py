@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 import lfdo_env as L
+from lfdo_env import metrics as mt
 from lfdo_env.core import signals as sg
 from lfdo_env.envs import families as fm
 from lfdo_env.errors import ConfigError
 
 pytest.importorskip("rliable", reason="needs rliable (the eval extra)")
 from lfdo_env.baselines import evaluate as ev  # noqa: E402
-from lfdo_env.baselines.evaluation import metrics as mt  # noqa: E402
 from lfdo_env.baselines.evaluation import stats as st  # noqa: E402
 
 TEST0 = fm.TEST_SEEDS.start

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from lfdo_env.envs.families import DESCRIPTOR_COLUMNS
+import lfdo_env as L
+from lfdo_env import metrics as lm
+from lfdo_env.envs.families import split_seeds
 from lfdo_env.registry import list_policies
 
 CORE_POLICIES = tuple(p.name for p in list_policies()
@@ -53,11 +55,9 @@ SPLIT_NAMES = ("dev", "test")
 WINDOWS = ("0-T", "T-2T")
 """``results.csv``'s ``window``: the trained horizon ``[0, T]`` and, with
 ``--horizon-factor 2``, the extension ``[T, 2T]``."""
-COLUMNS = ("policy", "scenario", "split", "horizon", "window", "seed", "train_seed", "order",
-           "n_followers", "rms_error", "max_error", "final_rms_error", "vel_rms_error", "effort",
-           "tracking_effort", "peak_u", "peak_u_transient", "u_total_variation", "u0_est_error",
-           "f0_est_error", "f_est_error", "v0_est_error", "v_est_error", "bound", "bound_held",
-           "diverged", "status") + DESCRIPTOR_COLUMNS  # what the episode was: lambda(H), SNR
+COLUMNS = lm.COLUMNS
+"""The columns of ``results.csv``: :data:`lfdo_env.metrics.COLUMNS` (the key, every metric
+of :data:`lfdo_env.metrics.METRICS` in its order, the bound, status and descriptors)."""
 
 
 def summary_key(scenario: str, window: str = "0-T") -> str:
@@ -110,26 +110,20 @@ def is_learned(policy: str) -> bool:
 
 def scenario_order(scenario: str) -> int:
     """The order of a fixed scenario; families are drawn on the (second-order) paper base."""
-    import lfdo_env as L
-
     return L.get_scenario(scenario).order if scenario in FIXED else 2
 
 
 def make_eval_env(scenario: str, controller: str = "reference", **env_kw):
     """The env of one evaluation episode; fixed scenarios or a family on the paper base."""
-    from lfdo_env import make_env
-
     if scenario in FIXED:
-        return make_env(scenario, controller=controller, **env_kw)
-    return make_env("paper", family=scenario, controller=controller, **env_kw)
+        return L.make_env(scenario, controller=controller, **env_kw)
+    return L.make_env("paper", family=scenario, controller=controller, **env_kw)
 
 
 def episode_seed(scenario: str, seed: int, split: str = "dev") -> int | None:
     """The ``env.reset`` seed of episode ``seed`` of ``scenario``: None for a fixed
     scenario, else ``split_seeds(split, scenario)[seed]`` (``dev``: ``VALIDATION_SEEDS``
     for ``train``, ``DEV_SEEDS`` for the other families; ``test``: ``TEST_SEEDS``)."""
-    from lfdo_env.envs.families import split_seeds
-
     if scenario in FIXED:
         return None
     return split_seeds(split, scenario)[seed]

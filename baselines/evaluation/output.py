@@ -11,8 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .jobs import COLUMNS, FIXED, SPLIT_NAMES, WINDOWS
+from lfdo_env.checkpoints import atomic_write_text
+from lfdo_env.errors import ConfigError
+
+from ..rundir import bounded_name
+from .jobs import COLUMNS, FIXED, SPLIT_NAMES, WINDOWS, summary_key
 from .pareto import write_pareto
+from .stats import policies_of
 
 OUTPUT_FILES = ("results.csv", "summary.json", "gains.json", "pareto.csv", "pareto.png",
                 "iqm_ci.png", "performance_profile.png", "tracking_error_paper.png",
@@ -68,8 +73,6 @@ class RowWriter:
     def finish(self, rows: list) -> None:
         import io
 
-        from lfdo_env.checkpoints import atomic_write_text
-
         self.fh.close()
         buf = io.StringIO()
         wr = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore")
@@ -86,8 +89,6 @@ def _csv_row(r: dict) -> dict:
 def _curve_name(row: dict) -> str:
     """The stem of a paper-scenario curve file: the policy (a model path can be long:
     bounded, see :func:`~lfdo_env.baselines.rundir.bounded_name`) and training seed."""
-    from ..rundir import bounded_name
-
     ts = row.get("train_seed", "")
     return bounded_name(_slug(row["policy"]) + ("" if ts in ("", None) else f"-seed{int(ts)}"))
 
@@ -138,8 +139,6 @@ def read_rows(path: Path) -> list:
     boundary, e.g. status ``o``), a line with missing or extra fields and a value that
     does not parse are dropped, so that ``--resume`` runs those episodes again."""
     import io
-
-    from lfdo_env.errors import ConfigError
 
     try:
         text = Path(path).read_bytes().decode("utf-8", "replace")
@@ -229,9 +228,6 @@ def print_table(summary: dict, scenarios: list, file=None) -> None:
     between-pipeline spread of the learned policies. Every column is as wide as its widest
     cell (header included) plus a gap of two spaces, so that cells never run into each
     other, however long a policy name or a cell."""
-    from .jobs import summary_key
-    from .stats import policies_of
-
     file = sys.stdout if file is None else file
     pols = policies_of(summary)
     keys = [k for s in scenarios for k in (s, summary_key(s, "T-2T"))]
@@ -295,15 +291,11 @@ def write_outputs(rows: list, summary: dict, out: Path, scenarios: list,
     """``summary.json`` (atomic), ``pareto.csv`` and the plots (``pareto.png``,
     ``iqm_ci.png``, ``performance_profile.png`` with rliable); ``results.csv`` is
     :class:`RowWriter`'s."""
-    from lfdo_env.checkpoints import atomic_write_text
-
-    from .stats import policies_of
-
     atomic_write_text(out / "summary.json", json.dumps(summary, separators=(",", ":")) + "\n")
     summary = policies_of(summary)
     if pareto:
         write_pareto(pareto, out / "pareto.csv")
-    try:
+    try:  # the figures are optional: any ImportError there skips them, as before
         from lfdo_env import plotting
     except ImportError:
         return

@@ -7,19 +7,30 @@ family only)."""
 
 from __future__ import annotations
 
+import copy
 import csv
+import io
 from pathlib import Path
 
 import numpy as np
+
+import lfdo_env as L
+from lfdo_env import metrics as lm
+from lfdo_env.checkpoints import atomic_write_text
+from lfdo_env.classical import tuned_policies, tuned_policy_options
+from lfdo_env.core.simulate import record
+from lfdo_env.core.system import Batch, instantiate
+from lfdo_env.envs.families import get_family, split_seeds
 
 from .jobs import FIXED
 
 PARETO_KS = tuple(float(k) for k in np.geomspace(0.25, 64.0, 9))
 """The gains k of the sweep: 0.25, 0.5 (the paper's), 1, ..., 64 (log-spaced, x2)."""
-METRICS = ("rms_error", "effort", "tracking_effort", "peak_u", "peak_u_transient")
-"""Per row, the mean and std over episodes of: RMS tracking error, total effort ``mean_i
-int |u_i|^2 dt``, tracking effort ``mean_i int |u_i + f_i - u_0 - f_0|^2 dt``, peak
-``|u_i|`` over the episode and over its first 10% (``lfdo_env.baselines.tuning``)."""
+METRICS = tuple(m.name for m in lm.METRICS if m.pareto)
+"""Per row, the mean and std over episodes of the metrics of
+:data:`lfdo_env.metrics.METRICS` marked ``pareto`` (results.csv's functions): RMS tracking
+error, total effort ``mean_i int |u_i|^2 dt``, tracking effort ``mean_i int |g_i u_i + f_i
+- u_0 - f_0|^2 dt``, peak ``|u_i|`` over the episode and over its first 10%."""
 PARETO_COLUMNS = (("scenario", "front", "policy", "budget", "k", "l", "tau", "substeps",
                    "episodes", "diverged")
                   + tuple(c for m in METRICS for c in (m, m + "_std")))
@@ -30,9 +41,6 @@ time budget."""
 
 
 def _draws(scen: str, n_seeds: int, split: str = "dev"):
-    import lfdo_env as L
-    from lfdo_env.envs.families import get_family, split_seeds
-
     if scen in FIXED:
         return [(L.get_scenario(scen), np.random.default_rng(0))]
     fam, base = get_family(scen), L.get_scenario("paper")
@@ -47,13 +55,7 @@ def _draws(scen: str, n_seeds: int, split: str = "dev"):
 def _rollout(draws, controller: str, options_list: list) -> list:
     """Per options dict, the per-episode metrics of every draw; one Batch per distinct
     ``substeps`` (a batch shares it)."""
-    import copy
-
-    import lfdo_env as L
-    from lfdo_env.baselines.tuning import episode_scores
-    from lfdo_env.core.simulate import record
-    from lfdo_env.core.system import Batch, instantiate
-
+    metrics = [lm.get_metric(m) for m in METRICS]
     out = [[] for _ in options_list]
     by_sub: dict = {}
     for i, opts in enumerate(options_list):
@@ -67,13 +69,12 @@ def _rollout(draws, controller: str, options_list: list) -> list:
                 tags.append(i)
         trajs = record(Batch(insts, controller=controller), draws[0][0].n_steps)
         for i, tr in zip(tags, trajs, strict=True):
-            out[i].append(episode_scores(tr))
+            out[i].append({**lm.metric_values(tr, metrics), "diverged": bool(tr.diverged)})
     return out
 
 
 def _row(scen, front, policy, budget, opts, per) -> dict:
-    v = {m: np.array([p["rms" if m == "rms_error" else
-                         "total_effort" if m == "effort" else m] for p in per]) for m in METRICS}
+    v = {m: np.array([p[m] for p in per]) for m in METRICS}
     row = dict(scenario=scen, front=front, policy=policy, budget=budget,
                k=float(opts.get("k", 0.5)), l=float(opts.get("l", 1.0)),
                tau=float(np.mean(opts.get("tau", 1.0))), substeps=int(opts.get("substeps", 1)),
@@ -87,8 +88,6 @@ def tuned_fronts(scen: str, order: int) -> list:
     """``(front, policy, budget, options)`` of the tuned classical policies shown on
     ``scen`` (of ``order``): every ``train`` entry of ``classical-tuned.json`` with gains for
     ``order``, and the per-family entry of ``scen`` itself."""
-    from lfdo_env.classical import tuned_policies, tuned_policy_options
-
     out = []
     for name, e in tuned_policies().items():
         if str(order) not in e["orders"] or e["family"] not in ("train", scen):
@@ -106,8 +105,6 @@ def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS, tuned: bool = True
     scenario's own k equals the ``reference`` rows): the ``k-sweep`` (``reference``, k
     over ``ks``, l and tau at the scenario's), then with ``tuned`` every tuned classical
     policy (:func:`tuned_fronts`) on the first ``min(n_seeds, 32)`` episodes."""
-    import lfdo_env as L
-
     rows = []
     for scen in scenarios:
         draws = _draws(scen, n_seeds, split)
@@ -132,10 +129,6 @@ def pareto_sweep(scenarios: list, n_seeds: int, ks=PARETO_KS, tuned: bool = True
 
 
 def write_pareto(rows: list, path: Path) -> None:
-    import io
-
-    from lfdo_env.checkpoints import atomic_write_text
-
     buf = io.StringIO()
     wr = csv.DictWriter(buf, fieldnames=PARETO_COLUMNS, extrasaction="ignore")
     wr.writeheader()

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from lfdo_env.metrics import METRIC_COLUMNS, EpisodeRecorder, episode_metrics, error_curve, window
+
 from .jobs import (
     CORE_POLICIES,
     FIXED,
@@ -18,7 +20,6 @@ from .jobs import (
     make_eval_env,
     scenario_order,
 )
-from .metrics import EpisodeRecorder, episode_metrics, error_curve, window
 from .policies import TUNED_SETTINGS, load_policy
 
 
@@ -169,11 +170,6 @@ def window_rows(job: Job, tr) -> list:
             row["_dt"] = tr.scenario.dt
         rows.append(row)
     return rows
-
-
-METRIC_COLUMNS = ("rms_error", "max_error", "final_rms_error", "vel_rms_error", "effort",
-                  "tracking_effort", "peak_u", "peak_u_transient", "u_total_variation",
-                  "u0_est_error", "f0_est_error", "f_est_error", "v0_est_error", "v_est_error")
 
 
 _episode = episode  # the name before the split

@@ -17,17 +17,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from .jobs import CORE_POLICIES, TUNED
+from lfdo_env import metrics as lm
+from lfdo_env.registry import get_policy
 
-METRICS = ("rms_error", "max_error", "final_rms_error", "vel_rms_error", "effort",
-           "tracking_effort", "peak_u", "peak_u_transient", "u_total_variation",
-           "u0_est_error", "f0_est_error", "f_est_error")
-PAIRED_METRICS = ("rms_error", "final_rms_error", "effort", "tracking_effort", "peak_u",
-                  "peak_u_transient", "u_total_variation")
-"""The metrics of ``summary["paired"]`` (lower is better for all)."""
-BRIEF_METRICS = ("vel_rms_error", "u0_est_error", "f0_est_error", "f_est_error")
+from .jobs import CORE_POLICIES, TUNED, is_learned, summary_key
+
+METRICS = tuple(m.name for m in lm.METRICS if m.summary)
+"""The metrics of ``summary.json`` (:data:`lfdo_env.metrics.METRICS` marked ``summary``)."""
+PAIRED_METRICS = tuple(m.name for m in lm.METRICS if m.summary and m.paired)
+"""The metrics of ``summary["paired"]`` (marked ``paired``; lower is better for all)."""
+BRIEF_METRICS = tuple(m.name for m in lm.METRICS if m.summary and m.brief)
 """Metrics whose summary cells keep only ``mean``, ``std``, ``iqm``, ``ci_low``, ``ci_high``
-(the tails are for the tracking and input metrics, over more than one episode)."""
+(marked ``brief``: the tails are for the tracking and input metrics, over more than one
+episode)."""
 DIGITS = 4
 """Significant digits of summary.json's floats."""
 BOOTSTRAP_REPS = 2000
@@ -313,8 +315,6 @@ def _is_opponent(name: str) -> bool:
     each budget point and design of the fronts), not the ablations, ``consensus`` or the
     untuned designs (their rows and tails are in the summary; pairing every policy with
     them would multiply the file for comparisons no claim rests on)."""
-    from lfdo_env.registry import get_policy
-
     if name == "reference":
         return True
     try:
@@ -329,8 +329,6 @@ def strongest_classical(policies: list, dev_scores: dict) -> str | None:
     score in ``dev_scores`` (policy -> a score recorded in shipped data from seeds outside
     the test split, e.g. ``reference-tuned.json``'s validation RMS); with none recorded,
     the first of :data:`HEADLINE_CLASSICAL_FALLBACK` in the run."""
-    from .jobs import is_learned
-
     classical = [p for p in policies if not is_learned(p)]
     scored = [(dev_scores[p], p) for p in classical if p in dev_scores]
     if scored:
@@ -372,8 +370,6 @@ def summarise(rows: list, dev_scores: dict | None = None, pipelines: dict | None
     ``meta`` (the split and the bootstrap). Deterministic: fixed bootstrap seed; floats
     rounded to
     :data:`DIGITS` significant digits (:func:`rounded`)."""
-    from .jobs import is_learned, summary_key
-
     groups: dict = {}
     splits = set()
     for r in rows:
@@ -427,8 +423,6 @@ def summarise(rows: list, dev_scores: dict | None = None, pipelines: dict | None
 
 def _cell(pol: str, rs: list, reps: int) -> tuple:
     """``(summary cell, cell_matrix)`` of one policy's rows of one scenario."""
-    from .jobs import is_learned
-
     cell = {"seeds": len({int(r["seed"]) for r in rs}),
             "runs": len({r.get("train_seed", "") for r in rs}), "episodes": len(rs),
             "diverged": sum(int(bool(r["diverged"])) for r in rs)}

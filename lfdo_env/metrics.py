@@ -1,4 +1,11 @@
-"""Per-episode metrics: one ``results.csv`` row from a recorded episode.
+"""Per-episode metrics: the table of every metric (:data:`METRICS`), the functions that
+compute them, and one ``results.csv`` row from a recorded episode.
+
+:data:`METRICS` is the one place a metric is declared: its name (the ``results.csv``
+column), how it is computed, its unit and direction, and where it is reported
+(``summary.json``, its paired comparisons, the Pareto front, the classical tuner's
+score). lfdo-eval's columns, its statistics, the Pareto rows and the tuner's scores are
+all read off it (``CONTRIBUTING.md``, "Adding a metric").
 
 :func:`episode_metrics` is the code lfdo-eval computes its rows with (exported as
 ``lfdo_env.episode_metrics``). Its input is the episode as a
@@ -7,7 +14,7 @@ what an :class:`EpisodeRecorder` records from a PettingZoo env of :func:`lfdo_en
 while a user's own loop steps it::
 
     import lfdo_env
-    from lfdo_env.baselines.evaluation.metrics import EpisodeRecorder
+    from lfdo_env.metrics import EpisodeRecorder
 
     env = EpisodeRecorder(lfdo_env.make_env("paper"))  # the env, recording every step
     obs, _ = env.reset(seed=None)
@@ -15,16 +22,22 @@ while a user's own loop steps it::
         obs, _, term, _, _ = env.step(my_policy(obs))
     row = lfdo_env.episode_metrics(env, policy="mine", scenario="paper", seed=0)
 
-Nothing here imports torch or stable-baselines3.
+Nothing here imports torch or stable-baselines3, nor ``lfdo_env.baselines``.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cached_property
+
 import numpy as np
 
-from lfdo_env.envs.families import episode_descriptors
-
-from .jobs import COLUMNS
+from .core import kernel as kn
+from .core.simulate import Trajectory
+from .core.theory import first_order_bound
+from .envs.families import DESCRIPTOR_COLUMNS, episode_descriptors
 
 TAIL = 0.8
 """``final_rms_error`` is over the last ``1 - TAIL`` (20%) of the horizon."""
@@ -75,8 +88,6 @@ def window(tr, k0: int, n_steps: int):
     where it ended, diverged), as a Trajectory whose scenario has that many steps (its
     duration ``n_steps * dt``): :func:`episode_metrics` of it is the metrics of that
     window (``[T, 2T]`` of a doubled horizon)."""
-    import dataclasses
-
     sl = slice(k0, k0 + n_steps + 1)
     cut = {f: (getattr(tr, f)[sl] if getattr(tr, f) is not None else None)
            for f in ("t", "x0", "x", "v0", "v", "u", "u0", "f0", "f")}
@@ -149,9 +160,6 @@ class EpisodeRecorder:
         """The recorded episode as a :class:`~lfdo_env.core.simulate.Trajectory` (times
         ``k * dt``; ``u0``, ``f0``, ``f`` the true signals at those times; ``estimates``
         follower i's own estimates)."""
-        from lfdo_env.core import kernel as kn
-        from lfdo_env.core.simulate import Trajectory
-
         if self._k < 0:
             raise RuntimeError("EpisodeRecorder: nothing recorded (call reset() first)")
         b, sc = self.env.batch, self.env.scenario
@@ -178,8 +186,6 @@ class EpisodeRecorder:
 
 def as_trajectory(episode):
     """``episode`` as a Trajectory: a Trajectory itself, or an :class:`EpisodeRecorder`'s."""
-    from lfdo_env.core.simulate import Trajectory
-
     if isinstance(episode, Trajectory):
         return episode
     if isinstance(episode, EpisodeRecorder):
@@ -204,27 +210,145 @@ def _rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(a ** 2)))
 
 
-def _estimation_errors(tr) -> dict:
-    """The ``*_est_error`` columns: RMS over time of the per-time RMS (over followers and
-    axes) of estimate minus truth ("" for the velocity ones in first order)."""
-    est = tr.estimates
-    out = {"u0_est_error": _rms(_rms_t(est["u0"] - tr.u0[:, None])),
-           "f0_est_error": _rms(_rms_t(est["f0"] - tr.f0[:, None])),
-           "f_est_error": _rms(_rms_t(est["f"] - tr.f)),
-           "v0_est_error": "", "v_est_error": ""}
-    if tr.scenario.order == 2:
-        out["v0_est_error"] = _rms(_rms_t(est["v0"] - tr.v0[:, None]))
-        out["v_est_error"] = _rms(_rms_t(est["v"] - tr.v))
-    return out
+class Episode:
+    """One trajectory as the metrics of :data:`METRICS` read it: the trajectory ``tr``
+    and the arrays several metrics share (``err = ||x_i - x_0||`` and ``u2 = |u_i|^2``,
+    (T, N); computed once, on first use), the horizon ``T`` (steps + 1) and the tail of
+    the last 20% (``tail``, ``reached``: whether a diverged episode got there)."""
+
+    def __init__(self, tr):
+        self.tr = tr
+        sc = tr.scenario
+        self.dt, self.second = sc.dt, sc.order == 2
+        self.T = sc.n_steps + 1
+        self.tail = slice(int(TAIL * (self.T - 1)), len(tr.x))  # the last 20% of the horizon
+        self.reached = len(tr.x) > int(TAIL * (self.T - 1))  # a diverged one may stop before
+
+    @cached_property
+    def err(self) -> np.ndarray:
+        return np.linalg.norm(self.tr.x - self.tr.x0[:, None], axis=2)
+
+    @cached_property
+    def u2(self) -> np.ndarray:
+        return (self.tr.u ** 2).sum(axis=2)
+
+    def estimation_error(self, name: str):
+        """RMS over time of the per-time RMS (over followers and axes) of follower i's
+        estimate of ``name`` minus the truth ("" for ``v0``, ``v`` in first order)."""
+        tr = self.tr
+        if name in ("v0", "v") and not self.second:
+            return ""
+        truth = getattr(tr, name)
+        return _rms(_rms_t(tr.estimates[name] - (truth[:, None] if name in ("u0", "f0", "v0")
+                                                  else truth)))
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One per-episode metric: a column of ``results.csv`` and where else it is reported.
+
+    ``compute`` takes an :class:`Episode` and returns a float ("" where the metric does
+    not apply, e.g. velocities in first order; NaN where it is undefined). ``summary``:
+    ``summary.json`` gives its statistics (``lfdo_env.baselines.evaluation.stats.METRICS``);
+    ``brief``: there only ``mean``, ``std``, ``iqm`` and the IQM's interval;
+    ``paired``: ``summary["paired"]`` compares policies on it; ``pareto``: a column of
+    ``pareto.csv``; ``tuner``: the classical tuner's score key for it (its name in
+    ``classical-tuned.json`` and the trials' records; None: the tuner does not score it)."""
+    name: str
+    compute: Callable[[Episode], float | str]
+    unit: str
+    doc: str
+    better: str = "lower"
+    summary: bool = True
+    brief: bool = False
+    paired: bool = False
+    pareto: bool = False
+    tuner: str | None = None
+
+
+def _final_rms_error(e: Episode) -> float:
+    return _rms(e.err[e.tail]) if e.reached else float("nan")
+
+
+def _vel_rms_error(e: Episode):
+    tr = e.tr
+    return _rms(np.linalg.norm(tr.v - tr.v0[:, None], axis=2)) if e.second else ""
+
+
+def _peak_u_transient(e: Episode) -> float:
+    return float(np.sqrt(e.u2[:int(TRANSIENT * (e.T - 1)) + 1].max()))
+
+
+METRICS = (
+    Metric("rms_error", lambda e: rms_error(e.err), "x",
+           "RMS over followers and recorded steps of ||x_i - x_0|| (rms_error())",
+           paired=True, pareto=True, tuner="rms"),
+    Metric("max_error", lambda e: float(e.err.max()), "x", "max of ||x_i - x_0||"),
+    Metric("final_rms_error", _final_rms_error, "x",
+           "RMS of ||x_i - x_0|| over the last 20% of the horizon (TAIL; NaN when a "
+           "diverged episode stopped before it)", paired=True),
+    Metric("vel_rms_error", _vel_rms_error, "v",
+           "RMS of ||v_i - v_0|| (second order)", brief=True),
+    Metric("effort", lambda e: effort(e.u2, e.dt), "u^2 s",
+           "mean_i int |u_i|^2 dt (effort())", paired=True, pareto=True,
+           tuner="total_effort"),
+    Metric("tracking_effort", lambda e: tracking_effort(e.tr), "u^2 s",
+           "mean_i int |g_i u_i + f_i - u_0 - f_0|^2 dt (tracking_effort())",
+           paired=True, pareto=True, tuner="tracking_effort"),
+    Metric("peak_u", lambda e: float(np.sqrt(e.u2.max())), "u", "max_i,t |u_i(t)|",
+           paired=True, pareto=True, tuner="peak_u"),
+    Metric("peak_u_transient", _peak_u_transient, "u",
+           "max |u_i(t)| over the first 10% of the horizon (TRANSIENT)",
+           paired=True, pareto=True, tuner="peak_u_transient"),
+    Metric("u_total_variation", lambda e: u_total_variation(e.tr.u), "u",
+           "mean_i sum_t |u_i(t+1) - u_i(t)| (u_total_variation())", paired=True),
+    Metric("u0_est_error", lambda e: e.estimation_error("u0"), "u",
+           "RMS error of the followers' estimates of the leader input u_0", brief=True),
+    Metric("f0_est_error", lambda e: e.estimation_error("f0"), "u",
+           "RMS error of the estimates of the leader disturbance f_0", brief=True),
+    Metric("f_est_error", lambda e: e.estimation_error("f"), "u",
+           "RMS error of each follower's estimate of its own disturbance f_i", brief=True),
+    Metric("v0_est_error", lambda e: e.estimation_error("v0"), "v",
+           "RMS error of the estimates of the leader velocity v_0 (second order)",
+           summary=False),
+    Metric("v_est_error", lambda e: e.estimation_error("v"), "v",
+           "RMS error of the velocity estimates v_i (second order)", summary=False),
+)
+"""Every per-episode metric, in ``results.csv``'s column order (lower is better for all;
+units: ``x`` position, ``v`` velocity, ``u`` input of the leader-follower model)."""
+METRIC_COLUMNS = tuple(m.name for m in METRICS)
+"""The metric columns of ``results.csv``, in order."""
+KEY_COLUMNS = ("policy", "scenario", "split", "horizon", "window", "seed", "train_seed", "order",
+               "n_followers")
+"""What a ``results.csv`` row is of (before its metrics)."""
+COLUMNS = (KEY_COLUMNS + METRIC_COLUMNS + ("bound", "bound_held", "diverged", "status")
+           + DESCRIPTOR_COLUMNS)  # what the episode was: lambda(H), SNR
+"""The columns of ``results.csv``, in order: the key, the metrics, Theorem 1's bound,
+divergence and status, the episode's descriptors."""
+
+
+def get_metric(name: str) -> Metric:
+    """The :data:`METRICS` entry of ``name``."""
+    for m in METRICS:
+        if m.name == name:
+            return m
+    raise KeyError(f"metric: unknown {name!r}; expected one of {list(METRIC_COLUMNS)}")
+
+
+def metric_values(episode, metrics=METRICS) -> dict:
+    """``{name: value}`` of ``metrics`` (entries of :data:`METRICS` or their names) of one
+    episode (a Trajectory or an :class:`EpisodeRecorder`), as :func:`episode_metrics`
+    computes them; only those are computed."""
+    e = Episode(as_trajectory(episode))
+    ms = [get_metric(m) if isinstance(m, str) else m for m in metrics]
+    return {m.name: m.compute(e) for m in ms}
 
 
 def _bound(tr, err: np.ndarray, tail: slice) -> dict:
     """Theorem 1's bound on ``||e||`` (first order) and whether the tail stayed below it;
     empty where the scenario has no finite bound."""
-    import lfdo_env as L
-
     try:
-        bound = L.theory.first_order_bound(tr.scenario)
+        bound = first_order_bound(tr.scenario)
     except ValueError:  # no finite rate bound (e.g. a step or a callable): no bound
         return {}
     total = np.sqrt((err[tail] ** 2).sum(axis=1))  # ||e(t)|| stacked over followers
@@ -233,7 +357,7 @@ def _bound(tr, err: np.ndarray, tail: slice) -> dict:
 
 def episode_metrics(episode, *, policy: str = "", scenario: str = "", seed="",
                     train_seed=None, split: str = "") -> dict:
-    """One ``results.csv`` row (every column of ``COLUMNS``, in order) of one episode.
+    """One ``results.csv`` row (every column of :data:`COLUMNS`, in order) of one episode.
 
     ``episode``: a :class:`~lfdo_env.core.simulate.Trajectory` recorded at every control
     step from ``t = 0`` (``lfdo_env.simulate(...)``, or ``EpisodeRecorder.trajectory()``)
@@ -245,37 +369,27 @@ def episode_metrics(episode, *, policy: str = "", scenario: str = "", seed="",
     writes them (``seed``: the episode's index among the split's seeds of the family, 0 for
     a fixed scenario; ``horizon`` 1 and ``window`` ``0-T``: the episode is the window).
 
-    The metrics (``err = ||x_i - x_0||`` per step and follower): ``rms_error``
-    (:func:`rms_error`), ``max_error``, ``final_rms_error`` (RMS over the last 20% of the
-    horizon; NaN when a diverged episode stopped before it), ``vel_rms_error`` (the same
-    of ``||v_i - v_0||``, second order), ``effort`` (:func:`effort`), ``tracking_effort``
-    (:func:`tracking_effort`), ``peak_u`` (``max |u_i(t)|``), ``peak_u_transient`` (the
-    same over the first 10% of the horizon), ``u_total_variation``
-    (:func:`u_total_variation`), the estimation errors, ``bound`` / ``bound_held`` (first order
-    with a finite bound), ``diverged`` and ``status`` (``ok`` or ``diverged``). Floats
-    are full precision; results.csv writes them with 6 significant digits.
+    The metrics are those of :data:`METRICS` (``err = ||x_i - x_0||`` per step and
+    follower): ``rms_error`` (:func:`rms_error`), ``max_error``, ``final_rms_error`` (RMS
+    over the last 20% of the horizon; NaN when a diverged episode stopped before it),
+    ``vel_rms_error`` (the same of ``||v_i - v_0||``, second order), ``effort``
+    (:func:`effort`), ``tracking_effort`` (:func:`tracking_effort`), ``peak_u`` (``max
+    |u_i(t)|``), ``peak_u_transient`` (the same over the first 10% of the horizon),
+    ``u_total_variation`` (:func:`u_total_variation`), the estimation errors; then
+    ``bound`` / ``bound_held`` (first order with a finite bound), ``diverged`` and
+    ``status`` (``ok`` or ``diverged``). Floats are full precision; results.csv writes
+    them with 6 significant digits.
     """
     tr = as_trajectory(episode)
+    e = Episode(tr)
     sc = tr.scenario
-    k1, T = len(tr.x), sc.n_steps + 1
-    err = np.linalg.norm(tr.x - tr.x0[:, None], axis=2)
-    u2 = (tr.u ** 2).sum(axis=2)
-    second = sc.order == 2
-    tail = slice(int(TAIL * (T - 1)), k1)  # the last 20% of the horizon
-    reached = k1 > int(TAIL * (T - 1))  # a diverged episode may stop before it
     row = {c: "" for c in COLUMNS}
     row.update(policy=policy, scenario=scenario, split=split, horizon=1, window="0-T", seed=seed,
                train_seed="" if train_seed is None else train_seed, order=sc.order,
-               n_followers=tr.x.shape[1], rms_error=rms_error(err), max_error=float(err.max()),
-               final_rms_error=_rms(err[tail]) if reached else float("nan"),
-               vel_rms_error=_rms(np.linalg.norm(tr.v - tr.v0[:, None], axis=2)) if second else "",
-               effort=effort(u2, sc.dt), peak_u=float(np.sqrt(u2.max())),  # max_i,t |u_i(t)|
-               tracking_effort=tracking_effort(tr),
-               peak_u_transient=float(np.sqrt(u2[:int(TRANSIENT * (T - 1)) + 1].max())),
-               u_total_variation=u_total_variation(tr.u),
-               **_estimation_errors(tr), diverged=tr.diverged,
-               status="diverged" if tr.diverged else "ok")
-    if sc.order == 1 and reached:
-        row.update(_bound(tr, err, tail))
+               n_followers=tr.x.shape[1])
+    row.update({m.name: m.compute(e) for m in METRICS})
+    row.update(diverged=tr.diverged, status="diverged" if tr.diverged else "ok")
+    if sc.order == 1 and e.reached:
+        row.update(_bound(tr, e.err, e.tail))
     row.update(episode_descriptors(sc))  # lambda(H) and SNR of the episode (issue 22)
     return row

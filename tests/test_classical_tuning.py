@@ -13,7 +13,7 @@ import lfdo_env as L
 from lfdo_env import ConfigError
 from lfdo_env.baselines import sweep, tuning
 from lfdo_env.classical import tuned_policies, tuned_policy_options
-from lfdo_env.envs.families import VALIDATION_SEEDS
+from lfdo_env.envs.families import VALIDATION_SEEDS, get_family
 
 DOC = json.loads(sweep.SHIPPED_JSON.read_text())
 POLICIES = DOC["policies"]
@@ -206,9 +206,14 @@ def test_a_family_entry_has_no_first_order_gains():
 def dev_check(name, order):
     e = POLICIES[name]
     o = e["orders"][str(order)]
-    again = tuning.score(e["design"], order, o["params"], SEEDS, e["family"],
-                         substeps=o["substeps"])
-    assert tuning.public(again) == pytest.approx(o["dev"], rel=1e-9)
+    again = tuning.public(tuning.score(e["design"], order, o["params"], SEEDS, e["family"],
+                                       substeps=o["substeps"]))
+    want = dict(o["dev"])
+    if getattr(get_family(e["family"]), "gain_range", None) is not None:
+        # recorded before the tracking effort had g_i (issue 28): tests/test_metrics.py
+        # checks that number against the old definition
+        del again["tracking_effort"], want["tracking_effort"]
+    assert again == pytest.approx(want, rel=1e-9)
 
 
 @pytest.mark.parametrize("name", ["reference-tuned", "reference-tuned@track1.2", "adrc-tuned",

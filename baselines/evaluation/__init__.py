@@ -3,8 +3,9 @@ them all and holds the console entry point):
 
 - :mod:`.jobs`: the policy and scenario names, ``results.csv``'s columns, :class:`Job`;
 - :mod:`.policies`: ``reference-tuned``'s gains and the learned models;
-- (the metrics, :func:`~lfdo_env.metrics.episode_metrics` and
-  :class:`~lfdo_env.metrics.EpisodeRecorder` are the library's :mod:`lfdo_env.metrics`);
+- the metrics, :func:`~lfdo_env.metrics.episode_metrics` (one results.csv row of a
+  recorded episode) and :class:`~lfdo_env.metrics.EpisodeRecorder` live in the library,
+  :mod:`lfdo_env.metrics`;
 - :mod:`.rollout`: one episode, and several in lockstep with batched policy calls;
 - :mod:`.schedule`: work units, the process pool / Ray, the workers' set-up;
 - :mod:`.stats`: rliable's intervals, the probability of improvement, ``summary.json``;

@@ -596,7 +596,7 @@ def render_results(data: Path = DATA, models: Path = MODELS) -> str:
         "a larger k alone cuts its error several times):\n",
         paired_table(default, "reference") + "\n",
         "Other metrics against `" + head["classical"] + "`, paired: `tracking_effort` "
-        "(`mean_i int |u_i + f_i - u_0 - f_0|^2 dt`, the input tracking takes, without the "
+        "(`mean_i int |g_i u_i + f_i - u_0 - f_0|^2 dt`, the input tracking takes, without the "
         "cancellation of the follower's own disturbance that dominates `effort`), "
         "`peak_u_transient` (peak |u| over the first 10% of the horizon, before the "
         "end-of-horizon ramp sets `peak_u`) and `u_total_variation` (chattering, `mean_i "

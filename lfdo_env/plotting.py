@@ -377,7 +377,8 @@ def pareto_figure(sweep: list, points: dict, path=None, dpi: int = _DPI):
     cmap = matplotlib.colormaps["tab10" if len(pols) <= 10 else "tab20"]
     markers = "osD^v<>PX*"
     labels = {"effort": r"total effort $\mathrm{mean}_i \int |u_i|^2 dt$",
-              "tracking_effort": r"tracking effort $\mathrm{mean}_i \int |g_i u_i+f_i-u_0-f_0|^2 dt$",
+              "tracking_effort": r"tracking effort $\mathrm{mean}_i \int "
+                                 r"|g_i u_i+f_i-u_0-f_0|^2 dt$",
               "peak_u_transient": r"peak $|u_i|$, first 10% of the horizon",
               "peak_u": r"peak $|u_i|$"}
     for i, s in enumerate(scens):

@@ -34,23 +34,54 @@ import argparse
 import dataclasses
 import json
 import random
+import re
+import shutil
+import signal
 import sys
 import time
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from lfdo_env.envs.parallel import DEFAULT_RESIDUAL_SCALE
+import lfdo_env
+from lfdo_env.baselines.rundir import check_writable, claim, entries, os_error_line, release
+from lfdo_env.checkpoints import (
+    SHIPPED,
+    atomic_write_text,
+    check_zip,
+    config_path,
+    load_sb3,
+    read_config,
+    resolve_model,
+    save_sb3,
+)
+from lfdo_env.core.scenario import get_scenario
+from lfdo_env.core.simulate import record
+from lfdo_env.core.system import Batch
+from lfdo_env.envs.families import get_family
+from lfdo_env.envs.families import refuse_test_seeds as refuse_test_seeds_in
+from lfdo_env.envs.features import obs_dim
+from lfdo_env.envs.options import OPTIONS, check_option
+from lfdo_env.envs.reward import trajectory_terms
+from lfdo_env.errors import ConfigError, check_int, check_nonneg, check_positive, check_real
+from lfdo_env.registry import base_controllers
+
+
+def env_option(name: str):
+    """An :class:`Args` field for the env option ``name``: its default and (unless the
+    field has a docstring of its own) its help from :data:`lfdo_env.envs.options.OPTIONS`."""
+    opt = OPTIONS[name]
+    return dataclasses.field(default=opt.default, metadata={"env_option": name, "help": opt.help})
 
 
 @dataclass
 class Args:
     algo: str = "ppo"
     """``ppo`` or ``sac`` (stable-baselines3)"""
-    control: str = "residual"
-    """``residual`` (learned correction on top of the paper's controller) or ``direct``"""
-    scenario: str = "paper"
+    control: str = env_option("control")
+    scenario: str = env_option("scenario")
     """base scenario: its order, dim, dt, duration and gains are kept"""
     family: str = "train"
     """randomised scenario family drawn at every reset (``none``: the fixed scenario)"""
@@ -60,7 +91,7 @@ class Args:
     """spatial dimension"""
     duration: float = 100.0
     """episode length in seconds (2000 control steps at dt = 0.05)"""
-    controller: str = "reference"
+    controller: str = env_option("controller")
     """the base controller under the residual: a classical or tuned entry of the policy
     registry (``lfdo_env.list_policies``), e.g. ``lqr-tuned``, the strongest classical
     controller; it runs with its own gains and substeps and is recorded in the model's
@@ -78,16 +109,11 @@ class Args:
     """follower-steps to train for (SB3 counts one step per slot)"""
     seed: int = 0
     """seeds torch, numpy, random and the environments (slot seeds seed + idx)"""
-    residual_scale: float = DEFAULT_RESIDUAL_SCALE
-    """residual mode: action a in [-1, 1] adds residual_scale * a to u_ref"""
-    u_max: float = 100.0
-    """direct mode: actions are inputs in [-u_max, u_max]"""
-    w_pos: float = 1.0
-    """reward weight of ||x_i - x_0||^2"""
-    w_vel: float = 0.1
-    """reward weight of ||v_i - v_0||^2 (second order)"""
-    w_u: float = 0.01
-    """reward weight of ||u_i||^2"""
+    residual_scale: float = env_option("residual_scale")
+    u_max: float = env_option("u_max")
+    w_pos: float = env_option("w_pos")
+    w_vel: float = env_option("w_vel")
+    w_u: float = env_option("w_u")
     learning_rate: float = 3e-4
     """optimizer step size"""
     n_steps: int = 256
@@ -114,10 +140,7 @@ class Args:
     """``reference``: divide each episode's rewards by the paper controller's mean cost per
     step and follower on that very episode (same scenario and seed, computed at its
     reset), so that every scenario of a family weighs alike; ``none``: raw rewards"""
-    obs_specs: bool = False
-    """append the scenario's noise levels, delay and packet-loss probability to the
-    observation (their datasheet values; make_env's obs_specs), so that one policy can
-    tell a noisy or lossy episode from a clean one"""
+    obs_specs: bool = env_option("obs_specs")
     norm_obs: bool = True
     """normalise observations with VecNormalize (the statistics are saved in config.json
     and applied by the evaluation)"""
@@ -157,8 +180,6 @@ class Args:
 def _plain(text: str) -> str:
     """A docstring's text for a terminal: Sphinx roles (``:func:`x```) and literals
     (````x````) without their markup."""
-    import re
-
     return re.sub(r":[a-z]+:`~?([^`]+)`", r"\1", text).replace("``", "")
 
 
@@ -180,13 +201,14 @@ def _field_docs() -> dict:
 
 def build_parser() -> argparse.ArgumentParser:
     """lfdo-train's flags, generated from :class:`Args` (``--total-timesteps`` etc.), each
-    help its field's docstring and the true default (stated once: a docstring that
+    help its field's docstring (an env option without one: the option's help in
+    :data:`lfdo_env.envs.options.OPTIONS`) and the true default (stated once: a docstring that
     names the default, as for the gains whose default is the scenario's, keeps its own)."""
     doc = _field_docs()
     parser = argparse.ArgumentParser(prog="lfdo-train", description=__doc__.split("\n\n")[0])
     for f in dataclasses.fields(Args):
         flag = "--" + f.name.replace("_", "-")
-        text = doc.get(f.name, "")
+        text = doc.get(f.name) or _plain(f.metadata.get("help", ""))
         if f.type in ("bool", bool):
             shown = flag if f.default else "--no-" + flag[2:]
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default,
@@ -239,8 +261,6 @@ MAX_SEED = 2**32 - 1
 def check_hyperparameters(args: Args) -> None:
     """The numbers SB3 and torch would take silently or fail on with a traceback:
     ConfigError naming the argument."""
-    from lfdo_env.errors import ConfigError, check_int, check_nonneg, check_positive, check_real
-
     check_int("seed", args.seed, 0, MAX_SEED)
     check_int("total_timesteps", args.total_timesteps, 1, MAX_STEPS)
     check_int("threads", args.threads, 0, 4096)
@@ -261,11 +281,10 @@ def check_hyperparameters(args: Args) -> None:
     if not -20.0 <= ls <= 2.0:
         raise ConfigError(f"log_std_init: expected a log standard deviation in [-20, 2] (the "
                           f"std exp(value) of an action in [-1, 1]), got {args.log_std_init!r}")
-    check_positive("residual_scale", args.residual_scale)
-    check_positive("u_max", args.u_max)
+    for f in dataclasses.fields(Args):  # the env options' own checks
+        if f.metadata.get("env_option") and OPTIONS[f.name].check is not None:
+            check_option(f.name, getattr(args, f.name))
     check_positive("duration", args.duration)
-    for name in ("w_pos", "w_vel", "w_u"):
-        check_nonneg(name, getattr(args, name))
     for name in ("k", "l", "tau"):
         if getattr(args, name) is not None:
             check_positive(name, getattr(args, name))
@@ -278,9 +297,6 @@ def check_base_controller(controller, control: str) -> str:
     """``--controller``: a registry entry of kind classical, ablation or tuned (a learned or
     user policy is not a base), and only under ``--control residual`` (a direct policy
     replaces the controller). ConfigError naming ``controller`` otherwise."""
-    from lfdo_env.errors import ConfigError
-    from lfdo_env.registry import base_controllers
-
     bases = base_controllers()
     if not isinstance(controller, str) or controller not in bases:
         raise ConfigError(f"controller: expected a base controller, one of {bases}, got "
@@ -295,9 +311,6 @@ def env_seed_range(args: Args) -> range:
     """Every seed a run draws from: torch/NumPy's ``seed`` and the VecEnv's slot seeds
     ``seed + idx``, ``idx < num_envs * N`` (environment ``e`` is seeded with ``seed + e * N``;
     N the family's follower count, the base scenario's without a family)."""
-    from lfdo_env.core.scenario import get_scenario
-    from lfdo_env.envs.families import get_family
-
     try:
         n = get_family(args.family).n_followers if args.family.lower() != "none" \
             else get_scenario(args.scenario).n
@@ -309,15 +322,11 @@ def env_seed_range(args: Args) -> range:
 def refuse_test_seeds(args: Args) -> None:
     """A run never draws from the sealed test split: ConfigError naming ``seed`` if any seed
     of :func:`env_seed_range` lies in ``lfdo_env.envs.families.TEST_SEEDS``."""
-    from lfdo_env.envs.families import refuse_test_seeds as refuse
-
-    refuse("seed", env_seed_range(args))
+    refuse_test_seeds_in("seed", env_seed_range(args))
 
 
 def net_arch(args: Args) -> list:
     """``--net-arch`` as a list of layer sizes; ConfigError naming it otherwise."""
-    from lfdo_env.errors import ConfigError
-
     parts = [x.strip() for x in str(args.net_arch).split(",") if x.strip()]
     if not all(x.isascii() and x.isdigit() and 1 <= int(x) <= 65536 for x in parts):
         raise ConfigError(f"net_arch: expected comma-separated layer sizes in [1, 65536] "
@@ -333,8 +342,6 @@ def check_device(device: str) -> None:
         import torch
     except ImportError:
         return
-
-    from lfdo_env.errors import ConfigError
 
     try:
         dev = torch.device(device)
@@ -356,10 +363,6 @@ def _resumed_steps(ckpt: Path, cfg: dict) -> int:
     """The follower-steps of a checkpoint: its config's ``follower_steps`` and the
     ``num_timesteps`` in its zip, both whole numbers in [0, MAX_STEPS] (a damaged or edited
     file could say ``"abc"``, null or -10**30, and resume would fail late or never end)."""
-    import zipfile
-
-    from lfdo_env.errors import ConfigError, check_int
-
     try:
         with zipfile.ZipFile(ckpt) as z:
             data = json.loads(z.read("data"))
@@ -381,9 +384,6 @@ def check_args(args: Args) -> dict | None:
 
     Raises :class:`~lfdo_env.errors.ConfigError` naming the argument.
     """
-    from lfdo_env.checkpoints import check_zip, config_path, read_config
-    from lfdo_env.errors import ConfigError
-
     if args.algo not in ("ppo", "sac"):
         raise ConfigError(f"algo: expected 'ppo' or 'sac', got {args.algo!r}")
     if args.control not in ("residual", "direct"):
@@ -447,8 +447,6 @@ def check_args(args: Args) -> dict | None:
             k = diff[0]
             raise ConfigError(f"resume: the checkpoint was trained with {k}={theirs.get(k)!r}, "
                               f"this run has {k}={mine.get(k)!r}; pass the same env options")
-    from lfdo_env.baselines.rundir import entries
-
     if out.is_dir() and entries(out) and not args.overwrite:
         if not _resumes_inside(args):
             raise ConfigError(f"out: {args.out!r} is not empty; pass --overwrite to replace the "
@@ -461,9 +459,6 @@ def main(argv=None) -> None:
 
     Bad arguments end with one line ``lfdo-train: error: ...`` and exit status 2.
     """
-    from lfdo_env.baselines.rundir import os_error_line
-    from lfdo_env.errors import ConfigError
-
     try:
         train(argv)
     except ConfigError as exc:
@@ -483,8 +478,6 @@ class _StopFlag:
         self._old: dict = {}
 
     def __enter__(self):
-        import signal
-
         def handler(signum, frame):
             name = signal.Signals(signum).name
             if self.signal is not None and signum == signal.SIGINT:
@@ -501,8 +494,6 @@ class _StopFlag:
         return self
 
     def __exit__(self, *exc):
-        import signal
-
         for sig, old in self._old.items():
             signal.signal(sig, old)
         return False
@@ -515,8 +506,6 @@ def _resumes_inside(args: Args) -> bool:
 
 
 def _clear_run(out: Path) -> None:
-    import shutil
-
     for name in RUN_FILES:
         (out / name).unlink(missing_ok=True)
     for name in RUN_DIRS:
@@ -529,9 +518,6 @@ def reference_costs(vec, envs) -> np.ndarray:
     start of an episode), the mean cost per control step and follower, ``-r``, that the
     paper's controller (the residual's zero action) pays over that episode: the same
     scenario instance and seed, so the same disturbances, noise and losses."""
-    from lfdo_env.core.simulate import record
-    from lfdo_env.core.system import Batch
-
     envs = [int(e) for e in envs]
     insts = [vec.batch.instances[e] for e in envs]
     steps = [int(inst.scenario.n_steps) for inst in insts]
@@ -541,11 +527,12 @@ def reference_costs(vec, envs) -> np.ndarray:
         n = min(steps[k], len(tr.t) - 1)  # a diverged reference run ends early
         # rows 1..n; a base that diverges within its first step has only row 0 (its start)
         rows = slice(1, n + 1) if n >= 1 else slice(0, 1)
-        cost = f.w_pos * ((tr.x[rows] - tr.x0[rows, None]) ** 2).sum(-1)
-        if tr.v is not None:
-            cost = cost + f.w_vel * ((tr.v[rows] - tr.v0[rows, None]) ** 2).sum(-1)
-        cost = cost + f.w_u * (tr.u[rows] ** 2).sum(-1)
-        c = float(cost.mean()) * vec.batch.dt
+        # the env's own (compiled) reward terms of these rows, (rows, 3, N), each times dt
+        terms = trajectory_terms(tr.x0[rows], tr.x[rows], tr.u[rows],
+                                 None if tr.v is None else tr.v0[rows],
+                                 None if tr.v is None else tr.v[rows],
+                                 w_pos=f.w_pos, w_vel=f.w_vel, w_u=f.w_u, dt=vec.batch.dt)
+        c = -float(terms.sum(axis=1).mean())
         # an overflowing cost (a diverged base) gives the episode zero weight, never NaN
         out[k] = max(c, 1e-8) if np.isfinite(c) else np.inf
     return out
@@ -613,7 +600,7 @@ def _training_env(args, resumed, kw: dict):
     frozen or fresh as the arguments say)."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from lfdo_env import make_vec_env
+    from lfdo_env import make_vec_env  # the SB3 VecEnv: needs stable-baselines3 (sb3 extra)
 
     venv = make_vec_env(num_envs=args.num_envs, seed=args.seed, **kw)
     env = VecMonitor(venv)
@@ -644,8 +631,6 @@ def _model(args, env, resumed, out: Path, n_slots: int):
     ``--init-from``)."""
     from stable_baselines3 import PPO, SAC
 
-    from lfdo_env.checkpoints import load_sb3
-
     arch = net_arch(args)
     tb = str(out / "tb") if args.tensorboard else None
     policy_kwargs = dict(net_arch=arch, log_std_init=args.log_std_init)
@@ -671,8 +656,6 @@ def _run_callbacks(fh, stop, make_config, every: int, folder: Path) -> list:
     """The run's own callbacks: the training curve (which also stops on a signal) and,
     with ``every > 0`` calls, the checkpoints."""
     from stable_baselines3.common.callbacks import BaseCallback
-
-    from lfdo_env.checkpoints import atomic_write_text, save_sb3
 
     class Curve(BaseCallback):
         """Mean episode return per follower (from VecMonitor) against follower-steps,
@@ -718,9 +701,6 @@ def train(argv=None, callbacks=()) -> Path:
 
     ``callbacks``: extra SB3 callbacks run after the run's own (``lfdo-sweep`` reports the
     training curve to Ray Tune through one)."""
-    from lfdo_env.baselines.rundir import check_writable, claim, release
-    from lfdo_env.errors import ConfigError
-
     args = parse_args(argv)
     if not str(args.out).strip():
         raise ConfigError("out: --out is empty; expected an output directory")
@@ -752,8 +732,6 @@ def trim_curve(path: Path, steps: int) -> int:
     from: rows up to ``steps`` follower-steps, whole and well-formed. A run killed after
     its last checkpoint wrote rows of a segment that resuming trains again (the steps
     would go backwards); a torn last line is dropped too. Returns the rows kept."""
-    from lfdo_env.checkpoints import atomic_write_text
-
     header = "follower_steps,mean_episode_return,episodes"
     text = path.read_text(errors="replace") if path.is_file() else ""
     lines = text.split("\n")
@@ -776,9 +754,6 @@ def trim_curve(path: Path, steps: int) -> int:
 def _train(args: Args, resumed, callbacks) -> Path:
     """:func:`train` once the run directory is this process's."""
     from stable_baselines3.common.callbacks import CallbackList
-
-    from lfdo_env.checkpoints import atomic_write_text, save_sb3
-    from lfdo_env.errors import ConfigError, check_int
 
     _seed(args)
     out = _prepare_out(args)
@@ -836,8 +811,7 @@ def clean_obs_stats(args: Args) -> tuple:
     controller (the zero residual) on each of ``num_envs`` environments of the ``train``
     family, seeded with ``seed`` (``--obs-norm train``). The obs-specs entries get mean 0
     and variance 1: they pass through as they are."""
-    from lfdo_env import make_vec_env
-    from lfdo_env.envs.features import obs_dim
+    from lfdo_env import make_vec_env  # the SB3 VecEnv: needs stable-baselines3 (sb3 extra)
 
     kw = {**env_kwargs(args), "family": "train"}
     vec = make_vec_env(num_envs=args.num_envs, seed=args.seed, **kw)
@@ -871,9 +845,6 @@ def _init_source(args: Args) -> tuple:
     """(path, checked config) of ``--init-from``; ConfigError unless it is a model this
     run can start from (same algo, control, residual scale, order, dim, network; the run
     may add the obs-specs entries, not drop them)."""
-    from lfdo_env.checkpoints import SHIPPED, check_zip, config_path, read_config, resolve_model
-    from lfdo_env.errors import ConfigError
-
     try:
         path = resolve_model(args.init_from, args.order, args.seed if args.init_from in SHIPPED
                              else None)
@@ -909,8 +880,6 @@ def init_weights(model, path, config) -> None:
     The log standard deviation of the actions is not copied: exploration restarts at
     ``model``'s ``log_std_init``."""
     import torch
-
-    from lfdo_env.checkpoints import load_sb3
 
     src = load_sb3(path, config, device=model.device).policy.state_dict()
     dst = model.policy.state_dict()
@@ -965,8 +934,6 @@ def _load_norm(env, config: dict, obs_dim: int | None = None) -> None:
 
 
 def _version() -> str:
-    import lfdo_env
-
     return lfdo_env.__version__
 
 

@@ -55,6 +55,7 @@ import zlib
 from collections.abc import Mapping
 from pathlib import Path
 
+from .envs.options import POLICY, TRAINING, option_names
 from .errors import ConfigError
 from .registry import policy_names
 from .shipped import models_dir, read_tuned
@@ -615,18 +616,20 @@ MAX_STAT = 1e30
 """Largest mean, clip or ``var + eps`` of a statistic (float32 holds it, with room)."""
 
 
-POLICY_KEYS = ("control", "controller", "residual_scale", "u_max", "obs_specs", "obs_scale")
+POLICY_KEYS = option_names(POLICY)
 """The ``env_kwargs`` of a model's config that are the policy's interface: how its action
 is applied (``control``: residual or direct; ``controller``: the base controller a residual
 corrects, a classical or tuned registry entry, absent for the paper's; ``residual_scale``;
 ``u_max``, direct mode's bound) and what it observes (``obs_specs``, ``obs_scale``).
+The env options of role ``policy`` in :mod:`lfdo_env.envs.options`.
 These, and only these, are :attr:`LearnedPolicy.env_options`, applied to every env the
 policy runs in."""
 
-TRAINING_KEYS = ("scenario", "family", "order", "dim", "duration", "w_pos", "w_vel", "w_u",
-                 "shared_reward")
+TRAINING_KEYS = option_names(TRAINING) + ("order", "dim", "duration")
 """``env_kwargs`` of a model's config that describe its training, not its interface: the
-training scenario, family and episode length (``order`` and ``dim`` also fix the
+env options of role ``training`` in :mod:`lfdo_env.envs.options` and the scenario fields
+lfdo-train records: the training scenario, family and episode length (``order`` and
+``dim`` also fix the
 observation layout, which :meth:`LearnedPolicy.check_env` checks), and the reward weights.
 Kept as :attr:`LearnedPolicy.training_options`; never applied to an evaluation env."""
 

@@ -347,9 +347,7 @@ def _roll(proto, jobs: list, policies: list) -> list:
     base = _base_key(proto)
     insts = [_instance(proto, base, scen, episode_seed(scen, j.seed, j.split)) for j in jobs]
     b = Batch(insts, controller=proto.controller, alpha=proto.alpha)
-    pf = proto.feats
-    feats = ft.Features(b, 1.0, pf.obs_scale, pf.w_pos, pf.w_vel, pf.w_u, pf.shared_reward,
-                        pf.divergence_bound, pf.obs_specs)
+    feats = ft.Features.from_options(b, proto.options)
     if jobs[0].horizon != 1:  # the time feature keeps the trained duration: t / T runs to 2
         feats.duration[:] = feats.duration / jobs[0].horizon
     feats.compute()

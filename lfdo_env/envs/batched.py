@@ -31,6 +31,7 @@ from ..core.system import Batch, instantiate
 from ..errors import FLOAT32_SAFE, ConfigError, check_int, check_positive
 from . import features as ft
 from .fastdraw import FastReset, LazyList
+from .options import DEFAULTS
 from .parallel import LeaderFollowerParallelEnv, refuse_attacker
 
 FAST_RESETS = True
@@ -71,7 +72,8 @@ class BatchedEnv:
         Each environment's ``residual_scale`` (:meth:`set_residual_scale`).
     """
 
-    def __init__(self, scenario="paper", num_envs: int = 8, seed: int | None = None, **kwargs):
+    def __init__(self, scenario=DEFAULTS.scenario, num_envs: int = 8, seed: int | None = None,
+                 **kwargs):
         E = check_num_envs(num_envs)
         refuse_attacker(kwargs, "the batched views (SB3 VecEnv, TorchRL)")
         # The ParallelEnv validates every option and defines the spaces; we reuse it.
@@ -96,9 +98,8 @@ class BatchedEnv:
         self.batch = Batch(insts * E if fast else insts, controller=proto.controller,
                            alpha=proto.alpha)
         self.batch.instances = LazyList(self.batch.instances)
-        pf = proto.feats
-        self.feats = ft.Features(self.batch, 1.0, pf.obs_scale, pf.w_pos, pf.w_vel, pf.w_u,
-                                 pf.shared_reward, pf.divergence_bound, pf.obs_specs)
+        self.options = proto.options  # the validated env options (EnvOptions)
+        self.feats = ft.Features.from_options(self.batch, proto.options)
         self.obs_dim = self.feats.obs_dim
         self.obs_layout = self.feats.obs_layout
         self.state_dim = self.feats.state_dim()

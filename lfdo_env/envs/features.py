@@ -8,8 +8,8 @@ overhead per agent; ``state()`` and :func:`laplacian` / :func:`eval_channels` ar
 
 Usage::
 
-    feats = Features(batch, duration=sc.duration, obs_scale=0.1, w_pos=1.0, w_vel=0.1,
-                     w_u=0.01, shared_reward=False, divergence_bound=1e4)
+    feats = Features.from_options(batch, env_options, duration=sc.duration)
+    # (or Features(batch, sc.duration, obs_scale=..., w_pos=..., ...): the same options)
     feats.refresh()            # after every batch.set_instance(e, ...) (or refresh(e))
     batch.step(offset)
     feats.compute()            # fills the buffers below in one call
@@ -31,7 +31,6 @@ from ..core import signals as sg
 from ..core._jit import jit
 from ..core.layout import CFG_AXES, CFG_CTRL, CFG_USE_F0, CFG_USE_U0, CTRL_CONSENSUS, env_view
 from ..core.plant import eval_signals
-from ..errors import FLOAT32_SAFE, ConfigError, check_bool, check_nonneg, check_positive
 from .observation import (  # noqa: F401  (SPEC_NAMES, obs_names, ...: re-exported)
     EST_ROWS_1,
     EST_ROWS_2,
@@ -44,10 +43,13 @@ from .observation import (  # noqa: F401  (SPEC_NAMES, obs_names, ...: re-export
     obs_names,
     spec_multipliers,
 )
-from .reward import float32_guard, follower_terms, unstable
-
-MAX_DIVERGENCE_BOUND = 1e15
-"""Largest ``divergence_bound``: squared errors at the bound (1e30) still fit float32."""
+from .options import (  # noqa: F401  (MAX_DIVERGENCE_BOUND: was defined here)
+    DEFAULTS,
+    MAX_DIVERGENCE_BOUND,
+    check_option,
+    check_scale_bound,
+)
+from .reward import float32_guard, follower_terms, reward_terms, state_blocks, unstable
 
 
 def laplacian(nbr_idx: np.ndarray, nbr_w: np.ndarray) -> np.ndarray:
@@ -116,6 +118,7 @@ def make_compute(axes: bool):
         n, dim, order, dt = s_.n, s_.dim, s_.order, s_.dt
         for e in range(s_.y.shape[0]):
             y, out, cfg = s_.y[e], s_.out[e], s_.cfg[e]
+            x0, v0, x, v, u = state_blocks(y, out, n, dim)
             ev = env_view(s_, e)
             bad = unstable(y, out, u0[e], cfg, n, dim, order, scale, bound)
             watch = cfg[CFG_CTRL] != CTRL_CONSENSUS
@@ -128,10 +131,9 @@ def make_compute(axes: bool):
                     follower_obs_axes(y, out, u0[e], i, ev, ctx, obs[e, i])
                 else:
                     follower_obs_paper(y, out, u0[e], i, ev, ctx, obs[e, i])
-                ep, evel, eu = follower_terms(y, out, i, n, dim, order)
-                terms[e, 0, i] = -w_pos * dt * ep
-                terms[e, 1, i] = -w_vel * dt * evel
-                terms[e, 2, i] = -w_u * dt * eu
+                ep, evel, eu = follower_terms(x0, v0, x, v, u, i, dim, order)
+                terms[e, 0, i], terms[e, 1, i], terms[e, 2, i] = reward_terms(
+                    ep, evel, eu, w_pos, w_vel, w_u, dt)
                 rew[e, i] = terms[e, 0, i] + terms[e, 1, i] + terms[e, 2, i]
                 mean += rew[e, i]
             if shared:
@@ -184,22 +186,24 @@ class Features:
 
     TERMS = ("reward_pos", "reward_vel", "reward_u")
 
-    def __init__(self, batch, duration=1.0, obs_scale: float = 0.1, w_pos: float = 1.0,
-                 w_vel: float = 0.1, w_u: float = 0.01, shared_reward: bool = False,
-                 divergence_bound: float = 1e4, obs_specs: bool = False):
+    OPTIONS = ("obs_scale", "w_pos", "w_vel", "w_u", "shared_reward", "divergence_bound",
+               "obs_specs")
+    """The env options Features takes (after ``batch`` and ``duration``, in this order)."""
+
+    def __init__(self, batch, duration=1.0, obs_scale: float = DEFAULTS.obs_scale,
+                 w_pos: float = DEFAULTS.w_pos, w_vel: float = DEFAULTS.w_vel,
+                 w_u: float = DEFAULTS.w_u, shared_reward: bool = DEFAULTS.shared_reward,
+                 divergence_bound: float = DEFAULTS.divergence_bound,
+                 obs_specs: bool = DEFAULTS.obs_specs):
         self.batch = batch
-        self.obs_specs = check_bool("obs_specs", obs_specs)
-        self.obs_scale = check_positive("obs_scale", obs_scale)
-        self.divergence_bound = check_positive("divergence_bound", divergence_bound,
-                                               MAX_DIVERGENCE_BOUND)
-        if self.obs_scale * self.divergence_bound > FLOAT32_SAFE:
-            raise ConfigError(f"obs_scale: obs_scale * divergence_bound must be at most "
-                              f"{FLOAT32_SAFE:g} so that observations fit float32, got "
-                              f"{self.obs_scale:g} * {self.divergence_bound:g}")
-        self.w_pos, self.w_vel, self.w_u = (check_nonneg("w_pos", w_pos),
-                                            check_nonneg("w_vel", w_vel),
-                                            check_nonneg("w_u", w_u))
-        self.shared_reward = check_bool("shared_reward", shared_reward)
+        self.obs_specs = check_option("obs_specs", obs_specs)
+        self.obs_scale = check_option("obs_scale", obs_scale)
+        self.divergence_bound = check_option("divergence_bound", divergence_bound)
+        check_scale_bound(self.obs_scale, self.divergence_bound)
+        self.w_pos, self.w_vel, self.w_u = (check_option("w_pos", w_pos),
+                                            check_option("w_vel", w_vel),
+                                            check_option("w_u", w_u))
+        self.shared_reward = check_option("shared_reward", shared_reward)
         E, n, D = batch.E, batch.n, batch.dim
         self.order = batch.order
         self.obs_dim = obs_dim(self.order, D, self.obs_specs)
@@ -216,6 +220,13 @@ class Features:
         self._u0 = np.zeros((E, batch.C))  # true signals now: u0, f0, f_i channels
         self._u0_at = None  # step_idx at which _u0 was computed (None: stale)
         self.refresh()
+
+    @classmethod
+    def from_options(cls, batch, options, duration=1.0) -> Features:
+        """The features of ``batch`` under ``options`` (an
+        :class:`~lfdo_env.envs.options.EnvOptions`, e.g. an env's ``env.options``): the one
+        place that passes the options on."""
+        return cls(batch, duration, **{name: getattr(options, name) for name in cls.OPTIONS})
 
     def refresh(self, e: int | None = None) -> None:
         """Re-read slot ``e``'s duration (all slots if None) after ``set_instance``."""

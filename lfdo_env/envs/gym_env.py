@@ -7,6 +7,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..errors import check_array, check_bool, check_choice, check_int
+from .options import DEFAULTS
 from .parallel import LeaderFollowerParallelEnv, refuse_attacker
 
 ENV_ID = "lfdo_env/LeaderFollower-v0"
@@ -52,14 +53,15 @@ class LeaderFollowerGymEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
 
-    def __init__(self, scenario="paper", reward_reduction: str = "sum",
-                 state_in_info: bool = False, render_mode=None, **kwargs):
+    def __init__(self, scenario=DEFAULTS.scenario, reward_reduction: str = "sum",
+                 state_in_info: bool = False, render_mode=DEFAULTS.render_mode, **kwargs):
         self.reward_reduction = check_choice("reward_reduction", reward_reduction, ("sum", "mean"))
         self.state_in_info = check_bool("state_in_info", state_in_info)
         refuse_attacker(kwargs, "the Gymnasium view")
         self.par_env = LeaderFollowerParallelEnv(scenario=scenario, render_mode=render_mode,
                                                  **kwargs)
-        self.render_mode = render_mode
+        self.render_mode = self.par_env.render_mode
+        self.options = self.par_env.options  # the validated env options (EnvOptions)
         p = self.par_env
         a0 = p.action_space(p.possible_agents[0])
         n, od = p.n, p.feats.obs_dim

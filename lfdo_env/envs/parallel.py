@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import inspect
 import operator
 import threading
+import warnings
 
 import numpy as np
 from gymnasium import spaces
@@ -17,18 +19,22 @@ from ..errors import (
     ConfigError,
     _short,
     check_array,
-    check_bool,
-    check_choice,
     check_int,
-    check_positive,
     unknown_option,
 )
+from ..plotting import FrameRenderer, render_history
 from ..registry import controller_options
 from . import features as ft
 from .families import FAMILY_FIELDS, get_family
+from .options import (  # noqa: F401  (CONTROL_MODES, ENV_OPTIONS: importable from here)
+    CONTROL_MODES,
+    DEFAULTS,
+    ENV_OPTIONS,
+    OPTIONS,
+    EnvOptions,
+)
 
-CONTROL_MODES = ("residual", "direct")
-DEFAULT_RESIDUAL_SCALE = 20.0
+DEFAULT_RESIDUAL_SCALE = DEFAULTS.residual_scale
 """``residual_scale`` everywhere (``make_env``, ``gym.make``, ``make_vec_env``, ``lfdo-train``
 and the shipped models): a residual action in [-1, 1] adds up to 20 to the paper's input."""
 _REAL_DTYPES = frozenset(np.dtype(c) for c in np.typecodes["AllInteger"] + np.typecodes["Float"])
@@ -37,9 +43,6 @@ _dtype_of = operator.attrgetter("dtype")
 _API_PROBE_KEYS = ("options",)
 """Reset-option keys ignored rather than refused: PettingZoo's ``parallel_api_test`` calls
 ``reset(seed=0, options={"options": 1})`` to check that reset takes options."""
-ENV_OPTIONS = ("scenario", "control", "family", "residual_scale", "u_max", "w_pos", "w_vel",
-               "w_u", "shared_reward", "obs_scale", "render_mode", "divergence_bound",
-               "controller", "obs_specs", "attacker", "attack_scale", "attack_budget")
 ATTACKER = "attacker_0"
 """The attacker agent's name (``make_env(..., attacker=True)``)."""
 
@@ -208,28 +211,32 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     metadata = {"name": "lfdo_leader_follower_v0", "render_modes": ["human", "rgb_array"],
                 "render_fps": 20, "is_parallelizable": True}
 
-    def __init__(self, scenario="paper", control: str = "residual", family=None,
-                 residual_scale: float = DEFAULT_RESIDUAL_SCALE, u_max: float = 100.0,
-                 w_pos: float = 1.0, w_vel: float = 0.1, w_u: float = 0.01,
-                 shared_reward: bool = False,
-                 obs_scale: float = 0.1, render_mode: str | None = None,
-                 divergence_bound: float = 1e4, controller: str = "reference",
-                 obs_specs: bool = False, attacker: bool = False, attack_scale: float = 5.0,
-                 attack_budget: float = 100.0, **overrides):
+    def __init__(self, scenario=DEFAULTS.scenario, control=DEFAULTS.control, *args, **kwargs):
+        # the signature (set below from lfdo_env.envs.options) is the old one: every option
+        # positional in ENV_OPTIONS order or by keyword, then the scenario overrides
+        if len(args) > len(ENV_OPTIONS) - 2:
+            raise TypeError(f"LeaderFollowerParallelEnv takes at most {len(ENV_OPTIONS)} "
+                            f"positional options, got {len(args) + 2}")
+        for name, value in zip(ENV_OPTIONS[2:], args, strict=False):
+            if name in kwargs:
+                raise TypeError(f"LeaderFollowerParallelEnv got multiple values for "
+                                f"argument {name!r}")
+            kwargs[name] = value
+        given = {k: kwargs.pop(k) for k in list(kwargs) if k in OPTIONS}
+        overrides = kwargs
         bad = sorted(set(overrides) - set(OVERRIDES))
         if bad:
             raise unknown_option(bad[0], f"env options are {list(ENV_OPTIONS)}, scenario "
                                  f"overrides are {list(OVERRIDES)}")
-        self.control = check_choice("control", control, CONTROL_MODES)
-        self.residual_scale = check_positive("residual_scale", residual_scale)
-        self.u_max = check_positive("u_max", u_max)
-        if self.u_max > 1e38:
-            raise ConfigError(f"u_max: must fit the float32 action space (<= 1e38), got {u_max!r}")
-        self.divergence_bound = check_positive("divergence_bound", divergence_bound,
-                                               ft.MAX_DIVERGENCE_BOUND)
-        if render_mode is not None:
-            check_choice("render_mode", render_mode, self.metadata["render_modes"])
-        self.render_mode = render_mode
+        opts = EnvOptions(scenario=scenario, control=control, **given)
+        self.options = opts
+        """The validated env options (:class:`~lfdo_env.envs.options.EnvOptions`)."""
+        self.control = opts.control
+        self.residual_scale = opts.residual_scale
+        self.u_max = opts.u_max
+        self.divergence_bound = opts.divergence_bound
+        self.render_mode = opts.render_mode
+        scenario, family, controller = opts.scenario, opts.family, opts.controller
         if isinstance(controller, str) and controller not in CONTROLLERS:
             # a classical design (a registry entry with options, e.g. "adrc"): its core
             # controller and gains, under the caller's own overrides; any other name is
@@ -244,9 +251,8 @@ class LeaderFollowerParallelEnv(ParallelEnv):
             if clash:
                 raise ConfigError(f"{clash[0]}: is drawn by family {self.family.name!r} and "
                                   "cannot be overridden with it")
-        self.attacker = check_bool("attacker", attacker)
-        self.attack_scale = check_positive("attack_scale", attack_scale)
-        self.attack_budget = check_positive("attack_budget", attack_budget)
+        self.attacker = opts.attacker
+        self.attack_scale, self.attack_budget = opts.attack_scale, opts.attack_budget
         self._rng = np.random.default_rng()
         sc = self._draw_scenario()
         self.n, self.dim, self.order = sc.n, sc.dim, sc.order
@@ -254,8 +260,7 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         self.batch = Batch([instantiate(sc, self._rng)], controller=controller, alpha=self.alpha)
         self.controller = controller
         self.scenario = sc
-        self.feats = ft.Features(self.batch, sc.duration, obs_scale, w_pos, w_vel, w_u,
-                                 shared_reward, self.divergence_bound, obs_specs)
+        self.feats = ft.Features.from_options(self.batch, opts, sc.duration)
         self.obs_layout = self.feats.obs_layout
         """The name of the observation layout (order, dim, spec entries, version): what a
         policy compares with the layout it was trained on."""
@@ -528,8 +533,6 @@ class LeaderFollowerParallelEnv(ParallelEnv):
 
     def render(self):
         if self.render_mode is None:
-            import warnings
-
             warnings.warn("render: called without render_mode; pass render_mode='rgb_array' "
                           "or 'human' to make_env", stacklevel=1)
             return None
@@ -556,6 +559,19 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         return d
 
 
+def _signature(with_self: bool = True) -> inspect.Signature:
+    """The constructor's signature from :data:`~lfdo_env.envs.options.OPTIONS`: every
+    option with its default (positional or keyword), then ``**overrides``."""
+    P = inspect.Parameter
+    params = [P("self", P.POSITIONAL_OR_KEYWORD)] if with_self else []
+    params += [P(o.name, P.POSITIONAL_OR_KEYWORD, default=o.default, annotation=o.type)
+               for o in OPTIONS.values()]
+    return inspect.Signature(params + [P("overrides", P.VAR_KEYWORD)])
+
+
+LeaderFollowerParallelEnv.__init__.__signature__ = _signature()
+
+
 _RENDERERS = threading.local()  # one raster per thread (envs stepped in threads share none)
 
 
@@ -563,8 +579,6 @@ def frame_renderer():
     """This thread's :class:`~lfdo_env.plotting.FrameRenderer` (480 x 320, made once)."""
     r = getattr(_RENDERERS, "r", None)
     if r is None:
-        from ..plotting import FrameRenderer
-
         r = _RENDERERS.r = FrameRenderer()
     return r
 
@@ -580,8 +594,6 @@ def draw(env, fig=None):
         hist = [(float(env.batch.t[0]), env.batch.block("x0")[0].copy(),
                  env.batch.block("x")[0].copy())]
     if fig is None:
-        from ..plotting import render_history
-
         return render_history(hist, env.scenario, env.dim, frame_renderer())
     fig.clear()
     ax = fig.add_subplot(111)
@@ -617,7 +629,8 @@ def draw(env, fig=None):
     return None
 
 
-def make_env(scenario="paper", control: str = "residual", **kwargs) -> LeaderFollowerParallelEnv:
+def make_env(scenario=DEFAULTS.scenario, control: str = DEFAULTS.control,
+             **kwargs) -> LeaderFollowerParallelEnv:
     """The leader-follower PettingZoo ``ParallelEnv``; see :class:`LeaderFollowerParallelEnv`.
 
     >>> env = make_env("paper", control="residual", duration=2.0)

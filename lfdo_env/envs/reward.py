@@ -16,20 +16,68 @@ from ..errors import FLOAT32_SAFE
 
 
 @jit(inline="always")
-def follower_terms(y, out, i, n, dim, order):
-    """``(e_pos, e_vel, e_u)``: follower i's squared tracking errors and squared input."""
+def state_blocks(y, out, n, dim):
+    """One environment's ``(x0, v0, x, v, u)`` as views of its state ``y`` and outputs
+    ``out``: leader position and velocity (D,), followers' positions and velocities
+    (N * D,), applied inputs (N, D) (``v0``, ``v`` are meaningful in second order only)."""
     ox = 2 * dim
     ov = ox + n * dim
+    return y[:dim], y[dim:ox], y[ox:ov], y[ov:ov + n * dim], out[lo.OUT_U]
+
+
+@jit(inline="always")
+def follower_terms(x0, v0, x, v, u, i, dim, order):
+    """``(e_pos, e_vel, e_u)``: follower i's squared tracking errors and squared input,
+    from the blocks of :func:`state_blocks` (or a recorded trajectory's row)."""
     ep = 0.0
     ev = 0.0
     eu = 0.0
     for a in range(dim):
         p = i * dim + a
-        ep += (y[ox + p] - y[a]) ** 2
+        ep += (x[p] - x0[a]) ** 2
         if order == 2:
-            ev += (y[ov + p] - y[dim + a]) ** 2
-        eu += out[lo.OUT_U, i, a] ** 2
+            ev += (v[p] - v0[a]) ** 2
+        eu += u[i, a] ** 2
     return ep, ev, eu
+
+
+@jit(inline="always")
+def reward_terms(ep, ev, eu, w_pos, w_vel, w_u, dt):
+    """The three (non-positive) reward terms of one follower and step from its squared
+    errors: ``(-w_pos dt e_pos, -w_vel dt e_vel, -w_u dt e_u)``; the reward is their sum."""
+    return -w_pos * dt * ep, -w_vel * dt * ev, -w_u * dt * eu
+
+
+@jit()
+def _trajectory_terms(x0, v0, x, v, u, order, w_pos, w_vel, w_u, dt, terms):
+    n, dim = u.shape[1], u.shape[2]
+    for t in range(u.shape[0]):
+        for i in range(n):
+            ep, ev, eu = follower_terms(x0[t], v0[t], x[t], v[t], u[t], i, dim, order)
+            terms[t, 0, i], terms[t, 1, i], terms[t, 2, i] = reward_terms(
+                ep, ev, eu, w_pos, w_vel, w_u, dt)
+
+
+def trajectory_terms(x0, x, u, v0=None, v=None, *, w_pos: float, w_vel: float, w_u: float,
+                     dt: float) -> np.ndarray:
+    """The reward terms ``(T, 3, N)`` (``reward_pos``, ``reward_vel``, ``reward_u``) that the
+    env gives at each of ``T`` recorded rows: leader positions ``x0`` (T, D), follower
+    positions ``x`` (T, N, D), applied inputs ``u`` (T, N, D) and, in second order, the
+    velocities ``v0``, ``v`` (as :class:`~lfdo_env.core.simulate.Trajectory` holds them).
+    The same compiled terms as the env's step (:func:`follower_terms`,
+    :func:`reward_terms`); no float32 guard (an overflowing row gives inf or NaN)."""
+    T, n, dim = np.shape(u)
+    f = np.float64
+    x0 = np.ascontiguousarray(x0, dtype=f).reshape(T, dim)
+    x = np.ascontiguousarray(x, dtype=f).reshape(T, n * dim)
+    u = np.ascontiguousarray(u, dtype=f).reshape(T, n, dim)
+    order = 1 if v is None else 2
+    v0 = x0 if v0 is None else np.ascontiguousarray(v0, dtype=f).reshape(T, dim)
+    v = x if v is None else np.ascontiguousarray(v, dtype=f).reshape(T, n * dim)
+    terms = np.zeros((T, 3, n))
+    _trajectory_terms(x0, v0, x, v, u, order, float(w_pos), float(w_vel), float(w_u),
+                      float(dt), terms)
+    return terms
 
 
 @jit(inline="always")

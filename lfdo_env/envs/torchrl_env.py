@@ -56,9 +56,13 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from ..core import kernel as kn
 from ..errors import FLOAT32_SAFE, ConfigError, check_int
+from ..plotting import render_arrays
 from .batched import BatchedEnv
 from .features import Features
+from .options import DEFAULTS
+from .parallel import frame_renderer
 
 GROUP = "followers"
 ACTION_KEY = (GROUP, "action")
@@ -86,13 +90,14 @@ class LeaderFollowerTorchRLEnv(EnvBase):
     ``s + seed_offset + e * N``; BenchMARL's tasks use it for held-out seeds).
     """
 
-    def __init__(self, scenario="paper", num_envs: int = 8, family=None,
-                 control: str = "residual", device="cpu", seed: int | None = None,
+    def __init__(self, scenario=DEFAULTS.scenario, num_envs: int = 8, family=DEFAULTS.family,
+                 control: str = DEFAULTS.control, device="cpu", seed: int | None = None,
                  seed_offset: int = 0, **env_options):
         device = check_device(device)
         self.seed_offset = check_int("seed_offset", seed_offset, 0)
         self.core = BatchedEnv(scenario, num_envs, family=family, control=control, **env_options)
         c = self.core
+        self.options = c.options  # the validated env options (EnvOptions)
         super().__init__(device=device, batch_size=torch.Size([c.E]))
         self.obs_layout = c.obs_layout  # the observation layout's name
         self.n_agents, self.dim, self.num_envs = c.n, c.dim, c.E
@@ -313,9 +318,6 @@ class LeaderFollowerTorchRLEnv(EnvBase):
                 self.render_env = env_index
         if self._trail_env != self.render_env:
             self._record()  # a new render_env: its trail starts now
-        from ..plotting import render_arrays
-        from .parallel import frame_renderer
-
         j = self._trail_len
         t, x0, x = self._trail
         return render_arrays(t[:j], x0[:j], x[:j], self.core.scenarios[self._trail_env],
@@ -325,8 +327,6 @@ class LeaderFollowerTorchRLEnv(EnvBase):
     def reference_action(self) -> torch.Tensor:
         """Actions ``[E, N, dim]`` that follow the paper's controller: zeros in residual
         mode, the reference input at the current time (clipped) in direct mode."""
-        from ..core import kernel as kn
-
         c = self.core
         if self.control == "residual":
             return torch.zeros((c.E, c.n, c.dim), device=self.device)
@@ -375,8 +375,9 @@ def check_device(device) -> torch.device:
     return dev
 
 
-def make_torchrl_env(scenario="paper", num_envs: int = 8, family=None, control: str = "residual",
-                     device="cpu", seed: int | None = None, seed_offset: int = 0,
+def make_torchrl_env(scenario=DEFAULTS.scenario, num_envs: int = 8, family=DEFAULTS.family,
+                     control: str = DEFAULTS.control, device="cpu", seed: int | None = None,
+                     seed_offset: int = 0,
                      **env_options) -> LeaderFollowerTorchRLEnv:
     """A batched TorchRL env of ``num_envs`` leader-follower systems (``batch_size [E]``,
     agent group ``"followers"``); options as :func:`lfdo_env.make_env`.

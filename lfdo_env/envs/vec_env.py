@@ -46,20 +46,23 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from ..core import kernel as kn
-from ..errors import ConfigError, check_array
+from ..errors import ConfigError, check_array, check_int
 from .batched import MAX_NUM_ENVS, BatchedEnv  # noqa: F401  (MAX_NUM_ENVS: was defined here)
+from .options import DEFAULTS, OPTIONS, PER_ENV, SHARED, option_names
 from .parallel import draw
 
-_SHARED = ("control", "family", "base_scenario", "controller", "u_max", "w_pos", "w_vel",
-           "w_u", "shared_reward", "obs_scale", "obs_specs", "divergence_bound",
-           "observation_space", "action_space", "metadata", "possible_agents", "n", "dim",
-           "order")
+_RESOLVED = ("family", "controller")
+"""Options a slot reads as the env resolved them (the Family, the core controller), not as
+given."""
+_SHARED = option_names(batched=SHARED) + (
+    "base_scenario", "observation_space", "action_space", "metadata", "possible_agents", "n",
+    "dim", "order")
 """Read-only options that are the same for every environment (and so every slot)."""
-_ENV_ATTRS = ("scenario", "t", "k", "l", "tau", "residual_scale", "render_mode", "agent",
-              "env_index")
+_WRITABLE = ("k", "l") + option_names(batched=PER_ENV)
+"""Attributes of the slot's environment that ``set_attr`` changes (for all its slots): the
+gains and the per-environment options (``scenario``, ``residual_scale``)."""
+_ENV_ATTRS = _WRITABLE + ("t", "tau", "agent", "env_index")
 """What a slot reads from its own environment (or knows of itself)."""
-_WRITABLE = ("k", "l", "residual_scale", "scenario")
-"""Attributes of the slot's environment that ``set_attr`` changes (for all its slots)."""
 _METHODS = ("get_wrapper_attr", "render", "state")
 
 
@@ -108,8 +111,6 @@ class _Slot:
             return core.batch.tau[e].copy()
         if name == "residual_scale":
             return float(core.residual_scales[e])
-        if name == "render_mode":
-            return vec.prototype.render_mode
         if name in self.user:
             return self.user[name]
         if name in _SHARED:
@@ -170,10 +171,9 @@ class LeaderFollowerVecEnv(VecEnv):
     follower's own (or the team mean with ``shared_reward=True``).
     """
 
-    def __init__(self, scenario="paper", num_envs: int = 8, seed: int | None = None, **kwargs):
+    def __init__(self, scenario=DEFAULTS.scenario, num_envs: int = 8, seed: int | None = None,
+                 **kwargs):
         if seed is not None:  # SB3 adds slot indices to it: a string is a TypeError there
-            from ..errors import check_int
-
             seed = check_int("seed", seed, 0, 2**63 - 1)
         # The episodes' bookkeeping (family draws, per-env RNGs, set_instance, features) is
         # BatchedEnv's, shared with the TorchRL env; this class only speaks SB3.
@@ -191,6 +191,7 @@ class LeaderFollowerVecEnv(VecEnv):
         self.prototype = proto
         self.n, self.dim, self.E = self.core.n, self.core.dim, self.core.E
         self.control, self.family = self.core.control, self.core.family
+        self.options = self.core.options  # the validated env options (EnvOptions)
         self.base_scenario = self.core.base_scenario
         agent = proto.possible_agents[0]
         self._slots = [_Slot(self, k) for k in range(self.E * self.n)]
@@ -350,8 +351,8 @@ class LeaderFollowerVecEnv(VecEnv):
     def _shared(self, name: str):
         if name in ("observation_space", "action_space"):
             return getattr(self, name)
-        if name in ("w_pos", "w_vel", "w_u", "shared_reward", "obs_scale", "obs_specs"):
-            return getattr(self.prototype.feats, name)
+        if name in OPTIONS and name not in _RESOLVED:
+            return getattr(self.prototype.options, name)
         return getattr(self.prototype, name)
 
     def _cached(self, key, make):
@@ -405,7 +406,7 @@ class LeaderFollowerVecEnv(VecEnv):
                 f"family={getattr(self.family, 'name', None)!r})")
 
 
-def make_vec_env(scenario="paper", num_envs: int = 8, control: str = "residual",
+def make_vec_env(scenario=DEFAULTS.scenario, num_envs: int = 8, control: str = DEFAULTS.control,
                  seed: int | None = None, **kwargs) -> LeaderFollowerVecEnv:
     """An SB3 ``VecEnv`` with ``num_envs * N`` follower slots sharing one policy.
 

@@ -13,7 +13,7 @@ import pytest
 import lfdo_env
 from lfdo_env import checkpoints as ck
 from lfdo_env.core.simulate import record
-from lfdo_env.core.system import Batch, instantiate
+from lfdo_env.core.system import Batch
 from lfdo_env.envs import features as ft
 from lfdo_env.envs.options import (
     DEFAULTS,

@@ -627,10 +627,10 @@ policy runs in."""
 
 TRAINING_KEYS = option_names(TRAINING) + ("order", "dim", "duration")
 """``env_kwargs`` of a model's config that describe its training, not its interface: the
-env options of role ``training`` in :mod:`lfdo_env.envs.options` and the scenario fields
-lfdo-train records: the training scenario, family and episode length (``order`` and
-``dim`` also fix the
-observation layout, which :meth:`LearnedPolicy.check_env` checks), and the reward weights.
+env options of role ``training`` in :mod:`lfdo_env.envs.options` (the training scenario,
+family and reward weights) and the scenario fields lfdo-train records (``order`` and
+``dim``, which also fix the observation layout that :meth:`LearnedPolicy.check_env`
+checks, and the episode length).
 Kept as :attr:`LearnedPolicy.training_options`; never applied to an evaluation env."""
 
 TRAINING_GAINS = ("k", "l", "tau")

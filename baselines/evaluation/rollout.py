@@ -4,9 +4,22 @@ episodes that share a policy (:func:`run_group`)."""
 
 from __future__ import annotations
 
+import hashlib
+import pickle
+
 import numpy as np
 
+import lfdo_env as L
+from lfdo_env.checkpoints import POLICY_KEYS
+from lfdo_env.classical import tuned_policies
+from lfdo_env.core import kernel as kn
+from lfdo_env.core.simulate import Trajectory
+from lfdo_env.core.system import Batch, instantiate
+from lfdo_env.envs import features as ft
+from lfdo_env.envs.parallel import LeaderFollowerParallelEnv
+from lfdo_env.errors import ConfigError
 from lfdo_env.metrics import METRIC_COLUMNS, EpisodeRecorder, episode_metrics, error_curve, window
+from lfdo_env.registry import get_policy
 
 from .jobs import (
     CORE_POLICIES,
@@ -63,8 +76,6 @@ def _setup(job: Job) -> tuple:
 
 def _duration(scenario: str, env_kw: dict) -> float:
     """The trained (single) duration of ``scenario`` under ``env_kw``."""
-    import lfdo_env as L
-
     if "duration" in env_kw:
         return float(env_kw["duration"])
     return float(L.get_scenario(scenario if scenario in FIXED else "paper").duration)
@@ -87,13 +98,9 @@ def prepare(job: Job) -> tuple:
 def _has_order(policy: str, order: int) -> bool:
     """Whether a tuned entry of ``classical-tuned.json`` has gains for ``order`` (any other
     core policy runs on both orders)."""
-    from lfdo_env.registry import get_policy
-
     entry = get_policy(policy)
     if entry.kind != "tuned":
         return True
-    from lfdo_env.classical import tuned_policies
-
     return str(order) in tuned_policies(check=False).get(policy, {}).get("orders", {})
 
 
@@ -103,9 +110,6 @@ LAYOUT_MISMATCH = "observation layout mismatch (model trained for another order/
 def _check_options(name: str, options: dict) -> None:
     """A policy's env options may set only its interface (and a user policy's base
     ``controller``), never the scenario the evaluation runs: ConfigError naming the key."""
-    from lfdo_env.checkpoints import POLICY_KEYS
-    from lfdo_env.errors import ConfigError
-
     for key in options:
         if key not in POLICY_KEYS + ("controller",):
             raise ConfigError(f"env_options.{key}: policy {name!r} may set only "
@@ -116,8 +120,6 @@ def _check_options(name: str, options: dict) -> None:
 def _fits(policy, env) -> bool:
     """Whether ``policy`` reads ``env``'s observations: its layout check where it has one
     (a learned policy), else its observation length (None: any)."""
-    from lfdo_env.errors import ConfigError
-
     if hasattr(policy, "check_env"):
         try:
             policy.check_env(env)
@@ -277,16 +279,11 @@ _DRAWS: dict = {}
 
 def _base_key(proto) -> str:
     """A digest of every field of ``proto``'s base scenario (the draws depend on it)."""
-    import hashlib
-    import pickle
-
     return hashlib.sha1(pickle.dumps(proto.base_scenario)).hexdigest()
 
 
 def _instance(proto, base: str, scen: str, seed):
     """The Instance that ``proto.reset(seed=seed)`` plays (cached per base scenario)."""
-    from lfdo_env.core.system import instantiate
-
     key = (base, scen, seed)
     if key not in _DRAWS:
         if len(_DRAWS) > 4096:
@@ -302,8 +299,6 @@ def _instance(proto, base: str, scen: str, seed):
 def _lockstep(jobs: list, policies: list, controller: str, env_kw: dict) -> list:
     """Rows (a list per job) of episodes sharing a scenario, controller and env options,
     rolled in one batch; ``policies[e]`` acts in env ``e`` (None: zero residual)."""
-    from lfdo_env.envs.parallel import LeaderFollowerParallelEnv
-
     scen = jobs[0].scenario
     # the env that validates the options, defines the spaces and draws like every episode
     if scen in FIXED:
@@ -333,9 +328,6 @@ def _roll(proto, jobs: list, policies: list) -> list:
     """The Trajectory of each job, rolled in one core Batch with the features of ``proto``
     (what :class:`~lfdo_env.envs.batched.BatchedEnv` steps: clip to the action box, scale,
     one core call, the features), one policy call per step per learned model."""
-    from lfdo_env.core.system import Batch
-    from lfdo_env.envs import features as ft
-
     E, scen = len(jobs), jobs[0].scenario
     # env e plays what make_env(...).reset(seed=episode_seed) plays (episode()): the
     # family draw, then the instance's random parts, from one stream; drawn once per
@@ -403,9 +395,6 @@ class _Recording:
 
     def trajectory(self, e: int):
         """Slot ``e``'s recording as EpisodeRecorder.trajectory() builds it."""
-        from lfdo_env.core import kernel as kn
-        from lfdo_env.core.simulate import Trajectory
-
         b, k1, second = self.b, int(self.length[e]), self.second
         t = np.arange(k1) * b.dt
         sv = b.signal_values(e, t)

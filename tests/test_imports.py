@@ -148,6 +148,37 @@ def test_the_core_imports_nothing_outside_it():
     assert out == []
 
 
+FLOORS = (
+    ("lfdo_env.core",),
+    ("lfdo_env.errors", "lfdo_env.shipped", "lfdo_env.theory", "lfdo_env.plotting"),
+    ("lfdo_env.classical",),
+    ("lfdo_env.registry",),
+    ("lfdo_env.envs", "lfdo_env.simulation"),
+    ("lfdo_env.metrics", "lfdo_env.checkpoints", "lfdo_env.integrations",
+     "lfdo_env.leader_follower_v0"),
+    ("lfdo_env",),
+    ("lfdo_env.baselines",),
+)
+"""The floors of the package, bottom first (CONTRIBUTING.md, "Floors"): a module imports
+only from its own floor or below."""
+
+
+def _floor(mod: str) -> int:
+    best = max((len(p), i) for i, names in enumerate(FLOORS) for p in names
+               if mod == p or mod.startswith(p + "."))
+    return best[1]
+
+
+def test_every_module_has_a_floor():
+    assert _floor("lfdo_env.core.system") == 0 and _floor("lfdo_env.baselines.sweep") == 7
+    assert _floor("lfdo_env") == 6 and _floor("lfdo_env.envs.options") == 4
+
+
+def test_floors_only_look_down():
+    up = sorted({(a, b) for a, b, *_ in IMPORTS if _floor(b) > _floor(a)})
+    assert up == []
+
+
 def test_imports_inside_functions_are_few_and_say_why():
     inner = {(a, line): commented for a, _, line, in_function, commented in IMPORTS
              if in_function}

@@ -357,7 +357,8 @@ def pareto_figure(sweep: list, points: dict, path=None, dpi: int = _DPI):
     tracking_effort, peak_u, peak_u_transient``, ...): each front (``k-sweep``: the
     paper's controller with k alone swept; ``reference``: the same over its whole gain
     vector, one point per budget; ``adrc``, ``lqr``; ``family``: that scenario's own
-    gains) as markers with the line of its non-dominated points; rows whose episodes
+    gains; any other front of the rows, e.g. a new classical design, in a style of its own) as
+    markers with the line of its non-dominated points; rows whose episodes
     diverged are left off and counted in the title. The peak panel uses the transient
     peak (first 10% of the horizon) where the points have it, else the overall peak.
     ``points``: ``{scenario: {policy: {"rms_error": m, "effort": m, ...}}}`` with each
@@ -369,10 +370,17 @@ def pareto_figure(sweep: list, points: dict, path=None, dpi: int = _DPI):
     if not scens:
         raise ValueError("pareto_figure: empty sweep")
     fig = _new_figure((15.0, 3.6 * len(scens)), path)
-    fronts = ("k-sweep", "reference", "adrc", "lqr", "family")
-    styles = {"k-sweep": ("0.3", "."), "reference": ("tab:red", "s"),
-              "adrc": ("tab:green", "^"), "lqr": ("tab:purple", "v"),
-              "family": ("tab:brown", "D")}
+    # every front of the rows is drawn (a new classical design's too: it takes the next
+    # spare style); the first ones keep the colours the shipped figures have
+    fronts = list(dict.fromkeys(r.get("front", "k-sweep") for r in sweep))
+    known = {"k-sweep": ("0.3", "."), "reference": ("tab:red", "s"),
+             "adrc": ("tab:green", "^"), "lqr": ("tab:purple", "v"),
+             "family": ("tab:brown", "D")}
+    spare = iter([("tab:olive", "P"), ("tab:cyan", "X"), ("tab:pink", "*"), ("tab:gray", "h")]
+                 * (1 + len(fronts) // 4))
+    order = list(known)
+    fronts.sort(key=lambda f: order.index(f) if f in order else len(order))
+    styles = {f: known[f] if f in known else next(spare) for f in fronts}
     pols = sorted({p for s in scens for p in points.get(s, {})})
     cmap = matplotlib.colormaps["tab10" if len(pols) <= 10 else "tab20"]
     markers = "osD^v<>PX*"

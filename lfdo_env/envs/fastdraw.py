@@ -999,6 +999,5 @@ class FastReset:
             ep = _Episode(D, e)
             list.__setitem__(b.instances, e, _Lazy(ep, "instance"))
             list.__setitem__(benv.scenarios, e, _Lazy(ep, "scenario"))
-        benv.feats.duration[es] = self.duration
-        benv.feats._u0_at = None
+        benv.feats.set_durations(es, self.duration)
         benv.n_steps[es] = self.n_steps

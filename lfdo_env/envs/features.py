@@ -237,6 +237,12 @@ class Features:
             if inst is not None:
                 self.duration[k] = inst.scenario.duration
 
+    def set_durations(self, es, duration) -> None:
+        """Slots ``es`` were rewritten in bulk (a compiled family reset) with episodes of
+        ``duration``: what :meth:`refresh` does for them, without reading their instances."""
+        self._u0_at = None  # new signals
+        self.duration[es] = duration
+
     def _true_signals(self) -> np.ndarray:
         """(E, C) true signal channels at the batch's current times, into ``_u0``."""
         b = self.batch

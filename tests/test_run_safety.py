@@ -206,13 +206,11 @@ def test_trim_curve(tmp_path):
 def test_distill_rounds_are_saved_whole_or_not_at_all(tmp_path, monkeypatch, fail):
     """Ctrl-C or a full disk while a round is saved leaves the previous round's model,
     config and curve, all three of the same round."""
-    from lfdo_env import checkpoints
-
     out = tmp_path / "run"
     di.distill(TINY_DISTILL + ["--rounds", "2", "--out", str(out)])
     before = {n: (out / n).read_bytes() for n in ("model.zip", "config.json", "distill_curve.csv")}
     state = {"calls": 0}
-    real = checkpoints.save_sb3
+    real = di.save_sb3  # lfdo-distill's own name for lfdo_env.checkpoints.save_sb3
 
     def failing(model, path):
         state["calls"] += 1
@@ -220,7 +218,7 @@ def test_distill_rounds_are_saved_whole_or_not_at_all(tmp_path, monkeypatch, fai
             raise fail
         return real(model, path)
 
-    monkeypatch.setattr(checkpoints, "save_sb3", failing)
+    monkeypatch.setattr(di, "save_sb3", failing)
     with pytest.raises(type(fail) if isinstance(fail, OSError) else fail):
         di.distill(TINY_DISTILL + ["--rounds", "2", "--overwrite", "--out", str(out)])
     cfg = json.loads((out / "config.json").read_text())

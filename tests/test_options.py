@@ -170,3 +170,21 @@ def test_reference_costs_match_the_old_numpy_formula(order):
     old = np.array([_old_reference_cost(vec, e) for e in range(2)])
     np.testing.assert_allclose(new, old, rtol=1e-13)
     assert new[0] != new[1]
+
+
+@pytest.mark.parametrize("key, value", [("u_max", 1e39), ("u_max", 0.0), ("obs_specs", 1),
+                                        ("control", "both"), ("w_u", -0.01),
+                                        ("residual_scale", True), ("obs_scale", [0.1])])
+def test_a_model_config_takes_an_option_exactly_where_the_env_does(key, value):
+    """The config beside a model checks its env options with the table's own checks: what
+    make_env refuses, a config refuses too (u_max above float32 included)."""
+    with pytest.raises(ConfigError, match=rf"^{key}"):
+        make_env("paper", **{key: value})
+    with pytest.raises(ConfigError, match=rf"^env_kwargs: {key}: value"):
+        ck.check_env_kwargs({key: value})
+    ck.check_env_kwargs({key: DEFAULTS_KW[key]})  # the default passes both
+
+
+DEFAULTS_KW = {name: getattr(lfdo_env.envs.options.DEFAULTS, name)
+               for name in ("u_max", "obs_specs", "control", "w_u", "residual_scale",
+                            "obs_scale")}

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from ..core.errors import ConfigError
 from ..envs.observation import OBS_LAYOUT_VERSION, obs_layout
-from ..envs.options import POLICY, TRAINING, option_names
+from ..envs.options import OPTIONS, POLICY, TRAINING, option_names
 from ..registry import base_controllers
 from .zipio import ALGOS, MAX_CONFIG_BYTES, _is_int, _is_num, _loads, config_spaces
 
@@ -91,16 +91,20 @@ SCENARIO_KEYS = TRAINING_KEYS + TRAINING_GAINS
 
 
 def _env_kwarg_ok(key: str, v) -> bool:
-    if key == "control":
-        return v in ("residual", "direct")
+    """Whether ``v`` (a JSON value) is one the env takes for ``key``: an env option by its
+    own check (:mod:`lfdo_env.envs.options`; ``controller`` among the registry's base
+    controllers), a recorded scenario field by its type."""
+    option = OPTIONS.get(key)
+    if option is not None and option.check is not None:
+        try:
+            option.validate(v)
+        except ConfigError:
+            return False
+        return True
     if key == "controller":
         return isinstance(v, str) and v in base_controllers()
-    if key in ("residual_scale", "u_max", "obs_scale", "duration") + TRAINING_GAINS:
+    if key in ("duration",) + TRAINING_GAINS:
         return _is_num(v) and v > 0
-    if key in ("obs_specs", "shared_reward"):
-        return isinstance(v, bool)
-    if key in ("w_pos", "w_vel", "w_u"):
-        return _is_num(v) and v >= 0
     if key == "scenario":
         return isinstance(v, str) and len(v) <= 200
     if key == "family":

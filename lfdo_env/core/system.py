@@ -294,8 +294,7 @@ class Batch:
                               f"n_followers, dim, dt, substeps, observer_substeps and integrator; "
                               f"got {key} vs {mine}")
         idx, w = inst.graph.padded_neighbors
-        if idx.shape[1] > self.nbr_idx.shape[2]:
-            self._alloc_graph(idx.shape[1])
+        self.reserve(neighbours=idx.shape[1])
         self.nbr_idx[e] = 0
         self.nbr_w[e] = 0.0
         self.nbr_idx[e, :, : idx.shape[1]] = idx
@@ -323,16 +322,9 @@ class Batch:
         self.gdyn[e] = sc.axis_value("follower_dynamics")
         on = sc.axes_on
         self.cfg[e, kn.CFG_AXES] = 1.0 if on else 0.0
-        if on:
-            if not self._axes_slots:
-                announce_compile([kn.observe_axes, kn.advance_serial_axes],
-                                 "the robustness-axes kernels")
-            self._axes_slots.add(e)
-        else:
-            self._axes_slots.discard(e)
+        self.set_axes((e,), (on,))
         self.noise_seed[e] = inst.noise_seed
-        if sc.delay_steps + 1 > self.msg.shape[1]:
-            self._alloc_ring(sc.delay_steps + 1)
+        self.reserve(ring=sc.delay_steps + 1)
         self.instances[e] = inst
         n_sin = max(sg.counts(s)[0] for s in inst.signals)
         n_step = max(sg.counts(s)[1] for s in inst.signals)
@@ -381,7 +373,7 @@ class Batch:
             self._sync_graphs()
         self._observe_slot(e)
 
-    # -- bulk writes (a compiled family reset, lfdo_env.envs.fastdraw) ------------------
+    # -- writes of several slots (set_instance, a compiled family reset: envs.fastdraw) -----
     def reserve(self, neighbours: int = 0, ring: int = 0, sine_terms: int = 0) -> None:
         """Grow the arrays, keeping what every slot holds, so that slots can be written
         with up to ``neighbours`` padded neighbours, a delay ring of ``ring`` messages and
@@ -474,10 +466,7 @@ class Batch:
                 self._sw_envs = self._sw_envs[self._sw_envs != e]
             return
         graphs = inst.scenario.graphs
-        k = max(g.padded_neighbors[0].shape[1] for g in graphs)
-        if k > self.nbr_idx.shape[2]:
-            self._alloc_graph(k)
-        k = self.nbr_idx.shape[2]
+        self.reserve(neighbours=max(g.padded_neighbors[0].shape[1] for g in graphs))
         n_g, n_p = len(graphs), len(inst.schedule)
         sw = self.switching_stacks(n_g, n_p)
         sw["idx"][e] = 0

@@ -30,6 +30,7 @@ from typing import Any
 from . import classical
 from .core.system import CONTROLLERS
 from .errors import ConfigError, check_choice
+from .shipped import REFERENCE_TUNED
 
 KINDS = ("classical", "ablation", "tuned", "learned", "user")
 """``classical``: a controller of the compiled core at the scenario's gains, or a classical
@@ -89,7 +90,7 @@ _BUILTIN = (
     PolicyEntry("observer-pd", "classical", "degree-normalised PD on the paper's estimates "
                 "at the scenario's gains (the law of adrc and lqr)", "observer-pd"),
     *(_design_entry(d) for d in classical.TABLE),
-    PolicyEntry("reference-tuned", "tuned", "the paper's controller at the gains of "
+    PolicyEntry(REFERENCE_TUNED, "tuned", "the paper's controller at the gains of "
                 "baselines/models/reference-tuned.json (lfdo-sweep --classical)"),
     PolicyEntry("residual-ppo", "learned", "PPO residual on the paper's controller, trained "
                 "on the train family"),
@@ -116,7 +117,7 @@ def _tuned_entries() -> list:
     (the same gains, through ``reference-tuned.json``)."""
     out = []
     for name, e in classical.tuned_policies(check=False).items():
-        if name == "reference-tuned":
+        if name == REFERENCE_TUNED:
             continue
         b = e["budget"]
         what = ("no effort budget" if b["metric"] is None else
@@ -134,7 +135,7 @@ def _tuned_entries() -> list:
 
 
 def _with_tuned(builtin: tuple) -> list:
-    at = [p.name for p in builtin].index("reference-tuned") + 1
+    at = [p.name for p in builtin].index(REFERENCE_TUNED) + 1
     return list(builtin[:at]) + _tuned_entries() + list(builtin[at:])
 
 

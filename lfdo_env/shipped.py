@@ -21,6 +21,7 @@ import json
 import math
 from pathlib import Path
 
+from .core.scenario import GAIN_FIELDS
 from .errors import ConfigError
 
 REFERENCE_TUNED_FILE = "reference-tuned.json"
@@ -65,9 +66,9 @@ def read_tuned_json(path):
 # -- reference-tuned.json -----------------------------------------------------------------
 REFERENCE_TUNED = "reference-tuned"
 TUNED_KEYS = ("policy", "command", "family", "selection", "effort_budget", "orders")
-TUNED_GAINS = ("k", "l", "tau", "kv", "f0_rate", "f_rate")
-"""The gain vector (``lfdo_env.core.scenario.GAIN_FIELDS``); a file without the last three
-(written before they existed) runs them at the paper's 1.0."""
+TUNED_GAINS = GAIN_FIELDS
+"""The gain vector (:data:`lfdo_env.core.scenario.GAIN_FIELDS`); a file without the last
+three (written before they existed) runs them at the paper's 1.0."""
 TUNED_REQUIRED = ("k", "l", "tau")
 TUNED_SETTINGS = TUNED_GAINS + ("substeps",)
 """What a ``reference-tuned`` order entry sets: the gains and ``substeps`` (physics

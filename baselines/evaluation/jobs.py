@@ -9,6 +9,7 @@ import lfdo_env as L
 from lfdo_env import metrics as lm
 from lfdo_env.envs.families import split_seeds
 from lfdo_env.registry import list_policies
+from lfdo_env.shipped import REFERENCE_TUNED
 
 CORE_POLICIES = tuple(p.name for p in list_policies()
                       if p.kind in ("classical", "ablation")
@@ -16,7 +17,7 @@ CORE_POLICIES = tuple(p.name for p in list_policies()
 """The policies the core runs by name (``make_env(controller=name)``): its controllers at
 the scenario's gains (the policy registry's classical and ablation entries), the classical
 designs and the tuned entries of ``classical-tuned.json`` (entries with ``options``)."""
-TUNED = "reference-tuned"
+TUNED = REFERENCE_TUNED
 """The paper's controller with the gains of ``baselines/models/reference-tuned.json``."""
 
 

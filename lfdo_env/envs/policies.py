@@ -15,7 +15,7 @@ from ..core import kernel as kn
 from ..core.scenario import OVERRIDES, get_scenario
 from ..errors import ConfigError
 from ..registry import get_policy, policy_names
-from ..shipped import TUNED_GAINS, TUNED_REQUIRED
+from ..shipped import REFERENCE_TUNED, TUNED_GAINS, TUNED_REQUIRED
 from . import features as ft
 from .parallel import make_env as _make_env
 
@@ -110,7 +110,7 @@ def describe_layout(length) -> str:
 
 
 # -- classical controllers by name -----------------------------------------------------------
-TUNED = "reference-tuned"
+TUNED = REFERENCE_TUNED
 CLASSICAL_KINDS = ("classical", "ablation", "tuned")
 
 

@@ -282,7 +282,7 @@ def check_hyperparameters(args: Args) -> None:
         raise ConfigError(f"log_std_init: expected a log standard deviation in [-20, 2] (the "
                           f"std exp(value) of an action in [-1, 1]), got {args.log_std_init!r}")
     for f in dataclasses.fields(Args):  # the env options' own checks
-        if f.metadata.get("env_option") and OPTIONS[f.name].check is not None:
+        if f.metadata.get("env_option"):
             check_option(f.name, getattr(args, f.name))
     check_positive("duration", args.duration)
     for name in ("k", "l", "tau"):

@@ -560,11 +560,11 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         return d
 
 
-def _signature(with_self: bool = True) -> inspect.Signature:
+def _signature() -> inspect.Signature:
     """The constructor's signature from :data:`~lfdo_env.envs.options.OPTIONS`: every
     option with its default (positional or keyword), then ``**overrides``."""
     P = inspect.Parameter
-    params = [P("self", P.POSITIONAL_OR_KEYWORD)] if with_self else []
+    params = [P("self", P.POSITIONAL_OR_KEYWORD)]
     params += [P(o.name, P.POSITIONAL_OR_KEYWORD, default=o.default, annotation=o.type)
                for o in OPTIONS.values()]
     return inspect.Signature(params + [P("overrides", P.VAR_KEYWORD)])

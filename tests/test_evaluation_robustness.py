@@ -24,11 +24,14 @@ def test_suites_name_the_scenarios_and_scenarios_add_to_them():
 
 
 @pytest.mark.integration
-def test_every_robustness_family_is_a_known_scenario():
+def test_every_robustness_family_is_a_known_scenario(tmp_path):
     pytest.importorskip("rliable", reason="lfdo-eval needs rliable (the eval extra)")
-    args = ev.parse_args(["--suite", "robustness", "--policies", "reference"])
+    # --out in tmp_path: the default, results/ in the working directory, holds the main
+    # job's outputs when the README's commands run in their order, and validate refuses it
+    out = ["--out", str(tmp_path / "eval")]
+    args = ev.parse_args(["--suite", "robustness", "--policies", "reference"] + out)
     ev.validate(args)  # raises on an unknown scenario
-    args = ev.parse_args(["--scenarios", "noisyy", "--policies", "reference"])
+    args = ev.parse_args(["--scenarios", "noisyy", "--policies", "reference"] + out)
     with pytest.raises(ConfigError, match="scenarios: unknown scenario 'noisyy'"):
         ev.validate(args)
 

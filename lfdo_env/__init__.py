@@ -1,7 +1,7 @@
 """lfdo_env: the leader-follower system of Yan & Fang with distributed disturbance
 observers, as a simulation core, a PettingZoo/Gymnasium benchmark and baselines."""
 
-from . import leader_follower_v0, theory  # leader_follower_v0: the PettingZoo module convention
+from . import leader_follower_v0, leader_follower_v1, theory  # the PettingZoo module convention
 from .checkpoints import LearnedPolicy, load_policy
 from .core import (
     CONTROLLERS,
@@ -33,7 +33,8 @@ __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario",
            "make_torchrl_env",
            "load_policy", "LearnedPolicy", "ClassicalPolicy", "ReferencePolicy",
            "get_policy", "list_policies", "policy_names", "register_policy",
-           "episode_metrics", "EpisodeRecorder", "leader_follower_v0", "set_threads",
+           "episode_metrics", "EpisodeRecorder", "leader_follower_v0", "leader_follower_v1",
+           "set_threads",
            "__version__"]
 
 

@@ -1,20 +1,11 @@
-"""The leader-follower environment as a PettingZoo environment module.
-
-The convention of PettingZoo's own environments (``pettingzoo.mpe.simple_spread_v3`` and
-friends), so that tools which take a module work unchanged::
+"""The leader-follower environment as a PettingZoo environment module, version 0: the
+module :mod:`lfdo_env.leader_follower_v1` with the reward of the models trained before
+version 1 (``reward="input"``, :mod:`lfdo_env.envs.reward`), so that they and their
+numbers reproduce. Same functions, same options::
 
     from lfdo_env import leader_follower_v0
 
-    env = leader_follower_v0.parallel_env(max_cycles=400, family="train")  # ParallelEnv
-    aec = leader_follower_v0.env(max_cycles=400)                           # AEC, wrapped
-    raw = leader_follower_v0.raw_env()                                     # AEC, unwrapped
-
-``max_cycles`` is the number of control steps per episode (``duration = max_cycles *
-dt``); every other keyword is an option of :func:`lfdo_env.make_env` (``scenario``,
-``control``, ``family``, ``residual_scale``, scenario overrides such as ``order``,
-``graph``, ``dt``, ...). The environment is natively parallel: ``parallel_env`` is the
-:class:`~lfdo_env.envs.parallel.LeaderFollowerParallelEnv` itself and the AEC views step
-it once per cycle, when the last agent has acted.
+    env = leader_follower_v0.parallel_env(max_cycles=400, family="train")
 """
 
 from __future__ import annotations
@@ -22,23 +13,19 @@ from __future__ import annotations
 from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from .core.scenario import get_scenario
 from .envs.parallel import LeaderFollowerParallelEnv
-from .errors import ConfigError, check_int
+from .envs.reward import REWARD_V0
+from .leader_follower_v1 import _parallel_env
 
 __all__ = ["env", "parallel_env", "raw_env"]
+
+REWARD = REWARD_V0
+"""This version's reward (the default of ``reward=``)."""
 
 
 def parallel_env(max_cycles: int | None = None, **kwargs) -> LeaderFollowerParallelEnv:
     """The PettingZoo ``ParallelEnv``; ``max_cycles`` control steps per episode."""
-    if max_cycles is not None:
-        if "duration" in kwargs:
-            raise ConfigError("max_cycles: give max_cycles or duration, not both")
-        cycles = check_int("max_cycles", max_cycles, 1)
-        base = kwargs.get("scenario", "paper")
-        dt = kwargs.get("dt", get_scenario(base).dt if isinstance(base, str) else base.dt)
-        kwargs["duration"] = cycles * float(dt)
-    return LeaderFollowerParallelEnv(**kwargs)
+    return _parallel_env(REWARD, max_cycles, kwargs)
 
 
 def raw_env(max_cycles: int | None = None, **kwargs):
@@ -47,8 +34,7 @@ def raw_env(max_cycles: int | None = None, **kwargs):
 
 
 def env(max_cycles: int | None = None, **kwargs):
-    """The AEC view with PettingZoo's usual wrappers for continuous actions (out-of-bounds
-    actions are clipped with a warning, methods must be called in order)."""
+    """The AEC view with PettingZoo's usual wrappers (:func:`lfdo_env.leader_follower_v1.env`)."""
     aec = raw_env(max_cycles=max_cycles, **kwargs)
     aec = wrappers.ClipOutOfBoundsWrapper(aec)
     return wrappers.OrderEnforcingWrapper(aec)

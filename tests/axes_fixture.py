@@ -40,7 +40,8 @@ def cases() -> dict:
                         n_followers=5, leader_links=(1.0, 0.0, 1.0, 0.0, 0.0))
         out[f"simulate/{name}/dim2-ring"] = _digest([tr.x, tr.u, tr.estimates["gain"]])
         for control in ("residual", "direct"):
-            env = L.make_env(name, control=control, family="train", duration=5.0)
+            env = L.make_env(name, control=control, family="train", duration=5.0,
+                             reward="input")  # the digests are leader_follower_v0's rewards
             obs, _ = env.reset(seed=11)
             rng = np.random.default_rng(0)
             rec = [np.stack([obs[a] for a in env.agents])]
@@ -52,7 +53,8 @@ def cases() -> dict:
                 rec.append(np.stack([obs[a] for a in env.agents]))
                 rec.append(np.array([rew[a] for a in env.agents]))
             out[f"env/{name}/{control}"] = _digest(rec)
-        venv = L.make_vec_env(name, num_envs=4, family="train", seed=5, duration=5.0)
+        venv = L.make_vec_env(name, num_envs=4, family="train", seed=5, duration=5.0,
+                              reward="input")
         obs = venv.reset()
         rng = np.random.default_rng(1)
         rec = [obs]

@@ -11,6 +11,7 @@ from pettingzoo.test import api_test, max_cycles_test, parallel_api_test
 import lfdo_env as L
 from lfdo_env import leader_follower_v0, make_env
 from lfdo_env.envs.parallel import DEFAULT_RESIDUAL_SCALE
+from lfdo_env.errors import ConfigError
 
 
 @pytest.mark.parametrize("kw", [dict(), dict(order=1, family="train"), dict(control="direct")])
@@ -72,15 +73,47 @@ def test_pettingzoo_module_convention():
 @pytest.mark.integration
 def test_one_default_residual_scale_everywhere():
     assert make_env("paper").residual_scale == DEFAULT_RESIDUAL_SCALE == 20.0
-    assert gym.make("lfdo_env/LeaderFollower-v0").unwrapped.par_env.residual_scale == 20.0
+    for version in ("v0", "v1"):
+        genv = gym.make(f"lfdo_env/LeaderFollower-{version}").unwrapped.par_env
+        assert genv.residual_scale == 20.0
     assert leader_follower_v0.parallel_env().residual_scale == 20.0
     pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     from lfdo_env.baselines.train_residual import Args
 
-    assert Args().residual_scale == DEFAULT_RESIDUAL_SCALE
+    assert Args().residual_scale == "auto"  # lfdo-train's rule (docs/baselines.md)
     assert L.make_vec_env("paper", num_envs=1)._act_scale == 20.0
     for order in (1, 2):
         policy = L.load_policy("residual-ppo", order=order)
         assert policy.env_options["residual_scale"] == DEFAULT_RESIDUAL_SCALE
         cfg = json.loads(policy.path.with_suffix(".json").read_text())
         assert cfg["args"]["residual_scale"] == DEFAULT_RESIDUAL_SCALE
+
+
+def test_env_versions_differ_in_their_reward_only():
+    """leader_follower_v1 (make_env, LeaderFollower-v1) gives the log-tracking reward,
+    leader_follower_v0 (LeaderFollower-v0) version 0's: the same dynamics and observations
+    on the same seed, other rewards; each version's module and Gymnasium id name it, and
+    reward= selects any reward in any version."""
+    from lfdo_env import leader_follower_v1
+
+    kw = dict(max_cycles=20, family="train")
+    envs = {0: leader_follower_v0.parallel_env(**kw), 1: leader_follower_v1.parallel_env(**kw)}
+    assert envs[0].options.reward == "input" and envs[1].options.reward == "log-tracking"
+    assert make_env("paper").options.reward == "log-tracking"
+    assert {v: e.metadata["name"] for v, e in envs.items()} == {
+        0: "lfdo_leader_follower_v0", 1: "lfdo_leader_follower_v1"}
+    for v in (0, 1):
+        assert gym.make(f"lfdo_env/LeaderFollower-v{v}").unwrapped.par_env.options.reward == \
+            envs[v].options.reward
+    assert leader_follower_v0.parallel_env(reward="tracking").options.reward == "tracking"
+    out = {}
+    for v, env in envs.items():
+        obs, _ = env.reset(seed=4)
+        for _ in range(5):
+            obs, rew, *_ = env.step({a: np.full(1, 0.2, np.float32) for a in env.agents})
+        out[v] = (obs, rew)
+    for a in envs[0].possible_agents:
+        np.testing.assert_array_equal(out[0][0][a], out[1][0][a])
+        assert out[0][1][a] != out[1][1][a]
+    with pytest.raises(ConfigError, match="^reward: "):
+        make_env("paper", reward="squared")

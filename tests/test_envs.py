@@ -200,23 +200,42 @@ def test_observation_locality(kw):
 
 
 # --------------------------------------------------------------------------- episodes
-def test_rewards_and_infos():
-    env = make_env("paper", duration=SHORT, w_pos=2.0, w_vel=0.5, w_u=0.1)
-    env.reset(seed=0)
-    _, rew, _, _, infos = env.step(zeros(env))
+@pytest.mark.parametrize("reward", ["input", "tracking", "log-tracking"])
+@pytest.mark.parametrize("family", [None, "uncertain-gain"])
+def test_rewards_and_infos(reward, family):
+    """Each reward of lfdo_env.envs.reward.REWARDS from the state, the applied input and
+    the true signals, written out in NumPy: ``input`` charges ||u_i||^2, the tracking
+    rewards ||g_i u_i + f_i - u_0 - f_0||^2 (g_i from the uncertain-gain family), and
+    ``log-tracking`` takes log(1 + e / LOG_FLOOR^2) of each squared error."""
+    from lfdo_env.envs.features import eval_channels
+    from lfdo_env.envs.reward import LOG_FLOOR
+
+    env = make_env("paper", duration=SHORT, w_pos=2.0, w_vel=0.5, w_u=0.1, reward=reward,
+                   family=family)
+    env.reset(seed=3)
+    for _ in range(3):
+        _, rew, _, _, infos = env.step({a: np.full(1, 0.3, np.float32) for a in env.agents})
     b = env.batch
-    dt = b.dt
+    dt, n = b.dt, b.n
+    sig = eval_channels(b, b.t)[0]  # u0, f0, f_1..N at the step's end
+    gain = env.scenario.input_gain_vec
+    assert family is None or np.ptp(gain) > 0  # the gains differ between followers
+    ell = (lambda e: np.log1p(e / LOG_FLOOR ** 2)) if reward == "log-tracking" else (lambda e: e)
     for i, a in enumerate(env.possible_agents):
-        pos = -2.0 * dt * np.sum((b.block("x")[0, i] - b.block("x0")[0]) ** 2)
-        vel = -0.5 * dt * np.sum((b.block("v")[0, i] - b.block("v0")[0]) ** 2)
-        eff = -0.1 * dt * np.sum(b.out[0, 0, i] ** 2)
-        assert infos[a]["reward_pos"] == pytest.approx(pos, rel=1e-12)
+        pos = -2.0 * dt * ell(np.sum((b.block("x")[0, i] - b.block("x0")[0]) ** 2))
+        vel = -0.5 * dt * ell(np.sum((b.block("v")[0, i] - b.block("v0")[0]) ** 2))
+        u = b.out[0, 0, i]
+        e_u = u ** 2 if reward == "input" else (gain[i] * u + sig[2 + i] - sig[0] - sig[1]) ** 2
+        eff = -0.1 * dt * ell(np.sum(e_u))
+        assert sig.shape == (2 + n,) and infos[a]["reward_pos"] == pytest.approx(pos, rel=1e-12)
         assert infos[a]["reward_vel"] == pytest.approx(vel, rel=1e-12)
         assert infos[a]["reward_u"] == pytest.approx(eff, rel=1e-12)
         assert rew[a] == pytest.approx(pos + vel + eff, rel=1e-12)
-    env2 = make_env("paper", duration=SHORT, w_pos=2.0, w_vel=0.5, w_u=0.1, shared_reward=True)
-    env2.reset(seed=0)
-    _, rew2, *_ = env2.step(zeros(env2))
+    env2 = make_env("paper", duration=SHORT, w_pos=2.0, w_vel=0.5, w_u=0.1, shared_reward=True,
+                    reward=reward, family=family)
+    env2.reset(seed=3)
+    for _ in range(3):
+        _, rew2, *_ = env2.step({a: np.full(1, 0.3, np.float32) for a in env2.agents})
     assert len(set(rew2.values())) == 1
     assert rew2["follower_1"] == pytest.approx(np.mean(list(rew.values())), rel=1e-12)
 

@@ -155,7 +155,7 @@ FLOORS = (
     ("lfdo_env.registry",),
     ("lfdo_env.envs", "lfdo_env.simulation"),
     ("lfdo_env.metrics", "lfdo_env.checkpoints", "lfdo_env.integrations",
-     "lfdo_env.leader_follower_v0"),
+     "lfdo_env.leader_follower_v0", "lfdo_env.leader_follower_v1"),
     ("lfdo_env",),
     ("lfdo_env.baselines",),
 )

@@ -9,7 +9,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from ..core.errors import ConfigError
-from ..envs.observation import OBS_LAYOUT_VERSION, obs_layout
+from ..envs.observation import obs_layout
 from ..envs.options import OPTIONS, POLICY, TRAINING, option_names
 from ..registry import base_controllers
 from .zipio import ALGOS, MAX_CONFIG_BYTES, _is_int, _is_num, _loads, config_spaces
@@ -189,11 +189,12 @@ def check_config(config, where: str = "config", use: str = "policy") -> dict:
 
 def config_layout(config: Mapping, version: int | None = None) -> str:
     """The observation layout a config's env options give (``version``: the layout version;
-    default today's), :func:`lfdo_env.envs.observation.obs_layout`."""
+    default the one those options give today: 2 with ``obs_integral``, else 1),
+    :func:`lfdo_env.envs.observation.obs_layout`."""
     kw = config["env_kwargs"]
     return obs_layout(int(kw.get("order", 2)), int(kw.get("dim", 1)),
-                      bool(kw.get("obs_specs", False)),
-                      OBS_LAYOUT_VERSION if version is None else version)
+                      bool(kw.get("obs_specs", False)), version,
+                      obs_integral=bool(kw.get("obs_integral", False)))
 
 
 def policy_layout(config: Mapping) -> str:

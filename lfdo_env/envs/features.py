@@ -34,6 +34,7 @@ from ..core.plant import eval_signals
 from .observation import (  # noqa: F401  (SPEC_NAMES, obs_names, ...: re-exported)
     EST_ROWS_1,
     EST_ROWS_2,
+    INTEGRAL_TAU,
     SPEC_CFG,
     SPEC_NAMES,
     follower_obs_axes,
@@ -49,7 +50,14 @@ from .options import (  # noqa: F401  (MAX_DIVERGENCE_BOUND: was defined here)
     check_option,
     check_scale_bound,
 )
-from .reward import float32_guard, follower_terms, reward_terms, state_blocks, unstable
+from .reward import (
+    float32_guard,
+    follower_terms,
+    reward_code,
+    reward_terms,
+    state_blocks,
+    unstable,
+)
 
 
 def laplacian(nbr_idx: np.ndarray, nbr_w: np.ndarray) -> np.ndarray:
@@ -109,13 +117,17 @@ def make_compute(axes: bool):
     5-7, per environment)."""
 
     @jit()
-    def compute(s_, u0, duration, params, obs, rew, terms, div):
+    def compute(s_, u0, duration, params, obs, rew, terms, div, integ, z, z_at):
         """Observations, rewards (and terms) and divergence flags of every environment of
         the bundle ``s_``, in place. ``u0`` (E, C) holds every true signal channel (u0,
-        f0, f_i), used only for the divergence criterion; ``params = (obs_scale, w_pos,
-        w_vel, w_u, shared_reward, divergence_bound)``."""
-        scale, w_pos, w_vel, w_u, shared, bound = params
+        f0, f_i), for the tracking rewards and the divergence criterion; ``params =
+        (obs_scale, w_pos, w_vel, w_u, shared_reward, divergence_bound, reward code)``.
+        ``integ``: the first entry of the error integral in an observation (-1: none),
+        ``z`` (E, N, D) the integrals (unscaled), ``z_at`` (E,) the step they were taken
+        at (observation.py: ``obs_integral``)."""
+        scale, w_pos, w_vel, w_u, shared, bound, code = params
         n, dim, order, dt = s_.n, s_.dim, s_.order, s_.dt
+        hold = np.exp(-dt / INTEGRAL_TAU)
         for e in range(s_.y.shape[0]):
             y, out, cfg = s_.y[e], s_.out[e], s_.cfg[e]
             x0, v0, x, v, u = state_blocks(y, out, n, dim)
@@ -126,14 +138,28 @@ def make_compute(axes: bool):
                    cfg[CFG_USE_U0] if watch else 0.0, cfg[CFG_USE_F0] if watch else 0.0,
                    1.0 if watch else 0.0)
             mean = 0.0
+            st = s_.step_idx[e]
+            gone = st - z_at[e]  # steps since the integral was last taken (< 0: a reset)
+            if integ >= 0:
+                z_at[e] = st
             for i in range(n):
                 if axes and cfg[CFG_AXES] > 0.0:
                     follower_obs_axes(y, out, u0[e], i, ev, ctx, obs[e, i])
                 else:
                     follower_obs_paper(y, out, u0[e], i, ev, ctx, obs[e, i])
-                ep, evel, eu = follower_terms(x0, v0, x, v, u, i, dim, order)
+                if integ >= 0:
+                    for a in range(dim):
+                        if st == 0 or gone < 0:
+                            z[e, i, a] = 0.0
+                        elif gone > 0:  # the exact leaky integral of xi held over `gone` steps
+                            xi = (obs[e, i, dim + a] + obs[e, i, 2 * dim + a]) / scale
+                            h = hold ** gone
+                            z[e, i, a] = h * z[e, i, a] + (1.0 - h) * INTEGRAL_TAU * xi
+                        obs[e, i, integ + a] = scale * z[e, i, a]
+                ep, evel, eu = follower_terms(x0, v0, x, v, u, u0[e], ev.gain[i], i, dim,
+                                              order, code)
                 terms[e, 0, i], terms[e, 1, i], terms[e, 2, i] = reward_terms(
-                    ep, evel, eu, w_pos, w_vel, w_u, dt)
+                    ep, evel, eu, w_pos, w_vel, w_u, dt, code)
                 rew[e, i] = terms[e, 0, i] + terms[e, 1, i] + terms[e, 2, i]
                 mean += rew[e, i]
             if shared:
@@ -162,8 +188,13 @@ class Features:
         Multiplies every observation block (not the two scalars) and every state entry.
     w_pos, w_vel, w_u : float
         Reward weights (``w_vel`` is unused in first order).
+    reward : str
+        The reward function, one of :data:`lfdo_env.envs.reward.REWARDS`.
     shared_reward : bool
         Replace each follower's reward by the team mean of its environment.
+    obs_integral : bool
+        Append the leaky integral of the measured local tracking error (D entries, layout
+        ``lfdo-obs/2``; :mod:`lfdo_env.envs.observation`) after the two scalars.
     obs_specs : bool
         Append the five :data:`SPEC_NAMES` entries to every observation: the noise
         standard deviations of the three measurement channels (times ``obs_scale``), the
@@ -187,15 +218,19 @@ class Features:
     TERMS = ("reward_pos", "reward_vel", "reward_u")
 
     OPTIONS = ("obs_scale", "w_pos", "w_vel", "w_u", "shared_reward", "divergence_bound",
-               "obs_specs")
+               "obs_specs", "reward", "obs_integral")
     """The env options Features takes (after ``batch`` and ``duration``, in this order)."""
 
     def __init__(self, batch, duration=1.0, obs_scale: float = DEFAULTS.obs_scale,
                  w_pos: float = DEFAULTS.w_pos, w_vel: float = DEFAULTS.w_vel,
                  w_u: float = DEFAULTS.w_u, shared_reward: bool = DEFAULTS.shared_reward,
                  divergence_bound: float = DEFAULTS.divergence_bound,
-                 obs_specs: bool = DEFAULTS.obs_specs):
+                 obs_specs: bool = DEFAULTS.obs_specs, reward: str = DEFAULTS.reward,
+                 obs_integral: bool = DEFAULTS.obs_integral):
         self.batch = batch
+        self.obs_integral = check_option("obs_integral", obs_integral)
+        self.reward_name = check_option("reward", reward)
+        self._reward_code = reward_code(self.reward_name)
         self.obs_specs = check_option("obs_specs", obs_specs)
         self.obs_scale = check_option("obs_scale", obs_scale)
         self.divergence_bound = check_option("divergence_bound", divergence_bound)
@@ -206,10 +241,14 @@ class Features:
         self.shared_reward = check_option("shared_reward", shared_reward)
         E, n, D = batch.E, batch.n, batch.dim
         self.order = batch.order
-        self.obs_dim = obs_dim(self.order, D, self.obs_specs)
-        self.obs_layout = obs_layout(self.order, D, self.obs_specs)
+        self.obs_dim = obs_dim(self.order, D, self.obs_specs, self.obs_integral)
+        self.obs_layout = obs_layout(self.order, D, self.obs_specs,
+                                     obs_integral=self.obs_integral)
         """The name of this observation layout (:func:`~lfdo_env.envs.observation.obs_layout`)."""
-        self._spec_at = obs_dim(self.order, D)  # first spec entry
+        self._integ_at = obs_dim(self.order, D) if self.obs_integral else -1
+        self._z = np.zeros((E, n, D))  # the error integrals (obs_integral)
+        self._z_at = np.zeros(E, dtype=np.int64)
+        self._spec_at = obs_dim(self.order, D, obs_integral=self.obs_integral)  # first spec
         self._spec_mult = spec_multipliers(self.obs_scale, batch.dt)
         self.duration = np.broadcast_to(np.asarray(duration, float), (E,)).copy()
         self._rows = np.array(EST_ROWS_1 if self.order == 1 else EST_ROWS_2)
@@ -265,11 +304,12 @@ class Features:
         b = self.batch
         self._true_signals()
         params = (self.obs_scale, self.w_pos, self.w_vel, self.w_u, self.shared_reward,
-                  self.divergence_bound)
+                  self.divergence_bound, self._reward_code)
         # the axes variant only where some slot has a robustness axis on: otherwise
         # nothing of the axes is compiled or run
         fn = compute_axes if b._axes_slots else compute_paper
-        fn(b.sys, self._u0, self.duration, params, self.obs, self.rew, self.terms, self.div)
+        fn(b.sys, self._u0, self.duration, params, self.obs, self.rew, self.terms, self.div,
+           self._integ_at, self._z, self._z_at)
         if self.obs_specs:  # constant over an episode; re-read: slots reset at any step
             self.obs[:, :, self._spec_at:] = (b.cfg[:, SPEC_CFG] * self._spec_mult)[:, None, :]
 
@@ -282,9 +322,10 @@ class Features:
     def reward(self):
         """Rewards (E, N) at the current state and a dict of their terms (each (E, N)).
 
-        ``r_i = -(w_pos ||x_i - x_0||^2 + w_vel ||v_i - v_0||^2 + w_u ||u_i||^2) dt``,
-        ``u_i`` the applied input at the end of the step (in direct mode the held action);
-        the terms are the three (non-positive) contributions.
+        The env option ``reward`` (:mod:`lfdo_env.envs.reward`), e.g. ``"input"``: ``r_i =
+        -(w_pos ||x_i - x_0||^2 + w_vel ||v_i - v_0||^2 + w_u ||u_i||^2) dt``, ``u_i`` the
+        applied input at the end of the step (in direct mode the held action); the terms
+        are the three (non-positive) contributions.
         """
         self.compute()
         return self.rew, {k: self.terms[:, j] for j, k in enumerate(self.TERMS)}

@@ -10,7 +10,10 @@ from ..errors import check_array, check_bool, check_choice, check_int
 from .options import DEFAULTS
 from .parallel import LeaderFollowerParallelEnv, refuse_attacker
 
-ENV_ID = "lfdo_env/LeaderFollower-v0"
+ENV_ID = "lfdo_env/LeaderFollower-v1"
+"""The Gymnasium id of today's version (``reward="log-tracking"``); ``ENV_IDS`` holds every
+version's id with its reward (:mod:`lfdo_env.leader_follower_v1`)."""
+ENV_IDS = {"lfdo_env/LeaderFollower-v0": "input", ENV_ID: "log-tracking"}
 
 
 class LeaderFollowerGymEnv(gymnasium.Env):
@@ -114,6 +117,9 @@ class LeaderFollowerGymEnv(gymnasium.Env):
 
 
 def register() -> None:
-    """Register ``lfdo_env/LeaderFollower-v0`` with Gymnasium (idempotent)."""
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(ENV_ID, entry_point="lfdo_env.envs.gym_env:LeaderFollowerGymEnv")
+    """Register ``lfdo_env/LeaderFollower-v1`` and ``-v0`` with Gymnasium (idempotent);
+    they differ in their default ``reward``."""
+    for env_id, reward in ENV_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(env_id, entry_point="lfdo_env.envs.gym_env:LeaderFollowerGymEnv",
+                               kwargs={"reward": reward})

@@ -30,15 +30,24 @@ kernel's ``Batch.nz`` of the current ``step_idx``): ``x_i + n``, ``sum_j a_ij (x
 n_ij)``, ``b_i (x_i - x_0 + n_i0)``, ``x_0 + n_0``, ``u_0 + n_u``. With delayed or lossy
 communication, entries 5-7 use the neighbours' estimates as received (``Batch.rx``).
 
+With ``obs_integral=True`` (observation layout ``lfdo-obs/2``) D entries follow the two
+scalars: the leaky integral of follower i's *measured local tracking error* ``xi_i = sum_j
+a_ij (x_i - x_j) + b_i (x_i - x_0)`` (entries 1 + 2, as measured, noise included; times
+``obs_scale``), ``z_i' = xi_i - z_i / INTEGRAL_TAU``, zero at the start of an episode, held
+exactly over each step (``z <- e^{-dt/tau} z + (1 - e^{-dt/tau}) tau xi``). A memoryless
+policy cannot remove a steady offset from the current error alone (in steady state the
+error is small and the base undoes a constant correction); its integral grows with the
+offset, as an integral controller's state does. Every quantity in it is local.
+
 With ``obs_specs=True`` five scalars follow (:data:`SPEC_NAMES`): the scenario's noise
 standard deviations (position, relative positions, leader input; times ``obs_scale``),
 its delay in seconds and its packet-loss probability, known to a follower from its
 datasheets, not measured.
 
-``obs_dim = 12 D + 2`` (first order) or ``15 D + 2`` (second order), plus 5 with
-``obs_specs``. The true ``f_i``, ``f_0``, ``v_0``, the velocities ``v_i`` (unmeasured in
-the paper) and non-neighbours never enter. ``u_ref_i`` itself depends only on local quantities (see
-:mod:`lfdo_env.core.rhs`).
+``obs_dim = 12 D + 2`` (first order) or ``15 D + 2`` (second order), plus D with
+``obs_integral`` and 5 with ``obs_specs``. The true ``f_i``, ``f_0``, ``v_0``, the
+velocities ``v_i`` (unmeasured in the paper) and non-neighbours never enter. ``u_ref_i``
+itself depends only on local quantities (see :mod:`lfdo_env.core.rhs`).
 """
 
 from __future__ import annotations
@@ -71,41 +80,60 @@ EST_ROWS_2 = EST_ROWS_1 + (lo.OUT_V0, lo.OUT_V)
 """The same in second order."""
 
 
-OBS_LAYOUT_VERSION = 1
+OBS_LAYOUT_VERSION = 2
 """Version of the observation layout. Bump it (and add its spec list to
 :data:`LAYOUT_SPECS`) whenever the entries change, e.g. when an axis adds a datasheet
-entry: a policy records the layout it was trained on and refuses any other."""
+entry: a policy records the layout it was trained on and refuses any other. Version 2
+adds the ``obs_integral`` block; a layout without it is still version 1 (the same entries),
+so that every model trained on version 1 keeps running."""
 LAYOUT_SPECS = {1: ("noise_std_position", "noise_std_relative", "noise_std_leader_input",
                     "delay_s", "packet_loss")}
+LAYOUT_SPECS[2] = LAYOUT_SPECS[1]
 """The ``obs_specs`` entries of each layout version (frozen: a model trained on version 1
 keeps reading these five, whatever the axes table holds today)."""
+INTEGRAL_TAU = 5.0
+"""Time constant (s) of the leaky error integral of ``obs_integral`` (module docstring):
+it forgets the initial transient within a few tens of seconds and holds a steady offset
+as ``INTEGRAL_TAU`` times the offset."""
 
 
-def obs_layout(order: int, dim: int, obs_specs: bool = False,
-               version: int = OBS_LAYOUT_VERSION) -> str:
-    """The name of an observation layout, e.g. ``"lfdo-obs/1 order=2 dim=1 specs=none"``
-    or ``"... specs=noise_std_position,...,packet_loss"``: what a run's config records and
-    what a policy compares with its env's."""
+def obs_layout(order: int, dim: int, obs_specs: bool = False, version: int | None = None,
+               obs_integral: bool = False) -> str:
+    """The name of an observation layout, e.g. ``"lfdo-obs/1 order=2 dim=1 specs=none"``,
+    ``"... specs=noise_std_position,...,packet_loss"`` or, with the error integral, ``"lfdo-obs/2
+    order=2 dim=1 integral=5s specs=none"``: what a run's config records and what a policy
+    compares with its env's. ``version`` None: 2 with ``obs_integral``, else 1."""
+    if version is None:
+        version = 2 if obs_integral else 1
     if version not in LAYOUT_SPECS:
         raise ConfigError(f"obs_layout: unknown layout version {version!r}; this lfdo_env "
                           f"knows {sorted(LAYOUT_SPECS)}")
+    if obs_integral and version < 2:
+        raise ConfigError(f"obs_layout: layout version {version} has no error integral "
+                          "(obs_integral needs version 2)")
     specs = ",".join(LAYOUT_SPECS[version]) if obs_specs else "none"
-    return f"lfdo-obs/{version} order={int(order)} dim={int(dim)} specs={specs}"
+    integral = f" integral={INTEGRAL_TAU:g}s" if obs_integral else ""
+    return f"lfdo-obs/{version} order={int(order)} dim={int(dim)}{integral} specs={specs}"
 
 
-def obs_dim(order: int, dim: int, obs_specs: bool = False) -> int:
+def obs_dim(order: int, dim: int, obs_specs: bool = False, obs_integral: bool = False) -> int:
     """Length of one follower's observation."""
-    return (12 if order == 1 else 15) * dim + 2 + (len(SPEC_NAMES) if obs_specs else 0)
+    return ((12 if order == 1 else 15) * dim + 2 + (dim if obs_integral else 0)
+            + (len(SPEC_NAMES) if obs_specs else 0))
 
 
-def obs_names(order: int, dim: int, obs_specs: bool = False) -> list[str]:
+def obs_names(order: int, dim: int, obs_specs: bool = False,
+              obs_integral: bool = False) -> list[str]:
     """Names of the observation entries, in order (for docs and debugging)."""
     blocks = ["x", "rel_nbr_x", "rel_leader_x", "leader_x0", "leader_u0", "rel_nbr_u0hat",
               "rel_nbr_f0hat"] + (["rel_nbr_v0hat"] if order == 2 else [])
     blocks += (["u_ref", "u0hat", "f0hat", "fhat", "gain"]
                + (["v0hat", "vhat"] if order == 2 else []))
     names = [f"{b}[{a}]" if dim > 1 else b for b in blocks for a in range(dim)]
-    return names + ["leader_linked", "time_fraction"] + (list(SPEC_NAMES) if obs_specs else [])
+    names += ["leader_linked", "time_fraction"]
+    if obs_integral:
+        names += [f"err_integral[{a}]" if dim > 1 else "err_integral" for a in range(dim)]
+    return names + (list(SPEC_NAMES) if obs_specs else [])
 
 
 def make_follower_obs(axes: bool):

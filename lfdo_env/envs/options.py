@@ -35,6 +35,7 @@ from ..errors import (
     check_nonneg,
     check_positive,
 )
+from .reward import REWARD_V1, REWARDS
 
 POLICY, TRAINING, ENV = "policy", "training", "env"
 ROLES = (POLICY, TRAINING, ENV)
@@ -70,6 +71,10 @@ def _divergence_bound(name: str, value) -> float:
 
 def _control(name: str, value) -> str:
     return check_choice(name, value, CONTROL_MODES)
+
+
+def _reward(name: str, value) -> str:
+    return check_choice(name, value, REWARDS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,7 +119,8 @@ _TABLE = (
     Option("w_vel", "float", 0.1, check_nonneg, TRAINING, SHARED,
            "reward weight of ||v_i - v_0||^2 (second order)"),
     Option("w_u", "float", 0.01, check_nonneg, TRAINING, SHARED,
-           "reward weight of ||u_i||^2"),
+           "reward weight of the input term (the tracking effort ||g_i u_i + f_i - u_0 - "
+           "f_0||^2; ||u_i||^2 for reward='input')"),
     Option("shared_reward", "bool", False, check_bool, TRAINING, SHARED,
            "give every follower the team mean reward"),
     Option("obs_scale", "float", 0.1, check_positive, POLICY, SHARED,
@@ -135,6 +141,13 @@ _TABLE = (
            "the attacker's action times attack_scale is its injection"),
     Option("attack_budget", "float", 100.0, check_positive, ENV, REFUSED,
            "the attacker's energy budget per episode"),
+    # added with leader_follower_v1 (last, so that positional calls keep their meaning)
+    Option("reward", "str", REWARD_V1, _reward, TRAINING, SHARED,
+           "the reward function: 'log-tracking' (v1: log errors and tracking effort), "
+           "'tracking' (squared) or 'input' (v0: squared errors and ||u_i||^2)"),
+    Option("obs_integral", "bool", False, check_bool, POLICY, SHARED,
+           "append the leaky integral of the measured local tracking error (observation "
+           "layout lfdo-obs/2): what a policy needs to remove a steady offset"),
 )
 
 OPTIONS: dict[str, Option] = {o.name: o for o in _TABLE}

@@ -200,15 +200,23 @@ class LeaderFollowerParallelEnv(ParallelEnv):
 
     ## Version History
 
-    - ``leader_follower_v0``, observation layout ``lfdo-obs/1`` (``env.obs_layout``): the
-      current version. Its dynamics, observations and rewards are held bitwise to the
-      digests of ``tests/test_axes.py``; a change to any of them gets a new environment
-      version, and a change to the observation entries a new layout version
-      (:data:`lfdo_env.envs.observation.OBS_LAYOUT_VERSION`), which learned policies
-      check before they act.
+    - ``leader_follower_v1`` (the current version, ``lfdo_env/LeaderFollower-v1``): the
+      reward charges log tracking errors and the tracking effort (``reward="log-tracking"``,
+      :mod:`lfdo_env.envs.reward`), what the benchmark scores; the error-integral
+      observation block (``obs_integral=True``, layout ``lfdo-obs/2``) is new, off by
+      default. Dynamics and observations otherwise unchanged.
+    - ``leader_follower_v0`` (``lfdo_env/LeaderFollower-v0``, ``reward="input"``): squared
+      errors and the applied input ``||u_i||^2``, the reward every model before v1 was
+      trained on; still selectable by name (``reward="input"``) and by its module.
+
+    Dynamics, observations and rewards are held bitwise to the digests of
+    ``tests/test_axes.py``; a change to any of them gets a new environment version, and a
+    change to the observation entries a new layout version
+    (:data:`lfdo_env.envs.observation.OBS_LAYOUT_VERSION`), which learned policies check
+    before they act.
     """
 
-    metadata = {"name": "lfdo_leader_follower_v0", "render_modes": ["human", "rgb_array"],
+    metadata = {"name": "lfdo_leader_follower_v1", "render_modes": ["human", "rgb_array"],
                 "render_fps": 20, "is_parallelizable": True}
 
     def __init__(self, scenario=DEFAULTS.scenario, control=DEFAULTS.control, *args, **kwargs):
@@ -230,6 +238,9 @@ class LeaderFollowerParallelEnv(ParallelEnv):
                                  f"overrides are {list(OVERRIDES)}")
         opts = EnvOptions(scenario=scenario, control=control, **given)
         self.options = opts
+        # the version whose reward this env gives (leader_follower_v0: "input")
+        version = 0 if opts.reward == "input" else 1
+        self.metadata = {**type(self).metadata, "name": f"lfdo_leader_follower_v{version}"}
         """The validated env options (:class:`~lfdo_env.envs.options.EnvOptions`)."""
         self.control = opts.control
         self.residual_scale = opts.residual_scale

@@ -64,7 +64,7 @@ from lfdo_env.envs.families import get_family
 from lfdo_env.envs.families import refuse_test_seeds as refuse_test_seeds_in
 from lfdo_env.envs.features import obs_dim
 from lfdo_env.envs.options import OPTIONS, check_option
-from lfdo_env.envs.reward import trajectory_terms
+from lfdo_env.envs.reward import trajectory_reward_terms
 from lfdo_env.errors import ConfigError, check_int, check_nonneg, check_positive, check_real
 from lfdo_env.registry import base_controllers
 
@@ -79,7 +79,7 @@ def env_option(name: str):
 @dataclass
 class Args:
     algo: str = "ppo"
-    """``ppo`` or ``sac`` (stable-baselines3)"""
+    """``ppo``, ``sac`` or ``td3`` (stable-baselines3)"""
     control: str = env_option("control")
     scenario: str = env_option("scenario")
     """base scenario: its order, dim, dt, duration and gains are kept"""
@@ -109,11 +109,24 @@ class Args:
     """follower-steps to train for (SB3 counts one step per slot)"""
     seed: int = 0
     """seeds torch, numpy, random and the environments (slot seeds seed + idx)"""
-    residual_scale: float = env_option("residual_scale")
+    residual_scale: str = "auto"
+    """residual mode: the action a in [-1, 1] adds residual_scale * a to the base's input;
+    ``auto``: half the base controller's median |u_i| over one episode of each training
+    environment under the zero residual (AUTO_SCALE_RULE: a residual matched to its base,
+    neither dwarfed by nor dwarfing it), recorded in config.json as the number"""
     u_max: float = env_option("u_max")
+    reward: str = env_option("reward")
     w_pos: float = env_option("w_pos")
     w_vel: float = env_option("w_vel")
     w_u: float = env_option("w_u")
+    obs_integral: bool = env_option("obs_integral")
+    zero_init: bool = True
+    """start from an exactly zero residual: the policy's last layer (its mean action) is
+    zeroed, so the untrained policy's deterministic action is 0 and it acts as its base;
+    the exploration spread starts at exp(log-std-init)"""
+    warmup_steps: int = 409_600
+    """follower-steps during which only the critic learns (the actor's weights are frozen):
+    the value function learns the base's returns before the residual moves (0: none)"""
     learning_rate: float = 3e-4
     """optimizer step size"""
     n_steps: int = 256
@@ -229,7 +242,8 @@ def parse_args(argv=None) -> Args:
 def env_kwargs(args: Args) -> dict:
     """The options of :func:`lfdo_env.make_env` this run uses (saved in config.json)."""
     kw = dict(scenario=args.scenario, control=args.control, order=args.order, dim=args.dim,
-              duration=args.duration, w_pos=args.w_pos, w_vel=args.w_vel, w_u=args.w_u)
+              duration=args.duration, w_pos=args.w_pos, w_vel=args.w_vel, w_u=args.w_u,
+              reward=args.reward)
     if args.family.lower() != "none":
         kw["family"] = args.family
     if args.controller != "reference":  # recorded only off the default: configs unchanged
@@ -239,8 +253,10 @@ def env_kwargs(args: Args) -> dict:
             kw[gain] = float(getattr(args, gain))
     if args.obs_specs:
         kw["obs_specs"] = True
+    if args.obs_integral:
+        kw["obs_integral"] = True
     if args.control == "residual":
-        kw["residual_scale"] = args.residual_scale
+        kw["residual_scale"] = float(args.residual_scale)
     else:
         kw["u_max"] = args.u_max
     return kw
@@ -284,6 +300,8 @@ def check_hyperparameters(args: Args) -> None:
     for f in dataclasses.fields(Args):  # the env options' own checks
         if f.metadata.get("env_option"):
             check_option(f.name, getattr(args, f.name))
+    residual_scale(args)
+    check_int("warmup_steps", args.warmup_steps, 0, MAX_STEPS)
     check_positive("duration", args.duration)
     for name in ("k", "l", "tau"):
         if getattr(args, name) is not None:
@@ -291,6 +309,48 @@ def check_hyperparameters(args: Args) -> None:
     check_base_controller(args.controller, args.control)
     net_arch(args)
     check_device(args.device)
+
+
+AUTO_SCALE_RULE = ("residual_scale = 0.5 * median |u_i| of the base controller under the "
+                   "zero residual, over one episode of each of num_envs environments of the "
+                   "run's first family (seeds seed + e * N), every step, follower and axis")
+"""``--residual-scale auto``: the documented rule (docs/baselines.md)."""
+
+
+def residual_scale(args: Args) -> float | None:
+    """``--residual-scale`` as a number, None for ``auto`` (resolved by
+    :func:`auto_residual_scale` before the env is built); ConfigError naming it otherwise."""
+    value = args.residual_scale
+    if isinstance(value, str) and value.strip().lower() == "auto":
+        return None
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"residual_scale: expected 'auto' or a positive number, got "
+                          f"{value!r}") from None
+    return check_option("residual_scale", number)
+
+
+def auto_residual_scale(args: Args) -> float:
+    """:data:`AUTO_SCALE_RULE`: half the base's median ``|u_i|`` on the run's training
+    environments (the first family of a mixture), rounded to 3 significant digits; at
+    least 1e-3 (a base that needs no input at all still gets a residual)."""
+    from lfdo_env import make_vec_env  # the SB3 VecEnv: needs stable-baselines3 (sb3 extra)
+    from lfdo_env.core import layout as lo
+
+    kw = {**env_kwargs(dataclasses.replace(args, residual_scale=1.0))}
+    if "family" in kw:
+        kw["family"] = kw["family"].split("+")[0]
+    vec = make_vec_env(num_envs=args.num_envs, seed=args.seed, **kw)
+    vec.reset()
+    zero = np.zeros((vec.num_envs, vec.dim), dtype=np.float32)
+    mags = []
+    for _ in range(int(vec.core.n_steps.max())):
+        vec.step(zero)
+        mags.append(np.abs(vec.batch.out[:, lo.OUT_U]).ravel())
+    vec.close()
+    med = float(np.median(np.concatenate(mags)))
+    return max(float(f"{0.5 * med:.3g}"), 1e-3)
 
 
 def check_base_controller(controller, control: str) -> str:
@@ -384,8 +444,8 @@ def check_args(args: Args) -> dict | None:
 
     Raises :class:`~lfdo_env.errors.ConfigError` naming the argument.
     """
-    if args.algo not in ("ppo", "sac"):
-        raise ConfigError(f"algo: expected 'ppo' or 'sac', got {args.algo!r}")
+    if args.algo not in ALGOS:
+        raise ConfigError(f"algo: expected one of {ALGOS}, got {args.algo!r}")
     if args.control not in ("residual", "direct"):
         raise ConfigError(f"control: expected 'residual' or 'direct', got {args.control!r}")
     for name in ("total_timesteps", "num_envs", "n_steps", "batch_size", "n_epochs"):
@@ -403,6 +463,9 @@ def check_args(args: Args) -> dict | None:
     if args.obs_norm == "train" and (args.control != "residual" or not args.norm_obs):
         raise ConfigError("obs_norm: 'train' needs control='residual' (its statistics come "
                           "from the residual's zero action) and --norm-obs")
+    if args.control == "residual" and residual_scale(args) is None:
+        args.residual_scale = auto_residual_scale(args)  # the rule, before anything reads it
+        args.auto_scale = True
     if args.init_from:
         if args.resume:
             raise ConfigError("init_from: give either --init-from (a new run from trained "
@@ -441,7 +504,7 @@ def check_args(args: Args) -> dict | None:
         if resumed["algo"] != args.algo:
             raise ConfigError(f"resume: the checkpoint was trained with algo={resumed['algo']!r}, "
                               f"this run has algo={args.algo!r}")
-        theirs, mine = resumed["env_kwargs"], env_kwargs(args)
+        theirs, mine = _legacy_kwargs(resumed["env_kwargs"]), env_kwargs(args)
         diff = sorted(k for k in set(theirs) | set(mine) if theirs.get(k) != mine.get(k))
         if diff:
             k = diff[0]
@@ -452,6 +515,15 @@ def check_args(args: Args) -> dict | None:
             raise ConfigError(f"out: {args.out!r} is not empty; pass --overwrite to replace the "
                               "run there, or another --out")
     return resumed
+
+
+ALGOS = ("ppo", "sac", "td3")
+
+
+def _legacy_kwargs(env_kw: dict) -> dict:
+    """A recorded run's env options, with the reward of the runs written before the env
+    option existed (``"input"``, leader_follower_v0) filled in."""
+    return {"reward": "input", **env_kw}
 
 
 def main(argv=None) -> None:
@@ -528,10 +600,8 @@ def reference_costs(vec, envs) -> np.ndarray:
         # rows 1..n; a base that diverges within its first step has only row 0 (its start)
         rows = slice(1, n + 1) if n >= 1 else slice(0, 1)
         # the env's own (compiled) reward terms of these rows, (rows, 3, N), each times dt
-        terms = trajectory_terms(tr.x0[rows], tr.x[rows], tr.u[rows],
-                                 None if tr.v is None else tr.v0[rows],
-                                 None if tr.v is None else tr.v[rows],
-                                 w_pos=f.w_pos, w_vel=f.w_vel, w_u=f.w_u, dt=vec.batch.dt)
+        terms = trajectory_reward_terms(tr, rows, w_pos=f.w_pos, w_vel=f.w_vel, w_u=f.w_u,
+                                        dt=vec.batch.dt, reward=f.reward_name)
         c = -float(terms.sum(axis=1).mean())
         # an overflowing cost (a diverged base) gives the episode zero weight, never NaN
         out[k] = max(c, 1e-8) if np.isfinite(c) else np.inf
@@ -629,13 +699,22 @@ def _training_env(args, resumed, kw: dict):
 def _model(args, env, resumed, out: Path, n_slots: int):
     """The SB3 model: resumed from ``--resume``, or a new PPO / SAC (then initialised from
     ``--init-from``)."""
-    from stable_baselines3 import PPO, SAC
+    from stable_baselines3 import PPO, SAC, TD3
+    from stable_baselines3.common.noise import NormalActionNoise
 
     arch = net_arch(args)
     tb = str(out / "tb") if args.tensorboard else None
     policy_kwargs = dict(net_arch=arch, log_std_init=args.log_std_init)
     if resumed is not None:
         model = load_sb3(args.resume, resumed, env=env, device=args.device, tensorboard_log=tb)
+    elif args.algo == "td3":
+        dim = env.action_space.shape[0]
+        noise = NormalActionNoise(np.zeros(dim), np.full(dim, np.exp(args.log_std_init)))
+        model = TD3("MlpPolicy", env, learning_rate=args.learning_rate,
+                    batch_size=args.batch_size, gamma=args.gamma, train_freq=1,
+                    gradient_steps=1, learning_starts=10 * n_slots, action_noise=noise,
+                    policy_kwargs=dict(net_arch=arch), tensorboard_log=tb, seed=args.seed,
+                    device=args.device, verbose=0)
     elif args.algo == "ppo":
         model = PPO("MlpPolicy", env, learning_rate=args.learning_rate, n_steps=args.n_steps,
                     batch_size=args.batch_size, n_epochs=args.n_epochs, gamma=args.gamma,
@@ -649,7 +728,47 @@ def _model(args, env, resumed, out: Path, n_slots: int):
                     device=args.device, verbose=0)
     if args.init_from:
         init_weights(model, *_init_source(args))
+    elif resumed is None and args.zero_init:
+        zero_residual(model, args.log_std_init)
     return model
+
+
+def zero_residual(model, log_std_init: float) -> None:
+    """Zero the last layer of ``model``'s actor (PPO's ``action_net``, SAC's ``mu``, TD3's
+    last linear layer, and their targets), so that its deterministic action is exactly 0:
+    a residual that starts at its base. SAC's state-dependent log std starts at
+    ``log_std_init`` everywhere (its weights zeroed, its bias set), a small initial spread."""
+    import torch
+
+    def last_linear(module):
+        return [m for m in module.modules() if isinstance(m, torch.nn.Linear)][-1]
+
+    with torch.no_grad():
+        if hasattr(model.policy, "action_net"):  # PPO
+            layers = [model.policy.action_net]
+        elif hasattr(model.actor, "log_std"):  # SAC
+            layers = [model.actor.mu]
+            model.actor.log_std.weight.zero_()
+            model.actor.log_std.bias.fill_(log_std_init)
+        else:  # TD3: mu = [..., Linear, Tanh]
+            layers = [last_linear(model.actor.mu)]
+        for layer in layers:
+            layer.weight.zero_()
+            layer.bias.zero_()
+        if getattr(model, "actor_target", None) is not None:
+            model.actor_target.load_state_dict(model.actor.state_dict())
+
+
+def actor_parameters(model) -> list:
+    """The parameters of ``model``'s actor (what the critic warm-up freezes): PPO's policy
+    network, action layer and log std; SAC's and TD3's actor."""
+    pol = model.policy
+    if hasattr(pol, "action_net"):
+        params = list(pol.mlp_extractor.policy_net.parameters()) + \
+            list(pol.action_net.parameters())
+        return params + ([pol.log_std] if isinstance(getattr(pol, "log_std", None),
+                                                     type(params[0])) else [])
+    return list(model.actor.parameters())
 
 
 def _run_callbacks(fh, stop, make_config, every: int, folder: Path) -> list:
@@ -681,6 +800,32 @@ def _run_callbacks(fh, stop, make_config, every: int, folder: Path) -> list:
             return True
 
     return [Curve()] + ([Checkpoint()] if every > 0 else [])
+
+
+def warmup_callback(model, until: int):
+    """An SB3 callback that keeps the actor's weights frozen (``requires_grad`` off, so the
+    optimiser leaves them) while ``num_timesteps < until`` follower-steps: the critic warms
+    up on the base's returns before the residual moves (Silver et al. 2018)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    params = actor_parameters(model)
+
+    class Warmup(BaseCallback):
+        def _set(self) -> None:
+            on = self.num_timesteps >= until
+            for p in params:
+                p.requires_grad_(on)
+
+        def _on_training_start(self) -> None:
+            self._set()
+
+        def _on_rollout_end(self) -> None:
+            self._set()
+
+        def _on_step(self) -> bool:
+            return True
+
+    return Warmup()
 
 
 def _report(out: Path, config: dict, start_steps: int, signal) -> None:
@@ -780,7 +925,9 @@ def _train(args: Args, resumed, callbacks) -> Path:
                 "steps_per_second": (steps - start_steps) / max(wall, 1e-9),  # this run only
                 "interrupted": interrupted,
                 "obs_dim": int(venv.observation_space.shape[0]),
-                "obs_layout": venv.obs_layout, "lfdo_env_version": _version()}
+                "obs_layout": venv.obs_layout, "lfdo_env_version": _version(),
+                "residual_scale_rule": AUTO_SCALE_RULE if getattr(args, "auto_scale", False)
+                else "given"}
 
     new_curve = not (resumed is not None and curve_path.is_file())
     if not new_curve:  # the curve of the checkpoint resumed from, not of a lost segment
@@ -791,6 +938,8 @@ def _train(args: Args, resumed, callbacks) -> Path:
             fh.flush()
         every = max(1, args.checkpoint_freq // n_slots) if args.checkpoint_freq > 0 else 0
         run_callbacks = _run_callbacks(fh, stop, make_config, every, out / "checkpoints")
+        if args.warmup_steps > 0:
+            run_callbacks.append(warmup_callback(model, args.warmup_steps))
         run_callbacks += list(callbacks)
         if remaining > 0:
             # SB3 adds the resumed steps itself (reset_num_timesteps=False)
@@ -822,7 +971,7 @@ def clean_obs_stats(args: Args) -> tuple:
     vec.close()
     obs = np.concatenate(rows).astype(np.float64)
     mean, var = obs.mean(axis=0), obs.var(axis=0)
-    base = obs_dim(args.order, args.dim)
+    base = obs_dim(args.order, args.dim, obs_integral=args.obs_integral)
     mean[base:], var[base:] = 0.0, 1.0
     return mean, var, float(len(obs))
 
@@ -853,7 +1002,7 @@ def _init_source(args: Args) -> tuple:
     except ConfigError as exc:
         raise ConfigError(f"init_from: {exc}") from None
     theirs, mine = config["env_kwargs"], env_kwargs(args)
-    for key in ("control", "order", "dim", "residual_scale", "u_max"):
+    for key in ("control", "order", "dim", "residual_scale", "u_max", "obs_integral"):
         if theirs.get(key) != mine.get(key):
             raise ConfigError(f"init_from: {str(path)!r} was trained with {key}="
                               f"{theirs.get(key)!r}, this run has {key}={mine.get(key)!r}")

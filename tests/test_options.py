@@ -23,7 +23,7 @@ from lfdo_env.envs.options import (
     option_names,
 )
 from lfdo_env.envs.parallel import LeaderFollowerParallelEnv, make_env
-from lfdo_env.envs.reward import trajectory_terms
+from lfdo_env.envs.reward import REWARDS, trajectory_reward_terms, trajectory_terms
 from lfdo_env.errors import ConfigError
 
 SHORT = 1.0
@@ -78,9 +78,9 @@ def test_table_validators_name_the_option(name, bad):
 def test_checkpoint_keys_are_the_roles():
     assert ck.POLICY_KEYS == option_names("policy")
     assert set(ck.POLICY_KEYS) == {"control", "controller", "residual_scale", "u_max",
-                                   "obs_specs", "obs_scale"}
+                                   "obs_specs", "obs_scale", "obs_integral"}
     assert set(ck.TRAINING_KEYS) == {"scenario", "family", "order", "dim", "duration",
-                                     "w_pos", "w_vel", "w_u", "shared_reward"}
+                                     "w_pos", "w_vel", "w_u", "shared_reward", "reward"}
     assert set(option_names("training")) <= set(ck.TRAINING_KEYS)
     assert ck.SCENARIO_KEYS == ck.TRAINING_KEYS + ck.TRAINING_GAINS
     # every option has exactly one role
@@ -92,15 +92,17 @@ def test_train_args_take_env_option_defaults_and_help():
     from lfdo_env.baselines import train_residual as tr
 
     derived = [f for f in dataclasses.fields(tr.Args) if f.metadata.get("env_option")]
-    assert {f.name for f in derived} >= {"control", "residual_scale", "u_max", "w_pos",
-                                         "w_vel", "w_u", "obs_specs", "controller"}
+    assert {f.name for f in derived} >= {"control", "u_max", "w_pos", "w_vel", "w_u",
+                                         "obs_specs", "controller", "reward", "obs_integral"}
     for f in derived:
         assert f.default == OPTIONS[f.name].default, f.name
-    for name in ("residual_scale", "u_max", "w_pos", "w_vel", "w_u", "obs_specs"):
+    for name in ("u_max", "w_pos", "w_vel", "w_u", "obs_specs", "reward", "obs_integral"):
         assert str(tr.Args.__dataclass_fields__[name].type) == OPTIONS[name].type
     helps = {a.dest: a.help for a in tr.build_parser()._actions}
-    assert helps["w_u"] == "reward weight of ||u_i||^2 (default: 0.01)"
-    assert helps["residual_scale"].startswith("residual mode: action a in [-1, 1]")
+    assert helps["w_u"] == OPTIONS["w_u"].help + " (default: 0.01)"
+    # lfdo-train's own default: the scale rule (the env's default stays 20)
+    assert helps["residual_scale"].startswith("residual mode: the action a in [-1, 1]")
+    assert tr.Args().residual_scale == "auto" and OPTIONS["residual_scale"].default == 20.0
     assert helps["obs_specs"].startswith("append the scenario's noise levels")
     assert helps["controller"].startswith("the base controller under the residual")
     assert tr.parse_args([]).w_u == 0.01
@@ -123,11 +125,12 @@ def test_features_from_options_is_the_positional_call():
     assert a.obs_dim == c.obs_dim == env.feats.obs_dim
 
 
+@pytest.mark.parametrize("reward", REWARDS)
 @pytest.mark.parametrize("scenario", ["paper", "paper-first-order"])
-def test_trajectory_terms_are_the_env_rewards(scenario):
+def test_trajectory_terms_are_the_env_rewards(scenario, reward):
     """The compiled terms read from a recorded trajectory are bitwise the env's own step
-    rewards (one formula, reward.py), for the zero residual."""
-    env = make_env(scenario, duration=2.0, w_pos=1.5, w_vel=0.3, w_u=0.02)
+    rewards (one formula, reward.py), for the zero residual, under every reward."""
+    env = make_env(scenario, duration=2.0, w_pos=1.5, w_vel=0.3, w_u=0.02, reward=reward)
     env.reset(seed=5)
     inst = env.batch.instances[0]
     steps = []
@@ -137,8 +140,11 @@ def test_trajectory_terms_are_the_env_rewards(scenario):
                       for k in ("reward_pos", "reward_vel", "reward_u")])
     (tr,) = record(Batch([inst], controller=env.controller, alpha=env.alpha),
                    env.scenario.n_steps)
-    terms = trajectory_terms(tr.x0, tr.x, tr.u, tr.v0, tr.v, w_pos=1.5, w_vel=0.3, w_u=0.02,
-                             dt=env.batch.dt)
+    terms = trajectory_reward_terms(tr, w_pos=1.5, w_vel=0.3, w_u=0.02, dt=env.batch.dt,
+                                    reward=reward)
+    if reward == "input":  # the states and inputs alone suffice
+        np.testing.assert_array_equal(terms, trajectory_terms(
+            tr.x0, tr.x, tr.u, tr.v0, tr.v, w_pos=1.5, w_vel=0.3, w_u=0.02, dt=env.batch.dt))
     np.testing.assert_array_equal(terms[1:], np.array(steps))
     if tr.v is None:
         assert not terms[:, 1].any()
@@ -164,7 +170,7 @@ def test_reference_costs_match_the_old_numpy_formula(order):
     from lfdo_env.baselines.train_residual import reference_costs
 
     vec = lfdo_env.make_vec_env("paper", num_envs=2, seed=11, family="train+noisy", order=order,
-                                duration=3.0, w_pos=1.3, w_vel=0.2, w_u=0.05)
+                                duration=3.0, w_pos=1.3, w_vel=0.2, w_u=0.05, reward="input")
     vec.reset()
     new = reference_costs(vec, range(2))
     old = np.array([_old_reference_cost(vec, e) for e in range(2)])

@@ -19,7 +19,9 @@ nav:
   - The model: model.md
   - Numerics: numerics.md
   - Robustness axes: robustness.md
+  - The reward: reward.md
   - Baselines and training: baselines.md
+  - Dev pilots: pilots.md
   - Shipped models: model-cards.md
   - Integrations: integrations.md
   - Performance: performance.md
@@ -29,6 +31,9 @@ nav:
 
 exclude_docs: |
   render_results.py
+  render_reward.py
+  render_pilots.py
+  render_classical.py
   data/
 
 markdown_extensions:

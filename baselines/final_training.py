@@ -1,35 +1,43 @@
-"""The final training of the shipped residuals: every command, run and shipped by one script.
+"""The final training of the shipped residuals: every command, run, selected and shipped here.
 
     python -m lfdo_env.baselines.final_training list              # the commands, one per line
     python -m lfdo_env.baselines.final_training run --workers 2   # run those not finished yet
-    python -m lfdo_env.baselines.final_training ship              # copy the runs into models/
+    python -m lfdo_env.baselines.final_training select            # score every checkpoint
+    python -m lfdo_env.baselines.final_training ship              # copy the selected ones
 
 Each shipped seed is one independent run of the whole pipeline (a single ``lfdo-train`` run
-from a fresh network: nothing is shared between seeds but the recipe), so the spread over
-seeds that ``lfdo-eval`` reports is the method's variance. Two recipes on two bases:
+from a fresh network, then model selection on validation seeds: nothing is shared between
+seeds but the recipe), so the spread over seeds that ``lfdo-eval`` reports is the method's
+variance. The recipe (leader_follower_v1, docs/pilots.md for the dev pilots that fixed it):
+``lfdo-train``'s defaults (the ``log-tracking`` reward, a zero-initialised residual, the
+critic warm-up, ``--residual-scale auto``) plus the error integral (``--obs-integral``),
+:data:`STEPS` follower-steps with a checkpoint every :data:`CHECKPOINT_EVERY`; four policies:
 
-- ``residual-ppo`` / ``residual-ppo-lqr``: ``lfdo-train``'s defaults on the ``train``
-  family, on the paper's controller / on ``lqr-tuned``, the strongest classical controller
-  of the dev ranking (``--controller lqr-tuned``);
-- ``residual-ppo-robust`` / ``residual-ppo-robust-lqr``: the same on the equal mixture of
-  ``train`` and every robustness family (:data:`ROBUST_FAMILY`: the recalibrated axes,
-  ``compound``, the link attacks, the Byzantine follower and the nonlinear followers), with
-  the datasheet observations (``--obs-specs``), per-episode reward normalisation by the
-  base controller's own cost (``--reward-norm reference``) and frozen observation statistics
-  of the clean family (``--obs-norm train``): the recipe of the earlier robust residual.
+- ``residual-ppo-lqr`` / ``residual-ppo``: on ``lqr-tuned`` (the strongest classical
+  controller of the dev ranking, the headline) / on the paper's controller, ``train`` family;
+- ``residual-ppo-robust-lqr`` / ``residual-ppo-robust``: the same bases on the equal mixture
+  of ``train`` and every robustness family (:data:`ROBUST_FAMILY`), with the datasheet
+  observations (``--obs-specs``) and frozen observation statistics of the clean family
+  (``--obs-norm train``). The v1 reward needs no per-episode normalisation (its return
+  lies in one range on every family: docs/reward.md).
 
-``residual-ppo`` (five seeds per order) was trained before the families were recalibrated;
-``train``'s draws did not change (the same scenarios and observations on 50 seeds each of
-``train``, ``heldout``, ``ood-large`` and ``ood-fast`` before and after commit 96ebcfb), so
-its runs are kept and not listed here. Every other policy gets :data:`SEEDS` per order.
-No choice here read test seeds: the recipe is ``lfdo-train``'s and the earlier robust
-residual's, unchanged, and the seed count is the protocol's minimum of three pipelines.
+**Selection** (``select``, :mod:`lfdo_env.baselines.selection`): every checkpoint and the
+final model of a run are scored on :data:`SELECT_EPISODES` validation episodes
+(``VALIDATION_SEEDS``) of each family of :data:`SELECT_FAMILIES`, paired with the zero
+residual; ``ship`` copies the candidate with the lowest geometric-mean ratio. When no
+candidate beats the zero residual the lowest checkpoint is shipped all the same (the
+pipeline count stays three) and its ``.json`` says ``better_than_base: false``, which the
+model card prints. The rule was fixed before the final runs; nothing here reads test seeds.
+
+Order 2 only: the order-1 files of these names are the leader_follower_v0 runs (their
+configs record no reward, i.e. ``input``), kept until they are retrained.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import shutil
 import subprocess
@@ -43,14 +51,23 @@ ROBUST_FAMILY = ("train+directed+switching+noisy+delayed+uncertain-gain+compound
 ``lfdo-eval --suite robustness`` (the same set, ``tests/test_final_training.py``), in the
 order the shipped runs used (a mixture's order decides which env draws which family)."""
 SEEDS = (0, 1, 2)
-ROBUST = ("--family", ROBUST_FAMILY, "--reward-norm", "reference", "--obs-specs",
-          "--obs-norm", "train")
+ORDERS = (2,)
+STEPS = 12_000_000
+CHECKPOINT_EVERY = 2_000_000
+COMMON = ("--obs-integral", "--total-timesteps", str(STEPS), "--checkpoint-freq",
+          str(CHECKPOINT_EVERY))
+ROBUST = ("--family", ROBUST_FAMILY, "--obs-specs", "--obs-norm", "train")
 RECIPES = {
-    "residual-ppo-lqr": ("--controller", "lqr-tuned"),
-    "residual-ppo-robust": ROBUST,
-    "residual-ppo-robust-lqr": ("--controller", "lqr-tuned") + ROBUST,
+    "residual-ppo-lqr": ("--controller", "lqr-tuned") + COMMON,
+    "residual-ppo": COMMON,
+    "residual-ppo-robust-lqr": ("--controller", "lqr-tuned") + COMMON + ROBUST,
+    "residual-ppo-robust": COMMON + ROBUST,
 }
 """Policy name -> the ``lfdo-train`` flags beside ``--order``, ``--seed`` and ``--out``."""
+SELECT_FAMILIES = {name: ("train,ood-fast,ood-large" if "robust" not in name else None)
+                   for name in RECIPES}
+"""The families each policy is selected on (None: the members of its training mixture)."""
+SELECT_EPISODES = 64
 MODELS = Path(__file__).resolve().parent / "models"
 
 
@@ -58,7 +75,7 @@ def commands(runs: Path = Path("runs")) -> list:
     """``(name, order, seed, out, argv)`` of every final-training run, in the order they run
     (order 2 first: the families are second order)."""
     out = []
-    for order in (2, 1):
+    for order in ORDERS:
         for seed in SEEDS:
             for name, flags in RECIPES.items():
                 run = runs / f"{name}-order{order}-seed{seed}"
@@ -77,7 +94,9 @@ def run(workers: int, runs: Path) -> int:
     def one(c) -> int:
         with open(f"{c[3]}.log", "w") as log:
             print("start", shlex.join(c[4]), flush=True)
-            rc = subprocess.call(c[4], stdout=log, stderr=subprocess.STDOUT)
+            # this interpreter's lfdo-train (its venv need not be on PATH)
+            cmd = [sys.executable, "-m", "lfdo_env.baselines.train_residual"] + c[4][1:]
+            rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT)
             print(f"end rc={rc}", c[3], flush=True)
             return rc
 
@@ -85,39 +104,90 @@ def run(workers: int, runs: Path) -> int:
         return sum(rc != 0 for rc in pool.map(one, todo))
 
 
-def ship(runs: Path, models: Path = MODELS, orders=(1, 2)) -> list:
-    """Copy each finished run of ``orders`` (its ``model.zip`` and ``config.json``, with
-    its ``command`` added) to ``models/NAME-order<k>-seed<s>.zip`` / ``.json``, after
-    removing that name's earlier files of those orders; refuses while any run of a name
-    and order is missing."""
+def select_runs(runs: Path) -> list:
+    """Model selection (:func:`lfdo_env.baselines.selection.select`) of every finished run;
+    returns ``(run, validation)`` pairs."""
+    from lfdo_env.baselines.selection import select
+
     done = []
+    for name, _order, _seed, run_dir, _argv in commands(runs):
+        if (run_dir / "model.zip").is_file():
+            res = select(run_dir, families=SELECT_FAMILIES[name], n_episodes=SELECT_EPISODES)
+            print(f"selected {run_dir}: {res['best']['checkpoint']} (geomean "
+                  f"{res['best']['geomean']:.4g}, better than base: {res['better_than_base']})",
+                  flush=True)
+            done.append((run_dir, res))
+    return done
+
+
+def chosen(run_dir: Path) -> tuple:
+    """``(model path, validation dict)`` of a selected run: its best candidate, or when the
+    zero residual won, its best checkpoint (lowest geometric mean) all the same."""
+    from lfdo_env.baselines.selection import geomean, read_csv
+
+    path = run_dir / "validation.json"
+    if not path.is_file():
+        raise SystemExit(f"ship: {run_dir} has not been selected (run 'select' first)")
+    val = json.loads(path.read_text())
+    best = val["best"]["checkpoint"]
+    if best is None:
+        rows = read_csv(run_dir / "validation.csv")
+        by = {}
+        for r in rows:
+            by.setdefault(r["checkpoint"], []).append(float(r["ratio"]))
+        best = min(by, key=lambda c: geomean(by[c]))
+        val = {**val, "shipped_despite": "no candidate beat the zero residual",
+               "shipped_geomean": geomean(by[best])}
+    return run_dir / best, val
+
+
+def ship(runs: Path, models: Path = MODELS, orders=ORDERS) -> list:
+    """Copy each selected run of ``orders`` (its chosen model and config, with its
+    ``command`` and ``validation`` added) to ``models/NAME-order<k>-seed<s>.zip`` /
+    ``.json``. Refuses while any run of a name and order is missing or unselected; writes
+    every file to a temporary name first, then renames them into place (an interrupt
+    leaves the old set whole or the new one), and only then removes that name's other
+    files of those orders."""
+    from lfdo_env.checkpoints import config_path
+
+    plan = []
     for name in RECIPES:
         cmds = [c for c in commands(runs) if c[0] == name and c[1] in orders]
         missing = [str(c[3]) for c in cmds if not (c[3] / "model.zip").is_file()]
         if missing:
             raise SystemExit(f"ship: {name} has unfinished runs: {missing}")
-        for old in models.glob(f"{name}-order*-seed*.*"):
-            stem, rest = old.stem.rsplit("-order", 1)
-            if stem == name and int(rest.split("-seed")[0]) in orders:
-                old.unlink()
         for _, order, seed, run_dir, argv in cmds:
-            stem = models / f"{name}-order{order}-seed{seed}"
-            cfg = json.loads((run_dir / "config.json").read_text())
+            model, val = chosen(run_dir)
+            cfg = json.loads(config_path(model).read_text())
             cfg["command"] = shlex.join(argv)
-            shutil.copyfile(run_dir / "model.zip", f"{stem}.zip")
-            Path(f"{stem}.json").write_text(json.dumps(cfg, indent=1) + "\n")
-            done.append(stem.name)
-    return done
+            cfg["validation"] = val
+            plan.append((name, order, models / f"{name}-order{order}-seed{seed}", model, cfg))
+    staged = []
+    for _name, _order, stem, model, cfg in plan:
+        tmp_zip, tmp_json = Path(f"{stem}.zip.tmp"), Path(f"{stem}.json.tmp")
+        shutil.copyfile(model, tmp_zip)
+        tmp_json.write_text(json.dumps(cfg, indent=1) + "\n")
+        staged.append((stem, tmp_zip, tmp_json))
+    keep = {s.name for s, *_ in staged}
+    for stem, tmp_zip, tmp_json in staged:
+        os.replace(tmp_json, f"{stem}.json")
+        os.replace(tmp_zip, f"{stem}.zip")
+    for name, order, *_ in plan:
+        for old in models.glob(f"{name}-order{order}-seed*.*"):
+            stem, rest = old.stem.rsplit("-order", 1)
+            if stem == name and old.stem not in keep and not old.name.endswith(".tmp"):
+                old.unlink()
+    return sorted(keep)
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m lfdo_env.baselines.final_training",
                                 description=__doc__.split("\n\n")[0])
-    p.add_argument("what", choices=("list", "run", "ship"))
+    p.add_argument("what", choices=("list", "run", "select", "ship"))
     p.add_argument("--workers", type=int, default=1, help="runs at once (default: 1)")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="run folders (default: runs)")
-    p.add_argument("--order", type=int, choices=(1, 2), nargs="+", default=[1, 2],
-                   help="ship only these orders (default: both)")
+    p.add_argument("--order", type=int, choices=(1, 2), nargs="+", default=list(ORDERS),
+                   help=f"ship only these orders (default: {' '.join(map(str, ORDERS))})")
     a = p.parse_args(argv)
     if a.what == "list":
         for c in commands(a.runs):
@@ -125,6 +195,9 @@ def main(argv=None) -> int:
         return 0
     if a.what == "run":
         return 1 if run(a.workers, a.runs) else 0
+    if a.what == "select":
+        select_runs(a.runs)
+        return 0
     for stem in ship(a.runs, orders=tuple(a.order)):
         print("shipped", stem)
     return 0

@@ -662,7 +662,7 @@ TRAIN_KEYS = ("algo", "control", "controller", "family", "order", "total_timeste
               "residual_scale", "learning_rate", "n_steps", "batch_size", "n_epochs", "gamma",
               "gae_lambda", "clip_range", "ent_coef", "log_std_init", "net_arch", "w_pos",
               "w_vel", "w_u", "norm_obs", "obs_norm", "norm_reward", "reward_norm",
-              "obs_specs")
+              "obs_specs", "reward", "obs_integral", "zero_init", "warmup_steps")
 DISTILL_KEYS = ("init_from", "rounds", "num_envs", "epochs", "final_epochs", "learning_rate",
                 "batch_size", "labelled_observations")
 
@@ -671,8 +671,12 @@ CARDS = {
         "A residual on top of the paper's observer-based controller, trained with PPO "
         "(stable-baselines3) on the clean `train` family: every follower runs the same "
         "MLP on its local observation, and its action, times `residual_scale`, is added to "
-        "the paper's control input. Trained by `lfdo-train` with its defaults; only the "
-        "order and the seed change between files."),
+        "the paper's control input. Order 2 is the leader_follower_v1 recipe "
+        "(`baselines/final_training.py`): the `log-tracking` reward, a zero-initialised "
+        "residual with a critic warm-up, the residual scale set by its base "
+        "(`--residual-scale auto`), the error integral in the observation "
+        "(`--obs-integral`), and model selection on validation seeds; order 1 is still the "
+        "leader_follower_v0 run (`input` reward, scale 20), not retrained yet."),
     "residual-ppo-lqr": (
         "The same recipe on a stronger base: the residual corrects `lqr-tuned` (LQR on the "
         "nominal error dynamics with the paper's observers, tuned at total effort <= 1.2x "
@@ -685,13 +689,39 @@ CARDS = {
         "(the recalibrated noise, delay, switching, directed and input-gain axes, "
         "`compound`, the link attacks, the Byzantine follower and the nonlinear "
         "followers). It observes the five datasheet entries (`obs_specs`: the noise levels, "
-        "the link delay and the loss probability), divides each episode's rewards by the "
-        "base controller's cost on that episode (`--reward-norm reference`) and normalises "
-        "observations with frozen statistics of the clean `train` family (`--obs-norm "
-        "train`)."),
+        "the link delay and the loss probability) and normalises observations with frozen "
+        "statistics of the clean `train` family (`--obs-norm train`). The order-1 files "
+        "(leader_follower_v0) also divide each episode's rewards by the base's cost "
+        "(`--reward-norm reference`); the v1 reward needs no such normalisation."),
     "residual-ppo-robust-lqr": (
         "`residual-ppo-robust`'s recipe on `lqr-tuned` (`--controller lqr-tuned`)."),
 }
+
+
+def validation_table(entries: list) -> str:
+    """Per seed: the checkpoint model selection chose, its paired ratio to the zero
+    residual on each validation family [95% CI], and whether it beats its base."""
+    fams = []
+    for _, c in entries:
+        fams += [f for f in c["validation"]["best"].get("ratio", {}) if f not in fams]
+    rows = ["| seed | shipped checkpoint | " + " | ".join(f"`{f}` x base" for f in fams)
+            + " | better than its base on validation |",
+            "|---|---|" + "---|" * len(fams) + "---|"]
+    for seed, c in entries:
+        v = c["validation"]
+        best = v["best"]
+        cells = []
+        for f in fams:
+            r, ci = best.get("ratio", {}).get(f), best.get("ci", {}).get(f)
+            cells.append("" if r is None else f"{r:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]")
+        ck = best["checkpoint"]
+        if ck is None:
+            ck, verdict = "(zero residual best; lowest checkpoint shipped)", "**no**"
+        else:
+            verdict = "yes" + (" (interval below 1 on every family)" if v.get("significant")
+                               else " (not significant)")
+        rows.append(f"| {seed} | `{ck}` | " + " | ".join(cells) + f" | {verdict} |")
+    return "\n".join(rows)
 
 
 def _fmt(v) -> str:
@@ -751,6 +781,12 @@ def render_cards(models: Path = MODELS) -> str:
                     continue
                 v = cfg0["args"][k] if len(vals) == 1 else "varies"
                 rows.append(f"| `{k}` | {_fmt(v)} |")
+            rows.append(f"| reward | `{cfg0['env_kwargs'].get('reward', 'input')}` |")
+            scales = [c["env_kwargs"].get("residual_scale") for _, c in entries]
+            if cfg0.get("residual_scale_rule", "given") != "given":
+                rows.append("| residual scale, per seed (`--residual-scale auto`: half the "
+                            "base's median input) | "
+                            + ", ".join(f"`{x:g}`" for x in scales) + " |")
             rows.append(f"| observation size | `{cfg0['obs_dim']}` |")
             steps = sorted({c["follower_steps"] for _, c in entries})
             rows.append(f"| follower-steps trained | {', '.join(f'`{s}`' for s in steps)} |")
@@ -758,6 +794,17 @@ def render_cards(models: Path = MODELS) -> str:
             if walls and "distill" not in cfg0:
                 rows.append(f"| training wall time, s (per seed) | {_range(walls)} |")
             parts.append("\n".join(rows) + "\n")
+            if all("validation" in c for _, c in entries):
+                v0 = cfg0["validation"]
+                parts.append(f"Model selection ({v0['seeds']}, {v0['n_episodes']} episodes "
+                             f"per family, paired with the zero residual): {v0['rule']}.\n")
+                parts.append(validation_table(entries) + "\n")
+                worse = [s for s, c in entries if not c["validation"]["better_than_base"]]
+                if worse:
+                    parts.append(f"**Not better than its base on validation** for seed(s) "
+                                 f"{', '.join(map(str, worse))}: no checkpoint beat the zero "
+                                 "residual; the lowest one is shipped so that the pipeline "
+                                 "count stays three.\n")
             if "distill" in cfg0:
                 d = cfg0["distill"]
                 drows = ["| distillation setting | value |", "|---|---|"]

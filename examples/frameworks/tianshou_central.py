@@ -1,6 +1,6 @@
 """Tianshou 2.0.1: PPO on the centralised Gymnasium view (one controller for all followers).
 
-The plain single-agent route: gymnasium.make("lfdo_env/LeaderFollower-v0", ...) needs no
+The plain single-agent route: gymnasium.make("lfdo_env/LeaderFollower-v1", ...) needs no
 workaround (observation N*obs_dim, action N*dim, reward the followers' sum). The
 multi-agent recipe, and why Tianshou's own multi-agent route fails, is tianshou_ma.py.
 Seeded: torch and np.random (minibatch shuffling) and the envs' first resets.
@@ -20,11 +20,11 @@ from tianshou.utils.net.common import Net
 from tianshou.utils.net.continuous import ContinuousActorProbabilistic, ContinuousCritic
 from torch.distributions import Independent, Normal
 
-import lfdo_env  # noqa: F401  (registers lfdo_env/LeaderFollower-v0)
+import lfdo_env  # noqa: F401  (registers lfdo_env/LeaderFollower-v1)
 
 seed = int(sys.argv[1]) if len(sys.argv) > 1 else 0
 torch.manual_seed(seed), np.random.seed(seed)  # Tianshou shuffles minibatches with np.random
-make = lambda: gym.make("lfdo_env/LeaderFollower-v0", scenario="paper", family="train",  # noqa
+make = lambda: gym.make("lfdo_env/LeaderFollower-v1", scenario="paper", family="train",  # noqa
                         duration=1.0, residual_scale=20.0)  # 20 steps; obs 5*17, action 5*1
 train_envs, test_envs = DummyVectorEnv([make, make]), DummyVectorEnv([make])
 train_envs.seed(seed), test_envs.seed(seed + 100)

@@ -38,8 +38,8 @@ class LeaderFollowerGymEnv(gymnasium.Env):
 
     ## Rewards
 
-    ``reward_reduction="sum"`` (default): the sum over followers of their rewards, i.e.
-    ``-(w_pos sum_i ||x_i - x_0||^2 + w_vel sum_i ||v_i - v_0||^2 + w_u sum_i ||u_i||^2) dt``;
+    ``reward_reduction="sum"`` (default):
+    the sum of the followers' rewards (``reward=``: see the parallel env);
     ``"mean"``: the mean. ``info`` holds the terms ``reward_pos``, ``reward_vel``,
     ``reward_u`` reduced the same way, and ``diverged``.
 

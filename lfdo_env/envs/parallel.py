@@ -97,7 +97,8 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     order); own reference input ``u_ref_i``; own estimates ``hat u0_i, hat f0_i, hat f_i``,
     adaptive gain ``d_i`` (and ``hat v0_i, hat v_i`` in second order); then, unscaled,
     ``1[b_i>0]`` and ``t / duration``. ``obs_dim = 12 dim + 2`` (first order) or
-    ``15 dim + 2`` (second order); ``obs_specs=True`` appends five more: the scenario's
+    ``15 dim + 2`` (second order); ``obs_integral=True`` appends ``dim`` more (the leaky
+    integral of the measured local tracking error); ``obs_specs=True`` appends five: the scenario's
     noise standard deviations (position, relative, leader input; times ``obs_scale``),
     delay in seconds and packet-loss probability, the datasheet values. The true ``f_i``,
     ``f_0``, ``v_0``, ``v_i`` (velocities are unmeasured in the paper) and non-neighbours
@@ -106,9 +107,14 @@ class LeaderFollowerParallelEnv(ParallelEnv):
 
     ## Rewards
 
-    ``r_i = -(w_pos ||x_i - x_0||^2 + w_vel ||v_i - v_0||^2 + w_u ||u_i||^2) dt`` after
-    each step (the velocity term in second order only; ``u_i`` the applied input at the
-    end of the step, in direct mode the held action). ``infos[agent]`` holds
+    ``reward="log-tracking"`` (v1, the default): ``r_i = -(w_pos l(||x_i - x_0||^2) +
+    w_vel l(||v_i - v_0||^2) + w_u l(||g_i u_i + f_i - u_0 - f_0||^2)) dt`` after each step,
+    ``l(e) = log(1 + e / 1e-6)``; ``"tracking"``: the same with squared errors (``l`` the
+    identity); ``"input"`` (v0): ``r_i = -(w_pos ||x_i - x_0||^2 + w_vel ||v_i - v_0||^2 +
+    w_u ||u_i||^2) dt`` (:mod:`lfdo_env.envs.reward`, docs/reward.md). The velocity term
+    in second order only; ``u_i`` the applied input at the end of the step, in direct
+    mode the held action; ``g_i``, ``f_i``, ``u_0``, ``f_0`` the true actuator gain and
+    signals (the reward may use what the observation may not). ``infos[agent]`` holds
     ``reward_pos``, ``reward_vel``, ``reward_u`` (the three contributions), ``diverged``
     and ``t``. ``shared_reward=True`` gives every follower the team mean.
 
@@ -162,7 +168,9 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     (> 0), ``render_mode`` (None, ``"rgb_array"``, ``"human"``), ``divergence_bound``,
     ``controller`` (core controller used as reference, default ``"reference"``),
     ``obs_specs`` (append the scenario's noise levels, delay and loss probability to every
-    observation, as datasheets state them; default False), and any
+    observation, as datasheets state them; default False), ``reward`` (``"log-tracking"``,
+    ``"tracking"``, ``"input"``), ``obs_integral`` (append the leaky integral of the
+    measured local tracking error, layout ``lfdo-obs/2``; default False), and any
     scenario override of :func:`lfdo_env.get_scenario` (``order``, ``dim``, ``graph``,
     ``duration``, ...). ``controller`` takes the core's controllers
     (:data:`lfdo_env.CONTROLLERS`) and the classical designs ``"adrc"``, ``"lqr"``

@@ -29,6 +29,11 @@ DEFAULTS = {"algo": "ppo", "reward": "log-tracking", "zero_init": True, "obs_int
 """The lfdo-train arguments a pilot's command shows when they differ from these."""
 
 
+MIXTURE = ("train+directed+switching+noisy+delayed+uncertain-gain+compound+attack-links"
+           "+attack-ramp+byzantine+nonlinear")
+"""The robust mixture (final_training.ROBUST_FAMILY), shown by that name in the table."""
+
+
 def _flags(args: dict) -> str:
     out = ["--controller", args["controller"]]
     for key, default in DEFAULTS.items():
@@ -41,7 +46,7 @@ def _flags(args: dict) -> str:
                 out.append("--no-" + flag[2:])
             else:
                 out += [flag, str(value)]
-    return shlex.join(out)
+    return shlex.join(out).replace(MIXTURE, "$ROBUST_FAMILY")
 
 
 def collect(folder: Path) -> dict:
@@ -55,7 +60,7 @@ def collect(folder: Path) -> dict:
             "residual_scale": cfg["env_kwargs"].get("residual_scale"), "dev": {}}
     for summ in sorted(folder.glob("eval*/summary.json")):
         s = json.loads(summ.read_text())
-        assert s["meta"]["split"] == "dev", summ  # pilots never read the test split
+        assert s["meta"]["split"] == ["dev"], summ  # pilots never read the test split
         for pair, fams in s["paired"].items():
             name = pair.split("/model.zip")[0].split("/")[-1]
             if name not in pilots or "/model.zip/" not in pair:

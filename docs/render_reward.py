@@ -33,7 +33,8 @@ FAMILIES = ("train", "heldout", "ood-large", "ood-fast", "noisy", "delayed", "sw
 EPISODES = 4
 
 
-def measure(episodes: int = EPISODES, families=FAMILIES) -> dict:
+def measure(episodes: int = EPISODES, families=FAMILIES, bases=BASES, rewards=REWARDS,
+            quiet: bool = False) -> dict:
     """Roll ``episodes`` zero-residual episodes per (base, reward, family); return their
     term shares and per-follower returns."""
     import lfdo_env
@@ -41,8 +42,8 @@ def measure(episodes: int = EPISODES, families=FAMILIES) -> dict:
 
     seed = VALIDATION_SEEDS.start
     out = {"episodes": episodes, "seeds": f"VALIDATION_SEEDS from {seed}", "cells": []}
-    for base in BASES:
-        for reward in REWARDS:
+    for base in bases:
+        for reward in rewards:
             for fam in families:
                 vec = lfdo_env.make_vec_env(num_envs=episodes, seed=seed, family=fam,
                                             controller=base, reward=reward)
@@ -63,9 +64,10 @@ def measure(episodes: int = EPISODES, families=FAMILIES) -> dict:
                                      "share": (total / total.sum()).tolist(),
                                      "return_min": float(ret.min()),
                                      "return_max": float(ret.max())})
-                print(f"{base:10s} {reward:13s} {fam:15s} shares "
-                      f"{np.round(total / total.sum(), 3)} return {ret.min():.4g}..{ret.max():.4g}",
-                      flush=True)
+                if not quiet:
+                    print(f"{base:10s} {reward:13s} {fam:15s} shares "
+                          f"{np.round(total / total.sum(), 3)} return "
+                          f"{ret.min():.4g}..{ret.max():.4g}", flush=True)
     return out
 
 

@@ -331,6 +331,13 @@ def residual_scale(args: Args) -> float | None:
     return check_option("residual_scale", number)
 
 
+def zero_action_args(args: Args) -> Args:
+    """``args`` for envs that only ever take the zero action (their residual scale, maybe
+    still ``auto``, changes nothing there)."""
+    return args if residual_scale(args) is not None else \
+        dataclasses.replace(args, residual_scale=1.0)
+
+
 def auto_residual_scale(args: Args) -> float:
     """:data:`AUTO_SCALE_RULE`: half the base's median ``|u_i|`` on the run's training
     environments (the first family of a mixture), rounded to 3 significant digits; at
@@ -338,7 +345,7 @@ def auto_residual_scale(args: Args) -> float:
     from lfdo_env import make_vec_env  # the SB3 VecEnv: needs stable-baselines3 (sb3 extra)
     from lfdo_env.core import layout as lo
 
-    kw = {**env_kwargs(dataclasses.replace(args, residual_scale=1.0))}
+    kw = env_kwargs(zero_action_args(args))
     if "family" in kw:
         kw["family"] = kw["family"].split("+")[0]
     vec = make_vec_env(num_envs=args.num_envs, seed=args.seed, **kw)
@@ -464,7 +471,10 @@ def check_args(args: Args) -> dict | None:
         raise ConfigError("obs_norm: 'train' needs control='residual' (its statistics come "
                           "from the residual's zero action) and --norm-obs")
     if args.control == "residual" and residual_scale(args) is None:
-        args.residual_scale = auto_residual_scale(args)  # the rule, before anything reads it
+        # the rule, before anything reads it; a resumed or initial network keeps the scale
+        # its actions were trained in
+        recorded = _recorded_scale(args)
+        args.residual_scale = recorded if recorded is not None else auto_residual_scale(args)
         args.auto_scale = True
     if args.init_from:
         if args.resume:
@@ -524,6 +534,24 @@ def _legacy_kwargs(env_kw: dict) -> dict:
     """A recorded run's env options, with the reward of the runs written before the env
     option existed (``"input"``, leader_follower_v0) filled in."""
     return {"reward": "input", **env_kw}
+
+
+def _recorded_scale(args: Args) -> float | None:
+    """The residual scale of the run ``--resume`` continues or ``--init-from`` starts from
+    (None without one, or when its config is unreadable: the checks below report it)."""
+    try:
+        if args.resume:
+            cfg = read_config(config_path(Path(args.resume)), use="training")
+        elif args.init_from:
+            path = resolve_model(args.init_from, args.order,
+                                 args.seed if args.init_from in SHIPPED else None)
+            cfg = read_config(config_path(path), use="training")
+        else:
+            return None
+    except (ConfigError, OSError):
+        return None
+    scale = cfg["env_kwargs"].get("residual_scale")
+    return float(scale) if isinstance(scale, (int, float)) else None
 
 
 def main(argv=None) -> None:
@@ -962,7 +990,7 @@ def clean_obs_stats(args: Args) -> tuple:
     and variance 1: they pass through as they are."""
     from lfdo_env import make_vec_env  # the SB3 VecEnv: needs stable-baselines3 (sb3 extra)
 
-    kw = {**env_kwargs(args), "family": "train"}
+    kw = {**env_kwargs(zero_action_args(args)), "family": "train"}
     vec = make_vec_env(num_envs=args.num_envs, seed=args.seed, **kw)
     rows = [vec.reset()]
     zero = np.zeros((vec.num_envs, vec.dim), dtype=np.float32)

@@ -10,8 +10,9 @@ import time
 import pytest
 
 TINY_TRAIN = ["--num-envs", "2", "--n-steps", "40", "--batch-size", "100", "--n-epochs", "1",
-              "--duration", "2.0", "--no-progress-bar"]
-"""Options of a tiny lfdo-train run (2 envs x 5 followers, 2-s episodes)."""
+              "--duration", "2.0", "--no-progress-bar", "--warmup-steps", "0"]
+"""Options of a tiny lfdo-train run (2 envs x 5 followers, 2-s episodes; no critic
+warm-up, so that its policy moves off the zero residual from the first update)."""
 
 
 def run_module(args, cwd, timeout=600):

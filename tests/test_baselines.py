@@ -228,7 +228,7 @@ def test_init_from_starts_exactly_at_the_given_policy_with_specs_added(tiny_mode
 def test_bad_training_arguments_are_named(tmp_path):
     res = _run(["lfdo_env.baselines.train_residual", "--algo", "dqn", "--out", str(tmp_path)],
                tmp_path)
-    assert res.returncode != 0 and "algo: expected 'ppo' or 'sac'" in res.stderr
+    assert res.returncode != 0 and "algo: expected one of ('ppo', 'sac', 'td3')" in res.stderr
     res = _run(["lfdo_env.baselines.train_residual", "--resume", "nope.zip",
                 "--out", str(tmp_path)], tmp_path)
     assert res.returncode != 0 and "resume: no checkpoint file" in res.stderr

@@ -67,6 +67,10 @@ def test_a_zero_residual_checkpoint_scores_exactly_one_on_the_same_episodes(run)
         if r["checkpoint"] == "checkpoints/ckpt_800_steps.zip":
             assert (r["ratio"], r["ci_low"], r["ci_high"]) == (1.0, 1.0, 1.0), r
             assert r["mean_rms"] == r["base_mean_rms"]
+        elif r["checkpoint"] == "checkpoints/ckpt_400_steps.zip":
+            # saved during the first rollout, before any update: lfdo-train's zeroed last
+            # layer, which acts exactly as the base
+            assert r["ratio"] == 1.0 and r["mean_rms"] == r["base_mean_rms"], r
         else:
             assert r["ratio"] != 1.0  # a trained checkpoint does change the episodes
     # the same policy on other episodes than the base's would not score 1: the episodes

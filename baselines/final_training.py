@@ -4,6 +4,7 @@
     python -m lfdo_env.baselines.final_training run --workers 2   # run those not finished yet
     python -m lfdo_env.baselines.final_training select            # score every checkpoint
     python -m lfdo_env.baselines.final_training ship              # copy the selected ones
+    python -m lfdo_env.baselines.final_training curves            # docs/img/learning_curves_*
 
 Each shipped seed is one independent run of the whole pipeline (a single ``lfdo-train`` run
 from a fresh network, then model selection on validation seeds: nothing is shared between
@@ -29,8 +30,9 @@ candidate beats the zero residual the lowest checkpoint is shipped all the same 
 pipeline count stays three) and its ``.json`` says ``better_than_base: false``, which the
 model card prints. The rule was fixed before the final runs; nothing here reads test seeds.
 
-Order 2 only: the order-1 files of these names are the leader_follower_v0 runs (their
-configs record no reward, i.e. ``input``), kept until they are retrained.
+Both orders for the headline ``residual-ppo-lqr``, order 2 for the others
+(:data:`ORDERS_OF`): their order-1 files are the leader_follower_v0 runs (their configs
+record no reward, i.e. ``input``), kept until they are retrained.
 """
 
 from __future__ import annotations
@@ -51,7 +53,8 @@ ROBUST_FAMILY = ("train+directed+switching+noisy+delayed+uncertain-gain+compound
 ``lfdo-eval --suite robustness`` (the same set, ``tests/test_final_training.py``), in the
 order the shipped runs used (a mixture's order decides which env draws which family)."""
 SEEDS = (0, 1, 2)
-ORDERS = (2,)
+ORDERS = (2, 1)
+"""The orders retrained; :data:`ORDERS_OF` says which policy gets which."""
 STEPS = 12_000_000
 CHECKPOINT_EVERY = 2_000_000
 COMMON = ("--obs-integral", "--total-timesteps", str(STEPS), "--checkpoint-freq",
@@ -64,6 +67,9 @@ RECIPES = {
     "residual-ppo-robust": COMMON + ROBUST,
 }
 """Policy name -> the ``lfdo-train`` flags beside ``--order``, ``--seed`` and ``--out``."""
+ORDERS_OF = {name: (2, 1) if name == "residual-ppo-lqr" else (2,) for name in RECIPES}
+"""The orders each policy is retrained in: the headline also in first order (the main job's
+``paper-first-order`` scenario); the others keep their leader_follower_v0 order-1 files."""
 SELECT_FAMILIES = {name: ("train,ood-fast,ood-large" if "robust" not in name else None)
                    for name in RECIPES}
 """The families each policy is selected on (None: the members of its training mixture)."""
@@ -78,6 +84,8 @@ def commands(runs: Path = Path("runs")) -> list:
     for order in ORDERS:
         for seed in SEEDS:
             for name, flags in RECIPES.items():
+                if order not in ORDERS_OF[name]:
+                    continue
                 run = runs / f"{name}-order{order}-seed{seed}"
                 argv = (["lfdo-train", "--order", str(order), "--seed", str(seed)]
                         + [str(f) for f in flags] + ["--out", str(run), "--no-progress-bar"])
@@ -180,10 +188,29 @@ def ship(runs: Path, models: Path = MODELS, orders=ORDERS) -> list:
     return sorted(keep)
 
 
+def curves(runs: Path, figures: Path, data: Path) -> list:
+    """The learning curves of each policy over its seeds (their ``validation.csv``):
+    ``figures/learning_curves_<name>.png`` and ``data/<name>.csv``; returns the paths."""
+    from lfdo_env.baselines.selection import learning_curves, learning_curves_csv
+
+    out = []
+    for name in RECIPES:
+        dirs = [c[3] for c in commands(runs) if c[0] == name
+                and (c[3] / "validation.csv").is_file()]
+        if not dirs:
+            continue
+        png, table = figures / f"learning_curves_{name}.png", data / f"{name}.csv"
+        learning_curves(dirs, png, title=f"{name}: validation ratio to its base "
+                        f"({len(dirs)} pipelines)")
+        learning_curves_csv(dirs, table)
+        out += [png, table]
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m lfdo_env.baselines.final_training",
                                 description=__doc__.split("\n\n")[0])
-    p.add_argument("what", choices=("list", "run", "select", "ship"))
+    p.add_argument("what", choices=("list", "run", "select", "ship", "curves"))
     p.add_argument("--workers", type=int, default=1, help="runs at once (default: 1)")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="run folders (default: runs)")
     p.add_argument("--order", type=int, choices=(1, 2), nargs="+", default=list(ORDERS),
@@ -197,6 +224,11 @@ def main(argv=None) -> int:
         return 1 if run(a.workers, a.runs) else 0
     if a.what == "select":
         select_runs(a.runs)
+        return 0
+    if a.what == "curves":
+        docs = Path(__file__).resolve().parents[1] / "docs"
+        for path in curves(a.runs, docs / "img", docs / "data" / "curves"):
+            print("wrote", path)
         return 0
     for stem in ship(a.runs, orders=tuple(a.order)):
         print("shipped", stem)

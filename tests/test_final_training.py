@@ -19,7 +19,8 @@ def test_robust_mixture_is_train_and_every_robustness_family():
 
 def test_every_command_parses_and_checks_with_its_recipe(tmp_path):
     cmds = ft.commands(tmp_path)
-    assert len(cmds) == len(ft.RECIPES) * len(ft.SEEDS) * len(ft.ORDERS)
+    assert len(cmds) == sum(map(len, ft.ORDERS_OF.values())) * len(ft.SEEDS)
+    assert {(n, o) for n, o, *_ in cmds} == {(n, o) for n, os in ft.ORDERS_OF.items() for o in os}
     for name, order, seed, out, argv in cmds:
         args = parse_args(argv[1:])
         assert args.residual_scale == "auto" and args.reward == "log-tracking"
@@ -74,7 +75,7 @@ def test_ship_copies_the_selected_checkpoints_with_their_commands(tmp_path):
     runs, models = tmp_path / "runs", tmp_path / "models"
     models.mkdir()
     (models / "residual-ppo-lqr-order2-seed9.zip").write_text("old")  # replaced
-    (models / "residual-ppo-lqr-order1-seed0.zip").write_text("other order")  # kept
+    (models / "residual-ppo-order1-seed0.zip").write_text("other order")  # not retrained: kept
     cmds = ft.commands(runs)
     first = cmds[0]
     _fake_run(first[3], first[0], first[2], 400, {400: 0.9, 800: 0.95})
@@ -86,9 +87,9 @@ def test_ship_copies_the_selected_checkpoints_with_their_commands(tmp_path):
         _fake_run(out, name, seed, best, {400: 0.9, 800: 0.95} if best is None
                   else {400: 0.99, 800: 0.97})
     got = ft.ship(runs, models)
-    assert len(got) == len(ft.RECIPES) * len(ft.SEEDS) * len(ft.ORDERS)
+    assert len(got) == sum(map(len, ft.ORDERS_OF.values())) * len(ft.SEEDS)
     assert not (models / "residual-ppo-lqr-order2-seed9.zip").exists()
-    assert (models / "residual-ppo-lqr-order1-seed0.zip").read_text() == "other order"
+    assert (models / "residual-ppo-order1-seed0.zip").read_text() == "other order"
     assert not list(models.glob("*.tmp"))
     assert (models / "residual-ppo-lqr-order2-seed0.zip").read_text() == "residual-ppo-lqr0@400"
     cfg = json.loads((models / "residual-ppo-lqr-order2-seed1.json").read_text())

@@ -125,3 +125,17 @@ def test_runs_of_leader_follower_v0_resume_with_their_reward():
     assert tr._legacy_kwargs({"order": 2})["reward"] == "input"
     assert tr._legacy_kwargs({"reward": "tracking"})["reward"] == "tracking"
     assert tr.env_kwargs(tr.parse_args(["--residual-scale", "5"]))["reward"] == "log-tracking"
+
+
+def test_a_continued_run_keeps_the_scale_its_network_was_trained_in(tmp_path, tiny_model):
+    """--residual-scale auto with --init-from (or --resume) takes the source run's scale:
+    the network's actions are in those units, whatever this run's own rule would give."""
+    src = tr.read_config(tiny_model / "config.json", use="training")["env_kwargs"]
+    args = tr.parse_args(["--init-from", str(tiny_model), "--out", str(tmp_path / "c"),
+                          "--duration", "7.0"])
+    tr.check_args(args)
+    assert args.residual_scale == src["residual_scale"]
+    mine = tr.parse_args(["--out", str(tmp_path / "d"), "--duration", "7.0", "--num-envs", "1",
+                          "--family", "none"])
+    tr.check_args(mine)
+    assert mine.residual_scale != src["residual_scale"]  # the rule alone gives another

@@ -342,13 +342,25 @@ def auto_residual_scale(args: Args) -> float:
     """:data:`AUTO_SCALE_RULE`: half the base's median ``|u_i|`` on the run's training
     environments (the first family of a mixture), rounded to 3 significant digits; at
     least 1e-3 (a base that needs no input at all still gets a residual)."""
+    kw = env_kwargs(zero_action_args(args))
+    kw.pop("residual_scale", None)
+    if "family" in kw:
+        kw["family"] = kw["family"].split("+")[0]
+    key = json.dumps([kw, args.num_envs, args.seed], sort_keys=True, default=str)
+    if key not in _AUTO_SCALES:  # the same draws give the same number: measured once
+        _AUTO_SCALES[key] = _median_input(kw, args.num_envs, args.seed)
+    return _AUTO_SCALES[key]
+
+
+_AUTO_SCALES: dict = {}
+
+
+def _median_input(kw: dict, num_envs: int, seed: int) -> float:
+    """Half the median ``|u_i|`` of the zero residual on ``num_envs`` envs of ``kw``."""
     from lfdo_env import make_vec_env  # the SB3 VecEnv: needs stable-baselines3 (sb3 extra)
     from lfdo_env.core import layout as lo
 
-    kw = env_kwargs(zero_action_args(args))
-    if "family" in kw:
-        kw["family"] = kw["family"].split("+")[0]
-    vec = make_vec_env(num_envs=args.num_envs, seed=args.seed, **kw)
+    vec = make_vec_env(num_envs=num_envs, seed=seed, residual_scale=1.0, **kw)
     vec.reset()
     zero = np.zeros((vec.num_envs, vec.dim), dtype=np.float32)
     mags = []

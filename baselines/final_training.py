@@ -140,12 +140,16 @@ def chosen(run_dir: Path) -> tuple:
     best = val["best"]["checkpoint"]
     if best is None:
         rows = read_csv(run_dir / "validation.csv")
-        by = {}
+        by: dict = {}
         for r in rows:
-            by.setdefault(r["checkpoint"], []).append(float(r["ratio"]))
-        best = min(by, key=lambda c: geomean(by[c]))
-        val = {**val, "shipped_despite": "no candidate beat the zero residual",
-               "shipped_geomean": geomean(by[best])}
+            by.setdefault(r["checkpoint"], []).append(r)
+        best = min(by, key=lambda c: geomean([r["ratio"] for r in by[c]]))
+        worse = [r["family"] for r in by[best] if r["diverged"] > r["base_diverged"]]
+        why = (f"it diverges on more validation episodes than its base on {', '.join(worse)}"
+               if worse else "its ratio is not below the zero residual's")
+        val = {**val, "shipped_despite": why,
+               "shipped_geomean": geomean([r["ratio"] for r in by[best]]),
+               "shipped_ratio": {r["family"]: r["ratio"] for r in by[best]}}
     return run_dir / best, val
 
 

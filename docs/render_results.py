@@ -701,9 +701,13 @@ CARDS = {
 def validation_table(entries: list) -> str:
     """Per seed: the checkpoint model selection chose, its paired ratio to the zero
     residual on each validation family [95% CI], and whether it beats its base."""
+    def ratios(v: dict) -> dict:  # the shipped candidate's, also when the rule kept zero
+        return v["best"].get("ratio") or v.get("shipped_ratio", {}) \
+            if v["best"]["checkpoint"] else v.get("shipped_ratio", {})
+
     fams = []
     for _, c in entries:
-        fams += [f for f in c["validation"]["best"].get("ratio", {}) if f not in fams]
+        fams += [f for f in ratios(c["validation"]) if f not in fams]
     rows = ["| seed | shipped checkpoint | " + " | ".join(f"`{f}` x base" for f in fams)
             + " | better than its base on validation |",
             "|---|---|" + "---|" * len(fams) + "---|"]
@@ -712,11 +716,13 @@ def validation_table(entries: list) -> str:
         best = v["best"]
         cells = []
         for f in fams:
-            r, ci = best.get("ratio", {}).get(f), best.get("ci", {}).get(f)
-            cells.append("" if r is None else f"{r:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]")
+            r, ci = ratios(v).get(f), (best.get("ci") or {}).get(f) if best["checkpoint"] \
+                else None
+            cells.append("" if r is None else f"{r:.3f}" + (f" [{ci[0]:.3f}, {ci[1]:.3f}]"
+                                                             if ci else ""))
         ck = best["checkpoint"]
         if ck is None:
-            ck, verdict = "(zero residual best; lowest checkpoint shipped)", "**no**"
+            ck, verdict = "(zero residual kept; lowest checkpoint shipped)", "**no**"
         else:
             verdict = "yes" + (" (interval below 1 on every family)" if v.get("significant")
                                else " (not significant)")
@@ -799,12 +805,19 @@ def render_cards(models: Path = MODELS) -> str:
                 parts.append(f"Model selection ({v0['seeds']}, {v0['n_episodes']} episodes "
                              f"per family, paired with the zero residual): {v0['rule']}.\n")
                 parts.append(validation_table(entries) + "\n")
-                worse = [s for s, c in entries if not c["validation"]["better_than_base"]]
-                if worse:
-                    parts.append(f"**Not better than its base on validation** for seed(s) "
-                                 f"{', '.join(map(str, worse))}: no checkpoint beat the zero "
-                                 "residual; the lowest one is shipped so that the pipeline "
-                                 "count stays three.\n")
+                for seed, c in entries:
+                    v = c["validation"]
+                    if v["better_than_base"]:
+                        continue
+                    ratios = ", ".join(f"`{f}` {r:.3f}" for f, r in
+                                       v.get("shipped_ratio", {}).items())
+                    parts.append(f"**Seed {seed} is not better than its base on validation**: "
+                                 f"the selection rule kept the zero residual because "
+                                 f"{v.get('shipped_despite', 'no candidate beat it')}. Its "
+                                 f"lowest checkpoint (geometric mean "
+                                 f"{v.get('shipped_geomean', float('nan')):.3f}) is shipped "
+                                 f"all the same, so that the pipeline count stays three; its "
+                                 f"validation ratios: {ratios}.\n")
             if "distill" in cfg0:
                 d = cfg0["distill"]
                 drows = ["| distillation setting | value |", "|---|---|"]

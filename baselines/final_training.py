@@ -30,9 +30,8 @@ candidate beats the zero residual the lowest checkpoint is shipped all the same 
 pipeline count stays three) and its ``.json`` says ``better_than_base: false``, which the
 model card prints. The rule was fixed before the final runs; nothing here reads test seeds.
 
-Both orders for the headline ``residual-ppo-lqr``, order 2 for the others
-(:data:`ORDERS_OF`): their order-1 files are the leader_follower_v0 runs (their configs
-record no reward, i.e. ``input``), kept until they are retrained.
+Order 2 only (:data:`ORDERS_OF`): the order-1 files are the leader_follower_v0 runs (their
+configs record no reward, i.e. ``input``), kept until they are retrained.
 """
 
 from __future__ import annotations
@@ -67,9 +66,11 @@ RECIPES = {
     "residual-ppo-robust": COMMON + ROBUST,
 }
 """Policy name -> the ``lfdo-train`` flags beside ``--order``, ``--seed`` and ``--out``."""
-ORDERS_OF = {name: (2, 1) if name == "residual-ppo-lqr" else (2,) for name in RECIPES}
-"""The orders each policy is retrained in: the headline also in first order (the main job's
-``paper-first-order`` scenario); the others keep their leader_follower_v0 order-1 files."""
+ORDERS_OF = {name: (2,) for name in RECIPES}
+"""The orders each policy is retrained in: order 2 (the families are second order); the
+order-1 files are still the leader_follower_v0 runs. (Retraining the headline in first
+order too, for the main job's ``paper-first-order`` scenario, was started and stopped: it
+did not fit the session's CPU time beside the second-order runs.)"""
 SELECT_FAMILIES = {name: ("train,ood-fast,ood-large" if "robust" not in name else None)
                    for name in RECIPES}
 """The families each policy is selected on (None: the members of its training mixture)."""

@@ -683,7 +683,8 @@ CARDS = {
         "the paper gains'; the strongest classical controller of the dev ranking) instead "
         "of the paper's controller. The base is part of the policy's interface (its "
         "`env_kwargs` name `controller`), so every env the policy acts in runs `lqr-tuned`'s "
-        "gains and substeps under it. Trained by `lfdo-train --controller lqr-tuned`."),
+        "gains and substeps under it. Trained by `lfdo-train --controller lqr-tuned`; "
+        "order 2 with the v1 recipe, order 1 still the leader_follower_v0 run."),
     "residual-ppo-robust": (
         "The residual trained on the equal mixture of `train` and every robustness family "
         "(the recalibrated noise, delay, switching, directed and input-gain axes, "

@@ -119,7 +119,7 @@ def test_the_committed_gains_score_what_the_json_says(order):
     (["--seeds", "0", "0"], "seed: repeated value"),
     (["--seeds", "0", "--grid", "seed=1,2"], "seed: given both"),
     (["--family", "nope"], "family: unknown family 'nope'"),
-    (["--set", "algo=dqn"], "algo: expected 'ppo' or 'sac'"),
+    (["--set", "algo=dqn"], "algo: expected one of ('ppo', 'sac', 'td3')"),
     ([], "grid: nothing to sweep"),
     (["--classical", "--seeds", "0"], "classical: --smoke, --asha, --seeds"),
     (["--classical", "--n-seeds", "0"], "n_seeds"),

@@ -169,10 +169,12 @@ def ship(runs: Path, models: Path = MODELS, orders=ORDERS) -> list:
         missing = [str(c[3]) for c in cmds if not (c[3] / "model.zip").is_file()]
         if missing:
             raise SystemExit(f"ship: {name} has unfinished runs: {missing}")
-        for _, order, seed, run_dir, argv in cmds:
+        canonical = {(c[1], c[2]): c[4] for c in commands() if c[0] == name}
+        for _, order, seed, run_dir, _argv in cmds:
             model, val = chosen(run_dir)
             cfg = json.loads(config_path(model).read_text())
-            cfg["command"] = shlex.join(argv)
+            # the command as `list` prints it (runs/...), whatever --runs this machine used
+            cfg["command"] = shlex.join(canonical[(order, seed)])
             cfg["validation"] = val
             plan.append((name, order, models / f"{name}-order{order}-seed{seed}", model, cfg))
     staged = []

@@ -662,7 +662,7 @@ TRAIN_KEYS = ("algo", "control", "controller", "family", "order", "total_timeste
               "residual_scale", "learning_rate", "n_steps", "batch_size", "n_epochs", "gamma",
               "gae_lambda", "clip_range", "ent_coef", "log_std_init", "net_arch", "w_pos",
               "w_vel", "w_u", "norm_obs", "obs_norm", "norm_reward", "reward_norm",
-              "obs_specs", "reward", "obs_integral", "zero_init", "warmup_steps")
+              "obs_specs", "obs_integral", "zero_init", "warmup_steps")
 DISTILL_KEYS = ("init_from", "rounds", "num_envs", "epochs", "final_epochs", "learning_rate",
                 "batch_size", "labelled_observations")
 

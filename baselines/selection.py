@@ -591,8 +591,8 @@ def learning_curves(run_dirs, path_png, title: str | None = None, band: str = "r
     One panel per family: x follower-steps, y the paired ratio of mean RMS error to the
     base (the zero residual, dashed at 1.0; below it the policy tracks better), the
     median over the runs as a line and, shaded, their min-max (``band="range"``) or
-    interquartile range (``band="iqr"``); log y when the values span more than 3x. The
-    legend sits below the panels."""
+    interquartile range (``band="iqr"``); a panel on log y when its values span more than
+    10x. The legend sits below the panels."""
     if band not in ("range", "iqr"):
         raise ConfigError(f"band: expected 'range' or 'iqr', got {band!r}")
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # the plot extra
@@ -610,9 +610,12 @@ def learning_curves(run_dirs, path_png, title: str | None = None, band: str = "r
             pass
     base = bases.pop() if len(bases) == 1 else "base"
     lo_key, hi_key = ("low", "high") if band == "range" else ("q25", "q75")
-    values = [1.0] + [r[k] for r in rows for k in ("median", lo_key, hi_key)]
-    finite = [v for v in values if math.isfinite(v) and v > 0]
-    log = max(finite) / min(finite) > 3.0
+
+    def is_log(fr: list) -> bool:  # this panel's values span more than 10x
+        finite = [v for v in [1.0] + [r[k] for r in fr for k in ("median", lo_key, hi_key)]
+                  if math.isfinite(v) and v > 0]
+        return max(finite) / min(finite) > 10.0
+
     ncols = min(len(families), 3)
     nrows = -(-len(families) // ncols)
     fig = Figure(figsize=(4.4 * ncols, 3.4 * nrows + 0.6), layout="constrained")
@@ -628,8 +631,12 @@ def learning_curves(run_dirs, path_png, title: str | None = None, band: str = "r
                         alpha=0.25, lw=0, zorder=1)
         ax.plot(x, [r["median"] for r in fr], color="C0", lw=2.0, marker="o", ms=3.5,
                 zorder=3)
-        if log:
+        if is_log(fr):  # per panel, with plain tick labels (0.5, 1, 100)
+            from matplotlib.ticker import FuncFormatter, NullFormatter
+
             ax.set_yscale("log")
+            ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            ax.yaxis.set_minor_formatter(NullFormatter())
         ax.set_title(fam, fontsize=12)
         ax.set_xlabel("follower-steps", fontsize=11)
         if k % ncols == 0:

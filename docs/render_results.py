@@ -273,6 +273,13 @@ def headline_sentences(summary: dict, pareto: list | None = None) -> str:
     if say:
         text = "; ".join(say)
         parts.append(text[0].upper() + text[1:] + ".")
+    old = sorted({int(f.stem.split("-order")[1].split("-")[0])
+                  for f in MODELS.glob(f"{a}-order*-seed*.json")
+                  if "reward" not in json.loads(f.read_text()).get("env_kwargs", {})})
+    if old:
+        parts.append(f"`{a}`'s order-{', '.join(map(str, old))} files are still the "
+                     "leader_follower_v0 runs (the `input` reward, no model selection; "
+                     "see its model card): the first-order scenario scores the old recipe.")
     ref = summary["paired"].get(f"{a}/reference", {})
     rc = [sc for sc in cols if sc in ref]
     tuned = summary["paired"].get(f"{b}/reference", {})

@@ -68,7 +68,7 @@ draw version 1's families and is retired."""
 MAX_SEED = 2**32 - 1
 """Seeds are NumPy's (``np.random.seed``): 0 .. 2**32 - 1."""
 
-_MATCH = ("control", "order", "dim", "residual_scale", "u_max")
+_MATCH = ("control", "order", "dim", "residual_scale", "u_max", "obs_integral")
 """Env options the teachers and the student must share (they define what an action is)."""
 
 
@@ -311,7 +311,9 @@ def _distill(args, out: Path, student, teachers) -> Path:
     for junk in out.glob(".round-*.tmp"):  # the unfinished round of a killed run
         shutil.rmtree(junk, ignore_errors=True)
     model, policy = student.model, student.model.policy
-    base_dim = obs_dim(student.order, student.dim)
+    # the observation without the obs-specs entries (the error integral, if any, stays)
+    base_dim = obs_dim(student.order, student.dim,
+                       obs_integral=bool(student.env_options.get("obs_integral")))
     kw = {k: v for k, v in student.config["env_kwargs"].items() if k != "family"}
     if args.duration is not None:
         kw["duration"] = float(args.duration)

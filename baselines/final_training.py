@@ -46,6 +46,15 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from lfdo_env.baselines.selection import (
+    geomean,
+    learning_curves,
+    learning_curves_csv,
+    read_csv,
+    select,
+)
+from lfdo_env.checkpoints import config_path
+
 ROBUST_FAMILY = ("train+directed+switching+noisy+delayed+uncertain-gain+compound+attack-links"
                  "+attack-ramp+byzantine+nonlinear")
 """The robust residuals' training mixture: ``train`` and every robustness family of
@@ -116,8 +125,6 @@ def run(workers: int, runs: Path) -> int:
 def select_runs(runs: Path) -> list:
     """Model selection (:func:`lfdo_env.baselines.selection.select`) of every finished run;
     returns ``(run, validation)`` pairs."""
-    from lfdo_env.baselines.selection import select
-
     done = []
     for name, _order, _seed, run_dir, _argv in commands(runs):
         if (run_dir / "model.zip").is_file():
@@ -132,8 +139,6 @@ def select_runs(runs: Path) -> list:
 def chosen(run_dir: Path) -> tuple:
     """``(model path, validation dict)`` of a selected run: its best candidate, or when the
     zero residual won, its best checkpoint (lowest geometric mean) all the same."""
-    from lfdo_env.baselines.selection import geomean, read_csv
-
     path = run_dir / "validation.json"
     if not path.is_file():
         raise SystemExit(f"ship: {run_dir} has not been selected (run 'select' first)")
@@ -161,8 +166,6 @@ def ship(runs: Path, models: Path = MODELS, orders=ORDERS) -> list:
     every file to a temporary name first, then renames them into place (an interrupt
     leaves the old set whole or the new one), and only then removes that name's other
     files of those orders."""
-    from lfdo_env.checkpoints import config_path
-
     plan = []
     for name in RECIPES:
         cmds = [c for c in commands(runs) if c[0] == name and c[1] in orders]
@@ -198,8 +201,6 @@ def ship(runs: Path, models: Path = MODELS, orders=ORDERS) -> list:
 def curves(runs: Path, figures: Path, data: Path) -> list:
     """The learning curves of each policy over its seeds (their ``validation.csv``):
     ``figures/learning_curves_<name>.png`` and ``data/<name>.csv``; returns the paths."""
-    from lfdo_env.baselines.selection import learning_curves, learning_curves_csv
-
     out = []
     for name in RECIPES:
         dirs = [c[3] for c in commands(runs) if c[0] == name

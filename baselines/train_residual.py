@@ -57,6 +57,7 @@ from lfdo_env.checkpoints import (
     resolve_model,
     save_sb3,
 )
+from lfdo_env.core import layout as lo
 from lfdo_env.core.scenario import get_scenario
 from lfdo_env.core.simulate import record
 from lfdo_env.core.system import Batch
@@ -358,7 +359,6 @@ _AUTO_SCALES: dict = {}
 def _median_input(kw: dict, num_envs: int, seed: int) -> float:
     """Half the median ``|u_i|`` of the zero residual on ``num_envs`` envs of ``kw``."""
     from lfdo_env import make_vec_env  # the SB3 VecEnv: needs stable-baselines3 (sb3 extra)
-    from lfdo_env.core import layout as lo
 
     vec = make_vec_env(num_envs=num_envs, seed=seed, residual_scale=1.0, **kw)
     vec.reset()

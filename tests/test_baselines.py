@@ -264,7 +264,9 @@ def test_first_order_metrics_report_theorem1_bound():
 
 def test_shipped_model_loads_and_acts():
     policy = L.load_policy("residual-ppo", order=2)
-    assert policy.env_options["residual_scale"] == 20.0 and policy.order == 2
+    cfg = json.loads(policy.path.with_suffix(".json").read_text())
+    assert policy.env_options["residual_scale"] == cfg["env_kwargs"]["residual_scale"]
+    assert policy.order == 2 and policy.env_options["obs_integral"] is True
     env = policy.make_env("paper")
     obs, _ = env.reset(seed=0)
     act = policy(obs)

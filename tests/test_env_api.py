@@ -84,9 +84,13 @@ def test_one_default_residual_scale_everywhere():
     assert L.make_vec_env("paper", num_envs=1)._act_scale == 20.0
     for order in (1, 2):
         policy = L.load_policy("residual-ppo", order=order)
-        assert policy.env_options["residual_scale"] == DEFAULT_RESIDUAL_SCALE
         cfg = json.loads(policy.path.with_suffix(".json").read_text())
-        assert cfg["args"]["residual_scale"] == DEFAULT_RESIDUAL_SCALE
+        if "reward" not in cfg["env_kwargs"]:  # a leader_follower_v0 run: the env default
+            assert policy.env_options["residual_scale"] == DEFAULT_RESIDUAL_SCALE
+            assert cfg["args"]["residual_scale"] == DEFAULT_RESIDUAL_SCALE
+        else:  # a v1 run: the scale its rule gave, recorded as the run's argument
+            assert cfg["residual_scale_rule"].startswith("residual_scale = 0.5 * median")
+            assert policy.env_options["residual_scale"] == cfg["args"]["residual_scale"] < 20
 
 
 def test_env_versions_differ_in_their_reward_only():

@@ -307,7 +307,7 @@ def test_summary_has_paired_headline_tails_and_pipeline_spread(tmp_path):
     assert "reference-tuned/residual-ppo" not in summary["paired"]  # learned: never opponent
     mine = summary["residual-ppo"]["heldout"]
     spread = mine["pipeline"]
-    assert spread["runs"] == 5 and len(spread["run_means"]) == 5
+    assert spread["runs"] == 3 and len(spread["run_means"]) == 3  # the shipped order-2 seeds
     # summary.json keeps 4 significant digits (stats.DIGITS), the run means too
     assert spread["between_std"] == pytest.approx(np.std(spread["run_means"]), rel=1e-3)
     for k in ("median", "p90", "max"):

@@ -50,11 +50,11 @@ def test_bad_mixture_names_the_family(name, match):
 def test_train_run_records_base_gains():
     from baselines.train_residual import env_kwargs, parse_args
 
-    kw = env_kwargs(parse_args(["--k", "12", "--tau", "2"]))
+    kw = env_kwargs(parse_args(["--k", "12", "--tau", "2", "--residual-scale", "5"]))
     assert kw["k"] == 12.0 and kw["tau"] == 2.0 and "l" not in kw
     env = L.make_env(**kw)
     env.reset(seed=0)
     assert env.scenario.k == 12.0 and env.scenario.l == 1.0
     np.testing.assert_array_equal(env.scenario.tau_vec, 2.0)
-    assert "k" not in env_kwargs(parse_args([]))
+    assert "k" not in env_kwargs(parse_args(["--residual-scale", "5"]))
     assert set(FAMILIES) >= {"train", "heldout"}

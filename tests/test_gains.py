@@ -68,7 +68,8 @@ def test_explicit_paper_gains_reproduce_the_digests_of_the_system_before_them(or
                     n_followers=5, leader_links=(1.0, 0.0, 1.0, 0.0, 0.0), **gains)
     assert _digest([tr.x, tr.u, tr.estimates["gain"]]) == want[f"simulate/{name}/dim2-ring"]
     for control in ("residual", "direct"):
-        env = L.make_env(name, control=control, family="train", duration=5.0, **gains)
+        env = L.make_env(name, control=control, family="train", duration=5.0,
+                         reward="input", **gains)  # the digests are leader_follower_v0's
         obs, _ = env.reset(seed=11)
         rng = np.random.default_rng(0)
         rec = [np.stack([obs[a] for a in env.agents])]

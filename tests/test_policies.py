@@ -180,21 +180,22 @@ def test_classical_policies_refuse_what_they_cannot_do(tmp_path):
 def test_a_policy_on_an_env_without_its_obs_specs_says_which_layouts_and_how_to_fix(as_dict):
     pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
     robust = L.load_policy("residual-ppo-robust", order=2)
-    assert robust.obs_specs and robust.obs_dim == 22
+    assert robust.obs_specs and robust.obs_dim == 23  # 17 + the error integral + 5 specs
     env = L.make_env("paper", duration=1.0)  # no obs_specs: 17 entries per follower
     obs, _ = env.reset(seed=0)
     with pytest.raises(L.ConfigError) as err:
         robust(obs if as_dict else np.stack(list(obs.values())))
     msg = str(err.value)
-    assert msg.startswith("obs: expected observations of length 22")
-    for needle in ("order 2, dim 1, obs_specs=True", "got shape (5, 17)",
+    assert msg.startswith("obs: expected observations of length 23")
+    for needle in ("order 2, dim 1, obs_specs=True, obs_integral=True", "got shape (5, 17)",
                    "length 17: order 2, dim 1, obs_specs=False", "policy.make_env(scenario",
-                   "obs_specs=True to lfdo_env.make_env"):
+                   "obs_specs=True, obs_integral=True to lfdo_env.make_env"):
         assert needle in msg, msg
     env = robust.make_env("paper", duration=1.0)  # the fix the message names
     obs, _ = env.reset(seed=0)
     assert set(robust(obs)) == set(env.agents)
     clean = L.load_policy("residual-ppo", order=2)  # the other way round
-    with pytest.raises(L.ConfigError, match=r"length 17 .*obs_specs=False.*got shape \(5, 22\) "
-                                            r"\(length 22: order 2, dim 1, obs_specs=True\)"):
+    with pytest.raises(L.ConfigError, match=r"length 18 .*obs_specs=False.*got shape \(5, 23\) "
+                                            r"\(length 23: order 2, dim 1, obs_specs=True, "
+                                            r"obs_integral=True\)"):
         clean(obs if as_dict else np.stack(list(obs.values())))

@@ -198,7 +198,9 @@ def test_a_policy_refuses_an_env_of_another_layout_naming_both():
     robust = L.load_policy("residual-ppo-robust", order=2)
     plain = L.make_env("paper")
     want = robust.obs_layout
-    assert want == ob.obs_layout(2, 1, True)  # legacy config: layout version 1
+    assert want == ob.obs_layout(2, 1, True, obs_integral=True)  # a v1 run: layout 2
+    assert L.load_policy("residual-ppo-robust", order=1).obs_layout == \
+        ob.obs_layout(1, 1, True)  # a v0 run: layout 1, as before
     with pytest.raises(ConfigError) as err:
         L.load_policy("residual-ppo-robust", order=2, env=plain)
     msg = str(err.value)
@@ -206,13 +208,15 @@ def test_a_policy_refuses_an_env_of_another_layout_naming_both():
     assert plain.obs_layout in msg and "policy.make_env(scenario" in msg
     env = robust.make_env("paper", duration=0.5)
     assert robust.check_env(env) is env and env.obs_layout == want
-    L.load_policy("residual-ppo", order=2, env=L.make_env("paper"))  # its own layout: fine
+    L.load_policy("residual-ppo", order=2, env=L.make_env("paper", obs_integral=True))  # its own
 
 
 def test_a_config_whose_recorded_layout_this_version_does_not_build_is_refused(tmp_path):
     from lfdo_env.checkpoints import check_config, config_path, resolve_model
 
     cfg = json.loads(config_path(resolve_model("residual-ppo", 2)).read_text())
-    check_config({**cfg, "obs_layout": ob.obs_layout(2, 1)})
+    check_config({**cfg, "obs_layout": ob.obs_layout(2, 1, obs_integral=True)})
+    old = json.loads(config_path(resolve_model("residual-ppo", 1)).read_text())  # a v0 run
+    check_config({**old, "obs_layout": ob.obs_layout(1, 1)})
     with pytest.raises(ConfigError, match=r"^config: obs_layout: 'lfdo-obs/0 order=2"):
         check_config({**cfg, "obs_layout": "lfdo-obs/0 order=2 dim=1 specs=none"})

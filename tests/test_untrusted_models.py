@@ -316,7 +316,9 @@ def test_lfdo_eval_model_refuses_scenario_fields(tmp_path, capsys):
 def test_policy_options_are_the_interface_only():
     policy = ck.load_policy("residual-ppo", order=2)
     assert set(policy.env_options) <= set(ck.POLICY_KEYS)
-    assert policy.env_options == {"control": "residual", "residual_scale": 20.0}
+    scale = policy.config["env_kwargs"]["residual_scale"]
+    assert policy.env_options == {"control": "residual", "residual_scale": scale,
+                                  "obs_integral": True}
     assert "w_pos" in policy.training_options and "scenario" in policy.training_options
     env = policy.make_env("paper")
     assert env.feats is not None  # builds

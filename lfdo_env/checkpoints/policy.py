@@ -136,11 +136,14 @@ class LearnedPolicy:
 
     def _layout_error(self, shape) -> str:
         got = shape[-1] if len(shape) else None
-        mine = f"order {self.order}, dim {self.dim}, obs_specs={self.obs_specs}"
+        integral = bool(self.env_options.get("obs_integral", False))
+        mine = f"order {self.order}, dim {self.dim}, obs_specs={self.obs_specs}" + (
+            ", obs_integral=True" if integral else "")
+        flags = f"obs_specs={self.obs_specs}" + (", obs_integral=True" if integral else "")
         return (f"obs: expected observations of length {self.obs_dim} (the layout this policy "
                 f"was trained on: {mine}), got shape {tuple(shape)} ({describe_layout(got)}); "
                 f"build the env with policy.make_env(scenario, ...), which applies the "
-                f"policy's env options {self.env_options}, or pass obs_specs={self.obs_specs} "
+                f"policy's env options {self.env_options}, or pass {flags} "
                 f"to lfdo_env.make_env with a scenario of order {self.order}, dim {self.dim}")
 
     def check_env(self, env):

@@ -85,13 +85,14 @@ class ReferencePolicy:
 
 
 # -- observation layouts -----------------------------------------------------------------------
-def layouts(length: int) -> list:
+def layouts(length: int, obs_integral: bool = False) -> list:
     """Every ``(order, dim, obs_specs)`` whose follower observation has ``length`` entries
-    (:func:`lfdo_env.envs.features.obs_dim`); usually one, none for a foreign length."""
+    (:func:`lfdo_env.envs.features.obs_dim`, with or without the error integral as
+    ``obs_integral`` says); usually one, none for a foreign length."""
     out = []
     for order in (1, 2):
         for specs in (False, True):
-            per = ft.obs_dim(order, 1, specs) - ft.obs_dim(order, 0, specs)
+            per = ft.obs_dim(order, 1, specs, obs_integral) - ft.obs_dim(order, 0, specs)
             rest = length - ft.obs_dim(order, 0, specs)
             if rest > 0 and rest % per == 0:
                 out.append((order, rest // per, specs))
@@ -99,14 +100,16 @@ def layouts(length: int) -> list:
 
 
 def describe_layout(length) -> str:
-    """``"length 17: order 2, dim 1, obs_specs=False"`` (the layouts of ``length``)."""
+    """``"length 17: order 2, dim 1, obs_specs=False"`` (the layouts of ``length``; with
+    ``obs_integral=True`` where the error integral makes up the length)."""
     if length is None:
         return "no observation axis"
-    found = layouts(int(length))
+    found = [f"order {o}, dim {d}, obs_specs={s}" for o, d, s in layouts(int(length))]
+    found += [f"order {o}, dim {d}, obs_specs={s}, obs_integral=True"
+              for o, d, s in layouts(int(length), obs_integral=True)]
     if not found:
         return f"length {length}: no lfdo_env observation layout"
-    return f"length {length}: " + " or ".join(
-        f"order {o}, dim {d}, obs_specs={s}" for o, d, s in found)
+    return f"length {length}: " + " or ".join(found)
 
 
 # -- classical controllers by name -----------------------------------------------------------

@@ -34,6 +34,7 @@ exclude_docs: |
   render_reward.py
   render_pilots.py
   render_classical.py
+  _blocks.py
   data/
 
 markdown_extensions:

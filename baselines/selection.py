@@ -301,8 +301,7 @@ def roll(env: BatchedEnv, policy, seeds) -> tuple:
         rec.snap(k + 1)
         newly = terminated & alive
         if newly.any():
-            rec.diverged |= newly
-            rec.length[newly] = k + 2
+            rec.end(newly, k)
             alive &= ~newly
         if not alive.any():
             break

@@ -19,6 +19,9 @@ import shlex
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # docs/_blocks.py, run or loaded
+from _blocks import write_or_check  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "pilots.md"
 DATA = ROOT / "docs" / "data" / "pilots" / "pilots.json"
@@ -94,11 +97,6 @@ def render(doc: dict) -> str:
     return "\n".join(lines)
 
 
-def _replace(page: str, block: str) -> str:
-    head, rest = page.split(BEGIN, 1)
-    return head + block + rest.split(END, 1)[1]
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--collect", type=Path, help="read the pilots from this folder first")
@@ -107,15 +105,8 @@ def main(argv=None) -> int:
     if a.collect:
         DATA.parent.mkdir(parents=True, exist_ok=True)
         DATA.write_text(json.dumps(collect(a.collect), indent=1) + "\n")
-    page = PAGE.read_text()
-    new = _replace(page, render(json.loads(DATA.read_text())))
-    if a.check:
-        if new != page:
-            print("docs/pilots.md is stale: run python docs/render_pilots.py", file=sys.stderr)
-            return 1
-        return 0
-    PAGE.write_text(new)
-    return 0
+    return write_or_check(PAGE, BEGIN, END, render(json.loads(DATA.read_text())), a.check,
+                          "render_pilots.py")
 
 
 if __name__ == "__main__":

@@ -360,8 +360,7 @@ def _roll(proto, jobs: list, policies: list) -> list:
         rec.snap(k + 1)
         newly = feats.div & alive
         if newly.any():
-            rec.diverged |= newly
-            rec.length[newly] = k + 2
+            rec.end(newly, k)
             alive &= ~newly
         if not alive.any():
             break
@@ -392,6 +391,12 @@ class _Recording:
             self.v0[k] = b.block("v0")
             self.v[k] = b.block("v")
         self.outs[k] = b.out
+
+    def end(self, newly, k: int) -> None:
+        """The slots ``newly`` (a mask) diverged at step ``k``: their trajectories end with
+        the row :meth:`snap` took at ``k + 1``."""
+        self.diverged |= newly
+        self.length[newly] = k + 2
 
     def trajectory(self, e: int):
         """Slot ``e``'s recording as EpisodeRecorder.trajectory() builds it."""

@@ -710,8 +710,7 @@ def validation_table(entries: list) -> str:
     """Per seed: the checkpoint model selection chose, its paired ratio to the zero
     residual on each validation family [95% CI], and whether it beats its base."""
     def ratios(v: dict) -> dict:  # the shipped candidate's, also when the rule kept zero
-        return v["best"].get("ratio") or v.get("shipped_ratio", {}) \
-            if v["best"]["checkpoint"] else v.get("shipped_ratio", {})
+        return v["best"]["ratio"] if v["best"]["checkpoint"] else v.get("shipped_ratio", {})
 
     fams = []
     for _, c in entries:

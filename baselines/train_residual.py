@@ -357,17 +357,22 @@ _AUTO_SCALES: dict = {}
 
 
 def _median_input(kw: dict, num_envs: int, seed: int) -> float:
-    """Half the median ``|u_i|`` of the zero residual on ``num_envs`` envs of ``kw``."""
-    from lfdo_env import make_vec_env  # the SB3 VecEnv: needs stable-baselines3 (sb3 extra)
+    """Half the median ``|u_i|`` of the zero residual on ``num_envs`` envs of ``kw``: the
+    batched core stepped as lfdo-train's VecEnv steps it (finished environments reset at
+    once), without stable-baselines3, so that checks run where only the core is installed."""
+    from lfdo_env.envs.batched import BatchedEnv
 
-    vec = make_vec_env(num_envs=num_envs, seed=seed, residual_scale=1.0, **kw)
-    vec.reset()
-    zero = np.zeros((vec.num_envs, vec.dim), dtype=np.float32)
+    core = BatchedEnv(num_envs=num_envs, seed=seed, residual_scale=1.0, **kw)
+    core.reset()
+    zero = np.zeros((core.E, core.n, core.dim))
     mags = []
-    for _ in range(int(vec.core.n_steps.max())):
-        vec.step(zero)
-        mags.append(np.abs(vec.batch.out[:, lo.OUT_U]).ravel())
-    vec.close()
+    for _ in range(int(core.n_steps.max())):
+        _, _, terminated, truncated = core.step(zero)
+        mags.append(np.abs(core.batch.out[:, lo.OUT_U]).ravel())
+        ended = terminated | truncated
+        if ended.any():
+            core.reset_envs(np.flatnonzero(ended))
+    core.close()
     med = float(np.median(np.concatenate(mags)))
     return max(float(f"{0.5 * med:.3g}"), 1e-3)
 

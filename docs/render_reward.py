@@ -40,7 +40,7 @@ def measure(episodes: int = EPISODES, families=FAMILIES, bases=BASES, rewards=RE
             quiet: bool = False) -> dict:
     """Roll ``episodes`` zero-residual episodes per (base, reward, family); return their
     term shares and per-follower returns."""
-    import lfdo_env
+    from lfdo_env.envs.batched import BatchedEnv  # the core alone: no stable-baselines3
     from lfdo_env.envs.families import VALIDATION_SEEDS, refuse_test_seeds
 
     seed = VALIDATION_SEEDS.start
@@ -48,19 +48,18 @@ def measure(episodes: int = EPISODES, families=FAMILIES, bases=BASES, rewards=RE
     for base in bases:
         for reward in rewards:
             for fam in families:
-                vec = lfdo_env.make_vec_env(num_envs=episodes, seed=seed, family=fam,
-                                            controller=base, reward=reward)
-                refuse_test_seeds("seed", range(seed, seed + episodes * vec.n))
-                vec.reset()
-                core = vec.core  # stepped directly: no auto-reset overwrites the last terms
-                zero = np.zeros((episodes, vec.n, vec.dim))
-                terms = np.zeros((episodes, 3, vec.n))
+                core = BatchedEnv(num_envs=episodes, seed=seed, family=fam,
+                                  controller=base, reward=reward)
+                refuse_test_seeds("seed", range(seed, seed + episodes * core.n))
+                core.reset()  # stepped without auto-reset: none overwrites the last terms
+                zero = np.zeros((episodes, core.n, core.dim))
+                terms = np.zeros((episodes, 3, core.n))
                 live = np.ones(episodes, bool)
                 while live.any():
                     _, _, terminated, truncated = core.step(zero)
                     terms += core.feats.terms * live[:, None, None]
                     live &= ~(terminated | truncated)
-                vec.close()
+                core.close()
                 total = terms.sum(axis=(0, 2))
                 ret = terms.sum(axis=1).mean(axis=1)  # per episode, per follower
                 out["cells"].append({"base": base, "reward": reward, "family": fam,

@@ -168,6 +168,38 @@ def test_sac_and_direct_mode_train_and_evaluate(tmp_path):
 
 
 @pytest.mark.slow
+def test_td3_trains_loads_resumes_and_evaluates(tmp_path):
+    """A TD3 run's zip goes through the safe loader like PPO's and SAC's: load_policy acts
+    (its fresh zeroed residual exactly 0), lfdo-eval plays it, --resume continues it with
+    its action noise rebuilt from the config (sigma exp(log_std_init)), never unpickled."""
+    out = tmp_path / "td3"
+    args = ["--algo", "td3", "--num-envs", "1", "--batch-size", "32", "--duration", "1.0",
+            "--no-progress-bar", "--learning-rate", "0", "--warmup-steps", "0"]
+    res = _run(["lfdo_env.baselines.train_residual", *args, "--total-timesteps", "300",
+                "--checkpoint-freq", "100", "--out", str(out)], tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert json.loads((out / "config.json").read_text())["algo"] == "td3"
+    policy = L.load_policy(out)
+    assert type(policy.model).__name__ == "TD3"
+    env = policy.make_env("paper", duration=0.5)
+    obs, _ = env.reset(seed=0)
+    act = policy(obs)
+    assert set(act) == set(env.agents)
+    assert all(np.array_equal(a, np.zeros_like(a)) for a in act.values())  # lr 0: still zero
+    row = ev.run_episode(ev.Job(str(out / "model.zip"), "paper", 0))
+    assert row["status"] == "ok" and row["rms_error"] > 0
+    ckpt = sorted((out / "checkpoints").glob("ckpt_*_steps.zip"))[-1]
+    res = _run(["lfdo_env.baselines.train_residual", "--resume", str(ckpt), *args,
+                "--total-timesteps", "600", "--checkpoint-freq", "0",
+                "--out", str(tmp_path / "r")], tmp_path)
+    assert res.returncode == 0, res.stderr[-2000:]
+    resumed = L.load_policy(tmp_path / "r")
+    sigma = np.exp(resumed.config["args"]["log_std_init"])
+    dim = resumed.model.action_space.shape[0]
+    assert resumed.model.action_noise._sigma == pytest.approx(np.full(dim, sigma))
+
+
+@pytest.mark.slow
 def test_obs_specs_run_trains_loads_and_evaluates_with_its_longer_observation(tmp_path):
     """--obs-specs is an env option of the run: saved in config.json, restored by
     load_policy (its env gets the 5 extra entries) and by the evaluation's episodes."""

@@ -19,13 +19,13 @@ from pathlib import Path
 from ..core.errors import ConfigError
 from ..envs import make_env
 
-ALGOS = ("ppo", "sac")
+ALGOS = ("ppo", "sac", "td3")
 
 # Keys SB3 2.x pickles, and how they are rebuilt without unpickling (see _rebuild).
 _PICKLED_KEYS = ("policy_class", "observation_space", "action_space", "lr_schedule",
                  "clip_range", "_last_obs", "_last_episode_starts", "_last_original_obs",
                  "ep_info_buffer", "ep_success_buffer", "rollout_buffer_class",
-                 "replay_buffer_class", "train_freq")
+                 "replay_buffer_class", "train_freq", "action_noise")
 
 
 _UMASK = os.umask(0)
@@ -115,22 +115,25 @@ it is read, whatever size its header claims."""
 MAX_ZIP_BYTES = 160 << 20
 """The zip file on disk, and all its entries uncompressed together."""
 MAX_ENTRIES = 16
-"""Entries in the zip (SB3 writes 6 for PPO, 8 for SAC)."""
+"""Entries in the zip (SB3 writes 6 for PPO, 7 for TD3, 8 for SAC)."""
 MAX_PARAMS = 5_000_000
 """Network parameters the zip's ``policy_kwargs`` may describe, counted from ``net_arch``
 before any tensor is allocated (the shipped 64x64 networks have ~11,000; ``net_arch``
 [6000, 6000] would be 72 million, over a minute and a gigabyte to build)."""
 MAX_BUFFER = 10_000_000
-"""Transitions in the buffers SB3 allocates on load (PPO ``n_steps * n_envs``, SAC
-``buffer_size``)."""
+"""Transitions in the buffers SB3 allocates on load (PPO ``n_steps * n_envs``, SAC and
+TD3 ``buffer_size``)."""
 MAX_JSON_DEPTH = 32
 """Nesting of any JSON value this module reads (lfdo-train's configs nest 3 deep)."""
 
 _TEXT_ENTRIES = ("_stable_baselines3_version", "system_info.txt")
 _PTH_ENTRIES = {"ppo": ("policy.pth", "policy.optimizer.pth", "pytorch_variables.pth"),
                 "sac": ("policy.pth", "actor.optimizer.pth", "critic.optimizer.pth",
-                        "ent_coef_optimizer.pth", "pytorch_variables.pth")}
-_TORCH_VARIABLES = {"ppo": (), "sac": ("log_ent_coef",)}
+                        "ent_coef_optimizer.pth", "pytorch_variables.pth"),
+                "td3": ("policy.pth", "actor.optimizer.pth", "critic.optimizer.pth",
+                        "pytorch_variables.pth")}
+_TORCH_VARIABLES = {"ppo": (), "sac": ("log_ent_coef",), "td3": ()}
+_ANY = "/".join(ALGOS)
 
 
 def _json_depth_ok(value, limit: int = MAX_JSON_DEPTH) -> bool:
@@ -184,7 +187,7 @@ def _read_entries(path, algo: str | None = None) -> dict:
                 name = info.filename
                 if name not in known:
                     raise ConfigError(f"{where}: entry {name!r} is not one SB3 writes for "
-                                      f"{algo or 'ppo/sac'} ({sorted(known)})")
+                                      f"{algo or _ANY} ({sorted(known)})")
                 if name in out:
                     raise ConfigError(f"{where}: entry {name!r} appears twice")
                 cap = MAX_DATA_BYTES if name == "data" else \
@@ -286,6 +289,15 @@ _COMMON = {
     "n_envs": lambda v: _is_int(v, 1, MAX_BUFFER), "gamma": _unit,
     "batch_size": lambda v: _is_int(v, 1, MAX_BUFFER),
 }
+_OFF_POLICY = {  # SAC's and TD3's replay and update keys
+    "buffer_size": lambda v: _is_int(v, 1, MAX_BUFFER),
+    "learning_starts": _is_int, "tau": _unit,
+    "gradient_steps": lambda v: _is_int(v, -1, 10_000),
+    "optimize_memory_usage": lambda v: v is False,
+    "replay_buffer_class": _rebuilt, "replay_buffer_kwargs": _empty,
+    "n_steps": lambda v: _is_int(v, 1, 1000), "train_freq": _rebuilt,
+    "use_sde_at_warmup": lambda v: isinstance(v, bool),
+}
 DATA_KEYS = {
     "ppo": {**_COMMON,
             "n_steps": lambda v: _is_int(v, 1, MAX_BUFFER), "gae_lambda": _unit,
@@ -296,19 +308,23 @@ DATA_KEYS = {
             "clip_range_vf": lambda v: v is None or (_is_num(v) and v > 0),
             "normalize_advantage": lambda v: isinstance(v, bool),
             "target_kl": lambda v: v is None or (_is_num(v) and v > 0)},
-    "sac": {**_COMMON,
-            "buffer_size": lambda v: _is_int(v, 1, MAX_BUFFER),
-            "learning_starts": _is_int, "tau": _unit,
-            "gradient_steps": lambda v: _is_int(v, -1, 10_000),
-            "optimize_memory_usage": lambda v: v is False,
-            "replay_buffer_class": _rebuilt, "replay_buffer_kwargs": _empty,
-            "n_steps": lambda v: _is_int(v, 1, 1000), "train_freq": _rebuilt,
-            "use_sde_at_warmup": lambda v: isinstance(v, bool),
+    "sac": {**_COMMON, **_OFF_POLICY,
             "target_entropy": lambda v: v == "auto" or _is_num(v),
             "ent_coef": lambda v: (_is_num(v) and v > 0) or (
                 isinstance(v, str) and _AUTO.fullmatch(v) is not None),
             "target_update_interval": lambda v: _is_int(v, 1, 10**9),
             "batch_norm_stats": lambda v: v == [], "batch_norm_stats_target": lambda v: v == []},
+    "td3": {**_COMMON, **_OFF_POLICY,
+            # lfdo-train's TD3 explores with a Gaussian action noise (rebuilt from the
+            # config's log_std_init, never unpickled)
+            "action_noise": _rebuilt_or_null,
+            "policy_delay": lambda v: _is_int(v, 1, 10**6),
+            "target_policy_noise": lambda v: _is_num(v) and v >= 0,
+            "target_noise_clip": lambda v: _is_num(v) and v >= 0,
+            "actor_batch_norm_stats": lambda v: v == [],
+            "critic_batch_norm_stats": lambda v: v == [],
+            "actor_batch_norm_stats_target": lambda v: v == [],
+            "critic_batch_norm_stats_target": lambda v: v == []},
 }
 """The keys of an SB3 zip's ``data`` that :func:`load_sb3` accepts, per algorithm, each with
 the test its JSON value must pass. Any other key (``env``, which SB3 would hand to
@@ -316,7 +332,9 @@ the test its JSON value must pass. Any other key (``env``, which SB3 would hand 
 checked by :func:`_check_policy_kwargs`."""
 
 _POLICY_KWARGS = {"ppo": ("net_arch", "log_std_init", "ortho_init", "use_sde"),
-                  "sac": ("net_arch", "log_std_init", "use_sde", "n_critics")}
+                  "sac": ("net_arch", "log_std_init", "use_sde", "n_critics"),
+                  "td3": ("net_arch", "n_critics")}
+_DEFAULT_ARCH = {"ppo": [64, 64], "sac": [256, 256], "td3": [400, 300]}  # SB3's
 
 
 _AUTO = re.compile(r"auto(_\d+(\.\d*)?(e-?\d+)?)?")
@@ -341,7 +359,7 @@ def _check_policy_kwargs(kw: dict, algo: str, obs_dim: int, act_dim: int) -> int
     n_critics = kw.get("n_critics", 2)
     if not _is_int(n_critics, 1, 16):
         raise ConfigError("policy_kwargs.n_critics: expected an integer in [1, 16]")
-    arch = kw.get("net_arch", [64, 64] if algo == "ppo" else [256, 256])
+    arch = kw.get("net_arch", _DEFAULT_ARCH[algo])
     second = "vf" if algo == "ppo" else "qf"
     if isinstance(arch, dict) and set(arch) <= {"pi", second} and all(
             _widths(v) for v in arch.values()):
@@ -361,6 +379,8 @@ def _check_policy_kwargs(kw: dict, algo: str, obs_dim: int, act_dim: int) -> int
 
     if algo == "ppo":
         n = mlp(obs_dim, pi, act_dim) + act_dim + mlp(obs_dim, other, 1)
+    elif algo == "td3":  # actor and its target + critics and their targets
+        n = 2 * mlp(obs_dim, pi, act_dim) + 2 * n_critics * mlp(obs_dim + act_dim, other, 1)
     else:  # actor (mean and log std heads) + critics and their targets
         n = mlp(obs_dim, pi, 2 * act_dim) + 2 * n_critics * mlp(obs_dim + act_dim, other, 1)
     if n > MAX_PARAMS:
@@ -388,13 +408,14 @@ def check_zip(path, config: Mapping | None = None, entries: dict | None = None) 
     if unknown:
         raise ConfigError(f"{where} carries pickled objects {unknown} that lfdo_env "
                           "does not rebuild; refusing to unpickle them (they could run code)")
-    allowed = DATA_KEYS[algo] if algo else {**DATA_KEYS["sac"], **DATA_KEYS["ppo"]}
+    allowed = DATA_KEYS[algo] if algo else {k: v for keys in DATA_KEYS.values()
+                                            for k, v in keys.items()}
     for key, value in data.items():
         if key not in allowed:
             why = (" (SB3 would pass it to gym.make, which imports the module it names)"
                    if key == "env" else "")
             raise ConfigError(f"{where}: data key {key!r} is not one lfdo_env loads for "
-                              f"{algo or 'ppo/sac'}{why}")
+                              f"{algo or _ANY}{why}")
         if not allowed[key](value):
             raise ConfigError(f"{where}: data key {key!r} has a value lfdo_env does not load: "
                               f"{json.dumps(value)[:120]}")
@@ -414,7 +435,8 @@ def check_zip(path, config: Mapping | None = None, entries: dict | None = None) 
             raise ConfigError(f"{where}: data keys 'n_steps' * 'n_envs' "
                               f"({data.get('n_steps', 2048)} * {n_envs}) are over the cap of "
                               f"{MAX_BUFFER} buffered transitions")
-        if algo == "sac" and data.get("buffer_size", 1_000_000) * obs_dim > 64 * MAX_BUFFER:
+        if algo in ("sac", "td3") and \
+                data.get("buffer_size", 1_000_000) * obs_dim > 64 * MAX_BUFFER:
             raise ConfigError(f"{where}: data key 'buffer_size' gives a replay buffer over "
                               f"{64 * MAX_BUFFER} numbers")
     return data
@@ -425,9 +447,7 @@ def _rebuild(key: str, algo: str, data: dict, spaces: tuple, args: Mapping):
     from stable_baselines3.common.utils import FloatSchedule
 
     if key == "policy_class":
-        from stable_baselines3 import PPO, SAC
-
-        return (PPO if algo == "ppo" else SAC).policy_aliases["MlpPolicy"]
+        return _sb3_class(algo).policy_aliases["MlpPolicy"]
     if key == "observation_space":
         return spaces[0]
     if key == "action_space":
@@ -451,6 +471,16 @@ def _rebuild(key: str, algo: str, data: dict, spaces: tuple, args: Mapping):
         from stable_baselines3.common.buffers import ReplayBuffer
 
         return ReplayBuffer
+    if key == "action_noise":  # as lfdo-train's TD3 makes it: sigma exp(log_std_init)
+        import numpy as np
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        log_std = args.get("log_std_init", 0.0)
+        if not _is_num(log_std) or not -20 <= log_std <= 2:
+            raise ConfigError("model: args.log_std_init is not a number in [-20, 2]; the "
+                              "action noise cannot be rebuilt")
+        dim = int(spaces[1].shape[0])
+        return NormalActionNoise(np.zeros(dim), np.full(dim, math.exp(log_std)))
     if key == "train_freq":
         from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit
 
@@ -467,9 +497,9 @@ def load_sb3(path, config: Mapping, env=None, device: str = "cpu", **kwargs):
     is read once, within the caps, and checked (:func:`check_zip`); SB3 then loads an
     in-memory copy of exactly those entries, with every key of ``data`` given through
     ``custom_objects`` (the checked JSON value, or the rebuilt object), so nothing SB3
-    reads from ``data`` is resolved by name. ``env`` and ``kwargs`` go to ``PPO.load`` /
-    ``SAC.load``. Raises :class:`ConfigError` naming ``model`` for a zip that carries a
-    key, a pickle or an entry lfdo_env does not know, or cannot be loaded.
+    reads from ``data`` is resolved by name. ``env`` and ``kwargs`` go to the class's
+    ``load`` (PPO, SAC or TD3). Raises :class:`ConfigError` naming ``model`` for a zip that
+    carries a key, a pickle or an entry lfdo_env does not know, or cannot be loaded.
     """
     path = Path(path)
     algo = config["algo"]
@@ -482,8 +512,6 @@ def load_sb3(path, config: Mapping, env=None, device: str = "cpu", **kwargs):
     custom["tensorboard_log"] = None  # never a folder the file chose; kwargs may set one
     for key in ("_last_obs", "_last_episode_starts", "_last_original_obs"):
         custom[key] = None
-    from stable_baselines3 import PPO, SAC
-
     try:
         if "pytorch_variables.pth" in entries:
             import torch
@@ -500,13 +528,19 @@ def load_sb3(path, config: Mapping, env=None, device: str = "cpu", **kwargs):
             for name, payload in entries.items():
                 z.writestr(name, payload)
         buf.seek(0)
-        cls = PPO if algo == "ppo" else SAC
-        return cls.load(buf, env=env, device=device, custom_objects=custom, **kwargs)
+        return _sb3_class(algo).load(buf, env=env, device=device, custom_objects=custom, **kwargs)
     except ConfigError:
         raise
     except Exception as exc:  # SB3 and torch raise many kinds for a bad file
         raise ConfigError(f"model: could not load {str(path)!r}: {type(exc).__name__}: "
                           f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
+
+
+def _sb3_class(algo: str):
+    """The stable-baselines3 class of ``algo`` (one of :data:`ALGOS`)."""
+    import stable_baselines3 as sb3
+
+    return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
 
 
 def config_spaces(config: Mapping) -> tuple:

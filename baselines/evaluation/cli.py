@@ -32,10 +32,11 @@ model selection use ``--scenarios train --split dev``: the training family on
 twice its duration, with a row per window ``[0, T]`` and ``[T, 2T]``.
 
 Writes to ``--out`` (default ``results/``), which must be empty or absent unless
-``--resume`` (keep its rows, run the missing ones) or ``--overwrite`` (first remove an
-earlier run's outputs, :data:`~.output.OUTPUT_FILES`; other files stay), and is held by
-one run at a time (``OUT/.lfdo.lock``, :mod:`~lfdo_env.baselines.rundir`: a second run
-there exits at once, naming the holder):
+``--resume`` (keep the rows of this run's plan, run the missing ones; a row of another
+plan is dropped, one of another split refused: :func:`resumable`) or ``--overwrite``
+(first remove an earlier run's outputs, :data:`~.output.OUTPUT_FILES`; other files stay),
+and is held by one run at a time (``OUT/.lfdo.lock``, :mod:`~lfdo_env.baselines.rundir`: a
+second run there exits at once, naming the holder):
 
 - ``results.csv``: one row per policy, scenario, split, window, episode seed and training
   seed (``train_seed``, empty for the deterministic controllers);
@@ -151,7 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output directory, empty or absent unless --resume or --overwrite "
                         "(default: results)")
     p.add_argument("--resume", action="store_true",
-                   help="keep the rows already in OUT/results.csv and run only the missing ones")
+                   help="keep the rows already in OUT/results.csv that this run plans (its "
+                        "policies, scenarios, split, seeds and horizon; rows of another split "
+                        "are refused) and run only the missing ones")
     p.add_argument("--overwrite", action="store_true",
                    help="allow a non-empty --out: first remove an earlier lfdo-eval run's "
                         "outputs there (results.csv, summary.json, pareto.csv, the figures "
@@ -291,22 +294,48 @@ def plan(args, policies: list) -> list:
             for ts in seeds[(p, scenario_order(s))]]
 
 
+def resumable(rows: list, jobs: list, split: str, path: Path) -> list:
+    """The rows of an earlier ``results.csv`` (:func:`~.output.read_rows`) that ``--resume``
+    keeps: those of this run's plan ``jobs`` (its policies, scenarios, split, seeds,
+    training seeds and horizon) with status ``ok`` or ``diverged``. A skip or an error runs
+    again (a skip costs no episode, so a forged one hides none); a row outside the plan is
+    dropped, with a note, so that the summary is of this run's episodes only. Rows of
+    another split are refused (ConfigError): one ``--out`` holds one split."""
+    other = sorted({r["split"] for r in rows} - {split})
+    if other:
+        raise ConfigError(f"resume: {str(path)!r} holds episodes of split {other[0]!r}; this "
+                          f"run is --split {split}: one --out holds one split (use another "
+                          "--out, or --overwrite)")
+    wanted = {k for j in jobs for k in j.row_keys()}
+    kept = [r for r in rows if row_key(r) in wanted]
+    gone = [r for r in rows if row_key(r) not in wanted]
+    if gone:
+        r = gone[0]
+        print(f"note: resume: dropped {len(gone)} rows of {path} outside this run's plan "
+              f"(e.g. policy {r['policy']!r}, scenario {r['scenario']!r}, seed {r['seed']}, "
+              f"horizon {r['horizon']})")
+    return [r for r in kept if r["status"] in ("ok", "diverged")]
+
+
 def _prepare_out(args) -> tuple:
     """``(policies, out, previous rows)`` after :func:`validate`; with ``--overwrite``,
-    the earlier outputs are removed here, once everything else is known to be right.
-    A bad argument ends here: one line ``lfdo-eval: error: ...``, exit status 2."""
+    the earlier outputs are removed here, once everything else is known to be right;
+    with ``--resume``, the earlier rows it keeps (:func:`resumable`). A bad argument ends
+    here: one line ``lfdo-eval: error: ...``, exit status 2."""
     try:
         policies = validate(args)
         out = Path(args.out)
-        previous = read_rows(out / "results.csv") if args.resume and \
-            (out / "results.csv").is_file() else []
+        previous = []
+        if args.resume and (out / "results.csv").is_file():
+            previous = resumable(read_rows(out / "results.csv"), plan(args, policies),
+                                 args.split, out / "results.csv")
         if args.overwrite:
             clear_outputs(out)
     except ValueError as exc:
         release(args.out)
         print(f"lfdo-eval: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
-    return policies, out, [r for r in previous if not str(r["status"]).startswith("error")]
+    return policies, out, previous
 
 
 def _run(args, todo: list, writer: RowWriter) -> tuple:
@@ -395,10 +424,8 @@ def _evaluate(args, policies: list, out: Path, previous: list) -> dict:
     writer = RowWriter(out, previous)
     new, pareto = _run(args, todo, writer)
     fresh = {row_key(r): r for r in new if r is not None}
-    wanted = {k for j in jobs for k in j.row_keys()}
-    extra = [r for k, r in done.items() if k not in wanted]  # earlier rows kept as they are
     rows = [fresh[k] if k in fresh else done[k] for j in jobs for k in j.row_keys()
-            if k in fresh or k in done] + extra
+            if k in fresh or k in done]
     writer.finish(rows)
     _load_curves(out, rows)
     summary = summarise(rows, dev_scores(args.tuned), pipeline_info(policies))

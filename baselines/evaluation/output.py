@@ -6,16 +6,20 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from lfdo_env.checkpoints import atomic_write_text
+from lfdo_env.core.scenario import MAX_DIM
+from lfdo_env.envs.options import MAX_DIVERGENCE_BOUND
 from lfdo_env.errors import ConfigError
+from lfdo_env.metrics import METRIC_COLUMNS
 
 from ..rundir import bounded_name
-from .jobs import COLUMNS, FIXED, SPLIT_NAMES, WINDOWS, summary_key
+from .jobs import COLUMNS, FIXED, SPLIT_NAMES, WINDOWS, scenario_order, summary_key
 from .pareto import write_pareto
 from .stats import policies_of
 
@@ -105,30 +109,51 @@ _INT_COLUMNS = ("seed", "train_seed", "horizon", "order", "n_followers")
 _SKIP_STATUSES = ("no tuned gains for order ", "no shipped model for order ",
                   "observation layout mismatch")
 """Statuses of episodes that did not run for a known reason (their metrics are empty)."""
+ERROR_CAP = MAX_DIVERGENCE_BOUND * math.sqrt(MAX_DIM)
+"""The largest tracking error (``rms_error``, ``max_error``, ``final_rms_error``,
+``vel_rms_error``) of an episode that ran to its end (status ``ok``): each axis of every
+error stayed within the divergence bound, at most ``MAX_DIVERGENCE_BOUND``, over at most
+``MAX_DIM`` axes."""
+_TRACKING = ("rms_error", "max_error", "final_rms_error", "vel_rms_error")
+_AT_MOST = (("rms_error", "max_error"), ("final_rms_error", "max_error"),
+            ("peak_u_transient", "peak_u"))
+"""Pairs ``(a, b)`` with ``a <= b`` in every episode (an RMS or a part of a maximum),
+compared where both are finite (a diverged episode's squares may overflow)."""
 
 
 def _valid_row(row: dict) -> bool:
-    """Whether a row read back from results.csv is one :class:`RowWriter` wrote whole: a
-    known status (``ok``/``diverged`` with finite errors, an ``error: ...`` or a skip),
-    booleans spelled True/False, a non-negative seed, order 1 or 2."""
-    import math
-
+    """Whether a row read back from results.csv is one :class:`RowWriter` could have
+    written: a key of known split, horizon and window (``T-2T`` only with horizon 2), a
+    non-negative seed and training seed; a known status (``ok``/``diverged``, an ``error:
+    ...`` or a skip); for ``ok``/``diverged`` the scenario's order, ``diverged`` True
+    exactly with status ``diverged``, booleans spelled True/False and every metric empty
+    or non-negative (NaN or inf only if diverged; an ``ok`` episode's tracking errors at
+    most :data:`ERROR_CAP`), no RMS above its maximum (:data:`_AT_MOST`)."""
     status = row["status"]
     if not row["policy"] or not row["scenario"]:
         return False
-    if row["split"] not in SPLIT_NAMES or row["window"] not in WINDOWS \
-            or row["horizon"] not in (1, 2):
+    if row["split"] not in SPLIT_NAMES or row["horizon"] not in (1, 2) \
+            or row["window"] not in WINDOWS[:row["horizon"]]:
         return False
-    if status in ("ok", "diverged"):
-        if row["rms_error"] == "" or not isinstance(row["seed"], int) or row["seed"] < 0:
-            return False
-        if row["order"] not in (1, 2) or row["n_followers"] == "" or row["n_followers"] < 1:
-            return False
-        if status == "ok" and not all(math.isfinite(row[k]) for k in ("rms_error", "effort")
-                                      if row[k] != ""):
-            return False
-        return all(row[k] in (True, False, "") for k in _BOOL_COLUMNS)
-    return status.startswith("error: ") or status.startswith(_SKIP_STATUSES)
+    if not isinstance(row["seed"], int) or row["seed"] < 0 \
+            or not (row["train_seed"] == "" or row["train_seed"] >= 0):
+        return False
+    if status not in ("ok", "diverged"):
+        return status.startswith("error: ") or status.startswith(_SKIP_STATUSES)
+    if row["order"] != scenario_order(row["scenario"]) or row["n_followers"] == "" \
+            or row["n_followers"] < 1 or row["rms_error"] == "":
+        return False
+    if not all(row[k] in (True, False, "") for k in _BOOL_COLUMNS) \
+            or row["diverged"] is not (status == "diverged"):
+        return False
+    values = {k: row[k] for k in METRIC_COLUMNS if row[k] != ""}
+    if any(v < 0 for v in values.values()):
+        return False
+    if status == "ok" and not all(math.isfinite(v) and (k not in _TRACKING or v <= ERROR_CAP)
+                                  for k, v in values.items()):
+        return False
+    pairs = [(values[a], values[b]) for a, b in _AT_MOST if a in values and b in values]
+    return all(x <= y * (1 + 1e-5) for x, y in pairs if math.isfinite(x) and math.isfinite(y))
 
 
 def read_rows(path: Path) -> list:
@@ -136,8 +161,10 @@ def read_rows(path: Path) -> list:
 
     Only whole, well-formed rows are kept (:func:`_valid_row`): a last line without its
     line end (cut by a crash or a full disk, even where the cut falls on a field
-    boundary, e.g. status ``o``), a line with missing or extra fields and a value that
-    does not parse are dropped, so that ``--resume`` runs those episodes again."""
+    boundary, e.g. status ``o``), a line with missing or extra fields, a value that does
+    not parse and values no episode has (a negative error, an ``ok`` row with an error
+    beyond the divergence bound or NaN, an RMS above its maximum) are dropped, so that
+    ``--resume`` runs those episodes again."""
     import io
 
     try:

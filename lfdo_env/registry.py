@@ -42,6 +42,13 @@ gains, tuned ADRC and LQR, each with ``options``); ``learned``: a network shippe
 the package; ``user``: added by :func:`register_policy`."""
 
 
+FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+"""First characters that make a spreadsheet read a cell as a formula (OWASP's CSV
+injection): a policy name, a cell of every ``results.csv`` row, never starts with one
+(:func:`register_policy` and ``lfdo-eval --model`` refuse it), so the names are written
+as they are and numbers keep their leading ``-``."""
+
+
 @dataclass(frozen=True)
 class PolicyEntry:
     """One named policy.
@@ -197,10 +204,15 @@ def register_policy(name: str, load: Callable[[int, Any], Any], summary: str = "
     (:class:`lfdo_env.checkpoints.LearnedPolicy`'s interface) for a scenario of ``order``. Then
     :func:`lfdo_env.load_policy` and ``lfdo-eval`` (``--policies NAME``, in this process
     or with ``--import MODULE`` naming the module that registers it) know it. A built-in
-    name cannot be replaced; a user name only with ``replace=True``."""
+    name cannot be replaced; a user name only with ``replace=True``. A name that starts
+    with a character of :data:`FORMULA_START` (``=``, ``+``, ``-``, ``@``) is refused: a
+    spreadsheet would run it as a formula from ``results.csv``."""
     if not isinstance(name, str) or not name or name.strip() != name or "/" in name:
         raise ConfigError(f"name: expected a non-empty name without spaces at the ends or "
                           f"'/', got {name!r}")
+    if name.startswith(FORMULA_START):
+        raise ConfigError(f"name: {name!r} starts with {name[0]!r}, which a spreadsheet reads "
+                          "as a formula in results.csv; expected a name that starts otherwise")
     if not callable(load):
         raise ConfigError(f"load: expected a callable load(order, train_seed), got "
                           f"{type(load).__name__}")
@@ -259,6 +271,6 @@ def check_controller(controller: str) -> str:
     return check_choice("controller", controller, CONTROLLERS)
 
 
-__all__ = ["KINDS", "PolicyEntry", "get_policy", "list_policies", "policy_names",
+__all__ = ["KINDS", "FORMULA_START", "PolicyEntry", "get_policy", "list_policies", "policy_names",
            "register_policy", "unregister_policy", "check_controller", "controller_options",
            "BASE_KINDS", "base_controllers"]

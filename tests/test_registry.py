@@ -129,6 +129,15 @@ def test_registration_refuses_bad_input(gain_policy):
         unregister_policy("reference")
 
 
+@pytest.mark.parametrize("name", ["=2+5+cmd|'calc'!A0", "+1", "-1+2", "@SUM(A1)"])
+def test_a_name_a_spreadsheet_reads_as_a_formula_is_refused(name):
+    """results.csv writes policy names as they are: one that starts like a formula (OWASP's
+    CSV injection) would run in a spreadsheet, so registration refuses it, naming ``name``."""
+    with pytest.raises(ConfigError, match=r"^name: .* formula"):
+        register_policy(name, lambda o, s: None)
+    assert name not in policy_names()
+
+
 @pytest.mark.integration
 def test_lfdo_eval_import_registers_a_users_module_in_every_worker(tmp_path, monkeypatch,
                                                                  capsys):

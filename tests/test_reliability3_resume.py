@@ -1,5 +1,6 @@
 """lfdo-eval --resume keeps only the rows of the plan it resumes, and only values an episode
-can have; one --out holds one split."""
+can have; one --out holds one split; a --model path never becomes a spreadsheet formula in
+results.csv."""
 
 import csv
 import io
@@ -100,3 +101,10 @@ def test_resume_reruns_a_row_no_episode_could_have(finished, tmp_path, capsys, d
     assert "resuming: 1 of 2 episodes" in capsys.readouterr().out
     assert (out / "results.csv").read_text() == whole  # that episode ran again
 
+
+def test_a_model_path_a_spreadsheet_reads_as_a_formula_is_refused(tmp_path, capsys):
+    code, err = _eval_exit(["--model", "=2+5+cmd|'calc'!A0", "--out", str(tmp_path / "res")]
+                           + QUICK, capsys)
+    assert code == 2 and len(err) == 1, err
+    assert err[0].startswith("lfdo-eval: error: model:") and "formula" in err[0], err
+    assert not (tmp_path / "res").exists()

@@ -70,7 +70,7 @@ from lfdo_env import plotting
 from lfdo_env.checkpoints import SHIPPED, atomic_write_text
 from lfdo_env.envs.families import list_families
 from lfdo_env.errors import ConfigError
-from lfdo_env.registry import get_policy, policy_names
+from lfdo_env.registry import FORMULA_START, get_policy, policy_names
 from lfdo_env.simulation import simulate
 
 from ..rundir import check_writable, claim, entries, os_error_line, release
@@ -229,6 +229,10 @@ def validate(args) -> list:
         except Exception as exc:
             raise ConfigError(f"import: cannot import {m!r} ({type(exc).__name__}: {exc})") \
                 from None
+    for m in args.model:  # the path is the policy's name in results.csv
+        if m.startswith(FORMULA_START):
+            raise ConfigError(f"model: {m!r} starts with {m[0]!r}, which a spreadsheet reads as "
+                              f"a formula in results.csv; name the file as ./{m}")
     policies = list(dict.fromkeys(args.policies + args.model))
     known = policy_names()  # the policy registry (lfdo_env.registry), user additions too
     for p in policies:

@@ -34,6 +34,7 @@ the format of :func:`read_parameters`) for entries that a tuner registers.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -349,35 +350,75 @@ _TUNED_CACHE: dict = {}
 def tuned_policies(path=None, check: bool = True) -> dict:
     """The ``policies`` of a ``classical-tuned.json`` (default: the shipped one; ``{}`` when
     it is missing): ``{name: {"design", "family", "budget", "evaluate", "orders": {"1":
-    {"params", "substeps", "options", "dev", "trials"}, ...}}}``, checked: the known keys,
-    every order's ``options`` a valid ``make_env`` controller and gains (they run as
-    stored; ``check=False``: the structure only, as the registry reads it on first use). Read
-    once per path and process. A ConfigError naming the file and field."""
+    {"params", "substeps", "options", "dev", "trials"}, ...}}}``, checked
+    (:func:`check_tuned_document`; ``check=False``: the structure only, as the registry
+    reads it on first use). Read once per path and process. A ConfigError naming the file
+    and field."""
     path = Path(classical_tuned_path() if path is None else path)
     key = (str(path), check)
     if key in _TUNED_CACHE:
         return _TUNED_CACHE[key]
     if not path.is_file():
         return {}
-    where = f"tuned: {str(path)!r}"
-    data = read_tuned_json(path)
+    pols = check_tuned_document(read_tuned_json(path), f"tuned: {str(path)!r}", check)
+    _TUNED_CACHE[key] = pols
+    return pols
+
+
+def _is_number(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def check_tuned_document(data, where: str, check: bool = True) -> dict:
+    """The ``policies`` of a parsed ``classical-tuned.json`` document, checked: every entry
+    a mapping of the known keys with values of their types (``design`` one of
+    :data:`DESIGNS` or ``reference``, ``family`` a name, ``budget`` ``{"metric", "ratio",
+    "name"}``, ``evaluate`` a boolean, ``orders`` a non-empty mapping of ``"1"``/``"2"`` to
+    the known keys, ``params``, ``options`` and ``dev`` mappings, ``substeps`` and
+    ``trials`` positive integers), and with ``check`` every order's ``options`` a valid
+    ``make_env`` controller and gains (they run as stored). A ConfigError starting with
+    ``where`` (the file) and naming the field otherwise; ``lfdo-sweep --classical`` checks
+    its document here before writing it."""
     pols = data.get("policies") if isinstance(data, dict) else None
     if not isinstance(pols, dict):
         raise ConfigError(f"{where}: policies: expected a mapping name -> policy")
     for name, e in pols.items():
+        at = f"{where}: policies.{name}"
+        if not name or name.strip() != name or "/" in name:
+            raise ConfigError(f"{at}: expected a non-empty name without spaces at the ends "
+                              "or '/'")
         if not isinstance(e, dict) or sorted(e) != sorted(TUNED_KEYS):
-            raise ConfigError(f"{where}: policies.{name}: expected the keys {list(TUNED_KEYS)}")
-        if e["design"] not in ("reference",) + DESIGNS:
-            raise ConfigError(f"{where}: policies.{name}.design: unknown {e['design']!r}")
+            raise ConfigError(f"{at}: expected the keys {list(TUNED_KEYS)}")
+        if not isinstance(e["design"], str) or e["design"] not in ("reference",) + DESIGNS:
+            raise ConfigError(f"{at}.design: unknown {e['design']!r}")
+        if not isinstance(e["family"], str) or not e["family"]:
+            raise ConfigError(f"{at}.family: expected a family name, got {e['family']!r}")
+        b = e["budget"]
+        if not isinstance(b, dict) or sorted(b) != ["metric", "name", "ratio"] \
+                or not isinstance(b["name"], str) \
+                or not (b["metric"] is None and b["ratio"] is None or isinstance(
+                    b["metric"], str) and _is_number(b["ratio"]) and b["ratio"] > 0):
+            raise ConfigError(f"{at}.budget: expected {{'metric', 'ratio', 'name'}} (a metric "
+                              f"and a positive ratio, or both null), got {b!r}")
+        if not isinstance(e["evaluate"], bool):
+            raise ConfigError(f"{at}.evaluate: expected true or false, got {e['evaluate']!r}")
+        if not isinstance(e["orders"], dict) or not e["orders"]:
+            raise ConfigError(f"{at}.orders: expected a non-empty mapping order -> gains")
         for o, v in e["orders"].items():
             if o not in ("1", "2") or not isinstance(v, dict) or \
                     sorted(v) != sorted(TUNED_ORDER_KEYS):
-                raise ConfigError(f"{where}: policies.{name}.orders.{o}: expected order '1' "
-                                  f"or '2' with the keys {list(TUNED_ORDER_KEYS)}")
+                raise ConfigError(f"{at}.orders.{o}: expected order '1' or '2' with the keys "
+                                  f"{list(TUNED_ORDER_KEYS)}")
+            for k in ("params", "options", "dev"):
+                if not isinstance(v[k], dict):
+                    raise ConfigError(f"{at}.orders.{o}.{k}: expected a mapping, got "
+                                      f"{type(v[k]).__name__}")
+            for k in ("substeps", "trials"):
+                if isinstance(v[k], bool) or not isinstance(v[k], int) or v[k] < 1:
+                    raise ConfigError(f"{at}.orders.{o}.{k}: expected a positive integer, "
+                                      f"got {v[k]!r}")
             if check:
-                _check_options(f"{where}: policies.{name}.orders.{o}.options", int(o),
-                               v["options"])
-    _TUNED_CACHE[key] = pols
+                _check_options(f"{at}.orders.{o}.options", int(o), v["options"])
     return pols
 
 

@@ -114,11 +114,16 @@ def _tuned_entries() -> list:
     """The tuned policies of ``baselines/models/classical-tuned.json`` (``lfdo-sweep
     --classical``) as entries of kind ``tuned``, each running its stored controller, gains
     and substeps (``options``); ``reference-tuned`` itself stays the built-in entry above
-    (the same gains, through ``reference-tuned.json``)."""
+    (the same gains, through ``reference-tuned.json``). An entry with another built-in
+    name (``reference``, ``lqr``, ...) is a ConfigError naming the file: a tuned entry
+    never stands in for a built-in policy."""
     out = []
     for name, e in classical.tuned_policies(check=False).items():
         if name == REFERENCE_TUNED:
             continue
+        if name in _BUILTIN_NAMES:
+            raise ConfigError(f"tuned: {str(classical.tuned_path())!r}: policies.{name}: "
+                              f"{name!r} is a built-in policy; a tuned entry cannot replace it")
         b = e["budget"]
         what = ("no effort budget" if b["metric"] is None else
                 f"{b['metric']} <= {b['ratio']:g}x the paper gains'")
@@ -155,9 +160,11 @@ def _table() -> dict:
     return _POLICIES
 
 
-def _lookup(name) -> PolicyEntry | None:
+def find_policy(name) -> PolicyEntry | None:
     """The entry of ``name`` or None; a built-in name is answered without building the
-    table (an env's ``controller="reference"`` reads no file)."""
+    table (an env's ``controller="reference"``, ``load_policy("reference")`` or
+    ``load_policy("residual-ppo")`` read no ``classical-tuned.json``, so a damaged one
+    fails only the names that need it)."""
     if not isinstance(name, str):
         return None
     return _BUILTIN_NAMES.get(name) or _table().get(name)
@@ -165,7 +172,7 @@ def _lookup(name) -> PolicyEntry | None:
 
 def get_policy(name: str) -> PolicyEntry:
     """The entry of ``name``; a ConfigError listing the names if there is none."""
-    entry = _lookup(name)
+    entry = find_policy(name)
     if entry is None:
         raise ConfigError(f"policy: unknown name {name!r}; expected one of "
                           f"{list(_table())} (or a model path where a tool takes one)")
@@ -239,7 +246,7 @@ def controller_options(controller, order: int) -> tuple:
     stands for at ``order``: a core controller as it is with no overrides; a classical
     design (an entry with ``options``, e.g. ``"adrc"``) as its core controller and gains.
     Anything else is left to :func:`check_controller`."""
-    entry = _lookup(controller)
+    entry = find_policy(controller)
     if entry is None or entry.options is None:
         return controller, {}
     opts = dict(entry.options(order))
@@ -251,7 +258,7 @@ def check_controller(controller: str) -> str:
     ConfigError that says what the name is and how to run it."""
     if isinstance(controller, str) and controller in CONTROLLERS:
         return controller
-    entry = _lookup(controller)
+    entry = find_policy(controller)
     if entry is not None:
         raise ConfigError(f"controller: {controller!r} is a {entry.kind} policy, not a "
                           f"controller of the core ({list(CONTROLLERS)}); run it with "
@@ -259,6 +266,6 @@ def check_controller(controller: str) -> str:
     return check_choice("controller", controller, CONTROLLERS)
 
 
-__all__ = ["KINDS", "PolicyEntry", "get_policy", "list_policies", "policy_names",
+__all__ = ["KINDS", "PolicyEntry", "get_policy", "find_policy", "list_policies", "policy_names",
            "register_policy", "unregister_policy", "check_controller", "controller_options",
            "BASE_KINDS", "base_controllers"]

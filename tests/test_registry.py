@@ -220,3 +220,113 @@ def test_a_config_whose_recorded_layout_this_version_does_not_build_is_refused(t
     check_config({**old, "obs_layout": ob.obs_layout(1, 1)})
     with pytest.raises(ConfigError, match=r"^config: obs_layout: 'lfdo-obs/0 order=2"):
         check_config({**cfg, "obs_layout": "lfdo-obs/0 order=2 dim=1 specs=none"})
+
+
+# -- damaged shipped data --------------------------------------------------------------------
+@pytest.fixture
+def models_copy(tmp_path, monkeypatch):
+    """A copy of the shipped tuned files and one learned seed in ``tmp_path/models``, read
+    in place of the shipped folder by a fresh registry (nothing cached from before)."""
+    from lfdo_env import classical, registry, shipped
+    from lfdo_env.checkpoints import config_path, resolve_model
+
+    d = tmp_path / "models"
+    d.mkdir()
+    for f in (shipped.classical_tuned_path(), shipped.reference_tuned_path(),
+              resolve_model("residual-ppo", 2, 0)):
+        (d / f.name).write_bytes(f.read_bytes())
+    cfg = config_path(resolve_model("residual-ppo", 2, 0))
+    (d / cfg.name).write_bytes(cfg.read_bytes())
+    monkeypatch.setattr(shipped, "models_dir", lambda: d)
+    monkeypatch.setattr(registry, "_POLICIES", None)
+    monkeypatch.setattr(classical, "_TUNED_CACHE", {})
+    return d
+
+
+def _damage(path, how):
+    """Write a damaged version of the tuned file ``path``: ``how`` names the damage."""
+    doc = json.loads(path.read_text())
+    pols = doc.get("policies")
+    if how == "truncated":
+        text = path.read_text()[:300]
+    elif how == "empty":
+        text = ""
+    elif how == "list":
+        text = "[]"
+    elif how == "deep":
+        text = "[" * 10000 + "]" * 10000
+    elif how == "types" and pols is not None:
+        pols["adrc-tuned"]["orders"] = [1, 2]
+        text = json.dumps(doc)
+    elif how == "types":
+        doc["orders"]["2"] = [doc["orders"]["2"]["k"]]
+        text = json.dumps(doc)
+    elif how == "budget":
+        pols["lqr-tuned"]["budget"] = "total1.2"
+        text = json.dumps(doc)
+    elif how == "dev":
+        pols["lqr-tuned"]["orders"]["2"]["dev"] = 0.3
+        text = json.dumps(doc)
+    elif how in ("reference", "lqr") and pols is not None:  # lqr-tuned's gains under that name
+        pols[how] = pols["lqr-tuned"]
+        text = json.dumps(doc)
+    else:  # reference-tuned.json with a 'reference' entry
+        doc[how] = doc["orders"]
+        text = json.dumps(doc)
+    path.write_text(text)
+
+
+def _builtins_still_run():
+    """What needs no tuned file: the built-in classical names, designs and learned seeds."""
+    from lfdo_env.checkpoints import resolve_model
+
+    assert L.get_policy("reference").kind == "classical"
+    assert L.load_policy("reference").controller == "reference"
+    assert L.load_policy("adrc").env_options["controller"] == "adrc"
+    assert L.load_policy("no-f0-observer").name == "no-f0-observer"
+    assert resolve_model("residual-ppo", 2).name == "residual-ppo-order2-seed0.zip"
+    L.make_env("paper", controller="adrc", duration=0.5)
+    assert policy_names(("learned",))[0] == "residual-ppo"
+
+
+@pytest.mark.parametrize("how", ["truncated", "empty", "list", "deep", "types", "budget",
+                                 "dev", "reference", "lqr"])
+def test_a_damaged_classical_tuned_json_fails_only_the_tuned_names(models_copy, how):
+    """A damaged classical-tuned.json is one ConfigError naming the file when a policy that
+    needs it is used (a tuned name, the whole table); the built-in policies, learned seeds
+    and reference-tuned (its own file) run as before; an entry named like a built-in
+    policy ('reference': the baseline of every ratio) is refused, never put in its place."""
+    path = models_copy / "classical-tuned.json"
+    _damage(path, how)
+    _builtins_still_run()
+    assert L.load_policy("reference-tuned").gains  # reference-tuned.json, intact
+    where = f"tuned: {str(path)!r}"
+    for use in (lambda: L.load_policy("lqr-tuned"), lambda: list_policies(),
+                lambda: L.make_env("paper", controller="lqr-tuned"),
+                lambda: L.load_policy("no-such-policy")):
+        with pytest.raises(ConfigError) as err:
+            use()
+        assert str(err.value).startswith(where) and "\n" not in str(err.value)
+    if how in ("reference", "lqr"):
+        assert f"policies.{how}: {how!r} is a built-in policy" in str(err.value)
+    assert get_policy("reference").kind == "classical" and get_policy("lqr").kind == "classical"
+
+
+@pytest.mark.parametrize("how", ["truncated", "empty", "list", "deep", "types", "reference"])
+def test_a_damaged_reference_tuned_json_fails_only_reference_tuned(models_copy, how):
+    path = models_copy / "reference-tuned.json"
+    _damage(path, how)
+    _builtins_still_run()
+    assert L.load_policy("lqr-tuned").env_options["controller"] == "lqr-tuned"
+    assert "reference-tuned" in policy_names()
+    with pytest.raises(ConfigError) as err:
+        L.load_policy("reference-tuned")
+    assert str(err.value).startswith(f"tuned: {str(path)!r}") and "\n" not in str(err.value)
+
+
+@pytest.mark.integration
+def test_a_shipped_learned_policy_loads_beside_a_damaged_classical_tuned_json(models_copy):
+    pytest.importorskip("stable_baselines3", reason="needs stable-baselines3 (the sb3 extra)")
+    _damage(models_copy / "classical-tuned.json", "truncated")
+    policy = L.load_policy("residual-ppo", order=2)
+    assert policy.path == models_copy / "residual-ppo-order2-seed0.zip"

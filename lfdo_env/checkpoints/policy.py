@@ -14,8 +14,15 @@ import numpy as np
 from .. import shipped
 from ..core.errors import ConfigError
 from ..envs import make_env
-from ..envs.policies import TUNED, TUNED_GAINS, ClassicalPolicy, classical_names, describe_layout
-from ..registry import list_policies, policy_names
+from ..envs.policies import (
+    CLASSICAL_KINDS,
+    TUNED,
+    TUNED_GAINS,
+    ClassicalPolicy,
+    describe_layout,
+    is_classical,
+)
+from ..registry import find_policy, policy_names
 from ..shipped import read_tuned
 from ..shipped import reference_tuned_path as tuned_path
 from .config import POLICY_KEYS, config_path, policy_layout, read_config
@@ -70,7 +77,7 @@ def resolve_model(name_or_path, order: int = 2, train_seed: int | None = None) -
         return found[train_seed]
 
     path = Path(name_or_path)
-    if isinstance(name_or_path, str) and name_or_path in classical_names() and not path.exists():
+    if isinstance(name_or_path, str) and not path.exists() and is_classical(name_or_path):
         raise ConfigError(f"model: {name_or_path!r} is a classical controller, with no model "
                           f"file; load_policy({name_or_path!r}) runs it")
     if path.is_dir():
@@ -210,13 +217,6 @@ def load_classical(name: str, tuned=None):
     return ClassicalPolicy(TUNED, gains, path)
 
 
-def _registered(name_or_path):
-    """The registry entry of a name (None for anything else, e.g. a path)."""
-    if not isinstance(name_or_path, str):
-        return None
-    return next((p for p in list_policies() if p.name == name_or_path), None)
-
-
 def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | None = None,
                 threads: int | None = 1, tuned=None, env=None):
     """A policy by name, or an ``lfdo-train`` run (its directory, ``model.zip`` or a
@@ -253,13 +253,13 @@ def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | N
     >>> tuned = load_policy("reference-tuned")                 # doctest: +SKIP
     >>> env = tuned.make_env("paper", n_followers=8, graph="ring", dim=2)  # doctest: +SKIP
     """
-    entry = _registered(name_or_path)
+    entry = find_policy(name_or_path)  # a built-in name reads no classical-tuned.json
     if entry is not None and entry.kind == "user":
         if tuned is not None:
             raise ConfigError(f"tuned: only 'reference-tuned' reads tuned gains, not "
                               f"{name_or_path!r}")
         return entry.load(order, train_seed)
-    if isinstance(name_or_path, str) and name_or_path in classical_names():
+    if entry is not None and entry.kind in CLASSICAL_KINDS:
         if train_seed is not None:
             raise ConfigError(f"train_seed: {name_or_path!r} is a classical controller with no "
                               f"training seeds; got {train_seed!r}")

@@ -14,7 +14,7 @@ import numpy as np
 from ..core import kernel as kn
 from ..core.scenario import OVERRIDES, get_scenario
 from ..errors import ConfigError
-from ..registry import get_policy, policy_names
+from ..registry import find_policy, get_policy, policy_names
 from ..shipped import REFERENCE_TUNED, TUNED_GAINS, TUNED_REQUIRED
 from . import features as ft
 from .parallel import make_env as _make_env
@@ -128,6 +128,13 @@ def classical_names() -> tuple:
     return tuple(policy_names(CLASSICAL_KINDS))
 
 
+def is_classical(name) -> bool:
+    """Whether ``name`` is one of :func:`classical_names`; a built-in name is answered
+    without reading ``classical-tuned.json`` (:func:`lfdo_env.registry.find_policy`)."""
+    entry = find_policy(name)
+    return entry is not None and entry.kind in CLASSICAL_KINDS
+
+
 def __getattr__(name):
     # CLASSICAL: classical_names(), computed when asked for (it reads the registry's tuned
     # entries, which importing lfdo_env must not)
@@ -163,10 +170,9 @@ class ClassicalPolicy:
     order = dim = obs_dim = None
 
     def __init__(self, name: str = "reference", gains: Mapping | None = None, path=None):
-        names = classical_names()
-        if name not in names:
+        if not is_classical(name):
             raise ConfigError(f"name: unknown classical policy {name!r}; expected one of "
-                              f"{list(names)}")
+                              f"{list(classical_names())}")
         self.name = name
         self.path = None if path is None else Path(path)
         entry = get_policy(name)

@@ -82,6 +82,7 @@ from lfdo_env.checkpoints import atomic_write_text
 from lfdo_env.core.simulate import record
 from lfdo_env.envs.families import VALIDATION_SEEDS, get_family, refuse_test_seeds
 from lfdo_env.errors import ConfigError, check_int
+from lfdo_env.shipped import check_tuned
 
 PAPER_GAINS = {"k": 0.5, "l": 1.0, "tau": 1.0}
 """The paper's gains (its numerical study), the classical baseline's reference point."""
@@ -729,17 +730,31 @@ def sweep_classical(args, argv_text: str) -> dict:
     doc["search"]["trials"] = len(all_rows)
     doc["search"]["wall_s"] = round(time.perf_counter() - t0, 1)
     path = json_path(args)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
-    if "reference-tuned" in doc["policies"]:
-        atomic_write_text(path.parent / LEGACY_NAME,
-                          json.dumps(legacy_document(doc), indent=2) + "\n")
+    write_json(path, doc)
     cols = ("design", "order", "family", "stage") + tuple(sorted(
         {k for r in all_rows for k in r} - {"design", "order", "family", "stage"}))
     write_csv(Path(args.out) / "trials.csv", cols, all_rows)
     print(f"wrote {path} ({len(doc['policies'])} policies, {len(all_rows)} trials) and "
           f"{Path(args.out) / 'trials.csv'}")
     return doc
+
+
+def write_json(path: Path, doc: dict) -> None:
+    """Write ``doc`` to ``path`` (a ``classical-tuned.json``) and, when it has
+    ``reference-tuned``, its :func:`legacy_document` to ``reference-tuned.json`` beside it.
+    Both are checked first, as their readers will read them (:func:`lfdo_env.classical.
+    check_tuned_document`, :func:`lfdo_env.shipped.check_tuned`): a document they would
+    refuse is a ConfigError naming the field, and nothing is written. Each file goes to a
+    temporary name and is renamed into place (an interrupt leaves it whole, old or new)."""
+    texts = {path: json.dumps(doc, indent=2) + "\n"}
+    classical.check_tuned_document(json.loads(texts[path]), f"tuned: {str(path)!r}")
+    if "reference-tuned" in doc["policies"]:
+        legacy = path.parent / LEGACY_NAME
+        texts[legacy] = json.dumps(legacy_document(doc), indent=2) + "\n"
+        check_tuned(json.loads(texts[legacy]), f"tuned: {str(legacy)!r}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for p, text in texts.items():
+        atomic_write_text(p, text)
 
 
 def legacy_document(doc: dict) -> dict:

@@ -78,11 +78,17 @@ TUNED_ORDER_KEYS = TUNED_SETTINGS + ("rms", "effort", "paper_rms", "paper_effort
 
 def read_tuned(path) -> dict:
     """The tuned gains ``{order: {"k", "l", "tau", ...}}`` of a ``reference-tuned.json``,
-    checked: known keys only, the gains positive and finite, the other numbers finite.
-    Raises ``ConfigError`` naming the file and the field. The one reader of that file:
-    :func:`lfdo_env.load_policy` and ``lfdo-eval`` both call it."""
-    where = f"tuned: {str(path)!r}"
-    data = read_tuned_json(path)
+    checked (:func:`check_tuned`). Raises ``ConfigError`` naming the file and the field.
+    The one reader of that file: :func:`lfdo_env.load_policy` and ``lfdo-eval`` both call
+    it."""
+    return check_tuned(read_tuned_json(path), f"tuned: {str(path)!r}")
+
+
+def check_tuned(data, where: str) -> dict:
+    """The tuned gains of a parsed ``reference-tuned.json`` document, checked: known keys
+    only, the gains positive and finite, the other numbers finite. A ConfigError starting
+    with ``where`` (the file) and naming the field otherwise; ``lfdo-sweep --classical``
+    checks its document here before writing it."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a JSON object, got {type(data).__name__}")
     unknown = sorted(set(data) - set(TUNED_KEYS))
@@ -131,4 +137,5 @@ def read_tuned(path) -> dict:
 
 __all__ = ["REFERENCE_TUNED_FILE", "CLASSICAL_TUNED_FILE", "models_dir",
            "reference_tuned_path", "classical_tuned_path", "read_tuned_json", "read_tuned",
+           "check_tuned",
            "TUNED_KEYS", "TUNED_GAINS", "TUNED_REQUIRED", "TUNED_SETTINGS", "TUNED_ORDER_KEYS"]

@@ -302,3 +302,25 @@ def test_the_docs_block_is_rendered_from_the_json():
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     assert mod.main(["--check"]) == 0, "docs/baselines.md is stale: python docs/render_classical.py"
+
+
+def test_the_sweep_checks_its_json_before_replacing_the_files(tmp_path):
+    """lfdo-sweep --classical's writer: a document its readers would refuse is a ConfigError
+    naming the field, with the files already there left as they were; a good one replaces
+    both files whole (classical-tuned.json, and reference-tuned.json beside it)."""
+    path, legacy = tmp_path / "classical-tuned.json", tmp_path / "reference-tuned.json"
+    path.write_text("old"), legacy.write_text("old legacy")
+    bad = json.loads(json.dumps(DOC))
+    bad["policies"]["adrc-tuned"]["orders"]["2"]["options"]["k"] = -1.0
+    with pytest.raises(ConfigError, match=r"policies\.adrc-tuned\.orders\.2\.options\.k"):
+        sweep.write_json(path, bad)
+    bad = json.loads(json.dumps(DOC))
+    bad["policies"]["reference-tuned"]["orders"]["2"]["params"]["k"] = "fast"
+    with pytest.raises(ConfigError, match=r"reference-tuned\.json.*orders\.2\.k"):
+        sweep.write_json(path, bad)
+    assert path.read_text() == "old" and legacy.read_text() == "old legacy"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name, legacy.name]
+    sweep.write_json(path, DOC)
+    assert json.loads(path.read_text()) == DOC
+    assert json.loads(legacy.read_text()) == sweep.legacy_document(DOC)
+    assert tuned_policies(path) == DOC["policies"]

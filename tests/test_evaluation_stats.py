@@ -73,14 +73,45 @@ def test_tuned_file_that_is_not_json_is_a_clear_error(tmp_path):
     assert exc.value.code == 2
 
 
-def test_missing_tuned_file_skips_the_policy_with_one_warning(tmp_path, capsys):
+@pytest.mark.parametrize("policies", [["reference", "reference-tuned"], ["reference"]])
+def test_a_missing_tuned_path_is_an_error_naming_tuned(tmp_path, capsys, policies):
+    """--tuned PATH that is not there is a bad argument (exit 2, one line naming --tuned),
+    before any episode, whether or not reference-tuned runs: never a skipped policy."""
+    out, absent = tmp_path / "out", tmp_path / "absent.json"
+    with pytest.raises(SystemExit) as exc:
+        ev.evaluate(["--policies", *policies, "--scenarios", "paper-first-order",
+                     "--tuned", str(absent), "--out", str(out), "--workers", "1",
+                     "--no-progress", "--no-figure", "--no-pareto"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"lfdo-eval: error: tuned: --tuned {str(absent)!r}: no such file (a "
+                   "reference-tuned.json, written by lfdo-sweep --classical)"]
+    assert not (out / "results.csv").exists()
+
+
+def test_a_malformed_tuned_path_is_refused_even_without_reference_tuned(tmp_path, capsys):
+    path = tuned_file(tmp_path, {"2": {"k": -1.0, "l": 1.0, "tau": 1.0}})
+    with pytest.raises(SystemExit) as exc:  # summary.json would read it after the episodes
+        ev.evaluate(["--policies", "reference", "--scenarios", "paper-first-order", "--tuned",
+                     str(path), "--out", str(tmp_path / "out"), "--workers", "1",
+                     "--no-progress", "--no-figure", "--no-pareto"])
+    assert exc.value.code == 2 and "orders.2.k" in capsys.readouterr().err
+    assert not (tmp_path / "out" / "results.csv").exists()
+
+
+def test_a_missing_shipped_tuned_file_skips_the_policy_with_one_warning(tmp_path, capsys,
+                                                                        monkeypatch):
+    models_dir = tmp_path / "models"  # a package without its tuned files
+    models_dir.mkdir()
+    monkeypatch.setattr(shipped, "models_dir", lambda: models_dir)
     out = tmp_path / "out"
     ev.evaluate(["--policies", "reference", "reference-tuned", "--scenarios", "paper-first-order",
-                 "--tuned", str(tmp_path / "absent.json"), "--out", str(out), "--workers", "1",
+                 "--out", str(out), "--workers", "1",
                  "--no-progress", "--no-figure", "--no-pareto"])
     err = capsys.readouterr().err
+    absent = models_dir / "reference-tuned.json"
     assert [ln for ln in err.splitlines() if "warning" in ln] == [
-        f"lfdo-eval: warning: no tuned gains at {str(tmp_path / 'absent.json')!r} (written by "
+        f"lfdo-eval: warning: no tuned gains at {str(absent)!r} (written by "
         "lfdo-sweep --classical); skipping 'reference-tuned'"]
     rows = list(csv.DictReader(open(out / "results.csv")))
     assert [r["policy"] for r in rows] == ["reference"]

@@ -13,7 +13,8 @@ Policies: ``consensus``, ``no-u0-observer``, ``no-f0-observer``, ``no-fi-observe
 scenario's gains), ``reference-tuned`` (the same controller with its gain vector and
 substeps per order from ``baselines/models/reference-tuned.json``, written by ``lfdo-sweep
 --classical``, or ``--tuned PATH``; on every scenario and family draw; skipped with one
-warning when the file is missing), the other tuned classical policies of
+warning when the shipped file is missing, while a ``--tuned PATH`` that is missing or
+malformed is an error before any episode), the other tuned classical policies of
 ``classical-tuned.json`` (``reference-tuned@free``, ``adrc-tuned``, ...: by name, an order
 they have no gains for skipped), the shipped learned
 residuals, every training seed (files ``NAME-order<k>-seed<s>.zip``; docs/model-cards.md):
@@ -97,6 +98,7 @@ from .policies import (
     check_model,
     dev_scores,
     pipeline_info,
+    read_tuned,
     train_seeds,
     tuned_gains,
     tuned_path,
@@ -162,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip the k-sweep of the classical controller (pareto.csv/png)")
     p.add_argument("--tuned", default=None,
                    help="gains of reference-tuned (default: the shipped "
-                        "baselines/models/reference-tuned.json)")
+                        "baselines/models/reference-tuned.json); must exist")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="run the episodes on Ray: in-process without ADDRESS, else "
                         "ray.init(address=ADDRESS) (needs pip install .[sweep]; default: "
@@ -247,6 +249,11 @@ def validate(args) -> list:
         raise ConfigError("rliable is not installed (summary.json's intervals need it); "
                           "pip install .[eval]") from None
     args.gains = ()
+    if args.tuned is not None:  # named: it must be there, and right, whatever runs
+        if not Path(args.tuned).is_file():
+            raise ConfigError(f"tuned: --tuned {args.tuned!r}: no such file (a "
+                              "reference-tuned.json, written by lfdo-sweep --classical)")
+        read_tuned(args.tuned)
     if TUNED in policies:
         gains = tuned_gains(args.tuned or tuned_path())
         if gains is None:

@@ -37,6 +37,7 @@ configs record no reward, i.e. ``input``), kept until they are retrained.
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import os
 import shlex
@@ -53,7 +54,9 @@ from lfdo_env.baselines.selection import (
     read_csv,
     select,
 )
-from lfdo_env.checkpoints import config_path
+from lfdo_env.checkpoints import check_zip, config_path, read_config
+from lfdo_env.errors import ConfigError
+from lfdo_env.shipped import ship_aside
 
 ROBUST_FAMILY = ("train+directed+switching+noisy+delayed+uncertain-gain+compound+attack-links"
                  "+attack-ramp+byzantine+nonlinear")
@@ -136,16 +139,33 @@ def select_runs(runs: Path) -> list:
     return done
 
 
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError, RecursionError) as exc:
+        raise SystemExit(f"ship: {path} is unreadable or not JSON ({type(exc).__name__}: "
+                         f"{exc}); rerun 'select'") from None
+
+
 def chosen(run_dir: Path) -> tuple:
     """``(model path, validation dict)`` of a selected run: its best candidate, or when the
     zero residual won, its best checkpoint (lowest geometric mean) all the same."""
     path = run_dir / "validation.json"
     if not path.is_file():
         raise SystemExit(f"ship: {run_dir} has not been selected (run 'select' first)")
-    val = json.loads(path.read_text())
-    best = val["best"]["checkpoint"]
+    val = _read_json(path)
+    best = val.get("best") if isinstance(val, dict) else None
+    best = best.get("checkpoint", "") if isinstance(best, dict) else ""
+    if best is not None and (not isinstance(best, str) or not best):
+        raise SystemExit(f"ship: {path} names no best checkpoint; rerun 'select'")
     if best is None:
-        rows = read_csv(run_dir / "validation.csv")
+        try:
+            rows = read_csv(run_dir / "validation.csv")
+        except (OSError, ValueError, KeyError) as exc:
+            raise SystemExit(f"ship: {run_dir / 'validation.csv'} is unreadable "
+                             f"({type(exc).__name__}: {exc}); rerun 'select'") from None
+        if not rows:
+            raise SystemExit(f"ship: {run_dir / 'validation.csv'} has no rows; rerun 'select'")
         by: dict = {}
         for r in rows:
             by.setdefault(r["checkpoint"], []).append(r)
@@ -156,16 +176,15 @@ def chosen(run_dir: Path) -> tuple:
         val = {**val, "shipped_despite": why,
                "shipped_geomean": geomean([r["ratio"] for r in by[best]]),
                "shipped_ratio": {r["family"]: r["ratio"] for r in by[best]}}
+    if not (run_dir / best).is_file():
+        raise SystemExit(f"ship: {run_dir}: the selected model {best} is missing")
     return run_dir / best, val
 
 
-def ship(runs: Path, models: Path = MODELS, orders=ORDERS) -> list:
-    """Copy each selected run of ``orders`` (its chosen model and config, with its
-    ``command`` and ``validation`` added) to ``models/NAME-order<k>-seed<s>.zip`` /
-    ``.json``. Refuses while any run of a name and order is missing or unselected; writes
-    every file to a temporary name first, then renames them into place (an interrupt
-    leaves the old set whole or the new one), and only then removes that name's other
-    files of those orders."""
+def _plan(runs: Path, orders) -> list:
+    """``(name, order, stem, model, config)`` of every file set :func:`ship` writes, each
+    run's chosen model and config checked as ``load_policy`` reads them (the config and
+    the env it builds, every key of the zip): reads the runs, writes nothing."""
     plan = []
     for name in RECIPES:
         cmds = [c for c in commands(runs) if c[0] == name and c[1] in orders]
@@ -175,27 +194,86 @@ def ship(runs: Path, models: Path = MODELS, orders=ORDERS) -> list:
         canonical = {(c[1], c[2]): c[4] for c in commands() if c[0] == name}
         for _, order, seed, run_dir, _argv in cmds:
             model, val = chosen(run_dir)
-            cfg = json.loads(config_path(model).read_text())
+            try:
+                cfg = read_config(config_path(model))
+                check_zip(model, cfg)
+            except ConfigError as exc:
+                raise SystemExit(f"ship: {run_dir}: {exc}") from None
             # the command as `list` prints it (runs/...), whatever --runs this machine used
             cfg["command"] = shlex.join(canonical[(order, seed)])
             cfg["validation"] = val
-            plan.append((name, order, models / f"{name}-order{order}-seed{seed}", model, cfg))
-    staged = []
+            plan.append((name, order, f"{name}-order{order}-seed{seed}", model, cfg))
+    return plan
+
+
+def _recover(models: Path) -> None:
+    """Finish or clean up what an interrupted :func:`ship` left beside ``models``
+    (:func:`lfdo_env.shipped.ship_aside`): killed between its two renames (``models``
+    missing, both sets whole beside it), the new set is renamed into place; a staging
+    folder never swapped in, or the old set swapped out, is removed."""
+    new, old = ship_aside(models)
+    if not models.exists() and new.is_dir() and old.is_dir():
+        os.rename(new, models)
+        print(f"ship: finished an interrupted ship ({new} -> {models})", flush=True)
+    if not models.is_dir():
+        raise SystemExit(f"ship: {models} is not a folder")
+    for leftover, what in ((new, "a staging never swapped in"), (old, "the set replaced")):
+        if leftover.exists():
+            shutil.rmtree(leftover)
+            print(f"ship: removed {leftover}, {what} by an interrupted ship", flush=True)
+
+
+def _link(src, dst) -> None:
+    """A file of the old set that the new one keeps: a hard link (no copy), else a copy."""
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def ship(runs: Path, models: Path = MODELS, orders=ORDERS) -> list:
+    """Copy each selected run of ``orders`` (its chosen model and config, with its
+    ``command`` and ``validation`` added) to ``models/NAME-order<k>-seed<s>.zip`` /
+    ``.json``, replacing every file of those names and orders; returns the stems.
+
+    Everything is checked first (every run finished and selected, its config and zip as
+    ``load_policy`` reads them): a refusal is one line and touches nothing. The new set is
+    then built whole in ``models.ship-new`` (the other files of ``models`` hard-linked
+    into it) and swapped in by two renames of whole folders (``models`` ->
+    ``models.ship-old``, ``models.ship-new`` -> ``models``), so an interrupt at any point
+    leaves ``models`` the whole old set or the whole new one, or (between the renames)
+    missing with both whole beside it. The next ship finishes or removes what an
+    interrupted one left (:func:`_recover`) before it starts."""
+    _recover(models)
+    plan = _plan(runs, orders)
+    new, old = ship_aside(models)
+    drop = {f"{name}-order{order}-seed*" for name, order, *_ in plan}  # .tmp leftovers too
+
+    def replaced(folder, names):
+        if Path(folder) != models:
+            return []
+        return [n for n in names if any(fnmatch.fnmatchcase(n, d) for d in drop)]
+
+    shutil.copytree(models, new, copy_function=_link, ignore=replaced)
     for _name, _order, stem, model, cfg in plan:
-        tmp_zip, tmp_json = Path(f"{stem}.zip.tmp"), Path(f"{stem}.json.tmp")
-        shutil.copyfile(model, tmp_zip)
-        tmp_json.write_text(json.dumps(cfg, indent=1) + "\n")
-        staged.append((stem, tmp_zip, tmp_json))
-    keep = {s.name for s, *_ in staged}
-    for stem, tmp_zip, tmp_json in staged:
-        os.replace(tmp_json, f"{stem}.json")
-        os.replace(tmp_zip, f"{stem}.zip")
-    for name, order, *_ in plan:
-        for old in models.glob(f"{name}-order{order}-seed*.*"):
-            stem, rest = old.stem.rsplit("-order", 1)
-            if stem == name and old.stem not in keep and not old.name.endswith(".tmp"):
-                old.unlink()
-    return sorted(keep)
+        shutil.copyfile(model, new / f"{stem}.zip")
+        (new / f"{stem}.json").write_text(json.dumps(cfg, indent=1) + "\n")
+    for _name, _order, stem, *_ in plan:  # on disk before it is swapped in
+        _fsync(new / f"{stem}.zip")
+        _fsync(new / f"{stem}.json")
+    _fsync(new)
+    os.rename(models, old)  # from here to the next rename, both sets are whole beside it
+    os.rename(new, models)
+    shutil.rmtree(old)
+    return sorted(stem for _, _, stem, *_ in plan)
 
 
 def curves(runs: Path, figures: Path, data: Path) -> list:

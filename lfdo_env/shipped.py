@@ -29,16 +29,41 @@ REFERENCE_TUNED_FILE = "reference-tuned.json"
 CLASSICAL_TUNED_FILE = "classical-tuned.json"
 """The tuned policies of ``lfdo-sweep --classical`` (fronts, per-family gains, ADRC, LQR)."""
 _PACKAGE = "lfdo_env.baselines"  # setuptools maps the top-level baselines/ folder here
+SHIP_STAGING = ".ship-new"
+SHIP_RETIRED = ".ship-old"
+"""Suffixes of the folders beside ``models/`` that ``final_training ship`` uses: it builds
+the new set in ``models.ship-new``, then swaps whole folders (``models`` ->
+``models.ship-old``, ``models.ship-new`` -> ``models``), so the folder read is always one
+whole set (:func:`ship_aside`)."""
 
 
-def models_dir() -> Path:
-    """Folder of the shipped models and tuned gains: ``models/`` of the folder installed as
-    ``lfdo_env.baselines`` (the repository's top-level ``baselines/``)."""
+def ship_aside(models) -> tuple:
+    """``(staging, retired)``: the folders beside ``models`` where a ship builds the new
+    set and puts the old one while it swaps them (:data:`SHIP_STAGING`)."""
+    models = Path(models)
+    return (models.with_name(models.name + SHIP_STAGING),
+            models.with_name(models.name + SHIP_RETIRED))
+
+
+def _package_dir() -> Path:
     spec = importlib.util.find_spec(_PACKAGE)  # locates, does not import, the package
     if spec is None or not spec.submodule_search_locations:
         raise ConfigError(f"models: the package data {_PACKAGE!r} is not installed "
                           "(pip install -e . installs it with lfdo_env)")
-    return Path(list(spec.submodule_search_locations)[0]).resolve() / "models"
+    return Path(list(spec.submodule_search_locations)[0]).resolve()
+
+
+def models_dir() -> Path:
+    """Folder of the shipped models and tuned gains: ``models/`` of the folder installed as
+    ``lfdo_env.baselines`` (the repository's top-level ``baselines/``). A ConfigError when
+    a ship was interrupted between its two renames (the folder is missing, both sets are
+    whole beside it: rerun it to finish)."""
+    d = _package_dir() / "models"
+    if not d.is_dir() and ship_aside(d)[0].is_dir():
+        raise ConfigError(f"models: {str(d)!r} is missing: 'python -m lfdo_env.baselines."
+                          "final_training ship' was interrupted while it swapped the model "
+                          "sets; rerun it to finish")
+    return d
 
 
 def reference_tuned_path() -> Path:
@@ -135,7 +160,8 @@ def check_tuned(data, where: str) -> dict:
     return out
 
 
-__all__ = ["REFERENCE_TUNED_FILE", "CLASSICAL_TUNED_FILE", "models_dir",
+__all__ = ["REFERENCE_TUNED_FILE", "CLASSICAL_TUNED_FILE", "models_dir", "ship_aside",
+           "SHIP_STAGING", "SHIP_RETIRED",
            "reference_tuned_path", "classical_tuned_path", "read_tuned_json", "read_tuned",
            "check_tuned",
            "TUNED_KEYS", "TUNED_GAINS", "TUNED_REQUIRED", "TUNED_SETTINGS", "TUNED_ORDER_KEYS"]

@@ -57,16 +57,16 @@ from lfdo_env.checkpoints import (
     resolve_model,
     save_sb3,
 )
-from lfdo_env.core import layout as lo
 from lfdo_env.core.scenario import get_scenario
 from lfdo_env.core.simulate import record
 from lfdo_env.core.system import Batch
-from lfdo_env.envs.batched import BatchedEnv
 from lfdo_env.envs.families import get_family
 from lfdo_env.envs.families import refuse_test_seeds as refuse_test_seeds_in
 from lfdo_env.envs.features import obs_dim
 from lfdo_env.envs.options import OPTIONS, check_option
 from lfdo_env.envs.reward import trajectory_reward_terms
+from lfdo_env.envs.scale import AUTO_SCALE_RULE
+from lfdo_env.envs.scale import auto_residual_scale as scale_rule
 from lfdo_env.errors import ConfigError, check_int, check_nonneg, check_positive, check_real
 from lfdo_env.registry import base_controllers
 
@@ -313,12 +313,6 @@ def check_hyperparameters(args: Args) -> None:
     check_device(args.device)
 
 
-AUTO_SCALE_RULE = ("residual_scale = 0.5 * median |u_i| of the base controller under the "
-                   "zero residual, over one episode of each of num_envs environments of the "
-                   "run's first family (seeds seed + e * N), every step, follower and axis")
-"""``--residual-scale auto``: the documented rule (docs/baselines.md)."""
-
-
 def residual_scale(args: Args) -> float | None:
     """``--residual-scale`` as a number, None for ``auto`` (resolved by
     :func:`auto_residual_scale` before the env is built); ConfigError naming it otherwise."""
@@ -341,39 +335,10 @@ def zero_action_args(args: Args) -> Args:
 
 
 def auto_residual_scale(args: Args) -> float:
-    """:data:`AUTO_SCALE_RULE`: half the base's median ``|u_i|`` on the run's training
-    environments (the first family of a mixture), rounded to 3 significant digits; at
-    least 1e-3 (a base that needs no input at all still gets a residual)."""
+    """:data:`AUTO_SCALE_RULE` (:mod:`lfdo_env.envs.scale`) on the run's training
+    environments: ``--num-envs`` environments seeded from ``--seed``, its first family."""
     kw = env_kwargs(zero_action_args(args))
-    kw.pop("residual_scale", None)
-    if "family" in kw:
-        kw["family"] = kw["family"].split("+")[0]
-    key = json.dumps([kw, args.num_envs, args.seed], sort_keys=True, default=str)
-    if key not in _AUTO_SCALES:  # the same draws give the same number: measured once
-        _AUTO_SCALES[key] = _median_input(kw, args.num_envs, args.seed)
-    return _AUTO_SCALES[key]
-
-
-_AUTO_SCALES: dict = {}
-
-
-def _median_input(kw: dict, num_envs: int, seed: int) -> float:
-    """Half the median ``|u_i|`` of the zero residual on ``num_envs`` envs of ``kw``: the
-    batched core stepped as lfdo-train's VecEnv steps it (finished environments reset at
-    once), without stable-baselines3, so that checks run where only the core is installed."""
-    core = BatchedEnv(num_envs=num_envs, seed=seed, residual_scale=1.0, **kw)
-    core.reset()
-    zero = np.zeros((core.E, core.n, core.dim))
-    mags = []
-    for _ in range(int(core.n_steps.max())):
-        _, _, terminated, truncated = core.step(zero)
-        mags.append(np.abs(core.batch.out[:, lo.OUT_U]).ravel())
-        ended = terminated | truncated
-        if ended.any():
-            core.reset_envs(np.flatnonzero(ended))
-    core.close()
-    med = float(np.median(np.concatenate(mags)))
-    return max(float(f"{0.5 * med:.3g}"), 1e-3)
+    return scale_rule(kw, args.num_envs, args.seed)
 
 
 def check_base_controller(controller, control: str) -> str:

@@ -1,0 +1,53 @@
+"""The residual scale matched to its base: lfdo-train's ``--residual-scale auto`` and the
+BenchMARL tasks' default, one rule (:data:`AUTO_SCALE_RULE`, docs/baselines.md).
+
+A residual action ``a`` in [-1, 1] adds ``residual_scale * a`` to the base controller's
+input. A constant scale (20, v0's) is small next to a stiff base's inputs and large next to
+the paper's controller's; half the base's own median input gives every base a residual of
+the same relative authority."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core import layout as lo
+from .batched import BatchedEnv
+
+AUTO_SCALE_RULE = ("residual_scale = 0.5 * median |u_i| of the base controller under the "
+                   "zero residual, over one episode of each of num_envs environments of the "
+                   "run's first family (seeds seed + e * N), every step, follower and axis")
+"""The documented rule (docs/baselines.md), recorded beside the scale it gave."""
+
+_CACHE: dict = {}
+
+
+def auto_residual_scale(env_kwargs: dict, num_envs: int, seed: int) -> float:
+    """:data:`AUTO_SCALE_RULE` on the envs of ``env_kwargs`` (:func:`lfdo_env.make_env`
+    options; a ``family`` mixture ``"a+b"`` counts its first family; ``residual_scale`` is
+    ignored): half the median ``|u_i|`` of the zero residual, rounded to 3 significant
+    digits, at least 1e-3 (a base that needs no input still gets a residual). The batched
+    core is stepped as a training VecEnv steps it (finished environments reset at once),
+    without stable-baselines3; the same arguments give the same number, measured once."""
+    kw = {k: v for k, v in env_kwargs.items() if k != "residual_scale"}
+    if isinstance(kw.get("family"), str):
+        kw["family"] = kw["family"].split("+")[0]
+    key = repr(sorted(kw.items(), key=lambda kv: kv[0])) + f"|{num_envs}|{seed}"
+    if key not in _CACHE:
+        _CACHE[key] = _median_input(kw, num_envs, seed)
+    return _CACHE[key]
+
+
+def _median_input(kw: dict, num_envs: int, seed: int) -> float:
+    core = BatchedEnv(num_envs=num_envs, seed=seed, residual_scale=1.0, **kw)
+    core.reset()
+    zero = np.zeros((core.E, core.n, core.dim))
+    mags = []
+    for _ in range(int(core.n_steps.max())):
+        _, _, terminated, truncated = core.step(zero)
+        mags.append(np.abs(core.batch.out[:, lo.OUT_U]).ravel())
+        ended = terminated | truncated
+        if ended.any():
+            core.reset_envs(np.flatnonzero(ended))
+    core.close()
+    med = float(np.median(np.concatenate(mags)))
+    return max(float(f"{0.5 * med:.3g}"), 1e-3)

@@ -33,17 +33,22 @@ PATH`` writes it elsewhere) holds every pick with its parameters, make_env optio
 substeps, budget, dev metrics, the search and the command; ``reference-tuned.json`` beside
 it is the 1.2x total-effort point in the format ``lfdo-eval --tuned`` reads;
 ``OUT/trials.csv`` has one row per trial and ``OUT/stages/`` each experiment's trials
-(``--resume`` reuses the finished ones). The installed package is never written by
+(``--resume`` reuses the finished ones). Ctrl-C stops the running experiment's trials
+and ends the sweep with status 130, writing no JSON; the same command with ``--resume``
+then reuses the finished experiments and the stopped one's finished trials, runs the
+missing trials and writes the picks an uninterrupted run writes (exactly so at
+``--max-concurrent 1``; trials side by side finish in an order that varies between runs
+anyway). The installed package is never written by
 default: the shipped files (``baselines/models/classical-tuned.json``,
 :data:`SHIPPED_JSON`, read by the policy registry, and ``reference-tuned.json``) change
 only with ``--json`` naming the first.
 
 Local Ray is started in-process (``--address ADDR`` attaches to a running cluster
 instead); Tune's experiment state is in ``OUT/tune/`` (``--storage URI``: Tune's
-``storage_path``) and ``--resume`` restores it (``Tuner.restore``; give the same options
-again), running only the trials that had not finished. On a cluster whose nodes do not
-all see ``--out``, trials there send their run folders back (one warning says so:
-:mod:`lfdo_env.baselines.raycluster`). Ray is optional:
+``storage_path``) and ``--resume`` restores a training sweep's (``Tuner.restore``; give
+the same options again), running only the trials that had not finished. On a cluster
+whose nodes do not all see ``--out``, trials there send their run folders back (one
+warning says so: :mod:`lfdo_env.baselines.raycluster`). Ray is optional:
 ``pip install .[sweep]``.
 """
 
@@ -59,6 +64,7 @@ import math
 import os
 import re
 import shlex
+import signal
 import sys
 import time
 import warnings
@@ -250,6 +256,66 @@ def validation_rms(model: Path, n: int) -> float:
 
 class Interrupted(RuntimeError):
     """A sweep stopped before all its trials reported (Ctrl-C, or failed trials)."""
+
+
+_CTRL_C = {"seen": False}
+"""Set by :class:`_CtrlC` on the first SIGINT of a ``--classical`` sweep; read by the
+stage's stopper and searcher (a plain dict: they are pickled with the tuner)."""
+
+
+def interrupted() -> bool:
+    """True once Ctrl-C has asked the ``--classical`` sweep to stop."""
+    return _CTRL_C["seen"]
+
+
+class _CtrlC:
+    """Ctrl-C during ``--classical``: the first SIGINT asks the sweep to stop (the running
+    stage's Tune loop ends through :func:`_stopper`, keeping its finished trials for
+    ``--resume``; no later stage starts, no JSON is written), a second raises
+    KeyboardInterrupt at once. Tune's own SIGINT handler is off meanwhile: it ends the
+    stage's loop as if the search had finished, and stays installed after it, so that a
+    Ctrl-C between stages did nothing."""
+
+    def __enter__(self):
+        def handler(signum, frame):
+            if _CTRL_C["seen"]:
+                raise KeyboardInterrupt
+            _CTRL_C["seen"] = True
+            print("\nlfdo-sweep: SIGINT received; stopping the running trials (Ctrl-C again "
+                  "to abort at once)", file=sys.stderr, flush=True)
+
+        _CTRL_C["seen"] = False
+        self._env = os.environ.get("TUNE_DISABLE_SIGINT_HANDLER")
+        try:
+            self._old = signal.signal(signal.SIGINT, handler)
+        except ValueError:  # not the main thread: leave the handlers (and Tune's) alone
+            self._old = None
+            return self
+        os.environ["TUNE_DISABLE_SIGINT_HANDLER"] = "1"
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+            if self._env is None:
+                os.environ.pop("TUNE_DISABLE_SIGINT_HANDLER", None)
+            else:
+                os.environ["TUNE_DISABLE_SIGINT_HANDLER"] = self._env
+        return False
+
+
+def _stopper():
+    """A Tune stopper that ends the experiment once :func:`interrupted`."""
+    from ray.tune.stopper import Stopper
+
+    class OnCtrlC(Stopper):
+        def __call__(self, trial_id, result):
+            return False
+
+        def stop_all(self):
+            return interrupted()
+
+    return OnCtrlC()
 
 
 def _callback_base():
@@ -535,7 +601,14 @@ def budget_searcher(space: dict, budgets: list, paper: dict, points: list, trial
     every study), then ``trials`` per budget, the studies asking in turn. Every finished
     trial is told to *every* study with that study's objective
     (:func:`lfdo_env.baselines.tuning.objective`), so that each budget's sampler learns
-    from all the evaluations of the group."""
+    from all the evaluations of the group.
+
+    ``log`` records every suggestion and every result in the order the studies saw them;
+    ``replay(log)`` on a fresh searcher (the same arguments) repeats those calls, so an
+    interrupted stage continues where it stopped: the suggestions that had no result
+    (running at Ctrl-C) are handed out again first, and the studies end as they would
+    have without the interrupt (the same picks where trials run one at a time). Results
+    that arrive after Ctrl-C (:func:`interrupted`) are not taken."""
     import optuna
     from optuna.distributions import FloatDistribution
     from ray.tune.search import Searcher
@@ -552,11 +625,20 @@ def budget_searcher(space: dict, budgets: list, paper: dict, points: list, trial
                           for p in points]
             self.limit = len(self.queue) + trials * len(budgets)
             self.count, self.live, self.rows = 0, {}, []
+            self.log, self.redo = [], []
+
+        @property
+        def finished(self) -> bool:
+            """Every trial of the stage suggested and told."""
+            return self.count >= self.limit and not self.live and not self.redo
 
         def set_search_properties(self, metric, mode, config, **spec):
             return True
 
         def suggest(self, trial_id):
+            if self.redo:  # suggested before an interrupt, never told
+                self.live[trial_id] = self.redo.pop(0)
+                return dict(self.live[trial_id][2])
             if self.count >= self.limit:
                 return Searcher.FINISHED
             if self.queue:
@@ -565,15 +647,20 @@ def budget_searcher(space: dict, budgets: list, paper: dict, points: list, trial
                 j = self.count % len(self.studies)
                 ot = self.studies[j].ask(self.dists)
                 params = dict(ot.params)
+            self.live[trial_id] = (j, ot, params, self.count)
+            self.log.append(["suggest", params])
             self.count += 1
-            self.live[trial_id] = (j, ot, params)
             return dict(params)
 
         def on_trial_complete(self, trial_id, result=None, error=False):
-            j, ot, params = self.live.pop(trial_id)
+            if interrupted():  # stopped by Ctrl-C: run again on --resume
+                return
+            j, ot, params, n = self.live.pop(trial_id)
             ok = not error and result is not None and "rms" in result
             if ok:  # the group's record of every trial (Tune's own files are off)
-                self.rows.append({**params, **{k: result[k] for k in tuning.RESULT_KEYS}})
+                result = {k: result[k] for k in tuning.RESULT_KEYS}
+                self.rows.append({**params, **result})
+            self.log.append(["result", n, result if ok else None])
             for i, study in enumerate(self.studies):
                 val = tuning.objective(result, paper, *budgets[i]) if ok else math.log(1e4)
                 if i == j:
@@ -581,6 +668,19 @@ def budget_searcher(space: dict, budgets: list, paper: dict, points: list, trial
                 else:
                     study.add_trial(optuna.trial.create_trial(
                         params=params, distributions=self.dists, value=val))
+
+        def replay(self, log: list) -> None:
+            ids = []
+            for event in log:
+                if event[0] == "suggest":
+                    ids.append(f"replay-{len(ids)}")
+                    if self.suggest(ids[-1]) != event[1]:
+                        raise ConfigError("resume: the interrupted stage was run with other "
+                                          "options; give the same options again")
+                else:
+                    self.on_trial_complete(ids[event[1]], event[2], error=event[2] is None)
+            self.redo = list(self.live.values())
+            self.live = {}
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     return BudgetStudies()
@@ -590,10 +690,17 @@ def run_search(name: str, ctx: dict, searcher, args) -> list:
     """One Tune experiment of :func:`classical_trial` under ``searcher``
     (:func:`budget_searcher`), at most ``--max-concurrent`` trials at once; one row
     (params and metrics, as the searcher was told them) per trial that reported. With
-    ``--resume``, a finished experiment's rows come from ``OUT/stages/<name>.json``."""
+    ``--resume``, a finished experiment's rows come from ``OUT/stages/<name>.json``.
+
+    Stopped by Ctrl-C (or with trials the searcher was never told), the stage writes its
+    searcher's log to ``OUT/stages/<name>.partial.json`` and raises :class:`Interrupted`;
+    ``--resume`` replays that log (``searcher.replay``) and runs only the missing trials."""
     stage_file = Path(args.out) / "stages" / f"{name}.json"
+    partial = stage_file.with_suffix(".partial.json")
     if args.resume and stage_file.is_file():
         return json.loads(stage_file.read_text())
+    if args.resume and partial.is_file():
+        searcher.replay(json.loads(partial.read_text()))
     _, tune = _import_ray()
     import optuna
     from ray.tune.search import ConcurrencyLimiter
@@ -607,11 +714,17 @@ def run_search(name: str, ctx: dict, searcher, args) -> list:
             search_alg=ConcurrencyLimiter(searcher, max_concurrent=args.max_concurrent),
             num_samples=-1, reuse_actors=True,
             trial_dirname_creator=lambda t: f"t{t.trial_id}"),
-        run_config=tune.RunConfig(name=name, storage_path=storage, verbose=0))
+        run_config=tune.RunConfig(name=name, storage_path=storage, verbose=0,
+                                  stop=_stopper()))
     tuner.fit()
-    rows = [{**r, "stage": name} for r in searcher.rows]
     stage_file.parent.mkdir(parents=True, exist_ok=True)
+    if interrupted() or not searcher.finished:
+        atomic_write_text(partial, json.dumps(searcher.log))
+        told = sum(e[0] == "result" for e in searcher.log)
+        raise Interrupted(f"stage {name} stopped after {told} of {searcher.limit} trials")
+    rows = [{**r, "stage": name} for r in searcher.rows]
     atomic_write_text(stage_file, json.dumps(rows))
+    partial.unlink(missing_ok=True)
     return rows
 
 
@@ -686,6 +799,8 @@ def sweep_classical(args, argv_text: str) -> dict:
     all_rows = []
     start = None
     for g in classical_groups(args):
+        if interrupted():  # Ctrl-C between two stages' Tune loops
+            raise Interrupted("stopped between stages")
         design, order, fam = g["design"], g["order"], g["family"]
         print(f"lfdo-sweep: {design} order {order} on {fam}")
         t1 = time.perf_counter()
@@ -726,6 +841,8 @@ def sweep_classical(args, argv_text: str) -> dict:
         doc["search"].setdefault("groups", []).append(
             {"design": design, "order": order, "family": fam, "trials": len(rows),
              "wall_s": round(time.perf_counter() - t1, 1)})
+    if interrupted():
+        raise Interrupted("stopped after the last stage")
     doc["search"]["trials"] = len(all_rows)
     doc["search"]["wall_s"] = round(time.perf_counter() - t0, 1)
     path = json_path(args)
@@ -886,6 +1003,9 @@ def main(argv=None) -> None:
     del trials
     try:
         _sweep(args, argv)
+    except ConfigError as exc:  # --resume with other options than the stage it finishes
+        print(f"lfdo-sweep: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
     except OSError as exc:  # a disk that fills during the sweep
         print(f"lfdo-sweep: error: {os_error_line(exc)}", file=sys.stderr)
         raise SystemExit(1) from None
@@ -905,10 +1025,13 @@ def _sweep(args, argv: list) -> None:
             cmd = "lfdo-sweep " + " ".join(shlex.quote(a) for a in argv
                                            if a != "--resume")
             try:
-                sweep_classical(args, cmd)
-            except Interrupted as exc:
-                print(f"lfdo-sweep: {exc}", file=sys.stderr)
-                raise SystemExit(1) from None
+                with _CtrlC():
+                    sweep_classical(args, cmd)
+            except (Interrupted, KeyboardInterrupt) as exc:
+                why = str(exc) or "aborted by a second Ctrl-C"
+                print(f"lfdo-sweep: interrupted ({why}); {json_path(args)} not written; the "
+                      "same command with --resume runs the missing trials", file=sys.stderr)
+                raise SystemExit(130 if interrupted() else 1) from None
         else:
             rows = sweep_training(args)
             bad = [r for r in rows if r["status"] not in ("completed", "stopped")]

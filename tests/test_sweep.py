@@ -3,6 +3,7 @@ sweeps on local Ray (skipped where Ray is not installed; .ci/run runs them in th
 
 import csv
 import json
+import math
 import os
 import signal
 import subprocess
@@ -299,6 +300,134 @@ def test_an_interrupted_sweep_resumes_only_the_missing_trials(tmp_path):
     assert finished.stat().st_mtime_ns == stamp  # the finished trial did not run again
     for r in rows:
         assert (Path(r["run_dir"]) / "model.zip").is_file()
+
+
+def fake_score(params):
+    """A made-up trial result, a smooth function of the parameters."""
+    x = sum(math.log(v) ** 2 for v in params.values())
+    return {"rms": 0.1 + x, "total_effort": 1.0 + abs(math.log(params["tau"])),
+            "tracking_effort": 1.0, "peak_u": 1.0, "peak_u_transient": 1.0, "diverged": 0,
+            "substeps": 1}
+
+
+def test_a_replayed_searcher_goes_on_as_if_never_stopped(monkeypatch):
+    """What --resume does with an interrupted classical stage: the searcher's log, replayed
+    on a fresh searcher, hands out the suggestion that was running at Ctrl-C again, then
+    the same suggestions and rows follow as in one uninterrupted pass (trials one at a
+    time); results that arrive after Ctrl-C are not taken; a log from other options is a
+    one-line ConfigError."""
+    pytest.importorskip("optuna", reason="needs Optuna (the sweep extra; CI: its own venv)")
+    pytest.importorskip("ray.tune", reason="needs Ray Tune (the sweep extra; CI: its own venv)")
+    from lfdo_env.baselines import tuning
+    from lfdo_env.errors import ConfigError
+
+    space = tuning.SPACES[("adrc", 1)]
+    paper = {"total_effort": 1.0, "tracking_effort": 1.0, "peak_u_transient": 1.0}
+
+    def searcher(seed=0):
+        return sweep.budget_searcher(space, [("total", 1.2), (None, None)], paper,
+                                     [tuning.paper_params("adrc", 1)], 4, seed)
+
+    def run(s, ids):
+        got = []
+        for i in ids:
+            p = s.suggest(i)
+            got.append(p)
+            s.on_trial_complete(i, fake_score(p))
+        return got
+
+    whole = searcher()
+    every = run(whole, range(whole.limit))
+    assert whole.finished and len(every) == 9 and len(whole.rows) == 9
+    cut = searcher()
+    run(cut, range(3))
+    cut.suggest(3)  # running when Ctrl-C comes
+    monkeypatch.setitem(sweep._CTRL_C, "seen", True)
+    cut.on_trial_complete(3, fake_score(every[3]))  # stopped by Tune: not a result
+    monkeypatch.setitem(sweep._CTRL_C, "seen", False)
+    assert not cut.finished and len(cut.rows) == 3
+    log = json.loads(json.dumps(cut.log))  # as OUT/stages/<name>.partial.json keeps it
+    again = searcher()
+    again.replay(log)
+    assert not again.finished and again.rows == whole.rows[:3]
+    assert run(again, range(100, 106)) == every[3:]
+    assert again.finished and again.rows == whole.rows
+    assert again.suggest(200) == "FINISHED"
+    with pytest.raises(ConfigError, match="^resume: the interrupted stage was run with other "):
+        searcher(seed=1).replay(log)
+
+
+HELD_TRIAL = """
+import sys
+import time
+from pathlib import Path
+
+from lfdo_env.baselines import sweep
+
+real, marks, hold = sweep.classical_trial, Path(sys.argv[1]), int(sys.argv[2])
+
+
+def marked_trial(config, ctx=None):  # one file per trial started (one at a time)
+    n = len(list(marks.iterdir()))
+    (marks / str(n)).touch()
+    if n == hold:
+        time.sleep(600)  # running when Ctrl-C comes
+    real(config, ctx)
+
+
+sweep.classical_trial = marked_trial
+sweep.main(sys.argv[3:])
+"""
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_ctrl_c_on_a_classical_sweep_writes_nothing_and_resume_finishes_it(tmp_path):
+    """Ctrl-C while the first of two stages runs its fourth trial: status 130, one line
+    saying how to resume, no JSON, the second stage never starts; --resume runs only the
+    missing trials (the stopped one again) and writes the picks and trials of an
+    uninterrupted run. (About 2.5 min on 2 busy cores: 3 sweeps of 17 short trials.)"""
+    needs_ray()
+    pytest.importorskip("optuna", reason="needs Optuna (the sweep extra; CI: its own venv)")
+    args = ["--classical", "--order", "1", "--designs", "adrc", "lqr", "--families",
+            "--n-seeds", "2", "--trials", "1", "2", "1", "--max-concurrent", "1"]
+    res = run_sweep(args + ["--out", tmp_path / "a", "--json", tmp_path / "a.json"], tmp_path)
+    assert res.returncode == 0, res.stderr[-3000:]
+    whole = json.loads((tmp_path / "a.json").read_text())
+    script = tmp_path / "held.py"
+    script.write_text(HELD_TRIAL)
+    out, js, marks = tmp_path / "b", tmp_path / "b.json", tmp_path / "marks"
+    marks.mkdir()
+    proc = subprocess.Popen([sys.executable, str(script), str(marks), "3"] + args
+                            + ["--out", str(out), "--json", str(js)], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.monotonic() + 300
+    while not (marks / "3").exists():
+        assert proc.poll() is None, proc.communicate()[1][-3000:]
+        assert time.monotonic() < deadline, "no fourth trial in 300 s"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    err = proc.communicate(timeout=300)[1]
+    assert proc.returncode == 130, err[-3000:]
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("lfdo-sweep: interrupted (stage adrc-o1-train stopped after 3 of "
+                           "11 trials); "), err[-3000:]
+    assert f"{js} not written" in last and "--resume" in last
+    assert not js.exists() and not (out / "trials.csv").exists()
+    assert not (out / "stages" / "adrc-o1-train.json").exists()
+    assert not (out / "tune" / "lqr-o1-train").exists()  # the next stage never started
+    again = tmp_path / "again"
+    again.mkdir()
+    res = subprocess.run([sys.executable, str(script), str(again), "-1"] + args
+                         + ["--out", str(out), "--json", str(js), "--resume"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert len(list(again.iterdir())) == 17 - 3  # the three finished trials did not run again
+    doc = json.loads(js.read_text())
+    assert doc["policies"] == whole["policies"] and doc["paper"] == whole["paper"]
+    assert doc["search"]["trials"] == whole["search"]["trials"] == 17
+    assert read_csv(out / "trials.csv") == read_csv(tmp_path / "a" / "trials.csv")
 
 
 @pytest.mark.integration

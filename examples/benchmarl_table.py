@@ -189,17 +189,19 @@ class ActorPolicy:
 
 
 # -- evaluation ----------------------------------------------------------------------------
-def rollout(family: str, seeds: list, controller: str = "reference", policy=None) -> dict:
+def rollout(family: str, seeds: list, controller: str = "reference", policy=None,
+            **options) -> dict:
     """Every episode of ``seeds`` of ``family`` (paper base, residual control on
     ``controller``) rolled at once in lfdo_env's batched env, ``policy`` acting (None: zero
     actions, the base controller alone). Per episode: ``rms`` (lfdo-eval's ``rms_error``:
     RMS of ``||x_i - x_0||`` over followers and recorded steps, the initial state included,
     up to and including the step that diverged), ``reward`` (summed over the episode, mean
-    over followers) and ``diverged``."""
+    over followers) and ``diverged``. ``options``: other :func:`lfdo_env.make_env` options
+    of the env (``residual_scale``, ``reward``: what the policy was trained with)."""
     from lfdo_env.envs.batched import BatchedEnv
 
     env = BatchedEnv("paper", num_envs=len(seeds), family=family, control="residual",
-                     controller=controller)
+                     controller=controller, **options)
     obs = env.reset(seeds=list(seeds))
     E, n, dim = env.E, env.n, env.dim
     b = env.batch

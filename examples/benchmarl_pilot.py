@@ -1,0 +1,96 @@
+"""A dev pilot of BenchMARL on the v1 task: one algorithm at BenchMARL's default
+hyper-parameters, the residual on the paper's controller scaled by lfdo-train's rule
+(``lfdo_env.envs.scale``) instead of v0's 20, trained on ``train`` and scored on the first
+20 development episodes of ``heldout`` against the paper's controller alone, paired.
+
+    pip install -c constraints.txt -e ".[benchmarl]"
+    python examples/benchmarl_pilot.py mappo --seed 0 --frames 24000
+    python docs/render_pilots.py        # the table in docs/pilots.md
+
+Each run adds (or replaces) its row in ``docs/data/pilots/benchmarl.json``. The episodes are
+``split_seeds("dev", "heldout")`` (never a training seed, never the test split).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import benchmarl_table as bt  # noqa: E402
+
+DATA = bt.ROOT / "docs" / "data" / "pilots" / "benchmarl.json"
+TRAIN, TARGET, EPISODES = "train", "heldout", 20
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("algorithm", choices=bt.ALGORITHMS)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--frames", type=int, default=bt.FRAMES)
+    p.add_argument("--residual-scale", type=float, default=None,
+                   help="default: lfdo-train's rule on 8 train envs from seed 0")
+    p.add_argument("--out", default=str(bt.ROOT / "runs" / "benchmarl-pilot"))
+    a = p.parse_args(argv)
+
+    import torch
+    from benchmarl.algorithms import IppoConfig, MappoConfig, MasacConfig
+    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.models.mlp import MlpConfig
+
+    from lfdo_env.envs.scale import AUTO_SCALE_RULE, auto_residual_scale
+    from lfdo_env.integrations.benchmarl import LfdoTask
+
+    torch.set_num_threads(bt.TORCH_THREADS)
+    scale = a.residual_scale or auto_residual_scale({"family": TRAIN}, 8, 0)  # paper's base
+    task = LfdoTask.TRAIN.get_task({"options": {"residual_scale": scale}})
+    folder = Path(a.out) / f"{a.algorithm}-s{a.seed}-f{a.frames}"
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg = ExperimentConfig.get_from_yaml()
+    cfg.sampling_device = cfg.train_device = cfg.buffer_device = "cpu"
+    cfg.loggers, cfg.render, cfg.evaluation, cfg.create_json = ["csv"], False, False, False
+    cfg.checkpoint_interval, cfg.checkpoint_at_end = 0, False
+    cfg.save_folder = str(folder)
+    cfg.max_n_frames, cfg.max_n_iters = int(a.frames), None
+    algo = {"mappo": MappoConfig, "ippo": IppoConfig, "masac": MasacConfig}[a.algorithm]
+    t0 = time.perf_counter()
+    exp = Experiment(task=task, algorithm_config=algo.get_from_yaml(),
+                     model_config=MlpConfig.get_from_yaml(),
+                     critic_model_config=MlpConfig.get_from_yaml(), seed=a.seed, config=cfg)
+    exp.run()
+    base = exp.test_env
+    while hasattr(base, "base_env"):
+        base = base.base_env
+    actor = bt.ActorPolicy(exp.policy, base.n_agents, base.core.obs_dim, base.dim)
+    seeds = bt.eval_seeds(TARGET, EPISODES)
+    learned = bt.rollout(TARGET, seeds, policy=actor, residual_scale=scale)
+    ref = bt.rollout(TARGET, seeds)
+    ratio = np.asarray(learned["rms"]) / np.asarray(ref["rms"])
+    row = {"algorithm": a.algorithm, "seed": a.seed, "frames": int(exp.total_frames),
+           "residual_scale": scale, "rule": None if a.residual_scale else AUTO_SCALE_RULE,
+           "reward": task.config.get(
+               "options", {}).get("reward", "log-tracking"),
+           "trained_on": TRAIN, "evaluated_on": TARGET, "episodes": EPISODES,
+           "mean_rms": float(np.mean(learned["rms"])), "reference_mean_rms":
+           float(np.mean(ref["rms"])), "geomean_ratio": float(np.exp(np.log(ratio).mean())),
+           "diverged": int(sum(learned["diverged"])),
+           "wall_s": round(time.perf_counter() - t0, 1),
+           "command": f"python examples/benchmarl_pilot.py {a.algorithm} --seed {a.seed} "
+                      f"--frames {a.frames}" + (f" --residual-scale {a.residual_scale}"
+                                                if a.residual_scale else "")}
+    doc = json.loads(DATA.read_text()) if DATA.exists() else {"runs": []}
+    doc["runs"] = [r for r in doc["runs"] if r["command"] != row["command"]] + [row]
+    DATA.parent.mkdir(parents=True, exist_ok=True)
+    DATA.write_text(json.dumps(doc, indent=1) + "\n")
+    print(json.dumps({k: row[k] for k in ("algorithm", "frames", "mean_rms",
+                                          "reference_mean_rms", "geomean_ratio")}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -131,6 +131,35 @@ def test_reference_tuned_runs_on_custom_scenarios_with_its_orders_gains():
     assert policy.make_env("paper", k=3.0, duration=1.0).scenario.k == 3.0
 
 
+@pytest.mark.parametrize("order", [3, 0, -1, True, "2", 2.5, 2.0, [2]])
+@pytest.mark.parametrize("name", ["lqr-tuned", "reference", "residual-ppo"])
+def test_load_policy_takes_only_the_int_orders_1_and_2(name, order):
+    with pytest.raises(L.ConfigError, match=r"^order: expected an integer in \[1, 2\]"):
+        L.load_policy(name, order=order)
+
+
+def test_a_classical_policy_loaded_for_an_order_runs_that_order_only():
+    for name in ("lqr-tuned", TUNED, "reference"):
+        one = L.load_policy(name, order=1)
+        assert one.order == 1 and L.load_policy(name, order=np.int64(1)).order == 1
+        with pytest.raises(L.ConfigError, match=r"^scenario: has order 2; the policy was "
+                                                r"loaded for order 1"):
+            one.make_env("paper")  # never an order-2 env behind order=1
+        assert one.make_env("paper-first-order", duration=1.0).order == 1
+        assert one.make_env("paper", order=1, duration=1.0).order == 1
+        anyorder = L.load_policy(name)
+        assert anyorder.order is None
+        assert {anyorder.make_env(s, duration=1.0).order
+                for s in ("paper", "paper-first-order")} == {1, 2}
+
+
+@pytest.mark.parametrize("bad", [None, 3, 2.5, b"reference", ["reference"]])
+def test_load_policy_names_its_argument_for_what_is_neither_a_name_nor_a_path(bad):
+    with pytest.raises(L.ConfigError, match=r"^name_or_path: expected a policy name or a "
+                                            r"model path, got "):
+        L.load_policy(bad)
+
+
 def test_classical_policies_refuse_what_they_cannot_do(tmp_path):
     with pytest.raises(L.ConfigError) as err:
         L.load_policy("referense")

@@ -5,6 +5,7 @@ statistics), a classical controller's name as a
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Mapping
 from pathlib import Path
@@ -12,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import shipped
-from ..core.errors import ConfigError
+from ..core.errors import ConfigError, _short, check_int
 from ..envs import make_env
 from ..envs.policies import TUNED, TUNED_GAINS, ClassicalPolicy, classical_names, describe_layout
 from ..registry import list_policies, policy_names
@@ -193,21 +194,22 @@ class LearnedPolicy:
 
 
 
-def load_classical(name: str, tuned=None):
+def load_classical(name: str, tuned=None, order: int | None = None):
     """The :class:`~lfdo_env.envs.policies.ClassicalPolicy` ``name`` (one of
-    :func:`~lfdo_env.envs.policies.classical_names`); ``reference-tuned`` reads its gains from
-    ``tuned`` (default :func:`tuned_path`), checked as ``lfdo-eval`` checks them."""
+    :func:`~lfdo_env.envs.policies.classical_names`), for scenarios of ``order`` (None: any);
+    ``reference-tuned`` reads its gains from ``tuned`` (default :func:`tuned_path`), checked
+    as ``lfdo-eval`` checks them."""
     if name != TUNED:
         if tuned is not None:
             raise ConfigError(f"tuned: only {TUNED!r} reads tuned gains, not {name!r}")
-        return ClassicalPolicy(name)
+        return ClassicalPolicy(name, order=order)
     path = Path(tuned_path() if tuned is None else tuned)
     if not path.is_file():
         raise ConfigError(f"tuned: no tuned gains at {str(path)!r} (lfdo-sweep --classical "
                           "--json PATH writes them)")
     gains = {o: {g: v[g] for g in TUNED_GAINS + ("substeps",) if g in v}
              for o, v in read_tuned(path).items()}
-    return ClassicalPolicy(TUNED, gains, path)
+    return ClassicalPolicy(TUNED, gains, path, order=order)
 
 
 def _registered(name_or_path):
@@ -217,8 +219,8 @@ def _registered(name_or_path):
     return next((p for p in list_policies() if p.name == name_or_path), None)
 
 
-def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | None = None,
-                threads: int | None = 1, tuned=None, env=None):
+def load_policy(name_or_path="residual-ppo", order: int | None = None,
+                train_seed: int | None = None, threads: int | None = 1, tuned=None, env=None):
     """A policy by name, or an ``lfdo-train`` run (its directory, ``model.zip`` or a
     checkpoint ``.zip``), as a plain ``policy(obs) -> actions`` object with
     ``env_options`` and ``make_env(scenario, **options)``.
@@ -230,16 +232,20 @@ def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | N
       tau per order, applied to whatever scenario the policy runs on, as ``lfdo-eval``
       does), ``"consensus"`` and the observer ablations ``"no-u0-observer"``,
       ``"no-f0-observer"``, ``"no-fi-observer"``: a
-      :class:`~lfdo_env.envs.policies.ClassicalPolicy`, for any scenario (``order`` is
-      not used; ``train_seed`` must be None);
+      :class:`~lfdo_env.envs.policies.ClassicalPolicy`, for any scenario (``order``
+      None), or for scenarios of ``order`` only (its ``make_env`` refuses another);
+      ``train_seed`` must be None;
     - the shipped learned policies ``"residual-ppo"``, ``"residual-ppo-lqr"``,
-      ``"residual-ppo-robust"``, ``"residual-ppo-robust-lqr"`` (for ``order`` and
-      ``train_seed``; None: seed 0, or
+      ``"residual-ppo-robust"``, ``"residual-ppo-robust-lqr"`` (for ``order``, None: 2,
+      and ``train_seed``; None: seed 0, or
       the lowest shipped), and paths: a :class:`LearnedPolicy`, loaded without
       unpickling anything (:func:`load_sb3`).
 
     - a policy added with :func:`lfdo_env.register_policy`: what its loader returns for
-      ``order`` and ``train_seed``.
+      ``order`` (None: 2) and ``train_seed``.
+
+    ``order``: None, 1 or 2 (an int: a bool, string or float is a ConfigError naming
+    ``order``).
 
     ``env``: refuse, before anything runs, an env whose observation layout is not the
     one the learned policy was trained on (:meth:`LearnedPolicy.check_env`).
@@ -253,22 +259,27 @@ def load_policy(name_or_path="residual-ppo", order: int = 2, train_seed: int | N
     >>> tuned = load_policy("reference-tuned")                 # doctest: +SKIP
     >>> env = tuned.make_env("paper", n_followers=8, graph="ring", dim=2)  # doctest: +SKIP
     """
+    if not isinstance(name_or_path, (str, os.PathLike)):
+        raise ConfigError(f"name_or_path: expected a policy name or a model path, got "
+                          f"{_short(name_or_path)}; expected one of {policy_names()} or an "
+                          "lfdo-train run directory or model .zip")
+    if order is not None:
+        order = check_int("order", order, 1, 2)  # not True, "2" or 2.5
     entry = _registered(name_or_path)
     if entry is not None and entry.kind == "user":
         if tuned is not None:
             raise ConfigError(f"tuned: only 'reference-tuned' reads tuned gains, not "
                               f"{name_or_path!r}")
-        return entry.load(order, train_seed)
+        return entry.load(2 if order is None else order, train_seed)
     if isinstance(name_or_path, str) and name_or_path in classical_names():
         if train_seed is not None:
             raise ConfigError(f"train_seed: {name_or_path!r} is a classical controller with no "
                               f"training seeds; got {train_seed!r}")
-        return load_classical(name_or_path, tuned)
+        return load_classical(name_or_path, tuned, order)
     if tuned is not None:
         raise ConfigError(f"tuned: only 'reference-tuned' reads tuned gains, not "
                           f"{str(name_or_path)!r}")
-    if order not in (1, 2) or isinstance(order, bool):
-        raise ConfigError(f"order: expected 1 or 2, got {order!r}")
+    order = 2 if order is None else order
     path = resolve_model(name_or_path, order, train_seed)
     cfg = config_path(path)
     if not cfg.is_file():

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..core import kernel as kn
 from ..core.scenario import OVERRIDES, get_scenario
-from ..errors import ConfigError
+from ..errors import ConfigError, check_int
 from ..registry import get_policy, policy_names
 from ..shipped import REFERENCE_TUNED, TUNED_GAINS, TUNED_REQUIRED
 from . import features as ft
@@ -156,18 +156,22 @@ class ClassicalPolicy:
     ``name``: one of :func:`classical_names` (``CLASSICAL``). ``gains``
     (``reference-tuned`` only): ``{order: {"k", "l", "tau"}}`` and optionally ``"kv"``,
     ``"f0_rate"``, ``"f_rate"`` (:data:`TUNED_GAINS`); ``path``: where they were read.
-    ``order``, ``dim`` and ``obs_dim`` are None: a classical controller runs on any order,
-    dimension and number of followers.
+    ``order``: None (the default), and ``dim`` and ``obs_dim`` are None: a classical
+    controller runs on any order, dimension and number of followers; ``order`` 1 or 2
+    (``load_policy(name, order=1)``): :meth:`make_env` refuses a scenario of the other
+    order, as a learned policy's does.
     """
 
     order = dim = obs_dim = None
 
-    def __init__(self, name: str = "reference", gains: Mapping | None = None, path=None):
+    def __init__(self, name: str = "reference", gains: Mapping | None = None, path=None,
+                 order: int | None = None):
         names = classical_names()
         if name not in names:
             raise ConfigError(f"name: unknown classical policy {name!r}; expected one of "
                               f"{list(names)}")
         self.name = name
+        self.order = None if order is None else check_int("order", order, 1, 2)
         self.path = None if path is None else Path(path)
         entry = get_policy(name)
         self.controller = entry.controller  # the core's (a design's: observer-pd)
@@ -236,6 +240,11 @@ class ClassicalPolicy:
                               f"{options['controller']!r}) runs that one")
         overrides = {k: v for k, v in options.items() if k in OVERRIDES}
         order = get_scenario(scenario, **overrides).order
+        if self.order is not None and order != self.order:
+            raise ConfigError(f"scenario: has order {order}; the policy was loaded for order "
+                              f"{self.order} (load_policy({self.name!r}, order="
+                              f"{self.order})); pass a scenario of order {self.order} (e.g. "
+                              f"order={self.order}), or load it without order to run any")
         env = _make_env(scenario, **{**self.env_options_for(order), **options})
         self._dims[int(env.observation_space(env.possible_agents[0]).shape[0])] = env.dim
         return env
@@ -263,4 +272,5 @@ class ClassicalPolicy:
 
     def __repr__(self) -> str:
         extra = f", gains={self.gains}, path={str(self.path)!r}" if self.name == TUNED else ""
+        extra += f", order={self.order}" if self.order is not None else ""
         return f"ClassicalPolicy({self.name!r}{extra})"

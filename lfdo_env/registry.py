@@ -30,7 +30,7 @@ from typing import Any
 from . import classical
 from .core.system import CONTROLLERS
 from .errors import ConfigError, check_choice
-from .shipped import REFERENCE_TUNED
+from .shipped import REFERENCE_TUNED, TUNED_SETTINGS, read_tuned, reference_tuned_path
 
 KINDS = ("classical", "ablation", "tuned", "learned", "user")
 """``classical``: a controller of the compiled core at the scenario's gains, or a classical
@@ -230,15 +230,35 @@ model config's ``controller``): everything the environment runs as its controlle
 
 
 def base_controllers() -> list:
-    """The names a residual may sit on: :func:`policy_names` of :data:`BASE_KINDS`."""
+    """The names a residual may sit on: :func:`policy_names` of :data:`BASE_KINDS`. Each
+    is also an environment's ``controller=`` name (:func:`controller_options`), so the env
+    a residual trains and runs in is built from the name its config records;
+    ``reference-tuned`` included (the paper's controller at the gains of the shipped
+    ``reference-tuned.json``), as its ``@budget`` siblings are."""
     return policy_names(BASE_KINDS)
+
+
+def _reference_tuned_options(order: int) -> dict:
+    """``reference-tuned``'s gains and substeps for ``order``, from the shipped
+    ``reference-tuned.json`` (its own file, read when asked; ``lfdo-eval --tuned`` and
+    ``load_policy(..., tuned=)`` take another)."""
+    gains = read_tuned(reference_tuned_path())
+    if order not in gains:
+        raise ConfigError(f"order: no {REFERENCE_TUNED!r} gains for order {order} (it has "
+                          f"orders {sorted(gains)}; lfdo-sweep --classical --order {order} "
+                          "tunes them)")
+    return {k: v for k, v in gains[order].items() if k in TUNED_SETTINGS}
 
 
 def controller_options(controller, order: int) -> tuple:
     """``(core controller, gain overrides)`` that an environment's ``controller=`` name
     stands for at ``order``: a core controller as it is with no overrides; a classical
-    design (an entry with ``options``, e.g. ``"adrc"``) as its core controller and gains.
-    Anything else is left to :func:`check_controller`."""
+    design or tuned entry (an entry with ``options``, e.g. ``"adrc"``, ``"lqr-tuned"``) as
+    its core controller and gains; ``reference-tuned`` as ``reference`` at the gains of
+    the shipped ``reference-tuned.json``. Anything else is left to
+    :func:`check_controller`."""
+    if controller == REFERENCE_TUNED:
+        return "reference", _reference_tuned_options(order)
     entry = _lookup(controller)
     if entry is None or entry.options is None:
         return controller, {}

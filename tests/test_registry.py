@@ -5,6 +5,7 @@ observations are laid out differently from those it was trained on."""
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import textwrap
 
@@ -23,6 +24,7 @@ from lfdo_env.registry import (
     register_policy,
     unregister_policy,
 )
+from lfdo_env.shipped import TUNED_SETTINGS
 
 QUICK = ["--no-progress", "--no-figure", "--no-pareto"]
 
@@ -63,13 +65,33 @@ def test_unknown_names_and_kinds_are_config_errors_listing_the_names():
 
 
 def test_the_envs_controller_option_says_what_a_policy_name_is():
-    with pytest.raises(ConfigError, match=r"^controller: 'reference-tuned' is a tuned policy.*"
-                                          r"load_policy\('reference-tuned'\)\.make_env"):
-        L.make_env("paper", controller="reference-tuned")
-    with pytest.raises(ConfigError, match=r"^controller: 'residual-ppo' is a learned policy"):
+    with pytest.raises(ConfigError, match=r"^controller: 'residual-ppo' is a learned policy.*"
+                                          r"load_policy\('residual-ppo'\)\.make_env"):
         L.make_env("paper", controller="residual-ppo")
     with pytest.raises(ConfigError, match=r"^controller: unknown value 'pid'"):
         L.make_env("paper", controller="pid")
+
+
+def test_every_base_controller_is_an_envs_controller_at_the_gains_it_stands_for():
+    """base_controllers() (lfdo-train --controller, a model config's controller) lists only
+    names the env's controller= runs: reference-tuned too, at the gains and substeps
+    load_policy('reference-tuned') applies (its shipped reference-tuned.json)."""
+    from lfdo_env.registry import base_controllers
+
+    if importlib.util.find_spec("control") is None:
+        pytest.skip("lqr needs python-control (the classical extra)")
+    for name in base_controllers():
+        env = L.make_env("paper", controller=name, duration=0.5)
+        assert env.controller in CONTROLLERS, name
+    tuned = L.load_policy("reference-tuned")
+    for scenario in ("paper", "paper-first-order"):
+        mine = L.make_env(scenario, controller="reference-tuned", duration=1.0)
+        theirs = tuned.make_env(scenario, duration=1.0)
+        assert mine.controller == theirs.controller == "reference"
+        gains = {g: getattr(mine.scenario, g) for g in TUNED_SETTINGS}
+        assert gains == {g: getattr(theirs.scenario, g) for g in TUNED_SETTINGS}
+        assert gains["k"] != L.get_scenario(scenario).k  # not the paper's
+    assert L.make_env("paper", controller="reference-tuned", k=3.0).scenario.k == 3.0
 
 
 # -- user-added policies -------------------------------------------------------------------

@@ -130,7 +130,7 @@ _TABLE = (
     Option("divergence_bound", "float", 1e4, _divergence_bound, ENV, SHARED,
            "an episode terminates when a tracking or estimation error exceeds it"),
     Option("controller", "str", "reference", None, POLICY, SHARED,
-           "the reference controller: a core controller or a classical design"),
+           "the reference controller: a core controller, a classical design or a tuned entry"),
     Option("obs_specs", "bool", False, check_bool, POLICY, SHARED,
            "append the scenario's noise levels, delay and packet-loss probability to the "
            "observation (their datasheet values), so that one policy can tell a noisy or "

@@ -176,8 +176,10 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     (:data:`lfdo_env.CONTROLLERS`) and the classical designs ``"adrc"``, ``"lqr"``
     (:mod:`lfdo_env.classical`: the ``observer-pd`` controller at the design's gains,
     which the scenario overrides given here replace; ``env.controller`` is then
-    ``"observer-pd"``); any other name of the policy registry (a tuned or learned policy)
-    is a ConfigError that says how to run it
+    ``"observer-pd"``) and the tuned entries (``"reference-tuned"``, ``"lqr-tuned"``, ...:
+    their core controller at their shipped gains, which the overrides replace too): every
+    name :func:`lfdo_env.registry.base_controllers` lists. Any other name of the policy
+    registry (a learned or user policy) is a ConfigError that says how to run it
     (``lfdo_env.load_policy(name).make_env(...)``).
 
     ## The attacker agent

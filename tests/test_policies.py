@@ -44,6 +44,18 @@ def test_reference_policy_is_exported_at_the_top_level_and_its_example_runs():
         np.sqrt(np.mean(L.simulate("paper", duration=2.0).tracking_error ** 2)), rel=1e-9)
 
 
+def test_the_load_policy_example_runs():
+    pytest.importorskip("stable_baselines3", reason="its learned policy needs stable-baselines3 "
+                                                    "(the sb3 extra)")
+    tests = doctest.DocTestFinder().find(L.load_policy, "load_policy")
+    assert tests and len(tests[0].examples) >= 8
+    runner = doctest.DocTestRunner()
+    for t in tests:
+        runner.run(t)
+    result = runner.summarize(verbose=False)
+    assert result.failed == 0 and result.attempted == len(tests[0].examples)
+
+
 def test_the_classical_names_are_lfdo_evals_and_the_cores():
     from lfdo_env.baselines import evaluate as ev
 

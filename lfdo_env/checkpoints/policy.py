@@ -253,11 +253,20 @@ def load_policy(name_or_path="residual-ppo", order: int | None = None,
     Every name is an entry of the policy registry (:mod:`lfdo_env.registry`). Anything
     else is a :class:`ConfigError` listing the names.
 
-    >>> policy = load_policy("residual-ppo", order=2)          # doctest: +SKIP
-    >>> env = policy.make_env("paper", graph="star")           # doctest: +SKIP
-    >>> obs, _ = env.reset(seed=0); actions = policy(obs)      # doctest: +SKIP
-    >>> tuned = load_policy("reference-tuned")                 # doctest: +SKIP
-    >>> env = tuned.make_env("paper", n_followers=8, graph="ring", dim=2)  # doctest: +SKIP
+    A learned policy (stable-baselines3 needed) and a classical one, on scenarios of your
+    own (``tests/test_policies.py`` runs this example)::
+
+    >>> policy = load_policy("residual-ppo", order=2)
+    >>> env = policy.make_env("paper", graph="star")
+    >>> obs, _ = env.reset(seed=0); actions = policy(obs)
+    >>> list(actions) == env.possible_agents
+    True
+    >>> tuned = load_policy("reference-tuned")                 # any order, dim, size
+    >>> env = tuned.make_env("paper", graph="ring", dim=2)
+    >>> obs, _ = env.reset(seed=0); tuned(obs)["follower_1"].shape
+    (2,)
+    >>> len(tuned.make_env("paper", family="ood-large").possible_agents)
+    10
     """
     if not isinstance(name_or_path, (str, os.PathLike)):
         raise ConfigError(f"name_or_path: expected a policy name or a model path, got "

@@ -44,7 +44,16 @@ from pathlib import Path
 
 import numpy as np
 
-from lfdo_env.baselines.rundir import check_writable, claim, entries, os_error_line, release
+from lfdo_env.baselines.rundir import (
+    check_writable,
+    claim,
+    entries,
+    missing_dirs,
+    os_error_line,
+    release,
+    remove_created,
+    require_extra,
+)
 from lfdo_env.checkpoints import SHIPPED, atomic_write_text, load_policy, save_sb3, shipped_models
 from lfdo_env.envs.families import VALIDATION_SEEDS, get_family
 from lfdo_env.envs.families import refuse_test_seeds as refuse
@@ -273,24 +282,20 @@ def distill(argv=None) -> Path:
     if not str(args.out).strip():
         raise ConfigError("out: --out is empty; expected an output directory")
     out = Path(args.out)
-    created = not out.exists()
+    created = missing_dirs(out)
     had_files = out.is_dir() and bool(entries(out))
     claim(out, "lfdo-distill")  # one writer per directory, before the teachers load
     try:
         if had_files and not args.overwrite:
             raise ConfigError(f"out: {str(out)!r} is not empty; pass --overwrite to replace it")
         check_writable(out)
+        require_extra("lfdo-distill", "sb3", ("stable_baselines3", "torch"))  # loads models
         student, teachers = check(args)
-    except ConfigError:
-        release(out)
-        if created:
-            try:
-                out.rmdir()
-            except OSError:
-                pass
-        raise
-    try:
         return _distill(args, out, student, teachers)
+    except BaseException:
+        release(out)
+        remove_created(created)  # nothing left of a refused run (one that wrote keeps it)
+        raise
     finally:
         release(out)
 

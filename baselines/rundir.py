@@ -21,6 +21,11 @@ anything there:
   :data:`MAX_NAME` characters, a hash of the whole value keeping them distinct.
 * :func:`os_error_line` turns an ``OSError`` raised later (a disk that fills during the
   run) into one line naming the path.
+* **A refused run leaves nothing behind**: :func:`missing_dirs` before :func:`claim`
+  says which directories claiming ``OUT`` creates, :func:`remove_created` removes those
+  that are still empty when the run is refused.
+* **The extras**: :func:`require_extra` is a ConfigError saying which extra to install,
+  before any work, instead of a ``ModuleNotFoundError`` traceback mid-run.
 """
 
 from __future__ import annotations
@@ -151,6 +156,38 @@ def release(out) -> None:
 def _release_all() -> None:
     for key in list(_HELD):
         release(key)
+
+
+def missing_dirs(out) -> list:
+    """``out`` and those of its parents that do not exist yet, deepest first: what
+    :func:`claim` creates."""
+    out = Path(out)
+    return [d for d in (out, *out.parents) if not d.exists()]
+
+
+def remove_created(dirs: list) -> None:
+    """Remove the directories of :func:`missing_dirs`, deepest first, while they are empty
+    (call it after :func:`release`): a refused run leaves no ``--out`` behind, a run that
+    wrote anything keeps it."""
+    for d in dirs:
+        try:
+            d.rmdir()
+        except OSError:
+            break
+
+
+def require_extra(prog: str, extra: str, modules: tuple) -> None:
+    """ConfigError ``MODULE: not installed; PROG needs the EXTRA extra: pip install
+    'lfdo_env[EXTRA]'`` for the first of ``modules`` that does not import (MODULE: the one
+    missing, e.g. torch under stable_baselines3)."""
+    import importlib
+
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except ImportError as exc:
+            raise ConfigError(f"{exc.name or name}: not installed; {prog} needs the {extra} "
+                              f"extra: pip install 'lfdo_env[{extra}]'") from None
 
 
 def check_writable(out, min_free: int = MIN_FREE_BYTES) -> None:

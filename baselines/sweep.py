@@ -77,7 +77,15 @@ from lfdo_env.baselines.raycluster import (
     sweep_token,
     trial_folder,
 )
-from lfdo_env.baselines.rundir import bounded_name, check_writable, claim, os_error_line, release
+from lfdo_env.baselines.rundir import (
+    bounded_name,
+    check_writable,
+    claim,
+    missing_dirs,
+    os_error_line,
+    release,
+    remove_created,
+)
 from lfdo_env.checkpoints import atomic_write_text
 from lfdo_env.core.simulate import record
 from lfdo_env.envs.families import VALIDATION_SEEDS, get_family, refuse_test_seeds
@@ -871,9 +879,11 @@ def main(argv=None) -> None:
     ``lfdo-sweep: error: ...`` and exit status 2, before Ray starts."""
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
+    created = []
     try:
         if not str(args.out).strip():
             raise ConfigError("out: --out is empty; expected an output directory")
+        created = missing_dirs(args.out)
         claim(args.out, "lfdo-sweep")  # one sweep per directory (its trials are inside)
         check_writable(args.out)
         validate(args)
@@ -881,6 +891,7 @@ def main(argv=None) -> None:
         _import_ray()
     except ConfigError as exc:
         release(args.out)
+        remove_created(created)  # a refused sweep leaves no --out behind
         print(f"lfdo-sweep: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     del trials

@@ -46,7 +46,16 @@ from pathlib import Path
 import numpy as np
 
 import lfdo_env
-from lfdo_env.baselines.rundir import check_writable, claim, entries, os_error_line, release
+from lfdo_env.baselines.rundir import (
+    check_writable,
+    claim,
+    entries,
+    missing_dirs,
+    os_error_line,
+    release,
+    remove_created,
+    require_extra,
+)
 from lfdo_env.checkpoints import (
     SHIPPED,
     atomic_write_text,
@@ -894,27 +903,19 @@ def train(argv=None, callbacks=()) -> Path:
     args = parse_args(argv)
     if not str(args.out).strip():
         raise ConfigError("out: --out is empty; expected an output directory")
-    created = not Path(args.out).exists()
+    created = missing_dirs(args.out)
     claim(args.out, "lfdo-train")  # one writer per run directory, before looking inside
     try:
-        resumed = check_args(args)
+        resumed = check_args(args)  # runs without stable-baselines3 (lfdo-sweep's checks)
         check_writable(args.out)
-    except ConfigError:
-        release(args.out)
-        if created:
-            _remove_if_empty(Path(args.out))
-        raise
-    try:
+        require_extra("lfdo-train", "sb3", ("stable_baselines3", "torch"))
         return _train(args, resumed, callbacks)
+    except BaseException:
+        release(args.out)
+        remove_created(created)  # nothing left of a refused run (one that wrote keeps it)
+        raise
     finally:
         release(args.out)
-
-
-def _remove_if_empty(out: Path) -> None:
-    try:
-        out.rmdir()
-    except OSError:
-        pass
 
 
 def trim_curve(path: Path, steps: int) -> int:

@@ -10,6 +10,9 @@ Needed after a default editable install (``pip install -e``): setuptools' editab
 hides the ``hydra_plugins`` namespace package from hydra's plugin scan (a regular install,
 ``--config-settings editable_mode=compat`` or running from the repository root all let
 ``python -m benchmarl.run`` find the tasks itself).
+
+Without the extra it ends with one line naming it (``pip install 'lfdo_env[benchmarl]'``),
+exit status 2.
 """
 
 from __future__ import annotations
@@ -20,9 +23,15 @@ CONF = "pkg://lfdo_env.integrations.benchmarl_conf"
 
 
 def main(argv=None) -> None:
-    from benchmarl.run import hydra_experiment
+    try:
+        from benchmarl.run import hydra_experiment
 
-    from .benchmarl import register_tasks  # imports benchmarl and torchrl (the extra)
+        from .benchmarl import register_tasks  # imports benchmarl and torchrl (the extra)
+    except ImportError as exc:
+        print(f"lfdo-benchmarl: error: {exc.name or 'benchmarl'}: not installed; lfdo-benchmarl "
+              f"needs the benchmarl extra: pip install 'lfdo_env[benchmarl]' ({exc})",
+              file=sys.stderr)
+        raise SystemExit(2) from None
 
     register_tasks()
     args = list(sys.argv[1:] if argv is None else argv)

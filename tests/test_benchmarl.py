@@ -171,8 +171,8 @@ def test_evaluation_env_plays_the_test_family_on_heldout_seeds(tmp_path):
 def test_bad_test_options_are_named():
     with pytest.raises(ConfigError, match="^test_seeds"):
         LfdoTask.TRAIN.get_task({"test_seeds": "dev"})
-    with pytest.raises(ConfigError, match="nope"):
-        LfdoTask.TRAIN.get_task({"test_family": "nope"})
+    with pytest.raises(ConfigError, match="^test_family: family: unknown family 'nope'"):
+        LfdoTask.TRAIN.get_task({"test_family": "nope"})  # the field, then the env's words
     with pytest.raises(ConfigError, match="^test_family: 'ood-large' has other followers"):
         LfdoTask.TRAIN.get_task({"test_family": "ood-large"})
 
@@ -246,6 +246,26 @@ def test_lfdo_benchmarl_multirun_from_anywhere(tmp_path):
     assert runs[:2] == ["0", "1"]
     for r in ("0", "1"):
         assert list((tmp_path / "sweep" / r).rglob("eval_reward_episode_reward_mean.csv"))
+
+
+@pytest.mark.parametrize("override, field", [
+    ("task.test_seeds=nope", "test_seeds: expected one of"),
+    ("+task.foo=1", "foo: unknown option of task 'train'"),
+    ("task.test_family=nope", "test_family: family: unknown family 'nope'"),
+    ("+task.options.w_u=-1", "w_u: expected a non-negative"),  # refused by the env it makes
+])
+@pytest.mark.slow  # a BenchMARL process each (about 20 s on a busy 2-core machine)
+def test_lfdo_benchmarl_ends_a_refused_task_value_in_one_line_naming_it(override, field,
+                                                                        tmp_path):
+    res = subprocess.run([sys.executable, "-m", "lfdo_env.integrations.benchmarl_run",
+                          "task=lfdo/train", "algorithm=mappo", override, *TINY,
+                          f"hydra.run.dir={tmp_path / 'run'}"],
+                         capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert res.returncode == 2, res.stderr[-3000:]
+    last = res.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"lfdo-benchmarl: error: lfdo/train: {field}"), res.stderr[-3000:]
+    assert "Traceback" not in res.stderr and "HYDRA_FULL_ERROR" not in res.stderr, res.stderr
+    assert "Error executing job" not in res.stderr
 
 
 # -- the results table (examples/benchmarl_table.py) --------------------------------------

@@ -162,7 +162,10 @@ def _check_config(name: str, config: dict[str, Any]) -> dict[str, Any]:
         raise ConfigError(f"test_seeds: expected one of {list(TEST_SEEDS)}, got "
                           f"{out['test_seeds']!r}")
     if out["test_family"] is not None:
-        get_family(out["test_family"])  # a ConfigError naming the family when unknown
+        try:
+            get_family(out["test_family"])
+        except ConfigError as exc:  # the field is test_family, not the env's family
+            raise ConfigError(f"test_family: {exc}") from None
         kw = {k: out[k] for k in ("scenario", "control")}
         kw.update(out["options"])
 

@@ -303,8 +303,8 @@ def test_load_policy_rolls_a_custom_scenario_like_the_evaluation():
         policy(np.zeros((5, 3)))
     with pytest.raises(ValueError, match="^train_seed: no shipped 'residual-ppo' model"):
         L.load_policy("residual-ppo", order=2, train_seed=123)
-    with pytest.raises(ValueError, match="^order: expected 1 or 2"):
-        L.load_policy("residual-ppo", order=3)
+    with pytest.raises(ValueError, match=r"^order: expected an integer in \[1, 2\]"):
+        L.load_policy("residual-ppo", order=3)  # worded as lfdo-train's --order
     assert L.load_policy("residual-ppo", order=2, train_seed=0).path == policy.path
 
 

@@ -15,6 +15,16 @@ TINY_TRAIN = ["--num-envs", "2", "--n-steps", "40", "--batch-size", "100", "--n-
 warm-up, so that its policy moves off the zero residual from the first update)."""
 
 
+@pytest.fixture(autouse=True)
+def _scratch_cwd(tmp_path_factory, monkeypatch):
+    """Every test runs in a fresh empty working directory of its own: a test that reaches a
+    relative path (lfdo-eval's default ``--out results``, a relative ``--json``) neither
+    depends on nor writes into the directory pytest was started in (after the README's
+    ``lfdo-eval``, ``results/`` is the user's, not empty). Repository files are read
+    through paths built from ``__file__``; subprocesses name their ``cwd``."""
+    monkeypatch.chdir(tmp_path_factory.mktemp("cwd"))
+
+
 def run_module(args, cwd, timeout=600):
     """``python -m <args>`` in ``cwd``; the CompletedProcess (text output captured)."""
     return subprocess.run([sys.executable, "-m"] + [str(a) for a in args], cwd=cwd,

@@ -361,6 +361,46 @@ def test_attacker_energy_budget_is_never_exceeded():
         assert spent == pytest.approx(budget, rel=1e-9)  # the random actions spend it all
 
 
+@pytest.mark.parametrize("budget, scale", [(1e-320, 5.0), (5e-324, 5.0), (100.0, 1e160),
+                                           (1e308, 1e160), (1e-300, 1e300)])
+def test_one_full_attack_spends_what_is_left_of_any_finite_budget_at_any_scale(budget, scale):
+    """A subnormal budget used to loop forever in the first step (round-off that a shrink
+    by 1 - 1e-12 never removes) and a huge scale (squares beyond float64) to silence the
+    attacker: the step ends, and the injection spends what is left, never more."""
+    env = _attacker_env(2, attack_budget=budget, attack_scale=scale)
+    env.reset(seed=0)
+    acts = {ag: np.zeros(1, np.float32) for ag in env.followers}
+    acts["attacker_0"] = np.ones(3, np.float32)
+    *_, infos = env.step(acts)
+    info, inj = infos["attacker_0"], env.batch.inj[0, :3, 0]
+    assert np.all(np.isfinite(inj)) and np.all(inj > 0.0) and np.all(inj == inj[0])
+    assert info["energy"] <= budget and info["budget_left"] >= 0.0
+    assert info["energy"] == pytest.approx(budget, rel=1e-3)  # subnormals: ~1e-3 steps
+
+
+def test_within_budget_never_spends_more_than_is_left_and_ends():
+    from lfdo_env.envs.parallel import injection_energy, within_budget
+
+    rng = np.random.default_rng(0)
+    big = np.finfo(float).max
+    for left in (0.0, 5e-324, 1e-320, np.finfo(float).tiny, 1e-300, 3.0, 1e300, big):
+        for scale in (1e-200, 1e-160, 1.0, 1e154, 1e300, big):
+            for dt in (1e-3, 0.05, 10.0):
+                inj = rng.uniform(-1, 1, (3, 2)) * scale
+                out, e = within_budget(inj, dt, left)
+                assert e == injection_energy(out, dt) <= left
+                if injection_energy(inj, dt) <= left:
+                    assert out is inj
+                elif left >= np.finfo(float).tiny:  # a normal budget left: spent to 2e-12
+                    assert e >= left * (1 - 1e-11)
+                    m, m_in = np.abs(out).max(), np.abs(inj).max()
+                    np.testing.assert_allclose(out / m, inj / m_in, rtol=1e-12)
+                elif left == 0.0:
+                    assert not out.any()
+    # squares beyond float64, an energy within it
+    assert injection_energy(np.full(3, 1e154), 0.05) == pytest.approx(1.5e307, rel=1e-15)
+
+
 def test_attacker_bad_input():
     with pytest.raises(ConfigError, match="^attacker: the attacker needs attacked links"):
         L.make_env("paper", attacker=True)

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import inspect
+import math
 import operator
+import sys
 import threading
 import warnings
 
@@ -53,6 +55,49 @@ def refuse_attacker(options: dict, view: str) -> None:
         raise ConfigError(f"attacker: PettingZoo-only (lfdo_env.make_env); {view} has one "
                           "group of identical followers (one action and observation shape), "
                           "and the attacker's spaces, reward and budget differ from theirs")
+
+
+def injection_energy(inj: np.ndarray, dt: float) -> float:
+    """``sum(inj**2) dt``, the energy of one step's injection; where the squares overflow
+    float64 (a huge ``attack_scale``), the same sum over ``inj / max|inj|`` times
+    ``max|inj|**2``, which is inf only if the energy itself is."""
+    with np.errstate(over="ignore"):
+        energy = float(np.sum(inj * inj)) * dt
+    if math.isinf(energy):
+        m = float(np.max(np.abs(inj)))
+        u = inj / m
+        energy = m * (m * (float(np.sum(u * u)) * dt))
+    return energy
+
+
+def within_budget(inj: np.ndarray, dt: float, left: float) -> tuple[np.ndarray, float]:
+    """``(inj, its energy)`` with ``inj`` scaled down, where its energy is beyond ``left``,
+    to spend what is left and never more (the attacker's budget, class docstring).
+
+    The factor is closed-form, ``sqrt(left / energy)``; where that quotient is not a
+    normal float (the energy overflowed, or a subnormal budget is left) it is taken on
+    ``inj / max|inj|`` with both square roots apart, so that a finite budget and scale
+    never silence the attacker. What round-off leaves above ``left`` (a few ulps; more
+    where the squares are subnormal) comes off in at most 41 shrinks of growing size,
+    the last one to zero: the step always ends."""
+    energy = injection_energy(inj, dt)
+    if energy <= left:
+        return inj, energy
+    q = left / energy
+    if q >= sys.float_info.min:  # the usual case: a finite energy, a normal budget left
+        inj = inj * math.sqrt(q)
+    elif left > 0.0:
+        u = inj / np.max(np.abs(inj))
+        inj = u * (math.sqrt(left) / math.sqrt(float(np.sum(u * u)) * dt))
+    else:
+        inj = inj * 0.0
+    energy = injection_energy(inj, dt)
+    k = 0
+    while energy > left:
+        inj = inj * max(1.0 - 1e-12 * 2.0 ** k, 0.0)
+        energy = injection_energy(inj, dt)
+        k += 1
+    return inj, energy
 
 
 class LeaderFollowerParallelEnv(ParallelEnv):
@@ -194,7 +239,8 @@ class LeaderFollowerParallelEnv(ParallelEnv):
       messages), it is what the receivers use over the next step.
     - Budget: the energy ``sum_k ||a_k||^2 dt`` of an episode never exceeds
       ``attack_budget`` (default 100): an action beyond the remaining budget is scaled
-      down to spend exactly what is left (then nothing).
+      down to spend exactly what is left (then nothing), for every finite budget and
+      scale (:func:`within_budget`).
     - Observation: ``Box(-inf, inf, (N * n_msg * dim + N + 2,), float32)``: per
       follower j, the message j sends that arrives now (its entries times ``obs_scale``)
       if the attacker sits on a link out of j, else zeros; the N indicators of those
@@ -431,16 +477,8 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         if a.shape != shape:
             raise ValueError(f"actions[{ATTACKER!r}]: expected shape {shape} but found {a.shape}")
         inj = np.clip(a, -1.0, 1.0).reshape(self._n_msg, self.dim) * self.attack_scale
-        dt = self.batch.dt
         left = max(self.attack_budget - self._spent, 0.0)
-        energy = float(np.sum(inj * inj)) * dt
-        if energy > left:  # scale down to what is left, never past it (round-off included)
-            inj *= np.sqrt(left / energy) if left > 0.0 else 0.0
-            energy = float(np.sum(inj * inj)) * dt
-            while energy > left:
-                inj *= 1.0 - 1e-12
-                energy = float(np.sum(inj * inj)) * dt
-        return actions, (inj, energy)
+        return actions, within_budget(inj, self.batch.dt, left)
 
     def _parse_actions(self, actions) -> np.ndarray:
         if self._done:

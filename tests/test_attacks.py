@@ -259,6 +259,35 @@ def test_bad_attack_values_raise_a_config_error_naming_the_field(field, value):
         L.get_scenario("paper", **{field: value})
 
 
+@pytest.mark.parametrize("over", [dict(attack_fraction=0.3, attack_start=100.0),
+                                  dict(byzantine=1, attack_start=1e6),
+                                  dict(attack_fraction=0.3, attack_start=2.0, duration=2.0),
+                                  dict(byzantine=0, attack_mode="external", attack_start=5.0,
+                                       duration=4.0)])
+def test_an_attack_that_would_start_after_the_episode_is_refused_naming_attack_start(over):
+    """Accepted before, and the attack never acted."""
+    with pytest.raises(ConfigError, match="^attack_start: .* not before the episode's end"):
+        L.get_scenario("paper", **over)
+    with pytest.raises(ConfigError, match="^attack_start: "):
+        L.simulate("paper", **over)
+    with pytest.raises(ConfigError, match="^attack_start: "):
+        L.make_env("paper", **over)
+
+
+def test_an_attack_from_the_last_step_acts_and_what_never_waits_is_accepted():
+    last = dict(attack_fraction=0.5, attack_start=1.95, duration=2.0)
+    tr = L.simulate("paper", **last, seed=0)
+    quiet = L.simulate("paper", **last, attack_magnitude=0.0, seed=0)  # the same sampled links
+    assert np.array_equal(tr.x[:-1], quiet.x[:-1]) and not np.array_equal(tr.x[-1], quiet.x[-1])
+    # "external" acts from t = 0 (the attacker agent); no attack on: nothing waits
+    L.get_scenario("paper", attack_fraction=0.3, attack_mode="external", attack_start=1e6)
+    L.get_scenario("paper", attack_start=1e6)
+    # a family's draw (attacks from 5-20 s) in a shorter smoke episode is not refused
+    env = L.make_env("paper", family="attack-links", duration=2.0)
+    env.reset(seed=0)
+    assert env.scenario.attack_start >= 2.0
+
+
 def test_a_random_attack_needs_a_non_negative_std():
     with pytest.raises(ConfigError, match="^attack_magnitude: the standard deviation"):
         L.get_scenario("paper", attack_mode="random", attack_magnitude=-1.0)

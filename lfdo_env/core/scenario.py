@@ -635,7 +635,10 @@ def get_scenario(name: str | Scenario = "paper", /, **overrides) -> Scenario:
     - ``attack_mode``: ``"bias"`` (default), ``"ramp"``, ``"replay"``, ``"random"`` or
       ``"external"``.
     - ``attack_magnitude``: a finite float (default 1; >= 0 for ``"random"``).
-    - ``attack_start``: a float >= 0 (s), a whole number of control steps ``dt``.
+    - ``attack_start``: a float >= 0 (s), a whole number of control steps ``dt``; before
+      ``duration`` when an attack that waits for it is on (a link attack other than
+      ``"external"``, or a Byzantine follower), else it would never act
+      (:func:`check_attack_start`).
     - ``byzantine``: None (default) or an int in ``[0, N - 1]``, the Byzantine follower.
     - ``byzantine_mode``: as ``attack_mode`` but not ``"external"``.
     - ``byzantine_magnitude``: as ``attack_magnitude``.
@@ -659,4 +662,27 @@ def get_scenario(name: str | Scenario = "paper", /, **overrides) -> Scenario:
     check_overrides(overrides)
     if "name" not in overrides:
         overrides["name"] = base.name
-    return dataclasses.replace(base, **overrides)
+    sc = dataclasses.replace(base, **overrides)
+    if not _ATTACK_TIMING.isdisjoint(overrides):
+        check_attack_start(sc)
+    return sc
+
+
+_ATTACK_TIMING = frozenset(("attack_start", "attack_fraction", "attack_mode", "byzantine",
+                            "duration", "dt"))
+"""The overrides after which :func:`get_scenario` checks the attack's start."""
+
+
+def check_attack_start(sc: Scenario) -> None:
+    """ConfigError naming ``attack_start`` where an attack that waits for it (a link
+    attack other than ``"external"``, which acts from t = 0, or a Byzantine follower)
+    starts at or after the episode's end: it would never act. :func:`get_scenario` checks
+    the scenarios its caller times (an override of this start, the attack's switches,
+    ``duration`` or ``dt``); a family's draw (an attack from 5-20 s) in a shorter smoke
+    episode is not refused."""
+    waits = (sc.attack_fraction > 0 and sc.attack_mode != "external") or \
+        sc.byzantine is not None
+    if waits and sc.axis_value("attack_start") >= sc.n_steps:
+        raise ConfigError(f"attack_start: {sc.attack_start!r} s is not before the episode's "
+                          f"end (duration={sc.duration!r} s): the attack would never act; "
+                          "start it earlier or run longer")

@@ -61,6 +61,7 @@ from lfdo_env.core import layout as lo
 from lfdo_env.core.scenario import get_scenario
 from lfdo_env.core.simulate import record
 from lfdo_env.core.system import Batch
+from lfdo_env.envs.batched import check_num_envs
 from lfdo_env.envs.families import get_family
 from lfdo_env.envs.families import refuse_test_seeds as refuse_test_seeds_in
 from lfdo_env.envs.features import obs_dim
@@ -105,7 +106,8 @@ class Args:
     tau: float | None = None
     """adaptive-gain rate tau, all followers (default: the scenario's, 1.0)"""
     num_envs: int = 16
-    """environments in the batch; the VecEnv has num_envs * N follower slots"""
+    """environments in the batch (at most lfdo_env.envs.batched.MAX_NUM_ENVS = 2**20); the
+    VecEnv has num_envs * N follower slots"""
     total_timesteps: int = 20_000_000
     """follower-steps to train for (SB3 counts one step per slot)"""
     seed: int = 0
@@ -281,7 +283,10 @@ def check_hyperparameters(args: Args) -> None:
     check_int("seed", args.seed, 0, MAX_SEED)
     check_int("total_timesteps", args.total_timesteps, 1, MAX_STEPS)
     check_int("threads", args.threads, 0, 4096)
-    for name in ("num_envs", "n_steps", "batch_size", "n_epochs"):
+    # num_envs before the seed check, whose slot seeds seed + e * N it spans: 10**7
+    # environments reached the sealed test split first and the error named the seed
+    check_num_envs(args.num_envs)
+    for name in ("n_steps", "batch_size", "n_epochs"):
         check_int(name, getattr(args, name), 1, 10**7)
     check_int("checkpoint_freq", args.checkpoint_freq, 0, MAX_STEPS)
     if check_nonneg("learning_rate", args.learning_rate) > 1.0:  # 0: the weights stay put

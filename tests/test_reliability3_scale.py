@@ -1,12 +1,20 @@
 """Sizes bounded by what the machine and the coupling can do, each refused with an error
-naming the argument: lfdo-train's ``--num-envs``."""
+naming the argument: lfdo-train's ``--num-envs``, the recorded ``duration``."""
 
 from __future__ import annotations
 
+import importlib
+
+import numpy as np
 import pytest
 
+import lfdo_env as L
+from lfdo_env.core.system import Batch, instantiate
 from lfdo_env.envs.batched import MAX_NUM_ENVS
 from lfdo_env.errors import ConfigError
+
+# the module (lfdo_env.core.simulate is also the name of its function)
+sim = importlib.import_module("lfdo_env.core.simulate")
 
 
 @pytest.mark.parametrize("num_envs", [10**7, 10**8])
@@ -20,3 +28,23 @@ def test_lfdo_train_names_num_envs_beyond_the_batch_bound(num_envs, tmp_path):
                                           rf"{MAX_NUM_ENVS}\], got {num_envs}$"):
         tr.check_args(args)
     assert not (tmp_path / "run").exists()
+
+
+def test_simulate_refuses_a_duration_whose_recording_is_beyond_the_memory_bound():
+    """``duration=1e7`` (2e8 steps) was a raw MemoryError allocating 7.45 GiB."""
+    with pytest.raises(ConfigError, match=r"^duration: recording 200000000 control steps of "
+                                          r"1 run\(s\) of 5 followers in dim 1 would take "
+                                          r"[0-9.]+ GiB, more than MAX_RECORD_BYTES"):
+        L.simulate("paper", duration=1e7)
+
+
+def test_the_recording_bound_counts_the_bytes_record_allocates(monkeypatch):
+    batch = Batch([instantiate(L.get_scenario("paper", duration=1.0), np.random.default_rng(0))])
+    need = sim.record_bytes(batch, 20)
+    monkeypatch.setattr(sim, "MAX_RECORD_BYTES", need)
+    tr = L.simulate("paper", duration=1.0)  # 20 steps: exactly the bound
+    held = [tr.x0.base, tr.x.base, tr.v0.base, tr.v.base, tr.u.base]  # (T, E, ...) each
+    assert len({id(a) for a in held}) == 5 and sum(a.nbytes for a in held) + tr.t.nbytes == need
+    with pytest.raises(ConfigError, match=r"^duration: recording 21 control steps .* at most "
+                                          r"20 steps fit"):
+        L.simulate("paper", duration=1.05)

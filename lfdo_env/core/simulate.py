@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernel as kn
-from .errors import check_positive
+from .errors import ConfigError, check_positive
 from .scenario import Scenario, get_scenario
 from .system import ESTIMATE_ROWS, Batch, instantiate
 
@@ -61,6 +61,35 @@ class Trajectory:
 DIVERGENCE_BOUND = 1e4
 """Default ``divergence_bound`` of :func:`simulate` and of the environments."""
 
+MAX_RECORD_BYTES = 8 * 2**30
+"""The most memory one :func:`record` call may allocate for its recording (8 GiB:
+:func:`record_bytes`); a longer episode is a ConfigError naming ``duration`` with the
+estimate, not a MemoryError deep in NumPy. The divergence check and each Trajectory's
+true signals take up to about as much again, one slot at a time."""
+
+
+def record_bytes(batch: Batch, n_steps: int) -> int:
+    """The bytes :func:`record` allocates to record ``n_steps`` steps of ``batch``: every
+    slot's t, x0, x (and v0, v in second order) and outputs at ``n_steps + 1`` times."""
+    per_time = 1 + batch.dim + batch.n * batch.dim + int(np.prod(batch.out.shape[1:]))
+    if batch.order == 2:
+        per_time += batch.dim + batch.n * batch.dim
+    return 8 * (int(n_steps) + 1) * batch.E * per_time
+
+
+def check_record_size(batch: Batch, n_steps: int) -> None:
+    """ConfigError naming ``duration`` where recording ``n_steps`` steps of ``batch``
+    would take more than :data:`MAX_RECORD_BYTES`."""
+    need = record_bytes(batch, n_steps)
+    if need > MAX_RECORD_BYTES:
+        most = MAX_RECORD_BYTES // (need // (int(n_steps) + 1)) - 1
+        raise ConfigError(f"duration: recording {int(n_steps)} control steps of {batch.E} "
+                          f"run(s) of {batch.n} followers in dim {batch.dim} would take "
+                          f"{need / 2**30:.3g} GiB, more than MAX_RECORD_BYTES "
+                          f"({MAX_RECORD_BYTES / 2**30:.3g} GiB, lfdo_env.core.simulate); "
+                          f"at most {most} steps fit: shorten the episode (or step a Batch "
+                          "without recording it)")
+
 
 def simulate(scenario: str | Scenario = "paper", controller: str = "reference",
              duration: float | None = None, seed: int | None = None,
@@ -83,6 +112,10 @@ def simulate(scenario: str | Scenario = "paper", controller: str = "reference",
     The returned trajectory then has ``diverged=True``, ``t_diverged`` set, and ends at
     that step (never containing inf/NaN). Raise the bound for scenarios whose transients
     are legitimately larger than 1e4.
+
+    Memory: the trajectory records every step, so ``duration`` is bounded by
+    :data:`MAX_RECORD_BYTES` (of recording, :func:`record_bytes`): beyond it a
+    ConfigError names ``duration`` with the estimate.
 
     >>> simulate("paper", integrator="rk4", dt=1.0, duration=200.0).diverged
     True
@@ -132,8 +165,10 @@ def record(batch: Batch, n_steps: int, offsets=None,
 
     ``offsets``: optional callable ``k -> (E, N, D)`` input offset for step k. A slot
     that diverges (see :func:`simulate`) gets a trajectory cut at the step where it was
-    detected, with ``diverged=True``; the other slots run on.
+    detected, with ``diverged=True``; the other slots run on. A recording beyond
+    :data:`MAX_RECORD_BYTES` is refused before anything is allocated or stepped.
     """
+    check_record_size(batch, n_steps)
     E, n, d = batch.E, batch.n, batch.dim
     T = n_steps + 1
     x0 = np.empty((T, E, d))

@@ -61,7 +61,7 @@ from lfdo_env.core import layout as lo
 from lfdo_env.core.scenario import get_scenario
 from lfdo_env.core.simulate import record
 from lfdo_env.core.system import Batch
-from lfdo_env.envs.batched import check_num_envs
+from lfdo_env.envs.batched import BatchedEnv, check_num_envs
 from lfdo_env.envs.families import get_family
 from lfdo_env.envs.families import refuse_test_seeds as refuse_test_seeds_in
 from lfdo_env.envs.features import obs_dim
@@ -365,8 +365,6 @@ def _median_input(kw: dict, num_envs: int, seed: int) -> float:
     """Half the median ``|u_i|`` of the zero residual on ``num_envs`` envs of ``kw``: the
     batched core stepped as lfdo-train's VecEnv steps it (finished environments reset at
     once), without stable-baselines3, so that checks run where only the core is installed."""
-    from lfdo_env.envs.batched import BatchedEnv
-
     core = BatchedEnv(num_envs=num_envs, seed=seed, residual_scale=1.0, **kw)
     core.reset()
     zero = np.zeros((core.E, core.n, core.dim))

@@ -10,6 +10,7 @@ import kernel_calls  # tests/kernel_calls.py
 import lfdo_env as L
 from lfdo_env.core import kernel as kn
 from lfdo_env.core import signals as sg
+from lfdo_env.core.graph import orient
 from lfdo_env.core.system import Batch, instantiate
 from lfdo_env.theory import (
     first_order_bound,
@@ -724,6 +725,60 @@ def test_implicit_observer_step_solves_the_set_valued_inclusion():
         np.testing.assert_allclose(res[~slide], 0, atol=1e-9)
         assert np.all(np.abs(r_true[slide]) < 1e-9)
     assert solved >= 290  # the Gauss-Seidel fallback is for the rare rest
+
+
+def _random_graph(rng, trial):
+    """A graph of a random kind and size (presets, directed, weighted, the paper's)."""
+    n = int(rng.integers(1, 30))
+    kind = rng.choice(["ring", "line", "star", "complete", "random", "paper", "directed",
+                       "weighted"])
+    links = (rng.random(n) < 0.3) + np.eye(n)[rng.integers(n)]
+    if kind == "paper":
+        return L.make_graph("paper")
+    if kind in ("directed", "weighted"):
+        g = L.make_graph("random", n, seed=trial, leader_links=links)
+        if kind == "directed":
+            return L.make_graph(orient(g.adjacency, g.leader_links, rng),
+                                leader_links=g.leader_links, directed=True)
+        a = g.adjacency * rng.uniform(0.01, 100, (n, n))
+        return L.make_graph((a + a.T) / 2, leader_links=links * rng.uniform(0.1, 10, n))
+    return L.make_graph("line" if kind == "ring" and n < 3 else kind, n, seed=trial,
+                        leader_links=links)
+
+
+def test_the_envelope_elimination_gives_the_dense_eliminations_bits():
+    """The implicit step's solve works inside the envelope of its matrix (O(N) per solve
+    on a ring; it eliminated every row and column, O(N^2)): on random systems of every
+    graph kind and active set, with signed zeros and non-finite estimates, and from a
+    scratch matrix that holds garbage outside the envelope, x and the right-hand side are
+    the dense elimination's, bit for bit (signs of zeros and NaNs included)."""
+    rng = np.random.default_rng(0)
+    seen = {"-0": 0, "nonfinite": 0}
+    for trial in range(1500):
+        g = _random_graph(rng, trial)
+        n = g.n
+        idx, w = g.padded_neighbors
+        b = g.leader_links.copy()
+        h = float(rng.choice([0.0125, 0.05, 0.5]))
+        u0 = float(rng.choice([0.0, -0.0, -2.0, 1.5]))
+        u0v = np.full(n, u0) if rng.random() < 0.7 else rng.normal(size=n)
+        uh = u0 + rng.normal(scale=rng.choice([0.0, 1e-3, 1.0]), size=n)
+        if rng.random() < 0.2:
+            uh[rng.random(n) < 0.5] = -0.0
+        if rng.random() < 0.03:
+            uh[rng.integers(n)] = rng.choice([np.inf, -np.inf, np.nan])
+        dd = rng.uniform(0, 2, size=n)
+        active = (rng.random(n) < rng.random()).astype(float)
+        sigma = rng.choice([-1.0, 1.0], size=n)
+        garbage = rng.normal(size=(n, n)) * 1e3
+        x, vec = kernel_calls.envelope_solve(n, idx, w, b, h, uh, dd, u0v, active, sigma,
+                                             garbage)
+        x_d, vec_d = kernel_calls.dense_solve(n, idx, w, b, h, uh, dd, u0v, active, sigma)
+        assert np.array_equal(x.view(np.uint64), x_d.view(np.uint64)), (trial, x, x_d)
+        assert np.array_equal(vec.view(np.uint64), vec_d.view(np.uint64)), trial
+        seen["-0"] += int(np.sum((x_d == 0) & np.signbit(x_d)))
+        seen["nonfinite"] += int(np.sum(~np.isfinite(x_d)))
+    assert min(seen.values()) > 20, seen  # the replayed zero terms were exercised
 
 
 def _u0_step(g, uh, dd, u0_now, u0_next, h, force):

@@ -95,7 +95,7 @@ def state_size(n: int, dim: int) -> int:
 
 def work_size(n: int, dim: int) -> int:
     """Scratch floats one environment needs in :func:`lfdo_env.core.kernel.advance`."""
-    return 7 * state_size(n, dim) + 5 * (2 + n) * dim + 2 * n * dim + n * n + 8 * n
+    return 7 * state_size(n, dim) + 5 * (2 + n) * dim + 2 * n * dim + n * n + 12 * n
 
 
 def block_slices(n: int, dim: int) -> dict:

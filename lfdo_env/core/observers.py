@@ -21,6 +21,8 @@ on).
 
 from __future__ import annotations
 
+import math
+
 from ._jit import jit
 from .layout import CFG_DEAD, CFG_LEAK, NZ_U0
 
@@ -139,12 +141,47 @@ def _soft(r, s, h, d):
 
 
 @jit(inline="always")
-def _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec):
-    """The linear system of one active-set guess (see :func:`active_set_solve`)."""
+def _profile(n, nbr_idx, nbr_w, prof):
+    """The envelope of the implicit step's matrix, whose entries are its diagonal and the
+    ``a_ij > 0`` (:func:`_assemble`), into ``prof = (first, head, nxt, act)`` (int64 (N,)
+    each; ``act`` is the solve's): ``first[i]`` the lowest index of an entry in row i or
+    column i, and the lists ``head[k], nxt[head[k]], ...`` of the rows i > k with
+    ``first[i] == k``. Elimination without pivoting fills nothing outside the envelope
+    (entries (i, j) with ``first[max(i, j)] <= min(i, j)``): on a ring or a line it is
+    O(N), the coupling's edges; on a star centred at follower 0 or a complete graph it is
+    every entry."""
+    first, head, nxt = prof[0], prof[1], prof[2]
+    for i in range(n):
+        first[i] = i
+        head[i] = -1
+    for i in range(n):
+        for q in range(nbr_idx.shape[1]):
+            w = nbr_w[i, q]
+            if w == 0.0:
+                break
+            j = nbr_idx[i, q]
+            if j < first[i]:
+                first[i] = j
+            if i < first[j]:
+                first[j] = i
+    for i in range(n - 1, -1, -1):
+        k = first[i]
+        if k < i:
+            nxt[i] = head[k]
+            head[k] = i
+
+
+@jit(inline="always")
+def _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec, first):
+    """The linear system of one active-set guess (see :func:`active_set_solve`), inside
+    the envelope ``first`` (:func:`_profile`): zeros there, then the entries; nothing
+    outside it is written or read."""
     K = nbr_idx.shape[1]
     for i in range(n):
-        for j in range(n):
+        for j in range(first[i], i):  # row i left of the diagonal, column i above it
             mat[i, j] = 0.0
+            mat[j, i] = 0.0
+    for i in range(n):
         s = _degree(i, nbr_w, b)
         sliding = active[i] != 0.0
         mat[i, i] = s if sliding else 1.0 + h * s
@@ -160,22 +197,80 @@ def _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec):
 
 
 @jit(inline="always")
-def _solve_dominant(n, mat, vec, x):
+def _solve_dominant(n, mat, vec, x, prof):
     """``x = mat^-1 vec`` by Gaussian elimination without pivoting (``mat`` is irreducibly
-    diagonally dominant), in place."""
+    diagonally dominant), in place, inside the envelope ``prof`` (:func:`_profile`): the
+    work of the fill, O(N) per solve on a ring, not O(N^2).
+
+    The bits are those of the dense elimination (every row, every column), whose extra
+    operations only subtract zeros: a multiplier ``f = 0`` skips its row there too, and
+    ``mat`` never holds -0.0 (no operation makes one from +0.0 entries), so ``mat[i, j] -=
+    f * 0.0`` leaves an entry as it is. Its back substitution subtracts ``0.0 * x[j]``
+    outside the envelope, which changes an accumulated sum only where it is -0.0 (to
+    +0.0 if some such x[j] has its sign bit set) or some x[j] is not finite (NaN): those
+    rows replay those terms. (Multipliers beyond float64, from weights some 1e300 apart,
+    would make the dense one's zeros NaN.)"""
+    first, head, nxt, act = prof[0], prof[1], prof[2], prof[3]
+    m = 0  # act[:m]: the rows (= columns) i > k with first[i] <= k, in any order
     for k in range(n):
+        p = 0
+        while p < m:
+            if act[p] == k:
+                m -= 1
+                act[p] = act[m]
+            else:
+                p += 1
+        i = head[k]
+        while i >= 0:
+            act[m] = i
+            m += 1
+            i = nxt[i]
         piv = mat[k, k]
-        for i in range(k + 1, n):
+        if m == n - 1 - k:  # every later row and column: contiguous loops (vectorised)
+            for i in range(k + 1, n):
+                f = mat[i, k] / piv
+                if f != 0.0:
+                    for j in range(k + 1, n):
+                        mat[i, j] -= f * mat[k, j]
+                    vec[i] -= f * vec[k]
+            continue
+        for p in range(m):
+            i = act[p]
             f = mat[i, k] / piv
             if f != 0.0:
-                for j in range(k, n):
+                for r in range(m):
+                    j = act[r]
                     mat[i, j] -= f * mat[k, j]
                 vec[i] -= f * vec[k]
+    m = 0  # act[:m]: the columns j > i with first[j] <= i, in descending order
+    bad = False  # some x[j], j > i, is not finite
     for i in range(n - 1, -1, -1):
+        if i + 1 < n:
+            kept = 0
+            for p in range(m):
+                j = act[p]
+                if first[j] <= i:
+                    act[kept] = j
+                    kept += 1
+            m = kept
+            if first[i + 1] <= i:
+                act[m] = i + 1
+                m += 1
         acc = vec[i]
-        for j in range(i + 1, n):
-            acc -= mat[i, j] * x[j]
+        if m == n - 1 - i:
+            for j in range(i + 1, n):
+                acc -= mat[i, j] * x[j]
+        else:
+            for p in range(m - 1, -1, -1):  # ascending j, as the dense one
+                j = act[p]
+                acc -= mat[i, j] * x[j]
+        if bad or (acc == 0.0 and math.copysign(1.0, acc) < 0.0):
+            for j in range(i + 1, n):
+                if first[j] > i:
+                    acc -= 0.0 * x[j]
         x[i] = acc / mat[i, i]
+        if not math.isfinite(x[i]):
+            bad = True
 
 
 @jit(inline="always")
@@ -212,13 +307,15 @@ def active_set_solve(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, x, r_plus, scr, unifo
     starts from the soft-threshold test at the warm start ``x`` and is corrected until
     consistent: a sliding follower needs ``|uh_i - x_i| <= h d_i`` (its Filippov sign in
     [-1, 1]), a non-sliding one ``sigma_i r_i^+ > 0``. Each guess is one N x N solve of an
-    irreducibly diagonally dominant system (no pivoting needed). Returns False when no
-    consistent guess is found within ``2 N + 2`` solves (the caller then iterates).
-    ``scr = (mat, vec, active, sigma)``: scratch, (N, N) and (N,) each (active 1.0:
-    sliding). Numba: the arguments are the caller's views (no bundle to unpack per call
-    on this hot path).
+    irreducibly diagonally dominant system (no pivoting needed), inside the envelope of
+    its entries (:func:`_profile`, :func:`_solve_dominant`: the dense solve's bits at the
+    cost of the fill). Returns False when no consistent guess is found within ``2 N + 2``
+    solves (the caller then iterates). ``scr = (mat, vec, active, sigma, prof)``:
+    scratch, (N, N) and (N,) each (active 1.0: sliding), ``prof`` int64 (4, N). Numba:
+    the arguments are the caller's views (no bundle to unpack per call on this hot
+    path).
     """
-    mat, vec, active, sigma = scr
+    mat, vec, active, sigma, prof = scr
     # Fast path: if every follower can slide on one u0, x = u0 1 solves H x = b u0
     # (H 1 = b). With noisy u0 each linked follower hears its own u0 + n_i, and
     # all-sliding means H x = diag(b) u0v, whose solution is not constant in general.
@@ -241,9 +338,10 @@ def active_set_solve(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, x, r_plus, scr, unifo
         r = s * uh[i] - c
         active[i] = 1.0 if abs(r) <= s * h * dd[i] else 0.0
         sigma[i] = 1.0 if r > 0.0 else -1.0
+    _profile(n, nbr_idx, nbr_w, prof)
     for _it in range(2 * n + 2):
-        _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec)
-        _solve_dominant(n, mat, vec, x)
+        _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec, prof[0])
+        _solve_dominant(n, mat, vec, x, prof)
         if _consistent(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, x, r_plus, active, sigma):
             return True
     return False
@@ -314,8 +412,8 @@ def make_implicit_u0_step(axes: bool):
         neighbours' *new* estimates): a device of the discretisation, whose
         continuous-time limit is the paper's local observer. Updates the uh and d rows of
         ``y`` in place (an axis's rows are all read before any of them is written).
-        ``scr = (mat, cur, r_plus, vec, uh, dd, sigma, active, u0v)``: scratch, (N, N)
-        and (N,) each.
+        ``scr = (mat, cur, r_plus, vec, uh, dd, sigma, active, u0v, prof)``: scratch,
+        (N, N) and (N,) each, ``prof`` int64 (4, N).
 
         Robustness axes: with noise follower i hears u0 + nz[i, NZ_U0] (held over the
         control step): the solve takes the per-follower values ``u0v``; with sampled
@@ -324,7 +422,7 @@ def make_implicit_u0_step(axes: bool):
         - delta, 0)) / (1 + h tau_i sigma): the rhs's d' = tau_i (max(|r_i| - delta, 0) -
         sigma d_i), backward Euler (never negative).
         """
-        mat, cur, r_plus, vec, uh, dd, sigma, active, u0v = scr
+        mat, cur, r_plus, vec, uh, dd, sigma, active, u0v, prof = scr
         n, D = ev.n, ev.dim
         nbr_idx, nbr_w, b, tau = ev.nbr_idx, ev.nbr_w, ev.b, ev.tau
         ou = 2 * D + 2 * n * D
@@ -355,7 +453,8 @@ def make_implicit_u0_step(axes: bool):
                 decoupled_step(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, ev.rx[:, :, 0, a], cur,
                                r_plus)
             elif force_fallback or not active_set_solve(uh, dd, u0v, n, nbr_idx, nbr_w, b, h,
-                                                        cur, r_plus, (mat, vec, active, sigma),
+                                                        cur, r_plus,
+                                                        (mat, vec, active, sigma, prof),
                                                         uniform):
                 for i in range(n):
                     if uniform:

@@ -1,5 +1,6 @@
 """Sizes bounded by what the machine and the coupling can do, each refused with an error
-naming the argument: lfdo-train's ``--num-envs``, the recorded ``duration``."""
+naming the argument: lfdo-train's ``--num-envs``, the recorded ``duration``, the followers
+(``n_followers``) by what the implicit solve on their graph costs."""
 
 from __future__ import annotations
 
@@ -48,3 +49,19 @@ def test_the_recording_bound_counts_the_bytes_record_allocates(monkeypatch):
     with pytest.raises(ConfigError, match=r"^duration: recording 21 control steps .* at most "
                                           r"20 steps fit"):
         L.simulate("paper", duration=1.05)
+
+
+_SIGNALS = dict(x_init=None, v_init=None, follower_disturbances=0.1)
+
+
+def test_a_graph_computes_its_spectrum_only_where_it_is_read(monkeypatch):
+    """eigvalsh of H (O(N^3): tens of minutes at 10,000 followers) ran in every Graph's
+    construction, for every scenario and every family draw."""
+    calls = []
+    real = np.linalg.eigvalsh
+    monkeypatch.setattr(np.linalg, "eigvalsh", lambda h: calls.append(h.shape) or real(h))
+    sc = L.get_scenario("paper", graph="ring", n_followers=300, **_SIGNALS)
+    g = sc.graph_obj
+    assert calls == []
+    assert g.lambda_min == real(g.h_matrix)[0] and calls == [(300, 300)]
+    assert np.array_equal(g.eigenvalues, real(g.h_matrix)) and len(calls) == 1  # cached

@@ -18,7 +18,7 @@ positive definite in general.
 from __future__ import annotations
 
 import numbers
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -51,7 +51,6 @@ class Graph:
     leader_links: np.ndarray
     name: str = "custom"
     directed: bool = False
-    _eig: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
         a = check_array("graph", self.adjacency, (None, None))
@@ -67,7 +66,10 @@ class Graph:
         if not isinstance(self.directed, (bool, np.bool_)):
             raise GraphError(f"directed: expected True or False, got {self.directed!r}")
         directed = bool(self.directed)
-        if not directed and not np.allclose(a, a.T, rtol=0, atol=1e-12):
+        with np.errstate(over="ignore"):  # np.allclose(a, a.T, rtol=0, atol=1e-12), in
+            # one temporary instead of its five (seconds at 10,000 followers)
+            asymmetric = not directed and not (np.abs(a - a.T) <= 1e-12).all()
+        if asymmetric:
             raise GraphError("graph: adjacency must be symmetric (the follower graph is "
                              "undirected; pass directed=True to read row i as what follower "
                              "i hears)")
@@ -78,8 +80,10 @@ class Graph:
             raise GraphError("leader_links: at least one follower must be linked to the leader")
         with np.errstate(over="ignore", invalid="ignore"):  # overflow is refused just below
             a = a.copy() if directed else (a + a.T) / 2
-            h = np.diag(a.sum(axis=1)) - a + np.diag(b)
-        if not np.all(np.isfinite(h)):
+            # H = L + B is finite iff a and its diagonal, the degrees plus b, are
+            # (checked without building the N x N H: that is h_matrix's, on demand)
+            finite = np.isfinite(a).all() and np.isfinite(a.sum(axis=1) + b).all()
+        if not finite:
             raise GraphError("graph: the weights are too large (H = L + B overflows float64)")
         # Reachability is structural (a graph search), not numerical: with extreme but
         # valid weights (a leader link of 1e10) the smallest eigenvalue of H is lost in
@@ -98,15 +102,19 @@ class Graph:
                 f"definite); followers {[i + 1 for i in unreached]} (1-based) have no path "
                 "to a leader-linked follower"
             )
-        # H of a digraph is not symmetric: its (complex) eigenvalues are computed on demand
-        eig = None if directed else np.linalg.eigvalsh(h)
         a.setflags(write=False)
         b = b.copy()
         b.setflags(write=False)
         object.__setattr__(self, "adjacency", a)
         object.__setattr__(self, "leader_links", b)
         object.__setattr__(self, "directed", directed)
-        object.__setattr__(self, "_eig", eig)
+
+    @cached_property
+    def _eig(self) -> np.ndarray:
+        """The eigenvalues of a symmetric H, ascending: computed on first use (O(N^3): a
+        10,000-follower graph is built in seconds and its spectrum costs minutes only
+        where it is read)."""
+        return np.linalg.eigvalsh(self.h_matrix)
 
     @property
     def n(self) -> int:

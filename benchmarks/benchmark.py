@@ -5,7 +5,8 @@ are shared and noisy, so read ratios, not absolute numbers.
     python benchmarks/benchmark.py            # everything
     python benchmarks/benchmark.py core       # only the core (also: cold, theory, env, ppo,
                                               # torchrl, axes, resets,
-                                              # families, marl, eval; --json PATH)
+                                              # families, marl, eval, followers;
+                                              # --json PATH)
 
 ``eval`` runs the main job (``lfdo-eval``'s defaults, into a temporary directory; ``--n-seeds``
 for fewer seeds per family) and prints its episodes per second against the target (the
@@ -269,6 +270,32 @@ for _ in range(3):
     best = min(best, time.perf_counter() - t)
 print(best)
 """
+
+
+def bench_followers(sizes=(200, 500, 1000, 2000, 10_000), seconds: float = 3.0) -> None:
+    """Control steps per second of one environment on a ring of N followers under the
+    default (semi-implicit) integrator, whose implicit u0 step solves an N x N system per
+    sub-step inside its envelope (O(N) on a ring; the dense elimination was O(N^2) per
+    solve), and the graph's elimination_work per solve."""
+    import lfdo_env as L
+    from lfdo_env.core.system import Batch, instantiate
+
+    for n in sizes:
+        t = time.perf_counter()
+        sc = L.get_scenario("paper", graph="ring", n_followers=n, leader_links=np.eye(n)[0],
+                            x_init=np.linspace(-1, 1, n + 1), v_init=np.zeros(n + 1),
+                            follower_disturbances=0.1)
+        batch = Batch([instantiate(sc, np.random.default_rng(0))])
+        batch.step()
+        setup = time.perf_counter() - t
+        steps, t = 0, time.perf_counter()
+        while time.perf_counter() - t < seconds:
+            batch.step()
+            steps += 1
+        rate = steps / (time.perf_counter() - t)
+        print(f"[followers] ring of {n}: {rate:.1f} control steps/s (an episode of "
+              f"{sc.n_steps} steps: {sc.n_steps / rate:.0f} s; set-up {setup:.1f} s; "
+              f"elimination_work {sc.graph_obj.elimination_work:.2g} per solve)")
 
 
 def bench_theory() -> None:
@@ -789,6 +816,8 @@ def main() -> None:
         bench_marl()
     if "eval" in args.parts:
         bench_eval(args.n_seeds)
+    if "followers" in args.parts:
+        bench_followers()
     if args.json and RESULTS:
         import json
 

@@ -781,6 +781,23 @@ def test_the_envelope_elimination_gives_the_dense_eliminations_bits():
     assert min(seen.values()) > 20, seen  # the replayed zero terms were exercised
 
 
+def test_elimination_work_counts_the_kernels_envelope():
+    """The bound on the followers (scenario.MAX_SOLVE_WORK) reads Graph.elimination_work:
+    ``sum_k (a_k + 1)^2`` over the envelope the kernel eliminates in."""
+    rng = np.random.default_rng(1)
+    for trial in range(200):
+        g = _random_graph(rng, trial)
+        idx, w = g.padded_neighbors
+        first = kernel_calls.envelope(g.n, idx, w)
+        i = np.arange(g.n)
+        active = [int(np.sum((first <= k) & (i > k))) for k in range(g.n)]
+        assert g.elimination_work == sum((a + 1) ** 2 for a in active), trial
+    n = 300
+    assert L.make_graph("complete", n).elimination_work == n * (n + 1) * (2 * n + 1) // 6
+    assert L.make_graph("ring", n).elimination_work < 10 * n
+
+
+
 def _u0_step(g, uh, dd, u0_now, u0_next, h, force):
     return kernel_calls.u0_step(g, uh, dd, u0_now, u0_next, h, force)
 

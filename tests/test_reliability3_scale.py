@@ -54,6 +54,30 @@ def test_the_recording_bound_counts_the_bytes_record_allocates(monkeypatch):
 _SIGNALS = dict(x_init=None, v_init=None, follower_disturbances=0.1)
 
 
+def test_followers_are_bounded_by_what_the_implicit_solve_costs():
+    """A complete graph of 1000 followers (about 3.3e8 multiply-adds per linear solve of
+    the implicit u0 step, several per control step: hours an episode) was accepted."""
+    with pytest.raises(ConfigError, match=r"^n_followers: 1000 followers on the 'complete' "
+                                          r"graph .* more than MAX_SOLVE_WORK"):
+        L.get_scenario("paper", graph="complete", n_followers=1000, **_SIGNALS)
+    with pytest.raises(ConfigError, match=r"^graph: 700 followers on the 'custom' graph"):
+        L.get_scenario("paper", graph=np.ones((700, 700)) - np.eye(700), **_SIGNALS)
+    with pytest.raises(ConfigError, match=r"^n_followers: 700 followers on switching\[0\]'s "
+                                          r"'star' graph"):
+        L.get_scenario("paper", graph="ring", n_followers=700, switching=["star"],
+                       switching_dwell=1.0, **_SIGNALS)
+    # the explicit integrators and sampled communication solve no system
+    for free in (dict(integrator="rk4"), dict(delay=0.05), dict(packet_loss=0.1)):
+        assert L.get_scenario("paper", graph="complete", n_followers=1000, **free,
+                              **_SIGNALS).n == 1000
+    # the same star with its hub last fills nothing: O(N)
+    n = 1000
+    a = np.zeros((n, n))
+    a[-1, :-1] = a[:-1, -1] = 1.0
+    sc = L.get_scenario("paper", graph=a, leader_links=np.eye(n)[-1], **_SIGNALS)
+    assert sc.graph_obj.elimination_work <= 4 * n
+
+
 def test_a_graph_computes_its_spectrum_only_where_it_is_read(monkeypatch):
     """eigvalsh of H (O(N^3): tens of minutes at 10,000 followers) ran in every Graph's
     construction, for every scenario and every family draw."""
@@ -65,3 +89,17 @@ def test_a_graph_computes_its_spectrum_only_where_it_is_read(monkeypatch):
     assert calls == []
     assert g.lambda_min == real(g.h_matrix)[0] and calls == [(300, 300)]
     assert np.array_equal(g.eigenvalues, real(g.h_matrix)) and len(calls) == 1  # cached
+
+
+@pytest.mark.slow
+def test_a_ring_of_max_followers_is_a_scenario_and_steps():
+    """The largest ring allowed (graph.MAX_FOLLOWERS) builds and steps under the default
+    integrator (its solves are O(N); they were O(N^2) each, hours an episode)."""
+    from lfdo_env.core.graph import MAX_FOLLOWERS
+
+    sc = L.get_scenario("paper", graph="ring", n_followers=MAX_FOLLOWERS, **_SIGNALS)
+    assert sc.graph_obj.elimination_work < 10 * MAX_FOLLOWERS
+    batch = Batch([instantiate(sc, np.random.default_rng(0))])
+    for _ in range(3):
+        out = batch.step()
+    assert np.all(np.isfinite(out))

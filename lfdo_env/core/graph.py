@@ -175,6 +175,28 @@ class Graph:
             w[i, : len(nb)] = self.adjacency[i, nb]
         return idx, w
 
+    @cached_property
+    def elimination_work(self) -> int:
+        """Multiply-adds of one Gaussian elimination without pivoting, in follower order,
+        of an N x N matrix with H's pattern, inside its envelope (where that elimination
+        fills): ``sum_k (a_k + 1)^2``, ``a_k`` the followers beyond k with a link to k or
+        to one before it. It is the cost of one linear solve of the semi-implicit
+        integrator's implicit u0 step (:func:`lfdo_env.core.observers.active_set_solve`):
+        about 9 N on a ring, 4 N on a line, N^3 / 3 on a complete graph and on a star
+        whose hub is follower 0 (with its hub last: about 4 N)."""
+        n = self.n
+        idx, w = self.padded_neighbors
+        rows, cols = np.nonzero(w > 0)
+        nbr = idx[rows, cols]
+        first = np.arange(n)
+        np.minimum.at(first, rows, nbr)  # row i's lowest column
+        np.minimum.at(first, nbr, rows)  # column j's lowest row
+        i = np.arange(n)
+        reach = first < i
+        active = np.cumsum(np.bincount(first[reach], minlength=n)
+                           - np.bincount(i[reach], minlength=n))
+        return int(np.sum((active + 1) ** 2))
+
     def edges(self) -> list[tuple[int, int]]:
         """Follower edges (0-based): undirected, ``(i, j)`` with ``i < j``; directed,
         every ``(i, j)`` with ``a_ij > 0`` (follower i hears follower j)."""

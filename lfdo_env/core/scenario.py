@@ -57,6 +57,15 @@ MAX_STEPS = 10**9
 """Upper limits of the integer options (a larger value is a ConfigError naming it, not a
 memory error deep in NumPy): dim, each of ``substeps`` and ``observer_substeps``, and
 control steps per episode ``duration / dt``; followers: ``graph.MAX_FOLLOWERS``."""
+MAX_SOLVE_WORK = 10**8
+"""Most multiply-adds one linear solve of the semi-implicit integrator's implicit u0 step
+may take (:attr:`~lfdo_env.core.graph.Graph.elimination_work`), of which a control step
+takes several (per observer sub-step and axis, and per active-set guess). It bounds the
+followers by what the coupling costs: a ring or a line of ``graph.MAX_FOLLOWERS`` takes
+O(N) per solve, a complete graph or a star centred on follower 0 about N^3 / 3, so about
+670 followers; beyond it a ConfigError names ``n_followers`` (``graph`` for an
+adjacency). Sampled communication (delay, packet loss, attacks) solves no system, and
+the explicit integrators none either."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,7 +221,9 @@ class Scenario:
     meant, or integers beyond float64); counts must be integers (``order`` and
     ``n_followers`` also accept whole floats such as ``2.0``), with ``dim <= MAX_DIM``,
     ``substeps, observer_substeps <= MAX_SUBSTEPS``, ``n_followers <=
-    graph.MAX_FOLLOWERS`` and at most ``MAX_STEPS`` control steps per episode.
+    graph.MAX_FOLLOWERS`` and at most ``MAX_STEPS`` control steps per episode; the
+    semi-implicit integrator's linear solves at most ``MAX_SOLVE_WORK`` each (a
+    ConfigError naming ``n_followers``, or ``graph`` for an adjacency).
     """
 
     name: str = "custom"
@@ -333,6 +344,27 @@ class Scenario:
         s(self, "_x_init", self._initial("x_init", self.x_init, n))
         s(self, "_v_init", self._initial("v_init", self.v_init, n))
         self._axes(n)
+        self._check_solve_work()
+
+    def _check_solve_work(self) -> None:
+        """ConfigError where a linear solve of the implicit u0 step would cost more than
+        :data:`MAX_SOLVE_WORK` on one of the scenario's graphs."""
+        sampled = self.delay_steps > 0 or self.packet_loss > 0 or self.attacked
+        if self.integrator != "semi-implicit" or sampled:
+            return
+        for k, g in enumerate(self._graphs):
+            work = g.elimination_work
+            if work > MAX_SOLVE_WORK:
+                name = "n_followers" if self.n_followers is not None else "graph"
+                which = "the" if k == 0 else f"switching[{k - 1}]'s"
+                raise ConfigError(
+                    f"{name}: {g.n} followers on {which} {g.name!r} graph cost the "
+                    f"semi-implicit integrator's implicit u0 step about {work:.2g} "
+                    f"multiply-adds per linear solve (its elimination's fill in follower "
+                    f"order; several solves per control step), more than MAX_SOLVE_WORK = "
+                    f"{MAX_SOLVE_WORK:.0e} (lfdo_env.core.scenario): use fewer followers, a "
+                    "sparser graph or order (a ring, a line, a star with its hub last: "
+                    "O(N)), or integrator='rk4'")
 
     def _axes(self, n):
         """Validate every robustness axis (:data:`lfdo_env.core.axes.AXES`)."""
@@ -564,7 +596,9 @@ def get_scenario(name: str | Scenario = "paper", /, **overrides) -> Scenario:
       ``leader_links`` is given). The leader must reach every follower.
     - ``n_followers``: None or an int in ``[1, graph.MAX_FOLLOWERS]`` (a whole float is
       accepted): the size of a preset (default 5; ``"paper"`` has exactly 5); with an
-      adjacency it must equal its N.
+      adjacency it must equal its N. With the default integrator, the graph's cost per
+      linear solve of the implicit u0 step is at most ``MAX_SOLVE_WORK`` (a ring or a
+      line of 10,000 followers, a complete graph of about 670).
     - ``graph_seed``: int >= 0, seeds the ``"random"`` preset (and, offset by k, the
       ``"random"`` presets of ``switching``).
     - ``leader_links``: None or an array (N,) of finite non-negative weights ``b_i``

@@ -28,9 +28,10 @@ def rhs(y, sv, order, n, d, idx, w, b, tau, cfg, offset, dy, u, ur):
 def active_set_solve(uh, dd, u0n, n, idx, w, b, h, x, r, mat, vec, active, sigma):
     """The active-set solve with one leader input ``u0n`` heard by every follower."""
     u0v = np.full(n, u0n)
-    prof = np.zeros((4, n), np.int64)
-    return ob.active_set_solve(uh, dd, u0v, n, idx, w, b, h, x, r,
-                               (mat, vec, active, sigma, prof), True)
+    buf = np.zeros(n * n + 4 * n)  # the matrix, then its envelope
+    buf[:n * n] = mat.ravel()
+    return ob.active_set_solve(uh, dd, u0v, n, idx, w, b, h, x, r, (buf, vec, active, sigma),
+                               True)
 
 
 @numba.njit
@@ -42,69 +43,34 @@ def envelope(n, idx, w):
 
 
 @numba.njit
-def envelope_solve(n, idx, w, b, h, uh, dd, u0v, active, sigma, mat):
-    """One active-set guess's system assembled and solved as the kernel does, inside
-    its envelope, in the scratch ``mat`` (whatever it holds outside the envelope):
-    ``(x, vec)``."""
+def solve(n, idx, w, b, h, uh, dd, u0v, active, sigma, mat, envelope):
+    """One active-set guess's system assembled and solved as the kernel does, in the
+    scratch ``mat`` (whatever it holds): densely, or inside its envelope (any N here;
+    the kernel's choice is ``N > DENSE_MAX``): ``(x, vec)``."""
     prof = np.zeros((4, n), np.int64)
     vec = np.zeros(n)
     x = np.zeros(n)
-    ob._profile(n, idx, w, prof)
-    ob._assemble(n, idx, w, b, h, uh, dd, u0v, active, sigma, mat, vec, prof[0])
-    ob._solve_dominant(n, mat, vec, x, prof)
-    return x, vec
-
-
-@numba.njit
-def dense_solve(n, idx, w, b, h, uh, dd, u0v, active, sigma):
-    """The same assembled and eliminated densely, every row and column (the kernel's
-    code before the envelope): ``(x, vec)``."""
-    mat = np.zeros((n, n))
-    vec = np.zeros(n)
-    x = np.zeros(n)
-    for i in range(n):
-        s = b[i]
-        for q in range(idx.shape[1]):
-            if w[i, q] == 0.0:
-                break
-            s += w[i, q]
-        sliding = active[i] != 0.0
-        mat[i, i] = s if sliding else 1.0 + h * s
-        if sliding:
-            vec[i] = b[i] * u0v[i]
-        else:
-            vec[i] = uh[i] + h * b[i] * u0v[i] - h * dd[i] * sigma[i]
-        for q in range(idx.shape[1]):
-            if w[i, q] == 0.0:
-                break
-            mat[i, idx[i, q]] -= w[i, q] if sliding else h * w[i, q]
-    for k in range(n):
-        piv = mat[k, k]
-        for i in range(k + 1, n):
-            f = mat[i, k] / piv
-            if f != 0.0:
-                for j in range(k, n):
-                    mat[i, j] -= f * mat[k, j]
-                vec[i] -= f * vec[k]
-    for i in range(n - 1, -1, -1):
-        acc = vec[i]
-        for j in range(i + 1, n):
-            acc -= mat[i, j] * x[j]
-        x[i] = acc / mat[i, i]
+    if envelope:
+        ob._profile(n, idx, w, prof)
+    ob._assemble(n, idx, w, b, h, uh, dd, u0v, active, sigma, mat, vec, prof[0], envelope)
+    if envelope:
+        ob._solve_envelope(n, mat, vec, x, prof)
+    else:
+        ob._solve_dominant(n, mat, vec, x)
     return x, vec
 
 
 @numba.njit
 def implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, idx, w, b, tau, h, mat, cur, r_plus, vec,
                      uh, dd, sigma, active, force_fallback):
-    """The paper's implicit u0-observer step from ``y0`` into the uh and d rows of ``y1``."""
+    """The paper's implicit u0-observer step from ``y0`` into the uh and d rows of ``y1``
+    (``mat``: N * N + 4 N floats, the matrix and its envelope)."""
     ou = 2 * dim + 2 * n * dim
     for s in range(ou, ou + 2 * n * dim):
         y1[s] = y0[s]
     cfg = np.zeros(lo.N_CFG)
     ev = _env(idx, w, b, tau, cfg, np.zeros((n, dim)), 2, n, dim)
-    scr = (mat, cur, r_plus, vec, uh, dd, sigma, active, np.zeros(n),
-           np.zeros((4, n), np.int64))
+    scr = (mat, cur, r_plus, vec, uh, dd, sigma, active, np.zeros(n))
     ob.implicit_u0_step_paper(ev, y1, u0_now, sv_next, h, scr, force_fallback)
 
 
@@ -122,5 +88,5 @@ def u0_step(g, uh, dd, u0_now, u0_next, h, force):
     y1 = y0.copy()
     z = [np.zeros(n) for _ in range(7)]
     implicit_u0_step(y0, y1, np.array([u0_now]), np.array([u0_next]), n, 1, idx, w,
-                     g.leader_links.copy(), np.ones(n), h, np.zeros((n, n)), *z, force)
+                     g.leader_links.copy(), np.ones(n), h, np.zeros(n * n + 4 * n), *z, force)
     return y1[sl["uh"]], y1[sl["d"]]

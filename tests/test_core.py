@@ -729,7 +729,7 @@ def test_implicit_observer_step_solves_the_set_valued_inclusion():
 
 def _random_graph(rng, trial):
     """A graph of a random kind and size (presets, directed, weighted, the paper's)."""
-    n = int(rng.integers(1, 30))
+    n = int(rng.integers(1, 60))
     kind = rng.choice(["ring", "line", "star", "complete", "random", "paper", "directed",
                        "weighted"])
     links = (rng.random(n) < 0.3) + np.eye(n)[rng.integers(n)]
@@ -747,11 +747,12 @@ def _random_graph(rng, trial):
 
 
 def test_the_envelope_elimination_gives_the_dense_eliminations_bits():
-    """The implicit step's solve works inside the envelope of its matrix (O(N) per solve
-    on a ring; it eliminated every row and column, O(N^2)): on random systems of every
-    graph kind and active set, with signed zeros and non-finite estimates, and from a
-    scratch matrix that holds garbage outside the envelope, x and the right-hand side are
-    the dense elimination's, bit for bit (signs of zeros and NaNs included)."""
+    """Beyond DENSE_MAX followers the implicit step's solve works inside the envelope of
+    its matrix (O(N) per solve on a ring; it eliminated every row and column, O(N^2)): on
+    random systems of every graph kind and active set, with signed zeros and non-finite
+    estimates, and from a scratch matrix that holds garbage outside the envelope, x and
+    the right-hand side are the dense elimination's, bit for bit (signs of zeros and NaNs
+    included)."""
     rng = np.random.default_rng(0)
     seen = {"-0": 0, "nonfinite": 0}
     for trial in range(1500):
@@ -771,9 +772,10 @@ def test_the_envelope_elimination_gives_the_dense_eliminations_bits():
         active = (rng.random(n) < rng.random()).astype(float)
         sigma = rng.choice([-1.0, 1.0], size=n)
         garbage = rng.normal(size=(n, n)) * 1e3
-        x, vec = kernel_calls.envelope_solve(n, idx, w, b, h, uh, dd, u0v, active, sigma,
-                                             garbage)
-        x_d, vec_d = kernel_calls.dense_solve(n, idx, w, b, h, uh, dd, u0v, active, sigma)
+        x, vec = kernel_calls.solve(n, idx, w, b, h, uh, dd, u0v, active, sigma, garbage,
+                                    True)
+        x_d, vec_d = kernel_calls.solve(n, idx, w, b, h, uh, dd, u0v, active, sigma,
+                                        np.zeros((n, n)), False)
         assert np.array_equal(x.view(np.uint64), x_d.view(np.uint64)), (trial, x, x_d)
         assert np.array_equal(vec.view(np.uint64), vec_d.view(np.uint64)), trial
         seen["-0"] += int(np.sum((x_d == 0) & np.signbit(x_d)))

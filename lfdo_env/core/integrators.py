@@ -17,8 +17,6 @@ pickles with a per-process id, so the cache would never hit.
 
 from __future__ import annotations
 
-import numpy as np
-
 from ._jit import jit
 from .comm import step_axes
 from .controller import write_outputs_axes, write_outputs_paper
@@ -34,8 +32,9 @@ def scratch(work, S, C, n, dim):
     ``(stages, signals, inputs, implicit)``: the RK4 stage derivatives and states
     ``(k1, k2, k3, k4, ytmp, y_mid, y_end)``, the signal values ``(sv, sv_mid, sv_end,
     sv_a, sv_b)``, ``(u, uref)`` (N, D) and the implicit step's scratch ``(mat, cur,
-    r_plus, vec, uh, dd, sigma, active, u0v, prof)`` (``prof``: int64 (4, N), the
-    envelope of ``mat``, in the same floats). No allocation per call."""
+    r_plus, vec, uh, dd, sigma, active, u0v)`` (``mat``: N * N + 4 N floats, which
+    :func:`~lfdo_env.core.observers.active_set_solve` reads as the matrix and its
+    envelope). No allocation per call."""
     st = (work[0:S], work[S:2 * S], work[2 * S:3 * S], work[3 * S:4 * S], work[4 * S:5 * S],
           work[5 * S:6 * S], work[6 * S:7 * S])
     o = 7 * S
@@ -45,12 +44,11 @@ def scratch(work, S, C, n, dim):
     nd = n * dim
     inputs = (work[o:o + nd].reshape((n, dim)), work[o + nd:o + 2 * nd].reshape((n, dim)))
     o += 2 * nd
-    mat = work[o:o + n * n].reshape((n, n))
-    o += n * n
+    mat = work[o:o + n * n + 4 * n]  # the matrix and its envelope: active_set_solve's
+    o += n * n + 4 * n
     imp = (mat, work[o:o + n], work[o + n:o + 2 * n], work[o + 2 * n:o + 3 * n],
            work[o + 3 * n:o + 4 * n], work[o + 4 * n:o + 5 * n], work[o + 5 * n:o + 6 * n],
-           work[o + 6 * n:o + 7 * n], work[o + 7 * n:o + 8 * n],
-           work[o + 8 * n:o + 12 * n].view(np.int64).reshape((4, n)))
+           work[o + 6 * n:o + 7 * n], work[o + 7 * n:o + 8 * n])
     return st, sv, inputs, imp
 
 

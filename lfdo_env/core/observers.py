@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from ._jit import jit
 from .layout import CFG_DEAD, CFG_LEAK, NZ_U0
 
@@ -149,7 +151,7 @@ def _profile(n, nbr_idx, nbr_w, prof):
     ``first[i] == k``. Elimination without pivoting fills nothing outside the envelope
     (entries (i, j) with ``first[max(i, j)] <= min(i, j)``): on a ring or a line it is
     O(N), the coupling's edges; on a star centred at follower 0 or a complete graph it is
-    every entry."""
+    every entry. Returns its entries below the diagonal (as many as above)."""
     first, head, nxt = prof[0], prof[1], prof[2]
     for i in range(n):
         first[i] = i
@@ -164,23 +166,31 @@ def _profile(n, nbr_idx, nbr_w, prof):
                 first[i] = j
             if i < first[j]:
                 first[j] = i
+    size = 0
     for i in range(n - 1, -1, -1):
         k = first[i]
+        size += i - k
         if k < i:
             nxt[i] = head[k]
             head[k] = i
+    return size
 
 
 @jit(inline="always")
-def _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec, first):
-    """The linear system of one active-set guess (see :func:`active_set_solve`), inside
-    the envelope ``first`` (:func:`_profile`): zeros there, then the entries; nothing
-    outside it is written or read."""
+def _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec, first,
+              envelope):
+    """The linear system of one active-set guess (see :func:`active_set_solve`): zeros,
+    then the entries; with ``envelope`` zeros only inside the envelope ``first``
+    (:func:`_profile`), outside which :func:`_solve_envelope` reads nothing."""
     K = nbr_idx.shape[1]
     for i in range(n):
-        for j in range(first[i], i):  # row i left of the diagonal, column i above it
-            mat[i, j] = 0.0
-            mat[j, i] = 0.0
+        if envelope:
+            for j in range(first[i], i):  # row i left of the diagonal, column i above it
+                mat[i, j] = 0.0
+                mat[j, i] = 0.0
+        else:
+            for j in range(n):
+                mat[i, j] = 0.0
     for i in range(n):
         s = _degree(i, nbr_w, b)
         sliding = active[i] != 0.0
@@ -197,10 +207,35 @@ def _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec, fir
 
 
 @jit(inline="always")
-def _solve_dominant(n, mat, vec, x, prof):
+def _solve_dominant(n, mat, vec, x):
     """``x = mat^-1 vec`` by Gaussian elimination without pivoting (``mat`` is irreducibly
-    diagonally dominant), in place, inside the envelope ``prof`` (:func:`_profile`): the
-    work of the fill, O(N) per solve on a ring, not O(N^2).
+    diagonally dominant), in place."""
+    for k in range(n):
+        piv = mat[k, k]
+        for i in range(k + 1, n):
+            f = mat[i, k] / piv
+            if f != 0.0:
+                for j in range(k, n):
+                    mat[i, j] -= f * mat[k, j]
+                vec[i] -= f * vec[k]
+    for i in range(n - 1, -1, -1):
+        acc = vec[i]
+        for j in range(i + 1, n):
+            acc -= mat[i, j] * x[j]
+        x[i] = acc / mat[i, i]
+
+
+DENSE_MAX = 32
+"""Followers up to which the implicit step solves densely (:func:`_solve_dominant`, the
+fastest on a few); beyond, inside the envelope (:func:`_solve_envelope`, the same bits)
+unless it covers half the matrix or more (a complete graph, a star centred on follower 0:
+the dense loops, contiguous, are faster there)."""
+
+
+@jit(inline="always")
+def _solve_envelope(n, mat, vec, x, prof):
+    """:func:`_solve_dominant` inside the envelope ``prof`` (:func:`_profile`): the work
+    of the fill, O(N) per solve on a ring, not O(N^2).
 
     The bits are those of the dense elimination (every row, every column), whose extra
     operations only subtract zeros: a multiplier ``f = 0`` skips its row there too, and
@@ -307,15 +342,17 @@ def active_set_solve(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, x, r_plus, scr, unifo
     starts from the soft-threshold test at the warm start ``x`` and is corrected until
     consistent: a sliding follower needs ``|uh_i - x_i| <= h d_i`` (its Filippov sign in
     [-1, 1]), a non-sliding one ``sigma_i r_i^+ > 0``. Each guess is one N x N solve of an
-    irreducibly diagonally dominant system (no pivoting needed), inside the envelope of
-    its entries (:func:`_profile`, :func:`_solve_dominant`: the dense solve's bits at the
-    cost of the fill). Returns False when no consistent guess is found within ``2 N + 2``
-    solves (the caller then iterates). ``scr = (mat, vec, active, sigma, prof)``:
-    scratch, (N, N) and (N,) each (active 1.0: sliding), ``prof`` int64 (4, N). Numba:
-    the arguments are the caller's views (no bundle to unpack per call on this hot
-    path).
+    irreducibly diagonally dominant system (no pivoting needed); beyond
+    :data:`DENSE_MAX` followers, inside the envelope of its entries where it is sparse
+    (:func:`_profile`, :func:`_solve_envelope`: the dense solve's bits at the cost of the
+    fill). Returns
+    False when no consistent guess is found within ``2 N + 2`` solves (the caller then
+    iterates). ``scr = (buf, vec, active, sigma)``: scratch, ``N * N + 4 N`` floats (the
+    matrix, then the int64 (4, N) envelope: carved here, past the fast path) and (N,)
+    each (active 1.0: sliding). Numba: the arguments are the caller's views (no bundle
+    to unpack per call on this hot path).
     """
-    mat, vec, active, sigma, prof = scr
+    buf, vec, active, sigma = scr
     # Fast path: if every follower can slide on one u0, x = u0 1 solves H x = b u0
     # (H 1 = b). With noisy u0 each linked follower hears its own u0 + n_i, and
     # all-sliding means H x = diag(b) u0v, whose solution is not constant in general.
@@ -338,10 +375,16 @@ def active_set_solve(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, x, r_plus, scr, unifo
         r = s * uh[i] - c
         active[i] = 1.0 if abs(r) <= s * h * dd[i] else 0.0
         sigma[i] = 1.0 if r > 0.0 else -1.0
-    _profile(n, nbr_idx, nbr_w, prof)
+    mat = buf[:n * n].reshape((n, n))
+    prof = buf[n * n:n * n + 4 * n].view(np.int64).reshape((4, n))
+    envelope = n > DENSE_MAX and 4 * _profile(n, nbr_idx, nbr_w, prof) < n * n
     for _it in range(2 * n + 2):
-        _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec, prof[0])
-        _solve_dominant(n, mat, vec, x, prof)
+        _assemble(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, active, sigma, mat, vec, prof[0],
+                  envelope)
+        if envelope:
+            _solve_envelope(n, mat, vec, x, prof)
+        else:
+            _solve_dominant(n, mat, vec, x)
         if _consistent(n, nbr_idx, nbr_w, b, h, uh, dd, u0v, x, r_plus, active, sigma):
             return True
     return False
@@ -412,8 +455,8 @@ def make_implicit_u0_step(axes: bool):
         neighbours' *new* estimates): a device of the discretisation, whose
         continuous-time limit is the paper's local observer. Updates the uh and d rows of
         ``y`` in place (an axis's rows are all read before any of them is written).
-        ``scr = (mat, cur, r_plus, vec, uh, dd, sigma, active, u0v, prof)``: scratch,
-        (N, N) and (N,) each, ``prof`` int64 (4, N).
+        ``scr = (buf, cur, r_plus, vec, uh, dd, sigma, active, u0v)``: scratch, ``N * N
+        + 4 N`` floats (:func:`active_set_solve`'s) and (N,) each.
 
         Robustness axes: with noise follower i hears u0 + nz[i, NZ_U0] (held over the
         control step): the solve takes the per-follower values ``u0v``; with sampled
@@ -422,7 +465,7 @@ def make_implicit_u0_step(axes: bool):
         - delta, 0)) / (1 + h tau_i sigma): the rhs's d' = tau_i (max(|r_i| - delta, 0) -
         sigma d_i), backward Euler (never negative).
         """
-        mat, cur, r_plus, vec, uh, dd, sigma, active, u0v, prof = scr
+        buf, cur, r_plus, vec, uh, dd, sigma, active, u0v = scr
         n, D = ev.n, ev.dim
         nbr_idx, nbr_w, b, tau = ev.nbr_idx, ev.nbr_w, ev.b, ev.tau
         ou = 2 * D + 2 * n * D
@@ -453,8 +496,7 @@ def make_implicit_u0_step(axes: bool):
                 decoupled_step(uh, dd, u0v, n, nbr_idx, nbr_w, b, h, ev.rx[:, :, 0, a], cur,
                                r_plus)
             elif force_fallback or not active_set_solve(uh, dd, u0v, n, nbr_idx, nbr_w, b, h,
-                                                        cur, r_plus,
-                                                        (mat, vec, active, sigma, prof),
+                                                        cur, r_plus, (buf, vec, active, sigma),
                                                         uniform):
                 for i in range(n):
                     if uniform:

@@ -28,14 +28,43 @@ def rhs(y, sv, order, n, d, idx, w, b, tau, cfg, offset, dy, u, ur):
 def active_set_solve(uh, dd, u0n, n, idx, w, b, h, x, r, mat, vec, active, sigma):
     """The active-set solve with one leader input ``u0n`` heard by every follower."""
     u0v = np.full(n, u0n)
-    return ob.active_set_solve(uh, dd, u0v, n, idx, w, b, h, x, r, (mat, vec, active, sigma),
-                              True)
+    buf = np.zeros(n * n + 4 * n)  # the matrix, then its envelope
+    buf[:n * n] = mat.ravel()
+    return ob.active_set_solve(uh, dd, u0v, n, idx, w, b, h, x, r, (buf, vec, active, sigma),
+                               True)
+
+
+@numba.njit
+def envelope(n, idx, w):
+    """The kernel's envelope of the implicit step's matrix: ``first`` (N,)."""
+    prof = np.zeros((4, n), np.int64)
+    ob._profile(n, idx, w, prof)
+    return prof[0].copy()
+
+
+@numba.njit
+def solve(n, idx, w, b, h, uh, dd, u0v, active, sigma, mat, envelope):
+    """One active-set guess's system assembled and solved as the kernel does, in the
+    scratch ``mat`` (whatever it holds): densely, or inside its envelope (any N here;
+    the kernel's choice is ``N > DENSE_MAX``): ``(x, vec)``."""
+    prof = np.zeros((4, n), np.int64)
+    vec = np.zeros(n)
+    x = np.zeros(n)
+    if envelope:
+        ob._profile(n, idx, w, prof)
+    ob._assemble(n, idx, w, b, h, uh, dd, u0v, active, sigma, mat, vec, prof[0], envelope)
+    if envelope:
+        ob._solve_envelope(n, mat, vec, x, prof)
+    else:
+        ob._solve_dominant(n, mat, vec, x)
+    return x, vec
 
 
 @numba.njit
 def implicit_u0_step(y0, y1, u0_now, sv_next, n, dim, idx, w, b, tau, h, mat, cur, r_plus, vec,
                      uh, dd, sigma, active, force_fallback):
-    """The paper's implicit u0-observer step from ``y0`` into the uh and d rows of ``y1``."""
+    """The paper's implicit u0-observer step from ``y0`` into the uh and d rows of ``y1``
+    (``mat``: N * N + 4 N floats, the matrix and its envelope)."""
     ou = 2 * dim + 2 * n * dim
     for s in range(ou, ou + 2 * n * dim):
         y1[s] = y0[s]
@@ -59,5 +88,5 @@ def u0_step(g, uh, dd, u0_now, u0_next, h, force):
     y1 = y0.copy()
     z = [np.zeros(n) for _ in range(7)]
     implicit_u0_step(y0, y1, np.array([u0_now]), np.array([u0_next]), n, 1, idx, w,
-                     g.leader_links.copy(), np.ones(n), h, np.zeros((n, n)), *z, force)
+                     g.leader_links.copy(), np.ones(n), h, np.zeros(n * n + 4 * n), *z, force)
     return y1[sl["uh"]], y1[sl["d"]]

@@ -259,6 +259,35 @@ def test_bad_attack_values_raise_a_config_error_naming_the_field(field, value):
         L.get_scenario("paper", **{field: value})
 
 
+@pytest.mark.parametrize("over", [dict(attack_fraction=0.3, attack_start=100.0),
+                                  dict(byzantine=1, attack_start=1e6),
+                                  dict(attack_fraction=0.3, attack_start=2.0, duration=2.0),
+                                  dict(byzantine=0, attack_mode="external", attack_start=5.0,
+                                       duration=4.0)])
+def test_an_attack_that_would_start_after_the_episode_is_refused_naming_attack_start(over):
+    """Accepted before, and the attack never acted."""
+    with pytest.raises(ConfigError, match="^attack_start: .* not before the episode's end"):
+        L.get_scenario("paper", **over)
+    with pytest.raises(ConfigError, match="^attack_start: "):
+        L.simulate("paper", **over)
+    with pytest.raises(ConfigError, match="^attack_start: "):
+        L.make_env("paper", **over)
+
+
+def test_an_attack_from_the_last_step_acts_and_what_never_waits_is_accepted():
+    last = dict(attack_fraction=0.5, attack_start=1.95, duration=2.0)
+    tr = L.simulate("paper", **last, seed=0)
+    quiet = L.simulate("paper", **last, attack_magnitude=0.0, seed=0)  # the same sampled links
+    assert np.array_equal(tr.x[:-1], quiet.x[:-1]) and not np.array_equal(tr.x[-1], quiet.x[-1])
+    # "external" acts from t = 0 (the attacker agent); no attack on: nothing waits
+    L.get_scenario("paper", attack_fraction=0.3, attack_mode="external", attack_start=1e6)
+    L.get_scenario("paper", attack_start=1e6)
+    # a family's draw (attacks from 5-20 s) in a shorter smoke episode is not refused
+    env = L.make_env("paper", family="attack-links", duration=2.0)
+    env.reset(seed=0)
+    assert env.scenario.attack_start >= 2.0
+
+
 def test_a_random_attack_needs_a_non_negative_std():
     with pytest.raises(ConfigError, match="^attack_magnitude: the standard deviation"):
         L.get_scenario("paper", attack_mode="random", attack_magnitude=-1.0)
@@ -359,6 +388,46 @@ def test_attacker_energy_budget_is_never_exceeded():
             left = info["budget_left"]
             del inj_before
         assert spent == pytest.approx(budget, rel=1e-9)  # the random actions spend it all
+
+
+@pytest.mark.parametrize("budget, scale", [(1e-320, 5.0), (5e-324, 5.0), (100.0, 1e160),
+                                           (1e308, 1e160), (1e-300, 1e300)])
+def test_one_full_attack_spends_what_is_left_of_any_finite_budget_at_any_scale(budget, scale):
+    """A subnormal budget used to loop forever in the first step (round-off that a shrink
+    by 1 - 1e-12 never removes) and a huge scale (squares beyond float64) to silence the
+    attacker: the step ends, and the injection spends what is left, never more."""
+    env = _attacker_env(2, attack_budget=budget, attack_scale=scale)
+    env.reset(seed=0)
+    acts = {ag: np.zeros(1, np.float32) for ag in env.followers}
+    acts["attacker_0"] = np.ones(3, np.float32)
+    *_, infos = env.step(acts)
+    info, inj = infos["attacker_0"], env.batch.inj[0, :3, 0]
+    assert np.all(np.isfinite(inj)) and np.all(inj > 0.0) and np.all(inj == inj[0])
+    assert info["energy"] <= budget and info["budget_left"] >= 0.0
+    assert info["energy"] == pytest.approx(budget, rel=1e-3)  # subnormals: ~1e-3 steps
+
+
+def test_within_budget_never_spends_more_than_is_left_and_ends():
+    from lfdo_env.envs.parallel import injection_energy, within_budget
+
+    rng = np.random.default_rng(0)
+    big = np.finfo(float).max
+    for left in (0.0, 5e-324, 1e-320, np.finfo(float).tiny, 1e-300, 3.0, 1e300, big):
+        for scale in (1e-200, 1e-160, 1.0, 1e154, 1e300, big):
+            for dt in (1e-3, 0.05, 10.0):
+                inj = rng.uniform(-1, 1, (3, 2)) * scale
+                out, e = within_budget(inj, dt, left)
+                assert e == injection_energy(out, dt) <= left
+                if injection_energy(inj, dt) <= left:
+                    assert out is inj
+                elif left >= np.finfo(float).tiny:  # a normal budget left: spent to 2e-12
+                    assert e >= left * (1 - 1e-11)
+                    m, m_in = np.abs(out).max(), np.abs(inj).max()
+                    np.testing.assert_allclose(out / m, inj / m_in, rtol=1e-12)
+                elif left == 0.0:
+                    assert not out.any()
+    # squares beyond float64, an energy within it
+    assert injection_energy(np.full(3, 1e154), 0.05) == pytest.approx(1.5e307, rel=1e-15)
 
 
 def test_attacker_bad_input():

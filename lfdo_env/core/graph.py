@@ -18,7 +18,7 @@ positive definite in general.
 from __future__ import annotations
 
 import numbers
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -51,7 +51,6 @@ class Graph:
     leader_links: np.ndarray
     name: str = "custom"
     directed: bool = False
-    _eig: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
         a = check_array("graph", self.adjacency, (None, None))
@@ -67,7 +66,10 @@ class Graph:
         if not isinstance(self.directed, (bool, np.bool_)):
             raise GraphError(f"directed: expected True or False, got {self.directed!r}")
         directed = bool(self.directed)
-        if not directed and not np.allclose(a, a.T, rtol=0, atol=1e-12):
+        with np.errstate(over="ignore"):  # np.allclose(a, a.T, rtol=0, atol=1e-12), in
+            # one temporary instead of its five (seconds at 10,000 followers)
+            asymmetric = not directed and not (np.abs(a - a.T) <= 1e-12).all()
+        if asymmetric:
             raise GraphError("graph: adjacency must be symmetric (the follower graph is "
                              "undirected; pass directed=True to read row i as what follower "
                              "i hears)")
@@ -78,8 +80,10 @@ class Graph:
             raise GraphError("leader_links: at least one follower must be linked to the leader")
         with np.errstate(over="ignore", invalid="ignore"):  # overflow is refused just below
             a = a.copy() if directed else (a + a.T) / 2
-            h = np.diag(a.sum(axis=1)) - a + np.diag(b)
-        if not np.all(np.isfinite(h)):
+            # H = L + B is finite iff a and its diagonal, the degrees plus b, are
+            # (checked without building the N x N H: that is h_matrix's, on demand)
+            finite = np.isfinite(a).all() and np.isfinite(a.sum(axis=1) + b).all()
+        if not finite:
             raise GraphError("graph: the weights are too large (H = L + B overflows float64)")
         # Reachability is structural (a graph search), not numerical: with extreme but
         # valid weights (a leader link of 1e10) the smallest eigenvalue of H is lost in
@@ -98,15 +102,19 @@ class Graph:
                 f"definite); followers {[i + 1 for i in unreached]} (1-based) have no path "
                 "to a leader-linked follower"
             )
-        # H of a digraph is not symmetric: its (complex) eigenvalues are computed on demand
-        eig = None if directed else np.linalg.eigvalsh(h)
         a.setflags(write=False)
         b = b.copy()
         b.setflags(write=False)
         object.__setattr__(self, "adjacency", a)
         object.__setattr__(self, "leader_links", b)
         object.__setattr__(self, "directed", directed)
-        object.__setattr__(self, "_eig", eig)
+
+    @cached_property
+    def _eig(self) -> np.ndarray:
+        """The eigenvalues of a symmetric H, ascending: computed on first use (O(N^3): a
+        10,000-follower graph is built in seconds and its spectrum costs minutes only
+        where it is read)."""
+        return np.linalg.eigvalsh(self.h_matrix)
 
     @property
     def n(self) -> int:
@@ -166,6 +174,28 @@ class Graph:
             idx[i, : len(nb)] = nb
             w[i, : len(nb)] = self.adjacency[i, nb]
         return idx, w
+
+    @cached_property
+    def elimination_work(self) -> int:
+        """Multiply-adds of one Gaussian elimination without pivoting, in follower order,
+        of an N x N matrix with H's pattern, inside its envelope (where that elimination
+        fills): ``sum_k (a_k + 1)^2``, ``a_k`` the followers beyond k with a link to k or
+        to one before it. It is the cost of one linear solve of the semi-implicit
+        integrator's implicit u0 step (:func:`lfdo_env.core.observers.active_set_solve`):
+        about 9 N on a ring, 4 N on a line, N^3 / 3 on a complete graph and on a star
+        whose hub is follower 0 (with its hub last: about 4 N)."""
+        n = self.n
+        idx, w = self.padded_neighbors
+        rows, cols = np.nonzero(w > 0)
+        nbr = idx[rows, cols]
+        first = np.arange(n)
+        np.minimum.at(first, rows, nbr)  # row i's lowest column
+        np.minimum.at(first, nbr, rows)  # column j's lowest row
+        i = np.arange(n)
+        reach = first < i
+        active = np.cumsum(np.bincount(first[reach], minlength=n)
+                           - np.bincount(i[reach], minlength=n))
+        return int(np.sum((active + 1) ** 2))
 
     def edges(self) -> list[tuple[int, int]]:
         """Follower edges (0-based): undirected, ``(i, j)`` with ``i < j``; directed,

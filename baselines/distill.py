@@ -46,12 +46,9 @@ import numpy as np
 
 from lfdo_env.baselines.rundir import (
     check_writable,
-    claim,
+    claimed,
     entries,
-    missing_dirs,
     os_error_line,
-    release,
-    remove_created,
     require_extra,
 )
 from lfdo_env.checkpoints import SHIPPED, atomic_write_text, load_policy, save_sb3, shipped_models
@@ -282,22 +279,14 @@ def distill(argv=None) -> Path:
     if not str(args.out).strip():
         raise ConfigError("out: --out is empty; expected an output directory")
     out = Path(args.out)
-    created = missing_dirs(out)
     had_files = out.is_dir() and bool(entries(out))
-    claim(out, "lfdo-distill")  # one writer per directory, before the teachers load
-    try:
+    with claimed(out, "lfdo-distill"):  # one writer per directory, before the teachers load
         if had_files and not args.overwrite:
             raise ConfigError(f"out: {str(out)!r} is not empty; pass --overwrite to replace it")
         check_writable(out)
         require_extra("lfdo-distill", "sb3", ("stable_baselines3", "torch"))  # loads models
         student, teachers = check(args)
         return _distill(args, out, student, teachers)
-    except BaseException:
-        release(out)
-        remove_created(created)  # nothing left of a refused run (one that wrote keeps it)
-        raise
-    finally:
-        release(out)
 
 
 def _distill(args, out: Path, student, teachers) -> Path:

@@ -31,6 +31,7 @@ anything there:
 from __future__ import annotations
 
 import atexit
+import contextlib
 import errno
 import hashlib
 import json
@@ -174,6 +175,24 @@ def remove_created(dirs: list) -> None:
             d.rmdir()
         except OSError:
             break
+
+
+@contextlib.contextmanager
+def claimed(out, prog: str):
+    """``out`` claimed (:func:`claim`) for the body and released after it; a body that
+    raises (a refused run) also removes the directories the claim created, while they are
+    empty (:func:`remove_created`): a refused run leaves no ``--out`` behind, a run that
+    wrote anything keeps it."""
+    created = missing_dirs(out)
+    claim(out, prog)
+    try:
+        yield Path(out)
+    except BaseException:
+        release(out)
+        remove_created(created)
+        raise
+    finally:
+        release(out)
 
 
 def require_extra(prog: str, extra: str, modules: tuple) -> None:

@@ -48,12 +48,9 @@ import numpy as np
 import lfdo_env
 from lfdo_env.baselines.rundir import (
     check_writable,
-    claim,
+    claimed,
     entries,
-    missing_dirs,
     os_error_line,
-    release,
-    remove_created,
     require_extra,
 )
 from lfdo_env.checkpoints import (
@@ -872,19 +869,11 @@ def train(argv=None, callbacks=()) -> Path:
     args = parse_args(argv)
     if not str(args.out).strip():
         raise ConfigError("out: --out is empty; expected an output directory")
-    created = missing_dirs(args.out)
-    claim(args.out, "lfdo-train")  # one writer per run directory, before looking inside
-    try:
+    with claimed(args.out, "lfdo-train"):  # one writer per run directory, before looking inside
         resumed = check_args(args)  # runs without stable-baselines3 (lfdo-sweep's checks)
         check_writable(args.out)
         require_extra("lfdo-train", "sb3", ("stable_baselines3", "torch"))
         return _train(args, resumed, callbacks)
-    except BaseException:
-        release(args.out)
-        remove_created(created)  # nothing left of a refused run (one that wrote keeps it)
-        raise
-    finally:
-        release(args.out)
 
 
 def trim_curve(path: Path, steps: int) -> int:

@@ -39,29 +39,16 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
 
     import torch
-    from benchmarl.algorithms import IppoConfig, MappoConfig, MasacConfig
-    from benchmarl.experiment import Experiment, ExperimentConfig
-    from benchmarl.models.mlp import MlpConfig
 
     from lfdo_env.envs.scale import AUTO_SCALE_RULE, auto_residual_scale
-    from lfdo_env.integrations.benchmarl import LfdoTask
 
     torch.set_num_threads(bt.TORCH_THREADS)
     scale = a.residual_scale or auto_residual_scale({"family": TRAIN}, 8, 0)  # paper's base
-    task = LfdoTask.TRAIN.get_task({"options": {"residual_scale": scale}})
     folder = Path(a.out) / f"{a.algorithm}-s{a.seed}-f{a.frames}"
     folder.mkdir(parents=True, exist_ok=True)
-    cfg = ExperimentConfig.get_from_yaml()
-    cfg.sampling_device = cfg.train_device = cfg.buffer_device = "cpu"
-    cfg.loggers, cfg.render, cfg.evaluation, cfg.create_json = ["csv"], False, False, False
-    cfg.checkpoint_interval, cfg.checkpoint_at_end = 0, False
-    cfg.save_folder = str(folder)
-    cfg.max_n_frames, cfg.max_n_iters = int(a.frames), None
-    algo = {"mappo": MappoConfig, "ippo": IppoConfig, "masac": MasacConfig}[a.algorithm]
     t0 = time.perf_counter()
-    exp = Experiment(task=task, algorithm_config=algo.get_from_yaml(),
-                     model_config=MlpConfig.get_from_yaml(),
-                     critic_model_config=MlpConfig.get_from_yaml(), seed=a.seed, config=cfg)
+    exp = bt.build_experiment(a.algorithm, TRAIN, a.seed, a.frames, folder,
+                              options={"residual_scale": scale})
     exp.run()
     base = exp.test_env
     while hasattr(base, "base_env"):
@@ -73,8 +60,7 @@ def main(argv=None) -> int:
     ratio = np.asarray(learned["rms"]) / np.asarray(ref["rms"])
     row = {"algorithm": a.algorithm, "seed": a.seed, "frames": int(exp.total_frames),
            "residual_scale": scale, "rule": None if a.residual_scale else AUTO_SCALE_RULE,
-           "reward": task.config.get(
-               "options", {}).get("reward", "log-tracking"),
+           "reward": exp.task.config["options"].get("reward", "log-tracking"),
            "trained_on": TRAIN, "evaluated_on": TARGET, "episodes": EPISODES,
            "mean_rms": float(np.mean(learned["rms"])), "reference_mean_rms":
            float(np.mean(ref["rms"])), "geomean_ratio": float(np.exp(np.log(ratio).mean())),

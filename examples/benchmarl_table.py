@@ -124,18 +124,21 @@ def eval_seeds(family: str, episodes: int) -> list:
 
 # -- training ------------------------------------------------------------------------------
 def build_experiment(algorithm: str, family: str, seed: int, frames: int, folder: Path,
-                     smoke: bool = False, num_envs: int | None = None):
+                     smoke: bool = False, num_envs: int | None = None,
+                     options: dict | None = None):
     """The BenchMARL Experiment of one run (nothing run yet): BenchMARL's default
     algorithm, model and experiment configs, on CPU, CSV logger, its own evaluation off
-    (this script evaluates), ``frames`` frames."""
+    (this script evaluates), ``frames`` frames; ``options``: the task's env options
+    (none for the table; examples/benchmarl_pilot.py passes its residual scale)."""
     from benchmarl.algorithms import IppoConfig, MappoConfig, MasacConfig
     from benchmarl.experiment import Experiment, ExperimentConfig
     from benchmarl.models.mlp import MlpConfig
 
     from lfdo_env.integrations.benchmarl import LfdoTask
 
-    task = LfdoTask[_family_key(family).upper()].get_task({})
-    if task.config["control"] != "residual" or task.config["options"]:
+    task = LfdoTask[_family_key(family).upper()].get_task(
+        {"options": dict(options)} if options else {})
+    if task.config["control"] != "residual" or task.config["options"] != (options or {}):
         raise RuntimeError("the table assumes residual tasks on the paper's controller")
     algo = {"mappo": MappoConfig, "ippo": IppoConfig, "masac": MasacConfig}[algorithm]
     model, critic = MlpConfig.get_from_yaml(), MlpConfig.get_from_yaml()

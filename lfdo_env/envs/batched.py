@@ -102,6 +102,8 @@ class BatchedEnv:
         self.feats = ft.Features.from_options(self.batch, proto.options)
         self.obs_dim = self.feats.obs_dim
         self.obs_layout = self.feats.obs_layout
+        self.obs_names = self.feats.obs_names  # one follower's entries (the last axis of obs)
+        self.state_names = self.feats.state_names
         self.state_dim = self.feats.state_dim()
         self.act_hi = proto._act_hi
         # a scalar until set_residual_scale makes it per environment, (E, 1, 1): the same

@@ -17,10 +17,11 @@ name           distribution
                smooth random part (rate U(0.05, 0.3)); ``x(0)`` U(-3, 3), ``v(0)`` U(-2, 2)
                (leader included).
 ``heldout``    the same distribution as ``train``. Evaluation uses it with seeds disjoint
-               from training: by convention, training seeds are in ``[0, 10**6)``, the
-               development split in ``DEV_SEEDS`` (``10**6 + k``, alias
-               ``HELDOUT_SEEDS``) and the sealed test split in ``TEST_SEEDS``
-               (``7 * 10**6 + k``).
+               from training: by convention, training seeds are in ``[0, 10**6)``;
+               ``lfdo-eval`` plays the seeds of its split, the development split
+               ``DEV_SEEDS`` (``10**6 + k``, ``--split dev``; ``HELDOUT_SEEDS`` is its
+               old name) or the sealed test split ``TEST_SEEDS`` (``7 * 10**6 + k``,
+               the default).
 ``ood-large``  as ``train`` with N = 10 followers (1 to 3 leader links).
 ``ood-fast``   as ``train`` with the smooth disturbances' rates and frequencies 3x larger
                (same amplitudes, three times faster).
@@ -106,7 +107,8 @@ same draws as ``heldout`` on ``test``: the two families share their distribution
 VALIDATION_SEEDS = range(5 * 10**5, 5 * 10**5 + 10**4)
 """Seeds for model selection on the ``train`` family: inside the training range but never
 drawn by a training run (those seed each environment's RNG with ``seed + e * N``), and
-disjoint from ``HELDOUT_SEEDS``, so choosing hyper-parameters never sees evaluation seeds."""
+disjoint from :data:`DEV_SEEDS` and :data:`TEST_SEEDS`, so choosing hyper-parameters never sees
+evaluation seeds."""
 
 CHANNEL_SCALE = {"position": 432.0, "relative": 2.51, "leader_input": 0.768}
 """Typical magnitude of each measurement channel on ``train`` (the datasheet's full-scale

@@ -43,6 +43,7 @@ from .observation import (  # noqa: F401  (SPEC_NAMES, obs_names, ...: re-export
     obs_layout,
     obs_names,
     spec_multipliers,
+    state_names,
 )
 from .options import (  # noqa: F401  (MAX_DIVERGENCE_BOUND: was defined here)
     DEFAULTS,
@@ -245,6 +246,12 @@ class Features:
         self.obs_layout = obs_layout(self.order, D, self.obs_specs,
                                      obs_integral=self.obs_integral)
         """The name of this observation layout (:func:`~lfdo_env.envs.observation.obs_layout`)."""
+        self.obs_names = tuple(obs_names(self.order, D, self.obs_specs, self.obs_integral))
+        """The names of one follower's observation entries, in order
+        (:func:`~lfdo_env.envs.observation.obs_names`)."""
+        self.state_names = tuple(state_names(self.order, n, D))
+        """The names of :meth:`state`'s entries, in order
+        (:func:`~lfdo_env.envs.observation.state_names`)."""
         self._integ_at = obs_dim(self.order, D) if self.obs_integral else -1
         self._z = np.zeros((E, n, D))  # the error integrals (obs_integral)
         self._z_at = np.zeros(E, dtype=np.int64)

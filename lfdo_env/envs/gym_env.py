@@ -35,6 +35,8 @@ class LeaderFollowerGymEnv(gymnasium.Env):
     ``Box(-inf, inf, (N * obs_dim,), float32)``: the followers' local observations
     concatenated in follower order (the view is centralised, the entries are not global:
     use ``info["state"]`` -- only with ``state_in_info=True`` -- for the privileged state).
+    ``env.unwrapped.obs_names`` names the entries (``"follower_1.x"``, ...: the parallel
+    env's ``obs_names`` per follower), ``env.unwrapped.state_names`` the state's.
 
     ## Rewards
 
@@ -73,6 +75,12 @@ class LeaderFollowerGymEnv(gymnasium.Env):
                                        np.float32)
         self._agents = p.possible_agents
         self._shape = (n, p.dim)
+        self.obs_names = tuple(f"{a}.{name}" for a in self._agents for name in p.obs_names)
+        """The names of the flat observation's entries: the parallel env's ``obs_names``
+        per follower, qualified by the agent (``"follower_1.x"``, ...,
+        ``"follower_N.time_fraction"``)."""
+        self.state_names = p.state_names
+        """The names of ``info["state"]``'s entries (``state_in_info=True``)."""
 
     def reset(self, *, seed=None, options=None):
         """As :meth:`LeaderFollowerParallelEnv.reset` (``options`` forwarded: only

@@ -122,18 +122,72 @@ def obs_dim(order: int, dim: int, obs_specs: bool = False, obs_integral: bool = 
             + (len(SPEC_NAMES) if obs_specs else 0))
 
 
+OBS_ENTRIES = (
+    ("x", 0, True, "own position x_i"),
+    ("rel_nbr_x", 0, True, "sum_j a_ij (x_i - x_j): the neighbours' relative positions"),
+    ("rel_leader_x", 0, True, "b_i (x_i - x_0): 0 unless linked to the leader"),
+    ("leader_x0", 0, True, "1[b_i > 0] x_0: the leader's position, 0 unless linked"),
+    ("leader_u0", 0, True, "1[b_i > 0] u_0: the leader's input, 0 unless linked"),
+    ("rel_nbr_u0hat", 0, True, "sum_j a_ij (hat u0_i - hat u0_j): shared u0 estimates"),
+    ("rel_nbr_f0hat", 0, True, "sum_j a_ij (hat f0_i - hat f0_j): shared f0 estimates"),
+    ("rel_nbr_v0hat", 2, True, "sum_j a_ij (hat v0_i - hat v0_j): shared v0 estimates"),
+    ("u_ref", 0, True, "u_ref_i: the base controller's input now"),
+    ("u0hat", 0, True, "hat u0_i: own estimate of the leader's input"),
+    ("f0hat", 0, True, "hat f0_i: own estimate of the leader's disturbance"),
+    ("fhat", 0, True, "hat f_i: own estimate of its own disturbance"),
+    ("gain", 0, True, "d_i: own adaptive observer gain"),
+    ("v0hat", 2, True, "hat v0_i: own estimate of the leader's velocity"),
+    ("vhat", 2, True, "hat v_i: own velocity estimate"),
+    ("leader_linked", 0, False, "1[b_i > 0]: 1 if linked to the leader (one scalar)"),
+    ("time_fraction", 0, False, "t / duration (one scalar)"),
+    ("err_integral", 0, True, "obs_integral=True: leaky integral of the measured local "
+                              "tracking error (layout lfdo-obs/2)"),
+)
+"""The observation's entries, in order (module docstring): ``(name, order, scaled,
+meaning)``; ``order`` 2 where the entry exists in second order only (0: both orders);
+``scaled`` where ``obs_scale`` multiplies it. Every entry but the two scalars has ``dim``
+components (``x[0]``, ``x[1]``, ... when ``dim > 1``); ``err_integral`` only with
+``obs_integral``; the :data:`SPEC_NAMES` scalars follow with ``obs_specs``.
+:func:`obs_names` reads it; the env card (docs/env-card.md) renders it."""
+SCALARS = ("leader_linked", "time_fraction")
+"""The entries of one component whatever ``dim``."""
+
+
 def obs_names(order: int, dim: int, obs_specs: bool = False,
               obs_integral: bool = False) -> list[str]:
-    """Names of the observation entries, in order (for docs and debugging)."""
-    blocks = ["x", "rel_nbr_x", "rel_leader_x", "leader_x0", "leader_u0", "rel_nbr_u0hat",
-              "rel_nbr_f0hat"] + (["rel_nbr_v0hat"] if order == 2 else [])
-    blocks += (["u_ref", "u0hat", "f0hat", "fhat", "gain"]
-               + (["v0hat", "vhat"] if order == 2 else []))
-    names = [f"{b}[{a}]" if dim > 1 else b for b in blocks for a in range(dim)]
-    names += ["leader_linked", "time_fraction"]
-    if obs_integral:
-        names += [f"err_integral[{a}]" if dim > 1 else "err_integral" for a in range(dim)]
+    """Names of the observation entries, in order (the envs' ``obs_names``): an
+    :data:`OBS_ENTRIES` name per component, ``name[a]`` for axis ``a`` when ``dim > 1``."""
+    names = []
+    for name, only, _, _ in OBS_ENTRIES:
+        if (only and only != order) or (name == "err_integral" and not obs_integral):
+            continue
+        if name in SCALARS or dim == 1:
+            names.append(name)
+        else:
+            names += [f"{name}[{a}]" for a in range(dim)]
     return names + (list(SPEC_NAMES) if obs_specs else [])
+
+
+def state_names(order: int, n: int, dim: int) -> list[str]:
+    """Names of the global state's entries, in order (``env.state()``,
+    :meth:`~lfdo_env.envs.features.Features.state`): the leader's ``x0`` (and ``v0``), the
+    followers' ``x_1`` ... ``x_N`` (and ``v_1`` ...), the true signals ``u0``, ``f0``, ``f_1``
+    ..., every follower's estimates ``u0hat_1`` ..., ``f0hat_1`` ..., ``fhat_1`` ...,
+    ``gain_1`` ... (and ``v0hat_1`` ..., ``vhat_1`` ...), then ``time_fraction``; an axis
+    suffix ``[a]`` on each when ``dim > 1``."""
+    def axes(name):
+        return [name] if dim == 1 else [f"{name}[{a}]" for a in range(dim)]
+
+    def each(name):
+        return [x for i in range(n) for x in axes(f"{name}_{i + 1}")]
+
+    second = order == 2
+    names = axes("x0") + (axes("v0") if second else []) + each("x") + (each("v") if second
+                                                                        else [])
+    names += axes("u0") + axes("f0") + each("f")
+    for est in ("u0hat", "f0hat", "fhat", "gain") + (("v0hat", "vhat") if second else ()):
+        names += each(est)
+    return names + ["time_fraction"]
 
 
 def make_follower_obs(axes: bool):

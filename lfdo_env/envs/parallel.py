@@ -49,6 +49,21 @@ ATTACKER = "attacker_0"
 """The attacker agent's name (``make_env(..., attacker=True)``)."""
 
 
+MESSAGES = ("u0hat", "f0hat", "v0hat")
+"""What a follower sends its neighbours (first order: the first two), in message order."""
+
+
+def attacker_obs_names(n: int, order: int, dim: int) -> list[str]:
+    """Names of the attacker's observation entries, in order (class docstring, "The
+    attacker agent"): ``msg_j.u0hat`` ... (follower j's intercepted message, an axis
+    suffix ``[a]`` when ``dim > 1``), the indicators ``sends_j``, ``time_fraction`` and
+    ``budget_left``."""
+    msgs = MESSAGES[:2 if order == 1 else 3]
+    names = [f"msg_{j + 1}.{m}" + (f"[{a}]" if dim > 1 else "") for j in range(n)
+             for m in msgs for a in range(dim)]
+    return names + [f"sends_{j + 1}" for j in range(n)] + ["time_fraction", "budget_left"]
+
+
 def refuse_attacker(options: dict, view: str) -> None:
     """A ConfigError for ``attacker=True`` in a view other than the PettingZoo env."""
     if options.get("attacker", False) is not False:
@@ -147,8 +162,10 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     noise standard deviations (position, relative, leader input; times ``obs_scale``),
     delay in seconds and packet-loss probability, the datasheet values. The true ``f_i``,
     ``f_0``, ``v_0``, ``v_i`` (velocities are unmeasured in the paper) and non-neighbours
-    never enter. :meth:`state` gives the
-    privileged global state (all positions, velocities, true signals, estimates, time).
+    never enter. ``env.obs_names`` names the entries in order (``"x"``, ``"rel_nbr_x"``,
+    ..., ``"u0hat"``, ..., ``"time_fraction"``; ``"x[0]"``, ``"x[1]"``, ... when ``dim > 1``;
+    docs/env-card.md). :meth:`state` gives the privileged global state (all positions,
+    velocities, true signals, estimates, time), named by ``env.state_names``.
 
     ## Rewards
 
@@ -190,8 +207,10 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     The scenario's initial state (every estimate zero). With ``family``, a new scenario is
     drawn at every reset from the env's RNG (``reset(seed=s)`` reseeds it with
     ``np.random.default_rng(s)``; ``s`` a non-negative integer or None); see
-    :mod:`lfdo_env.envs.families`. Evaluation on ``"heldout"`` uses seeds disjoint from
-    training (``families.HELDOUT_SEEDS``).
+    :mod:`lfdo_env.envs.families`. Training seeds are in ``[0, 10**6)``; ``lfdo-eval`` plays
+    ``"heldout"`` (and every family) on the seeds of its split, disjoint from them:
+    ``families.TEST_SEEDS`` (``--split test``, the default) or ``families.DEV_SEEDS``
+    (``--split dev``; ``HELDOUT_SEEDS`` is the old name of ``DEV_SEEDS``, kept as an alias).
 
     ``reset(options=...)`` supports exactly one option: ``{"scenario": sc}`` with ``sc`` a
     :class:`Scenario` or a registered scenario name plays ``sc`` for this episode instead
@@ -246,7 +265,9 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     - Observation: ``Box(-inf, inf, (N * n_msg * dim + N + 2,), float32)``: per
       follower j, the message j sends that arrives now (its entries times ``obs_scale``)
       if the attacker sits on a link out of j, else zeros; the N indicators of those
-      senders; ``t / duration``; the remaining budget over ``attack_budget``.
+      senders; ``t / duration``; the remaining budget over ``attack_budget``
+      (``env.attacker_obs_names``: ``msg_j.u0hat``, ..., ``sends_j``, ``time_fraction``,
+      ``budget_left``).
     - Reward: the followers' mean tracking cost ``mean_i (w_pos ||x_i - x_0||^2 + w_vel
       ||v_i - v_0||^2) dt``, i.e. minus the mean of their ``reward_pos + reward_vel``
       (no control-effort term). ``infos["attacker_0"]`` holds ``energy`` (spent this
@@ -345,6 +366,14 @@ class LeaderFollowerParallelEnv(ParallelEnv):
         self.action_spaces = {a: spaces.Box(-hi, hi, (self.dim,), np.float32)
                               for a in self.followers}
         self.state_space = spaces.Box(-np.inf, np.inf, (self.feats.state_dim(),), np.float32)
+        self.obs_names = self.feats.obs_names
+        """The names of a follower's observation entries, in order (``obs[agent][k]`` is
+        ``obs_names[k]``; :data:`lfdo_env.envs.observation.OBS_ENTRIES`)."""
+        self.state_names = self.feats.state_names
+        """The names of :meth:`state`'s entries, in order."""
+        self.attacker_obs_names = (tuple(attacker_obs_names(self.n, self.order, self.dim))
+                                   if self.attacker else ())
+        """The names of ``attacker_0``'s observation entries (empty without the attacker)."""
         if self.attacker:
             self._n_msg = 2 if self.order == 1 else 3
             nm = self._n_msg * self.dim

@@ -100,6 +100,10 @@ class LeaderFollowerTorchRLEnv(EnvBase):
         self.options = c.options  # the validated env options (EnvOptions)
         super().__init__(device=device, batch_size=torch.Size([c.E]))
         self.obs_layout = c.obs_layout  # the observation layout's name
+        self.obs_names = c.obs_names
+        """The names of the last axis of ``("followers", "observation")``, as the parallel
+        env's ``obs_names``."""
+        self.state_names = c.state_names  # the names of "state"'s entries
         self.n_agents, self.dim, self.num_envs = c.n, c.dim, c.E
         self.agent_names = list(c.agents)
         self.group_map = {GROUP: list(c.agents)}

@@ -167,8 +167,9 @@ class LeaderFollowerVecEnv(VecEnv):
     """``E`` environments x ``N`` followers as ``E * N`` SB3 slots (parameter sharing).
 
     Parameters are those of :func:`lfdo_env.make_env` plus ``num_envs`` (E) and ``seed``.
-    Observations are float32 ``(E * N, obs_dim)``, actions ``(E * N, dim)``, rewards each
-    follower's own (or the team mean with ``shared_reward=True``).
+    Observations are float32 ``(E * N, obs_dim)`` (entries named by ``obs_names``), actions
+    ``(E * N, dim)``, rewards each follower's own (or the team mean with
+    ``shared_reward=True``).
     """
 
     def __init__(self, scenario=DEFAULTS.scenario, num_envs: int = 8, seed: int | None = None,
@@ -179,6 +180,9 @@ class LeaderFollowerVecEnv(VecEnv):
         # BatchedEnv's, shared with the TorchRL env; this class only speaks SB3.
         self.core = BatchedEnv(scenario, num_envs, **kwargs)
         self.obs_layout = self.core.obs_layout  # the observation layout's name
+        self.obs_names = self.core.obs_names
+        """The names of a slot's observation entries (``obs[k, j]`` is ``obs_names[j]``),
+        as the parallel env's ``obs_names``."""
         proto = self.core.prototype
         if proto.render_mode not in (None, "rgb_array"):
             raise ConfigError(f"render_mode: make_vec_env takes None or 'rgb_array', got "

@@ -15,6 +15,7 @@ theme:
 
 nav:
   - Home: index.md
+  - Env card: env-card.md
   - Environments: envs.md
   - The model: model.md
   - Numerics: numerics.md
@@ -34,6 +35,7 @@ exclude_docs: |
   render_reward.py
   render_pilots.py
   render_classical.py
+  render_env_card.py
   _blocks.py
   data/
 

@@ -4,6 +4,8 @@ code; docs/baselines.md says what the code does."""
 
 from __future__ import annotations
 
+import importlib.util
+import re
 from pathlib import Path
 
 import gymnasium as gym
@@ -161,9 +163,42 @@ def test_the_sb3_vecenv_names_its_slots_observation():
 
 def test_the_torchrl_env_names_its_observations_last_axis():
     pytest.importorskip("torchrl")
+    from lfdo_env.envs.torchrl_env import GROUP
+
+    assert GROUP == _card().TORCHRL_GROUP  # what the card names the group
     tenv = L.make_torchrl_env("paper", num_envs=2)
     assert tenv.obs_names == L.make_env("paper").obs_names
     spec = tenv.observation_spec["followers", "observation"]
     assert spec.shape[-1] == len(tenv.obs_names)
     assert tenv.state_names == L.make_env("paper").state_names
     assert tenv.observation_spec["state"].shape[-1] == len(tenv.state_names)
+
+
+def _card():
+    spec = importlib.util.spec_from_file_location("render_env_card",
+                                                  DOCS / "render_env_card.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_env_card_is_fresh_and_plain_markdown():
+    """docs/env-card.md is what docs/render_env_card.py renders from the code now, reads on
+    GitHub (no mkdocstrings directive, no pipe breaking a table row) and is linked from
+    the README's Documentation list, docs/index.md and the site's nav."""
+    mod = _card()
+    assert mod.main(["--check"]) == 0, "stale: python docs/render_env_card.py"
+    page = mod.PAGE.read_text()
+    assert ":::" not in page
+    for line in page.splitlines():
+        if line.startswith("|"):
+            cells = re.sub(r"`[^`]*`", "C", line).count("|")  # pipes outside code spans
+            assert "|" not in "".join(re.findall(r"`[^`]*`", line)), line
+            assert cells in (3, 4, 6), line
+    card = L.make_env().obs_names
+    assert all(f"| `{name}` |" in page for name in card)
+    docs = (ROOT / "README.md").read_text().split("## Documentation", 1)[1].split("\n## ")[0]
+    assert "(docs/env-card.md)" in docs
+    assert "(env-card.md)" in (DOCS / "index.md").read_text()
+    assert re.search(r"^  - [^:]+: env-card\.md$", (ROOT / "mkdocs.yml").read_text(), re.M)
+    assert "render_env_card.py" in (ROOT / "mkdocs.yml").read_text()  # not a page

@@ -99,9 +99,13 @@ def block(doc: dict, check: list | None) -> str:
              "", front_table(doc, "reference"), ""]
     for design in TABLE:  # each classical design's front (lfdo_env.classical.TABLE)
         parts += [design.heading, "", front_table(doc, design.name), ""]
+    skipped = doc["search"].get("skipped", {})
     parts += ["**Per robustness family** (second order, total effort <= 1.2x the paper "
-              "gains' on that family's dev episodes):", "", family_table(doc), "",
-              "**Trials and wall time** (2 trials at once on a shared 2-core machine):", "",
+              "gains' on that family's dev episodes):", "", family_table(doc), ""]
+    if skipped:
+        parts += ["Skipped: " + "; ".join(f"`{fam}` ({why})" for fam, why in skipped.items())
+                  + ".", ""]
+    parts += ["**Trials and wall time** (2 trials at once on a shared 2-core machine):", "",
               search_table(doc), ""]
     if check:
         parts += ["**Does the tuning dominate a one-dimensional sweep?** "

@@ -202,3 +202,41 @@ def test_the_env_card_is_fresh_and_plain_markdown():
     assert "(env-card.md)" in (DOCS / "index.md").read_text()
     assert re.search(r"^  - [^:]+: env-card\.md$", (ROOT / "mkdocs.yml").read_text(), re.M)
     assert "render_env_card.py" in (ROOT / "mkdocs.yml").read_text()  # not a page
+
+
+def _section(page: str, start: str) -> str:
+    """The paragraph of ``page`` that starts with ``start``."""
+    return page[page.index(start):].split("\n\n", 1)[0]
+
+
+def test_baselines_md_says_what_the_code_runs():
+    """The robustness suite and the per-family tuning name the families the code runs
+    (no deprecated ``hard``); the splits say what ``heldout`` plays."""
+    from lfdo_env.baselines import tuning
+    from lfdo_env.baselines.evaluation.jobs import SUITES
+    from lfdo_env.envs import families as fam
+
+    page = (DOCS / "baselines.md").read_text()
+    suite = _section(page, "`lfdo-eval --suite robustness` runs").split("; `--suite")[0]
+    assert set(re.findall(r"`([\w-]+)`", suite)) - {"lfdo-eval"} == set(SUITES["robustness"])
+    per_family = _section(page, "**Per robustness family**")
+    assert re.findall(r"`([\w-]+)`", per_family.split(")", 1)[0]) == list(tuning.ROBUSTNESS)
+    assert "`hard`" not in page
+    # heldout plays its split's seeds; HELDOUT_SEEDS is DEV_SEEDS' old name (docs and code)
+    assert fam.HELDOUT_SEEDS is fam.DEV_SEEDS
+    assert fam.split_seeds("test", "heldout") == fam.TEST_SEEDS
+    assert fam.split_seeds("dev", "heldout") == fam.DEV_SEEDS
+    assert "`HELDOUT_SEEDS` is its old name" in _section(page, "**Splits.**")
+    assert "``HELDOUT_SEEDS`` is the old name of ``DEV_SEEDS``" in \
+        " ".join(L.envs.LeaderFollowerParallelEnv.__doc__.split())
+
+
+def test_baselines_md_puts_your_own_policy_before_the_tables():
+    page = (DOCS / "baselines.md").read_text()
+    heads = re.findall(r"^## (.+)$", page, re.M)
+    first = [h for h in heads if h.startswith(("Evaluate your own", "Train and evaluate"))]
+    assert len(first) == 2 and heads[:2] == first, heads
+    tables = page.index("<!-- classical-tuned:begin -->")
+    assert page.index("## Train and evaluate your own residual") < tables
+    assert page.index("## The main job") < tables
+    assert page.count("<!-- classical-tuned:end -->") == 1

@@ -234,9 +234,9 @@ def test_baselines_md_says_what_the_code_runs():
 def test_baselines_md_puts_your_own_policy_before_the_tables():
     page = (DOCS / "baselines.md").read_text()
     heads = re.findall(r"^## (.+)$", page, re.M)
-    first = [h for h in heads if h.startswith(("Evaluate your own", "Train and evaluate"))]
-    assert len(first) == 2 and heads[:2] == first, heads
+    assert heads[0].startswith("Evaluate your own policy"), heads
     tables = page.index("<!-- classical-tuned:begin -->")
+    assert heads[-2].startswith("The tuned classical baselines"), heads  # tables last
     assert page.index("## Train and evaluate your own residual") < tables
     assert page.index("## The main job") < tables
     assert page.count("<!-- classical-tuned:end -->") == 1

@@ -159,6 +159,7 @@ def test_the_sb3_vecenv_names_its_slots_observation():
     venv = L.make_vec_env("paper", num_envs=2, obs_specs=True)
     assert venv.obs_names == L.make_env("paper", obs_specs=True).obs_names
     assert venv.observation_space.shape == (len(venv.obs_names),)
+    assert venv.get_attr("obs_names", 7) == [venv.obs_names]  # as SB3 code reads a slot's
 
 
 def test_the_torchrl_env_names_its_observations_last_axis():

@@ -56,7 +56,7 @@ _RESOLVED = ("family", "controller")
 given."""
 _SHARED = option_names(batched=SHARED) + (
     "base_scenario", "observation_space", "action_space", "metadata", "possible_agents", "n",
-    "dim", "order")
+    "dim", "order", "obs_names", "state_names")
 """Read-only options that are the same for every environment (and so every slot)."""
 _WRITABLE = ("k", "l") + option_names(batched=PER_ENV)
 """Attributes of the slot's environment that ``set_attr`` changes (for all its slots): the

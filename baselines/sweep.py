@@ -245,7 +245,7 @@ def train_trial(config: dict) -> None:
 
         tr.train(argv, callbacks=[Report()] if p.get("asha") else [])
     cfg = json.loads((run / "config.json").read_text())
-    curve = np.loadtxt(run / "training_curve.csv", delimiter=",", skiprows=1, ndmin=2)
+    curve = tr.read_curve(run)  # (0, 3) for a run that finished no episode: no file
     ret = float(curve[-max(1, len(curve) // 10):, 1].mean()) if curve.size else math.nan
     val = validation_rms(run / "model.zip", p["val_episodes"])
     stayed = bring_back(p, run)  # None: the run folder is in --out/trials/<name>

@@ -11,8 +11,9 @@ on its local observation. In ``residual`` mode (default) its action adds
 Writes ``OUT/model.zip`` (SB3, no pickles: see :mod:`lfdo_env.checkpoints`),
 ``OUT/config.json`` (these arguments, the env options and the observation and reward
 normalisation statistics: what ``lfdo-eval --model OUT/model.zip`` and ``--resume``
-need), ``OUT/training_curve.csv`` (appended as training goes) and
-``OUT/training_curve.png``, checkpoints in ``OUT/checkpoints/`` (each ``.zip`` with its
+need), ``OUT/training_curve.csv`` (created at the first finished episode and appended as
+training goes) and ``OUT/training_curve.png`` (a run that finishes no episode writes
+neither, and a warning before training says so), checkpoints in ``OUT/checkpoints/`` (each ``.zip`` with its
 ``.json``) and, with ``--tensorboard``, TensorBoard logs in ``OUT/tb/``.
 
 Crash safety: every file is written to a temporary name and moved into place, the
@@ -33,6 +34,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import random
 import re
 import shutil
@@ -116,7 +118,8 @@ class Args:
     """environments in the batch (at most lfdo_env.envs.batched.MAX_NUM_ENVS = 2**20); the
     VecEnv has num_envs * N follower slots"""
     total_timesteps: int = 20_000_000
-    """follower-steps to train for (SB3 counts one step per slot)"""
+    """follower-steps to train for (SB3 counts one step per slot), rounded up to whole
+    rollouts (PPO) or steps of the batch (SAC, TD3), as SB3 trains (one line says so)"""
     seed: int = 0
     """seeds torch, numpy, random and the environments (slot seeds seed + idx)"""
     residual_scale: str = "auto"
@@ -142,7 +145,10 @@ class Args:
     n_steps: int = 256
     """PPO: steps per slot per rollout"""
     batch_size: int = 4096
-    """minibatch size (PPO) / batch size (SAC)"""
+    """minibatch size (PPO) / batch size (SAC, TD3); PPO's minibatches split each rollout
+    (n-steps x num-envs x N follower-steps) evenly: a size that does not divide it is
+    lowered to the largest one that does (one line says so), the whole rollout at most,
+    and refused where that would more than halve it"""
     n_epochs: int = 5
     """PPO: epochs per rollout"""
     gamma: float = 0.98
@@ -370,12 +376,41 @@ def env_seed_range(args: Args) -> range:
     """Every seed a run draws from: torch/NumPy's ``seed`` and the VecEnv's slot seeds
     ``seed + idx``, ``idx < num_envs * N`` (environment ``e`` is seeded with ``seed + e * N``;
     N the family's follower count, the base scenario's without a family)."""
+    return range(args.seed, args.seed + max(1, args.num_envs) * followers(args, unknown=10))
+
+
+def followers(args: Args, unknown: int | None = None) -> int | None:
+    """N, the followers of each environment: the family's follower count, the base
+    scenario's without a family; ``unknown`` where the family or scenario is not one
+    (reported by the env check)."""
     try:
-        n = get_family(args.family).n_followers if args.family.lower() != "none" \
+        return get_family(args.family).n_followers if args.family.lower() != "none" \
             else get_scenario(args.scenario).n
     except Exception:  # reported by the env check
-        n = 10
-    return range(args.seed, args.seed + max(1, args.num_envs) * n)
+        return unknown
+
+
+def fit_batch_size(batch_size: int, n_steps: int, slots: int) -> int:
+    """PPO's minibatch size for a rollout of ``n_steps * slots`` follower-steps: minibatches
+    split each rollout evenly (SB3 otherwise trains on a truncated last minibatch, with a
+    warning). ``batch_size`` if it divides the rollout; the whole rollout if it is at least
+    as large; else the largest divisor of the rollout below it, if at least half of it.
+    ConfigError naming ``batch_size`` (and a size that fits) otherwise."""
+    rollout = n_steps * slots
+    if rollout % batch_size == 0:
+        return batch_size
+    if batch_size >= rollout:
+        return rollout
+    fits = sorted({d for k in range(1, math.isqrt(rollout) + 1) if rollout % k == 0
+                   for d in (k, rollout // k)})
+    below = max(d for d in fits if d < batch_size)
+    if 2 * below >= batch_size:
+        return below
+    near = min(fits, key=lambda d: (abs(d - batch_size), d))
+    raise ConfigError(f"batch_size: {batch_size} does not divide PPO's rollout of {rollout} "
+                      f"follower-steps (n_steps {n_steps} x {slots} slots) and no size from "
+                      f"{(batch_size + 1) // 2} to {batch_size} does; pass a --batch-size that "
+                      f"divides {rollout}, e.g. {near}, or another --n-steps")
 
 
 def refuse_test_seeds(args: Args) -> None:
@@ -452,6 +487,9 @@ def check_args(args: Args) -> dict | None:
             raise ConfigError(f"{name}: expected a positive integer, got {getattr(args, name)}")
     check_hyperparameters(args)
     refuse_test_seeds(args)
+    n = followers(args)
+    if args.algo == "ppo" and not args.resume and n is not None:
+        fit_batch_size(args.batch_size, args.n_steps, args.num_envs * n)  # or refused here
     if args.reward_norm not in ("none", "reference"):
         raise ConfigError(f"reward_norm: expected 'none' or 'reference', got {args.reward_norm!r}")
     if args.reward_norm == "reference" and args.control != "residual":
@@ -791,7 +829,37 @@ def actor_parameters(model) -> list:
     return list(model.actor.parameters())
 
 
-def _run_callbacks(fh, stop, make_config, every: int, folder: Path) -> list:
+CURVE_HEADER = "follower_steps,mean_episode_return,episodes"
+"""The header of ``training_curve.csv``."""
+
+
+class CurveFile:
+    """``training_curve.csv``, created (with its header) at the first finished episode and
+    appended to as episodes end: a run that finishes no episode writes no curve file. An
+    existing file (the rows of the checkpoint resumed from) is appended to."""
+
+    def __init__(self, path: Path):
+        self.path, self.fh = Path(path), None
+
+    def write(self, steps: int, mean_return: float, episodes: int) -> None:
+        if self.fh is None:
+            fresh = not self.path.is_file()
+            self.fh = open(self.path, "a")
+            if fresh:
+                self.fh.write(CURVE_HEADER + "\n")
+        self.fh.write(f"{steps},{mean_return:.6g},{episodes}\n")
+        self.fh.flush()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.fh is not None:
+            self.fh.close()
+        return False
+
+
+def _run_callbacks(curve: CurveFile, stop, make_config, every: int, folder: Path) -> list:
     """The run's own callbacks: the training curve (which also stops on a signal) and,
     with ``every > 0`` calls, the checkpoints."""
     from stable_baselines3.common.callbacks import BaseCallback
@@ -803,8 +871,7 @@ def _run_callbacks(fh, stop, make_config, every: int, folder: Path) -> list:
         def _on_step(self) -> bool:
             eps = [i["episode"]["r"] for i in self.locals["infos"] if "episode" in i]
             if eps:
-                fh.write(f"{int(self.num_timesteps)},{float(np.mean(eps)):.6g},{len(eps)}\n")
-                fh.flush()
+                curve.write(int(self.num_timesteps), float(np.mean(eps)), len(eps))
             return stop.signal is None
 
     class Checkpoint(BaseCallback):
@@ -880,8 +947,9 @@ def trim_curve(path: Path, steps: int) -> int:
     """Rewrite ``training_curve.csv`` (atomically) to the rows of the checkpoint resumed
     from: rows up to ``steps`` follower-steps, whole and well-formed. A run killed after
     its last checkpoint wrote rows of a segment that resuming trains again (the steps
-    would go backwards); a torn last line is dropped too. Returns the rows kept."""
-    header = "follower_steps,mean_episode_return,episodes"
+    would go backwards); a torn last line is dropped too. No row left (a checkpoint before
+    the first finished episode): the file is removed, never left empty. Returns the rows
+    kept."""
     text = path.read_text(errors="replace") if path.is_file() else ""
     lines = text.split("\n")
     if not text.endswith("\n"):
@@ -896,7 +964,10 @@ def trim_curve(path: Path, steps: int) -> int:
         if len(parts) == 3 and 0 <= n <= steps and np.isfinite(ret) and eps > 0 and \
                 (not kept or n >= kept[-1][0]):
             kept.append((n, line))
-    atomic_write_text(path, "\n".join([header] + [line for _, line in kept]) + "\n")
+    if not kept:
+        path.unlink(missing_ok=True)
+        return 0
+    atomic_write_text(path, "\n".join([CURVE_HEADER] + [line for _, line in kept]) + "\n")
     return len(kept)
 
 
@@ -909,12 +980,22 @@ def _train(args: Args, resumed, callbacks) -> Path:
     kw = env_kwargs(args)
     venv, env = _training_env(args, resumed, kw)
     n_slots = venv.num_envs
+    if args.algo == "ppo" and resumed is None:  # a resumed model keeps its own batch size
+        fitted = fit_batch_size(args.batch_size, args.n_steps, n_slots)
+        if fitted != args.batch_size:
+            print(f"lfdo-train: --batch-size {args.batch_size} does not divide PPO's rollout "
+                  f"of {args.n_steps * n_slots:,} follower-steps (n_steps {args.n_steps} x "
+                  f"{n_slots} slots); training with minibatches of {fitted} "
+                  f"({args.n_steps * n_slots // fitted} per epoch)", flush=True)
+            args.batch_size = fitted  # config.json records the size trained with
     model = _model(args, env, resumed, out, n_slots)
     try:
         start_steps = check_int("num_timesteps", model.num_timesteps, 0, MAX_STEPS)
     except ConfigError as exc:
         raise ConfigError(f"resume: {exc}") from None
     remaining = args.total_timesteps - start_steps
+    if remaining > 0:
+        remaining = planned_steps(args, model, venv, remaining, start_steps)
     curve_path = out / "training_curve.csv"
     t0 = time.perf_counter()
     stop = _StopFlag()
@@ -933,15 +1014,14 @@ def _train(args: Args, resumed, callbacks) -> Path:
                 "residual_scale_rule": AUTO_SCALE_RULE if getattr(args, "auto_scale", False)
                 else "given"}
 
-    new_curve = not (resumed is not None and curve_path.is_file())
-    if not new_curve:  # the curve of the checkpoint resumed from, not of a lost segment
+    if resumed is not None and curve_path.is_file():
+        # the curve of the checkpoint resumed from, not of a lost segment
         trim_curve(curve_path, start_steps)
-    with open(curve_path, "a" if not new_curve else "w") as fh, stop:
-        if new_curve:
-            fh.write("follower_steps,mean_episode_return,episodes\n")
-            fh.flush()
+    else:
+        curve_path.unlink(missing_ok=True)
+    with CurveFile(curve_path) as curve, stop:
         every = max(1, args.checkpoint_freq // n_slots) if args.checkpoint_freq > 0 else 0
-        run_callbacks = _run_callbacks(fh, stop, make_config, every, out / "checkpoints")
+        run_callbacks = _run_callbacks(curve, stop, make_config, every, out / "checkpoints")
         if args.warmup_steps > 0:
             run_callbacks.append(warmup_callback(model, args.warmup_steps))
         run_callbacks += list(callbacks)
@@ -957,6 +1037,35 @@ def _train(args: Args, resumed, callbacks) -> Path:
         save_sb3(model, out / "model.zip")
     _report(out, config, start_steps, stop.signal)
     return out / "model.zip"
+
+
+def planned_steps(args: Args, model, venv, remaining: int, start_steps: int = 0) -> int:
+    """The follower-steps this run trains for ``remaining`` more: SB3 trains PPO in whole
+    rollouts (``n_steps`` x slots follower-steps) and SAC / TD3 in whole steps of the batch
+    (one follower-step per slot), so ``remaining`` rounded up to those; passed to
+    ``learn``, which then runs exactly as it would with ``remaining`` (the learning rate and
+    clip range are constants) while its progress bar shows the true total. One line says
+    so when rounding changes the count, and a warning line before training when no episode
+    will end in it (no training curve then): how many follower-steps one episode takes
+    at this ``--num-envs`` and what ``--total-timesteps`` finishes one and ten."""
+    slots = venv.num_envs
+    unit = model.n_steps * slots if args.algo == "ppo" else slots
+    run = -(-remaining // unit) * unit
+    if run != remaining:
+        what = (f"rollouts of {unit:,} (n_steps {model.n_steps} x {slots} slots)"
+                if args.algo == "ppo" else f"steps of the batch ({slots} slots)")
+        also = f" (to {start_steps + run:,} in all)" if start_steps else ""
+        print(f"lfdo-train: training {run:,} follower-steps{also}: --total-timesteps "
+              f"{args.total_timesteps:,} rounded up to whole {what}", flush=True)
+    length = int(venv.core.n_steps.max())  # control steps of an episode (a family keeps them)
+    episode = length * slots
+    if run < episode:
+        print(f"lfdo-train: warning: no episode will finish, so no training curve: one "
+              f"episode is {episode:,} follower-steps at --num-envs {args.num_envs} "
+              f"({length:,} control steps x {slots} slots), this run trains {run:,}; "
+              f"--total-timesteps {start_steps + episode} finishes one per environment, "
+              f"{start_steps + 10 * episode} ten", file=sys.stderr, flush=True)
+    return run
 
 
 def clean_obs_stats(args: Args) -> tuple:
@@ -1090,17 +1199,39 @@ def _version() -> str:
     return lfdo_env.__version__
 
 
+def read_curve(out) -> np.ndarray:
+    """The rows of ``OUT/training_curve.csv`` as an array (follower-steps, mean episode
+    return, episodes), shape (rows, 3); (0, 3) where the run finished no episode (no
+    file). Lines that are not three numbers (a line torn by a crash) are skipped."""
+    path = Path(out) / "training_curve.csv"
+    rows = []
+    for line in path.read_text(errors="replace").splitlines()[1:] if path.is_file() else ():
+        try:
+            row = [float(x) for x in line.split(",")]
+        except ValueError:
+            continue
+        if len(row) == 3:
+            rows.append(row)
+    return np.array(rows, dtype=float).reshape(-1, 3)
+
+
 def _plot_curve(out: Path) -> None:
-    """``training_curve.png`` from ``training_curve.csv`` (skipped without matplotlib)."""
+    """``training_curve.png`` from ``training_curve.csv`` (skipped without matplotlib); a
+    run that finished no episode has neither (one line says so, and a figure left by an
+    earlier segment of a resumed run is removed)."""
+    rows = read_curve(out)
+    if not rows.size:
+        (out / "training_curve.png").unlink(missing_ok=True)
+        print("lfdo-train: no episode finished: no training_curve.csv or training_curve.png "
+              "written", flush=True)
+        return
     try:
         from matplotlib.figure import Figure
     except ImportError:  # plotting extra not installed
         return
-    rows = np.loadtxt(out / "training_curve.csv", delimiter=",", skiprows=1, ndmin=2)
     fig = Figure(figsize=(6, 3.5))
     ax = fig.add_subplot()
-    if rows.size:
-        ax.plot(rows[:, 0], rows[:, 1], ".-", ms=3)
+    ax.plot(rows[:, 0], rows[:, 1], ".-", ms=3)
     ax.set_xlabel("follower-steps")
     ax.set_ylabel("mean episode return per follower")
     ax.set_title("training curve")

@@ -13,8 +13,9 @@ Writes ``OUT/model.zip`` (SB3, no pickles: see :mod:`lfdo_env.checkpoints`),
 normalisation statistics: what ``lfdo-eval --model OUT/model.zip`` and ``--resume``
 need), ``OUT/training_curve.csv`` (created at the first finished episode and appended as
 training goes) and ``OUT/training_curve.png`` (a run that finishes no episode writes
-neither, and a warning before training says so), checkpoints in ``OUT/checkpoints/`` (each ``.zip`` with its
-``.json``) and, with ``--tensorboard``, TensorBoard logs in ``OUT/tb/``.
+neither, and a warning before training says so), checkpoints in ``OUT/checkpoints/``
+(each ``.zip`` with its ``.json``) and, with ``--tensorboard``, TensorBoard logs in
+``OUT/tb/``.
 
 Crash safety: every file is written to a temporary name and moved into place, the
 ``.json`` of a checkpoint before its ``.zip``, so a checkpoint whose ``.zip`` exists is

@@ -402,8 +402,7 @@ def fit_batch_size(batch_size: int, n_steps: int, slots: int) -> int:
         return batch_size
     if batch_size >= rollout:
         return rollout
-    fits = sorted({d for k in range(1, math.isqrt(rollout) + 1) if rollout % k == 0
-                   for d in (k, rollout // k)})
+    fits = {a * b for a in _divisors(n_steps) for b in _divisors(slots)}  # all of rollout's
     below = max(d for d in fits if d < batch_size)
     if 2 * below >= batch_size:
         return below
@@ -412,6 +411,10 @@ def fit_batch_size(batch_size: int, n_steps: int, slots: int) -> int:
                       f"follower-steps (n_steps {n_steps} x {slots} slots) and no size from "
                       f"{(batch_size + 1) // 2} to {batch_size} does; pass a --batch-size that "
                       f"divides {rollout}, e.g. {near}, or another --n-steps")
+
+
+def _divisors(n: int) -> set:
+    return {d for k in range(1, math.isqrt(n) + 1) if n % k == 0 for d in (k, n // k)}
 
 
 def refuse_test_seeds(args: Args) -> None:

@@ -44,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lfdo_env.baselines.helpformat import HelpFormatter
 from lfdo_env.baselines.rundir import (
     check_writable,
     claimed,
@@ -80,7 +81,8 @@ _MATCH = ("control", "order", "dim", "residual_scale", "u_max", "obs_integral")
 
 def build_parser() -> argparse.ArgumentParser:
     """lfdo-distill's arguments; every help text states the true default."""
-    p = argparse.ArgumentParser(prog="lfdo-distill", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="lfdo-distill", description=__doc__.split("\n\n")[0],
+                                formatter_class=HelpFormatter)
     p.add_argument("--order", type=int, default=2, help="1 or 2 (default: 2)")
     p.add_argument("--seed", type=int, default=0,
                    help="seeds torch and the rollouts; a shipped teacher or init is taken "

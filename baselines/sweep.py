@@ -77,6 +77,7 @@ from lfdo_env.baselines import evaluate as ev
 from lfdo_env.baselines import train_residual as tr
 from lfdo_env.baselines import tuning
 from lfdo_env.baselines.evaluate import effort, rms_error
+from lfdo_env.baselines.helpformat import RawDescriptionHelpFormatter
 from lfdo_env.baselines.raycluster import (
     bring_back,
     check_sweep_storage,
@@ -905,7 +906,7 @@ def legacy_document(doc: dict) -> dict:
 def build_parser() -> argparse.ArgumentParser:
     """lfdo-sweep's arguments; every help text states the true default."""
     p = argparse.ArgumentParser(prog="lfdo-sweep", description=tr._plain(__doc__.split("\n\n")[0]),
-                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                formatter_class=RawDescriptionHelpFormatter,
                                 epilog=tr._plain(__doc__.split("\n\n", 1)[1]))
     p.add_argument("--out", default="runs/sweep",
                    help="output directory (default: runs/sweep)")

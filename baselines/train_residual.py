@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 import lfdo_env
+from lfdo_env.baselines.helpformat import HelpFormatter
 from lfdo_env.baselines.rundir import (
     check_writable,
     claimed,
@@ -228,7 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
     :data:`lfdo_env.envs.options.OPTIONS`) and the true default (stated once: a docstring that
     names the default, as for the gains whose default is the scenario's, keeps its own)."""
     doc = _field_docs()
-    parser = argparse.ArgumentParser(prog="lfdo-train", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="lfdo-train", description=__doc__.split("\n\n")[0],
+                                     formatter_class=HelpFormatter)
     for f in dataclasses.fields(Args):
         flag = "--" + f.name.replace("_", "-")
         text = doc.get(f.name) or _plain(f.metadata.get("help", ""))

@@ -74,6 +74,7 @@ from lfdo_env.errors import ConfigError
 from lfdo_env.registry import FORMULA_START, get_policy, policy_names
 from lfdo_env.simulation import simulate
 
+from ..helpformat import HelpFormatter
 from ..rundir import check_writable, claim, entries, os_error_line, release
 from .jobs import (
     DEFAULT_POLICIES,
@@ -114,7 +115,8 @@ PARETO_SEEDS = 20
 
 def build_parser() -> argparse.ArgumentParser:
     """lfdo-eval's arguments; every help text states the true default."""
-    p = argparse.ArgumentParser(prog="lfdo-eval", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="lfdo-eval", description=__doc__.split("\n\n")[0],
+                                formatter_class=HelpFormatter)
     p.add_argument("--policies", nargs="+", default=list(DEFAULT_POLICIES),
                    help="policy names (default: all of " + " ".join(DEFAULT_POLICIES) + ")")
     p.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",

@@ -164,6 +164,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "outputs there (results.csv, summary.json, pareto.csv, the figures "
                         "and curves/); other files stay")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--wide", action="store_true",
+                   help="print the tables with one row per policy and a column per scenario, "
+                        "lines as long as they need (by default they fit 100 columns: a table "
+                        "per scenario)")
     p.add_argument("--no-figure", action="store_true", help="skip the paper figure")
     p.add_argument("--no-pareto", action="store_true",
                    help="skip the k-sweep of the classical controller (pareto.csv/png)")
@@ -445,7 +449,7 @@ def _evaluate(args, policies: list, out: Path, previous: list) -> dict:
     write_outputs(rows, summary, out, args.scenarios, pareto)
     write_gains(out, args, policies)
     _paper_figure(args, policies, out)
-    print_table(summary, args.scenarios)
+    print_table(summary, args.scenarios, wide=args.wide)
     skipped = sorted({(r["policy"], r["status"]) for r in rows
                       if r["status"] not in ("ok", "diverged")})
     for pol, why in skipped:

@@ -1,13 +1,13 @@
 """What lfdo-eval writes: ``results.csv`` as episodes finish (:class:`RowWriter`) and read
 back for ``--resume`` (:func:`read_rows`), the paper-scenario curves, ``summary.json``,
-the figures, the printed table, and ``--overwrite``'s clean-up (:func:`clear_outputs`)."""
+the figures, and ``--overwrite``'s clean-up (:func:`clear_outputs`); the printed tables are
+:mod:`~.table`'s (:func:`print_table`, imported here)."""
 
 from __future__ import annotations
 
 import csv
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +19,10 @@ from lfdo_env.errors import ConfigError
 from lfdo_env.metrics import METRIC_COLUMNS
 
 from ..rundir import bounded_name
-from .jobs import COLUMNS, FIXED, SPLIT_NAMES, WINDOWS, scenario_order, summary_key
+from .jobs import COLUMNS, FIXED, SPLIT_NAMES, WINDOWS, scenario_order
 from .pareto import write_pareto
 from .stats import policies_of
+from .table import fmt_iqm, fmt_stat, print_table  # noqa: F401  (the printed tables: their module)
 
 OUTPUT_FILES = ("results.csv", "summary.json", "gains.json", "pareto.csv", "pareto.png",
                 "iqm_ci.png", "performance_profile.png", "tracking_error_paper.png",
@@ -211,106 +212,6 @@ def _load_curves(out: Path, rows: list) -> None:
         if r["scenario"] == "paper" and "_curve" not in r and f.is_file():
             t, c = np.load(f)
             r["_curve"], r["_dt"] = c, (t[1] - t[0] if len(t) > 1 else 0.05)
-
-
-def fmt_iqm(m: dict) -> str:
-    """``IQM [ci_low, ci_high]`` of a summary metric, 3 significant digits."""
-    return f"{m['iqm']:.3g} [{m['ci_low']:.3g}, {m['ci_high']:.3g}]"
-
-
-def fmt_stat(m: dict, stat: str) -> str:
-    """``VALUE [low, high]`` of one statistic of a summary metric (``mean``, ``median``,
-    ``p90``, ``max``; ``iqm`` as :func:`fmt_iqm`), 3 significant digits."""
-    if stat == "iqm":
-        return fmt_iqm(m)
-    lo, hi = m[f"{stat}_ci"]
-    return f"{m[stat]:.3g} [{lo:.3g}, {hi:.3g}]"
-
-
-def _table_cell(name: str, cell) -> str:
-    """One cell of :func:`print_table`: ``IQM [CI]``, the ratios and a divergence count."""
-    if cell is None or "rms_error" not in cell:
-        return "n/a"
-    txt = fmt_iqm(cell["rms_error"])
-    if "rms_ratio_to_reference" in cell and name != "reference":
-        txt += f" x{cell['rms_ratio_to_reference']:.2f}[{cell['effort_ratio_to_reference']:.2f}]"
-    if cell.get("diverged"):
-        txt += f" !{cell['diverged']}div"
-    return txt
-
-
-def _print_grid(head: list, body: list, file) -> None:
-    widths = [max(len(r[k]) for r in [head] + body) for k in range(len(head))]
-    for r in [head] + body:
-        print(r[0].ljust(widths[0])
-              + "".join("  " + c.rjust(w) for c, w in zip(r[1:], widths[1:], strict=False)),
-              file=file)
-
-
-def print_table(summary: dict, scenarios: list, file=None) -> None:
-    """RMS tracking error, IQM [95% CI] over training seeds x episodes, with the ratio of
-    the means to the reference (and the effort ratio in brackets); then the tails (mean,
-    median, p90, max and divergence rate of the RMS error), the paired comparison of the
-    headline learned policy with every classical policy, and the within- and
-    between-pipeline spread of the learned policies. Every column is as wide as its widest
-    cell (header included) plus a gap of two spaces, so that cells never run into each
-    other, however long a policy name or a cell."""
-    file = sys.stdout if file is None else file
-    pols = policies_of(summary)
-    keys = [k for s in scenarios for k in (s, summary_key(s, "T-2T"))]
-    cols = [s for s in keys if any(s in p for p in pols.values())]
-    body = [[name] + [_table_cell(name, pol.get(c)) for c in cols] for name, pol in pols.items()]
-    split = ", ".join(summary.get("meta", {}).get("split", [])) or "?"
-    print(f"\nRMS position tracking error on split {split}, IQM [95% CI] over training seeds "
-          "x episodes (x mean ratio to reference; effort ratio in brackets)", file=file)
-    _print_grid(["policy"] + cols, body, file)
-    fams = [c for c in cols if any(pols[p].get(c, {}).get("seeds", 0) > 1 for p in pols)]
-    if fams:
-        print("\nTails of the RMS error per family: mean / median / p90 / max [95% CI], "
-              "divergence rate", file=file)
-        for c in fams:
-            print(f"  {c}:", file=file)
-            rows = []
-            for name, pol in pols.items():
-                cell = pol.get(c)
-                if cell is None or "median" not in cell.get("rms_error", {}):
-                    continue
-                m = cell["rms_error"]
-                d = cell["divergence_rate"]
-                rows.append([f"    {name}"] + [fmt_stat(m, k) for k in ("mean", "median", "p90",
-                                                                          "max")]
-                            + [f"{d['value']:.2f} [{d['ci_low']:.2f}, {d['ci_high']:.2f}]"])
-            _print_grid(["    policy", "mean", "median", "p90", "max", "diverged"], rows, file)
-    head = summary.get("headline") or {}
-    learned = head.get("learned")
-    if learned:
-        print(f"\nPaired, {learned} against each classical policy: ratio of mean RMS error "
-              "[95% CI], P(episode better) [95% CI] (headline opponent: "
-              f"{head.get('classical')})", file=file)
-        rows = []
-        for pair, by in summary.get("paired", {}).items():
-            a, _, b = pair.partition("/")
-            if a != learned:
-                continue
-            cells = []
-            for c in cols:
-                p = by.get(c, {}).get("rms_error")
-                cells.append("n/a" if p is None else
-                             f"{p['ratio']:.2f} [{p['ci_low']:.2f}, {p['ci_high']:.2f}] "
-                             f"P={p['poi']:.2f} [{p['poi_ci_low']:.2f}, {p['poi_ci_high']:.2f}]")
-            rows.append([f"vs {b}"] + cells)
-        if rows:
-            _print_grid(["opponent"] + cols, rows, file)
-    spread = [(name, c, pol[c]["pipeline"]) for name, pol in pols.items() for c in cols
-              if "pipeline" in pol.get(c, {}) and pol[c]["pipeline"]["runs"] > 1]
-    if spread:
-        print("\nRMS error spread of the learned policies: within a pipeline (std over "
-              "episodes of one training seed, mean over seeds) and between pipelines (std "
-              "of the training seeds' means; their range)", file=file)
-        rows = [[name, c, f"{s['within_std']:.3g}", f"{s['between_std']:.3g}",
-                 f"{s['between_range'][0]:.3g}-{s['between_range'][1]:.3g}", str(s["runs"])]
-                for name, c, s in spread]
-        _print_grid(["policy", "scenario", "within", "between", "range", "seeds"], rows, file)
 
 
 def write_outputs(rows: list, summary: dict, out: Path, scenarios: list,

@@ -254,7 +254,7 @@ def _cell(iqm, ratio=None, diverged=0):
     return c
 
 
-def test_table_columns_never_merge_with_a_long_policy_name(capsys):
+def test_wide_table_columns_never_merge_with_a_long_policy_name(capsys):
     import io
 
     long = "residual-ppo-distilled-with-a-very-long-user-given-name"
@@ -263,8 +263,9 @@ def test_table_columns_never_merge_with_a_long_policy_name(capsys):
                       "heldout": _cell(0.0001, 0.001)},
                "x": {"heldout": _cell(2.0, 1.3)}}
     buf = io.StringIO()
-    ev.print_table(summary, ["paper", "heldout", "ood-fast"], file=buf)
-    lines = buf.getvalue().strip().splitlines()[1:]
+    ev.print_table(summary, ["paper", "heldout", "ood-fast"], file=buf, wide=True)
+    lines = buf.getvalue().strip().splitlines()
+    lines = lines[[k for k, s in enumerate(lines) if s.startswith("policy")][0]:]
     head = lines[0].split()
     assert head == ["policy", "paper", "heldout"]
     ends = [m.end() for m in re.finditer(r"\S+", lines[0])][1:]  # right edges of the columns

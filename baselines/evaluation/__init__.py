@@ -11,6 +11,7 @@ them all and holds the console entry point):
 - :mod:`.worker`: what a worker runs (its set-up, a work unit with failures as rows);
 - :mod:`.stats`: rliable's intervals, the probability of improvement, ``summary.json``;
 - :mod:`.pareto`: the classical controller's effort/error front;
-- :mod:`.output`: results.csv, summary.json, figures, the printed table;
+- :mod:`.output`: results.csv, summary.json, figures;
+- :mod:`.table`: the printed tables (within 100 columns, or ``--wide``), from a summary;
 - :mod:`.cli`: lfdo-eval's arguments, their checks and :func:`~.cli.evaluate`.
 """

@@ -297,8 +297,8 @@ def test_first_use_says_it_compiles_once_and_a_cached_start_is_silent(tmp_path):
                            timeout=600) for _ in range(2)]
     assert all(r.returncode == 0 for r in runs), runs[0].stderr[-2000:]
     said = [line for line in runs[0].stderr.splitlines() if "compiling" in line]
-    assert said == ["lfdo_env: compiling the simulation kernels with numba (first use after "
-                    "installing or upgrading; a few seconds, cached for later runs)"]
+    assert said == ["lfdo_env: compiling the simulation kernels with numba (a few seconds, "
+                    "once per install)"]
     assert "compiling" not in runs[1].stderr
 
 

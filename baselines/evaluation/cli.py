@@ -107,6 +107,7 @@ from .policies import (
 )
 from .schedule import IMPORTS_ENV, import_ray, import_user_modules, run_all
 from .stats import summarise
+from .table import fitted
 
 PARETO_SEEDS = 20
 """Episodes per family of the k-sweep (``pareto.csv``): the first 20 of the evaluation's
@@ -453,9 +454,10 @@ def _evaluate(args, policies: list, out: Path, previous: list) -> dict:
     skipped = sorted({(r["policy"], r["status"]) for r in rows
                       if r["status"] not in ("ok", "diverged")})
     for pol, why in skipped:
-        print(f"note: {pol}: {why}")
-    print(f"\n{len(todo)} episodes in {time.perf_counter() - t0:.0f} s ({len(rows)} rows); wrote "
-          f"{out}/results.csv, summary.json{', pareto.csv' if pareto else ''} and plots")
+        print(fitted(f"note: {pol}: {why}"))
+    print("\n" + fitted(f"{len(todo)} episodes in {time.perf_counter() - t0:.0f} s ({len(rows)} "
+                        f"rows); wrote {out}/results.csv, summary.json"
+                        f"{', pareto.csv' if pareto else ''} and plots"))
     if any(str(r["status"]).startswith("error") for r in rows):
         print("lfdo-eval: some episodes failed (status 'error' in results.csv)", file=sys.stderr)
         raise SystemExit(1)

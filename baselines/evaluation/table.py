@@ -68,6 +68,13 @@ def _say(text: str, file, width: int | None) -> None:
         print(line, file=file)
 
 
+def fitted(text: str, width: int = WIDTH) -> str:
+    """``text`` wrapped to ``width`` at spaces only (a name or path is never broken), the
+    lines after the first indented by two spaces."""
+    return textwrap.fill(text, width, subsequent_indent="  ", break_on_hyphens=False,
+                         break_long_words=False)
+
+
 def _column_groups(widths: list, width: int | None, indent: int) -> list:
     """The columns of each printed part of a table: all of them, or where the table would
     be wider than ``width``, as many as fit after the first column (at least one each)."""
@@ -164,12 +171,13 @@ def print_main(summary: dict, cols: list, file, width: int | None) -> None:
     pols = policies_of(summary)
     split = ", ".join(summary.get("meta", {}).get("split", [])) or "?"
     ratios = _has_reference(pols, cols)
-    _say(f"RMS position tracking error on split {split}: IQM (interquartile mean over training "
-         "seeds x episodes) with its 95% CI (stratified bootstrap)"
+    over = "training seeds x episodes" if any(map(is_learned, pols)) else "the episodes"
+    _say(f"RMS position tracking error on split {split}: IQM (interquartile mean over {over}) "
+         "with its 95% CI (stratified bootstrap)"
          + ("; error/ref and effort/ref: the mean RMS error and the mean effort as multiples "
             "of reference's (the paper's controller at its gains)" if ratios else "")
-         + "; episodes: training seeds x episode seeds; diverged: how many of them diverged.",
-         file, width)
+         + ("; episodes: training seeds x episode seeds" if over != "the episodes" else "")
+         + "; diverged: how many episodes diverged.", file, width)
     head = ["policy", "IQM", "95% CI"] + (["error/ref", "effort/ref"] if ratios else []) \
         + ["episodes", "diverged"]
     for c in cols:

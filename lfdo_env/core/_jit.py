@@ -320,7 +320,8 @@ def announce_compile(kernels, what: str = "the simulation kernels") -> bool:
     if what in _announced or not any(needs_compile(k) for k in kernels):
         return False
     _announced.add(what)
-    where = "cached for later runs" if _cache_ok else "not cached here: every process compiles"
-    print(f"lfdo_env: compiling {what} with numba (first use after installing or upgrading; "
-          f"a few seconds, {where})", file=sys.stderr, flush=True)
+    where = "a few seconds, once per install" if _cache_ok else \
+        "no cache here: every process compiles"
+    print(f"lfdo_env: compiling {what} with numba ({where})",  # within 100 columns
+          file=sys.stderr, flush=True)
     return True

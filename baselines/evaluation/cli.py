@@ -74,6 +74,7 @@ from lfdo_env.errors import ConfigError
 from lfdo_env.registry import FORMULA_START, get_policy, policy_names
 from lfdo_env.simulation import simulate
 
+from ..helpformat import HelpFormatter
 from ..rundir import check_writable, claim, entries, os_error_line, release
 from .jobs import (
     DEFAULT_POLICIES,
@@ -106,6 +107,7 @@ from .policies import (
 )
 from .schedule import IMPORTS_ENV, import_ray, import_user_modules, run_all
 from .stats import summarise
+from .table import fitted
 
 PARETO_SEEDS = 20
 """Episodes per family of the k-sweep (``pareto.csv``): the first 20 of the evaluation's
@@ -114,7 +116,8 @@ PARETO_SEEDS = 20
 
 def build_parser() -> argparse.ArgumentParser:
     """lfdo-eval's arguments; every help text states the true default."""
-    p = argparse.ArgumentParser(prog="lfdo-eval", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="lfdo-eval", description=__doc__.split("\n\n")[0],
+                                formatter_class=HelpFormatter)
     p.add_argument("--policies", nargs="+", default=list(DEFAULT_POLICIES),
                    help="policy names (default: all of " + " ".join(DEFAULT_POLICIES) + ")")
     p.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
@@ -162,6 +165,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "outputs there (results.csv, summary.json, pareto.csv, the figures "
                         "and curves/); other files stay")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--wide", action="store_true",
+                   help="print the tables with one row per policy and a column per scenario, "
+                        "lines as long as they need (by default they fit 100 columns: a table "
+                        "per scenario)")
     p.add_argument("--no-figure", action="store_true", help="skip the paper figure")
     p.add_argument("--no-pareto", action="store_true",
                    help="skip the k-sweep of the classical controller (pareto.csv/png)")
@@ -443,13 +450,14 @@ def _evaluate(args, policies: list, out: Path, previous: list) -> dict:
     write_outputs(rows, summary, out, args.scenarios, pareto)
     write_gains(out, args, policies)
     _paper_figure(args, policies, out)
-    print_table(summary, args.scenarios)
+    print_table(summary, args.scenarios, wide=args.wide)
     skipped = sorted({(r["policy"], r["status"]) for r in rows
                       if r["status"] not in ("ok", "diverged")})
     for pol, why in skipped:
-        print(f"note: {pol}: {why}")
-    print(f"\n{len(todo)} episodes in {time.perf_counter() - t0:.0f} s ({len(rows)} rows); wrote "
-          f"{out}/results.csv, summary.json{', pareto.csv' if pareto else ''} and plots")
+        print(fitted(f"note: {pol}: {why}"))
+    print("\n" + fitted(f"{len(todo)} episodes in {time.perf_counter() - t0:.0f} s ({len(rows)} "
+                        f"rows); wrote {out}/results.csv, summary.json"
+                        f"{', pareto.csv' if pareto else ''} and plots"))
     if any(str(r["status"]).startswith("error") for r in rows):
         print("lfdo-eval: some episodes failed (status 'error' in results.csv)", file=sys.stderr)
         raise SystemExit(1)

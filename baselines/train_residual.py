@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 import lfdo_env
+from lfdo_env import plotting
 from lfdo_env.baselines.rundir import (
     check_writable,
     claimed,
@@ -1093,20 +1094,12 @@ def _version() -> str:
 def _plot_curve(out: Path) -> None:
     """``training_curve.png`` from ``training_curve.csv`` (skipped without matplotlib)."""
     try:
-        from matplotlib.figure import Figure
+        import matplotlib  # noqa: F401
     except ImportError:  # plotting extra not installed
         return
     rows = np.loadtxt(out / "training_curve.csv", delimiter=",", skiprows=1, ndmin=2)
-    fig = Figure(figsize=(6, 3.5))
-    ax = fig.add_subplot()
-    if rows.size:
-        ax.plot(rows[:, 0], rows[:, 1], ".-", ms=3)
-    ax.set_xlabel("follower-steps")
-    ax.set_ylabel("mean episode return per follower")
-    ax.set_title("training curve")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "training_curve.png", dpi=120)
+    x, y = (rows[:, 0], rows[:, 1]) if rows.size else ([], [])
+    plotting.training_curve_figure(x, y, out / "training_curve.png")
 
 
 if __name__ == "__main__":

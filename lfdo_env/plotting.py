@@ -21,15 +21,15 @@ _DPI = 150
 
 
 # -- helpers ------------------------------------------------------------------------------
-def _new_figure(figsize, path):
+def _new_figure(figsize, path, layout=None):
     if path is None:
         import matplotlib.pyplot as plt
 
-        return plt.figure(figsize=figsize)
+        return plt.figure(figsize=figsize, layout=layout)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=figsize)
+    fig = Figure(figsize=figsize, layout=layout)
     FigureCanvasAgg(fig)
     return fig
 
@@ -348,6 +348,100 @@ def plot_tracking_errors(curves: dict, path=None, title: str = "RMS tracking err
 
 
 # -- rigor: the effort/error Pareto front and rliable's figures ------------------------------
+def _power(v, _pos=None) -> str:
+    """A tick label as a power of ten: ``10^6``, ``2x10^6``."""
+    if not np.isfinite(v) or v == 0:
+        return "0" if v == 0 else ""
+    e = int(np.floor(np.log10(abs(v)) + 1e-9))
+    m = round(v / 10.0 ** e, 6)
+    return rf"$10^{{{e}}}$" if m == 1 else rf"${m:g}\times10^{{{e}}}$"
+
+
+def _plain(v, _pos=None) -> str:
+    """A tick label in plain numbers: ``0.5``, ``1``, ``2``, ``20``, ``30000`` (a power of
+    ten, :func:`_power`, only outside ``[1e-3, 1e5)``): never ``2.3x10^1``."""
+    if not np.isfinite(v):
+        return ""
+    return f"{v:g}" if v == 0 or 1e-3 <= abs(v) < 1e5 else _power(v)
+
+
+def _log_ticks(ax, which: str = "x") -> None:
+    """Plain major ticks on a log ``which`` axis of ``ax`` (call it once its limits are
+    set): the decades where they give three or more ticks in view (two where the labels
+    are powers of ten), else 1-2-5 (then 1-2-3-5) in each decade, else a few evenly
+    spaced values; no minor labels. The labels
+    are plain numbers (``0.5``, ``1``, ``20``) unless a tick is 1e5 or more or below 1e-3:
+    then all are powers of ten (``10^5``), never a mix of both on one axis."""
+    from matplotlib.ticker import (
+        FixedLocator,
+        FuncFormatter,
+        LogLocator,
+        MaxNLocator,
+        NullFormatter,
+    )
+
+    axis = ax.xaxis if which == "x" else ax.yaxis
+    lo, hi = sorted(ax.get_xlim() if which == "x" else ax.get_ylim())
+    axis.set_minor_formatter(NullFormatter())
+    if not (lo > 0 and np.isfinite(hi)):
+        axis.set_major_formatter(FuncFormatter(_plain))
+        return
+
+    def seen(loc):
+        return [t for t in loc.tick_values(lo, hi) if lo * (1 - 1e-9) <= t <= hi * (1 + 1e-9)]
+
+    plain = lo >= 1e-3 and hi < 1e5
+    for subs in ((1.0,), (1.0, 2.0, 5.0), (1.0, 2.0, 3.0, 5.0)):
+        loc = LogLocator(base=10.0, subs=subs, numticks=8)
+        if len(seen(loc)) >= (3 if plain or subs != (1.0,) else 2):
+            break
+    else:
+        even = [t for t in MaxNLocator(nbins=4).tick_values(lo, hi) if lo <= t <= hi and t > 0]
+        if len(even) >= 2:
+            loc = FixedLocator(even)
+    axis.set_major_locator(loc)
+    big = any(t >= 1e5 or t < 1e-3 for t in seen(loc))
+    axis.set_major_formatter(FuncFormatter(_power if big else _plain))
+
+
+def _policy_colors(n: int) -> list:
+    """One colour per policy: tab10 up to 10, tab20 up to 20, then viridis."""
+    import matplotlib
+
+    if n <= 10:
+        cmap = matplotlib.colormaps["tab10"]
+        return [cmap(i) for i in range(n)]
+    if n <= 20:  # the dark ten first, then the light ones: neighbours differ in hue
+        cmap = matplotlib.colormaps["tab20"]
+        return [cmap((2 * i) % 20 + (2 * i) // 20) for i in range(n)]
+    cmap = matplotlib.colormaps["viridis"]
+    return [cmap(v) for v in np.linspace(0.0, 0.95, n)]
+
+
+def _label_width(labels, fontsize: float = 9.0) -> float:
+    """Rough width in inches of the longest of ``labels`` at ``fontsize`` points."""
+    return 0.58 * fontsize / 72.0 * max((len(str(s)) for s in labels), default=0)
+
+
+def _figure_legend(fig, handles, labels, where: str = "right", fontsize: float = 9.0):
+    """One legend for the whole figure, outside every panel (constrained layout makes the
+    room): ``right`` in as many columns as keep it no taller than the figure, ``below``
+    in a row of up to four."""
+    if where == "below":
+        return fig.legend(handles, labels, loc="outside lower center", fontsize=fontsize,
+                          ncols=min(len(labels), 4), frameon=False)
+    rows = max(1, int((fig.get_figheight() - 0.3) / (2.0 * fontsize / 72.0)))
+    return fig.legend(handles, labels, loc="outside right upper", fontsize=fontsize,
+                      ncols=max(1, -(-len(labels) // rows)), frameon=False)
+
+
+def _legend_width(labels, fontsize: float, height: float) -> float:
+    """The width in inches a right-hand :func:`_figure_legend` of ``labels`` takes."""
+    rows = max(1, int((height - 0.3) / (2.0 * fontsize / 72.0)))
+    ncols = max(1, -(-len(labels) // rows))
+    return ncols * (_label_width(labels, fontsize) + 0.55) + 0.1
+
+
 def pareto_figure(sweep: list, points: dict, path=None, dpi: int = _DPI):
     """The classical fronts, RMS error against total effort, tracking effort and peak
     ``|u|`` (three panels), one row of panels per scenario; every other policy a point
@@ -362,14 +456,12 @@ def pareto_figure(sweep: list, points: dict, path=None, dpi: int = _DPI):
     diverged are left off and counted in the title. The peak panel uses the transient
     peak (first 10% of the horizon) where the points have it, else the overall peak.
     ``points``: ``{scenario: {policy: {"rms_error": m, "effort": m, ...}}}`` with each
-    ``m`` a summary metric (``iqm``, ``ci_low``, ``ci_high``). Returns the Figure.
+    ``m`` a summary metric (``iqm``, ``ci_low``, ``ci_high``). One legend for the figure,
+    right of the panels. Returns the Figure.
     """
-    import matplotlib
-
     scens = list(dict.fromkeys(r["scenario"] for r in sweep))
     if not scens:
         raise ValueError("pareto_figure: empty sweep")
-    fig = _new_figure((15.0, 3.6 * len(scens)), path)
     # every front of the rows is drawn (a new classical design's too: it takes the next
     # spare style); the first ones keep the colours the shipped figures have
     fronts = list(dict.fromkeys(r.get("front", "k-sweep") for r in sweep))
@@ -382,13 +474,23 @@ def pareto_figure(sweep: list, points: dict, path=None, dpi: int = _DPI):
     fronts.sort(key=lambda f: order.index(f) if f in order else len(order))
     styles = {f: known[f] if f in known else next(spare) for f in fronts}
     pols = sorted({p for s in scens for p in points.get(s, {})})
-    cmap = matplotlib.colormaps["tab10" if len(pols) <= 10 else "tab20"]
+    colors = _policy_colors(len(pols))
     markers = "osD^v<>PX*"
+    names = {"k-sweep": "front: reference, k alone",
+             "reference": "front: reference, whole gain vector",
+             "family": "front: this family's own gains"}
+    legend_labels = [names.get(f, f"front: {f}") for f in fronts] + pols
+    height = 3.4 * len(scens) + 0.4
+    fig = _new_figure((14.0 + _legend_width(legend_labels, 9.0, height), height), path,
+                      layout="constrained")
     labels = {"effort": r"total effort $\mathrm{mean}_i \int |u_i|^2 dt$",
               "tracking_effort": r"tracking effort $\mathrm{mean}_i \int "
                                  r"|g_i u_i+f_i-u_0-f_0|^2 dt$",
               "peak_u_transient": r"peak $|u_i|$, first 10% of the horizon",
               "peak_u": r"peak $|u_i|$"}
+    short = {"effort": "effort", "tracking_effort": "tracking effort",
+             "peak_u_transient": "transient peak input", "peak_u": "peak input"}
+    legend = {}
     for i, s in enumerate(scens):
         everything = [r for r in sweep if r["scenario"] == s]
         rows = [r for r in everything if not int(r.get("diverged", 0) or 0)]
@@ -413,90 +515,255 @@ def pareto_figure(sweep: list, points: dict, path=None, dpi: int = _DPI):
                     if y < best:
                         env.append((x, y))
                         best = y
-                names = {"k-sweep": "front: reference, k alone",
-                         "reference": "front: reference, whole gain vector",
-                         "family": "front: this family's own gains"}
-                ax.plot([p[0] for p in env], [p[1] for p in env], "-", color=col, lw=1.3,
-                        label=names.get(front, f"front: {front}"))
+                name = names.get(front, f"front: {front}")
+                h, = ax.plot([p[0] for p in env], [p[1] for p in env], "-", color=col,
+                             lw=1.3, marker=mk, ms=4, markevery=[0])
+                legend.setdefault(name, h)
             for c, p in enumerate(pols):
                 m = points.get(s, {}).get(p)
                 if not m or "rms_error" not in m or xkey not in m:
                     continue
                 my, mx = m["rms_error"], m[xkey]
-                ax.errorbar([mx["iqm"]], [my["iqm"]],
-                            xerr=[[mx["iqm"] - mx["ci_low"]], [mx["ci_high"] - mx["iqm"]]],
-                            yerr=[[my["iqm"] - my["ci_low"]], [my["ci_high"] - my["iqm"]]],
-                            fmt=markers[c % len(markers)], color=cmap(c % cmap.N), ms=5,
-                            capsize=2, label=p)
+                h = ax.errorbar([mx["iqm"]], [my["iqm"]],
+                                xerr=[[mx["iqm"] - mx["ci_low"]], [mx["ci_high"] - mx["iqm"]]],
+                                yerr=[[my["iqm"] - my["ci_low"]], [my["ci_high"] - my["iqm"]]],
+                                fmt=markers[c % len(markers)], color=colors[c], ms=5,
+                                capsize=2)
+                legend.setdefault(p, h)
             ax.set_xscale("log")
             ax.set_yscale("log")
-            ax.set_xlabel(labels[xkey], fontsize=8)
-            ax.set_ylabel("RMS tracking error")
-            ax.set_title(f"{s}: error vs {xkey.replace('_', ' ')} (IQM, 95% CI){note}",
-                         fontsize=9)
+            ax.set_xlabel(labels[xkey], fontsize=9)
+            ax.set_ylabel("RMS tracking error", fontsize=9)
+            ax.set_title(f"{s}: {short[xkey]}{note}", fontsize=10)
+            ax.tick_params(labelsize=8.5)
             ax.grid(True, which="both", alpha=0.25)
-            if i == 0 and j == 2:
-                ax.legend(fontsize=6, loc="best", framealpha=0.85)
-    fig.tight_layout()
+            _log_ticks(ax, "x")
+            _log_ticks(ax, "y")
+    keep = [k for k in legend_labels if k in legend]
+    _figure_legend(fig, [legend[k] for k in keep], keep, "right", 9.0)
+    fig.suptitle("RMS tracking error against effort: the classical fronts and every policy "
+                 "(IQM with its 95% interval)", fontsize=12)
     _save(fig, path, dpi)
     return fig
 
 
+_METRIC_NAMES = {"rms_error": "RMS tracking error"}
+
+
 def interval_figure(summary: dict, scenarios: list, path=None, metric: str = "rms_error",
                     dpi: int = _DPI):
-    """rliable's interval-estimate plot: the IQM of ``metric`` per policy (rows) and
-    scenario (panels) with its 95% bootstrap interval, from ``summary.json``'s cells."""
-    from rliable import plot_utils
+    """rliable's interval-estimate plot, drawn here: the IQM of ``metric`` per policy
+    (rows) and scenario (panels, three to a row) with its 95% bootstrap interval, from
+    ``summary.json``'s cells (``iqm``, ``ci_low``, ``ci_high``).
+
+    The IQM is a dot in every cell, the interval a bar around it: a cell of one score
+    (a deterministic controller's single ``paper`` episode) has a zero-width interval and
+    shows the dot alone; a policy that did not run a scenario says so. A panel is on a
+    log axis (plain tick labels) when its values are positive and span more than 3x. The
+    figure is 0.28 in per policy row tall (at least 2.6 in per panel row). Returns the
+    Figure."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
 
     pols = [p for p in summary if any(metric in summary[p].get(s, {}) for s in scenarios)]
     scens = [s for s in scenarios if any(metric in summary[p].get(s, {}) for p in pols)]
     if not pols or not scens:
         raise ValueError("interval_figure: nothing to plot")
-    nan = {"iqm": np.nan, "ci_low": np.nan, "ci_high": np.nan}
-    cells = {p: [summary[p].get(s, {}).get(metric, nan) for s in scens] for p in pols}
-    point = {p: np.array([c["iqm"] for c in v]) for p, v in cells.items()}
-    ivals = {p: np.array([[c["ci_low"] for c in v], [c["ci_high"] for c in v]])
-             for p, v in cells.items()}
-    fig, axes = plot_utils.plot_interval_estimates(point, ivals, metric_names=scens,
-                                                   algorithms=pols,
-                                                   xlabel=f"{metric} (IQM, 95% CI, log scale)")
-    for ax in np.atleast_1d(axes):  # errors span decades: a log axis keeps the best apart
-        ax.set_xscale("log")
+    ncols = min(len(scens), 3)
+    nrows = -(-len(scens) // ncols)
+    panel_h = max(2.6, 0.28 * len(pols) + 1.0)
+    fig = _new_figure((_label_width(pols, 9.0) + 0.5 + 3.3 * ncols, panel_h * nrows + 0.9),
+                      path, layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False, sharey=True)
+    colors = _policy_colors(len(pols))
+    what = _METRIC_NAMES.get(metric, metric.replace("_", " "))
+    for k, s in enumerate(scens):
+        ax = axes[k // ncols][k % ncols]
+        vals = []
+        for i, p in enumerate(pols):
+            c = summary[p].get(s, {}).get(metric)
+            if not c or not np.isfinite(c.get("iqm", np.nan)):
+                ax.annotate("not run", (0.02, i), xycoords=("axes fraction", "data"),
+                            va="center", fontsize=8, color="0.45")
+                continue
+            lo, hi = c.get("ci_low", c["iqm"]), c.get("ci_high", c["iqm"])
+            if np.isfinite(lo) and np.isfinite(hi) and hi > lo:
+                ax.barh(i, hi - lo, left=lo, height=0.6, color=colors[i], alpha=0.75,
+                        ec=colors[i], lw=0.8)
+                vals += [lo, hi]
+            ax.plot([c["iqm"]], [i], "o", ms=5.5, mfc=colors[i], mec="black", mew=0.8,
+                    zorder=3)
+            vals.append(c["iqm"])
+        vals = np.array(vals, float)
+        if vals.size and np.all(vals > 0) and vals.max() > 3.0 * vals.min():
+            ax.set_xscale("log")
+            pad = (vals.max() / vals.min()) ** 0.06
+            ax.set_xlim(vals.min() / pad, vals.max() * pad)
+            _log_ticks(ax, "x")
+        ax.set_title(s, fontsize=11)
+        ax.set_xlabel(f"{what} (IQM)", fontsize=9)
+        ax.tick_params(axis="x", labelsize=8.5)
+        ax.tick_params(axis="y", labelsize=9, length=0)
+        ax.grid(True, axis="x", which="major", alpha=0.3)
+        for side in ("top", "right", "left"):
+            ax.spines[side].set_visible(False)
+    for k in range(len(scens), nrows * ncols):
+        fig.delaxes(axes[k // ncols][k % ncols])
+    axes[0][0].set_yticks(range(len(pols)), pols)
+    axes[0][0].set_ylim(len(pols) - 0.5, -0.5)  # the first policy on top
+    handles = [Line2D([], [], ls="none", marker="o", ms=5.5, mfc="0.6", mec="black", mew=0.8),
+               Patch(color="0.6", alpha=0.75)]
+    _figure_legend(fig, handles, ["IQM", "95% bootstrap interval (none for a single score)"],
+                   "below", 9.0)
+    fig.suptitle(f"{what}: IQM per policy and scenario, with its 95% interval", fontsize=12)
     _save(fig, path, dpi)
-    if path is not None:
-        import matplotlib.pyplot as plt
-
-        plt.close(fig)
     return fig
 
 
-def performance_profile_figure(scores: dict, path=None, dpi: int = _DPI,
-                               xlabel: str = r"RMS error of reference / policy's ($\tau$)"):
-    """rliable's performance profile: for each policy, the fraction of (run, episode)
-    scores above tau, with its 95% interval; ``scores`` maps a policy to a matrix (runs x
-    tasks) of higher-is-better scores."""
-    from rliable import library as rly
-    from rliable import plot_utils
+def profile_bands(scores: dict, taus, reps: int = 500, seed: int = 0) -> tuple:
+    """rliable's performance profiles of ``scores`` (policy -> ``(runs, tasks)``) at
+    ``taus`` with their 95% bands: ``(profiles, cis)``, ``cis[p]`` = ``(lower, upper)``.
 
+    The bootstrap draws the tasks (episodes) as well as the runs (``task_bootstrap``):
+    over runs alone a deterministic controller (one run) has a band of zero width. Seeded
+    (``seed``; numpy's global stream, which rliable 1.2 draws from, is put back), so a
+    figure is the same on every run."""
+    import warnings
+
+    from rliable import library as rly
+
+    saved = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():  # arch's notice that random_state is deprecated
+            warnings.simplefilter("ignore", FutureWarning)
+            prof, cis = rly.create_performance_profile(scores, np.asarray(taus, float),
+                                                       reps=reps, task_bootstrap=True)
+    finally:
+        np.random.set_state(saved)
+    return prof, cis
+
+
+def performance_profile_figure(scores: dict, path=None, dpi: int = _DPI,
+                               xlabel: str = r"RMS error of reference / policy's ($\tau$)",
+                               reps: int = 500):
+    """rliable's performance profile: for each policy, the fraction of (run, episode)
+    scores above tau, with its 95% band (:func:`profile_bands`: a ``fill_between`` per
+    policy) on a log tau axis with plain ticks, dotted at tau = 1 (as good as the
+    reference); ``scores`` maps a policy to a matrix (runs x tasks) of higher-is-better
+    scores. The legend sits right of the axes. Returns the Figure."""
     if not scores:
         raise ValueError("performance_profile_figure: no scores")
-    hi = max(float(np.nanmax(v)) for v in scores.values())
-    lo = min(float(np.nanmin(v)) for v in scores.values())
-    taus = np.geomspace(max(lo, 1e-3) * 0.9, hi * 1.1, 60)
-    prof, cis = rly.create_performance_profile(scores, taus, reps=500)
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    plot_utils.plot_performance_profiles(prof, taus, performance_profile_cis=cis, ax=ax,
-                                         xlabel=xlabel,
-                                         ylabel=r"fraction of runs with score > $\tau$")
+    finite = np.concatenate([np.asarray(v, float).ravel() for v in scores.values()])
+    finite = finite[np.isfinite(finite) & (finite > 0)]
+    if not finite.size:
+        raise ValueError("performance_profile_figure: no positive finite score")
+    lo, hi = max(float(finite.min()), 1e-3), float(finite.max())
+    if hi <= lo:
+        lo, hi = lo / 2.0, hi * 2.0
+    taus = np.geomspace(lo * 0.9, hi * 1.1, 80)
+    prof, cis = profile_bands(scores, taus, reps=reps)
+    names = list(prof)
+    height = max(4.5, 0.22 * (len(names) + 1) + 1.0)  # room for the legend's rows
+    fig = _new_figure((6.5 + _legend_width(names + ["tau = 1"], 9.0, height), height), path,
+                      layout="constrained")
+    ax = fig.add_subplot(1, 1, 1)
+    colors = _policy_colors(len(names))
+    styles = ["-", "--", "-.", ":"]
+    handles = []
+    for c, p in enumerate(names):
+        low, up = cis[p]
+        ax.fill_between(taus, low, up, color=colors[c], alpha=0.18, lw=0)
+        h, = ax.plot(taus, prof[p], color=colors[c], ls=styles[(c // 10) % len(styles)],
+                     lw=1.8)
+        handles.append(h)
+    handles.append(ax.axvline(1.0, color="0.35", ls=":", lw=1.2))
     ax.set_xscale("log")
-    ax.legend(ax.get_lines()[:len(prof)], list(prof), fontsize=8, loc="lower left")
-    ax.set_title("performance profile over the families' episodes (95% CI bands)", fontsize=10)
-    fig.tight_layout()
+    ax.set_xlim(taus[0], taus[-1])
+    ax.set_ylim(-0.02, 1.02)
+    _log_ticks(ax, "x")
+    ax.set_xlabel(xlabel, fontsize=10)
+    ax.set_ylabel(r"fraction of episodes with score > $\tau$", fontsize=10)
+    ax.tick_params(labelsize=9)
+    ax.grid(True, which="major", alpha=0.3)
+    ax.set_title("performance profile over the families' episodes (95% CI bands)",
+                 fontsize=11)
+    _figure_legend(fig, handles, names + [r"$\tau$ = 1: the reference's error"], "right",
+                   9.0)
     _save(fig, path, dpi)
-    if path is not None:
-        plt.close(fig)
+    return fig
+
+
+def summary_figure(summary: dict, scenarios: list, path=None, metric: str = "rms_error",
+                   dpi: int = 120):
+    """``summary.png``: the mean of ``metric`` (log axis) with its standard deviation per
+    scenario (groups) and policy (bars), from ``summary.json``'s cells; the figure widens
+    with the bars, its legend sits right of the axes. ``None`` when there is nothing to
+    draw, else the Figure."""
+    pols = list(summary)
+    cols = [s for s in scenarios if any(s in summary[p] for p in pols)]
+    if not pols or not cols:
+        return None
+    group = max(1.3, 0.16 * len(pols))
+    height = max(4.2, 0.2 * len(pols) + 1.0)
+    fig = _new_figure((1.4 + group * len(cols) + _legend_width(pols, 9.0, height), height),
+                      path, layout="constrained")
+    ax = fig.add_subplot()
+    width = 0.8 / len(pols)
+    colors = _policy_colors(len(pols))
+    handles = []
+    for k, p in enumerate(pols):
+        cells = [summary[p].get(c, {}).get(metric, {}) for c in cols]
+        means = [c.get("mean", np.nan) for c in cells]
+        stds = [c.get("std", 0.0) for c in cells]
+        handles.append(ax.bar(np.arange(len(cols)) + (k - (len(pols) - 1) / 2) * width, means,
+                              width, yerr=stds, color=colors[k], capsize=2,
+                              error_kw={"lw": 0.8}))
+    ax.set_xticks(np.arange(len(cols)), cols)
+    ax.set_yscale("log")
+    _log_ticks(ax, "y")
+    what = _METRIC_NAMES.get(metric, metric.replace("_", " "))
+    ax.set_ylabel(f"{what} (mean ± std)", fontsize=10)
+    ax.tick_params(labelsize=9)
+    ax.grid(axis="y", alpha=0.3)
+    _figure_legend(fig, handles, pols, "right", 9.0)
+    _save(fig, path, dpi)
+    return fig
+
+
+def _steps_label(v, _pos=None) -> str:
+    """``0``, ``500k``, ``2M``, ``1.5M``: step counts without an offset."""
+    a = abs(v)
+    if a >= 1e6:
+        return f"{v / 1e6:g}M"
+    if a >= 1e3:
+        return f"{v / 1e3:g}k"
+    return f"{v:g}"
+
+
+def training_curve_figure(steps, returns, path=None, dpi: int = 120):
+    """lfdo-train's ``training_curve.png``: the mean episode return per follower against
+    follower-steps (ticks as ``2M``, no ``1e7`` offset); an empty curve says that no
+    episode finished. Returns the Figure."""
+    from matplotlib.ticker import FuncFormatter
+
+    steps, returns = np.asarray(steps, float).ravel(), np.asarray(returns, float).ravel()
+    if steps.shape != returns.shape:
+        raise ValueError(f"training_curve_figure: {steps.size} steps but {returns.size} "
+                         "returns")
+    fig = _new_figure((6.0, 3.5), path, layout="constrained")
+    ax = fig.add_subplot()
+    if steps.size:
+        ax.plot(steps, returns, ".-", ms=3)
+    else:
+        ax.text(0.5, 0.5, "no episode finished", transform=ax.transAxes, ha="center",
+                va="center", fontsize=11, color="0.4")
+    ax.xaxis.set_major_formatter(FuncFormatter(_steps_label))
+    ax.set_xlabel("follower-steps")
+    ax.set_ylabel("mean episode return per follower")
+    ax.set_title("training curve")
+    ax.grid(alpha=0.3)
+    _save(fig, path, dpi)
     return fig
 
 

@@ -322,7 +322,9 @@ def write_outputs(rows: list, summary: dict, out: Path, scenarios: list,
     summary = policies_of(summary)
     if pareto:
         write_pareto(pareto, out / "pareto.csv")
-    try:  # the figures are optional: any ImportError there skips them, as before
+    try:  # the figures are optional: without matplotlib (the plot extra) there are none
+        import matplotlib  # noqa: F401
+
         from lfdo_env import plotting
     except ImportError:
         return
@@ -333,7 +335,7 @@ def write_outputs(rows: list, summary: dict, out: Path, scenarios: list,
     if curves:
         plotting.plot_tracking_errors(curves, out / "tracking_error_paper.png",
                                       title="paper scenario: RMS tracking error over followers")
-    _summary_plot(summary, scenarios, out / "summary.png")
+    plotting.summary_figure(summary, scenarios, out / "summary.png")
     if pareto:
         points = {sc: {p: summary[p][sc] for p in summary if sc in summary[p]}
                   for sc in dict.fromkeys(r["scenario"] for r in pareto)}
@@ -373,27 +375,3 @@ def profile_scores(rows: list, scenarios: list) -> dict:
         if m.size and np.all(np.isfinite(m)):
             out[pol] = m
     return out
-
-
-def _summary_plot(summary: dict, scenarios: list, path: Path) -> None:
-    from matplotlib.figure import Figure
-
-    pols = list(summary)
-    cols = [s for s in scenarios if any(s in summary[p] for p in pols)]
-    if not pols or not cols:
-        return
-    fig = Figure(figsize=(1.6 + 1.7 * len(cols), 4))
-    ax = fig.add_subplot()
-    width = 0.8 / len(pols)
-    for k, p in enumerate(pols):
-        means = [summary[p].get(c, {}).get("rms_error", {}).get("mean", np.nan) for c in cols]
-        stds = [summary[p].get(c, {}).get("rms_error", {}).get("std", 0.0) for c in cols]
-        ax.bar(np.arange(len(cols)) + (k - (len(pols) - 1) / 2) * width, means, width,
-               yerr=stds, label=p, capsize=2)
-    ax.set_xticks(np.arange(len(cols)), cols)
-    ax.set_yscale("log")
-    ax.set_ylabel("RMS tracking error (mean over seeds)")
-    ax.legend(fontsize=7, ncol=2)
-    ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)

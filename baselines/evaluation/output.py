@@ -325,7 +325,7 @@ def write_outputs(rows: list, summary: dict, out: Path, scenarios: list,
     try:  # the figures are optional: without matplotlib (the plot extra) there are none
         import matplotlib  # noqa: F401
 
-        from lfdo_env import plotting
+        from lfdo_env import plotting  # beside the matplotlib check, as before
     except ImportError:
         return
     curves = {}

@@ -49,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 import lfdo_env
+from lfdo_env import plotting
 from lfdo_env.baselines.helpformat import HelpFormatter
 from lfdo_env.baselines.rundir import (
     check_writable,
@@ -1232,18 +1233,10 @@ def _plot_curve(out: Path) -> None:
               "written", flush=True)
         return
     try:
-        from matplotlib.figure import Figure
+        import matplotlib  # noqa: F401
     except ImportError:  # plotting extra not installed
         return
-    fig = Figure(figsize=(6, 3.5))
-    ax = fig.add_subplot()
-    ax.plot(rows[:, 0], rows[:, 1], ".-", ms=3)
-    ax.set_xlabel("follower-steps")
-    ax.set_ylabel("mean episode return per follower")
-    ax.set_title("training curve")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "training_curve.png", dpi=120)
+    plotting.training_curve_figure(rows[:, 0], rows[:, 1], out / "training_curve.png")
 
 
 if __name__ == "__main__":

@@ -109,6 +109,7 @@ from .evaluation.stats import (
     score_matrix,
     summarise,
 )
+from .evaluation.user import UserPolicy, default_baselines, evaluate_policy
 from .evaluation.worker import init_worker, safe_episode, safe_group
 
 _error_row = error_row  # the names before the split

@@ -58,12 +58,10 @@ from pathlib import Path
 
 import lfdo_env
 from lfdo_env.checkpoints import (
-    SHIPPED,
     atomic_write_bytes,
     atomic_write_text,
     config_path,
     load_policy,
-    resolve_model,
 )
 from lfdo_env.core import _jit
 from lfdo_env.core import kernel as kn
@@ -72,7 +70,7 @@ from lfdo_env.errors import ConfigError
 from lfdo_env.registry import policy_names
 
 from .evaluation.jobs import error_row, is_learned, row_key, scenario_order
-from .evaluation.policies import _CACHE
+from .evaluation.policies import _CACHE, model_files
 from .evaluation.worker import IMPORTS_ENV, Everything, import_user_modules, safe_group
 from .rundir import LOCK_NAME
 
@@ -154,9 +152,8 @@ def model_payloads(jobs) -> dict:
         if key in out:
             continue
         try:
-            zp = resolve_model(j.policy, order, j.train_seed if j.policy in SHIPPED else None)
-            out[key] = {"name": zp.name, "zip": zp.read_bytes(),
-                        "config": config_path(zp).read_bytes()}
+            zp, config = model_files(j.policy, order, j.train_seed)  # --model NAME=PATH too
+            out[key] = {"name": zp.name, "zip": zp.read_bytes(), "config": config}
         except Exception:  # the episode reports it (no shipped model, a missing file, ...)
             continue
     return out

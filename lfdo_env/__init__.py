@@ -2,7 +2,7 @@
 observers, as a simulation core, a PettingZoo/Gymnasium benchmark and baselines."""
 
 from . import leader_follower_v0, leader_follower_v1, theory  # the PettingZoo module convention
-from .checkpoints import LearnedPolicy, load_policy
+from .checkpoints import LearnedPolicy, check_policy, load_policy
 from .core import (
     CONTROLLERS,
     INTEGRATORS,
@@ -31,7 +31,7 @@ __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario",
            "get_scenario", "list_scenarios", "list_families", "make_graph", "register_scenario",
            "signals", "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env",
            "make_torchrl_env",
-           "load_policy", "LearnedPolicy", "ClassicalPolicy", "ReferencePolicy",
+           "load_policy", "LearnedPolicy", "check_policy", "ClassicalPolicy", "ReferencePolicy",
            "get_policy", "list_policies", "policy_names", "register_policy",
            "episode_metrics", "EpisodeRecorder", "leader_follower_v0", "leader_follower_v1",
            "set_threads",

@@ -68,10 +68,10 @@ import time
 from pathlib import Path
 
 from lfdo_env import plotting
-from lfdo_env.checkpoints import SHIPPED, atomic_write_text
+from lfdo_env.checkpoints import SHIPPED, PolicyLayoutError, atomic_write_text, check_policy
 from lfdo_env.envs.families import list_families
 from lfdo_env.errors import ConfigError
-from lfdo_env.registry import FORMULA_START, get_policy, policy_names
+from lfdo_env.registry import get_policy, policy_names
 from lfdo_env.simulation import simulate
 
 from ..rundir import check_writable, claim, entries, os_error_line, release
@@ -95,17 +95,23 @@ from .jobs import (
 from .output import RowWriter, _load_curves, clear_outputs, print_table, read_rows, write_outputs
 from .pareto import PARETO_KS, pareto_sweep
 from .policies import (
+    MODELS_ENV,
     TUNED_SETTINGS,
     check_model,
     dev_scores,
+    load_policy,
+    models,
+    parse_models,
     pipeline_info,
     read_tuned,
+    set_models,
     train_seeds,
     tuned_gains,
     tuned_path,
 )
-from .schedule import IMPORTS_ENV, import_ray, import_user_modules, run_all
+from .schedule import IMPORTS_ENV, import_ray, run_all
 from .stats import summarise
+from .worker import import_user_module
 
 PARETO_SEEDS = 20
 """Episodes per family of the k-sweep (``pareto.csv``): the first 20 of the evaluation's
@@ -118,12 +124,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policies", nargs="+", default=list(DEFAULT_POLICIES),
                    help="policy names (default: all of " + " ".join(DEFAULT_POLICIES) + ")")
     p.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
-                   help="import MODULE first (repeatable), e.g. one that registers user "
-                        "policies with lfdo_env.register_policy, so that --policies can "
-                        "name them; the workers import it too (default: none)")
-    p.add_argument("--model", action="append", default=[],
-                   help="path of an SB3 model.zip trained by lfdo-train (repeatable; "
-                        "default: none)")
+                   help="import MODULE first (repeatable): a module name, a module in the "
+                        "current directory (mypol) or a file (./mypol.py), e.g. one that "
+                        "registers user policies with lfdo_env.register_policy, so that "
+                        "--policies can name them; the workers import it too (default: none)")
+    p.add_argument("--model", action="append", default=[], metavar="[NAME=]PATH",
+                   help="an SB3 model .zip (or an lfdo-train run folder) labelled NAME in "
+                        "the tables and results.csv (default label: the zip's stem, a run's "
+                        "folder name), its config beside it (lfdo-train's, or a sidecar "
+                        "NAME.json {\"algo\": \"ppo\", \"env_kwargs\": {...}}) or from "
+                        "--model-option (repeatable; default: none)")
+    p.add_argument("--model-option", dest="model_options", action="append", default=[],
+                   metavar="KEY=VALUE",
+                   help="the config of each --model without one beside it: algo=ppo|sac|td3 "
+                        "(default: read from the zip) or an env option it was trained with, "
+                        "VALUE as JSON or a string, e.g. control=direct (repeatable; default: "
+                        "none, the env's defaults)")
     p.add_argument("--scenarios", nargs="+", default=None,
                    help="scenarios and families, added to --suite's (default: none beyond "
                         "the suite's; without --suite and --scenarios: the default suite)")
@@ -225,22 +241,23 @@ def validate(args) -> list:
         if s not in known:
             raise ConfigError(f"scenarios: unknown scenario {s!r}; "
                               f"expected some of {sorted(known)}")
+    resolved = []
     for m in args.imports:
         try:
-            import_user_modules([m])
+            resolved.append(import_user_module(m))
         except Exception as exc:
-            raise ConfigError(f"import: cannot import {m!r} ({type(exc).__name__}: {exc})") \
-                from None
-    for m in args.model:  # the path is the policy's name in results.csv
-        if m.startswith(FORMULA_START):
-            raise ConfigError(f"model: {m!r} starts with {m[0]!r}, which a spreadsheet reads as "
-                              f"a formula in results.csv; name the file as ./{m}")
-    policies = list(dict.fromkeys(args.policies + args.model))
+            raise ConfigError(f"import: cannot import {m!r} with --import (a module name, a "
+                              f"module in the current directory or a .py file): "
+                              f"{type(exc).__name__}: {_first_line(exc)}") from None
+    args.imports = resolved  # what the workers import: names, or the files' absolute paths
+    models = parse_models(args.model, args.model_options)  # label -> zip and config
+    set_models(models)
+    policies = list(dict.fromkeys(args.policies + list(models)))
     known = policy_names()  # the policy registry (lfdo_env.registry), user additions too
     for p in policies:
-        if p not in known and p not in args.model:
+        if p not in known and p not in models:
             raise ConfigError(f"policies: unknown policy {p!r}; expected some of "
-                              f"{known} or a model path via --model")
+                              f"{known} or a model via --model NAME=PATH")
     if not 1 <= args.n_seeds <= MAX_SEEDS:
         raise ConfigError(f"n_seeds: expected an integer in [1, {MAX_SEEDS}] (the held-out "
                           f"and validation seed ranges), got {args.n_seeds}")
@@ -272,14 +289,48 @@ def validate(args) -> list:
     for p in policies:  # every model and config, before spawning workers
         if not is_learned(p):
             continue
-        if p in known and get_policy(p).kind == "user":
-            continue  # its loader is the user's: checked when it runs
-        for order in ((1, 2) if p in SHIPPED else (2,)):  # a path's order is its config's
-            check_model(p, order)
+        if p in SHIPPED:
+            for order in (1, 2):
+                check_model(p, order)
+            continue
+        if p in models:
+            check_model(p, 2)  # its zip and config (the order is its config's)
+        check_runs(p, args.scenarios)  # a user's policy or model acts, once, on each order
     check_out(args.out, args.resume, args.overwrite)
     if args.resume and (Path(args.out) / "results.csv").is_file():
         read_rows(Path(args.out) / "results.csv")  # refuse a foreign file now
     return policies
+
+
+def _first_line(exc) -> str:
+    return str(exc).splitlines()[0] if str(exc) else ""
+
+
+def check_runs(policy: str, scenarios: list) -> None:
+    """:func:`~lfdo_env.checkpoints.check_policy` of a user's policy (registered, or a
+    ``--model``) for each order of ``scenarios``, before any episode: its loader, env
+    options, call and actions. An order whose observations the policy does not read (its
+    ``obs_dim`` or layout) is skipped, as its episodes are, unless no order fits."""
+    misfits = []
+    fits = 0
+    for order in sorted({scenario_order(s) for s in scenarios}):
+        try:
+            pol = load_policy(policy, order, train_seeds(policy, order)[0])
+        except ConfigError:
+            raise
+        except Exception as exc:
+            raise ConfigError(f"policy {policy!r}: its loader raised {type(exc).__name__} "
+                              f"({_first_line(exc)}) for order {order}") from None
+        if pol is None:
+            continue
+        try:
+            check_policy(pol, policy, order)
+        except PolicyLayoutError as exc:
+            misfits.append(exc)
+            continue
+        fits += 1
+    if misfits and not fits:
+        raise misfits[0]
 
 
 def main(argv=None) -> None:
@@ -353,8 +404,10 @@ def _run(args, todo: list, writer: RowWriter) -> tuple:
     """``(new rows, pareto rows)``: the missing episodes and the Pareto sweep beside them;
     Ctrl-C keeps the finished rows (exit status 130)."""
     before = os.environ.get(IMPORTS_ENV)
+    before_models = os.environ.get(MODELS_ENV)
     if args.imports:  # the workers inherit it and import the user's modules
         os.environ[IMPORTS_ENV] = ",".join(args.imports)
+    os.environ[MODELS_ENV] = json.dumps(models())  # and load the --model labels
     try:
         side = None if args.no_pareto else (pareto_sweep, (
             list(args.scenarios), min(args.n_seeds, PARETO_SEEDS), PARETO_KS, True, args.split))
@@ -369,10 +422,11 @@ def _run(args, todo: list, writer: RowWriter) -> tuple:
               "run the same command with --resume to finish", file=sys.stderr)
         raise SystemExit(130) from None
     finally:
-        if before is None:
-            os.environ.pop(IMPORTS_ENV, None)
-        else:
-            os.environ[IMPORTS_ENV] = before
+        for name, value in ((IMPORTS_ENV, before), (MODELS_ENV, before_models)):
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 def _paper_figure(args, policies: list, out: Path) -> None:
@@ -392,11 +446,14 @@ def evaluate(argv=None) -> dict:
     keeps the finished rows (exit status 130).
     """
     args = parse_args(argv)
-    policies, out, previous = _prepare_out(args)
     try:
-        return _evaluate(args, policies, out, previous)
+        policies, out, previous = _prepare_out(args)
+        try:
+            return _evaluate(args, policies, out, previous)
+        finally:
+            release(out)
     finally:
-        release(out)
+        set_models({})  # this run's --model labels end with it
 
 
 def policy_gains(args, policies: list) -> dict:

@@ -45,10 +45,14 @@ observation statistics; ``lfdo-eval`` rolls its learned policies through it. It 
 classical controllers' names too (``reference``, ``reference-tuned``, ``consensus``, the
 observer ablations), as a :class:`~lfdo_env.envs.policies.ClassicalPolicy` with the same
 interface.
+
+:func:`check_policy` (:mod:`.check`) checks any policy object against that interface
+before ``lfdo-eval`` rolls it, naming what is missing or wrong.
 """
 
 from ..shipped import models_dir
 from ..shipped import reference_tuned_path as tuned_path
+from .check import ENV_OPTION_KEYS, PolicyLayoutError, check_policy
 from .config import (
     MAX_STAT,
     MIN_NORM_VAR,
@@ -103,4 +107,5 @@ __all__ = ["LearnedPolicy", "load_policy", "load_classical", "policy_names", "tu
            "TRAINING_KEYS", "TRAINING_GAINS", "SCENARIO_KEYS", "DATA_KEYS", "ALGOS",
            "MAX_PARAMS", "MAX_ENTRY_BYTES", "MAX_ZIP_BYTES", "MAX_CONFIG_BYTES",
            "MAX_DATA_BYTES", "MAX_ENTRIES", "MAX_JSON_DEPTH", "MAX_BUFFER", "MIN_NORM_VAR",
-           "MAX_STAT", "config_spaces"]
+           "MAX_STAT", "config_spaces", "check_policy", "PolicyLayoutError",
+           "ENV_OPTION_KEYS"]

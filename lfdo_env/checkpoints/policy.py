@@ -293,7 +293,10 @@ def load_policy(name_or_path="residual-ppo", order: int | None = None,
     cfg = config_path(path)
     if not cfg.is_file():
         raise ConfigError(f"model: no config beside {str(path)!r} (expected {str(cfg)!r}, "
-                          "written by lfdo-train)")
+                          "written by lfdo-train); for a model saved by plain SB3 write "
+                          f'{cfg.name} as {{"algo": "ppo", "env_kwargs": {{}}}} with the '
+                          "algorithm and the make_env options it was trained with (README, "
+                          "'Evaluate your own policy')")
     config = read_config(cfg)
     policy = LearnedPolicy(load_sb3(path, config), config, path, threads=threads)
     if env is not None:

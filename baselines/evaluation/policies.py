@@ -89,7 +89,14 @@ def load_policy(policy: str, order: int, train_seed: int | None = None):
         _CACHE[key] = user[policy].load(order, train_seed)
     if key not in _CACHE and policy in _MODELS:
         zip_path, config = _model_source(policy)
-        _CACHE[key] = LearnedPolicy(load_sb3(zip_path, config), config, zip_path)
+        try:
+            model = load_sb3(zip_path, config)
+        except ConfigError as exc:
+            if _MODELS[policy]["config"] is None:
+                raise
+            raise ConfigError(f"{exc} (are the --model-option values the env options it was "
+                              f"trained with? {config['env_kwargs']})") from None
+        _CACHE[key] = LearnedPolicy(model, config, zip_path)
     if key not in _CACHE:
         if check_model(policy, order) is None:
             _CACHE[key] = None
@@ -179,24 +186,33 @@ def _option_value(text: str):
 
 def _cli_config(zip_path: Path, options: dict) -> dict:
     """The config of a model with no config beside it, from ``--model-option``: ``algo``
-    (default: read from the zip's keys, JSON only) and the env options."""
+    (default: the one whose keys the zip's ``data`` has, :func:`_algo_of`) and the env
+    options."""
     kw = {k: v for k, v in options.items() if k != "algo"}
-    algo = options.get("algo") or _algo_of(zip_path)
+    algo = options.get("algo") or _algo_of(zip_path, kw)
     config = {"algo": str(algo).lower(), "env_kwargs": kw}
     config = check_config(config, where=f"model_option: for {str(zip_path)!r}")
     config["obs_layout"] = config_layout(config)  # trained today, on today's layout
     return config
 
 
-def _algo_of(zip_path: Path) -> str:
-    """The algorithm of an SB3 zip, from the keys of its ``data`` (read as JSON, checked,
-    nothing unpickled): PPO has ``n_epochs``, SAC ``target_entropy``, TD3 ``policy_delay``."""
-    data = check_zip(zip_path)
-    for key, algo in (("policy_delay", "td3"), ("target_entropy", "sac"), ("n_epochs", "ppo")):
-        if key in data:
+def _algo_of(zip_path: Path, env_kwargs: dict) -> str:
+    """The algorithm of an SB3 zip: the one of :data:`~lfdo_env.checkpoints.ALGOS` whose
+    keys its ``data`` has (PPO's ``n_epochs``, SAC's ``target_entropy``, TD3's
+    ``policy_delay``), by :func:`~lfdo_env.checkpoints.check_zip` (JSON only, nothing
+    unpickled)."""
+    why = {}
+    for algo in ALGOS:
+        config = check_config({"algo": algo, "env_kwargs": env_kwargs},
+                              where=f"model_option: for {str(zip_path)!r}")
+        try:
+            check_zip(zip_path, config)
             return algo
-    raise ConfigError(f"model_option: cannot tell the algorithm of {str(zip_path)!r}; pass "
-                      f"--model-option algo=NAME (one of {list(ALGOS)})")
+        except ConfigError as exc:
+            why[algo] = str(exc)
+    raise ConfigError(f"model_option: cannot tell the algorithm of {str(zip_path)!r} (as "
+                      f"ppo: {why['ppo']}); pass --model-option algo=NAME (one of "
+                      f"{list(ALGOS)})")
 
 
 def parse_models(args: list, options: list = ()) -> dict:

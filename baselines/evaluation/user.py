@@ -87,7 +87,7 @@ class UserPolicy:
         agents = [f"follower_{i + 1}" for i in range(len(arr))]
         got = self.fn(dict(zip(agents, arr, strict=True)))
         if not isinstance(got, Mapping):
-            raise ConfigError(f"returned a {type(got).__name__}, not a dict agent -> action "
+            raise ConfigError(f"returned {type(got).__name__}, not a dict agent -> action "
                               "(obs='dict'; pass obs='array' for a policy of arrays)")
         missing = [a for a in agents if a not in got]
         if missing:

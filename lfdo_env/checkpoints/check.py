@@ -85,8 +85,9 @@ def _check(policy, order: int, scenario: str, seed: int) -> None:
     if not callable(policy):
         raise ConfigError(f"is a {type(policy).__name__}, not callable; {INTERFACE}")
     if not hasattr(policy, "env_options"):
-        raise ConfigError("has no env_options (the make_env options it acts in; set "
-                          f"policy.env_options = {{}} for the env's defaults); {INTERFACE}")
+        raise ConfigError("has no env_options (the make_env options it acts in, e.g. "
+                          "{'control': 'residual'}; set policy.env_options = {} for the env's "
+                          "defaults)")
     options = policy.env_options
     if not isinstance(options, Mapping):
         raise ConfigError(f"env_options is a {type(options).__name__}, not a dict of make_env "

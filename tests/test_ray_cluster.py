@@ -166,7 +166,7 @@ def test_lfdo_eval_on_two_nodes_equals_the_local_run(cluster, tmp_path, monkeypa
                                                                       "results.csv")
     assert on_ray == local and len(local) == 6
     assert {r["status"] for r in local} == {"ok"}
-    assert {r["policy"] for r in local} == {"reference", model}
+    assert {r["policy"] for r in local} == {"reference", "mine"}  # the run folder labels it
     assert _rows(tmp_path / "ray" / "pareto.csv") == _rows(tmp_path / "local" / "pareto.csv")
     assert "6 workers requested (--workers, at most one per episode) but the Ray cluster " \
         "has 2 worker slots" in err  # no ValueError from a pool larger than the cluster

@@ -48,7 +48,8 @@ def _installed(module: str) -> bool:
 
 
 def test_the_readme_has_its_snippets():
-    assert [s[1] for s in snippets(README)] == ["quickstart", "load_policy"]
+    assert [s[1] for s in snippets(README)] == ["quickstart", "load_policy", "evaluate-policy",
+                                                "import-module", "plain-sb3"]
 
 
 def test_the_docs_have_their_snippets():

@@ -13,4 +13,6 @@ them all and holds the console entry point):
 - :mod:`.pareto`: the classical controller's effort/error front;
 - :mod:`.output`: results.csv, summary.json, figures, the printed table;
 - :mod:`.cli`: lfdo-eval's arguments, their checks and :func:`~.cli.evaluate`.
+- :mod:`.user`: :func:`~.user.evaluate_policy`, your own policy (a callable or an SB3
+  model) through :func:`~.cli.evaluate`, next to the baselines.
 """

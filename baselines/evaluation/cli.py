@@ -21,8 +21,13 @@ residuals, every training seed (files ``NAME-order<k>-seed<s>.zip``; docs/model-
 ``residual-ppo`` (on the paper's controller, trained on ``train``), ``residual-ppo-lqr``
 (the same on ``lqr-tuned``), ``residual-ppo-robust`` and ``residual-ppo-robust-lqr``
 (trained on ``train`` and every robustness family, with the obs-specs entries), and any
-model given with ``--model PATH`` (an SB3 ``model.zip`` with its ``config.json``; one
-training seed, its config's).
+model given with ``--model [NAME=]PATH`` (an SB3 zip with its config beside it: an
+``lfdo-train`` run's ``config.json``, or for a zip saved by plain SB3 a sidecar
+``<stem>.json`` holding ``{"algo": ..., "env_kwargs": {...}}``, or that config from
+``--model-option``; labelled NAME, by default the zip's stem or the run's folder name; one
+training seed, its config's). A policy of the user's (registered, ``--import``, or a
+``--model``) is checked once per order before any episode
+(:func:`~lfdo_env.checkpoints.check_policy`).
 
 Scenarios: ``paper`` (second order), ``paper-first-order`` (deterministic: one episode
 each) and the families ``heldout``, ``ood-large``, ``ood-fast`` (second order, evaluated

@@ -314,5 +314,5 @@ def test_the_readmes_python_call_prints_a_paired_ratio_against_lqr_tuned(tmp_pat
     res = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
                          text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
-    assert re.search(r"my-policy / lqr-tuned .*: \d+\.\d\d \[\d+\.\d\d, \d+\.\d\d\]",
+    assert re.search(r"my-policy / lqr-tuned\b.*: \d+\.\d\d \[\d+\.\d\d, \d+\.\d\d\]",
                      res.stdout), res.stdout

@@ -137,8 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="an SB3 model .zip (or an lfdo-train run folder) labelled NAME in "
                         "the tables and results.csv (default label: the zip's stem, a run's "
                         "folder name), its config beside it (lfdo-train's, or a sidecar "
-                        "NAME.json {\"algo\": \"ppo\", \"env_kwargs\": {...}}) or from "
-                        "--model-option (repeatable; default: none)")
+                        "STEM.json {\"algo\": \"ppo\", \"env_kwargs\": {...}}) or "
+                        "from --model-option (repeatable; default: none)")
     p.add_argument("--model-option", dest="model_options", action="append", default=[],
                    metavar="KEY=VALUE",
                    help="the config of each --model without one beside it: algo=ppo|sac|td3 "

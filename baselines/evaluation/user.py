@@ -18,12 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from lfdo_env.checkpoints import check_policy
 from lfdo_env.envs import make_env
 from lfdo_env.errors import ConfigError
 from lfdo_env.registry import policy_names, register_policy, unregister_policy
 
-from .cli import evaluate
+from .cli import check_runs, evaluate
 from .jobs import FAMILIES, FIXED, TUNED, is_learned, scenario_order
 from .policies import _CACHE, dev_scores
 from .stats import strongest_classical
@@ -127,9 +126,11 @@ def evaluate_policy(policy, name: str = "my-policy", *, env_options: Mapping | N
     ``["--horizon-factor", "2"]``). ``out``: the output folder (lfdo-eval's ``--out``;
     default: a temporary one, removed). ``quiet``: hide lfdo-eval's printed tables.
 
-    The policy is checked first (:func:`~lfdo_env.checkpoints.check_policy`, a
-    :class:`~lfdo_env.errors.ConfigError` naming it and what is wrong); then it is
-    registered under ``name`` for the run (a name already taken is refused) and lfdo-eval
+    The policy is registered under ``name`` for the run (a name already taken is refused)
+    and checked first as lfdo-eval checks it (:func:`~lfdo_env.checkpoints.check_policy`
+    once per order of ``scenarios``; an order whose observation length is not its
+    ``obs_dim`` is skipped, as lfdo-eval skips those episodes; a
+    :class:`~lfdo_env.errors.ConfigError` naming it and what is wrong); then lfdo-eval
     runs in this process (``--workers 1``: the policy object is not sent to other
     processes), without the Pareto sweep and the paper figure. An argument lfdo-eval
     refuses is a ConfigError; episodes that fail, a RuntimeError naming the first."""
@@ -139,8 +140,6 @@ def evaluate_policy(policy, name: str = "my-policy", *, env_options: Mapping | N
     user = UserPolicy(policy, env_options, obs)
     scenarios = list(SCENARIOS if scenarios is None else
                      ([scenarios] if isinstance(scenarios, str) else scenarios))
-    for order in sorted({scenario_order(s) for s in scenarios if s in FIXED + FAMILIES}):
-        check_policy(user, name, order)
     baselines = list(default_baselines() if baselines is None else
                      ([baselines] if isinstance(baselines, str) else baselines))
     tmp = None
@@ -153,6 +152,8 @@ def evaluate_policy(policy, name: str = "my-policy", *, env_options: Mapping | N
     register_policy(name, lambda order, train_seed: user, summary="evaluate_policy")
     err = io.StringIO()
     try:
+        known = [s for s in scenarios if s in FIXED + FAMILIES]  # lfdo-eval names the others
+        check_runs(name, known)  # as lfdo-eval checks it: once per order, before any episode
         with contextlib.redirect_stderr(err), \
                 (contextlib.redirect_stdout(io.StringIO()) if quiet else contextlib.nullcontext()):
             return evaluate(argv)

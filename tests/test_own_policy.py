@@ -297,7 +297,7 @@ def test_evaluate_policy_takes_an_sb3_model_and_pairs_it_with_the_baselines(plai
     assert pair["n"] == 2 and pair["ci_low"] <= pair["ratio"] <= pair["ci_high"]
     assert "sb3-direct" not in L.policy_names()  # registered for the run only
     with pytest.raises(ConfigError, match=r"^policy 'bad': returned actions of shape \(5, 2\)"):
-        evaluate_policy(Policy(width=2), "bad", obs="array")  # env_options: the env's defaults
+        evaluate_policy(Policy({}, width=2), "bad")  # with env_options: called on arrays
     assert "bad" not in L.policy_names()
     with pytest.raises(ConfigError, match=r"^name: 'reference' is already a policy name"):
         evaluate_policy(model, "reference")

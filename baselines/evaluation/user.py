@@ -55,13 +55,17 @@ class UserPolicy:
     together, ``env_options`` and ``obs_dim``.
 
     ``fn``: an SB3 model (``model.predict(obs, deterministic=True)``; ``obs_dim`` from its
-    observation space), or a callable. With ``obs="dict"`` the callable is called as a
+    observation space), or a callable. ``obs`` (default: ``"array"`` for an object with
+    ``env_options``, the interface of :class:`~lfdo_env.checkpoints.LearnedPolicy`, else
+    ``"dict"``): with ``"dict"`` the callable is called as a
     PettingZoo policy, on a dict agent -> observation (the agents ``follower_1``,
     ``follower_2``, ...; lfdo-eval's episodes step together, so the dict holds the followers
     of several episodes: act on each agent's own observation) and returns a dict agent ->
     action; with ``obs="array"``, on the array ``(n, obs_dim)``, returning ``(n, dim)``."""
 
-    def __init__(self, fn, env_options: Mapping | None = None, obs: str = "dict"):
+    def __init__(self, fn, env_options: Mapping | None = None, obs: str | None = None):
+        if obs is None:  # lfdo's interface (an object with env_options) reads arrays
+            obs = "array" if hasattr(fn, "env_options") else "dict"
         if obs not in OBS_KINDS:
             raise ConfigError(f"obs: expected one of {list(OBS_KINDS)}, got {obs!r}")
         self.fn, self.obs, self.sb3 = fn, obs, _is_sb3(fn)
@@ -87,7 +91,7 @@ class UserPolicy:
         got = self.fn(dict(zip(agents, arr, strict=True)))
         if not isinstance(got, Mapping):
             raise ConfigError(f"returned {type(got).__name__}, not a dict agent -> action "
-                              "(obs='dict'; pass obs='array' for a policy of arrays)")
+                              "(obs='dict'; a policy of arrays: UserPolicy(fn, obs='array'))")
         missing = [a for a in agents if a not in got]
         if missing:
             raise ConfigError(f"returned no action for agents {missing[:3]}"
@@ -100,9 +104,8 @@ class UserPolicy:
 
 
 def evaluate_policy(policy, name: str = "my-policy", *, env_options: Mapping | None = None,
-                    obs: str = "dict", baselines=None, scenarios=None, n_seeds: int = 100,
-                    split: str = "test", out=None, quiet: bool = True,
-                    lfdo_eval_args=()) -> dict:
+                    baselines=None, scenarios=None, n_seeds: int = 100, split: str = "test",
+                    out=None) -> dict:
     """Evaluate your own policy next to the baselines, as ``lfdo-eval`` does, on the same
     episodes; returns lfdo-eval's summary (``summary.json``'s dict): per policy and
     scenario the statistics, and ``summary["paired"][f"{name}/{baseline}"][scenario]
@@ -110,21 +113,24 @@ def evaluate_policy(policy, name: str = "my-policy", *, env_options: Mapping | N
     yours tracks better), ``ci_low``/``ci_high`` (its paired 95% interval), ``poi`` (the
     probability that your episode is better).
 
-    ``policy``: a callable ``obs -> actions`` (``obs``: see :class:`UserPolicy`; a dict
-    agent -> observation by default, or ``obs="array"``), an SB3 model (trained on
-    :func:`lfdo_env.make_vec_env`; called ``predict(obs, deterministic=True)``) or an
-    object with :class:`~lfdo_env.checkpoints.LearnedPolicy`'s interface. ``name``: its
-    label in the tables. ``env_options``: the :func:`lfdo_env.make_env` options it acts in
-    (the interface, e.g. ``{"control": "direct"}`` or ``{"obs_specs": True}``; default:
-    the policy's ``env_options`` attribute, else the env's defaults).
+    ``policy``: a callable ``obs -> actions`` on a dict agent -> observation, returning a
+    dict agent -> action (a PettingZoo policy; :class:`UserPolicy`), an SB3 model (trained
+    on :func:`lfdo_env.make_vec_env`; called ``predict(obs, deterministic=True)``), an
+    object with :class:`~lfdo_env.checkpoints.LearnedPolicy`'s interface (a callable with
+    ``env_options``, called on the array ``(n, obs_dim)``), or ``UserPolicy(fn,
+    obs="array")`` for a plain function of arrays. ``name``: its label in the tables.
+    ``env_options``: the :func:`lfdo_env.make_env` options it acts in (the interface, e.g.
+    ``{"control": "direct"}`` or ``{"obs_specs": True}``; default: the policy's
+    ``env_options`` attribute, else the env's defaults).
 
     ``baselines``: the policies to compare with (default :func:`default_baselines`: the
     strongest classical controller, ``lqr-tuned``, and ``reference``). ``scenarios``
     (default :data:`SCENARIOS`), ``n_seeds`` (episodes per family) and ``split`` (``test``,
     the sealed seeds; ``dev`` for decisions) are lfdo-eval's ``--scenarios``,
-    ``--n-seeds`` and ``--split``; ``lfdo_eval_args``: any other lfdo-eval arguments (e.g.
-    ``["--horizon-factor", "2"]``). ``out``: the output folder (lfdo-eval's ``--out``;
-    default: a temporary one, removed). ``quiet``: hide lfdo-eval's printed tables.
+    ``--n-seeds`` and ``--split``. ``out``: the output folder (lfdo-eval's ``--out``, with
+    ``results.csv`` and the figures; default: a temporary one, removed). Nothing is
+    printed: ``print_table(summary, scenarios)`` (:mod:`~.output`) prints lfdo-eval's
+    tables.
 
     The policy is registered under ``name`` for the run (a name already taken is refused)
     and checked first as lfdo-eval checks it (:func:`~lfdo_env.checkpoints.check_policy`
@@ -137,7 +143,9 @@ def evaluate_policy(policy, name: str = "my-policy", *, env_options: Mapping | N
     if not isinstance(name, str) or name in policy_names():
         raise ConfigError(f"name: {name!r} is already a policy name (or not a string); "
                           "choose another")
-    user = UserPolicy(policy, env_options, obs)
+    user = policy if isinstance(policy, UserPolicy) and env_options is None else \
+        UserPolicy(policy.fn if isinstance(policy, UserPolicy) else policy, env_options,
+                   policy.obs if isinstance(policy, UserPolicy) else None)
     scenarios = list(SCENARIOS if scenarios is None else
                      ([scenarios] if isinstance(scenarios, str) else scenarios))
     baselines = list(default_baselines() if baselines is None else
@@ -148,14 +156,13 @@ def evaluate_policy(policy, name: str = "my-policy", *, env_options: Mapping | N
         out = Path(tmp) / "out"
     argv = (["--policies", name, *baselines, "--scenarios", *scenarios, "--n-seeds",
              str(n_seeds), "--split", split, "--out", str(out), "--workers", "1",
-             "--no-progress", "--no-figure", "--no-pareto"] + [str(a) for a in lfdo_eval_args])
+             "--no-progress", "--no-figure", "--no-pareto"])
     register_policy(name, lambda order, train_seed: user, summary="evaluate_policy")
     err = io.StringIO()
     try:
         known = [s for s in scenarios if s in FIXED + FAMILIES]  # lfdo-eval names the others
         check_runs(name, known)  # as lfdo-eval checks it: once per order, before any episode
-        with contextlib.redirect_stderr(err), \
-                (contextlib.redirect_stdout(io.StringIO()) if quiet else contextlib.nullcontext()):
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
             return evaluate(argv)
     except SystemExit as exc:
         lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]

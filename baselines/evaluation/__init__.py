@@ -14,4 +14,6 @@ them all and holds the console entry point):
 - :mod:`.output`: results.csv, summary.json, figures;
 - :mod:`.table`: the printed tables (within 100 columns, or ``--wide``), from a summary;
 - :mod:`.cli`: lfdo-eval's arguments, their checks and :func:`~.cli.evaluate`.
+- :mod:`.user`: :func:`~.user.evaluate_policy`, your own policy (a callable or an SB3
+  model) through :func:`~.cli.evaluate`, next to the baselines.
 """

@@ -95,7 +95,7 @@ from lfdo_env.baselines.rundir import (
 from lfdo_env.checkpoints import atomic_write_text
 from lfdo_env.core.simulate import record
 from lfdo_env.envs.families import VALIDATION_SEEDS, get_family, refuse_test_seeds
-from lfdo_env.errors import ConfigError, check_int
+from lfdo_env.errors import ConfigError, check_int, did_you_mean
 from lfdo_env.shipped import check_tuned
 
 PAPER_GAINS = {"k": 0.5, "l": 1.0, "tau": 1.0}
@@ -493,8 +493,9 @@ def parse_option(spec: str, what: str, many: bool) -> tuple:
     raw, text = spec.split("=", 1)
     name = raw.strip().lstrip("-").replace("-", "_")
     if name not in fields:
-        raise ConfigError(f"{what}: unknown lfdo-train option {raw!r}; expected one of "
-                          f"{sorted(set(fields) - set(MANAGED))}")
+        valid = sorted(set(fields) - set(MANAGED))
+        raise ConfigError(f"{what}: unknown lfdo-train option {raw!r}{did_you_mean(name, valid)}; "
+                          "expected one of the options of lfdo-train --help")
     if name in MANAGED:
         raise ConfigError(f"{what}: {name} is set by lfdo-sweep itself (one run directory per "
                           "trial under --out/trials, no progress bar, one thread)")

@@ -74,8 +74,15 @@ from lfdo_env.envs.options import OPTIONS, check_option
 from lfdo_env.envs.reward import trajectory_reward_terms
 from lfdo_env.envs.scale import AUTO_SCALE_RULE
 from lfdo_env.envs.scale import auto_residual_scale as scale_rule
-from lfdo_env.errors import ConfigError, check_int, check_nonneg, check_positive, check_real
-from lfdo_env.registry import base_controllers
+from lfdo_env.errors import (
+    ConfigError,
+    check_int,
+    check_nonneg,
+    check_positive,
+    check_real,
+    did_you_mean,
+)
+from lfdo_env.registry import base_controllers, find_policy
 
 
 def env_option(name: str):
@@ -358,8 +365,11 @@ def check_base_controller(controller, control: str) -> str:
     replaces the controller). ConfigError naming ``controller`` otherwise."""
     bases = base_controllers()
     if not isinstance(controller, str) or controller not in bases:
-        raise ConfigError(f"controller: expected a base controller, one of {bases}, got "
-                          f"{controller!r}")
+        entry = find_policy(controller)
+        what = f" (a {entry.kind} policy)" if entry is not None else ""
+        raise ConfigError(f"controller: expected a base controller, got {controller!r}{what}"
+                          f"{did_you_mean(controller, bases)}; the {len(bases)} bases are the "
+                          "classical, ablation and tuned names of lfdo-eval --list")
     if controller != "reference" and control != "residual":
         raise ConfigError(f"controller: {controller!r} is a base under a residual; "
                           f"--control {control} has no base controller")

@@ -48,7 +48,7 @@ from lfdo_env.core.simulate import record
 from lfdo_env.core.system import Batch, instantiate
 from lfdo_env.envs.families import get_family
 from lfdo_env.envs.families import refuse_test_seeds as refuse
-from lfdo_env.errors import ConfigError
+from lfdo_env.errors import ConfigError, did_you_mean
 
 DESIGNS = ("reference",) + classical.DESIGNS
 """``reference`` (the paper's controller over its whole gain vector) and the classical
@@ -118,7 +118,8 @@ def options(design: str, order: int, params: dict) -> dict:
     ``reference``; a classical design's point goes through
     :func:`lfdo_env.classical.point_options`)."""
     if design not in DESIGNS:
-        raise ConfigError(f"design: unknown {design!r}; expected one of {list(DESIGNS)}")
+        raise ConfigError(f"design: unknown {design!r}{did_you_mean(design, DESIGNS)}; expected "
+                          f"one of {list(DESIGNS)}")
     if design != "reference":
         return classical.point_options(design, order, params)
     p = dict(params)

@@ -43,7 +43,7 @@ import numpy as np
 
 from .core.scenario import GAIN_FIELDS, get_scenario
 from .core.system import CONTROLLERS
-from .errors import ConfigError, check_positive
+from .errors import ConfigError, check_positive, did_you_mean
 from .shipped import CLASSICAL_TUNED_FILE as TUNED_FILE
 from .shipped import classical_tuned_path, read_tuned_json
 
@@ -260,7 +260,8 @@ DEFAULTS = {d.name: d.defaults for d in TABLE}
 def get_design(name: str) -> Design:
     """The :class:`Design` named ``name``; a ConfigError listing :data:`DESIGNS` otherwise."""
     if not isinstance(name, str) or name not in _BY_NAME:
-        raise ConfigError(f"design: unknown {name!r}; expected one of {list(DESIGNS)}")
+        raise ConfigError(f"design: unknown {name!r}{did_you_mean(name, DESIGNS)}; expected one "
+                          f"of {list(DESIGNS)}")
     return _BY_NAME[name]
 
 

@@ -7,6 +7,7 @@ message starts with the name of the offending argument.
 """
 
 from .core.errors import (
+    ALIASES,
     FLOAT32_SAFE,
     ConfigError,
     GraphError,
@@ -19,9 +20,14 @@ from .core.errors import (
     check_nonneg,
     check_positive,
     check_real,
+    close_matches,
+    did_you_mean,
+    name_list,
+    unknown_name,
     unknown_option,
 )
 
 __all__ = ["FLOAT32_SAFE", "ConfigError", "GraphError", "UnknownOptionError", "unknown_option",
            "check_real", "check_positive", "check_nonneg", "check_int", "check_bool",
-           "check_array", "check_choice", "_short"]
+           "check_array", "check_choice", "_short", "ALIASES", "close_matches", "did_you_mean",
+           "name_list", "unknown_name"]

@@ -38,6 +38,7 @@ from .core import kernel as kn
 from .core.simulate import Trajectory
 from .core.theory import first_order_bound
 from .envs.families import DESCRIPTOR_COLUMNS, episode_descriptors
+from .errors import did_you_mean
 
 TAIL = 0.8
 """``final_rms_error`` is over the last ``1 - TAIL`` (20%) of the horizon."""
@@ -332,7 +333,8 @@ def get_metric(name: str) -> Metric:
     for m in METRICS:
         if m.name == name:
             return m
-    raise KeyError(f"metric: unknown {name!r}; expected one of {list(METRIC_COLUMNS)}")
+    raise KeyError(f"metric: unknown {name!r}{did_you_mean(name, METRIC_COLUMNS)}; expected one "
+                   f"of {list(METRIC_COLUMNS)}")
 
 
 def metric_values(episode, metrics=METRICS) -> dict:

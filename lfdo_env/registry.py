@@ -29,7 +29,7 @@ from typing import Any
 
 from . import classical
 from .core.system import CONTROLLERS
-from .errors import ConfigError, check_choice
+from .errors import ConfigError, _short, did_you_mean, unknown_name
 from .shipped import REFERENCE_TUNED, TUNED_SETTINGS, read_tuned, reference_tuned_path
 
 KINDS = ("classical", "ablation", "tuned", "learned", "user")
@@ -181,8 +181,9 @@ def get_policy(name: str) -> PolicyEntry:
     """The entry of ``name``; a ConfigError listing the names if there is none."""
     entry = find_policy(name)
     if entry is None:
-        raise ConfigError(f"policy: unknown name {name!r}; expected one of "
-                          f"{list(_table())} (or a model path where a tool takes one)")
+        raise ConfigError(unknown_name("policy", name, list(_table()), "name",
+                                       "lfdo_env.policy_names()",
+                                       " (or a model path where a tool takes one)"))
     return entry
 
 
@@ -193,7 +194,8 @@ def list_policies(kinds=None) -> list:
     if kinds is not None:
         bad = sorted(set(kinds) - set(KINDS))
         if bad:
-            raise ConfigError(f"kinds: unknown kind {bad[0]!r}; expected among {list(KINDS)}")
+            raise ConfigError(f"kinds: unknown kind {bad[0]!r}{did_you_mean(bad[0], KINDS)}; "
+                              f"expected among {list(KINDS)}")
         if not {"tuned", "user"} & set(kinds):
             return [p for p in _BUILTIN if p.kind in kinds]
     return [p for p in _table().values() if kinds is None or p.kind in kinds]
@@ -224,8 +226,8 @@ def register_policy(name: str, load: Callable[[int, Any], Any], summary: str = "
         raise ConfigError(f"load: expected a callable load(order, train_seed), got "
                           f"{type(load).__name__}")
     if controller not in CONTROLLERS:
-        raise ConfigError(f"controller: unknown {controller!r}; expected one of "
-                          f"{list(CONTROLLERS)}")
+        raise ConfigError(unknown_name("controller", controller, list(CONTROLLERS),
+                                       "controller"))
     table = _table()
     old = table.get(name)
     if old is not None and (old.kind != "user" or not replace):
@@ -295,7 +297,14 @@ def check_controller(controller: str) -> str:
         raise ConfigError(f"controller: {controller!r} is a {entry.kind} policy, not a "
                           f"controller of the core ({list(CONTROLLERS)}); run it with "
                           f"lfdo_env.load_policy({controller!r}).make_env(scenario, ...)")
-    return check_choice("controller", controller, CONTROLLERS)
+    try:  # the names an env's controller= takes: the core's, the designs and tuned entries
+        named = [p.name for p in _table().values() if p.options is not None]
+    except ConfigError:  # a damaged classical-tuned.json: the built-in names still help
+        named = [p.name for p in _BUILTIN if p.options is not None]
+    raise ConfigError(f"controller: unknown controller {_short(controller)}"
+                      f"{did_you_mean(controller, [*CONTROLLERS, REFERENCE_TUNED, *named])}; "
+                      f"expected a core controller {list(CONTROLLERS)} or a classical design "
+                      "or tuned policy of lfdo_env.policy_names()")
 
 
 __all__ = ["KINDS", "FORMULA_START", "PolicyEntry", "get_policy", "find_policy",

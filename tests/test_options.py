@@ -59,9 +59,10 @@ def test_positional_options_keep_the_old_order():
         LeaderFollowerParallelEnv("paper", "residual", None, family="train")
 
 
-def test_unknown_keyword_lists_the_table():
+def test_unknown_keyword_points_to_the_table():
     with pytest.raises(ConfigError, match=r"^nope: got an unexpected keyword argument 'nope'; "
-                                          r"env options are \['scenario', 'control', "):
+                                          r"the valid names are lfdo_env\.envs\.options\."
+                                          r"ENV_OPTIONS \(env options\)"):
         make_env("paper", nope=1)
 
 

@@ -55,12 +55,13 @@ def test_every_core_controller_is_a_registry_entry_and_the_lists_are_derived():
 
 
 def test_unknown_names_and_kinds_are_config_errors_listing_the_names():
-    with pytest.raises(ConfigError, match=r"^policy: unknown name 'nope'; expected one of \["):
+    with pytest.raises(ConfigError, match=r"^policy: unknown name 'nope'; expected one of "
+                                          r"\d+ names \(see lfdo_env\.policy_names\(\)\)"):
         get_policy("nope")
     with pytest.raises(ConfigError, match=r"^kinds: unknown kind 'robot'"):
         list_policies(("robot",))
-    with pytest.raises(ConfigError, match=r"'nope' is not a policy name; expected one of "
-                                          r"\['consensus'.*'residual-ppo-robust-lqr'\]"):
+    with pytest.raises(ConfigError, match=r"'nope' is not a policy name; expected a name of "
+                                          r"lfdo_env\.policy_names\(\) or an lfdo-train run"):
         L.load_policy("nope")  # an unknown name that is no path either
 
 
@@ -68,7 +69,8 @@ def test_the_envs_controller_option_says_what_a_policy_name_is():
     with pytest.raises(ConfigError, match=r"^controller: 'residual-ppo' is a learned policy.*"
                                           r"load_policy\('residual-ppo'\)\.make_env"):
         L.make_env("paper", controller="residual-ppo")
-    with pytest.raises(ConfigError, match=r"^controller: unknown value 'pid'"):
+    with pytest.raises(ConfigError, match=r"^controller: unknown controller 'pid'; expected a "
+                                          r"core controller \['reference'"):
         L.make_env("paper", controller="pid")
 
 

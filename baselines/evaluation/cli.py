@@ -64,14 +64,16 @@ import argparse
 import json
 import os
 import sys
+import textwrap
 import time
 from pathlib import Path
 
 from lfdo_env import plotting
 from lfdo_env.checkpoints import SHIPPED, atomic_write_text
+from lfdo_env.envs.families import FAMILIES as FAMILY_TABLE
 from lfdo_env.envs.families import list_families
-from lfdo_env.errors import ConfigError
-from lfdo_env.registry import FORMULA_START, get_policy, policy_names
+from lfdo_env.errors import ConfigError, unknown_name
+from lfdo_env.registry import FORMULA_START, get_policy, list_policies, policy_names
 from lfdo_env.simulation import simulate
 
 from ..rundir import check_writable, claim, entries, os_error_line, release
@@ -172,11 +174,55 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the episodes on Ray: in-process without ADDRESS, else "
                         "ray.init(address=ADDRESS) (needs pip install .[sweep]; default: "
                         "no Ray, a process pool)")
+    p.add_argument("--list", action="store_true",
+                   help="print every policy and scenario name (after --import), one a line, "
+                        "and exit")
     return p
+
+
+LIST_HINT = "lfdo-eval --list"
+"""Where a refused policy or scenario name points for every valid one."""
+
+LIST_WIDTH = 100
+"""Widest line of ``lfdo-eval --list``."""
+
+
+def _listed(name: str, width: int, what: str) -> str:
+    """One name and what it is, wrapped under its description (a name is never broken)."""
+    indent = " " * (width + 4 + 12)
+    return textwrap.fill(f"  {name:<{width}}  {what}", LIST_WIDTH, subsequent_indent=indent,
+                         break_on_hyphens=False)
+
+
+def list_names() -> str:
+    """``lfdo-eval --list``: every name ``--policies`` and ``--scenarios`` take, one each,
+    with its kind and summary (``*``: in the default run), wrapped at :data:`LIST_WIDTH`
+    characters."""
+    entries = list_policies()
+    width = max(len(n) for n in [*(p.name for p in entries), *FIXED, *list_families()])
+    lines = ["policies (--policies NAME ...; * in the default run):"]
+    lines += [_listed(p.name, width, f"{'*' if p.name in DEFAULT_POLICIES else ' '} "
+                                     f"{p.kind:<9} {p.summary}") for p in entries]
+    lines.append("scenarios (--scenarios NAME ...; * in the default run):")
+    lines += [_listed(s, width, f"{'*' if s in DEFAULT_SCENARIOS else ' '} fixed     "
+                                "one deterministic episode") for s in FIXED]
+    lines += [_listed(f, width, f"{'*' if f in DEFAULT_SCENARIOS else ' '} family    "
+                                f"{FAMILY_TABLE[f].description}") for f in list_families()]
+    return "\n".join(lines)
 
 
 def parse_args(argv=None):
     args = build_parser().parse_args(argv)
+    if args.list:  # like --help: print and exit, the user's --import first
+        try:
+            for m in args.imports:
+                import_user_modules([m])
+        except Exception as exc:
+            print(f"lfdo-eval: error: import: cannot import ({type(exc).__name__}: {exc})",
+                  file=sys.stderr)
+            raise SystemExit(2) from None
+        print(list_names())
+        raise SystemExit(0)
     if args.workers is None:  # 0: one per CPU of the Ray cluster (lfdo_env.baselines.raycluster)
         args.workers = 0 if args.ray is not None else (os.cpu_count() or 1)
     if args.suite is None and args.scenarios is None:
@@ -223,8 +269,7 @@ def validate(args) -> list:
     known = set(FIXED) | set(list_families())
     for s in args.scenarios:
         if s not in known:
-            raise ConfigError(f"scenarios: unknown scenario {s!r}; "
-                              f"expected some of {sorted(known)}")
+            raise ConfigError(unknown_name("scenarios", s, sorted(known), "scenario", LIST_HINT))
     for m in args.imports:
         try:
             import_user_modules([m])
@@ -239,8 +284,8 @@ def validate(args) -> list:
     known = policy_names()  # the policy registry (lfdo_env.registry), user additions too
     for p in policies:
         if p not in known and p not in args.model:
-            raise ConfigError(f"policies: unknown policy {p!r}; expected some of "
-                              f"{known} or a model path via --model")
+            raise ConfigError(unknown_name("policies", p, known, "policy", LIST_HINT,
+                                           " or a model via --model"))
     if not 1 <= args.n_seeds <= MAX_SEEDS:
         raise ConfigError(f"n_seeds: expected an integer in [1, {MAX_SEEDS}] (the held-out "
                           f"and validation seed ranges), got {args.n_seeds}")

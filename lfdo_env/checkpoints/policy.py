@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import shipped
-from ..core.errors import ConfigError, _short, check_int
+from ..core.errors import ConfigError, _short, check_int, did_you_mean
 from ..envs import make_env
 from ..envs.policies import (
     CLASSICAL_KINDS,
@@ -85,8 +85,9 @@ def resolve_model(name_or_path, order: int = 2, train_seed: int | None = None) -
         path = path / "model.zip"
     if not path.is_file():
         raise ConfigError(f"model: no model file at {str(path)!r}, and {str(name_or_path)!r} is "
-                          f"not a policy name; expected one of {policy_names()} or an "
-                          "lfdo-train run directory or model .zip")
+                          f"not a policy name{did_you_mean(str(name_or_path), policy_names())}; "
+                          "expected a name of lfdo_env.policy_names() or an lfdo-train run "
+                          "directory or model .zip")
     return path
 
 
@@ -270,8 +271,8 @@ def load_policy(name_or_path="residual-ppo", order: int | None = None,
     """
     if not isinstance(name_or_path, (str, os.PathLike)):
         raise ConfigError(f"name_or_path: expected a policy name or a model path, got "
-                          f"{_short(name_or_path)}; expected one of {policy_names()} or an "
-                          "lfdo-train run directory or model .zip")
+                          f"{_short(name_or_path)}; expected a name of lfdo_env.policy_names() "
+                          "or an lfdo-train run directory or model .zip")
     if order is not None:
         order = check_int("order", order, 1, 2)  # not True, "2" or 2.5
     entry = find_policy(name_or_path)  # a built-in name reads no classical-tuned.json

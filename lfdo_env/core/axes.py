@@ -29,6 +29,8 @@ from .errors import (
     check_nonneg,
     check_positive,
     check_real,
+    did_you_mean,
+    unknown_name,
 )
 
 NOISE_CHANNELS = ("position", "relative", "leader_input")
@@ -93,7 +95,8 @@ def _noise(value, n, dt):
     if isinstance(value, dict) or hasattr(value, "keys"):
         bad = sorted(set(map(str, value)) - set(NOISE_CHANNELS))
         if bad or not all(isinstance(k, str) for k in value):
-            raise ConfigError(f"noise_std: unknown channel {bad[0] if bad else list(value)!r}; "
+            raise ConfigError(f"noise_std: unknown channel {bad[0] if bad else list(value)!r}"
+                              f"{did_you_mean(bad[0], NOISE_CHANNELS) if bad else ''}; "
                               f"expected keys among {list(NOISE_CHANNELS)}")
         noise = np.array([check_nonneg(f"noise_std[{k!r}]", value.get(k, 0.0))
                           for k in NOISE_CHANNELS])
@@ -177,8 +180,7 @@ def _term(label, spec):
                           f"dict {{'name': ..., parameters}}, got {spec!r}"[:300])
     name = spec["name"]
     if name not in FOLLOWER_TERMS:
-        raise ConfigError(f"{label}: unknown term {name!r}; expected one of "
-                          f"{sorted(FOLLOWER_TERMS)}")
+        raise ConfigError(unknown_name(label, name, sorted(FOLLOWER_TERMS), "term"))
     tid, defaults, _ = FOLLOWER_TERMS[name]
     bad = sorted(set(spec) - {"name"} - set(defaults))
     if bad:

@@ -11,7 +11,9 @@ Arrays accept the same entries (numeric dtypes only: no bools, strings or comple
 
 from __future__ import annotations
 
+import difflib
 import numbers
+import re
 
 import numpy as np
 
@@ -30,9 +32,98 @@ class UnknownOptionError(ConfigError, TypeError):
     and a :class:`ConfigError`, so ``except ValueError`` keeps working."""
 
 
-def unknown_option(name: str, where: str) -> UnknownOptionError:
-    """The error for an unknown keyword ``name``; ``where`` lists the valid ones."""
-    return UnknownOptionError(f"{name}: got an unexpected keyword argument {name!r}; {where}")
+ALIASES = {
+    # what other packages (and their users) call a name -> lfdo_env's; only a name among the
+    # choices of the refusal at hand is ever suggested
+    "n_agents": "n_followers", "num_agents": "n_followers",
+    "num_followers": "n_followers", "agents": "n_followers", "followers": "n_followers",
+    "n_envs": "num_envs", "nenvs": "num_envs", "num_env": "num_envs", "envs": "num_envs",
+    "n_env": "num_envs",
+    "topology": "graph", "graph_type": "graph", "adjacency": "graph",
+    "horizon": "duration", "episode_length": "duration", "max_steps": "duration",
+    "max_episode_steps": "duration", "t_final": "duration", "timestep": "dt",
+    "time_step": "dt", "step_size": "dt", "render": "render_mode",
+    "test": "heldout", "control_mode": "control",
+    "paper-controller": "reference", "paper": "reference", "baseline": "reference",
+    "lqr": "lqr-tuned", "ppo": "residual-ppo",
+}
+"""Common other names of lfdo_env's names (``n_agents`` for ``n_followers``, ``n_envs``
+for ``num_envs``, ``held_out`` needs none: case, ``-`` and ``_`` are ignored anyway), read
+by :func:`close_matches`."""
+
+MAX_LISTED = 120
+"""Longest list of valid names (in characters) that a refusal prints; a longer one is
+replaced by a pointer to where the names are listed."""
+
+
+def _norm(text: str) -> str:
+    return re.sub(r"[-_\s.]", "", text.lower())
+
+
+def close_matches(value, choices, n: int = 3) -> list:
+    """Up to ``n`` names of ``choices`` that ``value`` may have meant, best first: the same
+    name up to case, ``-``, ``_``, ``.`` and spaces, or a known other name
+    (:data:`ALIASES`), alone; else :func:`difflib.get_close_matches` (on lower case).
+    Empty for a non-string."""
+    if not isinstance(value, str) or not value:
+        return []
+    names = [c for c in dict.fromkeys(choices) if isinstance(c, str)]
+    out = [c for c in names if _norm(c) == _norm(value)]
+    alias = ALIASES.get(next((k for k in ALIASES if _norm(k) == _norm(value)), ""))
+    if alias in names:
+        out.append(alias)
+    if out:  # the same name spelled otherwise, or its other name: nothing else to guess
+        return list(dict.fromkeys(out))[:n]
+    lower = {c.lower(): c for c in names}
+    out += [lower[m] for m in difflib.get_close_matches(value.lower(), list(lower), n, 0.6)]
+    return list(dict.fromkeys(m for m in out if m != value))[:n]
+
+
+MAX_SUGGESTED = 45
+"""Most characters of the names a "did you mean" quotes (the best match always)."""
+
+
+def did_you_mean(value, choices) -> str:
+    """``" (did you mean 'a'?)"`` / ``" (did you mean 'a' or 'b'?)"`` for the
+    :func:`close_matches` of ``value`` (as many as fit :data:`MAX_SUGGESTED`), or ``""``."""
+    quoted: list = []
+    for m in close_matches(value, choices):
+        if quoted and len(", ".join([*quoted, repr(m)])) > MAX_SUGGESTED:
+            break
+        quoted.append(repr(m))
+    if not quoted:
+        return ""
+    head = ", ".join(quoted[:-1])
+    return f" (did you mean {head + ' or ' if head else ''}{quoted[-1]}?)"
+
+
+def name_list(choices, where: str | None = None, limit: int = MAX_LISTED) -> str:
+    """The valid names as ``"expected one of [...]"`` when that list is short (at most
+    ``limit`` characters) or there is no ``where``, else ``"expected one of <count> names
+    (see <where>)"``, ``where`` saying where they are listed (``"lfdo-eval --list"``)."""
+    names = list(choices)
+    text = repr(names)
+    if where is None or len(text) <= limit:
+        return f"expected one of {text}"
+    return f"expected one of {len(names)} names (see {where})"
+
+
+def unknown_name(label: str, value, choices, what: str = "value", where: str | None = None,
+                 also: str = "") -> str:
+    """The message refusing the name ``value`` of the argument ``label``: ``"label:
+    unknown <what> 'x' (did you mean 'y'?); expected one of [...]"`` (for a long list of
+    names, :func:`name_list`'s pointer ``where`` instead), then ``also`` (e.g. ``" or a
+    mixture such as 'a+b'"``): short whatever the number of names."""
+    return (f"{label}: unknown {what} {_short(value)}{did_you_mean(value, choices)}; "
+            f"{name_list(choices, where)}{also}")
+
+
+def unknown_option(name: str, where: str, choices=()) -> UnknownOptionError:
+    """The error for an unknown keyword ``name``: the valid names ``choices`` it may have
+    meant first (:func:`did_you_mean`), then ``where`` (where the valid ones are listed,
+    or the list)."""
+    return UnknownOptionError(f"{name}: got an unexpected keyword argument {name!r}"
+                              f"{did_you_mean(name, choices)}; {where}")
 
 
 FLOAT32_SAFE = 1e30
@@ -151,7 +242,8 @@ def check_array(name: str, value, shape: tuple | None = None, *, finite: bool = 
 
 
 def check_choice(name: str, value, choices) -> str:
+    """``value`` if it is one of the names ``choices``, else a ConfigError naming ``name``
+    with the close matches first (:func:`unknown_name`)."""
     if not isinstance(value, str) or value not in choices:
-        raise ConfigError(f"{name}: unknown value {_short(value)}; "
-                          f"expected one of {sorted(choices)}")
+        raise ConfigError(unknown_name(name, value, sorted(choices)))
     return value

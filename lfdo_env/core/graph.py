@@ -23,7 +23,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .errors import ConfigError, GraphError, check_array, check_int
+from .errors import ConfigError, GraphError, check_array, check_int, unknown_name
 
 PRESETS = ("paper", "line", "ring", "star", "complete", "random")
 MAX_FOLLOWERS = 10_000
@@ -370,8 +370,8 @@ def preset_adjacency(name: str, n: int, rng: np.random.Generator | None = None,
         extra = np.triu(rng.random((n, n)) < edge_prob, 1)
         a = np.maximum(a, extra + extra.T)
     else:
-        raise GraphError(f"graph: unknown preset {name!r}; expected one of {list(PRESETS)}, "
-                         "an (N, N) adjacency array or a networkx.Graph")
+        raise GraphError(unknown_name("graph", name, list(PRESETS), "preset",
+                                      also=", an (N, N) adjacency array or a networkx.Graph"))
     return a
 
 
@@ -416,7 +416,13 @@ def make_graph(graph="paper", n_followers: int | None = None, leader_links=None,
         name = graph
         n = 5 if n_followers is None else n_followers
         if graph == "paper" and n != 5:
-            raise GraphError("n_followers: the 'paper' graph has exactly 5 followers; use 'ring'")
+            # the exact call: a registered scenario's initial states and f_i are for its
+            # 5 followers, so they are needed too (get_scenario's docstring)
+            raise GraphError(f"n_followers: the 'paper' graph has exactly 5 followers; for {n} "
+                             "pass another graph and, on a registered scenario, per-follower "
+                             f"fields for {n}, e.g. "
+                             f"graph=\"ring\", n_followers={n}, x_init=None, v_init=None, "
+                             "follower_disturbances=0.1")
         if rng is None and seed is not None:
             rng = np.random.default_rng(seed)
         if directed:

@@ -28,6 +28,7 @@ from .errors import (
     check_choice,
     check_int,
     check_positive,
+    unknown_name,
     unknown_option,
 )
 from .graph import MAX_FOLLOWERS, Graph, make_graph
@@ -536,7 +537,8 @@ OVERRIDES = tuple(f.name for f in dataclasses.fields(Scenario))
 def check_overrides(overrides: dict) -> None:
     bad = sorted(set(overrides) - set(OVERRIDES))
     if bad:
-        raise unknown_option(bad[0], f"valid scenario overrides are {list(OVERRIDES)}")
+        raise unknown_option(bad[0], "valid scenario overrides are the names of "
+                             "lfdo_env.core.scenario.OVERRIDES", OVERRIDES)
 
 
 SCENARIOS: dict[str, Scenario] = {}
@@ -688,8 +690,8 @@ def get_scenario(name: str | Scenario = "paper", /, **overrides) -> Scenario:
         base = name
     else:
         if not isinstance(name, str) or name not in SCENARIOS:
-            raise ConfigError(f"scenario: unknown scenario {name!r}; "
-                              f"expected one of {list_scenarios()}")
+            raise ConfigError(unknown_name("scenario", name, list_scenarios(), "scenario",
+                                           "lfdo_env.list_scenarios()"))
         base = SCENARIOS[name]
     if not overrides:
         return base

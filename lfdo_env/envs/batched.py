@@ -32,7 +32,7 @@ from ..errors import FLOAT32_SAFE, ConfigError, check_int, check_positive
 from . import features as ft
 from .fastdraw import FastReset, LazyList
 from .options import DEFAULTS
-from .parallel import LeaderFollowerParallelEnv, refuse_attacker
+from .parallel import LeaderFollowerParallelEnv, check_kwargs, refuse_attacker
 
 FAST_RESETS = True
 """Family resets through :mod:`lfdo_env.envs.fastdraw` (bitwise the draws of the reference
@@ -74,6 +74,7 @@ class BatchedEnv:
 
     def __init__(self, scenario=DEFAULTS.scenario, num_envs: int = 8, seed: int | None = None,
                  **kwargs):
+        check_kwargs(kwargs, ("num_envs", "seed"))
         E = check_num_envs(num_envs)
         refuse_attacker(kwargs, "the batched views (SB3 VecEnv, TorchRL)")
         # The ParallelEnv validates every option and defines the spaces; we reuse it.

@@ -86,7 +86,7 @@ from ..core import signals as sg
 from ..core.axes import FOLLOWER_TERMS
 from ..core.graph import orient, preset_adjacency, random_digraph
 from ..core.scenario import Scenario
-from ..errors import ConfigError
+from ..errors import ConfigError, unknown_name
 
 DEV_SEEDS = range(10**6, 10**6 + 10**4)
 """The development split: held-out seeds that decisions (pilots, recipes, teacher rules,
@@ -133,7 +133,7 @@ def split_seeds(split: str, family: str = "heldout") -> range:
     """The evaluation seeds of ``family`` on ``split``: :data:`SPLITS`, except the
     ``train`` family's dev split, :data:`VALIDATION_SEEDS` (model selection)."""
     if split not in SPLITS:
-        raise ConfigError(f"split: unknown split {split!r}; expected one of {sorted(SPLITS)}")
+        raise ConfigError(unknown_name("split", split, sorted(SPLITS), "split"))
     return VALIDATION_SEEDS if (family == "train" and split == "dev") else SPLITS[split]
 
 
@@ -423,6 +423,7 @@ def get_family(name) -> Family | Mixture:
     if isinstance(name, str) and name in ALIASES:
         return FAMILIES[ALIASES[name]]
     if not isinstance(name, str) or name not in FAMILIES:
-        raise ConfigError(f"family: unknown family {name!r}; expected one of {list_families()} "
-                          "or a mixture such as 'train+ood-fast'")
+        raise ConfigError(unknown_name("family", name, list_families(), "family",
+                                       "lfdo_env.list_families()",
+                                       " (or a mixture such as 'train+ood-fast')"))
     return FAMILIES[name]

@@ -8,7 +8,7 @@ from gymnasium import spaces
 
 from ..errors import check_array, check_bool, check_choice, check_int
 from .options import DEFAULTS
-from .parallel import LeaderFollowerParallelEnv, refuse_attacker
+from .parallel import LeaderFollowerParallelEnv, check_kwargs, refuse_attacker
 
 ENV_ID = "lfdo_env/LeaderFollower-v1"
 """The Gymnasium id of today's version (``reward="log-tracking"``); ``ENV_IDS`` holds every
@@ -58,6 +58,7 @@ class LeaderFollowerGymEnv(gymnasium.Env):
 
     def __init__(self, scenario=DEFAULTS.scenario, reward_reduction: str = "sum",
                  state_in_info: bool = False, render_mode=DEFAULTS.render_mode, **kwargs):
+        check_kwargs(kwargs, ("reward_reduction", "state_in_info"))
         self.reward_reduction = check_choice("reward_reduction", reward_reduction, ("sum", "mean"))
         self.state_in_info = check_bool("state_in_info", state_in_info)
         refuse_attacker(kwargs, "the Gymnasium view")

@@ -49,6 +49,25 @@ ATTACKER = "attacker_0"
 """The attacker agent's name (``make_env(..., attacker=True)``)."""
 
 
+NAMES_WHERE = ("the valid names are lfdo_env.envs.options.ENV_OPTIONS (env options) and "
+               "lfdo_env.core.scenario.OVERRIDES (scenario overrides)")
+"""Where an unknown keyword's refusal points for every valid name (60 of them: too many to
+print on one line)."""
+
+
+def check_kwargs(kwargs, view: tuple = ()) -> None:
+    """Refuse the first keyword of ``kwargs`` that is neither an env option, a scenario
+    override nor one of the view's own arguments ``view`` (``("num_envs", "seed")`` for
+    the batched views): an UnknownOptionError naming it, the names it may have meant
+    first (``n_agents``: ``n_followers``; ``n_envs``: ``num_envs``), then
+    :data:`NAMES_WHERE`. Every view checks its keywords before it builds the parallel env,
+    so each refusal knows the names of the call the user made."""
+    names = (*view, *ENV_OPTIONS, *OVERRIDES)
+    bad = sorted(set(kwargs) - set(names))
+    if bad:
+        raise unknown_option(bad[0], NAMES_WHERE, names)
+
+
 def refuse_attacker(options: dict, view: str) -> None:
     """A ConfigError for ``attacker=True`` in a view other than the PettingZoo env."""
     if options.get("attacker", False) is not False:
@@ -286,12 +305,9 @@ class LeaderFollowerParallelEnv(ParallelEnv):
                 raise TypeError(f"LeaderFollowerParallelEnv got multiple values for "
                                 f"argument {name!r}")
             kwargs[name] = value
+        check_kwargs(kwargs)
         given = {k: kwargs.pop(k) for k in list(kwargs) if k in OPTIONS}
         overrides = kwargs
-        bad = sorted(set(overrides) - set(OVERRIDES))
-        if bad:
-            raise unknown_option(bad[0], f"env options are {list(ENV_OPTIONS)}, scenario "
-                                 f"overrides are {list(OVERRIDES)}")
         opts = EnvOptions(scenario=scenario, control=control, **given)
         self.options = opts
         # the version whose reward this env gives (leader_follower_v0: "input")

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..core import kernel as kn
 from ..core.scenario import OVERRIDES, get_scenario
-from ..errors import ConfigError, check_int
+from ..errors import ConfigError, check_int, did_you_mean
 from ..registry import find_policy, get_policy, policy_names
 from ..shipped import REFERENCE_TUNED, TUNED_GAINS, TUNED_REQUIRED
 from . import features as ft
@@ -174,7 +174,8 @@ class ClassicalPolicy:
     def __init__(self, name: str = "reference", gains: Mapping | None = None, path=None,
                  order: int | None = None):
         if not is_classical(name):
-            raise ConfigError(f"name: unknown classical policy {name!r}; expected one of "
+            raise ConfigError(f"name: unknown classical policy {name!r}"
+                              f"{did_you_mean(name, classical_names())}; expected one of "
                               f"{list(classical_names())}")
         self.name = name
         self.order = None if order is None else check_int("order", order, 1, 2)

@@ -62,7 +62,7 @@ from ..plotting import render_arrays
 from .batched import BatchedEnv
 from .features import Features
 from .options import DEFAULTS
-from .parallel import frame_renderer
+from .parallel import check_kwargs, frame_renderer
 
 GROUP = "followers"
 ACTION_KEY = (GROUP, "action")
@@ -93,6 +93,7 @@ class LeaderFollowerTorchRLEnv(EnvBase):
     def __init__(self, scenario=DEFAULTS.scenario, num_envs: int = 8, family=DEFAULTS.family,
                  control: str = DEFAULTS.control, device="cpu", seed: int | None = None,
                  seed_offset: int = 0, **env_options):
+        check_kwargs(env_options, ("num_envs", "seed", "device", "seed_offset"))
         device = check_device(device)
         self.seed_offset = check_int("seed_offset", seed_offset, 0)
         self.core = BatchedEnv(scenario, num_envs, family=family, control=control, **env_options)

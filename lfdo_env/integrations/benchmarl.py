@@ -66,7 +66,7 @@ from torchrl.envs import EnvBase
 from ..envs.families import HELDOUT_SEEDS, get_family, list_families
 from ..envs.parallel import make_env
 from ..envs.torchrl_env import GROUP, make_torchrl_env
-from ..errors import ConfigError
+from ..errors import ConfigError, did_you_mean
 
 
 @dataclass
@@ -155,7 +155,8 @@ def _check_config(name: str, config: dict[str, Any]) -> dict[str, Any]:
     names = [f.name for f in dataclasses.fields(TaskConfig)]
     bad = sorted(set(config) - set(names))
     if bad:
-        raise ConfigError(f"{bad[0]}: unknown option of task {name.lower()!r}; task options "
+        raise ConfigError(f"{bad[0]}: unknown option of task {name.lower()!r}"
+                          f"{did_you_mean(bad[0], names)}; task options "
                           f"are {names} (other make_env options go in 'options')")
     out = dataclasses.asdict(TaskConfig(**config))
     if out["test_seeds"] not in TEST_SEEDS:

@@ -226,8 +226,9 @@ def register_policy(name: str, load: Callable[[int, Any], Any], summary: str = "
         raise ConfigError(f"load: expected a callable load(order, train_seed), got "
                           f"{type(load).__name__}")
     if controller not in CONTROLLERS:
-        raise ConfigError(unknown_name("controller", controller, list(CONTROLLERS),
-                                       "controller"))
+        raise ConfigError(f"controller: unknown {_short(controller)}"
+                          f"{did_you_mean(controller, CONTROLLERS)}; expected one of "
+                          f"{list(CONTROLLERS)}")
     table = _table()
     old = table.get(name)
     if old is not None and (old.kind != "user" or not replace):

@@ -214,13 +214,13 @@ def list_names() -> str:
 def parse_args(argv=None):
     args = build_parser().parse_args(argv)
     if args.list:  # like --help: print and exit, the user's --import first
-        try:
-            for m in args.imports:
+        for m in args.imports:
+            try:
                 import_user_modules([m])
-        except Exception as exc:
-            print(f"lfdo-eval: error: import: cannot import ({type(exc).__name__}: {exc})",
-                  file=sys.stderr)
-            raise SystemExit(2) from None
+            except Exception as exc:
+                print(f"lfdo-eval: error: import: cannot import {m!r} ({type(exc).__name__}: "
+                      f"{exc})", file=sys.stderr)
+                raise SystemExit(2) from None
         print(list_names())
         raise SystemExit(0)
     if args.workers is None:  # 0: one per CPU of the Ray cluster (lfdo_env.baselines.raycluster)

@@ -72,10 +72,9 @@ def close_matches(value, choices, n: int = 3) -> list:
     alias = ALIASES.get(next((k for k in ALIASES if _norm(k) == _norm(value)), ""))
     if alias in names:
         out.append(alias)
-    if out:  # the same name spelled otherwise, or its other name: nothing else to guess
-        return list(dict.fromkeys(out))[:n]
-    lower = {c.lower(): c for c in names}
-    out += [lower[m] for m in difflib.get_close_matches(value.lower(), list(lower), n, 0.6)]
+    if not out:  # else the same name spelled otherwise, or its other name: no more guesses
+        lower = {c.lower(): c for c in names}
+        out = [lower[m] for m in difflib.get_close_matches(value.lower(), list(lower), n, 0.6)]
     return list(dict.fromkeys(m for m in out if m != value))[:n]
 
 

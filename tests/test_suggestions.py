@@ -130,6 +130,8 @@ def test_a_mixture_with_a_typo_names_the_member():
                                                     r"\(did you mean 'rk4'\?\)"),
     (lambda: L.make_env("paper", follower_dynamics="pendulm"),
      r"^follower_dynamics: unknown term 'pendulm' \(did you mean 'pendulum'\?\)"),
+    (lambda: L.get_scenario("paper", leader_input="sinus"),
+     r"^leader_input: .*got 'sinus' \(a name; did you mean lfdo_env\.signals\.sinusoid"),
     (lambda: L.get_policy("residual_ppo"), r"^policy: unknown name 'residual_ppo' \(did you "
                                            r"mean 'residual-ppo'\?\); .*policy_names\(\)"),
     (lambda: L.load_policy("residual_ppo"), r"'residual_ppo' is not a policy name \(did you "

@@ -22,7 +22,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import ConfigError, _short, check_array, check_int, check_nonneg, check_real
+from .errors import (
+    ConfigError,
+    _short,
+    check_array,
+    check_int,
+    check_nonneg,
+    check_real,
+    close_matches,
+)
 
 
 def _vec(name: str, value) -> np.ndarray:
@@ -333,8 +341,17 @@ def as_signal(name: str, value) -> Signal:
             return constant(value)
         except ConfigError:
             pass
+    hint = ""
+    if isinstance(value, str):  # a signal is built, not named: say which constructor
+        found = close_matches(value, SIGNAL_NAMES, 1)
+        hint = f" (a name; did you mean lfdo_env.signals.{found[0]}(...)?)" if found else ""
     raise ConfigError(f"{name}: expected a Signal (constant, ramp, sinusoid, step, "
-                      f"smooth_random, sums), a number or a callable t -> value, got {value!r}")
+                      f"smooth_random, sums), a number or a callable t -> value, got "
+                      f"{_short(value)}{hint}")
+
+
+SIGNAL_NAMES = ("constant", "ramp", "sinusoid", "cosine", "step", "smooth_random")
+"""The signal constructors of this module (what a signal given by name may have meant)."""
 
 
 # ----------------------------------------------------------------- packing for the kernel

@@ -175,8 +175,9 @@ def test_load_policy_names_its_argument_for_what_is_neither_a_name_nor_a_path(ba
 def test_classical_policies_refuse_what_they_cannot_do(tmp_path):
     with pytest.raises(L.ConfigError) as err:
         L.load_policy("referense")
-    for name in CLASSICAL + tuple(L.checkpoints.SHIPPED):
-        assert repr(name) in str(err.value)
+    # the close match first, then where every name is listed: not all 41 on one line
+    assert "(did you mean 'reference'" in str(err.value) and len(str(err.value)) < 250
+    assert "lfdo_env.policy_names()" in str(err.value)
     with pytest.raises(L.ConfigError, match="^model: 'consensus' is a classical controller"):
         L.checkpoints.resolve_model("consensus")  # no model file to resolve
     with pytest.raises(L.ConfigError, match="^train_seed: 'consensus' is a classical"):

@@ -265,7 +265,7 @@ def test_a_plain_sb3_model_runs_in_lfdo_eval_with_a_sidecar_or_options(plain_sb3
     by_options = _rows(tmp_path / "options" / "results.csv")
     out = capsys.readouterr().out
     assert {r["policy"] for r in by_options} == {"plain", "reference"}  # the zip's stem
-    assert str(zip_path) not in out and re.search(r"^plain\b", out, re.M)
+    assert str(zip_path) not in out and re.search(r"^\s+plain\b", out, re.M)
 
     sidecar = zip_path.with_suffix(".json")
     sidecar.write_text(json.dumps({"algo": "ppo", "env_kwargs": {"control": "residual"}}))

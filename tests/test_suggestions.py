@@ -196,6 +196,23 @@ def test_lfdo_eval_list_prints_every_name_within_100_columns(ev, capsys):
         == listed
 
 
+def test_lfdo_eval_list_into_a_closed_pipe_ends_quietly(ev, capsys, monkeypatch):
+    """``lfdo-eval --list | head``: the reader closes the pipe; the printing stops with no
+    traceback and no 'cannot write the output directory' (what main said before)."""
+    class ClosedPipe:
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            pass
+
+    monkeypatch.setattr("sys.stdout", ClosedPipe())
+    with pytest.raises(SystemExit) as exc:
+        ev.main(["--list"])
+    assert exc.value.code == 1
+    assert capsys.readouterr().err == ""
+
+
 def test_lfdo_train_names_the_close_base_controller():
     from lfdo_env.baselines.train_residual import check_base_controller
     with pytest.raises(ConfigError, match=r"^controller: expected a base controller, got "

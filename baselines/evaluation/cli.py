@@ -394,12 +394,29 @@ def check_runs(policy: str, scenarios: list) -> None:
 def main(argv=None) -> None:
     """Console entry point (``lfdo-eval``); see :func:`evaluate` for the Python API. A
     write that fails during the run (a disk that fills) ends in one line naming the path,
-    exit status 1; the rows already in results.csv are whole and ``--resume`` goes on."""
+    exit status 1; the rows already in results.csv are whole and ``--resume`` goes on. A
+    reader that stops early (``lfdo-eval --list | head``) ends the printing quietly: every
+    file was written before the tables are printed."""
     try:
         evaluate(argv)
+    except BrokenPipeError:  # stdout closed by its reader, not a failed write of ours
+        _quiet_stdout()
+        raise SystemExit(1) from None
     except OSError as exc:
         print(f"lfdo-eval: error: {os_error_line(exc)}", file=sys.stderr)
         raise SystemExit(1) from None
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null, so that Python's flush at exit does not fail again on the
+    closed pipe (the recipe of the ``signal`` module's documentation, "Note on SIGPIPE")."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # not a file (a test's stream)
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
 
 
 def plan(args, policies: list) -> list:

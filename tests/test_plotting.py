@@ -212,6 +212,16 @@ def _legend_outside(fig) -> None:
         assert not (w > 0 and h > 0), f"the legend overlaps the axes {ax.get_title()!r}"
 
 
+def _readable(fig, path) -> tuple:
+    """The checks every figure passes: a PNG written at ``path``, no two texts overlapping,
+    no font under 8 pt, its one legend outside the axes; returns the PNG's (width, height)."""
+    assert _is_png(path)
+    assert _overlaps(fig) == []
+    assert _min_font(fig) >= 8
+    _legend_outside(fig)
+    return _png_size(path)
+
+
 def _min_font(fig) -> float:
     fig.canvas.draw()
     sizes = [t.get_fontsize() for t in fig.findobj(lambda a: hasattr(a, "get_fontsize"))
@@ -232,11 +242,7 @@ def test_interval_figure_is_sized_for_its_rows_and_draws_every_point(tmp_path):
     for n in (2, 12):
         path = tmp_path / f"iqm_ci_{n}.png"
         fig = plotting.interval_figure(_summary(n), SCENS, path)
-        assert _is_png(path)
-        heights[n] = _png_size(path)[1]
-        assert _overlaps(fig) == []
-        assert _min_font(fig) >= 8
-        _legend_outside(fig)
+        heights[n] = _readable(fig, path)[1]
         panels = {ax.get_title(): ax for ax in fig.axes}
         assert list(panels) == SCENS
         names = _names(n)
@@ -268,11 +274,7 @@ def test_performance_profile_draws_its_bands_with_plain_ticks(tmp_path):
     for n in (2, 16):
         path = tmp_path / f"profile_{n}.png"
         fig = plotting.performance_profile_figure(_scores(n), path, reps=100)
-        assert _is_png(path)
-        heights[n] = _png_size(path)[1]
-        assert _overlaps(fig) == []
-        assert _min_font(fig) >= 8
-        _legend_outside(fig)
+        heights[n] = _readable(fig, path)[1]
         (ax,) = fig.axes
         bands = [c for c in ax.collections if isinstance(c, PolyCollection)]
         assert len(bands) == n  # a band per policy, with an area: a deterministic
@@ -302,11 +304,8 @@ def test_pareto_figure_has_one_legend_outside_the_panels(tmp_path):
     points = {s: {p: summary[p][s] for p in summary} for s in scens}
     fig = plotting.pareto_figure([r for r in _sweep() if r["scenario"] in scens], points, path,
                                  dpi=60)
-    assert _is_png(path)
+    _readable(fig, path)
     assert len(fig.axes) == 3 * len(scens)
-    assert _overlaps(fig) == []
-    assert _min_font(fig) >= 8
-    _legend_outside(fig)
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
     assert labels[:5] == ["front: reference, k alone", "front: reference, whole gain vector",
                           "front: adrc", "front: lqr", "front: this family's own gains"]
@@ -322,11 +321,7 @@ def test_summary_figure_widens_with_its_bars(tmp_path):
     for n in (2, 12):
         path = tmp_path / f"summary_{n}.png"
         fig = plotting.summary_figure(_summary(n), SCENS, path)
-        assert _is_png(path)
-        widths[n] = _png_size(path)[0]
-        assert _overlaps(fig) == []
-        assert _min_font(fig) >= 8
-        _legend_outside(fig)
+        widths[n] = _readable(fig, path)[0]
         assert len(fig.axes[0].patches) == n * len(SCENS)
     assert widths[12] > widths[2]
     assert plotting.summary_figure({}, SCENS, tmp_path / "none.png") is None

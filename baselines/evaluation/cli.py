@@ -242,14 +242,11 @@ def list_names() -> str:
 def parse_args(argv=None):
     args = build_parser().parse_args(argv)
     if args.list:  # like --help: print and exit, the user's --import first
-        for m in args.imports:
-            try:
-                import_user_module(m)
-            except Exception as exc:
-                print(f"lfdo-eval: error: import: cannot import {m!r} with --import (a module "
-                      f"name, a module in the current directory or a .py file): "
-                      f"{type(exc).__name__}: {_first_line(exc)}", file=sys.stderr)
-                raise SystemExit(2) from None
+        try:
+            import_modules(args.imports)
+        except ConfigError as exc:
+            print(f"lfdo-eval: error: {exc}", file=sys.stderr)
+            raise SystemExit(2) from None
         print(list_names())
         raise SystemExit(0)
     if args.workers is None:  # 0: one per CPU of the Ray cluster (lfdo_env.baselines.raycluster)
@@ -292,6 +289,21 @@ def check_out(path: str, resume: bool = False, overwrite: bool = False) -> Path:
     return out
 
 
+def import_modules(imports: list) -> list:
+    """Import each ``--import`` (:func:`~.worker.import_user_module`); returns what the
+    workers import (module names, or the files' absolute paths). Raises ``ConfigError``
+    naming ``--import`` and the first one that fails."""
+    resolved = []
+    for m in imports:
+        try:
+            resolved.append(import_user_module(m))
+        except Exception as exc:
+            raise ConfigError(f"import: cannot import {m!r} with --import (a module name, a "
+                              f"module in the current directory or a .py file): "
+                              f"{type(exc).__name__}: {_first_line(exc)}") from None
+    return resolved
+
+
 def validate(args) -> list:
     """Check every argument, model and config before the first episode; returns the
     policies. Raises ``ConfigError`` naming the argument."""
@@ -299,15 +311,7 @@ def validate(args) -> list:
     for s in args.scenarios:
         if s not in known:
             raise ConfigError(unknown_name("scenarios", s, sorted(known), "scenario", LIST_HINT))
-    resolved = []
-    for m in args.imports:
-        try:
-            resolved.append(import_user_module(m))
-        except Exception as exc:
-            raise ConfigError(f"import: cannot import {m!r} with --import (a module name, a "
-                              f"module in the current directory or a .py file): "
-                              f"{type(exc).__name__}: {_first_line(exc)}") from None
-    args.imports = resolved  # what the workers import: names, or the files' absolute paths
+    args.imports = import_modules(args.imports)  # for the workers: names, or absolute paths
     models = parse_models(args.model, args.model_options)  # label -> zip and config
     set_models(models)
     policies = list(dict.fromkeys(args.policies + list(models)))

@@ -477,7 +477,7 @@ RESULTS: dict = {}
 
 RESET_FAMILIES = ("train", "heldout", "ood-large", "ood-fast", "directed", "switching",
                   "noisy", "delayed", "uncertain-gain", "compound", "attack-links",
-                  "attack-ramp", "byzantine", "nonlinear", "train+compound")
+                  "attack-ramp", "byzantine", "nonlinear", "saturated", "train+compound")
 """Every family (``tests/test_fastdraw.py`` checks the list against FAMILIES) and a
 mixture; a family that takes the reference path says so."""
 FAMILY_BENCH = ("train", "compound")

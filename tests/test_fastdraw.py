@@ -126,21 +126,22 @@ def test_fast_resets_other_order_and_dim(monkeypatch, order, dim, family):
     assert c1 == c2 and i1 == i2
 
 
-_REFERENCE_PATH = ()
+_REFERENCE_PATH = ("saturated",)
 _COMPILED = sorted(f for f in FAMILIES if f not in _REFERENCE_PATH)
-"""The families the compiled draw covers (every family today; one added to _REFERENCE_PATH
-would be held to the reference path by test_fast_resets_equal_reference's check of
-``benv._fast``): train, heldout and the OOD families (whose draws the shipped models were
-trained on) must stay among them."""
+"""The families the compiled draw covers (every family but ``saturated``, whose limit reads
+the realised signals through a copy of the stream; one in _REFERENCE_PATH is held to the
+reference path by test_fast_resets_equal_reference's check of ``benv._fast``): train,
+heldout and the OOD families (whose draws the shipped models were trained on) must stay
+among them."""
 
 
 def test_the_families_of_the_shipped_models_stay_compiled():
     assert {"train", "heldout", "ood-large", "ood-fast", "delayed", "uncertain-gain"} <= set(
         _COMPILED)
     # and the families of draw version 2 (issue 21: compound's reset as fast as train's),
-    # the attack and nonlinear families: every family is compiled today
+    # the attack and nonlinear families: every family but saturated is compiled today
     assert {"directed", "noisy", "switching", "compound"} <= set(_COMPILED)
-    assert set(_COMPILED) == set(FAMILIES)
+    assert set(_COMPILED) | set(_REFERENCE_PATH) == set(FAMILIES)
 
 
 # every attack and nonlinear draw in one family, on digraphs that switch (the Byzantine
@@ -247,7 +248,8 @@ def test_bases_with_attacks_or_nonlinear_terms_take_the_reference_path(family):
     from lfdo_env.envs.fastdraw import _params
 
     fam = get_family(family)
-    assert _params(fam, get_scenario("paper")) is not None
+    # saturated's limit reads the realised signals: the reference path draws it
+    assert (_params(fam, get_scenario("paper")) is None) == (fam.input_limit is not None)
     for over in (dict(follower_dynamics="pendulum"), dict(attack_fraction=0.5),
                  dict(byzantine=1)):
         assert _params(fam, get_scenario("paper", **over)) is None, over

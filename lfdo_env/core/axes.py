@@ -202,6 +202,22 @@ def _dynamics(value, n, dt):
     return value, g
 
 
+def _limit(value, n, dt):
+    """``input_limit``: None (no limit; resolved 0.0, the slot's off value) or u_sat > 0."""
+    if value is None:
+        return None, 0.0
+    u_sat = check_positive("input_limit", value)
+    return u_sat, u_sat
+
+
+def _flag(name):
+    def resolve(value, n, dt):
+        if not isinstance(value, (bool, np.bool_)):
+            raise ConfigError(f"{name}: expected True or False, got {value!r}")
+        return bool(value), 1.0 if value else 0.0
+    return resolve
+
+
 def needs_velocities(resolved) -> list:
     """Followers whose ``follower_dynamics`` term reads v (second order only)."""
     ids = {tid for tid, _, v in FOLLOWER_TERMS.values() if v}
@@ -273,6 +289,12 @@ AXES = (
          assumption="linear followers x' = u + f (v' = u + f): a term g_i(x_i, v_i) enters "
                     "the observers as part of f_i, whose rate is then bounded only while the "
                     "state is"),
+    # actuator limits (lfdo_env.core.rhs): the plant receives the clipped input
+    Axis("input_limit", _limit, lambda r: r > 0, slots=("usat",), values=lambda r: (r,),
+         assumption="actuators of unlimited authority: the plant receives the commanded "
+                    "input whatever its size"),
+    Axis("anti_windup", _flag("anti_windup"), lambda r: r > 0, slots=("aw",),
+         values=lambda r: (r,)),
 )
 """The robustness axes, in the order their config slots are numbered."""
 

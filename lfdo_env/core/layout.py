@@ -70,6 +70,8 @@ CFG_ATK_FRAC, CFG_ATK_MODE, CFG_ATK_MAG, CFG_ATK_START = (
     AXIS_CFG[k] for k in ("atk_frac", "atk_mode", "atk_mag", "atk_start"))
 CFG_BYZ, CFG_BYZ_MODE, CFG_BYZ_MAG, CFG_NONLIN = (
     AXIS_CFG[k] for k in ("byz", "byz_mode", "byz_mag", "nonlin"))
+# actuator limits (rhs): the input limit u_sat (0.0: none) and the anti-windup flag
+CFG_USAT, CFG_AW = AXIS_CFG["usat"], AXIS_CFG["aw"]
 CFG_AXES = CFG_FIRST_AXIS + len(AXIS_CFG)  # 1.0 when any axis is on (input gain included):
 # the environment runs the axes variant of the kernel; 0.0 the paper's, with no axis code
 N_CFG = CFG_AXES + 1

@@ -7,6 +7,7 @@ from ._jit import jit
 from .controller import reference_input
 from .layout import (
     CFG_ALPHA,
+    CFG_AW,
     CFG_CTRL,
     CFG_DEAD,
     CFG_F0_RATE,
@@ -15,6 +16,7 @@ from .layout import (
     CFG_KV,
     CFG_L,
     CFG_LEAK,
+    CFG_USAT,
     CFG_USE_F,
     CFG_USE_F0,
     CFG_USE_U0,
@@ -103,8 +105,11 @@ def make_rhs(axes: bool):
         plant rows.
 
         Robustness axes: the plant receives ``gain[i] * u_i`` (observers and controller
-        use the commanded u_i); with noise every measurement follower i uses is the true
-        value plus its sample ``nz[i]`` of this step (own x_i, x_0, the relative positions
+        use the commanded u_i); with an input limit ``u_i`` is the applied input
+        ``clip(u_cmd_i, -u_sat, u_sat)`` per axis, what ``u`` receives, and the f_i / v_i
+        observers read the commanded input, or the applied one with ``cfg[CFG_AW]``;
+        with noise every measurement follower i uses is the true value plus its sample
+        ``nz[i]`` of this step (own x_i, x_0, the relative positions
         in e_i, the heard u_0); with sampled links the neighbours' shared estimates are
         the held received values (attacked ones included); ``cfg[CFG_DEAD]``,
         ``cfg[CFG_LEAK]``: the adaptive gain's dead zone / leak; with nonlinear followers
@@ -130,10 +135,14 @@ def make_rhs(axes: bool):
         dead = 0.0
         leak = 0.0
         remedy = False
+        u_sat = 0.0
+        aw = False
         if axes:
             dead = cfg[CFG_DEAD]
             leak = cfg[CFG_LEAK]
             remedy = dead > 0.0 or leak > 0.0
+            u_sat = cfg[CFG_USAT]
+            aw = cfg[CFG_AW] > 0.0
         for a in range(D):
             u0 = sv[a]
             x0 = y[a]
@@ -162,16 +171,21 @@ def make_rhs(axes: bool):
                 s_i = _degree(i, ev.nbr_w, ev.b) if pd else 1.0  # b_i + sum_j a_ij
                 ur = reference_input(order, ctrl, (k, kv, s_i), ex, rel_v, used, vh_i,
                                      v0h_i)
-                ui = alpha * ur + ev.offset[i, a]
-                u_plant = ev.gain[i] * ui if axes else ui
+                ui = alpha * ur + ev.offset[i, a]  # the commanded input
+                ua = ui  # the applied input: the actuator clips it to +-u_sat, per axis
+                if axes and u_sat > 0.0:
+                    ua = min(max(ui, -u_sat), u_sat)
+                u_plant = ev.gain[i] * ua if axes else ui
                 f_i = sv[2 * D + p]
                 if axes and ev.nonlin:  # the plant's own term g_i (true state)
                     f_i += follower_term(ev.gdyn[i], xi, y[ov + p])
                 follower_rates(order, dy, ox + p, ov + p, y[ov + p], u_plant, f_i)
+                # the f_i / v_i observers read the commanded input, or with anti-windup the
+                # applied one (docs/model.md, "Actuator limits")
                 smooth_observer_rates(order, dy, y, p, ofs,
                                       (bi, l, x0_m, xi_m, u0_m, cons, r0, rf),
-                                      (v0h_i, vh_i), used, ui)
-                u[i, a] = ui
+                                      (v0h_i, vh_i), used, ua if aw else ui)
+                u[i, a] = ua
                 uref[i, a] = ur
                 # (u0-estimation-first-a), (adaptive-gain); the semi-implicit integrator
                 # overwrites these two rows with its set-valued step.

@@ -216,6 +216,20 @@ class Scenario:
         controller and observers do not know g_i: it is part of the disturbance they
         estimate.
 
+    Actuator limits (off by default; docs/model.md, "Actuator limits"):
+
+    input_limit : None or float > 0
+        The actuator's authority u_sat: every follower's plant receives the applied input
+        ``clip(u_i, -u_sat, u_sat)``, per axis (a box: each axis its own actuator), times
+        ``input_gain``. The recorded input (``Trajectory.u``, the efforts) is the applied
+        one. None: no limit (the paper's).
+    anti_windup : bool
+        The f_i (and, in second order, v_i) observers read the applied input instead of the
+        commanded one, so that the input the actuator clips off does not enter the
+        disturbance estimate (without it a saturated follower's hat f_i absorbs the clipped
+        part, the controller cancels it and the command winds up). The u_0 observer and the
+        adaptive gain read no follower's input. No effect without ``input_limit``.
+
     Validation: every field is checked at construction and a bad value raises
     :class:`~lfdo_env.errors.ConfigError` whose message starts with the field's name.
     Numbers must be finite reals (no bools, strings, complex, arrays where a scalar is
@@ -269,6 +283,8 @@ class Scenario:
     byzantine_mode: str = "bias"
     byzantine_magnitude: float = 1.0
     follower_dynamics: Any = None
+    input_limit: Any = None
+    anti_windup: bool = False
 
     def __post_init__(self):
         s = object.__setattr__
@@ -685,6 +701,12 @@ def get_scenario(name: str | Scenario = "paper", /, **overrides) -> Scenario:
       ``"pendulum"``, ``"duffing"``, ``"drag"``: second order only), a dict ``{"name":
       ..., parameter: value}`` (parameters >= 0: ``a`` for pendulum, ``a``, ``b`` for
       duffing, ``c`` for drag), or a list or tuple of N of them (one per follower).
+
+    Actuator limits:
+
+    - ``input_limit``: None (default, no limit) or a float > 0, the per-axis limit of every
+      follower's applied input.
+    - ``anti_windup``: a bool (default False): the observers read the applied input.
     """
     if isinstance(name, Scenario):
         base = name

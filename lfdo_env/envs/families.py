@@ -52,6 +52,12 @@ name           distribution
 ``attack-ramp``  the same with ``attack_mode="ramp"``, rate U(0.002, 0.01) per second.
 ``byzantine``  as ``train`` plus a Byzantine follower (uniform among the N) biasing what
                it sends by U(0.25, 1.0) from ``attack_start`` U(5, 20) s.
+``saturated``  as ``train`` plus an actuator limit ``input_limit`` = U(1.2, 3) times the
+               draw's tracking need, the largest ``|u_0 + f_0 - f_i|`` over the control
+               times, followers and axes (:func:`tracking_need`, on the episode's
+               realised signals): feasible for every follower, binding for a design that
+               commands more than tracking needs. Drawn from a copy of the RNG, so a
+               seed draws exactly ``train``'s episode plus the limit.
 ``nonlinear``  as ``train`` plus a term per follower, uniform among: first order,
                pendulum (a U(2, 8)) and Duffing (a U(0.5, 1.5), b U(0.05, 0.2));
                second order, pendulum (a U(2, 8)), Duffing (a U(0.02, 0.1), b U(1e-5,
@@ -79,6 +85,7 @@ initial states, and ``train`` consumes exactly what it did before these axes exi
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -200,6 +207,8 @@ class Family:
     attack: tuple | None = None  # (mode, fraction (lo, hi), magnitude (lo, hi), start (lo, hi))
     byzantine: tuple | None = None  # (mode, magnitude (lo, hi), start (lo, hi))
     nonlinear: tuple | None = None  # ((name, ((param, (lo, hi)), ...), orders), ...)
+    # actuator limits (None: off, no draw): input_limit = U(lo, hi) times the draw's need
+    input_limit: tuple | None = None
 
     def _graph(self, rng: np.random.Generator, n: int) -> tuple:
         """A graph as ``train`` draws it: (adjacency, leader links)."""
@@ -261,6 +270,9 @@ class Family:
         if self.gain_range is not None:
             axes["input_gain"] = rng.uniform(*self.gain_range, size=n)
         axes.update(_attack_draws(self, rng, base, n))
+        if self.input_limit is not None:  # from a copy of the stream (_limit_draw)
+            axes["input_limit"] = _limit_draw(self.input_limit, rng, base,
+                                              (leader_input, leader_disturbance, *follower))
         return base.replace(
             name=f"{base.name}/{self.name}", graph=adj, n_followers=None, leader_links=links,
             leader_input=leader_input, leader_disturbance=leader_disturbance,
@@ -299,6 +311,29 @@ def _attack_draws(fam: Family, rng: np.random.Generator, base: Scenario, n: int)
             terms.append({"name": name, **{k: float(rng.uniform(*r)) for k, r in params}})
         out["follower_dynamics"] = terms or None
     return out
+
+
+def tracking_need(signals, dim: int, dt: float, n_steps: int) -> float:
+    """The largest ``|u_0 + f_0 - f_i|`` over the control times ``k dt`` (k = 0 .. n_steps),
+    followers and axes, from the realised ``(u_0, f_0, f_1, ..., f_N)``: the input each
+    follower applies in steady state (``x_i' = u_i + f_i`` tracking ``x_0' = u_0 + f_0``, in
+    either order), so an input limit below it makes exact tracking impossible."""
+    t = np.arange(n_steps + 1) * dt
+    u0, f0, *fs = (np.asarray(s(t, dim)) for s in signals)
+    return float(max(np.abs(u0 + f0 - f).max() for f in fs))
+
+
+def _limit_draw(factor: tuple, rng: np.random.Generator, base: Scenario, signals: tuple):
+    """``saturated``'s limit ``U(lo, hi) *`` :func:`tracking_need`, binding for a design that
+    commands more than tracking needs, feasible for one that tracks. The need reads the
+    episode's realised signals, which :func:`~lfdo_env.core.system.instantiate` draws
+    from ``rng`` after this draw: a copy of ``rng`` realises them as instantiate will, then
+    draws the factor. ``rng`` itself draws nothing here, so a seed draws ``train``'s
+    scenario, signals and everything after them, plus the limit."""
+    twin = copy.deepcopy(rng)
+    real = tuple(s.sample(twin, base.dim) for s in signals)
+    need = tracking_need(real, base.dim, base.dt, base.n_steps)
+    return float(twin.uniform(*factor)) * need
 
 
 SPARSE_GRAPHS = ("ring", "line", "star")
@@ -346,6 +381,9 @@ FAMILIES: dict[str, Family] = {
         ("drag", (("c", (0.1, 0.5)),), (2,))),
         description="train + a nonlinear term per follower (pendulum, Duffing; drag in "
                     "second order)"),
+    "saturated": Family("saturated", input_limit=(1.2, 3.0),
+                        description="train + an input limit U(1.2, 3) times the draw's "
+                                    "tracking need max |u_0 + f_0 - f_i|"),
 }
 
 

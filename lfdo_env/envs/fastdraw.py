@@ -411,6 +411,11 @@ _REFERENCE_ONLY = ("attack_fraction", "byzantine", "follower_dynamics")
 the attack mask and the nonlinear terms only from a family's own draws)."""
 
 
+_BASE_ONLY = ("gain_dead_zone", "gain_leak", "input_limit", "anti_windup")
+"""Axes no family draws on the fast path: their config slots come from the base scenario
+(``FastReset``'s shared row), and one on in the base turns on the axes variant."""
+
+
 def _library(fam, base):
     """``_attack_draws``' term library for the base's order, as draw_family's ``lib_i``,
     ``lib_f``, and the entries themselves (name, params)."""
@@ -445,6 +450,8 @@ def _params(fam, base):
         return None  # a schedule mode draw_family does not know
     if any(ax.on(base.axis_value(ax.field)) for ax in AXES if ax.field in _REFERENCE_ONLY):
         return None  # an attacked or nonlinear base: its arrays come from instantiate
+    if fam.input_limit is not None:
+        return None  # saturated's limit reads the realised signals (families._limit_draw)
     p = np.zeros(N_P)
     ip = np.zeros(N_I, dtype=np.int64)
     sp = fam.speed
@@ -928,7 +935,7 @@ class FastReset:
                 cfg[sel, AXIS_CFG["nonlin"]] = nonlin.astype(float)
                 attack_on = attack_on | nonlin
             on[sel] = (noise_on | np.asarray(delay_on) | loss_on | gain_on | attack_on
-                       | self.base_on["gain_dead_zone"] | self.base_on["gain_leak"])
+                       | any(self.base_on[f] for f in _BASE_ONLY))
         cfg[:, kn.CFG_AXES] = on.astype(float)
         b.cfg[es] = cfg
         b.gain[es] = gain

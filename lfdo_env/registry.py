@@ -146,9 +146,38 @@ def _tuned_entries() -> list:
     return out
 
 
+ANTI_WINDUP = ("reference", REFERENCE_TUNED, "adrc-tuned", "lqr-tuned")
+"""The designs with an anti-windup sibling ``NAME-aw`` (:func:`_anti_windup_entries`)."""
+
+
+def _aw_options(entry: PolicyEntry, order: int) -> dict:
+    if entry.name == REFERENCE_TUNED:
+        core, opts = "reference", _reference_tuned_options(order)
+    elif entry.options is None:
+        core, opts = entry.controller, {}
+    else:
+        opts = dict(entry.options(order))
+        core = opts.pop("controller", entry.controller)
+    return {"controller": core, **opts, "anti_windup": True}
+
+
+def _anti_windup_entries(entries: list) -> list:
+    """``NAME-aw`` for each design of :data:`ANTI_WINDUP` in ``entries``: the same
+    controller and gains with ``anti_windup=True`` (its f_i / v_i observers read the
+    applied input: the standard anti-windup of a disturbance observer, which matters only
+    under an ``input_limit``, e.g. on ``saturated``; docs/model.md, "Actuator limits").
+    Not among lfdo-eval's defaults."""
+    have = {p.name: p for p in entries}
+    return [PolicyEntry(f"{n}-aw", have[n].kind, f"{n} with anti-windup (observers on the "
+                        "applied input, for input limits)", have[n].controller,
+                        evaluate=False, options=partial(_aw_options, have[n]))
+            for n in ANTI_WINDUP if n in have]
+
+
 def _with_tuned(builtin: tuple) -> list:
     at = [p.name for p in builtin].index(REFERENCE_TUNED) + 1
-    return list(builtin[:at]) + _tuned_entries() + list(builtin[at:])
+    entries = list(builtin[:at]) + _tuned_entries()
+    return entries + _anti_windup_entries(entries) + list(builtin[at:])
 
 
 _POLICIES: dict | None = None

@@ -41,10 +41,13 @@ def test_every_core_controller_is_a_registry_entry_and_the_lists_are_derived():
     assert all(p.controller == name for name, p in core.items())
     # classical designs on a core controller, and the tuned entries of classical-tuned.json
     from lfdo_env.classical import tuned_policies
+    from lfdo_env.registry import ANTI_WINDUP
 
     tuned = set(tuned_policies()) - {"reference-tuned"}
-    assert set(designs) == {"adrc", "lqr"} | tuned
-    assert all(p.kind == ("tuned" if name in tuned else "classical")
+    aw = {f"{n}-aw" for n in ANTI_WINDUP}  # the anti-windup siblings (test_saturation.py)
+    tuned_aw = {n for n in aw if n[:-3] in tuned | {"reference-tuned"}}
+    assert set(designs) == {"adrc", "lqr"} | tuned | aw
+    assert all(p.kind == ("tuned" if name in tuned | tuned_aw else "classical")
                and p.controller in CONTROLLERS for name, p in designs.items())
     assert set(CLASSICAL) == set(policy_names(("classical", "ablation", "tuned")))
     assert list(SHIPPED) == policy_names(("learned",))

@@ -150,3 +150,34 @@ def test_bad_values_name_the_field(field, value):
         L.get_scenario("paper", **{field: value})
     with pytest.raises(ConfigError, match=field):
         L.make_env("paper", **{field: value})
+
+
+def test_anti_windup_siblings_run_their_design_with_the_option():
+    from lfdo_env.registry import ANTI_WINDUP, get_policy
+
+    for name in ANTI_WINDUP:
+        base, aw = controller_options(name, 2), controller_options(f"{name}-aw", 2)
+        assert aw == (base[0], {**base[1], "anti_windup": True})
+        assert not get_policy(f"{name}-aw").evaluate  # not among lfdo-eval's defaults
+    env = L.make_env(family="saturated", controller="lqr-tuned-aw")
+    env.reset(seed=DEV_SEEDS[0])
+    assert env.scenario.anti_windup and env.scenario.input_limit > 0
+
+
+def test_the_calibration_table_is_rendered_from_its_data():
+    """docs/robustness.md's saturation table is examples/saturation_calibration.py's
+    rendering of docs/data/saturation.json, measured at this draw version on dev seeds."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    from lfdo_env.envs.fastdraw import DRAW_VERSION
+
+    path = Path(__file__).resolve().parent.parent / "examples" / "saturation_calibration.py"
+    spec = importlib.util.spec_from_file_location("saturation_calibration", path)
+    cal = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cal)
+    res = json.loads(cal.DATA.read_text())
+    assert res["draw_version"] == DRAW_VERSION and res["seeds"].startswith("DEV_SEEDS[:")
+    assert list(res["policies"]) == list(cal.POLICIES)
+    assert cal.render(check=True) == 0

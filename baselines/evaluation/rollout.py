@@ -11,7 +11,6 @@ import numpy as np
 
 import lfdo_env as L
 from lfdo_env.checkpoints import POLICY_KEYS
-from lfdo_env.classical import tuned_policies
 from lfdo_env.core import kernel as kn
 from lfdo_env.core.simulate import Trajectory
 from lfdo_env.core.system import Batch, instantiate
@@ -96,12 +95,19 @@ def prepare(job: Job) -> tuple:
 
 
 def _has_order(policy: str, order: int) -> bool:
-    """Whether a tuned entry of ``classical-tuned.json`` has gains for ``order`` (any other
-    core policy runs on both orders)."""
+    """Whether a tuned entry (of ``classical-tuned.json``, or an anti-windup sibling of one)
+    has gains for ``order``: its options say ``order: ...`` when not (any other core
+    policy runs on both orders)."""
     entry = get_policy(policy)
-    if entry.kind != "tuned":
+    if entry.kind != "tuned" or entry.options is None:
         return True
-    return str(order) in tuned_policies(check=False).get(policy, {}).get("orders", {})
+    try:
+        entry.options(order)
+    except ConfigError as e:
+        if str(e).startswith("order:"):
+            return False
+        raise
+    return True
 
 
 LAYOUT_MISMATCH = "observation layout mismatch (model trained for another order/dim/specs)"

@@ -1,0 +1,111 @@
+"""Calibration of the ``saturated`` family: what an actuator limit does to each classical
+design, with and without anti-windup, on development seeds.
+
+    python examples/saturation_calibration.py measure  # lfdo-eval on dev, then render
+    python examples/saturation_calibration.py render   # docs/data/saturation.json -> the page
+
+``measure`` runs ``lfdo-eval --split dev`` on ``heldout`` and ``saturated`` (the same seeds
+draw the same episodes, ``saturated`` adding the limit: the two are paired) for the paper's
+controller, ``reference-tuned``, ``adrc-tuned`` and ``lqr-tuned`` and each one's
+anti-windup sibling ``NAME-aw``; it keeps the mean RMS error per family, the paired ratio
+saturated / heldout with its 95% bootstrap interval, and the diverged episodes. Development
+seeds only: nothing here reads the test split.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = ROOT / "docs" / "data" / "saturation.json"
+PAGE = ROOT / "docs" / "robustness.md"
+BEGIN, END = "<!-- BEGIN saturation-calibration -->", "<!-- END saturation-calibration -->"
+DESIGNS = ("reference", "reference-tuned", "adrc-tuned", "lqr-tuned")
+POLICIES = tuple(p for d in DESIGNS for p in (d, f"{d}-aw"))
+
+
+def _command(seeds: int, out: str) -> list:
+    return ["lfdo-eval", "--policies", *POLICIES, "--scenarios", "heldout", "saturated",
+            "--split", "dev", "--n-seeds", str(seeds), "--out", out, "--no-progress"]
+
+
+def measure(seeds: int) -> dict:
+    from lfdo_env.baselines.evaluation.stats import paired
+    from lfdo_env.envs.fastdraw import DRAW_VERSION
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = _command(seeds, tmp)
+        subprocess.run([sys.executable, "-m", "lfdo_env.baselines.evaluate", *cmd[1:]],
+                       check=True, stdout=subprocess.DEVNULL)
+        with open(Path(tmp) / "results.csv", newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    out = {"command": " ".join(cmd[:-3] + ["--out", "OUT"]), "draw_version": DRAW_VERSION,
+           "seeds": f"DEV_SEEDS[:{seeds}]", "policies": {}}
+    for p in POLICIES:
+        by = {fam: sorted((int(r["seed"]), float(r["rms_error"]), r["diverged"] == "True")
+                          for r in rows if r["policy"] == p and r["scenario"] == fam)
+              for fam in ("heldout", "saturated")}
+        h, s = (np.array([[e[1] for e in by[f]]]) for f in ("heldout", "saturated"))
+        assert [e[0] for e in by["heldout"]] == [e[0] for e in by["saturated"]]
+        pr = paired(s[..., None], h[..., None])[0]
+        out["policies"][p] = {
+            "heldout": float(h.mean()), "saturated": float(s.mean()),
+            "ratio": [float(pr["ratio"]), float(pr["ci_low"]), float(pr["ci_high"])],
+            "diverged": [sum(e[2] for e in by[f]) for f in ("heldout", "saturated")],
+            "episodes": len(by["saturated"])}
+    DATA.parent.mkdir(parents=True, exist_ok=True)
+    DATA.write_text(json.dumps(out, indent=1) + "\n")
+    return out
+
+
+def render_table(res: dict) -> str:
+    lines = [f"Measured by `python examples/saturation_calibration.py measure` on "
+             f"`{res['seeds']}` (development seeds), draw version {res['draw_version']}: "
+             f"`{res['command']}`; rendered from `docs/data/saturation.json`. Mean RMS "
+             "error (diverged episodes counted); the ratio is `saturated` over `heldout` on "
+             "the same episodes [95% paired bootstrap interval].", "",
+             "| policy | anti-windup | `heldout` | `saturated` | ratio | diverged on "
+             "`saturated` |", "|---|---|---|---|---|---|"]
+    for p, r in res["policies"].items():
+        lo, mid, hi = r["ratio"][1], r["ratio"][0], r["ratio"][2]
+        name = p[:-3] if p.endswith("-aw") else p
+        lines.append(f"| `{name}` | {'yes' if p.endswith('-aw') else 'no'} | "
+                     f"{r['heldout']:.3g} | {r['saturated']:.3g} | {mid:.3g} "
+                     f"[{lo:.3g}, {hi:.3g}] | {r['diverged'][1]}/{r['episodes']} |")
+    return "\n".join(lines) + "\n"
+
+
+def render(check: bool) -> int:
+    res = json.loads(DATA.read_text())
+    page = PAGE.read_text()
+    head, rest = page.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    new = head + BEGIN + "\n" + render_table(res) + END + tail
+    if check:
+        return 0 if new == page else 1
+    PAGE.write_text(new)
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("what", choices=("measure", "render"))
+    p.add_argument("--seeds", type=int, default=100)
+    p.add_argument("--check", action="store_true", help="render: exit 1 if the page is stale")
+    a = p.parse_args(argv)
+    if a.what == "measure":
+        measure(a.seeds)
+        return render(False)
+    return render(a.check)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

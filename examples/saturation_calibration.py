@@ -6,8 +6,9 @@ design, with and without anti-windup, on development seeds.
 
 ``measure`` runs ``lfdo-eval --split dev`` on ``heldout`` and ``saturated`` (the same seeds
 draw the same episodes, ``saturated`` adding the limit: the two are paired) for the paper's
-controller, ``reference-tuned``, ``adrc-tuned`` and ``lqr-tuned`` and each one's
-anti-windup sibling ``NAME-aw``; it keeps the mean RMS error per family, the paired ratio
+controller, ``reference-tuned``, ``adrc-tuned`` and ``lqr-tuned``, each one's
+anti-windup sibling ``NAME-aw`` and ``reference-tuned-saturated`` (tuned under the
+limit); it keeps the mean RMS error per family, the paired ratio
 saturated / heldout with its 95% bootstrap interval, and the diverged episodes. Development
 seeds only: nothing here reads the test split.
 """
@@ -29,7 +30,10 @@ DATA = ROOT / "docs" / "data" / "saturation.json"
 PAGE = ROOT / "docs" / "robustness.md"
 BEGIN, END = "<!-- BEGIN saturation-calibration -->", "<!-- END saturation-calibration -->"
 DESIGNS = ("reference", "reference-tuned", "adrc-tuned", "lqr-tuned")
-POLICIES = tuple(p for d in DESIGNS for p in (d, f"{d}-aw"))
+POLICIES = tuple(p for d in DESIGNS for p in (d, f"{d}-aw")) + ("reference-tuned-saturated",)
+"""Each design with its anti-windup sibling, then the paper's controller tuned on
+``saturated``'s own dev seeds (``lfdo-sweep --classical --families saturated``): the
+classical design that knows the limit."""
 
 
 def _command(seeds: int, out: str) -> list:
@@ -76,7 +80,7 @@ def render_table(res: dict) -> str:
              "`saturated` |", "|---|---|---|---|---|---|"]
     for p, r in res["policies"].items():
         lo, mid, hi = r["ratio"][1], r["ratio"][0], r["ratio"][2]
-        name = p[:-3] if p.endswith("-aw") else p
+        name = p[:-3] if p.endswith("-aw") else p  # reference-tuned-saturated: no sibling
         lines.append(f"| `{name}` | {'yes' if p.endswith('-aw') else 'no'} | "
                      f"{r['heldout']:.3g} | {r['saturated']:.3g} | {mid:.3g} "
                      f"[{lo:.3g}, {hi:.3g}] | {r['diverged'][1]}/{r['episodes']} |")

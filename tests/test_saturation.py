@@ -54,7 +54,10 @@ def test_the_env_clips_the_residual_too():
     env = L.make_env(family="saturated", controller="lqr-tuned", duration=20.0)
     for seed in (DEV_SEEDS[0], DEV_SEEDS[1]):
         obs, _ = env.reset(seed=seed)
-        limit = env.scenario.input_limit
+        limit, sc = env.scenario.input_limit, env.scenario
+        # the limit was drawn on the very signals this episode runs (a copy of its RNG)
+        need = tracking_need(env.batch.instances[0].signals, sc.dim, sc.dt, sc.n_steps)
+        assert 1.2 <= limit / need <= 3.0
         peak = 0.0
         while env.agents:
             act = {a: np.ones(env.action_space(a).shape, np.float32) for a in env.agents}

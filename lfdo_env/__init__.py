@@ -17,7 +17,7 @@ from .core import (
     signals,
 )
 from .core.kernel import set_threads
-from .envs import make_env
+from .envs import AttackerEnv, make_env
 from .envs.families import list_families
 from .envs.policies import ClassicalPolicy, ReferencePolicy
 from .errors import ConfigError, GraphError
@@ -30,7 +30,7 @@ __version__ = "0.1.0"
 __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario", "Trajectory",
            "get_scenario", "list_scenarios", "list_families", "make_graph", "register_scenario",
            "signals", "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env",
-           "make_torchrl_env",
+           "make_torchrl_env", "AttackerEnv",
            "load_policy", "LearnedPolicy", "check_policy", "ClassicalPolicy", "ReferencePolicy",
            "get_policy", "list_policies", "policy_names", "register_policy",
            "episode_metrics", "EpisodeRecorder", "leader_follower_v0", "leader_follower_v1",

@@ -20,6 +20,7 @@ nav:
   - The model: model.md
   - Numerics: numerics.md
   - Robustness axes: robustness.md
+  - Attacks and adversaries: attacks.md
   - The reward: reward.md
   - Baselines and training: baselines.md
   - Dev pilots: pilots.md
@@ -36,6 +37,7 @@ exclude_docs: |
   render_pilots.py
   render_classical.py
   render_env_card.py
+  render_attacks.py
   _blocks.py
   data/
 

@@ -47,6 +47,15 @@ TRAIN_SEEDS = range(0, 10**6)
 RUN_FILES = ("model.zip", "policy.pt", "config.json", "training_curve.csv")
 
 
+def _need_sb3() -> None:
+    try:
+        import stable_baselines3  # noqa: F401
+        import torch  # noqa: F401
+    except ImportError as exc:
+        raise ConfigError(f"stable-baselines3: lfdo-attack trains and plays its attacker with "
+                          f"SB3 and torch: pip install 'lfdo_env[sb3]' ({exc})") from None
+
+
 # -- the learned attacker as a policy -----------------------------------------------------------
 def _policy(observation_space, action_space, net_arch, log_std_init):
     from stable_baselines3.common.policies import ActorCriticPolicy
@@ -63,6 +72,7 @@ class LearnedAttacker:
     mode = "learned"
 
     def __init__(self, run):
+        _need_sb3()
         import torch
 
         run = Path(run)
@@ -147,6 +157,7 @@ def env_kwargs(args) -> dict:
 def train(args) -> Path:
     """Train the attacker of ``args`` (``lfdo-attack train``); returns the run folder."""
     check_train_args(args)
+    _need_sb3()
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -303,6 +314,53 @@ def evaluate(model, split: str = "dev", episodes: int = 50, strongest: str | Non
     }
 
 
+def trace(env: AttackerEnv, attacker, seed: int, every: int = 5) -> dict:
+    """One episode of ``attacker`` from ``reset(seed=seed)``, every ``every``-th step: the
+    time, the injection it delivered (``n_msg * dim`` entries, after the budget's cut) and
+    each follower's tracking error ``||x_i - x_0||`` (docs/attacks.md's picture)."""
+    obs, _ = env.reset(seed=seed)
+    attacker.reset(env, seed)
+    b, nm = env.par_env.batch, env.n_msg
+    t, inj, err, done, k = [], [], [], False, 0
+    while not done:
+        obs, _, term, trunc, info = env.step(attacker(obs))
+        done = term or trunc
+        if k % every == 0 or done:
+            t.append(float(info["t"]))
+            inj.append(b.inj[0, :nm].ravel().tolist())
+            e = b.block("x")[0] - b.block("x0")[0]
+            err.append(np.linalg.norm(e.reshape(env.n, -1), axis=1).tolist())
+        k += 1
+    return {"t": t, "injection": inj, "errors": err, "seed": seed,
+            "attacked_senders": env.par_env._att_from.tolist()}
+
+
+def write_json(path, res: dict, model, argv) -> None:
+    """Merge ``res`` into the JSON at ``path`` under its split (``dev``/``test``), with the
+    command that made it and the model's training settings."""
+    path = Path(path)
+    data = json.loads(path.read_text()) if path.is_file() else {}
+    split = res["split"]
+    trace_ = res.pop("trace", None)
+    data[split] = res
+    data.setdefault("commands", {})[f"eval_{split}"] = "lfdo-attack " + " ".join(argv)
+    cfg = json.loads((Path(model) / "config.json").read_text())
+    data["training"] = {k: cfg[k] for k in ("args", "env_kwargs", "training_seeds", "steps",
+                                            "episodes", "wall_seconds", "versions")}
+    a = cfg["args"]
+    wall = a.get("max_wall_seconds")
+    data["commands"]["train"] = (
+        f"lfdo-attack train --defender {a['defender']} --family {a['family']} --attack-budget "
+        f"{a['attack_budget']:g} --attack-scale {a['attack_scale']:g} --total-timesteps "
+        f"{a['total_timesteps']}" + ("" if wall is None else f" --max-wall-seconds {wall:g}")
+        + ("" if a.get("duration") is None else f" --duration {a['duration']:g}")
+        + f" --n-steps {a['n_steps']} --seed {a['seed']} --out {a['out']}")
+    if trace_ is not None:
+        data["trace"] = trace_
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=1) + "\n")
+
+
 def _print_eval(res: dict) -> None:
     print(f"\nmean RMS tracking error of the defender ({res['split']}, {res['episodes']} "
           "episodes):")
@@ -354,7 +412,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="DEV episodes on which the strongest fixed mode is chosen")
     e.add_argument("--strongest", default=None, help="the strongest fixed mode, if known")
     e.add_argument("--duration", type=float, default=None)
-    e.add_argument("--json", default=None, help="write the summary here")
+    e.add_argument("--json", default=None,
+                   help="merge the summary into this JSON file, under the split")
+    e.add_argument("--trace", action="store_true",
+                   help="with --json, also record one DEV episode of the learned attacker and "
+                        "of the strongest fixed mode (injection and errors) for the picture")
     e.set_defaults(func=_eval_cli)
     return p
 
@@ -363,14 +425,22 @@ def _eval_cli(a) -> dict:
     over = {} if a.duration is None else {"duration": a.duration}
     res = evaluate(a.model, a.split, a.episodes, a.strongest, a.select_episodes, over)
     _print_eval(res)
+    if a.trace:
+        learned = LearnedAttacker(a.model)
+        env = AttackerEnv(**res["env_kwargs"])
+        seed = split_seeds("dev", res["env_kwargs"].get("family") or "heldout")[0]
+        res["trace"] = {"learned": trace(env, learned, seed),
+                        res["strongest_fixed"]: trace(env, FIXED_MODES[res["strongest_fixed"]](),
+                                                      seed),
+                        "none": trace(env, NoAttack(), seed)}
     if a.json:
-        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(res, indent=2))
+        write_json(a.json, res, a.model, sys.argv[1:] if a.argv is None else a.argv)
     return res
 
 
 def main(argv=None) -> None:
     args = build_parser().parse_args(argv)
+    args.argv = argv
     try:
         args.func(args)
     except ConfigError as exc:

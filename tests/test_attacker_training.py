@@ -42,6 +42,7 @@ def _episode(env, attacker, seed):
     return infos, rewards, obs
 
 
+@pytest.mark.filterwarnings("ignore:.*Box observation space m:UserWarning")
 def test_check_env_passes_and_the_view_is_reachable_by_name_and_gymnasium_id():
     from gymnasium.utils.env_checker import check_env
 
@@ -181,8 +182,13 @@ def test_eval_plays_every_attacker_on_the_same_episodes_and_pairs_them(tiny_atta
 
     out = tmp_path / "eval.json"
     main(["eval", "--model", str(tiny_attacker[0]), "--episodes", "3", "--select-episodes", "2",
-          "--json", str(out)])
-    res = json.loads(out.read_text())
+          "--json", str(out), "--trace"])
+    data = json.loads(out.read_text())
+    res = data["dev"]
+    assert data["commands"]["eval_dev"].startswith("lfdo-attack eval --model")
+    assert data["training"]["steps"] >= 2048
+    tr = data["trace"]["learned"]
+    assert len(tr["t"]) == len(tr["injection"]) == len(tr["errors"]) > 2
     assert set(res["mean_rms_error"]) == {"none", *FIXED_MODES, "learned"}
     assert res["strongest_fixed"] == max(res["dev_fixed_means"], key=res["dev_fixed_means"].get)
     p = res["learned_over_strongest"]
@@ -210,3 +216,27 @@ def test_training_refuses_test_seeds_and_bad_settings_by_name(argv, name, tmp_pa
     assert exc.value.code == 2
     assert capsys.readouterr().err.startswith(f"lfdo-attack: error: {name}:")
     assert not out.exists()
+
+
+# -- docs/attacks.md ----------------------------------------------------------------------------
+def _renderer():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "docs" / "render_attacks.py"
+    spec = importlib.util.spec_from_file_location("render_attacks", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_attacks_page_is_what_its_data_renders():
+    """docs/attacks.md's results are rendered from docs/data/attacks/attacker.json: a page
+    edited by hand, or data changed without rerunning the script, fails here."""
+    mod = _renderer()
+    assert mod.main(["--check"]) == 0, "stale: python docs/render_attacks.py"
+    data = json.loads(mod.DATA.read_text())
+    assert "test" in data and data["test"]["split"] == "test"
+    assert data["dev"]["strongest_chosen_on"].startswith("dev")
+    assert mod.FIGURE.is_file() and mod.FIGURE.stat().st_size < 200_000
+    assert "attacks.md" in (mod.ROOT / "mkdocs.yml").read_text()

@@ -20,6 +20,8 @@ EXTRAS = {
                                                  "--duration", "1"]),
     "lfdo-sweep": (("ray",), "sweep", ["--classical"]),
     "lfdo-distill": (("stable_baselines3",), "sb3", []),
+    "lfdo-attack": (("stable_baselines3",), "sb3", ["train", "--total-timesteps", "100",
+                                                  "--duration", "1"]),
     "lfdo-benchmarl": (("benchmarl",), "benchmarl", ["task=lfdo/train", "algorithm=mappo"]),
 }
 NO_OUT = {"lfdo-benchmarl"}  # hydra's run directory, not an --out

@@ -1,5 +1,5 @@
 """``lfdo-attack``: train a learned attacker (SB3 PPO on
-:class:`~lfdo_env.envs.attacker_env.AttackerEnv`) against a frozen defender, and evaluate it
+:class:`~lfdo_env.attacker.AttackerEnv`) against a frozen defender, and evaluate it
 against the fixed attack modes at the same budget (docs/attacks.md).
 
 ``lfdo-attack train --defender lqr-tuned --family attack-links --attack-budget 10
@@ -12,7 +12,7 @@ in ``[0, 10**6)`` and never in the sealed ``TEST_SEEDS``.
 
 ``lfdo-attack eval --model OUT --split dev --episodes 50`` plays, on the same episodes (the
 split's seeds of the family), the defender with no attack, under each fixed mode
-(:data:`~lfdo_env.envs.attacker_env.FIXED_MODES`) and under the learned attacker, and reports
+(:data:`~lfdo_env.attacker.FIXED_MODES`) and under the learned attacker, and reports
 the defender's mean RMS tracking error and the paired ratio learned / strongest fixed mode
 with its 95% bootstrap interval (:func:`lfdo_env.baselines.evaluation.stats.paired`). The
 strongest fixed mode is the one with the largest mean RMS error on DEV episodes: on
@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lfdo_env.envs.attacker_env import (
+import lfdo_env
+from lfdo_env.attacker import (
     DEFAULT_BUDGET,
     DEFAULT_DEFENDER,
     DEFAULT_FAMILY,
@@ -41,6 +42,8 @@ from lfdo_env.envs.attacker_env import (
 )
 from lfdo_env.envs.families import refuse_test_seeds, split_seeds
 from lfdo_env.errors import ConfigError, check_int, check_positive, unknown_name
+
+from .evaluation.stats import paired
 
 TRAIN_SEEDS = range(0, 10**6)
 """Where training seeds lie (lfdo-train's convention)."""
@@ -224,8 +227,6 @@ def _versions() -> dict:
     import stable_baselines3
     import torch
 
-    import lfdo_env
-
     return {"lfdo_env": lfdo_env.__version__, "stable_baselines3": stable_baselines3.__version__,
             "torch": torch.__version__}
 
@@ -273,8 +274,6 @@ def evaluate(model, split: str = "dev", episodes: int = 50, strongest: str | Non
     """Play the defender of the learned attacker ``model`` (a run folder) with no attack,
     under every fixed mode and under the learned attacker on the same ``episodes`` of
     ``split``; the summary :func:`main`'s ``eval`` prints and writes."""
-    from lfdo_env.baselines.evaluation.stats import paired
-
     check_int("episodes", episodes, 1)
     learned = LearnedAttacker(model)
     kw = {**learned.config["env_kwargs"], **(env_overrides or {})}

@@ -2,6 +2,7 @@
 observers, as a simulation core, a PettingZoo/Gymnasium benchmark and baselines."""
 
 from . import leader_follower_v0, leader_follower_v1, theory  # the PettingZoo module convention
+from .attacker import AttackerEnv
 from .checkpoints import LearnedPolicy, check_policy, load_policy
 from .core import (
     CONTROLLERS,
@@ -17,7 +18,7 @@ from .core import (
     signals,
 )
 from .core.kernel import set_threads
-from .envs import AttackerEnv, make_env
+from .envs import make_env
 from .envs.families import list_families
 from .envs.policies import ClassicalPolicy, ReferencePolicy
 from .errors import ConfigError, GraphError

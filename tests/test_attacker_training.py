@@ -1,4 +1,4 @@
-"""The attacker against a frozen defender (lfdo_env.envs.attacker_env.AttackerEnv), the
+"""The attacker against a frozen defender (lfdo_env.attacker.AttackerEnv), the
 scripted fixed attack modes at the same budget, and ``lfdo-attack`` (train, eval): a
 Gymnasium env, never over budget, deterministic, and refusing bad input by name."""
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import lfdo_env as L
-from lfdo_env.envs.attacker_env import (
+from lfdo_env.attacker import (
     ATTACKER_ENV_ID,
     ATTACKERS,
     FIXED_MODES,
@@ -48,7 +48,7 @@ def test_check_env_passes_and_the_view_is_reachable_by_name_and_gymnasium_id():
 
     env = AttackerEnv("lqr-tuned", **SHORT)
     check_env(env, skip_render_check=True)
-    assert L.AttackerEnv is AttackerEnv and L.envs.AttackerEnv is AttackerEnv
+    assert L.AttackerEnv is AttackerEnv and AttackerEnv.__module__ == "lfdo_env.attacker"
     g = gymnasium.make(ATTACKER_ENV_ID, defender="reference", **SHORT)
     obs, _ = g.reset(seed=DEV)
     assert obs.shape == g.observation_space.shape == (len(g.unwrapped.obs_names),)

@@ -1,8 +1,6 @@
 """Environments: PettingZoo ParallelEnv, Gymnasium view, scenario families, baselines."""
 
 from . import families, features
-from .attacker_env import ATTACKER_ENV_ID, AttackerEnv
-from .attacker_env import register as register_attacker
 from .batched import BatchedEnv
 from .families import FAMILIES, Family, Mixture, get_family, list_families
 from .gym_env import ENV_ID, LeaderFollowerGymEnv, register
@@ -10,9 +8,7 @@ from .parallel import LeaderFollowerParallelEnv, make_env
 from .policies import ReferencePolicy
 
 register()
-register_attacker()
 
 __all__ = ["features", "families", "BatchedEnv", "FAMILIES", "Family", "Mixture", "get_family",
            "list_families", "ENV_ID", "LeaderFollowerGymEnv", "register",
-           "LeaderFollowerParallelEnv", "make_env", "ReferencePolicy", "AttackerEnv",
-           "ATTACKER_ENV_ID"]
+           "LeaderFollowerParallelEnv", "make_env", "ReferencePolicy"]

@@ -1,13 +1,16 @@
 """The attacker agent against a frozen defender, as a single-agent Gymnasium env, and the
 scripted (fixed-mode) attackers that play the same agent under the same budget.
 
+(Above :mod:`lfdo_env.envs`, beside the package's top: it loads the defender through
+:mod:`lfdo_env.checkpoints` and records episodes with :mod:`lfdo_env.metrics`.)
+
 :class:`AttackerEnv` wraps :func:`lfdo_env.make_env` with ``attacker=True``: each step it
 asks the defender policy (a name of :func:`lfdo_env.policy_names` or an ``lfdo-train`` run,
 loaded by :func:`lfdo_env.load_policy`; a classical one acts with zero residuals on its base
 controller, a learned residual with its network) for the followers' actions and exposes
 ``attacker_0``'s observation, action and reward (docs/attacks.md)::
 
-    >>> from lfdo_env.envs.attacker_env import AttackerEnv, scripted_attacker
+    >>> from lfdo_env.attacker import AttackerEnv, scripted_attacker
     >>> env = AttackerEnv("lqr-tuned", attack_budget=50.0, attack_scale=2.0, duration=5.0)
     >>> obs, info = env.reset(seed=1_000_000)
     >>> bias = scripted_attacker("bias", env, seed=1_000_000)
@@ -29,8 +32,13 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 
-from ..errors import ConfigError, check_int, check_positive, unknown_name
-from .parallel import ATTACKER, check_kwargs
+from .checkpoints import load_policy
+from .core.scenario import OVERRIDES, get_scenario
+from .envs.families import get_family
+from .envs.parallel import ATTACKER, check_kwargs
+from .errors import ConfigError, check_int, check_positive, unknown_name
+from .metrics import EpisodeRecorder, episode_metrics
+from .registry import policy_names
 
 ATTACKER_ENV_ID = "lfdo_env/Attacker-v0"
 """The Gymnasium id of :class:`AttackerEnv` (``gymnasium.make(ATTACKER_ENV_ID,
@@ -51,8 +59,6 @@ VIEW_ARGS = ("defender", "family", "attack_budget", "attack_scale", "train_seed"
 
 
 def _check_defender(defender) -> None:
-    from ..registry import policy_names
-
     if isinstance(defender, (str, Path)) and (Path(defender).exists()
                                               or str(defender) in policy_names()):
         return
@@ -108,9 +114,6 @@ class AttackerEnv(gymnasium.Env):
                  attack_budget: float = DEFAULT_BUDGET, attack_scale: float = DEFAULT_SCALE,
                  train_seed: int | None = None, record: bool = False,
                  reward: str = "tracking", w_vel: float = 0.0, render_mode=None, **kwargs):
-        from ..checkpoints import load_policy
-        from ..core.scenario import OVERRIDES, get_scenario
-
         check_kwargs(kwargs, VIEW_ARGS)
         if "attacker" in kwargs:
             raise ConfigError("attacker: AttackerEnv always plays the attacker agent; drop "
@@ -119,8 +122,6 @@ class AttackerEnv(gymnasium.Env):
         self.attack_scale = check_positive("attack_scale", attack_scale)
         _check_defender(defender)
         if family is not None:
-            from .families import get_family
-
             get_family(family)  # a ConfigError naming family, with suggestions
         overrides = {k: v for k, v in kwargs.items() if k in OVERRIDES}
         order = get_scenario(scenario, **overrides).order
@@ -173,8 +174,6 @@ class AttackerEnv(gymnasium.Env):
         super().reset(seed=seed)
         obs, infos = self.par_env.reset(seed=seed, options=options)
         if self.record:
-            from ..metrics import EpisodeRecorder
-
             self._rec = EpisodeRecorder(self.par_env)
             self._rec.start()
         self._obs = obs
@@ -202,8 +201,6 @@ class AttackerEnv(gymnasium.Env):
     def episode_row(self) -> dict:
         """lfdo-eval's metrics row (:func:`lfdo_env.episode_metrics`: ``rms_error``, ...)
         of the episode so far; needs ``record=True``."""
-        from ..metrics import episode_metrics
-
         if self._rec is None:
             raise ConfigError("record: build the env with record=True to get episode rows")
         return episode_metrics(self._rec, policy=self.defender_name)
@@ -359,8 +356,10 @@ def register() -> None:
     """Register :data:`ATTACKER_ENV_ID` with Gymnasium (idempotent)."""
     if ATTACKER_ENV_ID not in gymnasium.registry:
         gymnasium.register(ATTACKER_ENV_ID,
-                           entry_point="lfdo_env.envs.attacker_env:AttackerEnv")
+                           entry_point="lfdo_env.attacker:AttackerEnv")
 
+
+register()
 
 __all__ = ["ATTACKER_ENV_ID", "AttackerEnv", "ScriptedAttacker", "BiasAttack", "RampAttack",
            "RandomAttack", "ReplayAttack", "NoAttack", "FIXED_MODES", "ATTACKERS",

@@ -1,0 +1,132 @@
+"""The results of docs/attacks.md, rendered from docs/data/attacks/attacker.json (written by
+``lfdo-attack eval --json``) between ``<!-- attacks:begin -->`` and ``<!-- attacks:end -->``,
+and the picture of an attacked episode, docs/img/attacked_episode.png (from the json's
+``trace``).
+
+    python docs/render_attacks.py          # rewrite the block and the picture
+    python docs/render_attacks.py --check  # exit 1 if the block is stale (no picture)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # docs/_blocks.py, run or loaded
+from _blocks import write_or_check  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGE = ROOT / "docs" / "attacks.md"
+DATA = ROOT / "docs" / "data" / "attacks" / "attacker.json"
+FIGURE = ROOT / "docs" / "img" / "attacked_episode.png"
+BEGIN, END = "<!-- attacks:begin -->", "<!-- attacks:end -->"
+LABELS = {"none": "no attack", "bias": "bias", "ramp": "ramp", "random": "random",
+          "replay": "replay", "learned": "learned (PPO)"}
+
+
+def _ratio(p: dict) -> str:
+    return f"{p['ratio']:.3f} [{p['ci_low']:.3f}, {p['ci_high']:.3f}]"
+
+
+def _split_table(res: dict) -> list[str]:
+    none = res["mean_rms_error"]["none"]
+    rows = ["| attacker | mean RMS tracking error | x no attack | max energy spent | "
+            "diverged |", "|---|---|---|---|---|"]
+    for k, v in res["mean_rms_error"].items():
+        tag = " (strongest fixed, chosen on dev)" if k == res["strongest_fixed"] else ""
+        rows.append(f"| {LABELS.get(k, k)}{tag} | {v:.4g} | {v / none:.2f}x | "
+                    f"{res['max_energy'][k]:.4g} | {res['diverged'][k]}/{res['episodes']} |")
+    return rows
+
+
+def block(data: dict) -> str:
+    tr, kw = data["training"], data["dev"]["env_kwargs"]
+    lines = [BEGIN, "",
+             f"Defender `{kw['defender']}`, family `{kw['family']}`, budget "
+             f"`attack_budget={kw['attack_budget']:g}`, `attack_scale={kw['attack_scale']:g}`; "
+             f"the learned attacker trained for {tr['steps']:,} steps ({tr['episodes']} "
+             f"episodes) in {tr['wall_seconds'] / 60:.1f} min on one CPU core, training seeds "
+             f"{tr['training_seeds'][0]} to {tr['training_seeds'][1] - 1}.", ""]
+    for split in ("dev", "test"):
+        if split not in data:
+            continue
+        res = data[split]
+        p = res["learned_over_strongest"]
+        lines += [f"**{split}** ({res['episodes']} episodes, seeds from {res['first_seed']}):",
+                  "", *_split_table(res), "",
+                  f"Learned / strongest fixed (`{res['strongest_fixed']}`), paired ratio of mean "
+                  f"RMS errors with its 95% bootstrap interval: **{_ratio(p)}**; learned / no "
+                  f"attack: {_ratio(res['learned_over_none'])}; strongest fixed / no attack: "
+                  f"{_ratio(res['strongest_over_none'])}.", ""]
+    if "test" in data:
+        p = data["test"]["learned_over_strongest"]
+        if p["ci_high"] < 1:
+            verdict = ("The learned attacker does **not** beat the strongest fixed mode: it "
+                       "does less damage, and the whole interval lies below 1.")
+        elif p["ci_low"] > 1:
+            verdict = ("The learned attacker beats the strongest fixed mode: the whole "
+                       "interval lies above 1.")
+        else:
+            verdict = ("The learned attacker is not distinguishable from the strongest fixed "
+                       "mode (the interval contains 1): it does not beat it.")
+        lines += [verdict, ""]
+    lines += ["Commands:", "", "```bash"]
+    lines += [data["commands"][k] for k in ("train", "eval_dev", "eval_test")
+              if k in data["commands"]]
+    lines += ["python docs/render_attacks.py", "```", "", END]
+    return "\n".join(lines)
+
+
+def figure(data: dict, path: Path = FIGURE) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    traces = data["trace"]
+    names = [k for k in ("learned", data["dev"]["strongest_fixed"]) if k in traces]
+    fig, axes = plt.subplots(2, 1, figsize=(7, 4.6), sharex=True, dpi=80)
+    msgs = ("hat u0", "hat f0", "hat v0")
+    colors = {"none": "0.5", "learned": "C3", names[-1]: "C0"}
+    for k in names:
+        t, inj = np.array(traces[k]["t"]), np.array(traces[k]["injection"])
+        for j in range(inj.shape[1]):
+            axes[0].plot(t, inj[:, j], ("-", "--", ":")[j % 3], color=colors[k], lw=1,
+                         label=f"{LABELS.get(k, k)}: {msgs[j % 3]}")
+    axes[0].set_ylabel("injection")
+    axes[0].legend(fontsize=6, ncol=2, loc="upper right")
+    for k in ["none", *names]:
+        if k not in traces:
+            continue
+        t, err = np.array(traces[k]["t"]), np.array(traces[k]["errors"])
+        for i in range(err.shape[1]):
+            axes[1].plot(t, err[:, i], color=colors[k], lw=0.8, alpha=0.8,
+                         label=LABELS.get(k, k) if i == 0 else None)
+    axes[1].set_ylabel("||x_i - x_0||")
+    axes[1].set_xlabel("t (s)")
+    axes[1].legend(fontsize=7, loc="upper right")
+    seed = traces[names[0]]["seed"]
+    axes[0].set_title(f"{data['dev']['env_kwargs']['family']}, DEV seed {seed}: the injection "
+                      "on the attacked links and every follower's error", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--check", action="store_true", help="exit 1 if the page is stale")
+    args = parser.parse_args(argv)
+    data = json.loads(DATA.read_text())
+    code = write_or_check(PAGE, BEGIN, END, block(data), args.check, "render_attacks.py")
+    if not args.check:
+        figure(data)
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -43,10 +43,12 @@ from lfdo_env.attacker import (
 from lfdo_env.envs.families import refuse_test_seeds, split_seeds
 from lfdo_env.errors import ConfigError, check_int, check_positive, unknown_name
 
-from .evaluation.stats import paired
+from .evaluation.stats import paired, rounded
 
 TRAIN_SEEDS = range(0, 10**6)
 """Where training seeds lie (lfdo-train's convention)."""
+JSON_DIGITS = 5
+"""Significant digits of the floats of ``eval --json`` (docs/data stays small)."""
 RUN_FILES = ("model.zip", "policy.pt", "config.json", "training_curve.csv")
 
 
@@ -357,7 +359,7 @@ def write_json(path, res: dict, model, argv) -> None:
     if trace_ is not None:
         data["trace"] = trace_
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=1) + "\n")
+    path.write_text(json.dumps(rounded(data, JSON_DIGITS), indent=1) + "\n")
 
 
 def _print_eval(res: dict) -> None:

@@ -43,12 +43,13 @@ def _split_table(res: dict) -> list[str]:
 
 def block(data: dict) -> str:
     tr, kw = data["training"], data["dev"]["env_kwargs"]
+    lo, hi = tr["training_seeds"]
+    seeds = f"training seed {lo}" if hi == lo + 1 else f"training seeds {lo} to {hi - 1}"
     lines = [BEGIN, "",
              f"Defender `{kw['defender']}`, family `{kw['family']}`, budget "
              f"`attack_budget={kw['attack_budget']:g}`, `attack_scale={kw['attack_scale']:g}`; "
              f"the learned attacker trained for {tr['steps']:,} steps ({tr['episodes']} "
-             f"episodes) in {tr['wall_seconds'] / 60:.1f} min on one CPU core, training seeds "
-             f"{tr['training_seeds'][0]} to {tr['training_seeds'][1] - 1}.", ""]
+             f"episodes) in {tr['wall_seconds'] / 60:.1f} min on one CPU core, {seeds}.", ""]
     for split in ("dev", "test"):
         if split not in data:
             continue
@@ -88,7 +89,7 @@ def figure(data: dict, path: Path = FIGURE) -> None:
 
     traces = data["trace"]
     names = [k for k in ("learned", data["dev"]["strongest_fixed"]) if k in traces]
-    fig, axes = plt.subplots(2, 1, figsize=(7, 4.6), sharex=True, dpi=80)
+    fig, axes = plt.subplots(2, 1, figsize=(7, 4.6), sharex=True, dpi=72)
     msgs = ("hat u0", "hat f0", "hat v0")
     colors = {"none": "0.5", "learned": "C3", names[-1]: "C0"}
     for k in names:

@@ -55,6 +55,15 @@ def test_check_env_passes_and_the_view_is_reachable_by_name_and_gymnasium_id():
     assert g.action_space.shape == (3,)  # second order: hat u0, hat f0, hat v0
 
 
+def test_the_module_example_runs():
+    import doctest
+
+    import lfdo_env.attacker as A
+
+    res = doctest.testmod(A, optionflags=doctest.ELLIPSIS)
+    assert res.attempted > 0 and res.failed == 0
+
+
 @pytest.mark.parametrize("mode", list(ATTACKERS))
 def test_scripted_attackers_spend_the_budget_and_never_more(mode):
     env = AttackerEnv("lqr-tuned", **SHORT)
@@ -194,8 +203,8 @@ def test_eval_plays_every_attacker_on_the_same_episodes_and_pairs_them(tiny_atta
     p = res["learned_over_strongest"]
     assert p["n"] == 3 and p["ci_low"] <= p["ratio"] <= p["ci_high"]
     per = res["per_episode_rms"]
-    assert p["ratio"] == pytest.approx(np.mean(per["learned"]) / np.mean(
-        per[res["strongest_fixed"]]))
+    assert p["ratio"] == pytest.approx(np.mean(per["learned"]) / np.mean(  # 5 digits stored
+        per[res["strongest_fixed"]]), rel=1e-4)
     assert all(e <= 2.0 for e in res["max_energy"].values())
 
 

@@ -11,7 +11,7 @@ controller, a learned residual with its network) for the followers' actions and 
 ``attacker_0``'s observation, action and reward (docs/attacks.md)::
 
     >>> from lfdo_env.attacker import AttackerEnv, scripted_attacker
-    >>> env = AttackerEnv("lqr-tuned", attack_budget=50.0, attack_scale=2.0, duration=5.0)
+    >>> env = AttackerEnv("lqr-tuned", attack_budget=10.0, attack_scale=1.0, duration=5.0)
     >>> obs, info = env.reset(seed=1_000_000)
     >>> bias = scripted_attacker("bias", env, seed=1_000_000)
     >>> obs, reward, terminated, truncated, info = env.step(bias(obs))
@@ -46,12 +46,16 @@ defender=..., ...)``)."""
 
 DEFAULT_DEFENDER = "lqr-tuned"
 DEFAULT_FAMILY = "attack-links"
-DEFAULT_BUDGET = 100.0
-DEFAULT_SCALE = 2.0
-"""``attack_scale`` of :class:`AttackerEnv` (the parallel env's default is 5): twice the
-per-entry level at which the bias spends the default budget over a 100 s episode (0.58),
-so that the ramp (1.73x that level at its end) is never clipped and a learned attacker may
-still concentrate its energy."""
+DEFAULT_BUDGET = 10.0
+"""``attack_budget`` of :class:`AttackerEnv` and ``lfdo-attack`` (the parallel env's default
+is 100): chosen on DEV episodes so that the fixed modes do measurable damage to
+``lqr-tuned`` without saturating (bias about 2x, replay about 2.6x its RMS error;
+docs/data/attacks/budget_sweep.py)."""
+DEFAULT_SCALE = 1.0
+"""``attack_scale`` of :class:`AttackerEnv` and ``lfdo-attack`` (the parallel env's default
+is 5): about five times the per-entry level at which the bias spends the default budget
+over a 100 s episode (0.18), so that the ramp (1.73x that level at its end) is never
+clipped and a learned attacker may still concentrate its energy."""
 
 VIEW_ARGS = ("defender", "family", "attack_budget", "attack_scale", "train_seed",
              "record", "reward", "w_vel")

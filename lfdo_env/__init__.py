@@ -2,6 +2,7 @@
 observers, as a simulation core, a PettingZoo/Gymnasium benchmark and baselines."""
 
 from . import leader_follower_v0, leader_follower_v1, theory  # the PettingZoo module convention
+from .attacker import AttackerEnv
 from .checkpoints import LearnedPolicy, check_policy, load_policy
 from .core import (
     CONTROLLERS,
@@ -30,7 +31,7 @@ __version__ = "0.1.0"
 __all__ = ["theory", "CONTROLLERS", "INTEGRATORS", "Batch", "Graph", "Scenario", "Trajectory",
            "get_scenario", "list_scenarios", "list_families", "make_graph", "register_scenario",
            "signals", "simulate", "ConfigError", "GraphError", "make_env", "make_vec_env",
-           "make_torchrl_env",
+           "make_torchrl_env", "AttackerEnv",
            "load_policy", "LearnedPolicy", "check_policy", "ClassicalPolicy", "ReferencePolicy",
            "get_policy", "list_policies", "policy_names", "register_policy",
            "episode_metrics", "EpisodeRecorder", "leader_follower_v0", "leader_follower_v1",

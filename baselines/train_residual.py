@@ -86,6 +86,7 @@ from lfdo_env.errors import (
     check_positive,
     check_real,
     did_you_mean,
+    unknown_name,
 )
 from lfdo_env.registry import base_controllers, find_policy
 
@@ -189,6 +190,17 @@ class Args:
     environment of the clean ``train`` family, frozen for the whole run, so that noisy
     episodes of a mixture do not squash the clean ones' inputs (the obs-specs entries
     pass through unscaled)"""
+    attackers: str = ""
+    """train against attackers (robustness as a game, ``lfdo-game``): a comma-separated
+    population of fixed attack modes (``bias``, ``ramp``, ``random``, ``replay``) and
+    ``lfdo-attack train`` run folders; each episode's ``attacker_0`` is drawn from it
+    uniformly (lfdo_env.game.DefenderVecEnv: the followers of --num-envs attacked
+    PettingZoo envs, stepped in Python); the family must attack links (default: none, the
+    plain batched env)"""
+    attack_budget: float = 100.0
+    """with --attackers: the attacker's energy budget per episode"""
+    attack_scale: float = 2.0
+    """with --attackers: the attacker's injection per unit action"""
     out: str = "runs/residual-ppo"
     """output directory"""
     tensorboard: bool = False
@@ -509,6 +521,17 @@ def check_args(args: Args) -> dict | None:
         fit_batch_size(args.batch_size, args.n_steps, args.num_envs * n)  # or refused here
     if args.reward_norm not in ("none", "reference"):
         raise ConfigError(f"reward_norm: expected 'none' or 'reference', got {args.reward_norm!r}")
+    if args.attackers:
+        attacker_population(args.attackers)  # every entry known, before anything is built
+        check_positive("attack_budget", args.attack_budget)
+        check_positive("attack_scale", args.attack_scale)
+        if args.reward_norm != "none" or args.obs_norm == "train":
+            raise ConfigError("attackers: the game's env has no reference costs or clean "
+                              "statistics of its own; use --reward-norm none and --obs-norm "
+                              "running")
+        if args.family.lower() == "none":
+            raise ConfigError("attackers: needs a --family that attacks links, e.g. "
+                              "attack-links")
     if args.reward_norm == "reference" and args.control != "residual":
         raise ConfigError("reward_norm: 'reference' needs control='residual' (the reference "
                           "cost is the residual's zero action)")
@@ -739,6 +762,27 @@ def _prepare_out(args) -> Path:
     return out
 
 
+def attacker_population(text: str) -> list:
+    """``--attackers``' population as :class:`lfdo_env.game.DefenderVecEnv` takes it: per
+    entry a factory ``() -> attacker``, a fixed mode's class (:data:`lfdo_env.attacker.
+    ATTACKERS`) or a loaded ``lfdo-attack train`` run shared by a lambda."""
+    from lfdo_env.attacker import ATTACKERS  # the game's modules: only when asked for
+
+    out = []
+    for s in (x.strip() for x in str(text).split(",")):
+        if s in ATTACKERS:
+            out.append(ATTACKERS[s])
+        elif s and Path(s).is_dir():
+            from lfdo_env.baselines.train_attacker import LearnedAttacker  # loads torch
+
+            learned = LearnedAttacker(s)
+            out.append(lambda learned=learned: learned)
+        else:
+            raise ConfigError(unknown_name("attackers", s, list(ATTACKERS), "attack mode",
+                                           also=" or an lfdo-attack train --out folder"))
+    return out
+
+
 def _training_env(args, resumed, kw: dict):
     """``(venv, env)``: the batched env and the wrapped one the model learns on (monitor,
     reference-normalised rewards, VecNormalize with statistics resumed, initialised,
@@ -747,7 +791,14 @@ def _training_env(args, resumed, kw: dict):
 
     from lfdo_env import make_vec_env  # the SB3 VecEnv: needs stable-baselines3 (sb3 extra)
 
-    venv = make_vec_env(num_envs=args.num_envs, seed=args.seed, **kw)
+    if args.attackers:
+        from lfdo_env.game import DefenderVecEnv  # subclasses SB3's VecEnv (sb3 extra)
+
+        venv = DefenderVecEnv(attacker_population(args.attackers), num_envs=args.num_envs,
+                              seed=args.seed, attack_budget=args.attack_budget,
+                              attack_scale=args.attack_scale, **kw)
+    else:
+        venv = make_vec_env(num_envs=args.num_envs, seed=args.seed, **kw)
     env = VecMonitor(venv)
     if args.reward_norm == "reference":
         env = reference_normalized(env, venv)
@@ -1074,7 +1125,8 @@ def planned_steps(args: Args, model, venv, remaining: int, start_steps: int = 0)
         also = f" (to {start_steps + run:,} in all)" if start_steps else ""
         print(f"lfdo-train: training {run:,} follower-steps{also}: --total-timesteps "
               f"{args.total_timesteps:,} rounded up to whole {what}", flush=True)
-    length = int(venv.core.n_steps.max())  # control steps of an episode (a family keeps them)
+    length = (venv.episode_steps if hasattr(venv, "episode_steps")  # DefenderVecEnv
+              else int(venv.core.n_steps.max()))  # control steps of an episode
     episode = length * slots
     if run < episode:
         print(f"lfdo-train: warning: no episode will finish, so no training curve: one "

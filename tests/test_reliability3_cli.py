@@ -22,6 +22,8 @@ EXTRAS = {
     "lfdo-distill": (("stable_baselines3",), "sb3", []),
     "lfdo-attack": (("stable_baselines3",), "sb3", ["train", "--total-timesteps", "100",
                                                   "--duration", "1"]),
+    "lfdo-game": (("stable_baselines3",), "sb3", ["play", "--rounds", "1", "--attack-steps",
+                                                "100", "--duration", "1"]),
     "lfdo-benchmarl": (("benchmarl",), "benchmarl", ["task=lfdo/train", "algorithm=mappo"]),
 }
 NO_OUT = {"lfdo-benchmarl"}  # hydra's run directory, not an --out

@@ -50,6 +50,7 @@ import numpy as np
 
 import lfdo_env
 from lfdo_env import plotting
+from lfdo_env.attacker import DEFAULT_BUDGET, DEFAULT_SCALE
 from lfdo_env.baselines.helpformat import HelpFormatter
 from lfdo_env.baselines.rundir import (
     check_writable,
@@ -197,10 +198,10 @@ class Args:
     uniformly (lfdo_env.game.DefenderVecEnv: the followers of --num-envs attacked
     PettingZoo envs, stepped in Python); the family must attack links (default: none, the
     plain batched env)"""
-    attack_budget: float = 100.0
-    """with --attackers: the attacker's energy budget per episode"""
-    attack_scale: float = 2.0
-    """with --attackers: the attacker's injection per unit action"""
+    attack_budget: float = DEFAULT_BUDGET
+    """with --attackers: the attacker's energy budget per episode (lfdo-attack's default)"""
+    attack_scale: float = DEFAULT_SCALE
+    """with --attackers: the attacker's injection per unit action (lfdo-attack's default)"""
     out: str = "runs/residual-ppo"
     """output directory"""
     tensorboard: bool = False

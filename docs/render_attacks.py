@@ -5,6 +5,10 @@ and the picture of an attacked episode, docs/img/attacked_episode.png (from the 
 
     python docs/render_attacks.py          # rewrite the block and the picture
     python docs/render_attacks.py --check  # exit 1 if the block is stale (no picture)
+    python docs/render_attacks.py --collect-game runs/game runs/exploit  # the game's data
+
+The game's block (``<!-- game:begin -->``) comes from docs/data/attacks/game.json, which
+``--collect-game`` writes from ``lfdo-game play`` and ``lfdo-game exploit`` folders.
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ PAGE = ROOT / "docs" / "attacks.md"
 DATA = ROOT / "docs" / "data" / "attacks" / "attacker.json"
 FIGURE = ROOT / "docs" / "img" / "attacked_episode.png"
 BEGIN, END = "<!-- attacks:begin -->", "<!-- attacks:end -->"
+GAME = ROOT / "docs" / "data" / "attacks" / "game.json"
+GAME_BEGIN, GAME_END = "<!-- game:begin -->", "<!-- game:end -->"
 LABELS = {"none": "no attack", "bias": "bias", "ramp": "ramp", "random": "random",
           "replay": "replay", "learned": "learned (PPO)"}
 
@@ -80,6 +86,47 @@ def block(data: dict) -> str:
     return "\n".join(lines)
 
 
+def game_block(data: dict) -> str:
+    """The game's results (``lfdo-game play`` and ``exploit``, docs/data/attacks/game.json)."""
+    g, x = data["play"], data["exploit"]
+    env = x["env"]
+    lines = [GAME_BEGIN, "",
+             f"Base `{g['base']}`, family `{g['family']}`, budget "
+             f"`attack_budget={g['attack_budget']:g}`, `attack_scale={g['attack_scale']:g}`, "
+             f"{len(g['rounds'])} rounds (wall time per round: "
+             + ", ".join(f"{(r['attack_wall_s'] + r['defend_wall_s']) / 60:.0f} min"
+                         for r in g["rounds"])
+             + " on one core). Exploitability: a fresh attacker trained against each defender "
+             f"alone for {x['attack_steps']:,} steps (seed {x['seed']}, the same for every "
+             f"defender), then {x['episodes']} `{x['split']}` episodes (seeds from "
+             f"{x['first_seed']}) played with no attack and under that attacker "
+             f"(budget {env['attack_budget']:g}, scale {env['attack_scale']:g}):", "",
+             "| defender | mean RMS, no attack | mean RMS under its own attacker | x no attack "
+             "[95% CI] |", "|---|---|---|---|"]
+    for name, d in x["defenders"].items():
+        lines.append(f"| `{name}` | {d['rms_no_attack']:.4g} | {d['rms_attacked']:.4g} | "
+                     f"{_ratio(d['damage'])} |")
+    lines += ["", "Paired on the same episodes, each defender under its own attacker (ratio of "
+              "mean RMS errors, below 1: the first is harder to exploit):", ""]
+    game = data["game_defender"]
+    for other in x["defenders"]:
+        if other != game:
+            lines.append(f"- `{game}` / `{other}`: {_ratio(x['paired'][f'{game}/{other}'])}")
+    robust = data.get("robust_defender")
+    if robust in x["defenders"]:
+        p = x["paired"][f"{game}/{robust}"]
+        verdict = ("below that of" if p["ci_high"] < 1 else
+                   "above that of" if p["ci_low"] > 1 else "not distinguishable from")
+        lines += ["", f"The adversarially trained defender's exploitability is **{verdict}** "
+                  f"the robust residual trained without the game (`{robust}`)."]
+    lines += ["", "Commands:", "", "```bash"]
+    lines += [r["attack_command"] for r in g["rounds"][:1]]
+    lines += ["# ... and per round (see game.json), in one command:",
+              "lfdo-game " + " ".join(g["argv"]), "lfdo-game " + " ".join(x["argv"]),
+              "python docs/render_attacks.py", "```", "", GAME_END]
+    return "\n".join(lines)
+
+
 def figure(data: dict, path: Path = FIGURE) -> None:
     import matplotlib
 
@@ -118,12 +165,56 @@ def figure(data: dict, path: Path = FIGURE) -> None:
     plt.close(fig)
 
 
+def collect_game(play_dir: Path, exploit_dir: Path, robust: str) -> dict:
+    """docs/data/attacks/game.json from an ``lfdo-game play`` folder and an ``exploit``
+    folder (their game.json and exploit.json, folders written as ``runs/...``), and the final
+    defender's weights and config copied into docs/data/attacks/game-defender/."""
+    import shutil
+
+    play, exploit = (json.loads((Path(d) / f).read_text()) for d, f in
+                     ((play_dir, "game.json"), (exploit_dir, "exploit.json")))
+    final = Path(play["rounds"][-1]["defender"])
+    rel = {str(Path(play_dir).resolve()): "runs/game", str(Path(exploit_dir).resolve()):
+           "runs/exploit"}
+
+    def clean(v):
+        if isinstance(v, str):
+            for a, b in rel.items():
+                v = v.replace(a, b)
+            return v
+        if isinstance(v, list):
+            return [clean(e) for e in v]
+        if isinstance(v, dict):
+            return {k: clean(e) for k, e in v.items()}
+        return v
+
+    game = next(k for k, d in exploit["defenders"].items()
+                if Path(d["defender"]).resolve() == final.resolve())
+    out = clean({"play": play, "exploit": exploit, "game_defender": game,
+                 "robust_defender": robust})
+    dst = GAME.parent / "game-defender"
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in ("model.zip", "config.json"):
+        shutil.copy2(final / f, dst / f)
+    GAME.write_text(json.dumps(out, indent=1) + "\n")
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--check", action="store_true", help="exit 1 if the page is stale")
+    parser.add_argument("--collect-game", nargs=2, metavar=("PLAY", "EXPLOIT"),
+                        help="first write docs/data/attacks/game.json from lfdo-game's folders")
+    parser.add_argument("--robust", default="residual-ppo-robust-lqr",
+                        help="with --collect-game: the robust residual trained without the game")
     args = parser.parse_args(argv)
+    if args.collect_game:
+        collect_game(*map(Path, args.collect_game), args.robust)
     data = json.loads(DATA.read_text())
     code = write_or_check(PAGE, BEGIN, END, block(data), args.check, "render_attacks.py")
+    if GAME.is_file():
+        code |= write_or_check(PAGE, GAME_BEGIN, GAME_END, game_block(json.loads(
+            GAME.read_text())), args.check, "render_attacks.py")
     if not args.check:
         figure(data)
     return code

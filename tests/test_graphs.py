@@ -368,7 +368,7 @@ def test_every_axis_that_breaks_an_assumption_is_refused():
 
     on = {"noise_std": 0.1, "delay": 0.05, "packet_loss": 0.1, "input_gain": 0.8,
           "gain_dead_zone": 0.1, "gain_leak": 0.1, "attack_fraction": 0.2, "byzantine": 1,
-          "follower_dynamics": "pendulum"}
+          "follower_dynamics": "pendulum", "input_limit": 50.0, "anti_windup": True}
     params = {"attack_mode": "ramp", "attack_magnitude": 2.0, "attack_start": 1.0,
               "byzantine_mode": "random", "byzantine_magnitude": 0.5}
     assert set(on) | set(params) == {ax.field for ax in AXES}

@@ -119,11 +119,11 @@ def game_block(data: dict) -> str:
                    "above that of" if p["ci_low"] > 1 else "not distinguishable from")
         lines += ["", f"The adversarially trained defender's exploitability is **{verdict}** "
                   f"the robust residual trained without the game (`{robust}`)."]
-    lines += ["", "Commands:", "", "```bash"]
-    lines += [r["attack_command"] for r in g["rounds"][:1]]
-    lines += ["# ... and per round (see game.json), in one command:",
+    lines += ["", "Commands (`lfdo-game play` runs, per round, an `lfdo-attack train` and an "
+              "`lfdo-train --attackers` command; `game.json` records each):", "", "```bash",
               "lfdo-game " + " ".join(g["argv"]), "lfdo-game " + " ".join(x["argv"]),
-              "python docs/render_attacks.py", "```", "", GAME_END]
+              "python docs/render_attacks.py --collect-game runs/game runs/exploit", "```", "",
+              GAME_END]
     return "\n".join(lines)
 
 

@@ -162,14 +162,14 @@ def env_kwargs(args) -> dict:
 def train(args) -> Path:
     """Train the attacker of ``args`` (``lfdo-attack train``); returns the run folder."""
     check_train_args(args)
+    kw = env_kwargs(args)
+    AttackerEnv(**{**kw, "duration": 0.5})  # every argument checked (defender, family, ...) first
     _need_sb3()
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormalize
 
-    kw = env_kwargs(args)
-    AttackerEnv(**{**kw, "duration": 0.5})  # every argument checked (defender, family, ...) first
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)

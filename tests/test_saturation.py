@@ -39,7 +39,7 @@ def test_off_is_the_paper_variant():
     assert not sc.axes_on and L.get_scenario("paper", input_limit=5.0).axes_on
 
 
-@pytest.mark.parametrize("controller", ["reference", "lqr", "adrc"])
+@pytest.mark.parametrize("controller", ["reference", "observer-pd", "adrc"])
 @pytest.mark.parametrize("aw", [False, True])
 def test_the_applied_input_never_exceeds_the_limit(controller, aw):
     sc = L.get_scenario("paper", input_limit=3.0, anti_windup=aw, **SHORT)
@@ -76,7 +76,7 @@ def test_anti_windup_keeps_the_observers_error_dynamics():
     base = dict(follower_disturbances=sg.constant(2.0), integrator="euler", **SHORT)
 
     def ratios(**over):
-        tr = L.simulate(L.get_scenario("paper-first-order", **base, **over), controller="lqr",
+        tr = L.simulate(L.get_scenario("paper-first-order", **base, **over), controller="adrc",
                         seed=0)
         e = (tr.estimates["f"] - tr.f).ravel()
         keep = np.abs(e[:-5]) > 1e-6  # before round-off dominates

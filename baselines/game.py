@@ -100,7 +100,7 @@ def play(a, log=print) -> dict:
     return record
 
 
-def _episodes(defender: str, attacker, kw: dict, seeds) -> np.ndarray:
+def _episodes(defender: str, attacker, kw: dict, seeds) -> tuple:
     env = AttackerEnv(defender=defender, **kw, record=True)
     return np.array([play_one(env, attacker, s)["rms_error"] for s in seeds]), env
 
@@ -120,9 +120,7 @@ def exploit(a, log=print) -> dict:
            "attack_steps": a.attack_steps, "seed": a.seed, "env": kw, "defenders": {}}
     rms = {}
     for d in a.defenders:
-        label = Path(d).name if Path(d).exists() else d
-        if Path(d).exists():
-            label = f"{Path(d).parent.name}/{Path(d).name}"
+        label = f"{Path(d).parent.name}/{Path(d).name}" if Path(d).exists() else d
         att = out / label.replace("/", "-")
         t = _run("lfdo-attack", attack_argv(a, d, a.seed, att), log)
         clean, _ = _episodes(d, NoAttack(), kw, seeds)

@@ -88,15 +88,11 @@ def render_table(res: dict) -> str:
 
 
 def render(check: bool) -> int:
-    res = json.loads(DATA.read_text())
-    page = PAGE.read_text()
-    head, rest = page.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    new = head + BEGIN + "\n" + render_table(res) + END + tail
-    if check:
-        return 0 if new == page else 1
-    PAGE.write_text(new)
-    return 0
+    sys.path.insert(0, str(ROOT / "docs"))  # docs/_blocks.py: the renderers' shared block
+    from _blocks import write_or_check
+
+    block = BEGIN + "\n" + render_table(json.loads(DATA.read_text())) + END
+    return write_or_check(PAGE, BEGIN, END, block, check, "../examples/saturation_calibration.py")
 
 
 def main(argv=None) -> int:

@@ -415,3 +415,81 @@ def test_pip_tbb_absent_or_broken_is_no_error(tmp_path, monkeypatch):
         (tmp_path / "lib").mkdir()
         (tmp_path / "lib" / name).write_bytes(b"not a shared library")
         assert _jit._load_pip_tbb() is None
+
+
+def _interleavings(a: int, b: int):
+    """Every order of ``a`` events of writer "A" and ``b`` of writer "B"."""
+    from itertools import combinations
+
+    for pos in combinations(range(a + b), a):
+        yield ["A" if k in pos else "B" for k in range(a + b)]
+
+
+def _save_in_order(files: dict, saves: dict, order: list) -> None:
+    """Run ``files[w].save(*saves[w])`` for both writers in threads, their cache file
+    operations (index read, index write, data write) taking turns as ``order`` says."""
+    import threading
+
+    turn = threading.Condition()
+    pos = [0]
+
+    def scheduled(w, op):
+        def run(*args):
+            with turn:
+                assert turn.wait_for(lambda: pos[0] < len(order) and order[pos[0]] == w, 10)
+                out = op(*args)
+                pos[0] += 1
+                turn.notify_all()
+                return out
+        return run
+
+    for w, f in files.items():
+        for name in ("_load_index", "_save_index", "_save_data"):
+            setattr(f, name, scheduled(w, getattr(f, name)))
+    threads = [threading.Thread(target=files[w].save, args=saves[w]) for w in files]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(20)
+    assert pos[0] == len(order)
+
+
+def test_two_processes_caching_two_variants_at_once_never_cross_their_code(tmp_path):
+    """Variants of one factory's kernel (paper / axes, serial / threaded) share numba's
+    index file. Two processes (pytest-xdist's workers) saving two of them at once, in any
+    interleaving of their file operations, leave an index whose every entry loads its own
+    variant's data (an entry may be lost: a compile, never another variant's code).
+    Numba's own numbering failed this (both picked ``.1.nbc``): CI's reference-normalised
+    rewards then ran a noisy env on the paper's kernel."""
+    from numba.core.caching import IndexDataCacheFile
+
+    saves = {"A": (("sig", "axes"), "code of the axes variant"),
+             "B": (("sig", "paper"), "code of the paper variant")}
+    stamp = ("mtime", "digest")
+    sizes = {}
+    for w in saves:  # each writer's number of file operations on an empty cache
+        os.makedirs(tmp_path / f"count{w}")
+        f = IndexDataCacheFile(str(tmp_path / f"count{w}"), "k.advance-1.py", stamp)
+        _jit._data_named_by_key(f)
+        ops = []
+        for name in ("_load_index", "_save_index", "_save_data"):
+            op = getattr(f, name)
+            setattr(f, name, lambda *a, op=op, ops=ops: ops.append(1) or op(*a))
+        f.save(*saves[w])
+        sizes[w] = len(ops)
+    checked = 0
+    for k, order in enumerate(_interleavings(sizes["A"], sizes["B"])):
+        path = str(tmp_path / f"cache{k}")
+        os.makedirs(path)
+        files = {w: IndexDataCacheFile(path, "k.advance-1.py", stamp) for w in saves}
+        for f in files.values():
+            _jit._data_named_by_key(f)
+        _save_in_order(files, saves, order)
+        reader = IndexDataCacheFile(path, "k.advance-1.py", stamp)
+        index = reader._load_index()
+        assert index, order  # the last index written holds at least its writer's entry
+        for key, data in saves.values():
+            if key in index:
+                assert reader.load(key) == data, order
+                checked += 1
+    assert k + 1 == 20 and checked >= 20

@@ -145,9 +145,10 @@ def _at_opt_level(disp):
     return disp
 
 
-KERNEL_CONSTANT_SOURCES = ("core/axes.py", "core/errors.py")
+KERNEL_CONSTANT_SOURCES = ("core/axes.py", "core/errors.py", "core/_jit.py")
 """Source files without kernels whose constants kernels freeze at compile time (the axes
-table numbers the config slots; ``FLOAT32_SAFE``): part of the cache digest too."""
+table numbers the config slots; ``FLOAT32_SAFE``; this module's compile options and
+cache scheme): part of the cache digest too."""
 
 
 def _kernel_sources_digest() -> str:
@@ -172,6 +173,37 @@ def _kernel_sources_digest() -> str:
 _DIGEST: list = []
 
 
+def _data_named_by_key(files) -> None:
+    """Make ``files`` (numba's ``IndexDataCacheFile`` of one kernel) name each data file by
+    a digest of its entry's key, and write the data before the index.
+
+    All variants of one factory's kernel (``make_advance(axes, parallel)``: the paper's
+    system or the axes, serial or threaded) share one index file, being one function to
+    numba, and numba names a new entry's data file by the first number free in the index
+    it has just read. Two processes compiling different variants at once (pytest-xdist's
+    workers, a pool of evaluators) can both read the same index and pick ``.1.nbc``;
+    interleaved (index A, index B, data B, data A) the index then maps variant B to
+    variant A's machine code, and every later process runs the wrong kernel without an
+    error (the axes' noise ignored, say). Named by key, two entries never share a file;
+    a race can still lose an index entry, which costs one compile, never a wrong result.
+    The data is written first, so an index never names a file not yet written by the same
+    source. Indexes written under numba's numbering are ignored: this module is part of
+    the sources' digest."""
+    import hashlib
+
+    base = files._index_name[: -len(".nbi")]
+
+    def save(key, data):
+        name = f"{base}.{hashlib.sha256(repr(key).encode()).hexdigest()[:16]}.nbc"
+        files._save_data(name, data)
+        overloads = files._load_index()
+        if overloads.get(key) != name:
+            overloads[key] = name
+            files._save_index(overloads)
+
+    files.save = save
+
+
 def _cached(disp):
     """Give ``disp`` numba's per-function cache, made stale by an edit of *any* kernel
     source file, and compile it at :data:`OPT_LEVEL`.
@@ -189,6 +221,7 @@ def _cached(disp):
     cache = FunctionCache(disp.py_func)
     stamp = cache._cache_file._source_stamp
     cache._cache_file._source_stamp = (stamp, _kernel_sources_digest())
+    _data_named_by_key(cache._cache_file)
     # Numba keys an entry by signature, bytecode and closure only: two variants of one
     # factory that differ in their compile options alone (the serial and the threaded
     # batch entry point, ``parallel=False/True``) would share an entry, and the second

@@ -129,22 +129,71 @@ VARIANTS_SCRIPT = textwrap.dedent("""
     kn.advance_parallel(b.sys)  # same source and closure as advance_serial, parallel=True
     print("HITS", sum(kn.advance_parallel.stats.cache_hits.values()))
     print("ENTRIES", len(kn.advance_parallel._cache._cache_file._load_index()))
+    variants = [kn.advance_serial, kn.advance_parallel, kn.advance_serial_axes,
+                kn.advance_parallel_axes, kn.observe, kn.observe_axes]
+    print("FILES", len({k._cache._cache_file._index_path for k in variants}))
 """)
 
 
-def test_variants_that_differ_only_in_compile_options_get_their_own_cache_entries(tmp_path):
-    """The serial and threaded batch entry points come from one factory and differ only
-    in ``parallel=``: numba's cache key (signature, bytecode, closure) cannot tell them
-    apart, so without the options in the key the threaded one loaded the serial one's
-    machine code from the cache and ran on one thread."""
+def test_variants_of_one_factory_get_cache_files_of_their_own(tmp_path):
+    """The batch entry points come from one factory (paper or axes, serial or threaded)
+    and differ in their closure or in ``parallel=`` only: each has its own cache file
+    (its own name, :func:`lfdo_env.core._jit._name_variant`), and the threaded one loads
+    its own machine code from it, not the serial one's (which ran on one thread)."""
     env = _env(NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     for _ in range(2):  # a cold cache, then a warm one
         res = subprocess.run([sys.executable, "-c", VARIANTS_SCRIPT], capture_output=True,
                              text=True, timeout=600, env=env)
         assert res.returncode == 0, res.stderr[-3000:]
         lines = dict(line.split(" ", 1) for line in res.stdout.splitlines())
-        assert lines["ENTRIES"] == "2", lines  # one entry each
+        assert lines["ENTRIES"] == "1" and lines["FILES"] == "6", lines
     assert lines["HITS"] == "1"  # the warm run loads its own
+
+
+ONE_FAMILY_SCRIPT = textwrap.dedent("""
+    import sys
+    import numpy as np
+    from lfdo_env import make_vec_env
+
+    vec = make_vec_env("paper", num_envs=2, seed=7, family=sys.argv[1], duration=1.0)
+    vec.reset()
+    vec.step(np.zeros((vec.num_envs, 1), np.float32))
+""")
+
+BOTH_SCRIPT = textwrap.dedent("""
+    import numpy as np
+    from lfdo_env import make_vec_env
+    from lfdo_env.envs import fastdraw as fd
+
+    vec = make_vec_env("paper", num_envs=2, seed=7, family="noisy", duration=1.0)
+    vec.reset()
+    b = vec.batch
+    print("RESET", float(np.abs(b.nz).sum()))
+    for name in ("_observe_paper", "_observe_axes"):
+        b.nz[...] = 0.0
+        getattr(fd, name)(b.sys, np.arange(2, dtype=np.int64))
+        print(name, float(np.abs(b.nz).sum()))
+""")
+
+
+def test_kernels_cached_by_two_processes_link_to_their_own_variants(tmp_path):
+    """One process caches the paper's kernels (a clean family), a second the axes' (a
+    noisy one), a third loads both. Under numba's names the two variants of each factory
+    were one symbol, and the third process ran one variant's code for both: fastdraw's
+    reset observed noisy environments without drawing their noise (or clean ones with
+    it), which CI's reference-normalised rewards caught (-1 +- 2% per step). Each variant
+    now links to its own code: the paper's observation draws no noise, the axes' does."""
+    env = _env(NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    for family in ("train", "noisy"):
+        res = subprocess.run([sys.executable, "-c", ONE_FAMILY_SCRIPT, family],
+                             capture_output=True, text=True, timeout=600, env=env)
+        assert res.returncode == 0, res.stderr[-3000:]
+    res = subprocess.run([sys.executable, "-c", BOTH_SCRIPT], capture_output=True, text=True,
+                         timeout=600, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    out = {k: float(v) for k, v in (line.split() for line in res.stdout.splitlines())}
+    assert out["RESET"] > 0 and out["_observe_axes"] == out["RESET"], out
+    assert out["_observe_paper"] == 0.0, out
 
 
 THREADS_SCRIPT = textwrap.dedent("""
@@ -454,17 +503,16 @@ def _save_in_order(files: dict, saves: dict, order: list) -> None:
     assert pos[0] == len(order)
 
 
-def test_two_processes_caching_two_variants_at_once_never_cross_their_code(tmp_path):
-    """Variants of one factory's kernel (paper / axes, serial / threaded) share numba's
-    index file. Two processes (pytest-xdist's workers) saving two of them at once, in any
-    interleaving of their file operations, leave an index whose every entry loads its own
-    variant's data (an entry may be lost: a compile, never another variant's code).
-    Numba's own numbering failed this (both picked ``.1.nbc``): CI's reference-normalised
-    rewards then ran a noisy env on the paper's kernel."""
+def test_two_processes_caching_two_signatures_at_once_never_cross_their_code(tmp_path):
+    """The signatures of one kernel share numba's index file. Two processes (pytest-
+    xdist's workers) saving two of them at once, in any interleaving of their file
+    operations, leave an index whose every entry loads its own data (an entry may be
+    lost: a compile, never another entry's code). Numba's own numbering fails this (both
+    pick ``.1.nbc``)."""
     from numba.core.caching import IndexDataCacheFile
 
-    saves = {"A": (("sig", "axes"), "code of the axes variant"),
-             "B": (("sig", "paper"), "code of the paper variant")}
+    saves = {"A": (("float64 arrays",), "code for float64"),
+             "B": (("float32 arrays",), "code for float32")}
     stamp = ("mtime", "digest")
     sizes = {}
     for w in saves:  # each writer's number of file operations on an empty cache

@@ -177,18 +177,16 @@ def _data_named_by_key(files) -> None:
     """Make ``files`` (numba's ``IndexDataCacheFile`` of one kernel) name each data file by
     a digest of its entry's key, and write the data before the index.
 
-    All variants of one factory's kernel (``make_advance(axes, parallel)``: the paper's
-    system or the axes, serial or threaded) share one index file, being one function to
-    numba, and numba names a new entry's data file by the first number free in the index
-    it has just read. Two processes compiling different variants at once (pytest-xdist's
-    workers, a pool of evaluators) can both read the same index and pick ``.1.nbc``;
-    interleaved (index A, index B, data B, data A) the index then maps variant B to
-    variant A's machine code, and every later process runs the wrong kernel without an
-    error (the axes' noise ignored, say). Named by key, two entries never share a file;
-    a race can still lose an index entry, which costs one compile, never a wrong result.
-    The data is written first, so an index never names a file not yet written by the same
-    source. Indexes written under numba's numbering are ignored: this module is part of
-    the sources' digest."""
+    Every signature a kernel is compiled for (float32 or float64 inputs, another batch
+    bundle type) is an entry of the kernel's one index file, and numba names a new entry's
+    data file by the first number free in the index it has just read. Two processes
+    compiling two signatures at once (pytest-xdist's workers, a pool of evaluators) can
+    both read the same index and pick ``.1.nbc``; interleaved (index A, index B, data B,
+    data A) the index then maps signature B to A's machine code. Named by key, two entries
+    never share a file; a race can still lose an index entry, which costs one compile,
+    never a wrong kernel. The data is written first, so an index never names a file not
+    yet written by the same source. Indexes written under numba's numbering are ignored:
+    this module is part of the sources' digest."""
     import hashlib
 
     base = files._index_name[: -len(".nbi")]
@@ -293,6 +291,31 @@ def cache_enabled() -> bool | None:
     return _cache_ok
 
 
+def _name_variant(fn, kwargs: dict) -> None:
+    """Give a factory's kernel (a closure: ``make_observe(axes)``'s ``observe``) a name of
+    its own per variant: ``make_observe.<locals>.observe[axes=True]``, from its closure's
+    plain values (bool, int, float, str) and the ``parallel`` option.
+
+    Numba names a kernel's machine code (its LLVM symbol) by the qualified name and a
+    counter of the process that compiled it, and caches it under that name. The paper's
+    and the axes' variant of one factory share the qualified name, so two processes that
+    compiled one each (pytest-xdist's workers) could store them under one symbol; a later
+    process that loads both from the cache links every caller to whichever came first.
+    That was CI's failing reward-normalisation test: in some processes fastdraw's reset
+    observed noisy environments with the paper's kernel (no noise drawn at step 0), in
+    others the paper's environments with the axes' one, depending on the order of loading.
+    Distinct names give distinct symbols and cache files (``tests/test_processes.py``)."""
+    if fn.__closure__ is None:
+        return
+    tags = [f"{name}={cell.cell_contents!r}"
+            for name, cell in zip(fn.__code__.co_freevars, fn.__closure__, strict=True)
+            if isinstance(cell.cell_contents, (bool, int, float, str))]
+    if "parallel" in kwargs:
+        tags.append(f"parallel={kwargs['parallel']!r}")
+    if tags:
+        fn.__qualname__ = f"{fn.__qualname__}[{','.join(tags)}]"
+
+
 def jit(wrapper: bool = True, **kwargs):
     """``numba.njit(cache=True, **kwargs)``, or without ``cache`` where numba cannot cache;
     compiled at :data:`OPT_LEVEL`. ``wrapper=False``: an inner kernel, only called from
@@ -309,6 +332,7 @@ def jit(wrapper: bool = True, **kwargs):
 
     def decorate(fn):
         global _cache_ok
+        _name_variant(fn, kwargs)
         if _cache_ok is not False:
             try:
                 out = _cached(numba.njit(**kwargs)(fn))

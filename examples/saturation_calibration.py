@@ -2,7 +2,8 @@
 design, with and without anti-windup, on development seeds.
 
     python examples/saturation_calibration.py measure  # lfdo-eval on dev, then render
-    python examples/saturation_calibration.py render   # docs/data/saturation.json -> the page
+    python examples/saturation_calibration.py rate     # input rates on dev, then render
+    python examples/saturation_calibration.py render   # docs/data/saturation*.json -> the page
 
 ``measure`` runs ``lfdo-eval --split dev`` on ``heldout`` and ``saturated`` (the same seeds
 draw the same episodes, ``saturated`` adding the limit: the two are paired) for the paper's
@@ -11,6 +12,12 @@ anti-windup sibling ``NAME-aw`` and ``reference-tuned-saturated`` (tuned under t
 limit); it keeps the mean RMS error per family, the paired ratio
 saturated / heldout with its 95% bootstrap interval, and the diverged episodes. Development
 seeds only: nothing here reads the test split.
+
+``rate`` asks whether a *rate* limit would bind where a magnitude limit cannot: on the
+paper's controller's ``heldout`` episodes (the draws of ``make_env(family="heldout")``'s
+``reset(seed=s)``, dev seeds), the peak rate of change of its applied input, control step
+to control step, over the peak rate of the tracking need ``u_0 + f_0 - f_i``, over the
+whole episode and after its first second.
 """
 
 from __future__ import annotations
@@ -28,7 +35,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 DATA = ROOT / "docs" / "data" / "saturation.json"
 PAGE = ROOT / "docs" / "robustness.md"
+RATE_DATA = ROOT / "docs" / "data" / "saturation_rate.json"
 BEGIN, END = "<!-- BEGIN saturation-calibration -->", "<!-- END saturation-calibration -->"
+RATE_BEGIN, RATE_END = "<!-- BEGIN saturation-rate -->", "<!-- END saturation-rate -->"
 DESIGNS = ("reference", "reference-tuned", "adrc-tuned", "lqr-tuned")
 POLICIES = tuple(p for d in DESIGNS for p in (d, f"{d}-aw")) + ("reference-tuned-saturated",)
 """Each design with its anti-windup sibling, then the paper's controller tuned on
@@ -87,22 +96,70 @@ def render_table(res: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+QUANTILES = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+def rate_quantiles(seeds: int) -> dict:
+    """The ``rate`` measurement (module doc) on ``DEV_SEEDS[:seeds]``: the data of
+    ``docs/data/saturation_rate.json``."""
+    import lfdo_env as L
+    from lfdo_env.core.simulate import record
+    from lfdo_env.core.system import Batch, instantiate
+    from lfdo_env.envs.families import DEV_SEEDS, get_family
+
+    fam, base = get_family("heldout"), L.get_scenario("paper")
+    whole, late = [], []
+    for s in DEV_SEEDS[:seeds]:
+        rng = np.random.default_rng(s)  # as make_env's reset(seed=s)
+        tr = record(Batch([instantiate(fam.sample(rng, base), rng)]), base.n_steps)[0]
+        need = tr.u0[:, None, :] + tr.f0[:, None, :] - tr.f
+        rate = np.abs(np.diff(tr.u, axis=0)) / base.dt
+        need_rate = float(np.abs(np.diff(need, axis=0)).max()) / base.dt
+        k1 = int(round(1.0 / base.dt))
+        whole.append(float(rate.max()) / need_rate)
+        late.append(float(rate[k1:].max()) / need_rate)
+    out = {"command": f"python examples/saturation_calibration.py rate --seeds {seeds}",
+           "seeds": f"DEV_SEEDS[:{seeds}]", "quantiles": list(QUANTILES),
+           "whole": np.quantile(whole, QUANTILES).tolist(),
+           "after_1s": np.quantile(late, QUANTILES).tolist()}
+    return out
+
+
+def measure_rate(seeds: int) -> dict:
+    out = rate_quantiles(seeds)
+    RATE_DATA.write_text(json.dumps(out, indent=1) + "\n")
+    return out
+
+
+def render_rate(res: dict) -> str:
+    q = lambda v: ", ".join(f"{x:.3g}" for x in v)  # noqa: E731
+    return (f"Measured by `{res['command']}` on `{res['seeds']}` (development seeds); "
+            "rendered from `docs/data/saturation_rate.json`. Per `heldout` episode of the "
+            "paper's controller, the peak rate of change of its applied input over the peak "
+            "rate of the tracking need `u_0 + f_0 - f_i` (quantiles "
+            f"{', '.join(f'{x:g}' for x in res['quantiles'])}): whole episode {q(res['whole'])}; "
+            f"after the first second {q(res['after_1s'])}.\n")
+
+
 def render(check: bool) -> int:
     sys.path.insert(0, str(ROOT / "docs"))  # docs/_blocks.py: the renderers' shared block
     from _blocks import write_or_check
 
+    here = "../examples/saturation_calibration.py"
     block = BEGIN + "\n" + render_table(json.loads(DATA.read_text())) + END
-    return write_or_check(PAGE, BEGIN, END, block, check, "../examples/saturation_calibration.py")
+    rc = write_or_check(PAGE, BEGIN, END, block, check, here)
+    block = RATE_BEGIN + "\n" + render_rate(json.loads(RATE_DATA.read_text())) + RATE_END
+    return rc or write_or_check(PAGE, RATE_BEGIN, RATE_END, block, check, here)
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("what", choices=("measure", "render"))
+    p.add_argument("what", choices=("measure", "rate", "render"))
     p.add_argument("--seeds", type=int, default=100)
     p.add_argument("--check", action="store_true", help="render: exit 1 if the page is stale")
     a = p.parse_args(argv)
-    if a.what == "measure":
-        measure(a.seeds)
+    if a.what in ("measure", "rate"):
+        (measure if a.what == "measure" else measure_rate)(a.seeds)
         return render(False)
     return render(a.check)
 

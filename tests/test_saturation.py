@@ -167,20 +167,43 @@ def test_anti_windup_siblings_run_their_design_with_the_option():
     assert env.scenario.anti_windup and env.scenario.input_limit > 0
 
 
-def test_the_calibration_table_is_rendered_from_its_data():
-    """docs/robustness.md's saturation table is examples/saturation_calibration.py's
-    rendering of docs/data/saturation.json, measured at this draw version on dev seeds."""
+def _calibration():
     import importlib.util
-    import json
     from pathlib import Path
-
-    from lfdo_env.envs.fastdraw import DRAW_VERSION
 
     path = Path(__file__).resolve().parent.parent / "examples" / "saturation_calibration.py"
     spec = importlib.util.spec_from_file_location("saturation_calibration", path)
     cal = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(cal)
+    return cal
+
+
+def test_the_calibration_table_is_rendered_from_its_data():
+    """docs/robustness.md's saturation table (and the rate paragraph) are
+    examples/saturation_calibration.py's rendering of docs/data/saturation*.json, the
+    table measured at this draw version on dev seeds."""
+    import json
+
+    from lfdo_env.envs.fastdraw import DRAW_VERSION
+
+    cal = _calibration()
     res = json.loads(cal.DATA.read_text())
     assert res["draw_version"] == DRAW_VERSION and res["seeds"].startswith("DEV_SEEDS[:")
     assert list(res["policies"]) == list(cal.POLICIES)
     assert cal.render(check=True) == 0
+
+
+def test_the_input_rate_measurement_is_what_the_code_measures_now():
+    """docs/data/saturation_rate.json is what ``rate_quantiles`` gives today on its dev
+    seeds (100 episodes of the paper's controller, seconds), and it says what the page
+    says: the paper's controller moves its input faster than the need, on every episode."""
+    import json
+
+    cal = _calibration()
+    res = json.loads(cal.RATE_DATA.read_text())
+    seeds = int(res["seeds"].removeprefix("DEV_SEEDS[:").removesuffix("]"))
+    now = cal.rate_quantiles(seeds)
+    assert now["command"] == res["command"] and now["quantiles"] == res["quantiles"]
+    np.testing.assert_allclose(now["whole"], res["whole"], rtol=1e-9)
+    np.testing.assert_allclose(now["after_1s"], res["after_1s"], rtol=1e-9)
+    assert res["whole"][0] > 1.2 and res["after_1s"][0] > 1.0

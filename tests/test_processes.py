@@ -541,3 +541,26 @@ def test_two_processes_caching_two_signatures_at_once_never_cross_their_code(tmp
                 assert reader.load(key) == data, order
                 checked += 1
     assert k + 1 == 20 and checked >= 20
+
+
+def test_every_kernel_has_a_name_of_its_own():
+    """No two of lfdo_env's kernels share a module and qualified name (numba's symbol and
+    cache file), factory variants included: a new factory whose variants differ in
+    something other than a plain closure value or ``parallel=`` must be named by hand."""
+    import importlib
+    import pkgutil
+
+    from numba.core.registry import CPUDispatcher
+
+    names: dict = {}
+    for info in pkgutil.walk_packages(lfdo_env.__path__, "lfdo_env."):
+        try:
+            mod = importlib.import_module(info.name)
+        except ImportError:  # an integration whose extra is not installed here
+            continue
+        for obj in vars(mod).values():
+            if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == mod.__name__:
+                names.setdefault((mod.__name__, obj.py_func.__qualname__), set()).add(id(obj))
+    assert len(names) > 40  # the kernels were found
+    assert {k: len(v) for k, v in names.items() if len(v) > 1} == {}
+    assert ("lfdo_env.core.kernel", "make_observe.<locals>.observe[axes=True]") in names

@@ -153,21 +153,21 @@ def test_variants_of_one_factory_get_cache_files_of_their_own(tmp_path):
 ONE_FAMILY_SCRIPT = textwrap.dedent("""
     import sys
     import numpy as np
-    from lfdo_env import make_vec_env
+    from lfdo_env.envs.batched import BatchedEnv
 
-    vec = make_vec_env("paper", num_envs=2, seed=7, family=sys.argv[1], duration=1.0)
-    vec.reset()
-    vec.step(np.zeros((vec.num_envs, 1), np.float32))
+    benv = BatchedEnv("paper", num_envs=2, seed=7, family=sys.argv[1], duration=1.0)
+    benv.reset()
+    benv.step(np.zeros((2, benv.n, 1)))
 """)
 
 BOTH_SCRIPT = textwrap.dedent("""
     import numpy as np
-    from lfdo_env import make_vec_env
     from lfdo_env.envs import fastdraw as fd
+    from lfdo_env.envs.batched import BatchedEnv
 
-    vec = make_vec_env("paper", num_envs=2, seed=7, family="noisy", duration=1.0)
-    vec.reset()
-    b = vec.batch
+    benv = BatchedEnv("paper", num_envs=2, seed=7, family="noisy", duration=1.0)
+    benv.reset()
+    b = benv.batch
     print("RESET", float(np.abs(b.nz).sum()))
     for name in ("_observe_paper", "_observe_axes"):
         b.nz[...] = 0.0

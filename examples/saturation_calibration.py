@@ -108,6 +108,7 @@ def rate_quantiles(seeds: int) -> dict:
     from lfdo_env.envs.families import DEV_SEEDS, get_family
 
     fam, base = get_family("heldout"), L.get_scenario("paper")
+    k1 = int(round(1.0 / base.dt))  # the first control step after the first second
     whole, late = [], []
     for s in DEV_SEEDS[:seeds]:
         rng = np.random.default_rng(s)  # as make_env's reset(seed=s)
@@ -115,14 +116,12 @@ def rate_quantiles(seeds: int) -> dict:
         need = tr.u0[:, None, :] + tr.f0[:, None, :] - tr.f
         rate = np.abs(np.diff(tr.u, axis=0)) / base.dt
         need_rate = float(np.abs(np.diff(need, axis=0)).max()) / base.dt
-        k1 = int(round(1.0 / base.dt))
         whole.append(float(rate.max()) / need_rate)
         late.append(float(rate[k1:].max()) / need_rate)
-    out = {"command": f"python examples/saturation_calibration.py rate --seeds {seeds}",
-           "seeds": f"DEV_SEEDS[:{seeds}]", "quantiles": list(QUANTILES),
-           "whole": np.quantile(whole, QUANTILES).tolist(),
-           "after_1s": np.quantile(late, QUANTILES).tolist()}
-    return out
+    return {"command": f"python examples/saturation_calibration.py rate --seeds {seeds}",
+            "seeds": f"DEV_SEEDS[:{seeds}]", "quantiles": list(QUANTILES),
+            "whole": np.quantile(whole, QUANTILES).tolist(),
+            "after_1s": np.quantile(late, QUANTILES).tolist()}
 
 
 def measure_rate(seeds: int) -> dict:

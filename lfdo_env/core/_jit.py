@@ -223,7 +223,8 @@ def _cached(disp):
     # Numba keys an entry by signature, bytecode and closure only: two variants of one
     # factory that differ in their compile options alone (the serial and the threaded
     # batch entry point, ``parallel=False/True``) would share an entry, and the second
-    # would load the first's machine code. The options join the key.
+    # would load the first's machine code. _name_variant gives ``parallel`` variants
+    # files of their own; the options also join the key, for any other option.
     options = repr(sorted((k, repr(v)) for k, v in disp.targetoptions.items()))
     index_key = cache._index_key
     cache._index_key = lambda sig, codegen: index_key(sig, codegen) + (options,)

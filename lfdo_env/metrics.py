@@ -70,9 +70,11 @@ def tracking_effort(tr) -> float:
     velocity of (follower-dynamics-first) ``x_i' - x_0'``. Unlike ``effort`` (``mean_i int
     |u_i|^2``, mostly the cancellation of ``f_i``), it is zero when every follower already
     moves as the leader does. ``g_i`` is the actuator gain (1 but for the uncertain-gain
-    axis); ``u``, ``f``, ``u0``, ``f0`` are the true signals of the trajectory."""
+    axis); ``u``, ``u0``, ``f0`` are the true signals of the trajectory and ``f_i`` its
+    total disturbance (:attr:`~lfdo_env.core.simulate.Trajectory.f_total`: with nonlinear
+    followers their term g_i(x_i, v_i) too, whose cancellation is not tracking either)."""
     g = np.asarray(tr.scenario.input_gain_vec, float).reshape(1, -1, 1)
-    rel = g * tr.u + tr.f - (tr.u0 + tr.f0)[:, None]
+    rel = g * tr.u + tr.f_total - (tr.u0 + tr.f0)[:, None]
     return effort((rel ** 2).sum(axis=2), tr.scenario.dt)
 
 
@@ -91,7 +93,7 @@ def window(tr, k0: int, n_steps: int):
     window (``[T, 2T]`` of a doubled horizon)."""
     sl = slice(k0, k0 + n_steps + 1)
     cut = {f: (getattr(tr, f)[sl] if getattr(tr, f) is not None else None)
-           for f in ("t", "x0", "x", "v0", "v", "u", "u0", "f0", "f")}
+           for f in ("t", "x0", "x", "v0", "v", "u", "u0", "f0", "f", "g")}
     sc = tr.scenario
     if sc.n_steps != n_steps:
         sc = sc.replace(duration=n_steps * sc.dt)
@@ -182,7 +184,8 @@ class EpisodeRecorder:
             v=block("v") if second else None, u=outs[:, kn.OUT_U], u0=sv[:, 0], f0=sv[:, 1],
             f=sv[:, 2:], estimates={k: outs[:, r] for k, r in rows.items()}, scenario=sc,
             controller=b.controller, graph=b.instances[0].graph, diverged=self.diverged,
-            t_diverged=float(t[-1]) if self.diverged else None)
+            t_diverged=float(t[-1]) if self.diverged else None,
+            g=b.follower_terms(0, block("x"), block("v") if second else None))
 
 
 def as_trajectory(episode):
@@ -235,11 +238,12 @@ class Episode:
 
     def estimation_error(self, name: str):
         """RMS over time of the per-time RMS (over followers and axes) of follower i's
-        estimate of ``name`` minus the truth ("" for ``v0``, ``v`` in first order)."""
+        estimate of ``name`` minus the truth ("" for ``v0``, ``v`` in first order; for
+        ``f`` the total disturbance ``f_i + g_i`` its observer estimates)."""
         tr = self.tr
         if name in ("v0", "v") and not self.second:
             return ""
-        truth = getattr(tr, name)
+        truth = tr.f_total if name == "f" else getattr(tr, name)  # f_i's observer: f_i + g_i
         return _rms(_rms_t(tr.estimates[name] - (truth[:, None] if name in ("u0", "f0", "v0")
                                                   else truth)))
 

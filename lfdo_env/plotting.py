@@ -253,12 +253,12 @@ def paper_figure(traj, path=None, axis: int = 0, dpi: int = _DPI):
         leader_and_estimates(axes[4], traj.v0, est["v0"], "v", "leader's velocity")
         leader_and_estimates(axes[5], traj.f0, est["f0"], "f", "leader's disturbance")
         own_and_estimates(axes[6], traj.v, est["v"], "v", "followers' velocities")
-        own_and_estimates(axes[7], traj.f, est["f"], "f", "followers' disturbances")
+        own_and_estimates(axes[7], traj.f_total, est["f"], "f", "followers' disturbances")
         panels = axes[1:]
     else:
         leader_and_estimates(axes[2], traj.u0, est["u0"], "u", "leader's input")
         leader_and_estimates(axes[3], traj.f0, est["f0"], "f", "leader's disturbance")
-        own_and_estimates(axes[4], traj.f, est["f"], "f", "followers' disturbances")
+        own_and_estimates(axes[4], traj.f_total, est["f"], "f", "followers' disturbances")
         _followers(axes[5], t, est["gain"][:, :, k], colors)
         _style(axes[5], "$d_i$", "adaptive gains $d_i$")
         panels = axes[1:]

@@ -3,6 +3,8 @@ trajectory of a hand-integrated follower, the observers seeing it as disturbance
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -136,3 +138,93 @@ def test_drag_needs_second_order():
         L.get_scenario(FIRST, follower_dynamics=["linear", "drag", "linear", "linear",
                                                  "linear"])
     assert L.get_scenario("paper", follower_dynamics="drag").axes_on
+
+
+def _spring_runaway(**kw):
+    """Spring followers (Duffing with b = 0: g_i = -10 x_i) behind a leader that coasts
+    away at v = 5 with no input or disturbance: g_i is a ramp the f_i observer follows,
+    passing 200 within 20 s."""
+    kw = {"duration": 20.0, **kw}
+    return L.get_scenario("paper", leader_input=0.0, leader_disturbance=0.0,
+                          follower_disturbances=0.0, x_init=[0.0] * 6, v_init=[5.0] * 6,
+                          follower_dynamics={"name": "duffing", "a": 10.0, "b": 0.0}, **kw)
+
+
+def test_the_total_disturbance_is_f_plus_the_term_and_f_alone_without_one():
+    tr = L.simulate(_spring_runaway(), divergence_bound=1e4)
+    np.testing.assert_array_equal(tr.g, -10.0 * tr.x)
+    np.testing.assert_array_equal(tr.f_total, tr.f + tr.g)
+    clean = L.simulate("paper", duration=2.0)
+    assert clean.g is None and clean.f_total is clean.f
+    # the array form is the kernel's scalar term (every id, both signs, first order's v = 0)
+    from lfdo_env.core.plant import follower_term, follower_terms
+    gdyn = np.array([[0, 0, 0], [1, 2.5, 0], [2, 0.3, 0.02], [3, 0.4, 0]], float)
+    rng = np.random.default_rng(1)
+    x, v = rng.normal(0, 3, (7, 4, 2)), rng.normal(0, 3, (7, 4, 2))
+    want = np.array([[[follower_term(gdyn[i], x[t, i, a], v[t, i, a]) for a in range(2)]
+                      for i in range(4)] for t in range(7)])
+    np.testing.assert_allclose(follower_terms(gdyn, x, v), want, rtol=1e-15, atol=0)
+    assert not follower_terms(gdyn[3:], x[:, 3:]).any()  # drag without a velocity: 0
+
+
+def test_a_large_term_its_observer_follows_does_not_end_the_episode():
+    """The f_i observer estimates the total disturbance f_i + g_i (the test above), so
+    the divergence criterion judges its estimate against that total. Judged against f_i
+    alone, every estimate that follows a large g_i looked like an estimation error of
+    |g_i|: the run below ended at |g_i| = 120, and 26% of lqr-tuned's dev episodes of
+    the nonlinear family ended so while tracking to within 3."""
+    bound = 120.0
+    tr = L.simulate(_spring_runaway(), divergence_bound=bound)
+    assert not tr.diverged and len(tr.t) == 401
+    assert np.abs(tr.estimates["f"] - tr.f).max() > 1.5 * bound  # what the old check read
+    assert np.abs(tr.estimates["f"] - tr.f_total).max() < 0.2 * bound
+    # the env's criterion is the same: it runs to the duration too, and both still end
+    # the run where it does fail (its tracking error passes 60 near t = 12 s)
+    for b, ends in ((bound, False), (60.0, True)):
+        env = L.make_env(_spring_runaway(), divergence_bound=b)
+        env.reset(seed=0)
+        steps, term = 0, {}
+        while env.agents:
+            _, _, term, _, _ = env.step({a: np.zeros(1) for a in env.agents})
+            steps += 1
+        assert any(term.values()) is ends and (steps < 400) is ends
+        assert L.simulate(_spring_runaway(), divergence_bound=b).diverged is ends
+
+
+def test_the_tracking_effort_of_a_nonlinear_follower_is_its_relative_acceleration():
+    """``tracking_effort`` is int |v_i' - v_0'|^2 dt: with a term, v_i' = u_i + f_i + g_i,
+    so the metric (and the v1 reward's effort term, one formula) reads the total
+    disturbance; with f_i alone it charged the cancellation of g_i (here 3.9x as much)."""
+    from lfdo_env.metrics import effort, tracking_effort
+
+    tr = L.simulate(_spring_runaway(duration=8.0), divergence_bound=1e4)
+    dt = tr.scenario.dt
+    acc = np.diff(tr.v - tr.v0[:, None], axis=0) / dt  # finite differences of the state
+    fd = float((acc ** 2).sum(axis=2).mean(axis=1).sum() * dt)
+    assert tracking_effort(tr) == pytest.approx(fd, rel=0.1)
+    alone = effort(((tr.u + tr.f - (tr.u0 + tr.f0)[:, None]) ** 2).sum(axis=2), dt)
+    assert alone > 3 * fd
+
+
+@pytest.mark.parametrize("reward", ["tracking", "log-tracking"])
+def test_the_env_rewards_effort_term_reads_the_total_disturbance(reward):
+    """The compiled env (kernel) and a recorded trajectory (NumPy) give the same effort
+    term with a term in the plant: both add g_i to f_i."""
+    from lfdo_env.core.simulate import record
+    from lfdo_env.envs.reward import trajectory_reward_terms
+
+    sc = _spring_runaway(duration=4.0)
+    w = {"w_pos": 1.0, "w_vel": 0.5, "w_u": 0.01}
+    env = L.make_env(sc, reward=reward, **w)
+    env.reset(seed=0)
+    steps = []
+    while env.agents:
+        _, _, _, _, infos = env.step({a: np.zeros(1) for a in env.agents})
+        steps.append([infos[a]["reward_u"] for a in env.followers])
+    (tr,) = record(Batch([env.batch.instances[0]], controller=env.controller,
+                         alpha=env.alpha), sc.n_steps)
+    terms = trajectory_reward_terms(tr, dt=sc.dt, reward=reward, **w)
+    np.testing.assert_allclose(terms[1:, 2], np.array(steps), rtol=1e-9)
+    alone = trajectory_reward_terms(dataclasses.replace(tr, g=None), dt=sc.dt, reward=reward,
+                                    **w)
+    assert np.abs(alone[1:, 2] - terms[1:, 2]).max() > 0.5 * np.abs(terms[1:, 2]).max()

@@ -81,3 +81,32 @@ def follower_term(g, x, v):
     if tid == 3.0:
         return -g[1] * v * abs(v)
     return 0.0
+
+
+@jit(inline="always")
+def total_signals(sig, gdyn, x, v, n, dim, order):
+    """A copy of one environment's true signal channels ``sig`` (u0, f0, f_1..N axes)
+    whose f_i channels hold the *total* disturbance ``f_i + g_i(x_i, v_i)`` of follower
+    i's plant: what its f_i observer estimates and what its relative drive contains
+    (``x``, ``v``: the followers' blocks of :func:`lfdo_env.envs.reward.state_blocks`)."""
+    out = sig.copy()
+    for i in range(n):
+        for a in range(dim):
+            p = i * dim + a
+            out[2 * dim + p] += follower_term(gdyn[i], x[p], v[p] if order == 2 else 0.0)
+    return out
+
+
+def follower_terms(gdyn, x, v=None) -> np.ndarray:
+    """:func:`follower_term` on whole recordings: ``gdyn`` (N, 3) the followers' rows,
+    ``x`` and ``v`` (..., N, D) their positions and velocities (``v`` None in first order,
+    where the plant has no velocity) -> ``g_i(x_i, v_i)`` (..., N, D)."""
+    x = np.asarray(x, float)
+    v = np.zeros_like(x) if v is None else np.asarray(v, float)
+    tid, p1, p2 = (np.asarray(gdyn, float)[:, k].reshape(-1, 1) for k in range(3))
+    g = np.zeros(np.broadcast_shapes(x.shape, tid.shape))
+    # a diverged recording's states overflow the cubic; np.where evaluates every branch
+    with np.errstate(over="ignore", invalid="ignore"):
+        g = np.where(tid == 1.0, -p1 * np.sin(x), g)
+        g = np.where(tid == 2.0, -p1 * x - p2 * (x * x * x), g)
+        return np.where(tid == 3.0, -p1 * v * np.abs(v), g)

@@ -34,6 +34,9 @@ class Trajectory:
         ``T`` may be less than ``n_steps + 1``.
     t_diverged : float or None
         Time at which divergence was detected (None if it did not diverge).
+    g : (T, N, D) or None
+        The followers' nonlinear terms ``g_i(x_i, v_i)`` along the run (None when the
+        ``follower_dynamics`` axis is off); see :attr:`f_total`.
     """
 
     t: np.ndarray
@@ -51,6 +54,15 @@ class Trajectory:
     graph: object = field(default=None)
     diverged: bool = False
     t_diverged: float | None = None
+    g: np.ndarray | None = None
+
+    @property
+    def f_total(self) -> np.ndarray:
+        """(T, N, D) the total disturbance of follower i's plant, ``f_i + g_i(x_i, v_i)``:
+        what its f_i observer estimates (the controller does not know g_i and meets it as
+        part of f_i) and what its relative drive contains. ``f`` itself without the
+        ``follower_dynamics`` axis."""
+        return self.f if self.g is None else self.f + self.g
 
     @property
     def tracking_error(self) -> np.ndarray:
@@ -106,9 +118,11 @@ def simulate(scenario: str | Scenario = "paper", controller: str = "reference",
     Divergence: the run is *diverged* at the first control step where a value is
     non-finite, or a tracking error (``x_i - x_0``, and ``v_i - v_0`` in second order) or
     an estimation error (estimate minus the true quantity, for the estimates the
-    controller uses: ``u0``, ``f0``, ``f_i``, and ``v0``, ``v_i`` in second order) exceeds
-    ``divergence_bound`` in magnitude (the same criterion as the environments'). Large
-    but correctly tracked values (a ramp disturbance over a long horizon) do not count.
+    controller uses: ``u0``, ``f0``, ``f_i``, and ``v0``, ``v_i`` in second order; with
+    nonlinear followers ``f_i`` is :attr:`Trajectory.f_total`, the total disturbance the
+    observer estimates) exceeds ``divergence_bound`` in magnitude (the same criterion as
+    the environments'). Large but correctly tracked values (a ramp disturbance over a
+    long horizon, a large nonlinear term the observer follows) do not count.
     The returned trajectory then has ``diverged=True``, ``t_diverged`` set, and ends at
     that step (never containing inf/NaN). Raise the bound for scenarios whose transients
     are legitimately larger than 1e4.
@@ -129,12 +143,14 @@ def simulate(scenario: str | Scenario = "paper", controller: str = "reference",
     return record(batch, sc.n_steps, divergence_bound=bound)[0]
 
 
-def first_divergence(x0, x, v0, v, signals, estimates, flags, bound) -> int:
+def first_divergence(x0, x, v0, v, signals, estimates, flags, bound, g=None) -> int:
     """Index of the first recorded step that is diverged (see :func:`simulate`), or -1.
 
     ``x0`` (T, D), ``x`` (T, N, D), ``v0``/``v`` likewise or None, ``signals`` (T, N + 2,
     D) true u0, f0, f_i, ``estimates`` a dict as in :class:`Trajectory`, ``flags`` the
-    controller flags of :data:`~lfdo_env.core.system.CONTROLLERS`.
+    controller flags of :data:`~lfdo_env.core.system.CONTROLLERS`, ``g`` the followers'
+    nonlinear terms (T, N, D) or None: the f_i estimate is judged against the total
+    disturbance ``f_i + g_i`` it estimates (:attr:`Trajectory.f_total`).
     """
     def beyond(err):  # (T, ...) -> (T,) True where any entry is beyond the bound or NaN
         return ~(np.abs(err) <= bound).reshape(err.shape[0], -1).all(axis=1)
@@ -149,7 +165,7 @@ def first_divergence(x0, x, v0, v, signals, estimates, flags, bound) -> int:
     if observers and g_f0:
         bad |= beyond(estimates["f0"] - signals[:, None, 1])
     if observers and g_f:
-        bad |= beyond(estimates["f"] - signals[:, 2:])
+        bad |= beyond(estimates["f"] - (signals[:, 2:] if g is None else signals[:, 2:] + g))
     if observers and v is not None:
         bad |= beyond(estimates["v0"] - v0[:, None])
         bad |= beyond(estimates["v"] - v)
@@ -209,8 +225,9 @@ def record(batch: Batch, n_steps: int, offsets=None,
         cut = slice(0, m)
         sv = batch.signal_values(e, t[cut, e])
         est = {k: outs[cut, e, ESTIMATE_ROWS[k]] for k in keys}
+        g = batch.follower_terms(e, x[cut, e], v[cut, e] if second else None)
         hit = first_divergence(x0[cut, e], x[cut, e], v0[cut, e] if second else None,
-                               v[cut, e] if second else None, sv, est, batch._flags, bound)
+                               v[cut, e] if second else None, sv, est, batch._flags, bound, g)
         diverged, t_div = False, None
         if hit >= 0 or m < T:
             diverged = True
@@ -222,11 +239,12 @@ def record(batch: Batch, n_steps: int, offsets=None,
             cut = slice(0, stop)
             sv = sv[cut]
             est = {k: a[cut] for k, a in est.items()}
+            g = None if g is None else g[cut]
         trajs.append(Trajectory(
             t=t[cut, e].copy(), x0=x0[cut, e], x=x[cut, e],
             v0=v0[cut, e] if second else None, v=v[cut, e] if second else None,
             u=outs[cut, e, kn.OUT_U], u0=sv[:, 0], f0=sv[:, 1], f=sv[:, 2:],
             estimates=est, scenario=inst.scenario, controller=batch.controller,
-            graph=inst.graph, diverged=diverged, t_diverged=t_div))
+            graph=inst.graph, diverged=diverged, t_diverged=t_div, g=g))
     return trajs
 

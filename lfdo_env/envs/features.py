@@ -30,7 +30,7 @@ import numpy as np
 from ..core import signals as sg
 from ..core._jit import jit
 from ..core.layout import CFG_AXES, CFG_CTRL, CFG_USE_F0, CFG_USE_U0, CTRL_CONSENSUS, env_view
-from ..core.plant import eval_signals
+from ..core.plant import eval_signals, total_signals
 from .observation import (  # noqa: F401  (SPEC_NAMES, obs_names, ...: re-exported)
     EST_ROWS_1,
     EST_ROWS_2,
@@ -121,7 +121,8 @@ def make_compute(axes: bool):
     def compute(s_, u0, duration, params, obs, rew, terms, div, integ, z, z_at):
         """Observations, rewards (and terms) and divergence flags of every environment of
         the bundle ``s_``, in place. ``u0`` (E, C) holds every true signal channel (u0,
-        f0, f_i), for the tracking rewards and the divergence criterion; ``params =
+        f0, f_i), for the tracking rewards and the divergence criterion (which, with
+        nonlinear followers, read f_i + g_i(x_i, v_i): plant.total_signals); ``params =
         (obs_scale, w_pos, w_vel, w_u, shared_reward, divergence_bound, reward code)``.
         ``integ``: the first entry of the error integral in an observation (-1: none),
         ``z`` (E, N, D) the integrals (unscaled), ``z_at`` (E,) the step they were taken
@@ -133,7 +134,10 @@ def make_compute(axes: bool):
             y, out, cfg = s_.y[e], s_.out[e], s_.cfg[e]
             x0, v0, x, v, u = state_blocks(y, out, n, dim)
             ev = env_view(s_, e)
-            bad = unstable(y, out, u0[e], cfg, n, dim, order, scale, bound)
+            sig = u0[e]
+            if axes and ev.nonlin:  # the f_i channels as the observers meet them: f_i + g_i
+                sig = total_signals(u0[e], ev.gdyn, x, v, n, dim, order)
+            bad = unstable(y, out, sig, cfg, n, dim, order, scale, bound)
             watch = cfg[CFG_CTRL] != CTRL_CONSENSUS
             ctx = (scale, s_.step_idx[e] * dt / duration[e],
                    cfg[CFG_USE_U0] if watch else 0.0, cfg[CFG_USE_F0] if watch else 0.0,
@@ -157,7 +161,7 @@ def make_compute(axes: bool):
                             h = hold ** gone
                             z[e, i, a] = h * z[e, i, a] + (1.0 - h) * INTEGRAL_TAU * xi
                         obs[e, i, integ + a] = scale * z[e, i, a]
-                ep, evel, eu = follower_terms(x0, v0, x, v, u, u0[e], ev.gain[i], i, dim,
+                ep, evel, eu = follower_terms(x0, v0, x, v, u, sig, ev.gain[i], i, dim,
                                               order, code)
                 terms[e, 0, i], terms[e, 1, i], terms[e, 2, i] = reward_terms(
                     ep, evel, eu, w_pos, w_vel, w_u, dt, code)
@@ -207,13 +211,13 @@ class Features:
         non-finite value, a tracking error (``x_i - x_0``, and ``v_i - v_0`` in second
         order) or an estimation error (estimate minus the true quantity: ``u0``, ``f0``,
         ``f_i``, and ``v0``, ``v_i`` in second order; only the estimates the controller
-        uses) beyond ``divergence_bound`` in magnitude, or an observation, reward or
-        state entry beyond ``FLOAT32_SAFE`` (1e30, so that everything fits float32).
-        Large but correct values (the paper's ramp ``f_i = c_i t`` over a long horizon,
-        a leader far from the origin) do not count. Set it above the largest transient
-        you accept (initial errors included: an initial state already beyond it is
-        diverged at reset); at most ``MAX_DIVERGENCE_BOUND`` (1e15), and
-        ``obs_scale * divergence_bound`` at most 1e30.
+        uses; with nonlinear followers ``f_i + g_i``, what the observer estimates) beyond
+        ``divergence_bound`` in magnitude, or an observation, reward or state entry beyond
+        ``FLOAT32_SAFE`` (1e30, so that everything fits float32). Large but correct values
+        (the paper's ramp ``f_i = c_i t`` over a long horizon, a leader far from the origin)
+        do not count. Set it above the largest transient you accept (initial errors
+        included: an initial state already beyond it is diverged at reset); at most
+        ``MAX_DIVERGENCE_BOUND`` (1e15), and ``obs_scale * divergence_bound`` at most 1e30.
     """
 
     TERMS = ("reward_pos", "reward_vel", "reward_u")

@@ -205,7 +205,8 @@ class LeaderFollowerParallelEnv(ParallelEnv):
     on divergence, judged by instability rather than size: a non-finite value, a tracking
     error (``x_i - x_0``, and ``v_i - v_0`` in second order) or an estimation error
     (estimate minus the true quantity: ``u0``, ``f0``, ``f_i``, and ``v0``, ``v_i`` in
-    second order; the estimates the controller uses) beyond ``divergence_bound`` in
+    second order; the estimates the controller uses; with nonlinear followers ``f_i`` is the
+    total disturbance ``f_i + g_i`` the observer estimates) beyond ``divergence_bound`` in
     magnitude, or an observation, reward or state entry beyond 1e30 (so everything fits
     float32). Large but correctly tracked values do not end an episode: the paper's ramp
     disturbances ``f_i = c_i t`` grow past 1e4 after 2e4 s and are estimated with small

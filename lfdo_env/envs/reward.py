@@ -7,14 +7,15 @@ order) and a squared input measure ``e_u``, all at the end of the step. The env 
 ``reward`` picks one of :data:`REWARDS` (declared once here):
 
 ``"log-tracking"`` (the default of ``leader_follower_v1``)
-    ``r_i = -(w_pos l(e_pos) + w_vel l(e_vel) + w_u l(e_u)) dt`` with ``l(e) = log(1 +
-    e / LOG_FLOOR^2)`` and ``e_u = ||g_i u_i + f_i - u_0 - f_0||^2`` the *tracking effort*
-    the benchmark scores (:func:`lfdo_env.metrics.tracking_effort`): the input that tracking
-    takes, zero once follower i moves as the leader does, never the cancellation of
-    ``f_i`` that every controller must pay. The logarithm makes a halved error worth the
-    same in the steady state as in the first second, so that the steady state carries a
-    signal; and it bounds the return: each term is at most ``w * log(1 + bound^2 /
-    LOG_FLOOR^2)`` per second at the divergence bound.
+    ``r_i = -(w_pos l(e_pos) + w_vel l(e_vel) + w_u l(e_u)) dt`` with ``l(e) = log(1 + e /
+    LOG_FLOOR^2)`` and ``e_u = ||g_i u_i + f_i - u_0 - f_0||^2`` the *tracking effort* the
+    benchmark scores (:func:`lfdo_env.metrics.tracking_effort`): the input that tracking
+    takes, zero once follower i moves as the leader does, never the cancellation of ``f_i``
+    that every controller must pay (with nonlinear followers ``f_i`` is the total
+    disturbance ``f_i + g_i(x_i, v_i)``: :func:`lfdo_env.core.plant.total_signals`). The
+    logarithm makes a halved error worth the same in the steady state as in the first
+    second, so that the steady state carries a signal; and it bounds the return: each term
+    is at most ``w * log(1 + bound^2 / LOG_FLOOR^2)`` per second at the divergence bound.
 ``"tracking"``
     ``r_i = -(w_pos e_pos + w_vel e_vel + w_u e_u) dt``, the same tracking effort, squared
     errors (the transient dominates: two thirds of a tuned controller's error is in its
@@ -67,7 +68,8 @@ def follower_terms(x0, v0, x, v, u, sig, g, i, dim, order, code):
     """``(e_pos, e_vel, e_u)``: follower i's squared tracking errors and squared input
     measure, from the blocks of :func:`state_blocks` (or a recorded trajectory's row):
     ``e_u = ||u_i||^2`` for the ``"input"`` reward, else the tracking effort ``||g u_i +
-    f_i - u_0 - f_0||^2`` from the true signal channels ``sig`` (u0, f0, f_1..N axes) and
+    f_i - u_0 - f_0||^2`` from the true signal channels ``sig`` (u0, f0, f_1..N axes, the
+    f_i channels holding the total disturbance with nonlinear followers) and
     follower i's actuator gain ``g``."""
     ep = 0.0
     ev = 0.0
@@ -148,7 +150,7 @@ def trajectory_reward_terms(tr, rows=slice(None), **weights) -> np.ndarray:
     second = tr.v is not None
     return trajectory_terms(tr.x0[rows], tr.x[rows], tr.u[rows],
                             tr.v0[rows] if second else None, tr.v[rows] if second else None,
-                            u0=tr.u0[rows], f0=tr.f0[rows], f=tr.f[rows],
+                            u0=tr.u0[rows], f0=tr.f0[rows], f=tr.f_total[rows],
                             gain=tr.scenario.input_gain_vec, **weights)
 
 

@@ -34,6 +34,10 @@ ROOT = DOCS.parent
 DATA = DOCS / "data"
 MODELS = ROOT / "baselines" / "models"
 LEARNED = ("residual-ppo", "residual-ppo-lqr", "residual-ppo-robust", "residual-ppo-robust-lqr")
+TRAINED_ON_F_ALONE = ("residual-ppo-robust", "residual-ppo-robust-lqr")
+"""Shipped policies trained and selected on the ``nonlinear`` family before 2026-12-18, when
+its divergence criterion and effort term read f_i alone instead of the total disturbance
+f_i + g_i (docs/model.md, "Nonlinear followers"): their model cards say so."""
 """The shipped learned policies, in the order the pages list them."""
 DECLARED = "lqr-tuned"
 """The classical opponent every family is compared against, fixed on dev (the headline's)."""
@@ -812,6 +816,14 @@ def render_cards(models: Path = MODELS) -> str:
                 parts.append(f"Model selection ({v0['seeds']}, {v0['n_episodes']} episodes "
                              f"per family, paired with the zero residual): {v0['rule']}.\n")
                 parts.append(validation_table(entries) + "\n")
+                if name in TRAINED_ON_F_ALONE and "nonlinear" in v0["families"]:
+                    parts.append("Trained and selected before the fix of the `nonlinear` "
+                                 "family's criterion ([The model](model.md#nonlinear-"
+                                 "followers)): in its training and in these validation "
+                                 "numbers, a nonlinear episode ended as diverged once a "
+                                 "follower's term passed the divergence bound, and the effort "
+                                 "term charged its cancellation. The evaluations on "
+                                 "[Results](results.md) use the fixed criterion.\n")
                 for seed, c in entries:
                     v = c["validation"]
                     if v["better_than_base"]:

@@ -312,7 +312,8 @@ METRICS = (
     Metric("f0_est_error", lambda e: e.estimation_error("f0"), "u",
            "RMS error of the estimates of the leader disturbance f_0", brief=True),
     Metric("f_est_error", lambda e: e.estimation_error("f"), "u",
-           "RMS error of each follower's estimate of its own disturbance f_i", brief=True),
+           "RMS error of each follower's estimate of its own disturbance f_i (f_i + g_i "
+           "with a nonlinear term)", brief=True),
     Metric("v0_est_error", lambda e: e.estimation_error("v0"), "v",
            "RMS error of the estimates of the leader velocity v_0 (second order)",
            summary=False),

@@ -687,7 +687,10 @@ CARDS = {
         "residual with a critic warm-up, the residual scale set by its base "
         "(`--residual-scale auto`), the error integral in the observation "
         "(`--obs-integral`), and model selection on validation seeds; order 1 is still the "
-        "leader_follower_v0 run (`input` reward, scale 20), not retrained yet."),
+        "leader_follower_v0 run (`input` reward, scale 20), not retrained yet. It makes "
+        "the paper's controller worse where the actuators are weak (`uncertain-gain`, "
+        "`compound`): [Dev pilots](pilots.md#where-the-residuals-on-the-papers-controller-"
+        "lose-weak-actuators)."),
     "residual-ppo-lqr": (
         "The same recipe on a stronger base: the residual corrects `lqr-tuned` (LQR on the "
         "nominal error dynamics with the paper's observers, tuned at total effort <= 1.2x "
@@ -704,7 +707,11 @@ CARDS = {
         "the link delay and the loss probability) and normalises observations with frozen "
         "statistics of the clean `train` family (`--obs-norm train`). The order-1 files "
         "(leader_follower_v0) also divide each episode's rewards by the base's cost "
-        "(`--reward-norm reference`); the v1 reward needs no such normalisation."),
+        "(`--reward-norm reference`); the v1 reward needs no such normalisation. Like "
+        "`residual-ppo` it makes the paper's controller worse where the actuators are weak "
+        "(`uncertain-gain`, `compound`), though both are in its training mixture: [Dev "
+        "pilots](pilots.md#where-the-residuals-on-the-papers-controller-lose-weak-"
+        "actuators)."),
     "residual-ppo-robust-lqr": (
         "`residual-ppo-robust`'s recipe on `lqr-tuned` (`--controller lqr-tuned`)."),
 }

@@ -21,11 +21,8 @@ models.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -40,11 +37,6 @@ RESIDUALS = ("residual-ppo", "residual-ppo-robust")
 EDGES = (0.3, 0.5, 0.6, 0.7, 0.8, 1.0)
 """Bins of an episode's mean actuator gain (``uncertain-gain`` draws U(0.3, 1) per follower,
 ``compound`` U(0.3, 0.65))."""
-
-
-def _command(seeds: int, out: str) -> list:
-    return ["lfdo-eval", "--policies", BASE, *RESIDUALS, "--scenarios", *FAMILIES,
-            "--split", "dev", "--n-seeds", str(seeds), "--out", out, "--no-progress"]
 
 
 def episode_gains(family: str, seeds: int) -> list:
@@ -90,13 +82,12 @@ def _rms(rows: list, policy: str, family: str, seeds: int) -> list:
 
 
 def measure(seeds: int) -> dict:
-    with tempfile.TemporaryDirectory() as tmp:
-        cmd = _command(seeds, tmp)
-        subprocess.run([sys.executable, "-m", "lfdo_env.baselines.evaluate", *cmd[1:]],
-                       check=True, stdout=subprocess.DEVNULL)
-        with open(Path(tmp) / "results.csv", newline="") as fh:
-            rows = list(csv.DictReader(fh))
-    out = {"command": " ".join(cmd[:-3] + ["--out", "OUT"]), "seeds": f"DEV_SEEDS[:{seeds}]",
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # examples/_dev_eval.py
+    from _dev_eval import dev_eval
+
+    command, rows = dev_eval(["--policies", BASE, *RESIDUALS, "--scenarios", *FAMILIES,
+                              "--split", "dev", "--n-seeds", str(seeds)])
+    out = {"command": command, "seeds": f"DEV_SEEDS[:{seeds}]",
            "base": BASE, "families": {}}
     for fam in FAMILIES:
         gains = episode_gains(fam, seeds)

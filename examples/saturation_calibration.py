@@ -23,11 +23,8 @@ whole episode and after its first second.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -45,22 +42,16 @@ POLICIES = tuple(p for d in DESIGNS for p in (d, f"{d}-aw")) + ("reference-tuned
 classical design that knows the limit."""
 
 
-def _command(seeds: int, out: str) -> list:
-    return ["lfdo-eval", "--policies", *POLICIES, "--scenarios", "heldout", "saturated",
-            "--split", "dev", "--n-seeds", str(seeds), "--out", out, "--no-progress"]
-
-
 def measure(seeds: int) -> dict:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # examples/_dev_eval.py
+    from _dev_eval import dev_eval
+
     from lfdo_env.baselines.evaluation.stats import paired
     from lfdo_env.envs.fastdraw import DRAW_VERSION
 
-    with tempfile.TemporaryDirectory() as tmp:
-        cmd = _command(seeds, tmp)
-        subprocess.run([sys.executable, "-m", "lfdo_env.baselines.evaluate", *cmd[1:]],
-                       check=True, stdout=subprocess.DEVNULL)
-        with open(Path(tmp) / "results.csv", newline="") as fh:
-            rows = list(csv.DictReader(fh))
-    out = {"command": " ".join(cmd[:-3] + ["--out", "OUT"]), "draw_version": DRAW_VERSION,
+    command, rows = dev_eval(["--policies", *POLICIES, "--scenarios", "heldout", "saturated",
+                              "--split", "dev", "--n-seeds", str(seeds)])
+    out = {"command": command, "draw_version": DRAW_VERSION,
            "seeds": f"DEV_SEEDS[:{seeds}]", "policies": {}}
     for p in POLICIES:
         by = {fam: sorted((int(r["seed"]), float(r["rms_error"]), r["diverged"] == "True")

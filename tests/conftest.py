@@ -25,6 +25,19 @@ def _scratch_cwd(tmp_path_factory, monkeypatch):
     monkeypatch.chdir(tmp_path_factory.mktemp("cwd"))
 
 
+def load_script(relpath: str):
+    """The repository script ``relpath`` (e.g. ``examples/saturation_calibration.py``),
+    imported from its file as a module of its stem's name."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / relpath
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def run_module(args, cwd, timeout=600):
     """``python -m <args>`` in ``cwd``; the CompletedProcess (text output captured)."""
     return subprocess.run([sys.executable, "-m"] + [str(a) for a in args], cwd=cwd,

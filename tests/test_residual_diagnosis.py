@@ -3,22 +3,17 @@ actuator gain; its table in docs/pilots.md is rendered from its data."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import load_script
 from lfdo_env.envs.families import FAMILIES
 
 
 def _diagnosis():
-    path = Path(__file__).resolve().parent.parent / "examples" / "residual_diagnosis.py"
-    spec = importlib.util.spec_from_file_location("residual_diagnosis", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("examples/residual_diagnosis.py")
 
 
 def test_the_table_is_rendered_from_its_dev_data_and_a_hand_edit_is_caught(tmp_path,

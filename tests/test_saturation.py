@@ -168,14 +168,9 @@ def test_anti_windup_siblings_run_their_design_with_the_option():
 
 
 def _calibration():
-    import importlib.util
-    from pathlib import Path
+    from conftest import load_script
 
-    path = Path(__file__).resolve().parent.parent / "examples" / "saturation_calibration.py"
-    spec = importlib.util.spec_from_file_location("saturation_calibration", path)
-    cal = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(cal)
-    return cal
+    return load_script("examples/saturation_calibration.py")
 
 
 def test_the_calibration_table_is_rendered_from_its_data():

@@ -136,16 +136,17 @@ def common(f) -> list[str]:
                             f"w_u l(e_u)) dt`, `l(e) = log(1 + e / {floor2})`, `e_pos = "
                             "‖x_i - x_0‖²`, `e_vel = ‖v_i - v_0‖²` (second order), `e_u = "
                             "‖g_i u_i + f_i - u_0 - f_0‖²` (the tracking effort; true "
-                            "signals and gain, `f_i + g_i(x_i, v_i)` with nonlinear "
-                            f"followers); {w} ([The reward](reward.md))"),
+                            "signals and gain, `f_i` plus the nonlinear term with "
+                            f"nonlinear followers); {w} ([The reward](reward.md))"),
             ("reward (v0)", f"`reward=\"{v0}\"`: `r_i = -(w_pos e_pos + w_vel e_vel + w_u "
                             f"‖u_i‖²) dt`, the same weights; `\"tracking\"`: v1's terms "
                             "squared, no logarithm"),
             ("reward terms", f"{names(f['TERMS'])} (each `<= 0`, their sum is the reward); "
                              "`shared_reward=True`: every follower gets the team mean"),
             ("termination", "divergence only: a non-finite value, a tracking or estimation "
-                            "error (the `f_i` estimate against `f_i + g_i` with nonlinear "
-                            "followers) beyond `divergence_bound` (default "
+                            "error (the `f_i` estimate against `f_i` plus the nonlinear "
+                            "term with nonlinear followers) beyond `divergence_bound` "
+                            "(default "
                             f"{g(D.divergence_bound)}, at most {g(f['MAX_DIVERGENCE_BOUND'])}),"
                             f" or an observation, reward or state entry beyond "
                             f"{g(f['FLOAT32_SAFE'])}; `diverged` is then True"),

@@ -72,7 +72,7 @@ def tracking_effort(tr) -> float:
     moves as the leader does. ``g_i`` is the actuator gain (1 but for the uncertain-gain
     axis); ``u``, ``u0``, ``f0`` are the true signals of the trajectory and ``f_i`` its
     total disturbance (:attr:`~lfdo_env.core.simulate.Trajectory.f_total`: with nonlinear
-    followers their term g_i(x_i, v_i) too, whose cancellation is not tracking either)."""
+    followers their nonlinear term too, whose cancellation is not tracking either)."""
     g = np.asarray(tr.scenario.input_gain_vec, float).reshape(1, -1, 1)
     rel = g * tr.u + tr.f_total - (tr.u0 + tr.f0)[:, None]
     return effort((rel ** 2).sum(axis=2), tr.scenario.dt)

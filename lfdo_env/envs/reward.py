@@ -12,7 +12,7 @@ order) and a squared input measure ``e_u``, all at the end of the step. The env 
     benchmark scores (:func:`lfdo_env.metrics.tracking_effort`): the input that tracking
     takes, zero once follower i moves as the leader does, never the cancellation of ``f_i``
     that every controller must pay (with nonlinear followers ``f_i`` is the total
-    disturbance ``f_i + g_i(x_i, v_i)``: :func:`lfdo_env.core.plant.total_signals`). The
+    disturbance, ``f_i`` plus the follower's nonlinear term: ``plant.total_signals``). The
     logarithm makes a halved error worth the same in the steady state as in the first
     second, so that the steady state carries a signal; and it bounds the return: each term
     is at most ``w * log(1 + bound^2 / LOG_FLOOR^2)`` per second at the divergence bound.

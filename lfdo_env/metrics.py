@@ -93,7 +93,7 @@ def window(tr, k0: int, n_steps: int):
     window (``[T, 2T]`` of a doubled horizon)."""
     sl = slice(k0, k0 + n_steps + 1)
     cut = {f: (getattr(tr, f)[sl] if getattr(tr, f) is not None else None)
-           for f in ("t", "x0", "x", "v0", "v", "u", "u0", "f0", "f", "g")}
+           for f in ("t", "x0", "x", "v0", "v", "u", "u0", "f0", "f")}
     sc = tr.scenario
     if sc.n_steps != n_steps:
         sc = sc.replace(duration=n_steps * sc.dt)
@@ -184,8 +184,7 @@ class EpisodeRecorder:
             v=block("v") if second else None, u=outs[:, kn.OUT_U], u0=sv[:, 0], f0=sv[:, 1],
             f=sv[:, 2:], estimates={k: outs[:, r] for k, r in rows.items()}, scenario=sc,
             controller=b.controller, graph=b.instances[0].graph, diverged=self.diverged,
-            t_diverged=float(t[-1]) if self.diverged else None,
-            g=b.follower_terms(0, block("x"), block("v") if second else None))
+            t_diverged=float(t[-1]) if self.diverged else None)
 
 
 def as_trajectory(episode):

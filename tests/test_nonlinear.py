@@ -3,8 +3,6 @@ trajectory of a hand-integrated follower, the observers seeing it as disturbance
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -157,14 +155,14 @@ def test_the_total_disturbance_is_f_plus_the_term_and_f_alone_without_one():
     clean = L.simulate("paper", duration=2.0)
     assert clean.g is None and clean.f_total is clean.f
     # the array form is the kernel's scalar term (every id, both signs, first order's v = 0)
-    from lfdo_env.core.plant import follower_term, follower_terms
+    from lfdo_env.core.plant import follower_term, nonlinear_terms
     gdyn = np.array([[0, 0, 0], [1, 2.5, 0], [2, 0.3, 0.02], [3, 0.4, 0]], float)
     rng = np.random.default_rng(1)
     x, v = rng.normal(0, 3, (7, 4, 2)), rng.normal(0, 3, (7, 4, 2))
     want = np.array([[[follower_term(gdyn[i], x[t, i, a], v[t, i, a]) for a in range(2)]
                       for i in range(4)] for t in range(7)])
-    np.testing.assert_allclose(follower_terms(gdyn, x, v), want, rtol=1e-15, atol=0)
-    assert not follower_terms(gdyn[3:], x[:, 3:]).any()  # drag without a velocity: 0
+    np.testing.assert_allclose(nonlinear_terms(gdyn, x, v), want, rtol=1e-15, atol=0)
+    assert not nonlinear_terms(gdyn[3:], x[:, 3:]).any()  # drag without a velocity: 0
 
 
 def test_a_large_term_its_observer_follows_does_not_end_the_episode():
@@ -211,7 +209,7 @@ def test_the_env_rewards_effort_term_reads_the_total_disturbance(reward):
     """The compiled env (kernel) and a recorded trajectory (NumPy) give the same effort
     term with a term in the plant: both add g_i to f_i."""
     from lfdo_env.core.simulate import record
-    from lfdo_env.envs.reward import trajectory_reward_terms
+    from lfdo_env.envs.reward import trajectory_reward_terms, trajectory_terms
 
     sc = _spring_runaway(duration=4.0)
     w = {"w_pos": 1.0, "w_vel": 0.5, "w_u": 0.01}
@@ -225,6 +223,6 @@ def test_the_env_rewards_effort_term_reads_the_total_disturbance(reward):
                          alpha=env.alpha), sc.n_steps)
     terms = trajectory_reward_terms(tr, dt=sc.dt, reward=reward, **w)
     np.testing.assert_allclose(terms[1:, 2], np.array(steps), rtol=1e-9)
-    alone = trajectory_reward_terms(dataclasses.replace(tr, g=None), dt=sc.dt, reward=reward,
-                                    **w)
+    alone = trajectory_terms(tr.x0, tr.x, tr.u, tr.v0, tr.v, u0=tr.u0, f0=tr.f0, f=tr.f,
+                             dt=sc.dt, reward=reward, **w)  # f_i without the term
     assert np.abs(alone[1:, 2] - terms[1:, 2]).max() > 0.5 * np.abs(terms[1:, 2]).max()

@@ -419,8 +419,7 @@ class _Recording:
             u=self.outs[:k1, e, kn.OUT_U], u0=sv[:, 0], f0=sv[:, 1], f=sv[:, 2:],
             estimates={n: self.outs[:k1, e, r] for n, r in rows.items()},
             scenario=b.instances[e].scenario, controller=b.controller,
-            graph=b.instances[e].graph, diverged=div, t_diverged=float(t[-1]) if div else None,
-            g=b.follower_terms(e, self.x[:k1, e], self.v[:k1, e] if second else None))
+            graph=b.instances[e].graph, diverged=div, t_diverged=float(t[-1]) if div else None)
 
 
 def _start(i: int, g, live: dict, rows: list, job: Job) -> None:

@@ -97,7 +97,7 @@ def total_signals(sig, gdyn, x, v, n, dim, order):
     return out
 
 
-def follower_terms(gdyn, x, v=None) -> np.ndarray:
+def nonlinear_terms(gdyn, x, v=None) -> np.ndarray:
     """:func:`follower_term` on whole recordings: ``gdyn`` (N, 3) the followers' rows,
     ``x`` and ``v`` (..., N, D) their positions and velocities (``v`` None in first order,
     where the plant has no velocity) -> ``g_i(x_i, v_i)`` (..., N, D)."""

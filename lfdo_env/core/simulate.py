@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from . import kernel as kn
 from .errors import ConfigError, check_positive
+from .plant import nonlinear_terms
 from .scenario import Scenario, get_scenario
 from .system import ESTIMATE_ROWS, Batch, instantiate
 
@@ -34,9 +36,6 @@ class Trajectory:
         ``T`` may be less than ``n_steps + 1``.
     t_diverged : float or None
         Time at which divergence was detected (None if it did not diverge).
-    g : (T, N, D) or None
-        The followers' nonlinear terms ``g_i(x_i, v_i)`` along the run (None when the
-        ``follower_dynamics`` axis is off); see :attr:`f_total`.
     """
 
     t: np.ndarray
@@ -54,7 +53,13 @@ class Trajectory:
     graph: object = field(default=None)
     diverged: bool = False
     t_diverged: float | None = None
-    g: np.ndarray | None = None
+
+    @cached_property
+    def g(self) -> np.ndarray | None:
+        """(T, N, D) the followers' nonlinear terms ``g_i(x_i, v_i)`` along the run, from the
+        scenario's ``follower_dynamics`` and the recorded states (None when the axis is off);
+        see :attr:`f_total`."""
+        return scenario_terms(self.scenario, self.x, self.v)
 
     @property
     def f_total(self) -> np.ndarray:
@@ -68,6 +73,14 @@ class Trajectory:
     def tracking_error(self) -> np.ndarray:
         """``x_i - x_0`` (T, N, D)."""
         return self.x - self.x0[:, None, :]
+
+
+def scenario_terms(scenario: Scenario, x, v=None):
+    """``scenario``'s nonlinear follower terms along positions ``x`` (and velocities ``v``)
+    (T, N, D) (:func:`~lfdo_env.core.plant.nonlinear_terms`), or None when its
+    ``follower_dynamics`` axis is off (every term linear)."""
+    gdyn = scenario.axis_value("follower_dynamics")
+    return nonlinear_terms(gdyn, x, v) if np.any(gdyn[:, 0] != 0.0) else None
 
 
 DIVERGENCE_BOUND = 1e4
@@ -225,7 +238,7 @@ def record(batch: Batch, n_steps: int, offsets=None,
         cut = slice(0, m)
         sv = batch.signal_values(e, t[cut, e])
         est = {k: outs[cut, e, ESTIMATE_ROWS[k]] for k in keys}
-        g = batch.follower_terms(e, x[cut, e], v[cut, e] if second else None)
+        g = scenario_terms(inst.scenario, x[cut, e], v[cut, e] if second else None)
         hit = first_divergence(x0[cut, e], x[cut, e], v0[cut, e] if second else None,
                                v[cut, e] if second else None, sv, est, batch._flags, bound, g)
         diverged, t_div = False, None
@@ -239,12 +252,11 @@ def record(batch: Batch, n_steps: int, offsets=None,
             cut = slice(0, stop)
             sv = sv[cut]
             est = {k: a[cut] for k, a in est.items()}
-            g = None if g is None else g[cut]
         trajs.append(Trajectory(
             t=t[cut, e].copy(), x0=x0[cut, e], x=x[cut, e],
             v0=v0[cut, e] if second else None, v=v[cut, e] if second else None,
             u=outs[cut, e, kn.OUT_U], u0=sv[:, 0], f0=sv[:, 1], f=sv[:, 2:],
             estimates=est, scenario=inst.scenario, controller=batch.controller,
-            graph=inst.graph, diverged=diverged, t_diverged=t_div, g=g))
+            graph=inst.graph, diverged=diverged, t_diverged=t_div))
     return trajs
 

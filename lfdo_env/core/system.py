@@ -18,7 +18,6 @@ from .axes import AXES
 from .errors import ConfigError, check_choice
 from .graph import Graph
 from .layout import AXIS_CFG
-from .plant import follower_terms
 from .scenario import Scenario
 
 CONTROLLERS = {
@@ -605,14 +604,6 @@ class Batch:
         """A view of one packed-state block: ``x0``/``v0`` (E, D), others (E, N, D)."""
         v = self.y[:, self.slices[name]]
         return v if name in ("x0", "v0") else v.reshape(self.E, self.n, self.dim)
-
-    def follower_terms(self, e: int, x, v=None):
-        """The nonlinear terms ``g_i(x_i, v_i)`` of slot ``e``'s followers along recorded
-        positions ``x`` (and velocities ``v``, second order), (T, N, D), or None when the
-        slot's ``follower_dynamics`` axis is off (:func:`~lfdo_env.core.plant.follower_terms`)."""
-        if self.cfg[e, kn.CFG_NONLIN] == 0.0:
-            return None
-        return follower_terms(self.gdyn[e], x, v)
 
     def signal_values(self, e: int, t) -> np.ndarray:
         """True signals of slot ``e`` at times ``t`` (T,): (T, N + 2, D): u0, f0, f_1..f_N."""

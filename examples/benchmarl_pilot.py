@@ -30,7 +30,7 @@ TRAIN, TARGET, EPISODES = "train", "heldout", 20
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("algorithm", choices=bt.ALGORITHMS)
+    p.add_argument("algorithm", choices=bt.CONTINUOUS)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--frames", type=int, default=bt.FRAMES)
     p.add_argument("--residual-scale", type=float, default=None,

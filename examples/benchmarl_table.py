@@ -28,6 +28,13 @@ followers and recorded steps (``t = 0`` included, up to a divergence) of ``||x_i
 averaged over the episodes; with it the episode reward (summed over the episode, mean over
 followers, as BenchMARL's ``episode_reward_mean``).
 
+The tasks are v1's (the ``log-tracking`` reward) with the tasks' residual scale, lfdo-train's
+rule on the training family (:meth:`lfdo_env.integrations.benchmarl.LfdoClass.residual_scale`);
+``--reward`` and ``--residual-scale`` set either (``--reward input --residual-scale 20``:
+the v0 tasks of ``docs/data/benchmarl/table_v0.json``). The learned policy is rolled with
+the scale it was trained with, and each cell gives its paired ratio to both classical
+controllers (:func:`paired_to_baselines`).
+
 Resumable: each run writes ``<out>/runs/<algorithm>-<family>-s<seed>/result.json`` when
 it is done and is skipped when that file exists (an unfinished run's folder is redone);
 the classical baselines of each evaluation family are stored once in
@@ -63,9 +70,16 @@ ROOT = Path(__file__).resolve().parent.parent
 TABLE = ROOT / "docs" / "data" / "benchmarl" / "table.json"
 PAGE = ROOT / "docs" / "integrations.md"
 BEGIN, END = "<!-- benchmarl:table -->", "<!-- /benchmarl:table -->"
-OUT = ROOT / "runs" / "benchmarl-table"
+TABLE_V0 = ROOT / "docs" / "data" / "benchmarl" / "table_v0.json"
+"""The table made with the ``leader_follower_v0`` tasks (schema 1), kept as it was."""
+BEGIN_V0, END_V0 = "<!-- benchmarl:table-v0 -->", "<!-- /benchmarl:table-v0 -->"
+OUT = ROOT / "runs" / "benchmarl-table-v1"
 
 ALGORITHMS = ("mappo", "ippo", "masac")
+"""The table's default algorithms."""
+CONTINUOUS = ALGORITHMS + ("isac", "maddpg", "iddpg")
+"""Every BenchMARL algorithm with continuous actions (``--algorithms`` may name any; the
+pilot script too): IQL, VDN and QMIX act discretely, and the task's actions are not."""
 SEEDS = (0, 1, 2)
 FAMILIES = {"train": "heldout", "attack-links": "attack-links", "switching": "switching"}
 """The table's training families -> their evaluation families. ``train`` -> ``heldout`` is
@@ -130,7 +144,7 @@ def build_experiment(algorithm: str, family: str, seed: int, frames: int, folder
     algorithm, model and experiment configs, on CPU, CSV logger, its own evaluation off
     (this script evaluates), ``frames`` frames; ``options``: the task's env options
     (none for the table; examples/benchmarl_pilot.py passes its residual scale)."""
-    from benchmarl.algorithms import IppoConfig, MappoConfig, MasacConfig
+    from benchmarl import algorithms as alg
     from benchmarl.experiment import Experiment, ExperimentConfig
     from benchmarl.models.mlp import MlpConfig
 
@@ -140,7 +154,9 @@ def build_experiment(algorithm: str, family: str, seed: int, frames: int, folder
         {"options": dict(options)} if options else {})
     if task.config["control"] != "residual" or task.config["options"] != (options or {}):
         raise RuntimeError("the table assumes residual tasks on the paper's controller")
-    algo = {"mappo": MappoConfig, "ippo": IppoConfig, "masac": MasacConfig}[algorithm]
+    if algorithm not in CONTINUOUS:
+        raise ValueError(f"algorithm: {algorithm!r} is not one of {CONTINUOUS}")
+    algo = getattr(alg, algorithm.capitalize() + "Config")  # e.g. maddpg -> MaddpgConfig
     model, critic = MlpConfig.get_from_yaml(), MlpConfig.get_from_yaml()
     cfg = ExperimentConfig.get_from_yaml()
     cfg.sampling_device = cfg.train_device = cfg.buffer_device = "cpu"
@@ -167,6 +183,17 @@ def build_experiment(algorithm: str, family: str, seed: int, frames: int, folder
         cfg.on_policy_n_envs_per_worker = cfg.off_policy_n_envs_per_worker = int(num_envs)
     return Experiment(task=task, algorithm_config=algo.get_from_yaml(), model_config=model,
                       critic_model_config=critic, seed=int(seed), config=cfg)
+
+
+def task_options(family: str, options: dict) -> tuple:
+    """``(residual_scale, reward)`` of the BenchMARL task of ``family`` with ``options``:
+    what its envs are built with (the task's defaults where ``options`` is silent)."""
+    from lfdo_env.envs.options import DEFAULTS
+    from lfdo_env.integrations.benchmarl import LfdoTask
+
+    task = LfdoTask[_family_key(family).upper()].get_task(
+        {"options": dict(options)} if options else {})
+    return task.residual_scale(), options.get("reward", DEFAULTS.reward)
 
 
 class ActorPolicy:
@@ -271,7 +298,7 @@ def one_run(algorithm: str, family: str, seed: int, args, out: Path) -> dict:
     folder.mkdir(parents=True)
     t0, c0 = time.perf_counter(), time.process_time()
     exp = build_experiment(algorithm, family, seed, args.frames, folder, smoke=args.smoke,
-                           num_envs=args.num_envs)
+                           num_envs=args.num_envs, options=args.options)
     exp.run()
     train_s = time.perf_counter() - t0
     base = exp.test_env
@@ -281,9 +308,12 @@ def one_run(algorithm: str, family: str, seed: int, args, out: Path) -> dict:
     torch.save(exp.policy.state_dict(), folder / "policy.pt")
     target = EVAL_FAMILY[family]
     seeds = eval_seeds(target, args.episodes)
-    ep = rollout(target, seeds, policy=actor)
+    opts = base.core.prototype.options  # what the policy was trained with
+    scale, reward = opts.residual_scale, opts.reward
+    ep = rollout(target, seeds, policy=actor, residual_scale=scale, reward=reward)
     res = {"algorithm": algorithm, "family": family, "eval_family": target, "seed": seed,
            "frames": int(exp.total_frames), "iterations": int(exp.n_iters_performed),
+           "residual_scale": scale, "reward": reward,
            "train_wall_s": round(train_s, 1), "wall_s": round(time.perf_counter() - t0, 1),
            "cpu_s": round(time.process_time() - c0, 1), "eval_seeds": seeds, **summary(ep),
            "episodes_rms": ep["rms"], "episodes_reward": ep["reward"], "smoke": bool(args.smoke)}
@@ -325,6 +355,23 @@ def machine() -> dict:
             "lfdo_env": lfdo_env.__version__, "commit": _git_commit()}
 
 
+def paired_to_baselines(cell: dict, classical: dict) -> dict:
+    """Per classical controller of ``classical`` (one evaluation family's baselines), the
+    cell's paired ratio of mean RMS to it on the same episodes with its 95% interval
+    (:func:`lfdo_env.baselines.evaluation.stats.paired`: the seeds pooled as runs, a
+    cluster bootstrap over the episodes)."""
+    from lfdo_env.baselines.evaluation.stats import paired
+
+    learned = np.array([s["episodes_rms"] for s in cell["seeds"].values()], float)[:, :, None]
+    out = {}
+    for name in BASELINES:
+        ref = np.asarray(classical[name]["episodes_rms"], float)[None, :, None]
+        if ref.shape[1] == learned.shape[1]:
+            pr = paired(learned, ref)[0]
+            out[name] = {k: _g(pr[k]) for k in ("ratio", "ci_low", "ci_high")}
+    return out
+
+
 def build_table(results: list, bases: dict, args, total_wall: float) -> dict:
     """The table JSON: per algorithm x training family the per-seed mean RMS and reward on
     the evaluation episodes, their mean and range over seeds; per evaluation family the
@@ -338,8 +385,10 @@ def build_table(results: list, bases: dict, args, total_wall: float) -> dict:
             "mean_rms": _g(r["mean_rms"]), "mean_reward": _g(r["mean_reward"]),
             "diverged": r["diverged"], "episodes": r["episodes"], "frames": r["frames"],
             "wall_s": r["wall_s"], "cpu_s": r["cpu_s"],
+            "residual_scale": r.get("residual_scale"), "reward": r.get("reward"),
             "episodes_rms": [_g(v) for v in r["episodes_rms"]]}
     for c in cells.values():
+        c["paired"] = paired_to_baselines(c, bases[c["eval_family"]])
         rms = [s["mean_rms"] for s in c["seeds"].values()]
         rew = [s["mean_reward"] for s in c["seeds"].values()]
         c.update(mean_rms=_g(np.mean(rms)), min_rms=_g(min(rms)), max_rms=_g(max(rms)),
@@ -352,10 +401,15 @@ def build_table(results: list, bases: dict, args, total_wall: float) -> dict:
                 "diverged": b[c]["diverged"], "episodes": b[c]["episodes"],
                 "episodes_rms": [_g(v) for v in b[c]["episodes_rms"]]} for c in BASELINES}}
     return {
-        "schema": 1,
-        "what": "BenchMARL MAPPO/IPPO/MASAC (default hyper-parameters, residual on the paper's "
+        "schema": 2,
+        "what": "BenchMARL algorithms (default hyper-parameters, residual on the paper's "
                 "controller) against reference and lqr-tuned on the same dev episodes; "
-                "metric: lfdo-eval's rms_error (mean over episodes)",
+                "metric: lfdo-eval's rms_error (mean over episodes); paired: ratio of means "
+                "over the episodes, seeds pooled, 95% cluster bootstrap over episodes",
+        "options": dict(args.options),
+        "task_options": {f: dict(zip(("residual_scale", "reward"),
+                                     task_options(f, args.options), strict=True))
+                         for f in args.families},
         "command": "python examples/benchmarl_table.py " + " ".join(args.argv),
         "frames": args.frames, "episodes": args.episodes, "smoke": bool(args.smoke),
         "torch_threads": args.torch_threads,
@@ -379,12 +433,14 @@ def cmd_run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     plan = [(a, f, s) for f in args.families for a in args.algorithms for s in args.seeds]
     done = {}
+    want = {f: task_options(f, args.options) for f in args.families}
     for a, f, s in plan:
         p = out / "runs" / run_name(a, f, s) / "result.json"
         if p.exists():
             r = json.loads(p.read_text())
             if r["frames"] >= args.frames and r["episodes"] == args.episodes \
-                    and r.get("smoke", False) == bool(args.smoke):
+                    and r.get("smoke", False) == bool(args.smoke) \
+                    and (r.get("residual_scale"), r.get("reward")) == want[f]:
                 done[(a, f, s)] = r
     todo = [k for k in plan if k not in done]
     est = estimate(todo, args.frames)
@@ -439,29 +495,51 @@ def _classical(x: dict) -> str:
     return _f(x["mean_rms"]) + div
 
 
+def _ratio(p: dict | None) -> str:
+    if not p:
+        return "-"
+    return f"{p['ratio']:.3g} [{p['ci_low']:.3g}, {p['ci_high']:.3g}]"
+
+
+def _task_line(t: dict) -> str:
+    """What the tasks were: v1's reward and residual scale (schema 2) or v0's (schema 1)."""
+    if t.get("schema", 1) < 2:
+        return ("The tasks of `leader_follower_v0` (`reward=\"input\"`, `residual_scale = "
+                "20`).")
+    opts = t["task_options"]
+    rewards = sorted({o["reward"] for o in opts.values()})
+    scales = ", ".join(f"{o['residual_scale']:g} on `{f}`" for f, o in opts.items())
+    rule = ("" if "residual_scale" in t["options"]
+            else " (lfdo-train's rule on each training family)")
+    return f"Tasks: reward {', '.join(f'`{r}`' for r in rewards)}, residual scale {scales}{rule}."
+
+
 def render_table(t: dict | None) -> str:
-    """The markdown between the markers: the table of ``table.json`` (or a note that it
-    has not been produced yet)."""
+    """The markdown between the markers: the table of ``t`` (or a note that it has not
+    been produced yet)."""
     if t is None:
         return ("No results yet: `python examples/benchmarl_table.py run` then "
                 "`python examples/benchmarl_table.py render` write them here.\n")
     m = t["machine"]
     lines = [
         "<!-- Generated by examples/benchmarl_table.py render from "
-        "docs/data/benchmarl/table.json; do not edit by hand. -->",
+        "docs/data/benchmarl/; do not edit by hand. -->",
         "",
         f"Mean RMS tracking error (lfdo-eval's `rms_error`, lower is better) on the first "
         f"{t['episodes']} `{t['split']}` episodes of each evaluation family; learned: the "
         f"mean over {len(t['seeds'])} training seeds, [min, max] over seeds; `reference` "
-        f"and `lqr-tuned` on the same episodes. {t['frames']} frames per run, BenchMARL "
+        f"and `lqr-tuned` on the same episodes; the paired ratios (learned over each, the "
+        f"seeds pooled, [95% bootstrap interval over episodes]; below 1: the learned policy "
+        f"is better). {_task_line(t)} {t['frames']} frames per run, BenchMARL "
         f"{m['benchmarl']}'s default hyper-parameters, {t['torch_threads']} torch thread(s); "
         f"{t['runs']} runs, {t['cpu_s'] / 60:.0f} min of CPU time in all on a machine with "
         f"{m['cpus']} CPU cores (`{t['command']}`; the CPU time, since the wall time depends "
         "on what else runs).",
         "",
         "| trained on -> evaluated on | algorithm | learned | `reference` | `lqr-tuned` "
+        "| learned / `reference` | learned / `lqr-tuned` "
         "| episode reward: learned / `reference` / `lqr-tuned` |",
-        "|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for fam, target in t["families"].items():
         b = t["classical"][target]
@@ -474,29 +552,35 @@ def render_table(t: dict | None) -> str:
                 learned += f" ({c['n_seeds']} seeds)"
             if c["diverged"]:
                 learned += f" ({c['diverged']}/{c['n_seeds'] * t['episodes']} diverged)"
-
+            pr = c.get("paired") or paired_to_baselines(c, b)
             rew = " / ".join(_f(v) for v in (c["mean_reward"], b["reference"]["mean_reward"],
                                               b["lqr-tuned"]["mean_reward"]))
             lines.append(f"| `{fam}` -> `{target}` | {alg.upper()} | {learned} | "
-                         f"{_classical(b['reference'])} | {_classical(b['lqr-tuned'])} | {rew} |")
+                         f"{_classical(b['reference'])} | {_classical(b['lqr-tuned'])} | "
+                         f"{_ratio(pr.get('reference'))} | {_ratio(pr.get('lqr-tuned'))} | "
+                         f"{rew} |")
     if t.get("smoke"):
         lines += ["", "(smoke-size run: tiny networks and iterations, not a result)"]
     return "\n".join(lines) + "\n"
 
 
-def render_page(page: str, t: dict | None) -> str:
-    if BEGIN not in page or END not in page:
-        raise SystemExit(f"{PAGE}: markers {BEGIN} ... {END} missing")
-    head, rest = page.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    return head + BEGIN + "\n" + render_table(t) + END + tail
+def render_page(page: str, t: dict | None, begin: str = BEGIN, end: str = END) -> str:
+    if begin not in page or end not in page:
+        raise SystemExit(f"{PAGE}: markers {begin} ... {end} missing")
+    head, rest = page.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    return head + begin + "\n" + render_table(t) + end + tail
 
 
 def cmd_render(args) -> int:
     path, page_path = Path(args.json), Path(args.page)
-    t = json.loads(path.read_text()) if path.exists() else None
     page = page_path.read_text()
-    new = render_page(page, t)
+    new = page
+    for json_path, (begin, end) in ((path, (BEGIN, END)), (TABLE_V0, (BEGIN_V0, END_V0))):
+        if begin == BEGIN_V0 and begin not in page:
+            continue  # the v0 table is optional on a page; the v1 table is not
+        t = json.loads(json_path.read_text()) if json_path.exists() else None
+        new = render_page(new, t, begin, end)
     if args.check:
         if new != page:
             print(f"{page_path} is stale: run python examples/benchmarl_table.py render",
@@ -525,7 +609,7 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="what", required=True)
     r = sub.add_parser("run", help="train and evaluate every run (resumable)")
-    r.add_argument("--algorithms", type=_csv(str, ALGORITHMS), default=list(ALGORITHMS))
+    r.add_argument("--algorithms", type=_csv(str, CONTINUOUS), default=list(ALGORITHMS))
     r.add_argument("--seeds", type=_csv(int), default=list(SEEDS))
     r.add_argument("--families", type=_csv(str, EVAL_FAMILY), default=list(FAMILIES))
     r.add_argument("--frames", type=int, default=FRAMES, help="training frames per run")
@@ -535,6 +619,11 @@ def parse_args(argv=None):
                    help="training envs (default: BenchMARL's, 10; 2 with --smoke)")
     r.add_argument("--torch-threads", type=int, default=TORCH_THREADS,
                    help=f"torch threads for training (default {TORCH_THREADS})")
+    r.add_argument("--residual-scale", type=float, default=None,
+                   help="the tasks' residual_scale (default: theirs, lfdo-train's rule on the "
+                        "training family)")
+    r.add_argument("--reward", default=None,
+                   help="the tasks' reward (default: theirs, v1's; 'input' for the v0 table)")
     r.add_argument("--smoke", action="store_true",
                    help="tiny iterations and networks (a check, not a result)")
     r.add_argument("--out", default=str(OUT), help="run folders (default: runs/benchmarl-table)")
@@ -556,6 +645,10 @@ def parse_args(argv=None):
             p.error(f"--torch-threads: expected a positive integer, got {args.torch_threads}")
         if any(s < 0 for s in args.seeds):
             p.error("--seeds: expected non-negative integers")
+        if args.residual_scale is not None and not args.residual_scale > 0:
+            p.error(f"--residual-scale: expected a positive number, got {args.residual_scale}")
+        args.options = {k: v for k, v in (("residual_scale", args.residual_scale),
+                                          ("reward", args.reward)) if v is not None}
     return args
 
 

@@ -76,6 +76,33 @@ def test_task_options_reach_the_env_and_bad_ones_are_named(tmp_path):
     assert loaded.config["family"] == "ood-fast" and loaded.config["duration"] == 1.0
 
 
+def test_residual_tasks_scale_by_lfdo_trains_rule_unless_told():
+    """A residual task without a residual_scale gets lfdo-train's rule measured on its
+    training family (the same number lfdo-train's --residual-scale auto gives), in its
+    training and its evaluation env; options set it; a direct task has none."""
+    from lfdo_env.envs.scale import auto_residual_scale
+
+    task = LfdoTask.ATTACK_LINKS.get_task({"duration": 0.5})
+    want = auto_residual_scale({"scenario": "paper", "family": "attack-links",
+                                "control": "residual", "shared_reward": False, "duration": 0.5},
+                               8, 0)
+    assert task.residual_scale() == want and want != 20.0  # not the env's default
+    for evaluation in (False, True):
+        env = task.get_env_fun(num_envs=2, continuous_actions=True, seed=0, device="cpu",
+                               evaluation=evaluation)()
+        assert env.core.prototype.residual_scale == want
+    # the heldout hydra task evaluates on heldout but scales as it trains, on train
+    from lfdo_env.integrations.benchmarl import hydra_task_config
+
+    held = LfdoTask.HELDOUT.get_task({**dataclasses.asdict(hydra_task_config("heldout")),
+                                      "duration": 0.5})
+    assert held.residual_scale() == LfdoTask.TRAIN.get_task({"duration": 0.5}).residual_scale()
+    told = LfdoTask.TRAIN.get_task({"options": {"residual_scale": 3.0}})
+    assert told.residual_scale() == 3.0 and _make(told).core.prototype.residual_scale == 3.0
+    direct = LfdoTask.TRAIN.get_task({"control": "direct", "duration": 0.5})
+    assert direct.residual_scale() is None and "residual_scale" not in direct._env_kwargs()
+
+
 @pytest.mark.parametrize("algorithm", ["mappo", "ippo", "masac"])
 @pytest.mark.slow
 def test_smoke_training_runs_and_writes_csv_logs(algorithm, tmp_path):
@@ -322,6 +349,15 @@ def test_results_table_smoke_run_is_paired_resumable_and_renders(tmp_path):
         np.testing.assert_allclose(classical[name]["episodes_rms"], want, rtol=1e-5)
         assert classical[name]["mean_rms"] == pytest.approx(np.mean(want), rel=1e-5)
     assert table.stat().st_size < 50_000
+    # the task's residual scale and reward, recorded; the paired ratio, by hand
+    scale = LfdoTask.TRAIN.get_task({}).residual_scale()
+    assert run["residual_scale"] == scale and run["reward"] == "log-tracking"
+    assert t["task_options"] == {"train": {"residual_scale": scale, "reward": "log-tracking"}}
+    pr = cell["paired"]["reference"]
+    assert pr["ratio"] == pytest.approx(np.mean(run["episodes_rms"])
+                                        / np.mean(classical["reference"]["episodes_rms"]),
+                                        rel=1e-5)
+    assert pr["ci_low"] <= pr["ratio"] <= pr["ci_high"]
     # resumable: a second call finds the run done and trains nothing
     stamp = (out / "runs" / "mappo-train-s0" / "result.json").stat().st_mtime_ns
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
@@ -339,13 +375,23 @@ def test_results_table_smoke_run_is_paired_resumable_and_renders(tmp_path):
     assert text.endswith(f"{mod.END}\n\nafter\n") and "old" not in text
     head = next(line for line in text.splitlines() if line.startswith("| trained on"))
     assert "| learned |" in head and "| `reference` |" in head and "| `lqr-tuned` |" in head
+    assert "| learned / `reference` |" in head
     row = next(line for line in text.splitlines() if line.startswith("| `train`"))
     assert "MAPPO" in row and f"{classical['reference']['mean_rms']:.3g}" in row
+    assert f"| {pr['ratio']:.3g} [{pr['ci_low']:.3g}, {pr['ci_high']:.3g}] |" in row
+    assert f"residual scale {scale:g} on `train`" in text
+    # a changed residual scale is another run: not skipped
+    res = subprocess.run(cmd + ["--residual-scale", "2.5"], capture_output=True, text=True,
+                         timeout=300, cwd=tmp_path)
+    assert res.returncode == 0 and "1 runs (0 done)" in res.stdout, res.stderr[-3000:]
+    assert json.loads(table.read_text())["cells"]["mappo/train"]["seeds"]["0"][
+        "residual_scale"] == 2.5
 
 
 def test_results_table_in_the_docs_is_rendered_from_its_json():
-    """docs/integrations.md's BenchMARL table equals what the committed
-    docs/data/benchmarl/table.json renders (a note while it does not exist)."""
+    """docs/integrations.md's BenchMARL tables equal what the committed
+    docs/data/benchmarl/table.json (v1) and table_v0.json render (a note while one does
+    not exist)."""
     assert _table_script().main(["render", "--check"]) == 0
 
 
@@ -371,8 +417,11 @@ def test_results_table_scores_a_learned_policy_as_lfdo_eval_does(tmp_path):
     got = actor(td["followers", "observation"].numpy().reshape(-1, env.core.obs_dim))
     np.testing.assert_array_equal(got, want["followers", "action"].reshape(-1, 1).numpy())
     seeds = mod.eval_seeds("attack-links", 2)
-    ep = mod.rollout("attack-links", seeds, policy=actor)
-    actor.env_options = {"control": "residual"}  # what lfdo-eval asks of a policy object
+    scale = env.core.prototype.residual_scale  # the task's (lfdo-train's rule), not 20
+    assert scale == exp.task.residual_scale() != 20.0
+    ep = mod.rollout("attack-links", seeds, policy=actor, residual_scale=scale)
+    # what lfdo-eval asks of a policy object
+    actor.env_options = {"control": "residual", "residual_scale": scale}
     add_policy("benchmarl-table-test", 2, actor, train_seed=1)
     rows = run_group([Job("benchmarl-table-test", "attack-links", k, train_seed=1)
                       for k in range(2)])

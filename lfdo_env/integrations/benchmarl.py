@@ -83,7 +83,11 @@ class TaskConfig:
     the installed torch that still has it (0.24.1 does, 0.29.1 not) and PyAV;
     docs/integrations.md);
     ``options`` holds any other :func:`lfdo_env.make_env` option or scenario override
-    (``w_u``, ``residual_scale``, ``order``, ``dim``, ...).
+    (``w_u``, ``residual_scale``, ``order``, ``dim``, ...). Without a ``residual_scale``
+    there, a residual task's scale is lfdo-train's rule
+    (:data:`lfdo_env.envs.scale.AUTO_SCALE_RULE`, 8 envs from seed 0 of the training
+    family, the same for the evaluation env: :meth:`LfdoClass.residual_scale`), not the
+    env's constant default.
     """
 
     scenario: str = "paper"
@@ -190,9 +194,24 @@ class LfdoClass(TaskClass):
         base.update(config or {})
         super().__init__(name=name, config=_check_config(name, base))
 
-    def _env_kwargs(self, evaluation: bool = False) -> dict[str, Any]:
+    def residual_scale(self) -> float | None:
+        """The task's ``residual_scale``: ``options``'s, else (residual control) lfdo-train's
+        rule on the training env's options (measured once per process), else None."""
+        kw = self._env_kwargs(evaluation=False, scale=False)
+        if "residual_scale" in kw:
+            return float(kw["residual_scale"])
+        if kw.get("control", "residual") != "residual":
+            return None
+        from ..envs.scale import auto_residual_scale
+
+        rule = {k: v for k, v in kw.items() if k != "seed_offset"}
+        return auto_residual_scale(rule, 8, 0)
+
+    def _env_kwargs(self, evaluation: bool = False, scale: bool = True) -> dict[str, Any]:
         cfg = copy.deepcopy(self.config)
         kw = dict(cfg.pop("options"))
+        if scale and "residual_scale" not in kw and cfg["control"] == "residual":
+            kw["residual_scale"] = self.residual_scale()
         offset = cfg.pop("seed_offset")
         test_family, test_seeds = cfg.pop("test_family"), cfg.pop("test_seeds")
         cfg.pop("render")

@@ -3,6 +3,7 @@ design, with and without anti-windup, on development seeds.
 
     python examples/saturation_calibration.py measure  # lfdo-eval on dev, then render
     python examples/saturation_calibration.py rate     # input rates on dev, then render
+    python examples/saturation_calibration.py rate-probe  # an emulated rate limit on dev
     python examples/saturation_calibration.py render   # docs/data/saturation*.json -> the page
 
 ``measure`` runs ``lfdo-eval --split dev`` on ``heldout`` and ``saturated`` (the same seeds
@@ -18,6 +19,18 @@ paper's controller's ``heldout`` episodes (the draws of ``make_env(family="heldo
 ``reset(seed=s)``, dev seeds), the peak rate of change of its applied input, control step
 to control step, over the peak rate of the tracking need ``u_0 + f_0 - f_i``, over the
 whole episode and after its first second.
+
+``rate-probe`` measures what such a rate limit does to the paper's controller, without an
+axis of the core: an *emulation* on the same episodes. Before each control step the
+step is taken and the state put back, to find the offset (the residual's channel,
+constant over the step) that keeps the applied input at the end of the step within
+``r dt`` of its value at the end of the previous one (a secant solve of a few such trial
+steps, :func:`_rate_offset`); then the step is taken with it. The observers read the offset
+as part of the command, so they see the applied input, as with ``anti_windup``. ``r`` is a
+factor times the episode's peak need rate (as ``rate``), and the actuator starts either at
+rest (0 before the first step) or at the command of ``t = 0``. It reports, per start and
+factor, the median over episodes of the RMS error over the unlimited episode's, and the
+episodes whose error passed the env's divergence bound.
 """
 
 from __future__ import annotations
@@ -35,6 +48,11 @@ PAGE = ROOT / "docs" / "robustness.md"
 RATE_DATA = ROOT / "docs" / "data" / "saturation_rate.json"
 BEGIN, END = "<!-- BEGIN saturation-calibration -->", "<!-- END saturation-calibration -->"
 RATE_BEGIN, RATE_END = "<!-- BEGIN saturation-rate -->", "<!-- END saturation-rate -->"
+PROBE_DATA = ROOT / "docs" / "data" / "saturation_rate_probe.json"
+PROBE_BEGIN, PROBE_END = ("<!-- BEGIN saturation-rate-probe -->",
+                          "<!-- END saturation-rate-probe -->")
+PROBE_FACTORS = (1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0)
+PROBE_STARTS = ("rest", "command")
 DESIGNS = ("reference", "reference-tuned", "adrc-tuned", "lqr-tuned")
 POLICIES = tuple(p for d in DESIGNS for p in (d, f"{d}-aw")) + ("reference-tuned-saturated",)
 """Each design with its anti-windup sibling, then the paper's controller tuned on
@@ -131,6 +149,145 @@ def render_rate(res: dict) -> str:
             f"after the first second {q(res['after_1s'])}.\n")
 
 
+def _heldout_batch(seeds: int):
+    """The paper's controller's ``heldout`` episodes of ``DEV_SEEDS[:seeds]`` (as
+    ``make_env(family="heldout").reset(seed=s)`` draws them): the instantiated scenarios
+    and each one's peak need rate ``max |d/dt (u_0 + f_0 - f_i)|`` (control step to step)."""
+    import lfdo_env as L
+    from lfdo_env.core.simulate import record
+    from lfdo_env.core.system import Batch, instantiate
+    from lfdo_env.envs.families import DEV_SEEDS, get_family
+
+    fam, base = get_family("heldout"), L.get_scenario("paper")
+    scens = []
+    for s in DEV_SEEDS[:seeds]:
+        rng = np.random.default_rng(s)  # as make_env's reset(seed=s)
+        scens.append(instantiate(fam.sample(rng, base), rng))
+    trs = record(Batch(scens), base.n_steps)
+    need_rate = np.array([float(np.abs(np.diff(tr.u0[:, None] + tr.f0[:, None] - tr.f,
+                                               axis=0)).max()) / base.dt for tr in trs])
+    return base, scens, need_rate
+
+
+def _rate_offset(b, prev, lim, iters: int = 6):
+    """The step's input offset that puts the applied input at its end on the nearer edge
+    of ``[prev - lim, prev + lim]`` where the unlimited step would leave that band (zero
+    elsewhere): a secant solve per follower and axis, each trial step taken and undone."""
+    from lfdo_env.core.layout import OUT_U
+
+    arrays = (b.sys.y, b.sys.step_idx, b.sys.sv_at, b.sys.sv_now)
+    keep = tuple(a.copy() for a in arrays)
+
+    def trial(off):
+        u = b.step(off)[:, OUT_U].copy()
+        for a, saved in zip(arrays, keep, strict=True):
+            a[...] = saved
+        return u
+
+    off0 = np.zeros_like(b.offset)
+    u0 = trial(off0)
+    target = np.clip(u0, prev - lim, prev + lim)
+    bind = target != u0
+    if not bind.any():
+        return off0
+    off1 = np.where(bind, target - u0, 0.0)  # slope 1 as the first guess
+    u1 = trial(off1)
+    for _ in range(iters):
+        d_off, d_u = off1 - off0, u1 - u0
+        slope = np.where(np.abs(d_off) > 0, d_u / np.where(d_off == 0, 1.0, d_off), 1.0)
+        slope = np.where(np.isfinite(slope) & (np.abs(slope) > 1e-3), slope, 1.0)
+        nxt = np.where(bind, off1 + (target - u1) / slope, 0.0)
+        off0, u0, off1 = off1, u1, nxt
+        u1 = trial(off1)
+    return off1
+
+
+def rate_limited_rms(base, scens, rate, start: str, bound: float,
+                     n_steps: int | None = None) -> list:
+    """The emulated rate limit of the module doc on every episode at once (``rate`` (E,)
+    per episode), then the same episodes with no limit: for each, per episode the RMS over
+    followers and recorded steps (``t = 0`` included, up to the step that passed
+    ``bound``) of ``||x_i - x_0||``, whether it passed ``bound``, and the largest step of
+    the applied input over the limit's ``r dt`` while it had not (``n_steps``: fewer steps
+    than the episode's)."""
+    from lfdo_env.core.layout import OUT_U
+    from lfdo_env.core.system import Batch
+
+    def err2(b):
+        return ((b.block("x") - b.block("x0")[:, None]) ** 2).sum(axis=2)  # (E, N)
+
+    out = []
+    for limited in (True, False):
+        b = Batch(scens)
+        sq, count = err2(b).sum(axis=1), np.ones(len(scens))
+        alive = np.ones(len(scens), bool)
+        lim = (np.asarray(rate, float) * base.dt)[:, None, None]
+        prev = b.out[:, OUT_U].copy() if start == "command" else np.zeros_like(b.offset)
+        off = np.zeros_like(b.offset)
+        worst = np.zeros(len(scens))
+        with np.errstate(all="ignore"):
+            for _ in range(n_steps or base.n_steps):
+                if limited:
+                    off[...] = _rate_offset(b, prev, lim)
+                u = b.step(off)[:, OUT_U].copy()
+                jump = (np.abs(u - prev) / lim).max(axis=(1, 2))
+                worst[alive] = np.maximum(worst[alive], jump[alive])
+                prev = u
+                e2 = err2(b)
+                sq[alive] += e2[alive].sum(axis=1)
+                count[alive] += 1
+                alive &= np.sqrt(e2.max(axis=1)) <= bound  # nan: passed too
+                if not alive.any():
+                    break
+        out.append((np.sqrt(sq / (count * b.n)), ~alive, worst))
+    return out
+
+
+def probe_rate(seeds: int) -> dict:
+    from lfdo_env.envs.options import DEFAULTS
+
+    base, scens, need_rate = _heldout_batch(seeds)
+    bound = float(DEFAULTS.divergence_bound)
+    rows = []
+    for start in PROBE_STARTS:
+        for f in PROBE_FACTORS:
+            (lim, div, worst), (free, free_div, _) = rate_limited_rms(
+                base, scens, f * need_rate, start, bound)
+            assert not free_div.any()
+            rows.append({"start": start, "factor": f,
+                         "median_ratio": float(np.median(lim / free)),
+                         "diverged": int(div.sum()),
+                         "worst_step": float(worst[~div].max()) if (~div).any() else None})
+    out = {"command": f"python examples/saturation_calibration.py rate-probe --seeds {seeds}",
+           "seeds": f"DEV_SEEDS[:{seeds}]", "episodes": len(scens), "bound": bound,
+           "rows": rows}
+    PROBE_DATA.write_text(json.dumps(out, indent=1) + "\n")
+    return out
+
+
+def render_probe(res: dict) -> str:
+    lines = [f"Measured by `{res['command']}` on `{res['seeds']}` (development seeds, "
+             f"`heldout`); rendered from `docs/data/saturation_rate_probe.json`. An emulation "
+             "(module doc of `examples/saturation_calibration.py`), not an axis of the core: "
+             "the applied input at the end of each control step stays within `r dt` of the "
+             "previous one, with `r` the factor times the episode's peak need rate; the "
+             "observers see the applied input (the largest step of the applied input in the "
+             "episodes that did not diverge is "
+             f"{max(r['worst_step'] for r in res['rows'] if r['worst_step'] is not None):.4g}"
+             " `r dt`). Per start of the actuator, the median over "
+             "the episodes of the paper's controller's RMS error over its unlimited one, and "
+             f"the episodes whose error passed {res['bound']:g} (of {res['episodes']}).", "",
+             "| factor | " + " | ".join(f"from {s}: median ratio | diverged"
+                                       for s in PROBE_STARTS) + " |",
+             "|---|" + "---|---|" * len(PROBE_STARTS)]
+    by = {(r["start"], r["factor"]): r for r in res["rows"]}
+    for f in sorted({r["factor"] for r in res["rows"]}):
+        cells = [f"{by[s, f]['median_ratio']:.3g} | {by[s, f]['diverged']}"
+                 for s in PROBE_STARTS]
+        lines.append(f"| {f:g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def render(check: bool) -> int:
     sys.path.insert(0, str(ROOT / "docs"))  # docs/_blocks.py: the renderers' shared block
     from _blocks import write_or_check
@@ -139,17 +296,19 @@ def render(check: bool) -> int:
     block = BEGIN + "\n" + render_table(json.loads(DATA.read_text())) + END
     rc = write_or_check(PAGE, BEGIN, END, block, check, here)
     block = RATE_BEGIN + "\n" + render_rate(json.loads(RATE_DATA.read_text())) + RATE_END
-    return rc or write_or_check(PAGE, RATE_BEGIN, RATE_END, block, check, here)
+    rc = write_or_check(PAGE, RATE_BEGIN, RATE_END, block, check, here) or rc
+    block = PROBE_BEGIN + "\n" + render_probe(json.loads(PROBE_DATA.read_text())) + PROBE_END
+    return write_or_check(PAGE, PROBE_BEGIN, PROBE_END, block, check, here) or rc
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("what", choices=("measure", "rate", "render"))
+    p.add_argument("what", choices=("measure", "rate", "rate-probe", "render"))
     p.add_argument("--seeds", type=int, default=100)
     p.add_argument("--check", action="store_true", help="render: exit 1 if the page is stale")
     a = p.parse_args(argv)
-    if a.what in ("measure", "rate"):
-        (measure if a.what == "measure" else measure_rate)(a.seeds)
+    if a.what in ("measure", "rate", "rate-probe"):
+        {"measure": measure, "rate": measure_rate, "rate-probe": probe_rate}[a.what](a.seeds)
         return render(False)
     return render(a.check)
 

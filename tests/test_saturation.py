@@ -202,3 +202,35 @@ def test_the_input_rate_measurement_is_what_the_code_measures_now():
     np.testing.assert_allclose(now["whole"], res["whole"], rtol=1e-9)
     np.testing.assert_allclose(now["after_1s"], res["after_1s"], rtol=1e-9)
     assert res["whole"][0] > 1.2 and res["after_1s"][0] > 1.0
+
+
+def test_the_rate_limit_emulation_holds_its_limit_and_is_exact_when_it_cannot_bind():
+    """examples/saturation_calibration.py's emulated rate limit: a limit no step reaches
+    leaves the episodes bitwise those without one; a binding limit (1.5x the need's peak
+    rate, which the unlimited input exceeds at once) keeps every step of the applied input
+    within r dt, on dev episodes, from rest and from the command."""
+    cal = _calibration()
+    base, scens, need_rate = cal._heldout_batch(2)
+    (lim, div, worst), (free, free_div, free_worst) = cal.rate_limited_rms(
+        base, scens, 1e9 * need_rate, "command", 1e4, n_steps=40)
+    np.testing.assert_array_equal(lim, free)
+    assert not div.any() and not free_div.any() and (worst < 1e-3).all()
+    for start in ("rest", "command"):
+        (lim, div, worst), (free, _, free_worst) = cal.rate_limited_rms(
+            base, scens, 1.5 * need_rate, start, 1e4, n_steps=40)
+        assert (free_worst > 1.5).all()  # the unlimited input steps faster than the limit
+        assert (worst <= 1.0 + 1e-6).all(), worst
+        assert np.isfinite(lim).all() and not np.array_equal(lim, free)
+
+
+def test_the_rate_limit_probe_table_is_rendered_from_its_data():
+    """docs/robustness.md's probe table is the rendering of its data, measured on dev seeds,
+    every start at every factor."""
+    import json
+
+    cal = _calibration()
+    res = json.loads(cal.PROBE_DATA.read_text())
+    assert res["seeds"].startswith("DEV_SEEDS[:")
+    assert {(r["start"], r["factor"]) for r in res["rows"]} == {
+        (s, f) for s in cal.PROBE_STARTS for f in cal.PROBE_FACTORS}
+    assert cal.render(check=True) == 0

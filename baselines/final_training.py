@@ -30,8 +30,11 @@ candidate beats the zero residual the lowest checkpoint is shipped all the same 
 pipeline count stays three) and its ``.json`` says ``better_than_base: false``, which the
 model card prints. The rule was fixed before the final runs; nothing here reads test seeds.
 
-Order 2 only (:data:`ORDERS_OF`): the order-1 files are the leader_follower_v0 runs (their
-configs record no reward, i.e. ``input``), kept until they are retrained.
+Order 2 is the benchmark's (every family is second order); order 1 (the main job's
+``paper-first-order`` scenario) is retrained with the same recipe for the two clean-family
+policies, while the robust ones' order-1 files are still the leader_follower_v0 runs
+(:data:`ORDERS_OF`). ``--order`` limits ``run``, ``select`` and ``ship`` to some orders (a
+retraining of one order keeps the other's files).
 """
 
 from __future__ import annotations
@@ -78,11 +81,12 @@ RECIPES = {
     "residual-ppo-robust": COMMON + ROBUST,
 }
 """Policy name -> the ``lfdo-train`` flags beside ``--order``, ``--seed`` and ``--out``."""
-ORDERS_OF = {name: (2,) for name in RECIPES}
-"""The orders each policy is retrained in: order 2 (the families are second order); the
-order-1 files are still the leader_follower_v0 runs. (Retraining the headline in first
-order too, for the main job's ``paper-first-order`` scenario, was started and stopped: it
-did not fit the session's CPU time beside the second-order runs.)"""
+ORDERS_OF = {name: (2,) if "robust" in name else (2, 1) for name in RECIPES}
+"""The orders each policy is trained in, with the same flags in both (the recipe was fixed
+by the order-2 dev pilots before either order's final runs). The robust recipes are order 2
+only: their order-1 runs (12M steps each, then a selection over the eleven members of the
+mixture) did not fit the session that retrained order 1, and their order-1 files are still
+the leader_follower_v0 runs, as their model cards say."""
 SELECT_FAMILIES = {name: ("train,ood-fast,ood-large" if "robust" not in name else None)
                    for name in RECIPES}
 """The families each policy is selected on (None: the members of its training mixture)."""
@@ -90,11 +94,11 @@ SELECT_EPISODES = 64
 MODELS = Path(__file__).resolve().parent / "models"
 
 
-def commands(runs: Path = Path("runs")) -> list:
-    """``(name, order, seed, out, argv)`` of every final-training run, in the order they run
-    (order 2 first: the families are second order)."""
+def commands(runs: Path = Path("runs"), orders=ORDERS) -> list:
+    """``(name, order, seed, out, argv)`` of every final-training run of ``orders``, in the
+    order they run (order 2 first: the families are second order)."""
     out = []
-    for order in ORDERS:
+    for order in (o for o in ORDERS if o in orders):
         for seed in SEEDS:
             for name, flags in RECIPES.items():
                 if order not in ORDERS_OF[name]:
@@ -106,10 +110,10 @@ def commands(runs: Path = Path("runs")) -> list:
     return out
 
 
-def run(workers: int, runs: Path) -> int:
-    """Run every command whose ``OUT/model.zip`` is missing, ``workers`` at a time; each
-    run's output goes to ``OUT.log``. Returns the number of failed runs."""
-    todo = [c for c in commands(runs) if not (c[3] / "model.zip").is_file()]
+def run(workers: int, runs: Path, orders=ORDERS) -> int:
+    """Run every command of ``orders`` whose ``OUT/model.zip`` is missing, ``workers`` at a
+    time; each run's output goes to ``OUT.log``. Returns the number of failed runs."""
+    todo = [c for c in commands(runs, orders) if not (c[3] / "model.zip").is_file()]
     runs.mkdir(parents=True, exist_ok=True)
 
     def one(c) -> int:
@@ -125,11 +129,11 @@ def run(workers: int, runs: Path) -> int:
         return sum(rc != 0 for rc in pool.map(one, todo))
 
 
-def select_runs(runs: Path) -> list:
-    """Model selection (:func:`lfdo_env.baselines.selection.select`) of every finished run;
-    returns ``(run, validation)`` pairs."""
+def select_runs(runs: Path, orders=ORDERS) -> list:
+    """Model selection (:func:`lfdo_env.baselines.selection.select`) of every finished run
+    of ``orders``; returns ``(run, validation)`` pairs."""
     done = []
-    for name, _order, _seed, run_dir, _argv in commands(runs):
+    for name, _order, _seed, run_dir, _argv in commands(runs, orders):
         if (run_dir / "model.zip").is_file():
             res = select(run_dir, families=SELECT_FAMILIES[name], n_episodes=SELECT_EPISODES)
             print(f"selected {run_dir}: {res['best']['checkpoint']} (geomean "
@@ -277,11 +281,12 @@ def ship(runs: Path, models: Path = MODELS, orders=ORDERS) -> list:
 
 
 def curves(runs: Path, figures: Path, data: Path) -> list:
-    """The learning curves of each policy over its seeds (their ``validation.csv``):
-    ``figures/learning_curves_<name>.png`` and ``data/<name>.csv``; returns the paths."""
+    """The learning curves of each policy over its order-2 seeds (their ``validation.csv``;
+    order 2 is the benchmark's): ``figures/learning_curves_<name>.png`` and
+    ``data/<name>.csv``; returns the paths."""
     out = []
     for name in RECIPES:
-        dirs = [c[3] for c in commands(runs) if c[0] == name
+        dirs = [c[3] for c in commands(runs, orders=(2,)) if c[0] == name
                 and (c[3] / "validation.csv").is_file()]
         if not dirs:
             continue
@@ -300,16 +305,17 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=1, help="runs at once (default: 1)")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="run folders (default: runs)")
     p.add_argument("--order", type=int, choices=(1, 2), nargs="+", default=list(ORDERS),
-                   help=f"ship only these orders (default: {' '.join(map(str, ORDERS))})")
+                   help="run, select or ship only these orders (default: "
+                        f"{' '.join(map(str, ORDERS))})")
     a = p.parse_args(argv)
     if a.what == "list":
-        for c in commands(a.runs):
+        for c in commands(a.runs, tuple(a.order)):
             print(shlex.join(c[4]))
         return 0
     if a.what == "run":
-        return 1 if run(a.workers, a.runs) else 0
+        return 1 if run(a.workers, a.runs, tuple(a.order)) else 0
     if a.what == "select":
-        select_runs(a.runs)
+        select_runs(a.runs, tuple(a.order))
         return 0
     if a.what == "curves":
         docs = Path(__file__).resolve().parents[1] / "docs"

@@ -34,8 +34,8 @@ ROOT = DOCS.parent
 DATA = DOCS / "data"
 MODELS = ROOT / "baselines" / "models"
 LEARNED = ("residual-ppo", "residual-ppo-lqr", "residual-ppo-robust", "residual-ppo-robust-lqr")
-TRAINED_ON_F_ALONE = ("residual-ppo-robust", "residual-ppo-robust-lqr")
-"""Shipped policies trained and selected on the ``nonlinear`` family before 2026-12-18, when
+TRAINED_ON_F_ALONE = (("residual-ppo-robust", 2), ("residual-ppo-robust-lqr", 2))
+"""Shipped ``(policy, order)`` files trained and selected on the ``nonlinear`` family before 2026-12-18, when
 its divergence criterion and effort term read f_i alone instead of the total disturbance
 f_i + g_i (docs/model.md, "Nonlinear followers"): their model cards say so."""
 """The shipped learned policies, in the order the pages list them."""
@@ -273,7 +273,9 @@ def headline_sentences(summary: dict, pareto: list | None = None) -> str:
     if even:
         say.append(f"the interval includes 1 (no difference shown) on {', '.join(even)}")
     if better:
-        say.append(f"it is better on {', '.join(better)}")
+        who = "it" if say else f"`{a}`"
+        say.append(f"{who} is better than `{b}` on "
+                   + ("every scenario" if len(better) == len(cols) else ", ".join(better)))
     if say:
         text = "; ".join(say)
         parts.append(text[0].upper() + text[1:] + ".")
@@ -682,12 +684,12 @@ CARDS = {
         "A residual on top of the paper's observer-based controller, trained with PPO "
         "(stable-baselines3) on the clean `train` family: every follower runs the same "
         "MLP on its local observation, and its action, times `residual_scale`, is added to "
-        "the paper's control input. Order 2 is the leader_follower_v1 recipe "
+        "the paper's control input. The recipe is leader_follower_v1's "
         "(`baselines/final_training.py`): the `log-tracking` reward, a zero-initialised "
         "residual with a critic warm-up, the residual scale set by its base "
         "(`--residual-scale auto`), the error integral in the observation "
-        "(`--obs-integral`), and model selection on validation seeds; order 1 is still the "
-        "leader_follower_v0 run (`input` reward, scale 20), not retrained yet. It makes "
+        "(`--obs-integral`), and model selection on validation seeds (an order whose files "
+        "are older runs says so below). It makes "
         "the paper's controller worse where the actuators are weak (`uncertain-gain`, "
         "`compound`): [Dev pilots](pilots.md#where-the-residuals-on-the-papers-controller-"
         "lose-weak-actuators)."),
@@ -697,17 +699,14 @@ CARDS = {
         "the paper gains'; the strongest classical controller of the dev ranking) instead "
         "of the paper's controller. The base is part of the policy's interface (its "
         "`env_kwargs` name `controller`), so every env the policy acts in runs `lqr-tuned`'s "
-        "gains and substeps under it. Trained by `lfdo-train --controller lqr-tuned`; "
-        "order 2 with the v1 recipe, order 1 still the leader_follower_v0 run."),
+        "gains and substeps under it. Trained by `lfdo-train --controller lqr-tuned`."),
     "residual-ppo-robust": (
         "The residual trained on the equal mixture of `train` and every robustness family "
         "(the recalibrated noise, delay, switching, directed and input-gain axes, "
         "`compound`, the link attacks, the Byzantine follower and the nonlinear "
         "followers). It observes the five datasheet entries (`obs_specs`: the noise levels, "
         "the link delay and the loss probability) and normalises observations with frozen "
-        "statistics of the clean `train` family (`--obs-norm train`). The order-1 files "
-        "(leader_follower_v0) also divide each episode's rewards by the base's cost "
-        "(`--reward-norm reference`); the v1 reward needs no such normalisation. Like "
+        "statistics of the clean `train` family (`--obs-norm train`). Like "
         "`residual-ppo` it makes the paper's controller worse where the actuators are weak "
         "(`uncertain-gain`, `compound`), though both are in its training mixture: [Dev "
         "pilots](pilots.md#where-the-residuals-on-the-papers-controller-lose-weak-"
@@ -790,6 +789,10 @@ def render_cards(models: Path = MODELS) -> str:
             cfg0 = entries[0][1]
             parts.append(f"### Order {order}: {len(seeds)} training seeds "
                          f"({', '.join(map(str, seeds))})\n")
+            if "reward" not in cfg0["env_kwargs"]:  # recorded since v1
+                parts.append("These files are the leader_follower_v0 runs (the `input` "
+                             "reward, a constant residual scale, no model selection), not "
+                             "retrained with the v1 recipe.\n")
             parts.append(f"Files `{name}-order{order}-seed<S>.zip` / `.json`. "
                          "The command of seed "
                          f"{seeds[0]} (the others differ only in `--seed` and `--out`):\n")
@@ -823,7 +826,7 @@ def render_cards(models: Path = MODELS) -> str:
                 parts.append(f"Model selection ({v0['seeds']}, {v0['n_episodes']} episodes "
                              f"per family, paired with the zero residual): {v0['rule']}.\n")
                 parts.append(validation_table(entries) + "\n")
-                if name in TRAINED_ON_F_ALONE and "nonlinear" in v0["families"]:
+                if (name, order) in TRAINED_ON_F_ALONE and "nonlinear" in v0["families"]:
                     parts.append("Trained and selected before the fix of the `nonlinear` "
                                  "family's criterion ([The model](model.md#nonlinear-"
                                  "followers)): in its training and in these validation "

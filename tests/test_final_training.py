@@ -101,18 +101,19 @@ def test_ship_copies_the_selected_checkpoints_with_their_commands(tmp_path):
     models.mkdir()
     (models / "residual-ppo-lqr-order2-seed9.zip").write_text("old")  # replaced
     (models / "residual-ppo-order1-seed0.zip").write_text("other order")  # not retrained: kept
-    cmds = ft.commands(runs)
+    cmds = ft.commands(runs, orders=(2,))  # a retraining of order 2 only
+    assert {c[1] for c in cmds} == {2} and {c[1] for c in ft.commands(runs)} == {1, 2}
     first = cmds[0]
     _fake_run(first[3], first[0], first[2], 400, {400: 0.9, 800: 0.95})
     with pytest.raises(SystemExit, match="unfinished runs"):
-        ft.ship(runs, models)
+        ft.ship(runs, models, orders=(2,))
     assert (models / "residual-ppo-lqr-order2-seed9.zip").exists()
     for name, _order, seed, out, _argv in cmds[1:]:
         best = None if (name, seed) == ("residual-ppo-robust", 1) else 800
         _fake_run(out, name, seed, best, {400: 0.9, 800: 0.95} if best is None
                   else {400: 0.99, 800: 0.97})
-    got = ft.ship(runs, models)
-    assert len(got) == sum(map(len, ft.ORDERS_OF.values())) * len(ft.SEEDS)
+    got = ft.ship(runs, models, orders=(2,))
+    assert len(got) == len(ft.RECIPES) * len(ft.SEEDS)
     assert not (models / "residual-ppo-lqr-order2-seed9.zip").exists()
     assert (models / "residual-ppo-order1-seed0.zip").read_text() == "other order"
     assert not list(models.glob("*.tmp"))

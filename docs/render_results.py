@@ -35,9 +35,10 @@ DATA = DOCS / "data"
 MODELS = ROOT / "baselines" / "models"
 LEARNED = ("residual-ppo", "residual-ppo-lqr", "residual-ppo-robust", "residual-ppo-robust-lqr")
 TRAINED_ON_F_ALONE = (("residual-ppo-robust", 2), ("residual-ppo-robust-lqr", 2))
-"""Shipped ``(policy, order)`` files trained and selected on the ``nonlinear`` family before 2026-12-18, when
-its divergence criterion and effort term read f_i alone instead of the total disturbance
-f_i + g_i (docs/model.md, "Nonlinear followers"): their model cards say so."""
+"""Shipped ``(policy, order)`` files trained and selected on the ``nonlinear`` family before
+2026-12-18, when its divergence criterion and effort term read f_i alone instead of the
+total disturbance f_i + g_i (docs/model.md, "Nonlinear followers"): their model cards say
+so."""
 """The shipped learned policies, in the order the pages list them."""
 DECLARED = "lqr-tuned"
 """The classical opponent every family is compared against, fixed on dev (the headline's)."""

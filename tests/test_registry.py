@@ -252,8 +252,10 @@ def test_a_config_whose_recorded_layout_this_version_does_not_build_is_refused(t
 
     cfg = json.loads(config_path(resolve_model("residual-ppo", 2)).read_text())
     check_config({**cfg, "obs_layout": ob.obs_layout(2, 1, obs_integral=True)})
-    old = json.loads(config_path(resolve_model("residual-ppo", 1)).read_text())  # a v0 run
-    check_config({**old, "obs_layout": ob.obs_layout(1, 1)})
+    # a v0 run (layout 1, no error integral): the robust residuals' order-1 files
+    old = json.loads(config_path(resolve_model("residual-ppo-robust", 1)).read_text())
+    assert "reward" not in old["env_kwargs"]
+    check_config({**old, "obs_layout": ob.obs_layout(1, 1, obs_specs=True)})
     with pytest.raises(ConfigError, match=r"^config: obs_layout: 'lfdo-obs/0 order=2"):
         check_config({**cfg, "obs_layout": "lfdo-obs/0 order=2 dim=1 specs=none"})
 

@@ -65,6 +65,7 @@ from torchrl.envs import EnvBase
 
 from ..envs.families import HELDOUT_SEEDS, get_family, list_families
 from ..envs.parallel import make_env
+from ..envs.scale import auto_residual_scale
 from ..envs.torchrl_env import GROUP, make_torchrl_env
 from ..errors import ConfigError, did_you_mean
 
@@ -202,8 +203,6 @@ class LfdoClass(TaskClass):
             return float(kw["residual_scale"])
         if kw.get("control", "residual") != "residual":
             return None
-        from ..envs.scale import auto_residual_scale
-
         rule = {k: v for k, v in kw.items() if k != "seed_offset"}
         return auto_residual_scale(rule, 8, 0)
 

@@ -424,8 +424,11 @@ def build_table(results: list, bases: dict, args, total_wall: float) -> dict:
 
 
 def estimate(todo: list, frames: int) -> float:
-    """Seconds for the runs ``todo`` from :data:`SECONDS_PER_KFRAME`."""
-    return sum(SETUP_SECONDS + SECONDS_PER_KFRAME[a] * frames / 1000 for a, _, _ in todo)
+    """Seconds for the runs ``todo`` from :data:`SECONDS_PER_KFRAME` (an algorithm not
+    measured there counts as the slowest that is)."""
+    slowest = max(SECONDS_PER_KFRAME.values())
+    return sum(SETUP_SECONDS + SECONDS_PER_KFRAME.get(a, slowest) * frames / 1000
+               for a, _, _ in todo)
 
 
 def cmd_run(args) -> int:

@@ -427,3 +427,15 @@ def test_results_table_scores_a_learned_policy_as_lfdo_eval_does(tmp_path):
                       for k in range(2)])
     np.testing.assert_allclose(ep["rms"], [r["rms_error"] for r in rows], rtol=1e-9)
     assert ep["diverged"] == [bool(r["diverged"]) for r in rows]
+
+
+def test_results_table_estimates_every_algorithm_it_accepts():
+    """``run`` prints an estimate before its first run for every algorithm ``--algorithms``
+    takes: one without a measured rate counts as the slowest measured one."""
+    mod = _table_script()
+    slowest = max(mod.SECONDS_PER_KFRAME, key=mod.SECONDS_PER_KFRAME.get)
+    for a in mod.CONTINUOUS:
+        est = mod.estimate([(a, "train", 0)], 6000)
+        assert mod.SETUP_SECONDS < est <= mod.estimate([(slowest, "train", 0)], 6000)
+    assert mod.estimate([("iddpg", "train", 0)], 6000) == mod.estimate([(slowest, "train", 0)],
+                                                                       6000)

@@ -203,10 +203,10 @@ def _rate_offset(b, prev, lim, iters: int = 6):
 
 
 def rate_limited_rms(base, scens, rate, start: str, bound: float,
-                     n_steps: int | None = None) -> list:
+                     n_steps: int | None = None, limited: bool = True) -> tuple:
     """The emulated rate limit of the module doc on every episode at once (``rate`` (E,)
-    per episode), then the same episodes with no limit: for each, per episode the RMS over
-    followers and recorded steps (``t = 0`` included, up to the step that passed
+    per episode; ``limited`` False: the same episodes with no limit): per episode the RMS
+    over followers and recorded steps (``t = 0`` included, up to the step that passed
     ``bound``) of ``||x_i - x_0||``, whether it passed ``bound``, and the largest step of
     the applied input over the limit's ``r dt`` while it had not (``n_steps``: fewer steps
     than the episode's)."""
@@ -216,31 +216,28 @@ def rate_limited_rms(base, scens, rate, start: str, bound: float,
     def err2(b):
         return ((b.block("x") - b.block("x0")[:, None]) ** 2).sum(axis=2)  # (E, N)
 
-    out = []
-    for limited in (True, False):
-        b = Batch(scens)
-        sq, count = err2(b).sum(axis=1), np.ones(len(scens))
-        alive = np.ones(len(scens), bool)
-        lim = (np.asarray(rate, float) * base.dt)[:, None, None]
-        prev = b.out[:, OUT_U].copy() if start == "command" else np.zeros_like(b.offset)
-        off = np.zeros_like(b.offset)
-        worst = np.zeros(len(scens))
-        with np.errstate(all="ignore"):
-            for _ in range(n_steps or base.n_steps):
-                if limited:
-                    off[...] = _rate_offset(b, prev, lim)
-                u = b.step(off)[:, OUT_U].copy()
-                jump = (np.abs(u - prev) / lim).max(axis=(1, 2))
-                worst[alive] = np.maximum(worst[alive], jump[alive])
-                prev = u
-                e2 = err2(b)
-                sq[alive] += e2[alive].sum(axis=1)
-                count[alive] += 1
-                alive &= np.sqrt(e2.max(axis=1)) <= bound  # nan: passed too
-                if not alive.any():
-                    break
-        out.append((np.sqrt(sq / (count * b.n)), ~alive, worst))
-    return out
+    b = Batch(scens)
+    sq, count = err2(b).sum(axis=1), np.ones(len(scens))
+    alive = np.ones(len(scens), bool)
+    lim = (np.asarray(rate, float) * base.dt)[:, None, None]
+    prev = b.out[:, OUT_U].copy() if start == "command" else np.zeros_like(b.offset)
+    off = np.zeros_like(b.offset)
+    worst = np.zeros(len(scens))
+    with np.errstate(all="ignore"):
+        for _ in range(n_steps or base.n_steps):
+            if limited:
+                off[...] = _rate_offset(b, prev, lim)
+            u = b.step(off)[:, OUT_U].copy()
+            jump = (np.abs(u - prev) / lim).max(axis=(1, 2))
+            worst[alive] = np.maximum(worst[alive], jump[alive])
+            prev = u
+            e2 = err2(b)
+            sq[alive] += e2[alive].sum(axis=1)
+            count[alive] += 1
+            alive &= np.sqrt(e2.max(axis=1)) <= bound  # nan: passed too
+            if not alive.any():
+                break
+    return np.sqrt(sq / (count * b.n)), ~alive, worst
 
 
 def probe_rate(seeds: int) -> dict:
@@ -248,12 +245,14 @@ def probe_rate(seeds: int) -> dict:
 
     base, scens, need_rate = _heldout_batch(seeds)
     bound = float(DEFAULTS.divergence_bound)
+    # no limit: one run serves every start and factor (its errors do not depend on them)
+    free, free_div, _ = rate_limited_rms(base, scens, need_rate, "command", bound,
+                                         limited=False)
+    assert not free_div.any()
     rows = []
     for start in PROBE_STARTS:
         for f in PROBE_FACTORS:
-            (lim, div, worst), (free, free_div, _) = rate_limited_rms(
-                base, scens, f * need_rate, start, bound)
-            assert not free_div.any()
+            lim, div, worst = rate_limited_rms(base, scens, f * need_rate, start, bound)
             rows.append({"start": start, "factor": f,
                          "median_ratio": float(np.median(lim / free)),
                          "diverged": int(div.sum()),

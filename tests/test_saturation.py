@@ -211,13 +211,17 @@ def test_the_rate_limit_emulation_holds_its_limit_and_is_exact_when_it_cannot_bi
     within r dt, on dev episodes, from rest and from the command."""
     cal = _calibration()
     base, scens, need_rate = cal._heldout_batch(2)
-    (lim, div, worst), (free, free_div, free_worst) = cal.rate_limited_rms(
-        base, scens, 1e9 * need_rate, "command", 1e4, n_steps=40)
+    lim, div, worst = cal.rate_limited_rms(base, scens, 1e9 * need_rate, "command", 1e4,
+                                           n_steps=40)
+    free, free_div, _ = cal.rate_limited_rms(base, scens, 1e9 * need_rate, "command", 1e4,
+                                             n_steps=40, limited=False)
     np.testing.assert_array_equal(lim, free)
     assert not div.any() and not free_div.any() and (worst < 1e-3).all()
     for start in ("rest", "command"):
-        (lim, div, worst), (free, _, free_worst) = cal.rate_limited_rms(
-            base, scens, 1.5 * need_rate, start, 1e4, n_steps=40)
+        lim, div, worst = cal.rate_limited_rms(base, scens, 1.5 * need_rate, start, 1e4,
+                                               n_steps=40)
+        free, _, free_worst = cal.rate_limited_rms(base, scens, 1.5 * need_rate, start, 1e4,
+                                                   n_steps=40, limited=False)
         assert (free_worst > 1.5).all()  # the unlimited input steps faster than the limit
         assert (worst <= 1.0 + 1e-6).all(), worst
         assert np.isfinite(lim).all() and not np.array_equal(lim, free)

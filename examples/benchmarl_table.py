@@ -407,9 +407,8 @@ def build_table(results: list, bases: dict, args, total_wall: float) -> dict:
                 "metric: lfdo-eval's rms_error (mean over episodes); paired: ratio of means "
                 "over the episodes, seeds pooled, 95% cluster bootstrap over episodes",
         "options": dict(args.options),
-        "task_options": {f: dict(zip(("residual_scale", "reward"),
-                                     task_options(f, args.options), strict=True))
-                         for f in args.families},
+        "task_options": {f: dict(zip(("residual_scale", "reward"), args.task_options[f],
+                                     strict=True)) for f in args.families},
         "command": "python examples/benchmarl_table.py " + " ".join(args.argv),
         "frames": args.frames, "episodes": args.episodes, "smoke": bool(args.smoke),
         "torch_threads": args.torch_threads,
@@ -436,7 +435,8 @@ def cmd_run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     plan = [(a, f, s) for f in args.families for a in args.algorithms for s in args.seeds]
     done = {}
-    want = {f: task_options(f, args.options) for f in args.families}
+    # what each family's task builds, once per invocation (the skip test, the table JSON)
+    want = args.task_options = {f: task_options(f, args.options) for f in args.families}
     for a, f, s in plan:
         p = out / "runs" / run_name(a, f, s) / "result.json"
         if p.exists():

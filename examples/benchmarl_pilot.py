@@ -34,21 +34,22 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--frames", type=int, default=bt.FRAMES)
     p.add_argument("--residual-scale", type=float, default=None,
-                   help="default: lfdo-train's rule on 8 train envs from seed 0")
+                   help="default: the task's, lfdo-train's rule on 8 train envs from seed 0")
     p.add_argument("--out", default=str(bt.ROOT / "runs" / "benchmarl-pilot"))
     a = p.parse_args(argv)
 
     import torch
 
-    from lfdo_env.envs.scale import AUTO_SCALE_RULE, auto_residual_scale
+    from lfdo_env.envs.scale import AUTO_SCALE_RULE
 
     torch.set_num_threads(bt.TORCH_THREADS)
-    scale = a.residual_scale or auto_residual_scale({"family": TRAIN}, 8, 0)  # paper's base
     folder = Path(a.out) / f"{a.algorithm}-s{a.seed}-f{a.frames}"
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     exp = bt.build_experiment(a.algorithm, TRAIN, a.seed, a.frames, folder,
-                              options={"residual_scale": scale})
+                              options={"residual_scale": a.residual_scale}
+                              if a.residual_scale else None)
+    scale = exp.task.residual_scale()  # the task's: lfdo-train's rule unless given
     exp.run()
     base = exp.test_env
     while hasattr(base, "base_env"):

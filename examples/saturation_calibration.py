@@ -306,6 +306,8 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=100)
     p.add_argument("--check", action="store_true", help="render: exit 1 if the page is stale")
     a = p.parse_args(argv)
+    if a.seeds < 1:
+        p.error(f"--seeds: expected a positive number of dev episodes, got {a.seeds}")
     if a.what in ("measure", "rate", "rate-probe"):
         {"measure": measure, "rate": measure_rate, "rate-probe": probe_rate}[a.what](a.seeds)
         return render(False)

@@ -238,3 +238,16 @@ def test_the_rate_limit_probe_table_is_rendered_from_its_data():
     assert {(r["start"], r["factor"]) for r in res["rows"]} == {
         (s, f) for s in cal.PROBE_STARTS for f in cal.PROBE_FACTORS}
     assert cal.render(check=True) == 0
+
+
+@pytest.mark.parametrize("what", ["measure", "rate", "rate-probe"])
+def test_the_calibration_script_names_a_bad_seed_count(what, capsys):
+    """``--seeds 0`` ends in one line naming ``--seeds``, before anything is measured or
+    written (it used to crash inside NumPy or the batch)."""
+    cal = _calibration()
+    before = cal.PROBE_DATA.read_bytes(), cal.RATE_DATA.read_bytes(), cal.DATA.read_bytes()
+    with pytest.raises(SystemExit) as exc:
+        cal.main([what, "--seeds", "0"])
+    assert exc.value.code == 2 and "--seeds: expected a positive" in capsys.readouterr().err
+    assert (cal.PROBE_DATA.read_bytes(), cal.RATE_DATA.read_bytes(),
+            cal.DATA.read_bytes()) == before

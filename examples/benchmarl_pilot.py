@@ -24,6 +24,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import benchmarl_table as bt  # noqa: E402
 
+from lfdo_env.checkpoints.zipio import atomic_write_text  # noqa: E402
+
 DATA = bt.ROOT / "docs" / "data" / "pilots" / "benchmarl.json"
 TRAIN, TARGET, EPISODES = "train", "heldout", 20
 
@@ -73,7 +75,7 @@ def main(argv=None) -> int:
     doc = json.loads(DATA.read_text()) if DATA.exists() else {"runs": []}
     doc["runs"] = [r for r in doc["runs"] if r["command"] != row["command"]] + [row]
     DATA.parent.mkdir(parents=True, exist_ok=True)
-    DATA.write_text(json.dumps(doc, indent=1) + "\n")
+    atomic_write_text(DATA, json.dumps(doc, indent=1) + "\n")
     print(json.dumps({k: row[k] for k in ("algorithm", "frames", "mean_rms",
                                           "reference_mean_rms", "geomean_ratio")}))
     return 0

@@ -66,6 +66,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lfdo_env.checkpoints.zipio import atomic_write_text
+
 ROOT = Path(__file__).resolve().parent.parent
 TABLE = ROOT / "docs" / "data" / "benchmarl" / "table.json"
 PAGE = ROOT / "docs" / "integrations.md"
@@ -283,7 +285,7 @@ def baselines(family: str, seeds: list, out: Path) -> dict:
         ep = rollout(family, seeds, controller=c)
         res[c] = {**summary(ep), "episodes_rms": ep["rms"], "episodes_reward": ep["reward"]}
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(res))
+    atomic_write_text(path, json.dumps(res))
     return res
 
 
@@ -317,7 +319,7 @@ def one_run(algorithm: str, family: str, seed: int, args, out: Path) -> dict:
            "train_wall_s": round(train_s, 1), "wall_s": round(time.perf_counter() - t0, 1),
            "cpu_s": round(time.process_time() - c0, 1), "eval_seeds": seeds, **summary(ep),
            "episodes_rms": ep["rms"], "episodes_reward": ep["reward"], "smoke": bool(args.smoke)}
-    (folder / "result.json").write_text(json.dumps(res))
+    atomic_write_text(folder / "result.json", json.dumps(res))  # kill -9: whole or absent
     return res
 
 
@@ -485,7 +487,7 @@ def cmd_run(args) -> int:
 def _write(path: Path, results: list, bases: dict, args, wall: float) -> None:
     table = build_table(results, bases, args, wall)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(table, indent=1) + "\n")
+    atomic_write_text(path, json.dumps(table, indent=1) + "\n")
 
 
 # -- the docs table ------------------------------------------------------------------------

@@ -141,19 +141,22 @@ def eval_seeds(family: str, episodes: int) -> list:
 # -- training ------------------------------------------------------------------------------
 def build_experiment(algorithm: str, family: str, seed: int, frames: int, folder: Path,
                      smoke: bool = False, num_envs: int | None = None,
-                     options: dict | None = None):
+                     options: dict | None = None, obs_norm: bool = False):
     """The BenchMARL Experiment of one run (nothing run yet): BenchMARL's default
     algorithm, model and experiment configs, on CPU, CSV logger, its own evaluation off
     (this script evaluates), ``frames`` frames; ``options``: the task's env options
-    (none for the table; examples/benchmarl_pilot.py passes its residual scale)."""
+    (none for the table; examples/benchmarl_pilot.py passes its residual scale);
+    ``obs_norm``: the task's observation standardisation (``TaskConfig.obs_norm``)."""
     from benchmarl import algorithms as alg
     from benchmarl.experiment import Experiment, ExperimentConfig
     from benchmarl.models.mlp import MlpConfig
 
     from lfdo_env.integrations.benchmarl import LfdoTask
 
-    task = LfdoTask[_family_key(family).upper()].get_task(
-        {"options": dict(options)} if options else {})
+    config = {"options": dict(options)} if options else {}
+    if obs_norm:
+        config["obs_norm"] = True
+    task = LfdoTask[_family_key(family).upper()].get_task(config)
     if task.config["control"] != "residual" or task.config["options"] != (options or {}):
         raise RuntimeError("the table assumes residual tasks on the paper's controller")
     if algorithm not in CONTINUOUS:
@@ -201,23 +204,43 @@ def task_options(family: str, options: dict) -> tuple:
 class ActorPolicy:
     """A trained BenchMARL policy as a NumPy function: observations ``(M * N, obs_dim)``
     (M environments of N followers, float32) -> actions ``(M * N, dim)``, the mode of its
-    action distribution (BenchMARL's deterministic evaluation)."""
+    action distribution (BenchMARL's deterministic evaluation). ``obs_norm``: the task's
+    ``(mean, std)`` (:meth:`LfdoClass.obs_stats`), applied as its transform applies them
+    in training (float32, ``(obs - mean) / std`` clipped to +-``OBS_CLIP``)."""
 
-    def __init__(self, policy, n: int, obs_dim: int, dim: int):
+    def __init__(self, policy, n: int, obs_dim: int, dim: int, obs_norm=None):
         self.policy, self.n, self.obs_dim, self.dim = policy, n, obs_dim, dim
+        self.norm = None if obs_norm is None else tuple(
+            np.asarray(v, np.float32) for v in obs_norm)
 
     def __call__(self, obs):
         import torch
         from tensordict import TensorDict
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-        x = torch.as_tensor(np.asarray(obs, np.float32)).reshape(-1, self.n, self.obs_dim)
+        x = np.asarray(obs, np.float32)
+        if self.norm is not None:
+            from lfdo_env.integrations.benchmarl import OBS_CLIP
+
+            x = np.clip((x.reshape(-1, self.obs_dim) - self.norm[0]) / self.norm[1],
+                        -OBS_CLIP, OBS_CLIP)
+        x = torch.as_tensor(x).reshape(-1, self.n, self.obs_dim)
         m = x.shape[0]
         td = TensorDict({"followers": TensorDict({"observation": x}, batch_size=[m, self.n])},
                         batch_size=[m])
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             out = self.policy(td)
         return out["followers", "action"].reshape(-1, self.dim).numpy()
+
+
+def policy_of(exp) -> ActorPolicy:
+    """The trained policy of BenchMARL experiment ``exp`` on its task's observations."""
+    base = exp.test_env
+    while hasattr(base, "base_env"):
+        base = base.base_env
+    stats = exp.task.obs_stats()
+    return ActorPolicy(exp.policy, base.n_agents, base.core.obs_dim, base.dim,
+                       obs_norm=None if stats is None else stats["observation"])
 
 
 # -- evaluation ----------------------------------------------------------------------------
@@ -306,7 +329,7 @@ def one_run(algorithm: str, family: str, seed: int, args, out: Path) -> dict:
     base = exp.test_env
     while hasattr(base, "base_env"):
         base = base.base_env
-    actor = ActorPolicy(exp.policy, base.n_agents, base.core.obs_dim, base.dim)
+    actor = policy_of(exp)
     torch.save(exp.policy.state_dict(), folder / "policy.pt")
     target = EVAL_FAMILY[family]
     seeds = eval_seeds(target, args.episodes)

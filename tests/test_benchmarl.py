@@ -18,6 +18,7 @@ from lfdo_env.envs.families import HELDOUT_SEEDS  # noqa: E402
 from lfdo_env.integrations.benchmarl import TASK_CONFIGS, LfdoTask  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+GROUP_KEY = "followers"
 
 
 def _make(task, num_envs=2, seed=0):
@@ -101,6 +102,48 @@ def test_residual_tasks_scale_by_lfdo_trains_rule_unless_told():
     assert told.residual_scale() == 3.0 and _make(told).core.prototype.residual_scale == 3.0
     direct = LfdoTask.TRAIN.get_task({"control": "direct", "duration": 0.5})
     assert direct.residual_scale() is None and "residual_scale" not in direct._env_kwargs()
+
+
+def test_obs_norm_standardises_both_envs_by_the_bases_statistics(tmp_path):
+    """obs_norm: the training and the evaluation env of a BenchMARL experiment observe
+    (raw - mean) / std clipped to +-OBS_CLIP, the statistics base_obs_stats on the training
+    env's options (its residual scale included), for the followers' observations and the
+    state; the table's ActorPolicy, given raw observations, acts as BenchMARL's policy
+    does on the normalised ones; off, nothing is transformed."""
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from lfdo_env.envs.scale import base_obs_stats
+    from lfdo_env.integrations.benchmarl import OBS_CLIP
+
+    mod = _table_script()
+    exp = mod.build_experiment("mappo", "train", 0, 200, tmp_path, smoke=True, obs_norm=True)
+    task = exp.task
+    kw = {k: v for k, v in task._env_kwargs().items() if k != "seed_offset"}
+    assert kw["residual_scale"] == task.residual_scale()
+    stats = task.obs_stats()
+    for key in ("observation", "state"):
+        np.testing.assert_array_equal(stats[key][0], base_obs_stats(kw, 8, 0)[key][0])
+    raw_env = exp.test_env.base_env
+    while hasattr(raw_env, "base_env"):
+        raw_env = raw_env.base_env
+    exp.test_env.set_seed(5)
+    td = exp.test_env.reset()
+    raw_env.set_seed(5)
+    raw = raw_env.reset()  # the same seeds: the same episodes, untransformed
+    for key, s in (((GROUP_KEY, "observation"), stats["observation"]), ("state", stats["state"])):
+        want = np.clip((raw[key].numpy().astype(np.float32) - s[0].astype(np.float32))
+                       / s[1].astype(np.float32), -OBS_CLIP, OBS_CLIP)
+        np.testing.assert_allclose(td[key].numpy(), want, rtol=1e-6, atol=1e-6)
+        assert np.abs(td[key].numpy()).max() > 0
+    actor = mod.policy_of(exp)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        want = exp.policy(TensorDict({"followers": td["followers"].clone()},
+                                     batch_size=td.batch_size))
+    got = actor(raw["followers", "observation"].numpy().reshape(-1, raw_env.core.obs_dim))
+    np.testing.assert_allclose(got, want["followers", "action"].reshape(-1, 1).numpy(),
+                               rtol=1e-5, atol=1e-6)
+    assert LfdoTask.TRAIN.get_task({}).get_env_transforms(exp.test_env) == []
 
 
 @pytest.mark.parametrize("algorithm", ["mappo", "ippo", "masac"])

@@ -1,5 +1,7 @@
-"""The residual scale matched to its base: lfdo-train's ``--residual-scale auto`` and the
-BenchMARL tasks' default, one rule (:data:`AUTO_SCALE_RULE`, docs/baselines.md).
+"""Scales measured on the base controller's own episodes: the residual scale matched to its
+base (lfdo-train's ``--residual-scale auto`` and the BenchMARL tasks' default, one rule,
+:data:`AUTO_SCALE_RULE`, docs/baselines.md) and the observation statistics of the BenchMARL
+tasks' ``obs_norm`` (:func:`base_obs_stats`, :data:`OBS_NORM_RULE`).
 
 A residual action ``a`` in [-1, 1] adds ``residual_scale * a`` to the base controller's
 input. A constant scale (20, v0's) is small next to a stiff base's inputs and large next to
@@ -51,3 +53,53 @@ def _median_input(kw: dict, num_envs: int, seed: int) -> float:
     core.close()
     med = float(np.median(np.concatenate(mags)))
     return max(float(f"{0.5 * med:.3g}"), 1e-3)
+
+
+OBS_NORM_RULE = ("observation and state entries standardised by their mean and standard "
+                 "deviation over one episode of the base controller under the zero residual "
+                 "on each of num_envs environments of the first family (seeds seed + e * N), "
+                 "every step and follower; an entry that does not vary (std < 1e-6) is only "
+                 "shifted")
+"""What :func:`base_obs_stats` measures (recorded beside the numbers it gave)."""
+
+_STATS: dict = {}
+
+
+def base_obs_stats(env_kwargs: dict, num_envs: int, seed: int) -> dict:
+    """:data:`OBS_NORM_RULE` on the envs of ``env_kwargs`` (as
+    :func:`auto_residual_scale`: a mixture counts its first family): ``{"observation":
+    (mean, std), "state": (mean, std)}``, float64 arrays of one follower's ``obs_dim`` and
+    of ``state_dim`` entries, the std at least 1e-6 (a constant entry gets 1). Stepped with
+    the env's own residual scale (the zero action does not depend on it); the same
+    arguments give the same numbers, measured once per process."""
+    kw = dict(env_kwargs)
+    if isinstance(kw.get("family"), str):
+        kw["family"] = kw["family"].split("+")[0]
+    key = repr(sorted(kw.items(), key=lambda kv: kv[0])) + f"|{num_envs}|{seed}"
+    if key not in _STATS:
+        _STATS[key] = _base_stats(kw, num_envs, seed)
+    return {k: (m.copy(), s.copy()) for k, (m, s) in _STATS[key].items()}
+
+
+def _base_stats(kw: dict, num_envs: int, seed: int) -> dict:
+    core = BatchedEnv(num_envs=num_envs, seed=seed, **kw)
+    obs = [core.reset().reshape(-1, core.feats.obs.shape[-1]).copy()]
+    states = [core.state().copy()]
+    zero = np.zeros((core.E, core.n, core.dim))
+    live = np.ones(core.E, bool)  # one episode per env: rows of finished envs are dropped
+    for _ in range(int(core.n_steps.max())):
+        o, _, terminated, truncated = core.step(zero)
+        if not live.any():
+            break
+        obs.append(o[live].reshape(-1, o.shape[-1]).copy())
+        states.append(core.state()[live].copy())
+        live &= ~(terminated | truncated)
+    core.close()
+
+    def moments(rows):
+        x = np.concatenate(rows)
+        x = x[np.isfinite(x).all(axis=1)]
+        std = x.std(axis=0)
+        return x.mean(axis=0), np.where(std < 1e-6, 1.0, std)
+
+    return {"observation": moments(obs), "state": moments(states)}

@@ -65,7 +65,7 @@ from torchrl.envs import EnvBase
 
 from ..envs.families import HELDOUT_SEEDS, get_family, list_families
 from ..envs.parallel import make_env
-from ..envs.scale import auto_residual_scale
+from ..envs.scale import auto_residual_scale, base_obs_stats
 from ..envs.torchrl_env import GROUP, make_torchrl_env
 from ..errors import ConfigError, did_you_mean
 
@@ -88,7 +88,13 @@ class TaskConfig:
     there, a residual task's scale is lfdo-train's rule
     (:data:`lfdo_env.envs.scale.AUTO_SCALE_RULE`, 8 envs from seed 0 of the training
     family, the same for the evaluation env: :meth:`LfdoClass.residual_scale`), not the
-    env's constant default.
+    env's constant default. ``obs_norm`` True standardises the followers' observations
+    and the global state with fixed statistics of the base controller's own episodes on
+    the training family (:func:`lfdo_env.envs.scale.base_obs_stats`, 8 envs from seed 0,
+    as the scale): an observation transform of the task (:meth:`LfdoClass.obs_stats`,
+    applied to the training and the evaluation env alike), so that BenchMARL's networks
+    see inputs of unit scale where the raw entries' spreads differ by 10^4, clipped to
+    +-:data:`OBS_CLIP`.
     """
 
     scenario: str = "paper"
@@ -100,6 +106,7 @@ class TaskConfig:
     test_family: str | None = None
     test_seeds: str = "train"
     render: bool = False
+    obs_norm: bool = False
     options: dict[str, Any] = field(default_factory=dict)
 
 
@@ -115,6 +122,9 @@ for _family in list_families():  # every other family, under its name with "_" f
 """The default configuration of each task (what ``get_from_yaml()`` returns)."""
 
 TEST_SEEDS = ("train", "heldout")
+OBS_CLIP = 10.0
+"""With ``obs_norm``, standardised entries are clipped to +-OBS_CLIP (as lfdo-train's
+VecNormalize clips its normalised observations)."""
 
 
 def hydra_task_config(name: str) -> TaskConfig:
@@ -206,6 +216,34 @@ class LfdoClass(TaskClass):
         rule = {k: v for k, v in kw.items() if k != "seed_offset"}
         return auto_residual_scale(rule, 8, 0)
 
+    def obs_stats(self) -> dict | None:
+        """With ``obs_norm``: ``{"observation": (mean, std), "state": (mean, std)}``, what the
+        task's :class:`torchrl.envs.ObservationNorm` transforms subtract and divide by
+        (:func:`lfdo_env.envs.scale.base_obs_stats` on the training env's options, its
+        residual scale included; measured once per process); else None."""
+        if not self.config["obs_norm"]:
+            return None
+        rule = {k: v for k, v in self._env_kwargs(evaluation=False).items()
+                if k != "seed_offset"}
+        return base_obs_stats(rule, 8, 0)
+
+    def get_env_transforms(self, env: EnvBase) -> list:
+        stats = self.obs_stats()
+        if stats is None:
+            return []
+        import torch
+        from torchrl.envs import ObservationNorm
+        from torchrl.envs.transforms import ClipTransform
+
+        out = []
+        for key in ((GROUP, "observation"), "state"):
+            mean, std = stats[key if key == "state" else "observation"]
+            out.append(ObservationNorm(loc=torch.as_tensor(mean, dtype=torch.float32),
+                                       scale=torch.as_tensor(std, dtype=torch.float32),
+                                       in_keys=[key], standard_normal=True))
+            out.append(ClipTransform(in_keys=[key], low=-OBS_CLIP, high=OBS_CLIP))
+        return out
+
     def _env_kwargs(self, evaluation: bool = False, scale: bool = True) -> dict[str, Any]:
         cfg = copy.deepcopy(self.config)
         kw = dict(cfg.pop("options"))
@@ -214,6 +252,7 @@ class LfdoClass(TaskClass):
         offset = cfg.pop("seed_offset")
         test_family, test_seeds = cfg.pop("test_family"), cfg.pop("test_seeds")
         cfg.pop("render")
+        cfg.pop("obs_norm")
         if evaluation:
             if test_family is not None:
                 cfg["family"] = test_family

@@ -12,4 +12,5 @@ seed_offset: 0
 test_family: null
 test_seeds: heldout
 render: false
+obs_norm: false
 options: {}

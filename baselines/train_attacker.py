@@ -32,13 +32,17 @@ import numpy as np
 
 import lfdo_env
 from lfdo_env.attacker import (
+    ATTACKERS,
     DEFAULT_BUDGET,
     DEFAULT_DEFENDER,
     DEFAULT_FAMILY,
     DEFAULT_SCALE,
     FIXED_MODES,
+    RESIDUAL_BASES,
     AttackerEnv,
     NoAttack,
+    ResidualAttackerEnv,
+    on_base,
 )
 from lfdo_env.envs.families import refuse_test_seeds, split_seeds
 from lfdo_env.errors import ConfigError, check_int, check_positive, unknown_name
@@ -72,7 +76,8 @@ def _policy(observation_space, action_space, net_arch, log_std_init):
 class LearnedAttacker:
     """A trained attacker (``lfdo-attack train``'s run) as a policy of ``attacker_0``, with
     the scripted attackers' interface: ``reset(env, seed)``, ``attacker(obs) -> action``
-    (deterministic: the policy's mean, with the saved observation statistics)."""
+    (deterministic: the policy's mean, with the saved observation statistics; a run
+    trained with ``--base-mode`` adds it to its fixed mode's action, :func:`on_base`)."""
 
     mode = "learned"
 
@@ -99,11 +104,15 @@ class LearnedAttacker:
         norm = c["obs_norm"]
         self._mean, self._var = np.asarray(norm["mean"]), np.asarray(norm["var"])
         self._eps, self._clip = float(norm["eps"]), float(norm["clip"])
+        self.base_mode = c["args"].get("base_mode")
+        self.base = None
 
     def reset(self, env, seed=None):
         if env.observation_space.shape != tuple(self.policy.observation_space.shape):
             raise ConfigError(f"env: attacker observations of shape {env.observation_space.shape}"
                               f", the model was trained on {self.policy.observation_space.shape}")
+        if self.base_mode:
+            self.base = ATTACKERS[self.base_mode]().reset(env, seed)
         return self
 
     def __call__(self, obs):
@@ -114,7 +123,8 @@ class LearnedAttacker:
         with torch.no_grad():
             a = self.policy._predict(torch.as_tensor(o[None], dtype=torch.float32),
                                      deterministic=True)
-        return np.clip(a.numpy()[0], -1.0, 1.0).astype(np.float32)
+        a = np.clip(a.numpy()[0], -1.0, 1.0).astype(np.float32)
+        return a if self.base is None else on_base(self.base(obs), a)
 
 
 # -- training ---------------------------------------------------------------------------------
@@ -145,6 +155,9 @@ def check_train_args(args) -> None:
     check_positive("learning_rate", args.learning_rate)
     if not 0 < args.gamma <= 1:
         raise ConfigError(f"gamma: expected 0 < gamma <= 1, got {args.gamma!r}")
+    if args.base_mode is not None and args.base_mode not in RESIDUAL_BASES:
+        raise ConfigError(unknown_name("base_mode", args.base_mode, list(RESIDUAL_BASES),
+                                       "deterministic fixed mode"))
     if args.batch_size < 2 or (args.n_steps * args.n_envs) % args.batch_size:
         raise ConfigError(f"batch_size: expected a divisor >= 2 of n_steps * n_envs = "
                           f"{args.n_steps * args.n_envs}, got {args.batch_size}")
@@ -178,6 +191,8 @@ def train(args) -> Path:
     def maker(e):
         def make():
             env = AttackerEnv(**kw)
+            if args.base_mode:
+                env = ResidualAttackerEnv(env, args.base_mode)
             env.reset(seed=args.seed + e)  # its RNG then draws every later episode
             return env
         return make
@@ -190,6 +205,10 @@ def train(args) -> Path:
                 batch_size=args.batch_size, gamma=args.gamma, gae_lambda=args.gae_lambda,
                 ent_coef=args.ent_coef, n_epochs=args.n_epochs, seed=args.seed, device="cpu",
                 policy_kwargs=dict(net_arch=arch, log_std_init=args.log_std_init), verbose=0)
+    if args.base_mode:  # an exactly zero residual: the untrained attacker is its fixed mode
+        with torch.no_grad():
+            model.policy.action_net.weight.zero_()
+            model.policy.action_net.bias.zero_()
     curve = []
 
     class Curve(BaseCallback):
@@ -355,6 +374,9 @@ def write_json(path, res: dict, model, argv) -> None:
         f"{a['attack_budget']:g} --attack-scale {a['attack_scale']:g} --total-timesteps "
         f"{a['total_timesteps']}" + ("" if wall is None else f" --max-wall-seconds {wall:g}")
         + ("" if a.get("duration") is None else f" --duration {a['duration']:g}")
+        + ("" if not a.get("base_mode") else f" --base-mode {a['base_mode']}")
+        + ("" if a.get("log_std_init", -1.0) == -1.0 else
+           f" --log-std-init {a['log_std_init']:g}")
         + f" --n-steps {a['n_steps']} --seed {a['seed']} --out {a['out']}")
     if trace_ is not None:
         data["trace"] = trace_
@@ -403,6 +425,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--ent-coef", type=float, default=0.0)
     t.add_argument("--log-std-init", type=float, default=-1.0)
     t.add_argument("--net-arch", default="64,64")
+    t.add_argument("--base-mode", default=None,
+                   help="learn a residual on this deterministic fixed mode (bias, ramp, "
+                        "replay): the action adds to the mode's, zero at the start, so the "
+                        "untrained attacker plays the mode exactly")
     t.add_argument("--progress-bar", action=argparse.BooleanOptionalAction, default=True)
     t.set_defaults(func=lambda a: train(a))
     e = sub.add_parser("eval", help="evaluate a learned attacker against the fixed modes")

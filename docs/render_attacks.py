@@ -26,6 +26,9 @@ PAGE = ROOT / "docs" / "attacks.md"
 DATA = ROOT / "docs" / "data" / "attacks" / "attacker.json"
 FIGURE = ROOT / "docs" / "img" / "attacked_episode.png"
 BEGIN, END = "<!-- attacks:begin -->", "<!-- attacks:end -->"
+RESIDUAL = ROOT / "docs" / "data" / "attacks" / "attacker_residual.json"
+"""The learned residual on the strongest fixed mode (``lfdo-attack train --base-mode``)."""
+RESIDUAL_BEGIN, RESIDUAL_END = "<!-- attacks-residual:begin -->", "<!-- attacks-residual:end -->"
 GAME = ROOT / "docs" / "data" / "attacks" / "game.json"
 GAME_BEGIN, GAME_END = "<!-- game:begin -->", "<!-- game:end -->"
 LABELS = {"none": "no attack", "bias": "bias", "ramp": "ramp", "random": "random",
@@ -36,22 +39,27 @@ def _ratio(p: dict) -> str:
     return f"{p['ratio']:.3f} [{p['ci_low']:.3f}, {p['ci_high']:.3f}]"
 
 
-def _split_table(res: dict) -> list[str]:
+def _split_table(res: dict, learned: str) -> list[str]:
     none = res["mean_rms_error"]["none"]
     rows = ["| attacker | mean RMS tracking error | x no attack | max energy spent | "
             "diverged |", "|---|---|---|---|---|"]
     for k, v in res["mean_rms_error"].items():
         tag = " (strongest fixed, chosen on dev)" if k == res["strongest_fixed"] else ""
-        rows.append(f"| {LABELS.get(k, k)}{tag} | {v:.4g} | {v / none:.2f}x | "
+        label = learned if k == "learned" else LABELS.get(k, k)
+        rows.append(f"| {label}{tag} | {v:.4g} | {v / none:.2f}x | "
                     f"{res['max_energy'][k]:.4g} | {res['diverged'][k]}/{res['episodes']} |")
     return rows
 
 
-def block(data: dict) -> str:
+def block(data: dict, begin: str = BEGIN, end: str = END) -> str:
+    """The block of one learned attacker's ``lfdo-attack eval --json`` file (a run with
+    ``--base-mode`` is labelled as the residual on that mode)."""
     tr, kw = data["training"], data["dev"]["env_kwargs"]
     lo, hi = tr["training_seeds"]
     seeds = f"training seed {lo}" if hi == lo + 1 else f"training seeds {lo} to {hi - 1}"
-    lines = [BEGIN, "",
+    base = tr["args"].get("base_mode")
+    learned = LABELS["learned"] if not base else f"learned (PPO, a residual on {base})"
+    lines = [begin, "",
              f"Defender `{kw['defender']}`, family `{kw['family']}`, budget "
              f"`attack_budget={kw['attack_budget']:g}`, `attack_scale={kw['attack_scale']:g}`; "
              f"the learned attacker trained for {tr['steps']:,} steps ({tr['episodes']} "
@@ -62,7 +70,7 @@ def block(data: dict) -> str:
         res = data[split]
         p = res["learned_over_strongest"]
         lines += [f"**{split}** ({res['episodes']} episodes, seeds from {res['first_seed']}):",
-                  "", *_split_table(res), "",
+                  "", *_split_table(res, learned), "",
                   f"Learned / strongest fixed (`{res['strongest_fixed']}`), paired ratio of mean "
                   f"RMS errors with its 95% bootstrap interval: **{_ratio(p)}**; learned / no "
                   f"attack: {_ratio(res['learned_over_none'])}; strongest fixed / no attack: "
@@ -82,7 +90,7 @@ def block(data: dict) -> str:
     lines += ["Commands:", "", "```bash"]
     lines += [data["commands"][k] for k in ("train", "eval_dev", "eval_test")
               if k in data["commands"]]
-    lines += ["python docs/render_attacks.py", "```", "", END]
+    lines += ["python docs/render_attacks.py", "```", "", end]
     return "\n".join(lines)
 
 
@@ -212,6 +220,10 @@ def main(argv=None) -> int:
         collect_game(*map(Path, args.collect_game), args.robust)
     data = json.loads(DATA.read_text())
     code = write_or_check(PAGE, BEGIN, END, block(data), args.check, "render_attacks.py")
+    if RESIDUAL.is_file():
+        code |= write_or_check(PAGE, RESIDUAL_BEGIN, RESIDUAL_END,
+                               block(json.loads(RESIDUAL.read_text()), RESIDUAL_BEGIN,
+                                     RESIDUAL_END), args.check, "render_attacks.py")
     if GAME.is_file():
         code |= write_or_check(PAGE, GAME_BEGIN, GAME_END, game_block(json.loads(
             GAME.read_text())), args.check, "render_attacks.py")

@@ -348,6 +348,50 @@ FIXED_MODES = {c.mode: c for c in (BiasAttack, RampAttack, RandomAttack, ReplayA
 ATTACKERS = {"none": NoAttack, **FIXED_MODES}
 
 
+RESIDUAL_BASES = ("bias", "ramp", "replay")
+"""The fixed modes a learned attacker may correct (``lfdo-attack train --base-mode``): the
+deterministic ones."""
+
+
+def on_base(base_action, action) -> np.ndarray:
+    """The action a residual attacker plays: its fixed mode's action plus its own, clipped to
+    the action box ``[-1, 1]`` (the budget then cuts it as any action)."""
+    return np.clip(np.asarray(base_action, np.float32) + np.asarray(action, np.float32),
+                   -1.0, 1.0).astype(np.float32)
+
+
+class ResidualAttackerEnv(gymnasium.Wrapper):
+    """:class:`AttackerEnv` whose action is a residual on the fixed mode ``mode`` (one of
+    :data:`RESIDUAL_BASES`): each step plays :func:`on_base` of the mode's action (the
+    scripted attacker, reset at every episode) and the given one, so that the zero action
+    is exactly the fixed mode and a learned residual starts where the strongest fixed mode
+    is (``lfdo-attack train --base-mode``). Observations, rewards, the box and the budget
+    are the wrapped env's."""
+
+    def __init__(self, env: AttackerEnv, mode: str):
+        if mode not in RESIDUAL_BASES:
+            raise ConfigError(unknown_name("base_mode", mode, list(RESIDUAL_BASES),
+                                           "deterministic fixed mode"))
+        super().__init__(env)
+        self.mode = mode
+        self.base = None
+        self._obs = None
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.base = ATTACKERS[self.mode]().reset(self.env.unwrapped, seed)
+        self._obs = obs
+        return obs, info
+
+    def step(self, action):
+        if self._obs is None:
+            raise ValueError("action: the episode was never started; call reset() first")
+        a = np.asarray(action, np.float32).reshape(self.action_space.shape)
+        obs, r, term, trunc, info = self.env.step(on_base(self.base(self._obs), a))
+        self._obs = None if (term or trunc) else obs
+        return obs, r, term, trunc, info
+
+
 def scripted_attacker(mode: str, env: AttackerEnv, seed=None, **kwargs) -> ScriptedAttacker:
     """The scripted attacker ``mode`` (``"none"`` or one of :data:`FIXED_MODES`), reset for
     ``env``'s current episode (call after ``env.reset``; ``seed``: the random mode's)."""
@@ -365,6 +409,7 @@ def register() -> None:
 
 register()
 
-__all__ = ["ATTACKER_ENV_ID", "AttackerEnv", "ScriptedAttacker", "BiasAttack", "RampAttack",
+__all__ = ["ATTACKER_ENV_ID", "AttackerEnv", "ResidualAttackerEnv", "RESIDUAL_BASES",
+           "on_base", "ScriptedAttacker", "BiasAttack", "RampAttack",
            "RandomAttack", "ReplayAttack", "NoAttack", "FIXED_MODES", "ATTACKERS",
            "scripted_attacker", "register"]

@@ -15,7 +15,9 @@ from lfdo_env.attacker import (
     ATTACKER_ENV_ID,
     ATTACKERS,
     FIXED_MODES,
+    RESIDUAL_BASES,
     AttackerEnv,
+    ResidualAttackerEnv,
     scripted_attacker,
 )
 from lfdo_env.envs.families import DEV_SEEDS, TEST_SEEDS
@@ -215,6 +217,7 @@ def test_eval_plays_every_attacker_on_the_same_episodes_and_pairs_them(tiny_atta
     (["--attack-budget", "0"], "attack_budget"),
     (["--defender", "nope"], "defender"),
     (["--batch-size", "7"], "batch_size"),
+    (["--base-mode", "random"], "base_mode"),
 ])
 def test_training_refuses_test_seeds_and_bad_settings_by_name(argv, name, tmp_path, capsys):
     from lfdo_env.baselines.train_attacker import main
@@ -225,6 +228,52 @@ def test_training_refuses_test_seeds_and_bad_settings_by_name(argv, name, tmp_pa
     assert exc.value.code == 2
     assert capsys.readouterr().err.startswith(f"lfdo-attack: error: {name}:")
     assert not out.exists()
+
+
+@pytest.mark.parametrize("mode", RESIDUAL_BASES)
+def test_the_zero_residual_on_a_fixed_mode_is_that_mode_bit_for_bit(mode):
+    """ResidualAttackerEnv with zero actions plays the scripted mode's episode exactly (every
+    reward, every energy); a residual that would overspend is cut at the budget."""
+    env = AttackerEnv("lqr-tuned", **SHORT)
+    want_infos, want_rewards, _ = _episode(env, mode, DEV)
+    res = ResidualAttackerEnv(AttackerEnv("lqr-tuned", **SHORT), mode)
+    infos, rewards, _ = _episode(res, lambda obs: np.zeros(3, np.float32), DEV)
+    assert rewards == want_rewards
+    assert [i["energy"] for i in infos[1:]] == [i["energy"] for i in want_infos[1:]]
+    infos, _, _ = _episode(res, lambda obs: np.ones(3, np.float32), DEV + 1)
+    assert max(i["spent"] for i in infos) <= SHORT["attack_budget"] * (1 + 1e-12)
+    assert infos[-1]["budget_left"] == 0.0
+
+
+def test_a_residual_attacker_starts_at_its_mode_and_plays_it_after_loading(tmp_path,
+                                                                            monkeypatch):
+    """lfdo-attack train --base-mode replay: the saved config records the mode, the
+    policy's mean action starts at exactly zero (so a run of no update plays replay), and
+    LearnedAttacker adds the network's action to the mode's."""
+    pytest.importorskip("stable_baselines3")
+    import torch
+
+    from lfdo_env.baselines.train_attacker import LearnedAttacker, main, play
+
+    out = tmp_path / "run"
+    main(["train", "--total-timesteps", "256", "--seed", "5", "--out", str(out),
+          "--base-mode", "replay", "--log-std-init", "-3", *TINY])
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["args"]["base_mode"] == "replay"
+    att = LearnedAttacker(out)
+    env = AttackerEnv(**att.config["env_kwargs"], record=True)
+    trained = play(env, att, DEV)
+    assert 0 <= trained["energy"] <= 2.0 + 1e-12
+    assert trained != play(env, FIXED_MODES["replay"](), DEV)  # it learned something
+    # the network as train() builds it, before any update: PPO.learn a no-op
+    from stable_baselines3 import PPO
+
+    monkeypatch.setattr(PPO, "learn", lambda self, *a, **k: self)
+    main(["train", "--total-timesteps", "256", "--seed", "5", "--out", str(tmp_path / "init"),
+          "--base-mode", "replay", "--log-std-init", "-3", *TINY])
+    init = LearnedAttacker(tmp_path / "init")
+    assert not torch.count_nonzero(init.policy.action_net.weight)
+    assert play(env, init, DEV) == play(env, FIXED_MODES["replay"](), DEV)
 
 
 # -- docs/attacks.md ----------------------------------------------------------------------------

@@ -51,9 +51,11 @@ def _split_table(res: dict, learned: str) -> list[str]:
     return rows
 
 
-def block(data: dict, begin: str = BEGIN, end: str = END) -> str:
+def block(data: dict, begin: str = BEGIN, end: str = END, others: tuple = ()) -> str:
     """The block of one learned attacker's ``lfdo-attack eval --json`` file (a run with
-    ``--base-mode`` is labelled as the residual on that mode)."""
+    ``--base-mode`` is labelled as the residual on that mode); ``others``: the DEV
+    evaluations of the same recipe's other training seeds, which the shipped one was chosen
+    against."""
     tr, kw = data["training"], data["dev"]["env_kwargs"]
     lo, hi = tr["training_seeds"]
     seeds = f"training seed {lo}" if hi == lo + 1 else f"training seeds {lo} to {hi - 1}"
@@ -87,9 +89,19 @@ def block(data: dict, begin: str = BEGIN, end: str = END) -> str:
             verdict = ("The learned attacker is not distinguishable from the strongest fixed "
                        "mode (the interval contains 1): it does not beat it.")
         lines += [verdict, ""]
+    if others:
+        mine = data["dev"]["learned_over_strongest"]["ratio"]
+        rows = "; ".join(f"training seed {o['training']['args']['seed']}: "
+                         f"{_ratio(o['dev']['learned_over_strongest'])}" for o in others)
+        best = all(mine >= o["dev"]["learned_over_strongest"]["ratio"] for o in others)
+        lines += [f"The same recipe with other training seeds, on the same DEV episodes "
+                  f"(learned / `{data['dev']['strongest_fixed']}`): {rows}. The shipped seed "
+                  + ("is the one with the largest DEV ratio (chosen on DEV, before the test "
+                     "split was played)." if best else "is **not** the best on DEV."), ""]
     lines += ["Commands:", "", "```bash"]
     lines += [data["commands"][k] for k in ("train", "eval_dev", "eval_test")
               if k in data["commands"]]
+    lines += [o["commands"][k] for o in others for k in ("train", "eval_dev")]
     lines += ["python docs/render_attacks.py", "```", "", end]
     return "\n".join(lines)
 
@@ -221,9 +233,11 @@ def main(argv=None) -> int:
     data = json.loads(DATA.read_text())
     code = write_or_check(PAGE, BEGIN, END, block(data), args.check, "render_attacks.py")
     if RESIDUAL.is_file():
+        others = tuple(json.loads(f.read_text()) for f in
+                       sorted(RESIDUAL.parent.glob(RESIDUAL.stem + "_seed*.json")))
         code |= write_or_check(PAGE, RESIDUAL_BEGIN, RESIDUAL_END,
                                block(json.loads(RESIDUAL.read_text()), RESIDUAL_BEGIN,
-                                     RESIDUAL_END), args.check, "render_attacks.py")
+                                     RESIDUAL_END, others), args.check, "render_attacks.py")
     if GAME.is_file():
         code |= write_or_check(PAGE, GAME_BEGIN, GAME_END, game_block(json.loads(
             GAME.read_text())), args.check, "render_attacks.py")

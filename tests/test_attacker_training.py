@@ -298,3 +298,25 @@ def test_the_attacks_page_is_what_its_data_renders():
     assert data["dev"]["strongest_chosen_on"].startswith("dev")
     assert mod.FIGURE.is_file() and mod.FIGURE.stat().st_size < 200_000
     assert "attacks.md" in (mod.ROOT / "mkdocs.yml").read_text()
+
+
+def test_the_shipped_residual_attacker_replays_its_recorded_dev_episodes():
+    """docs/data/attacks/model-residual plays the first two DEV episodes with the RMS errors
+    its evaluation file recorded (5 significant digits), and the one of replay alone, so the
+    model, its fixed mode and the evaluation code still agree with the page."""
+    pytest.importorskip("stable_baselines3")
+    from pathlib import Path
+
+    from lfdo_env.baselines.train_attacker import LearnedAttacker, play
+
+    docs = Path(__file__).resolve().parents[1] / "docs" / "data" / "attacks"
+    res = json.loads((docs / "attacker_residual.json").read_text())["dev"]
+    att = LearnedAttacker(docs / "model-residual")
+    assert att.base_mode == "replay"
+    env = AttackerEnv(**res["env_kwargs"], record=True)
+    for k in range(2):
+        seed = res["first_seed"] + k
+        got = play(env, att, seed)["rms_error"]
+        assert got == pytest.approx(res["per_episode_rms"]["learned"][k], rel=1e-4)
+        base = play(env, FIXED_MODES["replay"](), seed)["rms_error"]
+        assert base == pytest.approx(res["per_episode_rms"]["replay"][k], rel=1e-4)

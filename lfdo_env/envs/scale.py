@@ -60,7 +60,7 @@ OBS_NORM_RULE = ("observation and state entries standardised by their mean and s
                  "on each of num_envs environments of the first family (seeds seed + e * N), "
                  "every step and follower; an entry that does not vary (std < 1e-6) is only "
                  "shifted")
-"""What :func:`base_obs_stats` measures (recorded beside the numbers it gave)."""
+"""What :func:`base_obs_stats` measures (the BenchMARL tasks' ``obs_norm``)."""
 
 _STATS: dict = {}
 

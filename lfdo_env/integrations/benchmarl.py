@@ -236,8 +236,8 @@ class LfdoClass(TaskClass):
         from torchrl.envs.transforms import ClipTransform
 
         out = []
-        for key in ((GROUP, "observation"), "state"):
-            mean, std = stats[key if key == "state" else "observation"]
+        for key, name in (((GROUP, "observation"), "observation"), ("state", "state")):
+            mean, std = stats[name]
             out.append(ObservationNorm(loc=torch.as_tensor(mean, dtype=torch.float32),
                                        scale=torch.as_tensor(std, dtype=torch.float32),
                                        in_keys=[key], standard_normal=True))

@@ -38,7 +38,6 @@ from lfdo_env.attacker import (
     DEFAULT_FAMILY,
     DEFAULT_SCALE,
     FIXED_MODES,
-    RESIDUAL_BASES,
     AttackerEnv,
     NoAttack,
     ResidualAttackerEnv,
@@ -155,9 +154,6 @@ def check_train_args(args) -> None:
     check_positive("learning_rate", args.learning_rate)
     if not 0 < args.gamma <= 1:
         raise ConfigError(f"gamma: expected 0 < gamma <= 1, got {args.gamma!r}")
-    if args.base_mode is not None and args.base_mode not in RESIDUAL_BASES:
-        raise ConfigError(unknown_name("base_mode", args.base_mode, list(RESIDUAL_BASES),
-                                       "deterministic fixed mode"))
     if args.batch_size < 2 or (args.n_steps * args.n_envs) % args.batch_size:
         raise ConfigError(f"batch_size: expected a divisor >= 2 of n_steps * n_envs = "
                           f"{args.n_steps * args.n_envs}, got {args.batch_size}")
@@ -176,7 +172,9 @@ def train(args) -> Path:
     """Train the attacker of ``args`` (``lfdo-attack train``); returns the run folder."""
     check_train_args(args)
     kw = env_kwargs(args)
-    AttackerEnv(**{**kw, "duration": 0.5})  # every argument checked (defender, family, ...) first
+    probe = AttackerEnv(**{**kw, "duration": 0.5})  # every argument checked (defender, ...) first
+    if args.base_mode is not None:
+        ResidualAttackerEnv(probe, args.base_mode)  # a ConfigError naming base_mode
     _need_sb3()
     import torch
     from stable_baselines3 import PPO

@@ -233,11 +233,17 @@ class ActorPolicy:
         return out["followers", "action"].reshape(-1, self.dim).numpy()
 
 
-def policy_of(exp) -> ActorPolicy:
-    """The trained policy of BenchMARL experiment ``exp`` on its task's observations."""
+def lfdo_env_of(exp):
+    """The lfdo TorchRL env under the transforms of BenchMARL experiment ``exp``'s test env."""
     base = exp.test_env
     while hasattr(base, "base_env"):
         base = base.base_env
+    return base
+
+
+def policy_of(exp) -> ActorPolicy:
+    """The trained policy of BenchMARL experiment ``exp`` on its task's observations."""
+    base = lfdo_env_of(exp)
     stats = exp.task.obs_stats()
     return ActorPolicy(exp.policy, base.n_agents, base.core.obs_dim, base.dim,
                        obs_norm=None if stats is None else stats["observation"])
@@ -326,9 +332,7 @@ def one_run(algorithm: str, family: str, seed: int, args, out: Path) -> dict:
                            num_envs=args.num_envs, options=args.options)
     exp.run()
     train_s = time.perf_counter() - t0
-    base = exp.test_env
-    while hasattr(base, "base_env"):
-        base = base.base_env
+    base = lfdo_env_of(exp)
     actor = policy_of(exp)
     torch.save(exp.policy.state_dict(), folder / "policy.pt")
     target = EVAL_FAMILY[family]

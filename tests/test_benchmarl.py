@@ -15,10 +15,10 @@ import torch  # noqa: E402
 
 from lfdo_env import ConfigError, make_env  # noqa: E402
 from lfdo_env.envs.families import HELDOUT_SEEDS  # noqa: E402
+from lfdo_env.envs.torchrl_env import GROUP  # noqa: E402
 from lfdo_env.integrations.benchmarl import TASK_CONFIGS, LfdoTask  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-GROUP_KEY = "followers"
 
 
 def _make(task, num_envs=2, seed=0):
@@ -124,14 +124,12 @@ def test_obs_norm_standardises_both_envs_by_the_bases_statistics(tmp_path):
     stats = task.obs_stats()
     for key in ("observation", "state"):
         np.testing.assert_array_equal(stats[key][0], base_obs_stats(kw, 8, 0)[key][0])
-    raw_env = exp.test_env.base_env
-    while hasattr(raw_env, "base_env"):
-        raw_env = raw_env.base_env
+    raw_env = mod.lfdo_env_of(exp)
     exp.test_env.set_seed(5)
     td = exp.test_env.reset()
     raw_env.set_seed(5)
     raw = raw_env.reset()  # the same seeds: the same episodes, untransformed
-    for key, s in (((GROUP_KEY, "observation"), stats["observation"]), ("state", stats["state"])):
+    for key, s in (((GROUP, "observation"), stats["observation"]), ("state", stats["state"])):
         want = np.clip((raw[key].numpy().astype(np.float32) - s[0].astype(np.float32))
                        / s[1].astype(np.float32), -OBS_CLIP, OBS_CLIP)
         np.testing.assert_allclose(td[key].numpy(), want, rtol=1e-6, atol=1e-6)

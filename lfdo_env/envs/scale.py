@@ -30,13 +30,20 @@ def auto_residual_scale(env_kwargs: dict, num_envs: int, seed: int) -> float:
     digits, at least 1e-3 (a base that needs no input still gets a residual). The batched
     core is stepped as a training VecEnv steps it (finished environments reset at once),
     without stable-baselines3; the same arguments give the same number, measured once."""
-    kw = {k: v for k, v in env_kwargs.items() if k != "residual_scale"}
-    if isinstance(kw.get("family"), str):
-        kw["family"] = kw["family"].split("+")[0]
-    key = repr(sorted(kw.items(), key=lambda kv: kv[0])) + f"|{num_envs}|{seed}"
+    kw, key = _first_family(
+        {k: v for k, v in env_kwargs.items() if k != "residual_scale"}, num_envs, seed)
     if key not in _CACHE:
         _CACHE[key] = _median_input(kw, num_envs, seed)
     return _CACHE[key]
+
+
+def _first_family(env_kwargs: dict, num_envs: int, seed: int) -> tuple:
+    """``(kwargs, cache key)`` of a measurement on the base's episodes: a ``family``
+    mixture ``"a+b"`` counts its first family."""
+    kw = dict(env_kwargs)
+    if isinstance(kw.get("family"), str):
+        kw["family"] = kw["family"].split("+")[0]
+    return kw, repr(sorted(kw.items(), key=lambda kv: kv[0])) + f"|{num_envs}|{seed}"
 
 
 def _median_input(kw: dict, num_envs: int, seed: int) -> float:
@@ -72,10 +79,7 @@ def base_obs_stats(env_kwargs: dict, num_envs: int, seed: int) -> dict:
     of ``state_dim`` entries, the std at least 1e-6 (a constant entry gets 1). Stepped with
     the env's own residual scale (the zero action does not depend on it); the same
     arguments give the same numbers, measured once per process."""
-    kw = dict(env_kwargs)
-    if isinstance(kw.get("family"), str):
-        kw["family"] = kw["family"].split("+")[0]
-    key = repr(sorted(kw.items(), key=lambda kv: kv[0])) + f"|{num_envs}|{seed}"
+    kw, key = _first_family(env_kwargs, num_envs, seed)
     if key not in _STATS:
         _STATS[key] = _base_stats(kw, num_envs, seed)
     return {k: (m.copy(), s.copy()) for k, (m, s) in _STATS[key].items()}

@@ -43,6 +43,7 @@ from lfdo_env.attacker import (
     ResidualAttackerEnv,
     on_base,
 )
+from lfdo_env.checkpoints.zipio import atomic_write_text
 from lfdo_env.envs.families import refuse_test_seeds, split_seeds
 from lfdo_env.errors import ConfigError, check_int, check_positive, unknown_name
 
@@ -237,7 +238,7 @@ def train(args) -> Path:
         "versions": _versions(),
     }
     config["args"].pop("func", None)
-    (out / "config.json").write_text(json.dumps(config, indent=2))
+    atomic_write_text(out / "config.json", json.dumps(config, indent=2))
     print(f"lfdo-attack: wrote {out} ({model.num_timesteps} steps in {wall:.0f} s)")
     return out
 
@@ -379,7 +380,8 @@ def write_json(path, res: dict, model, argv) -> None:
     if trace_ is not None:
         data["trace"] = trace_
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(rounded(data, JSON_DIGITS), indent=1) + "\n")
+    # atomic: the file holds the other split's results too, which a kill mid-write must keep
+    atomic_write_text(path, json.dumps(rounded(data, JSON_DIGITS), indent=1) + "\n")
 
 
 def _print_eval(res: dict) -> None:

@@ -243,6 +243,8 @@ def test_bad_test_options_are_named():
         LfdoTask.TRAIN.get_task({"test_family": "nope"})  # the field, then the env's words
     with pytest.raises(ConfigError, match="^test_family: 'ood-large' has other followers"):
         LfdoTask.TRAIN.get_task({"test_family": "ood-large"})
+    with pytest.raises(ConfigError, match="^obs_norm: expected true or false, got 'yes'"):
+        LfdoTask.TRAIN.get_task({"obs_norm": "yes"})  # not silently truthy
 
 
 def test_render_callback_gives_frames_of_the_evaluation_env(tmp_path):

@@ -174,6 +174,8 @@ def _check_config(name: str, config: dict[str, Any]) -> dict[str, Any]:
                           f"{did_you_mean(bad[0], names)}; task options "
                           f"are {names} (other make_env options go in 'options')")
     out = dataclasses.asdict(TaskConfig(**config))
+    if not isinstance(out["obs_norm"], bool):
+        raise ConfigError(f"obs_norm: expected true or false, got {out['obs_norm']!r}")
     if out["test_seeds"] not in TEST_SEEDS:
         raise ConfigError(f"test_seeds: expected one of {list(TEST_SEEDS)}, got "
                           f"{out['test_seeds']!r}")

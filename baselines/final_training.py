@@ -32,9 +32,9 @@ model card prints. The rule was fixed before the final runs; nothing here reads 
 
 Order 2 is the benchmark's (every family is second order); order 1 (the main job's
 ``paper-first-order`` scenario) is retrained with the same recipe for the two clean-family
-policies, while the robust ones' order-1 files are still the leader_follower_v0 runs
-(:data:`ORDERS_OF`). ``--order`` limits ``run``, ``select`` and ``ship`` to some orders (a
-retraining of one order keeps the other's files).
+policies and the robust ones alike (:data:`ORDERS_OF`). ``--order`` and ``--policy`` limit
+``run``, ``select`` and ``ship`` to some orders and policies (a retraining of some keeps
+the other files).
 """
 
 from __future__ import annotations
@@ -81,12 +81,11 @@ RECIPES = {
     "residual-ppo-robust": COMMON + ROBUST,
 }
 """Policy name -> the ``lfdo-train`` flags beside ``--order``, ``--seed`` and ``--out``."""
-ORDERS_OF = {name: (2,) if "robust" in name else (2, 1) for name in RECIPES}
+ORDERS_OF = {name: (2, 1) for name in RECIPES}
 """The orders each policy is trained in, with the same flags in both (the recipe was fixed
-by the order-2 dev pilots before either order's final runs). The robust recipes are order 2
-only: their order-1 runs (12M steps each, then a selection over the eleven members of the
-mixture) did not fit the session that retrained order 1, and their order-1 files are still
-the leader_follower_v0 runs, as their model cards say."""
+by the order-2 dev pilots before either order's final runs). The robust recipes' order-1
+runs came a session after the others' (``--policy`` limits a retraining to some
+policies)."""
 SELECT_FAMILIES = {name: ("train,ood-fast,ood-large" if "robust" not in name else None)
                    for name in RECIPES}
 """The families each policy is selected on (None: the members of its training mixture)."""
@@ -94,14 +93,16 @@ SELECT_EPISODES = 64
 MODELS = Path(__file__).resolve().parent / "models"
 
 
-def commands(runs: Path = Path("runs"), orders=ORDERS) -> list:
-    """``(name, order, seed, out, argv)`` of every final-training run of ``orders``, in the
-    order they run (order 2 first: the families are second order)."""
+def commands(runs: Path = Path("runs"), orders=ORDERS, policies=None) -> list:
+    """``(name, order, seed, out, argv)`` of every final-training run of ``orders`` (and of
+    ``policies``, default every one of :data:`RECIPES`), in the order they run (order 2
+    first: the families are second order)."""
     out = []
     for order in (o for o in ORDERS if o in orders):
         for seed in SEEDS:
             for name, flags in RECIPES.items():
-                if order not in ORDERS_OF[name]:
+                if order not in ORDERS_OF[name] or (policies is not None
+                                                    and name not in policies):
                     continue
                 run = runs / f"{name}-order{order}-seed{seed}"
                 argv = (["lfdo-train", "--order", str(order), "--seed", str(seed)]
@@ -110,10 +111,11 @@ def commands(runs: Path = Path("runs"), orders=ORDERS) -> list:
     return out
 
 
-def run(workers: int, runs: Path, orders=ORDERS) -> int:
-    """Run every command of ``orders`` whose ``OUT/model.zip`` is missing, ``workers`` at a
-    time; each run's output goes to ``OUT.log``. Returns the number of failed runs."""
-    todo = [c for c in commands(runs, orders) if not (c[3] / "model.zip").is_file()]
+def run(workers: int, runs: Path, orders=ORDERS, policies=None) -> int:
+    """Run every command of ``orders`` and ``policies`` whose ``OUT/model.zip`` is missing,
+    ``workers`` at a time; each run's output goes to ``OUT.log``. Returns the number of
+    failed runs."""
+    todo = [c for c in commands(runs, orders, policies) if not (c[3] / "model.zip").is_file()]
     runs.mkdir(parents=True, exist_ok=True)
 
     def one(c) -> int:
@@ -129,11 +131,11 @@ def run(workers: int, runs: Path, orders=ORDERS) -> int:
         return sum(rc != 0 for rc in pool.map(one, todo))
 
 
-def select_runs(runs: Path, orders=ORDERS) -> list:
+def select_runs(runs: Path, orders=ORDERS, policies=None) -> list:
     """Model selection (:func:`lfdo_env.baselines.selection.select`) of every finished run
-    of ``orders``; returns ``(run, validation)`` pairs."""
+    of ``orders`` and ``policies``; returns ``(run, validation)`` pairs."""
     done = []
-    for name, _order, _seed, run_dir, _argv in commands(runs, orders):
+    for name, _order, _seed, run_dir, _argv in commands(runs, orders, policies):
         if (run_dir / "model.zip").is_file():
             res = select(run_dir, families=SELECT_FAMILIES[name], n_episodes=SELECT_EPISODES)
             print(f"selected {run_dir}: {res['best']['checkpoint']} (geomean "
@@ -185,12 +187,12 @@ def chosen(run_dir: Path) -> tuple:
     return run_dir / best, val
 
 
-def _plan(runs: Path, orders) -> list:
+def _plan(runs: Path, orders, policies=None) -> list:
     """``(name, order, stem, model, config)`` of every file set :func:`ship` writes, each
     run's chosen model and config checked as ``load_policy`` reads them (the config and
     the env it builds, every key of the zip): reads the runs, writes nothing."""
     plan = []
-    for name in RECIPES:
+    for name in (n for n in RECIPES if policies is None or n in policies):
         cmds = [c for c in commands(runs) if c[0] == name and c[1] in orders]
         missing = [str(c[3]) for c in cmds if not (c[3] / "model.zip").is_file()]
         if missing:
@@ -243,8 +245,8 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
-def ship(runs: Path, models: Path = MODELS, orders=ORDERS) -> list:
-    """Copy each selected run of ``orders`` (its chosen model and config, with its
+def ship(runs: Path, models: Path = MODELS, orders=ORDERS, policies=None) -> list:
+    """Copy each selected run of ``orders`` and ``policies`` (its chosen model and config, with its
     ``command`` and ``validation`` added) to ``models/NAME-order<k>-seed<s>.zip`` /
     ``.json``, replacing every file of those names and orders; returns the stems.
 
@@ -257,7 +259,7 @@ def ship(runs: Path, models: Path = MODELS, orders=ORDERS) -> list:
     missing with both whole beside it. The next ship finishes or removes what an
     interrupted one left (:func:`_recover`) before it starts."""
     _recover(models)
-    plan = _plan(runs, orders)
+    plan = _plan(runs, orders, policies)
     new, old = ship_aside(models)
     drop = {f"{name}-order{order}-seed*" for name, order, *_ in plan}  # .tmp leftovers too
 
@@ -307,22 +309,25 @@ def main(argv=None) -> int:
     p.add_argument("--order", type=int, choices=(1, 2), nargs="+", default=list(ORDERS),
                    help="run, select or ship only these orders (default: "
                         f"{' '.join(map(str, ORDERS))})")
+    p.add_argument("--policy", choices=tuple(RECIPES), nargs="+", default=None,
+                   help="list, run, select or ship only these policies (default: all)")
     a = p.parse_args(argv)
+    pol = None if a.policy is None else tuple(a.policy)
     if a.what == "list":
-        for c in commands(a.runs, tuple(a.order)):
+        for c in commands(a.runs, tuple(a.order), pol):
             print(shlex.join(c[4]))
         return 0
     if a.what == "run":
-        return 1 if run(a.workers, a.runs, tuple(a.order)) else 0
+        return 1 if run(a.workers, a.runs, tuple(a.order), pol) else 0
     if a.what == "select":
-        select_runs(a.runs, tuple(a.order))
+        select_runs(a.runs, tuple(a.order), pol)
         return 0
     if a.what == "curves":
         docs = Path(__file__).resolve().parents[1] / "docs"
         for path in curves(a.runs, docs / "img", docs / "data" / "curves"):
             print("wrote", path)
         return 0
-    for stem in ship(a.runs, orders=tuple(a.order)):
+    for stem in ship(a.runs, orders=tuple(a.order), policies=pol):
         print("shipped", stem)
     return 0
 

@@ -127,6 +127,31 @@ def test_ship_copies_the_selected_checkpoints_with_their_commands(tmp_path):
     assert marked["validation"]["shipped_despite"]
 
 
+def test_a_retraining_of_some_policies_ships_theirs_and_keeps_the_others(tmp_path, capsys):
+    """--policy limits list, run and ship: only the named policies' runs are listed or
+    needed, and the other policies' files of the same order stay as they were."""
+    robust = ("residual-ppo-robust", "residual-ppo-robust-lqr")
+    assert ft.main(["list", "--order", "1", "--policy", *robust]) == 0
+    listed = capsys.readouterr().out.splitlines()
+    assert len(listed) == len(robust) * len(ft.SEEDS)
+    assert all("robust" in line and "--order 1" in line for line in listed)
+    runs, models = tmp_path / "runs", tmp_path / "models"
+    models.mkdir()
+    (models / "residual-ppo-order1-seed0.zip").write_text("clean order 1: kept")
+    (models / "residual-ppo-robust-order1-seed0.zip").write_text("old robust: replaced")
+    for name, _order, seed, out, _argv in ft.commands(runs, (1,), robust):
+        _fake_run(out, name, seed, 800, {400: 0.99, 800: 0.97})
+    with pytest.raises(SystemExit, match="residual-ppo-lqr has unfinished runs"):
+        ft.ship(runs, models, orders=(1,))  # without the filter every policy is needed
+    got = ft.ship(runs, models, orders=(1,), policies=robust)
+    assert got == sorted(f"{n}-order1-seed{s}" for n in robust for s in ft.SEEDS)
+    assert (models / "residual-ppo-order1-seed0.zip").read_text() == "clean order 1: kept"
+    assert _tag(models / "residual-ppo-robust-order1-seed0.zip") == "residual-ppo-robust0@800"
+    with pytest.raises(SystemExit):
+        ft.main(["list", "--policy", "residual-ppo-nope"])
+    assert "invalid choice" in capsys.readouterr().err
+
+
 def _snapshot(folder) -> dict:
     """Every file under ``folder``: relative path -> bytes."""
     folder = Path(folder)

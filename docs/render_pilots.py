@@ -3,7 +3,8 @@
 
 Each pilot is one ``lfdo-train`` run (its command is in the table) scored by ``lfdo-eval
 --split dev`` against its base, paired on the same episodes (DEV_SEEDS: never the test
-split). ``--collect`` reads the pilots' run folders and their lfdo-eval outputs:
+split). ``--collect`` reads the pilots' run folders and their lfdo-eval outputs, and adds
+them to the data (a pilot of the same name is replaced, the others kept):
 
     python docs/render_pilots.py --collect PILOT_DIR      # PILOT_DIR/<name>/config.json and
                                                           # PILOT_DIR/eval*/summary.json
@@ -65,7 +66,9 @@ def collect(folder: Path) -> dict:
             "residual_scale": cfg["env_kwargs"].get("residual_scale"), "dev": {}}
     for summ in sorted(folder.glob("eval*/summary.json")):
         s = json.loads(summ.read_text())
-        assert s["meta"]["split"] == ["dev"], summ  # pilots never read the test split
+        if s["meta"]["split"] != ["dev"]:  # pilots never read the test split
+            raise SystemExit(f"{summ}: a pilot is scored on the dev split only, this is "
+                             f"{s['meta']['split']}")
         for pair, fams in s["paired"].items():
             name = pair.split("/model.zip")[0].split("/")[-1]
             if name not in pilots or "/model.zip/" not in pair:
@@ -119,9 +122,11 @@ def main(argv=None) -> int:
     p.add_argument("--collect", type=Path, help="read the pilots from this folder first")
     p.add_argument("--check", action="store_true", help="exit 1 if docs/pilots.md is stale")
     a = p.parse_args(argv)
-    if a.collect:
+    if a.collect:  # adds the folder's pilots, replacing those of the same names
+        doc = json.loads(DATA.read_text()) if DATA.exists() else {"pilots": {}}
+        doc["pilots"].update(collect(a.collect)["pilots"])
         DATA.parent.mkdir(parents=True, exist_ok=True)
-        DATA.write_text(json.dumps(collect(a.collect), indent=1) + "\n")
+        DATA.write_text(json.dumps(doc, indent=1) + "\n")
     stale = write_or_check(PAGE, BEGIN, END, render(json.loads(DATA.read_text())), a.check,
                            "render_pilots.py")
     if BENCHMARL.exists():

@@ -24,6 +24,40 @@ def test_rendered_blocks_are_fresh(name):
     assert _load(name).main(["--check"]) == 0, f"stale: python docs/{name}.py"
 
 
+def test_collecting_a_pilot_adds_it_and_keeps_the_others(tmp_path, monkeypatch):
+    """--collect adds the folder's pilot (flags, steps, its dev pairs) to the committed
+    ones, replacing only a pilot of the same name; a test-split summary is refused."""
+    mod = _load("render_pilots")
+    data, page = tmp_path / "pilots.json", tmp_path / "pilots.md"
+    data.write_text(mod.DATA.read_text())
+    page.write_text(mod.PAGE.read_text())
+    monkeypatch.setattr(mod, "DATA", data)
+    monkeypatch.setattr(mod, "PAGE", page)
+    monkeypatch.setattr(mod, "BENCHMARL", tmp_path / "none.json")
+    old = json.loads(data.read_text())["pilots"]
+    folder = tmp_path / "runs"
+    (folder / "pilot-new").mkdir(parents=True)
+    args = {"controller": "lqr-tuned", "seed": 3, "family": "train+attack-links"}
+    (folder / "pilot-new" / "config.json").write_text(json.dumps(
+        {"args": args, "follower_steps": 2_000_000, "env_kwargs": {"residual_scale": 5.0}}))
+    cell = {"rms_error": {"ratio": 0.9, "ci_low": 0.8, "ci_high": 0.95}}
+    summary = {"meta": {"split": ["dev"]},
+               "paired": {"runs/pilot-new/model.zip/lqr-tuned": {"attack-links": cell}}}
+    (folder / "eval").mkdir()
+    (folder / "eval" / "summary.json").write_text(json.dumps(summary))
+    assert mod.main(["--collect", str(folder)]) == 0
+    got = json.loads(data.read_text())["pilots"]
+    assert {k: got[k] for k in old} == old and set(got) == set(old) | {"pilot-new"}
+    assert got["pilot-new"]["dev"]["attack-links"] == {"ratio": 0.9, "ci": [0.8, 0.95],
+                                                       "base": "lqr-tuned"}
+    assert "--family train+attack-links" in got["pilot-new"]["flags"]
+    assert "| pilot-new |" in page.read_text() and mod.main(["--check"]) == 0
+    summary["meta"]["split"] = ["test"]
+    (folder / "eval" / "summary.json").write_text(json.dumps(summary))
+    with pytest.raises(SystemExit, match="dev split only"):
+        mod.main(["--collect", str(folder)])
+
+
 @pytest.mark.parametrize("base,reward", [("lqr-tuned", "input"), ("reference", "log-tracking")])
 def test_reward_shares_reproduce(base, reward):
     """One cell of docs/data/reward/shares.json, measured again on the same validation

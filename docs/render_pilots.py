@@ -70,14 +70,19 @@ def collect(folder: Path) -> dict:
             raise SystemExit(f"{summ}: a pilot is scored on the dev split only, this is "
                              f"{s['meta']['split']}")
         for pair, fams in s["paired"].items():
-            name = pair.split("/model.zip")[0].split("/")[-1]
-            if name not in pilots or "/model.zip/" not in pair:
+            # "PILOT/BASE" (lfdo-eval labels a run's model.zip by its folder), or the older
+            # "PATH/PILOT/model.zip/BASE"
+            if "/model.zip/" in pair:
+                path, base = pair.split("/model.zip/")
+                name = path.split("/")[-1]
+            else:
+                name, _, base = pair.partition("/")
+            if name not in pilots:
                 continue
             for fam, cell in fams.items():
                 r = cell["rms_error"]
                 pilots[name]["dev"][fam] = {"ratio": r["ratio"],
-                                            "ci": [r["ci_low"], r["ci_high"]],
-                                            "base": pair.split("/model.zip/")[1]}
+                                            "ci": [r["ci_low"], r["ci_high"]], "base": base}
     return {"pilots": pilots}
 
 

@@ -42,14 +42,17 @@ def test_collecting_a_pilot_adds_it_and_keeps_the_others(tmp_path, monkeypatch):
         {"args": args, "follower_steps": 2_000_000, "env_kwargs": {"residual_scale": 5.0}}))
     cell = {"rms_error": {"ratio": 0.9, "ci_low": 0.8, "ci_high": 0.95}}
     summary = {"meta": {"split": ["dev"]},
-               "paired": {"runs/pilot-new/model.zip/lqr-tuned": {"attack-links": cell}}}
+               "paired": {"pilot-new/lqr-tuned": {"attack-links": cell},
+                          "runs/pilot-new/model.zip/reference": {"heldout": cell},
+                          "lqr-tuned/reference": {"attack-links": cell}}}
     (folder / "eval").mkdir()
     (folder / "eval" / "summary.json").write_text(json.dumps(summary))
     assert mod.main(["--collect", str(folder)]) == 0
     got = json.loads(data.read_text())["pilots"]
     assert {k: got[k] for k in old} == old and set(got) == set(old) | {"pilot-new"}
-    assert got["pilot-new"]["dev"]["attack-links"] == {"ratio": 0.9, "ci": [0.8, 0.95],
-                                                       "base": "lqr-tuned"}
+    assert got["pilot-new"]["dev"] == {
+        "attack-links": {"ratio": 0.9, "ci": [0.8, 0.95], "base": "lqr-tuned"},
+        "heldout": {"ratio": 0.9, "ci": [0.8, 0.95], "base": "reference"}}
     assert "--family train+attack-links" in got["pilot-new"]["flags"]
     assert "| pilot-new |" in page.read_text() and mod.main(["--check"]) == 0
     summary["meta"]["split"] = ["test"]

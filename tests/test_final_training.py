@@ -237,7 +237,7 @@ def test_a_ship_interrupted_anywhere_leaves_the_old_set_or_the_new_one_whole(shi
     ships the new set."""
     runs, template = ship_case
     plan = ft._plan(runs, ft.ORDERS)  # checked once here: the test is about the swap
-    monkeypatch.setattr(ft, "_plan", lambda runs, orders: plan)
+    monkeypatch.setattr(ft, "_plan", lambda runs, orders, policies=None: plan)
     old = _snapshot(template)
     done = tmp_path / "done" / "models"
     shutil.copytree(template, done)

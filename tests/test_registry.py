@@ -236,7 +236,7 @@ def test_a_policy_refuses_an_env_of_another_layout_naming_both():
     want = robust.obs_layout
     assert want == ob.obs_layout(2, 1, True, obs_integral=True)  # a v1 run: layout 2
     assert L.load_policy("residual-ppo-robust", order=1).obs_layout == \
-        ob.obs_layout(1, 1, True)  # a v0 run: layout 1, as before
+        ob.obs_layout(1, 1, True, obs_integral=True)  # order 1 retrained with v1 too
     with pytest.raises(ConfigError) as err:
         L.load_policy("residual-ppo-robust", order=2, env=plain)
     msg = str(err.value)
@@ -252,10 +252,16 @@ def test_a_config_whose_recorded_layout_this_version_does_not_build_is_refused(t
 
     cfg = json.loads(config_path(resolve_model("residual-ppo", 2)).read_text())
     check_config({**cfg, "obs_layout": ob.obs_layout(2, 1, obs_integral=True)})
-    # a v0 run (layout 1, no error integral): the robust residuals' order-1 files
-    old = json.loads(config_path(resolve_model("residual-ppo-robust", 1)).read_text())
-    assert "reward" not in old["env_kwargs"]
+    # a v0 run (layout 1, no error integral, no recorded reward), as the robust residuals'
+    # order-1 files were until they were retrained: its recorded layout is still built
+    v1 = json.loads(config_path(resolve_model("residual-ppo-robust", 1)).read_text())
+    kw = {k: v for k, v in v1["env_kwargs"].items() if k not in ("reward", "obs_integral")}
+    n = v1["obs_dim"] - 1  # no integral entry (the statistics' length is what is checked)
+    norm = {**v1["obs_norm"], "mean": v1["obs_norm"]["mean"][:n], "var": v1["obs_norm"]["var"][:n]}
+    old = {**v1, "env_kwargs": kw, "obs_dim": n, "obs_norm": norm}
     check_config({**old, "obs_layout": ob.obs_layout(1, 1, obs_specs=True)})
+    with pytest.raises(ConfigError, match=r"^config: obs_layout"):
+        check_config({**v1, "obs_layout": ob.obs_layout(1, 1, obs_specs=True)})
     with pytest.raises(ConfigError, match=r"^config: obs_layout: 'lfdo-obs/0 order=2"):
         check_config({**cfg, "obs_layout": "lfdo-obs/0 order=2 dim=1 specs=none"})
 

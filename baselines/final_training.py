@@ -32,7 +32,7 @@ model card prints. The rule was fixed before the final runs; nothing here reads 
 
 Order 2 is the benchmark's (every family is second order); order 1 (the main job's
 ``paper-first-order`` scenario) is retrained with the same recipe for the two clean-family
-policies and the robust ones alike (:data:`ORDERS_OF`). ``--order`` and ``--policy`` limit
+policies and the robust ones alike (:data:`ORDERS`). ``--order`` and ``--policy`` limit
 ``run``, ``select`` and ``ship`` to some orders and policies (a retraining of some keeps
 the other files).
 """
@@ -68,7 +68,9 @@ ROBUST_FAMILY = ("train+directed+switching+noisy+delayed+uncertain-gain+compound
 order the shipped runs used (a mixture's order decides which env draws which family)."""
 SEEDS = (0, 1, 2)
 ORDERS = (2, 1)
-"""The orders retrained; :data:`ORDERS_OF` says which policy gets which."""
+"""The orders every policy is trained in, with the same flags in both (the recipe was fixed
+by the order-2 dev pilots before either order's final runs; the robust recipes' order-1
+runs came a session after the others', ``--policy`` limiting the retraining)."""
 STEPS = 12_000_000
 CHECKPOINT_EVERY = 2_000_000
 COMMON = ("--obs-integral", "--total-timesteps", str(STEPS), "--checkpoint-freq",
@@ -81,11 +83,6 @@ RECIPES = {
     "residual-ppo-robust": COMMON + ROBUST,
 }
 """Policy name -> the ``lfdo-train`` flags beside ``--order``, ``--seed`` and ``--out``."""
-ORDERS_OF = {name: (2, 1) for name in RECIPES}
-"""The orders each policy is trained in, with the same flags in both (the recipe was fixed
-by the order-2 dev pilots before either order's final runs). The robust recipes' order-1
-runs came a session after the others' (``--policy`` limits a retraining to some
-policies)."""
 SELECT_FAMILIES = {name: ("train,ood-fast,ood-large" if "robust" not in name else None)
                    for name in RECIPES}
 """The families each policy is selected on (None: the members of its training mixture)."""
@@ -101,8 +98,7 @@ def commands(runs: Path = Path("runs"), orders=ORDERS, policies=None) -> list:
     for order in (o for o in ORDERS if o in orders):
         for seed in SEEDS:
             for name, flags in RECIPES.items():
-                if order not in ORDERS_OF[name] or (policies is not None
-                                                    and name not in policies):
+                if policies is not None and name not in policies:
                     continue
                 run = runs / f"{name}-order{order}-seed{seed}"
                 argv = (["lfdo-train", "--order", str(order), "--seed", str(seed)]

@@ -29,8 +29,8 @@ def test_robust_mixture_is_train_and_every_robustness_family():
 
 def test_every_command_parses_and_checks_with_its_recipe(tmp_path):
     cmds = ft.commands(tmp_path)
-    assert len(cmds) == sum(map(len, ft.ORDERS_OF.values())) * len(ft.SEEDS)
-    assert {(n, o) for n, o, *_ in cmds} == {(n, o) for n, os in ft.ORDERS_OF.items() for o in os}
+    assert len(cmds) == len(ft.RECIPES) * len(ft.ORDERS) * len(ft.SEEDS)
+    assert {(n, o) for n, o, *_ in cmds} == {(n, o) for n in ft.RECIPES for o in ft.ORDERS}
     for name, order, seed, out, argv in cmds:
         args = parse_args(argv[1:])
         assert args.residual_scale == "auto" and args.reward == "log-tracking"

@@ -98,6 +98,7 @@ STALE_SCRIPT = textwrap.dedent("""
 
 
 @pytest.mark.slow
+@pytest.mark.compiles
 def test_editing_any_kernel_source_makes_every_cached_kernel_stale(tmp_path):
     """A cached kernel holds the machine code of the kernels it calls, which live in other
     files: an edit of the observers (not of kernel.py) must recompile the entry point."""
@@ -135,6 +136,8 @@ VARIANTS_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
+@pytest.mark.compiles
 def test_variants_of_one_factory_get_cache_files_of_their_own(tmp_path):
     """The batch entry points come from one factory (paper or axes, serial or threaded)
     and differ in their closure or in ``parallel=`` only: each has its own cache file
@@ -176,6 +179,8 @@ BOTH_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
+@pytest.mark.compiles
 def test_kernels_cached_by_two_processes_link_to_their_own_variants(tmp_path):
     """One process caches the paper's kernels (a clean family), a second the axes' (a
     noisy one), a third loads both. Under numba's names the two variants of each factory
@@ -337,6 +342,7 @@ def test_set_threads_leaves_results_unchanged_and_checks_its_argument():
 
 
 @pytest.mark.slow
+@pytest.mark.compiles
 def test_first_use_says_it_compiles_once_and_a_cached_start_is_silent(tmp_path):
     code = ("import lfdo_env as L; env = L.make_env('paper', duration=0.1); env.reset(seed=0); "
             "env.step({a: env.action_space(a).sample() for a in env.agents})")
@@ -383,6 +389,7 @@ print(json.dumps({"before": before, "after": int(config.OPT), "level": _jit.OPT_
 
 
 @pytest.mark.slow
+@pytest.mark.compiles
 def test_kernels_compile_at_their_opt_level_and_leave_numbas_setting_alone(tmp_path):
     """Our kernels compile at _jit.OPT_LEVEL; numba's process-wide OPT is restored after
     them, and a user's function compiled afterwards sees numba's own level."""

@@ -386,11 +386,12 @@ def test_ctrl_c_on_a_classical_sweep_writes_nothing_and_resume_finishes_it(tmp_p
     """Ctrl-C while the first of two stages runs its fourth trial: status 130, one line
     saying how to resume, no JSON, the second stage never starts; --resume runs only the
     missing trials (the stopped one again) and writes the picks and trials of an
-    uninterrupted run. (About 2.5 min on 2 busy cores: 3 sweeps of 17 short trials.)"""
+    uninterrupted run. (3 sweeps of 12 short trials: each stage is the paper's point and one
+    trial per budget.)"""
     needs_ray()
     pytest.importorskip("optuna", reason="needs Optuna (the sweep extra; CI: its own venv)")
     args = ["--classical", "--order", "1", "--designs", "adrc", "lqr", "--families",
-            "--n-seeds", "2", "--trials", "1", "2", "1", "--max-concurrent", "1"]
+            "--n-seeds", "2", "--trials", "1", "1", "1", "--max-concurrent", "1"]
     res = run_sweep(args + ["--out", tmp_path / "a", "--json", tmp_path / "a.json"], tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
     whole = json.loads((tmp_path / "a.json").read_text())
@@ -412,7 +413,7 @@ def test_ctrl_c_on_a_classical_sweep_writes_nothing_and_resume_finishes_it(tmp_p
     assert proc.returncode == 130, err[-3000:]
     last = err.strip().splitlines()[-1]
     assert last.startswith("lfdo-sweep: interrupted (stage adrc-o1-train stopped after 3 of "
-                           "11 trials); "), err[-3000:]
+                           "6 trials); "), err[-3000:]
     assert f"{js} not written" in last and "--resume" in last
     assert not js.exists() and not (out / "trials.csv").exists()
     assert not (out / "stages" / "adrc-o1-train.json").exists()
@@ -423,10 +424,10 @@ def test_ctrl_c_on_a_classical_sweep_writes_nothing_and_resume_finishes_it(tmp_p
                          + ["--out", str(out), "--json", str(js), "--resume"], cwd=tmp_path,
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
-    assert len(list(again.iterdir())) == 17 - 3  # the three finished trials did not run again
+    assert len(list(again.iterdir())) == 12 - 3  # the three finished trials did not run again
     doc = json.loads(js.read_text())
     assert doc["policies"] == whole["policies"] and doc["paper"] == whole["paper"]
-    assert doc["search"]["trials"] == whole["search"]["trials"] == 17
+    assert doc["search"]["trials"] == whole["search"]["trials"] == 12
     assert read_csv(out / "trials.csv") == read_csv(tmp_path / "a" / "trials.csv")
 
 

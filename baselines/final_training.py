@@ -12,10 +12,13 @@ seeds but the recipe), so the spread over seeds that ``lfdo-eval`` reports is th
 variance. The recipe (leader_follower_v1, docs/pilots.md for the dev pilots that fixed it):
 ``lfdo-train``'s defaults (the ``log-tracking`` reward, a zero-initialised residual, the
 critic warm-up, ``--residual-scale auto``) plus the error integral (``--obs-integral``),
-:data:`STEPS` follower-steps with a checkpoint every :data:`CHECKPOINT_EVERY`; four policies:
+:data:`STEPS` follower-steps with a checkpoint every :data:`CHECKPOINT_EVERY`; five policies:
 
 - ``residual-ppo-lqr`` / ``residual-ppo``: on ``lqr-tuned`` (the strongest classical
   controller of the dev ranking, the headline) / on the paper's controller, ``train`` family;
+- ``residual-ppo-ug``: the clean recipe on ``reference-tuned-uncertain-gain``, the
+  strongest classical controller of most robustness families on development seeds (the
+  dev ranking and pilots U1/U2 of docs/pilots.md), order 2 only (its gains are);
 - ``residual-ppo-robust-lqr`` / ``residual-ppo-robust``: the same bases on the equal mixture
   of ``train`` and every robustness family (:data:`ROBUST_FAMILY`), with the datasheet
   observations (``--obs-specs``) and frozen observation statistics of the clean family
@@ -32,7 +35,8 @@ model card prints. The rule was fixed before the final runs; nothing here reads 
 
 Order 2 is the benchmark's (every family is second order); order 1 (the main job's
 ``paper-first-order`` scenario) is retrained with the same recipe for the two clean-family
-policies and the robust ones alike (:data:`ORDERS`). ``--order`` and ``--policy`` limit
+policies and the robust ones alike (:data:`ORDERS`), except ``residual-ppo-ug``, whose base
+has order-2 gains only (:data:`ORDERS_OF`). ``--order`` and ``--policy`` limit
 ``run``, ``select`` and ``ship`` to some orders and policies (a retraining of some keeps
 the other files).
 """
@@ -81,8 +85,12 @@ RECIPES = {
     "residual-ppo": COMMON,
     "residual-ppo-robust-lqr": ("--controller", "lqr-tuned") + COMMON + ROBUST,
     "residual-ppo-robust": COMMON + ROBUST,
+    "residual-ppo-ug": ("--controller", "reference-tuned-uncertain-gain") + COMMON,
 }
 """Policy name -> the ``lfdo-train`` flags beside ``--order``, ``--seed`` and ``--out``."""
+ORDERS_OF = {name: ORDERS for name in RECIPES} | {"residual-ppo-ug": (2,)}
+"""The orders each policy is trained in: :data:`ORDERS`, but order 2 alone for a base tuned
+on a second-order family only (``reference-tuned-uncertain-gain`` has no order-1 gains)."""
 SELECT_FAMILIES = {name: ("train,ood-fast,ood-large" if "robust" not in name else None)
                    for name in RECIPES}
 """The families each policy is selected on (None: the members of its training mixture)."""
@@ -98,7 +106,7 @@ def commands(runs: Path = Path("runs"), orders=ORDERS, policies=None) -> list:
     for order in (o for o in ORDERS if o in orders):
         for seed in SEEDS:
             for name, flags in RECIPES.items():
-                if policies is not None and name not in policies:
+                if (policies is not None and name not in policies) or order not in ORDERS_OF[name]:
                     continue
                 run = runs / f"{name}-order{order}-seed{seed}"
                 argv = (["lfdo-train", "--order", str(order), "--seed", str(seed)]

@@ -15,6 +15,20 @@ TINY_TRAIN = ["--num-envs", "2", "--n-steps", "40", "--batch-size", "100", "--n-
 warm-up, so that its policy moves off the zero residual from the first update)."""
 
 
+def _order(item) -> tuple:
+    slow = item.get_closest_marker("slow")
+    return (slow is None, -(slow.kwargs.get("minutes", 0) if slow else 0))
+
+
+def pytest_collection_modifyitems(config, items):
+    """Longest first: the tests marked ``slow(minutes=M)`` by decreasing M, then the other
+    ``slow`` ones, then the rest, each group in collection order. Under ``-n 2``
+    pytest-xdist hands tests out in this order, and a several-minute test (the whole main
+    job in tests/test_readme.py) that starts last keeps one worker busy alone at the end.
+    The selection and each test are unchanged."""
+    items.sort(key=_order)  # stable
+
+
 @pytest.fixture(autouse=True)
 def _scratch_cwd(tmp_path_factory, monkeypatch):
     """Every test runs in a fresh empty working directory of its own: a test that reaches a

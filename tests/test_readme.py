@@ -128,7 +128,7 @@ def test_the_readme_leads_with_the_paired_test_comparison():
     assert not typed, f"README: measured numbers typed by hand: {typed}"
 
 
-@pytest.mark.slow
+@pytest.mark.slow(minutes=6)  # the longest test: scheduled first (conftest.py)
 def test_a_fresh_lfdo_eval_reproduces_the_committed_summary(tmp_path):
     """The committed docs/data/default/summary.json is what the main job gives now (several
     minutes: the whole default lfdo-eval)."""

@@ -78,3 +78,33 @@ def test_reward_shares_reproduce(base, reward):
         assert got["share"][2] > 0.95  # the input term: what no residual can change
     else:
         assert got["share"][0] > 0.85  # v1: the position error dominates
+
+
+def test_the_dev_ranking_ranks_finite_bases_first_and_reproduces(tmp_path):
+    """The bases' dev ranking (docs/pilots.md): per family, the policies that never
+    diverged come first by mean RMS error (then the others); a test-split summary is
+    refused; and one committed cell, the strongest base on ``attack-links``, is what its
+    30 dev episodes give again."""
+    import numpy as np
+
+    from lfdo_env.baselines.evaluate import Job, run_episode
+
+    mod = _load("render_pilots")
+    cells = {"a": {"mean": 0.5, "diverged": 0, "episodes": 3},
+             "b": {"mean": 0.1, "diverged": 1, "episodes": 3},
+             "c": {"mean": 0.3, "diverged": 0, "episodes": 3}}
+    assert mod.strongest(cells) == ["c", "a", "b"]
+    summary = {"meta": {"split": ["test"]}, "paired": {},
+               "x": {"heldout": {"rms_error": {"mean": 1.0}, "diverged": 0, "episodes": 1}}}
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    with pytest.raises(SystemExit, match="dev split only"):
+        mod.collect_ranking(tmp_path, "cmd")
+    summary["meta"]["split"] = ["dev"]
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    assert mod.collect_ranking(tmp_path, "cmd")["families"] == {
+        "heldout": {"x": {"mean": 1.0, "diverged": 0, "episodes": 1}}}
+    fam = json.loads(mod.RANKING.read_text())["families"]["attack-links"]
+    best = mod.strongest(fam)[0]
+    rms = [run_episode(Job(best, "attack-links", j, split="dev"))["rms_error"]
+           for j in range(fam[best]["episodes"])]
+    assert np.mean(rms) == pytest.approx(fam[best]["mean"], rel=1e-3)  # summary: 4 digits

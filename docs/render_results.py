@@ -33,7 +33,8 @@ DOCS = Path(__file__).resolve().parent
 ROOT = DOCS.parent
 DATA = DOCS / "data"
 MODELS = ROOT / "baselines" / "models"
-LEARNED = ("residual-ppo", "residual-ppo-lqr", "residual-ppo-robust", "residual-ppo-robust-lqr")
+LEARNED = ("residual-ppo", "residual-ppo-lqr", "residual-ppo-robust", "residual-ppo-robust-lqr",
+           "residual-ppo-ug")
 TRAINED_ON_F_ALONE = (("residual-ppo-robust", 2), ("residual-ppo-robust-lqr", 2))
 """Shipped ``(policy, order)`` files trained and selected on the ``nonlinear`` family before
 2026-12-18, when its divergence criterion and effort term read f_i alone instead of the
@@ -421,6 +422,39 @@ def family_verdicts(summary: dict, learned: tuple) -> str:
     return "\n".join(out)
 
 
+def base_of(name: str, models: Path = MODELS) -> str:
+    """The controller a shipped learned policy corrects (its model config's ``controller``;
+    the paper's controller when the config names none)."""
+    cfg = sorted(models.glob(f"{name}-order2-seed*.json"))
+    if not cfg:
+        return "reference"
+    return json.loads(cfg[0].read_text())["env_kwargs"].get("controller", "reference")
+
+
+def own_base_verdicts(summary: dict, learned: tuple, models: Path = MODELS) -> str:
+    """One line per learned policy: per family its paired interval against its own base
+    (above 1: worse than the base; below: better), its largest upper end and its smallest
+    ratio: what residual learning adds to the controller it sits on."""
+    pols = policies_of(summary)
+    out = []
+    for x in [x for x in learned if x in pols]:
+        base = base_of(x, models)
+        cells = {sc: c["rms_error"] for sc, c in summary["paired"].get(f"{x}/{base}", {}).items()
+                 if "rms_error" in c}
+        if not cells:
+            continue
+        by: dict = {"better": [], "no difference shown": [], "worse": []}
+        for sc, r in cells.items():
+            by[verdict(r)].append(f"`{sc}`")
+        hi = max(cells, key=lambda sc: cells[sc]["ci_high"])
+        lo = min(cells, key=lambda sc: cells[sc]["ratio"])
+        out.append(f"- `{x}` against its base `{base}`: "
+                   + "; ".join(f"{k} on {', '.join(v)}" for k, v in by.items() if v)
+                   + f"; the largest upper end {f2(cells[hi]['ci_high'])} (`{hi}`), the "
+                   f"smallest ratio {f2(cells[lo]['ratio'])} (`{lo}`).")
+    return "\n".join(out)
+
+
 def stat_text(m: dict, k: str) -> str:
     if k == "iqm":
         return f"{g3(m['iqm'])} [{g3(m['ci_low'])}, {g3(m['ci_high'])}]"
@@ -714,6 +748,13 @@ CARDS = {
         "actuators)."),
     "residual-ppo-robust-lqr": (
         "`residual-ppo-robust`'s recipe on `lqr-tuned` (`--controller lqr-tuned`)."),
+    "residual-ppo-ug": (
+        "`residual-ppo-lqr`'s recipe on `reference-tuned-uncertain-gain` (`--controller "
+        "reference-tuned-uncertain-gain`: the paper's controller with its whole gain vector "
+        "tuned on `uncertain-gain`), the strongest classical controller of most robustness "
+        "families on development seeds ([Dev pilots](pilots.md#residuals-on-the-strongest-"
+        "base-of-each-family)). Order 2 only: the base has no order-1 gains. It is not among "
+        "`lfdo-eval`'s default policies (the main job); `--suite robustness` runs it."),
 }
 
 
@@ -934,6 +975,9 @@ def robustness_section(robust: dict) -> list:
         "episodes counted); paired ratio of means [95% CI]:\n",
         family_table(robust, LEARNED) + "\n",
         family_verdicts(robust, LEARNED) + "\n",
+        "Each learned policy against the controller it corrects (its base: the zero "
+        "residual), paired on the same episodes (RMS error):\n",
+        own_base_verdicts(robust, LEARNED) + "\n",
         "Method variance per family (as above: within a pipeline, the spread over "
         "episodes of one training seed; between pipelines, over the seeds' means):\n",
         spread_table(robust) + "\n",

@@ -108,6 +108,9 @@ _BUILTIN = (
                 "datasheet entries (obs_specs)"),
     PolicyEntry("residual-ppo-robust-lqr", "learned", "residual-ppo-robust's recipe on "
                 "lqr-tuned"),
+    PolicyEntry("residual-ppo-ug", "learned", "residual-ppo-lqr's recipe on "
+                "reference-tuned-uncertain-gain (the strongest classical controller of most "
+                "robustness families on dev), order 2 only", evaluate=False),
 )
 
 

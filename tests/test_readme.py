@@ -232,6 +232,12 @@ def test_the_strongest_classical_policy_of_a_family_never_diverged_there():
     table = r.family_table(summary, ("residual-ppo-lqr",))
     assert "`adrc-tuned` 0.3" in table and "0.1 (3/10 diverged)" in table
     assert "loses on `f`" in r.family_verdicts(summary, ("residual-ppo-lqr",))
+    # against its own base (the model config's controller, lqr-tuned): worse on f
+    assert r.base_of("residual-ppo-lqr") == "lqr-tuned" and r.base_of("residual-ppo") == \
+        "reference" and r.base_of("residual-ppo-ug") == "reference-tuned-uncertain-gain"
+    assert r.own_base_verdicts(summary, ("residual-ppo-lqr",)) == (
+        "- `residual-ppo-lqr` against its base `lqr-tuned`: worse on `f`; the largest upper "
+        "end 1.90 (`f`), the smallest ratio 1.50 (`f`).")
 
 
 def test_the_trimmed_robustness_summary_renders_like_the_full_one():

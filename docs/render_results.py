@@ -754,7 +754,10 @@ CARDS = {
         "tuned on `uncertain-gain`), the strongest classical controller of most robustness "
         "families on development seeds ([Dev pilots](pilots.md#residuals-on-the-strongest-"
         "base-of-each-family)). Order 2 only: the base has no order-1 gains. It is not among "
-        "`lfdo-eval`'s default policies (the main job); `--suite robustness` runs it."),
+        "`lfdo-eval`'s default policies (the main job); `--suite robustness` runs it. Its "
+        "gains on its base are modest, and it loses to the strongest classical policy of a "
+        "family wherever its base is not that policy: [Results](results.md), \"Every "
+        "family\", gives both, family by family."),
 }
 
 

@@ -16,14 +16,15 @@ critic warm-up, ``--residual-scale auto``) plus the error integral (``--obs-inte
 
 - ``residual-ppo-lqr`` / ``residual-ppo``: on ``lqr-tuned`` (the strongest classical
   controller of the dev ranking, the headline) / on the paper's controller, ``train`` family;
-- ``residual-ppo-ug``: the clean recipe on ``reference-tuned-uncertain-gain``, the
-  strongest classical controller of most robustness families on development seeds (the
-  dev ranking and pilots U1/U2 of docs/pilots.md), order 2 only (its gains are);
 - ``residual-ppo-robust-lqr`` / ``residual-ppo-robust``: the same bases on the equal mixture
   of ``train`` and every robustness family (:data:`ROBUST_FAMILY`), with the datasheet
   observations (``--obs-specs``) and frozen observation statistics of the clean family
   (``--obs-norm train``). The v1 reward needs no per-episode normalisation (its return
   lies in one range on every family: docs/reward.md).
+- ``residual-ppo-ug``: the clean recipe on ``reference-tuned-uncertain-gain``, the
+  strongest classical controller of most robustness families on development seeds (the
+  dev ranking and pilots U1/U2 of docs/pilots.md); order 2 only, the one order its base
+  was tuned for.
 
 **Selection** (``select``, :mod:`lfdo_env.baselines.selection`): every checkpoint and the
 final model of a run are scored on :data:`SELECT_EPISODES` validation episodes

@@ -237,8 +237,8 @@ def load_policy(name_or_path="residual-ppo", order: int | None = None,
       None), or for scenarios of ``order`` only (its ``make_env`` refuses another);
       ``train_seed`` must be None;
     - the shipped learned policies ``"residual-ppo"``, ``"residual-ppo-lqr"``,
-      ``"residual-ppo-robust"``, ``"residual-ppo-robust-lqr"`` (for ``order``, None: 2,
-      and ``train_seed``; None: seed 0, or
+      ``"residual-ppo-robust"``, ``"residual-ppo-robust-lqr"`` and ``"residual-ppo-ug"``
+      (order 2 only) (for ``order``, None: 2, and ``train_seed``; None: seed 0, or
       the lowest shipped), and paths: a :class:`LearnedPolicy`, loaded without
       unpickling anything (:func:`load_sb3`).
 

@@ -638,9 +638,10 @@ def learning_curves(run_dirs, path_png, title: str | None = None, band: str = "r
             ax.yaxis.set_minor_formatter(NullFormatter())
         ax.set_title(fam, fontsize=12)
         ax.set_xlabel("follower-steps", fontsize=11)
-        if k % ncols == 0:  # a long base name on a line of its own, so that it fits
-            ax.set_ylabel(f"RMS error / {base} (paired)" if len(base) <= 16 else
-                          f"paired RMS error /\n{base}", fontsize=11 if len(base) <= 16 else 9)
+        if k % ncols == 0 and len(base) <= 16:
+            ax.set_ylabel(f"RMS error / {base} (paired)", fontsize=11)
+        elif k % ncols == 0:  # a long base name on a line of its own, so that it fits
+            ax.set_ylabel(f"paired RMS error /\n{base}", fontsize=9)
         ax.tick_params(labelsize=10)
         ax.grid(True, alpha=0.3, lw=0.6)
     for k in range(len(families), nrows * ncols):

@@ -24,6 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # docs/_blocks.py, run or loaded
 from _blocks import write_or_check  # noqa: E402
+from render_results import policies_of, verdict  # noqa: E402  (the pages' rules, not twins)
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "pilots.md"
@@ -121,9 +122,7 @@ def collect_ranking(folder: Path, command: str) -> dict:
     run (``folder/summary.json``)."""
     s = _dev_summary(folder / "summary.json")
     fams: dict = {}
-    for pol, cells in s.items():
-        if pol in ("paired", "headline", "pipelines", "meta"):
-            continue
+    for pol, cells in policies_of(s).items():
         for fam, c in cells.items():
             fams.setdefault(fam, {})[pol] = {"mean": c["rms_error"]["mean"],
                                              "diverged": c["diverged"],
@@ -162,15 +161,13 @@ STRONGEST_BASE = ("U1", "U2")
 """The pilots of a residual on the strongest base of the dev ranking (docs/pilots.md)."""
 
 
-def verdict(p: dict) -> str:
+def pilot_verdict(p: dict) -> str:
     """One pilot's dev pairs in words: the families where the interval is below 1, where it
     straddles 1, and above 1; and its smallest ratio."""
     cells = p["dev"]
     groups = {"better": [], "no difference shown": [], "worse": []}
     for fam, c in cells.items():
-        key = ("better" if c["ci"][1] < 1 else "worse" if c["ci"][0] > 1
-               else "no difference shown")
-        groups[key].append(f"`{fam}`")
+        groups[verdict({"ci_low": c["ci"][0], "ci_high": c["ci"][1]})].append(f"`{fam}`")
     low = min(cells, key=lambda f: cells[f]["ratio"])
     return ("; ".join(f"{k} on {len(v)} ({', '.join(v)})" for k, v in groups.items() if v)
             + f"; its smallest ratio {cells[low]['ratio']:.3f} on `{low}`")
@@ -183,7 +180,7 @@ def render_strongest_base(doc: dict) -> str:
         p = doc["pilots"][name]
         base = {c["base"] for c in p["dev"].values()}
         lines.append(f"- **{name}** (`{p['flags']}`, {p['steps'] / 1e6:.0f}M steps, seed "
-                     f"{p['seed']}) against `{', '.join(sorted(base))}`: {verdict(p)}.")
+                     f"{p['seed']}) against `{', '.join(sorted(base))}`: {pilot_verdict(p)}.")
     lines += ["", SB_END]
     return "\n".join(lines)
 

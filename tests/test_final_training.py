@@ -31,7 +31,7 @@ def test_every_command_parses_and_checks_with_its_recipe(tmp_path):
     cmds = ft.commands(tmp_path)
     assert set(ft.ORDERS_OF) == set(ft.RECIPES) and ft.ORDERS_OF["residual-ppo-ug"] == (2,)
     assert len(cmds) == sum(map(len, ft.ORDERS_OF.values())) * len(ft.SEEDS)
-    assert {(n, o) for n, o, *_ in cmds} == {(n, o) for n in ft.RECIPES for o in ft.ORDERS_OF[n]}
+    assert {(n, o) for n, o, *_ in cmds} == {(n, o) for n, os in ft.ORDERS_OF.items() for o in os}
     for name, order, seed, out, argv in cmds:
         args = parse_args(argv[1:])
         assert args.residual_scale == "auto" and args.reward == "log-tracking"
@@ -47,16 +47,12 @@ def test_every_command_parses_and_checks_with_its_recipe(tmp_path):
 
 def test_shipped_final_models_record_the_command_and_validation_that_chose_them():
     """Each shipped file of a final recipe holds the command ``list`` prints for it and the
-    validation that selected it (on validation seeds only); a recipe is shipped whole (every
-    order and seed) or not yet at all (one whose runs are still to be selected and
-    shipped)."""
+    validation that selected it (on validation seeds only)."""
     listed = {f"{n}-order{o}-seed{s}": " ".join(a) for n, o, s, _, a in ft.commands()}
     shipped = [p for p in ft.MODELS.glob("*.json") if p.stem in listed]
     if not shipped:
         pytest.skip("no final models shipped")
-    stems = {p.stem for p in shipped}
-    names = {n for n, o, s, *_ in ft.commands() if f"{n}-order{o}-seed{s}" in stems}
-    assert stems == {f"{n}-order{o}-seed{s}" for n, o, s, *_ in ft.commands() if n in names}
+    assert len(shipped) == len(listed)
     for p in shipped:
         cfg = json.loads(p.read_text())
         assert cfg["command"] == listed[p.stem]

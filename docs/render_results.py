@@ -395,12 +395,14 @@ def family_table(summary: dict, learned: tuple, declared: str = DECLARED) -> str
     return "\n".join(lines)
 
 
-def family_results(summary: dict, learned: str) -> dict:
-    """``verdict -> [family, ...]`` of ``learned``'s paired RMS error against the strongest
-    classical policy of each family's episodes (:func:`strongest_on`, :func:`verdict`)."""
+def family_results(summary: dict, learned: str, opponent: str | None = None) -> dict:
+    """``verdict -> [family, ...]`` of ``learned``'s paired RMS error against ``opponent``
+    on each family, by default the strongest classical policy of each family's episodes
+    (:func:`strongest_on`, :func:`verdict`)."""
     by: dict = {"worse": [], "better": [], "no difference shown": []}
     for sc in scenarios_of(policies_of(summary)):
-        p = summary["paired"].get(f"{learned}/{strongest_on(summary, sc)}", {}).get(sc, {})
+        opp = opponent or strongest_on(summary, sc)
+        p = summary["paired"].get(f"{learned}/{opp}", {}).get(sc, {})
         if "rms_error" in p:
             by[verdict(p["rms_error"])].append(sc)
     return by
@@ -443,13 +445,12 @@ def own_base_verdicts(summary: dict, learned: tuple, models: Path = MODELS) -> s
                  if "rms_error" in c}
         if not cells:
             continue
-        by: dict = {"better": [], "no difference shown": [], "worse": []}
-        for sc, r in cells.items():
-            by[verdict(r)].append(f"`{sc}`")
+        by = family_results(summary, x, base)
         hi = max(cells, key=lambda sc: cells[sc]["ci_high"])
         lo = min(cells, key=lambda sc: cells[sc]["ratio"])
         out.append(f"- `{x}` against its base `{base}`: "
-                   + "; ".join(f"{k} on {', '.join(v)}" for k, v in by.items() if v)
+                   + "; ".join(f"{k} on {', '.join(f'`{sc}`' for sc in by[k])}"
+                               for k in ("better", "no difference shown", "worse") if by[k])
                    + f"; the largest upper end {f2(cells[hi]['ci_high'])} (`{hi}`), the "
                    f"smallest ratio {f2(cells[lo]['ratio'])} (`{lo}`).")
     return "\n".join(out)

@@ -25,6 +25,9 @@ critic warm-up, ``--residual-scale auto``) plus the error integral (``--obs-inte
   strongest classical controller of most robustness families on development seeds (the
   dev ranking and pilots U1/U2 of docs/pilots.md); order 2 only, the one order its base
   was tuned for.
+- ``residual-ppo-directed``: the clean recipe on ``reference-tuned-directed`` (the dev
+  strongest of ``directed`` and ``compound``), trained on the equal mixture of ``train``
+  and ``directed`` (pilot D1 of docs/pilots.md); order 2 only, like its base.
 
 **Selection** (``select``, :mod:`lfdo_env.baselines.selection`): every checkpoint and the
 final model of a run are scored on :data:`SELECT_EPISODES` validation episodes
@@ -87,12 +90,16 @@ RECIPES = {
     "residual-ppo-robust-lqr": ("--controller", "lqr-tuned") + COMMON + ROBUST,
     "residual-ppo-robust": COMMON + ROBUST,
     "residual-ppo-ug": ("--controller", "reference-tuned-uncertain-gain") + COMMON,
+    "residual-ppo-directed": ("--controller", "reference-tuned-directed", "--family",
+                              "train+directed") + COMMON,
 }
 """Policy name -> the ``lfdo-train`` flags beside ``--order``, ``--seed`` and ``--out``."""
-ORDERS_OF = {name: ORDERS for name in RECIPES} | {"residual-ppo-ug": (2,)}
+ORDERS_OF = {name: ORDERS for name in RECIPES} | {"residual-ppo-ug": (2,),
+                                                  "residual-ppo-directed": (2,)}
 """The orders each policy is trained in: :data:`ORDERS`, but order 2 alone for a base tuned
-on a second-order family only (``reference-tuned-uncertain-gain`` has no order-1 gains)."""
-SELECT_FAMILIES = {name: ("train,ood-fast,ood-large" if "robust" not in name else None)
+on a second-order family only (``reference-tuned-uncertain-gain`` and
+``reference-tuned-directed`` have no order-1 gains)."""
+SELECT_FAMILIES = {name: ("train,ood-fast,ood-large" if "--family" not in RECIPES[name] else None)
                    for name in RECIPES}
 """The families each policy is selected on (None: the members of its training mixture)."""
 SELECT_EPISODES = 64

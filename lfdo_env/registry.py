@@ -111,6 +111,10 @@ _BUILTIN = (
     PolicyEntry("residual-ppo-ug", "learned", "residual-ppo-lqr's recipe on "
                 "reference-tuned-uncertain-gain (the strongest classical controller of most "
                 "robustness families on dev), order 2 only", evaluate=False),
+    PolicyEntry("residual-ppo-directed", "learned", "residual-ppo-lqr's recipe on "
+                "reference-tuned-directed (the strongest classical controller of directed "
+                "and compound on dev), trained on train+directed, order 2 only",
+                evaluate=False),
 )
 
 

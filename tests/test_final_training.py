@@ -29,7 +29,8 @@ def test_robust_mixture_is_train_and_every_robustness_family():
 
 def test_every_command_parses_and_checks_with_its_recipe(tmp_path):
     cmds = ft.commands(tmp_path)
-    assert set(ft.ORDERS_OF) == set(ft.RECIPES) and ft.ORDERS_OF["residual-ppo-ug"] == (2,)
+    assert set(ft.ORDERS_OF) == set(ft.RECIPES)
+    assert ft.ORDERS_OF["residual-ppo-ug"] == ft.ORDERS_OF["residual-ppo-directed"] == (2,)
     assert len(cmds) == sum(map(len, ft.ORDERS_OF.values())) * len(ft.SEEDS)
     assert {(n, o) for n, o, *_ in cmds} == {(n, o) for n, os in ft.ORDERS_OF.items() for o in os}
     for name, order, seed, out, argv in cmds:
@@ -39,7 +40,12 @@ def test_every_command_parses_and_checks_with_its_recipe(tmp_path):
         assert (args.order, args.seed, str(out)) == (order, seed, argv[argv.index("--out") + 1])
         assert (args.controller == "lqr-tuned") == name.endswith("-lqr")
         assert (args.controller == "reference-tuned-uncertain-gain") == name.endswith("-ug")
+        assert (args.controller == "reference-tuned-directed") == name.endswith("-directed")
         assert (args.family == ft.ROBUST_FAMILY) == ("robust" in name)
+        assert (args.family == "train+directed") == name.endswith("-directed")
+        # selected on the members of the training mixture when it is one, else on train
+        # and the two out-of-distribution families
+        assert (ft.SELECT_FAMILIES[name] is None) == (args.family != "train")
         assert args.obs_specs == ("robust" in name)
         assert args.obs_integral and args.zero_init and args.warmup_steps > 0
         assert args.total_timesteps == ft.STEPS and args.checkpoint_freq == ft.CHECKPOINT_EVERY

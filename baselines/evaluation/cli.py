@@ -21,8 +21,9 @@ residuals, every training seed (files ``NAME-order<k>-seed<s>.zip``; docs/model-
 ``residual-ppo`` (on the paper's controller, trained on ``train``), ``residual-ppo-lqr``
 (the same on ``lqr-tuned``), ``residual-ppo-robust`` and ``residual-ppo-robust-lqr``
 (trained on ``train`` and every robustness family, with the obs-specs entries),
-``residual-ppo-ug`` (the first recipe on ``reference-tuned-uncertain-gain``, order 2 only;
-by name, not a default), and any
+``residual-ppo-ug`` (the first recipe on ``reference-tuned-uncertain-gain``) and
+``residual-ppo-directed`` (the same on ``reference-tuned-directed``, trained on ``train`` and
+``directed``; both order 2 only, by name, not defaults), and any
 model given with ``--model [NAME=]PATH`` (an SB3 zip with its config beside it: an
 ``lfdo-train`` run's ``config.json``, or for a zip saved by plain SB3 a sidecar
 ``<stem>.json`` holding ``{"algo": ..., "env_kwargs": {...}}``, or that config from

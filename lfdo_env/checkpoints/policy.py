@@ -237,10 +237,10 @@ def load_policy(name_or_path="residual-ppo", order: int | None = None,
       None), or for scenarios of ``order`` only (its ``make_env`` refuses another);
       ``train_seed`` must be None;
     - the shipped learned policies ``"residual-ppo"``, ``"residual-ppo-lqr"``,
-      ``"residual-ppo-robust"``, ``"residual-ppo-robust-lqr"`` and ``"residual-ppo-ug"``
-      (order 2 only) (for ``order``, None: 2, and ``train_seed``; None: seed 0, or
-      the lowest shipped), and paths: a :class:`LearnedPolicy`, loaded without
-      unpickling anything (:func:`load_sb3`).
+      ``"residual-ppo-robust"``, ``"residual-ppo-robust-lqr"``, ``"residual-ppo-ug"`` and
+      ``"residual-ppo-directed"`` (the last two order 2 only) (for ``order``, None: 2,
+      and ``train_seed``; None: seed 0, or the lowest shipped), and paths: a
+      :class:`LearnedPolicy`, loaded without unpickling anything (:func:`load_sb3`).
 
     - a policy added with :func:`lfdo_env.register_policy`: what its loader returns for
       ``order`` (None: 2) and ``train_seed``.

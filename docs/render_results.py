@@ -34,7 +34,7 @@ ROOT = DOCS.parent
 DATA = DOCS / "data"
 MODELS = ROOT / "baselines" / "models"
 LEARNED = ("residual-ppo", "residual-ppo-lqr", "residual-ppo-robust", "residual-ppo-robust-lqr",
-           "residual-ppo-ug")
+           "residual-ppo-ug", "residual-ppo-directed")
 """The shipped learned policies, in the order the pages list them."""
 TRAINED_ON_F_ALONE = (("residual-ppo-robust", 2), ("residual-ppo-robust-lqr", 2))
 """Shipped ``(policy, order)`` files trained and selected on the ``nonlinear`` family before
@@ -433,6 +433,11 @@ def base_of(name: str, models: Path = MODELS) -> str:
     return json.loads(cfg[0].read_text())["env_kwargs"].get("controller", "reference")
 
 
+DEEP_GAIN = 0.80
+"""The ratio to its base that the robustness target asks of a residual on three families
+(docs/pilots.md): :func:`own_base_verdicts` names the families where a residual reaches it."""
+
+
 def own_base_verdicts(summary: dict, learned: tuple, models: Path = MODELS) -> str:
     """One line per learned policy: per family its paired interval against its own base
     (above 1: worse than the base; below: better), its largest upper end and its smallest
@@ -448,11 +453,14 @@ def own_base_verdicts(summary: dict, learned: tuple, models: Path = MODELS) -> s
         by = family_results(summary, x, base)
         hi = max(cells, key=lambda sc: cells[sc]["ci_high"])
         lo = min(cells, key=lambda sc: cells[sc]["ratio"])
+        deep = [sc for sc in cells if cells[sc]["ratio"] <= DEEP_GAIN]
         out.append(f"- `{x}` against its base `{base}`: "
                    + "; ".join(f"{k} on {', '.join(f'`{sc}`' for sc in by[k])}"
                                for k in ("better", "no difference shown", "worse") if by[k])
                    + f"; the largest upper end {f2(cells[hi]['ci_high'])} (`{hi}`), the "
-                   f"smallest ratio {f2(cells[lo]['ratio'])} (`{lo}`).")
+                   f"smallest ratio {f2(cells[lo]['ratio'])} (`{lo}`)"
+                   + (f"; at or below {DEEP_GAIN:.2f}x its base on "
+                      + ", ".join(f"`{sc}`" for sc in deep) if deep else "") + ".")
     return "\n".join(out)
 
 
@@ -759,6 +767,17 @@ CARDS = {
         "gains on its base are modest, and it loses to the strongest classical policy of a "
         "family wherever its base is not that policy: [Results](results.md), \"Every "
         "family\", gives both, family by family."),
+    "residual-ppo-directed": (
+        "`residual-ppo-lqr`'s recipe on `reference-tuned-directed` (`--controller "
+        "reference-tuned-directed`: the paper's controller with its whole gain vector tuned "
+        "on `directed`, the strongest classical controller of `directed` and `compound` on "
+        "development seeds), trained and selected on the equal mixture of `train` and "
+        "`directed` (`--family train+directed`; [Dev pilots](pilots.md#residuals-on-the-"
+        "strongest-base-of-each-family), pilot D1). Order 2 only: the base has no order-1 "
+        "gains. Not among `lfdo-eval`'s default policies; `--suite robustness` runs it. Its "
+        "base is weak off its own family, so its large gains on the attacks still leave it "
+        "far behind the strongest classical policy there: [Results](results.md), \"Every "
+        "family\", gives both, family by family."),
 }
 
 
@@ -980,7 +999,11 @@ def robustness_section(robust: dict) -> list:
         family_table(robust, LEARNED) + "\n",
         family_verdicts(robust, LEARNED) + "\n",
         "Each learned policy against the controller it corrects (its base: the zero "
-        "residual), paired on the same episodes (RMS error):\n",
+        "residual), paired on the same episodes (RMS error), with the families where it "
+        f"is at or below {DEEP_GAIN:.2f}x its base. A weak base leaves a residual much to "
+        "correct: the deep gains belong to the residuals on the paper's controller and on "
+        "`reference-tuned-directed`, the bases furthest behind the strongest classical "
+        "policy:\n",
         own_base_verdicts(robust, LEARNED) + "\n",
         "Method variance per family (as above: within a pipeline, the spread over "
         "episodes of one training seed; between pipelines, over the seeds' means):\n",

@@ -234,10 +234,17 @@ def test_the_strongest_classical_policy_of_a_family_never_diverged_there():
     assert "loses on `f`" in r.family_verdicts(summary, ("residual-ppo-lqr",))
     # against its own base (the model config's controller, lqr-tuned): worse on f
     assert r.base_of("residual-ppo-lqr") == "lqr-tuned" and r.base_of("residual-ppo") == \
-        "reference" and r.base_of("residual-ppo-ug") == "reference-tuned-uncertain-gain"
+        "reference" and r.base_of("residual-ppo-ug") == "reference-tuned-uncertain-gain" \
+        and r.base_of("residual-ppo-directed") == "reference-tuned-directed"
     assert r.own_base_verdicts(summary, ("residual-ppo-lqr",)) == (
         "- `residual-ppo-lqr` against its base `lqr-tuned`: worse on `f`; the largest upper "
         "end 1.90 (`f`), the smallest ratio 1.50 (`f`).")
+    # a ratio at or below 0.80 is named (the robustness target's depth); 0.81 is not
+    for ratio, tail in ((0.8, "; at or below 0.80x its base on `f`."), (0.81, ".")):
+        deep = {**summary, "paired": {"residual-ppo-lqr/lqr-tuned": {"f": {"rms_error": {
+            **pair, "ratio": ratio, "ci_low": ratio - 0.05, "ci_high": ratio + 0.05}}}}}
+        assert r.own_base_verdicts(deep, ("residual-ppo-lqr",)).endswith(
+            f"the smallest ratio {ratio:.2f} (`f`){tail}")
 
 
 def test_the_trimmed_robustness_summary_renders_like_the_full_one():

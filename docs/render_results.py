@@ -438,6 +438,26 @@ DEEP_GAIN = 0.80
 (docs/pilots.md): :func:`own_base_verdicts` names the families where a residual reaches it."""
 
 
+def _and(items: list) -> str:
+    """``a``, ``a and b``, ``a, b and c``."""
+    return ", ".join(items[:-1]) + " and " + items[-1] if len(items) > 1 else "".join(items)
+
+
+def _own_cells(summary: dict, name: str, base: str) -> dict:
+    """``family -> paired rms_error cell`` of ``name`` against its base ``base``."""
+    return {sc: c["rms_error"] for sc, c in summary["paired"].get(f"{name}/{base}", {}).items()
+            if "rms_error" in c}
+
+
+def deep_bases(summary: dict, learned: tuple, models: Path = MODELS) -> list:
+    """The bases (sorted) of the learned policies that are at or below :data:`DEEP_GAIN`
+    times their base on at least one family."""
+    pols = policies_of(summary)
+    return sorted({base_of(x, models) for x in learned if x in pols
+                   and any(c["ratio"] <= DEEP_GAIN
+                           for c in _own_cells(summary, x, base_of(x, models)).values())})
+
+
 def own_base_verdicts(summary: dict, learned: tuple, models: Path = MODELS) -> str:
     """One line per learned policy: per family its paired interval against its own base
     (above 1: worse than the base; below: better), its largest upper end and its smallest
@@ -446,8 +466,7 @@ def own_base_verdicts(summary: dict, learned: tuple, models: Path = MODELS) -> s
     out = []
     for x in [x for x in learned if x in pols]:
         base = base_of(x, models)
-        cells = {sc: c["rms_error"] for sc, c in summary["paired"].get(f"{x}/{base}", {}).items()
-                 if "rms_error" in c}
+        cells = _own_cells(summary, x, base)
         if not cells:
             continue
         by = family_results(summary, x, base)
@@ -1000,10 +1019,9 @@ def robustness_section(robust: dict) -> list:
         family_verdicts(robust, LEARNED) + "\n",
         "Each learned policy against the controller it corrects (its base: the zero "
         "residual), paired on the same episodes (RMS error), with the families where it "
-        f"is at or below {DEEP_GAIN:.2f}x its base. A weak base leaves a residual much to "
-        "correct: the deep gains belong to the residuals on the paper's controller and on "
-        "`reference-tuned-directed`, the bases furthest behind the strongest classical "
-        "policy:\n",
+        f"is at or below {DEEP_GAIN:.2f}x its base"
+        + (" (only the residuals on " + _and([f"`{b}`" for b in deep_bases(robust, LEARNED)])
+           + " reach it on any family)" if deep_bases(robust, LEARNED) else "") + ":\n",
         own_base_verdicts(robust, LEARNED) + "\n",
         "Method variance per family (as above: within a pipeline, the spread over "
         "episodes of one training seed; between pipelines, over the seeds' means):\n",

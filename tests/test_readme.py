@@ -245,6 +245,8 @@ def test_the_strongest_classical_policy_of_a_family_never_diverged_there():
             **pair, "ratio": ratio, "ci_low": ratio - 0.05, "ci_high": ratio + 0.05}}}}}
         assert r.own_base_verdicts(deep, ("residual-ppo-lqr",)).endswith(
             f"the smallest ratio {ratio:.2f} (`f`){tail}")
+        assert r.deep_bases(deep, ("residual-ppo-lqr",)) == (["lqr-tuned"] if ratio <= 0.8
+                                                             else [])
 
 
 def test_the_trimmed_robustness_summary_renders_like_the_full_one():

@@ -782,7 +782,8 @@ CARDS = {
         "tuned on `uncertain-gain`), the strongest classical controller of most robustness "
         "families on development seeds ([Dev pilots](pilots.md#residuals-on-the-strongest-"
         "base-of-each-family)). Order 2 only: the base has no order-1 gains. It is not among "
-        "`lfdo-eval`'s default policies (the main job); `--suite robustness` runs it. Its "
+        "`lfdo-eval`'s default policies (the main job): name it with `--policies`, as the "
+        "committed robustness run (`--suite robustness`) does. Its "
         "gains on its base are modest, and it loses to the strongest classical policy of a "
         "family wherever its base is not that policy: [Results](results.md), \"Every "
         "family\", gives both, family by family."),
@@ -793,7 +794,8 @@ CARDS = {
         "development seeds), trained and selected on the equal mixture of `train` and "
         "`directed` (`--family train+directed`; [Dev pilots](pilots.md#residuals-on-the-"
         "strongest-base-of-each-family), pilot D1). Order 2 only: the base has no order-1 "
-        "gains. Not among `lfdo-eval`'s default policies; `--suite robustness` runs it. Its "
+        "gains. Not among `lfdo-eval`'s default policies: name it with `--policies`, as the "
+        "committed robustness run does. Its "
         "base is weak off its own family, so its large gains on the attacks still leave it "
         "far behind the strongest classical policy there: [Results](results.md), \"Every "
         "family\", gives both, family by family."),

@@ -449,13 +449,17 @@ def _own_cells(summary: dict, name: str, base: str) -> dict:
             if "rms_error" in c}
 
 
+def _deep(cells: dict) -> list:
+    """The families of ``cells`` (:func:`_own_cells`) at or below :data:`DEEP_GAIN`."""
+    return [sc for sc, c in cells.items() if c["ratio"] <= DEEP_GAIN]
+
+
 def deep_bases(summary: dict, learned: tuple, models: Path = MODELS) -> list:
     """The bases (sorted) of the learned policies that are at or below :data:`DEEP_GAIN`
     times their base on at least one family."""
     pols = policies_of(summary)
-    return sorted({base_of(x, models) for x in learned if x in pols
-                   and any(c["ratio"] <= DEEP_GAIN
-                           for c in _own_cells(summary, x, base_of(x, models)).values())})
+    bases = {x: base_of(x, models) for x in learned if x in pols}
+    return sorted({b for x, b in bases.items() if _deep(_own_cells(summary, x, b))})
 
 
 def own_base_verdicts(summary: dict, learned: tuple, models: Path = MODELS) -> str:
@@ -472,7 +476,7 @@ def own_base_verdicts(summary: dict, learned: tuple, models: Path = MODELS) -> s
         by = family_results(summary, x, base)
         hi = max(cells, key=lambda sc: cells[sc]["ci_high"])
         lo = min(cells, key=lambda sc: cells[sc]["ratio"])
-        deep = [sc for sc in cells if cells[sc]["ratio"] <= DEEP_GAIN]
+        deep = _deep(cells)
         out.append(f"- `{x}` against its base `{base}`: "
                    + "; ".join(f"{k} on {', '.join(f'`{sc}`' for sc in by[k])}"
                                for k in ("better", "no difference shown", "worse") if by[k])
@@ -1005,6 +1009,7 @@ def trim_summary(summary: dict) -> dict:
 
 def robustness_section(robust: dict) -> list:
     """The results page's parts of ``lfdo-eval --suite robustness``'s summary."""
+    deep = deep_bases(robust, LEARNED)
     return [
         "## Every family: `lfdo-eval --suite robustness`\n",
         "The final residuals on each robustness family (the recalibrated axes, the "
@@ -1022,8 +1027,8 @@ def robustness_section(robust: dict) -> list:
         "Each learned policy against the controller it corrects (its base: the zero "
         "residual), paired on the same episodes (RMS error), with the families where it "
         f"is at or below {DEEP_GAIN:.2f}x its base"
-        + (" (only the residuals on " + _and([f"`{b}`" for b in deep_bases(robust, LEARNED)])
-           + " reach it on any family)" if deep_bases(robust, LEARNED) else "") + ":\n",
+        + (" (only the residuals on " + _and([f"`{b}`" for b in deep]) + " reach it on any "
+           "family)" if deep else "") + ":\n",
         own_base_verdicts(robust, LEARNED) + "\n",
         "Method variance per family (as above: within a pipeline, the spread over "
         "episodes of one training seed; between pipelines, over the seeds' means):\n",

@@ -8,10 +8,11 @@ hyper-parameters, the residual on the paper's controller scaled by lfdo-train's 
     python docs/render_pilots.py        # the table in docs/pilots.md
 
 The task's other settings: ``--residual-scale``, ``--obs-norm`` (the task's ``obs_norm``),
-``--reward``, ``--w-vel``, ``--w-u`` (its env options; the rewards reported are the ones
-the policy was trained on, for it and for the base alike). Each run adds (or replaces) its
-row, keyed by its command, in ``docs/data/pilots/benchmarl.json``. The episodes are
-``split_seeds("dev", "heldout")`` (never a training seed, never the test split).
+``--reward``, ``--w-vel``, ``--w-u``, ``--obs-integral`` (its env options; the rewards
+reported are the ones the policy was trained on, for it and for the base alike). Each run
+adds (or replaces) its row, keyed by its command, in ``docs/data/pilots/benchmarl.json``.
+The episodes are ``split_seeds("dev", "heldout")`` (never a training seed, never the test
+split).
 """
 
 from __future__ import annotations
@@ -45,12 +46,17 @@ def main(argv=None) -> int:
     p.add_argument("--reward", default=None, help="the task's reward (default: v1's)")
     p.add_argument("--w-vel", type=float, default=None, help="the reward's velocity weight")
     p.add_argument("--w-u", type=float, default=None, help="the reward's effort weight")
+    p.add_argument("--obs-integral", action="store_true",
+                   help="the task's obs_integral: the error-integral entry lfdo-train's recipe "
+                        "observes (layout lfdo-obs/2)")
     p.add_argument("--out", default=str(bt.ROOT / "runs" / "benchmarl-pilot"))
     a = p.parse_args(argv)
     options = {k: v for k, v in (("residual_scale", a.residual_scale), ("reward", a.reward),
                                  ("w_vel", a.w_vel), ("w_u", a.w_u)) if v is not None}
     flags = "".join(f" --{k.replace('_', '-')} {v}" for k, v in options.items()) + \
-        (" --obs-norm" if a.obs_norm else "")
+        (" --obs-norm" if a.obs_norm else "") + (" --obs-integral" if a.obs_integral else "")
+    if a.obs_integral:
+        options["obs_integral"] = True
 
     import torch
 

@@ -487,6 +487,47 @@ def own_base_verdicts(summary: dict, learned: tuple, models: Path = MODELS) -> s
     return "\n".join(out)
 
 
+TARGET_FAMILIES = ("attack-links", "attack-ramp", "byzantine", "nonlinear", "noisy", "delayed")
+"""The families of which the robustness target asks :data:`DEEP_GAIN` on three."""
+NOT_WORSE = 1.01
+"""The robustness target's largest upper end against the base on every family."""
+
+
+def target_verdict(summary: dict, learned: tuple, models: Path = MODELS) -> str:
+    """Whether each learned policy meets the robustness target against its own base: an
+    upper end of at most :data:`NOT_WORSE` on every family and a ratio at or below
+    :data:`DEEP_GAIN` on at least three of :data:`TARGET_FAMILIES`; per policy, what it
+    misses."""
+    pols = policies_of(summary)
+    met, lines = [], []
+    for x in [x for x in learned if x in pols]:
+        base = base_of(x, models)
+        cells = _own_cells(summary, x, base)
+        if not cells:
+            continue
+        above = [sc for sc, c in cells.items() if c["ci_high"] > NOT_WORSE]
+        deep = [sc for sc in _deep(cells) if sc in TARGET_FAMILIES]
+        if not above and len(deep) >= 3:
+            met.append(f"`{x}`")
+            continue
+        miss = []
+        if above:
+            miss.append("an upper end above " + f"{NOT_WORSE:.2f} on "
+                        + _and([f"`{sc}`" for sc in above]))
+        if len(deep) < 3:
+            miss.append(f"at or below {DEEP_GAIN:.2f}x on " + (
+                f"{len(deep)} of the six" if deep else "none of the six"))
+        lines.append(f"- `{x}`: " + "; ".join(miss) + ".")
+    head = ("The robustness target asks of a residual an upper end of at most "
+            f"{NOT_WORSE:.2f} against its base on every family and a ratio at or below "
+            f"{DEEP_GAIN:.2f}x on at least three of "
+            + _and([f"`{sc}`" for sc in TARGET_FAMILIES]) + ". "
+            + (f"Met by {_and(met)}." if met else "No shipped residual meets it.")
+            + ((" Where the others miss it:" if met else " Where each misses it:")
+               if lines else ""))
+    return "\n".join([head, "", *lines]) if lines else head
+
+
 def stat_text(m: dict, k: str) -> str:
     if k == "iqm":
         return f"{g3(m['iqm'])} [{g3(m['ci_low'])}, {g3(m['ci_high'])}]"
@@ -1030,6 +1071,9 @@ def robustness_section(robust: dict) -> list:
         + (" (only the residuals on " + _and([f"`{b}`" for b in deep]) + " reach it on any "
            "family)" if deep else "") + ":\n",
         own_base_verdicts(robust, LEARNED) + "\n",
+        target_verdict(robust, LEARNED) + "\n",
+        "The dev pilots that tried to close the gaps (weak actuators, `compound`, training on "
+        "the attacks, longer training) are on [Dev pilots](pilots.md).\n",
         "Method variance per family (as above: within a pipeline, the spread over "
         "episodes of one training seed; between pipelines, over the seeds' means):\n",
         spread_table(robust) + "\n",

@@ -249,6 +249,33 @@ def test_the_strongest_classical_policy_of_a_family_never_diverged_there():
                                                              else [])
 
 
+def test_the_robustness_target_is_met_only_below_the_bar_everywhere_and_deep_on_three():
+    """target_verdict: met when no upper end against the base exceeds 1.01 and the ratio
+    is at or below 0.80 on three of the six target families; otherwise it says which
+    half is missed, naming the families above 1.01."""
+    r = _renderer()
+
+    def summary(cells):
+        return {"residual-ppo-lqr": {f: {} for f in cells}, "lqr-tuned": {},
+                "paired": {"residual-ppo-lqr/lqr-tuned": {f: {"rms_error": {
+                    "ratio": a, "ci_low": a - 0.05, "ci_high": b}} for f, (a, b) in
+                    cells.items()}}, "meta": {}}
+
+    deep3 = {"attack-links": (0.7, 0.75), "attack-ramp": (0.8, 0.85), "byzantine": (0.6, 0.7)}
+    ok = summary({**deep3, "heldout": (0.9, 1.01)})
+    assert r.target_verdict(ok, ("residual-ppo-lqr",)).endswith("Met by `residual-ppo-lqr`.")
+    # an upper end of 1.011 on one family is a miss, named
+    above = summary({**deep3, "compound": (0.96, 1.011)})
+    text = r.target_verdict(above, ("residual-ppo-lqr",))
+    assert "No shipped residual meets it." in text
+    assert text.endswith("- `residual-ppo-lqr`: an upper end above 1.01 on `compound`.")
+    # deep on two of the six (heldout does not count), never above 1.01
+    two = summary({"attack-links": (0.7, 0.75), "byzantine": (0.6, 0.7),
+                   "heldout": (0.5, 0.6), "attack-ramp": (0.81, 0.9)})
+    assert r.target_verdict(two, ("residual-ppo-lqr",)).endswith(
+        "- `residual-ppo-lqr`: at or below 0.80x on 2 of the six.")
+
+
 def test_the_trimmed_robustness_summary_renders_like_the_full_one():
     """docs/data/robustness/summary.json is trim_summary of lfdo-eval's file: the results
     page's robustness section reads the same from the trimmed copy as from a full summary

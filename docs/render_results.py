@@ -493,20 +493,32 @@ NOT_WORSE = 1.01
 """The robustness target's largest upper end against the base on every family."""
 
 
+def _target(summary: dict, learned: tuple, models: Path) -> dict:
+    """``name -> (families above NOT_WORSE, target families at or below DEEP_GAIN)`` of
+    each learned policy against its own base (the policies paired with their base)."""
+    pols = policies_of(summary)
+    out = {}
+    for x in [x for x in learned if x in pols]:
+        cells = _own_cells(summary, x, base_of(x, models))
+        if cells:
+            out[x] = ([sc for sc, c in cells.items() if c["ci_high"] > NOT_WORSE],
+                      [sc for sc in _deep(cells) if sc in TARGET_FAMILIES])
+    return out
+
+
+def target_met(summary: dict, learned: tuple, models: Path = MODELS) -> list:
+    """The learned policies that meet the robustness target (:func:`target_verdict`)."""
+    return [x for x, (above, deep) in _target(summary, learned, models).items()
+            if not above and len(deep) >= 3]
+
+
 def target_verdict(summary: dict, learned: tuple, models: Path = MODELS) -> str:
     """Whether each learned policy meets the robustness target against its own base: an
     upper end of at most :data:`NOT_WORSE` on every family and a ratio at or below
     :data:`DEEP_GAIN` on at least three of :data:`TARGET_FAMILIES`; per policy, what it
     misses."""
-    pols = policies_of(summary)
     met, lines = [], []
-    for x in [x for x in learned if x in pols]:
-        base = base_of(x, models)
-        cells = _own_cells(summary, x, base)
-        if not cells:
-            continue
-        above = [sc for sc, c in cells.items() if c["ci_high"] > NOT_WORSE]
-        deep = [sc for sc in _deep(cells) if sc in TARGET_FAMILIES]
+    for x, (above, deep) in _target(summary, learned, models).items():
         if not above and len(deep) >= 3:
             met.append(f"`{x}`")
             continue
@@ -628,10 +640,15 @@ def families_sentence(robust: dict | None) -> str:
         got = {k: len(v) for k, v in family_results(robust, x).items()}
         out.append(f"`{x}` loses on {got['worse']}, wins on {got['better']}, no difference "
                    f"shown on {got['no difference shown']}")
+    met = target_met(robust, LEARNED)
     return (f"On `heldout` and the {len(fams) - 1} robustness families (`lfdo-eval --suite "
             "robustness`, test split), each residual against the strongest classical policy "
             "of that family's episodes, paired: " + "; ".join(out) + " (of "
-            f"{len(fams)}; per family on [Results](docs/results.md), \"Every family\").")
+            f"{len(fams)}; per family on [Results](docs/results.md), \"Every family\"). "
+            "Against its own base, the robustness target (an upper end of at most "
+            f"{NOT_WORSE:.2f} on every family, at or below {DEEP_GAIN:.2f}x on three of "
+            + _and([f"`{sc}`" for sc in TARGET_FAMILIES]) + ") is met by "
+            + (_and([f"`{x}`" for x in met]) if met else "none of them") + ".")
 
 
 def _robust(data: Path) -> dict | None:

@@ -264,11 +264,13 @@ def test_the_robustness_target_is_met_only_below_the_bar_everywhere_and_deep_on_
     deep3 = {"attack-links": (0.7, 0.75), "attack-ramp": (0.8, 0.85), "byzantine": (0.6, 0.7)}
     ok = summary({**deep3, "heldout": (0.9, 1.01)})
     assert r.target_verdict(ok, ("residual-ppo-lqr",)).endswith("Met by `residual-ppo-lqr`.")
+    assert r.target_met(ok, ("residual-ppo-lqr",)) == ["residual-ppo-lqr"]
     # an upper end of 1.011 on one family is a miss, named
     above = summary({**deep3, "compound": (0.96, 1.011)})
     text = r.target_verdict(above, ("residual-ppo-lqr",))
     assert "No shipped residual meets it." in text
     assert text.endswith("- `residual-ppo-lqr`: an upper end above 1.01 on `compound`.")
+    assert r.target_met(above, ("residual-ppo-lqr",)) == []
     # deep on two of the six (heldout does not count), never above 1.01
     two = summary({"attack-links": (0.7, 0.75), "byzantine": (0.6, 0.7),
                    "heldout": (0.5, 0.6), "attack-ramp": (0.81, 0.9)})

@@ -160,8 +160,9 @@ SB_BEGIN, SB_END = "<!-- strongest-base:begin -->", "<!-- strongest-base:end -->
 STRONGEST_BASE = ("U1", "U2", "N1", "D1", "A1", "D2", "D2b", "D3", "D4")
 """The pilots of a residual on a family's strongest base of the dev ranking
 (docs/pilots.md): U1/U2 on the base of most families, N1/D1/A1 each on the base of the
-families the first does not win, trained on ``train`` and that family; D2/D2b D1 with
-``compound`` added to its mixture (D2 with the datasheet entries and frozen statistics)."""
+families the first does not win, trained on ``train`` and that family; D2-D4 give
+``compound`` a growing share of D1's training (D2 its mixture plus ``compound``, D2b the
+same without the datasheet entries, D3 ``train+compound``, D4 ``compound`` alone)."""
 
 
 def pilot_verdict(p: dict) -> str:

@@ -491,6 +491,20 @@ TARGET_FAMILIES = ("attack-links", "attack-ramp", "byzantine", "nonlinear", "noi
 """The families of which the robustness target asks :data:`DEEP_GAIN` on three."""
 NOT_WORSE = 1.01
 """The robustness target's largest upper end against the base on every family."""
+TARGET_COUNT = 3
+"""How many of :data:`TARGET_FAMILIES` the target asks at or below :data:`DEEP_GAIN`."""
+
+
+def _target_rule() -> str:
+    """The robustness target in words (the results page's verdict and the README's)."""
+    return (f"an upper end of at most {NOT_WORSE:.2f} against its base on every family and "
+            f"a ratio at or below {DEEP_GAIN:.2f}x on at least three of "
+            + _and([f"`{sc}`" for sc in TARGET_FAMILIES]))
+
+
+def _meets(above: list, deep: list) -> bool:
+    """The target's two halves (:func:`_target`'s pair for one policy)."""
+    return not above and len(deep) >= TARGET_COUNT
 
 
 def _target(summary: dict, learned: tuple, models: Path) -> dict:
@@ -509,7 +523,7 @@ def _target(summary: dict, learned: tuple, models: Path) -> dict:
 def target_met(summary: dict, learned: tuple, models: Path = MODELS) -> list:
     """The learned policies that meet the robustness target (:func:`target_verdict`)."""
     return [x for x, (above, deep) in _target(summary, learned, models).items()
-            if not above and len(deep) >= 3]
+            if _meets(above, deep)]
 
 
 def target_verdict(summary: dict, learned: tuple, models: Path = MODELS) -> str:
@@ -519,21 +533,18 @@ def target_verdict(summary: dict, learned: tuple, models: Path = MODELS) -> str:
     misses."""
     met, lines = [], []
     for x, (above, deep) in _target(summary, learned, models).items():
-        if not above and len(deep) >= 3:
+        if _meets(above, deep):
             met.append(f"`{x}`")
             continue
         miss = []
         if above:
             miss.append("an upper end above " + f"{NOT_WORSE:.2f} on "
                         + _and([f"`{sc}`" for sc in above]))
-        if len(deep) < 3:
+        if len(deep) < TARGET_COUNT:
             miss.append(f"at or below {DEEP_GAIN:.2f}x on " + (
                 f"{len(deep)} of the six" if deep else "none of the six"))
         lines.append(f"- `{x}`: " + "; ".join(miss) + ".")
-    head = ("The robustness target asks of a residual an upper end of at most "
-            f"{NOT_WORSE:.2f} against its base on every family and a ratio at or below "
-            f"{DEEP_GAIN:.2f}x on at least three of "
-            + _and([f"`{sc}`" for sc in TARGET_FAMILIES]) + ". "
+    head = ("The robustness target asks of a residual " + _target_rule() + ". "
             + (f"Met by {_and(met)}." if met else "No shipped residual meets it.")
             + ((" Where the others miss it:" if met else " Where each misses it:")
                if lines else ""))
@@ -645,9 +656,7 @@ def families_sentence(robust: dict | None) -> str:
             "robustness`, test split), each residual against the strongest classical policy "
             "of that family's episodes, paired: " + "; ".join(out) + " (of "
             f"{len(fams)}; per family on [Results](docs/results.md), \"Every family\"). "
-            "Against its own base, the robustness target (an upper end of at most "
-            f"{NOT_WORSE:.2f} on every family, at or below {DEEP_GAIN:.2f}x on three of "
-            + _and([f"`{sc}`" for sc in TARGET_FAMILIES]) + ") is met by "
+            "The robustness target (" + _target_rule() + ") is met by "
             + (_and([f"`{x}`" for x in met]) if met else "none of them") + ".")
 
 

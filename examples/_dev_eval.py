@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import subprocess
 import sys
@@ -22,3 +23,21 @@ def dev_eval(args: list) -> tuple:
         with open(Path(tmp) / "results.csv", newline="") as fh:
             rows = list(csv.DictReader(fh))
     return " ".join(["lfdo-eval", *args, "--out", "OUT"]), rows
+
+
+def measure_or_render(doc: str, measures: dict, render, seeds: int, argv=None) -> int:
+    """The command line of a dev-data example: ``WHAT [--seeds N] [--check]``. ``WHAT`` is
+    a key of ``measures`` (``measures[WHAT](N)`` writes its data on the first N dev
+    episodes, then ``render(False)`` writes the page) or ``render`` (``render(check)``:
+    with ``--check`` exit 1 if the page is stale). ``doc``'s first line describes it."""
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
+    p.add_argument("what", choices=(*measures, "render"))
+    p.add_argument("--seeds", type=int, default=seeds)
+    p.add_argument("--check", action="store_true", help="render: exit 1 if the page is stale")
+    a = p.parse_args(argv)
+    if a.seeds < 1:
+        p.error(f"--seeds: expected a positive number of dev episodes, got {a.seeds}")
+    if a.what in measures:
+        measures[a.what](a.seeds)
+        return render(False)
+    return render(a.check)

@@ -20,7 +20,6 @@ models.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -138,15 +137,10 @@ def render(check: bool) -> int:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("what", choices=("measure", "render"))
-    p.add_argument("--seeds", type=int, default=100)
-    p.add_argument("--check", action="store_true", help="render: exit 1 if the page is stale")
-    a = p.parse_args(argv)
-    if a.what == "measure":
-        measure(a.seeds)
-        return render(False)
-    return render(a.check)
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # examples/_dev_eval.py
+    from _dev_eval import measure_or_render
+
+    return measure_or_render(__doc__, {"measure": measure}, render, 100, argv)
 
 
 if __name__ == "__main__":

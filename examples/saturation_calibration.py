@@ -35,7 +35,6 @@ episodes whose error passed the env's divergence bound.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -301,17 +300,11 @@ def render(check: bool) -> int:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("what", choices=("measure", "rate", "rate-probe", "render"))
-    p.add_argument("--seeds", type=int, default=100)
-    p.add_argument("--check", action="store_true", help="render: exit 1 if the page is stale")
-    a = p.parse_args(argv)
-    if a.seeds < 1:
-        p.error(f"--seeds: expected a positive number of dev episodes, got {a.seeds}")
-    if a.what in ("measure", "rate", "rate-probe"):
-        {"measure": measure, "rate": measure_rate, "rate-probe": probe_rate}[a.what](a.seeds)
-        return render(False)
-    return render(a.check)
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # examples/_dev_eval.py
+    from _dev_eval import measure_or_render
+
+    return measure_or_render(__doc__, {"measure": measure, "rate": measure_rate,
+                                       "rate-probe": probe_rate}, render, 100, argv)
 
 
 if __name__ == "__main__":

@@ -1099,7 +1099,9 @@ def robustness_section(robust: dict) -> list:
         own_base_verdicts(robust, LEARNED) + "\n",
         target_verdict(robust, LEARNED) + "\n",
         "The dev pilots that tried to close the gaps (weak actuators, `compound`, training on "
-        "the attacks, longer training) are on [Dev pilots](pilots.md).\n",
+        "the attacks, longer training) are on [Dev pilots](pilots.md), with why no residual "
+        "that acts on `compound` has a narrow interval there: its adversarial switching "
+        "turns the smallest change of the input into another sequence of graphs.\n",
         "Method variance per family (as above: within a pipeline, the spread over "
         "episodes of one training seed; between pipelines, over the seeds' means):\n",
         spread_table(robust) + "\n",

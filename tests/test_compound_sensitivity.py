@@ -26,7 +26,8 @@ def probe(monkeypatch):
 def test_the_table_is_rendered_from_its_dev_data_and_a_hand_edit_is_caught(probe, tmp_path,
                                                                             monkeypatch):
     res = json.loads(probe.DATA.read_text())
-    assert res["seeds"].startswith("DEV_SEEDS[:") and "--split dev" in res["command"]
+    assert res["seeds"].startswith("DEV_SEEDS[:") and "--split dev" in res["eval"]
+    assert res["command"].startswith("python examples/compound_sensitivity.py measure")
     assert list(res["families"]) == list(probe.VARIANTS)
     want = [probe.probe_name(e) for e in probe.EPSILONS] + [probe.SHIPPED]
     for f in res["families"].values():

@@ -9,6 +9,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 
 def dev_eval(args: list) -> tuple:
     """Run ``lfdo-eval ARGS --out TMP --no-progress`` in a subprocess (``ARGS`` must hold
@@ -23,6 +25,16 @@ def dev_eval(args: list) -> tuple:
         with open(Path(tmp) / "results.csv", newline="") as fh:
             rows = list(csv.DictReader(fh))
     return " ".join(["lfdo-eval", *args, "--out", "OUT"]), rows
+
+
+def episode_rms(rows: list, policy: str, family: str) -> dict:
+    """Episode index -> ``policy``'s RMS error on ``family`` (the mean over its training
+    seeds), from the rows of lfdo-eval's ``results.csv``."""
+    per: dict = {}
+    for r in rows:
+        if r["policy"] == policy and r["scenario"] == family:
+            per.setdefault(int(r["seed"]), []).append(float(r["rms_error"]))
+    return {k: float(np.mean(v)) for k, v in per.items()}
 
 
 def measure_or_render(doc: str, measures: dict, render, seeds: int, argv=None) -> int:

@@ -61,11 +61,12 @@ def probe_name(eps: float) -> str:
     return f"constant-{eps:g}"
 
 
-def residual_options() -> dict:
-    """The shipped model's env options that a policy may set (its interface and base)."""
+def residual_options(kw: dict | None = None) -> dict:
+    """The env options that a policy may set (its interface and base) of the shipped
+    model's ``env_kwargs`` ``kw`` (default: read from its config)."""
     from lfdo_env.checkpoints.check import ENV_OPTION_KEYS
 
-    kw = json.loads(MODEL_CONFIG.read_text())["env_kwargs"]
+    kw = json.loads(MODEL_CONFIG.read_text())["env_kwargs"] if kw is None else kw
     return {k: kw[k] for k in ENV_OPTION_KEYS if k in kw}
 
 
@@ -90,35 +91,26 @@ def variants() -> dict:
             for name, (change, _) in VARIANTS.items()}
 
 
-def register() -> None:
+def register() -> dict:
     """Add the variants to the family table and the probes to the policy registry, in this
-    process (idempotent)."""
+    process (idempotent); returns the probes' env options."""
     import lfdo_env as L
     from lfdo_env.envs import families
 
     for name, fam in variants().items():
         families.FAMILIES.setdefault(name, fam)
-    opts = residual_options()
-    dim = json.loads(MODEL_CONFIG.read_text())["env_kwargs"]["dim"]
+    kw = json.loads(MODEL_CONFIG.read_text())["env_kwargs"]
+    opts, dim = residual_options(kw), kw["dim"]
     for eps in EPSILONS:
         L.register_policy(probe_name(eps),
                           lambda order, train_seed, e=eps: Constant(e, opts, dim),
                           summary=f"constant residual {eps:g} (compound_sensitivity probe)",
                           replace=True)
+    return opts
 
 
 if os.environ.get(PROBE_ENV) == "1":  # measure's lfdo-eval and its workers
     register()
-
-
-def _per_episode(rows: list, policy: str, family: str) -> dict:
-    """Episode -> ``policy``'s RMS error on ``family`` (the mean over its training seeds)."""
-    per: dict = {}
-    for r in rows:
-        if r["policy"] == policy and r["scenario"] == family and r["window"] == "0-T" \
-                and r["horizon"] == "1":
-            per.setdefault(int(r["seed"]), []).append(float(r["rms_error"]))
-    return {k: float(np.mean(v)) for k, v in per.items()}
 
 
 def spread(base: dict, other: dict) -> dict:
@@ -133,7 +125,10 @@ def measure(seeds: int) -> dict:
     import csv
 
     os.environ[PROBE_ENV] = "1"
-    register()
+    opts = register()
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # examples/_dev_eval.py
+    from _dev_eval import episode_rms
+
     from lfdo_env.baselines.evaluation.cli import evaluate
 
     policies = [BASE, *map(probe_name, EPSILONS), SHIPPED]
@@ -146,14 +141,14 @@ def measure(seeds: int) -> dict:
     out = {"command": f"python examples/compound_sensitivity.py measure --seeds {seeds}",
            "eval": " ".join(["lfdo-eval", *args[2:], "--out", "OUT"]),
            "seeds": f"DEV_SEEDS[:{seeds}]", "base": BASE,
-           "residual_scale": residual_options().get("residual_scale"), "families": {}}
+           "residual_scale": opts.get("residual_scale"), "families": {}}
     for fam, (_, what) in VARIANTS.items():
-        base = _per_episode(rows, BASE, fam)
+        base = episode_rms(rows, BASE, fam)
         cells = {}
         for p in policies[1:]:
             c = summary["paired"][f"{p}/{BASE}"][fam]["rms_error"]
             cells[p] = {"ratio": c["ratio"], "ci": [c["ci_low"], c["ci_high"]],
-                        **spread(base, _per_episode(rows, p, fam))}
+                        **spread(base, episode_rms(rows, p, fam))}
         out["families"][fam] = {"what": what, "episodes": len(base),
                                 "base_mean_rms": float(np.mean(list(base.values()))),
                                 "residuals": cells}

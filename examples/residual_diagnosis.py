@@ -70,19 +70,9 @@ def summarise(gain, base, residual, edges=EDGES) -> dict:
             "corr_log_ratio_gain": float(np.corrcoef(np.log(ratio), gain)[0, 1])}
 
 
-def _rms(rows: list, policy: str, family: str, seeds: int) -> list:
-    """Per episode ``0 .. seeds - 1``: ``policy``'s RMS error on ``family`` (the mean over
-    its training seeds), from lfdo-eval's rows."""
-    per: dict = {}
-    for r in rows:
-        if r["policy"] == policy and r["scenario"] == family:
-            per.setdefault(int(r["seed"]), []).append(float(r["rms_error"]))
-    return [float(np.mean(per[k])) for k in range(seeds)]
-
-
 def measure(seeds: int) -> dict:
     sys.path.insert(0, str(Path(__file__).resolve().parent))  # examples/_dev_eval.py
-    from _dev_eval import dev_eval
+    from _dev_eval import dev_eval, episode_rms
 
     command, rows = dev_eval(["--policies", BASE, *RESIDUALS, "--scenarios", *FAMILIES,
                               "--split", "dev", "--n-seeds", str(seeds)])
@@ -90,8 +80,9 @@ def measure(seeds: int) -> dict:
            "base": BASE, "families": {}}
     for fam in FAMILIES:
         gains = episode_gains(fam, seeds)
-        base = _rms(rows, BASE, fam, seeds)
-        out["families"][fam] = {p: summarise(gains, base, _rms(rows, p, fam, seeds))
+        rms = {p: episode_rms(rows, p, fam) for p in (BASE, *RESIDUALS)}
+        base = [rms[BASE][k] for k in range(seeds)]
+        out["families"][fam] = {p: summarise(gains, base, [rms[p][k] for k in range(seeds)])
                                 for p in RESIDUALS}
     DATA.parent.mkdir(parents=True, exist_ok=True)
     DATA.write_text(json.dumps(out, indent=1) + "\n")
